@@ -1,0 +1,50 @@
+"""Find the package's data (config/, checkpoints/) without the ament index.
+
+Wheel-only machines have no ``AMENT_PREFIX_PATH``, so the package looks, in order, at
+``$ORIGAMI_ROS_CONFIG_DIR``, the source tree (``<repo>/config``, for ``python -m``
+and editable installs), and ``<prefix>/share/origami_ros/config`` for every prefix
+above the installed package (covers ``pip install .`` into a venv and colcon's
+``install/origami_ros``).
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import yaml
+
+_PKG = Path(__file__).resolve().parent
+
+
+def _candidates(sub: str):
+    yield _PKG.parent / sub                      # source tree
+    for parent in _PKG.parents:                   # .../lib/python3.x/site-packages/origami_ros
+        yield parent / 'share' / 'origami_ros' / sub
+    yield Path(sys.prefix) / 'share' / 'origami_ros' / sub
+
+
+def config_dir() -> Path:
+    """Directory holding the package's YAML configuration."""
+    env = os.environ.get('ORIGAMI_ROS_CONFIG_DIR')
+    if env:
+        p = Path(env)
+        if not (p / 'model.yaml').is_file():
+            raise FileNotFoundError(f'ORIGAMI_ROS_CONFIG_DIR={env} has no model.yaml')
+        return p
+    for c in _candidates('config'):
+        if (c / 'model.yaml').is_file():
+            return c
+    raise FileNotFoundError('origami_ros config/ not found (set ORIGAMI_ROS_CONFIG_DIR)')
+
+
+def load_config(name: str) -> dict:
+    """Load ``config/<name>.yaml`` as a dict."""
+    with open(config_dir() / f'{name}.yaml') as f:
+        return yaml.safe_load(f) or {}
+
+
+def repo_root() -> Path | None:
+    """The source checkout, when running from one (else None)."""
+    root = _PKG.parent
+    return root if (root / 'package.xml').is_file() else None

@@ -1,0 +1,36 @@
+"""ament_python package setup for origami_ros.
+
+Data files follow the ament layout so that ``ros2 run`` / ``ros2 launch`` find
+them after ``colcon build``; the package also locates ``config/`` on its own
+(see ``origami_ros.paths``) because wheel-only installs have no ament index.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'origami_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.py')),
+    ],
+    install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},
+    zip_safe=False,
+    maintainer='origami_ros developers',
+    maintainer_email='dev@origami-ros.invalid',
+    description='Tendon-driven origami manipulator: forward model, RL co-optimisation, ROS 2 nodes.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'origami-paper = origami_ros.cli.paper:main',
+            'origami-bench = origami_ros.cli.bench:main',
+        ],
+    },
+)
