@@ -15,7 +15,7 @@ d_max: 170.0          # tendon displacement range [0, d_max] mm
 clearance: 1.0        # collision clearance (link radius), mm
 # Solver numerics (see origami_ros.model.solver docstring)
 solver:
-  substep_mm: 2.0     # largest tendon change per internal continuation increment
+  substep_mm: 5.0     # largest tendon change per internal continuation increment
   max_iter: 60        # Newton iterations per increment
   tol_kkt: 1.0e-9     # stationarity / complementarity tolerance (model units per mm)
   tol_feas: 1.0e-8    # tendon-constraint tolerance (mm)

@@ -1,0 +1,215 @@
+"""Public forward model: :class:`ForwardModel` and :class:`Equilibrium`.
+
+    fm = ForwardModel(n_modules=5)            # parameters from config/model.yaml, overridable
+    eq = fm.solve(D, S, start=None)           # D (3,) mm, S (3N,)
+    batch = fm.solve_batch(D, S, start=None)  # D (B,3), S (B,3N)
+
+A solve follows the quasi-static branch from ``start`` (an earlier equilibrium; the straight
+arm when None) along the straight path of displacements to ``D``. ``solve`` is
+``solve_batch`` on a batch of one, so both give the same answers. The numerics are described
+in :mod:`origami_ros.model.kernels`.
+
+Choices the spec leaves open (documented here, where the next person looks):
+- Stiffness may differ from the start equilibrium's: the start is then only the initial
+  shape; the new equilibrium is reached from it at the target displacement path.
+- A non-converged solve returns the last accepted iterate (finite, constraint-satisfying
+  chords) with ``converged=False``; nothing is ever NaN.
+- Tendon tension of a face whose chords are all straight is the smallest consistent value
+  (0 for a slack tendon), as the spec asks.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Optional
+
+import numpy as np
+
+from . import kernels as K
+from .params import ModelParams
+
+
+@dataclass
+class Equilibrium:
+    """Result of a solve. Batched results have a leading batch axis on every array.
+
+    Attributes (single solve shapes):
+        command: (3,) commanded tendon displacements, mm.
+        stiffness: (3N,) VSJ stiffness the equilibrium was solved with.
+        chords: (N, 3) chord of every diagonal, mm (module j, face k).
+        vsj_angles: (N, 3) VSJ fold ``gamma = 2 arccos(b / b_ini)``, rad.
+        tendon_displacement: (3,) achieved displacement ``N b_ini - sum_j b_k^j``, mm.
+        tendon_tension: (3,) tendon tension (constraint multiplier), model units per mm.
+        plate_poses: (N+1, 4, 4) world pose of each plate's bottom-face centre, base first.
+        tip_position: (3,) mm; tip_rotation: (3, 3).
+        energy: potential energy (model units); converged: bool; iterations: int.
+        psi, mode: solver state for warm starts (FK circle angles (N,3); tendon modes (3,)).
+    """
+
+    command: np.ndarray
+    stiffness: np.ndarray
+    chords: np.ndarray
+    vsj_angles: np.ndarray
+    tendon_displacement: np.ndarray
+    tendon_tension: np.ndarray
+    plate_poses: np.ndarray
+    tip_position: np.ndarray
+    tip_rotation: np.ndarray
+    energy: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    psi: np.ndarray
+    mode: np.ndarray
+
+    @property
+    def batched(self) -> bool:
+        return self.chords.ndim == 3
+
+    def __len__(self) -> int:
+        if not self.batched:
+            raise TypeError('a single Equilibrium has no length')
+        return self.chords.shape[0]
+
+    def __getitem__(self, i) -> 'Equilibrium':
+        """Select one (int) or several (slice / index array) equilibria of a batch."""
+        if not self.batched:
+            raise TypeError('a single Equilibrium cannot be indexed')
+        out = {f.name: getattr(self, f.name)[i] for f in fields(self)}
+        for k in ('energy', 'converged', 'iterations'):
+            if np.ndim(out[k]) == 0:
+                out[k] = out[k].item()
+        return Equilibrium(**out)
+
+    @staticmethod
+    def stack(items) -> 'Equilibrium':
+        """Batch several single equilibria."""
+        return Equilibrium(**{f.name: np.stack([np.asarray(getattr(e, f.name)) for e in items])
+                              for f in fields(Equilibrium)})
+
+
+class ForwardModel:
+    """Equilibrium shape of an N-module origami arm (../shared/spec/model.md).
+
+    Args:
+        n_modules: number of modules N (>= 1).
+        params: a :class:`ModelParams`; default from ``config/model.yaml``.
+        **overrides: individual parameter overrides, e.g. ``force_limit=0.2``.
+    """
+
+    def __init__(self, n_modules: int = 5, params: Optional[ModelParams] = None, **overrides):
+        if int(n_modules) != n_modules or n_modules < 1:
+            raise ValueError(f'n_modules must be a positive integer, got {n_modules!r}')
+        self.n = int(n_modules)
+        if params is None:
+            params = ModelParams.from_config(**overrides)
+        elif overrides:
+            from dataclasses import replace
+            params = replace(params, **overrides)
+        self.params = p = params
+        self._prm = np.array([p.r, p.h, p.phi, p.a, p.b_ini, p.b_min, p.kappa, p.force_limit, p.l,
+                              p.solver.substep_mm, p.solver.max_iter, p.solver.tol_kkt, p.solver.tol_feas,
+                              p.base_offset, p.stack_offset, p.tip_offset, p.protrusion], dtype=np.float64)
+        assert self._prm.size == K.N_PARAMS
+        self._tabs = np.stack([K.chirality_tables(p.r, p.h, p.phi, p.a, p.b_ini, p.l, +1),
+                               K.chirality_tables(p.r, p.h, p.phi, p.a, p.b_ini, p.l, -1)])
+        # module j = 1..N: odd CCW (table 0), even CW (table 1)
+        self._chir = np.array([j % 2 for j in range(self.n)], dtype=np.int64)
+        self._psi_rest = np.stack([self._tabs[c][27:30] for c in self._chir])
+
+    # ------------------------------------------------------------------ validation
+    @property
+    def n_stiffness(self) -> int:
+        return 3 * self.n
+
+    def _check(self, D, S, batched: bool):
+        p = self.params
+        D = np.asarray(D, dtype=np.float64)
+        S = np.asarray(S, dtype=np.float64)
+        nd = 2 if batched else 1
+        if D.ndim != nd or D.shape[-1] != 3:
+            want = '(B, 3)' if batched else '(3,)'
+            raise ValueError(f'D must have shape {want} (tendon displacements, mm), got {D.shape}')
+        if S.ndim != nd or S.shape[-1] != self.n_stiffness:
+            want = f'(B, {self.n_stiffness})' if batched else f'({self.n_stiffness},)'
+            raise ValueError(f'S must have shape {want} (3 stiffnesses per module, {self.n} modules), got {S.shape}')
+        if batched and D.shape[0] != S.shape[0]:
+            raise ValueError(f'D and S batch sizes differ: {D.shape[0]} vs {S.shape[0]}')
+        if not np.all(np.isfinite(D)):
+            raise ValueError('D contains NaN or infinity; allowed range is [0, %g] mm' % p.d_max)
+        if not np.all(np.isfinite(S)):
+            raise ValueError('S contains NaN or infinity; allowed range is [%g, %g]' % (p.s_min, p.s_max))
+        if D.min(initial=0.0) < 0.0 or D.max(initial=0.0) > p.d_max:
+            raise ValueError(f'D must lie in [0, {p.d_max:g}] mm, got values in [{D.min():g}, {D.max():g}]')
+        if S.min() < p.s_min or S.max() > p.s_max:
+            raise ValueError(f'S must lie in [{p.s_min:g}, {p.s_max:g}], got values in [{S.min():g}, {S.max():g}]')
+        return D, S
+
+    # ------------------------------------------------------------------ solving
+    def straight_state(self, B: int):
+        """Solver state of the straight arm, batch of B."""
+        p = self.params
+        b = np.full((B, self.n, 3), p.b_ini)
+        psi = np.broadcast_to(self._psi_rest, (B, self.n, 3)).copy()
+        T = np.zeros((B, 3))
+        mode = np.zeros((B, 3), dtype=np.int64)
+        d_from = np.zeros((B, 3))
+        return b, psi, T, mode, d_from
+
+    def _start_state(self, start, B: int):
+        if start is None:
+            return self.straight_state(B)
+        if not isinstance(start, Equilibrium):
+            raise ValueError('start must be an Equilibrium returned by solve/solve_batch, or None')
+        if start.chords.shape[-2:] != (self.n, 3):
+            raise ValueError(f'start is an equilibrium of a {start.chords.shape[-2]}-module arm, '
+                             f'this model has {self.n}')
+
+        def rep(x):
+            x = np.asarray(x)
+            if start.batched:
+                if x.shape[0] != B:
+                    raise ValueError(f'start has batch size {x.shape[0]}, expected {B}')
+                return x.copy()
+            return np.broadcast_to(x, (B,) + x.shape).copy()
+        return (rep(start.chords).astype(np.float64), rep(start.psi).astype(np.float64),
+                rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
+                rep(start.command).astype(np.float64))
+
+    def solve_batch(self, D, S, start: Optional[Equilibrium] = None) -> Equilibrium:
+        """Equilibria of a batch: D (B, 3) mm, S (B, 3N); ``start`` single or batch of B."""
+        D, S = self._check(D, S, batched=True)
+        B = D.shape[0]
+        b, psi, T, mode, d_from = self._start_state(start, B)
+        s = np.ascontiguousarray(S.reshape(B, self.n, 3))
+        conv = np.zeros(B, dtype=np.bool_)
+        iters = np.zeros(B, dtype=np.int64)
+        energy = np.zeros(B)
+        self.last_stats = np.zeros((B, 2), dtype=np.int64)
+        K.solve_many(b, psi, T, mode, d_from, np.ascontiguousarray(D), s, self._tabs, self._chir, self._prm,
+                     conv, iters, energy, self.last_stats)
+        return self._result(D, S, b, psi, T, mode, conv, iters, energy)
+
+    def solve(self, D, S, start: Optional[Equilibrium] = None) -> Equilibrium:
+        """Equilibrium for displacements D (3,) mm and stiffnesses S (3N,)."""
+        D, S = self._check(D, S, batched=False)
+        if start is not None and isinstance(start, Equilibrium) and start.batched:
+            raise ValueError('solve() takes a single start equilibrium; use solve_batch for batches')
+        return self.solve_batch(D[None], S[None], start=start)[0]
+
+    def _result(self, D, S, b, psi, T, mode, conv, iters, energy) -> Equilibrium:
+        p = self.params
+        B = b.shape[0]
+        plates = np.zeros((B, self.n + 1, 4, 4))
+        tip = np.zeros((B, 4, 4))
+        K.poses_many(b, psi, self._tabs, self._chir, self._prm, plates, tip)
+        x = np.clip(b / p.b_ini, -1.0, 1.0)
+        return Equilibrium(
+            command=D.copy(), stiffness=S.copy(), chords=b, vsj_angles=2.0 * np.arccos(x),
+            tendon_displacement=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
+            plate_poses=plates, tip_position=tip[:, :3, 3].copy(), tip_rotation=tip[:, :3, :3].copy(),
+            energy=energy, converged=conv, iterations=iters, psi=psi, mode=mode)
+
+    def straight(self, S=None) -> Equilibrium:
+        """The straight arm at D = 0 (stiffness S, default all s_max)."""
+        if S is None:
+            S = np.full(self.n_stiffness, self.params.s_max)
+        return self.solve(np.zeros(3), S)
