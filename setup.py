@@ -29,8 +29,19 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            # ROS 2 nodes (ros2 run origami_ros <name> after colcon build)
+            'sim_node = origami_ros.nodes.sim_node:main',
+            'stiffness_scheduler = origami_ros.nodes.stiffness_scheduler:main',
+            'policy_node = origami_ros.nodes.policy_node:main',
+            'episode_recorder = origami_ros.nodes.episode_recorder:main',
+            # wheel-only equivalents of ros2 launch / topic echo / bag info
+            'origami-bringup = origami_ros.cli.bringup:main',
+            'origami-topic-echo = origami_ros.cli.topic_echo:main',
+            'origami-bag-info = origami_ros.cli.bag_info:main',
+            # offline tools
+            'origami-train = origami_ros.cli.train:main',
+            'origami-eval = origami_ros.cli.evaluate:main',
             'origami-paper = origami_ros.cli.paper:main',
-            'origami-bench = origami_ros.cli.bench:main',
         ],
     },
 )

@@ -1,0 +1,229 @@
+"""``origami-topic-echo``: ``ros2 topic echo`` for machines without the ``ros2`` command.
+
+    origami-topic-echo /tip_pose                       # print every message, YAML, '---' between
+    origami-topic-echo /tip_pose --count 3             # exit after 3 messages
+    origami-topic-echo /stiffness_ready --once         # = --count 1
+    origami-topic-echo /x --type std_msgs/msg/Float64MultiArray   # don't wait for discovery
+
+Without ``--type`` the message type is discovered from the ROS graph
+(``get_topic_names_and_types``), waiting up to ``--timeout`` seconds for a publisher. The
+subscription's QoS follows the publishers like ``ros2 topic echo`` does: reliable unless a
+publisher is best-effort, transient-local when every publisher is (so latched topics such as
+``/stiffness_ready`` deliver their last value). Exit status: 0 after ``--count`` messages or
+Ctrl-C, 1 if the topic or its first message does not show up within ``--timeout``, 2 on a usage
+error (unknown type, topic with several types).
+"""
+from __future__ import annotations
+
+import argparse
+import array
+import importlib
+import math
+import sys
+import time
+from typing import Any, List, Optional
+
+_NO_TIMEOUT = math.inf
+
+
+def import_msg_type(name: str):
+    """Message class for ``pkg/msg/Name`` or ``pkg/Name``."""
+    parts = name.strip('/').split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f'bad message type {name!r}: expected pkg/msg/Name')
+    pkg, sub, cls = parts
+    try:
+        mod = importlib.import_module(f'{pkg}.{sub}')
+        return getattr(mod, cls)
+    except (ImportError, AttributeError):
+        raise ValueError(f'message type {name!r} not found (is the {pkg} package installed?)') \
+            from None
+
+
+def to_plain(msg: Any) -> Any:
+    """A message as nested dicts / lists / numbers (field order kept)."""
+    if hasattr(msg, 'get_fields_and_field_types'):
+        return {f: to_plain(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
+    if isinstance(msg, (list, tuple, array.array)):
+        return [to_plain(v) for v in msg]
+    try:
+        import numpy as np
+        if isinstance(msg, np.ndarray):
+            return msg.tolist()
+        if isinstance(msg, np.generic):
+            return msg.item()
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(msg, bytes):
+        return list(msg)
+    return msg
+
+
+def _scalar(v: Any) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, float):
+        if math.isnan(v):
+            return '.nan'
+        if math.isinf(v):
+            return '.inf' if v > 0 else '-.inf'
+        return repr(v)
+    if isinstance(v, str):
+        if v == '' or any(c in v for c in ':#{}[],&*?|<>=!%@`\'"\n') or v.strip() != v:
+            return "'" + v.replace("'", "''") + "'"
+        return v
+    if v is None:
+        return 'null'
+    return str(v)
+
+
+def to_yaml(obj: Any, indent: int = 0) -> List[str]:
+    """YAML lines in the style of ``ros2 topic echo`` (block mappings and sequences)."""
+    pad = '  ' * indent
+    lines: List[str] = []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if isinstance(v, dict):
+                if v:
+                    lines.append(f'{pad}{k}:')
+                    lines.extend(to_yaml(v, indent + 1))
+                else:
+                    lines.append(f'{pad}{k}: {{}}')
+            elif isinstance(v, list):
+                if not v:
+                    lines.append(f'{pad}{k}: []')
+                else:
+                    lines.append(f'{pad}{k}:')
+                    lines.extend(to_yaml(v, indent))
+            else:
+                lines.append(f'{pad}{k}: {_scalar(v)}')
+    elif isinstance(obj, list):
+        for v in obj:
+            if isinstance(v, dict) and v:
+                sub = to_yaml(v, indent + 1)
+                lines.append(f'{pad}- {sub[0].lstrip()}')
+                lines.extend(sub[1:])
+            elif isinstance(v, list):
+                sub = to_yaml(v, indent + 1) if v else [f'{pad}  []']
+                lines.append(f'{pad}-')
+                lines.extend(sub)
+            else:
+                lines.append(f'{pad}- {_scalar(v)}')
+    else:
+        lines.append(pad + _scalar(obj))
+    return lines
+
+
+def format_message(msg: Any) -> str:
+    return '\n'.join(to_yaml(to_plain(msg))) + '\n---'
+
+
+def _qos_for(node, topic: str):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    qos = QoSProfile(depth=10)
+    qos.reliability = ReliabilityPolicy.RELIABLE
+    qos.durability = DurabilityPolicy.VOLATILE
+    try:
+        infos = node.get_publishers_info_by_topic(topic)
+    except Exception:  # pragma: no cover
+        infos = []
+    if infos:
+        if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+            qos.reliability = ReliabilityPolicy.BEST_EFFORT
+        if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
+            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return qos
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = argparse.ArgumentParser(
+        prog='origami-topic-echo',
+        description='Print the messages of a ROS 2 topic (like `ros2 topic echo`).')
+    ap.add_argument('topic', help='topic name, e.g. /tip_pose')
+    ap.add_argument('--type', dest='msg_type', default=None,
+                    help='message type pkg/msg/Name (default: discovered from the graph)')
+    ap.add_argument('--count', '-n', type=int, default=0,
+                    help='exit after N messages (default: run until Ctrl-C)')
+    ap.add_argument('--once', action='store_true', help='same as --count 1')
+    ap.add_argument('--timeout', type=float, default=None,
+                    help='give up (exit 1) if the topic or a message does not show up within this '
+                         'many seconds (default: 10 s for discovery, then no limit)')
+    args = ap.parse_args(remove_ros_args(['x'] + argv)[1:])
+    count = 1 if args.once else args.count
+    if count < 0:
+        ap.error('--count must be >= 0')
+    topic = args.topic if args.topic.startswith('/') else '/' + args.topic
+
+    rclpy.init(args=['origami-topic-echo'] + argv)
+    node = rclpy.create_node(f'origami_topic_echo_{int(time.time() * 1e3) % 10**9}')
+    status = 0
+    try:
+        start = time.monotonic()
+        disc_timeout = args.timeout if args.timeout is not None else 10.0
+        if args.msg_type:
+            try:
+                msg_cls = import_msg_type(args.msg_type)
+            except ValueError as e:
+                print(f'error: {e}', file=sys.stderr)
+                return 2
+            # give discovery a moment so the QoS can follow the publishers
+            t_end = time.monotonic() + min(1.0, disc_timeout)
+            while time.monotonic() < t_end and not node.count_publishers(topic):
+                rclpy.spin_once(node, timeout_sec=0.05)
+        else:
+            types: List[str] = []
+            while True:
+                types = dict(node.get_topic_names_and_types()).get(topic, [])
+                if types or time.monotonic() - start > disc_timeout:
+                    break
+                rclpy.spin_once(node, timeout_sec=0.1)
+            if not types:
+                print(f'error: topic {topic} not found within {disc_timeout:g} s (give --type '
+                      f'to subscribe before it appears)', file=sys.stderr)
+                return 1
+            if len(types) > 1:
+                print(f'error: topic {topic} has several types {types}; choose one with --type',
+                      file=sys.stderr)
+                return 2
+            try:
+                msg_cls = import_msg_type(types[0])
+            except ValueError as e:
+                print(f'error: {e}', file=sys.stderr)
+                return 2
+
+        received = [0]
+
+        def on_msg(msg):
+            received[0] += 1
+            print(format_message(msg), flush=True)
+
+        node.create_subscription(msg_cls, topic, on_msg, _qos_for(node, topic))
+        t0 = time.monotonic()
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if count and received[0] >= count:
+                break
+            if args.timeout is not None and received[0] == 0 \
+                    and time.monotonic() - t0 > args.timeout:
+                print(f'error: no message on {topic} within {args.timeout:g} s', file=sys.stderr)
+                status = 1
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BrokenPipeError:  # `| head`
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,128 @@
+"""Stable-Baselines3 glue: co-optimisation, entropy schedule, training curve, periodic checkpoints."""
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from .distribution import DesignDistribution
+
+
+def linear_schedule(start: float, end: float = 0.0) -> Callable[[float], float]:
+    """SB3 schedule: ``progress_remaining`` 1 -> 0 maps to ``start`` -> ``end``."""
+    def f(progress_remaining: float) -> float:
+        return end + (start - end) * progress_remaining
+    return f
+
+
+def _base_env(env):
+    """The innermost VecEnv (below VecNormalize and friends)."""
+    while hasattr(env, 'venv'):
+        env = env.venv
+    return env
+
+
+class EpisodeLog(BaseCallback):
+    """Collects finished episodes (raw return, length, success, final distance) per env."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows: list[tuple] = []          # (timesteps, mean return, success rate, mean final distance, episodes)
+        self._buf: list[tuple] = []
+        self.per_env_returns: dict[int, list] = {}
+
+    def _on_step(self) -> bool:
+        for i, info in enumerate(self.locals['infos']):
+            ep = info.get('episode')
+            if ep is not None:
+                self._buf.append((ep['r'], ep['l'], info['success'], info['distance']))
+                self.per_env_returns.setdefault(i, []).append(ep['r'])
+        return True
+
+    def _on_rollout_start(self) -> None:
+        self.per_env_returns = {}
+
+    def _on_rollout_end(self) -> None:
+        if self._buf:
+            a = np.array(self._buf, dtype=np.float64)
+            self.rows.append((self.num_timesteps, a[:, 0].mean(), a[:, 2].mean(), a[:, 3].mean(), len(a)))
+            self.logger.record('episode/return', a[:, 0].mean())
+            self.logger.record('episode/success_rate', a[:, 2].mean())
+            self.logger.record('episode/final_distance_mm', a[:, 3].mean())
+            self._buf = []
+
+
+class EntropySchedule(BaseCallback):
+    """Linear decay of PPO's entropy coefficient over the run (SB3 takes only a constant)."""
+
+    def __init__(self, start: float, end: float, total_timesteps: int):
+        super().__init__()
+        self.start, self.end, self.total = start, end, max(1, int(total_timesteps))
+
+    def _on_rollout_start(self) -> None:
+        frac = min(1.0, self.model.num_timesteps / self.total)
+        self.model.ent_coef = self.start + (self.end - self.start) * frac
+        self.logger.record('train/ent_coef_scheduled', self.model.ent_coef)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class CoOptCallback(BaseCallback):
+    """Draws a design per env at each rollout start and updates the distribution after it.
+
+    Every env keeps its design for the whole rollout (its episodes restart on the new design:
+    the envs are reset at rollout start). ``R`` of a design is the mean raw return of the
+    episodes that env finished in the rollout (its running episode's return if none finished).
+    """
+
+    def __init__(self, dist: DesignDistribution, episode_log: EpisodeLog):
+        super().__init__()
+        self.dist = dist
+        self.log = episode_log
+        self.z: Optional[np.ndarray] = None
+        self.updates = 0
+
+    def _on_rollout_start(self) -> None:
+        base = _base_env(self.training_env)
+        self.z, S = self.dist.sample(base.num_envs)
+        base.set_designs(S)
+        self.model._last_obs = self.training_env.reset()
+        self.model._last_episode_starts = np.ones(base.num_envs, dtype=bool)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        base = _base_env(self.training_env)
+        R = np.empty(base.num_envs)
+        for i in range(base.num_envs):
+            rets = self.log.per_env_returns.get(i)
+            R[i] = np.mean(rets) if rets else base._ep_ret[i]
+        st = self.dist.update(self.z, R)
+        self.updates += 1
+        self.logger.record('design/loss', st['loss'])
+        self.logger.record('design/mean_stiffness', float(self.dist.mode().mean()))
+        self.logger.record('design/std_mean', float(self.dist.std.mean()))
+
+
+class PeriodicCheckpoint(BaseCallback):
+    """Calls ``save_fn()`` every ``every`` environment steps (at rollout ends)."""
+
+    def __init__(self, every: int, save_fn: Callable[[], None]):
+        super().__init__()
+        self.every = int(every)
+        self.save_fn = save_fn
+        self._next = None
+
+    def _on_training_start(self) -> None:
+        self._next = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_rollout_end(self) -> None:
+        if self.model.num_timesteps >= self._next:
+            self.save_fn()
+            self._next = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True

@@ -1,0 +1,94 @@
+"""Batched reaching dynamics shared by the Gymnasium env and the Stable-Baselines3 VecEnv.
+
+One :class:`ReachCore` holds B arms; :meth:`step` advances them all with one
+``ForwardModel.solve_batch`` warm-started from their previous equilibria.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from origami_ros.model import Equilibrium, ForwardModel
+
+from .collision import in_collision
+from .tasks import TaskSpec, build_observation, observation_size
+
+
+class ReachCore:
+    """B arms doing one task. Shapes: actions (B, 3) in [-1, 1]; stiffness (B, 3N)."""
+
+    def __init__(self, task: TaskSpec, n_envs: int, model: Optional[ForwardModel] = None):
+        self.task = task
+        self.n = task.n_modules
+        self.B = int(n_envs)
+        self.model = model or ForwardModel(n_modules=self.n)
+        if self.model.n != self.n:
+            raise ValueError(f'model has {self.model.n} modules, task expects {self.n}')
+        self.obs_size = observation_size(self.n)
+        self.stiffness = np.full((self.B, 3 * self.n), 0.5 * (self.model.params.s_min + self.model.params.s_max))
+        self.d_cmd = np.zeros((self.B, 3))
+        self.steps = np.zeros(self.B, dtype=np.int64)
+        self._straight: dict = {}
+        self.eq: Optional[Equilibrium] = None
+
+    # -------------------------------------------------------------- helpers
+    def set_stiffness(self, S, idx=None) -> None:
+        S = np.asarray(S, dtype=np.float64)
+        p = self.model.params
+        if np.any(~np.isfinite(S)) or S.min() < p.s_min or S.max() > p.s_max:
+            raise ValueError(f'stiffness must be finite and in [{p.s_min}, {p.s_max}]')
+        if idx is None:
+            self.stiffness[:] = S
+        else:
+            self.stiffness[idx] = S
+
+    def _straight_eq(self, S: np.ndarray) -> Equilibrium:
+        """The straight arm at D = 0 (shape independent of stiffness; cached)."""
+        key = S.shape[0]
+        if key not in self._straight:
+            self._straight[key] = self.model.solve_batch(np.zeros((S.shape[0], 3)), S)
+        eq = self._straight[key]
+        return Equilibrium(**{**eq.__dict__, 'stiffness': S.copy()})
+
+    def reset(self, idx=None) -> None:
+        """Reset arms ``idx`` (all when None) to the straight arm at D = 0."""
+        if idx is None:
+            idx = np.arange(self.B)
+        idx = np.atleast_1d(idx)
+        if len(idx) == 0:
+            return
+        straight = self._straight_eq(self.stiffness[idx])
+        if self.eq is None:
+            self.eq = self._straight_eq(self.stiffness)
+        for name, val in straight.__dict__.items():
+            getattr(self.eq, name)[idx] = val
+        self.d_cmd[idx] = 0.0
+        self.steps[idx] = 0
+
+    def observation(self) -> np.ndarray:
+        return build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.task.goal, self.eq.tip_position)
+
+    # -------------------------------------------------------------- dynamics
+    def step(self, actions: np.ndarray):
+        """Advance all arms. Returns (reward, terminated, truncated, info arrays dict)."""
+        t = self.task
+        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.B, 3), -1.0, 1.0)
+        self.d_cmd = np.clip(self.d_cmd + t.action_max_mm * a, 0.0, t.d_max_mm)
+        eq = self.model.solve_batch(self.d_cmd, self.stiffness, start=self.eq)
+        self.eq = eq
+        self.steps += 1
+        tip = eq.tip_position
+        dist = np.linalg.norm(tip - t.goal, axis=1)
+        if t.obstacles:
+            coll = in_collision(eq.plate_poses, t.obstacles, clearance=self.model.params.clearance)
+        else:
+            coll = np.zeros(self.B, dtype=bool)
+        near = dist < t.success_mm
+        rw = t.reward
+        reward = -rw.r_c * coll + rw.r_s * near + rw.r_d / (0.2 + dist)
+        terminated = coll & t.terminate_on_collision
+        truncated = (self.steps >= t.max_steps) & ~terminated
+        info = {'tip_position': tip.copy(), 'distance': dist, 'collision': coll,
+                'success': near & ~coll, 'converged': eq.converged.copy()}
+        return reward, terminated, truncated, info

@@ -1,0 +1,93 @@
+"""Task definitions (goal, obstacles) and environment settings from ``config/tasks.yaml``."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+from origami_ros.paths import load_config
+
+from .collision import Rectangle
+
+
+@dataclass(frozen=True)
+class Reward:
+    r_c: float = 10.0
+    r_s: float = 1.0
+    r_d: float = 1.0
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One reaching task and the environment settings it runs with."""
+
+    name: str
+    goal: np.ndarray
+    obstacles: tuple
+    n_modules: int = 5
+    max_steps: int = 100
+    action_max_mm: float = 5.0
+    d_max_mm: float = 170.0
+    success_mm: float = 3.0
+    terminate_on_collision: bool = True
+    reward: Reward = field(default_factory=Reward)
+
+
+def task_names() -> list[str]:
+    return list(load_config('tasks')['tasks'])
+
+
+def load_task(name: str, n_modules: Optional[int] = None, **overrides) -> TaskSpec:
+    """The task ``name`` (reach, one_obstacle, two_obstacles) with its environment settings."""
+    cfg = load_config('tasks')
+    if name not in cfg['tasks']:
+        raise ValueError(f'unknown task {name!r}; choose one of {sorted(cfg["tasks"])}')
+    t = cfg['tasks'][name]
+    env = dict(cfg.get('env', {}))
+    env['reward'] = Reward(**env.get('reward', {}))
+    if n_modules is not None:
+        env['n_modules'] = int(n_modules)
+    env.update(overrides)
+    obstacles = tuple(Rectangle(*map(float, o)) for o in t.get('obstacles', []))
+    return TaskSpec(name=name, goal=np.asarray(t['goal'], dtype=np.float64), obstacles=obstacles, **env)
+
+
+def design(name_or_values, n_modules: int) -> np.ndarray:
+    """A fixed design: a name from config (``S1``, ``S4``, ``S1_5``...) or a sequence of values.
+
+    ``S1``/``S4`` resolve to their ``_5`` extension for 5 modules (tasks.md, baselines).
+    """
+    designs = load_config('tasks')['designs']
+    if isinstance(name_or_values, str):
+        name = name_or_values
+        if name in designs and len(designs[name]) != 3 * n_modules and f'{name}_{n_modules}' in designs:
+            name = f'{name}_{n_modules}'
+        if name not in designs:
+            raise ValueError(f'unknown design {name_or_values!r}; known: {sorted(designs)}')
+        vals = np.asarray(designs[name], dtype=np.float64)
+    else:
+        vals = np.asarray(name_or_values, dtype=np.float64)
+    if vals.shape != (3 * n_modules,):
+        raise ValueError(f'design must have {3 * n_modules} stiffnesses for {n_modules} modules, got {vals.shape}')
+    return vals
+
+
+def observation_size(n_modules: int) -> int:
+    """Observation length: D (3), S (3N), B (3N), goal (3), tip (3)."""
+    return 6 * n_modules + 9
+
+
+def build_observation(d_cmd, stiffness, chords, goal, tip) -> np.ndarray:
+    """Observation vector(s), float32 (..., 6N+9).
+
+    Layout (documented extra: the tip position is appended to the paper's entries):
+    commanded tendon displacements D (3, mm), stiffnesses S (3N), chords B (3N, mm, module-major),
+    goal position (3, mm), tip position (3, mm). Raw units; VecNormalize standardises them.
+    """
+    d_cmd = np.asarray(d_cmd, dtype=np.float64)
+    lead = d_cmd.shape[:-1]
+    chords = np.asarray(chords, dtype=np.float64).reshape(lead + (-1,))
+    goal = np.broadcast_to(np.asarray(goal, dtype=np.float64), lead + (3,))
+    return np.concatenate([d_cmd, np.asarray(stiffness, dtype=np.float64).reshape(lead + (-1,)), chords,
+                           goal, np.asarray(tip, dtype=np.float64)], axis=-1).astype(np.float32)

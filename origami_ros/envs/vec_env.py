@@ -1,0 +1,104 @@
+"""Batched Stable-Baselines3 ``VecEnv``: all environments step with one ``solve_batch``."""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from .core import ReachCore
+from .reach_env import OrigamiReachEnv
+from .tasks import design, load_task
+
+
+class OrigamiReachVecEnv(VecEnv):
+    """``num_envs`` arms of one task, stepped together (SB3 auto-reset semantics).
+
+    ``stiffness``: a fixed design for all arms, or None (designs set by :meth:`set_designs`,
+    e.g. by the co-optimiser at the start of each rollout). ``info`` per env as in
+    :class:`~origami_ros.envs.reach_env.OrigamiReachEnv`, plus ``terminal_observation`` and
+    ``episode`` (``r``, ``l``) at episode ends.
+    """
+
+    def __init__(self, num_envs: int, task: str = 'reach', n_modules: int = 5, stiffness=None,
+                 max_steps: Optional[int] = None):
+        proto = OrigamiReachEnv(task, n_modules, stiffness=stiffness, max_steps=max_steps)
+        super().__init__(num_envs, proto.observation_space, proto.action_space)
+        self.spec_task = proto.spec_task
+        self.core = ReachCore(self.spec_task, num_envs, model=proto.core.model)
+        self.fixed_design = stiffness is not None
+        if stiffness is not None:
+            self.core.set_stiffness(design(stiffness, n_modules)[None])
+        self._actions = None
+        self._collided = np.zeros(num_envs, dtype=bool)
+        self._ep_ret = np.zeros(num_envs)
+        self._ep_len = np.zeros(num_envs, dtype=np.int64)
+        self.render_mode = None
+
+    # co-optimisation hook
+    def set_designs(self, S: np.ndarray) -> None:
+        """Per-env designs (num_envs, 3N); takes effect for the episodes after the next reset."""
+        self.core.set_stiffness(np.asarray(S, dtype=np.float64).reshape(self.num_envs, -1))
+
+    def reset(self):
+        self.core.reset()
+        self._collided[:] = False
+        self._ep_ret[:] = 0.0
+        self._ep_len[:] = 0
+        return self.core.observation()
+
+    def step_async(self, actions):
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        r, term, trunc, info = self.core.step(self._actions)
+        self._collided |= info['collision']
+        self._ep_ret += r
+        self._ep_len += 1
+        done = term | trunc
+        obs = self.core.observation()
+        infos = []
+        for i in range(self.num_envs):
+            d = {'tip_position': info['tip_position'][i], 'distance': float(info['distance'][i]),
+                 'collision': bool(info['collision'][i]), 'converged': bool(info['converged'][i]),
+                 'success': bool(info['success'][i]) and not self._collided[i],
+                 'stiffness': self.core.stiffness[i].copy()}
+            if done[i]:
+                d['terminal_observation'] = obs[i].copy()
+                d['TimeLimit.truncated'] = bool(trunc[i])
+                d['episode'] = {'r': float(self._ep_ret[i]), 'l': int(self._ep_len[i])}
+            infos.append(d)
+        idx = np.where(done)[0]
+        if len(idx):
+            self.core.reset(idx)
+            self._collided[idx] = False
+            self._ep_ret[idx] = 0.0
+            self._ep_len[idx] = 0
+            obs[idx] = self.core.observation()[idx]
+        return obs, r.astype(np.float32), done, infos
+
+    def close(self):
+        pass
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name) for _ in self._idx(indices)]
+
+    def set_attr(self, attr_name, value, indices=None):
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._idx(indices)]
+
+    def seed(self, seed=None):
+        return [seed for _ in range(self.num_envs)]
+
+    def _idx(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return indices
