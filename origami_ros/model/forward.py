@@ -208,6 +208,21 @@ class ForwardModel:
             plate_poses=plates, tip_position=tip[:, :3, 3].copy(), tip_rotation=tip[:, :3, :3].copy(),
             energy=energy, converged=conv, iterations=iters, psi=psi, mode=mode)
 
+    def energy(self, chords, S, psi=None) -> float:
+        """Potential energy at given chords (N, 3) and stiffness (3N,), without solving.
+
+        The module FK is warm-started from ``psi`` (an equilibrium's ``psi``; the rest shape when
+        None), so chords far from that shape may follow another assembly mode or fail: a failed
+        FK raises ``ValueError``. Used to check optimality from outside the solver.
+        """
+        b = np.ascontiguousarray(np.asarray(chords, dtype=np.float64).reshape(self.n, 3))
+        s = np.ascontiguousarray(np.asarray(S, dtype=np.float64).reshape(self.n, 3))
+        ps = (self._psi_rest if psi is None else np.asarray(psi, dtype=np.float64)).copy()
+        ok, e = K.arm_energy(b, ps, s, self._tabs, self._chir, self._prm)
+        if not ok:
+            raise ValueError('forward kinematics failed for these chords')
+        return float(e)
+
     def straight(self, S=None) -> Equilibrium:
         """The straight arm at D = 0 (stiffness S, default all s_max)."""
         if S is None:
