@@ -39,6 +39,7 @@ from numba import njit, prange
 FD_H = 1e-4          # mm, finite-difference step of the spherical-joint term
 FK_TOL = 1e-11       # mm^2, FK residual tolerance (|Q_i - Q_j|^2 - l^2)
 FK_MAX_ITER = 30
+STEP_TOL = 1e-4     # mm, a full Newton step below this ends the solve (see newton_equilibrium)
 FK_MAX_JUMP = 0.6    # rad, an FK solve that moves psi further is treated as a branch jump
 
 TAUT = 0
@@ -727,12 +728,22 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
             alpha *= 0.5
         if not accepted:
             return False, it, energy
+        smax = 0.0
+        clipped = False
         for j in range(N):
             for k in range(3):
+                smax = max(smax, abs(step[j, k]))
+                if bt[j, k] != b[j, k] + step[j, k]:
+                    clipped = True
                 b[j, k] = bt[j, k]
                 psi[j, k] = psit[j, k]
         if hit >= 0 and alpha == alpha_max:
             mode[hit] = TAUT
+        elif converged_pass and alpha == 1.0 and not clipped and smax < STEP_TOL:
+            # a full, unclipped Newton step this small leaves a KKT residual of order
+            # |H| smax^2 + (FD Hessian error ~1e-5) |H| smax, far below tol_kkt: done,
+            # without spending another derivative evaluation to confirm it
+            return True, it + 1, et
         # residual-driven mode fixes after the step
         for k in range(3):
             rr = -cvec[k]
