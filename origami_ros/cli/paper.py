@@ -323,6 +323,20 @@ register_subcommand('stiffness-demo',
                     _add_stiffness_demo, _run_stiffness_demo)
 
 
+def _run_coopt(args) -> int:
+    from . import paper_coopt
+    return paper_coopt.run(args)
+
+
+def _add_coopt(p) -> None:
+    from . import paper_coopt
+    paper_coopt.add_arguments(p)
+
+
+register_subcommand('coopt', 'results table, training curves and trajectories of the shipped checkpoints',
+                    _add_coopt, _run_coopt)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='origami-paper',
                                      description="Reproduce the paper's figures.")

@@ -1,0 +1,276 @@
+"""``origami-bringup``: the four nodes in one process, one episode, a recording, a verdict.
+
+    origami-bringup                                  # shipped checkpoints/one_obstacle/coopt
+    origami-bringup --checkpoint DIR --out DIR --timeout 120
+
+The wheel-only stand-in for ``ros2 launch origami_ros origami_bringup.launch.py`` (which starts
+the same nodes as separate processes on a full ROS 2 install). It
+
+1. loads the node parameters from ``config/nodes.yaml`` and the demo overrides from
+   ``config/bringup.yaml`` (both read defensively: a missing file or key means the defaults);
+2. starts ``sim_node`` (with the checkpoint's task, for ``/collision`` and markers),
+   ``stiffness_scheduler`` (target = the checkpoint's design), ``policy_node`` (the checkpoint)
+   and ``episode_recorder`` (recording from start-up) in one process on one executor;
+3. waits for ``/stiffness_ready`` (the scheduler heats the joints to the design's stiffness),
+   lets the policy drive the arm for one episode (the task's ``max_steps`` policy steps, or until
+   a collision), waits ``final_wait_s`` for the arm to settle on the last command, and has the
+   recorder finish the episode file;
+4. reads the recording back (``rosbags``) and prints one JSON object: final tip-goal distance
+   (mm), whether the arm collided, success, steps, and the recording's path.
+
+Exit status: 0 when the episode succeeded (final distance below the task's ``success_mm``, 3 mm,
+and no collision), 1 when it failed, 2 on a configuration error (no checkpoint, wrong arm),
+3 on timeout, 130 on Ctrl-C (the recording is still finished properly).
+
+Demo speed: ``config/bringup.yaml`` gives the simulated heaters a time constant of 0.1 s instead of
+the physical 5 s (``tau`` of ``sim_node``), so the joints reach the design stiffness in about two
+seconds and, as in the offline evaluation, the episode runs on the exact design stiffness.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+NODE_NAMES = ('sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder')
+
+
+# ------------------------------------------------------------------------------------------
+# configuration
+# ------------------------------------------------------------------------------------------
+
+def _load_yaml(name: str) -> dict:
+    from origami_ros.paths import config_dir
+    import yaml
+    try:
+        p = config_dir() / f'{name}.yaml'
+        if not p.is_file():
+            return {}
+        data = yaml.safe_load(p.read_text()) or {}
+        return data if isinstance(data, dict) else {}
+    except Exception as e:  # malformed YAML: warn, use defaults
+        print(f'[WARN] [bringup]: config/{name}.yaml unreadable ({e}); using defaults',
+              file=sys.stderr)
+        return {}
+
+
+def node_parameters(overrides: bool = True) -> Dict[str, Dict[str, Any]]:
+    """``{node: {param: value}}`` from ``config/nodes.yaml`` (``ros__parameters`` of each node,
+    also under a ``/**`` wildcard), plus ``config/bringup.yaml``'s ``overrides``."""
+    out: Dict[str, Dict[str, Any]] = {n: {} for n in NODE_NAMES}
+    cfg = _load_yaml('nodes')
+    for key in ('/**', '**'):
+        rp = (cfg.get(key) or {}).get('ros__parameters') if isinstance(cfg.get(key), dict) else None
+        if isinstance(rp, dict):
+            for n in NODE_NAMES:
+                out[n].update(rp)
+    for n in NODE_NAMES:
+        entry = cfg.get(n) or cfg.get('/' + n)
+        rp = entry.get('ros__parameters') if isinstance(entry, dict) else None
+        if isinstance(rp, dict):
+            out[n].update(rp)
+    if overrides:
+        ov = bringup_settings().get('overrides') or {}
+        for n in NODE_NAMES:
+            if isinstance(ov.get(n), dict):
+                out[n].update(ov[n])
+    return out
+
+
+def bringup_settings() -> dict:
+    b = _load_yaml('bringup').get('bringup') or {}
+    return b if isinstance(b, dict) else {}
+
+
+def _parameters(values: Dict[str, Any]):
+    from rclpy.parameter import Parameter
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+# ------------------------------------------------------------------------------------------
+# reading the episode back
+# ------------------------------------------------------------------------------------------
+
+def read_episode(path) -> dict:
+    """Final tip (mm), collision flag and counts from a recording, via ``rosbags``."""
+    from rosbags.highlevel import AnyReader
+    tips: List[tuple] = []
+    collided = False
+    commands = 0
+    with AnyReader([Path(path)]) as r:
+        conns = [c for c in r.connections if c.topic in ('/tip_pose', '/collision',
+                                                         '/tendon_command')]
+        for c, t, raw in r.messages(connections=conns):
+            if c.topic == '/tip_pose':
+                m = r.deserialize(raw, c.msgtype)
+                p = m.pose.position
+                tips.append((t, p.x * 1e3, p.y * 1e3, p.z * 1e3))
+            elif c.topic == '/collision':
+                collided = collided or bool(r.deserialize(raw, c.msgtype).data)
+            else:
+                commands += 1
+    return {'final_tip_mm': list(tips[-1][1:]) if tips else None, 'tip_count': len(tips),
+            'collided': collided, 'command_count': commands}
+
+
+# ------------------------------------------------------------------------------------------
+# the run
+# ------------------------------------------------------------------------------------------
+
+def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
+        timeout: Optional[float] = None, extra: Optional[Dict[str, Dict[str, Any]]] = None,
+        log=None) -> dict:
+    """Run one episode; returns the result dict (also with ``exit_code``)."""
+    import numpy as np
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from origami_ros.control import read_checkpoint_design
+    from origami_ros.envs.tasks import load_task
+    from origami_ros.nodes.common import StartupError
+
+    log = log or (lambda s: print(f'[bringup] {s}', file=sys.stderr, flush=True))
+    t_start = time.monotonic()
+    bs = bringup_settings()
+    if checkpoint is None:
+        from origami_ros.ckpt_paths import default_checkpoint
+        found = default_checkpoint(str(bs.get('task', 'one_obstacle')),
+                                   str(bs.get('design', 'coopt')))
+        if found is None:
+            return {'exit_code': 2, 'error': 'no shipped checkpoint found '
+                    '(checkpoints/one_obstacle/coopt); give --checkpoint DIR'}
+        checkpoint = str(found)
+    checkpoint = str(Path(checkpoint).expanduser().resolve())
+    try:
+        design = read_checkpoint_design(checkpoint)
+    except (OSError, ValueError) as e:
+        return {'exit_code': 2, 'error': str(e)}
+    n = int(design['n_modules'])
+    task = load_task(design['task'], n)
+    out = str(Path(out or bs.get('out', 'out/bringup')).expanduser().resolve())
+    timeout = float(timeout if timeout is not None else bs.get('timeout_s', 180.0))
+    final_wait = float(bs.get('final_wait_s', 0.3))
+
+    params = node_parameters()
+    params['sim_node'].update(n_modules=n, task=design['task'])
+    params['stiffness_scheduler'].update(n_modules=n, design_file=checkpoint)
+    params['stiffness_scheduler'].pop('target_stiffness', None)
+    params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
+    params['episode_recorder'].update(output_dir=out, auto_start=True)
+    for k, v in (extra or {}).items():
+        params.setdefault(k, {}).update(v)
+
+    from origami_ros.nodes.episode_recorder import EpisodeRecorder
+    from origami_ros.nodes.policy_node import PolicyNode
+    from origami_ros.nodes.sim_node import SimNode
+    from origami_ros.nodes.stiffness_scheduler import StiffnessScheduler
+
+    rclpy.init(args=['origami-bringup'])
+    nodes = []
+    result: dict = {'checkpoint': checkpoint, 'task': design['task'], 'n_modules': n}
+    try:
+        try:
+            log(f'checkpoint {checkpoint} (task {design["task"]}, {n} modules)')
+            sim = SimNode(parameter_overrides=_parameters(params['sim_node']))
+            nodes.append(sim)
+            sched = StiffnessScheduler(parameter_overrides=_parameters(
+                params['stiffness_scheduler']))
+            nodes.append(sched)
+            pol = PolicyNode(parameter_overrides=_parameters(params['policy_node']))
+            nodes.append(pol)
+            rec = EpisodeRecorder(parameter_overrides=_parameters(params['episode_recorder']))
+            nodes.append(rec)
+        except StartupError as e:
+            result.update(exit_code=2, error=str(e))
+            return result
+        ex = SingleThreadedExecutor()
+        for nd in nodes:
+            ex.add_node(nd)
+
+        def spin_until(pred, deadline) -> bool:
+            while not pred():
+                if time.monotonic() > deadline:
+                    return False
+                ex.spin_once(timeout_sec=0.05)
+            return True
+
+        deadline = t_start + timeout
+        log('waiting for /stiffness_ready (heating the joints to the design stiffness)')
+        if not spin_until(lambda: pol.ready, deadline):
+            result.update(exit_code=3, error='timeout waiting for /stiffness_ready')
+            return result
+        t_ready = time.monotonic()
+        log(f'/stiffness_ready after {t_ready - t_start:.1f} s; the policy drives the arm '
+            f'({pol.ctl.max_steps} steps at {pol.p("rate_hz"):g} Hz)')
+        if not spin_until(lambda: pol.ctl.done, deadline):
+            result.update(exit_code=3, error=f'timeout after {pol.ctl.steps} policy steps')
+            return result
+        t_done = time.monotonic()
+        spin_until(lambda: False, time.monotonic() + final_wait)     # settle on the last command
+        eq_tip = np.asarray(sim.eq.tip_position, float)
+        # the recorder finishes the episode stop_delay after /episode_done
+        if not spin_until(lambda: bool(rec.finished), time.monotonic() + 10.0):
+            rec.stop_episode('bringup')
+        path = rec.finished[-1] if rec.finished else None
+        goal = np.asarray(pol.ctl.goal_mm, float)
+        dist_live = float(np.linalg.norm(eq_tip - goal))
+        result.update(steps=pol.ctl.steps, done_reason=pol.ctl.done_reason,
+                      goal_mm=goal.round(3).tolist(),
+                      policy_rate_hz=pol.p('rate_hz'), sim_rate_hz=sim.p('rate_hz'),
+                      heating_s=round(t_ready - t_start, 2),
+                      episode_s=round(t_done - t_ready, 2))
+        rec_info = read_episode(path) if path is not None else {}
+        tip = rec_info.get('final_tip_mm') or eq_tip.tolist()
+        dist = float(np.linalg.norm(np.asarray(tip) - goal))
+        collided = bool(rec_info.get('collided', False)) or pol.ctl.done_reason == 'collision'
+        success = dist < float(task.success_mm) and not collided
+        inf = np.asarray(pol.inference_times or [math.nan]) * 1e3
+        result.update(final_tip_mm=np.round(tip, 3).tolist(), final_distance_mm=round(dist, 3),
+                      final_distance_live_mm=round(dist_live, 3), collided=collided,
+                      success=success, success_mm=float(task.success_mm),
+                      recording=str(path) if path else None,
+                      recorded_tip_poses=rec_info.get('tip_count'),
+                      recorded_commands=rec_info.get('command_count'),
+                      inference_median_ms=round(float(np.median(inf)), 3),
+                      exit_code=0 if success else 1)
+        return result
+    except (KeyboardInterrupt, ExternalShutdownException):
+        result.update(exit_code=130, error='interrupted')
+        return result
+    finally:
+        result['wall_s'] = round(time.monotonic() - t_start, 2)
+        for nd in reversed(nodes):
+            try:
+                nd.destroy_node()                # the recorder finishes its file here
+            except Exception as e:  # pragma: no cover
+                log(f'destroying {nd.get_name()} failed: {e}')
+        if nodes and isinstance(nodes[-1], EpisodeRecorder) and nodes[-1].finished \
+                and not result.get('recording'):
+            result['recording'] = str(nodes[-1].finished[-1])
+        rclpy.try_shutdown()
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog='origami-bringup', description=__doc__.split('\n')[0])
+    ap.add_argument('--checkpoint', default=None,
+                    help='checkpoint directory (default: the shipped checkpoints/one_obstacle/coopt)')
+    ap.add_argument('--out', default=None, help='directory of the recording (default out/bringup)')
+    ap.add_argument('--timeout', type=float, default=None,
+                    help='seconds for the whole run (default 180, config/bringup.yaml)')
+    ap.add_argument('--policy-rate', type=float, default=None, help='override policy rate_hz')
+    args = ap.parse_args(argv)
+    extra = {}
+    if args.policy_rate is not None:
+        extra['policy_node'] = {'rate_hz': float(args.policy_rate)}
+    res = run(args.checkpoint, args.out, args.timeout, extra)
+    code = int(res.get('exit_code', 1))
+    print(json.dumps(res), flush=True)
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""``origami-paper coopt --checkpoints checkpoints --out DIR``: the co-optimisation results.
+
+For every complete checkpoint ``<checkpoints>/<task>/<design>/`` it evaluates the
+deterministic policy on the final design and writes ``results.md`` and ``results.json``
+(task, design, success, final and minimum distance, collisions, steps trained, final
+stiffness), ``curves.png`` (all training curves, one panel per task) and
+``trajectory_<task>_<design>.png`` for each checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def find_checkpoints(root: Path):
+    from origami_ros.coopt.checkpoint import is_complete
+    for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        for d in sorted(p for p in task_dir.iterdir() if p.is_dir()):
+            if is_complete(d):
+                yield task_dir.name, d.name, d
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--checkpoints', default='checkpoints', help='root of <task>/<design>/ checkpoint dirs')
+    p.add_argument('--out', required=True)
+
+
+def run(args) -> int:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from origami_ros.coopt.checkpoint import load_policy
+    from origami_ros.evaluation import plot_episode, run_episode
+
+    root = Path(args.checkpoints)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    found = list(find_checkpoints(root)) if root.is_dir() else []
+    if not found:
+        print(f'origami-paper coopt: no complete checkpoints under {root}')
+        return 2
+    rows = []
+    curves = {}
+    for task, design, path in tqdm(found, desc='evaluating checkpoints'):
+        pol = load_policy(path)
+        ep = run_episode(pol)
+        s = ep.summary()
+        meta = json.loads((path / 'design.json').read_text())
+        plot_path = out / f'trajectory_{task}_{design}.png'
+        plot_episode(ep, plot_path, title=f'{task} / {design}: {s["final_distance_mm"]:.1f} mm')
+        rows.append({'task': task, 'design': design, 'success': s['success'],
+                     'final_distance_mm': round(s['final_distance_mm'], 3),
+                     'min_distance_mm': round(s['min_distance_mm'], 3), 'collisions': s['collisions'],
+                     'timesteps': int(meta.get('timesteps', 0)),
+                     'final_stiffness': [round(x, 3) for x in s['stiffness']],
+                     'checkpoint': str(path), 'trajectory_plot': plot_path.name})
+        with open(path / 'curve.csv') as f:
+            data = [tuple(map(float, r)) for r in list(csv.reader(f))[1:]]
+        curves.setdefault(task, {})[design] = np.array(data) if data else np.zeros((0, 5))
+
+    (out / 'results.json').write_text(json.dumps(rows, indent=2))
+    lines = ['| task | design | success | final distance (mm) | min distance (mm) | collisions | steps trained | final stiffness |',
+             '|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append(f"| {r['task']} | {r['design']} | {'yes' if r['success'] else 'no'} | "
+                     f"{r['final_distance_mm']:.2f} | {r['min_distance_mm']:.2f} | {r['collisions']} | "
+                     f"{r['timesteps']:,} | {', '.join(f'{x:.2f}' for x in r['final_stiffness'])} |")
+    (out / 'results.md').write_text('\n'.join(lines) + '\n')
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(5.5 * len(curves), 3.6), squeeze=False)
+    for ax, (task, per) in zip(axes[0], curves.items()):
+        for design, a in per.items():
+            if len(a):
+                ax.plot(a[:, 0], a[:, 1], label=design, lw=1.2)
+        ax.set_title(task)
+        ax.set_xlabel('environment steps')
+        ax.set_ylabel('mean episode return')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = out / 'curves.tmp.png'
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, out / 'curves.png')
+    print('\n'.join(lines))
+    print(f'wrote {out}/results.md, results.json, curves.png and {len(rows)} trajectory plots')
+    return 0

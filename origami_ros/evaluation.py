@@ -1,0 +1,109 @@
+"""Offline evaluation of a checkpoint: deterministic rollout, summary, 3-D plot (no rclpy).
+
+The episode is exactly the training environment's (:class:`origami_ros.envs.core.ReachCore`):
+straight arm at D = 0, policy steps of at most ``action_max_mm``, the model warm-started
+from the previous equilibrium, ``max_steps`` steps or a collision.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from origami_ros.coopt.checkpoint import LoadedPolicy
+from origami_ros.envs.core import ReachCore
+from origami_ros.envs.tasks import load_task
+
+
+@dataclass
+class Episode:
+    """One deterministic episode. Arrays over steps (index 0 = start, straight arm)."""
+
+    tips: np.ndarray                 # (T+1, 3) mm
+    commands: np.ndarray             # (T+1, 3) mm commanded displacements
+    distances: np.ndarray            # (T+1,) mm
+    collisions: np.ndarray           # (T+1,) bool
+    final_plate_poses: np.ndarray    # (N+1, 4, 4)
+    stiffness: np.ndarray
+    goal: np.ndarray
+    obstacles: tuple
+    converged: np.ndarray = field(default=None)
+
+    def summary(self) -> dict:
+        coll = bool(self.collisions.any())
+        return {'success': bool(self.distances[-1] < 3.0 and not coll),
+                'final_distance_mm': float(self.distances[-1]),
+                'min_distance_mm': float(self.distances.min()),
+                'collisions': int(self.collisions.sum()), 'collided': coll,
+                'steps': int(len(self.tips) - 1),
+                'final_tip_mm': [float(x) for x in self.tips[-1]],
+                'stiffness': [float(x) for x in self.stiffness],
+                'all_converged': bool(np.all(self.converged))}
+
+
+def run_episode(policy: LoadedPolicy, stiffness: Optional[np.ndarray] = None, task: Optional[str] = None) -> Episode:
+    """Run the deterministic policy for one episode on the checkpoint's final design."""
+    spec = load_task(task or policy.task, n_modules=policy.n_modules)
+    core = ReachCore(spec, 1)
+    S = policy.stiffness if stiffness is None else np.asarray(stiffness, dtype=np.float64)
+    core.set_stiffness(S[None])
+    core.reset()
+    tips = [core.eq.tip_position[0].copy()]
+    cmds = [core.d_cmd[0].copy()]
+    dists = [float(np.linalg.norm(tips[0] - spec.goal))]
+    colls = [False]
+    conv = [True]
+    for _ in range(spec.max_steps):
+        a = policy.act(core.observation()[0])
+        _, term, trunc, info = core.step(a[None])
+        tips.append(info['tip_position'][0].copy())
+        cmds.append(core.d_cmd[0].copy())
+        dists.append(float(info['distance'][0]))
+        colls.append(bool(info['collision'][0]))
+        conv.append(bool(info['converged'][0]))
+        if term[0] or trunc[0]:
+            break
+    return Episode(tips=np.array(tips), commands=np.array(cmds), distances=np.array(dists),
+                   collisions=np.array(colls), final_plate_poses=core.eq.plate_poses[0].copy(),
+                   stiffness=S.copy(), goal=spec.goal.copy(), obstacles=spec.obstacles, converged=np.array(conv))
+
+
+def plot_episode(ep: Episode, path, title: str = '') -> None:
+    """Tip trajectory, final arm shape (all segments), goal and obstacles in 3-D (PNG)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from origami_ros.envs.collision import arm_segments
+
+    fig = plt.figure(figsize=(6.5, 6))
+    ax = fig.add_subplot(projection='3d')
+    p0, p1 = arm_segments(ep.final_plate_poses)
+    for a, b in zip(p0, p1):
+        ax.plot(*np.stack([a, b]).T, color='0.35', lw=1.0)
+    ax.plot(*ep.tips.T, color='tab:blue', lw=2, label='tip trajectory')
+    ax.scatter(*ep.tips[0], color='tab:blue', marker='o', s=30, label='start')
+    ax.scatter(*ep.goal, color='tab:red', marker='*', s=150, label='goal')
+    for o in ep.obstacles:
+        c = o.corners() if hasattr(o, 'corners') else None
+        if c is not None:
+            ax.add_collection3d(Poly3DCollection([np.asarray(c)], alpha=0.3, facecolor='tab:orange',
+                                                 edgecolor='tab:orange'))
+    ax.set_xlabel('x (mm)')
+    ax.set_ylabel('y (mm)')
+    ax.set_zlabel('z (mm)')
+    lim = 110
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_zlim(-10, 200)
+    s = ep.summary()
+    ax.set_title(title or f"final distance {s['final_distance_mm']:.1f} mm, collided: {s['collided']}")
+    ax.legend(loc='upper left', fontsize=8)
+    fig.tight_layout()
+    tmp = str(path) + '.tmp.png'
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    import os
+    os.replace(tmp, path)
