@@ -121,7 +121,8 @@ def main(argv=None) -> int:
         vec.training = True
         model = PPO.load(str(out / 'policy.zip'), env=vec, device='cpu')
         with open(out / 'curve.csv') as f:
-            log.rows = [tuple(float(x) for x in r) for r in list(csv.reader(f))[1:]]
+            log.rows = [(int(float(r[0])), float(r[1]), float(r[2]), float(r[3]), int(float(r[4])))
+                        for r in list(csv.reader(f))[1:]]
         if dist is not None:
             dist.load_state_dict(torch.load(out / 'coopt_state.pt', weights_only=False))
         print(f'resuming {out} at {model.num_timesteps} steps', flush=True)

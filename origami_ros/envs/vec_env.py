@@ -24,6 +24,7 @@ class OrigamiReachVecEnv(VecEnv):
     def __init__(self, num_envs: int, task: str = 'reach', n_modules: int = 5, stiffness=None,
                  max_steps: Optional[int] = None):
         proto = OrigamiReachEnv(task, n_modules, stiffness=stiffness, max_steps=max_steps)
+        self.render_mode = None
         super().__init__(num_envs, proto.observation_space, proto.action_space)
         self.spec_task = proto.spec_task
         self.core = ReachCore(self.spec_task, num_envs, model=proto.core.model)
@@ -34,7 +35,6 @@ class OrigamiReachVecEnv(VecEnv):
         self._collided = np.zeros(num_envs, dtype=bool)
         self._ep_ret = np.zeros(num_envs)
         self._ep_len = np.zeros(num_envs, dtype=np.int64)
-        self.render_mode = None
 
     # co-optimisation hook
     def set_designs(self, S: np.ndarray) -> None:

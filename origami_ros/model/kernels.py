@@ -36,7 +36,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-FD_H = 1e-4          # mm, finite-difference step of the spherical-joint term
+FD_H = 1e-4          # mm, step of the reference 10-point stencil (joint_derivs, checks only)
+FD_HG = 1e-6         # mm, forward-difference step of the analytic gradient (solver Hessian)
 FK_TOL = 1e-11       # mm^2, FK residual tolerance (|Q_i - Q_j|^2 - l^2)
 FK_MAX_ITER = 30
 STEP_TOL = 1e-4     # mm, a full Newton step below this ends the solve (see newton_equilibrium)
@@ -169,11 +170,13 @@ def _points(bm, psi, tab, a, l, Q, dQ):
 
 
 @njit(cache=True)
-def module_fk_work(bm, psi, tab, a, l, Q, dQ):
-    """Solve the module's FK in place (``psi`` updated, ``Q`` filled); allocation-free.
+def _fk_solve(bm, psi, r0, r1, r2, tab, a, l, Q, dQ):
+    """Newton solve of the module FK in place from ``psi`` (``Q``, ``dQ`` filled at the solution).
 
-    Returns False (psi restored) when the FK does not converge, the circles do not exist,
-    or the solution jumped more than ``FK_MAX_JUMP`` (another assembly mode)."""
+    The solution must lie within ``FK_MAX_JUMP`` of the reference angles ``(r0, r1, r2)`` (the
+    last accepted FK solution; ``psi`` may be a tangent prediction from it). Returns False (psi
+    restored to its entry value) when the FK does not converge, the circles do not exist, or
+    the solution jumped (another assembly mode)."""
     p0 = psi[0]
     p1 = psi[1]
     p2 = psi[2]
@@ -194,8 +197,8 @@ def module_fk_work(bm, psi, tab, a, l, Q, dQ):
         F1 = d12x * d12x + d12y * d12y + d12z * d12z - ll
         F2 = d20x * d20x + d20y * d20y + d20z * d20z - ll
         if max(abs(F0), abs(F1), abs(F2)) < FK_TOL:
-            if (abs(psi[0] - p0) > FK_MAX_JUMP or abs(psi[1] - p1) > FK_MAX_JUMP
-                    or abs(psi[2] - p2) > FK_MAX_JUMP):
+            if (abs(psi[0] - r0) > FK_MAX_JUMP or abs(psi[1] - r1) > FK_MAX_JUMP
+                    or abs(psi[2] - r2) > FK_MAX_JUMP):
                 break
             return True
         # J = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]
@@ -219,6 +222,15 @@ def module_fk_work(bm, psi, tab, a, l, Q, dQ):
     psi[1] = p1
     psi[2] = p2
     return False
+
+
+@njit(cache=True)
+def module_fk_work(bm, psi, tab, a, l, Q, dQ):
+    """Solve the module's FK in place (``psi`` updated, ``Q`` filled); allocation-free.
+
+    Returns False (psi restored) when the FK does not converge, the circles do not exist,
+    or the solution jumped more than ``FK_MAX_JUMP`` (another assembly mode)."""
+    return _fk_solve(bm, psi, psi[0], psi[1], psi[2], tab, a, l, Q, dQ)
 
 
 @njit(cache=True)
@@ -394,6 +406,240 @@ def joint_derivs(bm, psi, tab, a, l, kappa, G, H):
 
 
 # ---------------------------------------------------------------------------
+# spherical-joint term with its analytic gradient (used by the solver)
+# ---------------------------------------------------------------------------
+@njit(cache=True, inline='always')
+def _theta_over_sin(sn, th):
+    """``theta / sin(theta)`` from ``sin(theta)`` and ``theta`` (series near 0)."""
+    if sn < 1e-4:
+        t2 = th * th
+        return 1.0 + t2 / 6.0 + 7.0 * t2 * t2 / 360.0
+    return th / sn
+
+
+@njit(cache=True)
+def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
+    """FK, joint energy and (``grad``) its analytic gradient of one module.
+
+    The FK is solved in place from ``psi`` (a warm start or tangent prediction) and must stay
+    within ``FK_MAX_JUMP`` of ``psi_ref`` (3,). With ``grad``, ``G`` (3,) receives d g_c / d b
+    and ``Dp`` (3, 3) the FK sensitivity ``d psi_k / d b_j`` (for tangent predictions).
+    ``W`` is a (16, 3) work array. Returns (ok, energy).
+
+    Gradient: the top joint point ``Q_k = P_k + s(beta) e_k + rho(beta) (cos psi_k w_k + sin psi_k z)``
+    depends on its own chord ``beta_k = b_{chord_of[k]}`` and angle ``psi_k``; the FK residuals
+    ``F(psi, beta) = 0`` give ``d psi / d beta = -F_psi^-1 F_beta`` (same cyclic sparsity as the
+    FK Newton matrix, closed-form inverse). Any such variation moves the top plate rigidly, so
+    the top frame turns by the twist ``w = (2 / (3 r^2)) (I - z z^T / 2) sum_k r_k x dQ_k``
+    (``r_k = Q_k - o``, equilateral triangle of circumradius ``r = l / sqrt 3``), and an upper-end
+    rest direction ``c = R c_top`` moves by ``w x c``. For a unit direction ``y`` and link vector
+    ``n``, ``d(theta^2 / 2) / dn = -(theta / sin theta) (y - (y.n^) n^) / |n|`` (finite at
+    theta = 0). Collecting the link terms per top point (``Gam_k``) and the frame term as a torque
+    ``tau = sum c x d/dc`` gives the force ``f_k = Gam_k + (M^-1 tau) x r_k`` on ``Q_k`` and
+    ``dg/dbeta_j = kappa (f_j . dQ_j/dbeta_j + sum_k (f_k . dQ_k/dpsi_k) dpsi_k/dbeta_j)``.
+    """
+    Q = W[0:3]
+    dQ = W[3:6]
+    R = W[6:9]
+    C = W[9:12]        # dQ_k / dbeta_k at fixed psi
+    Gam = W[12:15]     # d E / d Q_k (link terms)
+    o = W[15]
+    if not _fk_solve(bm, psi, psi_ref[0], psi_ref[1], psi_ref[2], tab, a, l, Q, dQ):
+        return False, 0.0
+    _frame(Q, R, o)
+    if grad:
+        for k in range(3):
+            for i in range(3):
+                Gam[k, i] = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    acc = 0.0
+    for m in range(6):
+        lo = int(tab[36 + m])
+        hi = int(tab[42 + m])
+        n0 = Q[hi, 0] - tab[3 * lo]
+        n1 = Q[hi, 1] - tab[3 * lo + 1]
+        n2 = Q[hi, 2] - tab[3 * lo + 2]
+        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        u0 = n0 / nn
+        u1 = n1 / nn
+        u2 = n2 / nn
+        # lower end: angle to the rest direction in the bottom frame
+        y0 = tab[48 + 3 * m]
+        y1 = tab[49 + 3 * m]
+        y2 = tab[50 + 3 * m]
+        cx = u1 * y2 - u2 * y1
+        cy = u2 * y0 - u0 * y2
+        cz = u0 * y1 - u1 * y0
+        sn1 = math.sqrt(cx * cx + cy * cy + cz * cz)
+        cs1 = u0 * y0 + u1 * y1 + u2 * y2
+        th1 = math.atan2(sn1, cs1)
+        # upper end: angle to the rest direction carried by the top frame, c = R c_top
+        q0 = tab[66 + 3 * m]
+        q1 = tab[67 + 3 * m]
+        q2 = tab[68 + 3 * m]
+        c0 = R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2
+        c1 = R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2
+        c2 = R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2
+        ex = u1 * c2 - u2 * c1
+        ey = u2 * c0 - u0 * c2
+        ez = u0 * c1 - u1 * c0
+        sn2 = math.sqrt(ex * ex + ey * ey + ez * ez)
+        cs2 = u0 * c0 + u1 * c1 + u2 * c2
+        th2 = math.atan2(sn2, cs2)
+        acc += th1 * th1 + th2 * th2
+        if grad:
+            f1 = _theta_over_sin(sn1, th1) / nn
+            f2 = _theta_over_sin(sn2, th2)
+            g2 = f2 / nn
+            Gam[hi, 0] -= f1 * (y0 - cs1 * u0) + g2 * (c0 - cs2 * u0)
+            Gam[hi, 1] -= f1 * (y1 - cs1 * u1) + g2 * (c1 - cs2 * u1)
+            Gam[hi, 2] -= f1 * (y2 - cs1 * u2) + g2 * (c2 - cs2 * u2)
+            # c x d(theta2^2/2)/dc = -f2 c x u^  (= +f2 u^ x c)
+            tx += f2 * ex
+            ty += f2 * ey
+            tz += f2 * ez
+    energy = 0.5 * kappa * acc
+    if not grad:
+        return True, energy
+    # twist of the top frame: w = M^-1 sum r_k x dQ_k, M^-1 = (2 / (3 r^2)) (I - z z^T / 2)
+    zx = R[0, 2]
+    zy = R[1, 2]
+    zz = R[2, 2]
+    sc = 2.0 / (l * l)            # 2 / (3 r^2) with r^2 = l^2 / 3
+    tdz = 0.5 * (tx * zx + ty * zy + tz * zz)
+    tx = sc * (tx - tdz * zx)
+    ty = sc * (ty - tdz * zy)
+    tz = sc * (tz - tdz * zz)
+    ll = l * l
+    # forces f_k = Gam_k + tau' x r_k (stored in Gam); chord sensitivities C_k
+    phi0 = 0.0
+    phi1 = 0.0
+    phi2 = 0.0
+    ps0 = 0.0
+    ps1 = 0.0
+    ps2 = 0.0
+    for k in range(3):
+        rx = Q[k, 0] - o[0]
+        ry = Q[k, 1] - o[1]
+        rz = Q[k, 2] - o[2]
+        Gam[k, 0] += ty * rz - tz * ry
+        Gam[k, 1] += tz * rx - tx * rz
+        Gam[k, 2] += tx * ry - ty * rx
+        beta = bm[int(tab[33 + k])]
+        s = (a * a - beta * beta + ll) / (2.0 * l)
+        rho = math.sqrt(a * a - s * s)
+        ds = -beta / l
+        drr = -s * ds / (rho * rho)          # (d rho / d beta) / rho
+        pc = 0.0
+        pq = 0.0
+        for i in range(3):
+            ci = ds * tab[9 + 3 * k + i] + drr * (Q[k, i] - tab[3 * k + i] - s * tab[9 + 3 * k + i])
+            C[k, i] = ci
+            pc += Gam[k, i] * ci
+            pq += Gam[k, i] * dQ[k, i]
+        if k == 0:
+            phi0 = pq
+            ps0 = pc
+        elif k == 1:
+            phi1 = pq
+            ps1 = pc
+        else:
+            phi2 = pq
+            ps2 = pc
+    # F_psi = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]], F_beta the same with C for dQ
+    d01x = Q[0, 0] - Q[1, 0]
+    d01y = Q[0, 1] - Q[1, 1]
+    d01z = Q[0, 2] - Q[1, 2]
+    d12x = Q[1, 0] - Q[2, 0]
+    d12y = Q[1, 1] - Q[2, 1]
+    d12z = Q[1, 2] - Q[2, 2]
+    d20x = Q[2, 0] - Q[0, 0]
+    d20y = Q[2, 1] - Q[0, 1]
+    d20z = Q[2, 2] - Q[0, 2]
+    a0 = d01x * dQ[0, 0] + d01y * dQ[0, 1] + d01z * dQ[0, 2]
+    b1 = d01x * dQ[1, 0] + d01y * dQ[1, 1] + d01z * dQ[1, 2]
+    a1 = d12x * dQ[1, 0] + d12y * dQ[1, 1] + d12z * dQ[1, 2]
+    b2 = d12x * dQ[2, 0] + d12y * dQ[2, 1] + d12z * dQ[2, 2]
+    a2 = d20x * dQ[2, 0] + d20y * dQ[2, 1] + d20z * dQ[2, 2]
+    b0 = d20x * dQ[0, 0] + d20y * dQ[0, 1] + d20z * dQ[0, 2]
+    A0 = d01x * C[0, 0] + d01y * C[0, 1] + d01z * C[0, 2]
+    B1 = d01x * C[1, 0] + d01y * C[1, 1] + d01z * C[1, 2]
+    A1 = d12x * C[1, 0] + d12y * C[1, 1] + d12z * C[1, 2]
+    B2 = d12x * C[2, 0] + d12y * C[2, 1] + d12z * C[2, 2]
+    A2 = d20x * C[2, 0] + d20y * C[2, 1] + d20z * C[2, 2]
+    B0 = d20x * C[0, 0] + d20y * C[0, 1] + d20z * C[0, 2]
+    det = a0 * a1 * a2 - b1 * b2 * b0
+    if abs(det) < 1e-300:
+        return False, 0.0
+    inv = 1.0 / det
+    # J^-1 (the common factor 2 of F_psi and F_beta cancels)
+    j00 = a1 * a2 * inv
+    j01 = b1 * a2 * inv
+    j02 = b1 * b2 * inv
+    j10 = b2 * b0 * inv
+    j11 = a0 * a2 * inv
+    j12 = a0 * b2 * inv
+    j20 = a1 * b0 * inv
+    j21 = b1 * b0 * inv
+    j22 = a0 * a1 * inv
+    # Dpsi = -J^-1 F_beta, F_beta = [[A0, -B1, 0], [0, A1, -B2], [-B0, 0, A2]] (columns: beta_0..2)
+    e00 = -(j00 * A0 - j02 * B0)
+    e01 = -(-j00 * B1 + j01 * A1)
+    e02 = -(-j01 * B2 + j02 * A2)
+    e10 = -(j10 * A0 - j12 * B0)
+    e11 = -(-j10 * B1 + j11 * A1)
+    e12 = -(-j11 * B2 + j12 * A2)
+    e20 = -(j20 * A0 - j22 * B0)
+    e21 = -(-j20 * B1 + j21 * A1)
+    e22 = -(-j21 * B2 + j22 * A2)
+    c0 = int(tab[33])
+    c1 = int(tab[34])
+    c2 = int(tab[35])
+    G[c0] = kappa * (ps0 + phi0 * e00 + phi1 * e10 + phi2 * e20)
+    G[c1] = kappa * (ps1 + phi0 * e01 + phi1 * e11 + phi2 * e21)
+    G[c2] = kappa * (ps2 + phi0 * e02 + phi1 * e12 + phi2 * e22)
+    Dp[0, c0] = e00
+    Dp[0, c1] = e01
+    Dp[0, c2] = e02
+    Dp[1, c0] = e10
+    Dp[1, c1] = e11
+    Dp[1, c2] = e12
+    Dp[2, c0] = e20
+    Dp[2, c1] = e21
+    Dp[2, c2] = e22
+    return True, energy
+
+
+@njit(cache=True)
+def module_hessian(bm, psi, tab, a, l, kappa, G, Dp, H, W, x, ps, Gx, Dpx):
+    """Hessian of the joint term (into ``H``, symmetric) by forward differences of the analytic
+    gradient with step ``FD_HG``, from the solved state (bm, psi) with its gradient ``G`` and FK
+    sensitivity ``Dp``. Each stencil point's FK starts from the tangent prediction
+    ``psi + h Dp[:, j]`` (error O(h^2)), so one Newton iteration solves it to rounding.
+    Truncation ~FD_HG |g'''|, rounding ~1e-16 |G| / FD_HG: ~1e-7 relative. Work: W (16, 3),
+    x, ps (3,), Gx (3,), Dpx (3, 3). Returns ok."""
+    h = FD_HG
+    for j in range(3):
+        for i in range(3):
+            x[i] = bm[i]
+            ps[i] = psi[i] + h * Dp[i, j]
+        x[j] = bm[j] + h
+        ok, e = module_eval(x, ps, psi, tab, a, l, kappa, True, Gx, Dpx, W)
+        if not ok:
+            return False
+        for i in range(3):
+            H[i, j] = (Gx[i] - G[i]) / h
+    for i in range(3):
+        for j in range(i + 1, 3):
+            v = 0.5 * (H[i, j] + H[j, i])
+            H[i, j] = v
+            H[j, i] = v
+    return True
+
+
+# ---------------------------------------------------------------------------
 # whole-arm energy and merit
 # ---------------------------------------------------------------------------
 @njit(cache=True)
@@ -428,12 +674,12 @@ def _merit(energy, b, cvec, Fl):
 
 
 @njit(cache=True)
-def _chol_solve_shift(Hm, rhs_cols, ncols, out):
+def _chol_solve_shift(Hm, rhs_cols, ncols, out, L, y):
     """Solve (Hm + delta I) X = rhs for a 3x3 symmetric Hm, with the smallest delta in
-    {0, 1e-8, 1e-6, ...} x scale that makes it positive definite (modified Cholesky)."""
+    {0, 1e-8, 1e-7, ...} x scale that makes it positive definite (modified Cholesky).
+    ``L`` (3, 3) and ``y`` (3,) are work arrays."""
     scale = max(abs(Hm[0, 0]), abs(Hm[1, 1]), abs(Hm[2, 2]), 1e-12)
     delta = 0.0
-    L = np.zeros((3, 3))
     for attempt in range(20):
         ok = True
         for i in range(3):
@@ -454,7 +700,6 @@ def _chol_solve_shift(Hm, rhs_cols, ncols, out):
             break
         delta = scale * (1e-8 * 10.0 ** attempt)
     for c in range(ncols):
-        y = np.empty(3)
         for i in range(3):
             sacc = rhs_cols[i, c]
             for k in range(i):
@@ -469,10 +714,9 @@ def _chol_solve_shift(Hm, rhs_cols, ncols, out):
 
 
 @njit(cache=True)
-def _small_solve(M, rhs, idx, n, out):
+def _small_solve(M, rhs, idx, n, out, A):
     """Solve M[idx,idx] x = rhs[idx] for n <= 3 selected rows (Gaussian elimination).
-    Returns False when singular."""
-    A = np.zeros((3, 4))
+    ``A`` is a (3, 4) work array. Returns False when singular."""
     for p in range(n):
         for q in range(n):
             A[p, q] = M[idx[p], idx[q]]
@@ -501,12 +745,171 @@ def _small_solve(M, rhs, idx, n, out):
     return True
 
 
+@njit(cache=True)
+def _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw):
+    """Tendon modes, chord activity and multipliers for the Newton model (G, H) at ``b``.
+
+    A few passes until the modes are consistent; ``T`` receives the (clamped) multipliers,
+    ``mode`` and ``free`` are updated, ``Hinv_rhs[j]`` = H_F^-1 [G_F, e_1, e_2, e_3] of the final
+    pass. Returns (ok, consistent): ok False when the Schur complement is singular.
+    ``ws`` (21, 4) and ``iw`` (6,) int are work arrays."""
+    N = b.shape[0]
+    b_ini = prm[P_BINI]
+    b_min = prm[P_BMIN]
+    Fl = prm[P_FL]
+    tolk = prm[P_TOLK]
+    tolf = prm[P_TOLF]
+    bnd_eps = 1e-12 * b_ini
+    X = ws[0:3]
+    Hm = ws[3:6, 0:3]
+    rhs = ws[6:9]
+    M = ws[9:12, 0:3]
+    L = ws[12:15, 0:3]
+    A = ws[15:18]
+    qv = ws[18, 0:3]
+    rhs3 = ws[19, 0:3]
+    y = ws[20, 0:3]
+    nfree = iw[0:3]
+    idx = iw[3:6]
+    for k in range(3):
+        Tn[k] = T[k]
+    consistent = False
+    for apass in range(8):
+        stats[1] += 1
+        for k in range(3):
+            if mode[k] == STALL:
+                Tn[k] = Fl
+            elif mode[k] == SLACK:
+                Tn[k] = 0.0
+        changed = False
+        # chord activity from the current tension estimate
+        for j in range(N):
+            for k in range(3):
+                gt = G[j, k] + Tn[k]
+                at_up = b[j, k] >= b_ini - bnd_eps
+                at_lo = b[j, k] <= b_min + bnd_eps
+                free[j, k] = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0))
+        # per-module Newton solves: H_F^{-1} [G_F, e_1, e_2, e_3]
+        for j in range(N):
+            for p in range(3):
+                for q in range(3):
+                    Hm[p, q] = H[j, p, q] if (free[j, p] and free[j, q]) else 0.0
+                if not free[j, p]:
+                    Hm[p, p] = 1.0
+                rhs[p, 0] = G[j, p] if free[j, p] else 0.0
+                for q in range(3):
+                    rhs[p, 1 + q] = 1.0 if (free[j, p] and p == q) else 0.0
+            _chol_solve_shift(Hm, rhs, 4, X, L, y)
+            for p in range(3):
+                for q in range(4):
+                    Hinv_rhs[j, p, q] = X[p, q]
+        # Schur complement M = A H^-1 A^T (diagonal in face blocks per module, summed), q = A H^-1 G
+        for k in range(3):
+            nfree[k] = 0
+            qv[k] = 0.0
+            for m2 in range(3):
+                M[k, m2] = 0.0
+        for j in range(N):
+            for k in range(3):
+                if free[j, k]:
+                    nfree[k] += 1
+                qv[k] += Hinv_rhs[j, k, 0]
+                for m2 in range(3):
+                    M[k, m2] += Hinv_rhs[j, k, 1 + m2]
+        # taut tendons: M_tt T_t = r_t - q_t - M_tf T_f
+        nt = 0
+        for k in range(3):
+            if mode[k] == TAUT and nfree[k] > 0:
+                idx[nt] = k
+                nt += 1
+        for k in range(3):
+            rhs3[k] = r[k] - qv[k]
+            for m2 in range(3):
+                if not (mode[m2] == TAUT and nfree[m2] > 0):
+                    rhs3[k] -= M[k, m2] * Tn[m2]
+        if nt > 0:
+            if not _small_solve(M, rhs3, idx, nt, Tn, A):
+                return False, False
+        # taut tendons without free chords: smallest consistent tension
+        for k in range(3):
+            if mode[k] == TAUT and nfree[k] == 0:
+                lo_t = 0.0
+                up_t = 1e300
+                for j in range(N):
+                    if b[j, k] <= b_min + bnd_eps:
+                        lo_t = max(lo_t, -G[j, k])
+                    else:
+                        up_t = min(up_t, -G[j, k])
+                if r[k] > tolf:
+                    # chords too long: pull until the first straight chord starts to fold
+                    Tn[k] = max(lo_t, up_t)
+                else:
+                    Tn[k] = lo_t
+                if Tn[k] > Fl:
+                    mode[k] = STALL
+                    Tn[k] = Fl
+                    changed = True
+        # mode changes from the multipliers
+        for k in range(3):
+            if mode[k] == TAUT:
+                if Tn[k] > Fl + tolk:
+                    mode[k] = STALL
+                    changed = True
+                elif Tn[k] < -tolk:
+                    mode[k] = SLACK
+                    changed = True
+        # chords whose activity flips with the new tension
+        for j in range(N):
+            for k in range(3):
+                gt = G[j, k] + Tn[k]
+                at_up = b[j, k] >= b_ini - bnd_eps
+                at_lo = b[j, k] <= b_min + bnd_eps
+                fr = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0))
+                if fr != free[j, k]:
+                    changed = True
+        if not changed:
+            consistent = True
+            break
+    for k in range(3):
+        if mode[k] == TAUT:
+            Tn[k] = min(max(Tn[k], 0.0), Fl)
+        T[k] = Tn[k]
+    return True, consistent
+
+
+@njit(cache=True)
+def _kkt(G, r, T, mode, free):
+    """(stationarity, feasibility) residuals: max |G + T| over free chords; tendon constraints."""
+    N = G.shape[0]
+    stat = 0.0
+    for j in range(N):
+        for k in range(3):
+            if free[j, k]:
+                stat = max(stat, abs(G[j, k] + T[k]))
+    feas = 0.0
+    for k in range(3):
+        if mode[k] == TAUT:
+            feas = max(feas, abs(r[k]))
+        elif mode[k] == STALL:
+            feas = max(feas, -r[k])
+        else:
+            feas = max(feas, r[k])
+    return stat, feas
+
+
 # ---------------------------------------------------------------------------
 # equilibrium at one displacement (active-set Newton)
 # ---------------------------------------------------------------------------
 @njit(cache=True)
 def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
     """Equilibrium at displacements ``d`` from the nearby state (b, psi, T, mode), in place.
+
+    Every iterate carries the analytic gradient of the energy (computed with the FK, also at
+    line-search trials). The KKT conditions are checked at every iterate: first with the
+    Hessian of the previous iterate (any multipliers that pass the test certify first-order
+    optimality; at an optimum they do not depend on the Hessian used), and only if that test
+    fails is the Hessian evaluated at the iterate, the active set recomputed from the modes
+    the iterate started with, the test repeated and a Newton step taken.
 
     Returns (converged, iterations, energy).
     """
@@ -519,166 +922,85 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
     Fl = prm[P_FL]
     tolk = prm[P_TOLK]
     tolf = prm[P_TOLF]
-    bnd_eps = 1e-12 * b_ini
     cvec = np.empty(3)
     for k in range(3):
         cvec[k] = N * b_ini - d[k]
-    G = np.zeros((N, 3))
-    H = np.zeros((N, 3, 3))
-    free = np.zeros((N, 3), dtype=np.bool_)
-    X = np.zeros((3, 4))
-    Hinv_rhs = np.zeros((N, 3, 4))
-    Gj = np.zeros(3)
+    G = np.zeros((N, 3))           # total gradient at b
+    H = np.zeros((N, 3, 3))        # total Hessian (at b, or at the previous iterate)
+    Gj = np.zeros((N, 3))          # joint-term gradient at b
+    Ej = np.zeros(N)               # joint-term energy at b
+    Dp = np.zeros((N, 3, 3))       # FK sensitivity d psi / d b at b
+    Gt = np.zeros((N, 3))          # the same at the line-search trial
+    Et = np.zeros(N)
+    Dpt = np.zeros((N, 3, 3))
     Hj = np.zeros((3, 3))
-    Hm = np.zeros((3, 3))
-    rhs = np.zeros((3, 4))
+    free = np.zeros((N, 3), dtype=np.bool_)
+    Hinv_rhs = np.zeros((N, 3, 4))
     step = np.zeros((N, 3))
     bt = np.zeros((N, 3))
     psit = np.zeros((N, 3))
     Tn = np.zeros(3)
+    T0 = np.zeros(3)
+    mode0 = np.zeros(3, dtype=np.int64)
+    r = np.zeros(3)
+    W = np.zeros((16, 3))
+    ws = np.zeros((21, 4))
+    iw = np.zeros(6, dtype=np.int64)
+    x3 = np.zeros(3)
+    p3 = np.zeros(3)
+    g3 = np.zeros(3)
+    d33 = np.zeros((3, 3))
+    ref = np.zeros(3)
+    # make the state consistent: FK, energy and gradient at the start
+    for j in range(N):
+        for k in range(3):
+            ref[k] = psi[j, k]
+        ok, Ej[j] = module_eval(b[j], psi[j], ref, tabs[chir[j]], a, l, kappa, True, Gj[j], Dp[j], W)
+        if not ok:
+            return False, 0, 0.0
+    have_H = False
     energy = 0.0
-    # make the state consistent
-    ok, energy = arm_energy(b, psi, s, tabs, chir, prm)
-    if not ok:
-        return False, 0, 0.0
     for it in range(max_iter):
-        # ---- derivatives ---------------------------------------------------
+        # ---- gradient (already known at this iterate) --------------------------
         energy = 0.0
         for j in range(N):
-            ok, ej = joint_derivs(b[j], psi[j], tabs[chir[j]], a, l, kappa, Gj, Hj)
-            if not ok:
-                return False, it, energy
-            energy += ej
+            energy += Ej[j]
             for k in range(3):
                 g2, d1, d2 = gamma_sq_derivs(b[j, k], b_ini)
                 energy += 0.5 * s[j, k] * g2
-                G[j, k] = Gj[k] + 0.5 * s[j, k] * d1
-                for q in range(3):
-                    H[j, k, q] = Hj[k, q]
-                H[j, k, k] += 0.5 * s[j, k] * d2
-        r = np.empty(3)
+                G[j, k] = Gj[j, k] + 0.5 * s[j, k] * d1
         for k in range(3):
             r[k] = -cvec[k]
             for j in range(N):
                 r[k] += b[j, k]
-        # ---- active set / tendon modes: a few passes until consistent ------------
-        for k in range(3):
-            Tn[k] = T[k]
-        converged_pass = False
-        for apass in range(8):
-            stats[1] += 1
+        # ---- KKT check with the previous iterate's Hessian ---------------------------
+        if have_H:
             for k in range(3):
-                if mode[k] == STALL:
-                    Tn[k] = Fl
-                elif mode[k] == SLACK:
-                    Tn[k] = 0.0
-            changed = False
-            # chord activity from the current tension estimate
-            for j in range(N):
-                for k in range(3):
-                    gt = G[j, k] + Tn[k]
-                    at_up = b[j, k] >= b_ini - bnd_eps
-                    at_lo = b[j, k] <= b_min + bnd_eps
-                    free[j, k] = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0))
-            # per-module Newton solves: H_F^{-1} [G_F, e_1, e_2, e_3]
-            for j in range(N):
-                for p in range(3):
-                    for q in range(3):
-                        Hm[p, q] = H[j, p, q] if (free[j, p] and free[j, q]) else 0.0
-                    if not free[j, p]:
-                        Hm[p, p] = 1.0
-                    rhs[p, 0] = G[j, p] if free[j, p] else 0.0
-                    for q in range(3):
-                        rhs[p, 1 + q] = 1.0 if (free[j, p] and p == q) else 0.0
-                _chol_solve_shift(Hm, rhs, 4, X)
-                for p in range(3):
-                    for q in range(4):
-                        Hinv_rhs[j, p, q] = X[p, q]
-            # Schur complement M = A H^-1 A^T (diagonal in face blocks per module, summed), q = A H^-1 G
-            M = np.zeros((3, 3))
-            qv = np.zeros(3)
-            nfree = np.zeros(3, dtype=np.int64)
-            for j in range(N):
-                for k in range(3):
-                    if free[j, k]:
-                        nfree[k] += 1
-                    qv[k] += Hinv_rhs[j, k, 0]
-                    for m2 in range(3):
-                        M[k, m2] += Hinv_rhs[j, k, 1 + m2]
-            # taut tendons: M_tt T_t = r_t - q_t - M_tf T_f
-            idx = np.zeros(3, dtype=np.int64)
-            nt = 0
-            rhs3 = np.zeros(3)
+                T0[k] = T[k]
+                mode0[k] = mode[k]
+            ok, consistent = _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw)
+            if ok and consistent:
+                stat, feas = _kkt(G, r, T, mode, free)
+                if stat <= tolk and feas <= tolf:
+                    return True, it, energy
             for k in range(3):
-                if mode[k] == TAUT and nfree[k] > 0:
-                    idx[nt] = k
-                    nt += 1
-            for k in range(3):
-                rhs3[k] = r[k] - qv[k]
-                for m2 in range(3):
-                    if not (mode[m2] == TAUT and nfree[m2] > 0):
-                        rhs3[k] -= M[k, m2] * Tn[m2]
-            if nt > 0:
-                if not _small_solve(M, rhs3, idx, nt, Tn):
-                    return False, it, energy
-            # taut tendons without free chords: smallest consistent tension
-            for k in range(3):
-                if mode[k] == TAUT and nfree[k] == 0:
-                    lo_t = 0.0
-                    up_t = 1e300
-                    for j in range(N):
-                        if b[j, k] <= b_min + bnd_eps:
-                            lo_t = max(lo_t, -G[j, k])
-                        else:
-                            up_t = min(up_t, -G[j, k])
-                    if r[k] > tolf:
-                        # chords too long: pull until the first straight chord starts to fold
-                        Tn[k] = max(lo_t, up_t)
-                    else:
-                        Tn[k] = lo_t
-                    if Tn[k] > Fl:
-                        mode[k] = STALL
-                        Tn[k] = Fl
-                        changed = True
-            # mode changes from the multipliers
-            for k in range(3):
-                if mode[k] == TAUT:
-                    if Tn[k] > Fl + tolk:
-                        mode[k] = STALL
-                        changed = True
-                    elif Tn[k] < -tolk:
-                        mode[k] = SLACK
-                        changed = True
-            # chords whose activity flips with the new tension
-            for j in range(N):
-                for k in range(3):
-                    gt = G[j, k] + Tn[k]
-                    at_up = b[j, k] >= b_ini - bnd_eps
-                    at_lo = b[j, k] <= b_min + bnd_eps
-                    fr = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0))
-                    if fr != free[j, k]:
-                        changed = True
-            if not changed:
-                converged_pass = True
-                break
-        for k in range(3):
-            if mode[k] == TAUT:
-                Tn[k] = min(max(Tn[k], 0.0), Fl)
-            T[k] = Tn[k]
-        # ---- KKT check at the current point -----------------------------------
-        stat = 0.0
+                T[k] = T0[k]
+                mode[k] = mode0[k]
+        # ---- Hessian at this iterate -------------------------------------------------
         for j in range(N):
+            if not module_hessian(b[j], psi[j], tabs[chir[j]], a, l, kappa, Gj[j], Dp[j], Hj, W, x3, p3, g3, d33):
+                return False, it, energy
             for k in range(3):
-                if free[j, k]:
-                    stat = max(stat, abs(G[j, k] + T[k]))
-        feas = 0.0
-        for k in range(3):
-            if mode[k] == TAUT:
-                feas = max(feas, abs(r[k]))
-            elif mode[k] == STALL:
-                feas = max(feas, -r[k])
-            else:
-                feas = max(feas, r[k])
+                g2, d1, d2 = gamma_sq_derivs(b[j, k], b_ini)
+                for q in range(3):
+                    H[j, k, q] = Hj[k, q]
+                H[j, k, k] += 0.5 * s[j, k] * d2
+        have_H = True
+        # ---- active set / tendon modes, KKT check --------------------------------------
+        ok, converged_pass = _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw)
+        if not ok:
+            return False, it, energy
+        stat, feas = _kkt(G, r, T, mode, free)
         if converged_pass and stat <= tolk and feas <= tolf:
             return True, it, energy
         # ---- Newton step ---------------------------------------------------------
@@ -710,40 +1032,49 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
                 if al < alpha_max:
                     alpha_max = al
                     hit = k
-        # backtracking on the exact merit
+        # backtracking on the exact merit; trial FK from the tangent prediction
         m0 = _merit(energy, b, cvec, Fl)
         alpha = alpha_max
         accepted = False
+        et = 0.0
         for ls in range(30):
             stats[0] += 1
             for j in range(N):
                 for k in range(3):
                     v = b[j, k] + alpha * step[j, k]
                     bt[j, k] = min(max(v, b_min), b_ini)
-                    psit[j, k] = psi[j, k]
-            ok, et = arm_energy(bt, psit, s, tabs, chir, prm)
+            ok = True
+            et = 0.0
+            for j in range(N):
+                for k in range(3):
+                    acc = psi[j, k]
+                    for q in range(3):
+                        acc += Dp[j, k, q] * (bt[j, q] - b[j, q])
+                    psit[j, k] = acc
+                ok, e = module_eval(bt[j], psit[j], psi[j], tabs[chir[j]], a, l, kappa, True, Gt[j], Dpt[j], W)
+                if not ok:
+                    break
+                Et[j] = e
+                et += e
+                for k in range(3):
+                    g2, d1, d2 = gamma_sq_derivs(bt[j, k], b_ini)
+                    et += 0.5 * s[j, k] * g2
             if ok and _merit(et, bt, cvec, Fl) <= m0 + 1e-12 * (1.0 + abs(m0)):
                 accepted = True
                 break
             alpha *= 0.5
         if not accepted:
             return False, it, energy
-        smax = 0.0
-        clipped = False
         for j in range(N):
+            Ej[j] = Et[j]
             for k in range(3):
-                smax = max(smax, abs(step[j, k]))
-                if bt[j, k] != b[j, k] + step[j, k]:
-                    clipped = True
                 b[j, k] = bt[j, k]
                 psi[j, k] = psit[j, k]
+                Gj[j, k] = Gt[j, k]
+                for q in range(3):
+                    Dp[j, k, q] = Dpt[j, k, q]
         if hit >= 0 and alpha == alpha_max:
             mode[hit] = TAUT
-        elif converged_pass and alpha == 1.0 and not clipped and smax < STEP_TOL:
-            # a full, unclipped Newton step this small leaves a KKT residual of order
-            # |H| smax^2 + (FD Hessian error ~1e-5) |H| smax, far below tol_kkt: done,
-            # without spending another derivative evaluation to confirm it
-            return True, it + 1, et
         # residual-driven mode fixes after the step
         for k in range(3):
             rr = -cvec[k]

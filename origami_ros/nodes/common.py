@@ -52,7 +52,7 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -293,7 +293,11 @@ def validate_param(spec: ParamSpec, value: Any, node: Any = None) -> Optional[st
     if spec.check is not None:
         why = spec.check(value, node)
         if why:
-            return bad(why)
+            shown = value if not isinstance(value, str) else repr(value)
+            msg = f'{spec.name} = {shown} refused: {why}'
+            if spec.range is not None or spec.choices is not None or spec.length is not None:
+                msg += f' (must be {spec.allowed()})'
+            return msg
     return None
 
 
@@ -332,7 +336,7 @@ def declare_param_table(node: Node, specs: Iterable[ParamSpec]) -> Dict[str, Par
                 # rclpy infers BYTE_ARRAY from []; declare by type, then set the empty value.
                 node.declare_parameter(spec.name, spec.ptype, desc, ignore_override=True)
                 res = node._set_parameters_atomically_common(
-                    [Parameter(spec.name, spec.ptype, [])])
+                    [Parameter(spec.name, spec.ptype, [])], {spec.name: desc})
                 if not res.successful:
                     raise StartupError(f'parameter {spec.name}: {res.reason}')
             else:
@@ -433,13 +437,26 @@ class ThrottledLogger:
         if n:
             msg = f'{msg} ({n} similar suppressed in the last {now - last:.1f} s)'
         self._last[key] = now
-        getattr(self._logger, level)(msg)
+        # one call site per severity: rclpy refuses a call site whose severity changes
+        if level == 'warning' or level == 'warn':
+            self._logger.warning(msg)
+        elif level == 'info':
+            self._logger.info(msg)
+        elif level == 'error':
+            self._logger.error(msg)
+        elif level == 'debug':
+            self._logger.debug(msg)
+        else:
+            raise ValueError(f'unknown log level {level!r}')
         return True
 
     warn = __call__
 
     def info(self, key: str, msg: str, period: Optional[float] = None) -> bool:
         return self(key, msg, 'info', period)
+
+    def error(self, key: str, msg: str, period: Optional[float] = None) -> bool:
+        return self(key, msg, 'error', period)
 
 
 # --------------------------------------------------------------------------------------------

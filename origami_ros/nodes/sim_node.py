@@ -43,13 +43,16 @@ Publications (reliable, volatile, depth 10; stamped messages carry ``frame_id``)
 Service ``/reset`` (std_srvs/Trigger): tendons released (command 0), straight arm, joint
 temperatures and heater setpoints back to ``ambient``.
 
-Choices: the thermal state advances by the measured time between ticks (node clock, capped at 5
+Choices: with ``immediate_command`` (default) a changed tendon command is solved and published at
+once and the next periodic tick follows one period later, so the rate stays ``rate_hz`` while the
+command-to-pose latency drops from up to one period to the solve time. The thermal state advances by the measured time between ticks (node clock, capped at 5
 periods), so the lag follows real time even when a tick is late; heaters can also cool (a setpoint
 below the current temperature is followed with the same lag). A solve that raises or does not
 converge keeps the last good equilibrium (warning, rate-limited) and is retried next tick from
 it. When neither the command nor the stiffness changed and the last solve converged the solve is
 skipped. The solver runs single-threaded (``numba.set_num_threads(1)``): for one solve per tick
-that is much faster than waking numba's worker threads. Nothing non-finite is ever published (every outgoing array is checked).
+that is much faster than waking numba's worker threads. Nothing non-finite is ever published
+(every outgoing array is checked).
 """
 from __future__ import annotations
 
@@ -126,10 +129,14 @@ PARAMS = [
               'setpoints are clamped with a warning.', (0.0, 150.0), unit='degC'),
     ParamSpec('initial_stiffness', 'double_array', [], 'Optional start stiffness (1 value for '
               'all VSJs, or 3N): the joints start at (and the heaters hold) the temperatures of '
-              'these stiffnesses. Empty: all joints at ambient.', (0.4, 2.5), allow_empty=True,
-              check=_check_initial_stiffness),
+              'these stiffnesses. Empty: all joints at ambient. Start-up only.', (0.4, 2.5),
+              allow_empty=True, read_only=True, check=_check_initial_stiffness),
     ParamSpec('clearance', 'double', 1.0, 'Collision clearance (link radius) for /collision.',
               (0.0, 100.0), unit='mm'),
+    ParamSpec('immediate_command', 'bool', True, 'Run a tick (solve and publish) as soon as a '
+              'changed /tendon_command arrives and restart the rate_hz period from there, so the '
+              'command-to-pose latency is the solve time, not up to one period (at most one such '
+              'extra tick per period).'),
     ParamSpec('marker_rate_hz', 'double', 10.0, 'Rate of /markers (0 disables them).',
               (0.0, 1000.0), unit='Hz'),
     ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
@@ -297,6 +304,7 @@ class SimNode(OrigamiNode):
         self.create_service(Trigger, '/reset', self._on_reset)
 
         self._timer = None
+        self._last_immediate = -math.inf
         self._last_tick: Optional[float] = None
         self._last_markers = -math.inf
         self._markers_delete_all = True
@@ -320,10 +328,10 @@ class SimNode(OrigamiNode):
                 vals[prm.name] = float(prm.value)
         lo, hi = vals['setpoint_min'], vals['setpoint_max']
         if lo is not None and hi is not None and not lo < hi:
-            return SetParametersResult(
-                successful=False,
-                reason=f'setpoint_min = {lo} / setpoint_max = {hi} refused: setpoint_min must be '
-                       f'below setpoint_max (each in [0.0, 150.0] degC)')
+            why = (f'setpoint_min = {lo} / setpoint_max = {hi} refused: setpoint_min must be '
+                   f'below setpoint_max (each in [0.0, 150.0] degC)')
+            self.get_logger().warning(f'refused parameter change: {why}')
+            return SetParametersResult(successful=False, reason=why)
         return SetParametersResult(successful=True)
 
     def on_params_changed(self, names: List[str]) -> None:
@@ -361,7 +369,15 @@ class SimNode(OrigamiNode):
             self.warn_throttled(f'tendon_command/{_kind(why)}',
                                 f'{why}{hint}' + (f'; {verdict}' if verdict else ''))
         if arr is not None:
-            self.command_mm = np.clip(arr / MM, 0.0, self.fm.params.d_max)
+            new = np.clip(arr / MM, 0.0, self.fm.params.d_max)
+            changed = not np.array_equal(new, self.command_mm)
+            self.command_mm = new
+            if changed and self.p('immediate_command'):
+                now = time.monotonic()
+                if now - self._last_immediate >= 1.0 / self.p('rate_hz'):
+                    self._last_immediate = now
+                    self._tick()
+                    self._timer.reset()
 
     def _on_setpoints(self, msg: Float64MultiArray):
         lo, hi = self.p('setpoint_min'), self.p('setpoint_max')

@@ -291,9 +291,13 @@ class StiffnessScheduler(OrigamiNode):
             return
         loaded, desc = self.tendon_load()
         if loaded is None or loaded:
-            self.warn_throttled(
-                'waiting/' + ('unknown' if loaded is None else 'loaded'), f'waiting to change stiffness: stiffness may only change while the '
-                           f'tendons are released; {desc}. Release the tendons (command 0).')
+            msg = (f'waiting to change stiffness: stiffness may only change while the tendons '
+                   f'are released; {desc}')
+            if self._js is None:      # normal at start-up: the arm is not up yet
+                self.warn_throttled.info('waiting/no_joint_states', msg)
+            else:
+                self.warn_throttled('waiting/' + ('unknown' if loaded is None else 'loaded'),
+                                    msg + '. Release the tendons (command 0).')
             return
         self.pending = False
         self._within_since = None

@@ -1,0 +1,346 @@
+"""``episode_recorder``: one MCAP file per episode (``../shared/spec/ros.md``, *episode_recorder*).
+
+Records the topics of the ``topics`` parameter, each with the type its publishers advertise in
+the ROS graph (looked up every ``discovery_period`` until found; ``topic_types`` can name types
+up front), to ``<output_dir>/<file_prefix>_<YYYYmmdd-HHMMSS>_<index>.mcap`` in the ROS 2 profile
+(:class:`origami_ros.recording.EpisodeWriter`: CDR messages as received, full ``ros2msg``
+schemas, rosbag2's ``offered_qos_profiles`` channel metadata, zstd chunks). Readable by
+``ros2 bag info``, Foxglove, ``rosbags`` and ``origami-bag-info``.
+
+Episodes: one starts at start-up with ``auto_start``, and on ``/start_episode`` (finishing the
+current one first); one ends on ``/stop_episode``, ``stop_delay`` seconds after
+``episode_done_topic`` turns true (the policy node's ``/episode_done``), and on shutdown. Both
+services are ``std_srvs/Trigger``; the response message is the file's path. The path of every
+finished file is published on ``~/last_episode`` (std_msgs/String, transient-local).
+
+Files are written as ``*.mcap.partial`` and renamed when finished; SIGINT / SIGTERM finish the
+current file properly (``run_node`` destroys the node, which closes it). A chunk is flushed at
+least every ``flush_period`` s, so even a killed process loses at most the last chunk
+(``origami-bag-info --recover`` rebuilds such a file).
+
+QoS: like ``ros2 bag record``, a topic is subscribed reliable unless a publisher is best-effort,
+and transient-local when every publisher is (so ``/stiffness_ready`` delivers its latched value).
+The last message of every transient-local topic is also written at the start of each later
+episode (stamped with the episode's start), so each file holds the latched state it began with.
+
+Time stamps: log time = receive time on the node's clock (ns), publish time = the DDS source
+time stamp. Errors (a topic with several types, an unknown type, a failed write) are rate-limited
+warnings; the node never dies of them.
+"""
+from __future__ import annotations
+
+import math
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool, String
+from std_srvs.srv import Trigger
+
+from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, ParamSpec,
+                                      StartupError, run_node)
+from origami_ros.recording import EpisodeWriter, import_message, normalize_type
+
+DEFAULT_TOPICS = ['/tip_pose', '/joint_states', '/tendon_command', '/vsj_stiffness',
+                  '/collision', '/stiffness_ready']
+
+
+def _check_topics(value, node) -> Optional[str]:
+    for t in value:
+        if not t.startswith('/') or ' ' in t or t.endswith('/') or '//' in t:
+            return f'{t!r} is not an absolute topic name'
+    if len(set(value)) != len(value):
+        return 'contains duplicates'
+    return None
+
+
+def _check_types(value, node) -> Optional[str]:
+    for item in value:
+        if '=' not in item:
+            return f'{item!r}: expected "topic=pkg/msg/Type"'
+        topic, typ = item.split('=', 1)
+        try:
+            normalize_type(typ)
+        except ValueError as e:
+            return f'{item!r}: {e}'
+        if not topic.startswith('/'):
+            return f'{item!r}: topic must be absolute'
+    return None
+
+
+def _check_dir(value, node) -> Optional[str]:
+    return None if value.strip() else 'must not be empty'
+
+
+PARAMS = [
+    ParamSpec('topics', 'string_array', DEFAULT_TOPICS, 'Topics to record (absolute names).',
+              check=_check_topics, read_only=True),
+    ParamSpec('topic_types', 'string_array', [], 'Optional types given up front, '
+              '"topic=pkg/msg/Type" each; other topics take the type from the ROS graph. A '
+              'change applies to topics not subscribed yet.',
+              allow_empty=True, check=_check_types),
+    ParamSpec('output_dir', 'string', 'episodes', 'Directory of the episode files (created).',
+              check=_check_dir),
+    ParamSpec('file_prefix', 'string', 'episode', 'File name prefix.', check=_check_dir),
+    ParamSpec('auto_start', 'bool', True, 'Start an episode at start-up (else wait for '
+              '/start_episode).', read_only=True),
+    ParamSpec('episode_done_topic', 'string', '/episode_done', 'std_msgs/Bool topic whose true '
+              "ends the episode after stop_delay (empty: don't listen).", read_only=True),
+    ParamSpec('stop_delay', 'double', 0.5, 'Keep recording this long after episode_done turns '
+              'true (catches the final state).', (0.0, 3600.0), unit='s'),
+    ParamSpec('chunk_size', 'int', 262144, 'MCAP chunk size (uncompressed bytes).',
+              (1024, 64 * 1024 * 1024), unit='B'),
+    ParamSpec('flush_period', 'double', 1.0, 'A chunk is closed and flushed to disk at least this '
+              'often (what a killed process can lose).', (0.01, 3600.0), unit='s'),
+    ParamSpec('discovery_period', 'double', 0.5, 'How often topics without a known type are looked '
+              'up in the graph.', (0.01, 60.0), unit='s'),
+    ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
+              'same problem.', (0.0, 3600.0), unit='s'),
+]
+
+
+class EpisodeRecorder(OrigamiNode):
+    """See the module docstring."""
+
+    NODE_NAME = 'episode_recorder'
+
+    def __init__(self, **kwargs):
+        self.writer: Optional[EpisodeWriter] = None
+        super().__init__(self.NODE_NAME, **kwargs)
+        self.declare_param_table(PARAMS)
+        self.warn_throttled.period = self.p('warn_period')
+        self.topics: List[str] = list(self.p('topics'))
+        self.types: Dict[str, str] = {}          # topic -> pkg/msg/Type once subscribed
+        self.qos: Dict[str, QoSProfile] = {}
+        self.latched_last: Dict[str, Tuple[bytes, int]] = {}
+        self._subs = {}
+        self._given = self._topic_types()
+        self.episode_index = 0
+        self.finished: List[Path] = []
+        self._stop_at: Optional[float] = None
+        try:
+            Path(self.p('output_dir')).expanduser().mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise StartupError(f'parameter output_dir = {self.p("output_dir")} refused: {e}')
+
+        self.pub_last = self.create_publisher(String, '~/last_episode', QOS_LATCHED)
+        self.create_service(Trigger, '/start_episode', self._srv_start)
+        self.create_service(Trigger, '/stop_episode', self._srv_stop)
+        done = self.p('episode_done_topic')
+        if done:
+            self.create_subscription(Bool, done, self._on_done, QOS_LATCHED)
+        self._discover()
+        self._timer = self.create_timer(self.p('discovery_period'), self._tick)
+        self.params_ready()
+        self.get_logger().info(
+            f'episode_recorder: topics {self.topics} -> {self.p("output_dir")}/'
+            f'{self.p("file_prefix")}_*.mcap' + (' (recording)' if self.p('auto_start') else
+                                                 ' (waiting for /start_episode)'))
+        if self.p('auto_start'):
+            self.start_episode()
+
+    # parameters -------------------------------------------------------------------------
+    def _topic_types(self) -> Dict[str, str]:
+        given = {}
+        for item in self.p('topic_types'):
+            t, typ = item.split('=', 1)
+            given[t] = normalize_type(typ)
+        return given
+
+    def on_params_changed(self, names: List[str]) -> None:
+        if 'topic_types' in names:
+            self._given = self._topic_types()
+        if 'warn_period' in names:
+            self.warn_throttled.period = self.p('warn_period')
+        if 'discovery_period' in names:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(self.p('discovery_period'), self._tick)
+
+    # discovery / subscriptions -----------------------------------------------------------
+    def _graph_type(self, topic: str) -> Tuple[Optional[str], str]:
+        types = dict(self.get_topic_names_and_types()).get(topic)
+        if not types:
+            return None, 'no publisher yet'
+        if len(types) > 1:
+            return None, f'several types {types}'
+        return types[0], ''
+
+    def _subscription_qos(self, topic: str) -> QoSProfile:
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
+            return QOS_DEFAULT
+        rel = ReliabilityPolicy.RELIABLE
+        if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+            rel = ReliabilityPolicy.BEST_EFFORT
+        dur = DurabilityPolicy.VOLATILE
+        if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
+            dur = DurabilityPolicy.TRANSIENT_LOCAL
+        depth = max(10, max(int(i.qos_profile.depth or 0) for i in infos))
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel,
+                          durability=dur)
+
+    def _discover(self) -> None:
+        for topic in self.topics:
+            if topic in self._subs:
+                continue
+            typ = self._given.get(topic)
+            if typ is None:
+                typ, why = self._graph_type(topic)
+                if typ is None:
+                    if 'several' in why:
+                        self.warn_throttled(f'type/{topic}', f'{topic}: {why}; not recorded '
+                                            f'(name one with topic_types)')
+                    continue
+            try:
+                typ = normalize_type(typ)
+                cls = import_message(typ)
+            except ValueError as e:
+                self.warn_throttled(f'type/{topic}', f'{topic}: {e}; not recorded')
+                continue
+            qos = self._subscription_qos(topic)
+            try:
+                self._subs[topic] = self.create_subscription(
+                    cls, topic, lambda data, info, t=topic: self._on_message(t, data, info), qos,
+                    raw=True)
+            except Exception as e:  # pragma: no cover - defensive
+                self.warn_throttled(f'sub/{topic}', f'cannot subscribe {topic}: {e}')
+                continue
+            self.types[topic] = typ
+            self.qos[topic] = qos
+            self.get_logger().info(f'recording {topic} ({typ}, {qos.reliability.name.lower()}, '
+                                   f'{qos.durability.name.lower()})')
+            if self.writer is not None:
+                self._register(topic)
+
+    def _register(self, topic: str) -> None:
+        try:
+            self.writer.add_topic(topic, self.types[topic], self.qos[topic])
+        except Exception as e:
+            self.warn_throttled(f'register/{topic}', f'cannot record {topic}: {e}')
+
+    def _tick(self) -> None:
+        try:
+            if len(self._subs) < len(self.topics):
+                self._discover()
+            if self._stop_at is not None and time.monotonic() >= self._stop_at:
+                self._stop_at = None
+                self.stop_episode('episode done')
+        except Exception as e:  # never die
+            self.warn_throttled('tick', f'recorder housekeeping failed: {e}')
+
+    # messages ---------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        return int(self.get_clock().now().nanoseconds)
+
+    def _on_message(self, topic: str, data: bytes, info) -> None:
+        t = self._now_ns()
+        pub = 0
+        try:
+            pub = int(info.get('source_timestamp') or 0) if isinstance(info, dict) else 0
+        except Exception:  # pragma: no cover
+            pub = 0
+        pub = pub or t
+        if self.qos.get(topic) is not None and \
+                self.qos[topic].durability == DurabilityPolicy.TRANSIENT_LOCAL:
+            self.latched_last[topic] = (bytes(data), pub)
+        w = self.writer
+        if w is None or w.closed:
+            return
+        try:
+            w.write(topic, data, t, pub)
+        except Exception as e:
+            self.warn_throttled(f'write/{topic}', f'writing {topic} to {w.path} failed: {e}')
+
+    def _on_done(self, msg: Bool) -> None:
+        if msg.data and self.writer is not None and self._stop_at is None:
+            self._stop_at = time.monotonic() + self.p('stop_delay')
+            self.get_logger().info(f'episode done; finishing {self.writer.path.name} in '
+                                   f'{self.p("stop_delay"):g} s')
+
+    # episodes ---------------------------------------------------------------------------
+    def _next_path(self) -> Path:
+        d = Path(self.p('output_dir')).expanduser()
+        d.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+        while True:
+            p = d / f'{self.p("file_prefix")}_{stamp}_{self.episode_index:03d}.mcap'
+            self.episode_index += 1
+            if not p.exists() and not p.with_name(p.name + '.partial').exists():
+                return p
+
+    def start_episode(self) -> Path:
+        """Finish the current episode (if any) and start a new file; returns its path."""
+        if self.writer is not None:
+            self.stop_episode('new episode')
+        path = self._next_path()
+        w = EpisodeWriter(path, chunk_size=int(self.p('chunk_size')),
+                          flush_period=self.p('flush_period'),
+                          metadata={'origami_ros': {'episode_index': str(self.episode_index - 1),
+                                                    'node': self.get_fully_qualified_name()}})
+        self.writer = w
+        for topic in self._subs:
+            self._register(topic)
+        t = self._now_ns()
+        for topic, (data, pub) in self.latched_last.items():
+            try:
+                w.write(topic, data, t, pub)
+            except Exception as e:
+                self.warn_throttled(f'write/{topic}', f'writing {topic} failed: {e}')
+        self._stop_at = None
+        self.get_logger().info(f'episode started: {path}')
+        return path
+
+    def stop_episode(self, why: str = '') -> Optional[Path]:
+        """Finish the current file; returns its path (None when not recording)."""
+        w, self.writer = self.writer, None
+        self._stop_at = None
+        if w is None:
+            return None
+        try:
+            path = w.close()
+        except Exception as e:
+            self.warn_throttled('close', f'finishing {w.path} failed: {e}')
+            return None
+        self.finished.append(path)
+        counts = ', '.join(f'{k} {v}' for k, v in w.counts.items())
+        dur = 0.0 if w.first_ns is None else (w.last_ns - w.first_ns) * 1e-9
+        self.get_logger().info(f'episode finished{f" ({why})" if why else ""}: {path} '
+                               f'({w.message_count} messages in {dur:.2f} s: {counts})')
+        try:
+            self.pub_last.publish(String(data=str(path)))
+        except Exception:  # pragma: no cover - during shutdown
+            pass
+        return path
+
+    def _srv_start(self, request, response):
+        try:
+            response.message = str(self.start_episode())
+            response.success = True
+        except Exception as e:
+            response.success, response.message = False, f'cannot start an episode: {e}'
+            self.warn_throttled('start', response.message)
+        return response
+
+    def _srv_stop(self, request, response):
+        path = self.stop_episode('/stop_episode')
+        response.success = path is not None
+        response.message = str(path) if path is not None else 'not recording'
+        return response
+
+    def destroy_node(self):
+        try:
+            if getattr(self, 'writer', None) is not None:
+                self.stop_episode('shutdown')
+        except Exception as e:  # pragma: no cover
+            print(f'[WARN] [episode_recorder]: finishing the episode failed: {e}', flush=True)
+        return super().destroy_node()
+
+
+def main(args=None):
+    return run_node(EpisodeRecorder, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,325 @@
+"""``policy_node``: the co-optimised PPO policy on the tendons (``../shared/spec/ros.md``).
+
+Loads a checkpoint directory (policy, normalisation statistics, design, configuration), checks
+at start-up that it was trained for this arm (``n_modules``, observation size; a mismatch is a
+one-line ``[ERROR]`` and exit status 2), then at ``rate_hz`` runs the policy deterministically
+and publishes absolute tendon displacements. The decision logic is
+:class:`origami_ros.control.PolicyController` (ROS-free, unit-tested); this module is the glue.
+
+One episode, mirroring the offline evaluation (``origami-eval`` / ``ReachCore``): the commanded
+displacements start at 0 (straight arm) and every step adds ``action * action_max`` (5 mm for the
+shipped tasks), clamped to ``step_limit`` and to ``[0, d_max]``. The observation uses the node's
+own commanded displacements, ``/vsj_stiffness``, the chords of the fold angles in
+``/joint_states`` (``b = b_ini cos(gamma/2)``), the goal and the tip position of ``/tip_pose``.
+A step waits until the arm has reported ``wait_state_updates`` states since the previous command
+(so every step sees the equilibrium of the previous command, like the environment). After
+``max_steps`` steps (or a collision, with ``stop_on_collision``) the episode is over: the node
+publishes ``/episode_done`` = true and commands nothing more until ``~/restart``.
+
+Subscriptions (reliable, volatile, depth 10 unless noted):
+
+======================  ==========================  ===============================================
+``/joint_states``       sensor_msgs/JointState      ``vsj_<module>_<face>`` fold angles (rad); names
+                                                    matched, order free
+``/vsj_stiffness``      std_msgs/Float64MultiArray  3N stiffnesses (model units)
+``/tip_pose``           geometry_msgs/PoseStamped   tip position (m)
+``/collision``          std_msgs/Bool               ends the episode when true (stop_on_collision)
+``/stiffness_ready``    std_msgs/Bool               reliable, **transient-local**: no command
+                                                    before it is true; pauses while false
+``/goal_pose``          geometry_msgs/PoseStamped   new goal (position, m; frame ``frame_id`` or
+                                                    empty); overrides the ``goal`` parameter
+======================  ==========================  ===============================================
+
+Publications: ``/tendon_command`` (std_msgs/Float64MultiArray, 3 absolute displacements, m, in
+``[0, d_max]``), ``/episode_done`` (std_msgs/Bool, reliable, transient-local: false while an
+episode runs, true once it is over). Service ``~/restart`` (std_srvs/Trigger): a new episode from
+D = 0 (reset the arm first, e.g. ``/reset`` of sim_node).
+
+Holding: when an input is missing or older than ``input_timeout`` the node republishes its last
+command (if it has sent one) at ``rate_hz`` and does not step, with a rate-limited warning naming
+the stale input. Bad input (wrong length, NaN, infinity, wrong frame, missing joints) is dropped
+with a rate-limited warning; the input then goes stale.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import List, Optional
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray
+from std_srvs.srv import Trigger
+
+from origami_ros.control import (PolicyController, check_checkpoint_arm, parse_joint_states,
+                                 read_checkpoint_design)
+from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, ParamSpec,
+                                      StartupError, run_node, validate_array)
+
+MM = 1e-3
+
+# The model's displacement range, m (config/model.yaml d_max = 170 mm).
+D_MAX_M = 0.170
+
+
+PARAMS = [
+    ParamSpec('checkpoint', 'string', '', 'Checkpoint directory (policy.zip, vecnormalize.pkl, '
+              'design.json, config.yaml). Empty: the shipped checkpoints/one_obstacle/coopt.',
+              read_only=True),
+    ParamSpec('n_modules', 'int', 5, 'Number of origami modules of the arm; the checkpoint must '
+              'have been trained for it.', (1, 20), read_only=True),
+    ParamSpec('rate_hz', 'double', 10.0, 'Policy step rate.', (0.1, 1000.0), unit='Hz'),
+    ParamSpec('input_timeout', 'double', 0.5, 'Inputs older than this are stale: the node holds '
+              'its last command.', (0.01, 3600.0), unit='s'),
+    ParamSpec('goal', 'double_array', [], "Goal position (x, y, z) in frame_id. Empty: the "
+              "checkpoint task's goal. /goal_pose overrides it.", (-1.0, 1.0), unit='m',
+              length=3, allow_empty=True),
+    ParamSpec('frame_id', 'string', 'base_link', 'Frame of /tip_pose and /goal_pose.'),
+    ParamSpec('max_steps', 'int', 0, "Policy steps per episode; 0: the task's max_steps (100); "
+              '-1: no limit.', (-1, 10_000_000)),
+    ParamSpec('step_limit', 'double', 0.005, 'Largest change of a tendon command per step (the '
+              "tasks' action_max is 5 mm).", (1e-6, D_MAX_M), unit='m'),
+    ParamSpec('d_max', 'double', D_MAX_M, 'Commands are clamped to [0, d_max].', (1e-6, D_MAX_M),
+              unit='m'),
+    ParamSpec('wait_state_updates', 'int', 2, 'States (/joint_states and /tip_pose) the arm must '
+              'report after a command before the next step (0: step on whatever is latest).',
+              (0, 1000)),
+    ParamSpec('stop_on_collision', 'bool', True, 'End the episode when /collision is true (as '
+              'the training environment does).'),
+    ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
+              'same problem.', (0.0, 3600.0), unit='s'),
+]
+
+
+class PolicyNode(OrigamiNode):
+    """See the module docstring."""
+
+    NODE_NAME = 'policy_node'
+
+    def __init__(self, policy=None, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        self.declare_param_table(PARAMS)
+        self.warn_throttled.period = self.p('warn_period')
+        self.n = int(self.p('n_modules'))
+
+        from origami_ros.envs.tasks import build_observation, load_task, observation_size
+        from origami_ros.model.params import ModelParams
+
+        ckpt = self.p('checkpoint')
+        if not ckpt:
+            from origami_ros.ckpt_paths import default_checkpoint
+            found = default_checkpoint('one_obstacle', 'coopt')
+            if found is None:
+                raise StartupError('parameter checkpoint is empty and the shipped checkpoint '
+                                   'checkpoints/one_obstacle/coopt was not found; give '
+                                   '-p checkpoint:=<directory>')
+            ckpt = str(found)
+        self.checkpoint = ckpt
+        try:
+            design = read_checkpoint_design(ckpt)
+            check_checkpoint_arm(design, self.n, observation_size(self.n), ckpt)
+        except (OSError, ValueError) as e:
+            raise StartupError(f'parameter checkpoint = {ckpt} refused: {e}') from None
+        try:
+            self.task = load_task(design['task'], self.n)
+        except (ValueError, KeyError) as e:
+            raise StartupError(f'checkpoint {ckpt}: task {design.get("task")!r}: {e}') from None
+        if policy is None:
+            from origami_ros.coopt.checkpoint import load_policy
+            try:
+                policy = load_policy(ckpt, n_modules=self.n)
+            except (OSError, ValueError) as e:
+                raise StartupError(f'parameter checkpoint = {ckpt} refused: {e}') from None
+        self.policy = policy
+        self.design = design
+
+        goal = self.p('goal')
+        goal_mm = np.asarray(goal, float) / MM if goal else np.asarray(self.task.goal, float)
+        self.b_ini = ModelParams.from_config().b_ini
+        self.ctl = PolicyController(
+            act=self._act, build_obs=build_observation, n_modules=self.n, goal_mm=goal_mm,
+            b_ini=self.b_ini, action_max_mm=float(self.task.action_max_mm),
+            step_limit_mm=self.p('step_limit') / MM, d_max_mm=self.p('d_max') / MM,
+            max_steps=self._max_steps(), input_timeout=self.p('input_timeout'),
+            wait_updates=int(self.p('wait_state_updates')),
+            stop_on_collision=bool(self.p('stop_on_collision')))
+        self.ready = False
+        self.inference_times: List[float] = []
+        self._last_kind = ''
+        self._done_announced = False
+
+        q = QOS_DEFAULT
+        self.pub_cmd = self.create_publisher(Float64MultiArray, '/tendon_command', q)
+        self.pub_done = self.create_publisher(Bool, '/episode_done', QOS_LATCHED)
+        self.create_subscription(JointState, '/joint_states', self._on_joint_states, q)
+        self.create_subscription(Float64MultiArray, '/vsj_stiffness', self._on_stiffness, q)
+        self.create_subscription(PoseStamped, '/tip_pose', self._on_tip, q)
+        self.create_subscription(Bool, '/collision', self._on_collision, q)
+        self.create_subscription(Bool, '/stiffness_ready', self._on_ready, QOS_LATCHED)
+        self.create_subscription(PoseStamped, '/goal_pose', self._on_goal, q)
+        self.create_service(Trigger, '~/restart', self._on_restart)
+        self.pub_done.publish(Bool(data=False))
+        self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
+        self.params_ready()
+        g = np.round(self.ctl.goal_mm * MM, 4).tolist()
+        self.get_logger().info(
+            f'policy_node: checkpoint {ckpt} (task {design["task"]}, {self.n} modules, '
+            f'obs {design["obs_size"]}), goal {g} m, {self.p("rate_hz"):g} Hz, '
+            f'{self.ctl.max_steps} steps per episode; waiting for /stiffness_ready')
+
+    # parameters -------------------------------------------------------------------------
+    def _max_steps(self) -> int:
+        m = int(self.p('max_steps'))
+        return int(self.task.max_steps) if m == 0 else (0 if m < 0 else m)
+
+    def on_params_changed(self, names: List[str]) -> None:
+        c = self.ctl
+        if 'warn_period' in names:
+            self.warn_throttled.period = self.p('warn_period')
+        if 'rate_hz' in names:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
+        if 'goal' in names:
+            goal = self.p('goal')
+            c.set_goal(np.asarray(goal, float) / MM if goal else self.task.goal)
+        if 'step_limit' in names:
+            c.step_limit_mm = self.p('step_limit') / MM
+        if 'd_max' in names:
+            c.d_max_mm = self.p('d_max') / MM
+        if 'max_steps' in names:
+            c.max_steps = self._max_steps()
+        if 'input_timeout' in names:
+            c.input_timeout = self.p('input_timeout')
+        if 'wait_state_updates' in names:
+            c.wait_updates = int(self.p('wait_state_updates'))
+        if 'stop_on_collision' in names:
+            c.stop_on_collision = bool(self.p('stop_on_collision'))
+
+    # inputs -----------------------------------------------------------------------------
+    def _on_joint_states(self, msg: JointState):
+        try:
+            _, gamma = parse_joint_states(msg.name, msg.position, self.n)
+        except ValueError as e:
+            self.warn_throttled(f'joint_states/{str(e)[:20]}', f'/joint_states rejected: {e}')
+            return
+        self.ctl.set_joint_states(gamma, time.monotonic())
+
+    def _on_stiffness(self, msg: Float64MultiArray):
+        arr, why = validate_array(msg, 3 * self.n, 0.0, None, name='/vsj_stiffness')
+        if arr is None:
+            self.warn_throttled(f'vsj_stiffness/{why[:30]}', f'{why}; ignored')
+            return
+        self.ctl.set_stiffness(arr, time.monotonic())
+
+    def _frame_ok(self, msg: PoseStamped, topic: str) -> bool:
+        f = msg.header.frame_id
+        if f and f != self.p('frame_id'):
+            self.warn_throttled(f'{topic}/frame', f'{topic} in frame {f!r}, expected '
+                                                  f'{self.p("frame_id")!r}; ignored')
+            return False
+        return True
+
+    def _on_tip(self, msg: PoseStamped):
+        p = msg.pose.position
+        arr, why = validate_array([p.x, p.y, p.z], 3, -10.0, 10.0, name='/tip_pose position',
+                                  unit='m')
+        if arr is None:
+            self.warn_throttled(f'tip_pose/{why[:30]}', f'{why}; ignored')
+            return
+        if self._frame_ok(msg, '/tip_pose'):
+            self.ctl.set_tip(arr / MM, time.monotonic())
+
+    def _on_collision(self, msg: Bool):
+        self.ctl.set_collision(bool(msg.data), time.monotonic())
+
+    def _on_ready(self, msg: Bool):
+        if bool(msg.data) != self.ready:
+            self.get_logger().info(f'/stiffness_ready = {str(bool(msg.data)).lower()}'
+                                   + ('' if msg.data or self.ctl.steps == 0 else
+                                      ': pausing the episode'))
+        self.ready = bool(msg.data)
+
+    def _on_goal(self, msg: PoseStamped):
+        p = msg.pose.position
+        arr, why = validate_array([p.x, p.y, p.z], 3, -1.0, 1.0, name='/goal_pose position',
+                                  unit='m')
+        if arr is None:
+            self.warn_throttled(f'goal_pose/{why[:30]}', f'{why}; ignored')
+            return
+        if self._frame_ok(msg, '/goal_pose'):
+            self.ctl.set_goal(arr / MM)
+            self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from /goal_pose')
+
+    def _on_restart(self, request, response):
+        self.ctl.reset()
+        self._done_announced = False
+        self.pub_done.publish(Bool(data=False))
+        response.success = True
+        response.message = 'new episode from D = 0 (reset the arm too)'
+        self.get_logger().info(response.message)
+        return response
+
+    # the step ---------------------------------------------------------------------------
+    def _act(self, obs):
+        t0 = time.perf_counter()
+        a = self.policy.act(obs)
+        self.inference_times.append(time.perf_counter() - t0)
+        if len(self.inference_times) > 10000:
+            del self.inference_times[:5000]
+        return a
+
+    def _publish(self, cmd_mm: np.ndarray):
+        m = Float64MultiArray()
+        m.data = [float(v) * MM for v in np.clip(cmd_mm, 0.0, self.p('d_max') / MM)]
+        self.pub_cmd.publish(m)
+
+    def _tick(self):
+        try:
+            d = self.ctl.tick(time.monotonic(), self.ready)
+        except Exception as e:  # never die in the control loop
+            self.warn_throttled('tick/error', f'policy step failed: {e}; holding')
+            return
+        kind = d.kind
+        if kind == 'wait_ready':
+            # (info via rclpy's own per-call-site throttling: ThrottledLogger's info() would share
+            # a call site with its warnings, which rclpy refuses)
+            self.get_logger().info('waiting for /stiffness_ready before commanding',
+                                   throttle_duration_sec=5.0)
+        elif kind == 'hold':
+            if d.command_mm is not None:
+                self._publish(d.command_mm)
+            self.warn_throttled(f'hold/{d.reason[:14]}',
+                                f'holding the last command: {d.reason}')
+        elif kind == 'command':
+            # Clamping at 0 / d_max is what the training environment does (not worth a warning
+            # unless d_max was lowered); the step limit only bites when set below action_max.
+            if 'step' in d.clamped:
+                self.warn_throttled('clamped/step', f'command clamped to the step limit '
+                                                    f'{self.p("step_limit"):g} m')
+            if 'range' in d.clamped and self.p('d_max') < D_MAX_M:
+                self.warn_throttled('clamped/range', f'command clamped to [0, '
+                                                     f'{self.p("d_max"):g}] m')
+            self._publish(d.command_mm)
+        if self.ctl.done and not self._done_announced:
+            self._episode_done()
+        self._last_kind = kind
+
+    def _episode_done(self):
+        self._done_announced = True
+        self.pub_done.publish(Bool(data=True))
+        dist = self.ctl.distance_mm()
+        inf = np.asarray(self.inference_times[-self.ctl.steps:] or [math.nan]) * 1e3
+        self.get_logger().info(
+            f'episode done ({self.ctl.done_reason}) after {self.ctl.steps} steps; last command '
+            f'{np.round(self.ctl.d_cmd * MM, 5).tolist()} m; tip-goal distance before the last '
+            f'step {dist if dist is None else round(dist, 2)} mm; inference median '
+            f'{float(np.median(inf)):.2f} ms')
+
+
+def main(args=None):
+    return run_node(PolicyNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
