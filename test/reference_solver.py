@@ -1,13 +1,13 @@
 """Independent slow reference solver of the forward model (``../shared/spec/model.md``).
 
 It is written for the test suite and the benchmark only, on purpose without any code from
-``origami_ros.model``: it shares no geometry, no parameterisation and no numerics with the fast model,
-so that agreement between the two is evidence that both implement the spec.
+``origami_ros.model``: it shares no geometry, no parameterisation and no numerics with the fast
+model, so that agreement between the two is evidence that both implement the spec.
 
 Parameterisation
 ----------------
-The unknowns are the *poses* of the top joint frames, one per module, each expressed in that module's
-bottom joint frame, plus the three tendon shortfalls ``u``::
+The unknowns are the *poses* of the top joint frames, one per module, each expressed in that
+module's bottom joint frame, plus the three tendon shortfalls ``u``::
 
     x = [w_1, e_1, w_2, e_2, ..., w_N, e_N, u_1, u_2, u_3]      (6 N + 3 unknowns)
     R_j = expm([w_j]_x) Rz(c_j phi),    t_j = [0, 0, h] + e_j
@@ -23,26 +23,27 @@ explicit functions of the pose. The whole quasi-static problem
                 u_k >= 0                                       (bounds)
 
 is solved by ``scipy.optimize.minimize(method='SLSQP')`` with analytic gradients and constraint
-Jacobians (checked against finite differences in the tests). The equilibrium is the quasi-static one:
-the displacements follow the straight path from the start (the straight arm, or an earlier result) to
-``D`` in increments of at most ``steps_mm`` per tendon, each increment warm-started from the previous
-solution; an increment that SLSQP does not finish is split in halves.
+Jacobians (checked against finite differences in the tests). The equilibrium is the quasi-static
+one: the displacements follow the straight path from the start (the straight arm, or an earlier
+result) to ``D`` in increments of at most ``steps_mm`` per tendon, each increment warm-started from
+the previous solution (a secant predictor); an increment that SLSQP does not finish is split in
+halves.
 
 Energy (spec): ``E^j = 1/2 sum_k s_k gamma_k^2 + 1/2 kappa sum_m sigma_m^2``, with
-``gamma^2 = 16 asin^2(sqrt(y))``, ``y = (1 - b/b_ini)/2`` (equal to ``(2 arccos(b/b_ini))^2``, written
-so that value and gradient are finite at the straight link; for ``b > b_ini``, reached only inside
-SLSQP's iterations, the analytic continuation ``-16 asinh^2(sqrt(-y))`` is used), and ``sigma`` the
-angle (``atan2(|v x f|, v . f)``) between each link's direction and its rest direction in the frame of
-the plate the joint sits on: 6 links x 2 ends = 12 joints per module.
+``gamma^2 = 16 asin^2(sqrt(y))``, ``y = (1 - b/b_ini)/2`` (equal to ``(2 arccos(b/b_ini))^2``,
+written so that value and gradient are finite at the straight link; for ``b > b_ini``, reached only
+inside SLSQP's iterations, the analytic continuation ``-16 asinh^2(sqrt(-y))`` is used), and
+``sigma`` the angle (``atan2(|v x f|, v . f)``) between each link's direction and its rest
+direction in the frame of the plate the joint sits on: 6 links x 2 ends = 12 joints per module.
 
 Tensions
 --------
 SLSQP's own multipliers are not used. After convergence the tension is recovered from stationarity
-in the pose coordinates: per module, the 6 leg lengths (3 verticals, 3 chords) are local coordinates
-of the pose (an octahedral Stewart platform, Jacobian ``A`` 6x6 and regular), so
-``grad E + A^T m = 0`` has the unique solution ``m = -A^-T grad E``; ``m[3+k] = nu_k^j = -dE/db_k^j``
-is the tension at which chord ``b_k^j`` is in equilibrium. The KKT conditions then give, for each
-tendon ``k``:
+in the pose coordinates: per module, the 6 leg lengths (3 verticals, 3 chords) are local
+coordinates of the pose (an octahedral Stewart platform, Jacobian ``A`` 6x6 and regular), so
+``grad E + A^T m = 0`` has the unique solution ``m = -A^-T grad E``;
+``m[3+k] = nu_k^j = -dE/db_k^j`` is the tension at which chord ``b_k^j`` is in equilibrium. The KKT
+conditions then give, for each tendon ``k``:
 
 * ``T_k = F_l`` when the motor stalled (``u_k > 0``);
 * ``T_k = 0`` when the tendon is slack (its constraint inactive);
@@ -52,12 +53,18 @@ tendon ``k``:
   ``T_k >= nu`` for chords at ``b_min``; the smallest consistent value ``max(0, nu at b_min)`` is
   reported (0 for a face whose chords are all straight), as the spec asks.
 
-``tendon_displacement`` is the achieved motor displacement ``d_k - u_k``; ``face_shortening`` is
-``N b_ini - sum_j b_k^j`` (they are equal whenever the tendon is taut).
+``tendon_displacement`` is the spec's achieved displacement ``N b_ini - sum_j b_k^j`` (the
+shortening of face ``k``, also returned as ``face_shortening``); ``motor_displacement`` is
+``d_k - u_k``, how far the motor got. They are equal whenever the tendon is taut. A slack tendon's
+face can be shortened by the other tendons beyond its command (e.g. 6.9 mm on face 3 for
+``D = [90, 90, 0]``, 4 modules of stiffness 0.5); then ``tendon_displacement > d_k``.
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import re
 
 import numpy as np
 from scipy.optimize import minimize
@@ -78,6 +85,9 @@ TIP_OFFSET = 3.5    # module N top joint frame -> tip
 SCALE_T = 1.0       # SLSQP variable scaling (see _solve_increment)
 SCALE_U = 1.0
 SCALE_F = 1.0
+FEAS_TOL = 1e-7     # mm: constraint violation accepted at a solution
+STAT_TOL = 1e-6     # model units/mm: chord stationarity residual accepted at a solution
+POLISH_TOL = 1e-9   # model units/mm: stationarity the final point is polished to (see polish)
 
 _THETA = 2 * np.pi * np.arange(3) / 3
 _PTS = R_JOINT * np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)], axis=1)  # (3,3) P_k = Q_k
@@ -89,7 +99,7 @@ def _rotz(a):
 
 
 def module_links(c):
-    """(lower P index, upper Q index) of the 6 links: verticals k=0..2 then diagonals on faces 0..2."""
+    """Return (lower P index, upper Q index) of the 6 links: verticals 0..2, diagonals 0..2."""
     low = [0, 1, 2]
     up = [0, 1, 2]
     for k in range(3):
@@ -160,7 +170,7 @@ def fold_angle(b):
 
 
 def _angle_sq(v, f):
-    """sigma^2 with sigma = angle(v, f) for unit f, and d(sigma^2)/dv; batched over leading axes."""
+    """Return sigma^2, sigma = angle(v, f) for unit f, and d(sigma^2)/dv (batched)."""
     c = np.einsum('...i,...i->...', v, f)
     perp = v - c[..., None] * f
     s = np.linalg.norm(perp, axis=-1)
@@ -215,8 +225,11 @@ class ReferenceModel:
         return R, t, J, x[6 * n:]
 
     def evaluate(self, x):
-        """Energy per module, its gradient (N,6) in x-coordinates, leg lengths (N,6) and their
-        x-Jacobian (N,6,6); legs 0..2 vertical, 3..5 diagonal on faces 1..3."""
+        """Evaluate the energies and leg lengths of all modules with their x-derivatives.
+
+        Returns energy per module, its gradient (N,6) in x-coordinates, leg lengths (N,6) and
+        their x-Jacobian (N,6,6); legs 0..2 vertical, 3..5 diagonal on faces 1..3.
+        """
         R, t, J, _ = self.unpack(x)
         v, RQ, P = self._link_vectors(R, t)
         L = np.linalg.norm(v, axis=-1)
@@ -269,6 +282,56 @@ class ReferenceModel:
         return np.array(bottoms), np.array(tops), tip
 
 
+_BLAS_THREAD_SYMBOLS = [
+    ('scipy_openblas_get_num_threads64_', 'scipy_openblas_set_num_threads64_'),
+    ('scipy_openblas_get_num_threads', 'scipy_openblas_set_num_threads'),
+    ('openblas_get_num_threads64_', 'openblas_set_num_threads64_'),
+    ('openblas_get_num_threads', 'openblas_set_num_threads'),
+]
+
+
+@contextlib.contextmanager
+def single_threaded_blas():
+    """Run the block with every loaded OpenBLAS limited to one thread, then restore its setting.
+
+    SLSQP works on matrices of a few dozen rows, for which OpenBLAS's threads only cost time (about
+    5x on the shared 2-core machine when ``OPENBLAS_NUM_THREADS`` is not set). This is what
+    threadpoolctl does, without the dependency; where the libraries cannot be found it does
+    nothing.
+    """
+    restore = []
+    try:
+        try:
+            with open('/proc/self/maps') as fh:
+                paths = sorted(set(re.findall(r'(/\S*openblas\S*\.so\S*)', fh.read())))
+        except OSError:
+            paths = []
+        for path in paths:
+            try:
+                lib = ctypes.CDLL(path)
+            except OSError:
+                continue
+            for get_name, set_name in _BLAS_THREAD_SYMBOLS:
+                getter = getattr(lib, get_name, None)
+                setter = getattr(lib, set_name, None)
+                if getter is None or setter is None:
+                    continue
+                getter.restype = ctypes.c_int
+                setter.argtypes = [ctypes.c_int]
+                old = getter()
+                if old != 1:
+                    setter(1)
+                    restore.append((setter, old))
+                break
+    except Exception:   # pragma: no cover - best effort only
+        pass
+    try:
+        yield
+    finally:
+        for setter, old in restore:
+            setter(old)
+
+
 class _Cache:
     def __init__(self, model):
         self.model = model
@@ -297,13 +360,14 @@ def _solve_increment(model, cache, x0, d, *, ftol, maxiter, scale_t=SCALE_T, sca
     """One SLSQP solve of the whole problem at displacements ``d``, warm-started at ``x0``.
 
     SLSQP sees scaled unknowns ``z = x / scale`` (rotations in rad, translations and shortfalls in
-    units of ``scale_t``/``scale_u`` mm) and the objective times ``scale_f``: its quasi-Newton
-    Hessian starts from the identity at every increment, and this scaling makes that start closer to
-    the true curvature. The scaling changes nothing in the problem's solution.
+    units of ``scale_t``/``scale_u`` mm) and the objective times ``scale_f``. Its quasi-Newton
+    Hessian restarts from the identity at every increment; the defaults (all 1) needed the fewest
+    iterations of the scalings tried (0.03..10). The scaling changes nothing in the solution.
     """
     n = model.n
     Fl = model.force_limit
-    sc = np.concatenate([np.tile([1.0, 1.0, 1.0, scale_t, scale_t, scale_t], n), np.full(3, scale_u)])
+    sc = np.concatenate([np.tile([1.0, 1.0, 1.0, scale_t, scale_t, scale_t], n),
+                         np.full(3, scale_u)])
 
     def fun(z):
         x = z * sc
@@ -380,21 +444,55 @@ def _tensions(model, ev, x, d, tol_b=1e-6, tol_u=1e-6, tol_slack=1e-5):
     return T, nu, spread, float(viol.max())
 
 
+def kkt_residuals(model, x, d, ev=None):
+    """Return the (feasibility, stationarity) KKT residuals at ``x`` for displacements ``d``.
+
+    Feasibility (mm): largest violation of the vertical lengths, chord bounds, tendon constraints
+    and ``u >= 0``. Stationarity (model units per mm): largest violation of the chord conditions
+    given the tensions of ``_tensions`` (stationarity in the pose is exact by construction of the
+    chord forces, see the module docstring).
+    """
+    ev = model.evaluate(x) if ev is None else ev
+    n = model.n
+    b = ev['L'][:, 3:]
+    u = x[6 * n:]
+    slack = n * B_INI - d + u - b.sum(axis=0)
+    feas = max(np.abs(ev['L'][:, :3] - A_VERT).max(), np.maximum(b - B_INI, 0).max(),
+               np.maximum(B_MIN - b, 0).max(), np.maximum(-slack, 0).max(),
+               np.maximum(-u, 0).max())
+    stat = _tensions(model, ev, x, d)[3]
+    return float(feas), float(stat)
+
+
 def reference_solve(n_modules, D, S, *, force_limit=F_LIMIT, steps_mm=2.0, start=None,
-                    ftol=1e-13, maxiter=500, return_path=False):
+                    ftol=1e-13, maxiter=500, predictor=True, polish=True, return_path=False):
     """Quasi-static equilibrium for tendon displacements ``D`` (3,) mm and stiffnesses ``S`` (3N,).
 
     Follows ``D0 + t (D - D0)``, ``t`` from 0 to 1, in increments of at most ``steps_mm`` per
     tendon, from the straight arm (``D0 = 0``) or from ``start``, an earlier result of this
-    function for the same design (``D0 = start['command']``).
+    function for the same design (``D0 = start['command']``). With ``predictor`` each increment
+    starts from the secant extrapolation of the last two solutions (an increment that fails
+    restarts from the last solution, in halves). With ``polish`` a final point whose stationarity
+    residual exceeds ``POLISH_TOL`` is re-solved from the previous increment's solution.
 
-    Returns a dict with 'tip_position' (3,) mm (world), 'tip_rotation' (3,3), 'chords' (N,3), 'vsj_angles' (N,3), 'tendon_displacement' (3,) achieved ``d - u``,
-    'face_shortening' (3,) ``N b_ini - sum_j b``, 'tendon_tension' (3,), 'shortfall' (3,),
+    Returns a dict with 'tip_position' (3,) mm (world), 'tip_rotation' (3,3), 'chords' (N,3),
+    'vsj_angles' (N,3), 'tendon_displacement' (3,) achieved ``N b_ini - sum_j b``
+    (= 'face_shortening'),
+    'motor_displacement' (3,) ``d - u``, 'tendon_tension' (3,), 'shortfall' (3,) ``u``,
     'energy', 'plate_poses' (N+1,4,4), 'vertical_lengths' (N,3), 'converged', 'iterations',
     'tension_spread' (3,), 'chord_forces' (N,3) (``-dE/db``), 'kkt_residual' (largest violation of
-    the chord stationarity conditions given the tensions), 'command' (D) and 'x' (the unknowns).
-    ``converged`` is False when an increment still failed after 6 halvings.
+    the chord stationarity conditions given the tensions), 'feasibility_residual' (mm),
+    'command' (D) and 'x' (the unknowns). ``converged`` is False when an increment still failed
+    after 6 halvings or the final point misses ``FEAS_TOL`` / ``STAT_TOL``.
     """
+    with single_threaded_blas():
+        return _reference_solve(n_modules, D, S, force_limit=force_limit, steps_mm=steps_mm,
+                                start=start, ftol=ftol, maxiter=maxiter, predictor=predictor,
+                                polish=polish, return_path=return_path)
+
+
+def _reference_solve(n_modules, D, S, *, force_limit, steps_mm, start, ftol, maxiter, predictor,
+                     polish, return_path):
     D = np.asarray(D, float).reshape(3)
     n = int(n_modules)
     model = ReferenceModel(n, S, force_limit=force_limit)
@@ -410,23 +508,50 @@ def reference_solve(n_modules, D, S, *, force_limit=F_LIMIT, steps_mm=2.0, start
     iters = 0
     path = []
 
-    def advance(x, t_from, t_to, depth):
+    def advance(x, guess, t_from, t_to, depth):
         nonlocal ok, iters
-        res = _solve_increment(model, cache, x, D0 + t_to * (D - D0), ftol=ftol, maxiter=maxiter)
+        res = _solve_increment(model, cache, guess, D0 + t_to * (D - D0), ftol=ftol,
+                               maxiter=maxiter)
         iters += res.nit
-        if not res.success and depth < 6:
+        good = res.success
+        if not good and res.status in (8, 9):
+            # "positive directional derivative in line search" (8) is how SLSQP reports that it
+            # cannot improve on a point that is optimal to rounding (ftol is very tight); accept
+            # such a point, and one at the iteration limit (9), when it satisfies the KKT
+            # conditions by our own independent check
+            feas, stat = kkt_residuals(model, res.x, D0 + t_to * (D - D0))
+            good = feas < FEAS_TOL and stat < STAT_TOL
+        if not good and depth < 6:
             tm = 0.5 * (t_from + t_to)
-            x = advance(x, t_from, tm, depth + 1)
-            return advance(x, tm, t_to, depth + 1)
-        if not res.success:
+            x = advance(x, x, t_from, tm, depth + 1)
+            return advance(x, x, tm, t_to, depth + 1)
+        if not good:
             ok = False
         return res.x
 
+    x_prev = None
     for i in range(n_inc):
         t_from, t_to = i / n_inc, (i + 1) / n_inc
-        x = advance(x, t_from, t_to, 0)
+        guess = x
+        if predictor and x_prev is not None:
+            guess = 2 * x - x_prev            # secant predictor along the path
+            guess[6 * n:] = np.maximum(guess[6 * n:], 0.0)
+        x_prev, x = x, advance(x, guess, t_from, t_to, 0)
         if return_path:
             path.append(x.copy())
+
+    # polish: SLSQP's ftol test can stop a well-predicted increment early (stationarity residuals
+    # of ~1e-7 and tip errors of ~1e-4 mm were seen with the predictor). Re-solve the last
+    # increment from the previous solution instead of the prediction (a start far enough away for
+    # SLSQP to converge fully), and keep whichever end point satisfies the KKT conditions better.
+    if polish and x_prev is not None:
+        feas, stat = kkt_residuals(model, x, D)
+        if feas > 1e-9 or stat > POLISH_TOL:
+            res = _solve_increment(model, cache, x_prev, D, ftol=ftol, maxiter=maxiter)
+            iters += res.nit
+            f2, s2 = kkt_residuals(model, res.x, D)
+            if f2 < FEAS_TOL and s2 < stat and np.abs(res.x - x).max() < 1e-2:
+                x = res.x
 
     ev = model.evaluate(x)
     bottoms, tops, tip = model.frames(x)
@@ -438,13 +563,17 @@ def reference_solve(n_modules, D, S, *, force_limit=F_LIMIT, steps_mm=2.0, start
     chords = ev['L'][:, 3:].copy()
     u = x[6 * n:].copy()
     T, nu, spread, kkt = _tensions(model, ev, x, D)
+    feas, _ = kkt_residuals(model, x, D, ev)
+    ok = ok and feas < FEAS_TOL and kkt < STAT_TOL
     out = dict(
         tip_position=tip[:3, 3].copy(), tip_rotation=tip[:3, :3].copy(), chords=chords,
-        vsj_angles=fold_angle(chords), tendon_displacement=D - u,
-        face_shortening=n * B_INI - chords.sum(axis=0), tendon_tension=T, shortfall=u,
+        vsj_angles=fold_angle(chords), tendon_displacement=n * B_INI - chords.sum(axis=0),
+        face_shortening=n * B_INI - chords.sum(axis=0), motor_displacement=D - u,
+        tendon_tension=T, shortfall=u,
         energy=float(ev['E'].sum()), plate_poses=np.array(poses),
         vertical_lengths=ev['L'][:, :3].copy(), converged=bool(ok), iterations=iters,
-        tension_spread=spread, chord_forces=nu, kkt_residual=kkt, command=D.copy(), x=x)
+        tension_spread=spread, chord_forces=nu, kkt_residual=kkt, feasibility_residual=feas,
+        command=D.copy(), x=x)
     if return_path:
         out['path'] = np.array(path)
     return out

@@ -2,8 +2,19 @@
 
 Import from a test module (pytest puts ``test/`` on ``sys.path``)::
 
-    from ros_helpers import (DOMAIN_ID, ros_env, NodeProcess, TestNode, spin_until,
-                             test_node, node_process)   # the last two are fixtures
+    from ros_helpers import (NodeProcess, TestNode, float_array, all_finite, ros_env,
+                             module_domain_id,
+                             test_node, node_process, module_process)   # fixtures
+
+    def test_x(test_node, node_process):
+        proc = node_process('origami_ros.nodes.sim_node', params={'rate_hz': 100})
+        tips = test_node.collect(PoseStamped, '/tip_pose')
+        assert test_node.spin_until(lambda: len(tips) > 0, 60), proc.output()
+
+Fixtures: ``test_node`` (module-scoped :class:`TestNode`), ``node_process`` (factory, processes
+stopped after the test), ``module_process`` (factory, processes live for the module). Prefer one
+node start per module and generous first-message timeouts: on a busy machine (or after the
+model's numba cache was invalidated) a node can take well over 10 s to come up.
 
 Isolation: the fixtures put every test *module* on its own ``ROS_DOMAIN_ID`` (from the pid and
 the module name, in 10..229; a module may set ``ROS_DOMAIN_ID = n`` to choose) with
@@ -61,7 +72,8 @@ def domain_id_for(salt: str) -> int:
     return (os.getpid() + h) % 220 + 10
 
 
-def ros_env(domain_id: Optional[int] = None, extra: Optional[Dict[str, str]] = None) -> Dict[str, str]:
+def ros_env(domain_id: Optional[int] = None,
+            extra: Optional[Dict[str, str]] = None) -> Dict[str, str]:
     """Environment for a node subprocess: isolated domain, localhost discovery, unbuffered output,
     the working tree on ``PYTHONPATH``, single-threaded BLAS/OpenMP/numba (2 shared cores)."""
     env = dict(os.environ)

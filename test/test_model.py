@@ -232,3 +232,20 @@ def test_never_nan_extremes(fm5):
     for f in ('chords', 'tip_position', 'tip_rotation', 'tendon_tension', 'energy', 'plate_poses'):
         assert np.all(np.isfinite(getattr(eq, f)))
     assert eq.converged.mean() > 0.95
+
+
+def test_released_tendon_reports_zero_tension(fm5):
+    """Back at D = 0 with every chord of the face straight, the tension is not unique; the spec
+    asks for the smallest consistent value: 0. Also after a full stall."""
+    S = np.array([0.6, 2.5, 1.2] * 5)
+    e0 = fm5.solve(np.zeros(3), S)
+    e1 = fm5.solve(np.array([20.0, 0, 0]), S, start=e0)
+    assert e1.tendon_tension[0] > 0.05
+    back = fm5.solve(np.zeros(3), S, start=e1)
+    assert back.converged
+    np.testing.assert_allclose(back.chords, fm5.params.b_ini, atol=1e-9)
+    np.testing.assert_allclose(back.tendon_tension, 0.0, atol=1e-12)
+    stalled = fm5.solve(np.array([0.0, 30.0, 0]), S, start=e0)       # face 2 is rigid: full stall
+    assert stalled.tendon_tension[1] == pytest.approx(fm5.params.force_limit)
+    released = fm5.solve(np.zeros(3), S, start=stalled)
+    np.testing.assert_allclose(released.tendon_tension, 0.0, atol=1e-12)

@@ -163,6 +163,7 @@ def test_end_to_end_with_sim_node(node_process, e2e_node, tmp_path):
     (tmp_path / 'design.json').write_text(json.dumps({'stiffness': target.tolist()}))
     ready = tn.collect(Bool, '/stiffness_ready', qos=QOS_LATCHED)
     stiff = tn.collect(Float64MultiArray, '/vsj_stiffness')
+    js = tn.collect(JointState, '/joint_states', maxlen=100)
     cmd = tn.publisher(Float64MultiArray, '/tendon_command')
     sim = node_process('origami_ros.nodes.sim_node', params={'tau': 0.3, 'marker_rate_hz': 0.0},
                        domain_id=dom)
@@ -170,10 +171,12 @@ def test_end_to_end_with_sim_node(node_process, e2e_node, tmp_path):
                          domain_id=dom)
     assert tn.spin_until(lambda: ready.last is not None and ready.last.data is True, 60), \
         sched.output() + sim.output()
+    # (discovery between this process and sim_node can lag the scheduler's on a busy machine)
+    assert tn.spin_until(lambda: stiff.last is not None, 10)
     assert np.all(np.abs(np.asarray(stiff.last.data) - target) <= 0.05)
-    # load the tendons (joints rigid at 2.5 on face 2: the motor stalls at the force limit)
+    # load the tendons: tendon 1 folds the soft (0.6) joints of face 1 and carries tension
     assert tn.spin_until(lambda: cmd.get_subscription_count() > 0, 10)
-    cmd.publish(float_array([0.0, 0.02, 0.0]))
+    cmd.publish(float_array([0.02, 0.0, 0.0]))
     tn.spin_for(0.5)
     tgt = tn.publisher(Float64MultiArray, '/target_stiffness')
     assert tn.spin_until(lambda: tgt.get_subscription_count() > 0, 10)
@@ -183,6 +186,12 @@ def test_end_to_end_with_sim_node(node_process, e2e_node, tmp_path):
     assert 'waiting to change stiffness' in sched.output()
     assert ready.last.data is False
     cmd.publish(float_array([0.0, 0.0, 0.0]))        # release: the new target is applied
+    # a released tendon carries no tension (model.md: where the multiplier is not unique, the
+    # smallest consistent value, 0 for a slack tendon); the scheduler relies on it
+    assert tn.spin_until(lambda: js.last is not None and abs(js.last.position[0]) < 1e-9, 10)
+    tn.spin_for(0.2)
+    assert js.last.effort[0] <= 1e-3, \
+        f'sim_node/ForwardModel reports tension {js.last.effort[0]} on a released tendon (D = 0)'
     assert tn.spin_until(lambda: ready.last.data is True, 30), sched.output()
     np.testing.assert_allclose(stiff.last.data, 0.9, atol=0.05)
     assert sched.stop() == 0 and sim.stop() == 0

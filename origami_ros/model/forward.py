@@ -16,6 +16,9 @@ Choices the spec leaves open (documented here, where the next person looks):
   chords) with ``converged=False``; nothing is ever NaN.
 - Tendon tension of a face whose chords are all straight is the smallest consistent value
   (0 for a slack tendon), as the spec asks.
+- ``tendon_displacement`` is what the motor achieved, ``d - u``: the command unless it stalled.
+  A slack tendon's face can be shortened further by the other tendons' bending; that length is
+  ``face_shortening`` (``N b_ini - sum_j b_k^j``, the spec's expression for a stalled motor).
 """
 from __future__ import annotations
 
@@ -37,7 +40,10 @@ class Equilibrium:
         stiffness: (3N,) VSJ stiffness the equilibrium was solved with.
         chords: (N, 3) chord of every diagonal, mm (module j, face k).
         vsj_angles: (N, 3) VSJ fold ``gamma = 2 arccos(b / b_ini)``, rad.
-        tendon_displacement: (3,) achieved displacement ``N b_ini - sum_j b_k^j``, mm.
+        tendon_displacement: (3,) displacement the motor achieved, ``d - u`` (mm): the command,
+            or less when the motor stalled (then it equals ``face_shortening``).
+        face_shortening: (3,) ``N b_ini - sum_j b_k^j`` (mm); exceeds ``tendon_displacement``
+            only for a slack tendon whose face the other tendons shortened.
         tendon_tension: (3,) tendon tension (constraint multiplier), model units per mm.
         plate_poses: (N+1, 4, 4) world pose of each plate's bottom-face centre, base first.
         tip_position: (3,) mm; tip_rotation: (3, 3).
@@ -50,6 +56,7 @@ class Equilibrium:
     chords: np.ndarray
     vsj_angles: np.ndarray
     tendon_displacement: np.ndarray
+    face_shortening: np.ndarray
     tendon_tension: np.ndarray
     plate_poses: np.ndarray
     tip_position: np.ndarray
@@ -204,7 +211,8 @@ class ForwardModel:
         x = np.clip(b / p.b_ini, -1.0, 1.0)
         return Equilibrium(
             command=D.copy(), stiffness=S.copy(), chords=b, vsj_angles=2.0 * np.arccos(x),
-            tendon_displacement=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
+            tendon_displacement=np.minimum(D, self.n * p.b_ini - b.sum(axis=1)),
+            face_shortening=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
             plate_poses=plates, tip_position=tip[:, :3, 3].copy(), tip_rotation=tip[:, :3, :3].copy(),
             energy=energy, converged=conv, iterations=iters, psi=psi, mode=mode)
 
