@@ -169,7 +169,20 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
     from origami_ros.nodes.sim_node import SimNode
     from origami_ros.nodes.stiffness_scheduler import StiffnessScheduler
 
-    rclpy.init(args=['origami-bringup'])
+    # Ctrl-C / SIGTERM arrive as KeyboardInterrupt in this thread (not through rclpy's handler,
+    # which would shut the context down under the executor), so the nodes are destroyed in order
+    # and the recorder finishes its file while the context is still valid.
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=['origami-bringup'], signal_handler_options=SignalHandlerOptions.NO)
+    old_term = None
+    try:
+        import signal as _signal
+
+        def _term(*_):
+            raise KeyboardInterrupt
+        old_term = _signal.signal(_signal.SIGTERM, _term)
+    except (ValueError, OSError):  # not the main thread
+        pass
     nodes = []
     result: dict = {'checkpoint': checkpoint, 'task': design['task'], 'n_modules': n}
     try:
@@ -241,6 +254,9 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
     except (KeyboardInterrupt, ExternalShutdownException):
         result.update(exit_code=130, error='interrupted')
         return result
+    except Exception as e:  # rclpy errors during an external shutdown, etc.
+        result.update(exit_code=1, error=f'{type(e).__name__}: {e}')
+        return result
     finally:
         result['wall_s'] = round(time.monotonic() - t_start, 2)
         for nd in reversed(nodes):
@@ -252,6 +268,9 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
                 and not result.get('recording'):
             result['recording'] = str(nodes[-1].finished[-1])
         rclpy.try_shutdown()
+        if old_term is not None:
+            import signal as _signal
+            _signal.signal(_signal.SIGTERM, old_term)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

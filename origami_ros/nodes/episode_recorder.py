@@ -29,7 +29,6 @@ warnings; the node never dies of them.
 """
 from __future__ import annotations
 
-import math
 import time
 from datetime import datetime
 from pathlib import Path

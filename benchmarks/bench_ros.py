@@ -1,0 +1,377 @@
+#!/usr/bin/env python3
+"""ROS-side speed benchmark (issue 4): simulator tick, command-to-pose latency, policy inference.
+
+    python benchmarks/bench_ros.py [--out out/bench_ros.json] [--checkpoint DIR] [--samples 150]
+
+Measures, on 5 modules:
+
+* **sim tick** (in this process): ``SimNode._tick`` -- heater lag, stiffness, warm-started
+  forward solve, publishing every topic -- with the command changing every tick like a policy
+  (5 mm steps) and like a 100 Hz stream (0.5 mm steps); also the bare ``ForwardModel.solve``.
+* **latency** (sim_node in its own process, at ``rate_hz`` 50 and 100): the bench publishes a
+  ``/tendon_command`` and times the arrival of the first ``/tip_pose`` that shows the arm at the
+  equilibrium of that command (commands alternate between two displacements whose tips differ by
+  centimetres; a pose matches when it is within 1e-3 mm of the ``ForwardModel`` tip for the
+  command). Commands are sent at random phases of the tick, so the latency includes on average
+  half a tick of waiting (the simulator solves on its timer, not on arrival).
+* **sustained rate**: the ``/tip_pose`` rate received while a new command arrives every 10 ms
+  (sim at 100 Hz), and the fraction of ticks whose pose reflects a new command.
+* **policy inference**: ``LoadedPolicy.act`` on observations of an offline episode, and one full
+  ``PolicyController`` step (observation + inference + clamping), for ``--checkpoint`` (default:
+  the shipped checkpoints/one_obstacle/coopt, else the cached test checkpoint; skipped if none).
+
+Prints a table and writes JSON; the machine (cores, CPU model, load average) is recorded. Targets
+(issue 4): 100 Hz sustained, median command-to-pose latency < 10 ms.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import platform
+import random
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+STIFFNESS = 1.0   # every VSJ (the sim starts its joints there: initial_stiffness)
+
+
+def cpu_model() -> str:
+    try:
+        for line in open('/proc/cpuinfo'):
+            if line.startswith('model name'):
+                return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def stats(x) -> dict:
+    a = np.asarray(x, dtype=float)
+    if a.size == 0:
+        return {'n': 0}
+    return {'n': int(a.size), 'median': float(np.median(a)), 'mean': float(a.mean()),
+            'p95': float(np.percentile(a, 95)), 'max': float(a.max()), 'min': float(a.min())}
+
+
+# ------------------------------------------------------------------------------------------
+# sim tick, in process
+# ------------------------------------------------------------------------------------------
+
+def bench_sim_tick(n_ticks: int) -> dict:
+    import rclpy
+    from origami_ros.model import ForwardModel
+    from origami_ros.nodes.sim_node import SimNode
+
+    from rclpy.parameter import Parameter
+    rclpy.init(args=['bench'])
+    try:
+        # joints at stiffness 1.0 (heated): at ambient (2.5) the force limit keeps the arm straight
+        sim = SimNode(parameter_overrides=[Parameter('initial_stiffness', value=[STIFFNESS]),
+                                           Parameter('marker_rate_hz', value=0.0)])
+        sim._timer.cancel()
+        rng = np.random.default_rng(0)
+        out = {}
+        for label, step in (('policy_5mm', 5.0), ('stream_0p5mm', 0.5)):
+            d = np.array([20.0, 5.0, 0.0])
+            sim.command_mm = d.copy()
+            sim._tick()
+            t_tick, t_solve = [], []
+            for _ in range(n_ticks):
+                d = np.clip(d + rng.uniform(-step, step, 3), 0.0, 80.0)
+                sim.command_mm = d.copy()
+                t0 = time.perf_counter()
+                sim._tick()
+                t_tick.append(time.perf_counter() - t0)
+                t_solve.append(sim.solve_time)
+            out[label] = {'tick_ms': stats(np.array(t_tick) * 1e3),
+                          'solve_ms': stats(np.array(t_solve) * 1e3)}
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    fm = ForwardModel(5)
+    S = np.full(15, STIFFNESS)
+    eq = fm.solve(np.array([20.0, 5.0, 0.0]), S)
+    d, ts = np.array([20.0, 5.0, 0.0]), []
+    for _ in range(n_ticks):
+        d = np.clip(d + rng.uniform(-5, 5, 3), 0.0, 80.0)
+        t0 = time.perf_counter()
+        eq = fm.solve(d, S, start=eq)
+        ts.append(time.perf_counter() - t0)
+    out['forward_solve_5mm_ms'] = stats(np.array(ts) * 1e3)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# latency and sustained rate against a sim_node process
+# ------------------------------------------------------------------------------------------
+
+class Bench:
+    def __init__(self, domain):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from geometry_msgs.msg import PoseStamped
+        from std_msgs.msg import Float64MultiArray
+        from origami_ros.nodes.common import QOS_DEFAULT
+        self.rclpy = rclpy
+        rclpy.init(args=['bench'], domain_id=domain)
+        self.node = rclpy.create_node('bench_ros')
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.Float = Float64MultiArray
+        self.pub = self.node.create_publisher(Float64MultiArray, '/tendon_command', QOS_DEFAULT)
+        self.poses = []
+        self.node.create_subscription(PoseStamped, '/tip_pose', self._on_pose, QOS_DEFAULT)
+
+    def _on_pose(self, m):
+        p = m.pose.position
+        self.poses.append((time.monotonic(), np.array([p.x, p.y, p.z]) * 1e3))
+
+    def spin_for(self, s):
+        end = time.monotonic() + s
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=max(0.0, min(0.002, end - time.monotonic())))
+
+    def spin_until(self, pred, timeout):
+        end = time.monotonic() + timeout
+        while not pred() and time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.001)
+        return pred()
+
+    def send(self, d_mm):
+        m = self.Float()
+        m.data = [float(v) * 1e-3 for v in d_mm]
+        t = time.monotonic()
+        self.pub.publish(m)
+        return t
+
+    def set_rate(self, hz):
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        cli = self.node.create_client(SetParameters, '/sim_node/set_parameters')
+        assert cli.wait_for_service(timeout_sec=10)
+        f = cli.call_async(SetParameters.Request(
+            parameters=[Parameter('rate_hz', value=float(hz)).to_parameter_msg()]))
+        self.spin_until(f.done, 10)
+        assert f.result().results[0].successful, f.result()
+        self.node.destroy_client(cli)
+
+    def close(self):
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def bench_latency(b: Bench, rate: float, samples: int, targets) -> dict:
+    (dA, tipA), (dB, tipB) = targets
+    b.set_rate(rate)
+    b.send(dA)
+    b.spin_until(lambda: b.poses and np.linalg.norm(b.poses[-1][1] - tipA) < 1e-3, 5)
+    b.spin_for(0.3)
+    t_pose0 = len(b.poses)
+    t_rate0 = time.monotonic()
+    lat, misses = [], 0
+    cur = 'A'
+    for _ in range(samples):
+        d, tip = (dB, tipB) if cur == 'A' else (dA, tipA)
+        cur = 'B' if cur == 'A' else 'A'
+        b.spin_for(random.uniform(0.5, 1.5) / rate)        # random phase within the tick
+        n0 = len(b.poses)
+        t_sent = b.send(d)
+        ok = b.spin_until(lambda: any(np.linalg.norm(p - tip) < 1e-3
+                                      for _, p in b.poses[n0:]), 1.0)
+        if not ok:
+            misses += 1
+            continue
+        t_got = next(t for t, p in b.poses[n0:] if np.linalg.norm(p - tip) < 1e-3)
+        lat.append(t_got - t_sent)
+    rx_rate = (len(b.poses) - t_pose0) / (time.monotonic() - t_rate0)
+    return {'rate_hz': rate, 'latency_ms': stats(np.array(lat) * 1e3), 'missed': misses,
+            'tip_pose_rate_hz': rx_rate}
+
+
+def bench_sustained(b: Bench, rate: float, seconds: float) -> dict:
+    b.set_rate(rate)
+    b.spin_for(0.3)
+    n0, t0 = len(b.poses), time.monotonic()
+    d = np.array([20.0, 5.0, 0.0])
+    sent = 0
+    next_t = t0
+    rng = np.random.default_rng(1)
+    while time.monotonic() - t0 < seconds:
+        now = time.monotonic()
+        if now >= next_t:
+            d = np.clip(d + rng.uniform(-0.5, 0.5, 3), 0.0, 80.0)
+            b.send(d)
+            sent += 1
+            next_t += 1.0 / rate
+        b.ex.spin_once(timeout_sec=max(0.0, min(0.002, next_t - time.monotonic())))
+    dt = time.monotonic() - t0
+    tips = [p for _, p in b.poses[n0:]]
+    moved = sum(1 for a, c in zip(tips, tips[1:]) if np.linalg.norm(c - a) > 1e-9)
+    return {'rate_hz': rate, 'seconds': dt, 'commands_per_s': sent / dt,
+            'tip_pose_rate_hz': len(tips) / dt,
+            'fraction_of_poses_moved': moved / max(1, len(tips) - 1)}
+
+
+def ros_benchmarks(samples: int, seconds: float) -> dict:
+    from origami_ros.model import ForwardModel
+    domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
+    log = tempfile.NamedTemporaryFile(prefix='bench_sim-', suffix='.log', delete=False)
+    sim = subprocess.Popen([sys.executable, '-m', 'origami_ros.nodes.sim_node', '--ros-args',
+                            '-p', 'rate_hz:=50.0', '-p', 'marker_rate_hz:=0.0',
+                            '-p', f'initial_stiffness:=[{STIFFNESS}]'],
+                           env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT))
+    fm = ForwardModel(5)
+    S = np.full(15, STIFFNESS)
+    targets = []
+    for d in (np.array([10.0, 0.0, 0.0]), np.array([0.0, 25.0, 0.0])):
+        targets.append((d, fm.solve(d, S).tip_position))
+    sep = float(np.linalg.norm(targets[0][1] - targets[1][1]))
+    assert sep > 10.0, f'latency targets too close ({sep:.2f} mm)'
+    b = Bench(domain)
+    try:
+        assert b.spin_until(lambda: len(b.poses) > 5, 60), Path(log.name).read_text()
+        out = {'latency': [bench_latency(b, r, samples, targets) for r in (50.0, 100.0)],
+               'sustained': bench_sustained(b, 100.0, seconds)}
+    finally:
+        b.close()
+        sim.send_signal(2)
+        try:
+            sim.wait(10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# policy inference
+# ------------------------------------------------------------------------------------------
+
+def find_checkpoint(arg):
+    if arg:
+        return Path(arg)
+    from origami_ros.ckpt_paths import default_checkpoint
+    p = default_checkpoint()
+    if p is not None:
+        return p
+    cands = sorted(glob.glob(os.path.join(tempfile.gettempdir(),
+                                          'origami_ros_test_ckpt_*', 'one_obstacle_S4')))
+    return Path(cands[-1]) if cands else None
+
+
+def bench_policy(ckpt: Path, n: int) -> dict:
+    import torch
+    from origami_ros.control import PolicyController
+    from origami_ros.coopt.checkpoint import load_policy
+    from origami_ros.envs.core import ReachCore
+    from origami_ros.envs.tasks import build_observation, load_task
+    from origami_ros.model.params import ModelParams
+    torch.set_num_threads(1)
+    pol = load_policy(ckpt, n_modules=5)
+    task = load_task(pol.task, 5)
+    core = ReachCore(task, 1)
+    core.set_stiffness(pol.stiffness[None])
+    core.reset()
+    obs = []
+    for _ in range(task.max_steps):
+        o = core.observation()[0]
+        obs.append(o)
+        core.step(pol.act(o)[None])
+    for o in obs[:10]:
+        pol.act(o)                                    # warm-up
+    t = []
+    for k in range(n):
+        o = obs[k % len(obs)]
+        t0 = time.perf_counter()
+        pol.act(o)
+        t.append(time.perf_counter() - t0)
+    ctl = PolicyController(act=pol.act, build_obs=build_observation, n_modules=5,
+                           goal_mm=task.goal, b_ini=ModelParams.from_config().b_ini,
+                           max_steps=0, wait_updates=0)
+    ts = []
+    for k in range(n):
+        now = time.monotonic()
+        ctl.set_joint_states(np.zeros((5, 3)), now)
+        ctl.set_stiffness(pol.stiffness, now)
+        ctl.set_tip([0.0, 0.0, 189.0], now)
+        t0 = time.perf_counter()
+        ctl.tick(now, True)
+        ts.append(time.perf_counter() - t0)
+    return {'checkpoint': str(ckpt), 'act_ms': stats(np.array(t) * 1e3),
+            'controller_step_ms': stats(np.array(ts) * 1e3)}
+
+
+# ------------------------------------------------------------------------------------------
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--out', default='out/bench_ros.json')
+    ap.add_argument('--checkpoint', default=None)
+    ap.add_argument('--samples', type=int, default=150, help='latency samples per rate')
+    ap.add_argument('--ticks', type=int, default=300, help='sim ticks timed in process')
+    ap.add_argument('--sustain-s', type=float, default=4.0)
+    args = ap.parse_args(argv)
+    random.seed(0)
+    os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+    res = {'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
+                       'loadavg_start': os.getloadavg(), 'python': platform.python_version(),
+                       'note': 'shared machine; other jobs may be running'}}
+    res['sim_tick'] = bench_sim_tick(args.ticks)
+    res.update(ros_benchmarks(args.samples, args.sustain_s))
+    ck = find_checkpoint(args.checkpoint)
+    res['policy'] = bench_policy(ck, 300) if ck else {'skipped': 'no checkpoint found'}
+    res['machine']['loadavg_end'] = os.getloadavg()
+
+    lat = {int(r['rate_hz']): r for r in res['latency']}
+    sus = res['sustained']
+    res['targets'] = {
+        'sustained_100hz': sus['tip_pose_rate_hz'] >= 0.99 * 100.0,
+        'median_latency_below_10ms_at_100hz': lat[100]['latency_ms'].get('median', 1e9) < 10.0,
+        'median_latency_below_10ms_at_50hz': lat[50]['latency_ms'].get('median', 1e9) < 10.0,
+    }
+
+    rows = []
+    for k, v in res['sim_tick'].items():
+        s = v['tick_ms'] if 'tick_ms' in v else v
+        rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
+    for r in res['latency']:
+        rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
+    if 'act_ms' in res['policy']:
+        rows.append(('policy act()', res['policy']['act_ms']))
+        rows.append(('policy controller step', res['policy']['controller_step_ms']))
+    print(f'{"quantity":<40} {"median ms":>10} {"p95 ms":>9} {"max ms":>9} {"n":>6}')
+    for name, s in rows:
+        print(f'{name:<40} {s.get("median", float("nan")):10.3f} {s.get("p95", float("nan")):9.3f} '
+              f'{s.get("max", float("nan")):9.3f} {s.get("n", 0):6d}')
+    for r in res['latency']:
+        print(f'/tip_pose received at {r["tip_pose_rate_hz"]:.1f} Hz with sim at '
+              f'{r["rate_hz"]:g} Hz (missed matches: {r["missed"]})')
+    print(f'sustained: {sus["tip_pose_rate_hz"]:.1f} Hz /tip_pose with a new command every '
+          f'{1e3 / sus["rate_hz"]:.0f} ms ({sus["commands_per_s"]:.1f}/s), '
+          f'{100 * sus["fraction_of_poses_moved"]:.0f}% of poses moved')
+    print('targets:', json.dumps(res['targets']))
+    print(f'machine: {res["machine"]["cpus"]} CPUs ({res["machine"]["cpu_model"]}), load '
+          f'{res["machine"]["loadavg_start"][0]:.1f} -> {res["machine"]["loadavg_end"][0]:.1f}; '
+          f'shared with other jobs')
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2))
+    print(f'wrote {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,107 @@
+"""Launch the origami_ros nodes on a full ROS 2 install (after ``colcon build``).
+
+    ros2 launch origami_ros origami_bringup.launch.py
+    ros2 launch origami_ros origami_bringup.launch.py checkpoint:=/path/to/ckpt demo:=false
+
+Starts ``sim_node``, ``stiffness_scheduler``, ``policy_node`` and ``episode_recorder`` as separate
+processes with the parameters of ``config/nodes.yaml`` (``params_file``), the checkpoint's task
+for the simulator, the checkpoint's design for the scheduler, and, with ``demo:=true`` (default),
+the demo overrides of ``config/bringup.yaml`` (fast 0.1 s heater lag). The recorder writes one
+MCAP file per episode to ``output_dir`` and finishes it when the policy publishes
+``/episode_done``; the nodes keep running until Ctrl-C (``origami-bringup`` is the one-shot,
+single-process equivalent that also reports the result).
+
+Wheel-only machines have no ``launch``; its modules are imported inside
+:func:`generate_launch_description`, so this file can be imported and checked anywhere.
+"""
+import json
+import os
+
+PACKAGE = 'origami_ros'
+EXECUTABLES = ('sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder')
+
+
+def _share_dir():
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return get_package_share_directory(PACKAGE)
+    except Exception:  # source tree / no ament index: the repository next to this file
+        return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _default_checkpoint(share):
+    for base in (os.environ.get('ORIGAMI_ROS_CHECKPOINTS_DIR', ''),
+                 os.path.join(share, 'checkpoints'), os.path.join(os.getcwd(), 'checkpoints')):
+        p = os.path.join(base, 'one_obstacle', 'coopt') if base else ''
+        if p and os.path.isfile(os.path.join(p, 'design.json')):
+            return p
+    return ''
+
+
+def _demo_overrides(share):
+    try:
+        import yaml
+        with open(os.path.join(share, 'config', 'bringup.yaml')) as f:
+            data = yaml.safe_load(f) or {}
+        ov = (data.get('bringup') or {}).get('overrides') or {}
+        return {k: v for k, v in ov.items() if isinstance(v, dict)}
+    except Exception:
+        return {}
+
+
+def _nodes(context, *args, **kwargs):
+    from launch.substitutions import LaunchConfiguration
+    from launch_ros.actions import Node
+
+    share = _share_dir()
+    checkpoint = LaunchConfiguration('checkpoint').perform(context) or _default_checkpoint(share)
+    params_file = LaunchConfiguration('params_file').perform(context)
+    output_dir = LaunchConfiguration('output_dir').perform(context)
+    demo = LaunchConfiguration('demo').perform(context).lower() in ('1', 'true', 'yes')
+    overrides = _demo_overrides(share) if demo else {}
+
+    task, n_modules = 'one_obstacle', 5
+    if checkpoint:
+        try:
+            with open(os.path.join(checkpoint, 'design.json')) as f:
+                design = json.load(f)
+            task, n_modules = str(design['task']), int(design['n_modules'])
+        except (OSError, ValueError, KeyError):
+            pass  # policy_node reports a bad checkpoint clearly at start-up
+
+    per_node = {
+        'sim_node': {'task': task, 'n_modules': n_modules},
+        'stiffness_scheduler': {'n_modules': n_modules,
+                                **({'design_file': checkpoint} if checkpoint else {})},
+        'policy_node': {'n_modules': n_modules,
+                        **({'checkpoint': checkpoint} if checkpoint else {})},
+        'episode_recorder': {'output_dir': output_dir},
+    }
+    actions = []
+    for exe in EXECUTABLES:
+        params = [params_file] if params_file else []
+        params.append({**overrides.get(exe, {}), **per_node[exe]})
+        actions.append(Node(package=PACKAGE, executable=exe, name=exe, output='screen',
+                            emulate_tty=True, parameters=params))
+    return actions
+
+
+def generate_launch_description():
+    from launch import LaunchDescription
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+
+    share = _share_dir()
+    return LaunchDescription([
+        DeclareLaunchArgument('checkpoint', default_value='',
+                              description='checkpoint directory (default: the shipped '
+                                          'checkpoints/one_obstacle/coopt)'),
+        DeclareLaunchArgument('params_file',
+                              default_value=os.path.join(share, 'config', 'nodes.yaml'),
+                              description='ROS 2 parameter file for the four nodes'),
+        DeclareLaunchArgument('output_dir', default_value='episodes',
+                              description='directory of the MCAP episode recordings'),
+        DeclareLaunchArgument('demo', default_value='true',
+                              description='apply the demo overrides of config/bringup.yaml '
+                                          '(fast heater lag)'),
+        OpaqueFunction(function=_nodes),
+    ])

@@ -1,0 +1,168 @@
+"""More test helpers (next to ``ros_helpers``): a small cached checkpoint, a fake arm publishing
+the simulator's state topics, and reading recordings with ``rosbags``.
+
+* :func:`small_checkpoint` trains (once per machine and training-code version; cached under the
+  temporary directory, guarded by a file lock so parallel sessions share it) the tiny checkpoint
+  ``origami-train --task one_obstacle --design S4 --timesteps 4096 --n-envs 8 --n-steps 256``:
+  about 30-60 s on the shared 2-core machine the first time, free afterwards.
+  ``ORIGAMI_TEST_CHECKPOINT=<dir>`` uses that checkpoint instead.
+* :func:`shipped_checkpoint` is ``checkpoints/one_obstacle/coopt`` when it is complete, else None.
+* :class:`FakeArm` publishes ``/joint_states``, ``/vsj_stiffness``, ``/tip_pose`` (and
+  ``/collision``) of a straight arm from a timer on a :class:`ros_helpers.TestNode`, and can be
+  paused: enough to drive ``policy_node`` without the simulator.
+* :func:`read_bag` returns ``{topic: [(log_time_ns, msg), ...]}`` and the connections' types.
+"""
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+
+# The cache key: the training command and what decides whether a checkpoint still loads and fits
+# the arm (format, tasks/observation). Not the trainer's code: a checkpoint trained by an older
+# trainer is as good a test input, and others edit that code all the time.
+_TRAIN_INPUTS = ['origami_ros/coopt/checkpoint.py', 'config/tasks.yaml']
+TRAIN_ARGS = ['--task', 'one_obstacle', '--design', 'S4', '--timesteps', '4096', '--n-envs', '8',
+              '--n-steps', '256', '--no-progress']
+
+
+def _train_key() -> str:
+    h = hashlib.sha1(' '.join(TRAIN_ARGS).encode())
+    for rel in _TRAIN_INPUTS:
+        p = REPO / rel
+        files = sorted(p.rglob('*.py')) if p.is_dir() else [p]
+        for f in files:
+            if f.is_file():
+                h.update(str(f.relative_to(REPO)).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def small_checkpoint() -> Path:
+    """Path of the small test checkpoint (trained on first use, then cached)."""
+    env = os.environ.get('ORIGAMI_TEST_CHECKPOINT')
+    if env:
+        return Path(env)
+    from origami_ros.coopt.checkpoint import is_complete
+    base = Path(tempfile.gettempdir()) / f'origami_ros_test_ckpt_{_train_key()}'
+    out = base / 'one_obstacle_S4'
+    if is_complete(out):
+        return out
+    base.mkdir(parents=True, exist_ok=True)
+    with open(base.parent / (base.name + '.lock'), 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not is_complete(out):
+            env = dict(os.environ, OMP_NUM_THREADS='1', PYTHONPATH=str(REPO))
+            r = subprocess.run([PYTHON, '-m', 'origami_ros.cli.train', *TRAIN_ARGS, '--out',
+                                str(out)], cwd=str(REPO), env=env, capture_output=True,
+                               text=True, timeout=600)
+            if r.returncode != 0 or not is_complete(out):
+                raise RuntimeError(f'training the test checkpoint failed ({r.returncode}):\n'
+                                   f'{r.stdout[-2000:]}\n{r.stderr[-4000:]}')
+    return out
+
+
+def shipped_checkpoint() -> Optional[Path]:
+    from origami_ros.coopt.checkpoint import is_complete
+    p = REPO / 'checkpoints' / 'one_obstacle' / 'coopt'
+    return p if is_complete(p) else None
+
+
+class FakeArm:
+    """Publishes a straight arm's state at ``rate_hz`` from a timer on ``tn`` (a TestNode)."""
+
+    def __init__(self, tn, n_modules: int = 5, rate_hz: float = 50.0, stiffness: float = 1.0,
+                 frame_id: str = 'base_link'):
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Float64MultiArray
+        self.tn, self.n = tn, n_modules
+        self.running = True
+        self.count = 0
+        self._JointState, self._PoseStamped = JointState, PoseStamped
+        self._Float, self._Bool = Float64MultiArray, Bool
+        self.pub_js = tn.publisher(JointState, '/joint_states')
+        self.pub_s = tn.publisher(Float64MultiArray, '/vsj_stiffness')
+        self.pub_tip = tn.publisher(PoseStamped, '/tip_pose')
+        self.pub_coll = tn.publisher(Bool, '/collision')
+        self.stiffness = [float(stiffness)] * (3 * n_modules)
+        self.tip_z = (37.5 * n_modules + 1.5) * 1e-3
+        self.collision = False
+        self.frame_id = frame_id
+        self.timer = tn.node.create_timer(1.0 / rate_hz, self._tick)
+
+    def _tick(self):
+        if not self.running:
+            return
+        now = self.tn.node.get_clock().now().to_msg()
+        js = self._JointState()
+        js.header.stamp, js.header.frame_id = now, self.frame_id
+        js.name = [f'tendon_{k}' for k in (1, 2, 3)] + [
+            f'vsj_{j}_{k}' for j in range(1, self.n + 1) for k in (1, 2, 3)]
+        js.position = [0.0] * (3 + 3 * self.n)
+        js.effort = [0.0] * (3 + 3 * self.n)
+        self.pub_js.publish(js)
+        self.pub_s.publish(self._Float(data=self.stiffness))
+        tip = self._PoseStamped()
+        tip.header.stamp, tip.header.frame_id = now, self.frame_id
+        tip.pose.position.z = self.tip_z
+        tip.pose.orientation.w = 1.0
+        self.pub_tip.publish(tip)
+        self.pub_coll.publish(self._Bool(data=self.collision))
+        self.count += 1
+
+    def close(self):
+        self.tn.node.destroy_timer(self.timer)
+
+
+def read_bag(path) -> Tuple[Dict[str, List[tuple]], Dict[str, str], Dict[str, int]]:
+    """``(messages {topic: [(log_ns, msg)]}, types {topic: type}, summary counts {topic: n})``
+    of an MCAP file, read and deserialized with ``rosbags``."""
+    from rosbags.highlevel import AnyReader
+    msgs: Dict[str, List[tuple]] = {}
+    with AnyReader([Path(path)]) as r:
+        types = {c.topic: c.msgtype for c in r.connections}
+        counts = {c.topic: int(c.msgcount) for c in r.connections}
+        for c, t, raw in r.messages():
+            msgs.setdefault(c.topic, []).append((t, r.deserialize(raw, c.msgtype)))
+    return msgs, types, counts
+
+
+def wait_for_file(pattern_dir: Path, glob: str, timeout: float = 10.0) -> List[Path]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = sorted(Path(pattern_dir).glob(glob))
+        if found:
+            return found
+        time.sleep(0.05)
+    return []
+
+
+def scripted_checkpoint(src, dst, action) -> Path:
+    """A copy of checkpoint ``src`` at ``dst`` whose deterministic policy always returns
+    ``action`` (the action head's weights zeroed, its bias set): a real checkpoint directory,
+    loaded by the real code, with a known command sequence ``D_k = clip(k * 5 mm * action)``."""
+    import shutil
+    import numpy as np
+    import torch
+    from stable_baselines3 import PPO
+    src, dst = Path(src), Path(dst)
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns('tensorboard'))
+    model = PPO.load(str(dst / 'policy.zip'), device='cpu')
+    net = model.policy.action_net
+    with torch.no_grad():
+        net.weight.zero_()
+        net.bias.copy_(torch.as_tensor(np.asarray(action, dtype=np.float32)))
+    model.save(str(dst / 'policy.zip'))
+    return dst
