@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.deps-installed
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install test demo bench clean
+.PHONY: install test demo paper bench clean
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,11 +22,23 @@ install: $(STAMP)
 test: install
 	$(PY) -m pytest -q -p no:cacheprovider test
 
+# The ROS 2 bringup with the shipped one_obstacle co-optimised checkpoint: sets the design's
+# stiffness through the scheduler, waits for /stiffness_ready, runs one policy episode on the
+# simulated arm, records it to MCAP and prints the result (exit status 1 if the episode failed).
+# A per-run DDS domain keeps it away from other ROS 2 graphs on this machine.
 demo: install
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$$$ % 200 + 20 ))} \
+	  $(VENV)/bin/origami-bringup --out out/demo
+
+# The paper's figures: stiffness demonstrations and the co-optimisation results table.
+paper: install
 	$(VENV)/bin/origami-paper stiffness-demo --out out/stiffness_demo
+	$(VENV)/bin/origami-paper coopt --checkpoints checkpoints --out out/coopt
 
 bench: install
-	$(VENV)/bin/origami-bench --out out/bench_model.json
+	$(PY) benchmarks/bench_model.py --out out/bench_model.json
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$$$ % 200 + 20 ))} \
+	  $(PY) benchmarks/bench_ros.py --out out/bench_ros.json
 
 clean:
 	rm -rf build install log *.egg-info out

@@ -4,11 +4,23 @@ Data files follow the ament layout so that ``ros2 run`` / ``ros2 launch`` find
 them after ``colcon build``; the package also locates ``config/`` on its own
 (see ``origami_ros.paths``) because wheel-only installs have no ament index.
 """
+import os
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = 'origami_ros'
+
+
+def checkpoint_files():
+    """Shipped checkpoints (without TensorBoard logs) -> share/origami_ros/checkpoints/..."""
+    out = []
+    for d in sorted(glob('checkpoints/*/*')):
+        files = [f for f in sorted(glob(os.path.join(d, '*'))) if os.path.isfile(f)]
+        if files:
+            out.append((os.path.join('share', package_name, d), files))
+    return out
+
 
 setup(
     name=package_name,
@@ -19,7 +31,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
-    ],
+    ] + checkpoint_files(),
     install_requires=['setuptools'],
     extras_require={'test': ['pytest']},
     zip_safe=False,

@@ -138,6 +138,9 @@ def main(argv=None) -> int:
                                        activation_fn=torch.nn.ReLU),
                     tensorboard_log=str(out / 'tensorboard'), seed=args.seed, device='cpu', verbose=0)
     command = 'origami-train ' + ' '.join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    if resumed and (out / 'command.txt').is_file():
+        # keep the history: the commands that made the checkpoint, oldest first
+        command = (out / 'command.txt').read_text().rstrip('\n') + '\n' + command
     run_config = {'task': args.task, 'design': args.design, 'n_modules': args.n_modules, 'seed': args.seed,
                   'timesteps': args.timesteps, 'training': cfg,
                   'model': {k: v for k, v in vars(p).items() if k != 'solver'}}

@@ -1,0 +1,34 @@
+"""The shipped checkpoints are complete, and the one_obstacle co-optimised one reaches the goal."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy
+from origami_ros.evaluation import run_episode
+
+ROOT = Path(__file__).resolve().parents[1] / 'checkpoints'
+SHIPPED = [p for p in sorted(ROOT.glob('*/*')) if p.is_dir()]
+
+
+def test_shipped_checkpoints_exist():
+    names = {(p.parent.name, p.name) for p in SHIPPED}
+    assert ('one_obstacle', 'coopt') in names
+
+
+@pytest.mark.parametrize('path', SHIPPED, ids=[f'{p.parent.name}/{p.name}' for p in SHIPPED])
+def test_checkpoint_complete(path):
+    assert is_complete(path), [f for f in REQUIRED if not (path / f).is_file()]
+    d = json.loads((path / 'design.json').read_text())
+    assert d['task'] == path.parent.name and d['n_modules'] == 5
+    assert (path / 'command.txt').read_text().startswith('origami-train')
+
+
+def test_one_obstacle_coopt_reaches_goal():
+    pol = load_policy(ROOT / 'one_obstacle' / 'coopt', n_modules=5)
+    ep = run_episode(pol)
+    s = ep.summary()
+    assert s['success'], s
+    assert s['final_distance_mm'] < 3.0 and not s['collided']
+    assert np.all(ep.converged)
