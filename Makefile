@@ -34,6 +34,7 @@ demo: install
 paper: install
 	$(VENV)/bin/origami-paper stiffness-demo --out out/stiffness_demo
 	$(VENV)/bin/origami-paper coopt --checkpoints checkpoints --out out/coopt
+	$(VENV)/bin/origami-paper reachability --checkpoints checkpoints --out out/coopt
 
 bench: install
 	$(PY) benchmarks/bench_model.py --out out/bench_model.json

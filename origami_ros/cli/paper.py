@@ -337,6 +337,20 @@ register_subcommand('coopt', 'results table, training curves and trajectories of
                     _add_coopt, _run_coopt)
 
 
+def _run_reach(args) -> int:
+    from . import paper_coopt
+    return paper_coopt.run_reachability(args)
+
+
+def _add_reach(p) -> None:
+    from . import paper_coopt
+    paper_coopt.add_reachability_arguments(p)
+
+
+register_subcommand('reachability', 'closest tip-goal distance over sampled displacements for each shipped design',
+                    _add_reach, _run_reach)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='origami-paper',
                                      description="Reproduce the paper's figures.")

@@ -92,3 +92,45 @@ def run(args) -> int:
     print('\n'.join(lines))
     print(f'wrote {out}/results.md, results.json, curves.png and {len(rows)} trajectory plots')
     return 0
+
+
+def add_reachability_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--checkpoints', default='checkpoints')
+    p.add_argument('--samples', type=int, default=1500)
+    p.add_argument('--seed', type=int, default=1)
+    p.add_argument('--out', required=True)
+
+
+def run_reachability(args) -> int:
+    """Closest tip-goal distance over uniformly sampled displacements, per shipped design.
+
+    Each sample is solved from the straight arm (quasi-static along the straight path), so the
+    number is an estimate of how close the design can get at all, independent of any policy.
+    """
+    from tqdm import tqdm
+
+    from origami_ros.envs.collision import in_collision
+    from origami_ros.envs.tasks import load_task
+    from origami_ros.model import ForwardModel
+
+    fm = ForwardModel(5)
+    rng = np.random.default_rng(args.seed)
+    D = rng.uniform(0.0, fm.params.d_max, (args.samples, 3))
+    rows = []
+    for task, design, path in tqdm(list(find_checkpoints(Path(args.checkpoints))), desc='designs'):
+        S = np.asarray(json.loads((path / 'design.json').read_text())['stiffness'])
+        spec = load_task(task)
+        eq = fm.solve_batch(D, np.tile(S, (len(D), 1)))
+        dist = np.linalg.norm(eq.tip_position - spec.goal, axis=1)
+        coll = in_collision(eq.plate_poses, spec.obstacles) if spec.obstacles else np.zeros(len(D), bool)
+        ok = eq.converged
+        rows.append({'task': task, 'design': design, 'samples': int(len(D)), 'converged': int(ok.sum()),
+                     'min_distance_mm': float(dist[ok].min()),
+                     'min_distance_collision_free_mm': float(dist[ok & ~coll].min()) if np.any(ok & ~coll) else None})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'reachability.json').write_text(json.dumps(rows, indent=2))
+    for r in rows:
+        print(f"{r['task']:14s} {r['design']:9s} closest {r['min_distance_mm']:7.1f} mm, "
+              f"collision-free {r['min_distance_collision_free_mm']:7.1f} mm ({r['converged']}/{r['samples']} converged)")
+    return 0
