@@ -15,9 +15,17 @@ followed by always warm-starting and by rejecting FK steps larger than ``FK_MAX_
 
 Every energy term lives in a module's own frames, so the energy is separable:
 ``E = sum_j [ 1/2 sum_k s_k gamma(b_k)^2 + g_c(b^j) ]`` where ``g_c`` (the spherical-joint
-term, chirality ``c``) depends on the module's three chords only. The VSJ term is analytic;
-``g_c``'s gradient and Hessian come from a 10-point finite-difference stencil with step
-``FD_H`` (truncation ~1e-12, rounding ~1e-11 relative: well below the KKT tolerance).
+term, chirality ``c``) depends on the module's three chords only. The VSJ term is analytic.
+``g_c``'s gradient is analytic too (:func:`module_eval`): the FK sensitivity
+``d psi / d b = -F_psi^-1 F_b`` comes from the same closed-form 3x3 inverse as the FK Newton
+step, the top plate's variations are rigid twists, and ``d(theta^2/2)/dn`` of every joint angle
+is ``-(theta / sin theta)`` times the perpendicular part of the rest direction (finite at
+theta = 0). Its Hessian is exact as well (:func:`module_hessian_ad`): forward-mode
+differentiation of the gradient formula along the three chord directions, at the cost of
+about one more gradient evaluation and no extra FK solve. Both agree with the previous
+10-point finite-difference stencil (:func:`joint_derivs`, step ``FD_H``, kept for checks) to
+its own accuracy, ~1e-9 relative for the gradient and ~1e-4 for the Hessian (the AD Hessian
+agrees with central differences of the analytic gradient to ~3e-9).
 
 The tendon problem ``min E + F_l sum u`` s.t. ``sum_j b_k^j <= N b_ini - d_k + u_k`` is solved
 as ``A b - u + v = c`` with ``u, v >= 0``: every tendon is in one of three modes, TAUT
@@ -28,6 +36,20 @@ projection on the chord box, backtracking on the exact merit
 ``Phi(b) = E(b) + F_l sum_k max(0, (A b - c)_k)``) converges in a few iterations from a
 nearby equilibrium. Large displacement changes are split into increments of at most
 ``substep_mm`` per tendon (quasi-static continuation along the straight path).
+
+Cost per Newton iteration (see :func:`newton_equilibrium`): every iterate, line-search trials
+included, gets FK + energy + gradient in one pass, its FK warm-started from the tangent
+prediction ``psi + dpsi/db (b_trial - b)``; convergence (stationarity <= ``tol_kkt`` on the free
+chords, tendon feasibility <= ``tol_feas``) is tested at every iterate, first with the previous
+iterate's Hessian (the test depends on the gradient; any multipliers passing it certify
+first-order optimality), and only when that fails is the Hessian evaluated there, unless the
+last step was a small full Newton step (< ``H_REUSE_STEP``), after which the previous Hessian
+serves for one more (chord-Newton) step. A solve is reported converged only after a passed
+test; there is no exit on a small step.
+
+Implementation note: the hot functions take the (N, 3) arrays and a module row index rather
+than row views (``b[j]``): every array view or array argument costs numba an atomic
+reference-count update, which was a large share of the run time.
 """
 from __future__ import annotations
 
@@ -37,11 +59,25 @@ import numpy as np
 from numba import njit, prange
 
 FD_H = 1e-4          # mm, step of the reference 10-point stencil (joint_derivs, checks only)
-FD_HG = 1e-6         # mm, forward-difference step of the analytic gradient (solver Hessian)
 FK_TOL = 1e-11       # mm^2, FK residual tolerance (|Q_i - Q_j|^2 - l^2)
 FK_MAX_ITER = 30
-STEP_TOL = 1e-4     # mm, a full Newton step below this ends the solve (see newton_equilibrium)
+H_REUSE_STEP = 0.2   # mm, after a full Newton step smaller than this the next step keeps its Hessian
 FK_MAX_JUMP = 0.6    # rad, an FK solve that moves psi further is treated as a branch jump
+
+# row offsets of module_hessian_ad's work array (rows 0-15 as module_eval's W)
+XV = 16       # unit radial direction of Q_k on its circle
+XQD = 19      # [3 j + k]: tangent of Q_k along direction j
+XDQD = 28     # tangent of dQ_k / dpsi_k
+XCD = 37      # tangent of C_k = dQ_k / dbeta_k
+XGD = 46      # tangent of Gam_k, then of the force f_k
+XWD = 55      # [j]: twist of the frame along direction j
+XOD = 58      # tangent of the centroid o, then of phi_k (per direction)
+XTD = 61      # tangent of the torque tau, then of tau'
+XDM = 64      # d psi_k / d beta_j
+XSC = 67      # per point: drho, d2rho, rho
+XTAU = 70     # tau, then phi_k = f_k . dQ_k
+XTP = 71      # tau'
+XROWS = 72
 
 TAUT = 0
 STALL = 1
@@ -149,65 +185,67 @@ def gamma_sq_derivs(b, b_ini):
 # ---------------------------------------------------------------------------
 # module forward kinematics and spherical-joint energy
 # ---------------------------------------------------------------------------
-@njit(cache=True)
-def _points(bm, psi, tab, a, l, Q, dQ):
+@njit(cache=True, inline='always')
+def _points(b, psi, jm, tabs, c, a, l, W):
+    """Top joint points ``Q_k`` (W rows 0-2) and ``dQ_k / dpsi_k`` (rows 3-5) of module row ``jm``."""
     for k in range(3):
-        beta = bm[int(tab[33 + k])]
+        beta = b[jm, int(tabs[c, 33 + k])]
         s = (a * a - beta * beta + l * l) / (2.0 * l)
         rho2 = a * a - s * s
         if rho2 <= 0.0:
             return False
         rho = math.sqrt(rho2)
-        cp = math.cos(psi[k])
-        sp = math.sin(psi[k])
+        cp = math.cos(psi[jm, k])
+        sp = math.sin(psi[jm, k])
         for i in range(3):
-            C = tab[3 * k + i] + s * tab[9 + 3 * k + i]
-            w = tab[18 + 3 * k + i]
+            C = tabs[c, 3 * k + i] + s * tabs[c, 9 + 3 * k + i]
+            w = tabs[c, 18 + 3 * k + i]
             z = 1.0 if i == 2 else 0.0
-            Q[k, i] = C + rho * (cp * w + sp * z)
-            dQ[k, i] = rho * (-sp * w + cp * z)
+            W[k, i] = C + rho * (cp * w + sp * z)
+            W[3 + k, i] = rho * (-sp * w + cp * z)
     return True
 
 
-@njit(cache=True)
-def _fk_solve(bm, psi, r0, r1, r2, tab, a, l, Q, dQ):
-    """Newton solve of the module FK in place from ``psi`` (``Q``, ``dQ`` filled at the solution).
+@njit(cache=True, inline='always')
+def _fk_solve(b, psi, jm, r0, r1, r2, tabs, c, a, l, W):
+    """Newton solve of the FK of module row ``jm`` in place from ``psi[jm]`` (``W`` rows 0-5:
+    Q and dQ at the solution).
 
     The solution must lie within ``FK_MAX_JUMP`` of the reference angles ``(r0, r1, r2)`` (the
     last accepted FK solution; ``psi`` may be a tangent prediction from it). Returns False (psi
     restored to its entry value) when the FK does not converge, the circles do not exist, or
     the solution jumped (another assembly mode)."""
-    p0 = psi[0]
-    p1 = psi[1]
-    p2 = psi[2]
+    p0 = psi[jm, 0]
+    p1 = psi[jm, 1]
+    p2 = psi[jm, 2]
     ll = l * l
     for it in range(FK_MAX_ITER):
-        if not _points(bm, psi, tab, a, l, Q, dQ):
+        if not _points(b, psi, jm, tabs, c, a, l, W):
             break
-        d01x = Q[0, 0] - Q[1, 0]
-        d01y = Q[0, 1] - Q[1, 1]
-        d01z = Q[0, 2] - Q[1, 2]
-        d12x = Q[1, 0] - Q[2, 0]
-        d12y = Q[1, 1] - Q[2, 1]
-        d12z = Q[1, 2] - Q[2, 2]
-        d20x = Q[2, 0] - Q[0, 0]
-        d20y = Q[2, 1] - Q[0, 1]
-        d20z = Q[2, 2] - Q[0, 2]
+        d01x = W[0, 0] - W[1, 0]
+        d01y = W[0, 1] - W[1, 1]
+        d01z = W[0, 2] - W[1, 2]
+        d12x = W[1, 0] - W[2, 0]
+        d12y = W[1, 1] - W[2, 1]
+        d12z = W[1, 2] - W[2, 2]
+        d20x = W[2, 0] - W[0, 0]
+        d20y = W[2, 1] - W[0, 1]
+        d20z = W[2, 2] - W[0, 2]
         F0 = d01x * d01x + d01y * d01y + d01z * d01z - ll
         F1 = d12x * d12x + d12y * d12y + d12z * d12z - ll
         F2 = d20x * d20x + d20y * d20y + d20z * d20z - ll
         if max(abs(F0), abs(F1), abs(F2)) < FK_TOL:
-            if (abs(psi[0] - r0) > FK_MAX_JUMP or abs(psi[1] - r1) > FK_MAX_JUMP
-                    or abs(psi[2] - r2) > FK_MAX_JUMP):
+            if (abs(psi[jm, 0] - r0) > FK_MAX_JUMP or abs(psi[jm, 1] - r1) > FK_MAX_JUMP
+                    or abs(psi[jm, 2] - r2) > FK_MAX_JUMP):
                 break
             return True
         # J = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]
-        a0 = 2.0 * (d01x * dQ[0, 0] + d01y * dQ[0, 1] + d01z * dQ[0, 2])
-        b1 = 2.0 * (d01x * dQ[1, 0] + d01y * dQ[1, 1] + d01z * dQ[1, 2])
-        a1 = 2.0 * (d12x * dQ[1, 0] + d12y * dQ[1, 1] + d12z * dQ[1, 2])
-        b2 = 2.0 * (d12x * dQ[2, 0] + d12y * dQ[2, 1] + d12z * dQ[2, 2])
-        a2 = 2.0 * (d20x * dQ[2, 0] + d20y * dQ[2, 1] + d20z * dQ[2, 2])
-        b0 = 2.0 * (d20x * dQ[0, 0] + d20y * dQ[0, 1] + d20z * dQ[0, 2])
+        a0 = 2.0 * (d01x * W[3 + 0, 0] + d01y * W[3 + 0, 1] + d01z * W[3 + 0, 2])
+        b1 = 2.0 * (d01x * W[3 + 1, 0] + d01y * W[3 + 1, 1] + d01z * W[3 + 1, 2])
+        a1 = 2.0 * (d12x * W[3 + 1, 0] + d12y * W[3 + 1, 1] + d12z * W[3 + 1, 2])
+        b2 = 2.0 * (d12x * W[3 + 2, 0] + d12y * W[3 + 2, 1] + d12z * W[3 + 2, 2])
+        a2 = 2.0 * (d20x * W[3 + 2, 0] + d20y * W[3 + 2, 1] + d20z * W[3 + 2, 2])
+        b0 = 2.0 * (d20x * W[3 + 0, 0] + d20y * W[3 + 0, 1] + d20z * W[3 + 0, 2])
         det = a0 * a1 * a2 - b1 * b2 * b0
         if abs(det) < 1e-300:
             break
@@ -215,22 +253,37 @@ def _fk_solve(bm, psi, r0, r1, r2, tab, a, l, Q, dQ):
         x0 = (a1 * a2 * F0 + b1 * a2 * F1 + b1 * b2 * F2) / det
         x1 = (b2 * b0 * F0 + a0 * a2 * F1 + a0 * b2 * F2) / det
         x2 = (a1 * b0 * F0 + b1 * b0 * F1 + a0 * a1 * F2) / det
-        psi[0] -= x0
-        psi[1] -= x1
-        psi[2] -= x2
-    psi[0] = p0
-    psi[1] = p1
-    psi[2] = p2
+        psi[jm, 0] -= x0
+        psi[jm, 1] -= x1
+        psi[jm, 2] -= x2
+    psi[jm, 0] = p0
+    psi[jm, 1] = p1
+    psi[jm, 2] = p2
     return False
 
 
 @njit(cache=True)
 def module_fk_work(bm, psi, tab, a, l, Q, dQ):
-    """Solve the module's FK in place (``psi`` updated, ``Q`` filled); allocation-free.
+    """Solve one module's FK in place (``psi`` (3,) updated, ``Q``, ``dQ`` filled); 1-D wrapper
+    of :func:`_fk_solve` (allocating; not used on the solver's hot path).
 
     Returns False (psi restored) when the FK does not converge, the circles do not exist,
     or the solution jumped more than ``FK_MAX_JUMP`` (another assembly mode)."""
-    return _fk_solve(bm, psi, psi[0], psi[1], psi[2], tab, a, l, Q, dQ)
+    W = np.empty((16, 3))
+    bb = np.empty((1, 3))
+    pp = np.empty((1, 3))
+    tt = np.empty((1, tab.shape[0]))
+    for i in range(3):
+        bb[0, i] = bm[i]
+        pp[0, i] = psi[i]
+    tt[0, :] = tab
+    ok = _fk_solve(bb, pp, 0, psi[0], psi[1], psi[2], tt, 0, a, l, W)
+    for i in range(3):
+        psi[i] = pp[0, i]
+        for k in range(3):
+            Q[k, i] = W[k, i]
+            dQ[k, i] = W[3 + k, i]
+    return ok
 
 
 @njit(cache=True)
@@ -245,29 +298,32 @@ def module_fk(bm, psi, tab, a, l):
 @njit(cache=True)
 def top_frame(Q):
     """Top joint frame (R (3,3) columns x,y,z; origin o (3,)) from the top joint points."""
-    R = np.empty((3, 3))
-    o = np.empty(3)
-    _frame(Q, R, o)
-    return R, o
+    W = np.zeros((16, 3))
+    for k in range(3):
+        for i in range(3):
+            W[k, i] = Q[k, i]
+    _frame_w(W)
+    return W[6:9].copy(), W[15].copy()
 
 
 @njit(cache=True, inline='always')
-def _frame(Q, R, o):
+def _frame_w(W):
+    """Top joint frame of the points in W rows 0-2: R into rows 6-8 (columns x, y, z), o into row 15."""
     for i in range(3):
-        o[i] = (Q[0, i] + Q[1, i] + Q[2, i]) / 3.0
-    x0 = Q[0, 0] - o[0]
-    x1 = Q[0, 1] - o[1]
-    x2 = Q[0, 2] - o[2]
+        W[15, i] = (W[0, i] + W[1, i] + W[2, i]) / 3.0
+    x0 = W[0, 0] - W[15, 0]
+    x1 = W[0, 1] - W[15, 1]
+    x2 = W[0, 2] - W[15, 2]
     n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     x0 /= n
     x1 /= n
     x2 /= n
-    u0 = Q[1, 0] - Q[0, 0]
-    u1 = Q[1, 1] - Q[0, 1]
-    u2 = Q[1, 2] - Q[0, 2]
-    v0 = Q[2, 0] - Q[0, 0]
-    v1 = Q[2, 1] - Q[0, 1]
-    v2 = Q[2, 2] - Q[0, 2]
+    u0 = W[1, 0] - W[0, 0]
+    u1 = W[1, 1] - W[0, 1]
+    u2 = W[1, 2] - W[0, 2]
+    v0 = W[2, 0] - W[0, 0]
+    v1 = W[2, 1] - W[0, 1]
+    v2 = W[2, 2] - W[0, 2]
     z0 = u1 * v2 - u2 * v1
     z1 = u2 * v0 - u0 * v2
     z2 = u0 * v1 - u1 * v0
@@ -275,86 +331,48 @@ def _frame(Q, R, o):
     z0 /= n
     z1 /= n
     z2 /= n
-    R[0, 0] = x0
-    R[1, 0] = x1
-    R[2, 0] = x2
-    R[0, 1] = z1 * x2 - z2 * x1
-    R[1, 1] = z2 * x0 - z0 * x2
-    R[2, 1] = z0 * x1 - z1 * x0
-    R[0, 2] = z0
-    R[1, 2] = z1
-    R[2, 2] = z2
-
-
-@njit(cache=True, inline='always')
-def _angle3(u0, u1, u2, v0, v1, v2):
-    cx = u1 * v2 - u2 * v1
-    cy = u2 * v0 - u0 * v2
-    cz = u0 * v1 - u1 * v0
-    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), u0 * v0 + u1 * v1 + u2 * v2)
-
-
-@njit(cache=True)
-def joint_energy_w(Q, tab, kappa, R, o):
-    """Spherical-joint energy ``1/2 kappa sum sigma^2`` of a module with top points ``Q``.
-
-    ``R`` (3,3) and ``o`` (3,) are work arrays (filled with the top frame)."""
-    _frame(Q, R, o)
-    acc = 0.0
-    for m in range(6):
-        lo = int(tab[36 + m])
-        hi = int(tab[42 + m])
-        u0 = Q[hi, 0] - tab[3 * lo]
-        u1 = Q[hi, 1] - tab[3 * lo + 1]
-        u2 = Q[hi, 2] - tab[3 * lo + 2]
-        n = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-        u0 /= n
-        u1 /= n
-        u2 /= n
-        s1 = _angle3(u0, u1, u2, tab[48 + 3 * m], tab[49 + 3 * m], tab[50 + 3 * m])
-        t0 = R[0, 0] * u0 + R[1, 0] * u1 + R[2, 0] * u2
-        t1 = R[0, 1] * u0 + R[1, 1] * u1 + R[2, 1] * u2
-        t2 = R[0, 2] * u0 + R[1, 2] * u1 + R[2, 2] * u2
-        s2 = _angle3(t0, t1, t2, tab[66 + 3 * m], tab[67 + 3 * m], tab[68 + 3 * m])
-        acc += s1 * s1 + s2 * s2
-    return 0.5 * kappa * acc
-
-
-@njit(cache=True)
-def joint_energy(Q, tab, kappa):
-    """Allocating wrapper of :func:`joint_energy_w`."""
-    R = np.empty((3, 3))
-    o = np.empty(3)
-    return joint_energy_w(Q, tab, kappa, R, o)
-
-
-@njit(cache=True)
-def _energy_work(bm, psi, tab, a, l, kappa, W):
-    """(ok, joint energy) at chords ``bm`` from FK warm start ``psi`` (updated). W: (12, 3) work."""
-    Q = W[0:3]
-    dQ = W[3:6]
-    R = W[6:9]
-    o = W[9]
-    if not module_fk_work(bm, psi, tab, a, l, Q, dQ):
-        return False, 0.0
-    return True, joint_energy_w(Q, tab, kappa, R, o)
+    W[6 + 0, 0] = x0
+    W[6 + 1, 0] = x1
+    W[6 + 2, 0] = x2
+    W[6 + 0, 1] = z1 * x2 - z2 * x1
+    W[6 + 1, 1] = z2 * x0 - z0 * x2
+    W[6 + 2, 1] = z0 * x1 - z1 * x0
+    W[6 + 0, 2] = z0
+    W[6 + 1, 2] = z1
+    W[6 + 2, 2] = z2
 
 
 @njit(cache=True)
 def joint_energy_at(bm, psi, tab, a, l, kappa):
-    """(ok, energy) of the spherical joints at chords ``bm``, FK warm-started from ``psi`` (updated)."""
-    W = np.empty((12, 3))
-    return _energy_work(bm, psi, tab, a, l, kappa, W)
+    """(ok, energy) of the spherical joints at chords ``bm`` (3,), FK warm-started from ``psi``
+    (3,, updated); 1-D allocating wrapper of :func:`module_eval` (checks, not the solver)."""
+    W = np.empty((16, 3))
+    bb = np.empty((1, 3))
+    pp = np.empty((1, 3))
+    pr = np.empty((1, 3))
+    tt = np.empty((1, tab.shape[0]))
+    G = np.zeros((1, 3))
+    Dp = np.zeros((1, 3, 3))
+    for i in range(3):
+        bb[0, i] = bm[i]
+        pp[0, i] = psi[i]
+        pr[0, i] = psi[i]
+    tt[0, :] = tab
+    TH = np.zeros((1, 12))
+    ok, e = module_eval(bb, pp, pr, 0, tt, 0, a, l, kappa, False, G, Dp, TH, W)
+    for i in range(3):
+        psi[i] = pp[0, i]
+    return ok, e
 
 
 @njit(cache=True)
 def joint_derivs(bm, psi, tab, a, l, kappa, G, H):
-    """Value, gradient (into G) and Hessian (into H) of the joint term by a 10-point stencil.
+    """Value, gradient (into G) and Hessian (into H) of the joint term by a 10-point stencil
+    (step ``FD_H``). Reference for checking the analytic derivatives; the solver does not use it.
 
     ``psi`` must already solve the FK at ``bm``. Returns (ok, value).
     """
     h = FD_H
-    W = np.empty((12, 3))
     ps = np.empty(3)
     x = np.empty(3)
     fp = np.empty(3)
@@ -362,20 +380,20 @@ def joint_derivs(bm, psi, tab, a, l, kappa, G, H):
     for i in range(3):
         x[i] = bm[i]
         ps[i] = psi[i]
-    ok, f0 = _energy_work(x, ps, tab, a, l, kappa, W)
+    ok, f0 = joint_energy_at(x, ps, tab, a, l, kappa)
     if not ok:
         return False, 0.0
     for i in range(3):
         for q in range(3):
             ps[q] = psi[q]
         x[i] = bm[i] + h
-        ok, fp[i] = _energy_work(x, ps, tab, a, l, kappa, W)
+        ok, fp[i] = joint_energy_at(x, ps, tab, a, l, kappa)
         if not ok:
             return False, 0.0
         for q in range(3):
             ps[q] = psi[q]
         x[i] = bm[i] - h
-        ok, fm[i] = _energy_work(x, ps, tab, a, l, kappa, W)
+        ok, fm[i] = joint_energy_at(x, ps, tab, a, l, kappa)
         if not ok:
             return False, 0.0
         x[i] = bm[i]
@@ -387,14 +405,14 @@ def joint_derivs(bm, psi, tab, a, l, kappa, G, H):
                 ps[q] = psi[q]
             x[i] = bm[i] + h
             x[j] = bm[j] + h
-            ok, fpp = _energy_work(x, ps, tab, a, l, kappa, W)
+            ok, fpp = joint_energy_at(x, ps, tab, a, l, kappa)
             if not ok:
                 return False, 0.0
             for q in range(3):
                 ps[q] = psi[q]
             x[i] = bm[i] - h
             x[j] = bm[j] - h
-            ok, fmm = _energy_work(x, ps, tab, a, l, kappa, W)
+            ok, fmm = joint_energy_at(x, ps, tab, a, l, kappa)
             if not ok:
                 return False, 0.0
             x[i] = bm[i]
@@ -411,20 +429,24 @@ def joint_derivs(bm, psi, tab, a, l, kappa, G, H):
 @njit(cache=True, inline='always')
 def _theta_over_sin(sn, th):
     """``theta / sin(theta)`` from ``sin(theta)`` and ``theta`` (series near 0)."""
-    if sn < 1e-4:
+    if th < 1e-4:
         t2 = th * th
         return 1.0 + t2 / 6.0 + 7.0 * t2 * t2 / 360.0
     return th / sn
 
 
-@njit(cache=True)
-def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
-    """FK, joint energy and (``grad``) its analytic gradient of one module.
+@njit(cache=True, inline='always')
+def module_eval(b, psi, psr, jm, tabs, c, a, l, kappa, grad, G, Dp, TH, W):
+    """FK, joint energy and (``grad``) its analytic gradient of module row ``jm``.
 
-    The FK is solved in place from ``psi`` (a warm start or tangent prediction) and must stay
-    within ``FK_MAX_JUMP`` of ``psi_ref`` (3,). With ``grad``, ``G`` (3,) receives d g_c / d b
-    and ``Dp`` (3, 3) the FK sensitivity ``d psi_k / d b_j`` (for tangent predictions).
-    ``W`` is a (16, 3) work array. Returns (ok, energy).
+    ``b``, ``psi``, ``psr`` are (N, 3) arrays (chords, FK angles, reference angles), ``tabs[c]``
+    the module's chirality table; rows are addressed by index, not sliced, so the hot path makes
+    no array views (each view costs an atomic reference-count update). The FK is solved in place
+    from ``psi[jm]`` (a warm start or tangent prediction) and must stay within ``FK_MAX_JUMP`` of
+    ``psr[jm]``. With ``grad``, ``G[jm]`` receives d g_c / d b and ``Dp[jm]`` (3, 3) the FK
+    sensitivity ``d psi_k / d b_j`` (for tangent predictions) and ``TH[jm]`` (12,) the joint
+    angles (for :func:`module_hessian_ad` at the same point). ``W`` is a (16, 3) work array.
+    Returns (ok, energy).
 
     Gradient: the top joint point ``Q_k = P_k + s(beta) e_k + rho(beta) (cos psi_k w_k + sin psi_k z)``
     depends on its own chord ``beta_k = b_{chord_of[k]}`` and angle ``psi_k``; the FK residuals
@@ -438,37 +460,33 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
     ``tau = sum c x d/dc`` gives the force ``f_k = Gam_k + (M^-1 tau) x r_k`` on ``Q_k`` and
     ``dg/dbeta_j = kappa (f_j . dQ_j/dbeta_j + sum_k (f_k . dQ_k/dpsi_k) dpsi_k/dbeta_j)``.
     """
-    Q = W[0:3]
-    dQ = W[3:6]
-    R = W[6:9]
-    C = W[9:12]        # dQ_k / dbeta_k at fixed psi
-    Gam = W[12:15]     # d E / d Q_k (link terms)
-    o = W[15]
-    if not _fk_solve(bm, psi, psi_ref[0], psi_ref[1], psi_ref[2], tab, a, l, Q, dQ):
+    # W rows: 0-2 Q, 3-5 dQ/dpsi, 6-8 R, 9-11 C = dQ_k/dbeta_k (fixed psi), 12-14 Gam (link
+    # terms of dE/dQ_k, then the forces f_k), 15 o
+    if not _fk_solve(b, psi, jm, psr[jm, 0], psr[jm, 1], psr[jm, 2], tabs, c, a, l, W):
         return False, 0.0
-    _frame(Q, R, o)
+    _frame_w(W)
     if grad:
         for k in range(3):
             for i in range(3):
-                Gam[k, i] = 0.0
+                W[12 + k, i] = 0.0
     tx = 0.0
     ty = 0.0
     tz = 0.0
     acc = 0.0
     for m in range(6):
-        lo = int(tab[36 + m])
-        hi = int(tab[42 + m])
-        n0 = Q[hi, 0] - tab[3 * lo]
-        n1 = Q[hi, 1] - tab[3 * lo + 1]
-        n2 = Q[hi, 2] - tab[3 * lo + 2]
+        lo = int(tabs[c, 36 + m])
+        hi = int(tabs[c, 42 + m])
+        n0 = W[hi, 0] - tabs[c, 3 * lo]
+        n1 = W[hi, 1] - tabs[c, 3 * lo + 1]
+        n2 = W[hi, 2] - tabs[c, 3 * lo + 2]
         nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
         u0 = n0 / nn
         u1 = n1 / nn
         u2 = n2 / nn
         # lower end: angle to the rest direction in the bottom frame
-        y0 = tab[48 + 3 * m]
-        y1 = tab[49 + 3 * m]
-        y2 = tab[50 + 3 * m]
+        y0 = tabs[c, 48 + 3 * m]
+        y1 = tabs[c, 49 + 3 * m]
+        y2 = tabs[c, 50 + 3 * m]
         cx = u1 * y2 - u2 * y1
         cy = u2 * y0 - u0 * y2
         cz = u0 * y1 - u1 * y0
@@ -476,12 +494,12 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
         cs1 = u0 * y0 + u1 * y1 + u2 * y2
         th1 = math.atan2(sn1, cs1)
         # upper end: angle to the rest direction carried by the top frame, c = R c_top
-        q0 = tab[66 + 3 * m]
-        q1 = tab[67 + 3 * m]
-        q2 = tab[68 + 3 * m]
-        c0 = R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2
-        c1 = R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2
-        c2 = R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2
+        q0 = tabs[c, 66 + 3 * m]
+        q1 = tabs[c, 67 + 3 * m]
+        q2 = tabs[c, 68 + 3 * m]
+        c0 = W[6 + 0, 0] * q0 + W[6 + 0, 1] * q1 + W[6 + 0, 2] * q2
+        c1 = W[6 + 1, 0] * q0 + W[6 + 1, 1] * q1 + W[6 + 1, 2] * q2
+        c2 = W[6 + 2, 0] * q0 + W[6 + 2, 1] * q1 + W[6 + 2, 2] * q2
         ex = u1 * c2 - u2 * c1
         ey = u2 * c0 - u0 * c2
         ez = u0 * c1 - u1 * c0
@@ -490,12 +508,14 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
         th2 = math.atan2(sn2, cs2)
         acc += th1 * th1 + th2 * th2
         if grad:
+            TH[jm, 2 * m] = th1
+            TH[jm, 2 * m + 1] = th2
             f1 = _theta_over_sin(sn1, th1) / nn
             f2 = _theta_over_sin(sn2, th2)
             g2 = f2 / nn
-            Gam[hi, 0] -= f1 * (y0 - cs1 * u0) + g2 * (c0 - cs2 * u0)
-            Gam[hi, 1] -= f1 * (y1 - cs1 * u1) + g2 * (c1 - cs2 * u1)
-            Gam[hi, 2] -= f1 * (y2 - cs1 * u2) + g2 * (c2 - cs2 * u2)
+            W[12 + hi, 0] -= f1 * (y0 - cs1 * u0) + g2 * (c0 - cs2 * u0)
+            W[12 + hi, 1] -= f1 * (y1 - cs1 * u1) + g2 * (c1 - cs2 * u1)
+            W[12 + hi, 2] -= f1 * (y2 - cs1 * u2) + g2 * (c2 - cs2 * u2)
             # c x d(theta2^2/2)/dc = -f2 c x u^  (= +f2 u^ x c)
             tx += f2 * ex
             ty += f2 * ey
@@ -504,9 +524,9 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
     if not grad:
         return True, energy
     # twist of the top frame: w = M^-1 sum r_k x dQ_k, M^-1 = (2 / (3 r^2)) (I - z z^T / 2)
-    zx = R[0, 2]
-    zy = R[1, 2]
-    zz = R[2, 2]
+    zx = W[6 + 0, 2]
+    zy = W[6 + 1, 2]
+    zz = W[6 + 2, 2]
     sc = 2.0 / (l * l)            # 2 / (3 r^2) with r^2 = l^2 / 3
     tdz = 0.5 * (tx * zx + ty * zy + tz * zz)
     tx = sc * (tx - tdz * zx)
@@ -521,13 +541,13 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
     ps1 = 0.0
     ps2 = 0.0
     for k in range(3):
-        rx = Q[k, 0] - o[0]
-        ry = Q[k, 1] - o[1]
-        rz = Q[k, 2] - o[2]
-        Gam[k, 0] += ty * rz - tz * ry
-        Gam[k, 1] += tz * rx - tx * rz
-        Gam[k, 2] += tx * ry - ty * rx
-        beta = bm[int(tab[33 + k])]
+        rx = W[k, 0] - W[15, 0]
+        ry = W[k, 1] - W[15, 1]
+        rz = W[k, 2] - W[15, 2]
+        W[12 + k, 0] += ty * rz - tz * ry
+        W[12 + k, 1] += tz * rx - tx * rz
+        W[12 + k, 2] += tx * ry - ty * rx
+        beta = b[jm, int(tabs[c, 33 + k])]
         s = (a * a - beta * beta + ll) / (2.0 * l)
         rho = math.sqrt(a * a - s * s)
         ds = -beta / l
@@ -535,10 +555,10 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
         pc = 0.0
         pq = 0.0
         for i in range(3):
-            ci = ds * tab[9 + 3 * k + i] + drr * (Q[k, i] - tab[3 * k + i] - s * tab[9 + 3 * k + i])
-            C[k, i] = ci
-            pc += Gam[k, i] * ci
-            pq += Gam[k, i] * dQ[k, i]
+            ci = ds * tabs[c, 9 + 3 * k + i] + drr * (W[k, i] - tabs[c, 3 * k + i] - s * tabs[c, 9 + 3 * k + i])
+            W[9 + k, i] = ci
+            pc += W[12 + k, i] * ci
+            pq += W[12 + k, i] * W[3 + k, i]
         if k == 0:
             phi0 = pq
             ps0 = pc
@@ -549,27 +569,27 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
             phi2 = pq
             ps2 = pc
     # F_psi = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]], F_beta the same with C for dQ
-    d01x = Q[0, 0] - Q[1, 0]
-    d01y = Q[0, 1] - Q[1, 1]
-    d01z = Q[0, 2] - Q[1, 2]
-    d12x = Q[1, 0] - Q[2, 0]
-    d12y = Q[1, 1] - Q[2, 1]
-    d12z = Q[1, 2] - Q[2, 2]
-    d20x = Q[2, 0] - Q[0, 0]
-    d20y = Q[2, 1] - Q[0, 1]
-    d20z = Q[2, 2] - Q[0, 2]
-    a0 = d01x * dQ[0, 0] + d01y * dQ[0, 1] + d01z * dQ[0, 2]
-    b1 = d01x * dQ[1, 0] + d01y * dQ[1, 1] + d01z * dQ[1, 2]
-    a1 = d12x * dQ[1, 0] + d12y * dQ[1, 1] + d12z * dQ[1, 2]
-    b2 = d12x * dQ[2, 0] + d12y * dQ[2, 1] + d12z * dQ[2, 2]
-    a2 = d20x * dQ[2, 0] + d20y * dQ[2, 1] + d20z * dQ[2, 2]
-    b0 = d20x * dQ[0, 0] + d20y * dQ[0, 1] + d20z * dQ[0, 2]
-    A0 = d01x * C[0, 0] + d01y * C[0, 1] + d01z * C[0, 2]
-    B1 = d01x * C[1, 0] + d01y * C[1, 1] + d01z * C[1, 2]
-    A1 = d12x * C[1, 0] + d12y * C[1, 1] + d12z * C[1, 2]
-    B2 = d12x * C[2, 0] + d12y * C[2, 1] + d12z * C[2, 2]
-    A2 = d20x * C[2, 0] + d20y * C[2, 1] + d20z * C[2, 2]
-    B0 = d20x * C[0, 0] + d20y * C[0, 1] + d20z * C[0, 2]
+    d01x = W[0, 0] - W[1, 0]
+    d01y = W[0, 1] - W[1, 1]
+    d01z = W[0, 2] - W[1, 2]
+    d12x = W[1, 0] - W[2, 0]
+    d12y = W[1, 1] - W[2, 1]
+    d12z = W[1, 2] - W[2, 2]
+    d20x = W[2, 0] - W[0, 0]
+    d20y = W[2, 1] - W[0, 1]
+    d20z = W[2, 2] - W[0, 2]
+    a0 = d01x * W[3 + 0, 0] + d01y * W[3 + 0, 1] + d01z * W[3 + 0, 2]
+    b1 = d01x * W[3 + 1, 0] + d01y * W[3 + 1, 1] + d01z * W[3 + 1, 2]
+    a1 = d12x * W[3 + 1, 0] + d12y * W[3 + 1, 1] + d12z * W[3 + 1, 2]
+    b2 = d12x * W[3 + 2, 0] + d12y * W[3 + 2, 1] + d12z * W[3 + 2, 2]
+    a2 = d20x * W[3 + 2, 0] + d20y * W[3 + 2, 1] + d20z * W[3 + 2, 2]
+    b0 = d20x * W[3 + 0, 0] + d20y * W[3 + 0, 1] + d20z * W[3 + 0, 2]
+    A0 = d01x * W[9 + 0, 0] + d01y * W[9 + 0, 1] + d01z * W[9 + 0, 2]
+    B1 = d01x * W[9 + 1, 0] + d01y * W[9 + 1, 1] + d01z * W[9 + 1, 2]
+    A1 = d12x * W[9 + 1, 0] + d12y * W[9 + 1, 1] + d12z * W[9 + 1, 2]
+    B2 = d12x * W[9 + 2, 0] + d12y * W[9 + 2, 1] + d12z * W[9 + 2, 2]
+    A2 = d20x * W[9 + 2, 0] + d20y * W[9 + 2, 1] + d20z * W[9 + 2, 2]
+    B0 = d20x * W[9 + 0, 0] + d20y * W[9 + 0, 1] + d20z * W[9 + 0, 2]
     det = a0 * a1 * a2 - b1 * b2 * b0
     if abs(det) < 1e-300:
         return False, 0.0
@@ -594,43 +614,336 @@ def module_eval(bm, psi, psi_ref, tab, a, l, kappa, grad, G, Dp, W):
     e20 = -(j20 * A0 - j22 * B0)
     e21 = -(-j20 * B1 + j21 * A1)
     e22 = -(-j21 * B2 + j22 * A2)
-    c0 = int(tab[33])
-    c1 = int(tab[34])
-    c2 = int(tab[35])
-    G[c0] = kappa * (ps0 + phi0 * e00 + phi1 * e10 + phi2 * e20)
-    G[c1] = kappa * (ps1 + phi0 * e01 + phi1 * e11 + phi2 * e21)
-    G[c2] = kappa * (ps2 + phi0 * e02 + phi1 * e12 + phi2 * e22)
-    Dp[0, c0] = e00
-    Dp[0, c1] = e01
-    Dp[0, c2] = e02
-    Dp[1, c0] = e10
-    Dp[1, c1] = e11
-    Dp[1, c2] = e12
-    Dp[2, c0] = e20
-    Dp[2, c1] = e21
-    Dp[2, c2] = e22
+    ch0 = int(tabs[c, 33])
+    ch1 = int(tabs[c, 34])
+    ch2 = int(tabs[c, 35])
+    G[jm, ch0] = kappa * (ps0 + phi0 * e00 + phi1 * e10 + phi2 * e20)
+    G[jm, ch1] = kappa * (ps1 + phi0 * e01 + phi1 * e11 + phi2 * e21)
+    G[jm, ch2] = kappa * (ps2 + phi0 * e02 + phi1 * e12 + phi2 * e22)
+    Dp[jm, 0, ch0] = e00
+    Dp[jm, 0, ch1] = e01
+    Dp[jm, 0, ch2] = e02
+    Dp[jm, 1, ch0] = e10
+    Dp[jm, 1, ch1] = e11
+    Dp[jm, 1, ch2] = e12
+    Dp[jm, 2, ch0] = e20
+    Dp[jm, 2, ch1] = e21
+    Dp[jm, 2, ch2] = e22
     return True, energy
 
 
-@njit(cache=True)
-def module_hessian(bm, psi, tab, a, l, kappa, G, Dp, H, W, x, ps, Gx, Dpx):
-    """Hessian of the joint term (into ``H``, symmetric) by forward differences of the analytic
-    gradient with step ``FD_HG``, from the solved state (bm, psi) with its gradient ``G`` and FK
-    sensitivity ``Dp``. Each stencil point's FK starts from the tangent prediction
-    ``psi + h Dp[:, j]`` (error O(h^2)), so one Newton iteration solves it to rounding.
-    Truncation ~FD_HG |g'''|, rounding ~1e-16 |G| / FD_HG: ~1e-7 relative. Work: W (16, 3),
-    x, ps (3,), Gx (3,), Dpx (3, 3). Returns ok."""
-    h = FD_HG
+@njit(cache=True, inline='always')
+def _h_theta(sn, cs, th):
+    """``(d/dtheta (theta / sin theta)) / theta`` (series near 0)."""
+    if th < 1e-2:
+        t2 = th * th
+        return 1.0 / 3.0 + 7.0 * t2 / 90.0 + 31.0 * t2 * t2 / 2520.0
+    return (sn - th * cs) / (th * sn * sn)
+
+
+@njit(cache=True, inline='always')
+def module_hessian_ad(b, psi, jm, tabs, c, a, l, kappa, TH, H, X):
+    """Exact Hessian of the joint term (into ``H``) by forward-mode differentiation of
+    :func:`module_eval`'s gradient along the FK solution manifold.
+
+    ``psi[jm]`` must solve the FK at ``b[jm]``, and ``TH[jm]`` hold the joint angles that
+    :func:`module_eval` computed there (the same numbers: the points are recomputed from the
+    same ``b``, ``psi``). The three tangent directions are ``beta_dot = e_j``,
+    ``psi_dot = d psi / d beta e_j``; along them the top plate moves rigidly, so the frame turns
+    with the twist of the top points' tangents, and every quantity of the gradient formula
+    (link directions, rest directions ``c = R c_top``, ``theta / sin theta``, the torque
+    term, ``dQ/dpsi``, ``dQ/dbeta`` and the FK sensitivity ``-F_psi^-1 F_beta``) gets its
+    directional derivative in closed form; no transcendental function is evaluated beyond
+    the gradient's own. ``X`` is a (XROWS, 3) work array. Returns ok.
+    """
+    # X rows: 0-15 as module_eval's W (Q, dQ, R, C, Gam, o); XV.. offsets below
+    W = X
+    if not _points(b, psi, jm, tabs, c, a, l, W):
+        return False
+    _frame_w(W)
+    ll = l * l
+    d2s = -1.0 / l
+    for k in range(3):
+        beta = b[jm, int(tabs[c, 33 + k])]
+        s = (a * a - beta * beta + ll) / (2.0 * l)
+        rho = math.sqrt(a * a - s * s)
+        ds = -beta / l
+        drho = -s * ds / rho
+        d2rho = -(ds * ds + s * d2s + drho * drho) / rho
+        X[XSC + k, 0] = drho
+        X[XSC + k, 1] = d2rho
+        X[XSC + k, 2] = rho
+        for i in range(3):
+            ek = tabs[c, 9 + 3 * k + i]
+            v = (W[k, i] - tabs[c, 3 * k + i] - s * ek) / rho
+            X[XV + k, i] = v
+            W[9 + k, i] = ds * ek + drho * v
+    # FK matrices (halved) and the sensitivity D = -F_psi^-1 F_beta
+    d01x = W[0, 0] - W[1, 0]
+    d01y = W[0, 1] - W[1, 1]
+    d01z = W[0, 2] - W[1, 2]
+    d12x = W[1, 0] - W[2, 0]
+    d12y = W[1, 1] - W[2, 1]
+    d12z = W[1, 2] - W[2, 2]
+    d20x = W[2, 0] - W[0, 0]
+    d20y = W[2, 1] - W[0, 1]
+    d20z = W[2, 2] - W[0, 2]
+    a0 = d01x * W[3 + 0, 0] + d01y * W[3 + 0, 1] + d01z * W[3 + 0, 2]
+    b1 = d01x * W[3 + 1, 0] + d01y * W[3 + 1, 1] + d01z * W[3 + 1, 2]
+    a1 = d12x * W[3 + 1, 0] + d12y * W[3 + 1, 1] + d12z * W[3 + 1, 2]
+    b2 = d12x * W[3 + 2, 0] + d12y * W[3 + 2, 1] + d12z * W[3 + 2, 2]
+    a2 = d20x * W[3 + 2, 0] + d20y * W[3 + 2, 1] + d20z * W[3 + 2, 2]
+    b0 = d20x * W[3 + 0, 0] + d20y * W[3 + 0, 1] + d20z * W[3 + 0, 2]
+    A0 = d01x * W[9 + 0, 0] + d01y * W[9 + 0, 1] + d01z * W[9 + 0, 2]
+    B1 = d01x * W[9 + 1, 0] + d01y * W[9 + 1, 1] + d01z * W[9 + 1, 2]
+    A1 = d12x * W[9 + 1, 0] + d12y * W[9 + 1, 1] + d12z * W[9 + 1, 2]
+    B2 = d12x * W[9 + 2, 0] + d12y * W[9 + 2, 1] + d12z * W[9 + 2, 2]
+    A2 = d20x * W[9 + 2, 0] + d20y * W[9 + 2, 1] + d20z * W[9 + 2, 2]
+    B0 = d20x * W[9 + 0, 0] + d20y * W[9 + 0, 1] + d20z * W[9 + 0, 2]
+    det = a0 * a1 * a2 - b1 * b2 * b0
+    if abs(det) < 1e-300:
+        return False
+    inv = 1.0 / det
+    j00 = a1 * a2 * inv
+    j01 = b1 * a2 * inv
+    j02 = b1 * b2 * inv
+    j10 = b2 * b0 * inv
+    j11 = a0 * a2 * inv
+    j12 = a0 * b2 * inv
+    j20 = a1 * b0 * inv
+    j21 = b1 * b0 * inv
+    j22 = a0 * a1 * inv
+    X[XDM + 0, 0] = -(j00 * A0 - j02 * B0)
+    X[XDM + 0, 1] = -(-j00 * B1 + j01 * A1)
+    X[XDM + 0, 2] = -(-j01 * B2 + j02 * A2)
+    X[XDM + 1, 0] = -(j10 * A0 - j12 * B0)
+    X[XDM + 1, 1] = -(-j10 * B1 + j11 * A1)
+    X[XDM + 1, 2] = -(-j11 * B2 + j12 * A2)
+    X[XDM + 2, 0] = -(j20 * A0 - j22 * B0)
+    X[XDM + 2, 1] = -(-j20 * B1 + j21 * A1)
+    X[XDM + 2, 2] = -(-j21 * B2 + j22 * A2)
+    # tangents of Q, dQ/dpsi, dQ/dbeta; centroid and twist per direction
+    sc = 2.0 / ll
+    zx = W[6 + 0, 2]
+    zy = W[6 + 1, 2]
+    zz = W[6 + 2, 2]
     for j in range(3):
         for i in range(3):
-            x[i] = bm[i]
-            ps[i] = psi[i] + h * Dp[i, j]
-        x[j] = bm[j] + h
-        ok, e = module_eval(x, ps, psi, tab, a, l, kappa, True, Gx, Dpx, W)
-        if not ok:
-            return False
+            X[XOD + j, i] = 0.0
+        for k in range(3):
+            bd = 1.0 if k == j else 0.0
+            pd = X[XDM + k, j]
+            drho = X[XSC + k, 0]
+            d2rho = X[XSC + k, 1]
+            rho = X[XSC + k, 2]
+            for i in range(3):
+                vp = W[3 + k, i] / rho
+                X[XQD + 3 * j + k, i] = W[9 + k, i] * bd + W[3 + k, i] * pd
+                X[XDQD + 3 * j + k, i] = drho * vp * bd - rho * X[XV + k, i] * pd
+                X[XCD + 3 * j + k, i] = (d2s * tabs[c, 9 + 3 * k + i] + d2rho * X[XV + k, i]) * bd + drho * vp * pd
+                X[XOD + j, i] += X[XQD + 3 * j + k, i] / 3.0
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        for k in range(3):
+            rx = W[k, 0] - W[15, 0]
+            ry = W[k, 1] - W[15, 1]
+            rz = W[k, 2] - W[15, 2]
+            qx = X[XQD + 3 * j + k, 0]
+            qy = X[XQD + 3 * j + k, 1]
+            qz = X[XQD + 3 * j + k, 2]
+            mx += ry * qz - rz * qy
+            my += rz * qx - rx * qz
+            mz += rx * qy - ry * qx
+        mdz = 0.5 * (mx * zx + my * zy + mz * zz)
+        X[XWD + j, 0] = sc * (mx - mdz * zx)
+        X[XWD + j, 1] = sc * (my - mdz * zy)
+        X[XWD + j, 2] = sc * (mz - mdz * zz)
+    for k in range(9):
         for i in range(3):
-            H[i, j] = (Gx[i] - G[i]) / h
+            X[XGD + k, i] = 0.0
+    for k in range(3):
+        for i in range(3):
+            W[12 + k, i] = 0.0
+            X[XTAU, i] = 0.0
+            X[XTD + k, i] = 0.0
+    # link terms and their tangents
+    for m in range(6):
+        lo = int(tabs[c, 36 + m])
+        hi = int(tabs[c, 42 + m])
+        n0 = W[hi, 0] - tabs[c, 3 * lo]
+        n1 = W[hi, 1] - tabs[c, 3 * lo + 1]
+        n2 = W[hi, 2] - tabs[c, 3 * lo + 2]
+        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        u0 = n0 / nn
+        u1 = n1 / nn
+        u2 = n2 / nn
+        y0 = tabs[c, 48 + 3 * m]
+        y1 = tabs[c, 49 + 3 * m]
+        y2 = tabs[c, 50 + 3 * m]
+        cx = u1 * y2 - u2 * y1
+        cy = u2 * y0 - u0 * y2
+        cz = u0 * y1 - u1 * y0
+        sn1 = math.sqrt(cx * cx + cy * cy + cz * cz)
+        cs1 = u0 * y0 + u1 * y1 + u2 * y2
+        th1 = TH[jm, 2 * m]
+        f1 = _theta_over_sin(sn1, th1)
+        h1 = _h_theta(sn1, cs1, th1)
+        q0 = tabs[c, 66 + 3 * m]
+        q1 = tabs[c, 67 + 3 * m]
+        q2 = tabs[c, 68 + 3 * m]
+        c0 = W[6 + 0, 0] * q0 + W[6 + 0, 1] * q1 + W[6 + 0, 2] * q2
+        c1 = W[6 + 1, 0] * q0 + W[6 + 1, 1] * q1 + W[6 + 1, 2] * q2
+        c2 = W[6 + 2, 0] * q0 + W[6 + 2, 1] * q1 + W[6 + 2, 2] * q2
+        ex = u1 * c2 - u2 * c1
+        ey = u2 * c0 - u0 * c2
+        ez = u0 * c1 - u1 * c0
+        sn2 = math.sqrt(ex * ex + ey * ey + ez * ez)
+        cs2 = u0 * c0 + u1 * c1 + u2 * c2
+        th2 = TH[jm, 2 * m + 1]
+        f2 = _theta_over_sin(sn2, th2)
+        h2 = _h_theta(sn2, cs2, th2)
+        # A1 = (y - cs1 u) / nn, A2 = (c - cs2 u) / nn; Gam_hi -= f1 A1 + f2 A2; tau += f2 u x c
+        p0 = (y0 - cs1 * u0) / nn
+        p1 = (y1 - cs1 * u1) / nn
+        p2 = (y2 - cs1 * u2) / nn
+        r0 = (c0 - cs2 * u0) / nn
+        r1 = (c1 - cs2 * u1) / nn
+        r2 = (c2 - cs2 * u2) / nn
+        W[12 + hi, 0] -= f1 * p0 + f2 * r0
+        W[12 + hi, 1] -= f1 * p1 + f2 * r1
+        W[12 + hi, 2] -= f1 * p2 + f2 * r2
+        X[XTAU, 0] += f2 * ex
+        X[XTAU, 1] += f2 * ey
+        X[XTAU, 2] += f2 * ez
+        for j in range(3):
+            nd0 = X[XQD + 3 * j + hi, 0]
+            nd1 = X[XQD + 3 * j + hi, 1]
+            nd2 = X[XQD + 3 * j + hi, 2]
+            ndn = (u0 * nd0 + u1 * nd1 + u2 * nd2) / nn
+            ud0 = nd0 / nn - u0 * ndn
+            ud1 = nd1 / nn - u1 * ndn
+            ud2 = nd2 / nn - u2 * ndn
+            cs1d = ud0 * y0 + ud1 * y1 + ud2 * y2
+            f1d = -h1 * f1 * cs1d
+            w0 = X[XWD + j, 0]
+            w1 = X[XWD + j, 1]
+            w2 = X[XWD + j, 2]
+            cd0 = w1 * c2 - w2 * c1
+            cd1 = w2 * c0 - w0 * c2
+            cd2 = w0 * c1 - w1 * c0
+            cs2d = ud0 * c0 + ud1 * c1 + ud2 * c2 + u0 * cd0 + u1 * cd1 + u2 * cd2
+            f2d = -h2 * f2 * cs2d
+            # d/dt (y - cs1 u) / nn = (-cs1d u - cs1 ud) / nn - A1 ndn
+            pd0 = (-cs1d * u0 - cs1 * ud0) / nn - p0 * ndn
+            pd1 = (-cs1d * u1 - cs1 * ud1) / nn - p1 * ndn
+            pd2 = (-cs1d * u2 - cs1 * ud2) / nn - p2 * ndn
+            rd0 = (cd0 - cs2d * u0 - cs2 * ud0) / nn - r0 * ndn
+            rd1 = (cd1 - cs2d * u1 - cs2 * ud1) / nn - r1 * ndn
+            rd2 = (cd2 - cs2d * u2 - cs2 * ud2) / nn - r2 * ndn
+            X[XGD + 3 * j + hi, 0] -= f1d * p0 + f1 * pd0 + f2d * r0 + f2 * rd0
+            X[XGD + 3 * j + hi, 1] -= f1d * p1 + f1 * pd1 + f2d * r1 + f2 * rd1
+            X[XGD + 3 * j + hi, 2] -= f1d * p2 + f1 * pd2 + f2d * r2 + f2 * rd2
+            # d/dt f2 u x c = f2d u x c + f2 (ud x c + u x cd)
+            X[XTD + j, 0] += f2d * ex + f2 * (ud1 * c2 - ud2 * c1 + u1 * cd2 - u2 * cd1)
+            X[XTD + j, 1] += f2d * ey + f2 * (ud2 * c0 - ud0 * c2 + u2 * cd0 - u0 * cd2)
+            X[XTD + j, 2] += f2d * ez + f2 * (ud0 * c1 - ud1 * c0 + u0 * cd1 - u1 * cd0)
+    # tau' = sc (tau - (z.tau) z / 2) and its tangents
+    ztau = zx * X[XTAU, 0] + zy * X[XTAU, 1] + zz * X[XTAU, 2]
+    X[XTP, 0] = sc * (X[XTAU, 0] - 0.5 * ztau * zx)
+    X[XTP, 1] = sc * (X[XTAU, 1] - 0.5 * ztau * zy)
+    X[XTP, 2] = sc * (X[XTAU, 2] - 0.5 * ztau * zz)
+    for j in range(3):
+        zdx = X[XWD + j, 1] * zz - X[XWD + j, 2] * zy
+        zdy = X[XWD + j, 2] * zx - X[XWD + j, 0] * zz
+        zdz = X[XWD + j, 0] * zy - X[XWD + j, 1] * zx
+        ztd = (zdx * X[XTAU, 0] + zdy * X[XTAU, 1] + zdz * X[XTAU, 2]
+               + zx * X[XTD + j, 0] + zy * X[XTD + j, 1] + zz * X[XTD + j, 2])
+        t0 = sc * (X[XTD + j, 0] - 0.5 * ztd * zx - 0.5 * ztau * zdx)
+        t1 = sc * (X[XTD + j, 1] - 0.5 * ztd * zy - 0.5 * ztau * zdy)
+        t2 = sc * (X[XTD + j, 2] - 0.5 * ztd * zz - 0.5 * ztau * zdz)
+        X[XTD + j, 0] = t0
+        X[XTD + j, 1] = t1
+        X[XTD + j, 2] = t2
+    # forces f_k = Gam_k + tau' x r_k and tangents; phi_k = f_k . dQ_k (into tau's row, no
+    # longer needed), ps_k = f_k . C_k
+    for k in range(3):
+        rx = W[k, 0] - W[15, 0]
+        ry = W[k, 1] - W[15, 1]
+        rz = W[k, 2] - W[15, 2]
+        for j in range(3):
+            rdx = X[XQD + 3 * j + k, 0] - X[XOD + j, 0]
+            rdy = X[XQD + 3 * j + k, 1] - X[XOD + j, 1]
+            rdz = X[XQD + 3 * j + k, 2] - X[XOD + j, 2]
+            X[XGD + 3 * j + k, 0] += X[XTD + j, 1] * rz - X[XTD + j, 2] * ry + X[XTP, 1] * rdz - X[XTP, 2] * rdy
+            X[XGD + 3 * j + k, 1] += X[XTD + j, 2] * rx - X[XTD + j, 0] * rz + X[XTP, 2] * rdx - X[XTP, 0] * rdz
+            X[XGD + 3 * j + k, 2] += X[XTD + j, 0] * ry - X[XTD + j, 1] * rx + X[XTP, 0] * rdy - X[XTP, 1] * rdx
+        W[12 + k, 0] += X[XTP, 1] * rz - X[XTP, 2] * ry
+        W[12 + k, 1] += X[XTP, 2] * rx - X[XTP, 0] * rz
+        W[12 + k, 2] += X[XTP, 0] * ry - X[XTP, 1] * rx
+        X[XTAU, k] = W[12 + k, 0] * W[3 + k, 0] + W[12 + k, 1] * W[3 + k, 1] + W[12 + k, 2] * W[3 + k, 2]
+    for j in range(3):
+        # J-dot and F_beta-dot (halved), d01-dot etc.
+        e01x = X[XQD + 3 * j, 0] - X[XQD + 3 * j + 1, 0]
+        e01y = X[XQD + 3 * j, 1] - X[XQD + 3 * j + 1, 1]
+        e01z = X[XQD + 3 * j, 2] - X[XQD + 3 * j + 1, 2]
+        e12x = X[XQD + 3 * j + 1, 0] - X[XQD + 3 * j + 2, 0]
+        e12y = X[XQD + 3 * j + 1, 1] - X[XQD + 3 * j + 2, 1]
+        e12z = X[XQD + 3 * j + 1, 2] - X[XQD + 3 * j + 2, 2]
+        e20x = X[XQD + 3 * j + 2, 0] - X[XQD + 3 * j, 0]
+        e20y = X[XQD + 3 * j + 2, 1] - X[XQD + 3 * j, 1]
+        e20z = X[XQD + 3 * j + 2, 2] - X[XQD + 3 * j, 2]
+        k0 = 3 * j
+        k1 = 3 * j + 1
+        k2 = 3 * j + 2
+        a0d = (e01x * W[3 + 0, 0] + e01y * W[3 + 0, 1] + e01z * W[3 + 0, 2]
+               + d01x * X[XDQD + k0, 0] + d01y * X[XDQD + k0, 1] + d01z * X[XDQD + k0, 2])
+        b1d = (e01x * W[3 + 1, 0] + e01y * W[3 + 1, 1] + e01z * W[3 + 1, 2]
+               + d01x * X[XDQD + k1, 0] + d01y * X[XDQD + k1, 1] + d01z * X[XDQD + k1, 2])
+        a1d = (e12x * W[3 + 1, 0] + e12y * W[3 + 1, 1] + e12z * W[3 + 1, 2]
+               + d12x * X[XDQD + k1, 0] + d12y * X[XDQD + k1, 1] + d12z * X[XDQD + k1, 2])
+        b2d = (e12x * W[3 + 2, 0] + e12y * W[3 + 2, 1] + e12z * W[3 + 2, 2]
+               + d12x * X[XDQD + k2, 0] + d12y * X[XDQD + k2, 1] + d12z * X[XDQD + k2, 2])
+        a2d = (e20x * W[3 + 2, 0] + e20y * W[3 + 2, 1] + e20z * W[3 + 2, 2]
+               + d20x * X[XDQD + k2, 0] + d20y * X[XDQD + k2, 1] + d20z * X[XDQD + k2, 2])
+        b0d = (e20x * W[3 + 0, 0] + e20y * W[3 + 0, 1] + e20z * W[3 + 0, 2]
+               + d20x * X[XDQD + k0, 0] + d20y * X[XDQD + k0, 1] + d20z * X[XDQD + k0, 2])
+        A0d = (e01x * W[9 + 0, 0] + e01y * W[9 + 0, 1] + e01z * W[9 + 0, 2]
+               + d01x * X[XCD + k0, 0] + d01y * X[XCD + k0, 1] + d01z * X[XCD + k0, 2])
+        B1d = (e01x * W[9 + 1, 0] + e01y * W[9 + 1, 1] + e01z * W[9 + 1, 2]
+               + d01x * X[XCD + k1, 0] + d01y * X[XCD + k1, 1] + d01z * X[XCD + k1, 2])
+        A1d = (e12x * W[9 + 1, 0] + e12y * W[9 + 1, 1] + e12z * W[9 + 1, 2]
+               + d12x * X[XCD + k1, 0] + d12y * X[XCD + k1, 1] + d12z * X[XCD + k1, 2])
+        B2d = (e12x * W[9 + 2, 0] + e12y * W[9 + 2, 1] + e12z * W[9 + 2, 2]
+               + d12x * X[XCD + k2, 0] + d12y * X[XCD + k2, 1] + d12z * X[XCD + k2, 2])
+        A2d = (e20x * W[9 + 2, 0] + e20y * W[9 + 2, 1] + e20z * W[9 + 2, 2]
+               + d20x * X[XCD + k2, 0] + d20y * X[XCD + k2, 1] + d20z * X[XCD + k2, 2])
+        B0d = (e20x * W[9 + 0, 0] + e20y * W[9 + 0, 1] + e20z * W[9 + 0, 2]
+               + d20x * X[XCD + k0, 0] + d20y * X[XCD + k0, 1] + d20z * X[XCD + k0, 2])
+        # Ddot = -J^-1 (Jdot D + F_beta-dot); rows of Jdot: [a0d, -b1d, 0], [0, a1d, -b2d], [-b0d, 0, a2d]
+        for k in range(3):
+            kk = 3 * j + k
+            X[XOD + j, k] = (X[XGD + kk, 0] * W[3 + k, 0] + X[XGD + kk, 1] * W[3 + k, 1]
+                             + X[XGD + kk, 2] * W[3 + k, 2] + W[12 + k, 0] * X[XDQD + kk, 0]
+                             + W[12 + k, 1] * X[XDQD + kk, 1] + W[12 + k, 2] * X[XDQD + kk, 2])
+        for q in range(3):
+            fb0 = A0d if q == 0 else (-B1d if q == 1 else 0.0)
+            fb1 = 0.0 if q == 0 else (A1d if q == 1 else -B2d)
+            fb2 = -B0d if q == 0 else (0.0 if q == 1 else A2d)
+            m0 = a0d * X[XDM + 0, q] - b1d * X[XDM + 1, q] + fb0
+            m1 = a1d * X[XDM + 1, q] - b2d * X[XDM + 2, q] + fb1
+            m2 = -b0d * X[XDM + 0, q] + a2d * X[XDM + 2, q] + fb2
+            dd0 = -(j00 * m0 + j01 * m1 + j02 * m2)
+            dd1 = -(j10 * m0 + j11 * m1 + j12 * m2)
+            dd2 = -(j20 * m0 + j21 * m1 + j22 * m2)
+            # column q of Gdot_beta along direction j: ps_q-dot + sum_k phi_k-dot D_kq + phi_k Ddot_kq
+            acc = (X[XTAU, 0] * dd0 + X[XTAU, 1] * dd1 + X[XTAU, 2] * dd2
+                   + X[XOD + j, 0] * X[XDM + 0, q] + X[XOD + j, 1] * X[XDM + 1, q] + X[XOD + j, 2] * X[XDM + 2, q])
+            kq = 3 * j + q
+            acc += (X[XGD + kq, 0] * W[9 + q, 0] + X[XGD + kq, 1] * W[9 + q, 1]
+                    + X[XGD + kq, 2] * W[9 + q, 2] + W[12 + q, 0] * X[XCD + kq, 0]
+                    + W[12 + q, 1] * X[XCD + kq, 1] + W[12 + q, 2] * X[XCD + kq, 2])
+            H[int(tabs[c, 33 + q]), int(tabs[c, 33 + j])] = kappa * acc
     for i in range(3):
         for j in range(i + 1, 3):
             v = 0.5 * (H[i, j] + H[j, i])
@@ -644,14 +957,21 @@ def module_hessian(bm, psi, tab, a, l, kappa, G, Dp, H, W, x, ps, Gx, Dpx):
 # ---------------------------------------------------------------------------
 @njit(cache=True)
 def arm_energy(b, psi, s, tabs, chir, prm):
-    """(ok, total energy) of the arm at chords ``b`` (N,3); ``psi`` (N,3) updated by the FK."""
+    """(ok, total energy) of the arm at chords ``b`` (N,3); ``psi`` (N,3) updated by the FK
+    (warm-started from, and within ``FK_MAX_JUMP`` of, its entry value)."""
     a = prm[P_A]
     l = prm[P_L]
     kappa = prm[P_KAPPA]
     b_ini = prm[P_BINI]
+    N = b.shape[0]
+    W = np.empty((16, 3))
+    psr = psi.copy()
+    G = np.zeros((N, 3))
+    Dp = np.zeros((N, 3, 3))
+    TH = np.zeros((N, 12))
     tot = 0.0
-    for j in range(b.shape[0]):
-        ok, e = joint_energy_at(b[j], psi[j], tabs[chir[j]], a, l, kappa)
+    for j in range(N):
+        ok, e = module_eval(b, psi, psr, j, tabs, chir[j], a, l, kappa, False, G, Dp, TH, W)
         if not ok:
             return False, 0.0
         tot += e
@@ -673,7 +993,7 @@ def _merit(energy, b, cvec, Fl):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _chol_solve_shift(Hm, rhs_cols, ncols, out, L, y):
     """Solve (Hm + delta I) X = rhs for a 3x3 symmetric Hm, with the smallest delta in
     {0, 1e-8, 1e-7, ...} x scale that makes it positive definite (modified Cholesky).
@@ -713,7 +1033,7 @@ def _chol_solve_shift(Hm, rhs_cols, ncols, out, L, y):
     return delta
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _small_solve(M, rhs, idx, n, out, A):
     """Solve M[idx,idx] x = rhs[idx] for n <= 3 selected rows (Gaussian elimination).
     ``A`` is a (3, 4) work array. Returns False when singular."""
@@ -746,12 +1066,14 @@ def _small_solve(M, rhs, idx, n, out, A):
 
 
 @njit(cache=True)
-def _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw):
+def _active_set(b, G, H, r, T, mode, Tn, free, pin, Hinv_rhs, prm, stats, ws, iw):
     """Tendon modes, chord activity and multipliers for the Newton model (G, H) at ``b``.
 
     A few passes until the modes are consistent; ``T`` receives the (clamped) multipliers,
     ``mode`` and ``free`` are updated, ``Hinv_rhs[j]`` = H_F^-1 [G_F, e_1, e_2, e_3] of the final
-    pass. Returns (ok, consistent): ok False when the Schur complement is singular.
+    pass. Chords marked in ``pin`` are held at their bound whatever their multiplier sign
+    (used for the step only, never for the KKT test). Returns (ok, consistent): ok False when
+    the Schur complement is singular.
     ``ws`` (21, 4) and ``iw`` (6,) int are work arrays."""
     N = b.shape[0]
     b_ini = prm[P_BINI]
@@ -788,7 +1110,7 @@ def _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw):
                 gt = G[j, k] + Tn[k]
                 at_up = b[j, k] >= b_ini - bnd_eps
                 at_lo = b[j, k] <= b_min + bnd_eps
-                free[j, k] = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0))
+                free[j, k] = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0) or pin[j, k])
         # per-module Newton solves: H_F^{-1} [G_F, e_1, e_2, e_3]
         for j in range(N):
             for p in range(3):
@@ -816,6 +1138,12 @@ def _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw):
                 qv[k] += Hinv_rhs[j, k, 0]
                 for m2 in range(3):
                     M[k, m2] += Hinv_rhs[j, k, 1 + m2]
+        # a stalled tendon without shortfall (r = 0) whose face has no free chord is not
+        # stalled: its tension is not unique, report the smallest consistent value (as TAUT)
+        for k in range(3):
+            if mode[k] == STALL and nfree[k] == 0 and r[k] <= tolf:
+                mode[k] = TAUT
+                changed = True
         # taut tendons: M_tt T_t = r_t - q_t - M_tf T_f
         nt = 0
         for k in range(3):
@@ -864,7 +1192,7 @@ def _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw):
                 gt = G[j, k] + Tn[k]
                 at_up = b[j, k] >= b_ini - bnd_eps
                 at_lo = b[j, k] <= b_min + bnd_eps
-                fr = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0))
+                fr = not ((at_up and gt < 0.0) or (at_lo and gt > 0.0) or pin[j, k])
                 if fr != free[j, k]:
                     changed = True
         if not changed:
@@ -877,7 +1205,7 @@ def _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw):
     return True, consistent
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _kkt(G, r, T, mode, free):
     """(stationarity, feasibility) residuals: max |G + T| over free chords; tendon constraints."""
     N = G.shape[0]
@@ -908,8 +1236,14 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
     line-search trials). The KKT conditions are checked at every iterate: first with the
     Hessian of the previous iterate (any multipliers that pass the test certify first-order
     optimality; at an optimum they do not depend on the Hessian used), and only if that test
-    fails is the Hessian evaluated at the iterate, the active set recomputed from the modes
-    the iterate started with, the test repeated and a Newton step taken.
+    fails is the exact Hessian evaluated at the iterate, the active set recomputed from the
+    modes the iterate started with, the test repeated and a Newton step taken. After a small
+    full Newton step (< ``H_REUSE_STEP``) the previous Hessian and its active set serve for the
+    next step instead. Converged is returned only from a passed test.
+
+    Chord bounds: a free chord at a bound whose Newton step points out of the box is held at
+    the bound for that step (the clipped step would in general not descend), and when the
+    first, projected trial step is rejected the next trial stops at the first bound reached.
 
     Returns (converged, iterations, energy).
     """
@@ -922,6 +1256,7 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
     Fl = prm[P_FL]
     tolk = prm[P_TOLK]
     tolf = prm[P_TOLF]
+    bnd_eps = 1e-12 * b_ini
     cvec = np.empty(3)
     for k in range(3):
         cvec[k] = N * b_ini - d[k]
@@ -933,8 +1268,12 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
     Gt = np.zeros((N, 3))          # the same at the line-search trial
     Et = np.zeros(N)
     Dpt = np.zeros((N, 3, 3))
+    TH = np.zeros((N, 12))         # joint angles at b (for the Hessian)
+    THt = np.zeros((N, 12))
     Hj = np.zeros((3, 3))
     free = np.zeros((N, 3), dtype=np.bool_)
+    nopin = np.zeros((N, 3), dtype=np.bool_)
+    pin = np.zeros((N, 3), dtype=np.bool_)
     Hinv_rhs = np.zeros((N, 3, 4))
     step = np.zeros((N, 3))
     bt = np.zeros((N, 3))
@@ -944,21 +1283,19 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
     mode0 = np.zeros(3, dtype=np.int64)
     r = np.zeros(3)
     W = np.zeros((16, 3))
+    XH = np.zeros((XROWS, 3))
     ws = np.zeros((21, 4))
     iw = np.zeros(6, dtype=np.int64)
-    x3 = np.zeros(3)
-    p3 = np.zeros(3)
-    g3 = np.zeros(3)
-    d33 = np.zeros((3, 3))
-    ref = np.zeros(3)
     # make the state consistent: FK, energy and gradient at the start
     for j in range(N):
         for k in range(3):
-            ref[k] = psi[j, k]
-        ok, Ej[j] = module_eval(b[j], psi[j], ref, tabs[chir[j]], a, l, kappa, True, Gj[j], Dp[j], W)
+            psit[j, k] = psi[j, k]
+    for j in range(N):
+        ok, Ej[j] = module_eval(b, psi, psit, j, tabs, chir[j], a, l, kappa, True, Gj, Dp, TH, W)
         if not ok:
             return False, 0, 0.0
     have_H = False
+    reuse_ok = False
     energy = 0.0
     for it in range(max_iter):
         # ---- gradient (already known at this iterate) --------------------------
@@ -974,45 +1311,71 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
             for j in range(N):
                 r[k] += b[j, k]
         # ---- KKT check with the previous iterate's Hessian ---------------------------
+        reuse = False
         if have_H:
             for k in range(3):
                 T0[k] = T[k]
                 mode0[k] = mode[k]
-            ok, consistent = _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw)
+            ok, consistent = _active_set(b, G, H, r, T, mode, Tn, free, nopin, Hinv_rhs, prm, stats, ws, iw)
             if ok and consistent:
                 stat, feas = _kkt(G, r, T, mode, free)
                 if stat <= tolk and feas <= tolf:
                     return True, it, energy
-            for k in range(3):
-                T[k] = T0[k]
-                mode[k] = mode0[k]
-        # ---- Hessian at this iterate -------------------------------------------------
-        for j in range(N):
-            if not module_hessian(b[j], psi[j], tabs[chir[j]], a, l, kappa, Gj[j], Dp[j], Hj, W, x3, p3, g3, d33):
-                return False, it, energy
-            for k in range(3):
-                g2, d1, d2 = gamma_sq_derivs(b[j, k], b_ini)
-                for q in range(3):
-                    H[j, k, q] = Hj[k, q]
-                H[j, k, k] += 0.5 * s[j, k] * d2
-        have_H = True
-        # ---- active set / tendon modes, KKT check --------------------------------------
-        ok, converged_pass = _active_set(b, G, H, r, T, mode, Tn, free, Hinv_rhs, prm, stats, ws, iw)
-        if not ok:
-            return False, it, energy
-        stat, feas = _kkt(G, r, T, mode, free)
-        if converged_pass and stat <= tolk and feas <= tolf:
-            return True, it, energy
-        # ---- Newton step ---------------------------------------------------------
-        for j in range(N):
-            for p in range(3):
-                if free[j, p]:
-                    acc = Hinv_rhs[j, p, 0]
+            if ok and reuse_ok:
+                reuse = True
+            else:
+                for k in range(3):
+                    T[k] = T0[k]
+                    mode[k] = mode0[k]
+        if not reuse:
+            # ---- Hessian at this iterate ---------------------------------------------
+            for j in range(N):
+                if not module_hessian_ad(b, psi, j, tabs, chir[j], a, l, kappa, TH, Hj, XH):
+                    return False, it, energy
+                for k in range(3):
+                    g2, d1, d2 = gamma_sq_derivs(b[j, k], b_ini)
                     for q in range(3):
-                        acc += Hinv_rhs[j, p, 1 + q] * T[q]
-                    step[j, p] = -acc
-                else:
-                    step[j, p] = 0.0
+                        H[j, k, q] = Hj[k, q]
+                    H[j, k, k] += 0.5 * s[j, k] * d2
+            have_H = True
+            # ---- active set / tendon modes, KKT check ----------------------------------
+            ok, converged_pass = _active_set(b, G, H, r, T, mode, Tn, free, nopin, Hinv_rhs, prm, stats, ws, iw)
+            if not ok:
+                return False, it, energy
+            stat, feas = _kkt(G, r, T, mode, free)
+            if converged_pass and stat <= tolk and feas <= tolf:
+                return True, it, energy
+        # ---- Newton step ---------------------------------------------------------
+        # A free chord at a bound whose step points out of the box would be clipped, and the
+        # clipped step is in general no descent direction (the line search then stalls):
+        # such chords are held at the bound for this step and the step recomputed.
+        for j in range(N):
+            for k in range(3):
+                pin[j, k] = False
+        for rnd in range(4):
+            for j in range(N):
+                for p in range(3):
+                    if free[j, p]:
+                        acc = Hinv_rhs[j, p, 0]
+                        for q in range(3):
+                            acc += Hinv_rhs[j, p, 1 + q] * T[q]
+                        step[j, p] = -acc
+                    else:
+                        step[j, p] = 0.0
+            if rnd == 3:
+                break
+            out = False
+            for j in range(N):
+                for p in range(3):
+                    if free[j, p] and ((step[j, p] > 0.0 and b[j, p] >= b_ini - bnd_eps)
+                                       or (step[j, p] < 0.0 and b[j, p] <= b_min + bnd_eps)):
+                        pin[j, p] = True
+                        out = True
+            if not out:
+                break
+            ok, cp2 = _active_set(b, G, H, r, T, mode, Tn, free, pin, Hinv_rhs, prm, stats, ws, iw)
+            if not ok:
+                return False, it, energy
         # ratio test: a STALL/SLACK tendon whose residual would cross zero becomes TAUT
         alpha_max = 1.0
         hit = -1
@@ -1032,7 +1395,23 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
                 if al < alpha_max:
                     alpha_max = al
                     hit = k
-        # backtracking on the exact merit; trial FK from the tangent prediction
+        # largest step keeping every chord in its box (the first bound reached)
+        alpha_box = 1e300
+        for j in range(N):
+            for p in range(3):
+                sp_ = step[j, p]
+                if sp_ > 0.0:
+                    dist = b_ini - b[j, p]
+                    if dist > bnd_eps and dist < alpha_box * sp_:
+                        alpha_box = dist / sp_
+                elif sp_ < 0.0:
+                    dist = b[j, p] - b_min
+                    if dist > bnd_eps and dist < -alpha_box * sp_:
+                        alpha_box = dist / (-sp_)
+        # backtracking on the exact merit; trial FK from the tangent prediction. The first trial
+        # is the projected (clipped) step; if it fails and clipping was involved, the next trial
+        # stops where the first chord reaches its bound (an unclipped Newton direction, which
+        # descends), so a chord near its bound cannot stall the search; then halving.
         m0 = _merit(energy, b, cvec, Fl)
         alpha = alpha_max
         accepted = False
@@ -1051,7 +1430,7 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
                     for q in range(3):
                         acc += Dp[j, k, q] * (bt[j, q] - b[j, q])
                     psit[j, k] = acc
-                ok, e = module_eval(bt[j], psit[j], psi[j], tabs[chir[j]], a, l, kappa, True, Gt[j], Dpt[j], W)
+                ok, e = module_eval(bt, psit, psi, j, tabs, chir[j], a, l, kappa, True, Gt, Dpt, THt, W)
                 if not ok:
                     break
                 Et[j] = e
@@ -1062,17 +1441,28 @@ def newton_equilibrium(b, psi, T, mode, s, d, tabs, chir, prm, max_iter, stats):
             if ok and _merit(et, bt, cvec, Fl) <= m0 + 1e-12 * (1.0 + abs(m0)):
                 accepted = True
                 break
-            alpha *= 0.5
+            if ls == 0 and alpha_box < alpha:
+                alpha = alpha_box
+            else:
+                alpha *= 0.5
         if not accepted:
             return False, it, energy
         for j in range(N):
             Ej[j] = Et[j]
+            for m in range(12):
+                TH[j, m] = THt[j, m]
             for k in range(3):
                 b[j, k] = bt[j, k]
                 psi[j, k] = psit[j, k]
                 Gj[j, k] = Gt[j, k]
                 for q in range(3):
                     Dp[j, k, q] = Dpt[j, k, q]
+        smax = 0.0
+        for j in range(N):
+            for k in range(3):
+                smax = max(smax, abs(step[j, k]))
+        # a small full step: the next iterate may keep this Hessian (chord Newton step)
+        reuse_ok = alpha == 1.0 and hit < 0 and smax < H_REUSE_STEP
         if hit >= 0 and alpha == alpha_max:
             mode[hit] = TAUT
         # residual-driven mode fixes after the step
@@ -1157,8 +1547,8 @@ def poses_many(b, psi, tabs, chir, prm, plates, tip):
     l = prm[P_L]
     N = b.shape[1]
     for i in prange(b.shape[0]):
-        W = np.empty((12, 3))
-        ps = np.empty(3)
+        W = np.empty((16, 3))
+        ps = np.empty((N, 3))
         Rw = np.eye(3)                    # module bottom joint frame in the world
         tw = np.zeros(3)
         tw[2] = prm[P_BASE]
@@ -1169,22 +1559,21 @@ def poses_many(b, psi, tabs, chir, prm, plates, tip):
                 plates[i, 0, r_, c_] = 1.0 if r_ == c_ else 0.0
         for j in range(N):
             for q in range(3):
-                ps[q] = psi[i, j, q]
-            Q = W[0:3]
-            dQ = W[3:6]
-            R = W[6:9]
-            o = W[9]
-            module_fk_work(b[i, j], ps, tabs[chir[j]], a, l, Q, dQ)
-            _frame(Q, R, o)
+                ps[j, q] = psi[i, j, q]
+        bi = b[i]
+        for j in range(N):
+            # FK from the solver's psi (a copy: psi itself is left as it is)
+            _fk_solve(bi, ps, j, ps[j, 0], ps[j, 1], ps[j, 2], tabs, chir[j], a, l, W)
+            _frame_w(W)
             for r_ in range(3):
                 acc = tw[r_]
                 for c_ in range(3):
-                    acc += Rw[r_, c_] * o[c_]
+                    acc += Rw[r_, c_] * W[15, c_]
                 tn[r_] = acc
                 for c_ in range(3):
                     acc2 = 0.0
                     for m in range(3):
-                        acc2 += Rw[r_, m] * R[m, c_]
+                        acc2 += Rw[r_, m] * W[6 + m, c_]
                     Rn[r_, c_] = acc2
             for r_ in range(3):
                 for c_ in range(3):
