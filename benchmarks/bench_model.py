@@ -15,12 +15,13 @@ machine (cores, CPU model, numba threads) is noted.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
 import time
 from pathlib import Path
+
+from _report import cpu_model, write_report  # noqa: E402  (benchmarks/ is the script dir)
 
 import numpy as np
 
@@ -28,14 +29,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'test'))
 
 
-def cpu_model() -> str:
-    try:
-        for line in open('/proc/cpuinfo'):
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def main(argv=None) -> int:
@@ -125,10 +118,7 @@ def main(argv=None) -> int:
         print(f'{name:32s} {v:14.1f} {c:10.3f}')
     print(f"ratio fast/reference: warm {res['ratio_warm']:.0f}x, cold {res['ratio_cold']:.0f}x; "
           f"cold tip difference to reference {max(tip_err):.2e} mm")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f'wrote {out}')
+    write_report(res, args.out)
     return 0
 
 

@@ -37,6 +37,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _report import cpu_model, write_report  # noqa: E402  (benchmarks/ is the script dir)
+
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,14 +47,6 @@ sys.path.insert(0, str(ROOT))
 STIFFNESS = 1.0   # every VSJ (the sim starts its joints there: initial_stiffness)
 
 
-def cpu_model() -> str:
-    try:
-        for line in open('/proc/cpuinfo'):
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def stats(x) -> dict:
@@ -366,10 +360,7 @@ def main(argv=None) -> int:
     print(f'machine: {res["machine"]["cpus"]} CPUs ({res["machine"]["cpu_model"]}), load '
           f'{res["machine"]["loadavg_start"][0]:.1f} -> {res["machine"]["loadavg_end"][0]:.1f}; '
           f'shared with other jobs')
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f'wrote {out}')
+    write_report(res, args.out)
     return 0
 
 

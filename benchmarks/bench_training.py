@@ -11,12 +11,13 @@ time of the paper's 4 M-step budget. Prints a table and writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _report import write_report  # noqa: E402  (benchmarks/ is the script dir)
 
 
 def main(argv=None) -> int:
@@ -39,10 +40,7 @@ def main(argv=None) -> int:
     print(f"{'steps':>10s} {'wall s':>8s} {'steps/s':>9s} {'4 M steps (h)':>14s}")
     print(f"{args.steps:10d} {wall:8.1f} {res['steps_per_s']:9.0f} {res['projected_4M_hours']:14.2f}")
     print(f"machine: {res['cores']} cores, load {res['load_avg'][0]:.2f}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f'wrote {out}')
+    write_report(res, args.out)
     return 0
 
 

@@ -292,18 +292,32 @@ class PolicyController:
 # checkpoint metadata (cheap: no torch import)
 # ------------------------------------------------------------------------------------------
 
+def read_design_json(path) -> dict:
+    """A checkpoint's ``design.json``; ``path`` is the file or its checkpoint directory.
+
+    Raises ``OSError`` (missing) or ``ValueError`` (not a JSON object) with a clear text.
+    """
+    p = Path(path).expanduser()
+    f = p / 'design.json' if p.is_dir() else p
+    if not f.is_file():
+        if not p.exists():
+            raise OSError(f'checkpoint directory {p} does not exist')
+        raise OSError(f'checkpoint {p} has no design.json (not a checkpoint directory?)')
+    try:
+        d = json.loads(f.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f'{f}: design.json is not valid JSON: {e}') from None
+    if not isinstance(d, dict):
+        raise ValueError(f'{f}: design.json is not a JSON object')
+    return d
+
+
 def read_checkpoint_design(path) -> dict:
     """``design.json`` of a checkpoint directory (``OSError``/``ValueError`` with a clear text)."""
     p = Path(path).expanduser()
     if not p.is_dir():
         raise OSError(f'checkpoint directory {p} does not exist')
-    f = p / 'design.json'
-    if not f.is_file():
-        raise OSError(f'checkpoint {p} has no design.json (not a checkpoint directory?)')
-    try:
-        d = json.loads(f.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f'checkpoint {p}: design.json is not valid JSON: {e}') from None
+    d = read_design_json(p)
     for k in ('n_modules', 'obs_size', 'task', 'stiffness'):
         if k not in d:
             raise ValueError(f"checkpoint {p}: design.json has no '{k}'")

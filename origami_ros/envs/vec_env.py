@@ -4,12 +4,11 @@ from __future__ import annotations
 from typing import Optional
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core import ReachCore
 from .reach_env import OrigamiReachEnv
-from .tasks import design, load_task
+from .tasks import design
 
 
 class OrigamiReachVecEnv(VecEnv):

@@ -32,7 +32,6 @@ Topics:
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -44,6 +43,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
 from origami_ros import thermal
+from origami_ros.control import read_design_json
 from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, ParamSpec,
                                       StartupError, run_node, validate_array)
 
@@ -102,16 +102,9 @@ PARAMS = [
 
 def load_design_stiffness(path: str) -> np.ndarray:
     """Stiffness array of a checkpoint design: ``path`` is ``design.json`` or its directory."""
+    data = read_design_json(path)
     p = Path(path).expanduser()
-    if p.is_dir():
-        p = p / 'design.json'
-    if not p.is_file():
-        raise OSError(f'design file {p} not found')
-    try:
-        data = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f'design file {p} is not valid JSON: {e}') from None
-    if not isinstance(data, dict) or 'stiffness' not in data:
+    if 'stiffness' not in data:
         raise KeyError(f"design file {p} has no key 'stiffness'")
     s = np.asarray(data['stiffness'], dtype=float).reshape(-1)
     if s.size == 0 or not np.isfinite(s).all():
