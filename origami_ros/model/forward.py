@@ -25,9 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Optional
 
+import numba
 import numpy as np
 
 from . import kernels as K
+
+SERIAL_BELOW = 16   # batches smaller than this are solved on one thread (see solve_batch)
 from .params import ModelParams
 
 
@@ -191,9 +194,19 @@ class ForwardModel:
         iters = np.zeros(B, dtype=np.int64)
         energy = np.zeros(B)
         self.last_stats = np.zeros((B, 2), dtype=np.int64)
-        K.solve_many(b, psi, T, mode, d_from, np.ascontiguousarray(D), s, self._tabs, self._chir, self._prm,
-                     conv, iters, energy, self.last_stats)
-        return self._result(D, S, b, psi, T, mode, conv, iters, energy)
+        # Small batches run on one numba thread: waking the parallel workers costs more than the
+        # solve (~0.2 ms vs up to 5 ms per call on a loaded 2-core machine). Thread count is
+        # per calling thread in numba, so this does not affect other threads.
+        prev = numba.get_num_threads()
+        if B < SERIAL_BELOW and prev > 1:
+            numba.set_num_threads(1)
+        try:
+            K.solve_many(b, psi, T, mode, d_from, np.ascontiguousarray(D), s, self._tabs, self._chir,
+                         self._prm, conv, iters, energy, self.last_stats)
+            return self._result(D, S, b, psi, T, mode, conv, iters, energy)
+        finally:
+            if numba.get_num_threads() != prev:
+                numba.set_num_threads(prev)
 
     def solve(self, D, S, start: Optional[Equilibrium] = None) -> Equilibrium:
         """Equilibrium for displacements D (3,) mm and stiffnesses S (3N,)."""
