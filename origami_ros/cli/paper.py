@@ -323,32 +323,14 @@ register_subcommand('stiffness-demo',
                     _add_stiffness_demo, _run_stiffness_demo)
 
 
-def _run_coopt(args) -> int:
-    from . import paper_coopt
-    return paper_coopt.run(args)
-
-
-def _add_coopt(p) -> None:
-    from . import paper_coopt
-    paper_coopt.add_arguments(p)
-
+# paper_coopt imports only the standard library and numpy at module level (its heavy imports
+# are inside its functions), so it can be registered directly.
+from . import paper_coopt  # noqa: E402
 
 register_subcommand('coopt', 'results table, training curves and trajectories of the shipped checkpoints',
-                    _add_coopt, _run_coopt)
-
-
-def _run_reach(args) -> int:
-    from . import paper_coopt
-    return paper_coopt.run_reachability(args)
-
-
-def _add_reach(p) -> None:
-    from . import paper_coopt
-    paper_coopt.add_reachability_arguments(p)
-
-
+                    paper_coopt.add_arguments, paper_coopt.run)
 register_subcommand('reachability', 'closest tip-goal distance over sampled displacements for each shipped design',
-                    _add_reach, _run_reach)
+                    paper_coopt.add_reachability_arguments, paper_coopt.run_reachability)
 
 
 def build_parser() -> argparse.ArgumentParser:
