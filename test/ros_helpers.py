@@ -455,10 +455,8 @@ def test_node(request):
     tn.close()
 
 
-@pytest.fixture
-def node_process(request):
-    """Factory: ``node_process(module_or_argv, params=..., ...)`` starts a :class:`NodeProcess`
-    on the module's domain; every one started is stopped at the end of the test."""
+def _process_factory(request):
+    """Generator behind both fixtures: yields ``start(target, **kw)``, then stops them all."""
     procs: List[NodeProcess] = []
     dom = module_domain_id(request)
 
@@ -470,20 +468,17 @@ def node_process(request):
     yield start
     for p in procs:
         p.stop()
+
+
+@pytest.fixture
+def node_process(request):
+    """Factory: ``node_process(module_or_argv, params=..., ...)`` starts a :class:`NodeProcess`
+    on the module's domain; every one started is stopped at the end of the test."""
+    yield from _process_factory(request)
 
 
 @pytest.fixture(scope='module')
 def module_process(request):
     """Like :func:`node_process` but the processes live for the whole module (one node start
     shared by several tests)."""
-    procs: List[NodeProcess] = []
-    dom = module_domain_id(request)
-
-    def start(target, **kw) -> NodeProcess:
-        kw.setdefault('domain_id', dom)
-        p = NodeProcess(target, **kw).start()
-        procs.append(p)
-        return p
-    yield start
-    for p in procs:
-        p.stop()
+    yield from _process_factory(request)

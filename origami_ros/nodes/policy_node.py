@@ -220,14 +220,20 @@ class PolicyNode(OrigamiNode):
             return False
         return True
 
-    def _on_tip(self, msg: PoseStamped):
+    def _pose_position(self, msg: PoseStamped, topic: str, limit_m: float):
+        """The message's position (m) if finite, within ``limit_m`` and in our frame, else None
+        (with a rate-limited warning)."""
         p = msg.pose.position
-        arr, why = validate_array([p.x, p.y, p.z], 3, -10.0, 10.0, name='/tip_pose position',
+        arr, why = validate_array([p.x, p.y, p.z], 3, -limit_m, limit_m, name=f'{topic} position',
                                   unit='m')
         if arr is None:
-            self.warn_throttled(f'tip_pose/{why[:30]}', f'{why}; ignored')
-            return
-        if self._frame_ok(msg, '/tip_pose'):
+            self.warn_throttled(f'{topic[1:]}/{why[:30]}', f'{why}; ignored')
+            return None
+        return arr if self._frame_ok(msg, topic) else None
+
+    def _on_tip(self, msg: PoseStamped):
+        arr = self._pose_position(msg, '/tip_pose', 10.0)
+        if arr is not None:
             self.ctl.set_tip(arr / MM, time.monotonic())
 
     def _on_collision(self, msg: Bool):
@@ -241,13 +247,8 @@ class PolicyNode(OrigamiNode):
         self.ready = bool(msg.data)
 
     def _on_goal(self, msg: PoseStamped):
-        p = msg.pose.position
-        arr, why = validate_array([p.x, p.y, p.z], 3, -1.0, 1.0, name='/goal_pose position',
-                                  unit='m')
-        if arr is None:
-            self.warn_throttled(f'goal_pose/{why[:30]}', f'{why}; ignored')
-            return
-        if self._frame_ok(msg, '/goal_pose'):
+        arr = self._pose_position(msg, '/goal_pose', 1.0)
+        if arr is not None:
             self.ctl.set_goal(arr / MM)
             self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from /goal_pose')
 
