@@ -1,17 +1,22 @@
 # Reaching tasks and environment settings (../shared/spec/tasks.md). Lengths in mm.
+# goal_region: box (mm) from which goals are drawn at run time (any-goal planner/policy,
+# ../shared/spec/tasks.md "Any goal"); not every goal in it is reachable.
 # Obstacles: [x0, y_lo, y_hi, z_lo, z_hi] -- a rectangle in the plane x = x0.
 # The y ranges and the first obstacle's z range are this project's choice (the paper gives
 # the planes and the second obstacle's z range).
 tasks:
   reach:
     goal: [-50.0, 0.0, 50.0]
+    goal_region: {x: [-70.0, -30.0], y: [-20.0, 20.0], z: [30.0, 70.0]}
     obstacles: []
   one_obstacle:
     goal: [-50.0, 0.0, 50.0]
+    goal_region: {x: [-70.0, -30.0], y: [-20.0, 20.0], z: [30.0, 70.0]}
     obstacles:
       - [-25.0, -30.0, 30.0, 0.0, 50.0]
   two_obstacles:
     goal: [-50.0, 0.0, 50.0]
+    goal_region: {x: [-70.0, -30.0], y: [-20.0, 20.0], z: [30.0, 70.0]}
     obstacles:
       - [-25.0, -30.0, 30.0, 0.0, 50.0]
       - [-60.0, -30.0, 30.0, 135.0, 200.0]

@@ -19,6 +19,51 @@ class Reward:
 
 
 @dataclass(frozen=True)
+class GoalRegion:
+    """Axis-aligned box of goals (mm) a task serves at run time (``goal_region`` in tasks.yaml).
+
+    Attributes:
+        lo: (3,) lower corner [x, y, z], mm.
+        hi: (3,) upper corner [x, y, z], mm.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Uniform goals in the box.
+
+        Args:
+            rng: random generator.
+            n: number of goals.
+
+        Returns:
+            (n, 3) goals, mm.
+        """
+        return rng.uniform(self.lo, self.hi, size=(int(n), 3))
+
+    def contains(self, goal) -> bool:
+        """Whether ``goal`` (3,) mm lies in the box (borders included)."""
+        g = np.asarray(goal, dtype=np.float64)
+        return bool(np.all(g >= self.lo) and np.all(g <= self.hi))
+
+
+def _goal_region(cfg: dict | None, name: str) -> GoalRegion | None:
+    """Parse ``goal_region: {x: [lo, hi], y: [lo, hi], z: [lo, hi]}`` (mm); None when absent."""
+    if cfg is None:
+        return None
+    try:
+        lo = np.array([float(cfg[a][0]) for a in 'xyz'])
+        hi = np.array([float(cfg[a][1]) for a in 'xyz'])
+    except (KeyError, IndexError, TypeError, ValueError) as e:
+        raise ValueError(f'task {name!r}: goal_region must be {{x: [lo, hi], y: [lo, hi], '
+                         f'z: [lo, hi]}} in mm, got {cfg!r}') from e
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+        raise ValueError(f'task {name!r}: goal_region needs finite bounds with lo <= hi, got {cfg!r}')
+    return GoalRegion(lo=lo, hi=hi)
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """One reaching task and the environment settings it runs with."""
 
@@ -32,6 +77,7 @@ class TaskSpec:
     success_mm: float = 3.0
     terminate_on_collision: bool = True
     reward: Reward = field(default_factory=Reward)
+    goal_region: GoalRegion | None = None
 
 
 def task_names() -> list[str]:
@@ -50,7 +96,9 @@ def load_task(name: str, n_modules: Optional[int] = None, **overrides) -> TaskSp
         env['n_modules'] = int(n_modules)
     env.update(overrides)
     obstacles = tuple(Rectangle(*map(float, o)) for o in t.get('obstacles', []))
-    return TaskSpec(name=name, goal=np.asarray(t['goal'], dtype=np.float64), obstacles=obstacles, **env)
+    region = _goal_region(t.get('goal_region'), name)
+    return TaskSpec(name=name, goal=np.asarray(t['goal'], dtype=np.float64), obstacles=obstacles,
+                    goal_region=region, **env)
 
 
 def design(name_or_values, n_modules: int) -> np.ndarray:
