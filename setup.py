@@ -37,7 +37,8 @@ setup(
     zip_safe=False,
     maintainer='origami_ros developers',
     maintainer_email='dev@origami-ros.invalid',
-    description='Tendon-driven origami manipulator: forward model, RL co-optimisation, ROS 2 nodes.',
+    description=('Tendon-driven origami manipulator: forward model, RL co-optimisation, '
+                 'ROS 2 nodes.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -21,14 +21,16 @@ import sys
 import time
 from pathlib import Path
 
-from _report import cpu_model, write_report  # noqa: E402  (benchmarks/ is the script dir)
-
+import numba
 import numpy as np
+
+from origami_ros.model import ForwardModel
+
+from _report import cpu_model, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'test'))
-
-
+from reference_solver import reference_solve  # noqa: E402  (test/ is put on sys.path above)
 
 
 def main(argv=None) -> int:
@@ -39,10 +41,6 @@ def main(argv=None) -> int:
     ap.add_argument('--ref-arms', type=int, default=3)
     ap.add_argument('--seed', type=int, default=0)
     args = ap.parse_args(argv)
-
-    import numba
-    from origami_ros.model import ForwardModel
-    from reference_solver import reference_solve
 
     rng = np.random.default_rng(args.seed)
     n, B = 5, args.batch
@@ -83,8 +81,8 @@ def main(argv=None) -> int:
             r = reference_solve(n, walk[step][i], S[i], start=r)
             ref_warm_n += 1
     ref_warm_wall = (time.perf_counter() - t0)
-    # subtract nothing: the reference's cold start to walk[0] is part of its cost per warm step here
-    # (honest upper bound is reported separately below)
+    # subtract nothing: the reference's cold start to walk[0] is part of its cost per warm
+    # step here (honest upper bound is reported separately below)
     t0 = time.perf_counter()
     for i in range(k):
         r = reference_solve(n, Dc[i], S[i])
@@ -92,25 +90,27 @@ def main(argv=None) -> int:
     ref_cold_wall = time.perf_counter() - t0
 
     res = {
-        'machine': {'cores': os.cpu_count(), 'cpu': cpu_model(), 'numba_threads': numba.get_num_threads(),
+        'machine': {'cores': os.cpu_count(), 'cpu': cpu_model(),
+                    'numba_threads': numba.get_num_threads(),
                     'python': platform.python_version(), 'load_avg': os.getloadavg()},
         'n_modules': n, 'batch': B,
         'warm': {'equilibria': n_warm, 'wall_s': warm_wall, 'cpu_s': warm_cpu,
                  'eq_per_s': n_warm / warm_wall, 'converged': float(np.mean(conv)),
                  'mean_iterations': float(np.mean(iters))},
-        'cold': {'equilibria': B, 'wall_s': cold_wall, 'cpu_s': cold_cpu, 'eq_per_s': B / cold_wall,
-                 'converged': float(ec.converged.mean())},
+        'cold': {'equilibria': B, 'wall_s': cold_wall, 'cpu_s': cold_cpu,
+                 'eq_per_s': B / cold_wall, 'converged': float(ec.converged.mean())},
         'reference': {'warm_equilibria': ref_warm_n, 'warm_wall_s': ref_warm_wall,
                       'warm_eq_per_s_incl_initial_cold': ref_warm_n / ref_warm_wall,
-                      'cold_equilibria': k, 'cold_wall_s': ref_cold_wall, 'cold_eq_per_s': k / ref_cold_wall,
-                      'cold_tip_difference_mm': tip_err},
+                      'cold_equilibria': k, 'cold_wall_s': ref_cold_wall,
+                      'cold_eq_per_s': k / ref_cold_wall, 'cold_tip_difference_mm': tip_err},
     }
-    res['ratio_warm'] = res['warm']['eq_per_s'] / res['reference']['warm_eq_per_s_incl_initial_cold']
-    res['ratio_cold'] = res['cold']['eq_per_s'] / res['reference']['cold_eq_per_s']
+    ref = res['reference']
+    res['ratio_warm'] = res['warm']['eq_per_s'] / ref['warm_eq_per_s_incl_initial_cold']
+    res['ratio_cold'] = res['cold']['eq_per_s'] / ref['cold_eq_per_s']
     rows = [('warm batched (<=5 mm steps)', res['warm']['eq_per_s'], res['warm']['converged']),
             ('cold from straight', res['cold']['eq_per_s'], res['cold']['converged']),
-            ('reference warm (scipy)', res['reference']['warm_eq_per_s_incl_initial_cold'], float('nan')),
-            ('reference cold (scipy)', res['reference']['cold_eq_per_s'], float('nan'))]
+            ('reference warm (scipy)', ref['warm_eq_per_s_incl_initial_cold'], float('nan')),
+            ('reference cold (scipy)', ref['cold_eq_per_s'], float('nan'))]
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu']}, numba threads "
           f"{res['machine']['numba_threads']}, load {res['machine']['load_avg'][0]:.2f}")
     print(f"{'case':32s} {'equilibria/s':>14s} {'converged':>10s}")

@@ -17,7 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from _report import write_report  # noqa: E402  (benchmarks/ is the script dir)
+from origami_ros.cli.train import main as train
+
+from _report import write_report
 
 
 def main(argv=None) -> int:
@@ -25,7 +27,6 @@ def main(argv=None) -> int:
     ap.add_argument('--steps', type=int, default=65536)
     ap.add_argument('--out', default='out/bench_training.json')
     args = ap.parse_args(argv)
-    from origami_ros.cli.train import main as train
     with tempfile.TemporaryDirectory() as d:
         t0, c0 = time.perf_counter(), time.process_time()
         rc = train(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', str(args.steps),
@@ -36,9 +37,11 @@ def main(argv=None) -> int:
         return rc
     res = {'steps': args.steps, 'wall_s': wall, 'cpu_s': cpu, 'steps_per_s': args.steps / wall,
            'projected_4M_hours': 4e6 / (args.steps / wall) / 3600, 'cores': os.cpu_count(),
-           'load_avg': os.getloadavg(), 'includes': 'process start-up, JIT cache load, final checkpoint'}
+           'load_avg': os.getloadavg(),
+           'includes': 'process start-up, JIT cache load, final checkpoint'}
     print(f"{'steps':>10s} {'wall s':>8s} {'steps/s':>9s} {'4 M steps (h)':>14s}")
-    print(f"{args.steps:10d} {wall:8.1f} {res['steps_per_s']:9.0f} {res['projected_4M_hours']:14.2f}")
+    print(f"{args.steps:10d} {wall:8.1f} {res['steps_per_s']:9.0f} "
+          f"{res['projected_4M_hours']:14.2f}")
     print(f"machine: {res['cores']} cores, load {res['load_avg'][0]:.2f}")
     write_report(res, args.out)
     return 0

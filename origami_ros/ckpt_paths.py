@@ -10,15 +10,15 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import List, Optional
 
 _PKG = Path(__file__).resolve().parent
 
 __all__ = ['checkpoint_candidates', 'checkpoints_dir', 'default_checkpoint']
 
 
-def checkpoint_candidates() -> List[Path]:
-    out: List[Path] = []
+def checkpoint_candidates() -> list[Path]:
+    """Folders that may hold the checkpoints, in the order they are tried."""
+    out: list[Path] = []
     env = os.environ.get('ORIGAMI_ROS_CHECKPOINTS_DIR')
     if env:
         out.append(Path(env).expanduser())
@@ -47,7 +47,7 @@ def checkpoints_dir() -> Path:
                             + ', '.join(str(c) for c in checkpoint_candidates()) + ')')
 
 
-def default_checkpoint(task: str = 'one_obstacle', design: str = 'coopt') -> Optional[Path]:
+def default_checkpoint(task: str = 'one_obstacle', design: str = 'coopt') -> Path | None:
     """``<checkpoints>/<task>/<design>`` if it holds a checkpoint (design.json), else None."""
     for c in checkpoint_candidates():
         p = c / task / design

@@ -41,9 +41,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Optional, Tuple
 
 import numpy as np
+
+from origami_ros.paths import load_config
 
 __all__ = ['ThermalParams', 'stiffness_from_temperature', 'temperature_for_stiffness',
            'heater_step', 'heater_response', 'clamp_setpoints', 'ThermalState']
@@ -86,13 +87,12 @@ class ThermalParams:
         return math.log(0.5) / math.log(ug)
 
     @classmethod
-    def from_config(cls, cfg: Optional[dict] = None, **overrides) -> 'ThermalParams':
+    def from_config(cls, cfg: dict | None = None, **overrides) -> ThermalParams:
         """From ``config/thermal.yaml`` (or the given dict), then keyword overrides (None ignored).
 
         Missing keys take the defaults above; unknown keys are an error (typos).
         """
         if cfg is None:
-            from origami_ros.paths import load_config
             try:
                 cfg = load_config('thermal')
             except FileNotFoundError:
@@ -110,13 +110,16 @@ class ThermalParams:
 _DEFAULT = ThermalParams()
 
 
-def _p(params: Optional[ThermalParams]) -> ThermalParams:
+def _p(params: ThermalParams | None) -> ThermalParams:
     return _DEFAULT if params is None else params
 
 
-def stiffness_from_temperature(T, params: Optional[ThermalParams] = None) -> np.ndarray:
-    """Stiffness of a VSJ at temperature ``T`` (°C, scalar or array). Monotonically
-    non-increasing, strictly decreasing on ``(t_rigid, t_soft)``, in ``[s_soft, s_rigid]``."""
+def stiffness_from_temperature(T, params: ThermalParams | None = None) -> np.ndarray:
+    """Stiffness of a VSJ at temperature ``T`` (°C, scalar or array).
+
+    Monotonically non-increasing, strictly decreasing on ``(t_rigid, t_soft)``, in
+    ``[s_soft, s_rigid]``.
+    """
     pr = _p(params)
     T = np.asarray(T, dtype=np.float64)
     if np.isnan(T).any():
@@ -127,7 +130,7 @@ def stiffness_from_temperature(T, params: Optional[ThermalParams] = None) -> np.
     return np.clip(pr.s_rigid - (pr.s_rigid - pr.s_soft) * f, pr.s_soft, pr.s_rigid)
 
 
-def temperature_for_stiffness(S, params: Optional[ThermalParams] = None) -> np.ndarray:
+def temperature_for_stiffness(S, params: ThermalParams | None = None) -> np.ndarray:
     """Inverse of the curve: the temperature (°C) at which a VSJ has stiffness ``S``.
 
     Vectorised. ``S = s_rigid`` gives ``t_rigid`` (no heating), ``S = s_soft`` gives ``t_soft``
@@ -154,8 +157,10 @@ def temperature_for_stiffness(S, params: Optional[ThermalParams] = None) -> np.n
 
 
 def heater_step(T, T_set, dt: float, tau: float) -> np.ndarray:
-    """Advance temperatures ``T`` towards setpoints ``T_set`` over ``dt`` s (exact first-order
-    lag with time constant ``tau`` s, setpoint held over the step)."""
+    """Advance temperatures ``T`` towards setpoints ``T_set`` over ``dt`` s.
+
+    Exact first-order lag with time constant ``tau`` s, the setpoint held over the step.
+    """
     if not (dt >= 0 and math.isfinite(dt)):
         raise ValueError(f'dt must be finite and >= 0, got {dt}')
     if not (tau > 0 and math.isfinite(tau)):
@@ -172,7 +177,7 @@ def heater_response(T0, T_set, t, tau: float) -> np.ndarray:
 
 
 def clamp_setpoints(T_set, lo: float = _DEFAULT.setpoint_min,
-                    hi: float = _DEFAULT.setpoint_max) -> Tuple[np.ndarray, np.ndarray]:
+                    hi: float = _DEFAULT.setpoint_max) -> tuple[np.ndarray, np.ndarray]:
     """Clamp heater setpoints into the safe range ``[lo, hi]`` °C.
 
     Returns ``(clamped, mask)`` where ``mask`` marks the entries that were changed. NaN is not
@@ -190,7 +195,7 @@ def clamp_setpoints(T_set, lo: float = _DEFAULT.setpoint_min,
 class ThermalState:
     """Temperatures of ``n`` VSJs with their setpoints (a small convenience for the simulator)."""
 
-    def __init__(self, n: int, params: Optional[ThermalParams] = None,
+    def __init__(self, n: int, params: ThermalParams | None = None,
                  initial_stiffness=None):
         self.params = _p(params)
         self.n = int(n)
@@ -215,11 +220,17 @@ class ThermalState:
         self.setpoint[:] = out
         return mask
 
-    def step(self, dt: float, tau: Optional[float] = None) -> np.ndarray:
+    def step(self, dt: float, tau: float | None = None) -> np.ndarray:
+        """Advance the temperatures by ``dt`` s (time constant ``tau`` s, default the params').
+
+        Returns:
+            The temperatures (n,) in °C after the step (the state's own array).
+        """
         self.temperature[:] = heater_step(self.temperature, self.setpoint, dt,
                                           self.params.tau if tau is None else tau)
         return self.temperature
 
     @property
     def stiffness(self) -> np.ndarray:
+        """Stiffness (n,) of every joint at its current temperature."""
         return stiffness_from_temperature(self.temperature, self.params)

@@ -9,9 +9,19 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from origami_ros.envs.collision import (
-    ArmGeometry, Rectangle, arm_obstacle_distance, arm_segments, in_collision, min_clearance,
-    min_distance, obstacle_arrays, point_rectangle_distance, segment_rectangle_distance,
-    segment_rectangle_distance_by_edges, segment_segment_distance)
+    ArmGeometry,
+    Rectangle,
+    arm_obstacle_distance,
+    arm_segments,
+    in_collision,
+    min_clearance,
+    min_distance,
+    obstacle_arrays,
+    point_rectangle_distance,
+    segment_rectangle_distance,
+    segment_rectangle_distance_by_edges,
+    segment_segment_distance,
+)
 
 R_JOINT = 17.8979
 H = 32.0
@@ -222,7 +232,8 @@ def test_segment_segment_against_bvls():
     p0, p1, q0, q1 = (rng.normal(size=(n, 3)) for _ in range(4))
     p1[:30] = p0[:30]                                  # point vs segment
     q1[30:60] = q0[30:60]
-    q1[60:90] = q0[60:90]; p1[60:90] = p0[60:90]        # point vs point
+    q1[60:90] = q0[60:90]                               # point vs point
+    p1[60:90] = p0[60:90]
     q1[90:150] = q0[90:150] + 0.7 * (p1[90:150] - p0[90:150])   # parallel
     q1[150:180] = q0[150:180] + (p1[150:180] - p0[150:180]) + 1e-9 * rng.normal(size=(30, 3))
     got = segment_segment_distance(p0, p1, q0, q1)

@@ -4,8 +4,14 @@ import math
 import numpy as np
 import pytest
 
-from origami_ros.control import (InputTracker, PolicyController, check_checkpoint_arm,
-                                 chords_from_angles, clamp_command, parse_joint_states)
+from origami_ros.control import (
+    InputTracker,
+    PolicyController,
+    check_checkpoint_arm,
+    chords_from_angles,
+    clamp_command,
+    parse_joint_states,
+)
 from origami_ros.envs.tasks import build_observation, observation_size
 from origami_ros.model.params import ModelParams
 

@@ -2,6 +2,8 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import origami_ros.envs  # noqa: F401  (registers the env id)
 from origami_ros.envs import ENV_ID, OrigamiReachEnv, load_task
@@ -10,14 +12,12 @@ from origami_ros.envs.vec_env import OrigamiReachVecEnv
 
 @pytest.mark.parametrize('task', ['reach', 'one_obstacle', 'two_obstacles'])
 def test_gymnasium_check_env(task):
-    from gymnasium.utils.env_checker import check_env
     env = gym.make(ENV_ID, task=task, stiffness='S4', max_steps=10)
-    check_env(env.unwrapped, skip_render_check=True)
+    gym_check_env(env.unwrapped, skip_render_check=True)
 
 
 def test_sb3_check_env():
-    from stable_baselines3.common.env_checker import check_env
-    check_env(OrigamiReachEnv('one_obstacle', 5, stiffness='S1', max_steps=10), warn=True)
+    sb3_check_env(OrigamiReachEnv('one_obstacle', 5, stiffness='S1', max_steps=10), warn=True)
 
 
 def test_info_fields_and_reward():
@@ -39,7 +39,7 @@ def test_info_fields_and_reward():
 def test_episode_length_and_clamping():
     env = OrigamiReachEnv('reach', 5, stiffness='S4', max_steps=7)
     env.reset()
-    for i in range(7):
+    for _ in range(7):
         obs, r, term, trunc, info = env.step(np.array([-1.0, 1.0, 1.0], dtype=np.float32))
     assert trunc and not term
     assert obs[0] == 0.0 and obs[1] == pytest.approx(35.0)   # kept in [0, 170]
@@ -50,7 +50,7 @@ def test_collision_terminates():
     env = OrigamiReachEnv('one_obstacle', 5, stiffness=[0.5] * 15, max_steps=100)
     env.reset()
     hit = False
-    for i in range(100):
+    for _ in range(100):
         obs, r, term, trunc, info = env.step(np.array([0.0, 1.0, 0.0], dtype=np.float32))
         if info['collision']:
             hit = True
@@ -66,10 +66,11 @@ def test_vecenv_matches_single_env():
     venv = OrigamiReachVecEnv(n_envs, 'two_obstacles', 5, max_steps=12)
     venv.set_designs(designs)
     obs_v = venv.reset()
-    singles = [OrigamiReachEnv('two_obstacles', 5, stiffness=designs[i], max_steps=12) for i in range(n_envs)]
+    singles = [OrigamiReachEnv('two_obstacles', 5, stiffness=designs[i], max_steps=12)
+               for i in range(n_envs)]
     obs_s = [e.reset()[0] for e in singles]
     np.testing.assert_allclose(obs_v, np.array(obs_s), rtol=0, atol=1e-5)
-    for t in range(steps):
+    for _ in range(steps):
         a = rng.uniform(-1, 1, (n_envs, 3)).astype(np.float32)
         obs_v, r_v, d_v, info_v = venv.step(a)
         for i, e in enumerate(singles):

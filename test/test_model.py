@@ -24,10 +24,10 @@ def joint_points(fm, eq):
     for j in range(fm.n):
         below = eq.plate_poses[j].copy()
         lift = np.eye(4)
-        lift[2, 3] = p.plate_thickness + p.protrusion          # plate j-1 pose -> module j bottom frame
+        lift[2, 3] = p.plate_thickness + p.protrusion   # plate j-1 pose -> module j bottom frame
         bottom = below @ lift
         down = np.eye(4)
-        down[2, 3] = -p.protrusion                              # plate j pose -> module j top frame
+        down[2, 3] = -p.protrusion                      # plate j pose -> module j top frame
         top = eq.plate_poses[j + 1] @ down
         P.append((bottom @ loc)[:3].T)
         Q.append((top @ loc)[:3].T)
@@ -68,7 +68,8 @@ def test_invariants_random(fm5):
     eq = fm5.solve_batch(D, S)
     p = fm5.params
     assert eq.converged.all()
-    for name in ('chords', 'tip_position', 'tendon_tension', 'plate_poses', 'energy', 'vsj_angles'):
+    for name in ('chords', 'tip_position', 'tendon_tension', 'plate_poses', 'energy',
+                 'vsj_angles'):
         assert np.all(np.isfinite(getattr(eq, name)))
     assert eq.chords.min() >= p.b_min - 1e-9 and eq.chords.max() <= p.b_ini + 1e-9
     assert eq.tendon_tension.min() >= -1e-12 and eq.tendon_tension.max() <= p.force_limit + 1e-12
@@ -76,7 +77,8 @@ def test_invariants_random(fm5):
     short = eq.tendon_displacement < D - 1e-6
     assert np.all(eq.tendon_displacement <= D + 1e-6)
     stalled = eq.tendon_tension >= p.force_limit - 1e-9
-    assert np.array_equal(short, stalled & (D - eq.tendon_displacement > 1e-6)) and np.all(stalled[short])
+    assert np.array_equal(short, stalled & (D - eq.tendon_displacement > 1e-6))
+    assert np.all(stalled[short])
     # taut (not stalled) tendons reach their command exactly
     assert np.all(np.abs(eq.tendon_displacement - D)[~stalled & (eq.tendon_tension > 1e-9)] < 1e-6)
     # rigid links: vertical links keep length a, diagonals have the reported chords
@@ -102,7 +104,8 @@ def test_soft_joints_fold_first(fm5):
     b_ini = fm5.params.b_ini
     folded = b_ini - eq.chords[:, 0]
     assert folded[1] > 5 and folded[3] > 5
-    np.testing.assert_allclose(folded[[0, 2, 4]], 0.0, atol=1e-9)   # s = 2.5 > 1.6: rigid under F_l
+    # s = 2.5 > 1.6: rigid under F_l
+    np.testing.assert_allclose(folded[[0, 2, 4]], 0.0, atol=1e-9)
     assert eq.tendon_displacement[0] == pytest.approx(20.0, abs=1e-6)
     assert 0 < eq.tendon_tension[0] < fm5.params.force_limit
     # the two soft modules of opposite chirality fold by similar amounts (same stiffness)
@@ -143,7 +146,8 @@ def test_first_order_optimality(fm5):
                 b = eq.chords.copy()
                 if bj >= p.b_ini - 1e-9:
                     # at the straight link only the inside of the box exists: one-sided
-                    # difference (second order); the bound's multiplier must be >= 0: dE/db + T <= 0
+                    # difference (second order); the bound's multiplier must be >= 0:
+                    # dE/db + T <= 0
                     e0 = fm5.energy(b, S[i], eq.psi)
                     b[j, k] -= h
                     e1 = fm5.energy(b, S[i], eq.psi)
@@ -198,13 +202,16 @@ def test_solve_equals_solve_batch(fm4):
 
 
 def test_twist_symmetry(fm4):
-    """Mirroring y -> -y swaps CCW and CW modules; with two modules of opposite chirality the
-    straight arm's pre-twists cancel: the top plate of module 2 is unrotated."""
+    """Two modules of opposite chirality cancel their pre-twists on the straight arm.
+
+    Mirroring y -> -y swaps CCW and CW modules, so the top plate of module 2 is unrotated.
+    """
     eq = fm4.solve(np.zeros(3), np.ones(12))
     np.testing.assert_allclose(eq.plate_poses[2][:3, :3], np.eye(3), atol=1e-12)
     # module 1 alone is rotated by +phi about z
     c, s = np.cos(fm4.params.phi), np.sin(fm4.params.phi)
-    np.testing.assert_allclose(eq.plate_poses[1][:3, :3], [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(eq.plate_poses[1][:3, :3], [[c, -s, 0], [s, c, 0], [0, 0, 1]],
+                               atol=1e-12)
 
 
 @pytest.mark.parametrize('D,S,word', [
@@ -225,7 +232,8 @@ def test_bad_input(fm5, D, S, word):
 def test_never_nan_extremes(fm5):
     rng = np.random.default_rng(0)
     corners = np.array(np.meshgrid([0, 170], [0, 170], [0, 170])).reshape(3, -1).T.astype(float)
-    S = np.concatenate([np.full((1, 15), 0.4), np.full((1, 15), 2.5), rng.uniform(0.4, 2.5, (6, 15))])
+    S = np.concatenate([np.full((1, 15), 0.4), np.full((1, 15), 2.5),
+                        rng.uniform(0.4, 2.5, (6, 15))])
     D = np.repeat(corners, len(S), axis=0)
     SS = np.tile(S, (len(corners), 1))
     eq = fm5.solve_batch(D, SS)
@@ -235,8 +243,11 @@ def test_never_nan_extremes(fm5):
 
 
 def test_released_tendon_reports_zero_tension(fm5):
-    """Back at D = 0 with every chord of the face straight, the tension is not unique; the spec
-    asks for the smallest consistent value: 0. Also after a full stall."""
+    """A released tendon reports zero tension, also after a full stall.
+
+    Back at D = 0 with every chord of the face straight, the tension is not unique; the spec
+    asks for the smallest consistent value: 0.
+    """
     S = np.array([0.6, 2.5, 1.2] * 5)
     e0 = fm5.solve(np.zeros(3), S)
     e1 = fm5.solve(np.array([20.0, 0, 0]), S, start=e0)

@@ -18,9 +18,18 @@ import sys
 import numpy as np
 import pytest
 
+from origami_ros.model import ForwardModel
+
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))   # whatever pytest's import mode
-from reference_solver import (A_VERT, B_INI, B_MIN, F_LIMIT, ReferenceModel, fold_sq,
-                              reference_solve)
+from reference_solver import (
+    A_VERT,
+    B_INI,
+    B_MIN,
+    F_LIMIT,
+    ReferenceModel,
+    fold_sq,
+    reference_solve,
+)
 
 SEED = 20240611
 TIP_TOL = 0.05          # mm
@@ -39,8 +48,9 @@ def make_cases(seed=SEED):
     * 'uniform': stiffness uniform in [0.4, 2.5], displacements as 'large'.
 
     Then one tendon is set to 0 (sometimes the long one). Whether a motor stalls is read from the
-    reference, and the set is checked to hold both kinds for either arm length. Then two 'slack' cases (soft arms, two tendons pulled
-    90..120 mm) in which the face of the third, slack tendon is shortened all the same.
+    reference, and the set is checked to hold both kinds for either arm length. Then two 'slack'
+    cases (soft arms, two tendons pulled 90..120 mm) in which the face of the third, slack tendon
+    is shortened all the same.
     """
     rng = np.random.default_rng(seed)
     cases = []
@@ -232,7 +242,6 @@ def test_case_set_covers_binding_and_free_force_limit():
 
 @pytest.fixture(scope='module')
 def models():
-    from origami_ros.model import ForwardModel
     return {n: ForwardModel(n_modules=n) for n in (4, 5)}
 
 
@@ -245,8 +254,9 @@ def _compare(eq, r, label):
         plates=np.abs(np.asarray(eq['plate_poses'])[:, :3, 3] - r['plate_poses'][:, :3, 3]).max(),
         # the fast model's tendon_displacement is the motor's (d - u); its face_shortening is
         # N b_ini - sum b, which the reference calls tendon_displacement
-        displacement=max(np.abs(np.asarray(eq['tendon_displacement']) - r['motor_displacement']).max(),
-                         np.abs(np.asarray(eq['face_shortening']) - r['tendon_displacement']).max()),
+        displacement=max(
+            np.abs(np.asarray(eq['tendon_displacement']) - r['motor_displacement']).max(),
+            np.abs(np.asarray(eq['face_shortening']) - r['tendon_displacement']).max()),
         tension=np.abs(np.asarray(eq['tendon_tension']) - r['tendon_tension']).max(),
         energy=abs(float(eq['energy']) - r['energy']),
     )

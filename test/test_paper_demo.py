@@ -5,6 +5,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from matplotlib.image import imread
 
 from origami_ros.cli import paper
 
@@ -17,7 +18,6 @@ def _check_png(path, min_bytes=10_000):
         data = f.read()
     assert data[:8] == b'\x89PNG\r\n\x1a\n'
     assert len(data) > min_bytes
-    from matplotlib.image import imread
     img = imread(path)
     assert img.shape[0] > 200 and img.shape[1] > 200
     assert img[..., :3].std() > 0.02   # not a blank canvas

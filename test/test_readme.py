@@ -1,4 +1,5 @@
 """The README stays true: every node parameter, console script and config file is documented."""
+import importlib
 import re
 from pathlib import Path
 
@@ -11,7 +12,6 @@ NODES = ['sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder']
 
 @pytest.mark.parametrize('node', NODES)
 def test_every_parameter_documented(node):
-    import importlib
     mod = importlib.import_module(f'origami_ros.nodes.{node}')
     section = README.split(f'#### `{node}` parameters', 1)
     assert len(section) == 2, f'README has no parameter table for {node}'
@@ -34,6 +34,6 @@ def test_two_commands_first():
 
 
 def test_no_placeholders_left():
-    for word in ('BENCH_MODEL_TABLE', 'TRAINING_THROUGHPUT', 'RESULTS_SECTION', 'PARAM_TABLES', 'ROS_BENCH',
-                 'DECISIONS'):
+    for word in ('BENCH_MODEL_TABLE', 'TRAINING_THROUGHPUT', 'RESULTS_SECTION', 'PARAM_TABLES',
+                 'ROS_BENCH', 'DECISIONS'):
         assert word not in README, word

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from origami_ros.cli.paper import main as paper_main
 from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy
 from origami_ros.evaluation import run_episode
 
@@ -35,16 +36,17 @@ def test_one_obstacle_coopt_reaches_goal():
 
 
 def test_paper_coopt_and_reachability(tmp_path):
-    from origami_ros.cli.paper import main
-    assert main(['coopt', '--checkpoints', str(ROOT), '--out', str(tmp_path)]) == 0
+    assert paper_main(['coopt', '--checkpoints', str(ROOT), '--out', str(tmp_path)]) == 0
     rows = json.loads((tmp_path / 'results.json').read_text())
     assert len(rows) == len(SHIPPED)
     by = {(r['task'], r['design']): r for r in rows}
     assert by[('one_obstacle', 'coopt')]['success']
     assert (tmp_path / 'results.md').read_text().count('\n') == len(SHIPPED) + 2
     assert (tmp_path / 'curves.png').stat().st_size > 10_000
-    assert main(['reachability', '--checkpoints', str(ROOT), '--samples', '200', '--out', str(tmp_path)]) == 0
-    reach = {(r['task'], r['design']): r for r in json.loads((tmp_path / 'reachability.json').read_text())}
+    assert paper_main(['reachability', '--checkpoints', str(ROOT), '--samples', '200',
+                       '--out', str(tmp_path)]) == 0
+    reach = {(r['task'], r['design']): r
+             for r in json.loads((tmp_path / 'reachability.json').read_text())}
     # the baseline design cannot get near the goal at all; the co-optimised design can
     assert reach[('one_obstacle', 'S4')]['min_distance_mm'] > 50.0
     assert reach[('one_obstacle', 'coopt')]['min_distance_mm'] < 20.0

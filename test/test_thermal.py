@@ -2,9 +2,15 @@
 import numpy as np
 import pytest
 
-from origami_ros.thermal import (ThermalParams, ThermalState, clamp_setpoints, heater_response,
-                                 heater_step, stiffness_from_temperature,
-                                 temperature_for_stiffness)
+from origami_ros.thermal import (
+    ThermalParams,
+    ThermalState,
+    clamp_setpoints,
+    heater_response,
+    heater_step,
+    stiffness_from_temperature,
+    temperature_for_stiffness,
+)
 
 P = ThermalParams.from_config()
 

@@ -1,0 +1,1 @@
+"""Console scripts (origami-train, -eval, -paper, -bringup, -topic-echo, -bag-info)."""

@@ -68,7 +68,7 @@ class ModelParams:
         return self.protrusion + self.plate_thickness
 
     @classmethod
-    def from_config(cls, **overrides) -> 'ModelParams':
+    def from_config(cls, **overrides) -> ModelParams:
         """Parameters from ``config/model.yaml``, then keyword overrides."""
         cfg = dict(load_config('model'))
         solver = SolverOptions(**cfg.pop('solver', {}))
