@@ -27,7 +27,8 @@ def test_sample_stays_in_box_and_is_seeded():
     assert np.all(a.max(0) - a.min(0) > 0.9 * (region.hi - region.lo))
 
 
-@pytest.mark.parametrize('bad', [{'x': [0, 1], 'y': [0, 1]}, {'x': [1, 0], 'y': [0, 1], 'z': [0, 1]},
+@pytest.mark.parametrize('bad', [{'x': [0, 1], 'y': [0, 1]},
+                                 {'x': [1, 0], 'y': [0, 1], 'z': [0, 1]},
                                  {'x': ['a', 1], 'y': [0, 1], 'z': [0, 1]}])
 def test_bad_region_names_the_task(bad):
     with pytest.raises(ValueError, match='reach'):
