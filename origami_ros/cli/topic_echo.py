@@ -18,12 +18,12 @@ from __future__ import annotations
 import argparse
 import array
 import importlib
-import math
 import sys
 import time
-from typing import Any, List, Optional
+from typing import Any
 
-_NO_TIMEOUT = math.inf
+import numpy as np
+import yaml
 
 
 def import_msg_type(name: str):
@@ -43,81 +43,40 @@ def import_msg_type(name: str):
 
 
 def to_plain(msg: Any) -> Any:
-    """A message as nested dicts / lists / numbers (field order kept)."""
+    """A message as nested dicts / lists / numbers (field order kept).
+
+    Args:
+        msg: an rclpy message (or a field value of one).
+
+    Returns:
+        The plain value.
+    """
     if hasattr(msg, 'get_fields_and_field_types'):
         return {f: to_plain(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
-    if isinstance(msg, (list, tuple, array.array)):
+    if isinstance(msg, (list, tuple, array.array, np.ndarray)):
         return [to_plain(v) for v in msg]
-    try:
-        import numpy as np
-        if isinstance(msg, np.ndarray):
-            return msg.tolist()
-        if isinstance(msg, np.generic):
-            return msg.item()
-    except ImportError:  # pragma: no cover
-        pass
+    if isinstance(msg, np.generic):
+        return msg.item()
     if isinstance(msg, bytes):
         return list(msg)
     return msg
 
 
-def _scalar(v: Any) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        if math.isnan(v):
-            return '.nan'
-        if math.isinf(v):
-            return '.inf' if v > 0 else '-.inf'
-        return repr(v)
-    if isinstance(v, str):
-        if v == '' or any(c in v for c in ':#{}[],&*?|<>=!%@`\'"\n') or v.strip() != v:
-            return "'" + v.replace("'", "''") + "'"
-        return v
-    if v is None:
-        return 'null'
-    return str(v)
-
-
-def to_yaml(obj: Any, indent: int = 0) -> List[str]:
-    """YAML lines in the style of ``ros2 topic echo`` (block mappings and sequences)."""
-    pad = '  ' * indent
-    lines: List[str] = []
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            if isinstance(v, dict):
-                if v:
-                    lines.append(f'{pad}{k}:')
-                    lines.extend(to_yaml(v, indent + 1))
-                else:
-                    lines.append(f'{pad}{k}: {{}}')
-            elif isinstance(v, list):
-                if not v:
-                    lines.append(f'{pad}{k}: []')
-                else:
-                    lines.append(f'{pad}{k}:')
-                    lines.extend(to_yaml(v, indent))
-            else:
-                lines.append(f'{pad}{k}: {_scalar(v)}')
-    elif isinstance(obj, list):
-        for v in obj:
-            if isinstance(v, dict) and v:
-                sub = to_yaml(v, indent + 1)
-                lines.append(f'{pad}- {sub[0].lstrip()}')
-                lines.extend(sub[1:])
-            elif isinstance(v, list):
-                sub = to_yaml(v, indent + 1) if v else [f'{pad}  []']
-                lines.append(f'{pad}-')
-                lines.extend(sub)
-            else:
-                lines.append(f'{pad}- {_scalar(v)}')
-    else:
-        lines.append(pad + _scalar(obj))
-    return lines
-
-
 def format_message(msg: Any) -> str:
-    return '\n'.join(to_yaml(to_plain(msg))) + '\n---'
+    """One message as ``ros2 topic echo`` prints it.
+
+    ``ros2 topic echo`` (``rosidl_runtime_py.message_to_yaml``) dumps the message's fields in
+    order with PyYAML, block style, no line wrapping; the same dump is used here.
+
+    Args:
+        msg: an rclpy message.
+
+    Returns:
+        The YAML text followed by the ``---`` separator line.
+    """
+    text = yaml.safe_dump(to_plain(msg), sort_keys=False, default_flow_style=False,
+                          allow_unicode=True, width=sys.maxsize)
+    return text + '---'
 
 
 def _qos_for(node, topic: str):
@@ -137,7 +96,7 @@ def _qos_for(node, topic: str):
     return qos
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.utilities import remove_ros_args
@@ -178,7 +137,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             while time.monotonic() < t_end and not node.count_publishers(topic):
                 rclpy.spin_once(node, timeout_sec=0.05)
         else:
-            types: List[str] = []
+            types: list[str] = []
             while True:
                 types = dict(node.get_topic_names_and_types()).get(topic, [])
                 if types or time.monotonic() - start > disc_timeout:

@@ -2,11 +2,12 @@
 
 Shared by the ``episode_recorder`` node, the bringup and offline tools. A file written here is
 what ``ros2 bag record -s mcap`` writes for the same topics: profile ``ros2``, one ``ros2msg``
-schema per message type (the full concatenated ``.msg`` definition, see
+schema per message type (the definition ``rosbags``' Kilted typestore generates, see
 :mod:`origami_ros.recording.msgdefs`), one ``cdr`` channel per topic carrying rosbag2's
-``offered_qos_profiles`` metadata, zstd-compressed chunks, and a summary section with message
-indexes and statistics. ``ros2 bag info``, Foxglove, ``mcap info`` and the ``rosbags`` library read
-it.
+``offered_qos_profiles`` and ``topic_type_hash`` (RIHS01) metadata, the ``rosbag2`` metadata
+record (``ROS_DISTRO``), zstd-compressed chunks, and a summary section with message indexes and
+statistics: what ``rosbag2_storage_mcap`` writes, so ``ros2 bag info`` shows every field.
+Foxglove, ``mcap info`` and the ``rosbags`` library read it.
 
 Crash safety: the file is written as ``<path>.partial`` and renamed to ``<path>`` by
 :meth:`EpisodeWriter.close` after the summary is written, so a complete ``.mcap`` is always a
@@ -15,35 +16,51 @@ finished file. A chunk is closed and flushed to the OS when it reaches ``chunk_s
 loss, SIGKILL) loses at most the chunk in progress: :func:`recover` rebuilds a finished file from
 the complete chunks of a ``.partial`` file. SIGINT/SIGTERM in the nodes close the file properly.
 
-Messages may be given as rclpy message objects (encoded from the schema), as already-serialized CDR ``bytes`` (what a ``raw=True`` subscription delivers),
-or as plain ``dict``\\ s (encoded by ``mcap_ros2``'s dynamic CDR encoder from the schema).
+Messages may be given as already-serialized CDR ``bytes`` (what a ``raw=True`` subscription
+delivers), as rclpy message objects or as plain ``dict``\\ s (both encoded with ``rosbags``'
+typestore, :func:`origami_ros.recording.msgdefs.serialize`).
 """
 from __future__ import annotations
 
-import array
 import os
 import threading
 import time
 from pathlib import Path
-from typing import Any, Dict, Iterable, Optional, Tuple, Union
+from typing import Any
 
-import numpy as np
+from mcap import __version__ as _MCAP_VERSION
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
-from .msgdefs import message_definition, normalize_type
+from .msgdefs import message_definition, normalize_type, serialize, type_hash
 
-__all__ = ['EpisodeWriter', 'recover', 'qos_metadata', 'PARTIAL_SUFFIX']
+__all__ = ['EpisodeWriter', 'recover', 'qos_metadata', 'read_counts', 'read_metadata',
+           'PARTIAL_SUFFIX', 'ROS_DISTRO']
 
 PARTIAL_SUFFIX = '.partial'
+
+# The distribution of the message definitions (rosbags' typestore and the PyPI wheels): what
+# rosbag2 writes in its "rosbag2" metadata record; a sourced ROS install's own value wins.
+ROS_DISTRO = os.environ.get('ROS_DISTRO') or 'kilted'
 
 # rmw's "infinite" duration as rosbag2 writes it in offered_qos_profiles
 _INF = {'sec': 9223372036, 'nsec': 854775807}
 
+_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE, '': CompressionType.NONE}
+
 
 def qos_metadata(qos: Any = None) -> str:
-    """rosbag2's ``offered_qos_profiles`` YAML for one publisher with ``qos``.
+    """rosbag2's ``offered_qos_profiles`` YAML for the publishers of one topic.
 
-    ``qos``: an ``rclpy.qos.QoSProfile``, ``'latched'`` (reliable, transient local, depth 1),
-    ``None`` (reliable, volatile, keep last 10), or a list of those (several publishers).
+    Args:
+        qos: an ``rclpy.qos.QoSProfile``, ``'latched'`` (reliable, transient local, depth 1),
+            ``None`` (reliable, volatile, keep last 10), or a list of those (several publishers).
+
+    Returns:
+        The YAML text.
     """
     items = qos if isinstance(qos, (list, tuple)) else [qos]
     out = []
@@ -74,52 +91,53 @@ def _enum_name(v: Any, default: str) -> str:
 class EpisodeWriter:
     """One MCAP file in the ROS 2 profile.
 
-    :param path: final file name (``.mcap``); written as ``path + '.partial'`` until closed.
-    :param topics: ``{topic: 'pkg/msg/Type'}`` registered up front (more with :meth:`add_topic`).
-    :param qos: ``{topic: QoSProfile | 'latched' | None}`` for the channel metadata.
-    :param chunk_size: close a chunk after about this many (uncompressed) bytes.
-    :param flush_period: close and flush a chunk at the latest this many seconds after its first
-        message (0: only by size).
-    :param compression: ``'zstd'`` (rosbag2's default), ``'lz4'`` or ``'none'``.
-    :param metadata: ``{name: {key: value}}`` metadata records written at the start.
-
     Thread-safe (one lock). ``write`` after ``close`` raises ``ValueError``.
+
+    Args:
+        path: final file name (``.mcap``); written as ``path + '.partial'`` until closed.
+        topics: ``{topic: 'pkg/msg/Type'}`` registered up front (more with :meth:`add_topic`).
+        qos: ``{topic: QoSProfile | 'latched' | None}`` for the channel metadata.
+        chunk_size: close a chunk after about this many (uncompressed) bytes.
+        flush_period: close and flush a chunk at the latest this many seconds after its first
+            message (0: only by size).
+        compression: ``'zstd'`` (rosbag2's default), ``'lz4'`` or ``'none'``.
+        metadata: ``{name: {key: value}}`` metadata records written at the start (besides the
+            ``rosbag2`` record).
+
+    Raises:
+        ValueError: unknown compression.
+        OSError: the file cannot be created.
     """
 
-    def __init__(self, path: Union[str, Path], topics: Optional[Dict[str, str]] = None, *,
-                 qos: Optional[Dict[str, Any]] = None, chunk_size: int = 256 * 1024,
+    def __init__(self, path: str | Path, topics: dict[str, str] | None = None, *,
+                 qos: dict[str, Any] | None = None, chunk_size: int = 256 * 1024,
                  flush_period: float = 1.0, compression: str = 'zstd',
-                 metadata: Optional[Dict[str, Dict[str, str]]] = None):
-        from mcap.writer import CompressionType, Writer
-
+                 metadata: dict[str, dict[str, str]] | None = None):
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        comp = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                'none': CompressionType.NONE, '': CompressionType.NONE}.get(compression)
+        comp = _COMPRESSION.get(compression)
         if comp is None:
             raise ValueError(f'compression must be zstd, lz4 or none, got {compression!r}')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_period = float(flush_period)
         self._lock = threading.RLock()
         self._stream = open(self.partial_path, 'wb')
         try:
             self._writer = Writer(self._stream, chunk_size=int(chunk_size), compression=comp)
-            from mcap_ros2 import __version__ as _mr2
-            from mcap.writer import LIBRARY_IDENTIFIER
             self._writer.start(profile='ros2',
-                               library=f'{LIBRARY_IDENTIFIER} mcap-ros2-support/{_mr2} origami_ros')
+                               library=f'python mcap {_MCAP_VERSION}; origami_ros')
         except Exception:
             self._stream.close()
             raise
-        self._schemas: Dict[str, int] = {}
-        self._channels: Dict[str, Tuple[int, str]] = {}
-        self._encoders: Dict[str, Any] = {}
-        self.counts: Dict[str, int] = {}
-        self.first_ns: Optional[int] = None
-        self.last_ns: Optional[int] = None
-        self._chunk_t0: Optional[float] = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self.counts: dict[str, int] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self._chunk_t0: float | None = None
         self._pos = self._stream.tell()
         self._closed = False
+        self._writer.add_metadata('rosbag2', {'ROS_DISTRO': ROS_DISTRO})
         for name, data in (metadata or {}).items():
             self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         for topic, typ in (topics or {}).items():
@@ -129,18 +147,33 @@ class EpisodeWriter:
     # -- registration --------------------------------------------------------------------
     @property
     def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
         return self._closed
 
     @property
     def message_count(self) -> int:
+        """Messages written so far."""
         return sum(self.counts.values())
 
-    def topics(self) -> Dict[str, str]:
-        """``{topic: type}`` of the registered channels."""
+    def topics(self) -> dict[str, str]:
+        """The registered channels.
+
+        Returns:
+            ``{topic: 'pkg/msg/Type'}``.
+        """
         return {t: typ for t, (_, typ) in self._channels.items()}
 
     def add_topic(self, topic: str, type_name: str, qos: Any = None) -> None:
-        """Register a channel for ``topic`` (no-op if it exists with the same type)."""
+        """Register a channel for ``topic`` (no-op if it exists with the same type).
+
+        Args:
+            topic: topic name.
+            type_name: message type.
+            qos: see :func:`qos_metadata`.
+
+        Raises:
+            ValueError: the topic exists with another type, or the type is unknown.
+        """
         full = normalize_type(type_name)
         with self._lock:
             self._check_open()
@@ -156,20 +189,33 @@ class EpisodeWriter:
                 self._schemas[full] = sid
             cid = self._writer.register_channel(
                 topic=topic, message_encoding='cdr', schema_id=sid,
-                metadata={'offered_qos_profiles': qos_metadata(qos)})
+                metadata={'offered_qos_profiles': qos_metadata(qos),
+                          'topic_type_hash': type_hash(full)})
             self._channels[topic] = (cid, full)
             self.counts.setdefault(topic, 0)
 
     # -- writing -------------------------------------------------------------------------
-    def write(self, topic: str, msg: Any, stamp_ns: Optional[int] = None,
-              publish_ns: Optional[int] = None, type_name: Optional[str] = None) -> None:
-        """Append one message. ``stamp_ns``: log (receive) time, ns since the epoch (default:
-        now); ``publish_ns``: publish time (default: ``stamp_ns``). An unregistered topic is
-        registered with ``type_name`` or, for an rclpy message, the message's own type."""
+    def write(self, topic: str, msg: Any, stamp_ns: int | None = None,
+              publish_ns: int | None = None, type_name: str | None = None) -> None:
+        """Append one message.
+
+        Args:
+            topic: topic; an unregistered one is registered with ``type_name`` or, for an rclpy
+                message, the message's own type.
+            msg: CDR ``bytes``, an rclpy message or a ``dict``.
+            stamp_ns: log (receive) time, ns since the epoch (default: now).
+            publish_ns: publish time (default: ``stamp_ns``).
+            type_name: type of an unregistered topic.
+
+        Raises:
+            KeyError: unregistered topic and no type.
+            TypeError: an rclpy message of another type than the channel's.
+            ValueError: the file is closed.
+        """
         with self._lock:
             self._check_open()
             if topic not in self._channels:
-                if type_name is None and hasattr(msg, 'get_fields_and_field_types'):
+                if type_name is None:
                     type_name = _rclpy_type_name(msg)
                 if type_name is None:
                     raise KeyError(f'topic {topic} is not registered (give type_name)')
@@ -186,24 +232,17 @@ class EpisodeWriter:
             self.last_ns = t if self.last_ns is None else max(self.last_ns, t)
             self._after_write()
 
-    def _serialize(self, full: str, msg: Any) -> bytes:
+    @staticmethod
+    def _serialize(full: str, msg: Any) -> bytes:
         if isinstance(msg, (bytes, bytearray, memoryview)):
             return bytes(msg)
-        if isinstance(msg, dict):
-            enc = self._encoders.get(full)
-            if enc is None:
-                from mcap_ros2._dynamic import serialize_dynamic
-                enc = serialize_dynamic(full, message_definition(full))[full]
-                self._encoders[full] = enc
-            return enc(msg)
-        # An rclpy message object: encoded from the schema like a dict. (Not with
-        # rclpy.serialization.serialize_message: with the Kilted PyPI wheels it returns a buffer
-        # longer than the CDR data, padded with uninitialised bytes, which strict readers such as
-        # rosbags refuse as "CDR message size mismatch".)
+        # Not rclpy.serialization.serialize_message: with the Kilted PyPI wheels it returns a
+        # buffer longer than the CDR data, padded with uninitialised bytes, which strict readers
+        # such as rosbags refuse as "CDR message size mismatch".
         have = _rclpy_type_name(msg)
         if have is not None and have != full:
             raise TypeError(f'message of type {have} written to a {full} channel')
-        return self._serialize(full, to_dict(msg))
+        return serialize(full, msg)
 
     def _after_write(self) -> None:
         now = time.monotonic()
@@ -228,14 +267,17 @@ class EpisodeWriter:
             self._pos = self._stream.tell()
             self._chunk_t0 = None
 
-    def _check_open(self):
+    def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f'{self.path} is closed')
 
     # -- closing -------------------------------------------------------------------------
     def close(self) -> Path:
-        """Write the summary, fsync, rename ``.partial`` to the final name. Idempotent; returns
-        the final path."""
+        """Write the summary, fsync and rename ``.partial`` to the final name (idempotent).
+
+        Returns:
+            The final path.
+        """
         with self._lock:
             if self._closed:
                 return self.path
@@ -252,13 +294,13 @@ class EpisodeWriter:
             os.replace(self.partial_path, self.path)
             return self.path
 
-    def __enter__(self) -> 'EpisodeWriter':
+    def __enter__(self) -> EpisodeWriter:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def __del__(self):  # pragma: no cover - best effort
+    def __del__(self) -> None:  # pragma: no cover - best effort
         try:
             if not self._closed:
                 self.close()
@@ -266,49 +308,39 @@ class EpisodeWriter:
             pass
 
 
-def to_dict(msg: Any) -> Any:
-    """An rclpy message as nested dicts/lists (what the dynamic CDR encoder takes)."""
-    if hasattr(msg, 'get_fields_and_field_types'):
-        return {f: to_dict(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
-    if isinstance(msg, (list, tuple)):
-        return [to_dict(v) for v in msg]
-    if isinstance(msg, array.array):
-        return msg if msg.typecode == 'B' else msg.tolist()
-    if isinstance(msg, np.ndarray):
-        return msg.tobytes() if msg.dtype == np.uint8 else msg.tolist()
-    if isinstance(msg, np.generic):
-        return msg.item()
-    return msg
-
-
-def _rclpy_type_name(msg: Any) -> Optional[str]:
+def _rclpy_type_name(msg: Any) -> str | None:
+    if not hasattr(msg, 'get_fields_and_field_types'):
+        return None
     cls = type(msg)
-    mod = getattr(cls, '__module__', '')       # 'std_msgs.msg._bool'
-    parts = mod.split('.')
+    parts = getattr(cls, '__module__', '').split('.')      # 'std_msgs.msg._bool'
     if len(parts) >= 2 and parts[1] == 'msg':
         return f'{parts[0]}/msg/{cls.__name__}'
     return None
 
 
-def recover(partial: Union[str, Path], out: Optional[Union[str, Path]] = None) -> Tuple[Path, int]:
-    """Rebuild a finished MCAP from an unfinished one (``.partial``: no summary, maybe a torn
-    last record). Every complete chunk's messages are kept; the torn tail is dropped.
+def recover(partial: str | Path, out: str | Path | None = None) -> tuple[Path, int]:
+    """Rebuild a finished MCAP from an unfinished one (no summary, maybe a torn last record).
 
-    Returns ``(path of the recovered file, number of messages kept)``. ``out`` defaults to the
-    name without ``.partial`` (or ``<name>.recovered.mcap``).
+    Every complete chunk's messages and every metadata record are kept; the torn tail is
+    dropped.
+
+    Args:
+        partial: the ``.partial`` file.
+        out: output path (default: the name without ``.partial``, or
+            ``<name>.recovered.mcap``).
+
+    Returns:
+        ``(path of the recovered file, number of messages kept)``.
     """
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-    from mcap.writer import CompressionType, Writer
-
     partial = Path(partial)
     if out is None:
         name = partial.name
         out = partial.with_name(name[:-len(PARTIAL_SUFFIX)] if name.endswith(PARTIAL_SUFFIX)
                                 else partial.stem + '.recovered.mcap')
     out = Path(out)
-    schemas: Dict[int, Schema] = {}
-    channels: Dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    metadata: list[Metadata] = []
     messages = []
     with open(partial, 'rb') as f:
         reader = StreamReader(f, skip_magic=False, emit_chunks=False)
@@ -318,6 +350,8 @@ def recover(partial: Union[str, Path], out: Optional[Union[str, Path]] = None) -
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     channels[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    metadata.append(rec)
                 elif isinstance(rec, Message):
                     messages.append(rec)
         except Exception:  # torn tail: end of the usable data
@@ -326,6 +360,8 @@ def recover(partial: Union[str, Path], out: Optional[Union[str, Path]] = None) -
     with open(tmp, 'wb') as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile='ros2', library='origami_ros recover')
+        for m in metadata:
+            w.add_metadata(m.name, dict(m.metadata))
         sid_map, cid_map = {}, {}
         for sid, s in schemas.items():
             sid_map[sid] = w.register_schema(s.name, s.encoding, s.data)
@@ -344,9 +380,15 @@ def recover(partial: Union[str, Path], out: Optional[Union[str, Path]] = None) -
     return out, kept
 
 
-def read_counts(path: Union[str, Path]) -> Dict[str, int]:
-    """``{topic: message count}`` of a finished MCAP file (via the summary)."""
-    from mcap.reader import make_reader
+def read_counts(path: str | Path) -> dict[str, int]:
+    """Message counts of a finished MCAP file (from its summary).
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``{topic: message count}``.
+    """
     with open(path, 'rb') as f:
         summ = make_reader(f).get_summary()
     if summ is None or summ.statistics is None:
@@ -355,6 +397,14 @@ def read_counts(path: Union[str, Path]) -> Dict[str, int]:
             for cid, n in summ.statistics.channel_message_counts.items()}
 
 
-def iter_topics(paths: Iterable[Union[str, Path]]):  # pragma: no cover - convenience
-    for p in paths:
-        yield p, read_counts(p)
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata records of an MCAP file.
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``{record name: {key: value}}``.
+    """
+    with open(path, 'rb') as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}

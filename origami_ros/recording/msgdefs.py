@@ -1,52 +1,50 @@
-"""Full ``ros2msg`` message definitions for MCAP schemas, without the ament index.
+"""Message types for MCAP recordings, from ``rosbags``' typestore (ROS 2 Kilted).
 
-An MCAP file in the ROS 2 profile stores, per channel, a schema of encoding ``ros2msg``: the
-``.msg`` text of the type followed by the text of every type it uses, each after a separator
-line of 80 ``=`` and a ``MSG: pkg/Type`` line (the layout ``rosbag2`` writes and that Foxglove,
-``ros2 bag`` and ``rosbags`` read).
+An MCAP file in the ROS 2 profile stores, per channel, a ``ros2msg`` schema (the type's
+definition followed by every type it uses, each after a line of 80 ``=`` and ``MSG: pkg/Type``)
+and, per channel, the type's RIHS01 hash (``topic_type_hash``). Both come from ``rosbags``'
+typestore for ROS 2 Kilted (:func:`message_definition` is ``generate_msgdef(..., ros_version=2)``,
+:func:`type_hash` is ``hash_rihs01``), which holds every standard message package; no ament
+index, no ``.msg`` files are needed. A type outside the store (a custom package) can be added
+with :func:`register_msg`.
 
-Where the ``.msg`` files come from, in order:
-
-1. ``<prefix>/share/<pkg>/msg/<Type>.msg`` for every prefix of ``$AMENT_PREFIX_PATH`` (a sourced
-   ROS 2 install or colcon workspace);
-2. the same below every directory above the message package's Python module (PyPI wheels put the
-   module in ``<venv>/lib/python3.X/site-packages/<pkg>`` and the files in
-   ``<venv>/share/<pkg>/msg``; a ROS install has ``/opt/ros/<distro>/lib/python3.X/site-packages``
-   and ``/opt/ros/<distro>/share``), then ``sys.prefix`` / ``sys.base_prefix``;
-3. if no ``.msg`` file is found, the definition is rebuilt from the generated Python class's
-   rosidl introspection (``get_fields_and_field_types``): field types and names only (no comments,
-   no constants, no defaults), which is all a CDR decoder needs.
-
-:func:`message_definition` is cached per type.
+:func:`to_rosbags` turns an rclpy message object or a plain ``dict`` into the typestore's message
+object, which :func:`serialize` encodes as CDR.
 """
 from __future__ import annotations
 
 import functools
 import importlib
-import importlib.util
-import os
 import re
-import sys
-from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Any
 
-__all__ = ['normalize_type', 'message_definition', 'find_msg_file', 'import_message',
-           'SEPARATOR', 'PRIMITIVES']
+import numpy as np
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys.base import Nodetype
 
-SEPARATOR = '=' * 80
+__all__ = ['TYPESTORE', 'normalize_type', 'message_definition', 'type_hash', 'import_message',
+           'register_msg', 'to_rosbags', 'serialize', 'deserialize']
 
-PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
-              'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
+TYPESTORE = get_typestore(Stores.ROS2_KILTED)
 
-# rosidl (IDL) names -> .msg names, for the introspection fallback
-_IDL_TO_MSG = {'boolean': 'bool', 'octet': 'byte', 'char': 'char', 'float': 'float32',
-               'double': 'float64', 'long double': 'float64', 'int8': 'int8', 'uint8': 'uint8',
-               'int16': 'int16', 'uint16': 'uint16', 'int32': 'int32', 'uint32': 'uint32',
-               'int64': 'int64', 'uint64': 'uint64', 'string': 'string', 'wstring': 'wstring'}
+_DTYPES = {'bool': np.bool_, 'byte': np.uint8, 'char': np.uint8, 'uint8': np.uint8,
+           'int8': np.int8, 'int16': np.int16, 'uint16': np.uint16, 'int32': np.int32,
+           'uint32': np.uint32, 'int64': np.int64, 'uint64': np.uint64, 'float32': np.float32,
+           'float64': np.float64}
 
 
 def normalize_type(name: str) -> str:
-    """``pkg/msg/Type`` for ``pkg/msg/Type`` or ``pkg/Type``; ValueError otherwise."""
+    """The full name ``pkg/msg/Type`` of a message type.
+
+    Args:
+        name: ``pkg/msg/Type`` or ``pkg/Type``.
+
+    Returns:
+        ``pkg/msg/Type``.
+
+    Raises:
+        ValueError: ``name`` is not a message type name.
+    """
     parts = [p for p in str(name).strip().strip('/').split('/') if p]
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
@@ -56,13 +54,72 @@ def normalize_type(name: str) -> str:
     return '/'.join(parts)
 
 
-def _short(full: str) -> str:
-    pkg, _, typ = full.split('/')
-    return f'{pkg}/{typ}'
+def _known(name: str) -> str:
+    full = normalize_type(name)
+    if full not in TYPESTORE.fielddefs:
+        raise ValueError(f'message type {full} is not in the ROS 2 Kilted typestore of rosbags '
+                         f'(register its .msg text with register_msg)')
+    return full
 
 
-def import_message(name: str):
-    """The generated Python class of message type ``name`` (ValueError if not installed)."""
+@functools.lru_cache(maxsize=None)
+def message_definition(name: str) -> str:
+    """The ``ros2msg`` schema text of a type (its definition and every type it uses).
+
+    Args:
+        name: message type, ``pkg/msg/Type`` or ``pkg/Type``.
+
+    Returns:
+        The text ``rosbags`` generates with ``generate_msgdef(name, ros_version=2)``.
+
+    Raises:
+        ValueError: unknown type.
+    """
+    return TYPESTORE.generate_msgdef(_known(name), ros_version=2)[0]
+
+
+@functools.lru_cache(maxsize=None)
+def type_hash(name: str) -> str:
+    """The type's RIHS01 hash (``RIHS01_<sha256 hex>``), as rosidl and rosbag2 write it.
+
+    Args:
+        name: message type.
+
+    Returns:
+        The hash string.
+
+    Raises:
+        ValueError: unknown type.
+    """
+    return TYPESTORE.hash_rihs01(_known(name))
+
+
+def register_msg(name: str, text: str) -> None:
+    """Add a message type (and the types its ``.msg`` text defines) to the typestore.
+
+    Args:
+        name: ``pkg/msg/Type``.
+        text: ``.msg`` text, optionally followed by ``MSG:`` sections of its dependencies.
+    """
+    full = normalize_type(name)
+    if full not in TYPESTORE.fielddefs:
+        TYPESTORE.register(get_types_from_msg(text, full))
+        message_definition.cache_clear()
+        type_hash.cache_clear()
+
+
+def import_message(name: str) -> type:
+    """The generated rclpy Python class of a message type.
+
+    Args:
+        name: message type.
+
+    Returns:
+        The class (e.g. ``std_msgs.msg.Bool``).
+
+    Raises:
+        ValueError: the message package is not installed.
+    """
     pkg, sub, typ = normalize_type(name).split('/')
     try:
         return getattr(importlib.import_module(f'{pkg}.{sub}'), typ)
@@ -71,134 +128,85 @@ def import_message(name: str):
                          f'installed?)') from None
 
 
-def _share_dirs(pkg: str) -> List[Path]:
-    dirs: List[Path] = []
-    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
-        if prefix:
-            dirs.append(Path(prefix) / 'share')
-    try:
-        spec = importlib.util.find_spec(pkg)
-    except (ImportError, ValueError):
-        spec = None
-    if spec is not None:
-        locs = list(spec.submodule_search_locations or [])
-        if not locs and spec.origin:
-            locs = [str(Path(spec.origin).parent)]
-        for loc in locs:
-            for parent in Path(loc).resolve().parents:
-                dirs.append(parent / 'share')
-    dirs += [Path(sys.prefix) / 'share', Path(sys.base_prefix) / 'share']
-    seen, out = set(), []
-    for d in dirs:
-        if d not in seen:
-            seen.add(d)
-            out.append(d)
+def _field(value: Any, key: str) -> Any:
+    if isinstance(value, dict):
+        return value.get(key)
+    return getattr(value, key, None)
+
+
+def _convert(node: tuple, value: Any) -> Any:
+    kind, detail = node
+    if kind == Nodetype.NAME:
+        return to_rosbags(detail, value)
+    if kind == Nodetype.BASE:
+        base = detail[0]
+        if value is None:
+            return '' if base in ('string', 'wstring') else _DTYPES[base](0).item()
+        if base in ('string', 'wstring'):
+            return str(value)
+        return _DTYPES[base](value).item()
+    # ARRAY / SEQUENCE: ((element node), length)
+    elem, length = detail
+    items = [] if value is None else value
+    if elem[0] == Nodetype.BASE and elem[1][0] not in ('string', 'wstring'):
+        if isinstance(items, (bytes, bytearray, memoryview)):
+            arr = np.frombuffer(bytes(items), dtype=np.uint8)
+        else:
+            arr = np.asarray(items, dtype=_DTYPES[elem[1][0]]).reshape(-1)
+        if kind == Nodetype.ARRAY and value is None:
+            arr = np.zeros(length, dtype=_DTYPES[elem[1][0]])
+        return arr
+    out = [_convert(elem, v) for v in items]
+    if kind == Nodetype.ARRAY and value is None:
+        out = [_convert(elem, None) for _ in range(length)]
     return out
 
 
-def find_msg_file(name: str) -> Optional[Path]:
-    """Path of the ``.msg`` file of type ``name``, or None."""
-    pkg, _, typ = normalize_type(name).split('/')
-    for share in _share_dirs(pkg):
-        p = share / pkg / 'msg' / f'{typ}.msg'
-        if p.is_file():
-            return p
-    return None
+def to_rosbags(name: str, value: Any) -> Any:
+    """A message as the typestore's message object (what :func:`serialize` encodes).
+
+    Args:
+        name: message type.
+        value: an rclpy message, a ``dict`` (nested dicts / lists / numbers), or already a
+            typestore object; missing fields take their zero value.
+
+    Returns:
+        The typestore's message instance.
+
+    Raises:
+        ValueError: unknown type.
+    """
+    full = _known(name)
+    cls = TYPESTORE.types[full]
+    if isinstance(value, cls):
+        return value
+    _, fields = TYPESTORE.fielddefs[full]
+    return cls(**{f: _convert(node, None if value is None else _field(value, f))
+                  for f, node in fields})
 
 
-def _strip_comment(line: str) -> str:
-    # '#' starts a comment except inside a quoted string default/constant value; the type token
-    # (all we parse) never contains one, so a plain split is enough for dependency extraction.
-    return line.split('#', 1)[0].strip()
+def serialize(name: str, value: Any) -> bytes:
+    """CDR bytes of a message.
+
+    Args:
+        name: message type.
+        value: see :func:`to_rosbags`.
+
+    Returns:
+        The CDR (little-endian) encoding.
+    """
+    full = _known(name)
+    return bytes(TYPESTORE.serialize_cdr(to_rosbags(full, value), full))
 
 
-def _base_type(token: str) -> str:
-    t = token.split('[', 1)[0]            # arrays: T[], T[3], T[<=3]
-    t = t.split('<=', 1)[0]               # bounded strings: string<=10
-    return t
+def deserialize(name: str, data: bytes) -> Any:
+    """The typestore's message object from CDR bytes.
 
+    Args:
+        name: message type.
+        data: CDR bytes.
 
-def _dependencies(text: str, pkg: str) -> List[str]:
-    deps = []
-    for raw in text.splitlines():
-        line = _strip_comment(raw)
-        if not line:
-            continue
-        tok = line.split()[0]
-        if '=' in tok:                     # 'int32 X=1' split oddly; constant of primitive type
-            continue
-        base = _base_type(tok)
-        if base in PRIMITIVES or base in ('time', 'duration'):
-            continue
-        if base == 'Header':               # ROS 1 legacy spelling
-            dep = 'std_msgs/msg/Header'
-        elif '/' in base:
-            dep = normalize_type(base)
-        else:
-            dep = f'{pkg}/msg/{base}'
-        if dep not in deps:
-            deps.append(dep)
-    return deps
-
-
-def _idl_field_type(t: str) -> Tuple[str, str]:
-    """(base .msg type, array suffix) of a ``get_fields_and_field_types`` type string."""
-    suffix = ''
-    m = re.match(r'^sequence<(.+?)(?:,\s*(\d+))?>$', t)
-    if m:
-        t, bound = m.group(1), m.group(2)
-        suffix = f'[<={bound}]' if bound else '[]'
-    else:
-        m = re.match(r'^(.+)\[(\d+)\]$', t)
-        if m:
-            t, suffix = m.group(1), f'[{m.group(2)}]'
-    bound = ''
-    m = re.match(r'^(w?string)<(\d+)>$', t)
-    if m:
-        t, bound = m.group(1), f'<={m.group(2)}'
-    if t in _IDL_TO_MSG:
-        return _IDL_TO_MSG[t] + bound, suffix
-    return t, suffix                      # 'pkg/Type'
-
-
-def _introspected_text(name: str) -> str:
-    cls = import_message(name)
-    lines = []
-    for field, t in cls.get_fields_and_field_types().items():
-        base, suffix = _idl_field_type(t)
-        lines.append(f'{base}{suffix} {field}')
-    return '\n'.join(lines) + '\n'
-
-
-@functools.lru_cache(maxsize=None)
-def _own_text(name: str) -> Tuple[str, str]:
-    """(text of the type's own definition, source description)."""
-    p = find_msg_file(name)
-    if p is not None:
-        return p.read_text(), str(p)
-    return _introspected_text(name), 'introspection'
-
-
-@functools.lru_cache(maxsize=None)
-def message_definition(name: str) -> str:
-    """The full ``ros2msg`` definition of ``name`` (its text, then every dependency, depth first,
-    each once)."""
-    full = normalize_type(name)
-    text, _ = _own_text(full)
-    order: List[str] = []
-    texts: Dict[str, str] = {}
-
-    def visit(t: str, txt: str):
-        pkg = t.split('/')[0]
-        for dep in _dependencies(txt, pkg):
-            if dep == full or dep in texts:
-                continue
-            dtxt, _ = _own_text(dep)
-            texts[dep] = dtxt
-            order.append(dep)
-            visit(dep, dtxt)
-    visit(full, text)
-    parts = [text.rstrip('\n')]
-    for dep in order:
-        parts.append(f'{SEPARATOR}\nMSG: {_short(dep)}\n{texts[dep].rstrip(chr(10))}')
-    return '\n'.join(parts) + '\n'
+    Returns:
+        The decoded message.
+    """
+    return TYPESTORE.deserialize_cdr(data, _known(name))
