@@ -5,9 +5,13 @@ them after ``colcon build``; the package also locates ``config/`` on its own
 (see ``origami_ros.paths``) because wheel-only installs have no ament index.
 """
 import os
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from origami_ros.nodes import NODES  # noqa: E402  (the one node list; imports no rclpy)
 
 package_name = 'origami_ros'
 
@@ -30,6 +34,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config/params', glob('config/params/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ] + checkpoint_files(),
     install_requires=['setuptools'],
@@ -43,10 +48,7 @@ setup(
     entry_points={
         'console_scripts': [
             # ROS 2 nodes (ros2 run origami_ros <name> after colcon build)
-            'sim_node = origami_ros.nodes.sim_node:main',
-            'stiffness_scheduler = origami_ros.nodes.stiffness_scheduler:main',
-            'policy_node = origami_ros.nodes.policy_node:main',
-            'episode_recorder = origami_ros.nodes.episode_recorder:main',
+            *(f'{n} = origami_ros.nodes.{n}:main' for n in NODES),
             # wheel-only equivalents of ros2 launch / topic echo / bag info
             'origami-bringup = origami_ros.cli.bringup:main',
             'origami-topic-echo = origami_ros.cli.topic_echo:main',

@@ -4,31 +4,33 @@
 # Only what differs from, or is worth seeing next to, the nodes' built-in defaults is listed; every
 # parameter (type, range, description) is in the README and `ros2 param describe`.
 # Units: m, rad, s, degC, Hz (REP 103). The demo's overrides live in config/bringup.yaml.
-sim_node:
+# Keys are /**/<node> so the same file configures the nodes in any namespace (/arm1/sim_node).
+/**/sim_node:
   ros__parameters:
     n_modules: 5
     rate_hz: 50.0
     frame_id: base_link
     task: one_obstacle          # obstacles for /collision and /markers (the bringup uses the checkpoint's task)
     marker_rate_hz: 10.0
-stiffness_scheduler:
+/**/stiffness_scheduler:
   ros__parameters:
     n_modules: 5
     tolerance: 0.05
     settle_time: 1.0
     input_timeout: 1.0
-policy_node:
+/**/policy_node:
   ros__parameters:
     n_modules: 5
     rate_hz: 10.0
     input_timeout: 0.5
     wait_state_updates: 2
     stop_on_collision: true
-episode_recorder:
+/**/episode_recorder:
   ros__parameters:
-    topics: [/tip_pose, /joint_states, /tendon_command, /vsj_stiffness, /collision, /stiffness_ready]
+    # relative names: recorded in the nodes' namespace (/arm1/tip_pose with namespace arm1)
+    topics: [tip_pose, joint_states, tendon_command, vsj_stiffness, collision, stiffness_ready]
     output_dir: episodes
     file_prefix: episode
     auto_start: true
-    episode_done_topic: /episode_done
+    episode_done_topic: episode_done
     stop_delay: 0.5

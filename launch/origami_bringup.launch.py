@@ -2,6 +2,7 @@
 
     ros2 launch origami_ros origami_bringup.launch.py
     ros2 launch origami_ros origami_bringup.launch.py checkpoint:=/path/to/ckpt demo:=false
+    ros2 launch origami_ros origami_bringup.launch.py namespace:=arm1   # /arm1/tip_pose, ...
 
 Starts ``sim_node``, ``stiffness_scheduler``, ``policy_node`` and ``episode_recorder`` as separate
 processes with the parameters of ``config/nodes.yaml`` (``params_file``), the checkpoint's task
@@ -11,14 +12,19 @@ MCAP file per episode to ``output_dir`` and finishes it when the policy publishe
 ``/episode_done``; the nodes keep running until Ctrl-C (``origami-bringup`` is the one-shot,
 single-process equivalent that also reports the result).
 
+``namespace`` puts all four nodes, and every topic and service they use, under one namespace
+(the nodes use relative names), so two arms can share a domain. ``ros2 launch`` forwards one
+Ctrl-C to the nodes as SIGINT and the terminal sends another: the nodes exit 0 on either.
+
 Wheel-only machines have no ``launch``; its modules are imported inside
 :func:`generate_launch_description`, so this file can be imported and checked anywhere.
 """
 import json
 import os
 
+from origami_ros.nodes import NODES
+
 PACKAGE = 'origami_ros'
-EXECUTABLES = ('sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder')
 
 
 def _share_dir():
@@ -58,6 +64,7 @@ def _nodes(context, *args, **kwargs):
     params_file = LaunchConfiguration('params_file').perform(context)
     output_dir = LaunchConfiguration('output_dir').perform(context)
     demo = LaunchConfiguration('demo').perform(context).lower() in ('1', 'true', 'yes')
+    namespace = LaunchConfiguration('namespace').perform(context).strip('/')
     overrides = _demo_overrides(share) if demo else {}
 
     task, n_modules = 'one_obstacle', 5
@@ -78,11 +85,11 @@ def _nodes(context, *args, **kwargs):
         'episode_recorder': {'output_dir': output_dir},
     }
     actions = []
-    for exe in EXECUTABLES:
+    for exe in NODES:
         params = [params_file] if params_file else []
-        params.append({**overrides.get(exe, {}), **per_node[exe]})
-        actions.append(Node(package=PACKAGE, executable=exe, name=exe, output='screen',
-                            emulate_tty=True, parameters=params))
+        params.append({**overrides.get(exe, {}), **per_node.get(exe, {})})
+        actions.append(Node(package=PACKAGE, executable=exe, name=exe, namespace=namespace,
+                            output='screen', emulate_tty=True, parameters=params))
     return actions
 
 
@@ -100,6 +107,9 @@ def generate_launch_description():
                               description='ROS 2 parameter file for the four nodes'),
         DeclareLaunchArgument('output_dir', default_value='episodes',
                               description='directory of the MCAP episode recordings'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='ROS namespace of the four nodes and their topics '
+                                          '(e.g. arm1; empty: none)'),
         DeclareLaunchArgument('demo', default_value='true',
                               description='apply the demo overrides of config/bringup.yaml '
                                           '(fast heater lag)'),

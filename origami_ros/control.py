@@ -38,7 +38,8 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 __all__ = ['chords_from_angles', 'parse_joint_states', 'clamp_command', 'InputTracker',
-           'Decision', 'PolicyController', 'read_checkpoint_design', 'check_checkpoint_arm']
+           'Decision', 'PolicyController', 'read_checkpoint_design', 'check_checkpoint_arm',
+           'load_design_stiffness']
 
 _VSJ = re.compile(r'^vsj_(\d+)_([123])$')
 
@@ -310,6 +311,30 @@ def read_design_json(path) -> dict:
     if not isinstance(d, dict):
         raise ValueError(f'{f}: design.json is not a JSON object')
     return d
+
+
+def load_design_stiffness(path) -> np.ndarray:
+    """Stiffness array of a checkpoint design.
+
+    Args:
+        path: ``design.json`` or the checkpoint directory holding it.
+
+    Returns:
+        The design's stiffness values, shape (3N,), model units.
+
+    Raises:
+        OSError: the file is missing.
+        KeyError: it has no ``stiffness``.
+        ValueError: the stiffness is empty or not finite numbers.
+    """
+    data = read_design_json(path)
+    p = Path(path).expanduser()
+    if 'stiffness' not in data:
+        raise KeyError(f"design file {p} has no key 'stiffness'")
+    s = np.asarray(data['stiffness'], dtype=float).reshape(-1)
+    if s.size == 0 or not np.isfinite(s).all():
+        raise ValueError(f"design file {p}: 'stiffness' must be finite numbers")
+    return s
 
 
 def read_checkpoint_design(path) -> dict:

@@ -19,7 +19,7 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
     ckpt = shipped or small_checkpoint()
     r = subprocess.run([sys.executable, '-m', 'origami_ros.cli.bringup', '--checkpoint',
                         str(ckpt), '--out', str(tmp_path), '--policy-rate', '20',
-                        '--timeout', '150'],
+                        '--timeout', '150', '--namespace', 'arm1'],
                        env=ros_env(domain_id_for(__name__)), cwd=str(REPO),
                        capture_output=True, text=True, timeout=200)
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -28,11 +28,13 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
     assert res['success'] == (res['final_distance_mm'] < 3.0 and not res['collided'])
     assert (r.returncode == 0) == res['success']
     msgs, types, counts = read_bag(res['recording'])
-    assert set(types) >= {'/tip_pose', '/joint_states', '/tendon_command', '/vsj_stiffness',
-                          '/collision', '/stiffness_ready'}
-    assert counts['/tendon_command'] == res['steps']
-    assert [m.data for _, m in msgs['/stiffness_ready']][-1] is True
-    p = msgs['/tip_pose'][-1][1].pose.position
+    # --namespace arm1: every node and topic under /arm1 (the recorder's names are relative)
+    assert set(types) >= {'/arm1/tip_pose', '/arm1/joint_states', '/arm1/tendon_command',
+                          '/arm1/vsj_stiffness', '/arm1/collision', '/arm1/stiffness_ready'}
+    assert not any(t.startswith('/tip_pose') for t in types)
+    assert counts['/arm1/tendon_command'] == res['steps']
+    assert [m.data for _, m in msgs['/arm1/stiffness_ready']][-1] is True
+    p = msgs['/arm1/tip_pose'][-1][1].pose.position
     d = np.linalg.norm(np.array([p.x, p.y, p.z]) * 1e3 - np.array(res['goal_mm']))
     assert abs(d - res['final_distance_mm']) < 1e-2
     assert abs(res['final_distance_live_mm'] - res['final_distance_mm']) < 1e-2

@@ -19,11 +19,11 @@ from pathlib import Path
 import pytest
 from std_msgs.msg import Bool
 
+from origami_ros.nodes import NODES
 from origami_ros.nodes.common import QOS_LATCHED
 from ros_helpers import REPO, NodeProcess, module_domain_id, ros_env, test_node  # noqa: F401
 
 COLCON = Path(sys.executable).parent / 'colcon'
-NODES = ('sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder')
 TOOLS = ('origami-bringup', 'origami-bag-info', 'origami-topic-echo')
 LAUNCH = REPO / 'launch' / 'origami_bringup.launch.py'
 
@@ -151,14 +151,14 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
     actions = ld.args[0]
     args = {a.args[0]: a.kw.get('default_value') for a in actions
             if type(a).__name__ == 'DeclareLaunchArgument'}
-    assert set(args) == {'checkpoint', 'params_file', 'output_dir', 'demo'}
+    assert set(args) == {'checkpoint', 'params_file', 'output_dir', 'demo', 'namespace'}
     assert args['params_file'].endswith(os.path.join('config', 'nodes.yaml'))
     opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
     ck = tmp_path / 'ck'
     ck.mkdir()
     (ck / 'design.json').write_text('{"task": "two_obstacles", "n_modules": 5}')
     ctx = {'checkpoint': str(ck), 'params_file': args['params_file'], 'output_dir': 'eps',
-           'demo': 'true'}
+           'demo': 'true', 'namespace': ''}
     nodes = opaque.kw['function'](ctx)
     by = {n.kw['executable']: n.kw for n in nodes}
     assert set(by) == set(NODES)
@@ -169,3 +169,30 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
     assert by['stiffness_scheduler']['parameters'][1]['design_file'] == str(ck)
     assert by['policy_node']['parameters'][1]['checkpoint'] == str(ck)
     assert by['episode_recorder']['parameters'][1]['output_dir'] == 'eps'
+
+
+@pytest.mark.parametrize('given', ['arm1', '/arm1'])
+def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
+    """namespace:=arm1 gives each node that namespace; the nodes' own names are all relative
+    (test_namespaces.py checks that every topic and service of every node then resolves under
+    /arm1), and the parameter file's keys match the nodes in any namespace."""
+    import yaml
+    for name, mod in _stub_launch_modules().items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}
+    exec(compile(LAUNCH.read_text(), str(LAUNCH), 'exec'), ns)
+    actions = ns['generate_launch_description']().args[0]
+    args = {a.args[0]: a.kw.get('default_value') for a in actions
+            if type(a).__name__ == 'DeclareLaunchArgument'}
+    assert args['namespace'] == ''
+    opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
+    nodes = opaque.kw['function'](dict(args, namespace=given))
+    assert sorted(n.kw['executable'] for n in nodes) == sorted(NODES)
+    for n in nodes:
+        assert n.kw['namespace'] == 'arm1' and n.kw['name'] == n.kw['executable']
+    params = yaml.safe_load(Path(args['params_file']).read_text())
+    for node in NODES:
+        # '/**/<node>' matches /arm1/<node> as well as /<node>
+        assert f'/**/{node}' in params, f'{node} in nodes.yaml would not match /arm1/{node}'
+    rec = params['/**/episode_recorder']['ros__parameters']
+    assert all(not t.startswith('/') for t in rec['topics']), rec['topics']

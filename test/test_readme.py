@@ -1,28 +1,34 @@
 """The README stays true: every node parameter, console script and config file is documented."""
-import importlib
 import re
+import sys
 from pathlib import Path
 
 import pytest
 
+from origami_ros.nodes import NODES
+from origami_ros.param_schema import load_schema
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / 'README.md').read_text()
-NODES = ['sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder']
+sys.path.insert(0, str(ROOT / 'tools'))
+import param_tables  # noqa: E402
 
 
 @pytest.mark.parametrize('node', NODES)
-def test_every_parameter_documented(node):
-    mod = importlib.import_module(f'origami_ros.nodes.{node}')
+def test_parameter_table_is_generated_from_the_schema(node):
+    """The README's table is exactly what tools/param_tables.py prints from the YAML file."""
     section = README.split(f'#### `{node}` parameters', 1)
     assert len(section) == 2, f'README has no parameter table for {node}'
-    table = section[1].split('####', 1)[0]
-    for p in mod.PARAMS:
-        assert f'`{p.name}`' in table, f'{node}.{p.name} missing from the README'
+    table = section[1].strip().split('\n\n', 1)[0].strip()
+    assert table == param_tables.table(node), \
+        f'README table of {node} is out of date: run python tools/param_tables.py'
+    for d in load_schema(node):
+        assert f'`{d.name}`' in table
 
 
 def test_console_scripts_documented():
     setup = (ROOT / 'setup.py').read_text()
-    scripts = re.findall(r"'([\w-]+) = origami_ros", setup)
+    scripts = re.findall(r"'([\w-]+) = origami_ros", setup) + list(NODES)
     assert len(scripts) >= 10
     for s in scripts:
         assert s in README, s

@@ -1,41 +1,52 @@
 #!/usr/bin/env python3
-"""Print the README's parameter tables from the nodes' declarative parameter lists.
+"""Print the README's parameter tables from the nodes' parameter files.
 
     python tools/param_tables.py            # Markdown to stdout
 
-The single source of truth is each node module's ``PARAMS`` (origami_ros.nodes.common.ParamSpec);
-test/test_readme.py checks that the README lists every parameter.
+The single source of truth is ``config/params/<node>.yaml`` (generate_parameter_library's schema,
+read by :mod:`origami_ros.param_schema`); test/test_readme.py checks that the README's tables are
+exactly what this prints.
 """
-import importlib
-import math
+from __future__ import annotations
 
-NODES = ['sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder']
+from origami_ros.nodes import NODES
+from origami_ros.param_schema import ParamDef, load_schema
 
 
-def fmt_range(p):
-    if p.choices:
-        return ', '.join(map(str, p.choices))
-    if p.range is None:
-        return ''
-    lo, hi = p.range
-    f = (lambda v: '∞' if v == math.inf else ('-∞' if v == -math.inf else f'{v:g}'))
-    return f'[{f(lo)}, {f(hi)}]' + (f' {p.unit}' if p.unit else '')
+def fmt_range(d: ParamDef) -> str:
+    """The allowed-values column of one parameter (array length and bounds)."""
+    size = d.validation.get('fixed_size<>') or d.validation.get('origami_ros::empty_or_fixed_size')
+    parts = [f'{size[0]} values' + (' or none' if 'fixed_size<>' not in d.validation else '')]\
+        if size else []
+    if d.limits():
+        parts.append(d.limits())
+    return ', '.join(parts)
+
+
+def fmt_default(d: ParamDef) -> str:
+    """The default column of one parameter."""
+    v = d.default
+    if isinstance(v, list):
+        return '[' + ', '.join(map(str, v)) + ']'
+    if isinstance(v, bool):
+        return str(v).lower()
+    return repr(v) if isinstance(v, str) else str(v)
 
 
 def table(node: str) -> str:
-    mod = importlib.import_module(f'origami_ros.nodes.{node}')
-    rows = ['| parameter | type | default | range | description |', '|---|---|---|---|---|']
-    for p in mod.PARAMS:
-        d = p.default
-        if isinstance(d, (list, tuple)):
-            d = '[' + ', '.join(map(str, d)) + ']' if d else '[]'
-        desc = p.description.replace('|', '\\|') + (' (read-only)' if p.read_only else '')
-        rows.append(f'| `{p.name}` | {p.type} | `{d}` | {fmt_range(p)} | {desc} |')
+    """The Markdown table of ``node``'s parameters."""
+    rows = ['| parameter | type | default | allowed | description |', '|---|---|---|---|---|']
+    for d in load_schema(node):
+        desc = d.description.replace('|', '\\|') + (' (read-only)' if d.read_only else '')
+        allowed = fmt_range(d).replace('|', '\\|')
+        rows.append(f'| `{d.name}` | {d.type} | `{fmt_default(d)}` | {allowed} | {desc} |')
     return '\n'.join(rows)
 
 
+def tables() -> str:
+    """Every node's table under a ``#### `<node>` parameters`` heading."""
+    return '\n'.join(f'#### `{n}` parameters\n\n{table(n)}\n' for n in NODES)
+
+
 if __name__ == '__main__':
-    for n in NODES:
-        print(f'#### `{n}` parameters\n')
-        print(table(n))
-        print()
+    print(tables())

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
-NODE_NAMES = ('sim_node', 'stiffness_scheduler', 'policy_node', 'episode_recorder')
+from origami_ros.nodes import NODES, node_class
 
 
 # ------------------------------------------------------------------------------------------
@@ -59,23 +59,24 @@ def _load_yaml(name: str) -> dict:
 
 
 def node_parameters(overrides: bool = True) -> Dict[str, Dict[str, Any]]:
-    """``{node: {param: value}}`` from ``config/nodes.yaml`` (``ros__parameters`` of each node,
-    also under a ``/**`` wildcard), plus ``config/bringup.yaml``'s ``overrides``."""
-    out: Dict[str, Dict[str, Any]] = {n: {} for n in NODE_NAMES}
+    """``{node: {param: value}}`` from ``config/nodes.yaml`` (``ros__parameters`` under a
+    ``/**`` wildcard, then under ``<node>``, ``/<node>`` or ``/**/<node>``), plus
+    ``config/bringup.yaml``'s ``overrides``."""
+    out: Dict[str, Dict[str, Any]] = {n: {} for n in NODES}
     cfg = _load_yaml('nodes')
     for key in ('/**', '**'):
         rp = (cfg.get(key) or {}).get('ros__parameters') if isinstance(cfg.get(key), dict) else None
         if isinstance(rp, dict):
-            for n in NODE_NAMES:
+            for n in NODES:
                 out[n].update(rp)
-    for n in NODE_NAMES:
-        entry = cfg.get(n) or cfg.get('/' + n)
+    for n in NODES:
+        entry = cfg.get(n) or cfg.get('/' + n) or cfg.get('/**/' + n)
         rp = entry.get('ros__parameters') if isinstance(entry, dict) else None
         if isinstance(rp, dict):
             out[n].update(rp)
     if overrides:
         ov = bringup_settings().get('overrides') or {}
-        for n in NODE_NAMES:
+        for n in NODES:
             if isinstance(ov.get(n), dict):
                 out[n].update(ov[n])
     return out
@@ -86,30 +87,34 @@ def bringup_settings() -> dict:
     return b if isinstance(b, dict) else {}
 
 
-def _parameters(values: Dict[str, Any]):
-    from rclpy.parameter import Parameter
-    return [Parameter(k, value=v) for k, v in values.items()]
-
-
 # ------------------------------------------------------------------------------------------
 # reading the episode back
 # ------------------------------------------------------------------------------------------
 
-def read_episode(path) -> dict:
-    """Final tip (mm), collision flag and counts from a recording, via ``rosbags``."""
+def read_episode(path, namespace: str = '') -> dict:
+    """Final tip (mm), collision flag and counts from a recording, via ``rosbags``.
+
+    Args:
+        path: the MCAP file.
+        namespace: the arm's namespace (``arm1``, ``/arm1`` or empty).
+
+    Returns:
+        ``final_tip_mm`` (3 values or None), ``tip_count``, ``collided``, ``command_count``.
+    """
     from rosbags.highlevel import AnyReader
     tips: List[tuple] = []
     collided = False
     commands = 0
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    tip_t, coll_t, cmd_t = f'{ns}/tip_pose', f'{ns}/collision', f'{ns}/tendon_command'
     with AnyReader([Path(path)]) as r:
-        conns = [c for c in r.connections if c.topic in ('/tip_pose', '/collision',
-                                                         '/tendon_command')]
+        conns = [c for c in r.connections if c.topic in (tip_t, coll_t, cmd_t)]
         for c, t, raw in r.messages(connections=conns):
-            if c.topic == '/tip_pose':
+            if c.topic == tip_t:
                 m = r.deserialize(raw, c.msgtype)
                 p = m.pose.position
                 tips.append((t, p.x * 1e3, p.y * 1e3, p.z * 1e3))
-            elif c.topic == '/collision':
+            elif c.topic == coll_t:
                 collided = collided or bool(r.deserialize(raw, c.msgtype).data)
             else:
                 commands += 1
@@ -123,8 +128,21 @@ def read_episode(path) -> dict:
 
 def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         timeout: Optional[float] = None, extra: Optional[Dict[str, Dict[str, Any]]] = None,
-        log=None) -> dict:
-    """Run one episode; returns the result dict (also with ``exit_code``)."""
+        log=None, namespace: str = '') -> dict:
+    """Run one episode; returns the result dict (also with ``exit_code``).
+
+    Args:
+        checkpoint: checkpoint directory (default: the shipped one of config/bringup.yaml).
+        out: directory of the recording.
+        timeout: seconds for the whole run.
+        extra: more parameter overrides, ``{node: {name: value}}``.
+        log: ``log(text)`` for progress lines (default: stderr).
+        namespace: ROS namespace of all four nodes (``arm1``; empty: none), so that several
+            arms can run on one domain.
+
+    Returns:
+        The result (see the module docstring), with ``exit_code``.
+    """
     import numpy as np
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -164,10 +182,8 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
     for k, v in (extra or {}).items():
         params.setdefault(k, {}).update(v)
 
-    from origami_ros.nodes.episode_recorder import EpisodeRecorder
-    from origami_ros.nodes.policy_node import PolicyNode
-    from origami_ros.nodes.sim_node import SimNode
-    from origami_ros.nodes.stiffness_scheduler import StiffnessScheduler
+    from origami_ros.nodes.common import param_overrides
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
 
     # Ctrl-C / SIGTERM arrive as KeyboardInterrupt in this thread (not through rclpy's handler,
     # which would shut the context down under the executor), so the nodes are destroyed in order
@@ -187,16 +203,13 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
     result: dict = {'checkpoint': checkpoint, 'task': design['task'], 'n_modules': n}
     try:
         try:
-            log(f'checkpoint {checkpoint} (task {design["task"]}, {n} modules)')
-            sim = SimNode(parameter_overrides=_parameters(params['sim_node']))
-            nodes.append(sim)
-            sched = StiffnessScheduler(parameter_overrides=_parameters(
-                params['stiffness_scheduler']))
-            nodes.append(sched)
-            pol = PolicyNode(parameter_overrides=_parameters(params['policy_node']))
-            nodes.append(pol)
-            rec = EpisodeRecorder(parameter_overrides=_parameters(params['episode_recorder']))
-            nodes.append(rec)
+            log(f'checkpoint {checkpoint} (task {design["task"]}, {n} modules)'
+                + (f', namespace {ns}' if ns else ''))
+            for name in NODES:
+                nodes.append(node_class(name)(namespace=ns or None,
+                                              parameter_overrides=param_overrides(params[name])))
+            by = dict(zip(NODES, nodes))
+            sim, pol, rec = by['sim_node'], by['policy_node'], by['episode_recorder']
         except StartupError as e:
             result.update(exit_code=2, error=str(e))
             return result
@@ -218,7 +231,7 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
             return result
         t_ready = time.monotonic()
         log(f'/stiffness_ready after {t_ready - t_start:.1f} s; the policy drives the arm '
-            f'({pol.ctl.max_steps} steps at {pol.p("rate_hz"):g} Hz)')
+            f'({pol.ctl.max_steps} steps at {pol.params.rate_hz:g} Hz)')
         if not spin_until(lambda: pol.ctl.done, deadline):
             result.update(exit_code=3, error=f'timeout after {pol.ctl.steps} policy steps')
             return result
@@ -233,10 +246,10 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         dist_live = float(np.linalg.norm(eq_tip - goal))
         result.update(steps=pol.ctl.steps, done_reason=pol.ctl.done_reason,
                       goal_mm=goal.round(3).tolist(),
-                      policy_rate_hz=pol.p('rate_hz'), sim_rate_hz=sim.p('rate_hz'),
+                      policy_rate_hz=pol.params.rate_hz, sim_rate_hz=sim.params.rate_hz,
                       heating_s=round(t_ready - t_start, 2),
                       episode_s=round(t_done - t_ready, 2))
-        rec_info = read_episode(path) if path is not None else {}
+        rec_info = read_episode(path, ns) if path is not None else {}
         tip = rec_info.get('final_tip_mm') or eq_tip.tolist()
         dist = float(np.linalg.norm(np.asarray(tip) - goal))
         collided = bool(rec_info.get('collided', False)) or pol.ctl.done_reason == 'collision'
@@ -264,9 +277,9 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
                 nd.destroy_node()                # the recorder finishes its file here
             except Exception as e:  # pragma: no cover
                 log(f'destroying {nd.get_name()} failed: {e}')
-        if nodes and isinstance(nodes[-1], EpisodeRecorder) and nodes[-1].finished \
-                and not result.get('recording'):
-            result['recording'] = str(nodes[-1].finished[-1])
+        rec = dict(zip(NODES, nodes)).get('episode_recorder')
+        if rec is not None and rec.finished and not result.get('recording'):
+            result['recording'] = str(rec.finished[-1])
         rclpy.try_shutdown()
         if old_term is not None:
             import signal as _signal
@@ -281,11 +294,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument('--timeout', type=float, default=None,
                     help='seconds for the whole run (default 180, config/bringup.yaml)')
     ap.add_argument('--policy-rate', type=float, default=None, help='override policy rate_hz')
+    ap.add_argument('--namespace', default='',
+                    help='ROS namespace of the four nodes (e.g. arm1: /arm1/tip_pose, ...)')
     args = ap.parse_args(argv)
     extra = {}
     if args.policy_rate is not None:
         extra['policy_node'] = {'rate_hz': float(args.policy_rate)}
-    res = run(args.checkpoint, args.out, args.timeout, extra)
+    res = run(args.checkpoint, args.out, args.timeout, extra, namespace=args.namespace)
     code = int(res.get('exit_code', 1))
     print(json.dumps(res), flush=True)
     return code

@@ -38,67 +38,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
-from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, ParamSpec,
-                                      StartupError, run_node)
+from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
+                                      run_node)
 from origami_ros.recording import EpisodeWriter, import_message, normalize_type
-
-DEFAULT_TOPICS = ['/tip_pose', '/joint_states', '/tendon_command', '/vsj_stiffness',
-                  '/collision', '/stiffness_ready']
-
-
-def _check_topics(value, node) -> Optional[str]:
-    for t in value:
-        if not t.startswith('/') or ' ' in t or t.endswith('/') or '//' in t:
-            return f'{t!r} is not an absolute topic name'
-    if len(set(value)) != len(value):
-        return 'contains duplicates'
-    return None
-
-
-def _check_types(value, node) -> Optional[str]:
-    for item in value:
-        if '=' not in item:
-            return f'{item!r}: expected "topic=pkg/msg/Type"'
-        topic, typ = item.split('=', 1)
-        try:
-            normalize_type(typ)
-        except ValueError as e:
-            return f'{item!r}: {e}'
-        if not topic.startswith('/'):
-            return f'{item!r}: topic must be absolute'
-    return None
-
-
-def _check_dir(value, node) -> Optional[str]:
-    return None if value.strip() else 'must not be empty'
-
-
-PARAMS = [
-    ParamSpec('topics', 'string_array', DEFAULT_TOPICS, 'Topics to record (absolute names).',
-              check=_check_topics, read_only=True),
-    ParamSpec('topic_types', 'string_array', [], 'Optional types given up front, '
-              '"topic=pkg/msg/Type" each; other topics take the type from the ROS graph. A '
-              'change applies to topics not subscribed yet.',
-              allow_empty=True, check=_check_types),
-    ParamSpec('output_dir', 'string', 'episodes', 'Directory of the episode files (created).',
-              check=_check_dir),
-    ParamSpec('file_prefix', 'string', 'episode', 'File name prefix.', check=_check_dir),
-    ParamSpec('auto_start', 'bool', True, 'Start an episode at start-up (else wait for '
-              '/start_episode).', read_only=True),
-    ParamSpec('episode_done_topic', 'string', '/episode_done', 'std_msgs/Bool topic whose true '
-              "ends the episode after stop_delay (empty: don't listen).", read_only=True),
-    ParamSpec('stop_delay', 'double', 0.5, 'Keep recording this long after episode_done turns '
-              'true (catches the final state).', (0.0, 3600.0), unit='s'),
-    ParamSpec('chunk_size', 'int', 262144, 'MCAP chunk size (uncompressed bytes).',
-              (1024, 64 * 1024 * 1024), unit='B'),
-    ParamSpec('flush_period', 'double', 1.0, 'A chunk is closed and flushed to disk at least this '
-              'often (what a killed process can lose).', (0.01, 3600.0), unit='s'),
-    ParamSpec('discovery_period', 'double', 0.5, 'How often topics without a known type are looked '
-              'up in the graph.', (0.01, 60.0), unit='s'),
-    ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
-              'same problem.', (0.0, 3600.0), unit='s'),
-]
-
 
 class EpisodeRecorder(OrigamiNode):
     """See the module docstring."""
@@ -108,9 +50,8 @@ class EpisodeRecorder(OrigamiNode):
     def __init__(self, **kwargs):
         self.writer: Optional[EpisodeWriter] = None
         super().__init__(self.NODE_NAME, **kwargs)
-        self.declare_param_table(PARAMS)
-        self.warn_throttled.period = self.p('warn_period')
-        self.topics: List[str] = list(self.p('topics'))
+        # recorded under their resolved names (``tip_pose`` in namespace /arm1: /arm1/tip_pose)
+        self.topics: List[str] = [self.resolve_topic_name(t) for t in self.params.topics]
         self.types: Dict[str, str] = {}          # topic -> pkg/msg/Type once subscribed
         self.qos: Dict[str, QoSProfile] = {}
         self.latched_last: Dict[str, Tuple[bytes, int]] = {}
@@ -120,42 +61,42 @@ class EpisodeRecorder(OrigamiNode):
         self.finished: List[Path] = []
         self._stop_at: Optional[float] = None
         try:
-            Path(self.p('output_dir')).expanduser().mkdir(parents=True, exist_ok=True)
+            Path(self.params.output_dir).expanduser().mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise StartupError(f'parameter output_dir = {self.p("output_dir")} refused: {e}')
+            raise StartupError(f'parameter output_dir = {self.params.output_dir} refused: {e}')
 
         self.pub_last = self.create_publisher(String, '~/last_episode', QOS_LATCHED)
-        self.create_service(Trigger, '/start_episode', self._srv_start)
-        self.create_service(Trigger, '/stop_episode', self._srv_stop)
-        done = self.p('episode_done_topic')
+        self.create_service(Trigger, 'start_episode', self._srv_start)
+        self.create_service(Trigger, 'stop_episode', self._srv_stop)
+        done = self.params.episode_done_topic
         if done:
             self.create_subscription(Bool, done, self._on_done, QOS_LATCHED)
         self._discover()
-        self._timer = self.create_timer(self.p('discovery_period'), self._tick)
+        self._timer = self.create_timer(self.params.discovery_period, self._tick)
         self.params_ready()
         self.get_logger().info(
-            f'episode_recorder: topics {self.topics} -> {self.p("output_dir")}/'
-            f'{self.p("file_prefix")}_*.mcap' + (' (recording)' if self.p('auto_start') else
+            f'episode_recorder: topics {self.topics} -> {self.params.output_dir}/'
+            f'{self.params.file_prefix}_*.mcap' + (' (recording)' if self.params.auto_start else
                                                  ' (waiting for /start_episode)'))
-        if self.p('auto_start'):
+        if self.params.auto_start:
             self.start_episode()
 
     # parameters -------------------------------------------------------------------------
     def _topic_types(self) -> Dict[str, str]:
         given = {}
-        for item in self.p('topic_types'):
+        for item in self.params.topic_types:
             t, typ = item.split('=', 1)
-            given[t] = normalize_type(typ)
+            given[self.resolve_topic_name(t)] = normalize_type(typ)
         return given
 
     def on_params_changed(self, names: List[str]) -> None:
         if 'topic_types' in names:
             self._given = self._topic_types()
         if 'warn_period' in names:
-            self.warn_throttled.period = self.p('warn_period')
+            self.warn_throttled.period = self.params.warn_period
         if 'discovery_period' in names:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(self.p('discovery_period'), self._tick)
+            self._timer = self.create_timer(self.params.discovery_period, self._tick)
 
     # discovery / subscriptions -----------------------------------------------------------
     def _graph_type(self, topic: str) -> Tuple[Optional[str], str]:
@@ -254,17 +195,17 @@ class EpisodeRecorder(OrigamiNode):
 
     def _on_done(self, msg: Bool) -> None:
         if msg.data and self.writer is not None and self._stop_at is None:
-            self._stop_at = time.monotonic() + self.p('stop_delay')
+            self._stop_at = time.monotonic() + self.params.stop_delay
             self.get_logger().info(f'episode done; finishing {self.writer.path.name} in '
-                                   f'{self.p("stop_delay"):g} s')
+                                   f'{self.params.stop_delay:g} s')
 
     # episodes ---------------------------------------------------------------------------
     def _next_path(self) -> Path:
-        d = Path(self.p('output_dir')).expanduser()
+        d = Path(self.params.output_dir).expanduser()
         d.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
         while True:
-            p = d / f'{self.p("file_prefix")}_{stamp}_{self.episode_index:03d}.mcap'
+            p = d / f'{self.params.file_prefix}_{stamp}_{self.episode_index:03d}.mcap'
             self.episode_index += 1
             if not p.exists() and not p.with_name(p.name + '.partial').exists():
                 return p
@@ -274,8 +215,8 @@ class EpisodeRecorder(OrigamiNode):
         if self.writer is not None:
             self.stop_episode('new episode')
         path = self._next_path()
-        w = EpisodeWriter(path, chunk_size=int(self.p('chunk_size')),
-                          flush_period=self.p('flush_period'),
+        w = EpisodeWriter(path, chunk_size=int(self.params.chunk_size),
+                          flush_period=self.params.flush_period,
                           metadata={'origami_ros': {'episode_index': str(self.episode_index - 1),
                                                     'node': self.get_fully_qualified_name()}})
         self.writer = w
@@ -323,7 +264,7 @@ class EpisodeRecorder(OrigamiNode):
         return response
 
     def _srv_stop(self, request, response):
-        path = self.stop_episode('/stop_episode')
+        path = self.stop_episode('stop_episode')
         response.success = path is not None
         response.message = str(path) if path is not None else 'not recording'
         return response

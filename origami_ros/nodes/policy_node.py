@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -52,44 +52,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
+from origami_ros.model.params import ModelParams
 from origami_ros.control import (PolicyController, check_checkpoint_arm, parse_joint_states,
                                  read_checkpoint_design)
-from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, ParamSpec,
-                                      StartupError, run_node, validate_array)
+from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
+                                      run_node, validate_array)
 
 MM = 1e-3
-
-# The model's displacement range, m (config/model.yaml d_max = 170 mm).
-D_MAX_M = 0.170
-
-
-PARAMS = [
-    ParamSpec('checkpoint', 'string', '', 'Checkpoint directory (policy.zip, vecnormalize.pkl, '
-              'design.json, config.yaml). Empty: the shipped checkpoints/one_obstacle/coopt.',
-              read_only=True),
-    ParamSpec('n_modules', 'int', 5, 'Number of origami modules of the arm; the checkpoint must '
-              'have been trained for it.', (1, 20), read_only=True),
-    ParamSpec('rate_hz', 'double', 10.0, 'Policy step rate.', (0.1, 1000.0), unit='Hz'),
-    ParamSpec('input_timeout', 'double', 0.5, 'Inputs older than this are stale: the node holds '
-              'its last command.', (0.01, 3600.0), unit='s'),
-    ParamSpec('goal', 'double_array', [], "Goal position (x, y, z) in frame_id. Empty: the "
-              "checkpoint task's goal. /goal_pose overrides it.", (-1.0, 1.0), unit='m',
-              length=3, allow_empty=True),
-    ParamSpec('frame_id', 'string', 'base_link', 'Frame of /tip_pose and /goal_pose.'),
-    ParamSpec('max_steps', 'int', 0, "Policy steps per episode; 0: the task's max_steps (100); "
-              '-1: no limit.', (-1, 10_000_000)),
-    ParamSpec('step_limit', 'double', 0.005, 'Largest change of a tendon command per step (the '
-              "tasks' action_max is 5 mm).", (1e-6, D_MAX_M), unit='m'),
-    ParamSpec('d_max', 'double', D_MAX_M, 'Commands are clamped to [0, d_max].', (1e-6, D_MAX_M),
-              unit='m'),
-    ParamSpec('wait_state_updates', 'int', 2, 'States (/joint_states and /tip_pose) the arm must '
-              'report after a command before the next step (0: step on whatever is latest).',
-              (0, 1000)),
-    ParamSpec('stop_on_collision', 'bool', True, 'End the episode when /collision is true (as '
-              'the training environment does).'),
-    ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
-              'same problem.', (0.0, 3600.0), unit='s'),
-]
 
 
 class PolicyNode(OrigamiNode):
@@ -99,14 +68,11 @@ class PolicyNode(OrigamiNode):
 
     def __init__(self, policy=None, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.declare_param_table(PARAMS)
-        self.warn_throttled.period = self.p('warn_period')
-        self.n = int(self.p('n_modules'))
+        self.n = int(self.params.n_modules)
 
         from origami_ros.envs.tasks import build_observation, load_task, observation_size
-        from origami_ros.model.params import ModelParams
 
-        ckpt = self.p('checkpoint')
+        ckpt = self.params.checkpoint
         if not ckpt:
             from origami_ros.ckpt_paths import default_checkpoint
             found = default_checkpoint('one_obstacle', 'coopt')
@@ -134,89 +100,111 @@ class PolicyNode(OrigamiNode):
         self.policy = policy
         self.design = design
 
-        goal = self.p('goal')
+        goal = self.params.goal
         goal_mm = np.asarray(goal, float) / MM if goal else np.asarray(self.task.goal, float)
-        self.b_ini = ModelParams.from_config().b_ini
+        mp = ModelParams.from_config()
+        self.b_ini, self.model_d_max_mm = mp.b_ini, float(mp.d_max)
         self.ctl = PolicyController(
             act=self._act, build_obs=build_observation, n_modules=self.n, goal_mm=goal_mm,
             b_ini=self.b_ini, action_max_mm=float(self.task.action_max_mm),
-            step_limit_mm=self.p('step_limit') / MM, d_max_mm=self.p('d_max') / MM,
-            max_steps=self._max_steps(), input_timeout=self.p('input_timeout'),
-            wait_updates=int(self.p('wait_state_updates')),
-            stop_on_collision=bool(self.p('stop_on_collision')))
+            step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm(),
+            max_steps=self._max_steps(), input_timeout=self.params.input_timeout,
+            wait_updates=int(self.params.wait_state_updates),
+            stop_on_collision=bool(self.params.stop_on_collision))
         self.ready = False
         self.inference_times: List[float] = []
         self._last_kind = ''
         self._done_announced = False
 
         q = QOS_DEFAULT
-        self.pub_cmd = self.create_publisher(Float64MultiArray, '/tendon_command', q)
-        self.pub_done = self.create_publisher(Bool, '/episode_done', QOS_LATCHED)
-        self.create_subscription(JointState, '/joint_states', self._on_joint_states, q)
-        self.create_subscription(Float64MultiArray, '/vsj_stiffness', self._on_stiffness, q)
-        self.create_subscription(PoseStamped, '/tip_pose', self._on_tip, q)
-        self.create_subscription(Bool, '/collision', self._on_collision, q)
-        self.create_subscription(Bool, '/stiffness_ready', self._on_ready, QOS_LATCHED)
-        self.create_subscription(PoseStamped, '/goal_pose', self._on_goal, q)
+        self.pub_cmd = self.create_publisher(Float64MultiArray, 'tendon_command', q)
+        self.pub_done = self.create_publisher(Bool, 'episode_done', QOS_LATCHED)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, q)
+        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
+        self.create_subscription(PoseStamped, 'tip_pose', self._on_tip, q)
+        self.create_subscription(Bool, 'collision', self._on_collision, q)
+        self.create_subscription(Bool, 'stiffness_ready', self._on_ready, QOS_LATCHED)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
         self.create_service(Trigger, '~/restart', self._on_restart)
         self.pub_done.publish(Bool(data=False))
-        self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
+        self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
         self.params_ready()
         g = np.round(self.ctl.goal_mm * MM, 4).tolist()
         self.get_logger().info(
             f'policy_node: checkpoint {ckpt} (task {design["task"]}, {self.n} modules, '
-            f'obs {design["obs_size"]}), goal {g} m, {self.p("rate_hz"):g} Hz, '
+            f'obs {design["obs_size"]}), goal {g} m, {self.params.rate_hz:g} Hz, '
             f'{self.ctl.max_steps} steps per episode; waiting for /stiffness_ready')
 
     # parameters -------------------------------------------------------------------------
+    def check_params(self, params) -> Optional[str]:
+        """``d_max`` may not exceed the model's displacement range (config/model.yaml)."""
+        d_max_m = ModelParams.from_config().d_max * MM
+        if params.d_max > d_max_m:
+            return (f'd_max = {params.d_max} refused: at most the model\'s d_max = {d_max_m:g} m '
+                    f'(config/model.yaml), or 0 for that')
+        return None
+
+    def _step_limit_mm(self) -> float:
+        """The step limit, mm: the parameter, or the task's action_max when it is 0."""
+        s = self.params.step_limit
+        return s / MM if s > 0 else float(self.task.action_max_mm)
+
+    def _d_max_mm(self) -> float:
+        """The displacement range, mm: the parameter, or the model's d_max when it is 0."""
+        d = self.params.d_max
+        return d / MM if d > 0 else float(self.model_d_max_mm)
+
     def _max_steps(self) -> int:
-        m = int(self.p('max_steps'))
+        m = int(self.params.max_steps)
         return int(self.task.max_steps) if m == 0 else (0 if m < 0 else m)
 
     def on_params_changed(self, names: List[str]) -> None:
         c = self.ctl
         if 'warn_period' in names:
-            self.warn_throttled.period = self.p('warn_period')
+            self.warn_throttled.period = self.params.warn_period
         if 'rate_hz' in names:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
+            self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
         if 'goal' in names:
-            goal = self.p('goal')
+            goal = self.params.goal
             c.set_goal(np.asarray(goal, float) / MM if goal else self.task.goal)
         if 'step_limit' in names:
-            c.step_limit_mm = self.p('step_limit') / MM
+            c.step_limit_mm = self._step_limit_mm()
         if 'd_max' in names:
-            c.d_max_mm = self.p('d_max') / MM
+            c.d_max_mm = self._d_max_mm()
         if 'max_steps' in names:
             c.max_steps = self._max_steps()
         if 'input_timeout' in names:
-            c.input_timeout = self.p('input_timeout')
+            c.input_timeout = self.params.input_timeout
         if 'wait_state_updates' in names:
-            c.wait_updates = int(self.p('wait_state_updates'))
+            c.wait_updates = int(self.params.wait_state_updates)
         if 'stop_on_collision' in names:
-            c.stop_on_collision = bool(self.p('stop_on_collision'))
+            c.stop_on_collision = bool(self.params.stop_on_collision)
 
     # inputs -----------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
         try:
             _, gamma = parse_joint_states(msg.name, msg.position, self.n)
         except ValueError as e:
-            self.warn_throttled(f'joint_states/{str(e)[:20]}', f'/joint_states rejected: {e}')
+            self.warn_throttled('joint_states/rejected',
+                                f'{self.resolve_topic_name("joint_states")} rejected: {e}')
             return
         self.ctl.set_joint_states(gamma, time.monotonic())
 
     def _on_stiffness(self, msg: Float64MultiArray):
-        arr, why = validate_array(msg, 3 * self.n, 0.0, None, name='/vsj_stiffness')
+        arr, why, kind = validate_array(msg, 3 * self.n, 0.0, None,
+                                        name=self.resolve_topic_name('vsj_stiffness'))
         if arr is None:
-            self.warn_throttled(f'vsj_stiffness/{why[:30]}', f'{why}; ignored')
+            self.warn_throttled(f'vsj_stiffness/{kind}', f'{why}; ignored')
             return
         self.ctl.set_stiffness(arr, time.monotonic())
 
     def _frame_ok(self, msg: PoseStamped, topic: str) -> bool:
         f = msg.header.frame_id
-        if f and f != self.p('frame_id'):
-            self.warn_throttled(f'{topic}/frame', f'{topic} in frame {f!r}, expected '
-                                                  f'{self.p("frame_id")!r}; ignored')
+        if f and f != self.params.frame_id:
+            self.warn_throttled(f'{topic}/frame',
+                                f'{self.resolve_topic_name(topic)} in frame {f!r}, expected '
+                                f'{self.params.frame_id!r}; ignored')
             return False
         return True
 
@@ -224,15 +212,15 @@ class PolicyNode(OrigamiNode):
         """The message's position (m) if finite, within ``limit_m`` and in our frame, else None
         (with a rate-limited warning)."""
         p = msg.pose.position
-        arr, why = validate_array([p.x, p.y, p.z], 3, -limit_m, limit_m, name=f'{topic} position',
-                                  unit='m')
+        name = f'{self.resolve_topic_name(topic)} position'
+        arr, why, kind = validate_array([p.x, p.y, p.z], 3, -limit_m, limit_m, name=name, unit='m')
         if arr is None:
-            self.warn_throttled(f'{topic[1:]}/{why[:30]}', f'{why}; ignored')
+            self.warn_throttled(f'{topic}/{kind}', f'{why}; ignored')
             return None
         return arr if self._frame_ok(msg, topic) else None
 
     def _on_tip(self, msg: PoseStamped):
-        arr = self._pose_position(msg, '/tip_pose', 10.0)
+        arr = self._pose_position(msg, 'tip_pose', 10.0)
         if arr is not None:
             self.ctl.set_tip(arr / MM, time.monotonic())
 
@@ -247,7 +235,7 @@ class PolicyNode(OrigamiNode):
         self.ready = bool(msg.data)
 
     def _on_goal(self, msg: PoseStamped):
-        arr = self._pose_position(msg, '/goal_pose', 1.0)
+        arr = self._pose_position(msg, 'goal_pose', 1.0)
         if arr is not None:
             self.ctl.set_goal(arr / MM)
             self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from /goal_pose')
@@ -272,7 +260,7 @@ class PolicyNode(OrigamiNode):
 
     def _publish(self, cmd_mm: np.ndarray):
         m = Float64MultiArray()
-        m.data = [float(v) * MM for v in np.clip(cmd_mm, 0.0, self.p('d_max') / MM)]
+        m.data = [float(v) * MM for v in np.clip(cmd_mm, 0.0, self._d_max_mm())]
         self.pub_cmd.publish(m)
 
     def _tick(self):
@@ -297,10 +285,10 @@ class PolicyNode(OrigamiNode):
             # unless d_max was lowered); the step limit only bites when set below action_max.
             if 'step' in d.clamped:
                 self.warn_throttled('clamped/step', f'command clamped to the step limit '
-                                                    f'{self.p("step_limit"):g} m')
-            if 'range' in d.clamped and self.p('d_max') < D_MAX_M:
+                                                    f'{self._step_limit_mm() * MM:g} m')
+            if 'range' in d.clamped and self._d_max_mm() < self.model_d_max_mm:
                 self.warn_throttled('clamped/range', f'command clamped to [0, '
-                                                     f'{self.p("d_max"):g}] m')
+                                                     f'{self._d_max_mm() * MM:g}] m')
             self._publish(d.command_mm)
         if self.ctl.done and not self._done_announced:
             self._episode_done()

@@ -70,8 +70,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from origami_ros import thermal
 from origami_ros.model import ForwardModel
-from origami_ros.nodes.common import (QOS_DEFAULT, OrigamiNode, ParamSpec, StartupError,
-                                      run_node, validate_array)
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node, validate_array
 
 try:
     from origami_ros.envs import collision as _collision
@@ -81,69 +80,6 @@ except ImportError:  # pragma: no cover - collision module not there yet
 MM = 1e-3  # mm -> m
 
 _TH = thermal.ThermalParams.from_config()
-
-
-def _check_task(value, node) -> Optional[str]:
-    if not value:
-        return None
-    tasks = load_tasks()
-    if value not in tasks:
-        avail = ', '.join(sorted(tasks)) or 'none: config/tasks.yaml missing or empty'
-        return f'unknown task (available: {avail})'
-    try:
-        parse_task(tasks[value])
-    except (ValueError, TypeError, KeyError) as e:
-        return f'task in config/tasks.yaml is malformed: {e}'
-    return None
-
-
-def _check_initial_stiffness(value, node) -> Optional[str]:
-    if not value or node is None:
-        return None
-    n = 3 * int(node.get_parameter('n_modules').value) if node.has_parameter('n_modules') else None
-    if n is not None and len(value) not in (1, n):
-        return f'need 1 or 3*n_modules = {n} values, got {len(value)}'
-    return None
-
-
-def _check_frame(value, node) -> Optional[str]:
-    return None if value.strip() else 'must not be empty'
-
-
-PARAMS = [
-    ParamSpec('n_modules', 'int', 5, 'Number of stacked origami modules N.', (1, 20),
-              read_only=True),
-    ParamSpec('rate_hz', 'double', 50.0, 'Simulation and publishing rate.', (1.0, 1000.0),
-              unit='Hz'),
-    ParamSpec('frame_id', 'string', 'base_link', 'frame_id of every stamped message.',
-              check=_check_frame),
-    ParamSpec('task', 'string', '', 'Task in config/tasks.yaml whose obstacles and goal are used '
-              'for /collision and /markers; empty: no obstacles, no goal.', check=_check_task),
-    ParamSpec('tau', 'double', _TH.tau, 'Time constant of the VSJ temperature lag behind the '
-              'heater setpoint.', (1e-3, 1000.0), unit='s'),
-    ParamSpec('ambient', 'double', _TH.ambient, 'Ambient temperature: start and reset value of '
-              'every VSJ temperature and heater setpoint.', (-20.0, 60.0), unit='degC'),
-    ParamSpec('setpoint_min', 'double', _TH.setpoint_min, 'Lowest safe heater setpoint; lower '
-              'setpoints are clamped with a warning.', (0.0, 150.0), unit='degC'),
-    ParamSpec('setpoint_max', 'double', _TH.setpoint_max, 'Highest safe heater setpoint; higher '
-              'setpoints are clamped with a warning.', (0.0, 150.0), unit='degC'),
-    ParamSpec('initial_stiffness', 'double_array', [], 'Optional start stiffness (1 value for '
-              'all VSJs, or 3N): the joints start at (and the heaters hold) the temperatures of '
-              'these stiffnesses. Empty: all joints at ambient. Start-up only.', (0.4, 2.5),
-              allow_empty=True, read_only=True, check=_check_initial_stiffness),
-    ParamSpec('clearance', 'double', 1.0, 'Collision clearance (link radius) for /collision.',
-              (0.0, 100.0), unit='mm'),
-    ParamSpec('immediate_command', 'bool', True, 'Run a tick (solve and publish) as soon as a '
-              'changed /tendon_command arrives and restart the rate_hz period from there, so the '
-              'command-to-pose latency is the solve time, not up to one period (at most one such '
-              'extra tick per period).'),
-    ParamSpec('marker_rate_hz', 'double', 10.0, 'Rate of /markers (0 disables them).',
-              (0.0, 1000.0), unit='Hz'),
-    ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
-              'same problem.', (0.0, 3600.0), unit='s'),
-]
-
-
 # ------------------------------------------------------------------------------------------
 # tasks
 # ------------------------------------------------------------------------------------------
@@ -239,18 +175,6 @@ def _layout(msg: Float64MultiArray, n: int) -> Float64MultiArray:
     return msg
 
 
-def _kind(reason: str) -> str:
-    if 'expected' in reason:
-        return 'length'
-    if 'NaN' in reason:
-        return 'nan'
-    if 'infinity' in reason:
-        return 'inf'
-    if 'outside' in reason:
-        return 'range'
-    return 'other'
-
-
 # ------------------------------------------------------------------------------------------
 # node
 # ------------------------------------------------------------------------------------------
@@ -262,21 +186,15 @@ class SimNode(OrigamiNode):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.declare_param_table(PARAMS)
-        self.warn_throttled.period = self.p('warn_period')
-        if not self.p('setpoint_min') < self.p('setpoint_max'):
-            raise StartupError(f'setpoint_min ({self.p("setpoint_min")}) must be below '
-                               f'setpoint_max ({self.p("setpoint_max")})')
-        self.add_on_set_parameters_callback(self._validate_cross)
 
-        self.n = int(self.p('n_modules'))
+        self.n = int(self.params.n_modules)
         self.fm = ForwardModel(n_modules=self.n)
         self._numba_thread = None
         self._single_thread_solver()
         self.d_max_m = self.fm.params.d_max * MM
         self._thermal_params = _TH
-        self.temperature = np.full(3 * self.n, self.p('ambient'))
-        init_s = self.p('initial_stiffness')
+        self.temperature = np.full(3 * self.n, self.params.ambient)
+        init_s = self.params.initial_stiffness
         if init_s:
             s0 = np.broadcast_to(np.asarray(init_s, float), (3 * self.n,))
             self.temperature = thermal.temperature_for_stiffness(s0, _TH)
@@ -285,23 +203,23 @@ class SimNode(OrigamiNode):
         self.stiffness = self._stiffness()
         self.eq = self.fm.solve(np.zeros(3), self.stiffness)
         self._last_solved = (self.command_mm.copy(), self.stiffness.copy())
-        self._load_task(self.p('task'))
+        self._load_task(self.params.task)
 
         self.tendon_names = [f'tendon_{k}' for k in (1, 2, 3)]
         self.vsj_names = [f'vsj_{j}_{k}' for j in range(1, self.n + 1) for k in (1, 2, 3)]
 
         q = QOS_DEFAULT
-        self.pub_tip = self.create_publisher(PoseStamped, '/tip_pose', q)
-        self.pub_js = self.create_publisher(JointState, '/joint_states', q)
-        self.pub_plates = self.create_publisher(PoseArray, '/plate_poses', q)
-        self.pub_stiff = self.create_publisher(Float64MultiArray, '/vsj_stiffness', q)
-        self.pub_temp = self.create_publisher(Float64MultiArray, '/vsj_temperature', q)
-        self.pub_coll = self.create_publisher(Bool, '/collision', q)
-        self.pub_markers = self.create_publisher(MarkerArray, '/markers', q)
-        self.create_subscription(Float64MultiArray, '/tendon_command', self._on_command, q)
-        self.create_subscription(Float64MultiArray, '/vsj_heater_setpoints', self._on_setpoints,
+        self.pub_tip = self.create_publisher(PoseStamped, 'tip_pose', q)
+        self.pub_js = self.create_publisher(JointState, 'joint_states', q)
+        self.pub_plates = self.create_publisher(PoseArray, 'plate_poses', q)
+        self.pub_stiff = self.create_publisher(Float64MultiArray, 'vsj_stiffness', q)
+        self.pub_temp = self.create_publisher(Float64MultiArray, 'vsj_temperature', q)
+        self.pub_coll = self.create_publisher(Bool, 'collision', q)
+        self.pub_markers = self.create_publisher(MarkerArray, 'markers', q)
+        self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
+        self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
                                  q)
-        self.create_service(Trigger, '/reset', self._on_reset)
+        self.create_service(Trigger, 'reset', self._on_reset)
 
         self._timer = None
         self._last_immediate = -math.inf
@@ -313,42 +231,36 @@ class SimNode(OrigamiNode):
         self._make_timer()
         self.params_ready()
         self.get_logger().info(
-            f'sim_node: {self.n} modules at {self.p("rate_hz"):g} Hz, frame {self.p("frame_id")}, '
-            f'task {self.p("task") or "(none)"}, tau {self.p("tau"):g} s; ready')
+            f'sim_node: {self.n} modules at {self.params.rate_hz:g} Hz, frame {self.params.frame_id}, '
+            f'task {self.params.task or "(none)"}, tau {self.params.tau:g} s; ready')
 
     # parameters -------------------------------------------------------------------------
-    def _validate_cross(self, params):
-        from rcl_interfaces.msg import SetParametersResult
-        vals = {'setpoint_min': self.p('setpoint_min') if self.has_parameter('setpoint_min')
-                else None,
-                'setpoint_max': self.p('setpoint_max') if self.has_parameter('setpoint_max')
-                else None}
-        for prm in params:
-            if prm.name in vals:
-                vals[prm.name] = float(prm.value)
-        lo, hi = vals['setpoint_min'], vals['setpoint_max']
-        if lo is not None and hi is not None and not lo < hi:
-            why = (f'setpoint_min = {lo} / setpoint_max = {hi} refused: setpoint_min must be '
-                   f'below setpoint_max (each in [0.0, 150.0] degC)')
-            self.get_logger().warning(f'refused parameter change: {why}')
-            return SetParametersResult(successful=False, reason=why)
-        return SetParametersResult(successful=True)
+    def check_params(self, params) -> Optional[str]:
+        """Cross-parameter rules: heater range ordered, initial_stiffness of 1 or 3N values."""
+        if not params.setpoint_min < params.setpoint_max:
+            return (f'setpoint_min = {params.setpoint_min} / setpoint_max = '
+                    f'{params.setpoint_max} refused: setpoint_min must be below setpoint_max')
+        n = 3 * params.n_modules
+        if len(params.initial_stiffness) not in (0, 1, n):
+            return (f'initial_stiffness = {params.initial_stiffness} refused: need 1 or '
+                    f'3*n_modules = {n} values, got {len(params.initial_stiffness)}')
+        return None
 
     def on_params_changed(self, names: List[str]) -> None:
         if 'rate_hz' in names:
             self._make_timer()
-            self.get_logger().info(f'rate_hz now {self.p("rate_hz"):g} Hz')
+            self.get_logger().info(f'rate_hz now {self.params.rate_hz:g} Hz')
         if 'task' in names:
-            self._load_task(self.p('task'))
+            self._load_task(self.params.task)
         if 'warn_period' in names:
-            self.warn_throttled.period = self.p('warn_period')
+            self.warn_throttled.period = self.params.warn_period
         if 'setpoint_min' in names or 'setpoint_max' in names:
-            self.setpoint = np.clip(self.setpoint, self.p('setpoint_min'), self.p('setpoint_max'))
+            self.setpoint = np.clip(self.setpoint, self.params.setpoint_min, self.params.setpoint_max)
 
     def _make_timer(self):
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
+        self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
 
     def _load_task(self, name: str):
         self.goal_mm, self.obstacles = None, np.zeros((0, 5))
@@ -358,40 +270,41 @@ class SimNode(OrigamiNode):
 
     # inputs -----------------------------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray):
-        arr, why = validate_array(msg, 3, 0.0, self.d_max_m, clamp=True,
-                                  name='/tendon_command', unit='m')
+        arr, why, kind = validate_array(msg, 3, 0.0, self.d_max_m, clamp=True,
+                                        name=self.resolve_topic_name('tendon_command'), unit='m')
         if why:
             hint = ''
             if arr is not None and np.any(np.asarray(msg.data, float) > self.d_max_m) \
                     and np.all(np.asarray(msg.data, float) <= self.fm.params.d_max):
                 hint = ' (commands are in metres; was this in mm?)'
             verdict = 'ignored, keeping the previous command' if arr is None else ''
-            self.warn_throttled(f'tendon_command/{_kind(why)}',
+            self.warn_throttled(f'tendon_command/{kind}',
                                 f'{why}{hint}' + (f'; {verdict}' if verdict else ''))
         if arr is not None:
             new = np.clip(arr / MM, 0.0, self.fm.params.d_max)
             changed = not np.array_equal(new, self.command_mm)
             self.command_mm = new
-            if changed and self.p('immediate_command'):
+            if changed and self.params.immediate_command:
                 now = time.monotonic()
-                if now - self._last_immediate >= 1.0 / self.p('rate_hz'):
+                if now - self._last_immediate >= 1.0 / self.params.rate_hz:
                     self._last_immediate = now
                     self._tick()
                     self._timer.reset()
 
     def _on_setpoints(self, msg: Float64MultiArray):
-        lo, hi = self.p('setpoint_min'), self.p('setpoint_max')
-        arr, why = validate_array(msg, 3 * self.n, lo, hi, clamp=True,
-                                  name='/vsj_heater_setpoints', unit='degC')
+        lo, hi = self.params.setpoint_min, self.params.setpoint_max
+        arr, why, kind = validate_array(msg, 3 * self.n, lo, hi, clamp=True,
+                                        name=self.resolve_topic_name('vsj_heater_setpoints'),
+                                        unit='degC')
         if why:
             verdict = '; ignored, keeping the previous setpoints' if arr is None else \
                 ' to the safe heater range'
-            self.warn_throttled(f'vsj_heater_setpoints/{_kind(why)}', why + verdict)
+            self.warn_throttled(f'vsj_heater_setpoints/{kind}', why + verdict)
         if arr is not None:
             self.setpoint = arr
 
     def _on_reset(self, request, response):
-        amb = self.p('ambient')
+        amb = self.params.ambient
         self.command_mm = np.zeros(3)
         self.temperature = np.full(3 * self.n, amb)
         self.setpoint = self.temperature.copy()
@@ -414,12 +327,12 @@ class SimNode(OrigamiNode):
     def _tick(self):
         now = self.get_clock().now()
         t = now.nanoseconds * 1e-9
-        period = 1.0 / self.p('rate_hz')
+        period = 1.0 / self.params.rate_hz
         dt = period if self._last_tick is None else min(max(t - self._last_tick, 0.0),
                                                          5.0 * period)
         self._last_tick = t
         if dt > 0:
-            T = thermal.heater_step(self.temperature, self.setpoint, dt, self.p('tau'))
+            T = thermal.heater_step(self.temperature, self.setpoint, dt, self.params.tau)
             if np.isfinite(T).all():
                 self.temperature = T
         self.stiffness = self._stiffness()
@@ -471,7 +384,7 @@ class SimNode(OrigamiNode):
     def _publish(self, now):
         eq = self.eq
         stamp = now.to_msg()
-        frame = self.p('frame_id')
+        frame = self.params.frame_id
 
         T_tip = np.eye(4)
         T_tip[:3, :3] = eq.tip_rotation
@@ -501,12 +414,12 @@ class SimNode(OrigamiNode):
         ms.data = np.nan_to_num(self.stiffness, nan=self.fm.params.s_max).tolist()
         self.pub_stiff.publish(ms)
         mt = _layout(Float64MultiArray(), self.n)
-        mt.data = np.nan_to_num(self.temperature, nan=self.p('ambient')).tolist()
+        mt.data = np.nan_to_num(self.temperature, nan=self.params.ambient).tolist()
         self.pub_temp.publish(mt)
 
         self.pub_coll.publish(Bool(data=self._collides()))
 
-        mr = self.p('marker_rate_hz')
+        mr = self.params.marker_rate_hz
         t = now.nanoseconds * 1e-9
         if mr > 0 and (t - self._last_markers >= 1.0 / mr or t < self._last_markers):
             self._last_markers = t
@@ -517,7 +430,7 @@ class SimNode(OrigamiNode):
             return False
         try:
             return bool(_collision.in_collision(self.eq.plate_poses, self.obstacles,
-                                                self.p('clearance')))
+                                                self.params.clearance))
         except Exception as e:  # pragma: no cover - defensive
             self.warn_throttled('collision/error', f'collision check failed: {e}')
             return False

@@ -34,82 +34,18 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 from typing import List, Optional
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
 from origami_ros import thermal
-from origami_ros.control import read_design_json
-from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, ParamSpec,
-                                      StartupError, run_node, validate_array)
+from origami_ros.control import load_design_stiffness
+from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
+                                      run_node, validate_array)
 
 _TH = thermal.ThermalParams.from_config()
-
-
-def _check_target(value, node) -> Optional[str]:
-    if not value or node is None or not node.has_parameter('n_modules'):
-        return None
-    n = 3 * int(node.get_parameter('n_modules').value)
-    if len(value) not in (1, n):
-        return f'need 1 or 3*n_modules = {n} values, got {len(value)}'
-    return None
-
-
-def _check_design_file(value, node) -> Optional[str]:
-    if not value:
-        return None
-    try:
-        load_design_stiffness(value)
-    except (OSError, ValueError, KeyError) as e:
-        return str(e)
-    return None
-
-
-PARAMS = [
-    ParamSpec('n_modules', 'int', 5, 'Number of origami modules N (3N VSJs).', (1, 20),
-              read_only=True),
-    ParamSpec('target_stiffness', 'double_array', [], 'Target stiffness: 1 value for every VSJ '
-              'or 3N values ordered like S. Empty: use design_file (or wait for '
-              '/target_stiffness).', (_TH.s_soft, _TH.s_rigid), allow_empty=True,
-              check=_check_target),
-    ParamSpec('design_file', 'string', '', "A checkpoint's design.json (key 'stiffness') or the "
-              'checkpoint directory holding it; used when target_stiffness is empty.',
-              check=_check_design_file),
-    ParamSpec('tolerance', 'double', 0.05, 'A VSJ is at its target when |stiffness - target| <= '
-              'tolerance.', (1e-6, 2.1)),
-    ParamSpec('settle_time', 'double', 1.0, 'How long every VSJ must stay within tolerance before '
-              '/stiffness_ready turns true.', (0.0, 600.0), unit='s'),
-    ParamSpec('load_threshold', 'double', 1e-3, 'A tendon tension above this means the tendons '
-              'carry load: stiffness changes wait.', (0.0, 1.0), unit='model units per mm'),
-    ParamSpec('displacement_threshold', 'double', 5e-4, 'A tendon displacement above this means '
-              'the tendon is not released: stiffness changes wait.', (0.0, 0.17), unit='m'),
-    ParamSpec('input_timeout', 'double', 1.0, '/joint_states older than this cannot prove the '
-              'tendons are released (the scheduler waits); /vsj_stiffness older than this makes '
-              '/stiffness_ready false.', (0.01, 3600.0), unit='s'),
-    ParamSpec('rate_hz', 'double', 20.0, 'Rate of the readiness check.', (0.5, 1000.0),
-              unit='Hz'),
-    ParamSpec('republish_period', 'double', 1.0, 'Applied setpoints are republished this often '
-              '(keeps late-starting heaters/simulators in step; 0: only on change).',
-              (0.0, 3600.0), unit='s'),
-    ParamSpec('warn_period', 'double', 2.0, 'Shortest interval between two warnings about the '
-              'same problem.', (0.0, 3600.0), unit='s'),
-]
-
-
-def load_design_stiffness(path: str) -> np.ndarray:
-    """Stiffness array of a checkpoint design: ``path`` is ``design.json`` or its directory."""
-    data = read_design_json(path)
-    p = Path(path).expanduser()
-    if 'stiffness' not in data:
-        raise KeyError(f"design file {p} has no key 'stiffness'")
-    s = np.asarray(data['stiffness'], dtype=float).reshape(-1)
-    if s.size == 0 or not np.isfinite(s).all():
-        raise ValueError(f"design file {p}: 'stiffness' must be finite numbers")
-    return s
 
 
 class StiffnessScheduler(OrigamiNode):
@@ -119,11 +55,8 @@ class StiffnessScheduler(OrigamiNode):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.declare_param_table(PARAMS)
-        self.warn_throttled.period = self.p('warn_period')
-        self.n = int(self.p('n_modules'))
+        self.n = int(self.params.n_modules)
         self.nv = 3 * self.n
-        self.add_on_set_parameters_callback(self._validate_design_length)
 
         self.target: Optional[np.ndarray] = None
         self.setpoints: Optional[np.ndarray] = None     # of the current target
@@ -138,11 +71,11 @@ class StiffnessScheduler(OrigamiNode):
         self._stiff_time = -math.inf
 
         q = QOS_DEFAULT
-        self.pub_set = self.create_publisher(Float64MultiArray, '/vsj_heater_setpoints', q)
-        self.pub_ready = self.create_publisher(Bool, '/stiffness_ready', QOS_LATCHED)
-        self.create_subscription(Float64MultiArray, '/target_stiffness', self._on_target_msg, q)
-        self.create_subscription(JointState, '/joint_states', self._on_joint_states, q)
-        self.create_subscription(Float64MultiArray, '/vsj_stiffness', self._on_stiffness, q)
+        self.pub_set = self.create_publisher(Float64MultiArray, 'vsj_heater_setpoints', q)
+        self.pub_ready = self.create_publisher(Bool, 'stiffness_ready', QOS_LATCHED)
+        self.create_subscription(Float64MultiArray, 'target_stiffness', self._on_target_msg, q)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, q)
+        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
         self._publish_ready(False, force=True)
 
         initial, source = self._initial_target()
@@ -151,12 +84,12 @@ class StiffnessScheduler(OrigamiNode):
         else:
             self.get_logger().info('no target stiffness yet (parameter target_stiffness, '
                                    'design_file or topic /target_stiffness)')
-        self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
+        self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
         self.params_ready()
 
     # targets ----------------------------------------------------------------------------
     def _initial_target(self):
-        ts, df = self.p('target_stiffness'), self.p('design_file')
+        ts, df = self.params.target_stiffness, self.params.design_file
         if ts and df:
             raise StartupError('give either target_stiffness or design_file, not both')
         if ts:
@@ -167,7 +100,7 @@ class StiffnessScheduler(OrigamiNode):
         return None, ''
 
     def _expand(self, values, source: str) -> np.ndarray:
-        arr, why = validate_array(values, None, _TH.s_soft, _TH.s_rigid, name=source)
+        arr, why, _ = validate_array(values, None, _TH.s_soft, _TH.s_rigid, name=source)
         if arr is None:
             raise StartupError(why)
         if arr.size == 1:
@@ -177,42 +110,41 @@ class StiffnessScheduler(OrigamiNode):
                                f'(3 per module, n_modules = {self.n})')
         return arr
 
-    def _validate_design_length(self, params):
-        for prm in params:
-            if prm.name == 'design_file' and prm.value:
-                try:
-                    s = load_design_stiffness(prm.value)
-                except Exception as e:  # already reported by the table check
-                    return SetParametersResult(successful=False, reason=f'design_file: {e}')
-                bad = s.size not in (1, self.nv) or np.any(s < _TH.s_soft) or \
-                    np.any(s > _TH.s_rigid)
-                if bad:
-                    return SetParametersResult(
-                        successful=False,
-                        reason=f'design_file = {prm.value} refused: its stiffness must be 1 or '
-                               f'{self.nv} values in [{_TH.s_soft}, {_TH.s_rigid}]')
-        return SetParametersResult(successful=True)
+    def check_params(self, params) -> Optional[str]:
+        """Cross-parameter rules: a target of 1 or 3N values, and a design file whose stiffness
+        fits the arm."""
+        nv = 3 * params.n_modules
+        if len(params.target_stiffness) not in (0, 1, nv):
+            return (f'target_stiffness = {params.target_stiffness} refused: need 1 or '
+                    f'3*n_modules = {nv} values, got {len(params.target_stiffness)}')
+        if params.design_file:
+            s = load_design_stiffness(params.design_file)     # readable: checked by the schema
+            if s.size not in (1, nv) or np.any(s < _TH.s_soft) or np.any(s > _TH.s_rigid):
+                return (f'design_file = {params.design_file} refused: its stiffness must be 1 '
+                        f'or {nv} values in [{_TH.s_soft}, {_TH.s_rigid}]')
+        return None
 
     def on_params_changed(self, names: List[str]) -> None:
         if 'warn_period' in names:
-            self.warn_throttled.period = self.p('warn_period')
+            self.warn_throttled.period = self.params.warn_period
         if 'rate_hz' in names:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / self.p('rate_hz'), self._tick)
-        if 'target_stiffness' in names and self.p('target_stiffness'):
-            self._set_target(self._expand(self.p('target_stiffness'), 'target_stiffness'),
+            self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
+        if 'target_stiffness' in names and self.params.target_stiffness:
+            self._set_target(self._expand(self.params.target_stiffness, 'target_stiffness'),
                              'parameter target_stiffness')
-        if 'design_file' in names and self.p('design_file'):
-            df = self.p('design_file')
+        if 'design_file' in names and self.params.design_file:
+            df = self.params.design_file
             self._set_target(self._expand(load_design_stiffness(df), df), f'design file {df}')
 
     def _on_target_msg(self, msg: Float64MultiArray):
-        arr, why = validate_array(msg, None, _TH.s_soft, _TH.s_rigid, name='/target_stiffness')
+        arr, why, kind = validate_array(msg, None, _TH.s_soft, _TH.s_rigid,
+                                        name=self.resolve_topic_name('target_stiffness'))
         if arr is not None and arr.size not in (1, self.nv):
-            arr, why = None, (f'/target_stiffness: expected 1 or {self.nv} values, got '
-                              f'{arr.size}')
+            arr, why, kind = None, (f'target_stiffness: expected 1 or {self.nv} values, got '
+                                    f'{arr.size}'), 'length'
         if arr is None:
-            self.warn_throttled(f'target/{why.split(":", 1)[-1][:12]}',
+            self.warn_throttled(f'target/{kind}',
                                 f'{why}; target ignored')
             return
         if arr.size == 1:
@@ -242,9 +174,10 @@ class StiffnessScheduler(OrigamiNode):
             self._try_apply()
 
     def _on_stiffness(self, msg: Float64MultiArray):
-        arr, why = validate_array(msg, self.nv, name='/vsj_stiffness')
+        arr, why, kind = validate_array(msg, self.nv,
+                                        name=self.resolve_topic_name('vsj_stiffness'))
         if arr is None:
-            self.warn_throttled(f'vsj_stiffness/{why[:30]}', f'{why}; ignored')
+            self.warn_throttled(f'vsj_stiffness/{kind}', f'{why}; ignored')
             return
         self._stiff = arr
         self._stiff_time = time.monotonic()
@@ -254,7 +187,7 @@ class StiffnessScheduler(OrigamiNode):
         if self._js is None:
             return None, 'no /joint_states received yet'
         age = time.monotonic() - self._js_time
-        if age > self.p('input_timeout'):
+        if age > self.params.input_timeout:
             return None, f'/joint_states is stale ({age:.1f} s old)'
         names = list(self._js.name)
         pos, eff = list(self._js.position), list(self._js.effort)
@@ -270,7 +203,7 @@ class StiffnessScheduler(OrigamiNode):
                 return None, f'/joint_states has no finite position/effort for {nm}'
             tension.append(t)
             disp.append(d)
-        lt, dt = self.p('load_threshold'), self.p('displacement_threshold')
+        lt, dt = self.params.load_threshold, self.params.displacement_threshold
         loaded = [k + 1 for k in range(3) if tension[k] > lt or disp[k] > dt]
         desc = (f'tendon tension {np.round(tension, 4).tolist()} (threshold {lt:g}), '
                 f'displacement {np.round(np.asarray(disp) * 1e3, 2).tolist()} mm '
@@ -318,23 +251,23 @@ class StiffnessScheduler(OrigamiNode):
         now = time.monotonic()
         if self.pending:
             self._try_apply()
-        per = self.p('republish_period')
+        per = self.params.republish_period
         if self.applied is not None and not self.pending and per > 0 \
                 and now - self._last_pub >= per:
             self._publish_setpoints()
         if self.pending or self.applied is None or self.target is None:
             return
-        if self._stiff is None or now - self._stiff_time > self.p('input_timeout'):
+        if self._stiff is None or now - self._stiff_time > self.params.input_timeout:
             self._within_since = None
             if self.ready:
                 self.warn_throttled('stiffness_stale', '/vsj_stiffness is stale; not ready')
             self._publish_ready(False)
             return
         err = np.abs(self._stiff - self.target)
-        if np.all(err <= self.p('tolerance')):
+        if np.all(err <= self.params.tolerance):
             if self._within_since is None:
                 self._within_since = now
-            if now - self._within_since >= self.p('settle_time'):
+            if now - self._within_since >= self.params.settle_time:
                 self._publish_ready(True)
         else:
             self._within_since = None

@@ -1,0 +1,74 @@
+# policy_node parameters, in generate_parameter_library's schema
+# (origami_ros/param_schema.py reads it).
+policy_node:
+  checkpoint:
+    type: string
+    default_value: ""
+    description: "Checkpoint directory (policy.zip, vecnormalize.pkl, design.json, config.yaml). Empty: the shipped checkpoints/one_obstacle/coopt."
+    read_only: true
+  n_modules:
+    type: int
+    default_value: 5
+    description: "Number of origami modules of the arm; the checkpoint must have been trained for it."
+    read_only: true
+    validation:
+      bounds<>: [1, 20]
+  rate_hz:
+    type: double
+    default_value: 10.0
+    description: "Policy step rate (Hz)."
+    validation:
+      bounds<>: [0.1, 1000.0]
+  input_timeout:
+    type: double
+    default_value: 0.5
+    description: "Inputs older than this are stale: the node holds its last command (s)."
+    validation:
+      bounds<>: [0.01, 3600.0]
+  goal:
+    type: double_array
+    default_value: []
+    description: "Goal position (x, y, z) in frame_id (m). Empty: the checkpoint task's goal. goal_pose overrides it."
+    validation:
+      origami_ros::empty_or_fixed_size: [3]
+      element_bounds<>: [-1.0, 1.0]
+  frame_id:
+    type: string
+    default_value: base_link
+    description: "Frame of tip_pose and goal_pose."
+    validation:
+      origami_ros::not_blank: []
+  max_steps:
+    type: int
+    default_value: 0
+    description: "Policy steps per episode; 0: the task's max_steps (config/tasks.yaml); -1: no limit."
+    validation:
+      bounds<>: [-1, 10000000]
+  step_limit:
+    type: double
+    default_value: 0.0
+    description: "Largest change of a tendon command per step, and largest difference from the arm's measured displacement (m); 0: the task's action_max (config/tasks.yaml)."
+    validation:
+      bounds<>: [0.0, 1.0]
+  d_max:
+    type: double
+    default_value: 0.0
+    description: "Commands are clamped to [0, d_max] (m); 0: the model's d_max (config/model.yaml). At most the model's d_max."
+    validation:
+      bounds<>: [0.0, 1.0]
+  wait_state_updates:
+    type: int
+    default_value: 2
+    description: "States (joint_states and tip_pose) the arm must report after a command before the next step (0: step on whatever is latest)."
+    validation:
+      bounds<>: [0, 1000]
+  stop_on_collision:
+    type: bool
+    default_value: true
+    description: "End the episode when collision is true (as the training environment does)."
+  warn_period:
+    type: double
+    default_value: 2.0
+    description: "Shortest interval between two warnings about the same problem (s)."
+    validation:
+      bounds<>: [0.0, 3600.0]

@@ -1,0 +1,81 @@
+# sim_node parameters, in generate_parameter_library's schema (origami_ros/param_schema.py reads
+# it; the README table, `ros2 param describe` and the refusal messages come from here).
+sim_node:
+  n_modules:
+    type: int
+    default_value: 5
+    description: "Number of stacked origami modules N."
+    read_only: true
+    validation:
+      bounds<>: [1, 20]
+  rate_hz:
+    type: double
+    default_value: 50.0
+    description: "Simulation and publishing rate (Hz)."
+    validation:
+      bounds<>: [1.0, 1000.0]
+  frame_id:
+    type: string
+    default_value: base_link
+    description: "frame_id of every stamped message."
+    validation:
+      origami_ros::not_blank: []
+  task:
+    type: string
+    default_value: ""
+    description: "Task in config/tasks.yaml whose obstacles and goal are used for collision and markers; empty: no obstacles, no goal."
+    validation:
+      origami_ros::known_task: []
+  tau:
+    type: double
+    default_from: thermal.tau
+    description: "Time constant of the VSJ temperature lag behind the heater setpoint (s); default from config/thermal.yaml."
+    validation:
+      bounds<>: [0.001, 1000.0]
+  ambient:
+    type: double
+    default_from: thermal.ambient
+    description: "Ambient temperature: start and reset value of every VSJ temperature and heater setpoint (degC); default from config/thermal.yaml."
+    validation:
+      bounds<>: [-20.0, 60.0]
+  setpoint_min:
+    type: double
+    default_from: thermal.setpoint_min
+    description: "Lowest safe heater setpoint; lower setpoints are clamped with a warning (degC); default from config/thermal.yaml."
+    validation:
+      bounds<>: [0.0, 150.0]
+  setpoint_max:
+    type: double
+    default_from: thermal.setpoint_max
+    description: "Highest safe heater setpoint; higher setpoints are clamped with a warning (degC); default from config/thermal.yaml. Must be above setpoint_min."
+    validation:
+      bounds<>: [0.0, 150.0]
+  initial_stiffness:
+    type: double_array
+    default_value: []
+    description: "Optional start stiffness (1 value for all VSJs, or 3N): the joints start at (and the heaters hold) the temperatures of these stiffnesses. Empty: all joints at ambient. Start-up only."
+    read_only: true
+    validation:
+      element_bounds<>: [0.4, 2.5]
+  clearance:
+    type: double
+    default_value: 1.0
+    description: "Collision clearance (link radius) for collision (mm)."
+    validation:
+      bounds<>: [0.0, 100.0]
+  immediate_command:
+    type: bool
+    default_value: true
+    description: "Run a tick (solve and publish) as soon as a changed tendon_command arrives and restart the rate_hz period from there, so the command-to-pose latency is the solve time, not up to one period (at most one such extra tick per period)."
+  marker_rate_hz:
+    type: double
+    default_value: 10.0
+    description: "Rate of markers (Hz; 0 disables them)."
+    validation:
+      bounds<>: [0.0, 1000.0]
+  warn_period:
+    type: double
+    default_value: 2.0
+    description: "Shortest interval between two warnings about the same problem (s)."
+    validation:
+      bounds<>: [0.0, 3600.0]
