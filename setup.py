@@ -11,7 +11,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from origami_ros.nodes import NODES  # noqa: E402  (the one node list; imports no rclpy)
+from origami_ros.nodes import NODES  # the one node list (imports no rclpy)
 
 package_name = 'origami_ros'
 

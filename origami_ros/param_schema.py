@@ -55,6 +55,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from origami_ros.paths import config_dir, load_config
+
 __all__ = ['ParamDef', 'ParamSchema', 'ParamError', 'CUSTOM_VALIDATORS', 'load_schema',
            'schema_path', 'is_valid_ros_name']
 
@@ -66,6 +68,10 @@ PY_TYPES: dict[str, Any] = {
 }
 _ELEM: dict[str, type] = {'bool_array': bool, 'int_array': int, 'double_array': float,
                           'string_array': str}
+_COMPARE: dict[str, Callable[[Any, Any], bool]] = {
+    'lt<>': lambda x, v: x < v, 'gt<>': lambda x, v: x > v,
+    'lt_eq<>': lambda x, v: x <= v, 'gt_eq<>': lambda x, v: x >= v,
+}
 _KNOWN_KEYS = {'type', 'default_value', 'description', 'read_only', 'validation',
                'additional_constraints', 'default_from'}
 
@@ -89,8 +95,11 @@ def _fmt(x: Any) -> str:
 
 
 def is_valid_ros_name(name: str) -> bool:
-    """Whether ``name`` is a valid ROS 2 topic name (absolute ``/a/b``, relative ``a/b`` or
-    private ``~/a``); rules of ``rcl_validate_topic_name`` (no substitutions)."""
+    """Whether ``name`` is a valid ROS 2 topic name.
+
+    Absolute ``/a/b``, relative ``a/b`` or private ``~/a``, by the rules of
+    ``rcl_validate_topic_name`` (no substitutions).
+    """
     return bool(re.fullmatch(r'(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*', name)) \
         and '__' not in name
 
@@ -102,7 +111,7 @@ def is_valid_ros_name(name: str) -> bool:
 def _known_task(value: str) -> str | None:
     if not value:
         return None
-    from origami_ros.envs.tasks import task_names   # lazy: envs imports the model
+    from origami_ros.envs.tasks import task_names  # noqa: PLC0415 - lazy: envs loads the model
     names = task_names()
     if value not in names:
         return f'unknown task (available: {", ".join(sorted(names)) or "none"})'
@@ -112,7 +121,7 @@ def _known_task(value: str) -> str | None:
 def _design_file(value: str) -> str | None:
     if not value:
         return None
-    from origami_ros.control import load_design_stiffness
+    from origami_ros.control import load_design_stiffness  # noqa: PLC0415 - lazy: numpy only
     try:
         load_design_stiffness(value)
     except (OSError, ValueError, KeyError) as e:
@@ -128,7 +137,7 @@ def _topic_names(value: list[str]) -> str | None:
 
 
 def _topic_types(value: list[str]) -> str | None:
-    from origami_ros.recording import normalize_type
+    from origami_ros.recording import normalize_type  # noqa: PLC0415 - lazy: mcap, rosbags
     for item in value:
         topic, sep, typ = item.partition('=')
         if not sep:
@@ -197,9 +206,11 @@ class ParamDef:
         return None if b is None else (b[0], b[1])
 
     def coerce(self, value: Any) -> Any:
-        """``value`` converted to this type where that loses nothing (int -> double, any
-        sequence -> list, int elements -> double elements); else returned unchanged so that
-        :meth:`check` reports it."""
+        """``value`` converted to this type where that loses nothing.
+
+        int -> double, any sequence (``array.array``, tuple, ndarray) -> list, int elements ->
+        double elements; anything else is returned unchanged so that :meth:`check` reports it.
+        """
         if self.type == 'double' and _is_int(value):
             return float(value)
         if self.type == 'int' and isinstance(value, np.integer):
@@ -269,9 +280,11 @@ class ParamDef:
         return None
 
     def check(self, value: Any) -> str | None:
-        """``None`` if ``value`` (coerced first) is acceptable, else the refusal message, which
-        starts with the parameter name and says what is allowed, e.g.
-        ``rate_hz = -5.0 refused: must be a double in [1.0, 1000.0]``."""
+        """``None`` if ``value`` (coerced first) is acceptable, else the refusal message.
+
+        The message starts with the parameter name and says what is allowed, e.g.
+        ``rate_hz = -5.0 refused: must be a double in [1.0, 1000.0]``.
+        """
         value = self.coerce(value)
         shown = repr(value) if isinstance(value, str) else value
 
@@ -287,10 +300,8 @@ class ParamDef:
             if key in ('bounds<>', 'element_bounds<>'):
                 if any(not (args[0] <= x <= args[1]) for x in vals):
                     return bad()
-            elif key in ('lt<>', 'gt<>', 'lt_eq<>', 'gt_eq<>'):
-                ok = {'lt<>': lambda x: x < args[0], 'gt<>': lambda x: x > args[0],
-                      'lt_eq<>': lambda x: x <= args[0], 'gt_eq<>': lambda x: x >= args[0]}[key]
-                if not all(ok(x) for x in vals):
+            elif key in _COMPARE:
+                if not all(_COMPARE[key](x, args[0]) for x in vals):
                     return bad()
             elif key == 'one_of<>':
                 if any(x not in args[0] for x in vals):
@@ -323,12 +334,10 @@ class ParamDef:
 
 def schema_path(node: str) -> Path:
     """``config/params/<node>.yaml`` of the package's configuration directory."""
-    from origami_ros.paths import config_dir
     return config_dir() / 'params' / f'{node}.yaml'
 
 
 def _default_from(ref: str, where: str) -> Any:
-    from origami_ros.paths import load_config
     cfg_name, _, key = ref.partition('.')
     if not key:
         raise ParamError(f'{where}: default_from must be "<config>.<key>", got {ref!r}')
@@ -404,8 +413,10 @@ class ParamSchema:
         return cls(str(node), defs)
 
     def typed(self, values: Mapping[str, Any]) -> Any:
-        """The typed parameter object (frozen dataclass) of ``values`` (coerced; missing names
-        take their defaults)."""
+        """The typed parameter object (frozen dataclass) of ``values``.
+
+        Values are coerced; missing names take their defaults.
+        """
         return self.cls(**{n: d.coerce(values.get(n, d.default)) for n, d in self.defs.items()})
 
     def defaults(self) -> Any:

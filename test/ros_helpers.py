@@ -2,9 +2,8 @@
 
 Import from a test module (pytest puts ``test/`` on ``sys.path``)::
 
-    from ros_helpers import (NodeProcess, TestNode, float_array, all_finite, ros_env,
-                             module_domain_id,
-                             test_node, node_process, module_process)   # fixtures
+    from ros_helpers import NodeProcess, TestNode, float_array, all_finite, ros_env
+    # fixtures test_node, node_process, module_process: test/conftest.py
 
     def test_x(test_node, node_process):
         proc = node_process('origami_ros.nodes.sim_node', params={'rate_hz': 100})
@@ -47,8 +46,6 @@ import time
 from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
-
-import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -445,40 +442,3 @@ def module_domain_id(request) -> int:
     else :func:`domain_id_for` its name."""
     mod = request.module
     return int(getattr(mod, 'ROS_DOMAIN_ID', None) or domain_id_for(mod.__name__))
-
-
-@pytest.fixture(scope='module')
-def test_node(request):
-    """A :class:`TestNode` shared by a test module, on the module's domain."""
-    tn = TestNode(f'test_node_{os.getpid()}', domain_id=module_domain_id(request))
-    yield tn
-    tn.close()
-
-
-def _process_factory(request):
-    """Generator behind both fixtures: yields ``start(target, **kw)``, then stops them all."""
-    procs: List[NodeProcess] = []
-    dom = module_domain_id(request)
-
-    def start(target, **kw) -> NodeProcess:
-        kw.setdefault('domain_id', dom)
-        p = NodeProcess(target, **kw).start()
-        procs.append(p)
-        return p
-    yield start
-    for p in procs:
-        p.stop()
-
-
-@pytest.fixture
-def node_process(request):
-    """Factory: ``node_process(module_or_argv, params=..., ...)`` starts a :class:`NodeProcess`
-    on the module's domain; every one started is stopped at the end of the test."""
-    yield from _process_factory(request)
-
-
-@pytest.fixture(scope='module')
-def module_process(request):
-    """Like :func:`node_process` but the processes live for the whole module (one node start
-    shared by several tests)."""
-    yield from _process_factory(request)

@@ -17,7 +17,7 @@ from std_msgs.msg import Bool, String
 
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.envs.tasks import load_task
-from ros_helpers import REPO, node_process, ros_env, test_node  # noqa: F401 (fixtures)
+from ros_helpers import REPO, ros_env
 from ros_helpers2 import read_bag, shipped_checkpoint, small_checkpoint
 
 POLICY_RATE = 20.0

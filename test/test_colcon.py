@@ -21,7 +21,7 @@ from std_msgs.msg import Bool
 
 from origami_ros.nodes import NODES
 from origami_ros.nodes.common import QOS_LATCHED
-from ros_helpers import REPO, NodeProcess, module_domain_id, ros_env, test_node  # noqa: F401
+from ros_helpers import REPO, NodeProcess, module_domain_id, ros_env
 
 COLCON = Path(sys.executable).parent / 'colcon'
 TOOLS = ('origami-bringup', 'origami-bag-info', 'origami-topic-echo')

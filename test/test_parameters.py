@@ -1,5 +1,6 @@
-"""Parameters declared once (config/params/<node>.yaml) and parameter services no client can kill
-(issue 7 part 2; issue 12 items 4 and 5).
+"""Parameters declared once, and parameter services no client can kill.
+
+Issue 7 part 2 (config/params/<node>.yaml) and issue 12 items 4 and 5.
 
 Pure part: the schema reader against generate_parameter_library's rules (bounds, sizes, types,
 coercion of what ``ros2 param set`` delivers). ROS part: the four nodes as real processes, sent
@@ -13,10 +14,14 @@ import math
 
 import pytest
 import yaml
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, SetParameters, SetParametersAtomically
 
 from origami_ros.nodes import NODES
 from origami_ros.param_schema import ParamError, ParamSchema, is_valid_ros_name, load_schema
-from ros_helpers import module_process, test_node  # noqa: F401 (fixtures)
+from origami_ros.thermal import ThermalParams
+
 from ros_helpers2 import shipped_checkpoint, small_checkpoint
 
 
@@ -40,7 +45,6 @@ def test_every_node_has_a_schema_with_described_parameters():
 
 
 def test_default_from_reads_the_config_file():
-    from origami_ros.thermal import ThermalParams
     th = ThermalParams.from_config()
     p = load_schema('sim_node').defaults()
     assert (p.tau, p.ambient, p.setpoint_min, p.setpoint_max) == \
@@ -50,7 +54,8 @@ def test_default_from_reads_the_config_file():
 def test_bounds_and_types_with_what_ros2_param_set_delivers():
     s = _schema("""
 n:
-  rate: {type: double, default_value: 5.0, description: a rate, validation: {bounds<>: [1.0, 10.0]}}
+  rate:
+    {type: double, default_value: 5.0, description: a rate, validation: {bounds<>: [1.0, 10.0]}}
   goal:
     type: double_array
     default_value: []
@@ -114,7 +119,6 @@ def nodes(module_process, test_node, tmp_path_factory):
                              'auto_start': False},
     }
     procs = {n: module_process(f'origami_ros.nodes.{n}', params=params[n]) for n in NODES}
-    from rcl_interfaces.srv import SetParameters
     for n, p in procs.items():
         cli = test_node.node.create_client(SetParameters, f'/{n}/set_parameters')
         ok = test_node.spin_until(cli.service_is_ready, 90)
@@ -124,14 +128,11 @@ def nodes(module_process, test_node, tmp_path_factory):
 
 
 def _malformed(name: str, type_id: int = 42):
-    from rcl_interfaces.msg import Parameter as ParameterMsg
-    from rcl_interfaces.msg import ParameterValue
     return ParameterMsg(name=name, value=ParameterValue(type=type_id))
 
 
 @pytest.mark.parametrize('node', NODES)
 def test_malformed_parameter_request_is_refused_and_the_node_lives(nodes, test_node, node):
-    from rcl_interfaces.srv import SetParameters, SetParametersAtomically
     tn = test_node
     req = SetParameters.Request(parameters=[_malformed('warn_period'), _malformed('nope', 200)])
     res = tn.call(SetParameters, f'/{node}/set_parameters', req)
@@ -171,8 +172,6 @@ def test_array_parameters_can_be_set_at_run_time(nodes, test_node):
 
 
 def test_descriptors_carry_type_range_and_read_only(nodes, test_node):
-    from rcl_interfaces.msg import ParameterType
-    from rcl_interfaces.srv import DescribeParameters
     res = test_node.call(DescribeParameters, '/sim_node/describe_parameters',
                          DescribeParameters.Request(names=['rate_hz', 'n_modules', 'task']))
     rate, n, task = res.descriptors

@@ -12,7 +12,6 @@ from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
-from ros_helpers import module_process, node_process, test_node  # noqa: F401 (fixtures)
 from ros_helpers2 import FakeArm, scripted_checkpoint, small_checkpoint
 
 POLICY = 'origami_ros.nodes.policy_node'

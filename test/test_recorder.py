@@ -19,7 +19,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from origami_ros.cli import bag_info
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.recording import EpisodeWriter, message_definition, recover
-from ros_helpers import float_array, module_process, node_process, test_node  # noqa: F401
+from ros_helpers import float_array
 from ros_helpers2 import read_bag
 
 SIM = 'origami_ros.nodes.sim_node'

@@ -15,8 +15,7 @@ from std_msgs.msg import Bool, Float64MultiArray
 from origami_ros import thermal
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.control import load_design_stiffness
-from ros_helpers import (TestNode, domain_id_for, float_array, module_process,  # noqa: F401
-                         node_process, test_node)
+from ros_helpers import TestNode, domain_id_for, float_array
 
 N = 5
 NV = 3 * N

@@ -20,8 +20,7 @@ from origami_ros import thermal
 from origami_ros.envs.collision import in_collision
 from origami_ros.model import ForwardModel
 from origami_ros.nodes.sim_node import parse_task, load_tasks, quat_from_matrix
-from ros_helpers import (PYTHON, NodeProcess, all_finite, float_array, module_domain_id,
-                         module_process, ros_env, test_node)  # noqa: F401 (fixtures)
+from ros_helpers import PYTHON, NodeProcess, all_finite, float_array, module_domain_id, ros_env
 
 N = 5
 TAU = 0.4
