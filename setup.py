@@ -11,7 +11,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from origami_ros.nodes import NODES  # the one node list (imports no rclpy)
+from origami_ros.nodes import NODES, OPTIONAL_NODES  # the one node list (imports no rclpy)
 
 package_name = 'origami_ros'
 
@@ -33,7 +33,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
         ('share/' + package_name + '/config/params', glob('config/params/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ] + checkpoint_files(),
@@ -48,7 +48,7 @@ setup(
     entry_points={
         'console_scripts': [
             # ROS 2 nodes (ros2 run origami_ros <name> after colcon build)
-            *(f'{n} = origami_ros.nodes.{n}:main' for n in NODES),
+            *(f'{n} = origami_ros.nodes.{n}:main' for n in (*NODES, *OPTIONAL_NODES)),
             # wheel-only equivalents of ros2 launch / topic echo / bag info
             'origami-bringup = origami_ros.cli.bringup:main',
             'origami-topic-echo = origami_ros.cli.topic_echo:main',

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from origami_ros.nodes import NODES
+from origami_ros.nodes import NODES, OPTIONAL_NODES
 from origami_ros.param_schema import load_schema
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,7 +14,7 @@ sys.path.insert(0, str(ROOT / 'tools'))
 import param_tables  # noqa: E402
 
 
-@pytest.mark.parametrize('node', NODES)
+@pytest.mark.parametrize('node', (*NODES, *OPTIONAL_NODES))
 def test_parameter_table_is_generated_from_the_schema(node):
     """The README's table is exactly what tools/param_tables.py prints from the YAML file."""
     section = README.split(f'#### `{node}` parameters', 1)
@@ -28,7 +28,7 @@ def test_parameter_table_is_generated_from_the_schema(node):
 
 def test_console_scripts_documented():
     setup = (ROOT / 'setup.py').read_text()
-    scripts = re.findall(r"'([\w-]+) = origami_ros", setup) + list(NODES)
+    scripts = re.findall(r"'([\w-]+) = origami_ros", setup) + list(NODES) + list(OPTIONAL_NODES)
     assert len(scripts) >= 10
     for s in scripts:
         assert s in README, s

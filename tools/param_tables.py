@@ -9,7 +9,7 @@ exactly what this prints.
 """
 from __future__ import annotations
 
-from origami_ros.nodes import NODES
+from origami_ros.nodes import NODES, OPTIONAL_NODES
 from origami_ros.param_schema import ParamDef, load_schema
 
 
@@ -45,7 +45,7 @@ def table(node: str) -> str:
 
 def tables() -> str:
     """Every node's table under a ``#### `<node>` parameters`` heading."""
-    return '\n'.join(f'#### `{n}` parameters\n\n{table(n)}\n' for n in NODES)
+    return '\n'.join(f'#### `{n}` parameters\n\n{table(n)}\n' for n in (*NODES, *OPTIONAL_NODES))
 
 
 if __name__ == '__main__':

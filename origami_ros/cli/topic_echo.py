@@ -17,29 +17,19 @@ from __future__ import annotations
 
 import argparse
 import array
-import importlib
 import sys
 import time
 from typing import Any
 
 import numpy as np
+import rclpy
+import rclpy.node
 import yaml
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
 
-
-def import_msg_type(name: str):
-    """Message class for ``pkg/msg/Name`` or ``pkg/Name``."""
-    parts = name.strip('/').split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(parts):
-        raise ValueError(f'bad message type {name!r}: expected pkg/msg/Name')
-    pkg, sub, cls = parts
-    try:
-        mod = importlib.import_module(f'{pkg}.{sub}')
-        return getattr(mod, cls)
-    except (ImportError, AttributeError):
-        raise ValueError(f'message type {name!r} not found (is the {pkg} package installed?)') \
-            from None
+from origami_ros.recording.msgdefs import import_message
 
 
 def to_plain(msg: Any) -> Any:
@@ -79,8 +69,7 @@ def format_message(msg: Any) -> str:
     return text + '---'
 
 
-def _qos_for(node, topic: str):
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+def _qos_for(node: rclpy.node.Node, topic: str) -> QoSProfile:
     qos = QoSProfile(depth=10)
     qos.reliability = ReliabilityPolicy.RELIABLE
     qos.durability = DurabilityPolicy.VOLATILE
@@ -97,10 +86,14 @@ def _qos_for(node, topic: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.utilities import remove_ros_args
+    """Run ``origami-topic-echo`` (see the module docstring).
 
+    Args:
+        argv: command line without the program name (default ``sys.argv[1:]``).
+
+    Returns:
+        The exit status.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
     ap = argparse.ArgumentParser(
         prog='origami-topic-echo',
@@ -128,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         disc_timeout = args.timeout if args.timeout is not None else 10.0
         if args.msg_type:
             try:
-                msg_cls = import_msg_type(args.msg_type)
+                msg_cls = import_message(args.msg_type)
             except ValueError as e:
                 print(f'error: {e}', file=sys.stderr)
                 return 2
@@ -152,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr)
                 return 2
             try:
-                msg_cls = import_msg_type(types[0])
+                msg_cls = import_message(types[0])
             except ValueError as e:
                 print(f'error: {e}', file=sys.stderr)
                 return 2

@@ -19,15 +19,22 @@ NODE_CLASSES: dict[str, str] = {
 #: The package's nodes (executables of the same names), in start-up order.
 NODES: tuple[str, ...] = tuple(NODE_CLASSES)
 
+#: Nodes started only on request (``origami-bringup --live``), not part of :data:`NODES`' graph.
+OPTIONAL_NODE_CLASSES: dict[str, str] = {'live_view': 'LiveView'}
+
+#: Their names (executables of the same names).
+OPTIONAL_NODES: tuple[str, ...] = tuple(OPTIONAL_NODE_CLASSES)
+
 
 def node_class(name: str) -> type:
     """The node class of ``name`` (imports the node module, hence rclpy).
 
     Args:
-        name: a name of :data:`NODES`.
+        name: a name of :data:`NODES` or :data:`OPTIONAL_NODES`.
 
     Returns:
         The ``OrigamiNode`` subclass.
     """
     import importlib   # lazy: the node modules import rclpy
-    return getattr(importlib.import_module(f'origami_ros.nodes.{name}'), NODE_CLASSES[name])
+    cls = NODE_CLASSES.get(name) or OPTIONAL_NODE_CLASSES[name]
+    return getattr(importlib.import_module(f'origami_ros.nodes.{name}'), cls)

@@ -6,8 +6,15 @@
 * :func:`message_definition`, :func:`type_hash` -- schema text and RIHS01 hash of a type, from
   ``rosbags``' ROS 2 Kilted typestore.
 """
-from .mcap_writer import (PARTIAL_SUFFIX, ROS_DISTRO, EpisodeWriter, qos_metadata, read_counts,
-                          read_metadata, recover)
+from .mcap_writer import (
+                          PARTIAL_SUFFIX,
+                          ROS_DISTRO,
+                          EpisodeWriter,
+                          qos_metadata,
+                          read_counts,
+                          read_metadata,
+                          recover,
+)
 from .msgdefs import import_message, message_definition, normalize_type, type_hash
 from .offline import write_offline_episode
 

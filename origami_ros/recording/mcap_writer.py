@@ -17,7 +17,7 @@ loss, SIGKILL) loses at most the chunk in progress: :func:`recover` rebuilds a f
 the complete chunks of a ``.partial`` file. SIGINT/SIGTERM in the nodes close the file properly.
 
 Messages may be given as already-serialized CDR ``bytes`` (what a ``raw=True`` subscription
-delivers), as rclpy message objects or as plain ``dict``\\ s (both encoded with ``rosbags``'
+delivers), as rclpy message objects or as plain dicts (both encoded with ``rosbags``'
 typestore, :func:`origami_ros.recording.msgdefs.serialize`).
 """
 from __future__ import annotations

@@ -19,7 +19,7 @@ import re
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 
 __all__ = ['TYPESTORE', 'normalize_type', 'message_definition', 'type_hash', 'import_message',
@@ -62,7 +62,7 @@ def _known(name: str) -> str:
     return full
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_definition(name: str) -> str:
     """The ``ros2msg`` schema text of a type (its definition and every type it uses).
 
@@ -78,7 +78,7 @@ def message_definition(name: str) -> str:
     return TYPESTORE.generate_msgdef(_known(name), ros_version=2)[0]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def type_hash(name: str) -> str:
     """The type's RIHS01 hash (``RIHS01_<sha256 hex>``), as rosidl and rosbag2 write it.
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Optional, Union
 
 import numpy as np
 
@@ -30,9 +29,9 @@ __all__ = ['write_offline_episode']
 MM = 1e-3
 
 
-def write_offline_episode(ep, path: Union[str, Path], n_modules: int = 5,
+def write_offline_episode(ep, path: str | Path, n_modules: int = 5,
                           period_s: float = 0.1, frame_id: str = 'base_link',
-                          start_ns: Optional[int] = None) -> Path:
+                          start_ns: int | None = None) -> Path:
     """Write ``ep`` to ``path`` (see the module docstring); returns the path."""
     t0 = time.time_ns() if start_ns is None else int(start_ns)
     dt = int(round(float(period_s) * 1e9))

@@ -1,0 +1,238 @@
+"""``live_view``: the arm in Foxglove, live, over the Foxglove WebSocket protocol.
+
+Serves with ``foxglove-sdk`` (no ``foxglove_bridge``, no ROS install needed): open Foxglove,
+*Open connection*, ``ws://<host>:<port>`` (default ``ws://127.0.0.1:8765``), and load
+``config/foxglove_layout.json``. The scene is built by :class:`origami_ros.viz.scene.ArmScene`.
+
+Subscriptions (relative names, so a namespace separates two arms; reliable, volatile, depth 10):
+``plate_poses``, ``tip_pose``, ``joint_states``, ``vsj_stiffness``, ``vsj_temperature``,
+``goal_pose`` and ``status_topic`` (default ``goal_status``, std_msgs/String with a JSON object:
+the any-goal planner's status).
+
+Foxglove channels (names resolved like topics: ``viz/scene`` is ``/viz/scene``, or
+``/arm1/viz/scene`` in namespace ``/arm1``):
+
+======================  =======================  ==================================================
+channel                 schema                   content
+======================  =======================  ==================================================
+``viz/scene``           foxglove.SceneUpdate     plates, links, VSJ chords coloured by stiffness or
+                        (protobuf)               temperature (``colour_by``), obstacles, goal, tip,
+                                                 trail; at ``scene_rate_hz``
+``viz/tf``              foxglove.FrameTransforms ``frame_id`` -> ``plate_0..N``, ``tip``; with the
+                        (protobuf)               scene
+``viz/tip_goal``        JSON                     ``distance_mm``, ``tip_mm``, ``goal_mm``; per
+                                                 ``tip_pose``
+``viz/tendons``         JSON                     ``displacement_mm[3]``, ``tension[3]``; per
+                                                 ``joint_states``
+``viz/vsj``             JSON                     ``stiffness[3N]``, ``temperature_c[3N]``; per
+                                                 ``vsj_temperature`` / ``vsj_stiffness``
+``viz/planner_status``  JSON                     the status topic's JSON object (a non-JSON text
+                                                 as ``{"text": ...}``)
+======================  =======================  ==================================================
+
+Load: the SDK serialises and sends in its own (Rust) threads and only for subscribed channels;
+the node's Python work is the scene build at ``scene_rate_hz`` (about 1 ms) and a few small JSON
+dumps per sim tick. ``benchmarks/bench_live_view.py`` measures the sim tick with and without it.
+
+Bad input (wrong lengths, NaN) is skipped with a rate-limited warning; nothing non-finite is sent.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import foxglove
+import numpy as np
+from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
+from geometry_msgs.msg import PoseArray, PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from origami_ros.envs.tasks import load_task
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, StartupError, run_node
+from origami_ros.viz import sdk
+from origami_ros.viz.scene import ArmScene, tendon_state, tip_goal_distance, vsj_state
+
+__all__ = ['LiveView', 'main', 'PLOT_SCHEMAS']
+
+
+def _obj(props: dict) -> dict:
+    return {'type': 'object', 'properties': props}
+
+
+_NUM = {'type': 'number'}
+_XYZ = _obj({'x': _NUM, 'y': _NUM, 'z': _NUM})
+_ARR = {'type': 'array', 'items': _NUM}
+
+#: JSON schemas of the plot channels (``{channel: (schema name, JSON schema)}``).
+PLOT_SCHEMAS = {
+    'viz/tip_goal': ('origami_ros.TipGoal', _obj({'distance_mm': _NUM, 'tip_mm': _XYZ,
+                                                   'goal_mm': _XYZ})),
+    'viz/tendons': ('origami_ros.Tendons', _obj({'displacement_mm': _ARR, 'tension': _ARR})),
+    'viz/vsj': ('origami_ros.Vsj', _obj({'stiffness': _ARR, 'temperature_c': _ARR})),
+    'viz/planner_status': ('origami_ros.PlannerStatus', {'type': 'object'}),
+}
+
+
+class LiveView(OrigamiNode):
+    """See the module docstring."""
+
+    NODE_NAME = 'live_view'
+
+    def __init__(self, **kwargs):
+        self.server = None
+        super().__init__(self.NODE_NAME, **kwargs)
+        p = self.params
+        goal, obstacles = None, None
+        if p.task:
+            try:
+                spec = load_task(p.task, p.n_modules)
+            except (KeyError, ValueError, OSError) as e:
+                raise StartupError(f'parameter task = {p.task!r} refused: {e}') from None
+            goal, obstacles = np.asarray(spec.goal, float) * 1e-3, spec.obstacles
+        self.scene = ArmScene(p.n_modules, frame_id=p.frame_id, colour_by=p.colour_by,
+                              obstacles=obstacles, goal=goal, trail_length=p.trail_length)
+        self.ctx = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name=self.get_fully_qualified_name(),
+                                                host=p.host, port=p.port, context=self.ctx)
+        except Exception as e:  # the SDK raises its own error types (address in use, ...)
+            raise StartupError(f'cannot serve on {p.host}:{p.port}: {e}') from None
+        self.channel_names = {k: self.resolve_topic_name(k) for k in
+                              ('viz/scene', 'viz/tf', *PLOT_SCHEMAS)}
+        self.ch_scene = SceneUpdateChannel(self.channel_names['viz/scene'], context=self.ctx)
+        self.ch_tf = FrameTransformsChannel(self.channel_names['viz/tf'], context=self.ctx)
+        self.ch_plot = {
+            k: foxglove.Channel(self.channel_names[k], context=self.ctx, message_encoding='json',
+                                schema=foxglove.Schema(name=name, encoding='jsonschema',
+                                                       data=json.dumps(schema).encode()))
+            for k, (name, schema) in PLOT_SCHEMAS.items()}
+
+        q = QOS_DEFAULT
+        self.create_subscription(PoseArray, 'plate_poses', self._on_plates, q)
+        self.create_subscription(PoseStamped, 'tip_pose', self._on_tip, q)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, q)
+        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
+        self.create_subscription(Float64MultiArray, 'vsj_temperature', self._on_temperature, q)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
+        self.create_subscription(String, p.status_topic, self._on_status, q)
+        self.scene_count = 0
+        self._timer = self.create_timer(1.0 / p.scene_rate_hz, self._publish_scene)
+        self.params_ready()
+        self.get_logger().info(
+            f'live_view: Foxglove WebSocket server on ws://{p.host}:{self.server.port} '
+            f'(channels {", ".join(self.channel_names.values())}); colour by {p.colour_by}')
+
+    # parameters -------------------------------------------------------------------------
+    def on_params_changed(self, names: list[str]) -> None:
+        """Apply ``colour_by`` and ``scene_rate_hz`` changes.
+
+        Args:
+            names: the changed parameters.
+        """
+        if 'warn_period' in names:
+            self.warn_throttled.period = self.params.warn_period
+        if 'colour_by' in names:
+            self.scene.colour_by = self.params.colour_by
+        if 'scene_rate_hz' in names:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self.params.scene_rate_hz,
+                                            self._publish_scene)
+
+    # inputs -----------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        return int(self.get_clock().now().nanoseconds)
+
+    def _on_plates(self, msg: PoseArray) -> None:
+        try:
+            self.scene.set_plate_poses(msg.poses)
+        except ValueError as e:
+            self.warn_throttled('plate_poses', f'plate_poses skipped: {e}')
+
+    def _on_tip(self, msg: PoseStamped) -> None:
+        p = msg.pose.position
+        tip = np.array([p.x, p.y, p.z])
+        if not np.isfinite(tip).all():
+            self.warn_throttled('tip_pose', 'tip_pose skipped: not finite')
+            return
+        self.scene.add_tip(tip)
+        self.ch_plot['viz/tip_goal'].log(tip_goal_distance(tip, self.scene.goal),
+                                         log_time=self._now_ns())
+
+    def _on_joints(self, msg: JointState) -> None:
+        self.ch_plot['viz/tendons'].log(tendon_state(msg.name, msg.position, msg.effort),
+                                        log_time=self._now_ns())
+
+    def _array(self, msg: Float64MultiArray, what: str) -> np.ndarray | None:
+        a = np.asarray(msg.data, float)
+        if a.shape != (3 * self.params.n_modules,) or not np.isfinite(a).all():
+            self.warn_throttled(what, f'{what} skipped: expected {3 * self.params.n_modules} '
+                                      f'finite values, got {a.size}')
+            return None
+        return a
+
+    def _on_stiffness(self, msg: Float64MultiArray) -> None:
+        a = self._array(msg, 'vsj_stiffness')
+        if a is not None:
+            self.scene.set_stiffness(a)
+
+    def _on_temperature(self, msg: Float64MultiArray) -> None:
+        a = self._array(msg, 'vsj_temperature')
+        if a is not None:
+            self.scene.set_temperature(a)
+            self.ch_plot['viz/vsj'].log(vsj_state(self.scene.stiffness, a),
+                                        log_time=self._now_ns())
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        p = msg.pose.position
+        g = np.array([p.x, p.y, p.z])
+        if np.isfinite(g).all():
+            self.scene.set_goal(g)
+        else:
+            self.warn_throttled('goal_pose', 'goal_pose skipped: not finite')
+
+    def _on_status(self, msg: String) -> None:
+        try:
+            status = json.loads(msg.data)
+        except ValueError:
+            status = None
+        if not isinstance(status, dict):
+            status = {'text': msg.data}
+        self.ch_plot['viz/planner_status'].log(status, log_time=self._now_ns())
+
+    # output -----------------------------------------------------------------------------
+    def _publish_scene(self) -> None:
+        if self.scene.plate_poses is None:
+            return
+        ns = self._now_ns()
+        t0 = time.perf_counter()
+        self.ch_scene.log(sdk.scene_update(self.scene.scene_update(ns)), log_time=ns)
+        self.ch_tf.log(sdk.frame_transforms(self.scene.frame_transforms(ns)), log_time=ns)
+        self.scene_count += 1
+        self.build_time = time.perf_counter() - t0
+
+    def destroy_node(self) -> None:
+        """Stop the WebSocket server, then destroy the node."""
+        if self.server is not None:
+            try:
+                self.server.stop()
+            except Exception as e:  # pragma: no cover - best effort during shutdown
+                print(f'[WARN] [live_view]: stopping the server failed: {e}', flush=True)
+            self.server = None
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node (console script ``live_view``).
+
+    Args:
+        args: command line (default ``sys.argv``).
+
+    Returns:
+        The exit status.
+    """
+    return run_node(LiveView, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Foxglove views of the arm."""

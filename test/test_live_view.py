@@ -1,0 +1,186 @@
+"""live_view between real processes, read by a client written against the Foxglove protocol.
+
+A ``sim_node`` process publishes the arm; a ``live_view`` process serves it. The client here is
+not the SDK: it speaks the Foxglove WebSocket protocol with the ``websockets`` library
+(subprotocol ``foxglove.sdk.v1``, the one the SDK's server tests use): it reads ``serverInfo``
+and ``advertise``, sends ``subscribe``, and decodes the binary message-data frames (opcode 1,
+uint32 subscription id, uint64 log time, payload) itself: protobuf with ``google.protobuf``
+from the schema the server advertised, JSON with ``json``. The decoded tip sphere, transforms and
+plot values must match ``/tip_pose`` / ``/joint_states`` as a ROS subscriber receives them, and
+the goal distance must match the task's goal in ``config/tasks.yaml`` (read here directly).
+"""
+from __future__ import annotations
+
+import base64
+import json
+import re
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from sensor_msgs.msg import JointState
+from websockets.sync.client import connect
+
+from ros_helpers import float_array, module_process, node_process, test_node  # noqa: F401
+
+SIM = 'origami_ros.nodes.sim_node'
+LIVE = 'origami_ros.nodes.live_view'
+TASK = 'one_obstacle'
+REPO = Path(__file__).resolve().parents[1]
+SUBPROTOCOL = 'foxglove.sdk.v1'
+CHANNELS = {'/viz/scene': 'foxglove.SceneUpdate', '/viz/tf': 'foxglove.FrameTransforms',
+            '/viz/tip_goal': 'origami_ros.TipGoal', '/viz/tendons': 'origami_ros.Tendons',
+            '/viz/vsj': 'origami_ros.Vsj', '/viz/planner_status': 'origami_ros.PlannerStatus'}
+COMMAND = [0.020, 0.004, 0.0]
+
+
+def _pb_class(channel: dict):
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel['schema']))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel['schemaName']))
+
+
+class FoxgloveClient:
+    """A minimal Foxglove WebSocket protocol client (control JSON + binary message data)."""
+
+    def __init__(self, ws):
+        self.ws = ws
+        self.server_info = None
+        self.channels: dict[str, dict] = {}
+        self.subs: dict[int, dict] = {}
+
+    def read_control(self, until, timeout: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not until() and time.monotonic() < deadline:
+            msg = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
+            if isinstance(msg, str):
+                self._control(json.loads(msg))
+
+    def _control(self, m: dict) -> None:
+        if m['op'] == 'serverInfo':
+            self.server_info = m
+        elif m['op'] == 'advertise':
+            for c in m['channels']:
+                self.channels[c['topic']] = c
+
+    def subscribe(self, topics: list[str]) -> None:
+        subs = []
+        for i, t in enumerate(topics):
+            self.subs[i] = self.channels[t]
+            subs.append({'id': i, 'channelId': self.channels[t]['id']})
+        self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+
+    def messages(self, duration: float) -> dict[str, list]:
+        """Decoded messages per topic received within ``duration`` s."""
+        out: dict[str, list] = {c['topic']: [] for c in self.subs.values()}
+        classes = {i: _pb_class(c) for i, c in self.subs.items() if c['encoding'] == 'protobuf'}
+        deadline = time.monotonic() + duration
+        while time.monotonic() < deadline:
+            try:
+                msg = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
+            except TimeoutError:
+                break
+            if isinstance(msg, str):
+                self._control(json.loads(msg))
+                continue
+            op, sub, log_time = struct.unpack_from('<BIQ', msg)
+            assert op == 1, f'unexpected binary opcode {op}'
+            payload = msg[13:]
+            ch = self.subs[sub]
+            value = (classes[sub].FromString(payload) if sub in classes
+                     else json.loads(payload))
+            out[ch['topic']].append((log_time, value))
+        return out
+
+
+
+def _connect(port: int):
+    return connect(f'ws://127.0.0.1:{port}', subprotocols=[SUBPROTOCOL], open_timeout=10)
+
+
+@pytest.fixture(scope='module')
+def rig(module_process, test_node):  # noqa: F811 - fixtures imported from ros_helpers
+    tn = test_node
+    sim = module_process(SIM, params={'rate_hz': 50.0, 'marker_rate_hz': 0.0, 'task': TASK,
+                                      'initial_stiffness': [0.8]})  # soft: the pull bends it
+    live = module_process(LIVE, params={'port': 0, 'task': TASK, 'scene_rate_hz': 20.0})
+    assert live.wait_for_output('Foxglove WebSocket server on', 60), live.output()
+    port = int(re.search(r'ws://127\.0\.0\.1:(\d+)', live.output()).group(1))
+    tips = tn.collect(PoseStamped, '/tip_pose')
+    joints = tn.collect(JointState, '/joint_states')
+    cmd = tn.publisher(type(float_array([0.0])), '/tendon_command')
+    assert tn.wait_for_publisher('/tip_pose', 90), sim.output()
+    assert tn.wait_for_subscriber('/tendon_command', 10)
+    cmd.publish(float_array(COMMAND))
+
+    def settled():
+        if len(tips) < 5:
+            return False
+        xy = np.array([[m.pose.position.x, m.pose.position.y] for m in list(tips)[-5:]])
+        return np.hypot(*xy[-1]) > 1e-3 and np.ptp(xy, axis=0).max() < 1e-12
+    assert tn.spin_until(settled, 30), 'the arm did not settle on the command'
+    return dict(tn=tn, sim=sim, live=live, port=port, tips=tips, joints=joints)
+
+
+def test_advertises_every_channel_with_its_schema(rig):
+    with _connect(rig['port']) as ws:
+        c = FoxgloveClient(ws)
+        c.read_control(lambda: set(CHANNELS) <= set(c.channels))
+        assert c.server_info is not None and c.ws.subprotocol == SUBPROTOCOL
+        assert {t: c.channels[t]['schemaName'] for t in CHANNELS} == CHANNELS
+        assert c.channels['/viz/scene']['encoding'] == 'protobuf'
+        assert c.channels['/viz/tip_goal']['encoding'] == 'json'
+        assert c.channels['/viz/tip_goal']['schemaEncoding'] == 'jsonschema'
+
+
+def test_scene_and_plots_match_the_ros_topics(rig):
+    tn = rig['tn']
+    with _connect(rig['port']) as ws:
+        c = FoxgloveClient(ws)
+        c.read_control(lambda: set(CHANNELS) <= set(c.channels))
+        c.subscribe(['/viz/scene', '/viz/tf', '/viz/tip_goal', '/viz/tendons', '/viz/vsj'])
+        got = c.messages(3.0)
+    tn.spin_for(0.2)
+    tip = rig['tips'].last.pose.position
+    tip = np.array([tip.x, tip.y, tip.z])
+    goal = np.asarray(yaml.safe_load((REPO / 'config' / 'tasks.yaml').read_text())['tasks'][
+        TASK]['goal'], float) * 1e-3
+
+    assert len(got['/viz/scene']) >= 10, {k: len(v) for k, v in got.items()}
+    scene = got['/viz/scene'][-1][1]
+    ents = {e.id: e for e in scene.entities}
+    assert {'links', 'chords', 'plates', 'tip', 'trail', 'goal', 'obstacles'} <= set(ents)
+    p = ents['tip'].spheres[0].pose.position
+    np.testing.assert_allclose([p.x, p.y, p.z], tip, atol=1e-12)
+    g = ents['goal'].spheres[0].pose.position
+    np.testing.assert_allclose([g.x, g.y, g.z], goal, atol=1e-12)
+    assert len(ents['chords'].lines[0].colors) == 2 * 15        # coloured, both chord ends
+    tf = {t.child_frame_id: t for t in got['/viz/tf'][-1][1].transforms}
+    tr = tf['tip'].translation
+    np.testing.assert_allclose([tr.x, tr.y, tr.z], tip, atol=1e-12)
+    assert tf['plate_0'].parent_frame_id == 'base_link'
+
+    tg = got['/viz/tip_goal'][-1][1]
+    np.testing.assert_allclose([tg['tip_mm'][k] for k in 'xyz'], tip * 1e3, atol=1e-9)
+    assert tg['distance_mm'] == pytest.approx(np.linalg.norm(tip - goal) * 1e3, abs=1e-9)
+    js = rig['joints'].last
+    td = got['/viz/tendons'][-1][1]
+    np.testing.assert_allclose(td['displacement_mm'], np.asarray(js.position[:3]) * 1e3,
+                               atol=1e-9)
+    np.testing.assert_allclose(td['tension'], js.effort[:3], atol=1e-12)
+    assert np.asarray(td['displacement_mm']).max() > 1.0        # the arm was pulled
+    vsj = got['/viz/vsj'][-1][1]
+    assert len(vsj['stiffness']) == 15 and len(vsj['temperature_c']) == 15
+
+
+def test_sigint_exits_cleanly(rig):
+    live = rig['live']
+    assert live.stop() == 0, live.output()
+    assert 'Traceback' not in live.output()
