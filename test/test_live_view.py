@@ -26,7 +26,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from sensor_msgs.msg import JointState
 from websockets.sync.client import connect
 
-from ros_helpers import float_array, module_process, node_process, test_node  # noqa: F401
+from ros_helpers import float_array
 
 SIM = 'origami_ros.nodes.sim_node'
 LIVE = 'origami_ros.nodes.live_view'
@@ -106,7 +106,7 @@ def _connect(port: int):
 
 
 @pytest.fixture(scope='module')
-def rig(module_process, test_node):  # noqa: F811 - fixtures imported from ros_helpers
+def rig(module_process, test_node):
     tn = test_node
     sim = module_process(SIM, params={'rate_hz': 50.0, 'marker_rate_hz': 0.0, 'task': TASK,
                                       'initial_stiffness': [0.8]})  # soft: the pull bends it
