@@ -3,7 +3,9 @@
     origami-train --task one_obstacle --design coopt --timesteps 4000000 --seed 0 --out DIR
 
 ``--design``: ``coopt`` (co-optimise the Gaussian design distribution with the policy),
-``S1`` / ``S4`` (the paper's sets, extended to N modules), or ``fixed:<comma list>``.
+``S1`` / ``S4`` (the paper's sets, extended to N modules), ``fixed:<comma list>``, or
+``library`` with ``--goal-library FILE`` (the any-goal controller: every episode draws a goal,
+its planned design and the plan hint from the file, see :mod:`origami_ros.envs.goals`).
 Writes a checkpoint directory (see :mod:`origami_ros.coopt.checkpoint`) every
 ``checkpoint_every`` steps and at the end; ``--resume`` continues a run from its checkpoint
 (same command, larger or equal ``--timesteps``: the total budget).
@@ -15,6 +17,7 @@ import copy
 import csv
 import json
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -35,6 +38,8 @@ def _parse(argv):
     p.add_argument('--checkpoint-every', type=int, default=None)
     p.add_argument('--design-lr', type=float, default=None, help='override coopt.lr (Adam step of the design distribution)')
     p.add_argument('--resume', action='store_true', help='continue from the checkpoint in --out')
+    p.add_argument('--goal-library', default=None,
+                   help='with --design library: goals, planned designs and hints (.npz)')
     p.add_argument('--no-progress', action='store_true')
     return p.parse_args(argv)
 
@@ -58,7 +63,7 @@ def _training_config(args) -> dict:
 
 def _design_arg(spec: str, n_modules: int):
     from origami_ros.envs.tasks import design
-    if spec == 'coopt':
+    if spec in ('coopt', 'library'):
         return None
     if spec.startswith('fixed:'):
         try:
@@ -67,6 +72,36 @@ def _design_arg(spec: str, n_modules: int):
             raise SystemExit(f'--design {spec}: expected fixed:<comma separated numbers>')
         return design(vals, n_modules)
     return design(spec, n_modules)
+
+
+def any_goal_setup(args, venv) -> dict | None:
+    """``--design library``: goal sampler on ``venv``; design.json entries; None otherwise.
+
+    Raises:
+        SystemExit: ``--goal-library`` missing, unreadable or for another task / arm.
+    """
+    if args.design != 'library':
+        if args.goal_library:
+            raise SystemExit('--goal-library needs --design library')
+        return None
+    from origami_ros.design import plan_reach
+    from origami_ros.envs.goals import HINT_SIZE, GoalLibrary
+    from origami_ros.envs.tasks import observation_size
+    if not args.goal_library:
+        raise SystemExit('--design library needs --goal-library FILE (python -m origami_ros.design.goal_library)')
+    try:
+        lib = GoalLibrary.load(args.goal_library)
+    except (OSError, KeyError, ValueError) as e:
+        raise SystemExit(f'--goal-library {args.goal_library}: cannot read it ({e})') from None
+    if lib.task != args.task:
+        raise SystemExit(f'--goal-library {args.goal_library} is for task {lib.task!r}, not {args.task!r}')
+    venv.set_goal_sampler(lib, seed=args.seed)
+    plan = plan_reach(venv.spec_task.goal, venv.spec_task, seed=args.seed)
+    S = plan.stiffness
+    info = {'any_goal': True, 'goal_library': 'goal_library.npz', 'goal_library_size': len(lib),
+            'hint_size': HINT_SIZE, 'obs_size': observation_size(args.n_modules) + HINT_SIZE,
+            'stiffness_note': 'design planned for the task goal; any-goal runs plan one per goal'}
+    return {'library': lib, 'default_design': S, 'design_info': info}
 
 
 def plot_curve(rows, path: Path, title: str) -> None:
@@ -109,8 +144,9 @@ def main(argv=None) -> int:
     fixed = _design_arg(args.design, args.n_modules)
     venv = OrigamiReachVecEnv(ppo_cfg['n_envs'], args.task, args.n_modules, stiffness=fixed)
     p = venv.core.model.params
+    goal_lib = any_goal_setup(args, venv)
     dist = None
-    if fixed is None:
+    if fixed is None and goal_lib is None:
         cc = cfg['coopt']
         dist = DesignDistribution(3 * args.n_modules, p.s_min, p.s_max, mean0=cc['mean0'], std0=cc['std0'],
                                   lr=cc['lr'], seed=args.seed)
@@ -146,6 +182,9 @@ def main(argv=None) -> int:
                   'model': {k: v for k, v in vars(p).items() if k != 'solver'}}
 
     def final_design():
+        if goal_lib is not None:   # per-goal designs; the one planned for the task's own goal
+            S = goal_lib['default_design']
+            return S, S, np.zeros_like(S)
         if dist is None:
             return fixed, fixed, np.zeros_like(fixed)
         return dist.mode(), dist.to_stiffness(dist.mean_np), dist.std
@@ -161,7 +200,10 @@ def main(argv=None) -> int:
                 'stiffness': [float(x) for x in S], 'mean': [float(x) for x in mean],
                 'std': [float(x) for x in std], 'std_normalised': True if dist is not None else None,
                 'task': args.task, 'n_modules': args.n_modules, 'obs_size': observation_size(args.n_modules),
-                'design_spec': args.design, 'timesteps': int(model.num_timesteps)})
+                'design_spec': args.design, 'timesteps': int(model.num_timesteps),
+                **(goal_lib['design_info'] if goal_lib is not None else {})})
+            if goal_lib is not None:
+                shutil.copyfile(args.goal_library, d / 'goal_library.npz')
             (d / 'config.yaml').write_text(yaml.safe_dump(run_config, sort_keys=False))
             (d / 'command.txt').write_text(command + '\n')
             with open(d / 'curve.csv', 'w', newline='') as f:

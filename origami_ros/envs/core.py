@@ -2,6 +2,10 @@
 
 One :class:`ReachCore` holds B arms; :meth:`step` advances them all with one
 ``ForwardModel.solve_batch`` warm-started from their previous equilibria.
+
+Every arm has its own goal (the task's goal unless a goal sampler is set). With a goal sampler
+(:meth:`ReachCore.set_goal_sampler`, the any-goal controller) each episode draws its goal, its
+design and a plan hint at reset; the hint is appended to the observation.
 """
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ import numpy as np
 from origami_ros.model import Equilibrium, ForwardModel
 
 from .collision import in_collision
+from .goals import HINT_SIZE, GoalLibrary
 from .tasks import TaskSpec, build_observation, observation_size
 
 
@@ -31,6 +36,10 @@ class ReachCore:
         self.steps = np.zeros(self.B, dtype=np.int64)
         self._straight: dict = {}
         self.eq: Optional[Equilibrium] = None
+        self.goal = np.tile(np.asarray(task.goal, dtype=np.float64), (self.B, 1))   # (B, 3) mm
+        self.goal_sampler: GoalLibrary | None = None
+        self.hint: np.ndarray | None = None                                         # (B, 6) mm
+        self.goal_rng = np.random.default_rng(0)
 
     # -------------------------------------------------------------- helpers
     def set_stiffness(self, S, idx=None) -> None:
@@ -42,6 +51,21 @@ class ReachCore:
             self.stiffness[:] = S
         else:
             self.stiffness[idx] = S
+
+    def set_goal_sampler(self, sampler: GoalLibrary, seed: int = 0) -> None:
+        """Draw goal, design and plan hint per episode from ``sampler`` (from the next reset).
+
+        Args:
+            sampler: the goal library (its designs must have 3N entries).
+            seed: seed of the draws.
+        """
+        if sampler.stiffness.shape[1] != 3 * self.n:
+            raise ValueError(f'goal library designs have {sampler.stiffness.shape[1]} stiffnesses, '
+                             f'the arm has {3 * self.n}')
+        self.goal_sampler = sampler
+        self.goal_rng = np.random.default_rng(seed)
+        self.hint = np.zeros((self.B, HINT_SIZE))
+        self.obs_size = observation_size(self.n) + HINT_SIZE
 
     def _straight_eq(self, S: np.ndarray) -> Equilibrium:
         """The straight arm at D = 0 (shape independent of stiffness; cached)."""
@@ -58,6 +82,11 @@ class ReachCore:
         idx = np.atleast_1d(idx)
         if len(idx) == 0:
             return
+        if self.goal_sampler is not None:
+            draw = self.goal_sampler.sample(self.goal_rng, len(idx))
+            self.goal[idx] = draw['goal']
+            self.set_stiffness(draw['stiffness'], idx)
+            self.hint[idx] = draw['hint']
         straight = self._straight_eq(self.stiffness[idx])
         if self.eq is None:
             self.eq = self._straight_eq(self.stiffness)
@@ -67,7 +96,10 @@ class ReachCore:
         self.steps[idx] = 0
 
     def observation(self) -> np.ndarray:
-        return build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.task.goal, self.eq.tip_position)
+        obs = build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.goal, self.eq.tip_position)
+        if self.hint is None:
+            return obs
+        return np.concatenate([obs, self.hint.astype(np.float32)], axis=1)
 
     # -------------------------------------------------------------- dynamics
     def step(self, actions: np.ndarray):
@@ -79,7 +111,7 @@ class ReachCore:
         self.eq = eq
         self.steps += 1
         tip = eq.tip_position
-        dist = np.linalg.norm(tip - t.goal, axis=1)
+        dist = np.linalg.norm(tip - self.goal, axis=1)
         if t.obstacles:
             coll = in_collision(eq.plate_poses, t.obstacles, clearance=self.model.params.clearance)
         else:

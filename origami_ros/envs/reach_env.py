@@ -8,7 +8,15 @@ import numpy as np
 from gymnasium import spaces
 
 from .core import ReachCore
+from .goals import HINT_SIZE
 from .tasks import design, load_task
+
+
+def extend_observation_space(space: spaces.Box, n: int) -> spaces.Box:
+    """``space`` with ``n`` unbounded-ish (±1e4) entries appended (the any-goal plan hint, mm)."""
+    lo = np.concatenate([space.low, np.full(n, -1e4, dtype=np.float32)])
+    hi = np.concatenate([space.high, np.full(n, 1e4, dtype=np.float32)])
+    return spaces.Box(lo, hi, dtype=np.float32)
 
 
 class OrigamiReachEnv(gym.Env):
@@ -46,6 +54,12 @@ class OrigamiReachEnv(gym.Env):
         self.observation_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self._collided = False
+
+    def set_goal_sampler(self, library, seed: int = 0) -> None:
+        """Any-goal episodes: goal, design and plan hint drawn from ``library`` at every reset
+        (see :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint."""
+        self.core.set_goal_sampler(library, seed)
+        self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
 
     def set_design(self, stiffness) -> None:
         """Use this design from the next reset on."""

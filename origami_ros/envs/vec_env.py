@@ -7,7 +7,8 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core import ReachCore
-from .reach_env import OrigamiReachEnv
+from .goals import HINT_SIZE
+from .reach_env import OrigamiReachEnv, extend_observation_space
 from .tasks import design
 
 
@@ -34,6 +35,13 @@ class OrigamiReachVecEnv(VecEnv):
         self._collided = np.zeros(num_envs, dtype=bool)
         self._ep_ret = np.zeros(num_envs)
         self._ep_len = np.zeros(num_envs, dtype=np.int64)
+
+    def set_goal_sampler(self, library, seed: int = 0) -> None:
+        """Any-goal training: every episode draws goal, design and plan hint from ``library``
+        (a :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint.
+        Call before wrapping (VecNormalize reads the observation space)."""
+        self.core.set_goal_sampler(library, seed)
+        self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
 
     # co-optimisation hook
     def set_designs(self, S: np.ndarray) -> None:

@@ -1,0 +1,102 @@
+"""Quasi-static tendon paths: construction and collision-checked simulation (no rclpy).
+
+A tendon path is a (K, 3) array of commanded displacements (mm) that starts at ``D = 0`` and
+changes each tendon by at most ``step_mm`` (5 mm, the env's action limit) from one row to the
+next, inside ``[0, d_max]``. The arm follows it quasi-statically: every row is solved warm-
+started from the previous row's equilibrium (the branch the real arm follows), and the arm is
+checked for collision at every row, not only at the end.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from origami_ros.envs.collision import min_clearance
+from origami_ros.model import Equilibrium, ForwardModel
+
+
+def segment(d_from, d_to, step_mm: float = 5.0) -> np.ndarray:
+    """Rows after ``d_from`` along the straight line to ``d_to``, each tendon step <= ``step_mm``.
+
+    Args:
+        d_from: (3,) start displacements, mm (not included in the output).
+        d_to: (3,) end displacements, mm (the last row).
+        step_mm: largest change of any tendon between rows, mm.
+
+    Returns:
+        (k, 3) rows, k = ceil(max |d_to - d_from| / step_mm) (0 rows when equal).
+    """
+    a = np.asarray(d_from, dtype=np.float64)
+    b = np.asarray(d_to, dtype=np.float64)
+    k = int(np.ceil(np.max(np.abs(b - a)) / step_mm - 1e-9))
+    if k <= 0:
+        return np.zeros((0, 3))
+    t = np.arange(1, k + 1)[:, None] / k
+    return a + t * (b - a)
+
+
+def waypoint_path(waypoints, step_mm: float = 5.0) -> np.ndarray:
+    """Path from ``D = 0`` through ``waypoints`` (W, 3) mm in order: (K, 3), first row 0."""
+    rows = [np.zeros((1, 3))]
+    prev = np.zeros(3)
+    for w in np.atleast_2d(np.asarray(waypoints, dtype=np.float64)):
+        rows.append(segment(prev, w, step_mm))
+        prev = w
+    return np.concatenate(rows)
+
+
+def check_path(path, d_max: float = 170.0, step_mm: float = 5.0) -> None:
+    """Raise ``ValueError`` unless ``path`` (K, 3) is a valid tendon path (starts at 0, steps and
+    range within the limits, finite)."""
+    p = np.asarray(path, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
+        raise ValueError(f'tendon path must have shape (K, 3), got {p.shape}')
+    if not np.all(np.isfinite(p)):
+        raise ValueError('tendon path contains NaN or infinity')
+    if np.any(p[0] != 0.0):
+        raise ValueError(f'tendon path must start at D = 0, starts at {p[0]}')
+    if p.min() < 0.0 or p.max() > d_max:
+        raise ValueError(f'tendon path leaves [0, {d_max:g}] mm')
+    if p.shape[0] > 1 and np.abs(np.diff(p, axis=0)).max() > step_mm + 1e-9:
+        raise ValueError(f'tendon path has a step larger than {step_mm:g} mm')
+
+
+def simulate_paths(model: ForwardModel, S, paths, obstacles=(), clearance: float | None = None
+                   ) -> tuple[Equilibrium, np.ndarray, np.ndarray]:
+    """Follow B tendon paths quasi-statically, batched, checking collision at every row.
+
+    Args:
+        model: the forward model.
+        S: (B, 3N) stiffnesses.
+        paths: (B, K, 3) tendon paths, mm (shorter paths padded by repeating their last row).
+        obstacles: the task's obstacles (``Rectangle`` sequence).
+        clearance: collision clearance, mm (default the model's, 1 mm).
+
+    Returns:
+        ``(final, min_clearance_mm, converged)``: the final equilibria (batch B), the smallest
+        margin to collision over every row of each path ((B,), mm; ``inf`` without obstacles;
+        negative means a collision somewhere on the path) and whether every solve converged
+        ((B,) bool).
+    """
+    S = np.atleast_2d(np.asarray(S, dtype=np.float64))
+    paths = np.asarray(paths, dtype=np.float64)
+    B, K = paths.shape[:2]
+    c = model.params.clearance if clearance is None else clearance
+    eq = None
+    mc = np.full(B, np.inf)
+    conv = np.ones(B, dtype=bool)
+    for i in range(K):
+        eq = model.solve_batch(paths[:, i], S, start=eq)
+        conv &= eq.converged
+        if obstacles:
+            mc = np.minimum(mc, min_clearance(eq.plate_poses, obstacles, clearance=c))
+    return eq, mc, conv
+
+
+def pad_paths(paths: list[np.ndarray]) -> np.ndarray:
+    """Stack paths of different lengths (K_i, 3) into (B, max K, 3), repeating last rows."""
+    K = max(len(p) for p in paths)
+    out = np.empty((len(paths), K, 3))
+    for i, p in enumerate(paths):
+        out[i, :len(p)] = p
+        out[i, len(p):] = p[-1]
+    return out

@@ -1,0 +1,184 @@
+"""Sensitivity of the equilibrium tip to the tendon displacements and the stiffnesses.
+
+:func:`tip_jacobian` differentiates through the equilibrium (implicit function theorem on the
+KKT system at the solver's active set). At an equilibrium the free chords ``f`` (those not on
+a bound) and the taut tendons ``t`` satisfy
+
+    g_f(b; S) + A_tf^T T_t + F_l A_sf^T 1 = 0,      A_tf b = N b_ini - d_t,
+
+(``g`` the energy gradient, ``A`` the face incidence, stalled tendons ``s`` pulling with
+``F_l``, slack ones with 0; pinned chords stay on their bounds). Differentiating, with ``H_ff``
+the exact energy Hessian (block-diagonal per module; the kernels' forward-mode joint Hessian
+plus the VSJ term),
+
+    [H_ff  A_tf^T] [db_f]   [-dg_f/dS dS]
+    [A_tf    0   ] [dT_t] = [  -dd_t    ],        dg_jk/ds_jk = 1/2 d(gamma^2)/db (b_jk).
+
+The tip's dependence on the chords, ``d tip / d b`` (3 x 3N), comes from central differences of
+the kernels' forward kinematics (smooth, no equilibrium solve; step 1e-6 mm, error ~1e-8).
+The chain ``d tip/d b @ d b/d(S, D)`` is the Jacobian. It holds while the active set does not
+change (a stalled tendon's displacement has no effect; a pinned chord does not move).
+
+:func:`tip_jacobian_fd` differentiates by finite differences of warm-started solves (each
+perturbed equilibrium is solved from the unperturbed one, so it stays on the same branch);
+it is the reference the implicit version is tested against.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import njit
+
+from . import kernels as K
+from .forward import Equilibrium, ForwardModel
+
+FK_STEP = 1e-6   # mm, central-difference step of d tip / d b
+
+
+@njit(cache=True)
+def _hessian_blocks(b, psi, s, tabs, chir, prm, H):
+    """Exact energy Hessian blocks H (N, 3, 3) at chords b (N, 3); returns ok."""
+    N = b.shape[0]
+    a = prm[K.P_A]
+    l = prm[K.P_L]
+    kappa = prm[K.P_KAPPA]
+    b_ini = prm[K.P_BINI]
+    ps = psi.copy()
+    psr = psi.copy()
+    G = np.zeros((N, 3))
+    Dp = np.zeros((N, 3, 3))
+    TH = np.zeros((N, 12))
+    W = np.zeros((16, 3))
+    X = np.zeros((K.XROWS, 3))
+    Hj = np.zeros((3, 3))
+    for j in range(N):
+        ok, e = K.module_eval(b, ps, psr, j, tabs, chir[j], a, l, kappa, True, G, Dp, TH, W)
+        if not ok:
+            return False
+        if not K.module_hessian_ad(b, ps, j, tabs, chir[j], a, l, kappa, TH, Hj, X):
+            return False
+        for k in range(3):
+            for q in range(3):
+                H[j, k, q] = Hj[k, q]
+            g2, d1, d2 = K.gamma_sq_derivs(b[j, k], b_ini)
+            H[j, k, k] += 0.5 * s[j, k] * d2
+    return True
+
+
+@njit(cache=True)
+def _dgds(b, b_ini, out):
+    """d g_jk / d s_jk = 1/2 d(gamma^2)/db at every chord, (N, 3)."""
+    for j in range(b.shape[0]):
+        for k in range(3):
+            g2, d1, d2 = K.gamma_sq_derivs(b[j, k], b_ini)
+            out[j, k] = 0.5 * d1
+
+
+def tip_chord_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
+    """d tip / d chords at one equilibrium: (3, 3N) mm/mm (central differences of the FK)."""
+    n = model.n
+    b0 = np.asarray(eq.chords, dtype=np.float64).reshape(n * 3)
+    B = np.repeat(b0[None], 2 * 3 * n, axis=0)
+    idx = np.arange(3 * n)
+    B[idx, idx] += FK_STEP
+    B[3 * n + idx, idx] -= FK_STEP
+    psi = np.repeat(np.asarray(eq.psi, dtype=np.float64)[None], 2 * 3 * n, axis=0)
+    plates = np.zeros((6 * n, n + 1, 4, 4))
+    tip = np.zeros((6 * n, 4, 4))
+    prev = numba.get_num_threads()   # a small batch: waking numba's workers costs more than it
+    numba.set_num_threads(1)
+    try:
+        K.poses_many(np.ascontiguousarray(B.reshape(6 * n, n, 3)), psi, model._tabs,
+                     model._chir, model._prm, plates, tip)
+    finally:
+        numba.set_num_threads(prev)
+    t = tip[:, :3, 3]
+    return ((t[:3 * n] - t[3 * n:]) / (2.0 * FK_STEP)).T
+
+
+def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
+    """Exact d tip / d (S, D) at one equilibrium by implicit differentiation (module docstring).
+
+    Args:
+        model: the forward model the equilibrium was solved with.
+        eq: a single (unbatched) converged equilibrium.
+
+    Returns:
+        (3, 3N + 3): d tip (mm) / d (s_1..s_3N, d_1..d_3).
+
+    Raises:
+        ValueError: ``eq`` is batched, or the Hessian cannot be evaluated there.
+    """
+    if eq.batched:
+        raise ValueError('tip_jacobian takes a single equilibrium; index the batch')
+    p = model.params
+    n = model.n
+    b = np.ascontiguousarray(np.asarray(eq.chords, dtype=np.float64))
+    s = np.ascontiguousarray(np.asarray(eq.stiffness, dtype=np.float64).reshape(n, 3))
+    H = np.zeros((n, 3, 3))
+    if not _hessian_blocks(b, np.ascontiguousarray(eq.psi, dtype=np.float64), s, model._tabs,
+                           model._chir, model._prm, H):
+        raise ValueError('forward kinematics failed at this equilibrium')
+    dg = np.zeros((n, 3))
+    _dgds(b, p.b_ini, dg)
+    tol = 1e-9 * p.b_ini
+    free = ((b > p.b_min + tol) & (b < p.b_ini - tol)).reshape(-1)       # (3N,) module-major
+    Hf = np.zeros((3 * n, 3 * n))
+    for j in range(n):
+        Hf[3 * j:3 * j + 3, 3 * j:3 * j + 3] = H[j]
+    fi = np.where(free)[0]
+    taut = [k for k in range(3) if eq.mode[k] == K.TAUT and np.any(free[k::3])]
+    nf, nt = len(fi), len(taut)
+    M = np.zeros((nf + nt, nf + nt))
+    M[:nf, :nf] = Hf[np.ix_(fi, fi)]
+    for r, k in enumerate(taut):
+        col = (fi % 3 == k).astype(float)
+        M[:nf, nf + r] = col
+        M[nf + r, :nf] = col
+    rhs = np.zeros((nf + nt, 3 * n + 3))
+    rhs[np.arange(nf), fi] = -dg.reshape(-1)[fi]                          # d/ds of g_f
+    for r, k in enumerate(taut):
+        rhs[nf + r, 3 * n + k] = -1.0                                     # d/dd_k of the row
+    sol = np.linalg.lstsq(M, rhs, rcond=None)[0] if nf + nt else np.zeros((0, 3 * n + 3))
+    db = np.zeros((3 * n, 3 * n + 3))
+    db[fi] = sol[:nf]
+    return tip_chord_jacobian(model, eq) @ db
+
+
+def _repeat(eq: Equilibrium, reps: int) -> Equilibrium:
+    """Each equilibrium of the batch ``eq`` repeated ``reps`` times (batch B * reps)."""
+    return Equilibrium(**{k: np.repeat(np.asarray(v), reps, axis=0) for k, v in eq.__dict__.items()})
+
+
+def tip_jacobian_fd(model: ForwardModel, eq: Equilibrium, h_d: float = 1e-3, h_s: float = 1e-4
+                    ) -> np.ndarray:
+    """Central-difference Jacobian of the tip w.r.t. (S, D) at a batch of equilibria.
+
+    Args:
+        model: the forward model.
+        eq: batched equilibria (batch B); their ``command`` and ``stiffness`` are the point.
+        h_d: displacement step, mm.
+        h_s: stiffness step (model units).
+
+    Returns:
+        (B, 3, 3N + 3): d tip (mm) / d (S_1..S_3N, d_1..d_3); one-sided where a bound is hit.
+    """
+    p = model.params
+    S0 = np.asarray(eq.stiffness)
+    D0 = np.asarray(eq.command)
+    B, nS = S0.shape
+    nz = nS + 3
+    z0 = np.concatenate([S0, D0], axis=1)
+    lo = np.concatenate([np.full(nS, p.s_min), np.zeros(3)])
+    hi = np.concatenate([np.full(nS, p.s_max), np.full(3, p.d_max)])
+    h = np.concatenate([np.full(nS, h_s), np.full(3, h_d)])
+    zp = np.repeat(z0[:, None, :], nz, axis=1)
+    zm = zp.copy()
+    idx = np.arange(nz)
+    zp[:, idx, idx] = np.minimum(z0 + h, hi)
+    zm[:, idx, idx] = np.maximum(z0 - h, lo)
+    Z = np.concatenate([zp, zm], axis=1).reshape(B * 2 * nz, nz)
+    sol = model.solve_batch(Z[:, nS:], Z[:, :nS], start=_repeat(eq, 2 * nz))
+    tip = sol.tip_position.reshape(B, 2, nz, 3)
+    dz = (zp[:, idx, idx] - zm[:, idx, idx])           # (B, nz)
+    return np.swapaxes((tip[:, 0] - tip[:, 1]) / dz[..., None], 1, 2)
