@@ -30,6 +30,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    package_data={'origami_ros.design': ['data/*.npz']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -57,6 +58,7 @@ setup(
             'origami-train = origami_ros.cli.train:main',
             'origami-eval = origami_ros.cli.evaluate:main',
             'origami-paper = origami_ros.cli.paper:main',
+            'origami-reach = origami_ros.cli.reach:main',
         ],
     },
 )

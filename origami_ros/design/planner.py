@@ -162,7 +162,7 @@ class _Search:
             JJt = J @ np.swapaxes(J, 1, 2)
             step = np.empty((len(ia), J.shape[2]))
             for n, i in enumerate(ia):
-                M = JJt[n] + lam[i] * np.trace(JJt[n]) / 3.0 * np.eye(3)
+                M = JJt[n] + (lam[i] * np.trace(JJt[n]) / 3.0 + 1e-9) * np.eye(3)
                 step[n] = J[n].T @ np.linalg.solve(M, r[n])
             # trust region: at most 0.4 in S and 0.4 * D_SCALE mm in D per iteration
             m = np.abs(step).max(axis=1, keepdims=True)

@@ -1,0 +1,132 @@
+#!/usr/bin/env python3
+"""Inverse design (issue 8): plan time and feasible fraction, planner vs naive cross-entropy.
+
+    python benchmarks/bench_design.py [--goals 50] [--seed 100] [--ce-time 5] [--out out/bench_design.json]
+
+Per task (``reach``, ``one_obstacle``, ``two_obstacles``), in one process on one core:
+
+- **region goals**: ``--goals`` uniform goals from the task's ``goal_region`` (seeded). Not all of
+  them are reachable; both methods run on the same goals.
+- **known reachable goals**: ``--goals`` tips of forward solves whose straight path from
+  ``D = 0`` is collision-free, inside the region (random perturbations of library entries,
+  another seed): a design that reaches each exists, so every one of them should be planned.
+
+Methods: :func:`origami_ros.design.plan_reach` (time limit 10 s) and the naive baseline, a
+cross-entropy search over the normalised (S, D) with straight paths (population 64, 10 %
+elite, Gaussian refit, ``--ce-time`` s a goal), both judged by the same rule (final tip within
+3 mm, no collision along the path). Prints a table and writes JSON (``_report.write_report``).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+from _report import write_report  # noqa: E402  (benchmarks/ is the script dir)
+
+from origami_ros.design import load_library, plan_reach, simulate_paths, waypoint_path
+from origami_ros.design.paths import pad_paths
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+
+TASKS = ('reach', 'one_obstacle', 'two_obstacles')
+
+
+def cross_entropy(goal, spec, model, seed: int, time_s: float, pop: int = 64, elite: int = 6):
+    """Naive CE over normalised (S, D): returns (feasible, best distance, seconds)."""
+    t0 = time.perf_counter()
+    p = model.params
+    nS = model.n_stiffness
+    lo = np.concatenate([np.full(nS, p.s_min), np.zeros(3)])
+    hi = np.concatenate([np.full(nS, p.s_max), np.full(3, p.d_max)])
+    rng = np.random.default_rng(seed)
+    mu, sd = np.zeros(nS + 3), np.full(nS + 3, 0.577)
+    best = np.inf
+    while time.perf_counter() - t0 < time_s:
+        X = np.clip(mu + sd * rng.standard_normal((pop, nS + 3)), -1.0, 1.0)
+        z = lo + (X + 1.0) * 0.5 * (hi - lo)
+        eq, mc, conv = simulate_paths(model, z[:, :nS], pad_paths([waypoint_path(d) for d in z[:, nS:]]),
+                                      spec.obstacles)
+        dist = np.linalg.norm(eq.tip_position - goal, axis=1)
+        ok = conv & (mc > 0)
+        f = np.where(ok, dist, dist + 100.0)
+        if ok.any():
+            best = min(best, float(dist[ok].min()))
+        if best < spec.success_mm:
+            return True, best, time.perf_counter() - t0
+        e = X[np.argsort(f)[:elite]]
+        mu, sd = e.mean(axis=0), np.maximum(e.std(axis=0), 0.02)
+    return False, best, time.perf_counter() - t0
+
+
+def known_reachable(model, spec, n: int, seed: int) -> np.ndarray:
+    """Tips of collision-free straight-path forward solves inside the region, (n, 3) mm."""
+    lib = load_library(spec.name, model.n)
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        i = rng.integers(len(lib), size=32)
+        S = np.clip(lib.stiffness[i] + 0.25 * rng.standard_normal((32, model.n_stiffness)), 0.4, 2.5)
+        D = np.clip(lib.displacement[i] + 15.0 * rng.standard_normal((32, 3)), 0.0, 170.0)
+        eq, mc, conv = simulate_paths(model, S, pad_paths([waypoint_path(d) for d in D]), spec.obstacles)
+        t = eq.tip_position
+        inside = np.all((t >= spec.goal_region.lo) & (t <= spec.goal_region.hi), axis=1)
+        out += list(t[conv & (mc > 0) & inside])
+    return np.array(out[:n])
+
+
+def summary(times, feas) -> dict:
+    t = np.asarray(times)
+    return {'feasible': int(np.sum(feas)), 'n': len(feas), 'feasible_fraction': float(np.mean(feas)),
+            'median_s': float(np.median(t)), 'p95_s': float(np.percentile(t, 95)), 'mean_s': float(t.mean())}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--goals', type=int, default=50)
+    ap.add_argument('--seed', type=int, default=100)
+    ap.add_argument('--ce-time', type=float, default=5.0)
+    ap.add_argument('--tasks', default=','.join(TASKS))
+    ap.add_argument('--out', default='out/bench_design.json')
+    a = ap.parse_args(argv)
+    from tqdm import tqdm   # lazy: progress only
+    model = ForwardModel(5)
+    plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)     # JIT warm-up, not timed
+    res = {'goals_per_task': a.goals, 'seed': a.seed, 'ce_time_s': a.ce_time, 'cores_used': 1,
+           'machine_cores': os.cpu_count(), 'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
+           'tasks': {}}
+    rows = []
+    for task in a.tasks.split(','):
+        spec = load_task(task)
+        region = spec.goal_region.sample(np.random.default_rng(a.seed), a.goals)
+        known = known_reachable(model, spec, a.goals, a.seed + 1)
+        r = {}
+        for name, goals in (('region', region), ('known_reachable', known)):
+            pt, pf, ct, cf, pd = [], [], [], [], []
+            for i, g in enumerate(tqdm(goals, desc=f'{task} {name}')):
+                pl = plan_reach(g, spec, seed=i, model=model)
+                pt.append(pl.solve_s)
+                pf.append(pl.feasible)
+                pd.append(pl.final_distance_mm)
+                ok, _, s = cross_entropy(g, spec, model, seed=i, time_s=a.ce_time)
+                ct.append(s)
+                cf.append(ok)
+            r[name] = {'planner': summary(pt, pf), 'cross_entropy': summary(ct, cf),
+                       'planner_final_distance_mm_median': float(np.median(pd))}
+            rows.append((task, name, r[name]))
+        res['tasks'][task] = r
+    res['load_avg_end'] = os.getloadavg()
+    print(f"{'task':14s} {'goals':16s} {'method':14s} {'feasible':>9s} {'median s':>9s} {'p95 s':>7s}")
+    for task, name, r in rows:
+        for m in ('planner', 'cross_entropy'):
+            s = r[m]
+            print(f"{task:14s} {name:16s} {m:14s} {s['feasible']:>4d}/{s['n']:<4d} {s['median_s']:9.3f} "
+                  f"{s['p95_s']:7.2f}")
+    write_report(res, a.out)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Episodes for planned goals: the any-goal policy in closed loop, or the plan's path open loop.
+
+Both run the training environment's dynamics (:class:`origami_ros.envs.core.ReachCore`: the
+straight arm at D = 0, steps of at most 5 mm, warm-started solves, a collision ends the
+episode) for a batch of plans at once, one arm per plan, so 200 goals cost one batched solve a
+step. No rclpy.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from origami_ros.envs.core import ReachCore
+from origami_ros.envs.goals import GoalLibrary, plan_hint
+from origami_ros.envs.tasks import TaskSpec
+
+from .planner import ReachPlan
+
+
+def plans_library(plans: list[ReachPlan], task: str) -> GoalLibrary:
+    """The plans as a goal library (goal, design, hint), in order."""
+    return GoalLibrary(goal=np.array([p.goal_mm for p in plans]),
+                       stiffness=np.array([p.stiffness for p in plans]),
+                       hint=np.array([plan_hint(p.tendon_path) for p in plans]), task=task)
+
+
+def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool) -> ReachCore:
+    core = ReachCore(spec, len(plans))
+    core.set_stiffness(np.array([p.stiffness for p in plans]))
+    core.reset()
+    core.goal[:] = np.array([p.goal_mm for p in plans])
+    if hint:
+        lib = plans_library(plans, spec.name)
+        core.hint = lib.hint.copy()
+        core.obs_size = core.obs_size + lib.hint.shape[1]
+    return core
+
+
+def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
+    """Step all arms; an arm that collided stays frozen (its episode ended)."""
+    B = core.B
+    alive = np.ones(B, dtype=bool)
+    collided = np.zeros(B, dtype=bool)
+    commands = [core.d_cmd.copy()]
+    tips = [core.eq.tip_position.copy()]
+    final_tip = core.eq.tip_position.copy()
+    steps = np.zeros(B, dtype=np.int64)
+    for t in range(n_steps):
+        a = action_fn(t)
+        a[~alive] = 0.0
+        _, term, _, info = core.step(a)
+        steps[alive] += 1
+        final_tip[alive] = info['tip_position'][alive]
+        collided |= info['collision'] & alive
+        alive &= ~info['collision']
+        commands.append(core.d_cmd.copy())
+        tips.append(core.eq.tip_position.copy())
+    dist = np.linalg.norm(final_tip - core.goal, axis=1)
+    return {'final_tip': final_tip, 'final_distance_mm': dist, 'collided': collided,
+            'success': (dist < spec.success_mm) & ~collided, 'steps': steps,
+            'commands': np.stack(commands, axis=1), 'tips': np.stack(tips, axis=1)}
+
+
+def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec) -> dict:
+    """The deterministic any-goal policy on every plan's goal and design (closed loop).
+
+    Args:
+        policy: a :class:`~origami_ros.coopt.checkpoint.LoadedPolicy` of an any-goal checkpoint.
+        plans: feasible plans (B).
+        spec: the task.
+
+    Returns:
+        ``final_tip`` (B, 3) mm, ``final_distance_mm`` (B,), ``collided`` (B,), ``success`` (B,),
+        ``steps`` (B,), ``commands`` (B, T+1, 3) mm and ``tips`` (B, T+1, 3) mm (row 0 the start;
+        an arm that collided keeps its last command).
+    """
+    core = _core_for(plans, spec, hint=True)
+    return _run(core, spec, lambda t: policy.act(core.observation()), spec.max_steps)
+
+
+def run_open_loop(plans: list[ReachPlan], spec: TaskSpec) -> dict:
+    """Follow every plan's ``tendon_path`` (then hold its last row) for ``max_steps`` steps.
+
+    Same return value as :func:`run_policy`.
+    """
+    core = _core_for(plans, spec, hint=False)
+    K = max(len(p.tendon_path) for p in plans)
+    if K - 1 > spec.max_steps:
+        raise ValueError(f'a tendon path has {K - 1} steps, more than the episode length {spec.max_steps}')
+    rows = np.stack([np.concatenate([p.tendon_path, np.repeat(p.tendon_path[-1:], K, 0)])[:K]
+                     for p in plans])
+
+    def act(t):
+        target = rows[:, min(t + 1, K - 1)]
+        return (target - core.d_cmd) / spec.action_max_mm
+
+    return _run(core, spec, act, spec.max_steps)

@@ -1,0 +1,136 @@
+"""Inverse design (issue 8, item 2): plan_reach on known reachable and unreachable goals, and
+the implicit tip Jacobian against finite differences."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from origami_ros.design import check_path, load_library, plan_reach, simulate_paths, waypoint_path
+from origami_ros.envs.collision import min_clearance
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
+
+
+@pytest.fixture(scope='module')
+def fm():
+    return ForwardModel(5)
+
+
+def replay(fm, S, path, obstacles):
+    """Independent replay: one solve per row from the previous row, collision at every row."""
+    eq = None
+    margin = np.inf
+    for d in path:
+        eq = fm.solve(d, S, start=eq)
+        assert eq.converged
+        if obstacles:
+            margin = min(margin, float(min_clearance(eq.plate_poses[None], obstacles)[0]))
+    return eq.tip_position, margin
+
+
+def known_reachable(fm, task, n, seed):
+    """Tips of forward solves of random (S, D) near shipped entries, whose straight paths from
+    D = 0 are collision-free: each tip is reachable by construction."""
+    spec = load_task(task)
+    lib = load_library(task, 5)
+    rng = np.random.default_rng(seed)
+    goals = []
+    while len(goals) < n:
+        i = rng.integers(len(lib), size=16)
+        S = np.clip(lib.stiffness[i] + 0.2 * rng.standard_normal((16, 15)), 0.4, 2.5)
+        D = np.clip(lib.displacement[i] + 10.0 * rng.standard_normal((16, 3)), 0.0, 170.0)
+        K = int(np.ceil(170 / 5)) + 1
+        paths = np.stack([np.concatenate([waypoint_path(d), np.repeat(d[None], K, 0)])[:K]
+                          for d in D])
+        eq, mc, conv = simulate_paths(fm, S, paths, spec.obstacles)
+        tip = eq.tip_position
+        inside = np.all((tip >= spec.goal_region.lo) & (tip <= spec.goal_region.hi), axis=1)
+        goals += list(tip[conv & (mc > 0) & inside])
+    return np.array(goals[:n])
+
+
+@pytest.mark.parametrize('task', ['reach', 'one_obstacle', 'two_obstacles'])
+def test_known_reachable_goals_are_planned(fm, task):
+    spec = load_task(task)
+    goals = known_reachable(fm, task, 8, seed=11)
+    plans = [plan_reach(g, task, seed=0, time_limit_s=5.0, model=fm) for g in goals]
+    assert sum(p.feasible for p in plans) >= 7, [round(p.final_distance_mm, 2) for p in plans]
+    for g, p in zip(goals, plans):
+        if not p.feasible:
+            continue
+        check_path(p.tendon_path)
+        assert p.stiffness.min() >= 0.4 and p.stiffness.max() <= 2.5
+        tip, margin = replay(fm, p.stiffness, p.tendon_path, spec.obstacles)
+        assert np.linalg.norm(tip - g) < 3.0
+        np.testing.assert_allclose(tip, p.final_tip, atol=1e-6)
+        assert margin > 0.0
+        if spec.obstacles:
+            assert abs(margin - p.min_clearance_mm) < 1e-6
+
+
+@pytest.mark.parametrize('goal', [[0.0, 0.0, 260.0], [-300.0, 0.0, 50.0], [0.0, 0.0, -40.0]])
+def test_unreachable_goal_is_infeasible_with_closest_tip(fm, goal):
+    plan = plan_reach(goal, 'one_obstacle', time_limit_s=1.0, model=fm)
+    assert not plan.feasible
+    assert np.all(np.isfinite(plan.closest_tip))
+    # every tip lies within the straight arm's length (189 mm) of module 1's base (z = 3.5):
+    # the reported distance can be no smaller than the goal's distance to that ball
+    lower = np.linalg.norm(np.asarray(goal) - [0.0, 0.0, 3.5]) - 189.0
+    assert plan.final_distance_mm >= lower - 1e-6
+    assert plan.final_distance_mm == pytest.approx(np.linalg.norm(plan.closest_tip - goal))
+
+
+@pytest.mark.parametrize('bad', [[1.0, 2.0], [np.nan, 0.0, 50.0], 'x', [np.inf, 0, 0]])
+def test_bad_goal_is_refused(bad):
+    with pytest.raises(ValueError, match='goal'):
+        plan_reach(bad, 'reach')
+
+
+def test_unknown_task_is_refused():
+    with pytest.raises(ValueError, match='unknown task'):
+        plan_reach([-50.0, 0.0, 50.0], 'nope')
+
+
+def test_implicit_jacobian_matches_finite_differences(fm):
+    """Against central differences of warm-started solves; where the active set changes within
+    the difference step (a kink: forward and backward differences disagree) the implicit
+    derivative must equal one of the one-sided ones."""
+    rng = np.random.default_rng(4)
+    S = rng.uniform(0.4, 2.5, (12, 15))
+    D = rng.uniform(0.0, 170.0, (12, 3))
+    eq = fm.solve_batch(D, S)
+    J_c = tip_jacobian_fd(fm, eq)
+    smooth_checked = 0
+    for i in range(12):
+        J = tip_jacobian(fm, eq[i])
+        scale = np.abs(J_c[i]).max()
+        bad = np.abs(J - J_c[i]) > 1e-5 * scale
+        for col in np.where(bad.any(axis=0))[0]:
+            one_sided = []
+            for sgn in (+1.0, -1.0):
+                z = np.concatenate([S[i], D[i]])
+                h = 1e-6 if col < 15 else 1e-5
+                z[col] += sgn * h
+                e2 = fm.solve(z[15:], z[:15], start=eq[i])
+                one_sided.append(sgn * (e2.tip_position - eq.tip_position[i]) / h)
+            assert np.abs(one_sided[0] - one_sided[1]).max() > 1e-3 * scale   # a real kink
+            assert min(np.abs(J[:, col] - o).max() for o in one_sided) < 1e-3 * scale
+        smooth_checked += int((~bad).all())
+    assert smooth_checked >= 8
+
+
+def test_jacobian_physics_stall_and_rigid(fm):
+    """A stalled tendon's displacement moves nothing; a pinned (straight) chord's stiffness
+    moves nothing; with all joints rigid the tip does not move at all."""
+    rng = np.random.default_rng(5)
+    S = rng.uniform(0.4, 1.0, 15)
+    eq = fm.solve(np.array([170.0, 0.0, 0.0]), S)
+    J = tip_jacobian(fm, eq)
+    assert eq.tendon_tension[0] == pytest.approx(fm.params.force_limit)   # stalled at 170 mm
+    np.testing.assert_allclose(J[:, 15], 0.0, atol=1e-9)
+    straight = np.isclose(eq.chords.reshape(-1), fm.params.b_ini)
+    assert straight.any()
+    np.testing.assert_allclose(J[:, :15][:, straight], 0.0, atol=1e-9)
+    rigid = fm.solve(np.array([30.0, 10.0, 0.0]), np.full(15, 2.5))
+    np.testing.assert_allclose(tip_jacobian(fm, rigid), 0.0, atol=1e-9)
