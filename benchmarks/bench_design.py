@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Inverse design (issue 8): plan time and feasible fraction, planner vs naive cross-entropy.
 
-    python benchmarks/bench_design.py [--goals 50] [--seed 100] [--ce-time 5] [--out out/bench_design.json]
+    python benchmarks/bench_design.py [--goals 50] [--seed 100] [--ce-time 5]
+        [--out out/bench_design.json]
 
 Per task (``reach``, ``one_obstacle``, ``two_obstacles``), in one process on one core:
 
@@ -24,12 +25,14 @@ import sys
 import time
 
 import numpy as np
-from _report import write_report  # noqa: E402  (benchmarks/ is the script dir)
+from tqdm import tqdm
 
 from origami_ros.design import load_library, plan_reach, simulate_paths, waypoint_path
 from origami_ros.design.paths import pad_paths
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
+
+from _report import write_report
 
 TASKS = ('reach', 'one_obstacle', 'two_obstacles')
 
@@ -47,8 +50,8 @@ def cross_entropy(goal, spec, model, seed: int, time_s: float, pop: int = 64, el
     while time.perf_counter() - t0 < time_s:
         X = np.clip(mu + sd * rng.standard_normal((pop, nS + 3)), -1.0, 1.0)
         z = lo + (X + 1.0) * 0.5 * (hi - lo)
-        eq, mc, conv = simulate_paths(model, z[:, :nS], pad_paths([waypoint_path(d) for d in z[:, nS:]]),
-                                      spec.obstacles)
+        paths = pad_paths([waypoint_path(d) for d in z[:, nS:]])
+        eq, mc, conv = simulate_paths(model, z[:, :nS], paths, spec.obstacles)
         dist = np.linalg.norm(eq.tip_position - goal, axis=1)
         ok = conv & (mc > 0)
         f = np.where(ok, dist, dist + 100.0)
@@ -68,9 +71,11 @@ def known_reachable(model, spec, n: int, seed: int) -> np.ndarray:
     out = []
     while len(out) < n:
         i = rng.integers(len(lib), size=32)
-        S = np.clip(lib.stiffness[i] + 0.25 * rng.standard_normal((32, model.n_stiffness)), 0.4, 2.5)
+        S = np.clip(lib.stiffness[i] + 0.25 * rng.standard_normal((32, model.n_stiffness)),
+                    0.4, 2.5)
         D = np.clip(lib.displacement[i] + 15.0 * rng.standard_normal((32, 3)), 0.0, 170.0)
-        eq, mc, conv = simulate_paths(model, S, pad_paths([waypoint_path(d) for d in D]), spec.obstacles)
+        paths = pad_paths([waypoint_path(d) for d in D])
+        eq, mc, conv = simulate_paths(model, S, paths, spec.obstacles)
         t = eq.tip_position
         inside = np.all((t >= spec.goal_region.lo) & (t <= spec.goal_region.hi), axis=1)
         out += list(t[conv & (mc > 0) & inside])
@@ -79,8 +84,9 @@ def known_reachable(model, spec, n: int, seed: int) -> np.ndarray:
 
 def summary(times, feas) -> dict:
     t = np.asarray(times)
-    return {'feasible': int(np.sum(feas)), 'n': len(feas), 'feasible_fraction': float(np.mean(feas)),
-            'median_s': float(np.median(t)), 'p95_s': float(np.percentile(t, 95)), 'mean_s': float(t.mean())}
+    return {'feasible': int(np.sum(feas)), 'n': len(feas),
+            'feasible_fraction': float(np.mean(feas)), 'median_s': float(np.median(t)),
+            'p95_s': float(np.percentile(t, 95)), 'mean_s': float(t.mean())}
 
 
 def main(argv=None) -> int:
@@ -91,7 +97,6 @@ def main(argv=None) -> int:
     ap.add_argument('--tasks', default=','.join(TASKS))
     ap.add_argument('--out', default='out/bench_design.json')
     a = ap.parse_args(argv)
-    from tqdm import tqdm   # lazy: progress only
     model = ForwardModel(5)
     plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)     # JIT warm-up, not timed
     res = {'goals_per_task': a.goals, 'seed': a.seed, 'ce_time_s': a.ce_time, 'cores_used': 1,
@@ -118,12 +123,13 @@ def main(argv=None) -> int:
             rows.append((task, name, r[name]))
         res['tasks'][task] = r
     res['load_avg_end'] = os.getloadavg()
-    print(f"{'task':14s} {'goals':16s} {'method':14s} {'feasible':>9s} {'median s':>9s} {'p95 s':>7s}")
+    print(f"{'task':14s} {'goals':16s} {'method':14s} {'feasible':>9s} {'median s':>9s} "
+          f"{'p95 s':>7s}")
     for task, name, r in rows:
         for m in ('planner', 'cross_entropy'):
             s = r[m]
-            print(f"{task:14s} {name:16s} {m:14s} {s['feasible']:>4d}/{s['n']:<4d} {s['median_s']:9.3f} "
-                  f"{s['p95_s']:7.2f}")
+            print(f"{task:14s} {name:16s} {m:14s} {s['feasible']:>4d}/{s['n']:<4d} "
+                  f"{s['median_s']:9.3f} {s['p95_s']:7.2f}")
     write_report(res, a.out)
     return 0
 

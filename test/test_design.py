@@ -1,5 +1,8 @@
-"""Inverse design (issue 8, item 2): plan_reach on known reachable and unreachable goals, and
-the implicit tip Jacobian against finite differences."""
+"""Inverse design (issue 8, item 2).
+
+plan_reach on known reachable and unreachable goals; the implicit tip Jacobian against finite
+differences.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -30,8 +33,10 @@ def replay(fm, S, path, obstacles):
 
 
 def known_reachable(fm, task, n, seed):
-    """Tips of forward solves of random (S, D) near shipped entries, whose straight paths from
-    D = 0 are collision-free: each tip is reachable by construction."""
+    """Tips of collision-free forward solves of random (S, D) near shipped library entries.
+
+    Each tip is reachable by construction (straight path from D = 0, no collision).
+    """
     spec = load_task(task)
     lib = load_library(task, 5)
     rng = np.random.default_rng(seed)
@@ -93,9 +98,11 @@ def test_unknown_task_is_refused():
 
 
 def test_implicit_jacobian_matches_finite_differences(fm):
-    """Against central differences of warm-started solves; where the active set changes within
-    the difference step (a kink: forward and backward differences disagree) the implicit
-    derivative must equal one of the one-sided ones."""
+    """Against central differences of warm-started solves.
+
+    Where the active set changes within the difference step (a kink: forward and backward
+    differences disagree) the implicit derivative must equal one of the one-sided ones.
+    """
     rng = np.random.default_rng(4)
     S = rng.uniform(0.4, 2.5, (12, 15))
     D = rng.uniform(0.0, 170.0, (12, 3))
@@ -121,8 +128,11 @@ def test_implicit_jacobian_matches_finite_differences(fm):
 
 
 def test_jacobian_physics_stall_and_rigid(fm):
-    """A stalled tendon's displacement moves nothing; a pinned (straight) chord's stiffness
-    moves nothing; with all joints rigid the tip does not move at all."""
+    """Stalled tendon, straight chords and rigid joints move nothing.
+
+    A stalled tendon's displacement and a straight chord's stiffness have no effect; with all
+    joints rigid the tip does not move at all.
+    """
     rng = np.random.default_rng(5)
     S = rng.uniform(0.4, 1.0, 15)
     eq = fm.solve(np.array([170.0, 0.0, 0.0]), S)

@@ -1,6 +1,7 @@
 """``origami-reach``: plan a design for a goal chosen now, then drive there with the policy.
 
-    origami-reach --task one_obstacle --goal=-55,5,45 [--checkpoint DIR] [--json] [--mcap FILE] [--plot FILE]
+    origami-reach --task one_obstacle --goal=-55,5,45 [--checkpoint DIR] [--json]
+        [--mcap FILE] [--plot FILE]
 
 The goal is in mm in the world frame (``base_link``; write ``--goal=-55,5,45`` when it starts
 with a minus sign). Steps: :func:`origami_ros.design.plan_reach` finds a stiffness and a
@@ -32,16 +33,28 @@ import sys
 
 import numpy as np
 
+from origami_ros.ckpt_paths import default_checkpoint
+from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.design import plan_reach
+from origami_ros.design.paths import simulate_paths
+from origami_ros.design.rollout import run_policy
+from origami_ros.envs.tasks import load_task, task_names
+from origami_ros.evaluation import Episode, plot_episode
+from origami_ros.model import ForwardModel
+from origami_ros.recording import write_offline_episode
+
+USAGE = 'three comma-separated numbers x,y,z in mm'
+
 
 def parse_goal(text: str) -> np.ndarray:
     """``'x,y,z'`` (mm) -> (3,) array; ``ValueError`` naming the problem."""
     parts = [s.strip() for s in str(text).split(',')]
     if len(parts) != 3:
-        raise ValueError(f'--goal must be three comma-separated numbers x,y,z in mm, got {text!r}')
+        raise ValueError(f'--goal must be {USAGE}, got {text!r}')
     try:
         g = np.array([float(s) for s in parts])
     except ValueError:
-        raise ValueError(f'--goal must be three comma-separated numbers x,y,z in mm, got {text!r}') from None
+        raise ValueError(f'--goal must be {USAGE}, got {text!r}') from None
     if not np.all(np.isfinite(g)):
         raise ValueError(f'--goal must be finite numbers, got {text!r}')
     return g
@@ -52,12 +65,13 @@ def check_workspace(goal: np.ndarray, n_modules: int) -> None:
     reach = 1.05 * (37.5 * n_modules + 1.5)
     r = float(np.linalg.norm(goal))
     if r > reach or goal[2] < 0.0:
-        raise ValueError(f'--goal {goal.tolist()} mm is outside the workspace: the tip stays within '
-                         f'{reach:.1f} mm of the base centre and above z = 0 '
+        raise ValueError(f'--goal {goal.tolist()} mm is outside the workspace: the tip stays '
+                         f'within {reach:.1f} mm of the base centre and above z = 0 '
                          f'(this goal is {r:.1f} mm away, z = {goal[2]:g})')
 
 
 def main(argv=None) -> int:
+    """Command line (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog='origami-reach', description=__doc__.split('\n')[0])
     ap.add_argument('--task', required=True, help='reach | one_obstacle | two_obstacles')
     ap.add_argument('--goal', required=True, help='x,y,z in mm (e.g. --goal=-55,5,45)')
@@ -74,7 +88,6 @@ def main(argv=None) -> int:
         print(f'origami-reach: {msg}', file=sys.stderr)
         return 2
 
-    from origami_ros.envs.tasks import load_task, task_names
     if args.task not in task_names():
         return bad(f'unknown task {args.task!r}; choose one of {task_names()}')
     try:
@@ -86,8 +99,6 @@ def main(argv=None) -> int:
     if not (np.isfinite(args.time_limit) and args.time_limit > 0):
         return bad(f'--time-limit must be a positive number of seconds, got {args.time_limit}')
 
-    from origami_ros.ckpt_paths import default_checkpoint
-    from origami_ros.coopt.checkpoint import load_policy
     ck = args.checkpoint or default_checkpoint(args.task, 'any_goal')
     if ck is None:
         return bad(f'no any-goal checkpoint for task {args.task!r} found; pass --checkpoint DIR')
@@ -100,18 +111,17 @@ def main(argv=None) -> int:
     if policy.task != args.task:
         return bad(f'checkpoint {ck} was trained for task {policy.task!r}, not {args.task!r}')
 
-    from origami_ros.design import plan_reach
-    from origami_ros.design.rollout import run_policy
     plan = plan_reach(goal, spec, seed=args.seed, time_limit_s=args.time_limit)
     out = {'goal_mm': goal.tolist(), 'task': args.task, 'feasible': bool(plan.feasible),
-           'stiffness': [round(float(s), 6) for s in plan.stiffness], 'plan_s': round(plan.solve_s, 4),
+           'stiffness': [round(float(s), 6) for s in plan.stiffness],
+           'plan_s': round(plan.solve_s, 4),
            'plan_final_distance_mm': round(plan.final_distance_mm, 4), 'checkpoint': str(ck)}
     if not plan.feasible:
         out.update({'tendon_commands_mm': [], 'final_tip_mm': None, 'final_distance_mm': None,
                     'collided': False, 'success': False, 'steps': 0,
                     'closest_tip_mm': [round(float(x), 4) for x in plan.closest_tip],
-                    'message': f'no design found that reaches the goal; the closest reachable point '
-                               f'found is {np.round(plan.closest_tip, 2).tolist()} mm '
+                    'message': f'no design found that reaches the goal; the closest reachable '
+                               f'point found is {np.round(plan.closest_tip, 2).tolist()} mm '
                                f'({plan.final_distance_mm:.2f} mm away)'})
         print(json.dumps(out) if args.json else json.dumps(out, indent=2))
         return 1
@@ -121,16 +131,16 @@ def main(argv=None) -> int:
     out.update({'tendon_commands_mm': np.round(cmds, 4).tolist(),
                 'final_tip_mm': np.round(r['final_tip'][0], 4).tolist(),
                 'final_distance_mm': round(float(r['final_distance_mm'][0]), 4),
-                'collided': bool(r['collided'][0]), 'success': bool(r['success'][0]), 'steps': steps})
+                'collided': bool(r['collided'][0]), 'success': bool(r['success'][0]),
+                'steps': steps})
     if args.plot or args.mcap:
         ep = _episode(r, plan, spec, steps)
         if args.plot:
-            from origami_ros.evaluation import plot_episode
-            plot_episode(ep, args.plot, title=f'{args.task}: goal {np.round(goal, 1).tolist()} mm, '
-                         f'final distance {out["final_distance_mm"]:.2f} mm')
+            plot_episode(ep, args.plot,
+                         title=f'{args.task}: goal {np.round(goal, 1).tolist()} mm, '
+                               f'final distance {out["final_distance_mm"]:.2f} mm')
             out['plot'] = args.plot
         if args.mcap:
-            from origami_ros.recording import write_offline_episode
             write_offline_episode(ep, args.mcap, n_modules=spec.n_modules)
             out['mcap'] = args.mcap
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
@@ -139,9 +149,6 @@ def main(argv=None) -> int:
 
 def _episode(r: dict, plan, spec, steps: int):
     """The closed-loop run as an :class:`origami_ros.evaluation.Episode` (plot, MCAP)."""
-    from origami_ros.design.paths import simulate_paths
-    from origami_ros.evaluation import Episode
-    from origami_ros.model import ForwardModel
     cmds = r['commands'][0, :steps + 1]
     fm = ForwardModel(spec.n_modules)
     eq, _, _ = simulate_paths(fm, plan.stiffness[None], cmds[None], ())
@@ -151,7 +158,8 @@ def _episode(r: dict, plan, spec, steps: int):
     coll[-1] = bool(r['collided'][0])
     return Episode(tips=tips, commands=cmds, distances=dist, collisions=coll,
                    final_plate_poses=eq.plate_poses[0].copy(), stiffness=plan.stiffness.copy(),
-                   goal=plan.goal_mm.copy(), obstacles=spec.obstacles, converged=np.ones(steps + 1, bool))
+                   goal=plan.goal_mm.copy(), obstacles=spec.obstacles,
+                   converged=np.ones(steps + 1, bool))
 
 
 if __name__ == '__main__':

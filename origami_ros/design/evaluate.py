@@ -1,6 +1,6 @@
 """Held-out evaluation of an any-goal checkpoint: planner, closed loop and open loop.
 
-    python -m origami_ros.design.evaluate --task one_obstacle --goals 200 --seed 2 \\
+    python -m origami_ros.design.evaluate --task one_obstacle --goals 200 --seed 2
         [--checkpoint DIR] [--out out/any_goal_eval/one_obstacle.json] [--plot FILE]
 
 Draws ``--goals`` uniform goals from the task's ``goal_region`` with ``--seed`` (the training
@@ -19,8 +19,11 @@ import sys
 import time
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
+from origami_ros.ckpt_paths import default_checkpoint
+from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.tasks import load_task
 
 from .goal_library import plan_goals
@@ -36,9 +39,9 @@ def _stats(r: dict) -> dict:
             'collisions': int(r['collided'].sum())}
 
 
-def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float = 10.0) -> tuple[dict, dict]:
+def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float = 10.0
+             ) -> tuple[dict, dict]:
     """Run the evaluation (module docstring); returns (summary, raw per-goal arrays)."""
-    from origami_ros.coopt.checkpoint import load_policy
     spec = load_task(task)
     policy = load_policy(checkpoint, n_modules=spec.n_modules)
     goals = spec.goal_region.sample(np.random.default_rng(seed), n_goals)
@@ -63,9 +66,8 @@ def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float
 
 def plot_distances(raw: dict, path, title: str) -> None:
     """Histogram of final distances, closed vs open loop (PNG, atomic)."""
-    import matplotlib
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - lazy: after choosing the Agg backend
     fig, ax = plt.subplots(figsize=(6, 3.5))
     bins = np.logspace(-2, 2.5, 40)
     for k, lab in (('closed_final_distance_mm', 'policy (closed loop)'),
@@ -87,7 +89,6 @@ def plot_distances(raw: dict, path, title: str) -> None:
 
 def main(argv=None) -> int:
     """Command line (module docstring)."""
-    from origami_ros.ckpt_paths import default_checkpoint
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--task', required=True)
     ap.add_argument('--goals', type=int, default=200)
@@ -104,7 +105,8 @@ def main(argv=None) -> int:
     tmp.write_text(json.dumps(summary, indent=2))
     tmp.replace(out)
     if a.plot:
-        plot_distances(raw, a.plot, f'{a.task}: {summary["planner_feasible"]} planner-feasible goals')
+        plot_distances(raw, a.plot,
+                       f'{a.task}: {summary["planner_feasible"]} planner-feasible goals')
     print(json.dumps(summary))
     return 0
 

@@ -24,6 +24,12 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+
+from .paths import pad_paths, simulate_paths, waypoint_path
 
 DATA_DIR = Path(__file__).resolve().parent / 'data'
 
@@ -115,13 +121,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     Returns:
         The library (not saved).
     """
-    from tqdm import tqdm   # lazy: only the builder shows progress
-
-    from origami_ros.envs.tasks import load_task
-    from origami_ros.model import ForwardModel
-
-    from .paths import simulate_paths, waypoint_path
-    from .planner import _Search
+    from .planner import _Search  # noqa: PLC0415 - lazy: planner imports this module
 
     spec = load_task(task, n_modules=n_modules)
     model = ForwardModel(n_modules=n_modules)
@@ -132,7 +132,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     S_all, D_all, tip_all = [], [], []
 
     def keep(S, D):
-        eq, mc, conv = simulate_paths(model, S, np.stack([_pad(waypoint_path(d)) for d in D]),
+        eq, mc, conv = simulate_paths(model, S, pad_paths([waypoint_path(d) for d in D]),
                                       spec.obstacles, p.clearance)
         ok = conv & (mc > 0) & _in_box(eq.tip_position, lo, hi, margin_mm)
         S_all.append(S[ok])
@@ -140,11 +140,6 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
         tip_all.append(eq.tip_position[ok])
         return int(ok.sum())
 
-    def _pad(path, K=int(np.ceil(p.d_max / 5.0)) + 1):
-        out = np.empty((K, 3))
-        out[:len(path)] = path
-        out[len(path):] = path[-1]
-        return out
 
     goals = spec.goal_region.sample(rng, n_seed_goals)
     bar = tqdm(total=n_entries, desc=f'library {task}', disable=not progress)

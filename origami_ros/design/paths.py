@@ -45,8 +45,10 @@ def waypoint_path(waypoints, step_mm: float = 5.0) -> np.ndarray:
 
 
 def check_path(path, d_max: float = 170.0, step_mm: float = 5.0) -> None:
-    """Raise ``ValueError`` unless ``path`` (K, 3) is a valid tendon path (starts at 0, steps and
-    range within the limits, finite)."""
+    """Raise ``ValueError`` unless ``path`` (K, 3) is a valid tendon path.
+
+    Valid: finite, starts at 0, every step and every value within the limits.
+    """
     p = np.asarray(path, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
         raise ValueError(f'tendon path must have shape (K, 3), got {p.shape}')

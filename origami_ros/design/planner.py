@@ -135,9 +135,11 @@ class _Search:
         free = (mc > 0) & conv
         for i in np.where(free)[0]:
             if self.closest is None or dist[i] < self.closest[0]:
-                self.closest = (dist[i], eq.tip_position[i].copy(), S[i].copy(), paths[i], mc[i])
+                self.closest = (dist[i], eq.tip_position[i].copy(), S[i].copy(), paths[i],
+                                mc[i])
             if dist[i] < self.task.success_mm and (self.best is None or dist[i] < self.best[0]):
-                self.best = (dist[i], S[i].copy(), paths[i], eq.tip_position[i].copy(), mc[i], method)
+                self.best = (dist[i], S[i].copy(), paths[i], eq.tip_position[i].copy(), mc[i],
+                             method)
         return eq, dist, mc, free
 
     def done(self) -> bool:
@@ -157,7 +159,8 @@ class _Search:
             if self.done() or not active.any() or self.time_left() <= 0:
                 break
             ia = np.where(active)[0]
-            J = np.stack([tip_jacobian(self.model, eq[i]) for i in ia]) * scale   # d tip / d scaled z
+            # d tip / d scaled z, by implicit differentiation through each equilibrium
+            J = np.stack([tip_jacobian(self.model, eq[i]) for i in ia]) * scale
             r = self.goal - eq.tip_position[ia]                   # (b, 3)
             JJt = J @ np.swapaxes(J, 1, 2)
             step = np.empty((len(ia), J.shape[2]))
@@ -192,7 +195,8 @@ class _Search:
     # ----------------------------------------------------------------- path search
     def waypoints(self, S, D, method: str = 'waypoint'):
         """Paths through one waypoint to D for designs whose straight path collides."""
-        masks = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1]], float)
+        masks = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1]],
+                         float)
         cands_S, cands_P = [], []
         for s, d in zip(S, D):
             for m in masks:
@@ -258,7 +262,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
     goal = check_goal(goal_mm)
     spec = task if isinstance(task, TaskSpec) else load_task(task, n_modules=n_modules)
     if not (np.isfinite(time_limit_s) and time_limit_s > 0):
-        raise ValueError(f'time_limit_s must be a positive number of seconds, got {time_limit_s!r}')
+        raise ValueError(f'time_limit_s must be a positive number of seconds, '
+                         f'got {time_limit_s!r}')
     model = model or ForwardModel(n_modules=spec.n_modules)
     if library is None:
         library = load_library(spec.name, spec.n_modules)

@@ -85,7 +85,8 @@ def run_open_loop(plans: list[ReachPlan], spec: TaskSpec) -> dict:
     core = _core_for(plans, spec, hint=False)
     K = max(len(p.tendon_path) for p in plans)
     if K - 1 > spec.max_steps:
-        raise ValueError(f'a tendon path has {K - 1} steps, more than the episode length {spec.max_steps}')
+        raise ValueError(f'a tendon path has {K - 1} steps, more than the episode length '
+                         f'{spec.max_steps}')
     rows = np.stack([np.concatenate([p.tendon_path, np.repeat(p.tendon_path[-1:], K, 0)])[:K]
                      for p in plans])
 

@@ -67,7 +67,7 @@ def _hessian_blocks(b, psi, s, tabs, chir, prm, H):
 
 @njit(cache=True)
 def _dgds(b, b_ini, out):
-    """d g_jk / d s_jk = 1/2 d(gamma^2)/db at every chord, (N, 3)."""
+    """D g_jk / d s_jk = 1/2 d(gamma^2)/db at every chord, (N, 3)."""
     for j in range(b.shape[0]):
         for k in range(3):
             g2, d1, d2 = K.gamma_sq_derivs(b[j, k], b_ini)
@@ -75,7 +75,7 @@ def _dgds(b, b_ini, out):
 
 
 def tip_chord_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
-    """d tip / d chords at one equilibrium: (3, 3N) mm/mm (central differences of the FK)."""
+    """D tip / d chords at one equilibrium: (3, 3N) mm/mm (central differences of the FK)."""
     n = model.n
     b0 = np.asarray(eq.chords, dtype=np.float64).reshape(n * 3)
     B = np.repeat(b0[None], 2 * 3 * n, axis=0)
@@ -147,7 +147,8 @@ def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
 
 def _repeat(eq: Equilibrium, reps: int) -> Equilibrium:
     """Each equilibrium of the batch ``eq`` repeated ``reps`` times (batch B * reps)."""
-    return Equilibrium(**{k: np.repeat(np.asarray(v), reps, axis=0) for k, v in eq.__dict__.items()})
+    return Equilibrium(**{k: np.repeat(np.asarray(v), reps, axis=0)
+                          for k, v in eq.__dict__.items()})
 
 
 def tip_jacobian_fd(model: ForwardModel, eq: Equilibrium, h_d: float = 1e-3, h_s: float = 1e-4
