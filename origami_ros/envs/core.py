@@ -6,9 +6,17 @@ One :class:`ReachCore` holds B arms; :meth:`step` advances them all with one
 Every arm has its own goal (the task's goal unless a goal sampler is set). With a goal sampler
 (:meth:`ReachCore.set_goal_sampler`, the any-goal controller) each episode draws its goal, its
 design and a plan hint at reset; the hint is appended to the observation.
+
+Two training-only options (both off unless given; the exact-design evaluation uses neither):
+- ``randomisation``: each episode runs on a drawn arm that differs from the observed design
+  (:mod:`origami_ros.envs.randomisation`).
+- ``safety_margin_mm`` / ``safety_cost``: a step whose arm is closer than the margin to an
+  obstacle (but not colliding, i.e. outside the 1 mm clearance) costs ``safety_cost``; the
+  success and collision rules are unchanged.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Optional
 
 import numpy as np
@@ -17,13 +25,16 @@ from origami_ros.model import Equilibrium, ForwardModel
 
 from .collision import in_collision
 from .goals import HINT_SIZE, GoalLibrary
+from .randomisation import TRUE_STIFFNESS_RANGE, Randomisation
 from .tasks import TaskSpec, build_observation, observation_size
 
 
 class ReachCore:
     """B arms doing one task. Shapes: actions (B, 3) in [-1, 1]; stiffness (B, 3N)."""
 
-    def __init__(self, task: TaskSpec, n_envs: int, model: Optional[ForwardModel] = None):
+    def __init__(self, task: TaskSpec, n_envs: int, model: Optional[ForwardModel] = None,
+                 randomisation: Randomisation | None = None, seed: int | None = None,
+                 safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         self.task = task
         self.n = task.n_modules
         self.B = int(n_envs)
@@ -40,6 +51,22 @@ class ReachCore:
         self.goal_sampler: GoalLibrary | None = None
         self.hint: np.ndarray | None = None                                         # (B, 6) mm
         self.goal_rng = np.random.default_rng(0)
+        self.randomisation = randomisation if randomisation is not None and randomisation.active else None
+        self.rng = np.random.default_rng(seed)
+        self.safety_margin_mm = float(safety_margin_mm)
+        self.safety_cost = float(safety_cost)
+        p = self.model.params
+        if self.randomisation is not None:
+            # the true stiffness may leave the design range: the physics model accepts it
+            lo, hi = TRUE_STIFFNESS_RANGE
+            self.physics = ForwardModel(n_modules=self.n, params=replace(p, s_min=lo, s_max=hi))
+        else:
+            self.physics = self.model
+        # the arm each episode runs on (nominal unless randomised; see _draw_errors)
+        self.true_stiffness = self.stiffness.copy()
+        self.force_limit = np.full(self.B, p.force_limit)
+        self.kappa = np.full(self.B, p.kappa)
+        self.tendon_offset = np.zeros((self.B, 3))
 
     # -------------------------------------------------------------- helpers
     def set_stiffness(self, S, idx=None) -> None:
@@ -94,6 +121,19 @@ class ReachCore:
             getattr(self.eq, name)[idx] = val
         self.d_cmd[idx] = 0.0
         self.steps[idx] = 0
+        self._draw_errors(idx)
+
+    def _draw_errors(self, idx: np.ndarray) -> None:
+        """The true arm of the episodes starting now on arms ``idx`` (nominal without randomisation)."""
+        if self.randomisation is None:
+            self.true_stiffness[idx] = self.stiffness[idx]
+            return
+        p = self.model.params
+        e = self.randomisation.sample(self.rng, self.stiffness[idx], p.force_limit, p.kappa)
+        self.true_stiffness[idx] = e['stiffness']
+        self.force_limit[idx] = e['force_limit']
+        self.kappa[idx] = e['kappa']
+        self.tendon_offset[idx] = e['tendon_offset']
 
     def observation(self) -> np.ndarray:
         obs = build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.goal, self.eq.tip_position)
@@ -107,7 +147,12 @@ class ReachCore:
         t = self.task
         a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.B, 3), -1.0, 1.0)
         self.d_cmd = np.clip(self.d_cmd + t.action_max_mm * a, 0.0, t.d_max_mm)
-        eq = self.model.solve_batch(self.d_cmd, self.stiffness, start=self.eq)
+        if self.randomisation is None:
+            eq = self.model.solve_batch(self.d_cmd, self.stiffness, start=self.eq)
+        else:
+            d_true = np.clip(self.d_cmd + self.tendon_offset, 0.0, t.d_max_mm)
+            eq = self.physics.solve_batch(d_true, self.true_stiffness, start=self.eq,
+                                          force_limit=self.force_limit, kappa=self.kappa)
         self.eq = eq
         self.steps += 1
         tip = eq.tip_position
@@ -119,6 +164,9 @@ class ReachCore:
         near = dist < t.success_mm
         rw = t.reward
         reward = -rw.r_c * coll + rw.r_s * near + rw.r_d / (0.2 + dist)
+        if t.obstacles and self.safety_cost > 0.0 and self.safety_margin_mm > self.model.params.clearance:
+            close = in_collision(eq.plate_poses, t.obstacles, clearance=self.safety_margin_mm) & ~coll
+            reward = reward - self.safety_cost * close
         terminated = coll & t.terminate_on_collision
         truncated = (self.steps >= t.max_steps) & ~terminated
         info = {'tip_position': tip.copy(), 'distance': dist, 'collision': coll,

@@ -29,6 +29,9 @@ class OrigamiReachEnv(gym.Env):
             design comes from outside (the co-optimiser calls :meth:`set_design`; until then the
             centre of the stiffness range is used).
         max_steps: episode length override.
+        randomisation: per-episode model error (:class:`~origami_ros.envs.randomisation.Randomisation`,
+            None = the exact design); ``reset(seed=...)`` seeds its draws.
+        safety_margin_mm, safety_cost: training-only near-obstacle cost (see ``ReachCore``).
 
     Action: change of the three tendon displacements, scaled: ``a in [-1, 1]^3`` maps to
     ``±action_max_mm`` (5 mm). Observation: see :func:`origami_ros.envs.tasks.build_observation`.
@@ -38,11 +41,13 @@ class OrigamiReachEnv(gym.Env):
 
     metadata = {'render_modes': []}
 
-    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None, max_steps: Optional[int] = None):
+    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None, max_steps: Optional[int] = None,
+                 randomisation=None, safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         super().__init__()
         over = {} if max_steps is None else {'max_steps': int(max_steps)}
         self.spec_task = load_task(task, n_modules=n_modules, **over)
-        self.core = ReachCore(self.spec_task, 1)
+        self.core = ReachCore(self.spec_task, 1, randomisation=randomisation, safety_margin_mm=safety_margin_mm,
+                              safety_cost=safety_cost)
         self.fixed_design = stiffness is not None
         if stiffness is not None:
             self.core.set_stiffness(design(stiffness, n_modules)[None])
@@ -67,6 +72,8 @@ class OrigamiReachEnv(gym.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
+        if seed is not None:
+            self.core.rng = np.random.default_rng(seed)
         if options and 'stiffness' in options:
             self.set_design(options['stiffness'])
         self.core.reset()

@@ -16,18 +16,22 @@ class OrigamiReachVecEnv(VecEnv):
     """``num_envs`` arms of one task, stepped together (SB3 auto-reset semantics).
 
     ``stiffness``: a fixed design for all arms, or None (designs set by :meth:`set_designs`,
-    e.g. by the co-optimiser at the start of each rollout). ``info`` per env as in
+    e.g. by the co-optimiser at the start of each rollout). ``randomisation``, ``seed``,
+    ``safety_margin_mm``, ``safety_cost``: see :class:`~origami_ros.envs.core.ReachCore`
+    (``seed`` seeds the randomisation draws; :meth:`seed` re-seeds them). ``info`` per env as in
     :class:`~origami_ros.envs.reach_env.OrigamiReachEnv`, plus ``terminal_observation`` and
     ``episode`` (``r``, ``l``) at episode ends.
     """
 
     def __init__(self, num_envs: int, task: str = 'reach', n_modules: int = 5, stiffness=None,
-                 max_steps: Optional[int] = None):
+                 max_steps: Optional[int] = None, randomisation=None, seed: Optional[int] = None,
+                 safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         proto = OrigamiReachEnv(task, n_modules, stiffness=stiffness, max_steps=max_steps)
         self.render_mode = None
         super().__init__(num_envs, proto.observation_space, proto.action_space)
         self.spec_task = proto.spec_task
-        self.core = ReachCore(self.spec_task, num_envs, model=proto.core.model)
+        self.core = ReachCore(self.spec_task, num_envs, model=proto.core.model, randomisation=randomisation,
+                              seed=seed, safety_margin_mm=safety_margin_mm, safety_cost=safety_cost)
         self.fixed_design = stiffness is not None
         if stiffness is not None:
             self.core.set_stiffness(design(stiffness, n_modules)[None])
@@ -101,6 +105,9 @@ class OrigamiReachVecEnv(VecEnv):
         return [False for _ in self._idx(indices)]
 
     def seed(self, seed=None):
+        """Re-seed the randomisation draws (one generator for all arms)."""
+        if seed is not None:
+            self.core.rng = np.random.default_rng(seed)
         return [seed for _ in range(self.num_envs)]
 
     def _idx(self, indices):

@@ -184,10 +184,24 @@ class ForwardModel:
                 rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
                 rep(start.command).astype(np.float64))
 
-    def solve_batch(self, D, S, start: Optional[Equilibrium] = None) -> Equilibrium:
-        """Equilibria of a batch: D (B, 3) mm, S (B, 3N); ``start`` single or batch of B."""
+    def solve_batch(self, D, S, start: Optional[Equilibrium] = None, force_limit=None,
+                    kappa=None) -> Equilibrium:
+        """Equilibria of a batch: D (B, 3) mm, S (B, 3N); ``start`` single or batch of B.
+
+        ``force_limit`` and ``kappa``: optional per-arm values (B,) that replace the model's
+        (domain randomisation: each simulated arm has its own force limit / joint stiffness).
+        """
         D, S = self._check(D, S, batched=True)
         B = D.shape[0]
+        prm = self._prm
+        if force_limit is not None or kappa is not None:
+            prm = np.tile(self._prm, (B, 1))
+            for idx, val in ((K.P_FL, force_limit), (K.P_KAPPA, kappa)):
+                if val is not None:
+                    v = np.broadcast_to(np.asarray(val, dtype=np.float64), (B,))
+                    if not np.all(np.isfinite(v)) or v.min() <= 0.0:
+                        raise ValueError('per-arm force_limit / kappa must be finite and positive')
+                    prm[:, idx] = v
         b, psi, T, mode, d_from = self._start_state(start, B)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         conv = np.zeros(B, dtype=np.bool_)
@@ -201,8 +215,9 @@ class ForwardModel:
         if B < SERIAL_BELOW and prev > 1:
             numba.set_num_threads(1)
         try:
-            K.solve_many(b, psi, T, mode, d_from, np.ascontiguousarray(D), s, self._tabs, self._chir,
-                         self._prm, conv, iters, energy, self.last_stats)
+            solver = K.solve_many if prm.ndim == 1 else K.solve_many_each
+            solver(b, psi, T, mode, d_from, np.ascontiguousarray(D), s, self._tabs, self._chir,
+                   prm, conv, iters, energy, self.last_stats)
             return self._result(D, S, b, psi, T, mode, conv, iters, energy)
         finally:
             if numba.get_num_threads() != prev:

@@ -1541,6 +1541,20 @@ def solve_many(b, psi, T, mode, d_from, d_to, s, tabs, chir, prm, conv, iters, e
 
 
 @njit(cache=True, parallel=True)
+def solve_many_each(b, psi, T, mode, d_from, d_to, s, tabs, chir, prm, conv, iters, energy, stats):
+    """:func:`solve_many` with one parameter vector per arm: ``prm`` (B, N_PARAMS).
+
+    Used where arms differ in a physical parameter (the force limit or ``kappa`` of domain
+    randomisation); geometry entries must be the same for all arms (``tabs`` is shared)."""
+    for i in prange(b.shape[0]):
+        c, it, e = solve_one(b[i], psi[i], T[i], mode[i], d_from[i], d_to[i], s[i], tabs, chir, prm[i],
+                             stats[i])
+        conv[i] = c
+        iters[i] = it
+        energy[i] = e
+
+
+@njit(cache=True, parallel=True)
 def poses_many(b, psi, tabs, chir, prm, plates, tip):
     """Plate poses (B, N+1, 4, 4) and tip pose (B, 4, 4) in the world frame."""
     a = prm[P_A]
