@@ -13,7 +13,8 @@ import numpy as np
 
 from origami_ros.coopt.checkpoint import LoadedPolicy
 from origami_ros.envs.core import ReachCore
-from origami_ros.envs.tasks import load_task
+from origami_ros.envs.randomisation import Randomisation
+from origami_ros.envs.tasks import TaskSpec, load_task
 
 
 @dataclass
@@ -67,6 +68,50 @@ def run_episode(policy: LoadedPolicy, stiffness: Optional[np.ndarray] = None, ta
     return Episode(tips=np.array(tips), commands=np.array(cmds), distances=np.array(dists),
                    collisions=np.array(colls), final_plate_poses=core.eq.plate_poses[0].copy(),
                    stiffness=S.copy(), goal=spec.goal.copy(), obstacles=spec.obstacles, converged=np.array(conv))
+
+
+def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
+                   randomisation: Randomisation | None = None, seed: int = 0) -> dict:
+    """Deterministic closed-loop episodes of one design, all arms stepped together.
+
+    With ``randomisation`` each episode runs on its own drawn arm (seeded by ``seed``); the
+    observation carries the nominal design, as during training. Without it every episode is the
+    same, so one is enough.
+
+    Args:
+        act: policy, observations (B, obs) -> actions (B, 3) in [-1, 1].
+        spec: the task.
+        stiffness: the nominal design (3N,).
+        episodes: number of episodes B.
+        randomisation: model error per episode, or None for the exact design.
+        seed: seed of the randomisation draws.
+
+    Returns:
+        Arrays over episodes: ``success`` (B,) bool, ``final_distance_mm`` (B,),
+        ``collided`` (B,) bool, ``steps`` (B,) int.
+    """
+    B = int(episodes)
+    core = ReachCore(spec, B, randomisation=randomisation, seed=seed)
+    core.set_stiffness(np.tile(np.asarray(stiffness, dtype=np.float64), (B, 1)))
+    core.reset()
+    done = np.zeros(B, dtype=bool)
+    collided = np.zeros(B, dtype=bool)
+    final = np.full(B, np.nan)
+    steps = np.zeros(B, dtype=np.int64)
+    obs = core.observation()
+    while not done.all():
+        a = np.asarray(act(obs), dtype=np.float64).reshape(B, 3)
+        a[done] = 0.0           # finished arms hold still (their result is already recorded)
+        _, term, trunc, info = core.step(a)
+        live = ~done
+        collided[live] |= info['collision'][live]
+        steps[live] += 1
+        end = live & (term | trunc)
+        final[end] = info['distance'][end]
+        done |= end
+        obs = core.observation()
+    return {'success': (final < spec.success_mm) & ~collided, 'final_distance_mm': final,
+            'collided': collided, 'steps': steps}
 
 
 def plot_episode(ep: Episode, path, title: str = '') -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Callable, Optional
 
 import numpy as np
+import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from .distribution import DesignDistribution
@@ -123,6 +124,82 @@ class PeriodicCheckpoint(BaseCallback):
         if self.model.num_timesteps >= self._next:
             self.save_fn()
             self._next = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class LogStdBound(BaseCallback):
+    """Keeps the Gaussian policy's log standard deviation in ``[low, high]`` (bounded exploration).
+
+    SB3's state-independent ``log_std`` grows without bound under the entropy bonus (issue 10:
+    std 2-3.4 in every run while actions are clipped to [-1, 1], so most training actions were
+    saturated). Clamping it after every update keeps exploration inside the action range; the
+    deterministic policy (the mean) is unaffected.
+    """
+
+    def __init__(self, low: float, high: float):
+        super().__init__()
+        if not low < high:
+            raise ValueError(f'log_std bounds must satisfy low < high, got {low}, {high}')
+        self.low, self.high = float(low), float(high)
+
+    def clamp(self) -> None:
+        """Clamp the policy's ``log_std`` in place."""
+        with torch.no_grad():
+            self.model.policy.log_std.clamp_(self.low, self.high)
+
+    def _on_training_start(self) -> None:
+        self.clamp()
+
+    def _on_rollout_start(self) -> None:
+        self.clamp()
+        self.logger.record('train/policy_std_mean', float(self.model.policy.log_std.detach().exp().mean()))
+
+    def _on_training_end(self) -> None:
+        self.clamp()
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class EvalHistory(BaseCallback):
+    """Deterministic evaluation every ``every`` steps, appended to the run's history.
+
+    ``eval_fn()`` returns a dict row (success, distance, ...); the rows survive resumes (they are
+    written into every checkpoint as ``evals.csv``). ``snapshot_fn(steps)`` is called every
+    ``snapshot_every`` steps (0 = never) to keep a copy of the policy in ``history/``.
+    """
+
+    def __init__(self, every: int, eval_fn: Callable[[], dict], rows: list[dict],
+                 snapshot_every: int = 0, snapshot_fn: Callable[[int], None] | None = None):
+        super().__init__()
+        self.every = int(every)
+        self.eval_fn = eval_fn
+        self.rows = rows
+        self.snapshot_every = int(snapshot_every)
+        self.snapshot_fn = snapshot_fn
+        self._next = None
+        self._next_snap = None
+
+    def _on_training_start(self) -> None:
+        t = self.model.num_timesteps
+        self._next = (t // self.every + 1) * self.every
+        if self.snapshot_every:
+            self._next_snap = (t // self.snapshot_every + 1) * self.snapshot_every
+
+    def _on_rollout_end(self) -> None:
+        t = self.model.num_timesteps
+        if t >= self._next:
+            row = {'timesteps': int(t), **self.eval_fn()}
+            self.rows.append(row)
+            for k, v in row.items():
+                if k != 'timesteps' and isinstance(v, (int, float, bool)):
+                    self.logger.record(f'eval/{k}', float(v))
+            self._next = (t // self.every + 1) * self.every
+        if self.snapshot_every and self.snapshot_fn is not None and t >= self._next_snap:
+            self.snapshot_fn(int(t))
+            self._next_snap = (t // self.snapshot_every + 1) * self.snapshot_every
 
     def _on_step(self) -> bool:
         return True

@@ -5,7 +5,8 @@ A checkpoint directory holds ``policy.zip`` (``PPO.save``), ``vecnormalize.pkl``
 ``task``, ``n_modules``, ``obs_size``), ``config.yaml`` (the configuration it ran with),
 ``curve.csv`` / ``curve.png`` (episode return against steps), ``command.txt``, optionally
 ``coopt_state.pt`` (design distribution + optimiser, for resuming), and ``manifest.json``
-(written last: file list and step count). ``tensorboard/`` logs live beside them.
+(written last: file list and step count). ``tensorboard/`` logs and ``history/`` (policy
+snapshots, see ``origami-train``) live beside them and are carried over by every swap.
 
 Atomicity: everything is written into ``DIR.staging``, the TensorBoard folder is moved into
 it, then ``DIR`` is renamed to ``DIR.previous``, ``DIR.staging`` to ``DIR``, and
@@ -25,6 +26,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+CARRIED = ('tensorboard', 'history')   # folders a swap moves into the new checkpoint
 REQUIRED = ('policy.zip', 'vecnormalize.pkl', 'design.json', 'config.yaml', 'command.txt', 'manifest.json')
 
 
@@ -38,9 +40,10 @@ def recover(path) -> None:
     if prev.exists():
         shutil.rmtree(prev)
     if staging.exists():
-        tb = staging / 'tensorboard'
-        if tb.exists() and path.exists() and not (path / 'tensorboard').exists():
-            tb.rename(path / 'tensorboard')
+        for name in CARRIED:
+            sub = staging / name
+            if sub.exists() and path.exists() and not (path / name).exists():
+                sub.rename(path / name)
         shutil.rmtree(staging)
 
 
@@ -58,9 +61,9 @@ def write_atomic(path, writer: Callable[[Path], None]) -> None:
         raise RuntimeError(f'checkpoint writer did not produce {missing}')
     prev = path.with_name(path.name + '.previous')
     if path.exists():
-        tb = path / 'tensorboard'
-        if tb.exists():
-            tb.rename(staging / 'tensorboard')
+        for name in CARRIED:
+            if (path / name).exists():
+                (path / name).rename(staging / name)
         path.rename(prev)
     staging.rename(path)
     if prev.exists():

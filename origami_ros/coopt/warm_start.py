@@ -1,0 +1,109 @@
+"""Model-based warm start of the design distribution (the improved co-optimisation, ``coopt_mb``).
+
+The forward model is cheap (a batch of 512 quasi-static path solves takes ~0.5 s on one core),
+RL is not. Blind score-function search over designs rarely finds one that can reach behind the
+walls (issue 10), so before PPO starts, a cross-entropy search over *pairs* (design ``z``,
+tendon displacement ``D``) asks the model directly: which designs can put the tip on the goal
+with a collision-free path? Each generation samples ``population`` pairs from a diagonal
+Gaussian, solves the straight path ``0 -> D`` in ``waypoints`` warm-started steps, checks every
+waypoint for a collision with the training safety margin, and scores
+
+    score = |tip(D) - goal| (mm) + penalty * 1(any waypoint within the margin of an obstacle),
+
+refits the Gaussian to the ``elite_frac`` best pairs and repeats. The design distribution's means
+start at the elites' mean design and its standard deviations at their spread (floored at
+``std_floor``, so the co-optimisation keeps exploring around it). PPO and the paper's design
+update then run as usual from there.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from origami_ros.envs.collision import in_collision
+from origami_ros.envs.tasks import TaskSpec
+from origami_ros.model import ForwardModel
+
+from .distribution import DesignDistribution
+
+
+def score_pairs(fm: ForwardModel, task: TaskSpec, S: np.ndarray, D: np.ndarray, margin_mm: float,
+                waypoints: int = 4, penalty: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    """Distance to the goal at the end of the straight path 0 -> D, and whether the path is clear.
+
+    Args:
+        fm: forward model.
+        task: the task (goal, obstacles).
+        S: designs (B, 3N).
+        D: tendon displacements (B, 3), mm, in ``[0, d_max]``.
+        margin_mm: clearance the path must keep from every obstacle (mm).
+        waypoints: number of equally spaced points on the path that are solved and checked.
+        penalty: added to the score of a path that comes within the margin (mm).
+
+    Returns:
+        ``score`` (B,) mm (distance, plus ``penalty`` if not clear or not converged), and
+        ``distance`` (B,) mm.
+    """
+    eq = None
+    clear = np.ones(len(S), dtype=bool)
+    for k in range(1, waypoints + 1):
+        eq = fm.solve_batch(D * (k / waypoints), S, start=eq)
+        if task.obstacles:
+            clear &= ~in_collision(eq.plate_poses, task.obstacles, clearance=margin_mm)
+    dist = np.linalg.norm(eq.tip_position - task.goal, axis=1)
+    return dist + penalty * ~(clear & eq.converged), dist
+
+
+def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel, seed: int,
+                     population: int = 512, generations: int = 12, elite_frac: float = 0.1,
+                     margin_mm: float = 3.0, std_floor: float = 0.1, waypoints: int = 4) -> dict:
+    """Move ``dist`` (in place) onto designs the model finds can reach the goal.
+
+    Args:
+        dist: the design distribution (its current means / stds seed the search).
+        task: the task.
+        fm: forward model.
+        seed: seed of the search.
+        population: pairs per generation.
+        generations: cross-entropy generations.
+        elite_frac: fraction of pairs the Gaussian is refitted to.
+        margin_mm: safety clearance of the path (mm; at least the model's collision clearance).
+        std_floor: smallest standard deviation of the design (normalised units) after the search.
+        waypoints: path points solved and checked per pair.
+
+    Returns:
+        A report: per-generation best and elite-median distance (mm), the best pair found
+        (``stiffness``, ``displacement_mm``, ``distance_mm``), the new means and stds, and the
+        number of model solves.
+    """
+    rng = np.random.default_rng(seed)
+    n_el = max(2, int(round(elite_frac * population)))
+    d_max = fm.params.d_max
+    mz, sz = dist.mean_np, dist.std
+    mD, sD = None, None
+    hist = []
+    best = (np.inf, None, None)
+    for g in range(generations):
+        z = mz + sz * rng.standard_normal((population, dist.dim))
+        if mD is None:
+            D = rng.uniform(0.0, d_max, (population, 3))
+        else:
+            D = np.clip(mD + sD * rng.standard_normal((population, 3)), 0.0, d_max)
+        S = dist.to_stiffness(z)
+        score, d = score_pairs(fm, task, S, D, margin_mm, waypoints)
+        el = np.argsort(score)[:n_el]
+        if score[el[0]] < best[0]:
+            best = (float(score[el[0]]), S[el[0]].copy(), D[el[0]].copy())
+        zc = np.clip(z[el], -1.0, 1.0)
+        mz, sz = zc.mean(0), np.maximum(zc.std(0), 0.02)
+        mD, sD = D[el].mean(0), np.maximum(D[el].std(0), 1.0)
+        hist.append({'generation': g, 'best_score_mm': float(score[el[0]]),
+                     'elite_median_score_mm': float(np.median(score[el]))})
+    with torch.no_grad():
+        dist.mean.copy_(torch.as_tensor(mz))
+        dist.log_std.copy_(torch.as_tensor(np.log(np.maximum(sz, std_floor))))
+    return {'generations': hist, 'best_score_mm': best[0],
+            'best_stiffness': [float(x) for x in best[1]],
+            'best_displacement_mm': [float(x) for x in best[2]],
+            'mean': [float(x) for x in mz], 'std': [float(x) for x in dist.std],
+            'solves': int(population * generations * waypoints)}
