@@ -59,6 +59,7 @@ setup(
             'origami-eval = origami_ros.cli.evaluate:main',
             'origami-paper = origami_ros.cli.paper:main',
             'origami-reach = origami_ros.cli.reach:main',
+            'origami-sweep = origami_ros.cli.sweep:main',
         ],
     },
 )
