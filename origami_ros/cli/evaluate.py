@@ -1,5 +1,10 @@
 """``origami-eval DIR [--episodes K] [--mcap FILE] [--plot FILE]``: evaluate a checkpoint.
 
+``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S]``: success, final
+distance and collisions of each checkpoint over seeded model-error levels (exact; ±0.02-0.20
+absolute and ±5/10/20 % stiffness error; ±10 % force limit; :mod:`origami_ros.robustness`),
+written as ``OUT/robustness.md``, ``.json`` and ``.png`` (success against error).
+
 Runs the deterministic policy on the checkpoint's final design (the environment is
 deterministic, so every episode is the same one; ``--episodes`` repeats it and reports the
 spread, which must be zero), prints a JSON summary (success, final and minimum distance,
@@ -24,13 +29,25 @@ def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='origami-eval', description=__doc__.split('\n')[0])
-    ap.add_argument('checkpoint', help='checkpoint directory (policy.zip, vecnormalize.pkl, design.json, ...)')
-    ap.add_argument('--episodes', type=int, default=1)
+    ap.add_argument('checkpoint', nargs='+',
+                    help='checkpoint directory (policy.zip, vecnormalize.pkl, design.json, ...); '
+                         'several with --robustness')
+    ap.add_argument('--episodes', type=int, default=None,
+                    help='episodes (default 1; with --robustness: per perturbed level, default 32)')
     ap.add_argument('--mcap', default=None, help='record the episode to this MCAP file')
     ap.add_argument('--plot', default=None, help='write a 3-D plot (PNG) of the episode')
+    ap.add_argument('--robustness', action='store_true', help='evaluate over model-error levels')
+    ap.add_argument('--seed', type=int, default=0, help='--robustness: seed of the drawn arms')
+    ap.add_argument('--out', default='out/robustness', help='--robustness: output folder')
     args = ap.parse_args(argv)
-    if args.episodes < 1:
+    if args.episodes is not None and args.episodes < 1:
         ap.error('--episodes must be >= 1')
+    if args.robustness:
+        return _robustness(args)
+    if len(args.checkpoint) != 1:
+        ap.error('give one checkpoint (several only with --robustness)')
+    args.checkpoint = args.checkpoint[0]
+    args.episodes = args.episodes or 1
 
     from origami_ros.coopt.checkpoint import load_policy
     from origami_ros.evaluation import plot_episode, run_episode
@@ -53,6 +70,28 @@ def main(argv=None) -> int:
         record_episode_mcap(eps[0], args.mcap, policy.n_modules)
         s['mcap'] = args.mcap
     print(json.dumps(s, indent=2))
+    return 0
+
+
+def _robustness(args) -> int:
+    from pathlib import Path
+
+    from origami_ros.coopt.checkpoint import load_policy
+    from origami_ros.robustness import largest_tolerated_abs_error, robustness, write_report
+
+    results = {}
+    for c in args.checkpoint:
+        try:
+            policy = load_policy(c)
+        except (FileNotFoundError, ValueError) as e:
+            print(f'origami-eval: {e}', file=sys.stderr)
+            return 2
+        results[str(c)] = robustness(policy, args.episodes or 32, args.seed)
+    write_report(results, Path(args.out))
+    print((Path(args.out) / 'robustness.md').read_text())
+    for name, rows in results.items():
+        print(f'{name}: success >= 95 % up to an absolute stiffness error of '
+              f'±{largest_tolerated_abs_error(rows):.2f}')
     return 0
 
 

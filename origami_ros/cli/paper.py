@@ -329,6 +329,8 @@ from . import paper_coopt  # noqa: E402
 
 register_subcommand('coopt', 'results table, training curves and trajectories of the shipped checkpoints',
                     paper_coopt.add_arguments, paper_coopt.run)
+register_subcommand('robustness', 'success, distance and collisions under stiffness / force-limit error, '
+                    'every shipped checkpoint', paper_coopt.add_robustness_arguments, paper_coopt.run_robustness)
 register_subcommand('reachability', 'closest tip-goal distance over sampled displacements for each shipped design',
                     paper_coopt.add_reachability_arguments, paper_coopt.run_reachability)
 

@@ -134,3 +134,29 @@ def run_reachability(args) -> int:
         print(f"{r['task']:14s} {r['design']:9s} closest {r['min_distance_mm']:7.1f} mm, "
               f"collision-free {r['min_distance_collision_free_mm']:7.1f} mm ({r['converged']}/{r['samples']} converged)")
     return 0
+
+
+def add_robustness_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--checkpoints', default='checkpoints', help='root of <task>/<design>/ checkpoint dirs')
+    p.add_argument('--episodes', type=int, default=32, help='episodes per perturbed level')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--out', required=True)
+
+
+def run_robustness(args) -> int:
+    """``origami-eval --robustness`` over every complete checkpoint under ``--checkpoints``."""
+    from tqdm import tqdm
+
+    from origami_ros.coopt.checkpoint import load_policy
+    from origami_ros.robustness import robustness, write_report
+
+    root = Path(args.checkpoints)
+    found = list(find_checkpoints(root)) if root.is_dir() else []
+    if not found:
+        print(f'origami-paper robustness: no complete checkpoints under {root}')
+        return 2
+    results = {f'{task}/{design}': robustness(load_policy(path), args.episodes, args.seed)
+               for task, design, path in tqdm(found, desc='robustness')}
+    write_report(results, Path(args.out))
+    print((Path(args.out) / 'robustness.md').read_text())
+    return 0

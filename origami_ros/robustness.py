@@ -1,0 +1,111 @@
+"""Robustness of a checkpoint to model error: success, distance and collisions per error level.
+
+Each level is a :class:`~origami_ros.envs.randomisation.Randomisation` (uniform, per episode and
+per VSJ / arm); every level runs ``episodes`` deterministic closed-loop episodes on drawn arms
+seeded by ``seed`` and the level's index, so every checkpoint meets the same arms. The policy
+observes the nominal design, as on the real arm. No rclpy.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from origami_ros.envs.randomisation import Randomisation
+from origami_ros.envs.tasks import load_task
+from origami_ros.evaluation import evaluate_batch
+
+# (label, kind, size, randomisation); kind groups the levels for the plot's x axes
+LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
+    ('exact', 'exact', 0.0, None),
+    ('±0.02 abs', 'abs', 0.02, Randomisation(stiffness_abs=0.02)),
+    ('±0.05 abs', 'abs', 0.05, Randomisation(stiffness_abs=0.05)),
+    ('±0.10 abs', 'abs', 0.10, Randomisation(stiffness_abs=0.10)),
+    ('±0.15 abs', 'abs', 0.15, Randomisation(stiffness_abs=0.15)),
+    ('±0.20 abs', 'abs', 0.20, Randomisation(stiffness_abs=0.20)),
+    ('±5 %', 'rel', 0.05, Randomisation(stiffness_rel=0.05)),
+    ('±10 %', 'rel', 0.10, Randomisation(stiffness_rel=0.10)),
+    ('±20 %', 'rel', 0.20, Randomisation(stiffness_rel=0.20)),
+    ('±10 % force limit', 'force_limit', 0.10, Randomisation(force_limit_rel=0.10)),
+]
+
+
+def robustness(policy, episodes: int = 32, seed: int = 0) -> list[dict]:
+    """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
+
+    Args:
+        policy: a :class:`~origami_ros.coopt.checkpoint.LoadedPolicy`.
+        episodes: episodes per perturbed level (the exact level runs one: it is deterministic).
+        seed: base seed of the drawn arms (level ``i`` uses ``seed + i``).
+
+    Returns:
+        One row per level: ``level``, ``kind``, ``size``, ``episodes``, ``success_rate``,
+        ``collision_rate``, ``final_distance_median_mm``, ``final_distance_p90_mm``.
+    """
+    spec = load_task(policy.task, n_modules=policy.n_modules)
+    rows = []
+    for i, (label, kind, size, rnd) in enumerate(LEVELS):
+        n = 1 if rnd is None else int(episodes)
+        r = evaluate_batch(policy.act, spec, policy.stiffness, n, randomisation=rnd, seed=seed + i)
+        d = r['final_distance_mm']
+        rows.append({'level': label, 'kind': kind, 'size': size, 'episodes': n,
+                     'success_rate': float(r['success'].mean()), 'collision_rate': float(r['collided'].mean()),
+                     'final_distance_median_mm': float(np.median(d)),
+                     'final_distance_p90_mm': float(np.percentile(d, 90))})
+    return rows
+
+
+def largest_tolerated_abs_error(rows: list[dict], threshold: float = 0.95) -> float:
+    """Largest absolute stiffness error up to which success stays >= ``threshold`` (0 if none)."""
+    best = 0.0
+    for r in sorted((r for r in rows if r['kind'] == 'abs'), key=lambda r: r['size']):
+        if r['success_rate'] < threshold:
+            break
+        best = r['size']
+    return best
+
+
+def write_report(results: dict[str, list[dict]], out: Path) -> None:
+    """``robustness.md`` / ``robustness.json`` and ``robustness.png`` for several checkpoints.
+
+    Args:
+        results: checkpoint label -> rows of :func:`robustness`.
+        out: output folder.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'robustness.json').write_text(json.dumps(results, indent=2))
+    labels = [lv[0] for lv in LEVELS]
+    lines = ['| checkpoint | ' + ' | '.join(labels) + ' |', '|---|' + '---|' * len(labels)]
+    for name, rows in results.items():
+        cells = [f"{100 * r['success_rate']:.0f} % / {r['final_distance_median_mm']:.1f} mm / "
+                 f"{100 * r['collision_rate']:.0f} %" for r in rows]
+        lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    lines.append('')
+    lines.append('Cells: success / median final distance / episodes with a collision.')
+    (out / 'robustness.md').write_text('\n'.join(lines) + '\n')
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for name, rows in results.items():
+        ex = next(r for r in rows if r['kind'] == 'exact')
+        for ax, kind in zip(axes, ('abs', 'rel')):
+            pts = [(0.0, ex['success_rate'])] + [(r['size'], r['success_rate']) for r in rows if r['kind'] == kind]
+            x, y = zip(*pts)
+            ax.plot(x, y, 'o-', ms=3, label=name)
+    axes[0].set_xlabel('absolute stiffness error (uniform ±, model units)')
+    axes[1].set_xlabel('relative stiffness error (uniform ±, fraction)')
+    axes[0].set_ylabel('success')
+    for ax in axes:
+        ax.axhline(0.95, color='k', lw=0.8, ls='--')
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    tmp = out / 'robustness.tmp.png'
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, out / 'robustness.png')

@@ -1,0 +1,35 @@
+"""origami-eval --robustness: levels, agreement with the exact evaluation, outputs."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from origami_ros.cli.evaluate import main
+from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.evaluation import run_episode
+from origami_ros.robustness import LEVELS, largest_tolerated_abs_error
+
+CKPT = Path(__file__).resolve().parents[1] / 'checkpoints' / 'one_obstacle' / 'coopt'
+
+
+def test_largest_tolerated_error_stops_at_the_first_failure():
+    rows = [{'kind': 'abs', 'size': s, 'success_rate': r} for s, r in
+            ((0.02, 1.0), (0.05, 0.96), (0.10, 0.90), (0.15, 1.0))]
+    assert largest_tolerated_abs_error(rows) == 0.05
+    assert largest_tolerated_abs_error(rows, threshold=0.99) == 0.02
+    assert largest_tolerated_abs_error([{'kind': 'abs', 'size': 0.02, 'success_rate': 0.5}]) == 0.0
+
+
+def test_robustness_cli_on_the_shipped_checkpoint(tmp_path):
+    assert main(['--robustness', str(CKPT), '--episodes', '4', '--out', str(tmp_path)]) == 0
+    res = json.loads((tmp_path / 'robustness.json').read_text())
+    rows = res[str(CKPT)]
+    assert [r['level'] for r in rows] == [lv[0] for lv in LEVELS]
+    # the exact level is the ordinary deterministic evaluation
+    ep = run_episode(load_policy(CKPT)).summary()
+    assert rows[0]['success_rate'] == float(ep['success'])
+    assert abs(rows[0]['final_distance_median_mm'] - ep['final_distance_mm']) < 1e-9
+    for r in rows[1:]:
+        assert r['episodes'] == 4 and 0.0 <= r['success_rate'] <= 1.0
+    assert (tmp_path / 'robustness.png').stat().st_size > 1000
+    assert '±0.05 abs' in (tmp_path / 'robustness.md').read_text()
