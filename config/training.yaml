@@ -32,12 +32,19 @@ coopt:                        # the paper's co-optimisation (--design coopt)
   lr: 1.0e-3                  # Adam
 coopt_mb:                     # the improved variant (--design coopt_mb): coopt, with these changes
   lr: 2.0e-3                  # design step; the warm-started distribution is already narrow
-  warm_start:                 # model-based search for reaching designs (origami_ros.coopt.warm_start)
+  warm_start: &warm_start     # model-based search for reaching designs (origami_ros.coopt.warm_start)
     population: 512           # (design, displacement) pairs per generation
     generations: 20
     elite_frac: 0.1
     std_floor: 0.1            # smallest design std after the search (normalised units)
     waypoints: 4              # path points solved and collision-checked per pair
+    demo_max_mm: 5.0          # elite pairs kept as demonstrations when they score below this
+  demo_start:                 # fit the policy's mean to the scripted demonstrations first
+    epochs: 30
+    lr: 1.0e-3
+coopt_ws:                     # ablation: the design warm start only (no demonstrations)
+  lr: 2.0e-3
+  warm_start: *warm_start
 # Domain randomisation (issue 11): per episode the simulated arm differs from the design the
 # policy observes. Half-widths of uniform errors. enabled: false = the exact design.
 randomisation:

@@ -4,7 +4,9 @@
 
 ``--design``: ``coopt`` (the paper's co-optimisation of the Gaussian design distribution with the
 policy), ``coopt_mb`` (the improved variant: the same, started from a model-based search for
-designs that can reach the goal, :mod:`origami_ros.coopt.warm_start`), ``S1`` / ``S4`` (the
+designs that can reach the goal, and with the policy fitted first to the model's
+demonstrations, :mod:`origami_ros.coopt.warm_start`), any other ``coopt_<name>`` variant block
+of config/training.yaml (``coopt_ws``: design warm start only, the ablation), ``S1`` / ``S4`` (the
 paper's sets, extended to N modules), or ``fixed:<comma list>``.
 
 Settings come from ``config/training.yaml`` (PPO, policy, co-optimisation, domain randomisation,
@@ -39,7 +41,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-COOPT_METHODS = ('coopt', 'coopt_mb')
+
+
+def is_coopt(method: str) -> bool:
+    """``coopt`` (the paper's) or a variant ``coopt_<name>`` configured in config/training.yaml."""
+    return method == 'coopt' or method.startswith('coopt_')
 CURVE_HEADER = ['timesteps', 'mean_return', 'train_success_rate_stochastic', 'mean_final_distance_mm',
                 'episodes']
 
@@ -108,7 +114,7 @@ def training_config(args) -> dict:
     if args.checkpoint_every:
         cfg['checkpoint_every'] = args.checkpoint_every
     if args.design_lr:
-        cfg[args.design if args.design in COOPT_METHODS else 'coopt']['lr'] = args.design_lr
+        cfg[args.design if args.design in cfg and is_coopt(args.design) else 'coopt']['lr'] = args.design_lr
     return cfg
 
 
@@ -147,7 +153,7 @@ def ppo_kwargs(ppo_cfg: dict, policy_cfg: dict) -> dict:
 
 def _design_arg(spec: str, n_modules: int):
     from origami_ros.envs.tasks import design
-    if spec in COOPT_METHODS:
+    if is_coopt(spec):
         return None
     if spec.startswith('fixed:'):
         try:
@@ -226,7 +232,8 @@ def main(argv=None) -> int:
     from origami_ros.coopt.callbacks import (CoOptCallback, EntropySchedule, EpisodeLog, EvalHistory,
                                              LogStdBound, PeriodicCheckpoint)
     from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic, write_json
-    from origami_ros.coopt.warm_start import model_warm_start
+    from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
+    from origami_ros.envs.core import ReachCore
     from origami_ros.envs.randomisation import Randomisation
     from origami_ros.envs.tasks import observation_size
     from origami_ros.envs.vec_env import OrigamiReachVecEnv
@@ -263,9 +270,13 @@ def main(argv=None) -> int:
     venv = OrigamiReachVecEnv(cfg['n_envs'], args.task, args.n_modules, stiffness=fixed, **spec_kw)
     p = venv.core.model.params
     dist = None
-    method_cfg = cfg.get(args.design, {}) if fixed is None else {}
+    method_cfg = {}
+    if fixed is None and args.design != 'coopt':
+        if not isinstance(cfg.get(args.design), dict):
+            raise SystemExit(f'--design {args.design}: no such co-optimisation variant in config/training.yaml')
+        method_cfg = cfg[args.design]
     if fixed is None:
-        cc = {**cfg['coopt'], **{k: v for k, v in method_cfg.items() if k != 'warm_start'}}
+        cc = {**cfg['coopt'], **{k: v for k, v in method_cfg.items() if k not in ('warm_start', 'demo_start')}}
         dist = DesignDistribution(3 * args.n_modules, p.s_min, p.s_max, mean0=cc['mean0'], std0=cc['std0'],
                                   lr=cc['lr'], seed=args.seed)
     log = EpisodeLog()
@@ -297,6 +308,19 @@ def main(argv=None) -> int:
             warm_report['wall_s'] = round(time.time() - t0, 2)
             print(f'model warm start: best {warm_report["best_score_mm"]:.2f} mm, design std '
                   f'{np.mean(warm_report["std"]):.3f} ({warm_report["wall_s"]:.1f} s)', flush=True)
+            demo = method_cfg.get('demo_start')
+            n_pairs = len(warm_report['demo_pairs']['stiffness'])
+            if demo and n_pairs:
+                t0 = time.time()
+                core = ReachCore(venv.spec_task, n_pairs, model=venv.core.model, randomisation=rnd,
+                                 seed=args.seed + 1)
+                obs, acts = demonstrations(core, warm_report['demo_pairs'], venv.spec_task.action_max_mm)
+                mse = behaviour_clone(model, vec, obs, acts, epochs=int(demo.get('epochs', 30)),
+                                      lr=float(demo.get('lr', 1e-3)), seed=args.seed)
+                warm_report['demo_start'] = {'pairs': n_pairs, 'samples': int(len(obs)), 'mse': mse,
+                                             'wall_s': round(time.time() - t0, 2)}
+                print(f'policy start from {n_pairs} model demonstrations: MSE {mse:.4f} '
+                      f'({time.time() - t0:.1f} s)', flush=True)
     if args.extend:
         history.append({'extended_from': int(model.num_timesteps), 'to': int(args.timesteps),
                         'note': 'schedules re-planned over the new budget'})

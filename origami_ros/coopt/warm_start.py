@@ -12,8 +12,12 @@ waypoint for a collision with the training safety margin, and scores
 
 refits the Gaussian to the ``elite_frac`` best pairs and repeats. The design distribution's means
 start at the elites' mean design and its standard deviations at their spread (floored at
-``std_floor``, so the co-optimisation keeps exploring around it). PPO and the paper's design
-update then run as usual from there.
+``std_floor``, so the co-optimisation keeps exploring around it).
+
+The same search also yields demonstrations: the good elite pairs, each driven straight to its
+displacement by a scripted controller (:func:`demonstrations`), to which the PPO policy's mean is
+fitted before training (:func:`behaviour_clone`). PPO and the paper's design update then run as
+usual from there, closed loop and under the training randomisation.
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ import numpy as np
 import torch
 
 from origami_ros.envs.collision import in_collision
+from origami_ros.envs.core import ReachCore
 from origami_ros.envs.tasks import TaskSpec
 from origami_ros.model import ForwardModel
 
@@ -56,7 +61,8 @@ def score_pairs(fm: ForwardModel, task: TaskSpec, S: np.ndarray, D: np.ndarray, 
 
 def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel, seed: int,
                      population: int = 512, generations: int = 12, elite_frac: float = 0.1,
-                     margin_mm: float = 3.0, std_floor: float = 0.1, waypoints: int = 4) -> dict:
+                     margin_mm: float = 3.0, std_floor: float = 0.1, waypoints: int = 4,
+                     demo_max_mm: float = 5.0) -> dict:
     """Move ``dist`` (in place) onto designs the model finds can reach the goal.
 
     Args:
@@ -70,11 +76,13 @@ def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel,
         margin_mm: safety clearance of the path (mm; at least the model's collision clearance).
         std_floor: smallest standard deviation of the design (normalised units) after the search.
         waypoints: path points solved and checked per pair.
+        demo_max_mm: elite pairs of the last three generations scoring below this are kept as
+            ``demo_pairs`` (for :func:`demonstrations`).
 
     Returns:
-        A report: per-generation best and elite-median distance (mm), the best pair found
-        (``stiffness``, ``displacement_mm``, ``distance_mm``), the new means and stds, and the
-        number of model solves.
+        A report: per-generation best and elite-median score (mm), the best pair found
+        (``best_stiffness``, ``best_displacement_mm``), ``demo_pairs``, the new means and stds,
+        and the number of model solves.
     """
     rng = np.random.default_rng(seed)
     n_el = max(2, int(round(elite_frac * population)))
@@ -83,6 +91,7 @@ def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel,
     mD, sD = None, None
     hist = []
     best = (np.inf, None, None)
+    pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for g in range(generations):
         z = mz + sz * rng.standard_normal((population, dist.dim))
         if mD is None:
@@ -94,6 +103,7 @@ def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel,
         el = np.argsort(score)[:n_el]
         if score[el[0]] < best[0]:
             best = (float(score[el[0]]), S[el[0]].copy(), D[el[0]].copy())
+        pairs.append((S[el], D[el], score[el]))
         zc = np.clip(z[el], -1.0, 1.0)
         mz, sz = zc.mean(0), np.maximum(zc.std(0), 0.02)
         mD, sD = D[el].mean(0), np.maximum(D[el].std(0), 1.0)
@@ -102,8 +112,88 @@ def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel,
     with torch.no_grad():
         dist.mean.copy_(torch.as_tensor(mz))
         dist.log_std.copy_(torch.as_tensor(np.log(np.maximum(sz, std_floor))))
+    S_all, D_all, sc_all = (np.concatenate(x) for x in zip(*pairs[-3:]))
+    good = sc_all < demo_max_mm
     return {'generations': hist, 'best_score_mm': best[0],
+            'demo_pairs': {'stiffness': S_all[good].tolist(), 'displacement_mm': D_all[good].tolist()},
             'best_stiffness': [float(x) for x in best[1]],
             'best_displacement_mm': [float(x) for x in best[2]],
             'mean': [float(x) for x in mz], 'std': [float(x) for x in dist.std],
             'solves': int(population * generations * waypoints)}
+
+
+def demonstrations(venv_core: ReachCore, pairs: dict, action_max_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scripted episodes that drive each pair's tendons straight to its displacement and hold.
+
+    Each arm of ``venv_core`` (a :class:`~origami_ros.envs.core.ReachCore`, with the training
+    randomisation if any) runs one pair: design ``S`` in the observation, action
+    ``clip((D - d_cmd) / action_max, -1, 1)`` every step for a whole episode.
+
+    Args:
+        venv_core: a core with as many arms as pairs.
+        pairs: ``stiffness`` (E, 3N) and ``displacement_mm`` (E, 3).
+        action_max_mm: the task's largest tendon change per step (mm).
+
+    Returns:
+        Observations (E * T, obs) and actions (E * T, 3) in [-1, 1].
+    """
+    S = np.asarray(pairs['stiffness'], dtype=np.float64)
+    D = np.asarray(pairs['displacement_mm'], dtype=np.float64)
+    core = venv_core
+    core.set_stiffness(S)
+    core.reset()
+    obs, act = [], []
+    alive = np.ones(len(S), dtype=bool)
+    for _ in range(core.task.max_steps):
+        a = np.clip((D - core.d_cmd) / action_max_mm, -1.0, 1.0)
+        obs.append(core.observation()[alive])
+        act.append(a[alive])
+        _, term, _, _ = core.step(a)
+        alive &= ~term
+        if not alive.any():
+            break
+    return np.concatenate(obs), np.concatenate(act).astype(np.float32)
+
+
+def behaviour_clone(model, vec, obs: np.ndarray, act: np.ndarray, epochs: int = 30, batch: int = 256,
+                    lr: float = 1e-3, seed: int = 0) -> float:
+    """Fit the PPO policy's mean action to demonstrations (MSE), before PPO starts.
+
+    The VecNormalize observation statistics are first updated with the demonstrations, so the
+    policy sees them normalised as it will in training.
+
+    Args:
+        model: the SB3 PPO model.
+        vec: its VecNormalize wrapper.
+        obs: raw observations (M, obs).
+        act: actions (M, 3) in [-1, 1].
+        epochs: passes over the data.
+        batch: minibatch size.
+        lr: Adam learning rate.
+        seed: shuffling seed.
+
+    Returns:
+        The final mean squared error.
+    """
+    vec.obs_rms.update(obs.astype(np.float64))
+    x = torch.as_tensor(vec.normalize_obs(obs), dtype=torch.float32)
+    y = torch.as_tensor(act, dtype=torch.float32)
+    pol = model.policy
+    params = list(pol.mlp_extractor.policy_net.parameters()) + list(pol.action_net.parameters())
+    if pol.share_features_extractor is False:
+        params += list(pol.pi_features_extractor.parameters())
+    opt = torch.optim.Adam(params, lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    loss = torch.tensor(np.nan)
+    pol.set_training_mode(True)
+    for _ in range(epochs):
+        perm = torch.randperm(len(x), generator=g)
+        for i in range(0, len(x), batch):
+            idx = perm[i:i + batch]
+            mean = pol.get_distribution(x[idx]).distribution.mean
+            loss = ((mean - y[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    pol.set_training_mode(False)
+    return float(loss.detach())
