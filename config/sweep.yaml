@@ -4,11 +4,12 @@ out: runs/sweep               # trial checkpoints: <out>/<task>/<method>/seed<k>
 results: docs                 # docs/results.md, docs/results.json, docs/img/sweep_<task>.png
 workers: 1                    # concurrent trials on local Ray (2 shared cores here)
 tasks:
-  one_obstacle: {timesteps: 4000000}    # the paper's budgets
-  two_obstacles: {timesteps: 2000000}
+  two_obstacles: {timesteps: 2000000}   # the paper's budgets
+  one_obstacle: {timesteps: 4000000}
 methods:
   coopt_mb: {seeds: [0, 1, 2, 3, 4]}    # improved co-optimisation, domain randomisation on
   S1: {seeds: [0, 1, 2]}                # fixed designs, the same randomisation
   S4: {seeds: [0, 1, 2]}
 grid: {}                      # e.g. {coopt_mb.lr: [1.0e-3, 2.0e-3]} -> one trial per value
 train_args: []                # extra origami-train arguments for every trial
+env: {}                       # extra environment variables for the trials (e.g. PYTHONPATH)

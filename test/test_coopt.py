@@ -47,3 +47,51 @@ def test_state_roundtrip():
     b.load_state_dict(a.state_dict())
     np.testing.assert_allclose(a.mean_np, b.mean_np)
     np.testing.assert_allclose(a.sample(4)[0], b.sample(4)[0])
+
+
+def test_model_warm_start_finds_a_reaching_clear_design():
+    """The best pair it reports is checked from outside: solve its path, measure, check clearance."""
+    from origami_ros.coopt.warm_start import model_warm_start
+    from origami_ros.envs import load_task
+    from origami_ros.envs.collision import min_clearance
+    from origami_ros.model import ForwardModel
+
+    task = load_task('two_obstacles')
+    fm = ForwardModel(5)
+    d = DesignDistribution(15, 0.4, 2.5, seed=0)
+    rep = model_warm_start(d, task, fm, seed=0, population=256, generations=10, margin_mm=3.0)
+    S, D = np.array(rep['best_stiffness']), np.array(rep['best_displacement_mm'])
+    eq = None
+    for k in range(1, 5):
+        eq = fm.solve(D * k / 4, S, start=eq)
+        assert min_clearance(eq.plate_poses, task.obstacles)[()] >= 2.0   # 3 mm margin - 1 mm clearance
+    dist = np.linalg.norm(eq.tip_position - task.goal)
+    assert abs(dist - rep["best_score_mm"]) < 1e-6            # clear path: no penalty in the score
+    assert dist < 10.0                     # random designs come within 3 mm of ~6 % of such goals
+    # the distribution now sits on the elites: narrow, and its mode is a good design
+    assert d.std.mean() < 0.3 and np.all(d.std >= 0.1 - 1e-12)   # from 0.577
+    assert rep['demo_pairs']['stiffness']
+
+
+def test_demonstrations_and_behaviour_cloning():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from origami_ros.coopt.warm_start import behaviour_clone, demonstrations
+    from origami_ros.envs import load_task
+    from origami_ros.envs.core import ReachCore
+    from origami_ros.envs.vec_env import OrigamiReachVecEnv
+
+    task = load_task('reach')
+    pairs = {'stiffness': [[1.0] * 15, [2.0] * 15], 'displacement_mm': [[30.0, 0.0, 12.0], [0.0, 22.0, 7.0]]}
+    core = ReachCore(task, 2)
+    obs, act = demonstrations(core, pairs, task.action_max_mm)
+    assert obs.shape == (200, 39) and np.all(np.abs(act) <= 1.0)
+    np.testing.assert_allclose(core.d_cmd, pairs['displacement_mm'])       # reached and held
+    vec = VecNormalize(OrigamiReachVecEnv(2, 'reach'))
+    model = PPO('MlpPolicy', vec, n_steps=64, batch_size=64, device='cpu', seed=0)
+    x = vec.normalize_obs(obs)
+    before = float(((model.predict(x, deterministic=True)[0] - act) ** 2).mean())
+    mse = behaviour_clone(model, vec, obs, act, epochs=40)
+    after = float(((model.predict(vec.normalize_obs(obs), deterministic=True)[0] - act) ** 2).mean())
+    assert after < 0.5 * before and abs(after - mse) < 0.05

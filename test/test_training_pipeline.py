@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy, recover, write_atomic
+from origami_ros.evaluation import run_episode
 
 
 @pytest.fixture(scope='module')
@@ -17,7 +18,7 @@ def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp('ckpt') / 'reach_coopt'
     rc = main(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', '2048', '--seed', '3',
                '--out', str(out), '--n-envs', '8', '--n-steps', '128', '--checkpoint-every', '1024',
-               '--no-progress'])
+               '--set', 'evaluation.every=1024', '--set', 'evaluation.snapshot_every=1024', '--no-progress'])
     assert rc == 0
     return out
 
@@ -36,18 +37,84 @@ def test_checkpoint_contents(trained):
     assert len((trained / 'curve.csv').read_text().splitlines()) >= 2
 
 
-def test_resume_continues(trained, tmp_path):
+def _lr_by_step(run: Path) -> dict[int, float]:
+    """train/learning_rate per step from the run's TensorBoard logs (independent of the trainer)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    out = {}
+    for d in sorted((run / 'tensorboard').iterdir()):
+        acc = EventAccumulator(str(d))
+        acc.Reload()
+        if 'train/learning_rate' in acc.Tags()['scalars']:
+            out.update({e.step: e.value for e in acc.Scalars('train/learning_rate')})
+    return out
+
+
+def test_resume_continues_the_schedules(trained, tmp_path):
+    """An interrupted run (checkpoint at 2048 of a 5120-step budget) resumes on its schedule."""
     import shutil
+
+    import yaml
+
     from origami_ros.cli.train import main
-    run = tmp_path / 'resumed'
+    run = tmp_path / 'interrupted'
     shutil.copytree(trained, run)
+    cfg = yaml.safe_load((run / 'config.yaml').read_text())
+    cfg['timesteps'] = 5120                     # what an interrupted 5120-step run leaves behind
+    (run / 'config.yaml').write_text(yaml.safe_dump(cfg))
     before = (run / 'curve.csv').read_text().splitlines()
-    assert main(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', '3072', '--out', str(run),
-                 '--n-envs', '8', '--n-steps', '128', '--resume', '--no-progress']) == 0
-    m = json.loads((run / 'manifest.json').read_text())
-    assert m['timesteps'] == 3072
+    evals_before = (run / 'evals.csv').read_text().splitlines()
+    args = ['--task', 'one_obstacle', '--design', 'coopt', '--out', str(run), '--n-envs', '8',
+            '--n-steps', '128', '--no-progress', '--resume']
+    with pytest.raises(SystemExit, match='--extend'):
+        main(args + ['--timesteps', '3072'])    # a different budget is not a resume
+    assert main(args + ['--timesteps', '5120']) == 0
+    assert json.loads((run / 'manifest.json').read_text())['timesteps'] == 5120
     after = (run / 'curve.csv').read_text().splitlines()
     assert after[:len(before)] == before and len(after) > len(before)
+    evals = (run / 'evals.csv').read_text().splitlines()
+    assert evals[:len(evals_before)] == evals_before and len(evals) > len(evals_before)
+    # learning rate 2.5e-4 -> 0 linearly over the 5120-step budget, continuing past the resume
+    # (SB3 logs the rate of the update after rollout t at the next dump, step t + 1024)
+    lr = _lr_by_step(run)
+    for step in (4096, 5120):
+        assert lr[step] == pytest.approx(2.5e-4 * (1 - (step - 1024) / 5120), rel=1e-4)
+
+
+def test_extend_is_explicit_and_recorded(trained, tmp_path):
+    import shutil
+
+    import yaml
+
+    from origami_ros.cli.train import main
+    run = tmp_path / 'extended'
+    shutil.copytree(trained, run)
+    args = ['--task', 'one_obstacle', '--design', 'coopt', '--out', str(run), '--n-envs', '8',
+            '--n-steps', '128', '--no-progress']
+    with pytest.raises(SystemExit, match='must exceed'):
+        main(args + ['--timesteps', '2048', '--extend'])
+    assert main(args + ['--timesteps', '3072', '--extend']) == 0
+    cfg = yaml.safe_load((run / 'config.yaml').read_text())
+    assert cfg['timesteps'] == 3072 and cfg['history'][-1]['extended_from'] == 2048
+    assert len((run / 'command.txt').read_text().splitlines()) == 2
+
+
+def test_policy_std_is_bounded_and_history_kept(trained):
+    import yaml
+    from stable_baselines3 import PPO
+    cfg = yaml.safe_load((trained / 'config.yaml').read_text())
+    lo, hi = cfg['training']['policy']['log_std_bounds']
+    log_std = PPO.load(str(trained / 'policy.zip'), device='cpu').policy.log_std.detach().numpy()
+    assert np.all(log_std <= hi + 1e-6) and np.all(log_std >= lo - 1e-6)
+    # an evaluation every 1024 steps, each the deterministic policy on the design of that moment
+    rows = (trained / 'evals.csv').read_text().splitlines()
+    assert rows[0].startswith('timesteps,success,final_distance_mm,collided')
+    assert [int(r.split(',')[0]) for r in rows[1:]] == [1024, 2048]
+    snaps = sorted(p.name for p in (trained / 'history').iterdir())
+    assert snaps == ['step_000001024', 'step_000002048']
+    # the last snapshot is the final policy: the same deterministic episode
+    final = run_episode(load_policy(trained)).summary()['final_distance_mm']
+    last = float(rows[-1].split(',')[2])
+    assert final == pytest.approx(last, abs=1e-6)
 
 
 def test_interrupted_checkpoint_keeps_the_complete_one(trained, tmp_path):

@@ -3,6 +3,7 @@
     origami-sweep config/sweep.yaml                  # local Ray, `workers` trials at a time
     origami-sweep config/sweep.yaml --address auto   # an existing Ray cluster
     origami-sweep config/sweep.yaml --report-only    # aggregate what is there, train nothing
+    origami-sweep config/sweep.yaml --tasks two_obstacles --seeds 0 1   # run a subset now
 
 The grid is tasks x methods x seeds x hyper-parameters (``grid``: dotted ``config/training.yaml``
 keys with lists of values, passed as ``origami-train --set``). One trial is one ``origami-train``
@@ -344,9 +345,21 @@ def main(argv=None) -> int:
     ap.add_argument('--address', default=None, help='Ray cluster address (default: start Ray locally)')
     ap.add_argument('--workers', type=int, default=None, help='concurrent trials on local Ray (config `workers`)')
     ap.add_argument('--report-only', action='store_true', help='aggregate existing trials, train nothing')
+    ap.add_argument('--tasks', nargs='+', default=None, help='run only these tasks of the grid')
+    ap.add_argument('--methods', nargs='+', default=None, help='run only these methods of the grid')
+    ap.add_argument('--seeds', nargs='+', type=int, default=None, help='run only these seeds of the grid')
     ap.add_argument('--dry-run', action='store_true', help='print the trials and their commands, run nothing')
     args = ap.parse_args(argv)
     cfg = load_sweep(Path(args.config))
+    full = cfg
+    if args.tasks or args.methods or args.seeds:
+        # a subset to run now (the report still covers every finished trial of the whole grid)
+        cfg = dict(cfg, tasks={k: v for k, v in cfg['tasks'].items() if not args.tasks or k in args.tasks},
+                   methods={k: dict(v, seeds=[s for s in v['seeds'] if not args.seeds or s in args.seeds])
+                            for k, v in cfg['methods'].items() if not args.methods or k in args.methods})
+        cfg['methods'] = {k: v for k, v in cfg['methods'].items() if v['seeds']}
+        if not cfg['tasks'] or not cfg['methods']:
+            raise SystemExit('origami-sweep: --tasks/--methods/--seeds select no trial of the grid')
     out = Path(cfg['out'])
     if args.dry_run:
         for t in expand(cfg):
@@ -358,7 +371,7 @@ def main(argv=None) -> int:
         state = json.loads(sp.read_text()) if sp.is_file() else {}
     else:
         state = run_sweep(cfg, args.address, args.workers)
-    rows = aggregate(cfg, state)
+    rows = aggregate(full, state)
     write_report(rows, Path(cfg['results']))
     print((Path(cfg['results']) / 'results.md').read_text())
     failed = [t.key for t in expand(cfg) if state.get(t.key, {}).get('status') == 'failed']

@@ -286,6 +286,7 @@ def main(argv=None) -> int:
         vec = VecNormalize.load(str(out / 'vecnormalize.pkl'), venv)
         vec.training = True
         model = PPO.load(str(out / 'policy.zip'), env=vec, device='cpu')
+        model.tensorboard_log = str(out / 'tensorboard')   # not the directory it was first trained in
         venv.seed(args.seed + int(model.num_timesteps))
         with open(out / 'curve.csv') as f:
             log.rows = [(int(float(r[0])), float(r[1]), float(r[2]), float(r[3]), int(float(r[4])))
