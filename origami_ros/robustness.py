@@ -51,7 +51,8 @@ def robustness(policy, episodes: int = 32, seed: int = 0) -> list[dict]:
         r = evaluate_batch(policy.act, spec, policy.stiffness, n, randomisation=rnd, seed=seed + i)
         d = r['final_distance_mm']
         rows.append({'level': label, 'kind': kind, 'size': size, 'episodes': n,
-                     'success_rate': float(r['success'].mean()), 'collision_rate': float(r['collided'].mean()),
+                     'success_rate': float(r['success'].mean()),
+                     'collision_rate': float(r['collided'].mean()),
                      'final_distance_median_mm': float(np.median(d)),
                      'final_distance_p90_mm': float(np.percentile(d, 90))})
     return rows
@@ -74,9 +75,9 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
         results: checkpoint label -> rows of :func:`robustness`.
         out: output folder.
     """
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - lazy: plotting only when reporting
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
 
     out.mkdir(parents=True, exist_ok=True)
     (out / 'robustness.json').write_text(json.dumps(results, indent=2))
@@ -93,7 +94,8 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
     for name, rows in results.items():
         ex = next(r for r in rows if r['kind'] == 'exact')
         for ax, kind in zip(axes, ('abs', 'rel')):
-            pts = [(0.0, ex['success_rate'])] + [(r['size'], r['success_rate']) for r in rows if r['kind'] == kind]
+            pts = [(0.0, ex['success_rate'])] + [(r['size'], r['success_rate'])
+                                                  for r in rows if r['kind'] == kind]
             x, y = zip(*pts)
             ax.plot(x, y, 'o-', ms=3, label=name)
     axes[0].set_xlabel('absolute stiffness error (uniform ±, model units)')

@@ -1,8 +1,20 @@
-"""Design distribution: score-function update on a toy return with a known best design."""
+"""Design distribution: score-function update on a toy return with a known best design.
+
+Also the model-based warm start of ``coopt_mb``: its best pair is checked from outside, and the
+scripted demonstrations and behaviour cloning do what they say.
+"""
 import numpy as np
 import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
 
 from origami_ros.coopt import DesignDistribution
+from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
+from origami_ros.envs import load_task
+from origami_ros.envs.collision import min_clearance
+from origami_ros.envs.core import ReachCore
+from origami_ros.envs.vec_env import OrigamiReachVecEnv
+from origami_ros.model import ForwardModel
 
 
 def test_moves_to_known_optimum_and_shrinks():
@@ -50,12 +62,7 @@ def test_state_roundtrip():
 
 
 def test_model_warm_start_finds_a_reaching_clear_design():
-    """The best pair it reports is checked from outside: solve its path, measure, check clearance."""
-    from origami_ros.coopt.warm_start import model_warm_start
-    from origami_ros.envs import load_task
-    from origami_ros.envs.collision import min_clearance
-    from origami_ros.model import ForwardModel
-
+    """Its best pair, checked from outside: solve the path, measure, check the clearance."""
     task = load_task('two_obstacles')
     fm = ForwardModel(5)
     d = DesignDistribution(15, 0.4, 2.5, seed=0)
@@ -64,7 +71,8 @@ def test_model_warm_start_finds_a_reaching_clear_design():
     eq = None
     for k in range(1, 5):
         eq = fm.solve(D * k / 4, S, start=eq)
-        assert min_clearance(eq.plate_poses, task.obstacles)[()] >= 2.0   # 3 mm margin - 1 mm clearance
+        # 3 mm margin = 1 mm clearance + 2 mm
+        assert min_clearance(eq.plate_poses, task.obstacles)[()] >= 2.0
     dist = np.linalg.norm(eq.tip_position - task.goal)
     assert abs(dist - rep["best_score_mm"]) < 1e-6            # clear path: no penalty in the score
     assert dist < 10.0                     # random designs come within 3 mm of ~6 % of such goals
@@ -74,16 +82,9 @@ def test_model_warm_start_finds_a_reaching_clear_design():
 
 
 def test_demonstrations_and_behaviour_cloning():
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from origami_ros.coopt.warm_start import behaviour_clone, demonstrations
-    from origami_ros.envs import load_task
-    from origami_ros.envs.core import ReachCore
-    from origami_ros.envs.vec_env import OrigamiReachVecEnv
-
     task = load_task('reach')
-    pairs = {'stiffness': [[1.0] * 15, [2.0] * 15], 'displacement_mm': [[30.0, 0.0, 12.0], [0.0, 22.0, 7.0]]}
+    pairs = {'stiffness': [[1.0] * 15, [2.0] * 15],
+             'displacement_mm': [[30.0, 0.0, 12.0], [0.0, 22.0, 7.0]]}
     core = ReachCore(task, 2)
     obs, act = demonstrations(core, pairs, task.action_max_mm)
     assert obs.shape == (200, 39) and np.all(np.abs(act) <= 1.0)
@@ -93,5 +94,6 @@ def test_demonstrations_and_behaviour_cloning():
     x = vec.normalize_obs(obs)
     before = float(((model.predict(x, deterministic=True)[0] - act) ** 2).mean())
     mse = behaviour_clone(model, vec, obs, act, epochs=40)
-    after = float(((model.predict(vec.normalize_obs(obs), deterministic=True)[0] - act) ** 2).mean())
+    pred = model.predict(vec.normalize_obs(obs), deterministic=True)[0]
+    after = float(((pred - act) ** 2).mean())
     assert after < 0.5 * before and abs(after - mse) < 0.05

@@ -1,4 +1,4 @@
-"""Domain randomisation: the physics sees the error, the observation does not; seeded; switchable."""
+"""Domain randomisation: the physics sees the error, the observation does not; seeded; off-able."""
 from __future__ import annotations
 
 import numpy as np
@@ -47,7 +47,8 @@ def test_physics_sees_the_error_and_the_observation_does_not():
     for i in range(3):
         # independent reference: a model built with this arm's force limit and kappa, solved on
         # the true stiffness at the offset displacement along the same path of commands
-        ref = ForwardModel(5, force_limit=core.force_limit[i], kappa=core.kappa[i], s_min=0.05, s_max=5.0)
+        ref = ForwardModel(5, force_limit=core.force_limit[i], kappa=core.kappa[i], s_min=0.05,
+                           s_max=5.0)
         eq = None
         for k in range(1, 5):
             d = np.clip(k * 5.0 * a[i] + core.tendon_offset[i], 0.0, 170.0)

@@ -15,7 +15,8 @@ def _config(tmp_path, methods):
     cfg = {'out': str(tmp_path / 'runs'), 'results': str(tmp_path / 'docs'), 'workers': 2,
            'tasks': {'one_obstacle': {'timesteps': STEPS}}, 'methods': methods,
            'train_args': ['--n-envs', '8', '--n-steps', '128', '--checkpoint-every', '1024',
-                          '--set', 'evaluation.every=1024', '--set', 'evaluation.randomised_episodes=2',
+                          '--set', 'evaluation.every=1024',
+                          '--set', 'evaluation.randomised_episodes=2',
                           '--set', 'evaluation.snapshot_every=0']}
     path = tmp_path / 'sweep.yaml'
     path.write_text(yaml.safe_dump(cfg))
@@ -42,7 +43,8 @@ def test_small_sweep_runs_resumes_and_aggregates(tmp_path):
     state = json.loads((tmp_path / 'runs' / 'sweep_state.json').read_text())
     assert state['one_obstacle/S9/seed0']['status'] == 'failed'
     assert 'unknown design' in (runs / 'S9' / 'seed0.log').read_text()
-    assert state['one_obstacle/coopt/seed0']['status'] == 'done' and state['one_obstacle/coopt/seed0']['wall_s'] > 0
+    coopt = state['one_obstacle/coopt/seed0']
+    assert coopt['status'] == 'done' and coopt['wall_s'] > 0
     rows = {r['method']: r for r in json.loads((tmp_path / 'docs' / 'results.json').read_text())}
     assert set(rows) == {'coopt', 'S4'}
     for r in rows.values():

@@ -1,4 +1,4 @@
-"""``origami-sweep CONFIG.yaml``: multi-seed training grids on Ray, aggregated into a results table.
+"""``origami-sweep CONFIG.yaml``: multi-seed training grids on Ray, aggregated into a table.
 
     origami-sweep config/sweep.yaml                  # local Ray, `workers` trials at a time
     origami-sweep config/sweep.yaml --address auto   # an existing Ray cluster
@@ -40,6 +40,9 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from tqdm import tqdm
+
+from origami_ros.coopt.checkpoint import is_complete
 
 THREAD_ENV = {'NUMBA_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
@@ -63,6 +66,7 @@ class Trial:
 
     @property
     def key(self) -> str:
+        """``task/group/seed<k>``: the trial's name in the sweep state."""
         return f'{self.task}/{self.group}/seed{self.seed}'
 
 
@@ -83,12 +87,14 @@ def load_sweep(path: Path) -> dict:
             raise SystemExit(f'origami-sweep: {path}: `{k}` must be a non-empty mapping')
     for t, tc in cfg['tasks'].items():
         if not isinstance(tc, dict) or int(tc.get('timesteps', 0)) <= 0:
-            raise SystemExit(f'origami-sweep: {path}: tasks.{t}.timesteps must be a positive integer')
+            raise SystemExit(f'origami-sweep: {path}: tasks.{t}.timesteps must be a positive '
+                             'integer')
     for m, mc in cfg['methods'].items():
         if not isinstance(mc, dict) or not mc.get('seeds'):
             raise SystemExit(f'origami-sweep: {path}: methods.{m}.seeds must be a non-empty list')
     grid = cfg.get('grid') or {}
-    if not isinstance(grid, dict) or any(not isinstance(v, list) or not v for v in grid.values()):
+    if not isinstance(grid, dict) or any(not isinstance(v, list) or not v
+                                         for v in grid.values()):
         raise SystemExit(f'origami-sweep: {path}: `grid` maps dotted keys to non-empty lists')
     cfg.setdefault('out', 'runs/sweep')
     cfg.setdefault('results', 'docs')
@@ -99,11 +105,15 @@ def load_sweep(path: Path) -> dict:
 
 
 def expand(cfg: dict) -> list[Trial]:
-    """All trials of the grid, in the order they are queued: methods as listed, then
-    hyper-parameters, seed, task (so with few workers every method gets its first seeds early)."""
+    """All trials of the grid, in the order they are queued.
+
+    Methods as listed, then hyper-parameters, seed, task: with few workers every method gets its
+    first seeds early.
+    """
     grid = cfg.get('grid') or {}
     keys = sorted(grid)
-    combos = [dict(zip(keys, vals)) for vals in itertools.product(*(grid[k] for k in keys))] or [{}]
+    combos = [dict(zip(keys, vals))
+              for vals in itertools.product(*(grid[k] for k in keys))] or [{}]
     trials = []
     for method, mc in cfg['methods'].items():
         for ov in combos:
@@ -115,22 +125,23 @@ def expand(cfg: dict) -> list[Trial]:
 
 
 def trial_dir(out: Path, t: Trial) -> Path:
+    """Checkpoint directory of a trial: ``<out>/<task>/<group>/seed<k>``."""
     return out / t.task / t.group / f'seed{t.seed}'
 
 
 def finished(path: Path, timesteps: int) -> bool:
     """Whether ``path`` holds a complete checkpoint of the full budget."""
-    from origami_ros.coopt.checkpoint import is_complete
     if not is_complete(path):
         return False
-    return int(json.loads((path / 'manifest.json').read_text()).get('timesteps', -1)) >= timesteps
+    manifest = json.loads((path / 'manifest.json').read_text())
+    return int(manifest.get('timesteps', -1)) >= timesteps
 
 
 def train_command(t: Trial, path: Path, extra: list) -> list[str]:
     """The ``origami-train`` command line of a trial (``--resume``: continue if interrupted)."""
-    cmd = [sys.executable, '-m', 'origami_ros.cli.train', '--task', t.task, '--design', t.method,
-           '--timesteps', str(t.timesteps), '--seed', str(t.seed), '--out', str(path), '--resume',
-           '--no-progress', *map(str, extra)]
+    cmd = [sys.executable, '-m', 'origami_ros.cli.train', '--task', t.task,
+           '--design', t.method, '--timesteps', str(t.timesteps), '--seed', str(t.seed),
+           '--out', str(path), '--resume', '--no-progress', *map(str, extra)]
     for k, v in sorted(t.overrides.items()):
         cmd += ['--set', f'{k}={v}']
     return cmd
@@ -145,8 +156,9 @@ def run_trial(cmd: list[str], log_path: str, env: dict) -> dict:
         with open(log_path, 'a') as log:
             log.write(f'\n$ {" ".join(cmd)}\n')
             log.flush()
-            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=full_env).returncode
-    except Exception as e:          # noqa: BLE001 - a trial's failure must not stop the sweep
+            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                env=full_env).returncode
+    except Exception as e:          # a trial's failure must not stop the sweep
         return {'rc': -1, 'error': repr(e), 'wall_s': time.time() - t0}
     return {'rc': int(rc), 'wall_s': time.time() - t0}
 
@@ -158,9 +170,8 @@ def _write_json_atomic(path: Path, obj) -> None:
 
 
 def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
-    """Run every unfinished trial on Ray; returns the sweep state (per trial: status, wall time)."""
-    import ray
-    from tqdm import tqdm
+    """Run every unfinished trial on Ray; returns the state (per trial: status, wall time)."""
+    import ray  # noqa: PLC0415 - lazy: heavy, and only needed when trials are run
 
     out = Path(cfg['out'])
     out.mkdir(parents=True, exist_ok=True)
@@ -176,8 +187,8 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
         else:
             todo.append(t)
     _write_json_atomic(state_path, state)
-    print(f'origami-sweep: {len(trials)} trials, {len(trials) - len(todo)} already done, {len(todo)} to run',
-          flush=True)
+    print(f'origami-sweep: {len(trials)} trials, {len(trials) - len(todo)} already done, '
+          f'{len(todo)} to run', flush=True)
     if not todo:
         return state
     n = int(workers or cfg['workers'])
@@ -191,7 +202,8 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
         for t in todo:
             path = trial_dir(out, t)
             log_path = str(path.with_name(path.name + '.log'))
-            refs[remote.remote(train_command(t, path, cfg['train_args']), log_path, cfg['env'])] = (t, log_path)
+            cmd = train_command(t, path, cfg['train_args'])
+            refs[remote.remote(cmd, log_path, cfg['env'])] = (t, log_path)
             state[t.key].update(status='queued', log=log_path)
         bar = tqdm(total=len(refs), desc='trials')
         pending = list(refs)
@@ -201,7 +213,7 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
                 t, log_path = refs[r]
                 try:
                     res = ray.get(r)
-                except Exception as e:   # noqa: BLE001 - record and carry on
+                except Exception as e:   # a lost worker: record it and carry on
                     res = {'rc': -1, 'error': repr(e), 'wall_s': 0.0}
                 st = state[t.key]
                 st['wall_s'] = float(st.get('wall_s', 0.0)) + float(res['wall_s'])
@@ -212,7 +224,8 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
                 if 'error' in res:
                     st['error'] = res['error']
                 if not ok:
-                    print(f'origami-sweep: trial {t.key} failed (exit {res["rc"]}); log {log_path}', flush=True)
+                    print(f'origami-sweep: trial {t.key} failed (exit {res["rc"]}); '
+                          f'log {log_path}', flush=True)
                 _write_json_atomic(state_path, state)
                 bar.update(1)
         bar.close()
@@ -247,14 +260,17 @@ def aggregate(cfg: dict, state: dict) -> list[dict]:
             continue
         last = ev[-1]
         first = next((int(r['timesteps']) for r in ev if r['success'] >= 1.0), None)
-        g = groups.setdefault((t.task, t.group), {'task': t.task, 'method': t.group, 'timesteps': t.timesteps,
-                                                  'seeds': [], 'curves': []})
+        g = groups.setdefault((t.task, t.group), {'task': t.task, 'method': t.group,
+                                                  'timesteps': t.timesteps, 'seeds': [],
+                                                  'curves': []})
         g['seeds'].append({'seed': t.seed, 'success': bool(last['success'] >= 1.0),
-                           'final_distance_mm': last['final_distance_mm'], 'collided': bool(last['collided']),
-                           'dr_success': last.get('dr_success'), 'dr_collision': last.get('dr_collision'),
+                           'final_distance_mm': last['final_distance_mm'],
+                           'collided': bool(last['collided']),
+                           'dr_success': last.get('dr_success'),
+                           'dr_collision': last.get('dr_collision'),
                            'first_success_steps': first,
                            'wall_s': state.get(t.key, {}).get('wall_s'), 'checkpoint': str(path)})
-        g['curves'].append([(r['timesteps'], r['final_distance_mm'], r['success'], r.get('dr_success', np.nan))
+        g['curves'].append([(r['timesteps'], r['final_distance_mm'], r['success'])
                             for r in ev])
     rows = []
     for g in groups.values():
@@ -263,12 +279,14 @@ def aggregate(cfg: dict, state: dict) -> list[dict]:
         fs = [x['first_success_steps'] for x in s]
         wall = [x['wall_s'] for x in s if x['wall_s']]
         dr = [x['dr_success'] for x in s if x['dr_success'] is not None]
+        first = [f if f is not None else np.inf for f in fs]
         rows.append({
-            'task': g['task'], 'method': g['method'], 'timesteps': g['timesteps'], 'n_seeds': len(s),
-            'successes': int(sum(x['success'] for x in s)),
-            'final_distance_median_mm': float(np.median(d)), 'final_distance_min_mm': float(d.min()),
-            'final_distance_max_mm': float(d.max()),
-            'first_success_median_steps': (float(np.median([f if f is not None else np.inf for f in fs]))
+            'task': g['task'], 'method': g['method'], 'timesteps': g['timesteps'],
+            'n_seeds': len(s), 'successes': int(sum(x['success'] for x in s)),
+            'final_distance_median_mm': float(np.median(d)),
+            'final_distance_min_mm': float(d.min()), 'final_distance_max_mm': float(d.max()),
+            # seeds that never succeed count as "later than the budget" (inf)
+            'first_success_median_steps': (float(np.median(first))
                                            if any(f is not None for f in fs) else None),
             'dr_success_mean': float(np.mean(dr)) if dr else None,
             'wall_s_median': float(np.median(wall)) if wall else None,
@@ -276,7 +294,7 @@ def aggregate(cfg: dict, state: dict) -> list[dict]:
     return rows
 
 
-def _fmt_steps(x) -> str:
+def _fmt_steps(x: float | None) -> str:
     if x is None:
         return 'never'
     if not np.isfinite(x):
@@ -285,24 +303,30 @@ def _fmt_steps(x) -> str:
 
 
 def write_report(rows: list[dict], results: Path) -> None:
-    """``results.md``, ``results.json`` and ``img/sweep_<task>.png`` (bands over seeds)."""
-    import matplotlib
+    """``results.md``, ``results.json`` and ``img/sweep_<task>.png`` (bands over seeds).
+
+    Args:
+        rows: the output of :func:`aggregate`.
+        results: output folder.
+    """
+    import matplotlib  # noqa: PLC0415 - lazy: plotting only when reporting
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
 
     results.mkdir(parents=True, exist_ok=True)
     (results / 'img').mkdir(exist_ok=True)
     lines = ['<!-- generated by origami-sweep; do not edit -->',
-             '| task | method | budget | successes / seeds | final distance median [min, max] (mm) | '
-             'steps to first success (median) | success on randomised arms (mean) | wall time per trial (median) |',
+             ('| task | method | budget | successes / seeds | final distance median [min, max] '
+              '(mm) | steps to first success (median) | success on randomised arms (mean) | '
+              'wall time per trial (median) |'),
              '|---|---|---|---|---|---|---|---|']
     for r in sorted(rows, key=lambda r: (r['task'], r['method'])):
         dr = 'n/a' if r['dr_success_mean'] is None else f"{100 * r['dr_success_mean']:.0f} %"
         wall = 'n/a' if r['wall_s_median'] is None else f"{r['wall_s_median'] / 60:.1f} min"
-        lines.append(f"| {r['task']} | {r['method']} | {r['timesteps'] / 1e6:g} M | {r['successes']} / {r['n_seeds']} | "
-                     f"{r['final_distance_median_mm']:.2f} [{r['final_distance_min_mm']:.2f}, "
-                     f"{r['final_distance_max_mm']:.2f}] | {_fmt_steps(r['first_success_median_steps'])} | "
-                     f"{dr} | {wall} |")
+        lines.append(f"| {r['task']} | {r['method']} | {r['timesteps'] / 1e6:g} M | "
+                     f"{r['successes']} / {r['n_seeds']} | {r['final_distance_median_mm']:.2f} "
+                     f"[{r['final_distance_min_mm']:.2f}, {r['final_distance_max_mm']:.2f}] | "
+                     f"{_fmt_steps(r['first_success_median_steps'])} | {dr} | {wall} |")
     lines += ['', 'Per seed (final distance mm / first success):', '']
     for r in sorted(rows, key=lambda r: (r['task'], r['method'])):
         per = ', '.join(f"s{x['seed']}: {x['final_distance_mm']:.2f}"
@@ -310,19 +334,22 @@ def write_report(rows: list[dict], results: Path) -> None:
                         for x in sorted(r['per_seed'], key=lambda x: x['seed']))
         lines.append(f"- {r['task']} {r['method']}: {per}")
     (results / 'results.md').write_text('\n'.join(lines) + '\n')
-    (results / 'results.json').write_text(json.dumps([{k: v for k, v in r.items() if k != 'curves'}
-                                                      for r in rows], indent=2))
+    table = [{k: v for k, v in r.items() if k != 'curves'} for r in rows]
+    (results / 'results.json').write_text(json.dumps(table, indent=2))
     for task in sorted({r['task'] for r in rows}):
         fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
         for r in [r for r in rows if r['task'] == task]:
             grid_t = sorted({c[0] for cur in r['curves'] for c in cur})
-            dist = np.array([[dict((c[0], c[1]) for c in cur).get(t, np.nan) for t in grid_t] for cur in r['curves']])
-            succ = np.array([[dict((c[0], c[2]) for c in cur).get(t, np.nan) for t in grid_t] for cur in r['curves']])
+            dist = np.array([[{c[0]: c[1] for c in cur}.get(t, np.nan) for t in grid_t]
+                             for cur in r['curves']])
+            succ = np.array([[{c[0]: c[2] for c in cur}.get(t, np.nan) for t in grid_t]
+                             for cur in r['curves']])
             med = np.nanmedian(dist, axis=0)
             line, = ax.plot(grid_t, med, lw=1.3, label=f"{r['method']} ({r['n_seeds']} seeds)")
-            ax.fill_between(grid_t, np.nanmin(dist, axis=0), np.nanmax(dist, axis=0), color=line.get_color(),
-                            alpha=0.2)
-            ax2.plot(grid_t, np.nanmean(succ, axis=0), lw=1.3, color=line.get_color(), label=r['method'])
+            ax.fill_between(grid_t, np.nanmin(dist, axis=0), np.nanmax(dist, axis=0),
+                            color=line.get_color(), alpha=0.2)
+            ax2.plot(grid_t, np.nanmean(succ, axis=0), lw=1.3, color=line.get_color(),
+                     label=r['method'])
         ax.set_yscale('log')
         ax.axhline(3.0, color='k', lw=0.8, ls='--')
         ax.set_ylabel('final distance (mm), median, band min-max')
@@ -339,27 +366,35 @@ def write_report(rows: list[dict], results: Path) -> None:
         os.replace(tmp, results / 'img' / f'sweep_{task}.png')
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``origami-sweep``; exit status 1 if any selected trial failed."""
     ap = argparse.ArgumentParser(prog='origami-sweep', description=__doc__.split('\n')[0])
     ap.add_argument('config', help='sweep configuration (YAML)')
-    ap.add_argument('--address', default=None, help='Ray cluster address (default: start Ray locally)')
-    ap.add_argument('--workers', type=int, default=None, help='concurrent trials on local Ray (config `workers`)')
-    ap.add_argument('--report-only', action='store_true', help='aggregate existing trials, train nothing')
+    ap.add_argument('--address', default=None,
+                    help='Ray cluster address (default: start Ray locally)')
+    ap.add_argument('--workers', type=int, default=None,
+                    help='concurrent trials on local Ray (config `workers`)')
+    ap.add_argument('--report-only', action='store_true',
+                    help='aggregate existing trials, train nothing')
     ap.add_argument('--tasks', nargs='+', default=None, help='run only these tasks of the grid')
-    ap.add_argument('--methods', nargs='+', default=None, help='run only these methods of the grid')
-    ap.add_argument('--seeds', nargs='+', type=int, default=None, help='run only these seeds of the grid')
-    ap.add_argument('--dry-run', action='store_true', help='print the trials and their commands, run nothing')
+    ap.add_argument('--methods', nargs='+', default=None,
+                    help='run only these methods of the grid')
+    ap.add_argument('--seeds', nargs='+', type=int, default=None,
+                    help='run only these seeds of the grid')
+    ap.add_argument('--dry-run', action='store_true',
+                    help='print the trials and their commands, run nothing')
     args = ap.parse_args(argv)
     cfg = load_sweep(Path(args.config))
     full = cfg
     if args.tasks or args.methods or args.seeds:
         # a subset to run now (the report still covers every finished trial of the whole grid)
-        cfg = dict(cfg, tasks={k: v for k, v in cfg['tasks'].items() if not args.tasks or k in args.tasks},
-                   methods={k: dict(v, seeds=[s for s in v['seeds'] if not args.seeds or s in args.seeds])
-                            for k, v in cfg['methods'].items() if not args.methods or k in args.methods})
+        tasks = {k: v for k, v in cfg['tasks'].items() if not args.tasks or k in args.tasks}
+        methods = {k: dict(v, seeds=[s for s in v['seeds'] if not args.seeds or s in args.seeds])
+                   for k, v in cfg['methods'].items() if not args.methods or k in args.methods}
+        cfg = dict(cfg, tasks=tasks, methods=methods)
         cfg['methods'] = {k: v for k, v in cfg['methods'].items() if v['seeds']}
         if not cfg['tasks'] or not cfg['methods']:
-            raise SystemExit('origami-sweep: --tasks/--methods/--seeds select no trial of the grid')
+            raise SystemExit('origami-sweep: --tasks/--methods/--seeds select no trial')
     out = Path(cfg['out'])
     if args.dry_run:
         for t in expand(cfg):
