@@ -7,7 +7,9 @@ policy), ``coopt_mb`` (the improved variant: the same, started from a model-base
 designs that can reach the goal, and with the policy fitted first to the model's
 demonstrations, :mod:`origami_ros.coopt.warm_start`), any other ``coopt_<name>`` variant block
 of config/training.yaml (``coopt_ws``: design warm start only, the ablation), ``S1`` / ``S4`` (the
-paper's sets, extended to N modules), or ``fixed:<comma list>``.
+paper's sets, extended to N modules), ``fixed:<comma list>``, or ``library`` with
+``--goal-library FILE`` (the any-goal controller: every episode draws a goal, its planned design
+and the plan hint from the file, see :mod:`origami_ros.envs.goals`).
 
 Settings come from ``config/training.yaml`` (PPO, policy, co-optimisation, domain randomisation,
 safety margin, evaluation); ``--set KEY=VALUE`` overrides any of them by dotted path (YAML value),
@@ -69,6 +71,8 @@ def _parse(argv):
     p.add_argument('--checkpoint-every', type=int, default=None)
     p.add_argument('--design-lr', type=float, default=None,
                    help='override the design distribution\'s Adam learning rate (coopt.lr / coopt_mb.lr)')
+    p.add_argument('--goal-library', default=None,
+                   help='with --design library: goals, planned designs and hints (.npz)')
     p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                    help='override a config/training.yaml entry by dotted path (YAML value); repeatable')
     g = p.add_mutually_exclusive_group()
@@ -153,7 +157,7 @@ def ppo_kwargs(ppo_cfg: dict, policy_cfg: dict) -> dict:
 
 def _design_arg(spec: str, n_modules: int):
     from origami_ros.envs.tasks import design
-    if is_coopt(spec):
+    if is_coopt(spec) or spec == 'library':
         return None
     if spec.startswith('fixed:'):
         try:
@@ -165,6 +169,36 @@ def _design_arg(spec: str, n_modules: int):
         return design(spec, n_modules)
     except ValueError as e:
         raise SystemExit(f'--design {spec}: {e}') from None
+
+
+def any_goal_setup(args, venv) -> dict | None:
+    """``--design library``: goal sampler on ``venv``; design.json entries; None otherwise.
+
+    Raises:
+        SystemExit: ``--goal-library`` missing, unreadable or for another task / arm.
+    """
+    if args.design != 'library':
+        if args.goal_library:
+            raise SystemExit('--goal-library needs --design library')
+        return None
+    from origami_ros.design import plan_reach
+    from origami_ros.envs.goals import HINT_SIZE, GoalLibrary
+    from origami_ros.envs.tasks import observation_size
+    if not args.goal_library:
+        raise SystemExit('--design library needs --goal-library FILE (python -m origami_ros.design.goal_library)')
+    try:
+        lib = GoalLibrary.load(args.goal_library)
+    except (OSError, KeyError, ValueError) as e:
+        raise SystemExit(f'--goal-library {args.goal_library}: cannot read it ({e})') from None
+    if lib.task != args.task:
+        raise SystemExit(f'--goal-library {args.goal_library} is for task {lib.task!r}, not {args.task!r}')
+    venv.set_goal_sampler(lib, seed=args.seed)
+    plan = plan_reach(venv.spec_task.goal, venv.spec_task, seed=args.seed)
+    S = plan.stiffness
+    info = {'any_goal': True, 'goal_library': 'goal_library.npz', 'goal_library_size': len(lib),
+            'hint_size': HINT_SIZE, 'obs_size': observation_size(args.n_modules) + HINT_SIZE,
+            'stiffness_note': 'design planned for the task goal; any-goal runs plan one per goal'}
+    return {'library': lib, 'default_design': S, 'design_info': info}
 
 
 def plot_curve(rows, path: Path, title: str, evals: list[dict] | None = None) -> None:
@@ -269,13 +303,14 @@ def main(argv=None) -> int:
                    safety_margin_mm=float(safety.get('margin_mm', 0.0)), safety_cost=float(safety.get('cost', 0.0)))
     venv = OrigamiReachVecEnv(cfg['n_envs'], args.task, args.n_modules, stiffness=fixed, **spec_kw)
     p = venv.core.model.params
+    goal_lib = any_goal_setup(args, venv)
     dist = None
     method_cfg = {}
-    if fixed is None and args.design != 'coopt':
+    if fixed is None and goal_lib is None and args.design != 'coopt':
         if not isinstance(cfg.get(args.design), dict):
             raise SystemExit(f'--design {args.design}: no such co-optimisation variant in config/training.yaml')
         method_cfg = cfg[args.design]
-    if fixed is None:
+    if fixed is None and goal_lib is None:
         cc = {**cfg['coopt'], **{k: v for k, v in method_cfg.items() if k not in ('warm_start', 'demo_start')}}
         dist = DesignDistribution(3 * args.n_modules, p.s_min, p.s_max, mean0=cc['mean0'], std0=cc['std0'],
                                   lr=cc['lr'], seed=args.seed)
@@ -336,6 +371,9 @@ def main(argv=None) -> int:
     ev_cfg = cfg.get('evaluation') or {}
 
     def final_design():
+        if goal_lib is not None:   # per-goal designs; the one planned for the task's own goal
+            S = goal_lib['default_design']
+            return S, S, np.zeros_like(S)
         if dist is None:
             return fixed, fixed, np.zeros_like(fixed)
         return dist.mode(), dist.to_stiffness(dist.mean_np), dist.std
@@ -360,7 +398,8 @@ def main(argv=None) -> int:
         return {'stiffness': [float(x) for x in S], 'mean': [float(x) for x in mean],
                 'std': [float(x) for x in std], 'std_normalised': True if dist is not None else None,
                 'task': args.task, 'n_modules': args.n_modules, 'obs_size': observation_size(args.n_modules),
-                'design_spec': args.design, 'timesteps': int(steps)}
+                'design_spec': args.design, 'timesteps': int(steps),
+                **(goal_lib['design_info'] if goal_lib is not None else {})}
 
     def snapshot(steps: int) -> None:
         d = out / 'history' / f'step_{steps:09d}'
@@ -380,6 +419,8 @@ def main(argv=None) -> int:
             model.save(str(d / 'policy.zip'))
             vec.save(str(d / 'vecnormalize.pkl'))
             write_json(d / 'design.json', design_json(model.num_timesteps))
+            if goal_lib is not None:
+                shutil.copyfile(args.goal_library, d / 'goal_library.npz')
             (d / 'config.yaml').write_text(yaml.safe_dump(run_config, sort_keys=False))
             (d / 'command.txt').write_text(command + '\n')
             with open(d / 'curve.csv', 'w', newline='') as f:
