@@ -46,6 +46,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import math
+import os
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -159,6 +160,23 @@ def _not_blank(value: str) -> str | None:
     return None if value.strip() else 'must not be empty'
 
 
+def _creatable_dir(value: str) -> str | None:
+    # Side-effect free: the directory exists and is writable, or its nearest existing ancestor
+    # is a writable directory (so mkdir -p will succeed).
+    if not value.strip():
+        return 'must not be empty'
+    p = Path(value).expanduser().absolute()
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                return f'cannot be created: {q} is not a directory'
+            if not os.access(q, os.W_OK | os.X_OK):
+                what = 'the directory' if q == p else f'its parent {q}'
+                return f'cannot be written: {what} is not writable'
+            return None
+    return 'cannot be created: no existing parent directory'  # pragma: no cover - / exists
+
+
 CUSTOM_VALIDATORS: dict[str, Callable[..., str | None]] = {
     'origami_ros::known_task': _known_task,
     'origami_ros::design_file': _design_file,
@@ -166,6 +184,7 @@ CUSTOM_VALIDATORS: dict[str, Callable[..., str | None]] = {
     'origami_ros::topic_types': _topic_types,
     'origami_ros::empty_or_fixed_size': _empty_or_fixed_size,
     'origami_ros::not_blank': _not_blank,
+    'origami_ros::creatable_dir': _creatable_dir,
 }
 
 

@@ -6,19 +6,23 @@ loses at most its last chunk (rebuilt with ``recover``).
 """
 import json
 import signal
+import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
+from mcap.reader import make_reader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from origami_ros import thermal
 from origami_ros.cli import bag_info
 from origami_ros.nodes.common import QOS_LATCHED
-from origami_ros.recording import EpisodeWriter, message_definition, recover
+from origami_ros.recording import EpisodeWriter, message_definition, read_metadata, recover
 from ros_helpers import float_array
 from ros_helpers2 import read_bag
 
@@ -28,9 +32,16 @@ TYPES = {'/tip_pose': 'geometry_msgs/msg/PoseStamped',
          '/joint_states': 'sensor_msgs/msg/JointState',
          '/tendon_command': 'std_msgs/msg/Float64MultiArray',
          '/vsj_stiffness': 'std_msgs/msg/Float64MultiArray',
+         '/vsj_temperature': 'std_msgs/msg/Float64MultiArray',
+         '/vsj_heater_setpoints': 'std_msgs/msg/Float64MultiArray',
+         '/target_stiffness': 'std_msgs/msg/Float64MultiArray',
+         '/goal_pose': 'geometry_msgs/msg/PoseStamped',
+         '/goal_status': 'std_msgs/msg/String',
          '/collision': 'std_msgs/msg/Bool',
          '/stiffness_ready': 'std_msgs/msg/Bool'}
+SCENE = {'/viz/scene': 'foxglove_msgs/msg/SceneUpdate'}
 RATE = 50.0
+SHARE = Path(sys.prefix) / 'share'
 
 
 # ------------------------------------------------------------------------------------------
@@ -115,18 +126,24 @@ def test_torn_partial_file_is_recovered(tmp_path):
 @pytest.fixture(scope='module')
 def rig(module_process, test_node, tmp_path_factory):
     out = tmp_path_factory.mktemp('episodes')
-    sim = module_process(SIM, params={'rate_hz': RATE, 'marker_rate_hz': 0.0, 'tau': 0.5})
+    sim = module_process(SIM, params={'rate_hz': RATE, 'marker_rate_hz': 0.0, 'tau': 0.5,
+                                      'initial_stiffness': [1.0]})   # soft: a pull moves it
     tn = test_node
     cmd = tn.publisher(Float64MultiArray, '/tendon_command')
     ready = tn.publisher(Bool, '/stiffness_ready', QOS_LATCHED)
     ready.publish(Bool(data=True))
+    # what the scheduler and the any-goal planner publish during a reconfiguration
+    pubs = {'/vsj_heater_setpoints': tn.publisher(Float64MultiArray, '/vsj_heater_setpoints'),
+            '/target_stiffness': tn.publisher(Float64MultiArray, '/target_stiffness'),
+            '/goal_pose': tn.publisher(PoseStamped, '/goal_pose'),
+            '/goal_status': tn.publisher(String, '/goal_status')}
     assert tn.wait_for_publisher('/tip_pose', 60), sim.output()
     rec = module_process(REC, params={'output_dir': str(out), 'flush_period': 0.2})
     last = tn.collect(String, '/episode_recorder/last_episode', qos=QOS_LATCHED)
     for topic in TYPES:
         assert rec.wait_for_output(f'recording {topic} ', 30, tn.executor), rec.output()
     assert rec.wait_for_output('episode started', 10, tn.executor), rec.output()
-    return dict(tn=tn, sim=sim, rec=rec, cmd=cmd, out=out, last=last)
+    return dict(tn=tn, sim=sim, rec=rec, cmd=cmd, out=out, last=last, pubs=pubs)
 
 
 def _ns(stamp):
@@ -139,9 +156,22 @@ def _call(tn, name):
     return res
 
 
+def _goal(x, y, z):
+    g = PoseStamped()
+    g.header.frame_id = 'base_link'
+    g.pose.position.x, g.pose.position.y, g.pose.position.z = x, y, z
+    g.pose.orientation.w = 1.0
+    return g
+
+
 def test_episode_file_has_topics_types_and_counts(rig):
-    tn, cmd = rig['tn'], rig['cmd']
+    tn, cmd, pubs = rig['tn'], rig['cmd'], rig['pubs']
     assert tn.wait_for_subscriber('/tendon_command', 10, count=2)   # sim + recorder
+    hold = [round(float(t), 6) for t in thermal.temperature_for_stiffness(np.full(15, 1.0))]
+    pubs['/vsj_heater_setpoints'].publish(float_array(hold))      # hold the joints where they are
+    pubs['/target_stiffness'].publish(float_array([1.0]))
+    pubs['/goal_pose'].publish(_goal(0.05, 0.0, 0.15))
+    pubs['/goal_status'].publish(String(data='{"state": "planning"}'))
     sent = [[0.001 * k, 0.0005 * k, 0.0] for k in range(1, 6)]
     for v in sent:
         cmd.publish(float_array(v))
@@ -153,7 +183,44 @@ def test_episode_file_has_topics_types_and_counts(rig):
     assert path.exists() and path.suffix == '.mcap' and path.parent == rig['out']
     assert not path.with_name(path.name + '.partial').exists()
     msgs, types, counts = read_bag(path)
-    assert types == TYPES
+    assert types == {**TYPES, **SCENE}
+    # the reconfiguration is in the file
+    assert list(msgs['/vsj_heater_setpoints'][0][1].data) == hold
+    assert list(msgs['/target_stiffness'][0][1].data) == [1.0]
+    assert msgs['/goal_pose'][0][1].pose.position.x == 0.05
+    assert json.loads(msgs['/goal_status'][0][1].data) == {'state': 'planning'}
+    temps = msgs['/vsj_temperature']
+    assert counts['/vsj_temperature'] >= 0.7 * counts['/tip_pose'] and len(temps[-1][1].data) == 15
+    # rosbag2's metadata: the ROS_DISTRO record and every channel's type hash, which must be
+    # the one rosidl generated into the message wheels
+    meta = read_metadata(path)
+    assert meta['rosbag2'] == {'ROS_DISTRO': 'kilted'}
+    assert meta['origami_episode']['starts_mid_episode'] == 'false'      # tendons released
+    with open(path, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    for ch in summary.channels.values():
+        typ = summary.schemas[ch.schema_id].name
+        if typ.startswith('foxglove_msgs/'):
+            assert ch.metadata['topic_type_hash'].startswith('RIHS01_')
+            continue
+        pkg, _, name = typ.split('/')
+        desc = json.loads((SHARE / pkg / 'msg' / f'{name}.json').read_text())
+        assert ch.metadata['topic_type_hash'] == desc['type_hashes'][0]['hash_string'], typ
+    # the 3-D scene: each tip sphere is a recorded /tip_pose, the goal sphere the goal
+    recorded = {(m.pose.position.x, m.pose.position.y, m.pose.position.z) for _, m in msgs[
+        '/tip_pose']}
+    scenes = msgs['/viz/scene']
+    assert len(scenes) >= 10
+    for _, sc in scenes:
+        ents = {e.id: e for e in sc.entities}
+        p = ents['tip'].spheres[0].pose.position
+        assert (p.x, p.y, p.z) in recorded
+    last = {e.id: e for e in scenes[-1][1].entities}
+    assert last['goal'].spheres[0].pose.position.x == 0.05
+    p = last['tip'].spheres[0].pose.position
+    final = msgs['/tip_pose'][-1][1].pose.position
+    assert (p.x, p.y, p.z) == (final.x, final.y, final.z)       # the arm settled
+    assert len(last['trail'].lines[0].points) >= 10
     assert {t: len(v) for t, v in msgs.items()} == counts          # summary = content
     assert counts['/tendon_command'] == len(sent)
     assert [list(m.data) for _, m in msgs['/tendon_command']] == sent
@@ -202,13 +269,13 @@ def test_sigint_finishes_the_file(rig):
     assert 'Traceback' not in rec.output()
     assert path.exists() and not path.with_name(path.name + '.partial').exists()
     _, types, counts = read_bag(path)
-    assert set(types) == set(TYPES) and counts['/tip_pose'] >= 0.6 * RATE * 1.0
+    assert set(types) == set(TYPES) | set(SCENE) and counts['/tip_pose'] >= 0.6 * RATE * 1.0
 
 
 def test_sigkill_loses_at_most_the_last_chunk(rig, node_process, tmp_path):
     tn = rig['tn']
     rec = node_process(REC, params={'output_dir': str(tmp_path), 'flush_period': 0.2,
-                                    'topics': ['/tip_pose', '/joint_states']})
+                                    'topics': ['/tip_pose', '/joint_states'], 'scene': False})
     assert rec.wait_for_output('episode started', 30, tn.executor), rec.output()
     assert rec.wait_for_output('recording /joint_states', 10, tn.executor)
     tn.spin_for(1.5)
@@ -223,3 +290,45 @@ def test_sigkill_loses_at_most_the_last_chunk(rig, node_process, tmp_path):
     assert counts['/tip_pose'] >= 0.5 * RATE * 1.0
     lost_s = (killed_at - msgs['/tip_pose'][-1][0]) * 1e-9
     assert lost_s < 0.2 + 0.8, f'{lost_s:.2f} s of data lost'   # flush period + margin
+
+
+def test_file_started_mid_episode_is_marked(rig, node_process, tmp_path):
+    tn, cmd = rig['tn'], rig['cmd']
+    seen = tn.collect(JointState, '/joint_states')
+    cmd.publish(float_array([0.02, 0.01, 0.0]))              # the arm is pulled ...
+    assert tn.spin_until(lambda: seen.last is not None and seen.last.position[0] > 0.01, 10)
+    rec = node_process(REC, params={'output_dir': str(tmp_path), 'flush_period': 0.2,
+                                    'topics': ['joint_states']},   # ... when it (re)starts
+                       remap={'__node': 'recorder_mid'})
+    assert rec.wait_for_output('recording /joint_states', 30, tn.executor), rec.output()
+    tn.spin_for(1.0)
+    assert rec.stop() == 0, rec.output()
+    path, = tmp_path.glob('*.mcap')
+    meta = read_metadata(path)['origami_episode']
+    assert meta['starts_mid_episode'] == 'true', meta
+    first = [float(v) for v in meta['first_tendon_displacement_mm'].split(',')]
+    msgs, _, _ = read_bag(path)
+    js = msgs['/joint_states'][0][1]
+    assert first == pytest.approx([p * 1e3 for p in js.position[:3]], abs=1e-3)
+    assert max(first) > 0.5
+
+
+def test_output_dir_that_cannot_be_created_is_refused(rig, node_process, tmp_path):
+    tn = rig['tn']
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('not a directory')
+    bad = blocker / 'episodes'
+    rec = node_process(REC, params={'output_dir': str(bad)})
+    assert rec.wait(60) == 2, rec.output()
+    out = rec.output()
+    assert 'output_dir' in out and 'not a directory' in out and 'Traceback' not in out
+    assert not bad.exists()
+    rec2 = node_process(REC, params={'output_dir': str(tmp_path / 'ok'), 'auto_start': False},
+                        remap={'__node': 'recorder2'})
+    assert rec2.wait_for_output('waiting for', 60, tn.executor), rec2.output()
+    res = tn.set_parameters('/recorder2', {'output_dir': str(bad)})
+    assert res is not None and not res[0].successful
+    assert 'output_dir' in res[0].reason and 'not a directory' in res[0].reason
+    res = tn.set_parameters('/recorder2', {'output_dir': str(tmp_path / 'new' / 'dir')})
+    assert res is not None and res[0].successful, res
+    assert rec2.stop() == 0, rec2.output()

@@ -4,8 +4,8 @@
 episode_recorder:
   topics:
     type: string_array
-    default_value: [tip_pose, joint_states, tendon_command, vsj_stiffness, collision, stiffness_ready]
-    description: "Topics to record (relative names resolve in the node's namespace)."
+    default_value: [tip_pose, joint_states, tendon_command, vsj_stiffness, vsj_temperature, vsj_heater_setpoints, target_stiffness, goal_pose, goal_status, collision, stiffness_ready, episode_done]
+    description: "Topics to record (relative names resolve in the node's namespace): the arm's state, the command, and the reconfiguration (heater setpoints, VSJ temperatures, stiffness target, goal, planner status), so an episode reads back whole."
     read_only: true
     validation:
       origami_ros::topic_names: []
@@ -19,9 +19,9 @@ episode_recorder:
   output_dir:
     type: string
     default_value: episodes
-    description: "Directory of the episode files (created)."
+    description: "Directory of the episode files (created; a path that cannot be created or written is refused when set)."
     validation:
-      origami_ros::not_blank: []
+      origami_ros::creatable_dir: []
   file_prefix:
     type: string
     default_value: episode
@@ -68,3 +68,41 @@ episode_recorder:
     description: "Shortest interval between two warnings about the same problem (s)."
     validation:
       bounds<>: [0.0, 3600.0]
+  scene:
+    type: bool
+    default_value: true
+    description: "Also write the 3-D scene (viz/scene, foxglove_msgs/msg/SceneUpdate, built from plate_poses, tip_pose, vsj_stiffness, goal_pose) so an episode file opens in Foxglove as a 3-D replay."
+    read_only: true
+  scene_rate_hz:
+    type: double
+    default_value: 10.0
+    description: "Rate of the recorded scene (Hz)."
+    validation:
+      bounds<>: [0.5, 100.0]
+  n_modules:
+    type: int
+    default_value: 5
+    description: "Number of stacked origami modules N (for the scene; must match sim_node's)."
+    read_only: true
+    validation:
+      bounds<>: [1, 20]
+  task:
+    type: string
+    default_value: ""
+    description: "Task in config/tasks.yaml whose obstacles and goal the scene draws (empty: none; goal_pose overrides the goal)."
+    read_only: true
+    validation:
+      origami_ros::known_task: []
+  frame_id:
+    type: string
+    default_value: base_link
+    description: "Frame of the recorded scene (the arm's base, sim_node's frame_id)."
+    read_only: true
+    validation:
+      origami_ros::not_blank: []
+  mid_episode_mm:
+    type: double
+    default_value: 0.5
+    description: "A file whose first joint_states show a tendon pulled by more than this (mm) starts mid-episode (the recorder was restarted during one): its metadata says so."
+    validation:
+      bounds<>: [0.0, 170.0]

@@ -1,11 +1,27 @@
 """``episode_recorder``: one MCAP file per episode (``../shared/spec/ros.md``, *episode_recorder*).
 
-Records the topics of the ``topics`` parameter, each with the type its publishers advertise in
-the ROS graph (looked up every ``discovery_period`` until found; ``topic_types`` can name types
+Records the topics of the ``topics`` parameter (default: the arm's state and command and the
+whole reconfiguration: ``vsj_heater_setpoints``, ``vsj_temperature``, ``target_stiffness``,
+``goal_pose``, ``goal_status``), each with the type its publishers advertise in the ROS graph
+(looked up every ``discovery_period`` until a publisher exists; ``topic_types`` can name types
 up front), to ``<output_dir>/<file_prefix>_<YYYYmmdd-HHMMSS>_<index>.mcap`` in the ROS 2 profile
-(:class:`origami_ros.recording.EpisodeWriter`: CDR messages as received, full ``ros2msg``
-schemas, rosbag2's ``offered_qos_profiles`` channel metadata, zstd chunks). Readable by
-``ros2 bag info``, Foxglove, ``rosbags`` and ``origami-bag-info``.
+(:class:`origami_ros.recording.EpisodeWriter`: CDR messages as received, ``ros2msg`` schemas,
+rosbag2's ``offered_qos_profiles`` and ``topic_type_hash`` channel metadata and its ``rosbag2``
+metadata record, zstd chunks). Readable by ``ros2 bag info``, Foxglove, ``rosbags`` and
+``origami-bag-info``. An ``output_dir`` that cannot be created or written is refused when it is
+set (start-up: exit status 2; at run time: the set is refused), naming the reason.
+
+Replays: with ``scene`` (default) the file also holds ``viz/scene``
+(``foxglove_msgs/msg/SceneUpdate`` at ``scene_rate_hz``, built by
+:class:`origami_ros.viz.scene.ArmScene` from ``plate_poses``, ``tip_pose``, ``vsj_stiffness``,
+``goal_pose`` and the ``task``'s obstacles), so an episode dropped into Foxglove shows the arm
+moving, with the layout of the live view (``config/foxglove_layout.json``).
+
+Mid-episode files: each file gets a metadata record ``origami_episode`` when it is finished:
+``starts_mid_episode`` is ``true`` when its first ``joint_states`` show a tendon pulled by more
+than ``mid_episode_mm`` (an episode starts from released tendons, so the recorder was started or
+restarted during one), ``false`` when released, ``unknown`` without ``joint_states``; with the
+first displacements and the reason.
 
 Episodes: one starts at start-up with ``auto_start``, and on ``/start_episode`` (finishing the
 current one first); one ends on ``/stop_episode``, ``stop_delay`` seconds after
@@ -34,13 +50,19 @@ from datetime import datetime
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Bool, String
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from origami_ros.envs.tasks import load_task
 from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
                                       run_node)
 from origami_ros.recording import EpisodeWriter, import_message, normalize_type
+from origami_ros.viz import foxglove_msgs
+from origami_ros.viz.scene import ArmScene
 
 class EpisodeRecorder(OrigamiNode):
     """See the module docstring."""
@@ -71,6 +93,11 @@ class EpisodeRecorder(OrigamiNode):
         done = self.params.episode_done_topic
         if done:
             self.create_subscription(Bool, done, self._on_done, QOS_LATCHED)
+        self._first_tendons_mm: Optional[List[float]] = None
+        self.create_subscription(JointState, 'joint_states', self._on_joints, QOS_DEFAULT)
+        self.scene: Optional[ArmScene] = None
+        if self.params.scene:
+            self._start_scene()
         self._discover()
         self._timer = self.create_timer(self.params.discovery_period, self._tick)
         self.params_ready()
@@ -98,9 +125,77 @@ class EpisodeRecorder(OrigamiNode):
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(self.params.discovery_period, self._tick)
 
+    # the 3-D scene and the mid-episode check --------------------------------------------
+    def _start_scene(self) -> None:
+        goal, obstacles = None, None
+        if self.params.task:
+            spec = load_task(self.params.task, self.params.n_modules)
+            goal, obstacles = np.asarray(spec.goal, float) * 1e-3, spec.obstacles
+        foxglove_msgs.register()
+        self.scene = ArmScene(self.params.n_modules, frame_id=self.params.frame_id,
+                              obstacles=obstacles, goal=goal)
+        self.scene_topic = self.resolve_topic_name('viz/scene')
+        q = QOS_DEFAULT
+        self.create_subscription(PoseArray, 'plate_poses', self._on_plates, q)
+        self.create_subscription(PoseStamped, 'tip_pose', self._on_tip, q)
+        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
+        self._scene_timer = self.create_timer(1.0 / self.params.scene_rate_hz,
+                                              self._write_scene)
+
+    def _on_plates(self, msg: PoseArray) -> None:
+        try:
+            self.scene.set_plate_poses(msg.poses)
+        except ValueError as e:
+            self.warn_throttled('plate_poses', f'plate_poses not drawn: {e}')
+
+    def _on_tip(self, msg: PoseStamped) -> None:
+        p = msg.pose.position
+        self.scene.add_tip((p.x, p.y, p.z))
+
+    def _on_stiffness(self, msg: Float64MultiArray) -> None:
+        self.scene.set_stiffness(msg.data)
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        p = msg.pose.position
+        if np.isfinite([p.x, p.y, p.z]).all():
+            self.scene.set_goal((p.x, p.y, p.z))
+
+    def _write_scene(self) -> None:
+        w = self.writer
+        if w is None or w.closed or self.scene.plate_poses is None:
+            return
+        t = self._now_ns()
+        try:
+            w.write(self.scene_topic, self.scene.scene_update(t), t,
+                    type_name=foxglove_msgs.SCENE_UPDATE)
+        except Exception as e:
+            self.warn_throttled('write/scene', f'writing the scene to {w.path} failed: {e}')
+
+    def _on_joints(self, msg: JointState) -> None:
+        if self.writer is None or self._first_tendons_mm is not None:
+            return
+        pos = dict(zip(msg.name, msg.position))
+        self._first_tendons_mm = [float(pos.get(f'tendon_{k}', 0.0)) * 1e3 for k in (1, 2, 3)]
+
+    def _episode_start_metadata(self) -> dict[str, str]:
+        first = self._first_tendons_mm
+        if first is None:
+            return {'starts_mid_episode': 'unknown',
+                    'reason': 'no joint_states in the file'}
+        mid = max(first) > self.params.mid_episode_mm
+        return {'starts_mid_episode': 'true' if mid else 'false',
+                'first_tendon_displacement_mm': ', '.join(f'{v:.3f}' for v in first),
+                'reason': (f'the first joint_states show a tendon pulled by more than '
+                           f'{self.params.mid_episode_mm:g} mm: the episode began before this '
+                           f'file (recorder restarted during it)') if mid else
+                          'the tendons were released when the file began'}
+
     # discovery / subscriptions -----------------------------------------------------------
     def _graph_type(self, topic: str) -> Tuple[Optional[str], str]:
-        types = dict(self.get_topic_names_and_types()).get(topic)
+        # the publishers' types: a topic that only has subscribers (this node's own episode_done
+        # subscription, a policy waiting for goal_pose) is not recorded until someone publishes
+        types = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
         if not types:
             return None, 'no publisher yet'
         if len(types) > 1:
@@ -220,6 +315,9 @@ class EpisodeRecorder(OrigamiNode):
                           metadata={'origami_ros': {'episode_index': str(self.episode_index - 1),
                                                     'node': self.get_fully_qualified_name()}})
         self.writer = w
+        self._first_tendons_mm = None
+        if self.scene is not None:
+            self.scene.trail.clear()
         for topic in self._subs:
             self._register(topic)
         t = self._now_ns()
@@ -239,6 +337,7 @@ class EpisodeRecorder(OrigamiNode):
         if w is None:
             return None
         try:
+            w.add_metadata('origami_episode', self._episode_start_metadata())
             path = w.close()
         except Exception as e:
             self.warn_throttled('close', f'finishing {w.path} failed: {e}')

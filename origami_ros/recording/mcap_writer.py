@@ -194,6 +194,20 @@ class EpisodeWriter:
             self._channels[topic] = (cid, full)
             self.counts.setdefault(topic, 0)
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record now (readers find it through the summary's index).
+
+        Args:
+            name: record name.
+            data: ``{key: value}`` (values converted to ``str``).
+
+        Raises:
+            ValueError: the file is closed.
+        """
+        with self._lock:
+            self._check_open()
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     # -- writing -------------------------------------------------------------------------
     def write(self, topic: str, msg: Any, stamp_ns: int | None = None,
               publish_ns: int | None = None, type_name: str | None = None) -> None:
