@@ -1,13 +1,20 @@
 """origami-bringup (make demo): four nodes in one process, one episode, a recording, a JSON verdict.
 
 Runs with the small test checkpoint (which does not reach the goal: exit status 1) unless the
-shipped checkpoint is there (then the episode must succeed: exit status 0).
+shipped checkpoint is there (then the episode must succeed: exit status 0). The run has
+``--live``: a Foxglove protocol client (``test_live_view.FoxgloveClient``) watches it while it
+runs, in the namespace ``arm1``; the scene it receives and the recording's scene show recorded
+tip poses.
 """
 import json
+import re
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
+from foxglove_client import FoxgloveClient, connect_live
 
 from origami_ros.cli import bringup
 from ros_helpers import REPO, domain_id_for, ros_env
@@ -17,11 +24,38 @@ from ros_helpers2 import read_bag, shipped_checkpoint, small_checkpoint
 def test_bringup_runs_one_recorded_episode(tmp_path):
     shipped = shipped_checkpoint()
     ckpt = shipped or small_checkpoint()
-    r = subprocess.run([sys.executable, '-m', 'origami_ros.cli.bringup', '--checkpoint',
-                        str(ckpt), '--out', str(tmp_path), '--policy-rate', '20',
-                        '--timeout', '150', '--namespace', 'arm1'],
-                       env=ros_env(domain_id_for(__name__)), cwd=str(REPO),
-                       capture_output=True, text=True, timeout=200)
+    proc = subprocess.Popen([sys.executable, '-m', 'origami_ros.cli.bringup', '--checkpoint',
+                             str(ckpt), '--out', str(tmp_path), '--policy-rate', '20',
+                             '--timeout', '150', '--namespace', 'arm1', '--live', '--port', '0'],
+                            env=ros_env(domain_id_for(__name__)), cwd=str(REPO),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err: list[str] = []
+    port: list[int] = []
+    watched: dict = {}
+
+    def read_stderr():
+        for line in proc.stderr:
+            err.append(line)
+            m = re.search(r'Foxglove WebSocket server on ws://127\.0\.0\.1:(\d+)', line)
+            if m:
+                port.append(int(m.group(1)))
+
+    def watch():
+        while not port and proc.poll() is None:
+            time.sleep(0.1)
+        if port:
+            with connect_live(port[0]) as ws:
+                c = FoxgloveClient(ws)
+                c.read_control(lambda: '/arm1/viz/scene' in c.channels, timeout=30)
+                c.subscribe(['/arm1/viz/scene'])
+                watched.update(c.messages(8.0))
+    threads = [threading.Thread(target=f, daemon=True) for f in (read_stderr, watch)]
+    for t in threads:
+        t.start()
+    out, _ = proc.communicate(timeout=200)
+    for t in threads:
+        t.join(30)
+    r = subprocess.CompletedProcess(proc.args, proc.returncode, out, ''.join(err))
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert r.returncode == res['exit_code'] and r.returncode in (0, 1), r.stderr[-3000:]
     assert res['steps'] == 100 or res['done_reason'] == 'collision'
@@ -38,6 +72,17 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
     d = np.linalg.norm(np.array([p.x, p.y, p.z]) * 1e3 - np.array(res['goal_mm']))
     assert abs(d - res['final_distance_mm']) < 1e-2
     assert abs(res['final_distance_live_mm'] - res['final_distance_mm']) < 1e-2
+    # --live: the view served the arm in its namespace while it ran, and the recording holds
+    # the same scene (with the task's obstacles) for replays
+    recorded = {(m.pose.position.x, m.pose.position.y, m.pose.position.z)
+                for _, m in msgs['/arm1/tip_pose']}
+    live = watched.get('/arm1/viz/scene', [])
+    assert len(live) >= 10, (port, r.stderr[-2000:])
+    for _, sc in msgs['/arm1/viz/scene']:
+        ents = {e.id: e for e in sc.entities}
+        p = ents['tip'].spheres[0].pose.position
+        assert (p.x, p.y, p.z) in recorded
+    assert 'obstacles' in ents and 'goal' in ents
     if shipped is not None:
         assert r.returncode == 0, res
 

@@ -11,98 +11,26 @@ the goal distance must match the task's goal in ``config/tasks.yaml`` (read here
 """
 from __future__ import annotations
 
-import base64
-import json
 import re
-import struct
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from sensor_msgs.msg import JointState
-from websockets.sync.client import connect
 
+from foxglove_client import SUBPROTOCOL, FoxgloveClient, connect_live
 from ros_helpers import float_array
 
 SIM = 'origami_ros.nodes.sim_node'
 LIVE = 'origami_ros.nodes.live_view'
 TASK = 'one_obstacle'
 REPO = Path(__file__).resolve().parents[1]
-SUBPROTOCOL = 'foxglove.sdk.v1'
 CHANNELS = {'/viz/scene': 'foxglove.SceneUpdate', '/viz/tf': 'foxglove.FrameTransforms',
             '/viz/tip_goal': 'origami_ros.TipGoal', '/viz/tendons': 'origami_ros.Tendons',
             '/viz/vsj': 'origami_ros.Vsj', '/viz/planner_status': 'origami_ros.PlannerStatus'}
 COMMAND = [0.020, 0.004, 0.0]
-
-
-def _pb_class(channel: dict):
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel['schema']))
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel['schemaName']))
-
-
-class FoxgloveClient:
-    """A minimal Foxglove WebSocket protocol client (control JSON + binary message data)."""
-
-    def __init__(self, ws):
-        self.ws = ws
-        self.server_info = None
-        self.channels: dict[str, dict] = {}
-        self.subs: dict[int, dict] = {}
-
-    def read_control(self, until, timeout: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not until() and time.monotonic() < deadline:
-            msg = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
-            if isinstance(msg, str):
-                self._control(json.loads(msg))
-
-    def _control(self, m: dict) -> None:
-        if m['op'] == 'serverInfo':
-            self.server_info = m
-        elif m['op'] == 'advertise':
-            for c in m['channels']:
-                self.channels[c['topic']] = c
-
-    def subscribe(self, topics: list[str]) -> None:
-        subs = []
-        for i, t in enumerate(topics):
-            self.subs[i] = self.channels[t]
-            subs.append({'id': i, 'channelId': self.channels[t]['id']})
-        self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
-
-    def messages(self, duration: float) -> dict[str, list]:
-        """Decoded messages per topic received within ``duration`` s."""
-        out: dict[str, list] = {c['topic']: [] for c in self.subs.values()}
-        classes = {i: _pb_class(c) for i, c in self.subs.items() if c['encoding'] == 'protobuf'}
-        deadline = time.monotonic() + duration
-        while time.monotonic() < deadline:
-            try:
-                msg = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
-            except TimeoutError:
-                break
-            if isinstance(msg, str):
-                self._control(json.loads(msg))
-                continue
-            op, sub, log_time = struct.unpack_from('<BIQ', msg)
-            assert op == 1, f'unexpected binary opcode {op}'
-            payload = msg[13:]
-            ch = self.subs[sub]
-            value = (classes[sub].FromString(payload) if sub in classes
-                     else json.loads(payload))
-            out[ch['topic']].append((log_time, value))
-        return out
-
-
-
-def _connect(port: int):
-    return connect(f'ws://127.0.0.1:{port}', subprotocols=[SUBPROTOCOL], open_timeout=10)
 
 
 @pytest.fixture(scope='module')
@@ -130,7 +58,7 @@ def rig(module_process, test_node):
 
 
 def test_advertises_every_channel_with_its_schema(rig):
-    with _connect(rig['port']) as ws:
+    with connect_live(rig['port']) as ws:
         c = FoxgloveClient(ws)
         c.read_control(lambda: set(CHANNELS) <= set(c.channels))
         assert c.server_info is not None and c.ws.subprotocol == SUBPROTOCOL
@@ -142,7 +70,7 @@ def test_advertises_every_channel_with_its_schema(rig):
 
 def test_scene_and_plots_match_the_ros_topics(rig):
     tn = rig['tn']
-    with _connect(rig['port']) as ws:
+    with connect_live(rig['port']) as ws:
         c = FoxgloveClient(ws)
         c.read_control(lambda: set(CHANNELS) <= set(c.channels))
         c.subscribe(['/viz/scene', '/viz/tf', '/viz/tip_goal', '/viz/tendons', '/viz/vsj'])

@@ -8,8 +8,12 @@
 * Encodings: the SDK's protobuf bytes decode with ``google.protobuf`` from the schema the SDK
   advertises, and the ROS 2 ``foxglove_msgs`` CDR decodes with ``mcap_ros2`` from the generated
   schema text, both to the values of the scene.
+* Offline replays (``origami-eval --mcap``): every step's scene shows the recorded tip (read back
+  with ``rosbags``); an episode the model does not reproduce gets no scene, and says why.
 """
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,9 +23,12 @@ from mcap_ros2.decoder import DecoderFactory
 
 from origami_ros.envs.collision import Rectangle
 from origami_ros.model import ForwardModel
+from origami_ros.recording import read_metadata, write_offline_episode
 from origami_ros.recording.msgdefs import message_definition, serialize
 from origami_ros.viz import foxglove_msgs, sdk
 from origami_ros.viz.scene import ArmScene, pose_matrix, tendon_state, tip_goal_distance
+
+from ros_helpers2 import read_bag
 
 N = 5
 R_M = 17.8979e-3
@@ -164,3 +171,42 @@ def test_protobuf_and_cdr_encodings_decode_independently(bent):
                 assert gs.pose.position.x == ws['pose']['position']['x']
     assert pb.entities[0].timestamp.nanos == 123_456_789
     assert ros.entities[0].timestamp.nanosec == 123_456_789
+
+
+def _episode(perturb_mm: float = 0.0):
+    fm = ForwardModel(n_modules=N)
+    S = np.full(3 * N, 0.8)
+    cmds = np.array([[0.0, 0.0, 0.0]] + [[4.0 * k, 2.0 * k, 0.0] for k in range(1, 8)])
+    eq, tips = fm.solve(cmds[0], S), []
+    for c in cmds:
+        eq = fm.solve(c, S, start=eq)
+        tips.append(np.asarray(eq.tip_position, float).copy())
+    tips = np.asarray(tips)
+    tips[-1, 0] += perturb_mm
+    return SimpleNamespace(tips=tips, commands=cmds, collisions=np.zeros(len(cmds), bool),
+                           stiffness=S, goal=np.array([-50.0, 0.0, 50.0]),
+                           obstacles=[Rectangle(-30.0, -20.0, 20.0, 0.0, 40.0)],
+                           summary=lambda: {'steps': len(cmds) - 1})
+
+
+def test_offline_episode_replays_in_3d(tmp_path):
+    path = write_offline_episode(_episode(), tmp_path / 'ep.mcap', n_modules=N)
+    msgs, types, counts = read_bag(path)
+    assert types['/viz/scene'] == foxglove_msgs.SCENE_UPDATE
+    assert counts['/viz/scene'] == counts['/tip_pose'] == 8
+    for (t_s, sc), (t_p, tip) in zip(msgs['/viz/scene'], msgs['/tip_pose']):
+        assert t_s == t_p
+        ents = {e.id: e for e in sc.entities}
+        p, q = ents['tip'].spheres[0].pose.position, tip.pose.position
+        assert (p.x, p.y, p.z) == (q.x, q.y, q.z)
+        assert {'links', 'chords', 'plates', 'trail', 'goal', 'obstacles'} <= set(ents)
+    assert len(ents['trail'].lines[0].points) == 8
+    assert read_metadata(path)['origami_eval']['scene'] == 'viz/scene written'
+
+
+def test_offline_episode_without_a_matching_model_has_no_scene(tmp_path):
+    path = write_offline_episode(_episode(perturb_mm=1.0), tmp_path / 'ep.mcap', n_modules=N)
+    _, types, _ = read_bag(path)
+    assert '/viz/scene' not in types and '/tip_pose' in types
+    why = read_metadata(path)['origami_eval']['scene']
+    assert why.startswith('no scene: step 7: the re-solved tip is 1 mm')

@@ -2,6 +2,7 @@
 
     origami-bringup                                  # shipped checkpoints/one_obstacle/coopt
     origami-bringup --checkpoint DIR --out DIR --timeout 120
+    origami-bringup --live [--port 8765]             # also serve it to Foxglove (live_view)
 
 The wheel-only stand-in for ``ros2 launch origami_ros origami_bringup.launch.py`` (which starts
 the same nodes as separate processes on a full ROS 2 install). It
@@ -128,7 +129,7 @@ def read_episode(path, namespace: str = '') -> dict:
 
 def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         timeout: Optional[float] = None, extra: Optional[Dict[str, Dict[str, Any]]] = None,
-        log=None, namespace: str = '') -> dict:
+        log=None, namespace: str = '', live_port: int | None = None) -> dict:
     """Run one episode; returns the result dict (also with ``exit_code``).
 
     Args:
@@ -139,6 +140,7 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         log: ``log(text)`` for progress lines (default: stderr).
         namespace: ROS namespace of all four nodes (``arm1``; empty: none), so that several
             arms can run on one domain.
+        live_port: also start ``live_view`` serving Foxglove on this port (None: no live view).
 
     Returns:
         The result (see the module docstring), with ``exit_code``.
@@ -178,7 +180,13 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
     params['stiffness_scheduler'].update(n_modules=n, design_file=checkpoint)
     params['stiffness_scheduler'].pop('target_stiffness', None)
     params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
-    params['episode_recorder'].update(output_dir=out, auto_start=True)
+    params['episode_recorder'].update(output_dir=out, auto_start=True, n_modules=n,
+                                      task=design['task'])
+    names = list(NODES)
+    if live_port is not None:
+        names.append('live_view')
+        params['live_view'] = {**params.get('live_view', {}), 'n_modules': n,
+                               'task': design['task'], 'port': int(live_port)}
     for k, v in (extra or {}).items():
         params.setdefault(k, {}).update(v)
 
@@ -205,10 +213,10 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         try:
             log(f'checkpoint {checkpoint} (task {design["task"]}, {n} modules)'
                 + (f', namespace {ns}' if ns else ''))
-            for name in NODES:
+            for name in names:
                 nodes.append(node_class(name)(namespace=ns or None,
                                               parameter_overrides=param_overrides(params[name])))
-            by = dict(zip(NODES, nodes))
+            by = dict(zip(names, nodes))
             sim, pol, rec = by['sim_node'], by['policy_node'], by['episode_recorder']
         except StartupError as e:
             result.update(exit_code=2, error=str(e))
@@ -277,7 +285,7 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
                 nd.destroy_node()                # the recorder finishes its file here
             except Exception as e:  # pragma: no cover
                 log(f'destroying {nd.get_name()} failed: {e}')
-        rec = dict(zip(NODES, nodes)).get('episode_recorder')
+        rec = dict(zip(names, nodes)).get('episode_recorder')
         if rec is not None and rec.finished and not result.get('recording'):
             result['recording'] = str(rec.finished[-1])
         rclpy.try_shutdown()
@@ -296,11 +304,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument('--policy-rate', type=float, default=None, help='override policy rate_hz')
     ap.add_argument('--namespace', default='',
                     help='ROS namespace of the four nodes (e.g. arm1: /arm1/tip_pose, ...)')
+    ap.add_argument('--live', action='store_true',
+                    help='also serve the arm to Foxglove (live_view, ws://127.0.0.1:PORT)')
+    ap.add_argument('--port', type=int, default=8765,
+                    help='port of the live view (with --live; default 8765)')
     args = ap.parse_args(argv)
     extra = {}
     if args.policy_rate is not None:
         extra['policy_node'] = {'rate_hz': float(args.policy_rate)}
-    res = run(args.checkpoint, args.out, args.timeout, extra, namespace=args.namespace)
+    res = run(args.checkpoint, args.out, args.timeout, extra, namespace=args.namespace,
+              live_port=args.port if args.live else None)
     code = int(res.get('exit_code', 1))
     print(json.dumps(res), flush=True)
     return code
