@@ -22,7 +22,7 @@ import numpy as np
 
 
 def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None:
-    """Write an offline episode to MCAP: /tip_pose, /tendon_command, /collision, /viz/scene (3-D)."""
+    """Write an offline episode to MCAP (tip, commands, collisions, 3-D scene /viz/scene)."""
     from origami_ros.recording import write_offline_episode
     write_offline_episode(ep, path, n_modules=n_modules, period_s=period_s)
 
