@@ -6,12 +6,13 @@ from the previous equilibrium, ``max_steps`` steps or a collision.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
 from origami_ros.coopt.checkpoint import LoadedPolicy
+from origami_ros.envs.collision import arm_segments
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import TaskSpec, load_task
@@ -32,6 +33,7 @@ class Episode:
     converged: np.ndarray = field(default=None)
 
     def summary(self) -> dict:
+        """Success, final / minimum distance (mm), collisions, steps, final tip, stiffness."""
         coll = bool(self.collisions.any())
         return {'success': bool(self.distances[-1] < 3.0 and not coll),
                 'final_distance_mm': float(self.distances[-1]),
@@ -43,7 +45,8 @@ class Episode:
                 'all_converged': bool(np.all(self.converged))}
 
 
-def run_episode(policy: LoadedPolicy, stiffness: Optional[np.ndarray] = None, task: Optional[str] = None) -> Episode:
+def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
+                task: str | None = None) -> Episode:
     """Run the deterministic policy for one episode on the checkpoint's final design."""
     spec = load_task(task or policy.task, n_modules=policy.n_modules)
     core = ReachCore(spec, 1)
@@ -67,7 +70,8 @@ def run_episode(policy: LoadedPolicy, stiffness: Optional[np.ndarray] = None, ta
             break
     return Episode(tips=np.array(tips), commands=np.array(cmds), distances=np.array(dists),
                    collisions=np.array(colls), final_plate_poses=core.eq.plate_poses[0].copy(),
-                   stiffness=S.copy(), goal=spec.goal.copy(), obstacles=spec.obstacles, converged=np.array(conv))
+                   stiffness=S.copy(), goal=spec.goal.copy(), obstacles=spec.obstacles,
+                   converged=np.array(conv))
 
 
 def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
@@ -116,12 +120,10 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
 
 def plot_episode(ep: Episode, path, title: str = '') -> None:
     """Tip trajectory, final arm shape (all segments), goal and obstacles in 3-D (PNG)."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - lazy: plotting only when asked for
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from origami_ros.envs.collision import arm_segments
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: PLC0415 - as above
 
     fig = plt.figure(figsize=(6.5, 6))
     ax = fig.add_subplot(projection='3d')
@@ -134,8 +136,8 @@ def plot_episode(ep: Episode, path, title: str = '') -> None:
     for o in ep.obstacles:
         c = o.corners() if hasattr(o, 'corners') else None
         if c is not None:
-            ax.add_collection3d(Poly3DCollection([np.asarray(c)], alpha=0.3, facecolor='tab:orange',
-                                                 edgecolor='tab:orange'))
+            ax.add_collection3d(Poly3DCollection([np.asarray(c)], alpha=0.3,
+                                                 facecolor='tab:orange', edgecolor='tab:orange'))
     ax.set_xlabel('x (mm)')
     ax.set_ylabel('y (mm)')
     ax.set_zlabel('z (mm)')
@@ -144,11 +146,11 @@ def plot_episode(ep: Episode, path, title: str = '') -> None:
     ax.set_ylim(-lim, lim)
     ax.set_zlim(-10, 200)
     s = ep.summary()
-    ax.set_title(title or f"final distance {s['final_distance_mm']:.1f} mm, collided: {s['collided']}")
+    ax.set_title(title or f"final distance {s['final_distance_mm']:.1f} mm, "
+                          f"collided: {s['collided']}")
     ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
     tmp = str(path) + '.tmp.png'
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    import os
     os.replace(tmp, path)

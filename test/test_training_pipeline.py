@@ -1,24 +1,29 @@
 """The whole learning pipeline on a tiny budget: train, checkpoint, resume, load, evaluate."""
 import json
-import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+from stable_baselines3 import PPO
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from origami_ros.cli.train import main
 from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy, recover, write_atomic
 from origami_ros.evaluation import run_episode
 
 
 @pytest.fixture(scope='module')
 def trained(tmp_path_factory):
-    from origami_ros.cli.train import main
     out = tmp_path_factory.mktemp('ckpt') / 'reach_coopt'
-    rc = main(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', '2048', '--seed', '3',
-               '--out', str(out), '--n-envs', '8', '--n-steps', '128', '--checkpoint-every', '1024',
-               '--set', 'evaluation.every=1024', '--set', 'evaluation.snapshot_every=1024', '--no-progress'])
+    rc = main(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', '2048',
+               '--seed', '3', '--out', str(out), '--n-envs', '8', '--n-steps', '128',
+               '--checkpoint-every', '1024',
+               '--set', 'evaluation.every=1024', '--set', 'evaluation.snapshot_every=1024',
+               '--no-progress'])
     assert rc == 0
     return out
 
@@ -27,7 +32,7 @@ def test_checkpoint_contents(trained):
     for f in REQUIRED + ('curve.csv', 'curve.png', 'coopt_state.pt'):
         assert (trained / f).is_file(), f
     d = json.loads((trained / 'design.json').read_text())
-    assert set(('stiffness', 'mean', 'std', 'task', 'n_modules')) <= set(d)
+    assert {'stiffness', 'mean', 'std', 'task', 'n_modules'} <= set(d)
     assert d['task'] == 'one_obstacle' and d['n_modules'] == 5 and len(d['stiffness']) == 15
     assert all(0.4 <= s <= 2.5 for s in d['stiffness'])
     assert d['timesteps'] == 2048
@@ -38,8 +43,7 @@ def test_checkpoint_contents(trained):
 
 
 def _lr_by_step(run: Path) -> dict[int, float]:
-    """train/learning_rate per step from the run's TensorBoard logs (independent of the trainer)."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    """train/learning_rate per step from the run's TensorBoard logs (not the trainer's)."""
     out = {}
     for d in sorted((run / 'tensorboard').iterdir()):
         acc = EventAccumulator(str(d))
@@ -51,11 +55,6 @@ def _lr_by_step(run: Path) -> dict[int, float]:
 
 def test_resume_continues_the_schedules(trained, tmp_path):
     """An interrupted run (checkpoint at 2048 of a 5120-step budget) resumes on its schedule."""
-    import shutil
-
-    import yaml
-
-    from origami_ros.cli.train import main
     run = tmp_path / 'interrupted'
     shutil.copytree(trained, run)
     cfg = yaml.safe_load((run / 'config.yaml').read_text())
@@ -81,11 +80,6 @@ def test_resume_continues_the_schedules(trained, tmp_path):
 
 
 def test_extend_is_explicit_and_recorded(trained, tmp_path):
-    import shutil
-
-    import yaml
-
-    from origami_ros.cli.train import main
     run = tmp_path / 'extended'
     shutil.copytree(trained, run)
     args = ['--task', 'one_obstacle', '--design', 'coopt', '--out', str(run), '--n-envs', '8',
@@ -99,8 +93,6 @@ def test_extend_is_explicit_and_recorded(trained, tmp_path):
 
 
 def test_policy_std_is_bounded_and_history_kept(trained):
-    import yaml
-    from stable_baselines3 import PPO
     cfg = yaml.safe_load((trained / 'config.yaml').read_text())
     lo, hi = cfg['training']['policy']['log_std_bounds']
     log_std = PPO.load(str(trained / 'policy.zip'), device='cpu').policy.log_std.detach().numpy()
@@ -118,7 +110,6 @@ def test_policy_std_is_bounded_and_history_kept(trained):
 
 
 def test_interrupted_checkpoint_keeps_the_complete_one(trained, tmp_path):
-    import shutil
     ck = tmp_path / 'ck'
     shutil.copytree(trained, ck)
     policy_bytes = (ck / 'policy.zip').read_bytes()
@@ -140,11 +131,13 @@ def test_interrupted_checkpoint_keeps_the_complete_one(trained, tmp_path):
 
 def test_eval_cli(trained, tmp_path):
     png = tmp_path / 'traj.png'
-    r = subprocess.run([sys.executable, '-m', 'origami_ros.cli.evaluate', str(trained), '--episodes', '2',
-                        '--plot', str(png)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, '-m', 'origami_ros.cli.evaluate', str(trained),
+                        '--episodes', '2', '--plot', str(png)], capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
-    for k in ('success', 'final_distance_mm', 'min_distance_mm', 'collisions', 'steps', 'stiffness'):
+    for k in ('success', 'final_distance_mm', 'min_distance_mm', 'collisions', 'steps',
+              'stiffness'):
         assert k in s
     assert s['final_distance_spread_mm'] == 0.0          # deterministic
     assert s['min_distance_mm'] <= s['final_distance_mm']

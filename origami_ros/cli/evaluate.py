@@ -17,23 +17,29 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
+
+from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.evaluation import plot_episode, run_episode
+from origami_ros.robustness import largest_tolerated_abs_error, robustness, write_report
 
 
 def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None:
     """Write an offline episode to MCAP (tip, commands, collisions, 3-D scene /viz/scene)."""
-    from origami_ros.recording import write_offline_episode
+    from origami_ros.recording import write_offline_episode  # noqa: PLC0415 - lazy: mcap only here
     write_offline_episode(ep, path, n_modules=n_modules, period_s=period_s)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``origami-eval``: 0 on success, 2 for an unusable checkpoint."""
     ap = argparse.ArgumentParser(prog='origami-eval', description=__doc__.split('\n')[0])
     ap.add_argument('checkpoint', nargs='+',
                     help='checkpoint directory (policy.zip, vecnormalize.pkl, design.json, ...); '
                          'several with --robustness')
     ap.add_argument('--episodes', type=int, default=None,
-                    help='episodes (default 1; with --robustness: per perturbed level, default 32)')
+                    help='episodes (default 1; --robustness: per perturbed level, default 32)')
     ap.add_argument('--mcap', default=None, help='record the episode to this MCAP file')
     ap.add_argument('--plot', default=None, help='write a 3-D plot (PNG) of the episode')
     ap.add_argument('--robustness', action='store_true', help='evaluate over model-error levels')
@@ -48,10 +54,6 @@ def main(argv=None) -> int:
         ap.error('give one checkpoint (several only with --robustness)')
     args.checkpoint = args.checkpoint[0]
     args.episodes = args.episodes or 1
-
-    from origami_ros.coopt.checkpoint import load_policy
-    from origami_ros.evaluation import plot_episode, run_episode
-
     try:
         policy = load_policy(args.checkpoint)
     except (FileNotFoundError, ValueError) as e:
@@ -64,7 +66,8 @@ def main(argv=None) -> int:
               'success_rate': float(np.mean([e.summary()['success'] for e in eps])),
               'final_distance_spread_mm': float(finals.max() - finals.min())})
     if args.plot:
-        plot_episode(eps[0], args.plot, title=f"{policy.task}: final distance {s['final_distance_mm']:.2f} mm")
+        plot_episode(eps[0], args.plot,
+                     title=f"{policy.task}: final distance {s['final_distance_mm']:.2f} mm")
         s['plot'] = args.plot
     if args.mcap:
         record_episode_mcap(eps[0], args.mcap, policy.n_modules)
@@ -74,11 +77,6 @@ def main(argv=None) -> int:
 
 
 def _robustness(args) -> int:
-    from pathlib import Path
-
-    from origami_ros.coopt.checkpoint import load_policy
-    from origami_ros.robustness import largest_tolerated_abs_error, robustness, write_report
-
     results = {}
     for c in args.checkpoint:
         try:

@@ -30,8 +30,8 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -86,14 +86,17 @@ def _atomic_write(path: str, write: Callable, mode: str = 'wb') -> None:
 
 
 def write_json(path: str, obj) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically."""
     _atomic_write(path, lambda f: json.dump(obj, f, indent=2, sort_keys=False), mode='w')
 
 
 def write_figure(path: str, fig) -> None:
+    """Save a matplotlib figure as PNG to ``path`` atomically."""
     _atomic_write(path, lambda f: fig.savefig(f, format='png', dpi=150, bbox_inches='tight'))
 
 
 def write_npz(path: str, **arrays) -> None:
+    """Save arrays as a compressed ``.npz`` to ``path`` atomically."""
     _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
@@ -132,7 +135,7 @@ def sample_workspace(fm, S, D, chunk=DEFAULT_CHUNK,
 
 def hull_volume(points: np.ndarray) -> float:
     """Convex-hull volume (mm^3) of a point cloud; 0 for fewer than 4 or coplanar points."""
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull  # noqa: PLC0415 - lazy: only the workspace demo needs it
     pts = np.asarray(points, dtype=float)
     pts = pts[np.all(np.isfinite(pts), axis=-1)]
     if len(pts) < 4:
@@ -145,8 +148,9 @@ def hull_volume(points: np.ndarray) -> float:
 
 # --------------------------------------------------------------------------- figures
 def _figure():
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    # lazy: plotting only when figures are drawn
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
     fig = Figure(figsize=(7.5, 6.5))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection='3d')
@@ -164,6 +168,7 @@ def _equal_aspect(ax, pts):
 
 
 def plot_trajectories(traj: dict, start: np.ndarray):
+    """Demonstration 1: the tip trajectories of S1-S3 (name -> (T, 3) mm), start marked."""
     fig, ax = _figure()
     colours = {'S1': 'tab:blue', 'S2': 'tab:orange', 'S3': 'tab:green'}
     for name, tips in traj.items():
@@ -175,11 +180,12 @@ def plot_trajectories(traj: dict, start: np.ndarray):
     ax.set_title('Same actuation, different stiffness\n'
                  r'$d_1=128t,\ d_2=100\sin(\pi t/2),\ d_3=100t^2$ (mm)')
     ax.legend(loc='upper left')
-    _equal_aspect(ax, np.concatenate([v for v in traj.values()] + [start[None]]))
+    _equal_aspect(ax, np.concatenate(list(traj.values()) + [start[None]]))
     return fig
 
 
 def plot_workspace(clouds: dict, volumes: dict):
+    """Demonstration 2: tip point clouds of S4 / S5 (name -> (M, 3) mm) with hull volumes."""
     fig, ax = _figure()
     colours = {'S4': 'tab:blue', 'S5': 'tab:red'}
     for name, pts in clouds.items():
@@ -208,7 +214,7 @@ def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT
     if points < 2:
         raise ValueError(f'points: must be >= 2, got {points}')
     if model is None:
-        from origami_ros.model import ForwardModel
+        from origami_ros.model import ForwardModel  # noqa: PLC0415 - lazy: numba start-up
         model = ForwardModel(n_modules=N_MODULES)
     fm = model
     os.makedirs(out, exist_ok=True)
@@ -229,7 +235,7 @@ def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT
     clouds, conv = {}, {}
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415 - lazy: only with a progress bar
         bar = tqdm(total=samples * len(WORKSPACE_DESIGNS), desc='workspace samples',
                    unit='solve', file=sys.stderr)
     try:
@@ -305,6 +311,8 @@ def _run_stiffness_demo(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- registry / main
 @dataclass(frozen=True)
 class Subcommand:
+    """One ``origami-paper`` subcommand: help text, argument adder, runner."""
+
     help: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
@@ -327,15 +335,20 @@ register_subcommand('stiffness-demo',
 # are inside its functions), so it can be registered directly.
 from . import paper_coopt  # noqa: E402
 
-register_subcommand('coopt', 'results table, training curves and trajectories of the shipped checkpoints',
+register_subcommand('coopt',
+                    'results table, training curves and trajectories of the shipped checkpoints',
                     paper_coopt.add_arguments, paper_coopt.run)
-register_subcommand('robustness', 'success, distance and collisions under stiffness / force-limit error, '
-                    'every shipped checkpoint', paper_coopt.add_robustness_arguments, paper_coopt.run_robustness)
-register_subcommand('reachability', 'closest tip-goal distance over sampled displacements for each shipped design',
+register_subcommand('robustness',
+                    'success, distance and collisions under stiffness / force-limit error, '
+                    'every shipped checkpoint',
+                    paper_coopt.add_robustness_arguments, paper_coopt.run_robustness)
+register_subcommand('reachability',
+                    'closest tip-goal distance over sampled displacements for each shipped design',
                     paper_coopt.add_reachability_arguments, paper_coopt.run_reachability)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``origami-paper`` parser with every registered subcommand."""
     parser = argparse.ArgumentParser(prog='origami-paper',
                                      description="Reproduce the paper's figures.")
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
@@ -346,7 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``origami-paper``."""
     args = build_parser().parse_args(argv)
     return int(args._run(args) or 0)
 

@@ -15,10 +15,16 @@ import os
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from origami_ros.coopt.checkpoint import is_complete, load_policy
+
+# The heavier imports (matplotlib, the model / envs with numba) stay inside the functions that
+# use them, so that origami-paper's other subcommands start without them.
 
 
 def find_checkpoints(root: Path):
-    from origami_ros.coopt.checkpoint import is_complete
+    """Complete checkpoints ``<root>/<task>/<design>/``: yields (task, design, path)."""
     for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
         for d in sorted(p for p in task_dir.iterdir() if p.is_dir()):
             if is_complete(d):
@@ -26,18 +32,19 @@ def find_checkpoints(root: Path):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--checkpoints', default='checkpoints', help='root of <task>/<design>/ checkpoint dirs')
+    """Arguments of ``origami-paper coopt``."""
+    p.add_argument('--checkpoints', default='checkpoints',
+                   help='root of <task>/<design>/ checkpoint dirs')
     p.add_argument('--out', required=True)
 
 
 def run(args) -> int:
-    import matplotlib
+    """``origami-paper coopt``: results table, curves and trajectory plots."""
+    import matplotlib  # noqa: PLC0415 - lazy (see above)
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    from tqdm import tqdm
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
 
-    from origami_ros.coopt.checkpoint import load_policy
-    from origami_ros.evaluation import plot_episode, run_episode
+    from origami_ros.evaluation import plot_episode, run_episode  # noqa: PLC0415 - lazy
 
     root = Path(args.checkpoints)
     out = Path(args.out)
@@ -57,7 +64,8 @@ def run(args) -> int:
         plot_episode(ep, plot_path, title=f'{task} / {design}: {s["final_distance_mm"]:.1f} mm')
         rows.append({'task': task, 'design': design, 'success': s['success'],
                      'final_distance_mm': round(s['final_distance_mm'], 3),
-                     'min_distance_mm': round(s['min_distance_mm'], 3), 'collisions': s['collisions'],
+                     'min_distance_mm': round(s['min_distance_mm'], 3),
+                     'collisions': s['collisions'],
                      'timesteps': int(meta.get('timesteps', 0)),
                      'final_stiffness': [round(x, 3) for x in s['stiffness']],
                      'checkpoint': str(path), 'trajectory_plot': plot_path.name})
@@ -66,12 +74,14 @@ def run(args) -> int:
         curves.setdefault(task, {})[design] = np.array(data) if data else np.zeros((0, 5))
 
     (out / 'results.json').write_text(json.dumps(rows, indent=2))
-    lines = ['| task | design | success | final distance (mm) | min distance (mm) | collisions | steps trained | final stiffness |',
+    lines = [('| task | design | success | final distance (mm) | min distance (mm) | collisions | '
+              'steps trained | final stiffness |'),
              '|---|---|---|---|---|---|---|---|']
     for r in rows:
+        stiff = ', '.join(f'{x:.2f}' for x in r['final_stiffness'])
         lines.append(f"| {r['task']} | {r['design']} | {'yes' if r['success'] else 'no'} | "
-                     f"{r['final_distance_mm']:.2f} | {r['min_distance_mm']:.2f} | {r['collisions']} | "
-                     f"{r['timesteps']:,} | {', '.join(f'{x:.2f}' for x in r['final_stiffness'])} |")
+                     f"{r['final_distance_mm']:.2f} | {r['min_distance_mm']:.2f} | "
+                     f"{r['collisions']} | {r['timesteps']:,} | {stiff} |")
     (out / 'results.md').write_text('\n'.join(lines) + '\n')
 
     fig, axes = plt.subplots(1, len(curves), figsize=(5.5 * len(curves), 3.6), squeeze=False)
@@ -95,6 +105,7 @@ def run(args) -> int:
 
 
 def add_reachability_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``origami-paper reachability``."""
     p.add_argument('--checkpoints', default='checkpoints')
     p.add_argument('--samples', type=int, default=1500)
     p.add_argument('--seed', type=int, default=1)
@@ -107,11 +118,9 @@ def run_reachability(args) -> int:
     Each sample is solved from the straight arm (quasi-static along the straight path), so the
     number is an estimate of how close the design can get at all, independent of any policy.
     """
-    from tqdm import tqdm
-
-    from origami_ros.envs.collision import in_collision
-    from origami_ros.envs.tasks import load_task
-    from origami_ros.model import ForwardModel
+    from origami_ros.envs.collision import in_collision  # noqa: PLC0415 - lazy (see above)
+    from origami_ros.envs.tasks import load_task  # noqa: PLC0415 - lazy
+    from origami_ros.model import ForwardModel  # noqa: PLC0415 - lazy
 
     fm = ForwardModel(5)
     rng = np.random.default_rng(args.seed)
@@ -122,22 +131,28 @@ def run_reachability(args) -> int:
         spec = load_task(task)
         eq = fm.solve_batch(D, np.tile(S, (len(D), 1)))
         dist = np.linalg.norm(eq.tip_position - spec.goal, axis=1)
-        coll = in_collision(eq.plate_poses, spec.obstacles) if spec.obstacles else np.zeros(len(D), bool)
+        coll = (in_collision(eq.plate_poses, spec.obstacles) if spec.obstacles
+                else np.zeros(len(D), bool))
         ok = eq.converged
-        rows.append({'task': task, 'design': design, 'samples': int(len(D)), 'converged': int(ok.sum()),
-                     'min_distance_mm': float(dist[ok].min()),
-                     'min_distance_collision_free_mm': float(dist[ok & ~coll].min()) if np.any(ok & ~coll) else None})
+        free = ok & ~coll
+        rows.append({'task': task, 'design': design, 'samples': int(len(D)),
+                     'converged': int(ok.sum()), 'min_distance_mm': float(dist[ok].min()),
+                     'min_distance_collision_free_mm': (float(dist[free].min()) if np.any(free)
+                                                        else None)})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / 'reachability.json').write_text(json.dumps(rows, indent=2))
     for r in rows:
         print(f"{r['task']:14s} {r['design']:9s} closest {r['min_distance_mm']:7.1f} mm, "
-              f"collision-free {r['min_distance_collision_free_mm']:7.1f} mm ({r['converged']}/{r['samples']} converged)")
+              f"collision-free {r['min_distance_collision_free_mm']:7.1f} mm "
+              f"({r['converged']}/{r['samples']} converged)")
     return 0
 
 
 def add_robustness_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--checkpoints', default='checkpoints', help='root of <task>/<design>/ checkpoint dirs')
+    """Arguments of ``origami-paper robustness``."""
+    p.add_argument('--checkpoints', default='checkpoints',
+                   help='root of <task>/<design>/ checkpoint dirs')
     p.add_argument('--episodes', type=int, default=32, help='episodes per perturbed level')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--out', required=True)
@@ -145,10 +160,7 @@ def add_robustness_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_robustness(args) -> int:
     """``origami-eval --robustness`` over every complete checkpoint under ``--checkpoints``."""
-    from tqdm import tqdm
-
-    from origami_ros.coopt.checkpoint import load_policy
-    from origami_ros.robustness import robustness, write_report
+    from origami_ros.robustness import robustness, write_report  # noqa: PLC0415 - lazy
 
     root = Path(args.checkpoints)
     found = list(find_checkpoints(root)) if root.is_dir() else []

@@ -41,28 +41,48 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.vec_env import VecNormalize
 
+from origami_ros.coopt import DesignDistribution
+from origami_ros.coopt.callbacks import (
+    CoOptCallback,
+    EntropySchedule,
+    EpisodeLog,
+    EvalHistory,
+    LogStdBound,
+    PeriodicCheckpoint,
+    linear_schedule,
+)
+from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic, write_json
+from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
+from origami_ros.envs.core import ReachCore
+from origami_ros.envs.randomisation import Randomisation
+from origami_ros.envs.tasks import design, observation_size, task_names
+from origami_ros.envs.vec_env import OrigamiReachVecEnv
+from origami_ros.evaluation import evaluate_batch
+from origami_ros.paths import load_config
 
 
 def is_coopt(method: str) -> bool:
-    """``coopt`` (the paper's) or a variant ``coopt_<name>`` configured in config/training.yaml."""
+    """``coopt`` (the paper's) or a variant ``coopt_<name>`` of config/training.yaml."""
     return method == 'coopt' or method.startswith('coopt_')
-CURVE_HEADER = ['timesteps', 'mean_return', 'train_success_rate_stochastic', 'mean_final_distance_mm',
-                'episodes']
 
 
-def _task_names() -> list[str]:
-    from origami_ros.envs.tasks import task_names
-    return task_names()
+CURVE_HEADER = ['timesteps', 'mean_return', 'train_success_rate_stochastic',
+                'mean_final_distance_mm', 'episodes']
 
 
 def _parse(argv):
     p = argparse.ArgumentParser(prog='origami-train', description=__doc__.split('\n')[0])
-    p.add_argument('--task', required=True, choices=_task_names())
+    p.add_argument('--task', required=True, choices=task_names())
     p.add_argument('--design', required=True,
                    help='coopt | coopt_mb | S1 | S4 | fixed:<comma list of 3N stiffnesses>')
-    p.add_argument('--timesteps', type=int, required=True, help='total environment steps (the budget)')
+    p.add_argument('--timesteps', type=int, required=True,
+                   help='total environment steps (the budget)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--out', required=True, help='checkpoint directory')
     p.add_argument('--n-modules', type=int, default=5)
@@ -70,14 +90,17 @@ def _parse(argv):
     p.add_argument('--n-steps', type=int, default=None, help='override ppo.n_steps')
     p.add_argument('--checkpoint-every', type=int, default=None)
     p.add_argument('--design-lr', type=float, default=None,
-                   help='override the design distribution\'s Adam learning rate (coopt.lr / coopt_mb.lr)')
+                   help='override the design distribution\'s Adam learning rate '
+                        '(coopt.lr / coopt_mb.lr)')
     p.add_argument('--goal-library', default=None,
                    help='with --design library: goals, planned designs and hints (.npz)')
     p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
-                   help='override a config/training.yaml entry by dotted path (YAML value); repeatable')
+                   help='override a config/training.yaml entry by dotted path (YAML value); '
+                        'repeatable')
     g = p.add_mutually_exclusive_group()
     g.add_argument('--resume', action='store_true',
-                   help='continue an interrupted run in --out (same --timesteps); fresh start if none')
+                   help='continue an interrupted run in --out (same --timesteps); '
+                        'fresh start if none')
     g.add_argument('--extend', action='store_true',
                    help='continue a run in --out to a larger --timesteps (schedules re-planned)')
     p.add_argument('--no-progress', action='store_true')
@@ -106,7 +129,6 @@ def apply_override(cfg: dict, item: str) -> None:
 
 def training_config(args) -> dict:
     """The run's configuration: config/training.yaml, task overrides, then the command line."""
-    from origami_ros.paths import load_config
     cfg = copy.deepcopy(load_config('training'))
     cfg['ppo'].update(cfg.pop('task_overrides', {}).get(args.task, {}))
     for item in args.set:
@@ -118,7 +140,8 @@ def training_config(args) -> dict:
     if args.checkpoint_every:
         cfg['checkpoint_every'] = args.checkpoint_every
     if args.design_lr:
-        cfg[args.design if args.design in cfg and is_coopt(args.design) else 'coopt']['lr'] = args.design_lr
+        block = args.design if args.design in cfg and is_coopt(args.design) else 'coopt'
+        cfg[block]['lr'] = args.design_lr
     return cfg
 
 
@@ -132,11 +155,6 @@ def ppo_kwargs(ppo_cfg: dict, policy_cfg: dict) -> dict:
     Raises:
         SystemExit: an entry PPO does not take.
     """
-    import torch
-    from stable_baselines3 import PPO
-
-    from origami_ros.coopt.callbacks import linear_schedule
-
     known = set(inspect.signature(PPO.__init__).parameters) - {'self', 'policy', 'env'}
     unknown = set(ppo_cfg) - known
     if unknown:
@@ -149,21 +167,21 @@ def ppo_kwargs(ppo_cfg: dict, policy_cfg: dict) -> dict:
     if isinstance(ent, (list, tuple)):
         kw['ent_coef'] = float(ent[0])
     arch = list(policy_cfg['net_arch'])
-    kw['policy_kwargs'] = dict(net_arch=dict(pi=arch, vf=arch),
-                               activation_fn=getattr(torch.nn, policy_cfg.get('activation', 'ReLU')),
+    activation = getattr(torch.nn, policy_cfg.get('activation', 'ReLU'))
+    kw['policy_kwargs'] = dict(net_arch=dict(pi=arch, vf=arch), activation_fn=activation,
                                log_std_init=float(policy_cfg.get('log_std_init', 0.0)))
     return kw
 
 
 def _design_arg(spec: str, n_modules: int):
-    from origami_ros.envs.tasks import design
     if is_coopt(spec) or spec == 'library':
         return None
     if spec.startswith('fixed:'):
         try:
             vals = [float(v) for v in spec[len('fixed:'):].split(',')]
         except ValueError:
-            raise SystemExit(f'--design {spec}: expected fixed:<comma separated numbers>') from None
+            msg = f'--design {spec}: expected fixed:<comma separated numbers>'
+            raise SystemExit(msg) from None
         return design(vals, n_modules)
     try:
         return design(spec, n_modules)
@@ -181,17 +199,19 @@ def any_goal_setup(args, venv) -> dict | None:
         if args.goal_library:
             raise SystemExit('--goal-library needs --design library')
         return None
-    from origami_ros.design import plan_reach
-    from origami_ros.envs.goals import HINT_SIZE, GoalLibrary
-    from origami_ros.envs.tasks import observation_size
+    # lazy: the any-goal planner is only needed with --design library
+    from origami_ros.design import plan_reach  # noqa: PLC0415
+    from origami_ros.envs.goals import HINT_SIZE, GoalLibrary  # noqa: PLC0415
     if not args.goal_library:
-        raise SystemExit('--design library needs --goal-library FILE (python -m origami_ros.design.goal_library)')
+        raise SystemExit('--design library needs --goal-library FILE '
+                         '(python -m origami_ros.design.goal_library)')
     try:
         lib = GoalLibrary.load(args.goal_library)
     except (OSError, KeyError, ValueError) as e:
         raise SystemExit(f'--goal-library {args.goal_library}: cannot read it ({e})') from None
     if lib.task != args.task:
-        raise SystemExit(f'--goal-library {args.goal_library} is for task {lib.task!r}, not {args.task!r}')
+        raise SystemExit(f'--goal-library {args.goal_library} is for task {lib.task!r}, '
+                         f'not {args.task!r}')
     venv.set_goal_sampler(lib, seed=args.seed)
     plan = plan_reach(venv.spec_task.goal, venv.spec_task, seed=args.seed)
     S = plan.stiffness
@@ -210,9 +230,9 @@ def plot_curve(rows, path: Path, title: str, evals: list[dict] | None = None) ->
         title: figure title.
         evals: deterministic evaluation rows (``timesteps``, ``success``, ``dr_success``...).
     """
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - lazy: plotting only at checkpoints
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
     if rows:
         a = np.asarray(rows, dtype=float)
@@ -255,23 +275,10 @@ def _write_rows_csv(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``origami-train``: train, checkpoint, evaluate; 0 when done."""
     args = _parse(argv)
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.vec_env import VecNormalize
 
-    from origami_ros.coopt import DesignDistribution
-    from origami_ros.coopt.callbacks import (CoOptCallback, EntropySchedule, EpisodeLog, EvalHistory,
-                                             LogStdBound, PeriodicCheckpoint)
-    from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic, write_json
-    from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
-    from origami_ros.envs.core import ReachCore
-    from origami_ros.envs.randomisation import Randomisation
-    from origami_ros.envs.tasks import observation_size
-    from origami_ros.envs.vec_env import OrigamiReachVecEnv
-    from origami_ros.evaluation import evaluate_batch
 
     torch.set_num_threads(1)
     out = Path(args.out)
@@ -291,29 +298,35 @@ def main(argv=None) -> int:
         budget = int(prev_cfg['timesteps'])
         history = list(prev_cfg.get('history', []))
         if args.resume and args.timesteps != budget:
-            raise SystemExit(f'--resume: {out} is a run of {budget} steps; --timesteps {args.timesteps} '
-                             f'differs (use --extend to continue a run to a larger budget)')
+            raise SystemExit(f'--resume: {out} is a run of {budget} steps; --timesteps '
+                             f'{args.timesteps} differs (use --extend to continue a run to a '
+                             f'larger budget)')
         if args.extend and args.timesteps <= budget:
-            raise SystemExit(f'--extend: --timesteps {args.timesteps} must exceed the run\'s budget {budget}')
+            raise SystemExit(f'--extend: --timesteps {args.timesteps} must exceed the run\'s '
+                             f'budget {budget}')
         cfg = prev_cfg['training']          # the run keeps the settings it started with
         ppo_cfg, pol_cfg = cfg['ppo'], cfg['policy']
         rnd = Randomisation.from_config(cfg.get('randomisation'))
         safety = cfg.get('safety') or {}
     spec_kw = dict(randomisation=rnd, seed=args.seed,
-                   safety_margin_mm=float(safety.get('margin_mm', 0.0)), safety_cost=float(safety.get('cost', 0.0)))
-    venv = OrigamiReachVecEnv(cfg['n_envs'], args.task, args.n_modules, stiffness=fixed, **spec_kw)
+                   safety_margin_mm=float(safety.get('margin_mm', 0.0)),
+                   safety_cost=float(safety.get('cost', 0.0)))
+    venv = OrigamiReachVecEnv(cfg['n_envs'], args.task, args.n_modules, stiffness=fixed,
+                              **spec_kw)
     p = venv.core.model.params
     goal_lib = any_goal_setup(args, venv)
     dist = None
     method_cfg = {}
     if fixed is None and goal_lib is None and args.design != 'coopt':
         if not isinstance(cfg.get(args.design), dict):
-            raise SystemExit(f'--design {args.design}: no such co-optimisation variant in config/training.yaml')
+            raise SystemExit(f'--design {args.design}: no such co-optimisation variant in '
+                             'config/training.yaml')
         method_cfg = cfg[args.design]
     if fixed is None and goal_lib is None:
-        cc = {**cfg['coopt'], **{k: v for k, v in method_cfg.items() if k not in ('warm_start', 'demo_start')}}
-        dist = DesignDistribution(3 * args.n_modules, p.s_min, p.s_max, mean0=cc['mean0'], std0=cc['std0'],
-                                  lr=cc['lr'], seed=args.seed)
+        cc = {**cfg['coopt'], **{k: v for k, v in method_cfg.items()
+                                 if k not in ('warm_start', 'demo_start')}}
+        dist = DesignDistribution(3 * args.n_modules, p.s_min, p.s_max, mean0=cc['mean0'],
+                                  std0=cc['std0'], lr=cc['lr'], seed=args.seed)
     log = EpisodeLog()
     evals: list[dict] = []
     warm_report = None
@@ -321,7 +334,7 @@ def main(argv=None) -> int:
         vec = VecNormalize.load(str(out / 'vecnormalize.pkl'), venv)
         vec.training = True
         model = PPO.load(str(out / 'policy.zip'), env=vec, device='cpu')
-        model.tensorboard_log = str(out / 'tensorboard')   # not the directory it was first trained in
+        model.tensorboard_log = str(out / 'tensorboard')   # not where it was first trained
         venv.seed(args.seed + int(model.num_timesteps))
         with open(out / 'curve.csv') as f:
             log.rows = [(int(float(r[0])), float(r[1]), float(r[2]), float(r[3]), int(float(r[4])))
@@ -331,11 +344,12 @@ def main(argv=None) -> int:
             dist.load_state_dict(torch.load(out / 'coopt_state.pt', weights_only=False))
         if (out / 'warm_start.json').is_file():
             warm_report = json.loads((out / 'warm_start.json').read_text())
-        print(f'{"extending" if args.extend else "resuming"} {out} at {model.num_timesteps} steps', flush=True)
+        what = 'extending' if args.extend else 'resuming'
+        print(f'{what} {out} at {model.num_timesteps} steps', flush=True)
     else:
         vec = VecNormalize(venv, gamma=ppo_cfg['gamma'], **cfg['normalize'])
-        model = PPO('MlpPolicy', vec, tensorboard_log=str(out / 'tensorboard'), seed=args.seed, device='cpu',
-                    verbose=0, **ppo_kwargs(ppo_cfg, pol_cfg))
+        model = PPO('MlpPolicy', vec, tensorboard_log=str(out / 'tensorboard'), seed=args.seed,
+                    device='cpu', verbose=0, **ppo_kwargs(ppo_cfg, pol_cfg))
         if dist is not None and method_cfg.get('warm_start'):
             t0 = time.time()
             warm_report = model_warm_start(dist, venv.spec_task, venv.core.model, seed=args.seed,
@@ -350,22 +364,25 @@ def main(argv=None) -> int:
                 t0 = time.time()
                 core = ReachCore(venv.spec_task, n_pairs, model=venv.core.model, randomisation=rnd,
                                  seed=args.seed + 1)
-                obs, acts = demonstrations(core, warm_report['demo_pairs'], venv.spec_task.action_max_mm)
+                obs, acts = demonstrations(core, warm_report['demo_pairs'],
+                                           venv.spec_task.action_max_mm)
                 mse = behaviour_clone(model, vec, obs, acts, epochs=int(demo.get('epochs', 30)),
                                       lr=float(demo.get('lr', 1e-3)), seed=args.seed)
-                warm_report['demo_start'] = {'pairs': n_pairs, 'samples': int(len(obs)), 'mse': mse,
-                                             'wall_s': round(time.time() - t0, 2)}
+                warm_report['demo_start'] = {'pairs': n_pairs, 'samples': int(len(obs)),
+                                             'mse': mse, 'wall_s': round(time.time() - t0, 2)}
                 print(f'policy start from {n_pairs} model demonstrations: MSE {mse:.4f} '
                       f'({time.time() - t0:.1f} s)', flush=True)
     if args.extend:
         history.append({'extended_from': int(model.num_timesteps), 'to': int(args.timesteps),
                         'note': 'schedules re-planned over the new budget'})
-    command = 'origami-train ' + ' '.join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    argv_used = sys.argv[1:] if argv is None else argv
+    command = 'origami-train ' + ' '.join(shlex.quote(a) for a in argv_used)
     if resumed and (out / 'command.txt').is_file():
         # keep the history: the commands that made the checkpoint, oldest first
         command = (out / 'command.txt').read_text().rstrip('\n') + '\n' + command
-    run_config = {'task': args.task, 'design': args.design, 'n_modules': args.n_modules, 'seed': args.seed,
-                  'timesteps': args.timesteps, 'history': history, 'training': cfg,
+    run_config = {'task': args.task, 'design': args.design, 'n_modules': args.n_modules,
+                  'seed': args.seed, 'timesteps': args.timesteps, 'history': history,
+                  'training': cfg,
                   'model': {k: v for k, v in vars(p).items() if k != 'solver'}}
     spec = venv.spec_task
     ev_cfg = cfg.get('evaluation') or {}
@@ -384,20 +401,25 @@ def main(argv=None) -> int:
     def evaluate_now() -> dict:
         S = final_design()[0]
         ex = evaluate_batch(act, spec, S, 1)
-        row = {'success': float(ex['success'][0]), 'final_distance_mm': float(ex['final_distance_mm'][0]),
+        row = {'success': float(ex['success'][0]),
+               'final_distance_mm': float(ex['final_distance_mm'][0]),
                'collided': float(ex['collided'][0])}
         k = int(ev_cfg.get('randomised_episodes', 0))
         if rnd is not None and k > 0:
-            r = evaluate_batch(act, spec, S, k, randomisation=rnd, seed=int(ev_cfg.get('seed', 1000)))
-            row.update(dr_success=float(r['success'].mean()), dr_collision=float(r['collided'].mean()),
+            r = evaluate_batch(act, spec, S, k, randomisation=rnd,
+                               seed=int(ev_cfg.get('seed', 1000)))
+            row.update(dr_success=float(r['success'].mean()),
+                       dr_collision=float(r['collided'].mean()),
                        dr_median_distance_mm=float(np.median(r['final_distance_mm'])))
         return row
 
     def design_json(steps: int) -> dict:
         S, mean, std = final_design()
         return {'stiffness': [float(x) for x in S], 'mean': [float(x) for x in mean],
-                'std': [float(x) for x in std], 'std_normalised': True if dist is not None else None,
-                'task': args.task, 'n_modules': args.n_modules, 'obs_size': observation_size(args.n_modules),
+                'std': [float(x) for x in std],
+                'std_normalised': True if dist is not None else None,
+                'task': args.task, 'n_modules': args.n_modules,
+                'obs_size': observation_size(args.n_modules),
                 'design_spec': args.design, 'timesteps': int(steps),
                 **(goal_lib['design_info'] if goal_lib is not None else {})}
 
@@ -436,7 +458,8 @@ def main(argv=None) -> int:
             write_json(d / 'manifest.json', {'timesteps': int(model.num_timesteps),
                                              'files': sorted(x.name for x in d.iterdir())})
         write_atomic(out, writer)
-        print(f'checkpoint {out} at {model.num_timesteps} steps ({time.time() - t0:.1f}s)', flush=True)
+        print(f'checkpoint {out} at {model.num_timesteps} steps ({time.time() - t0:.1f}s)',
+              flush=True)
 
     ent = ppo_cfg['ent_coef']
     ent = ent if isinstance(ent, (list, tuple)) else [ent, ent]

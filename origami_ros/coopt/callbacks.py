@@ -1,7 +1,7 @@
-"""Stable-Baselines3 glue: co-optimisation, entropy schedule, training curve, periodic checkpoints."""
+"""Stable-Baselines3 glue: co-optimisation, schedules, training curve, evaluations, checkpoints."""
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -29,7 +29,8 @@ class EpisodeLog(BaseCallback):
 
     def __init__(self):
         super().__init__()
-        self.rows: list[tuple] = []          # (timesteps, mean return, success rate, mean final distance, episodes)
+        # (timesteps, mean return, success rate, mean final distance, episodes)
+        self.rows: list[tuple] = []
         self._buf: list[tuple] = []
         self.per_env_returns: dict[int, list] = {}
 
@@ -47,7 +48,8 @@ class EpisodeLog(BaseCallback):
     def _on_rollout_end(self) -> None:
         if self._buf:
             a = np.array(self._buf, dtype=np.float64)
-            self.rows.append((self.num_timesteps, a[:, 0].mean(), a[:, 2].mean(), a[:, 3].mean(), len(a)))
+            self.rows.append((self.num_timesteps, a[:, 0].mean(), a[:, 2].mean(), a[:, 3].mean(),
+                              len(a)))
             self.logger.record('episode/return', a[:, 0].mean())
             self.logger.record('episode/success_rate', a[:, 2].mean())
             self.logger.record('episode/final_distance_mm', a[:, 3].mean())
@@ -82,7 +84,7 @@ class CoOptCallback(BaseCallback):
         super().__init__()
         self.dist = dist
         self.log = episode_log
-        self.z: Optional[np.ndarray] = None
+        self.z: np.ndarray | None = None
         self.updates = 0
 
     def _on_rollout_start(self) -> None:
@@ -154,7 +156,8 @@ class LogStdBound(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         self.clamp()
-        self.logger.record('train/policy_std_mean', float(self.model.policy.log_std.detach().exp().mean()))
+        std = float(self.model.policy.log_std.detach().exp().mean())
+        self.logger.record('train/policy_std_mean', std)
 
     def _on_training_end(self) -> None:
         self.clamp()

@@ -20,14 +20,15 @@ import json
 import os
 import pickle
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Optional
 
 import numpy as np
 
 CARRIED = ('tensorboard', 'history')   # folders a swap moves into the new checkpoint
-REQUIRED = ('policy.zip', 'vecnormalize.pkl', 'design.json', 'config.yaml', 'command.txt', 'manifest.json')
+REQUIRED = ('policy.zip', 'vecnormalize.pkl', 'design.json', 'config.yaml', 'command.txt',
+            'manifest.json')
 
 
 def recover(path) -> None:
@@ -71,6 +72,7 @@ def write_atomic(path, writer: Callable[[Path], None]) -> None:
 
 
 def write_json(path: Path, obj) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically (temporary file, fsync, rename)."""
     tmp = Path(str(path) + '.tmp')
     with open(tmp, 'w') as f:
         json.dump(obj, f, indent=2)
@@ -80,6 +82,7 @@ def write_json(path: Path, obj) -> None:
 
 
 def is_complete(path) -> bool:
+    """Whether ``path`` holds every file of :data:`REQUIRED`."""
     path = Path(path)
     return all((path / f).is_file() for f in REQUIRED)
 
@@ -100,25 +103,35 @@ class LoadedPolicy:
 
     @property
     def n_modules(self) -> int:
+        """Number of modules of the arm it was trained for."""
         return int(self.design['n_modules'])
 
     @property
     def obs_size(self) -> int:
+        """Observation length the policy expects."""
         return int(self.design['obs_size'])
 
     @property
     def task(self) -> str:
+        """The task it was trained on."""
         return self.design['task']
 
     @property
     def stiffness(self) -> np.ndarray:
+        """The final design (3N,)."""
         return np.asarray(self.design['stiffness'], dtype=np.float64)
 
     def act(self, obs) -> np.ndarray:
+        """Deterministic action(s) in [-1, 1]^3 for raw observations (obs_size,) / (B, obs_size).
+
+        Raises:
+            ValueError: wrong length, NaN or infinity in the observation.
+        """
         obs = np.asarray(obs, dtype=np.float32)
         single = obs.ndim == 1
         if obs.shape[-1] != self.obs_size:
-            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects {self.obs_size}')
+            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects '
+                             f'{self.obs_size}')
         if not np.all(np.isfinite(obs)):
             raise ValueError('observation contains NaN or infinity')
         o = self.vecnorm.normalize_obs(obs[None] if single else obs)
@@ -127,11 +140,17 @@ class LoadedPolicy:
         return a[0] if single else a
 
 
-def load_policy(path, n_modules: Optional[int] = None) -> LoadedPolicy:
-    """Load a checkpoint directory. With ``n_modules`` given, refuse a checkpoint for another arm."""
-    import torch
-    import yaml
-    from stable_baselines3 import PPO
+def load_policy(path, n_modules: int | None = None) -> LoadedPolicy:
+    """Load a checkpoint directory. With ``n_modules`` given, refuse a checkpoint for another arm.
+
+    Raises:
+        FileNotFoundError: no such directory.
+        ValueError: incomplete checkpoint, another arm, or inconsistent observation size.
+    """
+    # lazy: torch / SB3 are heavy and only needed once a checkpoint is loaded
+    import torch  # noqa: PLC0415
+    import yaml  # noqa: PLC0415
+    from stable_baselines3 import PPO  # noqa: PLC0415
 
     path = Path(path)
     if not path.is_dir():
@@ -150,6 +169,7 @@ def load_policy(path, n_modules: Optional[int] = None) -> LoadedPolicy:
     vecnorm.training = False
     exp = model.observation_space.shape[0]
     if exp != int(design['obs_size']):
-        raise ValueError(f'checkpoint {path}: policy expects {exp} observations, design.json says {design["obs_size"]}')
+        raise ValueError(f'checkpoint {path}: policy expects {exp} observations, design.json '
+                         f'says {design["obs_size"]}')
     config = yaml.safe_load((path / 'config.yaml').read_text())
     return LoadedPolicy(path=path, model=model, vecnorm=vecnorm, design=design, config=config)

@@ -42,7 +42,9 @@ class DesignDistribution:
         return self.s_min + 0.5 * (z + 1.0) * (self.s_max - self.s_min)
 
     def to_normalised(self, s) -> np.ndarray:
-        return 2.0 * (np.asarray(s, dtype=np.float64) - self.s_min) / (self.s_max - self.s_min) - 1.0
+        """Physical stiffness (any shape) -> normalised coordinate (not clipped)."""
+        s = np.asarray(s, dtype=np.float64)
+        return 2.0 * (s - self.s_min) / (self.s_max - self.s_min) - 1.0
 
     # sampling and update ---------------------------------------------------------
     def sample(self, n: int):
@@ -53,9 +55,11 @@ class DesignDistribution:
         return z, self.to_stiffness(z)
 
     def log_prob(self, z) -> torch.Tensor:
+        """Log-density of designs ``z`` (n, dim) (unclipped, normalised): tensor (n,)."""
         z = torch.as_tensor(np.asarray(z), dtype=torch.float64)
         var = torch.exp(2 * self.log_std)
-        return (-0.5 * (z - self.mean) ** 2 / var - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        lp = -0.5 * (z - self.mean) ** 2 / var - self.log_std - 0.5 * math.log(2 * math.pi)
+        return lp.sum(-1)
 
     def update(self, z, returns) -> dict:
         """One score-function step from designs ``z`` (n, dim) and their mean returns (n,)."""
@@ -78,19 +82,23 @@ class DesignDistribution:
 
     @property
     def std(self) -> np.ndarray:
+        """Standard deviations (dim,), normalised units."""
         return np.exp(self.log_std.detach().numpy())
 
     @property
     def mean_np(self) -> np.ndarray:
+        """Means (dim,), normalised units (a copy)."""
         return self.mean.detach().numpy().copy()
 
     # persistence ---------------------------------------------------------------
     def state_dict(self) -> dict:
+        """Means, log stds, optimiser and generator state (for resuming)."""
         return {'mean': self.mean.detach().clone(), 'log_std': self.log_std.detach().clone(),
                 'opt': self.opt.state_dict(), 'rng': self.rng.bit_generator.state,
                 'dim': self.dim, 's_min': self.s_min, 's_max': self.s_max}
 
     def load_state_dict(self, st: dict) -> None:
+        """Restore a :meth:`state_dict`."""
         with torch.no_grad():
             self.mean.copy_(st['mean'])
             self.log_std.copy_(st['log_std'])

@@ -115,14 +115,16 @@ def model_warm_start(dist: DesignDistribution, task: TaskSpec, fm: ForwardModel,
     S_all, D_all, sc_all = (np.concatenate(x) for x in zip(*pairs[-3:]))
     good = sc_all < demo_max_mm
     return {'generations': hist, 'best_score_mm': best[0],
-            'demo_pairs': {'stiffness': S_all[good].tolist(), 'displacement_mm': D_all[good].tolist()},
+            'demo_pairs': {'stiffness': S_all[good].tolist(),
+                           'displacement_mm': D_all[good].tolist()},
             'best_stiffness': [float(x) for x in best[1]],
             'best_displacement_mm': [float(x) for x in best[2]],
             'mean': [float(x) for x in mz], 'std': [float(x) for x in dist.std],
             'solves': int(population * generations * waypoints)}
 
 
-def demonstrations(venv_core: ReachCore, pairs: dict, action_max_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def demonstrations(venv_core: ReachCore, pairs: dict,
+                   action_max_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Scripted episodes that drive each pair's tendons straight to its displacement and hold.
 
     Each arm of ``venv_core`` (a :class:`~origami_ros.envs.core.ReachCore`, with the training
@@ -155,8 +157,8 @@ def demonstrations(venv_core: ReachCore, pairs: dict, action_max_mm: float) -> t
     return np.concatenate(obs), np.concatenate(act).astype(np.float32)
 
 
-def behaviour_clone(model, vec, obs: np.ndarray, act: np.ndarray, epochs: int = 30, batch: int = 256,
-                    lr: float = 1e-3, seed: int = 0) -> float:
+def behaviour_clone(model, vec, obs: np.ndarray, act: np.ndarray, epochs: int = 30,
+                    batch: int = 256, lr: float = 1e-3, seed: int = 0) -> float:
     """Fit the PPO policy's mean action to demonstrations (MSE), before PPO starts.
 
     The VecNormalize observation statistics are first updated with the demonstrations, so the

@@ -70,7 +70,8 @@ class Randomisation:
         names = {f.name for f in fields(cls)}
         unknown = set(cfg) - names - {'enabled'}
         if unknown:
-            raise ValueError(f'randomisation: unknown keys {sorted(unknown)}; known: {sorted(names)}')
+            raise ValueError(f'randomisation: unknown keys {sorted(unknown)}; '
+                             f'known: {sorted(names)}')
         r = cls(**{k: float(v) for k, v in cfg.items() if k in names})
         return r if r.active else None
 
@@ -94,14 +95,15 @@ class Randomisation:
             kappa: nominal spherical-joint stiffness.
 
         Returns:
-            ``stiffness`` (B, 3N), ``force_limit`` (B,), ``kappa`` (B,), ``tendon_offset`` (B, 3) mm.
+            ``stiffness`` (B, 3N), ``force_limit`` (B,), ``kappa`` (B,),
+            ``tendon_offset`` (B, 3) mm.
         """
         S = np.asarray(stiffness, dtype=np.float64)
         B = S.shape[0]
         rel = rng.uniform(-self.stiffness_rel, self.stiffness_rel, S.shape)
         ab = rng.uniform(-self.stiffness_abs, self.stiffness_abs, S.shape)
         true = np.clip(S * (1.0 + rel) + ab, *TRUE_STIFFNESS_RANGE)
-        return {'stiffness': true,
-                'force_limit': force_limit * (1.0 + rng.uniform(-self.force_limit_rel, self.force_limit_rel, B)),
-                'kappa': kappa * (1.0 + rng.uniform(-self.kappa_rel, self.kappa_rel, B)),
-                'tendon_offset': rng.uniform(-self.tendon_offset_mm, self.tendon_offset_mm, (B, 3))}
+        fl = force_limit * (1.0 + rng.uniform(-self.force_limit_rel, self.force_limit_rel, B))
+        kp = kappa * (1.0 + rng.uniform(-self.kappa_rel, self.kappa_rel, B))
+        off = rng.uniform(-self.tendon_offset_mm, self.tendon_offset_mm, (B, 3))
+        return {'stiffness': true, 'force_limit': fl, 'kappa': kp, 'tendon_offset': off}
