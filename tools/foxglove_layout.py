@@ -5,8 +5,11 @@ Made with the Foxglove SDK's layout API (``foxglove.layouts``), from the channel
 
 * left: a 3-D panel with ``/viz/scene`` (the arm, chords coloured by VSJ stiffness or
   temperature, obstacles, goal, tip trail) and ``/viz/tf``, following ``base_link``;
-* right, top to bottom: tip-to-goal distance (mm); tendon displacement (mm) and tension; VSJ
-  temperature (°C) and stiffness (one series per VSJ); the planner's status (raw message).
+* right, tab *live* (the live view's channels), top to bottom: tip-to-goal distance (mm); tendon
+  displacement (mm) and tension; VSJ temperature (°C) and stiffness (one series per VSJ); the
+  planner's status (raw message);
+* right, tab *recording* (the recorded ROS topics of an episode file): tendon displacement (m,
+  ``/joint_states``), tip position (m), VSJ temperature and stiffness, the planner's status.
 
 ``test/test_foxglove_layout.py`` checks the shipped file is what this script writes and that it
 names only channels the node serves. Run ``python tools/foxglove_layout.py`` after changing a
@@ -52,8 +55,19 @@ def build() -> fl.Layout:
         fl.RawMessagesPanel(title='planner status', config=fl.RawMessagesConfig(
             topic_path='/viz/planner_status', expansion='all')),
     ]
-    right = fl.SplitContainer(direction='column',
-                              items=[fl.SplitItem(content=p) for p in plots])
+    recorded = [
+        _plot('tendon displacement (m)',
+              [(f'/joint_states.position[{k}]', f'tendon {k + 1}') for k in range(3)]),
+        _plot('tip position (m)', [(f'/tip_pose.pose.position.{a}', a) for a in 'xyz']),
+        _plot('VSJ temperature (°C)', [('/vsj_temperature.data', 'VSJ')], by_index=True),
+        _plot('VSJ stiffness', [('/vsj_stiffness.data', 'VSJ')], by_index=True),
+        fl.RawMessagesPanel(title='planner status', config=fl.RawMessagesConfig(
+            topic_path='/goal_status.data')),
+    ]
+    right = fl.TabContainer(selected_tab_index=0, tabs=[
+        fl.TabItem(title=title, content=fl.SplitContainer(
+            direction='column', items=[fl.SplitItem(content=p) for p in panels]))
+        for title, panels in (('live', plots), ('recording', recorded))])
     return fl.Layout(content=fl.SplitContainer(direction='row', items=[
         fl.SplitItem(proportion=3, content=three_d), fl.SplitItem(proportion=2, content=right)]))
 
