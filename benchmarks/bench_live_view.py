@@ -10,11 +10,14 @@ like a policy (5 mm random steps; joints at stiffness 1.0 so the arm moves); eve
 ``--ticks`` ticks alternate between
 
 * **without**: no other node;
+* **subscriber**: a bare rclpy process subscribed to the topics ``live_view`` takes, with no-op
+  callbacks (what any subscriber, e.g. ``ros2 topic echo``, costs the publishing sim);
 * **with**: a ``live_view`` process (default parameters, 10 Hz scene) subscribed to the sim's
   topics, and a Foxglove WebSocket client process subscribed to every channel it serves (so the
   scene is built, encoded and sent).
 
-Alternating blocks (without, with, without, ...) cancel slow drifts of the shared machine's load.
+Alternating blocks (without, subscriber, with, without, ...) cancel slow drifts of the shared
+machine's load.
 Reported: tick time (wall clock, and the CPU time of the ticking thread, which preemption by
 other processes does not inflate) median / p95 per condition and their ratio, the tick period
 jitter (time
@@ -67,6 +70,26 @@ with connect(sys.argv[1], subprotocols=['foxglove.sdk.v1'], open_timeout=20) as 
         else:
             n += 1
 print('received', n, flush=True)
+'''
+
+# the topics live_view subscribes, with no-op callbacks: what any subscriber costs the sim
+SUBSCRIBER = r'''
+import signal, sys
+import rclpy
+from geometry_msgs.msg import PoseArray, PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node('bench_subscriber')
+for t, typ in (('plate_poses', PoseArray), ('tip_pose', PoseStamped),
+               ('joint_states', JointState), ('vsj_stiffness', Float64MultiArray),
+               ('vsj_temperature', Float64MultiArray)):
+    node.create_subscription(typ, t, lambda m: None, 10)
+signal.signal(signal.SIGINT, lambda *a: sys.exit(0))
+try:
+    rclpy.spin(node)
+except SystemExit:
+    pass
 '''
 
 
@@ -191,35 +214,39 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(0)
     d = np.array([20.0, 5.0, 0.0])
     run_block(sim, ex, 50, rng, d)                          # warm up (numba, DDS)
-    res: dict = {c: {'tick_ms': [], 'tick_cpu_ms': [], 'jitter_ms': []}
-                 for c in ('without', 'with')}
+    conds = ('without', 'subscriber', 'with')
+    res: dict = {c: {'tick_ms': [], 'tick_cpu_ms': [], 'jitter_ms': []} for c in conds}
     live_cpu, live_wall, received = 0.0, 0.0, 0
     block_s = args.ticks / RATE_HZ
     try:
         for b in range(args.blocks):
-            r = run_block(sim, ex, args.ticks, rng, d)
-            for k in r:
-                res['without'][k].append(r[k])
-            print(f'block {b + 1}/{args.blocks} without: tick median '
-                  f'{np.median(r["tick_ms"]):.3f} ms', flush=True)
-
-            live, port = start_live_view(env, tmp / f'live_{b}.log')
-            client = subprocess.Popen([sys.executable, '-c', CLIENT, f'ws://127.0.0.1:{port}',
-                                       str(block_s + 8.0)], env=env, stdout=subprocess.PIPE,
-                                      text=True)
-            run_block(sim, ex, int(3 * RATE_HZ), rng, d)      # discovery, client subscribes
-            c0, t0 = cpu_seconds(live.pid), time.monotonic()
-            r = run_block(sim, ex, args.ticks, rng, d)
-            live_cpu += cpu_seconds(live.pid) - c0
-            live_wall += time.monotonic() - t0
-            for k in r:
-                res['with'][k].append(r[k])
-            out, _ = client.communicate(timeout=60)
-            received += int(out.split()[-1]) if out.strip() else 0
-            live.send_signal(2)
-            live.wait(20)
-            print(f'block {b + 1}/{args.blocks} with:    tick median '
-                  f'{np.median(r["tick_ms"]):.3f} ms', flush=True)
+            for cond in conds:
+                procs, client = [], None
+                if cond == 'subscriber':
+                    procs.append(subprocess.Popen([sys.executable, '-c', SUBSCRIBER], env=env))
+                elif cond == 'with':
+                    live, port = start_live_view(env, tmp / f'live_{b}.log')
+                    procs.append(live)
+                    client = subprocess.Popen(
+                        [sys.executable, '-c', CLIENT, f'ws://127.0.0.1:{port}',
+                         str(block_s + 8.0)], env=env, stdout=subprocess.PIPE, text=True)
+                if procs:
+                    run_block(sim, ex, int(3 * RATE_HZ), rng, d)   # discovery, subscriptions
+                c0, t0 = (cpu_seconds(procs[0].pid) if procs else 0.0), time.monotonic()
+                r = run_block(sim, ex, args.ticks, rng, d)
+                if cond == 'with':
+                    live_cpu += cpu_seconds(procs[0].pid) - c0
+                    live_wall += time.monotonic() - t0
+                    out, _ = client.communicate(timeout=60)
+                    received += int(out.split()[-1]) if out.strip() else 0
+                for p in procs:
+                    p.send_signal(2)
+                    p.wait(20)
+                for k in r:
+                    res[cond][k].append(r[k])
+                print(f'block {b + 1}/{args.blocks} {cond:<10}: tick median '
+                      f'{np.median(r["tick_ms"]):.3f} ms, CPU {np.median(r["tick_cpu_ms"]):.3f} '
+                      'ms', flush=True)
     finally:
         sim.destroy_node()
         rclpy.try_shutdown()
@@ -227,25 +254,26 @@ def main(argv: list[str] | None = None) -> int:
     report: dict = {'machine': {'cores': os.cpu_count(), 'cpu': cpu_model(),
                                 'loadavg_at_end': os.getloadavg()},
                     'rate_hz': RATE_HZ, 'blocks': args.blocks, 'ticks_per_block': args.ticks}
-    for cond in ('without', 'with'):
+    for cond in conds:
         report[cond] = {k: stats(np.concatenate(v)) for k, v in res[cond].items()}
-    report['tick_median_ratio_with_over_without'] = (report['with']['tick_ms']['median']
-                                                     / report['without']['tick_ms']['median'])
-    report['tick_p95_ratio_with_over_without'] = (report['with']['tick_ms']['p95']
-                                                  / report['without']['tick_ms']['p95'])
-    report['tick_cpu_median_ratio_with_over_without'] = (
-        report['with']['tick_cpu_ms']['median'] / report['without']['tick_cpu_ms']['median'])
+    for cond in ('subscriber', 'with'):
+        for k in ('tick_ms', 'tick_cpu_ms'):
+            for q in ('median', 'p95'):
+                report[f'{k}_{q}_ratio_{cond}_over_without'] = (report[cond][k][q]
+                                                               / report['without'][k][q])
     report['live_view_cpu_fraction_of_one_core'] = live_cpu / live_wall
     report['client_messages_received'] = received
     report['client_messages_per_s'] = received / (args.blocks * (block_s + 8.0))
-    print(f'\n{"":<10}{"tick median":>12}{"tick p95":>10}{"CPU median":>12}{"jitter p95":>12}'
+    print(f'\n{"":<12}{"tick median":>12}{"tick p95":>10}{"CPU median":>12}{"jitter p95":>12}'
           '  (ms)')
-    for cond in ('without', 'with'):
+    for cond in conds:
         t, c, j = (report[cond][k] for k in ('tick_ms', 'tick_cpu_ms', 'jitter_ms'))
-        print(f'{cond:<10}{t["median"]:>12.3f}{t["p95"]:>10.3f}{c["median"]:>12.3f}'
+        print(f'{cond:<12}{t["median"]:>12.3f}{t["p95"]:>10.3f}{c["median"]:>12.3f}'
               f'{j["p95"]:>12.3f}')
-    print(f'ratio with/without: median {report["tick_median_ratio_with_over_without"]:.3f}, '
-          f'p95 {report["tick_p95_ratio_with_over_without"]:.3f}; live_view used '
+    print(f'ratio with/without: median {report["tick_ms_median_ratio_with_over_without"]:.3f}, '
+          f'CPU median {report["tick_cpu_ms_median_ratio_with_over_without"]:.3f}; a bare '
+          f'subscriber: median {report["tick_ms_median_ratio_subscriber_over_without"]:.3f}, CPU '
+          f'{report["tick_cpu_ms_median_ratio_subscriber_over_without"]:.3f}; live_view used '
           f'{100 * report["live_view_cpu_fraction_of_one_core"]:.1f} % of a core; the client '
           f'received {received} messages')
     write_report(report, args.out)
