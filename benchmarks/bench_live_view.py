@@ -74,8 +74,8 @@ print('received', n, flush=True)
 
 # the topics live_view subscribes, with no-op callbacks: what any subscriber costs the sim
 SUBSCRIBER = r'''
-import signal, sys
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from geometry_msgs.msg import PoseArray, PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -85,10 +85,9 @@ for t, typ in (('plate_poses', PoseArray), ('tip_pose', PoseStamped),
                ('joint_states', JointState), ('vsj_stiffness', Float64MultiArray),
                ('vsj_temperature', Float64MultiArray)):
     node.create_subscription(typ, t, lambda m: None, 10)
-signal.signal(signal.SIGINT, lambda *a: sys.exit(0))
 try:
     rclpy.spin(node)
-except SystemExit:
+except (KeyboardInterrupt, ExternalShutdownException):
     pass
 '''
 
@@ -241,7 +240,11 @@ def main(argv: list[str] | None = None) -> int:
                     received += int(out.split()[-1]) if out.strip() else 0
                 for p in procs:
                     p.send_signal(2)
-                    p.wait(20)
+                    try:
+                        p.wait(20)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait(5)
                 for k in r:
                     res[cond][k].append(r[k])
                 print(f'block {b + 1}/{args.blocks} {cond:<10}: tick median '

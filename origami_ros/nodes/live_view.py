@@ -30,16 +30,16 @@ channel                 schema                   content
                                                  as ``{"text": ...}``)
 ======================  =======================  ==================================================
 
-Load: the SDK serialises and sends in its own (Rust) threads and only for subscribed channels;
-the node's Python work is the scene build at ``scene_rate_hz`` (about 1 ms) and a few small JSON
-dumps per sim tick. ``benchmarks/bench_live_view.py`` measures the sim tick with and without it.
+Load: the SDK serialises and sends in its own (Rust) threads; the node builds a channel's
+messages only while a client subscribes to it (the scene at ``scene_rate_hz``, about 2 ms per
+build, and a few small JSON objects per sim tick). ``benchmarks/bench_live_view.py`` measures the sim tick with and without it.
 
 Bad input (wrong lengths, NaN) is skipped with a rate-limited warning; nothing non-finite is sent.
 """
 from __future__ import annotations
 
 import json
-import time
+from collections.abc import Callable
 
 import foxglove
 import numpy as np
@@ -156,12 +156,10 @@ class LiveView(OrigamiNode):
             self.warn_throttled('tip_pose', 'tip_pose skipped: not finite')
             return
         self.scene.add_tip(tip)
-        self.ch_plot['viz/tip_goal'].log(tip_goal_distance(tip, self.scene.goal),
-                                         log_time=self._now_ns())
+        self._plot('viz/tip_goal', lambda: tip_goal_distance(tip, self.scene.goal))
 
     def _on_joints(self, msg: JointState) -> None:
-        self.ch_plot['viz/tendons'].log(tendon_state(msg.name, msg.position, msg.effort),
-                                        log_time=self._now_ns())
+        self._plot('viz/tendons', lambda: tendon_state(msg.name, msg.position, msg.effort))
 
     def _array(self, msg: Float64MultiArray, what: str) -> np.ndarray | None:
         a = np.asarray(msg.data, float)
@@ -180,8 +178,7 @@ class LiveView(OrigamiNode):
         a = self._array(msg, 'vsj_temperature')
         if a is not None:
             self.scene.set_temperature(a)
-            self.ch_plot['viz/vsj'].log(vsj_state(self.scene.stiffness, a),
-                                        log_time=self._now_ns())
+            self._plot('viz/vsj', lambda: vsj_state(self.scene.stiffness, a))
 
     def _on_goal(self, msg: PoseStamped) -> None:
         p = msg.pose.position
@@ -198,18 +195,23 @@ class LiveView(OrigamiNode):
             status = None
         if not isinstance(status, dict):
             status = {'text': msg.data}
-        self.ch_plot['viz/planner_status'].log(status, log_time=self._now_ns())
+        self._plot('viz/planner_status', lambda: status)
 
     # output -----------------------------------------------------------------------------
     def _publish_scene(self) -> None:
         if self.scene.plate_poses is None:
             return
         ns = self._now_ns()
-        t0 = time.perf_counter()
-        self.ch_scene.log(sdk.scene_update(self.scene.scene_update(ns)), log_time=ns)
-        self.ch_tf.log(sdk.frame_transforms(self.scene.frame_transforms(ns)), log_time=ns)
-        self.scene_count += 1
-        self.build_time = time.perf_counter() - t0
+        if self.ch_scene.has_sinks():          # built only while a client subscribes
+            self.ch_scene.log(sdk.scene_update(self.scene.scene_update(ns)), log_time=ns)
+            self.scene_count += 1
+        if self.ch_tf.has_sinks():
+            self.ch_tf.log(sdk.frame_transforms(self.scene.frame_transforms(ns)), log_time=ns)
+
+    def _plot(self, channel: str, build: Callable[[], dict]) -> None:
+        ch = self.ch_plot[channel]
+        if ch.has_sinks():
+            ch.log(build(), log_time=self._now_ns())
 
     def destroy_node(self) -> None:
         """Stop the WebSocket server, then destroy the node."""
