@@ -45,6 +45,11 @@ coopt_mb:                     # the improved variant (--design coopt_mb): coopt,
 coopt_ws:                     # ablation: the design warm start only (no demonstrations)
   lr: 2.0e-3
   warm_start: *warm_start
+library:                      # the any-goal controller (--design library --goal-library FILE)
+  demo_start:                 # fit the policy's mean to scripted plan-following episodes first
+    episodes: 512             # drawn from the goal library
+    epochs: 30
+    lr: 1.0e-3
 # Domain randomisation (issue 11): per episode the simulated arm differs from the design the
 # policy observes. Half-widths of uniform errors. enabled: false = the exact design.
 randomisation:

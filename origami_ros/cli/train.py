@@ -350,6 +350,20 @@ def main(argv: list[str] | None = None) -> int:
         vec = VecNormalize(venv, gamma=ppo_cfg['gamma'], **cfg['normalize'])
         model = PPO('MlpPolicy', vec, tensorboard_log=str(out / 'tensorboard'), seed=args.seed,
                     device='cpu', verbose=0, **ppo_kwargs(ppo_cfg, pol_cfg))
+        demo = (cfg.get('library') or {}).get('demo_start') if goal_lib is not None else None
+        if demo:
+            from origami_ros.design.rollout import library_demonstrations  # noqa: PLC0415
+            t0 = time.time()
+            n_demo = int(demo.get('episodes', 512))
+            core = ReachCore(venv.spec_task, n_demo, model=venv.core.model, randomisation=rnd,
+                             seed=args.seed + 1)
+            obs, acts = library_demonstrations(core, goal_lib['library'], n_demo, args.seed + 1)
+            mse = behaviour_clone(model, vec, obs, acts, epochs=int(demo.get('epochs', 30)),
+                                  lr=float(demo.get('lr', 1e-3)), seed=args.seed)
+            warm_report = {'demo_start': {'episodes': n_demo, 'samples': int(len(obs)),
+                                          'mse': mse, 'wall_s': round(time.time() - t0, 2)}}
+            print(f'policy start from {n_demo} plan demonstrations: MSE {mse:.4f} '
+                  f'({time.time() - t0:.1f} s)', flush=True)
         if dist is not None and method_cfg.get('warm_start'):
             t0 = time.time()
             warm_report = model_warm_start(dist, venv.spec_task, venv.core.model, seed=args.seed,
@@ -399,6 +413,19 @@ def main(argv: list[str] | None = None) -> int:
         return model.predict(vec.normalize_obs(o), deterministic=True)[0]
 
     def evaluate_now() -> dict:
+        if goal_lib is not None:   # any goal: 64 library entries, exact and randomised arms
+            from origami_ros.design.rollout import evaluate_library  # noqa: PLC0415
+            seed = int(ev_cfg.get('seed', 1000))
+            ex = evaluate_library(act, goal_lib['library'], spec, 64, seed)
+            row = {'success': float(ex['success'].mean()),
+                   'final_distance_mm': float(np.median(ex['final_distance_mm'])),
+                   'collided': float(ex['collided'].mean())}
+            if rnd is not None:
+                r = evaluate_library(act, goal_lib['library'], spec, 64, seed, randomisation=rnd)
+                row.update(dr_success=float(r['success'].mean()),
+                           dr_collision=float(r['collided'].mean()),
+                           dr_median_distance_mm=float(np.median(r['final_distance_mm'])))
+            return row
         S = final_design()[0]
         ex = evaluate_batch(act, spec, S, 1)
         row = {'success': float(ex['success'][0]),

@@ -95,3 +95,71 @@ def run_open_loop(plans: list[ReachPlan], spec: TaskSpec) -> dict:
         return (target - core.d_cmd) / spec.action_max_mm
 
     return _run(core, spec, act, spec.max_steps)
+
+
+def library_demonstrations(core: ReachCore, library: GoalLibrary, n: int, seed: int
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Scripted any-goal episodes for a behaviour-cloning start of the policy.
+
+    ``n`` entries of ``library`` (drawn with ``seed``) run on the arms of ``core`` (a core of
+    ``n`` arms, with the training randomisation if any): goal, design and hint in the
+    observation, and the action that follows the plan (straight to the hint's waypoint, then
+    to its final displacement, at most one full step a tick) for a whole episode.
+
+    Args:
+        core: a :class:`~origami_ros.envs.core.ReachCore` with ``n`` arms.
+        library: the training goal library.
+        n: number of demonstration episodes.
+        seed: draw seed.
+
+    Returns:
+        Observations (M, obs) and actions (M, 3) in [-1, 1] of the steps before any collision.
+    """
+    draw = library.sample(np.random.default_rng(seed), n)
+    core.set_stiffness(draw['stiffness'])
+    core.reset()
+    core.goal[:] = draw['goal']
+    core.hint = draw['hint'].copy()
+    core.obs_size = core.obs_size + draw['hint'].shape[1]
+    way, final = draw['hint'][:, :3], draw['hint'][:, 3:]
+    passed = np.zeros(n, dtype=bool)
+    alive = np.ones(n, dtype=bool)
+    obs, act = [], []
+    step = core.task.action_max_mm
+    for _ in range(core.task.max_steps):
+        passed |= np.all(np.abs(core.d_cmd - way) < 1e-9, axis=1)
+        target = np.where(passed[:, None], final, way)
+        a = np.clip((target - core.d_cmd) / step, -1.0, 1.0)
+        obs.append(core.observation()[alive])
+        act.append(a[alive])
+        _, term, _, _ = core.step(a)
+        alive &= ~term
+        if not alive.any():
+            break
+    return np.concatenate(obs), np.concatenate(act).astype(np.float32)
+
+
+def evaluate_library(act, library: GoalLibrary, spec: TaskSpec, n: int, seed: int,
+                     randomisation=None) -> dict:
+    """Deterministic closed-loop episodes on ``n`` entries of ``library`` (training-time check).
+
+    Args:
+        act: policy, observations (B, obs) -> actions (B, 3) in [-1, 1].
+        library: goal library (goals, designs, hints).
+        spec: the task.
+        n: number of entries (drawn with ``seed``).
+        seed: draw seed (also of the randomisation).
+        randomisation: model error per episode, or None for the exact design.
+
+    Returns:
+        As :func:`run_policy`.
+    """
+    draw = library.sample(np.random.default_rng(seed), n)
+    core = ReachCore(spec, n, randomisation=randomisation, seed=seed)
+    core.set_stiffness(draw['stiffness'])
+    core.reset()
+    core.goal[:] = draw['goal']
+    core.hint = draw['hint'].copy()
+    core.obs_size = core.obs_size + draw['hint'].shape[1]
+    return _run(core, spec, lambda t: np.asarray(act(core.observation()), dtype=np.float64),
+                spec.max_steps)
