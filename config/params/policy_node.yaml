@@ -72,3 +72,15 @@ policy_node:
     description: "Shortest interval between two warnings about the same problem (s)."
     validation:
       bounds<>: [0.0, 3600.0]
+  planner_time_limit:
+    type: double
+    default_value: 10.0
+    description: "Any-goal checkpoints: time limit of the planner for a new goal (s); it runs in a worker thread."
+    validation:
+      bounds<>: [0.1, 600.0]
+  release_tolerance:
+    type: double
+    default_value: 0.0005
+    description: "Any-goal checkpoints: a tendon counts as released when its measured displacement is below this (m)."
+    validation:
+      bounds<>: [0.0, 0.01]

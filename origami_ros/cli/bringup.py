@@ -3,6 +3,7 @@
     origami-bringup                                  # shipped checkpoints/one_obstacle/coopt
     origami-bringup --checkpoint DIR --out DIR --timeout 120
     origami-bringup --live [--port 8765]             # also serve it to Foxglove (live_view)
+    origami-bringup --goals "-55,5,45;-45,-10,60"   # any goal: plan, reheat, drive, per goal
 
 The wheel-only stand-in for ``ros2 launch origami_ros origami_bringup.launch.py`` (which starts
 the same nodes as separate processes on a full ROS 2 install). It
@@ -18,6 +19,15 @@ the same nodes as separate processes on a full ROS 2 install). It
    recorder finish the episode file;
 4. reads the recording back (``rosbags``) and prints one JSON object: final tip-goal distance
    (mm), whether the arm collided, success, steps, and the recording's path.
+
+With ``--goals "x,y,z;x,y,z"`` (mm) it runs the any-goal flow instead (:func:`run_goals`):
+``checkpoints/<task>/any_goal`` (or ``--checkpoint``), and for each goal in turn a
+``/goal_pose`` to the policy node, which plans, releases the tendons, sends the new stiffness
+to the scheduler, waits for ``/stiffness_ready`` and drives (:mod:`origami_ros.nodes.policy_node`);
+one MCAP per goal (with ``/goal_pose``, ``/target_stiffness``, ``/vsj_heater_setpoints``,
+``/vsj_temperature`` and ``/goal_status`` besides the usual topics), one JSON line per goal
+(``goal_mm``, ``feasible``, ``final_distance_mm``, ``collided``, ``success``, ``recording``) and a
+summary line; exit 0 only if every feasible goal was reached (2: bad ``--goals``).
 
 Exit status: 0 when the episode succeeded (final distance below the task's ``success_mm``, 3 mm,
 and no collision), 1 when it failed, 2 on a configuration error (no checkpoint, wrong arm),
@@ -294,6 +304,167 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
             _signal.signal(_signal.SIGTERM, old_term)
 
 
+ANY_GOAL_TOPICS = ['goal_pose', 'target_stiffness', 'vsj_heater_setpoints', 'vsj_temperature',
+                   'goal_status']
+
+
+def parse_goals(text: str) -> list:
+    """``"x,y,z;x,y,z"`` (mm) -> list of (3,) arrays; ``ValueError`` naming the bad entry."""
+    import numpy as np
+    goals = []
+    for i, part in enumerate(p for p in str(text).split(';') if p.strip()):
+        try:
+            g = np.array([float(v) for v in part.split(',')])
+        except ValueError:
+            g = np.zeros(0)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ValueError(f'--goals entry {i + 1} ({part.strip()!r}) is not three finite '
+                             f'numbers x,y,z in mm')
+        goals.append(g)
+    if not goals:
+        raise ValueError('--goals is empty; give "x,y,z;x,y,z" in mm')
+    return goals
+
+
+def run_goals(goals, checkpoint: Optional[str] = None, out: Optional[str] = None,
+              timeout: Optional[float] = None, emit=None, log=None, namespace: str = '') -> dict:
+    """The any-goal flow for each goal in turn (module docstring); returns the summary.
+
+    Args:
+        goals: goals (3,) in mm.
+        checkpoint: an any-goal checkpoint (default ``checkpoints/<task>/any_goal``, task of
+            config/bringup.yaml).
+        out: directory of the recordings.
+        timeout: seconds per goal.
+        emit: ``emit(dict)`` for each goal's result line (default: print JSON).
+        log: ``log(text)`` for progress lines (default: stderr).
+        namespace: ROS namespace of the nodes.
+
+    Returns:
+        The summary (``goals``, ``feasible``, ``reached``, ``exit_code``, ...).
+    """
+    import numpy as np
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import String
+
+    from origami_ros.control import read_checkpoint_design
+    from origami_ros.nodes.common import StartupError, param_overrides
+    from origami_ros.nodes.policy_node import QOS_STATUS
+
+    log = log or (lambda s: print(f'[bringup] {s}', file=sys.stderr, flush=True))
+    emit = emit or (lambda d: print(json.dumps(d), flush=True))
+    bs = bringup_settings()
+    if checkpoint is None:
+        from origami_ros.ckpt_paths import default_checkpoint
+        found = default_checkpoint(str(bs.get('task', 'one_obstacle')), 'any_goal')
+        if found is None:
+            return {'exit_code': 2, 'error': 'no any-goal checkpoint found '
+                    '(checkpoints/<task>/any_goal); give --checkpoint DIR'}
+        checkpoint = str(found)
+    checkpoint = str(Path(checkpoint).expanduser().resolve())
+    try:
+        design = read_checkpoint_design(checkpoint)
+    except (OSError, ValueError) as e:
+        return {'exit_code': 2, 'error': str(e)}
+    if not design.get('any_goal'):
+        return {'exit_code': 2, 'error': f'checkpoint {checkpoint} is not an any-goal checkpoint'}
+    n = int(design['n_modules'])
+    out = str(Path(out or bs.get('out', 'out/bringup')).expanduser().resolve())
+    per_goal = float(timeout if timeout is not None else 120.0)
+    params = node_parameters()
+    params['sim_node'].update(n_modules=n, task=design['task'])
+    params['stiffness_scheduler'].update(n_modules=n, design_file=checkpoint)
+    params['stiffness_scheduler'].pop('target_stiffness', None)
+    params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
+    topics = list(params['episode_recorder'].get('topics') or [])
+    params['episode_recorder'].update(output_dir=out, auto_start=False, file_prefix='goal',
+                                      topics=topics + [t for t in ANY_GOAL_TOPICS
+                                                       if t not in topics])
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    rclpy.init(args=['origami-bringup'], signal_handler_options=SignalHandlerOptions.NO)
+    nodes = []
+    summary: dict = {'checkpoint': checkpoint, 'task': design['task'], 'goals': len(goals)}
+    results = []
+    try:
+        try:
+            for name in NODES:
+                nodes.append(node_class(name)(namespace=ns or None,
+                                              parameter_overrides=param_overrides(params[name])))
+        except StartupError as e:
+            summary.update(exit_code=2, error=str(e))
+            return summary
+        by = dict(zip(NODES, nodes))
+        rec = by['episode_recorder']
+        client = rclpy.create_node('bringup_goals', namespace=ns or None)
+        nodes.append(client)
+        pub_goal = client.create_publisher(PoseStamped, 'goal_pose', 10)
+        statuses: list = []
+        client.create_subscription(String, 'goal_status',
+                                   lambda m: statuses.append(json.loads(m.data)), QOS_STATUS)
+        ex = SingleThreadedExecutor()
+        for nd in nodes:
+            ex.add_node(nd)
+
+        def spin_until(pred, deadline) -> bool:
+            while not pred():
+                if time.monotonic() > deadline:
+                    return False
+                ex.spin_once(timeout_sec=0.05)
+            return True
+
+        spin_until(lambda: pub_goal.get_subscription_count() > 0, time.monotonic() + 10.0)
+        for i, g in enumerate(goals):
+            gid = i + 1
+            path = rec.start_episode()
+            spin_until(lambda: False, time.monotonic() + 0.3)   # recorder subscriptions settle
+            msg = PoseStamped()
+            msg.header.frame_id = str(params['policy_node'].get('frame_id', 'base_link'))
+            msg.header.stamp = client.get_clock().now().to_msg()
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) * 1e-3
+                                                                             for v in g)
+            msg.pose.orientation.w = 1.0
+            log(f'goal {gid}: {np.round(g, 2).tolist()} mm')
+            pub_goal.publish(msg)
+
+            def final():
+                return next((s for s in statuses if s.get('goal_id') == gid
+                             and s.get('status') in ('done', 'refused')), None)
+            ok = spin_until(lambda: final() is not None, time.monotonic() + per_goal)
+            st = final() or {}
+            if st.get('status') == 'done':       # the recorder stops stop_delay after done
+                spin_until(lambda: rec.writer is None, time.monotonic() + 5.0)
+            rec.stop_episode(f'goal {gid}')
+            res = {'goal_mm': np.round(g, 4).tolist(), 'feasible': st.get('status') == 'done',
+                   'final_distance_mm': st.get('final_distance_mm'),
+                   'collided': bool(st.get('collided', False)),
+                   'success': bool(st.get('success', False)), 'recording': str(path)}
+            if st.get('status') == 'refused':
+                res['closest_tip_mm'] = st.get('closest_tip_mm')
+            if not ok:
+                res['error'] = f'timeout after {per_goal:g} s'
+            results.append(res)
+            emit(res)
+        feas = [r for r in results if r['feasible']]
+        reached = [r for r in feas if r['success']]
+        timeouts = [r for r in results if 'error' in r]
+        summary.update(feasible=len(feas), reached=len(reached), timeouts=len(timeouts),
+                       exit_code=0 if len(reached) == len(feas) and not timeouts else 1)
+        return summary
+    except KeyboardInterrupt:
+        summary.update(exit_code=130, error='interrupted')
+        return summary
+    finally:
+        for nd in reversed(nodes):
+            try:
+                nd.destroy_node()
+            except Exception as e:  # pragma: no cover
+                log(f'destroying {nd.get_name()} failed: {e}')
+        rclpy.try_shutdown()
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog='origami-bringup', description=__doc__.split('\n')[0])
     ap.add_argument('--checkpoint', default=None,
@@ -308,7 +479,23 @@ def main(argv: Optional[List[str]] = None) -> int:
                     help='also serve the arm to Foxglove (live_view, ws://127.0.0.1:PORT)')
     ap.add_argument('--port', type=int, default=8765,
                     help='port of the live view (with --live; default 8765)')
+    ap.add_argument('--goals', default=None,
+                    help='any goal: "x,y,z;x,y,z" in mm, run in turn with the any-goal checkpoint')
+    ap.add_argument('--goal-timeout', type=float, default=120.0,
+                    help='seconds per goal with --goals (default 120)')
     args = ap.parse_args(argv)
+    if args.goals is not None:
+        try:
+            goals = parse_goals(args.goals)
+        except ValueError as e:
+            print(f'origami-bringup: {e}', file=sys.stderr)
+            return 2
+        res = run_goals(goals, args.checkpoint, args.out, args.goal_timeout,
+                        namespace=args.namespace)
+        if 'error' in res and res.get('exit_code') == 2:
+            print(f'origami-bringup: {res["error"]}', file=sys.stderr)
+        print(json.dumps({'summary': res}), flush=True)
+        return int(res.get('exit_code', 1))
     extra = {}
     if args.policy_rate is not None:
         extra['policy_node'] = {'rate_hz': float(args.policy_rate)}

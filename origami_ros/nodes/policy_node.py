@@ -35,6 +35,22 @@ Publications: ``/tendon_command`` (std_msgs/Float64MultiArray, 3 absolute displa
 episode runs, true once it is over). Service ``~/restart`` (std_srvs/Trigger): a new episode from
 D = 0 (reset the arm first, e.g. ``/reset`` of sim_node).
 
+Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``):
+a goal on ``/goal_pose`` (or the ``goal`` parameter at start-up) reconfigures the arm in the
+order of :mod:`origami_ros.design.reconfigure`: the planner runs in a worker thread (the node's
+callbacks keep running; the arm holds its last command), an infeasible goal is refused with a
+warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
+are released (commanded to 0 in steps of at most ``step_limit`` from the measured displacement,
+until every tendon is seen within ``release_tolerance`` of 0), the plan's stiffness goes to the
+scheduler on ``/target_stiffness``, the node waits for ``/stiffness_ready`` to drop and return,
+and the any-goal policy drives a new episode (goal, measured stiffness and the plan hint in its
+observation). A new goal pre-empts the running one in the same order. Every phase change and
+the outcome are published as JSON on ``/goal_status`` (std_msgs/String, reliable,
+transient-local, depth 10): ``{"goal_id", "goal_mm", "status": planning | refused | releasing |
+heating | driving | done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``,
+``collided``, ``success``, ``steps``, ``stiffness``, ``plan_s``; ``refused`` carries
+``closest_tip_mm`` and ``closest_distance_mm``. ``/episode_done`` turns true with ``done``.
+
 Holding: when an input is missing or older than ``input_timeout`` the node republishes its last
 command (if it has sent one) at ``rate_hz`` and does not step, with a rate-limited warning naming
 the stale input. Bad input (wrong length, NaN, infinity, wrong frame, missing joints) is dropped
@@ -42,14 +58,17 @@ with a rate-limited warning; the input then goes stale.
 """
 from __future__ import annotations
 
+import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import List, Optional
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64MultiArray
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.model.params import ModelParams
@@ -59,6 +78,10 @@ from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, Sta
                                       run_node, validate_array)
 
 MM = 1e-3
+#: /goal_status: reliable, transient-local, depth 10 (a late subscriber sees the recent history)
+QOS_STATUS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class PolicyNode(OrigamiNode):
@@ -84,7 +107,9 @@ class PolicyNode(OrigamiNode):
         self.checkpoint = ckpt
         try:
             design = read_checkpoint_design(ckpt)
-            check_checkpoint_arm(design, self.n, observation_size(self.n), ckpt)
+            self.any_goal = bool(design.get('any_goal'))
+            hint_n = int(design.get('hint_size', 0)) if self.any_goal else 0
+            check_checkpoint_arm(design, self.n, observation_size(self.n) + hint_n, ckpt)
         except (OSError, ValueError) as e:
             raise StartupError(f'parameter checkpoint = {ckpt} refused: {e}') from None
         try:
@@ -104,8 +129,14 @@ class PolicyNode(OrigamiNode):
         goal_mm = np.asarray(goal, float) / MM if goal else np.asarray(self.task.goal, float)
         mp = ModelParams.from_config()
         self.b_ini, self.model_d_max_mm = mp.b_ini, float(mp.d_max)
+        build_obs = build_observation
+        if self.any_goal:
+            self.hint = np.zeros(hint_n)
+
+            def build_obs(*a):   # the any-goal observation: the paper's entries + plan hint
+                return np.concatenate([build_observation(*a), self.hint.astype(np.float32)])
         self.ctl = PolicyController(
-            act=self._act, build_obs=build_observation, n_modules=self.n, goal_mm=goal_mm,
+            act=self._act, build_obs=build_obs, n_modules=self.n, goal_mm=goal_mm,
             b_ini=self.b_ini, action_max_mm=float(self.task.action_max_mm),
             step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm(),
             max_steps=self._max_steps(), input_timeout=self.params.input_timeout,
@@ -127,13 +158,148 @@ class PolicyNode(OrigamiNode):
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
         self.create_service(Trigger, '~/restart', self._on_restart)
         self.pub_done.publish(Bool(data=False))
+        self._last_sent_mm: Optional[np.ndarray] = None
+        self._tendons_mm: Optional[np.ndarray] = None
+        if self.any_goal:
+            self._setup_any_goal()
         self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
         self.params_ready()
         g = np.round(self.ctl.goal_mm * MM, 4).tolist()
         self.get_logger().info(
             f'policy_node: checkpoint {ckpt} (task {design["task"]}, {self.n} modules, '
             f'obs {design["obs_size"]}), goal {g} m, {self.params.rate_hz:g} Hz, '
-            f'{self.ctl.max_steps} steps per episode; waiting for /stiffness_ready')
+            f'{self.ctl.max_steps} steps per episode; '
+            + ('any goal: waiting for /goal_pose' if self.any_goal
+               else 'waiting for /stiffness_ready'))
+        if self.any_goal and goal:
+            self._start_goal(goal_mm)
+
+    # any goal -------------------------------------------------------------------------
+    def _setup_any_goal(self) -> None:
+        """Publishers, planner thread and flow of the any-goal reconfiguration."""
+        # lazy: the planner (and its numba kernels) only for any-goal checkpoints
+        from origami_ros.design.reconfigure import GoalFlow  # noqa: PLC0415
+        from origami_ros.model import ForwardModel  # noqa: PLC0415
+        self.flow = GoalFlow(step_limit_mm=self._step_limit_mm(),
+                             release_tol_mm=self.params.release_tolerance / MM)
+        self.ctl.done, self.ctl.done_reason = True, 'no goal yet'
+        self._done_announced = True
+        self.pub_target = self.create_publisher(Float64MultiArray, 'target_stiffness',
+                                                QOS_DEFAULT)
+        self.pub_status = self.create_publisher(String, 'goal_status', QOS_STATUS)
+        self._plan_model = ForwardModel(n_modules=self.n)    # used by the planner thread only
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='planner')
+        self._plans: dict = {}
+
+    def _status(self, status: str, **extra) -> None:
+        g = self.flow.pending_goal if status in ('planning', 'refused') else self.flow.goal_mm
+        msg = {'goal_id': self.flow.goal_id, 'status': status,
+               'goal_mm': None if g is None else np.round(g, 4).tolist(), **extra}
+        self.pub_status.publish(String(data=json.dumps(msg)))
+
+    def _plan(self, goal_mm: np.ndarray):
+        from origami_ros.design import plan_reach  # noqa: PLC0415 - lazy, see _setup_any_goal
+        return plan_reach(goal_mm, self.task, n_modules=self.n, seed=0,
+                          time_limit_s=float(self.params.planner_time_limit),
+                          model=self._plan_model)
+
+    def _start_goal(self, goal_mm) -> None:
+        gid = self.flow.new_goal(goal_mm)
+        self._plans[gid] = (np.asarray(goal_mm, float), self._pool.submit(self._plan, goal_mm))
+        self.get_logger().info(f'goal {gid}: {np.round(np.asarray(goal_mm) * MM, 4).tolist()} m; '
+                               f'planning a design for it')
+        self._status('planning')
+
+    def _collect_plans(self) -> None:
+        for gid, (goal_mm, fut) in list(self._plans.items()):
+            if not fut.done():
+                continue
+            del self._plans[gid]
+            try:
+                plan = fut.result()
+            except Exception as e:  # a planner error refuses the goal, never kills the node
+                self.get_logger().error(f'goal {gid}: planner failed: {e}')
+                if gid == self.flow.goal_id and self.flow.phase == 'planning':
+                    self.flow.phase, self.flow.goal_mm, self.flow.plan = self.flow._before
+                    self._status('refused', error=str(e))
+                continue
+            outcome = self.flow.planned(gid, plan)
+            if outcome == 'refused':
+                c = np.round(plan.closest_tip * MM, 4).tolist()
+                self.get_logger().warning(
+                    f'goal {gid} {np.round(goal_mm * MM, 4).tolist()} m refused: no design '
+                    f'reaches it (planner, {plan.solve_s:.2f} s); the closest reachable point '
+                    f'found is {c} m, {plan.final_distance_mm:.1f} mm away. The arm is left '
+                    f'as it is.')
+                self._status('refused', closest_tip_mm=np.round(plan.closest_tip, 3).tolist(),
+                             closest_distance_mm=round(plan.final_distance_mm, 3),
+                             plan_s=round(plan.solve_s, 3))
+            elif outcome == 'accepted':
+                self.get_logger().info(
+                    f'goal {gid}: plan found in {plan.solve_s:.2f} s (final distance '
+                    f'{plan.final_distance_mm:.2f} mm); releasing the tendons')
+                self._status('releasing', plan_s=round(plan.solve_s, 3),
+                             stiffness=np.round(plan.stiffness, 4).tolist())
+
+    def _tick_any_goal(self, now: float) -> None:
+        self._collect_plans()
+        ph = self.flow.phase
+        if ph == 'planning':
+            if self._last_sent_mm is not None:
+                self._publish(self._last_sent_mm)                 # hold while planning
+        elif ph == 'releasing':
+            if self._tendons_mm is None or self.ctl.inputs.stale(now, self.params.input_timeout,
+                                                                 ('joint_states',)):
+                self.warn_throttled('release/stale', 'releasing: no fresh /joint_states; '
+                                                     'holding')
+                return
+            cmd, released = self.flow.release_command(self._tendons_mm, self._last_sent_mm)
+            self._publish(cmd)
+            if released:
+                target = self.flow.target_to_send(self.ready)
+                m = Float64MultiArray()
+                m.data = [float(v) for v in target]
+                self.pub_target.publish(m)
+                self.get_logger().info(f'goal {self.flow.goal_id}: tendons released; new '
+                                       f'stiffness sent to the scheduler; waiting for '
+                                       f'/stiffness_ready')
+                self._status('heating')
+        elif ph == 'driving':
+            self._tick_policy(now)
+            if self.ctl.done and not self._done_announced:
+                # the outcome once the arm has reported the state of the last command
+                # (PolicyController keeps its snapshot of the inputs at that command)
+                snap = self.ctl._snap
+                if snap is None or self.ctl.inputs.updates_since(snap, ('tip_pose',)) >= 1:
+                    self._any_goal_done()
+
+    def _start_driving(self) -> None:
+        from origami_ros.envs.goals import plan_hint  # noqa: PLC0415 - lazy, see _setup_any_goal
+        plan = self.flow.plan
+        self.hint[:] = plan_hint(plan.tendon_path)
+        self.ctl.reset()
+        self.ctl.set_goal(self.flow.goal_mm)
+        self._done_announced = False
+        self.pub_done.publish(Bool(data=False))
+        self.get_logger().info(f'goal {self.flow.goal_id}: /stiffness_ready; the policy drives')
+        self._status('driving')
+
+    def _any_goal_done(self) -> None:
+        self._done_announced = True
+        self.flow.finished()
+        tip = self.ctl.inputs.get('tip_pose')
+        dist = float(np.linalg.norm(np.asarray(tip) - self.flow.goal_mm))
+        collided = self.ctl.done_reason == 'collision' or bool(self.ctl.collision)
+        success = dist < float(self.task.success_mm) and not collided
+        plan = self.flow.plan
+        self._status('done', final_tip_mm=np.round(tip, 3).tolist(),
+                     final_distance_mm=round(dist, 3), collided=collided, success=success,
+                     steps=int(self.ctl.steps), stiffness=np.round(plan.stiffness, 4).tolist(),
+                     plan_s=round(plan.solve_s, 3), feasible=True)
+        self.pub_done.publish(Bool(data=True))
+        self.get_logger().info(f'goal {self.flow.goal_id}: episode done after {self.ctl.steps} '
+                               f'steps; final distance {dist:.2f} mm, collided {collided}, '
+                               f'success {success}')
 
     # parameters -------------------------------------------------------------------------
     def check_params(self, params) -> Optional[str]:
@@ -184,11 +350,12 @@ class PolicyNode(OrigamiNode):
     # inputs -----------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
         try:
-            _, gamma = parse_joint_states(msg.name, msg.position, self.n)
+            tendons, gamma = parse_joint_states(msg.name, msg.position, self.n)
         except ValueError as e:
             self.warn_throttled('joint_states/rejected',
                                 f'{self.resolve_topic_name("joint_states")} rejected: {e}')
             return
+        self._tendons_mm = tendons / MM
         self.ctl.set_joint_states(gamma, time.monotonic())
 
     def _on_stiffness(self, msg: Float64MultiArray):
@@ -233,10 +400,14 @@ class PolicyNode(OrigamiNode):
                                    + ('' if msg.data or self.ctl.steps == 0 else
                                       ': pausing the episode'))
         self.ready = bool(msg.data)
+        if self.any_goal and self.flow.stiffness_ready(self.ready):
+            self._start_driving()
 
     def _on_goal(self, msg: PoseStamped):
         arr = self._pose_position(msg, 'goal_pose', 1.0)
-        if arr is not None:
+        if arr is not None and self.any_goal:
+            self._start_goal(arr / MM)
+        elif arr is not None:
             self.ctl.set_goal(arr / MM)
             self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from /goal_pose')
 
@@ -259,13 +430,26 @@ class PolicyNode(OrigamiNode):
         return a
 
     def _publish(self, cmd_mm: np.ndarray):
+        c = np.clip(np.asarray(cmd_mm, float), 0.0, self._d_max_mm())
         m = Float64MultiArray()
-        m.data = [float(v) * MM for v in np.clip(cmd_mm, 0.0, self._d_max_mm())]
+        m.data = [float(v) * MM for v in c]
         self.pub_cmd.publish(m)
+        self._last_sent_mm = c.copy()
 
     def _tick(self):
+        if self.any_goal:
+            try:
+                self._tick_any_goal(time.monotonic())
+            except Exception as e:  # never die in the control loop
+                self.warn_throttled('tick/error', f'any-goal step failed: {e}; holding')
+            return
+        self._tick_policy(time.monotonic())
+        if self.ctl.done and not self._done_announced:
+            self._episode_done()
+
+    def _tick_policy(self, now: float):
         try:
-            d = self.ctl.tick(time.monotonic(), self.ready)
+            d = self.ctl.tick(now, self.ready)
         except Exception as e:  # never die in the control loop
             self.warn_throttled('tick/error', f'policy step failed: {e}; holding')
             return
@@ -290,9 +474,13 @@ class PolicyNode(OrigamiNode):
                 self.warn_throttled('clamped/range', f'command clamped to [0, '
                                                      f'{self._d_max_mm() * MM:g}] m')
             self._publish(d.command_mm)
-        if self.ctl.done and not self._done_announced:
-            self._episode_done()
         self._last_kind = kind
+
+    def destroy_node(self):
+        """Stop the planner thread (a running plan finishes within its time limit)."""
+        if getattr(self, '_pool', None) is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        return super().destroy_node()
 
     def _episode_done(self):
         self._done_announced = True

@@ -1,0 +1,138 @@
+"""Reconfiguration for a new goal: the order the policy node follows (pure logic, no rclpy).
+
+A goal arriving at run time (``/goal_pose``) goes through these phases
+(:class:`GoalFlow`, driven by the node's timer; each method says what to publish):
+
+``planning``   the planner runs (in a worker thread of the node: it never blocks the node's
+               callbacks); the arm holds its last command and the policy does not step. The
+               plan comes first because an infeasible goal must leave the arm as it is: it is
+               refused with a warning naming the closest reachable point, and the flow returns
+               to where it was (a running episode continues, an idle arm stays idle).
+``releasing``  the tendons are commanded back to 0 in steps of at most the step limit from the
+               arm's measured displacement, until the arm reports every tendon within
+               ``release_tol_mm`` of 0 (commanded 0 and seen released); the scheduler refuses to
+               change stiffness under load, so this comes before the new target.
+``heating``    the plan's stiffness goes to the scheduler (``/target_stiffness``); the flow waits
+               for ``/stiffness_ready`` to drop (the scheduler saw the new target) and come back
+               true (every VSJ within tolerance for the settle time).
+``driving``    the any-goal policy drives from D = 0 (a new episode) with the goal, the measured
+               stiffness and the plan hint in its observation.
+``done``       the outcome is published (JSON on ``goal_status``, ``/episode_done`` true).
+
+A new goal in any phase pre-empts the current one and starts again at ``planning``; a plan that
+arrives for a goal that has since been replaced is dropped (goal ids).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PHASES = ('idle', 'planning', 'releasing', 'heating', 'driving', 'done')
+
+
+@dataclass
+class GoalFlow:
+    """State of the reconfiguration (module docstring).
+
+    Attributes:
+        step_limit_mm: largest change of a tendon command per tick, mm.
+        release_tol_mm: a tendon counts as released below this measured displacement, mm.
+        phase: current phase (one of ``PHASES``).
+        goal_id: id of the latest goal (increases with every goal).
+        goal_mm: (3,) the goal being served, mm (None before the first).
+        plan: the feasible plan of the goal being served.
+        pending_goal: (3,) the goal being planned, mm.
+    """
+
+    step_limit_mm: float = 5.0
+    release_tol_mm: float = 0.5
+    phase: str = 'idle'
+    goal_id: int = 0
+    goal_mm: np.ndarray | None = None
+    plan: object = None
+    pending_goal: np.ndarray | None = None
+    _before: tuple = field(default=('idle', None, None), repr=False)
+    _seen_not_ready: bool = False
+    _target_sent: bool = False
+
+    def new_goal(self, goal_mm) -> int:
+        """A new goal pre-empts whatever runs; returns its id (give it to :meth:`planned`)."""
+        if self.phase != 'planning':
+            self._before = (self.phase, self.goal_mm, self.plan)
+        self.goal_id += 1
+        self.phase = 'planning'
+        self.pending_goal = np.asarray(goal_mm, dtype=np.float64).reshape(3)
+        return self.goal_id
+
+    def planned(self, goal_id: int, plan) -> str:
+        """The planner's result for goal ``goal_id``.
+
+        Returns:
+            ``stale`` (a newer goal came meanwhile: ignored), ``refused`` (infeasible: the flow
+            is back where it was before the goal) or ``accepted`` (now ``releasing``).
+        """
+        if goal_id != self.goal_id or self.phase != 'planning':
+            return 'stale'
+        if not plan.feasible:
+            self.phase, self.goal_mm, self.plan = self._before
+            return 'refused'
+        self.goal_mm = self.pending_goal
+        self.plan = plan
+        self.phase = 'releasing'
+        self._target_sent = False
+        self._seen_not_ready = False
+        return 'accepted'
+
+    def release_command(self, measured_mm, commanded_mm) -> tuple[np.ndarray, bool]:
+        """The next command while releasing, and whether the tendons are seen released.
+
+        Args:
+            measured_mm: (3,) the arm's achieved tendon displacements, mm.
+            commanded_mm: (3,) the last command sent, mm (None if none).
+
+        Returns:
+            ``(command (3,) mm, released)``: the command steps towards 0 by at most the step
+            limit from the measured displacement (and never above the last command); released
+            when it is 0 and every measured displacement is below ``release_tol_mm`` (the flow
+            then moves on to ``heating``).
+        """
+        m = np.maximum(np.asarray(measured_mm, dtype=np.float64).reshape(3), 0.0)
+        cmd = np.maximum(m - self.step_limit_mm, 0.0)
+        if commanded_mm is not None:
+            cmd = np.minimum(cmd, np.asarray(commanded_mm, dtype=np.float64).reshape(3))
+        released = bool(np.all(cmd == 0.0) and np.all(m < self.release_tol_mm))
+        if released:
+            self.phase = 'heating'
+        return cmd, released
+
+    def target_to_send(self, ready_now: bool) -> np.ndarray | None:
+        """The stiffness to publish on ``/target_stiffness`` once per heating phase, else None.
+
+        Args:
+            ready_now: the latest ``/stiffness_ready``. When it is already false (the
+                scheduler is still heating to an earlier target) the drop has been seen: the
+                next true counts.
+        """
+        if self.phase == 'heating' and not self._target_sent:
+            self._target_sent = True
+            self._seen_not_ready = not ready_now
+            return np.asarray(self.plan.stiffness, dtype=np.float64)
+        return None
+
+    def stiffness_ready(self, ready: bool) -> bool:
+        """Feed ``/stiffness_ready``; True when the flow may start driving (now ``driving``)."""
+        if self.phase != 'heating' or not self._target_sent:
+            return False
+        if not ready:
+            self._seen_not_ready = True
+            return False
+        if self._seen_not_ready:
+            self.phase = 'driving'
+            return True
+        return False
+
+    def finished(self) -> None:
+        """The driving episode is over (now ``done``)."""
+        if self.phase == 'driving':
+            self.phase = 'done'
