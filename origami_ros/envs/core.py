@@ -5,7 +5,8 @@ One :class:`ReachCore` holds B arms; :meth:`step` advances them all with one
 
 Every arm has its own goal (the task's goal unless a goal sampler is set). With a goal sampler
 (:meth:`ReachCore.set_goal_sampler`, the any-goal controller) each episode draws its goal, its
-design and a plan hint at reset; the hint is appended to the observation.
+design and a plan hint at reset; the hint is appended to the observation, relative to the
+current command (:func:`origami_ros.envs.goals.relative_hint`).
 
 Two training-only options (both off unless given; the exact-design evaluation uses neither):
 - ``randomisation``: each episode runs on a drawn arm that differs from the observed design
@@ -24,7 +25,7 @@ import numpy as np
 from origami_ros.model import Equilibrium, ForwardModel
 
 from .collision import in_collision
-from .goals import HINT_SIZE, GoalLibrary
+from .goals import HINT_SIZE, GoalLibrary, relative_hint
 from .randomisation import TRUE_STIFFNESS_RANGE, Randomisation
 from .tasks import TaskSpec, build_observation, observation_size
 
@@ -139,7 +140,7 @@ class ReachCore:
         obs = build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.goal, self.eq.tip_position)
         if self.hint is None:
             return obs
-        return np.concatenate([obs, self.hint.astype(np.float32)], axis=1)
+        return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
 
     # -------------------------------------------------------------- dynamics
     def step(self, actions: np.ndarray):

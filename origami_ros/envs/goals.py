@@ -73,6 +73,17 @@ class GoalLibrary:
                        hint=z['hint'].astype(np.float64), task=str(z['task']))
 
 
+def relative_hint(hint, d_cmd) -> np.ndarray:
+    """The hint as the policy observes it: (waypoint - D, D* - D), float32 (..., 6) mm.
+
+    Relative to the current command ``d_cmd`` (..., 3) mm, the plan-following action is nearly
+    linear in the observation (a behaviour-cloned 64-64 policy on the absolute hint reached 76 %
+    of 128 library goals, on the relative one 98 %, ``one_obstacle``, same data and epochs).
+    """
+    d = np.asarray(d_cmd, dtype=np.float64)
+    return (np.asarray(hint, dtype=np.float64) - np.concatenate([d, d], axis=-1)).astype(np.float32)
+
+
 def plan_hint(tendon_path) -> np.ndarray:
     """The observation hint of a plan: its waypoint and final displacement, (6,) mm.
 

@@ -133,8 +133,10 @@ class PolicyNode(OrigamiNode):
         if self.any_goal:
             self.hint = np.zeros(hint_n)
 
+            from origami_ros.envs.goals import relative_hint  # noqa: PLC0415 - any goal only
+
             def build_obs(*a):   # the any-goal observation: the paper's entries + plan hint
-                return np.concatenate([build_observation(*a), self.hint.astype(np.float32)])
+                return np.concatenate([build_observation(*a), relative_hint(self.hint, a[0])])
         self.ctl = PolicyController(
             act=self._act, build_obs=build_obs, n_modules=self.n, goal_mm=goal_mm,
             b_ini=self.b_ini, action_max_mm=float(self.task.action_max_mm),
