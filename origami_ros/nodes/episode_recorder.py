@@ -14,7 +14,8 @@ set (start-up: exit status 2; at run time: the set is refused), naming the reaso
 Replays: with ``scene`` (default) the file also holds ``viz/scene``
 (``foxglove_msgs/msg/SceneUpdate`` at ``scene_rate_hz``, built by
 :class:`origami_ros.viz.scene.ArmScene` from ``plate_poses``, ``tip_pose``, ``vsj_stiffness``,
-``goal_pose`` and the ``task``'s obstacles), so an episode dropped into Foxglove shows the arm
+``goal_pose`` and the ``task``'s obstacles; the tip trail sampled at that rate), so an episode
+dropped into Foxglove shows the arm
 moving, with the layout of the live view (``config/foxglove_layout.json``).
 
 Mid-episode files: each file gets a metadata record ``origami_episode`` when it is finished:
@@ -48,10 +49,11 @@ from __future__ import annotations
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
@@ -61,6 +63,7 @@ from origami_ros.envs.tasks import load_task
 from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
                                       run_node)
 from origami_ros.recording import EpisodeWriter, import_message, normalize_type
+from origami_ros.recording.msgdefs import message_definition, serialize, type_hash
 from origami_ros.viz import foxglove_msgs
 from origami_ros.viz.scene import ArmScene
 
@@ -94,8 +97,8 @@ class EpisodeRecorder(OrigamiNode):
         if done:
             self.create_subscription(Bool, done, self._on_done, QOS_LATCHED)
         self._first_tendons_mm: Optional[List[float]] = None
-        self.create_subscription(JointState, 'joint_states', self._on_joints, QOS_DEFAULT)
         self.scene: Optional[ArmScene] = None
+        self._side_inputs()
         if self.params.scene:
             self._start_scene()
         self._discover()
@@ -126,6 +129,39 @@ class EpisodeRecorder(OrigamiNode):
             self._timer = self.create_timer(self.params.discovery_period, self._tick)
 
     # the 3-D scene and the mid-episode check --------------------------------------------
+    def _side_inputs(self) -> None:
+        # The scene's inputs and joint_states (for the mid-episode check) are kept as the latest
+        # raw CDR bytes and decoded only when used (the scene at scene_rate_hz, joint_states once
+        # per file), so the 50 Hz topics cost no Python deserialization. Recorded topics come
+        # through _on_message; the others get a raw subscription of their own.
+        names = {'plate_poses': PoseArray, 'tip_pose': PoseStamped,
+                 'vsj_stiffness': Float64MultiArray, 'goal_pose': PoseStamped,
+                 'joint_states': JointState}
+        self._side_types = {self.resolve_topic_name(k): v for k, v in names.items()}
+        self._latest: Dict[str, bytes] = {}
+        for topic, cls in self._side_types.items():
+            if topic not in self.topics:
+                self.create_subscription(cls, topic, lambda data, t=topic: self._on_side(t, data),
+                                         QOS_DEFAULT, raw=True)
+
+    def _on_side(self, topic: str, data: bytes) -> None:
+        self._latest[topic] = bytes(data)
+        if topic.endswith('/joint_states') and self.writer is not None \
+                and self._first_tendons_mm is None:
+            try:
+                msg = deserialize_message(self._latest[topic], JointState)
+            except Exception as e:  # pragma: no cover - a malformed message
+                self.warn_throttled('joint_states', f'joint_states not decoded: {e}')
+                return
+            pos = dict(zip(msg.name, msg.position))
+            self._first_tendons_mm = [float(pos.get(f'tendon_{k}', 0.0)) * 1e3
+                                      for k in (1, 2, 3)]
+
+    def _decoded(self, name: str) -> Any:
+        topic = self.resolve_topic_name(name)
+        data = self._latest.get(topic)
+        return None if data is None else deserialize_message(data, self._side_types[topic])
+
     def _start_scene(self) -> None:
         goal, obstacles = None, None
         if self.params.task:
@@ -133,37 +169,54 @@ class EpisodeRecorder(OrigamiNode):
             goal, obstacles = np.asarray(spec.goal, float) * 1e-3, spec.obstacles
         foxglove_msgs.register()
         self.scene = ArmScene(self.params.n_modules, frame_id=self.params.frame_id,
-                              obstacles=obstacles, goal=goal)
+                              obstacles=obstacles, goal=goal, trail_length=300)
         self.scene_topic = self.resolve_topic_name('viz/scene')
-        q = QOS_DEFAULT
-        self.create_subscription(PoseArray, 'plate_poses', self._on_plates, q)
-        self.create_subscription(PoseStamped, 'tip_pose', self._on_tip, q)
-        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
-        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
+        self._last_tip: Optional[bytes] = None
+        # rosbags generates a type's CDR serializer on its first use (~0.3 s for the scene's
+        # types): do it now, not in the first episode, where the stall would overflow the
+        # subscriptions' queues (depth 10 = 0.2 s at 50 Hz) and lose messages
+        warm = ArmScene(self.params.n_modules, obstacles=[[0.0, -1.0, 1.0, -1.0, 1.0]],
+                        goal=(0.0, 0.0, 0.1))
+        plates = np.tile(np.eye(4), (self.params.n_modules + 1, 1, 1))
+        plates[:, 2, 3] = np.arange(self.params.n_modules + 1) * 0.04
+        warm.set_plate_matrices(plates)
+        warm.set_stiffness(np.ones(3 * self.params.n_modules))
+        warm.add_tip((0.0, 0.0, 0.2))
+        serialize(foxglove_msgs.SCENE_UPDATE, warm.scene_update(0))
+        message_definition(foxglove_msgs.SCENE_UPDATE)            # cached: schema and hash
+        type_hash(foxglove_msgs.SCENE_UPDATE)
         self._scene_timer = self.create_timer(1.0 / self.params.scene_rate_hz,
                                               self._write_scene)
 
-    def _on_plates(self, msg: PoseArray) -> None:
-        try:
-            self.scene.set_plate_poses(msg.poses)
-        except ValueError as e:
-            self.warn_throttled('plate_poses', f'plate_poses not drawn: {e}')
-
-    def _on_tip(self, msg: PoseStamped) -> None:
-        p = msg.pose.position
-        self.scene.add_tip((p.x, p.y, p.z))
-
-    def _on_stiffness(self, msg: Float64MultiArray) -> None:
-        self.scene.set_stiffness(msg.data)
-
-    def _on_goal(self, msg: PoseStamped) -> None:
-        p = msg.pose.position
-        if np.isfinite([p.x, p.y, p.z]).all():
-            self.scene.set_goal((p.x, p.y, p.z))
+    def _update_scene(self) -> None:
+        sc = self.scene
+        plates = self._decoded('plate_poses')
+        if plates is not None:
+            sc.set_plate_poses(plates.poses)
+        stiff = self._decoded('vsj_stiffness')
+        if stiff is not None:
+            sc.set_stiffness(stiff.data)
+        goal = self._decoded('goal_pose')
+        if goal is not None and np.isfinite([goal.pose.position.x, goal.pose.position.y,
+                                             goal.pose.position.z]).all():
+            p = goal.pose.position
+            sc.set_goal((p.x, p.y, p.z))
+        raw = self._latest.get(self.resolve_topic_name('tip_pose'))
+        if raw is not None and raw != self._last_tip:      # the trail samples the tip
+            self._last_tip = raw
+            p = self._decoded('tip_pose').pose.position
+            sc.add_tip((p.x, p.y, p.z))
 
     def _write_scene(self) -> None:
         w = self.writer
-        if w is None or w.closed or self.scene.plate_poses is None:
+        if w is None or w.closed:
+            return
+        try:
+            self._update_scene()
+        except ValueError as e:
+            self.warn_throttled('scene', f'scene not drawn: {e}')
+            return
+        if self.scene.plate_poses is None:
             return
         t = self._now_ns()
         try:
@@ -171,12 +224,6 @@ class EpisodeRecorder(OrigamiNode):
                     type_name=foxglove_msgs.SCENE_UPDATE)
         except Exception as e:
             self.warn_throttled('write/scene', f'writing the scene to {w.path} failed: {e}')
-
-    def _on_joints(self, msg: JointState) -> None:
-        if self.writer is None or self._first_tendons_mm is not None:
-            return
-        pos = dict(zip(msg.name, msg.position))
-        self._first_tendons_mm = [float(pos.get(f'tendon_{k}', 0.0)) * 1e3 for k in (1, 2, 3)]
 
     def _episode_start_metadata(self) -> dict[str, str]:
         first = self._first_tendons_mm
@@ -193,9 +240,16 @@ class EpisodeRecorder(OrigamiNode):
 
     # discovery / subscriptions -----------------------------------------------------------
     def _graph_type(self, topic: str) -> Tuple[Optional[str], str]:
-        # the publishers' types: a topic that only has subscribers (this node's own episode_done
-        # subscription, a policy waiting for goal_pose) is not recorded until someone publishes
-        types = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
+        # The publishers' type, else that of another node's subscription (subscribing before the
+        # first publisher appears catches its first message: the sim subscribes tendon_command
+        # long before the policy's first command). This node's own subscriptions (episode_done,
+        # the scene's inputs) do not count, so they are not recorded without a publisher.
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
+            me = (self.get_name(), self.get_namespace())
+            infos = [i for i in self.get_subscriptions_info_by_topic(topic)
+                     if (i.node_name, i.node_namespace) != me]
+        types = sorted({i.topic_type for i in infos})
         if not types:
             return None, 'no publisher yet'
         if len(types) > 1:
@@ -270,6 +324,8 @@ class EpisodeRecorder(OrigamiNode):
         return int(self.get_clock().now().nanoseconds)
 
     def _on_message(self, topic: str, data: bytes, info) -> None:
+        if topic in self._side_types:
+            self._on_side(topic, data)
         t = self._now_ns()
         pub = 0
         try:
@@ -318,6 +374,7 @@ class EpisodeRecorder(OrigamiNode):
         self._first_tendons_mm = None
         if self.scene is not None:
             self.scene.trail.clear()
+            self._last_tip = None
         for topic in self._subs:
             self._register(topic)
         t = self._now_ns()

@@ -116,7 +116,6 @@ class LiveView(OrigamiNode):
         self.create_subscription(Float64MultiArray, 'vsj_temperature', self._on_temperature, q)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
         self.create_subscription(String, p.status_topic, self._on_status, q)
-        self.scene_count = 0
         self._timer = self.create_timer(1.0 / p.scene_rate_hz, self._publish_scene)
         self.params_ready()
         self.get_logger().info(
@@ -204,7 +203,6 @@ class LiveView(OrigamiNode):
         ns = self._now_ns()
         if self.ch_scene.has_sinks():          # built only while a client subscribes
             self.ch_scene.log(sdk.scene_update(self.scene.scene_update(ns)), log_time=ns)
-            self.scene_count += 1
         if self.ch_tf.has_sinks():
             self.ch_tf.log(sdk.frame_transforms(self.scene.frame_transforms(ns)), log_time=ns)
 
