@@ -11,6 +11,7 @@ the goal distance must match the task's goal in ``config/tasks.yaml`` (read here
 """
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -19,6 +20,9 @@ import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from origami_ros.nodes.live_view import QOS_STATUS
 
 from foxglove_client import SUBPROTOCOL, FoxgloveClient, connect_live
 from ros_helpers import float_array
@@ -31,6 +35,7 @@ CHANNELS = {'/viz/scene': 'foxglove.SceneUpdate', '/viz/tf': 'foxglove.FrameTran
             '/viz/tip_goal': 'origami_ros.TipGoal', '/viz/tendons': 'origami_ros.Tendons',
             '/viz/vsj': 'origami_ros.Vsj', '/viz/planner_status': 'origami_ros.PlannerStatus'}
 COMMAND = [0.020, 0.004, 0.0]
+STATUS = {'state': 'planning', 'goal_mm': [-50.0, 0.0, 50.0]}
 
 
 @pytest.fixture(scope='module')
@@ -44,6 +49,8 @@ def rig(module_process, test_node):
     tips = tn.collect(PoseStamped, '/tip_pose')
     joints = tn.collect(JointState, '/joint_states')
     cmd = tn.publisher(type(float_array([0.0])), '/tendon_command')
+    status = tn.publisher(String, '/goal_status', QOS_STATUS)        # as policy_node does
+    status.publish(String(data=json.dumps(STATUS)))
     assert tn.wait_for_publisher('/tip_pose', 90), sim.output()
     assert tn.wait_for_subscriber('/tendon_command', 10)
     cmd.publish(float_array(COMMAND))
@@ -73,7 +80,8 @@ def test_scene_and_plots_match_the_ros_topics(rig):
     with connect_live(rig['port']) as ws:
         c = FoxgloveClient(ws)
         c.read_control(lambda: set(CHANNELS) <= set(c.channels))
-        c.subscribe(['/viz/scene', '/viz/tf', '/viz/tip_goal', '/viz/tendons', '/viz/vsj'])
+        c.subscribe(['/viz/scene', '/viz/tf', '/viz/tip_goal', '/viz/tendons', '/viz/vsj',
+                     '/viz/planner_status'])
         got = c.messages(3.0)
     tn.spin_for(0.2)
     tip = rig['tips'].last.pose.position
@@ -104,6 +112,8 @@ def test_scene_and_plots_match_the_ros_topics(rig):
                                atol=1e-9)
     np.testing.assert_allclose(td['tension'], js.effort[:3], atol=1e-12)
     assert np.asarray(td['displacement_mm']).max() > 1.0        # the arm was pulled
+    # published before the client came: the latest status is re-sent
+    assert got['/viz/planner_status'] and got['/viz/planner_status'][-1][1] == STATUS
     vsj = got['/viz/vsj'][-1][1]
     assert len(vsj['stiffness']) == 15 and len(vsj['temperature_c']) == 15
 

@@ -27,7 +27,8 @@ channel                 schema                   content
 ``viz/vsj``             JSON                     ``stiffness[3N]``, ``temperature_c[3N]``; per
                                                  ``vsj_temperature`` / ``vsj_stiffness``
 ``viz/planner_status``  JSON                     the status topic's JSON object (a non-JSON text
-                                                 as ``{"text": ...}``)
+                                                 as ``{"text": ...}``); the latest re-sent each
+                                                 second
 ======================  =======================  ==================================================
 
 Load: the SDK serialises and sends in its own (Rust) threads; the node builds a channel's
@@ -39,12 +40,14 @@ Bad input (wrong lengths, NaN) is skipped with a rate-limited warning; nothing n
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
 
 import foxglove
 import numpy as np
 from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
@@ -54,6 +57,10 @@ from origami_ros.viz import sdk
 from origami_ros.viz.scene import ArmScene, tendon_state, tip_goal_distance, vsj_state
 
 __all__ = ['LiveView', 'main', 'PLOT_SCHEMAS']
+
+#: QoS of the planner's status topic (policy_node publishes it this way).
+QOS_STATUS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _obj(props: dict) -> dict:
@@ -115,7 +122,11 @@ class LiveView(OrigamiNode):
         self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
         self.create_subscription(Float64MultiArray, 'vsj_temperature', self._on_temperature, q)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
-        self.create_subscription(String, p.status_topic, self._on_status, q)
+        # the planner publishes its status reliable + transient-local (depth 10): a late
+        # live_view still gets the latest
+        self.create_subscription(String, p.status_topic, self._on_status, QOS_STATUS)
+        self._status: dict | None = None
+        self._status_sent = 0.0
         self._timer = self.create_timer(1.0 / p.scene_rate_hz, self._publish_scene)
         self.params_ready()
         self.get_logger().info(
@@ -194,10 +205,19 @@ class LiveView(OrigamiNode):
             status = None
         if not isinstance(status, dict):
             status = {'text': msg.data}
-        self._plot('viz/planner_status', lambda: status)
+        self._status = status
+        self._send_status()
+
+    def _send_status(self) -> None:
+        # re-sent every second, so a client that subscribes later sees the current status
+        if self._status is not None:
+            self._status_sent = time.monotonic()
+            self._plot('viz/planner_status', lambda: self._status)
 
     # output -----------------------------------------------------------------------------
     def _publish_scene(self) -> None:
+        if time.monotonic() - self._status_sent >= 1.0:
+            self._send_status()
         if self.scene.plate_poses is None:
             return
         ns = self._now_ns()
