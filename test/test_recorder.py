@@ -301,7 +301,7 @@ def test_file_started_mid_episode_is_marked(rig, node_process, tmp_path):
                                     'topics': ['joint_states']},   # ... when it (re)starts
                        remap={'__node': 'recorder_mid'})
     assert rec.wait_for_output('recording /joint_states', 30, tn.executor), rec.output()
-    tn.spin_for(1.0)
+    tn.spin_for(3.0)          # (loaded machine: the subscription matches some time after)
     assert rec.stop() == 0, rec.output()
     path, = tmp_path.glob('*.mcap')
     meta = read_metadata(path)['origami_episode']

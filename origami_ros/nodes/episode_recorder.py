@@ -15,8 +15,8 @@ Replays: with ``scene`` (default) the file also holds ``viz/scene``
 (``foxglove_msgs/msg/SceneUpdate`` at ``scene_rate_hz``, built by
 :class:`origami_ros.viz.scene.ArmScene` from ``plate_poses``, ``tip_pose``, ``vsj_stiffness``,
 ``goal_pose`` and the ``task``'s obstacles; the tip trail sampled at that rate), so an episode
-dropped into Foxglove shows the arm
-moving, with the layout of the live view (``config/foxglove_layout.json``).
+dropped into Foxglove shows the arm moving, with the layout of the live view
+(``config/foxglove_layout.json``).
 
 Mid-episode files: each file gets a metadata record ``origami_episode`` when it is finished:
 ``starts_mid_episode`` is ``true`` when its first ``joint_states`` show a tendon pulled by more
@@ -49,23 +49,23 @@ from __future__ import annotations
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.envs.tasks import load_task
-from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
-                                      run_node)
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError, run_node
 from origami_ros.recording import EpisodeWriter, import_message, normalize_type
 from origami_ros.recording.msgdefs import message_definition, serialize, type_hash
 from origami_ros.viz import foxglove_msgs
 from origami_ros.viz.scene import ArmScene
+
 
 class EpisodeRecorder(OrigamiNode):
     """See the module docstring."""
@@ -73,22 +73,23 @@ class EpisodeRecorder(OrigamiNode):
     NODE_NAME = 'episode_recorder'
 
     def __init__(self, **kwargs):
-        self.writer: Optional[EpisodeWriter] = None
+        self.writer: EpisodeWriter | None = None
         super().__init__(self.NODE_NAME, **kwargs)
         # recorded under their resolved names (``tip_pose`` in namespace /arm1: /arm1/tip_pose)
-        self.topics: List[str] = [self.resolve_topic_name(t) for t in self.params.topics]
-        self.types: Dict[str, str] = {}          # topic -> pkg/msg/Type once subscribed
-        self.qos: Dict[str, QoSProfile] = {}
-        self.latched_last: Dict[str, Tuple[bytes, int]] = {}
+        self.topics: list[str] = [self.resolve_topic_name(t) for t in self.params.topics]
+        self.types: dict[str, str] = {}          # topic -> pkg/msg/Type once subscribed
+        self.qos: dict[str, QoSProfile] = {}
+        self.latched_last: dict[str, tuple[bytes, int]] = {}
         self._subs = {}
         self._given = self._topic_types()
         self.episode_index = 0
-        self.finished: List[Path] = []
-        self._stop_at: Optional[float] = None
+        self.finished: list[Path] = []
+        self._stop_at: float | None = None
         try:
             Path(self.params.output_dir).expanduser().mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise StartupError(f'parameter output_dir = {self.params.output_dir} refused: {e}')
+            raise StartupError(
+                f'parameter output_dir = {self.params.output_dir} refused: {e}') from None
 
         self.pub_last = self.create_publisher(String, '~/last_episode', QOS_LATCHED)
         self.create_service(Trigger, 'start_episode', self._srv_start)
@@ -96,8 +97,8 @@ class EpisodeRecorder(OrigamiNode):
         done = self.params.episode_done_topic
         if done:
             self.create_subscription(Bool, done, self._on_done, QOS_LATCHED)
-        self._first_tendons_mm: Optional[List[float]] = None
-        self.scene: Optional[ArmScene] = None
+        self._first_tendons_mm: list[float] | None = None
+        self.scene: ArmScene | None = None
         self._side_inputs()
         if self.params.scene:
             self._start_scene()
@@ -112,14 +113,19 @@ class EpisodeRecorder(OrigamiNode):
             self.start_episode()
 
     # parameters -------------------------------------------------------------------------
-    def _topic_types(self) -> Dict[str, str]:
+    def _topic_types(self) -> dict[str, str]:
         given = {}
         for item in self.params.topic_types:
             t, typ = item.split('=', 1)
             given[self.resolve_topic_name(t)] = normalize_type(typ)
         return given
 
-    def on_params_changed(self, names: List[str]) -> None:
+    def on_params_changed(self, names: list[str]) -> None:
+        """Apply run-time parameter changes.
+
+        Args:
+            names: the changed parameters.
+        """
         if 'topic_types' in names:
             self._given = self._topic_types()
         if 'warn_period' in names:
@@ -138,7 +144,7 @@ class EpisodeRecorder(OrigamiNode):
                  'vsj_stiffness': Float64MultiArray, 'goal_pose': PoseStamped,
                  'joint_states': JointState}
         self._side_types = {self.resolve_topic_name(k): v for k, v in names.items()}
-        self._latest: Dict[str, bytes] = {}
+        self._latest: dict[str, bytes] = {}
         for topic, cls in self._side_types.items():
             if topic not in self.topics:
                 self.create_subscription(cls, topic, lambda data, t=topic: self._on_side(t, data),
@@ -171,7 +177,7 @@ class EpisodeRecorder(OrigamiNode):
         self.scene = ArmScene(self.params.n_modules, frame_id=self.params.frame_id,
                               obstacles=obstacles, goal=goal, trail_length=300)
         self.scene_topic = self.resolve_topic_name('viz/scene')
-        self._last_tip: Optional[bytes] = None
+        self._last_tip: bytes | None = None
         # rosbags generates a type's CDR serializer on its first use (~0.3 s for the scene's
         # types): do it now, not in the first episode, where the stall would overflow the
         # subscriptions' queues (depth 10 = 0.2 s at 50 Hz) and lose messages
@@ -239,7 +245,7 @@ class EpisodeRecorder(OrigamiNode):
                           'the tendons were released when the file began'}
 
     # discovery / subscriptions -----------------------------------------------------------
-    def _graph_type(self, topic: str) -> Tuple[Optional[str], str]:
+    def _graph_type(self, topic: str) -> tuple[str | None, str]:
         # The publishers' type, else that of another node's subscription (subscribing before the
         # first publisher appears catches its first message: the sim subscribes tendon_command
         # long before the policy's first command). This node's own subscriptions (episode_done,
@@ -387,7 +393,7 @@ class EpisodeRecorder(OrigamiNode):
         self.get_logger().info(f'episode started: {path}')
         return path
 
-    def stop_episode(self, why: str = '') -> Optional[Path]:
+    def stop_episode(self, why: str = '') -> Path | None:
         """Finish the current file; returns its path (None when not recording)."""
         w, self.writer = self.writer, None
         self._stop_at = None
@@ -425,16 +431,25 @@ class EpisodeRecorder(OrigamiNode):
         response.message = str(path) if path is not None else 'not recording'
         return response
 
-    def destroy_node(self):
+    def destroy_node(self) -> None:
+        """Finish the current episode file, then destroy the node."""
         try:
             if getattr(self, 'writer', None) is not None:
                 self.stop_episode('shutdown')
         except Exception as e:  # pragma: no cover
             print(f'[WARN] [episode_recorder]: finishing the episode failed: {e}', flush=True)
-        return super().destroy_node()
+        super().destroy_node()
 
 
-def main(args=None):
+def main(args: list[str] | None = None) -> int:
+    """Run the node (console script ``episode_recorder``).
+
+    Args:
+        args: command line (default ``sys.argv``).
+
+    Returns:
+        The exit status.
+    """
     return run_node(EpisodeRecorder, args)
 
 

@@ -33,7 +33,8 @@ channel                 schema                   content
 
 Load: the SDK serialises and sends in its own (Rust) threads; the node builds a channel's
 messages only while a client subscribes to it (the scene at ``scene_rate_hz``, about 2 ms per
-build, and a few small JSON objects per sim tick). ``benchmarks/bench_live_view.py`` measures the sim tick with and without it.
+build, and a few small JSON objects per sim tick). ``benchmarks/bench_live_view.py`` measures
+the sim tick with and without it.
 
 Bad input (wrong lengths, NaN) is skipped with a rate-limited warning; nothing non-finite is sent.
 """
