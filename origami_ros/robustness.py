@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from origami_ros.envs.randomisation import Randomisation
-from origami_ros.envs.tasks import load_task
+from origami_ros.envs.tasks import load_task, observation_size
 from origami_ros.evaluation import evaluate_batch
 
 # (label, kind, size, randomisation); kind groups the levels for the plot's x axes
@@ -40,10 +40,16 @@ def robustness(policy, episodes: int = 32, seed: int = 0) -> list[dict]:
         episodes: episodes per perturbed level (the exact level runs one: it is deterministic).
         seed: base seed of the drawn arms (level ``i`` uses ``seed + i``).
 
+    Raises:
+        ValueError: an any-goal checkpoint (its observation carries a plan hint).
+
     Returns:
         One row per level: ``level``, ``kind``, ``size``, ``episodes``, ``success_rate``,
         ``collision_rate``, ``final_distance_median_mm``, ``final_distance_p90_mm``.
     """
+    if policy.obs_size != observation_size(policy.n_modules):
+        raise ValueError(f'{policy.path}: an any-goal checkpoint (observation {policy.obs_size}); '
+                         'robustness evaluates task checkpoints only')
     spec = load_task(policy.task, n_modules=policy.n_modules)
     rows = []
     for i, (label, kind, size, rnd) in enumerate(LEVELS):

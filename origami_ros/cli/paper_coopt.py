@@ -167,8 +167,14 @@ def run_robustness(args) -> int:
     if not found:
         print(f'origami-paper robustness: no complete checkpoints under {root}')
         return 2
-    results = {f'{task}/{design}': robustness(load_policy(path), args.episodes, args.seed)
-               for task, design, path in tqdm(found, desc='robustness')}
+    results = {}
+    for task, design, path in tqdm(found, desc='robustness'):
+        if json.loads((path / 'design.json').read_text()).get('any_goal'):
+            # its observation carries a per-goal plan hint that this evaluation does not build
+            print(f'origami-paper robustness: {task}/{design} is an any-goal checkpoint, skipped '
+                  '(not supported by this evaluation yet)')
+            continue
+        results[f'{task}/{design}'] = robustness(load_policy(path), args.episodes, args.seed)
     write_report(results, Path(args.out))
     print((Path(args.out) / 'robustness.md').read_text())
     return 0
