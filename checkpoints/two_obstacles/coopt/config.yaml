@@ -1,21 +1,19 @@
 task: two_obstacles
-design: coopt
+design: coopt_mb
 n_modules: 5
 seed: 0
-timesteps: 4000000
+timesteps: 2000000
+history: []
 training:
+  n_envs: 64
   ppo:
-    net_arch:
-    - 64
-    - 64
-    clip_range: 0.2
     learning_rate:
     - 0.00025
     - 0.0
     ent_coef:
     - 0.03
     - 0.001
-    n_envs: 64
+    clip_range: 0.2
     n_steps: 128
     batch_size: 512
     n_epochs: 10
@@ -23,6 +21,15 @@ training:
     gae_lambda: 0.95
     vf_coef: 0.5
     max_grad_norm: 0.5
+  policy:
+    net_arch:
+    - 64
+    - 64
+    activation: ReLU
+    log_std_init: -0.693
+    log_std_bounds:
+    - -3.0
+    - -0.51
   normalize:
     norm_obs: true
     norm_reward: true
@@ -30,8 +37,38 @@ training:
   coopt:
     mean0: 0.0
     std0: 0.577
-    lr: 0.01
-  checkpoint_every: 100000
+    lr: 0.001
+  coopt_mb:
+    lr: 0.002
+    warm_start: &id001
+      population: 512
+      generations: 20
+      elite_frac: 0.1
+      std_floor: 0.1
+      waypoints: 4
+      demo_max_mm: 5.0
+    demo_start:
+      epochs: 30
+      lr: 0.001
+  coopt_ws:
+    lr: 0.002
+    warm_start: *id001
+  randomisation:
+    enabled: true
+    stiffness_abs: 0.05
+    stiffness_rel: 0.1
+    force_limit_rel: 0.05
+    kappa_rel: 0.05
+    tendon_offset_mm: 0.5
+  safety:
+    margin_mm: 3.0
+    cost: 1.0
+  evaluation:
+    every: 100000
+    randomised_episodes: 16
+    seed: 1000
+    snapshot_every: 500000
+  checkpoint_every: 200000
 model:
   r: 17.8979
   h: 32.0
