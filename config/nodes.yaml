@@ -15,7 +15,7 @@
 /**/stiffness_scheduler:
   ros__parameters:
     n_modules: 5
-    tolerance: 0.05
+    tolerance: 0.02
     settle_time: 1.0
     input_timeout: 1.0
 /**/policy_node:

@@ -54,7 +54,7 @@ library:                      # the any-goal controller (--design library --goal
 # policy observes. Half-widths of uniform errors. enabled: false = the exact design.
 randomisation:
   enabled: true
-  stiffness_abs: 0.05         # the stiffness scheduler's default tolerance
+  stiffness_abs: 0.05         # 2.5x the stiffness scheduler's default tolerance (0.02)
   stiffness_rel: 0.10         # fraction, per VSJ
   force_limit_rel: 0.05       # fraction, per arm
   kappa_rel: 0.05             # fraction, per arm (spherical-joint stiffness)

@@ -22,7 +22,7 @@ stiffness_scheduler:
       origami_ros::design_file: []
   tolerance:
     type: double
-    default_value: 0.05
+    default_value: 0.02
     description: "A VSJ is at its target when |stiffness - target| <= tolerance."
     validation:
       bounds<>: [1.0e-6, 2.1]
