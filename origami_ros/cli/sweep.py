@@ -205,6 +205,7 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
             cmd = train_command(t, path, cfg['train_args'])
             refs[remote.remote(cmd, log_path, cfg['env'])] = (t, log_path)
             state[t.key].update(status='queued', log=log_path)
+        _write_json_atomic(state_path, state)
         bar = tqdm(total=len(refs), desc='trials')
         pending = list(refs)
         while pending:
