@@ -153,3 +153,17 @@ def test_checkpoint_for_other_arm_refused(trained):
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
     with pytest.raises(ValueError, match='39'):
         pol.act(np.zeros(30))
+
+
+def test_ship_checkpoint_drops_logs_and_snapshots(trained, tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tools'))
+    from ship_checkpoint import ship  # noqa: PLC0415 - tools/ is not a package
+    dst = tmp_path / 'shipped'
+    ship(trained, dst)
+    assert is_complete(dst)
+    assert not (dst / 'tensorboard').exists() and not (dst / 'history').exists()
+    for f in ('policy.zip', 'evals.csv', 'command.txt', 'design.json'):
+        assert (dst / f).read_bytes() == (trained / f).read_bytes()
+    assert (trained / 'history').is_dir()                 # the source is left as it was
+    with pytest.raises(SystemExit, match='not a complete checkpoint'):
+        ship(tmp_path / 'nothing', tmp_path / 'x')
