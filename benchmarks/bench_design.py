@@ -96,6 +96,7 @@ def main(argv=None) -> int:
     ap.add_argument('--ce-time', type=float, default=5.0)
     ap.add_argument('--tasks', default=','.join(TASKS))
     ap.add_argument('--out', default='out/bench_design.json')
+    ap.add_argument('--plot', default=None, help='PNG: plan times and feasible fractions')
     a = ap.parse_args(argv)
     model = ForwardModel(5)
     plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)     # JIT warm-up, not timed
@@ -103,6 +104,7 @@ def main(argv=None) -> int:
            'machine_cores': os.cpu_count(), 'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
            'tasks': {}}
     rows = []
+    times: dict = {}
     for task in a.tasks.split(','):
         spec = load_task(task)
         region = spec.goal_region.sample(np.random.default_rng(a.seed), a.goals)
@@ -110,6 +112,7 @@ def main(argv=None) -> int:
         r = {}
         for name, goals in (('region', region), ('known_reachable', known)):
             pt, pf, ct, cf, pd = [], [], [], [], []
+            times[(task, name)] = (pt, ct)
             for i, g in enumerate(tqdm(goals, desc=f'{task} {name}')):
                 pl = plan_reach(g, spec, seed=i, model=model)
                 pt.append(pl.solve_s)
@@ -119,7 +122,10 @@ def main(argv=None) -> int:
                 ct.append(s)
                 cf.append(ok)
             r[name] = {'planner': summary(pt, pf), 'cross_entropy': summary(ct, cf),
-                       'planner_final_distance_mm_median': float(np.median(pd))}
+                       'planner_final_distance_mm_median': float(np.median(pd)),
+                       'per_goal': {'goal_mm': np.round(goals, 3).tolist(), 'planner_s': pt,
+                                    'planner_feasible': [bool(x) for x in pf],
+                                    'ce_s': ct, 'ce_feasible': [bool(x) for x in cf]}}
             rows.append((task, name, r[name]))
         res['tasks'][task] = r
     res['load_avg_end'] = os.getloadavg()
@@ -131,7 +137,46 @@ def main(argv=None) -> int:
             print(f"{task:14s} {name:16s} {m:14s} {s['feasible']:>4d}/{s['n']:<4d} "
                   f"{s['median_s']:9.3f} {s['p95_s']:7.2f}")
     write_report(res, a.out)
+    if a.plot:
+        plot(rows, times, a.plot)
     return 0
+
+
+def plot(rows, times, path) -> None:
+    """Plan-time distributions (log scale) and feasible fractions, planner vs cross-entropy."""
+    import matplotlib  # noqa: PLC0415 - lazy: only with --plot
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after choosing the backend
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
+    labels, data, colors = [], [], []
+    for task, name, _ in rows:
+        pt, ct = times[(task, name)]
+        labels += [f'{task}\n{name}\nplanner', f'{task}\n{name}\nCE']
+        data += [pt, ct]
+        colors += ['tab:blue', 'tab:orange']
+    bp = ax.boxplot(data, patch_artist=True, showfliers=True)
+    for b, c in zip(bp['boxes'], colors):
+        b.set_facecolor(c)
+        b.set_alpha(0.6)
+    ax.set_yscale('log')
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=5.5)
+    ax.set_ylabel('time per goal (s)')
+    ax.axhline(1.0, color='k', lw=0.8, ls='--')
+    ax.set_title('plan time (one core)')
+    x = np.arange(len(rows))
+    ax2.bar(x - 0.2, [r['planner']['feasible_fraction'] for _, _, r in rows], 0.4,
+            label='planner', color='tab:blue', alpha=0.7)
+    ax2.bar(x + 0.2, [r['cross_entropy']['feasible_fraction'] for _, _, r in rows], 0.4,
+            label='naive cross-entropy', color='tab:orange', alpha=0.7)
+    ax2.set_xticks(x, [f'{t}\n{n}' for t, n, _ in rows], fontsize=7)
+    ax2.set_ylim(0, 1.05)
+    ax2.set_ylabel('feasible fraction')
+    ax2.legend(fontsize=8)
+    ax2.set_title('goals with a feasible plan')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == '__main__':

@@ -6,8 +6,10 @@
 Draws ``--goals`` uniform goals from the task's ``goal_region`` with ``--seed`` (the training
 library used seed 1), plans each, and on the planner-feasible ones runs (a) the checkpoint's
 deterministic policy in closed loop and (b) the plan's ``tendon_path`` open loop, both in the
-training environment's dynamics on the exact model. Reports the planner's feasible count and,
-for each of (a) and (b), success rate, median and 95th-percentile final distance and collisions.
+training environment's dynamics on the exact model, and both again on randomised arms (the
+model errors of ``randomisation`` in ``config/training.yaml``, enabled or not there: the arm
+differs from the design the policy and the plan assume). Reports the planner's feasible count
+and, for each, success rate, median and 95th-percentile final distance and collisions.
 Writes JSON (atomic) and optionally a histogram of the final distances (PNG).
 """
 from __future__ import annotations
@@ -24,7 +26,9 @@ import numpy as np
 
 from origami_ros.ckpt_paths import default_checkpoint
 from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
+from origami_ros.paths import load_config
 
 from .goal_library import plan_goals
 from .rollout import run_open_loop, run_policy
@@ -59,6 +63,12 @@ def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float
         open_ = run_open_loop(ok, spec)
         summary['closed_loop'] = _stats(closed)
         summary['open_loop'] = _stats(open_)
+        rnd = Randomisation.from_config({**(load_config('training').get('randomisation') or {}),
+                                         'enabled': True})
+        if rnd is not None:
+            summary['randomisation'] = rnd.as_dict()
+            summary['closed_loop_randomised'] = _stats(run_policy(policy, ok, spec, rnd, seed))
+            summary['open_loop_randomised'] = _stats(run_open_loop(ok, spec, rnd, seed))
         raw['closed_final_distance_mm'] = closed['final_distance_mm']
         raw['open_final_distance_mm'] = open_['final_distance_mm']
     return summary, raw

@@ -23,8 +23,9 @@ def plans_library(plans: list[ReachPlan], task: str) -> GoalLibrary:
                        hint=np.array([plan_hint(p.tendon_path) for p in plans]), task=task)
 
 
-def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool) -> ReachCore:
-    core = ReachCore(spec, len(plans))
+def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=None,
+              seed: int = 0) -> ReachCore:
+    core = ReachCore(spec, len(plans), randomisation=randomisation, seed=seed)
     core.set_stiffness(np.array([p.stiffness for p in plans]))
     core.reset()
     core.goal[:] = np.array([p.goal_mm for p in plans])
@@ -60,29 +61,34 @@ def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
             'commands': np.stack(commands, axis=1), 'tips': np.stack(tips, axis=1)}
 
 
-def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec) -> dict:
+def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
+               seed: int = 0) -> dict:
     """The deterministic any-goal policy on every plan's goal and design (closed loop).
 
     Args:
         policy: a :class:`~origami_ros.coopt.checkpoint.LoadedPolicy` of an any-goal checkpoint.
         plans: feasible plans (B).
         spec: the task.
+        randomisation: per-episode model error (the arm differs from the design the policy
+            sees, :mod:`origami_ros.envs.randomisation`), or None for the exact model.
+        seed: seed of the randomisation draws.
 
     Returns:
         ``final_tip`` (B, 3) mm, ``final_distance_mm`` (B,), ``collided`` (B,), ``success`` (B,),
         ``steps`` (B,), ``commands`` (B, T+1, 3) mm and ``tips`` (B, T+1, 3) mm (row 0 the start;
         an arm that collided keeps its last command).
     """
-    core = _core_for(plans, spec, hint=True)
+    core = _core_for(plans, spec, hint=True, randomisation=randomisation, seed=seed)
     return _run(core, spec, lambda t: policy.act(core.observation()), spec.max_steps)
 
 
-def run_open_loop(plans: list[ReachPlan], spec: TaskSpec) -> dict:
+def run_open_loop(plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
+                  seed: int = 0) -> dict:
     """Follow every plan's ``tendon_path`` (then hold its last row) for ``max_steps`` steps.
 
-    Same return value as :func:`run_policy`.
+    Arguments and return value as :func:`run_policy`.
     """
-    core = _core_for(plans, spec, hint=False)
+    core = _core_for(plans, spec, hint=False, randomisation=randomisation, seed=seed)
     K = max(len(p.tendon_path) for p in plans)
     if K - 1 > spec.max_steps:
         raise ValueError(f'a tendon path has {K - 1} steps, more than the episode length '
