@@ -1,0 +1,160 @@
+"""Any goal over ROS (issue 8, item 5): real sim_node, scheduler and policy_node processes.
+
+The test node publishes /goal_pose and watches /goal_status (JSON), /target_stiffness,
+/tendon_command and /joint_states. It checks the order of the reconfiguration (plan, tendons
+commanded to 0 and seen released, new stiffness target, /stiffness_ready, drive), two goals in a
+row, an infeasible goal refused with the arm left as it is, and a pre-empting goal.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from origami_ros.ckpt_paths import default_checkpoint
+from origami_ros.nodes.policy_node import QOS_STATUS
+
+GOALS_MM = [[-55.0, 5.0, 45.0], [-45.0, -10.0, 60.0]]
+FAR_MM = [-300.0, 0.0, 50.0]
+RATE = 20.0
+
+
+@pytest.fixture(scope='module')
+def rig(module_process, test_node):
+    ck = default_checkpoint('one_obstacle', 'any_goal')
+    assert ck is not None, 'the shipped checkpoints/one_obstacle/any_goal is missing'
+    tn = test_node
+    status = tn.collect(String, '/goal_status', qos=QOS_STATUS, maxlen=1000)
+    targets = tn.collect(Float64MultiArray, '/target_stiffness', maxlen=100)
+    cmds = tn.collect(Float64MultiArray, '/tendon_command', maxlen=20000)
+    joints = tn.collect(JointState, '/joint_states', maxlen=200)
+    goal_pub = tn.publisher(PoseStamped, '/goal_pose')
+    sim = module_process('origami_ros.nodes.sim_node', params={'task': 'one_obstacle',
+                                                               'tau': 0.1})
+    sched = module_process('origami_ros.nodes.stiffness_scheduler',
+                           params={'settle_time': 0.5, 'design_file': str(ck)})
+    pol = module_process('origami_ros.nodes.policy_node',
+                         params={'checkpoint': str(ck), 'rate_hz': RATE,
+                                 'planner_time_limit': 3.0})
+    assert pol.wait_for_output('any goal: waiting for /goal_pose', 90, tn.executor), pol.output()
+    assert tn.wait_for_subscriber('/goal_pose', 30)
+    yield dict(tn=tn, status=status, targets=targets, cmds=cmds, joints=joints, pub=goal_pub,
+               procs=(sim, sched, pol))
+
+
+def _send(rig, goal_mm):
+    """Publish a goal; returns the monotonic time just before (statuses after it are its own)."""
+    t = time.monotonic()
+    m = PoseStamped()
+    m.header.frame_id = 'base_link'
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = (v * 1e-3 for v in goal_mm)
+    m.pose.orientation.w = 1.0
+    rig['pub'].publish(m)
+    return t
+
+
+def _statuses(rig, since=0.0):
+    return [json.loads(m.data) for m in rig['status'].since(since)]
+
+
+def _of(rig, goal_mm, since):
+    """The statuses of ``goal_mm`` received since ``since``, in order."""
+    return [s['status'] for s in _statuses(rig, since)
+            if s['goal_mm'] is not None and np.allclose(s['goal_mm'], goal_mm, atol=1e-3)]
+
+
+def _wait_status(rig, goal_mm, kinds, since, timeout=90.0):
+    def find():
+        for s in _statuses(rig, since):
+            if s['status'] in kinds and s['goal_mm'] is not None \
+                    and np.allclose(s['goal_mm'], goal_mm, atol=1e-3):
+                return s
+        return None
+    assert rig['tn'].spin_until(lambda: find() is not None, timeout), (
+        _statuses(rig), rig['procs'][2].output()[-3000:])
+    return find()
+
+
+def _measured_tendons_mm(msg):
+    idx = {n: i for i, n in enumerate(msg.name)}
+    return np.array([msg.position[idx[f'tendon_{k}']] for k in (1, 2, 3)]) * 1e3
+
+
+def test_two_goals_in_a_row_follow_the_order(rig):
+    for g in GOALS_MM:
+        n_targets = len(rig['targets'])
+        t_sent = _send(rig, g)
+        done = _wait_status(rig, g, ('done',), t_sent, timeout=120)
+        seq = _of(rig, g, t_sent)
+        assert seq == ['planning', 'releasing', 'heating', 'driving', 'done'], seq
+        # exactly one new target, the planned stiffness, sent after the release
+        assert len(rig['targets']) == n_targets + 1
+        planned = next(s for s in _statuses(rig, t_sent)
+                       if s['status'] == 'releasing')['stiffness']
+        np.testing.assert_allclose(rig['targets'].last.data, planned, atol=1e-4)
+        assert np.all(np.isfinite(done['final_tip_mm']))
+        assert done['final_distance_mm'] == pytest.approx(
+            np.linalg.norm(np.subtract(done['final_tip_mm'], g)), abs=1e-2)
+        assert isinstance(done['success'], bool) and isinstance(done['collided'], bool)
+        # no command pulls a tendon more than the 5 mm step limit beyond the previous one
+        # (releasing may drop a stalled tendon's command to its measured displacement at once)
+        cmds = np.array([list(m.data) for m in rig['cmds'].since(t_sent)]) * 1e3
+        if len(cmds) > 1:
+            assert np.diff(cmds, axis=0).max() <= 5.0 + 1e-6
+        assert np.all(cmds >= -1e-9) and np.all(cmds <= 170.0 + 1e-9)
+
+
+def test_release_before_new_stiffness(rig):
+    """A goal's target came only after the arm reported every tendon released (< 0.5 mm)."""
+    g = GOALS_MM[0]
+    rig['tn'].spin_for(0.5)
+    n_before = len(rig['targets'])
+    t0 = _send(rig, g)
+    assert rig['tn'].spin_until(lambda: len(rig['targets']) > n_before, 60)
+    t_target = rig['targets'].times[-1]
+    rig['tn'].spin_for(0.3)
+    # messages on different topics may arrive out of order: allow 0.2 s of delivery skew
+    seen = [j for j, t in zip(rig['joints'].msgs, rig['joints'].times)
+            if t0 <= t <= t_target + 0.2]
+    assert any(np.all(_measured_tendons_mm(j) < 0.5) for j in seen), 'never seen released'
+    cmds = [c for c, t in zip(rig['cmds'].msgs, rig['cmds'].times)
+            if t0 <= t <= t_target + 0.2]
+    assert any(np.allclose(c.data, 0.0) for c in cmds)       # commanded to 0 around it
+    _wait_status(rig, g, ('done',), t0, timeout=120)
+
+
+def test_infeasible_goal_is_refused_and_the_arm_left_as_it_is(rig):
+    n_targets = len(rig['targets'])
+    rig['tn'].spin_for(0.5)
+    before = _measured_tendons_mm(rig['joints'].last)
+    t0 = _send(rig, FAR_MM)
+    ref = _wait_status(rig, FAR_MM, ('refused',), t0, timeout=60)
+    assert np.all(np.isfinite(ref['closest_tip_mm']))
+    assert ref['closest_distance_mm'] > 50.0
+    assert rig['procs'][2].wait_for_output('closest reachable point', 5, rig['tn'].executor)
+    rig['tn'].spin_for(1.0)
+    assert len(rig['targets']) == n_targets            # no new stiffness
+    after = _measured_tendons_mm(rig['joints'].last)
+    np.testing.assert_allclose(after, before, atol=1e-6)   # the arm did not move
+    cmds = np.array([list(m.data) for m in rig['cmds'].since(t0)]) * 1e3
+    if len(cmds):
+        np.testing.assert_allclose(cmds, np.broadcast_to(cmds[0], cmds.shape), atol=1e-9)
+
+
+def test_preempting_goal(rig):
+    a, b = [-50.0, 12.0, 55.0], GOALS_MM[0]
+    t_a = _send(rig, a)
+    _wait_status(rig, a, ('driving',), t_a, timeout=60)
+    rig['tn'].spin_for(1.0)                          # let it pull the tendons a bit
+    t_b = _send(rig, b)
+    done_b = _wait_status(rig, b, ('done',), t_b, timeout=120)
+    assert _of(rig, a, t_a) == ['planning', 'releasing', 'heating', 'driving']   # A never ended
+    assert _of(rig, b, t_b) == ['planning', 'releasing', 'heating', 'driving', 'done']
+    assert np.all(np.isfinite(done_b['final_tip_mm']))
+    cmds = np.array([list(m.data) for m in rig['cmds'].since(t_a)]) * 1e3
+    assert np.diff(cmds, axis=0).max() <= 5.0 + 1e-6
