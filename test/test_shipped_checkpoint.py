@@ -11,6 +11,7 @@ from origami_ros.evaluation import run_episode
 
 ROOT = Path(__file__).resolve().parents[1] / 'checkpoints'
 SHIPPED = [p for p in sorted(ROOT.glob('*/*')) if p.is_dir()]
+PAPER = [p for p in SHIPPED if p.name != 'any_goal']   # the paper's fixed-goal checkpoints
 
 
 def test_shipped_checkpoints_exist():
@@ -38,10 +39,10 @@ def test_one_obstacle_coopt_reaches_goal():
 def test_paper_coopt_and_reachability(tmp_path):
     assert paper_main(['coopt', '--checkpoints', str(ROOT), '--out', str(tmp_path)]) == 0
     rows = json.loads((tmp_path / 'results.json').read_text())
-    assert len(rows) == len(SHIPPED)
+    assert len(rows) == len(PAPER)
     by = {(r['task'], r['design']): r for r in rows}
     assert by[('one_obstacle', 'coopt')]['success']
-    assert (tmp_path / 'results.md').read_text().count('\n') == len(SHIPPED) + 2
+    assert (tmp_path / 'results.md').read_text().count('\n') == len(PAPER) + 2
     assert (tmp_path / 'curves.png').stat().st_size > 10_000
     assert paper_main(['reachability', '--checkpoints', str(ROOT), '--samples', '200',
                        '--out', str(tmp_path)]) == 0

@@ -24,10 +24,15 @@ from origami_ros.coopt.checkpoint import is_complete, load_policy
 
 
 def find_checkpoints(root: Path):
-    """Complete checkpoints ``<root>/<task>/<design>/``: yields (task, design, path)."""
+    """Complete fixed-goal checkpoints ``<root>/<task>/<design>/``: yields (task, design, path).
+
+    The any-goal checkpoints (``design.json`` with ``any_goal``; ``<task>/any_goal``) are not
+    the paper's fixed-goal results and are left out (``python -m origami_ros.design.evaluate``
+    evaluates them).
+    """
     for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
         for d in sorted(p for p in task_dir.iterdir() if p.is_dir()):
-            if is_complete(d):
+            if is_complete(d) and not json.loads((d / 'design.json').read_text()).get('any_goal'):
                 yield task_dir.name, d.name, d
 
 
