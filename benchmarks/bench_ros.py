@@ -256,7 +256,7 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
 def find_checkpoint(arg):
     if arg:
         return Path(arg)
-    from origami_ros.ckpt_paths import default_checkpoint
+    from origami_ros.paths import default_checkpoint
     p = default_checkpoint()
     if p is not None:
         return p

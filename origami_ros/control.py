@@ -1,11 +1,9 @@
-"""ROS-free logic of the policy controller (``policy_node``), unit-tested without ROS.
+"""ROS-free logic of the policy node and the stiffness scheduler, unit-tested without ROS.
 
-The node is thin glue around :class:`PolicyController`: it feeds it the latest inputs (from
-``/joint_states``, ``/vsj_stiffness``, ``/tip_pose``, ``/collision``, ``/stiffness_ready``) with
-their receive times and publishes whatever :meth:`PolicyController.tick` decides.
-
-Units: everything here is in the model's units (mm, rad, model stiffness); the node converts at
-the ROS boundary (m).
+``policy_node`` is thin glue around :class:`PolicyController`, ``stiffness_scheduler`` around
+:class:`StiffnessGate`: the nodes feed them the latest inputs with their receive times and
+publish what their ``tick`` decides. Units here are the model's (mm, rad, model stiffness); the
+nodes convert at the ROS boundary (m).
 
 One policy step mirrors one step of the training/evaluation environment
 (:class:`origami_ros.envs.core.ReachCore`): the observation is built from the controller's own
@@ -14,17 +12,35 @@ chords ``b = b_ini cos(gamma / 2)`` of the measured fold angles, the goal and th
 the action ``a`` in ``[-1, 1]^3`` changes the command by ``a * action_max_mm``, which is then
 clamped to the step limit and to ``[0, d_max]``.
 
-Decisions of :meth:`PolicyController.tick` (:class:`Decision.kind`):
+Re-synchronisation rule (safety): the arm reports the command it applies
+(``tendon_<k>_command`` in ``joint_states``: the motor setpoint the state was solved for,
+acknowledged in the same message as that state; the tendon's own
+displacement in ``joint_states`` is less whenever a motor stalls at the force limit or a tendon
+is slack, by up to ~90 mm in normal episodes, so it cannot be the reference). Every command the
+controller sends is within ``step_limit`` of the latest applied command, per tendon. Once the
+arm has acknowledged a command (two states since it was sent), an applied command that differs
+from both our last command and the one before by more than ``resync_tolerance`` means the arm's
+state jumped (a reset, a restarted
+simulator, another publisher): the episode ends (``done_reason`` says why) and the tendons are
+released, ``step_limit`` per step. An episode always starts from released tendons: a
+controller that finds the arm loaded (a restarted policy node) first releases it. Losing
+``stiffness_ready`` mid-episode (a new stiffness target, which the scheduler may only apply to
+released tendons, or joints that left their target) also ends the episode and releases the
+tendons, so the scheduler can go on. Stale inputs: nothing is sent (the arm keeps its last
+command).
 
-``wait_ready``  ``/stiffness_ready`` is not (yet, or no longer) true: command nothing.
-``hold``        an input is missing or older than ``input_timeout``: repeat the last command
-                (if any) and do not step.
-``wait_state``  the arm has not reported ``wait_updates`` fresh states since the last command yet
-                (the simulator solves once per tick; stepping on an older state would break the
-                one-to-one correspondence with the offline episode): command nothing this tick.
+Phases (:class:`Phase`) and decisions of :meth:`PolicyController.tick` (:class:`Decision`):
+
+``wait_ready``  no episode yet: ``stiffness_ready`` is not (yet) true; nothing is sent.
+``release``     releasing the tendons (before an episode, or after one ended abnormally).
+``hold``        an input is missing or older than ``input_timeout``: nothing is sent.
+``wait_state``  the arm has not reported ``wait_updates`` states of the last command yet
+                (``joint_states`` whose ``tendon_<k>_command`` is that command: stepping on an
+                older, still queued state would break the one-to-one correspondence with the
+                offline episode): nothing is sent this tick.
 ``command``     a policy step: publish ``command_mm``.
-``done``        the episode is over (``max_steps`` steps, or a collision with
-                ``stop_on_collision``): command nothing more.
+``done``        the episode is over (``max_steps``, a collision with ``stop_on_collision``, or
+                an abort above): nothing more until :meth:`PolicyController.reset`.
 """
 from __future__ import annotations
 
@@ -33,12 +49,16 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
-__all__ = ['chords_from_angles', 'parse_joint_states', 'clamp_command', 'InputTracker',
-           'Decision', 'PolicyController', 'read_checkpoint_design', 'check_checkpoint_arm',
+from origami_ros.thermal import temperature_for_stiffness
+
+__all__ = ['chords_from_angles', 'parse_joint_states', 'parse_applied_command', 'tendon_state', 'clamp_command',
+           'InputTracker', 'Phase', 'Decision', 'PolicyController', 'GateStatus',
+           'StiffnessGate', 'read_checkpoint_design', 'check_checkpoint_arm',
            'load_design_stiffness']
 
 _VSJ = re.compile(r'^vsj_(\d+)_([123])$')
@@ -54,7 +74,7 @@ def chords_from_angles(gamma, b_ini: float) -> np.ndarray:
 
 
 def parse_joint_states(names: Sequence[str], positions: Sequence[float],
-                       n_modules: int) -> Tuple[np.ndarray, np.ndarray]:
+                       n_modules: int) -> tuple[np.ndarray, np.ndarray]:
     """``(tendon displacements (3,) as given, fold angles (N, 3) rad)`` from a JointState's
     ``name`` / ``position``, matched by name (``tendon_1..3``, ``vsj_<module>_<face>``), so the
     order in the message does not matter. Raises ``ValueError`` saying what is wrong (missing
@@ -91,7 +111,32 @@ def parse_joint_states(names: Sequence[str], positions: Sequence[float],
     return tendons, np.clip(gamma, 0.0, math.pi)
 
 
-def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> Tuple[np.ndarray, str]:
+def parse_applied_command(names: Sequence[str], positions: Sequence[float]) -> np.ndarray:
+    """The command the arm applies (``tendon_<k>_command`` joints of a JointState), as given.
+
+    Args:
+        names: joint names.
+        positions: joint positions.
+
+    Returns:
+        The applied command, shape (3,), in the message's units (m).
+
+    Raises:
+        ValueError: a joint is missing or not finite.
+    """
+    idx = {nm: i for i, nm in enumerate(names)}
+    out = np.empty(3)
+    for k in range(3):
+        i = idx.get(f'tendon_{k + 1}_command')
+        if i is None or i >= len(positions):
+            raise ValueError(f'no joint tendon_{k + 1}_command (the command the arm applies)')
+        out[k] = positions[i]
+    if not np.isfinite(out).all():
+        raise ValueError('NaN or infinity in tendon_<k>_command')
+    return out
+
+
+def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.ndarray, str]:
     """Clamp a new command to ``d_prev +- step_limit`` and to ``[0, d_max]`` (same units).
 
     Returns ``(clamped, what)`` where ``what`` is ``''`` (nothing clamped), or names what bit:
@@ -122,9 +167,9 @@ class InputTracker:
 
     def __init__(self, names: Sequence[str]):
         self.names = list(names)
-        self.values: Dict[str, object] = {}
-        self.times: Dict[str, float] = {}
-        self.counts: Dict[str, int] = {n: 0 for n in self.names}
+        self.values: dict[str, object] = {}
+        self.times: dict[str, float] = {}
+        self.counts: dict[str, int] = {n: 0 for n in self.names}
 
     def update(self, name: str, value, t: float) -> None:
         self.values[name] = value
@@ -138,7 +183,7 @@ class InputTracker:
         t = self.times.get(name)
         return math.inf if t is None else now - t
 
-    def stale(self, now: float, timeout: float, names: Optional[Sequence[str]] = None) -> List[str]:
+    def stale(self, now: float, timeout: float, names: Sequence[str] | None = None) -> list[str]:
         """Descriptions of the inputs (of ``names``, default all) that are missing or older than
         ``timeout`` s; empty when all are fresh."""
         out = []
@@ -150,10 +195,10 @@ class InputTracker:
                 out.append(f'{n} is {a:.2f} s old')
         return out
 
-    def snapshot(self) -> Dict[str, int]:
+    def snapshot(self) -> dict[str, int]:
         return dict(self.counts)
 
-    def updates_since(self, snap: Dict[str, int], names: Sequence[str]) -> int:
+    def updates_since(self, snap: dict[str, int], names: Sequence[str]) -> int:
         """Smallest number of updates of ``names`` since ``snap``."""
         return min(self.counts.get(n, 0) - snap.get(n, 0) for n in names)
 
@@ -162,21 +207,58 @@ class InputTracker:
 # controller
 # ------------------------------------------------------------------------------------------
 
+class Phase:
+    """The phases of :class:`PolicyController` (string constants, the node's status text).
+
+    A new flow (e.g. goal -> release -> plan -> stiffness -> drive) is a new phase handled in
+    :meth:`PolicyController.tick` beside these.
+    """
+
+    WAIT_READY = 'wait_ready'   # no episode running: waiting for stiffness_ready (and inputs)
+    RELEASING = 'releasing'     # ramping the tendons to 0, step_limit per step
+    RUNNING = 'running'         # the episode: one policy step per tick
+    DONE = 'done'               # the episode is over; nothing is commanded until reset()
+
+
 @dataclass
 class Decision:
-    kind: str                                 # wait_ready | hold | wait_state | command | done
-    command_mm: Optional[np.ndarray] = None   # what to publish (None: publish nothing)
+    """What :meth:`PolicyController.tick` decided.
+
+    Attributes:
+        kind: ``wait_ready``, ``hold``, ``wait_state``, ``command``, ``release`` or ``done``.
+        command_mm: what to publish (mm, (3,)), or None: publish nothing.
+        reason: why, in words.
+        clamped: what :func:`clamp_command` clamped (``''``: nothing).
+    """
+
+    kind: str
+    command_mm: np.ndarray | None = None
     reason: str = ''
-    clamped: str = ''                         # what clamp_command clamped ('' nothing)
+    clamped: str = ''
 
 
 @dataclass
 class PolicyController:
-    """One episode of the policy on the arm (see the module docstring).
+    """The policy on the arm, with the re-synchronisation rule (see the module docstring).
 
-    :param act: ``act(obs) -> action (3,)`` in ``[-1, 1]`` (``LoadedPolicy.act``).
-    :param build_obs: ``build_obs(d_cmd_mm, stiffness, chords (N,3) mm, goal_mm, tip_mm)``
-        (``origami_ros.envs.tasks.build_observation``).
+    Args:
+        act: ``act(obs) -> action (3,)`` in ``[-1, 1]`` (``LoadedPolicy.act``).
+        build_obs: ``build_obs(d_cmd_mm, stiffness, chords (N,3) mm, goal_mm, tip_mm)``
+            (``origami_ros.envs.tasks.build_observation``).
+        n_modules: N.
+        goal_mm: goal position, mm, (3,).
+        b_ini: straight-arm chord, mm.
+        action_max_mm: command change of a full action, mm.
+        step_limit_mm: largest change of a command per step and largest difference between a
+            command and the arm's applied command, mm.
+        d_max_mm: commands are clamped to ``[0, d_max_mm]``.
+        max_steps: steps per episode (0: no limit).
+        input_timeout: inputs older than this (s) are stale.
+        wait_updates: states of the last command required before the next step: joint_states
+            whose applied command is the last command, and as many tip_pose updates.
+        stop_on_collision: end the episode on a collision.
+        resync_tolerance_mm: the arm's applied command may differ from ours by this much before
+            it counts as a jump of the arm's state.
     """
 
     act: Callable[[np.ndarray], np.ndarray]
@@ -191,102 +273,408 @@ class PolicyController:
     input_timeout: float = 0.5
     wait_updates: int = 2
     stop_on_collision: bool = True
+    resync_tolerance_mm: float = 0.1
     d_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
-    done: bool = False
+    phase: str = Phase.WAIT_READY
     done_reason: str = ''
-    last_command: Optional[np.ndarray] = None
-    last_action: Optional[np.ndarray] = None
-    last_obs: Optional[np.ndarray] = None
+    last_command: np.ndarray | None = None
+    last_action: np.ndarray | None = None
+    last_obs: np.ndarray | None = None
 
-    STATE = ('joint_states', 'vsj_stiffness', 'tip_pose')
+    STATE = ('joint_states', 'vsj_stiffness', 'tip_pose', 'applied')
+    #: States after a command before the applied command counts as acknowledged (one may have
+    #: been in flight when the command was sent).
+    ACK_UPDATES = 2
 
     def __post_init__(self):
         self.goal_mm = np.asarray(self.goal_mm, dtype=np.float64).reshape(3)
         self.inputs = InputTracker(self.STATE)
-        self._snap: Optional[Dict[str, int]] = None
+        self._snap: dict[str, int] | None = None
+        self._acks = 0          # states acknowledging the last command (applied == it)
+        self._after_release = Phase.WAIT_READY
+        self._d_prev = np.zeros(3)
         self.collision = False
 
     # inputs ------------------------------------------------------------------------------
     def set_joint_states(self, fold_angles: np.ndarray, t: float) -> None:
-        self.inputs.update('joint_states', np.asarray(fold_angles, float).reshape(self.n_modules, 3), t)
+        """Fold angles (N, 3) rad of ``joint_states`` received at ``t`` s."""
+        self.inputs.update('joint_states',
+                           np.asarray(fold_angles, float).reshape(self.n_modules, 3), t)
 
     def set_stiffness(self, s: np.ndarray, t: float) -> None:
+        """Stiffness (3N,) of ``vsj_stiffness`` received at ``t`` s."""
         self.inputs.update('vsj_stiffness', np.asarray(s, float).reshape(3 * self.n_modules), t)
 
     def set_tip(self, tip_mm: np.ndarray, t: float) -> None:
+        """Tip position (3,) mm of ``tip_pose`` received at ``t`` s."""
         self.inputs.update('tip_pose', np.asarray(tip_mm, float).reshape(3), t)
 
+    def set_applied(self, command_mm: np.ndarray, t: float) -> None:
+        """The command the arm applies (``tendon_<k>_command``, (3,) mm) at ``t`` s.
+
+        The measured reference of every command; set it with the state of the same message.
+        """
+        a = np.asarray(command_mm, float).reshape(3)
+        self.inputs.update('applied', a, t)
+        if self.last_command is not None and \
+                np.all(np.abs(a - self.last_command) <= self.resync_tolerance_mm):
+            self._acks += 1
+
     def set_collision(self, value: bool, t: float) -> None:
-        # only a collision reported by a state after our last command counts (as in the
-        # environment, where the collision is that of the equilibrium just reached)
+        """The collision flag; only one reported after our last command counts (as in the
+        environment, where it is that of the equilibrium just reached)."""
         if self._snap is None or self.inputs.updates_since(self._snap, ('tip_pose',)) >= 1:
             self.collision = bool(value)
 
     def set_goal(self, goal_mm) -> None:
+        """A new goal (3,) mm.
+
+        Raises:
+            ValueError: not finite.
+        """
         g = np.asarray(goal_mm, dtype=np.float64).reshape(3)
         if not np.isfinite(g).all():
             raise ValueError('goal must be finite')
         self.goal_mm = g
 
     def reset(self) -> None:
-        """A new episode from D = 0 (the caller resets the arm)."""
+        """Start over: a new episode from D = 0, after the tendons are released."""
         self.d_cmd = np.zeros(3)
         self.steps = 0
-        self.done = False
+        self.phase = Phase.WAIT_READY
         self.done_reason = ''
         self.last_command = None
         self.last_action = None
         self.collision = False
         self._snap = None
 
-    # the step ----------------------------------------------------------------------------
+    # state -------------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        """Whether the episode is over (also while the tendons are released after an abort)."""
+        return bool(self.done_reason)
+
+    def status(self) -> str:
+        """The phase, and the reason the episode ended (``done: collision``)."""
+        return self.phase + (f': {self.done_reason}' if self.done_reason else '')
+
     def observation(self) -> np.ndarray:
+        """The policy's observation of the latest inputs (see ``build_obs``)."""
         chords = chords_from_angles(self.inputs.get('joint_states'), self.b_ini)
         return self.build_obs(self.d_cmd, self.inputs.get('vsj_stiffness'), chords,
                               self.goal_mm, self.inputs.get('tip_pose'))
 
-    def distance_mm(self) -> Optional[float]:
+    def distance_mm(self) -> float | None:
+        """Tip-goal distance of the latest tip, mm (None before the first tip)."""
         tip = self.inputs.get('tip_pose')
         return None if tip is None else float(np.linalg.norm(np.asarray(tip) - self.goal_mm))
 
-    def _finish(self, reason: str) -> None:
-        self.done = True
+    def finish(self, reason: str, release: bool = False) -> None:
+        """End the episode with ``reason`` (and release the tendons first when ``release``)."""
         self.done_reason = reason
+        if release:
+            self.phase, self._after_release = Phase.RELEASING, Phase.DONE
+        else:
+            self.phase = Phase.DONE
 
+    @property
+    def last_command_acknowledged(self) -> bool:
+        """Whether the arm has reported a state of the last command (or none was sent)."""
+        return self.last_command is None or self._acks >= 1
+
+    def _acknowledged(self) -> bool:
+        return self._snap is None or \
+            self.inputs.updates_since(self._snap, ('applied',)) >= self.ACK_UPDATES
+
+    def _command(self, kind: str, cmd: np.ndarray, clamped: str = '', reason: str = '') -> Decision:
+        self._d_prev = self.last_command if self.last_command is not None else np.zeros(3)
+        self.last_command = cmd.copy()
+        self._acks = 0
+        self._snap = self.inputs.snapshot()
+        return Decision(kind, cmd.copy(), clamped=clamped, reason=reason)
+
+    # the step ----------------------------------------------------------------------------
     def tick(self, now: float, ready: bool) -> Decision:
-        if self.done:
+        """Decide this tick's command.
+
+        Args:
+            now: time on the inputs' clock, s.
+            ready: the latest ``stiffness_ready``.
+
+        Returns:
+            The decision (see :class:`Decision`).
+        """
+        if self.phase == Phase.DONE:
             return Decision('done', reason=self.done_reason)
-        if not ready:
-            return Decision('wait_ready', reason='/stiffness_ready is not true')
+        if self.phase == Phase.RUNNING and not ready:
+            self.finish('stiffness_ready turned false mid-episode (target changed or joints '
+                         'left it); releasing the tendons', release=True)
         stale = self.inputs.stale(now, self.input_timeout)
-        if stale:
-            return Decision('hold', None if self.last_command is None else self.last_command.copy(),
-                            reason='; '.join(stale))
+        if stale:       # the arm keeps its last command; nothing is sent that was not checked
+            return Decision('hold', reason='; '.join(stale))
+        applied = np.asarray(self.inputs.get('applied'))
+        if self.phase == Phase.RUNNING and self._acknowledged():
+            tol = self.resync_tolerance_mm
+            if np.any(np.abs(applied - self.d_cmd) > tol) and \
+                    np.any(np.abs(applied - self._d_prev) > tol):
+                self.finish(f'arm state jumped (applied {np.round(applied, 2).tolist()} mm, '
+                             f'commanded {np.round(self.d_cmd, 2).tolist()} mm: reset, restart '
+                             f'or another publisher); releasing the tendons', release=True)
+        if self.phase == Phase.WAIT_READY:
+            if np.any(applied > 1e-6):                   # loaded: release before anything
+                self.phase, self._after_release = Phase.RELEASING, Phase.WAIT_READY
+            elif not ready:
+                return Decision('wait_ready', reason='stiffness_ready is not true')
+            else:
+                # after a release, _snap makes the first step wait for the released arm's
+                # states; with nothing sent yet, it steps on the latest
+                self.phase, self.d_cmd, self.steps = Phase.RUNNING, np.zeros(3), 0
+                self.collision = False
+        if self.phase == Phase.RELEASING:
+            return self._release(applied)
+        return self._step(applied)
+
+    def _release(self, applied: np.ndarray) -> Decision:
+        if np.all(applied <= 1e-6):
+            self.phase = self._after_release
+            if self.phase == Phase.DONE:
+                return Decision('done', reason=self.done_reason)
+            return Decision('wait_ready', reason='tendons released')
+        cmd = np.maximum(applied - self.step_limit_mm, 0.0)
+        return self._command('release', cmd, reason=f'releasing from '
+                                                    f'{np.round(applied, 2).tolist()} mm')
+
+    def _step(self, applied: np.ndarray) -> Decision:
         if self._snap is not None and self.wait_updates > 0:
-            got = self.inputs.updates_since(self._snap, ('joint_states', 'tip_pose'))
+            # fresh = the arm's state for our last command (it says so in the same message),
+            # not merely received after it: under load, older states may still be queued
+            got = min(self._acks, self.inputs.updates_since(self._snap, ('tip_pose',)))
             if got < self.wait_updates:
-                return Decision('wait_state', reason=f'{got}/{self.wait_updates} fresh states '
-                                                     f'since the last command')
+                return Decision('wait_state', reason=f'{got}/{self.wait_updates} states of the '
+                                                     f'last command so far')
         if self.stop_on_collision and self.collision and self.steps > 0:
-            self._finish('collision')
+            self.finish('collision')
             return Decision('done', reason='collision')
         obs = self.observation()
         a = np.clip(np.asarray(self.act(obs), dtype=np.float64).reshape(3), -1.0, 1.0)
         if not np.isfinite(a).all():
-            return Decision('hold', None if self.last_command is None else self.last_command.copy(),
-                            reason='policy returned NaN')
+            return Decision('hold', reason='policy returned NaN')
         want = self.d_cmd + self.action_max_mm * a
         cmd, clamped = clamp_command(want, self.d_cmd, self.step_limit_mm, self.d_max_mm)
+        # the re-synchronisation rule: never more than step_limit from the applied command
+        safe = np.clip(cmd, applied - self.step_limit_mm, applied + self.step_limit_mm)
+        if np.any(np.abs(safe - cmd) > 1e-12):
+            clamped = ','.join([c for c in (clamped, 'measured') if c])
         self.last_obs, self.last_action = obs, a
-        self.d_cmd = cmd
-        self.last_command = cmd.copy()
+        self.d_cmd = safe
         self.steps += 1
-        self._snap = self.inputs.snapshot()
         if self.max_steps > 0 and self.steps >= self.max_steps:
-            self._finish('max_steps')
-        return Decision('command', cmd.copy(), clamped=clamped,
-                        reason=f'step {self.steps}')
+            self.finish('max_steps')
+        return self._command('command', safe, clamped=clamped, reason=f'step {self.steps}')
+
+
+# ------------------------------------------------------------------------------------------
+# the stiffness scheduler's gate
+# ------------------------------------------------------------------------------------------
+
+def tendon_state(names: Sequence[str], positions: Sequence[float],
+                 efforts: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Tendon displacements and tensions from a JointState, matched by name.
+
+    Args:
+        names: joint names (``tendon_1..3`` are used; order free).
+        positions: positions, m for tendons.
+        efforts: efforts, tension for tendons.
+
+    Returns:
+        ``(displacement (3,) m, tension (3,))``.
+
+    Raises:
+        ValueError: a tendon is missing or has no finite position and effort.
+    """
+    idx = {nm: i for i, nm in enumerate(names)}
+    pos, eff = list(positions), list(efforts)
+    disp, ten = np.empty(3), np.empty(3)
+    for k in range(3):
+        nm = f'tendon_{k + 1}'
+        i = idx.get(nm)
+        if i is None:
+            raise ValueError(f'no joint {nm}')
+        d = pos[i] if i < len(pos) else math.nan
+        t = eff[i] if i < len(eff) else math.nan
+        if not (math.isfinite(d) and math.isfinite(t)):
+            raise ValueError(f'no finite position/effort for {nm}')
+        disp[k], ten[k] = d, t
+    return disp, ten
+
+
+@dataclass
+class GateStatus:
+    """What :meth:`StiffnessGate.tick` decided.
+
+    Attributes:
+        publish_setpoints: publish :attr:`StiffnessGate.setpoints` now.
+        ready: the readiness to publish (None: not decided yet, publish nothing).
+        waiting: why a new target waits (empty when it does not).
+        waiting_kind: ``no_joint_states``, ``unknown`` or ``loaded`` (a stable warning key).
+    """
+
+    publish_setpoints: bool = False
+    ready: bool | None = None
+    waiting: str = ''
+    waiting_kind: str = ''
+
+
+@dataclass
+class StiffnessGate:
+    """The stiffness scheduler's rules, without ROS (``stiffness_scheduler`` is its glue).
+
+    * A new target is turned into heater setpoints (inverse thermoplastic curve). They are
+      applied only while the tendons are released (no tension above ``load_threshold`` and no
+      displacement above ``displacement_threshold`` in a fresh ``joint_states``), unless the
+      joints already meet the target: then applying it changes nothing and it is applied at
+      once, readiness kept (a restarted scheduler re-applying the running design, or a new
+      target equal to the current stiffness).
+    * Readiness: undecided (nothing published) until the first stiffness reading or
+      ``startup_timeout`` after start; true once every VSJ stayed within ``tolerance`` of the
+      applied target for ``settle_time``; false while a target waits, while the stiffness is
+      outside the tolerance, or when it is stale. An undecided gate whose joints are within
+      tolerance stays undecided until settled, so a restart never publishes a false readiness
+      for a target the joints meet.
+
+    Args:
+        n_vsj: number of VSJs (3N).
+        thermal_params: the thermoplastic curve and safe setpoint range.
+        tolerance: stiffness tolerance.
+        settle_time: s within tolerance before ready.
+        load_threshold: tension above which a tendon carries load.
+        displacement_threshold: displacement (m) above which a tendon is not released.
+        input_timeout: s after which an input is stale.
+        startup_timeout: s after ``start`` during which a missing stiffness reading leaves the
+            readiness undecided.
+        start: the gate's start time, s.
+    """
+
+    n_vsj: int
+    thermal_params: Any
+    tolerance: float = 0.05
+    settle_time: float = 1.0
+    load_threshold: float = 1e-3
+    displacement_threshold: float = 5e-4
+    input_timeout: float = 1.0
+    startup_timeout: float = 10.0
+    start: float = 0.0
+    target: np.ndarray | None = None
+    setpoints: np.ndarray | None = None
+    applied: bool = False
+    pending: bool = False
+    ready: bool | None = None
+
+    def __post_init__(self):
+        self._within_since: float | None = None
+        self._tendons: tuple[np.ndarray, np.ndarray] | None = None
+        self._tendons_t = -math.inf
+        self._stiff: np.ndarray | None = None
+        self._stiff_t = -math.inf
+
+    # inputs ------------------------------------------------------------------------------
+    def set_tendons(self, displacement_m: np.ndarray, tension: np.ndarray, t: float) -> None:
+        """Tendon displacements (3,) m and tensions (3,) of a ``joint_states`` at ``t`` s."""
+        self._tendons = (np.asarray(displacement_m, float), np.asarray(tension, float))
+        self._tendons_t = t
+
+    def set_stiffness(self, s: np.ndarray, t: float) -> None:
+        """Measured stiffness (3N,) at ``t`` s."""
+        self._stiff, self._stiff_t = np.asarray(s, float).reshape(self.n_vsj), t
+
+    def meets(self, target: np.ndarray, now: float) -> bool:
+        """Whether a fresh stiffness reading is within tolerance of ``target``."""
+        return self._stiff is not None and now - self._stiff_t <= self.input_timeout and \
+            bool(np.all(np.abs(self._stiff - target) <= self.tolerance))
+
+    def set_target(self, target: np.ndarray, now: float) -> bool:
+        """A new target (3N,); returns False when it equals the current one (within 1e-9).
+
+        Raises:
+            ValueError: a stiffness outside the thermoplastic's range.
+        """
+        target = np.asarray(target, float).reshape(self.n_vsj)
+        if self.target is not None and np.allclose(target, self.target, rtol=0, atol=1e-9):
+            return False
+        pr = self.thermal_params
+        self.setpoints = np.clip(temperature_for_stiffness(target, pr), pr.setpoint_min,
+                                 pr.setpoint_max)
+        self.target = target.copy()
+        self.applied = False
+        self.pending = True
+        if not self.meets(self.target, now):
+            self._within_since = None
+            if self.ready is not None:          # decided: a target not met drops readiness
+                self.ready = False
+        return True
+
+    def tendon_load(self, now: float) -> tuple[bool | None, str]:
+        """``(loaded, description)``; ``loaded`` is None when unknown (no or stale data)."""
+        if self._tendons is None:
+            return None, 'no joint_states received yet'
+        age = now - self._tendons_t
+        if age > self.input_timeout:
+            return None, f'joint_states is stale ({age:.1f} s old)'
+        disp, ten = self._tendons
+        lt, dt = self.load_threshold, self.displacement_threshold
+        loaded = [k + 1 for k in range(3) if ten[k] > lt or disp[k] > dt]
+        desc = (f'tendon tension {np.round(ten, 4).tolist()} (threshold {lt:g}), '
+                f'displacement {np.round(disp * 1e3, 2).tolist()} mm (threshold '
+                f'{dt * 1e3:g} mm)')
+        return (True, f'tendon(s) {loaded} loaded: {desc}') if loaded else (False, desc)
+
+    # the decision ------------------------------------------------------------------------
+    def tick(self, now: float) -> GateStatus:
+        """Apply a waiting target when allowed and update the readiness.
+
+        Args:
+            now: time on the inputs' clock, s.
+
+        Returns:
+            What to publish (see :class:`GateStatus`).
+        """
+        out = GateStatus()
+        if self.pending:
+            met = self.meets(self.target, now)
+            loaded, desc = self.tendon_load(now)
+            if met or loaded is False:
+                self.pending, self.applied = False, True
+                out.publish_setpoints = True
+                if not met:
+                    self._within_since = None
+            else:
+                out.waiting = (f'waiting to change stiffness: stiffness may only change while '
+                               f'the tendons are released; {desc}')
+                out.waiting_kind = 'no_joint_states' if self._tendons is None else \
+                    ('unknown' if loaded is None else 'loaded')
+        self.ready = self._readiness(now)
+        out.ready = self.ready
+        return out
+
+    def _readiness(self, now: float) -> bool | None:
+        undecided = self.ready is None
+        early = undecided and self._stiff is None and now - self.start < self.startup_timeout
+        if self.target is None:
+            return None if early else False
+        if self._stiff is None or now - self._stiff_t > self.input_timeout:
+            self._within_since = None
+            return None if early else False
+        if self.pending:
+            return None if undecided and self.meets(self.target, now) else False
+        if np.all(np.abs(self._stiff - self.target) <= self.tolerance):
+            if self._within_since is None:
+                self._within_since = now
+            if now - self._within_since >= self.settle_time:
+                return True
+            return None if undecided else self.ready
+        self._within_since = None
+        return False
 
 
 # ------------------------------------------------------------------------------------------

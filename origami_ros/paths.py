@@ -5,6 +5,10 @@ Wheel-only machines have no ``AMENT_PREFIX_PATH``, so the package looks, in orde
 and editable installs), and ``<prefix>/share/origami_ros/config`` for every prefix
 above the installed package (covers ``pip install .`` into a venv and colcon's
 ``install/origami_ros``).
+
+Checkpoints are looked for, in order, in ``$ORIGAMI_ROS_CHECKPOINTS_DIR``; ``<repo>/checkpoints``
+of a source checkout; ``<prefix>/share/origami_ros/checkpoints`` above the installed package
+(colcon ``install/origami_ros``, a venv); ``./checkpoints`` of the current directory.
 """
 from __future__ import annotations
 
@@ -48,3 +52,43 @@ def repo_root() -> Path | None:
     """The source checkout, when running from one (else None)."""
     root = _PKG.parent
     return root if (root / 'package.xml').is_file() else None
+
+
+def checkpoint_candidates() -> list[Path]:
+    """Folders that may hold the checkpoints, in the order they are tried."""
+    out: list[Path] = []
+    env = os.environ.get('ORIGAMI_ROS_CHECKPOINTS_DIR')
+    if env:
+        out.append(Path(env).expanduser())
+    out.append(_PKG.parent / 'checkpoints')
+    for parent in _PKG.parents:
+        out.append(parent / 'share' / 'origami_ros' / 'checkpoints')
+    out.append(Path(sys.prefix) / 'share' / 'origami_ros' / 'checkpoints')
+    out.append(Path.cwd() / 'checkpoints')
+    seen, uniq = set(), []
+    for p in out:
+        if p not in seen:
+            seen.add(p)
+            uniq.append(p)
+    return uniq
+
+
+def checkpoints_dir() -> Path:
+    """The first existing checkpoints directory (``FileNotFoundError`` if none)."""
+    env = os.environ.get('ORIGAMI_ROS_CHECKPOINTS_DIR')
+    if env and not Path(env).expanduser().is_dir():
+        raise FileNotFoundError(f'ORIGAMI_ROS_CHECKPOINTS_DIR={env} is not a directory')
+    for c in checkpoint_candidates():
+        if c.is_dir():
+            return c
+    raise FileNotFoundError('no checkpoints/ directory found (looked in: '
+                            + ', '.join(str(c) for c in checkpoint_candidates()) + ')')
+
+
+def default_checkpoint(task: str = 'one_obstacle', design: str = 'coopt') -> Path | None:
+    """``<checkpoints>/<task>/<design>`` if it holds a checkpoint (design.json), else None."""
+    for c in checkpoint_candidates():
+        p = c / task / design
+        if (p / 'design.json').is_file():
+            return p
+    return None

@@ -8,8 +8,9 @@ the simulator's state topics, and reading recordings with ``rosbags``.
   ``ORIGAMI_TEST_CHECKPOINT=<dir>`` uses that checkpoint instead.
 * :func:`shipped_checkpoint` is ``checkpoints/one_obstacle/coopt`` when it is complete, else None.
 * :class:`FakeArm` publishes ``/joint_states``, ``/vsj_stiffness``, ``/tip_pose`` (and
-  ``/collision``) of a straight arm from a timer on a :class:`ros_helpers.TestNode`, and can be
-  paused: enough to drive ``policy_node`` without the simulator.
+  ``/collision``) of a straight arm from a timer on a :class:`ros_helpers.TestNode`, and
+  acknowledges every ``/tendon_command`` in ``tendon_<k>_command`` like the simulator; it
+  can be paused and reset: enough to drive ``policy_node`` without the simulator.
 * :func:`read_bag` returns ``{topic: [(log_time_ns, msg), ...]}`` and the connections' types.
 """
 from __future__ import annotations
@@ -81,7 +82,7 @@ class FakeArm:
     """Publishes a straight arm's state at ``rate_hz`` from a timer on ``tn`` (a TestNode)."""
 
     def __init__(self, tn, n_modules: int = 5, rate_hz: float = 50.0, stiffness: float = 1.0,
-                 frame_id: str = 'base_link'):
+                 frame_id: str = 'base_link', ns: str = ''):
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, Float64MultiArray
@@ -90,15 +91,26 @@ class FakeArm:
         self.count = 0
         self._JointState, self._PoseStamped = JointState, PoseStamped
         self._Float, self._Bool = Float64MultiArray, Bool
-        self.pub_js = tn.publisher(JointState, '/joint_states')
-        self.pub_s = tn.publisher(Float64MultiArray, '/vsj_stiffness')
-        self.pub_tip = tn.publisher(PoseStamped, '/tip_pose')
-        self.pub_coll = tn.publisher(Bool, '/collision')
+        self.pub_js = tn.publisher(JointState, f'{ns}/joint_states')
+        self.pub_s = tn.publisher(Float64MultiArray, f'{ns}/vsj_stiffness')
+        self.pub_tip = tn.publisher(PoseStamped, f'{ns}/tip_pose')
+        self.pub_coll = tn.publisher(Bool, f'{ns}/collision')
+        self.applied = [0.0, 0.0, 0.0]
+        self.sub_cmd = tn.node.create_subscription(Float64MultiArray, f'{ns}/tendon_command',
+                                                   self._on_command, 10)
         self.stiffness = [float(stiffness)] * (3 * n_modules)
         self.tip_z = (37.5 * n_modules + 1.5) * 1e-3
         self.collision = False
         self.frame_id = frame_id
         self.timer = tn.node.create_timer(1.0 / rate_hz, self._tick)
+
+    def _on_command(self, msg):
+        if self.running:
+            self.applied = [float(v) for v in msg.data]
+
+    def reset(self):
+        """Like sim_node's reset: the applied command jumps to 0."""
+        self.applied = [0.0, 0.0, 0.0]
 
     def _tick(self):
         if not self.running:
@@ -107,9 +119,10 @@ class FakeArm:
         js = self._JointState()
         js.header.stamp, js.header.frame_id = now, self.frame_id
         js.name = [f'tendon_{k}' for k in (1, 2, 3)] + [
-            f'vsj_{j}_{k}' for j in range(1, self.n + 1) for k in (1, 2, 3)]
-        js.position = [0.0] * (3 + 3 * self.n)
-        js.effort = [0.0] * (3 + 3 * self.n)
+            f'vsj_{j}_{k}' for j in range(1, self.n + 1) for k in (1, 2, 3)] + [
+            f'tendon_{k}_command' for k in (1, 2, 3)]
+        js.position = [0.0] * (3 + 3 * self.n) + list(self.applied)
+        js.effort = [0.0] * (6 + 3 * self.n)
         self.pub_js.publish(js)
         self.pub_s.publish(self._Float(data=self.stiffness))
         tip = self._PoseStamped()
@@ -122,6 +135,7 @@ class FakeArm:
 
     def close(self):
         self.tn.node.destroy_timer(self.timer)
+        self.tn.node.destroy_subscription(self.sub_cmd)
 
 
 def read_bag(path) -> Tuple[Dict[str, List[tuple]], Dict[str, str], Dict[str, int]]:

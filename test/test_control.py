@@ -6,14 +6,18 @@ import pytest
 
 from origami_ros.control import (
     InputTracker,
+    Phase,
     PolicyController,
+    StiffnessGate,
     check_checkpoint_arm,
     chords_from_angles,
     clamp_command,
     parse_joint_states,
+    tendon_state,
 )
 from origami_ros.envs.tasks import build_observation, observation_size
 from origami_ros.model.params import ModelParams
+from origami_ros.thermal import ThermalParams, temperature_for_stiffness
 
 N = 5
 B_INI = ModelParams.from_config().b_ini
@@ -82,8 +86,10 @@ def _controller(actions, **kw):
     return c
 
 
-def _feed(c, t, times=1):
+def _feed(c, t, times=1, applied=None):
+    """States of an arm that applied the controller's last command (or ``applied``, mm)."""
     for _ in range(times):
+        c.set_applied(c.d_cmd if applied is None else applied, t)
         c.set_joint_states(np.zeros((N, 3)), t)
         c.set_stiffness(np.full(3 * N, 1.0), t)
         c.set_tip([0.0, 0.0, 189.0], t)
@@ -121,12 +127,13 @@ def test_controller_holds_on_stale_inputs_and_clamps_to_the_step_limit():
     d = c.tick(0.1, True)
     assert d.kind == 'command' and 'step' in d.clamped
     np.testing.assert_allclose(d.command_mm, 0.5)
+    _feed(c, 0.15)
     d = c.tick(0.2, True)
     np.testing.assert_allclose(d.command_mm, 0.8)
     assert 'range' in d.clamped
     d = c.tick(1.0, True)                                          # inputs 1 s old
-    assert d.kind == 'hold' and 'joint_states is 1.00 s old' in d.reason
-    np.testing.assert_allclose(d.command_mm, 0.8)                  # repeats the last command
+    assert d.kind == 'hold' and 'joint_states is 0.85 s old' in d.reason
+    assert d.command_mm is None                                    # nothing unchecked is sent
     assert c.steps == 2
 
 
@@ -146,3 +153,162 @@ def test_checkpoint_arm_check():
     check_checkpoint_arm(design, 5, observation_size(5))
     with pytest.raises(ValueError, match='trained for a 5-module arm.*n_modules = 4'):
         check_checkpoint_arm(design, 4, observation_size(4))
+
+
+# ------------------------------------------------------------------------------------------
+# the re-synchronisation rule
+# ------------------------------------------------------------------------------------------
+
+def _run(c, t, ready=True, applied=None, n=1):
+    """``n`` ticks, each after two fresh states of an arm that applies what it is told."""
+    out = []
+    for _ in range(n):
+        _feed(c, t, 2, applied)
+        out.append(c.tick(t + 0.01, ready))
+        t += 0.1
+    return out, t
+
+
+def test_a_jump_of_the_arm_ends_the_episode_and_releases_within_the_step_limit():
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0)
+    ds, t = _run(c, 0.0, n=20)
+    assert all(d.kind == 'command' for d in ds) and c.phase == Phase.RUNNING
+    np.testing.assert_allclose(c.d_cmd, [100.0, 50.0, 0.0])
+    # the arm was reset: it now applies 0; nothing may be sent further than 5 mm from 0
+    ds, t = _run(c, t, applied=[0.0, 0.0, 0.0], n=3)
+    assert c.done and 'arm state jumped' in c.done_reason and c.phase == Phase.DONE
+    assert all(d.command_mm is None for d in ds)
+    # jumped to a loaded state (another publisher): released 5 mm per step from there
+    c2 = _controller([np.array([1.0, 0.0, 0.0])] * 100, max_steps=0)
+    _run(c2, 0.0, n=4)
+    applied = np.array([12.0, 30.0, 0.0])
+    ds, t = _run(c2, 1.0, applied=applied, n=1)
+    assert ds[0].kind == 'release' and 'arm state jumped' in c2.done_reason
+    np.testing.assert_allclose(ds[0].command_mm, [7.0, 25.0, 0.0])
+    seen = [ds[0].command_mm]
+    while c2.phase == Phase.RELEASING:
+        d = _run(c2, t, applied=seen[-1])[0][0]
+        t += 0.1
+        if d.command_mm is not None:
+            assert np.all(np.abs(d.command_mm - seen[-1]) <= 5.0 + 1e-12)
+            seen.append(d.command_mm)
+    assert c2.phase == Phase.DONE and np.all(seen[-1] == 0.0) and len(seen) == 6
+
+
+def test_an_episode_starts_from_released_tendons_and_ready_lost_releases():
+    c = _controller([np.array([1.0, 1.0, 1.0])] * 100, max_steps=0)
+    # a (re)started controller on a loaded arm releases first, even without readiness
+    d = _run(c, 0.0, ready=False, applied=[8.0, 3.0, 0.0])[0][0]
+    assert d.kind == 'release' and c.phase == Phase.RELEASING and not c.done
+    np.testing.assert_allclose(d.command_mm, [3.0, 0.0, 0.0])
+    d = _run(c, 0.2, ready=False, applied=[3.0, 0.0, 0.0])[0][0]
+    np.testing.assert_allclose(d.command_mm, 0.0)
+    d = _run(c, 0.4, ready=False, applied=[0.0, 0.0, 0.0])[0][0]
+    assert d.kind == 'wait_ready' and c.phase == Phase.WAIT_READY
+    ds, t = _run(c, 0.6, n=3)
+    assert [d.kind for d in ds] == ['command'] * 3
+    np.testing.assert_allclose(ds[0].command_mm, 5.0)               # the episode from D = 0
+    ds, t = _run(c, t, ready=False, n=1)                             # readiness lost
+    assert ds[0].kind == 'release' and 'stiffness_ready turned false' in c.done_reason
+    np.testing.assert_allclose(ds[0].command_mm, 10.0)
+    c.reset()
+    assert c.phase == Phase.WAIT_READY and not c.done
+
+
+def test_commands_stay_within_the_step_limit_of_the_applied_command():
+    """Without waiting for the arm the command is clamped to applied +- step_limit.
+
+    With wait_updates 0 the policy may step before the arm applied the last command ('measured').
+    """
+    c = _controller([np.array([1.0, 0.0, 0.0])] * 10, wait_updates=0, max_steps=0)
+    _feed(c, 0.0)
+    d1 = c.tick(0.05, True)
+    d2 = c.tick(0.06, True)               # the arm still applies 0
+    np.testing.assert_allclose(d1.command_mm, [5.0, 0.0, 0.0])
+    np.testing.assert_allclose(d2.command_mm, [5.0, 0.0, 0.0])
+    assert 'measured' in d2.clamped
+
+
+# ------------------------------------------------------------------------------------------
+# the stiffness gate
+# ------------------------------------------------------------------------------------------
+
+TH = ThermalParams.from_config()
+
+
+def _gate(**kw):
+    return StiffnessGate(3 * N, TH, tolerance=0.05, settle_time=0.5, input_timeout=1.0, **kw)
+
+
+def test_gate_waits_for_released_tendons_then_settles():
+    g = _gate()
+    g.set_stiffness(np.full(3 * N, 2.5), 0.0)
+    assert g.set_target(np.full(3 * N, 1.0), 0.0)
+    g.set_tendons([0.02, 0.0, 0.0], [0.1, 0.0, 0.0], 0.0)
+    st = g.tick(0.1)
+    assert not st.publish_setpoints and st.waiting_kind == 'loaded' and st.ready is False
+    g.set_tendons([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.2)
+    st = g.tick(0.2)
+    assert st.publish_setpoints and st.ready is False
+    np.testing.assert_allclose(g.setpoints, temperature_for_stiffness(np.full(3 * N, 1.0)))
+    g.set_stiffness(np.full(3 * N, 1.02), 0.3)
+    assert g.tick(0.3).ready is False                   # within tolerance, not settled
+    g.set_stiffness(np.full(3 * N, 1.02), 0.85)
+    assert g.tick(0.85).ready is True
+    g.set_stiffness(np.full(3 * N, 2.5), 0.9)           # the arm was reset
+    assert g.tick(0.9).ready is False
+    assert not g.set_target(np.full(3 * N, 1.0), 1.0)   # the same target is not new
+
+
+def test_gate_restarted_on_joints_that_meet_the_target_never_drops_readiness():
+    g = _gate(start=0.0)
+    assert g.set_target(np.full(3 * N, 1.0), 0.0)
+    assert g.tick(0.5).ready is None                    # no reading yet: undecided
+    g.set_tendons([0.03, 0.0, 0.0], [0.08, 0.0, 0.0], 0.6)   # loaded: an episode runs
+    g.set_stiffness(np.full(3 * N, 1.01), 0.6)
+    st = g.tick(0.6)
+    assert st.publish_setpoints and st.ready is None    # applied at once, settling
+    g.set_stiffness(np.full(3 * N, 1.01), 1.2)
+    assert g.tick(1.2).ready is True
+    # a new target the joints also meet keeps readiness (and needs no release)
+    assert g.set_target(np.full(3 * N, 1.03), 1.3)
+    st = g.tick(1.3)
+    assert st.publish_setpoints and st.ready is True
+    # a real change while loaded: readiness false, waits for release
+    assert g.set_target(np.full(3 * N, 0.5), 1.4)
+    st = g.tick(1.4)
+    assert st.ready is False and not st.publish_setpoints and st.waiting_kind == 'loaded'
+
+
+def test_gate_without_readings_decides_false_after_the_startup_timeout():
+    g = _gate(start=0.0, startup_timeout=2.0)
+    g.set_target(np.full(3 * N, 1.0), 0.0)
+    assert g.tick(1.9).ready is None and g.tick(2.1).ready is False
+
+
+def test_tendon_state_by_name():
+    d, t = tendon_state(['vsj_1_1', 'tendon_3', 'tendon_1', 'tendon_2'], [0.5, 0.03, 0.01, 0.02],
+                        [9.0, 0.3, 0.1, 0.2])
+    np.testing.assert_allclose(d, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(t, [0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match='tendon_2'):
+        tendon_state(['tendon_1', 'tendon_3'], [0.0, 0.0], [0.0, 0.0])
+    with pytest.raises(ValueError, match='finite'):
+        tendon_state(['tendon_1', 'tendon_2', 'tendon_3'], [0.0, math.nan, 0.0], [0.0] * 3)
+
+
+def test_only_states_of_the_last_command_count_as_fresh():
+    """Only states of the last command count as fresh.
+
+    States still queued from before the command (applied = the previous command) do not let the
+    next step run on an old state.
+    """
+    c = _controller([np.array([1.0, 0.0, 0.0])] * 10, max_steps=0)
+    _feed(c, 0.0)
+    assert c.tick(0.05, True).kind == 'command'            # D = 5
+    _feed(c, 0.06, 3, applied=[0.0, 0.0, 0.0])              # three old, queued states
+    assert c.tick(0.07, True).kind == 'wait_state'
+    _feed(c, 0.08, 2)                                        # two states of D = 5
+    d = c.tick(0.09, True)
+    assert d.kind == 'command' and not d.clamped
+    np.testing.assert_allclose(d.command_mm, [10.0, 0.0, 0.0])

@@ -1,14 +1,17 @@
 """policy_node through real topics: the node in a subprocess, the arm faked by the test node.
 
 The fake arm (ros_helpers2.FakeArm) publishes a straight arm's /joint_states, /vsj_stiffness,
-/tip_pose and /collision at 50 Hz; the test controls /stiffness_ready (transient-local) and
-watches /tendon_command and /episode_done. Tests run in file order on one policy_node process.
+/tip_pose and /collision at 50 Hz and acknowledges every command on /tendon_command_applied; the
+test controls /stiffness_ready (transient-local) and watches /tendon_command, /episode_done and
+/policy_node/status. Tests run in file order on one policy_node process.
 """
 import time
 
 import numpy as np
 import pytest
-from std_msgs.msg import Bool, Float64MultiArray
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
@@ -48,10 +51,11 @@ def rig(module_process, test_node, scripted):
     ready.publish(Bool(data=False))
     cmds = tn.collect(Float64MultiArray, '/tendon_command', maxlen=5000)
     done = tn.collect(Bool, '/episode_done', qos=QOS_LATCHED)
+    status = tn.collect(String, '/policy_node/status', qos=QOS_LATCHED)
     proc = module_process(POLICY, params={'checkpoint': str(scripted), 'rate_hz': RATE,
                                           'input_timeout': TIMEOUT, 'warn_period': 0.5})
     assert proc.wait_for_output('waiting for /stiffness_ready', 60, tn.executor), proc.output()
-    yield dict(tn=tn, arm=arm, ready=ready, cmds=cmds, done=done, proc=proc)
+    yield dict(tn=tn, arm=arm, ready=ready, cmds=cmds, done=done, proc=proc, status=status)
     arm.close()
 
 
@@ -94,21 +98,19 @@ def test_commands_after_ready_within_limits(rig):
 
 
 def test_holds_last_command_on_stale_inputs(rig):
+    """Stale inputs: nothing is sent (the arm keeps its last command); fresh again: it steps."""
     tn, cmds, arm, proc = rig['tn'], rig['cmds'], rig['arm'], rig['proc']
     arm.running = False
     t_stop = time.monotonic()
     tn.spin_for(TIMEOUT + 1.2)
-    held = [m for m, t in zip(cmds.msgs, cmds.times) if t > t_stop + TIMEOUT + 0.2]
-    before = [m for m, t in zip(cmds.msgs, cmds.times) if t <= t_stop]
-    assert len(held) >= 0.5 * RATE * 0.8, len(held)    # still publishing ...
-    assert all(list(m.data) == list(held[0].data) for m in held)   # ... the same command
-    # (it may have stepped once more on the last state before the timeout)
-    k = len(before)
-    assert any(np.allclose(held[0].data, e, atol=1e-12) for e in _expected(k - 1, k + 1))
-    assert 'holding the last command' in proc.output() and 'old' in proc.output()
+    late = [m for m, t in zip(cmds.msgs, cmds.times) if t > t_stop + TIMEOUT + 0.2]
+    assert late == [], _values(late)
+    assert 'holding (nothing sent)' in proc.output() and 'old' in proc.output()
     n0 = len(cmds)
     arm.running = True                                 # fresh inputs: it steps again
     assert tn.spin_until(lambda: len({tuple(m.data) for m in list(cmds.msgs)[n0:]}) >= 3, 5)
+    k = n0
+    np.testing.assert_allclose(cmds.msgs[n0].data, _expected(k, k + 1)[0], atol=1e-12)
 
 
 def test_clamps_to_step_limit_and_range(rig):
@@ -117,7 +119,10 @@ def test_clamps_to_step_limit_and_range(rig):
     assert res is not None and all(r.successful for r in res), res
     res = tn.set_parameters('policy_node', {'rate_hz': -5.0})
     assert not res[0].successful and 'rate_hz' in res[0].reason and '[0.1' in res[0].reason
-    # a new episode from D = 0 with the new limits (the arm is fake: nothing to reset)
+    # a new episode from D = 0 with the new limits: the fake arm is reset first (its applied
+    # command jumps to 0, which also ends the running episode)
+    rig['arm'].reset()
+    tn.spin_for(0.5)
     n0 = len(cmds)
     r = tn.call(Trigger, '/policy_node/restart')
     assert r is not None and r.success
@@ -132,8 +137,6 @@ def test_clamps_to_step_limit_and_range(rig):
 
 
 def test_bad_input_is_rejected_with_a_warning(rig):
-    from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import JointState
     tn, cmds, proc, arm = rig['tn'], rig['cmds'], rig['proc'], rig['arm']
     js = JointState(name=['tendon_1', 'tendon_2', 'tendon_3'], position=[0.0, 0.0, 0.0])
     goal = PoseStamped()
@@ -172,6 +175,72 @@ def test_episode_done_after_max_steps(rig):
     new = _new_episode(list(cmds.msgs)[n0:], _expected(0, 1)[0])
     # the restart begins from D = 0 again; exactly max_steps commands, then nothing
     np.testing.assert_allclose(new, _expected(0, 4), rtol=0, atol=1e-12)
+
+
+def _applied_before(arm_log, t):
+    """The applied command the fake arm held at monotonic time ``t``."""
+    before = [a for ta, a in arm_log if ta <= t]
+    return np.array(before[-1] if before else [0.0, 0.0, 0.0])
+
+
+def _check_resync(cmds, log, t0, step=0.005, latency=0.25):
+    """Every command received after ``t0`` is within ``step`` of an applied command the arm held
+    at most ``latency`` s before it arrived (the policy's view lags the test's by a message)."""
+    for m, t in zip(cmds.msgs, cmds.times):
+        if t >= t0:
+            refs = [np.array(a) for ta, a in log if t - latency <= ta <= t]
+            refs.append(_applied_before(log, t - latency))
+            ok = any(np.all(np.abs(np.array(m.data) - r) <= step + EPS) for r in refs)
+            assert ok, (list(m.data), refs[-1])
+
+
+def _arm_log(tn, arm, seconds):
+    log = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        log.append((time.monotonic(), list(arm.applied)))
+        tn.spin_for(0.01)
+    return log
+
+
+def test_reset_of_the_arm_mid_episode_ends_it_without_a_jump(rig):
+    """The arm's applied command jumps to 0 (a reset): the episode ends with the reason on the
+    status topic, and no command is ever more than 5 mm from the applied command (issue 12,
+    item 2)."""
+    tn, cmds, done, arm, status = rig['tn'], rig['cmds'], rig['done'], rig['arm'], rig['status']
+    assert tn.set_parameters('policy_node', {'max_steps': -1})[0].successful
+    assert tn.call(Trigger, '/policy_node/restart').success
+    assert tn.spin_until(lambda: done.last.data is False, 5)
+    assert tn.spin_until(lambda: max(arm.applied) > 0.03, 10)        # well into the episode
+    # like a restarted simulator: commands in flight are lost, the applied command is 0
+    arm.running = False
+    tn.spin_for(0.1)
+    t0 = time.monotonic()
+    arm.reset()
+    arm.running = True
+    log = [(t0, [0.0, 0.0, 0.0])] + _arm_log(tn, arm, 1.5)
+    assert done.last.data is True
+    assert 'arm state jumped' in status.last.data, status.last.data
+    _check_resync(cmds, log, t0)
+    assert max(arm.applied) == 0.0
+
+
+def test_ready_false_mid_episode_ends_it_and_releases_the_tendons(rig):
+    tn, cmds, done, arm, status = rig['tn'], rig['cmds'], rig['done'], rig['arm'], rig['status']
+    assert tn.call(Trigger, '/policy_node/restart').success
+    assert tn.spin_until(lambda: max(arm.applied) > 0.04, 10)
+    t0 = time.monotonic()
+    log = [(t0, list(arm.applied))]
+    rig['ready'].publish(Bool(data=False))
+    log += _arm_log(tn, arm, 3.0)
+    assert done.last.data is True and 'stiffness_ready turned false' in status.last.data
+    assert status.last.data.startswith('done')
+    assert arm.applied == [0.0, 0.0, 0.0]                           # released, 5 mm per step
+    _check_resync(cmds, log, t0)
+    rel = [np.array(m.data) for m, t in zip(cmds.msgs, cmds.times) if t > t0]
+    assert len(rel) >= 8 and all(np.all(b <= a + EPS) for a, b in zip(rel, rel[1:]))
+    rig['ready'].publish(Bool(data=True))
+    assert tn.set_parameters('policy_node', {'max_steps': 0})[0].successful
 
 
 @pytest.mark.parametrize('n_modules', [4])

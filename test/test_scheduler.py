@@ -194,3 +194,29 @@ def test_end_to_end_with_sim_node(node_process, e2e_node, tmp_path):
     assert tn.spin_until(lambda: ready.last.data is True, 30), sched.output()
     np.testing.assert_allclose(stiff.last.data, 0.9, atol=0.05)
     assert sched.stop() == 0 and sim.stop() == 0
+
+
+def test_restart_on_joints_that_meet_the_target_keeps_readiness(node_process, e2e_node):
+    """A scheduler (re)started while the joints already have its target and the tendons carry
+    load (mid-episode): it applies the target at once and never publishes false (issue 12,
+    item 3); a target the joints do not meet then turns it false and waits for release."""
+    tn, dom = e2e_node
+    arm = FakeArm(tn)
+    arm.stiffness = np.full(NV, 1.0)
+    arm.tension, arm.disp = 0.08, 0.03                 # loaded: an episode is running
+    ready = tn.collect(Bool, '/stiffness_ready', qos=QOS_LATCHED)
+    sp = tn.collect(Float64MultiArray, '/vsj_heater_setpoints')
+    proc = node_process(SCHED, params={'target_stiffness': [1.0], 'settle_time': SETTLE},
+                        domain_id=dom)
+    assert tn.spin_until(lambda: len(ready) > 0, 60), proc.output()
+    tn.spin_for(0.5)
+    assert [m.data for m in ready] == [True], proc.output()
+    np.testing.assert_allclose(sp.last.data, thermal.temperature_for_stiffness(np.full(NV, 1.0)))
+    assert 'already meet' in proc.output()
+    res = tn.set_parameters('stiffness_scheduler', {'target_stiffness': [0.5]})
+    assert res[0].successful
+    assert tn.spin_until(lambda: ready.last.data is False, 3)
+    tn.spin_for(0.5)
+    assert 'waiting to change stiffness' in proc.output()
+    tn.node.destroy_timer(arm.timer)
+    assert proc.stop() == 0

@@ -19,7 +19,8 @@ from visualization_msgs.msg import MarkerArray
 from origami_ros import thermal
 from origami_ros.envs.collision import in_collision
 from origami_ros.model import ForwardModel
-from origami_ros.nodes.sim_node import parse_task, load_tasks, quat_from_matrix
+from origami_ros.envs.collision import obstacle_arrays
+from origami_ros.envs.tasks import load_task
 from ros_helpers import PYTHON, NodeProcess, all_finite, float_array, module_domain_id, ros_env
 
 N = 5
@@ -80,8 +81,9 @@ def test_publishes_at_rate_with_frame(sim):
     assert m.pose.position.z == pytest.approx((37.5 * N + 1.5) * 1e-3, abs=1e-9)
     js = sim['js'].last
     assert js.name[:3] == ['tendon_1', 'tendon_2', 'tendon_3']
-    assert js.name[3:] == [f'vsj_{j}_{k}' for j in range(1, N + 1) for k in (1, 2, 3)]
-    assert len(js.position) == len(js.effort) == 3 + 3 * N
+    assert js.name[3:3 + 3 * N] == [f'vsj_{j}_{k}' for j in range(1, N + 1) for k in (1, 2, 3)]
+    assert js.name[3 + 3 * N:] == ['tendon_1_command', 'tendon_2_command', 'tendon_3_command']
+    assert len(js.position) == len(js.effort) == 6 + 3 * N
     assert len(sim['plates'].last.poses) == N + 1
     np.testing.assert_allclose(sim['temp'].last.data, 25.0)
     np.testing.assert_allclose(sim['stiff'].last.data, 2.5)
@@ -89,6 +91,32 @@ def test_publishes_at_rate_with_frame(sim):
     ns = {mk.ns for ma in sim['markers'].msgs for mk in ma.markers}
     assert {'links', 'plates', 'obstacles', 'goal'} <= ns
     _check_all_finite(sim)
+
+
+def _applied(js):
+    """The applied command (``tendon_<k>_command``) of a JointState, m."""
+    idx = {n: i for i, n in enumerate(js.name)}
+    return np.array([js.position[idx[f'tendon_{k}_command']] for k in (1, 2, 3)])
+
+
+def test_cold_joints_stall_a_pull_with_a_warning(sim):
+    """At ambient every joint is rigid: a pull stalls at the force limit, the tip does not move,
+    and the node says why (once, rate-limited), and reports the applied command."""
+    tn, proc = sim['tn'], sim['proc']
+    z0 = sim['tip'].last.pose.position.z
+    for _ in range(20):
+        sim['pubs']['cmd'].publish(float_array([0.02, 0.0, 0.0]))
+        tn.spin_for(0.05)
+    assert tn.spin_until(lambda: 'stalls at the force limit' in proc.output(), 5), proc.output()
+    out = proc.output()
+    assert out.count('stalls at the force limit') == 1, out       # rate-limited
+    assert 'Heat the joints first' in out
+    assert abs(sim['tip'].last.pose.position.z - z0) < 1e-9        # the tip did not move
+    np.testing.assert_allclose(sim['js'].last.position[:3], 0.0, atol=1e-9)
+    assert tn.spin_until(lambda: np.allclose(_applied(sim['js'].last), [0.02, 0.0, 0.0],
+                                             atol=1e-12), 5)
+    sim['pubs']['cmd'].publish(float_array([0.0, 0.0, 0.0]))
+    assert tn.spin_until(lambda: np.allclose(_applied(sim['js'].last), 0.0, atol=0), 5)
 
 
 def test_heaters_follow_setpoints_with_lag_and_curve(sim):
@@ -130,6 +158,14 @@ def _wait_js(sim, D_m, timeout=10.0):
     return _settle(sim, ok, timeout)
 
 
+def _matrix_of_quaternion(q):
+    """Rotation matrix of a unit quaternion (x, y, z, w), the textbook formula."""
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 def _tip_matches(sim, eq, atol_m=1e-6):
     tn = sim['tn']
     tn.spin_for(0.1)
@@ -137,12 +173,13 @@ def _tip_matches(sim, eq, atol_m=1e-6):
     got = np.array([p.position.x, p.position.y, p.position.z])
     np.testing.assert_allclose(got, eq.tip_position * 1e-3, atol=atol_m)
     q_got = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
-    assert abs(float(np.dot(q_got, quat_from_matrix(eq.tip_rotation)))) == \
-        pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_allclose(_matrix_of_quaternion(q_got), eq.tip_rotation, atol=1e-9)
+    assert q_got[3] >= 0.0
     js = sim['js'].last
     np.testing.assert_allclose(js.position[:3], eq.tendon_displacement * 1e-3, atol=1e-9)
     np.testing.assert_allclose(js.effort[:3], eq.tendon_tension, atol=1e-9)
-    np.testing.assert_allclose(js.position[3:], eq.vsj_angles.reshape(-1), atol=1e-7)
+    np.testing.assert_allclose(js.position[3:3 + 3 * N], eq.vsj_angles.reshape(-1), atol=1e-7)
+    np.testing.assert_allclose(_applied(js), eq.command * 1e-3, atol=1e-12)
     pl = sim['plates'].last.poses
     np.testing.assert_allclose([pl[-1].position.x, pl[-1].position.y, pl[-1].position.z],
                                eq.plate_poses[-1][:3, 3] * 1e-3, atol=atol_m)
@@ -170,7 +207,7 @@ def test_tendon_command_moves_tip_like_forward_model(sim, fm):
     eq3 = fm.solve(D3, S, start=eq2)
     assert _wait_js(sim, eq3.tendon_displacement * 1e-3)
     _tip_matches(sim, eq3)
-    _, obstacles = parse_task(load_tasks()[TASK])
+    obstacles = obstacle_arrays(load_task(TASK).obstacles)
     expect = bool(in_collision(eq3.plate_poses, obstacles, 1.0))
     assert expect, 'test setup: D3 is meant to collide'
     assert _settle(sim, lambda: sim['coll'].last.data is expect, 3)

@@ -1,13 +1,17 @@
 #!/usr/bin/env python3
 """Print the README's parameter tables from the nodes' parameter files.
 
-    python tools/param_tables.py            # Markdown to stdout
+    python tools/param_tables.py                    # Markdown to stdout
+    python tools/param_tables.py --write README.md  # replace the README's tables in place
 
 The single source of truth is ``config/params/<node>.yaml`` (generate_parameter_library's schema,
 read by :mod:`origami_ros.param_schema`); test/test_readme.py checks that the README's tables are
 exactly what this prints.
 """
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 from origami_ros.nodes import NODES, OPTIONAL_NODES
 from origami_ros.param_schema import ParamDef, load_schema
@@ -48,5 +52,23 @@ def tables() -> str:
     return '\n'.join(f'#### `{n}` parameters\n\n{table(n)}\n' for n in (*NODES, *OPTIONAL_NODES))
 
 
+def write(path: Path) -> None:
+    """Replace the tables (from the first node's heading to the end of the last table)."""
+    text = path.read_text()
+    start = text.index(f'#### `{NODES[0]}` parameters')
+    last = text.index(f'#### `{(*NODES, *OPTIONAL_NODES)[-1]}` parameters')
+    lines = text[last:].split('\n')
+    i = 2
+    while i < len(lines) and (lines[i].startswith('|') or not lines[i]):
+        if not lines[i] and i > 3:
+            break
+        i += 1
+    end = last + len('\n'.join(lines[:i]))
+    path.write_text(text[:start] + tables().rstrip('\n') + text[end:])
+
+
 if __name__ == '__main__':
-    print(tables())
+    if len(sys.argv) == 3 and sys.argv[1] == '--write':
+        write(Path(sys.argv[2]))
+    else:
+        print(tables())

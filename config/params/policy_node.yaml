@@ -56,10 +56,16 @@ policy_node:
     description: "Commands are clamped to [0, d_max] (m); 0: the model's d_max (config/model.yaml). At most the model's d_max."
     validation:
       bounds<>: [0.0, 1.0]
+  resync_tolerance:
+    type: double
+    default_value: 0.0001
+    description: "Two states after a command, an applied command (tendon_<k>_command in joint_states) further than this from both the last and the previous command means the arm's state jumped (reset, restart, another publisher): the episode ends and the tendons are released (m)."
+    validation:
+      bounds<>: [0.0, 1.0]
   wait_state_updates:
     type: int
     default_value: 2
-    description: "States (joint_states and tip_pose) the arm must report after a command before the next step (0: step on whatever is latest)."
+    description: "States of the last command the arm must report before the next step: joint_states whose tendon_<k>_command is that command, and as many tip_pose updates (0: step on whatever is latest)."
     validation:
       bounds<>: [0, 1000]
   stop_on_collision:

@@ -73,6 +73,10 @@ sim_node:
     description: "Rate of markers (Hz; 0 disables them)."
     validation:
       bounds<>: [0.0, 1000.0]
+  cold_stall_warning:
+    type: bool
+    default_value: true
+    description: "Warn (at most every 10 s) when a tendon command stalls every pulled tendon at the force limit while all joints are rigid (cold, not heated): the tip does not move until the joints are heated (vsj_heater_setpoints, or a stiffness_scheduler target)."
   warn_period:
     type: double
     default_value: 2.0

@@ -50,6 +50,12 @@ stiffness_scheduler:
     description: "joint_states older than this cannot prove the tendons are released (the scheduler waits); vsj_stiffness older than this makes stiffness_ready false (s)."
     validation:
       bounds<>: [0.01, 3600.0]
+  startup_timeout:
+    type: double
+    default_value: 10.0
+    description: "After start, stiffness_ready stays unpublished (undecided) until the first vsj_stiffness arrives, for at most this long (s); then it is false. A restarted scheduler whose joints meet the target so never publishes a false readiness."
+    validation:
+      bounds<>: [0.0, 3600.0]
   rate_hz:
     type: double
     default_value: 20.0

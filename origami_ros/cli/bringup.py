@@ -167,7 +167,7 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
     t_start = time.monotonic()
     bs = bringup_settings()
     if checkpoint is None:
-        from origami_ros.ckpt_paths import default_checkpoint
+        from origami_ros.paths import default_checkpoint
         found = default_checkpoint(str(bs.get('task', 'one_obstacle')),
                                    str(bs.get('design', 'coopt')))
         if found is None:

@@ -3,8 +3,9 @@
 Loads a checkpoint directory (policy, normalisation statistics, design, configuration), checks
 at start-up that it was trained for this arm (``n_modules``, observation size; a mismatch is a
 one-line ``[ERROR]`` and exit status 2), then at ``rate_hz`` runs the policy deterministically
-and publishes absolute tendon displacements. The decision logic is
-:class:`origami_ros.control.PolicyController` (ROS-free, unit-tested); this module is the glue.
+and publishes absolute tendon displacements. The decision logic, including the
+re-synchronisation rule, is :class:`origami_ros.control.PolicyController` (ROS-free,
+unit-tested); this module is the glue.
 
 One episode, mirroring the offline evaluation (``origami-eval`` / ``ReachCore``): the commanded
 displacements start at 0 (straight arm) and every step adds ``action * action_max`` (5 mm for the
@@ -16,32 +17,42 @@ A step waits until the arm has reported ``wait_state_updates`` states since the 
 ``max_steps`` steps (or a collision, with ``stop_on_collision``) the episode is over: the node
 publishes ``/episode_done`` = true and commands nothing more until ``~/restart``.
 
-Subscriptions (reliable, volatile, depth 10 unless noted):
+Safety (re-synchronisation, :mod:`origami_ros.control`): no command is ever more than
+``step_limit`` per tendon from the arm's applied command (``tendon_<k>_command`` in
+``/joint_states``). When the
+arm's state jumps (a reset, a restarted simulator, another publisher) or ``/stiffness_ready``
+turns false mid-episode, the episode ends (``/episode_done`` true, the reason on ``~/status``)
+and the tendons are released ``step_limit`` per step. A policy node that starts (or restarts) on
+a loaded arm releases it before its first episode.
 
-======================  ==========================  ===============================================
-``/joint_states``       sensor_msgs/JointState      ``vsj_<module>_<face>`` fold angles (rad); names
-                                                    matched, order free
-``/vsj_stiffness``      std_msgs/Float64MultiArray  3N stiffnesses (model units)
-``/tip_pose``           geometry_msgs/PoseStamped   tip position (m)
-``/collision``          std_msgs/Bool               ends the episode when true (stop_on_collision)
-``/stiffness_ready``    std_msgs/Bool               reliable, **transient-local**: no command
-                                                    before it is true; pauses while false
-``/goal_pose``          geometry_msgs/PoseStamped   new goal (position, m; frame ``frame_id`` or
-                                                    empty); overrides the ``goal`` parameter
-======================  ==========================  ===============================================
+Subscriptions (reliable, volatile, depth 10 unless noted; relative names):
+
+===========================  ==========================  ==========================================
+``/joint_states``            sensor_msgs/JointState      ``vsj_<module>_<face>`` fold angles (rad),
+                                                         ``tendon_<k>_command`` the command the arm
+                                                         applies (m); names matched, order free
+``/vsj_stiffness``           std_msgs/Float64MultiArray  3N stiffnesses (model units)
+``/tip_pose``                geometry_msgs/PoseStamped   tip position (m)
+``/collision``               std_msgs/Bool               ends the episode (stop_on_collision)
+``/stiffness_ready``         std_msgs/Bool               reliable, **transient-local**: no episode
+                                                         before it is true
+``/goal_pose``               geometry_msgs/PoseStamped   new goal (position, m; frame ``frame_id``
+                                                         or empty); overrides the ``goal`` parameter
+===========================  ==========================  ==========================================
 
 Publications: ``/tendon_command`` (std_msgs/Float64MultiArray, 3 absolute displacements, m, in
 ``[0, d_max]``), ``/episode_done`` (std_msgs/Bool, reliable, transient-local: false while an
-episode runs, true once it is over). Service ``~/restart`` (std_srvs/Trigger): a new episode from
-D = 0 (reset the arm first, e.g. ``/reset`` of sim_node).
+episode runs, true once it is over), ``~/status`` (std_msgs/String, transient-local: the phase,
+``wait_ready``, ``releasing``, ``running`` or ``done``, and why an episode ended). Service
+``~/restart`` (std_srvs/Trigger): a new episode from D = 0 (after releasing the tendons).
 
 Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``):
 a goal on ``/goal_pose`` (or the ``goal`` parameter at start-up) reconfigures the arm in the
 order of :mod:`origami_ros.design.reconfigure`: the planner runs in a worker thread (the node's
 callbacks keep running; the arm holds its last command), an infeasible goal is refused with a
 warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
-are released (commanded to 0 in steps of at most ``step_limit`` from the measured displacement,
-until every tendon is seen within ``release_tolerance`` of 0), the plan's stiffness goes to the
+are released (commanded to 0 in steps of at most ``step_limit`` from the applied command,
+until every tendon's applied command is within ``release_tolerance`` of 0), the plan's stiffness goes to the
 scheduler on ``/target_stiffness``, the node waits for ``/stiffness_ready`` to drop and return,
 and the any-goal policy drives a new episode (goal, measured stiffness and the plan hint in its
 observation). A new goal pre-empts the running one in the same order. Every phase change and
@@ -51,10 +62,10 @@ heating | driving | done, ...}``; ``done`` carries ``final_tip_mm``, ``final_dis
 ``collided``, ``success``, ``steps``, ``stiffness``, ``plan_s``; ``refused`` carries
 ``closest_tip_mm`` and ``closest_distance_mm``. ``/episode_done`` turns true with ``done``.
 
-Holding: when an input is missing or older than ``input_timeout`` the node republishes its last
-command (if it has sent one) at ``rate_hz`` and does not step, with a rate-limited warning naming
-the stale input. Bad input (wrong length, NaN, infinity, wrong frame, missing joints) is dropped
-with a rate-limited warning; the input then goes stale.
+Holding: when an input is missing or older than ``input_timeout`` the node sends nothing (the arm
+keeps its last command) and does not step, with a rate-limited warning naming the stale input.
+Bad input (wrong length, NaN, infinity, wrong frame, missing joints) is dropped with a
+rate-limited warning; the input then goes stale.
 """
 from __future__ import annotations
 
@@ -62,18 +73,19 @@ import json
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from typing import List, Optional
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from sensor_msgs.msg import JointState
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from origami_ros.paths import default_checkpoint
+from origami_ros.control import (PolicyController, check_checkpoint_arm, parse_applied_command,
+                                 parse_joint_states, read_checkpoint_design)
+from origami_ros.envs.tasks import build_observation, load_task, observation_size
 from origami_ros.model.params import ModelParams
-from origami_ros.control import (PolicyController, check_checkpoint_arm, parse_joint_states,
-                                 read_checkpoint_design)
 from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
                                       run_node, validate_array)
 
@@ -85,19 +97,24 @@ QOS_STATUS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
 
 
 class PolicyNode(OrigamiNode):
-    """See the module docstring."""
+    """See the module docstring.
+
+    Args:
+        policy: a policy object with ``act(obs)`` (default: loaded from the checkpoint).
+        **kwargs: passed to ``rclpy.node.Node``.
+
+    Raises:
+        StartupError: a refused parameter, a missing checkpoint, one for another arm.
+    """
 
     NODE_NAME = 'policy_node'
 
     def __init__(self, policy=None, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.n = int(self.params.n_modules)
-
-        from origami_ros.envs.tasks import build_observation, load_task, observation_size
-
-        ckpt = self.params.checkpoint
+        p = self.params
+        self.n = p.n_modules
+        ckpt = p.checkpoint
         if not ckpt:
-            from origami_ros.ckpt_paths import default_checkpoint
             found = default_checkpoint('one_obstacle', 'coopt')
             if found is None:
                 raise StartupError('parameter checkpoint is empty and the shipped checkpoint '
@@ -117,7 +134,7 @@ class PolicyNode(OrigamiNode):
         except (ValueError, KeyError) as e:
             raise StartupError(f'checkpoint {ckpt}: task {design.get("task")!r}: {e}') from None
         if policy is None:
-            from origami_ros.coopt.checkpoint import load_policy
+            from origami_ros.coopt.checkpoint import load_policy  # noqa: PLC0415 - lazy: torch
             try:
                 policy = load_policy(ckpt, n_modules=self.n)
             except (OSError, ValueError) as e:
@@ -125,10 +142,9 @@ class PolicyNode(OrigamiNode):
         self.policy = policy
         self.design = design
 
-        goal = self.params.goal
-        goal_mm = np.asarray(goal, float) / MM if goal else np.asarray(self.task.goal, float)
         mp = ModelParams.from_config()
         self.b_ini, self.model_d_max_mm = mp.b_ini, float(mp.d_max)
+        goal_mm = np.asarray(p.goal, float) / MM if p.goal else np.asarray(self.task.goal, float)
         build_obs = build_observation
         if self.any_goal:
             self.hint = np.zeros(hint_n)
@@ -141,17 +157,18 @@ class PolicyNode(OrigamiNode):
             act=self._act, build_obs=build_obs, n_modules=self.n, goal_mm=goal_mm,
             b_ini=self.b_ini, action_max_mm=float(self.task.action_max_mm),
             step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm(),
-            max_steps=self._max_steps(), input_timeout=self.params.input_timeout,
-            wait_updates=int(self.params.wait_state_updates),
-            stop_on_collision=bool(self.params.stop_on_collision))
+            max_steps=self._max_steps(), input_timeout=p.input_timeout,
+            wait_updates=p.wait_state_updates, stop_on_collision=p.stop_on_collision,
+            resync_tolerance_mm=p.resync_tolerance / MM)
         self.ready = False
-        self.inference_times: List[float] = []
-        self._last_kind = ''
+        self.inference_times: list[float] = []
         self._done_announced = False
+        self._status = ''
 
         q = QOS_DEFAULT
         self.pub_cmd = self.create_publisher(Float64MultiArray, 'tendon_command', q)
         self.pub_done = self.create_publisher(Bool, 'episode_done', QOS_LATCHED)
+        self.pub_status = self.create_publisher(String, '~/status', QOS_LATCHED)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, q)
         self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
         self.create_subscription(PoseStamped, 'tip_pose', self._on_tip, q)
@@ -160,20 +177,20 @@ class PolicyNode(OrigamiNode):
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
         self.create_service(Trigger, '~/restart', self._on_restart)
         self.pub_done.publish(Bool(data=False))
-        self._last_sent_mm: Optional[np.ndarray] = None
-        self._tendons_mm: Optional[np.ndarray] = None
+        self._last_sent_mm: np.ndarray | None = None
         if self.any_goal:
             self._setup_any_goal()
-        self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
+        self._publish_status()
+        self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
         self.params_ready()
         g = np.round(self.ctl.goal_mm * MM, 4).tolist()
         self.get_logger().info(
             f'policy_node: checkpoint {ckpt} (task {design["task"]}, {self.n} modules, '
-            f'obs {design["obs_size"]}), goal {g} m, {self.params.rate_hz:g} Hz, '
+            f'obs {design["obs_size"]}), goal {g} m, {p.rate_hz:g} Hz, '
             f'{self.ctl.max_steps} steps per episode; '
-            + ('any goal: waiting for /goal_pose' if self.any_goal
-               else 'waiting for /stiffness_ready'))
-        if self.any_goal and goal:
+            + ('any goal: waiting for /goal_pose' if self.any_goal else
+               f'waiting for {self.resolve_topic_name("stiffness_ready")}'))
+        if self.any_goal and p.goal:
             self._start_goal(goal_mm)
 
     # any goal -------------------------------------------------------------------------
@@ -184,11 +201,11 @@ class PolicyNode(OrigamiNode):
         from origami_ros.model import ForwardModel  # noqa: PLC0415
         self.flow = GoalFlow(step_limit_mm=self._step_limit_mm(),
                              release_tol_mm=self.params.release_tolerance / MM)
-        self.ctl.done, self.ctl.done_reason = True, 'no goal yet'
+        self.ctl.finish('no goal yet')
         self._done_announced = True
         self.pub_target = self.create_publisher(Float64MultiArray, 'target_stiffness',
                                                 QOS_DEFAULT)
-        self.pub_status = self.create_publisher(String, 'goal_status', QOS_STATUS)
+        self.pub_goal_status = self.create_publisher(String, 'goal_status', QOS_STATUS)
         self._plan_model = ForwardModel(n_modules=self.n)    # used by the planner thread only
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='planner')
         self._plans: dict = {}
@@ -197,7 +214,7 @@ class PolicyNode(OrigamiNode):
         g = self.flow.pending_goal if status in ('planning', 'refused') else self.flow.goal_mm
         msg = {'goal_id': self.flow.goal_id, 'status': status,
                'goal_mm': None if g is None else np.round(g, 4).tolist(), **extra}
-        self.pub_status.publish(String(data=json.dumps(msg)))
+        self.pub_goal_status.publish(String(data=json.dumps(msg)))
 
     def _plan(self, goal_mm: np.ndarray):
         from origami_ros.design import plan_reach  # noqa: PLC0415 - lazy, see _setup_any_goal
@@ -247,15 +264,16 @@ class PolicyNode(OrigamiNode):
         self._collect_plans()
         ph = self.flow.phase
         if ph == 'planning':
-            if self._last_sent_mm is not None:
-                self._publish(self._last_sent_mm)                 # hold while planning
+            pass                                    # hold: the arm keeps its last command
         elif ph == 'releasing':
-            if self._tendons_mm is None or self.ctl.inputs.stale(now, self.params.input_timeout,
-                                                                 ('joint_states',)):
+            applied = self.ctl.inputs.get('applied')
+            if applied is None or self.ctl.inputs.stale(now, self.params.input_timeout,
+                                                        ('applied',)):
                 self.warn_throttled('release/stale', 'releasing: no fresh /joint_states; '
                                                      'holding')
                 return
-            cmd, released = self.flow.release_command(self._tendons_mm, self._last_sent_mm)
+            # from the command the arm applies (the re-synchronisation rule, control.py)
+            cmd, released = self.flow.release_command(applied, self._last_sent_mm)
             self._publish(cmd)
             if released:
                 target = self.flow.target_to_send(self.ready)
@@ -264,15 +282,14 @@ class PolicyNode(OrigamiNode):
                 self.pub_target.publish(m)
                 self.get_logger().info(f'goal {self.flow.goal_id}: tendons released; new '
                                        f'stiffness sent to the scheduler; waiting for '
-                                       f'/stiffness_ready')
+                                       f'stiffness_ready')
                 self._status('heating')
         elif ph == 'driving':
             self._tick_policy(now)
             if self.ctl.done and not self._done_announced:
                 # the outcome once the arm has reported the state of the last command
                 # (PolicyController keeps its snapshot of the inputs at that command)
-                snap = self.ctl._snap
-                if snap is None or self.ctl.inputs.updates_since(snap, ('tip_pose',)) >= 1:
+                if self.ctl.last_command_acknowledged:
                     self._any_goal_done()
 
     def _start_driving(self) -> None:
@@ -304,7 +321,7 @@ class PolicyNode(OrigamiNode):
                                f'success {success}')
 
     # parameters -------------------------------------------------------------------------
-    def check_params(self, params) -> Optional[str]:
+    def check_params(self, params) -> str | None:
         """``d_max`` may not exceed the model's displacement range (config/model.yaml)."""
         d_max_m = ModelParams.from_config().d_max * MM
         if params.d_max > d_max_m:
@@ -323,42 +340,34 @@ class PolicyNode(OrigamiNode):
         return d / MM if d > 0 else float(self.model_d_max_mm)
 
     def _max_steps(self) -> int:
-        m = int(self.params.max_steps)
+        m = self.params.max_steps
         return int(self.task.max_steps) if m == 0 else (0 if m < 0 else m)
 
-    def on_params_changed(self, names: List[str]) -> None:
-        c = self.ctl
-        if 'warn_period' in names:
-            self.warn_throttled.period = self.params.warn_period
+    def on_params_changed(self, names: list[str]) -> None:
+        """Apply a run-time change to the timer or the controller."""
+        c, p = self.ctl, self.params
         if 'rate_hz' in names:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick)
+            self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
         if 'goal' in names:
-            goal = self.params.goal
-            c.set_goal(np.asarray(goal, float) / MM if goal else self.task.goal)
-        if 'step_limit' in names:
-            c.step_limit_mm = self._step_limit_mm()
-        if 'd_max' in names:
-            c.d_max_mm = self._d_max_mm()
-        if 'max_steps' in names:
-            c.max_steps = self._max_steps()
-        if 'input_timeout' in names:
-            c.input_timeout = self.params.input_timeout
-        if 'wait_state_updates' in names:
-            c.wait_updates = int(self.params.wait_state_updates)
-        if 'stop_on_collision' in names:
-            c.stop_on_collision = bool(self.params.stop_on_collision)
+            c.set_goal(np.asarray(p.goal, float) / MM if p.goal else self.task.goal)
+        c.step_limit_mm, c.d_max_mm, c.max_steps = (self._step_limit_mm(), self._d_max_mm(),
+                                                    self._max_steps())
+        c.input_timeout, c.wait_updates = p.input_timeout, p.wait_state_updates
+        c.stop_on_collision, c.resync_tolerance_mm = p.stop_on_collision, p.resync_tolerance / MM
 
     # inputs -----------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
         try:
-            tendons, gamma = parse_joint_states(msg.name, msg.position, self.n)
+            _, gamma = parse_joint_states(msg.name, msg.position, self.n)
+            applied = parse_applied_command(msg.name, msg.position)
         except ValueError as e:
             self.warn_throttled('joint_states/rejected',
                                 f'{self.resolve_topic_name("joint_states")} rejected: {e}')
             return
-        self._tendons_mm = tendons / MM
-        self.ctl.set_joint_states(gamma, time.monotonic())
+        t = time.monotonic()
+        self.ctl.set_applied(applied / MM, t)        # the command that produced this state
+        self.ctl.set_joint_states(gamma, t)
 
     def _on_stiffness(self, msg: Float64MultiArray):
         arr, why, kind = validate_array(msg, 3 * self.n, 0.0, None,
@@ -398,9 +407,8 @@ class PolicyNode(OrigamiNode):
 
     def _on_ready(self, msg: Bool):
         if bool(msg.data) != self.ready:
-            self.get_logger().info(f'/stiffness_ready = {str(bool(msg.data)).lower()}'
-                                   + ('' if msg.data or self.ctl.steps == 0 else
-                                      ': pausing the episode'))
+            self.get_logger().info(f'{self.resolve_topic_name("stiffness_ready")} = '
+                                   f'{str(bool(msg.data)).lower()}')
         self.ready = bool(msg.data)
         if self.any_goal and self.flow.stiffness_ready(self.ready):
             self._start_driving()
@@ -411,14 +419,16 @@ class PolicyNode(OrigamiNode):
             self._start_goal(arr / MM)
         elif arr is not None:
             self.ctl.set_goal(arr / MM)
-            self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from /goal_pose')
+            self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from '
+                                   f'{self.resolve_topic_name("goal_pose")}')
 
     def _on_restart(self, request, response):
         self.ctl.reset()
         self._done_announced = False
         self.pub_done.publish(Bool(data=False))
+        self._publish_status()
         response.success = True
-        response.message = 'new episode from D = 0 (reset the arm too)'
+        response.message = 'new episode from D = 0 (the tendons are released first)'
         self.get_logger().info(response.message)
         return response
 
@@ -438,45 +448,51 @@ class PolicyNode(OrigamiNode):
         self.pub_cmd.publish(m)
         self._last_sent_mm = c.copy()
 
+    def _publish_status(self):
+        st = self.ctl.status()
+        if st != self._status:
+            self._status = st
+            self.pub_status.publish(String(data=st))
+
     def _tick(self):
         if self.any_goal:
             try:
                 self._tick_any_goal(time.monotonic())
-            except Exception as e:  # never die in the control loop
+            except (ValueError, FloatingPointError, RuntimeError) as e:  # never die in the loop
                 self.warn_throttled('tick/error', f'any-goal step failed: {e}; holding')
+            self._publish_status()
             return
         self._tick_policy(time.monotonic())
         if self.ctl.done and not self._done_announced:
             self._episode_done()
+        self._publish_status()
 
     def _tick_policy(self, now: float):
         try:
             d = self.ctl.tick(now, self.ready)
-        except Exception as e:  # never die in the control loop
+        except (ValueError, FloatingPointError, RuntimeError) as e:  # never die in the loop
             self.warn_throttled('tick/error', f'policy step failed: {e}; holding')
             return
-        kind = d.kind
-        if kind == 'wait_ready':
+        if d.kind == 'wait_ready':
             # (info via rclpy's own per-call-site throttling: ThrottledLogger's info() would share
             # a call site with its warnings, which rclpy refuses)
-            self.get_logger().info('waiting for /stiffness_ready before commanding',
+            self.get_logger().info('waiting for stiffness_ready before commanding',
                                    throttle_duration_sec=5.0)
-        elif kind == 'hold':
-            if d.command_mm is not None:
-                self._publish(d.command_mm)
-            self.warn_throttled(f'hold/{d.reason[:14]}',
-                                f'holding the last command: {d.reason}')
-        elif kind == 'command':
+        elif d.kind == 'hold':
+            self.warn_throttled('hold', f'holding (nothing sent): {d.reason}')
+        elif d.kind == 'release':
+            self._publish(d.command_mm)
+            self.warn_throttled.info('release', f'releasing the tendons: {d.reason}')
+        elif d.kind == 'command':
             # Clamping at 0 / d_max is what the training environment does (not worth a warning
             # unless d_max was lowered); the step limit only bites when set below action_max.
-            if 'step' in d.clamped:
+            if 'step' in d.clamped or 'measured' in d.clamped:
                 self.warn_throttled('clamped/step', f'command clamped to the step limit '
                                                     f'{self._step_limit_mm() * MM:g} m')
             if 'range' in d.clamped and self._d_max_mm() < self.model_d_max_mm:
                 self.warn_throttled('clamped/range', f'command clamped to [0, '
                                                      f'{self._d_max_mm() * MM:g}] m')
             self._publish(d.command_mm)
-        self._last_kind = kind
 
     def destroy_node(self):
         """Stop the planner thread (a running plan finishes within its time limit)."""
@@ -489,14 +505,18 @@ class PolicyNode(OrigamiNode):
         self.pub_done.publish(Bool(data=True))
         dist = self.ctl.distance_mm()
         inf = np.asarray(self.inference_times[-self.ctl.steps:] or [math.nan]) * 1e3
-        self.get_logger().info(
-            f'episode done ({self.ctl.done_reason}) after {self.ctl.steps} steps; last command '
-            f'{np.round(self.ctl.d_cmd * MM, 5).tolist()} m; tip-goal distance before the last '
-            f'step {dist if dist is None else round(dist, 2)} mm; inference median '
-            f'{float(np.median(inf)):.2f} ms')
+        text = (f'episode done ({self.ctl.done_reason}) after {self.ctl.steps} steps; last '
+                f'command {np.round(self.ctl.d_cmd * MM, 5).tolist()} m; tip-goal distance '
+                f'before the last step {dist if dist is None else round(dist, 2)} mm; '
+                f'inference median {float(np.median(inf)):.2f} ms')
+        if self.ctl.done_reason in ('max_steps', 'collision'):
+            self.get_logger().info(text)
+        else:                                   # an aborted episode
+            self.get_logger().warning(text)
 
 
 def main(args=None):
+    """Run the node (console script ``policy_node``)."""
     return run_node(PolicyNode, args)
 
 

@@ -1,0 +1,229 @@
+"""The simulated arm behind ``sim_node``: model, thermal state, collision, reset. No rclpy.
+
+:class:`Simulator` is everything ``sim_node`` does except talking ROS: the forward model
+(:class:`origami_ros.model.ForwardModel`) solved quasi-statically from its last equilibrium, the
+VSJ temperatures (:class:`origami_ros.thermal.ThermalState`: first-order lag behind the heater
+setpoints, stiffness from the thermoplastic curve), the task's obstacles and goal
+(:func:`origami_ros.envs.tasks.load_task`), the collision check
+(:mod:`origami_ros.envs.collision`) and the reset. Units are the model's: mm, rad, °C, s.
+
+Decisions:
+
+* A solve that raises or does not converge keeps the last good equilibrium (its
+  ``command`` is then the last command the arm really reached: what ``tendon_command_applied``
+  reports) and is retried at the next step from it.
+* When neither the command nor the stiffness changed and the last solve converged, the solve is
+  skipped.
+* :meth:`Simulator.cold_stall` says when a command stalls every pulled tendon at the force limit
+  while the joints are rigid (cold): the tip then does not move, which a user who has not heated
+  the joints first would otherwise not understand.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from origami_ros import thermal
+from origami_ros.envs import collision
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+from origami_ros.model.forward import Equilibrium
+
+__all__ = ['Simulator', 'SolveResult', 'quaternion_xyzw']
+
+
+def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(x, y, z, w)`` with ``w >= 0`` of a rotation matrix.
+
+    Args:
+        R: rotation matrix, shape (3, 3).
+
+    Returns:
+        The quaternion, shape (4,), scipy's ``Rotation`` convention (scalar last).
+    """
+    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat(canonical=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveResult:
+    """Outcome of one :meth:`Simulator.step`.
+
+    Attributes:
+        solved: a solve ran (False: nothing changed, the last equilibrium still holds).
+        ok: the equilibrium was updated (False after an error or a non-converged solve).
+        error: what went wrong (empty when ok or not solved).
+        seconds: wall time of the solve, s.
+    """
+
+    solved: bool
+    ok: bool
+    error: str = ''
+    seconds: float = 0.0
+
+
+class Simulator:
+    """The arm's state: command, temperatures, equilibrium; stepping and reset.
+
+    Args:
+        n_modules: number of modules N.
+        thermal_params: thermal model (time constant, ambient, safe setpoint range).
+        initial_stiffness: optional start stiffness (1 or 3N values): the joints start at, and
+            the heaters hold, the temperatures of these stiffnesses; None: all at ambient.
+        task: task name of ``config/tasks.yaml`` (obstacles and goal), or empty for none.
+        model: a forward model to reuse (default: a new one for ``n_modules``).
+
+    Raises:
+        ValueError: bad initial stiffness or unknown task.
+    """
+
+    def __init__(self, n_modules: int, thermal_params: thermal.ThermalParams,
+                 initial_stiffness: list[float] | None = None, task: str = '',
+                 model: ForwardModel | None = None):
+        self.n = int(n_modules)
+        self.model = model or ForwardModel(n_modules=self.n)
+        p = self.model.params
+        self.d_max_mm = float(p.d_max)
+        self.thermal = thermal.ThermalState(3 * self.n, thermal_params,
+                                            initial_stiffness=initial_stiffness or None)
+        self.command_mm = np.zeros(3)
+        self.stiffness = self._stiffness()
+        self.eq: Equilibrium = self.model.solve(self.command_mm, self.stiffness)
+        self._last_solved = (self.command_mm.copy(), self.stiffness.copy())
+        self.goal_mm: np.ndarray | None = None
+        self.obstacles = np.zeros((0, 5))
+        self.set_task(task)
+
+    # configuration ---------------------------------------------------------------------------
+    def set_task(self, name: str) -> None:
+        """Use the obstacles and goal of task ``name`` (empty: none).
+
+        Raises:
+            ValueError: unknown task.
+        """
+        if not name:
+            self.goal_mm, self.obstacles = None, np.zeros((0, 5))
+            return
+        t = load_task(name, self.n)
+        self.goal_mm = np.asarray(t.goal, dtype=float)
+        self.obstacles = collision.obstacle_arrays(t.obstacles)
+
+    def set_thermal_params(self, **changes: float) -> None:
+        """Change thermal parameters (``tau``, ``ambient``, ``setpoint_min``, ``setpoint_max``).
+
+        The setpoints are re-clamped to the new safe range.
+        """
+        self.thermal.params = dataclasses.replace(self.thermal.params, **changes)
+        pr = self.thermal.params
+        self.thermal.setpoint[:] = np.clip(self.thermal.setpoint, pr.setpoint_min,
+                                           pr.setpoint_max)
+
+    # inputs ----------------------------------------------------------------------------------
+    def command(self, d_mm: np.ndarray) -> bool:
+        """Set the tendon command (clamped to ``[0, d_max]`` mm).
+
+        Args:
+            d_mm: absolute tendon displacements, shape (3,), mm.
+
+        Returns:
+            Whether the command changed.
+        """
+        new = np.clip(np.asarray(d_mm, dtype=float).reshape(3), 0.0, self.d_max_mm)
+        changed = not np.array_equal(new, self.command_mm)
+        self.command_mm = new
+        return changed
+
+    def set_setpoints(self, T_set: np.ndarray) -> np.ndarray:
+        """Set heater setpoints (°C, 3N), clamped to the safe range; returns the clamped mask."""
+        return self.thermal.set_setpoints(T_set)
+
+    def reset(self) -> None:
+        """Tendons released, straight arm, temperatures and setpoints at ambient."""
+        self.command_mm = np.zeros(3)
+        self.thermal.reset()
+        self.stiffness = self._stiffness()
+        self.eq = self.model.solve(self.command_mm, self.stiffness)
+        self._last_solved = (self.command_mm.copy(), self.stiffness.copy())
+
+    # stepping --------------------------------------------------------------------------------
+    def _stiffness(self) -> np.ndarray:
+        p = self.model.params
+        return np.clip(self.thermal.stiffness, p.s_min, p.s_max)
+
+    def step(self, dt: float) -> SolveResult:
+        """Advance the temperatures by ``dt`` s and solve for the current command.
+
+        Args:
+            dt: time since the last step, s (>= 0).
+
+        Returns:
+            What the solve did (see :class:`SolveResult`).
+        """
+        if dt > 0:
+            T = thermal.heater_step(self.thermal.temperature, self.thermal.setpoint, dt,
+                                    self.thermal.params.tau)
+            if np.isfinite(T).all():
+                self.thermal.temperature[:] = T
+        self.stiffness = self._stiffness()
+        D, S = self.command_mm, self.stiffness
+        lastD, lastS = self._last_solved
+        if np.array_equal(D, lastD) and np.array_equal(S, lastS) and bool(self.eq.converged):
+            return SolveResult(solved=False, ok=True)
+        t0 = time.perf_counter()
+        try:
+            eq = self.model.solve(D, S, start=self.eq)
+        except (ValueError, FloatingPointError, ArithmeticError) as e:
+            return SolveResult(True, False, f'forward model refused the state ({e})',
+                               time.perf_counter() - t0)
+        dt_solve = time.perf_counter() - t0
+        fields = (eq.tip_position, eq.tip_rotation, eq.plate_poses, eq.vsj_angles,
+                  eq.tendon_displacement, eq.tendon_tension)
+        if not (bool(eq.converged) and all(np.isfinite(np.asarray(f)).all() for f in fields)):
+            return SolveResult(True, False, f'forward model did not converge for D = '
+                                            f'{np.round(D, 3).tolist()} mm after '
+                                            f'{int(eq.iterations)} iterations', dt_solve)
+        self.eq = eq
+        self._last_solved = (D.copy(), S.copy())
+        return SolveResult(True, True, '', dt_solve)
+
+    # outputs ---------------------------------------------------------------------------------
+    @property
+    def applied_command_mm(self) -> np.ndarray:
+        """The command the current equilibrium was solved for, mm, (3,).
+
+        What the arm has reached; it lags :attr:`command_mm` only while a solve fails.
+        """
+        return np.asarray(self.eq.command, dtype=float).copy()
+
+    def collides(self, clearance: float) -> bool:
+        """Whether the arm is closer than ``clearance`` (mm) to an obstacle of the task."""
+        if self.obstacles.shape[0] == 0:
+            return False
+        return bool(collision.in_collision(self.eq.plate_poses, self.obstacles, clearance))
+
+    def segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """End points of the arm's segments (links and chords, then plate outlines), mm.
+
+        Returns:
+            ``(p0, p1)``, each of shape (M, 3), ``M = 6 N + 3 (N + 1)``.
+        """
+        return collision.arm_segments(self.eq.plate_poses)
+
+    def cold_stall(self, rigid_margin: float = 1e-6) -> bool:
+        """Whether the current command stalls at the force limit on rigid joints.
+
+        True when the command pulls at least one tendon, every pulled tendon reached less than
+        its command (the motor stalled at the force limit), and every joint is at the rigid
+        plateau (cold: not heated).
+
+        Args:
+            rigid_margin: how close to ``s_rigid`` a joint counts as rigid.
+        """
+        pulled = self.command_mm > 1e-9
+        if not pulled.any():
+            return False
+        short = np.asarray(self.eq.tendon_displacement) < self.command_mm - 1e-6
+        rigid = np.all(self.stiffness >= self.thermal.params.s_rigid - rigid_margin)
+        return bool(rigid and np.all(short[pulled]))

@@ -1,0 +1,97 @@
+"""The simulator behind sim_node, without ROS (issue 7 part 1).
+
+Model, thermal lag, reset, collision, the cold-stall diagnosis, quaternions.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from origami_ros.paths import config_dir
+from origami_ros.simulator import Simulator, quaternion_xyzw
+from origami_ros.thermal import ThermalParams, heater_response
+
+N = 5
+TH = ThermalParams.from_config(tau=0.5)
+
+
+@pytest.fixture(scope='module')
+def sim():
+    return Simulator(N, TH, task='one_obstacle')
+
+
+def test_starts_straight_and_cold_with_the_tasks_obstacles(sim):
+    np.testing.assert_allclose(sim.eq.tip_position, [0.0, 0.0, 37.5 * N + 1.5], atol=1e-9)
+    np.testing.assert_allclose(sim.thermal.temperature, TH.ambient)
+    np.testing.assert_allclose(sim.stiffness, TH.s_rigid)
+    cfg = yaml.safe_load((config_dir() / 'tasks.yaml').read_text())['tasks']['one_obstacle']
+    np.testing.assert_allclose(sim.obstacles, np.asarray(cfg['obstacles'], float))
+    np.testing.assert_allclose(sim.goal_mm, cfg['goal'])
+    with pytest.raises(ValueError, match='unknown task'):
+        sim.set_task('no_such_task')
+
+
+def test_cold_pull_stalls_and_says_so(sim):
+    sim.command([20.0, 0.0, 0.0])
+    res = sim.step(0.02)
+    assert res.solved and res.ok
+    assert sim.cold_stall()
+    np.testing.assert_allclose(sim.eq.tip_position, [0.0, 0.0, 37.5 * N + 1.5], atol=1e-6)
+    np.testing.assert_allclose(sim.applied_command_mm, [20.0, 0.0, 0.0])
+    sim.command([0.0, 0.0, 0.0])
+    sim.step(0.02)
+    assert not sim.cold_stall()
+
+
+def test_temperatures_follow_the_setpoints_with_the_lag(sim):
+    sim.reset()
+    T_set = np.full(3 * N, 80.0)
+    assert not sim.set_setpoints(T_set).any()
+    for _ in range(10):
+        sim.step(0.05)
+    np.testing.assert_allclose(sim.thermal.temperature,
+                               heater_response(TH.ambient, 80.0, 0.5, TH.tau), rtol=1e-9)
+    for _ in range(200):
+        sim.step(0.05)
+    np.testing.assert_allclose(sim.stiffness, TH.s_soft, atol=1e-9)
+    # soft joints: the same pull now moves the tip sideways, no stall
+    sim.command([20.0, 0.0, 0.0])
+    assert sim.step(0.02).ok and not sim.cold_stall()
+    assert np.linalg.norm(sim.eq.tip_position[:2]) > 5.0
+    assert sim.step(0.0) == type(sim.step(0.0))(solved=False, ok=True)    # nothing changed
+    sim.set_thermal_params(setpoint_max=60.0)
+    np.testing.assert_allclose(sim.thermal.setpoint, 60.0)
+
+
+def test_reset_releases_straightens_and_cools(sim):
+    sim.command([40.0, 10.0, 0.0])
+    sim.step(0.02)
+    sim.reset()
+    np.testing.assert_allclose(sim.applied_command_mm, 0.0)
+    np.testing.assert_allclose(sim.eq.tip_position, [0.0, 0.0, 37.5 * N + 1.5], atol=1e-9)
+    np.testing.assert_allclose(sim.thermal.temperature, TH.ambient)
+    np.testing.assert_allclose(sim.thermal.setpoint, TH.ambient)
+    assert not sim.collides(1.0)
+
+
+def test_initial_stiffness_and_commands_clamped():
+    s = Simulator(N, TH, initial_stiffness=[0.4])
+    np.testing.assert_allclose(s.stiffness, 0.4, atol=1e-9)
+    assert s.command([500.0, -3.0, 1.0])
+    np.testing.assert_allclose(s.command_mm, [s.d_max_mm, 0.0, 1.0])
+    assert not s.command([500.0, -3.0, 1.0])
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_quaternion_matches_the_rotation(seed):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    x, y, z, w = q
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    got = quaternion_xyzw(R)
+    assert got[3] >= 0 and abs(np.linalg.norm(got) - 1) < 1e-12
+    np.testing.assert_allclose(got, q if w >= 0 else -q, atol=1e-12)
