@@ -16,8 +16,13 @@ $(STAMP): requirements.txt
 
 # The package itself is re-installed every time (cheap, --no-deps) so that the
 # console scripts and data files always match the working tree.
+# Then the model's numba kernels are compiled (or loaded from the cache) for the installed
+# package and for the source tree the tests run, with progress, so that no node or demo sits
+# silent for minutes compiling on first use.
 install: $(STAMP)
 	$(PY) -m pip install --quiet --no-deps --force-reinstall --no-build-isolation .
+	cd / && NUMBA_NUM_THREADS=1 $(abspath $(PY)) -m origami_ros.warmup
+	NUMBA_NUM_THREADS=1 $(PY) -m origami_ros.warmup
 
 test: install
 	$(PY) -m pytest -q -p no:cacheprovider test

@@ -26,7 +26,7 @@ from ros_helpers2 import scripted_checkpoint, small_checkpoint
 
 STEP = 0.005                  # m, the step limit
 EPS = 1e-9
-LATENCY = 0.3                 # s: how far the policy's view may lag the test's
+LATENCY = 0.3                 # s: how far the policy's view may differ from the test's
 SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0}
 SCHED = {'target_stiffness': [1.0], 'settle_time': 0.5}
 
@@ -80,15 +80,16 @@ def _new_episode(r, pulled: float = 0.04) -> None:
 def _check_commands(r, t0: float) -> int:
     """Check every command received since ``t0``; returns how many were checked.
 
-    Each lies within the step limit of an applied command the arm reported at most LATENCY s
-    before it arrived.
+    Each lies within the step limit of an applied command the arm reported within LATENCY s of
+    its arrival (the test's and the policy's views of the arm differ by a message or two).
     """
     applied = [(t, _applied(m)) for m, t in zip(r['js'].msgs, r['js'].times)]
     n = 0
     for m, t in zip(r['cmds'].msgs, r['cmds'].times):
         if t < t0:
             continue
-        refs = [a for ta, a in applied if t - LATENCY <= ta <= t]
+        # the test's view of the arm may lag or lead the policy's: a window around t
+        refs = [a for ta, a in applied if t - LATENCY <= ta <= t + LATENCY]
         refs += [a for ta, a in applied if ta < t - LATENCY][-1:]
         cmd = np.asarray(m.data)
         assert any(np.all(np.abs(cmd - a) <= STEP + EPS) for a in refs), \

@@ -201,7 +201,11 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         params.setdefault(k, {}).update(v)
 
     from origami_ros.nodes.common import param_overrides
+    from origami_ros.warmup import warm
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    # the model's kernels first (compiled once per installation, else loaded from the cache),
+    # so that the heating time below is the joints' and not the compiler's
+    compile_s = warm(n, log=log)
 
     # Ctrl-C / SIGTERM arrive as KeyboardInterrupt in this thread (not through rclpy's handler,
     # which would shut the context down under the executor), so the nodes are destroyed in order
@@ -228,6 +232,7 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
                                               parameter_overrides=param_overrides(params[name])))
             by = dict(zip(names, nodes))
             sim, pol, rec = by['sim_node'], by['policy_node'], by['episode_recorder']
+            t_heat = time.monotonic()
         except StartupError as e:
             result.update(exit_code=2, error=str(e))
             return result
@@ -248,7 +253,8 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
             result.update(exit_code=3, error='timeout waiting for /stiffness_ready')
             return result
         t_ready = time.monotonic()
-        log(f'/stiffness_ready after {t_ready - t_start:.1f} s; the policy drives the arm '
+        log(f'/stiffness_ready after {t_ready - t_heat:.1f} s of heating; the policy drives the '
+            f'arm '
             f'({pol.ctl.max_steps} steps at {pol.params.rate_hz:g} Hz)')
         if not spin_until(lambda: pol.ctl.done, deadline):
             result.update(exit_code=3, error=f'timeout after {pol.ctl.steps} policy steps')
@@ -265,7 +271,7 @@ def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
         result.update(steps=pol.ctl.steps, done_reason=pol.ctl.done_reason,
                       goal_mm=goal.round(3).tolist(),
                       policy_rate_hz=pol.params.rate_hz, sim_rate_hz=sim.params.rate_hz,
-                      heating_s=round(t_ready - t_start, 2),
+                      compile_s=round(compile_s, 2), heating_s=round(t_ready - t_heat, 2),
                       episode_s=round(t_done - t_ready, 2))
         rec_info = read_episode(path, ns) if path is not None else {}
         tip = rec_info.get('final_tip_mm') or eq_tip.tolist()
@@ -358,7 +364,7 @@ def run_goals(goals, checkpoint: Optional[str] = None, out: Optional[str] = None
     emit = emit or (lambda d: print(json.dumps(d), flush=True))
     bs = bringup_settings()
     if checkpoint is None:
-        from origami_ros.ckpt_paths import default_checkpoint
+        from origami_ros.paths import default_checkpoint
         found = default_checkpoint(str(bs.get('task', 'one_obstacle')), 'any_goal')
         if found is None:
             return {'exit_code': 2, 'error': 'no any-goal checkpoint found '

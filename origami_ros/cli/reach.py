@@ -33,7 +33,6 @@ import sys
 
 import numpy as np
 
-from origami_ros.ckpt_paths import default_checkpoint
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.design import plan_reach
 from origami_ros.design.paths import simulate_paths
@@ -41,6 +40,7 @@ from origami_ros.design.rollout import run_policy
 from origami_ros.envs.tasks import load_task, task_names
 from origami_ros.evaluation import Episode, plot_episode
 from origami_ros.model import ForwardModel
+from origami_ros.paths import default_checkpoint
 from origami_ros.recording import write_offline_episode
 
 USAGE = 'three comma-separated numbers x,y,z in mm'

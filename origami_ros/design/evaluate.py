@@ -24,11 +24,10 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
-from origami_ros.ckpt_paths import default_checkpoint
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
-from origami_ros.paths import load_config
+from origami_ros.paths import default_checkpoint, load_config
 
 from .goal_library import plan_goals
 from .rollout import run_open_loop, run_policy
