@@ -8,11 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from origami_ros.ckpt_paths import default_checkpoint
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.design import plan_reach
 from origami_ros.design.rollout import run_open_loop, run_policy
 from origami_ros.envs.tasks import load_task, observation_size
+from origami_ros.paths import default_checkpoint
 
 TASKS = ['one_obstacle']   # the others are added as their checkpoints ship
 

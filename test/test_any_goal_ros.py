@@ -16,8 +16,8 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from origami_ros.ckpt_paths import default_checkpoint
 from origami_ros.nodes.policy_node import QOS_STATUS
+from origami_ros.paths import default_checkpoint
 
 GOALS_MM = [[-55.0, 5.0, 45.0], [-45.0, -10.0, 60.0]]
 FAR_MM = [-300.0, 0.0, 50.0]

@@ -163,7 +163,7 @@ class PolicyNode(OrigamiNode):
         self.ready = False
         self.inference_times: list[float] = []
         self._done_announced = False
-        self._status = ''
+        self._status_text = ''
 
         q = QOS_DEFAULT
         self.pub_cmd = self.create_publisher(Float64MultiArray, 'tendon_command', q)
@@ -450,8 +450,8 @@ class PolicyNode(OrigamiNode):
 
     def _publish_status(self):
         st = self.ctl.status()
-        if st != self._status:
-            self._status = st
+        if st != self._status_text:
+            self._status_text = st
             self.pub_status.publish(String(data=st))
 
     def _tick(self):
