@@ -8,7 +8,10 @@ row, an infeasible goal refused with the arm left as it is, and a pre-empting go
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,3 +161,26 @@ def test_preempting_goal(rig):
     assert np.all(np.isfinite(done_b['final_tip_mm']))
     cmds = np.array([list(m.data) for m in rig['cmds'].since(t_a)]) * 1e3
     assert np.diff(cmds, axis=0).max() <= 5.0 + 1e-6
+
+
+def test_bringup_goals(tmp_path):
+    """origami-bringup --goals: a JSON line and an MCAP per goal, exit 0 iff feasible reached."""
+    from rosbags.highlevel import AnyReader  # noqa: PLC0415 - only this test reads bags
+
+    from ros_helpers import domain_id_for, ros_env  # noqa: PLC0415 - helpers of the ROS tests
+    goals = ';'.join(','.join(str(v) for v in g) for g in (GOALS_MM[1], FAR_MM))
+    p = subprocess.run([sys.executable, '-m', 'origami_ros.cli.bringup', f'--goals={goals}',
+                        '--out', str(tmp_path), '--goal-timeout', '90'],
+                       capture_output=True, text=True, timeout=400,
+                       env=ros_env(domain_id_for('test_bringup_goals')))
+    lines = [json.loads(x) for x in p.stdout.strip().splitlines()]
+    assert len(lines) == 3, p.stdout + p.stderr[-2000:]
+    first, far, summary = lines[0], lines[1], lines[2]['summary']
+    assert first['feasible'] and not far['feasible'] and len(far['closest_tip_mm']) == 3
+    assert summary['feasible'] == 1 and summary['reached'] == int(first['success'])
+    assert p.returncode == (0 if first['success'] else 1)
+    with AnyReader([Path(first['recording'])]) as r:
+        topics = {c.topic for c in r.connections}
+    assert {'/goal_pose', '/target_stiffness', '/vsj_heater_setpoints',
+            '/vsj_temperature'} <= topics
+    assert Path(far['recording']).is_file()
