@@ -14,7 +14,7 @@ from origami_ros.design.rollout import run_open_loop, run_policy
 from origami_ros.envs.tasks import load_task, observation_size
 from origami_ros.paths import default_checkpoint
 
-TASKS = ['one_obstacle']   # the others are added as their checkpoints ship
+TASKS = ['reach', 'one_obstacle', 'two_obstacles']
 
 
 def _policy(task):
