@@ -163,6 +163,16 @@ def test_preempting_goal(rig):
     assert np.diff(cmds, axis=0).max() <= 5.0 + 1e-6
 
 
+def test_same_goal_again_does_not_wait_for_a_readiness_drop(rig):
+    """The same goal twice: the scheduler already meets the target and keeps readiness true."""
+    g = GOALS_MM[0]
+    t0 = _send(rig, g)
+    _wait_status(rig, g, ('done',), t0, timeout=120)
+    t1 = _send(rig, g)
+    _wait_status(rig, g, ('done',), t1, timeout=120)
+    assert _of(rig, g, t1) == ['planning', 'releasing', 'heating', 'driving', 'done']
+
+
 def test_bringup_goals(tmp_path):
     """origami-bringup --goals: a JSON line and an MCAP per goal, exit 0 iff feasible reached."""
     from rosbags.highlevel import AnyReader  # noqa: PLC0415 - only this test reads bags

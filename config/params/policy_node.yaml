@@ -90,3 +90,9 @@ policy_node:
     description: "Any-goal checkpoints: a tendon counts as released when its measured displacement is below this (m)."
     validation:
       bounds<>: [0.0, 0.01]
+  stiffness_tolerance:
+    type: double
+    default_value: 0.05
+    description: "Any-goal checkpoints: with stiffness_ready true, the episode may start once every measured VSJ stiffness is within this of the plan's (the scheduler's default tolerance; model units)."
+    validation:
+      bounds<>: [0.0, 1.0]

@@ -13,8 +13,10 @@ A goal arriving at run time (``/goal_pose``) goes through these phases
                ``release_tol_mm`` of 0 (commanded 0 and seen released); the scheduler refuses to
                change stiffness under load, so this comes before the new target.
 ``heating``    the plan's stiffness goes to the scheduler (``/target_stiffness``); the flow waits
-               for ``/stiffness_ready`` to drop (the scheduler saw the new target) and come back
-               true (every VSJ within tolerance for the settle time).
+               for ``/stiffness_ready`` true *for this target*: either it dropped (the scheduler
+               saw the new target) and came back, or it stayed true while the measured stiffness
+               already meets the target within tolerance (the scheduler applies a target the
+               joints already meet at once, without dropping readiness).
 ``driving``    the any-goal policy drives from D = 0 (a new episode) with the goal, the measured
                stiffness and the plan hint in its observation.
 ``done``       the outcome is published (JSON on ``goal_status``, ``/episode_done`` true).
@@ -120,14 +122,19 @@ class GoalFlow:
             return np.asarray(self.plan.stiffness, dtype=np.float64)
         return None
 
-    def stiffness_ready(self, ready: bool) -> bool:
-        """Feed ``/stiffness_ready``; True when the flow may start driving (now ``driving``)."""
+    def stiffness_ready(self, ready: bool, target_met: bool = False) -> bool:
+        """Feed ``/stiffness_ready``; True when the flow may start driving (now ``driving``).
+
+        Args:
+            ready: the latest ``/stiffness_ready``.
+            target_met: the measured stiffness meets the plan's within the tolerance.
+        """
         if self.phase != 'heating' or not self._target_sent:
             return False
         if not ready:
             self._seen_not_ready = True
             return False
-        if self._seen_not_ready:
+        if self._seen_not_ready or target_met:
             self.phase = 'driving'
             return True
         return False

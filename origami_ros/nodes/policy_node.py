@@ -284,6 +284,9 @@ class PolicyNode(OrigamiNode):
                                        f'stiffness sent to the scheduler; waiting for '
                                        f'stiffness_ready')
                 self._status('heating')
+        elif ph == 'heating':
+            if self.flow.stiffness_ready(self.ready, self._target_met()):
+                self._start_driving()
         elif ph == 'driving':
             self._tick_policy(now)
             if self.ctl.done and not self._done_announced:
@@ -410,8 +413,15 @@ class PolicyNode(OrigamiNode):
             self.get_logger().info(f'{self.resolve_topic_name("stiffness_ready")} = '
                                    f'{str(bool(msg.data)).lower()}')
         self.ready = bool(msg.data)
-        if self.any_goal and self.flow.stiffness_ready(self.ready):
+        if self.any_goal and self.flow.stiffness_ready(self.ready, self._target_met()):
             self._start_driving()
+
+    def _target_met(self) -> bool:
+        """The measured /vsj_stiffness meets the plan's within ``stiffness_tolerance``."""
+        s = self.ctl.inputs.get('vsj_stiffness')
+        plan = self.flow.plan
+        return bool(s is not None and plan is not None and np.all(
+            np.abs(np.asarray(s) - plan.stiffness) <= self.params.stiffness_tolerance))
 
     def _on_goal(self, msg: PoseStamped):
         arr = self._pose_position(msg, 'goal_pose', 1.0)
