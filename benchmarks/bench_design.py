@@ -12,7 +12,9 @@ Per task (``reach``, ``one_obstacle``, ``two_obstacles``), in one process on one
   ``D = 0`` is collision-free, inside the region (random perturbations of library entries,
   another seed): a design that reaches each exists, so every one of them should be planned.
 
-Methods: :func:`origami_ros.design.plan_reach` (time limit 10 s) and the naive baseline, a
+Times: wall clock (what a user waits, inflated by the load of a shared machine) and process
+CPU time (the cost on one core). Methods: :func:`origami_ros.design.plan_reach` (time limit
+10 s) and the naive baseline, a
 cross-entropy search over the normalised (S, D) with straight paths (population 64, 10 %
 elite, Gaussian refit, ``--ce-time`` s a goal), both judged by the same rule (final tip within
 3 mm, no collision along the path). Prints a table and writes JSON (``_report.write_report``).
@@ -38,7 +40,7 @@ TASKS = ('reach', 'one_obstacle', 'two_obstacles')
 
 
 def cross_entropy(goal, spec, model, seed: int, time_s: float, pop: int = 64, elite: int = 6):
-    """Naive CE over normalised (S, D): returns (feasible, best distance, seconds)."""
+    """Naive CE over normalised (S, D): returns (feasible, best distance, wall seconds)."""
     t0 = time.perf_counter()
     p = model.params
     nS = model.n_stiffness
@@ -111,31 +113,39 @@ def main(argv=None) -> int:
         known = known_reachable(model, spec, a.goals, a.seed + 1)
         r = {}
         for name, goals in (('region', region), ('known_reachable', known)):
-            pt, pf, ct, cf, pd = [], [], [], [], []
-            times[(task, name)] = (pt, ct)
+            pt, pf, ct, cf, pd, pc, cc = [], [], [], [], [], [], []
+            times[(task, name)] = (pc, cc)
             for i, g in enumerate(tqdm(goals, desc=f'{task} {name}')):
+                c0 = time.process_time()
                 pl = plan_reach(g, spec, seed=i, model=model)
+                pc.append(time.process_time() - c0)
                 pt.append(pl.solve_s)
                 pf.append(pl.feasible)
                 pd.append(pl.final_distance_mm)
+                c0 = time.process_time()
                 ok, _, s = cross_entropy(g, spec, model, seed=i, time_s=a.ce_time)
+                cc.append(time.process_time() - c0)
                 ct.append(s)
                 cf.append(ok)
             r[name] = {'planner': summary(pt, pf), 'cross_entropy': summary(ct, cf),
+                       'planner_cpu': summary(pc, pf), 'cross_entropy_cpu': summary(cc, cf),
                        'planner_final_distance_mm_median': float(np.median(pd)),
                        'per_goal': {'goal_mm': np.round(goals, 3).tolist(), 'planner_s': pt,
                                     'planner_feasible': [bool(x) for x in pf],
+                                    'planner_cpu_s': pc, 'ce_cpu_s': cc,
                                     'ce_s': ct, 'ce_feasible': [bool(x) for x in cf]}}
             rows.append((task, name, r[name]))
         res['tasks'][task] = r
     res['load_avg_end'] = os.getloadavg()
     print(f"{'task':14s} {'goals':16s} {'method':14s} {'feasible':>9s} {'median s':>9s} "
-          f"{'p95 s':>7s}")
+          f"{'p95 s':>7s} {'median cpu s':>13s} {'p95 cpu s':>10s}")
     for task, name, r in rows:
         for m in ('planner', 'cross_entropy'):
             s = r[m]
+            c = r[m + '_cpu']
             print(f"{task:14s} {name:16s} {m:14s} {s['feasible']:>4d}/{s['n']:<4d} "
-                  f"{s['median_s']:9.3f} {s['p95_s']:7.2f}")
+                  f"{s['median_s']:9.3f} {s['p95_s']:7.2f} {c['median_s']:13.3f} "
+                  f"{c['p95_s']:10.2f}")
     write_report(res, a.out)
     if a.plot:
         plot(rows, times, a.plot)
@@ -152,7 +162,7 @@ def plot(rows, times, path) -> None:
     labels, data, colors = [], [], []
     for task, name, _ in rows:
         pt, ct = times[(task, name)]
-        labels += [f'{task}\n{name}\nplanner', f'{task}\n{name}\nCE']
+        labels += [f'{task} {name} planner', f'{task} {name} CE']
         data += [pt, ct]
         colors += ['tab:blue', 'tab:orange']
     bp = ax.boxplot(data, patch_artist=True, showfliers=True)
@@ -160,8 +170,8 @@ def plot(rows, times, path) -> None:
         b.set_facecolor(c)
         b.set_alpha(0.6)
     ax.set_yscale('log')
-    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=5.5)
-    ax.set_ylabel('time per goal (s)')
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=6, rotation=90)
+    ax.set_ylabel('CPU time per goal (s, one core)')
     ax.axhline(1.0, color='k', lw=0.8, ls='--')
     ax.set_title('plan time (one core)')
     x = np.arange(len(rows))
@@ -169,7 +179,7 @@ def plot(rows, times, path) -> None:
             label='planner', color='tab:blue', alpha=0.7)
     ax2.bar(x + 0.2, [r['cross_entropy']['feasible_fraction'] for _, _, r in rows], 0.4,
             label='naive cross-entropy', color='tab:orange', alpha=0.7)
-    ax2.set_xticks(x, [f'{t}\n{n}' for t, n, _ in rows], fontsize=7)
+    ax2.set_xticks(x, [f'{t}\n{n}' for t, n, _ in rows], fontsize=7, rotation=45)
     ax2.set_ylim(0, 1.05)
     ax2.set_ylabel('feasible fraction')
     ax2.legend(fontsize=8)
