@@ -77,8 +77,9 @@ def relative_hint(hint, d_cmd) -> np.ndarray:
     """The hint as the policy observes it: (waypoint - D, D* - D), float32 (..., 6) mm.
 
     Relative to the current command ``d_cmd`` (..., 3) mm, the plan-following action is nearly
-    linear in the observation (a behaviour-cloned 64-64 policy on the absolute hint reached 76 %
-    of 128 library goals, on the relative one 98 %, ``one_obstacle``, same data and epochs).
+    linear in the observation. Measured once during development with a throwaway script (not a
+    shipped benchmark): a behaviour-cloned 64-64 policy on the absolute hint reached 76 % of 128
+    ``one_obstacle`` library goals, on the relative one 98 % (same data and epochs).
     """
     d = np.asarray(d_cmd, dtype=np.float64)
     return (np.asarray(hint, dtype=np.float64) - np.concatenate([d, d], axis=-1)).astype(np.float32)
