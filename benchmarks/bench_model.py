@@ -8,9 +8,14 @@ Measures, on 5 modules, in one process:
     (as reinforcement learning steps it), designs random -> equilibria per second;
   * cold: batch B of random displacements solved from the straight arm;
   * reference: the independent slow scipy solver of the test suite (test/reference_solver.py)
-    on the first arms of the same warm and cold inputs, and the ratio fast / reference.
+    on the first arms of the same warm and cold inputs, and the ratio fast / reference
+    (``--ref-arms 0`` skips it, e.g. to compare two versions of the fast model).
 Prints a table and writes JSON. Wall-clock and process CPU time are both recorded; the
-machine (cores, CPU model, numba threads) is noted.
+machine (cores, CPU model, numba threads, load) and the imported package are noted, so that
+two versions can be compared back to back in the same machine state:
+
+    PYTHONPATH=/path/to/old/checkout python benchmarks/bench_model.py --ref-arms 0 --out a.json
+    PYTHONPATH=. python benchmarks/bench_model.py --ref-arms 0 --out b.json
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+import origami_ros
 from origami_ros.model import ForwardModel
 
 from _report import cpu_model, write_report
@@ -70,7 +76,7 @@ def main(argv=None) -> int:
     cold_wall = time.perf_counter() - t0
     cold_cpu = time.process_time() - c0
 
-    # reference on the same inputs
+    # reference on the same inputs (none with --ref-arms 0)
     k = args.ref_arms
     t0 = time.perf_counter()
     ref_warm_n = 0
@@ -93,31 +99,38 @@ def main(argv=None) -> int:
         'machine': {'cores': os.cpu_count(), 'cpu': cpu_model(),
                     'numba_threads': numba.get_num_threads(),
                     'python': platform.python_version(), 'load_avg': os.getloadavg()},
+        'package': str(Path(origami_ros.__file__).parent),
         'n_modules': n, 'batch': B,
         'warm': {'equilibria': n_warm, 'wall_s': warm_wall, 'cpu_s': warm_cpu,
-                 'eq_per_s': n_warm / warm_wall, 'converged': float(np.mean(conv)),
-                 'mean_iterations': float(np.mean(iters))},
+                 'eq_per_s': n_warm / warm_wall, 'eq_per_cpu_s': n_warm / warm_cpu,
+                 'converged': float(np.mean(conv)), 'mean_iterations': float(np.mean(iters))},
         'cold': {'equilibria': B, 'wall_s': cold_wall, 'cpu_s': cold_cpu,
-                 'eq_per_s': B / cold_wall, 'converged': float(ec.converged.mean())},
-        'reference': {'warm_equilibria': ref_warm_n, 'warm_wall_s': ref_warm_wall,
-                      'warm_eq_per_s_incl_initial_cold': ref_warm_n / ref_warm_wall,
-                      'cold_equilibria': k, 'cold_wall_s': ref_cold_wall,
-                      'cold_eq_per_s': k / ref_cold_wall, 'cold_tip_difference_mm': tip_err},
+                 'eq_per_s': B / cold_wall, 'eq_per_cpu_s': B / cold_cpu,
+                 'converged': float(ec.converged.mean())},
     }
-    ref = res['reference']
-    res['ratio_warm'] = res['warm']['eq_per_s'] / ref['warm_eq_per_s_incl_initial_cold']
-    res['ratio_cold'] = res['cold']['eq_per_s'] / ref['cold_eq_per_s']
-    rows = [('warm batched (<=5 mm steps)', res['warm']['eq_per_s'], res['warm']['converged']),
-            ('cold from straight', res['cold']['eq_per_s'], res['cold']['converged']),
-            ('reference warm (scipy)', ref['warm_eq_per_s_incl_initial_cold'], float('nan')),
-            ('reference cold (scipy)', ref['cold_eq_per_s'], float('nan'))]
+    rows = [('warm batched (<=5 mm steps)', res['warm']),
+            ('cold from straight', res['cold'])]
+    if k:
+        ref = res['reference'] = {
+            'warm_equilibria': ref_warm_n, 'warm_wall_s': ref_warm_wall,
+            'warm_eq_per_s_incl_initial_cold': ref_warm_n / ref_warm_wall,
+            'cold_equilibria': k, 'cold_wall_s': ref_cold_wall,
+            'cold_eq_per_s': k / ref_cold_wall, 'cold_tip_difference_mm': tip_err}
+        res['ratio_warm'] = res['warm']['eq_per_s'] / ref['warm_eq_per_s_incl_initial_cold']
+        res['ratio_cold'] = res['cold']['eq_per_s'] / ref['cold_eq_per_s']
+        rows += [('reference warm (scipy)', {'eq_per_s': ref['warm_eq_per_s_incl_initial_cold']}),
+                 ('reference cold (scipy)', {'eq_per_s': ref['cold_eq_per_s']})]
     print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu']}, numba threads "
-          f"{res['machine']['numba_threads']}, load {res['machine']['load_avg'][0]:.2f}")
-    print(f"{'case':32s} {'equilibria/s':>14s} {'converged':>10s}")
-    for name, v, c in rows:
-        print(f'{name:32s} {v:14.1f} {c:10.3f}')
-    print(f"ratio fast/reference: warm {res['ratio_warm']:.0f}x, cold {res['ratio_cold']:.0f}x; "
-          f"cold tip difference to reference {max(tip_err):.2e} mm")
+          f"{res['machine']['numba_threads']}, load {res['machine']['load_avg'][0]:.2f}; "
+          f"package {res['package']}")
+    print(f"{'case':32s} {'equilibria/s':>14s} {'per CPU s':>12s} {'converged':>10s}")
+    for name, r in rows:
+        print(f"{name:32s} {r['eq_per_s']:14.1f} {r.get('eq_per_cpu_s', float('nan')):12.1f} "
+              f"{r.get('converged', float('nan')):10.3f}")
+    if k:
+        print(f"ratio fast/reference: warm {res['ratio_warm']:.0f}x, "
+              f"cold {res['ratio_cold']:.0f}x; "
+              f"cold tip difference to reference {max(tip_err):.2e} mm")
     write_report(res, args.out)
     return 0
 

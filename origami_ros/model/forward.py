@@ -6,8 +6,11 @@
 
 A solve follows the quasi-static branch from ``start`` (an earlier equilibrium; the straight
 arm when None) along the straight path of displacements to ``D``. ``solve`` is
-``solve_batch`` on a batch of one, so both give the same answers. The numerics are described
-in :mod:`origami_ros.model.kernels`.
+``solve_batch`` on a batch of one, so both give the same answers. This class is the one public,
+validating wrapper of the numba kernels: :mod:`~origami_ros.model.kinematics` (module FK and
+its Jacobian), :mod:`~origami_ros.model.energy` (energy, gradient, Hessian),
+:mod:`~origami_ros.model.solver` (active-set Newton, continuation) and
+:mod:`~origami_ros.model.layout` (the packed arrays they share).
 
 Choices the spec leaves open (documented here, where the next person looks):
 - Stiffness may differ from the start equilibrium's: the start is then only the initial
@@ -22,16 +25,18 @@ Choices the spec leaves open (documented here, where the next person looks):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-from typing import Optional
+from dataclasses import dataclass, fields, replace
 
 import numba
 import numpy as np
 
-from . import kernels as K
+from .energy import arm_energy
+from .kinematics import poses_many
+from .layout import P_FL, P_KAPPA, pack_arm, rest_angles
+from .params import ModelParams
+from .solver import TAUT, Outcome, State, solve_many, solve_many_each
 
 SERIAL_BELOW = 16   # batches smaller than this are solved on one thread (see solve_batch)
-from .params import ModelParams
 
 
 @dataclass
@@ -72,6 +77,7 @@ class Equilibrium:
 
     @property
     def batched(self) -> bool:
+        """Whether this holds a batch (a leading batch axis on every array)."""
         return self.chords.ndim == 3
 
     def __len__(self) -> int:
@@ -79,7 +85,7 @@ class Equilibrium:
             raise TypeError('a single Equilibrium has no length')
         return self.chords.shape[0]
 
-    def __getitem__(self, i) -> 'Equilibrium':
+    def __getitem__(self, i) -> Equilibrium:
         """Select one (int) or several (slice / index array) equilibria of a batch."""
         if not self.batched:
             raise TypeError('a single Equilibrium cannot be indexed')
@@ -90,7 +96,7 @@ class Equilibrium:
         return Equilibrium(**out)
 
     @staticmethod
-    def stack(items) -> 'Equilibrium':
+    def stack(items) -> Equilibrium:
         """Batch several single equilibria."""
         return Equilibrium(**{f.name: np.stack([np.asarray(getattr(e, f.name)) for e in items])
                               for f in fields(Equilibrium)})
@@ -105,29 +111,22 @@ class ForwardModel:
         **overrides: individual parameter overrides, e.g. ``force_limit=0.2``.
     """
 
-    def __init__(self, n_modules: int = 5, params: Optional[ModelParams] = None, **overrides):
+    def __init__(self, n_modules: int = 5, params: ModelParams | None = None, **overrides):
         if int(n_modules) != n_modules or n_modules < 1:
             raise ValueError(f'n_modules must be a positive integer, got {n_modules!r}')
         self.n = int(n_modules)
         if params is None:
             params = ModelParams.from_config(**overrides)
         elif overrides:
-            from dataclasses import replace
             params = replace(params, **overrides)
-        self.params = p = params
-        self._prm = np.array([p.r, p.h, p.phi, p.a, p.b_ini, p.b_min, p.kappa, p.force_limit, p.l,
-                              p.solver.substep_mm, p.solver.max_iter, p.solver.tol_kkt, p.solver.tol_feas,
-                              p.base_offset, p.stack_offset, p.tip_offset, p.protrusion], dtype=np.float64)
-        assert self._prm.size == K.N_PARAMS
-        self._tabs = np.stack([K.chirality_tables(p.r, p.h, p.phi, p.a, p.b_ini, p.l, +1),
-                               K.chirality_tables(p.r, p.h, p.phi, p.a, p.b_ini, p.l, -1)])
-        # module j = 1..N: odd CCW (table 0), even CW (table 1)
-        self._chir = np.array([j % 2 for j in range(self.n)], dtype=np.int64)
-        self._psi_rest = np.stack([self._tabs[c][27:30] for c in self._chir])
+        self.params = params
+        self._arm = pack_arm(params, self.n)          # packed constants of the kernels
+        self._psi_rest = rest_angles(self._arm)
 
     # ------------------------------------------------------------------ validation
     @property
     def n_stiffness(self) -> int:
+        """Number of VSJ stiffnesses, 3N."""
         return 3 * self.n
 
     def _check(self, D, S, batched: bool):
@@ -137,30 +136,35 @@ class ForwardModel:
         nd = 2 if batched else 1
         if D.ndim != nd or D.shape[-1] != 3:
             want = '(B, 3)' if batched else '(3,)'
-            raise ValueError(f'D must have shape {want} (tendon displacements, mm), got {D.shape}')
+            raise ValueError(f'D must have shape {want} (tendon displacements, mm), '
+                             f'got {D.shape}')
         if S.ndim != nd or S.shape[-1] != self.n_stiffness:
             want = f'(B, {self.n_stiffness})' if batched else f'({self.n_stiffness},)'
-            raise ValueError(f'S must have shape {want} (3 stiffnesses per module, {self.n} modules), got {S.shape}')
+            raise ValueError(f'S must have shape {want} (3 stiffnesses per module, '
+                             f'{self.n} modules), got {S.shape}')
         if batched and D.shape[0] != S.shape[0]:
             raise ValueError(f'D and S batch sizes differ: {D.shape[0]} vs {S.shape[0]}')
         if not np.all(np.isfinite(D)):
-            raise ValueError('D contains NaN or infinity; allowed range is [0, %g] mm' % p.d_max)
+            raise ValueError(f'D contains NaN or infinity; allowed range is [0, {p.d_max:g}] mm')
         if not np.all(np.isfinite(S)):
-            raise ValueError('S contains NaN or infinity; allowed range is [%g, %g]' % (p.s_min, p.s_max))
+            raise ValueError(f'S contains NaN or infinity; allowed range is '
+                             f'[{p.s_min:g}, {p.s_max:g}]')
         if D.min(initial=0.0) < 0.0 or D.max(initial=0.0) > p.d_max:
-            raise ValueError(f'D must lie in [0, {p.d_max:g}] mm, got values in [{D.min():g}, {D.max():g}]')
+            raise ValueError(f'D must lie in [0, {p.d_max:g}] mm, got values in '
+                             f'[{D.min():g}, {D.max():g}]')
         if S.min() < p.s_min or S.max() > p.s_max:
-            raise ValueError(f'S must lie in [{p.s_min:g}, {p.s_max:g}], got values in [{S.min():g}, {S.max():g}]')
+            raise ValueError(f'S must lie in [{p.s_min:g}, {p.s_max:g}], got values in '
+                             f'[{S.min():g}, {S.max():g}]')
         return D, S
 
     # ------------------------------------------------------------------ solving
     def straight_state(self, B: int):
-        """Solver state of the straight arm, batch of B."""
+        """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, d_from)``."""
         p = self.params
         b = np.full((B, self.n, 3), p.b_ini)
         psi = np.broadcast_to(self._psi_rest, (B, self.n, 3)).copy()
         T = np.zeros((B, 3))
-        mode = np.zeros((B, 3), dtype=np.int64)
+        mode = np.full((B, 3), TAUT, dtype=np.int64)
         d_from = np.zeros((B, 3))
         return b, psi, T, mode, d_from
 
@@ -184,7 +188,7 @@ class ForwardModel:
                 rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
                 rep(start.command).astype(np.float64))
 
-    def solve_batch(self, D, S, start: Optional[Equilibrium] = None, force_limit=None,
+    def solve_batch(self, D, S, start: Equilibrium | None = None, force_limit=None,
                     kappa=None) -> Equilibrium:
         """Equilibria of a batch: D (B, 3) mm, S (B, 3N); ``start`` single or batch of B.
 
@@ -193,21 +197,21 @@ class ForwardModel:
         """
         D, S = self._check(D, S, batched=True)
         B = D.shape[0]
-        prm = self._prm
+        arm = self._arm
         if force_limit is not None or kappa is not None:
-            prm = np.tile(self._prm, (B, 1))
-            for idx, val in ((K.P_FL, force_limit), (K.P_KAPPA, kappa)):
+            prm = np.tile(arm.prm, (B, 1))
+            for idx, val in ((P_FL, force_limit), (P_KAPPA, kappa)):
                 if val is not None:
                     v = np.broadcast_to(np.asarray(val, dtype=np.float64), (B,))
                     if not np.all(np.isfinite(v)) or v.min() <= 0.0:
                         raise ValueError('per-arm force_limit / kappa must be finite and positive')
                     prm[:, idx] = v
+            arm = arm._replace(prm=prm)
         b, psi, T, mode, d_from = self._start_state(start, B)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
-        conv = np.zeros(B, dtype=np.bool_)
-        iters = np.zeros(B, dtype=np.int64)
-        energy = np.zeros(B)
-        self.last_stats = np.zeros((B, 2), dtype=np.int64)
+        out = Outcome(np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.int64), np.zeros(B),
+                      np.zeros((B, 2), dtype=np.int64))
+        self.last_stats = out.stats
         # Small batches run on one numba thread: waking the parallel workers costs more than the
         # solve (~0.2 ms vs up to 5 ms per call on a loaded 2-core machine). Thread count is
         # per calling thread in numba, so this does not affect other threads.
@@ -215,34 +219,35 @@ class ForwardModel:
         if B < SERIAL_BELOW and prev > 1:
             numba.set_num_threads(1)
         try:
-            solver = K.solve_many if prm.ndim == 1 else K.solve_many_each
-            solver(b, psi, T, mode, d_from, np.ascontiguousarray(D), s, self._tabs, self._chir,
-                   prm, conv, iters, energy, self.last_stats)
-            return self._result(D, S, b, psi, T, mode, conv, iters, energy)
+            solver = solve_many if arm.prm.ndim == 1 else solve_many_each
+            solver(State(b, psi, T, mode), d_from, np.ascontiguousarray(D), s, arm, out)
+            return self._result(D, S, b, psi, T, mode, out)
         finally:
             if numba.get_num_threads() != prev:
                 numba.set_num_threads(prev)
 
-    def solve(self, D, S, start: Optional[Equilibrium] = None) -> Equilibrium:
+    def solve(self, D, S, start: Equilibrium | None = None) -> Equilibrium:
         """Equilibrium for displacements D (3,) mm and stiffnesses S (3N,)."""
         D, S = self._check(D, S, batched=False)
         if start is not None and isinstance(start, Equilibrium) and start.batched:
-            raise ValueError('solve() takes a single start equilibrium; use solve_batch for batches')
+            raise ValueError('solve() takes a single start equilibrium; '
+                             'use solve_batch for batches')
         return self.solve_batch(D[None], S[None], start=start)[0]
 
-    def _result(self, D, S, b, psi, T, mode, conv, iters, energy) -> Equilibrium:
+    def _result(self, D, S, b, psi, T, mode, out: Outcome) -> Equilibrium:
         p = self.params
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
         tip = np.zeros((B, 4, 4))
-        K.poses_many(b, psi, self._tabs, self._chir, self._prm, plates, tip)
+        poses_many(b, psi, self._arm, plates, tip)
         x = np.clip(b / p.b_ini, -1.0, 1.0)
         return Equilibrium(
             command=D.copy(), stiffness=S.copy(), chords=b, vsj_angles=2.0 * np.arccos(x),
             tendon_displacement=np.minimum(D, self.n * p.b_ini - b.sum(axis=1)),
             face_shortening=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
-            plate_poses=plates, tip_position=tip[:, :3, 3].copy(), tip_rotation=tip[:, :3, :3].copy(),
-            energy=energy, converged=conv, iterations=iters, psi=psi, mode=mode)
+            plate_poses=plates, tip_position=tip[:, :3, 3].copy(),
+            tip_rotation=tip[:, :3, :3].copy(), energy=out.energy, converged=out.converged,
+            iterations=out.iterations, psi=psi, mode=mode)
 
     def energy(self, chords, S, psi=None) -> float:
         """Potential energy at given chords (N, 3) and stiffness (3N,), without solving.
@@ -254,7 +259,7 @@ class ForwardModel:
         b = np.ascontiguousarray(np.asarray(chords, dtype=np.float64).reshape(self.n, 3))
         s = np.ascontiguousarray(np.asarray(S, dtype=np.float64).reshape(self.n, 3))
         ps = (self._psi_rest if psi is None else np.asarray(psi, dtype=np.float64)).copy()
-        ok, e = K.arm_energy(b, ps, s, self._tabs, self._chir, self._prm)
+        ok, e = arm_energy(b, ps, s, self._arm)
         if not ok:
             raise ValueError('forward kinematics failed for these chords')
         return float(e)

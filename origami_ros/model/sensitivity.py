@@ -29,48 +29,20 @@ import numba
 import numpy as np
 from numba import njit
 
-from . import kernels as K
+from .energy import arm_hessian, gamma_sq_derivs
 from .forward import Equilibrium, ForwardModel
+from .kinematics import poses_many
+from .solver import TAUT
 
 FK_STEP = 1e-6   # mm, central-difference step of d tip / d b
 
 
 @njit(cache=True)
-def _hessian_blocks(b, psi, s, tabs, chir, prm, H):
-    """Exact energy Hessian blocks H (N, 3, 3) at chords b (N, 3); returns ok."""
-    N = b.shape[0]
-    a = prm[K.P_A]
-    l = prm[K.P_L]
-    kappa = prm[K.P_KAPPA]
-    b_ini = prm[K.P_BINI]
-    ps = psi.copy()
-    psr = psi.copy()
-    G = np.zeros((N, 3))
-    Dp = np.zeros((N, 3, 3))
-    TH = np.zeros((N, 12))
-    W = np.zeros((16, 3))
-    X = np.zeros((K.XROWS, 3))
-    Hj = np.zeros((3, 3))
-    for j in range(N):
-        ok, e = K.module_eval(b, ps, psr, j, tabs, chir[j], a, l, kappa, True, G, Dp, TH, W)
-        if not ok:
-            return False
-        if not K.module_hessian_ad(b, ps, j, tabs, chir[j], a, l, kappa, TH, Hj, X):
-            return False
-        for k in range(3):
-            for q in range(3):
-                H[j, k, q] = Hj[k, q]
-            g2, d1, d2 = K.gamma_sq_derivs(b[j, k], b_ini)
-            H[j, k, k] += 0.5 * s[j, k] * d2
-    return True
-
-
-@njit(cache=True)
 def _dgds(b, b_ini, out):
-    """D g_jk / d s_jk = 1/2 d(gamma^2)/db at every chord, (N, 3)."""
+    """Derivative d g_jk / d s_jk = 1/2 d(gamma^2)/db of every chord's gradient, (N, 3)."""
     for j in range(b.shape[0]):
         for k in range(3):
-            g2, d1, d2 = K.gamma_sq_derivs(b[j, k], b_ini)
+            _, d1, _ = gamma_sq_derivs(b[j, k], b_ini)
             out[j, k] = 0.5 * d1
 
 
@@ -88,8 +60,7 @@ def tip_chord_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     prev = numba.get_num_threads()   # a small batch: waking numba's workers costs more than it
     numba.set_num_threads(1)
     try:
-        K.poses_many(np.ascontiguousarray(B.reshape(6 * n, n, 3)), psi, model._tabs,
-                     model._chir, model._prm, plates, tip)
+        poses_many(np.ascontiguousarray(B.reshape(6 * n, n, 3)), psi, model._arm, plates, tip)
     finally:
         numba.set_num_threads(prev)
     t = tip[:, :3, 3]
@@ -116,8 +87,7 @@ def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     b = np.ascontiguousarray(np.asarray(eq.chords, dtype=np.float64))
     s = np.ascontiguousarray(np.asarray(eq.stiffness, dtype=np.float64).reshape(n, 3))
     H = np.zeros((n, 3, 3))
-    if not _hessian_blocks(b, np.ascontiguousarray(eq.psi, dtype=np.float64), s, model._tabs,
-                           model._chir, model._prm, H):
+    if not arm_hessian(b, np.ascontiguousarray(eq.psi, dtype=np.float64), s, model._arm, H):
         raise ValueError('forward kinematics failed at this equilibrium')
     dg = np.zeros((n, 3))
     _dgds(b, p.b_ini, dg)
@@ -127,7 +97,7 @@ def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     for j in range(n):
         Hf[3 * j:3 * j + 3, 3 * j:3 * j + 3] = H[j]
     fi = np.where(free)[0]
-    taut = [k for k in range(3) if eq.mode[k] == K.TAUT and np.any(free[k::3])]
+    taut = [k for k in range(3) if eq.mode[k] == TAUT and np.any(free[k::3])]
     nf, nt = len(fi), len(taut)
     M = np.zeros((nf + nt, nf + nt))
     M[:nf, :nf] = Hf[np.ix_(fi, fi)]
