@@ -12,8 +12,9 @@ reference angles (another assembly mode).
 The FK Jacobians ``F_psi`` and ``F_beta`` have the same cyclic sparsity
 ``[[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` (edge vectors of the top triangle dotted with
 ``dQ/dpsi`` resp. ``dQ/dbeta``): :func:`cyclic_dots` builds such a matrix from rows of a work
-array, :func:`cyclic_inverse` inverts it in closed form, and :func:`fk_sensitivity` gives the
-FK sensitivity ``d psi / d beta = -F_psi^-1 F_beta`` that the energy's gradient and Hessian use.
+array, :func:`cyclic_solve` solves with it (the FK Newton step) and :func:`cyclic_inverse`
+inverts it, both in closed form, and :func:`fk_sensitivity` gives the FK sensitivity
+``d psi / d beta = -F_psi^-1 F_beta`` that the energy's gradient and Hessian use.
 
 The hot functions take the (N, 3) arrays and a module row index ``jm`` rather than row views
 (``b[jm]``): every array view costs numba an atomic reference-count update, which was a large
@@ -145,6 +146,21 @@ def cyclic_inverse(a0, b1, a1, b2, a2, b0, out, row):
 
 
 @njit(cache=True, inline='always')
+def cyclic_solve(a0, b1, a1, b2, a2, b0, f0, f1, f2):
+    """``x = M^-1 f`` for ``M = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` (closed form).
+
+    Returns:
+        ``(ok, x0, x1, x2)``; ok False (x zero) when M is singular.
+    """
+    det = a0 * a1 * a2 - b1 * b2 * b0
+    if abs(det) < 1e-300:
+        return False, 0.0, 0.0, 0.0
+    return (True, (a1 * a2 * f0 + b1 * a2 * f1 + b1 * b2 * f2) / det,
+            (b2 * b0 * f0 + a0 * a2 * f1 + a0 * b2 * f2) / det,
+            (a1 * b0 * f0 + b1 * b0 * f1 + a0 * a1 * f2) / det)
+
+
+@njit(cache=True, inline='always')
 def fk_solve(b, psi, psr, jm, tabs, c, prm, W):
     """Newton solve of the FK of module row ``jm``, in place from ``psi[jm]``.
 
@@ -187,11 +203,12 @@ def fk_solve(b, psi, psr, jm, tabs, c, prm, W):
             return True
         # Newton step psi -= F_psi^-1 F, F_psi twice the cyclic matrix of dQ/dpsi
         a0, b1, a1, b2, a2, b0 = cyclic_dots(W, W_Q, W_DQ)
-        if not cyclic_inverse(a0, b1, a1, b2, a2, b0, W, W_JINV):
+        ok, x0, x1, x2 = cyclic_solve(a0, b1, a1, b2, a2, b0, F0, F1, F2)
+        if not ok:
             break
-        for k in range(3):
-            psi[jm, k] -= 0.5 * (W[W_JINV + k, 0] * F0 + W[W_JINV + k, 1] * F1
-                                 + W[W_JINV + k, 2] * F2)
+        psi[jm, 0] -= 0.5 * x0
+        psi[jm, 1] -= 0.5 * x1
+        psi[jm, 2] -= 0.5 * x2
     psi[jm, 0] = p0
     psi[jm, 1] = p1
     psi[jm, 2] = p2
