@@ -260,3 +260,23 @@ def test_released_tendon_reports_zero_tension(fm5):
     assert stalled.tendon_tension[1] == pytest.approx(fm5.params.force_limit)
     released = fm5.solve(np.zeros(3), S, start=stalled)
     np.testing.assert_allclose(released.tendon_tension, 0.0, atol=1e-12)
+
+
+def test_per_arm_force_limit_and_kappa_match_separate_models(fm4):
+    """solve_batch with per-arm physics (domain randomisation) = one model per arm."""
+    rng = np.random.default_rng(9)
+    D = rng.uniform(0, 80, (3, 3))
+    S = rng.uniform(0.4, 1.5, (3, 12))
+    fl = np.array([0.1, 0.15, 0.2])
+    kap = np.array([0.3, 0.5, 0.8])
+    batch = fm4.solve_batch(D, S, force_limit=fl, kappa=kap)
+    assert batch.converged.all()
+    tips = []
+    for i in range(3):
+        ref = ForwardModel(4, force_limit=fl[i], kappa=kap[i]).solve(D[i], S[i])
+        np.testing.assert_allclose(batch.tip_position[i], ref.tip_position, atol=1e-9)
+        np.testing.assert_allclose(batch.tendon_tension[i], ref.tendon_tension, atol=1e-12)
+        tips.append(ref.tip_position)
+    assert np.ptp(np.array(tips), axis=0).max() > 1.0        # the parameters do matter
+    with pytest.raises(ValueError, match='finite and positive'):
+        fm4.solve_batch(D, S, kappa=[0.5, -1.0, 0.5])

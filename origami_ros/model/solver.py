@@ -802,15 +802,10 @@ def solve_one(st, d_from, d_to, s, arm, stats):
     return True, total, energy
 
 
-@njit(cache=True, inline='always')
-def _solve_into(i, st, d_from, d_to, s, arm, out):
-    """:func:`solve_one` for arm ``i`` of a batch, its results into ``out``."""
-    b, psi, T, mode = st
-    c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i]), d_from[i], d_to[i], s[i], arm,
-                         out.stats[i])
-    out.converged[i] = c
-    out.iterations[i] = it
-    out.energy[i] = e
+# The batch loops bind their output arrays from ``out`` one attribute per statement, before the
+# loop: bound by a tuple assignment (``conv, iters, ... = out`` or ``= out.a, out.b``), or
+# written through ``out`` in an inlined helper, the prange loop's results never reached the
+# caller's arrays (numba 0.68; test_model checks every result field of solve_batch).
 
 
 @njit(cache=True, parallel=True)
@@ -825,8 +820,17 @@ def solve_many(st, d_from, d_to, s, arm, out):
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
         out: :class:`Outcome` receiving the per-arm results.
     """
-    for i in prange(st.b.shape[0]):
-        _solve_into(i, st, d_from, d_to, s, arm, out)
+    b, psi, T, mode = st
+    conv = out.converged
+    iters = out.iterations
+    energy = out.energy
+    stats = out.stats
+    for i in prange(b.shape[0]):
+        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i]), d_from[i], d_to[i], s[i], arm,
+                             stats[i])
+        conv[i] = c
+        iters[i] = it
+        energy[i] = e
 
 
 @njit(cache=True, parallel=True)
@@ -836,6 +840,15 @@ def solve_many_each(st, d_from, d_to, s, arm, out):
     Used where arms differ in a physical parameter (the force limit or ``kappa`` of domain
     randomisation); geometry entries must be the same for all arms (``tabs`` is shared).
     """
+    b, psi, T, mode = st
     tabs, chir, prm = arm
-    for i in prange(st.b.shape[0]):
-        _solve_into(i, st, d_from, d_to, s, Arm(tabs, chir, prm[i]), out)
+    conv = out.converged
+    iters = out.iterations
+    energy = out.energy
+    stats = out.stats
+    for i in prange(b.shape[0]):
+        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i]), d_from[i], d_to[i], s[i],
+                             Arm(tabs, chir, prm[i]), stats[i])
+        conv[i] = c
+        iters[i] = it
+        energy[i] = e
