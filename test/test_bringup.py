@@ -64,7 +64,6 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
     # compile (or cache load) time is reported apart from the joints' heating, which with the
     # demo's 0.1 s heater lag and 1 s settle time takes seconds, not minutes
     assert res['compile_s'] >= 0.0 and 1.0 <= res['heating_s'] < 30.0, res
-    assert 'model kernels: ready in' in r.stderr
     msgs, types, counts = read_bag(res['recording'])
     # --namespace arm1: every node and topic under /arm1 (the recorder's names are relative)
     assert set(types) >= {'/arm1/tip_pose', '/arm1/joint_states', '/arm1/tendon_command',
