@@ -92,7 +92,7 @@ policy_node:
       bounds<>: [0.0, 0.01]
   stiffness_tolerance:
     type: double
-    default_value: 0.05
-    description: "Any-goal checkpoints: with stiffness_ready true, the episode may start once every measured VSJ stiffness is within this of the plan's (the scheduler's default tolerance; model units)."
+    default_value: 0.02
+    description: "Any-goal checkpoints: with stiffness_ready true, the episode may start once every measured VSJ stiffness is within this of the plan's (as the scheduler's default tolerance; model units)."
     validation:
       bounds<>: [0.0, 1.0]
