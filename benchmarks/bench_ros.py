@@ -37,9 +37,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from _report import cpu_model, write_report  # noqa: E402  (benchmarks/ is the script dir)
-
 import numpy as np
+
+from _report import cpu_model, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -63,10 +63,10 @@ def stats(x) -> dict:
 
 def bench_sim_tick(n_ticks: int) -> dict:
     import rclpy
+    from rclpy.parameter import Parameter
+
     from origami_ros.model import ForwardModel
     from origami_ros.nodes.sim_node import SimNode
-
-    from rclpy.parameter import Parameter
     rclpy.init(args=['bench'])
     try:
         # joints at stiffness 1.0 (heated): at ambient (2.5) the force limit keeps the arm straight
@@ -112,9 +112,10 @@ def bench_sim_tick(n_ticks: int) -> dict:
 class Bench:
     def __init__(self, domain):
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import Float64MultiArray
+
         from origami_ros.nodes.common import QOS_DEFAULT
         self.rclpy = rclpy
         rclpy.init(args=['bench'], domain_id=domain)
@@ -267,6 +268,7 @@ def find_checkpoint(arg):
 
 def bench_policy(ckpt: Path, n: int) -> dict:
     import torch
+
     from origami_ros.control import PolicyController
     from origami_ros.coopt.checkpoint import load_policy
     from origami_ros.envs.core import ReachCore

@@ -94,8 +94,9 @@ def _nodes(context, *args, **kwargs):
 
 
 def generate_launch_description():
-    from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, OpaqueFunction
+
+    from launch import LaunchDescription
 
     share = _share_dir()
     return LaunchDescription([

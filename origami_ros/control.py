@@ -47,9 +47,9 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -78,7 +78,8 @@ def parse_joint_states(names: Sequence[str], positions: Sequence[float],
     """``(tendon displacements (3,) as given, fold angles (N, 3) rad)`` from a JointState's
     ``name`` / ``position``, matched by name (``tendon_1..3``, ``vsj_<module>_<face>``), so the
     order in the message does not matter. Raises ``ValueError`` saying what is wrong (missing
-    joint, length mismatch, NaN/infinity, fold angle outside [0, pi])."""
+    joint, length mismatch, NaN/infinity, fold angle outside [0, pi]).
+    """
     names = list(names)
     pos = np.asarray(list(positions), dtype=np.float64)
     if len(names) != pos.size:
@@ -141,7 +142,8 @@ def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.nd
 
     Returns ``(clamped, what)`` where ``what`` is ``''`` (nothing clamped), or names what bit:
     ``'step'`` (the step limit) and/or ``'range'`` (the displacement range), comma separated.
-    NaN entries fall back to ``d_prev`` (``'nan'``)."""
+    NaN entries fall back to ``d_prev`` (``'nan'``).
+    """
     d_new = np.asarray(d_new, dtype=np.float64).reshape(3)
     d_prev = np.asarray(d_prev, dtype=np.float64).reshape(3)
     what = []
@@ -169,7 +171,7 @@ class InputTracker:
         self.names = list(names)
         self.values: dict[str, object] = {}
         self.times: dict[str, float] = {}
-        self.counts: dict[str, int] = {n: 0 for n in self.names}
+        self.counts: dict[str, int] = dict.fromkeys(self.names, 0)
 
     def update(self, name: str, value, t: float) -> None:
         self.values[name] = value
@@ -185,7 +187,8 @@ class InputTracker:
 
     def stale(self, now: float, timeout: float, names: Sequence[str] | None = None) -> list[str]:
         """Descriptions of the inputs (of ``names``, default all) that are missing or older than
-        ``timeout`` s; empty when all are fresh."""
+        ``timeout`` s; empty when all are fresh.
+        """
         out = []
         for n in (self.names if names is None else names):
             a = self.age(n, now)
@@ -323,7 +326,8 @@ class PolicyController:
 
     def set_collision(self, value: bool, t: float) -> None:
         """The collision flag; only one reported after our last command counts (as in the
-        environment, where it is that of the equilibrium just reached)."""
+        environment, where it is that of the equilibrium just reached).
+        """
         if self._snap is None or self.inputs.updates_since(self._snap, ('tip_pose',)) >= 1:
             self.collision = bool(value)
 

@@ -44,8 +44,9 @@ import sys
 import tempfile
 import time
 from collections import deque
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -64,15 +65,17 @@ DOMAIN_ID = _pick_domain_id()
 
 def domain_id_for(salt: str) -> int:
     """A domain id in 10..229 derived from this process id and ``salt`` (e.g. ``__name__``), so
-    parallel test processes and test modules do not share a domain."""
+    parallel test processes and test modules do not share a domain.
+    """
     h = int(hashlib.sha1(salt.encode()).hexdigest(), 16)
     return (os.getpid() + h) % 220 + 10
 
 
-def ros_env(domain_id: Optional[int] = None,
-            extra: Optional[Dict[str, str]] = None) -> Dict[str, str]:
+def ros_env(domain_id: int | None = None,
+            extra: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a node subprocess: isolated domain, localhost discovery, unbuffered output,
-    the working tree on ``PYTHONPATH``, single-threaded BLAS/OpenMP/numba (2 shared cores)."""
+    the working tree on ``PYTHONPATH``, single-threaded BLAS/OpenMP/numba (2 shared cores).
+    """
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(DOMAIN_ID if domain_id is None else domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -90,7 +93,7 @@ def ros_env(domain_id: Optional[int] = None,
     return env
 
 
-def use_test_domain(domain_id: Optional[int] = None) -> int:
+def use_test_domain(domain_id: int | None = None) -> int:
     """Put this process on the test domain (call before ``rclpy`` creates a context)."""
     d = DOMAIN_ID if domain_id is None else domain_id
     os.environ['ROS_DOMAIN_ID'] = str(d)
@@ -99,10 +102,10 @@ def use_test_domain(domain_id: Optional[int] = None) -> int:
     return d
 
 
-def ros_args(params: Optional[Dict[str, Any]] = None, remap: Optional[Dict[str, str]] = None,
-             node_name: Optional[str] = None, log_level: Optional[str] = None) -> List[str]:
+def ros_args(params: dict[str, Any] | None = None, remap: dict[str, str] | None = None,
+             node_name: str | None = None, log_level: str | None = None) -> list[str]:
     """``--ros-args`` command-line for parameters (Python values, lists allowed) and remaps."""
-    out: List[str] = []
+    out: list[str] = []
     for k, v in (params or {}).items():
         out += ['-p', f'{k}:={_yaml_value(v)}']
     for k, v in (remap or {}).items():
@@ -127,7 +130,7 @@ def _yaml_value(v: Any) -> str:
     return str(v)
 
 
-def console_script(name: str) -> Optional[str]:
+def console_script(name: str) -> str | None:
     """Path of an installed console script next to this Python, or None."""
     p = Path(PYTHON).parent / name
     return str(p) if p.exists() else None
@@ -142,11 +145,11 @@ class NodeProcess:
     :param args: extra argv (before ``--ros-args``).
     """
 
-    def __init__(self, target, params: Optional[Dict[str, Any]] = None,
-                 args: Sequence[str] = (), remap: Optional[Dict[str, str]] = None,
-                 env: Optional[Dict[str, str]] = None, domain_id: Optional[int] = None,
-                 cwd: Optional[str] = None, name: Optional[str] = None,
-                 log_level: Optional[str] = None):
+    def __init__(self, target, params: dict[str, Any] | None = None,
+                 args: Sequence[str] = (), remap: dict[str, str] | None = None,
+                 env: dict[str, str] | None = None, domain_id: int | None = None,
+                 cwd: str | None = None, name: str | None = None,
+                 log_level: str | None = None):
         if isinstance(target, str):
             argv = [PYTHON, '-m', target]
             self.name = name or target.rsplit('.', 1)[-1]
@@ -159,10 +162,10 @@ class NodeProcess:
         self._log = tempfile.NamedTemporaryFile(prefix=f'{self.name}-', suffix='.log',
                                                 delete=False)
         self.log_path = self._log.name
-        self.proc: Optional[subprocess.Popen] = None
-        self.returncode: Optional[int] = None
+        self.proc: subprocess.Popen | None = None
+        self.returncode: int | None = None
 
-    def start(self) -> 'NodeProcess':
+    def start(self) -> NodeProcess:
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=self.env, cwd=self.cwd,
                                      start_new_session=True)
@@ -190,7 +193,8 @@ class NodeProcess:
     def wait_for_output(self, pattern: str, timeout: float = 10.0,
                         executor=None) -> bool:
         """Wait until ``pattern`` (a substring) appears in the output; spins ``executor`` (if
-        given) meanwhile so the test node keeps receiving."""
+        given) meanwhile so the test node keeps receiving.
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if pattern in self.output():
@@ -207,16 +211,17 @@ class NodeProcess:
         if self.alive():
             os.kill(self.proc.pid, sig)
 
-    def wait(self, timeout: float = 10.0) -> Optional[int]:
+    def wait(self, timeout: float = 10.0) -> int | None:
         try:
             self.returncode = self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             return None
         return self.returncode
 
-    def stop(self, timeout: float = 10.0, sig=signal.SIGINT) -> Optional[int]:
+    def stop(self, timeout: float = 10.0, sig=signal.SIGINT) -> int | None:
         """Stop gracefully (``sig``, default SIGINT like Ctrl-C), escalate to SIGTERM then
-        SIGKILL. Returns the exit status of the process."""
+        SIGKILL. Returns the exit status of the process.
+        """
         if self.proc is None:
             return None
         if self.proc.poll() is None:
@@ -240,7 +245,8 @@ class NodeProcess:
 def spin_until(executor, predicate: Callable[[], bool], timeout: float = 10.0,
                step: float = 0.02) -> bool:
     """Spin ``executor`` until ``predicate()`` is true (returns True) or ``timeout`` s pass
-    (returns the predicate's last value)."""
+    (returns the predicate's last value).
+    """
     deadline = time.monotonic() + timeout
     while True:
         if predicate():
@@ -260,7 +266,7 @@ def spin_for(executor, duration: float, step: float = 0.02) -> None:
 class Collector:
     """Messages received on one topic, with their receive times (``time.monotonic``)."""
 
-    def __init__(self, maxlen: Optional[int] = None):
+    def __init__(self, maxlen: int | None = None):
         self.msgs: deque = deque(maxlen=maxlen)
         self.times: deque = deque(maxlen=maxlen)
 
@@ -296,7 +302,7 @@ class TestNode:
 
     __test__ = False  # not a pytest test class
 
-    def __init__(self, name: str = 'test_node', domain_id: Optional[int] = None):
+    def __init__(self, name: str = 'test_node', domain_id: int | None = None):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -330,7 +336,7 @@ class TestNode:
         spin_for(self.executor, duration)
 
     # topics -----------------------------------------------------------------------------
-    def collect(self, msg_type, topic: str, qos=None, maxlen: Optional[int] = None) -> Collector:
+    def collect(self, msg_type, topic: str, qos=None, maxlen: int | None = None) -> Collector:
         """Subscribe ``topic`` and collect its messages (default QoS: reliable, volatile, 10)."""
         from origami_ros.nodes.common import QOS_DEFAULT
         c = Collector(maxlen)
@@ -354,10 +360,11 @@ class TestNode:
         return self.spin_until(lambda: self.node.count_subscribers(topic) >= count, timeout)
 
     def wait_for_message(self, collector: Collector, timeout: float = 10.0,
-                         predicate: Optional[Callable[[Any], bool]] = None,
-                         after: Optional[float] = None):
+                         predicate: Callable[[Any], bool] | None = None,
+                         after: float | None = None):
         """Wait for a message (optionally one satisfying ``predicate``, received after monotonic
-        time ``after``); return it or None."""
+        time ``after``); return it or None.
+        """
         found = []
 
         def check():
@@ -382,9 +389,10 @@ class TestNode:
         finally:
             self.node.destroy_client(cli)
 
-    def set_parameters(self, node_name: str, params: Dict[str, Any], timeout: float = 10.0):
+    def set_parameters(self, node_name: str, params: dict[str, Any], timeout: float = 10.0):
         """Set parameters of a remote node via its ``set_parameters`` service; returns the list of
-        ``SetParametersResult`` (None on timeout). Python ints stay INTEGER (to test coercion)."""
+        ``SetParametersResult`` (None on timeout). Python ints stay INTEGER (to test coercion).
+        """
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
         req = SetParameters.Request()
@@ -439,6 +447,7 @@ def all_finite(msg) -> bool:
 
 def module_domain_id(request) -> int:
     """The domain id of the requesting test module: its ``ROS_DOMAIN_ID`` attribute if it sets one,
-    else :func:`domain_id_for` its name."""
+    else :func:`domain_id_for` its name.
+    """
     mod = request.module
     return int(getattr(mod, 'ROS_DOMAIN_ID', None) or domain_id_for(mod.__name__))

@@ -23,7 +23,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -72,7 +71,7 @@ def small_checkpoint() -> Path:
     return out
 
 
-def shipped_checkpoint() -> Optional[Path]:
+def shipped_checkpoint() -> Path | None:
     from origami_ros.coopt.checkpoint import is_complete
     p = REPO / 'checkpoints' / 'one_obstacle' / 'coopt'
     return p if is_complete(p) else None
@@ -138,11 +137,12 @@ class FakeArm:
         self.tn.node.destroy_subscription(self.sub_cmd)
 
 
-def read_bag(path) -> Tuple[Dict[str, List[tuple]], Dict[str, str], Dict[str, int]]:
+def read_bag(path) -> tuple[dict[str, list[tuple]], dict[str, str], dict[str, int]]:
     """``(messages {topic: [(log_ns, msg)]}, types {topic: type}, summary counts {topic: n})``
-    of an MCAP file, read and deserialized with ``rosbags``."""
+    of an MCAP file, read and deserialized with ``rosbags``.
+    """
     from rosbags.highlevel import AnyReader
-    msgs: Dict[str, List[tuple]] = {}
+    msgs: dict[str, list[tuple]] = {}
     with AnyReader([Path(path)]) as r:
         types = {c.topic: c.msgtype for c in r.connections}
         counts = {c.topic: int(c.msgcount) for c in r.connections}
@@ -151,7 +151,7 @@ def read_bag(path) -> Tuple[Dict[str, List[tuple]], Dict[str, str], Dict[str, in
     return msgs, types, counts
 
 
-def wait_for_file(pattern_dir: Path, glob: str, timeout: float = 10.0) -> List[Path]:
+def wait_for_file(pattern_dir: Path, glob: str, timeout: float = 10.0) -> list[Path]:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         found = sorted(Path(pattern_dir).glob(glob))
@@ -164,8 +164,10 @@ def wait_for_file(pattern_dir: Path, glob: str, timeout: float = 10.0) -> List[P
 def scripted_checkpoint(src, dst, action) -> Path:
     """A copy of checkpoint ``src`` at ``dst`` whose deterministic policy always returns
     ``action`` (the action head's weights zeroed, its bias set): a real checkpoint directory,
-    loaded by the real code, with a known command sequence ``D_k = clip(k * 5 mm * action)``."""
+    loaded by the real code, with a known command sequence ``D_k = clip(k * 5 mm * action)``.
+    """
     import shutil
+
     import numpy as np
     import torch
     from stable_baselines3 import PPO

@@ -1,4 +1,4 @@
-"""origami-bringup (make demo): four nodes in one process, one episode, a recording, a JSON verdict.
+"""origami-bringup (make demo): four nodes in one process, an episode, a recording, a verdict.
 
 Runs with the small test checkpoint (which does not reach the goal: exit status 1) unless the
 shipped checkpoint is there (then the episode must succeed: exit status 0). The run has
@@ -14,9 +14,10 @@ import threading
 import time
 
 import numpy as np
-from foxglove_client import FoxgloveClient, connect_live
 
 from origami_ros.cli import bringup
+
+from foxglove_client import FoxgloveClient, connect_live
 from ros_helpers import REPO, domain_id_for, ros_env
 from ros_helpers2 import read_bag, shipped_checkpoint, small_checkpoint
 

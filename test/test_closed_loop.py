@@ -1,4 +1,6 @@
-"""Closed loop: sim_node, stiffness_scheduler, policy_node and episode_recorder as four separate
+"""Closed loop of four node processes against an offline evaluation of the same checkpoint.
+
+sim_node, stiffness_scheduler, policy_node and episode_recorder as four separate
 processes drive the arm for one episode; the recording matches an offline ``origami-eval --mcap``
 run of the same checkpoint within 1 mm at the end (both files read with rosbags), and step by
 step the commands are the same.
@@ -15,8 +17,9 @@ import sys
 import numpy as np
 from std_msgs.msg import Bool, String
 
-from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.envs.tasks import load_task
+from origami_ros.nodes.common import QOS_LATCHED
+
 from ros_helpers import REPO, ros_env
 from ros_helpers2 import read_bag, shipped_checkpoint, small_checkpoint
 

@@ -21,6 +21,7 @@ from std_msgs.msg import Bool
 
 from origami_ros.nodes import NODES
 from origami_ros.nodes.common import QOS_LATCHED
+
 from ros_helpers import REPO, NodeProcess, module_domain_id, ros_env
 
 COLCON = Path(sys.executable).parent / 'colcon'
@@ -175,7 +176,8 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
 def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
     """namespace:=arm1 gives each node that namespace; the nodes' own names are all relative
     (test_namespaces.py checks that every topic and service of every node then resolves under
-    /arm1), and the parameter file's keys match the nodes in any namespace."""
+    /arm1), and the parameter file's keys match the nodes in any namespace.
+    """
     import yaml
     for name, mod in _stub_launch_modules().items():
         monkeypatch.setitem(sys.modules, name, mod)

@@ -15,6 +15,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
+
 from ros_helpers2 import FakeArm, scripted_checkpoint, small_checkpoint
 
 POLICY = 'origami_ros.nodes.policy_node'
@@ -65,7 +66,8 @@ def _values(msgs):
 
 def _new_episode(msgs, first):
     """The commands from the first one equal to ``first`` (the new episode's first step) on;
-    anything before it is the previous episode's last command(s)."""
+    anything before it is the previous episode's last command(s).
+    """
     vals = _values(msgs)
     hits = [i for i, v in enumerate(vals) if np.allclose(v, first, rtol=0, atol=1e-12)]
     assert hits, (vals, first)
@@ -185,7 +187,8 @@ def _applied_before(arm_log, t):
 
 def _check_resync(cmds, log, t0, step=0.005, latency=0.25):
     """Every command received after ``t0`` is within ``step`` of an applied command the arm held
-    at most ``latency`` s before it arrived (the policy's view lags the test's by a message)."""
+    at most ``latency`` s before it arrived (the policy's view lags the test's by a message).
+    """
     for m, t in zip(cmds.msgs, cmds.times):
         if t >= t0:
             refs = [np.array(a) for ta, a in log if t - latency <= ta <= t]
@@ -206,7 +209,8 @@ def _arm_log(tn, arm, seconds):
 def test_reset_of_the_arm_mid_episode_ends_it_without_a_jump(rig):
     """The arm's applied command jumps to 0 (a reset): the episode ends with the reason on the
     status topic, and no command is ever more than 5 mm from the applied command (issue 12,
-    item 2)."""
+    item 2).
+    """
     tn, cmds, done, arm, status = rig['tn'], rig['cmds'], rig['done'], rig['arm'], rig['status']
     assert tn.set_parameters('policy_node', {'max_steps': -1})[0].successful
     assert tn.call(Trigger, '/policy_node/restart').success

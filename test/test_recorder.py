@@ -23,6 +23,7 @@ from origami_ros import thermal
 from origami_ros.cli import bag_info
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.recording import EpisodeWriter, message_definition, read_metadata, recover
+
 from ros_helpers import float_array
 from ros_helpers2 import read_bag
 
@@ -241,7 +242,8 @@ def test_episode_file_has_topics_types_and_counts(rig):
         assert counts[t] >= 0.7 * counts['/tip_pose'], counts
     # the recorded arm followed the last command (achieved displacement <= command)
     js = msgs['/joint_states'][-1][1]
-    assert len(js.name) == 6 + 15 and js.name[0] == 'tendon_1' and js.name[-1] == 'tendon_3_command'
+    assert len(js.name) == 6 + 15
+    assert js.name[0] == 'tendon_1' and js.name[-1] == 'tendon_3_command'
     # the finished file's path is announced
     assert tn.spin_until(lambda: rig['last'].last is not None and
                          rig['last'].last.data == str(path), 5)

@@ -13,8 +13,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
 
 from origami_ros import thermal
-from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.control import load_design_stiffness
+from origami_ros.nodes.common import QOS_LATCHED
+
 from ros_helpers import TestNode, domain_id_for, float_array
 
 N = 5
@@ -197,9 +198,12 @@ def test_end_to_end_with_sim_node(node_process, e2e_node, tmp_path):
 
 
 def test_restart_on_joints_that_meet_the_target_keeps_readiness(node_process, e2e_node):
-    """A scheduler (re)started while the joints already have its target and the tendons carry
-    load (mid-episode): it applies the target at once and never publishes false (issue 12,
-    item 3); a target the joints do not meet then turns it false and waits for release."""
+    """A scheduler restarted on joints that meet its target keeps readiness.
+
+    (Re)started while the joints already have its target and the tendons carry
+    load (mid-episode), it applies the target at once and never publishes false (issue 12,
+    item 3); a target the joints do not meet then turns it false and waits for release.
+    """
     tn, dom = e2e_node
     arm = FakeArm(tn)
     arm.stiffness = np.full(NV, 1.0)

@@ -17,10 +17,10 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from origami_ros import thermal
-from origami_ros.envs.collision import in_collision
-from origami_ros.model import ForwardModel
-from origami_ros.envs.collision import obstacle_arrays
+from origami_ros.envs.collision import in_collision, obstacle_arrays
 from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+
 from ros_helpers import PYTHON, NodeProcess, all_finite, float_array, module_domain_id, ros_env
 
 N = 5
@@ -100,8 +100,11 @@ def _applied(js):
 
 
 def test_cold_joints_stall_a_pull_with_a_warning(sim):
-    """At ambient every joint is rigid: a pull stalls at the force limit, the tip does not move,
-    and the node says why (once, rate-limited), and reports the applied command."""
+    """At ambient every joint is rigid: a pull stalls at the force limit.
+
+    The tip does not move, the node says why (once, rate-limited) and reports the applied
+    command.
+    """
     tn, proc = sim['tn'], sim['proc']
     z0 = sim['tip'].last.pose.position.z
     for _ in range(20):

@@ -16,7 +16,6 @@ import json
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import List, Optional
 
 
 def _size(n: int) -> str:
@@ -91,7 +90,7 @@ def format_info(info: dict) -> str:
     return '\n'.join(lines)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='origami-bag-info', description=__doc__.split('\n')[0])
     ap.add_argument('bag', help='an .mcap file (or a rosbag2 directory)')
     ap.add_argument('--json', action='store_true', help='print JSON instead of text')

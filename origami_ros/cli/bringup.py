@@ -45,18 +45,18 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any
 
 from origami_ros.nodes import NODES, node_class
-
 
 # ------------------------------------------------------------------------------------------
 # configuration
 # ------------------------------------------------------------------------------------------
 
 def _load_yaml(name: str) -> dict:
-    from origami_ros.paths import config_dir
     import yaml
+
+    from origami_ros.paths import config_dir
     try:
         p = config_dir() / f'{name}.yaml'
         if not p.is_file():
@@ -69,11 +69,12 @@ def _load_yaml(name: str) -> dict:
         return {}
 
 
-def node_parameters(overrides: bool = True) -> Dict[str, Dict[str, Any]]:
+def node_parameters(overrides: bool = True) -> dict[str, dict[str, Any]]:
     """``{node: {param: value}}`` from ``config/nodes.yaml`` (``ros__parameters`` under a
     ``/**`` wildcard, then under ``<node>``, ``/<node>`` or ``/**/<node>``), plus
-    ``config/bringup.yaml``'s ``overrides``."""
-    out: Dict[str, Dict[str, Any]] = {n: {} for n in NODES}
+    ``config/bringup.yaml``'s ``overrides``.
+    """
+    out: dict[str, dict[str, Any]] = {n: {} for n in NODES}
     cfg = _load_yaml('nodes')
     for key in ('/**', '**'):
         rp = (cfg.get(key) or {}).get('ros__parameters') if isinstance(cfg.get(key), dict) else None
@@ -113,7 +114,7 @@ def read_episode(path, namespace: str = '') -> dict:
         ``final_tip_mm`` (3 values or None), ``tip_count``, ``collided``, ``command_count``.
     """
     from rosbags.highlevel import AnyReader
-    tips: List[tuple] = []
+    tips: list[tuple] = []
     collided = False
     commands = 0
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
@@ -137,8 +138,8 @@ def read_episode(path, namespace: str = '') -> dict:
 # the run
 # ------------------------------------------------------------------------------------------
 
-def run(checkpoint: Optional[str] = None, out: Optional[str] = None,
-        timeout: Optional[float] = None, extra: Optional[Dict[str, Dict[str, Any]]] = None,
+def run(checkpoint: str | None = None, out: str | None = None,
+        timeout: float | None = None, extra: dict[str, dict[str, Any]] | None = None,
         log=None, namespace: str = '', live_port: int | None = None) -> dict:
     """Run one episode; returns the result dict (also with ``exit_code``).
 
@@ -332,8 +333,8 @@ def parse_goals(text: str) -> list:
     return goals
 
 
-def run_goals(goals, checkpoint: Optional[str] = None, out: Optional[str] = None,
-              timeout: Optional[float] = None, emit=None, log=None, namespace: str = '') -> dict:
+def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
+              timeout: float | None = None, emit=None, log=None, namespace: str = '') -> dict:
     """The any-goal flow for each goal in turn (module docstring); returns the summary.
 
     Args:
@@ -471,7 +472,7 @@ def run_goals(goals, checkpoint: Optional[str] = None, out: Optional[str] = None
         rclpy.try_shutdown()
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='origami-bringup', description=__doc__.split('\n')[0])
     ap.add_argument('--checkpoint', default=None,
                     help='checkpoint directory (default: the shipped checkpoints/one_obstacle/coopt)')

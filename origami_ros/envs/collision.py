@@ -44,8 +44,8 @@ parallel to it, and zero-length segments without special cases.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 
@@ -75,7 +75,7 @@ class Rectangle:
             raise ValueError(f'Rectangle: need y_lo <= y_hi and z_lo <= z_hi, got {vals}')
 
     @classmethod
-    def from_mapping(cls, m: Mapping) -> 'Rectangle':
+    def from_mapping(cls, m: Mapping) -> Rectangle:
         """From ``{x0, y: [lo, hi], z: [lo, hi]}`` or ``{x0, y_lo, y_hi, z_lo, z_hi}``."""
         if 'y' in m:
             return cls(float(m['x0']), float(m['y'][0]), float(m['y'][1]),
@@ -108,13 +108,13 @@ class ArmGeometry:
     clearance: float = 1.0
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping) -> 'ArmGeometry':
+    def from_mapping(cls, cfg: Mapping) -> ArmGeometry:
         kw = {k: float(cfg[k]) for k in ('r', 'plate_thickness', 'protrusion', 'outline_margin',
                                          'clearance') if k in cfg}
         return cls(**kw)
 
     @classmethod
-    def from_config(cls, name: str = 'model') -> 'ArmGeometry':
+    def from_config(cls, name: str = 'model') -> ArmGeometry:
         from origami_ros.paths import load_config
         return cls.from_mapping(load_config(name))
 
@@ -351,7 +351,7 @@ def arm_segments(plate_poses, geometry: ArmGeometry | None = None, *, r: float |
     geometry : ArmGeometry, optional
         Defaults to the spec's values; keyword arguments override single fields.
 
-    Returns
+    Returns:
     -------
     p0, p1 : (..., M, 3), M = 6 N + 3 (N + 1)
         End points of every segment, in the order given in the module docstring.
@@ -397,7 +397,8 @@ def arm_obstacle_distance(plate_poses, obstacles,
 
 def _aabb_lower_bound(p0, p1, obs):
     """Distance between each segment's bounding box and each rectangle: (..., M, K), a lower
-    bound of the exact distance."""
+    bound of the exact distance.
+    """
     lo = np.minimum(p0, p1)
     hi = np.maximum(p0, p1)
     rlo = (obs[:, 0], obs[:, 1], obs[:, 3])

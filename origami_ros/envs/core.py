@@ -18,7 +18,6 @@ Two training-only options (both off unless given; the exact-design evaluation us
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Optional
 
 import numpy as np
 
@@ -33,7 +32,7 @@ from .tasks import TaskSpec, build_observation, observation_size
 class ReachCore:
     """B arms doing one task. Shapes: actions (B, 3) in [-1, 1]; stiffness (B, 3N)."""
 
-    def __init__(self, task: TaskSpec, n_envs: int, model: Optional[ForwardModel] = None,
+    def __init__(self, task: TaskSpec, n_envs: int, model: ForwardModel | None = None,
                  randomisation: Randomisation | None = None, seed: int | None = None,
                  safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         self.task = task
@@ -47,7 +46,7 @@ class ReachCore:
         self.d_cmd = np.zeros((self.B, 3))
         self.steps = np.zeros(self.B, dtype=np.int64)
         self._straight: dict = {}
-        self.eq: Optional[Equilibrium] = None
+        self.eq: Equilibrium | None = None
         self.goal = np.tile(np.asarray(task.goal, dtype=np.float64), (self.B, 1))   # (B, 3) mm
         self.goal_sampler: GoalLibrary | None = None
         self.hint: np.ndarray | None = None                                         # (B, 6) mm

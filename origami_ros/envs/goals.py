@@ -41,7 +41,8 @@ class GoalLibrary:
 
     def __post_init__(self):
         m = len(self.goal)
-        if m == 0 or self.goal.shape != (m, 3) or len(self.stiffness) != m or self.hint.shape != (m, HINT_SIZE):
+        if (m == 0 or self.goal.shape != (m, 3) or len(self.stiffness) != m
+                or self.hint.shape != (m, HINT_SIZE)):
             raise ValueError(f'goal library: inconsistent shapes goal {self.goal.shape}, '
                              f'stiffness {self.stiffness.shape}, hint {self.hint.shape}')
 
@@ -69,7 +70,8 @@ class GoalLibrary:
     def load(cls, path) -> GoalLibrary:
         """Read a library written by :meth:`save`."""
         with np.load(path) as z:
-            return cls(goal=z['goal'].astype(np.float64), stiffness=z['stiffness'].astype(np.float64),
+            return cls(goal=z['goal'].astype(np.float64),
+                       stiffness=z['stiffness'].astype(np.float64),
                        hint=z['hint'].astype(np.float64), task=str(z['task']))
 
 
@@ -82,7 +84,8 @@ def relative_hint(hint, d_cmd) -> np.ndarray:
     ``one_obstacle`` library goals, on the relative one 98 % (same data and epochs).
     """
     d = np.asarray(d_cmd, dtype=np.float64)
-    return (np.asarray(hint, dtype=np.float64) - np.concatenate([d, d], axis=-1)).astype(np.float32)
+    rel = np.asarray(hint, dtype=np.float64) - np.concatenate([d, d], axis=-1)
+    return rel.astype(np.float32)
 
 
 def plan_hint(tendon_path) -> np.ndarray:

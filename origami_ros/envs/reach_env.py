@@ -1,8 +1,6 @@
 """Gymnasium environment ``origami_ros/OrigamiReach-v0`` (one arm)."""
 from __future__ import annotations
 
-from typing import Optional
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -41,7 +39,7 @@ class OrigamiReachEnv(gym.Env):
 
     metadata = {'render_modes': []}
 
-    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None, max_steps: Optional[int] = None,
+    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None, max_steps: int | None = None,
                  randomisation=None, safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         super().__init__()
         over = {} if max_steps is None else {'max_steps': int(max_steps)}
@@ -62,7 +60,8 @@ class OrigamiReachEnv(gym.Env):
 
     def set_goal_sampler(self, library, seed: int = 0) -> None:
         """Any-goal episodes: goal, design and plan hint drawn from ``library`` at every reset
-        (see :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint."""
+        (see :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint.
+        """
         self.core.set_goal_sampler(library, seed)
         self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
 

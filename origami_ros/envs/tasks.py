@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
@@ -84,7 +83,7 @@ def task_names() -> list[str]:
     return list(load_config('tasks')['tasks'])
 
 
-def load_task(name: str, n_modules: Optional[int] = None, **overrides) -> TaskSpec:
+def load_task(name: str, n_modules: int | None = None, **overrides) -> TaskSpec:
     """The task ``name`` (reach, one_obstacle, two_obstacles) with its environment settings."""
     cfg = load_config('tasks')
     if name not in cfg['tasks']:

@@ -1,8 +1,6 @@
 """Batched Stable-Baselines3 ``VecEnv``: all environments step with one ``solve_batch``."""
 from __future__ import annotations
 
-from typing import Optional
-
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
@@ -24,7 +22,7 @@ class OrigamiReachVecEnv(VecEnv):
     """
 
     def __init__(self, num_envs: int, task: str = 'reach', n_modules: int = 5, stiffness=None,
-                 max_steps: Optional[int] = None, randomisation=None, seed: Optional[int] = None,
+                 max_steps: int | None = None, randomisation=None, seed: int | None = None,
                  safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         proto = OrigamiReachEnv(task, n_modules, stiffness=stiffness, max_steps=max_steps)
         self.render_mode = None
@@ -43,7 +41,8 @@ class OrigamiReachVecEnv(VecEnv):
     def set_goal_sampler(self, library, seed: int = 0) -> None:
         """Any-goal training: every episode draws goal, design and plan hint from ``library``
         (a :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint.
-        Call before wrapping (VecNormalize reads the observation space)."""
+        Call before wrapping (VecNormalize reads the observation space).
+        """
         self.core.set_goal_sampler(library, seed)
         self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
 

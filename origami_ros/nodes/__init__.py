@@ -35,6 +35,6 @@ def node_class(name: str) -> type:
     Returns:
         The ``OrigamiNode`` subclass.
     """
-    import importlib   # lazy: the node modules import rclpy
+    import importlib  # lazy: the node modules import rclpy
     cls = NODE_CLASSES.get(name) or OPTIONAL_NODE_CLASSES[name]
     return getattr(importlib.import_module(f'origami_ros.nodes.{name}'), cls)

@@ -37,12 +37,25 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rcl_interfaces.srv import (DescribeParameters, GetParameters, GetParameterTypes,
-                                ListParameters, SetParameters, SetParametersAtomically)
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rcl_interfaces.srv import (
+    DescribeParameters,
+    GetParameters,
+    GetParameterTypes,
+    ListParameters,
+    SetParameters,
+    SetParametersAtomically,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -182,7 +195,8 @@ class OrigamiNode(Node):
 
     def check_params(self, params: Any) -> str | None:
         """Cross-parameter rules: the refusal message for ``params`` (the typed object a change
-        would produce), or None. Overridden by nodes that have such rules."""
+        would produce), or None. Overridden by nodes that have such rules.
+        """
         return None
 
     def on_params_changed(self, names: list[str]) -> None:
@@ -206,7 +220,8 @@ class OrigamiNode(Node):
 
     def refusal(self, params: Iterable[Parameter]) -> str | None:
         """Why a change to ``params`` would be refused (type, range, read-only, cross rules),
-        or None if it would be accepted."""
+        or None if it would be accepted.
+        """
         values = dataclass_values(self.params)
         for p in params:
             d = self.schema.defs.get(p.name)
@@ -269,7 +284,8 @@ class OrigamiNode(Node):
 
     def _param_from_msg(self, msg) -> tuple[Parameter | None, str]:
         """``(Parameter, '')`` of a request entry, or ``(None, why)`` when it is malformed or the
-        schema refuses it."""
+        schema refuses it.
+        """
         if msg.value.type not in _VALID_TYPES:
             return None, (f'{msg.name}: parameter type {msg.value.type} is not a valid '
                           f'rcl_interfaces/ParameterType')

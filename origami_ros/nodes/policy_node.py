@@ -81,13 +81,24 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from origami_ros.paths import default_checkpoint
-from origami_ros.control import (PolicyController, check_checkpoint_arm, parse_applied_command,
-                                 parse_joint_states, read_checkpoint_design)
+from origami_ros.control import (
+    PolicyController,
+    check_checkpoint_arm,
+    parse_applied_command,
+    parse_joint_states,
+    read_checkpoint_design,
+)
 from origami_ros.envs.tasks import build_observation, load_task, observation_size
 from origami_ros.model.params import ModelParams
-from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
-                                      run_node, validate_array)
+from origami_ros.nodes.common import (
+    QOS_DEFAULT,
+    QOS_LATCHED,
+    OrigamiNode,
+    StartupError,
+    run_node,
+    validate_array,
+)
+from origami_ros.paths import default_checkpoint
 
 MM = 1e-3
 #: /goal_status: reliable, transient-local, depth 10 (a late subscriber sees the recent history)
@@ -391,7 +402,8 @@ class PolicyNode(OrigamiNode):
 
     def _pose_position(self, msg: PoseStamped, topic: str, limit_m: float):
         """The message's position (m) if finite, within ``limit_m`` and in our frame, else None
-        (with a rate-limited warning)."""
+        (with a rate-limited warning).
+        """
         p = msg.pose.position
         name = f'{self.resolve_topic_name(topic)} position'
         arr, why, kind = validate_array([p.x, p.y, p.z], 3, -limit_m, limit_m, name=name, unit='m')

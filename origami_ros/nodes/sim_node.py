@@ -84,8 +84,14 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from origami_ros import thermal
-from origami_ros.nodes.common import (QOS_DEFAULT, OrigamiNode, StartupError, finite_or,
-                                      run_node, validate_array)
+from origami_ros.nodes.common import (
+    QOS_DEFAULT,
+    OrigamiNode,
+    StartupError,
+    finite_or,
+    run_node,
+    validate_array,
+)
 from origami_ros.simulator import Simulator, quaternion_xyzw
 
 MM = 1e-3  # mm -> m

@@ -1,4 +1,4 @@
-"""``stiffness_scheduler``: heater setpoints for a target VSJ stiffness (``../shared/spec/ros.md``).
+"""``stiffness_scheduler``: heater setpoints for a target VSJ stiffness (``shared/spec/ros.md``).
 
 The target stiffness (3N values, model units, ordered like S: module 1 faces 1-3, module 2, ...)
 comes from the parameter ``target_stiffness``, or from a checkpoint's design file (parameter
@@ -44,8 +44,14 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
 from origami_ros import thermal
 from origami_ros.control import StiffnessGate, load_design_stiffness, tendon_state
-from origami_ros.nodes.common import (QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError,
-                                      run_node, validate_array)
+from origami_ros.nodes.common import (
+    QOS_DEFAULT,
+    QOS_LATCHED,
+    OrigamiNode,
+    StartupError,
+    run_node,
+    validate_array,
+)
 
 _TH = thermal.ThermalParams.from_config()
 
