@@ -7,12 +7,12 @@ observes the nominal design, as on the real arm. No rclpy.
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
+from origami_ros.coopt.checkpoint import write_json, write_text
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task, observation_size
 from origami_ros.evaluation import evaluate_batch
@@ -86,7 +86,7 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
     import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / 'robustness.json').write_text(json.dumps(results, indent=2))
+    write_json(out / 'robustness.json', results)
     labels = [lv[0] for lv in LEVELS]
     lines = ['| checkpoint | ' + ' | '.join(labels) + ' |', '|---|' + '---|' * len(labels)]
     for name, rows in results.items():
@@ -95,7 +95,7 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     lines.append('')
     lines.append('Cells: success / median final distance / episodes with a collision.')
-    (out / 'robustness.md').write_text('\n'.join(lines) + '\n')
+    write_text(out / 'robustness.md', '\n'.join(lines) + '\n')
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     for name, rows in results.items():
         ex = next(r for r in rows if r['kind'] == 'exact')

@@ -42,7 +42,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from origami_ros.coopt.checkpoint import is_complete
+from origami_ros.coopt.checkpoint import is_complete, write_json, write_text
 
 THREAD_ENV = {'NUMBA_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
@@ -163,12 +163,6 @@ def run_trial(cmd: list[str], log_path: str, env: dict) -> dict:
     return {'rc': int(rc), 'wall_s': time.time() - t0}
 
 
-def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
-
-
 def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
     """Run every unfinished trial on Ray; returns the state (per trial: status, wall time)."""
     import ray  # noqa: PLC0415 - lazy: heavy, and only needed when trials are run
@@ -186,7 +180,7 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
             st['status'] = 'done'
         else:
             todo.append(t)
-    _write_json_atomic(state_path, state)
+    write_json(state_path, state)
     print(f'origami-sweep: {len(trials)} trials, {len(trials) - len(todo)} already done, '
           f'{len(todo)} to run', flush=True)
     if not todo:
@@ -205,7 +199,7 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
             cmd = train_command(t, path, cfg['train_args'])
             refs[remote.remote(cmd, log_path, cfg['env'])] = (t, log_path)
             state[t.key].update(status='queued', log=log_path)
-        _write_json_atomic(state_path, state)
+        write_json(state_path, state)
         bar = tqdm(total=len(refs), desc='trials')
         pending = list(refs)
         while pending:
@@ -227,7 +221,7 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
                 if not ok:
                     print(f'origami-sweep: trial {t.key} failed (exit {res["rc"]}); '
                           f'log {log_path}', flush=True)
-                _write_json_atomic(state_path, state)
+                write_json(state_path, state)
                 bar.update(1)
         bar.close()
     finally:
@@ -334,9 +328,9 @@ def write_report(rows: list[dict], results: Path) -> None:
                         f"{' ✓' if x['success'] else ''} / {_fmt_steps(x['first_success_steps'])}"
                         for x in sorted(r['per_seed'], key=lambda x: x['seed']))
         lines.append(f"- {r['task']} {r['method']}: {per}")
-    (results / 'results.md').write_text('\n'.join(lines) + '\n')
+    write_text(results / 'results.md', '\n'.join(lines) + '\n')
     table = [{k: v for k, v in r.items() if k != 'curves'} for r in rows]
-    (results / 'results.json').write_text(json.dumps(table, indent=2))
+    write_json(results / 'results.json', table)
     for task in sorted({r['task'] for r in rows}):
         fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
         for r in [r for r in rows if r['task'] == task]:

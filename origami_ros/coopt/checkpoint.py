@@ -71,14 +71,19 @@ def write_atomic(path, writer: Callable[[Path], None]) -> None:
         shutil.rmtree(prev)
 
 
-def write_json(path: Path, obj) -> None:
-    """Write ``obj`` as JSON to ``path`` atomically (temporary file, fsync, rename)."""
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temporary file, fsync, rename): never half a file."""
     tmp = Path(str(path) + '.tmp')
     with open(tmp, 'w') as f:
-        json.dump(obj, f, indent=2)
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def write_json(path: Path, obj) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically (see :func:`write_text`)."""
+    write_text(path, json.dumps(obj, indent=2))
 
 
 def is_complete(path) -> bool:

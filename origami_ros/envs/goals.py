@@ -79,9 +79,9 @@ def relative_hint(hint, d_cmd) -> np.ndarray:
     """The hint as the policy observes it: (waypoint - D, D* - D), float32 (..., 6) mm.
 
     Relative to the current command ``d_cmd`` (..., 3) mm, the plan-following action is nearly
-    linear in the observation. Measured once during development with a throwaway script (not a
-    shipped benchmark): a behaviour-cloned 64-64 policy on the absolute hint reached 76 % of 128
-    ``one_obstacle`` library goals, on the relative one 98 % (same data and epochs).
+    linear in the observation, which is why the hint is given this way: a behaviour-cloned
+    policy fits it far better than the absolute hint (seen during development; there is no
+    shipped benchmark of it, so no number is claimed here).
     """
     d = np.asarray(d_cmd, dtype=np.float64)
     rel = np.asarray(hint, dtype=np.float64) - np.concatenate([d, d], axis=-1)
