@@ -14,6 +14,7 @@ import struct
 import time
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 SUBPROTOCOL = 'foxglove.sdk.v1'
@@ -65,7 +66,7 @@ class FoxgloveClient:
         while time.monotonic() < deadline:
             try:
                 msg = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
-            except TimeoutError:
+            except (TimeoutError, ConnectionClosed):   # closed: the server ended, keep what came
                 break
             if isinstance(msg, str):
                 self._control(json.loads(msg))

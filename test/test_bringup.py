@@ -50,13 +50,20 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
                 c.read_control(lambda: '/arm1/viz/scene' in c.channels, timeout=30)
                 c.subscribe(['/arm1/viz/scene'])
                 watched.update(c.messages(8.0))
-    threads = [threading.Thread(target=f, daemon=True) for f in (read_stderr, watch)]
+    out: list[str] = []
+
+    def read_stdout():
+        out.append(proc.stdout.read())
+
+    # stdout and stderr each have exactly one reader (communicate() beside the stderr thread
+    # would race it for lines, the server's port line among them)
+    threads = [threading.Thread(target=f, daemon=True) for f in (read_stderr, watch, read_stdout)]
     for t in threads:
         t.start()
-    out, _ = proc.communicate(timeout=200)
+    proc.wait(timeout=200)
     for t in threads:
         t.join(30)
-    r = subprocess.CompletedProcess(proc.args, proc.returncode, out, ''.join(err))
+    r = subprocess.CompletedProcess(proc.args, proc.returncode, ''.join(out), ''.join(err))
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert r.returncode == res['exit_code'] and r.returncode in (0, 1), r.stderr[-3000:]
     assert res['steps'] == 100 or res['done_reason'] == 'collision'

@@ -66,6 +66,12 @@ from origami_ros.recording.msgdefs import message_definition, serialize, type_ha
 from origami_ros.viz import foxglove_msgs
 from origami_ros.viz.scene import ArmScene
 
+# History depth of every recording subscription (at least; more if a publisher offers more):
+# 100 messages = 2 s at the sim's 50 Hz, so a stall of the recorder itself (a scene encoded, a
+# file rolled over, a loaded machine) queues messages instead of dropping them, where the
+# topics' default depth of 10 would lose any stall longer than 0.2 s.
+RECORD_DEPTH = 100
+
 
 class EpisodeRecorder(OrigamiNode):
     """See the module docstring."""
@@ -265,14 +271,16 @@ class EpisodeRecorder(OrigamiNode):
     def _subscription_qos(self, topic: str) -> QoSProfile:
         infos = self.get_publishers_info_by_topic(topic)
         if not infos:
-            return QOS_DEFAULT
+            return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH,
+                              reliability=QOS_DEFAULT.reliability,
+                              durability=QOS_DEFAULT.durability)
         rel = ReliabilityPolicy.RELIABLE
         if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
             rel = ReliabilityPolicy.BEST_EFFORT
         dur = DurabilityPolicy.VOLATILE
         if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
             dur = DurabilityPolicy.TRANSIENT_LOCAL
-        depth = max(10, max(int(i.qos_profile.depth or 0) for i in infos))
+        depth = max(RECORD_DEPTH, max(int(i.qos_profile.depth or 0) for i in infos))
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel,
                           durability=dur)
 
