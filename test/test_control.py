@@ -15,6 +15,7 @@ from origami_ros.control import (
     parse_joint_states,
     tendon_state,
 )
+from origami_ros.design.reconfigure import GoalFlow
 from origami_ros.envs.tasks import build_observation, observation_size
 from origami_ros.model.params import ModelParams
 from origami_ros.thermal import ThermalParams, temperature_for_stiffness
@@ -227,6 +228,20 @@ def test_commands_stay_within_the_step_limit_of_the_applied_command():
     np.testing.assert_allclose(d1.command_mm, [5.0, 0.0, 0.0])
     np.testing.assert_allclose(d2.command_mm, [5.0, 0.0, 0.0])
     assert 'measured' in d2.clamped
+
+
+def test_goal_flow_planner_failure_restores_the_flow():
+    class Plan:
+        feasible, stiffness = True, np.ones(15)
+    f = GoalFlow()
+    g1 = f.new_goal([1.0, 2.0, 3.0])
+    assert f.planned(g1, Plan()) == 'accepted' and f.phase == 'releasing'
+    g2 = f.new_goal([4.0, 5.0, 6.0])
+    assert not f.failed(g2 - 1)                     # an older goal's failure: ignored
+    assert f.phase == 'planning'
+    assert f.failed(g2)
+    assert f.phase == 'releasing' and np.allclose(f.goal_mm, [1.0, 2.0, 3.0])
+    assert not f.failed(g2)                          # once only
 
 
 # ------------------------------------------------------------------------------------------

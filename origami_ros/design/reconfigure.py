@@ -86,6 +86,21 @@ class GoalFlow:
         self._seen_not_ready = False
         return 'accepted'
 
+    def failed(self, goal_id: int) -> bool:
+        """The planner failed (raised) for goal ``goal_id``: refuse it like an infeasible goal.
+
+        Args:
+            goal_id: the id :meth:`new_goal` returned.
+
+        Returns:
+            True when the goal was refused (the flow is back where it was before the goal),
+            False when a newer goal came meanwhile (ignored).
+        """
+        if goal_id != self.goal_id or self.phase != 'planning':
+            return False
+        self.phase, self.goal_mm, self.plan = self._before
+        return True
+
     def release_command(self, measured_mm, commanded_mm) -> tuple[np.ndarray, bool]:
         """The next command while releasing, and whether the tendons are seen released.
 

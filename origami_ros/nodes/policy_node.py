@@ -249,8 +249,7 @@ class PolicyNode(OrigamiNode):
                 plan = fut.result()
             except Exception as e:  # a planner error refuses the goal, never kills the node
                 self.get_logger().error(f'goal {gid}: planner failed: {e}')
-                if gid == self.flow.goal_id and self.flow.phase == 'planning':
-                    self.flow.phase, self.flow.goal_mm, self.flow.plan = self.flow._before
+                if self.flow.failed(gid):
                     self._status('refused', error=str(e))
                 continue
             outcome = self.flow.planned(gid, plan)
