@@ -173,6 +173,18 @@ def test_same_goal_again_does_not_wait_for_a_readiness_drop(rig):
     assert _of(rig, g, t1) == ['planning', 'releasing', 'heating', 'driving', 'done']
 
 
+def test_goal_parameter_at_run_time_goes_through_the_planner(rig):
+    """``ros2 param set /policy_node goal`` is served like a /goal_pose goal, in the same order."""
+    g = GOALS_MM[1]
+    n_targets = len(rig['targets'])
+    t0 = time.monotonic()
+    res = rig['tn'].set_parameters('policy_node', {'goal': [v * 1e-3 for v in g]})
+    assert res is not None and all(r.successful for r in res), res
+    _wait_status(rig, g, ('done',), t0, timeout=120)
+    assert _of(rig, g, t0) == ['planning', 'releasing', 'heating', 'driving', 'done']
+    assert len(rig['targets']) == n_targets + 1          # the plan's stiffness was sent
+
+
 def test_bringup_goals(tmp_path):
     """origami-bringup --goals: a JSON line and an MCAP per goal, exit 0 iff feasible reached."""
     from rosbags.highlevel import AnyReader  # noqa: PLC0415 - only this test reads bags

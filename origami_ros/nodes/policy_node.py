@@ -47,7 +47,8 @@ episode runs, true once it is over), ``~/status`` (std_msgs/String, transient-lo
 ``~/restart`` (std_srvs/Trigger): a new episode from D = 0 (after releasing the tendons).
 
 Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``):
-a goal on ``/goal_pose`` (or the ``goal`` parameter at start-up) reconfigures the arm in the
+a goal on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time)
+reconfigures the arm in the
 order of :mod:`origami_ros.design.reconfigure`: the planner runs in a worker thread (the node's
 callbacks keep running; the arm holds its last command), an infeasible goal is refused with a
 warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
@@ -363,7 +364,11 @@ class PolicyNode(OrigamiNode):
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
         if 'goal' in names:
-            c.set_goal(np.asarray(p.goal, float) / MM if p.goal else self.task.goal)
+            goal_mm = np.asarray(p.goal, float) / MM if p.goal else np.asarray(self.task.goal)
+            if self.any_goal:            # as a /goal_pose goal: plan, release, heat, drive
+                self._start_goal(goal_mm)
+            else:
+                c.set_goal(goal_mm)
         c.step_limit_mm, c.d_max_mm, c.max_steps = (self._step_limit_mm(), self._d_max_mm(),
                                                     self._max_steps())
         c.input_timeout, c.wait_updates = p.input_timeout, p.wait_state_updates
