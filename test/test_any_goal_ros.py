@@ -18,6 +18,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
 
 from origami_ros.nodes.policy_node import QOS_STATUS
 from origami_ros.paths import default_checkpoint
@@ -171,6 +172,13 @@ def test_same_goal_again_does_not_wait_for_a_readiness_drop(rig):
     t1 = _send(rig, g)
     _wait_status(rig, g, ('done',), t1, timeout=120)
     assert _of(rig, g, t1) == ['planning', 'releasing', 'heating', 'driving', 'done']
+
+
+def test_restart_is_refused_in_any_goal_mode(rig):
+    """``~/restart`` would start no episode here: it says so instead of reporting success."""
+    res = rig['tn'].call(Trigger, '/policy_node/restart', timeout=10)
+    assert res is not None and res.success is False
+    assert 'any-goal mode: send a goal on goal_pose' in res.message
 
 
 def test_goal_parameter_at_run_time_goes_through_the_planner(rig):

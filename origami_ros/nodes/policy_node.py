@@ -44,7 +44,8 @@ Publications: ``/tendon_command`` (std_msgs/Float64MultiArray, 3 absolute displa
 ``[0, d_max]``), ``/episode_done`` (std_msgs/Bool, reliable, transient-local: false while an
 episode runs, true once it is over), ``~/status`` (std_msgs/String, transient-local: the phase,
 ``wait_ready``, ``releasing``, ``running`` or ``done``, and why an episode ended). Service
-``~/restart`` (std_srvs/Trigger): a new episode from D = 0 (after releasing the tendons).
+``~/restart`` (std_srvs/Trigger): a new episode from D = 0 (after releasing the tendons);
+refused in any-goal mode (an episode there starts with a goal on ``/goal_pose``).
 
 Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``):
 a goal on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time)
@@ -449,6 +450,11 @@ class PolicyNode(OrigamiNode):
                                    f'{self.resolve_topic_name("goal_pose")}')
 
     def _on_restart(self, request, response):
+        if self.any_goal:                # an episode starts with a goal (plan, release, heat)
+            response.success = False
+            response.message = 'any-goal mode: send a goal on goal_pose'
+            self.get_logger().warning(f'~/restart refused: {response.message}')
+            return response
         self.ctl.reset()
         self._done_announced = False
         self.pub_done.publish(Bool(data=False))
