@@ -112,18 +112,24 @@ def parse_joint_states(names: Sequence[str], positions: Sequence[float],
     return tendons, np.clip(gamma, 0.0, math.pi)
 
 
-def parse_applied_command(names: Sequence[str], positions: Sequence[float]) -> np.ndarray:
+def parse_applied_command(names: Sequence[str], positions: Sequence[float],
+                          d_max: float | None = None) -> np.ndarray:
     """The command the arm applies (``tendon_<k>_command`` joints of a JointState), as given.
+
+    An applied command outside ``[0, d_max]`` is bad input: no command can then be both in the
+    range and within the step limit of it (the re-synchronisation rule).
 
     Args:
         names: joint names.
         positions: joint positions.
+        d_max: the commands' range ``[0, d_max]``, the message's units (m); None: only
+            negative values are refused.
 
     Returns:
         The applied command, shape (3,), in the message's units (m).
 
     Raises:
-        ValueError: a joint is missing or not finite.
+        ValueError: a joint is missing, not finite or outside ``[0, d_max]``.
     """
     idx = {nm: i for i, nm in enumerate(names)}
     out = np.empty(3)
@@ -134,7 +140,14 @@ def parse_applied_command(names: Sequence[str], positions: Sequence[float]) -> n
         out[k] = positions[i]
     if not np.isfinite(out).all():
         raise ValueError('NaN or infinity in tendon_<k>_command')
-    return out
+    tol = 1e-9                          # m: a command in range, after a float round trip
+    hi = math.inf if d_max is None else float(d_max)
+    bad = [k + 1 for k in range(3) if out[k] < -tol or out[k] > hi + tol]
+    if bad:
+        rng = '[0, inf)' if d_max is None else f'[0, {hi:g}]'
+        raise ValueError(f'tendon_<k>_command {np.round(out, 6).tolist()} outside {rng} '
+                         f'(tendon(s) {bad})')
+    return np.clip(out, 0.0, hi)
 
 
 def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.ndarray, str]:
@@ -445,7 +458,7 @@ class PolicyController:
             if self.phase == Phase.DONE:
                 return Decision('done', reason=self.done_reason)
             return Decision('wait_ready', reason='tendons released')
-        cmd = np.maximum(applied - self.step_limit_mm, 0.0)
+        cmd = np.clip(applied - self.step_limit_mm, 0.0, self.d_max_mm)   # the range last
         return self._command('release', cmd, reason=f'releasing from '
                                                     f'{np.round(applied, 2).tolist()} mm')
 
@@ -466,10 +479,16 @@ class PolicyController:
             return Decision('hold', reason='policy returned NaN')
         want = self.d_cmd + self.action_max_mm * a
         cmd, clamped = clamp_command(want, self.d_cmd, self.step_limit_mm, self.d_max_mm)
-        # the re-synchronisation rule: never more than step_limit from the applied command
+        # the re-synchronisation rule: never more than step_limit from the applied command;
+        # the range last (with the applied command in [0, d_max], parse_applied_command, this
+        # keeps the step rule)
         safe = np.clip(cmd, applied - self.step_limit_mm, applied + self.step_limit_mm)
         if np.any(np.abs(safe - cmd) > 1e-12):
             clamped = ','.join([c for c in (clamped, 'measured') if c])
+        ranged = np.clip(safe, 0.0, self.d_max_mm)
+        if np.any(np.abs(ranged - safe) > 1e-12) and 'range' not in clamped:
+            clamped = ','.join([c for c in (clamped, 'range') if c])
+        safe = ranged
         self.last_obs, self.last_action = obs, a
         self.d_cmd = safe
         self.steps += 1

@@ -12,6 +12,7 @@ from origami_ros.control import (
     check_checkpoint_arm,
     chords_from_angles,
     clamp_command,
+    parse_applied_command,
     parse_joint_states,
     tendon_state,
 )
@@ -228,6 +229,43 @@ def test_commands_stay_within_the_step_limit_of_the_applied_command():
     np.testing.assert_allclose(d1.command_mm, [5.0, 0.0, 0.0])
     np.testing.assert_allclose(d2.command_mm, [5.0, 0.0, 0.0])
     assert 'measured' in d2.clamped
+
+
+def test_parse_applied_command_refuses_values_outside_the_range():
+    names = [f'tendon_{k}_command' for k in (1, 2, 3)]
+    np.testing.assert_allclose(parse_applied_command(names, [0.0, 0.17, 0.01], 0.17),
+                               [0.0, 0.17, 0.01])
+    with pytest.raises(ValueError, match=r'outside \[0, 0.1\].*tendon\(s\) \[2\]'):
+        parse_applied_command(names, [0.0, 0.12, 0.01], 0.1)
+    with pytest.raises(ValueError, match=r'tendon\(s\) \[1\]'):
+        parse_applied_command(names, [-0.001, 0.0, 0.0])
+
+
+def test_every_command_is_in_range_and_within_the_step_limit_of_any_applied_command():
+    """Every command lies in [0, d_max] and within step_limit of the applied command.
+
+    Random actions and random applied commands in [0, d_max] (an arm that may ignore us).
+    """
+    rng = np.random.default_rng(0)
+    d_max, step = 20.0, 5.0
+    c = _controller(list(rng.uniform(-1, 1, (400, 3))), wait_updates=0, max_steps=0,
+                    d_max_mm=d_max, step_limit_mm=step, resync_tolerance_mm=1e9)
+    n = 0
+    for i in range(400):
+        applied = rng.choice([0.0, d_max, rng.uniform(0, d_max)], size=3)
+        _feed(c, 0.01 * i, applied=applied)
+        d = c.tick(0.01 * i, True)
+        if d.command_mm is None:
+            continue
+        n += 1
+        assert np.all(d.command_mm >= 0.0) and np.all(d.command_mm <= d_max), d.command_mm
+        assert np.all(np.abs(d.command_mm - applied) <= step + 1e-12), (d.command_mm, applied)
+    assert n > 300
+    # an applied command outside the range (what parse_applied_command refuses): the range wins
+    c = _controller([np.array([1.0, -1.0, 0.0])], wait_updates=0, d_max_mm=d_max)
+    _feed(c, 0.0, applied=[-8.0, 30.0, 3.0])
+    d = c.tick(0.0, True)
+    assert np.all(d.command_mm >= 0.0) and np.all(d.command_mm <= d_max), d.command_mm
 
 
 def test_goal_flow_planner_failure_restores_the_flow():

@@ -379,7 +379,7 @@ class PolicyNode(OrigamiNode):
     def _on_joint_states(self, msg: JointState):
         try:
             _, gamma = parse_joint_states(msg.name, msg.position, self.n)
-            applied = parse_applied_command(msg.name, msg.position)
+            applied = parse_applied_command(msg.name, msg.position, self._d_max_mm() * MM)
         except ValueError as e:
             self.warn_throttled('joint_states/rejected',
                                 f'{self.resolve_topic_name("joint_states")} rejected: {e}')
