@@ -182,3 +182,47 @@ def scripted_checkpoint(src, dst, action) -> Path:
         net.bias.copy_(torch.as_tensor(np.asarray(action, dtype=np.float32)))
     model.save(str(dst / 'policy.zip'))
     return dst
+
+
+def applied_mm(js) -> list[float]:
+    """``tendon_<k>_command`` (mm) of a JointState: the command the arm applies."""
+    idx = {n: i for i, n in enumerate(js.name)}
+    return [js.position[idx[f'tendon_{k}_command']] * 1e3 for k in (1, 2, 3)]
+
+
+def check_commands_follow_applied(cmds, joints, t0: float, step_mm: float = 5.0) -> int:
+    """Assert that every ``/tendon_command`` received since ``t0`` is within ``step_mm`` (per
+    tendon) of the applied command it was sent on; returns how many were checked.
+
+    The reference of a command is the applied command of the latest ``/joint_states`` the test
+    received before it, with one message of slack: the applied command before that one changed
+    (a state still in flight to the policy when it sent the command), and the first state
+    received after the command (both topics reach the test through one executor, which may hand
+    over a state of the same wait just after the command).
+
+    Args:
+        cmds: a ``Collector`` of ``/tendon_command`` (Float64MultiArray, m).
+        joints: a ``Collector`` of ``/joint_states``, started no later than ``cmds``.
+        t0: monotonic time; earlier commands are not checked.
+        step_mm: the step limit, mm.
+
+    Returns:
+        The number of commands checked.
+    """
+    import numpy as np
+    states = [(t, np.asarray(applied_mm(m))) for m, t in zip(joints.msgs, joints.times)]
+    n = 0
+    for m, t in zip(cmds.msgs, cmds.times):
+        if t < t0:
+            continue
+        before = [a for ta, a in states if ta <= t]
+        assert before, f'command {list(m.data)} at {t:.3f} before any /joint_states'
+        refs = [before[-1]]
+        refs += [a for a in reversed(before) if np.any(np.abs(a - before[-1]) > 1e-9)][:1]
+        refs += [a for ta, a in states if ta > t][:1]
+        cmd = np.asarray(m.data) * 1e3
+        assert any(np.all(np.abs(cmd - a) <= step_mm + 1e-6) for a in refs), \
+            (f'command {np.round(cmd, 3).tolist()} mm is more than {step_mm} mm from the applied '
+             f'command(s) {[np.round(a, 3).tolist() for a in refs]} mm')
+        n += 1
+    return n

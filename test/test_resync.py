@@ -22,11 +22,10 @@ from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
 
-from ros_helpers2 import scripted_checkpoint, small_checkpoint
+from ros_helpers2 import check_commands_follow_applied, scripted_checkpoint, small_checkpoint
 
 STEP = 0.005                  # m, the step limit
 EPS = 1e-9
-LATENCY = 0.3                 # s: how far the policy's view may differ from the test's
 SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0}
 SCHED = {'target_stiffness': [1.0], 'settle_time': 0.5}
 
@@ -78,24 +77,11 @@ def _new_episode(r, pulled: float = 0.04) -> None:
 
 
 def _check_commands(r, t0: float) -> int:
-    """Check every command received since ``t0``; returns how many were checked.
+    """Check every command received since ``t0`` against the applied command it was sent on.
 
-    Each lies within the step limit of an applied command the arm reported within LATENCY s of
-    its arrival (the test's and the policy's views of the arm differ by a message or two).
+    See :func:`ros_helpers2.check_commands_follow_applied`; returns how many were checked.
     """
-    applied = [(t, _applied(m)) for m, t in zip(r['js'].msgs, r['js'].times)]
-    n = 0
-    for m, t in zip(r['cmds'].msgs, r['cmds'].times):
-        if t < t0:
-            continue
-        # the test's view of the arm may lag or lead the policy's: a window around t
-        refs = [a for ta, a in applied if t - LATENCY <= ta <= t + LATENCY]
-        refs += [a for ta, a in applied if ta < t - LATENCY][-1:]
-        cmd = np.asarray(m.data)
-        assert any(np.all(np.abs(cmd - a) <= STEP + EPS) for a in refs), \
-            (cmd.tolist(), [a.tolist() for a in refs[-3:]])
-        n += 1
-    return n
+    return check_commands_follow_applied(r['cmds'], r['js'], t0, STEP * 1e3)
 
 
 def _ended(r, t0: float, timeout: float = 20.0) -> str:
@@ -129,7 +115,7 @@ def test_simulator_killed_and_restarted_mid_episode(rig):
     reason = _ended(rig, t0, 60)
     assert 'arm state jumped' in reason or 'stiffness_ready turned false' in reason, reason
     tn.spin_for(1.0)
-    _check_commands(rig, t0 - 2.0)
+    assert _check_commands(rig, t0 - 2.0) > 0
     assert _pulled(rig) == 0.0, 'a held command reached the restarted simulator'
 
 
@@ -167,7 +153,7 @@ def test_scheduler_restarted_mid_episode_keeps_readiness(rig):
     assert [m.data for m in rig['ready'].since(t0)] in ([], [True]), rig['sched'].output()
     assert rig['done'].last.data is False and rig['status'].last.data == 'running'
     assert len(rig['cmds']) > n_cmd + 10            # the episode went on
-    _check_commands(rig, t0)
+    assert _check_commands(rig, t0) > 0
 
 
 def test_scheduler_restarted_and_arm_reset(rig):
@@ -182,6 +168,6 @@ def test_scheduler_restarted_and_arm_reset(rig):
     assert 'arm state jumped' in reason or 'stiffness_ready turned false' in reason, reason
     # the restarted scheduler heats the (released) joints again and reports ready
     assert tn.spin_until(lambda: rig['ready'].last.data is True, 60), rig['sched'].output()
-    _check_commands(rig, t0 - 2.0)
+    assert _check_commands(rig, t0 - 2.0) > 0
     for k in ('sim', 'sched', 'policy'):
         assert rig[k].alive(), _logs(rig)
