@@ -3,7 +3,8 @@
 The test node publishes /goal_pose and watches /goal_status (JSON), /target_stiffness,
 /tendon_command and /joint_states. It checks the order of the reconfiguration (plan, tendons
 commanded to 0 and seen released, new stiffness target, /stiffness_ready, drive), two goals in a
-row, an infeasible goal refused with the arm left as it is, and a pre-empting goal.
+row, an infeasible goal refused with the arm left as it is, a pre-empting goal, and the
+simulator's ``/reset`` mid-episode (a terminal, aborted outcome).
 """
 from __future__ import annotations
 
@@ -17,11 +18,14 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.nodes.policy_node import QOS_STATUS
 from origami_ros.paths import default_checkpoint
+
+from ros_helpers2 import applied_mm, check_commands_follow_applied
 
 GOALS_MM = [[-55.0, 5.0, 45.0], [-45.0, -10.0, 60.0]]
 FAR_MM = [-300.0, 0.0, 50.0]
@@ -191,6 +195,37 @@ def test_goal_parameter_at_run_time_goes_through_the_planner(rig):
     _wait_status(rig, g, ('done',), t0, timeout=120)
     assert _of(rig, g, t0) == ['planning', 'releasing', 'heating', 'driving', 'done']
     assert len(rig['targets']) == n_targets + 1          # the plan's stiffness was sent
+
+
+def test_reset_mid_episode_ends_the_goal_aborted(rig):
+    """The simulator's /reset while a goal is driven ends the goal, aborted.
+
+    The outcome is terminal (aborted, reason given), /episode_done turns true within seconds,
+    and no command is ever more than the 5 mm step limit from the command the arm applies.
+    """
+    tn = rig['tn']
+    done = tn.collect(Bool, '/episode_done', qos=QOS_LATCHED, maxlen=100)
+    js = tn.collect(JointState, '/joint_states', maxlen=20000)
+    cmds = tn.collect(Float64MultiArray, '/tendon_command', maxlen=20000)
+    tn.spin_for(0.5)
+    g = GOALS_MM[1]
+    t0 = _send(rig, g)
+    _wait_status(rig, g, ('driving',), t0, timeout=90)
+    assert tn.spin_until(lambda: len(js) and max(applied_mm(js.msgs[-1])) > 10.0, 30), \
+        rig['procs'][2].output()[-3000:]
+    assert _of(rig, g, t0)[-1] == 'driving'               # the episode is still running
+    t_reset = time.monotonic()
+    res = tn.call(Trigger, '/reset', timeout=10)
+    assert res is not None and res.success
+    out = _wait_status(rig, g, ('done',), t0, timeout=10)
+    assert out['aborted'] is True and out['success'] is False, out
+    assert 'arm state jumped' in out['reason'] or 'stiffness_ready' in out['reason'], out
+    # (the latched /episode_done of the previous goal came before t_reset)
+    assert tn.spin_until(lambda: any(m.data for m in done.since(t_reset)), 5)
+    assert time.monotonic() - t_reset < 10.0
+    tn.spin_for(1.0)
+    assert max(applied_mm(js.msgs[-1])) <= 1e-6           # the outcome came after the release
+    assert check_commands_follow_applied(cmds, js, t0) > 0
 
 
 def test_bringup_goals(tmp_path):

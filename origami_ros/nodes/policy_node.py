@@ -61,7 +61,10 @@ observation). A new goal pre-empts the running one in the same order. Every phas
 the outcome are published as JSON on ``/goal_status`` (std_msgs/String, reliable,
 transient-local, depth 10): ``{"goal_id", "goal_mm", "status": planning | refused | releasing |
 heating | driving | done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``,
-``collided``, ``success``, ``steps``, ``stiffness``, ``plan_s``; ``refused`` carries
+``collided``, ``success``, ``steps``, ``stiffness``, ``plan_s``, ``reason`` (the controller's
+``done_reason``) and ``aborted`` (true unless it is ``max_steps`` or ``collision``: the arm
+jumped, e.g. a ``/reset``, or ``/stiffness_ready`` was lost; published once the tendons are
+released, ``success`` false); ``refused`` carries
 ``closest_tip_mm`` and ``closest_distance_mm``. ``/episode_done`` turns true with ``done``.
 
 Holding: when an input is missing or older than ``input_timeout`` the node sends nothing (the arm
@@ -84,6 +87,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.control import (
+    Phase,
     PolicyController,
     check_checkpoint_arm,
     parse_applied_command,
@@ -176,6 +180,7 @@ class PolicyNode(OrigamiNode):
         self.ready = False
         self.inference_times: list[float] = []
         self._done_announced = False
+        self._ctl_done_at: float | None = None     # when the any-goal episode's controller ended
         self._status_text = ''
 
         q = QOS_DEFAULT
@@ -301,10 +306,16 @@ class PolicyNode(OrigamiNode):
                 self._start_driving()
         elif ph == 'driving':
             self._tick_policy(now)
-            if self.ctl.done and not self._done_announced:
-                # the outcome once the arm has reported the state of the last command
-                # (PolicyController keeps its snapshot of the inputs at that command)
-                if self.ctl.last_command_acknowledged:
+            # the outcome once the controller is DONE (an aborted episode: after its release,
+            # from the applied command, has finished); after max_steps, once the arm has
+            # reported the state of the last command, or input_timeout after it (an arm that
+            # was reset or restarted meanwhile never reports it)
+            if self.ctl.phase == Phase.DONE and not self._done_announced:
+                if self._ctl_done_at is None:
+                    self._ctl_done_at = now
+                if self.ctl.done_reason not in ('max_steps', 'collision') or \
+                        self.ctl.last_command_acknowledged or \
+                        now - self._ctl_done_at > self.params.input_timeout:
                     self._any_goal_done()
 
     def _start_driving(self) -> None:
@@ -314,6 +325,7 @@ class PolicyNode(OrigamiNode):
         self.ctl.reset()
         self.ctl.set_goal(self.flow.goal_mm)
         self._done_announced = False
+        self._ctl_done_at = None
         self.pub_done.publish(Bool(data=False))
         self.get_logger().info(f'goal {self.flow.goal_id}: /stiffness_ready; the policy drives')
         self._status('driving')
@@ -324,16 +336,22 @@ class PolicyNode(OrigamiNode):
         tip = self.ctl.inputs.get('tip_pose')
         dist = float(np.linalg.norm(np.asarray(tip) - self.flow.goal_mm))
         collided = self.ctl.done_reason == 'collision' or bool(self.ctl.collision)
-        success = dist < float(self.task.success_mm) and not collided
+        aborted = self.ctl.done_reason not in ('max_steps', 'collision')
+        success = dist < float(self.task.success_mm) and not collided and not aborted
         plan = self.flow.plan
         self._status('done', final_tip_mm=np.round(tip, 3).tolist(),
                      final_distance_mm=round(dist, 3), collided=collided, success=success,
+                     aborted=aborted, reason=self.ctl.done_reason,
                      steps=int(self.ctl.steps), stiffness=np.round(plan.stiffness, 4).tolist(),
                      plan_s=round(plan.solve_s, 3), feasible=True)
         self.pub_done.publish(Bool(data=True))
-        self.get_logger().info(f'goal {self.flow.goal_id}: episode done after {self.ctl.steps} '
-                               f'steps; final distance {dist:.2f} mm, collided {collided}, '
-                               f'success {success}')
+        text = (f'goal {self.flow.goal_id}: episode done ({self.ctl.done_reason}) after '
+                f'{self.ctl.steps} steps; final distance {dist:.2f} mm, collided {collided}, '
+                f'success {success}')
+        if aborted:              # (two call sites: rclpy refuses two severities at one)
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
 
     # parameters -------------------------------------------------------------------------
     def check_params(self, params) -> str | None:
