@@ -44,6 +44,7 @@ import json
 import math
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -137,6 +138,15 @@ def read_episode(path, namespace: str = '') -> dict:
 # ------------------------------------------------------------------------------------------
 # the run
 # ------------------------------------------------------------------------------------------
+
+def _spin_until(ex, pred, deadline: float) -> bool:
+    """Spin ``ex`` until ``pred()`` holds (True) or ``time.monotonic()`` passes ``deadline``."""
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        ex.spin_once(timeout_sec=0.05)
+    return True
+
 
 def run(checkpoint: str | None = None, out: str | None = None,
         timeout: float | None = None, extra: dict[str, dict[str, Any]] | None = None,
@@ -240,13 +250,7 @@ def run(checkpoint: str | None = None, out: str | None = None,
         ex = SingleThreadedExecutor()
         for nd in nodes:
             ex.add_node(nd)
-
-        def spin_until(pred, deadline) -> bool:
-            while not pred():
-                if time.monotonic() > deadline:
-                    return False
-                ex.spin_once(timeout_sec=0.05)
-            return True
+        spin_until = partial(_spin_until, ex)
 
         deadline = t_start + timeout
         log('waiting for /stiffness_ready (heating the joints to the design stiffness)')
@@ -414,13 +418,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
         ex = SingleThreadedExecutor()
         for nd in nodes:
             ex.add_node(nd)
-
-        def spin_until(pred, deadline) -> bool:
-            while not pred():
-                if time.monotonic() > deadline:
-                    return False
-                ex.spin_once(timeout_sec=0.05)
-            return True
+        spin_until = partial(_spin_until, ex)
 
         spin_until(lambda: pub_goal.get_subscription_count() > 0, time.monotonic() + 10.0)
         for i, g in enumerate(goals):

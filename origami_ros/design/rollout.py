@@ -11,7 +11,7 @@ import numpy as np
 
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.goals import GoalLibrary, plan_hint
-from origami_ros.envs.tasks import TaskSpec
+from origami_ros.envs.tasks import TaskSpec, observation_size
 
 from .planner import ReachPlan
 
@@ -32,7 +32,7 @@ def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=
     if hint:
         lib = plans_library(plans, spec.name)
         core.hint = lib.hint.copy()
-        core.obs_size = core.obs_size + lib.hint.shape[1]
+        core.obs_size = observation_size(core.n) + lib.hint.shape[1]
     return core
 
 
@@ -126,7 +126,7 @@ def library_demonstrations(core: ReachCore, library: GoalLibrary, n: int, seed: 
     core.reset()
     core.goal[:] = draw['goal']
     core.hint = draw['hint'].copy()
-    core.obs_size = core.obs_size + draw['hint'].shape[1]
+    core.obs_size = observation_size(core.n) + draw['hint'].shape[1]
     way, final = draw['hint'][:, :3], draw['hint'][:, 3:]
     passed = np.zeros(n, dtype=bool)
     alive = np.ones(n, dtype=bool)
@@ -166,6 +166,6 @@ def evaluate_library(act, library: GoalLibrary, spec: TaskSpec, n: int, seed: in
     core.reset()
     core.goal[:] = draw['goal']
     core.hint = draw['hint'].copy()
-    core.obs_size = core.obs_size + draw['hint'].shape[1]
+    core.obs_size = observation_size(core.n) + draw['hint'].shape[1]
     return _run(core, spec, lambda t: np.asarray(act(core.observation()), dtype=np.float64),
                 spec.max_steps)
