@@ -228,8 +228,8 @@ class EpisodeRecorder(OrigamiNode):
         except ValueError as e:
             self.warn_throttled('scene', f'scene not drawn: {e}')
             return
-        if self.scene.plate_poses is None:
-            return
+        if self.scene.plate_poses is None or not self.scene.trail:
+            return      # a replay frame is drawn once the arm's plates and its tip are known
         t = self._now_ns()
         try:
             w.write(self.scene_topic, self.scene.scene_update(t), t,
