@@ -75,7 +75,8 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
 
 
 def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
-                   randomisation: Randomisation | None = None, seed: int = 0) -> dict:
+                   randomisation: Randomisation | None = None, seed: int = 0,
+                   guard=None) -> dict:
     """Deterministic closed-loop episodes of one design, all arms stepped together.
 
     With ``randomisation`` each episode runs on its own drawn arm (seeded by ``seed``); the
@@ -89,6 +90,8 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
         episodes: number of episodes B.
         randomisation: model error per episode, or None for the exact design.
         seed: seed of the randomisation draws.
+        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every proposed command goes
+            through (shield and corrector, on the nominal design), or None: the policy alone.
 
     Returns:
         Arrays over episodes: ``success`` (B,) bool, ``final_distance_mm`` (B,),
@@ -104,7 +107,12 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
     steps = np.zeros(B, dtype=np.int64)
     obs = core.observation()
     while not done.all():
-        a = np.asarray(act(obs), dtype=np.float64).reshape(B, 3)
+        a = np.clip(np.asarray(act(obs), dtype=np.float64).reshape(B, 3), -1.0, 1.0)
+        if guard is not None:
+            prop = np.clip(core.d_cmd + spec.action_max_mm * a, 0.0, spec.d_max_mm)
+            cmd = guard.filter(core.d_cmd, prop, core.eq.chords, core.eq.tip_position,
+                               core.stiffness, core.goal)
+            a = (cmd - core.d_cmd) / spec.action_max_mm
         a[done] = 0.0           # finished arms hold still (their result is already recorded)
         _, term, trunc, info = core.step(a)
         live = ~done

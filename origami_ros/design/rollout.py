@@ -36,6 +36,31 @@ def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=
     return core
 
 
+def guarded(core: ReachCore, action_fn, guard):
+    """``action_fn`` with every proposed command passed through ``guard`` first.
+
+    Args:
+        core: the arms.
+        action_fn: ``t -> actions (B, 3)`` in [-1, 1] (the policy).
+        guard: a :class:`~origami_ros.safety_shield.CommandGuard`, or None (``action_fn``
+            itself).
+
+    Returns:
+        ``t -> actions (B, 3)``: the guard's commands, as actions of the core.
+    """
+    if guard is None:
+        return action_fn
+    step = core.task.action_max_mm
+
+    def act(t):
+        a = np.clip(np.asarray(action_fn(t), dtype=np.float64).reshape(core.B, 3), -1.0, 1.0)
+        prop = np.clip(core.d_cmd + step * a, 0.0, core.task.d_max_mm)
+        cmd = guard.filter(core.d_cmd, prop, core.eq.chords, core.eq.tip_position,
+                           core.stiffness, core.goal)
+        return (cmd - core.d_cmd) / step
+    return act
+
+
 def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
     """Step all arms; an arm that collided stays frozen (its episode ended)."""
     B = core.B
@@ -62,7 +87,7 @@ def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
 
 
 def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
-               seed: int = 0) -> dict:
+               seed: int = 0, guard=None) -> dict:
     """The deterministic any-goal policy on every plan's goal and design (closed loop).
 
     Args:
@@ -72,6 +97,8 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
         randomisation: per-episode model error (the arm differs from the design the policy
             sees, :mod:`origami_ros.envs.randomisation`), or None for the exact model.
         seed: seed of the randomisation draws.
+        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every command goes through
+            (shield and corrector), or None: the policy alone.
 
     Returns:
         ``final_tip`` (B, 3) mm, ``final_distance_mm`` (B,), ``collided`` (B,), ``success`` (B,),
@@ -79,7 +106,8 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
         an arm that collided keeps its last command).
     """
     core = _core_for(plans, spec, hint=True, randomisation=randomisation, seed=seed)
-    return _run(core, spec, lambda t: policy.act(core.observation()), spec.max_steps)
+    act = guarded(core, lambda t: policy.act(core.observation()), guard)
+    return _run(core, spec, act, spec.max_steps)
 
 
 def run_open_loop(plans: list[ReachPlan], spec: TaskSpec, randomisation=None,

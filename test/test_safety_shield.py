@@ -1,0 +1,197 @@
+"""The command guard (origami_ros/safety_shield.py): shield margin, corrector, limits, off switch.
+
+Independent expectations: the shield's choice is re-solved with the forward model and checked
+with the collision module's second, independent distance method
+(``segment_rectangle_distance_by_edges``); the corrector runs against a *true* arm whose
+stiffness differs from the nominal design it is given (the controller's situation).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from origami_ros.design.library import load_library
+from origami_ros.envs.collision import (
+    arm_segments,
+    obstacle_arrays,
+    segment_rectangle_distance_by_edges,
+)
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+from origami_ros.model.solver import TAUT
+from origami_ros.safety_shield import (
+    HELD,
+    SHRUNK,
+    CommandGuard,
+    CorrectorSettings,
+    ShieldSettings,
+    guard_for_task,
+    load_guard_settings,
+)
+
+STEP = 5.0
+D_MAX = 170.0
+
+
+@pytest.fixture(scope='module')
+def model():
+    return ForwardModel(n_modules=5)
+
+
+def independent_distance(plate_poses, obstacles) -> np.ndarray:
+    """Smallest segment-obstacle distance (B,), by the edge method (not the shield's)."""
+    p0, p1 = arm_segments(plate_poses)
+    obs = obstacle_arrays(obstacles)
+    d = segment_rectangle_distance_by_edges(p0[..., None, :], p1[..., None, :], obs)
+    return d.min(axis=(-2, -1))
+
+
+def near_wall_states(model, spec, n_entries: int = 6):
+    """Designs and commands of library entries whose straight paths end close to the wall."""
+    lib = load_library(spec.name, 5)
+    eq = model.solve_batch(lib.displacement, lib.stiffness)
+    dist = independent_distance(eq.plate_poses, spec.obstacles)
+    order = np.argsort(dist)[:n_entries]
+    return lib.stiffness[order], lib.displacement[order]
+
+
+def test_shield_keeps_the_margin_on_random_commands_near_the_wall(model):
+    spec = load_task('one_obstacle')
+    margin = 1.0
+    S, D = near_wall_states(model, spec)
+    rng = np.random.default_rng(3)
+    # states near the wall: the library entries and points a few mm back along their paths
+    starts = np.concatenate([D, np.clip(D - 4.0, 0, D_MAX), np.clip(D * 0.96, 0, D_MAX)])
+    S = np.concatenate([S, S, S])
+    reps = 12
+    d_cur = np.repeat(starts, reps, axis=0)
+    Sb = np.repeat(S, reps, axis=0)
+    prop = np.clip(d_cur + rng.uniform(-STEP, STEP, d_cur.shape), 0.0, D_MAX)
+    eq_cur = model.solve_batch(d_cur, Sb)
+    guard = CommandGuard(spec.obstacles, 5, shield=ShieldSettings(margin_mm=margin),
+                         step_limit_mm=STEP, d_max_mm=D_MAX)
+    out = guard.filter(d_cur, prop, eq_cur.chords, eq_cur.tip_position, Sb,
+                       np.zeros((len(d_cur), 3)))
+    # the independent check: solve what was let through from the current state
+    now = independent_distance(eq_cur.plate_poses, spec.obstacles)
+    after = independent_distance(model.solve_batch(out, Sb, start=eq_cur).plate_poses,
+                                 spec.obstacles)
+    need = np.minimum(model.params.clearance + margin, now)
+    assert np.all(after >= need - 1e-6), (after - need).min()
+    # the test means something: unguarded, many of these commands break the margin, and the
+    # shield changed exactly such commands
+    raw = independent_distance(model.solve_batch(prop, Sb, start=eq_cur).plate_poses,
+                               spec.obstacles)
+    unsafe = raw < need - 1e-6
+    assert unsafe.sum() >= 10
+    changed = np.any(np.abs(out - prop) > 1e-12, axis=1)
+    assert np.all(changed[unsafe])
+    assert np.all(np.isin(guard.last['mode'][changed], (SHRUNK, HELD)))
+    # what it lets through is a part of the proposed step, tendon by tendon
+    lo, hi = np.minimum(d_cur, prop), np.maximum(d_cur, prop)
+    assert np.all((out >= lo - 1e-12) & (out <= hi + 1e-12))
+
+
+def test_shield_lets_safe_commands_through_unchanged(model):
+    spec = load_task('one_obstacle')
+    d_cur = np.array([[10.0, 0.0, 0.0], [0.0, 20.0, 5.0]])
+    S = np.full((2, 15), 1.5)
+    eq = model.solve_batch(d_cur, S)
+    assert np.all(independent_distance(eq.plate_poses, spec.obstacles) > 5.0)
+    prop = d_cur + np.array([[5.0, 5.0, 0.0], [-5.0, 2.0, 5.0]]).clip(-d_cur)
+    guard = CommandGuard(spec.obstacles, 5, shield=ShieldSettings(), step_limit_mm=STEP)
+    out = guard.filter(d_cur, prop, eq.chords, eq.tip_position, S, np.zeros((2, 3)))
+    np.testing.assert_array_equal(out, prop)
+
+
+def test_shield_holds_when_the_measured_state_is_not_trusted(model):
+    spec = load_task('one_obstacle')
+    d_cur = np.array([[30.0, 10.0, 0.0]])
+    S = np.full((1, 15), 1.0)
+    eq = model.solve_batch(d_cur, S)
+    guard = CommandGuard(spec.obstacles, 5, shield=ShieldSettings(fk_tolerance_mm=1.0))
+    out = guard.filter(d_cur, d_cur + 3.0, eq.chords, eq.tip_position + [5.0, 0, 0], S,
+                       np.zeros((1, 3)))
+    np.testing.assert_array_equal(out, d_cur)
+
+
+def _taut_case(model, rng):
+    """A nominal design, a true arm 10-15 % off it, and a goal the true arm reaches taut."""
+    while True:
+        S = rng.uniform(0.5, 1.2, 15)
+        S_true = S * (1.0 + rng.choice([-1.0, 1.0], 15) * rng.uniform(0.10, 0.15, 15))
+        D_goal = rng.uniform([20, 5, 0], [60, 30, 15])
+        rng.shuffle(D_goal)
+        eq_goal = model.solve(D_goal, S_true)
+        if np.all(eq_goal.mode == TAUT) and eq_goal.converged:
+            return S, S_true, D_goal, eq_goal.tip_position
+
+
+def test_corrector_reduces_the_tip_error_on_a_perturbed_arm(model):
+    rng = np.random.default_rng(7)
+    spec = load_task('reach')
+    for _ in range(3):
+        S, S_true, D_goal, goal = _taut_case(model, rng)
+        d = np.clip(D_goal + rng.uniform(-6.0, 6.0, 3), 0.0, D_MAX)
+        true = model.solve(d, S_true)                      # the arm the controller measures
+        err0 = np.linalg.norm(true.tip_position - goal)
+        guard = guard_for_task(spec, None, CorrectorSettings(radius_mm=50.0, deadband_mm=0.05))
+        errs = [err0]
+        for _ in range(25):
+            cmd = guard.filter(d[None], d[None], true.chords[None], true.tip_position[None],
+                               S[None], goal[None])[0]
+            assert np.all(np.abs(cmd - d) <= STEP + 1e-9)
+            assert np.all((cmd >= 0.0) & (cmd <= D_MAX))
+            d = cmd
+            true = model.solve(d, S_true, start=true)
+            errs.append(np.linalg.norm(true.tip_position - goal))
+        # the nominal model alone would miss: its tip at the goal's command is off by mm
+        nominal_miss = np.linalg.norm(model.solve(D_goal, S).tip_position - goal)
+        assert nominal_miss > 0.5
+        assert err0 > 1.0
+        assert errs[-1] < min(0.3, err0 / 5), (err0, errs[-5:])
+
+
+def test_guard_limits_hold_at_the_range_ends(model):
+    rng = np.random.default_rng(11)
+    spec = load_task('one_obstacle')
+    guard = guard_for_task(spec, ShieldSettings(), CorrectorSettings(radius_mm=40.0))
+    B = 24
+    d_cur = np.where(rng.random((B, 3)) < 0.5, rng.uniform(0, 3, (B, 3)),
+                     rng.uniform(D_MAX - 3, D_MAX, (B, 3)))
+    S = rng.uniform(0.4, 2.5, (B, 15))
+    eq = model.solve_batch(d_cur, S)
+    goal = eq.tip_position + rng.uniform(-30, 30, (B, 3))
+    prop = np.clip(d_cur + rng.uniform(-STEP, STEP, (B, 3)), 0, D_MAX)
+    out = guard.filter(d_cur, prop, eq.chords, eq.tip_position, S, goal)
+    assert np.all(np.abs(out - d_cur) <= STEP + 1e-9)
+    assert np.all((out >= 0.0) & (out <= D_MAX))
+
+
+def test_guard_switched_off_passes_the_policy_through(model):
+    spec = load_task('one_obstacle')
+    off = guard_for_task(spec, None, None)
+    assert not off.active
+    d_cur = np.array([[50.0, 60.0, 0.0]])
+    S = np.full((1, 15), 1.0)
+    eq = model.solve_batch(d_cur, S)
+    prop = d_cur + [[5.0, -5.0, 5.0]]
+    np.testing.assert_array_equal(off.filter(d_cur, prop, eq.chords, eq.tip_position, S,
+                                             eq.tip_position), prop)
+    sh, co = load_guard_settings({'shield': {'enabled': False}, 'corrector': {'enabled': False}})
+    assert sh is None and co is None
+    sh, co = load_guard_settings()
+    assert sh is not None and sh.margin_mm >= 0.0 and co is not None
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match='margin_mm'):
+        ShieldSettings(margin_mm=-1.0)
+    with pytest.raises(ValueError, match='gain'):
+        CorrectorSettings(gain=0.0)
+    with pytest.raises(ValueError, match='unknown keys'):
+        load_guard_settings({'shield': {'margin': 1.0}})
+    with pytest.raises(ValueError, match='not finite'):
+        CommandGuard((), 5, corrector=CorrectorSettings()).filter(
+            np.zeros((1, 3)), np.full((1, 3), np.nan), np.full((1, 5, 3), 40.0),
+            np.zeros((1, 3)), np.ones((1, 15)), np.zeros((1, 3)))
