@@ -12,6 +12,9 @@
     frame_id: base_link
     task: one_obstacle          # obstacles for /collision and /markers (the bringup uses the checkpoint's task)
     marker_rate_hz: 10.0
+    # the arm's own step guard (m): refuses a command more than this from the applied one, e.g. a
+    # command in flight when /reset ran; at least policy_node's step_limit (the task's 5 mm)
+    max_command_step: 0.005
 /**/stiffness_scheduler:
   ros__parameters:
     n_modules: 5

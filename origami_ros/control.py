@@ -17,13 +17,19 @@ Re-synchronisation rule (safety): the arm reports the command it applies
 acknowledged in the same message as that state; the tendon's own
 displacement in ``joint_states`` is less whenever a motor stalls at the force limit or a tendon
 is slack, by up to ~90 mm in normal episodes, so it cannot be the reference). Every command the
-controller sends is within ``step_limit`` of the latest applied command, per tendon. Once the
-arm has acknowledged a command (two states since it was sent), an applied command that differs
-from both our last command and the one before by more than ``resync_tolerance`` means the arm's
-state jumped (a reset, a restarted
-simulator, another publisher): the episode ends (``done_reason`` says why) and the tendons are
-released, ``step_limit`` per step. An episode always starts from released tendons: a
-controller that finds the arm loaded (a restarted policy node) first releases it. Losing
+controller sends is within ``step_limit`` of the latest applied command, per tendon. While an
+episode runs, *every* applied command received is checked (not only the latest at a tick): one
+that differs from both our last command and the one before by more than ``resync_tolerance``
+means the arm's state jumped (a reset, a restarted simulator, another publisher). The jump is
+latched, so a transient one counts too: after a ``/reset`` the arm reports 0, and a command that
+was already in flight can bring it back to our last command a moment later, which the latest
+state alone would not show. At the next tick the episode ends (``done_reason`` says why) and the
+tendons are released, ``step_limit`` per step from the latest applied command; no policy step is
+ever computed from a state older than a jump. (In a running episode only those two values are
+legitimate: with ``wait_updates`` >= 1 the next command is sent only after states of the last
+one, and states arrive in order, so no older one can follow.) An episode always starts from
+released tendons: a controller that finds the arm loaded (a restarted policy node) first
+releases it. Losing
 ``stiffness_ready`` mid-episode (a new stiffness target, which the scheduler may only apply to
 released tendons, or joints that left their target) also ends the episode and releases the
 tendons, so the scheduler can go on. Stale inputs: nothing is sent (the arm keeps its last
@@ -299,9 +305,6 @@ class PolicyController:
     last_obs: np.ndarray | None = None
 
     STATE = ('joint_states', 'vsj_stiffness', 'tip_pose', 'applied')
-    #: States after a command before the applied command counts as acknowledged (one may have
-    #: been in flight when the command was sent).
-    ACK_UPDATES = 2
 
     def __post_init__(self):
         self.goal_mm = np.asarray(self.goal_mm, dtype=np.float64).reshape(3)
@@ -310,6 +313,7 @@ class PolicyController:
         self._acks = 0          # states acknowledging the last command (applied == it)
         self._after_release = Phase.WAIT_READY
         self._d_prev = np.zeros(3)
+        self._jumped: np.ndarray | None = None   # the first applied command that jumped
         self.collision = False
 
     # inputs ------------------------------------------------------------------------------
@@ -333,9 +337,12 @@ class PolicyController:
         """
         a = np.asarray(command_mm, float).reshape(3)
         self.inputs.update('applied', a, t)
-        if self.last_command is not None and \
-                np.all(np.abs(a - self.last_command) <= self.resync_tolerance_mm):
+        tol = self.resync_tolerance_mm
+        if self.last_command is not None and np.all(np.abs(a - self.last_command) <= tol):
             self._acks += 1
+        if self.phase == Phase.RUNNING and self._jumped is None and \
+                np.any(np.abs(a - self.d_cmd) > tol) and np.any(np.abs(a - self._d_prev) > tol):
+            self._jumped = a.copy()          # latched: acted on at the next tick
 
     def set_collision(self, value: bool, t: float) -> None:
         """The collision flag; only one reported after our last command counts (as in the
@@ -365,6 +372,7 @@ class PolicyController:
         self.last_action = None
         self.collision = False
         self._snap = None
+        self._jumped = None
 
     # state -------------------------------------------------------------------------------
     @property
@@ -400,10 +408,6 @@ class PolicyController:
         """Whether the arm has reported a state of the last command (or none was sent)."""
         return self.last_command is None or self._acks >= 1
 
-    def _acknowledged(self) -> bool:
-        return self._snap is None or \
-            self.inputs.updates_since(self._snap, ('applied',)) >= self.ACK_UPDATES
-
     def _command(self, kind: str, cmd: np.ndarray, clamped: str = '', reason: str = '') -> Decision:
         self._d_prev = self.last_command if self.last_command is not None else np.zeros(3)
         self.last_command = cmd.copy()
@@ -424,20 +428,17 @@ class PolicyController:
         """
         if self.phase == Phase.DONE:
             return Decision('done', reason=self.done_reason)
+        if self.phase == Phase.RUNNING and self._jumped is not None:
+            self.finish(f'arm state jumped (applied {np.round(self._jumped, 2).tolist()} mm, '
+                        f'commanded {np.round(self.d_cmd, 2).tolist()} mm: reset, restart '
+                        f'or another publisher); releasing the tendons', release=True)
         if self.phase == Phase.RUNNING and not ready:
             self.finish('stiffness_ready turned false mid-episode (target changed or joints '
-                         'left it); releasing the tendons', release=True)
+                        'left it); releasing the tendons', release=True)
         stale = self.inputs.stale(now, self.input_timeout)
         if stale:       # the arm keeps its last command; nothing is sent that was not checked
             return Decision('hold', reason='; '.join(stale))
         applied = np.asarray(self.inputs.get('applied'))
-        if self.phase == Phase.RUNNING and self._acknowledged():
-            tol = self.resync_tolerance_mm
-            if np.any(np.abs(applied - self.d_cmd) > tol) and \
-                    np.any(np.abs(applied - self._d_prev) > tol):
-                self.finish(f'arm state jumped (applied {np.round(applied, 2).tolist()} mm, '
-                             f'commanded {np.round(self.d_cmd, 2).tolist()} mm: reset, restart '
-                             f'or another publisher); releasing the tendons', release=True)
         if self.phase == Phase.WAIT_READY:
             if np.any(applied > 1e-6):                   # loaded: release before anything
                 self.phase, self._after_release = Phase.RELEASING, Phase.WAIT_READY
@@ -448,6 +449,7 @@ class PolicyController:
                 # states; with nothing sent yet, it steps on the latest
                 self.phase, self.d_cmd, self.steps = Phase.RUNNING, np.zeros(3), 0
                 self.collision = False
+                self._jumped = None
         if self.phase == Phase.RELEASING:
             return self._release(applied)
         return self._step(applied)

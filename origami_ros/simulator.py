@@ -135,6 +135,25 @@ class Simulator:
         self.command_mm = new
         return changed
 
+    def jumping_tendons(self, d_mm: np.ndarray, max_step_mm: float) -> list[int]:
+        """Tendons (1-based) on which a command differs from the applied one by more than a step.
+
+        The arm's own guard of the re-synchronisation rule (``sim_node``'s ``max_command_step``):
+        a command further than ``max_step_mm`` from :attr:`applied_command_mm` on any tendon is
+        a jump (e.g. a command still in flight when the arm was reset) and is not applied.
+
+        Args:
+            d_mm: the new command, shape (3,), mm (already within ``[0, d_max]``).
+            max_step_mm: the largest change allowed, mm; 0 or less: no limit.
+
+        Returns:
+            The tendons that would jump, empty when the command may be applied.
+        """
+        if max_step_mm <= 0:
+            return []
+        diff = np.abs(np.asarray(d_mm, dtype=float).reshape(3) - self.applied_command_mm)
+        return [k + 1 for k in range(3) if diff[k] > max_step_mm + 1e-6]   # + float round trip
+
     def set_setpoints(self, T_set: np.ndarray) -> np.ndarray:
         """Set heater setpoints (°C, 3N), clamped to the safe range; returns the clamped mask."""
         return self.thermal.set_setpoints(T_set)

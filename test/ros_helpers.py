@@ -263,16 +263,44 @@ def spin_for(executor, duration: float, step: float = 0.02) -> None:
         executor.spin_once(timeout_sec=min(step, max(0.0, deadline - time.monotonic())))
 
 
+def qos_history(depth: int = 1000):
+    """Reliable, volatile QoS with a deep history: a test that checks *every* message of a
+    topic subscribes with it, so that nothing is dropped while its executor is busy (the
+    default depth 10 loses states of a 50 Hz topic within 0.2 s on a loaded machine).
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 class Collector:
-    """Messages received on one topic, with their receive times (``time.monotonic``)."""
+    """Messages received on one topic, with their receive times (``time.monotonic``).
+
+    Also kept per message (from the middleware's message info): ``sources``, the DDS source
+    timestamp (ns, the publisher's system clock when it wrote the message; the same clock for
+    every process of the machine, so messages of different topics can be ordered by when they
+    were *published*, whatever order one executor delivers them in), and ``gids``, the
+    publisher's id (a restarted node publishes with a new one).
+    """
 
     def __init__(self, maxlen: int | None = None):
         self.msgs: deque = deque(maxlen=maxlen)
         self.times: deque = deque(maxlen=maxlen)
+        self.sources: deque = deque(maxlen=maxlen)
+        self.gids: deque = deque(maxlen=maxlen)
 
-    def __call__(self, msg):
+    def __call__(self, msg, info=None):
         self.msgs.append(msg)
         self.times.append(time.monotonic())
+        info = info or {}
+        self.sources.append(info.get('source_timestamp'))
+        gid = info.get('publisher_gid')
+        self.gids.append(None if not gid else bytes(gid.get('data', b'')))
+
+    def with_info(self, msg, info) -> None:
+        """The subscription callback (two arguments: rclpy then passes the message info)."""
+        self(msg, info)
 
     def __len__(self):
         return len(self.msgs)
@@ -287,6 +315,8 @@ class Collector:
     def clear(self):
         self.msgs.clear()
         self.times.clear()
+        self.sources.clear()
+        self.gids.clear()
 
     def since(self, t: float) -> list:
         """Messages received at or after monotonic time ``t``."""
@@ -340,7 +370,8 @@ class TestNode:
         """Subscribe ``topic`` and collect its messages (default QoS: reliable, volatile, 10)."""
         from origami_ros.nodes.common import QOS_DEFAULT
         c = Collector(maxlen)
-        c.subscription = self.node.create_subscription(msg_type, topic, c, qos or QOS_DEFAULT)
+        c.subscription = self.node.create_subscription(msg_type, topic, c.with_info,
+                                                       qos or QOS_DEFAULT)
         return c
 
     def publisher(self, msg_type, topic: str, qos=None):

@@ -190,39 +190,93 @@ def applied_mm(js) -> list[float]:
     return [js.position[idx[f'tendon_{k}_command']] * 1e3 for k in (1, 2, 3)]
 
 
-def check_commands_follow_applied(cmds, joints, t0: float, step_mm: float = 5.0) -> int:
+def check_commands_follow_applied(cmds, joints, t0: float, step_mm: float = 5.0,
+                                  window_s: float = 0.6) -> int:
     """Assert that every ``/tendon_command`` received since ``t0`` is within ``step_mm`` (per
-    tendon) of the applied command it was sent on; returns how many were checked.
+    tendon) of an applied command the arm had published shortly before it; returns how many were
+    checked.
 
-    The reference of a command is the applied command of the latest ``/joint_states`` the test
-    received before it, with one message of slack: the applied command before that one changed
-    (a state still in flight to the policy when it sent the command), and the first state
-    received after the command (both topics reach the test through one executor, which may hand
-    over a state of the same wait just after the command).
+    Messages are ordered by when they were *published* (DDS source timestamps, one clock on one
+    machine), not by when the test's one executor happened to deliver them, and both collectors
+    must subscribe with :func:`ros_helpers.qos_history` so that none is lost. The reference of a
+    command published at ``t`` is the applied command (``tendon_<k>_command``) of the latest
+    ``/joint_states`` published before ``t``, or the different applied command before that one
+    (a state still in flight to the policy when it sent the command, e.g. the arm's state before
+    a ``/reset``), each only if published at most ``window_s`` before ``t``: the policy holds
+    when its inputs are older than its ``input_timeout`` (0.5 s), so a command without a recent
+    state (say, a held command sent to a restarted simulator before its first state) fails.
 
     Args:
         cmds: a ``Collector`` of ``/tendon_command`` (Float64MultiArray, m).
         joints: a ``Collector`` of ``/joint_states``, started no later than ``cmds``.
-        t0: monotonic time; earlier commands are not checked.
+        t0: monotonic receive time; earlier commands are not checked.
         step_mm: the step limit, mm.
+        window_s: how old (s) a reference state may be when the command is published.
 
     Returns:
         The number of commands checked.
     """
+    import bisect
+
     import numpy as np
-    states = [(t, np.asarray(applied_mm(m))) for m, t in zip(joints.msgs, joints.times)]
+    states = sorted((ts, np.asarray(applied_mm(m))) for m, ts in zip(joints.msgs, joints.sources))
+    assert all(ts for ts, _ in states), 'no DDS source timestamps on /joint_states'
+    ts_js = [ts for ts, _ in states]
+    prev = [-1] * len(states)        # index of the latest earlier state with another command
+    for i in range(1, len(states)):
+        differs = np.any(np.abs(states[i - 1][1] - states[i][1]) > 1e-9)
+        prev[i] = i - 1 if differs else prev[i - 1]
+    window = window_s * 1e9
     n = 0
-    for m, t in zip(cmds.msgs, cmds.times):
+    for m, t, tc in zip(cmds.msgs, cmds.times, cmds.sources):
         if t < t0:
             continue
-        before = [a for ta, a in states if ta <= t]
-        assert before, f'command {list(m.data)} at {t:.3f} before any /joint_states'
-        refs = [before[-1]]
-        refs += [a for a in reversed(before) if np.any(np.abs(a - before[-1]) > 1e-9)][:1]
-        refs += [a for ta, a in states if ta > t][:1]
+        assert tc, 'no DDS source timestamp on /tendon_command'
         cmd = np.asarray(m.data) * 1e3
+        i = bisect.bisect_left(ts_js, tc) - 1
+        assert i >= 0 and tc - ts_js[i] <= window, \
+            (f'command {np.round(cmd, 3).tolist()} mm published without a /joint_states in the '
+             f'{window_s} s before it (latest: '
+             f'{"none" if i < 0 else f"{(tc - ts_js[i]) * 1e-9:.3f} s earlier"})')
+        refs = [states[i][1]]
+        if prev[i] >= 0 and tc - ts_js[prev[i]] <= window:
+            refs.append(states[prev[i]][1])
         assert any(np.all(np.abs(cmd - a) <= step_mm + 1e-6) for a in refs), \
             (f'command {np.round(cmd, 3).tolist()} mm is more than {step_mm} mm from the applied '
-             f'command(s) {[np.round(a, 3).tolist() for a in refs]} mm')
+             f'command(s) {[np.round(a, 3).tolist() for a in refs]} mm published before it')
         n += 1
+    return n
+
+
+def check_arm_never_jumps(joints, t0: float, step_mm: float = 5.0) -> int:
+    """Assert that the arm's applied command never changed by more than ``step_mm`` per tendon
+    from one ``/joint_states`` to the next of the same publisher (one simulator process), except
+    to 0 (its ``/reset``); returns how many changes were checked.
+
+    What the arm did, as opposed to what was sent (:func:`check_commands_follow_applied`); with
+    ``sim_node``'s ``max_command_step`` it is the arm's own guard that holds it.
+
+    Args:
+        joints: a ``Collector`` of ``/joint_states`` (with :func:`ros_helpers.qos_history`).
+        t0: monotonic receive time; earlier states are not checked.
+        step_mm: the step limit, mm.
+
+    Returns:
+        The number of changes of the applied command checked.
+    """
+    import numpy as np
+    last: dict = {}
+    n = 0
+    by_source = sorted(zip(joints.sources, joints.msgs, joints.times, joints.gids),
+                       key=lambda x: x[0])
+    for _, m, t, gid in by_source:
+        a = np.asarray(applied_mm(m))
+        b = last.get(gid)
+        last[gid] = a
+        if b is None or t < t0 or np.all(np.abs(a - b) <= 1e-9):
+            continue
+        n += 1
+        assert np.all(a == 0.0) or np.all(np.abs(a - b) <= step_mm + 1e-6), \
+            (f'the arm jumped from {np.round(b, 3).tolist()} mm to {np.round(a, 3).tolist()} mm '
+             f'from one /joint_states to the next')
     return n

@@ -25,6 +25,7 @@ from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.nodes.policy_node import QOS_STATUS
 from origami_ros.paths import default_checkpoint
 
+from ros_helpers import qos_history
 from ros_helpers2 import applied_mm, check_commands_follow_applied
 
 GOALS_MM = [[-55.0, 5.0, 45.0], [-45.0, -10.0, 60.0]]
@@ -205,8 +206,8 @@ def test_reset_mid_episode_ends_the_goal_aborted(rig):
     """
     tn = rig['tn']
     done = tn.collect(Bool, '/episode_done', qos=QOS_LATCHED, maxlen=100)
-    js = tn.collect(JointState, '/joint_states', maxlen=20000)
-    cmds = tn.collect(Float64MultiArray, '/tendon_command', maxlen=20000)
+    js = tn.collect(JointState, '/joint_states', qos=qos_history(), maxlen=20000)
+    cmds = tn.collect(Float64MultiArray, '/tendon_command', qos=qos_history(), maxlen=20000)
     tn.spin_for(0.5)
     g = GOALS_MM[1]
     t0 = _send(rig, g)

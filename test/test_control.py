@@ -197,6 +197,56 @@ def test_a_jump_of_the_arm_ends_the_episode_and_releases_within_the_step_limit()
     assert c2.phase == Phase.DONE and np.all(seen[-1] == 0.0) and len(seen) == 6
 
 
+def test_a_transient_jump_ends_the_episode_although_the_arm_returned():
+    """A ``/reset`` followed by a command that was already in flight (issue 12).
+
+    The arm reports 0 (reset), then the in-flight command brings it back to our last command;
+    the latest state alone looks normal. The episode must still end, and nothing further may be
+    computed from the state before the jump: the next command is a release within the step
+    limit of what the arm applies now.
+    """
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0)
+    ds, t = _run(c, 0.0, n=10)
+    last = c.d_cmd.copy()
+    np.testing.assert_allclose(last, [50.0, 25.0, 0.0])
+    _feed(c, t, 1, applied=[0.0, 0.0, 0.0])          # the reset
+    _feed(c, t + 0.02, 2, applied=last)               # the in-flight command reached the arm
+    d = c.tick(t + 0.05, True)
+    assert c.done and 'arm state jumped' in c.done_reason, (d, c.done_reason)
+    assert '[0.0, 0.0, 0.0]' in c.done_reason        # the state that jumped is named
+    assert d.kind == 'release'
+    np.testing.assert_allclose(d.command_mm, last - [5.0, 5.0, 0.0])
+
+
+def test_after_a_simulator_restart_nothing_is_sent_until_its_states_arrive():
+    """A simulator killed mid-episode and restarted (a new process: arm at 0, no memory).
+
+    While its inputs are stale the controller sends nothing; the new arm's first states (the
+    joint states before its tip, as they arrive over separate topics) end the episode, and
+    nothing is ever commanded more than the step limit from what the new arm applies.
+    """
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0, input_timeout=0.5)
+    ds, t = _run(c, 0.0, n=8)
+    assert ds[-1].kind == 'command'
+    _feed(c, t, 1)                                    # one state of the last command, then dead
+    for k in range(10):                               # killed: no states for 1 s
+        d = c.tick(t + 0.1 * (k + 1), True)
+        assert d.command_mm is None, d
+    t += 1.5
+    c.set_applied([0.0, 0.0, 0.0], t)                 # the new simulator's first joint_states
+    c.set_joint_states(np.zeros((N, 3)), t)
+    d = c.tick(t + 0.01, True)                        # its tip and stiffness are not fresh yet
+    assert d.command_mm is None, d
+    sent = []
+    for k in range(5):
+        _feed(c, t + 0.02 + 0.1 * k, applied=[0.0, 0.0, 0.0])
+        d = c.tick(t + 0.03 + 0.1 * k, True)
+        if d.command_mm is not None:
+            sent.append(d.command_mm)
+    assert c.done and 'arm state jumped' in c.done_reason and c.phase == Phase.DONE
+    assert all(np.all(np.abs(s) <= 5.0 + 1e-12) for s in sent), sent
+
+
 def test_an_episode_starts_from_released_tendons_and_ready_lost_releases():
     c = _controller([np.array([1.0, 1.0, 1.0])] * 100, max_steps=0)
     # a (re)started controller on a loaded arm releases first, even without readiness

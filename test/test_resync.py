@@ -5,12 +5,18 @@ a scripted checkpoint (constant action: +5 mm on tendon 1, +2.5 mm on tendon 2 p
 limit on the episode) so an episode pulls far. Mid-episode the test resets the arm, kills and
 restarts the simulator, restarts the policy node, restarts the scheduler (with and without a
 reset). Throughout, every ``/tendon_command`` must lie within the 5 mm step limit of a command the
-arm reported applying (``tendon_<k>_command`` in ``/joint_states``) shortly before; the policy
-ends the episode (reason on ``/policy_node/status``) or, restarted itself, releases the tendons
-before a new episode; a restarted scheduler whose joints meet the target never drops readiness.
+arm had published as applied (``tendon_<k>_command`` in ``/joint_states``) shortly before it, by
+DDS source timestamps, with deep subscription histories (``ros_helpers.qos_history``) so that
+no state is missed; the arm's applied command itself never jumps (but to 0 on a reset:
+``sim_node`` runs with its ``max_command_step`` guard, which must then refuse nothing but a
+command in flight across a ``/reset``); the policy ends the episode (reason on
+``/policy_node/status``) or, restarted itself, releases the tendons before a new episode; a
+restarted scheduler whose joints meet the target never drops readiness. The last test checks
+the two checks themselves on made-up streams.
 """
 from __future__ import annotations
 
+import math
 import signal
 import time
 
@@ -22,21 +28,20 @@ from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
 
-from ros_helpers2 import check_commands_follow_applied, scripted_checkpoint, small_checkpoint
-
-# Open (issue 12): after a scheduler restart mid-episode, a checked command was seen more than
-# 5 mm from the applied command the test had received last (CI of 2026-12-16, unloaded). Not yet
-# told apart from the test's collector missing /joint_states; kept running, reported, not hidden.
-SCHEDULER_RESTART_OPEN = pytest.mark.xfail(
-    strict=False, reason='open: command vs applied command after a scheduler restart (issue 12)')
-# Open (issue 12): on a clean-clone run a command the policy held reached the restarted simulator
-# (0.04 m pulled after the restart). Same family as above; kept running, reported, not hidden.
-SIM_RESTART_OPEN = pytest.mark.xfail(
-    strict=False, reason='open: a held command reached a restarted simulator (issue 12)')
+from ros_helpers import Collector, qos_history
+from ros_helpers2 import (
+    check_arm_never_jumps,
+    check_commands_follow_applied,
+    scripted_checkpoint,
+    small_checkpoint,
+)
 
 STEP = 0.005                  # m, the step limit
 EPS = 1e-9
-SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0}
+# the arm's own step guard on (as config/nodes.yaml has it): the test checks the policy's commands
+# themselves as well, so the guard cannot hide a policy that sends a jump
+SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0, 'max_command_step': STEP}
+REFUSED = 'refused: more than max_command_step'
 SCHED = {'target_stiffness': [1.0], 'settle_time': 0.5}
 
 
@@ -53,8 +58,9 @@ def rig(module_process, test_node, tmp_path_factory):
               'stop_on_collision': False, 'warn_period': 5.0}
     tn = test_node
     r = dict(tn=tn, start=module_process, policy_params=policy,
-             cmds=tn.collect(Float64MultiArray, '/tendon_command', maxlen=20000),
-             js=tn.collect(JointState, '/joint_states', maxlen=20000),
+             cmds=tn.collect(Float64MultiArray, '/tendon_command', qos=qos_history(),
+                             maxlen=50000),
+             js=tn.collect(JointState, '/joint_states', qos=qos_history(), maxlen=50000),
              done=tn.collect(Bool, '/episode_done', qos=QOS_LATCHED),
              status=tn.collect(String, '/policy_node/status', qos=QOS_LATCHED, maxlen=500),
              ready=tn.collect(Bool, '/stiffness_ready', qos=QOS_LATCHED, maxlen=500))
@@ -71,9 +77,13 @@ def _logs(r) -> str:
     return '\n'.join(f'--- {k}\n{r[k].output()[-2500:]}' for k in ('sim', 'sched', 'policy'))
 
 
-def _pulled(r) -> float:
-    js = r['js'].last
-    return 0.0 if js is None else float(np.max(_applied(js)))
+def _pulled(r, gid=None) -> float:
+    """The largest applied command (m) of the latest state (of publisher ``gid`` if given)."""
+    js = r['js']
+    for m, g in zip(reversed(js.msgs), reversed(js.gids)):
+        if gid is None or g == gid:
+            return float(np.max(_applied(m)))
+    return math.nan
 
 
 def _new_episode(r, pulled: float = 0.04) -> None:
@@ -89,8 +99,11 @@ def _new_episode(r, pulled: float = 0.04) -> None:
 def _check_commands(r, t0: float) -> int:
     """Check every command received since ``t0`` against the applied command it was sent on.
 
-    See :func:`ros_helpers2.check_commands_follow_applied`; returns how many were checked.
+    See :func:`ros_helpers2.check_commands_follow_applied`; also checks what the arm did
+    (:func:`ros_helpers2.check_arm_never_jumps`: its applied command never jumped, but to 0 on a
+    reset). Returns how many commands were checked.
     """
+    check_arm_never_jumps(r['js'], t0, STEP * 1e3)
     return check_commands_follow_applied(r['cmds'], r['js'], t0, STEP * 1e3)
 
 
@@ -114,7 +127,6 @@ def test_reset_mid_episode_ends_it_without_a_jump(rig):
     assert _pulled(rig) <= STEP + EPS       # at most one in-flight command after the reset
 
 
-@SIM_RESTART_OPEN
 def test_simulator_killed_and_restarted_mid_episode(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -122,12 +134,17 @@ def test_simulator_killed_and_restarted_mid_episode(rig):
     rig['sim'].proc.kill()                  # a crash: no clean shutdown
     rig['sim'].wait(10)
     tn.spin_for(1.0)
+    old = set(rig['js'].gids)
     rig['sim'] = rig['start']('origami_ros.nodes.sim_node', params=SIM)
     reason = _ended(rig, t0, 60)
     assert 'arm state jumped' in reason or 'stiffness_ready turned false' in reason, reason
+    # the new simulator's own states (the test may still hold the old one's last: not those)
+    assert tn.spin_until(lambda: set(rig['js'].gids) - old, 30), _logs(rig)
+    new = next(iter(set(rig['js'].gids) - old))
     tn.spin_for(1.0)
     assert _check_commands(rig, t0 - 2.0) > 0
-    assert _pulled(rig) == 0.0, 'a held command reached the restarted simulator'
+    assert _pulled(rig, new) == 0.0, 'a command reached the restarted simulator'
+    assert REFUSED not in rig['sim'].output(), rig['sim'].output()[-2500:]
 
 
 def test_policy_restarted_mid_episode_releases_before_a_new_episode(rig):
@@ -150,7 +167,6 @@ def test_policy_restarted_mid_episode_releases_before_a_new_episode(rig):
     assert n > 15
 
 
-@SCHEDULER_RESTART_OPEN
 def test_scheduler_restarted_mid_episode_keeps_readiness(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -166,9 +182,9 @@ def test_scheduler_restarted_mid_episode_keeps_readiness(rig):
     assert rig['done'].last.data is False and rig['status'].last.data == 'running'
     assert len(rig['cmds']) > n_cmd + 10            # the episode went on
     assert _check_commands(rig, t0) > 0
+    assert REFUSED not in rig['sim'].output(), rig['sim'].output()[-2500:]
 
 
-@SCHEDULER_RESTART_OPEN
 def test_scheduler_restarted_and_arm_reset(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -184,3 +200,47 @@ def test_scheduler_restarted_and_arm_reset(rig):
     assert _check_commands(rig, t0 - 2.0) > 0
     for k in ('sim', 'sched', 'policy'):
         assert rig[k].alive(), _logs(rig)
+
+
+def _stream(events):
+    """Collectors ``(commands, states)`` from events ``(source_s, 'cmd' | 'js', mm, gid)``."""
+    js, cmds = Collector(), Collector()
+    for ts, kind, mm, gid in events:
+        info = {'source_timestamp': int(ts * 1e9), 'publisher_gid': {'data': gid}}
+        if kind == 'js':
+            m = JointState(name=[f'tendon_{k}_command' for k in (1, 2, 3)],
+                           position=[v * 1e-3 for v in mm])
+            js(m, info)
+        else:
+            cmds(Float64MultiArray(data=[v * 1e-3 for v in mm]), info)
+    return cmds, js
+
+
+def test_the_checks_catch_what_they_are_for():
+    """The two checks above, on made-up streams: they pass what is allowed, fail what is not."""
+    a, b = b'sim1', b'sim2'
+    ok = [(1.00, 'js', [50, 0, 0], a), (1.02, 'js', [50, 0, 0], a),
+          (1.03, 'cmd', [55, 0, 0], b''),                  # 5 mm from the latest
+          (1.035, 'js', [55, 0, 0], a),
+          (1.04, 'js', [0, 0, 0], a),                       # a reset ...
+          (1.041, 'cmd', [60, 0, 0], b''),                  # ... and a command sent before it
+          (1.06, 'js', [0, 0, 0], a), (1.07, 'cmd', [0, 0, 0], b'')]
+    cmds, js = _stream(ok)
+    assert check_commands_follow_applied(cmds, js, 0.0, 5.0) == 3
+    assert check_arm_never_jumps(js, 0.0, 5.0) == 2
+    bad_step = ok + [(1.08, 'cmd', [6, 0, 0], b'')]
+    with pytest.raises(AssertionError, match='more than 5.0 mm'):
+        check_commands_follow_applied(*_stream(bad_step), 0.0, 5.0)
+    # the state before the reset is no excuse 0.7 s later
+    late = ok + [(1.7, 'js', [0, 0, 0], a), (1.74, 'cmd', [60, 0, 0], b'')]
+    with pytest.raises(AssertionError, match='more than 5.0 mm'):
+        check_commands_follow_applied(*_stream(late), 0.0, 5.0)
+    # a held command sent to a restarted simulator before its first state
+    held = ok + [(3.0, 'cmd', [0, 0, 0], b''), (3.5, 'js', [0, 0, 0], b)]
+    with pytest.raises(AssertionError, match='without a /joint_states'):
+        check_commands_follow_applied(*_stream(held), 0.0, 5.0)
+    # the arm itself jumped (but a restarted simulator starting at 0 is no jump)
+    jumped = ok + [(1.1, 'js', [60, 0, 0], a)]
+    with pytest.raises(AssertionError, match='the arm jumped'):
+        check_arm_never_jumps(_stream(jumped)[1], 0.0, 5.0)
+    assert check_arm_never_jumps(_stream(ok + [(2.0, 'js', [0, 0, 0], b)])[1], 0.0, 5.0) == 2

@@ -314,6 +314,32 @@ def test_reset_service(sim):
     assert sim['coll'].last.data is False
 
 
+def test_max_command_step_refuses_a_jump_and_follows_steps(sim):
+    """With ``max_command_step`` the arm refuses a command that jumps from its applied one.
+
+    A 20 mm jump from the released arm is refused (warning naming the limit; the applied command
+    stays 0); 5 mm steps are followed; 0 turns the guard off again (issue 12 item 2: the arm's
+    own layer of the re-synchronisation rule).
+    """
+    tn, proc, cmd = sim['tn'], sim['proc'], sim['pubs']['cmd']
+    cmd.publish(float_array([0.0, 0.0, 0.0]))
+    assert tn.spin_until(lambda: np.allclose(_applied(sim['js'].last), 0.0, atol=0), 5)
+    assert tn.set_parameters('sim_node', {'max_command_step': 0.005})[0].successful
+    cmd.publish(float_array([0.02, 0.0, 0.0]))
+    assert tn.spin_until(lambda: 'refused: more than max_command_step' in proc.output(), 5), \
+        proc.output()[-2000:]
+    assert 'tendon(s) [1]' in proc.output()
+    tn.spin_for(0.3)
+    np.testing.assert_allclose(_applied(sim['js'].last), 0.0, atol=0)
+    for k in range(1, 5):                       # 5 mm steps, each after the arm applied the last
+        cmd.publish(float_array([0.005 * k, 0.0, 0.0]))
+        assert tn.spin_until(lambda k=k: np.allclose(_applied(sim['js'].last),
+                                                     [0.005 * k, 0.0, 0.0], atol=1e-12), 5)
+    assert tn.set_parameters('sim_node', {'max_command_step': 0.0})[0].successful
+    cmd.publish(float_array([0.0, 0.0, 0.0]))
+    assert tn.spin_until(lambda: np.allclose(_applied(sim['js'].last), 0.0, atol=0), 5)
+
+
 def test_topic_echo_cli(sim, request):
     env = ros_env(module_domain_id(request))
     r = subprocess.run([PYTHON, '-m', 'origami_ros.cli.topic_echo', '/tip_pose', '--count', '2',

@@ -59,7 +59,7 @@ policy_node:
   resync_tolerance:
     type: double
     default_value: 0.0001
-    description: "Two states after a command, an applied command (tendon_<k>_command in joint_states) further than this from both the last and the previous command means the arm's state jumped (reset, restart, another publisher): the episode ends and the tendons are released (m)."
+    description: "During an episode, any applied command received (tendon_<k>_command in joint_states) further than this from both the last and the previous command means the arm's state jumped (reset, restart, another publisher): the episode ends and the tendons are released (m)."
     validation:
       bounds<>: [0.0, 1.0]
   wait_state_updates:

@@ -67,6 +67,12 @@ sim_node:
     type: bool
     default_value: true
     description: "Run a tick (solve and publish) as soon as a changed tendon_command arrives and restart the rate_hz period from there, so the command-to-pose latency is the solve time, not up to one period (at most one such extra tick per period)."
+  max_command_step:
+    type: double
+    default_value: 0.0
+    description: "Refuse (keep the applied command, rate-limited warning) a tendon_command that differs from the command the arm applies (tendon_<k>_command) by more than this on any tendon (m): the arm's own guard against a jump, e.g. a command still in flight when /reset ran. 0: no limit. Set it to at least policy_node's step_limit; config/nodes.yaml sets 0.005."
+    validation:
+      bounds<>: [0.0, 0.17]
   marker_rate_hz:
     type: double
     default_value: 10.0

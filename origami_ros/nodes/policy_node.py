@@ -20,7 +20,8 @@ publishes ``/episode_done`` = true and commands nothing more until ``~/restart``
 Safety (re-synchronisation, :mod:`origami_ros.control`): no command is ever more than
 ``step_limit`` per tendon from the arm's applied command (``tendon_<k>_command`` in
 ``/joint_states``). When the
-arm's state jumps (a reset, a restarted simulator, another publisher) or ``/stiffness_ready``
+arm's state jumps (a reset, a restarted simulator, another publisher; every ``/joint_states`` of
+the episode is checked, so a jump the arm came back from counts too) or ``/stiffness_ready``
 turns false mid-episode, the episode ends (``/episode_done`` true, the reason on ``~/status``)
 and the tendons are released ``step_limit`` per step. A policy node that starts (or restarts) on
 a loaded arm releases it before its first episode.

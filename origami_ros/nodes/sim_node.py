@@ -18,7 +18,12 @@ topic                      type                        content
 =========================  ==========================  =============================================
 
 Wrong length, NaN or infinity: the message is rejected (the previous command stays) with a
-rate-limited warning naming the problem.
+rate-limited warning naming the problem. With ``max_command_step`` > 0 (``config/nodes.yaml``:
+5 mm) a command further than that from the applied command on any tendon is refused the same way:
+the arm's own guard of the re-synchronisation rule, as a motor controller with a step limit has,
+e.g. against a command still in flight when ``/reset`` ran. It is a second layer: the policy
+node never sends such a command when it knows the arm's state (the tests check its commands
+themselves, not only what the arm did with them).
 
 Publications (reliable, volatile, depth 10; stamped messages carry ``frame_id``):
 
@@ -163,6 +168,7 @@ class SimNode(OrigamiNode):
         self._last_markers = -math.inf
         self._markers_delete_all = True
         self.tick_count = 0
+        self.refused_commands = 0       # commands refused by max_command_step
         self.solve_time = 0.0
         self._make_timer()
         self.params_ready()
@@ -225,6 +231,17 @@ class SimNode(OrigamiNode):
             verdict = '; ignored, keeping the previous command' if arr is None else ''
             self.warn_throttled(f'tendon_command/{kind}', f'{why}{hint}{verdict}')
         if arr is not None:
+            jump = self.sim.jumping_tendons(arr / MM, self.params.max_command_step / MM)
+            if jump:
+                applied = np.round(self.sim.applied_command_mm * MM, 5).tolist()
+                self.refused_commands += 1
+                self.warn_throttled('tendon_command/jump',
+                                    f'{self.resolve_topic_name("tendon_command")} '
+                                    f'{np.round(arr, 5).tolist()} m refused: more than '
+                                    f'max_command_step = {self.params.max_command_step:g} m from '
+                                    f'the applied command {applied} m on tendon(s) {jump}; '
+                                    f'keeping the applied command')
+                return
             changed = self.sim.command(arr / MM)
             if changed and self.params.immediate_command:
                 now = time.monotonic()
