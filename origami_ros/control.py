@@ -24,8 +24,9 @@ means the arm's state jumped (a reset, a restarted simulator, another publisher)
 latched, so a transient one counts too: after a ``/reset`` the arm reports 0, and a command that
 was already in flight can bring it back to our last command a moment later, which the latest
 state alone would not show. At the next tick the episode ends (``done_reason`` says why) and the
-tendons are released, ``step_limit`` per step from the latest applied command; no policy step is
-ever computed from a state older than a jump. (In a running episode only those two values are
+tendons are released, ``step_limit`` per step from the latest applied command, and within
+``step_limit`` of our last command too while the arm has not reported it (it may still be on its
+way: :func:`release_command`); no policy step is ever computed from a state older than a jump. (In a running episode only those two values are
 legitimate: with ``wait_updates`` >= 1 the next command is sent only after states of the last
 one, and states arrive in order, so no older one can follow.) An episode always starts from
 released tendons: a controller that finds the arm loaded (a restarted policy node) first
@@ -62,7 +63,8 @@ import numpy as np
 
 from origami_ros.thermal import temperature_for_stiffness
 
-__all__ = ['chords_from_angles', 'parse_joint_states', 'parse_applied_command', 'tendon_state', 'clamp_command',
+__all__ = ['chords_from_angles', 'parse_joint_states', 'parse_applied_command', 'tendon_state',
+           'clamp_command', 'release_command',
            'InputTracker', 'Phase', 'Decision', 'PolicyController', 'GateStatus',
            'StiffnessGate', 'read_checkpoint_design', 'check_checkpoint_arm',
            'load_design_stiffness']
@@ -177,6 +179,37 @@ def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.nd
     if np.any(np.abs(out - s) > 1e-12):
         what.append('range')
     return out, ','.join(what)
+
+
+#: States after our last non-zero command before a released arm counts as released (the
+#: command may still be on its way to the arm).
+RELEASE_STATES = 2
+
+
+def release_command(applied_mm, last_mm, step_mm: float) -> np.ndarray:
+    """The next command towards released tendons, within the step limit of the arm.
+
+    Per tendon, ``step_mm`` below the larger of the applied command and our last command, when
+    that is within ``step_mm`` of both (the last command may still be on its way to the arm:
+    whichever of the two the arm holds when this one arrives, it moves at most ``step_mm``);
+    otherwise (the arm's state jumped away from our last command) ``step_mm`` below the applied
+    command. Never below 0.
+
+    Args:
+        applied_mm: the command the arm applies, shape (3,), mm.
+        last_mm: our last command, shape (3,), mm, or None when none was sent.
+        step_mm: the step limit, mm.
+
+    Returns:
+        The command, shape (3,), mm, in ``[0, max(applied, last)]``.
+    """
+    a = np.maximum(np.asarray(applied_mm, dtype=np.float64).reshape(3), 0.0)
+    down = a - step_mm
+    if last_mm is not None:
+        last = np.asarray(last_mm, dtype=np.float64).reshape(3)
+        both = np.abs(a - last) <= 2.0 * step_mm + 1e-9
+        down = np.where(both, np.maximum(a, last) - step_mm, down)
+    return np.maximum(down, 0.0)
 
 
 # ------------------------------------------------------------------------------------------
@@ -408,6 +441,12 @@ class PolicyController:
         """Whether the arm has reported a state of the last command (or none was sent)."""
         return self.last_command is None or self._acks >= 1
 
+    def _in_flight(self) -> np.ndarray | None:
+        """Our last command while the arm has not reported applying it (it may be on its way)."""
+        if self.last_command is None or self._snap is None or self._acks >= 1:
+            return None
+        return self.last_command
+
     def _command(self, kind: str, cmd: np.ndarray, clamped: str = '', reason: str = '') -> Decision:
         self._d_prev = self.last_command if self.last_command is not None else np.zeros(3)
         self.last_command = cmd.copy()
@@ -456,11 +495,18 @@ class PolicyController:
 
     def _release(self, applied: np.ndarray) -> Decision:
         if np.all(applied <= 1e-6):
+            # our last command may still be on its way (e.g. sent just before a /reset): the
+            # arm counts as released once two states came after it, or it was 0 itself
+            if self._in_flight() is not None and np.any(self.last_command > 1e-6) and \
+                    self.inputs.updates_since(self._snap, ('applied',)) < RELEASE_STATES:
+                return Decision('wait_state', reason='released, waiting for the states after '
+                                                     'the last command')
             self.phase = self._after_release
             if self.phase == Phase.DONE:
                 return Decision('done', reason=self.done_reason)
             return Decision('wait_ready', reason='tendons released')
-        cmd = np.clip(applied - self.step_limit_mm, 0.0, self.d_max_mm)   # the range last
+        cmd = np.minimum(release_command(applied, self._in_flight(), self.step_limit_mm),
+                         self.d_max_mm)
         return self._command('release', cmd, reason=f'releasing from '
                                                     f'{np.round(applied, 2).tolist()} mm')
 

@@ -183,6 +183,7 @@ def test_a_jump_of_the_arm_ends_the_episode_and_releases_within_the_step_limit()
     # jumped to a loaded state (another publisher): released 5 mm per step from there
     c2 = _controller([np.array([1.0, 0.0, 0.0])] * 100, max_steps=0)
     _run(c2, 0.0, n=4)
+    _feed(c2, 0.9, 1)                                 # the arm applied our last command, then
     applied = np.array([12.0, 30.0, 0.0])
     ds, t = _run(c2, 1.0, applied=applied, n=1)
     assert ds[0].kind == 'release' and 'arm state jumped' in c2.done_reason
@@ -216,6 +217,51 @@ def test_a_transient_jump_ends_the_episode_although_the_arm_returned():
     assert '[0.0, 0.0, 0.0]' in c.done_reason        # the state that jumped is named
     assert d.kind == 'release'
     np.testing.assert_allclose(d.command_mm, last - [5.0, 5.0, 0.0])
+
+
+def test_a_release_stays_within_the_step_limit_of_a_command_still_in_flight():
+    """Readiness lost just after a command: the arm may still show the previous one.
+
+    The release must be within the step limit of both (whichever the arm holds when it
+    arrives); releasing 5 mm below the state shown would be 10 mm below the command in flight.
+    """
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0)
+    ds, t = _run(c, 0.0, n=8)
+    last = ds[-1].command_mm
+    np.testing.assert_allclose(last, [40.0, 20.0, 0.0])
+    _feed(c, t, 1, applied=[35.0, 17.5, 0.0])         # a state sent before `last` arrived
+    d = c.tick(t + 0.01, ready=False)
+    assert d.kind == 'release' and 'stiffness_ready turned false' in c.done_reason
+    for ref in (last, [35.0, 17.5, 0.0]):
+        assert np.all(np.abs(d.command_mm - ref) <= 5.0 + 1e-12), (d.command_mm, ref)
+
+
+def test_a_reset_arm_counts_as_released_only_after_our_last_command_could_arrive():
+    """After a jump to 0, the last command (sent before the reset) may still reach the arm.
+
+    The episode is not over until two states came after it; when it does arrive, the tendons
+    are released from there, 5 mm per step.
+    """
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0)
+    ds, t = _run(c, 0.0, n=6)
+    last = ds[-1].command_mm
+    _feed(c, t, 1, applied=[0.0, 0.0, 0.0])           # the reset
+    d = c.tick(t + 0.01, True)
+    assert 'arm state jumped' in c.done_reason and d.command_mm is None
+    assert c.phase == Phase.RELEASING                 # not yet done
+    _feed(c, t + 0.02, 1, applied=last)               # the command in flight arrived
+    d = c.tick(t + 0.03, True)
+    assert d.kind == 'release'
+    np.testing.assert_allclose(d.command_mm, last - [5.0, 5.0, 0.0])
+    seen = [last, d.command_mm]
+    t += 0.1
+    while c.phase == Phase.RELEASING:
+        d = _run(c, t, applied=seen[-1])[0][0]
+        t += 0.1
+        if d.command_mm is not None:
+            assert np.all(np.abs(d.command_mm - seen[-1]) <= 5.0 + 1e-12)
+            seen.append(d.command_mm)
+    assert c.phase == Phase.DONE and np.all(seen[-1] == 0.0)
 
 
 def test_after_a_simulator_restart_nothing_is_sent_until_its_states_arrive():

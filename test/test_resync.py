@@ -151,6 +151,7 @@ def test_policy_restarted_mid_episode_releases_before_a_new_episode(rig):
     tn = rig['tn']
     _new_episode(rig, pulled=0.05)
     assert rig['policy'].stop() == 0
+    tn.spin_for(0.5)               # the states queued while the test waited for the exit
     t0 = time.monotonic()
     loaded = _pulled(rig)
     rig['policy'] = rig['start']('origami_ros.nodes.policy_node', params=rig['policy_params'])
@@ -163,7 +164,9 @@ def test_policy_restarted_mid_episode_releases_before_a_new_episode(rig):
     assert releasing[0][0] == pytest.approx(loaded - STEP, abs=1e-9), (loaded, cmds[:3])
     zero = next(i for i, c in enumerate(cmds) if np.all(c == 0.0))
     assert all(np.all(b <= a + EPS) for a, b in zip(cmds[:zero], cmds[1:zero + 1]))
-    np.testing.assert_allclose(cmds[zero + 1], [STEP, STEP / 2, 0.0], atol=1e-12)  # D = 0 on
+    # then the episode from D = 0 (a release command repeats while its state is on its way)
+    first = next(c for c in cmds[zero:] if np.any(c > 0.0))
+    np.testing.assert_allclose(first, [STEP, STEP / 2, 0.0], atol=1e-12)
     assert n > 15
 
 

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from origami_ros.control import release_command
+
 PHASES = ('idle', 'planning', 'releasing', 'heating', 'driving', 'done')
 
 
@@ -110,14 +112,13 @@ class GoalFlow:
 
         Returns:
             ``(command (3,) mm, released)``: the command steps towards 0 by at most the step
-            limit from the measured displacement (and never above the last command); released
-            when it is 0 and every measured displacement is below ``release_tol_mm`` (the flow
-            then moves on to ``heating``).
+            limit from the measured displacement, and from the last command too where that may
+            still be on its way to the arm (:func:`origami_ros.control.release_command`);
+            released when it is 0 and every measured displacement is below ``release_tol_mm``
+            (the flow then moves on to ``heating``).
         """
         m = np.maximum(np.asarray(measured_mm, dtype=np.float64).reshape(3), 0.0)
-        cmd = np.maximum(m - self.step_limit_mm, 0.0)
-        if commanded_mm is not None:
-            cmd = np.minimum(cmd, np.asarray(commanded_mm, dtype=np.float64).reshape(3))
+        cmd = release_command(m, commanded_mm, self.step_limit_mm)
         released = bool(np.all(cmd == 0.0) and np.all(m < self.release_tol_mm))
         if released:
             self.phase = 'heating'
