@@ -49,9 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from origami_ros.paths import load_config
+
 __all__ = [
-    'Rectangle', 'ArmGeometry', 'segment_rectangle_distance', 'segment_rectangle_distance_by_edges',
-    'segment_segment_distance',
+    'Rectangle', 'ArmGeometry', 'segment_rectangle_distance',
+    'segment_rectangle_distance_by_edges', 'segment_segment_distance',
     'point_rectangle_distance', 'arm_segments', 'arm_obstacle_distance', 'min_distance',
     'min_clearance', 'in_collision', 'obstacle_arrays',
 ]
@@ -109,13 +111,22 @@ class ArmGeometry:
 
     @classmethod
     def from_mapping(cls, cfg: Mapping) -> ArmGeometry:
+        """Geometry from a mapping; keys that are missing keep their defaults.
+
+        Args:
+            cfg: mapping with any of ``r``, ``plate_thickness``, ``protrusion``,
+                ``outline_margin``, ``clearance`` (mm).
+
+        Returns:
+            The geometry.
+        """
         kw = {k: float(cfg[k]) for k in ('r', 'plate_thickness', 'protrusion', 'outline_margin',
                                          'clearance') if k in cfg}
         return cls(**kw)
 
     @classmethod
     def from_config(cls, name: str = 'model') -> ArmGeometry:
-        from origami_ros.paths import load_config
+        """Geometry from a config file (``config/<name>.yaml``, see :meth:`from_mapping`)."""
         return cls.from_mapping(load_config(name))
 
 
@@ -244,7 +255,8 @@ def segment_rectangle_distance(p0, p1, rect) -> np.ndarray:
     uy = p1[..., 1] - p0[..., 1]
     uz = p1[..., 2] - p0[..., 2]
     shape = np.broadcast_shapes(ex.shape, np.shape(yl), np.shape(yh), np.shape(zl), np.shape(zh))
-    ex, ey, ez, ux, uy, uz = (np.broadcast_to(v, shape)[..., None] for v in (ex, ey, ez, ux, uy, uz))
+    ex, ey, ez, ux, uy, uz = (np.broadcast_to(v, shape)[..., None]
+                              for v in (ex, ey, ez, ux, uy, uz))
     yl, yh, zl, zh = (np.broadcast_to(np.asarray(v, dtype=float), shape)[..., None]
                       for v in (yl, yh, zl, zh))
 
@@ -396,8 +408,9 @@ def arm_obstacle_distance(plate_poses, obstacles,
 
 
 def _aabb_lower_bound(p0, p1, obs):
-    """Distance between each segment's bounding box and each rectangle: (..., M, K), a lower
-    bound of the exact distance.
+    """Distance between each segment's bounding box and each rectangle: (..., M, K).
+
+    A lower bound of the exact distance.
     """
     lo = np.minimum(p0, p1)
     hi = np.maximum(p0, p1)

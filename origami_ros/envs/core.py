@@ -42,7 +42,8 @@ class ReachCore:
         if self.model.n != self.n:
             raise ValueError(f'model has {self.model.n} modules, task expects {self.n}')
         self.obs_size = observation_size(self.n)
-        self.stiffness = np.full((self.B, 3 * self.n), 0.5 * (self.model.params.s_min + self.model.params.s_max))
+        s_mid = 0.5 * (self.model.params.s_min + self.model.params.s_max)
+        self.stiffness = np.full((self.B, 3 * self.n), s_mid)
         self.d_cmd = np.zeros((self.B, 3))
         self.steps = np.zeros(self.B, dtype=np.int64)
         self._straight: dict = {}
@@ -51,7 +52,8 @@ class ReachCore:
         self.goal_sampler: GoalLibrary | None = None
         self.hint: np.ndarray | None = None                                         # (B, 6) mm
         self.goal_rng = np.random.default_rng(0)
-        self.randomisation = randomisation if randomisation is not None and randomisation.active else None
+        active = randomisation is not None and randomisation.active
+        self.randomisation = randomisation if active else None
         self.rng = np.random.default_rng(seed)
         self.safety_margin_mm = float(safety_margin_mm)
         self.safety_cost = float(safety_cost)
@@ -70,6 +72,15 @@ class ReachCore:
 
     # -------------------------------------------------------------- helpers
     def set_stiffness(self, S, idx=None) -> None:
+        """Set the observed design of arms ``idx`` (all when None).
+
+        Args:
+            S: (3N,) or (len(idx), 3N) VSJ stiffness, within the model's stiffness range.
+            idx: arm indices, or None for all arms.
+
+        Raises:
+            ValueError: when a stiffness is not finite or out of range.
+        """
         S = np.asarray(S, dtype=np.float64)
         p = self.model.params
         if np.any(~np.isfinite(S)) or S.min() < p.s_min or S.max() > p.s_max:
@@ -87,8 +98,8 @@ class ReachCore:
             seed: seed of the draws.
         """
         if sampler.stiffness.shape[1] != 3 * self.n:
-            raise ValueError(f'goal library designs have {sampler.stiffness.shape[1]} stiffnesses, '
-                             f'the arm has {3 * self.n}')
+            raise ValueError(f'goal library designs have {sampler.stiffness.shape[1]} '
+                             f'stiffnesses, the arm has {3 * self.n}')
         self.goal_sampler = sampler
         self.goal_rng = np.random.default_rng(seed)
         self.hint = np.zeros((self.B, HINT_SIZE))
@@ -124,7 +135,7 @@ class ReachCore:
         self._draw_errors(idx)
 
     def _draw_errors(self, idx: np.ndarray) -> None:
-        """The true arm of the episodes starting now on arms ``idx`` (nominal without randomisation)."""
+        """The true arm of the episodes starting now on arms ``idx`` (nominal if not random)."""
         if self.randomisation is None:
             self.true_stiffness[idx] = self.stiffness[idx]
             return
@@ -136,7 +147,9 @@ class ReachCore:
         self.tendon_offset[idx] = e['tendon_offset']
 
     def observation(self) -> np.ndarray:
-        obs = build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.goal, self.eq.tip_position)
+        """Observations of all arms, (B, obs_size); the relative plan hint last, if any."""
+        obs = build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.goal,
+                                self.eq.tip_position)
         if self.hint is None:
             return obs
         return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
@@ -164,8 +177,9 @@ class ReachCore:
         near = dist < t.success_mm
         rw = t.reward
         reward = -rw.r_c * coll + rw.r_s * near + rw.r_d / (0.2 + dist)
-        if t.obstacles and self.safety_cost > 0.0 and self.safety_margin_mm > self.model.params.clearance:
-            close = in_collision(eq.plate_poses, t.obstacles, clearance=self.safety_margin_mm) & ~coll
+        margin = self.safety_margin_mm
+        if t.obstacles and self.safety_cost > 0.0 and margin > self.model.params.clearance:
+            close = in_collision(eq.plate_poses, t.obstacles, clearance=margin) & ~coll
             reward = reward - self.safety_cost * close
         terminated = coll & t.terminate_on_collision
         truncated = (self.steps >= t.max_steps) & ~terminated

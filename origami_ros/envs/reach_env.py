@@ -27,8 +27,9 @@ class OrigamiReachEnv(gym.Env):
             design comes from outside (the co-optimiser calls :meth:`set_design`; until then the
             centre of the stiffness range is used).
         max_steps: episode length override.
-        randomisation: per-episode model error (:class:`~origami_ros.envs.randomisation.Randomisation`,
-            None = the exact design); ``reset(seed=...)`` seeds its draws.
+        randomisation: per-episode model error
+            (:class:`~origami_ros.envs.randomisation.Randomisation`, None = the exact design);
+            ``reset(seed=...)`` seeds its draws.
         safety_margin_mm, safety_cost: training-only near-obstacle cost (see ``ReachCore``).
 
     Action: change of the three tendon displacements, scaled: ``a in [-1, 1]^3`` maps to
@@ -39,28 +40,35 @@ class OrigamiReachEnv(gym.Env):
 
     metadata = {'render_modes': []}
 
-    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None, max_steps: int | None = None,
-                 randomisation=None, safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
+    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None,
+                 max_steps: int | None = None, randomisation=None, safety_margin_mm: float = 0.0,
+                 safety_cost: float = 0.0):
         super().__init__()
         over = {} if max_steps is None else {'max_steps': int(max_steps)}
         self.spec_task = load_task(task, n_modules=n_modules, **over)
-        self.core = ReachCore(self.spec_task, 1, randomisation=randomisation, safety_margin_mm=safety_margin_mm,
-                              safety_cost=safety_cost)
+        self.core = ReachCore(self.spec_task, 1, randomisation=randomisation,
+                              safety_margin_mm=safety_margin_mm, safety_cost=safety_cost)
         self.fixed_design = stiffness is not None
         if stiffness is not None:
             self.core.set_stiffness(design(stiffness, n_modules)[None])
         p = self.core.model.params
         n = n_modules
-        lo = np.concatenate([np.zeros(3), np.full(3 * n, p.s_min), np.full(3 * n, p.b_min), np.full(6, -1e4)])
-        hi = np.concatenate([np.full(3, p.d_max), np.full(3 * n, p.s_max), np.full(3 * n, p.b_ini + 1e-6),
-                             np.full(6, 1e4)])
-        self.observation_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
+        lo = np.concatenate([np.zeros(3), np.full(3 * n, p.s_min), np.full(3 * n, p.b_min),
+                             np.full(6, -1e4)])
+        hi = np.concatenate([np.full(3, p.d_max), np.full(3 * n, p.s_max),
+                             np.full(3 * n, p.b_ini + 1e-6), np.full(6, 1e4)])
+        self.observation_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32),
+                                            dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self._collided = False
 
     def set_goal_sampler(self, library, seed: int = 0) -> None:
-        """Any-goal episodes: goal, design and plan hint drawn from ``library`` at every reset
-        (see :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint.
+        """Any-goal episodes: goal, design and plan hint drawn from ``library`` at every reset.
+
+        Args:
+            library: a :class:`~origami_ros.envs.goals.GoalLibrary`; the observation grows by
+                its plan hint.
+            seed: seed of the draws.
         """
         self.core.set_goal_sampler(library, seed)
         self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
@@ -70,6 +78,15 @@ class OrigamiReachEnv(gym.Env):
         self.core.set_stiffness(np.asarray(stiffness, dtype=np.float64)[None])
 
     def reset(self, *, seed=None, options=None):
+        """Start an episode on the straight arm at D = 0.
+
+        Args:
+            seed: seeds the randomisation draws (and Gymnasium's ``np_random``).
+            options: ``{'stiffness': design}`` sets the design first (see :meth:`set_design`).
+
+        Returns:
+            ``(observation, info)``; info holds ``stiffness`` and ``tip_position`` (mm).
+        """
         super().reset(seed=seed)
         if seed is not None:
             self.core.rng = np.random.default_rng(seed)
@@ -81,6 +98,11 @@ class OrigamiReachEnv(gym.Env):
                                             'tip_position': self.core.eq.tip_position[0].copy()}
 
     def step(self, action):
+        """Move the tendons by ``action`` (3,) in [-1, 1] (times ``action_max_mm``).
+
+        Returns:
+            ``(observation, reward, terminated, truncated, info)`` (see the class docstring).
+        """
         r, term, trunc, info = self.core.step(np.asarray(action, dtype=np.float64)[None])
         self._collided |= bool(info['collision'][0])
         out = {k: (v[0].copy() if np.ndim(v) > 1 else v[0].item()) for k, v in info.items()}

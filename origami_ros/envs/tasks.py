@@ -12,6 +12,14 @@ from .collision import Rectangle
 
 @dataclass(frozen=True)
 class Reward:
+    """Weights of the step reward ``-r_c collision + r_s success + r_d / (0.2 + d)``.
+
+    Attributes:
+        r_c: collision penalty.
+        r_s: success bonus.
+        r_d: weight of the distance term (``d`` the tip-goal distance, mm).
+    """
+
     r_c: float = 10.0
     r_s: float = 1.0
     r_d: float = 1.0
@@ -58,7 +66,8 @@ def _goal_region(cfg: dict | None, name: str) -> GoalRegion | None:
         raise ValueError(f'task {name!r}: goal_region must be {{x: [lo, hi], y: [lo, hi], '
                          f'z: [lo, hi]}} in mm, got {cfg!r}') from e
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
-        raise ValueError(f'task {name!r}: goal_region needs finite bounds with lo <= hi, got {cfg!r}')
+        raise ValueError(f'task {name!r}: goal_region needs finite bounds with lo <= hi, '
+                         f'got {cfg!r}')
     return GoalRegion(lo=lo, hi=hi)
 
 
@@ -80,6 +89,7 @@ class TaskSpec:
 
 
 def task_names() -> list[str]:
+    """Names of the tasks in ``config/tasks.yaml``, in file order."""
     return list(load_config('tasks')['tasks'])
 
 
@@ -108,15 +118,17 @@ def design(name_or_values, n_modules: int) -> np.ndarray:
     designs = load_config('tasks')['designs']
     if isinstance(name_or_values, str):
         name = name_or_values
-        if name in designs and len(designs[name]) != 3 * n_modules and f'{name}_{n_modules}' in designs:
-            name = f'{name}_{n_modules}'
+        extended = f'{name}_{n_modules}'
+        if name in designs and len(designs[name]) != 3 * n_modules and extended in designs:
+            name = extended
         if name not in designs:
             raise ValueError(f'unknown design {name_or_values!r}; known: {sorted(designs)}')
         vals = np.asarray(designs[name], dtype=np.float64)
     else:
         vals = np.asarray(name_or_values, dtype=np.float64)
     if vals.shape != (3 * n_modules,):
-        raise ValueError(f'design must have {3 * n_modules} stiffnesses for {n_modules} modules, got {vals.shape}')
+        raise ValueError(f'design must have {3 * n_modules} stiffnesses for {n_modules} modules, '
+                         f'got {vals.shape}')
     return vals
 
 
@@ -136,5 +148,6 @@ def build_observation(d_cmd, stiffness, chords, goal, tip) -> np.ndarray:
     lead = d_cmd.shape[:-1]
     chords = np.asarray(chords, dtype=np.float64).reshape(lead + (-1,))
     goal = np.broadcast_to(np.asarray(goal, dtype=np.float64), lead + (3,))
-    return np.concatenate([d_cmd, np.asarray(stiffness, dtype=np.float64).reshape(lead + (-1,)), chords,
-                           goal, np.asarray(tip, dtype=np.float64)], axis=-1).astype(np.float32)
+    stiffness = np.asarray(stiffness, dtype=np.float64).reshape(lead + (-1,))
+    return np.concatenate([d_cmd, stiffness, chords, goal, np.asarray(tip, dtype=np.float64)],
+                          axis=-1).astype(np.float32)

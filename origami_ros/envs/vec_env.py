@@ -28,8 +28,9 @@ class OrigamiReachVecEnv(VecEnv):
         self.render_mode = None
         super().__init__(num_envs, proto.observation_space, proto.action_space)
         self.spec_task = proto.spec_task
-        self.core = ReachCore(self.spec_task, num_envs, model=proto.core.model, randomisation=randomisation,
-                              seed=seed, safety_margin_mm=safety_margin_mm, safety_cost=safety_cost)
+        self.core = ReachCore(self.spec_task, num_envs, model=proto.core.model,
+                              randomisation=randomisation, seed=seed,
+                              safety_margin_mm=safety_margin_mm, safety_cost=safety_cost)
         self.fixed_design = stiffness is not None
         if stiffness is not None:
             self.core.set_stiffness(design(stiffness, n_modules)[None])
@@ -39,9 +40,14 @@ class OrigamiReachVecEnv(VecEnv):
         self._ep_len = np.zeros(num_envs, dtype=np.int64)
 
     def set_goal_sampler(self, library, seed: int = 0) -> None:
-        """Any-goal training: every episode draws goal, design and plan hint from ``library``
-        (a :class:`~origami_ros.envs.goals.GoalLibrary`); the observation grows by the hint.
+        """Any-goal training: every episode draws goal, design and plan hint from ``library``.
+
         Call before wrapping (VecNormalize reads the observation space).
+
+        Args:
+            library: a :class:`~origami_ros.envs.goals.GoalLibrary`; the observation grows by
+                its plan hint.
+            seed: seed of the draws.
         """
         self.core.set_goal_sampler(library, seed)
         self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
@@ -52,6 +58,7 @@ class OrigamiReachVecEnv(VecEnv):
         self.core.set_stiffness(np.asarray(S, dtype=np.float64).reshape(self.num_envs, -1))
 
     def reset(self):
+        """Reset every arm to the straight arm at D = 0; returns the observations."""
         self.core.reset()
         self._collided[:] = False
         self._ep_ret[:] = 0.0
@@ -59,9 +66,17 @@ class OrigamiReachVecEnv(VecEnv):
         return self.core.observation()
 
     def step_async(self, actions):
+        """Store the actions (num_envs, 3) in [-1, 1] for :meth:`step_wait`."""
         self._actions = np.asarray(actions)
 
     def step_wait(self):
+        """Step all arms with the stored actions; arms whose episode ended are reset.
+
+        Returns:
+            ``(observations, rewards, dones, infos)`` in SB3's VecEnv convention (the
+            observation of a finished arm is its next episode's first; the last one is in
+            ``infos[i]['terminal_observation']``).
+        """
         r, term, trunc, info = self.core.step(self._actions)
         self._collided |= info['collision']
         self._ep_ret += r
@@ -89,18 +104,22 @@ class OrigamiReachVecEnv(VecEnv):
         return obs, r.astype(np.float32), done, infos
 
     def close(self):
-        pass
+        """Nothing to release (no subprocesses)."""
 
     def get_attr(self, attr_name, indices=None):
+        """The attribute of this (shared) env, once per index."""
         return [getattr(self, attr_name) for _ in self._idx(indices)]
 
     def set_attr(self, attr_name, value, indices=None):
+        """Set the attribute on this (shared) env, for all indices alike."""
         setattr(self, attr_name, value)
 
     def env_method(self, method_name, *args, indices=None, **kwargs):
+        """Call a method of this (shared) env, once per index; returns the results."""
         return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
 
     def env_is_wrapped(self, wrapper_class, indices=None):
+        """False for every index: the arms are not Gymnasium envs, nothing wraps them."""
         return [False for _ in self._idx(indices)]
 
     def seed(self, seed=None):
