@@ -26,12 +26,12 @@ was already in flight can bring it back to our last command a moment later, whic
 state alone would not show. At the next tick the episode ends (``done_reason`` says why) and the
 tendons are released, ``step_limit`` per step from the latest applied command, and within
 ``step_limit`` of our last command too while the arm has not reported it (it may still be on its
-way: :func:`release_command`); no policy step is ever computed from a state older than a jump. (In a running episode only those two values are
-legitimate: with ``wait_updates`` >= 1 the next command is sent only after states of the last
-one, and states arrive in order, so no older one can follow.) An episode always starts from
-released tendons: a controller that finds the arm loaded (a restarted policy node) first
-releases it. Losing
-``stiffness_ready`` mid-episode (a new stiffness target, which the scheduler may only apply to
+way: :func:`release_command`); no policy step is ever computed from a state older than a jump.
+(In a running episode only those two values are legitimate: with ``wait_updates`` >= 1 the
+next command is sent only after states of the last one, and states arrive in order, so no
+older one can follow.) An episode always starts from released tendons: a controller that finds
+the arm loaded (a restarted policy node) first releases it. Losing ``stiffness_ready``
+mid-episode (a new stiffness target, which the scheduler may only apply to
 released tendons, or joints that left their target) also ends the episode and releases the
 tendons, so the scheduler can go on. Stale inputs: nothing is sent (the arm keeps its last
 command).
@@ -83,10 +83,22 @@ def chords_from_angles(gamma, b_ini: float) -> np.ndarray:
 
 def parse_joint_states(names: Sequence[str], positions: Sequence[float],
                        n_modules: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(tendon displacements (3,) as given, fold angles (N, 3) rad)`` from a JointState's
-    ``name`` / ``position``, matched by name (``tendon_1..3``, ``vsj_<module>_<face>``), so the
-    order in the message does not matter. Raises ``ValueError`` saying what is wrong (missing
-    joint, length mismatch, NaN/infinity, fold angle outside [0, pi]).
+    """Tendon displacements and fold angles of a JointState, matched by name.
+
+    Joints ``tendon_1..3`` and ``vsj_<module>_<face>``, so the order in the message does not
+    matter.
+
+    Args:
+        names: the message's ``name``.
+        positions: its ``position``.
+        n_modules: N.
+
+    Returns:
+        ``(tendon displacements (3,) as given, fold angles (N, 3) rad)``.
+
+    Raises:
+        ValueError: saying what is wrong (missing joint, length mismatch, NaN/infinity, fold
+            angle outside [0, pi]).
     """
     names = list(names)
     pos = np.asarray(list(positions), dtype=np.float64)
@@ -226,20 +238,24 @@ class InputTracker:
         self.counts: dict[str, int] = dict.fromkeys(self.names, 0)
 
     def update(self, name: str, value, t: float) -> None:
+        """Input ``name`` received ``value`` at ``t`` s."""
         self.values[name] = value
         self.times[name] = float(t)
         self.counts[name] = self.counts.get(name, 0) + 1
 
     def get(self, name: str):
+        """The latest value of ``name`` (None before the first)."""
         return self.values.get(name)
 
     def age(self, name: str, now: float) -> float:
+        """Seconds since ``name`` was last received (infinity: never)."""
         t = self.times.get(name)
         return math.inf if t is None else now - t
 
     def stale(self, now: float, timeout: float, names: Sequence[str] | None = None) -> list[str]:
-        """Descriptions of the inputs (of ``names``, default all) that are missing or older than
-        ``timeout`` s; empty when all are fresh.
+        """Descriptions of the inputs that are missing or older than ``timeout`` s.
+
+        Of ``names`` (default all); empty when all are fresh.
         """
         out = []
         for n in (self.names if names is None else names):
@@ -251,6 +267,7 @@ class InputTracker:
         return out
 
     def snapshot(self) -> dict[str, int]:
+        """The update counts now (for :meth:`updates_since`)."""
         return dict(self.counts)
 
     def updates_since(self, snap: dict[str, int], names: Sequence[str]) -> int:
@@ -378,8 +395,9 @@ class PolicyController:
             self._jumped = a.copy()          # latched: acted on at the next tick
 
     def set_collision(self, value: bool, t: float) -> None:
-        """The collision flag; only one reported after our last command counts (as in the
-        environment, where it is that of the equilibrium just reached).
+        """The collision flag; only one reported after our last command counts.
+
+        As in the environment, where it is that of the equilibrium just reached.
         """
         if self._snap is None or self.inputs.updates_since(self._snap, ('tip_pose',)) >= 1:
             self.collision = bool(value)
@@ -447,7 +465,8 @@ class PolicyController:
             return None
         return self.last_command
 
-    def _command(self, kind: str, cmd: np.ndarray, clamped: str = '', reason: str = '') -> Decision:
+    def _command(self, kind: str, cmd: np.ndarray, clamped: str = '',
+                 reason: str = '') -> Decision:
         self._d_prev = self.last_command if self.last_command is not None else np.zeros(3)
         self.last_command = cmd.copy()
         self._acks = 0
@@ -501,6 +520,13 @@ class PolicyController:
                     self.inputs.updates_since(self._snap, ('applied',)) < RELEASE_STATES:
                 return Decision('wait_state', reason='released, waiting for the states after '
                                                      'the last command')
+            if self.last_command is not None and \
+                    np.any(np.abs(applied - self.last_command) > self.resync_tolerance_mm):
+                # released by the arm (a reset), not by our last command, which it never
+                # applied: the next step waits for states of the released arm, not for that
+                self.last_command = applied.copy()
+                self._acks = 0
+                self._snap = self.inputs.snapshot()
             self.phase = self._after_release
             if self.phase == Phase.DONE:
                 return Decision('done', reason=self.done_reason)

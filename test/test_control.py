@@ -171,6 +171,21 @@ def _run(c, t, ready=True, applied=None, n=1):
     return out, t
 
 
+def _follow_release(c, t, seen):
+    """Tick a releasing controller on an arm that applies each command, until it is done.
+
+    Every release command must be within 5 mm of the one before. Returns all commands,
+    ``seen`` first.
+    """
+    while c.phase == Phase.RELEASING:
+        d = _run(c, t, applied=seen[-1])[0][0]
+        t += 0.1
+        if d.command_mm is not None:
+            assert np.all(np.abs(d.command_mm - seen[-1]) <= 5.0 + 1e-12)
+            seen.append(d.command_mm)
+    return seen
+
+
 def test_a_jump_of_the_arm_ends_the_episode_and_releases_within_the_step_limit():
     c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0)
     ds, t = _run(c, 0.0, n=20)
@@ -188,13 +203,7 @@ def test_a_jump_of_the_arm_ends_the_episode_and_releases_within_the_step_limit()
     ds, t = _run(c2, 1.0, applied=applied, n=1)
     assert ds[0].kind == 'release' and 'arm state jumped' in c2.done_reason
     np.testing.assert_allclose(ds[0].command_mm, [7.0, 25.0, 0.0])
-    seen = [ds[0].command_mm]
-    while c2.phase == Phase.RELEASING:
-        d = _run(c2, t, applied=seen[-1])[0][0]
-        t += 0.1
-        if d.command_mm is not None:
-            assert np.all(np.abs(d.command_mm - seen[-1]) <= 5.0 + 1e-12)
-            seen.append(d.command_mm)
+    seen = _follow_release(c2, t, [ds[0].command_mm])
     assert c2.phase == Phase.DONE and np.all(seen[-1] == 0.0) and len(seen) == 6
 
 
@@ -253,15 +262,31 @@ def test_a_reset_arm_counts_as_released_only_after_our_last_command_could_arrive
     d = c.tick(t + 0.03, True)
     assert d.kind == 'release'
     np.testing.assert_allclose(d.command_mm, last - [5.0, 5.0, 0.0])
-    seen = [last, d.command_mm]
-    t += 0.1
-    while c.phase == Phase.RELEASING:
-        d = _run(c, t, applied=seen[-1])[0][0]
-        t += 0.1
-        if d.command_mm is not None:
-            assert np.all(np.abs(d.command_mm - seen[-1]) <= 5.0 + 1e-12)
-            seen.append(d.command_mm)
+    seen = _follow_release(c, t + 0.1, [last, d.command_mm])
     assert c.phase == Phase.DONE and np.all(seen[-1] == 0.0)
+
+
+def test_an_arm_reset_while_releasing_does_not_stall_the_next_episode():
+    """A controller releasing a loaded arm before its episode; the arm is reset meanwhile.
+
+    Its last release command never reaches the arm (refused, or lost): the episode must still
+    start from the released arm, after fresh states of it, and not wait for ever for states of
+    that command.
+    """
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0)
+    d = _run(c, 0.0, applied=[40.0, 20.0, 0.0])[0][0]            # a restarted policy node
+    assert d.kind == 'release'
+    np.testing.assert_allclose(d.command_mm, [35.0, 15.0, 0.0])
+    kinds = []
+    t = 0.1
+    for _ in range(6):                                 # the arm was reset: 0 from now on
+        d = _run(c, t, applied=[0.0, 0.0, 0.0])[0][0]
+        kinds.append(d.kind)
+        t += 0.1
+        if d.kind == 'command':
+            break
+    assert kinds[-1] == 'command', kinds
+    np.testing.assert_allclose(d.command_mm, [5.0, 2.5, 0.0])    # the episode from D = 0
 
 
 def test_after_a_simulator_restart_nothing_is_sent_until_its_states_arrive():
@@ -376,6 +401,34 @@ def test_goal_flow_planner_failure_restores_the_flow():
     assert f.failed(g2)
     assert f.phase == 'releasing' and np.allclose(f.goal_mm, [1.0, 2.0, 3.0])
     assert not f.failed(g2)                          # once only
+
+
+def test_goal_flow_records_what_the_node_publishes():
+    """The /goal_status records and the outcome of an any-goal episode, without ROS."""
+    class Plan:
+        feasible, stiffness, solve_s = True, np.full(15, 1.23456), 0.4567
+        closest_tip, final_distance_mm = np.array([1.0, 2.0, 3.0]), 0.5
+    f = GoalFlow()
+    gid = f.new_goal([10.0, 0.0, 50.0])
+    rec = f.status('planning')
+    assert rec == {'goal_id': gid, 'status': 'planning', 'goal_mm': [10.0, 0.0, 50.0]}
+    assert f.planned(gid, Plan()) == 'accepted'
+    assert f.planned_fields('accepted', Plan()) == {'plan_s': 0.457, 'stiffness': [1.2346] * 15}
+    assert f.planned_fields('refused', Plan())['closest_tip_mm'] == [1.0, 2.0, 3.0]
+    assert f.target_met(np.full(15, 1.25), 0.02) and not f.target_met(np.full(15, 1.3), 0.02)
+    assert not f.target_met(None, 0.02)
+    # a completed episode waits for the last state (or a timeout); an aborted one does not
+    assert not f.outcome_due('max_steps', False, 0.1, 0.5)
+    assert f.outcome_due('max_steps', True, 0.1, 0.5) and f.outcome_due('collision', False,
+                                                                          0.6, 0.5)
+    assert f.outcome_due('arm state jumped (...)', False, 0.0, 0.5)
+    f.phase = 'driving'
+    out = f.outcome([12.0, 0.0, 50.0], 'max_steps', False, 100, 3.0)
+    assert f.phase == 'done' and f.status('done', **out)['goal_mm'] == [10.0, 0.0, 50.0]
+    assert out['final_distance_mm'] == 2.0 and out['success'] and not out['aborted']
+    assert not f.outcome([12.0, 0.0, 50.0], 'collision', True, 5, 3.0)['success']
+    ab = f.outcome([10.0, 0.0, 50.0], 'stiffness_ready turned false', False, 5, 3.0)
+    assert ab['aborted'] and not ab['success'] and not ab['collided']
 
 
 # ------------------------------------------------------------------------------------------
