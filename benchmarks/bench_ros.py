@@ -38,11 +38,27 @@ import time
 from pathlib import Path
 
 import numpy as np
+import rclpy
+import torch
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.srv import SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+from origami_ros.control import PolicyController
+from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.envs.core import ReachCore
+from origami_ros.envs.tasks import build_observation, load_task
+from origami_ros.model import ForwardModel
+from origami_ros.model.params import ModelParams
+from origami_ros.nodes.common import QOS_DEFAULT
+from origami_ros.nodes.sim_node import SimNode
+from origami_ros.paths import default_checkpoint
 
 from _report import cpu_model, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 STIFFNESS = 1.0   # every VSJ (the sim starts its joints there: initial_stiffness)
 
@@ -62,11 +78,6 @@ def stats(x) -> dict:
 # ------------------------------------------------------------------------------------------
 
 def bench_sim_tick(n_ticks: int) -> dict:
-    import rclpy
-    from rclpy.parameter import Parameter
-
-    from origami_ros.model import ForwardModel
-    from origami_ros.nodes.sim_node import SimNode
     rclpy.init(args=['bench'])
     try:
         # joints at stiffness 1.0 (heated): at ambient (2.5) the force limit keeps the arm straight
@@ -111,12 +122,6 @@ def bench_sim_tick(n_ticks: int) -> dict:
 
 class Bench:
     def __init__(self, domain):
-        import rclpy
-        from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from std_msgs.msg import Float64MultiArray
-
-        from origami_ros.nodes.common import QOS_DEFAULT
         self.rclpy = rclpy
         rclpy.init(args=['bench'], domain_id=domain)
         self.node = rclpy.create_node('bench_ros')
@@ -150,8 +155,6 @@ class Bench:
         return t
 
     def set_rate(self, hz):
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
         cli = self.node.create_client(SetParameters, '/sim_node/set_parameters')
         assert cli.wait_for_service(timeout_sec=10)
         f = cli.call_async(SetParameters.Request(
@@ -181,8 +184,8 @@ def bench_latency(b: Bench, rate: float, samples: int, targets) -> dict:
         b.spin_for(random.uniform(0.5, 1.5) / rate)        # random phase within the tick
         n0 = len(b.poses)
         t_sent = b.send(d)
-        ok = b.spin_until(lambda: any(np.linalg.norm(p - tip) < 1e-3
-                                      for _, p in b.poses[n0:]), 1.0)
+        ok = b.spin_until(lambda tip=tip, n0=n0: any(np.linalg.norm(p - tip) < 1e-3
+                                                     for _, p in b.poses[n0:]), 1.0)
         if not ok:
             misses += 1
             continue
@@ -218,7 +221,6 @@ def bench_sustained(b: Bench, rate: float, seconds: float) -> dict:
 
 
 def ros_benchmarks(samples: int, seconds: float) -> dict:
-    from origami_ros.model import ForwardModel
     domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -257,7 +259,6 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
 def find_checkpoint(arg):
     if arg:
         return Path(arg)
-    from origami_ros.paths import default_checkpoint
     p = default_checkpoint()
     if p is not None:
         return p
@@ -267,13 +268,6 @@ def find_checkpoint(arg):
 
 
 def bench_policy(ckpt: Path, n: int) -> dict:
-    import torch
-
-    from origami_ros.control import PolicyController
-    from origami_ros.coopt.checkpoint import load_policy
-    from origami_ros.envs.core import ReachCore
-    from origami_ros.envs.tasks import build_observation, load_task
-    from origami_ros.model.params import ModelParams
     torch.set_num_threads(1)
     pol = load_policy(ckpt, n_modules=5)
     task = load_task(pol.task, 5)
@@ -297,8 +291,9 @@ def bench_policy(ckpt: Path, n: int) -> dict:
                            goal_mm=task.goal, b_ini=ModelParams.from_config().b_ini,
                            max_steps=0, wait_updates=0)
     ts = []
-    for k in range(n):
+    for _ in range(n):
         now = time.monotonic()
+        ctl.set_applied(ctl.d_cmd, now)           # an arm that applies every command at once
         ctl.set_joint_states(np.zeros((5, 3)), now)
         ctl.set_stiffness(pol.stiffness, now)
         ctl.set_tip([0.0, 0.0, 189.0], now)
@@ -350,8 +345,9 @@ def main(argv=None) -> int:
         rows.append(('policy controller step', res['policy']['controller_step_ms']))
     print(f'{"quantity":<40} {"median ms":>10} {"p95 ms":>9} {"max ms":>9} {"n":>6}')
     for name, s in rows:
-        print(f'{name:<40} {s.get("median", float("nan")):10.3f} {s.get("p95", float("nan")):9.3f} '
-              f'{s.get("max", float("nan")):9.3f} {s.get("n", 0):6d}')
+        nan = float('nan')
+        print(f'{name:<40} {s.get("median", nan):10.3f} {s.get("p95", nan):9.3f} '
+              f'{s.get("max", nan):9.3f} {s.get("n", 0):6d}')
     for r in res['latency']:
         print(f'/tip_pose received at {r["tip_pose_rate_hz"]:.1f} Hz with sim at '
               f'{r["rate_hz"]:g} Hz (missed matches: {r["missed"]})')

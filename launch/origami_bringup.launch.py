@@ -22,6 +22,8 @@ Wheel-only machines have no ``launch``; its modules are imported inside
 import json
 import os
 
+import yaml
+
 from origami_ros.nodes import NODES
 
 PACKAGE = 'origami_ros'
@@ -29,7 +31,9 @@ PACKAGE = 'origami_ros'
 
 def _share_dir():
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import (  # noqa: PLC0415 - optional: full install only
+            get_package_share_directory,
+        )
         return get_package_share_directory(PACKAGE)
     except Exception:  # source tree / no ament index: the repository next to this file
         return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -46,7 +50,6 @@ def _default_checkpoint(share):
 
 def _demo_overrides(share):
     try:
-        import yaml
         with open(os.path.join(share, 'config', 'bringup.yaml')) as f:
             data = yaml.safe_load(f) or {}
         ov = (data.get('bringup') or {}).get('overrides') or {}
@@ -56,8 +59,9 @@ def _demo_overrides(share):
 
 
 def _nodes(context, *args, **kwargs):
-    from launch.substitutions import LaunchConfiguration
-    from launch_ros.actions import Node
+    # lazy: ``launch`` exists only on a full ROS 2 install (module docstring)
+    from launch.substitutions import LaunchConfiguration  # noqa: PLC0415
+    from launch_ros.actions import Node  # noqa: PLC0415
 
     share = _share_dir()
     checkpoint = LaunchConfiguration('checkpoint').perform(context) or _default_checkpoint(share)
@@ -94,9 +98,11 @@ def _nodes(context, *args, **kwargs):
 
 
 def generate_launch_description():
-    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    """The launch description ``ros2 launch`` asks for: the arguments, then the four nodes."""
+    # lazy: ``launch`` exists only on a full ROS 2 install (module docstring)
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction  # noqa: PLC0415
 
-    from launch import LaunchDescription
+    from launch import LaunchDescription  # noqa: PLC0415
 
     share = _share_dir()
     return LaunchDescription([

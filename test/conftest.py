@@ -1,4 +1,4 @@
-"""Shared pytest fixtures of the ROS tests (helpers in ``ros_helpers`` / ``ros_helpers2``).
+"""Shared pytest fixtures of the ROS tests (helpers in ``ros_helpers``).
 
 * ``test_node``: a module-scoped :class:`ros_helpers.TestNode` on the module's own domain.
 * ``node_process``: factory of :class:`ros_helpers.NodeProcess`; all stopped after the test.

@@ -25,8 +25,7 @@ from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.nodes.policy_node import QOS_STATUS
 from origami_ros.paths import default_checkpoint
 
-from ros_helpers import qos_history
-from ros_helpers2 import applied_mm, check_commands_follow_applied
+from ros_helpers import applied_mm, check_commands_follow_applied, qos_history
 
 GOALS_MM = [[-55.0, 5.0, 45.0], [-45.0, -10.0, 60.0]]
 FAR_MM = [-300.0, 0.0, 50.0]

@@ -18,8 +18,14 @@ import numpy as np
 from origami_ros.cli import bringup
 
 from foxglove_client import FoxgloveClient, connect_live
-from ros_helpers import REPO, domain_id_for, ros_env
-from ros_helpers2 import read_bag, shipped_checkpoint, small_checkpoint
+from ros_helpers import (
+    REPO,
+    domain_id_for,
+    read_bag,
+    ros_env,
+    shipped_checkpoint,
+    small_checkpoint,
+)
 
 
 def test_bringup_runs_one_recorded_episode(tmp_path):

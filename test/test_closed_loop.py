@@ -7,7 +7,7 @@ step the commands are the same.
 
 Checkpoint: the shipped ``checkpoints/one_obstacle/coopt`` when it is there (then the episode
 must also succeed: within 3 mm of the goal, no collision); otherwise the small test checkpoint
-(ros_helpers2.small_checkpoint), which does not reach the goal but must still match offline.
+(ros_helpers.small_checkpoint), which does not reach the goal but must still match offline.
 The heaters use a 0.1 s lag (as the bringup does) so the joints sit on the design stiffness.
 """
 import json
@@ -20,8 +20,7 @@ from std_msgs.msg import Bool, String
 from origami_ros.envs.tasks import load_task
 from origami_ros.nodes.common import QOS_LATCHED
 
-from ros_helpers import REPO, ros_env
-from ros_helpers2 import read_bag, shipped_checkpoint, small_checkpoint
+from ros_helpers import REPO, read_bag, ros_env, shipped_checkpoint, small_checkpoint
 
 POLICY_RATE = 20.0
 

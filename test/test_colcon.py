@@ -1,5 +1,6 @@
-"""colcon build of a copy of the package, and an executable started from the sourced workspace;
-the launch file is checked without ``launch`` (not installed here) by running it against stub
+"""colcon build of a copy of the package, and an executable started from the sourced workspace.
+
+The launch file is checked without ``launch`` (not installed here) by running it against stub
 ``launch`` / ``launch_ros`` modules.
 
 The started executable is ``stiffness_scheduler``, looked up the way ``ros2 run`` does it (through
@@ -17,6 +18,7 @@ import types
 from pathlib import Path
 
 import pytest
+import yaml
 from std_msgs.msg import Bool
 
 from origami_ros.nodes import NODES
@@ -174,11 +176,12 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
 
 @pytest.mark.parametrize('given', ['arm1', '/arm1'])
 def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
-    """namespace:=arm1 gives each node that namespace; the nodes' own names are all relative
-    (test_namespaces.py checks that every topic and service of every node then resolves under
-    /arm1), and the parameter file's keys match the nodes in any namespace.
+    """namespace:=arm1 gives each node that namespace.
+
+    The nodes' own names are all relative (test_namespaces.py checks that every topic and
+    service of every node then resolves under /arm1), and the parameter file's keys match the
+    nodes in any namespace.
     """
-    import yaml
     for name, mod in _stub_launch_modules().items():
         monkeypatch.setitem(sys.modules, name, mod)
     ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}

@@ -18,8 +18,7 @@ from std_srvs.srv import Trigger
 from origami_ros.nodes import NODES, node_class
 from origami_ros.nodes.common import param_overrides
 
-from ros_helpers import float_array, module_domain_id
-from ros_helpers2 import shipped_checkpoint, small_checkpoint
+from ros_helpers import float_array, module_domain_id, shipped_checkpoint, small_checkpoint
 
 SIM = 'origami_ros.nodes.sim_node'
 PULL = 0.02          # m on tendon 1 of arm1

@@ -22,7 +22,7 @@ from origami_ros.nodes import NODES
 from origami_ros.param_schema import ParamError, ParamSchema, is_valid_ros_name, load_schema
 from origami_ros.thermal import ThermalParams
 
-from ros_helpers2 import shipped_checkpoint, small_checkpoint
+from ros_helpers import shipped_checkpoint, small_checkpoint
 
 
 def _schema(text: str) -> ParamSchema:

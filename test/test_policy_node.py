@@ -1,6 +1,6 @@
 """policy_node through real topics: the node in a subprocess, the arm faked by the test node.
 
-The fake arm (ros_helpers2.FakeArm) publishes a straight arm's /joint_states, /vsj_stiffness,
+The fake arm (ros_helpers.FakeArm) publishes a straight arm's /joint_states, /vsj_stiffness,
 /tip_pose and /collision at 50 Hz and acknowledges every command on /tendon_command_applied; the
 test controls /stiffness_ready (transient-local) and watches /tendon_command, /episode_done and
 /policy_node/status. Tests run in file order on one policy_node process.
@@ -16,7 +16,7 @@ from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
 
-from ros_helpers2 import FakeArm, scripted_checkpoint, small_checkpoint
+from ros_helpers import FakeArm, scripted_checkpoint, small_checkpoint
 
 POLICY = 'origami_ros.nodes.policy_node'
 RATE = 20.0
@@ -65,8 +65,9 @@ def _values(msgs):
 
 
 def _new_episode(msgs, first):
-    """The commands from the first one equal to ``first`` (the new episode's first step) on;
-    anything before it is the previous episode's last command(s).
+    """The commands from the first one equal to ``first`` (the new episode's first step) on.
+
+    Anything before it is the previous episode's last command(s).
     """
     vals = _values(msgs)
     hits = [i for i, v in enumerate(vals) if np.allclose(v, first, rtol=0, atol=1e-12)]
@@ -186,8 +187,10 @@ def _applied_before(arm_log, t):
 
 
 def _check_resync(cmds, log, t0, step=0.005, latency=0.25):
-    """Every command received after ``t0`` is within ``step`` of an applied command the arm held
-    at most ``latency`` s before it arrived (the policy's view lags the test's by a message).
+    """Every command received after ``t0`` is within ``step`` of a recent applied command.
+
+    One the arm held at most ``latency`` s before the command arrived (the policy's view lags
+    the test's by a message).
     """
     for m, t in zip(cmds.msgs, cmds.times):
         if t >= t0:
@@ -207,9 +210,10 @@ def _arm_log(tn, arm, seconds):
 
 
 def test_reset_of_the_arm_mid_episode_ends_it_without_a_jump(rig):
-    """The arm's applied command jumps to 0 (a reset): the episode ends with the reason on the
-    status topic, and no command is ever more than 5 mm from the applied command (issue 12,
-    item 2).
+    """The arm's applied command jumps to 0 (a reset): the episode ends without a jump.
+
+    The reason is on the status topic, and no command is ever more than 5 mm from the applied
+    command (issue 12, item 2).
     """
     tn, cmds, done, arm, status = rig['tn'], rig['cmds'], rig['done'], rig['arm'], rig['status']
     assert tn.set_parameters('policy_node', {'max_steps': -1})[0].successful

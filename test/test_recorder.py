@@ -24,8 +24,7 @@ from origami_ros.cli import bag_info
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.recording import EpisodeWriter, message_definition, read_metadata, recover
 
-from ros_helpers import float_array
-from ros_helpers2 import read_bag
+from ros_helpers import float_array, read_bag
 
 SIM = 'origami_ros.nodes.sim_node'
 REC = 'origami_ros.nodes.episode_recorder'

@@ -28,10 +28,11 @@ from std_srvs.srv import Trigger
 
 from origami_ros.nodes.common import QOS_LATCHED
 
-from ros_helpers import Collector, qos_history
-from ros_helpers2 import (
+from ros_helpers import (
+    Collector,
     check_arm_never_jumps,
     check_commands_follow_applied,
+    qos_history,
     scripted_checkpoint,
     small_checkpoint,
 )
@@ -92,15 +93,17 @@ def _new_episode(r, pulled: float = 0.04) -> None:
     assert tn.spin_until(lambda: r['ready'].last.data is True, 60), _logs(r)
     res = tn.call(Trigger, '/policy_node/restart', timeout=20)
     assert res is not None and res.success, _logs(r)
-    assert tn.spin_until(lambda: r['done'].last.data is False and _pulled(r) >= pulled, 30), \
+    # (a loaded arm is released first: only then does the episode run)
+    assert tn.spin_until(lambda: r['done'].last.data is False and
+                         r['status'].last.data == 'running' and _pulled(r) >= pulled, 30), \
         _logs(r)
 
 
 def _check_commands(r, t0: float) -> int:
     """Check every command received since ``t0`` against the applied command it was sent on.
 
-    See :func:`ros_helpers2.check_commands_follow_applied`; also checks what the arm did
-    (:func:`ros_helpers2.check_arm_never_jumps`: its applied command never jumped, but to 0 on a
+    See :func:`ros_helpers.check_commands_follow_applied`; also checks what the arm did
+    (:func:`ros_helpers.check_arm_never_jumps`: its applied command never jumped, but to 0 on a
     reset). Returns how many commands were checked.
     """
     check_arm_never_jumps(r['js'], t0, STEP * 1e3)

@@ -15,7 +15,7 @@ import pytest
 
 from origami_ros.nodes import NODES
 
-from ros_helpers2 import shipped_checkpoint, small_checkpoint
+from ros_helpers import shipped_checkpoint, small_checkpoint
 
 WAYS = {
     'sigint': [signal.SIGINT],

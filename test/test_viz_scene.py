@@ -28,7 +28,7 @@ from origami_ros.recording.msgdefs import message_definition, serialize
 from origami_ros.viz import foxglove_msgs, sdk
 from origami_ros.viz.scene import ArmScene, pose_matrix, tendon_state, tip_goal_distance
 
-from ros_helpers2 import read_bag
+from ros_helpers import read_bag
 
 N = 5
 R_M = 17.8979e-3

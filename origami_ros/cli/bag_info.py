@@ -17,6 +17,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from rosbags.rosbag2 import Reader
+
 
 def _size(n: int) -> str:
     for unit in ('B', 'KiB', 'MiB', 'GiB'):
@@ -34,8 +36,6 @@ def _when(ns: int) -> str:
 
 def bag_info(path) -> dict:
     """Summary of a bag (a ``.mcap`` file or a rosbag2 directory) read with ``rosbags``."""
-    from rosbags.rosbag2 import Reader
-
     path = Path(path)
     with Reader(path) as r:
         topics = []
@@ -65,6 +65,7 @@ def bag_info(path) -> dict:
 
 
 def format_info(info: dict) -> str:
+    """The text ``ros2 bag info`` prints, of :func:`bag_info`'s summary."""
     w = 19
     lines = [f'{"Files:":<{w}}{", ".join(Path(f).name for f in info["files"])}',
              f'{"Bag size:":<{w}}{_size(info["size_bytes"])}',
@@ -91,6 +92,7 @@ def format_info(info: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command (console script ``origami-bag-info``); returns the exit status."""
     ap = argparse.ArgumentParser(prog='origami-bag-info', description=__doc__.split('\n')[0])
     ap.add_argument('bag', help='an .mcap file (or a rosbag2 directory)')
     ap.add_argument('--json', action='store_true', help='print JSON instead of text')
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'origami-bag-info: {path} is an unfinished recording; use --recover',
                   file=sys.stderr)
             return 1
-        from origami_ros.recording import recover
+        from origami_ros.recording import recover  # noqa: PLC0415 - lazy: 1 s, --recover only
         out, kept = recover(path)
         print(f'recovered {kept} messages into {out}', file=sys.stderr)
         path = out

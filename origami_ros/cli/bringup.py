@@ -42,22 +42,35 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import rclpy
+import yaml
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from rosbags.highlevel import AnyReader
+from std_msgs.msg import String
+
+from origami_ros.control import read_checkpoint_design
+from origami_ros.envs.tasks import load_task
 from origami_ros.nodes import NODES, node_class
+from origami_ros.nodes.common import StartupError, param_overrides
+from origami_ros.nodes.policy_node import QOS_STATUS
+from origami_ros.paths import config_dir, default_checkpoint
+from origami_ros.warmup import warm
 
 # ------------------------------------------------------------------------------------------
 # configuration
 # ------------------------------------------------------------------------------------------
 
 def _load_yaml(name: str) -> dict:
-    import yaml
-
-    from origami_ros.paths import config_dir
     try:
         p = config_dir() / f'{name}.yaml'
         if not p.is_file():
@@ -71,14 +84,22 @@ def _load_yaml(name: str) -> dict:
 
 
 def node_parameters(overrides: bool = True) -> dict[str, dict[str, Any]]:
-    """``{node: {param: value}}`` from ``config/nodes.yaml`` (``ros__parameters`` under a
-    ``/**`` wildcard, then under ``<node>``, ``/<node>`` or ``/**/<node>``), plus
-    ``config/bringup.yaml``'s ``overrides``.
+    """``{node: {param: value}}`` from ``config/nodes.yaml`` and ``config/bringup.yaml``.
+
+    ``ros__parameters`` under a ``/**`` wildcard, then under ``<node>``, ``/<node>`` or
+    ``/**/<node>``; then, with ``overrides``, ``config/bringup.yaml``'s ``overrides``.
+
+    Args:
+        overrides: apply the demo overrides of ``config/bringup.yaml``.
+
+    Returns:
+        The parameters of every node of :data:`origami_ros.nodes.NODES`.
     """
     out: dict[str, dict[str, Any]] = {n: {} for n in NODES}
     cfg = _load_yaml('nodes')
     for key in ('/**', '**'):
-        rp = (cfg.get(key) or {}).get('ros__parameters') if isinstance(cfg.get(key), dict) else None
+        entry = cfg.get(key)
+        rp = entry.get('ros__parameters') if isinstance(entry, dict) else None
         if isinstance(rp, dict):
             for n in NODES:
                 out[n].update(rp)
@@ -96,6 +117,7 @@ def node_parameters(overrides: bool = True) -> dict[str, dict[str, Any]]:
 
 
 def bringup_settings() -> dict:
+    """The ``bringup`` block of ``config/bringup.yaml`` (empty when missing or malformed)."""
     b = _load_yaml('bringup').get('bringup') or {}
     return b if isinstance(b, dict) else {}
 
@@ -114,7 +136,6 @@ def read_episode(path, namespace: str = '') -> dict:
     Returns:
         ``final_tip_mm`` (3 values or None), ``tip_count``, ``collided``, ``command_count``.
     """
-    from rosbags.highlevel import AnyReader
     tips: list[tuple] = []
     collided = False
     commands = 0
@@ -138,6 +159,33 @@ def read_episode(path, namespace: str = '') -> dict:
 # ------------------------------------------------------------------------------------------
 # the run
 # ------------------------------------------------------------------------------------------
+
+def _resolve_checkpoint(checkpoint: str | None, task: str,
+                        design_name: str) -> tuple[str, dict, str]:
+    """The checkpoint directory to run and its ``design.json``, or why there is none.
+
+    Args:
+        checkpoint: the directory given (``--checkpoint``), or None for the shipped
+            ``checkpoints/<task>/<design_name>``.
+        task: the task of the shipped checkpoint.
+        design_name: its design (``coopt``, ``any_goal``, ...).
+
+    Returns:
+        ``(absolute directory, design, error)``: ``error`` is empty when the checkpoint was found
+        and its design read, else a one-line reason (the run then exits with status 2).
+    """
+    if checkpoint is None:
+        found = default_checkpoint(task, design_name)
+        if found is None:
+            return '', {}, (f'no shipped checkpoint found (checkpoints/{task}/{design_name}); '
+                            f'give --checkpoint DIR')
+        checkpoint = str(found)
+    checkpoint = str(Path(checkpoint).expanduser().resolve())
+    try:
+        return checkpoint, read_checkpoint_design(checkpoint), ''
+    except (OSError, ValueError) as e:
+        return checkpoint, {}, str(e)
+
 
 def _spin_until(ex, pred, deadline: float) -> bool:
     """Spin ``ex`` until ``pred()`` holds (True) or ``time.monotonic()`` passes ``deadline``."""
@@ -166,30 +214,13 @@ def run(checkpoint: str | None = None, out: str | None = None,
     Returns:
         The result (see the module docstring), with ``exit_code``.
     """
-    import numpy as np
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    from origami_ros.control import read_checkpoint_design
-    from origami_ros.envs.tasks import load_task
-    from origami_ros.nodes.common import StartupError
-
     log = log or (lambda s: print(f'[bringup] {s}', file=sys.stderr, flush=True))
     t_start = time.monotonic()
     bs = bringup_settings()
-    if checkpoint is None:
-        from origami_ros.paths import default_checkpoint
-        found = default_checkpoint(str(bs.get('task', 'one_obstacle')),
-                                   str(bs.get('design', 'coopt')))
-        if found is None:
-            return {'exit_code': 2, 'error': 'no shipped checkpoint found '
-                    '(checkpoints/one_obstacle/coopt); give --checkpoint DIR'}
-        checkpoint = str(found)
-    checkpoint = str(Path(checkpoint).expanduser().resolve())
-    try:
-        design = read_checkpoint_design(checkpoint)
-    except (OSError, ValueError) as e:
-        return {'exit_code': 2, 'error': str(e)}
+    checkpoint, design, error = _resolve_checkpoint(
+        checkpoint, str(bs.get('task', 'one_obstacle')), str(bs.get('design', 'coopt')))
+    if error:
+        return {'exit_code': 2, 'error': error}
     n = int(design['n_modules'])
     task = load_task(design['task'], n)
     out = str(Path(out or bs.get('out', 'out/bringup')).expanduser().resolve())
@@ -211,8 +242,6 @@ def run(checkpoint: str | None = None, out: str | None = None,
     for k, v in (extra or {}).items():
         params.setdefault(k, {}).update(v)
 
-    from origami_ros.nodes.common import param_overrides
-    from origami_ros.warmup import warm
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
     # the model's kernels first (compiled once per installation, else loaded from the cache),
     # so that the heating time below is the joints' and not the compiler's
@@ -221,15 +250,12 @@ def run(checkpoint: str | None = None, out: str | None = None,
     # Ctrl-C / SIGTERM arrive as KeyboardInterrupt in this thread (not through rclpy's handler,
     # which would shut the context down under the executor), so the nodes are destroyed in order
     # and the recorder finishes its file while the context is still valid.
-    from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=['origami-bringup'], signal_handler_options=SignalHandlerOptions.NO)
     old_term = None
     try:
-        import signal as _signal
-
         def _term(*_):
             raise KeyboardInterrupt
-        old_term = _signal.signal(_signal.SIGTERM, _term)
+        old_term = signal.signal(signal.SIGTERM, _term)
     except (ValueError, OSError):  # not the main thread
         pass
     nodes = []
@@ -259,8 +285,7 @@ def run(checkpoint: str | None = None, out: str | None = None,
             return result
         t_ready = time.monotonic()
         log(f'/stiffness_ready after {t_ready - t_heat:.1f} s of heating; the policy drives the '
-            f'arm '
-            f'({pol.ctl.max_steps} steps at {pol.params.rate_hz:g} Hz)')
+            f'arm ({pol.ctl.max_steps} steps at {pol.params.rate_hz:g} Hz)')
         if not spin_until(lambda: pol.ctl.done, deadline):
             result.update(exit_code=3, error=f'timeout after {pol.ctl.steps} policy steps')
             return result
@@ -311,8 +336,7 @@ def run(checkpoint: str | None = None, out: str | None = None,
             result['recording'] = str(rec.finished[-1])
         rclpy.try_shutdown()
         if old_term is not None:
-            import signal as _signal
-            _signal.signal(_signal.SIGTERM, old_term)
+            signal.signal(signal.SIGTERM, old_term)
 
 
 ANY_GOAL_TOPICS = ['goal_pose', 'target_stiffness', 'vsj_heater_setpoints', 'vsj_temperature',
@@ -321,7 +345,6 @@ ANY_GOAL_TOPICS = ['goal_pose', 'target_stiffness', 'vsj_heater_setpoints', 'vsj
 
 def parse_goals(text: str) -> list:
     """``"x,y,z;x,y,z"`` (mm) -> list of (3,) arrays; ``ValueError`` naming the bad entry."""
-    import numpy as np
     goals = []
     for i, part in enumerate(p for p in str(text).split(';') if p.strip()):
         try:
@@ -354,32 +377,13 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     Returns:
         The summary (``goals``, ``feasible``, ``reached``, ``exit_code``, ...).
     """
-    import numpy as np
-    import rclpy
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-    from std_msgs.msg import String
-
-    from origami_ros.control import read_checkpoint_design
-    from origami_ros.nodes.common import StartupError, param_overrides
-    from origami_ros.nodes.policy_node import QOS_STATUS
-
     log = log or (lambda s: print(f'[bringup] {s}', file=sys.stderr, flush=True))
     emit = emit or (lambda d: print(json.dumps(d), flush=True))
     bs = bringup_settings()
-    if checkpoint is None:
-        from origami_ros.paths import default_checkpoint
-        found = default_checkpoint(str(bs.get('task', 'one_obstacle')), 'any_goal')
-        if found is None:
-            return {'exit_code': 2, 'error': 'no any-goal checkpoint found '
-                    '(checkpoints/<task>/any_goal); give --checkpoint DIR'}
-        checkpoint = str(found)
-    checkpoint = str(Path(checkpoint).expanduser().resolve())
-    try:
-        design = read_checkpoint_design(checkpoint)
-    except (OSError, ValueError) as e:
-        return {'exit_code': 2, 'error': str(e)}
+    checkpoint, design, error = _resolve_checkpoint(
+        checkpoint, str(bs.get('task', 'one_obstacle')), 'any_goal')
+    if error:
+        return {'exit_code': 2, 'error': error}
     if not design.get('any_goal'):
         return {'exit_code': 2, 'error': f'checkpoint {checkpoint} is not an any-goal checkpoint'}
     n = int(design['n_modules'])
@@ -434,7 +438,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
             log(f'goal {gid}: {np.round(g, 2).tolist()} mm')
             pub_goal.publish(msg)
 
-            def final():
+            def final(gid=gid):
                 return next((s for s in statuses if s.get('goal_id') == gid
                              and s.get('status') in ('done', 'refused')), None)
             ok = spin_until(lambda: final() is not None, time.monotonic() + per_goal)
@@ -471,9 +475,11 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command (console script ``origami-bringup``); returns the exit status."""
     ap = argparse.ArgumentParser(prog='origami-bringup', description=__doc__.split('\n')[0])
     ap.add_argument('--checkpoint', default=None,
-                    help='checkpoint directory (default: the shipped checkpoints/one_obstacle/coopt)')
+                    help='checkpoint directory (default: the shipped '
+                         'checkpoints/one_obstacle/coopt)')
     ap.add_argument('--out', default=None, help='directory of the recording (default out/bringup)')
     ap.add_argument('--timeout', type=float, default=None,
                     help='seconds for the whole run (default 180, config/bringup.yaml)')

@@ -159,3 +159,91 @@ class GoalFlow:
         """The driving episode is over (now ``done``)."""
         if self.phase == 'driving':
             self.phase = 'done'
+
+    # what the node publishes (pure: the node only sends it) --------------------------------
+    def status(self, status: str, **extra) -> dict:
+        """The ``/goal_status`` record of a phase change or an outcome.
+
+        Args:
+            status: ``planning``, ``refused``, ``releasing``, ``heating``, ``driving`` or
+                ``done``.
+            **extra: more fields (JSON-serialisable).
+
+        Returns:
+            ``{"goal_id", "status", "goal_mm", **extra}``; ``goal_mm`` (mm, 4 decimals) is the
+            goal being planned for ``planning`` / ``refused``, else the goal being served.
+        """
+        g = self.pending_goal if status in ('planning', 'refused') else self.goal_mm
+        return {'goal_id': self.goal_id, 'status': status,
+                'goal_mm': None if g is None else np.round(g, 4).tolist(), **extra}
+
+    @staticmethod
+    def planned_fields(outcome: str, plan) -> dict:
+        """The extra ``/goal_status`` fields of :meth:`planned`'s outcome.
+
+        Args:
+            outcome: ``refused`` or ``accepted`` (the ``releasing`` record).
+            plan: the planner's result.
+
+        Returns:
+            ``refused``: the closest reachable tip and its distance, mm, and the planning time;
+            ``accepted``: the planning time and the plan's stiffness.
+        """
+        if outcome == 'refused':
+            return {'closest_tip_mm': np.round(plan.closest_tip, 3).tolist(),
+                    'closest_distance_mm': round(float(plan.final_distance_mm), 3),
+                    'plan_s': round(float(plan.solve_s), 3)}
+        return {'plan_s': round(float(plan.solve_s), 3),
+                'stiffness': np.round(plan.stiffness, 4).tolist()}
+
+    def target_met(self, stiffness, tolerance: float) -> bool:
+        """Whether a measured stiffness (3N,) meets the plan's within ``tolerance``."""
+        return bool(stiffness is not None and self.plan is not None and np.all(
+            np.abs(np.asarray(stiffness, dtype=np.float64) - self.plan.stiffness) <= tolerance))
+
+    @staticmethod
+    def outcome_due(done_reason: str, acknowledged: bool, waited_s: float,
+                    timeout_s: float) -> bool:
+        """Whether the outcome of a finished driving episode can be published now.
+
+        An aborted episode (anything but ``max_steps`` or ``collision``) is reported once its
+        release has finished, i.e. at once when asked; a completed one once the arm has reported
+        the state of the last command, or ``timeout_s`` after the episode ended (an arm reset or
+        restarted meanwhile never reports it).
+
+        Args:
+            done_reason: the controller's ``done_reason``.
+            acknowledged: the arm reported applying the last command.
+            waited_s: seconds since the controller ended the episode.
+            timeout_s: the longest wait for that state, s.
+        """
+        return (done_reason not in ('max_steps', 'collision') or acknowledged or
+                waited_s > timeout_s)
+
+    def outcome(self, tip_mm, done_reason: str, collision: bool, steps: int,
+                success_mm: float) -> dict:
+        """The extra fields of the ``done`` record, and moves the flow to ``done``.
+
+        Args:
+            tip_mm: the last measured tip position, mm, (3,).
+            done_reason: the controller's ``done_reason``.
+            collision: the controller saw a collision.
+            steps: policy steps of the episode.
+            success_mm: the task's success distance, mm.
+
+        Returns:
+            ``final_tip_mm``, ``final_distance_mm``, ``collided``, ``success`` (within
+            ``success_mm``, no collision, not aborted), ``aborted`` (anything but ``max_steps``
+            or ``collision``: the arm jumped or readiness was lost), ``reason``, ``steps``, the
+            plan's ``stiffness`` and ``plan_s``, ``feasible``.
+        """
+        self.finished()
+        tip = np.asarray(tip_mm, dtype=np.float64).reshape(3)
+        dist = float(np.linalg.norm(tip - self.goal_mm))
+        collided = done_reason == 'collision' or bool(collision)
+        aborted = done_reason not in ('max_steps', 'collision')
+        return {'final_tip_mm': np.round(tip, 3).tolist(), 'final_distance_mm': round(dist, 3),
+                'collided': collided, 'success': dist < float(success_mm) and not collided and
+                not aborted, 'aborted': aborted, 'reason': done_reason, 'steps': int(steps),
+                'stiffness': np.round(self.plan.stiffness, 4).tolist(),
+                'plan_s': round(float(self.plan.solve_s), 3), 'feasible': True}

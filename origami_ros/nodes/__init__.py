@@ -8,6 +8,8 @@ with its parameters in ``config/params/x.yaml``. Importing this package imports 
 """
 from __future__ import annotations
 
+import importlib
+
 #: node name -> class name in ``origami_ros.nodes.<node name>``, in start-up order.
 NODE_CLASSES: dict[str, str] = {
     'sim_node': 'SimNode',
@@ -35,6 +37,5 @@ def node_class(name: str) -> type:
     Returns:
         The ``OrigamiNode`` subclass.
     """
-    import importlib  # lazy: the node modules import rclpy
     cls = NODE_CLASSES.get(name) or OPTIONAL_NODE_CLASSES[name]
     return getattr(importlib.import_module(f'origami_ros.nodes.{name}'), cls)

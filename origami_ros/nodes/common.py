@@ -56,6 +56,7 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterException,
 )
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -194,8 +195,10 @@ class OrigamiNode(Node):
         return value
 
     def check_params(self, params: Any) -> str | None:
-        """Cross-parameter rules: the refusal message for ``params`` (the typed object a change
-        would produce), or None. Overridden by nodes that have such rules.
+        """Cross-parameter rules: the refusal message for ``params``, or None.
+
+        ``params`` is the typed object a change would produce. Overridden by nodes that have
+        such rules.
         """
         return None
 
@@ -219,8 +222,9 @@ class OrigamiNode(Node):
         return out
 
     def refusal(self, params: Iterable[Parameter]) -> str | None:
-        """Why a change to ``params`` would be refused (type, range, read-only, cross rules),
-        or None if it would be accepted.
+        """Why a change to ``params`` would be refused, or None if it would be accepted.
+
+        Type, range, read-only and the node's cross-parameter rules.
         """
         values = dataclass_values(self.params)
         for p in params:
@@ -283,8 +287,9 @@ class OrigamiNode(Node):
         return handler
 
     def _param_from_msg(self, msg) -> tuple[Parameter | None, str]:
-        """``(Parameter, '')`` of a request entry, or ``(None, why)`` when it is malformed or the
-        schema refuses it.
+        """``(Parameter, '')`` of a request entry, or ``(None, why)``.
+
+        ``why`` when the entry is malformed or the schema refuses it.
         """
         if msg.value.type not in _VALID_TYPES:
             return None, (f'{msg.name}: parameter type {msg.value.type} is not a valid '
@@ -471,7 +476,9 @@ def validate_array(data: Any, length: int | None = None, lo: float | None = None
     out_hi = arr > hi if hi is not None else np.zeros(arr.shape, bool)
     if out_lo.any() or out_hi.any():
         idx = np.flatnonzero(out_lo | out_hi)
-        rng = f'[{"-inf" if lo is None else repr(float(lo))}, {"inf" if hi is None else repr(float(hi))}]'
+        lo_s = '-inf' if lo is None else repr(float(lo))
+        hi_s = 'inf' if hi is None else repr(float(hi))
+        rng = f'[{lo_s}, {hi_s}]'
         vals = ', '.join(f'{arr[i]:g}' for i in idx[:6])
         why = f'{name}: value(s) {vals}{u} at index {_idx(idx)} outside {rng}{u}'
         if not clamp:
@@ -560,7 +567,6 @@ def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor=None,
         executor: the executor (default: a new ``SingleThreadedExecutor``).
         period: longest wait per spin, s (the signal latency).
     """
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     ex = executor or SingleThreadedExecutor(context=node.context)
     ex.add_node(node)
     log = ThrottledLogger(node.get_logger(), 2.0)

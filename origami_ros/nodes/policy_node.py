@@ -38,7 +38,8 @@ Subscriptions (reliable, volatile, depth 10 unless noted; relative names):
 ``/stiffness_ready``         std_msgs/Bool               reliable, **transient-local**: no episode
                                                          before it is true
 ``/goal_pose``               geometry_msgs/PoseStamped   new goal (position, m; frame ``frame_id``
-                                                         or empty); overrides the ``goal`` parameter
+                                                         or empty); overrides the ``goal``
+                                                         parameter
 ===========================  ==========================  ==========================================
 
 Publications: ``/tendon_command`` (std_msgs/Float64MultiArray, 3 absolute displacements, m, in
@@ -48,25 +49,24 @@ episode runs, true once it is over), ``~/status`` (std_msgs/String, transient-lo
 ``~/restart`` (std_srvs/Trigger): a new episode from D = 0 (after releasing the tendons);
 refused in any-goal mode (an episode there starts with a goal on ``/goal_pose``).
 
-Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``):
-a goal on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time)
-reconfigures the arm in the
-order of :mod:`origami_ros.design.reconfigure`: the planner runs in a worker thread (the node's
-callbacks keep running; the arm holds its last command), an infeasible goal is refused with a
-warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
-are released (commanded to 0 in steps of at most ``step_limit`` from the applied command,
-until every tendon's applied command is within ``release_tolerance`` of 0), the plan's stiffness goes to the
-scheduler on ``/target_stiffness``, the node waits for ``/stiffness_ready`` to drop and return,
+Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``): a goal
+on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time) reconfigures the
+arm in the order of :mod:`origami_ros.design.reconfigure`: the planner runs in a worker thread (the
+node's callbacks keep running; the arm holds its last command), an infeasible goal is refused with
+a warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
+are released (commanded to 0 in steps of at most ``step_limit`` from the applied command, until
+every tendon's applied command is within ``release_tolerance`` of 0), the plan's stiffness goes to
+the scheduler on ``/target_stiffness``, the node waits for ``/stiffness_ready`` to drop and return,
 and the any-goal policy drives a new episode (goal, measured stiffness and the plan hint in its
-observation). A new goal pre-empts the running one in the same order. Every phase change and
-the outcome are published as JSON on ``/goal_status`` (std_msgs/String, reliable,
-transient-local, depth 10): ``{"goal_id", "goal_mm", "status": planning | refused | releasing |
-heating | driving | done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``,
-``collided``, ``success``, ``steps``, ``stiffness``, ``plan_s``, ``reason`` (the controller's
-``done_reason``) and ``aborted`` (true unless it is ``max_steps`` or ``collision``: the arm
-jumped, e.g. a ``/reset``, or ``/stiffness_ready`` was lost; published once the tendons are
-released, ``success`` false); ``refused`` carries
-``closest_tip_mm`` and ``closest_distance_mm``. ``/episode_done`` turns true with ``done``.
+observation). A new goal pre-empts the running one in the same order. Every phase change and the
+outcome are published as JSON on ``/goal_status`` (std_msgs/String, reliable, transient-local,
+depth 10): ``{"goal_id", "goal_mm", "status": planning | refused | releasing | heating | driving |
+done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``, ``collided``, ``success``,
+``steps``, ``stiffness``, ``plan_s``, ``reason`` (the controller's ``done_reason``) and ``aborted``
+(true unless it is ``max_steps`` or ``collision``: the arm jumped, e.g. a ``/reset``, or
+``/stiffness_ready`` was lost; published once the tendons are released, ``success`` false);
+``refused`` carries ``closest_tip_mm`` and ``closest_distance_mm``. ``/episode_done`` turns true
+with ``done``.
 
 Holding: when an input is missing or older than ``input_timeout`` the node sends nothing (the arm
 keeps its last command) and does not step, with a rate-limited warning naming the stale input.
@@ -230,9 +230,7 @@ class PolicyNode(OrigamiNode):
         self._plans: dict = {}
 
     def _status(self, status: str, **extra) -> None:
-        g = self.flow.pending_goal if status in ('planning', 'refused') else self.flow.goal_mm
-        msg = {'goal_id': self.flow.goal_id, 'status': status,
-               'goal_mm': None if g is None else np.round(g, 4).tolist(), **extra}
+        msg = self.flow.status(status, **extra)
         self.pub_goal_status.publish(String(data=json.dumps(msg)))
 
     def _plan(self, goal_mm: np.ndarray):
@@ -268,15 +266,12 @@ class PolicyNode(OrigamiNode):
                     f'reaches it (planner, {plan.solve_s:.2f} s); the closest reachable point '
                     f'found is {c} m, {plan.final_distance_mm:.1f} mm away. The arm is left '
                     f'as it is.')
-                self._status('refused', closest_tip_mm=np.round(plan.closest_tip, 3).tolist(),
-                             closest_distance_mm=round(plan.final_distance_mm, 3),
-                             plan_s=round(plan.solve_s, 3))
+                self._status('refused', **self.flow.planned_fields(outcome, plan))
             elif outcome == 'accepted':
                 self.get_logger().info(
                     f'goal {gid}: plan found in {plan.solve_s:.2f} s (final distance '
                     f'{plan.final_distance_mm:.2f} mm); releasing the tendons')
-                self._status('releasing', plan_s=round(plan.solve_s, 3),
-                             stiffness=np.round(plan.stiffness, 4).tolist())
+                self._status('releasing', **self.flow.planned_fields(outcome, plan))
 
     def _tick_any_goal(self, now: float) -> None:
         self._collect_plans()
@@ -314,9 +309,8 @@ class PolicyNode(OrigamiNode):
             if self.ctl.phase == Phase.DONE and not self._done_announced:
                 if self._ctl_done_at is None:
                     self._ctl_done_at = now
-                if self.ctl.done_reason not in ('max_steps', 'collision') or \
-                        self.ctl.last_command_acknowledged or \
-                        now - self._ctl_done_at > self.params.input_timeout:
+                if self.flow.outcome_due(self.ctl.done_reason, self.ctl.last_command_acknowledged,
+                                         now - self._ctl_done_at, self.params.input_timeout):
                     self._any_goal_done()
 
     def _start_driving(self) -> None:
@@ -333,23 +327,15 @@ class PolicyNode(OrigamiNode):
 
     def _any_goal_done(self) -> None:
         self._done_announced = True
-        self.flow.finished()
-        tip = self.ctl.inputs.get('tip_pose')
-        dist = float(np.linalg.norm(np.asarray(tip) - self.flow.goal_mm))
-        collided = self.ctl.done_reason == 'collision' or bool(self.ctl.collision)
-        aborted = self.ctl.done_reason not in ('max_steps', 'collision')
-        success = dist < float(self.task.success_mm) and not collided and not aborted
-        plan = self.flow.plan
-        self._status('done', final_tip_mm=np.round(tip, 3).tolist(),
-                     final_distance_mm=round(dist, 3), collided=collided, success=success,
-                     aborted=aborted, reason=self.ctl.done_reason,
-                     steps=int(self.ctl.steps), stiffness=np.round(plan.stiffness, 4).tolist(),
-                     plan_s=round(plan.solve_s, 3), feasible=True)
+        c = self.ctl
+        out = self.flow.outcome(c.inputs.get('tip_pose'), c.done_reason, c.collision, c.steps,
+                                float(self.task.success_mm))
+        self._status('done', **out)
         self.pub_done.publish(Bool(data=True))
-        text = (f'goal {self.flow.goal_id}: episode done ({self.ctl.done_reason}) after '
-                f'{self.ctl.steps} steps; final distance {dist:.2f} mm, collided {collided}, '
-                f'success {success}')
-        if aborted:              # (two call sites: rclpy refuses two severities at one)
+        text = (f'goal {self.flow.goal_id}: episode done ({c.done_reason}) after {c.steps} '
+                f'steps; final distance {out["final_distance_mm"]:.2f} mm, collided '
+                f'{out["collided"]}, success {out["success"]}')
+        if out['aborted']:       # (two call sites: rclpy refuses two severities at one)
             self.get_logger().warning(text)
         else:
             self.get_logger().info(text)
@@ -425,8 +411,9 @@ class PolicyNode(OrigamiNode):
         return True
 
     def _pose_position(self, msg: PoseStamped, topic: str, limit_m: float):
-        """The message's position (m) if finite, within ``limit_m`` and in our frame, else None
-        (with a rate-limited warning).
+        """The message's position (m) if finite, within ``limit_m`` and in our frame.
+
+        Else None (with a rate-limited warning).
         """
         p = msg.pose.position
         name = f'{self.resolve_topic_name(topic)} position'
@@ -454,10 +441,8 @@ class PolicyNode(OrigamiNode):
 
     def _target_met(self) -> bool:
         """The measured /vsj_stiffness meets the plan's within ``stiffness_tolerance``."""
-        s = self.ctl.inputs.get('vsj_stiffness')
-        plan = self.flow.plan
-        return bool(s is not None and plan is not None and np.all(
-            np.abs(np.asarray(s) - plan.stiffness) <= self.params.stiffness_tolerance))
+        return self.flow.target_met(self.ctl.inputs.get('vsj_stiffness'),
+                                    self.params.stiffness_tolerance)
 
     def _on_goal(self, msg: PoseStamped):
         arr = self._pose_position(msg, 'goal_pose', 1.0)

@@ -7,15 +7,15 @@ the forward model for the commanded tendon displacements warm-started from its l
 
 Subscriptions (reliable, volatile, depth 10):
 
-=========================  ==========================  =============================================
+=========================  ==========================  ============================================
 topic                      type                        content
-=========================  ==========================  =============================================
+=========================  ==========================  ============================================
 ``/tendon_command``        std_msgs/Float64MultiArray  3 absolute tendon displacements, m, in
                                                        [0, 0.170]; outside: clamped with a warning
 ``/vsj_heater_setpoints``  std_msgs/Float64MultiArray  3N heater setpoints, °C, ordered like S
                                                        (module 1 faces 1-3, module 2, ...); outside
                                                        [setpoint_min, setpoint_max]: clamped
-=========================  ==========================  =============================================
+=========================  ==========================  ============================================
 
 Wrong length, NaN or infinity: the message is rejected (the previous command stays) with a
 rate-limited warning naming the problem. With ``max_command_step`` > 0 (``config/nodes.yaml``:
@@ -38,8 +38,8 @@ Publications (reliable, volatile, depth 10; stamped messages carry ``frame_id``)
                                                      first), m
 ``/vsj_stiffness``  std_msgs/Float64MultiArray       3N stiffness (model units), layout N x 3
 ``/vsj_temperature`` std_msgs/Float64MultiArray      3N temperatures, °C, layout N x 3
-``/collision``      std_msgs/Bool                    arm closer than ``clearance`` to an obstacle of
-                                                     the task
+``/collision``      std_msgs/Bool                    arm closer than ``clearance`` to an obstacle
+                                                     of the task
 ``/markers``        visualization_msgs/MarkerArray   ns ``links`` (vertical links and VSJ chords),
                                                      ``plates`` (plate outlines), ``obstacles``,
                                                      ``goal``; at ``marker_rate_hz``
@@ -66,8 +66,9 @@ The simulation itself (model, thermal state, collision, reset) is
 
 Choices: with ``immediate_command`` (default) a changed tendon command is solved and published at
 once and the next periodic tick follows one period later, so the rate stays ``rate_hz`` while the
-command-to-pose latency drops from up to one period to the solve time. The thermal state advances by the measured time between ticks (node clock, capped at 5
-periods), so the lag follows real time even when a tick is late; heaters can also cool (a setpoint
+command-to-pose latency drops from up to one period to the solve time. The thermal state advances
+by the measured time between ticks (node clock, capped at 5 periods), so the lag follows real
+time even when a tick is late; heaters can also cool (a setpoint
 below the current temperature is followed with the same lag). A solve that raises or does not
 converge keeps the last good equilibrium (warning, rate-limited) and is retried next tick from
 it. When neither the command nor the stiffness changed and the last solve converged the solve is
