@@ -331,6 +331,11 @@ class PolicyController:
         stop_on_collision: end the episode on a collision.
         resync_tolerance_mm: the arm's applied command may differ from ours by this much before
             it counts as a jump of the arm's state.
+        guard: ``guard(d_cmd, proposed, chords (N, 3), tip, stiffness, goal) -> command`` (mm),
+            called on every policy command after the clamps above (a
+            :meth:`origami_ros.safety_shield.CommandGuard.filter_one`: shield and terminal
+            corrector on the nominal model); None: the policy's command as it is. Its command
+            lies, per tendon, between ``d_cmd`` and the clamped one, so the rules above hold.
     """
 
     act: Callable[[np.ndarray], np.ndarray]
@@ -346,6 +351,7 @@ class PolicyController:
     wait_updates: int = 2
     stop_on_collision: bool = True
     resync_tolerance_mm: float = 0.1
+    guard: Callable[..., np.ndarray] | None = None
     d_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
     phase: str = Phase.WAIT_READY
@@ -563,6 +569,14 @@ class PolicyController:
         if np.any(np.abs(ranged - safe) > 1e-12) and 'range' not in clamped:
             clamped = ','.join([c for c in (clamped, 'range') if c])
         safe = ranged
+        if self.guard is not None:
+            chords = chords_from_angles(self.inputs.get('joint_states'), self.b_ini)
+            guarded = np.asarray(self.guard(self.d_cmd, safe, chords, self.inputs.get('tip_pose'),
+                                            self.inputs.get('vsj_stiffness'), self.goal_mm),
+                                 dtype=np.float64).reshape(3)
+            if np.any(np.abs(guarded - safe) > 1e-12):
+                clamped = ','.join([c for c in (clamped, 'guard') if c])
+            safe = guarded
         self.last_obs, self.last_action = obs, a
         self.d_cmd = safe
         self.steps += 1

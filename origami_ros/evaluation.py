@@ -46,8 +46,19 @@ class Episode:
 
 
 def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
-                task: str | None = None) -> Episode:
-    """Run the deterministic policy for one episode on the checkpoint's final design."""
+                task: str | None = None, guard=None) -> Episode:
+    """Run the deterministic policy for one episode on the checkpoint's final design.
+
+    Args:
+        policy: the loaded checkpoint.
+        stiffness: the design (3N,); default the checkpoint's.
+        task: the task; default the checkpoint's.
+        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every command goes through
+            (what ``policy_node`` does with ``command_guard`` on), or None: the policy alone.
+
+    Returns:
+        The episode.
+    """
     spec = load_task(task or policy.task, n_modules=policy.n_modules)
     core = ReachCore(spec, 1)
     S = policy.stiffness if stiffness is None else np.asarray(stiffness, dtype=np.float64)
@@ -59,7 +70,12 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
     colls = [False]
     conv = [True]
     for _ in range(spec.max_steps):
-        a = policy.act(core.observation()[0])
+        a = np.clip(np.asarray(policy.act(core.observation()[0]), dtype=np.float64), -1.0, 1.0)
+        if guard is not None:
+            prop = np.clip(core.d_cmd[0] + spec.action_max_mm * a, 0.0, spec.d_max_mm)
+            cmd = guard.filter_one(core.d_cmd[0], prop, core.eq.chords[0],
+                                   core.eq.tip_position[0], core.stiffness[0], core.goal[0])
+            a = (cmd - core.d_cmd[0]) / spec.action_max_mm
         _, term, trunc, info = core.step(a[None])
         tips.append(info['tip_position'][0].copy())
         cmds.append(core.d_cmd[0].copy())

@@ -3,7 +3,11 @@
 Each level is a :class:`~origami_ros.envs.randomisation.Randomisation` (uniform, per episode and
 per VSJ / arm); every level runs ``episodes`` deterministic closed-loop episodes on drawn arms
 seeded by ``seed`` and the level's index, so every checkpoint meets the same arms. The policy
-observes the nominal design, as on the real arm. No rclpy.
+observes the nominal design, as on the real arm. Every checkpoint is evaluated twice on the
+same arms: the policy alone, and the policy with the command guard
+(:mod:`origami_ros.safety_shield`: shield and terminal corrector on the nominal model, what
+``policy_node`` deploys). Any-goal checkpoints run on the planner-feasible plans of seeded
+held-out goals (:func:`held_out_plans`). No rclpy.
 """
 from __future__ import annotations
 
@@ -13,9 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from origami_ros.coopt.checkpoint import write_json, write_text
+from origami_ros.design.goal_library import plan_goals
+from origami_ros.design.rollout import run_policy
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task, observation_size
 from origami_ros.evaluation import evaluate_batch
+from origami_ros.safety_shield import guard_for_task, load_guard_settings
 
 # (label, kind, size, randomisation); kind groups the levels for the plot's x axes
 LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
@@ -32,29 +39,44 @@ LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
 ]
 
 
-def robustness(policy, episodes: int = 32, seed: int = 0) -> list[dict]:
+def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None) -> list[dict]:
     """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
+
+    A task checkpoint runs its own design toward the task's goal; an any-goal checkpoint runs
+    on ``plans`` (planner-feasible held-out goals, each with its design and plan hint), one
+    episode per plan at every level (the exact level included: the goals differ).
 
     Args:
         policy: a :class:`~origami_ros.coopt.checkpoint.LoadedPolicy`.
-        episodes: episodes per perturbed level (the exact level runs one: it is deterministic).
+        episodes: episodes per perturbed level of a task checkpoint (the exact level runs
+            one: it is deterministic).
         seed: base seed of the drawn arms (level ``i`` uses ``seed + i``).
+        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every command goes through
+            (policy + shield / corrector), or None: the policy alone.
+        plans: the plans of an any-goal checkpoint (list of
+            :class:`~origami_ros.design.planner.ReachPlan`).
 
     Raises:
-        ValueError: an any-goal checkpoint (its observation carries a plan hint).
+        ValueError: an any-goal checkpoint without ``plans``.
 
     Returns:
         One row per level: ``level``, ``kind``, ``size``, ``episodes``, ``success_rate``,
         ``collision_rate``, ``final_distance_median_mm``, ``final_distance_p90_mm``.
     """
-    if policy.obs_size != observation_size(policy.n_modules):
-        raise ValueError(f'{policy.path}: an any-goal checkpoint (observation {policy.obs_size}); '
-                         'robustness evaluates task checkpoints only')
+    any_goal = policy.obs_size != observation_size(policy.n_modules)
+    if any_goal and not plans:
+        raise ValueError(f'{policy.path}: an any-goal checkpoint (observation {policy.obs_size}) '
+                         'needs plans of held-out goals')
     spec = load_task(policy.task, n_modules=policy.n_modules)
     rows = []
     for i, (label, kind, size, rnd) in enumerate(LEVELS):
-        n = 1 if rnd is None else int(episodes)
-        r = evaluate_batch(policy.act, spec, policy.stiffness, n, randomisation=rnd, seed=seed + i)
+        if any_goal:
+            r = run_policy(policy, plans, spec, randomisation=rnd, seed=seed + i, guard=guard)
+            n = len(plans)
+        else:
+            n = 1 if rnd is None else int(episodes)
+            r = evaluate_batch(policy.act, spec, policy.stiffness, n, randomisation=rnd,
+                               seed=seed + i, guard=guard)
         d = r['final_distance_mm']
         rows.append({'level': label, 'kind': kind, 'size': size, 'episodes': n,
                      'success_rate': float(r['success'].mean()),
@@ -62,6 +84,39 @@ def robustness(policy, episodes: int = 32, seed: int = 0) -> list[dict]:
                      'final_distance_median_mm': float(np.median(d)),
                      'final_distance_p90_mm': float(np.percentile(d, 90))})
     return rows
+
+
+def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5) -> list:
+    """Planner-feasible plans of ``n_goals`` uniform goals of the task's region (``seed``).
+
+    The held-out goals of :mod:`origami_ros.design.evaluate` (its first ``n_goals``); the
+    any-goal training library used seed 1.
+    """
+    spec = load_task(task, n_modules=n_modules)
+    goals = spec.goal_region.sample(np.random.default_rng(seed), n_goals)
+    return [p for p in plan_goals(task, goals, n_modules, seed=seed, time_limit_s=10.0,
+                                  progress=False) if p.feasible]
+
+
+def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_settings=None,
+                          plans=None) -> dict[str, list[dict]]:
+    """:func:`robustness` of the policy alone and with the command guard, same arms.
+
+    Args:
+        policy: the loaded checkpoint.
+        episodes: as :func:`robustness`.
+        seed: as :func:`robustness`.
+        guard_settings: ``(shield, corrector)`` settings; default ``config/safety_shield.yaml``.
+        plans: as :func:`robustness` (any-goal checkpoints).
+
+    Returns:
+        ``{'policy': rows, 'policy + guard': rows}``.
+    """
+    spec = load_task(policy.task, n_modules=policy.n_modules)
+    sh, co = guard_settings if guard_settings is not None else load_guard_settings()
+    return {'policy': robustness(policy, episodes, seed, plans=plans),
+            'policy + guard': robustness(policy, episodes, seed, plans=plans,
+                                         guard=guard_for_task(spec, sh, co))}
 
 
 def largest_tolerated_abs_error(rows: list[dict], threshold: float = 0.95) -> float:
@@ -94,7 +149,9 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
                  f"{100 * r['collision_rate']:.0f} %" for r in rows]
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     lines.append('')
-    lines.append('Cells: success / median final distance / episodes with a collision.')
+    lines.append('Cells: success / median final distance / episodes with a collision. '
+                 '"+ guard": the same arms with the command guard (origami_ros/safety_shield.py, '
+                 'config/safety_shield.yaml).')
     write_text(out / 'robustness.md', '\n'.join(lines) + '\n')
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     for name, rows in results.items():
@@ -103,7 +160,7 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
             pts = [(0.0, ex['success_rate'])] + [(r['size'], r['success_rate'])
                                                   for r in rows if r['kind'] == kind]
             x, y = zip(*pts)
-            ax.plot(x, y, 'o-', ms=3, label=name)
+            ax.plot(x, y, 'o--' if name.endswith('+ guard') else 'o-', ms=3, label=name)
     axes[0].set_xlabel('absolute stiffness error (uniform ±, model units)')
     axes[1].set_xlabel('relative stiffness error (uniform ±, fraction)')
     axes[0].set_ylabel('success')

@@ -14,10 +14,11 @@ the *measured* tip error, ``dD = gain J^T (J J^T + lambda^2 I)^-1 (goal - tip)``
 tip / d D`` of the nominal model at the nominal equilibrium of the current command (implicit
 differentiation through the equilibrium, :func:`origami_ros.model.sensitivity.tip_jacobian`).
 The step is scaled down as a whole so no tendon moves more than ``step_limit_mm``, then kept in
-``[0, d_max]``; inside ``deadband_mm`` it holds. With the measured tip in the loop it converges
-despite stiffness error as long as the nominal ``J`` points the right way (a fixed-point
-iteration with contraction ``|I - gain J_true J_nom^+|``), which is what
-``test/test_safety_shield.py`` checks on an arm whose true stiffness differs from the nominal.
+``[0, d_max]``; inside ``deadband_mm`` it holds. Where no tendon moves the tip to first order
+(``J = 0``: every chord on a bound, e.g. the straight arm) the policy's step is kept. With the
+measured tip in the loop it converges despite stiffness error as long as the nominal ``J``
+points the right way (a fixed-point iteration with contraction ``|I - gain J_true J_nom^+|``),
+which ``test/test_safety_shield.py`` checks on an arm whose true stiffness is not the nominal.
 
 **Safety shield** (:class:`ShieldSettings`): before a command is sent, the arm it would give
 is predicted and its clearance to the task's obstacles checked with a margin. The prediction
@@ -282,6 +283,9 @@ class CommandGuard:
                 continue
             delta = target - d_cur[i]
             big = np.abs(delta).max()
+            if big < 1e-9:      # no tendon moves the tip here (chords on their bounds): the
+                on[i] = False   # policy's step, not a hold that would never end
+                continue
             if big > self.step_limit_mm:
                 delta *= self.step_limit_mm / big
             out[i] = np.clip(d_cur[i] + delta, 0.0, self.d_max_mm)
@@ -363,6 +367,15 @@ class CommandGuard:
         self._eq = nom
         self.last = {'mode': mode, 'predicted_distance_mm': pred}
         return out
+
+    def filter_one(self, d_cur, proposed, chords, tip, stiffness, goal) -> np.ndarray:
+        """:meth:`filter` for one arm: (3,), (3,), (N, 3), (3,), (3N,), (3,) -> (3,) mm.
+
+        The hook of :class:`origami_ros.control.PolicyController` (``policy_node``).
+        """
+        return self.filter(np.reshape(d_cur, (1, 3)), np.reshape(proposed, (1, 3)),
+                           np.reshape(chords, (1, self.n, 3)), np.reshape(tip, (1, 3)),
+                           np.reshape(stiffness, (1, 3 * self.n)), np.reshape(goal, (1, 3)))[0]
 
     def _shield(self, d_cur, prop, chords, tip, S, eq, mode, pred):
         """Pick the first safe candidate per arm (module docstring); fills ``mode``/``pred``."""

@@ -39,6 +39,9 @@ def warm(n_modules: int = 5, log=None) -> float:
     eq = fm.solve(np.array([5.0, 0.0, 0.0]), S)
     fm.solve(np.array([10.0, 2.0, 0.0]), S, start=eq)
     fm.solve_batch(np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]), np.stack([S, S]))
+    # the command guard's and the planner's implicit Jacobian (origami_ros/safety_shield.py)
+    from origami_ros.model.sensitivity import tip_jacobian  # noqa: PLC0415 - lazy, as above
+    tip_jacobian(fm, eq)
     dt = time.monotonic() - t0
     if log:
         log(f'model kernels: ready in {dt:.1f} s')

@@ -10,13 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from origami_ros.control import PolicyController
 from origami_ros.design.library import load_library
 from origami_ros.envs.collision import (
     arm_segments,
     obstacle_arrays,
     segment_rectangle_distance_by_edges,
 )
-from origami_ros.envs.tasks import load_task
+from origami_ros.envs.tasks import build_observation, load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.solver import TAUT
 from origami_ros.safety_shield import (
@@ -195,3 +196,47 @@ def test_bad_settings_are_refused():
         CommandGuard((), 5, corrector=CorrectorSettings()).filter(
             np.zeros((1, 3)), np.full((1, 3), np.nan), np.full((1, 5, 3), 40.0),
             np.zeros((1, 3)), np.ones((1, 15)), np.zeros((1, 3)))
+
+
+def test_policy_controller_sends_the_guards_command(model):
+    """The node's controller with the guard on sends the guard's commands.
+
+    A scripted policy that stops short of the goal (at ``D_goal + off``) is corrected onto it,
+    every command within the step limit; with the guard off it stays short.
+    """
+    S = np.full(15, 1.0)
+    d_goal = np.array([30.0, 12.0, 0.0])
+    goal = model.solve(d_goal, S).tip_position
+    d_short = d_goal + [-4.0, 3.0, 2.0]
+    spec = load_task('reach')
+
+    def policy(obs):
+        return np.clip((d_short - obs[:3]) / STEP, -1.0, 1.0)
+
+    def run(guard):
+        c = PolicyController(act=policy, build_obs=build_observation,
+                             n_modules=5, goal_mm=goal, b_ini=model.params.b_ini, max_steps=30,
+                             guard=guard)
+        eq = model.solve(np.zeros(3), S)
+        prev = np.zeros(3)
+        for k in range(200):
+            t = 0.01 * k
+            c.set_applied(eq.command, t)
+            c.set_joint_states(eq.vsj_angles, t)
+            c.set_stiffness(S, t)
+            c.set_tip(eq.tip_position, t)
+            d = c.tick(t, ready=True)
+            if d.kind == 'command':
+                assert np.all(np.abs(d.command_mm - prev) <= STEP + 1e-9)
+                prev = d.command_mm
+                eq = model.solve(d.command_mm, S, start=eq)
+            if c.done:
+                break
+        return np.linalg.norm(eq.tip_position - goal), c
+
+    g = guard_for_task(spec, ShieldSettings(), CorrectorSettings())
+    dist_on, c_on = run(g.filter_one)
+    dist_off, _ = run(None)
+    assert c_on.done_reason == 'max_steps'
+    assert 1.0 < dist_off < CorrectorSettings().radius_mm     # the policy alone stops short
+    assert dist_on < 0.3

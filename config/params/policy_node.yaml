@@ -72,6 +72,11 @@ policy_node:
     type: bool
     default_value: true
     description: "End the episode when collision is true (as the training environment does)."
+  command_guard:
+    type: bool
+    default_value: true
+    description: "Pass every policy command through the command guard (origami_ros/safety_shield.py, settings in config/safety_shield.yaml): a shield that predicts the arm on the nominal model and keeps its clearance, and a terminal corrector on the measured tip error. false: the policy's command as it is."
+    read_only: true
   warn_period:
     type: double
     default_value: 2.0

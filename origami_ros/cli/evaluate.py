@@ -1,16 +1,21 @@
-"""``origami-eval DIR [--episodes K] [--mcap FILE] [--plot FILE]``: evaluate a checkpoint.
+"""``origami-eval DIR [--episodes K] [--mcap FILE] [--plot FILE] [--no-guard]``: evaluate one.
 
 ``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S]``: success, final
 distance and collisions of each checkpoint over seeded model-error levels (exact; ±0.02-0.20
 absolute and ±5/10/20 % stiffness error; ±10 % force limit; :mod:`origami_ros.robustness`),
-written as ``OUT/robustness.md``, ``.json`` and ``.png`` (success against error).
+written as ``OUT/robustness.md``, ``.json`` and ``.png`` (success against error); every
+checkpoint twice on the same arms, the policy alone and ``+ guard`` (the command guard of
+:mod:`origami_ros.safety_shield`, as deployed); any-goal checkpoints on ``--goals`` planned
+held-out goals.
 
-Runs the deterministic policy on the checkpoint's final design (the environment is
-deterministic, so every episode is the same one; ``--episodes`` repeats it and reports the
-spread, which must be zero), prints a JSON summary (success, final and minimum distance,
-collisions, steps, stiffness), optionally records the episode to MCAP (ROS 2 profile, the same
-topics and types the ROS nodes publish) and draws the tip trajectory with the final arm shape,
-goal and obstacles in 3-D.
+Runs the deterministic policy on the checkpoint's final design, every command through the
+command guard as ``policy_node`` does (:mod:`origami_ros.safety_shield`; ``--no-guard``: the
+policy alone). The environment is deterministic, so every episode is the same one;
+``--episodes`` repeats it and reports the spread, which must be zero. Prints a JSON summary
+(success, final and minimum distance, collisions, steps, stiffness, guard settings),
+optionally records the episode to MCAP (ROS 2 profile, the same topics and types the ROS
+nodes publish) and draws the tip trajectory with the final arm shape, goal and obstacles in
+3-D.
 """
 from __future__ import annotations
 
@@ -22,8 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.envs.tasks import load_task
 from origami_ros.evaluation import plot_episode, run_episode
-from origami_ros.robustness import largest_tolerated_abs_error, robustness, write_report
+from origami_ros.robustness import (
+    held_out_plans,
+    largest_tolerated_abs_error,
+    robustness_with_guard,
+    write_report,
+)
+from origami_ros.safety_shield import guard_for_task, load_guard_settings
 
 
 def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None:
@@ -45,6 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--robustness', action='store_true', help='evaluate over model-error levels')
     ap.add_argument('--seed', type=int, default=0, help='--robustness: seed of the drawn arms')
     ap.add_argument('--out', default='out/robustness', help='--robustness: output folder')
+    ap.add_argument('--no-guard', action='store_true',
+                    help='the policy alone, without the command guard (shield and corrector of '
+                         'config/safety_shield.yaml, on by default as in policy_node)')
+    ap.add_argument('--goals', type=int, default=32,
+                    help='--robustness, any-goal checkpoints: held-out goals planned (seed 2); '
+                         'the planner-feasible ones are the episodes of every level')
     args = ap.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         ap.error('--episodes must be >= 1')
@@ -59,8 +77,13 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f'origami-eval: {e}', file=sys.stderr)
         return 2
-    eps = [run_episode(policy) for _ in range(args.episodes)]
+    guard = None
+    if not args.no_guard:
+        spec = load_task(policy.task, n_modules=policy.n_modules)
+        guard = guard_for_task(spec, *load_guard_settings())
+    eps = [run_episode(policy, guard=guard) for _ in range(args.episodes)]
     s = eps[0].summary()
+    s['guard'] = guard.settings() if guard is not None else None
     finals = np.array([e.distances[-1] for e in eps])
     s.update({'checkpoint': str(args.checkpoint), 'task': policy.task, 'episodes': args.episodes,
               'success_rate': float(np.mean([e.summary()['success'] for e in eps])),
@@ -84,7 +107,11 @@ def _robustness(args) -> int:
         except (FileNotFoundError, ValueError) as e:
             print(f'origami-eval: {e}', file=sys.stderr)
             return 2
-        results[str(c)] = robustness(policy, args.episodes or 32, args.seed)
+        plans = held_out_plans(policy.task, args.goals, n_modules=policy.n_modules) \
+            if policy.design.get('any_goal') else None
+        rows = robustness_with_guard(policy, args.episodes or 32, args.seed, plans=plans)
+        results[str(c)] = rows['policy']
+        results[f'{c} + guard'] = rows['policy + guard']
     write_report(results, Path(args.out))
     print((Path(args.out) / 'robustness.md').read_text())
     for name, rows in results.items():

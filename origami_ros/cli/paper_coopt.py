@@ -160,12 +160,20 @@ def add_robustness_arguments(p: argparse.ArgumentParser) -> None:
                    help='root of <task>/<design>/ checkpoint dirs')
     p.add_argument('--episodes', type=int, default=32, help='episodes per perturbed level')
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--goals', type=int, default=32,
+                   help='any-goal checkpoints: held-out goals planned (seed 2); the '
+                        'planner-feasible ones are the episodes of every level')
     p.add_argument('--out', required=True)
 
 
 def run_robustness(args) -> int:
-    """``origami-eval --robustness`` over every complete checkpoint under ``--checkpoints``."""
-    from origami_ros.robustness import robustness, write_report  # noqa: PLC0415 - lazy
+    """``origami-eval --robustness`` over every complete checkpoint under ``--checkpoints``.
+
+    Every checkpoint twice on the same arms: the policy alone and ``+ guard`` (the command
+    guard of :mod:`origami_ros.safety_shield`); any-goal checkpoints on the planner-feasible
+    plans of ``--goals`` held-out goals (seed 2).
+    """
+    from origami_ros import robustness as rb  # noqa: PLC0415 - lazy (model, envs, torch)
 
     root = Path(args.checkpoints)
     found = list(find_checkpoints(root)) if root.is_dir() else []
@@ -174,12 +182,12 @@ def run_robustness(args) -> int:
         return 2
     results = {}
     for task, design, path in tqdm(found, desc='robustness'):
-        if json.loads((path / 'design.json').read_text()).get('any_goal'):
-            # its observation carries a per-goal plan hint that this evaluation does not build
-            print(f'origami-paper robustness: {task}/{design} is an any-goal checkpoint, skipped '
-                  '(not supported by this evaluation yet)')
-            continue
-        results[f'{task}/{design}'] = robustness(load_policy(path), args.episodes, args.seed)
-    write_report(results, Path(args.out))
+        policy = load_policy(path)
+        plans = rb.held_out_plans(task, args.goals, n_modules=policy.n_modules) \
+            if policy.design.get('any_goal') else None
+        rows = rb.robustness_with_guard(policy, args.episodes, args.seed, plans=plans)
+        results[f'{task}/{design}'] = rows['policy']
+        results[f'{task}/{design} + guard'] = rows['policy + guard']
+        rb.write_report(results, Path(args.out))       # after each checkpoint: progress kept
     print((Path(args.out) / 'robustness.md').read_text())
     return 0

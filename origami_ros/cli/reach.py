@@ -1,19 +1,22 @@
 """``origami-reach``: plan a design for a goal chosen now, then drive there with the policy.
 
     origami-reach --task one_obstacle --goal=-55,5,45 [--checkpoint DIR] [--json]
-        [--mcap FILE] [--plot FILE]
+        [--mcap FILE] [--plot FILE] [--no-guard]
 
 The goal is in mm in the world frame (``base_link``; write ``--goal=-55,5,45`` when it starts
 with a minus sign). Steps: :func:`origami_ros.design.plan_reach` finds a stiffness and a
 collision-free tendon path for the goal on the model; the any-goal policy of the task
 (``checkpoints/<task>/any_goal`` unless ``--checkpoint``) then drives the model arm with that
 design to the goal in closed loop (the training environment's episode: straight arm at D = 0,
-at most 5 mm per tendon a step, 100 steps, a collision ends it).
+at most 5 mm per tendon a step, 100 steps, a collision ends it), every command through the
+command guard as ``policy_node`` does (:mod:`origami_ros.safety_shield`: shield and terminal
+corrector; ``--no-guard``: the policy alone).
 
 Prints one JSON line (``--json``; otherwise the same object indented): ``goal_mm``,
 ``feasible``, ``stiffness``, ``tendon_commands_mm`` (every command the policy sent, in order),
 ``final_tip_mm``, ``final_distance_mm``, ``collided``, ``success``, ``plan_s``, ``steps``,
-plus ``closest_tip_mm`` (infeasible goals), ``plan_final_distance_mm`` and ``checkpoint``.
+plus ``closest_tip_mm`` (infeasible goals), ``plan_final_distance_mm``, ``checkpoint`` and
+``guard`` (its settings, null without).
 
 Exit status: 0 the goal was reached (within 3 mm, no collision); 1 it was not, or the planner
 found it infeasible (then nothing is driven, and the closest reachable point is reported);
@@ -42,6 +45,7 @@ from origami_ros.evaluation import Episode, plot_episode
 from origami_ros.model import ForwardModel
 from origami_ros.paths import default_checkpoint
 from origami_ros.recording import write_offline_episode
+from origami_ros.safety_shield import guard_for_task, load_guard_settings
 
 USAGE = 'three comma-separated numbers x,y,z in mm'
 
@@ -82,6 +86,8 @@ def main(argv=None) -> int:
     ap.add_argument('--plot', default=None, help='write a 3-D plot (PNG) of the episode')
     ap.add_argument('--time-limit', type=float, default=10.0, help='planner time limit, s')
     ap.add_argument('--seed', type=int, default=0, help='planner seed')
+    ap.add_argument('--no-guard', action='store_true',
+                    help='the policy alone, without the command guard (config/safety_shield.yaml)')
     args = ap.parse_args(argv)
 
     def bad(msg: str) -> int:
@@ -125,7 +131,9 @@ def main(argv=None) -> int:
                                f'({plan.final_distance_mm:.2f} mm away)'})
         print(json.dumps(out) if args.json else json.dumps(out, indent=2))
         return 1
-    r = run_policy(policy, [plan], spec)
+    guard = None if args.no_guard else guard_for_task(spec, *load_guard_settings())
+    out['guard'] = guard.settings() if guard is not None else None
+    r = run_policy(policy, [plan], spec, guard=guard)
     steps = int(r['steps'][0])
     cmds = r['commands'][0, 1:steps + 1]
     out.update({'tendon_commands_mm': np.round(cmds, 4).tolist(),

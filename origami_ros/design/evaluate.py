@@ -2,14 +2,18 @@
 
     python -m origami_ros.design.evaluate --task one_obstacle --goals 200 --seed 2
         [--checkpoint DIR] [--out out/any_goal_eval/one_obstacle.json] [--plot FILE]
+        [--shield-margin MM]
 
 Draws ``--goals`` uniform goals from the task's ``goal_region`` with ``--seed`` (the training
 library used seed 1), plans each, and on the planner-feasible ones runs (a) the checkpoint's
 deterministic policy in closed loop and (b) the plan's ``tendon_path`` open loop, both in the
 training environment's dynamics on the exact model, and both again on randomised arms (the
 model errors of ``randomisation`` in ``config/training.yaml``, enabled or not there: the arm
-differs from the design the policy and the plan assume). Reports the planner's feasible count
-and, for each, success rate, median and 95th-percentile final distance and collisions.
+differs from the design the policy and the plan assume). The closed loop runs twice on the same
+arms: the policy alone (``closed_loop*``) and the policy with the command guard
+(``guarded*``: shield and terminal corrector of :mod:`origami_ros.safety_shield`, settings of
+``config/safety_shield.yaml``, what ``policy_node`` deploys). Reports the planner's feasible
+count and, for each, success rate, median and 95th-percentile final distance and collisions.
 Writes JSON (atomic) and optionally a histogram of the final distances (PNG).
 """
 from __future__ import annotations
@@ -28,6 +32,7 @@ from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
 from origami_ros.paths import default_checkpoint, load_config
+from origami_ros.safety_shield import guard_for_task, load_guard_settings
 
 from .goal_library import plan_goals
 from .rollout import run_open_loop, run_policy
@@ -42,10 +47,20 @@ def _stats(r: dict) -> dict:
             'collisions': int(r['collided'].sum())}
 
 
-def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float = 10.0
-             ) -> tuple[dict, dict]:
-    """Run the evaluation (module docstring); returns (summary, raw per-goal arrays)."""
+def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float = 10.0,
+             guard_overrides: dict | None = None) -> tuple[dict, dict]:
+    """Run the evaluation (module docstring); returns (summary, raw per-goal arrays).
+
+    Args:
+        task: task name.
+        checkpoint: any-goal checkpoint directory.
+        n_goals: held-out goals drawn from the region.
+        seed: goal / planner / randomisation seed.
+        time_limit_s: planner time limit per goal, s.
+        guard_overrides: over ``config/safety_shield.yaml`` (``{'shield': {...}, ...}``).
+    """
     spec = load_task(task)
+    shield, corrector = load_guard_settings(guard_overrides)
     policy = load_policy(checkpoint, n_modules=spec.n_modules)
     goals = spec.goal_region.sample(np.random.default_rng(seed), n_goals)
     t0 = time.perf_counter()
@@ -60,35 +75,54 @@ def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float
     if ok:
         closed = run_policy(policy, ok, spec)
         open_ = run_open_loop(ok, spec)
+        guarded = run_policy(policy, ok, spec, guard=guard_for_task(spec, shield, corrector))
         summary['closed_loop'] = _stats(closed)
+        summary['guarded'] = _stats(guarded)
+        summary['guard'] = guard_for_task(spec, shield, corrector).settings()
         summary['open_loop'] = _stats(open_)
         rnd = Randomisation.from_config({**(load_config('training').get('randomisation') or {}),
                                          'enabled': True})
         if rnd is not None:
             summary['randomisation'] = rnd.as_dict()
-            summary['closed_loop_randomised'] = _stats(run_policy(policy, ok, spec, rnd, seed))
-            summary['open_loop_randomised'] = _stats(run_open_loop(ok, spec, rnd, seed))
+            cr = run_policy(policy, ok, spec, rnd, seed)
+            gr = run_policy(policy, ok, spec, rnd, seed, guard=guard_for_task(spec, shield,
+                                                                             corrector))
+            orr = run_open_loop(ok, spec, rnd, seed)
+            summary['closed_loop_randomised'] = _stats(cr)
+            summary['guarded_randomised'] = _stats(gr)
+            summary['open_loop_randomised'] = _stats(orr)
+            raw['randomised'] = {'closed_final_distance_mm': cr['final_distance_mm'],
+                                 'guarded_final_distance_mm': gr['final_distance_mm'],
+                                 'open_final_distance_mm': orr['final_distance_mm']}
         raw['closed_final_distance_mm'] = closed['final_distance_mm']
+        raw['guarded_final_distance_mm'] = guarded['final_distance_mm']
         raw['open_final_distance_mm'] = open_['final_distance_mm']
     return summary, raw
 
 
 def plot_distances(raw: dict, path, title: str) -> None:
-    """Histogram of final distances, closed vs open loop (PNG, atomic)."""
+    """Histograms of final distances: policy, policy + guard, open loop (PNG, atomic).
+
+    Left the exact model, right the randomised arms (when evaluated).
+    """
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt  # noqa: PLC0415 - lazy: after choosing the Agg backend
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    panels = [('exact model', raw)] + ([('randomised arm', raw['randomised'])]
+                                       if 'randomised' in raw else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 3.5), squeeze=False)
     bins = np.logspace(-2, 2.5, 40)
-    for k, lab in (('closed_final_distance_mm', 'policy (closed loop)'),
-                   ('open_final_distance_mm', 'plan tendon_path (open loop)')):
-        if k in raw:
-            ax.hist(np.maximum(raw[k], 1e-2), bins=bins, alpha=0.6, label=lab)
-    ax.axvline(3.0, color='k', lw=1, ls='--', label='3 mm success')
-    ax.set_xscale('log')
-    ax.set_xlabel('final distance to goal (mm)')
-    ax.set_ylabel('goals')
-    ax.set_title(title)
-    ax.legend(fontsize=8)
+    for ax, (name, data) in zip(axes[0], panels):
+        for k, lab in (('closed_final_distance_mm', 'policy (closed loop)'),
+                       ('guarded_final_distance_mm', 'policy + guard (closed loop)'),
+                       ('open_final_distance_mm', 'plan tendon_path (open loop)')):
+            if k in data:
+                ax.hist(np.maximum(data[k], 1e-2), bins=bins, alpha=0.5, label=lab)
+        ax.axvline(3.0, color='k', lw=1, ls='--', label='3 mm success')
+        ax.set_xscale('log')
+        ax.set_xlabel('final distance to goal (mm)')
+        ax.set_ylabel('goals')
+        ax.set_title(f'{title}, {name}', fontsize=9)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     tmp = str(path) + '.tmp.png'
     fig.savefig(tmp, dpi=110)
@@ -105,9 +139,12 @@ def main(argv=None) -> int:
     ap.add_argument('--checkpoint', default=None)
     ap.add_argument('--out', default=None)
     ap.add_argument('--plot', default=None)
+    ap.add_argument('--shield-margin', type=float, default=None,
+                    help='shield margin (mm) over config/safety_shield.yaml (ablation)')
     a = ap.parse_args(argv)
     ck = a.checkpoint or default_checkpoint(a.task, 'any_goal')
-    summary, raw = evaluate(a.task, ck, a.goals, a.seed)
+    over = None if a.shield_margin is None else {'shield': {'margin_mm': a.shield_margin}}
+    summary, raw = evaluate(a.task, ck, a.goals, a.seed, guard_overrides=over)
     out = Path(a.out or f'out/any_goal_eval/{a.task}.json')
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + '.tmp')

@@ -177,7 +177,7 @@ class PolicyNode(OrigamiNode):
             step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm(),
             max_steps=self._max_steps(), input_timeout=p.input_timeout,
             wait_updates=p.wait_state_updates, stop_on_collision=p.stop_on_collision,
-            resync_tolerance_mm=p.resync_tolerance / MM)
+            resync_tolerance_mm=p.resync_tolerance / MM, guard=self._make_guard())
         self.ready = False
         self.inference_times: list[float] = []
         self._done_announced = False
@@ -469,6 +469,20 @@ class PolicyNode(OrigamiNode):
         return response
 
     # the step ---------------------------------------------------------------------------
+    def _make_guard(self):
+        """The command guard's one-arm filter (parameter ``command_guard``), or None."""
+        if not self.params.command_guard:
+            return None
+        # lazy: the guard's model kernels only when it is on
+        from origami_ros.safety_shield import (  # noqa: PLC0415
+            CommandGuard,
+            load_guard_settings,
+        )
+        shield, corrector = load_guard_settings()
+        guard = CommandGuard(self.task.obstacles, self.n, shield=shield, corrector=corrector,
+                             step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm())
+        return guard.filter_one
+
     def _act(self, obs):
         t0 = time.perf_counter()
         a = self.policy.act(obs)
