@@ -13,6 +13,11 @@ shield:
   # forward kinematics of the measured chords must reproduce the measured tip to this (mm),
   # else the state is not trusted and the command is held
   fk_tolerance_mm: 1.0
+  # predict also with the design scaled by 1 -+ ensemble_rel (a softer and a stiffer arm) and
+  # keep the smallest predicted distance: the real arm's stiffness is never the design's
+  ensemble_rel: 0.2
+  # count a predicted approach to an obstacle 1 + approach_factor times (ablation knob; 0 = off)
+  approach_factor: 0.0
 corrector:
   enabled: true
   # damped least squares on the measured tip error takes over this close to the goal (mm)

@@ -27,7 +27,11 @@ is the measured arm plus the nominal model's change: every arm segment end point
 equilibrium followed quasi-statically along the commands actually sent (warm-started, one
 batched solve per candidate) and ``measured`` is the forward kinematics of the measured chords.
 On the exact model the prediction is exact; under stiffness error only the *change* over one
-step (<= 5 mm per tendon) is mispredicted, not the arm's offset from the nominal shape. A
+step (<= 5 mm per tendon) is mispredicted, not the arm's offset from the nominal shape. That
+change can still be off by a millimetre or more where the real arm's joints start to fold or
+its tendons stall at other tensions than the nominal's, so the prediction is made with a small
+ensemble (``ensemble_rel``: the nominal design and the design scaled by ``1 -+ 0.2``, each
+followed along the commands sent) and the smallest predicted distance counts. A
 candidate is safe when its predicted smallest segment-obstacle distance is at least
 ``clearance + margin_mm`` (the 1 mm success clearance is never loosened), or, where the arm is
 already closer than that, when it does not come closer. Candidates, tried in order of how much
@@ -43,7 +47,7 @@ defaults come from ``config/safety_shield.yaml``.
 from __future__ import annotations
 
 import itertools
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numba
 import numpy as np
@@ -54,6 +58,7 @@ from origami_ros.envs.collision import (
     obstacle_arrays,
     segment_rectangle_distance,
 )
+from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.model import Equilibrium, ForwardModel
 from origami_ros.model.kinematics import poses_many
 from origami_ros.model.sensitivity import tip_jacobian
@@ -79,12 +84,20 @@ class ShieldSettings:
         scales: fractions of the (masked) proposed step tried, largest first.
         fk_tolerance_mm: largest tolerated difference between the forward kinematics of the
             measured chords and the measured tip, mm; beyond it the command is held.
+        approach_factor: a predicted approach to an obstacle (the drop of the smallest
+            distance) is counted ``1 + approach_factor`` times, for the real arm's larger
+            motion under stiffness error.
+        ensemble_rel: besides the nominal design, predict with the design scaled by
+            ``1 -+ ensemble_rel`` (a softer and a stiffer arm, each followed along the same
+            commands) and keep the smallest predicted distance; 0: the nominal model only.
     """
 
     enabled: bool = True
     margin_mm: float = 0.5
     scales: tuple[float, ...] = (1.0, 0.5, 0.25)
     fk_tolerance_mm: float = 1.0
+    approach_factor: float = 0.0
+    ensemble_rel: float = 0.2
 
     def __post_init__(self):
         if not (np.isfinite(self.margin_mm) and self.margin_mm >= 0.0):
@@ -93,6 +106,10 @@ class ShieldSettings:
         if not sc or any(not (0.0 < s <= 1.0) for s in sc):
             raise ValueError(f'shield scales must be fractions in (0, 1], got {self.scales!r}')
         object.__setattr__(self, 'scales', tuple(sorted(sc, reverse=True)))
+        if not (np.isfinite(self.approach_factor) and self.approach_factor >= 0.0):
+            raise ValueError(f'shield approach_factor must be >= 0, got {self.approach_factor!r}')
+        if not (np.isfinite(self.ensemble_rel) and 0.0 <= self.ensemble_rel < 0.9):
+            raise ValueError(f'shield ensemble_rel must be in [0, 0.9), got {self.ensemble_rel!r}')
         if not (np.isfinite(self.fk_tolerance_mm) and self.fk_tolerance_mm > 0.0):
             raise ValueError(f'shield fk_tolerance_mm must be > 0, got {self.fk_tolerance_mm!r}')
 
@@ -206,7 +223,14 @@ class CommandGuard:
                                     clearance=p.clearance)
         self.threshold_mm = p.clearance + (self.shield.margin_mm if self.shield else 0.0)
         self._factors = _candidate_factors(self.shield.scales) if self.shield else None
-        self._eq: Equilibrium | None = None       # nominal equilibria of the current commands
+        # the shield's predictors: (stiffness factor, model); the nominal design first
+        self._members: list[tuple[float, ForwardModel]] = [(1.0, self.model)]
+        if self.shield is not None and self.shield.ensemble_rel > 0.0:
+            wide = ForwardModel(n_modules=self.n, params=replace(
+                p, s_min=TRUE_STIFFNESS_RANGE[0], s_max=TRUE_STIFFNESS_RANGE[1]))
+            self._members += [(1.0 - self.shield.ensemble_rel, wide),
+                              (1.0 + self.shield.ensemble_rel, wide)]
+        self._tracked: dict[float, Equilibrium] = {}   # equilibria of the current commands
         self.last: dict = {}
 
     @property
@@ -220,27 +244,34 @@ class CommandGuard:
                 'corrector': asdict(self.corrector) if self.corrector else None}
 
     # ------------------------------------------------------------------ nominal tracking
-    def _nominal(self, d_cur: np.ndarray, S: np.ndarray) -> Equilibrium:
-        """Nominal equilibria at the current commands, re-solved where they are not tracked.
+    def _nominal(self, d_cur: np.ndarray, S: np.ndarray, member: int = 0) -> Equilibrium:
+        """Equilibria of a predictor at the current commands, re-solved where not tracked.
 
         The tracked equilibria follow the commands the guard let through; an arm whose command
         or design differs from the tracked one (a new episode, a command changed elsewhere) is
         solved again from the straight arm along the straight path to its command.
+
+        Args:
+            d_cur: (B, 3) current commands, mm.
+            S: (B, 3N) the nominal design.
+            member: index into the predictors (0: the nominal model and design).
         """
+        factor, model = self._members[member]
+        S = S * factor
         B = d_cur.shape[0]
-        eq = self._eq
+        eq = self._tracked.get(factor)
         if eq is None or len(eq) != B:
             stale = np.ones(B, dtype=bool)
         else:
             stale = (np.abs(eq.command - d_cur).max(axis=1) > 1e-9) | \
                 (np.abs(eq.stiffness - S).max(axis=1) > 1e-12)
         if stale.all():
-            self._eq = self.model.solve_batch(d_cur, S)
+            self._tracked[factor] = model.solve_batch(d_cur, S)
         elif stale.any():
-            fresh = self.model.solve_batch(d_cur[stale], S[stale])
+            fresh = model.solve_batch(d_cur[stale], S[stale])
             for f in fields(Equilibrium):
-                getattr(self._eq, f.name)[stale] = getattr(fresh, f.name)
-        return self._eq
+                getattr(eq, f.name)[stale] = getattr(fresh, f.name)
+        return self._tracked[factor]
 
     def _measured_segments(self, chords: np.ndarray, tip: np.ndarray, eq: Equilibrium):
         """Segments of the measured arm (FK of its chords) and whether they are trusted."""
@@ -360,11 +391,10 @@ class CommandGuard:
         prop = np.clip(np.clip(prop, d_cur - self.step_limit_mm, d_cur + self.step_limit_mm),
                        0.0, self.d_max_mm)
         if self.shield is None or len(self.obstacles) == 0:
-            self._eq = self.model.solve_batch(prop, S, start=eq)
+            self._tracked[1.0] = self.model.solve_batch(prop, S, start=eq)
             self.last = {'mode': mode, 'predicted_distance_mm': pred}
             return prop
-        out, nom = self._shield(d_cur, prop, chords, tip, S, eq, mode, pred)
-        self._eq = nom
+        out = self._shield(d_cur, prop, chords, tip, S, eq, mode, pred)
         self.last = {'mode': mode, 'predicted_distance_mm': pred}
         return out
 
@@ -378,42 +408,58 @@ class CommandGuard:
                            np.reshape(stiffness, (1, 3 * self.n)), np.reshape(goal, (1, 3)))[0]
 
     def _shield(self, d_cur, prop, chords, tip, S, eq, mode, pred):
-        """Pick the first safe candidate per arm (module docstring); fills ``mode``/``pred``."""
+        """Pick the first safe candidate per arm (module docstring); fills ``mode``/``pred``.
+
+        Returns the commands (B, 3); the predictors' tracked equilibria move to them.
+        """
         (m0, m1), trusted = self._measured_segments(chords, tip, eq)
-        n0, n1 = arm_segments(eq.plate_poses, self.geometry)
         now = self._distance(m0, m1)                      # measured clearance (B,)
         need = np.minimum(self.threshold_mm, now)         # closer already: do not come closer
+        members = []                                      # (factor, model, eq now, segments)
+        for k, (factor, model) in enumerate(self._members):
+            e = eq if k == 0 else self._nominal(d_cur, S, k)
+            members.append((factor, model, e, arm_segments(e.plate_poses, self.geometry)))
+        chosen = [Equilibrium(**{f.name: np.array(getattr(e, f.name), copy=True)
+                                 for f in fields(Equilibrium)}) for _, _, e, _ in members]
         out = d_cur.copy()
-        nom = Equilibrium(**{f.name: np.array(getattr(eq, f.name), copy=True)
-                             for f in fields(Equilibrium)})
         todo = trusted & np.any(np.abs(prop - d_cur) > 0.0, axis=1)
         mode[~trusted] = UNTRUSTED
         pred[~trusted] = now[~trusted]
         pred[trusted & ~todo] = now[trusted & ~todo]
         step = prop - d_cur
+        a = self.shield.approach_factor
         for c, f in enumerate(self._factors):
             idx = np.nonzero(todo)[0]
             if idx.size == 0:
                 break
             cand = np.clip(d_cur[idx] + f * step[idx], 0.0, self.d_max_mm)
-            sol = self.model.solve_batch(cand, S[idx], start=eq[idx])
-            c0, c1 = arm_segments(sol.plate_poses, self.geometry)
-            p0 = m0[idx] + (c0 - n0[idx])
-            p1 = m1[idx] + (c1 - n1[idx])
-            dist = self._distance(p0, p1)
-            ok = sol.converged & (dist >= need[idx])
+            dist = np.full(idx.size, np.inf)
+            conv = np.ones(idx.size, dtype=bool)
+            sols = []
+            for factor, model, e, (n0, n1) in members:
+                sol = model.solve_batch(cand, S[idx] * factor, start=e[idx])
+                c0, c1 = arm_segments(sol.plate_poses, self.geometry)
+                dist = np.minimum(dist, self._distance(m0[idx] + (c0 - n0[idx]),
+                                                       m1[idx] + (c1 - n1[idx])))
+                conv &= sol.converged
+                sols.append(sol)
+            # an approach may be larger on the real arm than predicted: count it 1 + a times
+            ok = conv & (dist - a * np.maximum(now[idx] - dist, 0.0) >= need[idx])
             take = idx[ok]
             out[take] = cand[ok]
             pred[take] = dist[ok]
             if c > 0:
                 mode[take] = SHRUNK
-            for fl in fields(Equilibrium):
-                getattr(nom, fl.name)[take] = getattr(sol, fl.name)[ok]
+            for nom, sol in zip(chosen, sols):
+                for fl in fields(Equilibrium):
+                    getattr(nom, fl.name)[take] = getattr(sol, fl.name)[ok]
             todo[take] = False
         held = np.nonzero(todo)[0]
         mode[held] = HELD
         pred[held] = now[held]
-        return out, nom
+        for (factor, _, _, _), nom in zip(members, chosen):
+            self._tracked[factor] = nom
+        return out
 
 
 def guard_for_task(spec, shield: ShieldSettings | None, corrector: CorrectorSettings | None,

@@ -55,8 +55,11 @@ def _applied(js: JointState) -> np.ndarray:
 def rig(module_process, test_node, tmp_path_factory):
     ckpt = scripted_checkpoint(small_checkpoint(), tmp_path_factory.mktemp('ck') / 'scripted',
                                [1.0, 0.5, 0.0])
+    # command_guard off: the scripted pulls must go far (the guard would hold them at the
+    # one_obstacle wall); the guard's commands lie between the last command and the policy's,
+    # so the step rule checked here holds with it too (test_safety_shield.py)
     policy = {'checkpoint': str(ckpt), 'rate_hz': 20.0, 'max_steps': -1,
-              'stop_on_collision': False, 'warn_period': 5.0}
+              'stop_on_collision': False, 'warn_period': 5.0, 'command_guard': False}
     tn = test_node
     r = dict(tn=tn, start=module_process, policy_params=policy,
              cmds=tn.collect(Float64MultiArray, '/tendon_command', qos=qos_history(),

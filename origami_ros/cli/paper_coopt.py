@@ -23,16 +23,18 @@ from origami_ros.coopt.checkpoint import is_complete, load_policy
 # use them, so that origami-paper's other subcommands start without them.
 
 
-def find_checkpoints(root: Path):
-    """Complete fixed-goal checkpoints ``<root>/<task>/<design>/``: yields (task, design, path).
+def find_checkpoints(root: Path, any_goal: bool = False):
+    """Complete checkpoints ``<root>/<task>/<design>/``: yields (task, design, path).
 
     The any-goal checkpoints (``design.json`` with ``any_goal``; ``<task>/any_goal``) are not
-    the paper's fixed-goal results and are left out (``python -m origami_ros.design.evaluate``
-    evaluates them).
+    the paper's fixed-goal results and are left out unless ``any_goal``
+    (``python -m origami_ros.design.evaluate`` evaluates them; the robustness evaluation
+    includes them).
     """
     for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
         for d in sorted(p for p in task_dir.iterdir() if p.is_dir()):
-            if is_complete(d) and not json.loads((d / 'design.json').read_text()).get('any_goal'):
+            if is_complete(d) and (any_goal or not json.loads(
+                    (d / 'design.json').read_text()).get('any_goal')):
                 yield task_dir.name, d.name, d
 
 
@@ -176,7 +178,7 @@ def run_robustness(args) -> int:
     from origami_ros import robustness as rb  # noqa: PLC0415 - lazy (model, envs, torch)
 
     root = Path(args.checkpoints)
-    found = list(find_checkpoints(root)) if root.is_dir() else []
+    found = list(find_checkpoints(root, any_goal=True)) if root.is_dir() else []
     if not found:
         print(f'origami-paper robustness: no complete checkpoints under {root}')
         return 2

@@ -2,7 +2,7 @@
 
     python -m origami_ros.design.evaluate --task one_obstacle --goals 200 --seed 2
         [--checkpoint DIR] [--out out/any_goal_eval/one_obstacle.json] [--plot FILE]
-        [--shield-margin MM]
+        [--guard-set shield.margin_mm=0.5 ...]
 
 Draws ``--goals`` uniform goals from the task's ``goal_region`` with ``--seed`` (the training
 library used seed 1), plans each, and on the planner-feasible ones runs (a) the checkpoint's
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+import yaml
 
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.randomisation import Randomisation
@@ -130,6 +131,23 @@ def plot_distances(raw: dict, path, title: str) -> None:
     os.replace(tmp, path)
 
 
+def parse_guard_set(items: list[str]) -> dict:
+    """``['shield.margin_mm=1.0', ...]`` -> ``{'shield': {'margin_mm': 1.0}}`` (YAML values).
+
+    Raises:
+        ValueError: an item that is not ``shield.KEY=VALUE`` or ``corrector.KEY=VALUE``.
+    """
+    over: dict = {}
+    for item in items:
+        key, sep, val = item.partition('=')
+        sec, dot, name = key.partition('.')
+        if not sep or not dot or sec not in ('shield', 'corrector') or not name:
+            raise ValueError(f'--guard-set {item!r}: expected shield.KEY=VALUE or '
+                             'corrector.KEY=VALUE')
+        over.setdefault(sec, {})[name] = yaml.safe_load(val)
+    return over
+
+
 def main(argv=None) -> int:
     """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -139,11 +157,15 @@ def main(argv=None) -> int:
     ap.add_argument('--checkpoint', default=None)
     ap.add_argument('--out', default=None)
     ap.add_argument('--plot', default=None)
-    ap.add_argument('--shield-margin', type=float, default=None,
-                    help='shield margin (mm) over config/safety_shield.yaml (ablation)')
+    ap.add_argument('--guard-set', action='append', default=[], metavar='SECTION.KEY=VALUE',
+                    help='override config/safety_shield.yaml (ablations), e.g. '
+                         'shield.margin_mm=1.0 or corrector.enabled=false; repeatable')
     a = ap.parse_args(argv)
     ck = a.checkpoint or default_checkpoint(a.task, 'any_goal')
-    over = None if a.shield_margin is None else {'shield': {'margin_mm': a.shield_margin}}
+    try:
+        over = parse_guard_set(a.guard_set)
+    except ValueError as e:
+        ap.error(str(e))
     summary, raw = evaluate(a.task, ck, a.goals, a.seed, guard_overrides=over)
     out = Path(a.out or f'out/any_goal_eval/{a.task}.json')
     out.parent.mkdir(parents=True, exist_ok=True)

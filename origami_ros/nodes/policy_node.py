@@ -24,7 +24,12 @@ arm's state jumps (a reset, a restarted simulator, another publisher; every ``/j
 the episode is checked, so a jump the arm came back from counts too) or ``/stiffness_ready``
 turns false mid-episode, the episode ends (``/episode_done`` true, the reason on ``~/status``)
 and the tendons are released ``step_limit`` per step. A policy node that starts (or restarts) on
-a loaded arm releases it before its first episode.
+a loaded arm releases it before its first episode. With ``command_guard`` (default true) every
+policy command first goes through the command guard (:mod:`origami_ros.safety_shield`, settings
+in ``config/safety_shield.yaml``): a shield that predicts the arm for the command on the nominal
+model and shrinks or holds a step that would break the clearance margin, and a terminal
+corrector that servos on the measured tip error near the goal; the offline evaluations run the
+same code (``origami-eval``, ``origami-reach``; ``--no-guard`` there for the policy alone).
 
 Subscriptions (reliable, volatile, depth 10 unless noted; relative names):
 
@@ -481,6 +486,11 @@ class PolicyNode(OrigamiNode):
         shield, corrector = load_guard_settings()
         guard = CommandGuard(self.task.obstacles, self.n, shield=shield, corrector=corrector,
                              step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm())
+        # load its kernels now, not inside the first policy tick (that would stall the callbacks)
+        S = np.full(3 * self.n, 1.0)
+        eq = guard.model.solve(np.zeros(3), S)
+        guard.filter_one(np.zeros(3), np.array([1.0, 0.0, 0.0]), eq.chords, eq.tip_position, S,
+                         eq.tip_position + [1.0, 0.0, 0.0])
         return guard.filter_one
 
     def _act(self, obs):
