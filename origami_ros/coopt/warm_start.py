@@ -26,6 +26,7 @@ import torch
 
 from origami_ros.envs.collision import in_collision
 from origami_ros.envs.core import ReachCore
+from origami_ros.envs.scripted import scripted_episodes
 from origami_ros.envs.tasks import TaskSpec
 from origami_ros.model import ForwardModel
 
@@ -141,20 +142,9 @@ def demonstrations(venv_core: ReachCore, pairs: dict,
     """
     S = np.asarray(pairs['stiffness'], dtype=np.float64)
     D = np.asarray(pairs['displacement_mm'], dtype=np.float64)
-    core = venv_core
-    core.set_stiffness(S)
-    core.reset()
-    obs, act = [], []
-    alive = np.ones(len(S), dtype=bool)
-    for _ in range(core.task.max_steps):
-        a = np.clip((D - core.d_cmd) / action_max_mm, -1.0, 1.0)
-        obs.append(core.observation()[alive])
-        act.append(a[alive])
-        _, term, _, _ = core.step(a)
-        alive &= ~term
-        if not alive.any():
-            break
-    return np.concatenate(obs), np.concatenate(act).astype(np.float32)
+    venv_core.set_stiffness(S)
+    venv_core.reset()
+    return scripted_episodes(venv_core, lambda core: D, action_max_mm)
 
 
 def behaviour_clone(model, vec, obs: np.ndarray, act: np.ndarray, epochs: int = 30,

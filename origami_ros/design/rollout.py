@@ -11,6 +11,7 @@ import numpy as np
 
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.goals import GoalLibrary, plan_hint
+from origami_ros.envs.scripted import scripted_episodes
 from origami_ros.envs.tasks import TaskSpec, observation_size
 
 from .planner import ReachPlan
@@ -157,20 +158,12 @@ def library_demonstrations(core: ReachCore, library: GoalLibrary, n: int, seed: 
     core.obs_size = observation_size(core.n) + draw['hint'].shape[1]
     way, final = draw['hint'][:, :3], draw['hint'][:, 3:]
     passed = np.zeros(n, dtype=bool)
-    alive = np.ones(n, dtype=bool)
-    obs, act = [], []
-    step = core.task.action_max_mm
-    for _ in range(core.task.max_steps):
-        passed |= np.all(np.abs(core.d_cmd - way) < 1e-9, axis=1)
-        target = np.where(passed[:, None], final, way)
-        a = np.clip((target - core.d_cmd) / step, -1.0, 1.0)
-        obs.append(core.observation()[alive])
-        act.append(a[alive])
-        _, term, _, _ = core.step(a)
-        alive &= ~term
-        if not alive.any():
-            break
-    return np.concatenate(obs), np.concatenate(act).astype(np.float32)
+
+    def target(c: ReachCore) -> np.ndarray:
+        np.logical_or(passed, np.all(np.abs(c.d_cmd - way) < 1e-9, axis=1), out=passed)
+        return np.where(passed[:, None], final, way)
+
+    return scripted_episodes(core, target, core.task.action_max_mm)
 
 
 def evaluate_library(act, library: GoalLibrary, spec: TaskSpec, n: int, seed: int,
