@@ -332,16 +332,22 @@ class CommandGuard:
         command and drops out of the step.
         """
         c = self.corrector
-        stalled = np.asarray(e.mode) == STALL
-        if stalled.any():
-            e = Equilibrium(**{**e.__dict__, 'mode': np.where(stalled, TAUT, e.mode)})
-        J = tip_jacobian(self.model, e)[:, -3:]
         lam2 = c.damping ** 2
-        step = c.gain * J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), err)
+        mode = np.asarray(e.mode)
+        stalled = mode == STALL
+
+        def dls(pull):
+            # a stalled tendon that is not released stays stalled (constant tension, its
+            # displacement free): the Jacobian of the others is the one with it stalled
+            m = np.where(stalled & ~pull, TAUT, mode)
+            J = tip_jacobian(self.model, Equilibrium(**{**e.__dict__, 'mode': m}))[:, -3:]
+            J = np.where(pull[None, :], 0.0, J)
+            return c.gain * J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), err)
+
+        step = dls(np.zeros(3, dtype=bool))
         pull = stalled & (step > 0.0)
         if pull.any():                          # cannot pull further: solve without them
-            J = np.where(pull[None, :], 0.0, J)
-            step = c.gain * J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), err)
+            step = dls(pull)
         release = stalled & ~pull
         op = np.where(release, np.asarray(e.tendon_displacement), d_cur)
         return np.where(pull, d_cur, op + step)
