@@ -1,28 +1,44 @@
 #!/usr/bin/env python3
-"""A/B speed of the forward model: this checkout against another one, in one process.
+"""A/B speed of the forward model: this checkout against a git commit, in one process.
 
-    git -C . archive <old-commit> origami_ros config | tar -x -C /tmp/old
-    python benchmarks/bench_model_ab.py --old /tmp/old [--reps 15] [--out out/bench_model_ab.json]
+    NUMBA_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_model_ab.py --old-ref fb1be87 \
+        [--reps 40] [--out out/bench_model_ab.json]
 
-Loads the other checkout's ``origami_ros`` under another package name beside this one and
-times both ``ForwardModel``s on the same inputs (5 modules, batch B, random designs): a warm
-walk (every tendon moves <= 5 mm per step from the previous equilibrium) and cold solves from
-the straight arm. The two versions alternate, rep by rep (which one goes first alternates too),
-so a shared, loaded machine slows both alike; process CPU time and wall time are both recorded
-and the ratio new / old is reported per rep and as the ratio of medians. The tips of the two
-versions are compared as well (they must agree). Use one numba thread
-(``NUMBA_NUM_THREADS=1``) for the steadiest numbers.
+``--old-ref REF`` extracts ``origami_ros/`` and ``config/`` of commit ``REF`` of this
+repository (``git archive REF origami_ros config``) into ``--cache-dir``/<full sha> (default
+``/tmp/origami_ros_ab``; reused when it is already there, so numba's cache of the old
+kernels is reused as well) and benchmarks this checkout against it. ``fb1be87`` is the
+commit just before the kernels were split (``git log --oneline -1 e04df92^``).
+``--old PATH`` takes an existing tree instead (one holding ``origami_ros/``). An A/A run
+(``--old-ref HEAD`` on an unchanged checkout) shows the noise of the machine.
+
+The other tree's ``origami_ros`` is imported under another package name beside this one and
+both ``ForwardModel``s are timed on the same inputs (5 modules, batch B, random designs):
+a warm walk (every tendon moves <= 5 mm per step from the previous equilibrium) and cold
+solves from the straight arm. The two versions alternate rep by rep in the order
+ABBA ABBA ... (old, new, new, old, ...), so a drift of the machine's load hits both alike;
+process CPU time and wall time are both recorded. Reported per case: the ratio of the
+medians (speed new / old, > 1: the new code is faster), and the per-rep ratios' median,
+quartiles, range and a bootstrap 95 % interval of their median. The tips of the two versions
+are compared (they must agree to 1e-9 mm; the largest difference is reported). The load
+average is recorded before and after. Use one numba thread (``NUMBA_NUM_THREADS=1``) and
+``nice`` on a shared machine.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import importlib.util
+import io
 import os
 import statistics
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
+from types import ModuleType
 
 import numba
 import numpy as np
@@ -32,9 +48,55 @@ from origami_ros.model import ForwardModel
 
 from _report import cpu_model, write_report
 
+REPO = Path(__file__).resolve().parents[1]
+CASES = ('warm_cpu', 'warm_wall', 'cold_cpu', 'cold_wall')
 
-def load_other(root: Path, name: str = 'origami_ros_old'):
-    """The ``origami_ros.model`` package of the checkout at ``root``, imported as ``name``."""
+
+def extract_ref(ref: str, cache_dir: Path, repo: Path = REPO) -> tuple[Path, str]:
+    """Export ``origami_ros/`` and ``config/`` of commit ``ref`` into ``cache_dir``/<sha>.
+
+    Args:
+        ref: any git revision naming a commit of ``repo``.
+        cache_dir: parent folder of the exported trees.
+        repo: the git repository.
+
+    Returns:
+        ``(root, sha)``: the exported tree (holds ``origami_ros/``) and the full commit hash.
+
+    Raises:
+        SystemExit: when ``ref`` is not a commit of ``repo``.
+    """
+    res = subprocess.run(['git', '-C', str(repo), 'rev-parse', '--verify', '--quiet',
+                          f'{ref}^{{commit}}'], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f'--old-ref {ref!r} is not a commit of {repo}')
+    sha = res.stdout.strip()
+    root = cache_dir / sha
+    if (root / 'origami_ros' / '__init__.py').is_file():
+        return root, sha
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tar = subprocess.run(['git', '-C', str(repo), 'archive', '--format=tar', sha,
+                          'origami_ros', 'config'], capture_output=True, check=True).stdout
+    tmp = Path(tempfile.mkdtemp(prefix=f'.{sha[:12]}-', dir=cache_dir))
+    with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
+        tf.extractall(tmp, filter='data')
+    try:
+        tmp.rename(root)             # atomic: a half-written export is never used
+    except OSError:                  # another run exported it meanwhile
+        subprocess.run(['rm', '-rf', str(tmp)], check=True)
+    return root, sha
+
+
+def load_other(root: Path, name: str = 'origami_ros_old') -> ModuleType:
+    """The ``origami_ros.model`` package of the tree at ``root``, imported as ``name``.
+
+    Args:
+        root: folder holding the other ``origami_ros/`` package.
+        name: package name to import it under (must differ from ``origami_ros``).
+
+    Returns:
+        The other tree's ``model`` subpackage.
+    """
     pkg = root / 'origami_ros'
     spec = importlib.util.spec_from_file_location(name, pkg / '__init__.py',
                                                   submodule_search_locations=[str(pkg)])
@@ -58,18 +120,37 @@ def run_case(fm, S, walk, Dc) -> tuple[float, float, float, float, np.ndarray]:
     return warm[0], warm[1], cold[0], cold[1], np.concatenate([e.tip_position, ec.tip_position])
 
 
-def main(argv=None) -> int:
+def spread(ratios: list[float], seed: int = 0, n_boot: int = 2000) -> dict:
+    """Median, quartiles, range and bootstrap 95 % interval of the median of per-rep ratios."""
+    r = np.asarray(ratios)
+    boot = np.median(np.random.default_rng(seed).choice(r, (n_boot, r.size)), axis=1)
+    q1, med, q3 = np.percentile(r, [25, 50, 75])
+    return {'median': float(med), 'q1': float(q1), 'q3': float(q3), 'min': float(r.min()),
+            'max': float(r.max()), 'median_ci95': [float(np.percentile(boot, 2.5)),
+                                                   float(np.percentile(boot, 97.5))]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the A/B benchmark; returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--old', required=True, type=Path,
-                    help='root of the other checkout (holds origami_ros/ and config/)')
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument('--old-ref', help='git commit of this repository to compare against')
+    src.add_argument('--old', type=Path, help='root of another tree (holds origami_ros/)')
+    ap.add_argument('--cache-dir', type=Path, default=Path('/tmp/origami_ros_ab'),
+                    help='where --old-ref exports go (one folder per commit, reused)')
     ap.add_argument('--out', default='out/bench_model_ab.json')
     ap.add_argument('--batch', type=int, default=128)
     ap.add_argument('--steps', type=int, default=20)
-    ap.add_argument('--reps', type=int, default=15)
+    ap.add_argument('--reps', type=int, default=40)
     ap.add_argument('--seed', type=int, default=0)
     args = ap.parse_args(argv)
 
-    old = load_other(args.old.resolve())
+    if args.old_ref is not None:
+        old_root, old_sha = extract_ref(args.old_ref, args.cache_dir.resolve())
+    else:
+        old_root, old_sha = args.old.resolve(), None
+    load_before = os.getloadavg()
+    old = load_other(old_root)
     n, B = 5, args.batch
     models = {'old': old.ForwardModel(n), 'new': ForwardModel(n)}
     rng = np.random.default_rng(args.seed)
@@ -81,41 +162,52 @@ def main(argv=None) -> int:
     tips = {}
     for name, fm in models.items():           # JIT load / compile, outside the timings
         tips[name] = run_case(fm, S, walk[:2], Dc)[4]
-    t = {name: {'warm_cpu': [], 'warm_wall': [], 'cold_cpu': [], 'cold_wall': []}
-         for name in models}
+    t = {name: {key: [] for key in CASES} for name in models}
     for rep in range(args.reps):
         order = ('old', 'new') if rep % 2 == 0 else ('new', 'old')
         for name in order:
             wc, ww, cc, cw, tips[name] = run_case(models[name], S, walk, Dc)
-            for key, v in zip(('warm_cpu', 'warm_wall', 'cold_cpu', 'cold_wall'),
-                              (wc, ww, cc, cw)):
+            for key, v in zip(CASES, (wc, ww, cc, cw)):
                 t[name][key].append(v)
         speed = {c: t['old'][f'{c}_cpu'][-1] / t['new'][f'{c}_cpu'][-1] for c in ('warm', 'cold')}
         print(f"rep {rep + 1:2d}: speed new/old (CPU time) warm {speed['warm']:.3f}, "
               f"cold {speed['cold']:.3f}", flush=True)
+    tip_diff = float(np.abs(tips['new'] - tips['old']).max())
     n_warm, n_cold = B * args.steps, B
     res = {'machine': {'cores': os.cpu_count(), 'cpu': cpu_model(),
-                       'numba_threads': numba.get_num_threads(), 'load_avg': os.getloadavg()},
-           'new': str(Path(origami_ros.__file__).parent), 'old': str(args.old.resolve()),
-           'batch': B, 'warm_steps': args.steps, 'reps': args.reps,
-           'max_tip_difference_mm': float(np.abs(tips['new'] - tips['old']).max()),
-           'times_s': t}
+                       'numba_threads': numba.get_num_threads(), 'nice': os.nice(0),
+                       'load_avg_before': load_before, 'load_avg_after': os.getloadavg()},
+           'command': ' '.join(['benchmarks/bench_model_ab.py'] + sys.argv[1:]
+                               if argv is None else argv),
+           'new': str(Path(origami_ros.__file__).parent), 'old': str(old_root),
+           'old_ref': args.old_ref, 'old_sha': old_sha,
+           'batch': B, 'warm_steps': args.steps, 'reps': args.reps, 'order': 'ABBA',
+           'max_tip_difference_mm': tip_diff, 'times_s': t}
     for case, count in (('warm', n_warm), ('cold', n_cold)):
         for clock in ('cpu', 'wall'):
             key = f'{case}_{clock}'
             med = {name: statistics.median(t[name][key]) for name in models}
             res[f'{key}_eq_per_s'] = {name: count / med[name] for name in models}
             res[f'{key}_speed_new_over_old'] = med['old'] / med['new']
-            res[f'{key}_speed_per_rep'] = [a / b for a, b in zip(t['old'][key], t['new'][key])]
-    print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu']}, numba threads "
-          f"{res['machine']['numba_threads']}, load {res['machine']['load_avg'][0]:.2f}")
-    print(f"{'case':12s} {'old eq/s':>10s} {'new eq/s':>10s} {'new/old':>8s}")
-    for key in ('warm_cpu', 'warm_wall', 'cold_cpu', 'cold_wall'):
+            per_rep = [a / b for a, b in zip(t['old'][key], t['new'][key])]
+            res[f'{key}_speed_per_rep'] = per_rep
+            res[f'{key}_speed_spread'] = spread(per_rep, args.seed)
+    m = res['machine']
+    print(f"machine: {m['cores']} cores, {m['cpu']}, numba threads {m['numba_threads']}, "
+          f"nice {m['nice']}, load {m['load_avg_before'][0]:.2f} -> {m['load_avg_after'][0]:.2f}")
+    print(f"{'case':10s} {'old eq/s':>9s} {'new eq/s':>9s} {'new/old':>8s} "
+          f"{'rep median [95% CI]':>22s} {'quartiles':>13s} {'range':>13s}")
+    for key in CASES:
         r = res[f'{key}_eq_per_s']
-        ratio = res[f'{key}_speed_new_over_old']
-        print(f"{key:12s} {r['old']:10.0f} {r['new']:10.0f} {ratio:8.3f}")
-    print(f"largest tip difference new vs old: {res['max_tip_difference_mm']:.2e} mm")
+        sp = res[f'{key}_speed_spread']
+        print(f"{key:10s} {r['old']:9.0f} {r['new']:9.0f} {res[f'{key}_speed_new_over_old']:8.3f} "
+              f"{sp['median']:7.3f} [{sp['median_ci95'][0]:.3f}, {sp['median_ci95'][1]:.3f}] "
+              f"{sp['q1']:6.3f}-{sp['q3']:.3f} {sp['min']:6.3f}-{sp['max']:.3f}")
+    print(f'largest tip difference new vs old: {tip_diff:.2e} mm')
     write_report(res, args.out)
+    if tip_diff > 1e-9:
+        print('the two versions disagree at the tip', file=sys.stderr)
+        return 1
     return 0
 
 

@@ -27,11 +27,12 @@ from numba import njit
 
 from .kinematics import (
     circle_points,
-    cyclic_dots,
+    edge_dots,
     fk_sensitivity,
     fk_solve,
     one_module,
     top_frame,
+    triangle_edges,
 )
 from .layout import (
     L_DP,
@@ -493,14 +494,20 @@ def _hess_assemble(tabs, c, prm, X, H):
     ``D-dot = -F_psi^-1 (F_psi-dot D + F_beta-dot)``.
     """
     kappa = prm[P_KAPPA]
+    d = triangle_edges(X, W_Q)
+    # F_psi^-1 read into locals once, not from X at each of its 27 uses per direction
+    j00, j01, j02 = X[W_JINV, 0], X[W_JINV, 1], X[W_JINV, 2]
+    j10, j11, j12 = X[W_JINV + 1, 0], X[W_JINV + 1, 1], X[W_JINV + 1, 2]
+    j20, j21, j22 = X[W_JINV + 2, 0], X[W_JINV + 2, 1], X[W_JINV + 2, 2]
     for j in range(3):
         # F_psi-dot and F_beta-dot (halved): tangent edges with the vectors, edges with the
         # tangent vectors
-        t0, t1, t2, t3, t4, t5 = cyclic_dots(X, X_QD + 3 * j, W_DQ)
-        v0, v1, v2, v3, v4, v5 = cyclic_dots(X, W_Q, X_DQD + 3 * j)
+        e = triangle_edges(X, X_QD + 3 * j)
+        t0, t1, t2, t3, t4, t5 = edge_dots(e, X, W_DQ)
+        v0, v1, v2, v3, v4, v5 = edge_dots(d, X, X_DQD + 3 * j)
         a0d, b1d, a1d, b2d, a2d, b0d = t0 + v0, t1 + v1, t2 + v2, t3 + v3, t4 + v4, t5 + v5
-        t0, t1, t2, t3, t4, t5 = cyclic_dots(X, X_QD + 3 * j, W_C)
-        v0, v1, v2, v3, v4, v5 = cyclic_dots(X, W_Q, X_CD + 3 * j)
+        t0, t1, t2, t3, t4, t5 = edge_dots(e, X, W_C)
+        v0, v1, v2, v3, v4, v5 = edge_dots(d, X, X_CD + 3 * j)
         A0d, B1d, A1d, B2d, A2d, B0d = t0 + v0, t1 + v1, t2 + v2, t3 + v3, t4 + v4, t5 + v5
         # phi_k-dot (into the centroid-tangent row, no longer needed)
         for k in range(3):
@@ -517,10 +524,13 @@ def _hess_assemble(tabs, c, prm, X, H):
             m0 = a0d * X[W_DPSI + 0, q] - b1d * X[W_DPSI + 1, q] + fb0
             m1 = a1d * X[W_DPSI + 1, q] - b2d * X[W_DPSI + 2, q] + fb1
             m2 = -b0d * X[W_DPSI + 0, q] + a2d * X[W_DPSI + 2, q] + fb2
+            dd0 = -(j00 * m0 + j01 * m1 + j02 * m2)
+            dd1 = -(j10 * m0 + j11 * m1 + j12 * m2)
+            dd2 = -(j20 * m0 + j21 * m1 + j22 * m2)
             acc = 0.0
-            for k in range(3):
-                ddk = -(X[W_JINV + k, 0] * m0 + X[W_JINV + k, 1] * m1 + X[W_JINV + k, 2] * m2)
-                acc += X[W_PHI, k] * ddk + X[X_OD + j, k] * X[W_DPSI + k, q]
+            acc += X[W_PHI, 0] * dd0 + X[X_OD + j, 0] * X[W_DPSI + 0, q]
+            acc += X[W_PHI, 1] * dd1 + X[X_OD + j, 1] * X[W_DPSI + 1, q]
+            acc += X[W_PHI, 2] * dd2 + X[X_OD + j, 2] * X[W_DPSI + 2, q]
             kq = 3 * j + q
             acc += (X[X_GD + kq, 0] * X[W_C + q, 0] + X[X_GD + kq, 1] * X[W_C + q, 1]
                     + X[X_GD + kq, 2] * X[W_C + q, 2] + X[W_F + q, 0] * X[X_CD + kq, 0]

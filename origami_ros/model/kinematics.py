@@ -11,7 +11,8 @@ reference angles (another assembly mode).
 
 The FK Jacobians ``F_psi`` and ``F_beta`` have the same cyclic sparsity
 ``[[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` (edge vectors of the top triangle dotted with
-``dQ/dpsi`` resp. ``dQ/dbeta``): :func:`cyclic_dots` builds such a matrix from rows of a work
+``dQ/dpsi`` resp. ``dQ/dbeta``): :func:`edge_dots` builds such a matrix from the edges
+(:func:`triangle_edges`, computed once for all the matrices of one triangle) and rows of a work
 array, :func:`cyclic_solve` solves with it (the FK Newton step) and :func:`cyclic_inverse`
 inverts it, both in closed form, and :func:`fk_sensitivity` gives the FK sensitivity
 ``d psi / d beta = -F_psi^-1 F_beta`` that the energy's gradient and Hessian use.
@@ -102,18 +103,22 @@ def triangle_edges(A, p):
 
 
 @njit(cache=True, inline='always')
-def cyclic_dots(A, p, v):
-    """Entries of a cyclic FK Jacobian from rows of a work array.
+def edge_dots(e, A, v):
+    """Entries of a cyclic FK Jacobian from triangle edges and rows of a work array.
 
-    With the top-triangle edges ``d01 = A[p] - A[p+1]``, ``d12 = A[p+1] - A[p+2]``,
-    ``d20 = A[p+2] - A[p]`` and the vectors ``v_k = A[v + k]``, the matrix
+    With the top-triangle edges ``d01``, ``d12``, ``d20`` and the vectors ``v_k``, the matrix
     ``[[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` is half the derivative of the FK residuals
     along ``v``.
+
+    Args:
+        e: the edges ``(d01x, d01y, d01z, d12x, ..., d20z)`` of :func:`triangle_edges`.
+        A: work array holding the vectors ``v_k = A[v + k]``.
+        v: first row of the vectors.
 
     Returns:
         ``(a0, b1, a1, b2, a2, b0)`` = ``(d01.v0, d01.v1, d12.v1, d12.v2, d20.v2, d20.v0)``.
     """
-    d01x, d01y, d01z, d12x, d12y, d12z, d20x, d20y, d20z = triangle_edges(A, p)
+    d01x, d01y, d01z, d12x, d12y, d12z, d20x, d20y, d20z = e
     return (d01x * A[v, 0] + d01y * A[v, 1] + d01z * A[v, 2],
             d01x * A[v + 1, 0] + d01y * A[v + 1, 1] + d01z * A[v + 1, 2],
             d12x * A[v + 1, 0] + d12y * A[v + 1, 1] + d12z * A[v + 1, 2],
@@ -192,7 +197,8 @@ def fk_solve(b, psi, psr, jm, tabs, c, prm, W):
     for _ in range(FK_MAX_ITER):
         if not circle_points(b, psi, jm, tabs, c, prm, W):
             break
-        d01x, d01y, d01z, d12x, d12y, d12z, d20x, d20y, d20z = triangle_edges(W, W_Q)
+        e = triangle_edges(W, W_Q)
+        d01x, d01y, d01z, d12x, d12y, d12z, d20x, d20y, d20z = e
         F0 = d01x * d01x + d01y * d01y + d01z * d01z - ll
         F1 = d12x * d12x + d12y * d12y + d12z * d12z - ll
         F2 = d20x * d20x + d20y * d20y + d20z * d20z - ll
@@ -202,7 +208,7 @@ def fk_solve(b, psi, psr, jm, tabs, c, prm, W):
                 break
             return True
         # Newton step psi -= F_psi^-1 F, F_psi twice the cyclic matrix of dQ/dpsi
-        a0, b1, a1, b2, a2, b0 = cyclic_dots(W, W_Q, W_DQ)
+        a0, b1, a1, b2, a2, b0 = edge_dots(e, W, W_DQ)
         ok, x0, x1, x2 = cyclic_solve(a0, b1, a1, b2, a2, b0, F0, F1, F2)
         if not ok:
             break
@@ -227,8 +233,9 @@ def fk_sensitivity(W):
     Returns:
         False when ``F_psi`` is singular.
     """
-    a0, b1, a1, b2, a2, b0 = cyclic_dots(W, W_Q, W_DQ)
-    A0, B1, A1, B2, A2, B0 = cyclic_dots(W, W_Q, W_C)
+    e = triangle_edges(W, W_Q)
+    a0, b1, a1, b2, a2, b0 = edge_dots(e, W, W_DQ)
+    A0, B1, A1, B2, A2, B0 = edge_dots(e, W, W_C)
     if not cyclic_inverse(a0, b1, a1, b2, a2, b0, W, W_JINV):
         return False
     # F_beta = [[A0, -B1, 0], [0, A1, -B2], [-B0, 0, A2]] (columns: beta_0..2)

@@ -89,41 +89,90 @@ class Outcome(NamedTuple):
     stats: np.ndarray
 
 
-class Work(NamedTuple):
-    """Work arrays of :func:`newton_equilibrium` for an N-module arm (see :func:`_workspace`)."""
+# Reference counting. numba increments and decrements an array's reference count (an atomic
+# operation) whenever it binds the array to a variable: every array argument of an (inlined)
+# helper, every array taken out of a tuple. Split into small helpers, the Newton loop did ~25 %
+# more of these than the single-file kernels (counted with NUMBA_DEBUG_NRT=1), which cost ~5 % of
+# the solve time (benchmarks/bench_model_ab.py). :func:`newton_equilibrium` and
+# :func:`_active_set` are therefore compiled without reference counting (``_nrt=False``): they
+# allocate nothing (the workspace comes from :func:`solve_one`, which holds it, like every other
+# array they touch, for the whole call), so there is nothing to count. Code that allocates
+# (``np.empty``, ``.copy()``, array expressions) does not compile in them (a TypingError), so
+# this cannot silently go wrong. The work arrays are grouped in small NamedTuples by the
+# helpers that use them (each helper gets only its groups).
 
+
+class Model(NamedTuple):
+    """The Newton model at the current iterate and what the active-set pass makes of it.
+
+    Attributes:
+        G: (N, 3) total gradient at b.
+        H: (N, 3, 3) total Hessian (at b, or at the previous iterate).
+        r: (3,) tendon residuals A b - c, mm.
+        free: (N, 3) bool, chord free (not held at a bound).
+        Hinv_rhs: (N, 3, 4) H_F^-1 [G_F, e_1, e_2, e_3] per module.
+        Tn: (3,) tension estimate of the active-set passes.
+        ws: (21, 4) float scratch of :func:`_active_set`.
+        iw: (6,) int64 scratch of :func:`_active_set`.
+    """
+
+    G: np.ndarray
+    H: np.ndarray
+    r: np.ndarray
+    free: np.ndarray
+    Hinv_rhs: np.ndarray
+    Tn: np.ndarray
+    ws: np.ndarray
+    iw: np.ndarray
+
+
+class Trial(NamedTuple):
+    """The Newton step and the line-search trial along it.
+
+    Attributes:
+        step: (N, 3) Newton step, mm.
+        bt: (N, 3) trial chords, mm.
+        psit: (N, 3) trial FK angles, rad.
+        lint: (N, L_LEN) joint-term linearisation at the trial.
+    """
+
+    step: np.ndarray
+    bt: np.ndarray
+    psit: np.ndarray
+    lint: np.ndarray
+
+
+class Work(NamedTuple):
+    """Work arrays of :func:`newton_equilibrium` for an N-module arm (see :func:`_workspace`).
+
+    :func:`solve_one` allocates one for all the increments of its solve: no array is read
+    before the increment that reads it has written it, except ``nopin``, which is never
+    written.
+    """
+
+    md: Model             # the Newton model and its active set
+    tr: Trial             # step and line-search trial
     cvec: np.ndarray      # (3,) N b_ini - d: right-hand side of the tendon constraints
-    r: np.ndarray         # (3,) tendon residuals A b - c
-    G: np.ndarray         # (N, 3) total gradient at b
-    H: np.ndarray         # (N, 3, 3) total Hessian (at b, or at the previous iterate)
-    Hj: np.ndarray        # (3, 3) one module's joint-term Hessian
     lin: np.ndarray       # (N, L_LEN) joint-term linearisation at b
-    lint: np.ndarray      # (N, L_LEN) the same at the line-search trial
-    free: np.ndarray      # (N, 3) bool: chord free (not held at a bound)
+    Hj: np.ndarray        # (3, 3) one module's joint-term Hessian
     nopin: np.ndarray     # (N, 3) bool, all False
     pin: np.ndarray       # (N, 3) bool: chord held at its bound for this step
-    Hinv_rhs: np.ndarray  # (N, 3, 4) H_F^-1 [G_F, e_1, e_2, e_3]
-    step: np.ndarray      # (N, 3) Newton step
-    bt: np.ndarray        # (N, 3) trial chords
-    psit: np.ndarray      # (N, 3) trial FK angles
-    Tn: np.ndarray        # (3,) tension estimate of the active-set passes
     T0: np.ndarray        # (3,) saved tensions
     mode0: np.ndarray     # (3,) int64 saved modes
     W: np.ndarray         # (W_ROWS, 3) module work array
     XH: np.ndarray        # (X_ROWS, 3) Hessian work array
-    ws: np.ndarray        # (21, 4) active-set scratch
-    iw: np.ndarray        # (6,) int64 active-set scratch
 
 
 @njit(cache=True)
 def _workspace(N):
-    return Work(np.zeros(3), np.zeros(3), np.zeros((N, 3)), np.zeros((N, 3, 3)),
-                np.zeros((3, 3)), np.zeros((N, L_LEN)), np.zeros((N, L_LEN)),
+    md = Model(np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros(3),
+               np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3, 4)), np.zeros(3),
+               np.zeros((21, 4)), np.zeros(6, dtype=np.int64))
+    tr = Trial(np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, L_LEN)))
+    return Work(md, tr, np.zeros(3), np.zeros((N, L_LEN)), np.zeros((3, 3)),
                 np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3), dtype=np.bool_),
-                np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3, 4)), np.zeros((N, 3)),
-                np.zeros((N, 3)), np.zeros((N, 3)), np.zeros(3), np.zeros(3),
-                np.zeros(3, dtype=np.int64), np.zeros((W_ROWS, 3)), np.zeros((X_ROWS, 3)),
-                np.zeros((21, 4)), np.zeros(6, dtype=np.int64))
+                np.zeros(3), np.zeros(3, dtype=np.int64), np.zeros((W_ROWS, 3)),
+                np.zeros((X_ROWS, 3)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -257,28 +306,20 @@ def _is_free(bjk, gt, pinned, b_ini, b_min):
     return not ((at_up and gt < 0.0) or (at_lo and gt > 0.0) or pinned)
 
 
-@njit(cache=True)
-def _active_set(b, T, mode, wk, use_pin, prm, stats):
+@njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
+def _active_set(b, T, mode, md, pin, prm, stats):
     """Tendon modes, chord activity and multipliers for the Newton model at ``b``.
 
-    A few passes until the modes are consistent, for the model (``wk.G``, ``wk.H``) with the
-    tendon residuals ``wk.r``. ``T`` receives the (clamped) multipliers, ``mode`` and
-    ``wk.free`` are updated, ``wk.Hinv_rhs[j]`` = H_F^-1 [G_F, e_1, e_2, e_3] of the final
-    pass. With ``use_pin`` the chords marked in ``wk.pin`` are held at their bound whatever
-    their multiplier sign (used for the step only, never for the KKT test).
+    A few passes until the modes are consistent, for the model (``md.G``, ``md.H``) with the
+    tendon residuals ``md.r``. ``T`` receives the (clamped) multipliers, ``mode`` and
+    ``md.free`` are updated, ``md.Hinv_rhs[j]`` = H_F^-1 [G_F, e_1, e_2, e_3] of the final
+    pass. The chords marked in ``pin`` (N, 3) bool are held at their bound whatever their
+    multiplier sign (for the step only; the KKT test passes an all-False ``pin``).
 
     Returns:
         ``(ok, consistent)``: ok False when the Schur complement is singular.
     """
-    G = wk.G
-    H = wk.H
-    r = wk.r
-    Tn = wk.Tn
-    free = wk.free
-    Hinv_rhs = wk.Hinv_rhs
-    ws = wk.ws
-    iw = wk.iw
-    pin = wk.pin if use_pin else wk.nopin
+    G, H, r, free, Hinv_rhs, Tn, ws, iw = md
     N = b.shape[0]
     b_ini = prm[P_BINI]
     b_min = prm[P_BMIN]
@@ -409,10 +450,8 @@ def _active_set(b, T, mode, wk, use_pin, prm, stats):
 
 
 @njit(cache=True, inline='always')
-def _gradient(b, s, wk, b_ini):
-    """Total energy at ``b`` and its gradient into ``wk.G`` (joint terms from ``wk.lin``)."""
-    G = wk.G
-    lin = wk.lin
+def _gradient(b, s, lin, G, b_ini):
+    """Total energy at ``b`` and its gradient into ``G`` (N, 3) (joint terms from ``lin``)."""
     energy = 0.0
     for j in range(b.shape[0]):
         energy += lin[j, L_E]
@@ -433,14 +472,14 @@ def _residuals(b, cvec, r):
 
 
 @njit(cache=True, inline='always')
-def _hessian(b, psi, s, arm, wk):
-    """Total Hessian at ``b`` into ``wk.H`` (block diagonal). Returns False if it fails."""
+def _hessian(b, psi, s, arm, lin, H, Hj, XH):
+    """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal.
+
+    ``lin`` holds the joint angles of the gradient pass at ``b``; ``Hj`` (3, 3) and ``XH``
+    (X_ROWS, 3) are work arrays. Returns False if it fails.
+    """
     tabs, chir, prm = arm
     b_ini = prm[P_BINI]
-    H = wk.H
-    Hj = wk.Hj
-    lin = wk.lin
-    XH = wk.XH
     for j in range(b.shape[0]):
         if not joint_hessian(b, psi, j, tabs, chir[j], prm, lin, Hj, XH):
             return False
@@ -453,8 +492,8 @@ def _hessian(b, psi, s, arm, wk):
 
 
 @njit(cache=True, inline='always')
-def _newton_step(b, T, mode, wk, prm, stats):
-    """Newton step into ``wk.step`` from the active set of the last :func:`_active_set`.
+def _newton_step(b, T, mode, md, pin, step, prm, stats):
+    """Newton step into ``step`` (N, 3) from the active set of the last :func:`_active_set`.
 
     A free chord at a bound whose step points out of the box would be clipped, and the clipped
     step is in general no descent direction (the line search then stalls): such chords are
@@ -465,10 +504,8 @@ def _newton_step(b, T, mode, wk, prm, stats):
     b_ini = prm[P_BINI]
     b_min = prm[P_BMIN]
     bnd_eps = 1e-12 * b_ini
-    free = wk.free
-    pin = wk.pin
-    step = wk.step
-    Hinv_rhs = wk.Hinv_rhs
+    free = md.free
+    Hinv_rhs = md.Hinv_rhs
     for j in range(N):
         for k in range(3):
             pin[j, k] = False
@@ -493,7 +530,7 @@ def _newton_step(b, T, mode, wk, prm, stats):
                     out = True
         if not out:
             break
-        ok, _ = _active_set(b, T, mode, wk, True, prm, stats)
+        ok, _ = _active_set(b, T, mode, md, pin, prm, stats)
         if not ok:
             return False
     return True
@@ -549,30 +586,23 @@ def _box_limit(b, step, prm):
 
 
 @njit(cache=True, inline='always')
-def _line_search(st, wk, s, arm, energy, alpha_max, alpha_box, stats):
-    """Backtracking on the exact merit along ``wk.step``; trial FK from the tangent prediction.
+def _line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max, alpha_box, stats):
+    """Backtracking on the exact merit along ``tr.step``; trial FK from the tangent prediction.
 
     The first trial is the projected (clipped) step; if it fails and clipping was involved, the
     next trial stops where the first chord reaches its bound (an unclipped Newton direction,
     which descends), so a chord near its bound cannot stall the search; then halving. The
-    accepted trial is left in ``wk.bt``, ``wk.psit`` and ``wk.lint``.
+    accepted trial is left in ``tr.bt``, ``tr.psit`` and ``tr.lint``; ``lin`` is the
+    linearisation at ``b``, ``cvec`` the tendon right-hand side, ``W`` a module work array.
 
     Returns:
         ``(accepted, alpha)``.
     """
-    b = st.b
-    psi = st.psi
     tabs, chir, prm = arm
     b_ini = prm[P_BINI]
     b_min = prm[P_BMIN]
     Fl = prm[P_FL]
-    step = wk.step
-    bt = wk.bt
-    psit = wk.psit
-    lin = wk.lin
-    lint = wk.lint
-    cvec = wk.cvec
-    W = wk.W
+    step, bt, psit, lint = tr
     N = b.shape[0]
     m0 = _merit(energy, b, cvec, Fl)
     alpha = alpha_max
@@ -608,15 +638,9 @@ def _line_search(st, wk, s, arm, energy, alpha_max, alpha_box, stats):
 
 
 @njit(cache=True, inline='always')
-def _accept(st, wk):
+def _accept(b, psi, lin, tr):
     """Make the accepted trial the current iterate; returns the largest step component (mm)."""
-    b = st.b
-    psi = st.psi
-    bt = wk.bt
-    psit = wk.psit
-    lin = wk.lin
-    lint = wk.lint
-    step = wk.step
+    step, bt, psit, lint = tr
     smax = 0.0
     for j in range(b.shape[0]):
         for m in range(L_LEN):
@@ -633,8 +657,8 @@ def _accept(st, wk):
 # ---------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
-def newton_equilibrium(st, s, d, arm, stats):
+@njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
+def newton_equilibrium(st, s, d, arm, stats, wk):
     """Equilibrium at displacements ``d`` from the nearby state ``st``, in place.
 
     Every iterate carries the analytic gradient of the energy (computed with the FK, also at
@@ -656,6 +680,8 @@ def newton_equilibrium(st, s, d, arm, stats):
         d: (3,) tendon displacements, mm.
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
         stats: (2,) int64 counters (line-search trials, active-set passes).
+        wk: :class:`Work` of an N-module arm (from :func:`_workspace`; its contents on entry
+            do not matter).
 
     Returns:
         ``(converged, iterations, energy)``.
@@ -667,11 +693,18 @@ def newton_equilibrium(st, s, d, arm, stats):
     tolk = prm[P_TOLK]
     tolf = prm[P_TOLF]
     max_iter = int(prm[P_MAXIT])
-    wk = _workspace(N)
+    md = wk.md
+    tr = wk.tr
+    G = md.G
+    r = md.r
+    free = md.free
     cvec = wk.cvec
-    r = wk.r
     lin = wk.lin
-    psit = wk.psit
+    nopin = wk.nopin
+    T0 = wk.T0
+    mode0 = wk.mode0
+    W = wk.W
+    psit = tr.psit
     for k in range(3):
         cvec[k] = N * b_ini - d[k]
     # make the state consistent: FK, energy and gradient at the start
@@ -679,52 +712,53 @@ def newton_equilibrium(st, s, d, arm, stats):
         for k in range(3):
             psit[j, k] = psi[j, k]
     for j in range(N):
-        ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, wk.W)
+        ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, W)
         if not ok:
             return False, 0, 0.0
     have_H = False
     reuse_ok = False
     energy = 0.0
     for it in range(max_iter):
-        energy = _gradient(b, s, wk, b_ini)
+        energy = _gradient(b, s, lin, G, b_ini)
         _residuals(b, cvec, r)
         # ---- KKT check with the previous iterate's Hessian ------------------------------
         reuse = False
         if have_H:
             for k in range(3):
-                wk.T0[k] = T[k]
-                wk.mode0[k] = mode[k]
-            ok, consistent = _active_set(b, T, mode, wk, False, prm, stats)
+                T0[k] = T[k]
+                mode0[k] = mode[k]
+            ok, consistent = _active_set(b, T, mode, md, nopin, prm, stats)
             if ok and consistent:
-                stat, feas = _kkt(wk.G, r, T, mode, wk.free)
+                stat, feas = _kkt(G, r, T, mode, free)
                 if stat <= tolk and feas <= tolf:
                     return True, it, energy
             if ok and reuse_ok:
                 reuse = True
             else:
                 for k in range(3):
-                    T[k] = wk.T0[k]
-                    mode[k] = wk.mode0[k]
+                    T[k] = T0[k]
+                    mode[k] = mode0[k]
         if not reuse:
             # ---- Hessian at this iterate, active set, KKT check -------------------------
-            if not _hessian(b, psi, s, arm, wk):
+            if not _hessian(b, psi, s, arm, lin, md.H, wk.Hj, wk.XH):
                 return False, it, energy
             have_H = True
-            ok, converged_pass = _active_set(b, T, mode, wk, False, prm, stats)
+            ok, converged_pass = _active_set(b, T, mode, md, nopin, prm, stats)
             if not ok:
                 return False, it, energy
-            stat, feas = _kkt(wk.G, r, T, mode, wk.free)
+            stat, feas = _kkt(G, r, T, mode, free)
             if converged_pass and stat <= tolk and feas <= tolf:
                 return True, it, energy
         # ---- Newton step, ratio test, line search -----------------------------------------
-        if not _newton_step(b, T, mode, wk, prm, stats):
+        if not _newton_step(b, T, mode, md, wk.pin, tr.step, prm, stats):
             return False, it, energy
-        alpha_max, hit = _ratio_test(wk.step, r, mode)
-        alpha_box = _box_limit(b, wk.step, prm)
-        accepted, alpha = _line_search(st, wk, s, arm, energy, alpha_max, alpha_box, stats)
+        alpha_max, hit = _ratio_test(tr.step, r, mode)
+        alpha_box = _box_limit(b, tr.step, prm)
+        accepted, alpha = _line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max,
+                                       alpha_box, stats)
         if not accepted:
             return False, it, energy
-        smax = _accept(st, wk)
+        smax = _accept(b, psi, lin, tr)
         # a small full step: the next iterate may keep this Hessian (chord Newton step)
         reuse_ok = alpha == 1.0 and hit < 0 and smax < H_REUSE_STEP
         if hit >= 0 and alpha == alpha_max:
@@ -761,6 +795,7 @@ def solve_one(st, d_from, d_to, s, arm, stats):
         ``(converged, total iterations, energy)``.
     """
     b, psi, T, mode = st
+    wk = _workspace(b.shape[0])
     sub = arm.prm[P_SUB]
     span = 0.0
     for k in range(3):
@@ -785,7 +820,7 @@ def solve_one(st, d_from, d_to, s, arm, stats):
         psi_s[:] = psi
         T_s[:] = T
         mode_s[:] = mode
-        ok, its, e = newton_equilibrium(st, s, d, arm, stats)
+        ok, its, e = newton_equilibrium(st, s, d, arm, stats, wk)
         total += its
         if ok:
             t = t_try
