@@ -18,11 +18,12 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from origami_ros.envs.goals import GoalLibrary, plan_hint
+from origami_ros.envs.goals import GoalLibrary
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
 from .planner import plan_reach
+from .rollout import plans_library
 
 
 def plan_goals(task: str, goals: np.ndarray, n_modules: int = 5, seed: int = 0,
@@ -42,9 +43,7 @@ def build_goal_library(task: str, n_goals: int, seed: int, n_modules: int = 5,
     goals = spec.goal_region.sample(np.random.default_rng(seed), n_goals)
     plans = plan_goals(task, goals, n_modules, seed, time_limit_s, progress)
     ok = [p for p in plans if p.feasible]
-    lib = GoalLibrary(goal=np.array([p.goal_mm for p in ok]),
-                      stiffness=np.array([p.stiffness for p in ok]),
-                      hint=np.array([plan_hint(p.tendon_path) for p in ok]), task=task)
+    lib = plans_library(ok, task)
     stats = {'task': task, 'seed': seed, 'goals': n_goals, 'feasible': len(ok),
              'median_plan_s': float(np.median([p.solve_s for p in plans]))}
     return lib, stats
