@@ -153,24 +153,37 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
                  '"+ guard": the same arms with the command guard (origami_ros/safety_shield.py, '
                  'config/safety_shield.yaml).')
     write_text(out / 'robustness.md', '\n'.join(lines) + '\n')
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-    for name, rows in results.items():
+    # the plot: checkpoints that succeed on the exact arm (with or without the guard), each
+    # policy and its "+ guard" run in one colour (solid / dashed); the table has them all
+    shown = [n for n, rows in results.items()
+             if max(r['success_rate'] for r in rows if r['kind'] == 'exact') > 0.0
+             or max(r['success_rate'] for r in results.get(n + ' + guard', rows)
+                    if r['kind'] == 'exact') > 0.0]
+    bases = list(dict.fromkeys(n.removesuffix(' + guard') for n in shown))
+    colours = plt.cm.tab20(np.linspace(0, 1, max(len(bases), 1)))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
+    for name in shown:
+        rows = results[name]
+        colour = colours[bases.index(name.removesuffix(' + guard'))]
         ex = next(r for r in rows if r['kind'] == 'exact')
         for ax, kind in zip(axes, ('abs', 'rel')):
             pts = [(0.0, ex['success_rate'])] + [(r['size'], r['success_rate'])
                                                   for r in rows if r['kind'] == kind]
             x, y = zip(*pts)
-            ax.plot(x, y, 'o--' if name.endswith('+ guard') else 'o-', ms=3, label=name)
+            ax.plot(x, y, '--' if name.endswith('+ guard') else '-', marker='o', ms=2.5,
+                    lw=1.2, color=colour, label=name)
     axes[0].set_xlabel('absolute stiffness error (uniform ±, model units)')
     axes[1].set_xlabel('relative stiffness error (uniform ±, fraction)')
     axes[0].set_ylabel('success')
     for ax in axes:
-        ax.axhline(0.95, color='k', lw=0.8, ls='--')
+        ax.axhline(0.95, color='k', lw=0.8, ls=':')
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=7)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc='center left',
+               bbox_to_anchor=(0.99, 0.5), fontsize=6, frameon=False)
+    fig.suptitle('solid: policy alone; dashed: policy + guard', fontsize=9)
     fig.tight_layout()
     tmp = out / 'robustness.tmp.png'
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=110, bbox_inches='tight')
     plt.close(fig)
     os.replace(tmp, out / 'robustness.png')
