@@ -94,7 +94,8 @@ class Outcome(NamedTuple):
 # helper, every array taken out of a tuple. Split into small helpers, the Newton loop did ~25 %
 # more of these than the single-file kernels (counted with NUMBA_DEBUG_NRT=1), which cost ~5 % of
 # the solve time (benchmarks/bench_model_ab.py). :func:`newton_equilibrium` and
-# :func:`_active_set` are therefore compiled without reference counting (``_nrt=False``): they
+# :func:`_active_set` are therefore compiled without reference counting (``_nrt=False``, a
+# target option of numba's ``jit``, checked with the numba pinned in requirements.txt): they
 # allocate nothing (the workspace comes from :func:`solve_one`, which holds it, like every other
 # array they touch, for the whole call), so there is nothing to count. Code that allocates
 # (``np.empty``, ``.copy()``, array expressions) does not compile in them (a TypingError), so
