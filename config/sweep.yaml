@@ -8,6 +8,10 @@ tasks:
   one_obstacle: {timesteps: 4000000}
 methods:
   coopt_mb: {seeds: [0, 1, 2, 3, 4]}    # improved co-optimisation, domain randomisation on
+  coopt: {seeds: [0, 1, 2]}             # the paper's co-optimisation (baseline), same randomisation
+  coopt_mb_steady:                      # coopt_mb keeping its demo start (measured where it was
+    seeds: [0, 1, 2, 3, 4]              #   needed: two_obstacles; not run on one_obstacle)
+    tasks: [two_obstacles]
   S1: {seeds: [0, 1, 2]}                # fixed designs, the same randomisation
   S4: {seeds: [0, 1, 2]}
 grid: {}                      # e.g. {coopt_mb.lr: [1.0e-3, 2.0e-3]} -> one trial per value

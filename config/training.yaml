@@ -39,9 +39,19 @@ coopt_mb:                     # the improved variant (--design coopt_mb): coopt,
     std_floor: 0.1            # smallest design std after the search (normalised units)
     waypoints: 4              # path points solved and collision-checked per pair
     demo_max_mm: 5.0          # elite pairs kept as demonstrations when they score below this
-  demo_start:                 # fit the policy's mean to the scripted demonstrations first
+  demo_start: &demo_start     # fit the policy's mean to the scripted demonstrations first
     epochs: 30
     lr: 1.0e-3
+coopt_mb_steady:              # coopt_mb that keeps what the demo start gave (issue 10; measured
+                              #   on two_obstacles only, docs/results.md, tools/diag_demo_start.py)
+  lr: 2.0e-4                  # 10x smaller design step: the policy is fitted to the warm-start
+                              #   designs, and the drift of the design's mode alone took the
+                              #   cloned policy from 0.6 to 9 mm in 0.3 M steps at 2e-3
+  warm_start: *warm_start
+  demo_start:
+    <<: *demo_start
+    freeze_obs_norm: true     # observation statistics frozen at the demonstrations' (running
+                              #   ones drift, and the cloned network then sees other inputs)
 coopt_ws:                     # ablation: the design warm start only (no demonstrations)
   lr: 2.0e-3
   warm_start: *warm_start

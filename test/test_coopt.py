@@ -1,7 +1,8 @@
 """Design distribution: score-function update on a toy return with a known best design.
 
 Also the model-based warm start of ``coopt_mb``: its best pair is checked from outside, and the
-scripted demonstrations and behaviour cloning do what they say.
+scripted demonstrations and behaviour cloning do what they say, and the frozen observation
+statistics of ``coopt_mb_steady`` stay frozen through training steps and a save / load.
 """
 import numpy as np
 import pytest
@@ -9,7 +10,13 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 from origami_ros.coopt import DesignDistribution
-from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
+from origami_ros.coopt.warm_start import (
+    FrozenRunningMeanStd,
+    behaviour_clone,
+    demonstrations,
+    freeze_obs_stats,
+    model_warm_start,
+)
 from origami_ros.envs import load_task
 from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.core import ReachCore
@@ -97,3 +104,30 @@ def test_demonstrations_and_behaviour_cloning():
     pred = model.predict(vec.normalize_obs(obs), deterministic=True)[0]
     after = float(((pred - act) ** 2).mean())
     assert after < 0.5 * before and abs(after - mse) < 0.05
+
+
+def test_frozen_obs_stats_stay_put_and_survive_save_load(tmp_path):
+    vec = VecNormalize(OrigamiReachVecEnv(4, 'reach', seed=0), gamma=0.99)
+    vec.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):                                   # running statistics move
+        vec.step(rng.uniform(-1, 1, (4, 3)).astype(np.float32))
+    mean, var = vec.obs_rms.mean.copy(), vec.obs_rms.var.copy()
+    freeze_obs_stats(vec)
+    ret_count = vec.ret_rms.count
+    for _ in range(20):
+        vec.step(rng.uniform(-1, 1, (4, 3)).astype(np.float32))
+    vec.reset()
+    np.testing.assert_array_equal(vec.obs_rms.mean, mean)
+    np.testing.assert_array_equal(vec.obs_rms.var, var)
+    assert vec.ret_rms.count > ret_count                 # reward normalisation still runs
+    raw = rng.normal(size=(3, mean.size))
+    expect = np.clip((raw - mean) / np.sqrt(var + vec.epsilon), -vec.clip_obs, vec.clip_obs)
+    np.testing.assert_allclose(vec.normalize_obs(raw), expect, rtol=1e-6)
+    vec.save(str(tmp_path / 'v.pkl'))
+    back = VecNormalize.load(str(tmp_path / 'v.pkl'), OrigamiReachVecEnv(4, 'reach', seed=1))
+    assert isinstance(back.obs_rms, FrozenRunningMeanStd)
+    back.reset()
+    back.step(rng.uniform(-1, 1, (4, 3)).astype(np.float32))
+    np.testing.assert_array_equal(back.obs_rms.mean, mean)
+

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import yaml
 
 from origami_ros.cli.sweep import expand, load_sweep, main
@@ -29,6 +30,19 @@ def test_grid_expansion(tmp_path):
     keys = [t.key for t in expand(cfg)]
     assert len(keys) == 2 * 2 + 2 and len(set(keys)) == len(keys)
     assert 'one_obstacle/coopt__coopt.lr=0.01/seed1' in keys
+
+
+def test_method_restricted_to_some_tasks(tmp_path):
+    path = _config(tmp_path, {'coopt': {'seeds': [0]}, 'S4': {'seeds': [1], 'tasks': ['reach']}})
+    cfg = yaml.safe_load(path.read_text())
+    cfg['tasks']['reach'] = {'timesteps': 100}
+    path.write_text(yaml.safe_dump(cfg))
+    keys = sorted(t.key for t in expand(load_sweep(path)))
+    assert keys == ['one_obstacle/coopt/seed0', 'reach/S4/seed1', 'reach/coopt/seed0']
+    cfg['methods']['S4']['tasks'] = ['two_obstacles']          # not a task of this sweep
+    path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(SystemExit, match='methods.S4.tasks'):
+        load_sweep(path)
 
 
 def test_small_sweep_runs_resumes_and_aggregates(tmp_path):

@@ -22,7 +22,8 @@ process (one Ray task, ``num_cpus=1``), writing its checkpoint to
 
 Config keys: ``out`` (trial root), ``results`` (aggregate folder), ``workers`` (concurrent trials
 on local Ray), ``tasks`` ({task: {timesteps: N}}), ``methods`` ({method: {seeds: [...],
-timesteps: N (optional, overrides the task's)}}), ``grid`` (optional), ``train_args`` (extra
+timesteps: N (optional, overrides the task's), tasks: [...] (optional, a subset of the
+tasks)}}), ``grid`` (optional), ``train_args`` (extra
 ``origami-train`` arguments, a list), ``env`` (extra environment variables for the trials).
 """
 from __future__ import annotations
@@ -92,6 +93,10 @@ def load_sweep(path: Path) -> dict:
     for m, mc in cfg['methods'].items():
         if not isinstance(mc, dict) or not mc.get('seeds'):
             raise SystemExit(f'origami-sweep: {path}: methods.{m}.seeds must be a non-empty list')
+        unknown = set(mc.get('tasks') or []) - set(cfg['tasks'])
+        if 'tasks' in mc and (not isinstance(mc['tasks'], list) or not mc['tasks'] or unknown):
+            raise SystemExit(f'origami-sweep: {path}: methods.{m}.tasks must be a non-empty '
+                             f'list of the sweep\'s tasks {sorted(cfg["tasks"])}')
     grid = cfg.get('grid') or {}
     if not isinstance(grid, dict) or any(not isinstance(v, list) or not v
                                          for v in grid.values()):
@@ -119,6 +124,8 @@ def expand(cfg: dict) -> list[Trial]:
         for ov in combos:
             for seed in mc['seeds']:
                 for task, tc in cfg['tasks'].items():
+                    if task not in mc.get('tasks', cfg['tasks']):
+                        continue
                     steps = int(mc.get('timesteps', tc['timesteps']))
                     trials.append(Trial(task, method, int(seed), steps, dict(ov)))
     return trials

@@ -58,7 +58,12 @@ from origami_ros.coopt.callbacks import (
     linear_schedule,
 )
 from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic, write_json
-from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
+from origami_ros.coopt.warm_start import (
+    behaviour_clone,
+    demonstrations,
+    freeze_obs_stats,
+    model_warm_start,
+)
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import design, observation_size, task_names
@@ -384,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
                                       lr=float(demo.get('lr', 1e-3)), seed=args.seed)
                 warm_report['demo_start'] = {'pairs': n_pairs, 'samples': int(len(obs)),
                                              'mse': mse, 'wall_s': round(time.time() - t0, 2)}
+                if demo.get('freeze_obs_norm'):
+                    freeze_obs_stats(vec)
+                    warm_report['demo_start']['obs_norm'] = 'frozen at the demonstrations'
                 print(f'policy start from {n_pairs} model demonstrations: MSE {mse:.4f} '
                       f'({time.time() - t0:.1f} s)', flush=True)
     if args.extend:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 from origami_ros.envs.collision import in_collision
 from origami_ros.envs.core import ReachCore
@@ -189,3 +190,41 @@ def behaviour_clone(model, vec, obs: np.ndarray, act: np.ndarray, epochs: int = 
             opt.step()
     pol.set_training_mode(False)
     return float(loss.detach())
+
+
+class FrozenRunningMeanStd(RunningMeanStd):
+    """Observation statistics that no longer change: :meth:`update` does nothing.
+
+    Put in place of a ``VecNormalize``'s ``obs_rms`` after the demo start
+    (:func:`freeze_obs_stats`); it is pickled with the wrapper, so a saved ``vecnormalize.pkl``
+    and a resumed run keep the frozen statistics.
+    """
+
+    @classmethod
+    def of(cls, rms: RunningMeanStd) -> FrozenRunningMeanStd:
+        """A frozen copy of ``rms`` (mean, var and count)."""
+        new = cls(shape=rms.mean.shape)
+        new.mean, new.var, new.count = rms.mean.copy(), rms.var.copy(), float(rms.count)
+        return new
+
+    def update(self, arr: np.ndarray) -> None:
+        """Ignore ``arr``: the statistics are frozen."""
+
+    def update_from_moments(self, batch_mean: np.ndarray, batch_var: np.ndarray,
+                            batch_count: float) -> None:
+        """Ignore the batch's moments: the statistics are frozen."""
+
+
+def freeze_obs_stats(vec) -> None:
+    """Freeze a ``VecNormalize``'s observation statistics where they stand (in place).
+
+    After :func:`behaviour_clone` the policy's mean was fitted on observations normalised with
+    the demonstrations' statistics. With running statistics, the rollouts of the (wider,
+    stochastic) PPO policy move them within a few rollouts, so the same raw state reaches the
+    cloned network as a different input and the cloned behaviour is lost before PPO has
+    improved anything (issue 10: on two_obstacles seed 4 the deterministic policy on the same
+    design and weights is 2.4 mm from the goal with the demo statistics and 18 mm with the
+    running ones after 82 k steps, ``tools/diag_demo_start.py``). Freezing them keeps PPO's
+    input space fixed. The return statistics (reward normalisation) keep running.
+    """
+    vec.obs_rms = FrozenRunningMeanStd.of(vec.obs_rms)
