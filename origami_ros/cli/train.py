@@ -6,7 +6,9 @@
 policy), ``coopt_mb`` (the improved variant: the same, started from a model-based search for
 designs that can reach the goal, and with the policy fitted first to the model's
 demonstrations, :mod:`origami_ros.coopt.warm_start`), any other ``coopt_<name>`` variant block
-of config/training.yaml (``coopt_ws``: design warm start only, the ablation), ``S1`` / ``S4`` (the
+of config/training.yaml (``coopt_ws``: design warm start only, the ablation; ``coopt_mb_steady``:
+``coopt_mb`` with the observation statistics frozen at the demonstrations and a 10x smaller
+design step), ``S1`` / ``S4`` (the
 paper's sets, extended to N modules), ``fixed:<comma list>``, or ``library`` with
 ``--goal-library FILE`` (the any-goal controller: every episode draws a goal, its planned design
 and the plan hint from the file, see :mod:`origami_ros.envs.goals`).
