@@ -50,11 +50,13 @@ Keep tests lean: every node start costs ~1-2 s of CPU on a 2-core machine.
 from __future__ import annotations
 
 import array
+import ast
 import bisect
 import fcntl
 import hashlib
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -673,6 +675,31 @@ def applied_mm(js) -> list[float]:
     return [js.position[idx[f'tendon_{k}_command']] * 1e3 for k in (1, 2, 3)]
 
 
+_LOGGED_COMMAND = re.compile(r'tendon_command #(\d+): (\[[^\]]*\]) m')
+
+
+def logged_commands(output: str) -> list[list[float]]:
+    """The commands a ``policy_node`` logged at level debug, in the order it published them.
+
+    ``policy_node`` started with ``log_level='policy_node:=debug'`` logs every
+    ``tendon_command`` it publishes as ``tendon_command #<n>: [<m>, <m>, <m>] m`` (exact float
+    reprs): what it sent, whether or not a subscriber had matched its publisher yet.
+
+    Args:
+        output: the node's output (:meth:`NodeProcess.output`).
+
+    Returns:
+        The commands (m), numbered 1, 2, ... without a gap.
+
+    Raises:
+        AssertionError: the numbers do not run 1, 2, ... (a line lost or out of order).
+    """
+    found = [(int(k), ast.literal_eval(v)) for k, v in _LOGGED_COMMAND.findall(output)]
+    assert [k for k, _ in found] == list(range(1, len(found) + 1)), \
+        f'policy_node\'s logged command numbers are not 1, 2, ...: {[k for k, _ in found][:20]}'
+    return [[float(x) for x in v] for _, v in found]
+
+
 def check_commands_follow_applied(cmds, joints, t0: float, step_mm: float = 5.0,
                                   window_s: float = 0.6) -> int:
     """Assert that every ``/tendon_command`` is within ``step_mm`` of a recent applied command.
@@ -690,9 +717,18 @@ def check_commands_follow_applied(cmds, joints, t0: float, step_mm: float = 5.0,
     when its inputs are older than its ``input_timeout`` (0.5 s), so a command without a recent
     state (say, a held command sent to a restarted simulator before its first state) fails.
 
+    The collection of states must begin before the first checked command: DDS matches each
+    subscription with each publisher on its own, and under load the test's ``/joint_states``
+    subscription can match the simulator seconds after its ``/tendon_command`` subscription
+    matched the policy (seen in clean-clone runs: commands of 110 and 125 mm with no state
+    collected before them). Such a command cannot be judged, and is reported as that (a test set-up
+    error: collect states before the commanding node starts, or check from later), not as a
+    command sent without a state.
+
     Args:
         cmds: a ``Collector`` of ``/tendon_command`` (Float64MultiArray, m).
-        joints: a ``Collector`` of ``/joint_states``, started no later than ``cmds``.
+        joints: a ``Collector`` of ``/joint_states`` that received states published before the
+            first command checked (see above).
         t0: monotonic receive time; earlier commands are not checked.
         step_mm: the step limit, mm.
         window_s: how old (s) a reference state may be when the command is published.
@@ -715,10 +751,15 @@ def check_commands_follow_applied(cmds, joints, t0: float, step_mm: float = 5.0,
         assert tc, 'no DDS source timestamp on /tendon_command'
         cmd = np.asarray(m.data) * 1e3
         i = bisect.bisect_left(ts_js, tc) - 1
-        assert i >= 0 and tc - ts_js[i] <= window, \
+        assert i >= 0, \
+            (f'cannot judge command {np.round(cmd, 3).tolist()} mm: it was published before '
+             f'the first /joint_states collected ('
+             f'{"none collected" if not ts_js else f"{(ts_js[0] - tc) * 1e-9:.3f} s later"}); '
+             f'the test\'s /joint_states subscription matched late: collect states before the '
+             f'commanding node starts')
+        assert tc - ts_js[i] <= window, \
             (f'command {np.round(cmd, 3).tolist()} mm published without a /joint_states in the '
-             f'{window_s} s before it (latest: '
-             f'{"none" if i < 0 else f"{(tc - ts_js[i]) * 1e-9:.3f} s earlier"})')
+             f'{window_s} s before it (latest: {(tc - ts_js[i]) * 1e-9:.3f} s earlier)')
         refs = [states[i][1]]
         if prev[i] >= 0 and tc - ts_js[prev[i]] <= window:
             refs.append(states[prev[i]][1])

@@ -13,6 +13,13 @@ command in flight across a ``/reset``); the policy ends the episode (reason on
 ``/policy_node/status``) or, restarted itself, releases the tendons before a new episode; a
 restarted scheduler whose joints meet the target never drops readiness. The last test checks
 the two checks themselves on made-up streams.
+
+DDS matches each of the test's subscriptions with each publisher on its own, and under load a
+match can come seconds late (the findings of the clean-clone runs of session 7, README
+"Safety"): the simulator starts, and the test receives its states, before anything commands
+the arm, so that every command the test sees has the states it was sent on; and what a
+restarted policy sent is read from its own debug log (numbered commands), not only from what
+the test's subscription received once matched.
 """
 from __future__ import annotations
 
@@ -32,6 +39,7 @@ from ros_helpers import (
     Collector,
     check_arm_never_jumps,
     check_commands_follow_applied,
+    logged_commands,
     qos_history,
     scripted_checkpoint,
     small_checkpoint,
@@ -49,18 +57,6 @@ SCHED = {'target_stiffness': [1.0], 'settle_time': 0.5}
 def _applied(js: JointState) -> np.ndarray:
     idx = {n: i for i, n in enumerate(js.name)}
     return np.array([js.position[idx[f'tendon_{k}_command']] for k in (1, 2, 3)])
-
-
-# Open finding (clean-clone runs at the end of session 7), so every test that runs the resync
-# check is marked; each passed 5 of 5 repeated runs in isolation. Seen once each on the loaded
-# 2-core machine: the check saw a command with no /joint_states in the 0.6 s before it ("latest:
-# none"; reset and sim-restart tests), most likely its time window cutting off the state that
-# preceded the first command; and after a policy restart the first release command the test saw
-# was 15 mm below the load, not 5 mm (the test missed the new publisher's first messages before
-# DDS discovery matched it, or the policy skipped them). Not yet told apart, so non-strict xfail
-# rather than hidden; README "Safety" says so.
-RESYNC_FLAKY_OPEN = pytest.mark.xfail(
-    strict=False, reason='open: flaky under load, see the comment above RESYNC_FLAKY_OPEN')
 
 
 @pytest.fixture(scope='module')
@@ -81,10 +77,13 @@ def rig(module_process, test_node, tmp_path_factory):
              status=tn.collect(String, '/policy_node/status', qos=QOS_LATCHED, maxlen=500),
              ready=tn.collect(Bool, '/stiffness_ready', qos=QOS_LATCHED, maxlen=500))
     r['sim'] = module_process('origami_ros.nodes.sim_node', params=SIM)
+    # the arm's states reach the test before anything commands the arm (module docstring)
+    assert tn.spin_until(lambda: len(r['js']) > 0, 120), r['sim'].output()[-2500:]
     r['sched'] = module_process('origami_ros.nodes.stiffness_scheduler', params=SCHED)
     r['policy'] = module_process('origami_ros.nodes.policy_node', params=policy)
     ok = tn.spin_until(lambda: r['ready'].last is not None and r['ready'].last.data and
-                       r['status'].last is not None and r['status'].last.data == 'running', 120)
+                       r['status'].last is not None and r['status'].last.data == 'running' and
+                       len(r['cmds']) > 0, 120)
     assert ok, _logs(r)
     return r
 
@@ -133,7 +132,6 @@ def _ended(r, t0: float, timeout: float = 20.0) -> str:
     return r['status'].last.data
 
 
-@RESYNC_FLAKY_OPEN
 def test_reset_mid_episode_ends_it_without_a_jump(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -146,7 +144,6 @@ def test_reset_mid_episode_ends_it_without_a_jump(rig):
     assert _pulled(rig) <= STEP + EPS       # at most one in-flight command after the reset
 
 
-@RESYNC_FLAKY_OPEN
 def test_simulator_killed_and_restarted_mid_episode(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -167,7 +164,6 @@ def test_simulator_killed_and_restarted_mid_episode(rig):
     assert REFUSED not in rig['sim'].output(), rig['sim'].output()[-2500:]
 
 
-@RESYNC_FLAKY_OPEN
 def test_policy_restarted_mid_episode_releases_before_a_new_episode(rig):
     tn = rig['tn']
     _new_episode(rig, pulled=0.05)
@@ -175,23 +171,34 @@ def test_policy_restarted_mid_episode_releases_before_a_new_episode(rig):
     tn.spin_for(0.5)               # the states queued while the test waited for the exit
     t0 = time.monotonic()
     loaded = _pulled(rig)
-    rig['policy'] = rig['start']('origami_ros.nodes.policy_node', params=rig['policy_params'])
+    # its debug log numbers every command it publishes: what it sent, including what it sent
+    # before DDS matched its publisher with the test's subscription (module docstring)
+    rig['policy'] = rig['start']('origami_ros.nodes.policy_node', params=rig['policy_params'],
+                                 log_level='policy_node:=debug')
     ok = tn.spin_until(lambda: rig['status'].last.data == 'running' and
-                       len(rig['cmds'].since(t0)) > 15, 90)
+                       len(rig['cmds'].since(t0)) > 15 and
+                       len(logged_commands(rig['policy'].output())) > 15, 90)
     assert ok, _logs(rig)
     n = _check_commands(rig, t0)
-    cmds = [np.asarray(m.data) for m in rig['cmds'].since(t0)]
-    releasing = cmds[:int(loaded / STEP) + 1]
-    assert releasing[0][0] == pytest.approx(loaded - STEP, abs=1e-9), (loaded, cmds[:3])
-    zero = next(i for i, c in enumerate(cmds) if np.all(c == 0.0))
-    assert all(np.all(b <= a + EPS) for a, b in zip(cmds[:zero], cmds[1:zero + 1]))
+    sent = [np.asarray(c) for c in logged_commands(rig['policy'].output())]
+    got = [np.asarray(m.data) for m in rig['cmds'].since(t0)]
+    # the test received what the policy sent from some command on (reliable, in order)
+    skip = next((k for k in range(len(sent))
+                 if all(np.array_equal(a, b) for a, b in zip(sent[k:], got))), None)
+    assert skip is not None and len(sent) - skip > 10, (sent[:5], got[:5])
+    releasing = sent[:int(loaded / STEP) + 1]
+    assert releasing[0][0] == pytest.approx(loaded - STEP, abs=1e-9), (loaded, sent[:3], skip)
+    zero = next(i for i, c in enumerate(sent) if np.all(c == 0.0))
+    assert all(np.all(b <= a + EPS) and np.all(a - b <= STEP + EPS)
+               for a, b in zip(sent[:zero], sent[1:zero + 1])), sent[:zero + 1]
     # then the episode from D = 0 (a release command repeats while its state is on its way)
-    first = next(c for c in cmds[zero:] if np.any(c > 0.0))
+    first = next(c for c in sent[zero:] if np.any(c > 0.0))
     np.testing.assert_allclose(first, [STEP, STEP / 2, 0.0], atol=1e-12)
     assert n > 15
+    # what the arm received of it: nothing refused, so no command jumped from its applied one
+    assert REFUSED not in rig['sim'].output(), rig['sim'].output()[-2500:]
 
 
-@RESYNC_FLAKY_OPEN
 def test_scheduler_restarted_mid_episode_keeps_readiness(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -210,7 +217,6 @@ def test_scheduler_restarted_mid_episode_keeps_readiness(rig):
     assert REFUSED not in rig['sim'].output(), rig['sim'].output()[-2500:]
 
 
-@RESYNC_FLAKY_OPEN
 def test_scheduler_restarted_and_arm_reset(rig):
     tn = rig['tn']
     _new_episode(rig)
@@ -265,8 +271,21 @@ def test_the_checks_catch_what_they_are_for():
     held = ok + [(3.0, 'cmd', [0, 0, 0], b''), (3.5, 'js', [0, 0, 0], b)]
     with pytest.raises(AssertionError, match='without a /joint_states'):
         check_commands_follow_applied(*_stream(held), 0.0, 5.0)
+    # a command older than every state collected cannot be judged: it fails as a set-up error
+    # (the test's state subscription matched late), never passes
+    early = [(0.9, 'cmd', [125, 62.5, 0], b'')] + ok
+    with pytest.raises(AssertionError, match='matched late'):
+        check_commands_follow_applied(*_stream(early), 0.0, 5.0)
+    with pytest.raises(AssertionError, match='none collected'):
+        check_commands_follow_applied(*_stream([(0.9, 'cmd', [5, 0, 0], b'')]), 0.0, 5.0)
     # the arm itself jumped (but a restarted simulator starting at 0 is no jump)
     jumped = ok + [(1.1, 'js', [60, 0, 0], a)]
     with pytest.raises(AssertionError, match='the arm jumped'):
         check_arm_never_jumps(_stream(jumped)[1], 0.0, 5.0)
     assert check_arm_never_jumps(_stream(ok + [(2.0, 'js', [0, 0, 0], b)])[1], 0.0, 5.0) == 2
+    # the restarted policy's log: its commands in order, and a lost line is noticed
+    log = ('[DEBUG] [policy_node]: tendon_command #1: [0.045, 0.02, 0.0] m\n[INFO] x\n'
+           '[DEBUG] [policy_node]: tendon_command #2: [0.04, 0.015, 0.0] m\n')
+    assert logged_commands(log) == [[0.045, 0.02, 0.0], [0.04, 0.015, 0.0]]
+    with pytest.raises(AssertionError, match='not 1, 2'):
+        logged_commands(log.replace('#1', '#3'))

@@ -87,6 +87,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rclpy.logging import LoggingSeverity
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
@@ -202,6 +203,7 @@ class PolicyNode(OrigamiNode):
         self.create_service(Trigger, '~/restart', self._on_restart)
         self.pub_done.publish(Bool(data=False))
         self._last_sent_mm: np.ndarray | None = None
+        self.commands_sent = 0          # tendon commands published (numbered in debug logs)
         if self.any_goal:
             self._setup_any_goal()
         self._publish_status()
@@ -502,11 +504,21 @@ class PolicyNode(OrigamiNode):
         return a
 
     def _publish(self, cmd_mm: np.ndarray):
+        """Publish a command (mm, (3,)) on ``tendon_command``, clipped to ``[0, d_max]``.
+
+        Every command is counted; at log level debug (``--log-level policy_node:=debug``) each
+        is logged with its number, so what the node sent can be told from what a subscriber
+        received (DDS delivers nothing a publisher sent before it matched a subscriber).
+        """
         c = np.clip(np.asarray(cmd_mm, float), 0.0, self._d_max_mm())
         m = Float64MultiArray()
         m.data = [float(v) * MM for v in c]
         self.pub_cmd.publish(m)
         self._last_sent_mm = c.copy()
+        self.commands_sent += 1
+        log = self.get_logger()
+        if log.is_enabled_for(LoggingSeverity.DEBUG):
+            log.debug(f'tendon_command #{self.commands_sent}: {list(m.data)} m')
 
     def _publish_status(self):
         st = self.ctl.status()
