@@ -197,6 +197,11 @@ def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.nd
 #: command may still be on its way to the arm).
 RELEASE_STATES = 2
 
+#: States in a row that do not apply our last command before the arm counts as not applying it
+#: (:attr:`PolicyController.command_unapplied`): 0.5 s of ``sim_node`` at 50 Hz, where a
+#: command normally shows within one or two states.
+UNAPPLIED_STATES = 25
+
 
 def release_command(applied_mm, last_mm, step_mm: float) -> np.ndarray:
     """The next command towards released tendons, within the step limit of the arm.
@@ -370,6 +375,7 @@ class PolicyController:
         self._after_release = Phase.WAIT_READY
         self._d_prev = np.zeros(3)
         self._jumped: np.ndarray | None = None   # the first applied command that jumped
+        self._unapplied = 0     # states in a row that do not apply the last command
         self.collision = False
 
     # inputs ------------------------------------------------------------------------------
@@ -396,6 +402,9 @@ class PolicyController:
         tol = self.resync_tolerance_mm
         if self.last_command is not None and np.all(np.abs(a - self.last_command) <= tol):
             self._acks += 1
+            self._unapplied = 0
+        elif self.last_command is not None:
+            self._unapplied += 1
         if self.phase == Phase.RUNNING and self._jumped is None and \
                 np.any(np.abs(a - self.d_cmd) > tol) and np.any(np.abs(a - self._d_prev) > tol):
             self._jumped = a.copy()          # latched: acted on at the next tick
@@ -430,6 +439,7 @@ class PolicyController:
         self.collision = False
         self._snap = None
         self._jumped = None
+        self._unapplied = 0
 
     # state -------------------------------------------------------------------------------
     @property
@@ -459,6 +469,25 @@ class PolicyController:
             self.phase, self._after_release = Phase.RELEASING, Phase.DONE
         else:
             self.phase = Phase.DONE
+
+    @property
+    def command_unapplied(self) -> str:
+        """Why the arm seems not to apply our commands, or ``''``.
+
+        While an episode runs or the tendons are released, :data:`UNAPPLIED_STATES` states in a
+        row whose applied command is not our last command (and no jump of the arm's state: the
+        arm keeps the one before) mean that the arm refuses or never got it, e.g. ``sim_node``'s
+        ``max_command_step`` below ``step_limit``. The controller then waits (nothing further is
+        computed from a state the command did not produce); the node warns with this text.
+        """
+        if self.phase not in (Phase.RUNNING, Phase.RELEASING) or self.last_command is None or \
+                self._unapplied < UNAPPLIED_STATES:
+            return ''
+        a = np.round(np.asarray(self.inputs.get('applied')), 2).tolist()
+        return (f'the arm has not applied our last command '
+                f'{np.round(self.last_command, 2).tolist()} mm in {self._unapplied} states (it '
+                f'applies {a} mm): refused (is sim_node\'s max_command_step below step_limit '
+                f'{self.step_limit_mm:g} mm?) or lost; waiting')
 
     @property
     def last_command_acknowledged(self) -> bool:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from origami_ros.control import (
+    UNAPPLIED_STATES,
     InputTracker,
     Phase,
     PolicyController,
@@ -514,3 +515,34 @@ def test_only_states_of_the_last_command_count_as_fresh():
     d = c.tick(0.09, True)
     assert d.kind == 'command' and not d.clamped
     np.testing.assert_allclose(d.command_mm, [10.0, 0.0, 0.0])
+
+
+def test_an_arm_that_does_not_apply_the_commands_is_named():
+    """A refusing arm (sim_node's max_command_step below step_limit) keeps the previous command.
+
+    The controller waits (it never steps on a state its command did not produce) and, after
+    UNAPPLIED_STATES such states, says why; once the arm applies the command it goes on. Also
+    while releasing. Not while an ordinary command is on its way, nor after the episode ended.
+    """
+    c = _controller([np.array([1.0, 0.0, 0.0])] * 10, max_steps=0)
+    _feed(c, 0.0, 30)                                       # no command yet: nothing to apply
+    assert c.tick(0.05, True).kind == 'command' and c.command_unapplied == ''
+    _feed(c, 0.06, 2, applied=[0.0, 0.0, 0.0])              # on its way: normal
+    assert c.tick(0.07, True).kind == 'wait_state' and c.command_unapplied == ''
+    _feed(c, 0.08, UNAPPLIED_STATES - 2, applied=[0.0, 0.0, 0.0])    # the arm refused it
+    assert c.tick(0.5, True).kind == 'wait_state'
+    why = c.command_unapplied
+    assert 'not applied our last command [5.0, 0.0, 0.0] mm' in why and 'max_command_step' in why
+    assert c.phase == Phase.RUNNING and not c.done           # no jump: it kept the previous one
+    _feed(c, 0.55, 2)                                        # applied after all
+    assert c.command_unapplied == '' and c.tick(0.6, True).kind == 'command'
+    # a restarted policy releasing a loaded arm that refuses the release steps
+    r = _controller([], max_steps=0)
+    _feed(r, 1.0, 1, applied=[50.0, 0.0, 0.0])
+    d = r.tick(1.01, True)
+    assert d.kind == 'release' and r.command_unapplied == ''
+    _feed(r, 1.02, UNAPPLIED_STATES, applied=[50.0, 0.0, 0.0])
+    assert r.tick(1.5, True).kind == 'release' and 'not applied' in r.command_unapplied
+    # after the episode: nothing is expected of the arm
+    r.finish('max_steps')
+    assert r.command_unapplied == ''

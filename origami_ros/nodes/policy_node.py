@@ -545,6 +545,9 @@ class PolicyNode(OrigamiNode):
         except (ValueError, FloatingPointError, RuntimeError) as e:  # never die in the loop
             self.warn_throttled('tick/error', f'policy step failed: {e}; holding')
             return
+        unapplied = self.ctl.command_unapplied
+        if unapplied:
+            self.warn_throttled('unapplied', unapplied)
         if d.kind == 'wait_ready':
             # (info via rclpy's own per-call-site throttling: ThrottledLogger's info() would share
             # a call site with its warnings, which rclpy refuses)
