@@ -13,7 +13,8 @@
     task: one_obstacle          # obstacles for /collision and /markers (the bringup uses the checkpoint's task)
     marker_rate_hz: 10.0
     # the arm's own step guard (m): refuses a command more than this from the applied one, e.g. a
-    # command in flight when /reset ran; at least policy_node's step_limit (the task's 5 mm)
+    # command in flight when /reset ran; at least policy_node's step_limit (the task's 5 mm):
+    # origami-bringup and the launch file refuse less (origami_ros.nodes.check_cross_node)
     max_command_step: 0.005
 /**/stiffness_scheduler:
   ros__parameters:

@@ -16,6 +16,11 @@ single-process equivalent that also reports the result).
 (the nodes use relative names), so two arms can share a domain. ``ros2 launch`` forwards one
 Ctrl-C to the nodes as SIGINT and the terminal sends another: the nodes exit 0 on either.
 
+The nodes' parameters meet here, so the launch refuses (``RuntimeError``, which ``ros2 launch``
+prints as the reason and exits 1) a combination that cannot work: ``sim_node``'s
+``max_command_step`` below the policy's step limit
+(:func:`origami_ros.nodes.check_cross_node`).
+
 Wheel-only machines have no ``launch``; its modules are imported inside
 :func:`generate_launch_description`, so this file can be imported and checked anywhere.
 """
@@ -24,7 +29,7 @@ import os
 
 import yaml
 
-from origami_ros.nodes import NODES
+from origami_ros.nodes import NODES, check_cross_node, params_by_node
 
 PACKAGE = 'origami_ros'
 
@@ -58,6 +63,24 @@ def _demo_overrides(share):
         return {}
 
 
+def _file_params(path):
+    try:
+        with open(path) as f:
+            return params_by_node(yaml.safe_load(f))
+    except (OSError, yaml.YAMLError):
+        return params_by_node({})   # the nodes report an unreadable parameter file themselves
+
+
+def _check(params_file, overrides, per_node):
+    """Raise ``RuntimeError`` if the nodes' parameters cannot work together."""
+    merged = _file_params(params_file) if params_file else params_by_node({})
+    for exe in NODES:
+        merged[exe].update({**overrides.get(exe, {}), **per_node.get(exe, {})})
+    why = check_cross_node(merged)          # the tasks' action_max (config/tasks.yaml)
+    if why:
+        raise RuntimeError(f'origami_bringup.launch.py: {why}')
+
+
 def _nodes(context, *args, **kwargs):
     # lazy: ``launch`` exists only on a full ROS 2 install (module docstring)
     from launch.substitutions import LaunchConfiguration  # noqa: PLC0415
@@ -88,6 +111,7 @@ def _nodes(context, *args, **kwargs):
                         **({'checkpoint': checkpoint} if checkpoint else {})},
         'episode_recorder': {'output_dir': output_dir},
     }
+    _check(params_file, overrides, per_node)
     actions = []
     for exe in NODES:
         params = [params_file] if params_file else []

@@ -14,8 +14,12 @@ import threading
 import time
 
 import numpy as np
+import pytest
+import yaml
 
 from origami_ros.cli import bringup
+from origami_ros.envs.tasks import load_task
+from origami_ros.nodes import check_cross_node, params_by_node
 
 from foxglove_client import FoxgloveClient, connect_live
 from ros_helpers import (
@@ -107,3 +111,43 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
 def test_bringup_refuses_a_missing_checkpoint(tmp_path):
     res = bringup.run(checkpoint=str(tmp_path / 'none'), out=str(tmp_path))
     assert res['exit_code'] == 2 and 'does not exist' in res['error']
+
+
+def test_the_shipped_node_parameters_pass_the_cross_node_check():
+    """config/nodes.yaml: sim_node's guard (5 mm) admits the policy's steps (every task's 5 mm)."""
+    params = params_by_node(yaml.safe_load((REPO / 'config' / 'nodes.yaml').read_text()))
+    assert params['sim_node']['max_command_step'] == pytest.approx(0.005)
+    for name in yaml.safe_load((REPO / 'config' / 'tasks.yaml').read_text())['tasks']:
+        assert check_cross_node(params, load_task(name, 5).action_max_mm) == ''
+    assert bringup.node_parameters(overrides=False) == params
+
+
+@pytest.mark.parametrize('sim, policy, action_max, refused', [
+    ({'max_command_step': 0.004}, {}, 5.0, True),               # below the task's 5 mm
+    ({'max_command_step': 0.004}, {'step_limit': 0.003}, 5.0, False),
+    ({'max_command_step': 0.004}, {'step_limit': 0.0045}, 2.0, True),
+    ({'max_command_step': 0.005}, {}, 5.0, False),              # equal is enough
+    ({'max_command_step': 0.0}, {'step_limit': 0.05}, 5.0, False),  # 0: no guard at all
+    ({}, {}, 5.0, False),                                       # the defaults: no guard
+    ({'max_command_step': 0.004}, {}, 3.0, False),
+])
+def test_cross_node_check(sim, policy, action_max, refused):
+    why = check_cross_node({'sim_node': sim, 'policy_node': policy}, action_max)
+    assert bool(why) == refused, why
+    if refused:
+        assert 'max_command_step' in why and 'step_limit' in why and 'at least' in why
+
+
+def test_bringup_refuses_a_sim_guard_below_the_policy_step(monkeypatch, tmp_path):
+    """Refused before any node starts (exit 2), naming both parameters; the any-goal flow too."""
+    res = bringup.run(checkpoint=str(REPO / 'checkpoints' / 'one_obstacle' / 'coopt'),
+                      out=str(tmp_path), extra={'sim_node': {'max_command_step': 0.004}})
+    assert res['exit_code'] == 2, res
+    assert 'max_command_step = 0.004 m' in res['error'] and '0.005' in res['error'], res
+    params = bringup.node_parameters()
+    params['sim_node']['max_command_step'] = 0.002
+    monkeypatch.setattr(bringup, 'node_parameters', lambda: params)
+    res = bringup.run_goals([np.array([-50.0, 0.0, 50.0])],
+                            checkpoint=str(REPO / 'checkpoints' / 'one_obstacle' / 'any_goal'),
+                            out=str(tmp_path))
+    assert res['exit_code'] == 2 and 'max_command_step = 0.002 m' in res['error'], res

@@ -174,6 +174,32 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
     assert by['episode_recorder']['parameters'][1]['output_dir'] == 'eps'
 
 
+def test_launch_file_refuses_a_sim_guard_below_the_policy_step(monkeypatch, tmp_path):
+    """A parameter file whose sim_node max_command_step is below the policy's step: refused.
+
+    ``ros2 launch`` prints the RuntimeError's message and exits 1, so the arm never refuses the
+    policy's legitimate steps (which would stall the episode).
+    """
+    for name, mod in _stub_launch_modules().items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}
+    exec(compile(LAUNCH.read_text(), str(LAUNCH), 'exec'), ns)
+    actions = ns['generate_launch_description']().args[0]
+    args = {a.args[0]: a.kw.get('default_value') for a in actions
+            if type(a).__name__ == 'DeclareLaunchArgument'}
+    opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
+    cfg = yaml.safe_load(Path(args['params_file']).read_text())
+    cfg['/**/sim_node']['ros__parameters']['max_command_step'] = 0.004
+    bad = tmp_path / 'nodes.yaml'
+    bad.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(RuntimeError, match=r'max_command_step = 0\.004 m .*at least 0\.005 m'):
+        opaque.kw['function'](dict(args, params_file=str(bad)))
+    # a policy step_limit within the guard is fine (the launch argument's file and overrides)
+    cfg['/**/policy_node']['ros__parameters']['step_limit'] = 0.004
+    bad.write_text(yaml.safe_dump(cfg))
+    assert len(opaque.kw['function'](dict(args, params_file=str(bad)))) == len(NODES)
+
+
 @pytest.mark.parametrize('given', ['arm1', '/arm1'])
 def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
     """namespace:=arm1 gives each node that namespace.

@@ -70,7 +70,7 @@ sim_node:
   max_command_step:
     type: double
     default_value: 0.0
-    description: "Refuse (keep the applied command, rate-limited warning) a tendon_command that differs from the command the arm applies (tendon_<k>_command) by more than this on any tendon (m): the arm's own guard against a jump, e.g. a command still in flight when /reset ran. 0: no limit. Set it to at least policy_node's step_limit; config/nodes.yaml sets 0.005."
+    description: "Refuse (keep the applied command, rate-limited warning) a tendon_command that differs from the command the arm applies (tendon_<k>_command) by more than this on any tendon (m): the arm's own guard against a jump, e.g. a command still in flight when /reset ran. 0: no limit. At least policy_node's step limit (origami-bringup and the launch file refuse less); config/nodes.yaml sets 0.005."
     validation:
       bounds<>: [0.0, 0.17]
   marker_rate_hz:

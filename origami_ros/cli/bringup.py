@@ -30,8 +30,10 @@ one MCAP per goal (with ``/goal_pose``, ``/target_stiffness``, ``/vsj_heater_set
 summary line; exit 0 only if every feasible goal was reached (2: bad ``--goals``).
 
 Exit status: 0 when the episode succeeded (final distance below the task's ``success_mm``, 3 mm,
-and no collision), 1 when it failed, 2 on a configuration error (no checkpoint, wrong arm),
-3 on timeout, 130 on Ctrl-C (the recording is still finished properly).
+and no collision), 1 when it failed, 2 on a configuration error (no checkpoint, wrong arm,
+``sim_node``'s ``max_command_step`` below the policy's step limit:
+:func:`origami_ros.nodes.check_cross_node`), 3 on timeout, 130 on Ctrl-C (the recording is still
+finished properly).
 
 Demo speed: ``config/bringup.yaml`` gives the simulated heaters a time constant of 0.1 s instead of
 the physical 5 s (``tau`` of ``sim_node``), so the joints reach the design stiffness in about two
@@ -60,7 +62,7 @@ from std_msgs.msg import String
 
 from origami_ros.control import read_checkpoint_design
 from origami_ros.envs.tasks import load_task
-from origami_ros.nodes import NODES, node_class
+from origami_ros.nodes import NODES, check_cross_node, node_class, params_by_node
 from origami_ros.nodes.common import StartupError, param_overrides
 from origami_ros.nodes.policy_node import QOS_STATUS
 from origami_ros.paths import config_dir, default_checkpoint
@@ -95,19 +97,7 @@ def node_parameters(overrides: bool = True) -> dict[str, dict[str, Any]]:
     Returns:
         The parameters of every node of :data:`origami_ros.nodes.NODES`.
     """
-    out: dict[str, dict[str, Any]] = {n: {} for n in NODES}
-    cfg = _load_yaml('nodes')
-    for key in ('/**', '**'):
-        entry = cfg.get(key)
-        rp = entry.get('ros__parameters') if isinstance(entry, dict) else None
-        if isinstance(rp, dict):
-            for n in NODES:
-                out[n].update(rp)
-    for n in NODES:
-        entry = cfg.get(n) or cfg.get('/' + n) or cfg.get('/**/' + n)
-        rp = entry.get('ros__parameters') if isinstance(entry, dict) else None
-        if isinstance(rp, dict):
-            out[n].update(rp)
+    out = params_by_node(_load_yaml('nodes'))
     if overrides:
         ov = bringup_settings().get('overrides') or {}
         for n in NODES:
@@ -241,6 +231,9 @@ def run(checkpoint: str | None = None, out: str | None = None,
                                'task': design['task'], 'port': int(live_port)}
     for k, v in (extra or {}).items():
         params.setdefault(k, {}).update(v)
+    why = check_cross_node(params, float(task.action_max_mm))
+    if why:
+        return {'exit_code': 2, 'error': why}
 
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
     # the model's kernels first (compiled once per installation, else loaded from the cache),
@@ -398,6 +391,9 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     params['episode_recorder'].update(output_dir=out, auto_start=False, file_prefix='goal',
                                       topics=topics + [t for t in ANY_GOAL_TOPICS
                                                        if t not in topics])
+    why = check_cross_node(params, float(load_task(design['task'], n).action_max_mm))
+    if why:
+        return {'exit_code': 2, 'error': why}
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
     rclpy.init(args=['origami-bringup'], signal_handler_options=SignalHandlerOptions.NO)
     nodes = []

@@ -5,10 +5,21 @@
 scripts), the launch file, ``origami-bringup``, the README's parameter tables and the tests read
 it. A node ``x`` lives in ``origami_ros/nodes/x.py`` (class ``NODE_CLASSES[x]``, ``main()``)
 with its parameters in ``config/params/x.yaml``. Importing this package imports no rclpy.
+
+Where the nodes' parameters meet (``origami-bringup``, the launch file), :func:`params_by_node`
+reads a ``--params-file`` mapping and :func:`check_cross_node` refuses a combination that
+cannot work: ``sim_node``'s ``max_command_step`` (the arm's own step guard) below
+``policy_node``'s step limit would make the arm refuse the policy's legitimate steps and stall
+every episode.
 """
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
+from typing import Any
+
+from origami_ros.param_schema import load_schema
+from origami_ros.paths import load_config
 
 #: node name -> class name in ``origami_ros.nodes.<node name>``, in start-up order.
 NODE_CLASSES: dict[str, str] = {
@@ -39,3 +50,71 @@ def node_class(name: str) -> type:
     """
     cls = NODE_CLASSES.get(name) or OPTIONAL_NODE_CLASSES[name]
     return getattr(importlib.import_module(f'origami_ros.nodes.{name}'), cls)
+
+
+def params_by_node(cfg: Mapping, names: tuple[str, ...] = NODES) -> dict[str, dict[str, Any]]:
+    """``{node: {param: value}}`` of a ``--params-file`` mapping (e.g. ``config/nodes.yaml``).
+
+    ``ros__parameters`` under a ``/**`` (or ``**``) wildcard for every node, then under
+    ``<node>``, ``/<node>`` or ``/**/<node>``; anything else is ignored.
+
+    Args:
+        cfg: the parsed YAML (a non-mapping counts as empty).
+        names: the nodes to collect.
+
+    Returns:
+        The parameters of each of ``names`` (empty where the file sets none).
+    """
+    out: dict[str, dict[str, Any]] = {n: {} for n in names}
+    if not isinstance(cfg, Mapping):
+        return out
+
+    def section(key):
+        entry = cfg.get(key)
+        rp = entry.get('ros__parameters') if isinstance(entry, Mapping) else None
+        return rp if isinstance(rp, Mapping) else {}
+    for key in ('/**', '**'):
+        for n in names:
+            out[n].update(section(key))
+    for n in names:
+        out[n].update(section(n) or section('/' + n) or section('/**/' + n))
+    return out
+
+
+def check_cross_node(params: Mapping[str, Mapping[str, Any]],
+                     action_max_mm: float | None = None) -> str:
+    """Why these nodes' parameters cannot work together, or ``''`` when they can.
+
+    ``sim_node``'s ``max_command_step`` (m; 0: no guard) must be at least ``policy_node``'s
+    step limit: its ``step_limit`` (m), or when that is 0 the task's ``action_max_mm``. Every
+    command the policy node sends lies within its step limit of the arm's applied command (the
+    re-synchronisation rule, :mod:`origami_ros.control`); a tighter guard in the arm refuses
+    such commands, and the policy then waits for ever for the arm to apply them. Missing
+    parameters take the nodes' defaults (``config/params/<node>.yaml``).
+
+    Args:
+        params: ``{node: {param: value}}`` as the nodes will get them.
+        action_max_mm: the task's ``action_max_mm`` (the checkpoint's task); None: that of
+            ``config/tasks.yaml`` (its ``env`` settings, which every task uses).
+
+    Returns:
+        A one-line reason naming both parameters and the fix, or ``''``.
+    """
+    try:
+        sim = load_schema('sim_node').typed(params.get('sim_node') or {})
+        pol = load_schema('policy_node').typed(params.get('policy_node') or {})
+    except (ValueError, TypeError):    # a malformed value: the node itself refuses it, clearly
+        return ''
+    if action_max_mm is None:
+        action_max_mm = float(load_config('tasks')['env']['action_max_mm'])
+    guard = float(sim.max_command_step)
+    if pol.step_limit > 0:
+        step, source = float(pol.step_limit), f'policy_node step_limit = {pol.step_limit:g} m'
+    else:
+        step = float(action_max_mm) * 1e-3
+        source = f"policy_node step_limit = 0: the task's action_max {step:g} m"
+    if guard <= 0 or guard >= step - 1e-9:
+        return ''
+    return (f'sim_node max_command_step = {guard:g} m is below the step limit of the policy '
+            f'({source}): the arm would refuse the policy\'s steps and stall every episode; set '
+            f'max_command_step to at least {step:g} m (config/nodes.yaml), or 0 for no guard')
