@@ -43,7 +43,9 @@ need no install; :func:`console_script` finds an installed entry point instead.
   enough to drive ``policy_node`` without the simulator.
 * :func:`read_bag` returns ``{topic: [(log_time_ns, msg), ...]}`` and the connections' types.
 * :func:`check_commands_follow_applied` and :func:`check_arm_never_jumps`: the
-  re-synchronisation rule, checked on collected ``/tendon_command`` and ``/joint_states``.
+  re-synchronisation rule, checked on collected ``/tendon_command`` and ``/joint_states``;
+  :func:`logged_commands`: the commands a ``policy_node`` at log level debug says it published
+  (also those sent before DDS matched its publisher with the test's subscription).
 
 Keep tests lean: every node start costs ~1-2 s of CPU on a 2-core machine.
 """
