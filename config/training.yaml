@@ -52,6 +52,10 @@ coopt_mb_steady:              # coopt_mb that keeps what the demo start gave (is
     <<: *demo_start
     freeze_obs_norm: true     # observation statistics frozen at the demonstrations' (running
                               #   ones drift, and the cloned network then sees other inputs)
+    anchor:                   # DAPG-style: cloning steps on the demonstrations after every PPO
+      lr: 1.0e-3              #   update (coopt.callbacks.DemoAnchor), Adam lr decaying
+      decay: 1.0              #   linearly to 0 over this fraction of the budget
+      epochs: 1               #   passes over the demonstrations per update
 coopt_ws:                     # ablation: the design warm start only (no demonstrations)
   lr: 2.0e-3
   warm_start: *warm_start

@@ -2,14 +2,19 @@
 
 Also the model-based warm start of ``coopt_mb``: its best pair is checked from outside, and the
 scripted demonstrations and behaviour cloning do what they say, and the frozen observation
-statistics of ``coopt_mb_steady`` stay frozen through training steps and a save / load.
+statistics of ``coopt_mb_steady`` stay frozen through training steps and a save / load, and its
+demonstration anchor moves only the actor, towards the demonstrations, with a weight that decays
+to zero on schedule.
 """
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecNormalize
 
 from origami_ros.coopt import DesignDistribution
+from origami_ros.coopt.callbacks import DemoAnchor
 from origami_ros.coopt.warm_start import (
     FrozenRunningMeanStd,
     behaviour_clone,
@@ -131,3 +136,46 @@ def test_frozen_obs_stats_stay_put_and_survive_save_load(tmp_path):
     back.step(rng.uniform(-1, 1, (4, 3)).astype(np.float32))
     np.testing.assert_array_equal(back.obs_rms.mean, mean)
 
+
+
+def _params(module):
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def test_demo_anchor_trains_only_the_actor_and_decays_to_zero():
+    vec = VecNormalize(OrigamiReachVecEnv(2, 'reach', seed=0))
+    model = PPO('MlpPolicy', vec, n_steps=64, batch_size=64, device='cpu', seed=0)
+    model.set_logger(configure(None, []))
+    rng = np.random.default_rng(0)
+    obs = np.stack([vec.reset()[0] for _ in range(8)]) + rng.normal(0, 1, (8, 39))
+    act = rng.uniform(-0.8, 0.8, (8, 3)).astype(np.float32)
+    anchor = DemoAnchor(vec, obs, act, lr=1e-2, decay_steps=1000, epochs=5)
+    assert [anchor.weight(t) for t in (0, 250, 500, 1000, 5000)] == [1.0, 0.75, 0.5, 0.0, 0.0]
+    anchor.init_callback(model)
+    anchor.on_training_start(locals(), globals())
+    pol = model.policy
+
+    def mse():
+        x = vec.normalize_obs(obs)
+        return float(((model.predict(x, deterministic=True)[0] - act) ** 2).mean())
+
+    value, log_std, actor = (_params(pol.mlp_extractor.value_net) + _params(pol.value_net),
+                             pol.log_std.detach().clone(), _params(pol.action_net))
+    before = mse()
+    model.num_timesteps = 0             # before the first PPO update: nothing happens
+    anchor.on_rollout_start()
+    assert mse() == before
+    model.num_timesteps = 100
+    for _ in range(10):
+        anchor.on_rollout_start()
+    assert mse() < 0.5 * before
+    for a, b in zip(value, _params(pol.mlp_extractor.value_net) + _params(pol.value_net)):
+        assert torch.equal(a, b)        # the critic is untouched
+    assert torch.equal(log_std, pol.log_std.detach())
+    assert any(not torch.equal(a, b) for a, b in zip(actor, _params(pol.action_net)))
+    model.num_timesteps = 1000          # decayed: no more change
+    frozen = _params(pol)
+    anchor.on_rollout_start()
+    assert all(torch.equal(a, b) for a, b in zip(frozen, _params(pol)))
+    with pytest.raises(ValueError, match='as many'):
+        DemoAnchor(vec, obs, act[:3], lr=1e-3, decay_steps=10)

@@ -7,8 +7,8 @@ policy), ``coopt_mb`` (the improved variant: the same, started from a model-base
 designs that can reach the goal, and with the policy fitted first to the model's
 demonstrations, :mod:`origami_ros.coopt.warm_start`), any other ``coopt_<name>`` variant block
 of config/training.yaml (``coopt_ws``: design warm start only, the ablation; ``coopt_mb_steady``:
-``coopt_mb`` with the observation statistics frozen at the demonstrations and a 10x smaller
-design step), ``S1`` / ``S4`` (the
+``coopt_mb`` with the observation statistics frozen at the demonstrations, a 10x smaller
+design step and a decaying behaviour-cloning anchor), ``S1`` / ``S4`` (the
 paper's sets, extended to N modules), ``fixed:<comma list>``, or ``library`` with
 ``--goal-library FILE`` (the any-goal controller: every episode draws a goal, its planned design
 and the plan hint from the file, see :mod:`origami_ros.envs.goals`).
@@ -52,6 +52,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from origami_ros.coopt import DesignDistribution
 from origami_ros.coopt.callbacks import (
     CoOptCallback,
+    DemoAnchor,
     EntropySchedule,
     EpisodeLog,
     EvalHistory,
@@ -337,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     log = EpisodeLog()
     evals: list[dict] = []
     warm_report = None
+    demo_data = None        # (observations, actions) of the model demonstrations (coopt_mb*)
     if resumed:
         vec = VecNormalize.load(str(out / 'vecnormalize.pkl'), venv)
         vec.training = True
@@ -351,6 +353,12 @@ def main(argv: list[str] | None = None) -> int:
             dist.load_state_dict(torch.load(out / 'coopt_state.pt', weights_only=False))
         if (out / 'warm_start.json').is_file():
             warm_report = json.loads((out / 'warm_start.json').read_text())
+            pairs = warm_report.get('demo_pairs') or {}
+            if (method_cfg.get('demo_start') or {}).get('anchor') and pairs.get('stiffness'):
+                # the same demonstrations again (same pairs, same randomisation seed)
+                core = ReachCore(venv.spec_task, len(pairs['stiffness']), model=venv.core.model,
+                                 randomisation=rnd, seed=args.seed + 1)
+                demo_data = demonstrations(core, pairs, venv.spec_task.action_max_mm)
         what = 'extending' if args.extend else 'resuming'
         print(f'{what} {out} at {model.num_timesteps} steps', flush=True)
     else:
@@ -394,6 +402,7 @@ def main(argv: list[str] | None = None) -> int:
                 if demo.get('freeze_obs_norm'):
                     freeze_obs_stats(vec)
                     warm_report['demo_start']['obs_norm'] = 'frozen at the demonstrations'
+                demo_data = (obs, acts)
                 print(f'policy start from {n_pairs} model demonstrations: MSE {mse:.4f} '
                       f'({time.time() - t0:.1f} s)', flush=True)
     if args.extend:
@@ -506,6 +515,11 @@ def main(argv: list[str] | None = None) -> int:
         callbacks.append(LogStdBound(float(bounds[0]), float(bounds[1])))
     if dist is not None:
         callbacks.append(CoOptCallback(dist, log))
+    anchor = (method_cfg.get('demo_start') or {}).get('anchor')
+    if anchor and demo_data is not None:
+        callbacks.append(DemoAnchor(vec, *demo_data, lr=float(anchor['lr']),
+                                    decay_steps=int(float(anchor['decay']) * args.timesteps),
+                                    epochs=int(anchor.get('epochs', 1)), seed=args.seed))
     if ev_cfg.get('every'):
         callbacks.append(EvalHistory(int(ev_cfg['every']), evaluate_now, evals,
                                      int(ev_cfg.get('snapshot_every', 0)), snapshot))

@@ -206,3 +206,77 @@ class EvalHistory(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
+
+
+class DemoAnchor(BaseCallback):
+    """Behaviour-cloning steps on the demonstrations after every PPO update, decaying to zero.
+
+    A DAPG-style anchor (Rajeswaran et al. 2018), applied as separate steps: after each PPO
+    update, ``epochs`` passes of mean-squared error between the policy's mean action and the
+    demonstrated action on the demonstration states, with Adam at learning rate
+    ``lr * max(0, 1 - t / decay_steps)`` (``t`` the step count, so the weight is zero from
+    ``decay_steps`` on and a resumed run continues the schedule). Only the actor is trained (MLP
+    and action head); states off the demonstrations are left to PPO.
+
+    Args:
+        vec: the VecNormalize wrapper (observations are normalised with its current statistics).
+        obs: raw demonstration observations (M, obs).
+        act: demonstrated actions (M, 3) in [-1, 1].
+        lr: Adam learning rate at step 0.
+        decay_steps: environment steps over which the learning rate falls linearly to 0.
+        epochs: passes over the demonstrations per PPO update.
+        batch: minibatch size.
+        seed: shuffling seed.
+    """
+
+    def __init__(self, vec, obs: np.ndarray, act: np.ndarray, lr: float, decay_steps: int,
+                 epochs: int = 1, batch: int = 256, seed: int = 0):
+        super().__init__()
+        if len(obs) != len(act) or len(obs) == 0:
+            raise ValueError(f'DemoAnchor needs as many (> 0) observations as actions, got '
+                             f'{len(obs)} and {len(act)}')
+        self.vec = vec
+        self.obs = np.asarray(obs, dtype=np.float64)
+        self.act = torch.as_tensor(act, dtype=torch.float32)
+        self.lr, self.decay_steps = float(lr), max(1, int(decay_steps))
+        self.epochs, self.batch = int(epochs), int(batch)
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.opt: torch.optim.Optimizer | None = None
+        self.last_mse = float('nan')
+
+    def weight(self, steps: int) -> float:
+        """The schedule: 1 at step 0, linearly 0 at ``decay_steps`` and after."""
+        return max(0.0, 1.0 - steps / self.decay_steps)
+
+    def _on_training_start(self) -> None:
+        pol = self.model.policy
+        params = list(pol.mlp_extractor.policy_net.parameters()) + \
+            list(pol.action_net.parameters())
+        self.opt = torch.optim.Adam(params, lr=self.lr)
+
+    def _on_rollout_start(self) -> None:
+        t = int(self.model.num_timesteps)
+        lr = self.lr * self.weight(t)
+        self.logger.record('train/demo_anchor_lr', lr)
+        if t == 0 or lr <= 0.0:     # no PPO update yet, or the anchor has decayed
+            return
+        for g in self.opt.param_groups:
+            g['lr'] = lr
+        x = torch.as_tensor(self.vec.normalize_obs(self.obs), dtype=torch.float32)
+        pol = self.model.policy
+        pol.set_training_mode(True)
+        for _ in range(self.epochs):
+            perm = torch.randperm(len(x), generator=self.gen)
+            for i in range(0, len(x), self.batch):
+                idx = perm[i:i + self.batch]
+                mean = pol.get_distribution(x[idx]).distribution.mean
+                loss = ((mean - self.act[idx]) ** 2).mean()
+                self.opt.zero_grad()
+                loss.backward()
+                self.opt.step()
+                self.last_mse = float(loss.detach())
+        pol.set_training_mode(False)
+        self.logger.record('train/demo_anchor_mse', self.last_mse)
+
+    def _on_step(self) -> bool:
+        return True
