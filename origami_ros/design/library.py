@@ -13,13 +13,21 @@ path from ``D = 0`` (5 mm steps) is collision-free for the task and ends with th
    nearest entry (by tip) is perturbed (Gaussian in (S, D), clipped to the bounds), simulated
    and kept under the same rule, until ``n_entries`` are collected;
 3. entries are thinned so that no two tips are closer than ``min_spacing_mm``.
+
+The **robust libraries** (``<task>_n<N>_robust.npz``, ``--force-margin 0.2 --clearance 1.0``)
+warm-start the planner's robust stage (:mod:`origami_ros.design.planner`, "Robust plans"):
+the same construction on motors whose force limit is ``(1 - force_margin)`` of the model's,
+keeping only entries whose straight path stays ``clearance`` mm beyond the collision
+clearance. Their ``displacement`` is what those weaker motors achieve (a stalled tendon's
+command pulled back to its achieved displacement), so on the real motors every tendon of an
+entry is taut with at least ``force_margin`` of the force limit to spare.
 """
 from __future__ import annotations
 
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -84,16 +92,16 @@ class DesignLibrary:
 _CACHE: dict = {}
 
 
-def library_path(task: str, n_modules: int) -> Path:
-    """Where the shipped library of ``task`` for ``n_modules`` modules lives."""
-    return DATA_DIR / f'{task}_n{n_modules}.npz'
+def library_path(task: str, n_modules: int, robust: bool = False) -> Path:
+    """Where the shipped (robust) library of ``task`` for ``n_modules`` modules lives."""
+    return DATA_DIR / f'{task}_n{n_modules}{"_robust" if robust else ""}.npz'
 
 
-def load_library(task: str, n_modules: int) -> DesignLibrary | None:
-    """The shipped library (cached), or None when there is none for this task and N."""
-    key = (task, n_modules)
+def load_library(task: str, n_modules: int, robust: bool = False) -> DesignLibrary | None:
+    """The shipped (robust) library (cached), or None when there is none for this task and N."""
+    key = (task, n_modules, robust)
     if key not in _CACHE:
-        p = library_path(task, n_modules)
+        p = library_path(task, n_modules, robust)
         _CACHE[key] = DesignLibrary.load(p) if p.is_file() else None
     return _CACHE[key]
 
@@ -104,7 +112,8 @@ def _in_box(tip, lo, hi, margin):
 
 def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: int = 24,
                   n_entries: int = 4000, margin_mm: float = 10.0, min_spacing_mm: float = 0.5,
-                  cma_time_s: float = 6.0, progress: bool = True) -> DesignLibrary:
+                  cma_time_s: float = 6.0, progress: bool = True, force_margin: float = 0.0,
+                  clearance_mm: float = 0.0) -> DesignLibrary:
     """Build a task's library (see the module docstring).
 
     Args:
@@ -117,6 +126,9 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
         min_spacing_mm: thinning distance between tips.
         cma_time_s: time limit of each stage-1 CMA-ES search, s.
         progress: show a progress bar.
+        force_margin: build on motors ``(1 - force_margin)`` as strong (robust library; the
+            stored displacements are the achieved ones).
+        clearance_mm: keep only paths this far beyond the collision clearance, mm.
 
     Returns:
         The library (not saved).
@@ -125,6 +137,9 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
 
     spec = load_task(task, n_modules=n_modules)
     model = ForwardModel(n_modules=n_modules)
+    if force_margin > 0.0:
+        model = ForwardModel(n_modules=n_modules, params=replace(
+            model.params, force_limit=model.params.force_limit * (1.0 - force_margin)))
     p = model.params
     nS = model.n_stiffness
     lo, hi = spec.goal_region.lo, spec.goal_region.hi
@@ -134,9 +149,9 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     def keep(S, D):
         eq, mc, conv = simulate_paths(model, S, pad_paths([waypoint_path(d) for d in D]),
                                       spec.obstacles, p.clearance)
-        ok = conv & (mc > 0) & _in_box(eq.tip_position, lo, hi, margin_mm)
+        ok = conv & (mc > clearance_mm) & _in_box(eq.tip_position, lo, hi, margin_mm)
         S_all.append(S[ok])
-        D_all.append(D[ok])
+        D_all.append(np.asarray(eq.tendon_displacement)[ok] if force_margin > 0.0 else D[ok])
         tip_all.append(eq.tip_position[ok])
         return int(ok.sum())
 
@@ -144,7 +159,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     goals = spec.goal_region.sample(rng, n_seed_goals)
     bar = tqdm(total=n_entries, desc=f'library {task}', disable=not progress)
     for g in goals:
-        s = _Search(g, spec, model, time.perf_counter() + cma_time_s)
+        s = _Search(g, spec, model, time.perf_counter() + cma_time_s, clearance_mm)
         best = s.cma(int(rng.integers(1 << 30)))
         if best is not None:
             n = keep(best[0][None], best[1][None])
@@ -189,11 +204,17 @@ def main(argv=None) -> int:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--seed-goals', type=int, default=24)
     ap.add_argument('--entries', type=int, default=4000)
+    ap.add_argument('--force-margin', type=float, default=0.0,
+                    help='robust library: motors this fraction weaker (e.g. 0.2)')
+    ap.add_argument('--clearance', type=float, default=0.0,
+                    help='robust library: paths this far beyond the collision clearance, mm')
     ap.add_argument('--out', default=None, help='default: the shipped location')
     a = ap.parse_args(argv)
     t0 = time.time()
-    lib = build_library(a.task, a.n_modules, a.seed, a.seed_goals, a.entries)
-    out = Path(a.out) if a.out else library_path(a.task, a.n_modules)
+    lib = build_library(a.task, a.n_modules, a.seed, a.seed_goals, a.entries,
+                        force_margin=a.force_margin, clearance_mm=a.clearance)
+    robust = a.force_margin > 0.0 or a.clearance > 0.0
+    out = Path(a.out) if a.out else library_path(a.task, a.n_modules, robust)
     lib.save(out)
     print(f'{out}: {len(lib)} entries in {time.time() - t0:.0f} s')
     return 0

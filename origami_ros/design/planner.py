@@ -29,11 +29,38 @@ design must be chosen with ``D``, and a random (S, D) almost never lands behind 
 A plan is ``feasible`` only when its simulated final tip is within ``success_mm`` (3 mm) of the
 goal and the margin to every obstacle stays positive at every step of its path; otherwise it
 is reported infeasible with the closest collision-free tip found (``closest_tip``).
+
+Robust plans (issue 11)
+-----------------------
+Near the goal regions almost every plain plan ends with one to three tendons stalled at the
+force limit: the tip is then set by the design alone (a stalled tendon's command moves
+nothing), so the goal lies on a thin force-limited sheet, and an arm whose stiffness is 10 %
+off cannot reach it with any command. A robust plan reaches the goal with every tendon taut
+and at most ``(1 - force_margin)`` of the force limit (default 0.2: 80 %), so the closed loop
+(the command guard's corrector) can move the tip in all three directions on a stiffer or
+softer arm; and its path keeps ``clearance_margin_mm`` (1 mm) beyond the collision clearance,
+more than the guard's shield demands (0.5 mm), so the shield does not stop a perturbed arm
+short of the goal. Two more stages (``stats['robust']`` says whether one of them gave the
+plan):
+
+5. **Robust stage**, before 1-4: the search of 2 on a model whose force limit is
+   ``(1 - force_margin)`` of the real one (the weaker motors stall where the real ones still
+   have the margin), from the ``ROBUST_STARTS`` nearest entries of the robust library
+   (:func:`~origami_ros.design.library.load_library` ``robust=True``, built on the weaker
+   motors), paths ``clearance_margin_mm`` clear. The plan found is then commanded on the real
+   model as what the weaker motors *achieved* (a stalled tendon's command pulled back to its
+   achieved displacement: the same chords, now with every tendon taut below the margin), and
+   ``D`` alone is polished by Levenberg-Marquardt on the real model. A plan whose polish
+   stalls a tendon is not robust.
+6. **Continuation**, after 1-4 when 5 found nothing within ``ROBUST_TIME_SHARE`` of the time
+   limit: the plain plan of 1-4, re-solved on motors weaker in steps of
+   ``CONTINUATION_STEP``, each step polished as in 5; the largest margin reached is
+   returned, else the plain plan.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cma
 import numpy as np
@@ -41,12 +68,24 @@ import numpy as np
 from origami_ros.envs.tasks import TaskSpec, load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian
+from origami_ros.model.solver import STALL
 
 from .library import DesignLibrary, load_library
 from .paths import pad_paths, simulate_paths, waypoint_path
 
 D_SCALE = 60.0     # mm per unit of the scaled displacement coordinate (S is used as it is)
 TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm success radius)
+# Robust planning (module docstring, "Robust plans"): the goal is reached with every tendon
+# below (1 - FORCE_MARGIN) of the force limit, and the path keeps CLEARANCE_MARGIN_MM beyond
+# the 1 mm collision clearance (the command guard's shield keeps 0.5 mm; a perturbed arm
+# strays further). 0 / 0 gives the plain plans of issue 8: the default until the any-goal
+# policies are retrained on robust plans (pass 0.2 / 1.0 to get robust ones).
+FORCE_MARGIN = 0.0
+CLEARANCE_MARGIN_MM = 0.0
+ROBUST_TIME_SHARE = 0.5   # share of the time limit the robust stage may use before the fallback
+ROBUST_STARTS = 16        # library entries the robust stage refines (at least n_starts)
+ROBUST_ITER = 40          # its Levenberg-Marquardt iterations (the weaker motors converge slower)
+CONTINUATION_STEP = 0.05  # force-margin step of the continuation from the plain plan
 
 
 @dataclass
@@ -67,7 +106,8 @@ class ReachPlan:
         closest_tip: (3,) the closest collision-free tip found (for an infeasible goal the
             closest reachable point the search saw; equals ``final_tip`` when feasible).
         solve_s: wall-clock planning time, s.
-        method: how the plan was found (``library``, ``waypoint``, ``cma``, or ``none``).
+        method: how the plan was found (``robust``, ``robust-waypoint``, ``library``,
+            ``waypoint``, ``cma``, or ``none``).
     """
 
     goal_mm: np.ndarray
@@ -110,8 +150,10 @@ def check_goal(goal_mm) -> np.ndarray:
 class _Search:
     """State shared by the stages of one planning call."""
 
-    def __init__(self, goal, task: TaskSpec, model: ForwardModel, deadline: float):
+    def __init__(self, goal, task: TaskSpec, model: ForwardModel, deadline: float,
+                 min_clearance_mm: float = 0.0):
         self.goal = goal
+        self.min_clearance_mm = float(min_clearance_mm)   # a path must keep more than this
         self.task = task
         self.model = model
         self.deadline = deadline
@@ -121,6 +163,7 @@ class _Search:
         self.best = None           # (dist, S, path, tip, clearance, method) of the best feasible
         self.closest = None        # (dist, tip, S, path, clearance) closest collision-free tip
         self.n_sims = 0
+        self.force_margin: float | None = None   # set by the robust stage on its plan
 
     def time_left(self) -> float:
         return self.deadline - time.perf_counter()
@@ -132,7 +175,7 @@ class _Search:
                                       self.model.params.clearance)
         self.n_sims += len(S)
         dist = np.linalg.norm(eq.tip_position - self.goal, axis=1)
-        free = (mc > 0) & conv
+        free = (mc > self.min_clearance_mm) & conv
         for i in np.where(free)[0]:
             if self.closest is None or dist[i] < self.closest[0]:
                 self.closest = (dist[i], eq.tip_position[i].copy(), S[i].copy(), paths[i],
@@ -146,13 +189,17 @@ class _Search:
         return self.best is not None and self.best[0] < TARGET_MM
 
     # ----------------------------------------------------------------- refinement
-    def refine(self, S, D, method: str, max_iter: int = 12):
-        """Levenberg-Marquardt on (S, D) for a batch of starts, straight paths from D = 0."""
+    def refine(self, S, D, method: str, max_iter: int = 12, free_s: bool = True):
+        """Levenberg-Marquardt on (S, D) for a batch of starts, straight paths from D = 0.
+
+        With ``free_s`` False only ``D`` moves (the design is kept).
+        """
         S = np.array(S, dtype=np.float64)
         D = np.array(D, dtype=np.float64)
         B = len(S)
         lam = np.full(B, 1e-3)
-        scale = np.concatenate([np.ones(self.model.n_stiffness), np.full(3, D_SCALE)])
+        scale = np.concatenate([np.full(self.model.n_stiffness, 1.0 if free_s else 0.0),
+                                np.full(3, D_SCALE)])
         eq, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], method)
         active = free.copy()
         for _ in range(max_iter):
@@ -236,7 +283,10 @@ class _Search:
 
 def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                time_limit_s: float = 10.0, *, model: ForwardModel | None = None,
-               library: DesignLibrary | None = None, n_starts: int = 6) -> ReachPlan:
+               library: DesignLibrary | None = None, n_starts: int = 6,
+               robust_library: DesignLibrary | None = None,
+               force_margin: float = FORCE_MARGIN,
+               clearance_margin_mm: float = CLEARANCE_MARGIN_MM) -> ReachPlan:
     """A stiffness and a collision-free quasi-static tendon path that reach ``goal_mm``.
 
     Args:
@@ -250,13 +300,22 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         model: forward model (default: a new one with ``config/model.yaml``).
         library: warm-start library (default: the shipped one for the task, if any).
         n_starts: number of library entries refined in parallel.
+        robust_library: warm starts of the robust stage (default: the shipped robust library
+            of the task, else ``library``).
+        force_margin: robust stage: the goal is reached with every tendon's tension below
+            ``(1 - force_margin)`` of the force limit (fraction in [0, 1); 0 and a zero
+            ``clearance_margin_mm``: no robust stage, the plain plan of issue 8).
+        clearance_margin_mm: robust stage: the path keeps more than this beyond the 1 mm
+            collision clearance at every step, mm.
 
     Returns:
         The :class:`ReachPlan`; ``feasible`` False (with ``closest_tip``) when none was found.
+        ``stats['robust']`` says whether the robust stage gave the plan, ``stats
+        ['force_margin']`` is ``1 - max tension / force limit`` at its final equilibrium.
 
     Raises:
         ValueError: the goal is not three finite numbers, the task is unknown, or the time
-            limit is not positive.
+            limit or a margin is out of range.
     """
     t0 = time.perf_counter()
     goal = check_goal(goal_mm)
@@ -264,11 +323,26 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
     if not (np.isfinite(time_limit_s) and time_limit_s > 0):
         raise ValueError(f'time_limit_s must be a positive number of seconds, '
                          f'got {time_limit_s!r}')
+    if not (np.isfinite(force_margin) and 0.0 <= force_margin < 1.0):
+        raise ValueError(f'force_margin must be in [0, 1), got {force_margin!r}')
+    if not (np.isfinite(clearance_margin_mm) and clearance_margin_mm >= 0.0):
+        raise ValueError(f'clearance_margin_mm must be >= 0 mm, got {clearance_margin_mm!r}')
     model = model or ForwardModel(n_modules=spec.n_modules)
     if library is None:
         library = load_library(spec.name, spec.n_modules)
-    search = _Search(goal, spec, model, t0 + float(time_limit_s))
+    if robust_library is None:
+        robust_library = load_library(spec.name, spec.n_modules, robust=True) or library
     stage_tried = []
+    if (force_margin > 0.0 or clearance_margin_mm > 0.0) and robust_library is not None \
+            and len(robust_library):
+        stage_tried.append('robust')
+        robust = _robust_search(goal, spec, model, robust_library, n_starts,
+                                t0 + ROBUST_TIME_SHARE * float(time_limit_s), force_margin,
+                                clearance_margin_mm)
+        if robust is not None:
+            return _result(robust, spec, goal, t0, stage_tried)
+    search = _Search(goal, spec, model, t0 + float(time_limit_s))
+    robust_wanted = force_margin > 0.0 or clearance_margin_mm > 0.0
     if library is not None and len(library):
         idx = library.nearest(goal, n_starts)
         stage_tried.append('library')
@@ -283,14 +357,132 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         start = search.cma(seed)
         if start is not None and search.best is None and search.time_left() > 0:
             search.refine(start[0][None], start[1][None], 'cma')
+    if robust_wanted and search.best is not None and search.time_left() > 0:
+        stage_tried.append('continuation')
+        robust = _continuation(goal, spec, model, search, t0 + float(time_limit_s),
+                               max(force_margin, CONTINUATION_STEP), clearance_margin_mm)
+        if robust is not None:
+            robust.n_sims += search.n_sims
+            return _result(robust, spec, goal, t0, stage_tried)
     return _result(search, spec, goal, t0, stage_tried)
+
+
+def _force_margin(model: ForwardModel, S: np.ndarray, path: np.ndarray) -> float:
+    """``1 - max tension / force limit`` at the end of ``path`` (K, 3) for design ``S``.
+
+    0 when a tendon stalls there (its tension is the force limit).
+    """
+    eq, _, _ = simulate_paths(model, S[None], path[None])
+    if np.any(eq.mode[0] == STALL):
+        return 0.0
+    return float(1.0 - eq.tendon_tension[0].max() / model.params.force_limit)
+
+
+def _weak_model(model: ForwardModel, margin: float) -> ForwardModel:
+    """``model`` with the force limit lowered to ``(1 - margin)`` of its own."""
+    p = model.params
+    return ForwardModel(n_modules=model.n,
+                        params=replace(p, force_limit=p.force_limit * (1.0 - margin)))
+
+
+def _polish(goal, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best,
+            deadline: float, clearance_mm: float) -> _Search | None:
+    """A plan found on the weaker motors, commanded on the real ones (module docstring).
+
+    The command becomes what the weaker motors achieved (every tendon taut there, tension <=
+    the weaker force limit), then ``D`` alone is polished on ``model``.
+
+    Returns:
+        The search on ``model`` holding the plan, with ``force_margin`` set; None when the
+        polished plan is not feasible or a tendon stalls at its end.
+    """
+    _, S_w, path_w, _, _, _ = best
+    eq_w, _, _ = simulate_paths(weak, S_w[None], path_w[None])
+    d_a = np.asarray(eq_w.tendon_displacement)
+    ns = _Search(goal, spec, model, max(deadline, time.perf_counter() + 0.5), clearance_mm)
+    ns.refine(S_w[None], d_a, 'robust', free_s=False)
+    if not ns.done():
+        ns.waypoints(S_w[None], d_a, 'robust-waypoint')
+    if ns.best is None:
+        return None
+    margin = _force_margin(model, ns.best[1], ns.best[2])
+    if margin <= 0.0:          # the polish pulled a tendon into stall: not robust
+        return None
+    ns.force_margin = margin
+    return ns
+
+
+def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLibrary,
+                   n_starts: int, deadline: float, force_margin: float, clearance_mm: float
+                   ) -> _Search | None:
+    """Robust stage from the library (module docstring, "Robust plans"); None: none found.
+
+    Returns:
+        The search on ``model`` whose ``best`` is the robust plan: no tendon stalled at its
+        end, every step ``clearance_mm`` beyond the collision clearance.
+    """
+    weak = _weak_model(model, force_margin)
+    ws = _Search(goal, spec, weak, deadline, clearance_mm)
+    idx = library.nearest(goal, max(n_starts, ROBUST_STARTS))
+    S0 = library.stiffness[idx]
+    # start from what the weaker motors achieve (a stalled tendon's command pulled back to its
+    # achieved displacement, where its displacement moves the tip again)
+    eq0, _, _ = simulate_paths(weak, S0, pad_paths([waypoint_path(d)
+                                                   for d in library.displacement[idx]]))
+    S, D, dist = ws.refine(S0, np.asarray(eq0.tendon_displacement), 'robust',
+                           max_iter=ROBUST_ITER)
+    if not ws.done() and ws.time_left() > 0:
+        order = np.argsort(dist)[:3]
+        ws.waypoints(S[order], D[order], 'robust-waypoint')
+    if ws.best is None:
+        return None
+    return _polish(goal, spec, model, weak, ws.best, deadline, clearance_mm)
+
+
+def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, deadline: float,
+                  force_margin: float, clearance_mm: float) -> _Search | None:
+    """Robust stage from the plain plan: the force margin raised in steps (module docstring).
+
+    Each step re-solves the previous step's design on motors ``CONTINUATION_STEP`` weaker
+    (straight paths; the clearance kept above ``clearance_mm`` or half the previous plan's)
+    and polishes it on ``model``.
+
+    Returns:
+        The search of the largest margin reached (``force_margin`` set), or None.
+    """
+    _, S, path, _, mc, _ = plain.best
+    D = path[-1]
+    out = None
+    steps = np.arange(1, int(np.ceil(force_margin / CONTINUATION_STEP - 1e-9)) + 1)
+    for k in steps:
+        if time.perf_counter() > deadline:
+            break
+        m = min(force_margin, k * CONTINUATION_STEP)
+        weak = _weak_model(model, m)
+        # a plain plan closer to a wall than clearance_mm keeps at least half its clearance
+        clear = min(clearance_mm, 0.5 * max(mc, 0.0))
+        ws = _Search(goal, spec, weak, deadline, clear)
+        eq0, _, _ = simulate_paths(weak, S[None], waypoint_path(D)[None])
+        ws.refine(S[None], np.asarray(eq0.tendon_displacement), 'robust', max_iter=20)
+        if ws.best is None:
+            break
+        polished = _polish(goal, spec, model, weak, ws.best, deadline, clear)
+        if polished is None:
+            break
+        out = polished
+        _, S, path, _, mc, _ = ws.best
+        D = path[-1]
+    return out
 
 
 def _result(search: _Search, spec: TaskSpec, goal, t0: float, stages) -> ReachPlan:
     n = search.model.n_stiffness
-    stats = {'simulated_paths': search.n_sims, 'stages': stages}
+    stats = {'simulated_paths': search.n_sims, 'stages': stages,
+             'robust': search.force_margin is not None}
     if search.best is not None:
         dist, S, path, tip, mc, method = search.best
+        stats['force_margin'] = (search.force_margin if search.force_margin is not None
+                                 else _force_margin(search.model, S, path))
         return ReachPlan(goal_mm=goal, task=spec.name, stiffness=S, tendon_path=path,
                          final_tip=tip, final_distance_mm=float(dist), min_clearance_mm=float(mc),
                          feasible=True, closest_tip=tip, solve_s=time.perf_counter() - t0,

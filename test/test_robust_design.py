@@ -1,0 +1,152 @@
+"""Robust inverse design (issue 11): plans that stay reachable when the arm is not the design.
+
+A robust plan reaches its goal with every tendon taut below 80 % of the force limit and a path
+1 mm clear of the walls beyond the collision clearance. What that buys is checked
+independently of the planner's own machinery: the plan is replayed one ``solve`` per row, and
+on arms whose stiffness is drawn 10 % off the design a generic least-squares solve over the
+tendon commands alone (scipy, finite differences, every evaluation a fresh solve from the
+straight arm) must still bring the tip to the goal, where the plain plan of the same goals on
+the same arms often cannot (its tendons stall, so its goal lies on the force-limited sheet).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from origami_ros.design import load_library, plan_reach, waypoint_path
+from origami_ros.envs.collision import min_clearance
+from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+from origami_ros.model.solver import STALL
+
+N_ARMS = 6
+REL = 0.10
+ROBUST = {'force_margin': 0.2, 'clearance_margin_mm': 1.0}
+PLAIN = {'force_margin': 0.0, 'clearance_margin_mm': 0.0}
+
+
+@pytest.fixture(scope='module')
+def fm():
+    return ForwardModel(5)
+
+
+@pytest.fixture(scope='module')
+def wide(fm):
+    """The physics of a perturbed arm (stiffness may leave the design range)."""
+    lo, hi = TRUE_STIFFNESS_RANGE
+    return ForwardModel(5, params=replace(fm.params, s_min=lo, s_max=hi))
+
+
+def replay(fm, S, path, obstacles):
+    """One solve per row from the previous row; (final equilibrium, smallest margin)."""
+    eq = None
+    margin = np.inf
+    for d in path:
+        eq = fm.solve(d, S, start=eq)
+        assert eq.converged
+        if obstacles:
+            margin = min(margin, float(min_clearance(eq.plate_poses[None], obstacles)[0]))
+    return eq, margin
+
+
+def reachable_by_commands(model, S, goal, d0) -> float:
+    """Closest approach to ``goal`` over the tendon commands alone, design ``S`` fixed (mm).
+
+    Generic bounded least squares (finite differences); every evaluation solves the arm from
+    the straight arm along the straight path to the command.
+    """
+    def res(d):
+        return model.solve(d, S).tip_position - goal
+    r = least_squares(res, np.clip(d0, 0.0, 170.0), bounds=(0.0, 170.0), diff_step=1e-3,
+                      xtol=1e-10, ftol=1e-10, max_nfev=80)
+    return float(np.linalg.norm(r.fun))
+
+
+def region_goals(task: str, n: int, seed: int) -> np.ndarray:
+    return load_task(task).goal_region.sample(np.random.default_rng(seed), n)
+
+
+@pytest.fixture(scope='module')
+def one_obstacle_plans(fm):
+    goals = region_goals('one_obstacle', 6, seed=21)
+    robust = [plan_reach(g, 'one_obstacle', seed=i, time_limit_s=20.0, model=fm, **ROBUST)
+              for i, g in enumerate(goals)]
+    plain = [plan_reach(g, 'one_obstacle', seed=i, time_limit_s=20.0, model=fm, **PLAIN)
+             for i, g in enumerate(goals)]
+    return goals, robust, plain
+
+
+def test_robust_plans_are_taut_below_the_margin_and_clear(fm, one_obstacle_plans):
+    goals, robust, _ = one_obstacle_plans
+    spec = load_task('one_obstacle')
+    done = [p for p in robust if p.feasible and p.stats['robust']]
+    assert len(done) >= 4, [(p.feasible, p.stats) for p in robust]
+    for p in done:
+        eq, margin = replay(fm, p.stiffness, p.tendon_path, spec.obstacles)
+        assert np.linalg.norm(eq.tip_position - p.goal_mm) < spec.success_mm
+        assert margin > 1.0                       # 1 mm beyond the collision clearance
+        assert not np.any(eq.mode == STALL)       # every tendon still has force to spare
+        assert eq.tendon_tension.max() <= 0.8 * fm.params.force_limit * (1 + 1e-6)
+        assert p.stats['force_margin'] >= 0.2 - 1e-6
+
+
+def test_robust_plans_stay_reachable_on_perturbed_arms(fm, wide, one_obstacle_plans):
+    goals, robust, plain = one_obstacle_plans
+    rng = np.random.default_rng(5)
+    reached = {'robust': 0, 'plain': 0}      # within 1 mm
+    near = {'robust': 0, 'plain': 0}         # within the 3 mm success radius
+    tried = 0
+    for r, q in zip(robust, plain):
+        if not (r.feasible and r.stats['robust'] and q.feasible):
+            continue
+        for _ in range(N_ARMS):
+            f = 1.0 + rng.uniform(-REL, REL, 15)
+            tried += 1
+            for name, p in (('robust', r), ('plain', q)):
+                dist = reachable_by_commands(wide, p.stiffness * f, p.goal_mm,
+                                             p.tendon_path[-1])
+                reached[name] += dist < 1.0
+                near[name] += dist < 3.0
+    assert tried >= 4 * N_ARMS
+    # issue 11's bar at +-10 % (>= 90 % success) holds for the commands alone on a robust
+    # plan's design; the plain plans of the same goals lose many of the same arms
+    assert near['robust'] >= 0.9 * tried, (near, tried)
+    assert reached['robust'] >= 0.8 * tried, (reached, tried)
+    assert reached['plain'] < reached['robust'] and near['plain'] < near['robust'], (reached, near)
+
+
+def test_robust_plan_is_reproducible(fm):
+    g = region_goals('two_obstacles', 1, seed=8)[0]
+    a = plan_reach(g, 'two_obstacles', seed=3, time_limit_s=30.0, model=fm, **ROBUST)
+    b = plan_reach(g, 'two_obstacles', seed=3, time_limit_s=30.0, model=fm, **ROBUST)
+    assert a.feasible == b.feasible and a.stats['robust'] == b.stats['robust']
+    np.testing.assert_array_equal(a.stiffness, b.stiffness)
+    np.testing.assert_array_equal(a.tendon_path, b.tendon_path)
+
+
+@pytest.mark.parametrize('task', ['reach', 'one_obstacle', 'two_obstacles'])
+def test_robust_library_entries_keep_the_force_margin(fm, task):
+    lib = load_library(task, 5, robust=True)
+    assert lib is not None and len(lib) > 500
+    spec = load_task(task)
+    idx = np.random.default_rng(0).choice(len(lib), 12, replace=False)
+    ok = 0
+    for i in idx:
+        eq, margin = replay(fm, lib.stiffness[i], waypoint_path(lib.displacement[i]),
+                            spec.obstacles)
+        ok += (not np.any(eq.mode == STALL)
+               and eq.tendon_tension.max() <= 0.8 * fm.params.force_limit * (1 + 1e-6)
+               and margin > 0.0)
+    assert ok >= 10
+
+
+@pytest.mark.parametrize('kw', [{'force_margin': 1.0}, {'force_margin': -0.1},
+                                {'clearance_margin_mm': -1.0},
+                                {'force_margin': float('nan')}])
+def test_bad_margins_are_refused(kw):
+    with pytest.raises(ValueError, match='margin'):
+        plan_reach([-50.0, 0.0, 50.0], 'one_obstacle', **kw)
