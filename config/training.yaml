@@ -44,9 +44,11 @@ coopt_mb:                     # the improved variant (--design coopt_mb): coopt,
     lr: 1.0e-3
 coopt_mb_steady:              # coopt_mb that keeps what the demo start gave (issue 10; measured
                               #   on two_obstacles only, docs/results.md, tools/diag_demo_start.py)
-  lr: 2.0e-4                  # 10x smaller design step: the policy is fitted to the warm-start
+  lr: 5.0e-5                  # 40x smaller design step: the policy is fitted to the warm-start
                               #   designs, and the drift of the design's mode alone took the
-                              #   cloned policy from 0.6 to 9 mm in 0.3 M steps at 2e-3
+                              #   cloned policy from 0.6 to 9 mm in 0.3 M steps at 2e-3 (seed 1),
+                              #   and from 0.5 to 3.0 mm in 1.2 M steps at 2e-4 (seed 4; 0.52 mm
+                              #   on the warm-start design at that point)
   warm_start: *warm_start
   demo_start:
     <<: *demo_start
