@@ -227,11 +227,42 @@ def test_scheduler_restarted_and_arm_reset(rig):
     rig['sched'] = rig['start']('origami_ros.nodes.stiffness_scheduler', params=SCHED)
     reason = _ended(rig, t0, 30)
     assert 'arm state jumped' in reason or 'stiffness_ready turned false' in reason, reason
-    # the restarted scheduler heats the (released) joints again and reports ready
-    assert tn.spin_until(lambda: rig['ready'].last.data is True, 60), rig['sched'].output()
+    # the restarted scheduler heats the (released) joints again and reports ready, itself: the
+    # test's latest may still be the old scheduler's true (the new one's false at its start
+    # never reaches the test if DDS matched them only after its true)
+    assert tn.spin_until(lambda: any(m.data for m in rig['ready'].since(t0)) and
+                         rig['ready'].last.data is True, 60), rig['sched'].output()
     assert _check_commands(rig, t0 - 2.0) > 0
     for k in ('sim', 'sched', 'policy'):
         assert rig[k].alive(), _logs(rig)
+
+
+def test_an_arm_guard_below_the_step_limit_stalls_the_episode_and_the_policy_says_so(rig):
+    """What ``check_cross_node`` refuses at start-up, set at run time (``ros2 param set``).
+
+    ``sim_node``'s ``max_command_step`` 3 mm under the policy's 5 mm steps: the arm refuses them
+    and keeps its applied command; the policy computes nothing from a state its command did not
+    produce (the episode stalls) and warns that the arm is not applying its commands. Last of
+    the real-process tests: the simulator's log then holds refusals.
+
+    (A restarted scheduler's readiness can reach the policy late, DDS matching, and end this
+    episode: then the policy's release steps are refused the same way.)
+    """
+    tn = rig['tn']
+    _new_episode(rig)
+    res = tn.set_parameters('sim_node', {'max_command_step': 0.003})
+    assert res is not None and all(r.successful for r in res), res
+    assert rig['policy'].wait_for_output('has not applied our last command', 20, tn.executor), \
+        _logs(rig)
+    assert REFUSED in rig['sim'].output(), rig['sim'].output()[-2500:]
+    # stalled: the arm applies nothing new, and whatever the policy sends (a step, or a release
+    # step repeated) stays within the step limit of what the arm applies
+    t1, held = time.monotonic(), _pulled(rig)
+    tn.spin_for(1.0)
+    assert _pulled(rig) == held
+    _check_commands(rig, t1)
+    res = tn.set_parameters('sim_node', {'max_command_step': STEP})
+    assert res is not None and all(r.successful for r in res), res
 
 
 def _stream(events):
