@@ -6,7 +6,7 @@ import json
 import pytest
 import yaml
 
-from origami_ros.cli.sweep import expand, load_sweep, main
+from origami_ros.cli.sweep import expand, load_sweep, main, train_command
 from origami_ros.coopt.checkpoint import is_complete
 
 STEPS = 2048
@@ -43,6 +43,27 @@ def test_method_restricted_to_some_tasks(tmp_path):
     path.write_text(yaml.safe_dump(cfg))
     with pytest.raises(SystemExit, match='methods.S4.tasks'):
         load_sweep(path)
+
+
+def test_named_variant_trains_its_design_with_its_settings(tmp_path):
+    cfg = load_sweep(_config(tmp_path, {
+        'coopt': {'seeds': [0]},
+        'coopt_lr': {'design': 'coopt', 'set': {'coopt.lr': 0.01}, 'seeds': [0]}}))
+    by_key = {t.key: t for t in expand(cfg)}
+    assert set(by_key) == {'one_obstacle/coopt/seed0', 'one_obstacle/coopt_lr/seed0'}
+    plain = train_command(by_key['one_obstacle/coopt/seed0'], tmp_path / 'a', [])
+    variant = train_command(by_key['one_obstacle/coopt_lr/seed0'], tmp_path / 'b', [])
+    assert plain[plain.index('--design') + 1] == 'coopt' and 'coopt.lr=0.01' not in plain
+    assert variant[variant.index('--design') + 1] == 'coopt'
+    assert variant[variant.index('coopt.lr=0.01') - 1] == '--set'
+    cfg['grid'] = {'coopt.lr': [0.002]}            # a grid value wins over the method's own
+    cmd = train_command(next(t for t in expand(cfg) if t.method == 'coopt_lr'), tmp_path, [])
+    assert 'coopt.lr=0.002' in cmd and 'coopt.lr=0.01' not in cmd
+    bad = yaml.safe_load((tmp_path / 'sweep.yaml').read_text())
+    bad['methods']['coopt_lr']['set'] = ['coopt.lr=0.01']
+    (tmp_path / 'sweep.yaml').write_text(yaml.safe_dump(bad))
+    with pytest.raises(SystemExit, match='methods.coopt_lr.set'):
+        load_sweep(tmp_path / 'sweep.yaml')
 
 
 def test_small_sweep_runs_resumes_and_aggregates(tmp_path):

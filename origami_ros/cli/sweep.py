@@ -23,7 +23,10 @@ process (one Ray task, ``num_cpus=1``), writing its checkpoint to
 Config keys: ``out`` (trial root), ``results`` (aggregate folder), ``workers`` (concurrent trials
 on local Ray), ``tasks`` ({task: {timesteps: N}}), ``methods`` ({method: {seeds: [...],
 timesteps: N (optional, overrides the task's), tasks: [...] (optional, a subset of the
-tasks)}}), ``grid`` (optional), ``train_args`` (extra
+tasks), design: NAME (optional, the ``--design`` it trains; default the method's own name),
+set: {dotted.key: value} (optional, ``--set`` for every trial of the method)}}): a named variant
+such as ``coopt_lr1e-2: {design: coopt, set: {coopt.lr: 0.01}, seeds: [0, 1, 2]}`` is its own
+row of the table and its own trial folder. ``grid`` (optional), ``train_args`` (extra
 ``origami-train`` arguments, a list), ``env`` (extra environment variables for the trials).
 """
 from __future__ import annotations
@@ -57,6 +60,8 @@ class Trial:
     seed: int
     timesteps: int
     overrides: dict = field(default_factory=dict)
+    design: str = ''                 # ``--design`` (empty: the method's name)
+    fixed: dict = field(default_factory=dict)   # the method's own ``set`` (not in the label)
 
     @property
     def group(self) -> str:
@@ -93,6 +98,9 @@ def load_sweep(path: Path) -> dict:
     for m, mc in cfg['methods'].items():
         if not isinstance(mc, dict) or not mc.get('seeds'):
             raise SystemExit(f'origami-sweep: {path}: methods.{m}.seeds must be a non-empty list')
+        if not isinstance(mc.get('design', m), str) or not isinstance(mc.get('set', {}), dict):
+            raise SystemExit(f'origami-sweep: {path}: methods.{m}.design must be a name and '
+                             f'methods.{m}.set a mapping of dotted keys to values')
         unknown = set(mc.get('tasks') or []) - set(cfg['tasks'])
         if 'tasks' in mc and (not isinstance(mc['tasks'], list) or not mc['tasks'] or unknown):
             raise SystemExit(f'origami-sweep: {path}: methods.{m}.tasks must be a non-empty '
@@ -127,7 +135,9 @@ def expand(cfg: dict) -> list[Trial]:
                     if task not in mc.get('tasks', cfg['tasks']):
                         continue
                     steps = int(mc.get('timesteps', tc['timesteps']))
-                    trials.append(Trial(task, method, int(seed), steps, dict(ov)))
+                    trials.append(Trial(task, method, int(seed), steps, dict(ov),
+                                        design=mc.get('design', ''),
+                                        fixed=dict(mc.get('set') or {})))
     return trials
 
 
@@ -147,9 +157,10 @@ def finished(path: Path, timesteps: int) -> bool:
 def train_command(t: Trial, path: Path, extra: list) -> list[str]:
     """The ``origami-train`` command line of a trial (``--resume``: continue if interrupted)."""
     cmd = [sys.executable, '-m', 'origami_ros.cli.train', '--task', t.task,
-           '--design', t.method, '--timesteps', str(t.timesteps), '--seed', str(t.seed),
+           '--design', t.design or t.method, '--timesteps', str(t.timesteps),
+           '--seed', str(t.seed),
            '--out', str(path), '--resume', '--no-progress', *map(str, extra)]
-    for k, v in sorted(t.overrides.items()):
+    for k, v in sorted({**t.fixed, **t.overrides}.items()):
         cmd += ['--set', f'{k}={v}']
     return cmd
 
