@@ -9,6 +9,10 @@ tasks:
 methods:
   coopt_mb: {seeds: [0, 1, 2, 3, 4]}    # improved co-optimisation, domain randomisation on
   coopt: {seeds: [0, 1, 2]}             # the paper's co-optimisation (baseline), same randomisation
+  coopt_lr1e-2:                         # the same with the design lr of the shipped paper run
+    design: coopt                       #   (its command.txt: --design-lr 0.01; spec default 1e-3)
+    set: {coopt.lr: 0.01}
+    seeds: [0, 1, 2]
   coopt_mb_steady:                      # coopt_mb keeping its demo start (measured where it was
     seeds: [0, 1, 2, 3, 4]              #   needed: two_obstacles; not run on one_obstacle)
     tasks: [two_obstacles]
