@@ -29,6 +29,10 @@
     input_timeout: 0.5
     wait_state_updates: 2
     stop_on_collision: true
+    # a command the arm does not apply (refused, e.g. sim_node max_command_step below step_limit,
+    # or lost) is re-sent after this long, and this long after that the episode ends with
+    # 'command_unapplied' and the node holds until ~/restart (s; README "Safety")
+    unapplied_timeout: 1.0
 /**/episode_recorder:
   ros__parameters:
     # relative names: recorded in the nodes' namespace (/arm1/tip_pose with namespace arm1)

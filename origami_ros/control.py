@@ -36,6 +36,24 @@ released tendons, or joints that left their target) also ends the episode and re
 tendons, so the scheduler can go on. Stale inputs: nothing is sent (the arm keeps its last
 command).
 
+A command the arm does not apply (refused, e.g. ``sim_node``'s ``max_command_step`` below
+``step_limit``, or lost) must not stall the episode for ever. While an episode runs or the tendons
+are released, fresh states that keep reporting another applied command than our last one for
+``unapplied_timeout`` s make the controller re-send that command once (decision ``resend``), but
+only if the re-synchronisation rule still allows it against the latest applied command (within
+``step_limit`` of it and in ``[0, d_max]``: :meth:`PolicyController.within_rule`). Still not
+applied ``unapplied_timeout`` s after that (or not allowed), the episode ends with ``done_reason``
+``command_unapplied: ...`` and the controller *holds*: nothing more is sent, not even a release
+(the arm refuses or loses commands, and a release moves it too), until
+:meth:`PolicyController.reset` starts the next episode in the usual way (the node's
+``~/restart``, or a new goal in any-goal mode). That episode starts by releasing the tendons from
+the applied command, under the same rule, so an arm that still refuses ends it the same way. The
+time is measured on the states' receive times, from the first such state (or the first after a
+gap longer than ``input_timeout``): it is the evidence of states that arrive, not the absence of
+states, which is the stale-input hold above; a jump of the arm's state has its own rule and
+restarts the count. A state that applies the command (a lost command that arrived after all)
+clears the count, and the episode goes on.
+
 Phases (:class:`Phase`) and decisions of :meth:`PolicyController.tick` (:class:`Decision`):
 
 ``wait_ready``  no episode yet: ``stiffness_ready`` is not (yet) true; nothing is sent.
@@ -46,8 +64,11 @@ Phases (:class:`Phase`) and decisions of :meth:`PolicyController.tick` (:class:`
                 older, still queued state would break the one-to-one correspondence with the
                 offline episode): nothing is sent this tick.
 ``command``     a policy step: publish ``command_mm``.
-``done``        the episode is over (``max_steps``, a collision with ``stop_on_collision``, or
-                an abort above): nothing more until :meth:`PolicyController.reset`.
+``resend``      the arm has not applied the last command for ``unapplied_timeout`` s: publish it
+                (``command_mm``, the same command) once more.
+``done``        the episode is over (``max_steps``, a collision with ``stop_on_collision``, an
+                abort above, or ``command_unapplied``): nothing more until
+                :meth:`PolicyController.reset`.
 """
 from __future__ import annotations
 
@@ -302,7 +323,8 @@ class Decision:
     """What :meth:`PolicyController.tick` decided.
 
     Attributes:
-        kind: ``wait_ready``, ``hold``, ``wait_state``, ``command``, ``release`` or ``done``.
+        kind: ``wait_ready``, ``hold``, ``wait_state``, ``command``, ``resend``, ``release`` or
+            ``done``.
         command_mm: what to publish (mm, (3,)), or None: publish nothing.
         reason: why, in words.
         clamped: what :func:`clamp_command` clamped (``''``: nothing).
@@ -336,6 +358,11 @@ class PolicyController:
         stop_on_collision: end the episode on a collision.
         resync_tolerance_mm: the arm's applied command may differ from ours by this much before
             it counts as a jump of the arm's state.
+        unapplied_timeout: s of fresh states that do not apply our last command (while an
+            episode runs or the tendons are released) before it is re-sent, and again before
+            the episode ends with ``command_unapplied`` and the controller holds (module
+            docstring). At least a few state periods: a command normally shows in the next
+            state or two.
         guard: ``guard(d_cmd, proposed, chords (N, 3), tip, stiffness, goal) -> command`` (mm),
             called on every policy command after the clamps above (a
             :meth:`origami_ros.safety_shield.CommandGuard.filter_one`: shield and terminal
@@ -356,6 +383,7 @@ class PolicyController:
     wait_updates: int = 2
     stop_on_collision: bool = True
     resync_tolerance_mm: float = 0.1
+    unapplied_timeout: float = 1.0
     guard: Callable[..., np.ndarray] | None = None
     d_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
@@ -376,6 +404,9 @@ class PolicyController:
         self._d_prev = np.zeros(3)
         self._jumped: np.ndarray | None = None   # the first applied command that jumped
         self._unapplied = 0     # states in a row that do not apply the last command
+        self._unapplied_since: float | None = None  # receive time of the first of them, s
+        self._unapplied_t = -math.inf                # receive time of the latest of them, s
+        self._resent = False    # the last command was re-sent (unapplied_timeout)
         self.collision = False
 
     # inputs ------------------------------------------------------------------------------
@@ -402,9 +433,12 @@ class PolicyController:
         tol = self.resync_tolerance_mm
         if self.last_command is not None and np.all(np.abs(a - self.last_command) <= tol):
             self._acks += 1
-            self._unapplied = 0
+            self._clear_unapplied()
         elif self.last_command is not None:
             self._unapplied += 1
+            if self._unapplied_since is None or t - self._unapplied_t > self.input_timeout:
+                self._unapplied_since = float(t)     # the first, or the first after a gap
+            self._unapplied_t = float(t)
         if self.phase == Phase.RUNNING and self._jumped is None and \
                 np.any(np.abs(a - self.d_cmd) > tol) and np.any(np.abs(a - self._d_prev) > tol):
             self._jumped = a.copy()          # latched: acted on at the next tick
@@ -439,7 +473,14 @@ class PolicyController:
         self.collision = False
         self._snap = None
         self._jumped = None
+        self._clear_unapplied()
+
+    def _clear_unapplied(self) -> None:
+        """Forget the states that did not apply the last command (applied, or a new one)."""
         self._unapplied = 0
+        self._unapplied_since = None
+        self._unapplied_t = -math.inf
+        self._resent = False
 
     # state -------------------------------------------------------------------------------
     @property
@@ -478,16 +519,54 @@ class PolicyController:
         row whose applied command is not our last command (and no jump of the arm's state: the
         arm keeps the one before) mean that the arm refuses or never got it, e.g. ``sim_node``'s
         ``max_command_step`` below ``step_limit``. The controller then waits (nothing further is
-        computed from a state the command did not produce); the node warns with this text.
+        computed from a state the command did not produce), re-sends the command after
+        ``unapplied_timeout`` s and ends the episode after as long again (module docstring);
+        the node warns with this text.
         """
         if self.phase not in (Phase.RUNNING, Phase.RELEASING) or self.last_command is None or \
                 self._unapplied < UNAPPLIED_STATES:
             return ''
         a = np.round(np.asarray(self.inputs.get('applied')), 2).tolist()
+        nxt = ('re-sent it; the episode ends' if self._resent else 're-sending it') + \
+            f' after {self.unapplied_timeout:g} s without it'
         return (f'the arm has not applied our last command '
                 f'{np.round(self.last_command, 2).tolist()} mm in {self._unapplied} states (it '
                 f'applies {a} mm): refused (is sim_node\'s max_command_step below step_limit '
-                f'{self.step_limit_mm:g} mm?) or lost; waiting')
+                f'{self.step_limit_mm:g} mm?) or lost; waiting, {nxt}')
+
+    def within_rule(self, cmd_mm, applied_mm) -> bool:
+        """Whether the re-synchronisation rule allows sending ``cmd_mm`` now.
+
+        The rule every command obeys (:meth:`_measured_rule`): within ``step_limit`` of the
+        arm's applied command per tendon, and in ``[0, d_max]``; it leaves an allowed command as
+        it is.
+
+        Args:
+            cmd_mm: the command, shape (3,), mm.
+            applied_mm: the command the arm applies, shape (3,), mm.
+
+        Returns:
+            True when the rule leaves the command unchanged.
+        """
+        cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
+        return bool(np.all(np.abs(self._measured_rule(cmd, applied_mm)[0] - cmd) <= 1e-9))
+
+    def _measured_rule(self, cmd: np.ndarray, applied) -> tuple[np.ndarray, str]:
+        """``cmd`` clamped to ``applied +- step_limit``, then to ``[0, d_max]`` (mm, (3,)).
+
+        With the applied command in ``[0, d_max]`` (:func:`parse_applied_command`) the range
+        clamp keeps the step rule. Returns ``(command, what)``: ``what`` names the clamps that
+        bit (``'measured'``, ``'range'``, comma separated; ``''``: none).
+        """
+        applied = np.asarray(applied, dtype=np.float64).reshape(3)
+        what = []
+        safe = np.clip(cmd, applied - self.step_limit_mm, applied + self.step_limit_mm)
+        if np.any(np.abs(safe - cmd) > 1e-12):
+            what.append('measured')
+        ranged = np.clip(safe, 0.0, self.d_max_mm)
+        if np.any(np.abs(ranged - safe) > 1e-12):
+            what.append('range')
+        return ranged, ','.join(what)
 
     @property
     def last_command_acknowledged(self) -> bool:
@@ -502,6 +581,9 @@ class PolicyController:
 
     def _command(self, kind: str, cmd: np.ndarray, clamped: str = '',
                  reason: str = '') -> Decision:
+        if self.last_command is None or \
+                np.any(np.abs(cmd - self.last_command) > self.resync_tolerance_mm):
+            self._clear_unapplied()     # a new command (a repeated release step is not)
         self._d_prev = self.last_command if self.last_command is not None else np.zeros(3)
         self.last_command = cmd.copy()
         self._acks = 0
@@ -522,6 +604,7 @@ class PolicyController:
         if self.phase == Phase.DONE:
             return Decision('done', reason=self.done_reason)
         if self.phase == Phase.RUNNING and self._jumped is not None:
+            self._clear_unapplied()     # the jump's own rule: release from the new state
             self.finish(f'arm state jumped (applied {np.round(self._jumped, 2).tolist()} mm, '
                         f'commanded {np.round(self.d_cmd, 2).tolist()} mm: reset, restart '
                         f'or another publisher); releasing the tendons', release=True)
@@ -532,6 +615,9 @@ class PolicyController:
         if stale:       # the arm keeps its last command; nothing is sent that was not checked
             return Decision('hold', reason='; '.join(stale))
         applied = np.asarray(self.inputs.get('applied'))
+        if self.phase in (Phase.RUNNING, Phase.RELEASING) and self._unapplied_since is not None \
+                and self._unapplied_t - self._unapplied_since >= self.unapplied_timeout:
+            return self._unapplied_timed_out(applied)
         if self.phase == Phase.WAIT_READY:
             if np.any(applied > 1e-6):                   # loaded: release before anything
                 self.phase, self._after_release = Phase.RELEASING, Phase.WAIT_READY
@@ -546,6 +632,27 @@ class PolicyController:
         if self.phase == Phase.RELEASING:
             return self._release(applied)
         return self._step(applied)
+
+    def _unapplied_timed_out(self, applied: np.ndarray) -> Decision:
+        """The last command was not applied for ``unapplied_timeout`` s: re-send it, or end."""
+        last = np.round(self.last_command, 2).tolist()
+        a = np.round(applied, 2).tolist()
+        if not self._resent and self.within_rule(self.last_command, applied):
+            self._resent = True
+            self._unapplied_since, self._unapplied_t = None, -math.inf   # its own states
+            return Decision('resend', self.last_command.copy(),
+                            reason=f'the arm has not applied {last} mm in '
+                                   f'{self.unapplied_timeout:g} s (it applies {a} mm); '
+                                   f're-sending it once')
+        why = ('nor after re-sending it' if self._resent else
+               f'and re-sending it is not allowed (more than step_limit '
+               f'{self.step_limit_mm:g} mm from the applied command, or out of range)')
+        before = f'; the episode had ended: {self.done_reason}' if self.done_reason else ''
+        self.finish(f'command_unapplied: the arm did not apply {last} mm in '
+                    f'{self.unapplied_timeout:g} s, {why} (it applies {a} mm: refused, e.g. '
+                    f'sim_node\'s max_command_step below step_limit, or lost); holding, nothing '
+                    f'more is sent until the next episode{before}')
+        return Decision('done', reason=self.done_reason)
 
     def _release(self, applied: np.ndarray) -> Decision:
         if np.all(applied <= 1e-6):
@@ -562,6 +669,7 @@ class PolicyController:
                 self.last_command = applied.copy()
                 self._acks = 0
                 self._snap = self.inputs.snapshot()
+                self._clear_unapplied()
             self.phase = self._after_release
             if self.phase == Phase.DONE:
                 return Decision('done', reason=self.done_reason)
@@ -588,16 +696,11 @@ class PolicyController:
             return Decision('hold', reason='policy returned NaN')
         want = self.d_cmd + self.action_max_mm * a
         cmd, clamped = clamp_command(want, self.d_cmd, self.step_limit_mm, self.d_max_mm)
-        # the re-synchronisation rule: never more than step_limit from the applied command;
-        # the range last (with the applied command in [0, d_max], parse_applied_command, this
-        # keeps the step rule)
-        safe = np.clip(cmd, applied - self.step_limit_mm, applied + self.step_limit_mm)
-        if np.any(np.abs(safe - cmd) > 1e-12):
-            clamped = ','.join([c for c in (clamped, 'measured') if c])
-        ranged = np.clip(safe, 0.0, self.d_max_mm)
-        if np.any(np.abs(ranged - safe) > 1e-12) and 'range' not in clamped:
-            clamped = ','.join([c for c in (clamped, 'range') if c])
-        safe = ranged
+        # the re-synchronisation rule: never more than step_limit from the applied command
+        safe, what = self._measured_rule(cmd, applied)
+        for w in what.split(','):
+            if w and w not in clamped.split(','):
+                clamped = ','.join([c for c in (clamped, w) if c])
         if self.guard is not None:
             chords = chords_from_angles(self.inputs.get('joint_states'), self.b_ini)
             guarded = np.asarray(self.guard(self.d_cmd, safe, chords, self.inputs.get('tip_pose'),

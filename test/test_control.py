@@ -546,3 +546,132 @@ def test_an_arm_that_does_not_apply_the_commands_is_named():
     # after the episode: nothing is expected of the arm
     r.finish('max_steps')
     assert r.command_unapplied == ''
+
+
+def _refusing_arm(c, t0, t1, applied, ready=True, dt=0.02, tick_every=3):
+    """States of an arm that keeps applying ``applied`` (mm) from ``t0`` to ``t1`` s (50 Hz).
+
+    The controller ticks after every ``tick_every``-th state; returns ``[(t, decision)]``.
+    """
+    out, i, t = [], 0, t0
+    while t < t1 - 1e-9:
+        _feed(c, t, 1, applied=applied)
+        i += 1
+        if i % tick_every == 0:
+            out.append((t, c.tick(t + 0.001, ready)))
+        t += dt
+    return out
+
+
+def test_a_command_the_arm_never_applies_is_resent_once_then_the_episode_ends_and_holds():
+    """The defined end of a refused command (sim_node's guard tighter than step_limit).
+
+    The arm keeps applying the command before ours: for ``unapplied_timeout`` s the controller
+    waits; then it re-sends the same command once (within the step limit of the applied one);
+    still refused ``unapplied_timeout`` s later, the episode ends with ``command_unapplied`` and
+    nothing more is sent, ever, until ``reset()`` starts the next episode (which, on the released
+    arm, steps again).
+    """
+    timeout = 0.8
+    c = _controller([np.array([1.0, 0.5, 0.0])] * 100, max_steps=0, unapplied_timeout=timeout)
+    _, t = _run(c, 0.0, n=4)                        # four accepted steps: D = [20, 10, 0]
+    held = c.d_cmd.copy()
+    np.testing.assert_allclose(held, [20.0, 10.0, 0.0])
+    d = _run(c, t, n=1)[0][0]                       # the step the arm will refuse
+    assert d.kind == 'command'
+    refused = d.command_mm.copy()
+    np.testing.assert_allclose(refused, [25.0, 12.5, 0.0])
+    # from the next state on, the arm applies only `held`
+    t0 = t + 0.12
+    ds = _refusing_arm(c, t0, t0 + 3 * timeout, held)
+    sent = [(tt, x) for tt, x in ds if x.command_mm is not None]
+    # exactly one command went out: the refused one again, after the timeout, on the rule
+    assert len(sent) == 1, [(round(tt, 3), x.kind) for tt, x in sent]
+    t_resend, resend = sent[0]
+    assert resend.kind == 'resend'
+    np.testing.assert_array_equal(resend.command_mm, refused)
+    assert np.all(np.abs(resend.command_mm - held) <= 5.0 + 1e-12)
+    assert timeout - 1e-9 <= t_resend - t0 <= timeout + 0.1
+    # then the end, one timeout after the re-send, with the reason; before it only waiting
+    t_end = next(tt for tt, x in ds if x.kind == 'done')
+    assert timeout - 1e-9 <= t_end - t_resend <= timeout + 0.1
+    assert all(x.kind == 'wait_state' for tt, x in ds if tt < t_end and x is not resend)
+    assert c.phase == Phase.DONE and c.done and c.done_reason.startswith('command_unapplied')
+    assert c.status().startswith('done: command_unapplied')
+    assert c.steps == 5
+    # holding: states of every kind (the same, a released arm, the command after all) and
+    # readiness changes send nothing
+    later = _refusing_arm(c, t_end + 0.1, t_end + 2.0, held)
+    later += _refusing_arm(c, t_end + 2.0, t_end + 3.0, [0.0, 0.0, 0.0], ready=False)
+    later += _refusing_arm(c, t_end + 3.0, t_end + 4.0, refused)
+    assert later and all(x.kind == 'done' and x.command_mm is None for _, x in later)
+    assert c.command_unapplied == ''                 # nothing is expected of the arm any more
+    # the next episode starts normally: reset, the loaded arm released, then steps
+    c.reset()
+    d = _run(c, t_end + 4.0, applied=refused)[0][0]
+    assert d.kind == 'release'
+    np.testing.assert_allclose(d.command_mm, refused - [5.0, 5.0, 0.0])
+    seen = _follow_release(c, t_end + 4.1, [refused, d.command_mm])
+    assert np.all(seen[-1] == 0.0) and c.phase == Phase.WAIT_READY
+    d = _run(c, t_end + 10.0, applied=[0.0, 0.0, 0.0])[0][0]
+    assert d.kind == 'command' and c.phase == Phase.RUNNING and not c.done
+    np.testing.assert_allclose(d.command_mm, [5.0, 2.5, 0.0])
+
+
+def test_a_lost_command_that_the_resend_delivers_lets_the_episode_go_on():
+    c = _controller([np.array([1.0, 0.0, 0.0])] * 100, max_steps=0, unapplied_timeout=0.5)
+    _, t = _run(c, 0.0, n=2)                        # D = [10, 0, 0], applied
+    d = _run(c, t, n=1)[0][0]
+    np.testing.assert_allclose(d.command_mm, [15.0, 0.0, 0.0])
+    ds = _refusing_arm(c, t + 0.12, t + 0.9, [10.0, 0.0, 0.0])
+    assert [x.kind for _, x in ds if x.command_mm is not None] == ['resend']
+    # it arrives: two states of it, and the episode steps on
+    d = _run(c, t + 1.0, applied=[15.0, 0.0, 0.0])[0][0]
+    assert d.kind == 'command' and not c.done
+    np.testing.assert_allclose(d.command_mm, [20.0, 0.0, 0.0])
+    # a second loss gets its own re-send (the first one's is not held against it)
+    ds = _refusing_arm(c, t + 1.2, t + 1.9, [15.0, 0.0, 0.0])
+    assert [x.kind for _, x in ds if x.command_mm is not None] == ['resend'] and not c.done
+
+
+def test_a_resend_the_rule_no_longer_allows_ends_the_episode_at_once():
+    """``step_limit`` lowered at run time: the refused command is now too far from the arm."""
+    c = _controller([np.array([1.0, 0.0, 0.0])] * 100, max_steps=0, unapplied_timeout=0.5)
+    _, t = _run(c, 0.0, n=2)
+    assert _run(c, t, n=1)[0][0].kind == 'command'  # 15 mm, the arm keeps 10
+    c.step_limit_mm = 2.0
+    ds = _refusing_arm(c, t + 0.12, t + 1.5, [10.0, 0.0, 0.0])
+    assert all(x.command_mm is None for _, x in ds)
+    assert c.done_reason.startswith('command_unapplied') and 'not allowed' in c.done_reason
+    t_end = next(tt for tt, x in ds if x.kind == 'done')
+    assert t_end - (t + 0.12) <= 0.5 + 0.1
+
+
+def test_a_release_the_arm_refuses_ends_and_holds_too():
+    """A restarted policy releasing a loaded arm whose guard refuses the release steps."""
+    r = _controller([], max_steps=0, unapplied_timeout=0.5)
+    _feed(r, 1.0, 1, applied=[50.0, 0.0, 0.0])
+    d = r.tick(1.01, True)
+    assert d.kind == 'release'
+    np.testing.assert_allclose(d.command_mm, [45.0, 0.0, 0.0])
+    ds = _refusing_arm(r, 1.02, 3.0, [50.0, 0.0, 0.0])
+    t_end = next(tt for tt, x in ds if x.kind == 'done')
+    assert r.done_reason.startswith('command_unapplied') and r.phase == Phase.DONE
+    # before the end: the same release step (repeated while on its way, and re-sent once), all
+    # within the step limit of the applied command; after it: nothing
+    before = [x.command_mm for tt, x in ds if tt < t_end and x.command_mm is not None]
+    assert before and all(np.array_equal(b, [45.0, 0.0, 0.0]) for b in before)
+    assert all(x.command_mm is None for tt, x in ds if tt >= t_end)
+    assert 1.02 + 2 * 0.5 - 1e-9 <= t_end <= 1.02 + 2 * 0.5 + 0.15
+
+
+def test_states_missing_for_a_while_are_a_hold_not_an_unapplied_command():
+    """A gap in the states (a simulator away) does not count towards ``unapplied_timeout``."""
+    c = _controller([np.array([1.0, 0.0, 0.0])] * 100, max_steps=0, unapplied_timeout=0.5,
+                    input_timeout=0.5)
+    _, t = _run(c, 0.0, n=2)
+    assert _run(c, t, n=1)[0][0].kind == 'command'
+    _refusing_arm(c, t + 0.12, t + 0.3, [10.0, 0.0, 0.0])     # refused briefly, then silence
+    assert c.tick(t + 3.0, True).kind == 'hold'
+    ds = _refusing_arm(c, t + 3.0, t + 3.3, [10.0, 0.0, 0.0])  # back, still the old command
+    assert all(x.kind == 'wait_state' for _, x in ds) and not c.done

@@ -11,8 +11,10 @@ no state is missed; the arm's applied command itself never jumps (but to 0 on a 
 ``sim_node`` runs with its ``max_command_step`` guard, which must then refuse nothing but a
 command in flight across a ``/reset``); the policy ends the episode (reason on
 ``/policy_node/status``) or, restarted itself, releases the tendons before a new episode; a
-restarted scheduler whose joints meet the target never drops readiness. The last test checks
-the two checks themselves on made-up streams.
+restarted scheduler whose joints meet the target never drops readiness; an arm guard tighter
+than the policy's step (set at run time) ends the episode in a defined state
+(``command_unapplied``, after one re-send) and the policy holds. The last test checks the two
+checks themselves on made-up streams.
 
 DDS matches each of the test's subscriptions with each publisher on its own, and under load a
 match can come seconds late (the findings of the clean-clone runs of session 7, README
@@ -52,6 +54,7 @@ EPS = 1e-9
 SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0, 'max_command_step': STEP}
 REFUSED = 'refused: more than max_command_step'
 SCHED = {'target_stiffness': [1.0], 'settle_time': 0.5}
+UNAPPLIED_S = 1.0             # s, the policy's unapplied_timeout (as config/nodes.yaml)
 
 
 def _applied(js: JointState) -> np.ndarray:
@@ -67,7 +70,8 @@ def rig(module_process, test_node, tmp_path_factory):
     # one_obstacle wall); the guard's commands lie between the last command and the policy's,
     # so the step rule checked here holds with it too (test_safety_shield.py)
     policy = {'checkpoint': str(ckpt), 'rate_hz': 20.0, 'max_steps': -1,
-              'stop_on_collision': False, 'warn_period': 5.0, 'command_guard': False}
+              'stop_on_collision': False, 'warn_period': 5.0, 'command_guard': False,
+              'unapplied_timeout': UNAPPLIED_S}
     tn = test_node
     r = dict(tn=tn, start=module_process, policy_params=policy,
              cmds=tn.collect(Float64MultiArray, '/tendon_command', qos=qos_history(),
@@ -237,32 +241,60 @@ def test_scheduler_restarted_and_arm_reset(rig):
         assert rig[k].alive(), _logs(rig)
 
 
-def test_an_arm_guard_below_the_step_limit_stalls_the_episode_and_the_policy_says_so(rig):
+def test_an_arm_guard_below_the_step_limit_ends_the_episode_and_the_policy_holds(rig):
     """What ``check_cross_node`` refuses at start-up, set at run time (``ros2 param set``).
 
     ``sim_node``'s ``max_command_step`` 3 mm under the policy's 5 mm steps: the arm refuses them
-    and keeps its applied command; the policy computes nothing from a state its command did not
-    produce (the episode stalls) and warns that the arm is not applying its commands. Last of
-    the real-process tests: the simulator's log then holds refusals.
+    and keeps its applied command. The policy computes nothing from a state its command did not
+    produce, warns that the arm is not applying its commands, re-sends the refused command once
+    after ``unapplied_timeout`` and, refused again, ends the episode ``unapplied_timeout`` later
+    (``/episode_done`` true, ``done: command_unapplied`` on its status) and holds: nothing is
+    published after that, the arm stays where it is, every node lives on; with the guard back at
+    the step limit, ``~/restart`` starts the next episode normally (releasing the loaded arm
+    first). Last of the real-process tests: the simulator's log then holds refusals.
 
     (A restarted scheduler's readiness can reach the policy late, DDS matching, and end this
-    episode: then the policy's release steps are refused the same way.)
+    episode before: then the policy's release steps are refused the same way and end it so.)
     """
     tn = rig['tn']
     _new_episode(rig)
+    t_set = time.monotonic()
     res = tn.set_parameters('sim_node', {'max_command_step': 0.003})
     assert res is not None and all(r.successful for r in res), res
     assert rig['policy'].wait_for_output('has not applied our last command', 20, tn.executor), \
         _logs(rig)
     assert REFUSED in rig['sim'].output(), rig['sim'].output()[-2500:]
-    # stalled: the arm applies nothing new, and whatever the policy sends (a step, or a release
-    # step repeated) stays within the step limit of what the arm applies
-    t1, held = time.monotonic(), _pulled(rig)
-    tn.spin_for(1.0)
+    # the defined end, after one re-send: within two timeouts (and some slack for the load)
+    status = rig['status']
+    assert tn.spin_until(lambda: rig['done'].last.data is True and
+                         status.last.data.startswith('done: command_unapplied'),
+                         2 * UNAPPLIED_S + 10), (status.last, _logs(rig))
+    k_end = next(k for k, m in enumerate(status.msgs)
+                 if m.data.startswith('done: command_unapplied'))
+    t_end, src_end = status.times[k_end], status.sources[k_end]
+    assert 2 * UNAPPLIED_S - 0.3 <= t_end - t_set <= 2 * UNAPPLIED_S + 3.0, \
+        (t_end - t_set, _logs(rig))
+    assert 're-sending it once' in rig['policy'].output(), rig['policy'].output()[-2500:]
+    # holding: the arm applies nothing new and nothing more is published after the end (by DDS
+    # source timestamps: a command sent before it may be delivered after the status)
+    held = _pulled(rig)
+    tn.spin_for(2 * UNAPPLIED_S)
     assert _pulled(rig) == held
-    _check_commands(rig, t1)
+    after = [np.asarray(m.data) for m, ts in zip(rig['cmds'].msgs, rig['cmds'].sources)
+             if ts > src_end]
+    assert after == [], after
+    assert _check_commands(rig, t_set - 1.0) > 0     # all within the step of the arm's state
+    assert rig['done'].last.data is True and status.last.data.startswith('done')
+    for k in ('sim', 'sched', 'policy'):
+        assert rig[k].alive(), _logs(rig)
+    # the next episode starts the usual way once the arm applies commands again
     res = tn.set_parameters('sim_node', {'max_command_step': STEP})
     assert res is not None and all(r.successful for r in res), res
+    n_refused = rig['sim'].output().count(REFUSED)
+    t_next = time.monotonic()
+    _new_episode(rig)
+    assert _check_commands(rig, t_next) > 0
+    assert rig['sim'].output().count(REFUSED) == n_refused, rig['sim'].output()[-2500:]
 
 
 def _stream(events):

@@ -62,6 +62,12 @@ policy_node:
     description: "During an episode, any applied command received (tendon_<k>_command in joint_states) further than this from both the last and the previous command means the arm's state jumped (reset, restart, another publisher): the episode ends and the tendons are released (m)."
     validation:
       bounds<>: [0.0, 1.0]
+  unapplied_timeout:
+    type: double
+    default_value: 1.0
+    description: "While an episode runs or the tendons are released, states that keep showing another applied command (tendon_<k>_command) than the last one sent for this long: it is re-sent once (if still within step_limit of the applied command); not applied this long after that, the episode ends (episode_done, status 'done: command_unapplied: ...') and the node holds, sending nothing, until ~/restart (any goal: a new goal) (s). No off: an arm that refuses or loses commands never stalls an episode for ever."
+    validation:
+      bounds<>: [0.1, 3600.0]
   wait_state_updates:
     type: int
     default_value: 2

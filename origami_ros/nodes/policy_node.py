@@ -24,12 +24,20 @@ arm's state jumps (a reset, a restarted simulator, another publisher; every ``/j
 the episode is checked, so a jump the arm came back from counts too) or ``/stiffness_ready``
 turns false mid-episode, the episode ends (``/episode_done`` true, the reason on ``~/status``)
 and the tendons are released ``step_limit`` per step. A policy node that starts (or restarts) on
-a loaded arm releases it before its first episode. With ``command_guard`` (default true) every
-policy command first goes through the command guard (:mod:`origami_ros.safety_shield`, settings
-in ``config/safety_shield.yaml``): a shield that predicts the arm for the command on the nominal
-model and shrinks or holds a step that would break the clearance margin, and a terminal
-corrector that servos on the measured tip error near the goal; the offline evaluations run the
-same code (``origami-eval``, ``origami-reach``; ``--no-guard`` there for the policy alone).
+a loaded arm releases it before its first episode. A command the arm does not apply (refused, e.g.
+``sim_node``'s ``max_command_step`` below ``step_limit``, or lost), while ``/joint_states`` keep
+coming, is named in a warning after 25 states, re-sent once after ``unapplied_timeout`` s (only if
+still within ``step_limit`` of the applied command), and ``unapplied_timeout`` s after that the
+episode ends (``/episode_done`` true, ``~/status`` ``done: command_unapplied: ...``) and the node
+holds: it sends nothing, not even a release, until ``~/restart`` (any goal: the next goal), whose
+episode starts by releasing the tendons under the same rule.
+
+With ``command_guard`` (default true) every policy command first goes through the command guard
+(:mod:`origami_ros.safety_shield`, settings in ``config/safety_shield.yaml``): a shield that
+predicts the arm for the command on the nominal model and shrinks or holds a step that would break
+the clearance margin, and a terminal corrector that servos on the measured tip error near the goal;
+the offline evaluations run the same code (``origami-eval``, ``origami-reach``; ``--no-guard``
+there for the policy alone).
 
 Subscriptions (reliable, volatile, depth 10 unless noted; relative names):
 
@@ -183,7 +191,8 @@ class PolicyNode(OrigamiNode):
             step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm(),
             max_steps=self._max_steps(), input_timeout=p.input_timeout,
             wait_updates=p.wait_state_updates, stop_on_collision=p.stop_on_collision,
-            resync_tolerance_mm=p.resync_tolerance / MM, guard=self._make_guard())
+            resync_tolerance_mm=p.resync_tolerance / MM,
+            unapplied_timeout=p.unapplied_timeout, guard=self._make_guard())
         self.ready = False
         self.inference_times: list[float] = []
         self._done_announced = False
@@ -386,6 +395,7 @@ class PolicyNode(OrigamiNode):
                                                     self._max_steps())
         c.input_timeout, c.wait_updates = p.input_timeout, p.wait_state_updates
         c.stop_on_collision, c.resync_tolerance_mm = p.stop_on_collision, p.resync_tolerance / MM
+        c.unapplied_timeout = p.unapplied_timeout
 
     # inputs -----------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
@@ -555,6 +565,9 @@ class PolicyNode(OrigamiNode):
                                    throttle_duration_sec=5.0)
         elif d.kind == 'hold':
             self.warn_throttled('hold', f'holding (nothing sent): {d.reason}')
+        elif d.kind == 'resend':      # the arm has not applied it (control.py): once more
+            self.get_logger().warning(d.reason)
+            self._publish(d.command_mm)
         elif d.kind == 'release':
             self._publish(d.command_mm)
             self.warn_throttled.info('release', f'releasing the tendons: {d.reason}')
