@@ -78,10 +78,9 @@ TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm 
 # Robust planning (module docstring, "Robust plans"): the goal is reached with every tendon
 # below (1 - FORCE_MARGIN) of the force limit, and the path keeps CLEARANCE_MARGIN_MM beyond
 # the 1 mm collision clearance (the command guard's shield keeps 0.5 mm; a perturbed arm
-# strays further). 0 / 0 gives the plain plans of issue 8: the default until the any-goal
-# policies are retrained on robust plans (pass 0.2 / 1.0 to get robust ones).
-FORCE_MARGIN = 0.0
-CLEARANCE_MARGIN_MM = 0.0
+# strays further). 0 / 0 gives the plain plans of issue 8.
+FORCE_MARGIN = 0.2
+CLEARANCE_MARGIN_MM = 1.0
 ROBUST_TIME_SHARE = 0.5   # share of the time limit the robust stage may use before the fallback
 ROBUST_STARTS = 16        # library entries the robust stage refines (at least n_starts)
 ROBUST_ITER = 40          # its Levenberg-Marquardt iterations (the weaker motors converge slower)
@@ -444,8 +443,8 @@ def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, dea
     """Robust stage from the plain plan: the force margin raised in steps (module docstring).
 
     Each step re-solves the previous step's design on motors ``CONTINUATION_STEP`` weaker
-    (straight paths; the clearance kept above ``clearance_mm`` or half the previous plan's)
-    and polishes it on ``model``.
+    (straight paths; the clearance kept above ``clearance_mm`` or, if smaller, the previous
+    plan's) and polishes it on ``model``.
 
     Returns:
         The search of the largest margin reached (``force_margin`` set), or None.
@@ -459,8 +458,9 @@ def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, dea
             break
         m = min(force_margin, k * CONTINUATION_STEP)
         weak = _weak_model(model, m)
-        # a plain plan closer to a wall than clearance_mm keeps at least half its clearance
-        clear = min(clearance_mm, 0.5 * max(mc, 0.0))
+        # a plain plan closer to a wall than clearance_mm: never closer than it (a plan that
+        # gains force margin by passing closer to a wall meets the command guard's shield)
+        clear = min(clearance_mm, 0.999 * max(mc, 0.0))
         ws = _Search(goal, spec, weak, deadline, clear)
         eq0, _, _ = simulate_paths(weak, S[None], waypoint_path(D)[None])
         ws.refine(S[None], np.asarray(eq0.tendon_displacement), 'robust', max_iter=20)

@@ -2,7 +2,7 @@ task: two_obstacles
 design: library
 n_modules: 5
 seed: 0
-timesteps: 600000
+timesteps: 250000
 history: []
 training:
   n_envs: 64
@@ -50,6 +50,17 @@ training:
     demo_start:
       epochs: 30
       lr: 0.001
+  coopt_mb_steady:
+    lr: 0.0002
+    warm_start: *id001
+    demo_start:
+      epochs: 30
+      lr: 0.001
+      freeze_obs_norm: true
+      anchor:
+        lr: 0.001
+        decay: 1.0
+        epochs: 1
   coopt_ws:
     lr: 0.002
     warm_start: *id001
