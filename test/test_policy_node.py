@@ -112,8 +112,13 @@ def test_holds_last_command_on_stale_inputs(rig):
     n0 = len(cmds)
     arm.running = True                                 # fresh inputs: it steps again
     assert tn.spin_until(lambda: len({tuple(m.data) for m in list(cmds.msgs)[n0:]}) >= 3, 5)
-    k = n0
-    np.testing.assert_allclose(cmds.msgs[n0].data, _expected(k, k + 1)[0], atol=1e-12)
+    vals = _values(list(cmds.msgs)[n0:])
+    if np.allclose(vals[0], cmds.msgs[n0 - 1].data, rtol=0, atol=1e-12):
+        # The fake arm drops commands while stopped, so the last one may still have been in
+        # flight: the policy then waits, re-sends it once (``unapplied_timeout``) and steps on.
+        assert 'the arm has not applied' in proc.output(), proc.output()
+        vals = vals[1:]
+    np.testing.assert_allclose(vals[0], _expected(n0, n0 + 1)[0], atol=1e-12)
 
 
 def test_clamps_to_step_limit_and_range(rig):
