@@ -85,7 +85,7 @@ import numpy as np
 from origami_ros.thermal import temperature_for_stiffness
 
 __all__ = ['chords_from_angles', 'parse_joint_states', 'parse_applied_command', 'tendon_state',
-           'clamp_command', 'release_command',
+           'clamp_command', 'release_command', 'UnappliedWatch', 'measured_rule',
            'InputTracker', 'Phase', 'Decision', 'PolicyController', 'GateStatus',
            'StiffnessGate', 'read_checkpoint_design', 'check_checkpoint_arm',
            'load_design_stiffness']
@@ -250,6 +250,131 @@ def release_command(applied_mm, last_mm, step_mm: float) -> np.ndarray:
     return np.maximum(down, 0.0)
 
 
+class UnappliedWatch:
+    """The timer of a command the arm does not apply (module docstring), for any sender.
+
+    Shared by :class:`PolicyController` (episodes and their releases) and
+    :class:`origami_ros.design.reconfigure.GoalFlow` (the any-goal release), so both end in the
+    same defined state: fresh states that keep reporting another applied command than the last
+    one sent for ``timeout`` s make the sender re-send it once (:meth:`resend_or_give_up`), and
+    as long again after that, give up. Times are the states' receive times, s; a gap longer than
+    the input timeout restarts the count (missing states are a stale-input hold, not evidence).
+
+    Attributes:
+        count: states in a row that did not apply the last command.
+        since: receive time of the first of them, s (None: none).
+        latest: receive time of the latest of them, s.
+        resent: the last command was re-sent once already.
+    """
+
+    def __init__(self) -> None:
+        """Nothing seen yet."""
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget the states that did not apply the last command (applied, or a new one)."""
+        self.count = 0
+        self.since: float | None = None
+        self.latest = -math.inf
+        self.resent = False
+
+    def observe(self, applied_mm, last_mm, t: float, tolerance_mm: float,
+                gap_s: float) -> bool:
+        """Count one state.
+
+        Args:
+            applied_mm: the command the state says the arm applies, shape (3,), mm.
+            last_mm: the last command sent, shape (3,), mm, or None (nothing is counted).
+            t: the state's receive time, s.
+            tolerance_mm: the applied command matches the last one within this, mm.
+            gap_s: a longer gap since the previous such state restarts the count, s.
+
+        Returns:
+            True when the state applies the last command (the count is cleared).
+        """
+        if last_mm is None:
+            return False
+        a = np.asarray(applied_mm, dtype=np.float64).reshape(3)
+        if np.all(np.abs(a - np.asarray(last_mm, dtype=np.float64)) <= tolerance_mm):
+            self.clear()
+            return True
+        self.count += 1
+        if self.since is None or t - self.latest > gap_s:
+            self.since = float(t)       # the first, or the first after a gap
+        self.latest = float(t)
+        return False
+
+    def due(self, timeout_s: float) -> bool:
+        """Whether states have not applied the last command for ``timeout_s`` s."""
+        return self.since is not None and self.latest - self.since >= timeout_s
+
+    def resend_or_give_up(self, allowed: bool) -> bool:
+        """Once :meth:`due`: True to re-send the last command (once, if ``allowed``), else False.
+
+        Args:
+            allowed: the re-synchronisation rule allows the re-send against the latest applied
+                command (:meth:`PolicyController.within_rule`, :func:`measured_rule`).
+
+        Returns:
+            True: re-send it now (its own states are counted from now on); False: give up.
+        """
+        if not self.resent and allowed:
+            self.resent = True
+            self.since, self.latest = None, -math.inf
+            return True
+        return False
+
+    def give_up_reason(self, last_mm, applied_mm, timeout_s: float, step_limit_mm: float) -> str:
+        """The ``command_unapplied: ...`` reason of giving up (after :meth:`resend_or_give_up`).
+
+        Args:
+            last_mm: the command that was not applied, shape (3,), mm.
+            applied_mm: the command the arm applies, shape (3,), mm.
+            timeout_s: the timeout, s.
+            step_limit_mm: the step limit, mm.
+
+        Returns:
+            The reason, naming both commands and why no (further) re-send was made.
+        """
+        last = np.round(np.asarray(last_mm, dtype=np.float64), 2).tolist()
+        a = np.round(np.asarray(applied_mm, dtype=np.float64), 2).tolist()
+        why = ('nor after re-sending it' if self.resent else
+               f'and re-sending it is not allowed (more than step_limit '
+               f'{step_limit_mm:g} mm from the applied command, or out of range)')
+        return (f'command_unapplied: the arm did not apply {last} mm in {timeout_s:g} s, {why} '
+                f'(it applies {a} mm: refused, e.g. sim_node\'s max_command_step below '
+                f'step_limit, or lost)')
+
+
+def measured_rule(cmd_mm, applied_mm, step_limit_mm: float,
+                  d_max_mm: float) -> tuple[np.ndarray, str]:
+    """The re-synchronisation rule: ``cmd`` clamped to ``applied +- step_limit``, then the range.
+
+    With the applied command in ``[0, d_max]`` (:func:`parse_applied_command`) the range clamp
+    keeps the step rule.
+
+    Args:
+        cmd_mm: the command, shape (3,), mm.
+        applied_mm: the command the arm applies, shape (3,), mm.
+        step_limit_mm: the step limit, mm.
+        d_max_mm: the top of the range ``[0, d_max]``, mm.
+
+    Returns:
+        ``(command (3,) mm, what)``: ``what`` names the clamps that bit (``'measured'``,
+        ``'range'``, comma separated; ``''``: none).
+    """
+    cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
+    applied = np.asarray(applied_mm, dtype=np.float64).reshape(3)
+    what = []
+    safe = np.clip(cmd, applied - step_limit_mm, applied + step_limit_mm)
+    if np.any(np.abs(safe - cmd) > 1e-12):
+        what.append('measured')
+    ranged = np.clip(safe, 0.0, d_max_mm)
+    if np.any(np.abs(ranged - safe) > 1e-12):
+        what.append('range')
+    return ranged, ','.join(what)
+
+
 # ------------------------------------------------------------------------------------------
 # input bookkeeping
 # ------------------------------------------------------------------------------------------
@@ -403,10 +528,7 @@ class PolicyController:
         self._after_release = Phase.WAIT_READY
         self._d_prev = np.zeros(3)
         self._jumped: np.ndarray | None = None   # the first applied command that jumped
-        self._unapplied = 0     # states in a row that do not apply the last command
-        self._unapplied_since: float | None = None  # receive time of the first of them, s
-        self._unapplied_t = -math.inf                # receive time of the latest of them, s
-        self._resent = False    # the last command was re-sent (unapplied_timeout)
+        self._unapplied = UnappliedWatch()   # states that do not apply the last command
         self.collision = False
 
     # inputs ------------------------------------------------------------------------------
@@ -431,14 +553,8 @@ class PolicyController:
         a = np.asarray(command_mm, float).reshape(3)
         self.inputs.update('applied', a, t)
         tol = self.resync_tolerance_mm
-        if self.last_command is not None and np.all(np.abs(a - self.last_command) <= tol):
+        if self._unapplied.observe(a, self.last_command, t, tol, self.input_timeout):
             self._acks += 1
-            self._clear_unapplied()
-        elif self.last_command is not None:
-            self._unapplied += 1
-            if self._unapplied_since is None or t - self._unapplied_t > self.input_timeout:
-                self._unapplied_since = float(t)     # the first, or the first after a gap
-            self._unapplied_t = float(t)
         if self.phase == Phase.RUNNING and self._jumped is None and \
                 np.any(np.abs(a - self.d_cmd) > tol) and np.any(np.abs(a - self._d_prev) > tol):
             self._jumped = a.copy()          # latched: acted on at the next tick
@@ -477,10 +593,7 @@ class PolicyController:
 
     def _clear_unapplied(self) -> None:
         """Forget the states that did not apply the last command (applied, or a new one)."""
-        self._unapplied = 0
-        self._unapplied_since = None
-        self._unapplied_t = -math.inf
-        self._resent = False
+        self._unapplied.clear()
 
     # state -------------------------------------------------------------------------------
     @property
@@ -524,15 +637,16 @@ class PolicyController:
         the node warns with this text.
         """
         if self.phase not in (Phase.RUNNING, Phase.RELEASING) or self.last_command is None or \
-                self._unapplied < UNAPPLIED_STATES:
+                self._unapplied.count < UNAPPLIED_STATES:
             return ''
         a = np.round(np.asarray(self.inputs.get('applied')), 2).tolist()
-        nxt = ('re-sent it; the episode ends' if self._resent else 're-sending it') + \
+        nxt = ('re-sent it; the episode ends' if self._unapplied.resent else 're-sending it') + \
             f' after {self.unapplied_timeout:g} s without it'
-        return (f'the arm has not applied our last command '
-                f'{np.round(self.last_command, 2).tolist()} mm in {self._unapplied} states (it '
-                f'applies {a} mm): refused (is sim_node\'s max_command_step below step_limit '
-                f'{self.step_limit_mm:g} mm?) or lost; waiting, {nxt}')
+        last = np.round(self.last_command, 2).tolist()
+        return (f'the arm has not applied our last command {last} mm in '
+                f'{self._unapplied.count} states (it applies {a} mm): refused (is sim_node\'s '
+                f'max_command_step below step_limit {self.step_limit_mm:g} mm?) or lost; '
+                f'waiting, {nxt}')
 
     def within_rule(self, cmd_mm, applied_mm) -> bool:
         """Whether the re-synchronisation rule allows sending ``cmd_mm`` now.
@@ -552,21 +666,8 @@ class PolicyController:
         return bool(np.all(np.abs(self._measured_rule(cmd, applied_mm)[0] - cmd) <= 1e-9))
 
     def _measured_rule(self, cmd: np.ndarray, applied) -> tuple[np.ndarray, str]:
-        """``cmd`` clamped to ``applied +- step_limit``, then to ``[0, d_max]`` (mm, (3,)).
-
-        With the applied command in ``[0, d_max]`` (:func:`parse_applied_command`) the range
-        clamp keeps the step rule. Returns ``(command, what)``: ``what`` names the clamps that
-        bit (``'measured'``, ``'range'``, comma separated; ``''``: none).
-        """
-        applied = np.asarray(applied, dtype=np.float64).reshape(3)
-        what = []
-        safe = np.clip(cmd, applied - self.step_limit_mm, applied + self.step_limit_mm)
-        if np.any(np.abs(safe - cmd) > 1e-12):
-            what.append('measured')
-        ranged = np.clip(safe, 0.0, self.d_max_mm)
-        if np.any(np.abs(ranged - safe) > 1e-12):
-            what.append('range')
-        return ranged, ','.join(what)
+        """:func:`measured_rule` with this controller's ``step_limit`` and ``d_max``."""
+        return measured_rule(cmd, applied, self.step_limit_mm, self.d_max_mm)
 
     @property
     def last_command_acknowledged(self) -> bool:
@@ -615,8 +716,8 @@ class PolicyController:
         if stale:       # the arm keeps its last command; nothing is sent that was not checked
             return Decision('hold', reason='; '.join(stale))
         applied = np.asarray(self.inputs.get('applied'))
-        if self.phase in (Phase.RUNNING, Phase.RELEASING) and self._unapplied_since is not None \
-                and self._unapplied_t - self._unapplied_since >= self.unapplied_timeout:
+        if self.phase in (Phase.RUNNING, Phase.RELEASING) and \
+                self._unapplied.due(self.unapplied_timeout):
             return self._unapplied_timed_out(applied)
         if self.phase == Phase.WAIT_READY:
             if np.any(applied > 1e-6):                   # loaded: release before anything
@@ -635,23 +736,17 @@ class PolicyController:
 
     def _unapplied_timed_out(self, applied: np.ndarray) -> Decision:
         """The last command was not applied for ``unapplied_timeout`` s: re-send it, or end."""
-        last = np.round(self.last_command, 2).tolist()
-        a = np.round(applied, 2).tolist()
-        if not self._resent and self.within_rule(self.last_command, applied):
-            self._resent = True
-            self._unapplied_since, self._unapplied_t = None, -math.inf   # its own states
+        if self._unapplied.resend_or_give_up(self.within_rule(self.last_command, applied)):
+            last = np.round(self.last_command, 2).tolist()
+            a = np.round(applied, 2).tolist()
             return Decision('resend', self.last_command.copy(),
                             reason=f'the arm has not applied {last} mm in '
                                    f'{self.unapplied_timeout:g} s (it applies {a} mm); '
                                    f're-sending it once')
-        why = ('nor after re-sending it' if self._resent else
-               f'and re-sending it is not allowed (more than step_limit '
-               f'{self.step_limit_mm:g} mm from the applied command, or out of range)')
+        why = self._unapplied.give_up_reason(self.last_command, applied, self.unapplied_timeout,
+                                             self.step_limit_mm)
         before = f'; the episode had ended: {self.done_reason}' if self.done_reason else ''
-        self.finish(f'command_unapplied: the arm did not apply {last} mm in '
-                    f'{self.unapplied_timeout:g} s, {why} (it applies {a} mm: refused, e.g. '
-                    f'sim_node\'s max_command_step below step_limit, or lost); holding, nothing '
-                    f'more is sent until the next episode{before}')
+        self.finish(f'{why}; holding, nothing more is sent until the next episode{before}')
         return Decision('done', reason=self.done_reason)
 
     def _release(self, applied: np.ndarray) -> Decision:

@@ -432,6 +432,76 @@ def test_goal_flow_records_what_the_node_publishes():
     assert ab['aborted'] and not ab['success'] and not ab['collided']
 
 
+def _releasing_flow(timeout: float) -> GoalFlow:
+    class Plan:
+        feasible, stiffness, solve_s = True, np.full(15, 1.0), 0.25
+    f = GoalFlow(step_limit_mm=5.0, unapplied_timeout=timeout)
+    assert f.planned(f.new_goal([10.0, 0.0, 50.0]), Plan()) == 'accepted'
+    assert f.phase == 'releasing'
+    return f
+
+
+def _drive_flow_release(f: GoalFlow, t0: float, t1: float, arm) -> list:
+    """The node's any-goal release loop, without ROS.
+
+    States at 40 Hz (``arm(sent, t) -> applied``), ticks at 20 Hz publishing what
+    :meth:`GoalFlow.release_command` returns. Returns ``[(t, command or None)]``.
+    """
+    out, sent, t, i = [], [], t0, 0
+    while t < t1:
+        applied = np.asarray(arm(sent, t), float)
+        f.set_applied(applied, t)
+        if i % 2 == 0 and f.phase in ('releasing', 'done'):
+            cmd, _ = f.release_command(applied, sent[-1] if sent else None)
+            out.append((t, cmd))
+            if cmd is not None:
+                sent.append(cmd.copy())
+        t += 0.025
+        i += 1
+    return out
+
+
+def test_an_any_goal_release_the_arm_refuses_is_resent_once_then_given_up_and_holds():
+    """GoalFlow's own release ends like an episode's (issue 12): never a stall for ever.
+
+    The loaded arm keeps applying 50 mm whatever is sent: the release step (45 mm, within the
+    step limit) is repeated while on its way, re-sent once after ``unapplied_timeout`` s, and as
+    long again after that the flow gives up: ``done`` with a ``command_unapplied`` reason, an
+    aborted outcome, and nothing more sent, ever.
+    """
+    timeout = 0.5
+    f = _releasing_flow(timeout)
+    out = _drive_flow_release(f, 1.0, 4.0, lambda sent, t: [50.0, 0.0, 0.0])
+    t_end = next(t for t, c in out if c is None)
+    assert 1.0 + 2 * timeout - 1e-9 <= t_end <= 1.0 + 2 * timeout + 0.15
+    before = [c for t, c in out if t < t_end]
+    assert before and all(np.array_equal(c, [45.0, 0.0, 0.0]) for c in before)
+    assert all(c is None for t, c in out if t >= t_end)            # holding
+    assert f.phase == 'done' and f.release_reason.startswith('command_unapplied')
+    assert '[45.0, 0.0, 0.0]' in f.release_reason and '[50.0, 0.0, 0.0]' in f.release_reason
+    rec = f.release_outcome([0.0, 0.0, 60.0])
+    assert rec['aborted'] and not rec['success'] and rec['reason'] == f.release_reason
+    assert rec['steps'] == 0 and rec['final_distance_mm'] == round(float(np.hypot(10, 10)), 3)
+    assert f.release_outcome(None)['final_tip_mm'] is None
+    # a released arm later, or the command after all: nothing moves, nothing is sent
+    f.set_applied([45.0, 0.0, 0.0], 5.0)
+    assert f.release_command([0.0, 0.0, 0.0], [45.0, 0.0, 0.0]) == (None, False)
+    assert f.phase == 'done'
+
+
+def test_an_any_goal_release_step_the_resend_delivers_goes_on_to_heating():
+    """A lost release step that the re-send delivers: the release goes on and finishes."""
+    timeout = 0.5
+    f = _releasing_flow(timeout)
+    # the arm loses every command until just after the re-send, then applies what it gets
+    out = _drive_flow_release(f, 1.0, 4.0, lambda sent, t: sent[-1] if t > 1.0 + timeout + 0.06
+                              else [20.0, 0.0, 0.0])
+    assert f.phase == 'heating' and f.release_reason == ''
+    sent = [c for _, c in out]
+    assert all(c is not None for c in sent) and np.all(sent[-1] == 0.0)
+    assert all(np.all(np.abs(b - a) <= 5.0 + 1e-9) for a, b in zip(sent, sent[1:]))
+
+
 # ------------------------------------------------------------------------------------------
 # the stiffness gate
 # ------------------------------------------------------------------------------------------

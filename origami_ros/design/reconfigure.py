@@ -11,7 +11,14 @@ A goal arriving at run time (``/goal_pose``) goes through these phases
 ``releasing``  the tendons are commanded back to 0 in steps of at most the step limit from the
                arm's measured displacement, until the arm reports every tendon within
                ``release_tol_mm`` of 0 (commanded 0 and seen released); the scheduler refuses to
-               change stiffness under load, so this comes before the new target.
+               change stiffness under load, so this comes before the new target. An arm that
+               does not apply the release commands ends it as it ends an episode
+               (:class:`origami_ros.control.UnappliedWatch`, the same timer and rule as
+               :class:`origami_ros.control.PolicyController`): the command is re-sent once after
+               ``unapplied_timeout`` s of states that do not apply it, and still not applied as
+               long again after that, the flow gives up: ``done`` with ``release_reason``
+               ``command_unapplied: ...`` (:meth:`GoalFlow.release_outcome`: aborted, not a
+               success), and nothing more is sent until the next goal.
 ``heating``    the plan's stiffness goes to the scheduler (``/target_stiffness``); the flow waits
                for ``/stiffness_ready`` true *for this target*: either it dropped (the scheduler
                saw the new target) and came back, or it stayed true while the measured stiffness
@@ -26,11 +33,12 @@ arrives for a goal that has since been replaced is dropped (goal ids).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from origami_ros.control import release_command
+from origami_ros.control import UnappliedWatch, measured_rule, release_command
 
 PHASES = ('idle', 'planning', 'releasing', 'heating', 'driving', 'done')
 
@@ -47,6 +55,12 @@ class GoalFlow:
         goal_mm: (3,) the goal being served, mm (None before the first).
         plan: the feasible plan of the goal being served.
         pending_goal: (3,) the goal being planned, mm.
+        unapplied_timeout: s of states that do not apply the last release command before it is
+            re-sent once, and again before the flow gives up (``policy_node``'s parameter).
+        input_timeout: a longer gap between such states restarts the count, s.
+        resync_tolerance_mm: an applied command within this of the last one applies it, mm.
+        d_max_mm: the top of the command range, mm (the re-send's rule).
+        release_reason: why the release gave up (``command_unapplied: ...``), or ``''``.
     """
 
     step_limit_mm: float = 5.0
@@ -56,9 +70,16 @@ class GoalFlow:
     goal_mm: np.ndarray | None = None
     plan: object = None
     pending_goal: np.ndarray | None = None
+    unapplied_timeout: float = 1.0
+    input_timeout: float = 0.5
+    resync_tolerance_mm: float = 0.1
+    d_max_mm: float = math.inf
+    release_reason: str = ''
     _before: tuple = field(default=('idle', None, None), repr=False)
     _seen_not_ready: bool = False
     _target_sent: bool = False
+    _release_last: np.ndarray | None = field(default=None, repr=False)
+    _unapplied: UnappliedWatch = field(default_factory=UnappliedWatch, repr=False)
 
     def new_goal(self, goal_mm) -> int:
         """A new goal pre-empts whatever runs; returns its id (give it to :meth:`planned`)."""
@@ -86,6 +107,9 @@ class GoalFlow:
         self.phase = 'releasing'
         self._target_sent = False
         self._seen_not_ready = False
+        self.release_reason = ''
+        self._release_last = None
+        self._unapplied.clear()
         return 'accepted'
 
     def failed(self, goal_id: int) -> bool:
@@ -103,11 +127,24 @@ class GoalFlow:
         self.phase, self.goal_mm, self.plan = self._before
         return True
 
-    def release_command(self, measured_mm, commanded_mm) -> tuple[np.ndarray, bool]:
+    def set_applied(self, applied_mm, t: float) -> None:
+        """Feed the command a state says the arm applies (``tendon_<k>_command``), received at t.
+
+        Counted while releasing against the last release command (:class:`UnappliedWatch`).
+
+        Args:
+            applied_mm: (3,) the applied command, mm.
+            t: the state's receive time, s.
+        """
+        if self.phase == 'releasing':
+            self._unapplied.observe(applied_mm, self._release_last, t, self.resync_tolerance_mm,
+                                    self.input_timeout)
+
+    def release_command(self, measured_mm, commanded_mm) -> tuple[np.ndarray | None, bool]:
         """The next command while releasing, and whether the tendons are seen released.
 
         Args:
-            measured_mm: (3,) the arm's achieved tendon displacements, mm.
+            measured_mm: (3,) the command the arm applies (its measured reference), mm.
             commanded_mm: (3,) the last command sent, mm (None if none).
 
         Returns:
@@ -115,14 +152,54 @@ class GoalFlow:
             limit from the measured displacement, and from the last command too where that may
             still be on its way to the arm (:func:`origami_ros.control.release_command`);
             released when it is 0 and every measured displacement is below ``release_tol_mm``
-            (the flow then moves on to ``heating``).
+            (the flow then moves on to ``heating``). Once the states (:meth:`set_applied`) have
+            not applied the last release command for ``unapplied_timeout`` s it is re-sent
+            (the same command) once, if still within the step limit of the applied command;
+            after that, ``(None, False)``: the flow gave up (now ``done``, with
+            ``release_reason``), and while it stays so, nothing is sent.
         """
+        if self.phase != 'releasing':
+            return None, False
         m = np.maximum(np.asarray(measured_mm, dtype=np.float64).reshape(3), 0.0)
+        last = self._release_last
+        if last is not None and self._unapplied.due(self.unapplied_timeout):
+            allowed = bool(np.all(np.abs(measured_rule(last, m, self.step_limit_mm,
+                                                       self.d_max_mm)[0] - last) <= 1e-9))
+            if self._unapplied.resend_or_give_up(allowed):
+                return last.copy(), False
+            self.release_reason = (
+                self._unapplied.give_up_reason(last, m, self.unapplied_timeout,
+                                               self.step_limit_mm)
+                + f'; releasing for goal {self.goal_id} given up, holding: nothing more is sent '
+                  f'until the next goal')
+            self.phase = 'done'
+            return None, False
         cmd = release_command(m, commanded_mm, self.step_limit_mm)
+        if last is None or np.any(np.abs(cmd - last) > self.resync_tolerance_mm):
+            self._unapplied.clear()     # a new command (a repeated release step is not)
+        self._release_last = cmd.copy()
         released = bool(np.all(cmd == 0.0) and np.all(m < self.release_tol_mm))
         if released:
             self.phase = 'heating'
         return cmd, released
+
+    def release_outcome(self, tip_mm) -> dict:
+        """The extra fields of the ``done`` record of a release that gave up (``release_reason``).
+
+        Args:
+            tip_mm: the last measured tip position, mm, (3,), or None (none yet).
+
+        Returns:
+            The fields of :meth:`outcome`: ``aborted`` true, ``success`` false, ``reason`` the
+            release's, ``steps`` 0 (no policy step ran); tip and distance None without a tip.
+        """
+        tip = None if tip_mm is None else np.asarray(tip_mm, dtype=np.float64).reshape(3)
+        dist = None if tip is None else round(float(np.linalg.norm(tip - self.goal_mm)), 3)
+        return {'final_tip_mm': None if tip is None else np.round(tip, 3).tolist(),
+                'final_distance_mm': dist, 'collided': False, 'success': False, 'aborted': True,
+                'reason': self.release_reason, 'steps': 0,
+                'stiffness': np.round(self.plan.stiffness, 4).tolist(),
+                'plan_s': round(float(self.plan.solve_s), 3), 'feasible': True}
 
     def target_to_send(self, ready_now: bool) -> np.ndarray | None:
         """The stiffness to publish on ``/target_stiffness`` once per heating phase, else None.

@@ -236,6 +236,7 @@ class PolicyNode(OrigamiNode):
         from origami_ros.model import ForwardModel  # noqa: PLC0415
         self.flow = GoalFlow(step_limit_mm=self._step_limit_mm(),
                              release_tol_mm=self.params.release_tolerance / MM)
+        self._flow_params()
         self.ctl.finish('no goal yet')
         self._done_announced = True
         self.pub_target = self.create_publisher(Float64MultiArray, 'target_stiffness',
@@ -244,6 +245,13 @@ class PolicyNode(OrigamiNode):
         self._plan_model = ForwardModel(n_modules=self.n)    # used by the planner thread only
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='planner')
         self._plans: dict = {}
+
+    def _flow_params(self) -> None:
+        """The controller's timer and rule parameters for the flow's release (control.py)."""
+        f, p = self.flow, self.params
+        f.step_limit_mm, f.d_max_mm = self._step_limit_mm(), self._d_max_mm()
+        f.unapplied_timeout, f.input_timeout = p.unapplied_timeout, p.input_timeout
+        f.resync_tolerance_mm = p.resync_tolerance / MM
 
     def _status(self, status: str, **extra) -> None:
         msg = self.flow.status(status, **extra)
@@ -303,6 +311,11 @@ class PolicyNode(OrigamiNode):
                 return
             # from the command the arm applies (the re-synchronisation rule, control.py)
             cmd, released = self.flow.release_command(applied, self._last_sent_mm)
+            if cmd is None:             # the arm did not apply the release: given up, holding
+                out = self.flow.release_outcome(self.ctl.inputs.get('tip_pose'))
+                self.get_logger().warning(f'goal {self.flow.goal_id}: {out["reason"]}')
+                self._status('done', **out)
+                return
             self._publish(cmd)
             if released:
                 target = self.flow.target_to_send(self.ready)
@@ -396,6 +409,8 @@ class PolicyNode(OrigamiNode):
         c.input_timeout, c.wait_updates = p.input_timeout, p.wait_state_updates
         c.stop_on_collision, c.resync_tolerance_mm = p.stop_on_collision, p.resync_tolerance / MM
         c.unapplied_timeout = p.unapplied_timeout
+        if self.any_goal:
+            self._flow_params()
 
     # inputs -----------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
@@ -408,6 +423,8 @@ class PolicyNode(OrigamiNode):
             return
         t = time.monotonic()
         self.ctl.set_applied(applied / MM, t)        # the command that produced this state
+        if self.any_goal:
+            self.flow.set_applied(applied / MM, t)   # its release's unapplied_timeout
         self.ctl.set_joint_states(gamma, t)
 
     def _on_stiffness(self, msg: Float64MultiArray):
