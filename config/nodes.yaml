@@ -35,8 +35,10 @@
     unapplied_timeout: 1.0
 /**/episode_recorder:
   ros__parameters:
-    # relative names: recorded in the nodes' namespace (/arm1/tip_pose with namespace arm1)
-    topics: [tip_pose, joint_states, tendon_command, vsj_stiffness, collision, stiffness_ready]
+    # topics: not set here, so the default of config/params/episode_recorder.yaml applies: the
+    # arm's state and command and the whole reconfiguration (heater setpoints, VSJ temperatures,
+    # stiffness target, goal, planner status; issue 12 item 8). Relative names: recorded in the
+    # nodes' namespace (/arm1/tip_pose with namespace arm1).
     output_dir: episodes
     file_prefix: episode
     auto_start: true
