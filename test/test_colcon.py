@@ -226,4 +226,6 @@ def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
         # '/**/<node>' matches /arm1/<node> as well as /<node>
         assert f'/**/{node}' in params, f'{node} in nodes.yaml would not match /arm1/{node}'
     rec = params['/**/episode_recorder']['ros__parameters']
-    assert all(not t.startswith('/') for t in rec['topics']), rec['topics']
+    schema = yaml.safe_load((REPO / 'config' / 'params' / 'episode_recorder.yaml').read_text())
+    topics = rec.get('topics', schema['episode_recorder']['topics']['default_value'])
+    assert topics and all(not t.startswith('/') for t in topics), topics
