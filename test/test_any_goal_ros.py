@@ -247,5 +247,5 @@ def test_bringup_goals(tmp_path):
     with AnyReader([Path(first['recording'])]) as r:
         topics = {c.topic for c in r.connections}
     assert {'/goal_pose', '/target_stiffness', '/vsj_heater_setpoints',
-            '/vsj_temperature'} <= topics
+            '/vsj_temperature', '/tip_pose', '/joint_states', '/tendon_command'} <= topics
     assert Path(far['recording']).is_file()

@@ -65,6 +65,7 @@ from origami_ros.envs.tasks import load_task
 from origami_ros.nodes import NODES, check_cross_node, node_class, params_by_node
 from origami_ros.nodes.common import StartupError, param_overrides
 from origami_ros.nodes.policy_node import QOS_STATUS
+from origami_ros.param_schema import load_schema
 from origami_ros.paths import config_dir, default_checkpoint
 from origami_ros.warmup import warm
 
@@ -387,7 +388,9 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     params['stiffness_scheduler'].update(n_modules=n, design_file=checkpoint)
     params['stiffness_scheduler'].pop('target_stiffness', None)
     params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
-    topics = list(params['episode_recorder'].get('topics') or [])
+    # the recorder's topics: config/nodes.yaml's if it names them, else its schema default
+    topics = list(params['episode_recorder'].get('topics')
+                  or load_schema('episode_recorder').defs['topics'].default)
     params['episode_recorder'].update(output_dir=out, auto_start=False, file_prefix='goal',
                                       topics=topics + [t for t in ANY_GOAL_TOPICS
                                                        if t not in topics])
