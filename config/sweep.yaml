@@ -13,9 +13,7 @@ methods:
     design: coopt                       #   (its command.txt: --design-lr 0.01; spec default 1e-3)
     set: {coopt.lr: 0.01}
     seeds: [0, 1, 2]
-  coopt_mb_steady:                      # coopt_mb keeping its demo start (measured where it was
-    seeds: [0, 1, 2, 3, 4]              #   needed: two_obstacles; not run on one_obstacle)
-    tasks: [two_obstacles]
+  coopt_mb_steady: {seeds: [0, 1, 2, 3, 4]}   # coopt_mb keeping its demo start (both tasks)
   S1: {seeds: [0, 1, 2]}                # fixed designs, the same randomisation
   S4: {seeds: [0, 1, 2]}
 grid: {}                      # e.g. {coopt_mb.lr: [1.0e-3, 2.0e-3]} -> one trial per value
