@@ -139,6 +139,18 @@ def _stub_launch_modules():
     return mods
 
 
+def _launch_actions(monkeypatch) -> tuple[list, dict]:
+    """The launch file's actions and its declared arguments' defaults, run on the stubs."""
+    for name, mod in _stub_launch_modules().items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}
+    exec(compile(LAUNCH.read_text(), str(LAUNCH), 'exec'), ns)
+    actions = ns['generate_launch_description']().args[0]
+    args = {a.args[0]: a.kw.get('default_value') for a in actions
+            if type(a).__name__ == 'DeclareLaunchArgument'}
+    return actions, args
+
+
 def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
     src = LAUNCH.read_text()
     tree = ast.parse(src)                                      # syntactically valid
@@ -146,14 +158,7 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
     assert not any('launch' in ast.unparse(n) for n in top)    # launch imported lazily
     for exe in NODES:
         assert f"'{exe}'" in src
-    for name, mod in _stub_launch_modules().items():
-        monkeypatch.setitem(sys.modules, name, mod)
-    ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}
-    exec(compile(src, str(LAUNCH), 'exec'), ns)
-    ld = ns['generate_launch_description']()
-    actions = ld.args[0]
-    args = {a.args[0]: a.kw.get('default_value') for a in actions
-            if type(a).__name__ == 'DeclareLaunchArgument'}
+    actions, args = _launch_actions(monkeypatch)
     assert set(args) == {'checkpoint', 'params_file', 'output_dir', 'demo', 'namespace'}
     assert args['params_file'].endswith(os.path.join('config', 'nodes.yaml'))
     opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
@@ -180,13 +185,7 @@ def test_launch_file_refuses_a_sim_guard_below_the_policy_step(monkeypatch, tmp_
     ``ros2 launch`` prints the RuntimeError's message and exits 1, so the arm never refuses the
     policy's legitimate steps (which would stall the episode).
     """
-    for name, mod in _stub_launch_modules().items():
-        monkeypatch.setitem(sys.modules, name, mod)
-    ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}
-    exec(compile(LAUNCH.read_text(), str(LAUNCH), 'exec'), ns)
-    actions = ns['generate_launch_description']().args[0]
-    args = {a.args[0]: a.kw.get('default_value') for a in actions
-            if type(a).__name__ == 'DeclareLaunchArgument'}
+    actions, args = _launch_actions(monkeypatch)
     opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
     cfg = yaml.safe_load(Path(args['params_file']).read_text())
     cfg['/**/sim_node']['ros__parameters']['max_command_step'] = 0.004
@@ -208,13 +207,7 @@ def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
     service of every node then resolves under /arm1), and the parameter file's keys match the
     nodes in any namespace.
     """
-    for name, mod in _stub_launch_modules().items():
-        monkeypatch.setitem(sys.modules, name, mod)
-    ns = {'__file__': str(LAUNCH), '__name__': 'origami_bringup_launch'}
-    exec(compile(LAUNCH.read_text(), str(LAUNCH), 'exec'), ns)
-    actions = ns['generate_launch_description']().args[0]
-    args = {a.args[0]: a.kw.get('default_value') for a in actions
-            if type(a).__name__ == 'DeclareLaunchArgument'}
+    actions, args = _launch_actions(monkeypatch)
     assert args['namespace'] == ''
     opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
     nodes = opaque.kw['function'](dict(args, namespace=given))

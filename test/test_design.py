@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from design_helpers import replay
 
 from origami_ros.design import check_path, load_library, plan_reach, simulate_paths, waypoint_path
-from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
@@ -18,18 +18,6 @@ from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
 @pytest.fixture(scope='module')
 def fm():
     return ForwardModel(5)
-
-
-def replay(fm, S, path, obstacles):
-    """Independent replay: one solve per row from the previous row, collision at every row."""
-    eq = None
-    margin = np.inf
-    for d in path:
-        eq = fm.solve(d, S, start=eq)
-        assert eq.converged
-        if obstacles:
-            margin = min(margin, float(min_clearance(eq.plate_poses[None], obstacles)[0]))
-    return eq.tip_position, margin
 
 
 def known_reachable(fm, task, n, seed):
@@ -66,7 +54,8 @@ def test_known_reachable_goals_are_planned(fm, task):
             continue
         check_path(p.tendon_path)
         assert p.stiffness.min() >= 0.4 and p.stiffness.max() <= 2.5
-        tip, margin = replay(fm, p.stiffness, p.tendon_path, spec.obstacles)
+        eq, margin = replay(fm, p.stiffness, p.tendon_path, spec.obstacles)
+        tip = eq.tip_position
         assert np.linalg.norm(tip - g) < 3.0
         np.testing.assert_allclose(tip, p.final_tip, atol=1e-6)
         assert margin > 0.0

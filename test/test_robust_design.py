@@ -14,10 +14,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from design_helpers import replay
 from scipy.optimize import least_squares
 
 from origami_ros.design import load_library, plan_reach, waypoint_path
-from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
@@ -39,18 +39,6 @@ def wide(fm):
     """The physics of a perturbed arm (stiffness may leave the design range)."""
     lo, hi = TRUE_STIFFNESS_RANGE
     return ForwardModel(5, params=replace(fm.params, s_min=lo, s_max=hi))
-
-
-def replay(fm, S, path, obstacles):
-    """One solve per row from the previous row; (final equilibrium, smallest margin)."""
-    eq = None
-    margin = np.inf
-    for d in path:
-        eq = fm.solve(d, S, start=eq)
-        assert eq.converged
-        if obstacles:
-            margin = min(margin, float(min_clearance(eq.plate_poses[None], obstacles)[0]))
-    return eq, margin
 
 
 def reachable_by_commands(model, S, goal, d0) -> float:
