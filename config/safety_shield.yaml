@@ -26,3 +26,26 @@ corrector:
   damping: 0.05
   # hold within this distance of the goal (mm)
   deadband_mm: 0.1
+  # the Jacobian of the damped least squares: 'measured' = at the measured chords with the
+  # tendon modes read from them (issue 11: under stiffness error the nominal equilibrium of the
+  # same command has other chords on their bounds and other stalled tendons, so its Jacobian
+  # points the wrong way); 'nominal' = at the nominal model's equilibrium (the older corrector)
+  jacobian: measured
+  # a tendon whose measured face shortening is short of its command by more than this is
+  # stalled, beyond it by more is slack (mm; above the 0.5 mm tendon zero offsets of training).
+  # Within it, a tendon short of its command whose measured statics say it pulls at
+  # >= stall_ratio of the force limit is stalled too
+  tendon_tolerance_mm: 1.0
+  stall_ratio: 0.9
+  # once engaged, the corrector keeps the arm out to release_factor * radius_mm (hysteresis);
+  # it also engages out there when the policy idles: idle_steps proposals in a row that move
+  # no tendon more than idle_step_mm (mm) (a policy that stops 10-11 mm short on a perturbed
+  # arm, seen on 2 of 32 held-out goals)
+  release_factor: 2.0
+  idle_steps: 3
+  idle_step_mm: 0.25
+  # judge each corrector step by the measured error it gave: undo a step that did not reduce
+  # it and halve the step; double it after one that did (up to the step limit); hold the best
+  # command once the step is below min_step_mm (mm)
+  trust_region: true
+  min_step_mm: 0.02

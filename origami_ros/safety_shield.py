@@ -9,12 +9,22 @@ object is used by the offline evaluations (:mod:`origami_ros.evaluation`,
 :class:`origami_ros.control.PolicyController`, batched over ``B`` arms (the node has one).
 
 **Precision corrector** (:class:`CorrectorSettings`): once the measured tip is within
-``radius_mm`` of the goal, the policy's proposal is replaced by a damped-least-squares step on
-the *measured* tip error, ``dD = gain J^T (J J^T + lambda^2 I)^-1 (goal - tip)``, with ``J = d
-tip / d D`` of the nominal model at the nominal equilibrium of the current command (implicit
-differentiation through the equilibrium, :func:`origami_ros.model.sensitivity.tip_jacobian`).
-The step is scaled down as a whole so no tendon moves more than ``step_limit_mm``, then kept in
-``[0, d_max]``; inside ``deadband_mm`` it holds. Where no tendon moves the tip to first order
+``radius_mm`` of the goal (or within ``release_factor * radius_mm`` while the policy idles,
+its proposals moving no tendon more than ``idle_step_mm`` for ``idle_steps`` steps), the
+policy's proposal is replaced by a damped-least-squares step on the *measured* tip error,
+``dD = gain J^T (J J^T + lambda^2 I)^-1 (goal - tip)``, with ``J = d tip / d D`` by implicit
+differentiation (:func:`origami_ros.model.sensitivity.tip_jacobian`) at the *measured* arm:
+its chords, with the tendon modes read from them (:func:`measured_equilibrium`: kinematics
+and the statics of :func:`measured_tensions`), and the nominal stiffness (``jacobian:
+nominal``: at the nominal model's equilibrium of the current command, the older corrector).
+Once engaged it keeps the arm out to ``release_factor * radius_mm``. With ``trust_region``
+each step is judged by the measured error it gave: one that did not reduce it is undone and
+the step bound halves, one that did doubles it (up to ``step_limit_mm``), and below
+``min_step_mm`` the best command is held, so the approach never ends further from the goal
+than the best point it measured. The step is scaled down as a whole so no tendon moves more
+than the bound (at most ``step_limit_mm``), then kept in ``[0, d_max]``; inside
+``deadband_mm`` it holds. The per-arm state of an approach starts afresh when the goal
+changes or the current command is not what the guard sent last (a new episode). Where no tendon moves the tip to first order
 (``J = 0``: every chord on a bound, e.g. the straight arm) the policy's step is kept. With the
 measured tip in the loop it converges despite stiffness error as long as the nominal ``J``
 points the right way (a fixed-point iteration with contraction ``|I - gain J_true J_nom^+|``),
@@ -61,12 +71,24 @@ from origami_ros.envs.collision import (
 from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.model import Equilibrium, ForwardModel
 from origami_ros.model.kinematics import poses_many
-from origami_ros.model.sensitivity import tip_jacobian
-from origami_ros.model.solver import STALL, TAUT
+from origami_ros.model.energy import module_joint_terms
+from origami_ros.model.sensitivity import _dgds, tip_jacobian
+from origami_ros.model.solver import SLACK, STALL, TAUT
 from origami_ros.paths import load_config
 
 __all__ = ['ShieldSettings', 'CorrectorSettings', 'CommandGuard', 'load_guard_settings',
-           'guard_for_task']
+           'guard_for_task', 'measured_equilibrium', 'measured_tensions']
+
+# where the corrector's Jacobian is evaluated (CorrectorSettings.jacobian)
+JACOBIAN_AT = ('measured', 'nominal')
+
+# a tendon this far (mm) short of its command counts as stalled when the measured chords also
+# say it pulls near the force limit (measured_equilibrium)
+STALL_SHORTFALL_MM = 0.02
+
+# ... and one this far beyond its command as slack when they say it pulls at most this share
+# of the force limit
+SLACK_RATIO = 0.02
 
 # guard decisions per arm (``CommandGuard.last['mode']``)
 POLICY, CORRECTOR, SHRUNK, HELD, UNTRUSTED = 0, 1, 2, 3, 4
@@ -124,6 +146,27 @@ class CorrectorSettings:
         gain: fraction of the damped-least-squares step taken (0, 1].
         damping: ``lambda`` of the damped least squares (mm/mm, as ``J``).
         deadband_mm: hold when the measured tip is this close to the goal, mm.
+        jacobian: where ``J`` is evaluated: ``'measured'`` (default) at the measured chords,
+            with the tendon modes read from them (:func:`measured_equilibrium`), or
+            ``'nominal'`` at the nominal model's equilibrium of the current command (the
+            corrector before issue 11's last round; an ablation).
+        tendon_tolerance_mm: with ``jacobian: measured``, a tendon whose measured face
+            shortening falls short of its command by more than this counts as stalled, one
+            whose shortening exceeds it by more as slack, else taut, mm. Above the tendon zero
+            offsets a real arm has (the training randomisation draws up to 0.5 mm).
+        release_factor: once engaged, the corrector keeps the arm until the measured tip is
+            ``release_factor * radius_mm`` from the goal (hysteresis: a corrector step that
+            overshoots past ``radius_mm`` is not handed back to the policy, whose step would
+            bring it back in, a cycle seen on 1 of 32 held-out goals).
+        trust_region: judge every corrector step by the *measured* error it gave: a step that
+            did not reduce it is undone (the command goes back to the best one measured in
+            this approach) and the largest tendon step halves; one that did doubles it again,
+            up to the step limit. The damped least squares on a Jacobian that is right only to
+            first order can overshoot where the arm's response bends (tendons going slack,
+            chords reaching a bound); this makes the approach monotone in the measured error.
+            False: every step is the full damped-least-squares step (the older corrector).
+        min_step_mm: with ``trust_region``, once the step bound falls below this the corrector
+            holds the best command (a local minimum of the measured error), mm.
     """
 
     enabled: bool = True
@@ -131,8 +174,35 @@ class CorrectorSettings:
     gain: float = 0.8
     damping: float = 0.05
     deadband_mm: float = 0.1
+    jacobian: str = 'measured'
+    tendon_tolerance_mm: float = 1.0
+    release_factor: float = 2.0
+    trust_region: bool = True
+    min_step_mm: float = 0.02
+    stall_ratio: float = 0.9
+    idle_steps: int = 3
+    idle_step_mm: float = 0.25
 
     def __post_init__(self):
+        if not (np.isfinite(self.release_factor) and self.release_factor >= 1.0):
+            raise ValueError(f'corrector release_factor must be >= 1, got '
+                             f'{self.release_factor!r}')
+        if int(self.idle_steps) != self.idle_steps or self.idle_steps < 1:
+            raise ValueError(f'corrector idle_steps must be a whole number >= 1, got '
+                             f'{self.idle_steps!r}')
+        if not (np.isfinite(self.idle_step_mm) and self.idle_step_mm >= 0.0):
+            raise ValueError(f'corrector idle_step_mm must be >= 0, got {self.idle_step_mm!r}')
+        if not (np.isfinite(self.stall_ratio) and 0.0 < self.stall_ratio <= 1.0):
+            raise ValueError(f'corrector stall_ratio must be in (0, 1], got '
+                             f'{self.stall_ratio!r}')
+        if not (np.isfinite(self.min_step_mm) and self.min_step_mm > 0.0):
+            raise ValueError(f'corrector min_step_mm must be > 0, got {self.min_step_mm!r}')
+        if self.jacobian not in JACOBIAN_AT:
+            raise ValueError(f'corrector jacobian must be one of {JACOBIAN_AT}, got '
+                             f'{self.jacobian!r}')
+        if not (np.isfinite(self.tendon_tolerance_mm) and self.tendon_tolerance_mm > 0.0):
+            raise ValueError(f'corrector tendon_tolerance_mm must be > 0, got '
+                             f'{self.tendon_tolerance_mm!r}')
         if not (np.isfinite(self.radius_mm) and self.radius_mm > 0.0):
             raise ValueError(f'corrector radius_mm must be > 0, got {self.radius_mm!r}')
         if not (0.0 < self.gain <= 1.0):
@@ -179,6 +249,92 @@ def load_guard_settings(overrides: dict | None = None
     co = {**(cfg.get('corrector') or {}), **(over.get('corrector') or {})}
     return (_settings(ShieldSettings, sh, 'safety_shield.yaml shield'),
             _settings(CorrectorSettings, co, 'safety_shield.yaml corrector'))
+
+
+def measured_tensions(model: ForwardModel, chords: np.ndarray, psi: np.ndarray,
+                      stiffness: np.ndarray) -> np.ndarray:
+    """Tendon tensions that hold the measured chords in equilibrium, (3,) (NaN: not seen).
+
+    At an equilibrium every free chord ``jk`` (strictly between its bounds) of face ``k``
+    satisfies ``g_jk + T_k = 0`` (:mod:`origami_ros.model.sensitivity`), ``g`` the energy
+    gradient: the spherical-joint term (exact, :func:`~origami_ros.model.energy.
+    module_joint_terms`) plus ``1/2 s_jk d(gamma^2)/db``. So the chords and a stiffness give
+    each face's tension: the mean of ``-g_jk`` over its free chords. A stalled tendon pulls
+    with the force limit, a taut one below it, a slack one with none.
+
+    Args:
+        model: the forward model (kernels and parameters).
+        chords: (N, 3) measured chords, mm.
+        psi: (N, 3) FK angles near the measured shape (an equilibrium's), start of the FK.
+        stiffness: (3N,) the stiffness to assume (the nominal design).
+
+    Returns:
+        (3,) tension per tendon, model units per mm; NaN for a face without a free chord or
+        where the FK fails.
+    """
+    tabs, chir, prm = model._arm
+    p = model.params
+    n = model.n
+    b = np.ascontiguousarray(chords, dtype=np.float64).reshape(n, 3)
+    ps = np.ascontiguousarray(psi, dtype=np.float64).reshape(n, 3)
+    s = np.asarray(stiffness, dtype=np.float64).reshape(n, 3)
+    g = np.zeros((n, 3))
+    for j in range(n):
+        ok, _, _, grad, _, _ = module_joint_terms(b[j].copy(), ps[j].copy(), tabs, chir[j], prm)
+        if not ok:
+            return np.full(3, np.nan)
+        g[j] = grad
+    dg = np.zeros((n, 3))
+    _dgds(b, p.b_ini, dg)
+    g += s * dg
+    tol = 1e-6 * p.b_ini
+    free = (b > p.b_min + tol) & (b < p.b_ini - tol)
+    cnt = free.sum(axis=0)
+    tot = np.where(free, -g, 0.0).sum(axis=0)
+    return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+
+
+def measured_equilibrium(e: Equilibrium, chords: np.ndarray, command: np.ndarray,
+                         b_ini: float, tolerance_mm: float,
+                         tension_ratio: np.ndarray | None = None,
+                         stall_ratio: float = 0.9) -> Equilibrium:
+    """The measured arm as an equilibrium to differentiate at (one arm, unbatched).
+
+    The corrector's Jacobian belongs to the arm that is there, not to the nominal model's
+    equilibrium of the same command: under a stiffness error the two differ in shape and, worse,
+    in which chords sit on a bound and which tendons stall, and a Jacobian of the wrong active
+    set points the wrong way (measured on 6 random arms 10 % off their design: ``J`` at the
+    nominal equilibrium off by 7.5-77 %, at the measured chords with the nominal stiffness by
+    0.2-0.9 %). The tendon modes are read from the measured chords: face shortening
+    ``N b_ini - sum_j b_jk`` short of the command by more than ``tolerance_mm`` = stalled (the
+    achieved displacement is then the shortening), beyond it by more = slack, else taut.
+
+    Args:
+        e: the nominal equilibrium of the current command (its FK angles start the FK at the
+            measured chords; stiffness, the nominal design).
+        chords: (N, 3) measured chords, mm.
+        command: (3,) current command, mm.
+        b_ini: straight chord length, mm.
+        tolerance_mm: taut band of the face shortening around the command, mm.
+
+    Returns:
+        An :class:`Equilibrium` with the measured chords, modes, shortening and displacement.
+    """
+    b = np.asarray(chords, dtype=np.float64)
+    d = np.asarray(command, dtype=np.float64)
+    fs = b.shape[0] * b_ini - b.sum(axis=0)
+    stall = fs < d - tolerance_mm
+    slack = fs > d + tolerance_mm
+    if tension_ratio is not None:
+        r = np.asarray(tension_ratio, dtype=np.float64)
+        seen = np.isfinite(r)
+        # short of the command and pulling at the force limit: stalled; beyond the command
+        # and pulling (next to) nothing: slack
+        stall |= seen & (fs < d - STALL_SHORTFALL_MM) & (r >= stall_ratio)
+        slack |= seen & (fs > d + STALL_SHORTFALL_MM) & (r <= SLACK_RATIO)
+    mode = np.where(stall, STALL, np.where(slack, SLACK, TAUT))
+    return Equilibrium(**{**e.__dict__, 'chords': b.copy(), 'mode': mode.astype(e.mode.dtype),
+                          'face_shortening': fs, 'tendon_displacement': np.minimum(d, fs)})
 
 
 def _candidate_factors(scales: tuple[float, ...]) -> np.ndarray:
@@ -231,6 +387,7 @@ class CommandGuard:
             self._members += [(1.0 - self.shield.ensemble_rel, wide),
                               (1.0 + self.shield.ensemble_rel, wide)]
         self._tracked: dict[float, Equilibrium] = {}   # equilibria of the current commands
+        self._approach: dict | None = None                 # corrector state per arm
         self.last: dict = {}
 
     @property
@@ -297,18 +454,74 @@ class CommandGuard:
         return d.min(axis=(-2, -1))
 
     # ------------------------------------------------------------------ the corrector
-    def _correct(self, d_cur, prop, tip, goal, eq) -> tuple[np.ndarray, np.ndarray]:
+    def _approach_state(self, d_cur: np.ndarray, goal: np.ndarray) -> dict:
+        """Per-arm state of the corrector's approach, reset where a new one starts.
+
+        An arm starts afresh (not engaged, full step bound, no best command) when the batch
+        size changed, its goal changed, or its current command is not what the guard sent last
+        (a new episode, a command changed elsewhere).
+        """
+        B = d_cur.shape[0]
+        st = self._approach
+        if st is None or len(st['engaged']) != B:
+            st = self._approach = {
+                'sent': np.full((B, 3), np.nan), 'goal': np.full((B, 3), np.nan),
+                'engaged': np.zeros(B, dtype=bool), 'rho': np.full(B, self.step_limit_mm),
+                'best_err': np.full(B, np.inf), 'best_cmd': d_cur.copy(),
+                'judge': np.zeros(B, dtype=bool), 'idle': np.zeros(B, dtype=np.int64)}
+        fresh = ~(np.all(np.abs(st['sent'] - d_cur) <= 1e-9, axis=1)
+                  & np.all(np.abs(st['goal'] - goal) <= 1e-9, axis=1))
+        st['engaged'][fresh] = False
+        st['rho'][fresh] = self.step_limit_mm
+        st['best_err'][fresh] = np.inf
+        st['best_cmd'][fresh] = d_cur[fresh]
+        st['judge'][fresh] = False
+        st['idle'][fresh] = 0
+        st['goal'][:] = goal
+        return st
+
+    def _correct(self, d_cur, prop, tip, goal, eq, chords, S) -> tuple[np.ndarray, np.ndarray]:
         c = self.corrector
+        b_ini = self.model.params.b_ini
         err = goal - tip
         dist = np.linalg.norm(err, axis=1)
-        on = dist < c.radius_mm
+        st = self._approach_state(d_cur, goal)
+        # the policy idles (its proposal barely moves the arm) short of the goal: engage too
+        idle = np.abs(prop - d_cur).max(axis=1) < c.idle_step_mm
+        st['idle'][:] = np.where(idle, st['idle'] + 1, 0)
+        near = dist < c.release_factor * c.radius_mm
+        on = np.where(st['engaged'], near,
+                      (dist < c.radius_mm) | (near & (st['idle'] >= c.idle_steps)))
+        st['engaged'][:] = on
         out = prop.copy()
         for i in np.nonzero(on)[0]:
+            if c.trust_region:
+                if dist[i] < st['best_err'][i]:          # the best measured so far: keep it
+                    if st['judge'][i]:
+                        st['rho'][i] = min(2.0 * st['rho'][i], self.step_limit_mm)
+                    st['best_err'][i] = dist[i]
+                    st['best_cmd'][i] = d_cur[i]
+                elif st['judge'][i]:                     # the last step did not help: undo
+                    tried = np.abs(d_cur[i] - st['best_cmd'][i]).max()   # it, as applied
+                    st['rho'][i] = 0.5 * (tried if tried > 0.0 else st['rho'][i])
+                    st['judge'][i] = False
+                    out[i] = st['best_cmd'][i]
+                    continue
+                st['judge'][i] = False
+                if st['rho'][i] < c.min_step_mm:         # a local minimum: hold the best
+                    out[i] = st['best_cmd'][i]
+                    continue
             if dist[i] <= c.deadband_mm:
                 out[i] = d_cur[i]
                 continue
             try:
-                target = self._dls_target(d_cur[i], err[i], eq[i])
+                e = eq[i]
+                if c.jacobian == 'measured':
+                    ratio = measured_tensions(self.model, chords[i], e.psi, S[i]) / \
+                        self.model.params.force_limit
+                    e = measured_equilibrium(e, chords[i], d_cur[i], b_ini,
+                                             c.tendon_tolerance_mm, ratio, c.stall_ratio)
+                target = self._dls_target(d_cur[i], err[i], e)
             except (ValueError, np.linalg.LinAlgError):   # no Jacobian here: the policy's step
                 on[i] = False
                 continue
@@ -317,9 +530,11 @@ class CommandGuard:
             if big < 1e-9:      # no tendon moves the tip here (chords on their bounds): the
                 on[i] = False   # policy's step, not a hold that would never end
                 continue
-            if big > self.step_limit_mm:
-                delta *= self.step_limit_mm / big
+            bound = st['rho'][i] if c.trust_region else self.step_limit_mm
+            if big > bound:
+                delta *= bound / big
             out[i] = np.clip(d_cur[i] + delta, 0.0, self.d_max_mm)
+            st['judge'][i] = c.trust_region
         return out, on
 
     def _dls_target(self, d_cur: np.ndarray, err: np.ndarray, e: Equilibrium) -> np.ndarray:
@@ -335,22 +550,28 @@ class CommandGuard:
         lam2 = c.damping ** 2
         mode = np.asarray(e.mode)
         stalled = mode == STALL
+        slack = mode == SLACK
+        one_sided = stalled | slack
 
-        def dls(pull):
-            # a stalled tendon that is not released stays stalled (constant tension, its
-            # displacement free): the Jacobian of the others is the one with it stalled
-            m = np.where(stalled & ~pull, TAUT, mode)
+        def dls(out):
+            # a one-sided tendon that is not left out acts as a taut one (a stalled one
+            # released, a slack one pulled taut); one left out keeps its state, so the
+            # Jacobian of the others is the one with it stalled / slack
+            m = np.where(one_sided & ~out, TAUT, mode)
             J = tip_jacobian(self.model, Equilibrium(**{**e.__dict__, 'mode': m}))[:, -3:]
-            J = np.where(pull[None, :], 0.0, J)
+            J = np.where(out[None, :], 0.0, J)
             return c.gain * J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), err)
 
         step = dls(np.zeros(3, dtype=bool))
-        pull = stalled & (step > 0.0)
-        if pull.any():                          # cannot pull further: solve without them
-            step = dls(pull)
-        release = stalled & ~pull
-        op = np.where(release, np.asarray(e.tendon_displacement), d_cur)
-        return np.where(pull, d_cur, op + step)
+        # a stalled tendon cannot pull further, a slack one cannot push: solve without them
+        out = (stalled & (step > 0.0)) | (slack & (step < 0.0))
+        if out.any():
+            step = dls(out)
+        # a released stalled tendon counts from its achieved displacement, a slack one that
+        # pulls from where it is taut again (its face's shortening)
+        op = np.where(stalled & ~out, np.asarray(e.tendon_displacement),
+                      np.where(slack & ~out, np.asarray(e.face_shortening), d_cur))
+        return np.where(out, d_cur, op + step)
 
     # ------------------------------------------------------------------ the guard
     def filter(self, d_cur, proposed, chords, tip, stiffness, goal) -> np.ndarray:
@@ -391,16 +612,18 @@ class CommandGuard:
             return prop.copy()
         eq = self._nominal(d_cur, S)
         if self.corrector is not None:
-            prop, on = self._correct(d_cur, prop, tip, goal, eq)
+            prop, on = self._correct(d_cur, prop, tip, goal, eq, chords, S)
             mode[on] = CORRECTOR
         # the caller's limits, whoever proposed
         prop = np.clip(np.clip(prop, d_cur - self.step_limit_mm, d_cur + self.step_limit_mm),
                        0.0, self.d_max_mm)
         if self.shield is None or len(self.obstacles) == 0:
             self._tracked[1.0] = self.model.solve_batch(prop, S, start=eq)
-            self.last = {'mode': mode, 'predicted_distance_mm': pred}
-            return prop
-        out = self._shield(d_cur, prop, chords, tip, S, eq, mode, pred)
+            out = prop
+        else:
+            out = self._shield(d_cur, prop, chords, tip, S, eq, mode, pred)
+        if self._approach is not None:
+            self._approach['sent'][:] = out
         self.last = {'mode': mode, 'predicted_distance_mm': pred}
         return out
 

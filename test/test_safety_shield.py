@@ -18,16 +18,20 @@ from origami_ros.envs.collision import (
     segment_rectangle_distance_by_edges,
 )
 from origami_ros.envs.tasks import build_observation, load_task
-from origami_ros.model import ForwardModel
-from origami_ros.model.solver import TAUT
+from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.model.solver import SLACK, STALL, TAUT
 from origami_ros.safety_shield import (
+    CORRECTOR,
     HELD,
+    POLICY,
     SHRUNK,
     CommandGuard,
     CorrectorSettings,
     ShieldSettings,
     guard_for_task,
     load_guard_settings,
+    measured_equilibrium,
+    measured_tensions,
 )
 
 STEP = 5.0
@@ -240,3 +244,162 @@ def test_policy_controller_sends_the_guards_command(model):
     assert c_on.done_reason == 'max_steps'
     assert 1.0 < dist_off < CorrectorSettings().radius_mm     # the policy alone stops short
     assert dist_on < 0.3
+
+
+# --------------------------------------------------------------------- corrector internals
+def _random_equilibria(model, rng, n: int):
+    """Equilibria along random straight paths, some with stalled tendons (soft designs)."""
+    S = rng.uniform(0.4, 2.5, (n, 15))
+    D = rng.uniform(0.0, 160.0, (n, 3))
+    eq = None
+    for f in np.linspace(0.0, 1.0, 33)[1:]:
+        eq = model.solve_batch(f * D, S, start=eq)
+    return S, D, eq
+
+
+def test_measured_tensions_match_the_solvers_multipliers(model):
+    """Statics of the measured chords give back the tendon tensions of the solve (its KKT
+    multipliers): taut ones below the force limit, stalled ones at it, slack ones zero."""
+    rng = np.random.default_rng(3)
+    S, D, eq = _random_equilibria(model, rng, 24)
+    Fl = model.params.force_limit
+    seen = set()
+    for i in range(len(S)):
+        if not eq.converged[i]:
+            continue
+        T = measured_tensions(model, eq.chords[i], eq.psi[i], S[i])
+        for k in range(3):
+            if np.isnan(T[k]):          # no free chord on this face: nothing to read
+                continue
+            seen.add(int(eq.mode[i, k]))
+            assert T[k] == pytest.approx(eq.tendon_tension[i, k], abs=2e-3 * Fl)
+            if eq.mode[i, k] == STALL:
+                assert T[k] == pytest.approx(Fl, rel=2e-2)
+    assert {TAUT, STALL} <= seen      # both kinds were checked
+
+
+def test_measured_equilibrium_reads_the_tendon_modes(model):
+    """Modes read from measured chords and statics are the solver's modes: stalled and slack
+    tendons are recognised where their command and shortening differ by only 0.3 mm, less
+    than the kinematic tolerance (1 mm); taut ones stay taut."""
+    rng = np.random.default_rng(4)
+    b_ini = model.params.b_ini
+    seen = {TAUT: 0, STALL: 0, SLACK: 0}
+    for _ in range(40):
+        S = rng.uniform(0.4, 2.5, 15)
+        D = rng.uniform(20.0, 160.0, 3)
+        D[rng.integers(3)] = 0.0                   # one tendon left: often slack
+        eq = None
+        for f in np.linspace(0.0, 1.0, 33)[1:]:
+            eq = model.solve(f * D, S, start=eq)
+        # move every stalled / slack command to 0.3 mm of what its face does
+        fs = eq.face_shortening
+        D2 = np.where(eq.mode == STALL, fs + 0.3,
+                      np.where((eq.mode == SLACK) & (fs > 0.3), fs - 0.3, D))
+        e = model.solve(D2, S, start=eq)
+        if not e.converged:
+            continue
+        ratio = measured_tensions(model, e.chords, e.psi, S) / model.params.force_limit
+        m = measured_equilibrium(e, e.chords, D2, b_ini, 1.0, ratio, 0.9)
+        for k in range(3):
+            gap = abs(D2[k] - e.face_shortening[k])
+            if np.isnan(ratio[k]) or (e.mode[k] != TAUT and not 0.2 < gap < 0.4):
+                continue                            # no free chord to read, or not moved
+            assert m.mode[k] == e.mode[k], (k, e.mode, m.mode, D2 - e.face_shortening)
+            seen[int(e.mode[k])] += 1
+            if e.mode[k] == STALL:
+                assert m.tendon_displacement[k] == pytest.approx(e.face_shortening[k])
+    assert min(seen.values()) >= 2, seen
+    kin = measured_equilibrium(eq, eq.chords, D, b_ini, 1.0)   # kinematics alone
+    assert kin.mode.shape == (3,)
+
+
+def test_jacobian_at_the_measured_arm_is_the_true_arms(model):
+    """On arms 10 % off their design the corrector's Jacobian at the measured chords is close
+    to the true arm's (finite differences of warm-started solves of the true arm), and much
+    closer than the nominal equilibrium's (the older corrector's)."""
+    from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
+    rng = np.random.default_rng(5)
+    b_ini = model.params.b_ini
+    errs_measured, errs_nominal = [], []
+    while len(errs_measured) < 4:
+        S, S_true, D_goal, _ = _taut_case(model, rng)
+        true = model.solve(D_goal, S_true)
+        J_true = tip_jacobian_fd(model, Equilibrium.stack([true]))[0][:, -3:]
+        nom = model.solve(D_goal, S)
+        ratio = measured_tensions(model, true.chords, nom.psi, S) / model.params.force_limit
+        J_m = tip_jacobian(model, measured_equilibrium(nom, true.chords, D_goal, b_ini, 1.0,
+                                                       ratio, 0.9))[:, -3:]
+        J_n = tip_jacobian(model, nom)[:, -3:]
+        scale = np.linalg.norm(J_true)
+        errs_measured.append(np.linalg.norm(J_m - J_true) / scale)
+        errs_nominal.append(np.linalg.norm(J_n - J_true) / scale)
+    assert max(errs_measured) < 0.05, errs_measured
+    assert np.mean(errs_measured) < 0.5 * np.mean(errs_nominal), (errs_measured, errs_nominal)
+
+
+def _scripted_guard(**over):
+    """A reach guard (no obstacles) whose corrector sees tips the test makes up."""
+    return guard_for_task(load_task('reach'), None,
+                          CorrectorSettings(radius_mm=20.0, deadband_mm=0.05, **over))
+
+
+def test_corrector_undoes_a_step_that_made_the_error_worse(model):
+    """Trust region on the measured error: a corrector step after which the measured tip is
+    further from the goal is undone (the command goes back to the best one), and the next
+    step is at most half as long; with the trust region off it is not."""
+    S = np.full(15, 1.0)
+    d0 = np.array([40.0, 20.0, 10.0])
+    eq = model.solve(d0, S)
+    goal = eq.tip_position + np.array([6.0, -4.0, 3.0])
+    for trust in (True, False):
+        g = _scripted_guard(trust_region=trust)
+        d1 = g.filter_one(d0, d0, eq.chords, eq.tip_position, S, goal)
+        step1 = np.abs(d1 - d0).max()
+        assert step1 > 0.5 and g.last['mode'][0] == CORRECTOR
+        worse = eq.tip_position - np.array([6.0, -4.0, 3.0])      # measured: twice as far
+        d2 = g.filter_one(d1, d1, eq.chords, worse, S, goal)
+        if trust:
+            np.testing.assert_allclose(d2, d0)                     # back to the best command
+            d3 = g.filter_one(d2, d2, eq.chords, eq.tip_position, S, goal)
+            assert np.abs(d3 - d2).max() <= 0.5 * step1 + 1e-9
+        else:
+            assert np.abs(d2 - d0).max() > 0.0 and not np.allclose(d2, d0)
+
+
+def test_corrector_keeps_the_arm_until_the_release_distance(model):
+    """Hysteresis: engaged inside radius_mm, the corrector keeps the arm out to
+    release_factor * radius_mm, and a new goal starts a new approach (the policy's step)."""
+    S = np.full(15, 1.0)
+    d0 = np.array([40.0, 20.0, 10.0])
+    eq = model.solve(d0, S)
+    g = _scripted_guard(release_factor=2.0, trust_region=False)
+    goal = eq.tip_position + np.array([10.0, 0.0, 0.0])           # 10 mm: inside 20
+    prop = d0 + np.array([1.0, 1.0, 1.0])
+    d1 = g.filter_one(d0, prop, eq.chords, eq.tip_position, S, goal)
+    assert g.last['mode'][0] == CORRECTOR
+    eq1 = model.solve(d1, S, start=eq)
+    far = goal - np.array([30.0, 0.0, 0.0])                        # 30 mm: beyond 20, inside 40
+    d2 = g.filter_one(d1, d1 + 1.0, eq1.chords, far, S, goal)
+    assert g.last['mode'][0] == CORRECTOR
+    fresh = _scripted_guard(release_factor=1.0, trust_region=False)
+    e1 = fresh.filter_one(d0, prop, eq.chords, eq.tip_position, S, goal)
+    fresh.filter_one(e1, e1 + 1.0, eq1.chords, far, S, goal)
+    assert fresh.last['mode'][0] == POLICY                         # no hysteresis: released
+    # a new goal 30 mm away: a new approach, not engaged (the policy's step goes through)
+    eq2 = model.solve(d2, S, start=eq1)
+    out = g.filter_one(d2, d2 + 1.0, eq2.chords, eq2.tip_position, S,
+                       eq2.tip_position + np.array([0.0, 30.0, 0.0]))
+    assert g.last['mode'][0] == POLICY
+    np.testing.assert_allclose(out, d2 + 1.0)
+
+
+def test_new_corrector_settings_are_checked():
+    with pytest.raises(ValueError, match='jacobian'):
+        CorrectorSettings(jacobian='exact')
+    with pytest.raises(ValueError, match='release_factor'):
+        CorrectorSettings(release_factor=0.5)
+    with pytest.raises(ValueError, match='min_step_mm'):
+        CorrectorSettings(min_step_mm=0.0)
+    with pytest.raises(ValueError, match='stall_ratio'):
+        CorrectorSettings(stall_ratio=1.5)
