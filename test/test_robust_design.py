@@ -138,3 +138,48 @@ def test_robust_library_entries_keep_the_force_margin(fm, task):
 def test_bad_margins_are_refused(kw):
     with pytest.raises(ValueError, match='margin'):
         plan_reach([-50.0, 0.0, 50.0], 'one_obstacle', **kw)
+
+
+def test_scenario_scores_bounds(fm):
+    """A plan's own design and command score 1 without error and 0 for a goal out of reach;
+    the same seed gives the same score."""
+    from origami_ros.design.planner import scenario_scores
+    spec = load_task('one_obstacle')
+    g = region_goals('one_obstacle', 1, seed=31)[0]
+    p = plan_reach(g, 'one_obstacle', seed=0, time_limit_s=20.0, model=fm, **ROBUST)
+    assert p.feasible and p.final_distance_mm < 2.0
+    exact = scenario_scores(fm, p.stiffness[None], p.tendon_path[-1][None], p.goal_mm, spec,
+                            seed=0, rel=0.0, abs_=0.0)
+    assert exact[0] == 1.0
+    far = scenario_scores(fm, p.stiffness[None], p.tendon_path[-1][None],
+                          p.goal_mm + [0.0, 0.0, 500.0], spec, seed=0)
+    assert far[0] == 0.0
+    a = scenario_scores(fm, p.stiffness[None], p.tendon_path[-1][None], p.goal_mm, spec, seed=4)
+    b = scenario_scores(fm, p.stiffness[None], p.tendon_path[-1][None], p.goal_mm, spec, seed=4)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_scenario_choice_picks_a_design_that_stays_reachable(fm, wide):
+    """Held-out goal 25 of ``one_obstacle`` (seed 2), where the first converged robust
+    candidate is fragile: on arms 10 % / 0.05 off the design (not the planner's draws), the
+    commands alone (scipy least squares, fresh solves) reach the scenario-chosen plan's goal
+    within 3 mm on at least 75 % of them, and on clearly more of them than the first converged
+    candidate's."""
+    g = load_task('one_obstacle').goal_region.sample(np.random.default_rng(2), 32)[25]
+    chosen = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm, **ROBUST)
+    first = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm, scenarios=0,
+                       **ROBUST)
+    assert chosen.feasible and first.feasible and chosen.stats['robust']
+    assert first.stats['scenario_score'] is None and chosen.stats['scenario_score'] >= 0.5
+    rng = np.random.default_rng(17)
+    n_arms = 16
+    near = {'chosen': 0, 'first': 0}
+    for _ in range(n_arms):
+        f = 1.0 + rng.uniform(-REL, REL, 15)
+        a = rng.uniform(-0.05, 0.05, 15)
+        for name, p in (('chosen', chosen), ('first', first)):
+            dist = reachable_by_commands(wide, np.clip(p.stiffness * f + a, *TRUE_STIFFNESS_RANGE),
+                                         p.goal_mm, p.tendon_path[-1])
+            near[name] += dist < 3.0
+    # (one run: 13 of 16 against 8 of 16)
+    assert near['chosen'] >= 0.75 * n_arms and near['chosen'] >= near['first'] + 3, near

@@ -56,6 +56,20 @@ plan):
    limit: the plain plan of 1-4, re-solved on motors weaker in steps of
    ``CONTINUATION_STEP``, each step polished as in 5; the largest margin reached is
    returned, else the plain plan.
+
+Scenario-robust choice
+----------------------
+The robust stage's starts converge to many designs that reach the goal, and they are not
+equally robust: on perturbed arms (stiffness off the design by the training randomisation's
+±10 % and ±0.05) the share on which the tendon commands alone still reach the goal ranged from
+0.44 to 1.00 among the candidates for one held-out ``one_obstacle`` goal (the first converged
+one, the older choice, scored 0.44). So the robust stage refines until ``SCENARIO_CANDIDATES``
+starts are within ``TARGET_MM`` (or its iterations or time run out), scores the
+``SCENARIO_SCORED`` closest converged candidates with :func:`scenario_scores` (``SCENARIOS``
+seeded perturbed arms, a few Gauss-Newton steps on ``D`` each, all in one batch) and polishes
+them best score first; the first that polishes is the plan (``stats['scenario_score']``).
+It costs about 0.5 s of CPU a goal (median 0.63 s against 0.15 s for 12 held-out
+``one_obstacle`` goals). ``scenarios=0`` restores the first converged candidate.
 """
 from __future__ import annotations
 
@@ -65,6 +79,7 @@ from dataclasses import dataclass, field, replace
 import cma
 import numpy as np
 
+from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.envs.tasks import TaskSpec, load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian
@@ -85,6 +100,21 @@ ROBUST_TIME_SHARE = 0.5   # share of the time limit the robust stage may use bef
 ROBUST_STARTS = 16        # library entries the robust stage refines (at least n_starts)
 ROBUST_ITER = 40          # its Levenberg-Marquardt iterations (the weaker motors converge slower)
 CONTINUATION_STEP = 0.05  # force-margin step of the continuation from the plain plan
+# Scenario scoring of the robust candidates (module docstring, "Scenario-robust choice"): each
+# candidate is tried on SCENARIOS arms whose stiffness is off its design by up to
+# SCENARIO_REL (relative) and SCENARIO_ABS (absolute), the training randomisation's sizes; its
+# score is the share of them on which the tendon commands alone reach the goal within
+# SCENARIO_TOL_MM, SCENARIO_CLEARANCE_MM beyond the collision clearance (the shield's margin),
+# after SCENARIO_ITER Gauss-Newton steps on D. The SCENARIO_CANDIDATES best-scored are
+# polished in score order. SCENARIOS = 0: the first converged candidate (the older planner).
+SCENARIOS = 8
+SCENARIO_REL = 0.10
+SCENARIO_ABS = 0.05
+SCENARIO_TOL_MM = 2.0
+SCENARIO_CLEARANCE_MM = 0.5
+SCENARIO_ITER = 5
+SCENARIO_CANDIDATES = 3
+SCENARIO_SCORED = 6       # the converged candidates closest to the goal that are scored
 
 
 @dataclass
@@ -163,6 +193,9 @@ class _Search:
         self.closest = None        # (dist, tip, S, path, clearance) closest collision-free tip
         self.n_sims = 0
         self.force_margin: float | None = None   # set by the robust stage on its plan
+        self.scenario_score: float | None = None  # set by the scenario-robust choice
+        self.need = 1              # stop refining once this many candidates are within TARGET_MM
+        self.converged = 0         # candidates of the last refine within TARGET_MM
 
     def time_left(self) -> float:
         return self.deadline - time.perf_counter()
@@ -185,7 +218,7 @@ class _Search:
         return eq, dist, mc, free
 
     def done(self) -> bool:
-        return self.best is not None and self.best[0] < TARGET_MM
+        return self.best is not None and self.best[0] < TARGET_MM and self.converged >= self.need
 
     # ----------------------------------------------------------------- refinement
     def refine(self, S, D, method: str, max_iter: int = 12, free_s: bool = True):
@@ -201,6 +234,7 @@ class _Search:
                                 np.full(3, D_SCALE)])
         eq, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], method)
         active = free.copy()
+        self.converged = int((free & (dist < TARGET_MM)).sum())
         for _ in range(max_iter):
             if self.done() or not active.any() or self.time_left() <= 0:
                 break
@@ -231,6 +265,9 @@ class _Search:
                     lam[i] *= 10.0
                     if lam[i] > 1e3:
                         active[i] = False
+            # an iterate only replaces a collision-free one, so dist stays collision-free where
+            # the start was
+            self.converged = int((free & (dist < TARGET_MM)).sum())
             keep = np.where(better)[0]
             if len(keep):
                 eq_upd = eq_n[keep]
@@ -285,7 +322,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                library: DesignLibrary | None = None, n_starts: int = 6,
                robust_library: DesignLibrary | None = None,
                force_margin: float = FORCE_MARGIN,
-               clearance_margin_mm: float = CLEARANCE_MARGIN_MM) -> ReachPlan:
+               clearance_margin_mm: float = CLEARANCE_MARGIN_MM,
+               scenarios: int = SCENARIOS) -> ReachPlan:
     """A stiffness and a collision-free quasi-static tendon path that reach ``goal_mm``.
 
     Args:
@@ -306,6 +344,9 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
             ``clearance_margin_mm``: no robust stage, the plain plan of issue 8).
         clearance_margin_mm: robust stage: the path keeps more than this beyond the 1 mm
             collision clearance at every step, mm.
+        scenarios: robust stage: perturbed arms each converged candidate is scored on
+            (:func:`scenario_scores`; module docstring, "Scenario-robust choice"); 0: the
+            first converged candidate.
 
     Returns:
         The :class:`ReachPlan`; ``feasible`` False (with ``closest_tip``) when none was found.
@@ -324,6 +365,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                          f'got {time_limit_s!r}')
     if not (np.isfinite(force_margin) and 0.0 <= force_margin < 1.0):
         raise ValueError(f'force_margin must be in [0, 1), got {force_margin!r}')
+    if int(scenarios) != scenarios or scenarios < 0:
+        raise ValueError(f'scenarios must be a whole number >= 0, got {scenarios!r}')
     if not (np.isfinite(clearance_margin_mm) and clearance_margin_mm >= 0.0):
         raise ValueError(f'clearance_margin_mm must be >= 0 mm, got {clearance_margin_mm!r}')
     model = model or ForwardModel(n_modules=spec.n_modules)
@@ -337,7 +380,7 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         stage_tried.append('robust')
         robust = _robust_search(goal, spec, model, robust_library, n_starts,
                                 t0 + ROBUST_TIME_SHARE * float(time_limit_s), force_margin,
-                                clearance_margin_mm)
+                                clearance_margin_mm, seed=seed, scenarios=scenarios)
         if robust is not None:
             return _result(robust, spec, goal, t0, stage_tried)
     search = _Search(goal, spec, model, t0 + float(time_limit_s))
@@ -411,10 +454,82 @@ def _polish(goal, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best,
     return ns
 
 
+def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.ndarray,
+                    spec: TaskSpec, seed: int, n: int = SCENARIOS, rel: float = SCENARIO_REL,
+                    abs_: float = SCENARIO_ABS, tol_mm: float = SCENARIO_TOL_MM,
+                    clearance_mm: float = SCENARIO_CLEARANCE_MM,
+                    iters: int = SCENARIO_ITER) -> np.ndarray:
+    """Share of ``n`` perturbed arms per design on which the commands alone reach the goal.
+
+    Every design ``S[c]`` meets the same ``n`` relative and absolute errors (seeded); on each
+    perturbed arm, ``D[c]`` is corrected by ``iters`` Gauss-Newton steps on the tip error
+    (the exact tip Jacobian of each perturbed arm's equilibrium; straight quasi-static paths
+    from ``D = 0``, all arms in one batched simulation), and the arm counts when some iterate is within ``tol_mm`` of the goal with
+    its path ``clearance_mm`` beyond the collision clearance.
+
+    Args:
+        model: the nominal model (real force limit; the perturbed stiffness may leave the
+            design range).
+        S: (C, 3N) designs; D: (C, 3) their commands, mm.
+        goal: (3,) mm.
+        spec: the task (obstacles).
+        seed: seed of the errors.
+        n, rel, abs_, tol_mm, clearance_mm, iters: module constants ``SCENARIO*``.
+
+    Returns:
+        (C,) scores in [0, 1].
+    """
+    S = np.atleast_2d(np.asarray(S, dtype=np.float64))
+    D = np.atleast_2d(np.asarray(D, dtype=np.float64))
+    C, nS = S.shape
+    p = model.params
+    rng = np.random.default_rng(seed)
+    err_rel = rng.uniform(-rel, rel, (n, nS))
+    err_abs = rng.uniform(-abs_, abs_, (n, nS))
+    St = np.clip((S[:, None] * (1.0 + err_rel[None]) + err_abs[None]).reshape(C * n, nS),
+                 *TRUE_STIFFNESS_RANGE)
+    wide = ForwardModel(n_modules=model.n, params=replace(
+        p, s_min=TRUE_STIFFNESS_RANGE[0], s_max=TRUE_STIFFNESS_RANGE[1]))
+    Dk = np.repeat(D, n, axis=0)
+
+    def sim(Dx):
+        return simulate_paths(wide, St, pad_paths([waypoint_path(d) for d in Dx]),
+                              spec.obstacles, p.clearance)
+
+    eq, mc, conv = sim(Dk)
+    tip = eq.tip_position
+    dist = np.linalg.norm(tip - goal, axis=1)
+    ok = (dist < tol_mm) & (mc > clearance_mm) & conv
+    for _ in range(iters):
+        if ok.all():
+            break
+        J = np.zeros((C * n, 3, 3))
+        for a in np.nonzero(~ok & conv)[0]:
+            try:
+                J[a] = tip_jacobian(wide, eq[a])[:, -3:]
+            except ValueError:          # no Jacobian at this equilibrium: that arm stays
+                pass
+        r = goal - tip
+        JtJ = np.swapaxes(J, 1, 2) @ J + 1e-3 * np.eye(3)
+        step = np.linalg.solve(JtJ, (np.swapaxes(J, 1, 2) @ r[:, :, None]))[:, :, 0]
+        big = np.abs(step).max(axis=1, keepdims=True)
+        step *= np.minimum(1.0, 10.0 / np.maximum(big, 1e-12))   # at most 10 mm a tendon
+        Dk = np.where(ok[:, None], Dk, np.clip(Dk + step, 0.0, p.d_max))
+        eq, mc, conv = sim(Dk)
+        tip = eq.tip_position
+        dist = np.linalg.norm(tip - goal, axis=1)
+        ok |= (dist < tol_mm) & (mc > clearance_mm) & conv
+    return ok.reshape(C, n).mean(axis=1)
+
+
 def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLibrary,
-                   n_starts: int, deadline: float, force_margin: float, clearance_mm: float
-                   ) -> _Search | None:
+                   n_starts: int, deadline: float, force_margin: float, clearance_mm: float,
+                   seed: int = 0, scenarios: int = SCENARIOS) -> _Search | None:
     """Robust stage from the library (module docstring, "Robust plans"); None: none found.
+
+    With ``scenarios`` > 0 every start is refined to convergence and the converged candidates
+    are polished in the order of their :func:`scenario_scores` (module docstring,
+    "Scenario-robust choice").
 
     Returns:
         The search on ``model`` whose ``best`` is the robust plan: no tendon stalled at its
@@ -422,6 +537,7 @@ def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLib
     """
     weak = _weak_model(model, force_margin)
     ws = _Search(goal, spec, weak, deadline, clearance_mm)
+    ws.need = SCENARIO_CANDIDATES if scenarios > 0 else 1
     idx = library.nearest(goal, max(n_starts, ROBUST_STARTS))
     S0 = library.stiffness[idx]
     # start from what the weaker motors achieve (a stalled tendon's command pulled back to its
@@ -430,12 +546,46 @@ def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLib
                                                    for d in library.displacement[idx]]))
     S, D, dist = ws.refine(S0, np.asarray(eq0.tendon_displacement), 'robust',
                            max_iter=ROBUST_ITER)
+    ws.need = 1
+    if scenarios > 0:
+        chosen = _scenario_choice(goal, spec, model, weak, ws, S, D, dist, deadline,
+                                  clearance_mm, seed, scenarios)
+        if chosen is not None:
+            return chosen
     if not ws.done() and ws.time_left() > 0:
         order = np.argsort(dist)[:3]
         ws.waypoints(S[order], D[order], 'robust-waypoint')
     if ws.best is None:
         return None
     return _polish(goal, spec, model, weak, ws.best, deadline, clearance_mm)
+
+
+def _scenario_choice(goal, spec, model, weak, ws: _Search, S, D, dist, deadline: float,
+                     clearance_mm: float, seed: int, scenarios: int) -> _Search | None:
+    """The best-scored converged robust candidate that polishes (None: none does)."""
+    cand = np.nonzero(np.isfinite(dist) & (dist < spec.success_mm))[0]
+    if cand.size == 0 or time.perf_counter() > deadline:
+        return None
+    eq, mc, conv = simulate_paths(weak, S[cand], pad_paths([waypoint_path(d) for d in D[cand]]),
+                                  spec.obstacles, model.params.clearance)
+    keep = conv & (mc > clearance_mm)
+    cand = cand[keep]
+    if cand.size == 0:
+        return None
+    D_a = np.asarray(eq.tendon_displacement)[keep]
+    near = np.argsort(dist[cand], kind='stable')[:SCENARIO_SCORED]   # the closest few
+    cand, D_a = cand[near], D_a[near]
+    score = scenario_scores(model, S[cand], D_a, goal, spec, seed, n=scenarios)
+    order = np.lexsort((dist[cand], -score))[:SCENARIO_CANDIDATES]
+    for o in order:
+        i = cand[o]
+        best = (dist[i], S[i].copy(), waypoint_path(D[i]), None, None, 'robust')
+        ns = _polish(goal, spec, model, weak, best, deadline, clearance_mm)
+        if ns is not None:
+            ns.scenario_score = float(score[o])
+            ns.n_sims += ws.n_sims
+            return ns
+    return None
 
 
 def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, deadline: float,
@@ -478,7 +628,8 @@ def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, dea
 def _result(search: _Search, spec: TaskSpec, goal, t0: float, stages) -> ReachPlan:
     n = search.model.n_stiffness
     stats = {'simulated_paths': search.n_sims, 'stages': stages,
-             'robust': search.force_margin is not None}
+             'robust': search.force_margin is not None,
+             'scenario_score': search.scenario_score}
     if search.best is not None:
         dist, S, path, tip, mc, method = search.best
         stats['force_margin'] = (search.force_margin if search.force_margin is not None
