@@ -24,11 +24,12 @@ the step bound halves, one that did doubles it (up to ``step_limit_mm``), and be
 than the best point it measured. The step is scaled down as a whole so no tendon moves more
 than the bound (at most ``step_limit_mm``), then kept in ``[0, d_max]``; inside
 ``deadband_mm`` it holds. The per-arm state of an approach starts afresh when the goal
-changes or the current command is not what the guard sent last (a new episode). Where no tendon moves the tip to first order
-(``J = 0``: every chord on a bound, e.g. the straight arm) the policy's step is kept. With the
-measured tip in the loop it converges despite stiffness error as long as the nominal ``J``
-points the right way (a fixed-point iteration with contraction ``|I - gain J_true J_nom^+|``),
-which ``test/test_safety_shield.py`` checks on an arm whose true stiffness is not the nominal.
+changes or the current command is not what the guard sent last (a new episode). Where no
+tendon moves the tip to first order (``J = 0``: every chord on a bound, e.g. the straight arm) the
+policy's step is kept. With the measured tip in the loop it converges despite stiffness error as
+long as ``J`` points the right way (a fixed-point iteration with contraction ``|I -
+gain J_true J_nom^+|``), which ``test/test_safety_shield.py`` checks on an arm whose true stiffness
+is not the nominal.
 
 **Safety shield** (:class:`ShieldSettings`): before a command is sent, the arm it would give
 is predicted and its clearance to the task's obstacles checked with a margin. The prediction
@@ -70,8 +71,8 @@ from origami_ros.envs.collision import (
 )
 from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.model import Equilibrium, ForwardModel
-from origami_ros.model.kinematics import poses_many
 from origami_ros.model.energy import module_joint_terms
+from origami_ros.model.kinematics import poses_many
 from origami_ros.model.sensitivity import _dgds, tip_jacobian
 from origami_ros.model.solver import SLACK, STALL, TAUT
 from origami_ros.paths import load_config
@@ -316,6 +317,10 @@ def measured_equilibrium(e: Equilibrium, chords: np.ndarray, command: np.ndarray
         command: (3,) current command, mm.
         b_ini: straight chord length, mm.
         tolerance_mm: taut band of the face shortening around the command, mm.
+        tension_ratio: (3,) the measured tensions as shares of the force limit
+            (:func:`measured_tensions`; NaN: not seen), or None (kinematics alone).
+        stall_ratio: inside the band, a tendon short of its command that pulls at least this
+            share of the force limit is stalled.
 
     Returns:
         An :class:`Equilibrium` with the measured chords, modes, shortening and displacement.

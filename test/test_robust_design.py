@@ -18,6 +18,7 @@ from design_helpers import replay
 from scipy.optimize import least_squares
 
 from origami_ros.design import load_library, plan_reach, waypoint_path
+from origami_ros.design.planner import scenario_scores
 from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
@@ -141,9 +142,10 @@ def test_bad_margins_are_refused(kw):
 
 
 def test_scenario_scores_bounds(fm):
-    """A plan's own design and command score 1 without error and 0 for a goal out of reach;
-    the same seed gives the same score."""
-    from origami_ros.design.planner import scenario_scores
+    """Scenario scores: 1 without error, 0 out of reach, the same for the same seed.
+
+    A plan's own design and command score 1 without error and 0 for a goal out of reach.
+    """
     spec = load_task('one_obstacle')
     g = region_goals('one_obstacle', 1, seed=31)[0]
     p = plan_reach(g, 'one_obstacle', seed=0, time_limit_s=20.0, model=fm, **ROBUST)
@@ -160,11 +162,14 @@ def test_scenario_scores_bounds(fm):
 
 
 def test_scenario_choice_picks_a_design_that_stays_reachable(fm, wide):
-    """Held-out goal 25 of ``one_obstacle`` (seed 2), where the first converged robust
+    """The scenario choice gives a design the commands still reach on perturbed arms.
+
+    Held-out goal 25 of ``one_obstacle`` (seed 2), where the first converged robust
     candidate is fragile: on arms 10 % / 0.05 off the design (not the planner's draws), the
     commands alone (scipy least squares, fresh solves) reach the scenario-chosen plan's goal
     within 3 mm on at least 75 % of them, and on clearly more of them than the first converged
-    candidate's."""
+    candidate's.
+    """
     g = load_task('one_obstacle').goal_region.sample(np.random.default_rng(2), 32)[25]
     chosen = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm, **ROBUST)
     first = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm, scenarios=0,

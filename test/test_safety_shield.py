@@ -19,6 +19,7 @@ from origami_ros.envs.collision import (
 )
 from origami_ros.envs.tasks import build_observation, load_task
 from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
 from origami_ros.model.solver import SLACK, STALL, TAUT
 from origami_ros.safety_shield import (
     CORRECTOR,
@@ -258,8 +259,11 @@ def _random_equilibria(model, rng, n: int):
 
 
 def test_measured_tensions_match_the_solvers_multipliers(model):
-    """Statics of the measured chords give back the tendon tensions of the solve (its KKT
-    multipliers): taut ones below the force limit, stalled ones at it, slack ones zero."""
+    """Statics of measured chords give the solver's tendon tensions.
+
+    The tensions are the solve's KKT multipliers: taut ones below the force limit, stalled ones at
+    it, slack ones zero.
+    """
     rng = np.random.default_rng(3)
     S, D, eq = _random_equilibria(model, rng, 24)
     Fl = model.params.force_limit
@@ -279,9 +283,11 @@ def test_measured_tensions_match_the_solvers_multipliers(model):
 
 
 def test_measured_equilibrium_reads_the_tendon_modes(model):
-    """Modes read from measured chords and statics are the solver's modes: stalled and slack
-    tendons are recognised where their command and shortening differ by only 0.3 mm, less
-    than the kinematic tolerance (1 mm); taut ones stay taut."""
+    """Modes read from measured chords and statics are the solver's modes.
+
+    Stalled and slack tendons are recognised where their command and shortening differ by only 0.3
+    mm, less than the kinematic tolerance (1 mm); taut ones stay taut.
+    """
     rng = np.random.default_rng(4)
     b_ini = model.params.b_ini
     seen = {TAUT: 0, STALL: 0, SLACK: 0}
@@ -315,10 +321,12 @@ def test_measured_equilibrium_reads_the_tendon_modes(model):
 
 
 def test_jacobian_at_the_measured_arm_is_the_true_arms(model):
-    """On arms 10 % off their design the corrector's Jacobian at the measured chords is close
-    to the true arm's (finite differences of warm-started solves of the true arm), and much
-    closer than the nominal equilibrium's (the older corrector's)."""
-    from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
+    """The corrector's Jacobian at the measured chords is the true arm's.
+
+    On arms 10 % off their design it is close to the true arm's (finite differences of warm-started
+    solves of the true arm), and much closer than the nominal equilibrium's (the older
+    corrector's).
+    """
     rng = np.random.default_rng(5)
     b_ini = model.params.b_ini
     errs_measured, errs_nominal = [], []
@@ -345,9 +353,12 @@ def _scripted_guard(**over):
 
 
 def test_corrector_undoes_a_step_that_made_the_error_worse(model):
-    """Trust region on the measured error: a corrector step after which the measured tip is
-    further from the goal is undone (the command goes back to the best one), and the next
-    step is at most half as long; with the trust region off it is not."""
+    """Trust region on the measured error: a step that made it worse is undone.
+
+    A corrector step after which the measured tip is further from the goal is undone (the command
+    goes back to the best one), and the next step is at most half as long; with the trust region
+    off it is not.
+    """
     S = np.full(15, 1.0)
     d0 = np.array([40.0, 20.0, 10.0])
     eq = model.solve(d0, S)
@@ -368,8 +379,11 @@ def test_corrector_undoes_a_step_that_made_the_error_worse(model):
 
 
 def test_corrector_keeps_the_arm_until_the_release_distance(model):
-    """Hysteresis: engaged inside radius_mm, the corrector keeps the arm out to
-    release_factor * radius_mm, and a new goal starts a new approach (the policy's step)."""
+    """Hysteresis, and a new approach for a new goal.
+
+    Engaged inside radius_mm, the corrector keeps the arm out to release_factor * radius_mm,
+    and a new goal starts a new approach (the policy's step).
+    """
     S = np.full(15, 1.0)
     d0 = np.array([40.0, 20.0, 10.0])
     eq = model.solve(d0, S)

@@ -464,17 +464,25 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     Every design ``S[c]`` meets the same ``n`` relative and absolute errors (seeded); on each
     perturbed arm, ``D[c]`` is corrected by ``iters`` Gauss-Newton steps on the tip error
     (the exact tip Jacobian of each perturbed arm's equilibrium; straight quasi-static paths
-    from ``D = 0``, all arms in one batched simulation), and the arm counts when some iterate is within ``tol_mm`` of the goal with
-    its path ``clearance_mm`` beyond the collision clearance.
+    from ``D = 0``, all arms in one batched simulation), and the arm counts when some iterate
+    is within ``tol_mm`` of the goal with its path ``clearance_mm`` beyond the collision
+    clearance.
 
     Args:
         model: the nominal model (real force limit; the perturbed stiffness may leave the
             design range).
-        S: (C, 3N) designs; D: (C, 3) their commands, mm.
+        S: (C, 3N) designs.
+        D: (C, 3) their commands, mm.
         goal: (3,) mm.
         spec: the task (obstacles).
         seed: seed of the errors.
-        n, rel, abs_, tol_mm, clearance_mm, iters: module constants ``SCENARIO*``.
+        n: perturbed arms per design (``SCENARIOS``).
+        rel: relative stiffness error half-width (``SCENARIO_REL``).
+        abs_: absolute stiffness error half-width (``SCENARIO_ABS``).
+        tol_mm: reach tolerance, mm (``SCENARIO_TOL_MM``).
+        clearance_mm: path margin beyond the collision clearance, mm
+            (``SCENARIO_CLEARANCE_MM``).
+        iters: Gauss-Newton steps (``SCENARIO_ITER``).
 
     Returns:
         (C,) scores in [0, 1].
