@@ -526,7 +526,7 @@ class CommandGuard:
                         self.model.params.force_limit
                     e = measured_equilibrium(e, chords[i], d_cur[i], b_ini,
                                              c.tendon_tolerance_mm, ratio, c.stall_ratio)
-                target = self._dls_target(d_cur[i], err[i], e)
+                target, gap = self._dls_target(d_cur[i], err[i], e)
             except (ValueError, np.linalg.LinAlgError):   # no Jacobian here: the policy's step
                 on[i] = False
                 continue
@@ -535,15 +535,21 @@ class CommandGuard:
             if big < 1e-9:      # no tendon moves the tip here (chords on their bounds): the
                 on[i] = False   # policy's step, not a hold that would never end
                 continue
-            bound = st['rho'][i] if c.trust_region else self.step_limit_mm
+            bound = st['rho'][i] if c.trust_region and not gap else self.step_limit_mm
             if big > bound:
                 delta *= bound / big
             out[i] = np.clip(d_cur[i] + delta, 0.0, self.d_max_mm)
-            st['judge'][i] = c.trust_region
+            # a step through a stalled tendon's excess command or a slack tendon's slack moves
+            # the tip only once that gap is crossed: not judged (it would look like a failure)
+            st['judge'][i] = c.trust_region and not gap
         return out, on
 
-    def _dls_target(self, d_cur: np.ndarray, err: np.ndarray, e: Equilibrium) -> np.ndarray:
+    def _dls_target(self, d_cur: np.ndarray, err: np.ndarray, e: Equilibrium
+                    ) -> tuple[np.ndarray, bool]:
         """Commands (3,) mm the damped-least-squares step on ``err`` (3,) mm aims at.
+
+        Also returns whether the step goes through a gap (a released stalled or a pulled slack
+        tendon whose command is not where it acts: the tip moves only once that is crossed).
 
         A stalled tendon (its motor at the force limit, the command beyond what it achieves)
         moves the tip only once released below its achieved displacement: its column is the
@@ -576,7 +582,8 @@ class CommandGuard:
         # pulls from where it is taut again (its face's shortening)
         op = np.where(stalled & ~out, np.asarray(e.tendon_displacement),
                       np.where(slack & ~out, np.asarray(e.face_shortening), d_cur))
-        return np.where(out, d_cur, op + step)
+        gap = bool(np.any(np.abs(op - d_cur) > STALL_SHORTFALL_MM))
+        return np.where(out, d_cur, op + step), gap
 
     # ------------------------------------------------------------------ the guard
     def filter(self, d_cur, proposed, chords, tip, stiffness, goal) -> np.ndarray:

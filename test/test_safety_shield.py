@@ -417,3 +417,35 @@ def test_new_corrector_settings_are_checked():
         CorrectorSettings(min_step_mm=0.0)
     with pytest.raises(ValueError, match='stall_ratio'):
         CorrectorSettings(stall_ratio=1.5)
+
+
+def test_a_step_through_a_stalled_tendons_excess_is_not_undone(model):
+    """A step through a stalled tendon's excess command is not undone.
+
+    A released stalled tendon moves the tip only once its command is back at what it achieves:
+    that step is not judged by the trust region (it would look like a failure and be undone for
+    ever, as it was for the co-optimised checkpoints under force-limit error).
+    """
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        S = rng.uniform(0.4, 1.0, 15)
+        d0 = np.array([rng.uniform(120.0, 170.0), rng.uniform(0.0, 40.0), 0.0])
+        eq = model.solve(d0, S)
+        k = 0
+        excess = d0[k] - eq.face_shortening[k]
+        if eq.mode[k] == STALL and excess > 6.0:
+            break
+    else:
+        pytest.fail('no stalled arm found')
+    # a goal the arm reaches by releasing tendon k below what it achieves
+    d_goal = eq.command.copy()
+    d_goal[k] = eq.face_shortening[k] - 3.0
+    goal = model.solve(d_goal, S).tip_position
+    g = guard_for_task(load_task('reach'), None, CorrectorSettings(radius_mm=40.0))
+    d1 = g.filter_one(d0, d0, eq.chords, eq.tip_position, S, goal)
+    assert d1[k] < d0[k] - 1.0                       # releasing
+    e1 = model.solve(d1, S, start=eq)                # still in the excess: (almost) nothing
+    assert np.linalg.norm(e1.tip_position - eq.tip_position) < 0.1       # moved
+    # measured as not closer (nothing moved): a judged step would now be undone
+    d2 = g.filter_one(d1, d1, e1.chords, eq.tip_position, S, goal)
+    assert d2[k] < d1[k] - 1.0, (d0, d1, d2)          # goes on releasing, no undo to d0
