@@ -191,12 +191,13 @@ def parse_applied_command(names: Sequence[str], positions: Sequence[float],
     return np.clip(out, 0.0, hi)
 
 
-def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.ndarray, str]:
+def clamp_command(d_new, d_prev, step_limit: float, d_max: float,
+                  label: str = 'step') -> tuple[np.ndarray, str]:
     """Clamp a new command to ``d_prev +- step_limit`` and to ``[0, d_max]`` (same units).
 
     Returns ``(clamped, what)`` where ``what`` is ``''`` (nothing clamped), or names what bit:
-    ``'step'`` (the step limit) and/or ``'range'`` (the displacement range), comma separated.
-    NaN entries fall back to ``d_prev`` (``'nan'``).
+    ``label`` (the step limit around ``d_prev``; ``'step'`` by default) and/or ``'range'`` (the
+    displacement range), comma separated. NaN entries fall back to ``d_prev`` (``'nan'``).
     """
     d_new = np.asarray(d_new, dtype=np.float64).reshape(3)
     d_prev = np.asarray(d_prev, dtype=np.float64).reshape(3)
@@ -207,7 +208,7 @@ def clamp_command(d_new, d_prev, step_limit: float, d_max: float) -> tuple[np.nd
     d = np.where(finite, d_new, d_prev)
     s = np.clip(d, d_prev - step_limit, d_prev + step_limit)
     if np.any(np.abs(s - d) > 1e-12):
-        what.append('step')
+        what.append(label)
     out = np.clip(s, 0.0, d_max)
     if np.any(np.abs(out - s) > 1e-12):
         what.append('range')
@@ -350,8 +351,9 @@ def measured_rule(cmd_mm, applied_mm, step_limit_mm: float,
                   d_max_mm: float) -> tuple[np.ndarray, str]:
     """The re-synchronisation rule: ``cmd`` clamped to ``applied +- step_limit``, then the range.
 
-    With the applied command in ``[0, d_max]`` (:func:`parse_applied_command`) the range clamp
-    keeps the step rule.
+    :func:`clamp_command` around the applied command, its step clamp named ``'measured'`` (the
+    node's warnings tell the two apart). With the applied command in ``[0, d_max]``
+    (:func:`parse_applied_command`) the range clamp keeps the step rule.
 
     Args:
         cmd_mm: the command, shape (3,), mm.
@@ -361,18 +363,10 @@ def measured_rule(cmd_mm, applied_mm, step_limit_mm: float,
 
     Returns:
         ``(command (3,) mm, what)``: ``what`` names the clamps that bit (``'measured'``,
-        ``'range'``, comma separated; ``''``: none).
+        ``'range'``, comma separated, and ``'nan'`` for a NaN entry, which falls back to the
+        applied command; ``''``: none).
     """
-    cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
-    applied = np.asarray(applied_mm, dtype=np.float64).reshape(3)
-    what = []
-    safe = np.clip(cmd, applied - step_limit_mm, applied + step_limit_mm)
-    if np.any(np.abs(safe - cmd) > 1e-12):
-        what.append('measured')
-    ranged = np.clip(safe, 0.0, d_max_mm)
-    if np.any(np.abs(ranged - safe) > 1e-12):
-        what.append('range')
-    return ranged, ','.join(what)
+    return clamp_command(cmd_mm, applied_mm, step_limit_mm, d_max_mm, label='measured')
 
 
 # ------------------------------------------------------------------------------------------
