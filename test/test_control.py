@@ -13,6 +13,7 @@ from origami_ros.control import (
     check_checkpoint_arm,
     chords_from_angles,
     clamp_command,
+    measured_rule,
     parse_applied_command,
     parse_joint_states,
     tendon_state,
@@ -745,3 +746,21 @@ def test_states_missing_for_a_while_are_a_hold_not_an_unapplied_command():
     assert c.tick(t + 3.0, True).kind == 'hold'
     ds = _refusing_arm(c, t + 3.0, t + 3.3, [10.0, 0.0, 0.0])  # back, still the old command
     assert all(x.kind == 'wait_state' for _, x in ds) and not c.done
+
+
+def test_measured_rule_clamps_around_the_applied_command():
+    """The re-synchronisation rule clamps around the applied command.
+
+    Within step_limit of what the arm applies, in range, named 'measured' (not 'step'); a NaN
+    entry falls back to the applied command.
+    """
+    applied = np.array([50.0, 0.0, 168.0])
+    cmd, what = measured_rule([60.0, -3.0, 172.0], applied, 5.0, 170.0)
+    np.testing.assert_allclose(cmd, [55.0, 0.0, 170.0])
+    assert what == 'measured,range'
+    cmd, what = measured_rule([52.0, 1.0, 166.0], applied, 5.0, 170.0)
+    np.testing.assert_allclose(cmd, [52.0, 1.0, 166.0])
+    assert what == ''
+    cmd, what = measured_rule([np.nan, 1.0, 166.0], applied, 5.0, 170.0)
+    np.testing.assert_allclose(cmd, [50.0, 1.0, 166.0])
+    assert what == 'nan'
