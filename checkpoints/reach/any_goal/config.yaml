@@ -51,7 +51,7 @@ training:
       epochs: 30
       lr: 0.001
   coopt_mb_steady:
-    lr: 0.0002
+    lr: 5.0e-05
     warm_start: *id001
     demo_start:
       epochs: 30
