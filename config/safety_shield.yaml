@@ -16,8 +16,13 @@ shield:
   # predict also with the design scaled by 1 -+ ensemble_rel (a softer and a stiffer arm) and
   # keep the smallest predicted distance: the real arm's stiffness is never the design's
   ensemble_rel: 0.2
-  # count a predicted approach to an obstacle 1 + approach_factor times (ablation knob; 0 = off)
-  approach_factor: 0.0
+  # count a predicted approach to an obstacle 1 + approach_factor times: the real arm's motion
+  # under stiffness error can exceed every predictor's. 1.0 since issue 11's last round: with
+  # 0, one_obstacle/any_goal + guard touched the wall once in 32 episodes at +-0.10 abs (a 2.5 mm
+  # corrector step 1.9 mm from the goal, predicted 1.64 mm clear); with 1.0 none do, at no cost
+  # in success on the 32-goal levels exact, +-0.05, +-0.10, +-0.15 abs and +-10 % of either
+  # obstacle task (any-goal and coopt checkpoints). 0 = off (ablation row in the README)
+  approach_factor: 1.0
 corrector:
   enabled: true
   # damped least squares on the measured tip error takes over this close to the goal (mm)

@@ -119,7 +119,7 @@ class ShieldSettings:
     margin_mm: float = 0.5
     scales: tuple[float, ...] = (1.0, 0.5, 0.25)
     fk_tolerance_mm: float = 1.0
-    approach_factor: float = 0.0
+    approach_factor: float = 1.0
     ensemble_rel: float = 0.2
 
     def __post_init__(self):
