@@ -115,6 +115,8 @@ SCENARIO_CLEARANCE_MM = 0.5
 SCENARIO_ITER = 5
 SCENARIO_CANDIDATES = 3
 SCENARIO_SCORED = 6       # the converged candidates closest to the goal that are scored
+SCENARIO_GOOD = 0.75      # a best score below this tries the next-nearest starts, ...
+SCENARIO_ROUNDS = 2       # ... up to this many rounds of ROBUST_STARTS starts in all
 
 
 @dataclass
@@ -544,20 +546,38 @@ def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLib
         end, every step ``clearance_mm`` beyond the collision clearance.
     """
     weak = _weak_model(model, force_margin)
-    ws = _Search(goal, spec, weak, deadline, clearance_mm)
-    ws.need = SCENARIO_CANDIDATES if scenarios > 0 else 1
-    idx = library.nearest(goal, max(n_starts, ROBUST_STARTS))
-    S0 = library.stiffness[idx]
-    # start from what the weaker motors achieve (a stalled tendon's command pulled back to its
-    # achieved displacement, where its displacement moves the tip again)
-    eq0, _, _ = simulate_paths(weak, S0, pad_paths([waypoint_path(d)
-                                                   for d in library.displacement[idx]]))
-    S, D, dist = ws.refine(S0, np.asarray(eq0.tendon_displacement), 'robust',
-                           max_iter=ROBUST_ITER)
-    ws.need = 1
+    n_first = max(n_starts, ROBUST_STARTS)
+    ranked = library.nearest(goal, n_first * (1 + (SCENARIO_ROUNDS - 1) * (scenarios > 0)))
+
+    def round_of(idx):
+        ws = _Search(goal, spec, weak, deadline, clearance_mm)
+        ws.need = SCENARIO_CANDIDATES if scenarios > 0 else 1
+        S0 = library.stiffness[idx]
+        # start from what the weaker motors achieve (a stalled tendon's command pulled back to
+        # its achieved displacement, where its displacement moves the tip again)
+        eq0, _, _ = simulate_paths(weak, S0, pad_paths([waypoint_path(d)
+                                                       for d in library.displacement[idx]]))
+        S, D, dist = ws.refine(S0, np.asarray(eq0.tendon_displacement), 'robust',
+                               max_iter=ROBUST_ITER)
+        ws.need = 1
+        return ws, S, D, dist
+
+    ws, S, D, dist = round_of(ranked[:n_first])
     if scenarios > 0:
         chosen = _scenario_choice(goal, spec, model, weak, ws, S, D, dist, deadline,
                                   clearance_mm, seed, scenarios)
+        # a fragile best: the next-nearest starts, the better-scored plan of the two rounds
+        for r in range(1, SCENARIO_ROUNDS):
+            if (chosen is not None and chosen.scenario_score >= SCENARIO_GOOD) or \
+                    time.perf_counter() > deadline or len(ranked) <= r * n_first:
+                break
+            more = round_of(ranked[r * n_first:(r + 1) * n_first])
+            other = _scenario_choice(goal, spec, model, weak, *more, deadline, clearance_mm,
+                                     seed, scenarios)
+            if other is not None and (chosen is None
+                                      or other.scenario_score > chosen.scenario_score):
+                other.n_sims += ws.n_sims
+                chosen = other
         if chosen is not None:
             return chosen
     if not ws.done() and ws.time_left() > 0:
