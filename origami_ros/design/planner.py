@@ -68,7 +68,9 @@ starts are within ``TARGET_MM`` (or its iterations or time run out), scores the
 ``SCENARIO_SCORED`` closest converged candidates with :func:`scenario_scores` (``SCENARIOS``
 seeded perturbed arms, a few Gauss-Newton steps on ``D`` each, all in one batch) and polishes
 them best score first; the first that polishes is the plan (``stats['scenario_score']``).
-It costs about 0.5 s of CPU a goal (median 0.63 s against 0.15 s for 12 held-out
+When the best score is below ``SCENARIO_GOOD`` the next ``ROBUST_STARTS`` nearest library
+entries make a second round (``SCENARIO_ROUNDS``), and the better-scored plan of the two is
+kept. It costs about 0.4 s of CPU a goal (median 0.55 s against 0.15 s for 12 held-out
 ``one_obstacle`` goals). ``scenarios=0`` restores the first converged candidate.
 """
 from __future__ import annotations
