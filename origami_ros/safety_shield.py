@@ -58,7 +58,7 @@ defaults come from ``config/safety_shield.yaml``.
 from __future__ import annotations
 
 import itertools
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 
 import numba
 import numpy as np
@@ -69,7 +69,7 @@ from origami_ros.envs.collision import (
     obstacle_arrays,
     segment_rectangle_distance,
 )
-from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
+from origami_ros.envs.randomisation import perturbed_arm_model
 from origami_ros.model import Equilibrium, ForwardModel
 from origami_ros.model.energy import module_joint_terms
 from origami_ros.model.kinematics import poses_many
@@ -387,8 +387,7 @@ class CommandGuard:
         # the shield's predictors: (stiffness factor, model); the nominal design first
         self._members: list[tuple[float, ForwardModel]] = [(1.0, self.model)]
         if self.shield is not None and self.shield.ensemble_rel > 0.0:
-            wide = ForwardModel(n_modules=self.n, params=replace(
-                p, s_min=TRUE_STIFFNESS_RANGE[0], s_max=TRUE_STIFFNESS_RANGE[1]))
+            wide = perturbed_arm_model(self.model)
             self._members += [(1.0 - self.shield.ensemble_rel, wide),
                               (1.0 + self.shield.ensemble_rel, wide)]
         self._tracked: dict[float, Equilibrium] = {}   # equilibria of the current commands

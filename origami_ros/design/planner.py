@@ -81,7 +81,7 @@ from dataclasses import dataclass, field, replace
 import cma
 import numpy as np
 
-from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
+from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE, perturbed_arm_model
 from origami_ros.envs.tasks import TaskSpec, load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian
@@ -500,8 +500,7 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     err_abs = rng.uniform(-abs_, abs_, (n, nS))
     St = np.clip((S[:, None] * (1.0 + err_rel[None]) + err_abs[None]).reshape(C * n, nS),
                  *TRUE_STIFFNESS_RANGE)
-    wide = ForwardModel(n_modules=model.n, params=replace(
-        p, s_min=TRUE_STIFFNESS_RANGE[0], s_max=TRUE_STIFFNESS_RANGE[1]))
+    wide = perturbed_arm_model(model)
     Dk = np.repeat(D, n, axis=0)
 
     def sim(Dx):
@@ -539,9 +538,10 @@ def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLib
                    seed: int = 0, scenarios: int = SCENARIOS) -> _Search | None:
     """Robust stage from the library (module docstring, "Robust plans"); None: none found.
 
-    With ``scenarios`` > 0 every start is refined to convergence and the converged candidates
-    are polished in the order of their :func:`scenario_scores` (module docstring,
-    "Scenario-robust choice").
+    With ``scenarios`` > 0 the starts are refined until ``SCENARIO_CANDIDATES`` of them are
+    within ``TARGET_MM``, the converged candidates are polished in the order of their
+    :func:`scenario_scores`, and a best score below ``SCENARIO_GOOD`` tries the next-nearest
+    starts (module docstring, "Scenario-robust choice").
 
     Returns:
         The search on ``model`` whose ``best`` is the robust plan: no tendon stalled at its

@@ -17,15 +17,13 @@ Two training-only options (both off unless given; the exact-design evaluation us
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from origami_ros.model import Equilibrium, ForwardModel
 
 from .collision import in_collision
 from .goals import HINT_SIZE, GoalLibrary, relative_hint
-from .randomisation import TRUE_STIFFNESS_RANGE, Randomisation
+from .randomisation import Randomisation, perturbed_arm_model
 from .tasks import TaskSpec, build_observation, observation_size
 
 
@@ -60,8 +58,7 @@ class ReachCore:
         p = self.model.params
         if self.randomisation is not None:
             # the true stiffness may leave the design range: the physics model accepts it
-            lo, hi = TRUE_STIFFNESS_RANGE
-            self.physics = ForwardModel(n_modules=self.n, params=replace(p, s_min=lo, s_max=hi))
+            self.physics = perturbed_arm_model(self.model)
         else:
             self.physics = self.model
         # the arm each episode runs on (nominal unless randomised; see _draw_errors)

@@ -17,13 +17,25 @@ knows). Draws come from a ``numpy`` generator seeded once per core, so runs are 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
 # Range the drawn true stiffness is kept in (model units): positive, and wide enough that
 # +-20 % plus 0.05 around [0.4, 2.5] is never clipped.
 TRUE_STIFFNESS_RANGE = (0.05, 5.0)
+
+
+def perturbed_arm_model(model):
+    """``model`` with its stiffness range widened to :data:`TRUE_STIFFNESS_RANGE`.
+
+    The physics of an arm whose true stiffness left the design range (a drawn error, a
+    predictor's scaled design); everything else is ``model``'s.
+    """
+    from origami_ros.model import ForwardModel  # noqa: PLC0415 - keeps this module light
+
+    lo, hi = TRUE_STIFFNESS_RANGE
+    return ForwardModel(n_modules=model.n, params=replace(model.params, s_min=lo, s_max=hi))
 
 
 @dataclass(frozen=True)
