@@ -572,11 +572,19 @@ class CommandGuard:
             J = np.where(out[None, :], 0.0, J)
             return c.gain * J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), err)
 
-        step = dls(np.zeros(3, dtype=bool))
-        # a stalled tendon cannot pull further, a slack one cannot push: solve without them
-        out = (stalled & (step > 0.0)) | (slack & (step < 0.0))
-        if out.any():
+        # a stalled tendon cannot pull further, a slack one cannot push, and no tendon goes
+        # beyond its range [0, d_max]: solve without the tendons whose step would (an active
+        # set; clipping the full step instead leaves the others' share of it, which need not
+        # reduce the error and stalled the trust region at a bound)
+        at_lo = d_cur <= 1e-9
+        at_hi = d_cur >= self.d_max_mm - 1e-9
+        out = np.zeros(3, dtype=bool)
+        for _ in range(3):
             step = dls(out)
+            more = ~out & (((stalled | at_hi) & (step > 0.0)) | ((slack | at_lo) & (step < 0.0)))
+            if not more.any():
+                break
+            out |= more
         # a released stalled tendon counts from its achieved displacement, a slack one that
         # pulls from where it is taut again (its face's shortening)
         op = np.where(stalled & ~out, np.asarray(e.tendon_displacement),

@@ -10,6 +10,7 @@ import pytest
 from design_helpers import replay
 
 from origami_ros.design import check_path, load_library, plan_reach, simulate_paths, waypoint_path
+from origami_ros.design.planner import PLAIN_CLEARANCE_MM
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
@@ -60,6 +61,8 @@ def test_known_reachable_goals_are_planned(fm, task):
         np.testing.assert_allclose(tip, p.final_tip, atol=1e-6)
         assert margin > 0.0
         if spec.obstacles:
+            # the guard's shield margin (plain stages; the continuation keeps 0.999 of it)
+            assert margin > 0.999 * PLAIN_CLEARANCE_MM
             assert abs(margin - p.min_clearance_mm) < 1e-6
 
 
@@ -79,6 +82,12 @@ def test_unreachable_goal_is_infeasible_with_closest_tip(fm, goal):
 def test_bad_goal_is_refused(bad):
     with pytest.raises(ValueError, match='goal'):
         plan_reach(bad, 'reach')
+
+
+@pytest.mark.parametrize('bad', [-0.1, np.nan, np.inf])
+def test_bad_plain_clearance_is_refused(bad):
+    with pytest.raises(ValueError, match='plain_clearance_mm'):
+        plan_reach([-50.0, 0.0, 50.0], 'reach', plain_clearance_mm=bad)
 
 
 def test_unknown_task_is_refused():
@@ -133,3 +142,10 @@ def test_jacobian_physics_stall_and_rigid(fm):
     np.testing.assert_allclose(J[:, :15][:, straight], 0.0, atol=1e-9)
     rigid = fm.solve(np.array([30.0, 10.0, 0.0]), np.full(15, 2.5))
     np.testing.assert_allclose(tip_jacobian(fm, rigid), 0.0, atol=1e-9)
+
+
+def test_plain_plans_keep_at_least_the_shipped_shield_margin():
+    """A plan closer to a wall than the shield allows is one the guarded loop cannot follow."""
+    from origami_ros.safety_shield import load_guard_settings  # noqa: PLC0415
+    shield, _ = load_guard_settings()
+    assert shield is not None and PLAIN_CLEARANCE_MM >= shield.margin_mm

@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 
 from origami_ros.control import PolicyController
 from origami_ros.design.library import load_library
+from origami_ros.design.paths import simulate_paths, waypoint_path
 from origami_ros.envs.collision import (
     arm_segments,
     obstacle_arrays,
     segment_rectangle_distance_by_edges,
 )
+from origami_ros.envs.randomisation import perturbed_arm_model
 from origami_ros.envs.tasks import build_observation, load_task
 from origami_ros.model import Equilibrium, ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
@@ -449,3 +452,47 @@ def test_a_step_through_a_stalled_tendons_excess_is_not_undone(model):
     # measured as not closer (nothing moved): a judged step would now be undone
     d2 = g.filter_one(d1, d1, e1.chords, eq.tip_position, S, goal)
     assert d2[k] < d1[k] - 1.0, (d0, d1, d2)          # goes on releasing, no undo to d0
+
+
+
+
+def _bounded_optimum(model, S, goal, d0):
+    """Slow reference: the command in [0, d_max]^3 closest to the goal (scipy, numeric)."""
+    r = least_squares(lambda d: model.solve(d, S).tip_position - goal, d0,
+                      bounds=(np.zeros(3), np.full(3, D_MAX)), diff_step=1e-4, xtol=1e-10)
+    return float(np.linalg.norm(r.fun))
+
+
+def test_corrector_reaches_the_bounded_optimum_with_a_tendon_at_zero():
+    """The corrector ends at the bounded optimum with tendon 3 held at D = 0.
+
+    A held-out one_obstacle goal on a +-10 % arm (issue 11): tendon 3 at D = 0 and an error
+    only its going below zero would remove. Clipping the full damped-least-squares step at the
+    bound left the other tendons' share of it, which did not reduce the error; the trust region
+    shrank and the arm was held 3.7 mm from the goal. The step is now solved without a tendon
+    that would leave [0, d_max] (an active set), and the arm ends at the bounded least-squares
+    optimum of the true arm (slow reference, scipy), 1.1 mm. The inputs are the arm's nominal
+    design, its drawn true stiffness, the goal and the command when the corrector took over.
+    """
+    model = ForwardModel(n_modules=5)
+    phys = perturbed_arm_model(model)
+    S = np.array([1.775141, 0.421397, 0.562226, 0.614097, 2.209175, 1.127708, 0.411911, 0.4,
+                  0.79604, 0.427227, 0.733791, 1.306539, 0.505397, 2.043831, 0.4])
+    S_true = np.array([1.686739, 0.44719, 0.582069, 0.640759, 2.266446, 1.234064, 0.398127,
+                       0.391862, 0.748741, 0.388837, 0.691658, 1.415103, 0.539781, 1.885395,
+                       0.408302])
+    goal = np.array([-61.923702, 15.377987, 57.192458])
+    d = np.array([86.9777, 58.5983, 0.0])
+    eq, _, _ = simulate_paths(phys, S_true[None], waypoint_path(d)[None])
+    true = eq[0]
+    err0 = np.linalg.norm(true.tip_position - goal)
+    guard = guard_for_task(load_task('reach'), None, CorrectorSettings())
+    for _ in range(40):
+        d = guard.filter_one(d, d, true.chords, true.tip_position, S, goal)
+        assert 0.0 <= d.min() and d.max() <= D_MAX
+        true = phys.solve(d, S_true, start=true)
+    err = np.linalg.norm(true.tip_position - goal)
+    best = _bounded_optimum(phys, S_true, goal, d)
+    assert err0 > 3.0 and best < 3.0
+    assert d[2] == 0.0
+    assert err < best + 0.1, (err0, err, best, d)

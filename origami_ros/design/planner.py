@@ -27,8 +27,14 @@ design must be chosen with ``D``, and a random (S, D) almost never lands behind 
    and its best candidate is refined as in 2.
 
 A plan is ``feasible`` only when its simulated final tip is within ``success_mm`` (3 mm) of the
-goal and the margin to every obstacle stays positive at every step of its path; otherwise it
-is reported infeasible with the closest collision-free tip found (``closest_tip``).
+goal and the margin to every obstacle stays above ``plain_clearance_mm`` at every step of its
+path; otherwise it is reported infeasible with the closest such tip found (``closest_tip``).
+``plain_clearance_mm`` defaults to the command guard's shield margin (0.5 mm beyond the 1 mm
+collision clearance, ``config/safety_shield.yaml``): a plan closer to a wall than that is one
+the guarded closed loop cannot follow (issue 11: on 64 held-out ``two_obstacles`` goals the
+three plans that even the exact arm missed with the guard passed 0.00-0.06 mm from the
+clearance, and the shield held the arm 3.1-4.8 mm short). Where only such a plan exists the
+goal is reported infeasible; ``plain_clearance_mm=0`` restores the older plans.
 
 Robust plans (issue 11)
 -----------------------
@@ -98,6 +104,7 @@ TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm 
 # strays further). 0 / 0 gives the plain plans of issue 8.
 FORCE_MARGIN = 0.2
 CLEARANCE_MARGIN_MM = 1.0
+PLAIN_CLEARANCE_MM = 0.5  # the plain stages' path margin: the command guard's shield margin
 ROBUST_TIME_SHARE = 0.5   # share of the time limit the robust stage may use before the fallback
 ROBUST_STARTS = 16        # library entries the robust stage refines (at least n_starts)
 ROBUST_ITER = 40          # its Levenberg-Marquardt iterations (the weaker motors converge slower)
@@ -135,7 +142,8 @@ class ReachPlan:
         final_distance_mm: distance of ``final_tip`` to the goal, mm.
         min_clearance_mm: smallest margin to collision over every step of the path, mm
             (``inf`` without obstacles; negative: a collision).
-        feasible: final distance < success radius and no collision anywhere on the path.
+        feasible: final distance < success radius and the path more than the plain stages'
+            clearance (``plain_clearance_mm``) clear of every obstacle at every step.
         closest_tip: (3,) the closest collision-free tip found (for an infeasible goal the
             closest reachable point the search saw; equals ``final_tip`` when feasible).
         solve_s: wall-clock planning time, s.
@@ -327,7 +335,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                robust_library: DesignLibrary | None = None,
                force_margin: float = FORCE_MARGIN,
                clearance_margin_mm: float = CLEARANCE_MARGIN_MM,
-               scenarios: int = SCENARIOS) -> ReachPlan:
+               scenarios: int = SCENARIOS,
+               plain_clearance_mm: float = PLAIN_CLEARANCE_MM) -> ReachPlan:
     """A stiffness and a collision-free quasi-static tendon path that reach ``goal_mm``.
 
     Args:
@@ -348,6 +357,9 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
             ``clearance_margin_mm``: no robust stage, the plain plan of issue 8).
         clearance_margin_mm: robust stage: the path keeps more than this beyond the 1 mm
             collision clearance at every step, mm.
+        plain_clearance_mm: the plain stages (1-4): every step of the path keeps more than
+            this beyond the collision clearance, mm (default ``PLAIN_CLEARANCE_MM``, the
+            guard's shield margin; module docstring).
         scenarios: robust stage: perturbed arms each converged candidate is scored on
             (:func:`scenario_scores`; module docstring, "Scenario-robust choice"); 0: the
             first converged candidate.
@@ -373,6 +385,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         raise ValueError(f'scenarios must be a whole number >= 0, got {scenarios!r}')
     if not (np.isfinite(clearance_margin_mm) and clearance_margin_mm >= 0.0):
         raise ValueError(f'clearance_margin_mm must be >= 0 mm, got {clearance_margin_mm!r}')
+    if not (np.isfinite(plain_clearance_mm) and plain_clearance_mm >= 0.0):
+        raise ValueError(f'plain_clearance_mm must be >= 0 mm, got {plain_clearance_mm!r}')
     model = model or ForwardModel(n_modules=spec.n_modules)
     if library is None:
         library = load_library(spec.name, spec.n_modules)
@@ -387,7 +401,7 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                                 clearance_margin_mm, seed=seed, scenarios=scenarios)
         if robust is not None:
             return _result(robust, spec, goal, t0, stage_tried)
-    search = _Search(goal, spec, model, t0 + float(time_limit_s))
+    search = _Search(goal, spec, model, t0 + float(time_limit_s), plain_clearance_mm)
     robust_wanted = force_margin > 0.0 or clearance_margin_mm > 0.0
     if library is not None and len(library):
         idx = library.nearest(goal, n_starts)
