@@ -77,7 +77,13 @@ them best score first; the first that polishes is the plan (``stats['scenario_sc
 When the best score is below ``SCENARIO_GOOD`` the next ``ROBUST_STARTS`` nearest library
 entries make a second round (``SCENARIO_ROUNDS``), and the better-scored plan of the two is
 kept. It costs about 0.4 s of CPU a goal (median 0.55 s against 0.15 s for 12 held-out
-``one_obstacle`` goals). ``scenarios=0`` restores the first converged candidate.
+``one_obstacle`` goals). When the robust stage finds nothing, the plain stage chooses the same
+way (:func:`_plain_choice`): its ``ROBUST_STARTS`` library starts are refined until
+``SCENARIO_CANDIDATES`` converge, and the best-scored of the ``2 * SCENARIO_SCORED`` closest
+converged ones (not simply the closest) becomes the plan and the continuation's start (issue 11:
+on 64 held-out ``one_obstacle`` goals the plain candidates of one goal scored 0.12-0.50, and
+the closest, the older choice, 0.12). ``scenarios=0`` restores the first converged candidate
+and the closest plain one.
 """
 from __future__ import annotations
 
@@ -404,9 +410,13 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
     search = _Search(goal, spec, model, t0 + float(time_limit_s), plain_clearance_mm)
     robust_wanted = force_margin > 0.0 or clearance_margin_mm > 0.0
     if library is not None and len(library):
-        idx = library.nearest(goal, n_starts)
+        idx = library.nearest(goal, max(n_starts, ROBUST_STARTS) if scenarios > 0 else n_starts)
         stage_tried.append('library')
+        search.need = SCENARIO_CANDIDATES if scenarios > 0 else 1
         S, D, dist = search.refine(library.stiffness[idx], library.displacement[idx], 'library')
+        search.need = 1
+        if scenarios > 0:
+            _plain_choice(search, S, D, dist, seed, scenarios)
         if not search.done() and search.time_left() > 0:
             # colliding or stalled candidates: other paths to the refined displacements
             order = np.argsort(dist)[:3]
@@ -630,6 +640,39 @@ def _scenario_choice(goal, spec, model, weak, ws: _Search, S, D, dist, deadline:
             ns.n_sims += ws.n_sims
             return ns
     return None
+
+
+def _plain_choice(search: _Search, S, D, dist, seed: int, scenarios: int) -> None:
+    """Make the best-scored converged plain candidate the search's plan (module docstring).
+
+    The candidates are the refined library starts within ``TARGET_MM`` of the goal (all
+    within the success radius if none is) whose straight paths are collision-free; the
+    ``2 * SCENARIO_SCORED`` closest are scored with :func:`scenario_scores` and the best score
+    (then the smaller distance) becomes ``search.best``, ``search.scenario_score`` its score.
+    Nothing changes when no candidate converged.
+    """
+    spec, model = search.task, search.model
+    ok = np.isfinite(dist) & (dist < spec.success_mm)
+    if (ok & (dist < TARGET_MM)).any():
+        ok &= dist < TARGET_MM
+    cand = np.nonzero(ok)[0]
+    if cand.size == 0 or search.time_left() <= 0:
+        return
+    paths = [waypoint_path(d) for d in D[cand]]
+    eq, mc, conv = simulate_paths(model, S[cand], pad_paths(paths), spec.obstacles,
+                                  model.params.clearance)
+    keep = conv & (mc > search.min_clearance_mm)
+    if not keep.any():
+        return
+    cand, mc, tips = cand[keep], mc[keep], eq.tip_position[keep]
+    near = np.argsort(dist[cand], kind='stable')[:2 * SCENARIO_SCORED]
+    score = scenario_scores(model, S[cand[near]], D[cand[near]], search.goal, spec, seed,
+                            n=scenarios)
+    o = near[np.lexsort((dist[cand[near]], -score))[0]]
+    i = cand[o]
+    search.best = (float(dist[i]), S[i].copy(), waypoint_path(D[i]), tips[o].copy(),
+                   float(mc[o]), 'library')
+    search.scenario_score = float(score.max())
 
 
 def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, deadline: float,
