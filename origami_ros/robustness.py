@@ -39,7 +39,11 @@ LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
 ]
 
 
-def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None) -> list[dict]:
+ARM_DRAW_SEED_STRIDE = 100   # draw k of level i uses seed + i + ARM_DRAW_SEED_STRIDE * k
+
+
+def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None,
+               arm_draws: int = 1) -> list[dict]:
     """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
 
     A task checkpoint runs its own design toward the task's goal; an any-goal checkpoint runs
@@ -55,9 +59,14 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
             (policy + shield / corrector), or None: the policy alone.
         plans: the plans of an any-goal checkpoint (list of
             :class:`~origami_ros.design.planner.ReachPlan`).
+        arm_draws: any-goal checkpoints: arms each plan meets per perturbed level (draw ``k``
+            of level ``i`` seeded ``seed + i + ARM_DRAW_SEED_STRIDE * k``; draw 0 is the
+            single-draw evaluation), so a level has ``len(plans) * arm_draws`` episodes.
+            One draw of 32-64 goals moves a level by 1-3 goals (issue 11), a few draws show
+            whether a rate holds. The exact level runs once. Task checkpoints: ``episodes``.
 
     Raises:
-        ValueError: an any-goal checkpoint without ``plans``.
+        ValueError: an any-goal checkpoint without ``plans``, or ``arm_draws`` < 1.
 
     Returns:
         One row per level: ``level``, ``kind``, ``size``, ``episodes``, ``success_rate``,
@@ -67,12 +76,18 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
     if any_goal and not plans:
         raise ValueError(f'{policy.path}: an any-goal checkpoint (observation {policy.obs_size}) '
                          'needs plans of held-out goals')
+    if int(arm_draws) != arm_draws or arm_draws < 1:
+        raise ValueError(f'arm_draws must be a whole number >= 1, got {arm_draws!r}')
     spec = load_task(policy.task, n_modules=policy.n_modules)
     rows = []
     for i, (label, kind, size, rnd) in enumerate(LEVELS):
         if any_goal:
-            r = run_policy(policy, plans, spec, randomisation=rnd, seed=seed + i, guard=guard)
-            n = len(plans)
+            draws = [run_policy(policy, plans, spec, randomisation=rnd,
+                                seed=seed + i + ARM_DRAW_SEED_STRIDE * k, guard=guard)
+                     for k in range(1 if rnd is None else int(arm_draws))]
+            r = {key: np.concatenate([d[key] for d in draws])
+                 for key in ('final_distance_mm', 'success', 'collided')}
+            n = len(r['success'])
         else:
             n = 1 if rnd is None else int(episodes)
             r = evaluate_batch(policy.act, spec, policy.stiffness, n, randomisation=rnd,
@@ -99,7 +114,7 @@ def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5) -
 
 
 def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_settings=None,
-                          plans=None) -> dict[str, list[dict]]:
+                          plans=None, arm_draws: int = 1) -> dict[str, list[dict]]:
     """:func:`robustness` of the policy alone and with the command guard, same arms.
 
     Args:
@@ -108,15 +123,17 @@ def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_setti
         seed: as :func:`robustness`.
         guard_settings: ``(shield, corrector)`` settings; default ``config/safety_shield.yaml``.
         plans: as :func:`robustness` (any-goal checkpoints).
+        arm_draws: as :func:`robustness`.
 
     Returns:
         ``{'policy': rows, 'policy + guard': rows}``.
     """
     spec = load_task(policy.task, n_modules=policy.n_modules)
     sh, co = guard_settings if guard_settings is not None else load_guard_settings()
-    return {'policy': robustness(policy, episodes, seed, plans=plans),
+    return {'policy': robustness(policy, episodes, seed, plans=plans, arm_draws=arm_draws),
             'policy + guard': robustness(policy, episodes, seed, plans=plans,
-                                         guard=guard_for_task(spec, sh, co))}
+                                         guard=guard_for_task(spec, sh, co),
+                                         arm_draws=arm_draws)}
 
 
 def largest_tolerated_abs_error(rows: list[dict], threshold: float = 0.95) -> float:

@@ -4,12 +4,21 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from origami_ros.cli.evaluate import main
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.evaluation import run_episode
-from origami_ros.robustness import LEVELS, largest_tolerated_abs_error
+from origami_ros.robustness import (
+    ARM_DRAW_SEED_STRIDE,
+    LEVELS,
+    held_out_plans,
+    largest_tolerated_abs_error,
+    robustness,
+)
 
 CKPT = Path(__file__).resolve().parents[1] / 'checkpoints' / 'one_obstacle' / 'coopt'
+ANY_GOAL = Path(__file__).resolve().parents[1] / 'checkpoints' / 'reach' / 'any_goal'
 
 
 def test_largest_tolerated_error_stops_at_the_first_failure():
@@ -33,3 +42,20 @@ def test_robustness_cli_on_the_shipped_checkpoint(tmp_path):
         assert r['episodes'] == 4 and 0.0 <= r['success_rate'] <= 1.0
     assert (tmp_path / 'robustness.png').stat().st_size > 1000
     assert '±0.05 abs' in (tmp_path / 'robustness.md').read_text()
+
+
+def test_any_goal_arm_draws_are_seeded_draws_of_the_same_plans():
+    """arm_draws=2 is draw 0 (the single-draw evaluation) and draw 1 (seed + 100) together."""
+    policy = load_policy(ANY_GOAL)
+    plans = held_out_plans('reach', 2)
+    assert len(plans) == 2
+    two = robustness(policy, seed=0, plans=plans, arm_draws=2)
+    first = robustness(policy, seed=0, plans=plans)
+    second = robustness(policy, seed=ARM_DRAW_SEED_STRIDE, plans=plans)
+    assert two[0]['episodes'] == 2 and two[0] == first[0]           # exact: once
+    for r2, r0, r1 in zip(two[1:], first[1:], second[1:]):
+        assert r2['episodes'] == 4
+        assert r2['success_rate'] == (r0['success_rate'] + r1['success_rate']) / 2
+        assert r2['collision_rate'] == (r0['collision_rate'] + r1['collision_rate']) / 2
+    with pytest.raises(ValueError, match='arm_draws'):
+        robustness(policy, plans=plans, arm_draws=0)

@@ -1,12 +1,13 @@
 """``origami-eval DIR [--episodes K] [--mcap FILE] [--plot FILE] [--no-guard]``: evaluate one.
 
-``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S]``: success, final
+``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S] [--goals G]
+[--arm-draws A]``: success, final
 distance and collisions of each checkpoint over seeded model-error levels (exact; ±0.02-0.20
 absolute and ±5/10/20 % stiffness error; ±10 % force limit; :mod:`origami_ros.robustness`),
 written as ``OUT/robustness.md``, ``.json`` and ``.png`` (success against error); every
 checkpoint twice on the same arms, the policy alone and ``+ guard`` (the command guard of
 :mod:`origami_ros.safety_shield`, as deployed); any-goal checkpoints on ``--goals`` planned
-held-out goals.
+held-out goals, each meeting ``--arm-draws`` drawn arms per perturbed level.
 
 Runs the deterministic policy on the checkpoint's final design, every command through the
 command guard as ``policy_node`` does (:mod:`origami_ros.safety_shield`; ``--no-guard``: the
@@ -60,12 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--no-guard', action='store_true',
                     help='the policy alone, without the command guard (shield and corrector of '
                          'config/safety_shield.yaml, on by default as in policy_node)')
+    ap.add_argument('--arm-draws', type=int, default=1,
+                    help='--robustness, any-goal checkpoints: arms each goal meets per '
+                         'perturbed level (draw k seeded seed + level + 100 k; default 1)')
     ap.add_argument('--goals', type=int, default=32,
                     help='--robustness, any-goal checkpoints: held-out goals planned (seed 2); '
                          'the planner-feasible ones are the episodes of every level')
     args = ap.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         ap.error('--episodes must be >= 1')
+    if args.arm_draws < 1:
+        ap.error('--arm-draws must be >= 1')
     if args.robustness:
         return _robustness(args)
     if len(args.checkpoint) != 1:
@@ -109,7 +115,8 @@ def _robustness(args) -> int:
             return 2
         plans = held_out_plans(policy.task, args.goals, n_modules=policy.n_modules) \
             if policy.design.get('any_goal') else None
-        rows = robustness_with_guard(policy, args.episodes or 32, args.seed, plans=plans)
+        rows = robustness_with_guard(policy, args.episodes or 32, args.seed, plans=plans,
+                                     arm_draws=args.arm_draws)
         results[str(c)] = rows['policy']
         results[f'{c} + guard'] = rows['policy + guard']
     write_report(results, Path(args.out))

@@ -165,6 +165,8 @@ def add_robustness_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--goals', type=int, default=32,
                    help='any-goal checkpoints: held-out goals planned (seed 2); the '
                         'planner-feasible ones are the episodes of every level')
+    p.add_argument('--arm-draws', type=int, default=1,
+                   help='any-goal checkpoints: arms each goal meets per perturbed level')
     p.add_argument('--out', required=True)
 
 
@@ -177,6 +179,9 @@ def run_robustness(args) -> int:
     """
     from origami_ros import robustness as rb  # noqa: PLC0415 - lazy (model, envs, torch)
 
+    if args.arm_draws < 1:
+        print(f'origami-paper robustness: --arm-draws must be >= 1, got {args.arm_draws}')
+        return 2
     root = Path(args.checkpoints)
     found = list(find_checkpoints(root, any_goal=True)) if root.is_dir() else []
     if not found:
@@ -187,7 +192,8 @@ def run_robustness(args) -> int:
         policy = load_policy(path)
         plans = rb.held_out_plans(task, args.goals, n_modules=policy.n_modules) \
             if policy.design.get('any_goal') else None
-        rows = rb.robustness_with_guard(policy, args.episodes, args.seed, plans=plans)
+        rows = rb.robustness_with_guard(policy, args.episodes, args.seed, plans=plans,
+                                        arm_draws=args.arm_draws)
         results[f'{task}/{design}'] = rows['policy']
         results[f'{task}/{design} + guard'] = rows['policy + guard']
         rb.write_report(results, Path(args.out))       # after each checkpoint: progress kept
