@@ -22,7 +22,11 @@ each step is judged by the measured error it gave: one that did not reduce it is
 the step bound halves, one that did doubles it (up to ``step_limit_mm``), and below
 ``min_step_mm`` the best command is held, so the approach never ends further from the goal
 than the best point it measured. The step is scaled down as a whole so no tendon moves more
-than the bound (at most ``step_limit_mm``), then kept in ``[0, d_max]``; inside
+than the bound (at most ``step_limit_mm``), then kept in ``[0, d_max]``; a tendon that the
+step would push past a limit (a stalled one pulling, a slack one releasing, one at 0 or
+``d_max`` leaving the range) is left out and the step solved again with the others (an active
+set: the clipped full step need not reduce the error, and at a range end it held an arm
+3.7 mm short of a 1.1 mm bounded optimum, issue 11); inside
 ``deadband_mm`` it holds. The per-arm state of an approach starts afresh when the goal
 changes or the current command is not what the guard sent last (a new episode). Where no
 tendon moves the tip to first order (``J = 0``: every chord on a bound, e.g. the straight arm) the
