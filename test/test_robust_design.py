@@ -19,6 +19,7 @@ from scipy.optimize import least_squares
 
 from origami_ros.design import load_library, plan_reach, waypoint_path
 from origami_ros.design.planner import scenario_scores
+from origami_ros.envs.collision import in_collision
 from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
@@ -42,16 +43,19 @@ def wide(fm):
     return ForwardModel(5, params=replace(fm.params, s_min=lo, s_max=hi))
 
 
-def reachable_by_commands(model, S, goal, d0) -> float:
+def reachable_by_commands(model, S, goal, d0, return_command: bool = False):
     """Closest approach to ``goal`` over the tendon commands alone, design ``S`` fixed (mm).
 
     Generic bounded least squares (finite differences); every evaluation solves the arm from
-    the straight arm along the straight path to the command.
+    the straight arm along the straight path to the command. With ``return_command`` also the
+    command it ends at.
     """
     def res(d):
         return model.solve(d, S).tip_position - goal
     r = least_squares(res, np.clip(d0, 0.0, 170.0), bounds=(0.0, 170.0), diff_step=1e-3,
                       xtol=1e-10, ftol=1e-10, max_nfev=80)
+    if return_command:
+        return float(np.linalg.norm(r.fun)), r.x
     return float(np.linalg.norm(r.fun))
 
 
@@ -171,7 +175,8 @@ def test_scenario_choice_picks_a_design_that_stays_reachable(fm, wide):
     candidate's.
     """
     g = load_task('one_obstacle').goal_region.sample(np.random.default_rng(2), 32)[25]
-    chosen = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm, **ROBUST)
+    chosen = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm,
+                        design_search_s=0.0, **ROBUST)          # the choice alone
     first = plan_reach(g, 'one_obstacle', seed=2, time_limit_s=20.0, model=fm, scenarios=0,
                        **ROBUST)
     assert chosen.feasible and first.feasible and chosen.stats['robust']
@@ -188,3 +193,47 @@ def test_scenario_choice_picks_a_design_that_stays_reachable(fm, wide):
             near[name] += dist < 3.0
     # (one run: 13 of 16 against 8 of 16)
     assert near['chosen'] >= 0.75 * n_arms and near['chosen'] >= near['first'] + 3, near
+
+
+def test_design_search_finds_a_design_that_stays_reachable(fm, wide):
+    """The design search replaces a fragile plan by one the commands still reach.
+
+    Held-out goal 11 of ``two_obstacles`` (seed 2): the stages before the design search end
+    with a design that scored 0.12 (0.00 on 32 other arms). On arms 10 % / 0.05 off the design
+    (not the planner's draws), the commands alone (scipy least squares, fresh solves) reach the
+    design search's plan within 3 mm on at least 75 % of them, and on clearly more of them than
+    the plan without it.
+    """
+    g = load_task('two_obstacles').goal_region.sample(np.random.default_rng(2), 64)[11]
+    searched = plan_reach(g, 'two_obstacles', seed=13, time_limit_s=20.0, model=fm)
+    before = plan_reach(g, 'two_obstacles', seed=13, time_limit_s=20.0, model=fm,
+                        design_search_s=0.0)
+    assert searched.feasible and before.feasible
+    assert before.stats['scenario_score'] < 0.75 and 'design-search' not in before.stats['stages']
+    assert searched.method == 'design-search'
+    assert searched.stats['scenario_score'] > before.stats['scenario_score']
+    assert searched.min_clearance_mm > before.min_clearance_mm - 1e-9 or \
+        searched.min_clearance_mm > 0.5
+    spec = load_task('two_obstacles')
+    rng = np.random.default_rng(17)
+    n_arms = 12
+    near = {'searched': 0, 'before': 0}
+    for _ in range(n_arms):
+        f = 1.0 + rng.uniform(-REL, REL, 15)
+        a = rng.uniform(-0.05, 0.05, 15)
+        for name, p in (('searched', searched), ('before', before)):
+            S = np.clip(p.stiffness * f + a, *TRUE_STIFFNESS_RANGE)
+            dist, d = reachable_by_commands(wide, S, p.goal_mm, p.tendon_path[-1],
+                                            return_command=True)
+            # ... and the arm there clear of the walls (the collision test of the envs)
+            free = not in_collision(wide.solve(d, S).plate_poses[None], spec.obstacles,
+                                    clearance=wide.params.clearance)[0]
+            near[name] += (dist < 3.0) and free
+    # (one run: 11 of 12 against 3 of 12)
+    assert near['searched'] >= 0.75 * n_arms and near['searched'] >= near['before'] + 4, near
+
+
+@pytest.mark.parametrize('bad', [-1.0, np.nan])
+def test_bad_design_search_time_is_refused(bad):
+    with pytest.raises(ValueError, match='design_search_s'):
+        plan_reach([-50.0, 0.0, 50.0], 'reach', design_search_s=bad)

@@ -84,7 +84,22 @@ converged ones (not simply the closest) becomes the plan and the continuation's 
 on 64 held-out ``one_obstacle`` goals the plain candidates of one goal scored 0.12-0.50, and
 the closest, the older choice, 0.12). ``scenarios=0`` restores the first converged candidate
 and the closest plain one.
+
+Design search
+-------------
+Even the best-scored start can be fragile: for held-out ``two_obstacles`` goals the plans of
+the stages above scored 0.00-0.19 on 32 fresh perturbed arms, and a CMA-ES over the design
+alone (its command re-polished on the nominal model for every candidate, the candidates
+ranked by :func:`scenario_scores`) found designs scoring 0.75-0.94 on the same 32 arms (it
+never saw them) for two of six such goals within about 5 s, and nothing better for the goals at
+the end of the tendon range. So a plan whose score is below ``SCENARIO_GOOD`` gets
+``design_search_s`` (``DESIGN_SEARCH_S``, 6 s, within the time limit) of CMA-ES
+(``DESIGN_SEARCH_POP`` designs a generation, initial step ``DESIGN_SEARCH_SIGMA`` of the
+half-range, started at its design), stopping at a perfect score; the best-scored candidate
+replaces the plan (``method`` ``design-search``) only if it scores higher and is feasible with
+the same clearance. Robust goals never pay for it; fragile ones take up to about 6 s more.
 """
+
 from __future__ import annotations
 
 import time
@@ -132,6 +147,9 @@ SCENARIO_CANDIDATES = 3
 SCENARIO_SCORED = 6       # the converged candidates closest to the goal that are scored
 SCENARIO_GOOD = 0.75      # a best score below this tries the next-nearest starts, ...
 SCENARIO_ROUNDS = 2       # ... up to this many rounds of ROBUST_STARTS starts in all
+DESIGN_SEARCH_S = 6.0     # a plan scored below SCENARIO_GOOD: CMA-ES on its design, this long
+DESIGN_SEARCH_SIGMA = 0.3  # its initial step, in the design range scaled to [-1, 1]
+DESIGN_SEARCH_POP = 12
 
 
 @dataclass
@@ -153,7 +171,8 @@ class ReachPlan:
         closest_tip: (3,) the closest collision-free tip found (for an infeasible goal the
             closest reachable point the search saw; equals ``final_tip`` when feasible).
         solve_s: wall-clock planning time, s.
-        method: how the plan was found (``robust``, ``robust-waypoint``, ``library``,
+        method: how the plan was found (``robust``, ``robust-waypoint``, ``design-search``,
+            ``library``,
             ``waypoint``, ``cma``, or ``none``).
     """
 
@@ -342,7 +361,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                force_margin: float = FORCE_MARGIN,
                clearance_margin_mm: float = CLEARANCE_MARGIN_MM,
                scenarios: int = SCENARIOS,
-               plain_clearance_mm: float = PLAIN_CLEARANCE_MM) -> ReachPlan:
+               plain_clearance_mm: float = PLAIN_CLEARANCE_MM,
+               design_search_s: float = DESIGN_SEARCH_S) -> ReachPlan:
     """A stiffness and a collision-free quasi-static tendon path that reach ``goal_mm``.
 
     Args:
@@ -366,6 +386,9 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         plain_clearance_mm: the plain stages (1-4): every step of the path keeps more than
             this beyond the collision clearance, mm (default ``PLAIN_CLEARANCE_MM``, the
             guard's shield margin; module docstring).
+        design_search_s: a plan whose scenario score is below ``SCENARIO_GOOD``: seconds of
+            CMA-ES on its design for a better-scored one (module docstring, "Design search";
+            within the time limit; 0: none).
         scenarios: robust stage: perturbed arms each converged candidate is scored on
             (:func:`scenario_scores`; module docstring, "Scenario-robust choice"); 0: the
             first converged candidate.
@@ -391,6 +414,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         raise ValueError(f'scenarios must be a whole number >= 0, got {scenarios!r}')
     if not (np.isfinite(clearance_margin_mm) and clearance_margin_mm >= 0.0):
         raise ValueError(f'clearance_margin_mm must be >= 0 mm, got {clearance_margin_mm!r}')
+    if not (np.isfinite(design_search_s) and design_search_s >= 0.0):
+        raise ValueError(f'design_search_s must be >= 0 s, got {design_search_s!r}')
     if not (np.isfinite(plain_clearance_mm) and plain_clearance_mm >= 0.0):
         raise ValueError(f'plain_clearance_mm must be >= 0 mm, got {plain_clearance_mm!r}')
     model = model or ForwardModel(n_modules=spec.n_modules)
@@ -406,7 +431,8 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                                 t0 + ROBUST_TIME_SHARE * float(time_limit_s), force_margin,
                                 clearance_margin_mm, seed=seed, scenarios=scenarios)
         if robust is not None:
-            return _result(robust, spec, goal, t0, stage_tried)
+            return _finish(robust, spec, goal, t0, stage_tried, seed, scenarios, design_search_s,
+                           t0 + float(time_limit_s))
     search = _Search(goal, spec, model, t0 + float(time_limit_s), plain_clearance_mm)
     robust_wanted = force_margin > 0.0 or clearance_margin_mm > 0.0
     if library is not None and len(library):
@@ -433,8 +459,10 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                                max(force_margin, CONTINUATION_STEP), clearance_margin_mm)
         if robust is not None:
             robust.n_sims += search.n_sims
-            return _result(robust, spec, goal, t0, stage_tried)
-    return _result(search, spec, goal, t0, stage_tried)
+            return _finish(robust, spec, goal, t0, stage_tried, seed, scenarios, design_search_s,
+                           t0 + float(time_limit_s))
+    return _finish(search, spec, goal, t0, stage_tried, seed, scenarios, design_search_s,
+                   t0 + float(time_limit_s))
 
 
 def _force_margin(model: ForwardModel, S: np.ndarray, path: np.ndarray) -> float:
@@ -710,6 +738,77 @@ def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, dea
         _, S, path, _, mc, _ = ws.best
         D = path[-1]
     return out
+
+
+def _finish(search: _Search, spec: TaskSpec, goal, t0: float, stages, seed: int,
+            scenarios: int, budget_s: float, deadline: float) -> ReachPlan:
+    """The plan of ``search``, after the design search when its score is low (module docstring)."""
+    if search.best is not None and scenarios > 0 and budget_s > 0.0 \
+            and time.perf_counter() < deadline:
+        if _design_search(search, seed, scenarios, budget_s, deadline):
+            stages = [*stages, 'design-search']
+    return _result(search, spec, goal, t0, stages)
+
+
+def _design_search(search: _Search, seed: int, scenarios: int, budget_s: float,
+                   deadline: float) -> bool:
+    """CMA-ES on the design of a fragile plan for a better scenario score (module docstring).
+
+    Each candidate design keeps the plan's final command as the start of a Levenberg-Marquardt
+    polish of ``D`` alone on the nominal model (straight path, the search's clearance); the
+    candidates within ``SCENARIO_TOL_MM`` are scored with :func:`scenario_scores` (the others are
+    ranked by their distance), and the best-scored one replaces the plan if it scores higher.
+
+    Returns:
+        True when the plan was replaced.
+    """
+    _, S0, path0, _, _, _ = search.best
+    spec, model, goal = search.task, search.model, search.goal
+    D0 = path0[-1]
+    if search.scenario_score is None:
+        search.scenario_score = float(scenario_scores(model, S0[None], D0[None], goal, spec,
+                                                      seed, n=scenarios)[0])
+    if search.scenario_score >= SCENARIO_GOOD:
+        return False
+    end = min(deadline, time.perf_counter() + budget_s)
+    p = model.params
+    mid, half = 0.5 * (p.s_min + p.s_max), 0.5 * (p.s_max - p.s_min)
+    x0 = (S0 - mid) / half
+    es = cma.CMAEvolutionStrategy(np.zeros(model.n_stiffness), DESIGN_SEARCH_SIGMA,
+                                  {'popsize': DESIGN_SEARCH_POP, 'seed': seed + 1,
+                                   'verbose': -9, 'bounds': [-1.0, 1.0]})
+    best = None                                    # (score, S, D)
+    while time.perf_counter() < end and not es.stop():
+        X = np.asarray(es.ask())
+        S = np.clip(mid + half * np.clip(x0 + X, -1.0, 1.0), p.s_min, p.s_max)
+        ws = _Search(goal, spec, model, end, search.min_clearance_mm)
+        ws.need = len(S)                           # polish every candidate
+        S_r, D_r, dist = ws.refine(S, np.repeat(D0[None], len(S), axis=0), 'design-search',
+                                   free_s=False)
+        search.n_sims += ws.n_sims
+        ok = np.isfinite(dist) & (dist < SCENARIO_TOL_MM)
+        score = np.full(len(S), -1.0)
+        if ok.any():
+            score[ok] = scenario_scores(model, S_r[ok], D_r[ok], goal, spec, seed, n=scenarios)
+        es.tell(list(X), list(-score + np.where(ok, 0.0, np.minimum(np.nan_to_num(
+            dist, nan=100.0, posinf=100.0), 100.0) / 100.0)))
+        i = int(np.argmax(score))
+        if ok[i] and (best is None or score[i] > best[0]):
+            best = (float(score[i]), S_r[i].copy(), D_r[i].copy())
+            if best[0] >= 1.0:
+                break
+    if best is None or best[0] <= search.scenario_score:
+        return False
+    path = waypoint_path(best[2])
+    eq, mc, conv = simulate_paths(model, best[1][None], path[None], spec.obstacles,
+                                  p.clearance)
+    d = float(np.linalg.norm(eq.tip_position[0] - goal))
+    if not (conv[0] and mc[0] > search.min_clearance_mm and d < spec.success_mm):
+        return False
+    search.best = (d, best[1], path, eq.tip_position[0].copy(), float(mc[0]), 'design-search')
+    search.scenario_score = best[0]
+    search.force_margin = None
+    return True
 
 
 def _result(search: _Search, spec: TaskSpec, goal, t0: float, stages) -> ReachPlan:
