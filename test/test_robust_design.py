@@ -14,8 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from design_helpers import replay
-from scipy.optimize import least_squares
+from design_helpers import reachable_by_commands, replay
 
 from origami_ros.design import load_library, plan_reach, waypoint_path
 from origami_ros.design.planner import scenario_scores
@@ -41,22 +40,6 @@ def wide(fm):
     """The physics of a perturbed arm (stiffness may leave the design range)."""
     lo, hi = TRUE_STIFFNESS_RANGE
     return ForwardModel(5, params=replace(fm.params, s_min=lo, s_max=hi))
-
-
-def reachable_by_commands(model, S, goal, d0, return_command: bool = False):
-    """Closest approach to ``goal`` over the tendon commands alone, design ``S`` fixed (mm).
-
-    Generic bounded least squares (finite differences); every evaluation solves the arm from
-    the straight arm along the straight path to the command. With ``return_command`` also the
-    command it ends at.
-    """
-    def res(d):
-        return model.solve(d, S).tip_position - goal
-    r = least_squares(res, np.clip(d0, 0.0, 170.0), bounds=(0.0, 170.0), diff_step=1e-3,
-                      xtol=1e-10, ftol=1e-10, max_nfev=80)
-    if return_command:
-        return float(np.linalg.norm(r.fun)), r.x
-    return float(np.linalg.norm(r.fun))
 
 
 def region_goals(task: str, n: int, seed: int) -> np.ndarray:
@@ -165,6 +148,29 @@ def test_scenario_scores_bounds(fm):
     np.testing.assert_array_equal(a, b)
 
 
+def reached_on_perturbed_arms(wide, plans: dict, n_arms: int, obstacles=None) -> dict:
+    """On how many of ``n_arms`` seeded arms the commands alone reach each plan's goal.
+
+    The arms are 10 % / 0.05 off each plan's design (the same draws for every plan); an arm
+    counts when the tip gets within 3 mm, and with ``obstacles`` only if the arm there is also
+    clear of them (the collision test of the envs).
+    """
+    rng = np.random.default_rng(17)
+    near = dict.fromkeys(plans, 0)
+    for _ in range(n_arms):
+        f = 1.0 + rng.uniform(-REL, REL, 15)
+        a = rng.uniform(-0.05, 0.05, 15)
+        for name, p in plans.items():
+            S = np.clip(p.stiffness * f + a, *TRUE_STIFFNESS_RANGE)
+            dist, d = reachable_by_commands(wide, S, p.goal_mm, p.tendon_path[-1],
+                                            return_command=True)
+            free = obstacles is None or not in_collision(
+                wide.solve(d, S).plate_poses[None], obstacles,
+                clearance=wide.params.clearance)[0]
+            near[name] += bool(dist < 3.0 and free)
+    return near
+
+
 def test_scenario_choice_picks_a_design_that_stays_reachable(fm, wide):
     """The scenario choice gives a design the commands still reach on perturbed arms.
 
@@ -181,16 +187,8 @@ def test_scenario_choice_picks_a_design_that_stays_reachable(fm, wide):
                        **ROBUST)
     assert chosen.feasible and first.feasible and chosen.stats['robust']
     assert first.stats['scenario_score'] is None and chosen.stats['scenario_score'] >= 0.5
-    rng = np.random.default_rng(17)
     n_arms = 16
-    near = {'chosen': 0, 'first': 0}
-    for _ in range(n_arms):
-        f = 1.0 + rng.uniform(-REL, REL, 15)
-        a = rng.uniform(-0.05, 0.05, 15)
-        for name, p in (('chosen', chosen), ('first', first)):
-            dist = reachable_by_commands(wide, np.clip(p.stiffness * f + a, *TRUE_STIFFNESS_RANGE),
-                                         p.goal_mm, p.tendon_path[-1])
-            near[name] += dist < 3.0
+    near = reached_on_perturbed_arms(wide, {'chosen': chosen, 'first': first}, n_arms)
     # (one run: 13 of 16 against 8 of 16)
     assert near['chosen'] >= 0.75 * n_arms and near['chosen'] >= near['first'] + 3, near
 
@@ -214,21 +212,9 @@ def test_design_search_finds_a_design_that_stays_reachable(fm, wide):
     assert searched.stats['scenario_score'] > before.stats['scenario_score']
     assert searched.min_clearance_mm > before.min_clearance_mm - 1e-9 or \
         searched.min_clearance_mm > 0.5
-    spec = load_task('two_obstacles')
-    rng = np.random.default_rng(17)
     n_arms = 12
-    near = {'searched': 0, 'before': 0}
-    for _ in range(n_arms):
-        f = 1.0 + rng.uniform(-REL, REL, 15)
-        a = rng.uniform(-0.05, 0.05, 15)
-        for name, p in (('searched', searched), ('before', before)):
-            S = np.clip(p.stiffness * f + a, *TRUE_STIFFNESS_RANGE)
-            dist, d = reachable_by_commands(wide, S, p.goal_mm, p.tendon_path[-1],
-                                            return_command=True)
-            # ... and the arm there clear of the walls (the collision test of the envs)
-            free = not in_collision(wide.solve(d, S).plate_poses[None], spec.obstacles,
-                                    clearance=wide.params.clearance)[0]
-            near[name] += (dist < 3.0) and free
+    near = reached_on_perturbed_arms(wide, {'searched': searched, 'before': before}, n_arms,
+                                     obstacles=load_task('two_obstacles').obstacles)
     # (one run: 11 of 12 against 3 of 12)
     assert near['searched'] >= 0.75 * n_arms and near['searched'] >= near['before'] + 4, near
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
+from design_helpers import reachable_by_commands
 
 from origami_ros.control import PolicyController
 from origami_ros.design.library import load_library
@@ -456,13 +456,6 @@ def test_a_step_through_a_stalled_tendons_excess_is_not_undone(model):
 
 
 
-def _bounded_optimum(model, S, goal, d0):
-    """Slow reference: the command in [0, d_max]^3 closest to the goal (scipy, numeric)."""
-    r = least_squares(lambda d: model.solve(d, S).tip_position - goal, d0,
-                      bounds=(np.zeros(3), np.full(3, D_MAX)), diff_step=1e-4, xtol=1e-10)
-    return float(np.linalg.norm(r.fun))
-
-
 def test_corrector_reaches_the_bounded_optimum_with_a_tendon_at_zero():
     """The corrector ends at the bounded optimum with tendon 3 held at D = 0.
 
@@ -492,7 +485,9 @@ def test_corrector_reaches_the_bounded_optimum_with_a_tendon_at_zero():
         assert 0.0 <= d.min() and d.max() <= D_MAX
         true = phys.solve(d, S_true, start=true)
     err = np.linalg.norm(true.tip_position - goal)
-    best = _bounded_optimum(phys, S_true, goal, d)
+    # slow reference: the command in [0, d_max]^3 closest to the goal (scipy, numeric)
+    best = reachable_by_commands(phys, S_true, goal, d, diff_step=1e-4, ftol=1e-8,
+                                 max_nfev=None)
     assert err0 > 3.0 and best < 3.0
     assert d[2] == 0.0
     assert err < best + 0.1, (err0, err, best, d)
