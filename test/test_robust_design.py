@@ -203,7 +203,11 @@ def test_design_search_finds_a_design_that_stays_reachable(fm, wide):
     the plan without it.
     """
     g = load_task('two_obstacles').goal_region.sample(np.random.default_rng(2), 64)[11]
-    searched = plan_reach(g, 'two_obstacles', seed=13, time_limit_s=20.0, model=fm)
+    # a budget well beyond the few seconds the search needs: it stops at a perfect score,
+    # and its seeded CMA-ES then gives the same design whatever the machine's load (with the
+    # default 6 s a loaded machine cut it short: 5 of 12 arms in one clean-clone run)
+    searched = plan_reach(g, 'two_obstacles', seed=13, time_limit_s=60.0, model=fm,
+                          design_search_s=40.0)
     before = plan_reach(g, 'two_obstacles', seed=13, time_limit_s=20.0, model=fm,
                         design_search_s=0.0)
     assert searched.feasible and before.feasible
