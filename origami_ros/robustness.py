@@ -70,7 +70,11 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
 
     Returns:
         One row per level: ``level``, ``kind``, ``size``, ``episodes``, ``success_rate``,
-        ``collision_rate``, ``final_distance_median_mm``, ``final_distance_p90_mm``.
+        ``collision_rate``, ``final_distance_median_mm``, ``final_distance_p90_mm``; an
+        any-goal checkpoint's rows also split the success by the planner's rating of the goal
+        before the arm moved (:attr:`~origami_ros.design.planner.ReachPlan.rated_robust`):
+        ``rated_robust_episodes`` and ``success_rate_rated_robust`` /
+        ``success_rate_rated_fragile`` (None where a group is empty).
     """
     any_goal = policy.obs_size != observation_size(policy.n_modules)
     if any_goal and not plans:
@@ -79,6 +83,7 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
     if int(arm_draws) != arm_draws or arm_draws < 1:
         raise ValueError(f'arm_draws must be a whole number >= 1, got {arm_draws!r}')
     spec = load_task(policy.task, n_modules=policy.n_modules)
+    robust_rated = np.array([p.rated_robust for p in plans]) if any_goal else None
     rows = []
     for i, (label, kind, size, rnd) in enumerate(LEVELS):
         if any_goal:
@@ -88,17 +93,29 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
             r = {key: np.concatenate([d[key] for d in draws])
                  for key in ('final_distance_mm', 'success', 'collided')}
             n = len(r['success'])
+            rated = np.tile(robust_rated, len(draws))
         else:
             n = 1 if rnd is None else int(episodes)
             r = evaluate_batch(policy.act, spec, policy.stiffness, n, randomisation=rnd,
                                seed=seed + i, guard=guard)
         d = r['final_distance_mm']
-        rows.append({'level': label, 'kind': kind, 'size': size, 'episodes': n,
-                     'success_rate': float(r['success'].mean()),
-                     'collision_rate': float(r['collided'].mean()),
-                     'final_distance_median_mm': float(np.median(d)),
-                     'final_distance_p90_mm': float(np.percentile(d, 90))})
+        row = {'level': label, 'kind': kind, 'size': size, 'episodes': n,
+               'success_rate': float(r['success'].mean()),
+               'collision_rate': float(r['collided'].mean()),
+               'final_distance_median_mm': float(np.median(d)),
+               'final_distance_p90_mm': float(np.percentile(d, 90))}
+        if any_goal:
+            row.update(_by_rating(r['success'], rated))
+        rows.append(row)
     return rows
+
+
+def _by_rating(success: np.ndarray, rated: np.ndarray) -> dict:
+    """Success split by the planner's rating of each episode's goal (None: no such goal)."""
+    return {'rated_robust_episodes': int(rated.sum()),
+            'success_rate_rated_robust': float(success[rated].mean()) if rated.any() else None,
+            'success_rate_rated_fragile': (float(success[~rated].mean()) if (~rated).any()
+                                           else None)}
 
 
 def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5) -> list:
@@ -169,6 +186,22 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
     lines.append('Cells: success / median final distance / episodes with a collision. '
                  '"+ guard": the same arms with the command guard (origami_ros/safety_shield.py, '
                  'config/safety_shield.yaml).')
+    rated = {name: rows for name, rows in results.items() if 'rated_robust_episodes' in rows[0]}
+    if rated:
+        lines += ['', ('Any-goal checkpoints, success by the planner\'s rating of the goal '
+                       'before the arm moved (ReachPlan.rated_robust: scenario score >= 0.75; '
+                       'policy_node warns on a goal rated fragile):'), '',
+                  '| checkpoint | goals rated robust | ' + ' | '.join(labels) + ' |',
+                  '|---|---|' + '---|' * len(labels)]
+
+        def pct(v):
+            return '–' if v is None else f'{100 * v:.1f} %'
+        for name, rows in rated.items():
+            share = rows[0]['rated_robust_episodes'] / rows[0]['episodes']
+            cells = [f"{pct(r['success_rate_rated_robust'])} / "
+                     f"{pct(r['success_rate_rated_fragile'])}" for r in rows]
+            lines.append(f'| {name} | {100 * share:.0f} % | ' + ' | '.join(cells) + ' |')
+        lines += ['', 'Cells: success on the goals rated robust / on those rated fragile.']
     write_text(out / 'robustness.md', '\n'.join(lines) + '\n')
     # the plot: checkpoints that succeed on the exact arm (with or without the guard), each
     # policy and its "+ guard" run in one colour (solid / dashed); the table has them all

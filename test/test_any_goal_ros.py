@@ -21,6 +21,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from origami_ros.design.planner import SCENARIO_GOOD
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.nodes.policy_node import QOS_STATUS
 from origami_ros.paths import default_checkpoint
@@ -102,8 +103,12 @@ def test_two_goals_in_a_row_follow_the_order(rig):
         assert seq == ['planning', 'releasing', 'heating', 'driving', 'done'], seq
         # exactly one new target, the planned stiffness, sent after the release
         assert len(rig['targets']) == n_targets + 1
-        planned = next(s for s in _statuses(rig, t_sent)
-                       if s['status'] == 'releasing')['stiffness']
+        rec = next(s for s in _statuses(rig, t_sent) if s['status'] == 'releasing')
+        planned = rec['stiffness']
+        # the planner's rating travels with the plan (rated robust only with a good score)
+        assert isinstance(rec['rated_robust'], bool)
+        assert rec['rated_robust'] == (rec['scenario_score'] is not None
+                                       and rec['scenario_score'] >= SCENARIO_GOOD)
         np.testing.assert_allclose(rig['targets'].last.data, planned, atol=1e-4)
         assert np.all(np.isfinite(done['final_tip_mm']))
         assert done['final_distance_mm'] == pytest.approx(

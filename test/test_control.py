@@ -410,12 +410,15 @@ def test_goal_flow_records_what_the_node_publishes():
     class Plan:
         feasible, stiffness, solve_s = True, np.full(15, 1.23456), 0.4567
         closest_tip, final_distance_mm = np.array([1.0, 2.0, 3.0]), 0.5
+        stats, rated_robust = {'scenario_score': 0.6254}, False
     f = GoalFlow()
     gid = f.new_goal([10.0, 0.0, 50.0])
     rec = f.status('planning')
     assert rec == {'goal_id': gid, 'status': 'planning', 'goal_mm': [10.0, 0.0, 50.0]}
     assert f.planned(gid, Plan()) == 'accepted'
-    assert f.planned_fields('accepted', Plan()) == {'plan_s': 0.457, 'stiffness': [1.2346] * 15}
+    assert f.planned_fields('accepted', Plan()) == {'plan_s': 0.457, 'stiffness': [1.2346] * 15,
+                                                    'scenario_score': 0.625,
+                                                    'rated_robust': False}
     assert f.planned_fields('refused', Plan())['closest_tip_mm'] == [1.0, 2.0, 3.0]
     assert f.target_met(np.full(15, 1.25), 0.02) and not f.target_met(np.full(15, 1.3), 0.02)
     assert not f.target_met(None, 0.02)

@@ -10,7 +10,7 @@ import pytest
 from design_helpers import replay
 
 from origami_ros.design import check_path, load_library, plan_reach, simulate_paths, waypoint_path
-from origami_ros.design.planner import PLAIN_CLEARANCE_MM
+from origami_ros.design.planner import PLAIN_CLEARANCE_MM, SCENARIO_GOOD, ReachPlan
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
@@ -149,3 +149,19 @@ def test_plain_plans_keep_at_least_the_shipped_shield_margin():
     from origami_ros.safety_shield import load_guard_settings  # noqa: PLC0415
     shield, _ = load_guard_settings()
     assert shield is not None and PLAIN_CLEARANCE_MM >= shield.margin_mm
+
+
+def test_rated_robust_needs_a_feasible_plan_with_a_good_score():
+    """ReachPlan.rated_robust: feasible and scenario score >= SCENARIO_GOOD, else False."""
+    z = np.zeros(3)
+
+    def plan(feasible, **stats):
+        return ReachPlan(goal_mm=z, task='reach', stiffness=np.ones(15),
+                         tendon_path=np.zeros((1, 3)), final_tip=z, final_distance_mm=0.0,
+                         min_clearance_mm=np.inf, feasible=feasible, closest_tip=z,
+                         solve_s=0.0, stats=stats)
+    assert plan(True, scenario_score=SCENARIO_GOOD).rated_robust
+    assert not plan(True, scenario_score=SCENARIO_GOOD - 0.01).rated_robust
+    assert not plan(True, scenario_score=None).rated_robust
+    assert not plan(True).rated_robust
+    assert not plan(False, scenario_score=1.0).rated_robust

@@ -4,10 +4,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from origami_ros.cli.evaluate import main
 from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.design.rollout import run_policy
+from origami_ros.envs.tasks import load_task
 from origami_ros.evaluation import run_episode
 from origami_ros.robustness import (
     ARM_DRAW_SEED_STRIDE,
@@ -59,3 +62,26 @@ def test_any_goal_arm_draws_are_seeded_draws_of_the_same_plans():
         assert r2['collision_rate'] == (r0['collision_rate'] + r1['collision_rate']) / 2
     with pytest.raises(ValueError, match='arm_draws'):
         robustness(policy, plans=plans, arm_draws=0)
+
+
+def test_any_goal_success_is_split_by_the_planners_rating():
+    """The rated-robust / fragile split counts each goal's episodes in its own group."""
+    policy = load_policy(ANY_GOAL)
+    spec = load_task('reach')
+    plans = held_out_plans('reach', 3)
+    # rate the first goal fragile by hand (the reach goals are all rated robust)
+    plans[0].stats['scenario_score'] = 0.5
+    assert [p.rated_robust for p in plans] == [False, True, True]
+    rows = robustness(policy, seed=0, plans=plans, arm_draws=2)
+    names = [lv[0] for lv in LEVELS]
+    for label in ('exact', '±0.05 abs', '±10 %'):
+        i = names.index(label)
+        r = rows[i]
+        rnd = LEVELS[i][3]
+        ok = np.array([run_policy(policy, plans, spec, randomisation=rnd,
+                                  seed=i + ARM_DRAW_SEED_STRIDE * k)['success']
+                       for k in range(1 if rnd is None else 2)])      # (draws, goals)
+        assert r['rated_robust_episodes'] == 2 * len(ok)
+        assert r['success_rate_rated_fragile'] == pytest.approx(ok[:, 0].mean())
+        assert r['success_rate_rated_robust'] == pytest.approx(ok[:, 1:].mean())
+        assert r['success_rate'] == pytest.approx(ok.mean())

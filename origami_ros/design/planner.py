@@ -189,6 +189,20 @@ class ReachPlan:
     method: str = 'library'
     stats: dict = field(default_factory=dict)
 
+    @property
+    def rated_robust(self) -> bool:
+        """Whether the planner rates the goal robust: feasible, score >= ``SCENARIO_GOOD``.
+
+        The scenario score (:func:`scenario_scores`: the share of perturbed arms, stiffness off
+        the design by the training randomisation's ±10 % and ±0.05, on which the commands alone
+        still reach the goal) is known before the arm moves, so a goal rated fragile can be
+        announced as one a real arm may miss (``policy_node`` warns; issue 11: on 62 held-out
+        ``two_obstacles`` goals × 4 arms at ±0.05, 12 of the 15 misses were on the 10 goals
+        rated fragile). A plan without a score (``scenarios=0``) is not rated robust.
+        """
+        score = self.stats.get('scenario_score')
+        return bool(self.feasible and score is not None and score >= SCENARIO_GOOD)
+
     def to_dict(self) -> dict:
         """JSON-ready dict (lists of floats)."""
         out = {}

@@ -264,14 +264,20 @@ class GoalFlow:
 
         Returns:
             ``refused``: the closest reachable tip and its distance, mm, and the planning time;
-            ``accepted``: the planning time and the plan's stiffness.
+            ``accepted``: the planning time, the plan's stiffness, its ``scenario_score`` (None
+            when not scored) and ``rated_robust``
+            (:attr:`~origami_ros.design.planner.ReachPlan.rated_robust`: false means a real
+            arm a little off the design may miss the goal).
         """
         if outcome == 'refused':
             return {'closest_tip_mm': np.round(plan.closest_tip, 3).tolist(),
                     'closest_distance_mm': round(float(plan.final_distance_mm), 3),
                     'plan_s': round(float(plan.solve_s), 3)}
+        score = plan.stats.get('scenario_score')
         return {'plan_s': round(float(plan.solve_s), 3),
-                'stiffness': np.round(plan.stiffness, 4).tolist()}
+                'stiffness': np.round(plan.stiffness, 4).tolist(),
+                'scenario_score': None if score is None else round(float(score), 3),
+                'rated_robust': bool(plan.rated_robust)}
 
     def target_met(self, stiffness, tolerance: float) -> bool:
         """Whether a measured stiffness (3N,) meets the plan's within ``tolerance``."""

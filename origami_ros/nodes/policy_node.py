@@ -78,8 +78,10 @@ done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``, ``collid
 ``steps``, ``stiffness``, ``plan_s``, ``reason`` (the controller's ``done_reason``) and ``aborted``
 (true unless it is ``max_steps`` or ``collision``: the arm jumped, e.g. a ``/reset``, or
 ``/stiffness_ready`` was lost; published once the tendons are released, ``success`` false);
-``refused`` carries ``closest_tip_mm`` and ``closest_distance_mm``. ``/episode_done`` turns true
-with ``done``.
+``refused`` carries ``closest_tip_mm`` and ``closest_distance_mm``; ``releasing`` carries
+``plan_s``, ``stiffness``, ``scenario_score`` and ``rated_robust`` (false: the planner rates the
+goal fragile, a real arm a little off the design may miss it, and the node warns).
+``/episode_done`` turns true with ``done``.
 
 Holding: when an input is missing or older than ``input_timeout`` the node sends nothing (the arm
 keeps its last command) and does not step, with a rate-limited warning naming the stale input.
@@ -295,6 +297,13 @@ class PolicyNode(OrigamiNode):
                 self.get_logger().info(
                     f'goal {gid}: plan found in {plan.solve_s:.2f} s (final distance '
                     f'{plan.final_distance_mm:.2f} mm); releasing the tendons')
+                if not plan.rated_robust:
+                    score = plan.stats.get('scenario_score')
+                    self.get_logger().warning(
+                        f'goal {gid} is rated fragile: on arms whose stiffness is off the '
+                        f'design by up to ±10 % and ±0.05 the commands reach it on '
+                        f'{"an unknown share" if score is None else f"{100 * score:.0f} %"} '
+                        f'of them (planner scenario score); the real arm may miss it')
                 self._status('releasing', **self.flow.planned_fields(outcome, plan))
 
     def _tick_any_goal(self, now: float) -> None:
