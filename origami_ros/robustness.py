@@ -15,10 +15,12 @@ import os
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from origami_ros.coopt.checkpoint import write_json, write_text
 from origami_ros.design.goal_library import plan_goals
-from origami_ros.design.rollout import run_policy
+from origami_ros.design.rollout import _core_for, run_policy
+from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task, observation_size
 from origami_ros.evaluation import evaluate_batch
@@ -40,10 +42,15 @@ LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
 
 
 ARM_DRAW_SEED_STRIDE = 100   # draw k of level i uses seed + i + ARM_DRAW_SEED_STRIDE * k
+# Why an any-goal episode missed (explain_misses): what any command does on the true arm
+MISS_CAUSES = ('out of reach', 'only near a wall', 'controller')
+PENALTY = 30.0         # residual per mm of clearance short of the penalty's aim (tip error, mm)
+PENALTY_AIM_MM = 0.1   # the penalty aims this far beyond the margin: a penalised optimum sits a
+                       # little short of its aim, and only commands that keep the margin count
 
 
 def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None,
-               arm_draws: int = 1) -> list[dict]:
+               arm_draws: int = 1, explain=()) -> list[dict]:
     """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
 
     A task checkpoint runs its own design toward the task's goal; an any-goal checkpoint runs
@@ -64,9 +71,13 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
             single-draw evaluation), so a level has ``len(plans) * arm_draws`` episodes.
             One draw of 32-64 goals moves a level by 1-3 goals (issue 11), a few draws show
             whether a rate holds. The exact level runs once. Task checkpoints: ``episodes``.
+        explain: any-goal checkpoints: labels of the levels whose misses are explained
+            (:func:`explain_misses`, against the guard's shield margin, 0 without a shield):
+            their rows get ``misses_by_cause`` and ``misses``.
 
     Raises:
-        ValueError: an any-goal checkpoint without ``plans``, or ``arm_draws`` < 1.
+        ValueError: an any-goal checkpoint without ``plans``, ``arm_draws`` < 1, or an
+            unknown level in ``explain``.
 
     Returns:
         One row per level: ``level``, ``kind``, ``size``, ``episodes``, ``success_rate``,
@@ -82,14 +93,20 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
                          'needs plans of held-out goals')
     if int(arm_draws) != arm_draws or arm_draws < 1:
         raise ValueError(f'arm_draws must be a whole number >= 1, got {arm_draws!r}')
+    unknown = set(explain) - {lv[0] for lv in LEVELS}
+    if unknown:
+        raise ValueError(f'explain: unknown levels {sorted(unknown)}; '
+                         f'levels: {[lv[0] for lv in LEVELS]}')
+    margin = guard.shield.margin_mm if guard is not None and guard.shield is not None else 0.0
     spec = load_task(policy.task, n_modules=policy.n_modules)
     robust_rated = np.array([p.rated_robust for p in plans]) if any_goal else None
     rows = []
     for i, (label, kind, size, rnd) in enumerate(LEVELS):
         if any_goal:
-            draws = [run_policy(policy, plans, spec, randomisation=rnd,
-                                seed=seed + i + ARM_DRAW_SEED_STRIDE * k, guard=guard)
+            seeds = [seed + i + ARM_DRAW_SEED_STRIDE * k
                      for k in range(1 if rnd is None else int(arm_draws))]
+            draws = [run_policy(policy, plans, spec, randomisation=rnd, seed=sd, guard=guard)
+                     for sd in seeds]
             r = {key: np.concatenate([d[key] for d in draws])
                  for key in ('final_distance_mm', 'success', 'collided')}
             n = len(r['success'])
@@ -106,8 +123,108 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
                'final_distance_p90_mm': float(np.percentile(d, 90))}
         if any_goal:
             row.update(_by_rating(r['success'], rated))
+            if label in explain:
+                misses = [dict(m, draw=k) for k, (sd, dr) in enumerate(zip(seeds, draws))
+                          for m in explain_misses(dr, _core_for(plans, spec, hint=True,
+                                                                randomisation=rnd, seed=sd),
+                                                  plans, margin)]
+                row['misses_by_cause'] = {c: sum(m['cause'] == c for m in misses)
+                                          for c in MISS_CAUSES}
+                row['misses'] = misses
         rows.append(row)
     return rows
+
+
+def best_commands(core, k: int, starts, margin_mm: float | None) -> tuple[float, float, list]:
+    """Closest tip approach to arm ``k``'s goal over the tendon commands on its true arm.
+
+    A bounded least squares (scipy) on the tip error over the three commands, the design fixed,
+    on arm ``k`` of ``core`` as it really is (true stiffness, force limit, joint stiffness,
+    tendon offset), from each of ``starts``; with ``margin_mm`` the clearance short of it is a
+    penalty and only commands that keep it count. A local search: a command it misses may exist.
+
+    Args:
+        core: a rollout's :class:`~origami_ros.envs.core.ReachCore`.
+        k: the arm.
+        starts: commands (mm) to start from.
+        margin_mm: None: obstacles ignored; else the clearance (mm, beyond the collision
+            clearance) a command must keep.
+
+    Returns:
+        ``(distance mm, its clearance mm, command mm)`` of the best start (``inf``, nan, None:
+        no start ended at a command that keeps the margin).
+    """
+    spec = core.task
+    d_max = spec.d_max_mm
+
+    def solve(d):
+        d_true = np.clip(np.clip(d, 0.0, d_max) + core.tendon_offset[k], 0.0, d_max)
+        return core.physics.solve_batch(d_true[None], core.true_stiffness[k][None],
+                                        force_limit=core.force_limit[k:k + 1],
+                                        kappa=core.kappa[k:k + 1])
+
+    def clearance(eq):
+        if not spec.obstacles:
+            return np.inf
+        return float(min_clearance(eq.plate_poses, spec.obstacles,
+                                   clearance=core.model.params.clearance)[0])
+
+    def res(d):
+        eq = solve(d)
+        r = eq.tip_position[0] - core.goal[k]
+        if margin_mm is None:
+            return r
+        return np.append(r, PENALTY * max(0.0, margin_mm + PENALTY_AIM_MM - clearance(eq)))
+
+    best = (np.inf, np.nan, None)
+    for d0 in starts:
+        sol = least_squares(res, np.clip(d0, 0.0, d_max), bounds=(0.0, d_max),
+                            diff_step=1e-3, max_nfev=150)
+        eq = solve(sol.x)
+        dist = float(np.linalg.norm(eq.tip_position[0] - core.goal[k]))
+        clr = clearance(eq)
+        if (margin_mm is None or clr >= margin_mm) and dist < best[0]:
+            best = (dist, clr, np.round(sol.x, 2).tolist())
+    return best
+
+
+def explain_misses(result: dict, core, plans, margin_mm: float) -> list[dict]:
+    """Why each missed episode of an any-goal run missed, asked of the arm it ran on.
+
+    For every episode of ``result`` (:func:`~origami_ros.design.rollout.run_policy`) that
+    missed, :func:`best_commands` from its last command, the plan's command and the middle of
+    the range, without and with ``margin_mm`` (the shield's clearance). The cause is
+    ``out of reach`` (no command found brings the tip within the success radius), ``only near
+    a wall`` (only commands closer to an obstacle than the margin do) or ``controller`` (one
+    that keeps the margin does: the closed loop missed it). The first two are what this local
+    search found, not proofs.
+
+    Args:
+        result: the run's result (``success``, ``commands``, ``final_distance_mm``,
+            ``collided``).
+        core: a core of the same arms (:func:`~origami_ros.design.rollout._core_for` with the
+            run's randomisation and seed).
+        plans: the run's plans.
+        margin_mm: the shield's margin beyond the collision clearance, mm.
+
+    Returns:
+        One dict per miss: ``goal`` (index into ``plans``), ``final_distance_mm``,
+        ``collided``, ``rated_robust``, ``best_any_mm``, ``best_with_margin_mm``, ``cause``.
+    """
+    spec = core.task
+    out = []
+    for k in np.nonzero(~np.asarray(result['success']))[0]:
+        starts = [result['commands'][k, -1], plans[k].tendon_path[-1],
+                  np.full(3, 0.5 * spec.d_max_mm)]
+        free = best_commands(core, k, starts, None)
+        kept = best_commands(core, k, starts, margin_mm) if spec.obstacles else free
+        cause = ('out of reach' if free[0] >= spec.success_mm else
+                 'only near a wall' if kept[0] >= spec.success_mm else 'controller')
+        out.append({'goal': int(k), 'final_distance_mm': float(result['final_distance_mm'][k]),
+                    'collided': bool(result['collided'][k]),
+                    'rated_robust': bool(plans[k].rated_robust),
+                    'best_any_mm': free[0], 'best_with_margin_mm': kept[0], 'cause': cause})
+    return out
 
 
 def _by_rating(success: np.ndarray, rated: np.ndarray) -> dict:
@@ -131,7 +248,7 @@ def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5) -
 
 
 def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_settings=None,
-                          plans=None, arm_draws: int = 1) -> dict[str, list[dict]]:
+                          plans=None, arm_draws: int = 1, explain=()) -> dict[str, list[dict]]:
     """:func:`robustness` of the policy alone and with the command guard, same arms.
 
     Args:
@@ -141,6 +258,7 @@ def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_setti
         guard_settings: ``(shield, corrector)`` settings; default ``config/safety_shield.yaml``.
         plans: as :func:`robustness` (any-goal checkpoints).
         arm_draws: as :func:`robustness`.
+        explain: as :func:`robustness`, for the run with the guard (the deployed controller).
 
     Returns:
         ``{'policy': rows, 'policy + guard': rows}``.
@@ -150,7 +268,7 @@ def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_setti
     return {'policy': robustness(policy, episodes, seed, plans=plans, arm_draws=arm_draws),
             'policy + guard': robustness(policy, episodes, seed, plans=plans,
                                          guard=guard_for_task(spec, sh, co),
-                                         arm_draws=arm_draws)}
+                                         arm_draws=arm_draws, explain=explain)}
 
 
 def largest_tolerated_abs_error(rows: list[dict], threshold: float = 0.95) -> float:
@@ -202,6 +320,17 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
                      f"{pct(r['success_rate_rated_fragile'])}" for r in rows]
             lines.append(f'| {name} | {100 * share:.0f} % | ' + ' | '.join(cells) + ' |')
         lines += ['', 'Cells: success on the goals rated robust / on those rated fragile.']
+    explained = [(name, r) for name, rows in results.items() for r in rows
+                 if 'misses_by_cause' in r]
+    if explained:
+        lines += ['', ('Why the misses missed (robustness.explain_misses: a bounded least '
+                       'squares over the commands on each true arm; "only near a wall": only '
+                       'commands closer than the shield\'s margin reach the goal):'), '']
+        for name, r in explained:
+            fragile = sum(not m['rated_robust'] for m in r['misses'])
+            causes = ', '.join(f'{v} {c}' for c, v in r['misses_by_cause'].items())
+            lines.append(f"- {name}, {r['level']}: {len(r['misses'])} misses in "
+                         f"{r['episodes']} episodes: {causes}; {fragile} on goals rated fragile")
     write_text(out / 'robustness.md', '\n'.join(lines) + '\n')
     # the plot: checkpoints that succeed on the exact arm (with or without the guard), each
     # policy and its "+ guard" run in one colour (solid / dashed); the table has them all

@@ -85,3 +85,15 @@ def test_any_goal_success_is_split_by_the_planners_rating():
         assert r['success_rate_rated_fragile'] == pytest.approx(ok[:, 0].mean())
         assert r['success_rate_rated_robust'] == pytest.approx(ok[:, 1:].mean())
         assert r['success_rate'] == pytest.approx(ok.mean())
+
+
+def test_robustness_cli_explains_misses_of_an_any_goal_checkpoint(tmp_path):
+    assert main(['--robustness', str(ANY_GOAL), '--goals', '2', '--episodes', '2',
+                 '--explain-misses', '±0.05 abs', '--out', str(tmp_path)]) == 0
+    res = json.loads((tmp_path / 'robustness.json').read_text())
+    guarded = next(r for r in res[f'{ANY_GOAL} + guard'] if r['level'] == '±0.05 abs')
+    assert sum(guarded['misses_by_cause'].values()) == len(guarded['misses'])
+    assert all('misses_by_cause' not in r for r in res[str(ANY_GOAL)])   # the guarded run only
+    md = (tmp_path / 'robustness.md').read_text()
+    assert f'{ANY_GOAL} + guard, ±0.05 abs: {len(guarded["misses"])} misses in 2 episodes' in md
+    assert 'goals rated robust' in md

@@ -1,13 +1,16 @@
 """``origami-eval DIR [--episodes K] [--mcap FILE] [--plot FILE] [--no-guard]``: evaluate one.
 
 ``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S] [--goals G]
-[--arm-draws A]``: success, final
+[--arm-draws A] [--explain-misses LEVEL]``: success, final
 distance and collisions of each checkpoint over seeded model-error levels (exact; ±0.02-0.20
 absolute and ±5/10/20 % stiffness error; ±10 % force limit; :mod:`origami_ros.robustness`),
 written as ``OUT/robustness.md``, ``.json`` and ``.png`` (success against error); every
 checkpoint twice on the same arms, the policy alone and ``+ guard`` (the command guard of
 :mod:`origami_ros.safety_shield`, as deployed); any-goal checkpoints on ``--goals`` planned
-held-out goals, each meeting ``--arm-draws`` drawn arms per perturbed level.
+held-out goals, each meeting ``--arm-draws`` drawn arms per perturbed level, their success also
+split by the planner's rating of each goal (``ReachPlan.rated_robust``); ``--explain-misses``
+sorts every miss of the guarded run at that level by what any command does on its true arm
+(:func:`origami_ros.robustness.explain_misses`).
 
 Runs the deterministic policy on the checkpoint's final design, every command through the
 command guard as ``policy_node`` does (:mod:`origami_ros.safety_shield`; ``--no-guard``: the
@@ -31,6 +34,7 @@ from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.tasks import load_task
 from origami_ros.evaluation import plot_episode, run_episode
 from origami_ros.robustness import (
+    LEVELS,
     held_out_plans,
     largest_tolerated_abs_error,
     robustness_with_guard,
@@ -67,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--goals', type=int, default=32,
                     help='--robustness, any-goal checkpoints: held-out goals planned (seed 2); '
                          'the planner-feasible ones are the episodes of every level')
+    ap.add_argument('--explain-misses', action='append', default=[], metavar='LEVEL',
+                    choices=[lv[0] for lv in LEVELS],
+                    help='--robustness, any-goal checkpoints with the guard: for every miss at '
+                         'this level (repeatable, e.g. "±0.05 abs"), what any command does on '
+                         'the true arm: out of reach / only near a wall / controller')
     args = ap.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         ap.error('--episodes must be >= 1')
@@ -116,7 +125,8 @@ def _robustness(args) -> int:
         plans = held_out_plans(policy.task, args.goals, n_modules=policy.n_modules) \
             if policy.design.get('any_goal') else None
         rows = robustness_with_guard(policy, args.episodes or 32, args.seed, plans=plans,
-                                     arm_draws=args.arm_draws)
+                                     arm_draws=args.arm_draws,
+                                     explain=tuple(args.explain_misses) if plans else ())
         results[str(c)] = rows['policy']
         results[f'{c} + guard'] = rows['policy + guard']
     write_report(results, Path(args.out))
