@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
+from tqdm import tqdm
 
 from origami_ros.coopt.checkpoint import write_json, write_text
 from origami_ros.design.goal_library import plan_goals
@@ -50,7 +51,7 @@ PENALTY_AIM_MM = 0.1   # the penalty aims this far beyond the margin: a penalise
 
 
 def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None,
-               arm_draws: int = 1, explain=()) -> list[dict]:
+               arm_draws: int = 1, explain=(), progress: bool = False) -> list[dict]:
     """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
 
     A task checkpoint runs its own design toward the task's goal; an any-goal checkpoint runs
@@ -74,6 +75,7 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
         explain: any-goal checkpoints: labels of the levels whose misses are explained
             (:func:`explain_misses`, against the guard's shield margin, 0 without a shield):
             their rows get ``misses_by_cause`` and ``misses``.
+        progress: a progress bar over the levels.
 
     Raises:
         ValueError: an any-goal checkpoint without ``plans``, ``arm_draws`` < 1, or an
@@ -101,7 +103,8 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
     spec = load_task(policy.task, n_modules=policy.n_modules)
     robust_rated = np.array([p.rated_robust for p in plans]) if any_goal else None
     rows = []
-    for i, (label, kind, size, rnd) in enumerate(LEVELS):
+    for i, (label, kind, size, rnd) in enumerate(tqdm(LEVELS, desc=f'levels {policy.task}',
+                                                      disable=not progress, leave=False)):
         if any_goal:
             seeds = [seed + i + ARM_DRAW_SEED_STRIDE * k
                      for k in range(1 if rnd is None else int(arm_draws))]
@@ -235,20 +238,23 @@ def _by_rating(success: np.ndarray, rated: np.ndarray) -> dict:
                                            else None)}
 
 
-def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5) -> list:
+def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5,
+                   progress: bool = False) -> list:
     """Planner-feasible plans of ``n_goals`` uniform goals of the task's region (``seed``).
 
     The held-out goals of :mod:`origami_ros.design.evaluate` (its first ``n_goals``); the
-    any-goal training library used seed 1.
+    any-goal training library used seed 1. ``progress``: a progress bar (the CLIs; 128 goals
+    take minutes).
     """
     spec = load_task(task, n_modules=n_modules)
     goals = spec.goal_region.sample(np.random.default_rng(seed), n_goals)
     return [p for p in plan_goals(task, goals, n_modules, seed=seed, time_limit_s=10.0,
-                                  progress=False) if p.feasible]
+                                  progress=progress) if p.feasible]
 
 
 def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_settings=None,
-                          plans=None, arm_draws: int = 1, explain=()) -> dict[str, list[dict]]:
+                          plans=None, arm_draws: int = 1, explain=(),
+                          progress: bool = False) -> dict[str, list[dict]]:
     """:func:`robustness` of the policy alone and with the command guard, same arms.
 
     Args:
@@ -259,16 +265,19 @@ def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_setti
         plans: as :func:`robustness` (any-goal checkpoints).
         arm_draws: as :func:`robustness`.
         explain: as :func:`robustness`, for the run with the guard (the deployed controller).
+        progress: as :func:`robustness`.
 
     Returns:
         ``{'policy': rows, 'policy + guard': rows}``.
     """
     spec = load_task(policy.task, n_modules=policy.n_modules)
     sh, co = guard_settings if guard_settings is not None else load_guard_settings()
-    return {'policy': robustness(policy, episodes, seed, plans=plans, arm_draws=arm_draws),
+    return {'policy': robustness(policy, episodes, seed, plans=plans, arm_draws=arm_draws,
+                                 progress=progress),
             'policy + guard': robustness(policy, episodes, seed, plans=plans,
                                          guard=guard_for_task(spec, sh, co),
-                                         arm_draws=arm_draws, explain=explain)}
+                                         arm_draws=arm_draws, explain=explain,
+                                         progress=progress)}
 
 
 def largest_tolerated_abs_error(rows: list[dict], threshold: float = 0.95) -> float:

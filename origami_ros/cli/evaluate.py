@@ -122,11 +122,13 @@ def _robustness(args) -> int:
         except (FileNotFoundError, ValueError) as e:
             print(f'origami-eval: {e}', file=sys.stderr)
             return 2
-        plans = held_out_plans(policy.task, args.goals, n_modules=policy.n_modules) \
+        plans = held_out_plans(policy.task, args.goals, n_modules=policy.n_modules,
+                               progress=True) \
             if policy.design.get('any_goal') else None
         rows = robustness_with_guard(policy, args.episodes or 32, args.seed, plans=plans,
                                      arm_draws=args.arm_draws,
-                                     explain=tuple(args.explain_misses) if plans else ())
+                                     explain=tuple(args.explain_misses) if plans else (),
+                                     progress=True)
         results[str(c)] = rows['policy']
         results[f'{c} + guard'] = rows['policy + guard']
     write_report(results, Path(args.out))

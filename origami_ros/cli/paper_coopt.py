@@ -190,10 +190,11 @@ def run_robustness(args) -> int:
     results = {}
     for task, design, path in tqdm(found, desc='robustness'):
         policy = load_policy(path)
-        plans = rb.held_out_plans(task, args.goals, n_modules=policy.n_modules) \
+        plans = rb.held_out_plans(task, args.goals, n_modules=policy.n_modules,
+                                  progress=True) \
             if policy.design.get('any_goal') else None
         rows = rb.robustness_with_guard(policy, args.episodes, args.seed, plans=plans,
-                                        arm_draws=args.arm_draws)
+                                        arm_draws=args.arm_draws, progress=True)
         results[f'{task}/{design}'] = rows['policy']
         results[f'{task}/{design} + guard'] = rows['policy + guard']
         rb.write_report(results, Path(args.out))       # after each checkpoint: progress kept
