@@ -43,14 +43,10 @@ corrector:
   tendon_tolerance_mm: 1.0
   stall_ratio: 0.9
   # once engaged, the corrector keeps the arm out to release_factor * radius_mm (hysteresis);
-  # it also engages out there when the policy idles: idle_steps steps in a row whose proposal
-  # moves no tendon more than idle_step_mm (mm) (a policy that stops 10-11 mm short on a
-  # perturbed arm, seen on 2 of 32 held-out goals), or whose sent command did not (the shield
-  # held a policy that kept pushing toward a wall: held 15.6 mm and 20.0 mm from goals the
-  # arm reaches clear of it, issue 11 stop 11). 3.0 since stop 11 (was 2.0): with both, on
-  # 64 held-out goals x 4 arms of each obstacle task, +1 success at +-10 % on each task and
-  # at +-20 %, none lost at exact, +-0.05, +-0.10 abs, no collision
-  release_factor: 3.0
+  # it also engages out there when the policy idles: idle_steps proposals in a row that move
+  # no tendon more than idle_step_mm (mm) (a policy that stops 10-11 mm short on a perturbed
+  # arm, seen on 2 of 32 held-out goals)
+  release_factor: 2.0
   idle_steps: 3
   idle_step_mm: 0.25
   # judge each corrector step by the measured error it gave: undo a step that did not reduce

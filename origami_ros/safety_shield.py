@@ -9,9 +9,8 @@ object is used by the offline evaluations (:mod:`origami_ros.evaluation`,
 :class:`origami_ros.control.PolicyController`, batched over ``B`` arms (the node has one).
 
 **Precision corrector** (:class:`CorrectorSettings`): once the measured tip is within
-``radius_mm`` of the goal (or within ``release_factor * radius_mm`` while the policy idles:
-for ``idle_steps`` steps its proposals move no tendon more than ``idle_step_mm``, or the
-commands sent do not, because the shield holds a policy that keeps pushing toward a wall), the
+``radius_mm`` of the goal (or within ``release_factor * radius_mm`` while the policy idles,
+its proposals moving no tendon more than ``idle_step_mm`` for ``idle_steps`` steps), the
 policy's proposal is replaced by a damped-least-squares step on the *measured* tip error,
 ``dD = gain J^T (J J^T + lambda^2 I)^-1 (goal - tip)``, with ``J = d tip / d D`` by implicit
 differentiation (:func:`origami_ros.model.sensitivity.tip_jacobian`) at the *measured* arm:
@@ -163,8 +162,7 @@ class CorrectorSettings:
         release_factor: once engaged, the corrector keeps the arm until the measured tip is
             ``release_factor * radius_mm`` from the goal (hysteresis: a corrector step that
             overshoots past ``radius_mm`` is not handed back to the policy, whose step would
-            bring it back in, a cycle seen on 1 of 32 held-out goals). Within it the corrector
-            also engages once the policy idles (``idle_steps``, ``idle_step_mm``).
+            bring it back in, a cycle seen on 1 of 32 held-out goals).
         trust_region: judge every corrector step by the *measured* error it gave: a step that
             did not reduce it is undone (the command goes back to the best one measured in
             this approach) and the largest tendon step halves; one that did doubles it again,
@@ -183,7 +181,7 @@ class CorrectorSettings:
     deadband_mm: float = 0.1
     jacobian: str = 'measured'
     tendon_tolerance_mm: float = 1.0
-    release_factor: float = 3.0
+    release_factor: float = 2.0
     trust_region: bool = True
     min_step_mm: float = 0.02
     stall_ratio: float = 0.9
@@ -478,8 +476,7 @@ class CommandGuard:
                 'sent': np.full((B, 3), np.nan), 'goal': np.full((B, 3), np.nan),
                 'engaged': np.zeros(B, dtype=bool), 'rho': np.full(B, self.step_limit_mm),
                 'best_err': np.full(B, np.inf), 'best_cmd': d_cur.copy(),
-                'judge': np.zeros(B, dtype=bool), 'idle': np.zeros(B, dtype=np.int64),
-                'prev': np.full((B, 3), np.nan)}
+                'judge': np.zeros(B, dtype=bool), 'idle': np.zeros(B, dtype=np.int64)}
         fresh = ~(np.all(np.abs(st['sent'] - d_cur) <= 1e-9, axis=1)
                   & np.all(np.abs(st['goal'] - goal) <= 1e-9, axis=1))
         st['engaged'][fresh] = False
@@ -488,7 +485,6 @@ class CommandGuard:
         st['best_cmd'][fresh] = d_cur[fresh]
         st['judge'][fresh] = False
         st['idle'][fresh] = 0
-        st['prev'][fresh] = np.nan
         st['goal'][:] = goal
         return st
 
@@ -498,13 +494,9 @@ class CommandGuard:
         err = goal - tip
         dist = np.linalg.norm(err, axis=1)
         st = self._approach_state(d_cur, goal)
-        # the policy idles short of the goal: its proposal barely moves the arm, or what was
-        # sent did not (the shield held the policy's step: it pushed toward a wall, and a policy
-        # that keeps pushing is never idle itself; issue 11, stop 11): engage too
-        held = np.abs(d_cur - st['prev']).max(axis=1) < c.idle_step_mm     # NaN: a new approach
-        idle = (np.abs(prop - d_cur).max(axis=1) < c.idle_step_mm) | held
+        # the policy idles (its proposal barely moves the arm) short of the goal: engage too
+        idle = np.abs(prop - d_cur).max(axis=1) < c.idle_step_mm
         st['idle'][:] = np.where(idle, st['idle'] + 1, 0)
-        st['prev'][:] = d_cur
         near = dist < c.release_factor * c.radius_mm
         on = np.where(st['engaged'], near,
                       (dist < c.radius_mm) | (near & (st['idle'] >= c.idle_steps)))

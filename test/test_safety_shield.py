@@ -491,37 +491,3 @@ def test_corrector_reaches_the_bounded_optimum_with_a_tendon_at_zero():
     assert err0 > 3.0 and best < 3.0
     assert d[2] == 0.0
     assert err < best + 0.1, (err0, err, best, d)
-
-
-def test_corrector_takes_over_from_a_policy_the_shield_keeps_holding(model):
-    """A policy that keeps proposing a step the shield holds is idle in effect.
-
-    Its proposals are not idle (5 mm each), but the arm does not move; after ``idle_steps``
-    held steps within ``release_factor * radius_mm`` of the goal the corrector engages (issue
-    11: the policy pushed a tendon toward the wall for 60 steps, held 15.6 mm from a goal the
-    arm reaches clear of it). The shield here is a stand-in that holds every command, so the
-    corrector's engagement is seen in what reaches it.
-    """
-    spec = load_task('one_obstacle')
-    sh, co = load_guard_settings()
-    g = guard_for_task(spec, sh, co, model=model)
-    seen = []
-
-    def hold_everything(d_cur, prop, chords, tip, S, eq, mode, pred):
-        seen.append(prop.copy())
-        mode[:] = HELD
-        return d_cur.copy()
-    g._shield = hold_everything
-    S = np.full(15, 1.0)
-    d0 = np.array([40.0, 20.0, 10.0])
-    eq = model.solve(d0, S)
-    goal = eq.tip_position + np.array([0.0, 0.0, -15.0])   # beyond radius_mm, inside the release
-    assert co.radius_mm < 15.0 < co.release_factor * co.radius_mm
-    policy = d0 + np.array([5.0, 0.0, 0.0])
-    for _ in range(co.idle_steps + 2):
-        out = g.filter_one(d0, policy, eq.chords, eq.tip_position, S, goal)
-        np.testing.assert_allclose(out, d0)                  # held: the arm stays
-    first = [np.allclose(p[0], policy) for p in seen]
-    # the first idle_steps proposals are the policy's; then the corrector's
-    assert first[:co.idle_steps] == [True] * co.idle_steps
-    assert not any(first[co.idle_steps + 1:])
