@@ -306,8 +306,10 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
     labels = [lv[0] for lv in LEVELS]
     lines = ['| checkpoint | ' + ' | '.join(labels) + ' |', '|---|' + '---|' * len(labels)]
     for name, rows in results.items():
-        cells = [f"{100 * r['success_rate']:.0f} % / {r['final_distance_median_mm']:.1f} mm / "
-                 f"{100 * r['collision_rate']:.0f} %" for r in rows]
+        # one decimal: 95.4 % and 94.6 % are either side of a 95 % target, and one collision
+        # in 500 episodes is not 0 %
+        cells = [f"{100 * r['success_rate']:.1f} % / {r['final_distance_median_mm']:.1f} mm / "
+                 f"{100 * r['collision_rate']:.1f} %" for r in rows]
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     lines.append('')
     lines.append('Cells: success / median final distance / episodes with a collision. '
