@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from origami_ros.coopt.checkpoint import write_json, write_text
 from origami_ros.design.goal_library import plan_goals
-from origami_ros.design.rollout import _core_for, run_policy
+from origami_ros.design.rollout import run_policy
 from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task, observation_size
@@ -106,10 +106,9 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
     for i, (label, kind, size, rnd) in enumerate(tqdm(LEVELS, desc=f'levels {policy.task}',
                                                       disable=not progress, leave=False)):
         if any_goal:
-            seeds = [seed + i + ARM_DRAW_SEED_STRIDE * k
+            draws = [run_policy(policy, plans, spec, randomisation=rnd,
+                                seed=seed + i + ARM_DRAW_SEED_STRIDE * k, guard=guard)
                      for k in range(1 if rnd is None else int(arm_draws))]
-            draws = [run_policy(policy, plans, spec, randomisation=rnd, seed=sd, guard=guard)
-                     for sd in seeds]
             r = {key: np.concatenate([d[key] for d in draws])
                  for key in ('final_distance_mm', 'success', 'collided')}
             n = len(r['success'])
@@ -127,10 +126,8 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
         if any_goal:
             row.update(_by_rating(r['success'], rated))
             if label in explain:
-                misses = [dict(m, draw=k) for k, (sd, dr) in enumerate(zip(seeds, draws))
-                          for m in explain_misses(dr, _core_for(plans, spec, hint=True,
-                                                                randomisation=rnd, seed=sd),
-                                                  plans, margin)]
+                misses = [dict(m, draw=k) for k, dr in enumerate(draws)
+                          for m in explain_misses(dr, plans, margin)]
                 row['misses_by_cause'] = {c: sum(m['cause'] == c for m in misses)
                                           for c in MISS_CAUSES}
                 row['misses'] = misses
@@ -161,10 +158,7 @@ def best_commands(core, k: int, starts, margin_mm: float | None) -> tuple[float,
     d_max = spec.d_max_mm
 
     def solve(d):
-        d_true = np.clip(np.clip(d, 0.0, d_max) + core.tendon_offset[k], 0.0, d_max)
-        return core.physics.solve_batch(d_true[None], core.true_stiffness[k][None],
-                                        force_limit=core.force_limit[k:k + 1],
-                                        kappa=core.kappa[k:k + 1])
+        return core.solve_true(np.clip(d, 0.0, d_max)[None], arms=[k])
 
     def clearance(eq):
         if not spec.obstacles:
@@ -191,7 +185,7 @@ def best_commands(core, k: int, starts, margin_mm: float | None) -> tuple[float,
     return best
 
 
-def explain_misses(result: dict, core, plans, margin_mm: float) -> list[dict]:
+def explain_misses(result: dict, plans, margin_mm: float) -> list[dict]:
     """Why each missed episode of an any-goal run missed, asked of the arm it ran on.
 
     For every episode of ``result`` (:func:`~origami_ros.design.rollout.run_policy`) that
@@ -204,9 +198,7 @@ def explain_misses(result: dict, core, plans, margin_mm: float) -> list[dict]:
 
     Args:
         result: the run's result (``success``, ``commands``, ``final_distance_mm``,
-            ``collided``).
-        core: a core of the same arms (:func:`~origami_ros.design.rollout._core_for` with the
-            run's randomisation and seed).
+            ``collided``, and ``core``: the arms it ran on).
         plans: the run's plans.
         margin_mm: the shield's margin beyond the collision clearance, mm.
 
@@ -214,6 +206,7 @@ def explain_misses(result: dict, core, plans, margin_mm: float) -> list[dict]:
         One dict per miss: ``goal`` (index into ``plans``), ``final_distance_mm``,
         ``collided``, ``rated_robust``, ``best_any_mm``, ``best_with_margin_mm``, ``cause``.
     """
+    core = result['core']
     spec = core.task
     out = []
     for k in np.nonzero(~np.asarray(result['success']))[0]:

@@ -84,7 +84,8 @@ def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
     dist = np.linalg.norm(final_tip - core.goal, axis=1)
     return {'final_tip': final_tip, 'final_distance_mm': dist, 'collided': collided,
             'success': (dist < spec.success_mm) & ~collided, 'steps': steps,
-            'commands': np.stack(commands, axis=1), 'tips': np.stack(tips, axis=1)}
+            'commands': np.stack(commands, axis=1), 'tips': np.stack(tips, axis=1),
+            'core': core}
 
 
 def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
@@ -104,7 +105,9 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
     Returns:
         ``final_tip`` (B, 3) mm, ``final_distance_mm`` (B,), ``collided`` (B,), ``success`` (B,),
         ``steps`` (B,), ``commands`` (B, T+1, 3) mm and ``tips`` (B, T+1, 3) mm (row 0 the start;
-        an arm that collided keeps its last command).
+        an arm that collided keeps its last command), and ``core``: the
+        :class:`~origami_ros.envs.core.ReachCore` the arms ran in (their true arms:
+        :meth:`~origami_ros.envs.core.ReachCore.solve_true`).
     """
     core = _core_for(plans, spec, hint=True, randomisation=randomisation, seed=seed)
     act = guarded(core, lambda t: policy.act(core.observation()), guard)

@@ -152,17 +152,27 @@ class ReachCore:
         return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
 
     # -------------------------------------------------------------- dynamics
+    def solve_true(self, D: np.ndarray, arms=None, start=None):
+        """Equilibria of the arms as they really are at commands ``D`` (b, 3) mm.
+
+        With randomisation: the true stiffness, force limit, joint stiffness and tendon zero
+        offset of each arm (the physics the episode runs); without: the nominal model and
+        design. ``arms``: indices of the b arms (default all B); ``start``: warm start.
+        """
+        sel = slice(None) if arms is None else np.asarray(arms)
+        if self.randomisation is None:
+            return self.model.solve_batch(D, self.stiffness[sel], start=start)
+        d_true = np.clip(D + self.tendon_offset[sel], 0.0, self.task.d_max_mm)
+        return self.physics.solve_batch(d_true, self.true_stiffness[sel], start=start,
+                                        force_limit=self.force_limit[sel],
+                                        kappa=self.kappa[sel])
+
     def step(self, actions: np.ndarray):
         """Advance all arms. Returns (reward, terminated, truncated, info arrays dict)."""
         t = self.task
         a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.B, 3), -1.0, 1.0)
         self.d_cmd = np.clip(self.d_cmd + t.action_max_mm * a, 0.0, t.d_max_mm)
-        if self.randomisation is None:
-            eq = self.model.solve_batch(self.d_cmd, self.stiffness, start=self.eq)
-        else:
-            d_true = np.clip(self.d_cmd + self.tendon_offset, 0.0, t.d_max_mm)
-            eq = self.physics.solve_batch(d_true, self.true_stiffness, start=self.eq,
-                                          force_limit=self.force_limit, kappa=self.kappa)
+        eq = self.solve_true(self.d_cmd, start=self.eq)
         self.eq = eq
         self.steps += 1
         tip = eq.tip_position
