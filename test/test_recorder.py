@@ -167,6 +167,11 @@ def _goal(x, y, z):
 def test_episode_file_has_topics_types_and_counts(rig):
     tn, cmd, pubs = rig['tn'], rig['cmd'], rig['pubs']
     assert tn.wait_for_subscriber('/tendon_command', 10, count=2)   # sim + recorder
+    # the recorder's joint_states subscription discovered, and a few states (50 Hz) in its
+    # file before the first pull: its first joint_states must show the released tendons (a
+    # clean-clone run saw starts_mid_episode 'true': the first state it got came after a pull)
+    assert tn.wait_for_subscriber('/joint_states', 10)
+    tn.spin_for(0.3)
     hold = [round(float(t), 6) for t in thermal.temperature_for_stiffness(np.full(15, 1.0))]
     pubs['/vsj_heater_setpoints'].publish(float_array(hold))      # hold the joints where they are
     pubs['/target_stiffness'].publish(float_array([1.0]))
