@@ -36,6 +36,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
         ('share/' + package_name + '/config/params', glob('config/params/*.yaml')),
+        ('share/' + package_name + '/config/arm', glob('config/arm/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ] + checkpoint_files(),
     install_requires=['setuptools'],
