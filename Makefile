@@ -21,8 +21,8 @@ $(STAMP): requirements.txt
 # silent for minutes compiling on first use.
 install: $(STAMP)
 	$(PY) -m pip install --quiet --no-deps --force-reinstall --no-build-isolation .
-	cd / && NUMBA_NUM_THREADS=1 $(abspath $(PY)) -m origami_ros.warmup
-	NUMBA_NUM_THREADS=1 $(PY) -m origami_ros.warmup
+	cd / && NUMBA_NUM_THREADS=1 $(abspath $(PY)) -m origami_ros.model.warmup
+	NUMBA_NUM_THREADS=1 $(PY) -m origami_ros.model.warmup
 
 test: install
 	$(PY) -m pytest -q -p no:cacheprovider test

@@ -2,7 +2,7 @@
 
 Data files follow the ament layout so that ``ros2 run`` / ``ros2 launch`` find
 them after ``colcon build``; the package also locates ``config/`` on its own
-(see ``origami_ros.paths``) because wheel-only installs have no ament index.
+(see ``origami_ros.locate``) because wheel-only installs have no ament index.
 """
 import os
 import sys

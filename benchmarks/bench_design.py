@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from origami_ros.design import load_library, plan_reach, simulate_paths, waypoint_path
-from origami_ros.design.paths import pad_paths
+from origami_ros.design.tendon_paths import pad_paths
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 

@@ -46,15 +46,15 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
-from origami_ros.control import PolicyController
+from origami_ros.control.policy_controller import PolicyController
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.tasks import build_observation, load_task
+from origami_ros.locate import default_checkpoint
 from origami_ros.model import ForwardModel
 from origami_ros.model.params import ModelParams
 from origami_ros.nodes.common import QOS_DEFAULT
 from origami_ros.nodes.sim_node import SimNode
-from origami_ros.paths import default_checkpoint
 
 from _report import cpu_model, write_report
 

@@ -1,4 +1,4 @@
-# Command guard of the closed loop (origami_ros/safety_shield.py): what a controller sends is
+# Command guard of the closed loop (origami_ros/guard/): what a controller sends is
 # checked on the nominal model before it goes out. Used by the offline evaluations
 # (origami-eval, origami-paper robustness, python -m origami_ros.design.evaluate,
 # origami-reach) and by policy_node (parameter command_guard). Both parts can be switched off.

@@ -1,4 +1,4 @@
-# Thermoplastic variable-stiffness joints (see origami_ros/thermal.py for the curve's definition).
+# Thermoplastic variable-stiffness joints (see origami_ros/sim/thermal.py for the curve's definition).
 # Temperatures in degrees Celsius, time in seconds, stiffness in the model's relative units.
 thermal:
   ambient: 25.0        # every VSJ starts (and resets) at ambient

@@ -12,7 +12,7 @@ from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.design import plan_reach
 from origami_ros.design.rollout import run_open_loop, run_policy
 from origami_ros.envs.tasks import load_task, observation_size
-from origami_ros.paths import default_checkpoint
+from origami_ros.locate import default_checkpoint
 
 TASKS = ['reach', 'one_obstacle', 'two_obstacles']
 

@@ -22,9 +22,9 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.design.planner import SCENARIO_GOOD
+from origami_ros.locate import default_checkpoint
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.nodes.policy_node import QOS_STATUS
-from origami_ros.paths import default_checkpoint
 
 from ros_helpers import applied_mm, check_commands_follow_applied, qos_history
 

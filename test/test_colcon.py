@@ -78,7 +78,7 @@ def test_executable_starts_from_sourced_workspace(workspace, test_node, request)
     script = (
         f'source {workspace}/install/setup.bash && '
         # where the installed package is imported from
-        'python3 -c "import origami_ros, origami_ros.paths as p; '
+        'python3 -c "import origami_ros, origami_ros.locate as p; '
         'print(\'IMPORTED\', origami_ros.__file__); print(\'CONFIG\', p.config_dir())" && '
         # `ros2 run origami_ros stiffness_scheduler`: <prefix>/lib/<pkg>/<exe> on AMENT_PREFIX_PATH
         'for p in ${AMENT_PREFIX_PATH//:/ }; do '

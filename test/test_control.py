@@ -4,24 +4,21 @@ import math
 import numpy as np
 import pytest
 
-from origami_ros.control import (
-    UNAPPLIED_STATES,
-    InputTracker,
-    Phase,
-    PolicyController,
-    StiffnessGate,
-    check_checkpoint_arm,
+from origami_ros.control.design_file import check_checkpoint_arm
+from origami_ros.control.goal_flow import GoalFlow
+from origami_ros.control.input_tracker import InputTracker
+from origami_ros.control.joint_state import (
     chords_from_angles,
-    clamp_command,
-    measured_rule,
     parse_applied_command,
     parse_joint_states,
     tendon_state,
 )
-from origami_ros.design.reconfigure import GoalFlow
+from origami_ros.control.policy_controller import Phase, PolicyController
+from origami_ros.control.resync import UNAPPLIED_STATES, clamp_command, measured_rule
+from origami_ros.control.stiffness_gate import StiffnessGate
 from origami_ros.envs.tasks import build_observation, observation_size
 from origami_ros.model.params import ModelParams
-from origami_ros.thermal import ThermalParams, temperature_for_stiffness
+from origami_ros.sim.thermal import ThermalParams, temperature_for_stiffness
 
 N = 5
 B_INI = ModelParams.from_config().b_ini

@@ -146,7 +146,7 @@ def test_jacobian_physics_stall_and_rigid(fm):
 
 def test_plain_plans_keep_at_least_the_shipped_shield_margin():
     """A plan closer to a wall than the shield allows is one the guarded loop cannot follow."""
-    from origami_ros.safety_shield import load_guard_settings  # noqa: PLC0415
+    from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
     shield, _ = load_guard_settings()
     assert shield is not None and PLAIN_CLEARANCE_MM >= shield.margin_mm
 

@@ -9,15 +9,15 @@ from origami_ros.design.rollout import _core_for
 from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
-from origami_ros.model import ForwardModel
-from origami_ros.paths import default_checkpoint
-from origami_ros.robustness import (
+from origami_ros.evaluation.robustness import (
     LEVELS,
     MISS_CAUSES,
     best_commands,
     held_out_plans,
     robustness,
 )
+from origami_ros.locate import default_checkpoint
+from origami_ros.model import ForwardModel
 
 
 class _Plan:

@@ -36,7 +36,7 @@ def configurations(fm):
     out = []
     for i in range(len(D)):
         for j in range(fm.n):
-            out.append((eq.chords[i, j].copy(), eq.psi[i, j].copy(), int(fm._arm.chir[j])))
+            out.append((eq.chords[i, j].copy(), eq.psi[i, j].copy(), int(fm.arm.chir[j])))
     # off-equilibrium chords too (the kernels must not rely on equilibrium)
     for b, psi, c in list(out[4:8]):
         out.append((np.clip(b - rng.uniform(0, 2, 3), 4.0, None), psi, c))
@@ -81,7 +81,7 @@ def naive_joint_energy(fm, c, Q, R):
 
 def test_packed_parameters_match_the_parameter_object(fm):
     p = fm.params
-    prm = fm._arm.prm
+    prm = fm.arm.prm
     expect = {'P_R': p.r, 'P_H': p.h, 'P_PHI': p.phi, 'P_A': p.a, 'P_BINI': p.b_ini,
               'P_BMIN': p.b_min, 'P_KAPPA': p.kappa, 'P_FL': p.force_limit, 'P_L': p.l,
               'P_SUB': p.solver.substep_mm, 'P_MAXIT': p.solver.max_iter,
@@ -119,7 +119,7 @@ def test_offsets_tile_their_arrays():
 @pytest.mark.parametrize('c', [layout.CCW, layout.CW])
 def test_chirality_table_holds_the_spec_geometry(fm, c):
     P, Qrest, R0, links = spec_module(fm, c)
-    tab = fm._arm.tabs[c]
+    tab = fm.arm.tabs[c]
     np.testing.assert_allclose(tab[layout.T_P:layout.T_P + 9].reshape(3, 3), P, atol=1e-12)
     low = tab[layout.T_LOW:layout.T_LOW + 6].astype(int)
     up = tab[layout.T_UP:layout.T_UP + 6].astype(int)
@@ -132,7 +132,7 @@ def test_chirality_table_holds_the_spec_geometry(fm, c):
     # at the rest angles the FK points are the rest shape
     ok, psi, Q, R, o = module_fk(np.full(3, fm.params.b_ini),
                                  tab[layout.T_PSI_REST:layout.T_PSI_REST + 3].copy(),
-                                 fm._arm.tabs, c, fm._arm.prm)
+                                 fm.arm.tabs, c, fm.arm.prm)
     assert ok
     np.testing.assert_allclose(Q, Qrest, atol=1e-9)
     np.testing.assert_allclose(R, R0, atol=1e-9)
@@ -148,7 +148,7 @@ def test_fk_satisfies_the_link_constraints(fm, configurations):
     p = fm.params
     for b, psi0, c in configurations:
         P, _, _, links = spec_module(fm, c)
-        ok, psi, Q, R, o = module_fk(b, psi0 + 0.01, fm._arm.tabs, c, fm._arm.prm)
+        ok, psi, Q, R, o = module_fk(b, psi0 + 0.01, fm.arm.tabs, c, fm.arm.prm)
         assert ok
         for k, (lo, up) in enumerate(links):
             want = p.a if k < 3 else b[k - 3]
@@ -167,7 +167,7 @@ def test_fk_satisfies_the_link_constraints(fm, configurations):
 
 def test_fk_refuses_a_branch_jump(fm):
     """Started far from the rest angles the FK may converge to another assembly mode: refused."""
-    tabs, prm = fm._arm.tabs, fm._arm.prm
+    tabs, prm = fm.arm.tabs, fm.arm.prm
     rest = tabs[layout.CCW, layout.T_PSI_REST:layout.T_PSI_REST + 3].copy()
     ok, psi, *_ = module_fk(np.full(3, fm.params.b_ini), rest + 1.5, tabs, layout.CCW, prm)
     if ok:               # converged within FK_MAX_JUMP of its (far) start: not the rest mode
@@ -177,7 +177,7 @@ def test_fk_refuses_a_branch_jump(fm):
 
 
 def test_fk_sensitivity_matches_finite_differences(fm, configurations):
-    tabs, prm = fm._arm.tabs, fm._arm.prm
+    tabs, prm = fm.arm.tabs, fm.arm.prm
     for b, psi, c in configurations:
         ok, psi, _, _, _, dpsi = module_joint_terms(b, psi, tabs, c, prm)
         assert ok
@@ -198,7 +198,7 @@ def test_fk_sensitivity_matches_finite_differences(fm, configurations):
 
 
 def test_joint_energy_matches_the_spec_angles(fm, configurations):
-    tabs, prm = fm._arm.tabs, fm._arm.prm
+    tabs, prm = fm.arm.tabs, fm.arm.prm
     energies = []
     for b, psi, c in configurations:
         ok, psi, e, *_ = module_joint_terms(b, psi, tabs, c, prm)
@@ -211,7 +211,7 @@ def test_joint_energy_matches_the_spec_angles(fm, configurations):
 
 
 def _joint_terms(fm, b, psi, c):
-    ok, _, e, g, H, _ = module_joint_terms(b, psi, fm._arm.tabs, c, fm._arm.prm)
+    ok, _, e, g, H, _ = module_joint_terms(b, psi, fm.arm.tabs, c, fm.arm.prm)
     assert ok
     return e, g, H
 
@@ -270,7 +270,7 @@ def test_arm_hessian_matches_second_differences_of_the_energy(fm):
     b = eq.chords.copy()
     s = S.reshape(4, 3)
     H = np.zeros((4, 3, 3))
-    assert arm_hessian(b, eq.psi.copy(), s, fm._arm, H)
+    assert arm_hessian(b, eq.psi.copy(), s, fm.arm, H)
     h = 1e-4
     inside = b < fm.params.b_ini - 10 * h        # the VSJ term has a kink at the straight link
     assert inside.sum() >= 4

@@ -18,9 +18,14 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, SetParameters, SetParametersAtomically
 
+from origami_ros.node_support.parameter_schema import (
+    ParamError,
+    ParamSchema,
+    is_valid_ros_name,
+    load_schema,
+)
 from origami_ros.nodes import NODES
-from origami_ros.param_schema import ParamError, ParamSchema, is_valid_ros_name, load_schema
-from origami_ros.thermal import ThermalParams
+from origami_ros.sim.thermal import ThermalParams
 
 from ros_helpers import shipped_checkpoint, small_checkpoint
 

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
+from origami_ros.node_support.parameter_schema import load_schema
 from origami_ros.nodes import NODES, OPTIONAL_NODES
-from origami_ros.param_schema import load_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / 'README.md').read_text()

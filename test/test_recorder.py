@@ -19,10 +19,10 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from origami_ros import thermal
 from origami_ros.cli import bag_info
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.recording import EpisodeWriter, message_definition, read_metadata, recover
+from origami_ros.sim import thermal
 
 from ros_helpers import float_array, read_bag
 

@@ -11,14 +11,14 @@ from origami_ros.cli.evaluate import main
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.design.rollout import run_policy
 from origami_ros.envs.tasks import load_task
-from origami_ros.evaluation import run_episode
-from origami_ros.robustness import (
+from origami_ros.evaluation.robustness import (
     ARM_DRAW_SEED_STRIDE,
     LEVELS,
     held_out_plans,
     largest_tolerated_abs_error,
     robustness,
 )
+from origami_ros.evaluation.rollout import run_episode
 
 CKPT = Path(__file__).resolve().parents[1] / 'checkpoints' / 'one_obstacle' / 'coopt'
 ANY_GOAL = Path(__file__).resolve().parents[1] / 'checkpoints' / 'reach' / 'any_goal'

@@ -1,4 +1,4 @@
-"""The command guard (origami_ros/safety_shield.py): shield margin, corrector, limits, off switch.
+"""The command guard (origami_ros/guard/): shield margin, corrector, limits, off switch.
 
 Independent expectations: the shield's choice is re-solved with the forward model and checked
 with the collision module's second, independent distance method
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from design_helpers import reachable_by_commands
 
-from origami_ros.control import PolicyController
+from origami_ros.control.policy_controller import PolicyController
 from origami_ros.design.library import load_library
-from origami_ros.design.paths import simulate_paths, waypoint_path
+from origami_ros.design.tendon_paths import simulate_paths, waypoint_path
 from origami_ros.envs.collision import (
     arm_segments,
     obstacle_arrays,
@@ -21,22 +21,20 @@ from origami_ros.envs.collision import (
 )
 from origami_ros.envs.randomisation import perturbed_arm_model
 from origami_ros.envs.tasks import build_observation, load_task
-from origami_ros.model import Equilibrium, ForwardModel
-from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
-from origami_ros.model.solver import SLACK, STALL, TAUT
-from origami_ros.safety_shield import (
+from origami_ros.guard.command_guard import CommandGuard, guard_for_task
+from origami_ros.guard.corrector import measured_equilibrium, measured_tensions
+from origami_ros.guard.settings import (
     CORRECTOR,
     HELD,
     POLICY,
     SHRUNK,
-    CommandGuard,
     CorrectorSettings,
     ShieldSettings,
-    guard_for_task,
     load_guard_settings,
-    measured_equilibrium,
-    measured_tensions,
 )
+from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.model.sensitivity import tip_jacobian, tip_jacobian_fd
+from origami_ros.model.solver import SLACK, STALL, TAUT
 
 STEP = 5.0
 D_MAX = 170.0

@@ -12,9 +12,9 @@ import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
 
-from origami_ros import thermal
-from origami_ros.control import load_design_stiffness
+from origami_ros.control.design_file import load_design_stiffness
 from origami_ros.nodes.common import QOS_LATCHED
+from origami_ros.sim import thermal
 
 from ros_helpers import TestNode, domain_id_for, float_array
 

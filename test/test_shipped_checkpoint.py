@@ -7,7 +7,7 @@ import pytest
 
 from origami_ros.cli.paper import main as paper_main
 from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy
-from origami_ros.evaluation import run_episode
+from origami_ros.evaluation.rollout import run_episode
 
 ROOT = Path(__file__).resolve().parents[1] / 'checkpoints'
 SHIPPED = [p for p in sorted(ROOT.glob('*/*')) if p.is_dir()]

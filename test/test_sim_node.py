@@ -16,10 +16,10 @@ from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from origami_ros import thermal
 from origami_ros.envs.collision import in_collision, obstacle_arrays
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
+from origami_ros.sim import thermal
 
 from ros_helpers import PYTHON, NodeProcess, all_finite, float_array, module_domain_id, ros_env
 

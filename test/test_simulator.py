@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from origami_ros.paths import config_dir
-from origami_ros.simulator import Simulator, quaternion_xyzw
-from origami_ros.thermal import ThermalParams, heater_response
+from origami_ros.locate import config_dir
+from origami_ros.sim.simulator import Simulator, quaternion_xyzw
+from origami_ros.sim.thermal import ThermalParams, heater_response
 
 N = 5
 TH = ThermalParams.from_config(tau=0.5)

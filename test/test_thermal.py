@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from origami_ros.thermal import (
+from origami_ros.sim.thermal import (
     ThermalParams,
     ThermalState,
     clamp_setpoints,

@@ -13,7 +13,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from origami_ros.cli.train import main
 from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy, recover, write_atomic
-from origami_ros.evaluation import run_episode
+from origami_ros.evaluation.rollout import run_episode
 
 
 @pytest.fixture(scope='module')

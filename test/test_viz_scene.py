@@ -22,8 +22,9 @@ from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
 from origami_ros.envs.collision import Rectangle
+from origami_ros.evaluation.offline_recording import write_offline_episode
 from origami_ros.model import ForwardModel
-from origami_ros.recording import read_metadata, write_offline_episode
+from origami_ros.recording import read_metadata
 from origami_ros.recording.msgdefs import message_definition, serialize
 from origami_ros.viz import foxglove_msgs, sdk
 from origami_ros.viz.scene import ArmScene, pose_matrix, tendon_state, tip_goal_distance

@@ -27,7 +27,7 @@ from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.vec_env import OrigamiReachVecEnv
-from origami_ros.paths import load_config
+from origami_ros.locate import load_config
 
 TASK = 'two_obstacles'
 N_MODULES = 5

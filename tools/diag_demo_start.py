@@ -27,8 +27,8 @@ import sys
 import numpy as np
 
 import origami_ros.cli.train as train
-from origami_ros.coopt.callbacks import _base_env
-from origami_ros.evaluation import evaluate_batch
+from origami_ros.coopt.callbacks import base_env
+from origami_ros.evaluation.rollout import evaluate_batch
 
 DISTS: list = []
 
@@ -54,7 +54,7 @@ def main() -> int:
             super()._on_training_start()
             self.vec = self.training_env
             self.rms0 = copy.deepcopy(self.vec.obs_rms)
-            self.spec = _base_env(self.vec).spec_task
+            self.spec = base_env(self.vec).spec_task
             self.dist = DISTS[0] if DISTS else None
             self.mode0 = self.dist.mode() if self.dist is not None else None
             self._diag()

@@ -27,8 +27,9 @@ from origami_ros.design.goal_library import plan_goals
 from origami_ros.design.rollout import run_policy
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
-from origami_ros.paths import default_checkpoint, load_config
-from origami_ros.safety_shield import guard_for_task, load_guard_settings
+from origami_ros.guard.command_guard import guard_for_task
+from origami_ros.guard.settings import load_guard_settings
+from origami_ros.locate import default_checkpoint, load_config
 
 
 def _row(r: dict) -> dict:

@@ -5,16 +5,16 @@
     python tools/param_tables.py --write README.md  # replace the README's tables in place
 
 The single source of truth is ``config/params/<node>.yaml`` (generate_parameter_library's schema,
-read by :mod:`origami_ros.param_schema`); test/test_readme.py checks that the README's tables are
-exactly what this prints.
+read by :mod:`origami_ros.node_support.parameter_schema`); test/test_readme.py checks that the
+README's tables are exactly what this prints.
 """
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
+from origami_ros.node_support.parameter_schema import ParamDef, load_schema
 from origami_ros.nodes import NODES, OPTIONAL_NODES
-from origami_ros.param_schema import ParamDef, load_schema
 
 
 def fmt_range(d: ParamDef) -> str:

@@ -1,5 +1,5 @@
 # episode_recorder parameters, in generate_parameter_library's schema
-# (origami_ros/param_schema.py reads it). Topic names are resolved in the node's namespace
+# (origami_ros/node_support/parameter_schema.py reads it). Topic names are resolved in the node's namespace
 # (relative names such as tip_pose follow a namespace; absolute ones do not).
 episode_recorder:
   topics:

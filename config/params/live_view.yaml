@@ -1,4 +1,4 @@
-# live_view parameters, in generate_parameter_library's schema (origami_ros/param_schema.py
+# live_view parameters, in generate_parameter_library's schema (origami_ros/node_support/parameter_schema.py
 # reads it). Topic names are resolved in the node's namespace.
 live_view:
   host:

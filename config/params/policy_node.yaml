@@ -1,5 +1,5 @@
 # policy_node parameters, in generate_parameter_library's schema
-# (origami_ros/param_schema.py reads it).
+# (origami_ros/node_support/parameter_schema.py reads it).
 policy_node:
   checkpoint:
     type: string
@@ -81,7 +81,7 @@ policy_node:
   command_guard:
     type: bool
     default_value: true
-    description: "Pass every policy command through the command guard (origami_ros/safety_shield.py, settings in config/safety_shield.yaml): a shield that predicts the arm on the nominal model and keeps its clearance, and a terminal corrector on the measured tip error. false: the policy's command as it is."
+    description: "Pass every policy command through the command guard (origami_ros/guard/, settings in config/safety_shield.yaml): a shield that predicts the arm on the nominal model and keeps its clearance, and a terminal corrector on the measured tip error. false: the policy's command as it is."
     read_only: true
   warn_period:
     type: double

@@ -1,5 +1,5 @@
 # stiffness_scheduler parameters, in generate_parameter_library's schema
-# (origami_ros/param_schema.py reads it).
+# (origami_ros/node_support/parameter_schema.py reads it).
 stiffness_scheduler:
   n_modules:
     type: int

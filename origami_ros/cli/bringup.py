@@ -60,14 +60,15 @@ from rclpy.signals import SignalHandlerOptions
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
 
-from origami_ros.control import read_checkpoint_design
+from origami_ros.control.design_file import read_checkpoint_design
 from origami_ros.envs.tasks import load_task
+from origami_ros.locate import config_dir, default_checkpoint
+from origami_ros.model.warmup import warm
+from origami_ros.node_support.parameter_schema import load_schema
+from origami_ros.node_support.process import StartupError
 from origami_ros.nodes import NODES, check_cross_node, node_class, params_by_node
-from origami_ros.nodes.common import StartupError, param_overrides
+from origami_ros.nodes.common import param_overrides
 from origami_ros.nodes.policy_node import QOS_STATUS
-from origami_ros.param_schema import load_schema
-from origami_ros.paths import config_dir, default_checkpoint
-from origami_ros.warmup import warm
 
 # ------------------------------------------------------------------------------------------
 # configuration

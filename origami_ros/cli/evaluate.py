@@ -3,17 +3,18 @@
 ``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S] [--goals G]
 [--arm-draws A] [--explain-misses LEVEL]``: success, final
 distance and collisions of each checkpoint over seeded model-error levels (exact; ±0.02-0.20
-absolute and ±5/10/20 % stiffness error; ±10 % force limit; :mod:`origami_ros.robustness`),
+absolute and ±5/10/20 % stiffness error; ±10 % force limit;
+:mod:`origami_ros.evaluation.robustness`),
 written as ``OUT/robustness.md``, ``.json`` and ``.png`` (success against error); every
 checkpoint twice on the same arms, the policy alone and ``+ guard`` (the command guard of
-:mod:`origami_ros.safety_shield`, as deployed); any-goal checkpoints on ``--goals`` planned
+:mod:`origami_ros.guard`, as deployed); any-goal checkpoints on ``--goals`` planned
 held-out goals, each meeting ``--arm-draws`` drawn arms per perturbed level, their success also
 split by the planner's rating of each goal (``ReachPlan.rated_robust``); ``--explain-misses``
 sorts every miss of the guarded run at that level by what any command does on its true arm
-(:func:`origami_ros.robustness.explain_misses`).
+(:func:`origami_ros.evaluation.robustness.explain_misses`).
 
 Runs the deterministic policy on the checkpoint's final design, every command through the
-command guard as ``policy_node`` does (:mod:`origami_ros.safety_shield`; ``--no-guard``: the
+command guard as ``policy_node`` does (:mod:`origami_ros.guard`; ``--no-guard``: the
 policy alone). The environment is deterministic, so every episode is the same one;
 ``--episodes`` repeats it and reports the spread, which must be zero. Prints a JSON summary
 (success, final and minimum distance, collisions, steps, stiffness, guard settings),
@@ -32,20 +33,21 @@ import numpy as np
 
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.tasks import load_task
-from origami_ros.evaluation import plot_episode, run_episode
-from origami_ros.robustness import (
+from origami_ros.evaluation.robustness import (
     LEVELS,
     held_out_plans,
     largest_tolerated_abs_error,
     robustness_with_guard,
     write_report,
 )
-from origami_ros.safety_shield import guard_for_task, load_guard_settings
+from origami_ros.evaluation.rollout import plot_episode, run_episode
+from origami_ros.guard.command_guard import guard_for_task
+from origami_ros.guard.settings import load_guard_settings
 
 
 def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None:
     """Write an offline episode to MCAP (tip, commands, collisions, 3-D scene /viz/scene)."""
-    from origami_ros.recording import write_offline_episode  # noqa: PLC0415 - lazy: mcap only here
+    from origami_ros.evaluation.offline_recording import write_offline_episode  # noqa: PLC0415 - lazy: mcap only here
     write_offline_episode(ep, path, n_modules=n_modules, period_s=period_s)
 
 

@@ -51,7 +51,7 @@ def run(args) -> int:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
 
-    from origami_ros.evaluation import plot_episode, run_episode  # noqa: PLC0415 - lazy
+    from origami_ros.evaluation.rollout import plot_episode, run_episode  # noqa: PLC0415 - lazy
 
     root = Path(args.checkpoints)
     out = Path(args.out)
@@ -174,10 +174,10 @@ def run_robustness(args) -> int:
     """``origami-eval --robustness`` over every complete checkpoint under ``--checkpoints``.
 
     Every checkpoint twice on the same arms: the policy alone and ``+ guard`` (the command
-    guard of :mod:`origami_ros.safety_shield`); any-goal checkpoints on the planner-feasible
+    guard of :mod:`origami_ros.guard`); any-goal checkpoints on the planner-feasible
     plans of ``--goals`` held-out goals (seed 2).
     """
-    from origami_ros import robustness as rb  # noqa: PLC0415 - lazy (model, envs, torch)
+    from origami_ros.evaluation import robustness as rb  # noqa: PLC0415 - lazy (model, envs, torch)
 
     if args.arm_draws < 1:
         print(f'origami-paper robustness: --arm-draws must be >= 1, got {args.arm_draws}')

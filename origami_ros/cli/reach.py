@@ -9,7 +9,7 @@ collision-free tendon path for the goal on the model; the any-goal policy of the
 (``checkpoints/<task>/any_goal`` unless ``--checkpoint``) then drives the model arm with that
 design to the goal in closed loop (the training environment's episode: straight arm at D = 0,
 at most 5 mm per tendon a step, 100 steps, a collision ends it), every command through the
-command guard as ``policy_node`` does (:mod:`origami_ros.safety_shield`: shield and terminal
+command guard as ``policy_node`` does (:mod:`origami_ros.guard`: shield and terminal
 corrector; ``--no-guard``: the policy alone).
 
 Prints one JSON line (``--json``; otherwise the same object indented): ``goal_mm``,
@@ -38,14 +38,15 @@ import numpy as np
 
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.design import plan_reach
-from origami_ros.design.paths import simulate_paths
 from origami_ros.design.rollout import run_policy
+from origami_ros.design.tendon_paths import simulate_paths
 from origami_ros.envs.tasks import load_task, task_names
-from origami_ros.evaluation import Episode, plot_episode
+from origami_ros.evaluation.offline_recording import write_offline_episode
+from origami_ros.evaluation.rollout import Episode, plot_episode
+from origami_ros.guard.command_guard import guard_for_task
+from origami_ros.guard.settings import load_guard_settings
+from origami_ros.locate import default_checkpoint
 from origami_ros.model import ForwardModel
-from origami_ros.paths import default_checkpoint
-from origami_ros.recording import write_offline_episode
-from origami_ros.safety_shield import guard_for_task, load_guard_settings
 
 USAGE = 'three comma-separated numbers x,y,z in mm'
 
@@ -156,7 +157,7 @@ def main(argv=None) -> int:
 
 
 def _episode(r: dict, plan, spec, steps: int):
-    """The closed-loop run as an :class:`origami_ros.evaluation.Episode` (plot, MCAP)."""
+    """The closed-loop run as an :class:`origami_ros.evaluation.rollout.Episode` (plot, MCAP)."""
     cmds = r['commands'][0, :steps + 1]
     fm = ForwardModel(spec.n_modules)
     eq, _, _ = simulate_paths(fm, plan.stiffness[None], cmds[None], ())

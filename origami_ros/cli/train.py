@@ -71,8 +71,8 @@ from origami_ros.envs.core import ReachCore
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import design, observation_size, task_names
 from origami_ros.envs.vec_env import OrigamiReachVecEnv
-from origami_ros.evaluation import evaluate_batch
-from origami_ros.paths import load_config
+from origami_ros.evaluation.rollout import evaluate_batch
+from origami_ros.locate import load_config
 
 
 def is_coopt(method: str) -> bool:

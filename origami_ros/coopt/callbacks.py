@@ -17,7 +17,7 @@ def linear_schedule(start: float, end: float = 0.0) -> Callable[[float], float]:
     return f
 
 
-def _base_env(env):
+def base_env(env):
     """The innermost VecEnv (below VecNormalize and friends)."""
     while hasattr(env, 'venv'):
         env = env.venv
@@ -88,7 +88,7 @@ class CoOptCallback(BaseCallback):
         self.updates = 0
 
     def _on_rollout_start(self) -> None:
-        base = _base_env(self.training_env)
+        base = base_env(self.training_env)
         self.z, S = self.dist.sample(base.num_envs)
         base.set_designs(S)
         self.model._last_obs = self.training_env.reset()
@@ -98,11 +98,12 @@ class CoOptCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        base = _base_env(self.training_env)
+        base = base_env(self.training_env)
         R = np.empty(base.num_envs)
+        running = base.episode_returns
         for i in range(base.num_envs):
             rets = self.log.per_env_returns.get(i)
-            R[i] = np.mean(rets) if rets else base._ep_ret[i]
+            R[i] = np.mean(rets) if rets else running[i]
         st = self.dist.update(self.z, R)
         self.updates += 1
         self.logger.record('design/loss', st['loss'])

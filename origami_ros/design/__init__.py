@@ -3,8 +3,8 @@
 See :mod:`origami_ros.design.planner` for the method.
 """
 from .library import DesignLibrary, build_library, load_library
-from .paths import check_path, simulate_paths, waypoint_path
 from .planner import ReachPlan, check_goal, plan_reach
+from .tendon_paths import check_path, simulate_paths, waypoint_path
 
 __all__ = ['DesignLibrary', 'ReachPlan', 'build_library', 'check_goal', 'check_path',
            'load_library', 'plan_reach', 'simulate_paths', 'waypoint_path']

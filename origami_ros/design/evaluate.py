@@ -11,7 +11,7 @@ training environment's dynamics on the exact model, and both again on randomised
 model errors of ``randomisation`` in ``config/training.yaml``, enabled or not there: the arm
 differs from the design the policy and the plan assume). The closed loop runs twice on the same
 arms: the policy alone (``closed_loop*``) and the policy with the command guard
-(``guarded*``: shield and terminal corrector of :mod:`origami_ros.safety_shield`, settings of
+(``guarded*``: shield and terminal corrector of :mod:`origami_ros.guard`, settings of
 ``config/safety_shield.yaml``, what ``policy_node`` deploys). Reports the planner's feasible
 count and, for each, success rate, median and 95th-percentile final distance and collisions.
 Writes JSON (atomic) and optionally a histogram of the final distances (PNG).
@@ -32,8 +32,9 @@ import yaml
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
-from origami_ros.paths import default_checkpoint, load_config
-from origami_ros.safety_shield import guard_for_task, load_guard_settings
+from origami_ros.guard.command_guard import guard_for_task
+from origami_ros.guard.settings import load_guard_settings
+from origami_ros.locate import default_checkpoint, load_config
 
 from .goal_library import plan_goals
 from .rollout import run_open_loop, run_policy

@@ -37,7 +37,8 @@ from tqdm import tqdm
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
-from .paths import pad_paths, simulate_paths, waypoint_path
+from .search import GoalSearch
+from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 
 DATA_DIR = Path(__file__).resolve().parent / 'data'
 
@@ -133,8 +134,6 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     Returns:
         The library (not saved).
     """
-    from .planner import _Search  # noqa: PLC0415 - lazy: planner imports this module
-
     spec = load_task(task, n_modules=n_modules)
     model = ForwardModel(n_modules=n_modules)
     if force_margin > 0.0:
@@ -159,7 +158,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     goals = spec.goal_region.sample(rng, n_seed_goals)
     bar = tqdm(total=n_entries, desc=f'library {task}', disable=not progress)
     for g in goals:
-        s = _Search(g, spec, model, time.perf_counter() + cma_time_s, clearance_mm)
+        s = GoalSearch(g, spec, model, time.perf_counter() + cma_time_s, clearance_mm)
         best = s.cma(int(rng.integers(1 << 30)))
         if best is not None:
             n = keep(best[0][None], best[1][None])

@@ -115,10 +115,9 @@ from origami_ros.model.sensitivity import tip_jacobian
 from origami_ros.model.solver import STALL
 
 from .library import DesignLibrary, load_library
-from .paths import pad_paths, simulate_paths, waypoint_path
+from .search import TARGET_MM, GoalSearch
+from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 
-D_SCALE = 60.0     # mm per unit of the scaled displacement coordinate (S is used as it is)
-TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm success radius)
 # Robust planning (module docstring, "Robust plans"): the goal is reached with every tendon
 # below (1 - FORCE_MARGIN) of the force limit, and the path keeps CLEARANCE_MARGIN_MM beyond
 # the 1 mm collision clearance (the command guard's shield keeps 0.5 mm; a perturbed arm
@@ -227,147 +226,6 @@ def check_goal(goal_mm) -> np.ndarray:
     return g
 
 
-class _Search:
-    """State shared by the stages of one planning call."""
-
-    def __init__(self, goal, task: TaskSpec, model: ForwardModel, deadline: float,
-                 min_clearance_mm: float = 0.0):
-        self.goal = goal
-        self.min_clearance_mm = float(min_clearance_mm)   # a path must keep more than this
-        self.task = task
-        self.model = model
-        self.deadline = deadline
-        p = model.params
-        self.lo = np.concatenate([np.full(model.n_stiffness, p.s_min), np.zeros(3)])
-        self.hi = np.concatenate([np.full(model.n_stiffness, p.s_max), np.full(3, p.d_max)])
-        self.best = None           # (dist, S, path, tip, clearance, method) of the best feasible
-        self.closest = None        # (dist, tip, S, path, clearance) closest collision-free tip
-        self.n_sims = 0
-        self.force_margin: float | None = None   # set by the robust stage on its plan
-        self.scenario_score: float | None = None  # set by the scenario-robust choice
-        self.need = 1              # stop refining once this many candidates are within TARGET_MM
-        self.converged = 0         # candidates of the last refine within TARGET_MM
-
-    def time_left(self) -> float:
-        return self.deadline - time.perf_counter()
-
-    def evaluate(self, S, paths, method: str):
-        """Simulate paths (list of (K, 3)) for designs S (B, 3N); record the best results."""
-        S = np.atleast_2d(S)
-        eq, mc, conv = simulate_paths(self.model, S, pad_paths(paths), self.task.obstacles,
-                                      self.model.params.clearance)
-        self.n_sims += len(S)
-        dist = np.linalg.norm(eq.tip_position - self.goal, axis=1)
-        free = (mc > self.min_clearance_mm) & conv
-        for i in np.where(free)[0]:
-            if self.closest is None or dist[i] < self.closest[0]:
-                self.closest = (dist[i], eq.tip_position[i].copy(), S[i].copy(), paths[i],
-                                mc[i])
-            if dist[i] < self.task.success_mm and (self.best is None or dist[i] < self.best[0]):
-                self.best = (dist[i], S[i].copy(), paths[i], eq.tip_position[i].copy(), mc[i],
-                             method)
-        return eq, dist, mc, free
-
-    def done(self) -> bool:
-        return self.best is not None and self.best[0] < TARGET_MM and self.converged >= self.need
-
-    # ----------------------------------------------------------------- refinement
-    def refine(self, S, D, method: str, max_iter: int = 12, free_s: bool = True):
-        """Levenberg-Marquardt on (S, D) for a batch of starts, straight paths from D = 0.
-
-        With ``free_s`` False only ``D`` moves (the design is kept).
-        """
-        S = np.array(S, dtype=np.float64)
-        D = np.array(D, dtype=np.float64)
-        B = len(S)
-        lam = np.full(B, 1e-3)
-        scale = np.concatenate([np.full(self.model.n_stiffness, 1.0 if free_s else 0.0),
-                                np.full(3, D_SCALE)])
-        eq, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], method)
-        active = free.copy()
-        self.converged = int((free & (dist < TARGET_MM)).sum())
-        for _ in range(max_iter):
-            if self.done() or not active.any() or self.time_left() <= 0:
-                break
-            ia = np.where(active)[0]
-            # d tip / d scaled z, by implicit differentiation through each equilibrium
-            J = np.stack([tip_jacobian(self.model, eq[i]) for i in ia]) * scale
-            r = self.goal - eq.tip_position[ia]                   # (b, 3)
-            JJt = J @ np.swapaxes(J, 1, 2)
-            step = np.empty((len(ia), J.shape[2]))
-            for n, i in enumerate(ia):
-                M = JJt[n] + (lam[i] * np.trace(JJt[n]) / 3.0 + 1e-9) * np.eye(3)
-                step[n] = J[n].T @ np.linalg.solve(M, r[n])
-            # trust region: at most 0.4 in S and 0.4 * D_SCALE mm in D per iteration
-            m = np.abs(step).max(axis=1, keepdims=True)
-            step *= np.minimum(1.0, 0.4 / np.maximum(m, 1e-12))
-            z = np.concatenate([S[ia], D[ia]], axis=1) + step * scale
-            z = np.clip(z, self.lo, self.hi)
-            S_new, D_new = z[:, :self.model.n_stiffness], z[:, self.model.n_stiffness:]
-            eq_n, dist_n, mc_n, free_n = self.evaluate(S_new, [waypoint_path(d) for d in D_new],
-                                                       method)
-            better = free_n & (dist_n < dist[ia])
-            for n, i in enumerate(ia):
-                if better[n]:
-                    S[i], D[i] = S_new[n], D_new[n]
-                    dist[i] = dist_n[n]
-                    lam[i] = max(lam[i] * 0.3, 1e-6)
-                else:
-                    lam[i] *= 10.0
-                    if lam[i] > 1e3:
-                        active[i] = False
-            # an iterate only replaces a collision-free one, so dist stays collision-free where
-            # the start was
-            self.converged = int((free & (dist < TARGET_MM)).sum())
-            keep = np.where(better)[0]
-            if len(keep):
-                eq_upd = eq_n[keep]
-                for name in eq.__dict__:
-                    getattr(eq, name)[ia[keep]] = getattr(eq_upd, name)
-        return S, D, dist
-
-    # ----------------------------------------------------------------- path search
-    def waypoints(self, S, D, method: str = 'waypoint'):
-        """Paths through one waypoint to D for designs whose straight path collides."""
-        masks = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1]],
-                         float)
-        cands_S, cands_P = [], []
-        for s, d in zip(S, D):
-            for m in masks:
-                cands_S.append(s)
-                cands_P.append(waypoint_path([d * m, d]))
-            for f in (0.5, 0.75):
-                for m in masks[:3]:
-                    cands_S.append(s)
-                    cands_P.append(waypoint_path([d * np.where(m > 0, 1.0, f), d]))
-        if cands_S:
-            self.evaluate(np.array(cands_S), cands_P, method)
-
-    # ----------------------------------------------------------------- global search
-    def cma(self, seed: int, popsize: int = 24):
-        """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D)."""
-        nS = self.model.n_stiffness
-        mid = 0.5 * (self.lo + self.hi)
-        half = 0.5 * (self.hi - self.lo)
-        es = cma.CMAEvolutionStrategy(np.zeros(nS + 3), 0.5,
-                                      {'popsize': popsize, 'seed': seed + 1, 'verbose': -9,
-                                       'bounds': [-1.0, 1.0]})
-        best = (np.inf, None)
-        while not es.stop() and self.time_left() > 0 and not self.done():
-            X = np.asarray(es.ask())
-            z = mid + half * np.clip(X, -1.0, 1.0)
-            S, D = z[:, :nS], z[:, nS:]
-            _, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], 'cma')
-            f = dist + 100.0 * np.maximum(0.0, -mc) + 20.0 * ~free
-            es.tell(list(X), list(f))
-            i = int(np.argmin(f))
-            if f[i] < best[0]:
-                best = (f[i], (S[i].copy(), D[i].copy()))
-            if best[0] < self.task.success_mm:
-                break
-        return best[1]
-
-
 def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                time_limit_s: float = 10.0, *, model: ForwardModel | None = None,
                library: DesignLibrary | None = None, n_starts: int = 6,
@@ -447,7 +305,7 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
         if robust is not None:
             return _finish(robust, spec, goal, t0, stage_tried, seed, scenarios, design_search_s,
                            t0 + float(time_limit_s))
-    search = _Search(goal, spec, model, t0 + float(time_limit_s), plain_clearance_mm)
+    search = GoalSearch(goal, spec, model, t0 + float(time_limit_s), plain_clearance_mm)
     robust_wanted = force_margin > 0.0 or clearance_margin_mm > 0.0
     if library is not None and len(library):
         idx = library.nearest(goal, max(n_starts, ROBUST_STARTS) if scenarios > 0 else n_starts)
@@ -498,7 +356,7 @@ def _weak_model(model: ForwardModel, margin: float) -> ForwardModel:
 
 
 def _polish(goal, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best,
-            deadline: float, clearance_mm: float) -> _Search | None:
+            deadline: float, clearance_mm: float) -> GoalSearch | None:
     """A plan found on the weaker motors, commanded on the real ones (module docstring).
 
     The command becomes what the weaker motors achieved (every tendon taut there, tension <=
@@ -511,7 +369,7 @@ def _polish(goal, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best,
     _, S_w, path_w, _, _, _ = best
     eq_w, _, _ = simulate_paths(weak, S_w[None], path_w[None])
     d_a = np.asarray(eq_w.tendon_displacement)
-    ns = _Search(goal, spec, model, max(deadline, time.perf_counter() + 0.5), clearance_mm)
+    ns = GoalSearch(goal, spec, model, max(deadline, time.perf_counter() + 0.5), clearance_mm)
     ns.refine(S_w[None], d_a, 'robust', free_s=False)
     if not ns.done():
         ns.waypoints(S_w[None], d_a, 'robust-waypoint')
@@ -601,7 +459,7 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
 
 def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLibrary,
                    n_starts: int, deadline: float, force_margin: float, clearance_mm: float,
-                   seed: int = 0, scenarios: int = SCENARIOS) -> _Search | None:
+                   seed: int = 0, scenarios: int = SCENARIOS) -> GoalSearch | None:
     """Robust stage from the library (module docstring, "Robust plans"); None: none found.
 
     With ``scenarios`` > 0 the starts are refined until ``SCENARIO_CANDIDATES`` of them are
@@ -618,7 +476,7 @@ def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLib
     ranked = library.nearest(goal, n_first * (1 + (SCENARIO_ROUNDS - 1) * (scenarios > 0)))
 
     def round_of(idx):
-        ws = _Search(goal, spec, weak, deadline, clearance_mm)
+        ws = GoalSearch(goal, spec, weak, deadline, clearance_mm)
         ws.need = SCENARIO_CANDIDATES if scenarios > 0 else 1
         S0 = library.stiffness[idx]
         # start from what the weaker motors achieve (a stalled tendon's command pulled back to
@@ -656,8 +514,8 @@ def _robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLib
     return _polish(goal, spec, model, weak, ws.best, deadline, clearance_mm)
 
 
-def _scenario_choice(goal, spec, model, weak, ws: _Search, S, D, dist, deadline: float,
-                     clearance_mm: float, seed: int, scenarios: int) -> _Search | None:
+def _scenario_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline: float,
+                     clearance_mm: float, seed: int, scenarios: int) -> GoalSearch | None:
     """The best-scored converged robust candidate that polishes (None: none does)."""
     cand = np.nonzero(np.isfinite(dist) & (dist < spec.success_mm))[0]
     if cand.size == 0 or time.perf_counter() > deadline:
@@ -684,7 +542,7 @@ def _scenario_choice(goal, spec, model, weak, ws: _Search, S, D, dist, deadline:
     return None
 
 
-def _plain_choice(search: _Search, S, D, dist, seed: int, scenarios: int) -> None:
+def _plain_choice(search: GoalSearch, S, D, dist, seed: int, scenarios: int) -> None:
     """Make the best-scored converged plain candidate the search's plan (module docstring).
 
     The candidates are the refined library starts within ``TARGET_MM`` of the goal (all
@@ -717,8 +575,8 @@ def _plain_choice(search: _Search, S, D, dist, seed: int, scenarios: int) -> Non
     search.scenario_score = float(score.max())
 
 
-def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, deadline: float,
-                  force_margin: float, clearance_mm: float) -> _Search | None:
+def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: GoalSearch, deadline: float,
+                  force_margin: float, clearance_mm: float) -> GoalSearch | None:
     """Robust stage from the plain plan: the force margin raised in steps (module docstring).
 
     Each step re-solves the previous step's design on motors ``CONTINUATION_STEP`` weaker
@@ -740,7 +598,7 @@ def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, dea
         # a plain plan closer to a wall than clearance_mm: never closer than it (a plan that
         # gains force margin by passing closer to a wall meets the command guard's shield)
         clear = min(clearance_mm, 0.999 * max(mc, 0.0))
-        ws = _Search(goal, spec, weak, deadline, clear)
+        ws = GoalSearch(goal, spec, weak, deadline, clear)
         eq0, _, _ = simulate_paths(weak, S[None], waypoint_path(D)[None])
         ws.refine(S[None], np.asarray(eq0.tendon_displacement), 'robust', max_iter=20)
         if ws.best is None:
@@ -754,7 +612,7 @@ def _continuation(goal, spec: TaskSpec, model: ForwardModel, plain: _Search, dea
     return out
 
 
-def _finish(search: _Search, spec: TaskSpec, goal, t0: float, stages, seed: int,
+def _finish(search: GoalSearch, spec: TaskSpec, goal, t0: float, stages, seed: int,
             scenarios: int, budget_s: float, deadline: float) -> ReachPlan:
     """The plan of ``search``, after the design search when its score is low (module docstring)."""
     if search.best is not None and scenarios > 0 and budget_s > 0.0 \
@@ -764,7 +622,7 @@ def _finish(search: _Search, spec: TaskSpec, goal, t0: float, stages, seed: int,
     return _result(search, spec, goal, t0, stages)
 
 
-def _design_search(search: _Search, seed: int, scenarios: int, budget_s: float,
+def _design_search(search: GoalSearch, seed: int, scenarios: int, budget_s: float,
                    deadline: float) -> bool:
     """CMA-ES on the design of a fragile plan for a better scenario score (module docstring).
 
@@ -795,7 +653,7 @@ def _design_search(search: _Search, seed: int, scenarios: int, budget_s: float,
     while time.perf_counter() < end and not es.stop():
         X = np.asarray(es.ask())
         S = np.clip(mid + half * np.clip(x0 + X, -1.0, 1.0), p.s_min, p.s_max)
-        ws = _Search(goal, spec, model, end, search.min_clearance_mm)
+        ws = GoalSearch(goal, spec, model, end, search.min_clearance_mm)
         ws.need = len(S)                           # polish every candidate
         S_r, D_r, dist = ws.refine(S, np.repeat(D0[None], len(S), axis=0), 'design-search',
                                    free_s=False)
@@ -825,7 +683,7 @@ def _design_search(search: _Search, seed: int, scenarios: int, budget_s: float,
     return True
 
 
-def _result(search: _Search, spec: TaskSpec, goal, t0: float, stages) -> ReachPlan:
+def _result(search: GoalSearch, spec: TaskSpec, goal, t0: float, stages) -> ReachPlan:
     n = search.model.n_stiffness
     stats = {'simulated_paths': search.n_sims, 'stages': stages,
              'robust': search.force_margin is not None,

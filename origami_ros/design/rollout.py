@@ -43,7 +43,7 @@ def guarded(core: ReachCore, action_fn, guard):
     Args:
         core: the arms.
         action_fn: ``t -> actions (B, 3)`` in [-1, 1] (the policy).
-        guard: a :class:`~origami_ros.safety_shield.CommandGuard`, or None (``action_fn``
+        guard: a :class:`~origami_ros.guard.command_guard.CommandGuard`, or None (``action_fn``
             itself).
 
     Returns:
@@ -99,7 +99,7 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
         randomisation: per-episode model error (the arm differs from the design the policy
             sees, :mod:`origami_ros.envs.randomisation`), or None for the exact model.
         seed: seed of the randomisation draws.
-        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every command goes through
+        guard: a :class:`~origami_ros.guard.command_guard.CommandGuard` every command goes through
             (shield and corrector), or None: the policy alone.
 
     Returns:

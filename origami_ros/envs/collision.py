@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from origami_ros.paths import load_config
+from origami_ros.locate import load_config
 
 __all__ = [
     'Rectangle', 'ArmGeometry', 'segment_rectangle_distance',

@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from origami_ros.paths import load_config
+from origami_ros.locate import load_config
 
 from .collision import Rectangle
 

@@ -39,6 +39,11 @@ class OrigamiReachVecEnv(VecEnv):
         self._ep_ret = np.zeros(num_envs)
         self._ep_len = np.zeros(num_envs, dtype=np.int64)
 
+    @property
+    def episode_returns(self) -> np.ndarray:
+        """The running return of each environment's current episode, (num_envs,) (a copy)."""
+        return self._ep_ret.copy()
+
     def set_goal_sampler(self, library, seed: int = 0) -> None:
         """Any-goal training: every episode draws goal, design and plan hint from ``library``.
 

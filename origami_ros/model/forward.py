@@ -129,6 +129,40 @@ class ForwardModel:
         """Number of VSJ stiffnesses, 3N."""
         return 3 * self.n
 
+    @property
+    def arm(self):
+        """The packed constants the numba kernels take, ``(tabs, chir, prm)``.
+
+        What :func:`~origami_ros.model.layout.pack_arm` packs, for code that calls the kernels
+        directly (:mod:`origami_ros.model.sensitivity`, the tests of the kernels).
+        """
+        return self._arm
+
+    def forward_kinematics(self, chords, psi) -> tuple[np.ndarray, np.ndarray]:
+        """Plate and tip poses of a batch of chords (no equilibrium solve).
+
+        Args:
+            chords: (B, N, 3) chords, mm.
+            psi: (B, N, 3) FK circle angles to start from (an equilibrium's ``psi`` near the
+                chords).
+
+        Returns:
+            ``(plate_poses (B, N+1, 4, 4), tip poses (B, 4, 4))``, mm.
+        """
+        b = np.ascontiguousarray(chords, dtype=np.float64)
+        B = b.shape[0]
+        plates = np.zeros((B, self.n + 1, 4, 4))
+        tips = np.zeros((B, 4, 4))
+        prev = numba.get_num_threads()
+        if B < SERIAL_BELOW and prev > 1:   # a small batch: waking numba's workers costs more
+            numba.set_num_threads(1)
+        try:
+            poses_many(b, np.ascontiguousarray(psi, dtype=np.float64), self._arm, plates, tips)
+        finally:
+            if numba.get_num_threads() != prev:
+                numba.set_num_threads(prev)
+        return plates, tips
+
     def _check(self, D, S, batched: bool):
         p = self.params
         D = np.asarray(D, dtype=np.float64)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields, replace
 
-from origami_ros.paths import load_config
+from origami_ros.locate import load_config
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ import numba
 import numpy as np
 from numba import njit
 
-from .energy import arm_hessian, gamma_sq_derivs
+from .energy import arm_hessian, gamma_sq_derivs, module_joint_terms
 from .forward import Equilibrium, ForwardModel
 from .kinematics import poses_many
 from .solver import TAUT
@@ -46,6 +46,35 @@ def _dgds(b, b_ini, out):
             out[j, k] = 0.5 * d1
 
 
+def chord_gradient(model: ForwardModel, chords, psi, stiffness) -> np.ndarray | None:
+    """The energy gradient ``g = dE / d chords`` at given chords, (N, 3) (None: the FK fails).
+
+    The spherical-joint term (exact, :func:`~origami_ros.model.energy.module_joint_terms`) plus
+    the VSJ term ``1/2 s_jk d(gamma^2)/db``; at an equilibrium every free chord of face ``k``
+    has ``g_jk + T_k = 0``.
+
+    Args:
+        model: the forward model.
+        chords: (N, 3) chords, mm.
+        psi: (N, 3) FK circle angles near the shape (an equilibrium's), start of the FK.
+        stiffness: (3N,) VSJ stiffness.
+    """
+    tabs, chir, prm = model.arm
+    n = model.n
+    b = np.ascontiguousarray(chords, dtype=np.float64).reshape(n, 3)
+    ps = np.ascontiguousarray(psi, dtype=np.float64).reshape(n, 3)
+    s = np.asarray(stiffness, dtype=np.float64).reshape(n, 3)
+    g = np.zeros((n, 3))
+    for j in range(n):
+        ok, _, _, grad, _, _ = module_joint_terms(b[j].copy(), ps[j].copy(), tabs, chir[j], prm)
+        if not ok:
+            return None
+        g[j] = grad
+    dg = np.zeros((n, 3))
+    _dgds(b, model.params.b_ini, dg)
+    return g + s * dg
+
+
 def tip_chord_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     """D tip / d chords at one equilibrium: (3, 3N) mm/mm (central differences of the FK)."""
     n = model.n
@@ -60,7 +89,7 @@ def tip_chord_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     prev = numba.get_num_threads()   # a small batch: waking numba's workers costs more than it
     numba.set_num_threads(1)
     try:
-        poses_many(np.ascontiguousarray(B.reshape(6 * n, n, 3)), psi, model._arm, plates, tip)
+        poses_many(np.ascontiguousarray(B.reshape(6 * n, n, 3)), psi, model.arm, plates, tip)
     finally:
         numba.set_num_threads(prev)
     t = tip[:, :3, 3]
@@ -87,7 +116,7 @@ def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     b = np.ascontiguousarray(np.asarray(eq.chords, dtype=np.float64))
     s = np.ascontiguousarray(np.asarray(eq.stiffness, dtype=np.float64).reshape(n, 3))
     H = np.zeros((n, 3, 3))
-    if not arm_hessian(b, np.ascontiguousarray(eq.psi, dtype=np.float64), s, model._arm, H):
+    if not arm_hessian(b, np.ascontiguousarray(eq.psi, dtype=np.float64), s, model.arm, H):
         raise ValueError('forward kinematics failed at this equilibrium')
     dg = np.zeros((n, 3))
     _dgds(b, p.b_ini, dg)

@@ -18,8 +18,8 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
-from origami_ros.param_schema import load_schema
-from origami_ros.paths import load_config
+from origami_ros.locate import load_config
+from origami_ros.node_support.parameter_schema import load_schema
 
 #: node name -> class name in ``origami_ros.nodes.<node name>``, in start-up order.
 NODE_CLASSES: dict[str, str] = {
@@ -88,7 +88,7 @@ def check_cross_node(params: Mapping[str, Mapping[str, Any]],
     ``sim_node``'s ``max_command_step`` (m; 0: no guard) must be at least ``policy_node``'s
     step limit: its ``step_limit`` (m), or when that is 0 the task's ``action_max_mm``. Every
     command the policy node sends lies within its step limit of the arm's applied command (the
-    re-synchronisation rule, :mod:`origami_ros.control`); a tighter guard in the arm refuses
+    re-synchronisation rule, :mod:`origami_ros.control.resync`); a tighter guard in the arm refuses
     such commands, and the policy then waits for ever for the arm to apply them. Missing
     parameters take the nodes' defaults (``config/params/<node>.yaml``).
 

@@ -5,37 +5,39 @@ behave the same way at the ROS boundary (``../shared/spec/ros.md``, *Conventions
 
 * **Parameters declared once** (:class:`OrigamiNode`): each node's parameters are read from
   ``config/params/<node>.yaml`` (generate_parameter_library's schema,
-  :mod:`origami_ros.param_schema`) and declared with a typed ``ParameterDescriptor`` (type,
-  description, read-only, range, constraints), so ``ros2 param describe`` shows all of it. The
-  node reads them from ``self.params``, a typed frozen dataclass generated from the same file
-  and replaced after every accepted change. Integers are accepted where a double is declared and
-  ``array.array`` (what ``ros2 param set`` delivers) where an array is. A refused value gets a
-  message that names the parameter and what it allows, e.g.
+  :mod:`origami_ros.node_support.parameter_schema`) and declared with a typed
+  ``ParameterDescriptor`` (type, description, read-only, range, constraints), so ``ros2 param
+  describe`` shows all of it. The node reads them from ``self.params``, a typed frozen dataclass
+  generated from the same file and replaced after every accepted change. Integers are accepted
+  where a double is declared and ``array.array`` (what ``ros2 param set`` delivers) where an array
+  is. A refused value gets a message that names the parameter and what it allows, e.g.
   ``rate_hz = -5.0 refused: must be a double in [1.0, 1000.0]``.
 * **Parameter services that cannot be killed**: rclpy's own ``set_parameters`` handler raises on
   a request with an unknown parameter type (``ValueError: 42 is not a valid Parameter.Type``),
   which ends the node's spin. :class:`OrigamiNode` replaces the callbacks of its parameter
   services (``Service.callback``, public) by handlers that validate each request against the
   schema first and answer a malformed one with a refusal; nothing a client sends raises.
-* **Rate-limited warnings** keyed by *what* went wrong (:class:`ThrottledLogger`).
+* **Rate-limited warnings** keyed by *what* went wrong
+  (:class:`~origami_ros.node_support.throttled_log.ThrottledLogger`, ROS-free).
 * **QoS profiles**: :data:`QOS_DEFAULT` (reliable, volatile, keep-last 10, ``ros2 topic echo``'s
   defaults) and :data:`QOS_LATCHED` (reliable, transient-local, depth 1, for state such as
   ``stiffness_ready``).
-* **Input validation** of ``std_msgs/Float64MultiArray`` (:func:`validate_array`).
+* **Input validation** of ``std_msgs/Float64MultiArray`` is ROS-free:
+  :func:`origami_ros.node_support.validation.validate_array`.
 * :func:`run_node`: every node's ``main()``: clean exit 0 on SIGINT (once or several times) and
-  SIGTERM, a one-line error (exit status 2) for a configuration error found at start-up.
+  SIGTERM (:class:`~origami_ros.node_support.process.ShutdownFlag`), a one-line error (exit
+  status 2) for a configuration error found at start-up
+  (:class:`~origami_ros.node_support.process.StartupError`).
 """
 from __future__ import annotations
 
 import math
 import signal
 import sys
-import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any, NamedTuple
+from typing import Any
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -62,10 +64,18 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from origami_ros.param_schema import ParamDef, ParamError, ParamSchema, load_schema
+from origami_ros.node_support.parameter_schema import (
+    ParamDef,
+    ParamError,
+    ParamSchema,
+    dataclass_values,
+    load_schema,
+)
+from origami_ros.node_support.process import ShutdownFlag, StartupError
+from origami_ros.node_support.throttled_log import ThrottledLogger
 
-__all__ = ['QOS_DEFAULT', 'QOS_LATCHED', 'StartupError', 'OrigamiNode', 'ThrottledLogger',
-           'ArrayCheck', 'validate_array', 'finite_or', 'run_node', 'ShutdownFlag']
+__all__ = ['QOS_DEFAULT', 'QOS_LATCHED', 'OrigamiNode', 'descriptor', 'run_node',
+           'spin_until_shutdown', 'param_overrides']
 
 # --------------------------------------------------------------------------------------------
 # QoS
@@ -82,9 +92,6 @@ QOS_LATCHED = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-
-class StartupError(RuntimeError):
-    """A configuration error found while a node starts; :func:`run_node` prints it and exits 2."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -338,221 +345,9 @@ class OrigamiNode(Node):
         return response
 
 
-def dataclass_values(obj: Any) -> dict[str, Any]:
-    """Field values of a (typed-parameter) dataclass instance as a dict."""
-    return {k: getattr(obj, k) for k in obj.__dataclass_fields__}
-
-
-# --------------------------------------------------------------------------------------------
-# Rate-limited warnings
-# --------------------------------------------------------------------------------------------
-
-class ThrottledLogger:
-    """Log at most once per ``period`` seconds per *key* (what went wrong), not per call site.
-
-    ``logger.warning(..., throttle_duration_sec=...)`` throttles per call site, which would hide a
-    second, different problem reported from the same line; this keys on a caller-chosen string
-    (``'tendon_command/nan'``) and appends how many repeats were suppressed since the last
-    message.
-
-    Args:
-        logger: an rclpy logger.
-        period: shortest interval between two messages with the same key, s.
-        clock: monotonic time source, s.
-    """
-
-    def __init__(self, logger, period: float = 2.0, clock: Callable[[], float] = time.monotonic):
-        self._logger = logger
-        self.period = float(period)
-        self._clock = clock
-        self._last: dict[str, float] = {}
-        self._suppressed: dict[str, int] = {}
-
-    def __call__(self, key: str, msg: str, level: str = 'warning',
-                 period: float | None = None) -> bool:
-        """Log ``msg`` unless ``key`` was logged less than ``period`` s ago.
-
-        Args:
-            key: what went wrong (messages with the same key are throttled together).
-            msg: the message.
-            level: ``warning``, ``info``, ``error`` or ``debug``.
-            period: override of the throttling period, s.
-
-        Returns:
-            Whether the message was logged.
-
-        Raises:
-            ValueError: unknown level.
-        """
-        now = self._clock()
-        per = self.period if period is None else period
-        last = self._last.get(key)
-        if last is not None and now - last < per:
-            self._suppressed[key] = self._suppressed.get(key, 0) + 1
-            return False
-        n = self._suppressed.pop(key, 0)
-        if n:
-            msg = f'{msg} ({n} similar suppressed in the last {now - last:.1f} s)'
-        self._last[key] = now
-        # one call site per severity: rclpy refuses a call site whose severity changes
-        if level in ('warning', 'warn'):
-            self._logger.warning(msg)
-        elif level == 'info':
-            self._logger.info(msg)
-        elif level == 'error':
-            self._logger.error(msg)
-        elif level == 'debug':
-            self._logger.debug(msg)
-        else:
-            raise ValueError(f'unknown log level {level!r}')
-        return True
-
-    warn = __call__
-
-    def info(self, key: str, msg: str, period: float | None = None) -> bool:
-        """:meth:`__call__` at level info."""
-        return self(key, msg, 'info', period)
-
-    def error(self, key: str, msg: str, period: float | None = None) -> bool:
-        """:meth:`__call__` at level error."""
-        return self(key, msg, 'error', period)
-
-
-# --------------------------------------------------------------------------------------------
-# Input validation
-# --------------------------------------------------------------------------------------------
-
-class ArrayCheck(NamedTuple):
-    """Result of :func:`validate_array`.
-
-    Attributes:
-        array: the values as a fresh float64 array, or None when rejected.
-        reason: ``''`` when valid, else what was wrong (and whether it was clamped).
-        kind: ``ok``, ``type`` (not numbers), ``length``, ``nan``, ``inf`` or ``range``: a
-            stable key for rate-limited warnings.
-    """
-
-    array: np.ndarray | None
-    reason: str
-    kind: str
-
-
-def validate_array(data: Any, length: int | None = None, lo: float | None = None,
-                   hi: float | None = None, *, clamp: bool = False, name: str = 'input',
-                   unit: str = '') -> ArrayCheck:
-    """Validate the data of a ``Float64MultiArray`` (or any sequence of numbers).
-
-    Args:
-        data: the message (its ``data`` is used) or a sequence.
-        length: required length, or None.
-        lo: smallest allowed value (inclusive), or None.
-        hi: largest allowed value (inclusive), or None.
-        clamp: out-of-range (finite) values are clamped into ``[lo, hi]`` and accepted, with a
-            reason describing the clamping.
-        name: what is validated, used in the reason (``'tendon_command'``).
-        unit: unit shown in the reason.
-
-    Returns:
-        ``(array, '', 'ok')`` when valid; ``(array, reason, 'range')`` when accepted after
-        clamping; ``(None, reason, kind)`` when rejected.
-    """
-    if hasattr(data, 'data') and not isinstance(data, (np.ndarray, list, tuple)):
-        data = data.data
-    u = f' {unit}' if unit else ''
-    try:
-        arr = np.array(data, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        return ArrayCheck(None, f'{name}: not an array of numbers', 'type')
-    if length is not None and arr.size != length:
-        return ArrayCheck(None, f'{name}: expected {length} values, got {arr.size}', 'length')
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        idx = np.flatnonzero(bad)
-        kinds = sorted({'NaN' if np.isnan(arr[i]) else 'infinity' for i in idx})
-        return ArrayCheck(None, f'{name}: {" and ".join(kinds)} at index {_idx(idx)} '
-                                f'(all values must be finite)',
-                          'nan' if 'NaN' in kinds else 'inf')
-    out_lo = arr < lo if lo is not None else np.zeros(arr.shape, bool)
-    out_hi = arr > hi if hi is not None else np.zeros(arr.shape, bool)
-    if out_lo.any() or out_hi.any():
-        idx = np.flatnonzero(out_lo | out_hi)
-        lo_s = '-inf' if lo is None else repr(float(lo))
-        hi_s = 'inf' if hi is None else repr(float(hi))
-        rng = f'[{lo_s}, {hi_s}]'
-        vals = ', '.join(f'{arr[i]:g}' for i in idx[:6])
-        why = f'{name}: value(s) {vals}{u} at index {_idx(idx)} outside {rng}{u}'
-        if not clamp:
-            return ArrayCheck(None, why, 'range')
-        arr = np.clip(arr, -np.inf if lo is None else lo, np.inf if hi is None else hi)
-        return ArrayCheck(arr, why + ', clamped', 'range')
-    return ArrayCheck(arr, '', 'ok')
-
-
-def _idx(idx: np.ndarray) -> str:
-    s = ', '.join(str(int(i)) for i in idx[:8])
-    return s + (', ...' if idx.size > 8 else '')
-
-
-def finite_or(arr: np.ndarray, fallback: np.ndarray | float) -> np.ndarray:
-    """``arr`` where finite, else ``fallback`` (the last line of defence: never publish NaN).
-
-    Args:
-        arr: values, any shape.
-        fallback: replacement values, broadcastable to ``arr``.
-
-    Returns:
-        A float64 array of ``arr``'s shape.
-    """
-    arr = np.asarray(arr, dtype=np.float64)
-    ok = np.isfinite(arr)
-    if ok.all():
-        return arr
-    return np.where(ok, arr, np.broadcast_to(fallback, arr.shape))
-
-
 # --------------------------------------------------------------------------------------------
 # main() helper
 # --------------------------------------------------------------------------------------------
-
-class ShutdownFlag:
-    """SIGINT / SIGTERM handlers that only set a flag; the spin loop checks it.
-
-    rclpy's own handler shuts the context down from inside the signal, while a timer may be
-    publishing (``publisher's context is invalid``) and a second Ctrl-C (the terminal's and
-    ``ros2 launch``'s) lands inside ``destroy_node``. With this flag the loop ends at its next
-    wake-up, the node is destroyed while the context is still valid, and every later signal is
-    ignored. Handlers can only be installed from the main thread; elsewhere this is a no-op.
-    """
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handler(self, signum, frame) -> None:
-        if self.signum is None:
-            self.signum = signum
-
-    def install(self) -> ShutdownFlag:
-        """Install the handlers (main thread only); returns self."""
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[sig] = signal.signal(sig, self._handler)
-            except (ValueError, OSError):  # not the main thread
-                pass
-        return self
-
-    def restore(self) -> None:
-        """Put the previous handlers back."""
-        for sig, old in self._old.items():
-            try:
-                signal.signal(sig, old)
-            except (ValueError, OSError):  # pragma: no cover
-                pass
-        self._old.clear()
-
-    def __bool__(self) -> bool:
-        return self.signum is not None
-
 
 def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor=None,
                         period: float = 0.1) -> None:

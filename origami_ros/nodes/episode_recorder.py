@@ -60,7 +60,8 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from origami_ros.envs.tasks import load_task
-from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError, run_node
+from origami_ros.node_support.process import StartupError
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
 from origami_ros.recording import EpisodeWriter, import_message, normalize_type
 from origami_ros.recording.msgdefs import message_definition, serialize, type_hash
 from origami_ros.viz import foxglove_msgs

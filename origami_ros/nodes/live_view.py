@@ -53,7 +53,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from origami_ros.envs.tasks import load_task
-from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, StartupError, run_node
+from origami_ros.node_support.process import StartupError
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.viz import sdk
 from origami_ros.viz.scene import ArmScene, tendon_state, tip_goal_distance, vsj_state
 

@@ -4,8 +4,8 @@ Loads a checkpoint directory (policy, normalisation statistics, design, configur
 at start-up that it was trained for this arm (``n_modules``, observation size; a mismatch is a
 one-line ``[ERROR]`` and exit status 2), then at ``rate_hz`` runs the policy deterministically
 and publishes absolute tendon displacements. The decision logic, including the
-re-synchronisation rule, is :class:`origami_ros.control.PolicyController` (ROS-free,
-unit-tested); this module is the glue.
+re-synchronisation rule, is :class:`origami_ros.control.policy_controller.PolicyController`
+(ROS-free, unit-tested); this module is the glue.
 
 One episode, mirroring the offline evaluation (``origami-eval`` / ``ReachCore``): the commanded
 displacements start at 0 (straight arm) and every step adds ``action * action_max`` (5 mm for the
@@ -17,7 +17,7 @@ A step waits until the arm has reported ``wait_state_updates`` states since the 
 ``max_steps`` steps (or a collision, with ``stop_on_collision``) the episode is over: the node
 publishes ``/episode_done`` = true and commands nothing more until ``~/restart``.
 
-Safety (re-synchronisation, :mod:`origami_ros.control`): no command is ever more than
+Safety (re-synchronisation, :mod:`origami_ros.control.resync`): no command is ever more than
 ``step_limit`` per tendon from the arm's applied command (``tendon_<k>_command`` in
 ``/joint_states``). When the
 arm's state jumps (a reset, a restarted simulator, another publisher; every ``/joint_states`` of
@@ -64,7 +64,7 @@ refused in any-goal mode (an episode there starts with a goal on ``/goal_pose``)
 
 Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``): a goal
 on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time) reconfigures the
-arm in the order of :mod:`origami_ros.design.reconfigure`: the planner runs in a worker thread (the
+arm in the order of :mod:`origami_ros.control.goal_flow`: the planner runs in a worker thread (the
 node's callbacks keep running; the arm holds its last command), an infeasible goal is refused with
 a warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
 are released (commanded to 0 in steps of at most ``step_limit`` from the applied command, until
@@ -103,25 +103,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from origami_ros.control import (
-    Phase,
-    PolicyController,
-    check_checkpoint_arm,
-    parse_applied_command,
-    parse_joint_states,
-    read_checkpoint_design,
-)
+from origami_ros.control.design_file import check_checkpoint_arm, read_checkpoint_design
+from origami_ros.control.joint_state import parse_applied_command, parse_joint_states
+from origami_ros.control.policy_controller import Phase, PolicyController
 from origami_ros.envs.tasks import build_observation, load_task, observation_size
+from origami_ros.locate import default_checkpoint
 from origami_ros.model.params import ModelParams
-from origami_ros.nodes.common import (
-    QOS_DEFAULT,
-    QOS_LATCHED,
-    OrigamiNode,
-    StartupError,
-    run_node,
-    validate_array,
-)
-from origami_ros.paths import default_checkpoint
+from origami_ros.node_support.process import StartupError
+from origami_ros.node_support.validation import validate_array
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
 
 MM = 1e-3
 #: /goal_status: reliable, transient-local, depth 10 (a late subscriber sees the recent history)
@@ -234,7 +224,7 @@ class PolicyNode(OrigamiNode):
     def _setup_any_goal(self) -> None:
         """Publishers, planner thread and flow of the any-goal reconfiguration."""
         # lazy: the planner (and its numba kernels) only for any-goal checkpoints
-        from origami_ros.design.reconfigure import GoalFlow  # noqa: PLC0415
+        from origami_ros.control.goal_flow import GoalFlow  # noqa: PLC0415
         from origami_ros.model import ForwardModel  # noqa: PLC0415
         self.flow = GoalFlow(step_limit_mm=self._step_limit_mm(),
                              release_tol_mm=self.params.release_tolerance / MM)
@@ -249,7 +239,7 @@ class PolicyNode(OrigamiNode):
         self._plans: dict = {}
 
     def _flow_params(self) -> None:
-        """The controller's timer and rule parameters for the flow's release (control.py)."""
+        """The controller's timer and rule parameters for the flow's release (control/resync)."""
         f, p = self.flow, self.params
         f.step_limit_mm, f.d_max_mm = self._step_limit_mm(), self._d_max_mm()
         f.unapplied_timeout, f.input_timeout = p.unapplied_timeout, p.input_timeout
@@ -318,7 +308,7 @@ class PolicyNode(OrigamiNode):
                 self.warn_throttled('release/stale', 'releasing: no fresh /joint_states; '
                                                      'holding')
                 return
-            # from the command the arm applies (the re-synchronisation rule, control.py)
+            # from the command the arm applies (the re-synchronisation rule, control/resync.py)
             cmd, released = self.flow.release_command(applied, self._last_sent_mm)
             if cmd is None:             # the arm did not apply the release: given up, holding
                 out = self.flow.release_outcome(self.ctl.inputs.get('tip_pose'))
@@ -517,10 +507,8 @@ class PolicyNode(OrigamiNode):
         if not self.params.command_guard:
             return None
         # lazy: the guard's model kernels only when it is on
-        from origami_ros.safety_shield import (  # noqa: PLC0415
-            CommandGuard,
-            load_guard_settings,
-        )
+        from origami_ros.guard.command_guard import CommandGuard  # noqa: PLC0415
+        from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
         shield, corrector = load_guard_settings()
         guard = CommandGuard(self.task.obstacles, self.n, shield=shield, corrector=corrector,
                              step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm())
@@ -591,7 +579,7 @@ class PolicyNode(OrigamiNode):
                                    throttle_duration_sec=5.0)
         elif d.kind == 'hold':
             self.warn_throttled('hold', f'holding (nothing sent): {d.reason}')
-        elif d.kind == 'resend':      # the arm has not applied it (control.py): once more
+        elif d.kind == 'resend':      # the arm has not applied it (control/resync.py): once more
             self.get_logger().warning(d.reason)
             self._publish(d.command_mm)
         elif d.kind == 'release':

@@ -1,9 +1,9 @@
 """``sim_node``: the simulated origami manipulator (``../shared/spec/ros.md``, *sim_node*).
 
 Every tick (``rate_hz``) it advances the VSJ temperatures towards the heater setpoints (first-order
-lag, :mod:`origami_ros.thermal`), maps them to stiffness through the thermoplastic curve, solves
-the forward model for the commanded tendon displacements warm-started from its last equilibrium
-(quasi-static, :class:`origami_ros.model.ForwardModel`) and publishes the state.
+lag, :mod:`origami_ros.sim.thermal`), maps them to stiffness through the thermoplastic curve,
+solves the forward model for the commanded tendon displacements warm-started from its last
+equilibrium (quasi-static, :class:`origami_ros.model.ForwardModel`) and publishes the state.
 
 Subscriptions (reliable, volatile, depth 10):
 
@@ -49,7 +49,7 @@ Publications (reliable, volatile, depth 10; stamped messages carry ``frame_id``)
 solved for, m, i.e. the motor setpoint the arm applies, acknowledged in the same message as the
 state it produced; effort = tension). It equals the last ``/tendon_command`` except while a
 solve fails. ``policy_node`` checks every command against it (the re-synchronisation rule,
-:mod:`origami_ros.control`).
+:mod:`origami_ros.control.resync`).
 
 Service ``/reset`` (std_srvs/Trigger): tendons released (command 0), straight arm, joint
 temperatures and heater setpoints back to ``ambient``.
@@ -62,7 +62,7 @@ moving the tip; the node then warns (rate-limited) that the joints must be heate
 (``/vsj_heater_setpoints``, or the ``stiffness_scheduler``).
 
 The simulation itself (model, thermal state, collision, reset) is
-:class:`origami_ros.simulator.Simulator`; this node is its ROS glue.
+:class:`origami_ros.sim.simulator.Simulator`; this node is its ROS glue.
 
 Choices: with ``immediate_command`` (default) a changed tendon command is solved and published at
 once and the next periodic tick follows one period later, so the rate stays ``rate_hz`` while the
@@ -89,16 +89,11 @@ from std_msgs.msg import Bool, ColorRGBA, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from origami_ros import thermal
-from origami_ros.nodes.common import (
-    QOS_DEFAULT,
-    OrigamiNode,
-    StartupError,
-    finite_or,
-    run_node,
-    validate_array,
-)
-from origami_ros.simulator import Simulator, quaternion_xyzw
+from origami_ros.node_support.process import StartupError
+from origami_ros.node_support.validation import finite_or, validate_array
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
+from origami_ros.sim import thermal
+from origami_ros.sim.simulator import Simulator, quaternion_xyzw
 
 MM = 1e-3  # mm -> m
 #: How often the cold-stall warning may repeat, s.

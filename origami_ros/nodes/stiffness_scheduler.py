@@ -4,7 +4,8 @@ The target stiffness (3N values, model units, ordered like S: module 1 faces 1-3
 comes from the parameter ``target_stiffness``, or from a checkpoint's design file (parameter
 ``design_file``: a ``design.json`` with key ``stiffness``, or the checkpoint directory holding
 it), and later from the topic ``/target_stiffness``. The rules (when a target may be applied,
-when the joints are ready) are :class:`origami_ros.control.StiffnessGate`; this node is its glue.
+when the joints are ready) are :class:`origami_ros.control.stiffness_gate.StiffnessGate`; this
+node is its glue.
 
 Stiffness may only change while the tendons are released: before publishing the setpoints of a
 new target it checks the latest ``/joint_states``; while any tendon's tension exceeds
@@ -42,16 +43,13 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
-from origami_ros import thermal
-from origami_ros.control import StiffnessGate, load_design_stiffness, tendon_state
-from origami_ros.nodes.common import (
-    QOS_DEFAULT,
-    QOS_LATCHED,
-    OrigamiNode,
-    StartupError,
-    run_node,
-    validate_array,
-)
+from origami_ros.control.design_file import load_design_stiffness
+from origami_ros.control.joint_state import tendon_state
+from origami_ros.control.stiffness_gate import StiffnessGate
+from origami_ros.node_support.process import StartupError
+from origami_ros.node_support.validation import validate_array
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
+from origami_ros.sim import thermal
 
 _TH = thermal.ThermalParams.from_config()
 

@@ -2,7 +2,6 @@
 
 * :class:`EpisodeWriter` -- write one episode file (``.partial`` until closed, chunked).
 * :func:`recover` -- rebuild a finished file from an interrupted ``.partial`` one.
-* :func:`write_offline_episode` -- an offline (``origami-eval``) episode as the same topics.
 * :func:`message_definition`, :func:`type_hash` -- schema text and RIHS01 hash of a type, from
   ``rosbags``' ROS 2 Kilted typestore.
 """
@@ -16,8 +15,7 @@ from .mcap_writer import (
                           recover,
 )
 from .msgdefs import import_message, message_definition, normalize_type, type_hash
-from .offline import write_offline_episode
 
 __all__ = ['EpisodeWriter', 'recover', 'read_counts', 'read_metadata', 'qos_metadata',
            'message_definition', 'type_hash', 'normalize_type', 'import_message',
-           'PARTIAL_SUFFIX', 'ROS_DISTRO', 'write_offline_episode']
+           'PARTIAL_SUFFIX', 'ROS_DISTRO']

@@ -53,7 +53,7 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
         policy: the loaded checkpoint.
         stiffness: the design (3N,); default the checkpoint's.
         task: the task; default the checkpoint's.
-        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every command goes through
+        guard: a :class:`~origami_ros.guard.command_guard.CommandGuard` every command goes through
             (what ``policy_node`` does with ``command_guard`` on), or None: the policy alone.
 
     Returns:
@@ -106,7 +106,7 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
         episodes: number of episodes B.
         randomisation: model error per episode, or None for the exact design.
         seed: seed of the randomisation draws.
-        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every proposed command goes
+        guard: a :class:`~origami_ros.guard.command_guard.CommandGuard` every proposed command goes
             through (shield and corrector, on the nominal design), or None: the policy alone.
 
     Returns:

@@ -44,7 +44,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from origami_ros.paths import load_config
+from origami_ros.locate import load_config
 
 __all__ = ['ThermalParams', 'stiffness_from_temperature', 'temperature_for_stiffness',
            'heater_step', 'heater_response', 'clamp_setpoints', 'ThermalState']

@@ -56,10 +56,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from origami_ros.paths import config_dir, load_config
+from origami_ros.locate import config_dir, load_config
 
 __all__ = ['ParamDef', 'ParamSchema', 'ParamError', 'CUSTOM_VALIDATORS', 'load_schema',
-           'schema_path', 'is_valid_ros_name']
+           'schema_path', 'is_valid_ros_name', 'dataclass_values']
 
 #: Python type of each schema type (the typed object's field types).
 PY_TYPES: dict[str, Any] = {
@@ -122,7 +122,7 @@ def _known_task(value: str) -> str | None:
 def _design_file(value: str) -> str | None:
     if not value:
         return None
-    from origami_ros.control import load_design_stiffness  # noqa: PLC0415 - lazy: numpy only
+    from origami_ros.control.design_file import load_design_stiffness  # noqa: PLC0415 - lazy: numpy only
     try:
         load_design_stiffness(value)
     except (OSError, ValueError, KeyError) as e:
@@ -471,3 +471,8 @@ def load_schema(node: str, path: str | Path | None = None) -> ParamSchema:
             data = yaml.safe_load(f)
         _CACHE[key] = ParamSchema.from_mapping(data, where=p.name)
     return _CACHE[key]
+
+
+def dataclass_values(obj: Any) -> dict[str, Any]:
+    """Field values of a (typed-parameter) dataclass instance as a dict."""
+    return {k: getattr(obj, k) for k in obj.__dataclass_fields__}

@@ -1,6 +1,6 @@
 """Compile (or load from numba's cache) the model's kernels, with progress: ``make install``.
 
-    python -m origami_ros.warmup          # prints what it does and how long it took
+    python -m origami_ros.model.warmup          # prints what it does and how long it took
 
 The model's numba kernels (``cache=True``) compile on first use, which takes one to two minutes
 on a busy 2-core machine and would otherwise happen silently inside the first node or command
@@ -39,7 +39,7 @@ def warm(n_modules: int = 5, log=None) -> float:
     eq = fm.solve(np.array([5.0, 0.0, 0.0]), S)
     fm.solve(np.array([10.0, 2.0, 0.0]), S, start=eq)
     fm.solve_batch(np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]), np.stack([S, S]))
-    # the command guard's and the planner's implicit Jacobian (origami_ros/safety_shield.py)
+    # the command guard's and the planner's implicit Jacobian (origami_ros/guard/)
     from origami_ros.model.sensitivity import tip_jacobian  # noqa: PLC0415 - lazy, as above
     tip_jacobian(fm, eq)
     dt = time.monotonic() - t0

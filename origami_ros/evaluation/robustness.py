@@ -5,7 +5,7 @@ per VSJ / arm); every level runs ``episodes`` deterministic closed-loop episodes
 seeded by ``seed`` and the level's index, so every checkpoint meets the same arms. The policy
 observes the nominal design, as on the real arm. Every checkpoint is evaluated twice on the
 same arms: the policy alone, and the policy with the command guard
-(:mod:`origami_ros.safety_shield`: shield and terminal corrector on the nominal model, what
+(:mod:`origami_ros.guard`: shield and terminal corrector on the nominal model, what
 ``policy_node`` deploys). Any-goal checkpoints run on the planner-feasible plans of seeded
 held-out goals (:func:`held_out_plans`). No rclpy.
 """
@@ -24,8 +24,9 @@ from origami_ros.design.rollout import run_policy
 from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task, observation_size
-from origami_ros.evaluation import evaluate_batch
-from origami_ros.safety_shield import guard_for_task, load_guard_settings
+from origami_ros.evaluation.rollout import evaluate_batch
+from origami_ros.guard.command_guard import guard_for_task
+from origami_ros.guard.settings import load_guard_settings
 
 # (label, kind, size, randomisation); kind groups the levels for the plot's x axes
 LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
@@ -63,7 +64,7 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
         episodes: episodes per perturbed level of a task checkpoint (the exact level runs
             one: it is deterministic).
         seed: base seed of the drawn arms (level ``i`` uses ``seed + i``).
-        guard: a :class:`~origami_ros.safety_shield.CommandGuard` every command goes through
+        guard: a :class:`~origami_ros.guard.command_guard.CommandGuard` every command goes through
             (policy + shield / corrector), or None: the policy alone.
         plans: the plans of an any-goal checkpoint (list of
             :class:`~origami_ros.design.planner.ReachPlan`).
@@ -306,7 +307,7 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     lines.append('')
     lines.append('Cells: success / median final distance / episodes with a collision. '
-                 '"+ guard": the same arms with the command guard (origami_ros/safety_shield.py, '
+                 '"+ guard": the same arms with the command guard (origami_ros/guard/, '
                  'config/safety_shield.yaml).')
     rated = {name: rows for name, rows in results.items() if 'rated_robust_episodes' in rows[0]}
     if rated:

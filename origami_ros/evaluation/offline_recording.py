@@ -1,8 +1,8 @@
 """Offline episodes (``origami-eval --mcap``) written like the ROS nodes' recordings.
 
-:func:`write_offline_episode` turns an :class:`origami_ros.evaluation.Episode` into an MCAP file
-in the ROS 2 profile with the topics, types and units the nodes publish, so an offline evaluation
-and a recorded closed-loop episode can be opened side by side (Foxglove, ``rosbags``):
+:func:`write_offline_episode` turns an :class:`origami_ros.evaluation.rollout.Episode` into an MCAP
+file in the ROS 2 profile with the topics, types and units the nodes publish, so an offline
+evaluation and a recorded closed-loop episode can be opened side by side (Foxglove, ``rosbags``):
 
 * ``/tip_pose`` (geometry_msgs/msg/PoseStamped, m, ``frame_id``): one per step, index 0 = the
   straight arm. The offline episode keeps tip positions only, so the orientation is the identity
@@ -29,10 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from origami_ros.model import ForwardModel
+from origami_ros.recording.mcap_writer import EpisodeWriter
 from origami_ros.viz import foxglove_msgs
 from origami_ros.viz.scene import ArmScene
-
-from .mcap_writer import EpisodeWriter
 
 __all__ = ['write_offline_episode']
 
@@ -74,7 +73,7 @@ def write_offline_episode(ep, path: str | Path, n_modules: int = 5,
     """Write an offline episode as an MCAP file (see the module docstring).
 
     Args:
-        ep: an :class:`origami_ros.evaluation.Episode` (or an object with its fields).
+        ep: an :class:`origami_ros.evaluation.rollout.Episode` (or an object with its fields).
         path: output file.
         n_modules: N.
         period_s: time between steps, s.

@@ -13,12 +13,12 @@ A goal arriving at run time (``/goal_pose``) goes through these phases
                ``release_tol_mm`` of 0 (commanded 0 and seen released); the scheduler refuses to
                change stiffness under load, so this comes before the new target. An arm that
                does not apply the release commands ends it as it ends an episode
-               (:class:`origami_ros.control.UnappliedWatch`, the same timer and rule as
-               :class:`origami_ros.control.PolicyController`): the command is re-sent once after
-               ``unapplied_timeout`` s of states that do not apply it, and still not applied as
-               long again after that, the flow gives up: ``done`` with ``release_reason``
-               ``command_unapplied: ...`` (:meth:`GoalFlow.release_outcome`: aborted, not a
-               success), and nothing more is sent until the next goal.
+               (:class:`origami_ros.control.resync.UnappliedWatch`, the same timer and rule as
+               :class:`origami_ros.control.policy_controller.PolicyController`): the command is
+               re-sent once after ``unapplied_timeout`` s of states that do not apply it, and still
+               not applied as long again after that, the flow gives up: ``done`` with
+               ``release_reason`` ``command_unapplied: ...`` (:meth:`GoalFlow.release_outcome`:
+               aborted, not a success), and nothing more is sent until the next goal.
 ``heating``    the plan's stiffness goes to the scheduler (``/target_stiffness``); the flow waits
                for ``/stiffness_ready`` true *for this target*: either it dropped (the scheduler
                saw the new target) and came back, or it stayed true while the measured stiffness
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from origami_ros.control import UnappliedWatch, measured_rule, release_command
+from origami_ros.control.resync import UnappliedWatch, measured_rule, release_command
 
 PHASES = ('idle', 'planning', 'releasing', 'heating', 'driving', 'done')
 
@@ -150,7 +150,7 @@ class GoalFlow:
         Returns:
             ``(command (3,) mm, released)``: the command steps towards 0 by at most the step
             limit from the measured displacement, and from the last command too where that may
-            still be on its way to the arm (:func:`origami_ros.control.release_command`);
+            still be on its way to the arm (:func:`origami_ros.control.resync.release_command`);
             released when it is 0 and every measured displacement is below ``release_tol_mm``
             (the flow then moves on to ``heating``). Once the states (:meth:`set_applied`) have
             not applied the last release command for ``unapplied_timeout`` s it is re-sent

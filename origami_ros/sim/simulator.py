@@ -2,7 +2,7 @@
 
 :class:`Simulator` is everything ``sim_node`` does except talking ROS: the forward model
 (:class:`origami_ros.model.ForwardModel`) solved quasi-statically from its last equilibrium, the
-VSJ temperatures (:class:`origami_ros.thermal.ThermalState`: first-order lag behind the heater
+VSJ temperatures (:class:`origami_ros.sim.thermal.ThermalState`: first-order lag behind the heater
 setpoints, stiffness from the thermoplastic curve), the task's obstacles and goal
 (:func:`origami_ros.envs.tasks.load_task`), the collision check
 (:mod:`origami_ros.envs.collision`) and the reset. Units are the model's: mm, rad, °C, s.
@@ -26,11 +26,11 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from origami_ros import thermal
 from origami_ros.envs import collision
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.forward import Equilibrium
+from origami_ros.sim import thermal
 
 __all__ = ['Simulator', 'SolveResult', 'quaternion_xyzw']
 

@@ -1,0 +1,82 @@
+"""A checkpoint's ``design.json``: read it, check it against the arm (cheap: no torch import)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ['read_design_json', 'load_design_stiffness', 'read_checkpoint_design',
+           'check_checkpoint_arm']
+
+
+def read_design_json(path) -> dict:
+    """A checkpoint's ``design.json``; ``path`` is the file or its checkpoint directory.
+
+    Raises ``OSError`` (missing) or ``ValueError`` (not a JSON object) with a clear text.
+    """
+    p = Path(path).expanduser()
+    f = p / 'design.json' if p.is_dir() else p
+    if not f.is_file():
+        if not p.exists():
+            raise OSError(f'checkpoint directory {p} does not exist')
+        raise OSError(f'checkpoint {p} has no design.json (not a checkpoint directory?)')
+    try:
+        d = json.loads(f.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f'{f}: design.json is not valid JSON: {e}') from None
+    if not isinstance(d, dict):
+        raise ValueError(f'{f}: design.json is not a JSON object')
+    return d
+
+
+def load_design_stiffness(path) -> np.ndarray:
+    """Stiffness array of a checkpoint design.
+
+    Args:
+        path: ``design.json`` or the checkpoint directory holding it.
+
+    Returns:
+        The design's stiffness values, shape (3N,), model units.
+
+    Raises:
+        OSError: the file is missing.
+        KeyError: it has no ``stiffness``.
+        ValueError: the stiffness is empty or not finite numbers.
+    """
+    data = read_design_json(path)
+    p = Path(path).expanduser()
+    if 'stiffness' not in data:
+        raise KeyError(f"design file {p} has no key 'stiffness'")
+    s = np.asarray(data['stiffness'], dtype=float).reshape(-1)
+    if s.size == 0 or not np.isfinite(s).all():
+        raise ValueError(f"design file {p}: 'stiffness' must be finite numbers")
+    return s
+
+
+def read_checkpoint_design(path) -> dict:
+    """``design.json`` of a checkpoint directory (``OSError``/``ValueError`` with a clear text)."""
+    p = Path(path).expanduser()
+    if not p.is_dir():
+        raise OSError(f'checkpoint directory {p} does not exist')
+    d = read_design_json(p)
+    for k in ('n_modules', 'obs_size', 'task', 'stiffness'):
+        if k not in d:
+            raise ValueError(f"checkpoint {p}: design.json has no '{k}'")
+    return d
+
+
+def check_checkpoint_arm(design: dict, n_modules: int, obs_size: int, path='') -> None:
+    """Raise ``ValueError`` if a checkpoint was trained for another arm."""
+    where = f'checkpoint {path}' if path else 'checkpoint'
+    if int(design['n_modules']) != int(n_modules):
+        raise ValueError(f'{where} was trained for a {design["n_modules"]}-module arm, but this '
+                         f'arm has n_modules = {n_modules}; use a checkpoint trained for '
+                         f'{n_modules} modules or set n_modules to {design["n_modules"]}')
+    if int(design['obs_size']) != int(obs_size):
+        raise ValueError(f'{where} expects observations of size {design["obs_size"]}, the '
+                         f'{n_modules}-module arm gives {obs_size}')
+    s = np.asarray(design['stiffness'], dtype=np.float64).reshape(-1)
+    if s.size != 3 * int(n_modules):
+        raise ValueError(f'{where}: its design has {s.size} stiffnesses, the {n_modules}-module '
+                         f'arm has {3 * int(n_modules)} VSJs')

@@ -1,0 +1,177 @@
+"""One goal's search over designs and tendon paths: the stages the planner runs (no rclpy).
+
+:class:`GoalSearch` keeps the best feasible and the closest collision-free result of every
+simulated path; its stages are a Levenberg-Marquardt refinement of (S, D) on the implicit tip
+Jacobian (:meth:`GoalSearch.refine`), one-waypoint paths around an obstacle
+(:meth:`GoalSearch.waypoints`) and a global CMA-ES (:meth:`GoalSearch.cma`).
+:mod:`origami_ros.design.planner` orchestrates them; :mod:`origami_ros.design.library` seeds
+its libraries with the CMA-ES.
+"""
+from __future__ import annotations
+
+import time
+
+import cma
+import numpy as np
+
+from origami_ros.envs.tasks import TaskSpec
+from origami_ros.model import ForwardModel
+from origami_ros.model.sensitivity import tip_jacobian
+
+from .tendon_paths import pad_paths, simulate_paths, waypoint_path
+
+__all__ = ['GoalSearch', 'D_SCALE', 'TARGET_MM']
+
+D_SCALE = 60.0     # mm per unit of the scaled displacement coordinate (S is used as it is)
+TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm success radius)
+
+
+class GoalSearch:
+    """State shared by the stages of one planning call (and the library's seed searches).
+
+    Args:
+        goal: (3,) the goal, mm.
+        task: the task (obstacles, success radius).
+        model: the forward model the paths are simulated on.
+        deadline: ``time.perf_counter()`` value after which the search stops.
+        min_clearance_mm: a path must keep more than this beyond the collision clearance, mm.
+    """
+
+    def __init__(self, goal, task: TaskSpec, model: ForwardModel, deadline: float,
+                 min_clearance_mm: float = 0.0):
+        self.goal = goal
+        self.min_clearance_mm = float(min_clearance_mm)   # a path must keep more than this
+        self.task = task
+        self.model = model
+        self.deadline = deadline
+        p = model.params
+        self.lo = np.concatenate([np.full(model.n_stiffness, p.s_min), np.zeros(3)])
+        self.hi = np.concatenate([np.full(model.n_stiffness, p.s_max), np.full(3, p.d_max)])
+        self.best = None           # (dist, S, path, tip, clearance, method) of the best feasible
+        self.closest = None        # (dist, tip, S, path, clearance) closest collision-free tip
+        self.n_sims = 0
+        self.force_margin: float | None = None   # set by the robust stage on its plan
+        self.scenario_score: float | None = None  # set by the scenario-robust choice
+        self.need = 1              # stop refining once this many candidates are within TARGET_MM
+        self.converged = 0         # candidates of the last refine within TARGET_MM
+
+    def time_left(self) -> float:
+        """Seconds to the deadline (negative: past it)."""
+        return self.deadline - time.perf_counter()
+
+    def evaluate(self, S, paths, method: str):
+        """Simulate paths (list of (K, 3)) for designs S (B, 3N); record the best results."""
+        S = np.atleast_2d(S)
+        eq, mc, conv = simulate_paths(self.model, S, pad_paths(paths), self.task.obstacles,
+                                      self.model.params.clearance)
+        self.n_sims += len(S)
+        dist = np.linalg.norm(eq.tip_position - self.goal, axis=1)
+        free = (mc > self.min_clearance_mm) & conv
+        for i in np.where(free)[0]:
+            if self.closest is None or dist[i] < self.closest[0]:
+                self.closest = (dist[i], eq.tip_position[i].copy(), S[i].copy(), paths[i],
+                                mc[i])
+            if dist[i] < self.task.success_mm and (self.best is None or dist[i] < self.best[0]):
+                self.best = (dist[i], S[i].copy(), paths[i], eq.tip_position[i].copy(), mc[i],
+                             method)
+        return eq, dist, mc, free
+
+    def done(self) -> bool:
+        """Whether the best plan is within ``TARGET_MM`` and enough candidates converged."""
+        return self.best is not None and self.best[0] < TARGET_MM and self.converged >= self.need
+
+    # ----------------------------------------------------------------- refinement
+    def refine(self, S, D, method: str, max_iter: int = 12, free_s: bool = True):
+        """Levenberg-Marquardt on (S, D) for a batch of starts, straight paths from D = 0.
+
+        With ``free_s`` False only ``D`` moves (the design is kept).
+        """
+        S = np.array(S, dtype=np.float64)
+        D = np.array(D, dtype=np.float64)
+        B = len(S)
+        lam = np.full(B, 1e-3)
+        scale = np.concatenate([np.full(self.model.n_stiffness, 1.0 if free_s else 0.0),
+                                np.full(3, D_SCALE)])
+        eq, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], method)
+        active = free.copy()
+        self.converged = int((free & (dist < TARGET_MM)).sum())
+        for _ in range(max_iter):
+            if self.done() or not active.any() or self.time_left() <= 0:
+                break
+            ia = np.where(active)[0]
+            # d tip / d scaled z, by implicit differentiation through each equilibrium
+            J = np.stack([tip_jacobian(self.model, eq[i]) for i in ia]) * scale
+            r = self.goal - eq.tip_position[ia]                   # (b, 3)
+            JJt = J @ np.swapaxes(J, 1, 2)
+            step = np.empty((len(ia), J.shape[2]))
+            for n, i in enumerate(ia):
+                M = JJt[n] + (lam[i] * np.trace(JJt[n]) / 3.0 + 1e-9) * np.eye(3)
+                step[n] = J[n].T @ np.linalg.solve(M, r[n])
+            # trust region: at most 0.4 in S and 0.4 * D_SCALE mm in D per iteration
+            m = np.abs(step).max(axis=1, keepdims=True)
+            step *= np.minimum(1.0, 0.4 / np.maximum(m, 1e-12))
+            z = np.concatenate([S[ia], D[ia]], axis=1) + step * scale
+            z = np.clip(z, self.lo, self.hi)
+            S_new, D_new = z[:, :self.model.n_stiffness], z[:, self.model.n_stiffness:]
+            eq_n, dist_n, mc_n, free_n = self.evaluate(S_new, [waypoint_path(d) for d in D_new],
+                                                       method)
+            better = free_n & (dist_n < dist[ia])
+            for n, i in enumerate(ia):
+                if better[n]:
+                    S[i], D[i] = S_new[n], D_new[n]
+                    dist[i] = dist_n[n]
+                    lam[i] = max(lam[i] * 0.3, 1e-6)
+                else:
+                    lam[i] *= 10.0
+                    if lam[i] > 1e3:
+                        active[i] = False
+            # an iterate only replaces a collision-free one, so dist stays collision-free where
+            # the start was
+            self.converged = int((free & (dist < TARGET_MM)).sum())
+            keep = np.where(better)[0]
+            if len(keep):
+                eq_upd = eq_n[keep]
+                for name in eq.__dict__:
+                    getattr(eq, name)[ia[keep]] = getattr(eq_upd, name)
+        return S, D, dist
+
+    # ----------------------------------------------------------------- path search
+    def waypoints(self, S, D, method: str = 'waypoint'):
+        """Paths through one waypoint to D for designs whose straight path collides."""
+        masks = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1]],
+                         float)
+        cands_S, cands_P = [], []
+        for s, d in zip(S, D):
+            for m in masks:
+                cands_S.append(s)
+                cands_P.append(waypoint_path([d * m, d]))
+            for f in (0.5, 0.75):
+                for m in masks[:3]:
+                    cands_S.append(s)
+                    cands_P.append(waypoint_path([d * np.where(m > 0, 1.0, f), d]))
+        if cands_S:
+            self.evaluate(np.array(cands_S), cands_P, method)
+
+    # ----------------------------------------------------------------- global search
+    def cma(self, seed: int, popsize: int = 24):
+        """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D)."""
+        nS = self.model.n_stiffness
+        mid = 0.5 * (self.lo + self.hi)
+        half = 0.5 * (self.hi - self.lo)
+        es = cma.CMAEvolutionStrategy(np.zeros(nS + 3), 0.5,
+                                      {'popsize': popsize, 'seed': seed + 1, 'verbose': -9,
+                                       'bounds': [-1.0, 1.0]})
+        best = (np.inf, None)
+        while not es.stop() and self.time_left() > 0 and not self.done():
+            X = np.asarray(es.ask())
+            z = mid + half * np.clip(X, -1.0, 1.0)
+            S, D = z[:, :nS], z[:, nS:]
+            _, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], 'cma')
+            f = dist + 100.0 * np.maximum(0.0, -mc) + 20.0 * ~free
+            es.tell(list(X), list(f))
+            i = int(np.argmin(f))
+            if f[i] < best[0]:
+                best = (f[i], (S[i].copy(), D[i].copy()))
+            if best[0] < self.task.success_mm:
+                break
+        return best[1]
