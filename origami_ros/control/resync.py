@@ -119,7 +119,7 @@ class UnappliedWatch:
     """The timer of a command the arm does not apply (module docstring), for any sender.
 
     Shared by :class:`PolicyController` (episodes and their releases) and
-    :class:`origami_ros.design.reconfigure.GoalFlow` (the any-goal release), so both end in the
+    :class:`origami_ros.control.goal_flow.GoalFlow` (the any-goal release), so both end in the
     same defined state: fresh states that keep reporting another applied command than the last
     one sent for ``timeout`` s make the sender re-send it once (:meth:`resend_or_give_up`), and
     as long again after that, give up. Times are the states' receive times, s; a gap longer than

@@ -33,7 +33,7 @@ holds: it sends nothing, not even a release, until ``~/restart`` (any goal: the 
 episode starts by releasing the tendons under the same rule.
 
 With ``command_guard`` (default true) every policy command first goes through the command guard
-(:mod:`origami_ros.safety_shield`, settings in ``config/safety_shield.yaml``): a shield that
+(:mod:`origami_ros.guard`, settings in ``config/safety_shield.yaml``): a shield that
 predicts the arm for the command on the nominal model and shrinks or holds a step that would break
 the clearance margin, and a terminal corrector that servos on the measured tip error near the goal;
 the offline evaluations run the same code (``origami-eval``, ``origami-reach``; ``--no-guard``
