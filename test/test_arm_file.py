@@ -5,7 +5,7 @@ import yaml
 
 from origami_ros.calibration.arm_file import ArmFile, load_arm, nominal_arm_path
 from origami_ros.model.params import ModelParams
-from origami_ros.thermal import ThermalParams, stiffness_from_temperature
+from origami_ros.sim.thermal import ThermalParams, stiffness_from_temperature
 
 
 def test_nominal_file_is_the_nominal_model():

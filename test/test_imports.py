@@ -12,7 +12,7 @@ PKG = Path(__file__).resolve().parents[1] / 'origami_ros'
 #: Folders (and root modules) whose code is ROS-free: the nodes (and the CLI that launches them)
 #: are the only rclpy users.
 ROS_FREE = ('model', 'envs', 'coopt', 'design', 'control', 'guard', 'sim', 'evaluation',
-            'node_support', 'recording', 'viz', 'locate')
+            'calibration', 'node_support', 'recording', 'viz', 'locate')
 
 
 def _modules() -> dict[str, Path]:

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from origami_ros.paths import config_dir
+from origami_ros.locate import config_dir
 
 __all__ = ['ArmFile', 'SensorNoise', 'load_arm', 'nominal_arm_path', 'TRUE_STIFFNESS_RANGE']
 
@@ -242,7 +242,7 @@ class ArmFile:
 
     def thermal_params(self):
         """``config/thermal.yaml`` with this file's ``thermal`` overrides."""
-        from origami_ros.thermal import ThermalParams  # noqa: PLC0415 - light import
+        from origami_ros.sim.thermal import ThermalParams  # noqa: PLC0415 - light import
 
         try:
             return ThermalParams.from_config(None, **dict(self.thermal))
@@ -276,7 +276,7 @@ class ArmFile:
 
     def stiffness(self, temperature_c: Sequence[float] | np.ndarray) -> np.ndarray:
         """Joint stiffness at the given 3N temperatures: ``curve(T_k) * stiffness_scale[k]``."""
-        from origami_ros.thermal import stiffness_from_temperature  # noqa: PLC0415
+        from origami_ros.sim.thermal import stiffness_from_temperature  # noqa: PLC0415
 
         T = np.asarray(temperature_c, dtype=float).reshape(-1)
         if T.size != 3 * self.n_modules:
@@ -299,7 +299,7 @@ class ArmFile:
         The same model and thermal parameters, unit scales, zero offsets (sensors may be noisy).
         """
         from origami_ros.model.params import ModelParams  # noqa: PLC0415 - light import
-        from origami_ros.thermal import ThermalParams  # noqa: PLC0415
+        from origami_ros.sim.thermal import ThermalParams  # noqa: PLC0415
 
         return (self.model_params() == ModelParams.from_config()
                 and self.thermal_params() == ThermalParams.from_config()
