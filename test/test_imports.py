@@ -141,3 +141,10 @@ def test_pure_logic_imports_no_rclpy(part):
     bad = [f'{p.relative_to(PKG.parent)}:{line}: {t}' for n, p in files.items()
            for t, _, line in _imports(n, p) if t.split('.')[0] in ros]
     assert not bad, '\n'.join(bad)
+
+
+def test_every_folder_is_a_package():
+    """Every folder of Python modules has an ``__init__.py`` (``find_packages`` installs it)."""
+    missing = sorted(str(d.relative_to(PKG.parent)) for d in {p.parent for p in PKG.rglob('*.py')}
+                     if not (d / '__init__.py').is_file())
+    assert not missing, f'folders without __init__.py (not installed): {missing}'
