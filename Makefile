@@ -5,6 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.deps-installed
+PKG_STAMP := $(VENV)/.pkg-installed
 export OMP_NUM_THREADS ?= 1
 
 .PHONY: install test demo paper bench clean
@@ -14,15 +15,18 @@ $(STAMP): requirements.txt
 	$(PY) -m pip install --quiet -r requirements.txt
 	touch $(STAMP)
 
-# The package itself is re-installed every time (cheap, --no-deps) so that the
-# console scripts and data files always match the working tree.
-# Then the model's numba kernels are compiled (or loaded from the cache) for the installed
-# package and for the source tree the tests run, with progress, so that no node or demo sits
-# silent for minutes compiling on first use.
-install: $(STAMP)
-	$(PY) -m pip install --quiet --no-deps --force-reinstall --no-build-isolation .
+# The package is installed editable (`pip install -e .`, as `colcon build --symlink-install`
+# does): the venv's console scripts and every `import origami_ros` run the source tree itself,
+# so a code change needs no re-install and the model's numba kernels are compiled once, into
+# the source tree's cache. Only a change of setup.py / setup.cfg / package.xml (new console
+# scripts, data files) re-installs. Then the kernels are compiled (or loaded from the cache)
+# with progress, so that no node or demo sits silent for minutes compiling on first use.
+$(PKG_STAMP): $(STAMP) setup.py setup.cfg package.xml
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $@
+
+install: $(PKG_STAMP)
 	cd / && NUMBA_NUM_THREADS=1 $(abspath $(PY)) -m origami_ros.model.warmup
-	NUMBA_NUM_THREADS=1 $(PY) -m origami_ros.model.warmup
 
 test: install
 	$(PY) -m pytest -q -p no:cacheprovider test
