@@ -1,4 +1,4 @@
-# Forward model parameters (../shared/spec/model.md). Lengths in mm, angles in degrees here
+# Forward model parameters (docs/spec/model.md). Lengths in mm, angles in degrees here
 # (converted to radians by origami_ros.model.params), stiffness unitless (paper's relative values).
 r: 17.8979            # circumradius of the joint-point triangle
 h: 32.0               # distance between bottom and top joint planes at rest

@@ -1,6 +1,6 @@
-# Reaching tasks and environment settings (../shared/spec/tasks.md). Lengths in mm.
+# Reaching tasks and environment settings (docs/spec/tasks.md). Lengths in mm.
 # goal_region: box (mm) from which goals are drawn at run time (any-goal planner/policy,
-# ../shared/spec/tasks.md "Any goal"); not every goal in it is reachable.
+# docs/spec/tasks.md "Any goal"); not every goal in it is reachable.
 # Obstacles: [x0, y_lo, y_hi, z_lo, z_hi] -- a rectangle in the plane x = x0.
 # The y ranges and the first obstacle's z range are this project's choice (the paper gives
 # the planes and the second obstacle's z range).

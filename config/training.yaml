@@ -1,4 +1,4 @@
-# PPO and co-optimisation settings (../shared/spec/tasks.md). Deviations from SB3 defaults
+# PPO and co-optimisation settings (docs/spec/tasks.md). Deviations from SB3 defaults
 # are marked; they trade nothing from the paper's settings for wall-clock on 2 CPU cores.
 # origami-train passes every `ppo` entry to SB3's PPO by name (checked against its signature);
 # `origami-train --set SECTION.KEY=VALUE` overrides any entry for one run.
