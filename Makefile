@@ -1,6 +1,8 @@
 # Two commands do everything on a fresh machine:
 #   make test   create .venv if needed, install pinned deps + the package, run every test
 #   make demo   create .venv if needed, install, run the demo
+# and, for development, `make test-fast` (the unit tests, under a minute), `make test-ros`,
+# `make test-science` (the three kinds of test/; `make test` runs them all).
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -8,7 +10,7 @@ STAMP  := $(VENV)/.deps-installed
 PKG_STAMP := $(VENV)/.pkg-installed
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install test demo paper bench clean
+.PHONY: install test test-fast test-ros test-science demo paper bench clean
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,6 +32,15 @@ install: $(PKG_STAMP)
 
 test: install
 	$(PY) -m pytest -q -p no:cacheprovider test
+
+test-fast: install
+	$(PY) -m pytest -q -p no:cacheprovider test/unit
+
+test-ros: install
+	$(PY) -m pytest -q -p no:cacheprovider test/ros
+
+test-science: install
+	$(PY) -m pytest -q -p no:cacheprovider test/science
 
 # The ROS 2 bringup with the shipped one_obstacle co-optimised checkpoint: sets the design's
 # stiffness through the scheduler, waits for /stiffness_ready, runs one policy episode on the

@@ -1,57 +1,59 @@
-"""Shared pytest fixtures of the ROS tests (helpers in ``ros_helpers``).
+"""The test suite by kind: ``test/unit``, ``test/ros``, ``test/science``.
 
-* ``test_node``: a module-scoped :class:`ros_helpers.TestNode` on the module's own domain.
-* ``node_process``: factory of :class:`ros_helpers.NodeProcess`; all stopped after the test.
-* ``module_process``: the same, processes live for the whole module.
+* ``unit``: pure and fast (no ROS communication, no training); ``make test-fast`` runs them.
+* ``ros``: real node processes over DDS, colcon builds, the bringup.
+* ``science``: training, evaluation, planning over many goals: the long ones.
 
-Every test module gets its own ``ROS_DOMAIN_ID`` (:func:`ros_helpers.module_domain_id`) with
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+Each test gets the marker of its folder (``pytest -m unit``, ``-m "not science"``). The shared
+helper modules (``ros_helpers``, ``design_helpers``, ``reference_solver``, ``foxglove_client``)
+stay in ``test/`` and are importable from every folder. ``pytest.importorskip`` of the package's
+own modules is an error, not a skip: a missing ``origami_ros`` module is a broken package.
 """
 from __future__ import annotations
 
-import os
+import importlib
+import sys
+from pathlib import Path
 
 import pytest
 
-from ros_helpers import NodeProcess, TestNode, module_domain_id
+HERE = Path(__file__).resolve().parent
+KINDS = {
+    'unit': 'pure and fast: no ROS communication, no training (make test-fast)',
+    'ros': 'real node processes over DDS, colcon builds, the bringup',
+    'science': 'training, evaluation, planning over many goals: the long ones',
+}
+
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+_importorskip = pytest.importorskip
 
 
-@pytest.fixture(scope='module')
-def test_node(request):
-    """A :class:`TestNode` shared by a test module, on the module's domain."""
-    tn = TestNode(f'test_node_{os.getpid()}', domain_id=module_domain_id(request))
-    yield tn
-    tn.close()
+def _importorskip_not_own(modname: str, *args, **kwargs):
+    """``pytest.importorskip``, except that the package's own modules must import."""
+    if modname.split('.')[0] == 'origami_ros':
+        return importlib.import_module(modname)
+    return _importorskip(modname, *args, **kwargs)
 
 
-def _process_factory(request):
-    """Generator behind both fixtures: yields ``start(target, **kw)``, then stops them all."""
-    procs: list[NodeProcess] = []
-    dom = module_domain_id(request)
-
-    def start(target, **kw) -> NodeProcess:
-        kw.setdefault('domain_id', dom)
-        p = NodeProcess(target, **kw).start()
-        procs.append(p)
-        return p
-    yield start
-    for p in procs:
-        p.stop()
+pytest.importorskip = _importorskip_not_own
 
 
-@pytest.fixture
-def node_process(request):
-    """Factory ``node_process(module_or_argv, params=..., ...)`` of :class:`NodeProcess`.
-
-    Processes run on the module's domain; every one started is stopped at the end of the test.
-    """
-    yield from _process_factory(request)
+def pytest_configure(config: pytest.Config) -> None:
+    """Register the three kinds as markers."""
+    for kind, text in KINDS.items():
+        config.addinivalue_line('markers', f'{kind}: {text}')
 
 
-@pytest.fixture(scope='module')
-def module_process(request):
-    """Like :func:`node_process`, but the processes live for the whole module.
-
-    One node start shared by several tests.
-    """
-    yield from _process_factory(request)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test with the kind of the folder it is in (a test outside them is an error)."""
+    for item in items:
+        path = Path(str(item.path)).resolve()
+        if HERE not in path.parents:
+            continue
+        rel = path.relative_to(HERE)
+        kind = rel.parts[0] if len(rel.parts) > 1 else None
+        if kind not in KINDS:
+            raise pytest.UsageError(f'{rel}: tests live in test/unit, test/ros or test/science')
+        item.add_marker(getattr(pytest.mark, kind))

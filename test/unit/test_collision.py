@@ -22,6 +22,7 @@ from origami_ros.envs.collision import (
     segment_rectangle_distance_by_edges,
     segment_segment_distance,
 )
+from origami_ros.model import ForwardModel
 
 R_JOINT = 17.8979
 H = 32.0
@@ -375,12 +376,9 @@ class TestArm:
             arm_segments(np.eye(4))
 
 
-def test_model_plate_poses_if_available():
+def test_model_plate_poses():
     """The model's plate poses: vertical links of length a, diagonals equal to its chords."""
-    model = pytest.importorskip('origami_ros.model')
-    if not hasattr(model, 'ForwardModel'):
-        pytest.skip('forward model not written yet')
-    fm = model.ForwardModel(n_modules=4)
+    fm = ForwardModel(n_modules=4)
     S = np.array([1.37, 1.65, 0.66, 1.30, 0.64, 0.97, 0.68, 2.28, 0.76, 0.42, 1.23, 1.06])
     eq = fm.solve(np.array([60.0, 20.0, 5.0]), S)
     p0, p1 = arm_segments(eq.plate_poses)

@@ -156,7 +156,7 @@ def test_checkpoint_for_other_arm_refused(trained):
 
 
 def test_ship_checkpoint_drops_logs_and_snapshots(trained, tmp_path):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tools'))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'tools'))
     from ship_checkpoint import ship  # noqa: PLC0415 - tools/ is not a package
     dst = tmp_path / 'shipped'
     ship(trained, dst)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'ruff.toml'
 # everything with Python in it that the repository ships or runs
 TARGETS = ['origami_ros', 'test', 'benchmarks', 'tools', 'launch', 'setup.py']

@@ -103,14 +103,7 @@ def test_cli_parser_registry():
         paper.main(['stiffness-demo'])   # --out is required
 
 
-def _real_model_or_skip():
-    model = pytest.importorskip('origami_ros.model')
-    if not hasattr(model, 'ForwardModel'):
-        pytest.skip('forward model not written yet')
-
-
 def test_stiffness_demo_with_the_model(tmp_path, capsys):
-    _real_model_or_skip()
     out = tmp_path / 'demo'
     rc = paper.main(['stiffness-demo', '--out', str(out), '--samples', '200', '--seed', '1',
                      '--points', '41', '--no-progress'])

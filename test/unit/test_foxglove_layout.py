@@ -10,7 +10,7 @@ import yaml
 
 from origami_ros.nodes.live_view import PLOT_SCHEMAS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / 'tools'))
 
 import foxglove_layout  # noqa: E402  (tools/ is not a package)

@@ -9,7 +9,7 @@ from origami_ros.cli.paper import main as paper_main
 from origami_ros.coopt.checkpoint import REQUIRED, is_complete, load_policy
 from origami_ros.evaluation.rollout import run_episode
 
-ROOT = Path(__file__).resolve().parents[1] / 'checkpoints'
+ROOT = Path(__file__).resolve().parents[2] / 'checkpoints'
 SHIPPED = [p for p in sorted(ROOT.glob('*/*')) if p.is_dir()]
 PAPER = [p for p in SHIPPED if p.name != 'any_goal']   # the paper's fixed-goal checkpoints
 

@@ -20,8 +20,8 @@ from origami_ros.evaluation.robustness import (
 )
 from origami_ros.evaluation.rollout import run_episode
 
-CKPT = Path(__file__).resolve().parents[1] / 'checkpoints' / 'one_obstacle' / 'coopt'
-ANY_GOAL = Path(__file__).resolve().parents[1] / 'checkpoints' / 'reach' / 'any_goal'
+CKPT = Path(__file__).resolve().parents[2] / 'checkpoints' / 'one_obstacle' / 'coopt'
+ANY_GOAL = Path(__file__).resolve().parents[2] / 'checkpoints' / 'reach' / 'any_goal'
 
 
 def test_largest_tolerated_error_stops_at_the_first_failure():

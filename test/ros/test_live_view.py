@@ -30,7 +30,7 @@ from ros_helpers import float_array
 SIM = 'origami_ros.nodes.sim_node'
 LIVE = 'origami_ros.nodes.live_view'
 TASK = 'one_obstacle'
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CHANNELS = {'/viz/scene': 'foxglove.SceneUpdate', '/viz/tf': 'foxglove.FrameTransforms',
             '/viz/tip_goal': 'origami_ros.TipGoal', '/viz/tendons': 'origami_ros.Tendons',
             '/viz/vsj': 'origami_ros.Vsj', '/viz/planner_status': 'origami_ros.PlannerStatus'}

@@ -8,7 +8,7 @@ import pytest
 from origami_ros.node_support.parameter_schema import load_schema
 from origami_ros.nodes import NODES, OPTIONAL_NODES
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / 'README.md').read_text()
 sys.path.insert(0, str(ROOT / 'tools'))
 import param_tables  # noqa: E402
