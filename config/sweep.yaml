@@ -1,7 +1,7 @@
-# The multi-seed sweep behind the README's results table (origami-sweep config/sweep.yaml).
+# The multi-seed sweep behind the results table of docs/learning.md (origami-sweep config/sweep.yaml).
 # Trials are queued methods-first (as listed), then seed, then task; one training per trial.
 out: runs/sweep               # trial checkpoints: <out>/<task>/<method>/seed<k>/
-results: docs                 # docs/results.md, docs/results.json, docs/img/sweep_<task>.png
+results: docs/sweep           # docs/sweep/results.md, results.json, img/sweep_<task>.png
 workers: 1                    # concurrent trials on local Ray (2 shared cores here)
 tasks:
   two_obstacles: {timesteps: 2000000}   # the paper's budgets

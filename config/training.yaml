@@ -43,7 +43,7 @@ coopt_mb:                     # the improved variant (--design coopt_mb): coopt,
     epochs: 30
     lr: 1.0e-3
 coopt_mb_steady:              # coopt_mb that keeps what the demo start gave (issue 10; measured
-                              #   on two_obstacles only, docs/results.md, tools/diag_demo_start.py)
+                              #   on two_obstacles only, docs/sweep/results.md, tools/diag_demo_start.py)
   lr: 5.0e-5                  # 40x smaller design step: the policy is fitted to the warm-start
                               #   designs, and the drift of the design's mode alone took the
                               #   cloned policy from 0.6 to 9 mm in 0.3 M steps at 2e-3 (seed 1),
