@@ -1,0 +1,51 @@
+"""The README's "a goal by command line" quick-start runs as written and reaches its goal.
+
+The command is taken from the README itself and run from an empty directory outside the
+repository, through the installed console script: the package must find its configuration and
+the shipped any-goal checkpoint from any working directory. What it prints is checked against
+the files it wrote and against the goal it was given, not against stored output.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from doc_helpers import shell_commands
+
+from origami_ros.recording import read_metadata
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _readme_command(prog: str) -> list[str]:
+    cmds = [a for a in shell_commands((ROOT / 'README.md').read_text()) if a[0] == prog]
+    assert len(cmds) == 1, f'the README should have one {prog} quick-start: {cmds}'
+    return cmds[0]
+
+
+def test_the_goal_by_command_line_quickstart_runs_as_written(tmp_path):
+    argv = _readme_command('origami-reach')
+    run = tmp_path / 'elsewhere'
+    run.mkdir()
+    exe = Path(sys.executable).parent / argv[0]
+    env = dict(os.environ, OMP_NUM_THREADS='1', NUMBA_NUM_THREADS='1')
+    env.pop('PYTHONPATH', None)
+    r = subprocess.run([str(exe), *argv[1:]], cwd=run, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    goal = [float(x) for x in argv[argv.index(next(a for a in argv if a.startswith('--goal')))]
+            .split('=', 1)[1].split(',')]
+    assert out['feasible'] and out['success'] and not out['collided']
+    np.testing.assert_allclose(out['goal_mm'], goal)
+    dist = np.linalg.norm(np.subtract(out['final_tip_mm'], goal))
+    assert abs(dist - out['final_distance_mm']) < 2e-3 and dist < 3.0   # printed rounded
+    for flag in ('--plot', '--mcap'):
+        path = run / argv[argv.index(flag) + 1]
+        assert path.is_file() and path.stat().st_size > 0, path
+    meta = read_metadata(run / argv[argv.index('--mcap') + 1])
+    assert meta, 'the episode file has no metadata'
