@@ -1,4 +1,4 @@
-"""Independent slow reference solver of the forward model (``../shared/spec/model.md``).
+"""Independent slow reference solver of the forward model (``docs/spec/model.md``).
 
 It is written for the test suite and the benchmark only, on purpose without any code from
 ``origami_ros.model``: it shares no geometry, no parameterisation and no numerics with the fast

@@ -1,4 +1,4 @@
-"""Any goal over ROS (issue 8, item 5): real sim_node, scheduler and policy_node processes.
+"""Any goal over ROS: real sim_node, scheduler and policy_node processes.
 
 The test node publishes /goal_pose and watches /goal_status (JSON), /target_stiffness,
 /tendon_command and /joint_states. It checks the order of the reconfiguration (plan, tendons

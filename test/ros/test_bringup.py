@@ -86,7 +86,7 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
     # --namespace arm1: every node and topic under /arm1 (the recorder's names are relative)
     assert set(types) >= {'/arm1/tip_pose', '/arm1/joint_states', '/arm1/tendon_command',
                           '/arm1/vsj_stiffness', '/arm1/collision', '/arm1/stiffness_ready'}
-    # and how the stiffness was set (issue 12 item 8): the heaters' setpoints and temperatures
+    # and how the stiffness was set: the heaters' setpoints and temperatures
     assert counts.get('/arm1/vsj_heater_setpoints', 0) >= 1, counts
     assert counts.get('/arm1/vsj_temperature', 0) >= 10, counts
     assert not any(t.startswith('/tip_pose') for t in types)

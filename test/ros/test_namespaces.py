@@ -1,4 +1,4 @@
-"""Namespaces separate arms: relative names in every node (issue 12, item 1).
+"""Namespaces separate arms: relative names in every node.
 
 * Two ``sim_node`` processes in namespaces ``/arm1`` and ``/arm2`` on one domain: a command to
   one arm moves only that arm, a reset of the other resets only the other, and nothing is

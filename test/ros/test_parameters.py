@@ -1,6 +1,6 @@
 """Parameters declared once, and parameter services no client can kill.
 
-Issue 7 part 2 (config/params/<node>.yaml) and issue 12 items 4 and 5.
+Each node's parameters are declared once, in config/params/<node>.yaml.
 
 Pure part: the schema reader against generate_parameter_library's rules (bounds, sizes, types,
 coercion of what ``ros2 param set`` delivers). ROS part: the four nodes as real processes, sent

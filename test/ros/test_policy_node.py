@@ -218,7 +218,7 @@ def test_reset_of_the_arm_mid_episode_ends_it_without_a_jump(rig):
     """The arm's applied command jumps to 0 (a reset): the episode ends without a jump.
 
     The reason is on the status topic, and no command is ever more than 5 mm from the applied
-    command (issue 12, item 2).
+    command.
     """
     tn, cmds, done, arm, status = rig['tn'], rig['cmds'], rig['done'], rig['arm'], rig['status']
     assert tn.set_parameters('policy_node', {'max_steps': -1})[0].successful

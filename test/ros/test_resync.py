@@ -1,4 +1,4 @@
-"""Safety through real processes: faults mid-episode (issue 12, items 2 and 3).
+"""Safety through real processes: faults mid-episode.
 
 ``sim_node``, ``stiffness_scheduler`` and ``policy_node`` run as separate processes; the policy is
 a scripted checkpoint (constant action: +5 mm on tendon 1, +2.5 mm on tendon 2 per step, no step
@@ -17,8 +17,8 @@ than the policy's step (set at run time) ends the episode in a defined state
 checks themselves on made-up streams.
 
 DDS matches each of the test's subscriptions with each publisher on its own, and under load a
-match can come seconds late (the findings of the clean-clone runs of session 7, README
-"Safety"): the simulator starts, and the test receives its states, before anything commands
+match can come seconds late (docs/decisions.md, "The ROS tests judge by source
+timestamps"): the simulator starts, and the test receives its states, before anything commands
 the arm, so that every command the test sees has the states it was sent on; and what a
 restarted policy sent is read from its own debug log (numbered commands), not only from what
 the test's subscription received once matched.

@@ -201,8 +201,8 @@ def test_restart_on_joints_that_meet_the_target_keeps_readiness(node_process, e2
     """A scheduler restarted on joints that meet its target keeps readiness.
 
     (Re)started while the joints already have its target and the tendons carry
-    load (mid-episode), it applies the target at once and never publishes false (issue 12,
-    item 3); a target the joints do not meet then turns it false and waits for release.
+    load (mid-episode), it applies the target at once and never publishes false; a
+    target the joints do not meet then turns it false and waits for release.
     """
     tn, dom = e2e_node
     arm = FakeArm(tn)

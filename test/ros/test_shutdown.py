@@ -1,4 +1,4 @@
-"""Every node exits 0, without a traceback, on every signal (issue 12, item 6).
+"""Every node exits 0, without a traceback, on every signal.
 
 SIGINT, two SIGINTs 50 ms apart (a terminal's Ctrl-C plus the one ``ros2 launch`` forwards), and
 SIGTERM.

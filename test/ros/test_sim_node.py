@@ -318,7 +318,7 @@ def test_max_command_step_refuses_a_jump_and_follows_steps(sim):
     """With ``max_command_step`` the arm refuses a command that jumps from its applied one.
 
     A 20 mm jump from the released arm is refused (warning naming the limit; the applied command
-    stays 0); 5 mm steps are followed; 0 turns the guard off again (issue 12 item 2: the arm's
+    stays 0); 5 mm steps are followed; 0 turns the guard off again (the arm's
     own layer of the re-synchronisation rule).
     """
     tn, proc, cmd = sim['tn'], sim['proc'], sim['pubs']['cmd']

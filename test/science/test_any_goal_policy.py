@@ -1,4 +1,4 @@
-"""The shipped any-goal controllers and origami-reach (issue 8, items 3, 4 and 6)."""
+"""The shipped any-goal controllers and origami-reach."""
 from __future__ import annotations
 
 import json

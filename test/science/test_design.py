@@ -1,4 +1,4 @@
-"""Inverse design (issue 8, item 2).
+"""Inverse design: the planner on known goals, and the implicit tip Jacobian.
 
 plan_reach on known reachable and unreachable goals; the implicit tip Jacobian against finite
 differences.

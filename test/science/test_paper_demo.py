@@ -1,4 +1,4 @@
-"""``origami-paper stiffness-demo`` (shared/spec/tasks.md, the two stiffness demonstrations)."""
+"""``origami-paper stiffness-demo`` (docs/spec/tasks.md, the two stiffness demonstrations)."""
 import json
 import os
 from types import SimpleNamespace

@@ -1,4 +1,4 @@
-"""Robust inverse design (issue 11): plans that stay reachable when the arm is not the design.
+"""Robust inverse design: plans that stay reachable when the arm is not the design.
 
 A robust plan reaches its goal with every tendon taut below 80 % of the force limit and a path
 1 mm clear of the walls beyond the collision clearance. What that buys is checked
@@ -88,7 +88,7 @@ def test_robust_plans_stay_reachable_on_perturbed_arms(fm, wide, one_obstacle_pl
                 reached[name] += dist < 1.0
                 near[name] += dist < 3.0
     assert tried >= 4 * N_ARMS
-    # issue 11's bar at +-10 % (>= 90 % success) holds for the commands alone on a robust
+    # the robustness bar at +-10 % (>= 90 % success) holds for the commands alone on a robust
     # plan's design; the plain plans of the same goals lose many of the same arms
     assert near['robust'] >= 0.9 * tried, (near, tried)
     assert reached['robust'] >= 0.8 * tried, (reached, tried)

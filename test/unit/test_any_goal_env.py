@@ -1,4 +1,4 @@
-"""Any-goal episodes in the env core (issue 8, item 3): goal, design and hint drawn per episode."""
+"""Any-goal episodes in the env core: goal, design and hint drawn per episode."""
 from __future__ import annotations
 
 import numpy as np

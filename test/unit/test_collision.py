@@ -1,4 +1,4 @@
-"""Collision detection (shared/spec/model.md, "Obstacles and collision").
+"""Collision detection (docs/spec/model.md, "Obstacles and collision").
 
 Hand-built geometric cases with known answers, and random cases against an independent reference:
 the squared distance between a point of the segment and a point of the rectangle is a convex

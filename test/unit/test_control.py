@@ -207,7 +207,7 @@ def test_a_jump_of_the_arm_ends_the_episode_and_releases_within_the_step_limit()
 
 
 def test_a_transient_jump_ends_the_episode_although_the_arm_returned():
-    """A ``/reset`` followed by a command that was already in flight (issue 12).
+    """A ``/reset`` followed by a command that was already in flight.
 
     The arm reports 0 (reset), then the in-flight command brings it back to our last command;
     the latest state alone looks normal. The episode must still end, and nothing further may be
@@ -463,7 +463,7 @@ def _drive_flow_release(f: GoalFlow, t0: float, t1: float, arm) -> list:
 
 
 def test_an_any_goal_release_the_arm_refuses_is_resent_once_then_given_up_and_holds():
-    """GoalFlow's own release ends like an episode's (issue 12): never a stall for ever.
+    """GoalFlow's own release ends like an episode's: never a stall for ever.
 
     The loaded arm keeps applying 50 mm whatever is sent: the release step (45 mm, within the
     step limit) is repeated while on its way, re-sent once after ``unapplied_timeout`` s, and as

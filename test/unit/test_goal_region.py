@@ -1,4 +1,4 @@
-"""goal_region in config/tasks.yaml, loaded by origami_ros.envs.tasks (issue 8, item 1)."""
+"""goal_region in config/tasks.yaml, loaded by origami_ros.envs.tasks."""
 from __future__ import annotations
 
 import numpy as np

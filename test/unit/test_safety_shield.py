@@ -457,7 +457,7 @@ def test_a_step_through_a_stalled_tendons_excess_is_not_undone(model):
 def test_corrector_reaches_the_bounded_optimum_with_a_tendon_at_zero():
     """The corrector ends at the bounded optimum with tendon 3 held at D = 0.
 
-    A held-out one_obstacle goal on a +-10 % arm (issue 11): tendon 3 at D = 0 and an error
+    A held-out one_obstacle goal on a +-10 % arm: tendon 3 at D = 0 and an error
     only its going below zero would remove. Clipping the full damped-least-squares step at the
     bound left the other tendons' share of it, which did not reduce the error; the trust region
     shrank and the arm was held 3.7 mm from the goal. The step is now solved without a tendon

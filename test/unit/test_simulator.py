@@ -1,4 +1,4 @@
-"""The simulator behind sim_node, without ROS (issue 7 part 1).
+"""The simulator behind sim_node, without ROS.
 
 Model, thermal lag, reset, collision, the cold-stall diagnosis, quaternions.
 """
