@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Inverse design (issue 8): plan time and feasible fraction, planner vs naive cross-entropy.
+"""Inverse design: plan time and feasible fraction, planner vs naive cross-entropy.
 
     python benchmarks/bench_design.py [--goals 50] [--seed 100] [--ce-time 5]
         [--out out/bench_design.json]

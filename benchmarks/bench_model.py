@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Forward-model speed benchmark (issue 2): warm-started batched steps, cold solves, reference.
+"""Forward-model speed benchmark: warm-started batched steps, cold solves, reference.
 
     python benchmarks/bench_model.py [--out out/bench_model.json] [--batch 256] [--steps 40]
 

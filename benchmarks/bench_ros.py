@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""ROS-side speed benchmark (issue 4): simulator tick, command-to-pose latency, policy inference.
+"""ROS-side speed benchmark: simulator tick, command-to-pose latency, policy inference.
 
     python benchmarks/bench_ros.py [--out out/bench_ros.json] [--checkpoint DIR] [--samples 150]
 
@@ -20,8 +20,8 @@ Measures, on 5 modules:
   ``PolicyController`` step (observation + inference + clamping), for ``--checkpoint`` (default:
   the shipped checkpoints/one_obstacle/coopt, else the cached test checkpoint; skipped if none).
 
-Prints a table and writes JSON; the machine (cores, CPU model, load average) is recorded. Targets
-(issue 4): 100 Hz sustained, median command-to-pose latency < 10 ms.
+Prints a table and writes JSON; the machine (cores, CPU model, load average) is recorded. Targets:
+100 Hz sustained, median command-to-pose latency < 10 ms.
 """
 from __future__ import annotations
 

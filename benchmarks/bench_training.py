@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Training throughput (issue 3): environment steps per second inside PPO, co-optimisation on.
+"""Training throughput: environment steps per second inside PPO, co-optimisation on.
 
     python benchmarks/bench_training.py [--steps 65536] [--out out/bench_training.json]
 

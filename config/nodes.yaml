@@ -2,7 +2,7 @@
 # (launch/origami_bringup.launch.py), by origami-bringup, and with
 #   ros2 run origami_ros sim_node --ros-args --params-file config/nodes.yaml
 # Only what differs from, or is worth seeing next to, the nodes' built-in defaults is listed; every
-# parameter (type, range, description) is in the README and `ros2 param describe`.
+# parameter (type, range, description) is in docs/ros.md and `ros2 param describe`.
 # Units: m, rad, s, degC, Hz (REP 103). The demo's overrides live in config/bringup.yaml.
 # Keys are /**/<node> so the same file configures the nodes in any namespace (/arm1/sim_node).
 /**/sim_node:
@@ -31,13 +31,13 @@
     stop_on_collision: true
     # a command the arm does not apply (refused, e.g. sim_node max_command_step below step_limit,
     # or lost) is re-sent after this long, and this long after that the episode ends with
-    # 'command_unapplied' and the node holds until ~/restart (s; README "Safety")
+    # 'command_unapplied' and the node holds until ~/restart (s; docs/safety.md)
     unapplied_timeout: 1.0
 /**/episode_recorder:
   ros__parameters:
     # topics: not set here, so the default of config/params/episode_recorder.yaml applies: the
     # arm's state and command and the whole reconfiguration (heater setpoints, VSJ temperatures,
-    # stiffness target, goal, planner status; issue 12 item 8). Relative names: recorded in the
+    # stiffness target, goal, planner status). Relative names: recorded in the
     # nodes' namespace (/arm1/tip_pose with namespace arm1).
     output_dir: episodes
     file_prefix: episode

@@ -17,11 +17,11 @@ shield:
   # keep the smallest predicted distance: the real arm's stiffness is never the design's
   ensemble_rel: 0.2
   # count a predicted approach to an obstacle 1 + approach_factor times: the real arm's motion
-  # under stiffness error can exceed every predictor's. 1.0 since issue 11's last round: with
+  # under stiffness error can exceed every predictor's. 1.0: with
   # 0, one_obstacle/any_goal + guard touched the wall once in 32 episodes at +-0.10 abs (a 2.5 mm
   # corrector step 1.9 mm from the goal, predicted 1.64 mm clear); with 1.0 none do, at no cost
   # in success on the 32-goal levels exact, +-0.05, +-0.10, +-0.15 abs and +-10 % of either
-  # obstacle task (any-goal and coopt checkpoints). 0 = off (ablation row in the README)
+  # obstacle task (any-goal and coopt checkpoints). 0 = off (ablation row in docs/any_goal.md)
   approach_factor: 1.0
 corrector:
   enabled: true
@@ -32,7 +32,7 @@ corrector:
   # hold within this distance of the goal (mm)
   deadband_mm: 0.1
   # the Jacobian of the damped least squares: 'measured' = at the measured chords with the
-  # tendon modes read from them (issue 11: under stiffness error the nominal equilibrium of the
+  # tendon modes read from them (under stiffness error the nominal equilibrium of the
   # same command has other chords on their bounds and other stalled tendons, so its Jacobian
   # points the wrong way); 'nominal' = at the nominal model's equilibrium (the older corrector)
   jacobian: measured

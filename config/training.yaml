@@ -18,7 +18,7 @@ ppo:
 policy:
   net_arch: [64, 64]          # policy and value MLPs
   activation: ReLU
-  # Bounded exploration (issue 10): SB3's state-independent log std grew to std 2-3.4 under the
+  # Bounded exploration: SB3's state-independent log std grew to std 2-3.4 under the
   # entropy bonus while actions are clipped to [-1, 1]. It starts at std 0.5 and is clamped to
   # [0.05, 0.6] after every update (LogStdBound); null = unbounded (SB3's behaviour).
   log_std_init: -0.693
@@ -42,7 +42,7 @@ coopt_mb:                     # the improved variant (--design coopt_mb): coopt,
   demo_start: &demo_start     # fit the policy's mean to the scripted demonstrations first
     epochs: 30
     lr: 1.0e-3
-coopt_mb_steady:              # coopt_mb that keeps what the demo start gave (issue 10; measured
+coopt_mb_steady:              # coopt_mb that keeps what the demo start gave (measured
                               #   on two_obstacles only, docs/sweep/results.md, tools/diag_demo_start.py)
   lr: 5.0e-5                  # 40x smaller design step: the policy is fitted to the warm-start
                               #   designs, and the drift of the design's mode alone took the
@@ -66,7 +66,7 @@ library:                      # the any-goal controller (--design library --goal
     episodes: 512             # drawn from the goal library
     epochs: 30
     lr: 1.0e-3
-# Domain randomisation (issue 11): per episode the simulated arm differs from the design the
+# Domain randomisation: per episode the simulated arm differs from the design the
 # policy observes. Half-widths of uniform errors. enabled: false = the exact design.
 randomisation:
   enabled: true
@@ -75,7 +75,7 @@ randomisation:
   force_limit_rel: 0.05       # fraction, per arm
   kappa_rel: 0.05             # fraction, per arm (spherical-joint stiffness)
   tendon_offset_mm: 0.5       # tendon zero offset, per tendon
-# Safety margin (issue 11): a training step whose arm comes closer than margin_mm to an obstacle
+# Safety margin: a training step whose arm comes closer than margin_mm to an obstacle
 # costs `cost` (reward units; a collision costs r_c = 10 and ends the episode). The success and
 # collision rules keep the 1 mm clearance. cost: 0 switches it off.
 safety:

@@ -1,4 +1,4 @@
-"""Returns of the demo-started ``coopt_mb`` policy before any PPO update (issue 10 diagnosis).
+"""Returns of the demo-started ``coopt_mb`` policy before any PPO update.
 
     python tools/diag_cloned_returns.py --seed 4 [--out returns.json]
 

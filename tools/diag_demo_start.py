@@ -1,4 +1,4 @@
-"""Diagnose what PPO does to a demo-started policy in its first rollouts (issue 10, coopt_mb).
+"""Diagnose what PPO does to a demo-started policy in its first rollouts (coopt_mb).
 
     python tools/diag_demo_start.py --stop 400000 --csv diag.csv -- \
         --task two_obstacles --design coopt_mb --timesteps 2000000 --seed 1 --out /tmp/d1

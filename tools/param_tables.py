@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""Print the README's parameter tables from the nodes' parameter files.
+"""Print the parameter tables of docs/ros.md from the nodes' parameter files.
 
     python tools/param_tables.py                    # Markdown to stdout
-    python tools/param_tables.py --write README.md  # replace the README's tables in place
+    python tools/param_tables.py --write docs/ros.md  # replace the tables of docs/ros.md in place
 
 The single source of truth is ``config/params/<node>.yaml`` (generate_parameter_library's schema,
-read by :mod:`origami_ros.node_support.parameter_schema`); test/test_readme.py checks that the
-README's tables are exactly what this prints.
+read by :mod:`origami_ros.node_support.parameter_schema`); test/unit/test_readme.py checks that
+the tables of docs/ros.md are exactly what this prints.
 """
 from __future__ import annotations
 

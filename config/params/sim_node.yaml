@@ -1,5 +1,6 @@
-# sim_node parameters, in generate_parameter_library's schema (origami_ros/node_support/parameter_schema.py reads
-# it; the README table, `ros2 param describe` and the refusal messages come from here).
+# sim_node parameters, in generate_parameter_library's schema (origami_ros/node_support/
+# parameter_schema.py reads it; the tables of docs/ros.md, `ros2 param describe` and the refusal
+# messages come from here).
 sim_node:
   n_modules:
     type: int
