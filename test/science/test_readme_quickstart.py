@@ -1,12 +1,14 @@
-"""The README's "a goal by command line" quick-start runs as written and reaches its goal.
+"""The README's console scripts start, and its "a goal by command line" quick-start works.
 
 The command is taken from the README itself and run from an empty directory outside the
 repository, through the installed console script: the package must find its configuration and
 the shipped any-goal checkpoint from any working directory. What it prints is checked against
-the files it wrote and against the goal it was given, not against stored output.
+the files it wrote and against the goal it was given, not against stored output. Every console
+script the README names prints its help from its installed entry point.
 """
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import subprocess
@@ -16,13 +18,18 @@ from pathlib import Path
 import numpy as np
 from doc_helpers import shell_commands
 
+from origami_ros.nodes import NODES, OPTIONAL_NODES
 from origami_ros.recording import read_metadata
 
 ROOT = Path(__file__).resolve().parents[2]
+README_COMMANDS = list(shell_commands((ROOT / 'README.md').read_text()))
+ALL_NODES = (*NODES, *OPTIONAL_NODES)
+SCRIPTS = {ep.name for ep in importlib.metadata.entry_points(group='console_scripts')
+           if ep.value.startswith('origami_ros.')}
 
 
 def _readme_command(prog: str) -> list[str]:
-    cmds = [a for a in shell_commands((ROOT / 'README.md').read_text()) if a[0] == prog]
+    cmds = [a for a in README_COMMANDS if a[0] == prog]
     assert len(cmds) == 1, f'the README should have one {prog} quick-start: {cmds}'
     return cmds[0]
 
@@ -49,3 +56,18 @@ def test_the_goal_by_command_line_quickstart_runs_as_written(tmp_path):
         assert path.is_file() and path.stat().st_size > 0, path
     meta = read_metadata(run / argv[argv.index('--mcap') + 1])
     assert meta, 'the episode file has no metadata'
+
+
+def test_readme_console_scripts_start():
+    """Every console script the README names starts from its entry point and prints its help."""
+    names = sorted({a[0] for a in README_COMMANDS} & set(SCRIPTS) - set(ALL_NODES))
+    bindir = Path(sys.executable).parent
+    procs = {n: subprocess.Popen([str(bindir / n), '--help'], stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True, cwd='/',
+                                 env=dict(os.environ, OMP_NUM_THREADS='1'))
+             for n in names}
+    for n, p in procs.items():
+        out, _ = p.communicate(timeout=120)
+        assert p.returncode == 0 and f'usage: {n}' in out, out[-2000:]
+    for n in {a[0] for a in README_COMMANDS} & set(ALL_NODES):
+        assert (bindir / n).is_file(), n

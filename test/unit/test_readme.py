@@ -5,12 +5,11 @@
   argument parser (``main(argv)`` stops right after ``parse_args``), so a renamed or removed
   flag fails; a node's ``--ros-args -p name:=value`` is checked against the node's parameter
   schema; ``make X`` must be a target (``make -n``); a ``ros2 launch`` file must exist.
-* Every console script the README names runs ``--help`` from its installed entry point.
 * Every repository path in backticks and every relative link resolves.
 * The parameter tables of ``docs/ros.md`` are what ``tools/param_tables.py`` prints.
 
-The README's quick-start that drives the arm is run as written in
-``test/science/test_readme_quickstart.py``.
+The README's console scripts are started, and its quick-start that drives the arm is run as
+written, in ``test/science/test_readme_quickstart.py``.
 """
 from __future__ import annotations
 
@@ -18,7 +17,6 @@ import argparse
 import importlib
 import importlib.metadata
 import importlib.util
-import os
 import re
 import shlex
 import subprocess
@@ -146,21 +144,6 @@ def test_readme_commands_come_first_and_are_checked():
     assert text.index('make demo') < text.index('## Install')
     progs = {a[0] for p, a in COMMANDS if p == 'README.md'}
     assert {'make', 'origami-reach', 'origami-bringup', 'origami-train'} <= progs
-
-
-def test_readme_console_scripts_start():
-    """Every console script the README names starts from its entry point and prints its help."""
-    names = sorted({a[0] for p, a in COMMANDS if p == 'README.md'} & set(SCRIPTS) - set(ALL_NODES))
-    bindir = Path(sys.executable).parent
-    procs = {n: subprocess.Popen([str(bindir / n), '--help'], stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT, text=True, cwd='/',
-                                 env=dict(os.environ, OMP_NUM_THREADS='1'))
-             for n in names}
-    for n, p in procs.items():
-        out, _ = p.communicate(timeout=120)
-        assert p.returncode == 0 and f'usage: {n}' in out, out[-2000:]
-    for n in {a[0] for p, a in COMMANDS} & set(ALL_NODES):
-        assert (bindir / n).is_file(), n
 
 
 PATH_RE = re.compile(r'`((?:origami_ros|config|checkpoints|docs|test|tools|benchmarks|launch)'
