@@ -1,4 +1,4 @@
-"""``origami-paper``: reproduce the paper's figures (``shared/spec/tasks.md``).
+"""``origami-paper``: reproduce the paper's figures (``docs/spec/tasks.md``).
 
 Subcommands live in the :data:`SUBCOMMANDS` registry; each entry gives its help text, a function
 that adds its arguments to its sub-parser and a function that runs it (returning the exit code).

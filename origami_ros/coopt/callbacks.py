@@ -135,8 +135,8 @@ class PeriodicCheckpoint(BaseCallback):
 class LogStdBound(BaseCallback):
     """Keeps the Gaussian policy's log standard deviation in ``[low, high]`` (bounded exploration).
 
-    SB3's state-independent ``log_std`` grows without bound under the entropy bonus (issue 10:
-    std 2-3.4 in every run while actions are clipped to [-1, 1], so most training actions were
+    SB3's state-independent ``log_std`` grows without bound under the entropy bonus (std
+    2-3.4 in every run while actions are clipped to [-1, 1], so most training actions were
     saturated). Clamping it after every update keeps exploration inside the action range; the
     deterministic policy (the mean) is unaffected.
     """

@@ -2,7 +2,7 @@
 
 The forward model is cheap (a batch of 512 quasi-static path solves takes ~0.5 s on one core),
 RL is not. Blind score-function search over designs rarely finds one that can reach behind the
-walls (issue 10), so before PPO starts, a cross-entropy search over *pairs* (design ``z``,
+walls, so before PPO starts, a cross-entropy search over *pairs* (design ``z``,
 tendon displacement ``D``) asks the model directly: which designs can put the tip on the goal
 with a collision-free path? Each generation samples ``population`` pairs from a diagonal
 Gaussian, solves the straight path ``0 -> D`` in ``waypoints`` warm-started steps, checks every
@@ -222,7 +222,7 @@ def freeze_obs_stats(vec) -> None:
     the demonstrations' statistics. With running statistics, the rollouts of the (wider,
     stochastic) PPO policy move them within a few rollouts, so the same raw state reaches the
     cloned network as a different input and the cloned behaviour is lost before PPO has
-    improved anything (issue 10: on two_obstacles seed 4 the deterministic policy on the same
+    improved anything (on two_obstacles seed 4 the deterministic policy on the same
     design and weights is 2.4 mm from the goal with the demo statistics and 18 mm with the
     running ones after 82 k steps, ``tools/diag_demo_start.py``). Freezing them keeps PPO's
     input space fixed. The return statistics (reward normalisation) keep running.

@@ -31,13 +31,13 @@ goal and the margin to every obstacle stays above ``plain_clearance_mm`` at ever
 path; otherwise it is reported infeasible with the closest such tip found (``closest_tip``).
 ``plain_clearance_mm`` defaults to the command guard's shield margin (0.5 mm beyond the 1 mm
 collision clearance, ``config/safety_shield.yaml``): a plan closer to a wall than that is one
-the guarded closed loop cannot follow (issue 11: on 64 held-out ``two_obstacles`` goals the
+the guarded closed loop cannot follow (on 64 held-out ``two_obstacles`` goals the
 three plans that even the exact arm missed with the guard passed 0.00-0.06 mm from the
 clearance, and the shield held the arm 3.1-4.8 mm short). Where only such a plan exists the
 goal is reported infeasible; ``plain_clearance_mm=0`` restores the older plans.
 
-Robust plans (issue 11)
------------------------
+Robust plans
+------------
 Near the goal regions almost every plain plan ends with one to three tendons stalled at the
 force limit: the tip is then set by the design alone (a stalled tendon's command moves
 nothing), so the goal lies on a thin force-limited sheet, and an arm whose stiffness is 10 %
@@ -80,9 +80,9 @@ kept. It costs about 0.4 s of CPU a goal (median 0.55 s against 0.15 s for 12 he
 ``one_obstacle`` goals). When the robust stage finds nothing, the plain stage chooses the same
 way (:func:`_plain_choice`): its ``ROBUST_STARTS`` library starts are refined until
 ``SCENARIO_CANDIDATES`` converge, and the best-scored of the ``2 * SCENARIO_SCORED`` closest
-converged ones (not simply the closest) becomes the plan and the continuation's start (issue 11:
-on 64 held-out ``one_obstacle`` goals the plain candidates of one goal scored 0.12-0.50, and
-the closest, the older choice, 0.12). ``scenarios=0`` restores the first converged candidate
+converged ones (not simply the closest) becomes the plan and the continuation's start (on
+64 held-out ``one_obstacle`` goals the plain candidates of one goal scored 0.12-0.50, and
+the closest 0.12). ``scenarios=0`` restores the first converged candidate
 and the closest plain one.
 
 Design search
@@ -121,7 +121,7 @@ from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 # Robust planning (module docstring, "Robust plans"): the goal is reached with every tendon
 # below (1 - FORCE_MARGIN) of the force limit, and the path keeps CLEARANCE_MARGIN_MM beyond
 # the 1 mm collision clearance (the command guard's shield keeps 0.5 mm; a perturbed arm
-# strays further). 0 / 0 gives the plain plans of issue 8.
+# strays further). 0 / 0 gives plain plans.
 FORCE_MARGIN = 0.2
 CLEARANCE_MARGIN_MM = 1.0
 PLAIN_CLEARANCE_MM = 0.5  # the plain stages' path margin: the command guard's shield margin
@@ -195,7 +195,7 @@ class ReachPlan:
         The scenario score (:func:`scenario_scores`: the share of perturbed arms, stiffness off
         the design by the training randomisation's ±10 % and ±0.05, on which the commands alone
         still reach the goal) is known before the arm moves, so a goal rated fragile can be
-        announced as one a real arm may miss (``policy_node`` warns; issue 11: on 62 held-out
+        announced as one a real arm may miss (``policy_node`` warns; on 62 held-out
         ``two_obstacles`` goals × 4 arms at ±0.05, 12 of the 15 misses were on the 10 goals
         rated fragile). A plan without a score (``scenarios=0``) is not rated robust.
         """
@@ -252,7 +252,7 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
             of the task, else ``library``).
         force_margin: robust stage: the goal is reached with every tendon's tension below
             ``(1 - force_margin)`` of the force limit (fraction in [0, 1); 0 and a zero
-            ``clearance_margin_mm``: no robust stage, the plain plan of issue 8).
+            ``clearance_margin_mm``: no robust stage, the plain plan).
         clearance_margin_mm: robust stage: the path keeps more than this beyond the 1 mm
             collision clearance at every step, mm.
         plain_clearance_mm: the plain stages (1-4): every step of the path keeps more than

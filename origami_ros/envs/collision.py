@@ -1,6 +1,6 @@
 """Collision of the arm with rectangular obstacles.
 
-Reference: ``shared/spec/model.md``, "Obstacles and collision".
+Reference: ``docs/spec/model.md``, "Obstacles and collision".
 
 Pure numpy, vectorised over any leading batch shape, no rclpy.
 

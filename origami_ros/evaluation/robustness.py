@@ -71,7 +71,7 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
         arm_draws: any-goal checkpoints: arms each plan meets per perturbed level (draw ``k``
             of level ``i`` seeded ``seed + i + ARM_DRAW_SEED_STRIDE * k``; draw 0 is the
             single-draw evaluation), so a level has ``len(plans) * arm_draws`` episodes.
-            One draw of 32-64 goals moves a level by 1-3 goals (issue 11), a few draws show
+            One draw of 32-64 goals moves a level by 1-3 goals, a few draws show
             whether a rate holds. The exact level runs once. Task checkpoints: ``episodes``.
         explain: any-goal checkpoints: labels of the levels whose misses are explained
             (:func:`explain_misses`, against the guard's shield margin, 0 without a shield):

@@ -18,14 +18,14 @@ than the bound (at most ``step_limit_mm``), then kept in ``[0, d_max]``; a tendo
 step would push past a limit (a stalled one pulling, a slack one releasing, one at 0 or
 ``d_max`` leaving the range) is left out and the step solved again with the others (an active
 set: the clipped full step need not reduce the error, and at a range end it held an arm
-3.7 mm short of a 1.1 mm bounded optimum, issue 11); inside
+3.7 mm short of a 1.1 mm bounded optimum); inside
 ``deadband_mm`` it holds. The per-arm state of an approach starts afresh when the goal
 changes or the current command is not what the guard sent last (a new episode). Where no
 tendon moves the tip to first order (``J = 0``: every chord on a bound, e.g. the straight arm) the
 policy's step is kept. With the measured tip in the loop it converges despite stiffness error as
 long as ``J`` points the right way (a fixed-point iteration with contraction ``|I -
-gain J_true J_nom^+|``), which ``test/test_safety_shield.py`` checks on an arm whose true stiffness
-is not the nominal.
+gain J_true J_nom^+|``), which ``test/unit/test_safety_shield.py`` checks on an arm whose true
+stiffness is not the nominal.
 """
 from __future__ import annotations
 

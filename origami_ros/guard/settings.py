@@ -78,7 +78,7 @@ class CorrectorSettings:
         jacobian: where ``J`` is evaluated: ``'measured'`` (default) at the measured chords,
             with the tendon modes read from them (:func:`measured_equilibrium`), or
             ``'nominal'`` at the nominal model's equilibrium of the current command (the
-            corrector before issue 11's last round; an ablation).
+            first corrector; an ablation).
         tendon_tolerance_mm: with ``jacobian: measured``, a tendon whose measured face
             shortening falls short of its command by more than this counts as stalled, one
             whose shortening exceeds it by more as slack, else taut, mm. Above the tendon zero

@@ -1,4 +1,4 @@
-"""Forward model of the origami manipulator (../shared/spec/model.md). No rclpy here."""
+"""Forward model of the origami manipulator (docs/spec/model.md). No rclpy here."""
 from .forward import Equilibrium, ForwardModel
 from .params import ModelParams, SolverOptions
 

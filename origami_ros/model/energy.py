@@ -14,7 +14,7 @@ term, chirality ``c``) depends on the module's three chords only.
   formula along the three chord directions, at the cost of about one more gradient evaluation
   and no extra FK solve.
 
-Both are tested against finite differences of the energy (``test/test_model_kernels.py``) and
+Both are tested against finite differences of the energy (``test/unit/test_model_kernels.py``) and
 the energy against a plain numpy evaluation of the spec's joint angles. Rows of the work arrays
 and columns of ``lin`` are named in :mod:`origami_ros.model.layout`.
 """

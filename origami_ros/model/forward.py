@@ -103,7 +103,7 @@ class Equilibrium:
 
 
 class ForwardModel:
-    """Equilibrium shape of an N-module origami arm (../shared/spec/model.md).
+    """Equilibrium shape of an N-module origami arm (docs/spec/model.md).
 
     Args:
         n_modules: number of modules N (>= 1).

@@ -1,4 +1,4 @@
-"""Model parameters (../shared/spec/model.md), loaded from ``config/model.yaml``."""
+"""Model parameters (docs/spec/model.md), loaded from ``config/model.yaml``."""
 from __future__ import annotations
 
 import math

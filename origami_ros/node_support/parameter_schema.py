@@ -38,8 +38,8 @@ Values are checked the way ``ros2 param set`` delivers them: an ``int`` is accep
 doubles must be finite. :meth:`ParamSchema.typed` builds the node's typed parameter object (a
 frozen dataclass generated from the schema, e.g. ``params.rate_hz`` is a ``float``).
 
-Pure Python (no rclpy): the README's parameter tables (``tools/param_tables.py``) and the tests
-read the same files.
+Pure Python (no rclpy): the parameter tables of docs/ros.md (``tools/param_tables.py``) and the
+tests read the same files.
 """
 from __future__ import annotations
 
@@ -200,7 +200,7 @@ class ParamDef:
         name: parameter name.
         type: schema type (``double``, ``int``, ``bool``, ``string``, ``*_array``).
         default: default value, already coerced to ``type``.
-        description: one line for ``ros2 param describe`` and the README (units in it).
+        description: one line for ``ros2 param describe`` and docs/ros.md (units in it).
         read_only: refuse every change after start-up (start-up overrides still apply).
         validation: validator name -> list of arguments, in file order.
         additional_constraints: free text shown by ``ros2 param describe``.

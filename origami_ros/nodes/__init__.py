@@ -2,8 +2,8 @@
 
 ``common`` holds what every node shares (schema-declared parameters, QoS, input validation,
 ``run_node``). :data:`NODES` is the one list of the package's nodes: ``setup.py`` (console
-scripts), the launch file, ``origami-bringup``, the README's parameter tables and the tests read
-it. A node ``x`` lives in ``origami_ros/nodes/x.py`` (class ``NODE_CLASSES[x]``, ``main()``)
+scripts), the launch file, ``origami-bringup``, the parameter tables of docs/ros.md and the tests
+read it. A node ``x`` lives in ``origami_ros/nodes/x.py`` (class ``NODE_CLASSES[x]``, ``main()``)
 with its parameters in ``config/params/x.yaml``. Importing this package imports no rclpy.
 
 Where the nodes' parameters meet (``origami-bringup``, the launch file), :func:`params_by_node`

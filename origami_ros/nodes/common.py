@@ -1,7 +1,7 @@
 """ROS 2 glue shared by every origami_ros node.
 
 Nothing here knows about the manipulator; it is the thin layer the nodes share so that they all
-behave the same way at the ROS boundary (``../shared/spec/ros.md``, *Conventions*):
+behave the same way at the ROS boundary (``docs/spec/ros.md``, *Conventions*):
 
 * **Parameters declared once** (:class:`OrigamiNode`): each node's parameters are read from
   ``config/params/<node>.yaml`` (generate_parameter_library's schema,

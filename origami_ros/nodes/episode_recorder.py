@@ -1,4 +1,4 @@
-"""``episode_recorder``: one MCAP file per episode (``../shared/spec/ros.md``, *episode_recorder*).
+"""``episode_recorder``: one MCAP file per episode (``docs/spec/ros.md``, *episode_recorder*).
 
 Records the topics of the ``topics`` parameter (default: the arm's state and command and the
 whole reconfiguration: ``vsj_heater_setpoints``, ``vsj_temperature``, ``target_stiffness``,

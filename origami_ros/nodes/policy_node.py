@@ -1,4 +1,4 @@
-"""``policy_node``: the co-optimised PPO policy on the tendons (``../shared/spec/ros.md``).
+"""``policy_node``: the co-optimised PPO policy on the tendons (``docs/spec/ros.md``).
 
 Loads a checkpoint directory (policy, normalisation statistics, design, configuration), checks
 at start-up that it was trained for this arm (``n_modules``, observation size; a mismatch is a

@@ -1,4 +1,4 @@
-"""``sim_node``: the simulated origami manipulator (``../shared/spec/ros.md``, *sim_node*).
+"""``sim_node``: the simulated origami manipulator (``docs/spec/ros.md``, *sim_node*).
 
 Every tick (``rate_hz``) it advances the VSJ temperatures towards the heater setpoints (first-order
 lag, :mod:`origami_ros.sim.thermal`), maps them to stiffness through the thermoplastic curve,

@@ -1,4 +1,4 @@
-"""``stiffness_scheduler``: heater setpoints for a target VSJ stiffness (``shared/spec/ros.md``).
+"""``stiffness_scheduler``: heater setpoints for a target VSJ stiffness (``docs/spec/ros.md``).
 
 The target stiffness (3N values, model units, ordered like S: module 1 faces 1-3, module 2, ...)
 comes from the parameter ``target_stiffness``, or from a checkpoint's design file (parameter

@@ -1,4 +1,4 @@
-"""MCAP episode files in the ROS 2 profile (``../shared/spec/ros.md``, *episode_recorder*).
+"""MCAP episode files in the ROS 2 profile (``docs/spec/ros.md``, *episode_recorder*).
 
 Shared by the ``episode_recorder`` node, the bringup and offline tools. A file written here is
 what ``ros2 bag record -s mcap`` writes for the same topics: profile ``ros2``, one ``ros2msg``

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-PKG = Path(__file__).resolve().parents[1] / 'origami_ros'
+PKG = Path(__file__).resolve().parents[2] / 'origami_ros'
 
 #: Folders (and root modules) whose code is ROS-free: the nodes (and the CLI that launches them)
 #: are the only rclpy users.
