@@ -31,8 +31,9 @@ services are ``std_srvs/Trigger``; the response message is the file's path. The 
 finished file is published on ``~/last_episode`` (std_msgs/String, transient-local).
 
 Files are written as ``*.mcap.partial`` and renamed when finished; SIGINT / SIGTERM finish the
-current file properly (``run_node`` destroys the node, which closes it). A chunk is flushed at
-least every ``flush_period`` s, so even a killed process loses at most the last chunk
+current file properly (``run_node`` destroys the node, which first writes every message already
+received, :meth:`EpisodeRecorder.drain`, then closes it): nothing received is lost. A chunk is
+flushed at least every ``flush_period`` s, so even a killed process loses at most the last chunk
 (``origami-bag-info --recover`` rebuilds such a file).
 
 QoS: like ``ros2 bag record``, a topic is subscribed reliable unless a publisher is best-effort,
@@ -440,10 +441,40 @@ class EpisodeRecorder(OrigamiNode):
         response.message = str(path) if path is not None else 'not recording'
         return response
 
+    def drain(self, limit: int = 1_000_000) -> int:
+        """Write every message already received but not yet handed to a callback.
+
+        DDS keeps what arrived in each subscription's history (depth at least
+        :data:`RECORD_DEPTH`) until the executor takes it; at shutdown the spin loop stops, so
+        without this whatever the executor had not taken yet (seconds of every topic on a busy
+        machine) would never reach the file. Takes from every recording subscription until it
+        is empty (the executor's own ``take_message``), at most ``limit`` messages in all.
+
+        Returns:
+            The number of messages taken.
+        """
+        n = 0
+        for topic, sub in list(getattr(self, '_subs', {}).items()):
+            while n < limit:
+                try:
+                    with sub.handle:
+                        got = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # pragma: no cover - a destroyed subscription
+                    break
+                if got is None:
+                    break
+                self._on_message(topic, got[0], got[1])
+                n += 1
+        return n
+
     def destroy_node(self) -> None:
-        """Finish the current episode file, then destroy the node."""
+        """Write what was received (:meth:`drain`), finish the episode file, destroy the node."""
         try:
             if getattr(self, 'writer', None) is not None:
+                n = self.drain()
+                if n:
+                    self.get_logger().info(f'shutdown: {n} messages received but not yet '
+                                           f'written were written')
                 self.stop_episode('shutdown')
         except Exception as e:  # pragma: no cover
             print(f'[WARN] [episode_recorder]: finishing the episode failed: {e}', flush=True)
