@@ -1,10 +1,30 @@
 """Inverse design for any goal: a stiffness and a tendon path from the forward model (no rclpy).
 
-See :mod:`origami_ros.design.planner` for the method.
+See :mod:`origami_ros.design.planner` for the method. The names below are imported on first
+use (PEP 562), so that ``origami_ros.design.goal_rules`` and the like load without the planner
+and its model kernels (a CLI's ``--help`` stays fast).
 """
-from .library import DesignLibrary, build_library, load_library
-from .planner import ReachPlan, check_goal, plan_reach
-from .tendon_paths import check_path, simulate_paths, waypoint_path
+from __future__ import annotations
+
+import importlib
+
+_NAMES = {'DesignLibrary': 'library', 'build_library': 'library', 'load_library': 'library',
+          'check_path': 'tendon_paths', 'simulate_paths': 'tendon_paths',
+          'waypoint_path': 'tendon_paths',
+          'ReachPlan': 'planner', 'check_goal': 'planner', 'plan_reach': 'planner'}
 
 __all__ = ['DesignLibrary', 'ReachPlan', 'build_library', 'check_goal', 'check_path',
            'load_library', 'plan_reach', 'simulate_paths', 'waypoint_path']
+
+
+def __getattr__(name: str):
+    mod = _NAMES.get(name)
+    if mod is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(f'{__name__}.{mod}'), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from origami_ros.envs.arrival import held_within
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.goals import GoalLibrary, plan_hint
 from origami_ros.envs.scripted import scripted_episodes
@@ -62,9 +63,16 @@ def guarded(core: ReachCore, action_fn, guard):
     return act
 
 
-def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
-    """Step all arms; an arm that collided stays frozen (its episode ended)."""
+def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int,
+         arrive_steps: int = 0) -> dict:
+    """Step all arms; an arm that collided stays frozen (its episode ended).
+
+    With ``arrive_steps`` > 0 an arm whose tip was within ``success_mm`` of its goal after that
+    many consecutive steps has arrived and stays frozen too (:mod:`origami_ros.envs.arrival`).
+    """
     B = core.B
+    held = np.zeros(B, dtype=np.int64)
+    arrived = np.zeros(B, dtype=bool)
     alive = np.ones(B, dtype=bool)
     collided = np.zeros(B, dtype=bool)
     commands = [core.d_cmd.copy()]
@@ -79,17 +87,23 @@ def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int) -> dict:
         final_tip[alive] = info['tip_position'][alive]
         collided |= info['collision'] & alive
         alive &= ~info['collision']
+        if arrive_steps > 0:
+            d = np.linalg.norm(info['tip_position'] - core.goal, axis=1)
+            held = np.where(alive, held_within(held, d, spec.success_mm), held)
+            arrived |= alive & (held >= arrive_steps)
+            alive &= ~arrived
         commands.append(core.d_cmd.copy())
         tips.append(core.eq.tip_position.copy())
     dist = np.linalg.norm(final_tip - core.goal, axis=1)
     return {'final_tip': final_tip, 'final_distance_mm': dist, 'collided': collided,
             'success': (dist < spec.success_mm) & ~collided, 'steps': steps,
+            'arrived': arrived,
             'commands': np.stack(commands, axis=1), 'tips': np.stack(tips, axis=1),
             'core': core}
 
 
 def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
-               seed: int = 0, guard=None) -> dict:
+               seed: int = 0, guard=None, arrive_steps: int = 0) -> dict:
     """The deterministic any-goal policy on every plan's goal and design (closed loop).
 
     Args:
@@ -101,17 +115,20 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
         seed: seed of the randomisation draws.
         guard: a :class:`~origami_ros.guard.command_guard.CommandGuard` every command goes through
             (shield and corrector), or None: the policy alone.
+        arrive_steps: end an arm's episode once its tip was within ``success_mm`` after this
+            many consecutive steps (0: always ``max_steps``, the environment's episode).
 
     Returns:
         ``final_tip`` (B, 3) mm, ``final_distance_mm`` (B,), ``collided`` (B,), ``success`` (B,),
-        ``steps`` (B,), ``commands`` (B, T+1, 3) mm and ``tips`` (B, T+1, 3) mm (row 0 the start;
+        ``steps`` (B,), ``arrived`` (B,), ``commands`` (B, T+1, 3) mm and ``tips`` (B, T+1, 3)
+        mm (row 0 the start;
         an arm that collided keeps its last command), and ``core``: the
         :class:`~origami_ros.envs.core.ReachCore` the arms ran in (their true arms:
         :meth:`~origami_ros.envs.core.ReachCore.solve_true`).
     """
     core = _core_for(plans, spec, hint=True, randomisation=randomisation, seed=seed)
     act = guarded(core, lambda t: policy.act(core.observation()), guard)
-    return _run(core, spec, act, spec.max_steps)
+    return _run(core, spec, act, spec.max_steps, arrive_steps)
 
 
 def run_open_loop(plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
