@@ -61,6 +61,7 @@ from origami_ros.coopt.callbacks import (
     linear_schedule,
 )
 from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic, write_json
+from origami_ros.coopt.numpy_policy import EXPORT_NAME, export_policy, source_hash
 from origami_ros.coopt.warm_start import (
     behaviour_clone,
     demonstrations,
@@ -486,6 +487,8 @@ def main(argv: list[str] | None = None) -> int:
         def writer(d: Path):
             model.save(str(d / 'policy.zip'))
             vec.save(str(d / 'vecnormalize.pkl'))
+            # the deployed policy without torch (policy_node; docs/deployment.md)
+            export_policy(model, vec, d / EXPORT_NAME, source_hash(d))
             write_json(d / 'design.json', design_json(model.num_timesteps))
             if goal_lib is not None:
                 shutil.copyfile(args.goal_library, d / 'goal_library.npz')
