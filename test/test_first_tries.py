@@ -126,3 +126,35 @@ def test_arrival_count():
         assert held == want
     np.testing.assert_array_equal(held_within(np.array([0, 2, 5]), [1.0, 4.0, 0.5], 3.0),
                                   [1, 0, 6])
+
+
+def _documented_commands():
+    """Every ``origami-reach`` / ``origami-bringup`` line of a code block in README and docs/."""
+    import shlex  # noqa: PLC0415
+    out = []
+    for md in [REPO / 'README.md', *sorted((REPO / 'docs').glob('*.md'))]:
+        inside = False
+        for line in md.read_text().splitlines():
+            if line.startswith('```'):
+                inside = not inside
+                continue
+            cmd = line.strip()
+            if (inside or line.startswith('    ')) and cmd.startswith(('origami-reach ',
+                                                                      'origami-bringup ')):
+                words = shlex.split(cmd.split(' #', 1)[0])
+                if not any(w.startswith('[') or w in ('DIR', 'FILE') for w in words):
+                    out.append((md.name, words))
+    return out
+
+
+def test_documented_goal_commands_parse_as_typed():
+    """The README's and docs' commands, typed as shown, are accepted (no argparse error)."""
+    cmds = _documented_commands()
+    assert any(w[0] == 'origami-reach' and '--goal' in w for _, w in cmds)
+    assert any(w[0] == 'origami-bringup' and '--goals' in w for _, w in cmds)
+    for where, words in cmds:
+        mod = reach if words[0] == 'origami-reach' else bringup
+        try:
+            mod.build_parser().parse_args(words[1:])
+        except SystemExit as e:
+            raise AssertionError(f'{where}: {" ".join(words)} is refused') from e

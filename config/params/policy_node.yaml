@@ -22,9 +22,9 @@ policy_node:
   input_timeout:
     type: double
     default_value: 0.5
-    description: "Inputs older than this are stale: the node holds its last command (s)."
+    description: "Inputs older than this are stale: the node holds its last command (s). At most 5 s: a step must see the arm's state, not an old one."
     validation:
-      bounds<>: [0.01, 3600.0]
+      bounds<>: [0.01, 5.0]
   goal:
     type: double_array
     default_value: []
@@ -46,14 +46,15 @@ policy_node:
       bounds<>: [-1, 10000000]
   step_limit:
     type: double
-    default_value: 0.0
-    description: "Largest change of a tendon command per step, and largest difference from the arm's measured displacement (m); 0: the task's action_max (config/tasks.yaml)."
+    default_value: 0.005
+    description: "Largest change of a tendon command per step, and largest difference from the arm's measured displacement (m). From 0.1 mm up to the task's action_max (config/tasks.yaml, 5 mm): a larger limit would not limit anything the policy does and would let a command jump away from the arm."
     validation:
-      bounds<>: [0.0, 1.0]
+      bounds<>: [0.0001, 0.01]
   d_max:
     type: double
     default_value: 0.0
-    description: "Commands are clamped to [0, d_max] (m); 0: the model's d_max (config/model.yaml). At most the model's d_max."
+    description: "Commands are clamped to [0, d_max] (m); 0: the model's d_max (config/model.yaml). At most the model's d_max. Read-only: a range lowered under a loaded arm cannot be obeyed at once without a jump, so it is set at start-up."
+    read_only: true
     validation:
       bounds<>: [0.0, 1.0]
   resync_tolerance:
@@ -61,7 +62,7 @@ policy_node:
     default_value: 0.0001
     description: "During an episode, any applied command received (tendon_<k>_command in joint_states) further than this from both the last and the previous command means the arm's state jumped (reset, restart, another publisher): the episode ends and the tendons are released (m)."
     validation:
-      bounds<>: [0.0, 1.0]
+      bounds<>: [0.0, 0.005]
   unapplied_timeout:
     type: double
     default_value: 1.0
@@ -104,6 +105,12 @@ policy_node:
   stiffness_tolerance:
     type: double
     default_value: 0.02
-    description: "Any-goal checkpoints: with stiffness_ready true, the episode may start once every measured VSJ stiffness is within this of the plan's (as the scheduler's default tolerance; model units)."
+    description: "Any-goal checkpoints: with stiffness_ready true, the episode may start once every measured VSJ stiffness is within this of the plan's (as the scheduler's default tolerance; model units; at most 0.2, a tenth of the stiffness range)."
     validation:
-      bounds<>: [0.0, 1.0]
+      bounds<>: [0.0, 0.2]
+  arrival_hold_steps:
+    type: int
+    default_value: 3
+    description: "The episode ends on arrival (done_reason 'arrived') once the measured tip was within the task's success_mm (3 mm) of the goal in the states of this many consecutive commands; the arm then holds its last command (docs/goals.md). 0: only max_steps (or a collision) ends an episode."
+    validation:
+      bounds<>: [0, 1000]

@@ -23,9 +23,9 @@ stiffness_scheduler:
   tolerance:
     type: double
     default_value: 0.02
-    description: "A VSJ is at its target when |stiffness - target| <= tolerance."
+    description: "A VSJ is at its target when |stiffness - target| <= tolerance (at most 0.2, a tenth of the stiffness range: a wider one calls any stiffness ready)."
     validation:
-      bounds<>: [1.0e-6, 2.1]
+      bounds<>: [1.0e-6, 0.2]
   settle_time:
     type: double
     default_value: 1.0
@@ -41,15 +41,15 @@ stiffness_scheduler:
   displacement_threshold:
     type: double
     default_value: 0.0005
-    description: "A tendon displacement above this means the tendon is not released: stiffness changes wait (m)."
+    description: "A tendon displacement above this means the tendon is not released: stiffness changes wait (m; at most 5 mm: a tendon pulled further is loaded)."
     validation:
-      bounds<>: [0.0, 0.17]
+      bounds<>: [0.0, 0.005]
   input_timeout:
     type: double
     default_value: 1.0
-    description: "joint_states older than this cannot prove the tendons are released (the scheduler waits); vsj_stiffness older than this makes stiffness_ready false (s)."
+    description: "joint_states older than this cannot prove the tendons are released (the scheduler waits); vsj_stiffness older than this makes stiffness_ready false (s; at most 10 s)."
     validation:
-      bounds<>: [0.01, 3600.0]
+      bounds<>: [0.01, 10.0]
   startup_timeout:
     type: double
     default_value: 10.0

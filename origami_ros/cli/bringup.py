@@ -4,6 +4,7 @@
     origami-bringup --checkpoint DIR --out DIR --timeout 120
     origami-bringup --live [--port 8765]             # also serve it to Foxglove (live_view)
     origami-bringup --goals "-55,5,45;-45,-10,60"   # any goal: plan, reheat, drive, per goal
+    origami-bringup --goals -55,5,45               # (docs/goals.md: every way to type it)
 
 The wheel-only stand-in for ``ros2 launch origami_ros origami_bringup.launch.py`` (which starts
 the same nodes as separate processes on a full ROS 2 install). It
@@ -26,8 +27,14 @@ With ``--goals "x,y,z;x,y,z"`` (mm) it runs the any-goal flow instead (:func:`ru
 to the scheduler, waits for ``/stiffness_ready`` and drives (:mod:`origami_ros.nodes.policy_node`);
 one MCAP per goal (with ``/goal_pose``, ``/target_stiffness``, ``/vsj_heater_setpoints``,
 ``/vsj_temperature`` and ``/goal_status`` besides the usual topics), one JSON line per goal
-(``goal_mm``, ``feasible``, ``final_distance_mm``, ``collided``, ``success``, ``recording``) and a
-summary line; exit 0 only if every feasible goal was reached (2: bad ``--goals``).
+with the single episode's fields (``goal_mm``, ``in_goal_region``, ``feasible``, ``steps``,
+``done_reason``, ``plan_s``, ``heating_s``, ``episode_s``, ``final_distance_mm``, ``collided``,
+``success``, ``recording``, ...) and a summary line. The goal rule of ``docs/goals.md``: a goal
+outside the workspace refuses the whole command at once (exit 2, nothing started), one outside
+the goal region is warned about and run. The scheduler gets no start-up target: the joints are
+heated once per goal, to its plan's stiffness. Exit 0 only if every goal was reached, 1
+otherwise (a goal no design reaches included), 2 bad ``--goals``, 130 on Ctrl-C (the summary of
+the goals so far is still printed).
 
 Exit status: 0 when the episode succeeded (final distance below the task's ``success_mm``, 3 mm,
 and no collision), 1 when it failed, 2 on a configuration error (no checkpoint, wrong arm,
@@ -41,7 +48,6 @@ seconds and, as in the offline evaluation, the episode runs on the exact design 
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import signal
@@ -52,14 +58,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 import yaml
-from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.signals import SignalHandlerOptions
-from rosbags.highlevel import AnyReader
-from std_msgs.msg import String
 
+from origami_ros.cli.points import PointParser, parse_points
 from origami_ros.control.design_file import read_checkpoint_design
 from origami_ros.envs.tasks import load_task
 from origami_ros.locate import config_dir, default_checkpoint
@@ -67,8 +68,35 @@ from origami_ros.model.warmup import warm
 from origami_ros.node_support.parameter_schema import load_schema
 from origami_ros.node_support.process import StartupError
 from origami_ros.nodes import NODES, check_cross_node, node_class, params_by_node
-from origami_ros.nodes.common import param_overrides
-from origami_ros.nodes.policy_node import QOS_STATUS
+
+# rclpy, the message types, the nodes and rosbags are imported on first use (_ros_imports), so
+# that --help and a bad argument answer at once instead of after ~4 s of imports
+rclpy = PoseStamped = String = AnyReader = None
+ExternalShutdownException = SingleThreadedExecutor = SignalHandlerOptions = None
+param_overrides = QOS_STATUS = None
+
+
+def _ros_imports() -> None:
+    """Import the ROS side of the bringup into this module's globals (once)."""
+    global rclpy, PoseStamped, String, AnyReader, ExternalShutdownException
+    global SingleThreadedExecutor, SignalHandlerOptions, param_overrides, QOS_STATUS
+    if rclpy is not None:
+        return
+    import rclpy as _rclpy  # noqa: PLC0415
+    from geometry_msgs.msg import PoseStamped as _Pose  # noqa: PLC0415
+    from rclpy.executors import ExternalShutdownException as _Ext  # noqa: PLC0415
+    from rclpy.executors import SingleThreadedExecutor as _Ex  # noqa: PLC0415
+    from rclpy.signals import SignalHandlerOptions as _Sig  # noqa: PLC0415
+    from rosbags.highlevel import AnyReader as _Reader  # noqa: PLC0415
+    from std_msgs.msg import String as _String  # noqa: PLC0415
+
+    from origami_ros.nodes.common import param_overrides as _po  # noqa: PLC0415
+    from origami_ros.nodes.policy_node import QOS_STATUS as _qs  # noqa: PLC0415
+    (PoseStamped, String, AnyReader, ExternalShutdownException, SingleThreadedExecutor,
+     SignalHandlerOptions, param_overrides, QOS_STATUS) = (
+        _Pose, _String, _Reader, _Ext, _Ex, _Sig, _po, _qs)
+    rclpy = _rclpy
+
 
 # ------------------------------------------------------------------------------------------
 # configuration
@@ -128,6 +156,7 @@ def read_episode(path, namespace: str = '') -> dict:
     Returns:
         ``final_tip_mm`` (3 values or None), ``tip_count``, ``collided``, ``command_count``.
     """
+    _ros_imports()
     tips: list[tuple] = []
     collided = False
     commands = 0
@@ -207,6 +236,7 @@ def run(checkpoint: str | None = None, out: str | None = None,
         The result (see the module docstring), with ``exit_code``.
     """
     log = log or (lambda s: print(f'[bringup] {s}', file=sys.stderr, flush=True))
+    _ros_imports()
     t_start = time.monotonic()
     bs = bringup_settings()
     checkpoint, design, error = _resolve_checkpoint(
@@ -340,19 +370,56 @@ ANY_GOAL_TOPICS = ['goal_pose', 'target_stiffness', 'vsj_heater_setpoints', 'vsj
 
 def parse_goals(text: str) -> list:
     """``"x,y,z;x,y,z"`` (mm) -> list of (3,) arrays; ``ValueError`` naming the bad entry."""
-    goals = []
-    for i, part in enumerate(p for p in str(text).split(';') if p.strip()):
-        try:
-            g = np.array([float(v) for v in part.split(',')])
-        except ValueError:
-            g = np.zeros(0)
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ValueError(f'--goals entry {i + 1} ({part.strip()!r}) is not three finite '
-                             f'numbers x,y,z in mm')
-        goals.append(g)
-    if not goals:
-        raise ValueError('--goals is empty; give "x,y,z;x,y,z" in mm')
-    return goals
+    return parse_points(text, '--goals')
+
+
+def check_goals(goals, spec) -> tuple[list, str]:
+    """The goal rule (``docs/goals.md``) for every goal before anything starts.
+
+    Returns:
+        ``(verdicts, error)``: ``error`` names the first goal outside the workspace (the whole
+        command is then refused at once, exit status 2, with the closest reachable point known).
+    """
+    from origami_ros.design.goal_rules import check_run_time_goal  # noqa: PLC0415
+    verdicts = [check_run_time_goal(g, spec) for g in goals]
+    for i, v in enumerate(verdicts):
+        if v.refused:
+            return verdicts, f'--goals entry {i + 1}: {v.message}'
+    return verdicts, ''
+
+
+class _Interrupt:
+    """SIGINT / SIGTERM raise ``KeyboardInterrupt`` once; later ones are ignored (teardown)."""
+
+    def __init__(self):
+        self.hit = False
+        self._old: dict = {}
+
+    def _handler(self, signum, frame):
+        if self.hit:
+            return
+        self.hit = True
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handler)
+            except (ValueError, OSError):  # not the main thread
+                pass
+        return self
+
+    def quiet(self) -> None:
+        """From now on every signal is ignored (the nodes are being destroyed)."""
+        self.hit = True
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            try:
+                signal.signal(sig, old)
+            except (ValueError, OSError):  # pragma: no cover
+                pass
+        return False
 
 
 def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
@@ -374,6 +441,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     """
     log = log or (lambda s: print(f'[bringup] {s}', file=sys.stderr, flush=True))
     emit = emit or (lambda d: print(json.dumps(d), flush=True))
+    t_start = time.monotonic()
     bs = bringup_settings()
     checkpoint, design, error = _resolve_checkpoint(
         checkpoint, str(bs.get('task', 'one_obstacle')), 'any_goal')
@@ -382,12 +450,23 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     if not design.get('any_goal'):
         return {'exit_code': 2, 'error': f'checkpoint {checkpoint} is not an any-goal checkpoint'}
     n = int(design['n_modules'])
+    task = load_task(design['task'], n)
+    verdicts, why = check_goals(goals, task)
+    if why:
+        return {'exit_code': 2, 'error': why, 'checkpoint': checkpoint, 'task': design['task']}
+    for i, v in enumerate(verdicts):
+        if v.message:
+            log(f'warning: goal {i + 1}: {v.message}')
+    _ros_imports()
     out = str(Path(out or bs.get('out', 'out/bringup')).expanduser().resolve())
     per_goal = float(timeout if timeout is not None else 120.0)
     params = node_parameters()
     params['sim_node'].update(n_modules=n, task=design['task'])
-    params['stiffness_scheduler'].update(n_modules=n, design_file=checkpoint)
+    # no start-up target: the joints are heated once, to each goal's planned stiffness (the
+    # checkpoint's fixed design would be heated first and then left at once)
+    params['stiffness_scheduler'].update(n_modules=n)
     params['stiffness_scheduler'].pop('target_stiffness', None)
+    params['stiffness_scheduler'].pop('design_file', None)
     params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
     # the recorder's topics: config/nodes.yaml's if it names them, else its schema default
     topics = list(params['episode_recorder'].get('topics')
@@ -395,88 +474,141 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     params['episode_recorder'].update(output_dir=out, auto_start=False, file_prefix='goal',
                                       topics=topics + [t for t in ANY_GOAL_TOPICS
                                                        if t not in topics])
-    why = check_cross_node(params, float(load_task(design['task'], n).action_max_mm))
+    why = check_cross_node(params, float(task.action_max_mm))
     if why:
         return {'exit_code': 2, 'error': why}
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
-    rclpy.init(args=['origami-bringup'], signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     summary: dict = {'checkpoint': checkpoint, 'task': design['task'], 'goals': len(goals)}
-    results = []
-    try:
+    results: list = []
+    with _Interrupt() as intr:
+        rclpy.init(args=['origami-bringup'], signal_handler_options=SignalHandlerOptions.NO)
         try:
-            for name in NODES:
-                nodes.append(node_class(name)(namespace=ns or None,
-                                              parameter_overrides=param_overrides(params[name])))
-        except StartupError as e:
+            _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit, log)
+            summary.update(_summary(results, len(goals)))
+        except (KeyboardInterrupt, ExternalShutdownException):
+            intr.quiet()
+            summary.update(_summary(results, len(goals)), exit_code=130, error='interrupted',
+                           interrupted_at_goal=len(results) + 1)
+        except _StartFailed as e:
             summary.update(exit_code=2, error=str(e))
-            return summary
-        by = dict(zip(NODES, nodes))
-        rec = by['episode_recorder']
-        client = rclpy.create_node('bringup_goals', namespace=ns or None)
-        nodes.append(client)
-        pub_goal = client.create_publisher(PoseStamped, 'goal_pose', 10)
-        statuses: list = []
-        client.create_subscription(String, 'goal_status',
-                                   lambda m: statuses.append(json.loads(m.data)), QOS_STATUS)
-        ex = SingleThreadedExecutor()
-        for nd in nodes:
-            ex.add_node(nd)
-        spin_until = partial(_spin_until, ex)
-
-        spin_until(lambda: pub_goal.get_subscription_count() > 0, time.monotonic() + 10.0)
-        for i, g in enumerate(goals):
-            gid = i + 1
-            path = rec.start_episode()
-            spin_until(lambda: False, time.monotonic() + 0.3)   # recorder subscriptions settle
-            msg = PoseStamped()
-            msg.header.frame_id = str(params['policy_node'].get('frame_id', 'base_link'))
-            msg.header.stamp = client.get_clock().now().to_msg()
-            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) * 1e-3
-                                                                             for v in g)
-            msg.pose.orientation.w = 1.0
-            log(f'goal {gid}: {np.round(g, 2).tolist()} mm')
-            pub_goal.publish(msg)
-
-            def final(gid=gid):
-                return next((s for s in statuses if s.get('goal_id') == gid
-                             and s.get('status') in ('done', 'refused')), None)
-            ok = spin_until(lambda: final() is not None, time.monotonic() + per_goal)
-            st = final() or {}
-            if st.get('status') == 'done':       # the recorder stops stop_delay after done
-                spin_until(lambda: rec.writer is None, time.monotonic() + 5.0)
-            rec.stop_episode(f'goal {gid}')
-            res = {'goal_mm': np.round(g, 4).tolist(), 'feasible': st.get('status') == 'done',
-                   'final_distance_mm': st.get('final_distance_mm'),
-                   'collided': bool(st.get('collided', False)),
-                   'success': bool(st.get('success', False)), 'recording': str(path)}
-            if st.get('status') == 'refused':
-                res['closest_tip_mm'] = st.get('closest_tip_mm')
-            if not ok:
-                res['error'] = f'timeout after {per_goal:g} s'
-            results.append(res)
-            emit(res)
-        feas = [r for r in results if r['feasible']]
-        reached = [r for r in feas if r['success']]
-        timeouts = [r for r in results if 'error' in r]
-        summary.update(feasible=len(feas), reached=len(reached), timeouts=len(timeouts),
-                       exit_code=0 if len(reached) == len(feas) and not timeouts else 1)
-        return summary
-    except KeyboardInterrupt:
-        summary.update(exit_code=130, error='interrupted')
-        return summary
-    finally:
-        for nd in reversed(nodes):
-            try:
-                nd.destroy_node()
-            except Exception as e:  # pragma: no cover
-                log(f'destroying {nd.get_name()} failed: {e}')
-        rclpy.try_shutdown()
+        finally:
+            intr.quiet()
+            for nd in reversed(nodes):
+                try:
+                    nd.destroy_node()           # the recorder finishes its file here
+                except Exception as e:  # pragma: no cover
+                    log(f'destroying {nd.get_name()} failed: {e}')
+            rclpy.try_shutdown()
+    summary['wall_s'] = round(time.monotonic() - t_start, 2)
+    return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the command (console script ``origami-bringup``); returns the exit status."""
-    ap = argparse.ArgumentParser(prog='origami-bringup', description=__doc__.split('\n')[0])
+class _StartFailed(RuntimeError):
+    pass
+
+
+def _summary(results: list, n_goals: int) -> dict:
+    feas = [r for r in results if r['feasible']]
+    reached = [r for r in feas if r['success']]
+    timeouts = [r for r in results if 'error' in r]
+    # as origami-reach: 0 only when every goal was reached (a goal no design reaches counts
+    # as not reached, exit 1)
+    return {'feasible': len(feas), 'reached': len(reached), 'timeouts': len(timeouts),
+            'done': len(results),
+            'exit_code': 0 if len(reached) == n_goals == len(results) else 1}
+
+
+def _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit, log) -> None:
+    try:
+        for name in NODES:
+            nodes.append(node_class(name)(namespace=ns or None,
+                                          parameter_overrides=param_overrides(params[name])))
+    except StartupError as e:
+        raise _StartFailed(str(e)) from None
+    by = dict(zip(NODES, nodes))
+    rec, pol = by['episode_recorder'], by['policy_node']
+    client = rclpy.create_node('bringup_goals', namespace=ns or None)
+    nodes.append(client)
+    pub_goal = client.create_publisher(PoseStamped, 'goal_pose', 10)
+    statuses: list = []            # (monotonic receive time, status)
+    client.create_subscription(String, 'goal_status',
+                               lambda m: statuses.append((time.monotonic(), json.loads(m.data))),
+                               QOS_STATUS)
+    ex = SingleThreadedExecutor()
+    for nd in nodes:
+        ex.add_node(nd)
+    spin_until = partial(_spin_until, ex)
+
+    spin_until(lambda: pub_goal.get_subscription_count() > 0, time.monotonic() + 10.0)
+    for i, (g, verdict) in enumerate(zip(goals, verdicts)):
+        gid = i + 1
+        t_goal = time.monotonic()
+        path = rec.start_episode()
+        spin_until(lambda: False, time.monotonic() + 0.3)   # recorder subscriptions settle
+        msg = PoseStamped()
+        msg.header.frame_id = str(params['policy_node'].get('frame_id', 'base_link'))
+        msg.header.stamp = client.get_clock().now().to_msg()
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) * 1e-3
+                                                                         for v in g)
+        msg.pose.orientation.w = 1.0
+        log(f'goal {gid}: {np.round(g, 2).tolist()} mm')
+        pub_goal.publish(msg)
+
+        def mine(gid=gid):
+            return [(t, s) for t, s in statuses if s.get('goal_id') == gid]
+
+        def final(gid=gid):
+            return next((s for _, s in mine(gid) if s.get('status') in ('done', 'refused')),
+                        None)
+        ok = spin_until(lambda: final() is not None, time.monotonic() + per_goal)
+        st = final() or {}
+        if st.get('status') == 'done':       # the recorder stops stop_delay after done
+            spin_until(lambda: rec.writer is None, time.monotonic() + 5.0)
+        rec.stop_episode(f'goal {gid}')
+        res = _goal_result(g, verdict, st, mine(gid), str(path), task, ns, pol)
+        if not ok:
+            res['error'] = f'timeout after {per_goal:g} s'
+        res['wall_s'] = round(time.monotonic() - t_goal, 2)
+        results.append(res)
+        emit(res)
+
+
+def _goal_result(g, verdict, st: dict, mine: list, path: str, task, ns: str, pol) -> dict:
+    """One goal's JSON line: the fields of the single-episode line (module docstring)."""
+    at = {}
+    for t, s in mine:
+        at.setdefault(s.get('status'), t)
+    done = st.get('status') == 'done'
+
+    def span(a, b):
+        return round(at[b] - at[a], 2) if a in at and b in at else None
+    res = {'goal_mm': np.round(g, 4).tolist(), **verdict.fields(), 'feasible': done,
+           'steps': int(st.get('steps', 0) or 0),
+           'done_reason': st.get('reason') or ('refused' if st.get('status') == 'refused'
+                                               else None),
+           'plan_s': st.get('plan_s'), 'heating_s': span('heating', 'driving'),
+           'episode_s': span('driving', 'done'),
+           'stiffness': st.get('stiffness'), 'final_tip_mm': st.get('final_tip_mm'),
+           'final_distance_mm': st.get('final_distance_mm'),
+           'collided': bool(st.get('collided', False)),
+           'success': bool(st.get('success', False)), 'success_mm': float(task.success_mm),
+           'recording': path, 'policy_rate_hz': pol.params.rate_hz}
+    if res['plan_s'] is None:
+        res['plan_s'] = span('planning', 'releasing' if done else 'refused')
+    if st.get('status') == 'refused':
+        res['closest_tip_mm'] = st.get('closest_tip_mm')
+        res['closest_distance_mm'] = st.get('closest_distance_mm')
+    if done and Path(path).is_file():
+        info = read_episode(path, ns)
+        res.update(recorded_tip_poses=info.get('tip_count'),
+                   recorded_commands=info.get('command_count'))
+    return res
+
+
+def build_parser() -> PointParser:
+    """The command line (module docstring)."""
+    ap = PointParser(prog='origami-bringup', description=__doc__.split('\n')[0])
     ap.add_argument('--checkpoint', default=None,
                     help='checkpoint directory (default: the shipped '
                          'checkpoints/one_obstacle/coopt)')
@@ -490,19 +622,25 @@ def main(argv: list[str] | None = None) -> int:
                     help='also serve the arm to Foxglove (live_view, ws://127.0.0.1:PORT)')
     ap.add_argument('--port', type=int, default=8765,
                     help='port of the live view (with --live; default 8765)')
-    ap.add_argument('--goals', default=None,
-                    help='any goal: "x,y,z;x,y,z" in mm, run in turn with the any-goal checkpoint')
+    ap.add_points('--goals', default=None,
+                  help='any goal: "x,y,z;x,y,z" in mm (e.g. --goals "-45,5,55;-50,0,50"), run '
+                       'in turn with the any-goal checkpoint')
     ap.add_argument('--goal-timeout', type=float, default=120.0,
                     help='seconds per goal with --goals (default 120)')
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command (console script ``origami-bringup``); returns the exit status."""
+    args = build_parser().parse_args(argv)
     if args.goals is not None:
-        try:
-            goals = parse_goals(args.goals)
-        except ValueError as e:
-            print(f'origami-bringup: {e}', file=sys.stderr)
-            return 2
-        res = run_goals(goals, args.checkpoint, args.out, args.goal_timeout,
+        res = run_goals(args.goals, args.checkpoint, args.out, args.goal_timeout,
                         namespace=args.namespace)
+        if res.get('exit_code') == 130:
+            # interrupted: the summary is printed; a planner still running finishes within its
+            # time limit while Python exits, and a second Ctrl-C then must not interrupt that
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
         if 'error' in res and res.get('exit_code') == 2:
             print(f'origami-bringup: {res["error"]}', file=sys.stderr)
         print(json.dumps({'summary': res}), flush=True)

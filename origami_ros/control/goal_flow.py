@@ -41,6 +41,8 @@ import numpy as np
 from origami_ros.control.resync import UnappliedWatch, measured_rule, release_command
 
 PHASES = ('idle', 'planning', 'releasing', 'heating', 'driving', 'done')
+#: how a driving episode ends when it is not aborted (arrived: docs/goals.md)
+COMPLETED = ('arrived', 'max_steps', 'collision')
 
 
 @dataclass
@@ -289,7 +291,8 @@ class GoalFlow:
                     timeout_s: float) -> bool:
         """Whether the outcome of a finished driving episode can be published now.
 
-        An aborted episode (anything but ``max_steps`` or ``collision``) is reported once its
+        An aborted episode (anything but ``arrived``, ``max_steps`` or ``collision``) is
+        reported once its
         release has finished, i.e. at once when asked; a completed one once the arm has reported
         the state of the last command, or ``timeout_s`` after the episode ended (an arm reset or
         restarted meanwhile never reports it).
@@ -300,7 +303,7 @@ class GoalFlow:
             waited_s: seconds since the controller ended the episode.
             timeout_s: the longest wait for that state, s.
         """
-        return (done_reason not in ('max_steps', 'collision') or acknowledged or
+        return (done_reason not in COMPLETED or acknowledged or
                 waited_s > timeout_s)
 
     def outcome(self, tip_mm, done_reason: str, collision: bool, steps: int,
@@ -316,15 +319,16 @@ class GoalFlow:
 
         Returns:
             ``final_tip_mm``, ``final_distance_mm``, ``collided``, ``success`` (within
-            ``success_mm``, no collision, not aborted), ``aborted`` (anything but ``max_steps``
-            or ``collision``: the arm jumped or readiness was lost), ``reason``, ``steps``, the
+            ``success_mm``, no collision, not aborted), ``aborted`` (anything but ``arrived``,
+            ``max_steps`` or ``collision``: the arm jumped or readiness was lost), ``reason``,
+            ``steps``, the
             plan's ``stiffness`` and ``plan_s``, ``feasible``.
         """
         self.finished()
         tip = np.asarray(tip_mm, dtype=np.float64).reshape(3)
         dist = float(np.linalg.norm(tip - self.goal_mm))
         collided = done_reason == 'collision' or bool(collision)
-        aborted = done_reason not in ('max_steps', 'collision')
+        aborted = done_reason not in COMPLETED
         return {'final_tip_mm': np.round(tip, 3).tolist(), 'final_distance_mm': round(dist, 3),
                 'collided': collided, 'success': dist < float(success_mm) and not collided and
                 not aborted, 'aborted': aborted, 'reason': done_reason, 'steps': int(steps),

@@ -45,6 +45,7 @@ from origami_ros.control.resync import (
     measured_rule,
     release_command,
 )
+from origami_ros.envs.arrival import held_within
 
 __all__ = ['Phase', 'Decision', 'PolicyController']
 
@@ -112,6 +113,10 @@ class PolicyController:
             :meth:`origami_ros.guard.command_guard.CommandGuard.filter_one`: shield and terminal
             corrector on the nominal model); None: the policy's command as it is. Its command
             lies, per tendon, between ``d_cmd`` and the clamped one, so the rules above hold.
+        arrive_steps: the episode ends (``arrived``) once the measured tip was within
+            ``arrive_mm`` of the goal in the states of this many consecutive commands
+            (:mod:`origami_ros.envs.arrival`); 0: only ``max_steps`` ends it.
+        arrive_mm: the arrival radius, mm (the task's ``success_mm``).
     """
 
     act: Callable[[np.ndarray], np.ndarray]
@@ -129,6 +134,8 @@ class PolicyController:
     resync_tolerance_mm: float = 0.1
     unapplied_timeout: float = 1.0
     guard: Callable[..., np.ndarray] | None = None
+    arrive_steps: int = 0
+    arrive_mm: float = 3.0
     d_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
     phase: str = Phase.WAIT_READY
@@ -149,6 +156,7 @@ class PolicyController:
         self._jumped: np.ndarray | None = None   # the first applied command that jumped
         self._unapplied = UnappliedWatch()   # states that do not apply the last command
         self.collision = False
+        self._held = 0          # consecutive steps with the tip within arrive_mm
 
     # inputs ------------------------------------------------------------------------------
     def set_joint_states(self, fold_angles: np.ndarray, t: float) -> None:
@@ -208,6 +216,7 @@ class PolicyController:
         self.collision = False
         self._snap = None
         self._jumped = None
+        self._held = 0
         self._clear_unapplied()
 
     def _clear_unapplied(self) -> None:
@@ -348,6 +357,7 @@ class PolicyController:
                 # states; with nothing sent yet, it steps on the latest
                 self.phase, self.d_cmd, self.steps = Phase.RUNNING, np.zeros(3), 0
                 self.collision = False
+                self._held = 0
                 self._jumped = None
         if self.phase == Phase.RELEASING:
             return self._release(applied)
@@ -404,6 +414,11 @@ class PolicyController:
         if self.stop_on_collision and self.collision and self.steps > 0:
             self.finish('collision')
             return Decision('done', reason='collision')
+        if self.arrive_steps > 0 and self.steps > 0:
+            self._held = held_within(self._held, self.distance_mm(), self.arrive_mm)
+            if self._held >= self.arrive_steps:
+                self.finish('arrived')
+                return Decision('done', reason='arrived')
         obs = self.observation()
         a = np.clip(np.asarray(self.act(obs), dtype=np.float64).reshape(3), -1.0, 1.0)
         if not np.isfinite(a).all():

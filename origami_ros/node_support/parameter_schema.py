@@ -48,6 +48,7 @@ import dataclasses
 import math
 import os
 import re
+import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,7 +139,7 @@ def _topic_names(value: list[str]) -> str | None:
 
 
 def _topic_types(value: list[str]) -> str | None:
-    from origami_ros.recording import normalize_type  # noqa: PLC0415 - lazy: mcap, rosbags
+    from origami_ros.recording import import_message, normalize_type  # noqa: PLC0415 - lazy
     for item in value:
         topic, sep, typ = item.partition('=')
         if not sep:
@@ -146,7 +147,7 @@ def _topic_types(value: list[str]) -> str | None:
         if not is_valid_ros_name(topic):
             return f'{item!r}: {topic!r} is not a valid topic name'
         try:
-            normalize_type(typ)
+            import_message(normalize_type(typ))    # a type that exists, not only its syntax
         except ValueError as e:
             return f'{item!r}: {e}'
     return None
@@ -161,8 +162,10 @@ def _not_blank(value: str) -> str | None:
 
 
 def _creatable_dir(value: str) -> str | None:
-    # Side-effect free: the directory exists and is writable, or its nearest existing ancestor
-    # is a writable directory (so mkdir -p will succeed).
+    # The directory exists and is writable, or its nearest existing ancestor is a directory in
+    # which a directory can be made (so mkdir -p will succeed). Permissions alone do not tell
+    # (root passes os.access everywhere, /proc and read-only mounts refuse all the same), so a
+    # temporary directory is made there and removed again: nothing is left behind.
     if not value.strip():
         return 'must not be empty'
     p = Path(value).expanduser().absolute()
@@ -170,9 +173,13 @@ def _creatable_dir(value: str) -> str | None:
         if q.exists():
             if not q.is_dir():
                 return f'cannot be created: {q} is not a directory'
+            what = 'the directory' if q == p else f'its parent {q}'
             if not os.access(q, os.W_OK | os.X_OK):
-                what = 'the directory' if q == p else f'its parent {q}'
                 return f'cannot be written: {what} is not writable'
+            try:
+                os.rmdir(tempfile.mkdtemp(prefix='.origami-check-', dir=q))
+            except OSError as e:
+                return f'cannot be written: {what} refuses a new directory ({e.strerror})'
             return None
     return 'cannot be created: no existing parent directory'  # pragma: no cover - / exists
 

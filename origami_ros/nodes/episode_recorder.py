@@ -116,7 +116,7 @@ class EpisodeRecorder(OrigamiNode):
         self.get_logger().info(
             f'episode_recorder: topics {self.topics} -> {self.params.output_dir}/'
             f'{self.params.file_prefix}_*.mcap' + (' (recording)' if self.params.auto_start else
-                                                 ' (waiting for /start_episode)'))
+                                                 ' (waiting for /start_episode)') + '; ready')
         if self.params.auto_start:
             self.start_episode()
 

@@ -1,6 +1,8 @@
 """``policy_node``: the co-optimised PPO policy on the tendons (``docs/spec/ros.md``).
 
-Loads a checkpoint directory (policy, normalisation statistics, design, configuration), checks
+Loads a checkpoint directory (policy, normalisation statistics, design, configuration; the
+policy from its numpy export ``policy_numpy.npz`` when that is current, so the node runs without
+torch, :mod:`origami_ros.coopt.numpy_policy`; else SB3 with a warning), checks
 at start-up that it was trained for this arm (``n_modules``, observation size; a mismatch is a
 one-line ``[ERROR]`` and exit status 2), then at ``rate_hz`` runs the policy deterministically
 and publishes absolute tendon displacements. The decision logic, including the
@@ -13,9 +15,11 @@ shipped tasks), clamped to ``step_limit`` and to ``[0, d_max]``. The observation
 own commanded displacements, ``/vsj_stiffness``, the chords of the fold angles in
 ``/joint_states`` (``b = b_ini cos(gamma/2)``), the goal and the tip position of ``/tip_pose``.
 A step waits until the arm has reported ``wait_state_updates`` states since the previous command
-(so every step sees the equilibrium of the previous command, like the environment). After
-``max_steps`` steps (or a collision, with ``stop_on_collision``) the episode is over: the node
-publishes ``/episode_done`` = true and commands nothing more until ``~/restart``.
+(so every step sees the equilibrium of the previous command, like the environment). The episode
+ends on arrival (``arrived``: the tip within the task's ``success_mm`` in the states of
+``arrival_hold_steps`` consecutive commands, ``docs/goals.md``), after ``max_steps`` steps, or
+on a collision (with ``stop_on_collision``): the node publishes ``/episode_done`` = true and
+commands nothing more until ``~/restart``. Start-up ends with one ``...; ready`` line.
 
 Safety (re-synchronisation, :mod:`origami_ros.control.resync`): no command is ever more than
 ``step_limit`` per tendon from the arm's applied command (``tendon_<k>_command`` in
@@ -63,8 +67,12 @@ episode runs, true once it is over), ``~/status`` (std_msgs/String, transient-lo
 refused in any-goal mode (an episode there starts with a goal on ``/goal_pose``).
 
 Any goal (a checkpoint whose design.json has ``any_goal``, ``checkpoints/<task>/any_goal``): a goal
-on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time) reconfigures the
-arm in the order of :mod:`origami_ros.control.goal_flow`: the planner runs in a worker thread (the
+on ``/goal_pose`` (or the ``goal`` parameter, at start-up or changed at run time) first meets the
+goal rule of ``docs/goals.md`` (:mod:`origami_ros.design.goal_rules`): outside the workspace it is
+refused at once (``refused``, ``reason`` ``outside_workspace``, with the closest reachable point
+known; nothing planned), outside the task's goal region it is warned about and served; then it
+reconfigures the arm in the order of :mod:`origami_ros.control.goal_flow`: the planner runs in
+a worker thread (the
 node's callbacks keep running; the arm holds its last command), an infeasible goal is refused with
 a warning naming the closest reachable point and the arm is left as it is; otherwise the tendons
 are released (commanded to 0 in steps of at most ``step_limit`` from the applied command, until
@@ -76,7 +84,8 @@ outcome are published as JSON on ``/goal_status`` (std_msgs/String, reliable, tr
 depth 10): ``{"goal_id", "goal_mm", "status": planning | refused | releasing | heating | driving |
 done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``, ``collided``, ``success``,
 ``steps``, ``stiffness``, ``plan_s``, ``reason`` (the controller's ``done_reason``) and ``aborted``
-(true unless it is ``max_steps`` or ``collision``: the arm jumped, e.g. a ``/reset``, or
+(true unless it is ``arrived``, ``max_steps`` or ``collision``: the arm jumped, e.g. a
+``/reset``, or
 ``/stiffness_ready`` was lost; published once the tendons are released, ``success`` false);
 ``refused`` carries ``closest_tip_mm`` and ``closest_distance_mm``; ``releasing`` carries
 ``plan_s``, ``stiffness``, ``scenario_score`` and ``rated_robust`` (false: the planner rates the
@@ -157,10 +166,16 @@ class PolicyNode(OrigamiNode):
             self.task = load_task(design['task'], self.n)
         except (ValueError, KeyError) as e:
             raise StartupError(f'checkpoint {ckpt}: task {design.get("task")!r}: {e}') from None
+        why = self.check_params(p)
+        if why:
+            raise StartupError(f'parameter {why}')
+        self.policy_kind = 'given'
         if policy is None:
-            from origami_ros.coopt.checkpoint import load_policy  # noqa: PLC0415 - lazy: torch
+            # the numpy export (no torch) when it is current, else SB3 with a warning
+            from origami_ros.coopt.numpy_policy import load_inference_policy  # noqa: PLC0415
             try:
-                policy = load_policy(ckpt, n_modules=self.n)
+                policy, self.policy_kind = load_inference_policy(
+                    ckpt, n_modules=self.n, warn=self.get_logger().warning)
             except (OSError, ValueError) as e:
                 raise StartupError(f'parameter checkpoint = {ckpt} refused: {e}') from None
         self.policy = policy
@@ -184,7 +199,8 @@ class PolicyNode(OrigamiNode):
             max_steps=self._max_steps(), input_timeout=p.input_timeout,
             wait_updates=p.wait_state_updates, stop_on_collision=p.stop_on_collision,
             resync_tolerance_mm=p.resync_tolerance / MM,
-            unapplied_timeout=p.unapplied_timeout, guard=self._make_guard())
+            unapplied_timeout=p.unapplied_timeout, guard=self._make_guard(),
+            arrive_steps=p.arrival_hold_steps, arrive_mm=float(self.task.success_mm))
         self.ready = False
         self.inference_times: list[float] = []
         self._done_announced = False
@@ -214,9 +230,9 @@ class PolicyNode(OrigamiNode):
         self.get_logger().info(
             f'policy_node: checkpoint {ckpt} (task {design["task"]}, {self.n} modules, '
             f'obs {design["obs_size"]}), goal {g} m, {p.rate_hz:g} Hz, '
-            f'{self.ctl.max_steps} steps per episode; '
+            f'{self.ctl.max_steps} steps per episode, policy {self.policy_kind}; '
             + ('any goal: waiting for /goal_pose' if self.any_goal else
-               f'waiting for {self.resolve_topic_name("stiffness_ready")}'))
+               f'waiting for {self.resolve_topic_name("stiffness_ready")}') + '; ready')
         if self.any_goal and p.goal:
             self._start_goal(goal_mm)
 
@@ -256,11 +272,22 @@ class PolicyNode(OrigamiNode):
                           model=self._plan_model)
 
     def _start_goal(self, goal_mm) -> None:
+        from origami_ros.design.goal_rules import check_run_time_goal  # noqa: PLC0415
+        verdict = check_run_time_goal(goal_mm, self.task, fmt='m')
+        if verdict.refused:             # outside the workspace: at once, nothing planned
+            gid = self.flow.new_goal(goal_mm)
+            self.flow.failed(gid)
+            self.get_logger().warning(f'goal {gid}: {verdict.message}. The arm is left as it is.')
+            self._status('refused', **verdict.fields())
+            return
+        if verdict.message:
+            self.get_logger().warning(f'goal {self.flow.goal_id + 1}: {verdict.message}')
+        self._verdict_fields = verdict.fields()
         gid = self.flow.new_goal(goal_mm)
         self._plans[gid] = (np.asarray(goal_mm, float), self._pool.submit(self._plan, goal_mm))
         self.get_logger().info(f'goal {gid}: {np.round(np.asarray(goal_mm) * MM, 4).tolist()} m; '
                                f'planning a design for it')
-        self._status('planning')
+        self._status('planning', **self._verdict_fields)
 
     def _collect_plans(self) -> None:
         for gid, (goal_mm, fut) in list(self._plans.items()):
@@ -370,17 +397,21 @@ class PolicyNode(OrigamiNode):
 
     # parameters -------------------------------------------------------------------------
     def check_params(self, params) -> str | None:
-        """``d_max`` may not exceed the model's displacement range (config/model.yaml)."""
+        """``d_max`` within the model's range; ``step_limit`` at most the task's ``action_max``."""
         d_max_m = ModelParams.from_config().d_max * MM
         if params.d_max > d_max_m:
             return (f'd_max = {params.d_max} refused: at most the model\'s d_max = {d_max_m:g} m '
                     f'(config/model.yaml), or 0 for that')
+        task = getattr(self, 'task', None)       # known once the checkpoint is read
+        if task is not None and params.step_limit > float(task.action_max_mm) * MM + 1e-12:
+            return (f'step_limit = {params.step_limit} refused: at most the task\'s action_max '
+                    f'{float(task.action_max_mm) * MM:g} m (config/tasks.yaml): a larger limit '
+                    f'limits nothing the policy does and lets a command jump away from the arm')
         return None
 
     def _step_limit_mm(self) -> float:
-        """The step limit, mm: the parameter, or the task's action_max when it is 0."""
-        s = self.params.step_limit
-        return s / MM if s > 0 else float(self.task.action_max_mm)
+        """The step limit, mm (the parameter; from 0.1 mm to the task's action_max)."""
+        return self.params.step_limit / MM
 
     def _d_max_mm(self) -> float:
         """The displacement range, mm: the parameter, or the model's d_max when it is 0."""
@@ -408,6 +439,7 @@ class PolicyNode(OrigamiNode):
         c.input_timeout, c.wait_updates = p.input_timeout, p.wait_state_updates
         c.stop_on_collision, c.resync_tolerance_mm = p.stop_on_collision, p.resync_tolerance / MM
         c.unapplied_timeout = p.unapplied_timeout
+        c.arrive_steps = p.arrival_hold_steps
         if self.any_goal:
             self._flow_params()
 
@@ -578,7 +610,12 @@ class PolicyNode(OrigamiNode):
             self.get_logger().info('waiting for stiffness_ready before commanding',
                                    throttle_duration_sec=5.0)
         elif d.kind == 'hold':
-            self.warn_throttled('hold', f'holding (nothing sent): {d.reason}')
+            if self.ctl.phase == Phase.WAIT_READY and self.commands_sent == 0:
+                # a normal start: the arm's first states are not there yet (not a warning)
+                self.get_logger().info(f'waiting for the arm (nothing sent yet): {d.reason}',
+                                       throttle_duration_sec=5.0)
+            else:
+                self.warn_throttled('hold', f'holding (nothing sent): {d.reason}')
         elif d.kind == 'resend':      # the arm has not applied it (control/resync.py): once more
             self.get_logger().warning(d.reason)
             self._publish(d.command_mm)
@@ -611,7 +648,7 @@ class PolicyNode(OrigamiNode):
                 f'command {np.round(self.ctl.d_cmd * MM, 5).tolist()} m; tip-goal distance '
                 f'before the last step {dist if dist is None else round(dist, 2)} mm; '
                 f'inference median {float(np.median(inf)):.2f} ms')
-        if self.ctl.done_reason in ('max_steps', 'collision'):
+        if self.ctl.done_reason in ('arrived', 'max_steps', 'collision'):
             self.get_logger().info(text)
         else:                                   # an aborted episode
             self.get_logger().warning(text)

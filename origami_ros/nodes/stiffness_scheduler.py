@@ -85,11 +85,18 @@ class StiffnessScheduler(OrigamiNode):
         initial, source = self._initial_target()
         if initial is not None:
             self._set_target(initial, source)
-        else:
-            self.get_logger().info('no target stiffness yet (parameter target_stiffness, '
-                                   'design_file or topic target_stiffness)')
         self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
         self.params_ready()
+        # the one start-up line: what it waits for (stiffness_ready is published once the first
+        # vsj_stiffness arrives, or startup_timeout s after start)
+        self.get_logger().info(
+            f'stiffness_scheduler: {self.nv} VSJs, tolerance {p.tolerance:g}, settle '
+            f'{p.settle_time:g} s; '
+            + (f'target from {source}' if initial is not None else
+               'no target stiffness yet (parameter target_stiffness, design_file or topic '
+               'target_stiffness)')
+            + f'; {self.resolve_topic_name("stiffness_ready")} follows the first '
+              f'{self.resolve_topic_name("vsj_stiffness")} (or {p.startup_timeout:g} s); ready')
 
     @property
     def ready(self) -> bool:

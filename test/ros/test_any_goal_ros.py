@@ -142,11 +142,16 @@ def test_release_before_new_stiffness(rig):
 
 
 def test_infeasible_goal_is_refused_and_the_arm_left_as_it_is(rig):
+    """A goal outside the workspace is refused at once (issue 23: no 10 s of planning first)."""
     n_targets = len(rig['targets'])
     rig['tn'].spin_for(0.5)
     before = _measured_tendons_mm(rig['joints'].last)
     t0 = _send(rig, FAR_MM)
     ref = _wait_status(rig, FAR_MM, ('refused',), t0, timeout=60)
+    t_ref = time.monotonic()
+    assert _of(rig, FAR_MM, t0) == ['refused']                  # nothing was planned
+    assert ref['reason'] == 'outside_workspace' and ref['in_goal_region'] is False
+    assert t_ref - t0 < 3.0, f'refused after {t_ref - t0:.1f} s'
     assert np.all(np.isfinite(ref['closest_tip_mm']))
     assert ref['closest_distance_mm'] > 50.0
     assert rig['procs'][2].wait_for_output('closest reachable point', 5, rig['tn'].executor)
@@ -160,13 +165,18 @@ def test_infeasible_goal_is_refused_and_the_arm_left_as_it_is(rig):
 
 
 def test_preempting_goal(rig):
-    a, b = [-50.0, 12.0, 55.0], GOALS_MM[0]
+    """B pre-empts A; A lies outside the goal region: warned at once, planned and driven."""
+    a, b = [-74.0, 10.0, 52.0], GOALS_MM[0]
     t_a = _send(rig, a)
+    plan_a = _wait_status(rig, a, ('planning',), t_a, timeout=30)
+    assert plan_a['in_goal_region'] is False and 'outside the goal region' in plan_a['warning']
     _wait_status(rig, a, ('driving',), t_a, timeout=60)
-    rig['tn'].spin_for(1.0)                          # let it pull the tendons a bit
+    assert 'outside the goal region' in rig['procs'][2].output()
+    rig['tn'].spin_for(0.5)                          # let it pull the tendons a bit
     t_b = _send(rig, b)
     done_b = _wait_status(rig, b, ('done',), t_b, timeout=120)
-    assert _of(rig, a, t_a) == ['planning', 'releasing', 'heating', 'driving']   # A never ended
+    assert _of(rig, a, t_a) == ['planning', 'releasing', 'heating', 'driving'], \
+        _statuses(rig, t_a)                                                      # A never ended
     assert _of(rig, b, t_b) == ['planning', 'releasing', 'heating', 'driving', 'done']
     assert np.all(np.isfinite(done_b['final_tip_mm']))
     cmds = np.array([list(m.data) for m in rig['cmds'].since(t_a)]) * 1e3
@@ -234,23 +244,36 @@ def test_reset_mid_episode_ends_the_goal_aborted(rig):
 
 
 def test_bringup_goals(tmp_path):
-    """origami-bringup --goals: a JSON line and an MCAP per goal, exit 0 iff feasible reached."""
+    """origami-bringup --goals: a JSON line and an MCAP per goal with the single episode's fields.
+
+    Issue 23: the goal as the README types it (``--goals "-45,-10,60"``); the episode ends on
+    arrival and says how many steps it took; no heating to the checkpoint's fixed design first.
+    """
     from rosbags.highlevel import AnyReader  # noqa: PLC0415 - only this test reads bags
 
     from ros_helpers import domain_id_for, ros_env  # noqa: PLC0415 - helpers of the ROS tests
-    goals = ';'.join(','.join(str(v) for v in g) for g in (GOALS_MM[1], FAR_MM))
-    p = subprocess.run([sys.executable, '-m', 'origami_ros.cli.bringup', f'--goals={goals}',
+    goal = ','.join(f'{v:g}' for v in GOALS_MM[1])
+    p = subprocess.run([sys.executable, '-m', 'origami_ros.cli.bringup', '--goals', goal,
                         '--out', str(tmp_path), '--goal-timeout', '90'],
                        capture_output=True, text=True, timeout=400,
                        env=ros_env(domain_id_for('test_bringup_goals')))
     lines = [json.loads(x) for x in p.stdout.strip().splitlines()]
-    assert len(lines) == 3, p.stdout + p.stderr[-2000:]
-    first, far, summary = lines[0], lines[1], lines[2]['summary']
-    assert first['feasible'] and not far['feasible'] and len(far['closest_tip_mm']) == 3
+    assert len(lines) == 2, p.stdout + p.stderr[-2000:]
+    first, summary = lines[0], lines[1]['summary']
+    for k in ('goal_mm', 'feasible', 'in_goal_region', 'steps', 'done_reason', 'plan_s',
+              'heating_s', 'episode_s', 'final_tip_mm', 'final_distance_mm', 'collided',
+              'success', 'success_mm', 'recording', 'recorded_tip_poses', 'wall_s'):
+        assert k in first, (k, first)
+    assert first['feasible'] and first['in_goal_region'] is True
+    assert first['plan_s'] > 0 and first['heating_s'] >= 0 and first['episode_s'] > 0
+    assert 0 < first['steps'] <= 100
+    if first['success']:        # reached: it ended there, not after 100 steps
+        assert first['done_reason'] == 'arrived' and first['steps'] < 100, first
     assert summary['feasible'] == 1 and summary['reached'] == int(first['success'])
     assert p.returncode == (0 if first['success'] else 1)
+    assert 'from design file' not in p.stderr          # heated once: to the plan's stiffness
+    assert 'Traceback' not in p.stderr
     with AnyReader([Path(first['recording'])]) as r:
         topics = {c.topic for c in r.connections}
     assert {'/goal_pose', '/target_stiffness', '/vsj_heater_setpoints',
             '/vsj_temperature', '/tip_pose', '/joint_states', '/tendon_command'} <= topics
-    assert Path(far['recording']).is_file()

@@ -123,8 +123,11 @@ def test_holds_last_command_on_stale_inputs(rig):
 
 def test_clamps_to_step_limit_and_range(rig):
     tn, cmds, proc = rig['tn'], rig['cmds'], rig['proc']
-    res = tn.set_parameters('policy_node', {'step_limit': 0.0005, 'd_max': 0.001})
+    res = tn.set_parameters('policy_node', {'step_limit': 0.0005})
     assert res is not None and all(r.successful for r in res), res
+    # the range is read-only (issue 23: lowered under a loaded arm it cannot be obeyed at once)
+    res = tn.set_parameters('policy_node', {'d_max': 0.001})
+    assert not res[0].successful and 'd_max is read-only' in res[0].reason, res
     res = tn.set_parameters('policy_node', {'rate_hz': -5.0})
     assert not res[0].successful and 'rate_hz' in res[0].reason and '[0.1' in res[0].reason
     # a new episode from D = 0 with the new limits: the fake arm is reset first (its applied
@@ -135,13 +138,11 @@ def test_clamps_to_step_limit_and_range(rig):
     r = tn.call(Trigger, '/policy_node/restart')
     assert r is not None and r.success
     assert tn.spin_until(lambda: len(cmds) >= n0 + 8, 10)
-    vals = _new_episode(list(cmds.msgs)[n0:], _expected(0, 1, step=0.0005, dmax=0.001)[0])
-    # tendon 1 wants +5 mm per step: limited to 0.5 mm steps, then to d_max = 1 mm
-    np.testing.assert_allclose(vals[:6], _expected(0, 6, step=0.0005, dmax=0.001),
-                               rtol=0, atol=1e-12)
-    np.testing.assert_allclose(vals[:3, 0], [0.0005, 0.001, 0.001], rtol=0, atol=1e-12)
+    vals = _new_episode(list(cmds.msgs)[n0:], _expected(0, 1, step=0.0005)[0])
+    # tendon 1 wants +5 mm per step: limited to 0.5 mm steps; tendon 3 stays at 0
+    np.testing.assert_allclose(vals[:6], _expected(0, 6, step=0.0005), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(vals[:3, 0], [0.0005, 0.001, 0.0015], rtol=0, atol=1e-12)
     assert 'clamped to the step limit' in proc.output()
-    assert 'clamped to [0, 0.001] m' in proc.output()
 
 
 def test_bad_input_is_rejected_with_a_warning(rig):
@@ -172,8 +173,7 @@ def test_bad_input_is_rejected_with_a_warning(rig):
 
 def test_episode_done_after_max_steps(rig):
     tn, cmds, done = rig['tn'], rig['cmds'], rig['done']
-    res = tn.set_parameters('policy_node', {'max_steps': 4, 'step_limit': 0.005,
-                                            'd_max': 0.17})
+    res = tn.set_parameters('policy_node', {'max_steps': 4, 'step_limit': 0.005})
     assert all(r.successful for r in res)
     n0 = len(cmds)
     r = tn.call(Trigger, '/policy_node/restart')
