@@ -100,7 +100,11 @@ def test_recorder_refuses_nonsense_topic_types_and_an_uncreatable_output_dir(
 
 
 def test_ctrl_c_while_bringup_goals_plans(tmp_path):
-    """SIGINT while the planner runs: no traceback, the summary line, exit status 130."""
+    """SIGINT while the planner runs: no traceback, the summary line, exit status 130.
+
+    An impatient user: a second Ctrl-C and a SIGTERM (a terminal closing) follow during the
+    teardown; they must not cut it short.
+    """
     import signal  # noqa: PLC0415
     import subprocess  # noqa: PLC0415
     import sys  # noqa: PLC0415
@@ -119,6 +123,10 @@ def test_ctrl_c_while_bringup_goals_plans(tmp_path):
             time.sleep(0.1)
         assert 'planning a design' in err.read_text(), err.read_text()[-3000:]
         p.send_signal(signal.SIGINT)
+        time.sleep(0.3)
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.3)
+        p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=60)
     text = err.read_text()
     assert p.returncode == 130, (p.returncode, text[-3000:])
