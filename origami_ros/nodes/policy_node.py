@@ -544,12 +544,40 @@ class PolicyNode(OrigamiNode):
         shield, corrector = load_guard_settings()
         guard = CommandGuard(self.task.obstacles, self.n, shield=shield, corrector=corrector,
                              step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm())
-        # load its kernels now, not inside the first policy tick (that would stall the callbacks)
-        S = np.full(3 * self.n, 1.0)
-        eq = guard.model.solve(np.zeros(3), S)
-        guard.filter_one(np.zeros(3), np.array([1.0, 0.0, 0.0]), eq.chords, eq.tip_position, S,
-                         eq.tip_position + [1.0, 0.0, 0.0])
+
+        def warm():
+            # its model kernels are loaded (numba cache) in a thread while the node starts,
+            # not inside a policy tick (that would stall the callbacks); no policy step runs
+            # before they are (_tick_policy), and heating takes longer anyway
+            t0 = time.perf_counter()
+            S = np.full(3 * self.n, 1.0)
+            eq = guard.model.solve(np.zeros(3), S)
+            guard.filter_one(np.zeros(3), np.array([1.0, 0.0, 0.0]), eq.chords,
+                             eq.tip_position, S, eq.tip_position + [1.0, 0.0, 0.0])
+            return time.perf_counter() - t0
+
+        self._guard_warm = ThreadPoolExecutor(max_workers=1,
+                                              thread_name_prefix='guard').submit(warm)
         return guard.filter_one
+
+    def _guard_loaded(self) -> bool:
+        """Whether the command guard can filter (its kernels loaded); logs the outcome once."""
+        f = getattr(self, '_guard_warm', None)
+        if f is None:
+            return True
+        if not f.done():
+            self.get_logger().info('waiting for the command guard (loading its model kernels)',
+                                   throttle_duration_sec=5.0)
+            return False
+        try:
+            dt = f.result()
+        except Exception as e:  # never command unguarded: hold, and say why
+            self.warn_throttled.error('guard/failed', f'the command guard failed to load: {e}; '
+                                                      f'nothing is sent')
+            return False
+        self._guard_warm = None
+        self.get_logger().info(f'command guard loaded ({dt:.1f} s)')
+        return True
 
     def _act(self, obs):
         t0 = time.perf_counter()
@@ -596,6 +624,8 @@ class PolicyNode(OrigamiNode):
         self._publish_status()
 
     def _tick_policy(self, now: float):
+        if not self._guard_loaded():
+            return
         try:
             d = self.ctl.tick(now, self.ready)
         except (ValueError, FloatingPointError, RuntimeError) as e:  # never die in the loop
