@@ -199,7 +199,7 @@ class PolicyNode(OrigamiNode):
             max_steps=self._max_steps(), input_timeout=p.input_timeout,
             wait_updates=p.wait_state_updates, stop_on_collision=p.stop_on_collision,
             resync_tolerance_mm=p.resync_tolerance / MM,
-            unapplied_timeout=p.unapplied_timeout, guard=self._make_guard(),
+            unapplied_timeout=p.unapplied_timeout, guard=None,    # _start_guard, below
             arrive_steps=p.arrival_hold_steps, arrive_mm=float(self.task.success_mm))
         self.ready = False
         self.inference_times: list[float] = []
@@ -233,6 +233,7 @@ class PolicyNode(OrigamiNode):
             f'{self.ctl.max_steps} steps per episode, policy {self.policy_kind}; '
             + ('any goal: waiting for /goal_pose' if self.any_goal else
                f'waiting for {self.resolve_topic_name("stiffness_ready")}') + '; ready')
+        self._start_guard()
         if self.any_goal and p.goal:
             self._start_goal(goal_mm)
 
@@ -534,31 +535,36 @@ class PolicyNode(OrigamiNode):
         return response
 
     # the step ---------------------------------------------------------------------------
-    def _make_guard(self):
-        """The command guard's one-arm filter (parameter ``command_guard``), or None."""
-        if not self.params.command_guard:
-            return None
-        # lazy: the guard's model kernels only when it is on
-        from origami_ros.guard.command_guard import CommandGuard  # noqa: PLC0415
-        from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
-        shield, corrector = load_guard_settings()
-        guard = CommandGuard(self.task.obstacles, self.n, shield=shield, corrector=corrector,
-                             step_limit_mm=self._step_limit_mm(), d_max_mm=self._d_max_mm())
+    def _start_guard(self) -> None:
+        """Build the command guard (parameter ``command_guard``) in a thread, after start-up.
 
-        def warm():
-            # its model kernels are loaded (numba cache) in a thread while the node starts,
-            # not inside a policy tick (that would stall the callbacks); no policy step runs
-            # before they are (_tick_policy), and heating takes longer anyway
+        Its module, numba and its model kernels (numba cache) load while the node already
+        answers, not before its ready line nor inside a policy tick (that would stall the
+        callbacks); no policy step runs before it is there (:meth:`_guard_loaded`), and heating
+        the joints takes longer anyway. The controller gets its one-arm filter once loaded.
+        """
+        self._guard_warm = None
+        if not self.params.command_guard:
+            return
+        n, obstacles = self.n, self.task.obstacles
+        step, d_max = self._step_limit_mm(), self._d_max_mm()
+
+        def build():
             t0 = time.perf_counter()
-            S = np.full(3 * self.n, 1.0)
+            # lazy: numba and the guard's model kernels
+            from origami_ros.guard.command_guard import CommandGuard  # noqa: PLC0415
+            from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
+            shield, corrector = load_guard_settings()
+            guard = CommandGuard(obstacles, n, shield=shield, corrector=corrector,
+                                 step_limit_mm=step, d_max_mm=d_max)
+            S = np.full(3 * n, 1.0)
             eq = guard.model.solve(np.zeros(3), S)
             guard.filter_one(np.zeros(3), np.array([1.0, 0.0, 0.0]), eq.chords,
                              eq.tip_position, S, eq.tip_position + [1.0, 0.0, 0.0])
-            return time.perf_counter() - t0
+            return guard.filter_one, time.perf_counter() - t0
 
-        self._guard_warm = ThreadPoolExecutor(max_workers=1,
-                                              thread_name_prefix='guard').submit(warm)
-        return guard.filter_one
+        self._guard_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='guard')
+        self._guard_warm = self._guard_pool.submit(build)
 
     def _guard_loaded(self) -> bool:
         """Whether the command guard can filter (its kernels loaded); logs the outcome once."""
@@ -570,13 +576,14 @@ class PolicyNode(OrigamiNode):
                                    throttle_duration_sec=5.0)
             return False
         try:
-            dt = f.result()
+            self.ctl.guard, dt = f.result()
         except Exception as e:  # never command unguarded: hold, and say why
             self.warn_throttled.error('guard/failed', f'the command guard failed to load: {e}; '
                                                       f'nothing is sent')
             return False
         self._guard_warm = None
-        self.get_logger().info(f'command guard loaded ({dt:.1f} s)')
+        self._guard_pool.shutdown(wait=False)
+        self.get_logger().info(f'command guard loaded ({dt:.1f} s after the ready line)')
         return True
 
     def _act(self, obs):
@@ -665,8 +672,9 @@ class PolicyNode(OrigamiNode):
 
     def destroy_node(self):
         """Stop the planner thread (a running plan finishes within its time limit)."""
-        if getattr(self, '_pool', None) is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        for pool in (getattr(self, '_pool', None), getattr(self, '_guard_pool', None)):
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
 
     def _episode_done(self):
