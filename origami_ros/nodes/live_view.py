@@ -133,7 +133,7 @@ class LiveView(OrigamiNode):
         self.params_ready()
         self.get_logger().info(
             f'live_view: Foxglove WebSocket server on ws://{p.host}:{self.server.port} '
-            f'(channels {", ".join(self.channel_names.values())}); colour by {p.colour_by}')
+            f'(channels {", ".join(self.channel_names.values())}); colour by {p.colour_by}; ready')
 
     # parameters -------------------------------------------------------------------------
     def on_params_changed(self, names: list[str]) -> None:

@@ -76,7 +76,9 @@ def test_bringup_runs_one_recorded_episode(tmp_path):
     r = subprocess.CompletedProcess(proc.args, proc.returncode, ''.join(out), ''.join(err))
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert r.returncode == res['exit_code'] and r.returncode in (0, 1), r.stderr[-3000:]
-    assert res['steps'] == 100 or res['done_reason'] == 'collision'
+    # an episode ends on arrival (docs/goals.md), after 100 steps, or on a collision
+    assert res['steps'] == 100 or res['done_reason'] in ('collision', 'arrived'), res
+    assert res['done_reason'] != 'arrived' or (res['success'] and res['steps'] < 100), res
     assert res['success'] == (res['final_distance_mm'] < 3.0 and not res['collided'])
     assert (r.returncode == 0) == res['success']
     # compile (or cache load) time is reported apart from the joints' heating, which with the

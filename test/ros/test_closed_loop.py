@@ -49,7 +49,9 @@ def test_closed_loop_matches_offline_evaluation(node_process, test_node, tmp_pat
         node_process('origami_ros.nodes.episode_recorder',
                      params={'output_dir': str(tmp_path), 'stop_delay': 0.5}),
         node_process('origami_ros.nodes.policy_node',
-                     params={'checkpoint': str(ckpt), 'rate_hz': POLICY_RATE}),
+                     # the offline evaluation's fixed-length episode (no end on arrival)
+                     params={'checkpoint': str(ckpt), 'rate_hz': POLICY_RATE,
+                             'arrival_hold_steps': 0}),
     ]
     # meanwhile: the offline evaluation
     offline = tmp_path / 'offline' / 'eval.mcap'

@@ -70,6 +70,7 @@ def rig(module_process, test_node, tmp_path_factory):
     # one_obstacle wall); the guard's commands lie between the last command and the policy's,
     # so the step rule checked here holds with it too (test_safety_shield.py)
     policy = {'checkpoint': str(ckpt), 'rate_hz': 20.0, 'max_steps': -1,
+              'arrival_hold_steps': 0,     # the scripted pulls never stop on their own
               'stop_on_collision': False, 'warn_period': 5.0, 'command_guard': False,
               'unapplied_timeout': UNAPPLIED_S}
     tn = test_node
