@@ -158,3 +158,37 @@ def test_documented_goal_commands_parse_as_typed():
             mod.build_parser().parse_args(words[1:])
         except SystemExit as e:
             raise AssertionError(f'{where}: {" ".join(words)} is refused') from e
+
+
+def test_controller_ends_the_episode_on_arrival():
+    """PolicyController (policy_node's logic): 3 steps with the tip within 3 mm end it."""
+    from origami_ros.control import PolicyController  # noqa: PLC0415
+    from origami_ros.envs.tasks import build_observation  # noqa: PLC0415
+    goal = np.array([-50.0, 0.0, 50.0])
+    tips = iter([goal + [10, 0, 0], goal + [2, 0, 0], goal + [4, 0, 0], goal + [1, 1, 0],
+                 goal + [0, 2, 0], goal + [0, 0, 0.5], goal])
+
+    def run(arrive_steps):
+        c = PolicyController(act=lambda obs: np.array([0.2, 0.0, 0.0]),
+                             build_obs=build_observation, n_modules=5, goal_mm=goal,
+                             b_ini=20.0, wait_updates=1, max_steps=10,
+                             arrive_steps=arrive_steps, arrive_mm=3.0)
+        kinds, t = [], 0.0
+        for tip in [goal + [10, 0, 0]] + list(tips_list):
+            c.set_applied(c.d_cmd, t)
+            c.set_joint_states(np.zeros((5, 3)), t)
+            c.set_stiffness(np.full(15, 1.0), t)
+            c.set_tip(tip, t)
+            kinds.append(c.tick(t + 0.01, True).kind)
+            t += 0.1
+            if c.done:
+                break
+        return c, kinds
+
+    tips_list = list(tips)
+    c, kinds = run(3)
+    # held count per tick: far, 10 mm (0), 2 (1), 4 (0), 1.4 (1), 2 (2), 0.5 mm (3): arrived
+    assert c.done_reason == 'arrived' and kinds[-1] == 'done', kinds
+    assert c.steps == 6 and kinds.count('command') == 6
+    c, kinds = run(0)                       # off: the episode runs on
+    assert not c.done and c.steps == len(kinds)
