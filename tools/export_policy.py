@@ -6,7 +6,7 @@
     python tools/export_policy.py --out docs/policy_export.json
 
 For each checkpoint: :func:`origami_ros.coopt.numpy_policy.export_checkpoint` (torch), then the
-checks of ``test/test_policy_export.py``: on 1,000 observations of the training distribution
+checks of ``test/unit/test_policy_export.py``: on 1,000 observations of the training distribution
 (the normalisation mean + 1 std x N(0, 1)) the numpy action against SB3's deterministic action
 (``LoadedPolicy.act``), largest absolute difference at most 1e-6 (``max_abs_diff``); in float64
 against SB3's own modules cast to double, on those and 1,000 far-tail observations (3 std,

@@ -17,7 +17,7 @@ It holds what the deterministic action needs and nothing else:
   loads SB3, with a warning naming the fix).
 
 :class:`NumpyPolicy` needs numpy only, so ``policy_node`` starts without importing torch.
-``test/test_policy_export.py`` checks it equals SB3's deterministic action to 1e-6 on 1,000
+``test/unit/test_policy_export.py`` checks it equals SB3's deterministic action to 1e-6 on 1,000
 observations of the training distribution for the shipped checkpoints, and (in float64, against
 torch's modules in double precision) that it computes the same function to 1e-9; in float32 the
 two differ by rounding alone, as much as SB3 differs from itself between a batch and a single

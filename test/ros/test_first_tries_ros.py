@@ -16,7 +16,7 @@ import pytest
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.parameter import Parameter
 
-from origami_ros.paths import default_checkpoint
+from origami_ros.locate import default_checkpoint
 
 POLICY = 'origami_ros.nodes.policy_node'
 REC = 'origami_ros.nodes.episode_recorder'

@@ -19,7 +19,7 @@ from origami_ros.design.library import load_library
 from origami_ros.envs.arrival import held_within
 from origami_ros.envs.tasks import load_task
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 G = [-45.0, 5.0, 55.0]
 
 

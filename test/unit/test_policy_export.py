@@ -25,7 +25,7 @@ from origami_ros.coopt.numpy_policy import (
     source_hash,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / 'tools'))
 import export_policy as tool  # noqa: E402
 
