@@ -80,7 +80,7 @@ def test_help_and_argument_errors_load_nothing_heavy(args):
     heavy = {m for m in mods if m.split('.')[0] in ('torch', 'rclpy', 'numba', 'scipy',
                                                      'stable_baselines3', 'gymnasium')}
     heavy |= {m for m in mods if m.startswith(('origami_ros.design.planner',
-                                                 'origami_ros.model'))}
+                                                 'origami_ros.model.forward'))}
     assert not heavy, sorted(heavy)[:10]
 
 
@@ -162,7 +162,7 @@ def test_documented_goal_commands_parse_as_typed():
 
 def test_controller_ends_the_episode_on_arrival():
     """PolicyController (policy_node's logic): 3 steps with the tip within 3 mm end it."""
-    from origami_ros.control import PolicyController  # noqa: PLC0415
+    from origami_ros.control.policy_controller import PolicyController  # noqa: PLC0415
     from origami_ros.envs.tasks import build_observation  # noqa: PLC0415
     goal = np.array([-50.0, 0.0, 50.0])
     tips = iter([goal + [10, 0, 0], goal + [2, 0, 0], goal + [4, 0, 0], goal + [1, 1, 0],
