@@ -572,8 +572,10 @@ class PolicyNode(OrigamiNode):
         if f is None:
             return True
         if not f.done():
-            self.get_logger().info('waiting for the command guard (loading its model kernels)',
-                                   throttle_duration_sec=5.0)
+            # (ThrottledLogger: it decides before calling rclpy's logger, whose every call,
+            # throttled or not, inspects the caller's source: at 10 Hz that starves the thread)
+            self.warn_throttled.info('guard/wait', 'waiting for the command guard (loading its '
+                                                   'model kernels)', period=10.0)
             return False
         try:
             self.ctl.guard, dt = f.result()
@@ -649,8 +651,8 @@ class PolicyNode(OrigamiNode):
         elif d.kind == 'hold':
             if self.ctl.phase == Phase.WAIT_READY and self.commands_sent == 0:
                 # a normal start: the arm's first states are not there yet (not a warning)
-                self.get_logger().info(f'waiting for the arm (nothing sent yet): {d.reason}',
-                                       throttle_duration_sec=5.0)
+                self.warn_throttled.info('hold/start', f'waiting for the arm (nothing sent '
+                                                       f'yet): {d.reason}', period=5.0)
             else:
                 self.warn_throttled('hold', f'holding (nothing sent): {d.reason}')
         elif d.kind == 'resend':      # the arm has not applied it (control/resync.py): once more
