@@ -118,17 +118,23 @@ def main(argv=None) -> int:
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--src', default=str(ROOT))
     ap.add_argument('--out', default=None)
+    ap.add_argument('--only', default='', help='comma-separated names to run (default: all)')
     a = ap.parse_args(argv)
     src = Path(a.src).resolve()
     res: dict = {'loadavg_before': Path('/proc/loadavg').read_text().split()[:3],
                  'command': ' '.join(['python', 'benchmarks/bench_startup.py', *(argv or
                                                                               sys.argv[1:])]),
                  'src': str(src), 'cli_s': {}, 'nodes': {}}
+    only = {s.strip() for s in a.only.split(',') if s.strip()}
     for name, args in CLIS.items():
+        if only and name not in only:
+            continue
         res['cli_s'][name] = round(statistics.median(time_cli(args, src)
                                                      for _ in range(a.repeat)), 3)
         print(name, res['cli_s'][name], flush=True)
     for name, args in NODES.items():
+        if only and name not in only:
+            continue
         runs = [time_node(args, src) for _ in range(a.repeat)]
         res['nodes'][name] = {'first_line_s': _median(r['first_line_s'] for r in runs),
                               'ready_s': _median(r['ready_s'] for r in runs),
