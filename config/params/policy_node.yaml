@@ -47,7 +47,7 @@ policy_node:
   step_limit:
     type: double
     default_value: 0.005
-    description: "Largest change of a tendon command per step, and largest difference from the arm's measured displacement (m). From 0.1 mm up to the task's action_max (config/tasks.yaml, 5 mm): a larger limit would not limit anything the policy does and would let a command jump away from the arm."
+    description: "Largest change of a tendon command per step, and largest difference from the arm's measured displacement (m); from 0.1 mm to 10 mm, and in effect at most the task's action_max (config/tasks.yaml, 5 mm: a full action)."
     validation:
       bounds<>: [0.0001, 0.01]
   d_max:

@@ -108,11 +108,12 @@ def check_cross_node(params: Mapping[str, Mapping[str, Any]],
     if action_max_mm is None:
         action_max_mm = float(load_config('tasks')['env']['action_max_mm'])
     guard = float(sim.max_command_step)
-    if pol.step_limit > 0:
+    action_m = float(action_max_mm) * 1e-3
+    if 0 < pol.step_limit < action_m:
         step, source = float(pol.step_limit), f'policy_node step_limit = {pol.step_limit:g} m'
-    else:
-        step = float(action_max_mm) * 1e-3
-        source = f"policy_node step_limit = 0: the task's action_max {step:g} m"
+    else:      # the step limit in effect is at most a full action
+        step = action_m
+        source = f"policy_node's step limit: the task's action_max {step:g} m"
     if guard <= 0 or guard >= step - 1e-9:
         return ''
     return (f'sim_node max_command_step = {guard:g} m is below the step limit of the policy '

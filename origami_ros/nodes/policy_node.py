@@ -101,8 +101,9 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -166,9 +167,6 @@ class PolicyNode(OrigamiNode):
             self.task = load_task(design['task'], self.n)
         except (ValueError, KeyError) as e:
             raise StartupError(f'checkpoint {ckpt}: task {design.get("task")!r}: {e}') from None
-        why = self.check_params(p)
-        if why:
-            raise StartupError(f'parameter {why}')
         self.policy_kind = 'given'
         if policy is None:
             # the numpy export (no torch) when it is current, else SB3 with a warning
@@ -398,21 +396,16 @@ class PolicyNode(OrigamiNode):
 
     # parameters -------------------------------------------------------------------------
     def check_params(self, params) -> str | None:
-        """``d_max`` within the model's range; ``step_limit`` at most the task's ``action_max``."""
+        """``d_max`` may not exceed the model's displacement range (config/model.yaml)."""
         d_max_m = ModelParams.from_config().d_max * MM
         if params.d_max > d_max_m:
             return (f'd_max = {params.d_max} refused: at most the model\'s d_max = {d_max_m:g} m '
                     f'(config/model.yaml), or 0 for that')
-        task = getattr(self, 'task', None)       # known once the checkpoint is read
-        if task is not None and params.step_limit > float(task.action_max_mm) * MM + 1e-12:
-            return (f'step_limit = {params.step_limit} refused: at most the task\'s action_max '
-                    f'{float(task.action_max_mm) * MM:g} m (config/tasks.yaml): a larger limit '
-                    f'limits nothing the policy does and lets a command jump away from the arm')
         return None
 
     def _step_limit_mm(self) -> float:
-        """The step limit, mm (the parameter; from 0.1 mm to the task's action_max)."""
-        return self.params.step_limit / MM
+        """The step limit, mm: the parameter, at most the task's action_max (a full action)."""
+        return min(self.params.step_limit / MM, float(self.task.action_max_mm))
 
     def _d_max_mm(self) -> float:
         """The displacement range, mm: the parameter, or the model's d_max when it is 0."""
@@ -563,8 +556,16 @@ class PolicyNode(OrigamiNode):
                              eq.tip_position, S, eq.tip_position + [1.0, 0.0, 0.0])
             return guard.filter_one, time.perf_counter() - t0
 
-        self._guard_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='guard')
-        self._guard_warm = self._guard_pool.submit(build)
+        # a daemon thread (not a pool's): a process that stops meanwhile does not wait for it
+        fut: Future = Future()
+
+        def run():
+            try:
+                fut.set_result(build())
+            except BaseException as e:
+                fut.set_exception(e)
+        threading.Thread(target=run, name='guard', daemon=True).start()
+        self._guard_warm = fut
 
     def _guard_loaded(self) -> bool:
         """Whether the command guard can filter (its kernels loaded); logs the outcome once."""
@@ -584,7 +585,6 @@ class PolicyNode(OrigamiNode):
                                                       f'nothing is sent')
             return False
         self._guard_warm = None
-        self._guard_pool.shutdown(wait=False)
         self.get_logger().info(f'command guard loaded ({dt:.1f} s after the ready line)')
         return True
 
@@ -674,9 +674,8 @@ class PolicyNode(OrigamiNode):
 
     def destroy_node(self):
         """Stop the planner thread (a running plan finishes within its time limit)."""
-        for pool in (getattr(self, '_pool', None), getattr(self, '_guard_pool', None)):
-            if pool is not None:
-                pool.shutdown(wait=False, cancel_futures=True)
+        if getattr(self, '_pool', None) is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
 
     def _episode_done(self):

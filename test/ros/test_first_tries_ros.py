@@ -3,7 +3,7 @@
 * ``policy_node``: one ready line, no warning on a normal start (no arm yet), the shipped policy
   run by its numpy export (no torch library mapped into the process);
 * safety-relevant parameters refused outside their meaningful range (``step_limit`` 0, 1 m,
-  above the task's 5 mm action), ``d_max`` read-only, ``set_parameters_atomically`` all or
+  2 cm), ``d_max`` read-only, ``set_parameters_atomically`` all or
   nothing;
 * ``episode_recorder``: a ``topic_types`` entry naming no message type, and an ``output_dir``
   that cannot be created (even for root), refused when set.
@@ -44,7 +44,7 @@ def test_policy_node_starts_with_one_ready_line_no_warning_and_no_torch(pol):
 
 @pytest.mark.parametrize('value, words', [(0.0, 'step_limit = 0.0 refused'),
                                           (1.0, 'step_limit = 1.0 refused'),
-                                          (0.006, "at most the task's action_max")])
+                                          (0.02, 'step_limit = 0.02 refused')])
 def test_step_limit_outside_its_meaningful_range_is_refused(pol, test_node, value, words):
     r = test_node.set_parameters('policy_node', {'step_limit': value})
     assert r is not None and not r[0].successful and words in r[0].reason, r

@@ -123,6 +123,13 @@ def test_holds_last_command_on_stale_inputs(rig):
 
 def test_clamps_to_step_limit_and_range(rig):
     tn, cmds, proc = rig['tn'], rig['cmds'], rig['proc']
+    # the arm released first, at the 5 mm limit (readiness lost ends a running episode with a
+    # release), so the new episode below starts from a released arm, not with a long release
+    # in 0.5 mm steps
+    rig['ready'].publish(Bool(data=False))
+    tn.spin_for(1.0)
+    rig['arm'].reset()
+    assert tn.spin_until(lambda: max(rig['arm'].applied) < 1e-9, 20), rig['arm'].applied
     res = tn.set_parameters('policy_node', {'step_limit': 0.0005})
     assert res is not None and all(r.successful for r in res), res
     # the range is read-only (issue 23: lowered under a loaded arm it cannot be obeyed at once)
@@ -130,9 +137,8 @@ def test_clamps_to_step_limit_and_range(rig):
     assert not res[0].successful and 'd_max is read-only' in res[0].reason, res
     res = tn.set_parameters('policy_node', {'rate_hz': -5.0})
     assert not res[0].successful and 'rate_hz' in res[0].reason and '[0.1' in res[0].reason
-    # a new episode from D = 0 with the new limits: the fake arm is reset first (its applied
-    # command jumps to 0, which also ends the running episode)
-    rig['arm'].reset()
+    # a new episode from D = 0 with the new limits
+    rig['ready'].publish(Bool(data=True))
     tn.spin_for(0.5)
     n0 = len(cmds)
     r = tn.call(Trigger, '/policy_node/restart')
