@@ -113,7 +113,8 @@ def check_cross_node(params: Mapping[str, Mapping[str, Any]],
         step, source = float(pol.step_limit), f'policy_node step_limit = {pol.step_limit:g} m'
     else:      # the step limit in effect is at most a full action
         step = action_m
-        source = f"policy_node's step limit: the task's action_max {step:g} m"
+        source = (f"policy_node step_limit = {pol.step_limit:g} m, in effect the task's "
+                  f"action_max {step:g} m")
     if guard <= 0 or guard >= step - 1e-9:
         return ''
     return (f'sim_node max_command_step = {guard:g} m is below the step limit of the policy '

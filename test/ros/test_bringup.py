@@ -130,7 +130,9 @@ def test_the_shipped_node_parameters_pass_the_cross_node_check():
 @pytest.mark.parametrize('sim, policy, action_max, refused', [
     ({'max_command_step': 0.004}, {}, 5.0, True),               # below the task's 5 mm
     ({'max_command_step': 0.004}, {'step_limit': 0.003}, 5.0, False),
-    ({'max_command_step': 0.004}, {'step_limit': 0.0045}, 2.0, True),
+    # the step limit in effect is at most the task's action_max: 2 mm here
+    ({'max_command_step': 0.004}, {'step_limit': 0.0045}, 2.0, False),
+    ({'max_command_step': 0.004}, {'step_limit': 0.0045}, 5.0, True),
     ({'max_command_step': 0.005}, {}, 5.0, False),              # equal is enough
     ({'max_command_step': 0.0}, {'step_limit': 0.05}, 5.0, False),  # 0: no guard at all
     ({}, {}, 5.0, False),                                       # the defaults: no guard
