@@ -27,6 +27,16 @@ sim_node:
     description: "Task in config/tasks.yaml whose obstacles and goal are used for collision and markers; empty: no obstacles, no goal."
     validation:
       origami_ros::known_task: []
+  arm_config:
+    type: string
+    default_value: ""
+    description: "Arm file (docs/calibration.md, schema of config/arm/nominal.yaml) whose physics (model overrides, thermal curve and time constant, stiffness_scale, tendon offsets) and sensor noise the node simulates; empty: the nominal arm. With an arm file its thermal block replaces tau. Start-up only."
+    read_only: true
+  noise_seed:
+    type: int
+    default_value: 0
+    description: "Seed of the simulated sensors' noise (the arm file's sensors block). Start-up only."
+    read_only: true
   tau:
     type: double
     default_from: thermal.tau

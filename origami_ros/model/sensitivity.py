@@ -32,7 +32,7 @@ from numba import njit
 from .energy import arm_hessian, gamma_sq_derivs, module_joint_terms
 from .forward import Equilibrium, ForwardModel
 from .kinematics import poses_many
-from .solver import TAUT
+from .solver import STALL, TAUT
 
 FK_STEP = 1e-6   # mm, central-difference step of d tip / d b
 
@@ -96,21 +96,16 @@ def tip_chord_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     return ((t[:3 * n] - t[3 * n:]) / (2.0 * FK_STEP)).T
 
 
-def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
-    """Exact d tip / d (S, D) at one equilibrium by implicit differentiation (module docstring).
+def _kkt_sensitivity(model: ForwardModel, eq: Equilibrium):
+    """Implicit derivatives of the chords and taut tensions in (S, D, kappa, F_l).
 
-    Args:
-        model: the forward model the equilibrium was solved with.
-        eq: a single (unbatched) converged equilibrium.
-
-    Returns:
-        (3, 3N + 3): d tip (mm) / d (s_1..s_3N, d_1..d_3).
-
-    Raises:
-        ValueError: ``eq`` is batched, or the Hessian cannot be evaluated there.
+    Returns ``(db (3N, P), dT_taut (3, P), taut list)`` with ``P = 3N + 5`` columns ordered
+    ``s_1..s_3N, d_1..d_3, kappa, F_l`` (module docstring; ``d g / d kappa`` is the spherical
+    joints' gradient over kappa, ``-(T_face + s dgamma^2/db / 2) / kappa`` at a free chord by
+    stationarity; a stalled tendon pulls its free chords with ``F_l``).
     """
     if eq.batched:
-        raise ValueError('tip_jacobian takes a single equilibrium; index the batch')
+        raise ValueError('the sensitivity takes a single equilibrium; index the batch')
     p = model.params
     n = model.n
     b = np.ascontiguousarray(np.asarray(eq.chords, dtype=np.float64))
@@ -126,22 +121,87 @@ def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
     for j in range(n):
         Hf[3 * j:3 * j + 3, 3 * j:3 * j + 3] = H[j]
     fi = np.where(free)[0]
-    taut = [k for k in range(3) if eq.mode[k] == TAUT and np.any(free[k::3])]
+    mode = np.asarray(eq.mode)
+    taut = [k for k in range(3) if mode[k] == TAUT and np.any(free[k::3])]
     nf, nt = len(fi), len(taut)
+    ncol = 3 * n + 5
     M = np.zeros((nf + nt, nf + nt))
     M[:nf, :nf] = Hf[np.ix_(fi, fi)]
     for r, k in enumerate(taut):
         col = (fi % 3 == k).astype(float)
         M[:nf, nf + r] = col
         M[nf + r, :nf] = col
-    rhs = np.zeros((nf + nt, 3 * n + 3))
+    rhs = np.zeros((nf + nt, ncol))
     rhs[np.arange(nf), fi] = -dg.reshape(-1)[fi]                          # d/ds of g_f
     for r, k in enumerate(taut):
         rhs[nf + r, 3 * n + k] = -1.0                                     # d/dd_k of the row
-    sol = np.linalg.lstsq(M, rhs, rcond=None)[0] if nf + nt else np.zeros((0, 3 * n + 3))
-    db = np.zeros((3 * n, 3 * n + 3))
+    tension = np.asarray(eq.tendon_tension, dtype=np.float64)
+    face = fi % 3
+    g_vsj = (s.reshape(-1) * dg.reshape(-1))[fi]
+    rhs[:nf, 3 * n + 3] = (tension[face] + g_vsj) / p.kappa              # d/dkappa of g_f
+    rhs[:nf, 3 * n + 4] = -(mode[face] == STALL).astype(float)           # d/dF_l of F_l A_s^T 1
+    sol = np.linalg.lstsq(M, rhs, rcond=None)[0] if nf + nt else np.zeros((0, ncol))
+    db = np.zeros((3 * n, ncol))
     db[fi] = sol[:nf]
-    return tip_chord_jacobian(model, eq) @ db
+    dT = np.zeros((3, ncol))
+    for r, k in enumerate(taut):
+        dT[k] = sol[nf + r]
+    return db, dT, taut
+
+
+def tip_jacobian(model: ForwardModel, eq: Equilibrium) -> np.ndarray:
+    """Exact d tip / d (S, D) at one equilibrium by implicit differentiation (module docstring).
+
+    Args:
+        model: the forward model the equilibrium was solved with.
+        eq: a single (unbatched) converged equilibrium.
+
+    Returns:
+        (3, 3N + 3): d tip (mm) / d (s_1..s_3N, d_1..d_3).
+
+    Raises:
+        ValueError: ``eq`` is batched, or the Hessian cannot be evaluated there.
+    """
+    if eq.batched:
+        raise ValueError('tip_jacobian takes a single equilibrium; index the batch')
+    db, _, _ = _kkt_sensitivity(model, eq)
+    return tip_chord_jacobian(model, eq) @ db[:, :3 * model.n + 3]
+
+
+def equilibrium_jacobian(model: ForwardModel, eq: Equilibrium) -> dict[str, np.ndarray]:
+    """Exact derivatives of what a sensor sees at one equilibrium, for calibration.
+
+    Columns (``P = 3N + 5``): the stiffnesses ``s_1..s_3N``, the displacements the motors pull
+    ``d_1..d_3``, ``kappa`` and the force limit ``F_l``. Rows: ``tip`` (3, mm), ``tension``
+    (3, model units per mm: a taut tendon's multiplier, a stalled one's ``F_l``, a slack one's
+    0) and ``displacement`` (3, mm: what the motor achieved, ``d`` unless stalled, then the
+    face shortening ``N b_ini - sum_j b_k^j``). Valid while the active set does not change,
+    like :func:`tip_jacobian` (same implicit system, two more right-hand sides).
+
+    Args:
+        model: the forward model the equilibrium was solved with (its ``kappa`` and ``F_l``).
+        eq: a single (unbatched) converged equilibrium.
+
+    Returns:
+        ``{'tip': (3, P), 'tension': (3, P), 'displacement': (3, P)}``.
+    """
+    n = model.n
+    db, dT, _ = _kkt_sensitivity(model, eq)
+    mode = np.asarray(eq.mode)
+    tip = tip_chord_jacobian(model, eq) @ db
+    for k in range(3):
+        if mode[k] == STALL:
+            dT[k] = 0.0
+            dT[k, 3 * n + 4] = 1.0
+    disp = np.zeros((3, 3 * n + 5))
+    D = np.asarray(eq.command, dtype=np.float64)
+    short = np.asarray(eq.tendon_displacement, dtype=np.float64) < D - 1e-9
+    for k in range(3):
+        if mode[k] == STALL or short[k]:
+            disp[k] = -db[k::3].sum(axis=0)
+        else:
+            disp[k, 3 * n + k] = 1.0
+    return {'tip': tip, 'tension': dT, 'displacement': disp}
 
 
 def _repeat(eq: Equilibrium, reps: int) -> Equilibrium:

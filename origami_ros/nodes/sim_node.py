@@ -136,9 +136,14 @@ class SimNode(OrigamiNode):
         # solve (~0.2 ms). The thread count is per calling thread: every callback runs here.
         numba.set_num_threads(1)
         try:
+            self.arm = None
+            if p.arm_config:
+                from origami_ros.calibration.arm_file import load_arm  # noqa: PLC0415
+
+                self.arm = load_arm(p.arm_config)
             self.sim = Simulator(self.n, self._thermal_params(), p.initial_stiffness or None,
-                                 p.task)
-        except ValueError as e:
+                                 p.task, arm=self.arm, seed=p.noise_seed)
+        except (ValueError, OSError) as e:
             raise StartupError(f'sim_node: {e}') from None
         self.d_max_m = self.sim.d_max_mm * MM
         self.tendon_names = [f'tendon_{k}' for k in (1, 2, 3)]
@@ -170,7 +175,8 @@ class SimNode(OrigamiNode):
         self.params_ready()
         self.get_logger().info(
             f'sim_node: {self.n} modules at {p.rate_hz:g} Hz, frame {p.frame_id}, task '
-            f'{p.task or "(none)"}, tau {p.tau:g} s; ready')
+            f'{p.task or "(none)"}, tau {self.sim.thermal.params.tau:g} s, arm '
+            f'{self.arm.name if self.arm is not None else "nominal"}; ready')
 
     @property
     def eq(self):
@@ -180,6 +186,10 @@ class SimNode(OrigamiNode):
     # parameters -------------------------------------------------------------------------
     def _thermal_params(self) -> thermal.ThermalParams:
         p = self.params
+        if self.arm is not None:   # the arm file's curve and time constant are the arm's physics
+            return thermal.ThermalParams.from_config(
+                None, **{**dict(self.arm.thermal), 'ambient': p.ambient,
+                         'setpoint_min': p.setpoint_min, 'setpoint_max': p.setpoint_max})
         return thermal.ThermalParams.from_config(tau=p.tau, ambient=p.ambient,
                                                  setpoint_min=p.setpoint_min,
                                                  setpoint_max=p.setpoint_max)
@@ -299,10 +309,11 @@ class SimNode(OrigamiNode):
         eq, sim, p = self.sim.eq, self.sim, self.params
         stamp = now.to_msg()
         frame = p.frame_id
+        sensed = sim.sense()   # the truth, plus the arm file's sensor noise
 
         T_tip = np.eye(4)
         T_tip[:3, :3] = eq.tip_rotation
-        T_tip[:3, 3] = eq.tip_position
+        T_tip[:3, 3] = sensed['tip_mm']
         tip = PoseStamped()
         tip.header.stamp, tip.header.frame_id = stamp, frame
         tip.pose = pose_msg(T_tip)
@@ -312,8 +323,8 @@ class SimNode(OrigamiNode):
         js.name = self.tendon_names + self.vsj_names + self.command_names
         gam = np.asarray(eq.vsj_angles, float).reshape(-1)
         s = np.asarray(eq.stiffness, float).reshape(-1)
-        tension = np.asarray(eq.tendon_tension, float)
-        pos = np.concatenate([np.asarray(eq.tendon_displacement, float) * MM, gam,
+        tension = sensed['tension']
+        pos = np.concatenate([sensed['displacement_mm'] * MM, gam,
                               sim.applied_command_mm * MM])
         eff = np.concatenate([tension, s * gam, tension])
         js.position = finite_or(pos, 0.0).tolist()
@@ -326,7 +337,7 @@ class SimNode(OrigamiNode):
         ms = _layout(Float64MultiArray(), self.n)
         ms.data = finite_or(sim.stiffness, sim.model.params.s_max).tolist()
         mt = _layout(Float64MultiArray(), self.n)
-        mt.data = finite_or(sim.thermal.temperature, p.ambient).tolist()
+        mt.data = finite_or(sensed['temperature_c'], p.ambient).tolist()
 
         self.pub_tip.publish(tip)
         self.pub_js.publish(js)

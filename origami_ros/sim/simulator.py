@@ -12,6 +12,12 @@ Decisions:
 * A solve that raises or does not converge keeps the last good equilibrium (its
   ``command`` is then the last command the arm really reached: what ``tendon_command_applied``
   reports) and is retried at the next step from it.
+* With an arm file (``arm``, :class:`origami_ros.calibration.arm_file.ArmFile`) the simulator
+  runs *that* arm: its model overrides (``kappa``, ``force_limit``), its thermal curve, its
+  ``stiffness_scale`` (joint k's stiffness is ``curve(T_k) * stiffness_scale[k]``), its tendon
+  offsets (the motor pulls ``clip(D + offset, 0, d_max)``; commands and the achieved
+  displacements it reports are in the motor's frame, as an encoder reports them) and its
+  sensors (:meth:`Simulator.sense`: seeded Gaussian noise on tip, temperatures and tensions).
 * When neither the command nor the stiffness changed and the last solve converged, the solve is
   skipped.
 * :meth:`Simulator.cold_stall` says when a command stalls every pulled tendon at the force limit
@@ -73,7 +79,10 @@ class Simulator:
         initial_stiffness: optional start stiffness (1 or 3N values): the joints start at, and
             the heaters hold, the temperatures of these stiffnesses; None: all at ambient.
         task: task name of ``config/tasks.yaml`` (obstacles and goal), or empty for none.
-        model: a forward model to reuse (default: a new one for ``n_modules``).
+        model: a forward model to reuse (default: a new one for ``n_modules``, or the arm's).
+        arm: the arm file whose physics and sensors to simulate (None: the nominal arm,
+            ``thermal_params`` as given).
+        seed: seed of the sensor noise.
 
     Raises:
         ValueError: bad initial stiffness or unknown task.
@@ -81,16 +90,26 @@ class Simulator:
 
     def __init__(self, n_modules: int, thermal_params: thermal.ThermalParams,
                  initial_stiffness: list[float] | None = None, task: str = '',
-                 model: ForwardModel | None = None):
+                 model: ForwardModel | None = None, arm=None, seed: int | None = None):
         self.n = int(n_modules)
-        self.model = model or ForwardModel(n_modules=self.n)
+        self.arm = arm
+        if arm is not None and arm.n_modules != self.n:
+            raise ValueError(f'arm file {arm.name!r} has {arm.n_modules} modules, the simulator '
+                             f'{self.n}')
+        self.model = model or (arm.forward_model() if arm is not None
+                               else ForwardModel(n_modules=self.n))
+        self.scale = (np.asarray(arm.stiffness_scale, dtype=float) if arm is not None
+                      else np.ones(3 * self.n))
+        self.offset_mm = (np.asarray(arm.tendon_offset_mm, dtype=float) if arm is not None
+                          else np.zeros(3))
+        self.rng = np.random.default_rng(seed)
         p = self.model.params
         self.d_max_mm = float(p.d_max)
         self.thermal = thermal.ThermalState(3 * self.n, thermal_params,
                                             initial_stiffness=initial_stiffness or None)
         self.command_mm = np.zeros(3)
         self.stiffness = self._stiffness()
-        self.eq: Equilibrium = self.model.solve(self.command_mm, self.stiffness)
+        self.eq: Equilibrium = self.model.solve(self._pulled(self.command_mm), self.stiffness)
         self._last_solved = (self.command_mm.copy(), self.stiffness.copy())
         self.goal_mm: np.ndarray | None = None
         self.obstacles = np.zeros((0, 5))
@@ -163,13 +182,17 @@ class Simulator:
         self.command_mm = np.zeros(3)
         self.thermal.reset()
         self.stiffness = self._stiffness()
-        self.eq = self.model.solve(self.command_mm, self.stiffness)
+        self.eq = self.model.solve(self._pulled(self.command_mm), self.stiffness)
         self._last_solved = (self.command_mm.copy(), self.stiffness.copy())
 
     # stepping --------------------------------------------------------------------------------
     def _stiffness(self) -> np.ndarray:
         p = self.model.params
-        return np.clip(self.thermal.stiffness, p.s_min, p.s_max)
+        return np.clip(self.thermal.stiffness * self.scale, p.s_min, p.s_max)
+
+    def _pulled(self, d_mm: np.ndarray) -> np.ndarray:
+        """What the motors pull for a command (motor frame): ``clip(D + offset, 0, d_max)``."""
+        return np.clip(np.asarray(d_mm, dtype=float) + self.offset_mm, 0.0, self.d_max_mm)
 
     def step(self, dt: float) -> SolveResult:
         """Advance the temperatures by ``dt`` s and solve for the current command.
@@ -192,7 +215,7 @@ class Simulator:
             return SolveResult(solved=False, ok=True)
         t0 = time.perf_counter()
         try:
-            eq = self.model.solve(D, S, start=self.eq)
+            eq = self.model.solve(self._pulled(D), S, start=self.eq)
         except (ValueError, FloatingPointError, ArithmeticError) as e:
             return SolveResult(True, False, f'forward model refused the state ({e})',
                                time.perf_counter() - t0)
@@ -207,6 +230,31 @@ class Simulator:
         self._last_solved = (D.copy(), S.copy())
         return SolveResult(True, True, '', dt_solve)
 
+    def sense(self) -> dict[str, np.ndarray]:
+        """What the arm's sensors read now: the truth plus the arm file's noise (seeded).
+
+        Returns:
+            ``tip_mm`` (3,), ``temperature_c`` (3N,), ``tension`` (3,) and ``displacement_mm``
+            (3,): what the motors achieved in their own frame (``min(D, achieved - offset)``;
+            exact, as an encoder). Without an arm file, or with exact sensors, the truth.
+        """
+        eq = self.eq
+        tip = np.asarray(eq.tip_position, dtype=float).copy()
+        temp = self.thermal.temperature.copy()
+        tension = np.asarray(eq.tendon_tension, dtype=float).copy()
+        disp = np.minimum(self.applied_command_mm,
+                          np.asarray(eq.tendon_displacement, dtype=float) - self.offset_mm)
+        sn = self.arm.sensors if self.arm is not None else None
+        if sn is not None and not sn.exact:
+            r = self.rng
+            tip = tip + r.normal(0.0, sn.tip_noise_mm, 3) if sn.tip_noise_mm else tip
+            if sn.temperature_noise_c:
+                temp = temp + r.normal(0.0, sn.temperature_noise_c, temp.shape)
+            if sn.tension_noise_rel:
+                tension = tension * (1.0 + r.normal(0.0, sn.tension_noise_rel, 3))
+        return {'tip_mm': tip, 'temperature_c': temp, 'tension': tension,
+                'displacement_mm': disp}
+
     # outputs ---------------------------------------------------------------------------------
     @property
     def applied_command_mm(self) -> np.ndarray:
@@ -214,7 +262,8 @@ class Simulator:
 
         What the arm has reached; it lags :attr:`command_mm` only while a solve fails.
         """
-        return np.asarray(self.eq.command, dtype=float).copy()
+        return self._last_solved[0].copy() if np.any(self.offset_mm) else \
+            np.asarray(self.eq.command, dtype=float).copy()
 
     def collides(self, clearance: float) -> bool:
         """Whether the arm is closer than ``clearance`` (mm) to an obstacle of the task."""
@@ -243,6 +292,6 @@ class Simulator:
         pulled = self.command_mm > 1e-9
         if not pulled.any():
             return False
-        short = np.asarray(self.eq.tendon_displacement) < self.command_mm - 1e-6
-        rigid = np.all(self.stiffness >= self.thermal.params.s_rigid - rigid_margin)
+        short = np.asarray(self.eq.tendon_displacement) < self._pulled(self.command_mm) - 1e-6
+        rigid = np.all(self.stiffness >= self.thermal.params.s_rigid * self.scale - rigid_margin)
         return bool(rigid and np.all(short[pulled]))
