@@ -61,6 +61,7 @@ setup(
             'origami-paper = origami_ros.cli.paper:main',
             'origami-reach = origami_ros.cli.reach:main',
             'origami-sweep = origami_ros.cli.sweep:main',
+            'origami-calibrate = origami_ros.cli.calibrate:main',
         ],
     },
 )

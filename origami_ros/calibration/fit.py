@@ -3,7 +3,8 @@
 :func:`fit_arm` minimises, over the parameters of :class:`~origami_ros.calibration.model.
 ArmParams` (``kappa``, ``force_limit``, ``t_glass``, ``s_rigid``, ``s_soft``, ``tau``, the 3N
 ``stiffness_scale`` and the 3 ``tendon_offset_mm``), the weighted residuals of the *fitting*
-windows (``scipy.optimize.least_squares``, trust-region reflective, bounded, with the Jacobian of
+windows (``scipy.optimize.least_squares``, trust-region reflective, bounded, then once more from its
+solution, with the Jacobian of
 :func:`~origami_ros.calibration.model.predict`):
 
 * tip (3 per window): ``(measured mean - predicted) / (sigma_tip / sqrt(n))``;
@@ -168,7 +169,8 @@ def _gauge_basis(ap: ArmParams) -> np.ndarray:
     return Q[:, 1:ap.size]
 
 
-def _identifiability(ap: ArmParams, J_data: np.ndarray) -> dict:
+def _identifiability(ap: ArmParams, J_data: np.ndarray, threshold: float = MIN_SINGULAR
+                     ) -> dict:
     """SVD of the data Jacobian in tolerance units, the gauge removed."""
     tol = _kind_vector(ap, TOLERANCE)
     Q = _gauge_basis(ap)
@@ -176,7 +178,7 @@ def _identifiability(ap: ArmParams, J_data: np.ndarray) -> dict:
     _, s, Vt = np.linalg.svd(A, full_matrices=False)
     bad = []
     for sv, vq in zip(s, Vt):
-        if sv >= MIN_SINGULAR:
+        if sv >= threshold:
             continue
         v = Q @ vq * tol
         v /= np.abs(v).max()
@@ -303,8 +305,23 @@ def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
     def jac(th):
         return residuals_and_jacobian(prob, th)[1]
 
-    sol = least_squares(fun, theta0, jac=jac, bounds=(lo, hi), method='trf', x_scale='jac',
-                        max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    # fail early (one evaluation, reused by the least squares) on data that cannot identify
+    # some direction even at the start; the final check at the solution uses MIN_SINGULAR
+    _, J0, n0, _ = residuals_and_jacobian(prob, theta0)
+    early = _identifiability(ap, J0[:n0], threshold=MIN_SINGULAR / 3.0)
+    if early['unidentifiable'] and not allow_unidentifiable:
+        raise UnidentifiableError(_unidentifiable_message(early['unidentifiable']))
+    # theta is already well scaled (logs, degC, mm): x_scale='jac' was seen to stop early on
+    # the kinks of the active set (stall onsets); a second run from the solution polishes
+    opts = dict(jac=jac, bounds=(lo, hi), method='trf', x_scale=1.0, xtol=1e-10, ftol=1e-10,
+                gtol=1e-10)
+    sol = least_squares(fun, theta0, max_nfev=max_nfev, **opts)
+    nfev = int(sol.nfev)
+    if max_nfev > 5:
+        again = least_squares(fun, sol.x, max_nfev=max(5, max_nfev // 4), **opts)
+        nfev += int(again.nfev)
+        if again.cost < sol.cost:
+            sol = again
     r, J, n_data, nonconv = residuals_and_jacobian(prob, sol.x)
     total_windows = sum(int((~x.heldout).sum()) for x in recs)
     if nonconv > 0.05 * sum(x.n_windows for x in recs):
@@ -329,20 +346,22 @@ def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
     res = FitResult(arm=arm, names=ap.names, values=values, stderr=se,
                     start=ap.natural(theta0), heldout_rmse_mm=h_rmse, noise_floor_mm=h_floor,
                     fit_rmse_mm=f_rmse, fit_noise_floor_mm=f_floor, noise=noise,
-                    identifiability=ident, seconds=time.perf_counter() - t0, nfev=int(sol.nfev),
+                    identifiability=ident, seconds=time.perf_counter() - t0, nfev=nfev,
                     n_windows_fit=total_windows,
                     n_windows_heldout=sum(int(x.heldout.sum()) for x in recs),
                     nonconverged=nonconv, success=bool(sol.status > 0), message=str(sol.message),
                     residuals={'recs': recs, 'preds': preds})
     if ident['unidentifiable'] and not allow_unidentifiable:
-        dirs = '; '.join(f"{d['direction']} (singular value {d['singular_value']:.3g})"
-                         for d in ident['unidentifiable'])
-        raise UnidentifiableError(
-            f'the recordings cannot identify {len(ident["unidentifiable"])} parameter '
-            f'combination(s) to within tolerance (3 sigma): {dirs}. Record the plan of '
-            f'origami-calibrate plan (with tensions), or pass --allow-unidentifiable to hold '
-            f'them at the start file', res)
+        raise UnidentifiableError(_unidentifiable_message(ident['unidentifiable']), res)
     return res
+
+
+def _unidentifiable_message(bad: list[dict]) -> str:
+    dirs = '; '.join(f"{d['direction']} (singular value {d['singular_value']:.3g})"
+                     for d in bad)
+    return (f'the recordings cannot identify {len(bad)} parameter combination(s) to within '
+            f'tolerance (3 sigma): {dirs}. Record the plan of origami-calibrate plan (with '
+            f'tensions), or pass --allow-unidentifiable to hold them at the start file')
 
 
 def plan_identifiability(plan, arm: ArmFile, noise: dict, use_tension: bool = True) -> dict:

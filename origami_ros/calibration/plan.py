@@ -290,7 +290,7 @@ def make_plan(arm: ArmFile, name: str = 'excitation', hot_c: float = 80.0,
             cmds += _sweep([tgt], step_mm)
         if not cmds:
             continue
-        episodes.append(PlanEpisode(label, [float(x) for x in sp], round(float(heat), 2),
+        episodes.append(PlanEpisode(label, [float(x) for x in sp], math.ceil(heat * 100) / 100,
                                     [[round(float(x), 4) for x in c] for c in cmds], held))
     plan = Plan(name=name, n_modules=n, arm=arm.name, episodes=episodes, dwell_s=dwell_s,
                 window_s=window_s, step_mm=step_mm, d_max_mm=float(fm.params.d_max),

@@ -89,7 +89,7 @@ def cmd_record(a) -> int:
             plan = plan.subset(a.episodes)
     except (OSError, ValueError) as e:
         return _err(str(e))
-    from origami_ros.calibration.record import record_plan  # noqa: PLC0415
+    from origami_ros.cli.calibrate_record import record_plan  # noqa: PLC0415
 
     res = record_plan(plan, arm, a.out, time_scale=a.time_scale, timeout=a.timeout,
                       namespace=a.namespace, seed=a.seed)
