@@ -110,6 +110,16 @@ class Recording:
         self.heldout = np.asarray(self.heldout, dtype=bool)
         self.n = np.asarray(self.n, dtype=float)
 
+    def subset(self, keep: np.ndarray) -> Recording:
+        """The same recording with only the windows ``keep`` (bool mask); temperatures kept."""
+        keep = np.asarray(keep, dtype=bool)
+        w = {k: getattr(self, k)[keep] for k in ('t', 'episode', 'heldout', 'command', 'tip',
+                                                 'tension', 'displacement', 'n')}
+        return Recording(name=self.name, n_modules=self.n_modules, ambient=self.ambient,
+                         setpoint_t=self.setpoint_t, setpoint=self.setpoint,
+                         temp_t=self.temp_t, temp=self.temp, scatter=self.scatter,
+                         has_tension=self.has_tension, meta=self.meta, **w)
+
     @property
     def n_windows(self) -> int:
         """Number of measurement windows."""

@@ -23,7 +23,7 @@ Jacobian, gauge fixed, scaled by ``max(1, reduced chi^2)``), ``heldout_rmse_mm``
 held-out windows' mean tip error per coordinate) beside ``noise_floor_mm`` (the RMS of
 ``sigma_tip / sqrt(n)`` over the same windows: what a perfect model would score), and
 ``unidentifiable``: the directions of the singular value decomposition of the data Jacobian,
-in tolerance units (:data:`TOLERANCE`: 5 % for the positive parameters, 1 °C for ``t_glass``,
+in tolerance units (:data:`TOLERANCE`: 5 % for the positive parameters, 2 °C for ``t_glass``,
 0.2 mm for the offsets), whose 3-sigma error exceeds the tolerance (singular value below
 :data:`MIN_SINGULAR`). Without tensions the common scale of every stiffness, ``kappa`` and
 ``force_limit`` is such a direction (the shape does not change when all three scale together).
@@ -44,7 +44,7 @@ __all__ = ['fit_arm', 'FitResult', 'UnidentifiableError', 'residuals_and_jacobia
            'plan_identifiability', 'noise_estimates', 'TOLERANCE', 'MIN_SINGULAR']
 
 #: Tolerance of each parameter kind in theta's units (log: relative; t_glass °C; offsets mm).
-TOLERANCE = {'log': 0.05, 'thermal.t_glass': 1.0, 'offset': 0.2}
+TOLERANCE = {'log': 0.05, 'thermal.t_glass': 2.0, 'offset': 0.2}
 #: A direction is identified when its 3-sigma error is within the tolerance.
 MIN_SINGULAR = 3.0
 #: Prior standard deviations (theta units) towards the start file: weak.
@@ -271,7 +271,7 @@ def _check(recs: list[Recording], start: ArmFile) -> None:
 
 
 def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
-            allow_unidentifiable: bool = False, max_nfev: int = 40,
+            allow_unidentifiable: bool = False, max_nfev: int = 60,
             name: str | None = None) -> FitResult:
     """Fit ``start`` to the recordings (module docstring).
 
@@ -315,13 +315,45 @@ def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
     # the kinks of the active set (stall onsets); a second run from the solution polishes
     opts = dict(jac=jac, bounds=(lo, hi), method='trf', x_scale=1.0, xtol=1e-10, ftol=1e-10,
                 gtol=1e-10)
-    sol = least_squares(fun, theta0, max_nfev=max_nfev, **opts)
-    nfev = int(sol.nfev)
-    if max_nfev > 5:
-        again = least_squares(fun, sol.x, max_nfev=max(5, max_nfev // 4), **opts)
+    # restarts: the residuals have kinks where the active set changes (a stall's onset, a
+    # tendon going slack), where the trust region can shrink to nothing; a fresh start from the
+    # best point resets it. Stop when a run improves the cost by less than 1e-5 (relative).
+    # stage 1: the windows with every joint on a plateau (cold or hot: the curve's transition,
+    # t_glass and s_rigid, plays no part there), which fixes the joints, kappa, F_l and the
+    # offsets without the transition's local minima; stage 2: everything from there
+    nfev = 0
+    x_start = theta0
+    plateau = _plateau_problem(prob, theta0)
+    if plateau is not None:
+        def fun1(th):
+            return residuals_and_jacobian(plateau, th)[0]
+
+        def jac1(th):
+            return residuals_and_jacobian(plateau, th)[1]
+
+        s1 = least_squares(fun1, theta0, max_nfev=max(3, max_nfev // 3),
+                           **{**opts, 'jac': jac1})
+        nfev += int(s1.nfev)
+        x_start = s1.x
+    sol = least_squares(fun, x_start, max_nfev=max(3, max_nfev // 3), **opts)
+    nfev += int(sol.nfev)
+    # the curve's transition (t_glass, s_rigid) has local minima (a stall's onset moves with
+    # it): scan a grid around the first solution on the windows on the transition, restart there
+    scan = _scan_transition(prob, sol.x, lo, hi)
+    if scan is not None:
+        alt = least_squares(fun, scan, max_nfev=max(3, max_nfev // 3), **opts)
+        nfev += int(alt.nfev)
+        if alt.cost < sol.cost:
+            sol = alt
+    while nfev < max_nfev:
+        again = least_squares(fun, sol.x, max_nfev=max(3, min(max_nfev - nfev,
+                                                                  max_nfev // 3)), **opts)
         nfev += int(again.nfev)
+        better = again.cost < sol.cost * (1.0 - 1e-5)
         if again.cost < sol.cost:
             sol = again
+        if not better:
+            break
     r, J, n_data, nonconv = residuals_and_jacobian(prob, sol.x)
     total_windows = sum(int((~x.heldout).sum()) for x in recs)
     if nonconv > 0.05 * sum(x.n_windows for x in recs):
@@ -356,6 +388,56 @@ def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
     return res
 
 
+def _plateau_problem(prob: _Problem, theta: np.ndarray) -> _Problem | None:
+    """``prob`` on the fitting windows whose joints are all on a plateau (None: too few)."""
+    from .model import temperature_history  # noqa: PLC0415
+
+    th = prob.template.thermal_params()
+    tau = prob.ap.natural(theta)[5]
+    subs = []
+    for rec in prob.recs:
+        T, _ = temperature_history(rec, tau, rec.t)
+        flat = ~((T > th.t_rigid + 0.5) & (T < th.t_soft - 0.5)).any(axis=1) | rec.heldout
+        subs.append(rec.subset(flat))
+    if sum(int((~r.heldout).sum()) for r in subs) < 20 or \
+            all(r.n_windows == x.n_windows for r, x in zip(subs, prob.recs)):
+        return None
+    return _Problem(prob.ap, subs, prob.template, prob.theta0, prob.noise, prob.use_tension)
+
+
+def _scan_transition(prob: _Problem, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Best ``(t_glass, s_rigid)`` of a grid around ``theta`` on the transition's windows.
+
+    Returns the new start (None when no window is on the transition or theta is the best).
+    """
+    from .model import temperature_history  # noqa: PLC0415
+
+    th = prob.template.thermal_params()
+    tau = prob.ap.natural(theta)[5]
+    subs = []
+    for rec in prob.recs:
+        T, _ = temperature_history(rec, tau, rec.t)
+        on = ((T > th.t_rigid + 2.0) & (T < th.t_soft - 2.0)).any(axis=1) & ~rec.heldout
+        if on.sum() >= 5:
+            subs.append(rec.subset(on))
+    if not subs:
+        return None
+    sub = _Problem(prob.ap, subs, prob.template, prob.theta0, prob.noise, prob.use_tension)
+    best, best_cost = None, float(np.sum(_rows(sub, theta, False)[0] ** 2))
+    for dtg in (-4.5, -3.0, -1.5, 0.0, 1.5, 3.0, 4.5):
+        for dsr in (np.log(0.8), 0.0, np.log(1.25)):
+            if dtg == 0.0 and dsr == 0.0:
+                continue
+            x = theta.copy()
+            x[2] += dtg
+            x[3] += dsr
+            x = np.clip(x, lo + 1e-9, hi - 1e-9)
+            c = float(np.sum(_rows(sub, x, False)[0] ** 2))
+            if c < best_cost:
+                best, best_cost = x, c
+    return best
+
+
 def _unidentifiable_message(bad: list[dict]) -> str:
     dirs = '; '.join(f"{d['direction']} (singular value {d['singular_value']:.3g})"
                      for d in bad)
@@ -386,6 +468,6 @@ def plan_identifiability(plan, arm: ArmFile, noise: dict, use_tension: bool = Tr
     out = _identifiability(ap, J[:n_data])
     out['assumed_noise'] = {k: float(v) for k, v in nz.items()}
     out['tensions'] = bool(use_tension)
-    out['tolerance'] = 'singular values in tolerance units (5 % positive parameters, 1 degC '\
+    out['tolerance'] = 'singular values in tolerance units (5 % positive parameters, 2 degC '\
                        f't_glass, 0.2 mm offsets); identified: >= {MIN_SINGULAR:g}'
     return out

@@ -26,10 +26,12 @@ def plans_library(plans: list[ReachPlan], task: str) -> GoalLibrary:
 
 
 def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=None,
-              seed: int = 0) -> ReachCore:
-    core = ReachCore(spec, len(plans), randomisation=randomisation, seed=seed)
+              seed: int = 0, true_arms: dict | None = None, model=None) -> ReachCore:
+    core = ReachCore(spec, len(plans), randomisation=randomisation, seed=seed, model=model)
     core.set_stiffness(np.array([p.stiffness for p in plans]))
     core.reset()
+    if true_arms is not None:
+        core.use_true_arms(**true_arms)
     core.goal[:] = np.array([p.goal_mm for p in plans])
     if hint:
         lib = plans_library(plans, spec.name)
@@ -103,7 +105,8 @@ def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int,
 
 
 def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
-               seed: int = 0, guard=None, arrive_steps: int = 0) -> dict:
+               seed: int = 0, guard=None, arrive_steps: int = 0,
+               true_arms: dict | None = None, model=None) -> dict:
     """The deterministic any-goal policy on every plan's goal and design (closed loop).
 
     Args:
@@ -117,6 +120,10 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
             (shield and corrector), or None: the policy alone.
         arrive_steps: end an arm's episode once its tip was within ``success_mm`` after this
             many consecutive steps (0: always ``max_steps``, the environment's episode).
+        true_arms: the arms as they really are, per plan (``ReachCore.use_true_arms``: a true
+            arm file run by a controller of another, :mod:`origami_ros.calibration.control`);
+            replaces ``randomisation``.
+        model: the controller's model (default the nominal).
 
     Returns:
         ``final_tip`` (B, 3) mm, ``final_distance_mm`` (B,), ``collided`` (B,), ``success`` (B,),
@@ -126,7 +133,8 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
         :class:`~origami_ros.envs.core.ReachCore` the arms ran in (their true arms:
         :meth:`~origami_ros.envs.core.ReachCore.solve_true`).
     """
-    core = _core_for(plans, spec, hint=True, randomisation=randomisation, seed=seed)
+    core = _core_for(plans, spec, hint=True, randomisation=randomisation, seed=seed,
+                     true_arms=true_arms, model=model)
     act = guarded(core, lambda t: policy.act(core.observation()), guard)
     return _run(core, spec, act, spec.max_steps, arrive_steps)
 

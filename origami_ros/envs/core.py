@@ -66,6 +66,21 @@ class ReachCore:
         self.force_limit = np.full(self.B, p.force_limit)
         self.kappa = np.full(self.B, p.kappa)
         self.tendon_offset = np.zeros((self.B, 3))
+        self.fixed_arms = False      # use_true_arms: given true arms, kept over resets
+
+    def use_true_arms(self, stiffness, force_limit, kappa, tendon_offset) -> None:
+        """Run every arm as given from now on (kept over resets; replaces any randomisation).
+
+        The arrays of :func:`origami_ros.calibration.control.true_arm_arrays`: a true arm file
+        run by a controller whose model is another arm file. Shapes (B, 3N), (B,), (B,), (B, 3).
+        """
+        self.physics = perturbed_arm_model(self.model)
+        self.true_stiffness[:] = np.clip(np.asarray(stiffness, dtype=np.float64),
+                                         self.physics.params.s_min, self.physics.params.s_max)
+        self.force_limit[:] = force_limit
+        self.kappa[:] = kappa
+        self.tendon_offset[:] = tendon_offset
+        self.fixed_arms = True
 
     # -------------------------------------------------------------- helpers
     def set_stiffness(self, S, idx=None) -> None:
@@ -133,6 +148,8 @@ class ReachCore:
 
     def _draw_errors(self, idx: np.ndarray) -> None:
         """The true arm of the episodes starting now on arms ``idx`` (nominal if not random)."""
+        if self.fixed_arms:
+            return
         if self.randomisation is None:
             self.true_stiffness[idx] = self.stiffness[idx]
             return
@@ -160,7 +177,7 @@ class ReachCore:
         design. ``arms``: indices of the b arms (default all B); ``start``: warm start.
         """
         sel = slice(None) if arms is None else np.asarray(arms)
-        if self.randomisation is None:
+        if self.randomisation is None and not self.fixed_arms:
             return self.model.solve_batch(D, self.stiffness[sel], start=start)
         d_true = np.clip(D + self.tendon_offset[sel], 0.0, self.task.d_max_mm)
         return self.physics.solve_batch(d_true, self.true_stiffness[sel], start=start,
