@@ -6,6 +6,11 @@ policy_node:
     default_value: ""
     description: "Checkpoint directory (policy.zip, vecnormalize.pkl, design.json, config.yaml). Empty: the shipped checkpoints/one_obstacle/coopt."
     read_only: true
+  arm_config:
+    type: string
+    default_value: ""
+    description: "Arm file (docs/calibration.md) the planner and the command guard use as their model (its kappa and force limit); empty: the nominal model. Start-up only."
+    read_only: true
   n_modules:
     type: int
     default_value: 5

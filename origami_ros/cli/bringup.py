@@ -423,7 +423,8 @@ class _Interrupt:
 
 
 def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
-              timeout: float | None = None, emit=None, log=None, namespace: str = '') -> dict:
+              timeout: float | None = None, emit=None, log=None, namespace: str = '',
+              extra: dict | None = None) -> dict:
     """The any-goal flow for each goal in turn (module docstring); returns the summary.
 
     Args:
@@ -474,6 +475,8 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     params['episode_recorder'].update(output_dir=out, auto_start=False, file_prefix='goal',
                                       topics=topics + [t for t in ANY_GOAL_TOPICS
                                                        if t not in topics])
+    for k, v in (extra or {}).items():
+        params.setdefault(k, {}).update(v)
     why = check_cross_node(params, float(task.action_max_mm))
     if why:
         return {'exit_code': 2, 'error': why}
@@ -627,15 +630,32 @@ def build_parser() -> PointParser:
                        'in turn with the any-goal checkpoint')
     ap.add_argument('--goal-timeout', type=float, default=120.0,
                     help='seconds per goal with --goals (default 120)')
+    ap.add_argument('--arm-config', default='',
+                    help='arm file the simulated arm runs (docs/calibration.md); also the '
+                         'controller\'s model unless --controller-arm-config')
+    ap.add_argument('--controller-arm-config', default='',
+                    help='arm file the policy node\'s planner and command guard use as their '
+                         'model (kappa, force limit)')
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command (console script ``origami-bringup``); returns the exit status."""
     args = build_parser().parse_args(argv)
+    extra: dict = {}
+    for flag, path in (('--arm-config', args.arm_config),
+                       ('--controller-arm-config', args.controller_arm_config)):
+        if path and not Path(path).expanduser().is_file():
+            print(f'origami-bringup: {flag} {path} does not exist', file=sys.stderr)
+            return 2
+    if args.arm_config:
+        extra['sim_node'] = {'arm_config': str(Path(args.arm_config).expanduser().resolve())}
+    ctrl = args.controller_arm_config or args.arm_config
+    if ctrl:
+        extra['policy_node'] = {'arm_config': str(Path(ctrl).expanduser().resolve())}
     if args.goals is not None:
         res = run_goals(args.goals, args.checkpoint, args.out, args.goal_timeout,
-                        namespace=args.namespace)
+                        namespace=args.namespace, extra=extra)
         if res.get('exit_code') == 130:
             # interrupted: the summary is printed; a planner still running finishes within its
             # time limit while Python exits, and a second Ctrl-C then must not interrupt that
@@ -645,9 +665,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f'origami-bringup: {res["error"]}', file=sys.stderr)
         print(json.dumps({'summary': res}), flush=True)
         return int(res.get('exit_code', 1))
-    extra = {}
     if args.policy_rate is not None:
-        extra['policy_node'] = {'rate_hz': float(args.policy_rate)}
+        extra.setdefault('policy_node', {})['rate_hz'] = float(args.policy_rate)
     res = run(args.checkpoint, args.out, args.timeout, extra, namespace=args.namespace,
               live_port=args.port if args.live else None)
     code = int(res.get('exit_code', 1))

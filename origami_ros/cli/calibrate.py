@@ -146,7 +146,9 @@ def cmd_fit(a) -> int:
         res = fit_arm(recs, start, use_tension=not a.no_tension,
                       allow_unidentifiable=a.allow_unidentifiable, name=a.name)
     except UnidentifiableError as e:
-        print(json.dumps({**e.result.summary(), 'error': str(e)}) if a.json else str(e))
+        if a.json:
+            base = e.result.summary() if e.result is not None else {'ok': False}
+            print(json.dumps({**base, 'error': str(e)}))
         print(f'origami-calibrate: {e}', file=sys.stderr)
         return 3
     except (OSError, ValueError) as e:

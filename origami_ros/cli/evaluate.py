@@ -78,11 +78,19 @@ def main(argv: list[str] | None = None) -> int:
                     help='--robustness, any-goal checkpoints with the guard: for every miss at '
                          'this level (repeatable, e.g. "±0.05 abs"), what any command does on '
                          'the true arm: out of reach / only near a wall / controller')
+    ap.add_argument('--arm-config', default='',
+                    help='arm file of the arm that runs (docs/calibration.md); also the '
+                         'controller\'s model unless --controller-arm-config')
+    ap.add_argument('--controller-arm-config', default='',
+                    help='arm file the guard and the policy\'s design use as their model')
     args = ap.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         ap.error('--episodes must be >= 1')
     if args.arm_draws < 1:
         ap.error('--arm-draws must be >= 1')
+    if args.robustness and (args.arm_config or args.controller_arm_config):
+        ap.error('--arm-config is not used by --robustness (its levels draw the arms); see '
+                 'tools/calibration_eval.py')
     if args.robustness:
         return _robustness(args)
     if len(args.checkpoint) != 1:
@@ -94,10 +102,28 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f'origami-eval: {e}', file=sys.stderr)
         return 2
+    from origami_ros.calibration.cli_arms import resolve_arms  # noqa: PLC0415
+    try:
+        arms = resolve_arms(args.arm_config, args.controller_arm_config)
+    except (OSError, ValueError) as e:
+        print(f'origami-eval: {e}', file=sys.stderr)
+        return 2
     guard = None
+    spec = load_task(policy.task, n_modules=policy.n_modules)
     if not args.no_guard:
-        spec = load_task(policy.task, n_modules=policy.n_modules)
-        guard = guard_for_task(spec, *load_guard_settings())
+        guard = guard_for_task(spec, *load_guard_settings(),
+                               model=arms.model if arms else None)
+    if arms is not None:
+        from origami_ros.evaluation.rollout import evaluate_batch  # noqa: PLC0415
+        r = evaluate_batch(policy.act, spec, policy.stiffness, 1, guard=guard,
+                           true_arms=arms.arrays(policy.stiffness[None]), model=arms.model)
+        print(json.dumps({'checkpoint': str(args.checkpoint), 'task': policy.task,
+                          'arm': arms.true.name, 'controller_arm': arms.controller.name,
+                          'success': bool(r['success'][0]),
+                          'final_distance_mm': float(r['final_distance_mm'][0]),
+                          'collided': bool(r['collided'][0]), 'steps': int(r['steps'][0]),
+                          'guard': guard.settings() if guard is not None else None}, indent=2))
+        return 0
     eps = [run_episode(policy, guard=guard) for _ in range(args.episodes)]
     s = eps[0].summary()
     s['guard'] = guard.settings() if guard is not None else None

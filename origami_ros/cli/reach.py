@@ -82,6 +82,11 @@ def build_parser() -> PointParser:
     ap.add_argument('--full-episode', action='store_true',
                     help=f'run all max_steps steps instead of ending on arrival (tip within '
                          f'success_mm for {ARRIVAL_HOLD_STEPS} consecutive steps)')
+    ap.add_argument('--arm-config', default='',
+                    help='arm file of the arm that runs (docs/calibration.md); also the '
+                         'controller\'s model unless --controller-arm-config (default nominal)')
+    ap.add_argument('--controller-arm-config', default='',
+                    help='arm file the planner, guard and policy use as their model')
     return ap
 
 
@@ -95,6 +100,11 @@ def main(argv=None) -> int:
 
     if not (np.isfinite(args.time_limit) and args.time_limit > 0):
         return bad(f'--time-limit must be a positive number of seconds, got {args.time_limit}')
+    from origami_ros.calibration.cli_arms import resolve_arms  # noqa: PLC0415
+    try:
+        arms = resolve_arms(args.arm_config, args.controller_arm_config)
+    except (OSError, ValueError) as e:
+        return bad(str(e))
     # lazy: the task tables, the planner and torch only after the command line was accepted
     from origami_ros.design.goal_rules import check_run_time_goal  # noqa: PLC0415
     from origami_ros.envs.tasks import load_task, task_names  # noqa: PLC0415
@@ -126,7 +136,8 @@ def main(argv=None) -> int:
     from origami_ros.design.rollout import run_policy  # noqa: PLC0415
     from origami_ros.guard.command_guard import guard_for_task  # noqa: PLC0415
     from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
-    plan = plan_reach(goal, spec, seed=args.seed, time_limit_s=args.time_limit)
+    plan = plan_reach(goal, spec, seed=args.seed, time_limit_s=args.time_limit,
+                      model=arms.model if arms else None)
     out = {'goal_mm': goal.tolist(), 'task': args.task, 'feasible': bool(plan.feasible),
            **verdict.fields(),
            'stiffness': [round(float(s), 6) for s in plan.stiffness],
@@ -141,10 +152,15 @@ def main(argv=None) -> int:
                                f'({plan.final_distance_mm:.2f} mm away)'})
         print(json.dumps(out) if args.json else json.dumps(out, indent=2))
         return 1
-    guard = None if args.no_guard else guard_for_task(spec, *load_guard_settings())
+    guard = None if args.no_guard else guard_for_task(spec, *load_guard_settings(),
+                                                      model=arms.model if arms else None)
     out['guard'] = guard.settings() if guard is not None else None
+    if arms:
+        out['arm'], out['controller_arm'] = arms.true.name, arms.controller.name
     r = run_policy(policy, [plan], spec, guard=guard,
-                   arrive_steps=0 if args.full_episode else ARRIVAL_HOLD_STEPS)
+                   arrive_steps=0 if args.full_episode else ARRIVAL_HOLD_STEPS,
+                   true_arms=arms.arrays([plan.stiffness]) if arms else None,
+                   model=arms.model if arms else None)
     steps = int(r['steps'][0])
     cmds = r['commands'][0, 1:steps + 1]
     collided = bool(r['collided'][0])

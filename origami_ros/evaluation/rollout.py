@@ -92,7 +92,7 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
 
 def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
                    randomisation: Randomisation | None = None, seed: int = 0,
-                   guard=None) -> dict:
+                   guard=None, true_arms: dict | None = None, model=None) -> dict:
     """Deterministic closed-loop episodes of one design, all arms stepped together.
 
     With ``randomisation`` each episode runs on its own drawn arm (seeded by ``seed``); the
@@ -108,15 +108,20 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
         seed: seed of the randomisation draws.
         guard: a :class:`~origami_ros.guard.command_guard.CommandGuard` every proposed command goes
             through (shield and corrector, on the nominal design), or None: the policy alone.
+        true_arms: the arms as they really are (``ReachCore.use_true_arms``; a true arm file
+            under a controller of another, :mod:`origami_ros.calibration.control`).
+        model: the controller's model (default the nominal).
 
     Returns:
         Arrays over episodes: ``success`` (B,) bool, ``final_distance_mm`` (B,),
         ``collided`` (B,) bool, ``steps`` (B,) int.
     """
     B = int(episodes)
-    core = ReachCore(spec, B, randomisation=randomisation, seed=seed)
+    core = ReachCore(spec, B, randomisation=randomisation, seed=seed, model=model)
     core.set_stiffness(np.tile(np.asarray(stiffness, dtype=np.float64), (B, 1)))
     core.reset()
+    if true_arms is not None:
+        core.use_true_arms(**true_arms)
     done = np.zeros(B, dtype=bool)
     collided = np.zeros(B, dtype=bool)
     final = np.full(B, np.nan)

@@ -251,7 +251,8 @@ class PolicyNode(OrigamiNode):
         self.pub_target = self.create_publisher(Float64MultiArray, 'target_stiffness',
                                                 QOS_DEFAULT)
         self.pub_goal_status = self.create_publisher(String, 'goal_status', QOS_STATUS)
-        self._plan_model = ForwardModel(n_modules=self.n)    # used by the planner thread only
+        # used by the planner thread only; the controller's arm file (arm_config) if given
+        self._plan_model = self._arm_model() or ForwardModel(n_modules=self.n)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='planner')
         self._plans: dict = {}
 
@@ -535,6 +536,21 @@ class PolicyNode(OrigamiNode):
         return response
 
     # the step ---------------------------------------------------------------------------
+    def _arm_model(self):
+        """The controller's model from ``arm_config`` (its kappa, force limit), or None."""
+        if not self.params.arm_config:
+            return None
+        from origami_ros.calibration.arm_file import load_arm  # noqa: PLC0415
+        from origami_ros.calibration.control import controller_model  # noqa: PLC0415
+        try:
+            arm = load_arm(self.params.arm_config)
+        except (OSError, ValueError) as e:
+            raise StartupError(f'policy_node: {e}') from None
+        if arm.n_modules != self.n:
+            raise StartupError(f'policy_node: arm file {arm.name!r} has {arm.n_modules} '
+                               f'modules, the node {self.n}')
+        return controller_model(arm)
+
     def _start_guard(self) -> None:
         """Build the command guard (parameter ``command_guard``) in a thread, after start-up.
 
@@ -548,6 +564,7 @@ class PolicyNode(OrigamiNode):
             return
         n, obstacles = self.n, self.task.obstacles
         step, d_max = self._step_limit_mm(), self._d_max_mm()
+        arm_model = self._arm_model()
 
         def build():
             t0 = time.perf_counter()
@@ -556,7 +573,7 @@ class PolicyNode(OrigamiNode):
             from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
             shield, corrector = load_guard_settings()
             guard = CommandGuard(obstacles, n, shield=shield, corrector=corrector,
-                                 step_limit_mm=step, d_max_mm=d_max)
+                                 step_limit_mm=step, d_max_mm=d_max, model=arm_model)
             S = np.full(3 * n, 1.0)
             eq = guard.model.solve(np.zeros(3), S)
             guard.filter_one(np.zeros(3), np.array([1.0, 0.0, 0.0]), eq.chords,

@@ -197,7 +197,8 @@ def _true_arm(seed: int) -> ArmFile:
     return replace(draw_arm(np.random.default_rng(seed), name=f'true-{seed}'), sensors=NOISE)
 
 
-def test_fit_recovers_a_random_arm(plan, nominal):
+def test_fit_recovers_a_random_arm(nominal):
+    plan = make_plan(nominal)       # the default plan (5 mm steps): what a lab records
     true = _true_arm(21)
     rec = simulate_recording(plan, true, seed=5)
     res = fit_arm([rec], nominal)

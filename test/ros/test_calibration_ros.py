@@ -1,0 +1,81 @@
+"""``origami-calibrate record`` through the real ROS graph (sim_node + episode_recorder + the
+plan runner, one process), read back and checked against the arm file the simulator ran, then
+``origami-calibrate fit`` on it (too short a plan: it must refuse, naming what it cannot fix).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from origami_ros.calibration.arm_file import ArmFile, load_arm
+from origami_ros.calibration.mcap_io import REQUIRED_TOPICS, read_recording_dir
+from origami_ros.calibration.model import ArmParams, predict
+from origami_ros.calibration.plan import Plan, PlanEpisode
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _short_plan() -> Plan:
+    n3 = 15
+    cold = [25.0] * n3
+    hot = [25.0] * n3
+    hot[0:3] = [80.0] * 3
+    up = [[5.0 * i, 0.0, 0.0] for i in (1, 2, 3)] + [[10.0, 0.0, 0.0], [5.0, 0.0, 0.0],
+                                                     [0.0, 0.0, 0.0]]
+    return Plan(name='short', n_modules=5, arm='nominal', episodes=[
+        PlanEpisode('cold', cold, 0.0, [[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+        PlanEpisode('module_1', hot, 27.0, up, heldout=True)])
+
+
+def test_record_through_ros_and_read_back(tmp_path):
+    arm = ArmFile(name='lab', n_modules=5, model={'kappa': 0.55, 'force_limit': 0.16},
+                  stiffness_scale=tuple(np.linspace(0.9, 1.1, 15)),
+                  tendon_offset_mm=(1.5, -0.5, 0.0))
+    arm_path = arm.save(tmp_path / 'lab.yaml')
+    plan_path = _short_plan().save(tmp_path / 'plan.yaml')
+    out = tmp_path / 'rec'
+    env = {**os.environ, 'PYTHONPATH': str(ROOT)}
+    run = subprocess.run(
+        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'record', '--plan', str(plan_path),
+         '--arm-config', str(arm_path), '--out', str(out), '--time-scale', '10',
+         '--timeout', '150'], cwd=ROOT, env=env, capture_output=True, text=True, timeout=220)
+    assert run.returncode == 0, run.stderr[-3000:]
+    res = json.loads(run.stdout.strip().splitlines()[-1])
+    assert res['windows'] == 8 and res['refused_commands'] == 0
+
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out / res['files'][0]]) as r:
+        topics = {c.topic for c in r.connections}
+    assert {f'/{t}' for t in REQUIRED_TOPICS} <= topics
+    assert {'/tendon_command', '/vsj_stiffness', '/collision'} <= topics   # the recorder's own
+
+    recs = read_recording_dir(out, 5, 25.0)
+    rec = recs[0]
+    assert rec.n_windows == 8 and rec.heldout.sum() == 6 and rec.meta['skipped_windows'] == 0
+    assert np.allclose(rec.command[:2], [[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    # the simulator ran the arm file: its own model predicts the recording (the joints sit on
+    # the plateaus, where timing does not matter), the nominal file does not
+    nominal = load_arm()
+    ap = ArmParams(5)
+    mine = predict(ap, ap.theta(arm), rec, nominal, jacobian=False)
+    nom = predict(ap, ap.theta(nominal), rec, nominal, jacobian=False)
+    assert np.abs(mine.tip - rec.tip).max() < 0.05
+    assert np.abs(mine.tension - rec.tension).max() < 1e-3
+    assert np.abs(nom.tip - rec.tip).max() > 0.5
+    # the cold pull stalls at the arm file's force limit, not the nominal one
+    assert rec.tension[0, 0] == pytest.approx(0.16, rel=1e-3)
+
+    fit = subprocess.run(
+        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'fit', str(out), '--out',
+         str(tmp_path / 'fitted.yaml'), '--json'], cwd=ROOT, env=env, capture_output=True,
+        text=True, timeout=200)
+    assert fit.returncode == 3, fit.stderr[-2000:]
+    rep = json.loads(fit.stdout.strip().splitlines()[-1])
+    assert rep['error'] and 'stiffness_scale' in rep['error']
+    assert not (tmp_path / 'fitted.yaml').exists()
