@@ -217,7 +217,7 @@ def _limit(arm: ArmFile, fm, S: np.ndarray, direction: np.ndarray, amp: float, s
 
 
 def make_plan(arm: ArmFile, name: str = 'excitation', hot_c: float = 80.0,
-              warm_c: tuple[float, ...] = (64.0, 66.0, 68.0), amplitude_mm: float = 45.0,
+              warm_c: tuple[float, ...] = (62.0, 64.0, 66.0, 68.0), amplitude_mm: float = 45.0,
               settle_c: float = 0.25, dwell_s: float = 0.4, window_s: float = 0.3,
               step_mm: float = 5.0, task: str = '', min_tip_z_mm: float = 60.0,
               clearance_mm: float = 3.0, seed: int = 0) -> Plan:

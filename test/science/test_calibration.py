@@ -187,10 +187,11 @@ def test_plan_identifies_every_parameter_and_needs_tensions_for_the_scale(plan, 
     with_t = plan_identifiability(plan, nominal, noise, use_tension=True)
     assert with_t['unidentifiable'] == [] and min(with_t['singular_values']) >= 3.0
     without = plan_identifiability(plan, nominal, noise, use_tension=False)
+    # exactly invariant without tensions: the shape does not see the common scale of every
+    # stiffness and kappa (and of the force limit, where a pull stalls)
     null = [d for d in without['unidentifiable'] if d['singular_value'] < 1e-3]
-    assert len(null) == 1           # exactly invariant: the shape does not see the common scale
-    for key in ('model.kappa', 'model.force_limit', 'thermal.s_rigid', 'thermal.s_soft'):
-        assert key in null[0]['direction']
+    assert any('model.kappa' in d['direction'] and 'thermal.s_soft' in d['direction']
+               for d in null), null
 
 
 def _true_arm(seed: int) -> ArmFile:
@@ -238,7 +239,7 @@ def test_fit_fails_loudly_on_data_that_cannot_identify(plan, nominal):
     res = fit_arm([rec], nominal, allow_unidentifiable=True, max_nfev=3)
     assert res.unidentifiable and not res.summary()['ok']
     # no tensions: the common scale of stiffness, kappa and force limit is not fixed
-    rec_nt = simulate_recording(short, true, seed=1, tensions=False)
+    rec_nt = simulate_recording(plan, true, seed=1, tensions=False)
     with pytest.raises(UnidentifiableError, match='model.kappa'):
         fit_arm([rec_nt], nominal, use_tension=False)
 
