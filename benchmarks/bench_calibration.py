@@ -1,5 +1,6 @@
-"""Fit time and accuracy for one recording of the default excitation plan (issue 21 target:
-under 5 minutes on this machine).
+"""Fit time and accuracy for one recording of the default excitation plan.
+
+Issue 21's target: under 5 minutes on this machine.
 
     .venv/bin/python benchmarks/bench_calibration.py --seeds 0 1 --out docs/calibration/bench.json
 

@@ -1,5 +1,7 @@
-"""Issue 21 item 5: any-goal success on true arms far from nominal, with the controller's arm
-file nominal, fitted (calibrated from a synthetic recording of that arm) or exact (the true file).
+"""Any-goal success on true arms far from nominal: nominal, fitted or exact controller file.
+
+Issue 21 item 5. The controller's arm file is the nominal one, the fitted one (calibrated from a
+synthetic recording of that arm) or the exact one (the true file).
 
     .venv/bin/python tools/calibration_eval.py --task two_obstacles --goals 24 \
         --arm-seeds 0 1 2 --out docs/calibration/eval_two_obstacles.json
@@ -36,8 +38,9 @@ from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.design.planner import plan_reach
 from origami_ros.design.rollout import run_policy
 from origami_ros.envs.tasks import load_task
-from origami_ros.paths import default_checkpoint
-from origami_ros.safety_shield import guard_for_task, load_guard_settings
+from origami_ros.guard.command_guard import guard_for_task
+from origami_ros.guard.settings import load_guard_settings
+from origami_ros.locate import default_checkpoint
 
 NOISE = SensorNoise(tip_noise_mm=0.5, temperature_noise_c=0.5, tension_noise_rel=0.02)
 

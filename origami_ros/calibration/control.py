@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from origami_ros.thermal import stiffness_from_temperature, temperature_for_stiffness
+from origami_ros.sim.thermal import stiffness_from_temperature, temperature_for_stiffness
 
 from .arm_file import ArmFile
 
@@ -28,8 +28,11 @@ __all__ = ['controller_model', 'heater_temperatures', 'true_stiffness', 'true_ar
 
 
 def controller_model(arm: ArmFile):
-    """The forward model a controller plans and guards on: the arm file's physics parameters
-    with the nominal design range (designs are asked of the scheduler within it)."""
+    """The forward model a controller plans and guards on.
+
+    The arm file's physics parameters with the nominal design range (designs are asked of the
+    scheduler within it).
+    """
     from origami_ros.model import ForwardModel  # noqa: PLC0415
 
     return ForwardModel(n_modules=arm.n_modules, params=arm.nominal_model_params())

@@ -92,7 +92,8 @@ class Recording:
     def __post_init__(self) -> None:
         n3 = 3 * self.n_modules
         W = len(self.t)
-        for key, shape in (('setpoint', (len(self.setpoint_t), n3)), ('temp', (len(self.temp_t), n3)),
+        for key, shape in (('setpoint', (len(self.setpoint_t), n3)),
+                           ('temp', (len(self.temp_t), n3)),
                            ('command', (W, 3)), ('tip', (W, 3)), ('tension', (W, 3)),
                            ('displacement', (W, 3))):
             arr = np.asarray(getattr(self, key), dtype=float).reshape(shape)

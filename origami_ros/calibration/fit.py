@@ -3,9 +3,9 @@
 :func:`fit_arm` minimises, over the parameters of :class:`~origami_ros.calibration.model.
 ArmParams` (``kappa``, ``force_limit``, ``t_glass``, ``s_rigid``, ``s_soft``, ``tau``, the 3N
 ``stiffness_scale`` and the 3 ``tendon_offset_mm``), the weighted residuals of the *fitting*
-windows (``scipy.optimize.least_squares``, trust-region reflective, bounded, then once more from its
-solution, with the Jacobian of
-:func:`~origami_ros.calibration.model.predict`):
+windows (``scipy.optimize.least_squares``, trust-region reflective, bounded, staged and
+restarted, see :func:`fit_arm`, with the Jacobian of :func:`~origami_ros.calibration.model.
+predict`):
 
 * tip (3 per window): ``(measured mean - predicted) / (sigma_tip / sqrt(n))``;
 * tension (3): the same with ``sigma_rel * |measured| / sqrt(n)`` (plus 2e-4, a slack
@@ -468,6 +468,6 @@ def plan_identifiability(plan, arm: ArmFile, noise: dict, use_tension: bool = Tr
     out = _identifiability(ap, J[:n_data])
     out['assumed_noise'] = {k: float(v) for k, v in nz.items()}
     out['tensions'] = bool(use_tension)
-    out['tolerance'] = 'singular values in tolerance units (5 % positive parameters, 2 degC '\
-                       f't_glass, 0.2 mm offsets); identified: >= {MIN_SINGULAR:g}'
+    out['tolerance'] = ('singular values in tolerance units (5 % positive parameters, 2 degC '
+                        f't_glass, 0.2 mm offsets); identified: >= {MIN_SINGULAR:g}')
     return out

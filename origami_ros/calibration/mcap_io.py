@@ -1,5 +1,6 @@
-"""Reading calibration recordings (``origami-calibrate record``'s directory) into
-:class:`~origami_ros.calibration.data.Recording` objects. No rclpy (``rosbags`` reads MCAP).
+"""Reading calibration recordings into :class:`~origami_ros.calibration.data.Recording`.
+
+The directory ``origami-calibrate record`` writes. No rclpy (``rosbags`` reads MCAP).
 
 A recording directory holds ``recording.yaml`` (plan name, arm, backend, ``time_scale``,
 ``ambient``, the MCAP files in order), ``plan.yaml`` (the plan recorded) and the MCAP files of the

@@ -113,8 +113,9 @@ class ArmParams:
 
 def curve_derivatives(T: np.ndarray, t_rigid: float, t_glass: float, t_soft: float,
                       s_rigid: float, s_soft: float):
-    """The thermoplastic curve (:func:`origami_ros.thermal.stiffness_from_temperature`) and its
-    derivatives.
+    """The thermoplastic curve and its derivatives.
+
+    The curve is :func:`origami_ros.sim.thermal.stiffness_from_temperature`'s.
 
     Returns:
         ``(s, ds/dT, ds/dt_glass, ds/ds_rigid, ds/ds_soft)``, each shaped like ``T``.

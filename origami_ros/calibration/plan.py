@@ -19,10 +19,11 @@ every episode starts and ends released.
   fitted: the held-out check.
 
 Each sweep's amplitude is cut where, on the plan's arm (the arm file given, usually the
-nominal), the tension would pass ``0.85 F_l`` (stalls are planned only in ``cold`` and on the transition), a chord would
-come within 3 mm of ``b_min``, the tip would go below ``min_tip_z_mm`` or the arm would come
-within ``clearance_mm`` of the task's obstacles. The heating wait is the time the first-order lag
-needs to come within ``settle_c`` of every new setpoint (``tau ln(|dT| / settle_c)``).
+nominal), the tension would pass ``0.85 F_l`` (stalls are planned only in ``cold`` and on the
+transition), a chord would come within 3 mm of ``b_min``, the tip would go below
+``min_tip_z_mm`` or the arm would come within ``clearance_mm`` of the task's obstacles. The
+heating wait is the time the first-order lag needs to come within ``settle_c`` of every new
+setpoint (``tau ln(|dT| / settle_c)``).
 :func:`origami_ros.calibration.fit.plan_identifiability` is the proof that the plan identifies
 what it claims.
 """
@@ -229,12 +230,14 @@ def make_plan(arm: ArmFile, name: str = 'excitation', hot_c: float = 80.0,
         warm_c: intermediate levels (on the transition), °C.
         amplitude_mm: largest pull of a sweep before the safety cuts.
         settle_c: the heating wait lasts until every joint is this close to its setpoint.
-        dwell_s, window_s: hold per command and its measured tail, s.
+        dwell_s: hold per command, s.
+        window_s: the measured tail of each hold, s.
         step_mm: largest command change per step (the motors' / sim_node's step limit).
         task: task of ``config/tasks.yaml`` whose obstacles the plan must keep clear of.
         min_tip_z_mm: the tip stays above this height.
         clearance_mm: distance kept from the obstacles (beyond the arm's own clearance).
         seed: seed of the held-out episode's per-joint temperature mix.
+        name: the plan's name.
 
     Raises:
         ValueError: the plan would exceed :data:`MAX_PLAN_S` or a limit.

@@ -1,7 +1,9 @@
-"""A plan run offline on a simulated arm: the :class:`~origami_ros.calibration.data.Recording`
-``sim_node`` + the recorder would give, without ROS (tests, the plan's identifiability proof).
+"""A plan run offline on a simulated arm, as a recording.
 
-The arm is :class:`origami_ros.simulator.Simulator` with the arm file (the same physics and the
+The :class:`~origami_ros.calibration.data.Recording` ``sim_node`` + the recorder would give,
+without ROS (tests, the plan's identifiability proof).
+
+The arm is :class:`origami_ros.sim.simulator.Simulator` with the arm file (the same physics and the
 same sensor model as ``sim_node``): heating is stepped at ``temp_hz`` (one temperature read per
 step), every command is held ``dwell_s`` and read ``round(window_s * sample_hz)`` times at the
 middle of its window (the last ``window_s`` of the dwell; the equilibrium is taken as constant
@@ -11,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from origami_ros.simulator import Simulator
+from origami_ros.sim.simulator import Simulator
 
 from .arm_file import ArmFile
 from .data import CHANNELS, Recording, Scatter

@@ -436,6 +436,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
         emit: ``emit(dict)`` for each goal's result line (default: print JSON).
         log: ``log(text)`` for progress lines (default: stderr).
         namespace: ROS namespace of the nodes.
+        extra: more parameter overrides, ``{node: {name: value}}`` (``--arm-config``).
 
     Returns:
         The summary (``goals``, ``feasible``, ``reached``, ``exit_code``, ...).

@@ -44,9 +44,9 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
     from std_srvs.srv import Trigger  # noqa: PLC0415
 
     from origami_ros.cli.bringup import node_parameters  # noqa: PLC0415
+    from origami_ros.model.warmup import warm  # noqa: PLC0415
     from origami_ros.nodes import node_class  # noqa: PLC0415
     from origami_ros.nodes.common import QOS_DEFAULT, StartupError, param_overrides  # noqa: PLC0415
-    from origami_ros.warmup import warm  # noqa: PLC0415
 
     log = log or (lambda s: print(f'[calibrate] {s}', file=sys.stderr, flush=True))
     if not time_scale >= 1.0:
@@ -67,7 +67,7 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
     rec_p = params['episode_recorder']
     topics = list(rec_p.get('topics') or []) or None
     if topics is None:
-        from origami_ros.param_schema import load_schema  # noqa: PLC0415
+        from origami_ros.node_support.parameter_schema import load_schema  # noqa: PLC0415
         topics = list(load_schema('episode_recorder').defs['topics'].default)
     rec_p.update(output_dir=str(out), auto_start=True, n_modules=n, task='', scene=False,
                  file_prefix='calibration', episode_done_topic='',

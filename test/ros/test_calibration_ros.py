@@ -1,6 +1,8 @@
-"""``origami-calibrate record`` through the real ROS graph (sim_node + episode_recorder + the
-plan runner, one process), read back and checked against the arm file the simulator ran, then
-``origami-calibrate fit`` on it (too short a plan: it must refuse, naming what it cannot fix).
+"""``origami-calibrate record`` through the real ROS graph, read back, then ``fit`` on it.
+
+sim_node + episode_recorder + the plan runner (one process); the recording is checked against
+the arm file the simulator ran; the fit must refuse (too short a plan), naming what it cannot
+fix.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
 
 from origami_ros.calibration.arm_file import ArmFile, load_arm
 from origami_ros.calibration.mcap_io import REQUIRED_TOPICS, read_recording_dir
@@ -49,7 +52,6 @@ def test_record_through_ros_and_read_back(tmp_path):
     res = json.loads(run.stdout.strip().splitlines()[-1])
     assert res['windows'] == 8 and res['refused_commands'] == 0
 
-    from rosbags.highlevel import AnyReader
     with AnyReader([out / res['files'][0]]) as r:
         topics = {c.topic for c in r.connections}
     assert {f'/{t}' for t in REQUIRED_TOPICS} <= topics

@@ -1,5 +1,6 @@
-"""Calibration (issue 21): derivatives, the arm file in the simulator, plans, and the fit on
-synthetic recordings of random arms (noise 0.5 mm tip, 0.5 degC, 2 % tension).
+"""Calibration (issue 21): derivatives, the arm file in the simulator, plans, and the fit.
+
+The fit runs on synthetic recordings of random arms (noise 0.5 mm tip, 0.5 degC, 2 % tension).
 
 The expectations are independent of the fit: the true arm the recording was drawn from, finite
 differences of the forward model, the thermal module's curve, the simulator's own state.
@@ -13,6 +14,7 @@ import pytest
 
 from origami_ros.calibration.arm_file import ArmFile, SensorNoise, load_arm
 from origami_ros.calibration.arms import draw_arm
+from origami_ros.calibration.data import Recording
 from origami_ros.calibration.fit import UnidentifiableError, fit_arm, plan_identifiability
 from origami_ros.calibration.mcap_io import RecordingError, read_recording_dir
 from origami_ros.calibration.model import (
@@ -25,8 +27,9 @@ from origami_ros.calibration.plan import MAX_PLAN_S, Plan, load_plan, make_plan
 from origami_ros.calibration.synthetic import simulate_recording
 from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import equilibrium_jacobian
-from origami_ros.simulator import Simulator
-from origami_ros.thermal import ThermalParams, heater_step, stiffness_from_temperature
+from origami_ros.recording import EpisodeWriter
+from origami_ros.sim.simulator import Simulator
+from origami_ros.sim.thermal import ThermalParams, heater_step, stiffness_from_temperature
 
 NOISE = SensorNoise(tip_noise_mm=0.5, temperature_noise_c=0.5, tension_noise_rel=0.02)
 
@@ -100,7 +103,6 @@ def test_curve_and_temperature_derivatives():
         num = (curve_derivatives(*a)[0] - curve_derivatives(*b)[0]) / (2 * h)
         assert np.allclose(ana, num, atol=1e-6)
     # the lag: closed form between setpoint changes equals the thermal module's exact steps
-    from origami_ros.calibration.data import Recording
     rec = Recording('r', 1, 25.0, np.array([0.0, 3.0, 10.0]),
                     np.array([[25.0] * 3, [80.0, 60.0, 40.0], [30.0] * 3]), np.zeros(0),
                     np.zeros((0, 3)), np.array([1.0]), np.zeros(1), np.zeros(1), np.zeros((1, 3)),
@@ -245,8 +247,6 @@ def test_fit_fails_loudly_on_data_that_cannot_identify(plan, nominal):
 
 
 def test_bad_input_gets_a_clear_error(nominal, plan, tmp_path):
-    from origami_ros.recording import EpisodeWriter
-
     with pytest.raises(ValueError, match='no recordings'):
         fit_arm([], nominal)
     with pytest.raises(RecordingError, match='does not exist'):
