@@ -11,7 +11,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from origami_ros.nodes import NODES, OPTIONAL_NODES  # the one node list (imports no rclpy)
+from origami_ros.nodes import BACKEND_NODES, NODES, OPTIONAL_NODES  # the one node list (imports no rclpy)
 
 package_name = 'origami_ros'
 
@@ -50,7 +50,9 @@ setup(
     entry_points={
         'console_scripts': [
             # ROS 2 nodes (ros2 run origami_ros <name> after colcon build)
-            *(f'{n} = origami_ros.nodes.{n}:main' for n in (*NODES, *OPTIONAL_NODES)),
+            *(f'{n} = origami_ros.nodes.{n}:main' for n in (*NODES, *OPTIONAL_NODES,
+                                                           *BACKEND_NODES)),
+            'origami-jog = origami_ros.cli.jog:main',
             # wheel-only equivalents of ros2 launch / topic echo / bag info
             'origami-bringup = origami_ros.cli.bringup:main',
             'origami-topic-echo = origami_ros.cli.topic_echo:main',

@@ -16,3 +16,17 @@ bringup:
       marker_rate_hz: 0.0      # nobody watches RViz in the demo
     stiffness_scheduler:
       settle_time: 1.0         # with tau 0.1 s: 10 time constants, stiffness error < 1e-4
+  # --backend emulated: the hardware backend on the device emulators (docs/hardware.md). As for
+  # the simulator, demo-speed heaters (tau) and, to match, a 1 s heating watch period. The
+  # emulators are a process on a shared machine, not firmware: longer reply deadlines and
+  # watchdogs than a real bench needs (a loaded CI machine stalls processes for 100 ms and more),
+  # with the board's watchdog at most 100 ms past the silence that makes board_silent.
+  emulated:
+    tau: 0.1                   # the emulated heaters' closed-loop time constant (s)
+    start_timeout_s: 120.0     # for the emulators' process to open its ports
+    hardware:                  # merged into config/hardware.yaml
+      servo_bus: {bus_watchdog_ms: 1000}
+      heater_board: {watch_period_s: 1.0, read_timeout_ms: 60.0, comm_fail_s: 0.2,
+                     watchdog_ms: 280}
+    hardware_node:
+      marker_rate_hz: 0.0

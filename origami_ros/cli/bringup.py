@@ -63,6 +63,8 @@ import yaml
 from origami_ros.cli.points import PointParser, parse_points
 from origami_ros.control.design_file import read_checkpoint_design
 from origami_ros.envs.tasks import load_task
+from origami_ros.cli import backends
+from origami_ros.hardware.faults import FAULT_NAMES, fault_help
 from origami_ros.locate import config_dir, default_checkpoint
 from origami_ros.model.warmup import warm
 from origami_ros.node_support.parameter_schema import load_schema
@@ -219,7 +221,10 @@ def _spin_until(ex, pred, deadline: float) -> bool:
 
 def run(checkpoint: str | None = None, out: str | None = None,
         timeout: float | None = None, extra: dict[str, dict[str, Any]] | None = None,
-        log=None, namespace: str = '', live_port: int | None = None) -> dict:
+        log=None, namespace: str = '', live_port: int | None = None, backend: str = 'sim',
+        arm_config: str | None = None, servo_port: str | None = None,
+        heater_port: str | None = None, fault: str | None = None,
+        fault_at: float = 2.0) -> dict:
     """Run one episode; returns the result dict (also with ``exit_code``).
 
     Args:
@@ -231,6 +236,12 @@ def run(checkpoint: str | None = None, out: str | None = None,
         namespace: ROS namespace of all four nodes (``arm1``; empty: none), so that several
             arms can run on one domain.
         live_port: also start ``live_view`` serving Foxglove on this port (None: no live view).
+        backend: the arm: ``sim``, ``mock``, ``emulated`` or ``hardware``
+            (:mod:`origami_ros.cli.backends`).
+        arm_config, servo_port, heater_port: the arm file and ports (``hardware``; the arm file
+            also for ``emulated``).
+        fault: a fault of :data:`origami_ros.hardware.faults.FAULTS` to inject (``emulated``).
+        fault_at: seconds after the policy starts at which it is injected.
 
     Returns:
         The result (see the module docstring), with ``exit_code``.
@@ -256,7 +267,21 @@ def run(checkpoint: str | None = None, out: str | None = None,
     params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
     params['episode_recorder'].update(output_dir=out, auto_start=True, n_modules=n,
                                       task=design['task'])
-    names = list(NODES)
+    params['episode_recorder']['topics'] = backends.recorder_topics(
+        params['episode_recorder'].get('topics')
+        or load_schema('episode_recorder').defs['topics'].default)
+    if fault is not None and backend != 'emulated':
+        return {'exit_code': 2, 'error': '--fault needs --backend emulated'}
+    if fault is not None and fault not in FAULT_NAMES:
+        return {'exit_code': 2, 'error': f'--fault {fault!r}: unknown (see --fault help)'}
+    setup = backends.prepare(backend, params, out, namespace.strip('/') and
+                             '/' + namespace.strip('/'), bs, arm_config, servo_port,
+                             heater_port, log)
+    if setup.error:
+        return {'exit_code': 2, 'error': setup.error, 'backend': backend}
+    names = [setup.arm_name if nm == 'sim_node' else nm for nm in NODES]
+    if setup.arm_name == 'hardware_node':   # devices last: their watchdogs run from start-up
+        names = [nm for nm in names if nm != 'hardware_node'] + ['hardware_node']
     if live_port is not None:
         names.append('live_view')
         params['live_view'] = {**params.get('live_view', {}), 'n_modules': n,
@@ -284,7 +309,8 @@ def run(checkpoint: str | None = None, out: str | None = None,
     except (ValueError, OSError):  # not the main thread
         pass
     nodes = []
-    result: dict = {'checkpoint': checkpoint, 'task': design['task'], 'n_modules': n}
+    result: dict = {'checkpoint': checkpoint, 'task': design['task'], 'n_modules': n,
+                    'backend': backend}
     try:
         try:
             log(f'checkpoint {checkpoint} (task {design["task"]}, {n} modules)'
@@ -293,8 +319,13 @@ def run(checkpoint: str | None = None, out: str | None = None,
                 nodes.append(node_class(name)(namespace=ns or None,
                                               parameter_overrides=param_overrides(params[name])))
             by = dict(zip(names, nodes))
-            sim, pol, rec = by['sim_node'], by['policy_node'], by['episode_recorder']
+            sim, pol, rec = by[setup.arm_name], by['policy_node'], by['episode_recorder']
             t_heat = time.monotonic()
+            faults = None
+            if fault is not None:
+                client = rclpy.create_node('bringup_faults', namespace=ns or None)
+                nodes.append(client)
+                faults = backends.FaultRun(fault, fault_at, client, sim, log)
         except StartupError as e:
             result.update(exit_code=2, error=str(e))
             return result
@@ -311,12 +342,23 @@ def run(checkpoint: str | None = None, out: str | None = None,
         t_ready = time.monotonic()
         log(f'/stiffness_ready after {t_ready - t_heat:.1f} s of heating; the policy drives the '
             f'arm ({pol.ctl.max_steps} steps at {pol.params.rate_hz:g} Hz)')
-        if not spin_until(lambda: pol.ctl.done, deadline):
+        if faults is not None:
+            faults.start()
+
+            def episode_over():
+                faults.tick()
+                return pol.ctl.done and (not faults.sent or faults.settled)
+        else:
+            def episode_over():
+                return pol.ctl.done
+        if not spin_until(episode_over, deadline):
             result.update(exit_code=3, error=f'timeout after {pol.ctl.steps} policy steps')
+            if faults is not None:
+                result.update(faults.result())
             return result
         t_done = time.monotonic()
         spin_until(lambda: False, time.monotonic() + final_wait)     # settle on the last command
-        eq_tip = np.asarray(sim.eq.tip_position, float)
+        eq_tip = backends.arm_tip_mm(sim)
         # the recorder finishes the episode stop_delay after /episode_done
         if not spin_until(lambda: bool(rec.finished), time.monotonic() + 10.0):
             rec.stop_episode('bringup')
@@ -334,6 +376,21 @@ def run(checkpoint: str | None = None, out: str | None = None,
         collided = bool(rec_info.get('collided', False)) or pol.ctl.done_reason == 'collision'
         success = dist < float(task.success_mm) and not collided
         inf = np.asarray(pol.inference_times or [math.nan]) * 1e3
+        if faults is not None:
+            rf = backends.recorded_faults(path) if path is not None else {}
+            fr = faults.result()
+            named = fault in rf.get('diagnostics_errors', []) or not faults.spec.safe_state
+            in_arm_fault = any(a.startswith(fault) for a in rf.get('arm_fault', [])) or \
+                not faults.spec.safe_state
+            took_over = rf.get('tip_sources', {}).get('model', 0) > 0
+            ok = fr.get('fault_detected_s') is not None and named and in_arm_fault and (
+                fr.get('safe_state_s') is not None if faults.spec.safe_state else took_over)
+            if faults.spec.comm and fr.get('safe_state_s') is not None:
+                ok = ok and fr['safe_state_s'] <= 0.1
+            result.update(fr, recorded=rf, recording=str(path) if path else None,
+                          emulator_alive=setup.emulator_alive, episode_reason=pol.ctl.done_reason,
+                          steps=pol.ctl.steps, safe_state_ok=ok, exit_code=0 if ok else 1)
+            return result
         result.update(final_tip_mm=np.round(tip, 3).tolist(), final_distance_mm=round(dist, 3),
                       final_distance_live_mm=round(dist_live, 3), collided=collided,
                       success=success, success_mm=float(task.success_mm),
@@ -360,6 +417,7 @@ def run(checkpoint: str | None = None, out: str | None = None,
         if rec is not None and rec.finished and not result.get('recording'):
             result['recording'] = str(rec.finished[-1])
         rclpy.try_shutdown()
+        setup.close()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
 
@@ -620,19 +678,49 @@ def build_parser() -> PointParser:
                     help='ROS namespace of the four nodes (e.g. arm1: /arm1/tip_pose, ...)')
     ap.add_argument('--live', action='store_true',
                     help='also serve the arm to Foxglove (live_view, ws://127.0.0.1:PORT)')
-    ap.add_argument('--port', type=int, default=8765,
-                    help='port of the live view (with --live; default 8765)')
+    ap.add_argument('--port', default=None,
+                    help='with --live: the live view\'s TCP port (default 8765); with --backend '
+                         'hardware: the Dynamixel bus\'s serial port (same as --servo-port)')
     ap.add_points('--goals', default=None,
                   help='any goal: "x,y,z;x,y,z" in mm (e.g. --goals "-45,5,55;-50,0,50"), run '
                        'in turn with the any-goal checkpoint')
     ap.add_argument('--goal-timeout', type=float, default=120.0,
                     help='seconds per goal with --goals (default 120)')
+    ap.add_argument('--backend', default='sim', choices=backends.BACKEND_CHOICES,
+                    help='the arm: sim (default), mock (commands echoed), emulated (the '
+                         'hardware backend on device emulators), hardware (needs --servo-port / '
+                         '--port, --heater-port and --arm-config)')
+    ap.add_argument('--servo-port', default=None,
+                    help='--backend hardware: the Dynamixel bus (e.g. /dev/ttyUSB0); --port is '
+                         'the same when --live is not given')
+    ap.add_argument('--heater-port', default=None,
+                    help='--backend hardware: the heater board (e.g. /dev/ttyACM0)')
+    ap.add_argument('--arm-config', default=None,
+                    help='the arm file (required for --backend hardware; emulated: the '
+                         'emulated arm and the model, default config/arm/nominal.yaml)')
+    ap.add_argument('--fault', default=None,
+                    help='--backend emulated: inject this fault during the episode; '
+                         '"--fault help" lists them')
+    ap.add_argument('--fault-at', type=float, default=2.0,
+                    help='seconds after the policy starts at which --fault is injected (2)')
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command (console script ``origami-bringup``); returns the exit status."""
     args = build_parser().parse_args(argv)
+    if args.fault == 'help':
+        print(fault_help())
+        return 0
+    if args.live:
+        try:
+            args.port = int(args.port or 8765)
+        except ValueError:
+            print(f'origami-bringup: --port {args.port!r} with --live must be a TCP port',
+                  file=sys.stderr)
+            return 2
+    elif args.port is not None and args.servo_port is None:
+        args.servo_port = args.port
     if args.goals is not None:
         res = run_goals(args.goals, args.checkpoint, args.out, args.goal_timeout,
                         namespace=args.namespace)
@@ -649,7 +737,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.policy_rate is not None:
         extra['policy_node'] = {'rate_hz': float(args.policy_rate)}
     res = run(args.checkpoint, args.out, args.timeout, extra, namespace=args.namespace,
-              live_port=args.port if args.live else None)
+              live_port=args.port if args.live else None, backend=args.backend,
+              arm_config=args.arm_config, servo_port=args.servo_port,
+              heater_port=args.heater_port, fault=args.fault, fault_at=args.fault_at)
+    if res.get('exit_code') == 2 and 'error' in res:
+        print(f'origami-bringup: {res["error"]}', file=sys.stderr)
     code = int(res.get('exit_code', 1))
     print(json.dumps(res), flush=True)
     return code

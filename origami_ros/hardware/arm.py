@@ -37,6 +37,7 @@ import numpy as np
 from origami_ros.calibration.arm_file import ArmFile
 from origami_ros.hardware import dxl_table as T
 from origami_ros.hardware.config import HardwareConfig
+from origami_ros.hardware.diagnostics import ERROR, OK, STALE, WARN, Status
 from origami_ros.hardware.estimator import StateEstimator
 from origami_ros.hardware.faults import BY_NAME, SafetySupervisor
 from origami_ros.hardware.heater_board import HeaterBoard, HeaterCommError, HeaterMonitor
@@ -112,6 +113,8 @@ class HardwareArm:
         self.board_state = None
         self.board_last_ok: float | None = None
         self.board_error = ''
+        self.board_first_fail: float | None = None
+        self.watchdog_lapses = 0
         self.bus_last_ok: float | None = None
         self.bus_error = ''
         self.port_lost = False
@@ -120,6 +123,7 @@ class HardwareArm:
         self.last_positions: dict[int, int] = {}
         self.state: ArmState | None = None
         self.tracker_warn = ''
+        self.tracker_stale_wall: float | None = None   # when a seen tracker went stale
         self.periods = 0
         self.commands_written = 0
 
@@ -257,12 +261,11 @@ class HardwareArm:
                                      'either, their bus watchdog stops them)',
                                      time.monotonic(), wall)
                     return
-                last = self.bus_last_ok
-                if last is not None and time.monotonic() >= last + wd:
-                    sup.tendons_safe(f'bus unreadable ({self.bus_error or "no status"}): the '
-                                     f'servos stopped by their bus watchdog ({wd * 1e3:g} ms) '
-                                     f'where they were; torque state unknown (reported)',
-                                     time.monotonic(), wall)
+                why = self.bus_error or 'port error'
+                sup.tendons_safe(f'reported lost: the bus is gone ({why}), torque state '
+                                 f'unknown; the servos stop by their '
+                                 f'bus watchdog {wd * 1e3:g} ms after the last packet',
+                                 time.monotonic(), wall)
 
     # the period -------------------------------------------------------------------------
     def _read_servos(self, t: float):
@@ -287,6 +290,18 @@ class HardwareArm:
 
     def _check_servos(self, r, t: float) -> None:
         jump = self.hw.servo_bus.position_jump_mm
+        lapsed = [i for i, s in r.servos.items() if s.watchdog == 255]
+        if lapsed and not self.supervisor.faulted:
+            # this host was silent longer than the bus watchdog: the servos stopped where they
+            # were (goal = present); re-arm them there (nothing moves)
+            self.watchdog_lapses += 1
+            for i in lapsed:
+                try:
+                    self.bus._write(i, T.BUS_WATCHDOG, 0)
+                    self.bus._write(i, T.GOAL_POSITION, r.servos[i].position)
+                    self.bus._write(i, T.BUS_WATCHDOG, self.hw.servo_bus.watchdog_units)
+                except ServoError:
+                    pass
         for k, tc in enumerate(self.hw.servo_bus.tendons):
             s = r.servos[tc.id]
             if s.alert:
@@ -323,13 +338,18 @@ class HardwareArm:
             else:
                 st = self.board.off()
             self.board_state, self.board_last_ok, self.board_error = st, time.monotonic(), ''
+            self.board_first_fail = None
         except HeaterCommError as e:
             self.board_error = str(e)
-            last = self.board_last_ok or t
-            if e.kind == 'port' or time.monotonic() - last >= self.hw.heater_board.comm_fail_s:
+            now = time.monotonic()
+            if self.board_first_fail is None:
+                self.board_first_fail = now
+            # silence the host did not cause: failed requests for comm_fail_s in a row
+            if e.kind == 'port' or now - self.board_first_fail >= \
+                    self.hw.heater_board.comm_fail_s:
+                last = self.board_last_ok or now
                 self._fault('board_silent', f'heater board {self.hw.heater_board.port}: no '
-                            f'valid reply for {time.monotonic() - last:.3f} s ({e})',
-                            'heater board', t)
+                            f'valid reply for {now - last:.3f} s ({e})', 'heater board', t)
             return
         if st.flag('watchdog_lapsed'):
             self._fault('board_silent', 'heater board: its watchdog lapsed (the host was '
@@ -367,7 +387,10 @@ class HardwareArm:
         age = self.tracker.age(t)
         if self.tracker.fresh(t):
             self.tracker_warn = ''
+            self.tracker_stale_wall = None
             return
+        if self.tracker.received > 0 and self.tracker_stale_wall is None:
+            self.tracker_stale_wall = time.time()
         self.tracker_warn = (f'tracker {"never seen" if math.isinf(age) else f"stale ({age:.2f} s)"}'
                              f': the model estimate is published')
         if self.hw.tracker.required and self.homed and self.tracker.received > 0:
@@ -467,3 +490,89 @@ class HardwareArm:
             disp, _, _ = tendon_state(self.hw.servo_bus, r, self.zeros)
             self._write_mm(self.homing.start(disp))
         return ''
+
+    # health -----------------------------------------------------------------------------
+    def statuses(self, t: float | None = None) -> list[Status]:
+        """The ``/diagnostics`` statuses (:mod:`origami_ros.hardware.diagnostics`)."""
+        t = time.monotonic() if t is None else t
+        sup = self.supervisor
+        fault = sup.active
+        comp = {fault.component} | {o.component for o in sup.others} if fault else set()
+        out = []
+        bus_ok = self.bus_error == '' and not self.port_lost
+        bus_level = ERROR if 'servo bus' in comp else (OK if bus_ok else WARN)
+        age = t - self.bus_last_ok if self.bus_last_ok is not None else float('inf')
+        out.append(Status('arm: servo bus', bus_level,
+                          self.bus_error or (f'homing: {self.homing.phase}' if not self.homed
+                                             else 'ok'), f'dynamixel bus {self.hw.servo_bus.port}',
+                          {'port': self.hw.servo_bus.port, 'baud': self.hw.servo_bus.baud,
+                           'last_read_age_s': round(age, 3), 'homed': self.homed,
+                           'homing': self.homing.phase,
+                           'failed_reads': self.servo_watch.failed,
+                           'watchdog_lapses': self.watchdog_lapses,
+                           'commands_written': self.commands_written}))
+        s = self.state
+        for k, tc in enumerate(self.hw.servo_bus.tendons):
+            r = self.bus.last.get(tc.id)
+            name = f'servo {tc.id}'
+            vals = {'id': tc.id, 'model': T.X_SERIES.get(self.bus.models.get(tc.id), '?')}
+            if r is None:
+                out.append(Status(f'arm: servo tendon_{k + 1}', STALE, 'no reading',
+                                  f'dynamixel ID {tc.id}', vals))
+                continue
+            vals.update(torque=r.torque, hardware_error=f'0x{r.hw_error:02x}',
+                        hardware_error_names=','.join(T.hw_error_names(r.hw_error)),
+                        position_counts=r.position, goal_counts=r.goal, current_units=r.current,
+                        zero_counts=self.zeros[k])
+            if s is not None:
+                vals.update(displacement_mm=float(s.displacement_mm[k]),
+                            command_mm=float(s.command_mm[k]), tension=float(s.tension[k]))
+            level = ERROR if name in comp else (STALE if 'servo bus' in comp else OK)
+            msg = 'ok' if level == OK else (fault.detail if name in comp else 'bus unreadable')
+            out.append(Status(f'arm: servo tendon_{k + 1}', level, msg, f'dynamixel ID {tc.id}',
+                              vals))
+        st = self.board_state
+        board_level = ERROR if 'heater board' in comp else (WARN if self.board_error else OK)
+        bvals = {'port': self.hw.heater_board.port,
+                 'watchdog_ms': self.hw.heater_board.watchdog_ms}
+        if st is not None:
+            bvals.update(enabled=st.flag('enabled'), watchdog_lapsed=st.flag('watchdog_lapsed'),
+                         fault_latched=st.flag('fault_latched'), uptime_ms=st.uptime_ms)
+        if self.board_last_ok is not None:
+            bvals['last_reply_age_s'] = round(t - self.board_last_ok, 3)
+        out.append(Status('arm: heater board', board_level, self.board_error or 'ok',
+                          f'heater board {self.hw.heater_board.port}', bvals))
+        for i in range(3 * self.n):
+            j, f = divmod(i, 3)
+            name = f'heater vsj_{j + 1}_{f + 1}'
+            vals = {}
+            if st is not None:
+                c = st.channels[i]
+                vals = {'temperature_c': c.temperature_c, 'setpoint_c': c.setpoint_c,
+                        'duty': round(c.duty, 3), 'flags': c.flags}
+            level = ERROR if name in comp else (STALE if 'heater board' in comp else OK)
+            msg = 'ok' if level == OK else (
+                next((e.detail for e in [fault, *sup.others] if e.component == name), '')
+                if name in comp else 'board unreadable')
+            out.append(Status(f'arm: {name}', level, msg, f'heater channel {i}', vals))
+        src = s.tip_source if s is not None else 'model'
+        tr_level = ERROR if 'tracker' in comp else (WARN if self.tracker_warn else OK)
+        out.append(Status('arm: tracker', tr_level, self.tracker_warn or 'tracker fresh',
+                          f'tracker {self.hw.tracker.topic}',
+                          {'source': src, 'age_s': round(self.tracker.age(t), 3),
+                           'max_age_s': self.hw.tracker.max_age_s,
+                           'required': self.hw.tracker.required,
+                           'received': self.tracker.received}))
+        if fault is None:
+            out.append(Status('arm: safety', OK, 'no fault', 'origami arm', {'fault': ''}))
+        else:
+            out.append(Status('arm: safety', ERROR, sup.summary(), 'origami arm',
+                              {'fault': fault.name, 'detail': fault.detail,
+                               'component': fault.component,
+                               'safe_state': sup.safe, 'heaters': sup.heaters,
+                               'tendons': sup.tendons,
+                               'detected_wall': f'{fault.wall:.6f}',
+                               'safe_state_s': '' if sup.safe_t is None else
+                               f'{sup.safe_t - fault.t:.4f}',
+                               'others': ','.join(o.name for o in sup.others)}))
+        return out

@@ -7,7 +7,8 @@ after the other, in displacement units of the configured zero (mm):
 1. ``slack``: every tendon is unwound by ``slack_mm`` from where it is, so that none pulls;
 2. ``seek`` (tendon by tendon): wind in by ``step_mm`` per period until the measured tension
    passes ``threshold_tension`` (the tendon has come taut and the tip starts to move); the zero
-   is the last position below the threshold, and the tendon goes back there (released);
+   is the last position where the tension was still below a tenth of the threshold (slack:
+   a released tendon reads no tension there), and the tendon goes back there;
 3. ``done``, or ``failed`` when ``max_travel_mm`` was wound without reaching the threshold.
 
 :meth:`Homing.step` takes the measured displacements and tensions and returns the goals to
@@ -78,7 +79,8 @@ class Homing:
                               f'the threshold too high?)')
             else:
                 if abs(m[k] - self.goal[k]) < max(0.05, 0.5 * c.step_mm):
-                    self.below[k] = m[k]
+                    if ten[k] < 0.1 * c.threshold_tension:     # still slack: a zero candidate
+                        self.below[k] = m[k]
                     self.goal[k] = m[k] + c.step_mm
         elif self.phase == 'settle':
             if np.all(np.abs(m - self.goal) < max(0.05, 0.5 * c.step_mm)):

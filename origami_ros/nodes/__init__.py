@@ -38,17 +38,28 @@ OPTIONAL_NODE_CLASSES: dict[str, str] = {'live_view': 'LiveView'}
 #: Their names (executables of the same names).
 OPTIONAL_NODES: tuple[str, ...] = tuple(OPTIONAL_NODE_CLASSES)
 
+#: The other arm backends (``docs/arm_contract.md``) and the emulated devices: each stands in for
+#: ``sim_node`` in the graph (``origami-bringup --backend``, the launch file's ``backend:=``).
+BACKEND_NODE_CLASSES: dict[str, str] = {'mock_arm': 'MockArm', 'hardware_node': 'HardwareNode',
+                                        'device_emulators': 'DeviceEmulators'}
+BACKEND_NODES: tuple[str, ...] = tuple(BACKEND_NODE_CLASSES)
+
+#: backend -> the node that is the arm (``emulated`` = ``hardware_node`` on ``device_emulators``)
+BACKENDS: dict[str, str] = {'sim': 'sim_node', 'mock': 'mock_arm', 'emulated': 'hardware_node',
+                            'hardware': 'hardware_node'}
+
 
 def node_class(name: str) -> type:
     """The node class of ``name`` (imports the node module, hence rclpy).
 
     Args:
-        name: a name of :data:`NODES` or :data:`OPTIONAL_NODES`.
+        name: a name of :data:`NODES`, :data:`OPTIONAL_NODES` or :data:`BACKEND_NODES`.
 
     Returns:
         The ``OrigamiNode`` subclass.
     """
-    cls = NODE_CLASSES.get(name) or OPTIONAL_NODE_CLASSES[name]
+    cls = NODE_CLASSES.get(name) or OPTIONAL_NODE_CLASSES.get(name) or \
+        BACKEND_NODE_CLASSES[name]
     return getattr(importlib.import_module(f'origami_ros.nodes.{name}'), cls)
 
 

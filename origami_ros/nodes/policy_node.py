@@ -218,6 +218,9 @@ class PolicyNode(OrigamiNode):
         self.create_subscription(Bool, 'stiffness_ready', self._on_ready, QOS_LATCHED)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
         self.create_service(Trigger, '~/restart', self._on_restart)
+        # an arm backend's latched fault (docs/arm_contract.md) ends the episode where it is
+        self.create_subscription(String, 'arm_fault', self._on_arm_fault, QOS_LATCHED)
+        self.arm_fault = ''
         self.pub_done.publish(Bool(data=False))
         self._last_sent_mm: np.ndarray | None = None
         self.commands_sent = 0          # tendon commands published (numbered in debug logs)
@@ -518,6 +521,23 @@ class PolicyNode(OrigamiNode):
             self.ctl.set_goal(arr / MM)
             self.get_logger().info(f'new goal {np.round(arr, 4).tolist()} m from '
                                    f'{self.resolve_topic_name("goal_pose")}')
+
+    def _on_arm_fault(self, msg: String):
+        """The arm latched a fault (safe state): end the episode, release nothing, say why."""
+        self.arm_fault = msg.data
+        if not msg.data or self.ctl.done:
+            return
+        reason = f'arm fault: {msg.data}'
+        self.ctl.finish(reason)
+        status = {'status': 'done', 'reason': reason, 'aborted': True, 'success': False,
+                  'steps': self.ctl.steps, 'fault': msg.data.split(':', 1)[0]}
+        if not hasattr(self, 'pub_goal_status'):
+            self.pub_goal_status = self.create_publisher(String, 'goal_status', QOS_STATUS)
+        self.pub_goal_status.publish(String(data=json.dumps(status)))
+        self.get_logger().error(f'episode ended: {reason}')
+        if not self.any_goal:
+            self._episode_done()
+        self._publish_status()
 
     def _on_restart(self, request, response):
         if self.any_goal:                # an episode starts with a goal (plan, release, heat)

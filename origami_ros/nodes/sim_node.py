@@ -91,6 +91,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
+from origami_ros.nodes.arm_common import ArmExtras, model_statuses
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.sim import thermal
 from origami_ros.sim.simulator import Simulator, quaternion_xyzw
@@ -157,6 +158,8 @@ class SimNode(OrigamiNode):
         self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
                                  q)
         self.create_service(Trigger, 'reset', self._on_reset)
+        # the arm contract's /diagnostics, /tip_source, /arm_fault (docs/arm_contract.md)
+        self.extras = ArmExtras(self, 2.0)
 
         self._timer = None
         self._last_immediate = -math.inf
@@ -334,6 +337,10 @@ class SimNode(OrigamiNode):
         self.pub_stiff.publish(ms)
         self.pub_temp.publish(mt)
         self.pub_coll.publish(Bool(data=self._collides()))
+        self.extras.source('model')
+        self.extras.diagnostics(model_statuses(
+            self.n, 'simulated', np.asarray(eq.tendon_displacement), sim.applied_command_mm,
+            tension, sim.thermal.temperature, sim.thermal.setpoint, 'model'), now)
 
         mr = p.marker_rate_hz
         t = now.nanoseconds * 1e-9

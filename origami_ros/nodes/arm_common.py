@@ -1,0 +1,127 @@
+"""ROS glue shared by the arm backends (``sim_node``, ``mock_arm``, ``hardware_node``).
+
+The arm contract (``docs/arm_contract.md``) beyond ``sim_node``'s original topics: every backend
+also publishes
+
+* ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``, reliable, volatile, depth 10): the
+  statuses of :mod:`origami_ros.hardware.diagnostics`, at ``diagnostics_rate_hz`` and at once
+  when a level changes;
+* ``/tip_source`` (``std_msgs/String``): where ``/tip_pose`` came from: ``model``
+  (simulated or estimated), ``tracker`` (measured), ``command`` (the mock's echo);
+* ``/arm_fault`` (``std_msgs/String``, reliable, **transient-local**): ``''`` while healthy,
+  else the latched fault's name and detail (``servo_silent: 3 reads in a row failed ...``);
+  ``policy_node`` ends its episode on it.
+
+This module builds those messages and the ``sensor_msgs/JointState`` / ``PoseArray`` of an
+equilibrium the way ``sim_node`` does, so the backends cannot drift apart.
+"""
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from origami_ros.hardware.diagnostics import OK, Status, fmt
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, finite_or
+
+MM = 1e-3
+
+__all__ = ['ArmExtras', 'diagnostic_array', 'joint_state', 'plate_array', 'model_statuses']
+
+
+def diagnostic_array(statuses: list[Status], stamp) -> DiagnosticArray:
+    """A ``DiagnosticArray`` of :class:`~origami_ros.hardware.diagnostics.Status` entries."""
+    out = DiagnosticArray()
+    out.header.stamp = stamp
+    for s in statuses:
+        m = DiagnosticStatus()
+        m.level = bytes([int(s.level)])
+        m.name, m.message, m.hardware_id = s.name, s.message, s.hardware_id
+        m.values = [KeyValue(key=str(k), value=fmt(v)) for k, v in s.values.items()]
+        out.status.append(m)
+    return out
+
+
+def joint_state(stamp, frame: str, n: int, displacement_mm, fold_angles, stiffness, tension,
+                command_mm) -> JointState:
+    """``/joint_states`` as ``sim_node`` publishes it (names, m, rad, efforts)."""
+    js = JointState()
+    js.header.stamp, js.header.frame_id = stamp, frame
+    js.name = ([f'tendon_{k}' for k in (1, 2, 3)]
+               + [f'vsj_{j}_{k}' for j in range(1, n + 1) for k in (1, 2, 3)]
+               + [f'tendon_{k}_command' for k in (1, 2, 3)])
+    gam = np.asarray(fold_angles, float).reshape(-1)
+    s = np.asarray(stiffness, float).reshape(-1)
+    ten = np.asarray(tension, float).reshape(3)
+    pos = np.concatenate([np.asarray(displacement_mm, float) * MM, gam,
+                          np.asarray(command_mm, float) * MM])
+    eff = np.concatenate([ten, s * gam, ten])
+    js.position = finite_or(pos, 0.0).tolist()
+    js.effort = finite_or(eff, 0.0).tolist()
+    return js
+
+
+def plate_array(stamp, frame: str, plate_poses) -> PoseArray:
+    from origami_ros.nodes.sim_node import pose_msg  # noqa: PLC0415 - one implementation
+
+    pa = PoseArray()
+    pa.header.stamp, pa.header.frame_id = stamp, frame
+    pa.poses = [pose_msg(T) for T in plate_poses]
+    return pa
+
+
+def model_statuses(n: int, hardware_id: str, displacement_mm, command_mm, tension,
+                   temperature_c, setpoint_c, tip_source: str, note: str = '') -> list[Status]:
+    """The statuses of a backend without devices (simulator, mock): all OK, its values."""
+    out = [Status('arm: servo bus', OK, f'{hardware_id}: no bus', hardware_id)]
+    for k in range(3):
+        out.append(Status(f'arm: servo tendon_{k + 1}', OK, hardware_id, hardware_id,
+                          {'displacement_mm': float(displacement_mm[k]),
+                           'command_mm': float(command_mm[k]), 'tension': float(tension[k])}))
+    out.append(Status('arm: heater board', OK, f'{hardware_id}: no board', hardware_id))
+    for i in range(3 * n):
+        j, f = divmod(i, 3)
+        out.append(Status(f'arm: heater vsj_{j + 1}_{f + 1}', OK, hardware_id, hardware_id,
+                          {'temperature_c': float(temperature_c[i]),
+                           'setpoint_c': float(setpoint_c[i])}))
+    out.append(Status('arm: tracker', OK, f'tip from the {tip_source}', hardware_id,
+                      {'source': tip_source}))
+    out.append(Status('arm: safety', OK, note or 'no fault', hardware_id, {'fault': ''}))
+    return out
+
+
+class ArmExtras:
+    """The publishers every backend adds (``diagnostics``, ``tip_source``, ``arm_fault``)."""
+
+    def __init__(self, node, rate_hz: float = 1.0):
+        self.node = node
+        self.pub_diag = node.create_publisher(DiagnosticArray, 'diagnostics', QOS_DEFAULT)
+        self.pub_source = node.create_publisher(String, 'tip_source', QOS_DEFAULT)
+        self.pub_fault = node.create_publisher(String, 'arm_fault', QOS_LATCHED)
+        self.period = 1.0 / rate_hz if rate_hz > 0 else float('inf')
+        self._last = -float('inf')
+        self._levels: dict[str, int] = {}
+        self.fault = None
+        self.set_fault('')
+
+    def set_fault(self, text: str) -> None:
+        """Publish ``arm_fault`` when it changes."""
+        if text != self.fault:
+            self.fault = text
+            self.pub_fault.publish(String(data=text))
+
+    def source(self, src: str) -> None:
+        self.pub_source.publish(String(data=src))
+
+    def diagnostics(self, statuses: list[Status], now, force: bool = False) -> bool:
+        """Publish at the rate, or at once when any level changed; whether it was published."""
+        t = now.nanoseconds * 1e-9
+        levels = {s.name: s.level for s in statuses}
+        if not force and levels == self._levels and t - self._last < self.period:
+            return False
+        self._levels, self._last = levels, t
+        self.pub_diag.publish(diagnostic_array(statuses, now.to_msg()))
+        return True
+

@@ -1,0 +1,127 @@
+"""``mock_arm``: the arm backend for wiring checks: commands echoed as states, no physics.
+
+Like ros2_control's mock components: ``/joint_states`` reports every tendon at its last
+``/tendon_command`` (tension 0) and every fold angle 0, ``/vsj_temperature`` is the last
+``/vsj_heater_setpoints`` at once, ``/vsj_stiffness`` the thermoplastic curve at those
+temperatures, ``/tip_pose`` and ``/plate_poses`` the straight arm's, ``/collision`` false,
+``/tip_source`` ``command``; the same topics, types, QoS and ``/diagnostics`` as every backend
+(``docs/arm_contract.md``), so the scheduler, the policy, the recorder and the live view can be
+wired and checked without a model or devices. ``/reset`` releases the tendons and the heaters.
+"""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from origami_ros import thermal
+from origami_ros.nodes.arm_common import ArmExtras, joint_state, model_statuses, plate_array
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node, validate_array
+from origami_ros.nodes.sim_node import _layout, pose_msg
+
+MM = 1e-3
+
+
+class MockArm(OrigamiNode):
+    """See the module docstring."""
+
+    NODE_NAME = 'mock_arm'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        from origami_ros.model import ForwardModel  # noqa: PLC0415 - the straight arm, once
+
+        p = self.params
+        self.n = p.n_modules
+        model = ForwardModel(n_modules=self.n)
+        self.d_max_mm = float(model.params.d_max)
+        eq = model.solve(np.zeros(3), np.full(3 * self.n, 2.5))
+        self.plates = np.asarray(eq.plate_poses)
+        self.tip_T = np.eye(4)
+        self.tip_T[:3, :3], self.tip_T[:3, 3] = eq.tip_rotation, eq.tip_position
+        self.thermal = thermal.ThermalParams.from_config(ambient=p.ambient)
+        self.command_mm = np.zeros(3)
+        self.setpoints = np.full(3 * self.n, p.ambient)
+        q = QOS_DEFAULT
+        self.pub_tip = self.create_publisher(PoseStamped, 'tip_pose', q)
+        self.pub_js = self.create_publisher(JointState, 'joint_states', q)
+        self.pub_plates = self.create_publisher(PoseArray, 'plate_poses', q)
+        self.pub_stiff = self.create_publisher(Float64MultiArray, 'vsj_stiffness', q)
+        self.pub_temp = self.create_publisher(Float64MultiArray, 'vsj_temperature', q)
+        self.pub_coll = self.create_publisher(Bool, 'collision', q)
+        self.pub_markers = self.create_publisher(MarkerArray, 'markers', q)
+        self.extras = ArmExtras(self, p.diagnostics_rate_hz)
+        self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
+        self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
+                                 q)
+        self.create_service(Trigger, 'reset', self._on_reset)
+        self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
+        self.params_ready()
+        self.get_logger().info(f'mock_arm: {self.n} modules at {p.rate_hz:g} Hz: commands '
+                               f'echoed as states (no physics)')
+
+    def _on_command(self, msg):
+        arr, why, kind = validate_array(msg, 3, 0.0, self.d_max_mm * MM, clamp=True,
+                                        name=self.resolve_topic_name('tendon_command'), unit='m')
+        if why:
+            self.warn_throttled(f'tendon_command/{kind}', why)
+        if arr is None:
+            return
+        step = self.params.max_command_step
+        if step > 0 and np.any(np.abs(arr / MM - self.command_mm) > step / MM + 1e-6):
+            self.warn_throttled('tendon_command/jump', f'tendon_command {arr.tolist()} m refused: '
+                                f'more than max_command_step = {step:g} m from the echoed one')
+            return
+        self.command_mm = arr / MM
+
+    def _on_setpoints(self, msg):
+        arr, why, kind = validate_array(msg, 3 * self.n, self.thermal.setpoint_min,
+                                        self.thermal.setpoint_max, clamp=True,
+                                        name=self.resolve_topic_name('vsj_heater_setpoints'),
+                                        unit='degC')
+        if why:
+            self.warn_throttled(f'vsj_heater_setpoints/{kind}', why)
+        if arr is not None:
+            self.setpoints = arr
+
+    def _on_reset(self, request, response):
+        self.command_mm = np.zeros(3)
+        self.setpoints = np.full(3 * self.n, self.params.ambient)
+        response.success, response.message = True, 'reset: tendons and heaters released'
+        return response
+
+    def _tick(self):
+        now = self.get_clock().now()
+        stamp, frame = now.to_msg(), self.params.frame_id
+        s = thermal.stiffness_from_temperature(self.setpoints, self.thermal)
+        tip = PoseStamped()
+        tip.header.stamp, tip.header.frame_id = stamp, frame
+        tip.pose = pose_msg(self.tip_T)
+        self.pub_tip.publish(tip)
+        self.pub_js.publish(joint_state(stamp, frame, self.n, self.command_mm,
+                                        np.zeros(3 * self.n), s, np.zeros(3), self.command_mm))
+        self.pub_plates.publish(plate_array(stamp, frame, self.plates))
+        ms = _layout(Float64MultiArray(), self.n)
+        ms.data = s.tolist()
+        mt = _layout(Float64MultiArray(), self.n)
+        mt.data = self.setpoints.tolist()
+        self.pub_stiff.publish(ms)
+        self.pub_temp.publish(mt)
+        self.pub_coll.publish(Bool(data=False))
+        self.pub_markers.publish(MarkerArray())
+        self.extras.source('command')
+        self.extras.diagnostics(model_statuses(self.n, 'mock', self.command_mm, self.command_mm,
+                                               np.zeros(3), self.setpoints, self.setpoints,
+                                               'command', 'mock: commands echoed'), now)
+
+
+def main(args=None):
+    """Run the node (console script ``mock_arm``)."""
+    return run_node(MockArm, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
