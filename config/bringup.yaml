@@ -25,7 +25,7 @@ bringup:
     tau: 0.1                   # the emulated heaters' closed-loop time constant (s)
     start_timeout_s: 120.0     # for the emulators' process to open its ports
     hardware:                  # merged into config/hardware.yaml
-      servo_bus: {bus_watchdog_ms: 1000}
+      servo_bus: {bus_watchdog_ms: 1000, latency_timer_ms: 30.0}
       heater_board: {watch_period_s: 1.0, read_timeout_ms: 60.0, comm_fail_s: 0.2,
                      watchdog_ms: 280}
     hardware_node:

@@ -13,7 +13,7 @@ servo_bus:
   current_unit_ma: 2.69        # X-series Present Current / Current Limit unit (XM430: 2.69 mA)
   max_current_limit: 1193      # the model's largest Current Limit register value (XM430-W350)
   tension_per_amp: 0.1         # tendon tension (model units per mm) per A of motor current (calibrated)
-  position_jump_mm: 20.0       # a present position this far from the last one in one period: position lost
+  position_jump_mm: 100.0      # a present position this far from the last one in one period: position lost
   tendons:                     # one per tendon, in the model's order (tendon_1..3)
     - {id: 1, spool_radius_mm: 10.0, direction: 1, gear: 1.0, zero: 0}
     - {id: 2, spool_radius_mm: 10.0, direction: 1, gear: 1.0, zero: 0}

@@ -75,7 +75,7 @@ def test_byte_stuffing_round_trip():
 def rig(tmp_path_factory):
     raw = load_hardware_config()
     hw = dataclasses.replace(raw, servo_bus=dataclasses.replace(raw.servo_bus,
-                                                                latency_timer_ms=16.0),
+                                                                latency_timer_ms=30.0),
                              heater_board=dataclasses.replace(raw.heater_board,
                                                               read_timeout_ms=100.0,
                                                               watch_period_s=0.5))

@@ -120,6 +120,7 @@ class HardwareArm:
         self.port_lost = False
         self.torque_expected = False
         self.pending: np.ndarray | None = None
+        self._read = None
         self.last_positions: dict[int, int] = {}
         self.state: ArmState | None = None
         self.tracker_warn = ''
@@ -219,6 +220,7 @@ class HardwareArm:
 
     # faults -----------------------------------------------------------------------------
     def _fault(self, name: str, detail: str, component: str, t: float) -> None:
+        t = time.monotonic()          # detected now (after the read that showed it)
         first = self.supervisor.report(name, detail, component, t, time.time())
         if first:
             self._safe_state(t)
@@ -242,7 +244,9 @@ class HardwareArm:
                 sup.heaters_off(f'board silent: its watchdog ({wd * 1e3:g} ms) lapsed since '
                                 f'the last reply', time.monotonic(), wall)
         if not sup.tendons:
-            r = self.bus.read() if not self.port_lost else None
+            # this period's read if it was complete (no second read: a failing bus would cost
+            # another timeout before the hold goes out)
+            r = self._read if not self.port_lost else None
             if r is not None and r.ok:
                 lost = [f'ID {i}' for i, s in r.servos.items() if not s.torque]
                 why = self.bus.hold()
@@ -269,9 +273,11 @@ class HardwareArm:
 
     # the period -------------------------------------------------------------------------
     def _read_servos(self, t: float):
+        self._read = None
         if self.port_lost:
             return None
         r = self.bus.read()
+        self._read = r
         if r.ok:
             self.servo_watch.update(True, r.t)
             self.bus_last_ok, self.bus_error = r.t, ''
@@ -299,6 +305,7 @@ class HardwareArm:
                 try:
                     self.bus._write(i, T.BUS_WATCHDOG, 0)
                     self.bus._write(i, T.GOAL_POSITION, r.servos[i].position)
+                    self.bus.written[i] = r.servos[i].position
                     self.bus._write(i, T.BUS_WATCHDOG, self.hw.servo_bus.watchdog_units)
                 except ServoError:
                     pass
@@ -313,6 +320,11 @@ class HardwareArm:
             elif self.torque_expected and not s.torque:
                 self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): torque went '
                             f'off without a command (rebooted?)', f'servo {tc.id}', t)
+            want = self.bus.written.get(tc.id)
+            if s.torque and want is not None and s.goal != want:
+                self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): goal position '
+                            f'reads {s.goal}, {want} was written (its registers were reset: '
+                            f'rebooted, position lost)', f'servo {tc.id}', t)
             prev = self.last_positions.get(tc.id)
             if prev is not None and abs(s.position - prev) * tc.mm_per_count > jump:
                 self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): present '
@@ -464,7 +476,13 @@ class HardwareArm:
                 self.bus.enable_torque()
                 rehome = True
             else:
+                # the bus watchdog may have lapsed meanwhile (it refuses goals until cleared):
+                # cleared, goal = present position, armed again
+                for i in self.bus.ids:
+                    self.bus._write(i, T.BUS_WATCHDOG, 0)
                 self.bus.hold()
+                for i in self.bus.ids:
+                    self.bus._write(i, T.BUS_WATCHDOG, self.hw.servo_bus.watchdog_units)
                 rehome = False
         except ServoError as e:
             return str(e)

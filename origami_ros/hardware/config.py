@@ -133,7 +133,7 @@ class ServoBusConfig:
     current_unit_ma: float = 2.69
     max_current_limit: int = 1193
     tension_per_amp: float = 0.1
-    position_jump_mm: float = 20.0
+    position_jump_mm: float = 100.0
     tendons: tuple[TendonConfig, ...] = (TendonConfig(1), TendonConfig(2), TendonConfig(3))
 
     @property

@@ -169,6 +169,9 @@ class ServoBus:
             servo allows.
     """
 
+    #: retries of a set-up read or write whose status packet was lost (not of the period's read)
+    RETRIES = 2
+
     def __init__(self, cfg: ServoBusConfig, force_limit: float):
         if not cfg.port:
             raise ServoError('servo bus: no port given (set servo_bus.port or --port); nothing '
@@ -185,6 +188,7 @@ class ServoBus:
         self.ph = None
         self.models: dict[int, int] = {}
         self.last: dict[int, ServoReading] = {}
+        self.written: dict[int, int] = {}        # the goal position last written per ID
 
     # lifecycle ----------------------------------------------------------------------------
     def open(self) -> None:
@@ -235,7 +239,11 @@ class ServoBus:
 
     def _write(self, dxl_id: int, entry: tuple[int, int], value: int) -> None:
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}
-        res, err = self._call(fn[entry[1]], dxl_id, entry[0], int(value) & (2**(8 * entry[1]) - 1))
+        for _ in range(self.RETRIES + 1):     # set-up writes: a lost status packet is retried
+            res, err = self._call(fn[entry[1]], dxl_id, entry[0],
+                                  int(value) & (2**(8 * entry[1]) - 1))
+            if res == 0:
+                break
         if res != 0 or (err & 0x7F):
             why = self.ph.getTxRxResult(res) if res != 0 else self.ph.getRxPacketError(err)
             raise ServoError(f'servo ID {dxl_id}: writing {value} to address {entry[0]} '
@@ -248,7 +256,10 @@ class ServoBus:
             ServoError: no valid answer.
         """
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}
-        val, res, err = self._call(fn[entry[1]], dxl_id, entry[0])
+        for _ in range(self.RETRIES + 1):
+            val, res, err = self._call(fn[entry[1]], dxl_id, entry[0])
+            if res == 0:
+                break
         if res != 0:
             raise ServoError(f'servo ID {dxl_id}: reading address {entry[0]} failed: '
                              f'{self.ph.getTxRxResult(res)}')
@@ -311,6 +322,7 @@ class ServoBus:
         for i in self.ids:
             goal = r.servos[i].position if goals is None else int(goals[i])
             self._write(i, T.GOAL_POSITION, goal)
+            self.written[i] = goal
             self._write(i, T.TORQUE_ENABLE, 1)
             self._write(i, T.BUS_WATCHDOG, self.cfg.watchdog_units)
         r = self.read()
@@ -387,7 +399,10 @@ class ServoBus:
             res = g.txPacket()
         except Exception as e:  # unplugged
             return f'port error: {e}'
-        return '' if res == COMM_SUCCESS else self.ph.getTxRxResult(res)
+        if res == COMM_SUCCESS:
+            self.written.update({i: int(v) for i, v in goals.items()})
+            return ''
+        return self.ph.getTxRxResult(res)
 
     def hold(self) -> str:
         """Goal = last present position of every servo (the safe state's tendons)."""

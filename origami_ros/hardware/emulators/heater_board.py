@@ -47,6 +47,9 @@ class HeaterBoardEmulator:
         kp: proportional gain, 1/degC.
     """
 
+    #: the firmware's loop period, s (the plant is integrated in steps of at most this)
+    LOOP_S = 0.005
+
     def __init__(self, world: EmulatedArm, tau: float | None = None, watchdog_ms: int = 500,
                  hard_max_c: float = 120.0, gain: float = 400.0, kp: float = 0.05):
         self.world = world
@@ -101,31 +104,37 @@ class HeaterBoardEmulator:
         if self.t0 is None:
             self.t0 = self.t_last = now
             self.last_frame = now
-        dt = max(0.0, min(now - self.t_last, 0.1))
+        dt_all = max(0.0, min(now - self.t_last, 2.0))
         self.t_last = now
         if self.last_frame is not None and now - self.last_frame > self.watchdog_ms / 1e3 \
                 and self.enabled:
             self.watchdog_lapsed = True
+        # the firmware's loop runs every LOOP_S whatever this process's scheduling did
+        n_sub = max(1, int(np.ceil(dt_all / self.LOOP_S)))
+        dt = dt_all / n_sub
         w = self.world
+        ks = np.arange(self.n)
+        runaway = np.array([self._has('runaway', k) for k in ks])
+        broken = np.array([self._has('wire_broken', k) for k in ks])
+        sensor_bad = np.array([self._has('thermistor_open', k) or
+                               self._has('thermistor_short', k) for k in ks])
+        decay = math.exp(-dt / self.tau_plant)
         with w.lock:
             T = w.temperature
-            if np.any(T > self.hard_max_c):
-                self.overtemp = True
-            supply = self.enabled and not self.fault_latched
-            for k in range(self.n):
-                sensor_bad = self._has('thermistor_open', k) or self._has('thermistor_short', k)
-                if not supply or sensor_bad:
-                    d = 0.0
+            for _ in range(n_sub):
+                if np.any(T > self.hard_max_c):
+                    self.overtemp = True
+                supply = self.enabled and not self.fault_latched
+                if supply:
+                    sp = self.setpoint
+                    d = np.clip((sp - w.ambient) / self.gain + self.kp * (sp - T), 0.0, 1.0)
+                    d[sensor_bad] = 0.0
+                    d[runaway] = 1.0                      # the switch is stuck on
                 else:
-                    sp = self.setpoint[k]
-                    d = (sp - w.ambient) / self.gain + self.kp * (sp - T[k])
-                    d = min(1.0, max(0.0, d))
-                if supply and self._has('runaway', k):
-                    d = 1.0                                  # the switch is stuck on
-                self.duty[k] = d
-                power = 0.0 if self._has('wire_broken', k) else d
-                target = w.ambient + self.gain * power
-                T[k] = target + (T[k] - target) * math.exp(-dt / self.tau_plant)
+                    d = np.zeros(self.n)
+                self.duty[:] = d
+                target = w.ambient + self.gain * np.where(broken, 0.0, d)
+                T[:] = target + (T - target) * decay
 
     # the wire ---------------------------------------------------------------------------
     def feed(self, data: bytes, now: float) -> bytes:
