@@ -170,6 +170,8 @@ def test_heater_crc_check_value_and_framing():
     assert hp.crc16_ccitt(b'123456789') == 0x29B1      # CRC-16/CCITT-FALSE's check value
     f = hp.encode_frame(hp.MsgType.SET, hp.encode_set(True, [25.0, 70.5]), seq=7)
     assert f[:2] == b'\xa5\x5a' and f[2] == hp.PROTOCOL_VERSION and f[3] == 7 and f[5] == 6
+    # docs/heater_protocol.md's example, byte for byte
+    assert f == bytes.fromhex('a55a0107020601' '02c4098a1b' 'baa0')
     p = hp.FrameParser()
     frames = p.feed(b'\x00\xa5garbage' + f[:5]) + p.feed(f[5:] + f)
     assert [fr.seq for fr in frames] == [7, 7] and all(fr.crc_ok for fr in frames)

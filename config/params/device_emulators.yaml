@@ -26,7 +26,7 @@ device_emulators:
       bounds<>: [0.0, 1000.0]
   tracker_rate_hz:
     type: double
-    default_value: 100.0
+    default_value: 50.0
     description: "Rate of the emulated tracker's poses (Hz)."
     validation:
       bounds<>: [1.0, 1000.0]

@@ -55,8 +55,8 @@ hardware_node:
   tracker_required:
     type: bool
     default_value: false
-    description: "The episode needs the tracker: a stale tracker is a fault (safe state) instead of a WARN with the model's estimate; or'ed with tracker.required of the hardware config."
-    read_only: true
+    description: "The episode needs the tracker: a stale tracker is a fault (safe state) instead of a WARN with the model's estimate; or'ed with tracker.required of the hardware config. May change at run time (an episode that needs the tracker sets it)."
+
   setpoint_min:
     type: double
     default_from: thermal.setpoint_min

@@ -250,3 +250,11 @@ def arm_tip_mm(node):
     if hasattr(node, 'tip_T'):                            # mock_arm
         return np.asarray(node.tip_T[:3, 3], float)
     return np.asarray(node.eq.tip_position, float)        # sim_node
+
+
+def emulated_hardware_dict(path=None) -> dict:
+    """``config/hardware.yaml`` (or ``path``) with ``config/bringup.yaml``'s emulated settings."""
+    base = yaml.safe_load(Path(path or config_dir() / 'hardware.yaml').read_text()) or {}
+    b = yaml.safe_load((config_dir() / 'bringup.yaml').read_text()) or {}
+    emu = ((b.get('bringup') or {}).get('emulated') or {}).get('hardware') or {}
+    return _merge(base, emu)

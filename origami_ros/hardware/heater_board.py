@@ -76,7 +76,7 @@ class HeaterBoard:
 
         try:
             self.ser = serial.Serial(self.cfg.port, self.cfg.baud, timeout=0,
-                                     write_timeout=self.cfg.read_timeout_ms / 1e3)
+                                     write_timeout=max(0.5, self.cfg.read_timeout_ms / 1e3))
         except (serial.SerialException, OSError, ValueError) as e:
             raise HeaterCommError('port', f'heater board: cannot open {self.cfg.port}: {e}') \
                 from None

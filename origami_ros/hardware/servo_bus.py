@@ -211,7 +211,10 @@ class ServoBus:
             raise ServoError(f'servo bus: cannot open {self.cfg.port} at {self.cfg.baud} baud')
         missing = []
         for i in self.ids:
-            model, res, err = self._call(self.ph.ping, i)
+            for _ in range(self.RETRIES + 1):
+                model, res, err = self._call(self.ph.ping, i)
+                if res == 0:
+                    break
             if res != 0:
                 missing.append(f'ID {i} ({self.ph.getTxRxResult(res)})')
                 continue

@@ -28,7 +28,31 @@ from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, finite_or
 
 MM = 1e-3
 
-__all__ = ['ArmExtras', 'diagnostic_array', 'joint_state', 'plate_array', 'model_statuses']
+__all__ = ['ArmExtras', 'diagnostic_array', 'joint_state', 'plate_array', 'model_statuses',
+           'ARM_PUBLISHES', 'ARM_SUBSCRIBES', 'ARM_SERVICES', 'LATCHED_TOPICS']
+
+#: The arm contract (docs/arm_contract.md): what every backend publishes (relative name -> type)
+ARM_PUBLISHES: dict[str, str] = {
+    'tip_pose': 'geometry_msgs/msg/PoseStamped',
+    'joint_states': 'sensor_msgs/msg/JointState',
+    'plate_poses': 'geometry_msgs/msg/PoseArray',
+    'vsj_stiffness': 'std_msgs/msg/Float64MultiArray',
+    'vsj_temperature': 'std_msgs/msg/Float64MultiArray',
+    'collision': 'std_msgs/msg/Bool',
+    'markers': 'visualization_msgs/msg/MarkerArray',
+    'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    'tip_source': 'std_msgs/msg/String',
+    'arm_fault': 'std_msgs/msg/String',
+}
+#: ... what it subscribes (a backend may subscribe more, e.g. the hardware's tracker topic)
+ARM_SUBSCRIBES: dict[str, str] = {
+    'tendon_command': 'std_msgs/msg/Float64MultiArray',
+    'vsj_heater_setpoints': 'std_msgs/msg/Float64MultiArray',
+}
+#: ... and the services it offers
+ARM_SERVICES: dict[str, str] = {'reset': 'std_srvs/srv/Trigger'}
+#: reliable + transient-local; every other topic is reliable + volatile, depth 10
+LATCHED_TOPICS = ('arm_fault',)
 
 
 def diagnostic_array(statuses: list[Status], stamp) -> DiagnosticArray:

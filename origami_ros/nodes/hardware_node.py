@@ -101,9 +101,6 @@ class HardwareNode(OrigamiNode):
         try:
             hw = load_hardware_config(p.hardware_config or None).with_ports(p.servo_port,
                                                                            p.heater_port)
-            if p.tracker_required:
-                hw = dataclasses.replace(hw, tracker=dataclasses.replace(hw.tracker,
-                                                                         required=True))
             arm = load_arm(p.arm_config)
         except (ValueError, OSError) as e:
             raise StartupError(f'hardware_node: {e}') from None
@@ -111,6 +108,9 @@ class HardwareNode(OrigamiNode):
             raise StartupError(f'hardware_node: the arm file {p.arm_config} has '
                                f'{arm.n_modules} modules, n_modules is {self.n}')
         self.hw = hw
+        self._config_required = hw.tracker.required
+        if p.tracker_required:
+            hw = dataclasses.replace(hw, tracker=dataclasses.replace(hw.tracker, required=True))
         try:
             arm_obj = HardwareArm(hw, arm, home=p.home)
             summary = arm_obj.start()
@@ -162,6 +162,12 @@ class HardwareNode(OrigamiNode):
         return None
 
     def on_params_changed(self, names):
+        """Run-time changes: the task (markers, collision), whether the tracker is required."""
+        if 'tracker_required' in names:
+            with self._io:
+                tr = dataclasses.replace(self.hw.tracker, required=bool(
+                    self.params.tracker_required or self._config_required))
+                self.arm.hw = dataclasses.replace(self.arm.hw, tracker=tr)
         if 'task' in names:
             self.sim = _ModelView(self.params.task, self.n)
             self._markers_delete_all = True
