@@ -11,7 +11,11 @@ from glob import glob
 from setuptools import find_packages, setup
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from origami_ros.nodes import BACKEND_NODES, NODES, OPTIONAL_NODES  # the one node list (imports no rclpy)
+from origami_ros.nodes import (  # the one node list (imports no rclpy)
+    BACKEND_NODES,
+    NODES,
+    OPTIONAL_NODES,
+)
 
 package_name = 'origami_ros'
 

@@ -112,13 +112,58 @@ def _nodes(context, *args, **kwargs):
         'episode_recorder': {'output_dir': output_dir},
     }
     _check(params_file, overrides, per_node)
+    backend = LaunchConfiguration('backend').perform(context)
+    arm_node, extra = _backend(backend, share, namespace, per_node['sim_node'], context)
     actions = []
     for exe in NODES:
         params = [params_file] if params_file else []
         params.append({**overrides.get(exe, {}), **per_node.get(exe, {})})
+        if exe == 'sim_node' and arm_node != 'sim_node':
+            params = [params_file] if params_file else []
+            params.append(extra['params'])
+            exe = arm_node
         actions.append(Node(package=PACKAGE, executable=exe, name=exe, namespace=namespace,
                             output='screen', emulate_tty=True, parameters=params))
+    if 'emulators' in extra:
+        actions.insert(0, Node(package=PACKAGE, executable='device_emulators',
+                               name='device_emulators', namespace=namespace, output='screen',
+                               emulate_tty=True, parameters=[extra['emulators']]))
     return actions
+
+
+def _backend(backend, share, namespace, sim_params, context):
+    """The arm node for ``backend:=`` and its parameters (docs/arm_contract.md)."""
+    from launch.substitutions import LaunchConfiguration  # noqa: PLC0415
+
+    def arg(name):
+        return LaunchConfiguration(name).perform(context)
+    common = {'n_modules': sim_params['n_modules'], 'task': sim_params['task']}
+    if backend == 'sim':
+        return 'sim_node', {}
+    if backend == 'mock':
+        return 'mock_arm', {'params': {'n_modules': sim_params['n_modules']}}
+    arm_config = arg('arm_config')
+    if backend == 'hardware':
+        missing = [n for n in ('servo_port', 'heater_port', 'arm_config') if not arg(n)]
+        if missing:
+            raise RuntimeError(f'origami_bringup.launch.py: backend:=hardware needs '
+                               f'{", ".join(m + ":=..." for m in missing)} (nothing touches '
+                               f'hardware by default)')
+        return 'hardware_node', {'params': {**common, 'arm_config': arm_config,
+                                            'servo_port': arg('servo_port'),
+                                            'heater_port': arg('heater_port')}}
+    if backend == 'emulated':
+        d = os.path.join('/tmp', f'origami-emulated-{namespace or "arm"}')
+        return 'hardware_node', {
+            'params': {**common,
+                       'arm_config': arm_config or os.path.join(share, 'config', 'arm',
+                                                                'nominal.yaml'),
+                       'servo_port': os.path.join(d, 'servo_bus'),
+                       'heater_port': os.path.join(d, 'heater_board'), 'port_wait_s': 120.0},
+            'emulators': {'directory': d, 'tau': 0.1,
+                          **({'arm_config': arm_config} if arm_config else {})}}
+    raise RuntimeError(f'origami_bringup.launch.py: backend:={backend!r}: choose sim, mock, '
+                       f'emulated or hardware')
 
 
 def generate_launch_description():
@@ -141,6 +186,16 @@ def generate_launch_description():
         DeclareLaunchArgument('namespace', default_value='',
                               description='ROS namespace of the four nodes and their topics '
                                           '(e.g. arm1; empty: none)'),
+        DeclareLaunchArgument('backend', default_value='sim',
+                              description='the arm: sim, mock, emulated (the hardware backend on '
+                                          'device emulators) or hardware (needs servo_port, '
+                                          'heater_port, arm_config); docs/arm_contract.md'),
+        DeclareLaunchArgument('servo_port', default_value='',
+                              description='backend:=hardware: the Dynamixel bus'),
+        DeclareLaunchArgument('heater_port', default_value='',
+                              description='backend:=hardware: the heater board'),
+        DeclareLaunchArgument('arm_config', default_value='',
+                              description='the arm file (required for backend:=hardware)'),
         DeclareLaunchArgument('demo', default_value='true',
                               description='apply the demo overrides of config/bringup.yaml '
                                           '(fast heater lag)'),

@@ -19,9 +19,12 @@ from pathlib import Path
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -31,7 +34,8 @@ from origami_ros.hardware.faults import FAULTS
 from origami_ros.nodes.arm_common import ARM_PUBLISHES, ARM_SERVICES, ARM_SUBSCRIBES
 from origami_ros.nodes.common import QOS_LATCHED
 from origami_ros.paths import config_dir
-from ros_helpers import Collector, all_finite, float_array  # noqa: F401
+
+from ros_helpers import all_finite, float_array
 
 NS = {'sim': '/sim', 'mock': '/mock', 'emulated': '/emu'}
 NODE = {'sim': 'sim_node', 'mock': 'mock_arm', 'emulated': 'hardware_node'}
@@ -69,15 +73,14 @@ def stack(module_process, test_node, tmp_path_factory):
                                        params={'topics': topics, 'output_dir': str(rec_dir),
                                                'auto_start': True, 'scene': False,
                                                'episode_done_topic': ''})
-    joint = {b: test_node.collect(__import__('sensor_msgs.msg', fromlist=['JointState'])
-                                  .JointState, f'{NS[b]}/joint_states') for b in NS}
+    joint = {b: test_node.collect(JointState, f'{NS[b]}/joint_states') for b in NS}
     ok = test_node.spin_until(lambda: all(len(joint[b]) > 0 for b in NS), timeout=150)
     assert ok, {b: procs[b].output()[-2000:] for b in NS if len(joint[b]) == 0}
     yield {'procs': procs, 'rec_dir': rec_dir, 'joint': joint}
 
 
 def _types(pairs):
-    return {name: types for name, types in pairs}
+    return dict(pairs)
 
 
 @pytest.mark.parametrize('backend', list(NS))
@@ -102,7 +105,6 @@ def test_same_contract_on_every_backend(stack, test_node, backend):
     assert own == {f'{ns}/{t}' for t in ARM_PUBLISHES}
 
     # the messages: frames, sizes and names alike, nothing non-finite
-    from geometry_msgs.msg import PoseArray, PoseStamped
     got = {'tip': test_node.collect(PoseStamped, f'{ns}/tip_pose'),
            'plates': test_node.collect(PoseArray, f'{ns}/plate_poses'),
            'temp': test_node.collect(Float64MultiArray, f'{ns}/vsj_temperature'),
@@ -122,7 +124,6 @@ def test_same_contract_on_every_backend(stack, test_node, backend):
 
 
 def test_same_recorded_schemas_on_every_backend(stack, test_node):
-    from rosbags.highlevel import AnyReader
     test_node.spin_for(1.0)
     rec = stack['procs']['recorder']
     rec.stop()
@@ -193,8 +194,8 @@ def test_fault_in_the_real_processes(stack, test_node, emulated, spec):
                                     timeout=15), (io['fault'].last.data,
                                                   procs['emulated'].output()[-1500:])
         assert test_node.spin_until(lambda: _safety(io['diag']).level == b'\x02' and
-                                    dict((kv.key, kv.value) for kv in
-                                         _safety(io['diag']).values).get('safe_state') == 'true',
+                                    {kv.key: kv.value for kv in
+                                     _safety(io['diag']).values}.get('safe_state') == 'true',
                                     timeout=10)
         vals = {kv.key: kv.value for kv in _safety(io['diag']).values}
         assert vals['fault'] == spec.name

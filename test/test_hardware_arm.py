@@ -97,7 +97,6 @@ def test_fault_reaches_the_safe_state_and_clears(bench, spec):
     _run(arm, rig, 0.3)
     assert not arm.supervisor.faulted, arm.supervisor.summary()
     rig.inject(spec.name)
-    t_inj = time.monotonic()
     if not spec.safe_state:                          # WARN: the model's estimate takes over
         s = _run(arm, rig, 3.0, until=lambda: arm.tracker_stale_wall is not None)
         s = _run(arm, rig, 0.1)

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from dynamixel_sdk import PacketHandler
 
 from origami_ros.hardware import dxl_table as T
 from origami_ros.hardware import heater_protocol as hp
@@ -22,7 +23,6 @@ from origami_ros.hardware.emulators.rig import EmulatedRig
 from origami_ros.hardware.faults import FAULTS, fault_help
 from origami_ros.hardware.heater_board import HeaterBoard, HeaterCommError, HeaterMonitor
 from origami_ros.hardware.servo_bus import ServoBus, ServoError, tendon_state
-
 
 # --------------------------------------------------------------------------------------------
 # configuration
@@ -58,7 +58,6 @@ def test_encoder_geometry():
 def test_protocol2_crc_matches_robotis_example_and_the_sdk():
     ping = bytes([0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x03, 0x00, 0x01])
     assert emu_sb.crc16(ping) == 0x4E19          # the e-Manual's ping example: ... 19 4E
-    from dynamixel_sdk import PacketHandler
     sdk = PacketHandler(2.0)
     data = bytes(range(256)) * 2
     assert emu_sb.crc16(data) == sdk.updateCRC(0, list(data), len(data))
@@ -171,7 +170,7 @@ def test_heater_crc_check_value_and_framing():
     f = hp.encode_frame(hp.MsgType.SET, hp.encode_set(True, [25.0, 70.5]), seq=7)
     assert f[:2] == b'\xa5\x5a' and f[2] == hp.PROTOCOL_VERSION and f[3] == 7 and f[5] == 6
     # docs/heater_protocol.md's example, byte for byte
-    assert f == bytes.fromhex('a55a0107020601' '02c4098a1b' 'baa0')
+    assert f == bytes.fromhex('a55a010702060102c4098a1bbaa0')
     p = hp.FrameParser()
     frames = p.feed(b'\x00\xa5garbage' + f[:5]) + p.feed(f[5:] + f)
     assert [fr.seq for fr in frames] == [7, 7] and all(fr.crc_ok for fr in frames)

@@ -47,6 +47,13 @@ hardware_node:
     default_value: ""
     description: "Serial port of the heater board (e.g. /dev/ttyACM0); overrides heater_board.port. Required."
     read_only: true
+  port_wait_s:
+    type: double
+    default_value: 0.0
+    description: "Wait this long for the port paths to appear before refusing (s; the launch file's backend:=emulated starts the emulators beside this node)."
+    read_only: true
+    validation:
+      bounds<>: [0.0, 600.0]
   home:
     type: bool
     default_value: true

@@ -45,6 +45,7 @@ class BackendSetup:
     info: dict = field(default_factory=dict)
 
     def close(self) -> None:
+        """Close the port(s) and stop what this object started."""
         if self.process is not None and self.process.poll() is None:
             self.process.terminate()
             try:
@@ -54,6 +55,7 @@ class BackendSetup:
 
     @property
     def emulator_alive(self) -> bool | None:
+        """Whether the emulators' process still runs (None: there is none)."""
         return None if self.process is None else self.process.poll() is None
 
 
@@ -77,7 +79,8 @@ def prepare(backend: str, params: dict, out: str, namespace: str, settings: dict
         settings: ``config/bringup.yaml``'s ``bringup`` block (its ``emulated`` entry).
         arm_config: the arm file (required for ``hardware``; default nominal for
             ``emulated``).
-        servo_port, heater_port: the ports (``hardware`` only).
+        servo_port: the Dynamixel bus's port (``hardware`` only).
+        heater_port: the heater board's port (``hardware`` only).
         log: progress lines.
 
     Returns:
@@ -177,9 +180,11 @@ class FaultRun:
             self.injected = d
 
     def start(self) -> None:
+        """The policy episode started now: the injection is timed from here."""
         self.t0 = time.monotonic()
 
     def tick(self) -> None:
+        """Inject when the time has come (call it while spinning)."""
         if self.t0 is None or self.sent:
             return
         if time.monotonic() - self.t0 >= self.at and self.pub.get_subscription_count() > 0:
@@ -196,6 +201,7 @@ class FaultRun:
         return sup.safe
 
     def result(self) -> dict:
+        """What the run measured (``fault_detected_s``, ``safe_state_s``, ...)."""
         sup = self.hw.arm.supervisor
         out = {'fault': self.fault, 'fault_row': self.spec.row, 'injected': self.injected}
         inj = (self.injected or {}).get('wall')

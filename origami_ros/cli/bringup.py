@@ -63,7 +63,6 @@ import yaml
 from origami_ros.cli.points import PointParser, parse_points
 from origami_ros.control.design_file import read_checkpoint_design
 from origami_ros.envs.tasks import load_task
-from origami_ros.cli import backends
 from origami_ros.hardware.faults import FAULT_NAMES, fault_help
 from origami_ros.locate import config_dir, default_checkpoint
 from origami_ros.model.warmup import warm
@@ -238,8 +237,9 @@ def run(checkpoint: str | None = None, out: str | None = None,
         live_port: also start ``live_view`` serving Foxglove on this port (None: no live view).
         backend: the arm: ``sim``, ``mock``, ``emulated`` or ``hardware``
             (:mod:`origami_ros.cli.backends`).
-        arm_config, servo_port, heater_port: the arm file and ports (``hardware``; the arm file
-            also for ``emulated``).
+        arm_config: the arm file (``hardware``; also the emulated arm for ``emulated``).
+        servo_port: the Dynamixel bus's port (``hardware``).
+        heater_port: the heater board's port (``hardware``).
         fault: a fault of :data:`origami_ros.hardware.faults.FAULTS` to inject (``emulated``).
         fault_at: seconds after the policy starts at which it is injected.
 

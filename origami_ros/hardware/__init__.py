@@ -1,0 +1,1 @@
+"""The physical arm: drivers (servo bus, heater board, tracker), state estimation, faults."""

@@ -167,7 +167,8 @@ class HardwareArm:
                 f'current limit {self.bus.current_limit}, bus watchdog '
                 f'{self.hw.servo_bus.bus_watchdog_ms} ms); heater board '
                 f'{self.hw.heater_board.port} (protocol {info.protocol}, firmware '
-                f'0x{info.firmware:04x}, {info.channels} channels, watchdog {info.watchdog_ms} ms)')
+                f'0x{info.firmware:04x}, {info.channels} channels, watchdog '
+                f'{info.watchdog_ms} ms)')
 
     def close(self) -> None:
         """Heaters off, tendons held, ports closed (best effort)."""
@@ -178,12 +179,13 @@ class HardwareArm:
         self.board.close()
         try:
             self.bus.hold()
-        except Exception:  # noqa: S110 - best effort on the way out
+        except Exception:
             pass
         self.bus.close()
 
     @property
     def homed(self) -> bool:
+        """Homing has finished (commands are accepted)."""
         return self.homing.done
 
     # inputs -----------------------------------------------------------------------------
@@ -216,6 +218,7 @@ class HardwareArm:
         self.heating = False
 
     def tracker_pose(self, frame_id: str, position_m, quat_xyzw, t: float) -> str:
+        """A tracker pose received at ``t`` s; '' or why it was refused."""
         return self.tracker.update(frame_id, position_m, quat_xyzw, t)
 
     # faults -----------------------------------------------------------------------------
@@ -403,8 +406,8 @@ class HardwareArm:
             return
         if self.tracker.received > 0 and self.tracker_stale_wall is None:
             self.tracker_stale_wall = time.time()
-        self.tracker_warn = (f'tracker {"never seen" if math.isinf(age) else f"stale ({age:.2f} s)"}'
-                             f': the model estimate is published')
+        seen = 'never seen' if math.isinf(age) else f'stale ({age:.2f} s)'
+        self.tracker_warn = f'tracker {seen}: the model estimate is published'
         if self.hw.tracker.required and self.homed and self.tracker.received > 0:
             self._fault('tracker_dropout_required', f'{self.tracker_warn}, and the episode '
                         f'needs the tracker (tracker.required)', 'tracker', t)
@@ -440,7 +443,7 @@ class HardwareArm:
             else np.zeros(3 * self.n),
             duty=np.asarray(st.duties, float) if st is not None else np.zeros(3 * self.n),
             stiffness=est.stiffness, eq=eq, tip_mm=tip, tip_quat=q, tip_source=src,
-            homed=self.homed, valid=True, servo={i: s for i, s in r.servos.items()})
+            homed=self.homed, valid=True, servo=dict(r.servos))
         return self.state
 
     # clearing ---------------------------------------------------------------------------

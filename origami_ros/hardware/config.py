@@ -216,7 +216,7 @@ def _heater_checks():
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    """The tip tracker: its topic and frame, the fixed transform to ``base_link``, the age limit."""
+    """The tip tracker: topic and frame, the fixed transform to ``base_link``, the age limit."""
 
     topic: str = 'tracker/tip_pose'
     frame_id: str = 'tracker'

@@ -91,6 +91,7 @@ class FaultEvent:
 
     @property
     def comm(self) -> bool:
+        """Whether it is a communication fault (safe state within 100 ms)."""
         spec = BY_NAME.get(self.name)
         return bool(spec and spec.comm)
 
@@ -111,10 +112,12 @@ class SafetySupervisor:
 
     @property
     def faulted(self) -> bool:
+        """A fault is latched."""
         return self.active is not None
 
     @property
     def safe(self) -> bool:
+        """The safe state has been reached."""
         return self.safe_t is not None
 
     def report(self, name: str, detail: str, component: str, t: float, wall: float) -> bool:
@@ -130,11 +133,13 @@ class SafetySupervisor:
         return False
 
     def heaters_off(self, how: str, t: float, wall: float) -> None:
+        """The heaters are off (how), at ``t``."""
         if not self.heaters:
             self.heaters, self.heaters_t = how, t
             self._check(t, wall)
 
     def tendons_safe(self, how: str, t: float, wall: float) -> None:
+        """The tendons are held or reported lost (how), at ``t``."""
         if not self.tendons:
             self.tendons, self.tendons_t = how, t
             self._check(t, wall)
@@ -146,6 +151,7 @@ class SafetySupervisor:
                                     safe_state_s=round(t - self.active.t, 4))
 
     def summary(self) -> str:
+        """One line: the fault, how the safe state was reached, what else was seen."""
         if self.active is None:
             return 'no fault'
         a = self.active

@@ -97,10 +97,11 @@ class HeaterBoard:
         return info
 
     def close(self) -> None:
+        """Close the port(s) and stop what this object started."""
         if self.ser is not None:
             try:
                 self.ser.close()
-            except Exception:  # noqa: S110 - a vanished port is closed
+            except Exception:
                 pass
 
     def reopen(self) -> hp.BoardInfo:
@@ -150,6 +151,7 @@ class HeaterBoard:
                 from None
 
     def hello(self) -> hp.BoardInfo:
+        """HELLO -> the board's :class:`~origami_ros.hardware.heater_protocol.BoardInfo`."""
         f = self.request(hp.MsgType.HELLO)
         try:
             return hp.decode_hello_reply(f.payload)
@@ -181,9 +183,11 @@ class HeaterBoard:
         return self._state(self.request(hp.MsgType.SET, hp.encode_set(False, [0.0] * self.n)))
 
     def get_state(self) -> hp.BoardState:
+        """GET_STATE -> the board's STATE."""
         return self._state(self.request(hp.MsgType.GET_STATE))
 
     def clear_faults(self) -> hp.BoardState:
+        """CLEAR_FAULTS: the latched faults cleared, the supply left off; the STATE."""
         return self._state(self.request(hp.MsgType.CLEAR_FAULTS))
 
 

@@ -127,7 +127,7 @@ class FrameParser:
 
 
 def centi(t_c: float) -> int:
-    """degC -> int16 centi-degrees (clamped short of the sentinels)."""
+    """DegC -> int16 centi-degrees (clamped short of the sentinels)."""
     return max(-32767, min(32766, int(round(float(t_c) * 100.0))))
 
 
@@ -167,11 +167,13 @@ class BoardInfo:
 
 
 def encode_hello_reply(info: BoardInfo) -> bytes:
+    """HELLO_REPLY payload of a :class:`BoardInfo`."""
     return struct.pack('<BHBHh', info.protocol, info.firmware, info.channels, info.watchdog_ms,
                        centi(info.hard_max_c))
 
 
 def decode_hello_reply(payload: bytes) -> BoardInfo:
+    """HELLO_REPLY payload -> :class:`BoardInfo` (``ValueError`` on a bad length)."""
     if len(payload) != 8:
         raise ValueError(f'HELLO_REPLY of {len(payload)} bytes, expected 8')
     p, fw, n, wd, hm = struct.unpack('<BHBHh', payload)
@@ -188,6 +190,7 @@ class ChannelState:
     flags: int
 
     def flag(self, name: str) -> bool:
+        """Whether the named flag is set."""
         bit = {v: k for k, v in CHANNEL_FLAGS.items()}[name]
         return bool(self.flags & (1 << bit))
 
@@ -201,15 +204,18 @@ class BoardState:
     channels: tuple[ChannelState, ...] = field(default_factory=tuple)
 
     def flag(self, name: str) -> bool:
+        """Whether the named flag is set."""
         bit = {v: k for k, v in BOARD_FLAGS.items()}[name]
         return bool(self.flags & (1 << bit))
 
     @property
     def temperatures(self) -> list[float]:
+        """Every channel's reading, degC."""
         return [c.temperature_c for c in self.channels]
 
     @property
     def duties(self) -> list[float]:
+        """Every channel's duty, 0..1."""
         return [c.duty for c in self.channels]
 
 
@@ -225,6 +231,7 @@ def encode_state(state: BoardState, raw_temps: list[int] | None = None) -> bytes
 
 
 def decode_state(payload: bytes) -> BoardState:
+    """STATE payload -> :class:`BoardState` (``ValueError`` on a bad length)."""
     if len(payload) < 6 or len(payload) != 6 + 6 * payload[5]:
         raise ValueError(f'STATE of {len(payload)} bytes does not match its channel count')
     flags, up, n = struct.unpack_from('<BIB', payload, 0)

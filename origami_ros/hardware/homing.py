@@ -39,10 +39,12 @@ class Homing:
 
     @property
     def done(self) -> bool:
+        """Homing finished: the zeros are known."""
         return self.phase == 'done'
 
     @property
     def failed(self) -> bool:
+        """Homing gave up (``error`` says why)."""
         return self.phase == 'failed'
 
     def start(self, measured_mm) -> np.ndarray:

@@ -144,12 +144,12 @@ def _port_handler_class():
 
         latency_ms = 16.0
 
-        def setPacketTimeout(self, packet_length):  # noqa: N802 - the SDK's name
+        def setPacketTimeout(self, packet_length):
             self.packet_start_time = self.getCurrentTime()
             self.packet_timeout = (self.tx_time_per_byte * packet_length) + \
                 (self.latency_ms * 2.0) + 2.0
 
-        def readPort(self, length):  # noqa: N802 - the SDK's name
+        def readPort(self, length):
             if self.ser.in_waiting == 0:
                 select.select([self.ser.fileno()], [], [], 0.001)
             return self.ser.read(length)
@@ -230,7 +230,7 @@ class ServoBus:
         if self.port is not None and self.port.is_open:
             try:
                 self.port.closePort()
-            except Exception:  # noqa: S110 - a port that vanished is closed
+            except Exception:
                 pass
 
     def _call(self, fn, *args):

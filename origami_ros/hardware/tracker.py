@@ -1,4 +1,4 @@
-"""The tip tracker: its poses mapped to ``base_link``, an age limit, the model when stale. No rclpy.
+"""The tip tracker: poses mapped to ``base_link``, an age limit, the model when stale. No rclpy.
 
 The tracker (motion capture, or a camera and a marker) publishes ``geometry_msgs/PoseStamped`` in
 its own frame; a fixed transform (``config/hardware.yaml`` ``tracker``: translation and rotation,
@@ -58,6 +58,7 @@ class TipTracker:
         return math.inf if self.last_t is None else max(0.0, t - self.last_t)
 
     def fresh(self, t: float) -> bool:
+        """Whether the last pose is younger than ``max_age_s`` at ``t``."""
         return self.age(t) <= self.cfg.max_age_s
 
     def tip(self, t: float, model_mm, model_quat) -> tuple[np.ndarray, np.ndarray, str]:

@@ -88,6 +88,7 @@ def joint_state(stamp, frame: str, n: int, displacement_mm, fold_angles, stiffne
 
 
 def plate_array(stamp, frame: str, plate_poses) -> PoseArray:
+    """``/plate_poses`` of plate poses (N+1, 4x4, mm)."""
     from origami_ros.nodes.sim_node import pose_msg  # noqa: PLC0415 - one implementation
 
     pa = PoseArray()
@@ -137,6 +138,7 @@ class ArmExtras:
             self.pub_fault.publish(String(data=text))
 
     def source(self, src: str) -> None:
+        """Publish where ``/tip_pose`` came from."""
         self.pub_source.publish(String(data=src))
 
     def diagnostics(self, statuses: list[Status], now, force: bool = False) -> bool:

@@ -84,6 +84,7 @@ class DeviceEmulators(OrigamiNode):
         return response
 
     def destroy_node(self):
+        """Close the emulated devices, then the node."""
         self.rig.close()
         return super().destroy_node()
 

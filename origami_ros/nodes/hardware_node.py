@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import threading
 import time
 
@@ -107,6 +108,10 @@ class HardwareNode(OrigamiNode):
         if arm.n_modules != self.n:
             raise StartupError(f'hardware_node: the arm file {p.arm_config} has '
                                f'{arm.n_modules} modules, n_modules is {self.n}')
+        deadline = time.monotonic() + p.port_wait_s
+        while p.port_wait_s > 0 and time.monotonic() < deadline and not all(
+                os.path.exists(x) for x in (p.servo_port, p.heater_port)):
+            time.sleep(0.1)
         self.hw = hw
         self._config_required = hw.tracker.required
         if p.tracker_required:
@@ -156,6 +161,7 @@ class HardwareNode(OrigamiNode):
                                f'{p.rate_hz:g} Hz')
 
     def check_params(self, params) -> str | None:
+        """Cross-parameter rules: the heater range must be ordered."""
         if not params.setpoint_min < params.setpoint_max:
             return (f'setpoint_min = {params.setpoint_min} / setpoint_max = '
                     f'{params.setpoint_max} refused: setpoint_min must be below setpoint_max')
@@ -185,8 +191,10 @@ class HardwareNode(OrigamiNode):
         s = self.arm.state
         step = self.params.max_command_step
         if step > 0 and s is not None:
+            # the held command is the goal register read back: one encoder count of slack
+            tol = max(t.mm_per_count for t in self.hw.servo_bus.tendons) + 1e-6
             jump = [k + 1 for k in range(3) if abs(arr[k] / MM - s.command_mm[k]) > step / MM
-                    + 1e-6]
+                    + tol]
             if jump:
                 self.warn_throttled('tendon_command/jump',
                                     f'tendon_command {np.round(arr, 5).tolist()} m refused: more '

@@ -74,11 +74,13 @@ class HeaterBoardEmulator:
 
     # faults -----------------------------------------------------------------------------
     def inject(self, fault: str, channel: int = 0) -> None:
+        """Inject ``fault`` on ``channel``."""
         if fault not in HEATER_FAULTS:
             raise ValueError(f'unknown heater fault {fault!r} (known: {HEATER_FAULTS})')
         self.faults.setdefault(fault, set()).add(int(channel))
 
     def repair(self) -> None:
+        """A person fixed it: every injected fault removed."""
         self.faults.clear()
 
     def _has(self, fault: str, k: int) -> bool:
@@ -86,6 +88,7 @@ class HeaterBoardEmulator:
 
     @property
     def fault_latched(self) -> bool:
+        """A latched fault (watchdog or over-temperature) keeps the supply open."""
         return self.watchdog_lapsed or self.overtemp
 
     # the plant and the loop --------------------------------------------------------------
@@ -138,6 +141,7 @@ class HeaterBoardEmulator:
 
     # the wire ---------------------------------------------------------------------------
     def feed(self, data: bytes, now: float) -> bytes:
+        """Bytes from the host -> the reply bytes."""
         out = bytearray()
         for f in self.parser.feed(data):
             if 'silent' in self.faults:

@@ -23,9 +23,11 @@ __all__ = ['PtyDevice', 'Emulator']
 class Emulator(Protocol):
     """What a :class:`PtyDevice` serves."""
 
-    def feed(self, data: bytes, now: float) -> bytes: ...
+    def feed(self, data: bytes, now: float) -> bytes:
+        """Bytes from the host -> the reply bytes."""
 
-    def tick(self, now: float) -> None: ...
+    def tick(self, now: float) -> None:
+        """Advance the device's own clock to ``now``."""
 
 
 class PtyDevice:

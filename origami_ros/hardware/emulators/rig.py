@@ -60,10 +60,12 @@ class EmulatedRig:
 
     @property
     def servo_port(self) -> str:
+        """The servo bus's port path."""
         return self.servo_dev.path
 
     @property
     def heater_port(self) -> str:
+        """The heater board's port path."""
         return self.heater_dev.path
 
     def hardware_config(self) -> HardwareConfig:
@@ -106,5 +108,6 @@ class EmulatedRig:
         self.injected = None
 
     def close(self) -> None:
+        """Close the port(s) and stop what this object started."""
         self.servo_dev.close()
         self.heater_dev.close()
