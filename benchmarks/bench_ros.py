@@ -252,6 +252,84 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
     return out
 
 
+def bench_emulated(samples: int) -> dict:
+    """Command-to-pose latency through the hardware backend on the device emulators.
+
+    ``device_emulators`` and ``hardware_node`` (50 Hz, the emulated settings of
+    ``config/bringup.yaml``) in their own processes; the joints heated soft (75 degC), the
+    tendons homed. The arm's settled tip for each of two commands is taken first (the tracker's:
+    the homed zero is not exactly the model's), then each latency is the time from publishing the
+    command to the first ``/tip_pose`` within 0.5 mm of that command's settled tip.
+    """
+    import yaml  # noqa: PLC0415
+
+    from origami_ros.cli.backends import emulated_hardware_dict  # noqa: PLC0415
+    from origami_ros.paths import config_dir  # noqa: PLC0415
+
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
+    tmp = Path(tempfile.mkdtemp(prefix='bench_emulated-'))
+    (tmp / 'hardware.yaml').write_text(yaml.safe_dump(emulated_hardware_dict()))
+    procs = [subprocess.Popen([sys.executable, '-m', 'origami_ros.nodes.device_emulators',
+                               '--ros-args', '-p', f'directory:={tmp}', '-p', 'tau:=0.1',
+                               '-p', f'hardware_config:={tmp / "hardware.yaml"}'], env=env,
+                              stdout=open(tmp / 'emu.log', 'w'), stderr=subprocess.STDOUT)]
+    procs.append(subprocess.Popen(
+        [sys.executable, '-m', 'origami_ros.nodes.hardware_node', '--ros-args',
+         '-p', f'arm_config:={config_dir() / "arm" / "nominal.yaml"}',
+         '-p', f'hardware_config:={tmp / "hardware.yaml"}', '-p', 'port_wait_s:=120.0',
+         '-p', f'servo_port:={tmp / "servo_bus"}', '-p', f'heater_port:={tmp / "heater_board"}',
+         '-p', 'marker_rate_hz:=0.0'], env=env, stdout=open(tmp / 'hw.log', 'w'),
+        stderr=subprocess.STDOUT))
+    b = Bench(domain)
+    heat = b.node.create_publisher(Float64MultiArray, '/vsj_heater_setpoints', QOS_DEFAULT)
+    try:
+        assert b.spin_until(lambda: len(b.poses) > 5, 240), (tmp / 'hw.log').read_text()
+        for _ in range(20):
+            heat.publish(Float64MultiArray(data=[75.0] * 15))
+            b.spin_for(0.1)
+        b.spin_for(2.0)
+        targets = []
+        for d in (np.array([10.0, 0.0, 0.0]), np.array([0.0, 25.0, 0.0])):
+            for step in np.linspace(0.0, 1.0, 6)[1:]:         # within the 5 mm step guard
+                b.send(targets[-1][0] * (1 - step) + d * step if targets else d * step)
+                b.spin_for(0.15)
+            b.spin_for(1.0)
+            targets.append((d, b.poses[-1][1].copy()))
+        sep = float(np.linalg.norm(targets[0][1] - targets[1][1]))
+        lat, misses = [], 0
+        cur = 1
+        for _ in range(samples):
+            # between the two targets in steps the guard allows: time only the last step
+            a, (d, tip) = targets[cur], targets[1 - cur]
+            cur = 1 - cur
+            for step in np.linspace(0.0, 1.0, 6)[1:-1]:
+                b.send(a[0] * (1 - step) + d * step)
+                b.spin_for(0.06)
+            b.spin_for(random.uniform(0.5, 1.5) / 50.0)
+            n0 = len(b.poses)
+            t_sent = b.send(d)
+            ok = b.spin_until(lambda tip=tip, n0=n0: any(np.linalg.norm(p - tip) < 0.5
+                                                         for _, p in b.poses[n0:]), 1.0)
+            if not ok:
+                misses += 1
+                continue
+            lat.append(next(t for t, p in b.poses[n0:] if np.linalg.norm(p - tip) < 0.5)
+                       - t_sent)
+        return {'backend': 'emulated', 'rate_hz': 50.0, 'latency_ms': stats(np.array(lat) * 1e3),
+                'missed': misses, 'targets_separation_mm': sep,
+                'note': 'the last 2 mm step of a 10 mm move (the 5 mm step guard), tip from '
+                        'the emulated tracker at 50 Hz'}
+    finally:
+        b.close()
+        for p in reversed(procs):
+            p.send_signal(2)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
 # ------------------------------------------------------------------------------------------
 # policy inference
 # ------------------------------------------------------------------------------------------
@@ -313,6 +391,8 @@ def main(argv=None) -> int:
     ap.add_argument('--samples', type=int, default=150, help='latency samples per rate')
     ap.add_argument('--ticks', type=int, default=300, help='sim ticks timed in process')
     ap.add_argument('--sustain-s', type=float, default=4.0)
+    ap.add_argument('--emulated-samples', type=int, default=60,
+                    help='latency samples through the emulated hardware (0: skip)')
     args = ap.parse_args(argv)
     random.seed(0)
     os.environ.setdefault('OMP_NUM_THREADS', '1')
@@ -322,6 +402,8 @@ def main(argv=None) -> int:
                        'note': 'shared machine; other jobs may be running'}}
     res['sim_tick'] = bench_sim_tick(args.ticks)
     res.update(ros_benchmarks(args.samples, args.sustain_s))
+    if args.emulated_samples > 0:
+        res['latency_emulated'] = bench_emulated(args.emulated_samples)
     ck = find_checkpoint(args.checkpoint)
     res['policy'] = bench_policy(ck, 300) if ck else {'skipped': 'no checkpoint found'}
     res['machine']['loadavg_end'] = os.getloadavg()
@@ -340,6 +422,9 @@ def main(argv=None) -> int:
         rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
     for r in res['latency']:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
+    if 'latency_emulated' in res:
+        rows.append(('cmd->/tip_pose, emulated hardware 50 Hz',
+                     res['latency_emulated']['latency_ms']))
     if 'act_ms' in res['policy']:
         rows.append(('policy act()', res['policy']['act_ms']))
         rows.append(('policy controller step', res['policy']['controller_step_ms']))

@@ -21,13 +21,13 @@ bringup:
   # emulators are a Python process on a shared machine, not firmware: a loaded 2-core CI machine
   # stalls it for half a second and more, so the communication checks here tolerate a second of
   # silence (a real bench: config/hardware.yaml, 3 periods / 80 ms) and the board's watchdog is
-  # set 80 ms past that, so a silent board is still off within 100 ms of its detection.
+  # set 60 ms past that, so a dead board is still off within 100 ms of its detection.
   emulated:
     tau: 0.1                   # the emulated heaters' closed-loop time constant (s)
     start_timeout_s: 120.0     # for the emulators' process to open its ports
     hardware:                  # merged into config/hardware.yaml
       servo_bus: {bus_watchdog_ms: 2000, latency_timer_ms: 30.0, comm_fail_periods: 15}
       heater_board: {watch_period_s: 1.0, read_timeout_ms: 60.0, comm_fail_s: 1.0,
-                     watchdog_ms: 1080}
+                     watchdog_ms: 1060}
     hardware_node:
       marker_rate_hz: 0.0

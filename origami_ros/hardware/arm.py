@@ -232,7 +232,8 @@ class HardwareArm:
         """The safe state's device actions, at detection (and repeated until confirmed)."""
         sup = self.supervisor
         wall = time.time()
-        if not sup.heaters:
+        board_dead = sup.active is not None and sup.active.name == 'board_silent'
+        if not sup.heaters and not board_dead:
             try:
                 st = self.board.off()
                 self.board_state, self.board_last_ok = st, time.monotonic()
@@ -241,9 +242,12 @@ class HardwareArm:
                                     time.monotonic(), wall)
             except HeaterCommError as e:
                 self.board_error = str(e)
+        if not sup.heaters:
+            # a silent board is no longer written to (so that its watchdog lapses even if only
+            # its replies are lost); a dead one stopped counting at its last reply
             last = self.board_last_ok
             wd = self.hw.heater_board.watchdog_ms / 1e3
-            if not sup.heaters and last is not None and time.monotonic() >= last + wd:
+            if last is not None and time.monotonic() >= last + wd:
                 sup.heaters_off(f'board silent: its watchdog ({wd * 1e3:g} ms) lapsed since '
                                 f'the last reply', time.monotonic(), wall)
         if not sup.tendons:
@@ -340,6 +344,8 @@ class HardwareArm:
         if self.supervisor.faulted:
             if not self.supervisor.heaters:
                 self._safe_state(t)
+            elif self.supervisor.active.name == 'board_silent':
+                pass                        # nothing is sent to a silent board until cleared
             else:
                 try:
                     self.board_state = self.board.off()

@@ -15,6 +15,7 @@ injection, or ``{"error"}``); service ``emulator/repair`` (std_srvs/Trigger: a p
 from __future__ import annotations
 
 import json
+import os
 
 from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import String
@@ -90,7 +91,15 @@ class DeviceEmulators(OrigamiNode):
 
 
 def main(args=None):
-    """Run the node (console script ``device_emulators``)."""
+    """Run the node (console script ``device_emulators``).
+
+    The emulators stand for firmware: they ask for a higher scheduling priority (best effort;
+    refused without the right, then they run at the normal one).
+    """
+    try:
+        os.nice(-5)
+    except OSError:
+        pass
     return run_node(DeviceEmulators, args)
 
 

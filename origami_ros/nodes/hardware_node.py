@@ -284,6 +284,10 @@ class HardwareNode(OrigamiNode):
 
     # the period -------------------------------------------------------------------------
     def _loop(self):
+        try:      # the device loop is the node's real-time part (best effort, as ros2_control)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -5)
+        except (OSError, AttributeError):
+            pass
         period = 1.0 / self.params.rate_hz
         nxt = time.monotonic()
         while not self._stop.is_set():
