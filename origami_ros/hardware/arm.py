@@ -120,6 +120,7 @@ class HardwareArm:
         self.port_lost = False
         self.torque_expected = False
         self.pending: np.ndarray | None = None
+        self.desired_pull: np.ndarray | None = None     # the last command, written every period
         self._read = None
         self.last_positions: dict[int, int] = {}
         self.state: ArmState | None = None
@@ -204,6 +205,7 @@ class HardwareArm:
             return f'refused: homing ({self.homing.phase}) has not finished'
         d = np.clip(np.asarray(d_mm, float).reshape(3), 0.0, self.estimator.d_max)
         pull = np.clip(d + self.offset, 0.0, self.estimator.d_max)
+        self.desired_pull = pull
         why = self._write_mm(pull)
         return f'not written: {why}' if why else ''
 
@@ -224,6 +226,7 @@ class HardwareArm:
     # faults -----------------------------------------------------------------------------
     def _fault(self, name: str, detail: str, component: str, t: float) -> None:
         t = time.monotonic()          # detected now (after the read that showed it)
+        self.desired_pull = None      # nothing resumes by itself after a fault
         first = self.supervisor.report(name, detail, component, t, time.time())
         if first:
             self._safe_state(t)
@@ -398,6 +401,13 @@ class HardwareArm:
                         self.homing.zero_mm[k], self.zeros[k]))
             else:
                 self._write_mm(goals)
+        elif r is not None and self.homed and not self.supervisor.faulted and \
+                self.desired_pull is not None:
+            # the command is written every period (as ros2_control's write()): a write the
+            # servos lost, or refused while their bus watchdog had lapsed, heals itself
+            goals = self.bus.goals_for(self.desired_pull, self.zeros)
+            if any(r.servos[i].goal != g for i, g in goals.items()):
+                self._write_mm(self.desired_pull)
         self._heaters(t)
         if self.supervisor.faulted and not self.supervisor.safe:
             self._safe_state(t)

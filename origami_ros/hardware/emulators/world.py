@@ -13,7 +13,7 @@ the arm does not feel it), a positive one goes into the model as ``D = pull + te
 When the model stalls the tendon at the force limit (or the servo's current limit, if lower),
 the motor stalls there too: its present position is the achieved displacement, not the goal.
 Thread-safe (one lock); the equilibrium is solved again only when the pull or the stiffness
-changed (by more than 1e-9 mm / 1e-6).
+changed (by more than 1e-9 mm / 1e-4).
 """
 from __future__ import annotations
 
@@ -94,8 +94,11 @@ class EmulatedArm:
         with self.lock:
             D, S = self.model_command(), self.stiffness()
             key = self._solved_for
+            # the stiffness drifts on every heater tick while the joints settle: a change
+            # below 1e-4 (0.01 % of the range; far below what a tracker resolves) reuses the
+            # last equilibrium instead of solving 100 times a second
             if key is None or np.max(np.abs(key[0] - D)) > 1e-9 or \
-                    np.max(np.abs(key[1] - S)) > 1e-6 or key[2] != self.force_limit:
+                    np.max(np.abs(key[1] - S)) > 1e-4 or key[2] != self.force_limit:
                 start = self._eq if key is not None and key[2] == self.force_limit else None
                 eq = self._model().solve(D, S, start=start)
                 if not bool(eq.converged):
