@@ -34,10 +34,10 @@ from std_srvs.srv import Trigger
 from origami_ros.cli import backends
 from origami_ros.cli.bringup import _resolve_checkpoint, bringup_settings, node_parameters
 from origami_ros.hardware.faults import BY_NAME, FAULT_NAMES
+from origami_ros.model.warmup import warm
+from origami_ros.node_support.parameter_schema import load_schema
 from origami_ros.nodes import node_class
 from origami_ros.nodes.common import param_overrides
-from origami_ros.param_schema import load_schema
-from origami_ros.warmup import warm
 
 
 def log(s):

@@ -31,9 +31,9 @@ from std_srvs.srv import Trigger
 from origami_ros.cli.backends import _merge
 from origami_ros.hardware.diagnostics import status_names
 from origami_ros.hardware.faults import FAULTS
+from origami_ros.locate import config_dir
 from origami_ros.nodes.arm_common import ARM_PUBLISHES, ARM_SERVICES, ARM_SUBSCRIBES
 from origami_ros.nodes.common import QOS_LATCHED
-from origami_ros.paths import config_dir
 
 from ros_helpers import all_finite, float_array
 

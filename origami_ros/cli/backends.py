@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from origami_ros.hardware.faults import BY_NAME
-from origami_ros.paths import config_dir
+from origami_ros.locate import config_dir
 
 __all__ = ['BackendSetup', 'prepare', 'FaultRun', 'recorded_faults', 'BACKEND_CHOICES']
 

@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from origami_ros.cli import backends
 from origami_ros.cli.points import PointParser, parse_points
 from origami_ros.control.design_file import read_checkpoint_design
 from origami_ros.envs.tasks import load_task

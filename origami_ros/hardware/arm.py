@@ -1,6 +1,6 @@
 """The real arm as one object: drivers, checks, homing, estimation, faults. No rclpy.
 
-:class:`HardwareArm` is to the hardware backend what :class:`origami_ros.simulator.Simulator`
+:class:`HardwareArm` is to the hardware backend what :class:`origami_ros.sim.simulator.Simulator`
 is to ``sim_node``: everything but the ROS glue. One :meth:`~HardwareArm.step` per control
 period:
 
@@ -44,7 +44,7 @@ from origami_ros.hardware.heater_board import HeaterBoard, HeaterCommError, Heat
 from origami_ros.hardware.homing import Homing
 from origami_ros.hardware.servo_bus import CommWatch, ServoBus, ServoError, tendon_state
 from origami_ros.hardware.tracker import TipTracker
-from origami_ros.simulator import quaternion_xyzw
+from origami_ros.sim.simulator import quaternion_xyzw
 
 __all__ = ['HardwareArm', 'ArmState', 'StartError']
 

@@ -328,7 +328,7 @@ class HardwareConfig:
 
 def default_hardware_path() -> Path:
     """``config/hardware.yaml`` of the package."""
-    from origami_ros.paths import config_dir  # noqa: PLC0415
+    from origami_ros.locate import config_dir  # noqa: PLC0415
 
     return config_dir() / 'hardware.yaml'
 

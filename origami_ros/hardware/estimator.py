@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from origami_ros.calibration.arm_file import ArmFile
-from origami_ros.thermal import stiffness_from_temperature
+from origami_ros.sim.thermal import stiffness_from_temperature
 
 __all__ = ['StateEstimator', 'Estimate']
 

@@ -24,7 +24,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from origami_ros.hardware.diagnostics import OK, Status, fmt
-from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, finite_or
+from origami_ros.node_support.validation import finite_or
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED
 
 MM = 1e-3
 

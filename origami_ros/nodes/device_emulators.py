@@ -24,7 +24,8 @@ from std_srvs.srv import Trigger
 from origami_ros.calibration.arm_file import load_arm
 from origami_ros.hardware.config import load_hardware_config
 from origami_ros.hardware.emulators.rig import EmulatedRig
-from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, StartupError, run_node
+from origami_ros.node_support.process import StartupError
+from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
 
 
 class DeviceEmulators(OrigamiNode):

@@ -48,15 +48,10 @@ from origami_ros.envs import collision
 from origami_ros.envs.tasks import load_task
 from origami_ros.hardware.arm import HardwareArm, StartError
 from origami_ros.hardware.config import load_hardware_config
+from origami_ros.node_support.process import StartupError
+from origami_ros.node_support.validation import finite_or, validate_array
 from origami_ros.nodes.arm_common import ArmExtras, joint_state, plate_array
-from origami_ros.nodes.common import (
-    QOS_DEFAULT,
-    OrigamiNode,
-    StartupError,
-    finite_or,
-    run_node,
-    validate_array,
-)
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.nodes.sim_node import SimNode, _layout, pose_msg
 
 MM = 1e-3

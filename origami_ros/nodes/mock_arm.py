@@ -17,10 +17,11 @@ from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from origami_ros import thermal
+from origami_ros.node_support.validation import validate_array
 from origami_ros.nodes.arm_common import ArmExtras, joint_state, model_statuses, plate_array
-from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node, validate_array
+from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.nodes.sim_node import _layout, pose_msg
+from origami_ros.sim import thermal
 
 MM = 1e-3
 

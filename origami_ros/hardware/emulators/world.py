@@ -68,7 +68,7 @@ class EmulatedArm:
     # physics --------------------------------------------------------------------------------
     def stiffness(self) -> np.ndarray:
         """The joints' stiffness at their temperatures (3N,)."""
-        from origami_ros.thermal import stiffness_from_temperature  # noqa: PLC0415
+        from origami_ros.sim.thermal import stiffness_from_temperature  # noqa: PLC0415
 
         p = self.model.params
         s = stiffness_from_temperature(self.temperature, self.thermal) * self._scale
