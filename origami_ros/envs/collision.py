@@ -1,6 +1,11 @@
-"""Collision of the arm with rectangular obstacles.
+"""Collision of the arm with rectangular obstacles and boxes.
 
-Reference: ``docs/spec/model.md``, "Obstacles and collision".
+Reference: ``docs/spec/model.md``, "Obstacles and collision"; boxes: ``docs/spec/tasks.md``,
+"Any scene" (:class:`Box`, :func:`segment_box_distance`; a scene of boxes is read by
+:mod:`origami_ros.envs.scene`). :func:`in_collision`, :func:`min_distance`,
+:func:`min_clearance` and :func:`arm_obstacle_distance` take rectangles, boxes or a scene
+(anything :func:`box_arrays` takes); a rectangle is a box 0 thick in x and gives the same
+answer.
 
 Pure numpy, vectorised over any leading batch shape, no rclpy.
 
@@ -48,6 +53,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from origami_ros.locate import load_config
 
@@ -55,7 +61,9 @@ __all__ = [
     'Rectangle', 'ArmGeometry', 'segment_rectangle_distance',
     'segment_rectangle_distance_by_edges', 'segment_segment_distance',
     'point_rectangle_distance', 'arm_segments', 'arm_obstacle_distance', 'min_distance',
-    'min_clearance', 'in_collision', 'obstacle_arrays',
+    'min_clearance', 'in_collision', 'obstacle_arrays', 'Box', 'box_arrays',
+    'segment_box_distance', 'segment_box_distance_numpy', 'point_box_distance',
+    'box_world_bounds', 'BOX_COLS',
 ]
 
 
@@ -342,6 +350,361 @@ def segment_rectangle_distance_by_edges(p0, p1, rect) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
+# boxes (scenes, shared/spec/tasks.md "Any scene")
+# --------------------------------------------------------------------------------------------
+
+# Columns of a box array row: the pivot (3) the box turns about, cos and sin of its turn about
+# the world z axis, then its bounds in its own frame: x_lo, x_hi, y_lo, y_hi, z_lo, z_hi, where
+# a world point p has the local coordinates  Rz(-yaw) (p - pivot).  An unturned box has the
+# pivot at the origin and its world bounds as local bounds (exactly, no round-off), a turned one
+# its centre as pivot and +-half its edge lengths as bounds.
+BOX_COLS = 11
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box obstacle: centre, edge lengths (mm) and a turn about the world z axis (degrees).
+
+    The edge lengths are full lengths along the box's own x, y, z. A task's wall is a box 0
+    thick in x.
+
+    Attributes:
+        center: (3,) centre in the world (``base_link``) frame, mm.
+        size: (3,) full edge lengths >= 0, mm.
+        yaw_deg: turn about the world z axis, degrees (counter-clockwise seen from above).
+    """
+
+    center: tuple
+    size: tuple
+    yaw_deg: float = 0.0
+
+    def __post_init__(self):
+        c = tuple(float(v) for v in np.asarray(self.center, dtype=float).reshape(-1))
+        s = tuple(float(v) for v in np.asarray(self.size, dtype=float).reshape(-1))
+        if len(c) != 3 or len(s) != 3:
+            raise ValueError(f'Box: center and size need 3 numbers each, got {self.center!r} '
+                             f'and {self.size!r}')
+        if not all(np.isfinite(v) for v in c + s + (float(self.yaw_deg),)):
+            raise ValueError(f'Box: center, size and yaw_deg must be finite, got {c}, {s}, '
+                             f'{self.yaw_deg!r}')
+        if min(s) < 0.0:
+            raise ValueError(f'Box: size must be >= 0 along every axis, got {s}')
+        object.__setattr__(self, 'center', c)
+        object.__setattr__(self, 'size', s)
+        object.__setattr__(self, 'yaw_deg', float(self.yaw_deg))
+
+    @classmethod
+    def from_rectangle(cls, rect: Rectangle) -> Box:
+        """The same obstacle as a box 0 thick in x (gives the same collisions)."""
+        return cls(center=(rect.x0, 0.5 * (rect.y_lo + rect.y_hi), 0.5 * (rect.z_lo + rect.z_hi)),
+                   size=(0.0, rect.y_hi - rect.y_lo, rect.z_hi - rect.z_lo))
+
+    def as_array(self) -> np.ndarray:
+        """The box as one row of :data:`BOX_COLS` numbers (see the comment at ``BOX_COLS``)."""
+        c = np.asarray(self.center)
+        h = 0.5 * np.asarray(self.size)
+        if self.yaw_deg % 360.0 == 0.0:
+            lo, hi = c - h, c + h
+            return np.array([0.0, 0.0, 0.0, 1.0, 0.0, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]])
+        a = np.deg2rad(self.yaw_deg)
+        return np.array([c[0], c[1], c[2], np.cos(a), np.sin(a),
+                         -h[0], h[0], -h[1], h[1], -h[2], h[2]])
+
+    def corners(self) -> np.ndarray:
+        """(8, 3) world corners, mm."""
+        return _box_corners(self.as_array()[None])[0]
+
+
+def _rect_to_box_row(r) -> np.ndarray:
+    """A rectangle row ``[x0, y_lo, y_hi, z_lo, z_hi]`` as an unturned box row (exact)."""
+    x0, yl, yh, zl, zh = (float(v) for v in r)
+    return np.array([0.0, 0.0, 0.0, 1.0, 0.0, x0, x0, yl, yh, zl, zh])
+
+
+def box_arrays(obstacles) -> np.ndarray:
+    """Obstacles as a (K, :data:`BOX_COLS`) float array of box rows.
+
+    Accepts None, a :class:`Box` or :class:`Rectangle`, anything with a ``boxes`` attribute (a
+    scene), a sequence of boxes / rectangles / rectangle mappings / 5-sequences, or an array of
+    shape (5,), (K, 5) (rectangles) or (K, BOX_COLS) (box rows).
+
+    Raises:
+        ValueError: anything else, naming what was given.
+    """
+    if obstacles is None:
+        return np.zeros((0, BOX_COLS))
+    if hasattr(obstacles, 'boxes'):
+        obstacles = obstacles.boxes
+    if isinstance(obstacles, (Box, Rectangle)):
+        obstacles = [obstacles]
+    if isinstance(obstacles, np.ndarray):
+        arr = np.asarray(obstacles, dtype=float)
+        if arr.ndim == 1:
+            arr = arr[None]
+        if arr.ndim == 2 and arr.shape[1] == BOX_COLS:
+            return arr
+        if arr.ndim == 2 and arr.shape[1] == 5:
+            return np.array([_rect_to_box_row(r) for r in arr]).reshape(-1, BOX_COLS)
+        raise ValueError(f'obstacles: expected shape (K, 5) or (K, {BOX_COLS}), got {arr.shape}')
+    rows = []
+    for o in obstacles:
+        if isinstance(o, Box):
+            rows.append(o.as_array())
+        elif isinstance(o, Rectangle):
+            rows.append(_rect_to_box_row(o.as_array()))
+        elif isinstance(o, Mapping):
+            rows.append(_rect_to_box_row(Rectangle.from_mapping(o).as_array()))
+        else:
+            a = np.asarray(o, dtype=float).reshape(-1)
+            if a.shape == (5,):
+                rows.append(_rect_to_box_row(a))
+            elif a.shape == (BOX_COLS,):
+                rows.append(a)
+            else:
+                raise ValueError(f'obstacles: an entry must be a Box, a Rectangle, a mapping or '
+                                 f'5 / {BOX_COLS} numbers, got {o!r}')
+    return np.array(rows, dtype=float).reshape(-1, BOX_COLS) if rows else np.zeros((0, BOX_COLS))
+
+
+def _box_corners(boxes: np.ndarray) -> np.ndarray:
+    """(K, 8, 3) world corners of box rows."""
+    b = np.asarray(boxes, dtype=float)
+    lx = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing='ij'), -1).reshape(8, 3)
+    lo = b[:, [5, 7, 9]]
+    hi = b[:, [6, 8, 10]]
+    q = lo[:, None, :] + lx[None] * (hi - lo)[:, None, :]           # (K, 8, 3) local
+    c, s = b[:, 3, None], b[:, 4, None]
+    x = c * q[..., 0] - s * q[..., 1] + b[:, 0, None]
+    y = s * q[..., 0] + c * q[..., 1] + b[:, 1, None]
+    z = q[..., 2] + b[:, 2, None]
+    return np.stack([x, y, z], axis=-1)
+
+
+def box_world_bounds(boxes) -> tuple[np.ndarray, np.ndarray]:
+    """World axis-aligned bounds ``(lo, hi)`` (K, 3) of boxes (exact for unturned ones)."""
+    b = box_arrays(boxes)
+    lo, hi = b[:, [5, 7, 9]], b[:, [6, 8, 10]]
+    turned = (b[:, 3] != 1.0) | (b[:, 4] != 0.0) | np.any(b[:, :3] != 0.0, axis=1)
+    if not turned.any():
+        return lo, hi
+    cl, hl = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    c, s = b[:, 3], b[:, 4]
+    wc = np.stack([b[:, 0] + c * cl[:, 0] - s * cl[:, 1], b[:, 1] + s * cl[:, 0] + c * cl[:, 1],
+                   b[:, 2] + cl[:, 2]], axis=1)
+    wh = np.stack([np.abs(c) * hl[:, 0] + np.abs(s) * hl[:, 1],
+                   np.abs(s) * hl[:, 0] + np.abs(c) * hl[:, 1], hl[:, 2]], axis=1)
+    pad = 1e-9 * (1.0 + np.abs(wc) + wh)         # round-off of the turn: bounds stay outside
+    lo = np.where(turned[:, None], wc - wh - pad, lo)
+    hi = np.where(turned[:, None], wc + wh + pad, hi)
+    return lo, hi
+
+
+def _to_local(p, b):
+    """World points p (..., 3) in the frames of box rows b (..., 11): three arrays (...)."""
+    px = p[..., 0] - b[..., 0]
+    py = p[..., 1] - b[..., 1]
+    c, s = b[..., 3], b[..., 4]
+    return c * px + s * py, c * py - s * px, p[..., 2] - b[..., 2]
+
+
+def point_box_distance(p, boxes) -> np.ndarray:
+    """Distance of points ``p`` (..., 3) to boxes (box rows broadcast against ``...``) -> (...).
+
+    Zero inside a box.
+    """
+    b = box_arrays(boxes) if not isinstance(boxes, np.ndarray) else np.asarray(boxes, float)
+    if b.shape[-1] == 5:
+        b = box_arrays(b)
+    p = np.asarray(p, dtype=float)
+    qx, qy, qz = _to_local(p, b)
+    dx = qx - np.clip(qx, b[..., 5], b[..., 6])
+    dy = qy - np.clip(qy, b[..., 7], b[..., 8])
+    dz = qz - np.clip(qz, b[..., 9], b[..., 10])
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def segment_box_distance_numpy(p0, p1, boxes) -> np.ndarray:
+    """:func:`segment_box_distance` vectorised in numpy (same method; kept as a cross-check)."""
+    b = np.asarray(boxes, dtype=float)
+    if b.shape[-1] != BOX_COLS:
+        b = box_arrays(boxes)
+    p0 = np.asarray(p0, dtype=float)
+    p1 = np.asarray(p1, dtype=float)
+    if p0.shape[-1] != 3 or p1.shape[-1] != 3:
+        raise ValueError(f'p0, p1: expected shape (..., 3), got {p0.shape} and {p1.shape}')
+    q0 = _to_local(p0, b)
+    q1 = _to_local(p1, b)
+    shape = np.broadcast_shapes(q0[0].shape, q1[0].shape)
+    e = [np.broadcast_to(v, shape)[..., None] for v in q0]
+    u = [np.broadcast_to(w - v, shape)[..., None] for v, w in zip(q0, q1)]
+    lo = [np.broadcast_to(b[..., 5 + 2 * i], shape)[..., None] for i in range(3)]
+    hi = [np.broadcast_to(b[..., 6 + 2 * i], shape)[..., None] for i in range(3)]
+    parts = [np.zeros(shape + (1,)), np.ones(shape + (1,))]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for i in range(3):
+            nz = u[i] != 0.0
+            r = 1.0 / np.where(nz, u[i], 1.0)
+            parts.append(np.where(nz, (lo[i] - e[i]) * r, 0.0))
+            parts.append(np.where(nz, (hi[i] - e[i]) * r, 0.0))
+    brk = np.sort(np.clip(np.concatenate(parts, axis=-1), 0.0, 1.0), axis=-1)   # (..., 8)
+    a, bb = brk[..., :-1], brk[..., 1:]                                          # 7 pieces
+    mid = 0.5 * (a + bb)
+    A = 0.0
+    Bc = 0.0
+    for i in range(3):
+        m = e[i] + mid * u[i]
+        off = np.where(m < lo[i], e[i] - lo[i], np.where(m > hi[i], e[i] - hi[i], 0.0))
+        act = (m < lo[i]) | (m > hi[i])
+        A = A + np.where(act, u[i] * u[i], 0.0)
+        Bc = Bc + u[i] * off
+    with np.errstate(divide='ignore', invalid='ignore'):
+        vert = np.where(A > 0.0, -Bc / np.where(A > 0.0, A, 1.0), a)
+    cand = np.concatenate([brk, np.clip(vert, a, bb)], axis=-1)                 # (..., 15)
+    sq = 0.0
+    for i in range(3):
+        x = e[i] + cand * u[i]
+        dx = x - np.clip(x, lo[i], hi[i])
+        sq = sq + dx * dx
+    dist = np.sqrt(sq.min(axis=-1))
+    # strict crossing of a face plane inside that face: exactly 0
+    touch = np.zeros(shape, dtype=bool)
+    for i in range(3):
+        for f in (lo[i][..., 0], hi[i][..., 0]):
+            da = e[i][..., 0] - f
+            db = da + u[i][..., 0]
+            cross = (da * db) < 0.0
+            with np.errstate(divide='ignore', invalid='ignore'):
+                t = np.where(cross, da / np.where(cross, da - db, 1.0), 0.0)
+            ok = cross
+            for j in range(3):
+                if j != i:
+                    c = e[j][..., 0] + t * u[j][..., 0]
+                    ok = ok & (c >= lo[j][..., 0]) & (c <= hi[j][..., 0])
+            touch |= ok
+    return np.where(touch, 0.0, dist)
+
+
+@njit(cache=True, nogil=True)
+def _seg_box_kernel(p0, p1, b, out):  # pragma: no cover - compiled
+    """Exact segment-box distances of n pairs: p0, p1 (n, 3), b (n, BOX_COLS) -> out (n,).
+
+    The method of :func:`segment_box_distance`, one pair at a time.
+    """
+    brk = np.empty(8)
+    e = np.empty(3)
+    u = np.empty(3)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for n in range(p0.shape[0]):
+        c, s = b[n, 3], b[n, 4]
+        ax = p0[n, 0] - b[n, 0]
+        ay = p0[n, 1] - b[n, 1]
+        bx = p1[n, 0] - b[n, 0]
+        by = p1[n, 1] - b[n, 1]
+        e[0] = c * ax + s * ay
+        e[1] = c * ay - s * ax
+        e[2] = p0[n, 2] - b[n, 2]
+        u[0] = (c * bx + s * by) - e[0]
+        u[1] = (c * by - s * bx) - e[1]
+        u[2] = (p1[n, 2] - b[n, 2]) - e[2]
+        for i in range(3):
+            lo[i] = b[n, 5 + 2 * i]
+            hi[i] = b[n, 6 + 2 * i]
+        # strict crossing of a face plane inside that face: 0
+        touch = False
+        for i in range(3):
+            for f in (lo[i], hi[i]):
+                da = e[i] - f
+                db = da + u[i]
+                if da * db < 0.0:
+                    t = da / (da - db)
+                    ok = True
+                    for j in range(3):
+                        if j != i:
+                            cj = e[j] + t * u[j]
+                            if cj < lo[j] or cj > hi[j]:
+                                ok = False
+                    if ok:
+                        touch = True
+        if touch:
+            out[n] = 0.0
+            continue
+        brk[0] = 0.0
+        brk[1] = 1.0
+        for i in range(3):
+            if u[i] != 0.0:
+                r = 1.0 / u[i]
+                brk[2 + 2 * i] = min(max((lo[i] - e[i]) * r, 0.0), 1.0)
+                brk[3 + 2 * i] = min(max((hi[i] - e[i]) * r, 0.0), 1.0)
+            else:
+                brk[2 + 2 * i] = 0.0
+                brk[3 + 2 * i] = 0.0
+        brk.sort()
+        best = np.inf
+        for k in range(15):
+            if k < 8:
+                sc = brk[k]
+            else:
+                a, bb = brk[k - 8], brk[k - 7]
+                mid = 0.5 * (a + bb)
+                A = 0.0
+                Bc = 0.0
+                for i in range(3):
+                    m = e[i] + mid * u[i]
+                    if m < lo[i]:
+                        A += u[i] * u[i]
+                        Bc += u[i] * (e[i] - lo[i])
+                    elif m > hi[i]:
+                        A += u[i] * u[i]
+                        Bc += u[i] * (e[i] - hi[i])
+                sc = -Bc / A if A > 0.0 else a
+                sc = min(max(sc, a), bb)
+            sq = 0.0
+            for i in range(3):
+                x = e[i] + sc * u[i]
+                if x < lo[i]:
+                    sq += (x - lo[i]) * (x - lo[i])
+                elif x > hi[i]:
+                    sq += (x - hi[i]) * (x - hi[i])
+            if sq < best:
+                best = sq
+        out[n] = np.sqrt(best)
+
+
+def segment_box_distance(p0, p1, boxes) -> np.ndarray:
+    """Exact minimum distance between segments ``p0-p1`` (..., 3) and boxes -> (...).
+
+    ``boxes``: box rows (..., :data:`BOX_COLS`) broadcast against the segments' leading shape
+    (or anything :func:`box_arrays` takes: a (K,) trailing axis the caller adds). Zero for a
+    segment that touches, pierces or lies inside a box; a box 0 thick is a filled rectangle and
+    gives :func:`segment_rectangle_distance`'s answer (up to round-off).
+
+    Method (as :func:`segment_rectangle_distance`, in the box's own frame; a numba kernel, one
+    pair at a time): along the segment ``q(s) = q0 + s u``, ``s in [0, 1]``, the squared
+    distance ``f(s) = sum_i dist(q_i(s), [lo_i, hi_i])^2`` is convex and a quadratic between
+    the (at most 6) values of ``s`` where a coordinate crosses a bound; its minimum is at a
+    breakpoint (8 with 0 and 1) or the clipped vertex of one of the 7 pieces, and ``f`` is
+    evaluated exactly at all 15 candidates (each an actual point of the segment, so round-off
+    can only raise the result). A strict crossing of a face plane inside the face returns
+    exactly 0. :func:`segment_box_distance_numpy` is the same method vectorised in numpy.
+    """
+    b = np.asarray(boxes, dtype=float)
+    if b.shape[-1] != BOX_COLS:
+        b = box_arrays(boxes)
+    p0 = np.asarray(p0, dtype=float)
+    p1 = np.asarray(p1, dtype=float)
+    if p0.shape[-1] != 3 or p1.shape[-1] != 3:
+        raise ValueError(f'p0, p1: expected shape (..., 3), got {p0.shape} and {p1.shape}')
+    shape = np.broadcast_shapes(p0.shape[:-1], p1.shape[:-1], b.shape[:-1])
+    f0 = np.ascontiguousarray(np.broadcast_to(p0, shape + (3,))).reshape(-1, 3)
+    f1 = np.ascontiguousarray(np.broadcast_to(p1, shape + (3,))).reshape(-1, 3)
+    fb = np.ascontiguousarray(np.broadcast_to(b, shape + (BOX_COLS,))).reshape(-1, BOX_COLS)
+    out = np.empty(f0.shape[0])
+    _seg_box_kernel(f0, f1, fb, out)
+    return out.reshape(shape)
+
+
+# --------------------------------------------------------------------------------------------
 # the arm's segments
 # --------------------------------------------------------------------------------------------
 
@@ -401,24 +764,23 @@ def arm_segments(plate_poses, geometry: ArmGeometry | None = None, *, r: float |
 
 def arm_obstacle_distance(plate_poses, obstacles,
                           geometry: ArmGeometry | None = None) -> np.ndarray:
-    """Distance of every arm segment to every obstacle: (..., M, K)."""
-    obs = obstacle_arrays(obstacles)
+    """Distance of every arm segment to every obstacle (rectangles or boxes): (..., M, K)."""
+    obs = box_arrays(obstacles)
     p0, p1 = arm_segments(plate_poses, geometry)
-    return segment_rectangle_distance(p0[..., None, :], p1[..., None, :], obs)
+    return segment_box_distance(p0[..., None, :], p1[..., None, :], obs)
 
 
-def _aabb_lower_bound(p0, p1, obs):
-    """Distance between each segment's bounding box and each rectangle: (..., M, K).
+def _aabb_lower_bound(p0, p1, blo, bhi):
+    """Distance of each segment's bounding box to each obstacle's bounds: (..., M, K).
 
-    A lower bound of the exact distance.
+    ``blo, bhi`` (K, 3): the obstacles' world bounds. A lower bound of the exact distance.
     """
     lo = np.minimum(p0, p1)
     hi = np.maximum(p0, p1)
-    rlo = (obs[:, 0], obs[:, 1], obs[:, 3])
-    rhi = (obs[:, 0], obs[:, 2], obs[:, 4])
     sq = 0.0
     for i in range(3):   # per axis: tiny trailing-axis reductions are slow in numpy
-        g = np.maximum(np.maximum(rlo[i] - hi[..., i, None], lo[..., i, None] - rhi[i]), 0.0)
+        g = np.maximum(np.maximum(blo[:, i] - hi[..., i, None], lo[..., i, None] - bhi[:, i]),
+                       0.0)
         sq = sq + g * g
     return np.sqrt(sq)
 
@@ -426,23 +788,24 @@ def _aabb_lower_bound(p0, p1, obs):
 def min_distance(plate_poses, obstacles, geometry: ArmGeometry | None = None) -> np.ndarray:
     """Smallest segment-to-obstacle distance (mm), (...); ``inf`` without obstacles.
 
-    Exact; segments whose bounding box is farther from an obstacle than the nearest segment end
-    point are skipped (they cannot hold the minimum).
+    ``obstacles``: rectangles or boxes (anything :func:`box_arrays` takes). Exact; segments
+    whose bounding box is farther from an obstacle's bounds than the nearest segment end point
+    are skipped (they cannot hold the minimum).
     """
-    obs = obstacle_arrays(obstacles)
+    obs = box_arrays(obstacles)
     p0, p1 = arm_segments(plate_poses, geometry)
     lead = p0.shape[:-2]
     if obs.shape[0] == 0:
         return np.full(lead, np.inf)
     p0 = p0.reshape((-1,) + p0.shape[-2:])
     p1 = p1.reshape((-1,) + p1.shape[-2:])
-    ub = np.minimum(point_rectangle_distance(p0[..., None, :], obs),
-                    point_rectangle_distance(p1[..., None, :], obs)).min(axis=(-2, -1))
-    lb = _aabb_lower_bound(p0, p1, obs)
+    ub = np.minimum(point_box_distance(p0[..., None, :], obs),
+                    point_box_distance(p1[..., None, :], obs)).min(axis=(-2, -1))
+    lb = _aabb_lower_bound(p0, p1, *box_world_bounds(obs))
     mask = lb <= (ub * (1 + 1e-12) + 1e-12)[:, None, None]
     out = np.full(lb.shape, np.inf)
     b, m, k = np.nonzero(mask)
-    out[b, m, k] = segment_rectangle_distance(p0[b, m], p1[b, m], obs[k])
+    out[b, m, k] = segment_box_distance(p0[b, m], p1[b, m], obs[k])
     return np.minimum(out.min(axis=(-2, -1)), ub).reshape(lead)
 
 
@@ -461,22 +824,23 @@ def in_collision(plate_poses, obstacles, clearance: float | None = None,
                  geometry: ArmGeometry | None = None) -> np.ndarray:
     """Whether any segment comes strictly closer than ``clearance`` to any obstacle: bool (...).
 
-    Same answer as ``min_clearance(...) < 0``; exact distances are computed only for segments
-    whose bounding box comes within the clearance of an obstacle.
+    ``obstacles``: rectangles or boxes (anything :func:`box_arrays` takes). Same answer as
+    ``min_clearance(...) < 0``; exact distances are computed only for segments whose bounding
+    box comes within the clearance of an obstacle's bounds.
     """
     g = geometry or ArmGeometry()
     c = g.clearance if clearance is None else float(clearance)
-    obs = obstacle_arrays(obstacles)
+    obs = box_arrays(obstacles)
     p0, p1 = arm_segments(plate_poses, g)
     lead = p0.shape[:-2]
     if obs.shape[0] == 0:
         return np.zeros(lead, dtype=bool)
     p0 = p0.reshape((-1,) + p0.shape[-2:])
     p1 = p1.reshape((-1,) + p1.shape[-2:])
-    lb = _aabb_lower_bound(p0, p1, obs)
+    lb = _aabb_lower_bound(p0, p1, *box_world_bounds(obs))
     b, m, k = np.nonzero(lb < c * (1 + 1e-12) + 1e-12)
     hit = np.zeros(p0.shape[0], dtype=bool)
     if b.size:
-        close = segment_rectangle_distance(p0[b, m], p1[b, m], obs[k]) < c
+        close = segment_box_distance(p0[b, m], p1[b, m], obs[k]) < c
         hit[b[close]] = True
     return hit.reshape(lead)

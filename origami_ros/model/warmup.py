@@ -42,6 +42,9 @@ def warm(n_modules: int = 5, log=None) -> float:
     # the command guard's and the planner's implicit Jacobian (origami_ros/guard/)
     from origami_ros.model.sensitivity import tip_jacobian  # noqa: PLC0415 - lazy, as above
     tip_jacobian(fm, eq)
+    # the box collision kernel (origami_ros/envs/collision.py; scenes)
+    from origami_ros.envs.collision import Box, min_distance  # noqa: PLC0415 - lazy, as above
+    min_distance(eq.plate_poses, [Box((0.0, 0.0, 50.0), (1.0, 1.0, 1.0), 10.0)])
     dt = time.monotonic() - t0
     if log:
         log(f'model kernels: ready in {dt:.1f} s')
