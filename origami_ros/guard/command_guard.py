@@ -20,7 +20,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from origami_ros.envs.collision import obstacle_arrays
+from origami_ros.envs.collision import box_arrays
 from origami_ros.guard.corrector import Corrector
 from origami_ros.guard.settings import CORRECTOR, POLICY, CorrectorSettings, ShieldSettings
 from origami_ros.guard.shield import NominalTracker, Shield
@@ -33,7 +33,8 @@ class CommandGuard:
     """Corrector, then shield, on the commands proposed for ``B`` arms (module docstring).
 
     Args:
-        obstacles: the task's obstacles (``TaskSpec.obstacles``; empty: nothing to shield).
+        obstacles: the task's obstacles or a scene's boxes (``TaskSpec.obstacles``, anything
+            :func:`~origami_ros.envs.collision.box_arrays` takes; empty: nothing to shield).
         n_modules: N.
         shield: shield settings, or None (off).
         corrector: corrector settings, or None (off).
@@ -49,7 +50,7 @@ class CommandGuard:
         if self.model.n != n_modules:
             raise ValueError(f'model has {self.model.n} modules, expected {n_modules}')
         self.n = int(n_modules)
-        self.obstacles = obstacle_arrays(obstacles)
+        self.obstacles = box_arrays(obstacles)   # rectangles, boxes or a scene
         self.shield = shield if shield is not None and shield.enabled else None
         self.corrector = corrector if corrector is not None and corrector.enabled else None
         if not (np.isfinite(step_limit_mm) and step_limit_mm > 0.0):

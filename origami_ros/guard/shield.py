@@ -28,7 +28,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from origami_ros.envs.collision import ArmGeometry, arm_segments, segment_rectangle_distance
+from origami_ros.envs.collision import ArmGeometry, arm_segments, segment_box_distance
 from origami_ros.envs.randomisation import perturbed_arm_model
 from origami_ros.guard.settings import HELD, SHRUNK, UNTRUSTED, ShieldSettings
 from origami_ros.model import Equilibrium, ForwardModel
@@ -103,8 +103,8 @@ class Shield:
 
     Args:
         settings: the shield's settings.
-        obstacles: the task's obstacles as arrays (:func:`origami_ros.envs.collision.
-            obstacle_arrays`).
+        obstacles: the obstacles as box rows (:func:`origami_ros.envs.collision.
+            box_arrays`).
         model: the nominal forward model.
         tracker: the predictors and their tracked equilibria (shared with the guard).
         d_max_mm: commands stay in ``[0, d_max_mm]``.
@@ -132,7 +132,7 @@ class Shield:
 
     def distance(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         """Smallest segment-obstacle distance (..., M, 3) segments -> (...), mm."""
-        d = segment_rectangle_distance(p0[..., None, :], p1[..., None, :], self.obstacles)
+        d = segment_box_distance(p0[..., None, :], p1[..., None, :], self.obstacles)
         return d.min(axis=(-2, -1))
 
     def pick(self, d_cur, prop, chords, tip, S, eq, mode, pred):

@@ -1,0 +1,237 @@
+"""Held-out scenes: the planner beside a cross-entropy search, and the controllers after it.
+
+Pure logic, no rclpy; results in ``docs/scenes.md``, "Results".
+
+    python -m origami_ros.design.scene_eval --scenes 100 --seed 100 \
+        --out docs/scenes/generated.json
+    python -m origami_ros.design.scene_eval --task-walls two_obstacles --goals 40 --seed 2 \
+        --out docs/scenes/two_obstacles.json
+
+For every (scene, goal): the scene planner (:func:`~origami_ros.design.scene_plan.plan_in_scene`)
+and, in the same run, :func:`~origami_ros.design.scene_plan.cem_plan`; then, on every goal the
+planner finds feasible, each controller runs one episode of the training environment's dynamics
+on the exact model in that scene (straight arm at D = 0, <= 5 mm per tendon a step, 100 steps, a
+collision at any step ends it):
+
+* ``model``: the model-based closed loop: the plan's tendon path proposed step by step, every
+  command through the command guard (shield on the scene's boxes, terminal corrector on the
+  measured tip); nothing learned, the scene enters only through the model;
+* ``policy``: the task's any-goal policy (trained on its own walls, it does not see the boxes)
+  with the plan's hint, through the same guard (what ``policy_node`` deploys);
+* ``open_loop``: the plan's tendon path alone (no guard), for reference.
+
+Success: final tip within 3 mm and no collision at any step. Reports the feasible fractions,
+success and collisions of each controller over the planner-feasible goals, and the planner's
+median / 95th-percentile plan time; JSON written atomically.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from origami_ros.envs.scene import Scene, generated_scenes, task_scene
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+
+from .rollout import _core_for, _run, guarded, run_open_loop, run_policy
+from .scene_plan import cem_plan, plan_in_scene, spec_with_scene
+
+CONTROLLERS = ('model', 'policy', 'open_loop')
+
+
+def _guard(spec):
+    try:
+        from origami_ros.guard import guard_for_task, load_guard_settings  # noqa: PLC0415
+    except ImportError:  # before the layout by concern (issue 22)
+        from origami_ros.safety_shield import (  # noqa: PLC0415
+            guard_for_task,
+            load_guard_settings,
+        )
+    return guard_for_task(spec, *load_guard_settings())
+
+
+def run_plan_guarded(plan, spec, guard) -> dict:
+    """The model-based closed loop on one plan (module docstring): result as ``run_policy``."""
+    core = _core_for([plan], spec, hint=False)
+    path = plan.tendon_path
+    K = len(path)
+
+    def follow(t):
+        target = path[min(t + 1, K - 1)][None]
+        return (target - core.d_cmd) / spec.action_max_mm
+
+    return _run(core, spec, guarded(core, follow, guard), spec.max_steps)
+
+
+def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
+                   cem_time_s: float = 4.0, seed: int = 0, controllers=CONTROLLERS,
+                   use_task_library: bool = False, progress: bool = True) -> dict:
+    """Plan and drive every ``(scene, goal)`` of ``items`` (module docstring).
+
+    Args:
+        items: list of ``(Scene, goal (3,) mm)``.
+        task: the task whose episode settings, goal region and any-goal policy are used.
+        checkpoint: any-goal checkpoint for ``policy`` (default the task's shipped one).
+        time_limit_s: planner time limit a goal, s.
+        cem_time_s: the cross-entropy search's CPU-time limit a goal, s (0: not run).
+        seed: planner and search seed.
+        controllers: which of :data:`CONTROLLERS` to run.
+        use_task_library: plan with the task's own warm-start libraries (its walls), as
+            ``plan_reach`` does, instead of the scene's (for the tasks' own walls).
+        progress: one line per item on stderr.
+
+    Returns:
+        ``{'summary': ..., 'items': [...]}`` (JSON-ready).
+    """
+    from origami_ros.design import plan_reach  # noqa: PLC0415
+
+    base = load_task(task)
+    model = ForwardModel(n_modules=base.n_modules)
+    policy = None
+    if 'policy' in controllers:
+        from origami_ros.coopt.checkpoint import load_policy  # noqa: PLC0415
+        from origami_ros.locate import default_checkpoint  # noqa: PLC0415
+        ck = checkpoint or default_checkpoint(task, 'any_goal')
+        policy = load_policy(ck, n_modules=base.n_modules)
+        checkpoint = str(ck)
+    rows = []
+    t_all = time.perf_counter()
+    for i, (scene, goal) in enumerate(items):
+        spec = spec_with_scene(base, scene)
+        goal = np.asarray(goal, dtype=float)
+        if use_task_library:
+            c0 = time.process_time()
+            plan = plan_reach(goal, spec, seed=seed, time_limit_s=time_limit_s, model=model)
+            plan.stats['cpu_s'] = time.process_time() - c0
+        else:
+            plan = plan_in_scene(goal, spec, seed=seed, time_limit_s=time_limit_s, model=model)
+        row = {'scene': scene.source, 'n_boxes': len(scene), 'goal_mm': goal.round(4).tolist(),
+               'feasible': bool(plan.feasible), 'plan_s': round(plan.solve_s, 3),
+               'plan_cpu_s': round(plan.stats['cpu_s'], 3),
+               'plan_method': plan.method,
+               'plan_final_distance_mm': round(float(plan.final_distance_mm), 4)}
+        if cem_time_s > 0:
+            c = cem_plan(goal, spec, seed=seed, cpu_limit_s=cem_time_s, model=model)
+            row.update({'cem_feasible': c['feasible'], 'cem_s': round(c['solve_s'], 3),
+                        'cem_cpu_s': round(c['cpu_s'], 3),
+                        'cem_final_distance_mm': round(float(c['final_distance_mm']), 4)})
+        if plan.feasible:
+            guard = _guard(spec) if {'model', 'policy'} & set(controllers) else None
+            for name in controllers:
+                if name == 'model':
+                    r = run_plan_guarded(plan, spec, guard)
+                elif name == 'policy':
+                    r = run_policy(policy, [plan], spec, guard=_guard(spec))
+                else:
+                    r = run_open_loop([plan], spec)
+                row[name] = {'success': bool(r['success'][0]),
+                             'final_distance_mm': round(float(r['final_distance_mm'][0]), 4),
+                             'collided': bool(r['collided'][0]), 'steps': int(r['steps'][0])}
+        rows.append(row)
+        if progress:
+            msg = ' '.join(f'{k}={row[k]["success"]}' for k in controllers if k in row)
+            print(f'[{i + 1}/{len(items)}] {scene.source}: feasible={row["feasible"]} '
+                  f'({row["plan_s"]:.2f} s) cem={row.get("cem_feasible")} {msg}',
+                  file=sys.stderr, flush=True)
+    return {'summary': summarise(rows, controllers), 'items': rows, 'task': task,
+            'checkpoint': checkpoint, 'time_limit_s': time_limit_s, 'cem_time_s': cem_time_s,
+            'seed': seed, 'wall_s': round(time.perf_counter() - t_all, 1),
+            'load_avg': [round(v, 2) for v in os.getloadavg()]}
+
+
+def summarise(rows: list[dict], controllers=CONTROLLERS) -> dict:
+    """Feasible fractions, per-controller success / collisions, plan times."""
+    n = len(rows)
+    feas = [r for r in rows if r['feasible']]
+    plan_s = np.array([r['plan_s'] for r in rows]) if rows else np.zeros(0)
+    cpu_s = np.array([r['plan_cpu_s'] for r in rows]) if rows else np.zeros(0)
+    out = {'n': n, 'planner_feasible': len(feas),
+           'planner_feasible_fraction': len(feas) / n if n else None,
+           'plan_s_median': float(np.median(plan_s)) if n else None,
+           'plan_s_p95': float(np.percentile(plan_s, 95)) if n else None,
+           'plan_cpu_s_median': float(np.median(cpu_s)) if n else None,
+           'plan_cpu_s_p95': float(np.percentile(cpu_s, 95)) if n else None,
+           'plan_s_median_feasible': (float(np.median([r['plan_s'] for r in feas]))
+                                      if feas else None)}
+    if rows and 'cem_feasible' in rows[0]:
+        cem = sum(r['cem_feasible'] for r in rows)
+        out.update({'cem_feasible': cem, 'cem_feasible_fraction': cem / n,
+                    'either_feasible': sum(r['feasible'] or r['cem_feasible'] for r in rows),
+                    'cem_only_feasible': sum(r['cem_feasible'] and not r['feasible']
+                                             for r in rows)})
+    for c in controllers:
+        got = [r[c] for r in feas if c in r]
+        if not got:
+            continue
+        d = np.array([g['final_distance_mm'] for g in got])
+        out[c] = {'success': sum(g['success'] for g in got), 'n': len(got),
+                  'success_rate': sum(g['success'] for g in got) / len(got),
+                  'collisions': sum(g['collided'] for g in got),
+                  'median_final_distance_mm': float(np.median(d)),
+                  'p95_final_distance_mm': float(np.percentile(d, 95))}
+    return out
+
+
+def _write(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + '.partial')
+    tmp.write_text(json.dumps(obj, indent=1) + '\n')
+    tmp.replace(path)
+
+
+def main(argv=None) -> int:
+    """Command line (module docstring)."""
+    ap = argparse.ArgumentParser(prog='python -m origami_ros.design.scene_eval',
+                                 description=__doc__.split('\n')[0])
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument('--scenes', type=int, help='generated scenes (family --seed)')
+    src.add_argument('--task-walls', help="a task's own walls as the scene, --goals goals")
+    src.add_argument('--scene', help='one scene file, --goals goals of the region')
+    ap.add_argument('--seed', type=int, default=100, help='scene family / goal seed')
+    ap.add_argument('--goals', type=int, default=40)
+    ap.add_argument('--task', default='reach', help='episode settings, region and policy')
+    ap.add_argument('--checkpoint', default=None)
+    ap.add_argument('--time-limit', type=float, default=10.0)
+    ap.add_argument('--cem-time', type=float, default=4.0,
+                    help='CPU seconds of the cross-entropy search a goal')
+    ap.add_argument('--controllers', default=','.join(CONTROLLERS))
+    ap.add_argument('--out', required=True)
+    a = ap.parse_args(argv)
+    ctrl = tuple(c for c in a.controllers.split(',') if c)
+    bad = set(ctrl) - set(CONTROLLERS)
+    if bad:
+        print(f'scene_eval: unknown controller(s) {sorted(bad)}; choose from {CONTROLLERS}',
+              file=sys.stderr)
+        return 2
+    task = a.task
+    task_lib = False
+    if a.scenes is not None:
+        items = generated_scenes(a.scenes, a.seed)
+    else:
+        if a.task_walls:
+            task, task_lib = a.task_walls, True
+            scene = task_scene(task)
+        else:
+            from origami_ros.envs.scene import load_scene  # noqa: PLC0415
+            scene = load_scene(a.scene)
+        goals = load_task(task).goal_region.sample(np.random.default_rng(a.seed), a.goals)
+        items = [(Scene(scene.boxes, source=f'{scene.source}#goal{i}'), g)
+                 for i, g in enumerate(goals)]
+    res = evaluate_items(items, task=task, checkpoint=a.checkpoint, time_limit_s=a.time_limit,
+                         cem_time_s=a.cem_time, seed=0, controllers=ctrl,
+                         use_task_library=task_lib)
+    res['command'] = 'python -m origami_ros.design.scene_eval ' + ' '.join(
+        sys.argv[1:] if argv is None else argv)
+    _write(res, Path(a.out))
+    print(json.dumps(res['summary'], indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
