@@ -1,5 +1,13 @@
 """``origami-eval DIR [--episodes K] [--mcap FILE] [--plot FILE] [--no-guard]``: evaluate one.
 
+``origami-eval --scenes N --seed K [--task T] [--out FILE]``: held-out generated scenes (family
+``K``, ``docs/scenes.md``), one goal each; ``origami-eval --scene FILE [--goals G] [--seed K]``:
+one scene file with ``G`` goals of the task's region. Both plan every goal in its scene (the
+planner beside a cross-entropy search) and drive the feasible ones with the model-based guarded
+closed loop, the task's any-goal policy + guard and the plan open loop
+(:mod:`origami_ros.design.scene_eval`; ``DIR``, if given, is the any-goal checkpoint); JSON to
+``--out`` (default ``out/scenes.json``).
+
 ``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S] [--goals G]
 [--arm-draws A] [--explain-misses LEVEL]``: success, final
 distance and collisions of each checkpoint over seeded model-error levels (exact; ±0.02-0.20
@@ -54,7 +62,7 @@ def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``origami-eval``: 0 on success, 2 for an unusable checkpoint."""
     ap = argparse.ArgumentParser(prog='origami-eval', description=__doc__.split('\n')[0])
-    ap.add_argument('checkpoint', nargs='+',
+    ap.add_argument('checkpoint', nargs='*',
                     help='checkpoint directory (policy.zip, vecnormalize.pkl, design.json, ...); '
                          'several with --robustness')
     ap.add_argument('--episodes', type=int, default=None,
@@ -78,7 +86,16 @@ def main(argv: list[str] | None = None) -> int:
                     help='--robustness, any-goal checkpoints with the guard: for every miss at '
                          'this level (repeatable, e.g. "±0.05 abs"), what any command does on '
                          'the true arm: out of reach / only near a wall / controller')
+    ap.add_argument('--scene', default=None, help='evaluate this scene file (module docstring)')
+    ap.add_argument('--scenes', type=int, default=None,
+                    help='evaluate N held-out generated scenes of family --seed')
+    ap.add_argument('--task', default='reach',
+                    help='--scene/--scenes: episode settings, goal region and policy')
     args = ap.parse_args(argv)
+    if args.scene is not None or args.scenes is not None:
+        return _scenes(ap, args)
+    if not args.checkpoint:
+        ap.error('give a checkpoint directory (or --scene FILE / --scenes N)')
     if args.episodes is not None and args.episodes < 1:
         ap.error('--episodes must be >= 1')
     if args.arm_draws < 1:
@@ -114,6 +131,31 @@ def main(argv: list[str] | None = None) -> int:
         s['mcap'] = args.mcap
     print(json.dumps(s, indent=2))
     return 0
+
+
+def _scenes(ap, args) -> int:
+    from origami_ros.design import scene_eval  # noqa: PLC0415 - lazy: only this mode
+
+    if args.scene is not None and args.scenes is not None:
+        ap.error('give --scene FILE or --scenes N, not both')
+    if args.scenes is not None and args.scenes < 1:
+        ap.error('--scenes must be >= 1')
+    if len(args.checkpoint) > 1:
+        ap.error('--scene/--scenes take at most one (any-goal) checkpoint')
+    out = 'out/scenes.json' if args.out == 'out/robustness' else args.out
+    argv = (['--scenes', str(args.scenes)] if args.scenes is not None
+            else ['--scene', args.scene, '--goals', str(args.goals)])
+    argv += ['--seed', str(args.seed), '--task', args.task, '--out', out]
+    if args.checkpoint:
+        argv += ['--checkpoint', args.checkpoint[0]]
+    if args.scene is not None:
+        from origami_ros.envs.scene import SceneError, load_scene  # noqa: PLC0415
+        try:
+            load_scene(args.scene)
+        except SceneError as e:
+            print(f'origami-eval: {e}', file=sys.stderr)
+            return 2
+    return scene_eval.main(argv)
 
 
 def _robustness(args) -> int:

@@ -1,7 +1,13 @@
 """``origami-reach``: plan a design for a goal chosen now, then drive there with the policy.
 
     origami-reach --task one_obstacle --goal -55,5,45 [--checkpoint DIR] [--json]
-        [--mcap FILE] [--plot FILE] [--no-guard] [--full-episode]
+        [--mcap FILE] [--plot FILE] [--no-guard] [--full-episode] [--scene FILE]
+
+``--scene FILE`` (a scene file, ``docs/scenes.md``): its boxes replace the task's obstacles for
+the planner, the guard and the collision check (the task still gives the episode settings and
+the policy); the planner then takes its warm starts from every task's library
+(:func:`origami_ros.design.scene_plan.plan_in_scene`). A scene in which the straight arm
+already collides is bad input. The JSON line gains ``scene`` (the file) and ``n_boxes``.
 
 The goal is in mm in the world frame (``base_link``), typed as ``--goal -55,5,45``,
 ``--goal -55 5 45`` or ``--goal=-55,5,45`` (:mod:`origami_ros.cli.points`). Steps:
@@ -77,6 +83,8 @@ def build_parser() -> PointParser:
     ap.add_argument('--plot', default=None, help='write a 3-D plot (PNG) of the episode')
     ap.add_argument('--time-limit', type=float, default=10.0, help='planner time limit, s')
     ap.add_argument('--seed', type=int, default=0, help='planner seed')
+    ap.add_argument('--scene', default=None,
+                    help="a scene file (docs/scenes.md): its boxes replace the task's obstacles")
     ap.add_argument('--no-guard', action='store_true',
                     help='the policy alone, without the command guard (config/safety_shield.yaml)')
     ap.add_argument('--full-episode', action='store_true',
@@ -107,6 +115,21 @@ def main(argv=None) -> int:
         return bad(verdict.message)
     if verdict.message:
         print(f'origami-reach: warning: {verdict.message}', file=sys.stderr, flush=True)
+    scene = None
+    if args.scene is not None:
+        from origami_ros.design.scene_plan import spec_with_scene  # noqa: PLC0415 - lazy
+        from origami_ros.envs.scene import SceneError, load_scene, start_collision  # noqa: PLC0415
+        from origami_ros.model import ForwardModel  # noqa: PLC0415
+        try:
+            scene = load_scene(args.scene)
+        except SceneError as e:
+            return bad(str(e))
+        fm0 = ForwardModel(spec.n_modules)
+        start = fm0.solve(np.zeros(3), np.ones(fm0.n_stiffness))
+        why = start_collision(scene, start.plate_poses, fm0.params.clearance)
+        if why:
+            return bad(f'scene {args.scene} refused: {why}')
+        spec = spec_with_scene(spec, scene)
 
     from origami_ros.coopt.checkpoint import load_policy  # noqa: PLC0415
     from origami_ros.locate import default_checkpoint  # noqa: PLC0415
@@ -126,12 +149,18 @@ def main(argv=None) -> int:
     from origami_ros.design.rollout import run_policy  # noqa: PLC0415
     from origami_ros.guard.command_guard import guard_for_task  # noqa: PLC0415
     from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
-    plan = plan_reach(goal, spec, seed=args.seed, time_limit_s=args.time_limit)
+    if scene is None:
+        plan = plan_reach(goal, spec, seed=args.seed, time_limit_s=args.time_limit)
+    else:
+        from origami_ros.design.scene_plan import plan_in_scene  # noqa: PLC0415 - lazy
+        plan = plan_in_scene(goal, spec, seed=args.seed, time_limit_s=args.time_limit)
     out = {'goal_mm': goal.tolist(), 'task': args.task, 'feasible': bool(plan.feasible),
            **verdict.fields(),
            'stiffness': [round(float(s), 6) for s in plan.stiffness],
            'plan_s': round(plan.solve_s, 4),
            'plan_final_distance_mm': round(plan.final_distance_mm, 4), 'checkpoint': str(ck)}
+    if scene is not None:
+        out.update({'scene': str(args.scene), 'n_boxes': len(scene)})
     if not plan.feasible:
         out.update({'tendon_commands_mm': [], 'final_tip_mm': None, 'final_distance_mm': None,
                     'collided': False, 'success': False, 'steps': 0, 'done_reason': 'refused',

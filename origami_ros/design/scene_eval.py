@@ -20,6 +20,10 @@ collision at any step ends it):
   with the plan's hint, through the same guard (what ``policy_node`` deploys);
 * ``open_loop``: the plan's tendon path alone (no guard), for reference.
 
+Time limits: ``--cpu-clock`` counts the planner's time limit (and its reported times) in this
+process's CPU seconds instead of wall-clock seconds, so that a loaded machine measures the
+planner, not the load (run with ``NUMBA_NUM_THREADS=1``, so that CPU time is one core's).
+
 Success: final tip within 3 mm and no collision at any step. Reports the feasible fractions,
 success and collisions of each controller over the planner-feasible goals, and the planner's
 median / 95th-percentile plan time; JSON written atomically.
@@ -71,7 +75,8 @@ def run_plan_guarded(plan, spec, guard) -> dict:
 
 def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
                    cem_time_s: float = 4.0, seed: int = 0, controllers=CONTROLLERS,
-                   use_task_library: bool = False, progress: bool = True) -> dict:
+                   use_task_library: bool = False, progress: bool = True,
+                   partial_out: Path | None = None) -> dict:
     """Plan and drive every ``(scene, goal)`` of ``items`` (module docstring).
 
     Args:
@@ -85,6 +90,8 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
         use_task_library: plan with the task's own warm-start libraries (its walls), as
             ``plan_reach`` does, instead of the scene's (for the tasks' own walls).
         progress: one line per item on stderr.
+        partial_out: rewrite this JSON file (atomically) after every item, so that a run cut
+            short keeps what it measured.
 
     Returns:
         ``{'summary': ..., 'items': [...]}`` (JSON-ready).
@@ -102,6 +109,16 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
         checkpoint = str(ck)
     rows = []
     t_all = time.perf_counter()
+
+    def result():
+        return {'summary': summarise(rows, controllers), 'items': rows, 'task': task,
+                'checkpoint': checkpoint, 'time_limit_s': time_limit_s,
+                'cem_cpu_s': cem_time_s, 'seed': seed,
+                'wall_s': round(time.perf_counter() - t_all, 1),
+                'load_avg': [round(v, 2) for v in os.getloadavg()],
+                'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
+                'clock': 'cpu' if planner_clock_is_cpu() else 'wall'}
+
     for i, (scene, goal) in enumerate(items):
         spec = spec_with_scene(base, scene)
         goal = np.asarray(goal, dtype=float)
@@ -134,15 +151,14 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
                              'final_distance_mm': round(float(r['final_distance_mm'][0]), 4),
                              'collided': bool(r['collided'][0]), 'steps': int(r['steps'][0])}
         rows.append(row)
+        if partial_out is not None:
+            _write(dict(result(), complete=False), Path(partial_out))
         if progress:
             msg = ' '.join(f'{k}={row[k]["success"]}' for k in controllers if k in row)
             print(f'[{i + 1}/{len(items)}] {scene.source}: feasible={row["feasible"]} '
                   f'({row["plan_s"]:.2f} s) cem={row.get("cem_feasible")} {msg}',
                   file=sys.stderr, flush=True)
-    return {'summary': summarise(rows, controllers), 'items': rows, 'task': task,
-            'checkpoint': checkpoint, 'time_limit_s': time_limit_s, 'cem_time_s': cem_time_s,
-            'seed': seed, 'wall_s': round(time.perf_counter() - t_all, 1),
-            'load_avg': [round(v, 2) for v in os.getloadavg()]}
+    return dict(result(), complete=True)
 
 
 def summarise(rows: list[dict], controllers=CONTROLLERS) -> dict:
@@ -178,6 +194,31 @@ def summarise(rows: list[dict], controllers=CONTROLLERS) -> dict:
     return out
 
 
+def planner_clock_is_cpu() -> bool:
+    """Whether :func:`use_cpu_clock` is in force."""
+    from . import planner  # noqa: PLC0415
+
+    return planner.time is _CpuClock
+
+
+class _CpuClock:
+    """Stands in for the ``time`` module in the planner: ``perf_counter`` is CPU time."""
+
+    perf_counter = staticmethod(time.process_time)
+    process_time = staticmethod(time.process_time)
+    monotonic = staticmethod(time.monotonic)
+    time = staticmethod(time.time)
+    sleep = staticmethod(time.sleep)
+
+
+def use_cpu_clock() -> None:
+    """Make the planner's deadlines and times count CPU seconds (module docstring)."""
+    from . import planner, scene_plan  # noqa: PLC0415
+
+    planner.time = _CpuClock
+    scene_plan.time = _CpuClock
+
+
 def _write(obj, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + '.partial')
@@ -201,8 +242,12 @@ def main(argv=None) -> int:
     ap.add_argument('--cem-time', type=float, default=4.0,
                     help='CPU seconds of the cross-entropy search a goal')
     ap.add_argument('--controllers', default=','.join(CONTROLLERS))
+    ap.add_argument('--cpu-clock', action='store_true',
+                    help='time limits and plan times in CPU seconds (module docstring)')
     ap.add_argument('--out', required=True)
     a = ap.parse_args(argv)
+    if a.cpu_clock:
+        use_cpu_clock()
     ctrl = tuple(c for c in a.controllers.split(',') if c)
     bad = set(ctrl) - set(CONTROLLERS)
     if bad:
@@ -225,7 +270,7 @@ def main(argv=None) -> int:
                  for i, g in enumerate(goals)]
     res = evaluate_items(items, task=task, checkpoint=a.checkpoint, time_limit_s=a.time_limit,
                          cem_time_s=a.cem_time, seed=0, controllers=ctrl,
-                         use_task_library=task_lib)
+                         use_task_library=task_lib, partial_out=Path(a.out))
     res['command'] = 'python -m origami_ros.design.scene_eval ' + ' '.join(
         sys.argv[1:] if argv is None else argv)
     _write(res, Path(a.out))

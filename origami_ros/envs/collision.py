@@ -63,7 +63,7 @@ __all__ = [
     'point_rectangle_distance', 'arm_segments', 'arm_obstacle_distance', 'min_distance',
     'min_clearance', 'in_collision', 'obstacle_arrays', 'Box', 'box_arrays',
     'segment_box_distance', 'segment_box_distance_numpy', 'point_box_distance',
-    'box_world_bounds', 'BOX_COLS',
+    'box_world_bounds', 'box_poses', 'BOX_COLS',
 ]
 
 
@@ -411,8 +411,20 @@ class Box:
                          -h[0], h[0], -h[1], h[1], -h[2], h[2]])
 
     def corners(self) -> np.ndarray:
-        """(8, 3) world corners, mm."""
+        """(8, 3) world corners, mm.
+
+        Corner ``4 i + 2 j + k`` is at the low / high bound of the box's own x, y, z for
+        i, j, k = 0 / 1.
+        """
         return _box_corners(self.as_array()[None])[0]
+
+    def faces(self) -> np.ndarray:
+        """(6, 4, 3) world corners of the six faces, each in order around it, mm (drawing)."""
+        return self.corners()[_FACES]
+
+
+_FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4],
+                   [1, 3, 7, 5]])
 
 
 def _rect_to_box_row(r) -> np.ndarray:
@@ -478,6 +490,17 @@ def _box_corners(boxes: np.ndarray) -> np.ndarray:
     y = s * q[..., 0] + c * q[..., 1] + b[:, 1, None]
     z = q[..., 2] + b[:, 2, None]
     return np.stack([x, y, z], axis=-1)
+
+
+def box_poses(boxes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (K, 3) mm, full sizes (K, 3) mm and turns about z (K,) rad of boxes (drawing)."""
+    b = box_arrays(boxes)
+    lo, hi = b[:, [5, 7, 9]], b[:, [6, 8, 10]]
+    cl = 0.5 * (lo + hi)
+    c, s = b[:, 3], b[:, 4]
+    centre = np.stack([b[:, 0] + c * cl[:, 0] - s * cl[:, 1],
+                       b[:, 1] + s * cl[:, 0] + c * cl[:, 1], b[:, 2] + cl[:, 2]], axis=1)
+    return centre, hi - lo, np.arctan2(s, c)
 
 
 def box_world_bounds(boxes) -> tuple[np.ndarray, np.ndarray]:

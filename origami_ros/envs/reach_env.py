@@ -1,6 +1,8 @@
 """Gymnasium environment ``origami_ros/OrigamiReach-v0`` (one arm)."""
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -31,6 +33,8 @@ class OrigamiReachEnv(gym.Env):
             (:class:`~origami_ros.envs.randomisation.Randomisation`, None = the exact design);
             ``reset(seed=...)`` seeds its draws.
         safety_margin_mm, safety_cost: training-only near-obstacle cost (see ``ReachCore``).
+        scene: a :class:`~origami_ros.envs.scene.Scene` whose boxes replace the task's
+            obstacles (``docs/scenes.md``), or None.
 
     Action: change of the three tendon displacements, scaled: ``a in [-1, 1]^3`` maps to
     ``±action_max_mm`` (5 mm). Observation: see :func:`origami_ros.envs.tasks.build_observation`.
@@ -42,10 +46,12 @@ class OrigamiReachEnv(gym.Env):
 
     def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None,
                  max_steps: int | None = None, randomisation=None, safety_margin_mm: float = 0.0,
-                 safety_cost: float = 0.0):
+                 safety_cost: float = 0.0, scene=None):
         super().__init__()
         over = {} if max_steps is None else {'max_steps': int(max_steps)}
         self.spec_task = load_task(task, n_modules=n_modules, **over)
+        if scene is not None:
+            self.spec_task = dataclasses.replace(self.spec_task, obstacles=tuple(scene.boxes))
         self.core = ReachCore(self.spec_task, 1, randomisation=randomisation,
                               safety_margin_mm=safety_margin_mm, safety_cost=safety_cost)
         self.fixed_design = stiffness is not None

@@ -158,9 +158,10 @@ def plot_episode(ep: Episode, path, title: str = '') -> None:
     ax.scatter(*ep.tips[0], color='tab:blue', marker='o', s=30, label='start')
     ax.scatter(*ep.goal, color='tab:red', marker='*', s=150, label='goal')
     for o in ep.obstacles:
-        c = o.corners() if hasattr(o, 'corners') else None
+        c = o.faces() if hasattr(o, 'faces') else (
+            [o.corners()] if hasattr(o, 'corners') else None)
         if c is not None:
-            ax.add_collection3d(Poly3DCollection([np.asarray(c)], alpha=0.3,
+            ax.add_collection3d(Poly3DCollection(list(np.asarray(c)), alpha=0.3,
                                                  facecolor='tab:orange', edgecolor='tab:orange'))
     ax.set_xlabel('x (mm)')
     ax.set_ylabel('y (mm)')

@@ -14,7 +14,7 @@ goal, the tip's trail) and builds from it
   ``tip``       a 4 mm sphere at the tip
   ``trail``     the tip's last ``trail_length`` positions (``LINE_STRIP``)
   ``goal``      a 6 mm sphere at the goal (when there is one)
-  ``obstacles`` the task's rectangles as thin boxes (when there are any)
+  ``obstacles`` the task's walls or the scene's boxes (walls 0.5 mm thick; when there are any)
   ============  ===========================================================================
 
 * :meth:`ArmScene.frame_transforms`: ``base_link`` (``frame_id``) to ``plate_0 .. plate_N`` and
@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from origami_ros.envs.collision import ArmGeometry, arm_segments, obstacle_arrays
+from origami_ros.envs.collision import ArmGeometry, arm_segments, box_arrays, box_poses
 
 __all__ = ['ArmScene', 'ColourScale', 'STIFFNESS_SCALE', 'TEMPERATURE_SCALE', 'pose_matrix',
            'tip_goal_distance', 'tendon_state', 'vsj_state', 'stamp']
@@ -167,7 +167,8 @@ class ArmScene:
         n_modules: number of modules N.
         frame_id: frame of the scene (the arm's base, the topics' ``frame_id``).
         colour_by: ``'stiffness'`` or ``'temperature'``: what colours the VSJ chords.
-        obstacles: the task's obstacles (anything :func:`obstacle_arrays` takes), mm.
+        obstacles: the task's obstacles or a scene's boxes (anything
+            :func:`~origami_ros.envs.collision.box_arrays` takes), mm.
         goal: goal position (3,), m, or None.
         trail_length: tip positions kept for the trail.
         geometry: arm geometry (mm) for the segments.
@@ -186,7 +187,7 @@ class ArmScene:
         self.frame_id = frame_id
         self.colour_by = colour_by
         self.geometry = geometry or ArmGeometry()
-        self.obstacles_mm = obstacle_arrays(obstacles)
+        self.set_obstacles(obstacles)
         self.goal = None if goal is None else np.asarray(goal, float).reshape(3)
         self.plate_poses: np.ndarray | None = None          # (N+1, 4, 4), m
         self.stiffness: np.ndarray | None = None            # (3N,)
@@ -194,6 +195,10 @@ class ArmScene:
         self.trail: collections.deque = collections.deque(maxlen=int(trail_length))
 
     # -- state ---------------------------------------------------------------------------
+    def set_obstacles(self, obstacles: Any) -> None:
+        """Replace the obstacles (a new scene): rectangles, boxes or a scene, mm."""
+        self.obstacles_mm = box_arrays(obstacles)
+
     def set_plate_poses(self, poses: Iterable[Any]) -> None:
         """Set the plate poses from ``geometry_msgs/Pose``-like objects (``position.x``, ...).
 
@@ -317,10 +322,13 @@ class ArmScene:
                                                                   GOAL_RGBA)]))
         if self.obstacles_mm.shape[0]:
             cubes = []
-            for x0, ylo, yhi, zlo, zhi in self.obstacles_mm:
-                cubes.append(_shape((x0 * MM, 0.5 * (ylo + yhi) * MM, 0.5 * (zlo + zhi) * MM),
-                                    (0.0005, max((yhi - ylo) * MM, 1e-4),
-                                     max((zhi - zlo) * MM, 1e-4)), OBSTACLE_RGBA))
+            for c, size, yaw in zip(*box_poses(self.obstacles_mm)):
+                # a wall (0 thick) is drawn 0.5 mm thick, so that it shows from every side
+                shown = [0.0005 if v == 0.0 else max(v * MM, 1e-4) for v in size]
+                cube = _shape(c * MM, shown, OBSTACLE_RGBA)
+                cube['pose']['orientation'] = {'x': 0.0, 'y': 0.0, 'z': float(np.sin(0.5 * yaw)),
+                                               'w': float(np.cos(0.5 * yaw))}
+                cubes.append(cube)
             ents.append(self._entity(ns, 'obstacles', cubes=cubes))
         return {'deletions': [], 'entities': ents}
 
