@@ -4,8 +4,8 @@
 episode_recorder:
   topics:
     type: string_array
-    default_value: [tip_pose, joint_states, tendon_command, vsj_stiffness, vsj_temperature, vsj_heater_setpoints, target_stiffness, goal_pose, goal_status, collision, stiffness_ready, episode_done]
-    description: "Topics to record (relative names resolve in the node's namespace): the arm's state, the command, and the reconfiguration (heater setpoints, VSJ temperatures, stiffness target, goal, planner status), so an episode reads back whole."
+    default_value: [tip_pose, joint_states, tendon_command, vsj_stiffness, vsj_temperature, vsj_heater_setpoints, target_stiffness, goal_pose, goal_status, collision, stiffness_ready, episode_done, scene]
+    description: "Topics to record (relative names resolve in the node's namespace): the arm's state, the command, and the reconfiguration (heater setpoints, VSJ temperatures, stiffness target, goal, planner status) and the scene (/scene boxes), so an episode reads back whole."
     read_only: true
     validation:
       origami_ros::topic_names: []

@@ -90,6 +90,11 @@ policy_node:
     description: "Shortest interval between two warnings about the same problem (s)."
     validation:
       bounds<>: [0.0, 3600.0]
+  scene_file:
+    type: string
+    default_value: ""
+    description: "Scene file (docs/scenes.md) whose boxes replace the task's obstacles for the planner and the guard; empty: the task's walls. A scene on /scene replaces it; a scene the arm already collides in is refused."
+    read_only: true
   planner_time_limit:
     type: double
     default_value: 10.0

@@ -27,6 +27,10 @@ sim_node:
     description: "Task in config/tasks.yaml whose obstacles and goal are used for collision and markers; empty: no obstacles, no goal."
     validation:
       origami_ros::known_task: []
+  scene_file:
+    type: string
+    default_value: ""
+    description: "Scene file (docs/scenes.md) whose boxes replace the task's obstacles; empty: the task's walls. A scene received on /scene replaces it; a scene the arm already collides in is refused."
   tau:
     type: double
     default_from: thermal.tau

@@ -423,7 +423,8 @@ class _Interrupt:
 
 
 def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
-              timeout: float | None = None, emit=None, log=None, namespace: str = '') -> dict:
+              timeout: float | None = None, emit=None, log=None, namespace: str = '',
+              scene: str | None = None) -> dict:
     """The any-goal flow for each goal in turn (module docstring); returns the summary.
 
     Args:
@@ -435,6 +436,9 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
         emit: ``emit(dict)`` for each goal's result line (default: print JSON).
         log: ``log(text)`` for progress lines (default: stderr).
         namespace: ROS namespace of the nodes.
+        scene: a scene file (``docs/scenes.md``): the sim node, the planner and the guard use
+            its boxes instead of the task's walls (``scene_file`` of ``sim_node`` and
+            ``policy_node``; the sim node publishes it on ``/scene``, which is recorded).
 
     Returns:
         The summary (``goals``, ``feasible``, ``reached``, ``exit_code``, ...).
@@ -468,6 +472,15 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     params['stiffness_scheduler'].pop('target_stiffness', None)
     params['stiffness_scheduler'].pop('design_file', None)
     params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
+    if scene:
+        from origami_ros.envs.scene import SceneError, load_scene  # noqa: PLC0415 - lazy
+        try:
+            load_scene(scene)
+        except SceneError as e:
+            return {'exit_code': 2, 'error': str(e)}
+        scene = str(Path(scene).expanduser().resolve())
+        params['sim_node']['scene_file'] = scene
+        params['policy_node']['scene_file'] = scene
     # the recorder's topics: config/nodes.yaml's if it names them, else its schema default
     topics = list(params['episode_recorder'].get('topics')
                   or load_schema('episode_recorder').defs['topics'].default)
@@ -627,6 +640,8 @@ def build_parser() -> PointParser:
                        'in turn with the any-goal checkpoint')
     ap.add_argument('--goal-timeout', type=float, default=120.0,
                     help='seconds per goal with --goals (default 120)')
+    ap.add_argument('--scene', default=None,
+                    help="with --goals: a scene file (docs/scenes.md) replacing the task's walls")
     return ap
 
 
@@ -635,7 +650,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.goals is not None:
         res = run_goals(args.goals, args.checkpoint, args.out, args.goal_timeout,
-                        namespace=args.namespace)
+                        namespace=args.namespace, scene=args.scene)
         if res.get('exit_code') == 130:
             # interrupted: the summary is printed; a planner still running finishes within its
             # time limit while Python exits, and a second Ctrl-C then must not interrupt that
@@ -645,6 +660,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f'origami-bringup: {res["error"]}', file=sys.stderr)
         print(json.dumps({'summary': res}), flush=True)
         return int(res.get('exit_code', 1))
+    if args.scene is not None:
+        print('origami-bringup: --scene needs --goals (an any-goal checkpoint plans around the '
+              "scene; the paper checkpoints were trained for their task's walls)",
+              file=sys.stderr)
+        return 2
     extra = {}
     if args.policy_rate is not None:
         extra['policy_node'] = {'rate_hz': float(args.policy_rate)}

@@ -39,30 +39,29 @@ from pathlib import Path
 
 import numpy as np
 
+from origami_ros.envs.core import ReachCore
 from origami_ros.envs.scene import Scene, generated_scenes, task_scene
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
-from .rollout import _core_for, _run, guarded, run_open_loop, run_policy
+from .rollout import guarded, run_open_loop, run_policy
 from .scene_plan import cem_plan, plan_in_scene, spec_with_scene
 
 CONTROLLERS = ('model', 'policy', 'open_loop')
 
 
 def _guard(spec):
-    try:
-        from origami_ros.guard import guard_for_task, load_guard_settings  # noqa: PLC0415
-    except ImportError:  # before the layout by concern (issue 22)
-        from origami_ros.safety_shield import (  # noqa: PLC0415
-            guard_for_task,
-            load_guard_settings,
-        )
+    from origami_ros.guard.command_guard import guard_for_task  # noqa: PLC0415 - lazy
+    from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
     return guard_for_task(spec, *load_guard_settings())
 
 
 def run_plan_guarded(plan, spec, guard) -> dict:
     """The model-based closed loop on one plan (module docstring): result as ``run_policy``."""
-    core = _core_for([plan], spec, hint=False)
+    core = ReachCore(spec, 1)
+    core.set_stiffness(plan.stiffness[None])
+    core.reset()
+    core.goal[:] = plan.goal_mm
     path = plan.tendon_path
     K = len(path)
 
@@ -70,7 +69,21 @@ def run_plan_guarded(plan, spec, guard) -> dict:
         target = path[min(t + 1, K - 1)][None]
         return (target - core.d_cmd) / spec.action_max_mm
 
-    return _run(core, spec, guarded(core, follow, guard), spec.max_steps)
+    act = guarded(core, follow, guard)
+    collided, steps = False, 0
+    tip = core.eq.tip_position[0].copy()
+    for t in range(spec.max_steps):
+        _, _, _, info = core.step(act(t))
+        steps += 1
+        tip = info['tip_position'][0].copy()
+        if info['collision'][0]:          # a collision ends the episode (as the training env)
+            collided = True
+            break
+    dist = float(np.linalg.norm(tip - plan.goal_mm))
+    return {'final_tip': tip[None], 'final_distance_mm': np.array([dist]),
+            'collided': np.array([collided]),
+            'success': np.array([dist < spec.success_mm and not collided]),
+            'steps': np.array([steps])}
 
 
 def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
@@ -207,16 +220,15 @@ class _CpuClock:
     perf_counter = staticmethod(time.process_time)
     process_time = staticmethod(time.process_time)
     monotonic = staticmethod(time.monotonic)
-    time = staticmethod(time.time)
     sleep = staticmethod(time.sleep)
+    time = staticmethod(time.time)
 
 
 def use_cpu_clock() -> None:
     """Make the planner's deadlines and times count CPU seconds (module docstring)."""
-    from . import planner, scene_plan  # noqa: PLC0415
+    from . import planner, scene_plan, search  # noqa: PLC0415
 
-    planner.time = _CpuClock
-    scene_plan.time = _CpuClock
+    planner.time = search.time = scene_plan.time = _CpuClock
 
 
 def _write(obj, path: Path) -> None:

@@ -25,8 +25,8 @@ from origami_ros.envs.tasks import TaskSpec, load_task, task_names
 from origami_ros.model import ForwardModel
 
 from .library import DesignLibrary, load_library
-from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 from .planner import PLAIN_CLEARANCE_MM, ReachPlan, check_goal, plan_reach
+from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 
 __all__ = ['spec_with_scene', 'scene_libraries', 'plan_in_scene', 'cem_plan', 'POOL_NEAREST']
 

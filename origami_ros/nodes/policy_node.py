@@ -92,6 +92,17 @@ done, ...}``; ``done`` carries ``final_tip_mm``, ``final_distance_mm``, ``collid
 goal fragile, a real arm a little off the design may miss it, and the node warns).
 ``/episode_done`` turns true with ``done``.
 
+Scene (``docs/scenes.md``): the planner and the guard avoid the checkpoint task's walls, or the
+boxes of the scene file ``scene_file``, or the last scene on ``/scene`` (visualization_msgs/
+MarkerArray of ``CUBE`` markers, reliable, transient-local). A new scene in which the arm (the
+model at the applied command and the measured stiffness) already comes closer than the 1 mm
+clearance to a box is refused with the reason (a warning, and ``/goal_status`` ``{"status":
+"scene_refused", "reason"}``); otherwise it replaces the obstacles (``{"status": "scene",
+"n_boxes"}``), and a running episode ends: the arm holds its last command (clear of the new
+boxes), and with a goal active (any goal) that goal is planned again in the new scene and served
+in the reconfiguration order (plan, release, heat, drive); a goal no design reaches there is
+refused and the arm stays where it is. A fixed-goal episode ends with its tendons released.
+
 Holding: when an input is missing or older than ``input_timeout`` the node sends nothing (the arm
 keeps its last command) and does not step, with a rate-limited warning naming the stale input.
 Bad input (wrong length, NaN, infinity, wrong frame, missing joints) is dropped with a
@@ -111,16 +122,20 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from origami_ros.control.design_file import check_checkpoint_arm, read_checkpoint_design
 from origami_ros.control.joint_state import parse_applied_command, parse_joint_states
 from origami_ros.control.policy_controller import Phase, PolicyController
+from origami_ros.envs.collision import box_arrays
+from origami_ros.envs.scene import SceneError, load_scene, start_collision
 from origami_ros.envs.tasks import build_observation, load_task, observation_size
 from origami_ros.locate import default_checkpoint
 from origami_ros.model.params import ModelParams
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import validate_array
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
+from origami_ros.nodes.scene_topic import QOS_SCENE, scene_from_marker_array
 
 MM = 1e-3
 #: /goal_status: reliable, transient-local, depth 10 (a late subscriber sees the recent history)
@@ -180,6 +195,12 @@ class PolicyNode(OrigamiNode):
                 raise StartupError(f'parameter checkpoint = {ckpt} refused: {e}') from None
         self.policy = policy
         self.design = design
+        self.base_task, self.scene = self.task, None
+        if p.scene_file:
+            try:
+                self._use_scene(load_scene(p.scene_file))
+            except SceneError as e:
+                raise StartupError(f'parameter scene_file = {p.scene_file} refused: {e}') from None
 
         mp = ModelParams.from_config()
         self.b_ini, self.model_d_max_mm = mp.b_ini, float(mp.d_max)
@@ -217,6 +238,7 @@ class PolicyNode(OrigamiNode):
         self.create_subscription(Bool, 'collision', self._on_collision, q)
         self.create_subscription(Bool, 'stiffness_ready', self._on_ready, QOS_LATCHED)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, q)
+        self.create_subscription(MarkerArray, 'scene', self._on_scene, QOS_SCENE)
         self.create_service(Trigger, '~/restart', self._on_restart)
         self.pub_done.publish(Bool(data=False))
         self._last_sent_mm: np.ndarray | None = None
@@ -268,9 +290,74 @@ class PolicyNode(OrigamiNode):
 
     def _plan(self, goal_mm: np.ndarray):
         from origami_ros.design import plan_reach  # noqa: PLC0415 - lazy, see _setup_any_goal
+        if self.scene is not None:       # warm starts for this scene (docs/scenes.md)
+            from origami_ros.design.scene_plan import plan_in_scene  # noqa: PLC0415
+            return plan_in_scene(goal_mm, self.task, seed=0,
+                                 time_limit_s=float(self.params.planner_time_limit),
+                                 model=self._plan_model)
         return plan_reach(goal_mm, self.task, n_modules=self.n, seed=0,
                           time_limit_s=float(self.params.planner_time_limit),
                           model=self._plan_model)
+
+    # scene ------------------------------------------------------------------------------
+    def _use_scene(self, scene) -> None:
+        from origami_ros.design.scene_plan import spec_with_scene  # noqa: PLC0415 - lazy
+        self.scene = scene
+        self.task = spec_with_scene(self.base_task, scene)
+
+    def _arm_collides_in(self, scene) -> str | None:
+        """Why the arm, as the model predicts it now, cannot be in ``scene`` (or None)."""
+        from origami_ros.model import ForwardModel  # noqa: PLC0415 - lazy
+        if getattr(self, '_scene_model', None) is None:
+            self._scene_model = ForwardModel(n_modules=self.n)
+        m = self._scene_model
+        applied = self.ctl.inputs.get('applied')
+        S = self.ctl.inputs.get('vsj_stiffness')
+        d = np.zeros(3) if applied is None else np.clip(np.asarray(applied, float), 0.0,
+                                                         m.params.d_max)
+        S = np.full(m.n_stiffness, 1.0) if S is None else np.clip(
+            np.asarray(S, float), m.params.s_min, m.params.s_max)
+        eq = m.solve(d, S)
+        return start_collision(scene, eq.plate_poses, m.params.clearance)
+
+    def _on_scene(self, msg: MarkerArray) -> None:
+        try:
+            scene = scene_from_marker_array(msg, source=self.resolve_topic_name('scene'))
+        except SceneError as e:
+            self._scene_refused(str(e))
+            return
+        new, old = box_arrays(scene), box_arrays(self.task.obstacles)
+        if new.shape == old.shape and np.allclose(new, old, rtol=0.0, atol=1e-9):
+            return                                      # the obstacles we already avoid
+        why = self._arm_collides_in(scene)
+        if why:
+            self._scene_refused(why)
+            return
+        self._use_scene(scene)
+        if self.ctl.guard is not None:
+            self.ctl.guard = self._make_guard()
+        self.get_logger().info(f'new scene: {len(scene)} box(es); the planner and the guard '
+                               f'avoid them now')
+        if self.any_goal:
+            self._status('scene', n_boxes=len(scene))
+            f = self.flow
+            if f.phase in ('planning', 'releasing', 'heating', 'driving') \
+                    and (f.goal_mm is not None or f.phase == 'planning'):
+                goal = f.pending_goal if f.phase == 'planning' else f.goal_mm
+                if f.phase == 'driving':
+                    self.ctl.finish('scene_changed')
+                    self._done_announced = True
+                # the running goal ends here: a refused re-plan leaves the arm where it is
+                f.phase = 'done'
+                self.get_logger().info('the running goal is planned again in the new scene')
+                self._start_goal(goal)
+        elif not self.ctl.done:
+            self.ctl.finish('scene_changed', release=True)
+
+    def _scene_refused(self, why: str) -> None:
+        self.get_logger().warning(f'new scene refused: {why}; the obstacles stay as they were')
+        if self.any_goal:
+            self._status('scene_refused', reason=why)
 
     def _start_goal(self, goal_mm) -> None:
         from origami_ros.design.goal_rules import check_run_time_goal  # noqa: PLC0415

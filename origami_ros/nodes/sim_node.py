@@ -61,6 +61,16 @@ Cold joints: at ambient every VSJ is rigid (2.5) and a pull stalls at the force 
 moving the tip; the node then warns (rate-limited) that the joints must be heated first
 (``/vsj_heater_setpoints``, or the ``stiffness_scheduler``).
 
+Scene (``docs/scenes.md``): the obstacles are the ``task``'s walls, or the boxes of the scene
+file ``scene_file`` (parameter; a file the arm already collides in is refused at start-up), or
+the last scene received on ``/scene`` (visualization_msgs/MarkerArray of ``CUBE`` markers,
+reliable, transient-local; :mod:`origami_ros.nodes.scene_topic`). A received scene in which the
+arm, as it is now, comes closer than ``clearance`` to a box is refused with a warning naming the
+box, and the obstacles stay as they were. The node publishes the obstacles it uses on ``/scene``
+(transient-local: recorders, RViz and the planner see them) at start-up and on every change;
+its own message coming back is recognised and ignored. ``/collision`` and ``/markers`` follow
+the scene.
+
 The simulation itself (model, thermal state, collision, reset) is
 :class:`origami_ros.sim.simulator.Simulator`; this node is its ROS glue.
 
@@ -89,9 +99,16 @@ from std_msgs.msg import Bool, ColorRGBA, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from origami_ros.envs.collision import box_arrays, box_poses
+from origami_ros.envs.scene import Scene, SceneError, load_scene, start_collision, task_scene
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
+from origami_ros.nodes.scene_topic import (
+    QOS_SCENE,
+    scene_from_marker_array,
+    scene_to_marker_array,
+)
 from origami_ros.sim import thermal
 from origami_ros.sim.simulator import Simulator, quaternion_xyzw
 
@@ -157,6 +174,15 @@ class SimNode(OrigamiNode):
         self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
                                  q)
         self.create_service(Trigger, 'reset', self._on_reset)
+        self.pub_scene = self.create_publisher(MarkerArray, 'scene', QOS_SCENE)
+        self.scene = task_scene(p.task) if p.task else Scene(source='(no task)')
+        if p.scene_file:
+            why = self._apply_scene_file(p.scene_file)
+            if why:
+                raise StartupError(f'sim_node: parameter scene_file = {p.scene_file} refused: '
+                                   f'{why}')
+        self._publish_scene()
+        self.create_subscription(MarkerArray, 'scene', self._on_scene, QOS_SCENE)
 
         self._timer = None
         self._last_immediate = -math.inf
@@ -171,6 +197,45 @@ class SimNode(OrigamiNode):
         self.get_logger().info(
             f'sim_node: {self.n} modules at {p.rate_hz:g} Hz, frame {p.frame_id}, task '
             f'{p.task or "(none)"}, tau {p.tau:g} s; ready')
+
+    # scene ------------------------------------------------------------------------------
+    def _apply_scene(self, scene: Scene) -> str | None:
+        """Use ``scene`` unless the arm, as it is now, collides in it (then: the reason)."""
+        why = start_collision(scene, self.sim.eq.plate_poses, self.params.clearance)
+        if why:
+            return why
+        self.scene = scene
+        self.sim.obstacles = box_arrays(scene)
+        self._markers_delete_all = True
+        return None
+
+    def _apply_scene_file(self, path: str) -> str | None:
+        try:
+            return self._apply_scene(load_scene(path))
+        except SceneError as e:
+            return str(e)
+
+    def _publish_scene(self) -> None:
+        self.pub_scene.publish(scene_to_marker_array(self.scene, self.params.frame_id,
+                                                     self.get_clock().now().to_msg()))
+
+    def _on_scene(self, msg: MarkerArray) -> None:
+        try:
+            scene = scene_from_marker_array(msg, source=self.resolve_topic_name('scene'))
+        except SceneError as e:
+            self.get_logger().warning(f'{e}; refused, the obstacles stay as they were')
+            return
+        new, old = box_arrays(scene), box_arrays(self.scene)
+        if new.shape == old.shape and np.allclose(new, old, rtol=0.0, atol=1e-9):
+            return                           # our own message, or no change
+        why = self._apply_scene(scene)
+        if why:
+            self.get_logger().warning(f'new scene on {self.resolve_topic_name("scene")} '
+                                      f'refused: {why}; the obstacles stay as they were')
+            return
+        self.get_logger().info(f'new scene: {len(scene)} box(es) from '
+                               f'{self.resolve_topic_name("scene")}')
+        self._publish_scene()
 
     @property
     def eq(self):
@@ -203,7 +268,16 @@ class SimNode(OrigamiNode):
             self.get_logger().info(f'rate_hz now {p.rate_hz:g} Hz')
         if 'task' in names:
             self.sim.set_task(p.task)
+            self.scene = task_scene(p.task) if p.task else Scene(source='(no task)')
             self._markers_delete_all = True
+            self._publish_scene()
+        if 'scene_file' in names and p.scene_file:
+            why = self._apply_scene_file(p.scene_file)
+            if why:
+                self.get_logger().warning(f'scene_file {p.scene_file} refused: {why}; the '
+                                          f'obstacles stay as they were')
+            else:
+                self._publish_scene()
         if {'tau', 'ambient', 'setpoint_min', 'setpoint_max'} & set(names):
             self.sim.set_thermal_params(tau=p.tau, ambient=p.ambient,
                                         setpoint_min=p.setpoint_min,
@@ -384,14 +458,13 @@ class SimNode(OrigamiNode):
             plates = base('plates', 0, Marker.LINE_LIST, (0.3, 0.5, 0.9, 1.0))
             plates.scale.x = 0.0015
             out.markers.append(lines(plates, p0[n_links:], p1[n_links:]))
-        for i, (x0, ylo, yhi, zlo, zhi) in enumerate(self.sim.obstacles):
+        for i, (c, size, yaw) in enumerate(zip(*box_poses(self.sim.obstacles))):
             m = base('obstacles', i, Marker.CUBE, (0.8, 0.1, 0.1, 0.5))
-            m.pose.position.x = float(x0) * MM
-            m.pose.position.y = float(ylo + yhi) * 0.5 * MM
-            m.pose.position.z = float(zlo + zhi) * 0.5 * MM
-            m.scale.x = 0.0005
-            m.scale.y = max(float(yhi - ylo) * MM, 1e-4)
-            m.scale.z = max(float(zhi - zlo) * MM, 1e-4)
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) * MM for v in c)
+            m.pose.orientation.z, m.pose.orientation.w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+            # a wall (0 thick) is drawn 0.5 mm thick (/scene carries the exact sizes)
+            m.scale.x, m.scale.y, m.scale.z = (0.0005 if v == 0.0 else max(float(v) * MM, 1e-4)
+                                               for v in size)
             out.markers.append(m)
         if self.sim.goal_mm is not None:
             g = base('goal', 0, Marker.SPHERE, (0.1, 0.8, 0.2, 0.8))
