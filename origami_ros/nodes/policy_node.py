@@ -102,6 +102,10 @@ clearance to a box is refused with the reason (a warning, and ``/goal_status`` `
 boxes), and with a goal active (any goal) that goal is planned again in the new scene and served
 in the reconfiguration order (plan, release, heat, drive); a goal no design reaches there is
 refused and the arm stays where it is. A fixed-goal episode ends with its tendons released.
+In a scene the driving step is the model-based closed loop: the plan's tendon path proposed step
+by step, every command through the command guard (shield on the scene's boxes, corrector on the
+measured tip), instead of the any-goal policy, which was trained on its task's walls and does
+not see the boxes (``docs/decisions.md``, "Unseen scenes"; ``docs/scenes.md``, "Results").
 
 Holding: when an input is missing or older than ``input_timeout`` the node sends nothing (the arm
 keeps its last command) and does not step, with a rate-limited warning naming the stale input.
@@ -196,6 +200,7 @@ class PolicyNode(OrigamiNode):
         self.policy = policy
         self.design = design
         self.base_task, self.scene = self.task, None
+        self._follow = None             # (tendon path, step) while the plan is followed
         if p.scene_file:
             try:
                 self._use_scene(load_scene(p.scene_file))
@@ -460,6 +465,10 @@ class PolicyNode(OrigamiNode):
         from origami_ros.envs.goals import plan_hint  # noqa: PLC0415 - lazy, see _setup_any_goal
         plan = self.flow.plan
         self.hint[:] = plan_hint(plan.tendon_path)
+        # in a scene the plan's path is followed through the guard (the policy was trained on
+        # its task's walls and does not see the boxes; docs/decisions.md "Unseen scenes")
+        self._follow = (np.asarray(plan.tendon_path, float), 0) if self.scene is not None \
+            else None
         self.ctl.reset()
         self.ctl.set_goal(self.flow.goal_mm)
         self._done_announced = False
@@ -675,6 +684,12 @@ class PolicyNode(OrigamiNode):
 
     def _act(self, obs):
         t0 = time.perf_counter()
+        if self._follow is not None:     # a scene: the model-based closed loop (docs/scenes.md)
+            path, t = self._follow
+            self._follow = (path, t + 1)
+            target = path[min(t + 1, len(path) - 1)]
+            return np.clip((target - np.asarray(obs[:3], float)) / self.task.action_max_mm,
+                           -1.0, 1.0)
         a = self.policy.act(obs)
         self.inference_times.append(time.perf_counter() - t0)
         if len(self.inference_times) > 10000:
