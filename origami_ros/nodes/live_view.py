@@ -16,7 +16,8 @@ Foxglove channels (names resolved like topics: ``viz/scene`` is ``/viz/scene``, 
 channel                 schema                   content
 ======================  =======================  ==================================================
 ``viz/scene``           foxglove.SceneUpdate     plates, links, VSJ chords coloured by stiffness or
-                        (protobuf)               temperature (``colour_by``), obstacles, goal, tip,
+                        (protobuf)               temperature (``colour_by``), obstacles (the
+                                                 task's, then those of ``/scene``), goal, tip,
                                                  trail; at ``scene_rate_hz``
 ``viz/tf``              foxglove.FrameTransforms ``frame_id`` -> ``plate_0..N``, ``tip``; with the
                         (protobuf)               scene
@@ -51,10 +52,12 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
+from visualization_msgs.msg import MarkerArray
 
 from origami_ros.envs.tasks import load_task
 from origami_ros.node_support.process import StartupError
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
+from origami_ros.nodes.scene_topic import QOS_SCENE, SceneError, scene_from_marker_array
 from origami_ros.viz import sdk
 from origami_ros.viz.scene import ArmScene, tendon_state, tip_goal_distance, vsj_state
 
@@ -127,6 +130,8 @@ class LiveView(OrigamiNode):
         # the planner publishes its status reliable + transient-local (depth 10): a late
         # live_view still gets the latest
         self.create_subscription(String, p.status_topic, self._on_status, QOS_STATUS)
+        # the obstacles follow /scene (docs/scenes.md): the boxes the planner plans around
+        self.create_subscription(MarkerArray, 'scene', self._on_scene, QOS_SCENE)
         self._status: dict | None = None
         self._status_sent = 0.0
         self._timer = self.create_timer(1.0 / p.scene_rate_hz, self._publish_scene)
@@ -191,6 +196,13 @@ class LiveView(OrigamiNode):
         if a is not None:
             self.scene.set_temperature(a)
             self._plot('viz/vsj', lambda: vsj_state(self.scene.stiffness, a))
+
+    def _on_scene(self, msg) -> None:
+        try:
+            self.scene.set_obstacles(scene_from_marker_array(
+                msg, source=self.resolve_topic_name('scene')))
+        except SceneError as e:
+            self.warn_throttled('scene/rejected', f'{e}; ignored')
 
     def _on_goal(self, msg: PoseStamped) -> None:
         p = msg.pose.position
