@@ -231,6 +231,29 @@ def use_cpu_clock() -> None:
     planner.time = search.time = scene_plan.time = _CpuClock
 
 
+def markdown(results: dict[str, dict]) -> str:
+    """One table row per result file (``{label: scene_eval JSON}``), for ``docs/``."""
+    head = ('| run | scenes / goals | planner feasible | CEM feasible (either) | model-based '
+            'loop | policy + guard | open loop | plan CPU s median (p95) |')
+    rows = [head, '|---|---|---|---|---|---|---|---|']
+
+    def ctl(s, c):
+        if c not in s:
+            return '-'
+        x = s[c]
+        return (f"{x['success']}/{x['n']} ({100 * x['success_rate']:.1f} %), "
+                f"{x['collisions']} coll.")
+    for label, res in results.items():
+        s = res['summary']
+        cem = (f"{s['cem_feasible']}/{s['n']} ({s['either_feasible']})" if 'cem_feasible' in s
+               else '-')
+        rows.append(f"| {label} | {s['n']} | {s['planner_feasible']}/{s['n']} "
+                    f"({100 * s['planner_feasible_fraction']:.1f} %) | {cem} | "
+                    f"{ctl(s, 'model')} | {ctl(s, 'policy')} | {ctl(s, 'open_loop')} | "
+                    f"{s['plan_cpu_s_median']:.2f} ({s['plan_cpu_s_p95']:.2f}) |")
+    return '\n'.join(rows) + '\n'
+
+
 def _write(obj, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + '.partial')
