@@ -38,7 +38,8 @@ TYPES = {'/tip_pose': 'geometry_msgs/msg/PoseStamped',
          '/goal_pose': 'geometry_msgs/msg/PoseStamped',
          '/goal_status': 'std_msgs/msg/String',
          '/collision': 'std_msgs/msg/Bool',
-         '/stiffness_ready': 'std_msgs/msg/Bool'}
+         '/stiffness_ready': 'std_msgs/msg/Bool',
+         '/scene': 'visualization_msgs/msg/MarkerArray'}     # the sim node's obstacles
 SCENE = {'/viz/scene': 'foxglove_msgs/msg/SceneUpdate'}
 RATE = 50.0
 SHARE = Path(sys.prefix) / 'share'
