@@ -1,6 +1,6 @@
 """Scenes: obstacles given at run time, as boxes (pure logic, no rclpy).
 
-Reference: ``shared/spec/tasks.md``, "Any scene"; user documentation: ``docs/scenes.md``.
+Reference: ``docs/spec/tasks.md``, "Any scene"; user documentation: ``docs/scenes.md``.
 
 A scene file (YAML, mm and degrees)::
 
@@ -202,7 +202,7 @@ def save_scene(scene: Scene, path) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     m = scene_to_mapping(scene)
-    lines = ['# scene (mm, degrees): shared/spec/tasks.md "Any scene"', f'frame: {FRAME}',
+    lines = ['# scene (mm, degrees): docs/spec/tasks.md "Any scene"', f'frame: {FRAME}',
              'obstacles:' + (' []' if not m['obstacles'] else '')]
     for o in m['obstacles']:
         items = [f'center: [{", ".join(repr(v) for v in o["center"])}]',

@@ -1,6 +1,6 @@
 """``/scene``: a scene as ``visualization_msgs/MarkerArray`` of ``CUBE`` markers (ROS glue).
 
-Reference: ``shared/spec/tasks.md``, "Any scene"; ``docs/scenes.md``. The numbers come from the
+Reference: ``docs/spec/tasks.md``, "Any scene"; ``docs/scenes.md``. The numbers come from the
 ROS-free :func:`origami_ros.envs.scene.scene_to_cubes` / :func:`~origami_ros.envs.scene.
 scene_from_cubes`; this module only builds and reads the messages.
 

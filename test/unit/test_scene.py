@@ -1,4 +1,4 @@
-"""Scenes (shared/spec/tasks.md "Any scene").
+"""Scenes (docs/spec/tasks.md "Any scene").
 
 Box collision, the scene file, walls as boxes, the generator and the /scene marker numbers.
 
