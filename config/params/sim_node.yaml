@@ -37,6 +37,10 @@ sim_node:
     default_value: 0
     description: "Seed of the simulated sensors' noise (the arm file's sensors block). Start-up only."
     read_only: true
+  scene_file:
+    type: string
+    default_value: ""
+    description: "Scene file (docs/scenes.md) whose boxes replace the task's obstacles; empty: the task's walls. A scene received on /scene replaces it; a scene the arm already collides in is refused."
   tau:
     type: double
     default_from: thermal.tau

@@ -483,7 +483,7 @@ class _Interrupt:
 
 def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
               timeout: float | None = None, emit=None, log=None, namespace: str = '',
-              extra: dict | None = None) -> dict:
+              extra: dict | None = None, scene: str | None = None) -> dict:
     """The any-goal flow for each goal in turn (module docstring); returns the summary.
 
     Args:
@@ -496,6 +496,9 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
         log: ``log(text)`` for progress lines (default: stderr).
         namespace: ROS namespace of the nodes.
         extra: more parameter overrides, ``{node: {name: value}}`` (``--arm-config``).
+        scene: a scene file (``docs/scenes.md``): the sim node, the planner and the guard use
+            its boxes instead of the task's walls (``scene_file`` of ``sim_node`` and
+            ``policy_node``; the sim node publishes it on ``/scene``, which is recorded).
 
     Returns:
         The summary (``goals``, ``feasible``, ``reached``, ``exit_code``, ...).
@@ -529,6 +532,15 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     params['stiffness_scheduler'].pop('target_stiffness', None)
     params['stiffness_scheduler'].pop('design_file', None)
     params['policy_node'].update(n_modules=n, checkpoint=checkpoint)
+    if scene:
+        from origami_ros.envs.scene import SceneError, load_scene  # noqa: PLC0415 - lazy
+        try:
+            load_scene(scene)
+        except SceneError as e:
+            return {'exit_code': 2, 'error': str(e)}
+        scene = str(Path(scene).expanduser().resolve())
+        params['sim_node']['scene_file'] = scene
+        params['policy_node']['scene_file'] = scene
     # the recorder's topics: config/nodes.yaml's if it names them, else its schema default
     topics = list(params['episode_recorder'].get('topics')
                   or load_schema('episode_recorder').defs['topics'].default)
@@ -712,6 +724,8 @@ def build_parser() -> PointParser:
                          '"--fault help" lists them')
     ap.add_argument('--fault-at', type=float, default=2.0,
                     help='seconds after the policy starts at which --fault is injected (2)')
+    ap.add_argument('--scene', default=None,
+                    help="with --goals: a scene file (docs/scenes.md) replacing the task's walls")
     return ap
 
 
@@ -743,7 +757,7 @@ def main(argv: list[str] | None = None) -> int:
         extra['policy_node'] = {'arm_config': str(Path(ctrl).expanduser().resolve())}
     if args.goals is not None:
         res = run_goals(args.goals, args.checkpoint, args.out, args.goal_timeout,
-                        namespace=args.namespace, extra=extra)
+                        namespace=args.namespace, extra=extra, scene=args.scene)
         if res.get('exit_code') == 130:
             # interrupted: the summary is printed; a planner still running finishes within its
             # time limit while Python exits, and a second Ctrl-C then must not interrupt that
@@ -753,6 +767,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f'origami-bringup: {res["error"]}', file=sys.stderr)
         print(json.dumps({'summary': res}), flush=True)
         return int(res.get('exit_code', 1))
+    if args.scene is not None:
+        print('origami-bringup: --scene needs --goals (an any-goal checkpoint plans around the '
+              "scene; the paper checkpoints were trained for their task's walls)",
+              file=sys.stderr)
+        return 2
     if args.policy_rate is not None:
         extra.setdefault('policy_node', {})['rate_hz'] = float(args.policy_rate)
     res = run(args.checkpoint, args.out, args.timeout, extra, namespace=args.namespace,
