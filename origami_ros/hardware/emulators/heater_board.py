@@ -122,7 +122,7 @@ class HeaterBoardEmulator:
         sensor_bad = np.array([self._has('thermistor_open', k) or
                                self._has('thermistor_short', k) for k in ks])
         decay = math.exp(-dt / self.tau_plant)
-        with w.lock:
+        with w.temp_lock:
             T = w.temperature
             for _ in range(n_sub):
                 if np.any(T > self.hard_max_c):
@@ -199,7 +199,7 @@ class HeaterBoardEmulator:
         flags = (supply << 0) | (self.watchdog_lapsed << 1) | (self.overtemp << 2) | \
             (self.fault_latched << 3)
         chans, raw = [], []
-        with w.lock:
+        with w.temp_lock:
             for k in range(self.n):
                 T = float(w.temperature[k])
                 cf = (self._has('thermistor_open', k) << 0) | \

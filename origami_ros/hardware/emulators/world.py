@@ -49,6 +49,8 @@ class EmulatedArm:
         self.pull_mm = np.zeros(3)
         self.rng = np.random.default_rng(seed)
         self.lock = threading.RLock()
+        # the heater board's plant has its own lock: a solve (under ``lock``) never delays it
+        self.temp_lock = threading.Lock()
         self._eq = None
         self._solved_for: tuple | None = None
         self.solves = 0
@@ -71,7 +73,9 @@ class EmulatedArm:
         from origami_ros.sim.thermal import stiffness_from_temperature  # noqa: PLC0415
 
         p = self.model.params
-        s = stiffness_from_temperature(self.temperature, self.thermal) * self._scale
+        with self.temp_lock:
+            T = self.temperature.copy()
+        s = stiffness_from_temperature(T, self.thermal) * self._scale
         return np.clip(s, p.s_min, p.s_max)
 
     def model_command(self) -> np.ndarray:
