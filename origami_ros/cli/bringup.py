@@ -63,7 +63,6 @@ import yaml
 from origami_ros.cli import backends
 from origami_ros.cli.points import PointParser, parse_points
 from origami_ros.control.design_file import read_checkpoint_design
-from origami_ros.envs.tasks import load_task
 from origami_ros.hardware.faults import FAULT_NAMES, fault_help
 from origami_ros.locate import config_dir, default_checkpoint
 from origami_ros.model.warmup import warm
@@ -256,6 +255,7 @@ def run(checkpoint: str | None = None, out: str | None = None,
     if error:
         return {'exit_code': 2, 'error': error}
     n = int(design['n_modules'])
+    from origami_ros.envs.tasks import load_task  # noqa: PLC0415 - numba: not for --help
     task = load_task(design['task'], n)
     out = str(Path(out or bs.get('out', 'out/bringup')).expanduser().resolve())
     timeout = float(timeout if timeout is not None else bs.get('timeout_s', 180.0))
@@ -514,6 +514,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     if not design.get('any_goal'):
         return {'exit_code': 2, 'error': f'checkpoint {checkpoint} is not an any-goal checkpoint'}
     n = int(design['n_modules'])
+    from origami_ros.envs.tasks import load_task  # noqa: PLC0415 - numba: not for --help
     task = load_task(design['task'], n)
     verdicts, why = check_goals(goals, task)
     if why:

@@ -134,7 +134,8 @@ def _documented_commands():
     out = []
     for md in [REPO / 'README.md', *sorted((REPO / 'docs').glob('*.md'))]:
         inside = False
-        for line in md.read_text().splitlines():
+        # a command continued with a trailing backslash is one command
+        for line in md.read_text().replace('\\\n', ' ').splitlines():
             if line.startswith('```'):
                 inside = not inside
                 continue
