@@ -175,7 +175,12 @@ def test_fault_in_the_real_processes(stack, test_node, emulated, spec):
     ns, io, procs = NS['emulated'], emulated, stack['procs']
     hw = f'{ns}/hardware_node'
     _set_param(test_node, hw, 'tracker_required', spec.name == 'tracker_dropout_required')
-    # a heated, loaded arm, commanded like a policy would
+    # a homed (a cleared servo fault homes again), heated, loaded arm, commanded as by a policy
+
+    def homed():
+        bus = [st for st in io['diag'].last.status if st.name == 'arm: servo bus'][0]
+        return {kv.key: kv.value for kv in bus.values}.get('homed') == 'true'
+    assert test_node.spin_until(lambda: len(io['diag']) and homed(), timeout=60)
     io['heat'].publish(float_array([75.0] * 15))
     for d in (1.0, 2.0, 3.0):
         io['cmd'].publish(float_array([d * 1e-3, 0.0, 0.0]))
@@ -203,7 +208,9 @@ def test_fault_in_the_real_processes(stack, test_node, emulated, spec):
             assert float(vals['safe_state_s']) <= 0.1, vals
     inj = json.loads(io['injected'].last.data)
     assert inj['fault'] == spec.name
-    assert all(p.alive() for p in procs.values()), [n for n, p in procs.items() if not p.alive()]
+    # every arm process alive (the recorder was stopped on purpose by the schema test)
+    dead = [n for n, p in procs.items() if n != 'recorder' and not p.alive()]
+    assert not dead, dead
     # repaired and cleared: healthy again
     assert test_node.call(Trigger, f'{ns}/emulator/repair').success
     test_node.spin_for(0.3)
