@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from origami_ros.cli.reach import main as reach_main
 from origami_ros.design import plan_reach
-from origami_ros.design.paths import simulate_paths
+from origami_ros.design.tendon_paths import simulate_paths
 from origami_ros.envs.collision import Box, arm_segments
 from origami_ros.envs.scene import Scene, save_scene
 from origami_ros.model import ForwardModel
