@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import Pose, PoseArray, Quaternion
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from origami_ros.hardware.diagnostics import OK, Status, fmt
 from origami_ros.node_support.validation import finite_or
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED
+from origami_ros.sim.simulator import quaternion_xyzw
 
 MM = 1e-3
 
@@ -88,10 +89,24 @@ def joint_state(stamp, frame: str, n: int, displacement_mm, fold_angles, stiffne
     return js
 
 
+def pose_msg(T: np.ndarray) -> Pose:
+    """``geometry_msgs/Pose`` (m) of a homogeneous transform (4, 4) in mm."""
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = (float(v) * MM for v in T[:3, 3])
+    x, y, z, w = (float(v) for v in quaternion_xyzw(T[:3, :3]))
+    p.orientation = Quaternion(x=x, y=y, z=z, w=w)
+    return p
+
+
+def vsj_array_layout(msg: Float64MultiArray, n: int) -> Float64MultiArray:
+    """Give a per-VSJ array (3N values) its module x face layout; returns ``msg``."""
+    msg.layout.dim = [MultiArrayDimension(label='module', size=n, stride=3 * n),
+                      MultiArrayDimension(label='face', size=3, stride=3)]
+    return msg
+
+
 def plate_array(stamp, frame: str, plate_poses) -> PoseArray:
     """``/plate_poses`` of plate poses (N+1, 4x4, mm)."""
-    from origami_ros.nodes.sim_node import pose_msg  # noqa: PLC0415 - one implementation
-
     pa = PoseArray()
     pa.header.stamp, pa.header.frame_id = stamp, frame
     pa.poses = [pose_msg(T) for T in plate_poses]

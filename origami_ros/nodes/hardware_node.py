@@ -50,9 +50,15 @@ from origami_ros.hardware.arm import HardwareArm, StartError
 from origami_ros.hardware.config import load_hardware_config
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
-from origami_ros.nodes.arm_common import ArmExtras, joint_state, plate_array
+from origami_ros.nodes.arm_common import (
+    ArmExtras,
+    joint_state,
+    plate_array,
+    pose_msg,
+    vsj_array_layout,
+)
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
-from origami_ros.nodes.sim_node import SimNode, _layout, pose_msg
+from origami_ros.nodes.sim_node import SimNode
 
 MM = 1e-3
 
@@ -345,9 +351,9 @@ class HardwareNode(OrigamiNode):
         self.pub_js.publish(joint_state(stamp, frame, self.n, s.displacement_mm, eq.vsj_angles,
                                         s.stiffness, s.tension, s.command_mm))
         self.pub_plates.publish(plate_array(stamp, frame, eq.plate_poses))
-        ms = _layout(Float64MultiArray(), self.n)
+        ms = vsj_array_layout(Float64MultiArray(), self.n)
         ms.data = finite_or(s.stiffness, 2.5).tolist()
-        mt = _layout(Float64MultiArray(), self.n)
+        mt = vsj_array_layout(Float64MultiArray(), self.n)
         mt.data = finite_or(s.temperature_c, self.arm.ambient).tolist()
         self.pub_stiff.publish(ms)
         self.pub_temp.publish(mt)

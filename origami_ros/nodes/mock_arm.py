@@ -18,9 +18,15 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from origami_ros.node_support.validation import validate_array
-from origami_ros.nodes.arm_common import ArmExtras, joint_state, model_statuses, plate_array
+from origami_ros.nodes.arm_common import (
+    ArmExtras,
+    joint_state,
+    model_statuses,
+    plate_array,
+    pose_msg,
+    vsj_array_layout,
+)
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
-from origami_ros.nodes.sim_node import _layout, pose_msg
 from origami_ros.sim import thermal
 
 MM = 1e-3
@@ -105,9 +111,9 @@ class MockArm(OrigamiNode):
         self.pub_js.publish(joint_state(stamp, frame, self.n, self.command_mm,
                                         np.zeros(3 * self.n), s, np.zeros(3), self.command_mm))
         self.pub_plates.publish(plate_array(stamp, frame, self.plates))
-        ms = _layout(Float64MultiArray(), self.n)
+        ms = vsj_array_layout(Float64MultiArray(), self.n)
         ms.data = s.tolist()
-        mt = _layout(Float64MultiArray(), self.n)
+        mt = vsj_array_layout(Float64MultiArray(), self.n)
         mt.data = self.setpoints.tolist()
         self.pub_stiff.publish(ms)
         self.pub_temp.publish(mt)

@@ -93,9 +93,9 @@ import time
 
 import numba
 import numpy as np
-from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, Quaternion
+from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, ColorRGBA, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Bool, ColorRGBA, Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -103,7 +103,7 @@ from origami_ros.envs.collision import box_arrays, box_poses
 from origami_ros.envs.scene import Scene, SceneError, load_scene, start_collision, task_scene
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
-from origami_ros.nodes.arm_common import ArmExtras, model_statuses
+from origami_ros.nodes.arm_common import ArmExtras, model_statuses, pose_msg, vsj_array_layout
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.nodes.scene_topic import (
     QOS_SCENE,
@@ -111,26 +111,11 @@ from origami_ros.nodes.scene_topic import (
     scene_to_marker_array,
 )
 from origami_ros.sim import thermal
-from origami_ros.sim.simulator import Simulator, quaternion_xyzw
+from origami_ros.sim.simulator import Simulator
 
 MM = 1e-3  # mm -> m
 #: How often the cold-stall warning may repeat, s.
 COLD_STALL_PERIOD = 10.0
-
-
-def pose_msg(T: np.ndarray) -> Pose:
-    """``geometry_msgs/Pose`` (m) of a homogeneous transform (4, 4) in mm."""
-    p = Pose()
-    p.position.x, p.position.y, p.position.z = (float(v) * MM for v in T[:3, 3])
-    x, y, z, w = (float(v) for v in quaternion_xyzw(T[:3, :3]))
-    p.orientation = Quaternion(x=x, y=y, z=z, w=w)
-    return p
-
-
-def _layout(msg: Float64MultiArray, n: int) -> Float64MultiArray:
-    msg.layout.dim = [MultiArrayDimension(label='module', size=n, stride=3 * n),
-                      MultiArrayDimension(label='face', size=3, stride=3)]
-    return msg
 
 
 class SimNode(OrigamiNode):
@@ -411,9 +396,9 @@ class SimNode(OrigamiNode):
         pa.header.stamp, pa.header.frame_id = stamp, frame
         pa.poses = [pose_msg(T) for T in eq.plate_poses]
 
-        ms = _layout(Float64MultiArray(), self.n)
+        ms = vsj_array_layout(Float64MultiArray(), self.n)
         ms.data = finite_or(sim.stiffness, sim.model.params.s_max).tolist()
-        mt = _layout(Float64MultiArray(), self.n)
+        mt = vsj_array_layout(Float64MultiArray(), self.n)
         mt.data = finite_or(sensed['temperature_c'], p.ambient).tolist()
 
         self.pub_tip.publish(tip)
