@@ -77,8 +77,9 @@ def cmd_record(a) -> int:
         except ImportError:
             return _err(f'--backend {a.backend}: the hardware backend (origami_ros.hardware) is '
                         f'not in this installation; only --backend sim can record here')
-        return _err(f'--backend {a.backend}: recording through the hardware backend is not '
-                    f'wired into origami-calibrate yet; record with --backend sim')
+        return _err(f'--backend {a.backend}: the plan runner does not drive the hardware '
+                    f'backend (origami_ros.cli.backends, hardware_node) yet; only --backend sim '
+                    f'records here (docs/calibration.md, "Not done")')
     try:
         plan = load_plan(a.plan)
         arm = load_arm(a.arm_config)
