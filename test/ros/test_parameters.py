@@ -16,7 +16,12 @@ import pytest
 import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import DescribeParameters, SetParameters, SetParametersAtomically
+from rcl_interfaces.srv import (
+    DescribeParameters,
+    ListParameters,
+    SetParameters,
+    SetParametersAtomically,
+)
 
 from origami_ros.node_support.parameter_schema import (
     ParamError,
@@ -125,9 +130,9 @@ def nodes(module_process, test_node, tmp_path_factory):
     }
     procs = {n: module_process(f'origami_ros.nodes.{n}', params=params[n]) for n in NODES}
     for n, p in procs.items():
-        cli = test_node.node.create_client(SetParameters, f'/{n}/set_parameters')
-        ok = test_node.spin_until(cli.service_is_ready, 90)
-        test_node.node.destroy_client(cli)
+        # a node's services are advertised before it spins (policy_node loads its checkpoint
+        # first): it is up once one of them answers, not once it is advertised
+        ok = test_node.call(ListParameters, f'/{n}/list_parameters', timeout=90) is not None
         assert ok, f'{n} did not come up:\n{p.output()}'
     return procs
 
