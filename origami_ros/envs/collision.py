@@ -350,7 +350,7 @@ def segment_rectangle_distance_by_edges(p0, p1, rect) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# boxes (scenes, shared/spec/tasks.md "Any scene")
+# boxes (scenes, docs/spec/tasks.md "Any scene")
 # --------------------------------------------------------------------------------------------
 
 # Columns of a box array row: the pivot (3) the box turns about, cos and sin of its turn about
