@@ -341,8 +341,9 @@ class PolicyNode(OrigamiNode):
             self._scene_refused(why)
             return
         self._use_scene(scene)
-        if self.ctl.guard is not None:
-            self.ctl.guard = self._make_guard()
+        if self.params.command_guard:
+            # rebuilt on the new boxes (in its thread); the node holds until it is loaded
+            self._start_guard()
         self.get_logger().info(f'new scene: {len(scene)} box(es); the planner and the guard '
                                f'avoid them now')
         if self.any_goal:

@@ -46,7 +46,10 @@ def rig(module_process, test_node):
                            params={'settle_time': 0.5, 'design_file': str(ck)})
     pol = module_process('origami_ros.nodes.policy_node',
                          params={'checkpoint': str(ck), 'rate_hz': 20.0,
-                                 'planner_time_limit': 60.0})
+                                 'planner_time_limit': 60.0,
+                                 # every episode runs its 100 steps (no end on arrival), so
+                                 # that the new scene comes mid-episode
+                                 'arrival_hold_steps': 0})
     assert pol.wait_for_output('any goal: waiting for /goal_pose', 90, tn.executor), pol.output()
     assert tn.wait_for_subscriber('/goal_pose', 30)
     yield dict(tn=tn, status=status, scenes=scenes, goal_pub=goal_pub, scene_pub=scene_pub,
