@@ -614,18 +614,20 @@ class PolicyNode(OrigamiNode):
 
     def _on_arm_fault(self, msg: String):
         """The arm latched a fault (safe state): end the episode, release nothing, say why."""
-        self.arm_fault = msg.data
-        if not msg.data or self.ctl.done:
+        if not msg.data or msg.data == self.arm_fault:
+            self.arm_fault = msg.data
             return
+        self.arm_fault = msg.data
         reason = f'arm fault: {msg.data}'
-        self.ctl.finish(reason)
+        if not self.ctl.done:          # (an episode already ending, e.g. on stiffness_ready
+            self.ctl.finish(reason)    # lost in the same instant, still gets the fault named)
         status = {'status': 'done', 'reason': reason, 'aborted': True, 'success': False,
                   'steps': self.ctl.steps, 'fault': msg.data.split(':', 1)[0]}
         if not hasattr(self, 'pub_goal_status'):
             self.pub_goal_status = self.create_publisher(String, 'goal_status', QOS_STATUS)
         self.pub_goal_status.publish(String(data=json.dumps(status)))
         self.get_logger().error(f'episode ended: {reason}')
-        if not self.any_goal:
+        if not self.any_goal and not self._done_announced:
             self._episode_done()
         self._publish_status()
 
