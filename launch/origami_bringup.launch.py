@@ -112,7 +112,10 @@ def _nodes(context, *args, **kwargs):
         'episode_recorder': {'output_dir': output_dir},
     }
     _check(params_file, overrides, per_node)
-    backend = LaunchConfiguration('backend').perform(context)
+    try:
+        backend = LaunchConfiguration('backend').perform(context)
+    except (KeyError, LookupError):      # a context without the argument: the default
+        backend = 'sim'
     arm_node, extra = _backend(backend, share, namespace, per_node['sim_node'], context)
     actions = []
     for exe in NODES:

@@ -159,7 +159,9 @@ def test_launch_file_starts_the_four_nodes(monkeypatch, tmp_path):
     for exe in NODES:
         assert f"'{exe}'" in src
     actions, args = _launch_actions(monkeypatch)
-    assert set(args) == {'checkpoint', 'params_file', 'output_dir', 'demo', 'namespace'}
+    assert set(args) == {'checkpoint', 'params_file', 'output_dir', 'demo', 'namespace',
+                         'backend', 'servo_port', 'heater_port', 'arm_config'}
+    assert args['backend'] == 'sim'
     assert args['params_file'].endswith(os.path.join('config', 'nodes.yaml'))
     opaque = [a for a in actions if type(a).__name__ == 'OpaqueFunction'][0]
     ck = tmp_path / 'ck'
@@ -222,3 +224,15 @@ def test_launch_file_puts_every_node_in_the_namespace(monkeypatch, given):
     schema = yaml.safe_load((REPO / 'config' / 'params' / 'episode_recorder.yaml').read_text())
     topics = rec.get('topics', schema['episode_recorder']['topics']['default_value'])
     assert topics and all(not t.startswith('/') for t in topics), topics
+
+
+def test_launch_backend_switch(monkeypatch):
+    """backend:= replaces sim_node; hardware refuses without its ports and arm file."""
+    actions, args = _launch_actions(monkeypatch)
+    opaque = next(a for a in actions if type(a).__name__ == 'OpaqueFunction')
+    mock = sorted(n.kw['executable'] for n in opaque.kw['function'](dict(args, backend='mock')))
+    assert mock == sorted(['mock_arm' if n == 'sim_node' else n for n in NODES])
+    emu = [n.kw['executable'] for n in opaque.kw['function'](dict(args, backend='emulated'))]
+    assert emu[0] == 'device_emulators' and 'hardware_node' in emu and 'sim_node' not in emu
+    with pytest.raises(RuntimeError, match='servo_port:=.*heater_port:=.*arm_config:='):
+        opaque.kw['function'](dict(args, backend='hardware'))
