@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
@@ -52,8 +53,18 @@ def main(argv=None) -> int:
     ap.add_argument('--at-max', type=float, default=4.0)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--out', default='docs/fault_campaign.json')
+    ap.add_argument('--append', action='store_true',
+                    help='add the trials to those already in --out (and summarise them all)')
     ap.add_argument('--work', default='out/fault_campaign')
+    ap.add_argument('--summarise', default=None,
+                    help='only rebuild the summary and table of a saved campaign JSON')
     args = ap.parse_args(argv)
+    if args.summarise:
+        data = json.loads(Path(args.summarise).read_text())
+        data['summary'] = summarise(data['trials'])
+        Path(args.summarise).write_text(json.dumps(data, indent=1))
+        print(markdown(data['summary']))
+        return 0
     faults = [f for f in args.faults.split(',') if f]
     for f in faults:
         if f not in BY_NAME:
@@ -110,6 +121,9 @@ def main(argv=None) -> int:
             for trial in range(args.trials):
                 fr = backends.FaultRun(fault, rng.uniform(args.at_min, args.at_max), client, hw,
                                        log)
+                # the episode needs the tracker only for the fault that says so
+                hw.set_parameters([Parameter('tracker_required',
+                                             value=fault == 'tracker_dropout_required')])
                 path = rec.start_episode()
                 pol._on_restart(Trigger.Request(), Trigger.Response())
                 ok = spin_until(lambda: pol.ctl.phase == 'running', 60)
@@ -126,7 +140,9 @@ def main(argv=None) -> int:
                 rf = backends.recorded_faults(path)
                 res.update(trial=trial, started=ok, settled=settled, recording=str(path),
                            episode_reason=reason,
-                           episode_ended=(fault in reason) if fr.spec.safe_state else None,
+                           # over (its reason may be the heaters' stiffness loss of the same
+                           # instant; the fault is named on /goal_status and /arm_fault)
+                           episode_ended=bool(reason) if fr.spec.safe_state else None,
                            recorded_error=fault in rf['diagnostics_errors'],
                            recorded_arm_fault=any(a.startswith(fault) for a in rf['arm_fault']),
                            model_took_over=rf['tip_sources'].get('model', 0) > 0,
@@ -152,8 +168,14 @@ def main(argv=None) -> int:
                 log(f'destroy: {e}')
         rclpy.try_shutdown()
         setup.close()
+    commands = [' '.join(sys.argv)]
+    if args.append and Path(args.out).is_file():
+        old = json.loads(Path(args.out).read_text())
+        keep = [r for r in old.get('trials', []) if r['fault'] not in faults]
+        results = keep + results
+        commands = old.get('commands', [old.get('command', '')]) + commands
     table = summarise(results)
-    Path(args.out).write_text(json.dumps({'command': ' '.join(sys.argv), 'trials': results,
+    Path(args.out).write_text(json.dumps({'commands': commands, 'trials': results,
                                           'summary': table}, indent=1))
     print(markdown(table))
     return 0
@@ -167,7 +189,8 @@ def summarise(results):
         det = [r['fault_detected_s'] for r in rs if r.get('fault_detected_s') is not None]
         safe = [r['safe_state_s'] for r in rs if r.get('safe_state_s') is not None]
         if spec.safe_state:
-            good = [r for r in rs if r.get('safe_state_s') is not None and r['episode_ended'] and
+            good = [r for r in rs if r.get('safe_state_s') is not None and
+                    bool(r['episode_reason']) and
                     r['recorded_error'] and r['recorded_arm_fault'] and r['emulator_alive'] and
                     (not spec.comm or r['safe_state_s'] <= 0.1)]
         else:
