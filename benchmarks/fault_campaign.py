@@ -159,7 +159,7 @@ def main(argv=None) -> int:
                 results.append(res)
                 log(f'{fault} #{trial}: detected {res.get("fault_detected_s")} s, safe '
                     f'{res.get("safe_state_s")} s, {reason[:60]}')
-                Path(args.out).write_text(json.dumps({'trials': results}, indent=1))
+                Path(args.out + '.partial').write_text(json.dumps({'trials': results}, indent=1))
     finally:
         for nd in reversed(nodes):
             try:
