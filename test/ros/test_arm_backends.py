@@ -99,10 +99,11 @@ def test_same_contract_on_every_backend(stack, test_node, backend):
         assert subs.get(f'{ns}/{t}') == [ty], (t, subs)
     for s, ty in ARM_SERVICES.items():
         assert srvs.get(f'{ns}/{s}') == [ty]
-    # the published arm topics are exactly the contract's (plus ROS's own)
+    # the published arm topics are the contract's (plus ROS's own, and the simulator's
+    # task scene, which only a backend with a task model has)
     own = {k for k in pubs if k.startswith(f'{ns}/') and not k.endswith(('rosout',
                                                                          'parameter_events'))}
-    assert own == {f'{ns}/{t}' for t in ARM_PUBLISHES}
+    assert own - {f'{ns}/scene'} == {f'{ns}/{t}' for t in ARM_PUBLISHES}
 
     # the messages: frames, sizes and names alike, nothing non-finite
     got = {'tip': test_node.collect(PoseStamped, f'{ns}/tip_pose'),
