@@ -250,12 +250,14 @@ def arm_tip_mm(node):
     """The arm node's own idea of the tip now (mm): the simulator's, the estimate's, the mock's."""
     import numpy as np  # noqa: PLC0415
 
-    if hasattr(node, 'arm'):                              # hardware_node
-        s = node.arm.state
-        return np.asarray(s.tip_mm if s is not None else np.full(3, np.nan), float)
+    from origami_ros.nodes.sim_node import SimNode  # noqa: PLC0415 - rclpy: the node runs
+
+    if isinstance(node, SimNode):     # (sim_node has an ``arm`` too: its arm file, or None)
+        return np.asarray(node.eq.tip_position, float)
     if hasattr(node, 'tip_T'):                            # mock_arm
         return np.asarray(node.tip_T[:3, 3], float)
-    return np.asarray(node.eq.tip_position, float)        # sim_node
+    s = node.arm.state                                    # hardware_node
+    return np.asarray(s.tip_mm if s is not None else np.full(3, np.nan), float)
 
 
 def emulated_hardware_dict(path=None) -> dict:
