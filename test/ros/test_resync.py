@@ -51,7 +51,10 @@ STEP = 0.005                  # m, the step limit
 EPS = 1e-9
 # the arm's own step guard on (as config/nodes.yaml has it): the test checks the policy's commands
 # themselves as well, so the guard cannot hide a policy that sends a jump
-SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0, 'max_command_step': STEP}
+# the arm has the checkpoint's task (one_obstacle), as in bringup: its /scene is then the walls
+# the policy already knows, and a different scene would end the running episode (docs/scenes.md)
+SIM = {'tau': 0.1, 'marker_rate_hz': 0.0, 'warn_period': 5.0, 'max_command_step': STEP,
+       'task': 'one_obstacle'}
 REFUSED = 'refused: more than max_command_step'
 SCHED = {'target_stiffness': [1.0], 'settle_time': 0.5}
 UNAPPLIED_S = 1.0             # s, the policy's unapplied_timeout (as config/nodes.yaml)

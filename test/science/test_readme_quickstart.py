@@ -45,8 +45,10 @@ def test_the_goal_by_command_line_quickstart_runs_as_written(tmp_path):
                        timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    goal = [float(x) for x in argv[argv.index(next(a for a in argv if a.startswith('--goal')))]
-            .split('=', 1)[1].split(',')]
+    i = next(k for k, a in enumerate(argv) if a.startswith('--goal'))
+    # --goal=x,y,z or --goal x,y,z
+    text = argv[i].split('=', 1)[1] if '=' in argv[i] else argv[i + 1]
+    goal = [float(x) for x in text.split(',')]
     assert out['feasible'] and out['success'] and not out['collided']
     np.testing.assert_allclose(out['goal_mm'], goal)
     dist = np.linalg.norm(np.subtract(out['final_tip_mm'], goal))
