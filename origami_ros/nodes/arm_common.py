@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray, Quaternion
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Quaternion
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension, String
+from visualization_msgs.msg import MarkerArray
 
 from origami_ros.hardware.diagnostics import OK, Status, fmt
 from origami_ros.node_support.validation import finite_or
@@ -87,6 +88,21 @@ def joint_state(stamp, frame: str, n: int, displacement_mm, fold_angles, stiffne
     js.position = finite_or(pos, 0.0).tolist()
     js.effort = finite_or(eff, 0.0).tolist()
     return js
+
+
+def create_state_publishers(node, qos) -> None:
+    """The arm contract's state topics (docs/arm_contract.md), the same on every backend.
+
+    Sets ``node.pub_tip``, ``pub_js``, ``pub_plates``, ``pub_stiff``, ``pub_temp``, ``pub_coll``
+    and ``pub_markers``.
+    """
+    node.pub_tip = node.create_publisher(PoseStamped, 'tip_pose', qos)
+    node.pub_js = node.create_publisher(JointState, 'joint_states', qos)
+    node.pub_plates = node.create_publisher(PoseArray, 'plate_poses', qos)
+    node.pub_stiff = node.create_publisher(Float64MultiArray, 'vsj_stiffness', qos)
+    node.pub_temp = node.create_publisher(Float64MultiArray, 'vsj_temperature', qos)
+    node.pub_coll = node.create_publisher(Bool, 'collision', qos)
+    node.pub_markers = node.create_publisher(MarkerArray, 'markers', qos)
 
 
 def pose_msg(T: np.ndarray) -> Pose:

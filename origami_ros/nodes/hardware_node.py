@@ -37,11 +37,9 @@ import time
 
 import numba
 import numpy as np
-from geometry_msgs.msg import PoseArray, PoseStamped
-from sensor_msgs.msg import JointState
+from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
-from visualization_msgs.msg import MarkerArray
 
 from origami_ros.calibration.arm_file import load_arm
 from origami_ros.envs import collision
@@ -52,6 +50,7 @@ from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
 from origami_ros.nodes.arm_common import (
     ArmExtras,
+    create_state_publishers,
     joint_state,
     plate_array,
     pose_msg,
@@ -129,13 +128,7 @@ class HardwareNode(OrigamiNode):
         self._last_immediate = -math.inf
 
         q = QOS_DEFAULT
-        self.pub_tip = self.create_publisher(PoseStamped, 'tip_pose', q)
-        self.pub_js = self.create_publisher(JointState, 'joint_states', q)
-        self.pub_plates = self.create_publisher(PoseArray, 'plate_poses', q)
-        self.pub_stiff = self.create_publisher(Float64MultiArray, 'vsj_stiffness', q)
-        self.pub_temp = self.create_publisher(Float64MultiArray, 'vsj_temperature', q)
-        self.pub_coll = self.create_publisher(Bool, 'collision', q)
-        self.pub_markers = self.create_publisher(MarkerArray, 'markers', q)
+        create_state_publishers(self, q)
         self.extras = ArmExtras(self, p.diagnostics_rate_hz)
         self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
         self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,

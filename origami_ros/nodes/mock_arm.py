@@ -11,8 +11,7 @@ wired and checked without a model or devices. ``/reset`` releases the tendons an
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import PoseArray, PoseStamped
-from sensor_msgs.msg import JointState
+from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -20,6 +19,7 @@ from visualization_msgs.msg import MarkerArray
 from origami_ros.node_support.validation import validate_array
 from origami_ros.nodes.arm_common import (
     ArmExtras,
+    create_state_publishers,
     joint_state,
     model_statuses,
     plate_array,
@@ -53,13 +53,7 @@ class MockArm(OrigamiNode):
         self.command_mm = np.zeros(3)
         self.setpoints = np.full(3 * self.n, p.ambient)
         q = QOS_DEFAULT
-        self.pub_tip = self.create_publisher(PoseStamped, 'tip_pose', q)
-        self.pub_js = self.create_publisher(JointState, 'joint_states', q)
-        self.pub_plates = self.create_publisher(PoseArray, 'plate_poses', q)
-        self.pub_stiff = self.create_publisher(Float64MultiArray, 'vsj_stiffness', q)
-        self.pub_temp = self.create_publisher(Float64MultiArray, 'vsj_temperature', q)
-        self.pub_coll = self.create_publisher(Bool, 'collision', q)
-        self.pub_markers = self.create_publisher(MarkerArray, 'markers', q)
+        create_state_publishers(self, q)
         self.extras = ArmExtras(self, p.diagnostics_rate_hz)
         self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
         self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,

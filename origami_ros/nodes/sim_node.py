@@ -103,7 +103,13 @@ from origami_ros.envs.collision import box_arrays, box_poses
 from origami_ros.envs.scene import Scene, SceneError, load_scene, start_collision, task_scene
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
-from origami_ros.nodes.arm_common import ArmExtras, model_statuses, pose_msg, vsj_array_layout
+from origami_ros.nodes.arm_common import (
+    ArmExtras,
+    create_state_publishers,
+    model_statuses,
+    pose_msg,
+    vsj_array_layout,
+)
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.nodes.scene_topic import (
     QOS_SCENE,
@@ -154,13 +160,7 @@ class SimNode(OrigamiNode):
         self.vsj_names = [f'vsj_{j}_{k}' for j in range(1, self.n + 1) for k in (1, 2, 3)]
 
         q = QOS_DEFAULT
-        self.pub_tip = self.create_publisher(PoseStamped, 'tip_pose', q)
-        self.pub_js = self.create_publisher(JointState, 'joint_states', q)
-        self.pub_plates = self.create_publisher(PoseArray, 'plate_poses', q)
-        self.pub_stiff = self.create_publisher(Float64MultiArray, 'vsj_stiffness', q)
-        self.pub_temp = self.create_publisher(Float64MultiArray, 'vsj_temperature', q)
-        self.pub_coll = self.create_publisher(Bool, 'collision', q)
-        self.pub_markers = self.create_publisher(MarkerArray, 'markers', q)
+        create_state_publishers(self, q)
         self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
         self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
                                  q)
