@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import signal
 import statistics
 import subprocess
@@ -56,11 +57,26 @@ def _env(src: Path) -> dict:
     return env
 
 
-def time_cli(args, src: Path) -> float:
-    t0 = time.perf_counter()
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _proc_cpu(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) a live process has used so far."""
+    try:
+        f = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def time_cli(args, src: Path) -> tuple[float, float]:
+    """(wall s, CPU s) of one CLI run to its exit."""
+    c0, t0 = _children_cpu(), time.perf_counter()
     subprocess.run([sys.executable, '-m', *args], cwd=src, env=_env(src),
                    capture_output=True, timeout=120)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _children_cpu() - c0
 
 
 def time_node(args, src: Path, timeout: float = 120.0) -> dict:
@@ -73,7 +89,7 @@ def time_node(args, src: Path, timeout: float = 120.0) -> dict:
     p = subprocess.Popen([sys.executable, '-m', *args], cwd=src, env=_env(src),
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     os.set_blocking(p.stdout.fileno(), False)
-    first = ready = guard = None
+    first = ready = guard = ready_cpu = None
     wants_guard = args[0].endswith('policy_node')
     warns, lines = [], []
     end = t0 + timeout
@@ -97,6 +113,7 @@ def time_node(args, src: Path, timeout: float = 120.0) -> dict:
                 end = min(end, time.perf_counter() + 1.5)
             if line.rstrip().endswith('ready') and ready is None:
                 ready = now
+                ready_cpu = _proc_cpu(p.pid)
                 end = time.perf_counter() + (30.0 if wants_guard and guard is None else 1.5)
     finally:
         p.send_signal(signal.SIGINT)
@@ -104,7 +121,8 @@ def time_node(args, src: Path, timeout: float = 120.0) -> dict:
             p.wait(10)
         except subprocess.TimeoutExpired:
             p.kill()
-    return {'first_line_s': first, 'ready_s': ready, 'guard_loaded_s': guard, 'warnings': warns,
+    return {'first_line_s': first, 'ready_s': ready, 'ready_cpu_s': ready_cpu,
+            'guard_loaded_s': guard, 'warnings': warns,
             'ready_lines': sum(1 for x in lines if x.endswith('ready'))}
 
 
@@ -124,20 +142,24 @@ def main(argv=None) -> int:
     res: dict = {'loadavg_before': Path('/proc/loadavg').read_text().split()[:3],
                  'command': ' '.join(['python', 'benchmarks/bench_startup.py', *(argv or
                                                                               sys.argv[1:])]),
-                 'src': str(src), 'cli_s': {}, 'nodes': {}}
+                 'src': str(src), 'cli_s': {}, 'cli_cpu_s': {}, 'nodes': {},
+                 'note': 'wall times depend on the load; cpu_s (user + system of the process) '
+                         'much less: on an idle core wall ~ CPU + I/O waits'}
     only = {s.strip() for s in a.only.split(',') if s.strip()}
     for name, args in CLIS.items():
         if only and name not in only:
             continue
-        res['cli_s'][name] = round(statistics.median(time_cli(args, src)
-                                                     for _ in range(a.repeat)), 3)
-        print(name, res['cli_s'][name], flush=True)
+        runs = [time_cli(args, src) for _ in range(a.repeat)]
+        res['cli_s'][name] = _median(w for w, _ in runs)
+        res['cli_cpu_s'][name] = _median(c for _, c in runs)
+        print(name, res['cli_s'][name], 's wall', res['cli_cpu_s'][name], 's CPU', flush=True)
     for name, args in NODES.items():
         if only and name not in only:
             continue
         runs = [time_node(args, src) for _ in range(a.repeat)]
         res['nodes'][name] = {'first_line_s': _median(r['first_line_s'] for r in runs),
                               'ready_s': _median(r['ready_s'] for r in runs),
+                              'ready_cpu_s': _median(r['ready_cpu_s'] for r in runs),
                               'guard_loaded_s': _median(r['guard_loaded_s'] for r in runs),
                               'ready_lines': max(r['ready_lines'] for r in runs),
                               'warnings': sorted({w.split(']: ', 1)[-1][:120]

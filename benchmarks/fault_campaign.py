@@ -52,6 +52,12 @@ def main(argv=None) -> int:
     ap.add_argument('--at-min', type=float, default=0.5)
     ap.add_argument('--at-max', type=float, default=4.0)
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--episode-steps', type=int, default=70,
+                    help='policy steps of an episode (10 Hz); it must outlast --at-max plus '
+                         'the slowest detection')
+    ap.add_argument('--drain-s', type=float, default=1.0,
+                    help='spin this long after the safe state before the recording is closed '
+                         '(the recorder is a subscriber: its callbacks may lag on a busy machine)')
     ap.add_argument('--out', default='docs/fault_campaign.json')
     ap.add_argument('--append', action='store_true',
                     help='add the trials to those already in --out (and summarise them all)')
@@ -83,7 +89,11 @@ def main(argv=None) -> int:
     params['sim_node'].update(n_modules=n, task=design['task'])
     params['stiffness_scheduler'].update(n_modules=n, design_file=ckpt)
     params['stiffness_scheduler'].pop('target_stiffness', None)
-    params['policy_node'].update(n_modules=n, checkpoint=ckpt)
+    # the episode runs its full length (--episode-steps at 10 Hz) instead of ending on arrival
+    # (~4 s): every injection (--at-min..--at-max) and its detection (<= 2 s) then fall inside a
+    # running episode, which the fault, not the arrival, must end
+    params['policy_node'].update(n_modules=n, checkpoint=ckpt, arrival_hold_steps=0,
+                                 max_steps=args.episode_steps)
     params['episode_recorder'].update(
         output_dir=str(work), auto_start=False, n_modules=n, task=design['task'], scene=False,
         topics=backends.recorder_topics(load_schema('episode_recorder').defs['topics'].default))
@@ -133,7 +143,7 @@ def main(argv=None) -> int:
                 if fr.spec.safe_state:
                     spin_until(lambda: pol.ctl.done, 5)
                 spin_until(lambda fr=fr: fr.injected is not None, 5)
-                spin_until(lambda: False, 0.6)          # the safe state's messages recorded
+                spin_until(lambda: False, args.drain_s)   # the safe state's messages recorded
                 res = fr.result()
                 reason = pol.ctl.done_reason
                 rec.stop_episode('campaign')
@@ -181,6 +191,12 @@ def main(argv=None) -> int:
     return 0
 
 
+def ended_by_fault(reason) -> bool:
+    """The running episode was ended by the fault (its name, or the loss of stiffness_ready
+    that the heaters' switch-off causes in the same instant), not by arrival or its length."""
+    return bool(reason) and reason not in ('arrived', 'max_steps')
+
+
 def summarise(results):
     out = {}
     for f in dict.fromkeys(r['fault'] for r in results):
@@ -189,12 +205,15 @@ def summarise(results):
         det = [r['fault_detected_s'] for r in rs if r.get('fault_detected_s') is not None]
         safe = [r['safe_state_s'] for r in rs if r.get('safe_state_s') is not None]
         if spec.safe_state:
+            # the injected fault itself, detected after its injection (not another, nor one
+            # still latched from before), ended the running episode
             good = [r for r in rs if r.get('safe_state_s') is not None and
-                    bool(r['episode_reason']) and
+                    r.get('detected_as') == f and (r.get('fault_detected_s') or -1) >= 0 and
+                    ended_by_fault(r['episode_reason']) and
                     r['recorded_error'] and r['recorded_arm_fault'] and r['emulator_alive'] and
                     (not spec.comm or r['safe_state_s'] <= 0.1)]
         else:
-            good = [r for r in rs if r.get('fault_detected_s') is not None and
+            good = [r for r in rs if (r.get('fault_detected_s') or -1) >= 0 and
                     r['model_took_over'] and r['emulator_alive']]
         out[f] = {'row': spec.row, 'trials': len(rs), 'ok': len(good), 'comm': spec.comm,
                   'detected_median_s': round(float(np.median(det)), 3) if det else None,

@@ -14,6 +14,7 @@ servo_bus:
   max_current_limit: 1193      # the model's largest Current Limit register value (XM430-W350)
   tension_per_amp: 0.1         # tendon tension (model units per mm) per A of motor current (calibrated)
   position_jump_mm: 100.0      # a present position this far from the last one in one period: position lost
+  profile_velocity_mm_s: 0.0   # tendon speed cap written to Profile Velocity (0: the servo's own top speed, XM430-W350 ~48 mm/s on a 10 mm spool)
   tendons:                     # one per tendon, in the model's order (tendon_1..3)
     - {id: 1, spool_radius_mm: 10.0, direction: 1, gear: 1.0, zero: 0}
     - {id: 2, spool_radius_mm: 10.0, direction: 1, gear: 1.0, zero: 0}

@@ -23,6 +23,8 @@ from typing import Any
 
 import yaml
 
+from origami_ros.hardware.dxl_table import VELOCITY_UNIT_RPM
+
 __all__ = ['TendonConfig', 'ServoBusConfig', 'HeaterBoardConfig', 'TrackerConfig',
            'HomingConfig', 'HardwareConfig', 'load_hardware_config', 'COUNTS_PER_REV',
            'SERVO_MODES']
@@ -134,12 +136,21 @@ class ServoBusConfig:
     max_current_limit: int = 1193
     tension_per_amp: float = 0.1
     position_jump_mm: float = 100.0
+    profile_velocity_mm_s: float = 0.0
     tendons: tuple[TendonConfig, ...] = (TendonConfig(1), TendonConfig(2), TendonConfig(3))
 
     @property
     def mode_value(self) -> int:
         """The Operating Mode register value."""
         return SERVO_MODES[self.mode]
+
+    def profile_velocity_units(self, tendon: TendonConfig) -> int:
+        """The Profile Velocity register value that caps ``tendon``'s speed at
+        ``profile_velocity_mm_s`` (0: no cap below the servo's own maximum speed)."""
+        if self.profile_velocity_mm_s <= 0:
+            return 0
+        rpm = self.profile_velocity_mm_s / tendon.mm_per_count / COUNTS_PER_REV * 60.0
+        return max(1, int(round(rpm / VELOCITY_UNIT_RPM)))
 
     @property
     def watchdog_units(self) -> int:
@@ -176,6 +187,7 @@ def _servo_checks():
             'max_current_limit': lambda w, v: _int(w, v, 1, 2047),
             'tension_per_amp': lambda w, v: _num(w, v, 1e-6, 1e6),
             'position_jump_mm': lambda w, v: _num(w, v, 0.1, 1000.0),
+            'profile_velocity_mm_s': lambda w, v: _num(w, v, 0.0, 1000.0),
             'tendons': _tendons}
 
 

@@ -29,6 +29,8 @@ STATUS_RETURN_LEVEL = (68, 1)
 HARDWARE_ERROR_STATUS = (70, 1)
 BUS_WATCHDOG = (98, 1)           # 20 ms units; 0 off; 255 (-1) after it lapsed
 GOAL_CURRENT = (102, 2)
+PROFILE_ACCELERATION = (108, 4)  # 214.577 rev/min^2 units; 0: the servo's maximum
+PROFILE_VELOCITY = (112, 4)      # VELOCITY_UNIT_RPM units; 0: the servo's maximum speed
 GOAL_POSITION = (116, 4)
 MOVING = (122, 1)
 PRESENT_CURRENT = (126, 2)       # signed
@@ -36,6 +38,9 @@ PRESENT_VELOCITY = (128, 4)      # signed
 PRESENT_POSITION = (132, 4)      # signed, multi-turn in extended modes
 PRESENT_INPUT_VOLTAGE = (144, 2)
 PRESENT_TEMPERATURE = (146, 1)
+
+#: Profile Velocity / Present Velocity unit, rev/min
+VELOCITY_UNIT_RPM = 0.229
 
 #: the block read every period: TORQUE_ENABLE (64) .. PRESENT_POSITION (132 + 4)
 STATE_BLOCK = (64, 136 - 64)

@@ -268,13 +268,16 @@ class ServoBus:
                              f'{self.ph.getTxRxResult(res)}')
         return int(val)
 
-    def expected_registers(self) -> dict[str, tuple[tuple[int, int], int]]:
-        """The registers :meth:`configure` sets and :meth:`check_registers` verifies."""
+    def expected_registers(self, dxl_id: int) -> dict[str, tuple[tuple[int, int], int]]:
+        """The registers :meth:`configure` sets and :meth:`check_registers` verifies on one
+        servo (the Profile Velocity depends on its tendon's spool)."""
         c = self.cfg
+        tendon = next(t for t in c.tendons if t.id == dxl_id)
         return {'operating mode': (T.OPERATING_MODE, c.mode_value),
                 'current limit': (T.CURRENT_LIMIT, self.current_limit),
                 'return delay time': (T.RETURN_DELAY_TIME, c.return_delay_us // 2),
                 'status return level': (T.STATUS_RETURN_LEVEL, 2),
+                'profile velocity': (T.PROFILE_VELOCITY, c.profile_velocity_units(tendon)),
                 'bus watchdog': (T.BUS_WATCHDOG, c.watchdog_units)}
 
     def configure(self) -> None:
@@ -286,7 +289,7 @@ class ServoBus:
         for i in self.ids:
             self._write(i, T.TORQUE_ENABLE, 0)
             self._write(i, T.BUS_WATCHDOG, 0)     # clears a lapsed watchdog (-1) too
-            for name, (entry, value) in self.expected_registers().items():
+            for name, (entry, value) in self.expected_registers(i).items():
                 if name != 'bus watchdog':
                     self._write(i, entry, value)
 
@@ -297,9 +300,8 @@ class ServoBus:
         (extended position mode ignores them; current-based position mode too).
         """
         bad = []
-        exp = self.expected_registers()
         for i in self.ids:
-            for name, (entry, value) in exp.items():
+            for name, (entry, value) in self.expected_registers(i).items():
                 if name == 'bus watchdog':
                     continue            # armed with the torque (enable_torque)
                 got = self.read_register(i, entry)

@@ -74,7 +74,9 @@ def test_homing_finds_the_true_zero_and_the_estimate_matches_the_arm(bench):
     arm.set_setpoints(np.full(15, SETPOINT))
     _run(arm, rig, 10.0, until=lambda: np.all(np.abs(rig.world.temperature - SETPOINT) < 0.5))
     assert arm.command([25.0, 5.0, 0.0]) == ''
-    s = _run(arm, rig, 0.5)
+    # the motors move at their speed (~48 mm/s): until they are there, then the tracker's rate
+    _run(arm, rig, 5.0, until=lambda: not rig.servo.moving)
+    s = _run(arm, rig, 0.3)
     assert s.command_mm == pytest.approx([25.0, 5.0, 0.0], abs=0.05)
     assert s.tip_source == 'tracker'
     true_tip = rig.world.tip()[0]

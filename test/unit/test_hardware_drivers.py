@@ -73,8 +73,11 @@ def test_byte_stuffing_round_trip():
 @pytest.fixture(scope='module')
 def rig(tmp_path_factory):
     raw = load_hardware_config()
+    # a loaded machine can stall the test's reads past the 100 ms bus watchdog while a motor
+    # moves (the servos then stop, as they should): 1 s here; the watchdog has its own tests
     hw = dataclasses.replace(raw, servo_bus=dataclasses.replace(raw.servo_bus,
-                                                                latency_timer_ms=30.0),
+                                                                latency_timer_ms=30.0,
+                                                                bus_watchdog_ms=1000),
                              heater_board=dataclasses.replace(raw.heater_board,
                                                               read_timeout_ms=100.0,
                                                               watch_period_s=0.5))
@@ -89,6 +92,71 @@ def _bus(rig):
     return bus
 
 
+def _read_until_still(bus, goals, timeout=5.0):
+    """Reads until every servo is within 2 counts of its goal or has not moved for 0.15 s
+    (stalled by its tendon): the emulated motors move at a finite speed."""
+    end = time.monotonic() + timeout
+    last, since = None, time.monotonic()
+    while True:
+        r = bus.read()
+        if r.ok:
+            pos = {i: r.servos[i].position for i in goals}
+            if all(abs(pos[i] - goals[i]) <= 2 for i in goals):
+                return r
+            if pos != last:
+                last, since = pos, time.monotonic()
+            elif time.monotonic() - since > 0.15:
+                return r
+        if time.monotonic() > end:
+            return r
+        time.sleep(0.01)
+
+
+def test_servos_move_at_their_profile_velocity(rig):
+    """The emulated motors are not instant: a goal is approached at the speed the driver
+    wrote to Profile Velocity, which the register check verifies (speed from the positions
+    read over time against the configured mm/s)."""
+    cfg = dataclasses.replace(rig.hardware_config().servo_bus, profile_velocity_mm_s=20.0)
+    bus = ServoBus(cfg, 0.15)
+    bus.open()
+    try:
+        bus.configure()
+        assert bus.check_registers() == []
+        tc = cfg.tendons[0]
+        pv = bus.read_register(tc.id, T.PROFILE_VELOCITY)
+        assert pv * T.VELOCITY_UNIT_RPM / 60 * 4096 * tc.mm_per_count == \
+            pytest.approx(20.0, rel=0.01)
+        bus.enable_torque()
+        with rig.world.lock:
+            rig.world.temperature[:] = 70.0       # soft joints: nothing stalls the tendon
+        zeros = [s.true_zero for s in rig.servo.servos.values()]
+        start = rig.servo.true_pull_mm()[0]
+        goals = bus.goals_for([start + 12.0, rig.servo.true_pull_mm()[1],
+                               rig.servo.true_pull_mm()[2]], zeros)
+        t0 = time.monotonic()
+        bus.write_goals(goals)
+        samples = []
+        while time.monotonic() - t0 < 1.2:
+            r = bus.read()
+            if r.ok:
+                samples.append((time.monotonic() - t0,
+                                tendon_state(bus.cfg, r, zeros)[0][0] - start))
+            time.sleep(0.02)
+        mid = [(t, d) for t, d in samples if 1.0 < d < 10.0]
+        assert len(mid) >= 5, samples
+        slope = np.polyfit([t for t, _ in mid], [d for _, d in mid], 1)[0]
+        assert slope == pytest.approx(20.0, rel=0.15)           # mm/s, the profile's
+        assert samples[-1][1] == pytest.approx(12.0, abs=0.05)   # and then it arrived
+        # a servo whose Profile Velocity was changed behind the driver's back is refused
+        bus.torque_off()
+        bus._write(tc.id, T.PROFILE_VELOCITY, pv + 40)
+        assert any('profile velocity' in b for b in bus.check_registers())
+    finally:
+        bus.torque_off()
+        bus.configure()
+        bus.close()
+
+
 def test_servo_driver_against_the_emulated_bus(rig):
     bus = _bus(rig)
     try:
@@ -100,7 +168,7 @@ def test_servo_driver_against_the_emulated_bus(rig):
             rig.world.temperature[:] = 70.0       # soft joints: the tendon moves
         zeros = [s.true_zero for s in rig.servo.servos.values()]
         bus.write_goals(bus.goals_for([20.0, 0.0, 0.0], zeros))
-        r = bus.read()
+        r = _read_until_still(bus, bus.goals_for([20.0, 0.0, 0.0], zeros))
         assert r.ok
         disp, goal, ten = tendon_state(bus.cfg, r, zeros)
         true = rig.servo.true_pull_mm()

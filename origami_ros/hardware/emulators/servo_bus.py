@@ -12,9 +12,12 @@ torque enable, the bus watchdog (when the host is silent longer than it, the ser
 present position, the register reads 255 and goal writes are ignored until it is written 0),
 hardware error status (a set bit turns torque off and raises the alert), reboot (RAM back to
 defaults, torque off, the multi-turn count lost: the present position comes back within one
-turn). The motor: with torque on it goes to its goal unless the tendon stalls it at the force
-limit (:class:`~origami_ros.hardware.emulators.world.EmulatedArm`); with torque off the tendon's
-tension unwinds the spool to slack. Present current = tension / tension_per_amp.
+turn). The motor: with torque on it goes to its goal at its speed (the Profile Velocity register,
+capped by the no-load speed, ``no_load_rpm``: XM430-W350 at 12 V, 46 rev/min, i.e. 48 mm/s of
+tendon on a 10 mm spool) unless the tendon stalls it at the force limit
+(:class:`~origami_ros.hardware.emulators.world.EmulatedArm`); with torque off the tendon's
+tension unwinds the spool to slack. Present current = tension / tension_per_amp; Present
+Velocity and Moving follow the motion.
 
 Faults (:meth:`ServoBusEmulator.inject`): ``silent`` (instructions are executed, no status
 packet comes back), ``corrupt`` (status packets with a wrong CRC), ``hw_error`` (overload on one
@@ -147,12 +150,16 @@ class ServoBusEmulator:
             same geometry.
         slack_mm: how slack each tendon is at power-up (the host finds the zero by homing).
         true_zero: each motor's encoder position (counts) of the tendon's true zero.
+        no_load_rpm: the motors' top speed (the Profile Velocity register can only lower it).
     """
 
     def __init__(self, world: EmulatedArm, cfg: ServoBusConfig,
-                 slack_mm: float = 2.0, true_zero: tuple[float, ...] = (1811.0, -2437.0, 901.0)):
+                 slack_mm: float = 2.0, true_zero: tuple[float, ...] = (1811.0, -2437.0, 901.0),
+                 no_load_rpm: float = 46.0):
         self.world = world
         self.cfg = cfg
+        self.no_load_rpm = float(no_load_rpm)
+        self._t_physics: float | None = None
         self.servos: dict[int, EmulatedServo] = {}
         for k, tc in enumerate(cfg.tendons):
             s = EmulatedServo(k, tc, float(true_zero[k]), 0.0, _defaults(tc.id))
@@ -189,14 +196,28 @@ class ServoBusEmulator:
     def _update_present(self, s: EmulatedServo) -> None:
         s.put(T.PRESENT_POSITION, int(round(s.physical + s.turn_offset)))
 
+    def _speed_counts_s(self, s: EmulatedServo) -> float:
+        """The motor's speed toward its goal: Profile Velocity (0: none) capped by no-load."""
+        rpm = self.no_load_rpm
+        pv = s.get(T.PROFILE_VELOCITY)
+        if pv > 0:
+            rpm = min(rpm, pv * T.VELOCITY_UNIT_RPM)
+        return rpm / 60.0 * 4096.0
+
     def _physics(self) -> None:
-        """Motors to their goals (or stalled by the tendon), torque-off tendons unwound."""
+        """Motors toward their goals at their speed since the last call (or stalled by the
+        tendon), torque-off tendons unwound."""
         w = self.world
+        dt = 0.0 if self._t_physics is None else max(0.0, self.now - self._t_physics)
+        self._t_physics = self.now
         cap = []
+        before = {i: s.physical for i, s in self.servos.items()}
         for s in self.servos.values():
             if s.torque:
                 goal_phys = s.get(T.GOAL_POSITION) - s.turn_offset
-                w.set_pull(s.index, s.pull_of(goal_phys))
+                step = self._speed_counts_s(s) * dt
+                target = s.physical + max(-step, min(step, goal_phys - s.physical))
+                w.set_pull(s.index, s.pull_of(target))
                 cap.append(s.get(T.CURRENT_LIMIT) * self.cfg.current_unit_ma * 1e-3
                            * self.cfg.tension_per_amp)
             else:
@@ -204,12 +225,21 @@ class ServoBusEmulator:
         w.set_force_cap(min(cap) if cap else math.inf)
         ach = w.achieved_pull_mm()
         ten = w.tension()
-        for s in self.servos.values():
+        for i, s in self.servos.items():
             s.physical = s.physical_of(ach[s.index])
             self._update_present(s)
             amps = ten[s.index] / self.cfg.tension_per_amp if s.torque else 0.0
             s.put(T.PRESENT_CURRENT, int(round(s.tendon.direction * amps * 1e3
                                                / self.cfg.current_unit_ma)))
+            vel = (s.physical - before[i]) / dt if dt > 0 else 0.0      # counts/s
+            s.put(T.PRESENT_VELOCITY, int(round(vel / 4096.0 * 60.0 / T.VELOCITY_UNIT_RPM)))
+            moving = s.torque and abs(s.get(T.GOAL_POSITION) - s.turn_offset - s.physical) > 1
+            s.put(T.MOVING, int(moving))
+
+    @property
+    def moving(self) -> bool:
+        """A torque-on motor is still on its way to its goal (its Moving register)."""
+        return any(s.torque and s.get(T.MOVING) for s in self.servos.values())
 
     def _reboot(self, s: EmulatedServo) -> None:
         s.regs = _defaults(s.tendon.id)
@@ -220,8 +250,10 @@ class ServoBusEmulator:
         self._update_present(s)
 
     def tick(self, now: float) -> None:
-        """The servos' own clock: the bus watchdog."""
+        """The servos' own clock: motion toward the goals, the bus watchdog."""
         self.now = now
+        if self.moving:
+            self._physics()
         for s in self.servos.values():
             wd = s.regs[T.BUS_WATCHDOG[0]]
             if 0 < wd < 255 and s.torque and now - s.last_packet > wd * 0.020:
@@ -312,10 +344,13 @@ class ServoBusEmulator:
                 s.watchdog_lapsed = False
         if s.watchdog_lapsed and addr <= T.GOAL_POSITION[0] < addr + len(data):
             return ERR_RESULT                         # goals ignored after a lapse
+        moves = T.GOAL_POSITION[0] in range(addr, addr + len(data)) or \
+            T.TORQUE_ENABLE[0] in range(addr, addr + len(data))
+        if moves:
+            self._physics()                 # the motion so far, toward the old goal
         s.regs[addr:addr + len(data)] = data
-        if T.GOAL_POSITION[0] in range(addr, addr + len(data)) or \
-                T.TORQUE_ENABLE[0] in range(addr, addr + len(data)):
-            self._physics()
+        if moves:
+            self._physics()                 # torque on/off takes effect now
         return 0
 
     def _sync_read(self, params: bytes) -> bytes:
