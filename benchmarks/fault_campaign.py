@@ -192,8 +192,11 @@ def main(argv=None) -> int:
 
 
 def ended_by_fault(reason) -> bool:
-    """The running episode was ended by the fault (its name, or the loss of stiffness_ready
-    that the heaters' switch-off causes in the same instant), not by arrival or its length."""
+    """Whether the running episode was ended by the fault, not by arrival or its length.
+
+    The reason names the fault, or the loss of stiffness_ready that the heaters' switch-off
+    causes in the same instant.
+    """
     return bool(reason) and reason not in ('arrived', 'max_steps')
 
 

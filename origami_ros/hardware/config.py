@@ -145,8 +145,10 @@ class ServoBusConfig:
         return SERVO_MODES[self.mode]
 
     def profile_velocity_units(self, tendon: TendonConfig) -> int:
-        """The Profile Velocity register value that caps ``tendon``'s speed at
-        ``profile_velocity_mm_s`` (0: no cap below the servo's own maximum speed)."""
+        """The Profile Velocity register value that caps ``tendon``'s speed.
+
+        The cap is ``profile_velocity_mm_s`` of tendon (0: the servo's own top speed).
+        """
         if self.profile_velocity_mm_s <= 0:
             return 0
         rpm = self.profile_velocity_mm_s / tendon.mm_per_count / COUNTS_PER_REV * 60.0

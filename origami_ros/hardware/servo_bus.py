@@ -269,8 +269,10 @@ class ServoBus:
         return int(val)
 
     def expected_registers(self, dxl_id: int) -> dict[str, tuple[tuple[int, int], int]]:
-        """The registers :meth:`configure` sets and :meth:`check_registers` verifies on one
-        servo (the Profile Velocity depends on its tendon's spool)."""
+        """The registers :meth:`configure` sets and :meth:`check_registers` verifies.
+
+        Per servo: the Profile Velocity depends on its tendon's spool.
+        """
         c = self.cfg
         tendon = next(t for t in c.tendons if t.id == dxl_id)
         return {'operating mode': (T.OPERATING_MODE, c.mode_value),

@@ -93,8 +93,10 @@ def _bus(rig):
 
 
 def _read_until_still(bus, goals, timeout=5.0):
-    """Reads until every servo is within 2 counts of its goal or has not moved for 0.15 s
-    (stalled by its tendon): the emulated motors move at a finite speed."""
+    """Read until every servo is within 2 counts of its goal or still for 0.15 s.
+
+    The emulated motors move at a finite speed; a still one is stalled by its tendon.
+    """
     end = time.monotonic() + timeout
     last, since = None, time.monotonic()
     while True:
@@ -113,9 +115,11 @@ def _read_until_still(bus, goals, timeout=5.0):
 
 
 def test_servos_move_at_their_profile_velocity(rig):
-    """The emulated motors are not instant: a goal is approached at the speed the driver
-    wrote to Profile Velocity, which the register check verifies (speed from the positions
-    read over time against the configured mm/s)."""
+    """The emulated motors approach a goal at the Profile Velocity the driver wrote.
+
+    The register check verifies it; the speed comes from the positions read over time,
+    against the configured mm/s.
+    """
     cfg = dataclasses.replace(rig.hardware_config().servo_bus, profile_velocity_mm_s=20.0)
     bus = ServoBus(cfg, 0.15)
     bus.open()

@@ -205,8 +205,10 @@ class ServoBusEmulator:
         return rpm / 60.0 * 4096.0
 
     def _physics(self) -> None:
-        """Motors toward their goals at their speed since the last call (or stalled by the
-        tendon), torque-off tendons unwound."""
+        """Motors toward their goals at their speed since the last call.
+
+        A taut tendon may stall a motor at the force limit; torque-off tendons unwind.
+        """
         w = self.world
         dt = 0.0 if self._t_physics is None else max(0.0, self.now - self._t_physics)
         self._t_physics = self.now
