@@ -244,7 +244,7 @@ class ForwardModel:
         b, psi, T, mode, d_from = self._start_state(start, B)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         out = Outcome(np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.int64), np.zeros(B),
-                      np.zeros((B, 2), dtype=np.int64))
+                      np.zeros((B, 3), dtype=np.int64))
         self.last_stats = out.stats
         # Small batches run on one numba thread: waking the parallel workers costs more than the
         # solve (~0.2 ms vs up to 5 ms per call on a loaded 2-core machine). Thread count is

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from origami_ros.model import ForwardModel, layout
+from origami_ros.model.dense import chol_solve_shift, small_solve
 from origami_ros.model.energy import arm_hessian, gamma_sq_derivs, module_joint_terms
 from origami_ros.model.kinematics import module_fk
-from origami_ros.model.solver import _chol_solve_shift, _small_solve
 
 H_FD = 1e-5     # mm, central-difference step of the derivative checks
 
@@ -299,11 +299,11 @@ def test_modified_cholesky_solves_and_shifts_only_indefinite_blocks():
         spd = A @ A.T + 0.1 * np.eye(3)
         rhs = rng.normal(size=(3, 4))
         out = np.zeros((3, 4))
-        delta = _chol_solve_shift(spd, rhs, 4, out, L, y)
+        delta = chol_solve_shift(spd, rhs, 4, out, L, y)
         assert delta == 0.0
         np.testing.assert_allclose(out, np.linalg.solve(spd, rhs), rtol=1e-10, atol=1e-12)
         indef = spd - (np.linalg.eigvalsh(spd)[0] + 0.5) * np.eye(3)     # one eigenvalue < 0
-        delta = _chol_solve_shift(indef, rhs, 4, out, L, y)
+        delta = chol_solve_shift(indef, rhs, 4, out, L, y)
         assert delta > 0 and np.linalg.eigvalsh(indef + delta * np.eye(3))[0] > 0
         np.testing.assert_allclose(out, np.linalg.solve(indef + delta * np.eye(3), rhs),
                                    rtol=1e-8, atol=1e-10)
@@ -318,8 +318,8 @@ def test_small_solve_matches_numpy_on_selected_rows():
             rhs = rng.normal(size=3)
             idx = np.sort(rng.choice(3, n, replace=False)).astype(np.int64)
             out = np.full(3, 7.0)
-            assert _small_solve(M, rhs, idx, n, out, A)
+            assert small_solve(M, rhs, idx, n, out, A)
             np.testing.assert_allclose(out[idx], np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx]),
                                        rtol=1e-10)
             assert np.all(np.delete(out, idx) == 7.0)                    # others untouched
-    assert not _small_solve(np.zeros((3, 3)), np.ones(3), np.arange(3), 3, np.zeros(3), A)
+    assert not small_solve(np.zeros((3, 3)), np.ones(3), np.arange(3), 3, np.zeros(3), A)

@@ -1,0 +1,277 @@
+"""Newton kernel: the equilibrium at one displacement from a nearby state (active-set Newton).
+
+Cost per Newton iteration: every iterate, line-search trials included, gets FK + energy +
+gradient in one pass (:mod:`~origami_ros.model.line_search`); convergence is tested at every
+iterate, first with the previous iterate's Hessian, and only when that fails is the Hessian
+evaluated there (:func:`hessian`), unless the last step was a small full Newton step
+(< ``H_REUSE_STEP``), after which the previous Hessian serves for one more step. A solve is
+reported converged only after a passed test. Constraint handling is in
+:mod:`~origami_ros.model.active_set`, the continuation and the batch in
+:mod:`~origami_ros.model.solver`.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .active_set import SLACK, STALL, TAUT, Model, active_set, kkt
+from .energy import gamma_sq_derivs, joint_eval
+from .hessian import joint_hessian
+from .layout import (
+    L_E,
+    L_G,
+    L_LEN,
+    P_BINI,
+    P_BMIN,
+    P_MAXIT,
+    P_TOLF,
+    P_TOLK,
+    W_ROWS,
+    X_ROWS,
+)
+from .line_search import Trial, accept, box_limit, line_search, ratio_test
+
+H_REUSE_STEP = 0.2   # mm, after a full Newton step smaller than this the next keeps its Hessian
+
+
+class Work(NamedTuple):
+    """Work arrays of :func:`newton_equilibrium` for an N-module arm (see :func:`workspace`).
+
+    :func:`solve_one` allocates one for all the increments of its solve: no array is read
+    before the increment that reads it has written it, except ``nopin``, which is never
+    written.
+    """
+
+    md: Model             # the Newton model and its active set
+    tr: Trial             # step and line-search trial
+    cvec: np.ndarray      # (3,) N b_ini - d: right-hand side of the tendon constraints
+    lin: np.ndarray       # (N, L_LEN) joint-term linearisation at b
+    Hj: np.ndarray        # (3, 3) one module's joint-term Hessian
+    nopin: np.ndarray     # (N, 3) bool, all False
+    pin: np.ndarray       # (N, 3) bool: chord held at its bound for this step
+    T0: np.ndarray        # (3,) saved tensions
+    mode0: np.ndarray     # (3,) int64 saved modes
+    W: np.ndarray         # (W_ROWS, 3) module work array
+    XH: np.ndarray        # (X_ROWS, 3) Hessian work array
+
+
+@njit(cache=True)
+def workspace(N):
+    """The :class:`Work` arrays of :func:`newton_equilibrium` for an N-module arm (zeroed)."""
+    md = Model(np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros(3),
+               np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3, 4)), np.zeros(3),
+               np.zeros((21, 4)), np.zeros(6, dtype=np.int64))
+    tr = Trial(np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, L_LEN)))
+    return Work(md, tr, np.zeros(3), np.zeros((N, L_LEN)), np.zeros((3, 3)),
+                np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3), dtype=np.bool_),
+                np.zeros(3), np.zeros(3, dtype=np.int64), np.zeros((W_ROWS, 3)),
+                np.zeros((X_ROWS, 3)))
+
+
+@njit(cache=True, inline='always')
+def gradient(b, s, lin, G, b_ini):
+    """Total energy at ``b`` and its gradient into ``G`` (N, 3) (joint terms from ``lin``)."""
+    energy = 0.0
+    for j in range(b.shape[0]):
+        energy += lin[j, L_E]
+        for k in range(3):
+            g2, d1, _ = gamma_sq_derivs(b[j, k], b_ini)
+            energy += 0.5 * s[j, k] * g2
+            G[j, k] = lin[j, L_G + k] + 0.5 * s[j, k] * d1
+    return energy
+
+
+@njit(cache=True, inline='always')
+def residuals(b, cvec, r):
+    """Tendon residuals ``r = A b - c`` (mm)."""
+    for k in range(3):
+        r[k] = -cvec[k]
+        for j in range(b.shape[0]):
+            r[k] += b[j, k]
+
+
+@njit(cache=True, inline='always')
+def hessian(b, psi, s, arm, lin, H, Hj, XH):
+    """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal.
+
+    ``lin`` holds the joint angles of the gradient pass at ``b``; ``Hj`` (3, 3) and ``XH``
+    (X_ROWS, 3) are work arrays. Returns False if it fails.
+    """
+    tabs, chir, prm = arm
+    b_ini = prm[P_BINI]
+    for j in range(b.shape[0]):
+        if not joint_hessian(b, psi, j, tabs, chir[j], prm, lin, Hj, XH):
+            return False
+        for k in range(3):
+            _, _, d2 = gamma_sq_derivs(b[j, k], b_ini)
+            for q in range(3):
+                H[j, k, q] = Hj[k, q]
+            H[j, k, k] += 0.5 * s[j, k] * d2
+    return True
+
+
+@njit(cache=True, inline='always')
+def newton_step(b, T, mode, md, pin, step, prm, stats):
+    """Newton step into ``step`` (N, 3) from the active set of the last :func:`active_set`.
+
+    A free chord at a bound whose step points out of the box would be clipped, and the clipped
+    step is in general no descent direction (the line search then stalls): such chords are
+    held at the bound for this step and the step recomputed (up to three rounds). Returns
+    False when the active set fails.
+    """
+    N = b.shape[0]
+    b_ini = prm[P_BINI]
+    b_min = prm[P_BMIN]
+    bnd_eps = 1e-12 * b_ini
+    free = md.free
+    Hinv_rhs = md.Hinv_rhs
+    for j in range(N):
+        for k in range(3):
+            pin[j, k] = False
+    for rnd in range(4):
+        for j in range(N):
+            for p in range(3):
+                if free[j, p]:
+                    acc = Hinv_rhs[j, p, 0]
+                    for q in range(3):
+                        acc += Hinv_rhs[j, p, 1 + q] * T[q]
+                    step[j, p] = -acc
+                else:
+                    step[j, p] = 0.0
+        if rnd == 3:
+            break
+        out = False
+        for j in range(N):
+            for p in range(3):
+                if free[j, p] and ((step[j, p] > 0.0 and b[j, p] >= b_ini - bnd_eps)
+                                   or (step[j, p] < 0.0 and b[j, p] <= b_min + bnd_eps)):
+                    pin[j, p] = True
+                    out = True
+        if not out:
+            break
+        ok, _ = active_set(b, T, mode, md, pin, prm, stats)
+        if not ok:
+            return False
+    return True
+
+
+@njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
+def newton_equilibrium(st, s, d, arm, stats, wk):
+    """Equilibrium at displacements ``d`` from the nearby state ``st``, in place.
+
+    Every iterate carries the analytic gradient of the energy (computed with the FK, also at
+    line-search trials). The KKT conditions are checked at every iterate: first with the
+    Hessian of the previous iterate (any multipliers that pass the test certify first-order
+    optimality; at an optimum they do not depend on the Hessian used), and only if that test
+    fails is the exact Hessian evaluated at the iterate, the active set recomputed from the
+    modes the iterate started with, the test repeated and a Newton step taken. After a small
+    full Newton step (< ``H_REUSE_STEP``) the previous Hessian and its active set serve for the
+    next step instead. Converged is returned only from a passed test.
+
+    Chord bounds: a free chord at a bound whose Newton step points out of the box is held at
+    the bound for that step (:func:`newton_step`), and when the first, projected trial step is
+    rejected the next trial stops at the first bound reached (:func:`line_search`).
+
+    Args:
+        st: :class:`State` of one arm (b, psi, T, mode), updated in place.
+        s: (N, 3) VSJ stiffness.
+        d: (3,) tendon displacements, mm.
+        arm: the arm's :class:`~origami_ros.model.layout.Arm`.
+        stats: (3,) int64 counters (line-search trials, active-set passes, Hessians).
+        wk: :class:`Work` of an N-module arm (from :func:`workspace`; its contents on entry
+            do not matter).
+
+    Returns:
+        ``(converged, iterations, energy)``.
+    """
+    b, psi, T, mode = st
+    tabs, chir, prm = arm
+    N = b.shape[0]
+    b_ini = prm[P_BINI]
+    tolk = prm[P_TOLK]
+    tolf = prm[P_TOLF]
+    max_iter = int(prm[P_MAXIT])
+    md = wk.md
+    tr = wk.tr
+    G = md.G
+    r = md.r
+    free = md.free
+    cvec = wk.cvec
+    lin = wk.lin
+    nopin = wk.nopin
+    T0 = wk.T0
+    mode0 = wk.mode0
+    W = wk.W
+    psit = tr.psit
+    for k in range(3):
+        cvec[k] = N * b_ini - d[k]
+    # make the state consistent: FK, energy and gradient at the start
+    for j in range(N):
+        for k in range(3):
+            psit[j, k] = psi[j, k]
+    for j in range(N):
+        ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, W)
+        if not ok:
+            return False, 0, 0.0
+    have_H = False
+    reuse_ok = False
+    energy = 0.0
+    for it in range(max_iter):
+        energy = gradient(b, s, lin, G, b_ini)
+        residuals(b, cvec, r)
+        # ---- KKT check with the previous iterate's Hessian ------------------------------
+        reuse = False
+        if have_H:
+            for k in range(3):
+                T0[k] = T[k]
+                mode0[k] = mode[k]
+            ok, consistent = active_set(b, T, mode, md, nopin, prm, stats)
+            if ok and consistent:
+                stat, feas = kkt(G, r, T, mode, free)
+                if stat <= tolk and feas <= tolf:
+                    return True, it, energy
+            if ok and reuse_ok:
+                reuse = True
+            else:
+                for k in range(3):
+                    T[k] = T0[k]
+                    mode[k] = mode0[k]
+        if not reuse:
+            # ---- Hessian at this iterate, active set, KKT check -------------------------
+            stats[2] += 1
+            if not hessian(b, psi, s, arm, lin, md.H, wk.Hj, wk.XH):
+                return False, it, energy
+            have_H = True
+            ok, converged_pass = active_set(b, T, mode, md, nopin, prm, stats)
+            if not ok:
+                return False, it, energy
+            stat, feas = kkt(G, r, T, mode, free)
+            if converged_pass and stat <= tolk and feas <= tolf:
+                return True, it, energy
+        # ---- Newton step, ratio test, line search -----------------------------------------
+        if not newton_step(b, T, mode, md, wk.pin, tr.step, prm, stats):
+            return False, it, energy
+        alpha_max, hit = ratio_test(tr.step, r, mode)
+        alpha_box = box_limit(b, tr.step, prm)
+        accepted, alpha = line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max,
+                                       alpha_box, stats)
+        if not accepted:
+            return False, it, energy
+        smax = accept(b, psi, lin, tr)
+        # a small full step: the next iterate may keep this Hessian (chord Newton step)
+        reuse_ok = alpha == 1.0 and hit < 0 and smax < H_REUSE_STEP
+        if hit >= 0 and alpha == alpha_max:
+            mode[hit] = TAUT
+        # residual-driven mode fixes after the step
+        for k in range(3):
+            rr = -cvec[k]
+            for j in range(N):
+                rr += b[j, k]
+            if mode[k] == STALL and rr < -tolf:
+                mode[k] = TAUT
+            elif mode[k] == SLACK and rr > tolf:
+                mode[k] = TAUT
+    return False, max_iter, energy
+
