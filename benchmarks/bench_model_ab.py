@@ -143,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--steps', type=int, default=20)
     ap.add_argument('--reps', type=int, default=40)
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--tip-tol', type=float, default=1e-9,
+                    help='largest tip difference new vs old, mm (default 1e-9: a refactor gives '
+                         'the same numbers; a change of the Newton path agrees to the '
+                         'tolerances only)')
     args = ap.parse_args(argv)
 
     if args.old_ref is not None:
@@ -205,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{sp['q1']:6.3f}-{sp['q3']:.3f} {sp['min']:6.3f}-{sp['max']:.3f}")
     print(f'largest tip difference new vs old: {tip_diff:.2e} mm')
     write_report(res, args.out)
-    if tip_diff > 1e-9:
+    if tip_diff > args.tip_tol:
         print('the two versions disagree at the tip', file=sys.stderr)
         return 1
     return 0

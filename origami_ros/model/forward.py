@@ -56,7 +56,10 @@ class Equilibrium:
         plate_poses: (N+1, 4, 4) world pose of each plate's bottom-face centre, base first.
         tip_position: (3,) mm; tip_rotation: (3, 3).
         energy: potential energy (model units); converged: bool; iterations: int.
-        psi, mode: solver state for warm starts (FK circle angles (N,3); tendon modes (3,)).
+        psi, mode, joint_hessian: solver state for warm starts (FK circle angles (N,3); tendon
+            modes (3,); the spherical-joint term's Hessian blocks (N, 3, 3) the solver last
+            evaluated near these chords, NaN when none: a solve started here takes its first
+            Newton step with them instead of evaluating a new Hessian).
     """
 
     command: np.ndarray
@@ -74,6 +77,7 @@ class Equilibrium:
     iterations: np.ndarray
     psi: np.ndarray
     mode: np.ndarray
+    joint_hessian: np.ndarray
 
     @property
     def batched(self) -> bool:
@@ -193,14 +197,15 @@ class ForwardModel:
 
     # ------------------------------------------------------------------ solving
     def straight_state(self, B: int):
-        """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, d_from)``."""
+        """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, Hc, d_from)``."""
         p = self.params
         b = np.full((B, self.n, 3), p.b_ini)
         psi = np.broadcast_to(self._psi_rest, (B, self.n, 3)).copy()
         T = np.zeros((B, 3))
         mode = np.full((B, 3), TAUT, dtype=np.int64)
+        Hc = np.full((B, self.n, 3, 3), np.nan)
         d_from = np.zeros((B, 3))
-        return b, psi, T, mode, d_from
+        return b, psi, T, mode, Hc, d_from
 
     def _start_state(self, start, B: int):
         if start is None:
@@ -220,7 +225,7 @@ class ForwardModel:
             return np.broadcast_to(x, (B,) + x.shape).copy()
         return (rep(start.chords).astype(np.float64), rep(start.psi).astype(np.float64),
                 rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
-                rep(start.command).astype(np.float64))
+                rep(start.joint_hessian).astype(np.float64), rep(start.command).astype(np.float64))
 
     def solve_batch(self, D, S, start: Equilibrium | None = None, force_limit=None,
                     kappa=None) -> Equilibrium:
@@ -241,7 +246,7 @@ class ForwardModel:
                         raise ValueError('per-arm force_limit / kappa must be finite and positive')
                     prm[:, idx] = v
             arm = arm._replace(prm=prm)
-        b, psi, T, mode, d_from = self._start_state(start, B)
+        b, psi, T, mode, Hc, d_from = self._start_state(start, B)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         out = Outcome(np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.int64), np.zeros(B),
                       np.zeros((B, 3), dtype=np.int64))
@@ -254,8 +259,8 @@ class ForwardModel:
             numba.set_num_threads(1)
         try:
             solver = solve_many if arm.prm.ndim == 1 else solve_many_each
-            solver(State(b, psi, T, mode), d_from, np.ascontiguousarray(D), s, arm, out)
-            return self._result(D, S, b, psi, T, mode, out)
+            solver(State(b, psi, T, mode, Hc), d_from, np.ascontiguousarray(D), s, arm, out)
+            return self._result(D, S, b, psi, T, mode, Hc, out)
         finally:
             if numba.get_num_threads() != prev:
                 numba.set_num_threads(prev)
@@ -268,7 +273,7 @@ class ForwardModel:
                              'use solve_batch for batches')
         return self.solve_batch(D[None], S[None], start=start)[0]
 
-    def _result(self, D, S, b, psi, T, mode, out: Outcome) -> Equilibrium:
+    def _result(self, D, S, b, psi, T, mode, Hc, out: Outcome) -> Equilibrium:
         p = self.params
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
@@ -281,7 +286,7 @@ class ForwardModel:
             face_shortening=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
             plate_poses=plates, tip_position=tip[:, :3, 3].copy(),
             tip_rotation=tip[:, :3, :3].copy(), energy=out.energy, converged=out.converged,
-            iterations=out.iterations, psi=psi, mode=mode)
+            iterations=out.iterations, psi=psi, mode=mode, joint_hessian=Hc)
 
     def energy(self, chords, S, psi=None) -> float:
         """Potential energy at given chords (N, 3) and stiffness (3N,), without solving.

@@ -11,6 +11,7 @@ reported converged only after a passed test. Constraint handling is in
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -93,8 +94,8 @@ def residuals(b, cvec, r):
 
 
 @njit(cache=True, inline='always')
-def hessian(b, psi, s, arm, lin, H, Hj, XH):
-    """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal.
+def hessian(b, psi, s, arm, lin, H, Hc, Hj, XH):
+    """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal; its joint part into ``Hc``.
 
     ``lin`` holds the joint angles of the gradient pass at ``b``; ``Hj`` (3, 3) and ``XH``
     (X_ROWS, 3) are work arrays. Returns False if it fails.
@@ -108,8 +109,24 @@ def hessian(b, psi, s, arm, lin, H, Hj, XH):
             _, _, d2 = gamma_sq_derivs(b[j, k], b_ini)
             for q in range(3):
                 H[j, k, q] = Hj[k, q]
+                Hc[j, k, q] = Hj[k, q]
             H[j, k, k] += 0.5 * s[j, k] * d2
     return True
+
+
+@njit(cache=True, inline='always')
+def carried_hessian(b, s, Hc, H, b_ini):
+    """Total Hessian into ``H`` from the carried joint part ``Hc`` and the VSJ term at ``b``.
+
+    The joint part was evaluated near ``b`` (the last exact Hessian of the solve that reached
+    this state); the VSJ term is exact at ``b`` for the stiffness ``s`` of this solve.
+    """
+    for j in range(b.shape[0]):
+        for k in range(3):
+            _, _, d2 = gamma_sq_derivs(b[j, k], b_ini)
+            for q in range(3):
+                H[j, k, q] = Hc[j, k, q]
+            H[j, k, k] += 0.5 * s[j, k] * d2
 
 
 @njit(cache=True, inline='always')
@@ -168,14 +185,18 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
     fails is the exact Hessian evaluated at the iterate, the active set recomputed from the
     modes the iterate started with, the test repeated and a Newton step taken. After a small
     full Newton step (< ``H_REUSE_STEP``) the previous Hessian and its active set serve for the
-    next step instead. Converged is returned only from a passed test.
+    next step instead. Converged is returned only from a passed test. The first step starts
+    the same way from the joint-term Hessian the state carries (``st.Hc``, evaluated near
+    ``st.b`` by the solve that reached it; NaN: none): a warm-started solve thus evaluates
+    one Hessian fewer, and which Hessian a step uses changes the path, not the certified
+    result.
 
     Chord bounds: a free chord at a bound whose Newton step points out of the box is held at
     the bound for that step (:func:`newton_step`), and when the first, projected trial step is
     rejected the next trial stops at the first bound reached (:func:`line_search`).
 
     Args:
-        st: :class:`State` of one arm (b, psi, T, mode), updated in place.
+        st: :class:`State` of one arm (b, psi, T, mode, Hc), updated in place.
         s: (N, 3) VSJ stiffness.
         d: (3,) tendon displacements, mm.
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
@@ -186,7 +207,7 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
     Returns:
         ``(converged, iterations, energy)``.
     """
-    b, psi, T, mode = st
+    b, psi, T, mode, Hc = st
     tabs, chir, prm = arm
     N = b.shape[0]
     b_ini = prm[P_BINI]
@@ -215,8 +236,11 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
         ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, W)
         if not ok:
             return False, 0, 0.0
-    have_H = False
-    reuse_ok = False
+    # a Hessian carried from the solve that reached this state serves for the first step
+    have_H = not math.isnan(Hc[0, 0, 0])
+    if have_H:
+        carried_hessian(b, s, Hc, md.H, b_ini)
+    reuse_ok = have_H
     energy = 0.0
     for it in range(max_iter):
         energy = gradient(b, s, lin, G, b_ini)
@@ -241,7 +265,7 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
         if not reuse:
             # ---- Hessian at this iterate, active set, KKT check -------------------------
             stats[2] += 1
-            if not hessian(b, psi, s, arm, lin, md.H, wk.Hj, wk.XH):
+            if not hessian(b, psi, s, arm, lin, md.H, Hc, wk.Hj, wk.XH):
                 return False, it, energy
             have_H = True
             ok, converged_pass = active_set(b, T, mode, md, nopin, prm, stats)
