@@ -31,6 +31,7 @@ import importlib
 import importlib.util
 import io
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -49,6 +50,7 @@ from origami_ros.model import ForwardModel
 from _report import cpu_model, write_report
 
 REPO = Path(__file__).resolve().parents[1]
+OLD_NAME = 'origami_ros_old'   # the other tree's package is imported under this name
 CASES = ('warm_cpu', 'warm_wall', 'cold_cpu', 'cold_wall')
 
 
@@ -71,7 +73,7 @@ def extract_ref(ref: str, cache_dir: Path, repo: Path = REPO) -> tuple[Path, str
     if res.returncode != 0:
         raise SystemExit(f'--old-ref {ref!r} is not a commit of {repo}')
     sha = res.stdout.strip()
-    root = cache_dir / sha
+    root = cache_dir / f'{sha}-{OLD_NAME}'
     if (root / 'origami_ros' / '__init__.py').is_file():
         return root, sha
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -80,6 +82,7 @@ def extract_ref(ref: str, cache_dir: Path, repo: Path = REPO) -> tuple[Path, str
     tmp = Path(tempfile.mkdtemp(prefix=f'.{sha[:12]}-', dir=cache_dir))
     with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
         tf.extractall(tmp, filter='data')
+    rename_package(tmp / 'origami_ros', OLD_NAME)
     try:
         tmp.rename(root)             # atomic: a half-written export is never used
     except OSError:                  # another run exported it meanwhile
@@ -87,7 +90,22 @@ def extract_ref(ref: str, cache_dir: Path, repo: Path = REPO) -> tuple[Path, str
     return root, sha
 
 
-def load_other(root: Path, name: str = 'origami_ros_old') -> ModuleType:
+def rename_package(pkg: Path, name: str) -> None:
+    """Point the absolute imports of the package ``origami_ros`` at ``pkg`` to ``name``.
+
+    The other tree is imported as ``name`` beside this checkout's ``origami_ros``; an absolute
+    ``from origami_ros.x import y`` in it would load this checkout's module (or fail where the
+    layout changed), so its import lines are rewritten to ``name``.
+    """
+    pat = re.compile(r'^(\s*)(from|import) origami_ros(?=[. ])', re.M)
+    for p in pkg.rglob('*.py'):
+        text = p.read_text()
+        new = pat.sub(lambda m: f'{m.group(1)}{m.group(2)} {name}', text)
+        if new != text:
+            p.write_text(new)
+
+
+def load_other(root: Path, name: str = OLD_NAME) -> ModuleType:
     """The ``origami_ros.model`` package of the tree at ``root``, imported as ``name``.
 
     Args:
