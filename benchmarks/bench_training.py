@@ -6,7 +6,12 @@
 Runs ``origami-train``'s exact set-up (config/training.yaml: 64 batched envs, n_steps 128,
 batch 512, 10 epochs, VecNormalize, the co-optimisation callback) on ``one_obstacle`` for
 ``--steps`` steps and reports steps/s (rollout and PPO updates included) and the projected wall
-time of the paper's 4 M-step budget. Prints a table and writes JSON.
+time of the paper's 4 M-step budget. In the same run (``--null`` on by default) SB3's PPO with the
+same settings (config/training.yaml's ``ppo``, ``policy``, ``normalize``; 64 envs, one torch
+thread) learns on a zero-cost env of the same spaces and episode length for the same steps:
+``ratio_to_null_ppo`` = training steps/s / null steps/s (1.0: the env and co-optimisation cost
+nothing). The training figure includes start-up and the final checkpoint, the null figure only
+``learn()``, so the ratio is a lower bound. Prints a table and writes JSON.
 """
 from __future__ import annotations
 
@@ -17,16 +22,90 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from origami_ros.cli.train import main as train
 
 from _report import write_report
+
+NULL_EPISODE = 100      # steps per episode of the zero-cost env (config/tasks.yaml's max_steps)
+
+
+def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
+    """SB3 PPO with origami-train's settings on a zero-cost VecEnv: ``learn()`` steps/s."""
+    import torch  # noqa: PLC0415 - heavy, only for this baseline
+    from gymnasium import spaces  # noqa: PLC0415
+    from stable_baselines3 import PPO  # noqa: PLC0415
+    from stable_baselines3.common.vec_env import VecEnv, VecNormalize  # noqa: PLC0415
+
+    from origami_ros.cli.train import ppo_kwargs  # noqa: PLC0415
+    from origami_ros.envs.vec_env import OrigamiReachVecEnv  # noqa: PLC0415
+    from origami_ros.locate import load_config  # noqa: PLC0415
+
+    proto = OrigamiReachVecEnv(1, 'one_obstacle')
+
+    class NullVecEnv(VecEnv):
+        """Zero observations and rewards, fixed-length episodes: the env costs nothing."""
+
+        def __init__(self):
+            self.render_mode = None
+            super().__init__(n_envs, proto.observation_space, proto.action_space)
+            self.t = 0
+            self.obs = np.zeros((n_envs,) + proto.observation_space.shape, dtype=np.float32)
+
+        def reset(self):
+            self.t = 0
+            return self.obs.copy()
+
+        def step_async(self, actions):
+            self.actions = actions
+
+        def step_wait(self):
+            self.t += 1
+            done = np.full(n_envs, self.t % NULL_EPISODE == 0)
+            infos = [{'terminal_observation': self.obs[0], 'TimeLimit.truncated': True,
+                      'episode': {'r': 0.0, 'l': NULL_EPISODE}} if d else {} for d in done]
+            return self.obs.copy(), np.zeros(n_envs, dtype=np.float32), done, infos
+
+        def close(self):
+            pass
+
+        def get_attr(self, name, indices=None):
+            return [getattr(self, name)] * n_envs
+
+        def set_attr(self, name, value, indices=None):
+            setattr(self, name, value)
+
+        def env_method(self, name, *a, indices=None, **kw):
+            return [None] * n_envs
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * n_envs
+
+    assert isinstance(proto.observation_space, spaces.Box)
+    cfg = load_config('training')
+    torch.set_num_threads(1)
+    ppo_cfg = dict(cfg['ppo'])
+    ppo_cfg.update((cfg.get('task_overrides') or {}).get('one_obstacle', {}))
+    vec = VecNormalize(NullVecEnv(), gamma=ppo_cfg['gamma'], **cfg['normalize'])
+    model = PPO('MlpPolicy', vec, seed=0, device='cpu', verbose=0,
+                **ppo_kwargs(ppo_cfg, cfg['policy']))
+    t0, c0 = time.perf_counter(), time.process_time()
+    model.learn(steps)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {'steps': steps, 'wall_s': wall, 'cpu_s': cpu, 'steps_per_s': steps / wall,
+            'steps_per_cpu_s': steps / cpu}
+
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--steps', type=int, default=65536)
     ap.add_argument('--out', default='out/bench_training.json')
+    ap.add_argument('--no-null', dest='null', action='store_false',
+                    help='skip the zero-cost-env PPO baseline')
     args = ap.parse_args(argv)
+    load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as d:
         t0, c0 = time.perf_counter(), time.process_time()
         rc = train(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', str(args.steps),
@@ -38,11 +117,21 @@ def main(argv=None) -> int:
     res = {'steps': args.steps, 'wall_s': wall, 'cpu_s': cpu, 'steps_per_s': args.steps / wall,
            'projected_4M_hours': 4e6 / (args.steps / wall) / 3600, 'cores': os.cpu_count(),
            'load_avg': os.getloadavg(),
-           'includes': 'process start-up, JIT cache load, final checkpoint'}
+           'includes': 'process start-up, JIT cache load, final checkpoint',
+           'cpu_steps_per_s': args.steps / cpu, 'load_avg_before': load0}
+    if args.null:
+        res['null_ppo'] = null_ppo_steps_per_s(args.steps)
+        res['ratio_to_null_ppo'] = res['steps_per_s'] / res['null_ppo']['steps_per_s']
+        res['ratio_to_null_ppo_cpu'] = res['cpu_steps_per_s'] / res['null_ppo']['steps_per_cpu_s']
+        res['load_avg'] = os.getloadavg()
     print(f"{'steps':>10s} {'wall s':>8s} {'steps/s':>9s} {'4 M steps (h)':>14s}")
     print(f"{args.steps:10d} {wall:8.1f} {res['steps_per_s']:9.0f} "
           f"{res['projected_4M_hours']:14.2f}")
-    print(f"machine: {res['cores']} cores, load {res['load_avg'][0]:.2f}")
+    if args.null:
+        print(f"null-env PPO, same settings: {res['null_ppo']['steps_per_s']:.0f} steps/s; "
+              f"training / null: {res['ratio_to_null_ppo']:.2f} (wall), "
+              f"{res['ratio_to_null_ppo_cpu']:.2f} (CPU time)")
+    print(f"machine: {res['cores']} cores, load {load0[0]:.2f} -> {res['load_avg'][0]:.2f}")
     write_report(res, args.out)
     return 0
 
