@@ -30,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from origami_ros.design import load_library, plan_reach, simulate_paths, waypoint_path
+from origami_ros.design.planner import SCENARIO_GOOD
 from origami_ros.design.tendon_paths import pad_paths
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
@@ -91,20 +92,50 @@ def summary(times, feas) -> dict:
             'p95_s': float(np.percentile(t, 95)), 'mean_s': float(t.mean())}
 
 
+def score_summary(scores, feas) -> dict:
+    """Scenario scores of the feasible plans: mean, and how many are rated robust (>= 0.75)."""
+    s = np.array([x if (x is not None and f) else np.nan for x, f in zip(scores, feas)])
+    return {'n': len(s), 'mean': float(np.nanmean(s)) if np.isfinite(s).any() else None,
+            'rated_robust': int(np.sum(s >= SCENARIO_GOOD)), 'scored': int(np.isfinite(s).sum())}
+
+
+def stage_sums(stage_s) -> dict:
+    """Seconds per planner stage summed over the goals (where the planner reports them)."""
+    out: dict = {}
+    for d in stage_s:
+        for k, v in (d or {}).items():
+            out[k] = round(out.get(k, 0.0) + v, 3)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--goals', type=int, default=50)
     ap.add_argument('--seed', type=int, default=100)
     ap.add_argument('--ce-time', type=float, default=5.0)
     ap.add_argument('--tasks', default=','.join(TASKS))
+    ap.add_argument('--no-ce', action='store_true',
+                    help='planner only (no cross-entropy baseline): the before/after planner runs')
+    ap.add_argument('--cpu-clock', action='store_true',
+                    help="the planner's deadlines count this process's CPU seconds, so that a "
+                         'loaded machine does not cut its stages short (before/after runs)')
+    ap.add_argument('--design-search-s', type=float, default=None,
+                    help="plan_reach's design_search_s (default: config/planner.yaml's)")
     ap.add_argument('--out', default='out/bench_design.json')
     ap.add_argument('--plot', default=None, help='PNG: plan times and feasible fractions')
     a = ap.parse_args(argv)
     model = ForwardModel(5)
+    if a.cpu_clock:
+        from origami_ros.design import scene_eval  # noqa: PLC0415 - only with --cpu-clock
+        scene_eval.use_cpu_clock()
+    kw = {} if a.design_search_s is None else {'design_search_s': a.design_search_s}
     plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)     # JIT warm-up, not timed
     res = {'goals_per_task': a.goals, 'seed': a.seed, 'ce_time_s': a.ce_time, 'cores_used': 1,
            'machine_cores': os.cpu_count(), 'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
-           'tasks': {}}
+           'cpu_clock': a.cpu_clock, 'design_search_s': a.design_search_s,
+           'tasks': {}, 'command': ' '.join(['python', 'benchmarks/bench_design.py',
+                                              *(argv if argv is not None else sys.argv[1:])]),
+           'load_avg_start': os.getloadavg()}
     rows = []
     times: dict = {}
     for task in a.tasks.split(','):
@@ -114,40 +145,56 @@ def main(argv=None) -> int:
         r = {}
         for name, goals in (('region', region), ('known_reachable', known)):
             pt, pf, ct, cf, pd, pc, cc = [], [], [], [], [], [], []
+            scores, methods, stage_s = [], [], []
             times[(task, name)] = (pc, cc)
             for i, g in enumerate(tqdm(goals, desc=f'{task} {name}')):
                 c0 = time.process_time()
-                pl = plan_reach(g, spec, seed=i, model=model)
+                pl = plan_reach(g, spec, seed=i, model=model, **kw)
                 pc.append(time.process_time() - c0)
                 pt.append(pl.solve_s)
                 pf.append(pl.feasible)
                 pd.append(pl.final_distance_mm)
+                scores.append(pl.stats.get('scenario_score'))
+                methods.append(pl.method)
+                stage_s.append(pl.stats.get('stage_s'))
+                if a.no_ce:
+                    continue
                 c0 = time.process_time()
                 ok, _, s = cross_entropy(g, spec, model, seed=i, time_s=a.ce_time)
                 cc.append(time.process_time() - c0)
                 ct.append(s)
                 cf.append(ok)
-            r[name] = {'planner': summary(pt, pf), 'cross_entropy': summary(ct, cf),
-                       'planner_cpu': summary(pc, pf), 'cross_entropy_cpu': summary(cc, cf),
+            r[name] = {'planner': summary(pt, pf), 'planner_cpu': summary(pc, pf),
                        'planner_final_distance_mm_median': float(np.median(pd)),
+                       'planner_scores': score_summary(scores, pf),
                        'per_goal': {'goal_mm': np.round(goals, 3).tolist(), 'planner_s': pt,
                                     'planner_feasible': [bool(x) for x in pf],
+                                    'planner_score': scores, 'planner_method': methods,
+                                    'planner_stage_s': stage_s,
                                     'planner_cpu_s': pc, 'ce_cpu_s': cc,
-                                    'ce_s': ct, 'ce_feasible': [bool(x) for x in cf]}}
+                                    'ce_s': ct, 'ce_feasible': [bool(x) for x in cf]},
+                       'stage_sum_s': stage_sums(stage_s)}
+            if not a.no_ce:
+                r[name].update({'cross_entropy': summary(ct, cf),
+                                'cross_entropy_cpu': summary(cc, cf)})
             rows.append((task, name, r[name]))
         res['tasks'][task] = r
     res['load_avg_end'] = os.getloadavg()
     print(f"{'task':14s} {'goals':16s} {'method':14s} {'feasible':>9s} {'median s':>9s} "
           f"{'p95 s':>7s} {'median cpu s':>13s} {'p95 cpu s':>10s}")
     for task, name, r in rows:
-        for m in ('planner', 'cross_entropy'):
+        for m in ('planner',) if a.no_ce else ('planner', 'cross_entropy'):
             s = r[m]
             c = r[m + '_cpu']
             print(f"{task:14s} {name:16s} {m:14s} {s['feasible']:>4d}/{s['n']:<4d} "
                   f"{s['median_s']:9.3f} {s['p95_s']:7.2f} {c['median_s']:13.3f} "
                   f"{c['p95_s']:10.2f}")
+    for task, name, r in rows:
+        sc = r['planner_scores']
+        print(f"{task:14s} {name:16s} scenario score mean {sc['mean']:.3f}, rated robust "
+              f"{sc['rated_robust']}/{sc['n']}, stage CPU s (sum over goals) {r['stage_sum_s']}")
     write_report(res, a.out)
-    if a.plot:
+    if a.plot and not a.no_ce:
         plot(rows, times, a.plot)
     return 0
 

@@ -83,15 +83,38 @@ def simulate_paths(model: ForwardModel, S, paths, obstacles=(), clearance: float
     paths = np.asarray(paths, dtype=np.float64)
     B, K = paths.shape[:2]
     c = model.params.clearance if clearance is None else clearance
-    eq = None
-    mc = np.full(B, np.inf)
     conv = np.ones(B, dtype=bool)
-    for i in range(K):
-        eq = model.solve_batch(paths[:, i], S, start=eq)
-        conv &= eq.converged
-        if obstacles:
-            mc = np.minimum(mc, min_clearance(eq.plate_poses, obstacles, clearance=c))
+    # a padded path's last rows repeat its end: only the rows that move are solved (the
+    # equilibrium of a repeated command is the one already found), and the collision check of
+    # every row runs once over all rows together (one call instead of K)
+    moving = np.ones((B, K), dtype=bool)
+    moving[:, 1:] = np.any(paths[:, 1:] != paths[:, :-1], axis=2)
+    eq = model.solve_batch(paths[:, 0], S)
+    conv &= eq.converged
+    plates = [eq.plate_poses.copy()] if obstacles else None
+    for i in range(1, K):
+        idx = np.nonzero(moving[:, i])[0]
+        if idx.size == 0:
+            break
+        if idx.size == B:
+            eq = model.solve_batch(paths[:, i], S, start=eq)
+            conv &= eq.converged
+        else:
+            sub = model.solve_batch(paths[idx, i], S[idx], start=eq[idx])
+            conv[idx] &= sub.converged
+            put_rows(eq, idx, sub)
+        if plates is not None:
+            plates.append(eq.plate_poses.copy())
+    mc = np.full(B, np.inf)
+    if obstacles:
+        mc = min_clearance(np.stack(plates), obstacles, clearance=c).min(axis=0)
     return eq, mc, conv
+
+
+def put_rows(eq: Equilibrium, idx: np.ndarray, sub: Equilibrium) -> None:
+    """Write the batch ``sub`` into rows ``idx`` of the batch ``eq`` (in place)."""
+    for name, value in vars(sub).items():
+        getattr(eq, name)[idx] = value
 
 
 def pad_paths(paths: list[np.ndarray]) -> np.ndarray:

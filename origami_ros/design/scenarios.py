@@ -1,0 +1,188 @@
+"""Scenario scores: how robust a candidate plan is to stiffness error (no rclpy).
+
+A candidate (design ``S``, command ``D``) is tried on ``scenarios`` perturbed arms whose
+stiffness is off the design by the training randomisation's sizes; its score is the share on
+which the tendon commands alone (a few Gauss-Newton steps on ``D``) still reach the goal.
+:func:`robust_choice` and :func:`plain_choice` pick the best-scored converged candidate of the
+robust and the plain stage (the planner's module docstring, "Scenario-robust choice").
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from origami_ros.envs.randomisation import TRUE_STIFFNESS_RANGE, perturbed_arm_model
+from origami_ros.envs.tasks import TaskSpec
+from origami_ros.model import ForwardModel
+from origami_ros.model.sensitivity import tip_jacobian
+
+from .polish import polish
+from .search import TARGET_MM, GoalSearch
+from .settings import SETTINGS, PlannerSettings
+from .tendon_paths import pad_paths, put_rows, simulate_paths, waypoint_path
+
+__all__ = ['plain_choice', 'robust_choice', 'scenario_scores']
+
+
+def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.ndarray,
+                    spec: TaskSpec, seed: int, n: int | None = None, rel: float | None = None,
+                    abs_: float | None = None, tol_mm: float | None = None,
+                    clearance_mm: float | None = None, iters: int | None = None) -> np.ndarray:
+    """Share of ``n`` perturbed arms per design on which the commands alone reach the goal.
+
+    Every design ``S[c]`` meets the same ``n`` relative and absolute errors (seeded); on each
+    perturbed arm, ``D[c]`` is corrected by ``iters`` Gauss-Newton steps on the tip error
+    (the exact tip Jacobian of each perturbed arm's equilibrium; straight quasi-static paths
+    from ``D = 0``, all arms in one batched simulation), and the arm counts when some iterate
+    is within ``tol_mm`` of the goal with its path ``clearance_mm`` beyond the collision
+    clearance. An arm is simulated again only while it is undecided (not yet counted, and its
+    command still moves); the others keep their result.
+
+    Args:
+        model: the nominal model (real force limit; the perturbed stiffness may leave the
+            design range).
+        S: (C, 3N) designs.
+        D: (C, 3) their commands, mm.
+        goal: (3,) mm.
+        spec: the task (obstacles).
+        seed: seed of the errors.
+        n: perturbed arms per design (default ``scenarios`` of ``config/planner.yaml``).
+        rel: relative stiffness error half-width (``scenario_rel``).
+        abs_: absolute stiffness error half-width (``scenario_abs``).
+        tol_mm: reach tolerance, mm (``scenario_tol_mm``).
+        clearance_mm: path margin beyond the collision clearance, mm
+            (``scenario_clearance_mm``).
+        iters: Gauss-Newton steps (``scenario_iter``).
+
+    Returns:
+        (C,) scores in [0, 1].
+    """
+    st = SETTINGS
+    n = st.scenarios if n is None else n
+    rel = st.scenario_rel if rel is None else rel
+    abs_ = st.scenario_abs if abs_ is None else abs_
+    tol_mm = st.scenario_tol_mm if tol_mm is None else tol_mm
+    clearance_mm = st.scenario_clearance_mm if clearance_mm is None else clearance_mm
+    iters = st.scenario_iter if iters is None else iters
+    S = np.atleast_2d(np.asarray(S, dtype=np.float64))
+    D = np.atleast_2d(np.asarray(D, dtype=np.float64))
+    C, nS = S.shape
+    p = model.params
+    rng = np.random.default_rng(seed)
+    err_rel = rng.uniform(-rel, rel, (n, nS))
+    err_abs = rng.uniform(-abs_, abs_, (n, nS))
+    St = np.clip((S[:, None] * (1.0 + err_rel[None]) + err_abs[None]).reshape(C * n, nS),
+                 *TRUE_STIFFNESS_RANGE)
+    wide = perturbed_arm_model(model)
+    Dk = np.repeat(D, n, axis=0)
+
+    def sim(idx):
+        return simulate_paths(wide, St[idx], pad_paths([waypoint_path(d) for d in Dk[idx]]),
+                              spec.obstacles, p.clearance)
+
+    eq, mc, conv = sim(np.arange(C * n))
+    ok = (np.linalg.norm(eq.tip_position - goal, axis=1) < tol_mm) & (mc > clearance_mm) & conv
+    for _ in range(iters):
+        todo, steps = _gauss_newton_steps(wide, eq, goal, np.nonzero(~ok & conv)[0])
+        if todo.size == 0:
+            break
+        Dk[todo] = np.clip(Dk[todo] + steps, 0.0, p.d_max)
+        sub, mc_s, conv_s = sim(todo)
+        put_rows(eq, todo, sub)
+        mc[todo], conv[todo] = mc_s, conv_s
+        dist = np.linalg.norm(sub.tip_position - goal, axis=1)
+        ok[todo] |= (dist < tol_mm) & (mc_s > clearance_mm) & conv_s
+    return ok.reshape(C, n).mean(axis=1)
+
+
+def _gauss_newton_steps(model: ForwardModel, eq, goal, arms: np.ndarray):
+    """Damped Gauss-Newton steps on D for ``arms`` of the batch ``eq``, at most 10 mm a tendon.
+
+    Returns:
+        ``(moved, steps)``: the arms whose Jacobian exists (the others cannot move: their
+        command stays and so does their result) and their steps (len(moved), 3) mm.
+    """
+    J = np.zeros((len(arms), 3, 3))
+    has = np.zeros(len(arms), dtype=bool)
+    for j, a in enumerate(arms):
+        try:
+            J[j] = tip_jacobian(model, eq[a])[:, -3:]
+            has[j] = True
+        except ValueError:          # no Jacobian at this equilibrium: that arm stays
+            pass
+    arms, J = arms[has], J[has]
+    r = goal - eq.tip_position[arms]
+    JtJ = np.swapaxes(J, 1, 2) @ J + 1e-3 * np.eye(3)
+    step = np.linalg.solve(JtJ, (np.swapaxes(J, 1, 2) @ r[:, :, None]))[:, :, 0]
+    big = np.abs(step).max(axis=1, keepdims=True)
+    step *= np.minimum(1.0, 10.0 / np.maximum(big, 1e-12))
+    moving = np.any(step != 0.0, axis=1)
+    return arms[moving], step[moving]
+
+
+def robust_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline: float,
+                  clearance_mm: float, seed: int, scenarios: int,
+                  st: PlannerSettings = SETTINGS) -> GoalSearch | None:
+    """The best-scored converged robust candidate that polishes (None: none does).
+
+    The converged candidates' achieved commands on the weaker motors are scored (the
+    ``scenario_scored`` closest to the goal) and polished best score first.
+    """
+    cand = np.nonzero(np.isfinite(dist) & (dist < spec.success_mm))[0]
+    if cand.size == 0 or time.perf_counter() > deadline:
+        return None
+    eq, mc, conv = simulate_paths(weak, S[cand], pad_paths([waypoint_path(d) for d in D[cand]]),
+                                  spec.obstacles, model.params.clearance)
+    keep = conv & (mc > clearance_mm)
+    cand = cand[keep]
+    if cand.size == 0:
+        return None
+    D_a = np.asarray(eq.tendon_displacement)[keep]
+    near = np.argsort(dist[cand], kind='stable')[:st.scenario_scored]   # the closest few
+    cand, D_a = cand[near], D_a[near]
+    score = scenario_scores(model, S[cand], D_a, goal, spec, seed, n=scenarios)
+    order = np.lexsort((dist[cand], -score))[:st.scenario_candidates]
+    for o in order:
+        i = cand[o]
+        best = (dist[i], S[i].copy(), waypoint_path(D[i]), None, None, 'robust')
+        ns = polish(goal, spec, model, weak, best, deadline, clearance_mm)
+        if ns is not None:
+            ns.scenario_score = float(score[o])
+            ns.n_sims += ws.n_sims
+            return ns
+    return None
+
+
+def plain_choice(search: GoalSearch, S, D, dist, seed: int, scenarios: int,
+                 st: PlannerSettings = SETTINGS) -> None:
+    """Make the best-scored converged plain candidate the search's plan.
+
+    The candidates are the refined library starts within ``TARGET_MM`` of the goal (all
+    within the success radius if none is) whose straight paths are collision-free; the
+    ``2 * scenario_scored`` closest are scored with :func:`scenario_scores` and the best score
+    (then the smaller distance) becomes ``search.best``, ``search.scenario_score`` its score.
+    Nothing changes when no candidate converged.
+    """
+    spec, model = search.task, search.model
+    ok = np.isfinite(dist) & (dist < spec.success_mm)
+    if (ok & (dist < TARGET_MM)).any():
+        ok &= dist < TARGET_MM
+    cand = np.nonzero(ok)[0]
+    if cand.size == 0 or search.time_left() <= 0:
+        return
+    paths = [waypoint_path(d) for d in D[cand]]
+    eq, mc, conv = simulate_paths(model, S[cand], pad_paths(paths), spec.obstacles,
+                                  model.params.clearance)
+    keep = conv & (mc > search.min_clearance_mm)
+    if not keep.any():
+        return
+    cand, mc, tips = cand[keep], mc[keep], eq.tip_position[keep]
+    near = np.argsort(dist[cand], kind='stable')[:2 * st.scenario_scored]
+    score = scenario_scores(model, S[cand[near]], D[cand[near]], search.goal, spec, seed,
+                            n=scenarios)
+    o = near[np.lexsort((dist[cand[near]], -score))[0]]
+    i = cand[o]
+    search.best = (float(dist[i]), S[i].copy(), waypoint_path(D[i]), tips[o].copy(),
+                   float(mc[o]), 'library')
+    search.scenario_score = float(score.max())
