@@ -81,7 +81,13 @@ sim_node:
   immediate_command:
     type: bool
     default_value: true
-    description: "Run a tick (solve and publish) as soon as a changed tendon_command arrives and restart the rate_hz period from there, so the command-to-pose latency is the solve time, not up to one period (at most one such extra tick per period)."
+    description: "Run a tick (solve and publish) as soon as a changed tendon_command arrives and restart the rate_hz period from there, so the command-to-pose latency is the solve time, not up to one period (capped by immediate_min_interval)."
+  immediate_min_interval:
+    type: double
+    default_value: 0.5
+    description: "Least time between two ticks run on a command's arrival (immediate_command), in periods of rate_hz: with 0.5 every command at least half a period after the previous one is solved on arrival and the node never ticks more than twice a period; 1.0 (the older cap) makes about half of the commands of a stream at rate_hz with a random phase wait for the timer."
+    validation:
+      bounds<>: [0.0, 10.0]
   max_command_step:
     type: double
     default_value: 0.0

@@ -101,6 +101,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from origami_ros.envs.collision import box_arrays, box_poses
 from origami_ros.envs.scene import Scene, SceneError, load_scene, start_collision, task_scene
+from origami_ros.node_support.immediate_tick import ImmediateTicks
 from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import finite_or, validate_array
 from origami_ros.nodes.arm_common import (
@@ -178,7 +179,7 @@ class SimNode(OrigamiNode):
         self.create_subscription(MarkerArray, 'scene', self._on_scene, QOS_SCENE)
 
         self._timer = None
-        self._last_immediate = -math.inf
+        self._immediate = ImmediateTicks()
         self._last_tick: float | None = None
         self._last_markers = -math.inf
         self._markers_delete_all = True
@@ -312,9 +313,8 @@ class SimNode(OrigamiNode):
                 return
             changed = self.sim.command(arr / MM)
             if changed and self.params.immediate_command:
-                now = time.monotonic()
-                if now - self._last_immediate >= 1.0 / self.params.rate_hz:
-                    self._last_immediate = now
+                if self._immediate.allow(time.monotonic(), 1.0 / self.params.rate_hz,
+                                         self.params.immediate_min_interval):
                     self._tick()
                     self._timer.reset()
 

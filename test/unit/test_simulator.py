@@ -95,3 +95,18 @@ def test_quaternion_matches_the_rotation(seed):
     got = quaternion_xyzw(R)
     assert got[3] >= 0 and abs(np.linalg.norm(got) - 1) < 1e-12
     np.testing.assert_allclose(got, q if w >= 0 else -q, atol=1e-12)
+
+
+def test_immediate_ticks_are_capped_by_the_interval():
+    """A tick on arrival runs only min_interval periods after the last one that ran."""
+    from origami_ros.node_support.immediate_tick import ImmediateTicks  # noqa: PLC0415
+
+    period = 0.01
+    gate = ImmediateTicks()
+    assert gate.allow(1.000, period, 0.5)              # the first command
+    assert not gate.allow(1.004, period, 0.5)          # 0.4 periods later: waits for the timer
+    assert gate.allow(1.0051, period, 0.5)             # 0.51 periods after the last that ran
+    older = ImmediateTicks()
+    assert older.allow(2.0, period, 1.0)
+    assert not older.allow(2.009, period, 1.0)         # the older cap: a full period
+    assert older.allow(2.0101, period, 1.0)
