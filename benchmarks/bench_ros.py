@@ -12,8 +12,10 @@ Measures, on 5 modules:
   ``/tendon_command`` and times the arrival of the first ``/tip_pose`` that shows the arm at the
   equilibrium of that command (commands alternate between two displacements whose tips differ by
   centimetres; a pose matches when it is within 1e-3 mm of the ``ForwardModel`` tip for the
-  command). Commands are sent at random phases of the tick, so the latency includes on average
-  half a tick of waiting (the simulator solves on its timer, not on arrival).
+  command). Commands are sent at random phases of the tick, 0.5-1.5 periods apart. The
+  simulator solves a changed command on arrival (``immediate_command``), at most once per
+  ``immediate_min_interval`` periods; both the shipped cap (0.5) and the older one (1.0, where
+  about half of the commands wait for the timer) are measured, interleaved in the same run.
 * **sustained rate**: the ``/tip_pose`` rate received while a new command arrives every 10 ms
   (sim at 100 Hz), and the fraction of ticks whose pose reflects a new command.
 * **policy inference**: ``LoadedPolicy.act`` on observations of an offline episode, and one full
@@ -155,10 +157,13 @@ class Bench:
         return t
 
     def set_rate(self, hz):
+        self.set_param('rate_hz', float(hz))
+
+    def set_param(self, name, value):
         cli = self.node.create_client(SetParameters, '/sim_node/set_parameters')
         assert cli.wait_for_service(timeout_sec=10)
         f = cli.call_async(SetParameters.Request(
-            parameters=[Parameter('rate_hz', value=float(hz)).to_parameter_msg()]))
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
         self.spin_until(f.done, 10)
         assert f.result().results[0].successful, f.result()
         self.node.destroy_client(cli)
@@ -240,8 +245,16 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
     b = Bench(domain)
     try:
         assert b.spin_until(lambda: len(b.poses) > 5, 60), Path(log.name).read_text()
-        out = {'latency': [bench_latency(b, r, samples, targets) for r in (50.0, 100.0)],
-               'sustained': bench_sustained(b, 100.0, seconds)}
+        out = {'latency': [], 'latency_older_cap': []}
+        # the same run, interleaved: the shipped cap on ticks run on arrival
+        # (immediate_min_interval 0.5) and the older one (1.0 period), at both rates
+        for r in (50.0, 100.0):
+            for key, interval in (('latency_older_cap', 1.0), ('latency', 0.5)):
+                b.set_param('immediate_min_interval', interval)
+                row = bench_latency(b, r, samples, targets)
+                row.update(immediate_min_interval=interval, loadavg=os.getloadavg())
+                out[key].append(row)
+        out['sustained'] = bench_sustained(b, 100.0, seconds)
     finally:
         b.close()
         sim.send_signal(2)
@@ -264,7 +277,7 @@ def bench_emulated(samples: int) -> dict:
     import yaml  # noqa: PLC0415
 
     from origami_ros.cli.backends import emulated_hardware_dict  # noqa: PLC0415
-    from origami_ros.paths import config_dir  # noqa: PLC0415
+    from origami_ros.locate import config_dir  # noqa: PLC0415
 
     domain = int(os.environ['ROS_DOMAIN_ID'])
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
@@ -393,11 +406,14 @@ def main(argv=None) -> int:
     ap.add_argument('--sustain-s', type=float, default=4.0)
     ap.add_argument('--emulated-samples', type=int, default=60,
                     help='latency samples through the emulated hardware (0: skip)')
+    ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
     args = ap.parse_args(argv)
     random.seed(0)
     os.environ.setdefault('OMP_NUM_THREADS', '1')
 
-    res = {'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
+    res = {'command': ' '.join(['python', 'benchmarks/bench_ros.py',
+                                *(argv if argv is not None else sys.argv[1:])]),
+           'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
                        'loadavg_start': os.getloadavg(), 'python': platform.python_version(),
                        'note': 'shared machine; other jobs may be running'}}
     res['sim_tick'] = bench_sim_tick(args.ticks)
@@ -405,7 +421,8 @@ def main(argv=None) -> int:
     if args.emulated_samples > 0:
         res['latency_emulated'] = bench_emulated(args.emulated_samples)
     ck = find_checkpoint(args.checkpoint)
-    res['policy'] = bench_policy(ck, 300) if ck else {'skipped': 'no checkpoint found'}
+    res['policy'] = bench_policy(ck, 300) if ck and not args.skip_policy else \
+        {'skipped': 'no checkpoint found' if not ck else '--skip-policy'}
     res['machine']['loadavg_end'] = os.getloadavg()
 
     lat = {int(r['rate_hz']): r for r in res['latency']}
@@ -414,6 +431,8 @@ def main(argv=None) -> int:
         'sustained_100hz': sus['tip_pose_rate_hz'] >= 0.99 * 100.0,
         'median_latency_below_10ms_at_100hz': lat[100]['latency_ms'].get('median', 1e9) < 10.0,
         'median_latency_below_10ms_at_50hz': lat[50]['latency_ms'].get('median', 1e9) < 10.0,
+        'p95_latency_below_5ms_at_100hz': lat[100]['latency_ms'].get('p95', 1e9) < 5.0,
+        'p95_latency_below_5ms_at_50hz': lat[50]['latency_ms'].get('p95', 1e9) < 5.0,
     }
 
     rows = []
@@ -422,6 +441,8 @@ def main(argv=None) -> int:
         rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
     for r in res['latency']:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
+    for r in res['latency_older_cap']:
+        rows.append((f'  older cap (1 period) @ {r["rate_hz"]:g} Hz', r['latency_ms']))
     if 'latency_emulated' in res:
         rows.append(('cmd->/tip_pose, emulated hardware 50 Hz',
                      res['latency_emulated']['latency_ms']))

@@ -36,6 +36,7 @@ import csv
 import itertools
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -165,9 +166,23 @@ def train_command(t: Trial, path: Path, extra: list) -> list[str]:
     return cmd
 
 
+def ray_node_id() -> str | None:
+    """The id of the Ray node this runs on (None outside a Ray worker)."""
+    try:
+        import ray  # noqa: PLC0415 - lazy: only inside a Ray worker
+        return ray.get_runtime_context().get_node_id()
+    except Exception:               # not on Ray (a plain call): no node
+        return None
+
+
 def run_trial(cmd: list[str], log_path: str, env: dict) -> dict:
-    """Run one trial's training process; never raises (the result says what happened)."""
+    """Run one trial's training process; never raises (the result says what happened).
+
+    The result has the exit status ``rc``, ``wall_s`` and the Ray node that ran it
+    (``node_id``, ``host``: on a cluster, where each trial ran).
+    """
     t0 = time.time()
+    where = {'node_id': ray_node_id(), 'host': socket.gethostname()}
     full_env = {**os.environ, **THREAD_ENV, **{k: str(v) for k, v in env.items()}}
     try:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
@@ -177,8 +192,8 @@ def run_trial(cmd: list[str], log_path: str, env: dict) -> dict:
             rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT,
                                 env=full_env).returncode
     except Exception as e:          # a trial's failure must not stop the sweep
-        return {'rc': -1, 'error': repr(e), 'wall_s': time.time() - t0}
-    return {'rc': int(rc), 'wall_s': time.time() - t0}
+        return {'rc': -1, 'error': repr(e), 'wall_s': time.time() - t0, **where}
+    return {'rc': int(rc), 'wall_s': time.time() - t0, **where}
 
 
 def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
@@ -204,6 +219,7 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
     if not todo:
         return state
     n = int(workers or cfg['workers'])
+    address = address or os.environ.get('RAY_ADDRESS')
     if address:
         ray.init(address=address, log_to_driver=False)
     else:
@@ -236,6 +252,8 @@ def run_sweep(cfg: dict, address: str | None, workers: int | None) -> dict:
                 st['rc'] = res['rc']
                 if 'error' in res:
                     st['error'] = res['error']
+                if res.get('node_id'):
+                    st.setdefault('nodes', []).append(res['node_id'])
                 if not ok:
                     print(f'origami-sweep: trial {t.key} failed (exit {res["rc"]}); '
                           f'log {log_path}', flush=True)
@@ -383,8 +401,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``origami-sweep``; exit status 1 if any selected trial failed."""
     ap = argparse.ArgumentParser(prog='origami-sweep', description=__doc__.split('\n')[0])
     ap.add_argument('config', help='sweep configuration (YAML)')
-    ap.add_argument('--address', default=None,
-                    help='Ray cluster address (default: start Ray locally)')
+    ap.add_argument('--address', '--ray-address', dest='address', default=None,
+                    help='Ray cluster address, e.g. 127.0.0.1:6379 or auto (default: '
+                         '$RAY_ADDRESS, else start Ray locally)')
     ap.add_argument('--workers', type=int, default=None,
                     help='concurrent trials on local Ray (config `workers`)')
     ap.add_argument('--report-only', action='store_true',
