@@ -142,29 +142,25 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                design_search_s: float = SETTINGS.design_search_s) -> ReachPlan:
     """A stiffness and a collision-free quasi-static tendon path that reach ``goal_mm``.
 
-    The defaults are ``config/planner.yaml``'s (module docstring for what each stage does).
+    Defaults: ``config/planner.yaml`` (the stages: module docstring).
 
     Args:
         goal_mm: (3,) goal in the world frame, mm.
-        task: task name (``reach``, ``one_obstacle``, ``two_obstacles``) or a ``TaskSpec``;
-            its obstacles are avoided along the whole path.
+        task: task name or ``TaskSpec``; its obstacles are avoided along the whole path.
         n_modules: number of modules N.
         seed: seed of the global (CMA-ES) fallback; the result is deterministic given it.
         time_limit_s: wall-clock budget, s; the best plan found so far is returned then.
         model: forward model (default: a new one with ``config/model.yaml``).
         library: warm-start library (default: the shipped one for the task, if any).
         n_starts: number of library entries refined in parallel.
-        robust_library: warm starts of the robust stage (default: the task's shipped robust
-            library, else ``library``).
+        robust_library: the robust stage's (default: the task's shipped robust library).
         force_margin: robust stage: every tendon's tension below ``(1 - force_margin)`` of
             the force limit at the goal (in [0, 1); 0 and a zero ``clearance_margin_mm``: no
             robust stage, the plain plan).
-        clearance_margin_mm: robust stage: path clearance beyond the 1 mm collision clearance.
-        scenarios: perturbed arms each converged candidate is scored on (0: the first
-            converged candidate).
+        clearance_margin_mm: robust stage: path clearance beyond the collision clearance, mm.
+        scenarios: perturbed arms a candidate is scored on (0: the first converged one).
         plain_clearance_mm: the plain stages' path margin beyond the collision clearance, mm.
-        design_search_s: a plan scored below ``scenario_good``: seconds of CMA-ES on its
-            design for a better-scored one (within the time limit; 0: none).
+        design_search_s: CMA-ES seconds on a fragile plan's design (0: none).
 
     Returns:
         The :class:`ReachPlan`; ``feasible`` False (with ``closest_tip``) when none was found.
@@ -190,14 +186,7 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
     robust_wanted = force_margin > 0.0 or clearance_margin_mm > 0.0
 
     def finish(search: GoalSearch) -> ReachPlan:
-        if search.best is not None and scenarios > 0 and design_search_s > 0.0 \
-                and time.perf_counter() < deadline:
-            with clock('design-search'):
-                if design_search(search, seed, scenarios, design_search_s, deadline):
-                    clock.tried.append('design-search')
-        plan = plan_result(search, spec, goal, t0, clock.tried)
-        plan.stats['stage_s'] = clock.seconds
-        return plan
+        return _finish(search, t0, deadline, clock, seed, scenarios, design_search_s)
 
     if robust_wanted and robust_library is not None and len(robust_library):
         with clock('robust'):
@@ -218,6 +207,19 @@ def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
             robust.n_sims += search.n_sims
             return finish(robust)
     return finish(search)
+
+
+def _finish(search: GoalSearch, t0: float, deadline: float, clock: _StageClock, seed: int,
+            scenarios: int, design_search_s: float) -> ReachPlan:
+    """The plan of ``search``, after the design search when its score is low."""
+    if search.best is not None and scenarios > 0 and design_search_s > 0.0 \
+            and time.perf_counter() < deadline:
+        with clock('design-search'):
+            if design_search(search, seed, scenarios, design_search_s, deadline):
+                clock.tried.append('design-search')
+    plan = plan_result(search, search.task, search.goal, t0, clock.tried)
+    plan.stats['stage_s'] = clock.seconds
+    return plan
 
 
 class _StageClock:
