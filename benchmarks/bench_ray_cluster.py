@@ -135,6 +135,8 @@ def main() -> int:
         known = {n['node_id'] for n in report['cluster_nodes']}
         report['distinct_nodes_used'] = len(used)
         report['all_trial_nodes_in_cluster'] = used <= known
+    except RuntimeError as e:           # the cluster did not start: say so in the report
+        report['error'] = str(e)[:2000]
     finally:
         report['ray_processes_left_after_stop'] = stop_cluster(tmp, a.port)
         report['load_avg_end'] = os.getloadavg()

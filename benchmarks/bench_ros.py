@@ -225,6 +225,34 @@ def bench_sustained(b: Bench, rate: float, seconds: float) -> dict:
             'fraction_of_poses_moved': moved / max(1, len(tips) - 1)}
 
 
+def cap_wait_model(rate: float, interval: float, n: int = 20000, solve_s: float = 1e-3) -> dict:
+    """The wait for the timer of the bench's command stream under a cap, without ROS or load.
+
+    Commands 0.5-1.5 periods apart (after the previous pose, ``solve_s`` later), each solved on
+    arrival when :class:`ImmediateTicks` allows it, else at the next timer tick (the timer
+    restarts at every tick run on arrival): the part of the latency the cap decides.
+    """
+    from origami_ros.node_support.immediate_tick import ImmediateTicks  # noqa: PLC0415
+
+    P = 1.0 / rate
+    rng = np.random.default_rng(0)
+    gate, t, last_tick, waits = ImmediateTicks(), 0.0, 0.0, []
+    for _ in range(n):
+        t += rng.uniform(0.5, 1.5) * P
+        while last_tick + P <= t:              # timer ticks since the last tick
+            last_tick += P
+        if gate.allow(t, P, interval):
+            waits.append(0.0)
+            last_tick = t
+        else:
+            waits.append(last_tick + P - t)
+            last_tick += P
+        t += waits[-1] + solve_s
+    w = np.array(waits) * 1e3
+    return {'rate_hz': rate, 'immediate_min_interval': interval,
+            'share_waiting': float(np.mean(w > 0)), 'wait_ms': stats(w)}
+
+
 def ros_benchmarks(samples: int, seconds: float) -> dict:
     domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
     os.environ['ROS_DOMAIN_ID'] = str(domain)
@@ -244,7 +272,7 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
     assert sep > 10.0, f'latency targets too close ({sep:.2f} mm)'
     b = Bench(domain)
     try:
-        assert b.spin_until(lambda: len(b.poses) > 5, 60), Path(log.name).read_text()
+        assert b.spin_until(lambda: len(b.poses) > 5, 300), Path(log.name).read_text()
         out = {'latency': [], 'latency_older_cap': []}
         # the same run, interleaved: the shipped cap on ticks run on arrival
         # (immediate_min_interval 0.5) and the older one (1.0 period), at both rates
@@ -407,8 +435,16 @@ def main(argv=None) -> int:
     ap.add_argument('--emulated-samples', type=int, default=60,
                     help='latency samples through the emulated hardware (0: skip)')
     ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
+    ap.add_argument('--cap-model-only', action='store_true',
+                    help='only the wait-for-the-timer model of the caps (no ROS, no load)')
     args = ap.parse_args(argv)
     random.seed(0)
+    if args.cap_model_only:
+        write_report({'command': ' '.join(['python', 'benchmarks/bench_ros.py',
+                                           *(argv if argv is not None else sys.argv[1:])]),
+                      'cap_wait_model': [cap_wait_model(r, i) for r in (50.0, 100.0)
+                                         for i in (1.0, 0.5)]}, args.out)
+        return 0
     os.environ.setdefault('OMP_NUM_THREADS', '1')
 
     res = {'command': ' '.join(['python', 'benchmarks/bench_ros.py',
@@ -416,10 +452,17 @@ def main(argv=None) -> int:
            'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
                        'loadavg_start': os.getloadavg(), 'python': platform.python_version(),
                        'note': 'shared machine; other jobs may be running'}}
+    res['cap_wait_model'] = [cap_wait_model(r, i) for r in (50.0, 100.0) for i in (1.0, 0.5)]
     res['sim_tick'] = bench_sim_tick(args.ticks)
     res.update(ros_benchmarks(args.samples, args.sustain_s))
+    write_report(res, args.out)        # partial results first: the emulated stack may fail
     if args.emulated_samples > 0:
-        res['latency_emulated'] = bench_emulated(args.emulated_samples)
+        try:
+            res['latency_emulated'] = bench_emulated(args.emulated_samples)
+        except AssertionError as e:     # the emulated stack never published a tip pose
+            lines = [x for x in str(e).splitlines() if 'FAULT' in x or 'ERROR' in x]
+            res['latency_emulated'] = {'error': 'no /tip_pose from hardware_node within 240 s',
+                                       'log_faults': lines[:5], 'loadavg': os.getloadavg()}
     ck = find_checkpoint(args.checkpoint)
     res['policy'] = bench_policy(ck, 300) if ck and not args.skip_policy else \
         {'skipped': 'no checkpoint found' if not ck else '--skip-policy'}
@@ -443,7 +486,7 @@ def main(argv=None) -> int:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
     for r in res['latency_older_cap']:
         rows.append((f'  older cap (1 period) @ {r["rate_hz"]:g} Hz', r['latency_ms']))
-    if 'latency_emulated' in res:
+    if 'latency_ms' in res.get('latency_emulated', {}):
         rows.append(('cmd->/tip_pose, emulated hardware 50 Hz',
                      res['latency_emulated']['latency_ms']))
     if 'act_ms' in res['policy']:

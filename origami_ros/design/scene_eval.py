@@ -226,10 +226,10 @@ class _CpuClock:
 
 def use_cpu_clock() -> None:
     """Make the planner's deadlines and times count CPU seconds (module docstring)."""
-    from . import design_search, planner, polish, robust, scenarios, scene_plan, search  # noqa: PLC0415
+    from . import design_search, plan, planner, polish, robust, scenarios, scene_plan, search  # noqa: PLC0415
 
     planner.time = search.time = scene_plan.time = _CpuClock
-    robust.time = scenarios.time = design_search.time = polish.time = _CpuClock
+    robust.time = scenarios.time = design_search.time = polish.time = plan.time = _CpuClock
 
 
 def markdown(results: dict[str, dict]) -> str:
