@@ -25,6 +25,9 @@ from pathlib import Path
 import yaml
 
 RAY = str(Path(sys.executable).with_name('ray'))
+# Ray 2.60's head enables token authentication (the token in ~/.ray/auth_token); a joining node
+# and a driver use it only with RAY_AUTH_MODE=token, else they are refused ("InvalidAuthToken")
+RAY_ENV = {**os.environ, 'RAY_AUTH_MODE': 'token'}
 
 
 def start_cluster(port: int, tmp: Path) -> list[str]:
@@ -35,7 +38,7 @@ def start_cluster(port: int, tmp: Path) -> list[str]:
             '--temp-dir', str(tmp), *common]
     worker = [RAY, 'start', '--address', f'127.0.0.1:{port}', *common]
     for cmd in (head, worker):
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=RAY_ENV)
         if r.returncode != 0:
             raise RuntimeError(f'{" ".join(cmd)} failed:\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}')
     return [' '.join(c[1:]) for c in (head, worker)]
@@ -52,7 +55,7 @@ def start_with_retries(port: int, tmp: Path, tries: int) -> tuple[list[str], lis
         try:
             return start_cluster(port, tmp), errors
         except RuntimeError as e:
-            errors.append(str(e).splitlines()[-1][:300])
+            errors.append([x for x in str(e).splitlines() if x.strip()][-1][:300])
             stop_cluster(tmp, port)
             time.sleep(10.0)
     raise RuntimeError(f'the cluster did not start in {tries} tries: {errors}')
@@ -64,7 +67,7 @@ def cluster_nodes(address: str) -> list[dict]:
             'print(json.dumps([{"node_id": n["NodeID"], "cpus": n["Resources"].get("CPU", 0)}'
             ' for n in ray.nodes() if n["Alive"]])); ray.shutdown()')
     r = subprocess.run([sys.executable, '-c', code, address], capture_output=True, text=True,
-                       timeout=120, check=True)
+                       timeout=120, check=True, env=RAY_ENV)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
@@ -124,6 +127,7 @@ def main() -> int:
         path = tmp / 'sweep.yaml'
         path.write_text(yaml.safe_dump(cfg))
         report['sweep_command'] = f'origami-sweep {path.name} --ray-address {address}'
+        os.environ['RAY_AUTH_MODE'] = 'token'      # the sweep's driver joins the cluster
         t0 = time.perf_counter()
         rc = sweep_main([str(path), '--ray-address', address])
         report['sweep_wall_s'] = round(time.perf_counter() - t0, 2)
