@@ -435,6 +435,8 @@ def main(argv=None) -> int:
     ap.add_argument('--emulated-samples', type=int, default=60,
                     help='latency samples through the emulated hardware (0: skip)')
     ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
+    ap.add_argument('--emulated-only', action='store_true',
+                    help='only the latency through the emulated hardware')
     ap.add_argument('--cap-model-only', action='store_true',
                     help='only the wait-for-the-timer model of the caps (no ROS, no load)')
     args = ap.parse_args(argv)
@@ -452,6 +454,14 @@ def main(argv=None) -> int:
            'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
                        'loadavg_start': os.getloadavg(), 'python': platform.python_version(),
                        'note': 'shared machine; other jobs may be running'}}
+    if args.emulated_only:
+        os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(100, 229)))
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        res['latency_emulated'] = bench_emulated(max(1, args.emulated_samples))
+        res['machine']['loadavg_end'] = os.getloadavg()
+        print(json.dumps(res['latency_emulated'], indent=1))
+        write_report(res, args.out)
+        return 0
     res['cap_wait_model'] = [cap_wait_model(r, i) for r in (50.0, 100.0) for i in (1.0, 0.5)]
     res['sim_tick'] = bench_sim_tick(args.ticks)
     res.update(ros_benchmarks(args.samples, args.sustain_s))

@@ -132,6 +132,9 @@ def test_documented_command_parses(page, argv, monkeypatch):
         check_ros_args(args[2], args[3:])
     elif prog == 'ros2' and args[:1] == ['launch']:
         assert (ROOT / 'launch' / args[2]).is_file(), args
+    elif prog == 'ray':                      # Ray's own CLI (docs/learning.md's cluster)
+        assert Path(sys.executable).with_name('ray').is_file(), 'ray is not installed here'
+        assert args[:1] in (['start'], ['stop'], ['status']), f'{page}: ray {args}'
     elif prog in NOT_HERE:
         return
     else:
