@@ -12,8 +12,10 @@ Measures, on 5 modules:
   ``/tendon_command`` and times the arrival of the first ``/tip_pose`` that shows the arm at the
   equilibrium of that command (commands alternate between two displacements whose tips differ by
   centimetres; a pose matches when it is within 1e-3 mm of the ``ForwardModel`` tip for the
-  command). Commands are sent at random phases of the tick, so the latency includes on average
-  half a tick of waiting (the simulator solves on its timer, not on arrival).
+  command). Commands are sent at random phases of the tick, 0.5-1.5 periods apart. The
+  simulator solves a changed command on arrival (``immediate_command``), at most once per
+  ``immediate_min_interval`` periods; both the shipped cap (0.5) and the older one (1.0, where
+  about half of the commands wait for the timer) are measured, interleaved in the same run.
 * **sustained rate**: the ``/tip_pose`` rate received while a new command arrives every 10 ms
   (sim at 100 Hz), and the fraction of ticks whose pose reflects a new command.
 * **policy inference**: ``LoadedPolicy.act`` on observations of an offline episode, and one full
@@ -155,10 +157,13 @@ class Bench:
         return t
 
     def set_rate(self, hz):
+        self.set_param('rate_hz', float(hz))
+
+    def set_param(self, name, value):
         cli = self.node.create_client(SetParameters, '/sim_node/set_parameters')
         assert cli.wait_for_service(timeout_sec=10)
         f = cli.call_async(SetParameters.Request(
-            parameters=[Parameter('rate_hz', value=float(hz)).to_parameter_msg()]))
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
         self.spin_until(f.done, 10)
         assert f.result().results[0].successful, f.result()
         self.node.destroy_client(cli)
@@ -220,6 +225,34 @@ def bench_sustained(b: Bench, rate: float, seconds: float) -> dict:
             'fraction_of_poses_moved': moved / max(1, len(tips) - 1)}
 
 
+def cap_wait_model(rate: float, interval: float, n: int = 20000, solve_s: float = 1e-3) -> dict:
+    """The wait for the timer of the bench's command stream under a cap, without ROS or load.
+
+    Commands 0.5-1.5 periods apart (after the previous pose, ``solve_s`` later), each solved on
+    arrival when :class:`ImmediateTicks` allows it, else at the next timer tick (the timer
+    restarts at every tick run on arrival): the part of the latency the cap decides.
+    """
+    from origami_ros.node_support.immediate_tick import ImmediateTicks  # noqa: PLC0415
+
+    P = 1.0 / rate
+    rng = np.random.default_rng(0)
+    gate, t, last_tick, waits = ImmediateTicks(), 0.0, 0.0, []
+    for _ in range(n):
+        t += rng.uniform(0.5, 1.5) * P
+        while last_tick + P <= t:              # timer ticks since the last tick
+            last_tick += P
+        if gate.allow(t, P, interval):
+            waits.append(0.0)
+            last_tick = t
+        else:
+            waits.append(last_tick + P - t)
+            last_tick += P
+        t += waits[-1] + solve_s
+    w = np.array(waits) * 1e3
+    return {'rate_hz': rate, 'immediate_min_interval': interval,
+            'share_waiting': float(np.mean(w > 0)), 'wait_ms': stats(w)}
+
+
 def ros_benchmarks(samples: int, seconds: float) -> dict:
     domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
     os.environ['ROS_DOMAIN_ID'] = str(domain)
@@ -239,9 +272,17 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
     assert sep > 10.0, f'latency targets too close ({sep:.2f} mm)'
     b = Bench(domain)
     try:
-        assert b.spin_until(lambda: len(b.poses) > 5, 60), Path(log.name).read_text()
-        out = {'latency': [bench_latency(b, r, samples, targets) for r in (50.0, 100.0)],
-               'sustained': bench_sustained(b, 100.0, seconds)}
+        assert b.spin_until(lambda: len(b.poses) > 5, 300), Path(log.name).read_text()
+        out = {'latency': [], 'latency_older_cap': []}
+        # the same run, interleaved: the shipped cap on ticks run on arrival
+        # (immediate_min_interval 0.5) and the older one (1.0 period), at both rates
+        for r in (50.0, 100.0):
+            for key, interval in (('latency_older_cap', 1.0), ('latency', 0.5)):
+                b.set_param('immediate_min_interval', interval)
+                row = bench_latency(b, r, samples, targets)
+                row.update(immediate_min_interval=interval, loadavg=os.getloadavg())
+                out[key].append(row)
+        out['sustained'] = bench_sustained(b, 100.0, seconds)
     finally:
         b.close()
         sim.send_signal(2)
@@ -264,7 +305,7 @@ def bench_emulated(samples: int) -> dict:
     import yaml  # noqa: PLC0415
 
     from origami_ros.cli.backends import emulated_hardware_dict  # noqa: PLC0415
-    from origami_ros.paths import config_dir  # noqa: PLC0415
+    from origami_ros.locate import config_dir  # noqa: PLC0415
 
     domain = int(os.environ['ROS_DOMAIN_ID'])
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
@@ -393,19 +434,48 @@ def main(argv=None) -> int:
     ap.add_argument('--sustain-s', type=float, default=4.0)
     ap.add_argument('--emulated-samples', type=int, default=60,
                     help='latency samples through the emulated hardware (0: skip)')
+    ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
+    ap.add_argument('--emulated-only', action='store_true',
+                    help='only the latency through the emulated hardware')
+    ap.add_argument('--cap-model-only', action='store_true',
+                    help='only the wait-for-the-timer model of the caps (no ROS, no load)')
     args = ap.parse_args(argv)
     random.seed(0)
+    if args.cap_model_only:
+        write_report({'command': ' '.join(['python', 'benchmarks/bench_ros.py',
+                                           *(argv if argv is not None else sys.argv[1:])]),
+                      'cap_wait_model': [cap_wait_model(r, i) for r in (50.0, 100.0)
+                                         for i in (1.0, 0.5)]}, args.out)
+        return 0
     os.environ.setdefault('OMP_NUM_THREADS', '1')
 
-    res = {'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
+    res = {'command': ' '.join(['python', 'benchmarks/bench_ros.py',
+                                *(argv if argv is not None else sys.argv[1:])]),
+           'machine': {'cpus': os.cpu_count(), 'cpu_model': cpu_model(),
                        'loadavg_start': os.getloadavg(), 'python': platform.python_version(),
                        'note': 'shared machine; other jobs may be running'}}
+    if args.emulated_only:
+        os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(100, 229)))
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        res['latency_emulated'] = bench_emulated(max(1, args.emulated_samples))
+        res['machine']['loadavg_end'] = os.getloadavg()
+        print(json.dumps(res['latency_emulated'], indent=1))
+        write_report(res, args.out)
+        return 0
+    res['cap_wait_model'] = [cap_wait_model(r, i) for r in (50.0, 100.0) for i in (1.0, 0.5)]
     res['sim_tick'] = bench_sim_tick(args.ticks)
     res.update(ros_benchmarks(args.samples, args.sustain_s))
+    write_report(res, args.out)        # partial results first: the emulated stack may fail
     if args.emulated_samples > 0:
-        res['latency_emulated'] = bench_emulated(args.emulated_samples)
+        try:
+            res['latency_emulated'] = bench_emulated(args.emulated_samples)
+        except AssertionError as e:     # the emulated stack never published a tip pose
+            lines = [x for x in str(e).splitlines() if 'FAULT' in x or 'ERROR' in x]
+            res['latency_emulated'] = {'error': 'no /tip_pose from hardware_node within 240 s',
+                                       'log_faults': lines[:5], 'loadavg': os.getloadavg()}
     ck = find_checkpoint(args.checkpoint)
-    res['policy'] = bench_policy(ck, 300) if ck else {'skipped': 'no checkpoint found'}
+    res['policy'] = bench_policy(ck, 300) if ck and not args.skip_policy else \
+        {'skipped': 'no checkpoint found' if not ck else '--skip-policy'}
     res['machine']['loadavg_end'] = os.getloadavg()
 
     lat = {int(r['rate_hz']): r for r in res['latency']}
@@ -414,6 +484,8 @@ def main(argv=None) -> int:
         'sustained_100hz': sus['tip_pose_rate_hz'] >= 0.99 * 100.0,
         'median_latency_below_10ms_at_100hz': lat[100]['latency_ms'].get('median', 1e9) < 10.0,
         'median_latency_below_10ms_at_50hz': lat[50]['latency_ms'].get('median', 1e9) < 10.0,
+        'p95_latency_below_5ms_at_100hz': lat[100]['latency_ms'].get('p95', 1e9) < 5.0,
+        'p95_latency_below_5ms_at_50hz': lat[50]['latency_ms'].get('p95', 1e9) < 5.0,
     }
 
     rows = []
@@ -422,7 +494,9 @@ def main(argv=None) -> int:
         rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
     for r in res['latency']:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
-    if 'latency_emulated' in res:
+    for r in res['latency_older_cap']:
+        rows.append((f'  older cap (1 period) @ {r["rate_hz"]:g} Hz', r['latency_ms']))
+    if 'latency_ms' in res.get('latency_emulated', {}):
         rows.append(('cmd->/tip_pose, emulated hardware 50 Hz',
                      res['latency_emulated']['latency_ms']))
     if 'act_ms' in res['policy']:
