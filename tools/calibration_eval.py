@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import replace
@@ -63,7 +64,44 @@ def _run(policy, spec, plans, true, ctrl) -> dict:
     succ = int(np.sum(r['success']))
     return {**out, 'success': succ, 'success_rate': succ / len(plans),
             'collisions': int(np.sum(r['collided'])),
-            'final_distance_median_mm': float(np.median(r['final_distance_mm']))}
+            'final_distance_median_mm': float(np.median(r['final_distance_mm'])),
+            'per_goal': _per_goal(len(plans), ok, r)}
+
+
+def _per_goal(n: int, ok: list, r: dict) -> list:
+    """One entry per goal (None: the controller found no plan), for the diagnosis of a miss.
+
+    Else the final distance, success and collision of its episode.
+    """
+    out: list = [None] * n
+    for j, i in enumerate(ok):
+        out[i] = {'final_distance_mm': round(float(r['final_distance_mm'][j]), 3),
+                  'success': bool(r['success'][j]), 'collided': bool(r['collided'][j])}
+    return out
+
+
+def _write(a, argv, ck, rows, t0, partial: bool) -> dict:
+    """Write the results so far (atomically); returns the summary.
+
+    Called after every controller of every arm: a run stopped midway keeps what it measured
+    (``partial`` says the run had not finished).
+    """
+    summary = {}
+    for label in ('nominal', 'fitted', 'exact'):
+        done = [r[label] for r in rows if label in r]
+        s = sum(d['success'] for d in done)
+        n = sum(d['goals'] for d in done)
+        summary[label] = {'success': s, 'episodes': n, 'success_rate': s / n if n else None}
+    res = {'command': 'python tools/calibration_eval.py ' + ' '.join(argv or sys.argv[1:]),
+           'partial': partial, 'task': a.task, 'checkpoint': str(ck), 'goals': a.goals,
+           'arm_seeds': a.arm_seeds, 'spread': WELL_OUTSIDE.__dict__, 'summary': summary,
+           'rows': rows, 'wall_s': round(time.time() - t0, 1)}
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + '.tmp')
+    tmp.write_text(json.dumps(res, indent=1))
+    tmp.replace(out)
+    return summary
 
 
 def main(argv=None) -> int:
@@ -85,6 +123,7 @@ def main(argv=None) -> int:
     def log(s):
         print(f'[{time.time() - t0:7.1f} s] {s}', file=sys.stderr, flush=True)
 
+    log(f'load average {os.getloadavg()}')
     log(f'{a.goals} held-out goals of {a.task}, checkpoint {ck}; planning on the nominal arm')
     nominal_plans = _plans(goals, spec, nominal, seed=0)
     rows = []
@@ -98,25 +137,16 @@ def main(argv=None) -> int:
         exact = replace(true, sensors=SensorNoise())
         row = {'arm_seed': k, 'true_arm': exact.to_dict(),
                'fit': {key: fit.summary()[key] for key in
-                       ('heldout_rmse_mm', 'noise_floor_mm', 'unidentifiable', 'seconds')}}
+                       ('heldout_rmse_mm', 'noise_floor_mm', 'unidentifiable', 'seconds')},
+               'fitted_arm': fit.arm.to_dict()}
+        rows.append(row)
         for label, ctrl, plans in (('nominal', nominal, nominal_plans),
                                    ('fitted', fit.arm, None), ('exact', exact, None)):
             plans = plans or _plans(goals, spec, ctrl, seed=0)
             row[label] = _run(policy, spec, plans, exact, ctrl)
             log(f'arm {k} controller {label}: {row[label]}')
-        rows.append(row)
-    summary = {}
-    for label in ('nominal', 'fitted', 'exact'):
-        s = sum(r[label]['success'] for r in rows)
-        n = sum(r[label]['goals'] for r in rows)
-        summary[label] = {'success': s, 'episodes': n, 'success_rate': s / n}
-    res = {'command': 'python tools/calibration_eval.py ' + ' '.join(argv or sys.argv[1:]),
-           'task': a.task, 'checkpoint': str(ck), 'goals': a.goals, 'arm_seeds': a.arm_seeds,
-           'spread': WELL_OUTSIDE.__dict__, 'summary': summary, 'rows': rows,
-           'wall_s': round(time.time() - t0, 1)}
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=1))
+            summary = _write(a, argv, ck, rows, t0, partial=True)
+    summary = _write(a, argv, ck, rows, t0, partial=False)
     print(json.dumps(summary))
     return 0
 
