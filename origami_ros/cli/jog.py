@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                     arm.set_setpoints(np.full(3 * arm.n, min(v, 90.0)))
             elif c == 'h':
                 st = arm.state
-                arm._write_mm(arm.homing.start(st.displacement_mm + arm.offset))
+                arm._write_mm(arm.homing.start(st.displacement_mm))
                 while not arm.homed and not arm.homing.failed:
                     arm.step()
                     time.sleep(0.02)

@@ -21,10 +21,15 @@ period:
 5. the safe state's progress (:class:`~origami_ros.hardware.faults.SafetySupervisor`).
 
 Commands (:meth:`command`, mm, the model's D) are written at once (one group sync write) when
-homed and no fault is latched; the arm file's ``tendon_offset_mm`` is added to what the motors
-pull. What the state reports as the tendon's position is the measured pull minus that offset,
-and as its command the servo's goal register read back, so ``policy_node``'s
-re-synchronisation rule checks its commands against what the motors really hold.
+homed and no fault is latched. Commands and the reported tendon positions are in the motors'
+frame, as ``sim_node``'s (docs/calibration.md): the motors pull what is commanded, the arm file's
+``tendon_offset_mm`` is where the model's ``D`` differs from that pull (``D = pull + offset``
+while the tendon is taut, as :mod:`origami_ros.hardware.emulators.world` and ``sim_node`` run an
+arm), which the estimator applies; a controller with an arm file sends ``D - offset``
+(:class:`origami_ros.calibration.control.ControllerArm`). The state reports as the tendon's
+position the measured pull and as its command the servo's goal register read back, so
+``policy_node``'s re-synchronisation rule checks its commands against what the motors really
+hold.
 """
 from __future__ import annotations
 
@@ -204,7 +209,7 @@ class HardwareArm:
         if not self.homed:
             return f'refused: homing ({self.homing.phase}) has not finished'
         d = np.clip(np.asarray(d_mm, float).reshape(3), 0.0, self.estimator.d_max)
-        pull = np.clip(d + self.offset, 0.0, self.estimator.d_max)
+        pull = d                    # the motors' frame (the estimator applies the offset)
         self.desired_pull = pull
         why = self._write_mm(pull)
         return f'not written: {why}' if why else ''
@@ -452,8 +457,8 @@ class HardwareArm:
         model_q = quaternion_xyzw(np.asarray(eq.tip_rotation, float))
         tip, q, src = self.tracker.tip(t, model_tip, model_q)
         self.state = ArmState(
-            t=t, displacement_mm=np.maximum(disp - self.offset, 0.0),
-            command_mm=np.maximum(goal - self.offset, 0.0), tension=ten,
+            t=t, displacement_mm=np.maximum(disp, 0.0),
+            command_mm=np.maximum(goal, 0.0), tension=ten,
             temperature_c=temps,
             setpoint_c=np.asarray([c.setpoint_c for c in st.channels]) if st is not None
             else np.zeros(3 * self.n),

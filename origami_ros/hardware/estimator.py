@@ -59,8 +59,12 @@ class StateEstimator:
         return np.clip(s, p.s_min, p.s_max)
 
     def model_displacement(self, measured_mm) -> np.ndarray:
-        """The model's D of measured tendon pulls (clipped to [0, d_max])."""
-        return np.clip(np.asarray(measured_mm, float).reshape(3), 0.0, self.d_max)
+        """The model's D of measured tendon pulls: ``pull + tendon_offset_mm`` while taut.
+
+        (A pull <= 0 is a slack tendon: D = 0, as the emulated arm; clipped to [0, d_max].)
+        """
+        m = np.asarray(measured_mm, float).reshape(3)
+        return np.where(m > 0.0, np.clip(m + self._offset, 0.0, self.d_max), 0.0)
 
     def update(self, measured_mm, temperature_c) -> Estimate:
         """Solve the model at the measured displacements and temperatures."""

@@ -272,7 +272,7 @@ class HardwareNode(OrigamiNode):
             response.success, response.message = False, 'cannot home: a fault is latched'
             return response
         with self._io:
-            self.arm._write_mm(self.arm.homing.start(s.displacement_mm + self.arm.offset))
+            self.arm._write_mm(self.arm.homing.start(s.displacement_mm))
         response.success, response.message = True, 'homing again'
         return response
 
