@@ -9,7 +9,7 @@ policy_node:
   arm_config:
     type: string
     default_value: ""
-    description: "Arm file (docs/calibration.md) the planner and the command guard use as their model (its kappa and force limit); empty: the nominal model. Start-up only."
+    description: "Arm file (docs/calibration.md) the controller uses as its model: the planner and the command guard plan and guard on its model, the observation's and the guard's stiffness is its curve at the measured /vsj_temperature, and tendon commands cross to the arm as D - tendon_offset_mm (reported commands back as + offset). Give the stiffness_scheduler the same file. Empty: the nominal model. Start-up only."
     read_only: true
   n_modules:
     type: int

@@ -8,6 +8,11 @@ stiffness_scheduler:
     read_only: true
     validation:
       bounds<>: [1, 20]
+  arm_config:
+    type: string
+    default_value: ""
+    description: "Arm file (docs/calibration.md): a target's heater setpoints are on its thermoplastic curve and stiffness_scale, and the joints are ready when its stiffness of the measured /vsj_temperature meets what those setpoints give (the target where a joint can reach it). Empty: the nominal curve and /vsj_stiffness. Start-up only."
+    read_only: true
   target_stiffness:
     type: double_array
     default_value: []

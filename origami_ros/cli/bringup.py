@@ -718,8 +718,10 @@ def build_parser() -> PointParser:
                          'emulators (emulated) run, required for --backend hardware; also the '
                          'controller\'s model unless --controller-arm-config')
     ap.add_argument('--controller-arm-config', default=None,
-                    help='arm file the policy node\'s planner and command guard use as their '
-                         'model (default: --arm-config)')
+                    help='arm file the controller uses as its model: the policy node\'s '
+                         'planner, guard, observation and tendon offsets, the stiffness '
+                         'scheduler\'s curve (and hardware_node\'s estimate with --backend '
+                         'emulated|hardware) (default: --arm-config)')
     ap.add_argument('--fault', default=None,
                     help='--backend emulated: inject this fault during the episode; '
                          '"--fault help" lists them')
@@ -754,8 +756,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.arm_config:
         extra['sim_node'] = {'arm_config': str(Path(args.arm_config).expanduser().resolve())}
     ctrl = args.controller_arm_config or args.arm_config
-    if ctrl:
-        extra['policy_node'] = {'arm_config': str(Path(ctrl).expanduser().resolve())}
+    if ctrl:     # the controller's arm file: the policy's model and the scheduler's curve
+        c = str(Path(ctrl).expanduser().resolve())
+        extra['policy_node'] = {'arm_config': c}
+        extra['stiffness_scheduler'] = {'arm_config': c}
+        if args.backend in ('emulated', 'hardware'):    # the host's estimate (the emulators
+            extra['hardware_node'] = {'arm_config': c}  # run --arm-config)
     if args.goals is not None:
         res = run_goals(args.goals, args.checkpoint, args.out, args.goal_timeout,
                         namespace=args.namespace, extra=extra, scene=args.scene)

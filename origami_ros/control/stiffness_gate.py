@@ -60,6 +60,11 @@ class StiffnessGate:
         startup_timeout: s after ``start`` during which a missing stiffness reading leaves the
             readiness undecided.
         start: the gate's start time, s.
+        arm: the controller's arm file (:class:`origami_ros.calibration.control.ControllerArm`)
+            or None (the nominal curve). With one, a target's setpoints are on the file's
+            curve and scales, and the readiness compares the stiffness fed in (the file's
+            belief of the measured temperatures, :meth:`set_temperatures`) with what the
+            file says those setpoints give (:meth:`ControllerArm.reachable`).
     """
 
     n_vsj: int
@@ -71,6 +76,7 @@ class StiffnessGate:
     input_timeout: float = 1.0
     startup_timeout: float = 10.0
     start: float = 0.0
+    arm: Any = None
     target: np.ndarray | None = None
     setpoints: np.ndarray | None = None
     applied: bool = False
@@ -94,10 +100,18 @@ class StiffnessGate:
         """Measured stiffness (3N,) at ``t`` s."""
         self._stiff, self._stiff_t = np.asarray(s, float).reshape(self.n_vsj), t
 
+    def set_temperatures(self, temperature_c: np.ndarray, t: float) -> None:
+        """Measured temperatures (3N,) at ``t`` s: the arm file's stiffness of them."""
+        self.set_stiffness(self.arm.stiffness(np.asarray(temperature_c, float)), t)
+
+    def _goal(self, target: np.ndarray) -> np.ndarray:
+        """What the joints should read for ``target`` (the file's reachable stiffness)."""
+        return target if self.arm is None else self.arm.reachable(target)
+
     def meets(self, target: np.ndarray, now: float) -> bool:
         """Whether a fresh stiffness reading is within tolerance of ``target``."""
         return self._stiff is not None and now - self._stiff_t <= self.input_timeout and \
-            bool(np.all(np.abs(self._stiff - target) <= self.tolerance))
+            bool(np.all(np.abs(self._stiff - self._goal(target)) <= self.tolerance))
 
     def set_target(self, target: np.ndarray, now: float) -> bool:
         """A new target (3N,); returns False when it equals the current one (within 1e-9).
@@ -109,8 +123,8 @@ class StiffnessGate:
         if self.target is not None and np.allclose(target, self.target, rtol=0, atol=1e-9):
             return False
         pr = self.thermal_params
-        self.setpoints = np.clip(temperature_for_stiffness(target, pr), pr.setpoint_min,
-                                 pr.setpoint_max)
+        self.setpoints = self.arm.setpoints(target) if self.arm is not None else np.clip(
+            temperature_for_stiffness(target, pr), pr.setpoint_min, pr.setpoint_max)
         self.target = target.copy()
         self.applied = False
         self.pending = True
@@ -173,7 +187,7 @@ class StiffnessGate:
             return None if early else False
         if self.pending:
             return None if undecided and self.meets(self.target, now) else False
-        if np.all(np.abs(self._stiff - self.target) <= self.tolerance):
+        if np.all(np.abs(self._stiff - self._goal(self.target)) <= self.tolerance):
             if self._within_since is None:
                 self._within_since = now
             if now - self._within_since >= self.settle_time:

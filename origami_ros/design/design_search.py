@@ -11,7 +11,7 @@ import cma
 import numpy as np
 
 from .scenarios import scenario_scores
-from .search import GoalSearch
+from .search import GoalSearch, design_bounds
 from .settings import SETTINGS, PlannerSettings
 from .tendon_paths import simulate_paths, waypoint_path
 
@@ -42,7 +42,8 @@ def design_search(search: GoalSearch, seed: int, scenarios: int, budget_s: float
         return False
     end = min(deadline, time.perf_counter() + budget_s)
     p = model.params
-    mid, half = 0.5 * (p.s_min + p.s_max), 0.5 * (p.s_max - p.s_min)
+    lo, hi = design_bounds(model)        # an arm file's joints: what they can reach
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     x0 = (S0 - mid) / half
     es = cma.CMAEvolutionStrategy(np.zeros(model.n_stiffness), st.design_search_sigma,
                                   {'popsize': st.design_search_pop, 'seed': seed + 1,
@@ -50,7 +51,7 @@ def design_search(search: GoalSearch, seed: int, scenarios: int, budget_s: float
     best = None                                    # (score, S, D)
     while time.perf_counter() < end and not es.stop():
         X = np.asarray(es.ask())
-        S = np.clip(mid + half * np.clip(x0 + X, -1.0, 1.0), p.s_min, p.s_max)
+        S = np.clip(mid + half * np.clip(x0 + X, -1.0, 1.0), lo, hi)
         ws = GoalSearch(goal, spec, model, end, search.min_clearance_mm)
         ws.need = len(S)                           # polish every candidate
         S_r, D_r, dist = ws.refine(S, np.repeat(D0[None], len(S), axis=0), 'design-search',

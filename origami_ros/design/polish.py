@@ -36,8 +36,10 @@ def force_margin(model: ForwardModel, S: np.ndarray, path: np.ndarray) -> float:
 def weak_model(model: ForwardModel, margin: float) -> ForwardModel:
     """``model`` with the force limit lowered to ``(1 - margin)`` of its own."""
     p = model.params
-    return ForwardModel(n_modules=model.n,
+    weak = ForwardModel(n_modules=model.n,
                         params=replace(p, force_limit=p.force_limit * (1.0 - margin)))
+    weak.design_range = getattr(model, 'design_range', None)    # (an arm file's joints)
+    return weak
 
 
 def polish(goal, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best,

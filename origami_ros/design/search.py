@@ -26,6 +26,20 @@ D_SCALE = 60.0     # mm per unit of the scaled displacement coordinate (S is use
 TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm success radius)
 
 
+def design_bounds(model: ForwardModel) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint design range (3N lows, 3N highs) the planner searches.
+
+    The model's ``design_range`` when it has one (the controller model of an arm file: what its
+    joints can reach, :func:`origami_ros.calibration.control.controller_model`), else the model's
+    ``[s_min, s_max]`` for every joint.
+    """
+    p = model.params
+    rng = getattr(model, 'design_range', None)
+    if rng is None:
+        return np.full(model.n_stiffness, p.s_min), np.full(model.n_stiffness, p.s_max)
+    return np.asarray(rng[0], float), np.asarray(rng[1], float)
+
+
 class GoalSearch:
     """State shared by the stages of one planning call (and the library's seed searches).
 
@@ -45,8 +59,9 @@ class GoalSearch:
         self.model = model
         self.deadline = deadline
         p = model.params
-        self.lo = np.concatenate([np.full(model.n_stiffness, p.s_min), np.zeros(3)])
-        self.hi = np.concatenate([np.full(model.n_stiffness, p.s_max), np.full(3, p.d_max)])
+        s_lo, s_hi = design_bounds(model)
+        self.lo = np.concatenate([s_lo, np.zeros(3)])
+        self.hi = np.concatenate([s_hi, np.full(3, p.d_max)])
         self.best = None           # (dist, S, path, tip, clearance, method) of the best feasible
         self.closest = None        # (dist, tip, S, path, clearance) closest collision-free tip
         self.n_sims = 0

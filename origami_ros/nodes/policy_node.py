@@ -49,7 +49,9 @@ Subscriptions (reliable, volatile, depth 10 unless noted; relative names):
 ``/joint_states``            sensor_msgs/JointState      ``vsj_<module>_<face>`` fold angles (rad),
                                                          ``tendon_<k>_command`` the command the arm
                                                          applies (m); names matched, order free
-``/vsj_stiffness``           std_msgs/Float64MultiArray  3N stiffnesses (model units)
+``/vsj_stiffness``           std_msgs/Float64MultiArray  3N stiffnesses (model units); with
+                                                         ``arm_config`` ``/vsj_temperature`` (°C)
+                                                         through the file's curve instead
 ``/tip_pose``                geometry_msgs/PoseStamped   tip position (m)
 ``/collision``               std_msgs/Bool               ends the episode (stop_on_collision)
 ``/stiffness_ready``         std_msgs/Bool               reliable, **transient-local**: no episode
@@ -198,6 +200,7 @@ class PolicyNode(OrigamiNode):
         self.policy = policy
         self.design = design
         self.base_task, self.scene = self.task, None
+        self._ctrl_arm = self._load_arm()   # arm_config: the controller's arm file, or None
         self._follow = None             # (tendon path, step) while the plan is followed
         if p.scene_file:
             try:
@@ -236,7 +239,8 @@ class PolicyNode(OrigamiNode):
         self.pub_done = self.create_publisher(Bool, 'episode_done', QOS_LATCHED)
         self.pub_status = self.create_publisher(String, '~/status', QOS_LATCHED)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, q)
-        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
+        self.create_subscription(Float64MultiArray, 'vsj_stiffness' if self._ctrl_arm is None
+                                 else 'vsj_temperature', self._on_stiffness, q)
         self.create_subscription(PoseStamped, 'tip_pose', self._on_tip, q)
         self.create_subscription(Bool, 'collision', self._on_collision, q)
         self.create_subscription(Bool, 'stiffness_ready', self._on_ready, QOS_LATCHED)
@@ -548,18 +552,23 @@ class PolicyNode(OrigamiNode):
                                 f'{self.resolve_topic_name("joint_states")} rejected: {e}')
             return
         t = time.monotonic()
+        if self._ctrl_arm is not None:               # the motors' frame -> the model's
+            applied = self._ctrl_arm.from_arm_mm(applied / MM) * MM
         self.ctl.set_applied(applied / MM, t)        # the command that produced this state
         if self.any_goal:
             self.flow.set_applied(applied / MM, t)   # its release's unapplied_timeout
         self.ctl.set_joint_states(gamma, t)
 
     def _on_stiffness(self, msg: Float64MultiArray):
-        arr, why, kind = validate_array(msg, 3 * self.n, 0.0, None,
-                                        name=self.resolve_topic_name('vsj_stiffness'))
+        """``/vsj_stiffness``, or with ``arm_config`` the file's stiffness of /vsj_temperature."""
+        arm = self._ctrl_arm
+        topic = 'vsj_stiffness' if arm is None else 'vsj_temperature'
+        arr, why, kind = validate_array(msg, 3 * self.n, 0.0 if arm is None else None, None,
+                                        name=self.resolve_topic_name(topic))
         if arr is None:
-            self.warn_throttled(f'vsj_stiffness/{kind}', f'{why}; ignored')
+            self.warn_throttled(f'{topic}/{kind}', f'{why}; ignored')
             return
-        self.ctl.set_stiffness(arr, time.monotonic())
+        self.ctl.set_stiffness(arr if arm is None else arm.stiffness(arr), time.monotonic())
 
     def _frame_ok(self, msg: PoseStamped, topic: str) -> bool:
         f = msg.header.frame_id
@@ -648,20 +657,19 @@ class PolicyNode(OrigamiNode):
         return response
 
     # the step ---------------------------------------------------------------------------
-    def _arm_model(self):
-        """The controller's model from ``arm_config`` (its kappa, force limit), or None."""
+    def _load_arm(self):
+        """The controller's arm file (``arm_config``, calibration.control.ControllerArm)."""
         if not self.params.arm_config:
             return None
-        from origami_ros.calibration.arm_file import load_arm  # noqa: PLC0415
-        from origami_ros.calibration.control import controller_model  # noqa: PLC0415
+        from origami_ros.calibration.control import ControllerArm  # noqa: PLC0415
         try:
-            arm = load_arm(self.params.arm_config)
+            return ControllerArm.load(self.params.arm_config, self.n)
         except (OSError, ValueError) as e:
             raise StartupError(f'policy_node: {e}') from None
-        if arm.n_modules != self.n:
-            raise StartupError(f'policy_node: arm file {arm.name!r} has {arm.n_modules} '
-                               f'modules, the node {self.n}')
-        return controller_model(arm)
+
+    def _arm_model(self):
+        """The controller's model from ``arm_config``, or None (the nominal one)."""
+        return None if self._ctrl_arm is None else self._ctrl_arm.model()
 
     def _start_guard(self) -> None:
         """Build the command guard (parameter ``command_guard``) in a thread, after start-up.
@@ -746,8 +754,9 @@ class PolicyNode(OrigamiNode):
         received (DDS delivers nothing a publisher sent before it matched a subscriber).
         """
         c = np.clip(np.asarray(cmd_mm, float), 0.0, self._d_max_mm())
+        wire = c if self._ctrl_arm is None else self._ctrl_arm.to_arm_mm(c)   # motors' frame
         m = Float64MultiArray()
-        m.data = [float(v) * MM for v in c]
+        m.data = [float(v) * MM for v in wire]
         self.pub_cmd.publish(m)
         self._last_sent_mm = c.copy()
         self.commands_sent += 1

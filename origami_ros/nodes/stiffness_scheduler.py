@@ -29,10 +29,14 @@ Topics (relative names; absolute in the default namespace):
 ``/target_stiffness``      sub Float64MultiArray       1 (all VSJs) or 3N target stiffnesses in
                                                        [0.4, 2.5]; invalid: rejected with warning
 ``/joint_states``          sub sensor_msgs/JointState  ``tendon_1..3`` position (m), effort
-``/vsj_stiffness``         sub Float64MultiArray       3N current stiffness
+``/vsj_stiffness``         sub Float64MultiArray       3N current stiffness (without arm_config)
+``/vsj_temperature``       sub Float64MultiArray       3N temperatures, °C (with arm_config)
 ``/vsj_heater_setpoints``  pub Float64MultiArray       3N setpoints, °C
 ``/stiffness_ready``       pub std_msgs/Bool           latched (transient-local, depth 1)
 =========================  =========================  ===========================================
+
+With ``arm_config`` (an arm file, docs/calibration.md) the setpoints and the readiness are the
+file's (:class:`origami_ros.calibration.control.ControllerArm` in the gate).
 """
 from __future__ import annotations
 
@@ -71,7 +75,15 @@ class StiffnessScheduler(OrigamiNode):
         p = self.params
         self.n = p.n_modules
         self.nv = 3 * self.n
-        self.gate = StiffnessGate(self.nv, _TH, start=time.monotonic(), **self._gate_params())
+        arm = None
+        if p.arm_config:
+            from origami_ros.calibration.control import ControllerArm  # noqa: PLC0415
+            try:
+                arm = ControllerArm.load(p.arm_config, self.n)
+            except (OSError, ValueError) as e:
+                raise StartupError(f'stiffness_scheduler: {e}') from None
+        self.gate = StiffnessGate(self.nv, _TH, start=time.monotonic(), arm=arm,
+                                  **self._gate_params())
         self._last_pub = -math.inf
         self._announced: bool | None = None
 
@@ -80,7 +92,10 @@ class StiffnessScheduler(OrigamiNode):
         self.pub_ready = self.create_publisher(Bool, 'stiffness_ready', QOS_LATCHED)
         self.create_subscription(Float64MultiArray, 'target_stiffness', self._on_target_msg, q)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, q)
-        self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
+        if arm is None:
+            self.create_subscription(Float64MultiArray, 'vsj_stiffness', self._on_stiffness, q)
+        else:
+            self.create_subscription(Float64MultiArray, 'vsj_temperature', self._on_stiffness, q)
 
         initial, source = self._initial_target()
         if initial is not None:
@@ -203,12 +218,14 @@ class StiffnessScheduler(OrigamiNode):
             self._tick()
 
     def _on_stiffness(self, msg: Float64MultiArray):
-        arr, why, kind = validate_array(msg, self.nv,
-                                        name=self.resolve_topic_name('vsj_stiffness'))
+        topic = 'vsj_stiffness' if self.gate.arm is None else 'vsj_temperature'
+        arr, why, kind = validate_array(msg, self.nv, name=self.resolve_topic_name(topic))
         if arr is None:
-            self.warn_throttled(f'vsj_stiffness/{kind}', f'{why}; ignored')
-            return
-        self.gate.set_stiffness(arr, time.monotonic())
+            self.warn_throttled(f'{topic}/{kind}', f'{why}; ignored')
+        elif self.gate.arm is None:
+            self.gate.set_stiffness(arr, time.monotonic())
+        else:
+            self.gate.set_temperatures(arr, time.monotonic())
 
     # the decision -----------------------------------------------------------------------
     def _tick(self):
