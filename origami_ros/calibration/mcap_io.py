@@ -12,7 +12,13 @@ episode recorder. The fit needs these topics (relative names, any namespace):
   achieved displacement, effort = tension; ``tendon_k_command`` position = applied command);
 * ``vsj_temperature`` and ``vsj_heater_setpoints`` (std_msgs/msg/Float64MultiArray, °C).
 
-Every time is the recorder's log time (one clock), multiplied by ``time_scale``.
+Every time is the publication time (one clock; :func:`_read_mcap`), multiplied by ``time_scale``.
+
+A recording of the hardware backend (``hardware_node``, real or emulated devices) also has
+``tip_source``: while the tracker was stale the node published its model's estimate as the tip,
+which is the host's arm file and not a measurement; when any tip came from the ``tracker``, the
+tips whose nearest ``tip_source`` is not ``tracker`` are left out (``meta['model_tips']`` counts
+them). A simulator's tips (``model`` throughout) are its measurements and are all kept.
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ __all__ = ['read_recording_dir', 'REQUIRED_TOPICS', 'RecordingError']
 
 REQUIRED_TOPICS = ('calibration_step', 'tip_pose', 'joint_states', 'vsj_temperature',
                    'vsj_heater_setpoints')
+OPTIONAL = ('tip_source',)
 TEMP_PERIOD_S = 0.5   # at most one temperature sample per this much arm time
 
 
@@ -39,17 +46,32 @@ def _base(topic: str) -> str:
 
 
 def _read_mcap(path: Path) -> dict[str, list]:
-    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+    """``{topic base name: [(time s, message), ...]}`` of the topics the fit reads.
 
+    The time is the message's publication time (the MCAP ``publish_time`` the recorder takes
+    from the publisher's source timestamp), its log time where that is 0: on a loaded machine
+    the recorder may take seconds to log a fast topic's backlog (an arm node that publishes from
+    its own device thread), while the runner's ``calibration_step`` comes at once, so log times
+    would shift the states against the windows.
+    """
+    from mcap.reader import make_reader  # noqa: PLC0415
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    store = get_typestore(Stores.LATEST)
     msgs: dict[str, list] = {}
     try:
-        with AnyReader([path]) as r:
-            conns = [c for c in r.connections if _base(c.topic) in REQUIRED_TOPICS]
-            for c, t, raw in r.messages(connections=conns):
-                msgs.setdefault(_base(c.topic), []).append((t * 1e-9, r.deserialize(raw,
-                                                                                    c.msgtype)))
-    except Exception as e:  # rosbags raises several kinds for a broken file
+        with open(path, 'rb') as f:
+            for schema, channel, m in make_reader(f).iter_messages():
+                base = _base(channel.topic)
+                if base not in REQUIRED_TOPICS + OPTIONAL or schema is None:
+                    continue
+                t = (m.publish_time or m.log_time) * 1e-9
+                msgs.setdefault(base, []).append((t, store.deserialize_cdr(m.data,
+                                                                           schema.name)))
+    except Exception as e:  # the readers raise several kinds for a broken file
         raise RecordingError(f'{path}: not a readable MCAP recording ({e})') from e
+    for v in msgs.values():
+        v.sort(key=lambda x: x[0])
     return msgs
 
 
@@ -81,6 +103,18 @@ def read_recording_file(path: Path, n_modules: int, ambient: float, time_scale: 
     tip_t = np.array([t * k for t, _ in msgs['tip_pose']])
     tip = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                     for _, m in msgs['tip_pose']]) * 1e3
+    model_tips = 0
+    src = msgs.get('tip_source') or []
+    if any(m.data == 'tracker' for _, m in src):     # measured tips only (module docstring)
+        st = np.array([t * k for t, _ in src])
+        tracked = np.array([m.data == 'tracker' for _, m in src])
+        j = np.clip(np.searchsorted(st, tip_t), 1, len(st) - 1) if len(st) > 1 else \
+            np.zeros(len(tip_t), int)
+        if len(st) > 1:
+            j = np.where(np.abs(st[j - 1] - tip_t) <= np.abs(st[j] - tip_t), j - 1, j)
+        keep_tip = tracked[j]
+        model_tips = int((~keep_tip).sum())
+        tip_t, tip = tip_t[keep_tip], tip[keep_tip]
     js_t, js_d, js_f, js_c = [], [], [], []
     for t, m in msgs['joint_states']:
         names = list(m.name)
@@ -157,7 +191,8 @@ def read_recording_file(path: Path, n_modules: int, ambient: float, time_scale: 
                      command=np.array(W['command']), tip=np.array(W['tip']),
                      tension=np.array(W['tension']), displacement=np.array(W['displacement']),
                      n=np.array(W['n']), scatter=scatter, has_tension=has_tension,
-                     meta={**(meta or {}), 'skipped_windows': skipped})
+                     meta={**(meta or {}), 'skipped_windows': skipped,
+                           'model_tips': model_tips})
 
 
 def read_recording_dir(path: str | Path, n_modules: int, ambient: float) -> list[Recording]:

@@ -1,14 +1,17 @@
 """``origami-calibrate``: fit one arm's file to recordings of it (docs/calibration.md).
 
     origami-calibrate plan   --arm-config FILE --out PLAN.yaml
-    origami-calibrate record --plan PLAN.yaml --arm-config FILE --out DIR [--backend sim]
+    origami-calibrate record --plan PLAN.yaml --arm-config FILE --out DIR
+                             [--backend sim|emulated|hardware [--port P --heater-port H]]
     origami-calibrate fit    DIR [--arm-config START] --out FITTED.yaml [--json]
 
 ``plan`` writes an excitation plan (:mod:`origami_ros.calibration.plan`) and the proof that it
 identifies the arm file (the singular values of the fit's Jacobian on the plan, with and without
-tensions). ``record`` runs a plan through the ROS graph (``sim_node`` running the arm file, the
-``episode_recorder`` recording its topics plus ``calibration_step`` and ``/diagnostics``, and a
-plan runner publishing the heater setpoints and tendon commands) into one MCAP file.
+tensions). ``record`` runs a plan through the ROS graph (the backend's arm node: ``sim_node``
+running the arm file, ``hardware_node`` on the device emulators running it, or on the real
+devices at ``--port`` / ``--heater-port`` with the arm file given; the ``episode_recorder``
+recording its topics plus ``calibration_step`` and ``/diagnostics``, and a plan runner
+publishing the heater setpoints and tendon commands) into one MCAP file.
 ``fit`` fits the recordings (:mod:`origami_ros.calibration.fit`), prints the report (``--json``:
 one line), writes the fitted arm file and the residual plots.
 
@@ -71,15 +74,17 @@ def cmd_record(a) -> int:
     """``record``: run the plan through the ROS graph."""
     from origami_ros.calibration.plan import load_plan  # noqa: PLC0415
 
-    if a.backend != 'sim':
-        try:
-            import origami_ros.hardware  # noqa: F401, PLC0415
-        except ImportError:
-            return _err(f'--backend {a.backend}: the hardware backend (origami_ros.hardware) is '
-                        f'not in this installation; only --backend sim can record here')
-        return _err(f'--backend {a.backend}: the plan runner does not drive the hardware '
-                    f'backend (origami_ros.cli.backends, hardware_node) yet; only --backend sim '
-                    f'records here (docs/calibration.md, "Not done")')
+    if a.backend == 'hardware':      # nothing touches hardware without explicit ports and file
+        missing = [f for f, v in (('--port', a.port), ('--heater-port', a.heater_port),
+                                  ('--arm-config', a.arm_config)) if not v]
+        if missing:
+            return _err(f'--backend hardware needs {", ".join(missing)}: nothing touches '
+                        f'hardware without explicit ports and an arm file (the arm file is the '
+                        f'host\'s estimate while recording; the fit does not use it)')
+        if a.time_scale != 1.0:
+            return _err('--time-scale applies to --backend sim and emulated only')
+    elif a.port or a.heater_port:
+        return _err(f'--port / --heater-port are for --backend hardware, not {a.backend}')
     try:
         plan = load_plan(a.plan)
         arm = load_arm(a.arm_config)
@@ -93,7 +98,9 @@ def cmd_record(a) -> int:
     from origami_ros.cli.calibrate_record import record_plan  # noqa: PLC0415
 
     res = record_plan(plan, arm, a.out, time_scale=a.time_scale, timeout=a.timeout,
-                      namespace=a.namespace, seed=a.seed)
+                      namespace=a.namespace, seed=a.seed, backend=a.backend,
+                      servo_port=a.port, heater_port=a.heater_port,
+                      arm_path=a.arm_config or None)
     print(json.dumps(res))
     return int(res.get('exit_code', 1))
 
@@ -191,12 +198,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--tension-noise', type=float, default=0.02, help='assumed, relative')
     r = sub.add_parser('record', help='run a plan through the ROS graph and record it')
     r.add_argument('--plan', required=True)
-    r.add_argument('--arm-config', default='', help='the arm the sim backend runs')
+    r.add_argument('--arm-config', default='',
+                   help='the arm the sim backend (or the device emulators) runs; hardware: the '
+                        'host\'s arm file (required)')
     r.add_argument('--out', required=True)
-    r.add_argument('--backend', choices=BACKENDS, default='sim')
+    r.add_argument('--backend', choices=BACKENDS, default='sim',
+                   help='sim (sim_node), emulated (hardware_node on the device emulators, as '
+                        'origami-bringup --backend emulated) or hardware (needs --port, '
+                        '--heater-port, --arm-config)')
+    r.add_argument('--port', default=None, help='--backend hardware: the Dynamixel bus')
+    r.add_argument('--heater-port', default=None, help='--backend hardware: the heater board')
     r.add_argument('--time-scale', type=float, default=1.0,
-                   help='sim only: heating runs this many times faster (tau / k, waits / k); '
-                        'the recording says so and the fit rescales its times')
+                   help='sim and emulated: heating runs this many times faster (tau / k, '
+                        'waits / k); the recording says so and the fit rescales its times')
     r.add_argument('--episodes', type=int, default=0,
                    help='record only the first N fitting episodes and one held-out (tests)')
     r.add_argument('--timeout', type=float, default=3600.0)

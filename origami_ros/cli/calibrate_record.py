@@ -1,19 +1,31 @@
 """``origami-calibrate record``: an excitation plan through the ROS graph, into one MCAP file.
 
-``sim_node`` runs the arm file (its physics and its sensors), ``episode_recorder`` records its
-topics plus ``calibration_step`` and ``diagnostics`` (when something publishes it), and a small
-runner node publishes what the plan says: ``vsj_heater_setpoints`` (re-sent every second, as a
-heater controller would), ``tendon_command`` (m) and ``calibration_step``
+The arm node is the backend's (:func:`origami_ros.cli.backends.prepare`, as ``origami-bringup
+--backend``): ``sim`` ``sim_node`` running the arm file (its physics and its sensors);
+``emulated`` ``hardware_node`` on the ``device_emulators`` process (which runs the arm file; the
+hardware node estimates with the same file); ``hardware`` ``hardware_node`` on the ports given,
+with the arm file given (both required: nothing is opened otherwise). ``episode_recorder``
+records its topics plus ``calibration_step``, ``diagnostics`` and the arm contract's topics, and
+a small runner node publishes what the plan says: ``vsj_heater_setpoints`` (re-sent every
+second, as a heater controller would), ``tendon_command`` (m, the motors' frame: the plan's
+commands as they are, so that the fit finds the arm's offsets) and ``calibration_step``
 (std_msgs/Int32MultiArray ``[episode, step, heldout, open]``, opening and closing each
-measurement window). The nodes run in one process on one executor, like ``origami-bringup``.
+measurement window). A command's dwell starts once the arm reports applying it
+(``tendon_k_command`` of ``/joint_states`` within ``ACK_TOL_MM``; a real or emulated arm answers
+later than the simulator, by a second and more on a loaded machine), or after ``ACK_TIMEOUT_S``
+(counted as ``unacknowledged`` in the result and ``recording.yaml``). The nodes run in one
+process on one executor, like ``origami-bringup``; the hardware node's devices run in its own
+thread, and nothing is commanded before its tendons are homed.
 
-``time_scale`` k > 1 (simulation only): the simulated arm's ``tau`` is divided by k (its arm
-file is copied to ``sim_arm.yaml`` with that change) and so is every heating wait; the commands'
-dwells are unchanged. ``recording.yaml`` says so, and the fit multiplies the recorded times by k,
-so the fitted ``tau`` is the arm's (an exact change of time variable for a first-order lag).
+``time_scale`` k > 1 (``sim`` and ``emulated``): the simulated arm's ``tau`` (the emulated
+heaters' time constant) is divided by k (the arm file is copied to ``sim_arm.yaml`` with that
+change) and so is every heating wait; the commands' dwells are unchanged. ``recording.yaml``
+says so, and the fit multiplies the recorded times by k, so the fitted ``tau`` is the arm's (an
+exact change of time variable for a first-order lag).
 """
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import replace
@@ -27,23 +39,50 @@ from origami_ros.calibration.plan import Plan
 MM = 1e-3
 EXTRA_TOPICS = ['calibration_step', 'diagnostics']
 EXTRA_TYPES = ['calibration_step=std_msgs/msg/Int32MultiArray']
+ACK_TOL_MM = 0.05     # an encoder count is ~0.015 mm (config/hardware.yaml)
+ACK_TIMEOUT_S = 5.0
+DRAIN_TIMEOUT_S = 60.0
 
 
 def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1.0,
                 timeout: float = 3600.0, namespace: str = '', seed: int = 0, rate_hz: float = 20.0,
-                log=None) -> dict:
-    """Run ``plan`` on the simulated ``arm`` and record it (module docstring).
+                log=None, backend: str = 'sim', servo_port: str | None = None,
+                heater_port: str | None = None, arm_path: str | None = None,
+                home_timeout: float = 120.0) -> dict:
+    """Run ``plan`` on ``arm`` through ``backend`` and record it (module docstring).
+
+    Args:
+        plan: the excitation plan.
+        arm: the arm file (the simulated / emulated arm; hardware: the host's estimate).
+        out: the recording directory (created).
+        time_scale: heating runs this many times faster (sim, emulated; module docstring).
+        timeout: s for the whole run.
+        namespace: the nodes' namespace ('' or ``/arm1``).
+        seed: the simulated sensors' noise seed.
+        rate_hz: the arm node's rate.
+        log: progress lines (default: stderr).
+        servo_port: ``hardware``: the Dynamixel bus.
+        heater_port: ``hardware``: the heater board.
+        arm_path: ``hardware``: the arm file's path (the hardware node reads it).
+        backend: ``sim``, ``emulated`` or ``hardware`` (``servo_port``, ``heater_port`` and
+            ``arm_path``, the arm file ``arm`` was read from, required; ``time_scale`` 1).
+        home_timeout: s for the hardware node's homing (``emulated``, ``hardware``).
 
     Returns:
-        ``{'exit_code', 'recording', 'files', 'windows', 'wall_s', ...}`` (0: recorded).
+        ``{'exit_code', 'recording', 'files', 'windows', 'wall_s', ...}`` (0: recorded; 2 bad
+        input or an arm node that refused to start; 3 a timeout).
     """
     import rclpy  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: PLC0415
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+    from sensor_msgs.msg import JointState  # noqa: PLC0415
     from std_msgs.msg import Float64MultiArray, Int32MultiArray  # noqa: PLC0415
     from std_srvs.srv import Trigger  # noqa: PLC0415
 
-    from origami_ros.cli.bringup import node_parameters  # noqa: PLC0415
+    from origami_ros.cli import backends  # noqa: PLC0415
+    from origami_ros.cli.bringup import bringup_settings, node_parameters  # noqa: PLC0415
+    from origami_ros.control.joint_state import parse_applied_command  # noqa: PLC0415
     from origami_ros.model.warmup import warm  # noqa: PLC0415
     from origami_ros.nodes import node_class  # noqa: PLC0415
     from origami_ros.nodes.common import QOS_DEFAULT, StartupError, param_overrides  # noqa: PLC0415
@@ -51,6 +90,9 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
     log = log or (lambda s: print(f'[calibrate] {s}', file=sys.stderr, flush=True))
     if not time_scale >= 1.0:
         return {'exit_code': 2, 'error': f'--time-scale must be >= 1, got {time_scale}'}
+    if backend == 'hardware' and time_scale != 1.0:
+        return {'exit_code': 2, 'error': '--time-scale applies to sim and emulated only (a real '
+                                         'arm heats in its own time)'}
     out = Path(out).expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
@@ -64,6 +106,18 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
     params['sim_node'].update(n_modules=n, arm_config=str(out / 'sim_arm.yaml'),
                               noise_seed=int(seed), task='', marker_rate_hz=0.0,
                               rate_hz=float(rate_hz))
+    settings = dict(bringup_settings())
+    # the emulated heaters' time constant: the arm's (divided by the time scale)
+    settings['emulated'] = {**(settings.get('emulated') or {}),
+                            'tau': float(th.tau / time_scale)}
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    setup = backends.prepare(backend, params, str(out), ns, settings,
+                             arm_config=str(out / 'sim_arm.yaml') if backend != 'hardware'
+                             else arm_path, servo_port=servo_port,
+                             heater_port=heater_port, log=log)
+    if setup.error:
+        return {'exit_code': 2, 'error': setup.error, 'backend': backend}
+    arm_name = setup.arm_name
     rec_p = params['episode_recorder']
     topics = list(rec_p.get('topics') or []) or None
     if topics is None:
@@ -71,18 +125,22 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
         topics = list(load_schema('episode_recorder').defs['topics'].default)
     rec_p.update(output_dir=str(out), auto_start=True, n_modules=n, task='', scene=False,
                  file_prefix='calibration', episode_done_topic='',
-                 topics=topics + [t for t in EXTRA_TOPICS if t not in topics],
+                 topics=backends.recorder_topics(
+                     topics + [t for t in EXTRA_TOPICS if t not in topics]),
                  topic_types=EXTRA_TYPES)
-    warm(n, log=log)
-    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
-    rclpy.init(args=['origami-calibrate'], signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        warm(n, log=log)
+        rclpy.init(args=['origami-calibrate'], signal_handler_options=SignalHandlerOptions.NO)
+    except BaseException:
+        setup.close()
+        raise
     nodes = []
-    result: dict = {'plan': plan.name, 'arm': arm.name, 'backend': 'sim',
+    result: dict = {'plan': plan.name, 'arm': arm.name, 'backend': backend,
                     'time_scale': time_scale}
     try:
         try:
-            sim = node_class('sim_node')(namespace=ns or None,
-                                         parameter_overrides=param_overrides(params['sim_node']))
+            sim = node_class(arm_name)(namespace=ns or None,
+                                       parameter_overrides=param_overrides(params[arm_name]))
             nodes.append(sim)
             rec = node_class('episode_recorder')(
                 namespace=ns or None, parameter_overrides=param_overrides(rec_p))
@@ -95,6 +153,16 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
         pub_cmd = runner.create_publisher(Float64MultiArray, 'tendon_command', QOS_DEFAULT)
         pub_sp = runner.create_publisher(Float64MultiArray, 'vsj_heater_setpoints', QOS_DEFAULT)
         pub_step = runner.create_publisher(Int32MultiArray, 'calibration_step', QOS_DEFAULT)
+        applied: dict = {'mm': None}
+
+        def on_js(msg) -> None:
+            try:
+                applied['mm'] = parse_applied_command(msg.name, msg.position) / MM
+            except ValueError:
+                pass
+        # depth 1: the latest state, not a backlog (the executor serves many subscriptions)
+        runner.create_subscription(JointState, 'joint_states', on_js,
+                                   QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         ex = SingleThreadedExecutor()
         for nd in nodes:
             ex.add_node(nd)
@@ -111,6 +179,18 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
                     state['last_sp'] = time.monotonic()
                 ex.spin_once(timeout_sec=min(0.01, max(end - time.monotonic(), 0.0)))
 
+        def wait_applied(D) -> bool:
+            """Spin until the arm reports applying ``D`` (mm), at most ACK_TIMEOUT_S."""
+            end = time.monotonic() + ACK_TIMEOUT_S
+            applied['mm'] = None
+            while time.monotonic() < end:
+                a = applied['mm']
+                if a is not None and max(abs(float(x) - float(y)) for x, y in zip(a, D)) \
+                        <= ACK_TOL_MM:
+                    return True
+                spin_for(0.005)
+            return False
+
         def wait_subscribed() -> bool:
             end = time.monotonic() + 30.0
             while time.monotonic() < end:
@@ -125,10 +205,22 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
         if not wait_subscribed():
             result.update(exit_code=3, error='the recorder did not subscribe within 30 s')
             return result
+        if arm_name == 'hardware_node':      # nothing is commanded before the tendons are homed
+            end = time.monotonic() + home_timeout
+            while not (sim.arm.homed and sim.published > 0):
+                if sim.arm.homing.failed or sim.arm.supervisor.faulted or \
+                        time.monotonic() > end:
+                    why = (sim.arm.homing.error if sim.arm.homing.failed else
+                           sim.arm.supervisor.summary() if sim.arm.supervisor.faulted else
+                           f'not homed within {home_timeout:g} s')
+                    result.update(exit_code=3, error=f'hardware_node: {why}')
+                    return result
+                ex.spin_once(timeout_sec=0.05)
+            log('hardware_node homed; recording')
         sim._on_reset(Trigger.Request(), Trigger.Response())
         state['last_sp'] = -1e9
         spin_for(0.5)
-        windows = 0
+        windows = unacked = 0
         log(f'plan {plan.name}: {len(plan.episodes)} episodes, {plan.n_windows} windows, '
             f'{plan.duration_s / 60:.1f} min of arm time at time scale {time_scale:g}')
         for e, ep in enumerate(plan.episodes):
@@ -140,6 +232,7 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
             spin_for(ep.heat_s / time_scale)
             for i, D in enumerate(ep.commands):
                 pub_cmd.publish(Float64MultiArray(data=[float(x) * MM for x in D]))
+                unacked += not wait_applied(D)
                 spin_for(plan.dwell_s - plan.window_s)
                 pub_step.publish(Int32MultiArray(data=[e, i, int(ep.heldout), 1]))
                 spin_for(plan.window_s)
@@ -149,15 +242,31 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
         state['sp'] = [float(th.ambient)] * (3 * n)
         state['last_sp'] = -1e9
         spin_for(0.3)
+        # the recorder may lag a fast arm node (a device thread's publications) by seconds on a
+        # loaded machine: its backlog of states must be in the file before the episode closes
+        t_end, drain_end = time.time_ns(), time.monotonic() + DRAIN_TIMEOUT_S
+
+        def drained() -> bool:
+            last = {t.rsplit('/', 1)[-1]: v for t, v in rec.last_publish_ns.items()}
+            return all(last.get(t, 0) >= t_end for t in ('tip_pose', 'joint_states',
+                                                         'vsj_temperature'))
+        while not drained() and time.monotonic() < drain_end:
+            ex.spin_once(timeout_sec=0.01)
+        if not drained():
+            log(f'the recorder had not caught up with the arm {DRAIN_TIMEOUT_S:g} s after the '
+                f'plan: the last windows may have no states (they are skipped by the fit)')
         path = rec.stop_episode('calibration plan done')
         files = [Path(p).name for p in rec.finished] or ([Path(path).name] if path else [])
-        info = {'plan': plan.name, 'arm': arm.name, 'backend': 'sim', 'n_modules': n,
+        info = {'plan': plan.name, 'arm': arm.name, 'backend': backend, 'n_modules': n,
                 'time_scale': float(time_scale), 'ambient': float(th.ambient),
-                'files': files, 'windows': windows,
-                'refused_commands': int(getattr(sim, 'refused_commands', 0))}
+                'files': files, 'windows': windows, 'unacknowledged': int(unacked),
+                'refused_commands': int(getattr(sim, 'refused_commands', 0)),
+                'faults': json.loads(sim.fault_report()) if hasattr(sim, 'fault_report')
+                else []}
         (out / 'recording.yaml').write_text(yaml.safe_dump(info, sort_keys=False))
         result.update(exit_code=0 if files else 1, recording=str(out), files=files,
-                      windows=windows, refused_commands=info['refused_commands'])
+                      windows=windows, refused_commands=info['refused_commands'],
+                      unacknowledged=int(unacked))
         return result
     except TimeoutError:
         result.update(exit_code=3, error=f'timeout after {timeout:g} s')
@@ -173,3 +282,4 @@ def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1
             except Exception as exc:  # pragma: no cover
                 log(f'destroying {nd.get_name()} failed: {exc}')
         rclpy.try_shutdown()
+        setup.close()

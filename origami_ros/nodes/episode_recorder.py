@@ -88,6 +88,9 @@ class EpisodeRecorder(OrigamiNode):
         self.types: dict[str, str] = {}          # topic -> pkg/msg/Type once subscribed
         self.qos: dict[str, QoSProfile] = {}
         self.latched_last: dict[str, tuple[bytes, int]] = {}
+        # per topic, the publication time (ns) of the last message received: a caller that
+        # stops the episode can first wait for a backlog to arrive (origami-calibrate record)
+        self.last_publish_ns: dict[str, int] = {}
         self._subs = {}
         self._given = self._topic_types()
         self.episode_index = 0
@@ -349,6 +352,7 @@ class EpisodeRecorder(OrigamiNode):
         except Exception:  # pragma: no cover
             pub = 0
         pub = pub or t
+        self.last_publish_ns[topic] = pub
         if self.qos.get(topic) is not None and \
                 self.qos[topic].durability == DurabilityPolicy.TRANSIENT_LOCAL:
             self.latched_last[topic] = (bytes(data), pub)

@@ -2,7 +2,9 @@
 
 sim_node + episode_recorder + the plan runner (one process); the recording is checked against
 the arm file the simulator ran; the fit must refuse (too short a plan), naming what it cannot
-fix.
+fix. Then ``--backend emulated``: hardware_node on the device emulators' process, which runs the
+arm file (its force limit is what a cold pull stalls at); ``--backend hardware`` refuses
+without ports.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ def _short_plan() -> Plan:
         PlanEpisode('module_1', hot, 27.0, up, heldout=True)])
 
 
-def test_record_through_ros_and_read_back(tmp_path):
+def test_record_through_ros_and_read_back(tmp_path, capsys):
     arm = ArmFile(name='lab', n_modules=5, model={'kappa': 0.55, 'force_limit': 0.16},
                   stiffness_scale=tuple(np.linspace(0.9, 1.1, 15)),
                   tendon_offset_mm=(1.5, -0.5, 0.0))
@@ -73,11 +75,55 @@ def test_record_through_ros_and_read_back(tmp_path):
     # the cold pull stalls at the arm file's force limit, not the nominal one
     assert rec.tension[0, 0] == pytest.approx(0.16, rel=1e-3)
 
-    fit = subprocess.run(
-        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'fit', str(out), '--out',
-         str(tmp_path / 'fitted.yaml'), '--json'], cwd=ROOT, env=env, capture_output=True,
-        text=True, timeout=200)
-    assert fit.returncode == 3, fit.stderr[-2000:]
-    rep = json.loads(fit.stdout.strip().splitlines()[-1])
+    # (in this process: the fit needs no ROS, and a second interpreter costs its start-up)
+    from origami_ros.cli.calibrate import main as calibrate  # noqa: PLC0415
+    code = calibrate(['fit', str(out), '--out', str(tmp_path / 'fitted.yaml'), '--json'])
+    assert code == 3
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rep['error'] and 'stiffness_scale' in rep['error']
     assert not (tmp_path / 'fitted.yaml').exists()
+
+
+def test_record_emulated_through_the_hardware_backend(tmp_path):
+    arm = ArmFile(name='bench', n_modules=5, model={'force_limit': 0.17},
+                  tendon_offset_mm=(0.0, 0.0, 0.0))
+    arm_path = arm.save(tmp_path / 'bench.yaml')
+    cold = [25.0] * 15
+    plan = Plan(name='cold', n_modules=5, arm='nominal', episodes=[
+        PlanEpisode('cold', cold, 0.0, [[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+        PlanEpisode('cold_heldout', cold, 0.0, [[0.0, 5.0, 0.0], [0.0, 0.0, 0.0]],
+                    heldout=True)])
+    plan_path = plan.save(tmp_path / 'plan.yaml')
+    out = tmp_path / 'rec'
+    env = {**os.environ, 'PYTHONPATH': str(ROOT)}
+    run = subprocess.run(
+        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'record', '--plan', str(plan_path),
+         '--arm-config', str(arm_path), '--out', str(out), '--backend', 'emulated',
+         '--timeout', '150'], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr[-3000:]
+    res = json.loads(run.stdout.strip().splitlines()[-1])
+    assert res['backend'] == 'emulated' and res['windows'] == 4
+    with AnyReader([out / res['files'][0]]) as r:
+        topics = {c.topic for c in r.connections}
+        diag = [c for c in r.connections if c.topic == '/diagnostics']
+        n_diag = sum(1 for _ in r.messages(connections=diag))
+    assert {f'/{t}' for t in REQUIRED_TOPICS} <= topics
+    assert {'/tendon_command', '/vsj_stiffness', '/collision', '/tip_source'} <= topics
+    assert n_diag > 0                              # the hardware node's device statuses
+    rec = read_recording_dir(out, 5, 25.0)[0]
+    assert rec.meta['backend'] == 'emulated' and rec.n_windows >= 2
+    # the emulated arm is the arm file's: a cold pull stalls at its force limit (0.17, nominal
+    # 0.15), and the tendon that was not pulled carries nothing
+    pulled = rec.command[:, 0] > 1.0
+    assert pulled.any()
+    assert rec.tension[pulled, 0] == pytest.approx(0.17, rel=0.02)
+
+
+def test_record_hardware_refuses_without_ports(tmp_path, capsys):
+    from origami_ros.cli.calibrate import main as calibrate  # noqa: PLC0415
+    code = calibrate(['record', '--plan', str(tmp_path / 'none.yaml'), '--out',
+                      str(tmp_path / 'rec'), '--backend', 'hardware'])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert '--port' in err and '--heater-port' in err and '--arm-config' in err
+    assert not (tmp_path / 'rec').exists()
