@@ -42,6 +42,30 @@ def config_dir() -> Path:
     raise FileNotFoundError('origami_ros config/ not found (set ORIGAMI_ROS_CONFIG_DIR)')
 
 
+def read_yaml_file(path: str | os.PathLike, what: str, mapping: bool = True):
+    """The YAML document of a user's file; ``what`` names the file in the errors.
+
+    Args:
+        path: the file.
+        what: e.g. ``'arm file'``, ``'plan file'``.
+        mapping: the document must be a mapping (or empty: None).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not valid YAML, or not a mapping.
+    """
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise FileNotFoundError(f'{what} {p} does not exist')
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ValueError(f'{what} {p} is not valid YAML: {e}') from e
+    if mapping and data is not None and not isinstance(data, dict):
+        raise ValueError(f'{what} {p} must be a YAML mapping')
+    return data
+
+
 def load_config(name: str) -> dict:
     """Load ``config/<name>.yaml`` as a dict."""
     with open(config_dir() / f'{name}.yaml') as f:

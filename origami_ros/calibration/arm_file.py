@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from origami_ros.locate import config_dir
+from origami_ros.locate import config_dir, read_yaml_file
 
 __all__ = ['ArmFile', 'SensorNoise', 'load_arm', 'nominal_arm_path', 'TRUE_STIFFNESS_RANGE']
 
@@ -173,16 +173,8 @@ class ArmFile:
             FileNotFoundError: no such file.
             ValueError: not YAML, or not the schema (the message names the key).
         """
-        path = Path(path).expanduser()
-        if not path.is_file():
-            raise FileNotFoundError(f'arm file {path} does not exist')
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ValueError(f'arm file {path} is not valid YAML: {e}') from e
-        if data is not None and not isinstance(data, Mapping):
-            raise ValueError(f'arm file {path} must be a YAML mapping')
-        return cls.from_dict(data, source=f'arm file {path}')
+        data = read_yaml_file(path, 'arm file')
+        return cls.from_dict(data, source=f'arm file {Path(path).expanduser()}')
 
     def to_dict(self) -> dict[str, Any]:
         """Every key of the schema, in its order (the model/thermal blocks in full)."""

@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from origami_ros.locate import read_yaml_file
+
 from .arm_file import ArmFile
 
 __all__ = ['Plan', 'PlanEpisode', 'make_plan', 'load_plan', 'MAX_PLAN_S']
@@ -169,14 +171,8 @@ class Plan:
 
 def load_plan(path: str | os.PathLike) -> Plan:
     """Read a plan file (``ValueError`` naming the problem, ``FileNotFoundError``)."""
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise FileNotFoundError(f'plan file {path} does not exist')
-    try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise ValueError(f'plan file {path} is not valid YAML: {e}') from e
-    return Plan.from_dict(d, source=f'plan file {path}')
+    d = read_yaml_file(path, 'plan file')
+    return Plan.from_dict(d, source=f'plan file {Path(path).expanduser()}')
 
 
 def _sweep(targets: np.ndarray, step: float) -> list[np.ndarray]:
