@@ -8,7 +8,8 @@ Per seed: a true arm drawn well outside nominal (origami_ros.calibration.arms.WE
 the default plan run on it offline with noise 0.5 mm / 0.5 degC / 2 %, fitted from the nominal
 file. Wall and CPU seconds of the fit, its evaluations, held-out RMSE beside the noise floor, the
 largest relative error of the gauge-free stiffnesses (s_rigid * scale, s_soft * scale) and of
-kappa / force_limit / tau, t_glass and offset errors against the true arm.
+kappa / force_limit / tau, t_glass and offset errors against the true arm. The 1-minute load
+average before and after each fit says how much of the wall time was waiting for a core.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from origami_ros.calibration.arm_file import SensorNoise, load_arm
@@ -43,6 +45,7 @@ def main(argv=None) -> int:
         true = replace(draw_arm(np.random.default_rng(2000 + k)),
                        sensors=SensorNoise(0.5, 0.5, 0.02))
         rec = simulate_recording(plan, true, seed=k)
+        load0 = os.getloadavg()[0]
         w0, c0 = time.perf_counter(), time.process_time()
         res = fit_arm([rec], nominal, allow_unidentifiable=True)
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
@@ -52,6 +55,8 @@ def main(argv=None) -> int:
         joint = max(float(np.max(np.abs(f[x] * sf / (t[x] * st) - 1))) for x in
                     ('thermal.s_rigid', 'thermal.s_soft'))
         rows.append({'seed': k, 'fit_wall_s': round(wall, 1), 'fit_cpu_s': round(cpu, 1),
+                     'load_avg_1min': [round(load0, 1), round(os.getloadavg()[0], 1)],
+                     'numba_threads': numba.get_num_threads(),
                      'nfev': res.nfev, 'windows': rec.n_windows,
                      'heldout_rmse_mm': res.heldout_rmse_mm, 'noise_floor_mm': res.noise_floor_mm,
                      'unidentifiable': len(res.unidentifiable),
