@@ -219,8 +219,10 @@ def test_fit_recovers_a_random_arm(nominal):
         assert np.allclose(fit[key] * sf, tv[key] * st, rtol=0.05), key
     assert np.allclose(res.arm.tendon_offset_mm, true.tendon_offset_mm, atol=0.2)
     assert res.heldout_rmse_mm <= 1.1 * res.noise_floor_mm
-    # the fitted file predicts the true arm's noise-free tip on the held-out episodes
-    exact = simulate_recording(plan, replace(true, sensors=SensorNoise()), seed=0)
+    # the fitted file predicts the true arm's noise-free tip on the held-out episodes (only
+    # they are simulated again: the prediction follows the same setpoint history)
+    held_plan = Plan(**{**plan.__dict__, 'episodes': [e for e in plan.episodes if e.heldout]})
+    exact = simulate_recording(held_plan, replace(true, sensors=SensorNoise()), seed=0)
     held = exact.heldout
     assert held.sum() >= 20
     p_fit = predict(ap, ap.theta(res.arm), exact, nominal, jacobian=False)
