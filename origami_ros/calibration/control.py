@@ -124,6 +124,7 @@ class ControllerArm:
         self.s_range = (float(p.s_min), float(p.s_max))
         self._thermal = arm.thermal_params()
         self._sent: deque = deque(maxlen=2)
+        self.to_arm_mm(np.zeros(3))     # the arm at rest is at our D = 0 (released)
 
     @classmethod
     def load(cls, path: str | os.PathLike, n_modules: int) -> ControllerArm:

@@ -38,7 +38,10 @@ class StiffnessGate:
 
     * A new target is turned into heater setpoints (inverse thermoplastic curve). They are
       applied only while the tendons are released (no tension above ``load_threshold`` and no
-      displacement above ``displacement_threshold`` in a fresh ``joint_states``), unless the
+      displacement above ``displacement_threshold`` in a fresh ``joint_states``; with an arm
+      file whose ``tendon_offset_mm`` pulls a tendon at a zero command, that tendon's tension is
+      not counted: a zero command is as released as it gets; a negative offset leaves it slack
+      up to that much pull), unless the
       joints already meet the target: then applying it changes nothing and it is applied at
       once, readiness kept (a restarted scheduler re-applying the running design, or a new
       target equal to the current stiffness).
@@ -143,7 +146,13 @@ class StiffnessGate:
             return None, f'joint_states is stale ({age:.1f} s old)'
         disp, ten = self._tendons
         lt, dt = self.load_threshold, self.displacement_threshold
-        loaded = [k + 1 for k in range(3) if ten[k] > lt or disp[k] > dt]
+        # an arm file whose offset pulls a tendon at a zero command: that tendon cannot be
+        # released further (its tension is the arm's at rest), its displacement says it all
+        # (and a negative offset leaves a tendon slack up to |offset| of the motors' pull)
+        off = np.zeros(3) if self.arm is None else self.arm.offset_mm
+        pulled, slack = off > 0.0, np.maximum(-off, 0.0) * 1e-3
+        loaded = [k + 1 for k in range(3)
+                  if (ten[k] > lt and not pulled[k]) or disp[k] > dt + slack[k]]
         desc = (f'tendon tension {np.round(ten, 4).tolist()} (threshold {lt:g}), '
                 f'displacement {np.round(disp * 1e3, 2).tolist()} mm (threshold '
                 f'{dt * 1e3:g} mm)')

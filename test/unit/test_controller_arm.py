@@ -86,3 +86,22 @@ def test_hardware_estimator_applies_the_offset_as_the_arm_does():
         assert np.allclose(est.model_displacement(pull), ARM.pulled_mm(pull))
     # a slack tendon (pull <= 0) is not pulled, whatever the offset
     assert np.allclose(est.model_displacement([0.0, -1.0, 0.0]), 0.0)
+
+
+def test_a_tendon_the_files_offset_pulls_at_zero_counts_as_released():
+    # ARM's offsets (1.5, -1.0, 0.5) mm: at a zero command tendons 1 and 3 are pulled, and on
+    # rigid joints they stall at the force limit (what sim_node reports for that arm)
+    g = StiffnessGate(NV, ThermalParams.from_config(), arm=ControllerArm(ARM))
+    g.set_tendons(np.array([-1.5e-3, 0.0, -0.5e-3]), np.array([0.13, 0.0, 0.13]), 0.0)
+    assert g.tendon_load(0.0)[0] is False
+    g.set_tendons(np.array([-1.5e-3, 0.0, -0.5e-3]), np.array([0.13, 0.05, 0.13]), 0.0)
+    assert g.tendon_load(0.0)[0] is True           # tendon 2 is not pulled by an offset
+    g.set_tendons(np.array([4e-3, 0.0, 0.0]), np.zeros(3), 0.0)
+    assert g.tendon_load(0.0)[0] is True           # a commanded pull is a pull
+    g.set_tendons(np.array([0.0, 1.0e-3, 0.0]), np.zeros(3), 0.0)
+    assert g.tendon_load(0.0)[0] is False          # offset -1 mm: slack up to 1 mm of pull
+    g.set_tendons(np.array([0.0, 1.8e-3, 0.0]), np.zeros(3), 0.0)
+    assert g.tendon_load(0.0)[0] is True
+    nominal = StiffnessGate(NV, ThermalParams.from_config())
+    nominal.set_tendons(np.array([-1.5e-3, 0.0, -0.5e-3]), np.array([0.13, 0.0, 0.13]), 0.0)
+    assert nominal.tendon_load(0.0)[0] is True
