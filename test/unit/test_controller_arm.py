@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from origami_ros.calibration.arm_file import ArmFile
-from origami_ros.calibration.control import ControllerArm
+from origami_ros.calibration.control import ControllerArm, controller_model
 from origami_ros.control.stiffness_gate import StiffnessGate
+from origami_ros.design.search import GoalSearch
+from origami_ros.envs.tasks import load_task
 from origami_ros.hardware.estimator import StateEstimator
 from origami_ros.sim.thermal import ThermalParams, temperature_for_stiffness
 
@@ -105,3 +107,14 @@ def test_a_tendon_the_files_offset_pulls_at_zero_counts_as_released():
     nominal = StiffnessGate(NV, ThermalParams.from_config())
     nominal.set_tendons(np.array([-1.5e-3, 0.0, -0.5e-3]), np.array([0.13, 0.0, 0.13]), 0.0)
     assert nominal.tendon_load(0.0)[0] is True
+
+
+def test_the_planner_searches_only_designs_the_files_joints_can_reach():
+    fm = controller_model(ARM)
+    gs = GoalSearch(np.zeros(3), load_task('two_obstacles'), fm, 0.0)
+    scale = np.asarray(ARM.stiffness_scale)
+    assert np.allclose(gs.lo[:NV], np.clip(0.45 * scale, 0.4, 2.5))
+    assert np.allclose(gs.hi[:NV], np.clip(2.3 * scale, 0.4, 2.5))
+    nominal = GoalSearch(np.zeros(3), load_task('two_obstacles'),
+                         controller_model(ArmFile()), 0.0)
+    assert np.allclose(nominal.lo[:NV], 0.4) and np.allclose(nominal.hi[:NV], 2.5)
