@@ -71,7 +71,7 @@ episode_recorder:
   scene:
     type: bool
     default_value: true
-    description: "Also write the 3-D scene (viz/scene, foxglove_msgs/msg/SceneUpdate, built from plate_poses, tip_pose, vsj_stiffness, goal_pose) so an episode file opens in Foxglove as a 3-D replay."
+    description: "Also write the 3-D scene (viz/scene, foxglove_msgs/msg/SceneUpdate, built from plate_poses, tip_pose, vsj_stiffness, goal_pose and the obstacles: the task's walls, then the boxes of the latest /scene) so an episode file opens in Foxglove as a 3-D replay."
     read_only: true
   scene_rate_hz:
     type: double

@@ -26,11 +26,20 @@ planner, not the load (run with ``NUMBA_NUM_THREADS=1``, so that CPU time is one
 
 Success: final tip within 3 mm and no collision at any step. Reports the feasible fractions,
 success and collisions of each controller over the planner-feasible goals, and the planner's
-median / 95th-percentile plan time; JSON written atomically.
+median / 95th-percentile plan time (CPU and wall clock); JSON written atomically.
+
+Resumable: the ``--out`` file is rewritten after every item; a run given an ``--out`` that
+already holds items continues after them, once it has checked that they were made with the
+same settings (task, checkpoint, time limits, clock, controllers, planner seed, numba threads,
+scene family or goal seed) and are the first items of this run (same scenes and goals, in
+order). A mismatch is refused with the setting that differs (``--restart`` starts over). The
+item count (``--scenes`` / ``--goals``) may grow: the first N goals of a seed are the same
+whatever N. Each session's wall time and load are kept in ``sessions``.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -89,7 +98,8 @@ def run_plan_guarded(plan, spec, guard) -> dict:
 def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
                    cem_time_s: float = 4.0, seed: int = 0, controllers=CONTROLLERS,
                    use_task_library: bool = False, progress: bool = True,
-                   partial_out: Path | None = None) -> dict:
+                   partial_out: Path | None = None, done: list[dict] | None = None,
+                   annotate=None) -> dict:
     """Plan and drive every ``(scene, goal)`` of ``items`` (module docstring).
 
     Args:
@@ -105,6 +115,10 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
         progress: one line per item on stderr.
         partial_out: rewrite this JSON file (atomically) after every item, so that a run cut
             short keeps what it measured.
+        done: rows of the first items already measured (a resumed run, :func:`resume_rows`):
+            kept as they are, and those items are not run again.
+        annotate: called on the result (a dict) before every write and at the end, returns
+            the dict to write (settings, command, sessions of a resumed run).
 
     Returns:
         ``{'summary': ..., 'items': [...]}`` (JSON-ready).
@@ -120,30 +134,37 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
         ck = checkpoint or default_checkpoint(task, 'any_goal')
         policy = load_policy(ck, n_modules=base.n_modules)
         checkpoint = str(ck)
-    rows = []
+    rows = list(done or [])
+    n_done = len(rows)
     t_all = time.perf_counter()
 
     def result():
-        return {'summary': summarise(rows, controllers), 'items': rows, 'task': task,
+        res = {'summary': summarise(rows, controllers), 'items': rows, 'task': task,
                 'checkpoint': checkpoint, 'time_limit_s': time_limit_s,
                 'cem_cpu_s': cem_time_s, 'seed': seed,
                 'wall_s': round(time.perf_counter() - t_all, 1),
                 'load_avg': [round(v, 2) for v in os.getloadavg()],
                 'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
                 'clock': 'cpu' if planner_clock_is_cpu() else 'wall'}
+        return annotate(res) if annotate is not None else res
 
     for i, (scene, goal) in enumerate(items):
+        if i < n_done:
+            continue
         spec = spec_with_scene(base, scene)
         goal = np.asarray(goal, dtype=float)
+        w0 = time.perf_counter()
         if use_task_library:
             c0 = time.process_time()
             plan = plan_reach(goal, spec, seed=seed, time_limit_s=time_limit_s, model=model)
             plan.stats['cpu_s'] = time.process_time() - c0
         else:
             plan = plan_in_scene(goal, spec, seed=seed, time_limit_s=time_limit_s, model=model)
+        plan_wall_s = time.perf_counter() - w0
         row = {'scene': scene.source, 'n_boxes': len(scene), 'goal_mm': goal.round(4).tolist(),
                'feasible': bool(plan.feasible), 'plan_s': round(plan.solve_s, 3),
                'plan_cpu_s': round(plan.stats['cpu_s'], 3),
+               'plan_wall_s': round(plan_wall_s, 3),
                'plan_method': plan.method,
                'plan_final_distance_mm': round(float(plan.final_distance_mm), 4)}
         if cem_time_s > 0:
@@ -188,6 +209,10 @@ def summarise(rows: list[dict], controllers=CONTROLLERS) -> dict:
            'plan_cpu_s_p95': float(np.percentile(cpu_s, 95)) if n else None,
            'plan_s_median_feasible': (float(np.median([r['plan_s'] for r in feas]))
                                       if feas else None)}
+    wall = np.array([r['plan_wall_s'] for r in rows if 'plan_wall_s' in r])
+    if len(wall):                 # wall clock of the plan (runs before it did not record it)
+        out.update({'plan_wall_s_n': len(wall), 'plan_wall_s_median': float(np.median(wall)),
+                    'plan_wall_s_p95': float(np.percentile(wall, 95))})
     if rows and 'cem_feasible' in rows[0]:
         cem = sum(r['cem_feasible'] for r in rows)
         out.update({'cem_feasible': cem, 'cem_feasible_fraction': cem / n,
@@ -230,6 +255,63 @@ def use_cpu_clock() -> None:
 
     planner.time = search.time = scene_plan.time = _CpuClock
     robust.time = scenarios.time = design_search.time = polish.time = plan.time = _CpuClock
+
+
+#: The settings a resumed run must share with the file it continues (module docstring).
+RESUME_KEYS = ('mode', 'source_seed', 'scene_file', 'task', 'checkpoint_sha256', 'time_limit_s',
+               'cem_cpu_s', 'seed', 'clock', 'numba_threads', 'controllers', 'task_library')
+
+
+class ResumeError(ValueError):
+    """An ``--out`` file that this run may not continue (the message says why)."""
+
+
+def checkpoint_id(ck) -> str | None:
+    """The checkpoint as the files' digest (a path moves with the checkout, the weights do not)."""
+    if ck is None:
+        return None
+    p = Path(ck)
+    files = sorted(f for f in p.rglob('*') if f.is_file()) if p.is_dir() else [p]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.relative_to(p).as_posix().encode() if p.is_dir() else b'')
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _legacy_settings(prev: dict) -> dict:
+    """Settings of a file written before ``settings`` was saved, from its other keys."""
+    got = {k: prev[k] for k in ('task', 'time_limit_s', 'cem_cpu_s', 'seed', 'clock',
+                                'numba_threads') if k in prev}
+    items = prev.get('items') or []
+    if items:
+        got['controllers'] = [c for c in CONTROLLERS
+                              if any(c in r for r in items if r.get('feasible'))]
+    return got
+
+
+def resume_rows(prev: dict, settings: dict, items) -> list[dict]:
+    """The rows of ``prev`` (an earlier run's JSON) this run may keep, else :class:`ResumeError`.
+
+    Every setting of :data:`RESUME_KEYS` that ``prev`` records must equal this run's (a file
+    from before ``settings`` was saved is checked on the keys it has), and its items must be
+    this run's first items: same scene source, number of boxes and goal (to 1e-4 mm).
+    """
+    old = prev.get('settings') or _legacy_settings(prev)
+    for k in RESUME_KEYS:
+        if k in old and k in settings and old[k] != settings[k]:
+            raise ResumeError(f'{k} differs: the file has {old[k]!r}, this run {settings[k]!r}')
+    rows = list(prev.get('items') or [])
+    if len(rows) > len(items):
+        raise ResumeError(f'the file has {len(rows)} items, this run only {len(items)} '
+                          '(give at least as many --scenes / --goals)')
+    for i, (row, (scene, goal)) in enumerate(zip(rows, items)):
+        g = np.round(np.asarray(goal, dtype=float), 4)
+        if (row.get('scene') != scene.source or row.get('n_boxes') != len(scene)
+                or not np.allclose(row.get('goal_mm'), g, atol=1e-4, rtol=0)):
+            raise ResumeError(f'item {i} differs: the file has {row.get("scene")} goal '
+                              f'{row.get("goal_mm")}, this run {scene.source} goal {g.tolist()}')
+    return rows
 
 
 def markdown(results: dict[str, dict]) -> str:
@@ -280,7 +362,10 @@ def main(argv=None) -> int:
     ap.add_argument('--controllers', default=','.join(CONTROLLERS))
     ap.add_argument('--cpu-clock', action='store_true',
                     help='time limits and plan times in CPU seconds (module docstring)')
-    ap.add_argument('--out', required=True)
+    ap.add_argument('--out', required=True,
+                    help='JSON file; a run continues the items already in it (module docstring)')
+    ap.add_argument('--restart', action='store_true',
+                    help='start over instead of continuing the items already in --out')
     a = ap.parse_args(argv)
     if a.cpu_clock:
         use_cpu_clock()
@@ -304,12 +389,52 @@ def main(argv=None) -> int:
         goals = load_task(task).goal_region.sample(np.random.default_rng(a.seed), a.goals)
         items = [(Scene(scene.boxes, source=f'{scene.source}#goal{i}'), g)
                  for i, g in enumerate(goals)]
+    ck = a.checkpoint
+    if 'policy' in ctrl and ck is None:
+        from origami_ros.locate import default_checkpoint  # noqa: PLC0415
+        ck = default_checkpoint(task, 'any_goal')
+    settings = {'mode': ('scenes' if a.scenes is not None
+                         else 'task_walls' if a.task_walls else 'scene'),
+                'source_seed': a.seed, 'task': task, 'time_limit_s': a.time_limit,
+                'cem_cpu_s': a.cem_time, 'seed': 0, 'clock': 'cpu' if a.cpu_clock else 'wall',
+                'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
+                'controllers': list(ctrl), 'task_library': task_lib,
+                'checkpoint_sha256': checkpoint_id(ck) if 'policy' in ctrl else None}
+    if a.scene is not None:
+        settings['scene_file'] = str(Path(a.scene).resolve())
+    command = 'python -m origami_ros.design.scene_eval ' + ' '.join(
+        sys.argv[1:] if argv is None else argv)
+    out = Path(a.out)
+    done, sessions = [], []
+    if out.exists() and not a.restart:
+        try:
+            prev = json.loads(out.read_text())
+            done = resume_rows(prev, settings, items)
+        except (OSError, ValueError) as e:   # ResumeError, or not JSON
+            print(f'scene_eval: will not continue {out}: {e}; give another --out, or '
+                  '--restart to start over', file=sys.stderr)
+            return 2
+        sessions = prev.get('sessions') or [
+            {'command': prev.get('command'), 'items': len(done), 'wall_s': prev.get('wall_s'),
+             'load_avg': prev.get('load_avg')}]
+        print(f'scene_eval: continuing {out}: {len(done)} of {len(items)} items done',
+              file=sys.stderr, flush=True)
+    this = {'command': command, 'first_item': len(done), 'started_utc': time.strftime(
+        '%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
+    load0 = os.getloadavg()
+
+    def annotate(res):
+        now = dict(this, items=len(res['items']) - len(done), wall_s=res['wall_s'],
+                   load_avg_start=[round(v, 2) for v in load0], load_avg_end=res['load_avg'])
+        res.update(settings=settings, command=command, sessions=[*sessions, now],
+                   wall_s=round(sum(x.get('wall_s') or 0 for x in [*sessions, now]), 1))
+        return res
+
     res = evaluate_items(items, task=task, checkpoint=a.checkpoint, time_limit_s=a.time_limit,
                          cem_time_s=a.cem_time, seed=0, controllers=ctrl,
-                         use_task_library=task_lib, partial_out=Path(a.out))
-    res['command'] = 'python -m origami_ros.design.scene_eval ' + ' '.join(
-        sys.argv[1:] if argv is None else argv)
-    _write(res, Path(a.out))
+                         use_task_library=task_lib, partial_out=out, done=done,
+                         annotate=annotate)
+    _write(res, out)
     print(json.dumps(res['summary'], indent=1))
     return 0
 

@@ -14,8 +14,9 @@ set (start-up: exit status 2; at run time: the set is refused), naming the reaso
 Replays: with ``scene`` (default) the file also holds ``viz/scene``
 (``foxglove_msgs/msg/SceneUpdate`` at ``scene_rate_hz``, built by
 :class:`origami_ros.viz.scene.ArmScene` from ``plate_poses``, ``tip_pose``, ``vsj_stiffness``,
-``goal_pose`` and the ``task``'s obstacles; the tip trail sampled at that rate), so an episode
-dropped into Foxglove shows the arm moving, with the layout of the live view
+``goal_pose`` and the obstacles: the ``task``'s walls until a ``/scene`` arrives, then the
+boxes of the latest ``/scene``, as the planner avoids them; the tip trail sampled at that rate),
+so an episode dropped into Foxglove shows the arm moving, with the layout of the live view
 (``config/foxglove_layout.json``).
 
 Mid-episode files: each file gets a metadata record ``origami_episode`` when it is finished:
@@ -59,10 +60,12 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from origami_ros.envs.tasks import load_task
 from origami_ros.node_support.process import StartupError
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
+from origami_ros.nodes.scene_topic import QOS_SCENE, SceneError, scene_from_marker_array
 from origami_ros.recording import EpisodeWriter, import_message, normalize_type
 from origami_ros.recording.msgdefs import message_definition, serialize, type_hash
 from origami_ros.viz import foxglove_msgs
@@ -150,13 +153,15 @@ class EpisodeRecorder(OrigamiNode):
         # through _on_message; the others get a raw subscription of their own.
         names = {'plate_poses': PoseArray, 'tip_pose': PoseStamped,
                  'vsj_stiffness': Float64MultiArray, 'goal_pose': PoseStamped,
-                 'joint_states': JointState}
+                 'joint_states': JointState, 'scene': MarkerArray}
         self._side_types = {self.resolve_topic_name(k): v for k, v in names.items()}
         self._latest: dict[str, bytes] = {}
+        self._scene_drawn: bytes | None = None      # the /scene message the obstacles are from
         for topic, cls in self._side_types.items():
             if topic not in self.topics:
+                qos = QOS_SCENE if cls is MarkerArray else QOS_DEFAULT   # /scene is latched
                 self.create_subscription(cls, topic, lambda data, t=topic: self._on_side(t, data),
-                                         QOS_DEFAULT, raw=True)
+                                         qos, raw=True)
 
     def _on_side(self, topic: str, data: bytes) -> None:
         self._latest[topic] = bytes(data)
@@ -210,6 +215,14 @@ class EpisodeRecorder(OrigamiNode):
         stiff = self._decoded('vsj_stiffness')
         if stiff is not None:
             sc.set_stiffness(stiff.data)
+        raw_scene = self._latest.get(self.resolve_topic_name('scene'))
+        if raw_scene is not None and raw_scene != self._scene_drawn:
+            self._scene_drawn = raw_scene       # decoded once per new /scene
+            try:
+                sc.set_obstacles(scene_from_marker_array(
+                    self._decoded('scene'), source=self.resolve_topic_name('scene')))
+            except SceneError as e:   # the planner refuses it too: the obstacles stay
+                self.warn_throttled('scene/rejected', f'{e}; the obstacles drawn stay')
         goal = self._decoded('goal_pose')
         if goal is not None and np.isfinite([goal.pose.position.x, goal.pose.position.y,
                                              goal.pose.position.z]).all():

@@ -14,7 +14,8 @@ goal, the tip's trail) and builds from it
   ``tip``       a 4 mm sphere at the tip
   ``trail``     the tip's last ``trail_length`` positions (``LINE_STRIP``)
   ``goal``      a 6 mm sphere at the goal (when there is one)
-  ``obstacles`` the task's walls or the scene's boxes (walls 0.5 mm thick; when there are any)
+  ``obstacles`` the task's walls or the scene's boxes (walls 0.5 mm thick); sent with no cubes
+                when there are none, so that a viewer clears boxes a new scene removed
   ============  ===========================================================================
 
 * :meth:`ArmScene.frame_transforms`: ``base_link`` (``frame_id``) to ``plate_0 .. plate_N`` and
@@ -320,8 +321,10 @@ class ArmScene:
         if self.goal is not None:
             ents.append(self._entity(ns, 'goal', spheres=[_shape(self.goal, (0.006,) * 3,
                                                                   GOAL_RGBA)]))
+        # always sent (no cubes: none): an entity lives until one of its id replaces it, so
+        # leaving it out would keep the boxes of an earlier scene drawn
+        cubes = []
         if self.obstacles_mm.shape[0]:
-            cubes = []
             for c, size, yaw in zip(*box_poses(self.obstacles_mm)):
                 # a wall (0 thick) is drawn 0.5 mm thick, so that it shows from every side
                 shown = [0.0005 if v == 0.0 else max(v * MM, 1e-4) for v in size]
@@ -329,7 +332,7 @@ class ArmScene:
                 cube['pose']['orientation'] = {'x': 0.0, 'y': 0.0, 'z': float(np.sin(0.5 * yaw)),
                                                'w': float(np.cos(0.5 * yaw))}
                 cubes.append(cube)
-            ents.append(self._entity(ns, 'obstacles', cubes=cubes))
+        ents.append(self._entity(ns, 'obstacles', cubes=cubes))
         return {'deletions': [], 'entities': ents}
 
     def frame_transforms(self, ns: int) -> list[dict]:

@@ -19,10 +19,15 @@ import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
+from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
 
+from origami_ros.envs.collision import Box
+from origami_ros.envs.scene import Scene
 from origami_ros.nodes.live_view import QOS_STATUS
+from origami_ros.nodes.scene_topic import QOS_SCENE, scene_to_marker_array
 
 from foxglove_client import SUBPROTOCOL, FoxgloveClient, connect_live
 from ros_helpers import float_array
@@ -36,6 +41,10 @@ CHANNELS = {'/viz/scene': 'foxglove.SceneUpdate', '/viz/tf': 'foxglove.FrameTran
             '/viz/vsj': 'origami_ros.Vsj', '/viz/planner_status': 'origami_ros.PlannerStatus'}
 COMMAND = [0.020, 0.004, 0.0]
 STATUS = {'state': 'planning', 'goal_mm': [-50.0, 0.0, 50.0]}
+# three boxes, one turned, clear of the (nearly straight) arm
+THREE = Scene((Box((60.0, 40.0, 20.0), (10.0, 30.0, 40.0)),
+               Box((-45.0, 12.0, 150.0), (14.0, 30.0, 40.0), yaw_deg=30.0),
+               Box((0.0, -70.0, 25.0), (2.0, 60.0, 50.0), yaw_deg=-120.0)))
 
 
 @pytest.fixture(scope='module')
@@ -116,6 +125,46 @@ def test_scene_and_plots_match_the_ros_topics(rig):
     assert got['/viz/planner_status'] and got['/viz/planner_status'][-1][1] == STATUS
     vsj = got['/viz/vsj'][-1][1]
     assert len(vsj['stiffness']) == 15 and len(vsj['temperature_c']) == 15
+
+
+def _corners(cube):
+    """A drawn cube's 8 corners (m), by scipy's quaternion."""
+    q, c, s = cube.pose.orientation, cube.pose.position, cube.size
+    R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    return np.array([c.x, c.y, c.z]) + (signs * [s.x / 2, s.y / 2, s.z / 2]) @ R.T
+
+
+def _last_obstacles(port, seconds=1.5):
+    with connect_live(port) as ws:
+        c = FoxgloveClient(ws)
+        c.read_control(lambda: '/viz/scene' in c.channels)
+        c.subscribe(['/viz/scene'])
+        got = c.messages(seconds)
+    assert got['/viz/scene'], 'no /viz/scene'
+    return {e.id: e for e in got['/viz/scene'][-1][1].entities}['obstacles'].cubes
+
+
+def test_obstacles_are_the_task_walls_then_the_scene_boxes(rig):
+    # the task's wall, read from config/tasks.yaml: [x, y_min, y_max, z_min, z_max] mm
+    x, y0, y1, z0, z1 = yaml.safe_load((REPO / 'config' / 'tasks.yaml').read_text())['tasks'][
+        TASK]['obstacles'][0]
+    cubes = _last_obstacles(rig['port'])
+    assert len(cubes) == 1
+    k = _corners(cubes[0])
+    np.testing.assert_allclose(k.min(0), [x * 1e-3 - 2.5e-4, y0 * 1e-3, z0 * 1e-3], atol=1e-12)
+    np.testing.assert_allclose(k.max(0), [x * 1e-3 + 2.5e-4, y1 * 1e-3, z1 * 1e-3], atol=1e-12)
+    # a scene on /scene (as a user publishes it): the view draws its boxes instead
+    pub = rig['tn'].publisher(MarkerArray, '/scene', qos=QOS_SCENE)
+    pub.publish(scene_to_marker_array(THREE))
+    rig['tn'].spin_for(0.5)
+    cubes = _last_obstacles(rig['port'])
+    assert len(cubes) == 3
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    for box, cube in zip(THREE.boxes, cubes):
+        R = Rotation.from_euler('z', box.yaw_deg, degrees=True).as_matrix()
+        want = (np.asarray(box.center) + (signs * np.asarray(box.size) / 2) @ R.T) * 1e-3
+        np.testing.assert_allclose(_corners(cube), want, atol=1e-12)
 
 
 def test_sigint_exits_cleanly(rig):

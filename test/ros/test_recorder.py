@@ -20,7 +20,10 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from origami_ros.cli import bag_info
+from origami_ros.envs.collision import Box
+from origami_ros.envs.scene import Scene
 from origami_ros.nodes.common import QOS_LATCHED
+from origami_ros.nodes.scene_topic import QOS_SCENE, scene_to_marker_array
 from origami_ros.recording import EpisodeWriter, message_definition, read_metadata, recover
 from origami_ros.sim import thermal
 
@@ -264,6 +267,32 @@ def test_new_episode_starts_with_latched_state(rig):
     _, types, counts = read_bag(res.message)
     assert counts['/stiffness_ready'] == 1            # the cached latched value
     assert counts['/tip_pose'] >= 10
+
+
+def test_replay_draws_the_boxes_of_a_new_scene(rig):
+    # three boxes, one turned, clear of the (nearly straight) arm, published as a user does
+    three = Scene((Box((60.0, 40.0, 20.0), (10.0, 30.0, 40.0)),
+                   Box((-45.0, 12.0, 150.0), (14.0, 30.0, 40.0), yaw_deg=30.0),
+                   Box((0.0, -70.0, 25.0), (2.0, 60.0, 50.0), yaw_deg=-120.0)))
+    tn = rig['tn']
+    res = _call(tn, '/start_episode')
+    tn.spin_for(0.5)
+    pub = tn.publisher(MarkerArray, '/scene', qos=QOS_SCENE)
+    pub.publish(scene_to_marker_array(three))
+    tn.spin_for(1.0)
+    _call(tn, '/stop_episode')
+    msgs, _, _ = read_bag(res.message)
+    assert len(msgs['/scene'][-1][1].markers) == 1 + 3           # the file holds the scene
+    drawn = [{e.id: e for e in sc.entities}['obstacles'].cubes for _, sc in msgs['/viz/scene']]
+    assert drawn[0] == [] and len(drawn[-1]) == 3     # the sim's task (reach): no walls, then 3
+    for box, cube in zip(three.boxes, drawn[-1]):
+        p, q, size = cube.pose.position, cube.pose.orientation, cube.size
+        np.testing.assert_allclose([p.x, p.y, p.z], np.asarray(box.center) * 1e-3, atol=1e-12)
+        np.testing.assert_allclose([size.x, size.y, size.z], np.asarray(box.size) * 1e-3,
+                                   atol=1e-12)
+        yaw = np.radians(box.yaw_deg)         # a turn about z: (0, 0, sin(yaw/2), cos(yaw/2))
+        np.testing.assert_allclose([q.x, q.y, q.z, q.w],
+                                   [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)], atol=1e-12)
 
 
 def test_sigint_finishes_the_file(rig):

@@ -20,8 +20,10 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
+from scipy.spatial.transform import Rotation
 
-from origami_ros.envs.collision import Rectangle
+from origami_ros.envs.collision import Box, Rectangle
+from origami_ros.envs.scene import Scene
 from origami_ros.evaluation.offline_recording import write_offline_episode
 from origami_ros.model import ForwardModel
 from origami_ros.recording import read_metadata
@@ -134,6 +136,47 @@ def test_tip_trail_goal_obstacles_and_transforms(bent):
     ts = tendon_state(['vsj_1_1', 'tendon_2', 'tendon_1', 'tendon_3'], [9.0, 0.002, 0.001, 0.0],
                       [9.0, 2.0, 1.0, float('nan')])
     assert ts == {'displacement_mm': [1.0, 2.0, 0.0], 'tension': [1.0, 2.0, 0.0]}
+
+
+# a scene of three boxes, one turned, one a wall (0 thick): what a user places around the arm
+THREE = Scene((Box((60.0, 40.0, 20.0), (10.0, 30.0, 40.0)),
+               Box((-45.0, 12.0, 150.0), (14.0, 30.0, 40.0), yaw_deg=30.0),
+               Box((0.0, -70.0, 25.0), (0.0, 60.0, 50.0), yaw_deg=-120.0)))
+
+
+def _cube_corners(cube):
+    """The 8 corners (m) of a drawn cube: its pose and size, by scipy's quaternion."""
+    q, c, s = cube['pose']['orientation'], cube['pose']['position'], cube['size']
+    R = Rotation.from_quat([q['x'], q['y'], q['z'], q['w']]).as_matrix()
+    half = np.array([s['x'], s['y'], s['z']]) / 2
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    return np.array([c['x'], c['y'], c['z']]) + (signs * half) @ R.T
+
+
+def test_scene_boxes_are_drawn_turned_and_a_new_scene_replaces_them(straight):
+    T, tip = straight
+    sc = _scene(T, tip, obstacles=[Rectangle(-25.0, -30.0, 30.0, 0.0, 50.0)])   # a task wall
+    wall = _entities(sc.scene_update(0))['obstacles']['cubes']
+    assert len(wall) == 1
+    np.testing.assert_allclose(_cube_corners(wall[0]).min(0), [-25.25e-3, -0.030, 0.0],
+                               atol=1e-12)                   # drawn 0.5 mm thick
+    np.testing.assert_allclose(_cube_corners(wall[0]).max(0), [-24.75e-3, 0.030, 0.050],
+                               atol=1e-12)
+    sc.set_obstacles(THREE)                                  # a new scene arrives
+    cubes = _entities(sc.scene_update(1))['obstacles']['cubes']
+    assert len(cubes) == 3
+    for box, cube in zip(THREE.boxes, cubes):
+        # the box's corners turned about its centre (scipy, degrees), against the drawn ones
+        R = Rotation.from_euler('z', box.yaw_deg, degrees=True).as_matrix()
+        size = np.where(np.asarray(box.size) == 0.0, 0.5, box.size)
+        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        want = (np.asarray(box.center) + (signs * size / 2) @ R.T) * MM
+        np.testing.assert_allclose(_cube_corners(cube), want, atol=1e-12)
+    # the turned box's long side (30 mm, its own y) points 30 degrees past the world y axis
+    q = cubes[1]['pose']['orientation']
+    assert 2 * np.degrees(np.arctan2(q['z'], q['w'])) == pytest.approx(30.0)
+    sc.set_obstacles(Scene(()))                              # boxes removed: the entity empties
+    assert _entities(sc.scene_update(2))['obstacles']['cubes'] == []
 
 
 def _decoded_pb_class():
