@@ -283,10 +283,9 @@ def _legacy_settings(prev: dict) -> dict:
     """Settings of a file written before ``settings`` was saved, from its other keys."""
     got = {k: prev[k] for k in ('task', 'time_limit_s', 'cem_cpu_s', 'seed', 'clock',
                                 'numba_threads') if k in prev}
-    items = prev.get('items') or []
-    if items:
-        got['controllers'] = [c for c in CONTROLLERS
-                              if any(c in r for r in items if r.get('feasible'))]
+    ran = [r for r in prev.get('items') or [] if r.get('feasible')]
+    if ran:                       # the controllers are in the rows of the feasible goals
+        got['controllers'] = [c for c in CONTROLLERS if any(c in r for r in ran)]
     return got
 
 
