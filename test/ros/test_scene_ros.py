@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
-from std_msgs.msg import String
+from std_msgs.msg import Bool, String
 from visualization_msgs.msg import MarkerArray
 
 from origami_ros.envs.collision import Box, box_arrays
@@ -38,6 +38,7 @@ def rig(module_process, test_node):
     tn = test_node
     status = tn.collect(String, '/goal_status', qos=QOS_STATUS, maxlen=1000)
     scenes = tn.collect(MarkerArray, '/scene', qos=QOS_SCENE, maxlen=100)
+    collision = tn.collect(Bool, '/collision')       # the sim's check, every tick
     goal_pub = tn.publisher(PoseStamped, '/goal_pose')
     scene_pub = tn.publisher(MarkerArray, '/scene', qos=QOS_SCENE)
     sim = module_process('origami_ros.nodes.sim_node', params={'task': 'one_obstacle',
@@ -53,7 +54,7 @@ def rig(module_process, test_node):
     assert pol.wait_for_output('any goal: waiting for /goal_pose', 90, tn.executor), pol.output()
     assert tn.wait_for_subscriber('/goal_pose', 30)
     yield dict(tn=tn, status=status, scenes=scenes, goal_pub=goal_pub, scene_pub=scene_pub,
-               procs=(sim, sched, pol))
+               collision=collision, procs=(sim, sched, pol))
 
 
 def _statuses(rig, since=0.0):
@@ -115,6 +116,9 @@ def test_scene_change_mid_episode_replans_in_order(rig):
                            for s in _statuses(rig, t1)), 240, 'the re-planned goal never ended')
     done = [s for s in _statuses(rig, t1) if s['status'] == 'done'][-1]
     assert done['success'] and not done['collided'], done
+    # safely: the sim's own collision check (old boxes, then new) never fired meanwhile
+    ticks = [m.data for m in rig['collision'].since(t0)]
+    assert len(ticks) > 100 and not any(ticks), f'{sum(ticks)} of {len(ticks)} ticks collided'
 
 
 def test_scene_the_arm_collides_in_is_refused(rig):
