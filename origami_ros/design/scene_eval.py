@@ -316,8 +316,9 @@ def resume_rows(prev: dict, settings: dict, items) -> list[dict]:
 def markdown(results: dict[str, dict]) -> str:
     """One table row per result file (``{label: scene_eval JSON}``), for ``docs/``."""
     head = ('| run | scenes / goals | planner feasible | CEM feasible (either) | model-based '
-            'loop | policy + guard | open loop | plan CPU s median (p95) |')
-    rows = [head, '|---|---|---|---|---|---|---|---|']
+            'loop | policy + guard | open loop | plan CPU s median (p95) | plan wall s median '
+            '(p95), of |')
+    rows = [head, '|---|---|---|---|---|---|---|---|---|']
 
     def ctl(s, c):
         if c not in s:
@@ -325,6 +326,12 @@ def markdown(results: dict[str, dict]) -> str:
         x = s[c]
         return (f"{x['success']}/{x['n']} ({100 * x['success_rate']:.1f} %), "
                 f"{x['collisions']} coll.")
+
+    def wall(s):            # wall clock of the plans that recorded it (the later sessions)
+        if 'plan_wall_s_median' not in s:
+            return '-'
+        return (f"{s['plan_wall_s_median']:.2f} ({s['plan_wall_s_p95']:.2f}), "
+                f"{s['plan_wall_s_n']}")
     for label, res in results.items():
         s = res['summary']
         cem = (f"{s['cem_feasible']}/{s['n']} ({s['either_feasible']})" if 'cem_feasible' in s
@@ -332,7 +339,7 @@ def markdown(results: dict[str, dict]) -> str:
         rows.append(f"| {label} | {s['n']} | {s['planner_feasible']}/{s['n']} "
                     f"({100 * s['planner_feasible_fraction']:.1f} %) | {cem} | "
                     f"{ctl(s, 'model')} | {ctl(s, 'policy')} | {ctl(s, 'open_loop')} | "
-                    f"{s['plan_cpu_s_median']:.2f} ({s['plan_cpu_s_p95']:.2f}) |")
+                    f"{s['plan_cpu_s_median']:.2f} ({s['plan_cpu_s_p95']:.2f}) | {wall(s)} |")
     return '\n'.join(rows) + '\n'
 
 
