@@ -6,7 +6,8 @@ one scene file with ``G`` goals of the task's region. Both plan every goal in it
 planner beside a cross-entropy search) and drive the feasible ones with the model-based guarded
 closed loop, the task's any-goal policy + guard and the plan open loop
 (:mod:`origami_ros.design.scene_eval`; ``DIR``, if given, is the any-goal checkpoint); JSON to
-``--out`` (default ``out/scenes.json``).
+``--out`` (default ``out/scenes.json``), saved after every goal: a run whose ``--out`` holds
+goals of the same settings continues after them (``--restart``: start over).
 
 ``origami-eval --robustness DIR [DIR ...] --out OUT [--episodes K] [--seed S] [--goals G]
 [--arm-draws A] [--explain-misses LEVEL]``: success, final
@@ -96,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='evaluate N held-out generated scenes of family --seed')
     ap.add_argument('--task', default='reach',
                     help='--scene/--scenes: episode settings, goal region and policy')
+    ap.add_argument('--restart', action='store_true',
+                    help='--scene/--scenes: start over instead of continuing the goals in --out')
     args = ap.parse_args(argv)
     if args.scene is not None or args.scenes is not None:
         return _scenes(ap, args)
@@ -174,6 +177,8 @@ def _scenes(ap, args) -> int:
     argv += ['--seed', str(args.seed), '--task', args.task, '--out', out]
     if args.checkpoint:
         argv += ['--checkpoint', args.checkpoint[0]]
+    if args.restart:
+        argv.append('--restart')
     if args.scene is not None:
         from origami_ros.envs.scene import SceneError, load_scene  # noqa: PLC0415
         try:
