@@ -13,6 +13,8 @@ from types import SimpleNamespace
 
 import pytest
 
+from origami_ros.cli import evaluate
+from origami_ros.coopt import checkpoint
 from origami_ros.design import scene_eval
 from origami_ros.envs.scene import generated_scenes
 
@@ -103,3 +105,16 @@ def test_a_file_from_before_settings_were_saved_is_checked_on_what_it_has():
     assert len(scene_eval.resume_rows(legacy, now, items)) == 1
     with pytest.raises(scene_eval.ResumeError, match='numba_threads differs'):
         scene_eval.resume_rows(legacy, dict(now, numba_threads=None), items)
+
+
+def test_origami_eval_continues_and_restarts(tmp_path, planned, monkeypatch):
+    # the search, the policy and its digest stubbed too: no goal is feasible, none is driven
+    monkeypatch.setattr(scene_eval, 'cem_plan', lambda *a, **k: {
+        'feasible': False, 'solve_s': 0.01, 'cpu_s': 0.01, 'final_distance_mm': 9.0})
+    monkeypatch.setattr(checkpoint, 'load_policy', lambda *a, **k: None)
+    monkeypatch.setattr(scene_eval, 'checkpoint_id', lambda ck: 'stub')
+    out = tmp_path / 'scenes.json'
+    args = ['--scenes', '2', '--seed', '100', '--out', str(out)]
+    assert evaluate.main(args) == 0 and len(planned) == 2
+    assert evaluate.main(args) == 0 and len(planned) == 2        # all done: nothing re-planned
+    assert evaluate.main([*args, '--restart']) == 0 and len(planned) == 4
