@@ -343,6 +343,18 @@ def markdown(results: dict[str, dict]) -> str:
     return '\n'.join(rows) + '\n'
 
 
+def _git_commit() -> str | None:
+    """The source tree's commit (a resumed run may run on a later one; recorded per session)."""
+    import subprocess  # noqa: PLC0415
+
+    try:
+        return subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=Path(__file__).parent,
+                              capture_output=True, text=True, timeout=10,
+                              check=True).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def _write(obj, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + '.partial')
@@ -426,7 +438,7 @@ def main(argv=None) -> int:
         print(f'scene_eval: continuing {out}: {len(done)} of {len(items)} items done',
               file=sys.stderr, flush=True)
     this = {'command': command, 'first_item': len(done), 'started_utc': time.strftime(
-        '%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
+        '%Y-%m-%dT%H:%M:%SZ', time.gmtime()), 'git_commit': _git_commit()}
     load0 = os.getloadavg()
 
     def annotate(res):
