@@ -43,4 +43,3 @@
     file_prefix: episode
     auto_start: true
     episode_done_topic: episode_done
-    stop_delay: 0.5

@@ -40,8 +40,8 @@ episode_recorder:
     read_only: true
   stop_delay:
     type: double
-    default_value: 0.5
-    description: "Keep recording this long after episode_done turns true (catches the final state; s)."
+    default_value: 2.0
+    description: "Keep recording this long after episode_done turns true (catches the final state, and a fault whose first symptom ended the episode, e.g. a broken heater wire: the joint's lost stiffness ends it, the host's no-rise check names it ~1 s later on the emulated bench; s)."
     validation:
       bounds<>: [0.0, 3600.0]
   chunk_size:

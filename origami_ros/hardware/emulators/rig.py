@@ -87,6 +87,7 @@ class EmulatedRig:
         spec = BY_NAME.get(name)
         if spec is None:
             raise ValueError(f'unknown fault {name!r}; `origami-bringup --fault help` lists them')
+        wall = time.time()          # before the act: the host may see it at once (unplug)
         if spec.device == 'servo':
             self.servo.inject(spec.action, spec.target or None)
         elif spec.device == 'servo_port':
@@ -96,7 +97,7 @@ class EmulatedRig:
         elif spec.device == 'tracker':
             self.tracker_on = False
         self.injected = {'fault': name, 'device': spec.device, 'action': spec.action,
-                         'target': spec.target, 'wall': time.time()}
+                         'target': spec.target, 'wall': wall}
         return self.injected
 
     def repair(self) -> None:
