@@ -160,10 +160,16 @@ def main(argv=None) -> int:
                 fut = repair.call_async(Trigger.Request())
                 spin_until(fut.done, 10)
                 spin_until(lambda: False, 0.3)
-                if hw.arm.supervisor.faulted:
+                # as a person would: clear, and again while the devices are not back yet
+                # (e.g. the tracker's first poses after its repair)
+                for _ in range(20):
+                    if not hw.arm.supervisor.faulted:
+                        break
                     r = hw._on_clear(Trigger.Request(), Trigger.Response())
                     res['cleared'] = r.success
                     res['clear_message'] = r.message
+                    if not r.success:
+                        spin_until(lambda: False, 0.5)
                 spin_until(lambda: hw.arm.homed and not hw.arm.supervisor.faulted and
                            hw.arm.state is not None and hw.arm.state.valid, 60)
                 results.append(res)

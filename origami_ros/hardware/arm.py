@@ -480,6 +480,12 @@ class HardwareArm:
         if not self.supervisor.faulted:
             return ''
         name = self.supervisor.active.name
+        now = time.monotonic()
+        if BY_NAME[name].device == 'tracker' and self.hw.tracker.required and \
+                not self.tracker.fresh(now):
+            # cleared now, the next period would latch it again, before any episode could start
+            return (f'tracker still stale ({self.tracker.age(now):.2f} s, the limit is '
+                    f'{self.hw.tracker.max_age_s:g} s): the fault stays until its poses arrive')
         try:
             if self.port_lost or BY_NAME[name].device == 'servo_port':
                 self.bus.close()

@@ -130,6 +130,10 @@ def test_fault_reaches_the_safe_state_and_clears(bench, spec):
     statuses = {st.name: st for st in arm.statuses()}
     assert statuses['arm: safety'].level == 2 and statuses['arm: safety'].values['fault'] == \
         spec.name
+    if spec.name == 'tracker_dropout_required':
+        # cleared while the tracker is still stale, it would latch again at once: refused
+        assert arm.clear_fault().startswith('tracker still stale')
+        assert arm.supervisor.faulted
     # a person repairs it and clears: the arm resumes where it is measured, nothing jumps
     rig.repair()
     _run(arm, rig, 0.3)
