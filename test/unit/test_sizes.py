@@ -38,7 +38,6 @@ KNOWN_OVER: dict[str, str] = {
     'design/planner.py': 'planner helper (issue 25)',
     'design/planner.py:plan_reach': 'planner helper (issue 25)',
     'design/scene_eval.py:evaluate_items': 'scene helper (issue 24)',
-    'envs/collision.py': 'issue 22, to split',
     'evaluation/robustness.py:robustness': 'issue 22, to split',
     'evaluation/robustness.py:write_report': 'issue 22, to split',
     'hardware/arm.py': 'issue 22, to split',
