@@ -21,15 +21,10 @@ period:
 5. the safe state's progress (:class:`~origami_ros.hardware.faults.SafetySupervisor`).
 
 Commands (:meth:`command`, mm, the model's D) are written at once (one group sync write) when
-homed and no fault is latched. Commands and the reported tendon positions are in the motors'
-frame, as ``sim_node``'s (docs/calibration.md): the motors pull what is commanded, the arm file's
-``tendon_offset_mm`` is where the model's ``D`` differs from that pull (``D = pull + offset``
-while the tendon is taut, as :mod:`origami_ros.hardware.emulators.world` and ``sim_node`` run an
-arm), which the estimator applies; a controller with an arm file sends ``D - offset``
-(:class:`origami_ros.calibration.control.ControllerArm`). The state reports as the tendon's
-position the measured pull and as its command the servo's goal register read back, so
-``policy_node``'s re-synchronisation rule checks its commands against what the motors really
-hold.
+homed and no fault is latched; the arm file's ``tendon_offset_mm`` is added to what the motors
+pull. What the state reports as the tendon's position is the measured pull minus that offset,
+and as its command the servo's goal register read back, so ``policy_node``'s
+re-synchronisation rule checks its commands against what the motors really hold.
 """
 from __future__ import annotations
 
@@ -41,10 +36,12 @@ import numpy as np
 
 from origami_ros.calibration.arm_file import ArmFile
 from origami_ros.hardware import dxl_table as T
+from origami_ros.hardware.arm_recovery import clear_fault
+from origami_ros.hardware.arm_status import arm_statuses
 from origami_ros.hardware.config import HardwareConfig
-from origami_ros.hardware.diagnostics import ERROR, OK, STALE, WARN, Status
+from origami_ros.hardware.diagnostics import Status
 from origami_ros.hardware.estimator import StateEstimator
-from origami_ros.hardware.faults import BY_NAME, SafetySupervisor
+from origami_ros.hardware.faults import SafetySupervisor
 from origami_ros.hardware.heater_board import HeaterBoard, HeaterCommError, HeaterMonitor
 from origami_ros.hardware.homing import Homing
 from origami_ros.hardware.servo_bus import CommWatch, ServoBus, ServoError, tendon_state
@@ -209,7 +206,7 @@ class HardwareArm:
         if not self.homed:
             return f'refused: homing ({self.homing.phase}) has not finished'
         d = np.clip(np.asarray(d_mm, float).reshape(3), 0.0, self.estimator.d_max)
-        pull = d                    # the motors' frame (the estimator applies the offset)
+        pull = np.clip(d + self.offset, 0.0, self.estimator.d_max)
         self.desired_pull = pull
         why = self._write_mm(pull)
         return f'not written: {why}' if why else ''
@@ -457,8 +454,8 @@ class HardwareArm:
         model_q = quaternion_xyzw(np.asarray(eq.tip_rotation, float))
         tip, q, src = self.tracker.tip(t, model_tip, model_q)
         self.state = ArmState(
-            t=t, displacement_mm=np.maximum(disp, 0.0),
-            command_mm=np.maximum(goal, 0.0), tension=ten,
+            t=t, displacement_mm=np.maximum(disp - self.offset, 0.0),
+            command_mm=np.maximum(goal - self.offset, 0.0), tension=ten,
             temperature_c=temps,
             setpoint_c=np.asarray([c.setpoint_c for c in st.channels]) if st is not None
             else np.zeros(3 * self.n),
@@ -471,156 +468,12 @@ class HardwareArm:
     def clear_fault(self) -> str:
         """Clear the latched fault once the devices answer again; '' or why not.
 
-        The servos are re-checked (registers, torque on at goal = present position; a servo
-        that rebooted has lost its turn count: it is recovered from the last position before
-        the fault), the board's latched faults cleared, the heaters left off until new
-        setpoints arrive, the host's checks reset. Nothing moves: the arm resumes from where
-        it is measured.
+        See :func:`origami_ros.hardware.arm_recovery.clear_fault`: nothing moves, the arm
+        resumes from where it is measured.
         """
-        if not self.supervisor.faulted:
-            return ''
-        name = self.supervisor.active.name
-        now = time.monotonic()
-        if BY_NAME[name].device == 'tracker' and self.hw.tracker.required and \
-                not self.tracker.fresh(now):
-            # cleared now, the next period would latch it again, before any episode could start
-            return (f'tracker still stale ({self.tracker.age(now):.2f} s, the limit is '
-                    f'{self.hw.tracker.max_age_s:g} s): the fault stays until its poses arrive')
-        try:
-            if self.port_lost or BY_NAME[name].device == 'servo_port':
-                self.bus.close()
-                self.bus.open()
-                self.port_lost = False
-            r = self.bus.read()
-            if not r.ok:
-                return f'servo bus still failing: {r.detail}'
-            torque_off = [i for i, s in r.servos.items() if not s.torque or s.alert]
-            for i in torque_off:
-                if r.servos[i].alert:
-                    self.bus.reboot(i)
-                    time.sleep(0.05)
-            if torque_off:
-                # torque was lost (shut down or rebooted: the turn count may be lost too, and
-                # the tendon unwound): registers again, torque on where it is, homed again
-                self.bus.configure()
-                self.bus.enable_torque()
-                rehome = True
-            else:
-                # the bus watchdog may have lapsed meanwhile (it refuses goals until cleared):
-                # cleared, goal = present position, armed again
-                for i in self.bus.ids:
-                    self.bus._write(i, T.BUS_WATCHDOG, 0)
-                self.bus.hold()
-                for i in self.bus.ids:
-                    self.bus._write(i, T.BUS_WATCHDOG, self.hw.servo_bus.watchdog_units)
-                rehome = False
-        except ServoError as e:
-            return str(e)
-        try:
-            if BY_NAME[name].device == 'heater' and name == 'board_silent':
-                self.board.reopen()
-            self.board_state = self.board.clear_faults()
-            self.board_state = self.board.off()
-            self.board_last_ok = time.monotonic()
-        except HeaterCommError as e:
-            return f'heater board still failing: {e}'
-        r = self.bus.read()
-        if not r.ok:
-            return f'servo bus: {r.detail}'
-        self.last_positions = {i: s.position for i, s in r.servos.items()}
-        self.bus_last_ok = r.t
-        self.servo_watch = CommWatch(self.hw.servo_bus.comm_fail_periods)
-        self.monitor.reset()
-        self.heating = False
-        self.setpoints[:] = self.ambient
-        self.supervisor.clear()
-        if rehome:
-            disp, _, _ = tendon_state(self.hw.servo_bus, r, self.zeros)
-            self._write_mm(self.homing.start(disp))
-        return ''
+        return clear_fault(self)
 
     # health -----------------------------------------------------------------------------
     def statuses(self, t: float | None = None) -> list[Status]:
-        """The ``/diagnostics`` statuses (:mod:`origami_ros.hardware.diagnostics`)."""
-        t = time.monotonic() if t is None else t
-        sup = self.supervisor
-        fault = sup.active
-        comp = {fault.component} | {o.component for o in sup.others} if fault else set()
-        out = []
-        bus_ok = self.bus_error == '' and not self.port_lost
-        bus_level = ERROR if 'servo bus' in comp else (OK if bus_ok else WARN)
-        age = t - self.bus_last_ok if self.bus_last_ok is not None else float('inf')
-        out.append(Status('arm: servo bus', bus_level,
-                          self.bus_error or (f'homing: {self.homing.phase}' if not self.homed
-                                             else 'ok'), f'dynamixel bus {self.hw.servo_bus.port}',
-                          {'port': self.hw.servo_bus.port, 'baud': self.hw.servo_bus.baud,
-                           'last_read_age_s': round(age, 3), 'homed': self.homed,
-                           'homing': self.homing.phase,
-                           'failed_reads': self.servo_watch.failed,
-                           'watchdog_lapses': self.watchdog_lapses,
-                           'commands_written': self.commands_written}))
-        s = self.state
-        for k, tc in enumerate(self.hw.servo_bus.tendons):
-            r = self.bus.last.get(tc.id)
-            name = f'servo {tc.id}'
-            vals = {'id': tc.id, 'model': T.X_SERIES.get(self.bus.models.get(tc.id), '?')}
-            if r is None:
-                out.append(Status(f'arm: servo tendon_{k + 1}', STALE, 'no reading',
-                                  f'dynamixel ID {tc.id}', vals))
-                continue
-            vals.update(torque=r.torque, hardware_error=f'0x{r.hw_error:02x}',
-                        hardware_error_names=','.join(T.hw_error_names(r.hw_error)),
-                        position_counts=r.position, goal_counts=r.goal, current_units=r.current,
-                        zero_counts=self.zeros[k])
-            if s is not None:
-                vals.update(displacement_mm=float(s.displacement_mm[k]),
-                            command_mm=float(s.command_mm[k]), tension=float(s.tension[k]))
-            level = ERROR if name in comp else (STALE if 'servo bus' in comp else OK)
-            msg = 'ok' if level == OK else (fault.detail if name in comp else 'bus unreadable')
-            out.append(Status(f'arm: servo tendon_{k + 1}', level, msg, f'dynamixel ID {tc.id}',
-                              vals))
-        st = self.board_state
-        board_level = ERROR if 'heater board' in comp else (WARN if self.board_error else OK)
-        bvals = {'port': self.hw.heater_board.port,
-                 'watchdog_ms': self.hw.heater_board.watchdog_ms}
-        if st is not None:
-            bvals.update(enabled=st.flag('enabled'), watchdog_lapsed=st.flag('watchdog_lapsed'),
-                         fault_latched=st.flag('fault_latched'), uptime_ms=st.uptime_ms)
-        if self.board_last_ok is not None:
-            bvals['last_reply_age_s'] = round(t - self.board_last_ok, 3)
-        out.append(Status('arm: heater board', board_level, self.board_error or 'ok',
-                          f'heater board {self.hw.heater_board.port}', bvals))
-        for i in range(3 * self.n):
-            j, f = divmod(i, 3)
-            name = f'heater vsj_{j + 1}_{f + 1}'
-            vals = {}
-            if st is not None:
-                c = st.channels[i]
-                vals = {'temperature_c': c.temperature_c, 'setpoint_c': c.setpoint_c,
-                        'duty': round(c.duty, 3), 'flags': c.flags}
-            level = ERROR if name in comp else (STALE if 'heater board' in comp else OK)
-            msg = 'ok' if level == OK else (
-                next((e.detail for e in [fault, *sup.others] if e.component == name), '')
-                if name in comp else 'board unreadable')
-            out.append(Status(f'arm: {name}', level, msg, f'heater channel {i}', vals))
-        src = s.tip_source if s is not None else 'model'
-        tr_level = ERROR if 'tracker' in comp else (WARN if self.tracker_warn else OK)
-        out.append(Status('arm: tracker', tr_level, self.tracker_warn or 'tracker fresh',
-                          f'tracker {self.hw.tracker.topic}',
-                          {'source': src, 'age_s': round(self.tracker.age(t), 3),
-                           'max_age_s': self.hw.tracker.max_age_s,
-                           'required': self.hw.tracker.required,
-                           'received': self.tracker.received}))
-        if fault is None:
-            out.append(Status('arm: safety', OK, 'no fault', 'origami arm', {'fault': ''}))
-        else:
-            out.append(Status('arm: safety', ERROR, sup.summary(), 'origami arm',
-                              {'fault': fault.name, 'detail': fault.detail,
-                               'component': fault.component,
-                               'safe_state': sup.safe, 'heaters': sup.heaters,
-                               'tendons': sup.tendons,
-                               'detected_wall': f'{fault.wall:.6f}',
-                               'safe_state_s': '' if sup.safe_t is None else
-                               f'{sup.safe_t - fault.t:.4f}',
-                               'others': ','.join(o.name for o in sup.others)}))
-        return out
+        """The ``/diagnostics`` statuses (:func:`origami_ros.hardware.arm_status.arm_statuses`)."""
+        return arm_statuses(self, time.monotonic() if t is None else t)

@@ -32,7 +32,13 @@ def _imports(name: str, path: Path):
     """``(target module, imported names, line)`` of every import in a module, lazy ones too."""
     tree = ast.parse(path.read_text(), filename=str(path))
     package = name if path.name == '__init__.py' else name.rpartition('.')[0]
+    # `if TYPE_CHECKING:` imports are for annotations only: they never run
+    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If)
+                   and ast.unparse(block.test) in ('TYPE_CHECKING', 'typing.TYPE_CHECKING')
+                   for stmt in block.body for n in ast.walk(stmt)}
     for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             for a in node.names:
                 yield a.name, (), node.lineno

@@ -40,8 +40,6 @@ KNOWN_OVER: dict[str, str] = {
     'design/scene_eval.py:evaluate_items': 'scene helper (issue 24)',
     'evaluation/robustness.py:robustness': 'issue 22, to split',
     'evaluation/robustness.py:write_report': 'issue 22, to split',
-    'hardware/arm.py': 'issue 22, to split',
-    'hardware/arm.py:HardwareArm.statuses': 'issue 22, to split',
     'model/energy.py': 'speed helper (issue 25)',
     'model/solver.py': 'speed helper (issue 25)',
     'nodes/common.py': 'issue 22, to split',
