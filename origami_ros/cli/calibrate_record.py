@@ -35,8 +35,8 @@ import yaml
 
 from origami_ros.calibration.arm_file import ArmFile
 from origami_ros.calibration.plan import Plan
+from origami_ros.units import MM
 
-MM = 1e-3
 EXTRA_TOPICS = ['calibration_step', 'diagnostics']
 EXTRA_TYPES = ['calibration_step=std_msgs/msg/Int32MultiArray']
 ACK_TOL_MM = 0.05     # an encoder count is ~0.015 mm (config/hardware.yaml)

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from origami_ros.units import D_MAX_MM
+
 # --------------------------------------------------------------------------- the paper's designs
 S1 = np.array([1.37, 1.65, 0.66, 1.30, 0.64, 0.97, 0.68, 2.28, 0.76, 0.42, 1.23, 1.06])
 S2 = np.roll(S1, 1)
@@ -49,7 +51,6 @@ DEFAULT_SAMPLES = 3000
 DEFAULT_SEED = 0
 DEFAULT_POINTS = 101
 DEFAULT_CHUNK = 256
-D_MAX = 170.0
 
 
 def actuation(t) -> np.ndarray:
@@ -231,7 +232,7 @@ def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT
 
     # 2. workspace ------------------------------------------------------------------
     rng = np.random.default_rng(seed)
-    D = rng.uniform(0.0, D_MAX, size=(samples, 3))
+    D = rng.uniform(0.0, D_MAX_MM, size=(samples, 3))
     clouds, conv = {}, {}
     bar = None
     if progress:
@@ -276,7 +277,7 @@ def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT
         'stiffness': {k: v.tolist() for k, v in {**TRAJECTORY_DESIGNS,
                                                   **WORKSPACE_DESIGNS}.items()},
         'actuation': 'd1 = 128 t, d2 = 100 sin(pi t / 2), d3 = 100 t^2, t in [0, 1]',
-        'workspace_sampling': f'D ~ U[0, {D_MAX:g}]^3 mm, numpy default_rng(seed), '
+        'workspace_sampling': f'D ~ U[0, {D_MAX_MM:g}]^3 mm, numpy default_rng(seed), '
                               'each solved from the straight arm',
         'seconds': {'trajectories': round(t1 - t0, 3), 'workspace': round(t2 - t1, 3)},
     }

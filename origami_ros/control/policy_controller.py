@@ -46,6 +46,7 @@ from origami_ros.control.resync import (
     release_command,
 )
 from origami_ros.envs.arrival import held_within
+from origami_ros.units import D_MAX_MM
 
 __all__ = ['Phase', 'Decision', 'PolicyController']
 
@@ -126,7 +127,7 @@ class PolicyController:
     b_ini: float
     action_max_mm: float = 5.0
     step_limit_mm: float = 5.0
-    d_max_mm: float = 170.0
+    d_max_mm: float = D_MAX_MM
     max_steps: int = 100
     input_timeout: float = 0.5
     wait_updates: int = 2

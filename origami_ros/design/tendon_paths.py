@@ -12,6 +12,7 @@ import numpy as np
 
 from origami_ros.envs.collision import min_clearance
 from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.units import D_MAX_MM
 
 
 def segment(d_from, d_to, step_mm: float = 5.0) -> np.ndarray:
@@ -44,7 +45,7 @@ def waypoint_path(waypoints, step_mm: float = 5.0) -> np.ndarray:
     return np.concatenate(rows)
 
 
-def check_path(path, d_max: float = 170.0, step_mm: float = 5.0) -> None:
+def check_path(path, d_max: float = D_MAX_MM, step_mm: float = 5.0) -> None:
     """Raise ``ValueError`` unless ``path`` (K, 3) is a valid tendon path.
 
     Valid: finite, starts at 0, every step and every value within the limits.

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from origami_ros.locate import load_config
+from origami_ros.units import D_MAX_MM
 
 from .collision import Rectangle
 
@@ -81,7 +82,7 @@ class TaskSpec:
     n_modules: int = 5
     max_steps: int = 100
     action_max_mm: float = 5.0
-    d_max_mm: float = 170.0
+    d_max_mm: float = D_MAX_MM
     success_mm: float = 3.0
     terminate_on_collision: bool = True
     reward: Reward = field(default_factory=Reward)

@@ -30,12 +30,12 @@ import numpy as np
 
 from origami_ros.model import ForwardModel
 from origami_ros.recording.mcap_writer import EpisodeWriter
+from origami_ros.units import MM
 from origami_ros.viz import foxglove_msgs
 from origami_ros.viz.scene import ArmScene
 
 __all__ = ['write_offline_episode']
 
-MM = 1e-3
 
 
 def replay_plate_poses(ep, n_modules: int) -> tuple[np.ndarray | None, str]:

@@ -25,6 +25,7 @@ from origami_ros.guard.corrector import Corrector
 from origami_ros.guard.settings import CORRECTOR, POLICY, CorrectorSettings, ShieldSettings
 from origami_ros.guard.shield import NominalTracker, Shield
 from origami_ros.model import ForwardModel
+from origami_ros.units import D_MAX_MM
 
 __all__ = ['CommandGuard', 'guard_for_task']
 
@@ -45,7 +46,7 @@ class CommandGuard:
 
     def __init__(self, obstacles, n_modules: int, shield: ShieldSettings | None = None,
                  corrector: CorrectorSettings | None = None, step_limit_mm: float = 5.0,
-                 d_max_mm: float = 170.0, model: ForwardModel | None = None):
+                 d_max_mm: float = D_MAX_MM, model: ForwardModel | None = None):
         self.model = model or ForwardModel(n_modules=n_modules)
         if self.model.n != n_modules:
             raise ValueError(f'model has {self.model.n} modules, expected {n_modules}')

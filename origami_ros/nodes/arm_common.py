@@ -28,8 +28,7 @@ from origami_ros.hardware.diagnostics import OK, Status, fmt
 from origami_ros.node_support.validation import finite_or
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED
 from origami_ros.sim.simulator import quaternion_xyzw
-
-MM = 1e-3
+from origami_ros.units import MM
 
 __all__ = ['ArmExtras', 'diagnostic_array', 'joint_state', 'plate_array', 'model_statuses',
            'ARM_PUBLISHES', 'ARM_SUBSCRIBES', 'ARM_SERVICES', 'LATCHED_TOPICS']

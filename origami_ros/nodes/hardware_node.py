@@ -58,8 +58,7 @@ from origami_ros.nodes.arm_common import (
 )
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.nodes.sim_node import SimNode
-
-MM = 1e-3
+from origami_ros.units import MM
 
 
 class _ModelView:

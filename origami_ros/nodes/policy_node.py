@@ -143,8 +143,8 @@ from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.validation import validate_array
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
 from origami_ros.nodes.scene_topic import QOS_SCENE, scene_from_marker_array
+from origami_ros.units import MM
 
-MM = 1e-3
 #: /goal_status: reliable, transient-local, depth 10 (a late subscriber sees the recent history)
 QOS_STATUS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,

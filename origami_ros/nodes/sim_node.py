@@ -119,8 +119,8 @@ from origami_ros.nodes.scene_topic import (
 )
 from origami_ros.sim import thermal
 from origami_ros.sim.simulator import Simulator
+from origami_ros.units import MM
 
-MM = 1e-3  # mm -> m
 #: How often the cold-stall warning may repeat, s.
 COLD_STALL_PERIOD = 10.0
 

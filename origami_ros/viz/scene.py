@@ -41,11 +41,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from origami_ros.envs.collision import ArmGeometry, arm_segments, box_arrays, box_poses
+from origami_ros.units import MM
 
 __all__ = ['ArmScene', 'ColourScale', 'STIFFNESS_SCALE', 'TEMPERATURE_SCALE', 'pose_matrix',
            'tip_goal_distance', 'tendon_state', 'vsj_state', 'stamp']
 
-MM = 1e-3
 
 LINE_STRIP, LINE_LIST = 0, 2
 LINK_RGBA = (0.9, 0.6, 0.1, 1.0)
