@@ -33,7 +33,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from origami_ros.cli import backends
-from origami_ros.cli.bringup import _resolve_checkpoint, bringup_settings, node_parameters
+from origami_ros.cli.bringup import bringup_settings, node_parameters, resolve_checkpoint
 from origami_ros.hardware.faults import BY_NAME, FAULT_NAMES
 from origami_ros.model.warmup import warm
 from origami_ros.node_support.parameter_schema import load_schema
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
             return 2
     rng = random.Random(args.seed)
     bs = bringup_settings()
-    ckpt, design, err = _resolve_checkpoint(None, str(bs.get('task', 'one_obstacle')), 'coopt')
+    ckpt, design, err = resolve_checkpoint(None, str(bs.get('task', 'one_obstacle')), 'coopt')
     if err:
         print(err, file=sys.stderr)
         return 2
