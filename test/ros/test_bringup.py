@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
-from origami_ros.cli import bringup
+from origami_ros.cli import bringup, bringup_config
 from origami_ros.envs.tasks import load_task
 from origami_ros.nodes import check_cross_node, params_by_node
 
@@ -153,7 +153,8 @@ def test_bringup_refuses_a_sim_guard_below_the_policy_step(monkeypatch, tmp_path
     assert 'max_command_step = 0.004 m' in res['error'] and '0.005' in res['error'], res
     params = bringup.node_parameters()
     params['sim_node']['max_command_step'] = 0.002
-    monkeypatch.setattr(bringup, 'node_parameters', lambda: params)
+    # (the parameters both runs start from: cli/bringup_config.py)
+    monkeypatch.setattr(bringup_config, 'node_parameters', lambda: params)
     res = bringup.run_goals([np.array([-50.0, 0.0, 50.0])],
                             checkpoint=str(REPO / 'checkpoints' / 'one_obstacle' / 'any_goal'),
                             out=str(tmp_path))
