@@ -9,9 +9,13 @@
 ``policy_controller``      :class:`PolicyController`: the policy on the arm (``policy_node``)
 ``goal_flow``              :class:`GoalFlow`: the any-goal reconfiguration (plan, release, heat,
                            drive; ``policy_node``)
+``goal_session``           :class:`GoalSession`: an any-goal node's goals through the flow, the
+                           planner thread and the driving episodes (``policy_node``)
+``scene_change``           whether a new scene is accepted (the arm already clear of its boxes)
 ``stiffness_gate``         :class:`StiffnessGate`: the stiffness scheduler's rules
                            (``stiffness_scheduler``)
-``design_file``            a checkpoint's ``design.json`` (read, check against the arm)
+``design_file``            a checkpoint's ``design.json`` (read, check against the arm, open the
+                           checkpoint ``policy_node`` runs)
 =========================  ===================================================================
 
 Import from the module that defines a name (this package re-exports nothing).

@@ -6,8 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
+from origami_ros.locate import default_checkpoint
+from origami_ros.node_support.process import StartupError
+
 __all__ = ['read_design_json', 'load_design_stiffness', 'read_checkpoint_design',
-           'check_checkpoint_arm']
+           'check_checkpoint_arm', 'open_policy_checkpoint']
 
 
 def read_design_json(path) -> dict:
@@ -80,3 +83,40 @@ def check_checkpoint_arm(design: dict, n_modules: int, obs_size: int, path='') -
     if s.size != 3 * int(n_modules):
         raise ValueError(f'{where}: its design has {s.size} stiffnesses, the {n_modules}-module '
                          f'arm has {3 * int(n_modules)} VSJs')
+
+
+def open_policy_checkpoint(checkpoint: str, n_modules: int) -> tuple[str, dict, object, int]:
+    """The checkpoint ``policy_node`` runs, checked against the arm, and its task.
+
+    Args:
+        checkpoint: the directory (the parameter), or empty for the shipped
+            ``checkpoints/one_obstacle/coopt``.
+        n_modules: the arm's modules.
+
+    Returns:
+        ``(directory, design, task, hint size)``: the hint size is the any-goal observation's
+        plan hint (0 for a fixed-goal checkpoint).
+
+    Raises:
+        StartupError: no checkpoint, one for another arm, an unknown task (the text says which).
+    """
+    from origami_ros.envs.tasks import load_task, observation_size  # noqa: PLC0415 - numba
+    ckpt = checkpoint
+    if not ckpt:
+        found = default_checkpoint('one_obstacle', 'coopt')
+        if found is None:
+            raise StartupError('parameter checkpoint is empty and the shipped checkpoint '
+                               'checkpoints/one_obstacle/coopt was not found; give '
+                               '-p checkpoint:=<directory>')
+        ckpt = str(found)
+    try:
+        design = read_checkpoint_design(ckpt)
+        hint_n = int(design.get('hint_size', 0)) if design.get('any_goal') else 0
+        check_checkpoint_arm(design, n_modules, observation_size(n_modules) + hint_n, ckpt)
+    except (OSError, ValueError) as e:
+        raise StartupError(f'parameter checkpoint = {ckpt} refused: {e}') from None
+    try:
+        task = load_task(design['task'], n_modules)
+    except (ValueError, KeyError) as e:
+        raise StartupError(f'checkpoint {ckpt}: task {design.get("task")!r}: {e}') from None
+    return ckpt, design, task, hint_n

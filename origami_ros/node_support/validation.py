@@ -5,7 +5,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ['ArrayCheck', 'validate_array', 'finite_or']
+__all__ = ['ArrayCheck', 'validate_array', 'finite_or', 'pose_position', 'per_joint_count_error']
 
 
 class ArrayCheck(NamedTuple):
@@ -94,3 +94,40 @@ def finite_or(arr: np.ndarray, fallback: np.ndarray | float) -> np.ndarray:
     if ok.all():
         return arr
     return np.where(ok, arr, np.broadcast_to(fallback, arr.shape))
+
+
+def pose_position(position: Any, frame_id: str, expected_frame: str, limit_m: float,
+                  name: str) -> ArrayCheck:
+    """Validate a pose's position (m) and frame (a ``PoseStamped`` on a node's input).
+
+    Args:
+        position: the position's ``[x, y, z]``, m.
+        frame_id: the message's ``header.frame_id`` (empty: the expected frame).
+        expected_frame: the node's frame (its ``frame_id`` parameter).
+        limit_m: the largest allowed magnitude of each coordinate, m.
+        name: the topic's resolved name, used in the reason.
+
+    Returns:
+        ``(array (3,), '', 'ok')`` when valid; ``(None, reason, kind)`` when rejected, ``kind``
+        ``frame`` for a wrong frame (checked after the numbers).
+    """
+    arr, why, kind = validate_array(position, 3, -limit_m, limit_m, name=f'{name} position',
+                                    unit='m')
+    if arr is None:
+        return ArrayCheck(None, why, kind)
+    if frame_id and frame_id != expected_frame:
+        return ArrayCheck(None, f'{name} in frame {frame_id!r}, expected {expected_frame!r}',
+                          'frame')
+    return ArrayCheck(arr, '', 'ok')
+
+
+def per_joint_count_error(name: str, values: Any, n_modules: int) -> str | None:
+    """Why a per-joint parameter (1 value for all, or 3N) has the wrong count, or None.
+
+    Empty is allowed (the parameter unset).
+    """
+    nv = 3 * n_modules
+    if len(values) not in (0, 1, nv):
+        return (f'{name} = {values} refused: need 1 or 3*n_modules = {nv} values, got '
+                f'{len(values)}')
+    return None

@@ -42,8 +42,6 @@ KNOWN_OVER: dict[str, str] = {
     'nodes/common.py': 'issue 22, to split',
     'nodes/episode_recorder.py': 'issue 22, to split',
     'nodes/hardware_node.py': 'issue 22, to split',
-    'nodes/policy_node.py': 'issue 22, to split',
-    'nodes/policy_node.py:PolicyNode.__init__': 'issue 22, to split',
     'nodes/sim_node.py': 'issue 22, to split',
 }
 
