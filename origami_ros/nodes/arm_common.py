@@ -25,12 +25,13 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import MarkerArray
 
 from origami_ros.hardware.diagnostics import OK, Status, fmt
-from origami_ros.node_support.validation import finite_or
+from origami_ros.node_support.validation import finite_or, validate_array
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED
 from origami_ros.sim.simulator import quaternion_xyzw
 from origami_ros.units import MM
 
 __all__ = ['ArmExtras', 'diagnostic_array', 'joint_state', 'plate_array', 'model_statuses',
+           'read_array',
            'ARM_PUBLISHES', 'ARM_SUBSCRIBES', 'ARM_SERVICES', 'LATCHED_TOPICS']
 
 #: The arm contract (docs/arm_contract.md): what every backend publishes (relative name -> type)
@@ -55,6 +56,25 @@ ARM_SUBSCRIBES: dict[str, str] = {
 ARM_SERVICES: dict[str, str] = {'reset': 'std_srvs/srv/Trigger'}
 #: reliable + transient-local; every other topic is reliable + volatile, depth 10
 LATCHED_TOPICS = ('arm_fault',)
+
+
+def read_array(node, msg: Float64MultiArray, topic: str, length: int, lo: float, hi: float,
+               unit: str, rejected: str = '', clamped: str = '',
+               hint: str = '') -> np.ndarray | None:
+    """A backend's array input (``/tendon_command``, ``/vsj_heater_setpoints``), checked.
+
+    Out-of-range values are clamped; a wrong length, NaN or infinity rejects the message. Either
+    is a rate-limited warning (key ``<topic>/<kind>``): the reason, ``hint``, then ``rejected``
+    or ``clamped`` (what the backend does about it).
+
+    Returns:
+        The (clamped) values, or None when rejected.
+    """
+    arr, why, kind = validate_array(msg, length, lo, hi, clamp=True,
+                                    name=node.resolve_topic_name(topic), unit=unit)
+    if why:
+        node.warn_throttled(f'{topic}/{kind}', why + hint + (rejected if arr is None else clamped))
+    return arr
 
 
 def diagnostic_array(statuses: list[Status], stamp) -> DiagnosticArray:

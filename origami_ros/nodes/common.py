@@ -12,11 +12,8 @@ behave the same way at the ROS boundary (``docs/spec/ros.md``, *Conventions*):
   where a double is declared and ``array.array`` (what ``ros2 param set`` delivers) where an array
   is. A refused value gets a message that names the parameter and what it allows, e.g.
   ``rate_hz = -5.0 refused: must be a double in [1.0, 1000.0]``.
-* **Parameter services that cannot be killed**: rclpy's own ``set_parameters`` handler raises on
-  a request with an unknown parameter type (``ValueError: 42 is not a valid Parameter.Type``),
-  which ends the node's spin. :class:`OrigamiNode` replaces the callbacks of its parameter
-  services (``Service.callback``, public) by handlers that validate each request against the
-  schema first and answer a malformed one with a refusal; nothing a client sends raises.
+* **Parameter services that cannot be killed**
+  (:class:`~origami_ros.nodes.parameter_services.GuardedParameterServices`).
 * **Rate-limited warnings** keyed by *what* went wrong
   (:class:`~origami_ros.node_support.throttled_log.ThrottledLogger`, ROS-free).
 * **QoS profiles**: :data:`QOS_DEFAULT` (reliable, volatile, keep-last 10, ``ros2 topic echo``'s
@@ -24,45 +21,27 @@ behave the same way at the ROS boundary (``docs/spec/ros.md``, *Conventions*):
   ``stiffness_ready``).
 * **Input validation** of ``std_msgs/Float64MultiArray`` is ROS-free:
   :func:`origami_ros.node_support.validation.validate_array`.
-* :func:`run_node`: every node's ``main()``: clean exit 0 on SIGINT (once or several times) and
-  SIGTERM (:class:`~origami_ros.node_support.process.ShutdownFlag`), a one-line error (exit
-  status 2) for a configuration error found at start-up
-  (:class:`~origami_ros.node_support.process.StartupError`).
+* :func:`~origami_ros.nodes.runner.run_node`: every node's ``main()`` (re-exported here).
 """
 from __future__ import annotations
 
 import math
-import signal
-import sys
-import traceback
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
     ParameterDescriptor,
     SetParametersResult,
 )
-from rcl_interfaces.srv import (
-    DescribeParameters,
-    GetParameters,
-    GetParameterTypes,
-    ListParameters,
-    SetParameters,
-    SetParametersAtomically,
-)
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
-    ParameterException,
 )
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from origami_ros.node_support.parameter_schema import (
     ParamDef,
@@ -71,8 +50,10 @@ from origami_ros.node_support.parameter_schema import (
     dataclass_values,
     load_schema,
 )
-from origami_ros.node_support.process import ShutdownFlag, StartupError
+from origami_ros.node_support.process import StartupError
 from origami_ros.node_support.throttled_log import ThrottledLogger
+from origami_ros.nodes.parameter_services import PARAMETER_TYPES, GuardedParameterServices
+from origami_ros.nodes.runner import run_node, spin_until_shutdown
 
 __all__ = ['QOS_DEFAULT', 'QOS_LATCHED', 'OrigamiNode', 'descriptor', 'run_node',
            'spin_until_shutdown', 'param_overrides']
@@ -98,15 +79,6 @@ QOS_LATCHED = QoSProfile(
 # Parameters
 # --------------------------------------------------------------------------------------------
 
-_PTYPE = {
-    'double': Parameter.Type.DOUBLE, 'int': Parameter.Type.INTEGER,
-    'bool': Parameter.Type.BOOL, 'string': Parameter.Type.STRING,
-    'double_array': Parameter.Type.DOUBLE_ARRAY, 'int_array': Parameter.Type.INTEGER_ARRAY,
-    'string_array': Parameter.Type.STRING_ARRAY, 'bool_array': Parameter.Type.BOOL_ARRAY,
-}
-_VALID_TYPES = {t.value for t in Parameter.Type}
-
-
 def descriptor(d: ParamDef) -> ParameterDescriptor:
     """The ``ParameterDescriptor`` of one schema entry (type, description, range, read-only).
 
@@ -117,8 +89,9 @@ def descriptor(d: ParamDef) -> ParameterDescriptor:
         The descriptor; ranges of finite scalar bounds become ``floating_point_range`` /
         ``integer_range``, everything else is in ``additional_constraints``.
     """
-    out = ParameterDescriptor(name=d.name, type=_PTYPE[d.type].value, description=d.description,
-                              read_only=d.read_only, additional_constraints=d.constraints())
+    out = ParameterDescriptor(name=d.name, type=PARAMETER_TYPES[d.type].value,
+                              description=d.description, read_only=d.read_only,
+                              additional_constraints=d.constraints())
     b = d.bounds()
     if b is not None and not d.is_array and all(math.isfinite(x) for x in b):
         if d.type == 'double':
@@ -134,7 +107,7 @@ def _value(p: Parameter) -> Any:
     return [] if p.type_ == Parameter.Type.NOT_SET else p.value
 
 
-class OrigamiNode(Node):
+class OrigamiNode(GuardedParameterServices, Node):
     """``rclpy.node.Node`` with the node's schema-declared parameters and throttled warnings.
 
     Subclasses set ``NODE_NAME`` (also the schema file's name), read ``self.params`` (typed),
@@ -194,7 +167,7 @@ class OrigamiNode(Node):
         desc = descriptor(d)
         try:
             if d.is_array and len(value) == 0:
-                self.declare_parameter(d.name, _PTYPE[d.type], desc, ignore_override=True)
+                self.declare_parameter(d.name, PARAMETER_TYPES[d.type], desc, ignore_override=True)
             else:
                 self.declare_parameter(d.name, value, desc, ignore_override=True)
         except (InvalidParameterValueException, InvalidParameterTypeException) as e:
@@ -224,7 +197,7 @@ class OrigamiNode(Node):
             if d is not None and p.type_ != Parameter.Type.NOT_SET:
                 v = d.coerce(p.value)
                 if d.check(v) is None:
-                    p = Parameter(p.name, _PTYPE[d.type], v)
+                    p = Parameter(p.name, PARAMETER_TYPES[d.type], v)
             out.append(p)
         return out
 
@@ -273,155 +246,6 @@ class OrigamiNode(Node):
                 self.on_params_changed(names)
             except Exception as e:  # never let a hook kill the parameter service
                 self.get_logger().error(f'applying parameter change {names} failed: {e}')
-
-    # parameter services ----------------------------------------------------------------------
-    def _guard_parameter_services(self) -> None:
-        handlers = {SetParameters: self._srv_set, SetParametersAtomically: self._srv_set_atomic}
-        for srv in self.services:
-            if srv.srv_type in handlers:
-                srv.callback = handlers[srv.srv_type]
-            elif srv.srv_type in (GetParameters, GetParameterTypes, DescribeParameters,
-                                  ListParameters):
-                srv.callback = self._guarded(srv.callback)
-
-    def _guarded(self, callback: Callable) -> Callable:
-        def handler(request, response):
-            try:
-                return callback(request, response)
-            except Exception as e:  # a malformed request must not end the node
-                self.warn_throttled('param_service', f'malformed parameter request: {e}')
-                return response
-        return handler
-
-    def _param_from_msg(self, msg) -> tuple[Parameter | None, str]:
-        """``(Parameter, '')`` of a request entry, or ``(None, why)``.
-
-        ``why`` when the entry is malformed or the schema refuses it.
-        """
-        if msg.value.type not in _VALID_TYPES:
-            return None, (f'{msg.name}: parameter type {msg.value.type} is not a valid '
-                          f'rcl_interfaces/ParameterType')
-        try:
-            p = Parameter.from_parameter_msg(msg)
-        except (ValueError, TypeError) as e:
-            return None, f'{msg.name}: malformed value: {e}'
-        d = self.schema.defs.get(p.name)
-        if d is not None and p.type_ != Parameter.Type.NOT_SET:
-            v = d.coerce(p.value)
-            if d.check(v) is None:
-                p = Parameter(p.name, _PTYPE[d.type], v)
-        return p, ''
-
-    def _set_checked(self, params: list[Parameter]) -> SetParametersResult:
-        why = self.refusal(params)
-        if why:
-            self.get_logger().warning(f'refused parameter change: {why}')
-            return SetParametersResult(successful=False, reason=why)
-        try:
-            return self.set_parameters_atomically(params)
-        except Exception as e:  # undeclared name, rclpy refusal: an answer, never a crash
-            return SetParametersResult(successful=False, reason=str(e))
-
-    def _srv_set(self, request, response):
-        for msg in request.parameters:
-            p, why = self._param_from_msg(msg)
-            if p is None:
-                self.warn_throttled('param_service', f'refused parameter change: {why}')
-                response.results.append(SetParametersResult(successful=False, reason=why))
-            else:
-                response.results.append(self._set_checked([p]))
-        return response
-
-    def _srv_set_atomic(self, request, response):
-        params = []
-        for msg in request.parameters:
-            p, why = self._param_from_msg(msg)
-            if p is None:
-                self.warn_throttled('param_service', f'refused parameter change: {why}')
-                response.result = SetParametersResult(successful=False, reason=why)
-                return response
-            params.append(p)
-        response.result = self._set_checked(params)
-        return response
-
-
-# --------------------------------------------------------------------------------------------
-# main() helper
-# --------------------------------------------------------------------------------------------
-
-def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor=None,
-                        period: float = 0.1) -> None:
-    """Spin ``node`` until ``flag`` is set or the context shuts down.
-
-    An exception escaping a callback is logged (type, message and the innermost frame) and the
-    node keeps running: a node never dies of what a callback met.
-
-    Args:
-        node: the node.
-        flag: the shutdown flag (set by SIGINT / SIGTERM).
-        executor: the executor (default: a new ``SingleThreadedExecutor``).
-        period: longest wait per spin, s (the signal latency).
-    """
-    ex = executor or SingleThreadedExecutor(context=node.context)
-    ex.add_node(node)
-    log = ThrottledLogger(node.get_logger(), 2.0)
-    while not flag and node.context.ok():
-        try:
-            ex.spin_once(timeout_sec=period)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            break
-        except Exception as e:
-            where = traceback.extract_tb(e.__traceback__)[-1]
-            log.error(f'callback/{type(e).__name__}',
-                      f'a callback failed ({type(e).__name__}: {e}, at {where.filename}:'
-                      f'{where.lineno}); the node keeps running')
-    ex.remove_node(node)
-
-
-def run_node(node_cls: Callable[..., Node], args: list[str] | None = None,
-             **node_kwargs) -> int:
-    """Run one node until SIGINT / SIGTERM; the body of every node's ``main()``.
-
-    Signals only set a :class:`ShutdownFlag`; the node is then destroyed (nodes finish files in
-    ``destroy_node``) while the context is still valid, and rclpy is shut down. Further signals
-    during that are ignored. A :class:`StartupError` or refused override while constructing the
-    node is printed as one ``[ERROR]`` line.
-
-    Args:
-        node_cls: the node class.
-        args: command line (default ``sys.argv``).
-        **node_kwargs: passed to ``node_cls``.
-
-    Returns:
-        The exit status: 0 after a clean shutdown, 2 on a start-up configuration error.
-    """
-    flag = ShutdownFlag().install()
-    rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        try:
-            node = node_cls(**node_kwargs)
-        except (StartupError, ParamError, ParameterException) as e:
-            name = getattr(node_cls, 'NODE_NAME', getattr(node_cls, '__name__', 'node'))
-            print(f'[ERROR] [{name}]: {e}', file=sys.stderr, flush=True)
-            return 2
-        spin_until_shutdown(node, flag)
-    except KeyboardInterrupt:       # a signal before the handlers were installed
-        pass
-    finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):     # nothing interrupts the teardown
-            try:
-                signal.signal(sig, signal.SIG_IGN)
-            except (ValueError, OSError):  # pragma: no cover - not the main thread
-                pass
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception as e:  # pragma: no cover - best effort during shutdown
-                print(f'[WARN] destroy_node failed: {e}', file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-    return 0
 
 
 def param_overrides(values: Mapping[str, Any]) -> list[Parameter]:

@@ -257,14 +257,7 @@ class LiveView(OrigamiNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the node (console script ``live_view``).
-
-    Args:
-        args: command line (default ``sys.argv``).
-
-    Returns:
-        The exit status.
-    """
+    """Run the node (console script ``live_view``); returns the exit status."""
     return run_node(LiveView, args)
 
 

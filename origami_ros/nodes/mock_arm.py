@@ -11,21 +11,17 @@ wired and checked without a model or devices. ``/reset`` releases the tendons an
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
-from std_msgs.msg import Bool, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from origami_ros.node_support.validation import validate_array
 from origami_ros.nodes.arm_common import (
     ArmExtras,
     create_state_publishers,
-    joint_state,
     model_statuses,
-    plate_array,
-    pose_msg,
-    vsj_array_layout,
+    read_array,
 )
+from origami_ros.nodes.arm_markers import publish_arm_state
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
 from origami_ros.sim import thermal
 from origami_ros.units import MM
@@ -64,10 +60,7 @@ class MockArm(OrigamiNode):
                                f'echoed as states (no physics)')
 
     def _on_command(self, msg):
-        arr, why, kind = validate_array(msg, 3, 0.0, self.d_max_mm * MM, clamp=True,
-                                        name=self.resolve_topic_name('tendon_command'), unit='m')
-        if why:
-            self.warn_throttled(f'tendon_command/{kind}', why)
+        arr = read_array(self, msg, 'tendon_command', 3, 0.0, self.d_max_mm * MM, 'm')
         if arr is None:
             return
         step = self.params.max_command_step
@@ -78,12 +71,8 @@ class MockArm(OrigamiNode):
         self.command_mm = arr / MM
 
     def _on_setpoints(self, msg):
-        arr, why, kind = validate_array(msg, 3 * self.n, self.thermal.setpoint_min,
-                                        self.thermal.setpoint_max, clamp=True,
-                                        name=self.resolve_topic_name('vsj_heater_setpoints'),
-                                        unit='degC')
-        if why:
-            self.warn_throttled(f'vsj_heater_setpoints/{kind}', why)
+        arr = read_array(self, msg, 'vsj_heater_setpoints', 3 * self.n,
+                         self.thermal.setpoint_min, self.thermal.setpoint_max, 'degC')
         if arr is not None:
             self.setpoints = arr
 
@@ -97,20 +86,10 @@ class MockArm(OrigamiNode):
         now = self.get_clock().now()
         stamp, frame = now.to_msg(), self.params.frame_id
         s = thermal.stiffness_from_temperature(self.setpoints, self.thermal)
-        tip = PoseStamped()
-        tip.header.stamp, tip.header.frame_id = stamp, frame
-        tip.pose = pose_msg(self.tip_T)
-        self.pub_tip.publish(tip)
-        self.pub_js.publish(joint_state(stamp, frame, self.n, self.command_mm,
-                                        np.zeros(3 * self.n), s, np.zeros(3), self.command_mm))
-        self.pub_plates.publish(plate_array(stamp, frame, self.plates))
-        ms = vsj_array_layout(Float64MultiArray(), self.n)
-        ms.data = s.tolist()
-        mt = vsj_array_layout(Float64MultiArray(), self.n)
-        mt.data = self.setpoints.tolist()
-        self.pub_stiff.publish(ms)
-        self.pub_temp.publish(mt)
-        self.pub_coll.publish(Bool(data=False))
+        publish_arm_state(self, stamp, frame, tip_T=self.tip_T, plate_poses=self.plates,
+                          displacement_mm=self.command_mm, fold_angles=np.zeros(3 * self.n),
+                          joint_stiffness=s, tension=np.zeros(3), command_mm=self.command_mm,
+                          stiffness=s, temperature_c=self.setpoints, collided=False)
         self.pub_markers.publish(MarkerArray())
         self.extras.source('command')
         self.extras.diagnostics(model_statuses(self.n, 'mock', self.command_mm, self.command_mm,

@@ -51,7 +51,7 @@ from origami_ros.control.design_file import load_design_stiffness
 from origami_ros.control.joint_state import tendon_state
 from origami_ros.control.stiffness_gate import StiffnessGate
 from origami_ros.node_support.process import StartupError
-from origami_ros.node_support.validation import validate_array
+from origami_ros.node_support.validation import per_joint_count_error, validate_array
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
 from origami_ros.sim import thermal
 
@@ -151,9 +151,9 @@ class StiffnessScheduler(OrigamiNode):
     def check_params(self, params) -> str | None:
         """Cross-parameter rules: a target of 1 or 3N values, a design that fits the arm."""
         nv = 3 * params.n_modules
-        if len(params.target_stiffness) not in (0, 1, nv):
-            return (f'target_stiffness = {params.target_stiffness} refused: need 1 or '
-                    f'3*n_modules = {nv} values, got {len(params.target_stiffness)}')
+        why = per_joint_count_error('target_stiffness', params.target_stiffness, params.n_modules)
+        if why:
+            return why
         if params.design_file:
             try:
                 s = load_design_stiffness(params.design_file)

@@ -33,12 +33,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from origami_ros.envs import collision
+from origami_ros.envs.scene import start_collision
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 from origami_ros.model.forward import Equilibrium
 from origami_ros.sim import thermal
+from origami_ros.units import MM
 
-__all__ = ['Simulator', 'SolveResult', 'quaternion_xyzw']
+__all__ = ['Simulator', 'SolveResult', 'quaternion_xyzw', 'thermal_params_for']
 
 
 def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
@@ -51,6 +53,26 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
         The quaternion, shape (4,), scipy's ``Rotation`` convention (scalar last).
     """
     return Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat(canonical=True)
+
+
+def thermal_params_for(arm, *, tau: float, ambient: float, setpoint_min: float,
+                       setpoint_max: float) -> thermal.ThermalParams:
+    """The simulated joints' thermal parameters: an arm file's curve and lag, else the config's.
+
+    Args:
+        arm: the arm file (:class:`~origami_ros.calibration.arm_file.ArmFile`) or None; its
+            curve and time constant are the arm's physics (``tau`` is then not used).
+        tau: the heater lag, s (``config/thermal.yaml`` otherwise).
+        ambient: the ambient temperature, degC.
+        setpoint_min: the lowest heater setpoint, degC.
+        setpoint_max: the highest heater setpoint, degC.
+    """
+    if arm is not None:
+        return thermal.ThermalParams.from_config(
+            None, **{**dict(arm.thermal), 'ambient': ambient, 'setpoint_min': setpoint_min,
+                     'setpoint_max': setpoint_max})
+    return thermal.ThermalParams.from_config(tau=tau, ambient=ambient, setpoint_min=setpoint_min,
+                                             setpoint_max=setpoint_max)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,6 +150,22 @@ class Simulator:
         t = load_task(name, self.n)
         self.goal_mm = np.asarray(t.goal, dtype=float)
         self.obstacles = collision.obstacle_arrays(t.obstacles)
+
+    def use_scene(self, scene, clearance: float) -> str | None:
+        """Use the boxes of ``scene`` unless the arm, as it is now, already collides in it.
+
+        Args:
+            scene: a :class:`~origami_ros.envs.scene.Scene`.
+            clearance: the collision clearance, mm.
+
+        Returns:
+            None when the obstacles are now the scene's, else why not (they stay as they were).
+        """
+        why = start_collision(scene, self.eq.plate_poses, clearance)
+        if why:
+            return why
+        self.obstacles = collision.box_arrays(scene)
+        return None
 
     def set_thermal_params(self, **changes: float) -> None:
         """Change thermal parameters (``tau``, ``ambient``, ``setpoint_min``, ``setpoint_max``).
@@ -278,6 +316,13 @@ class Simulator:
             ``(p0, p1)``, each of shape (M, 3), ``M = 6 N + 3 (N + 1)``.
         """
         return collision.arm_segments(self.eq.plate_poses)
+
+    def cold_stall_warning(self) -> str:
+        """What to tell the user while :meth:`cold_stall` holds (units of the topics: m, degC)."""
+        return (f'tendon command {np.round(self.command_mm * MM, 4).tolist()} m stalls at the '
+                f'force limit: every joint is rigid at '
+                f'{float(np.min(self.thermal.temperature)):.0f} degC, so the tip does not move. '
+                f'Heat the joints first (vsj_heater_setpoints, or a stiffness_scheduler target)')
 
     def cold_stall(self, rigid_margin: float = 1e-6) -> bool:
         """Whether the current command stalls at the force limit on rigid joints.

@@ -39,10 +39,6 @@ KNOWN_OVER: dict[str, str] = {
     'evaluation/robustness.py:write_report': 'issue 22, to split',
     'model/energy.py': 'speed helper (issue 25)',
     'model/solver.py': 'speed helper (issue 25)',
-    'nodes/common.py': 'issue 22, to split',
-    'nodes/episode_recorder.py': 'issue 22, to split',
-    'nodes/hardware_node.py': 'issue 22, to split',
-    'nodes/sim_node.py': 'issue 22, to split',
 }
 
 
