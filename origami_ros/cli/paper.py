@@ -28,13 +28,13 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from origami_ros.files import write_atomic
 from origami_ros.units import D_MAX_MM
 
 # --------------------------------------------------------------------------- the paper's designs
@@ -60,45 +60,19 @@ def actuation(t) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- atomic output
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _atomic_write(path: str, write: Callable, mode: str = 'wb') -> None:
-    """Call ``write(fileobj)`` on a temporary file next to ``path``, then rename it into place."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix='.' + os.path.basename(path) + '.', suffix='.tmp')
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())   # mkstemp creates 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def write_json(path: str, obj) -> None:
     """Write ``obj`` as JSON to ``path`` atomically."""
-    _atomic_write(path, lambda f: json.dump(obj, f, indent=2, sort_keys=False), mode='w')
+    write_atomic(path, lambda f: json.dump(obj, f, indent=2, sort_keys=False), mode='w')
 
 
 def write_figure(path: str, fig) -> None:
     """Save a matplotlib figure as PNG to ``path`` atomically."""
-    _atomic_write(path, lambda f: fig.savefig(f, format='png', dpi=150, bbox_inches='tight'))
+    write_atomic(path, lambda f: fig.savefig(f, format='png', dpi=150, bbox_inches='tight'))
 
 
 def write_npz(path: str, **arrays) -> None:
     """Save arrays as a compressed ``.npz`` to ``path`` atomically."""
-    _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+    write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 # --------------------------------------------------------------------------- computation

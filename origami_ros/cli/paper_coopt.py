@@ -11,13 +11,14 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from origami_ros.control.design_file import read_design_json
 from origami_ros.coopt.checkpoint import is_complete, load_policy
+from origami_ros.files import save_figure
 
 # The heavier imports (matplotlib, the model / envs with numba) stay inside the functions that
 # use them, so that origami-paper's other subcommands start without them.
@@ -33,8 +34,7 @@ def find_checkpoints(root: Path, any_goal: bool = False):
     """
     for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
         for d in sorted(p for p in task_dir.iterdir() if p.is_dir()):
-            if is_complete(d) and (any_goal or not json.loads(
-                    (d / 'design.json').read_text()).get('any_goal')):
+            if is_complete(d) and (any_goal or not read_design_json(d).get('any_goal')):
                 yield task_dir.name, d.name, d
 
 
@@ -66,7 +66,7 @@ def run(args) -> int:
         pol = load_policy(path)
         ep = run_episode(pol)
         s = ep.summary()
-        meta = json.loads((path / 'design.json').read_text())
+        meta = read_design_json(path)
         plot_path = out / f'trajectory_{task}_{design}.png'
         plot_episode(ep, plot_path, title=f'{task} / {design}: {s["final_distance_mm"]:.1f} mm')
         rows.append({'task': task, 'design': design, 'success': s['success'],
@@ -102,10 +102,8 @@ def run(args) -> int:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = out / 'curves.tmp.png'
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, out / 'curves.png', dpi=110)
     plt.close(fig)
-    os.replace(tmp, out / 'curves.png')
     print('\n'.join(lines))
     print(f'wrote {out}/results.md, results.json, curves.png and {len(rows)} trajectory plots')
     return 0
@@ -134,7 +132,7 @@ def run_reachability(args) -> int:
     D = rng.uniform(0.0, fm.params.d_max, (args.samples, 3))
     rows = []
     for task, design, path in tqdm(list(find_checkpoints(Path(args.checkpoints))), desc='designs'):
-        S = np.asarray(json.loads((path / 'design.json').read_text())['stiffness'])
+        S = np.asarray(read_design_json(path)['stiffness'])
         spec = load_task(task)
         eq = fm.solve_batch(D, np.tile(S, (len(D), 1)))
         dist = np.linalg.norm(eq.tip_position - spec.goal, axis=1)

@@ -47,7 +47,8 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from origami_ros.coopt.checkpoint import is_complete, write_json, write_text
+from origami_ros.coopt.checkpoint import is_complete
+from origami_ros.files import save_figure, write_json, write_text
 
 THREAD_ENV = {'NUMBA_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
@@ -391,10 +392,8 @@ def write_report(rows: list[dict], results: Path) -> None:
         ax.legend(fontsize=7)
         fig.suptitle(f'{task}: deterministic evaluation during training (exact final design)')
         fig.tight_layout()
-        tmp = results / 'img' / f'sweep_{task}.tmp.png'
-        fig.savefig(tmp, dpi=110)
+        save_figure(fig, results / 'img' / f'sweep_{task}.png', dpi=110)
         plt.close(fig)
-        os.replace(tmp, results / 'img' / f'sweep_{task}.png')
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,7 +60,7 @@ from origami_ros.coopt.callbacks import (
     PeriodicCheckpoint,
     linear_schedule,
 )
-from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic, write_json
+from origami_ros.coopt.checkpoint import is_complete, recover, write_atomic
 from origami_ros.coopt.numpy_policy import EXPORT_NAME, export_policy, source_hash
 from origami_ros.coopt.warm_start import (
     behaviour_clone,
@@ -73,6 +73,7 @@ from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import design, observation_size, task_names
 from origami_ros.envs.vec_env import OrigamiReachVecEnv
 from origami_ros.evaluation.rollout import evaluate_batch
+from origami_ros.files import write_json
 from origami_ros.locate import load_config
 
 

@@ -10,20 +10,41 @@ from origami_ros.locate import default_checkpoint
 from origami_ros.node_support.process import StartupError
 
 __all__ = ['read_design_json', 'load_design_stiffness', 'read_checkpoint_design',
-           'check_checkpoint_arm', 'open_policy_checkpoint']
+           'check_checkpoint_arm', 'open_policy_checkpoint', 'CheckpointDesign']
+
+
+class CheckpointDesign:
+    """What a loaded policy says about its checkpoint, from its ``design`` (``design.json``)."""
+
+    design: dict
+
+    @property
+    def n_modules(self) -> int:
+        """Number of modules of the arm it was trained for."""
+        return int(self.design['n_modules'])
+
+    @property
+    def task(self) -> str:
+        """The task it was trained on."""
+        return self.design['task']
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        """The final design (3N,)."""
+        return np.asarray(self.design['stiffness'], dtype=np.float64)
 
 
 def read_design_json(path) -> dict:
     """A checkpoint's ``design.json``; ``path`` is the file or its checkpoint directory.
 
-    Raises ``OSError`` (missing) or ``ValueError`` (not a JSON object) with a clear text.
+    Raises ``FileNotFoundError`` (missing) or ``ValueError`` (not a JSON object) with a clear text.
     """
     p = Path(path).expanduser()
     f = p / 'design.json' if p.is_dir() else p
     if not f.is_file():
         if not p.exists():
-            raise OSError(f'checkpoint directory {p} does not exist')
-        raise OSError(f'checkpoint {p} has no design.json (not a checkpoint directory?)')
+            raise FileNotFoundError(f'checkpoint directory {p} does not exist')
+        raise FileNotFoundError(f'checkpoint {p} has no design.json (not a checkpoint directory?)')
     try:
         d = json.loads(f.read_text())
     except json.JSONDecodeError as e:

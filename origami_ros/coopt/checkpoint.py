@@ -16,8 +16,6 @@ it, then ``DIR`` is renamed to ``DIR.previous``, ``DIR.staging`` to ``DIR``, and
 """
 from __future__ import annotations
 
-import json
-import os
 import pickle
 import shutil
 from collections.abc import Callable
@@ -25,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from origami_ros.control.design_file import CheckpointDesign, read_design_json
 
 CARRIED = ('tensorboard', 'history')   # folders a swap moves into the new checkpoint
 REQUIRED = ('policy.zip', 'vecnormalize.pkl', 'design.json', 'config.yaml', 'command.txt',
@@ -71,21 +71,6 @@ def write_atomic(path, writer: Callable[[Path], None]) -> None:
         shutil.rmtree(prev)
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file, fsync, rename): never half a file."""
-    tmp = Path(str(path) + '.tmp')
-    with open(tmp, 'w') as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, obj) -> None:
-    """Write ``obj`` as JSON to ``path`` atomically (see :func:`write_text`)."""
-    write_text(path, json.dumps(obj, indent=2))
-
-
 def is_complete(path) -> bool:
     """Whether ``path`` holds every file of :data:`REQUIRED`."""
     path = Path(path)
@@ -93,7 +78,7 @@ def is_complete(path) -> bool:
 
 
 @dataclass
-class LoadedPolicy:
+class LoadedPolicy(CheckpointDesign):
     """A checkpoint ready for deterministic inference (no environment needed).
 
     ``act(obs)`` takes the raw observation (obs_size,) or (B, obs_size) and returns the
@@ -107,24 +92,9 @@ class LoadedPolicy:
     config: dict
 
     @property
-    def n_modules(self) -> int:
-        """Number of modules of the arm it was trained for."""
-        return int(self.design['n_modules'])
-
-    @property
     def obs_size(self) -> int:
         """Observation length the policy expects."""
         return int(self.design['obs_size'])
-
-    @property
-    def task(self) -> str:
-        """The task it was trained on."""
-        return self.design['task']
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        """The final design (3N,)."""
-        return np.asarray(self.design['stiffness'], dtype=np.float64)
 
     def act(self, obs) -> np.ndarray:
         """Deterministic action(s) in [-1, 1]^3 for raw observations (obs_size,) / (B, obs_size).
@@ -163,7 +133,7 @@ def load_policy(path, n_modules: int | None = None) -> LoadedPolicy:
     if not is_complete(path):
         missing = [f for f in REQUIRED if not (path / f).is_file()]
         raise ValueError(f'checkpoint {path} is incomplete: missing {missing}')
-    design = json.loads((path / 'design.json').read_text())
+    design = read_design_json(path)
     if n_modules is not None and int(design['n_modules']) != int(n_modules):
         raise ValueError(f'checkpoint {path} was trained for a {design["n_modules"]}-module arm, '
                          f'this arm has {n_modules} modules')

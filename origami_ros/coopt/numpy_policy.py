@@ -26,11 +26,12 @@ observation (``docs/deployment.md``).
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from origami_ros.control.design_file import CheckpointDesign, read_design_json
 
 __all__ = ['EXPORT_NAME', 'NumpyPolicy', 'export_checkpoint', 'export_policy',
            'load_inference_policy', 'source_hash']
@@ -55,7 +56,7 @@ def source_hash(checkpoint) -> str:
 
 
 @dataclass
-class NumpyPolicy:
+class NumpyPolicy(CheckpointDesign):
     """The deterministic actor of a checkpoint (module docstring); ``act`` as ``LoadedPolicy``.
 
     Attributes:
@@ -91,21 +92,6 @@ class NumpyPolicy:
     def obs_size(self) -> int:
         """Observation length the policy expects."""
         return int(self.layers[0][0].shape[1])
-
-    @property
-    def n_modules(self) -> int:
-        """Number of modules of the arm it was trained for (from design.json)."""
-        return int(self.design['n_modules'])
-
-    @property
-    def task(self) -> str:
-        """The task it was trained on (from design.json)."""
-        return self.design['task']
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        """The final design (3N,)."""
-        return np.asarray(self.design['stiffness'], dtype=np.float64)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """SB3's ``VecNormalize.normalize_obs`` (float64 arithmetic, float32 result)."""
@@ -233,7 +219,7 @@ def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None):
     exp = ck / EXPORT_NAME
     why = f'{exp} is missing'
     if exp.is_file():
-        design = json.loads((ck / 'design.json').read_text())
+        design = read_design_json(ck)
         if n_modules is not None and int(design['n_modules']) != int(n_modules):
             raise ValueError(f'checkpoint {ck} was trained for a {design["n_modules"]}-module '
                              f'arm, this arm has {n_modules} modules')

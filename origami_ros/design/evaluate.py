@@ -32,6 +32,7 @@ import yaml
 from origami_ros.coopt.checkpoint import load_policy
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task
+from origami_ros.files import save_figure
 from origami_ros.guard.command_guard import guard_for_task
 from origami_ros.guard.settings import load_guard_settings
 from origami_ros.locate import default_checkpoint, load_config
@@ -126,10 +127,8 @@ def plot_distances(raw: dict, path, title: str) -> None:
         ax.set_title(f'{title}, {name}', fontsize=9)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = str(path) + '.tmp.png'
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def parse_guard_set(items: list[str]) -> dict:

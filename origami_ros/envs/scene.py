@@ -26,14 +26,14 @@ takes a :class:`Scene` wherever it takes obstacles).
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
+
+from origami_ros.files import write_text
 
 from .collision import Box, arm_obstacle_distance, box_arrays, point_box_distance
 from .tasks import GoalRegion, TaskSpec, load_task
@@ -210,14 +210,7 @@ def save_scene(scene: Scene, path) -> Path:
         if 'yaw_deg' in o:
             items.append(f'yaw_deg: {o["yaw_deg"]!r}')
         lines.append('  - {' + ', '.join(items) + '}')
-    fd, tmp = tempfile.mkstemp(prefix=p.name + '.', suffix='.partial', dir=p.parent)
-    try:
-        with os.fdopen(fd, 'w') as f:
-            f.write('\n'.join(lines) + '\n')
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text(p, '\n'.join(lines) + '\n')
     return p
 
 

@@ -11,20 +11,19 @@ held-out goals (:func:`held_out_plans`). No rclpy.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 from tqdm import tqdm
 
-from origami_ros.coopt.checkpoint import write_json, write_text
 from origami_ros.design.goal_library import plan_goals
 from origami_ros.design.rollout import run_policy
 from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import load_task, observation_size
 from origami_ros.evaluation.rollout import evaluate_batch
+from origami_ros.files import save_figure, write_json, write_text
 from origami_ros.guard.command_guard import guard_for_task
 from origami_ros.guard.settings import load_guard_settings
 
@@ -367,7 +366,5 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
                bbox_to_anchor=(0.99, 0.5), fontsize=6, frameon=False)
     fig.suptitle('solid: policy alone; dashed: policy + guard', fontsize=9)
     fig.tight_layout()
-    tmp = out / 'robustness.tmp.png'
-    fig.savefig(tmp, dpi=110, bbox_inches='tight')
+    save_figure(fig, out / 'robustness.png', dpi=110, bbox_inches='tight')
     plt.close(fig)
-    os.replace(tmp, out / 'robustness.png')

@@ -6,7 +6,6 @@ from the previous equilibrium, ``max_steps`` steps or a collision.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,6 +15,7 @@ from origami_ros.envs.collision import arm_segments
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import TaskSpec, load_task
+from origami_ros.files import save_figure
 
 
 @dataclass
@@ -180,7 +180,5 @@ def plot_episode(ep: Episode, path, title: str = '') -> None:
                           f"collided: {s['collided']}")
     ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
-    tmp = str(path) + '.tmp.png'
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
