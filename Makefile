@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.deps-installed
 PKG_STAMP := $(VENV)/.pkg-installed
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install test test-fast test-ros test-science demo paper bench clean
+.PHONY: install test test-fast test-ros test-science lint demo paper bench clean
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ test: install
 
 test-fast: install
 	$(PY) -m pytest -q -p no:cacheprovider test/unit
+
+# The linter alone (ruff.toml; test/unit/test_lint.py runs the same check in `make test`).
+lint: $(STAMP)
+	$(PY) -m ruff check --config ruff.toml origami_ros test benchmarks tools launch setup.py
 
 test-ros: install
 	$(PY) -m pytest -q -p no:cacheprovider test/ros

@@ -31,6 +31,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -142,7 +143,7 @@ def _equal_aspect(ax, pts):
     ax.set_box_aspect(tuple(span / span.max()))
 
 
-def plot_trajectories(traj: dict, start: np.ndarray):
+def plot_trajectories(traj: dict, start: np.ndarray) -> Any:
     """Demonstration 1: the tip trajectories of S1-S3 (name -> (T, 3) mm), start marked."""
     fig, ax = _figure()
     colours = {'S1': 'tab:blue', 'S2': 'tab:orange', 'S3': 'tab:green'}
@@ -159,7 +160,7 @@ def plot_trajectories(traj: dict, start: np.ndarray):
     return fig
 
 
-def plot_workspace(clouds: dict, volumes: dict):
+def plot_workspace(clouds: dict, volumes: dict) -> Any:
     """Demonstration 2: tip point clouds of S4 / S5 (name -> (M, 3) mm) with hull volumes."""
     fig, ax = _figure()
     colours = {'S4': 'tab:blue', 'S5': 'tab:red'}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from origami_ros.files import save_figure
 # use them, so that origami-paper's other subcommands start without them.
 
 
-def find_checkpoints(root: Path, any_goal: bool = False):
+def find_checkpoints(root: Path, any_goal: bool = False) -> Iterator[tuple[str, str, Path]]:
     """Complete checkpoints ``<root>/<task>/<design>/``: yields (task, design, path).
 
     The any-goal checkpoints (``design.json`` with ``any_goal``; ``<task>/any_goal``) are not

@@ -69,11 +69,11 @@ def parse_points(text: str, name: str = '--goals') -> list[np.ndarray]:
 class PointParser(argparse.ArgumentParser):
     """``ArgumentParser`` that also accepts points with a leading minus (module docstring)."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._point_options: dict[str, bool] = {}     # option string -> a list of points
 
-    def add_point(self, *flags, **kwargs):
+    def add_point(self, *flags, **kwargs) -> argparse.Action:
         """An option taking one point (value: a (3,) array in mm)."""
         name = flags[0]
         kwargs.setdefault('help', POINT_HELP)
@@ -82,7 +82,7 @@ class PointParser(argparse.ArgumentParser):
             self._point_options[f] = False
         return self.add_argument(*flags, type=_typed(parse_point, name), **kwargs)
 
-    def add_points(self, *flags, **kwargs):
+    def add_points(self, *flags, **kwargs) -> argparse.Action:
         """An option taking one or more points (value: a list of (3,) arrays in mm)."""
         name = flags[0]
         kwargs.setdefault('help', POINTS_HELP)
@@ -91,7 +91,7 @@ class PointParser(argparse.ArgumentParser):
             self._point_options[f] = True
         return self.add_argument(*flags, type=_typed(parse_points, name), **kwargs)
 
-    def parse_known_args(self, args=None, namespace=None):
+    def parse_known_args(self, args=None, namespace=None) -> tuple[argparse.Namespace, list[str]]:
         """As argparse's, on the command line with point options joined (module docstring)."""
         import sys  # noqa: PLC0415
         argv = list(sys.argv[1:] if args is None else args)

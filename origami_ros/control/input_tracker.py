@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 __all__ = ['InputTracker']
 
@@ -22,7 +23,7 @@ class InputTracker:
         self.times[name] = float(t)
         self.counts[name] = self.counts.get(name, 0) + 1
 
-    def get(self, name: str):
+    def get(self, name: str) -> Any:
         """The latest value of ``name`` (None before the first)."""
         return self.values.get(name)
 

@@ -147,7 +147,7 @@ class PolicyController:
 
     STATE = ('joint_states', 'vsj_stiffness', 'tip_pose', 'applied')
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.goal_mm = np.asarray(self.goal_mm, dtype=np.float64).reshape(3)
         self.inputs = InputTracker(self.STATE)
         self._snap: dict[str, int] | None = None

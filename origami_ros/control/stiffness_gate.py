@@ -86,7 +86,7 @@ class StiffnessGate:
     pending: bool = False
     ready: bool | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._within_since: float | None = None
         self._tendons: tuple[np.ndarray, np.ndarray] | None = None
         self._tendons_t = -math.inf

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,7 +18,7 @@ def linear_schedule(start: float, end: float = 0.0) -> Callable[[float], float]:
     return f
 
 
-def base_env(env):
+def base_env(env) -> Any:
     """The innermost VecEnv (below VecNormalize and friends)."""
     while hasattr(env, 'venv'):
         env = env.venv
@@ -27,7 +28,7 @@ def base_env(env):
 class EpisodeLog(BaseCallback):
     """Collects finished episodes (raw return, length, success, final distance) per env."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__()
         # (timesteps, mean return, success rate, mean final distance, episodes)
         self.rows: list[tuple] = []

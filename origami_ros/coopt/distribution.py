@@ -47,7 +47,7 @@ class DesignDistribution:
         return 2.0 * (s - self.s_min) / (self.s_max - self.s_min) - 1.0
 
     # sampling and update ---------------------------------------------------------
-    def sample(self, n: int):
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``n`` designs: (z unclipped (n, dim), stiffness (n, dim))."""
         mu = self.mean.detach().numpy()
         sd = np.exp(self.log_std.detach().numpy())

@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +85,7 @@ class NumpyPolicy(CheckpointDesign):
 
     dtype: type = np.float32
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._layers = {t: [(np.asarray(W, t), np.asarray(b, t)) for W, b in self.layers]
                         for t in (np.float32, np.float64)}
 
@@ -197,7 +198,7 @@ def export_checkpoint(checkpoint) -> Path:
     return export_policy(loaded.model, loaded.vecnorm, ck / EXPORT_NAME, source_hash(ck))
 
 
-def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None):
+def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None) -> tuple[Any, str]:
     """The checkpoint's policy for inference: the numpy export when it is there and current.
 
     Args:

@@ -7,6 +7,8 @@ step. No rclpy.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from origami_ros.envs.arrival import held_within
@@ -40,7 +42,7 @@ def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=
     return core
 
 
-def guarded(core: ReachCore, action_fn, guard):
+def guarded(core: ReachCore, action_fn, guard) -> Callable:
     """``action_fn`` with every proposed command passed through ``guard`` first.
 
     Args:

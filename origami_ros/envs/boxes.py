@@ -43,7 +43,7 @@ class Box:
     size: tuple
     yaw_deg: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         c = tuple(float(v) for v in np.asarray(self.center, dtype=float).reshape(-1))
         s = tuple(float(v) for v in np.asarray(self.size, dtype=float).reshape(-1))
         if len(c) != 3 or len(s) != 3:

@@ -122,7 +122,7 @@ _NEXT = np.array([1, 2, 0])                                          # k -> k + 
 
 def arm_segments(plate_poses, geometry: ArmGeometry | None = None, *, r: float | None = None,
                  plate_thickness: float | None = None, protrusion: float | None = None,
-                 outline_margin: float | None = None):
+                 outline_margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """All segments of the arm from its plate poses.
 
     Parameters

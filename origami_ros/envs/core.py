@@ -169,7 +169,7 @@ class ReachCore:
         return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
 
     # -------------------------------------------------------------- dynamics
-    def solve_true(self, D: np.ndarray, arms=None, start=None):
+    def solve_true(self, D: np.ndarray, arms=None, start=None) -> Equilibrium:
         """Equilibria of the arms as they really are at commands ``D`` (b, 3) mm.
 
         With randomisation: the true stiffness, force limit, joint stiffness and tendon zero
@@ -184,7 +184,7 @@ class ReachCore:
                                         force_limit=self.force_limit[sel],
                                         kappa=self.kappa[sel])
 
-    def step(self, actions: np.ndarray):
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
         """Advance all arms. Returns (reward, terminated, truncated, info arrays dict)."""
         t = self.task
         a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.B, 3), -1.0, 1.0)

@@ -39,7 +39,7 @@ class GoalLibrary:
     hint: np.ndarray
     task: str
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         m = len(self.goal)
         if (m == 0 or self.goal.shape != (m, 3) or len(self.stiffness) != m
                 or self.hint.shape != (m, HINT_SIZE)):

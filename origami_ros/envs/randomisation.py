@@ -18,15 +18,19 @@ knows). Draws come from a ``numpy`` generator seeded once per core, so runs are 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:   # (imported lazily below: keeps this module light)
+    from origami_ros.model import ForwardModel
 
 # Range the drawn true stiffness is kept in (model units): positive, and wide enough that
 # +-20 % plus 0.05 around [0.4, 2.5] is never clipped.
 TRUE_STIFFNESS_RANGE = (0.05, 5.0)
 
 
-def perturbed_arm_model(model):
+def perturbed_arm_model(model: ForwardModel) -> ForwardModel:
     """``model`` with its stiffness range widened to :data:`TRUE_STIFFNESS_RANGE`.
 
     The physics of an arm whose true stiffness left the design range (a drawn error, a
@@ -56,7 +60,7 @@ class Randomisation:
     kappa_rel: float = 0.0
     tendon_offset_mm: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if not np.isfinite(v) or v < 0.0:

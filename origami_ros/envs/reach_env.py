@@ -83,7 +83,7 @@ class OrigamiReachEnv(gym.Env):
         """Use this design from the next reset on."""
         self.core.set_stiffness(np.asarray(stiffness, dtype=np.float64)[None])
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed=None, options=None) -> tuple[np.ndarray, dict]:
         """Start an episode on the straight arm at D = 0.
 
         Args:
@@ -103,7 +103,7 @@ class OrigamiReachEnv(gym.Env):
         return self.core.observation()[0], {'stiffness': self.core.stiffness[0].copy(),
                                             'tip_position': self.core.eq.tip_position[0].copy()}
 
-    def step(self, action):
+    def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Move the tendons by ``action`` (3,) in [-1, 1] (times ``action_max_mm``).
 
         Returns:

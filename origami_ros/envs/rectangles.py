@@ -38,7 +38,7 @@ class Rectangle:
     z_lo: float
     z_hi: float
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         vals = (self.x0, self.y_lo, self.y_hi, self.z_lo, self.z_hi)
         if not all(np.isfinite(v) for v in vals):
             raise ValueError(f'Rectangle: all bounds must be finite, got {vals}')

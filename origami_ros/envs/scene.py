@@ -26,7 +26,7 @@ takes a :class:`Scene` wherever it takes obstacles).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,7 +65,7 @@ class Scene:
     boxes: tuple = ()
     source: str = field(default='', compare=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, 'boxes', tuple(self.boxes))
         for i, b in enumerate(self.boxes):
             if not isinstance(b, Box):
@@ -74,7 +74,7 @@ class Scene:
     def __len__(self) -> int:
         return len(self.boxes)
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Box]:
         return iter(self.boxes)
 
     def arrays(self) -> np.ndarray:
@@ -231,7 +231,8 @@ def task_scene(task) -> Scene:
 # the arm against a scene
 # --------------------------------------------------------------------------------------------
 
-def start_collision(scene: Scene, plate_poses, clearance: float = 1.0, geometry=None):
+def start_collision(scene: Scene, plate_poses, clearance: float = 1.0,
+                    geometry=None) -> str | None:
     """Why the arm at ``plate_poses`` (N+1, 4, 4) cannot start in ``scene``, or None.
 
     Returns:
@@ -383,7 +384,7 @@ def _box_about(rng, kind, goal, rho_g, phi, cfg):
 
 
 def generate_scene(seed: int, index: int = 0, region=None, n_boxes: int | None = None,
-                   arm_poses=None, clearance: float = 1.0):
+                   arm_poses=None, clearance: float = 1.0) -> tuple[Scene, np.ndarray]:
     """A seeded scene of 1-3 boxes between the arm's base and a goal, and that goal.
 
     The same ``(seed, index)`` always gives the same scene and goal (numpy's
@@ -436,7 +437,8 @@ def generate_scene(seed: int, index: int = 0, region=None, n_boxes: int | None =
     return Scene(tuple(boxes), source=f'generated:seed={int(seed)},index={int(index)}'), goal
 
 
-def generated_scenes(n: int, seed: int, region=None, arm_poses=None):
+def generated_scenes(n: int, seed: int, region=None,
+                     arm_poses=None) -> list[tuple[Scene, np.ndarray]]:
     """The first ``n`` scenes and goals of family ``seed``: [(scene, goal), ...]."""
     poses = _straight_arm_poses() if arm_poses is None else arm_poses
     return [generate_scene(seed, i, region=region, arm_poses=poses) for i in range(int(n))]

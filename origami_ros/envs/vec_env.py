@@ -62,7 +62,7 @@ class OrigamiReachVecEnv(VecEnv):
         """Per-env designs (num_envs, 3N); takes effect for the episodes after the next reset."""
         self.core.set_stiffness(np.asarray(S, dtype=np.float64).reshape(self.num_envs, -1))
 
-    def reset(self):
+    def reset(self) -> np.ndarray:
         """Reset every arm to the straight arm at D = 0; returns the observations."""
         self.core.reset()
         self._collided[:] = False
@@ -70,11 +70,11 @@ class OrigamiReachVecEnv(VecEnv):
         self._ep_len[:] = 0
         return self.core.observation()
 
-    def step_async(self, actions):
+    def step_async(self, actions) -> None:
         """Store the actions (num_envs, 3) in [-1, 1] for :meth:`step_wait`."""
         self._actions = np.asarray(actions)
 
-    def step_wait(self):
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """Step all arms with the stored actions; arms whose episode ended are reset.
 
         Returns:
@@ -108,26 +108,26 @@ class OrigamiReachVecEnv(VecEnv):
             obs[idx] = self.core.observation()[idx]
         return obs, r.astype(np.float32), done, infos
 
-    def close(self):
+    def close(self) -> None:
         """Nothing to release (no subprocesses)."""
 
-    def get_attr(self, attr_name, indices=None):
+    def get_attr(self, attr_name, indices=None) -> list:
         """The attribute of this (shared) env, once per index."""
         return [getattr(self, attr_name) for _ in self._idx(indices)]
 
-    def set_attr(self, attr_name, value, indices=None):
+    def set_attr(self, attr_name, value, indices=None) -> None:
         """Set the attribute on this (shared) env, for all indices alike."""
         setattr(self, attr_name, value)
 
-    def env_method(self, method_name, *args, indices=None, **kwargs):
+    def env_method(self, method_name, *args, indices=None, **kwargs) -> list:
         """Call a method of this (shared) env, once per index; returns the results."""
         return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
 
-    def env_is_wrapped(self, wrapper_class, indices=None):
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         """False for every index: the arms are not Gymnasium envs, nothing wraps them."""
         return [False for _ in self._idx(indices)]
 
-    def seed(self, seed=None):
+    def seed(self, seed=None) -> list:
         """Re-seed the randomisation draws (one generator for all arms)."""
         if seed is not None:
             self.core.rng = np.random.default_rng(seed)

@@ -50,7 +50,7 @@ class ShieldSettings:
     approach_factor: float = 1.0
     ensemble_rel: float = 0.2
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (np.isfinite(self.margin_mm) and self.margin_mm >= 0.0):
             raise ValueError(f'shield margin_mm must be finite and >= 0, got {self.margin_mm!r}')
         sc = tuple(float(s) for s in self.scales)
@@ -112,7 +112,7 @@ class CorrectorSettings:
     idle_steps: int = 3
     idle_step_mm: float = 0.25
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (np.isfinite(self.release_factor) and self.release_factor >= 1.0):
             raise ValueError(f'corrector release_factor must be >= 1, got '
                              f'{self.release_factor!r}')

@@ -124,7 +124,8 @@ class Shield:
         self.threshold_mm = p.clearance + settings.margin_mm
         self._factors = _candidate_factors(settings.scales)
 
-    def measured_segments(self, chords: np.ndarray, tip: np.ndarray, eq: Equilibrium):
+    def measured_segments(self, chords: np.ndarray, tip: np.ndarray,
+                          eq: Equilibrium) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
         """Segments of the measured arm (FK of its chords) and whether they are trusted."""
         plates, tips = self.model.forward_kinematics(chords, eq.psi)
         ok = np.linalg.norm(tips[:, :3, 3] - tip, axis=1) <= self.settings.fk_tolerance_mm
@@ -135,7 +136,7 @@ class Shield:
         d = segment_box_distance(p0[..., None, :], p1[..., None, :], self.obstacles)
         return d.min(axis=(-2, -1))
 
-    def pick(self, d_cur, prop, chords, tip, S, eq, mode, pred):
+    def pick(self, d_cur, prop, chords, tip, S, eq, mode, pred) -> None:
         """Pick the first safe candidate per arm (module docstring); fills ``mode``/``pred``.
 
         Args:

@@ -92,7 +92,7 @@ class Frame:
 class FrameParser:
     """Bytes in, frames out (resynchronises on the next ``A5 5A`` after garbage)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.buf = bytearray()
         self.dropped = 0
 

@@ -88,7 +88,8 @@ class BusRead:
     t: float = 0.0
 
 
-def tendon_state(cfg: ServoBusConfig, read: BusRead, zeros: Sequence[float] | None = None):
+def tendon_state(cfg: ServoBusConfig, read: BusRead, zeros: Sequence[float] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Displacement (mm), applied goal (mm) and tension of each tendon of a complete read.
 
     Args:

@@ -49,7 +49,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -459,7 +459,7 @@ class ParamSchema:
                     return why
         return None
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[ParamDef]:
         return iter(self.defs.values())
 
 

@@ -14,7 +14,7 @@ class StartupError(RuntimeError):
 class _SignalHandlers:
     """SIGINT / SIGTERM handlers installed for a while (main thread only; elsewhere a no-op)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._old: dict[int, Any] = {}
 
     def _handler(self, signum: int, frame: Any) -> None:  # pragma: no cover - overridden
@@ -56,7 +56,7 @@ class ShutdownFlag(_SignalHandlers):
     ignored. Handlers can only be installed from the main thread; elsewhere this is a no-op.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__()
         self.signum: int | None = None
 
@@ -75,7 +75,7 @@ class RaiseOnSignal(_SignalHandlers):
     the loop where it is, and the nodes are destroyed in order while the context is still valid.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__()
         self.hit = False
 

@@ -33,7 +33,7 @@ class DeviceEmulators(OrigamiNode):
 
     NODE_NAME = 'device_emulators'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         try:
@@ -85,13 +85,13 @@ class DeviceEmulators(OrigamiNode):
         response.success, response.message = True, 'every emulated device healthy again'
         return response
 
-    def destroy_node(self):
+    def destroy_node(self) -> None:
         """Close the emulated devices, then the node."""
         self.rig.close()
         return super().destroy_node()
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the node (console script ``device_emulators``).
 
     The emulators stand for firmware: they ask for a higher scheduling priority (best effort;

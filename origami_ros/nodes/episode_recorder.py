@@ -83,7 +83,7 @@ class EpisodeRecorder(OrigamiNode):
 
     NODE_NAME = 'episode_recorder'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         self.writer: EpisodeWriter | None = None
         super().__init__(self.NODE_NAME, **kwargs)
         # recorded under their resolved names (``tip_pose`` in namespace /arm1: /arm1/tip_pose)

@@ -40,7 +40,7 @@ class HardwareNode(OrigamiNode):
 
     NODE_NAME = 'hardware_node'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -81,7 +81,7 @@ class HardwareNode(OrigamiNode):
                     f'{params.setpoint_max} refused: setpoint_min must be below setpoint_max')
         return None
 
-    def on_params_changed(self, names):
+    def on_params_changed(self, names) -> None:
         """Run-time changes: the task (markers, collision), whether the tracker is required."""
         if 'tracker_required' in names:
             with self._io:
@@ -250,7 +250,7 @@ class HardwareNode(OrigamiNode):
         """The faults of this run as JSON (for the bringup and the recording)."""
         return json.dumps(self.fault_log)
 
-    def destroy_node(self):
+    def destroy_node(self) -> None:
         """Heaters off, tendons held, ports closed."""
         if not hasattr(self, '_loop'):               # refused at start-up
             if hasattr(self, 'arm'):
@@ -265,7 +265,7 @@ class HardwareNode(OrigamiNode):
         return super().destroy_node()
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the node (console script ``hardware_node``)."""
     return run_node(HardwareNode, args)
 

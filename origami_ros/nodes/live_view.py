@@ -91,7 +91,7 @@ class LiveView(OrigamiNode):
 
     NODE_NAME = 'live_view'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         self.server = None
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params

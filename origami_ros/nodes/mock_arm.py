@@ -32,7 +32,7 @@ class MockArm(OrigamiNode):
 
     NODE_NAME = 'mock_arm'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         from origami_ros.model import ForwardModel  # noqa: PLC0415 - the straight arm, once
 
@@ -97,7 +97,7 @@ class MockArm(OrigamiNode):
                                                'command', 'mock: commands echoed'), now)
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the node (console script ``mock_arm``)."""
     return run_node(MockArm, args)
 

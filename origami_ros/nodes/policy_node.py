@@ -54,7 +54,7 @@ class PolicyNode(OrigamiNode):
 
     NODE_NAME = 'policy_node'
 
-    def __init__(self, policy=None, **kwargs):
+    def __init__(self, policy=None, **kwargs) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -235,14 +235,14 @@ class PolicyNode(OrigamiNode):
         # site with its warnings, which rclpy refuses)
         self.get_logger().info(text, throttle_duration_sec=period)
 
-    def destroy_node(self):
+    def destroy_node(self) -> None:
         """Stop the planner thread (a running plan finishes within its time limit)."""
         if getattr(self, 'rt', None) is not None:
             self.rt.shutdown()
         return super().destroy_node()
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the node (console script ``policy_node``)."""
     return run_node(PolicyNode, args)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numba
 import numpy as np
@@ -59,7 +60,7 @@ class SimNode(OrigamiNode):
 
     NODE_NAME = 'sim_node'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -143,7 +144,7 @@ class SimNode(OrigamiNode):
         self._publish_scene()
 
     @property
-    def eq(self):
+    def eq(self) -> Any:
         """The current equilibrium (:class:`origami_ros.model.forward.Equilibrium`)."""
         return self.sim.eq
 
@@ -290,7 +291,7 @@ class SimNode(OrigamiNode):
             return False
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the node (console script ``sim_node``)."""
     return run_node(SimNode, args)
 

@@ -70,7 +70,7 @@ class StiffnessScheduler(OrigamiNode):
 
     NODE_NAME = 'stiffness_scheduler'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -266,7 +266,7 @@ class StiffnessScheduler(OrigamiNode):
                                f'{str(self._announced).lower()}')
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the node (console script ``stiffness_scheduler``)."""
     return run_node(StiffnessScheduler, args)
 

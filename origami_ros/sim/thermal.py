@@ -64,7 +64,7 @@ class ThermalParams:
     setpoint_min: float = 20.0   # safe heater range, °C
     setpoint_max: float = 90.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):

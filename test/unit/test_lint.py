@@ -55,7 +55,10 @@ def g(a):
 
 
 def test_config_catches_known_violations(tmp_path):
-    """The configuration selects the rules it claims (line 99, imports, typing, Google style)."""
+    """The configuration selects the rules it claims (line 99, imports, typing, Google style).
+
+    ``g`` is public and untyped: its argument and its return are reported (ANN001, ANN201).
+    """
     bad = tmp_path / 'bad.py'
     text = BAD.replace('LONG', 'x' * (100 - len(BAD.split('# LONG')[0].split('\n')[-1]) - 2))
     assert max(len(line) for line in text.splitlines()) == 100       # one over the limit
@@ -63,5 +66,5 @@ def test_config_catches_known_violations(tmp_path):
     r = _ruff('check', '--config', str(CONFIG), '--no-cache', '--output-format', 'concise',
               str(bad), cwd=tmp_path)
     assert r.returncode == 1, r.stdout + r.stderr
-    for code in ('E501', 'I001', 'UP045', 'D205', 'D417'):
+    for code in ('E501', 'I001', 'UP045', 'D205', 'D417', 'ANN001', 'ANN201'):
         assert f' {code} ' in r.stdout, f'{code} not reported:\n{r.stdout}'

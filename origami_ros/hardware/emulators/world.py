@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from typing import Any
 
 import numpy as np
 
@@ -93,7 +94,7 @@ class EmulatedArm:
                 n_modules=self.n, params=dataclasses.replace(self.model.params, force_limit=fl))
         return self._models[fl]
 
-    def equilibrium(self):
+    def equilibrium(self) -> Any:
         """The arm's equilibrium now (solved again when the pull or the stiffness changed)."""
         with self.lock:
             D, S = self.model_command(), self.stiffness()
