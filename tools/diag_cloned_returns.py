@@ -21,7 +21,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
-from origami_ros.cli.train import ppo_kwargs
+from origami_ros.cli.train_config import ppo_kwargs
 from origami_ros.coopt import DesignDistribution
 from origami_ros.coopt.warm_start import behaviour_clone, demonstrations, model_warm_start
 from origami_ros.envs.core import ReachCore

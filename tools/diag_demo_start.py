@@ -27,13 +27,14 @@ import sys
 import numpy as np
 
 import origami_ros.cli.train as train
+import origami_ros.cli.train_run as train_run  # where the run uses them (patched below)
 from origami_ros.coopt.callbacks import base_env
 from origami_ros.evaluation.rollout import evaluate_batch
 
 DISTS: list = []
 
 
-class _Dist(train.DesignDistribution):
+class _Dist(train_run.DesignDistribution):
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
         DISTS.append(self)
@@ -49,7 +50,7 @@ def main() -> int:
     args = p.parse_args(argv[:split])
     rows: list[dict] = []
 
-    class Diag(train.EvalHistory):
+    class Diag(train_run.EvalHistory):
         def _on_training_start(self) -> None:
             super()._on_training_start()
             self.vec = self.training_env
@@ -96,8 +97,8 @@ def main() -> int:
         def _on_step(self) -> bool:
             return self.model.num_timesteps < args.stop
 
-    train.EvalHistory = Diag
-    train.DesignDistribution = _Dist
+    train_run.EvalHistory = Diag
+    train_run.DesignDistribution = _Dist
     return train.main(argv[split + 1:] + ['--no-progress'])
 
 

@@ -29,8 +29,6 @@ KNOWN_OVER: dict[str, str] = {
     'cli/jog.py:main': 'issue 22, to split',
     'cli/reach.py:main': 'issue 22, to split',
     'cli/topic_echo.py:main': 'issue 22, to split',
-    'cli/train.py': 'issue 22, to split',
-    'cli/train.py:main': 'issue 22, to split',
     'design/library.py:build_library': 'planner helper (issue 25)',
     'design/planner.py': 'planner helper (issue 25)',
     'design/planner.py:plan_reach': 'planner helper (issue 25)',
