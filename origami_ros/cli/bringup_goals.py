@@ -14,18 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from origami_ros.cli.bringup_config import (
-    bringup_settings,
-    configured_recorder_topics,
-    destroy_nodes,
-    finish_parameters,
-    read_episode,
-    resolve_checkpoint,
-    ros,
-    run_parameters,
-    spin_until,
-    stderr_log,
-)
+from origami_ros.cli import bringup_config as bc
 from origami_ros.cli.points import parse_points
 from origami_ros.node_support.process import RaiseOnSignal, StartupError
 from origami_ros.nodes import NODES, node_class
@@ -78,7 +67,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     Returns:
         The summary (``goals``, ``feasible``, ``reached``, ``exit_code``, ...).
     """
-    log = log or stderr_log
+    log = log or bc.stderr_log
     emit = emit or (lambda d: print(json.dumps(d), flush=True))
     t_start = time.monotonic()
     prep = _prepare(goals, checkpoint, out, extra, scene, log)
@@ -87,7 +76,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     checkpoint, design, task, verdicts, params = (
         prep['checkpoint'], prep['design'], prep['task'], prep['verdicts'], prep['params'])
     per_goal = float(timeout if timeout is not None else 120.0)
-    R = ros()
+    R = bc.ros()
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
     nodes = []
     summary: dict = {'checkpoint': checkpoint, 'task': design['task'], 'goals': len(goals)}
@@ -105,7 +94,7 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
             summary.update(exit_code=2, error=str(e))
         finally:
             intr.quiet()
-            destroy_nodes(nodes, log)
+            bc.destroy_nodes(nodes, log)
             R.rclpy.try_shutdown()
     summary['wall_s'] = round(time.monotonic() - t_start, 2)
     return summary
@@ -114,8 +103,8 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
 def _prepare(goals, checkpoint: str | None, out: str | None, extra: dict | None,
              scene: str | None, log) -> dict:
     """The checkpoint, its task, the goals' verdicts and the nodes' parameters, or the error."""
-    bs = bringup_settings()
-    checkpoint, design, error = resolve_checkpoint(
+    bs = bc.bringup_settings()
+    checkpoint, design, error = bc.resolve_checkpoint(
         checkpoint, str(bs.get('task', 'one_obstacle')), 'any_goal')
     if error:
         return {'exit_code': 2, 'error': error}
@@ -129,11 +118,11 @@ def _prepare(goals, checkpoint: str | None, out: str | None, extra: dict | None,
     for i, v in enumerate(verdicts):
         if v.message:
             log(f'warning: goal {i + 1}: {v.message}')
-    ros()
+    bc.ros()
     out = str(Path(out or bs.get('out', 'out/bringup')).expanduser().resolve())
     # no start-up target: the joints are heated once, to each goal's planned stiffness (the
     # checkpoint's fixed design would be heated first and then left at once)
-    params = run_parameters(design, checkpoint, heat_design=False)
+    params = bc.run_parameters(design, checkpoint, heat_design=False)
     if scene:
         from origami_ros.envs.scene import SceneError, load_scene  # noqa: PLC0415 - lazy
         try:
@@ -143,11 +132,11 @@ def _prepare(goals, checkpoint: str | None, out: str | None, extra: dict | None,
         scene = str(Path(scene).expanduser().resolve())
         params['sim_node']['scene_file'] = scene
         params['policy_node']['scene_file'] = scene
-    topics = configured_recorder_topics(params)
+    topics = bc.configured_recorder_topics(params)
     params['episode_recorder'].update(output_dir=out, auto_start=False, file_prefix='goal',
                                       topics=topics + [t for t in ANY_GOAL_TOPICS
                                                        if t not in topics])
-    why = finish_parameters(params, extra, float(task.action_max_mm))
+    why = bc.finish_parameters(params, extra, float(task.action_max_mm))
     if why:
         return {'exit_code': 2, 'error': why}
     return {'checkpoint': checkpoint, 'design': design, 'task': task, 'verdicts': verdicts,
@@ -170,7 +159,7 @@ def _summary(results: list, n_goals: int) -> dict:
 
 
 def _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit, log) -> None:
-    R = ros()
+    R = bc.ros()
     try:
         for name in NODES:
             nodes.append(node_class(name)(namespace=ns or None,
@@ -189,7 +178,7 @@ def _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit
     ex = R.SingleThreadedExecutor()
     for nd in nodes:
         ex.add_node(nd)
-    spin = partial(spin_until, ex)
+    spin = partial(bc.spin_until, ex)
 
     spin(lambda: pub_goal.get_subscription_count() > 0, time.monotonic() + 10.0)
     for i, (g, verdict) in enumerate(zip(goals, verdicts)):
@@ -251,7 +240,7 @@ def _goal_result(g, verdict, st: dict, mine: list, path: str, task, ns: str, pol
         res['closest_tip_mm'] = st.get('closest_tip_mm')
         res['closest_distance_mm'] = st.get('closest_distance_mm')
     if done and Path(path).is_file():
-        info = read_episode(path, ns)
+        info = bc.read_episode(path, ns)
         res.update(recorded_tip_poses=info.get('tip_count'),
                    recorded_commands=info.get('command_count'))
     return res

@@ -73,23 +73,22 @@ class PointParser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
         self._point_options: dict[str, bool] = {}     # option string -> a list of points
 
-    def add_point(self, *flags, **kwargs) -> argparse.Action:
+    def add_point(self, *flags: str, **kwargs: object) -> argparse.Action:
         """An option taking one point (value: a (3,) array in mm)."""
-        name = flags[0]
-        kwargs.setdefault('help', POINT_HELP)
-        kwargs.setdefault('metavar', 'X,Y,Z')
-        for f in flags:
-            self._point_options[f] = False
-        return self.add_argument(*flags, type=_typed(parse_point, name), **kwargs)
+        return self._add_point_option(flags, False, POINT_HELP, 'X,Y,Z', kwargs)
 
-    def add_points(self, *flags, **kwargs) -> argparse.Action:
+    def add_points(self, *flags: str, **kwargs: object) -> argparse.Action:
         """An option taking one or more points (value: a list of (3,) arrays in mm)."""
-        name = flags[0]
-        kwargs.setdefault('help', POINTS_HELP)
-        kwargs.setdefault('metavar', '"X,Y,Z;X,Y,Z"')
+        return self._add_point_option(flags, True, POINTS_HELP, '"X,Y,Z;X,Y,Z"', kwargs)
+
+    def _add_point_option(self, flags: tuple, many: bool, help_text: str, metavar: str,
+                          kwargs: dict) -> argparse.Action:
+        kwargs.setdefault('help', help_text)
+        kwargs.setdefault('metavar', metavar)
         for f in flags:
-            self._point_options[f] = True
-        return self.add_argument(*flags, type=_typed(parse_points, name), **kwargs)
+            self._point_options[f] = many
+        parse = parse_points if many else parse_point
+        return self.add_argument(*flags, type=_typed(parse, flags[0]), **kwargs)
 
     def parse_known_args(self, args=None, namespace=None) -> tuple[argparse.Namespace, list[str]]:
         """As argparse's, on the command line with point options joined (module docstring)."""

@@ -33,6 +33,21 @@ class CheckpointDesign:
         """The final design (3N,)."""
         return np.asarray(self.design['stiffness'], dtype=np.float64)
 
+    def checked_observation(self, obs: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``(obs as float32, whether it was a single one)``, checked against ``obs_size``.
+
+        Raises:
+            ValueError: wrong length, NaN or infinity in the observation.
+        """
+        obs = np.asarray(obs, dtype=np.float32)
+        single = obs.ndim == 1
+        if obs.shape[-1] != self.obs_size:
+            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects '
+                             f'{self.obs_size}')
+        if not np.all(np.isfinite(obs)):
+            raise ValueError('observation contains NaN or infinity')
+        return obs, single
+
 
 def read_design_json(path) -> dict:
     """A checkpoint's ``design.json``; ``path`` is the file or its checkpoint directory.

@@ -102,13 +102,7 @@ class LoadedPolicy(CheckpointDesign):
         Raises:
             ValueError: wrong length, NaN or infinity in the observation.
         """
-        obs = np.asarray(obs, dtype=np.float32)
-        single = obs.ndim == 1
-        if obs.shape[-1] != self.obs_size:
-            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects '
-                             f'{self.obs_size}')
-        if not np.all(np.isfinite(obs)):
-            raise ValueError('observation contains NaN or infinity')
+        obs, single = self.checked_observation(obs)
         o = self.vecnorm.normalize_obs(obs[None] if single else obs)
         a, _ = self.model.predict(o, deterministic=True)
         a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)

@@ -108,13 +108,7 @@ class NumpyPolicy(CheckpointDesign):
         Raises:
             ValueError: wrong length, NaN or infinity in the observation.
         """
-        obs = np.asarray(obs, dtype=np.float32)
-        single = obs.ndim == 1
-        if obs.shape[-1] != self.obs_size:
-            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects '
-                             f'{self.obs_size}')
-        if not np.all(np.isfinite(obs)):
-            raise ValueError('observation contains NaN or infinity')
+        obs, single = self.checked_observation(obs)
         # float32 like SB3's torch forward pass (dtype float64: the same sums without rounding)
         dt = self.dtype
         x = self.normalize(obs[None] if single else obs).astype(dt)

@@ -19,7 +19,26 @@ def extend_observation_space(space: spaces.Box, n: int) -> spaces.Box:
     return spaces.Box(lo, hi, dtype=np.float32)
 
 
-class OrigamiReachEnv(gym.Env):
+class GoalSampling:
+    """``set_goal_sampler`` of the environments over a :class:`~origami_ros.envs.core.ReachCore`.
+
+    The environment has ``core`` and ``observation_space``; call before wrapping (VecNormalize
+    reads the observation space).
+    """
+
+    def set_goal_sampler(self, library: object, seed: int = 0) -> None:
+        """Any-goal episodes: goal, design and plan hint drawn from ``library`` at every reset.
+
+        Args:
+            library: a :class:`~origami_ros.envs.goals.GoalLibrary`; the observation grows by
+                its plan hint.
+            seed: seed of the draws.
+        """
+        self.core.set_goal_sampler(library, seed)
+        self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
+
+
+class OrigamiReachEnv(GoalSampling, gym.Env):
     """Reach a goal around obstacles with a tendon-driven origami arm.
 
     Args:
@@ -67,17 +86,6 @@ class OrigamiReachEnv(gym.Env):
                                             dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self._collided = False
-
-    def set_goal_sampler(self, library, seed: int = 0) -> None:
-        """Any-goal episodes: goal, design and plan hint drawn from ``library`` at every reset.
-
-        Args:
-            library: a :class:`~origami_ros.envs.goals.GoalLibrary`; the observation grows by
-                its plan hint.
-            seed: seed of the draws.
-        """
-        self.core.set_goal_sampler(library, seed)
-        self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
 
     def set_design(self, stiffness) -> None:
         """Use this design from the next reset on."""

@@ -5,12 +5,11 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core import ReachCore
-from .goals import HINT_SIZE
-from .reach_env import OrigamiReachEnv, extend_observation_space
+from .reach_env import GoalSampling, OrigamiReachEnv
 from .tasks import design
 
 
-class OrigamiReachVecEnv(VecEnv):
+class OrigamiReachVecEnv(GoalSampling, VecEnv):
     """``num_envs`` arms of one task, stepped together (SB3 auto-reset semantics).
 
     ``stiffness``: a fixed design for all arms, or None (designs set by :meth:`set_designs`,
@@ -43,19 +42,6 @@ class OrigamiReachVecEnv(VecEnv):
     def episode_returns(self) -> np.ndarray:
         """The running return of each environment's current episode, (num_envs,) (a copy)."""
         return self._ep_ret.copy()
-
-    def set_goal_sampler(self, library, seed: int = 0) -> None:
-        """Any-goal training: every episode draws goal, design and plan hint from ``library``.
-
-        Call before wrapping (VecNormalize reads the observation space).
-
-        Args:
-            library: a :class:`~origami_ros.envs.goals.GoalLibrary`; the observation grows by
-                its plan hint.
-            seed: seed of the draws.
-        """
-        self.core.set_goal_sampler(library, seed)
-        self.observation_space = extend_observation_space(self.observation_space, HINT_SIZE)
 
     # co-optimisation hook
     def set_designs(self, S: np.ndarray) -> None:

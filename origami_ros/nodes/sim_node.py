@@ -79,11 +79,10 @@ class SimNode(OrigamiNode):
             raise StartupError(f'sim_node: {e}') from None
         self.d_max_m = self.sim.d_max_mm * MM
 
-        q = QOS_DEFAULT
+        q, F64 = QOS_DEFAULT, Float64MultiArray
         create_state_publishers(self, q)
-        self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
-        self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
-                                 q)
+        self.create_subscription(F64, 'tendon_command', self._on_command, q)
+        self.create_subscription(F64, 'vsj_heater_setpoints', self._on_setpoints, q)
         self.create_service(Trigger, 'reset', self._on_reset)
         # the arm contract's /diagnostics, /tip_source, /arm_fault (docs/arm_contract.md)
         self.extras = ArmExtras(self, 2.0)

@@ -1,0 +1,38 @@
+"""Configuration values stand in one place: ``config/nodes.yaml`` repeats no schema default.
+
+The nodes' parameters and their defaults are declared once, in ``config/params/<node>.yaml``;
+``config/nodes.yaml`` (the launch file's and ``origami-bringup``'s ``--params-file``) lists only
+what differs from them, so a default changed in the schema is not silently kept at its old value.
+"""
+from pathlib import Path
+
+import yaml
+
+from origami_ros.node_support.parameter_schema import load_schema
+from origami_ros.nodes import NODES, params_by_node
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def repeated_defaults(cfg: dict) -> list[str]:
+    """``node.param = value`` of every entry of a params file equal to its schema default."""
+    out = []
+    for node, values in params_by_node(cfg).items():
+        defs = load_schema(node).defs
+        for name, value in values.items():
+            assert name in defs, f'{node}: {name} is not a parameter of {node}'
+            if value == defs[name].default:
+                out.append(f'{node}.{name} = {value!r}')
+    return out
+
+
+def test_nodes_yaml_lists_only_what_differs_from_the_defaults():
+    cfg = yaml.safe_load((ROOT / 'config' / 'nodes.yaml').read_text())
+    assert not repeated_defaults(cfg), repeated_defaults(cfg)
+
+
+def test_the_check_sees_a_repeat():
+    node = NODES[0]
+    name, d = next(iter(load_schema(node).defs.items()))
+    assert repeated_defaults({f'/**/{node}': {'ros__parameters': {name: d.default}}}) == \
+        [f'{node}.{name} = {d.default!r}']
