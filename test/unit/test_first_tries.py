@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from doc_helpers import code_commands
 
 from origami_ros.cli import bringup, reach
 from origami_ros.cli.points import PointParser
@@ -129,22 +130,12 @@ def test_arrival_count():
 
 
 def _documented_commands():
-    """Every ``origami-reach`` / ``origami-bringup`` line of a code block in README and docs/."""
-    import shlex  # noqa: PLC0415
+    """Every ``origami-reach`` / ``origami-bringup`` line of code in README and docs/."""
     out = []
     for md in [REPO / 'README.md', *sorted((REPO / 'docs').glob('*.md'))]:
-        inside = False
-        # a command continued with a trailing backslash is one command
-        for line in md.read_text().replace('\\\n', ' ').splitlines():
-            if line.startswith('```'):
-                inside = not inside
-                continue
-            cmd = line.strip()
-            if (inside or line.startswith('    ')) and cmd.startswith(('origami-reach ',
-                                                                      'origami-bringup ')):
-                words = shlex.split(cmd.split(' #', 1)[0])
-                if not any(w.startswith('[') or w in ('DIR', 'FILE') for w in words):
-                    out.append((md.name, words))
+        for words in code_commands(md.read_text(), ('origami-reach', 'origami-bringup')):
+            if not any(w.startswith('[') or w in ('DIR', 'FILE') for w in words):
+                out.append((md.name, words))
     return out
 
 
