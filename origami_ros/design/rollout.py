@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from origami_ros.envs.arrival import held_within
-from origami_ros.envs.core import ReachCore
+from origami_ros.envs.core import ReachCore, guarded_actions
 from origami_ros.envs.goals import GoalLibrary, plan_hint
 from origami_ros.envs.scripted import scripted_episodes
 from origami_ros.envs.tasks import TaskSpec, observation_size
@@ -56,15 +56,7 @@ def guarded(core: ReachCore, action_fn, guard) -> Callable:
     """
     if guard is None:
         return action_fn
-    step = core.task.action_max_mm
-
-    def act(t):
-        a = np.clip(np.asarray(action_fn(t), dtype=np.float64).reshape(core.B, 3), -1.0, 1.0)
-        prop = np.clip(core.d_cmd + step * a, 0.0, core.task.d_max_mm)
-        cmd = guard.filter(core.d_cmd, prop, core.eq.chords, core.eq.tip_position,
-                           core.stiffness, core.goal)
-        return (cmd - core.d_cmd) / step
-    return act
+    return lambda t: guarded_actions(core, action_fn(t), guard)
 
 
 def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int,

@@ -210,3 +210,18 @@ class ReachCore:
         info = {'tip_position': tip.copy(), 'distance': dist, 'collision': coll,
                 'success': near & ~coll, 'converged': eq.converged.copy()}
         return reward, terminated, truncated, info
+
+
+def guarded_actions(core: ReachCore, actions: np.ndarray, guard: object) -> np.ndarray:
+    """Actions (B, 3) in [-1, 1] after a command guard: every rollout's one conversion.
+
+    The proposed commands ``d_cmd + action_max * a`` (clipped to ``[0, d_max]``) go through
+    ``guard.filter`` (a :class:`~origami_ros.guard.command_guard.CommandGuard`, on the arms'
+    chords, tips, nominal designs and goals); what it sends is returned as actions of ``core``.
+    """
+    step = core.task.action_max_mm
+    a = np.clip(np.asarray(actions, dtype=np.float64).reshape(core.B, 3), -1.0, 1.0)
+    prop = np.clip(core.d_cmd + step * a, 0.0, core.task.d_max_mm)
+    cmd = guard.filter(core.d_cmd, prop, core.eq.chords, core.eq.tip_position, core.stiffness,
+                       core.goal)
+    return (cmd - core.d_cmd) / step

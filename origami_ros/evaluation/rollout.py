@@ -12,7 +12,7 @@ import numpy as np
 
 from origami_ros.coopt.checkpoint import LoadedPolicy
 from origami_ros.envs.collision import arm_segments
-from origami_ros.envs.core import ReachCore
+from origami_ros.envs.core import ReachCore, guarded_actions
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import TaskSpec, load_task
 from origami_ros.files import save_figure
@@ -72,10 +72,7 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
     for _ in range(spec.max_steps):
         a = np.clip(np.asarray(policy.act(core.observation()[0]), dtype=np.float64), -1.0, 1.0)
         if guard is not None:
-            prop = np.clip(core.d_cmd[0] + spec.action_max_mm * a, 0.0, spec.d_max_mm)
-            cmd = guard.filter_one(core.d_cmd[0], prop, core.eq.chords[0],
-                                   core.eq.tip_position[0], core.stiffness[0], core.goal[0])
-            a = (cmd - core.d_cmd[0]) / spec.action_max_mm
+            a = guarded_actions(core, a[None], guard)[0]
         _, term, trunc, info = core.step(a[None])
         tips.append(info['tip_position'][0].copy())
         cmds.append(core.d_cmd[0].copy())
@@ -130,10 +127,7 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
     while not done.all():
         a = np.clip(np.asarray(act(obs), dtype=np.float64).reshape(B, 3), -1.0, 1.0)
         if guard is not None:
-            prop = np.clip(core.d_cmd + spec.action_max_mm * a, 0.0, spec.d_max_mm)
-            cmd = guard.filter(core.d_cmd, prop, core.eq.chords, core.eq.tip_position,
-                               core.stiffness, core.goal)
-            a = (cmd - core.d_cmd) / spec.action_max_mm
+            a = guarded_actions(core, a, guard)
         a[done] = 0.0           # finished arms hold still (their result is already recorded)
         _, term, trunc, info = core.step(a)
         live = ~done
