@@ -107,7 +107,13 @@ def prepare(backend: str, params: dict, out: str, namespace: str, settings: dict
         params['hardware_node'] = {**common, 'arm_config': str(Path(arm_config).resolve()),
                                    'servo_port': servo_port, 'heater_port': heater_port}
         return BackendSetup(backend, 'hardware_node')
-    # emulated: the bench in its own process, the hardware backend on its ports
+    return _prepare_emulated(params, common, out, namespace, settings, arm_config, log)
+
+
+def _prepare_emulated(params: dict, common: dict, out: str, namespace: str, settings: dict,
+                      arm_config: str | None, log) -> BackendSetup:
+    """``emulated``: the bench in its own process, the hardware backend on its ports."""
+    backend = 'emulated'
     emu = settings.get('emulated') or {}
     d = Path(out) / 'emulated'
     d.mkdir(parents=True, exist_ok=True)

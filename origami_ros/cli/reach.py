@@ -44,6 +44,7 @@ the module height), nor below the base plate (z < 0).
 """
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 
@@ -98,67 +99,85 @@ def build_parser() -> PointParser:
     return ap
 
 
-def main(argv=None) -> int:
-    """Command line (module docstring); returns the exit status."""
-    args = build_parser().parse_args(argv)
+class _Refused(Exception):
+    """A refused command line: the message (exit status 2)."""
 
-    def bad(msg: str) -> int:
-        print(f'origami-reach: {msg}', file=sys.stderr)
-        return 2
 
-    if not (np.isfinite(args.time_limit) and args.time_limit > 0):
-        return bad(f'--time-limit must be a positive number of seconds, got {args.time_limit}')
-    from origami_ros.calibration.cli_arms import resolve_arms  # noqa: PLC0415
+def _scene_spec(args: argparse.Namespace, spec: object) -> tuple[object, object]:
+    """``(scene, the task with its boxes)`` for ``--scene`` (``(None, spec)`` without)."""
+    if args.scene is None:
+        return None, spec
+    from origami_ros.design.scene_plan import spec_with_scene  # noqa: PLC0415 - lazy
+    from origami_ros.envs.scene import SceneError, load_scene, start_collision  # noqa: PLC0415
+    from origami_ros.model import ForwardModel  # noqa: PLC0415
     try:
-        arms = resolve_arms(args.arm_config, args.controller_arm_config)
-    except (OSError, ValueError) as e:
-        return bad(str(e))
-    # lazy: the task tables, the planner and torch only after the command line was accepted
-    from origami_ros.design.goal_rules import check_run_time_goal  # noqa: PLC0415
-    from origami_ros.envs.tasks import load_task, task_names  # noqa: PLC0415
-    if args.task not in task_names():
-        return bad(f'unknown task {args.task!r}; choose one of {task_names()}')
-    goal = args.goal
-    spec = load_task(args.task)
-    verdict = check_run_time_goal(goal, spec)
-    if verdict.refused:                 # outside the workspace: at once, nothing planned
-        return bad(verdict.message)
-    if verdict.message:
-        print(f'origami-reach: warning: {verdict.message}', file=sys.stderr, flush=True)
-    scene = None
-    if args.scene is not None:
-        from origami_ros.design.scene_plan import spec_with_scene  # noqa: PLC0415 - lazy
-        from origami_ros.envs.scene import SceneError, load_scene, start_collision  # noqa: PLC0415
-        from origami_ros.model import ForwardModel  # noqa: PLC0415
-        try:
-            scene = load_scene(args.scene)
-        except SceneError as e:
-            return bad(str(e))
-        fm0 = ForwardModel(spec.n_modules)
-        start = fm0.solve(np.zeros(3), np.ones(fm0.n_stiffness))
-        why = start_collision(scene, start.plate_poses, fm0.params.clearance)
-        if why:
-            return bad(f'scene {args.scene} refused: {why}')
-        spec = spec_with_scene(spec, scene)
+        scene = load_scene(args.scene)
+    except SceneError as e:
+        raise _Refused(str(e)) from None
+    fm0 = ForwardModel(spec.n_modules)
+    start = fm0.solve(np.zeros(3), np.ones(fm0.n_stiffness))
+    why = start_collision(scene, start.plate_poses, fm0.params.clearance)
+    if why:
+        raise _Refused(f'scene {args.scene} refused: {why}')
+    return scene, spec_with_scene(spec, scene)
 
+
+def _any_goal_policy(args: argparse.Namespace, spec: object) -> tuple[object, object]:
+    """``(checkpoint, policy)``: ``--checkpoint`` or the task's shipped any-goal checkpoint."""
     from origami_ros.coopt.checkpoint import load_policy  # noqa: PLC0415
     from origami_ros.locate import default_checkpoint  # noqa: PLC0415
     ck = args.checkpoint or default_checkpoint(args.task, 'any_goal')
     if ck is None:
-        return bad(f'no any-goal checkpoint for task {args.task!r} found; pass --checkpoint DIR')
+        raise _Refused(f'no any-goal checkpoint for task {args.task!r} found; pass '
+                       f'--checkpoint DIR')
     try:
         policy = load_policy(ck, n_modules=spec.n_modules)
     except (FileNotFoundError, ValueError) as e:
-        return bad(str(e))
+        raise _Refused(str(e)) from None
     if not policy.design.get('any_goal'):
-        return bad(f'checkpoint {ck} is not an any-goal checkpoint (design.json has no any_goal)')
+        raise _Refused(f'checkpoint {ck} is not an any-goal checkpoint (design.json has no '
+                       f'any_goal)')
     if policy.task != args.task:
-        return bad(f'checkpoint {ck} was trained for task {policy.task!r}, not {args.task!r}')
+        raise _Refused(f'checkpoint {ck} was trained for task {policy.task!r}, not '
+                       f'{args.task!r}')
+    return ck, policy
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring); returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return _reach(args)
+    except _Refused as e:
+        print(f'origami-reach: {e}', file=sys.stderr)
+        return 2
+
+
+def _reach(args: argparse.Namespace) -> int:
+    if not (np.isfinite(args.time_limit) and args.time_limit > 0):
+        raise _Refused(f'--time-limit must be a positive number of seconds, got '
+                       f'{args.time_limit}')
+    from origami_ros.calibration.cli_arms import resolve_arms  # noqa: PLC0415
+    try:
+        arms = resolve_arms(args.arm_config, args.controller_arm_config)
+    except (OSError, ValueError) as e:
+        raise _Refused(str(e)) from None
+    # lazy: the task tables, the planner and torch only after the command line was accepted
+    from origami_ros.design.goal_rules import check_run_time_goal  # noqa: PLC0415
+    from origami_ros.envs.tasks import load_task, task_names  # noqa: PLC0415
+    if args.task not in task_names():
+        raise _Refused(f'unknown task {args.task!r}; choose one of {task_names()}')
+    goal = args.goal
+    spec = load_task(args.task)
+    verdict = check_run_time_goal(goal, spec)
+    if verdict.refused:                 # outside the workspace: at once, nothing planned
+        raise _Refused(verdict.message)
+    if verdict.message:
+        print(f'origami-reach: warning: {verdict.message}', file=sys.stderr, flush=True)
+    scene, spec = _scene_spec(args, spec)
+    ck, policy = _any_goal_policy(args, spec)
 
     from origami_ros.design import plan_reach  # noqa: PLC0415
-    from origami_ros.design.rollout import run_policy  # noqa: PLC0415
-    from origami_ros.guard.command_guard import guard_for_task  # noqa: PLC0415
-    from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
     model = arms.model if arms else None
     if scene is None:
         plan = plan_reach(goal, spec, seed=args.seed, time_limit_s=args.time_limit, model=model)
@@ -182,6 +201,17 @@ def main(argv=None) -> int:
                                f'({plan.final_distance_mm:.2f} mm away)'})
         print(json.dumps(out) if args.json else json.dumps(out, indent=2))
         return 1
+    _drive(args, out, plan, spec, policy, arms, goal)
+    print(json.dumps(out) if args.json else json.dumps(out, indent=2))
+    return 0 if out['success'] else 1
+
+
+def _drive(args: argparse.Namespace, out: dict, plan: object, spec: object, policy: object,
+           arms: object, goal: np.ndarray) -> None:
+    """The policy's episode on the plan (guarded unless ``--no-guard``); results into ``out``."""
+    from origami_ros.design.rollout import run_policy  # noqa: PLC0415
+    from origami_ros.guard.command_guard import guard_for_task  # noqa: PLC0415
+    from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
     guard = None if args.no_guard else guard_for_task(spec, *load_guard_settings(),
                                                       model=arms.model if arms else None)
     out['guard'] = guard.settings() if guard is not None else None
@@ -213,8 +243,6 @@ def main(argv=None) -> int:
             from origami_ros.evaluation.offline_recording import write_offline_episode  # noqa: PLC0415
             write_offline_episode(ep, args.mcap, n_modules=spec.n_modules)
             out['mcap'] = args.mcap
-    print(json.dumps(out) if args.json else json.dumps(out, indent=2))
-    return 0 if out['success'] else 1
 
 
 def _episode(r: dict, plan, spec, steps: int):

@@ -85,6 +85,42 @@ def _qos_for(node: rclpy.node.Node, topic: str) -> QoSProfile:
     return qos
 
 
+def _message_class(node: object, topic: str, args: argparse.Namespace) -> tuple[type | None, int]:
+    """The topic's message class (``--type`` or discovered), or ``(None, exit status)``."""
+    start = time.monotonic()
+    disc_timeout = args.timeout if args.timeout is not None else 10.0
+    if args.msg_type:
+        try:
+            msg_cls = import_message(args.msg_type)
+        except ValueError as e:
+            print(f'error: {e}', file=sys.stderr)
+            return None, 2
+        # give discovery a moment so the QoS can follow the publishers
+        t_end = time.monotonic() + min(1.0, disc_timeout)
+        while time.monotonic() < t_end and not node.count_publishers(topic):
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return msg_cls, 0
+    types: list[str] = []
+    while True:
+        types = dict(node.get_topic_names_and_types()).get(topic, [])
+        if types or time.monotonic() - start > disc_timeout:
+            break
+        rclpy.spin_once(node, timeout_sec=0.1)
+    if not types:
+        print(f'error: topic {topic} not found within {disc_timeout:g} s (give --type '
+              f'to subscribe before it appears)', file=sys.stderr)
+        return None, 1
+    if len(types) > 1:
+        print(f'error: topic {topic} has several types {types}; choose one with --type',
+              file=sys.stderr)
+        return None, 2
+    try:
+        return import_message(types[0]), 0
+    except ValueError as e:
+        print(f'error: {e}', file=sys.stderr)
+        return None, 2
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``origami-topic-echo`` (see the module docstring).
 
@@ -117,39 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node(f'origami_topic_echo_{int(time.time() * 1e3) % 10**9}')
     status = 0
     try:
-        start = time.monotonic()
-        disc_timeout = args.timeout if args.timeout is not None else 10.0
-        if args.msg_type:
-            try:
-                msg_cls = import_message(args.msg_type)
-            except ValueError as e:
-                print(f'error: {e}', file=sys.stderr)
-                return 2
-            # give discovery a moment so the QoS can follow the publishers
-            t_end = time.monotonic() + min(1.0, disc_timeout)
-            while time.monotonic() < t_end and not node.count_publishers(topic):
-                rclpy.spin_once(node, timeout_sec=0.05)
-        else:
-            types: list[str] = []
-            while True:
-                types = dict(node.get_topic_names_and_types()).get(topic, [])
-                if types or time.monotonic() - start > disc_timeout:
-                    break
-                rclpy.spin_once(node, timeout_sec=0.1)
-            if not types:
-                print(f'error: topic {topic} not found within {disc_timeout:g} s (give --type '
-                      f'to subscribe before it appears)', file=sys.stderr)
-                return 1
-            if len(types) > 1:
-                print(f'error: topic {topic} has several types {types}; choose one with --type',
-                      file=sys.stderr)
-                return 2
-            try:
-                msg_cls = import_message(types[0])
-            except ValueError as e:
-                print(f'error: {e}', file=sys.stderr)
-                return 2
-
+        msg_cls, status = _message_class(node, topic, args)
+        if msg_cls is None:
+            return status
         received = [0]
 
         def on_msg(msg):

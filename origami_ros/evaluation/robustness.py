@@ -50,6 +50,21 @@ PENALTY_AIM_MM = 0.1   # the penalty aims this far beyond the margin: a penalise
                        # little short of its aim, and only commands that keep the margin count
 
 
+def _check_arguments(policy: object, plans: object, arm_draws: int, explain: object) -> bool:
+    """Whether ``policy`` is an any-goal checkpoint (ValueError: what robustness refuses)."""
+    any_goal = policy.obs_size != observation_size(policy.n_modules)
+    if any_goal and not plans:
+        raise ValueError(f'{policy.path}: an any-goal checkpoint (observation {policy.obs_size}) '
+                         'needs plans of held-out goals')
+    if int(arm_draws) != arm_draws or arm_draws < 1:
+        raise ValueError(f'arm_draws must be a whole number >= 1, got {arm_draws!r}')
+    unknown = set(explain) - {lv[0] for lv in LEVELS}
+    if unknown:
+        raise ValueError(f'explain: unknown levels {sorted(unknown)}; '
+                         f'levels: {[lv[0] for lv in LEVELS]}')
+    return any_goal
+
+
 def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None,
                arm_draws: int = 1, explain=(), progress: bool = False) -> list[dict]:
     """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
@@ -89,16 +104,7 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
         ``rated_robust_episodes`` and ``success_rate_rated_robust`` /
         ``success_rate_rated_fragile`` (None where a group is empty).
     """
-    any_goal = policy.obs_size != observation_size(policy.n_modules)
-    if any_goal and not plans:
-        raise ValueError(f'{policy.path}: an any-goal checkpoint (observation {policy.obs_size}) '
-                         'needs plans of held-out goals')
-    if int(arm_draws) != arm_draws or arm_draws < 1:
-        raise ValueError(f'arm_draws must be a whole number >= 1, got {arm_draws!r}')
-    unknown = set(explain) - {lv[0] for lv in LEVELS}
-    if unknown:
-        raise ValueError(f'explain: unknown levels {sorted(unknown)}; '
-                         f'levels: {[lv[0] for lv in LEVELS]}')
+    any_goal = _check_arguments(policy, plans, arm_draws, explain)
     margin = guard.shield.margin_mm if guard is not None and guard.shield is not None else 0.0
     spec = load_task(policy.task, n_modules=policy.n_modules)
     robust_rated = np.array([p.rated_robust for p in plans]) if any_goal else None
@@ -290,12 +296,14 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
         results: checkpoint label -> rows of :func:`robustness`.
         out: output folder.
     """
-    import matplotlib  # noqa: PLC0415 - lazy: plotting only when reporting
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
-
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / 'robustness.json', results)
+    write_text(out / 'robustness.md', '\n'.join(_report_lines(results)) + '\n')
+    _plot_report(results, out)
+
+
+def _report_lines(results: dict[str, list[dict]]) -> list[str]:
+    """The Markdown tables of the report."""
     labels = [lv[0] for lv in LEVELS]
     lines = ['| checkpoint | ' + ' | '.join(labels) + ' |', '|---|' + '---|' * len(labels)]
     for name, rows in results.items():
@@ -335,7 +343,14 @@ def write_report(results: dict[str, list[dict]], out: Path) -> None:
             causes = ', '.join(f'{v} {c}' for c, v in r['misses_by_cause'].items())
             lines.append(f"- {name}, {r['level']}: {len(r['misses'])} misses in "
                          f"{r['episodes']} episodes: {causes}; {fragile} on goals rated fragile")
-    write_text(out / 'robustness.md', '\n'.join(lines) + '\n')
+    return lines
+
+
+def _plot_report(results: dict[str, list[dict]], out: Path) -> None:
+    import matplotlib  # noqa: PLC0415 - lazy: plotting only when reporting
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
+
     # the plot: checkpoints that succeed on the exact arm (with or without the guard), each
     # policy and its "+ guard" run in one colour (solid / dashed); the table has them all
     shown = [n for n, rows in results.items()
