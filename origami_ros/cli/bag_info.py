@@ -34,7 +34,7 @@ def _when(ns: int) -> str:
             f'({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})')
 
 
-def bag_info(path) -> dict:
+def bag_info(path: str | Path) -> dict:
     """Summary of a bag (a ``.mcap`` file or a rosbag2 directory) read with ``rosbags``."""
     path = Path(path)
     with Reader(path) as r:

@@ -245,7 +245,7 @@ def _drive(args: argparse.Namespace, out: dict, plan: object, spec: object, poli
             out['mcap'] = args.mcap
 
 
-def _episode(r: dict, plan, spec, steps: int):
+def _episode(r: dict, plan: object, spec: object, steps: int):
     """The closed-loop run as an :class:`origami_ros.evaluation.rollout.Episode` (plot, MCAP)."""
     from origami_ros.design.tendon_paths import simulate_paths  # noqa: PLC0415
     from origami_ros.evaluation.rollout import Episode  # noqa: PLC0415

@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             return status
         received = [0]
 
-        def on_msg(msg):
+        def on_msg(msg: object) -> None:
             received[0] += 1
             print(format_message(msg), flush=True)
 

@@ -17,7 +17,7 @@ class InputTracker:
         self.times: dict[str, float] = {}
         self.counts: dict[str, int] = dict.fromkeys(self.names, 0)
 
-    def update(self, name: str, value, t: float) -> None:
+    def update(self, name: str, value: object, t: float) -> None:
         """Input ``name`` received ``value`` at ``t`` s."""
         self.values[name] = value
         self.times[name] = float(t)

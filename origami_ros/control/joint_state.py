@@ -17,7 +17,7 @@ __all__ = ['chords_from_angles', 'parse_joint_states', 'parse_applied_command', 
 _VSJ = re.compile(r'^vsj_(\d+)_([123])$')
 
 
-def chords_from_angles(gamma, b_ini: float) -> np.ndarray:
+def chords_from_angles(gamma: np.ndarray, b_ini: float) -> np.ndarray:
     """Chords ``b = b_ini cos(gamma / 2)`` (mm) of fold angles ``gamma`` (rad), same shape."""
     return float(b_ini) * np.cos(0.5 * np.asarray(gamma, dtype=np.float64))
 

@@ -18,7 +18,7 @@ def linear_schedule(start: float, end: float = 0.0) -> Callable[[float], float]:
     return f
 
 
-def base_env(env) -> Any:
+def base_env(env: Any) -> Any:
     """The innermost VecEnv (below VecNormalize and friends)."""
     while hasattr(env, 'venv'):
         env = env.venv
@@ -231,7 +231,7 @@ class DemoAnchor(BaseCallback):
         seed: shuffling seed.
     """
 
-    def __init__(self, vec, obs: np.ndarray, act: np.ndarray, lr: float, decay_steps: int,
+    def __init__(self, vec: Any, obs: np.ndarray, act: np.ndarray, lr: float, decay_steps: int,
                  epochs: int = 1, batch: int = 256, seed: int = 0):
         super().__init__()
         if len(obs) != len(act) or len(obs) == 0:

@@ -49,7 +49,7 @@ def build_goal_library(task: str, n_goals: int, seed: int, n_modules: int = 5,
     return lib, stats
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
     ap = argparse.ArgumentParser(description='Plan seeded training goals for the any-goal policy.')
     ap.add_argument('--task', required=True)

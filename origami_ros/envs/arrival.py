@@ -17,7 +17,8 @@ __all__ = ['ARRIVAL_HOLD_STEPS', 'held_within']
 ARRIVAL_HOLD_STEPS = 3
 
 
-def held_within(held, distance_mm, radius_mm: float) -> int | np.ndarray:
+def held_within(held: int | np.ndarray, distance_mm: float | np.ndarray,
+                radius_mm: float) -> int | np.ndarray:
     """The updated count of consecutive steps within ``radius_mm`` (scalars or arrays)."""
     d = np.asarray(distance_mm, dtype=np.float64)
     out = np.where(np.isfinite(d) & (d < float(radius_mm)), np.asarray(held) + 1, 0)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,13 +33,16 @@ from origami_ros.model import ForwardModel
 from origami_ros.recording.mcap_writer import EpisodeWriter
 from origami_ros.units import MM
 from origami_ros.viz import foxglove_msgs
+
+if TYPE_CHECKING:
+    from origami_ros.evaluation.rollout import Episode
 from origami_ros.viz.scene import ArmScene
 
 __all__ = ['write_offline_episode']
 
 
 
-def replay_plate_poses(ep, n_modules: int) -> tuple[np.ndarray | None, str]:
+def replay_plate_poses(ep: Episode, n_modules: int) -> tuple[np.ndarray | None, str]:
     """The plate poses of every step of an offline episode, solved again from its commands.
 
     Args:
@@ -67,7 +71,7 @@ def replay_plate_poses(ep, n_modules: int) -> tuple[np.ndarray | None, str]:
     return np.asarray(out), ''
 
 
-def write_offline_episode(ep, path: str | Path, n_modules: int = 5,
+def write_offline_episode(ep: Episode, path: str | Path, n_modules: int = 5,
                           period_s: float = 0.1, frame_id: str = 'base_link',
                           start_ns: int | None = None) -> Path:
     """Write an offline episode as an MCAP file (see the module docstring).

@@ -143,7 +143,7 @@ class CorrectorSettings:
                              f'{self.deadband_mm!r}')
 
 
-def _settings(cls, cfg: dict | None, what: str):
+def _settings(cls: type, cfg: dict | None, what: str):
     """``cls`` from a config mapping (unknown keys refused); None when disabled."""
     cfg = dict(cfg or {})
     names = {f.name for f in fields(cls)}

@@ -36,7 +36,7 @@ class Status:
     values: dict[str, str] = field(default_factory=dict)
 
 
-def fmt(v) -> str:
+def fmt(v: object) -> str:
     """A value as the diagnostics' string (floats to 4 significant decimals, never 'nan')."""
     if isinstance(v, bool):
         return str(v).lower()

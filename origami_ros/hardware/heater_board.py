@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from origami_ros.hardware import heater_protocol as hp
@@ -171,7 +172,7 @@ class HeaterBoard:
                                              f'channels, expected {self.n}')
         return st
 
-    def set(self, enable: bool, setpoints_c) -> hp.BoardState:
+    def set(self, enable: bool, setpoints_c: Sequence[float]) -> hp.BoardState:
         """Enable (or not) and send the setpoints; the board's STATE."""
         sp = list(setpoints_c)
         if len(sp) != self.n or not all(math.isfinite(v) for v in sp):

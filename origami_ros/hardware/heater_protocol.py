@@ -13,6 +13,7 @@ a real board's firmware implement the same document.
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 __all__ = ['PROTOCOL_VERSION', 'SOF', 'MsgType', 'Nack', 'crc16_ccitt', 'encode_frame',
@@ -141,7 +142,7 @@ def from_centi(v: int) -> float:
 
 
 # payloads ----------------------------------------------------------------------------------
-def encode_set(enable: bool, setpoints_c) -> bytes:
+def encode_set(enable: bool, setpoints_c: Sequence[float]) -> bytes:
     """SET payload: ``u8 enable, u8 n, n x i16 setpoint``."""
     sp = [centi(t) for t in setpoints_c]
     return struct.pack(f'<BB{len(sp)}h', 1 if enable else 0, len(sp), *sp)

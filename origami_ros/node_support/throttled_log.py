@@ -21,7 +21,8 @@ class ThrottledLogger:
         clock: monotonic time source, s.
     """
 
-    def __init__(self, logger, period: float = 2.0, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, logger: object, period: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic):
         self._logger = logger
         self.period = float(period)
         self._clock = clock

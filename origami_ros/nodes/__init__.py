@@ -80,7 +80,7 @@ def params_by_node(cfg: Mapping, names: tuple[str, ...] = NODES) -> dict[str, di
     if not isinstance(cfg, Mapping):
         return out
 
-    def section(key):
+    def section(key: str) -> Mapping:
         entry = cfg.get(key)
         rp = entry.get('ros__parameters') if isinstance(entry, Mapping) else None
         return rp if isinstance(rp, Mapping) else {}

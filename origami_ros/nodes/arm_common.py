@@ -58,7 +58,7 @@ ARM_SERVICES: dict[str, str] = {'reset': 'std_srvs/srv/Trigger'}
 LATCHED_TOPICS = ('arm_fault',)
 
 
-def read_array(node, msg: Float64MultiArray, topic: str, length: int, lo: float, hi: float,
+def read_array(node: object, msg: Float64MultiArray, topic: str, length: int, lo: float, hi: float,
                unit: str, rejected: str = '', clamped: str = '',
                hint: str = '') -> np.ndarray | None:
     """A backend's array input (``/tendon_command``, ``/vsj_heater_setpoints``), checked.
@@ -77,7 +77,7 @@ def read_array(node, msg: Float64MultiArray, topic: str, length: int, lo: float,
     return arr
 
 
-def diagnostic_array(statuses: list[Status], stamp) -> DiagnosticArray:
+def diagnostic_array(statuses: list[Status], stamp: object) -> DiagnosticArray:
     """A ``DiagnosticArray`` of :class:`~origami_ros.hardware.diagnostics.Status` entries."""
     out = DiagnosticArray()
     out.header.stamp = stamp
@@ -90,8 +90,9 @@ def diagnostic_array(statuses: list[Status], stamp) -> DiagnosticArray:
     return out
 
 
-def joint_state(stamp, frame: str, n: int, displacement_mm, fold_angles, stiffness, tension,
-                command_mm) -> JointState:
+def joint_state(stamp: object, frame: str, n: int, displacement_mm: np.ndarray,
+                fold_angles: np.ndarray, stiffness: np.ndarray, tension: np.ndarray,
+                command_mm: np.ndarray) -> JointState:
     """``/joint_states`` as ``sim_node`` publishes it (names, m, rad, efforts)."""
     js = JointState()
     js.header.stamp, js.header.frame_id = stamp, frame
@@ -109,7 +110,7 @@ def joint_state(stamp, frame: str, n: int, displacement_mm, fold_angles, stiffne
     return js
 
 
-def create_state_publishers(node, qos) -> None:
+def create_state_publishers(node: object, qos: object) -> None:
     """The arm contract's state topics (docs/arm_contract.md), the same on every backend.
 
     Sets ``node.pub_tip``, ``pub_js``, ``pub_plates``, ``pub_stiff``, ``pub_temp``, ``pub_coll``
@@ -140,7 +141,7 @@ def vsj_array_layout(msg: Float64MultiArray, n: int) -> Float64MultiArray:
     return msg
 
 
-def plate_array(stamp, frame: str, plate_poses) -> PoseArray:
+def plate_array(stamp: object, frame: str, plate_poses: np.ndarray) -> PoseArray:
     """``/plate_poses`` of plate poses (N+1, 4x4, mm)."""
     pa = PoseArray()
     pa.header.stamp, pa.header.frame_id = stamp, frame
@@ -148,8 +149,9 @@ def plate_array(stamp, frame: str, plate_poses) -> PoseArray:
     return pa
 
 
-def model_statuses(n: int, hardware_id: str, displacement_mm, command_mm, tension,
-                   temperature_c, setpoint_c, tip_source: str, note: str = '') -> list[Status]:
+def model_statuses(n: int, hardware_id: str, displacement_mm: np.ndarray, command_mm: np.ndarray,
+                   tension: np.ndarray, temperature_c: np.ndarray, setpoint_c: np.ndarray,
+                   tip_source: str, note: str = '') -> list[Status]:
     """The statuses of a backend without devices (simulator, mock): all OK, its values."""
     out = [Status('arm: servo bus', OK, f'{hardware_id}: no bus', hardware_id)]
     for k in range(3):
@@ -171,7 +173,7 @@ def model_statuses(n: int, hardware_id: str, displacement_mm, command_mm, tensio
 class ArmExtras:
     """The publishers every backend adds (``diagnostics``, ``tip_source``, ``arm_fault``)."""
 
-    def __init__(self, node, rate_hz: float = 1.0):
+    def __init__(self, node: object, rate_hz: float = 1.0):
         self.node = node
         self.pub_diag = node.create_publisher(DiagnosticArray, 'diagnostics', QOS_DEFAULT)
         self.pub_source = node.create_publisher(String, 'tip_source', QOS_DEFAULT)
@@ -192,7 +194,7 @@ class ArmExtras:
         """Publish where ``/tip_pose`` came from."""
         self.pub_source.publish(String(data=src))
 
-    def diagnostics(self, statuses: list[Status], now, force: bool = False) -> bool:
+    def diagnostics(self, statuses: list[Status], now: object, force: bool = False) -> bool:
         """Publish at the rate, or at once when any level changed; whether it was published."""
         t = now.nanoseconds * 1e-9
         levels = {s.name: s.level for s in statuses}

@@ -134,7 +134,7 @@ class OrigamiNode(GuardedParameterServices, Node):
 
     NODE_NAME = ''
 
-    def __init__(self, node_name: str, *, warn_period: float = 2.0, **kwargs):
+    def __init__(self, node_name: str, *, warn_period: float = 2.0, **kwargs: object):
         super().__init__(node_name, **kwargs)
         self.warn_throttled = ThrottledLogger(self.get_logger(), warn_period)
         try:

@@ -33,7 +33,7 @@ class DeviceEmulators(OrigamiNode):
 
     NODE_NAME = 'device_emulators'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         try:
@@ -80,7 +80,8 @@ class DeviceEmulators(OrigamiNode):
             self.warn_throttled('inject', str(e))
         self.pub_injected.publish(String(data=json.dumps(out)))
 
-    def _on_repair(self, request, response):
+    def _on_repair(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
         self.rig.repair()
         response.success, response.message = True, 'every emulated device healthy again'
         return response
@@ -91,7 +92,7 @@ class DeviceEmulators(OrigamiNode):
         return super().destroy_node()
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``device_emulators``).
 
     The emulators stand for firmware: they ask for a higher scheduling priority (best effort;

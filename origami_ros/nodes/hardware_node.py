@@ -40,7 +40,7 @@ class HardwareNode(OrigamiNode):
 
     NODE_NAME = 'hardware_node'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -74,14 +74,14 @@ class HardwareNode(OrigamiNode):
                                + ('homing the tendons' if p.home else 'zeros trusted') + '; '
                                f'{p.rate_hz:g} Hz')
 
-    def check_params(self, params) -> str | None:
+    def check_params(self, params: object) -> str | None:
         """Cross-parameter rules: the heater range must be ordered."""
         if not params.setpoint_min < params.setpoint_max:
             return (f'setpoint_min = {params.setpoint_min} / setpoint_max = '
                     f'{params.setpoint_max} refused: setpoint_min must be below setpoint_max')
         return None
 
-    def on_params_changed(self, names) -> None:
+    def on_params_changed(self, names: list[str]) -> None:
         """Run-time changes: the task (markers, collision), whether the tracker is required."""
         if 'tracker_required' in names:
             with self._io:
@@ -140,7 +140,8 @@ class HardwareNode(OrigamiNode):
         if why:
             self.warn_throttled('tracker/refused', why)
 
-    def _on_reset(self, request, response):
+    def _on_reset(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
         self.arm.heaters_to_ambient()
         s = self.arm.state
         msg = 'heaters to ambient and off'
@@ -157,7 +158,8 @@ class HardwareNode(OrigamiNode):
         self.get_logger().info(response.message)
         return response
 
-    def _on_clear(self, request, response):
+    def _on_clear(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
         sup = self.arm.supervisor
         if not sup.faulted:
             response.success, response.message = True, 'no fault latched'
@@ -178,7 +180,8 @@ class HardwareNode(OrigamiNode):
         self._loop.wake()
         return response
 
-    def _on_home(self, request, response):
+    def _on_home(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
         s = self.arm.state
         if self.arm.supervisor.faulted or s is None:
             response.success, response.message = False, 'cannot home: a fault is latched'
@@ -219,7 +222,7 @@ class HardwareNode(OrigamiNode):
             self._publish(s, now)
         self.extras.diagnostics(self.arm.statuses(), now)
 
-    def _publish(self, s, now):
+    def _publish(self, s: object, now: object) -> None:
         p = self.params
         stamp, eq = now.to_msg(), s.eq
         from scipy.spatial.transform import Rotation  # noqa: PLC0415
@@ -265,7 +268,7 @@ class HardwareNode(OrigamiNode):
         return super().destroy_node()
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``hardware_node``)."""
     return run_node(HardwareNode, args)
 

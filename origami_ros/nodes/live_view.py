@@ -91,7 +91,7 @@ class LiveView(OrigamiNode):
 
     NODE_NAME = 'live_view'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         self.server = None
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
@@ -197,7 +197,7 @@ class LiveView(OrigamiNode):
             self.scene.set_temperature(a)
             self._plot('viz/vsj', lambda: vsj_state(self.scene.stiffness, a))
 
-    def _on_scene(self, msg) -> None:
+    def _on_scene(self, msg: MarkerArray) -> None:
         try:
             self.scene.set_obstacles(scene_from_marker_array(
                 msg, source=self.resolve_topic_name('scene')))

@@ -32,7 +32,7 @@ class MockArm(OrigamiNode):
 
     NODE_NAME = 'mock_arm'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         from origami_ros.model import ForwardModel  # noqa: PLC0415 - the straight arm, once
 
@@ -59,7 +59,7 @@ class MockArm(OrigamiNode):
         self.get_logger().info(f'mock_arm: {self.n} modules at {p.rate_hz:g} Hz: commands '
                                f'echoed as states (no physics)')
 
-    def _on_command(self, msg):
+    def _on_command(self, msg: Float64MultiArray) -> None:
         arr = read_array(self, msg, 'tendon_command', 3, 0.0, self.d_max_mm * MM, 'm')
         if arr is None:
             return
@@ -70,13 +70,14 @@ class MockArm(OrigamiNode):
             return
         self.command_mm = arr / MM
 
-    def _on_setpoints(self, msg):
+    def _on_setpoints(self, msg: Float64MultiArray) -> None:
         arr = read_array(self, msg, 'vsj_heater_setpoints', 3 * self.n,
                          self.thermal.setpoint_min, self.thermal.setpoint_max, 'degC')
         if arr is not None:
             self.setpoints = arr
 
-    def _on_reset(self, request, response):
+    def _on_reset(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
         self.command_mm = np.zeros(3)
         self.setpoints = np.full(3 * self.n, self.params.ambient)
         response.success, response.message = True, 'reset: tendons and heaters released'
@@ -97,7 +98,7 @@ class MockArm(OrigamiNode):
                                                'command', 'mock: commands echoed'), now)
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``mock_arm``)."""
     return run_node(MockArm, args)
 

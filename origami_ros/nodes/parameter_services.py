@@ -51,7 +51,7 @@ class GuardedParameterServices:
                 srv.callback = self._guarded(srv.callback)
 
     def _guarded(self, callback: Callable) -> Callable:
-        def handler(request, response):
+        def handler(request: object, response: object) -> object:
             try:
                 return callback(request, response)
             except Exception as e:  # a malformed request must not end the node
@@ -59,7 +59,7 @@ class GuardedParameterServices:
                 return response
         return handler
 
-    def _param_from_msg(self, msg) -> tuple[Parameter | None, str]:
+    def _param_from_msg(self, msg: object) -> tuple[Parameter | None, str]:
         """``(Parameter, '')`` of a request entry, or ``(None, why)``.
 
         ``why`` when the entry is malformed or the schema refuses it.
@@ -88,7 +88,7 @@ class GuardedParameterServices:
         except Exception as e:  # undeclared name, rclpy refusal: an answer, never a crash
             return SetParametersResult(successful=False, reason=str(e))
 
-    def _srv_set(self, request, response):
+    def _srv_set(self, request: object, response: object) -> object:
         for msg in request.parameters:
             p, why = self._param_from_msg(msg)
             if p is None:
@@ -98,7 +98,7 @@ class GuardedParameterServices:
                 response.results.append(self._set_checked([p]))
         return response
 
-    def _srv_set_atomic(self, request, response):
+    def _srv_set_atomic(self, request: object, response: object) -> object:
         params = []
         for msg in request.parameters:
             p, why = self._param_from_msg(msg)

@@ -54,7 +54,7 @@ class PolicyNode(OrigamiNode):
 
     NODE_NAME = 'policy_node'
 
-    def __init__(self, policy=None, **kwargs) -> None:
+    def __init__(self, policy: object = None, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -167,12 +167,13 @@ class PolicyNode(OrigamiNode):
     def _on_arm_fault(self, msg: String) -> None:
         self.rt.on_arm_fault(msg.data)
 
-    def _on_restart(self, request, response):
+    def _on_restart(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.rt.restart()
         return response
 
     # parameters -------------------------------------------------------------------------
-    def check_params(self, params) -> str | None:
+    def check_params(self, params: object) -> str | None:
         """``d_max`` may not exceed the model's displacement range (config/model.yaml)."""
         d_max_m = ModelParams.from_config().d_max * MM
         if params.d_max > d_max_m:
@@ -242,7 +243,7 @@ class PolicyNode(OrigamiNode):
         return super().destroy_node()
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``policy_node``)."""
     return run_node(PolicyNode, args)
 

@@ -25,7 +25,7 @@ from origami_ros.node_support.throttled_log import ThrottledLogger
 __all__ = ['run_node', 'spin_until_shutdown']
 
 
-def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor=None,
+def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor: object = None,
                         period: float = 0.1) -> None:
     """Spin ``node`` until ``flag`` is set or the context shuts down.
 
@@ -55,7 +55,7 @@ def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor=None,
 
 
 def run_node(node_cls: Callable[..., Node], args: list[str] | None = None,
-             **node_kwargs) -> int:
+             **node_kwargs: object) -> int:
     """Run one node until SIGINT / SIGTERM; the body of every node's ``main()``.
 
     Signals only set a :class:`ShutdownFlag`; the node is then destroyed (nodes finish files in

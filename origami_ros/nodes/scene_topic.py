@@ -29,7 +29,8 @@ SCENE_NS = 'scene'
 SCENE_RGBA = (0.8, 0.1, 0.1, 0.5)
 
 
-def scene_to_marker_array(scene: Scene, frame_id: str = FRAME, stamp=None) -> MarkerArray:
+def scene_to_marker_array(scene: Scene, frame_id: str = FRAME,
+                          stamp: object = None) -> MarkerArray:
     """The scene as a MarkerArray (module docstring); ``stamp`` a ``builtin_interfaces/Time``."""
     out = MarkerArray()
     clear = Marker()

@@ -60,7 +60,7 @@ class SimNode(OrigamiNode):
 
     NODE_NAME = 'sim_node'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -153,7 +153,7 @@ class SimNode(OrigamiNode):
         return thermal_params_for(self.arm, tau=p.tau, ambient=p.ambient,
                                   setpoint_min=p.setpoint_min, setpoint_max=p.setpoint_max)
 
-    def check_params(self, params) -> str | None:
+    def check_params(self, params: object) -> str | None:
         """Cross-parameter rules: heater range ordered, initial_stiffness of 1 or 3N values."""
         if not params.setpoint_min < params.setpoint_max:
             return (f'setpoint_min = {params.setpoint_min} / setpoint_max = '
@@ -224,7 +224,7 @@ class SimNode(OrigamiNode):
         if arr is not None:
             self.sim.set_setpoints(arr)
 
-    def _on_reset(self, request, response):
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.sim.reset()
         self._last_tick = None
         response.success = True
@@ -255,7 +255,7 @@ class SimNode(OrigamiNode):
         self.tick_count += 1
 
     # outputs ----------------------------------------------------------------------------
-    def _publish(self, now):
+    def _publish(self, now: object) -> None:
         eq, sim, p = self.sim.eq, self.sim, self.params
         stamp = now.to_msg()
         sensed = sim.sense()   # the truth, plus the arm file's sensor noise
@@ -290,7 +290,7 @@ class SimNode(OrigamiNode):
             return False
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``sim_node``)."""
     return run_node(SimNode, args)
 

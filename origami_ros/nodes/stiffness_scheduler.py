@@ -70,7 +70,7 @@ class StiffnessScheduler(OrigamiNode):
 
     NODE_NAME = 'stiffness_scheduler'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -137,7 +137,7 @@ class StiffnessScheduler(OrigamiNode):
                 f'design file {df}'
         return None, ''
 
-    def _expand(self, values, source: str) -> np.ndarray:
+    def _expand(self, values: object, source: str) -> np.ndarray:
         arr, why, _ = validate_array(values, None, _TH.s_soft, _TH.s_rigid, name=source)
         if arr is None:
             raise StartupError(why)
@@ -148,7 +148,7 @@ class StiffnessScheduler(OrigamiNode):
                                f'(3 per module, n_modules = {self.n})')
         return arr
 
-    def check_params(self, params) -> str | None:
+    def check_params(self, params: object) -> str | None:
         """Cross-parameter rules: a target of 1 or 3N values, a design that fits the arm."""
         nv = 3 * params.n_modules
         why = per_joint_count_error('target_stiffness', params.target_stiffness, params.n_modules)
@@ -266,7 +266,7 @@ class StiffnessScheduler(OrigamiNode):
                                f'{str(self._announced).lower()}')
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``stiffness_scheduler``)."""
     return run_node(StiffnessScheduler, args)
 
