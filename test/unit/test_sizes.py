@@ -8,6 +8,7 @@ publishes what it decides; the logic lives in the pure folders).
 over fails too, so that the list says exactly what is left (``docs/architecture.md``).
 """
 import ast
+import functools
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[2] / 'origami_ros'
@@ -54,6 +55,7 @@ def _functions(tree: ast.AST, prefix: str = ''):
             yield from _functions(node, prefix)
 
 
+@functools.cache
 def over_limits(root: Path = PKG) -> dict[str, str]:
     """Everything under ``root`` over a limit: key (as in ``KNOWN_OVER``) -> what is over."""
     out = {}
@@ -74,7 +76,7 @@ def over_limits(root: Path = PKG) -> dict[str, str]:
 
 
 def test_sizes_within_limits():
-    found = over_limits()
+    found = dict(over_limits())
     new = {k: v for k, v in found.items() if k not in KNOWN_OVER}
     assert not new, 'over the size limits (split by concern, docs/architecture.md):\n' + \
         '\n'.join(f'  {k}: {v}' for k, v in sorted(new.items()))
