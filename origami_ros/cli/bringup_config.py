@@ -8,6 +8,7 @@ from __future__ import annotations
 import functools
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -88,7 +89,7 @@ def bringup_settings() -> dict:
     return b if isinstance(b, dict) else {}
 
 
-def read_episode(path, namespace: str = '') -> dict:
+def read_episode(path: str | Path, namespace: str = '') -> dict:
     """Final tip (mm), collision flag and counts from a recording, via ``rosbags``.
 
     Args:
@@ -147,7 +148,7 @@ def resolve_checkpoint(checkpoint: str | None, task: str,
         return checkpoint, {}, str(e)
 
 
-def spin_until(ex, pred, deadline: float) -> bool:
+def spin_until(ex: object, pred: Callable[[], bool], deadline: float) -> bool:
     """Spin ``ex`` until ``pred()`` holds (True) or ``time.monotonic()`` passes ``deadline``."""
     while not pred():
         if time.monotonic() > deadline:
@@ -195,7 +196,7 @@ def finish_parameters(params: dict, extra: dict | None, action_max_mm: float) ->
     return check_cross_node(params, action_max_mm) or ''
 
 
-def destroy_nodes(nodes: list, log) -> None:
+def destroy_nodes(nodes: list, log: Callable[[str], None]) -> None:
     """Destroy the nodes, the last started first (the recorder finishes its file here)."""
     for nd in reversed(nodes):
         try:

@@ -41,7 +41,7 @@ def _err(msg: str) -> int:
 
 
 # ------------------------------------------------------------------------------------------ plan
-def cmd_plan(a) -> int:
+def cmd_plan(a: argparse.Namespace) -> int:
     """``plan``: write the plan and its identifiability proof."""
     from origami_ros.calibration.fit import plan_identifiability  # noqa: PLC0415
     from origami_ros.calibration.plan import make_plan  # noqa: PLC0415
@@ -70,7 +70,7 @@ def cmd_plan(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------- record
-def cmd_record(a) -> int:
+def cmd_record(a: argparse.Namespace) -> int:
     """``record``: run the plan through the ROS graph."""
     from origami_ros.calibration.plan import load_plan  # noqa: PLC0415
 
@@ -106,7 +106,7 @@ def cmd_record(a) -> int:
 
 
 # ------------------------------------------------------------------------------------------- fit
-def residual_plots(result, path: Path) -> Path:
+def residual_plots(result: object, path: Path) -> Path:
     """Residual plots (PNG): tip error per window, normalised residuals, tension residuals."""
     import matplotlib  # noqa: PLC0415
 
@@ -143,7 +143,7 @@ def residual_plots(result, path: Path) -> Path:
     return path
 
 
-def cmd_fit(a) -> int:
+def cmd_fit(a: argparse.Namespace) -> int:
     """``fit``: fit, report, write the fitted file and the plots."""
     from origami_ros.calibration.fit import UnidentifiableError, fit_arm  # noqa: PLC0415
     from origami_ros.calibration.mcap_io import read_recording_dir  # noqa: PLC0415

@@ -30,7 +30,7 @@ from origami_ros.hardware.arm import HardwareArm, StartError
 from origami_ros.hardware.config import load_hardware_config
 
 
-def _settle(arm, seconds: float):
+def _settle(arm: HardwareArm, seconds: float) -> object:
     t0 = time.monotonic()
     s = None
     while time.monotonic() - t0 < seconds:
@@ -39,7 +39,7 @@ def _settle(arm, seconds: float):
     return s
 
 
-def _show(arm, s, out) -> None:
+def _show(arm: HardwareArm, s: object, out: object) -> None:
     if s is None:
         print('no state yet', file=out)
         return

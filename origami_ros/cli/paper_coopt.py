@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--out', required=True)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     """``origami-paper coopt``: results table, curves and trajectory plots."""
     import matplotlib  # noqa: PLC0415 - lazy (see above)
     matplotlib.use('Agg')
@@ -118,7 +118,7 @@ def add_reachability_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--out', required=True)
 
 
-def run_reachability(args) -> int:
+def run_reachability(args: argparse.Namespace) -> int:
     """Closest tip-goal distance over uniformly sampled displacements, per shipped design.
 
     Each sample is solved from the straight arm (quasi-static along the straight path), so the
@@ -169,7 +169,7 @@ def add_robustness_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--out', required=True)
 
 
-def run_robustness(args) -> int:
+def run_robustness(args: argparse.Namespace) -> int:
     """``origami-eval --robustness`` over every complete checkpoint under ``--checkpoints``.
 
     Every checkpoint twice on the same arms: the policy alone and ``+ guard`` (the command

@@ -49,7 +49,7 @@ class CheckpointDesign:
         return obs, single
 
 
-def read_design_json(path) -> dict:
+def read_design_json(path: str | Path) -> dict:
     """A checkpoint's ``design.json``; ``path`` is the file or its checkpoint directory.
 
     Raises ``FileNotFoundError`` (missing) or ``ValueError`` (not a JSON object) with a clear text.
@@ -69,7 +69,7 @@ def read_design_json(path) -> dict:
     return d
 
 
-def load_design_stiffness(path) -> np.ndarray:
+def load_design_stiffness(path: str | Path) -> np.ndarray:
     """Stiffness array of a checkpoint design.
 
     Args:
@@ -93,7 +93,7 @@ def load_design_stiffness(path) -> np.ndarray:
     return s
 
 
-def read_checkpoint_design(path) -> dict:
+def read_checkpoint_design(path: str | Path) -> dict:
     """``design.json`` of a checkpoint directory (``OSError``/``ValueError`` with a clear text)."""
     p = Path(path).expanduser()
     if not p.is_dir():
@@ -105,7 +105,8 @@ def read_checkpoint_design(path) -> dict:
     return d
 
 
-def check_checkpoint_arm(design: dict, n_modules: int, obs_size: int, path='') -> None:
+def check_checkpoint_arm(design: dict, n_modules: int, obs_size: int,
+                         path: str | Path = '') -> None:
     """Raise ``ValueError`` if a checkpoint was trained for another arm."""
     where = f'checkpoint {path}' if path else 'checkpoint'
     if int(design['n_modules']) != int(n_modules):

@@ -195,7 +195,7 @@ class PolicyController:
         if self._snap is None or self.inputs.updates_since(self._snap, ('tip_pose',)) >= 1:
             self.collision = bool(value)
 
-    def set_goal(self, goal_mm) -> None:
+    def set_goal(self, goal_mm: np.ndarray) -> None:
         """A new goal (3,) mm.
 
         Raises:
@@ -277,7 +277,7 @@ class PolicyController:
                 f'max_command_step below step_limit {self.step_limit_mm:g} mm?) or lost; '
                 f'waiting, {nxt}')
 
-    def within_rule(self, cmd_mm, applied_mm) -> bool:
+    def within_rule(self, cmd_mm: np.ndarray, applied_mm: np.ndarray) -> bool:
         """Whether the re-synchronisation rule allows sending ``cmd_mm`` now.
 
         The rule every command obeys (:meth:`_measured_rule`): within ``step_limit`` of the
@@ -294,7 +294,7 @@ class PolicyController:
         cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
         return bool(np.all(np.abs(self._measured_rule(cmd, applied_mm)[0] - cmd) <= 1e-9))
 
-    def _measured_rule(self, cmd: np.ndarray, applied) -> tuple[np.ndarray, str]:
+    def _measured_rule(self, cmd: np.ndarray, applied: np.ndarray) -> tuple[np.ndarray, str]:
         """:func:`measured_rule` with this controller's ``step_limit`` and ``d_max``."""
         return measured_rule(cmd, applied, self.step_limit_mm, self.d_max_mm)
 

@@ -148,7 +148,7 @@ def demonstrations(venv_core: ReachCore, pairs: dict,
     return scripted_episodes(venv_core, lambda core: D, action_max_mm)
 
 
-def behaviour_clone(model, vec, obs: np.ndarray, act: np.ndarray, epochs: int = 30,
+def behaviour_clone(model: object, vec: object, obs: np.ndarray, act: np.ndarray, epochs: int = 30,
                     batch: int = 256, lr: float = 1e-3, seed: int = 0) -> float:
     """Fit the PPO policy's mean action to demonstrations (MSE), before PPO starts.
 
@@ -215,7 +215,7 @@ class FrozenRunningMeanStd(RunningMeanStd):
         """Ignore the batch's moments: the statistics are frozen."""
 
 
-def freeze_obs_stats(vec) -> None:
+def freeze_obs_stats(vec: object) -> None:
     """Freeze a ``VecNormalize``'s observation statistics where they stand (in place).
 
     After :func:`behaviour_clone` the policy's mean was fitted on observations normalised with

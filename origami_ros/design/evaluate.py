@@ -50,8 +50,8 @@ def _stats(r: dict) -> dict:
             'collisions': int(r['collided'].sum())}
 
 
-def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float = 10.0,
-             guard_overrides: dict | None = None) -> tuple[dict, dict]:
+def evaluate(task: str, checkpoint: str | Path, n_goals: int, seed: int,
+             time_limit_s: float = 10.0, guard_overrides: dict | None = None) -> tuple[dict, dict]:
     """Run the evaluation (module docstring); returns (summary, raw per-goal arrays).
 
     Args:
@@ -103,7 +103,7 @@ def evaluate(task: str, checkpoint, n_goals: int, seed: int, time_limit_s: float
     return summary, raw
 
 
-def plot_distances(raw: dict, path, title: str) -> None:
+def plot_distances(raw: dict, path: str | Path, title: str) -> None:
     """Histograms of final distances: policy, policy + guard, open loop (PNG, atomic).
 
     Left the exact model, right the randomised arms (when evaluated).
@@ -148,7 +148,7 @@ def parse_guard_set(items: list[str]) -> dict:
     return over
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--task', required=True)

@@ -101,7 +101,7 @@ def _closest_known(goal: np.ndarray, task: str, n_modules: int, radius: float) -
     return g * (radius / r) if r > radius else g
 
 
-def check_run_time_goal(goal_mm, spec, fmt: str = 'mm') -> GoalVerdict:
+def check_run_time_goal(goal_mm: np.ndarray, spec: object, fmt: str = 'mm') -> GoalVerdict:
     """The verdict for ``goal_mm`` (3,) mm on task ``spec`` (a ``TaskSpec``).
 
     Args:
@@ -112,7 +112,7 @@ def check_run_time_goal(goal_mm, spec, fmt: str = 'mm') -> GoalVerdict:
     g = np.asarray(goal_mm, dtype=np.float64).reshape(3)
     scale = 1e-3 if fmt == 'm' else 1.0
 
-    def pos(v) -> str:
+    def pos(v: np.ndarray) -> str:
         return f'{np.round(np.asarray(v) * scale, 4 if fmt == "m" else 1).tolist()} {fmt}'
 
     radius = workspace_radius_mm(spec.n_modules)

@@ -47,7 +47,7 @@ class Homing:
         """Homing gave up (``error`` says why)."""
         return self.phase == 'failed'
 
-    def start(self, measured_mm) -> np.ndarray:
+    def start(self, measured_mm: np.ndarray) -> np.ndarray:
         """Begin at the measured displacements; the first goals (the slack)."""
         m = np.asarray(measured_mm, float).reshape(3)
         self.goal = m - self.cfg.slack_mm
@@ -55,7 +55,7 @@ class Homing:
         self.zero_mm[:] = np.nan
         return self.goal.copy()
 
-    def step(self, measured_mm, tension) -> np.ndarray:
+    def step(self, measured_mm: np.ndarray, tension: np.ndarray) -> np.ndarray:
         """One period: the goals to command now (mm)."""
         m = np.asarray(measured_mm, float).reshape(3)
         ten = np.asarray(tension, float).reshape(3)

@@ -55,7 +55,7 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat(canonical=True)
 
 
-def thermal_params_for(arm, *, tau: float, ambient: float, setpoint_min: float,
+def thermal_params_for(arm: object, *, tau: float, ambient: float, setpoint_min: float,
                        setpoint_max: float) -> thermal.ThermalParams:
     """The simulated joints' thermal parameters: an arm file's curve and lag, else the config's.
 
@@ -112,7 +112,8 @@ class Simulator:
 
     def __init__(self, n_modules: int, thermal_params: thermal.ThermalParams,
                  initial_stiffness: list[float] | None = None, task: str = '',
-                 model: ForwardModel | None = None, arm=None, seed: int | None = None):
+                 model: ForwardModel | None = None, arm: object = None,
+                 seed: int | None = None):
         self.n = int(n_modules)
         self.arm = arm
         if arm is not None and arm.n_modules != self.n:
@@ -151,7 +152,7 @@ class Simulator:
         self.goal_mm = np.asarray(t.goal, dtype=float)
         self.obstacles = collision.obstacle_arrays(t.obstacles)
 
-    def use_scene(self, scene, clearance: float) -> str | None:
+    def use_scene(self, scene: object, clearance: float) -> str | None:
         """Use the boxes of ``scene`` unless the arm, as it is now, already collides in it.
 
         Args:
