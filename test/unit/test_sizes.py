@@ -25,11 +25,7 @@ KNOWN_OVER: dict[str, str] = {
     'calibration/model.py:predict': 'calibration helper (issue 21)',
     'calibration/plan.py:make_plan': 'calibration helper (issue 21)',
     'design/library.py:build_library': 'planner helper (issue 25)',
-    'design/planner.py': 'planner helper (issue 25)',
-    'design/planner.py:plan_reach': 'planner helper (issue 25)',
     'design/scene_eval.py:evaluate_items': 'scene helper (issue 24)',
-    'model/energy.py': 'speed helper (issue 25)',
-    'model/solver.py': 'speed helper (issue 25)',
 }
 
 
