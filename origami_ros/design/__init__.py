@@ -6,7 +6,7 @@ and its model kernels (a CLI's ``--help`` stays fast).
 """
 from __future__ import annotations
 
-import importlib
+from origami_ros.lazy import lazy_exports
 
 _NAMES = {'DesignLibrary': 'library', 'build_library': 'library', 'load_library': 'library',
           'check_path': 'tendon_paths', 'simulate_paths': 'tendon_paths',
@@ -17,14 +17,4 @@ __all__ = ['DesignLibrary', 'ReachPlan', 'build_library', 'check_goal', 'check_p
            'load_library', 'plan_reach', 'simulate_paths', 'waypoint_path']
 
 
-def __getattr__(name: str):
-    mod = _NAMES.get(name)
-    if mod is None:
-        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-    value = getattr(importlib.import_module(f'{__name__}.{mod}'), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES, globals())

@@ -6,8 +6,9 @@ only reads the model's parameters does not load numba.
 """
 from __future__ import annotations
 
-import importlib
 import os
+
+from origami_ros.lazy import lazy_exports
 
 # numba's parallel batch loops (solver, poses) run on its OpenMP layer, whose idle workers
 # spin-wait by default: on a shared, oversubscribed machine they burned as much CPU as the
@@ -22,10 +23,4 @@ _NAMES = {'ForwardModel': 'forward', 'Equilibrium': 'forward', 'ModelParams': 'p
 __all__ = ['ForwardModel', 'Equilibrium', 'ModelParams', 'SolverOptions']
 
 
-def __getattr__(name: str):
-    mod = _NAMES.get(name)
-    if mod is None:
-        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-    value = getattr(importlib.import_module(f'{__name__}.{mod}'), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES, globals())
