@@ -83,7 +83,7 @@ class GoalFlow:
     _release_last: np.ndarray | None = field(default=None, repr=False)
     _unapplied: UnappliedWatch = field(default_factory=UnappliedWatch, repr=False)
 
-    def new_goal(self, goal_mm) -> int:
+    def new_goal(self, goal_mm: np.ndarray) -> int:
         """A new goal pre-empts whatever runs; returns its id (give it to :meth:`planned`)."""
         if self.phase != 'planning':
             self._before = (self.phase, self.goal_mm, self.plan)
@@ -92,7 +92,7 @@ class GoalFlow:
         self.pending_goal = np.asarray(goal_mm, dtype=np.float64).reshape(3)
         return self.goal_id
 
-    def planned(self, goal_id: int, plan) -> str:
+    def planned(self, goal_id: int, plan: object) -> str:
         """The planner's result for goal ``goal_id``.
 
         Returns:
@@ -129,7 +129,7 @@ class GoalFlow:
         self.phase, self.goal_mm, self.plan = self._before
         return True
 
-    def set_applied(self, applied_mm, t: float) -> None:
+    def set_applied(self, applied_mm: np.ndarray, t: float) -> None:
         """Feed the command a state says the arm applies (``tendon_<k>_command``), received at t.
 
         Counted while releasing against the last release command (:class:`UnappliedWatch`).
@@ -142,7 +142,8 @@ class GoalFlow:
             self._unapplied.observe(applied_mm, self._release_last, t, self.resync_tolerance_mm,
                                     self.input_timeout)
 
-    def release_command(self, measured_mm, commanded_mm) -> tuple[np.ndarray | None, bool]:
+    def release_command(self, measured_mm: np.ndarray,
+                        commanded_mm: np.ndarray | None) -> tuple[np.ndarray | None, bool]:
         """The next command while releasing, and whether the tendons are seen released.
 
         Args:
@@ -185,7 +186,7 @@ class GoalFlow:
             self.phase = 'heating'
         return cmd, released
 
-    def release_outcome(self, tip_mm) -> dict:
+    def release_outcome(self, tip_mm: np.ndarray | None) -> dict:
         """The extra fields of the ``done`` record of a release that gave up (``release_reason``).
 
         Args:
@@ -240,7 +241,7 @@ class GoalFlow:
             self.phase = 'done'
 
     # what the node publishes (pure: the node only sends it) --------------------------------
-    def status(self, status: str, **extra) -> dict:
+    def status(self, status: str, **extra: object) -> dict:
         """The ``/goal_status`` record of a phase change or an outcome.
 
         Args:
@@ -257,7 +258,7 @@ class GoalFlow:
                 'goal_mm': None if g is None else np.round(g, 4).tolist(), **extra}
 
     @staticmethod
-    def planned_fields(outcome: str, plan) -> dict:
+    def planned_fields(outcome: str, plan: object) -> dict:
         """The extra ``/goal_status`` fields of :meth:`planned`'s outcome.
 
         Args:
@@ -281,7 +282,7 @@ class GoalFlow:
                 'scenario_score': None if score is None else round(float(score), 3),
                 'rated_robust': bool(plan.rated_robust)}
 
-    def target_met(self, stiffness, tolerance: float) -> bool:
+    def target_met(self, stiffness: np.ndarray | None, tolerance: float) -> bool:
         """Whether a measured stiffness (3N,) meets the plan's within ``tolerance``."""
         return bool(stiffness is not None and self.plan is not None and np.all(
             np.abs(np.asarray(stiffness, dtype=np.float64) - self.plan.stiffness) <= tolerance))
@@ -306,7 +307,7 @@ class GoalFlow:
         return (done_reason not in COMPLETED or acknowledged or
                 waited_s > timeout_s)
 
-    def outcome(self, tip_mm, done_reason: str, collision: bool, steps: int,
+    def outcome(self, tip_mm: np.ndarray, done_reason: str, collision: bool, steps: int,
                 success_mm: float) -> dict:
         """The extra fields of the ``done`` record, and moves the flow to ``done``.
 

@@ -55,7 +55,7 @@ __all__ = ['clamp_command', 'release_command', 'measured_rule', 'UnappliedWatch'
            'RELEASE_STATES', 'UNAPPLIED_STATES']
 
 
-def clamp_command(d_new, d_prev, step_limit: float, d_max: float,
+def clamp_command(d_new: np.ndarray, d_prev: np.ndarray | None, step_limit: float, d_max: float,
                   label: str = 'step') -> tuple[np.ndarray, str]:
     """Clamp a new command to ``d_prev +- step_limit`` and to ``[0, d_max]`` (same units).
 
@@ -89,7 +89,8 @@ RELEASE_STATES = 2
 UNAPPLIED_STATES = 25
 
 
-def release_command(applied_mm, last_mm, step_mm: float) -> np.ndarray:
+def release_command(applied_mm: np.ndarray, last_mm: np.ndarray | None,
+                    step_mm: float) -> np.ndarray:
     """The next command towards released tendons, within the step limit of the arm.
 
     Per tendon, ``step_mm`` below the larger of the applied command and our last command, when
@@ -143,8 +144,8 @@ class UnappliedWatch:
         self.latest = -math.inf
         self.resent = False
 
-    def observe(self, applied_mm, last_mm, t: float, tolerance_mm: float,
-                gap_s: float) -> bool:
+    def observe(self, applied_mm: np.ndarray, last_mm: np.ndarray | None, t: float,
+                tolerance_mm: float, gap_s: float) -> bool:
         """Count one state.
 
         Args:
@@ -189,7 +190,8 @@ class UnappliedWatch:
             return True
         return False
 
-    def give_up_reason(self, last_mm, applied_mm, timeout_s: float, step_limit_mm: float) -> str:
+    def give_up_reason(self, last_mm: np.ndarray, applied_mm: np.ndarray, timeout_s: float,
+                       step_limit_mm: float) -> str:
         """The ``command_unapplied: ...`` reason of giving up (after :meth:`resend_or_give_up`).
 
         Args:
@@ -211,7 +213,7 @@ class UnappliedWatch:
                 f'step_limit, or lost)')
 
 
-def measured_rule(cmd_mm, applied_mm, step_limit_mm: float,
+def measured_rule(cmd_mm: np.ndarray, applied_mm: np.ndarray, step_limit_mm: float,
                   d_max_mm: float) -> tuple[np.ndarray, str]:
     """The re-synchronisation rule: ``cmd`` clamped to ``applied +- step_limit``, then the range.
 

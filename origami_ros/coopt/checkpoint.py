@@ -31,7 +31,7 @@ REQUIRED = ('policy.zip', 'vecnormalize.pkl', 'design.json', 'config.yaml', 'com
             'manifest.json')
 
 
-def recover(path) -> None:
+def recover(path: str | Path) -> None:
     """Finish an interrupted swap: restore ``DIR.previous`` if ``DIR`` is missing; drop staging."""
     path = Path(path)
     prev = path.with_name(path.name + '.previous')
@@ -48,7 +48,7 @@ def recover(path) -> None:
         shutil.rmtree(staging)
 
 
-def write_atomic(path, writer: Callable[[Path], None]) -> None:
+def write_atomic(path: str | Path, writer: Callable[[Path], None]) -> None:
     """Build a checkpoint with ``writer(staging_dir)`` and swap it into ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -71,7 +71,7 @@ def write_atomic(path, writer: Callable[[Path], None]) -> None:
         shutil.rmtree(prev)
 
 
-def is_complete(path) -> bool:
+def is_complete(path: str | Path) -> bool:
     """Whether ``path`` holds every file of :data:`REQUIRED`."""
     path = Path(path)
     return all((path / f).is_file() for f in REQUIRED)
@@ -96,7 +96,7 @@ class LoadedPolicy(CheckpointDesign):
         """Observation length the policy expects."""
         return int(self.design['obs_size'])
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action(s) in [-1, 1]^3 for raw observations (obs_size,) / (B, obs_size).
 
         Raises:
@@ -109,7 +109,7 @@ class LoadedPolicy(CheckpointDesign):
         return a[0] if single else a
 
 
-def load_policy(path, n_modules: int | None = None) -> LoadedPolicy:
+def load_policy(path: str | Path, n_modules: int | None = None) -> LoadedPolicy:
     """Load a checkpoint directory. With ``n_modules`` given, refuse a checkpoint for another arm.
 
     Raises:

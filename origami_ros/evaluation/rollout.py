@@ -6,7 +6,9 @@ from the previous equilibrium, ``max_steps`` steps or a collision.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -46,7 +48,7 @@ class Episode:
 
 
 def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
-                task: str | None = None, guard=None) -> Episode:
+                task: str | None = None, guard: object = None) -> Episode:
     """Run the deterministic policy for one episode on the checkpoint's final design.
 
     Args:
@@ -87,9 +89,11 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
                    converged=np.array(conv))
 
 
-def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
+def evaluate_batch(act: Callable[[np.ndarray], np.ndarray], spec: TaskSpec,
+                   stiffness: np.ndarray, episodes: int,
                    randomisation: Randomisation | None = None, seed: int = 0,
-                   guard=None, true_arms: dict | None = None, model=None) -> dict:
+                   guard: object = None, true_arms: dict | None = None,
+                   model: object = None) -> dict:
     """Deterministic closed-loop episodes of one design, all arms stepped together.
 
     With ``randomisation`` each episode runs on its own drawn arm (seeded by ``seed``); the
@@ -141,7 +145,7 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
             'collided': collided, 'steps': steps}
 
 
-def plot_episode(ep: Episode, path, title: str = '') -> None:
+def plot_episode(ep: Episode, path: str | Path, title: str = '') -> None:
     """Tip trajectory, final arm shape (all segments), goal and obstacles in 3-D (PNG)."""
     import matplotlib  # noqa: PLC0415 - lazy: plotting only when asked for
     matplotlib.use('Agg')
