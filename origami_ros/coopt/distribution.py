@@ -36,12 +36,12 @@ class DesignDistribution:
         self.rng = np.random.default_rng(seed)
 
     # coordinates ---------------------------------------------------------------
-    def to_stiffness(self, z) -> np.ndarray:
+    def to_stiffness(self, z: np.ndarray) -> np.ndarray:
         """Normalised (any shape) -> physical stiffness, clipped to the range."""
         z = np.clip(np.asarray(z, dtype=np.float64), -1.0, 1.0)
         return self.s_min + 0.5 * (z + 1.0) * (self.s_max - self.s_min)
 
-    def to_normalised(self, s) -> np.ndarray:
+    def to_normalised(self, s: np.ndarray) -> np.ndarray:
         """Physical stiffness (any shape) -> normalised coordinate (not clipped)."""
         s = np.asarray(s, dtype=np.float64)
         return 2.0 * (s - self.s_min) / (self.s_max - self.s_min) - 1.0
@@ -54,14 +54,14 @@ class DesignDistribution:
         z = mu + sd * self.rng.standard_normal((n, self.dim))
         return z, self.to_stiffness(z)
 
-    def log_prob(self, z) -> torch.Tensor:
+    def log_prob(self, z: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Log-density of designs ``z`` (n, dim) (unclipped, normalised): tensor (n,)."""
         z = torch.as_tensor(np.asarray(z), dtype=torch.float64)
         var = torch.exp(2 * self.log_std)
         lp = -0.5 * (z - self.mean) ** 2 / var - self.log_std - 0.5 * math.log(2 * math.pi)
         return lp.sum(-1)
 
-    def update(self, z, returns) -> dict:
+    def update(self, z: np.ndarray, returns: np.ndarray) -> dict:
         """One score-function step from designs ``z`` (n, dim) and their mean returns (n,)."""
         R = np.asarray(returns, dtype=np.float64)
         if R.shape != (np.asarray(z).shape[0],):

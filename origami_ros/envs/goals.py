@@ -58,7 +58,7 @@ class GoalLibrary:
         i = rng.integers(len(self), size=int(n))
         return {'goal': self.goal[i], 'stiffness': self.stiffness[i], 'hint': self.hint[i]}
 
-    def save(self, path) -> None:
+    def save(self, path: str | Path) -> None:
         """Write ``.npz`` atomically (temporary file + rename)."""
         path = Path(path)
         tmp = path.with_name(path.name + '.partial.npz')
@@ -67,7 +67,7 @@ class GoalLibrary:
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path) -> GoalLibrary:
+    def load(cls, path: str | Path) -> GoalLibrary:
         """Read a library written by :meth:`save`."""
         with np.load(path) as z:
             return cls(goal=z['goal'].astype(np.float64),
@@ -75,7 +75,7 @@ class GoalLibrary:
                        hint=z['hint'].astype(np.float64), task=str(z['task']))
 
 
-def relative_hint(hint, d_cmd) -> np.ndarray:
+def relative_hint(hint: np.ndarray, d_cmd: np.ndarray) -> np.ndarray:
     """The hint as the policy observes it: (waypoint - D, D* - D), float32 (..., 6) mm.
 
     Relative to the current command ``d_cmd`` (..., 3) mm, the plan-following action is nearly
@@ -88,7 +88,7 @@ def relative_hint(hint, d_cmd) -> np.ndarray:
     return rel.astype(np.float32)
 
 
-def plan_hint(tendon_path) -> np.ndarray:
+def plan_hint(tendon_path: np.ndarray) -> np.ndarray:
     """The observation hint of a plan: its waypoint and final displacement, (6,) mm.
 
     The waypoint is the last row of the path's first straight segment (where the direction of

@@ -1,6 +1,7 @@
 """Task definitions (goal, obstacles) and environment settings from ``config/tasks.yaml``."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,7 +51,7 @@ class GoalRegion:
         """
         return rng.uniform(self.lo, self.hi, size=(int(n), 3))
 
-    def contains(self, goal) -> bool:
+    def contains(self, goal: np.ndarray) -> bool:
         """Whether ``goal`` (3,) mm lies in the box (borders included)."""
         g = np.asarray(goal, dtype=np.float64)
         return bool(np.all(g >= self.lo) and np.all(g <= self.hi))
@@ -94,7 +95,7 @@ def task_names() -> list[str]:
     return list(load_config('tasks')['tasks'])
 
 
-def load_task(name: str, n_modules: int | None = None, **overrides) -> TaskSpec:
+def load_task(name: str, n_modules: int | None = None, **overrides: object) -> TaskSpec:
     """The task ``name`` (reach, one_obstacle, two_obstacles) with its environment settings."""
     cfg = load_config('tasks')
     if name not in cfg['tasks']:
@@ -111,7 +112,7 @@ def load_task(name: str, n_modules: int | None = None, **overrides) -> TaskSpec:
                     goal_region=region, **env)
 
 
-def design(name_or_values, n_modules: int) -> np.ndarray:
+def design(name_or_values: str | Sequence[float], n_modules: int) -> np.ndarray:
     """A fixed design: a name from config (``S1``, ``S4``, ``S1_5``...) or a sequence of values.
 
     ``S1``/``S4`` resolve to their ``_5`` extension for 5 modules (tasks.md, baselines).
@@ -138,7 +139,8 @@ def observation_size(n_modules: int) -> int:
     return 6 * n_modules + 9
 
 
-def build_observation(d_cmd, stiffness, chords, goal, tip) -> np.ndarray:
+def build_observation(d_cmd: np.ndarray, stiffness: np.ndarray, chords: np.ndarray,
+                      goal: np.ndarray, tip: np.ndarray) -> np.ndarray:
     """Observation vector(s), float32 (..., 6N+9).
 
     Layout (documented extra: the tip position is appended to the paper's entries):

@@ -32,13 +32,15 @@ class TipTracker:
         self.last_t: float | None = None
         self.received = 0
 
-    def to_base(self, position_m, quat_xyzw) -> tuple[np.ndarray, np.ndarray]:
+    def to_base(self, position_m: np.ndarray,
+                quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A tracker-frame pose -> ``base_link`` (position mm, quaternion xyzw)."""
         p = self.R.apply(np.asarray(position_m, float)) + self.t_m
         q = (self.R * Rotation.from_quat(np.asarray(quat_xyzw, float))).as_quat(canonical=True)
         return p * 1e3, q
 
-    def update(self, frame_id: str, position_m, quat_xyzw, t: float) -> str:
+    def update(self, frame_id: str, position_m: np.ndarray, quat_xyzw: np.ndarray,
+               t: float) -> str:
         """A pose received at ``t`` s; '' when taken, else why it was refused."""
         if frame_id != self.cfg.frame_id:
             return (f'tracker pose in frame {frame_id!r}, expected {self.cfg.frame_id!r} '
@@ -61,7 +63,8 @@ class TipTracker:
         """Whether the last pose is younger than ``max_age_s`` at ``t``."""
         return self.age(t) <= self.cfg.max_age_s
 
-    def tip(self, t: float, model_mm, model_quat) -> tuple[np.ndarray, np.ndarray, str]:
+    def tip(self, t: float, model_mm: np.ndarray,
+            model_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
         """``(position mm, quaternion xyzw, source)``: the tracker's if fresh, else the model's."""
         if self.fresh(t):
             return self.last_mm.copy(), self.last_quat.copy(), 'tracker'
