@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from collections.abc import Callable
 
 import numpy as np
 
@@ -69,7 +70,7 @@ def parse_points(text: str, name: str = '--goals') -> list[np.ndarray]:
 class PointParser(argparse.ArgumentParser):
     """``ArgumentParser`` that also accepts points with a leading minus (module docstring)."""
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)
         self._point_options: dict[str, bool] = {}     # option string -> a list of points
 
@@ -90,7 +91,9 @@ class PointParser(argparse.ArgumentParser):
         parse = parse_points if many else parse_point
         return self.add_argument(*flags, type=_typed(parse, flags[0]), **kwargs)
 
-    def parse_known_args(self, args=None, namespace=None) -> tuple[argparse.Namespace, list[str]]:
+    def parse_known_args(self, args: list[str] | None = None,
+                         namespace: argparse.Namespace | None = None
+                         ) -> tuple[argparse.Namespace, list[str]]:
         """As argparse's, on the command line with point options joined (module docstring)."""
         import sys  # noqa: PLC0415
         argv = list(sys.argv[1:] if args is None else args)
@@ -131,8 +134,8 @@ class PointParser(argparse.ArgumentParser):
         return out
 
 
-def _typed(fn, name):
-    def conv(text):
+def _typed(fn: Callable, name: str) -> Callable:
+    def conv(text: str) -> object:
         try:
             return fn(text, name)
         except ValueError as e:

@@ -15,7 +15,7 @@ from origami_ros.model import Equilibrium, ForwardModel
 from origami_ros.units import D_MAX_MM
 
 
-def segment(d_from, d_to, step_mm: float = 5.0) -> np.ndarray:
+def segment(d_from: np.ndarray, d_to: np.ndarray, step_mm: float = 5.0) -> np.ndarray:
     """Rows after ``d_from`` along the straight line to ``d_to``, each tendon step <= ``step_mm``.
 
     Args:
@@ -35,7 +35,7 @@ def segment(d_from, d_to, step_mm: float = 5.0) -> np.ndarray:
     return a + t * (b - a)
 
 
-def waypoint_path(waypoints, step_mm: float = 5.0) -> np.ndarray:
+def waypoint_path(waypoints: np.ndarray, step_mm: float = 5.0) -> np.ndarray:
     """Path from ``D = 0`` through ``waypoints`` (W, 3) mm in order: (K, 3), first row 0."""
     rows = [np.zeros((1, 3))]
     prev = np.zeros(3)
@@ -45,7 +45,7 @@ def waypoint_path(waypoints, step_mm: float = 5.0) -> np.ndarray:
     return np.concatenate(rows)
 
 
-def check_path(path, d_max: float = D_MAX_MM, step_mm: float = 5.0) -> None:
+def check_path(path: np.ndarray, d_max: float = D_MAX_MM, step_mm: float = 5.0) -> None:
     """Raise ``ValueError`` unless ``path`` (K, 3) is a valid tendon path.
 
     Valid: finite, starts at 0, every step and every value within the limits.
@@ -63,7 +63,8 @@ def check_path(path, d_max: float = D_MAX_MM, step_mm: float = 5.0) -> None:
         raise ValueError(f'tendon path has a step larger than {step_mm:g} mm')
 
 
-def simulate_paths(model: ForwardModel, S, paths, obstacles=(), clearance: float | None = None
+def simulate_paths(model: ForwardModel, S: np.ndarray, paths: list[np.ndarray],
+                   obstacles: object = (), clearance: float | None = None
                    ) -> tuple[Equilibrium, np.ndarray, np.ndarray]:
     """Follow B tendon paths quasi-statically, batched, checking collision at every row.
 

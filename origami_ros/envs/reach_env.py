@@ -63,9 +63,10 @@ class OrigamiReachEnv(GoalSampling, gym.Env):
 
     metadata = {'render_modes': []}
 
-    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness=None,
-                 max_steps: int | None = None, randomisation=None, safety_margin_mm: float = 0.0,
-                 safety_cost: float = 0.0, scene=None):
+    def __init__(self, task: str = 'reach', n_modules: int = 5, stiffness: object = None,
+                 max_steps: int | None = None, randomisation: object = None,
+                 safety_margin_mm: float = 0.0, safety_cost: float = 0.0,
+                 scene: object = None):
         super().__init__()
         over = {} if max_steps is None else {'max_steps': int(max_steps)}
         self.spec_task = load_task(task, n_modules=n_modules, **over)
@@ -87,11 +88,12 @@ class OrigamiReachEnv(GoalSampling, gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self._collided = False
 
-    def set_design(self, stiffness) -> None:
+    def set_design(self, stiffness: np.ndarray) -> None:
         """Use this design from the next reset on."""
         self.core.set_stiffness(np.asarray(stiffness, dtype=np.float64)[None])
 
-    def reset(self, *, seed=None, options=None) -> tuple[np.ndarray, dict]:
+    def reset(self, *, seed: int | None = None,
+              options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode on the straight arm at D = 0.
 
         Args:
@@ -111,7 +113,7 @@ class OrigamiReachEnv(GoalSampling, gym.Env):
         return self.core.observation()[0], {'stiffness': self.core.stiffness[0].copy(),
                                             'tip_position': self.core.eq.tip_position[0].copy()}
 
-    def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Move the tendons by ``action`` (3,) in [-1, 1] (times ``action_max_mm``).
 
         Returns:

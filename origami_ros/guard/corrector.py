@@ -171,7 +171,8 @@ class Corrector:
         st['goal'][:] = goal
         return st
 
-    def correct(self, d_cur, prop, tip, goal, eq, chords, S) -> tuple[np.ndarray, np.ndarray]:
+    def correct(self, d_cur: np.ndarray, prop: np.ndarray, tip: np.ndarray, goal: np.ndarray,
+                eq: object, chords: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Replace the proposals of the arms near their goal by corrector steps.
 
         Args:
@@ -264,7 +265,7 @@ class Corrector:
         slack = mode == SLACK
         one_sided = stalled | slack
 
-        def dls(out):
+        def dls(out: np.ndarray) -> np.ndarray:
             # a one-sided tendon that is not left out acts as a taut one (a stalled one
             # released, a slack one pulled taut); one left out keeps its state, so the
             # Jacobian of the others is the one with it stalled / slack

@@ -192,14 +192,14 @@ class HardwareArm:
         return self.homing.done
 
     # inputs -----------------------------------------------------------------------------
-    def _write_mm(self, d_pull_mm) -> str:
+    def _write_mm(self, d_pull_mm: np.ndarray) -> str:
         goals = self.bus.goals_for(d_pull_mm, self.zeros)
         why = self.bus.write_goals(goals)
         if not why:
             self.commands_written += 1
         return why
 
-    def command(self, d_mm) -> str:
+    def command(self, d_mm: np.ndarray) -> str:
         """Command tendon displacements (mm); '' when written, else why not."""
         if self.supervisor.faulted:
             return f'refused: {self.supervisor.active.name} is latched (~/clear_fault)'
@@ -211,7 +211,7 @@ class HardwareArm:
         why = self._write_mm(pull)
         return f'not written: {why}' if why else ''
 
-    def set_setpoints(self, T_c) -> None:
+    def set_setpoints(self, T_c: np.ndarray) -> None:
         """Heater setpoints (3N, degC; already in the safe range)."""
         self.setpoints = np.asarray(T_c, float).reshape(3 * self.n).copy()
         self.heating = True
@@ -221,7 +221,8 @@ class HardwareArm:
         self.setpoints[:] = self.ambient
         self.heating = False
 
-    def tracker_pose(self, frame_id: str, position_m, quat_xyzw, t: float) -> str:
+    def tracker_pose(self, frame_id: str, position_m: np.ndarray, quat_xyzw: np.ndarray,
+                     t: float) -> str:
         """A tracker pose received at ``t`` s; '' or why it was refused."""
         return self.tracker.update(frame_id, position_m, quat_xyzw, t)
 
@@ -306,7 +307,7 @@ class HardwareArm:
                         'servo bus', t)
         return None
 
-    def _check_servos(self, r, t: float) -> None:
+    def _check_servos(self, r: object, t: float) -> None:
         jump = self.hw.servo_bus.position_jump_mm
         lapsed = [i for i, s in r.servos.items() if s.watchdog == 255]
         if lapsed and not self.supervisor.faulted:
@@ -430,7 +431,7 @@ class HardwareArm:
             self._fault('tracker_dropout_required', f'{self.tracker_warn}, and the episode '
                         f'needs the tracker (tracker.required)', 'tracker', t)
 
-    def _estimate(self, r, t: float) -> ArmState | None:
+    def _estimate(self, r: object, t: float) -> ArmState | None:
         st = self.board_state
         temps = np.asarray(st.temperatures, float) if st is not None else \
             np.full(3 * self.n, self.ambient)
