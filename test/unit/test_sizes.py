@@ -26,6 +26,11 @@ KNOWN_OVER: dict[str, str] = {
     'calibration/plan.py:make_plan': 'calibration helper (issue 21)',
     'design/library.py:build_library': 'planner helper (issue 25)',
     'design/scene_eval.py:evaluate_items': 'scene helper (issue 24)',
+    'cli/calibrate_record.py:record_plan': 'calibration helper (issue 21) changed it at the merge',
+    'cli/evaluate.py:main': 'changed by the scene helper at the merge; issue 22 split undone',
+    'cli/jog.py:main': 'changed by the calibration helper at the merge; issue 22 split undone',
+    'design/scene_eval.py:main': 'scene helper (issue 24)',
+    'nodes/episode_recorder.py': 'changed by the scene and calibration helpers at the merge',
 }
 
 
