@@ -28,12 +28,15 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from origami_ros.files import write_atomic
+from origami_ros.units import D_MAX_MM
 
 # --------------------------------------------------------------------------- the paper's designs
 S1 = np.array([1.37, 1.65, 0.66, 1.30, 0.64, 0.97, 0.68, 2.28, 0.76, 0.42, 1.23, 1.06])
@@ -49,7 +52,6 @@ DEFAULT_SAMPLES = 3000
 DEFAULT_SEED = 0
 DEFAULT_POINTS = 101
 DEFAULT_CHUNK = 256
-D_MAX = 170.0
 
 
 def actuation(t) -> np.ndarray:
@@ -59,45 +61,19 @@ def actuation(t) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- atomic output
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _atomic_write(path: str, write: Callable, mode: str = 'wb') -> None:
-    """Call ``write(fileobj)`` on a temporary file next to ``path``, then rename it into place."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix='.' + os.path.basename(path) + '.', suffix='.tmp')
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())   # mkstemp creates 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def write_json(path: str, obj) -> None:
     """Write ``obj`` as JSON to ``path`` atomically."""
-    _atomic_write(path, lambda f: json.dump(obj, f, indent=2, sort_keys=False), mode='w')
+    write_atomic(path, lambda f: json.dump(obj, f, indent=2, sort_keys=False), mode='w')
 
 
 def write_figure(path: str, fig) -> None:
     """Save a matplotlib figure as PNG to ``path`` atomically."""
-    _atomic_write(path, lambda f: fig.savefig(f, format='png', dpi=150, bbox_inches='tight'))
+    write_atomic(path, lambda f: fig.savefig(f, format='png', dpi=150, bbox_inches='tight'))
 
 
 def write_npz(path: str, **arrays) -> None:
     """Save arrays as a compressed ``.npz`` to ``path`` atomically."""
-    _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+    write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 # --------------------------------------------------------------------------- computation
@@ -167,7 +143,7 @@ def _equal_aspect(ax, pts):
     ax.set_box_aspect(tuple(span / span.max()))
 
 
-def plot_trajectories(traj: dict, start: np.ndarray):
+def plot_trajectories(traj: dict, start: np.ndarray) -> Any:
     """Demonstration 1: the tip trajectories of S1-S3 (name -> (T, 3) mm), start marked."""
     fig, ax = _figure()
     colours = {'S1': 'tab:blue', 'S2': 'tab:orange', 'S3': 'tab:green'}
@@ -184,7 +160,7 @@ def plot_trajectories(traj: dict, start: np.ndarray):
     return fig
 
 
-def plot_workspace(clouds: dict, volumes: dict):
+def plot_workspace(clouds: dict, volumes: dict) -> Any:
     """Demonstration 2: tip point clouds of S4 / S5 (name -> (M, 3) mm) with hull volumes."""
     fig, ax = _figure()
     colours = {'S4': 'tab:blue', 'S5': 'tab:red'}
@@ -231,7 +207,7 @@ def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT
 
     # 2. workspace ------------------------------------------------------------------
     rng = np.random.default_rng(seed)
-    D = rng.uniform(0.0, D_MAX, size=(samples, 3))
+    D = rng.uniform(0.0, D_MAX_MM, size=(samples, 3))
     clouds, conv = {}, {}
     bar = None
     if progress:
@@ -276,7 +252,7 @@ def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT
         'stiffness': {k: v.tolist() for k, v in {**TRAJECTORY_DESIGNS,
                                                   **WORKSPACE_DESIGNS}.items()},
         'actuation': 'd1 = 128 t, d2 = 100 sin(pi t / 2), d3 = 100 t^2, t in [0, 1]',
-        'workspace_sampling': f'D ~ U[0, {D_MAX:g}]^3 mm, numpy default_rng(seed), '
+        'workspace_sampling': f'D ~ U[0, {D_MAX_MM:g}]^3 mm, numpy default_rng(seed), '
                               'each solved from the straight arm',
         'seconds': {'trajectories': round(t1 - t0, 3), 'workspace': round(t2 - t1, 3)},
     }

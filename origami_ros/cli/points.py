@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from collections.abc import Callable
 
 import numpy as np
 
@@ -69,29 +70,30 @@ def parse_points(text: str, name: str = '--goals') -> list[np.ndarray]:
 class PointParser(argparse.ArgumentParser):
     """``ArgumentParser`` that also accepts points with a leading minus (module docstring)."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)
         self._point_options: dict[str, bool] = {}     # option string -> a list of points
 
-    def add_point(self, *flags, **kwargs):
+    def add_point(self, *flags: str, **kwargs: object) -> argparse.Action:
         """An option taking one point (value: a (3,) array in mm)."""
-        name = flags[0]
-        kwargs.setdefault('help', POINT_HELP)
-        kwargs.setdefault('metavar', 'X,Y,Z')
-        for f in flags:
-            self._point_options[f] = False
-        return self.add_argument(*flags, type=_typed(parse_point, name), **kwargs)
+        return self._add_point_option(flags, False, POINT_HELP, 'X,Y,Z', kwargs)
 
-    def add_points(self, *flags, **kwargs):
+    def add_points(self, *flags: str, **kwargs: object) -> argparse.Action:
         """An option taking one or more points (value: a list of (3,) arrays in mm)."""
-        name = flags[0]
-        kwargs.setdefault('help', POINTS_HELP)
-        kwargs.setdefault('metavar', '"X,Y,Z;X,Y,Z"')
-        for f in flags:
-            self._point_options[f] = True
-        return self.add_argument(*flags, type=_typed(parse_points, name), **kwargs)
+        return self._add_point_option(flags, True, POINTS_HELP, '"X,Y,Z;X,Y,Z"', kwargs)
 
-    def parse_known_args(self, args=None, namespace=None):
+    def _add_point_option(self, flags: tuple, many: bool, help_text: str, metavar: str,
+                          kwargs: dict) -> argparse.Action:
+        kwargs.setdefault('help', help_text)
+        kwargs.setdefault('metavar', metavar)
+        for f in flags:
+            self._point_options[f] = many
+        parse = parse_points if many else parse_point
+        return self.add_argument(*flags, type=_typed(parse, flags[0]), **kwargs)
+
+    def parse_known_args(self, args: list[str] | None = None,
+                         namespace: argparse.Namespace | None = None
+                         ) -> tuple[argparse.Namespace, list[str]]:
         """As argparse's, on the command line with point options joined (module docstring)."""
         import sys  # noqa: PLC0415
         argv = list(sys.argv[1:] if args is None else args)
@@ -132,8 +134,8 @@ class PointParser(argparse.ArgumentParser):
         return out
 
 
-def _typed(fn, name):
-    def conv(text):
+def _typed(fn: Callable, name: str) -> Callable:
+    def conv(text: str) -> object:
         try:
             return fn(text, name)
         except ValueError as e:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 __all__ = ['InputTracker']
 
@@ -16,13 +17,13 @@ class InputTracker:
         self.times: dict[str, float] = {}
         self.counts: dict[str, int] = dict.fromkeys(self.names, 0)
 
-    def update(self, name: str, value, t: float) -> None:
+    def update(self, name: str, value: object, t: float) -> None:
         """Input ``name`` received ``value`` at ``t`` s."""
         self.values[name] = value
         self.times[name] = float(t)
         self.counts[name] = self.counts.get(name, 0) + 1
 
-    def get(self, name: str):
+    def get(self, name: str) -> Any:
         """The latest value of ``name`` (None before the first)."""
         return self.values.get(name)
 

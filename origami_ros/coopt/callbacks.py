@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,7 +18,7 @@ def linear_schedule(start: float, end: float = 0.0) -> Callable[[float], float]:
     return f
 
 
-def base_env(env):
+def base_env(env: Any) -> Any:
     """The innermost VecEnv (below VecNormalize and friends)."""
     while hasattr(env, 'venv'):
         env = env.venv
@@ -27,7 +28,7 @@ def base_env(env):
 class EpisodeLog(BaseCallback):
     """Collects finished episodes (raw return, length, success, final distance) per env."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__()
         # (timesteps, mean return, success rate, mean final distance, episodes)
         self.rows: list[tuple] = []
@@ -230,7 +231,7 @@ class DemoAnchor(BaseCallback):
         seed: shuffling seed.
     """
 
-    def __init__(self, vec, obs: np.ndarray, act: np.ndarray, lr: float, decay_steps: int,
+    def __init__(self, vec: Any, obs: np.ndarray, act: np.ndarray, lr: float, decay_steps: int,
                  epochs: int = 1, batch: int = 256, seed: int = 0):
         super().__init__()
         if len(obs) != len(act) or len(obs) == 0:

@@ -16,8 +16,6 @@ it, then ``DIR`` is renamed to ``DIR.previous``, ``DIR.staging`` to ``DIR``, and
 """
 from __future__ import annotations
 
-import json
-import os
 import pickle
 import shutil
 from collections.abc import Callable
@@ -26,12 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from origami_ros.control.design_file import CheckpointDesign, read_design_json
+
 CARRIED = ('tensorboard', 'history')   # folders a swap moves into the new checkpoint
 REQUIRED = ('policy.zip', 'vecnormalize.pkl', 'design.json', 'config.yaml', 'command.txt',
             'manifest.json')
 
 
-def recover(path) -> None:
+def recover(path: str | Path) -> None:
     """Finish an interrupted swap: restore ``DIR.previous`` if ``DIR`` is missing; drop staging."""
     path = Path(path)
     prev = path.with_name(path.name + '.previous')
@@ -48,7 +48,7 @@ def recover(path) -> None:
         shutil.rmtree(staging)
 
 
-def write_atomic(path, writer: Callable[[Path], None]) -> None:
+def write_atomic(path: str | Path, writer: Callable[[Path], None]) -> None:
     """Build a checkpoint with ``writer(staging_dir)`` and swap it into ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -71,29 +71,14 @@ def write_atomic(path, writer: Callable[[Path], None]) -> None:
         shutil.rmtree(prev)
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file, fsync, rename): never half a file."""
-    tmp = Path(str(path) + '.tmp')
-    with open(tmp, 'w') as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, obj) -> None:
-    """Write ``obj`` as JSON to ``path`` atomically (see :func:`write_text`)."""
-    write_text(path, json.dumps(obj, indent=2))
-
-
-def is_complete(path) -> bool:
+def is_complete(path: str | Path) -> bool:
     """Whether ``path`` holds every file of :data:`REQUIRED`."""
     path = Path(path)
     return all((path / f).is_file() for f in REQUIRED)
 
 
 @dataclass
-class LoadedPolicy:
+class LoadedPolicy(CheckpointDesign):
     """A checkpoint ready for deterministic inference (no environment needed).
 
     ``act(obs)`` takes the raw observation (obs_size,) or (B, obs_size) and returns the
@@ -107,45 +92,24 @@ class LoadedPolicy:
     config: dict
 
     @property
-    def n_modules(self) -> int:
-        """Number of modules of the arm it was trained for."""
-        return int(self.design['n_modules'])
-
-    @property
     def obs_size(self) -> int:
         """Observation length the policy expects."""
         return int(self.design['obs_size'])
 
-    @property
-    def task(self) -> str:
-        """The task it was trained on."""
-        return self.design['task']
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        """The final design (3N,)."""
-        return np.asarray(self.design['stiffness'], dtype=np.float64)
-
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action(s) in [-1, 1]^3 for raw observations (obs_size,) / (B, obs_size).
 
         Raises:
             ValueError: wrong length, NaN or infinity in the observation.
         """
-        obs = np.asarray(obs, dtype=np.float32)
-        single = obs.ndim == 1
-        if obs.shape[-1] != self.obs_size:
-            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects '
-                             f'{self.obs_size}')
-        if not np.all(np.isfinite(obs)):
-            raise ValueError('observation contains NaN or infinity')
+        obs, single = self.checked_observation(obs)
         o = self.vecnorm.normalize_obs(obs[None] if single else obs)
         a, _ = self.model.predict(o, deterministic=True)
         a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
         return a[0] if single else a
 
 
-def load_policy(path, n_modules: int | None = None) -> LoadedPolicy:
+def load_policy(path: str | Path, n_modules: int | None = None) -> LoadedPolicy:
     """Load a checkpoint directory. With ``n_modules`` given, refuse a checkpoint for another arm.
 
     Raises:
@@ -163,7 +127,7 @@ def load_policy(path, n_modules: int | None = None) -> LoadedPolicy:
     if not is_complete(path):
         missing = [f for f in REQUIRED if not (path / f).is_file()]
         raise ValueError(f'checkpoint {path} is incomplete: missing {missing}')
-    design = json.loads((path / 'design.json').read_text())
+    design = read_design_json(path)
     if n_modules is not None and int(design['n_modules']) != int(n_modules):
         raise ValueError(f'checkpoint {path} was trained for a {design["n_modules"]}-module arm, '
                          f'this arm has {n_modules} modules')

@@ -26,11 +26,13 @@ observation (``docs/deployment.md``).
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from origami_ros.control.design_file import CheckpointDesign, read_design_json
 
 __all__ = ['EXPORT_NAME', 'NumpyPolicy', 'export_checkpoint', 'export_policy',
            'load_inference_policy', 'source_hash']
@@ -55,7 +57,7 @@ def source_hash(checkpoint) -> str:
 
 
 @dataclass
-class NumpyPolicy:
+class NumpyPolicy(CheckpointDesign):
     """The deterministic actor of a checkpoint (module docstring); ``act`` as ``LoadedPolicy``.
 
     Attributes:
@@ -83,7 +85,7 @@ class NumpyPolicy:
 
     dtype: type = np.float32
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._layers = {t: [(np.asarray(W, t), np.asarray(b, t)) for W, b in self.layers]
                         for t in (np.float32, np.float64)}
 
@@ -91,21 +93,6 @@ class NumpyPolicy:
     def obs_size(self) -> int:
         """Observation length the policy expects."""
         return int(self.layers[0][0].shape[1])
-
-    @property
-    def n_modules(self) -> int:
-        """Number of modules of the arm it was trained for (from design.json)."""
-        return int(self.design['n_modules'])
-
-    @property
-    def task(self) -> str:
-        """The task it was trained on (from design.json)."""
-        return self.design['task']
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        """The final design (3N,)."""
-        return np.asarray(self.design['stiffness'], dtype=np.float64)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """SB3's ``VecNormalize.normalize_obs`` (float64 arithmetic, float32 result)."""
@@ -121,13 +108,7 @@ class NumpyPolicy:
         Raises:
             ValueError: wrong length, NaN or infinity in the observation.
         """
-        obs = np.asarray(obs, dtype=np.float32)
-        single = obs.ndim == 1
-        if obs.shape[-1] != self.obs_size:
-            raise ValueError(f'observation has {obs.shape[-1]} entries, the checkpoint expects '
-                             f'{self.obs_size}')
-        if not np.all(np.isfinite(obs)):
-            raise ValueError('observation contains NaN or infinity')
+        obs, single = self.checked_observation(obs)
         # float32 like SB3's torch forward pass (dtype float64: the same sums without rounding)
         dt = self.dtype
         x = self.normalize(obs[None] if single else obs).astype(dt)
@@ -211,7 +192,7 @@ def export_checkpoint(checkpoint) -> Path:
     return export_policy(loaded.model, loaded.vecnorm, ck / EXPORT_NAME, source_hash(ck))
 
 
-def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None):
+def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None) -> tuple[Any, str]:
     """The checkpoint's policy for inference: the numpy export when it is there and current.
 
     Args:
@@ -233,7 +214,7 @@ def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None):
     exp = ck / EXPORT_NAME
     why = f'{exp} is missing'
     if exp.is_file():
-        design = json.loads((ck / 'design.json').read_text())
+        design = read_design_json(ck)
         if n_modules is not None and int(design['n_modules']) != int(n_modules):
             raise ValueError(f'checkpoint {ck} was trained for a {design["n_modules"]}-module '
                              f'arm, this arm has {n_modules} modules')

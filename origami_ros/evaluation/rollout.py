@@ -6,16 +6,18 @@ from the previous equilibrium, ``max_steps`` steps or a collision.
 """
 from __future__ import annotations
 
-import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from origami_ros.coopt.checkpoint import LoadedPolicy
 from origami_ros.envs.collision import arm_segments
-from origami_ros.envs.core import ReachCore
+from origami_ros.envs.core import ReachCore, guarded_actions
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import TaskSpec, load_task
+from origami_ros.files import save_figure
 
 
 @dataclass
@@ -46,7 +48,7 @@ class Episode:
 
 
 def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
-                task: str | None = None, guard=None) -> Episode:
+                task: str | None = None, guard: object = None) -> Episode:
     """Run the deterministic policy for one episode on the checkpoint's final design.
 
     Args:
@@ -72,10 +74,7 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
     for _ in range(spec.max_steps):
         a = np.clip(np.asarray(policy.act(core.observation()[0]), dtype=np.float64), -1.0, 1.0)
         if guard is not None:
-            prop = np.clip(core.d_cmd[0] + spec.action_max_mm * a, 0.0, spec.d_max_mm)
-            cmd = guard.filter_one(core.d_cmd[0], prop, core.eq.chords[0],
-                                   core.eq.tip_position[0], core.stiffness[0], core.goal[0])
-            a = (cmd - core.d_cmd[0]) / spec.action_max_mm
+            a = guarded_actions(core, a[None], guard)[0]
         _, term, trunc, info = core.step(a[None])
         tips.append(info['tip_position'][0].copy())
         cmds.append(core.d_cmd[0].copy())
@@ -90,9 +89,11 @@ def run_episode(policy: LoadedPolicy, stiffness: np.ndarray | None = None,
                    converged=np.array(conv))
 
 
-def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
+def evaluate_batch(act: Callable[[np.ndarray], np.ndarray], spec: TaskSpec,
+                   stiffness: np.ndarray, episodes: int,
                    randomisation: Randomisation | None = None, seed: int = 0,
-                   guard=None, true_arms: dict | None = None, model=None) -> dict:
+                   guard: object = None, true_arms: dict | None = None,
+                   model: object = None) -> dict:
     """Deterministic closed-loop episodes of one design, all arms stepped together.
 
     With ``randomisation`` each episode runs on its own drawn arm (seeded by ``seed``); the
@@ -130,10 +131,7 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
     while not done.all():
         a = np.clip(np.asarray(act(obs), dtype=np.float64).reshape(B, 3), -1.0, 1.0)
         if guard is not None:
-            prop = np.clip(core.d_cmd + spec.action_max_mm * a, 0.0, spec.d_max_mm)
-            cmd = guard.filter(core.d_cmd, prop, core.eq.chords, core.eq.tip_position,
-                               core.stiffness, core.goal)
-            a = (cmd - core.d_cmd) / spec.action_max_mm
+            a = guarded_actions(core, a, guard)
         a[done] = 0.0           # finished arms hold still (their result is already recorded)
         _, term, trunc, info = core.step(a)
         live = ~done
@@ -147,7 +145,7 @@ def evaluate_batch(act, spec: TaskSpec, stiffness: np.ndarray, episodes: int,
             'collided': collided, 'steps': steps}
 
 
-def plot_episode(ep: Episode, path, title: str = '') -> None:
+def plot_episode(ep: Episode, path: str | Path, title: str = '') -> None:
     """Tip trajectory, final arm shape (all segments), goal and obstacles in 3-D (PNG)."""
     import matplotlib  # noqa: PLC0415 - lazy: plotting only when asked for
     matplotlib.use('Agg')
@@ -180,7 +178,5 @@ def plot_episode(ep: Episode, path, title: str = '') -> None:
                           f"collided: {s['collided']}")
     ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
-    tmp = str(path) + '.tmp.png'
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)

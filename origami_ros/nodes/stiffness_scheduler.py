@@ -51,7 +51,7 @@ from origami_ros.control.design_file import load_design_stiffness
 from origami_ros.control.joint_state import tendon_state
 from origami_ros.control.stiffness_gate import StiffnessGate
 from origami_ros.node_support.process import StartupError
-from origami_ros.node_support.validation import validate_array
+from origami_ros.node_support.validation import per_joint_count_error, validate_array
 from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED, OrigamiNode, run_node
 from origami_ros.sim import thermal
 
@@ -70,7 +70,7 @@ class StiffnessScheduler(OrigamiNode):
 
     NODE_NAME = 'stiffness_scheduler'
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: object) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.params
         self.n = p.n_modules
@@ -137,7 +137,7 @@ class StiffnessScheduler(OrigamiNode):
                 f'design file {df}'
         return None, ''
 
-    def _expand(self, values, source: str) -> np.ndarray:
+    def _expand(self, values: object, source: str) -> np.ndarray:
         arr, why, _ = validate_array(values, None, _TH.s_soft, _TH.s_rigid, name=source)
         if arr is None:
             raise StartupError(why)
@@ -148,12 +148,12 @@ class StiffnessScheduler(OrigamiNode):
                                f'(3 per module, n_modules = {self.n})')
         return arr
 
-    def check_params(self, params) -> str | None:
+    def check_params(self, params: object) -> str | None:
         """Cross-parameter rules: a target of 1 or 3N values, a design that fits the arm."""
         nv = 3 * params.n_modules
-        if len(params.target_stiffness) not in (0, 1, nv):
-            return (f'target_stiffness = {params.target_stiffness} refused: need 1 or '
-                    f'3*n_modules = {nv} values, got {len(params.target_stiffness)}')
+        why = per_joint_count_error('target_stiffness', params.target_stiffness, params.n_modules)
+        if why:
+            return why
         if params.design_file:
             try:
                 s = load_design_stiffness(params.design_file)
@@ -266,7 +266,7 @@ class StiffnessScheduler(OrigamiNode):
                                f'{str(self._announced).lower()}')
 
 
-def main(args=None):
+def main(args: list[str] | None = None) -> int:
     """Run the node (console script ``stiffness_scheduler``)."""
     return run_node(StiffnessScheduler, args)
 
