@@ -62,6 +62,9 @@ class GuardLoader:
         """Whether the build has finished (built or failed)."""
         return self._future.done()
 
-    def result(self) -> tuple[Callable, float]:
-        """``(the one-arm filter, seconds the build took)``; raises what the build raised."""
-        return self._future.result()
+    def result(self, timeout: float | None = None) -> tuple[Callable, float]:
+        """``(the one-arm filter, seconds the build took)``; raises what the build raised.
+
+        Waits up to ``timeout`` s (None: until it is built).
+        """
+        return self._future.result(timeout)

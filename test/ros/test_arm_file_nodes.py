@@ -72,11 +72,11 @@ def test_policy_node_plans_guards_observes_and_commands_on_the_arm_file(ctx, arm
     node = node_class('policy_node')(context=ctx, parameter_overrides=param_overrides(
         {'checkpoint': str(ck), 'arm_config': arm_path}))
     try:
-        p = node._plan_model.params                      # the planner's model
+        p = node.rt.session._plan_model.params                      # the planner's model
         assert (p.kappa, p.force_limit) == pytest.approx((0.62, 0.13))
-        lo, hi = node._plan_model.design_range           # designs the joints can reach
+        lo, hi = node.rt.session._plan_model.design_range           # designs the joints can reach
         assert np.allclose(hi, np.minimum(2.3 * np.asarray(ARM.stiffness_scale), 2.5))
-        guard, _ = node._guard_warm.result(timeout=120)  # the guard's model
+        guard, _ = node.rt._guard_warm.result(timeout=120)  # the guard's model
         gp = guard.__self__.model.params
         assert (gp.kappa, gp.force_limit) == pytest.approx((0.62, 0.13))
 
@@ -89,11 +89,11 @@ def test_policy_node_plans_guards_observes_and_commands_on_the_arm_file(ctx, arm
                    + [f'vsj_{j}_{k}' for j in range(1, 6) for k in (1, 2, 3)])
         js.position = list(wire * 1e-3) + list(wire * 1e-3) + [0.0] * 15
         node._on_joint_states(js)
-        assert np.allclose(node.ctl.inputs.get('applied'), [20.0, 3.0, 0.2])   # ours, model D
+        assert np.allclose(node.rt.ctl.inputs.get('applied'), [20.0, 3.0, 0.2])   # ours, model D
 
         T = np.linspace(30.0, 80.0, 15)
         node._on_stiffness(Float64MultiArray(data=list(T)))
-        assert np.allclose(node.ctl.inputs.get('vsj_stiffness'),
+        assert np.allclose(node.rt.ctl.inputs.get('vsj_stiffness'),
                            np.clip(ARM.stiffness(T), 0.4, 2.5))
     finally:
         node.destroy_node()
