@@ -125,11 +125,16 @@ def create_state_publishers(node: object, qos: object) -> None:
     node.pub_markers = node.create_publisher(MarkerArray, 'markers', qos)
 
 
-def pose_msg(T: np.ndarray) -> Pose:
-    """``geometry_msgs/Pose`` (m) of a homogeneous transform (4, 4) in mm."""
+def pose_msg(T: np.ndarray, quat_xyzw: np.ndarray | None = None) -> Pose:
+    """``geometry_msgs/Pose`` (m) of a homogeneous transform (4, 4) in mm.
+
+    ``quat_xyzw``: its rotation's quaternion when already known (one batched conversion for
+    many poses costs about what one costs).
+    """
     p = Pose()
     p.position.x, p.position.y, p.position.z = (float(v) * MM for v in T[:3, 3])
-    x, y, z, w = (float(v) for v in quaternion_xyzw(T[:3, :3]))
+    q = quaternion_xyzw(T[:3, :3]) if quat_xyzw is None else quat_xyzw
+    x, y, z, w = (float(v) for v in q)
     p.orientation = Quaternion(x=x, y=y, z=z, w=w)
     return p
 
@@ -145,7 +150,9 @@ def plate_array(stamp: object, frame: str, plate_poses: np.ndarray) -> PoseArray
     """``/plate_poses`` of plate poses (N+1, 4x4, mm)."""
     pa = PoseArray()
     pa.header.stamp, pa.header.frame_id = stamp, frame
-    pa.poses = [pose_msg(T) for T in plate_poses]
+    Ts = np.asarray(plate_poses, float).reshape(-1, 4, 4)
+    quats = quaternion_xyzw(Ts[:, :3, :3]) if len(Ts) else np.zeros((0, 4))
+    pa.poses = [pose_msg(T, q) for T, q in zip(Ts, quats)]
     return pa
 
 
