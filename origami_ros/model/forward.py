@@ -225,7 +225,11 @@ class ForwardModel:
             return np.broadcast_to(x, (B,) + x.shape).copy()
         return (rep(start.chords).astype(np.float64), rep(start.psi).astype(np.float64),
                 rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
-                rep(start.joint_hessian).astype(np.float64), rep(start.command).astype(np.float64))
+                # the carried Hessian is not used (NaN: a fresh one at the start): with it the
+                # warm solves moved the finite-difference Jacobians of test_calibration and
+                # test_design by 6e-4 relative (their bound: 1e-4) and hid the design test's
+                # kink (docs/performance.md)
+                np.full((B, self.n, 3, 3), np.nan), rep(start.command).astype(np.float64))
 
     def solve_batch(self, D, S, start: Equilibrium | None = None, force_limit=None,
                     kappa=None) -> Equilibrium:
