@@ -96,7 +96,8 @@ def run_plan_guarded(plan, spec, guard) -> dict:
 
 
 def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
-                   cem_time_s: float = 4.0, seed: int = 0, controllers=CONTROLLERS,
+                   cem_time_s: float = 4.0, seed: int = 0, seed_step: int = 0,
+                   controllers=CONTROLLERS,
                    use_task_library: bool = False, progress: bool = True,
                    partial_out: Path | None = None, done: list[dict] | None = None,
                    annotate=None) -> dict:
@@ -108,7 +109,9 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
         checkpoint: any-goal checkpoint for ``policy`` (default the task's shipped one).
         time_limit_s: planner time limit a goal, s.
         cem_time_s: the cross-entropy search's CPU-time limit a goal, s (0: not run).
-        seed: planner and search seed.
+        seed: planner and search seed (of the first item).
+        seed_step: item ``i`` is planned with seed ``seed + seed_step * i`` (1: each goal its
+            own seed, as ``design/evaluate.py`` plans the tasks' goals; 0: one seed for all).
         controllers: which of :data:`CONTROLLERS` to run.
         use_task_library: plan with the task's own warm-start libraries (its walls), as
             ``plan_reach`` does, instead of the scene's (for the tasks' own walls).
@@ -153,22 +156,24 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
             continue
         spec = spec_with_scene(base, scene)
         goal = np.asarray(goal, dtype=float)
+        item_seed = seed + seed_step * i
         w0 = time.perf_counter()
         if use_task_library:
             c0 = time.process_time()
-            plan = plan_reach(goal, spec, seed=seed, time_limit_s=time_limit_s, model=model)
+            plan = plan_reach(goal, spec, seed=item_seed, time_limit_s=time_limit_s, model=model)
             plan.stats['cpu_s'] = time.process_time() - c0
         else:
-            plan = plan_in_scene(goal, spec, seed=seed, time_limit_s=time_limit_s, model=model)
+            plan = plan_in_scene(goal, spec, seed=item_seed, time_limit_s=time_limit_s, model=model)
         plan_wall_s = time.perf_counter() - w0
         row = {'scene': scene.source, 'n_boxes': len(scene), 'goal_mm': goal.round(4).tolist(),
+               'planner_seed': item_seed,
                'feasible': bool(plan.feasible), 'plan_s': round(plan.solve_s, 3),
                'plan_cpu_s': round(plan.stats['cpu_s'], 3),
                'plan_wall_s': round(plan_wall_s, 3),
                'plan_method': plan.method,
                'plan_final_distance_mm': round(float(plan.final_distance_mm), 4)}
         if cem_time_s > 0:
-            c = cem_plan(goal, spec, seed=seed, cpu_limit_s=cem_time_s, model=model)
+            c = cem_plan(goal, spec, seed=item_seed, cpu_limit_s=cem_time_s, model=model)
             row.update({'cem_feasible': c['feasible'], 'cem_s': round(c['solve_s'], 3),
                         'cem_cpu_s': round(c['cpu_s'], 3),
                         'cem_final_distance_mm': round(float(c['final_distance_mm']), 4)})
@@ -378,6 +383,10 @@ def main(argv=None) -> int:
     ap.add_argument('--cem-time', type=float, default=4.0,
                     help='CPU seconds of the cross-entropy search a goal')
     ap.add_argument('--controllers', default=','.join(CONTROLLERS))
+    ap.add_argument('--planner-seeds', choices=('zero', 'goal'), default=None,
+                    help="'zero': every item planned with seed 0; 'goal': item i with --seed + i, "
+                         "as design/evaluate.py plans a task's goals (default for --task-walls; "
+                         "'zero' otherwise)")
     ap.add_argument('--cpu-clock', action='store_true',
                     help='time limits and plan times in CPU seconds (module docstring)')
     ap.add_argument('--out', required=True,
@@ -411,10 +420,13 @@ def main(argv=None) -> int:
     if 'policy' in ctrl and ck is None:
         from origami_ros.locate import default_checkpoint  # noqa: PLC0415
         ck = default_checkpoint(task, 'any_goal')
+    per_goal = (a.planner_seeds or ('goal' if a.task_walls else 'zero')) == 'goal'
+    seed0, step = (a.seed, 1) if per_goal else (0, 0)
     settings = {'mode': ('scenes' if a.scenes is not None
                          else 'task_walls' if a.task_walls else 'scene'),
                 'source_seed': a.seed, 'task': task, 'time_limit_s': a.time_limit,
-                'cem_cpu_s': a.cem_time, 'seed': 0, 'clock': 'cpu' if a.cpu_clock else 'wall',
+                'cem_cpu_s': a.cem_time, 'seed': seed0 if not step else f'{seed0} + item',
+                'clock': 'cpu' if a.cpu_clock else 'wall',
                 'numba_threads': os.environ.get('NUMBA_NUM_THREADS'),
                 'controllers': list(ctrl), 'task_library': task_lib,
                 'checkpoint_sha256': checkpoint_id(ck) if 'policy' in ctrl else None}
@@ -449,7 +461,7 @@ def main(argv=None) -> int:
         return res
 
     res = evaluate_items(items, task=task, checkpoint=a.checkpoint, time_limit_s=a.time_limit,
-                         cem_time_s=a.cem_time, seed=0, controllers=ctrl,
+                         cem_time_s=a.cem_time, seed=seed0, seed_step=step, controllers=ctrl,
                          use_task_library=task_lib, partial_out=out, done=done,
                          annotate=annotate)
     _write(res, out)
