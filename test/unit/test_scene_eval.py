@@ -118,3 +118,22 @@ def test_origami_eval_continues_and_restarts(tmp_path, planned, monkeypatch):
     assert evaluate.main(args) == 0 and len(planned) == 2
     assert evaluate.main(args) == 0 and len(planned) == 2        # all done: nothing re-planned
     assert evaluate.main([*args, '--restart']) == 0 and len(planned) == 4
+
+
+def test_planner_seeds_per_goal_or_zero_and_a_mixed_resume_is_refused(tmp_path, monkeypatch,
+                                                                     capsys):
+    seeds = []
+
+    def fake_plan(goal, spec, seed=0, time_limit_s=10.0, model=None):
+        seeds.append(seed)
+        return SimpleNamespace(feasible=False, solve_s=0.01, stats={'cpu_s': 0.01},
+                               method='stub', final_distance_mm=9.0)
+    monkeypatch.setattr(scene_eval, 'plan_in_scene', fake_plan)
+    out = tmp_path / 'gen.json'
+    assert _run(out, '3') == 0                           # generated scenes: seed 0 for all
+    assert seeds == [0, 0, 0]
+    assert [r['planner_seed'] for r in json.loads(out.read_text())['items']] == [0, 0, 0]
+    assert _run(out, '4', '--planner-seeds', 'goal') == 2    # 'seed + item' is another run
+    assert 'seed differs' in capsys.readouterr().err and seeds == [0, 0, 0]
+    assert _run(out, '3', '--planner-seeds', 'goal', '--restart') == 0
+    assert seeds[3:] == [100, 101, 102]                  # --seed 100 + the item's index
