@@ -30,7 +30,6 @@ KNOWN_OVER: dict[str, str] = {
     'cli/evaluate.py:main': 'changed by the scene helper at the merge; issue 22 split undone',
     'cli/jog.py:main': 'changed by the calibration helper at the merge; issue 22 split undone',
     'design/scene_eval.py:main': 'scene helper (issue 24)',
-    'nodes/episode_recorder.py': 'changed by the scene and calibration helpers at the merge',
 }
 
 
