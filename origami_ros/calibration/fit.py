@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -270,47 +271,15 @@ def _check(recs: list[Recording], start: ArmFile) -> None:
         raise ValueError('the recordings have no fitting windows (every episode is held out)')
 
 
-def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
-            allow_unidentifiable: bool = False, max_nfev: int = 60,
-            name: str | None = None) -> FitResult:
-    """Fit ``start`` to the recordings (module docstring).
-
-    Args:
-        recs: the recordings (windows marked fitting / held out).
-        start: the start arm file (usually the nominal); what is not fitted is kept from it.
-        use_tension: fit the tensions too (False: the shape only; the common scale is then
-            unidentifiable).
-        allow_unidentifiable: return a result even when some direction is unidentifiable
-            (held at the start by the prior); otherwise :class:`UnidentifiableError`.
-        max_nfev: most evaluations of the least squares.
-        name: the fitted arm's name.
-
-    Raises:
-        ValueError: no recordings, mismatched modules, no fitting windows, or the model not
-            converging on the recordings.
-        UnidentifiableError: see ``allow_unidentifiable``.
-    """
-    _check(recs, start)
-    t0 = time.perf_counter()
-    ap = ArmParams(start.n_modules)
-    theta0 = ap.theta(start)
-    lo, hi = ap.bounds(start)
-    theta0 = np.clip(theta0, lo + 1e-9, hi - 1e-9)
-    noise = noise_estimates(recs)
-    prob = _Problem(ap, recs, start, theta0, noise, use_tension)
-
+def _least_squares(prob: _Problem, theta0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   max_nfev: int) -> tuple[Any, int]:
+    """The staged least squares of :func:`fit_arm`: its solution and evaluations."""
     def fun(th):
         return residuals_and_jacobian(prob, th)[0]
 
     def jac(th):
         return residuals_and_jacobian(prob, th)[1]
 
-    # fail early (one evaluation, reused by the least squares) on data that cannot identify
-    # some direction even at the start; the final check at the solution uses MIN_SINGULAR
-    _, J0, n0, _ = residuals_and_jacobian(prob, theta0)
-    early = _identifiability(ap, J0[:n0], threshold=MIN_SINGULAR / 3.0)
-    if early['unidentifiable'] and not allow_unidentifiable:
-        raise UnidentifiableError(_unidentifiable_message(early['unidentifiable']))
     # theta is already well scaled (logs, degC, mm): x_scale='jac' was seen to stop early on
     # the kinks of the active set (stall onsets); a second run from the solution polishes
     opts = dict(jac=jac, bounds=(lo, hi), method='trf', x_scale=1.0, xtol=1e-10, ftol=1e-10,
@@ -354,14 +323,12 @@ def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
             sol = again
         if not better:
             break
-    r, J, n_data, nonconv = residuals_and_jacobian(prob, sol.x)
-    total_windows = sum(int((~x.heldout).sum()) for x in recs)
-    if nonconv > 0.05 * sum(x.n_windows for x in recs):
-        raise ValueError(f'the model did not converge on {nonconv} of the windows at the fit: '
-                         f'the recording does not look like this arm (wrong plan or arm file?)')
-    J_data = J[:n_data]
-    ident = _identifiability(ap, J_data)
-    # covariance with the gauge fixed
+    return sol, nfev
+
+
+def _standard_errors(ap: ArmParams, J_data: np.ndarray, r: np.ndarray, n_data: int,
+                     values: np.ndarray) -> np.ndarray:
+    """Standard errors of the fitted ``values``: the covariance with the gauge fixed."""
     Q = _gauge_basis(ap)
     A = J_data @ Q
     dof = max(1, n_data - (ap.size - 1))
@@ -369,8 +336,54 @@ def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
     cov_q = np.linalg.pinv(A.T @ A) * max(1.0, chi2)
     cov = Q @ cov_q @ Q.T
     se_theta = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return np.where(ap.is_log, values * se_theta, se_theta)
+
+
+def fit_arm(recs: list[Recording], start: ArmFile, use_tension: bool = True,
+            allow_unidentifiable: bool = False, max_nfev: int = 60,
+            name: str | None = None) -> FitResult:
+    """Fit ``start`` to the recordings (module docstring).
+
+    Args:
+        recs: the recordings (windows marked fitting / held out).
+        start: the start arm file (usually the nominal); what is not fitted is kept from it.
+        use_tension: fit the tensions too (False: the shape only; the common scale is then
+            unidentifiable).
+        allow_unidentifiable: return a result even when some direction is unidentifiable
+            (held at the start by the prior); otherwise :class:`UnidentifiableError`.
+        max_nfev: most evaluations of the least squares.
+        name: the fitted arm's name.
+
+    Raises:
+        ValueError: no recordings, mismatched modules, no fitting windows, or the model not
+            converging on the recordings.
+        UnidentifiableError: see ``allow_unidentifiable``.
+    """
+    _check(recs, start)
+    t0 = time.perf_counter()
+    ap = ArmParams(start.n_modules)
+    theta0 = ap.theta(start)
+    lo, hi = ap.bounds(start)
+    theta0 = np.clip(theta0, lo + 1e-9, hi - 1e-9)
+    noise = noise_estimates(recs)
+    prob = _Problem(ap, recs, start, theta0, noise, use_tension)
+
+    # fail early (one evaluation, reused by the least squares) on data that cannot identify
+    # some direction even at the start; the final check at the solution uses MIN_SINGULAR
+    _, J0, n0, _ = residuals_and_jacobian(prob, theta0)
+    early = _identifiability(ap, J0[:n0], threshold=MIN_SINGULAR / 3.0)
+    if early['unidentifiable'] and not allow_unidentifiable:
+        raise UnidentifiableError(_unidentifiable_message(early['unidentifiable']))
+    sol, nfev = _least_squares(prob, theta0, lo, hi, max_nfev)
+    r, J, n_data, nonconv = residuals_and_jacobian(prob, sol.x)
+    total_windows = sum(int((~x.heldout).sum()) for x in recs)
+    if nonconv > 0.05 * sum(x.n_windows for x in recs):
+        raise ValueError(f'the model did not converge on {nonconv} of the windows at the fit: '
+                         f'the recording does not look like this arm (wrong plan or arm file?)')
+    J_data = J[:n_data]
+    ident = _identifiability(ap, J_data)
     values = ap.natural(sol.x)
-    se = np.where(ap.is_log, values * se_theta, se_theta)
+    se = _standard_errors(ap, J_data, r, n_data, values)
     preds = [predict(ap, sol.x, rec, start, jacobian=False) for rec in recs]
     h_rmse, h_floor = _tip_rms(recs, preds, 'heldout', noise['tip'])
     f_rmse, f_floor = _tip_rms(recs, preds, 'fit', noise['tip'])

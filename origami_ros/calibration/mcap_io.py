@@ -75,6 +75,66 @@ def _read_mcap(path: Path) -> dict[str, list]:
     return msgs
 
 
+def _measured_tips(msgs: dict, k: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """The tip poses' times (s, scaled by ``k``), positions (mm), and how many were left out.
+
+    Only the tracker's when ``tip_source`` says the tracker was used (module docstring).
+    """
+    tip_t = np.array([t * k for t, _ in msgs['tip_pose']])
+    tip = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                    for _, m in msgs['tip_pose']]) * 1e3
+    model_tips = 0
+    src = msgs.get('tip_source') or []
+    if any(m.data == 'tracker' for _, m in src):     # measured tips only (module docstring)
+        st = np.array([t * k for t, _ in src])
+        tracked = np.array([m.data == 'tracker' for _, m in src])
+        j = np.clip(np.searchsorted(st, tip_t), 1, len(st) - 1) if len(st) > 1 else \
+            np.zeros(len(tip_t), int)
+        if len(st) > 1:
+            j = np.where(np.abs(st[j - 1] - tip_t) <= np.abs(st[j] - tip_t), j - 1, j)
+        keep_tip = tracked[j]
+        model_tips = int((~keep_tip).sum())
+        tip_t, tip = tip_t[keep_tip], tip[keep_tip]
+    return tip_t, tip, model_tips
+
+
+def _joint_states(msgs: dict, k: float, path: Path) -> tuple[np.ndarray, ...]:
+    """Times (s), displacements (mm), tensions and commands (mm) of the joint states."""
+    js_t, js_d, js_f, js_c = [], [], [], []
+    for t, m in msgs['joint_states']:
+        names = list(m.name)
+        try:
+            i = [names.index(f'tendon_{j}') for j in (1, 2, 3)]
+            c = [names.index(f'tendon_{j}_command') for j in (1, 2, 3)]
+        except ValueError:
+            continue
+        pos, eff = np.asarray(m.position, float), np.asarray(m.effort, float)
+        js_t.append(t * k)
+        js_d.append(pos[i] * 1e3)
+        js_f.append(eff[i] if eff.size == pos.size else np.zeros(3))
+        js_c.append(pos[c] * 1e3)
+    if not js_t:
+        raise RecordingError(f'{path}: joint_states without tendon_1..3 and tendon_k_command')
+    return tuple(map(np.asarray, (js_t, js_d, js_f, js_c)))
+
+
+def _windows(msgs: dict, k: float) -> list[tuple[tuple[int, int], float, float, int]]:
+    """The measurement windows ``calibration_step`` opens and closes: ``(key, t0, t1, held)``."""
+    opened: dict[tuple[int, int], tuple[float, int]] = {}
+    wins = []
+    for t, m in msgs['calibration_step']:
+        d = list(m.data)
+        if len(d) < 4:
+            continue
+        key = (int(d[0]), int(d[1]))
+        if d[3]:
+            opened[key] = (t * k, int(d[2]))
+        elif key in opened:
+            t0, held = opened.pop(key)
+            wins.append((key, t0, t * k, held))
+    return wins
+
+
 def read_recording_file(path: Path, n_modules: int, ambient: float, time_scale: float = 1.0,
                         name: str | None = None, meta: dict | None = None) -> Recording:
     """One MCAP file of a plan run as a :class:`Recording`.
@@ -100,51 +160,10 @@ def read_recording_file(path: Path, n_modules: int, ambient: float, time_scale: 
             dedup.append((t, v))
     temps = [(t * k, np.asarray(m.data, float)) for t, m in msgs['vsj_temperature']]
     temps = [(t, v) for t, v in temps if v.size == n3]
-    tip_t = np.array([t * k for t, _ in msgs['tip_pose']])
-    tip = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                    for _, m in msgs['tip_pose']]) * 1e3
-    model_tips = 0
-    src = msgs.get('tip_source') or []
-    if any(m.data == 'tracker' for _, m in src):     # measured tips only (module docstring)
-        st = np.array([t * k for t, _ in src])
-        tracked = np.array([m.data == 'tracker' for _, m in src])
-        j = np.clip(np.searchsorted(st, tip_t), 1, len(st) - 1) if len(st) > 1 else \
-            np.zeros(len(tip_t), int)
-        if len(st) > 1:
-            j = np.where(np.abs(st[j - 1] - tip_t) <= np.abs(st[j] - tip_t), j - 1, j)
-        keep_tip = tracked[j]
-        model_tips = int((~keep_tip).sum())
-        tip_t, tip = tip_t[keep_tip], tip[keep_tip]
-    js_t, js_d, js_f, js_c = [], [], [], []
-    for t, m in msgs['joint_states']:
-        names = list(m.name)
-        try:
-            i = [names.index(f'tendon_{j}') for j in (1, 2, 3)]
-            c = [names.index(f'tendon_{j}_command') for j in (1, 2, 3)]
-        except ValueError:
-            continue
-        pos, eff = np.asarray(m.position, float), np.asarray(m.effort, float)
-        js_t.append(t * k)
-        js_d.append(pos[i] * 1e3)
-        js_f.append(eff[i] if eff.size == pos.size else np.zeros(3))
-        js_c.append(pos[c] * 1e3)
-    if not js_t:
-        raise RecordingError(f'{path}: joint_states without tendon_1..3 and tendon_k_command')
-    js_t, js_d, js_f, js_c = map(np.asarray, (js_t, js_d, js_f, js_c))
+    tip_t, tip, model_tips = _measured_tips(msgs, k)
+    js_t, js_d, js_f, js_c = _joint_states(msgs, k, path)
     has_tension = bool(np.any(js_f != 0.0))
-    # windows
-    opened: dict[tuple[int, int], tuple[float, int]] = {}
-    wins = []
-    for t, m in msgs['calibration_step']:
-        d = list(m.data)
-        if len(d) < 4:
-            continue
-        key = (int(d[0]), int(d[1]))
-        if d[3]:
-            opened[key] = (t * k, int(d[2]))
-        elif key in opened:
-            t0, held = opened.pop(key)
-            wins.append((key, t0, t * k, held))
+    wins = _windows(msgs, k)
     scatter = {c: Scatter() for c in CHANNELS}
     W = {x: [] for x in ('t', 'episode', 'heldout', 'command', 'tip', 'tension', 'displacement',
                          'n')}

@@ -198,6 +198,28 @@ def _physics(arm_params: ArmParams, theta: np.ndarray, base_params):
     return ForwardModel(n_modules=arm_params.n_modules, params=p)
 
 
+def _stiffness_jacobian(shape: tuple[int, int, int], derivatives: tuple, scale: np.ndarray,
+                        params: tuple, S: np.ndarray, clipped: np.ndarray) -> np.ndarray:
+    """dS/dtheta per window, ``shape`` (W, 3N, P), for :func:`predict`.
+
+    ``derivatives``: the curve's ``(ds/dT dT/dtau, ds/dtg, ds/dsr, ds/dss)`` per window and
+    joint; ``params``: ``(s_rigid, s_soft, tau)`` (their thetas are logs); ``S`` the scaled
+    stiffness, ``clipped`` where it is clipped (no derivative there).
+    """
+    dsdT_tau, dsdtg, dsdsr, dsdss = derivatives
+    sr, ss, tau = params
+    dS = np.zeros(shape)
+    n3 = shape[1]
+    dS[:, :, 2] = dsdtg * scale
+    dS[:, :, 3] = dsdsr * scale * sr
+    dS[:, :, 4] = dsdss * scale * ss
+    dS[:, :, 5] = dsdT_tau * scale * tau
+    idx = np.arange(n3)
+    dS[:, idx, 6 + idx] = S
+    dS[clipped] = 0.0
+    return dS
+
+
 def predict(arm_params: ArmParams, theta: np.ndarray, rec: Recording, template: ArmFile,
             jacobian: bool = True) -> Prediction:
     """Predicted sensor readings of ``rec``'s windows and temperature samples (module docstring).
@@ -237,15 +259,8 @@ def predict(arm_params: ArmParams, theta: np.ndarray, rec: Recording, template: 
         Jt = np.zeros((W, 3, P))
         Jf = np.zeros((W, 3, P))
         Jd = np.zeros((W, 3, P))
-        # dS/dtheta per window: (W, 3N, P)
-        dS = np.zeros((W, n3, P))
-        dS[:, :, 2] = dsdtg * scale
-        dS[:, :, 3] = dsdsr * scale * sr
-        dS[:, :, 4] = dsdss * scale * ss
-        dS[:, :, 5] = dsdT * dTw * scale * tau
-        idx = np.arange(n3)
-        dS[:, idx, 6 + idx] = S
-        dS[clipped] = 0.0
+        dS = _stiffness_jacobian((W, n3, P), (dsdT * dTw, dsdtg, dsdsr, dsdss), scale,
+                                 (sr, ss, tau), S, clipped)
     for ep in rec.episodes():
         eq = None
         for w in ep:

@@ -213,6 +213,30 @@ def _limit(arm: ArmFile, fm, S: np.ndarray, direction: np.ndarray, amp: float, s
     return ok_amp
 
 
+def _levels(n: int, cold: float, hot_c: float, warm_c: tuple[float, ...],
+            seed: int) -> list[tuple[str, np.ndarray, list[np.ndarray], bool, bool]]:
+    """The plan's heater levels: ``(label, setpoints, directions, stall allowed, held out)``."""
+    n3 = 3 * n
+    eye = np.eye(3)
+    singles = [eye[k] for k in range(3)]
+    pairs = [np.array([1.0, 1.0, 0.0]), np.array([0.0, 1.0, 1.0]), np.array([1.0, 0.0, 1.0])]
+    levels: list[tuple[str, np.ndarray, list[np.ndarray], bool, bool]] = []
+    levels.append(('cold', np.full(n3, cold), singles, True, False))
+    for j in range(n):
+        sp = np.full(n3, cold)
+        sp[3 * j:3 * j + 3] = hot_c
+        levels.append((f'module_{j + 1}', sp, singles + pairs[:1], False, False))
+    levels.append(('all_hot', np.full(n3, hot_c), singles + pairs, False, False))
+    for w in warm_c:   # on the transition the pull stalls early: stalls allowed, short sweeps
+        levels.append((f'all_{w:g}C', np.full(n3, w), singles + pairs[1:2], True, False))
+    rng = np.random.default_rng(seed)
+    mix = rng.uniform(min(warm_c), hot_c, n3).round(1)
+    levels.append(('heldout_mix', mix, pairs, False, True))
+    levels.append(('heldout_64C', np.full(n3, 64.0), [np.array([1.0, 0.5, 0.0]),
+                                                      np.array([0.0, 0.6, 1.0])], False, True))
+    return levels
+
+
 def make_plan(arm: ArmFile, name: str = 'excitation', hot_c: float = 80.0,
               warm_c: tuple[float, ...] = (62.0, 64.0, 66.0, 68.0), amplitude_mm: float = 45.0,
               settle_c: float = 0.25, dwell_s: float = 0.4, window_s: float = 0.3,
@@ -253,23 +277,7 @@ def make_plan(arm: ArmFile, name: str = 'excitation', hot_c: float = 80.0,
     cold = max(amb, lo_sp)
     if not lo_sp <= hot_c <= hi_sp:
         raise ValueError(f'hot_c = {hot_c} outside the safe heater range [{lo_sp}, {hi_sp}]')
-    eye = np.eye(3)
-    singles = [eye[k] for k in range(3)]
-    pairs = [np.array([1.0, 1.0, 0.0]), np.array([0.0, 1.0, 1.0]), np.array([1.0, 0.0, 1.0])]
-    levels: list[tuple[str, np.ndarray, list[np.ndarray], bool, bool]] = []
-    levels.append(('cold', np.full(n3, cold), singles, True, False))
-    for j in range(n):
-        sp = np.full(n3, cold)
-        sp[3 * j:3 * j + 3] = hot_c
-        levels.append((f'module_{j + 1}', sp, singles + pairs[:1], False, False))
-    levels.append(('all_hot', np.full(n3, hot_c), singles + pairs, False, False))
-    for w in warm_c:   # on the transition the pull stalls early: stalls allowed, short sweeps
-        levels.append((f'all_{w:g}C', np.full(n3, w), singles + pairs[1:2], True, False))
-    rng = np.random.default_rng(seed)
-    mix = rng.uniform(min(warm_c), hot_c, n3).round(1)
-    levels.append(('heldout_mix', mix, pairs, False, True))
-    levels.append(('heldout_64C', np.full(n3, 64.0), [np.array([1.0, 0.5, 0.0]),
-                                                      np.array([0.0, 0.6, 1.0])], False, True))
+    levels = _levels(n, cold, hot_c, warm_c, seed)
     episodes = []
     T_now = np.full(n3, amb)
     for label, sp, dirs, stall, held in levels:

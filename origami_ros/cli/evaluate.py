@@ -60,8 +60,8 @@ def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None
     write_offline_episode(ep, path, n_modules=n_modules, period_s=period_s)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``origami-eval``: 0 on success, 2 for an unusable checkpoint."""
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``origami-eval`` (module docstring)."""
     ap = argparse.ArgumentParser(prog='origami-eval', description=__doc__.split('\n')[0])
     ap.add_argument('checkpoint', nargs='*',
                     help='checkpoint directory (policy.zip, vecnormalize.pkl, design.json, ...); '
@@ -99,24 +99,11 @@ def main(argv: list[str] | None = None) -> int:
                     help='--scene/--scenes: episode settings, goal region and policy')
     ap.add_argument('--restart', action='store_true',
                     help='--scene/--scenes: start over instead of continuing the goals in --out')
-    args = ap.parse_args(argv)
-    if args.scene is not None or args.scenes is not None:
-        return _scenes(ap, args)
-    if not args.checkpoint:
-        ap.error('give a checkpoint directory (or --scene FILE / --scenes N)')
-    if args.episodes is not None and args.episodes < 1:
-        ap.error('--episodes must be >= 1')
-    if args.arm_draws < 1:
-        ap.error('--arm-draws must be >= 1')
-    if args.robustness and (args.arm_config or args.controller_arm_config):
-        ap.error('--arm-config is not used by --robustness (its levels draw the arms); see '
-                 'tools/calibration_eval.py')
-    if args.robustness:
-        return _robustness(args)
-    if len(args.checkpoint) != 1:
-        ap.error('give one checkpoint (several only with --robustness)')
-    args.checkpoint = args.checkpoint[0]
-    args.episodes = args.episodes or 1
+    return ap
+
+
+def _one_checkpoint(args: argparse.Namespace) -> int:
+    """Episodes of one checkpoint (``args.checkpoint``, ``args.episodes``): its summary."""
     try:
         policy = load_policy(args.checkpoint)
     except (FileNotFoundError, ValueError) as e:
@@ -160,6 +147,30 @@ def main(argv: list[str] | None = None) -> int:
         s['mcap'] = args.mcap
     print(json.dumps(s, indent=2))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``origami-eval``: 0 on success, 2 for an unusable checkpoint."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.scene is not None or args.scenes is not None:
+        return _scenes(ap, args)
+    if not args.checkpoint:
+        ap.error('give a checkpoint directory (or --scene FILE / --scenes N)')
+    if args.episodes is not None and args.episodes < 1:
+        ap.error('--episodes must be >= 1')
+    if args.arm_draws < 1:
+        ap.error('--arm-draws must be >= 1')
+    if args.robustness and (args.arm_config or args.controller_arm_config):
+        ap.error('--arm-config is not used by --robustness (its levels draw the arms); see '
+                 'tools/calibration_eval.py')
+    if args.robustness:
+        return _robustness(args)
+    if len(args.checkpoint) != 1:
+        ap.error('give one checkpoint (several only with --robustness)')
+    args.checkpoint = args.checkpoint[0]
+    args.episodes = args.episodes or 1
+    return _one_checkpoint(args)
 
 
 def _scenes(ap, args) -> int:

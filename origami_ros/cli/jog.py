@@ -52,8 +52,8 @@ def _show(arm: HardwareArm, s: object, out: object) -> None:
           f'{arm.supervisor.summary() if arm.supervisor.faulted else "ok"}', file=out, flush=True)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the tool; returns the exit status (2: refused at start)."""
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``origami-jog`` (module docstring)."""
     ap = argparse.ArgumentParser(prog='origami-jog', description=__doc__.split('\n')[0])
     ap.add_argument('--port', help='the Dynamixel bus (e.g. /dev/ttyUSB0)')
     ap.add_argument('--heater-port', help='the heater board (e.g. /dev/ttyACM0)')
@@ -63,7 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--no-home', action='store_true', help='trust the configured zeros')
     ap.add_argument('--step', type=float, default=None, help='jog step, mm')
     ap.add_argument('--script', default=None, help='commands separated by spaces (no stdin)')
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _devices(args: argparse.Namespace) -> tuple:
+    """``(hardware config, emulated rig or None)``, or ``(None, None)`` refused (printed)."""
     try:
         if args.emulated:      # the emulators are a process on a shared machine: its settings
             from origami_ros.cli.backends import emulated_hardware_dict  # noqa: PLC0415
@@ -74,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             hw = load_hardware_config(args.hardware_config)
     except ValueError as e:
         print(f'origami-jog: {e}', file=sys.stderr)
-        return 2
+        return None, None
     rig = None
     if args.emulated:
         from origami_ros.hardware.emulators.rig import EmulatedRig  # noqa: PLC0415
@@ -87,8 +91,70 @@ def main(argv: list[str] | None = None) -> int:
         if missing:
             print(f'origami-jog: give {", ".join(missing)} (or --emulated); nothing is opened '
                   f'by default', file=sys.stderr)
-            return 2
+            return None, None
         hw = hw.with_ports(args.port, args.heater_port)
+    return hw, rig
+
+
+def _commands(script: str | None):
+    """The commands: the script's words (each echoed), else stdin's lines, until the end."""
+    cmds = script.split() if script is not None else None
+    while True:
+        if cmds is not None:
+            if not cmds:
+                return
+            c = cmds.pop(0)
+            print(f'> {c}', flush=True)
+        else:
+            line = sys.stdin.readline()
+            if not line:
+                return
+            c = line.strip()
+        yield c
+
+
+def _apply(arm: HardwareArm, c: str, target: np.ndarray, step: float) -> np.ndarray | None:
+    """Carry out command ``c``; the new target (mm), None when nothing was done."""
+    if len(c) == 2 and c[0] in '123' and c[1] in '+-':
+        k = int(c[0]) - 1
+        target[k] = max(0.0, target[k] + (step if c[1] == '+' else -step))
+        why = arm.command(target)
+        if why:
+            print(why, flush=True)
+    elif c.startswith('t'):
+        try:
+            v = float(c[1:])
+        except ValueError:
+            print(f'bad temperature {c[1:]!r}', flush=True)
+            return None
+        if v <= 0:
+            arm.heaters_to_ambient()
+        else:
+            arm.set_setpoints(np.full(3 * arm.n, min(v, 90.0)))
+    elif c == 'h':
+        st = arm.state
+        arm._write_mm(arm.homing.start(st.displacement_mm))
+        while not arm.homed and not arm.homing.failed:
+            arm.step()
+            time.sleep(0.02)
+        target = np.zeros(3)
+    elif c == 'r':
+        while np.any(target > 0):
+            target = np.maximum(target - step, 0.0)
+            arm.command(target)
+            _settle(arm, 0.05)
+    elif c:
+        print('commands: 1+ 1- 2+ 2- 3+ 3- t<degC> h r q', flush=True)
+        return None
+    return target
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the tool; returns the exit status (2: refused at start)."""
+    args = build_parser().parse_args(argv)
+    hw, rig = _devices(args)
+    if hw is None:
+        return 2
     step = min(args.step or hw.jog.step_mm, hw.jog.max_step_mm)
     try:
         arm = HardwareArm(hw, load_arm(args.arm_config), home=not args.no_home)
@@ -110,51 +176,13 @@ def main(argv: list[str] | None = None) -> int:
         target = np.zeros(3)
         s = _settle(arm, 0.2)
         _show(arm, s, sys.stdout)
-        cmds = args.script.split() if args.script is not None else None
-        while True:
-            if cmds is not None:
-                if not cmds:
-                    break
-                c = cmds.pop(0)
-                print(f'> {c}', flush=True)
-            else:
-                line = sys.stdin.readline()
-                if not line:
-                    break
-                c = line.strip()
+        for c in _commands(args.script):
             if c == 'q':
                 break
-            if len(c) == 2 and c[0] in '123' and c[1] in '+-':
-                k = int(c[0]) - 1
-                target[k] = max(0.0, target[k] + (step if c[1] == '+' else -step))
-                why = arm.command(target)
-                if why:
-                    print(why, flush=True)
-            elif c.startswith('t'):
-                try:
-                    v = float(c[1:])
-                except ValueError:
-                    print(f'bad temperature {c[1:]!r}', flush=True)
-                    continue
-                if v <= 0:
-                    arm.heaters_to_ambient()
-                else:
-                    arm.set_setpoints(np.full(3 * arm.n, min(v, 90.0)))
-            elif c == 'h':
-                st = arm.state
-                arm._write_mm(arm.homing.start(st.displacement_mm))
-                while not arm.homed and not arm.homing.failed:
-                    arm.step()
-                    time.sleep(0.02)
-                target = np.zeros(3)
-            elif c == 'r':
-                while np.any(target > 0):
-                    target = np.maximum(target - step, 0.0)
-                    arm.command(target)
-                    _settle(arm, 0.05)
-            elif c:
-                print('commands: 1+ 1- 2+ 2- 3+ 3- t<degC> h r q', flush=True)
+            done = _apply(arm, c, target, step)
+            if done is None:
                 continue
+            target = done
             s = _settle(arm, 0.3)
             _show(arm, s, sys.stdout)
         return 0

@@ -111,6 +111,21 @@ def _in_box(tip, lo, hi, margin):
     return np.all((tip >= lo - margin) & (tip <= hi + margin), axis=1)
 
 
+def _thin(tip: np.ndarray, min_spacing_mm: float) -> np.ndarray:
+    """Which entries to keep: the first of every cluster of tips closer than ``min_spacing_mm``."""
+    tree = cKDTree(tip)
+    taken = np.zeros(len(tip), dtype=bool)
+    dropped = np.zeros(len(tip), dtype=bool)
+    for i in range(len(tip)):
+        if dropped[i]:
+            continue
+        taken[i] = True
+        for j in tree.query_ball_point(tip[i], min_spacing_mm):
+            if j != i:
+                dropped[j] = True
+    return taken
+
+
 def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: int = 24,
                   n_entries: int = 4000, margin_mm: float = 10.0, min_spacing_mm: float = 0.5,
                   cma_time_s: float = 6.0, progress: bool = True, force_margin: float = 0.0,
@@ -154,7 +169,6 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
         tip_all.append(eq.tip_position[ok])
         return int(ok.sum())
 
-
     goals = spec.goal_region.sample(rng, n_seed_goals)
     bar = tqdm(total=n_entries, desc=f'library {task}', disable=not progress)
     for g in goals:
@@ -181,17 +195,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     S = np.concatenate(S_all)
     D = np.concatenate(D_all)
     tip = np.concatenate(tip_all)
-    # thin: keep the first entry of every cluster closer than min_spacing_mm
-    tree = cKDTree(tip)
-    taken = np.zeros(len(tip), dtype=bool)
-    dropped = np.zeros(len(tip), dtype=bool)
-    for i in range(len(tip)):
-        if dropped[i]:
-            continue
-        taken[i] = True
-        for j in tree.query_ball_point(tip[i], min_spacing_mm):
-            if j != i:
-                dropped[j] = True
+    taken = _thin(tip, min_spacing_mm)
     return DesignLibrary(stiffness=S[taken], displacement=D[taken], tip=tip[taken], task=task)
 
 

@@ -95,6 +95,51 @@ def run_plan_guarded(plan, spec, guard) -> dict:
             'steps': np.array([steps])}
 
 
+def _plan_item(scene, goal: np.ndarray, spec, item_seed: int, model, time_limit_s: float,
+               cem_time_s: float, use_task_library: bool) -> tuple:
+    """One item planned (and searched by the cross entropy): ``(plan, its row)``."""
+    from origami_ros.design import plan_reach  # noqa: PLC0415
+
+    w0 = time.perf_counter()
+    if use_task_library:
+        c0 = time.process_time()
+        plan = plan_reach(goal, spec, seed=item_seed, time_limit_s=time_limit_s, model=model)
+        plan.stats['cpu_s'] = time.process_time() - c0
+    else:
+        plan = plan_in_scene(goal, spec, seed=item_seed, time_limit_s=time_limit_s, model=model)
+    plan_wall_s = time.perf_counter() - w0
+    row = {'scene': scene.source, 'n_boxes': len(scene), 'goal_mm': goal.round(4).tolist(),
+           'planner_seed': item_seed,
+           'feasible': bool(plan.feasible), 'plan_s': round(plan.solve_s, 3),
+           'plan_cpu_s': round(plan.stats['cpu_s'], 3),
+           'plan_wall_s': round(plan_wall_s, 3),
+           'plan_method': plan.method,
+           'plan_final_distance_mm': round(float(plan.final_distance_mm), 4)}
+    if cem_time_s > 0:
+        c = cem_plan(goal, spec, seed=item_seed, cpu_limit_s=cem_time_s, model=model)
+        row.update({'cem_feasible': c['feasible'], 'cem_s': round(c['solve_s'], 3),
+                    'cem_cpu_s': round(c['cpu_s'], 3),
+                    'cem_final_distance_mm': round(float(c['final_distance_mm']), 4)})
+    return plan, row
+
+
+def _drive_plan(plan, spec, controllers, policy) -> dict:
+    """A feasible plan driven by each controller: ``{controller: its episode's row}``."""
+    row = {}
+    guard = _guard(spec) if {'model', 'policy'} & set(controllers) else None
+    for name in controllers:
+        if name == 'model':
+            r = run_plan_guarded(plan, spec, guard)
+        elif name == 'policy':
+            r = run_policy(policy, [plan], spec, guard=_guard(spec))
+        else:
+            r = run_open_loop([plan], spec)
+        row[name] = {'success': bool(r['success'][0]),
+                     'final_distance_mm': round(float(r['final_distance_mm'][0]), 4),
+                     'collided': bool(r['collided'][0]), 'steps': int(r['steps'][0])}
+    return row
+
+
 def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
                    cem_time_s: float = 4.0, seed: int = 0, seed_step: int = 0,
                    controllers=CONTROLLERS,
@@ -126,8 +171,6 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
     Returns:
         ``{'summary': ..., 'items': [...]}`` (JSON-ready).
     """
-    from origami_ros.design import plan_reach  # noqa: PLC0415
-
     base = load_task(task)
     model = ForwardModel(n_modules=base.n_modules)
     policy = None
@@ -157,38 +200,10 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
         spec = spec_with_scene(base, scene)
         goal = np.asarray(goal, dtype=float)
         item_seed = seed + seed_step * i
-        w0 = time.perf_counter()
-        if use_task_library:
-            c0 = time.process_time()
-            plan = plan_reach(goal, spec, seed=item_seed, time_limit_s=time_limit_s, model=model)
-            plan.stats['cpu_s'] = time.process_time() - c0
-        else:
-            plan = plan_in_scene(goal, spec, seed=item_seed, time_limit_s=time_limit_s, model=model)
-        plan_wall_s = time.perf_counter() - w0
-        row = {'scene': scene.source, 'n_boxes': len(scene), 'goal_mm': goal.round(4).tolist(),
-               'planner_seed': item_seed,
-               'feasible': bool(plan.feasible), 'plan_s': round(plan.solve_s, 3),
-               'plan_cpu_s': round(plan.stats['cpu_s'], 3),
-               'plan_wall_s': round(plan_wall_s, 3),
-               'plan_method': plan.method,
-               'plan_final_distance_mm': round(float(plan.final_distance_mm), 4)}
-        if cem_time_s > 0:
-            c = cem_plan(goal, spec, seed=item_seed, cpu_limit_s=cem_time_s, model=model)
-            row.update({'cem_feasible': c['feasible'], 'cem_s': round(c['solve_s'], 3),
-                        'cem_cpu_s': round(c['cpu_s'], 3),
-                        'cem_final_distance_mm': round(float(c['final_distance_mm']), 4)})
+        plan, row = _plan_item(scene, goal, spec, item_seed, model, time_limit_s, cem_time_s,
+                               use_task_library)
         if plan.feasible:
-            guard = _guard(spec) if {'model', 'policy'} & set(controllers) else None
-            for name in controllers:
-                if name == 'model':
-                    r = run_plan_guarded(plan, spec, guard)
-                elif name == 'policy':
-                    r = run_policy(policy, [plan], spec, guard=_guard(spec))
-                else:
-                    r = run_open_loop([plan], spec)
-                row[name] = {'success': bool(r['success'][0]),
-                             'final_distance_mm': round(float(r['final_distance_mm'][0]), 4),
-                             'collided': bool(r['collided'][0]), 'steps': int(r['steps'][0])}
+            row.update(_drive_plan(plan, spec, controllers, policy))
         rows.append(row)
         if partial_out is not None:
             _write(dict(result(), complete=False), Path(partial_out))
@@ -367,8 +382,8 @@ def _write(obj, path: Path) -> None:
     tmp.replace(path)
 
 
-def main(argv=None) -> int:
-    """Command line (module docstring)."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line's parser (module docstring)."""
     ap = argparse.ArgumentParser(prog='python -m origami_ros.design.scene_eval',
                                  description=__doc__.split('\n')[0])
     src = ap.add_mutually_exclusive_group(required=True)
@@ -393,15 +408,11 @@ def main(argv=None) -> int:
                     help='JSON file; a run continues the items already in it (module docstring)')
     ap.add_argument('--restart', action='store_true',
                     help='start over instead of continuing the items already in --out')
-    a = ap.parse_args(argv)
-    if a.cpu_clock:
-        use_cpu_clock()
-    ctrl = tuple(c for c in a.controllers.split(',') if c)
-    bad = set(ctrl) - set(CONTROLLERS)
-    if bad:
-        print(f'scene_eval: unknown controller(s) {sorted(bad)}; choose from {CONTROLLERS}',
-              file=sys.stderr)
-        return 2
+    return ap
+
+
+def _items(a: argparse.Namespace) -> tuple[str, bool, list]:
+    """The parsed command line's ``(task, plan with the task's library, items)``."""
     task = a.task
     task_lib = False
     if a.scenes is not None:
@@ -416,6 +427,21 @@ def main(argv=None) -> int:
         goals = load_task(task).goal_region.sample(np.random.default_rng(a.seed), a.goals)
         items = [(Scene(scene.boxes, source=f'{scene.source}#goal{i}'), g)
                  for i, g in enumerate(goals)]
+    return task, task_lib, items
+
+
+def main(argv=None) -> int:
+    """Command line (module docstring)."""
+    a = build_parser().parse_args(argv)
+    if a.cpu_clock:
+        use_cpu_clock()
+    ctrl = tuple(c for c in a.controllers.split(',') if c)
+    bad = set(ctrl) - set(CONTROLLERS)
+    if bad:
+        print(f'scene_eval: unknown controller(s) {sorted(bad)}; choose from {CONTROLLERS}',
+              file=sys.stderr)
+        return 2
+    task, task_lib, items = _items(a)
     ck = a.checkpoint
     if 'policy' in ctrl and ck is None:
         from origami_ros.locate import default_checkpoint  # noqa: PLC0415

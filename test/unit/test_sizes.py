@@ -19,18 +19,7 @@ FUNCTION_LINES = 80
 KERNEL_LINES = 150
 
 #: still over a limit (``path`` for a file, ``path:qualified.name`` for a function), with why
-KNOWN_OVER: dict[str, str] = {
-    'calibration/fit.py:fit_arm': 'calibration helper (issue 21)',
-    'calibration/mcap_io.py:read_recording_file': 'calibration helper (issue 21)',
-    'calibration/model.py:predict': 'calibration helper (issue 21)',
-    'calibration/plan.py:make_plan': 'calibration helper (issue 21)',
-    'design/library.py:build_library': 'planner helper (issue 25)',
-    'design/scene_eval.py:evaluate_items': 'scene helper (issue 24)',
-    'cli/calibrate_record.py:record_plan': 'calibration helper (issue 21) changed it at the merge',
-    'cli/evaluate.py:main': 'changed by the scene helper at the merge; issue 22 split undone',
-    'cli/jog.py:main': 'changed by the calibration helper at the merge; issue 22 split undone',
-    'design/scene_eval.py:main': 'scene helper (issue 24)',
-}
+KNOWN_OVER: dict[str, str] = {}
 
 
 def _is_kernel(fn: ast.FunctionDef) -> bool:
