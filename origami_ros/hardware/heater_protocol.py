@@ -16,6 +16,8 @@ import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from origami_ros.hardware.crc import crc16_msb
+
 __all__ = ['PROTOCOL_VERSION', 'SOF', 'MsgType', 'Nack', 'crc16_ccitt', 'encode_frame',
            'FrameParser', 'Frame', 'BoardInfo', 'BoardState', 'ChannelState',
            'encode_set', 'decode_set', 'encode_state', 'decode_state', 'encode_hello_reply',
@@ -62,12 +64,7 @@ CHANNEL_FLAGS = {0: 'thermistor_open', 1: 'thermistor_short', 2: 'heating', 3: '
 
 def crc16_ccitt(data: bytes, crc: int = 0xFFFF) -> int:
     """CRC-16/CCITT-FALSE (check value of ``b'123456789'``: 0x29B1)."""
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-            crc &= 0xFFFF
-    return crc
+    return crc16_msb(data, 0x1021, crc)
 
 
 def encode_frame(msg_type: int, payload: bytes = b'', seq: int = 0,

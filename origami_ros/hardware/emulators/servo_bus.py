@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 from origami_ros.hardware import dxl_table as T
 from origami_ros.hardware.config import ServoBusConfig, TendonConfig
+from origami_ros.hardware.crc import crc16_msb
 from origami_ros.hardware.emulators.world import EmulatedArm
 
 __all__ = ['ServoBusEmulator', 'crc16', 'add_stuffing', 'remove_stuffing', 'SERVO_FAULTS']
@@ -44,12 +45,7 @@ SERVO_FAULTS = ('silent', 'corrupt', 'hw_error', 'reboot')
 
 def crc16(data: bytes, crc: int = 0) -> int:
     """Protocol 2.0's CRC-16: polynomial 0x8005, initial 0, not reflected, no final XOR."""
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else (crc << 1)
-            crc &= 0xFFFF
-    return crc
+    return crc16_msb(data, 0x8005, crc)
 
 
 def add_stuffing(body: bytes) -> bytes:
