@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from origami_ros.control.resync import UnappliedWatch, measured_rule, release_command
+from origami_ros.control.resync import UnappliedWatch, release_command
 
 PHASES = ('idle', 'planning', 'releasing', 'heating', 'driving', 'done')
 #: how a driving episode ends when it is not aborted (arrived: docs/goals.md)
@@ -166,15 +166,13 @@ class GoalFlow:
         m = np.maximum(np.asarray(measured_mm, dtype=np.float64).reshape(3), 0.0)
         last = self._release_last
         if last is not None and self._unapplied.due(self.unapplied_timeout):
-            allowed = bool(np.all(np.abs(measured_rule(last, m, self.step_limit_mm,
-                                                       self.d_max_mm)[0] - last) <= 1e-9))
-            if self._unapplied.resend_or_give_up(allowed):
+            why = self._unapplied.timed_out(last, m, self.unapplied_timeout, self.step_limit_mm,
+                                            self.d_max_mm)
+            if not why:
                 return last.copy(), False
             self.release_reason = (
-                self._unapplied.give_up_reason(last, m, self.unapplied_timeout,
-                                               self.step_limit_mm)
-                + f'; releasing for goal {self.goal_id} given up, holding: nothing more is sent '
-                  f'until the next goal')
+                why + f'; releasing for goal {self.goal_id} given up, holding: nothing more is '
+                      f'sent until the next goal')
             self.phase = 'done'
             return None, False
         cmd = release_command(m, commanded_mm, self.step_limit_mm)

@@ -44,6 +44,7 @@ from origami_ros.control.resync import (
     clamp_command,
     measured_rule,
     release_command,
+    within_rule,
 )
 from origami_ros.envs.arrival import held_within
 from origami_ros.units import D_MAX_MM
@@ -291,8 +292,7 @@ class PolicyController:
         Returns:
             True when the rule leaves the command unchanged.
         """
-        cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
-        return bool(np.all(np.abs(self._measured_rule(cmd, applied_mm)[0] - cmd) <= 1e-9))
+        return within_rule(cmd_mm, applied_mm, self.step_limit_mm, self.d_max_mm)
 
     def _measured_rule(self, cmd: np.ndarray, applied: np.ndarray) -> tuple[np.ndarray, str]:
         """:func:`measured_rule` with this controller's ``step_limit`` and ``d_max``."""
@@ -366,15 +366,15 @@ class PolicyController:
 
     def _unapplied_timed_out(self, applied: np.ndarray) -> Decision:
         """The last command was not applied for ``unapplied_timeout`` s: re-send it, or end."""
-        if self._unapplied.resend_or_give_up(self.within_rule(self.last_command, applied)):
+        why = self._unapplied.timed_out(self.last_command, applied, self.unapplied_timeout,
+                                        self.step_limit_mm, self.d_max_mm)
+        if not why:
             last = np.round(self.last_command, 2).tolist()
             a = np.round(applied, 2).tolist()
             return Decision('resend', self.last_command.copy(),
                             reason=f'the arm has not applied {last} mm in '
                                    f'{self.unapplied_timeout:g} s (it applies {a} mm); '
                                    f're-sending it once')
-        why = self._unapplied.give_up_reason(self.last_command, applied, self.unapplied_timeout,
-                                             self.step_limit_mm)
         before = f'; the episode had ended: {self.done_reason}' if self.done_reason else ''
         self.finish(f'{why}; holding, nothing more is sent until the next episode{before}')
         return Decision('done', reason=self.done_reason)

@@ -51,7 +51,7 @@ import math
 
 import numpy as np
 
-__all__ = ['clamp_command', 'release_command', 'measured_rule', 'UnappliedWatch',
+__all__ = ['clamp_command', 'release_command', 'measured_rule', 'within_rule', 'UnappliedWatch',
            'RELEASE_STATES', 'UNAPPLIED_STATES']
 
 
@@ -190,6 +190,29 @@ class UnappliedWatch:
             return True
         return False
 
+    def timed_out(self, last_mm: np.ndarray, applied_mm: np.ndarray, timeout_s: float,
+                  step_limit_mm: float, d_max_mm: float) -> str:
+        """Once :meth:`due`: re-send the last command (``''``), or give up (the reason).
+
+        The one re-send rule of every sender: the last command is re-sent once, if the
+        re-synchronisation rule allows it against the latest applied command
+        (:func:`within_rule`); otherwise, or the second time, the sender gives up and holds.
+
+        Args:
+            last_mm: the last command sent, shape (3,), mm.
+            applied_mm: the command the arm applies, shape (3,), mm.
+            timeout_s: the timeout, s.
+            step_limit_mm: the step limit, mm.
+            d_max_mm: the top of the range ``[0, d_max]``, mm.
+
+        Returns:
+            ``''``: re-send it now; else the ``command_unapplied: ...`` reason
+            (:meth:`give_up_reason`).
+        """
+        if self.resend_or_give_up(within_rule(last_mm, applied_mm, step_limit_mm, d_max_mm)):
+            return ''
+        return self.give_up_reason(last_mm, applied_mm, timeout_s, step_limit_mm)
+
     def give_up_reason(self, last_mm: np.ndarray, applied_mm: np.ndarray, timeout_s: float,
                        step_limit_mm: float) -> str:
         """The ``command_unapplied: ...`` reason of giving up (after :meth:`resend_or_give_up`).
@@ -233,3 +256,24 @@ def measured_rule(cmd_mm: np.ndarray, applied_mm: np.ndarray, step_limit_mm: flo
         applied command; ``''``: none).
     """
     return clamp_command(cmd_mm, applied_mm, step_limit_mm, d_max_mm, label='measured')
+
+
+def within_rule(cmd_mm: np.ndarray, applied_mm: np.ndarray, step_limit_mm: float,
+                d_max_mm: float) -> bool:
+    """Whether the re-synchronisation rule allows sending ``cmd_mm`` now.
+
+    Within ``step_limit`` of the arm's applied command per tendon, and in ``[0, d_max]``:
+    :func:`measured_rule` leaves an allowed command as it is.
+
+    Args:
+        cmd_mm: the command, shape (3,), mm.
+        applied_mm: the command the arm applies, shape (3,), mm.
+        step_limit_mm: the step limit, mm.
+        d_max_mm: the top of the range ``[0, d_max]``, mm.
+
+    Returns:
+        True when the rule leaves the command unchanged.
+    """
+    cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
+    return bool(np.all(np.abs(measured_rule(cmd, applied_mm, step_limit_mm, d_max_mm)[0] - cmd)
+                       <= 1e-9))
