@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -40,6 +40,9 @@ from scipy.optimize import least_squares
 from .arm_file import ArmFile
 from .data import Recording
 from .model import ArmParams, predict
+
+if TYPE_CHECKING:
+    from .plan import Plan
 
 __all__ = ['fit_arm', 'FitResult', 'UnidentifiableError', 'residuals_and_jacobian',
            'plan_identifiability', 'noise_estimates', 'TOLERANCE', 'MIN_SINGULAR']
@@ -150,7 +153,8 @@ def _extra_rows(prob: _Problem, theta: np.ndarray):
     return np.concatenate([r_p, [g @ theta]]), np.vstack([J_p, g[None]])
 
 
-def residuals_and_jacobian(prob: _Problem, theta: np.ndarray):
+def residuals_and_jacobian(prob: _Problem,
+                           theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
     """All residual rows and their Jacobian (data, prior, gauge); cached per theta."""
     key = theta.tobytes()
     if key not in prob.cache:
@@ -246,7 +250,7 @@ class FitResult:
         }
 
 
-def _tip_rms(recs, preds, which: str, noise_tip: float):
+def _tip_rms(recs: list[Recording], preds: list, which: str, noise_tip: float):
     err, floor = [], []
     for rec, pr in zip(recs, preds):
         sel = rec.heldout if which == 'heldout' else ~rec.heldout
@@ -274,10 +278,10 @@ def _check(recs: list[Recording], start: ArmFile) -> None:
 def _least_squares(prob: _Problem, theta0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                    max_nfev: int) -> tuple[Any, int]:
     """The staged least squares of :func:`fit_arm`: its solution and evaluations."""
-    def fun(th):
+    def fun(th: np.ndarray) -> np.ndarray:
         return residuals_and_jacobian(prob, th)[0]
 
-    def jac(th):
+    def jac(th: np.ndarray) -> np.ndarray:
         return residuals_and_jacobian(prob, th)[1]
 
     # theta is already well scaled (logs, degC, mm): x_scale='jac' was seen to stop early on
@@ -294,10 +298,10 @@ def _least_squares(prob: _Problem, theta0: np.ndarray, lo: np.ndarray, hi: np.nd
     x_start = theta0
     plateau = _plateau_problem(prob, theta0)
     if plateau is not None:
-        def fun1(th):
+        def fun1(th: np.ndarray) -> np.ndarray:
             return residuals_and_jacobian(plateau, th)[0]
 
-        def jac1(th):
+        def jac1(th: np.ndarray) -> np.ndarray:
             return residuals_and_jacobian(plateau, th)[1]
 
         s1 = least_squares(fun1, theta0, max_nfev=max(3, max_nfev // 3),
@@ -459,7 +463,8 @@ def _unidentifiable_message(bad: list[dict]) -> str:
             f'tensions), or pass --allow-unidentifiable to hold them at the start file')
 
 
-def plan_identifiability(plan, arm: ArmFile, noise: dict, use_tension: bool = True) -> dict:
+def plan_identifiability(plan: Plan, arm: ArmFile, noise: dict,
+                         use_tension: bool = True) -> dict:
     """The proof a plan identifies the arm file: the data Jacobian's SVD on the noise-free plan.
 
     The plan is run offline on ``arm`` (exact sensors) and the fit's weighted Jacobian is taken

@@ -25,11 +25,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .arm_file import TRUE_STIFFNESS_RANGE, ArmFile
 from .data import Recording
+
+if TYPE_CHECKING:
+    from origami_ros.model.params import ModelParams
 
 __all__ = ['ArmParams', 'curve_derivatives', 'temperature_history', 'predict', 'Prediction']
 
@@ -112,7 +116,7 @@ class ArmParams:
 
 
 def curve_derivatives(T: np.ndarray, t_rigid: float, t_glass: float, t_soft: float,
-                      s_rigid: float, s_soft: float):
+                      s_rigid: float, s_soft: float) -> tuple[np.ndarray, ...]:
     """The thermoplastic curve and its derivatives.
 
     The curve is :func:`origami_ros.sim.thermal.stiffness_from_temperature`'s.
@@ -139,7 +143,8 @@ def curve_derivatives(T: np.ndarray, t_rigid: float, t_glass: float, t_soft: flo
     return s, dsdT, dsdtg, 1.0 - f, f
 
 
-def temperature_history(rec: Recording, tau: float, times: np.ndarray):
+def temperature_history(rec: Recording, tau: float,
+                        times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Joint temperatures at ``times`` from the setpoint history (first-order lag, exact).
 
     Every joint is at ``rec.ambient`` at the first setpoint change; between changes
@@ -187,7 +192,7 @@ class Prediction:
     J_temp: np.ndarray | None = None           # (K, 3N): d T / d log tau
 
 
-def _physics(arm_params: ArmParams, theta: np.ndarray, base_params):
+def _physics(arm_params: ArmParams, theta: np.ndarray, base_params: ModelParams):
     """A forward model with ``theta``'s kappa and force limit, stiffness range widened."""
     from origami_ros.model import ForwardModel  # noqa: PLC0415 - numba import is slow
 

@@ -34,6 +34,7 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
@@ -41,6 +42,9 @@ import yaml
 from origami_ros.locate import read_yaml_file
 
 from .arm_file import ArmFile
+
+if TYPE_CHECKING:
+    from origami_ros.model.forward import ForwardModel
 
 __all__ = ['Plan', 'PlanEpisode', 'make_plan', 'load_plan', 'MAX_PLAN_S']
 
@@ -188,8 +192,9 @@ def _sweep(targets: np.ndarray, step: float) -> list[np.ndarray]:
     return out
 
 
-def _limit(arm: ArmFile, fm, S: np.ndarray, direction: np.ndarray, amp: float, step: float,
-           obstacles, min_tip_z: float, clearance: float, allow_stall: bool) -> float:
+def _limit(arm: ArmFile, fm: ForwardModel, S: np.ndarray, direction: np.ndarray, amp: float,
+           step: float, obstacles: np.ndarray | None, min_tip_z: float, clearance: float,
+           allow_stall: bool) -> float:
     """Largest amplitude <= amp (multiple of step) safe along ``direction`` on the plan arm."""
     from origami_ros.envs.collision import in_collision  # noqa: PLC0415
 

@@ -49,12 +49,13 @@ from origami_ros.evaluation.robustness import (
     robustness_with_guard,
     write_report,
 )
-from origami_ros.evaluation.rollout import plot_episode, run_episode
+from origami_ros.evaluation.rollout import Episode, plot_episode, run_episode
 from origami_ros.guard.command_guard import guard_for_task
 from origami_ros.guard.settings import load_guard_settings
 
 
-def record_episode_mcap(ep, path, n_modules: int, period_s: float = 0.1) -> None:
+def record_episode_mcap(ep: Episode, path: str | Path, n_modules: int,
+                        period_s: float = 0.1) -> None:
     """Write an offline episode to MCAP (tip, commands, collisions, 3-D scene /viz/scene)."""
     from origami_ros.evaluation.offline_recording import write_offline_episode  # noqa: PLC0415 - lazy: mcap only here
     write_offline_episode(ep, path, n_modules=n_modules, period_s=period_s)
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     return _one_checkpoint(args)
 
 
-def _scenes(ap, args) -> int:
+def _scenes(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     from origami_ros.design import scene_eval  # noqa: PLC0415 - lazy: only this mode
 
     if args.scene is not None and args.scenes is not None:
@@ -200,7 +201,7 @@ def _scenes(ap, args) -> int:
     return scene_eval.main(argv)
 
 
-def _robustness(args) -> int:
+def _robustness(args: argparse.Namespace) -> int:
     results = {}
     for c in args.checkpoint:
         try:

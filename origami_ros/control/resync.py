@@ -260,19 +260,10 @@ def measured_rule(cmd_mm: np.ndarray, applied_mm: np.ndarray, step_limit_mm: flo
 
 def within_rule(cmd_mm: np.ndarray, applied_mm: np.ndarray, step_limit_mm: float,
                 d_max_mm: float) -> bool:
-    """Whether the re-synchronisation rule allows sending ``cmd_mm`` now.
+    """Whether the re-synchronisation rule allows sending ``cmd_mm`` now (arguments as there).
 
     Within ``step_limit`` of the arm's applied command per tendon, and in ``[0, d_max]``:
-    :func:`measured_rule` leaves an allowed command as it is.
-
-    Args:
-        cmd_mm: the command, shape (3,), mm.
-        applied_mm: the command the arm applies, shape (3,), mm.
-        step_limit_mm: the step limit, mm.
-        d_max_mm: the top of the range ``[0, d_max]``, mm.
-
-    Returns:
-        True when the rule leaves the command unchanged.
+    :func:`measured_rule` leaves an allowed command as it is; True when it does.
     """
     cmd = np.asarray(cmd_mm, dtype=np.float64).reshape(3)
     return bool(np.all(np.abs(measured_rule(cmd, applied_mm, step_limit_mm, d_max_mm)[0] - cmd)

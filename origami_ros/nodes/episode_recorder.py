@@ -36,7 +36,7 @@ class EpisodeRecorder(OrigamiNode):
 
     NODE_NAME = 'episode_recorder'
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: object) -> None:
         self.writer: EpisodeWriter | None = None
         super().__init__(self.NODE_NAME, **kwargs)
         # recorded under their resolved names (``tip_pose`` in namespace /arm1: /arm1/tip_pose)
@@ -158,7 +158,7 @@ class EpisodeRecorder(OrigamiNode):
     def _now_ns(self) -> int:
         return int(self.get_clock().now().nanoseconds)
 
-    def _on_message(self, topic: str, data: bytes, info) -> None:
+    def _on_message(self, topic: str, data: bytes, info: object) -> None:
         if topic in self.side:
             self._on_side(topic, data)
         t = self._now_ns()
@@ -237,7 +237,8 @@ class EpisodeRecorder(OrigamiNode):
             pass
         return path
 
-    def _srv_start(self, request, response):
+    def _srv_start(self, request: Trigger.Request,
+                   response: Trigger.Response) -> Trigger.Response:
         try:
             response.message = str(self.start_episode())
             response.success = True
@@ -246,7 +247,8 @@ class EpisodeRecorder(OrigamiNode):
             self.warn_throttled('start', response.message)
         return response
 
-    def _srv_stop(self, request, response):
+    def _srv_stop(self, request: Trigger.Request,
+                  response: Trigger.Response) -> Trigger.Response:
         path = self.stop_episode('stop_episode')
         response.success = path is not None
         response.message = str(path) if path is not None else 'not recording'

@@ -82,7 +82,7 @@ def status_packet(dxl_id: int, error: int, params: bytes = b'') -> bytes:
 def _defaults(dxl_id: int) -> bytearray:
     r = bytearray(256)
 
-    def put(entry, v):
+    def put(entry: tuple[int, int], v: int) -> None:
         r[entry[0]:entry[0] + entry[1]] = int(v).to_bytes(entry[1], 'little', signed=v < 0)
     put(T.MODEL_NUMBER, T.XM430_W350)
     put(T.FIRMWARE_VERSION, 52)
@@ -115,12 +115,12 @@ class EmulatedServo:
     watchdog_lapsed: bool = False
     last_packet: float = 0.0
 
-    def get(self, entry) -> int:
+    def get(self, entry: tuple[int, int]) -> int:
         signed = entry in (T.PRESENT_CURRENT, T.PRESENT_VELOCITY, T.PRESENT_POSITION,
                            T.GOAL_POSITION, T.HOMING_OFFSET)
         return int.from_bytes(self.regs[entry[0]:entry[0] + entry[1]], 'little', signed=signed)
 
-    def put(self, entry, v: int) -> None:
+    def put(self, entry: tuple[int, int], v: int) -> None:
         n = entry[1]
         v = int(v)
         self.regs[entry[0]:entry[0] + n] = (v % (1 << (8 * n))).to_bytes(n, 'little')
