@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -42,6 +43,8 @@ EXTRA_TYPES = ['calibration_step=std_msgs/msg/Int32MultiArray']
 ACK_TOL_MM = 0.05     # an encoder count is ~0.015 mm (config/hardware.yaml)
 ACK_TIMEOUT_S = 5.0
 DRAIN_TIMEOUT_S = 60.0
+
+Log = Callable[[str], None]
 
 
 def _recorder_parameters(params: dict, out: Path, n: int) -> dict:
@@ -62,7 +65,7 @@ def _recorder_parameters(params: dict, out: Path, n: int) -> dict:
 
 
 def _prepare(plan: Plan, arm: ArmFile, out: Path, time_scale: float, seed: int,
-             rate_hz: float, backend: str, ns: str, log, ports: dict) -> tuple:
+             rate_hz: float, backend: str, ns: str, log: Log, ports: dict) -> tuple:
     """The files, the nodes' parameters and the backend: ``(params, recorder's, setup)``."""
     from origami_ros.cli import backends  # noqa: PLC0415
     from origami_ros.cli.bringup import bringup_settings, node_parameters  # noqa: PLC0415
@@ -128,7 +131,7 @@ class _Runner:
         self.sp = [float(ambient)] * (3 * n)
         self.last_sp = -1e9
 
-    def _on_js(self, msg) -> None:
+    def _on_js(self, msg: object) -> None:
         try:
             self.applied = self._parse_applied(msg.name, msg.position) / MM
         except ValueError:
@@ -139,7 +142,7 @@ class _Runner:
         self.sp = sp
         self.last_sp = -1e9
 
-    def command(self, D_mm) -> None:
+    def command(self, D_mm: Sequence[float]) -> None:
         """Publish a tendon command (mm; sent in m)."""
         self.pub_cmd.publish(self.Float64MultiArray(data=[float(x) * MM for x in D_mm]))
 
@@ -158,7 +161,7 @@ class _Runner:
                 self.last_sp = time.monotonic()
             self.ex.spin_once(timeout_sec=min(0.01, max(end - time.monotonic(), 0.0)))
 
-    def wait_applied(self, D) -> bool:
+    def wait_applied(self, D: Sequence[float]) -> bool:
         """Spin until the arm reports applying ``D`` (mm), at most ACK_TIMEOUT_S."""
         end = time.monotonic() + ACK_TIMEOUT_S
         self.applied = None
@@ -196,7 +199,7 @@ class _Runner:
             self.ex.spin_once(timeout_sec=0.05)
         return None
 
-    def run(self, plan: Plan, time_scale: float, log) -> tuple[int, int]:
+    def run(self, plan: Plan, time_scale: float, log: Log) -> tuple[int, int]:
         """The plan's episodes: heat, then each command's dwell; ``(windows, unacknowledged)``."""
         windows = unacked = 0
         log(f'plan {plan.name}: {len(plan.episodes)} episodes, {plan.n_windows} windows, '
@@ -217,7 +220,7 @@ class _Runner:
                 windows += 1
         return windows, unacked
 
-    def drain(self, rec: object, log) -> None:
+    def drain(self, rec: object, log: Log) -> None:
         """Spin until the recorder has the arm's states up to now (at most DRAIN_TIMEOUT_S).
 
         The recorder may lag a fast arm node (a device thread's publications) by seconds on a
@@ -237,7 +240,7 @@ class _Runner:
 
 
 def _record(runner: _Runner, rec: object, plan: Plan, arm: ArmFile, out: Path,
-            time_scale: float, backend: str, arm_name: str, home_timeout: float, log,
+            time_scale: float, backend: str, arm_name: str, home_timeout: float, log: Log,
             result: dict) -> dict:
     """Run the plan on the started nodes and write ``recording.yaml``; the result."""
     from std_srvs.srv import Trigger  # noqa: PLC0415
@@ -295,7 +298,7 @@ def _start_nodes(nodes: list, ns: str, arm_name: str, arm_params: dict,
     return sim, rec
 
 
-def _close(nodes: list, setup: object, log) -> None:
+def _close(nodes: list, setup: object, log: Log) -> None:
     """Destroy the nodes (last first), shut rclpy down, close the backend."""
     import rclpy  # noqa: PLC0415
 
@@ -310,7 +313,7 @@ def _close(nodes: list, setup: object, log) -> None:
 
 def record_plan(plan: Plan, arm: ArmFile, out: str | Path, time_scale: float = 1.0,
                 timeout: float = 3600.0, namespace: str = '', seed: int = 0, rate_hz: float = 20.0,
-                log=None, backend: str = 'sim', servo_port: str | None = None,
+                log: Log | None = None, backend: str = 'sim', servo_port: str | None = None,
                 heater_port: str | None = None, arm_path: str | None = None,
                 home_timeout: float = 120.0) -> dict:
     """Run ``plan`` on ``arm`` through ``backend`` and record it (module docstring).

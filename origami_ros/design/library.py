@@ -59,13 +59,13 @@ class DesignLibrary:
     tip: np.ndarray
     task: str
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._tree = cKDTree(self.tip) if len(self.tip) else None
 
     def __len__(self) -> int:
         return len(self.tip)
 
-    def nearest(self, goal, k: int) -> np.ndarray:
+    def nearest(self, goal: np.ndarray, k: int) -> np.ndarray:
         """Indices of the (at most) ``k`` entries whose tips are nearest ``goal`` (3,) mm."""
         k = min(int(k), len(self))
         _, idx = self._tree.query(np.asarray(goal, dtype=np.float64), k=k)
@@ -107,7 +107,7 @@ def load_library(task: str, n_modules: int, robust: bool = False) -> DesignLibra
     return _CACHE[key]
 
 
-def _in_box(tip, lo, hi, margin):
+def _in_box(tip: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float) -> np.ndarray:
     return np.all((tip >= lo - margin) & (tip <= hi + margin), axis=1)
 
 
@@ -160,7 +160,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     rng = np.random.default_rng(seed)
     S_all, D_all, tip_all = [], [], []
 
-    def keep(S, D):
+    def keep(S: np.ndarray, D: np.ndarray) -> int:
         eq, mc, conv = simulate_paths(model, S, pad_paths([waypoint_path(d) for d in D]),
                                       spec.obstacles, p.clearance)
         ok = conv & (mc > clearance_mm) & _in_box(eq.tip_position, lo, hi, margin_mm)
@@ -199,7 +199,7 @@ def build_library(task: str, n_modules: int = 5, seed: int = 0, n_seed_goals: in
     return DesignLibrary(stiffness=S[taken], displacement=D[taken], tip=tip[taken], task=task)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """``python -m origami_ros.design.library --task T [--seed] [--entries] [--out]``."""
     ap = argparse.ArgumentParser(description='Build a planner warm-start library.')
     ap.add_argument('--task', required=True)

@@ -44,7 +44,9 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -53,19 +55,27 @@ from origami_ros.envs.scene import Scene, generated_scenes, task_scene
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
+from .cpu_clock import planner_clock_is_cpu, use_cpu_clock
 from .rollout import guarded, run_open_loop, run_policy
 from .scene_plan import cem_plan, plan_in_scene, spec_with_scene
+
+if TYPE_CHECKING:
+    from origami_ros.coopt.checkpoint import LoadedPolicy
+    from origami_ros.envs.tasks import TaskSpec
+    from origami_ros.guard.command_guard import CommandGuard
+
+    from .plan import ReachPlan
 
 CONTROLLERS = ('model', 'policy', 'open_loop')
 
 
-def _guard(spec):
+def _guard(spec: TaskSpec) -> CommandGuard:
     from origami_ros.guard.command_guard import guard_for_task  # noqa: PLC0415 - lazy
     from origami_ros.guard.settings import load_guard_settings  # noqa: PLC0415
     return guard_for_task(spec, *load_guard_settings())
 
 
-def run_plan_guarded(plan, spec, guard) -> dict:
+def run_plan_guarded(plan: ReachPlan, spec: TaskSpec, guard: CommandGuard | None) -> dict:
     """The model-based closed loop on one plan (module docstring): result as ``run_policy``."""
     core = ReachCore(spec, 1)
     core.set_stiffness(plan.stiffness[None])
@@ -74,7 +84,7 @@ def run_plan_guarded(plan, spec, guard) -> dict:
     path = plan.tendon_path
     K = len(path)
 
-    def follow(t):
+    def follow(t: int) -> np.ndarray:
         target = path[min(t + 1, K - 1)][None]
         return (target - core.d_cmd) / spec.action_max_mm
 
@@ -95,8 +105,9 @@ def run_plan_guarded(plan, spec, guard) -> dict:
             'steps': np.array([steps])}
 
 
-def _plan_item(scene, goal: np.ndarray, spec, item_seed: int, model, time_limit_s: float,
-               cem_time_s: float, use_task_library: bool) -> tuple:
+def _plan_item(scene: Scene, goal: np.ndarray, spec: TaskSpec, item_seed: int,
+               model: ForwardModel, time_limit_s: float, cem_time_s: float,
+               use_task_library: bool) -> tuple[ReachPlan, dict]:
     """One item planned (and searched by the cross entropy): ``(plan, its row)``."""
     from origami_ros.design import plan_reach  # noqa: PLC0415
 
@@ -123,7 +134,8 @@ def _plan_item(scene, goal: np.ndarray, spec, item_seed: int, model, time_limit_
     return plan, row
 
 
-def _drive_plan(plan, spec, controllers, policy) -> dict:
+def _drive_plan(plan: ReachPlan, spec: TaskSpec, controllers: Sequence[str],
+                policy: LoadedPolicy | None) -> dict:
     """A feasible plan driven by each controller: ``{controller: its episode's row}``."""
     row = {}
     guard = _guard(spec) if {'model', 'policy'} & set(controllers) else None
@@ -140,12 +152,13 @@ def _drive_plan(plan, spec, controllers, policy) -> dict:
     return row
 
 
-def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: float = 10.0,
+def evaluate_items(items: list[tuple[Scene, np.ndarray]], task: str = 'reach',
+                   checkpoint: str | Path | None = None, time_limit_s: float = 10.0,
                    cem_time_s: float = 4.0, seed: int = 0, seed_step: int = 0,
-                   controllers=CONTROLLERS,
+                   controllers: Sequence[str] = CONTROLLERS,
                    use_task_library: bool = False, progress: bool = True,
                    partial_out: Path | None = None, done: list[dict] | None = None,
-                   annotate=None) -> dict:
+                   annotate: Callable[[dict], dict] | None = None) -> dict:
     """Plan and drive every ``(scene, goal)`` of ``items`` (module docstring).
 
     Args:
@@ -215,7 +228,7 @@ def evaluate_items(items, task: str = 'reach', checkpoint=None, time_limit_s: fl
     return dict(result(), complete=True)
 
 
-def summarise(rows: list[dict], controllers=CONTROLLERS) -> dict:
+def summarise(rows: list[dict], controllers: Sequence[str] = CONTROLLERS) -> dict:
     """Feasible fractions, per-controller success / collisions, plan times."""
     n = len(rows)
     feas = [r for r in rows if r['feasible']]
@@ -252,31 +265,6 @@ def summarise(rows: list[dict], controllers=CONTROLLERS) -> dict:
     return out
 
 
-def planner_clock_is_cpu() -> bool:
-    """Whether :func:`use_cpu_clock` is in force."""
-    from . import planner  # noqa: PLC0415
-
-    return planner.time is _CpuClock
-
-
-class _CpuClock:
-    """Stands in for the ``time`` module in the planner: ``perf_counter`` is CPU time."""
-
-    perf_counter = staticmethod(time.process_time)
-    process_time = staticmethod(time.process_time)
-    monotonic = staticmethod(time.monotonic)
-    sleep = staticmethod(time.sleep)
-    time = staticmethod(time.time)
-
-
-def use_cpu_clock() -> None:
-    """Make the planner's deadlines and times count CPU seconds (module docstring)."""
-    from . import design_search, plan, planner, polish, robust, scenarios, scene_plan, search  # noqa: PLC0415
-
-    planner.time = search.time = scene_plan.time = _CpuClock
-    robust.time = scenarios.time = design_search.time = polish.time = plan.time = _CpuClock
-
-
 #: The settings a resumed run must share with the file it continues (module docstring).
 RESUME_KEYS = ('mode', 'source_seed', 'scene_file', 'task', 'checkpoint_sha256', 'time_limit_s',
                'cem_cpu_s', 'seed', 'clock', 'numba_threads', 'controllers', 'task_library')
@@ -286,7 +274,7 @@ class ResumeError(ValueError):
     """An ``--out`` file that this run may not continue (the message says why)."""
 
 
-def checkpoint_id(ck) -> str | None:
+def checkpoint_id(ck: str | Path | None) -> str | None:
     """The checkpoint as the files' digest (a path moves with the checkout, the weights do not)."""
     if ck is None:
         return None
@@ -309,7 +297,8 @@ def _legacy_settings(prev: dict) -> dict:
     return got
 
 
-def resume_rows(prev: dict, settings: dict, items) -> list[dict]:
+def resume_rows(prev: dict, settings: dict,
+                items: list[tuple[Scene, np.ndarray]]) -> list[dict]:
     """The rows of ``prev`` (an earlier run's JSON) this run may keep, else :class:`ResumeError`.
 
     Every setting of :data:`RESUME_KEYS` that ``prev`` records must equal this run's (a file
@@ -340,14 +329,14 @@ def markdown(results: dict[str, dict]) -> str:
             '(p95), of |')
     rows = [head, '|---|---|---|---|---|---|---|---|---|']
 
-    def ctl(s, c):
+    def ctl(s: dict, c: str) -> str:
         if c not in s:
             return '-'
         x = s[c]
         return (f"{x['success']}/{x['n']} ({100 * x['success_rate']:.1f} %), "
                 f"{x['collisions']} coll.")
 
-    def wall(s):            # wall clock of the plans that recorded it (the later sessions)
+    def wall(s: dict) -> str:   # wall clock of the plans that recorded it (the later sessions)
         if 'plan_wall_s_median' not in s:
             return '-'
         return (f"{s['plan_wall_s_median']:.2f} ({s['plan_wall_s_p95']:.2f}), "
@@ -375,7 +364,7 @@ def _git_commit() -> str | None:
         return None
 
 
-def _write(obj, path: Path) -> None:
+def _write(obj: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + '.partial')
     tmp.write_text(json.dumps(obj, indent=1) + '\n')
@@ -430,7 +419,7 @@ def _items(a: argparse.Namespace) -> tuple[str, bool, list]:
     return task, task_lib, items
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Command line (module docstring)."""
     a = build_parser().parse_args(argv)
     if a.cpu_clock:
@@ -479,7 +468,7 @@ def main(argv=None) -> int:
         '%Y-%m-%dT%H:%M:%SZ', time.gmtime()), 'git_commit': _git_commit()}
     load0 = os.getloadavg()
 
-    def annotate(res):
+    def annotate(res: dict) -> dict:
         now = dict(this, items=len(res['items']) - len(done), wall_s=res['wall_s'],
                    load_avg_start=[round(v, 2) for v in load0], load_avg_end=res['load_avg'])
         res.update(settings=settings, command=command, sessions=[*sessions, now],
