@@ -21,12 +21,7 @@ from origami_ros.node_support.process import StartupError
 from origami_ros.nodes.common import QOS_LATCHED, OrigamiNode, run_node
 from origami_ros.nodes.recorder_topics import LatestMessages, RecordedTopics
 from origami_ros.nodes.scene_topic import scene_from_marker_array
-from origami_ros.recording import EpisodeWriter
-from origami_ros.recording.episode_metadata import (
-    episode_start_metadata,
-    first_tendons_mm,
-    next_episode_path,
-)
+from origami_ros.recording import EpisodeWriter, episode_metadata
 from origami_ros.viz import foxglove_msgs
 from origami_ros.viz.replay import ReplayScene
 
@@ -103,7 +98,7 @@ class EpisodeRecorder(OrigamiNode):
             except Exception as e:  # pragma: no cover - a malformed message
                 self.warn_throttled('joint_states', f'joint_states not decoded: {e}')
                 return
-            self._first_tendons_mm = first_tendons_mm(msg.name, msg.position)
+            self._first_tendons_mm = episode_metadata.first_tendons_mm(msg.name, msg.position)
 
     def _start_scene(self) -> None:
         self.replay = ReplayScene(
@@ -191,7 +186,7 @@ class EpisodeRecorder(OrigamiNode):
         """Finish the current episode (if any) and start a new file; returns its path."""
         if self.writer is not None:
             self.stop_episode('new episode')
-        path, self.episode_index = next_episode_path(
+        path, self.episode_index = episode_metadata.next_episode_path(
             self.params.output_dir, self.params.file_prefix, self.episode_index)
         w = EpisodeWriter(path, chunk_size=int(self.params.chunk_size),
                           flush_period=self.params.flush_period,
@@ -220,7 +215,7 @@ class EpisodeRecorder(OrigamiNode):
         if w is None:
             return None
         try:
-            w.add_metadata('origami_episode', episode_start_metadata(
+            w.add_metadata('origami_episode', episode_metadata.episode_start_metadata(
                 self._first_tendons_mm, self.params.mid_episode_mm))
             path = w.close()
         except Exception as e:
