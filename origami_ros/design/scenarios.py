@@ -28,7 +28,8 @@ __all__ = ['plain_choice', 'robust_choice', 'scenario_scores']
 def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.ndarray,
                     spec: TaskSpec, seed: int, n: int | None = None, rel: float | None = None,
                     abs_: float | None = None, tol_mm: float | None = None,
-                    clearance_mm: float | None = None, iters: int | None = None) -> np.ndarray:
+                    clearance_mm: float | None = None, iters: int | None = None,
+                    top: int | None = None, key: np.ndarray | None = None) -> np.ndarray:
     """Share of ``n`` perturbed arms per design on which the commands alone reach the goal.
 
     Every design ``S[c]`` meets the same ``n`` relative and absolute errors (seeded); on each
@@ -38,6 +39,13 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     is within ``tol_mm`` of the goal with its path ``clearance_mm`` beyond the collision
     clearance. An arm is simulated again only while it is undecided (not yet counted, and its
     command still moves); the others keep their result.
+
+    With ``top``, only the ``top`` best-ranked designs need their score (ranked by score, then
+    ``key``, then index, as ``np.lexsort((key, -score))``): a design stops being simulated
+    once ``top`` others are certain to rank above it, whatever its undecided arms do (their
+    counted arms already exceed all it could still reach, or equal it and come first in
+    ``key``), and its score is NaN. The ``top`` first of that ranking are then those of the
+    full scoring, with the same scores (``test_scenario_early_stop.py``).
 
     Args:
         model: the nominal model (real force limit; the perturbed stiffness may leave the
@@ -55,8 +63,11 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
             (``scenario_clearance_mm``).
         iters: Gauss-Newton steps (``scenario_iter``).
 
+        top: how many best-ranked designs must be exact (None: all).
+        key: (C,) the ranking's second key (default: zeros, so the index decides ties).
+
     Returns:
-        (C,) scores in [0, 1].
+        (C,) scores in [0, 1]; NaN for a design ranked below ``top`` others.
     """
     st = SETTINGS
     n = st.scenarios if n is None else n
@@ -83,8 +94,14 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
 
     eq, mc, conv = sim(np.arange(C * n))
     ok = (np.linalg.norm(eq.tip_position - goal, axis=1) < tol_mm) & (mc > clearance_mm) & conv
+    ranked = _Ranking(C, n, top, key)
     for _ in range(iters):
-        todo, steps = _gauss_newton_steps(wide, eq, goal, np.nonzero(~ok & conv)[0])
+        live = ~ok & conv & ranked.live_arms
+        todo, steps = _gauss_newton_steps(wide, eq, goal, np.nonzero(live)[0])
+        # an arm that did not move cannot move later (same state, same step): decided
+        ranked.update(ok, todo)
+        keep = ranked.live_arms[todo]
+        todo, steps = todo[keep], steps[keep]
         if todo.size == 0:
             break
         Dk[todo] = np.clip(Dk[todo] + steps, 0.0, p.d_max)
@@ -93,7 +110,41 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
         mc[todo], conv[todo] = mc_s, conv_s
         dist = np.linalg.norm(sub.tip_position - goal, axis=1)
         ok[todo] |= (dist < tol_mm) & (mc_s > clearance_mm) & conv_s
-    return ok.reshape(C, n).mean(axis=1)
+    score = ok.reshape(C, n).mean(axis=1)
+    score[ranked.dropped] = np.nan
+    return score
+
+
+class _Ranking:
+    """Which designs of :func:`scenario_scores` still need their arms simulated (``top``).
+
+    ``dropped[c]``: ``top`` other designs are sure to rank above ``c`` (their lower bound, the
+    arms counted, exceeds ``c``'s upper bound, counted plus undecided arms, or equals it and
+    they come first by ``(key, index)``); ``live_arms``: the arms of the other designs.
+    """
+
+    def __init__(self, C: int, n: int, top: int | None, key):
+        self.C, self.n, self.top = C, n, top
+        self.key = np.zeros(C) if key is None else np.asarray(key, dtype=np.float64)
+        self.dropped = np.zeros(C, dtype=bool)
+        self.live_arms = np.ones(C * n, dtype=bool)
+
+    def update(self, ok, moved) -> None:
+        """Bounds before this iteration's solves: only the arms that got a step may still
+        count (an arm without one keeps its state, so it never gets one later)."""
+        if self.top is None or self.C <= self.top:
+            return
+        undecided = np.zeros(self.C * self.n, dtype=bool)
+        undecided[moved] = True
+        lo = ok.reshape(self.C, self.n).sum(axis=1)
+        hi = lo + undecided.reshape(self.C, self.n).sum(axis=1)
+        idx = np.arange(self.C)
+        first = (self.key[:, None] < self.key[None, :]) | \
+            ((self.key[:, None] == self.key[None, :]) & (idx[:, None] < idx[None, :]))
+        above = (lo[:, None] > hi[None, :]) | ((lo[:, None] == hi[None, :]) & first)
+        np.fill_diagonal(above, False)      # above[o, c]: o surely ranks above c
+        self.dropped |= above.sum(axis=0) >= self.top
+        self.live_arms = np.repeat(~self.dropped, self.n)
 
 
 def _gauss_newton_steps(model: ForwardModel, eq, goal, arms: np.ndarray):
@@ -141,7 +192,9 @@ def robust_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline:
     D_a = np.asarray(eq.tendon_displacement)[keep]
     near = np.argsort(dist[cand], kind='stable')[:st.scenario_scored]   # the closest few
     cand, D_a = cand[near], D_a[near]
-    score = scenario_scores(model, S[cand], D_a, goal, spec, seed, n=scenarios)
+    # only the scenario_candidates best-ranked are polished: the others' scoring stops early
+    score = scenario_scores(model, S[cand], D_a, goal, spec, seed, n=scenarios,
+                            top=st.scenario_candidates, key=dist[cand])
     order = np.lexsort((dist[cand], -score))[:st.scenario_candidates]
     for o in order:
         i = cand[o]
@@ -179,10 +232,12 @@ def plain_choice(search: GoalSearch, S, D, dist, seed: int, scenarios: int,
         return
     cand, mc, tips = cand[keep], mc[keep], eq.tip_position[keep]
     near = np.argsort(dist[cand], kind='stable')[:2 * st.scenario_scored]
+    # only the best-ranked one is kept: the others' scoring stops early (NaN)
     score = scenario_scores(model, S[cand[near]], D[cand[near]], search.goal, spec, seed,
-                            n=scenarios)
-    o = near[np.lexsort((dist[cand[near]], -score))[0]]
+                            n=scenarios, top=1, key=dist[cand[near]])
+    first = np.lexsort((dist[cand[near]], -score))[0]
+    o = near[first]
     i = cand[o]
     search.best = (float(dist[i]), S[i].copy(), waypoint_path(D[i]), tips[o].copy(),
                    float(mc[o]), 'library')
-    search.scenario_score = float(score.max())
+    search.scenario_score = float(score[first])

@@ -8,10 +8,14 @@ checked for collision at every row, not only at the end.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from origami_ros.envs.collision import min_clearance
 from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.model.forward import SERIAL_BELOW
+from origami_ros.model.kinematics import poses_many
+from origami_ros.model.solver import Outcome, State, solve_many
 from origami_ros.units import D_MAX_MM
 
 
@@ -80,37 +84,105 @@ def simulate_paths(model: ForwardModel, S: np.ndarray, paths: list[np.ndarray],
         margin to collision over every row of each path ((B,), mm; ``inf`` without obstacles;
         negative means a collision somewhere on the path) and whether every solve converged
         ((B,) bool).
+
+    Raises:
+        ValueError: a path row outside ``[0, d_max]`` or not finite (the model's checks).
     """
     S = np.atleast_2d(np.asarray(S, dtype=np.float64))
     paths = np.asarray(paths, dtype=np.float64)
     B, K = paths.shape[:2]
     c = model.params.clearance if clearance is None else clearance
-    conv = np.ones(B, dtype=bool)
+    _check_rows(model, paths)
     # a padded path's last rows repeat its end: only the rows that move are solved (the
-    # equilibrium of a repeated command is the one already found), and the collision check of
-    # every row runs once over all rows together (one call instead of K)
+    # equilibrium of a repeated command is the one already found) and collision-checked, and
+    # the check of every row runs once over all rows together (one call instead of K)
     moving = np.ones((B, K), dtype=bool)
     moving[:, 1:] = np.any(paths[:, 1:] != paths[:, :-1], axis=2)
-    eq = model.solve_batch(paths[:, 0], S)
-    conv &= eq.converged
-    plates = [eq.plate_poses.copy()] if obstacles else None
-    for i in range(1, K):
-        idx = np.nonzero(moving[:, i])[0]
-        if idx.size == 0:
-            break
-        if idx.size == B:
-            eq = model.solve_batch(paths[:, i], S, start=eq)
-            conv &= eq.converged
-        else:
-            sub = model.solve_batch(paths[idx, i], S[idx], start=eq[idx])
-            conv[idx] &= sub.converged
-            put_rows(eq, idx, sub)
-        if plates is not None:
-            plates.append(eq.plate_poses.copy())
+    eq = model.solve_batch(paths[:, 0], S)             # row 0 from the straight arm
+    conv = eq.converged.copy()
+    plates = [eq.plate_poses] if obstacles else None
+    owner = [np.arange(B)] if obstacles else None
+    if K > 1 and moving[:, 1:].any():
+        eq, conv = _follow(model, S, paths, moving, eq, conv, plates, owner)
     mc = np.full(B, np.inf)
     if obstacles:
-        mc = min_clearance(np.stack(plates), obstacles, clearance=c).min(axis=0)
+        mcs = min_clearance(np.concatenate(plates), obstacles, clearance=c)
+        np.minimum.at(mc, np.concatenate(owner), mcs)
     return eq, mc, conv
+
+
+def _check_rows(model: ForwardModel, paths: np.ndarray) -> None:
+    """``ValueError`` unless every row of ``paths`` is a command the model takes (its message)."""
+    if paths.ndim != 3 or paths.shape[-1] != 3:
+        raise ValueError(f'paths must have shape (B, K, 3) (tendon displacements, mm), '
+                         f'got {paths.shape}')
+    d_max = model.params.d_max
+    if not np.all(np.isfinite(paths)):
+        raise ValueError(f'D contains NaN or infinity; allowed range is [0, {d_max:g}] mm')
+    if paths.size and (paths.min() < 0.0 or paths.max() > d_max):
+        raise ValueError(f'D must lie in [0, {d_max:g}] mm, got values in '
+                         f'[{paths.min():g}, {paths.max():g}]')
+
+
+def _follow(model: ForwardModel, S, paths, moving, eq: Equilibrium, conv, plates, owner):
+    """Rows 1..K-1 of :func:`simulate_paths` on the solver's state, in place.
+
+    The same solves as ``model.solve_batch(row, S, start=previous)`` row after row (each arm
+    starts from its previous row's chords, angles, tensions and modes, with a fresh Hessian
+    and ``d_from`` its previous command), without building an :class:`Equilibrium` per row:
+    per-row Python overhead was about a quarter of a path's time. The final equilibrium of
+    every arm is its last solve's.
+    """
+    B, K = paths.shape[:2]
+    n = model.n
+    b = np.array(eq.chords, dtype=np.float64)
+    psi = np.array(eq.psi, dtype=np.float64)
+    T = np.array(eq.tendon_tension, dtype=np.float64)
+    mode = np.array(eq.mode, dtype=np.int64)
+    Hc = np.array(eq.joint_hessian, dtype=np.float64)
+    d_now = paths[:, 0].copy()
+    s = np.ascontiguousarray(S.reshape(B, n, 3))
+    last = Outcome(np.array(eq.converged, dtype=np.bool_), np.array(eq.iterations, np.int64),
+                   np.array(eq.energy, dtype=np.float64), np.zeros((B, 3), dtype=np.int64))
+    arm = model.arm
+    prev = numba.get_num_threads()
+    try:
+        for i in range(1, K):
+            idx = np.nonzero(moving[:, i])[0]
+            if idx.size == 0:
+                break
+            m = idx.size
+            want = 1 if m < SERIAL_BELOW else prev     # as solve_batch: small batches serial
+            if numba.get_num_threads() != want:
+                numba.set_num_threads(want)
+            out = Outcome(np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.int64),
+                          np.zeros(m), np.zeros((m, 3), dtype=np.int64))
+            d_to = np.ascontiguousarray(paths[idx, i])
+            if m == B:
+                Hc[:] = np.nan
+                solve_many(State(b, psi, T, mode, Hc), d_now, d_to, s, arm, out)
+                d_now = d_to
+                last = out
+                conv &= out.converged
+                bi, pi = b, psi
+            else:
+                st = State(b[idx], psi[idx], T[idx], mode[idx], np.full((m, n, 3, 3), np.nan))
+                solve_many(st, d_now[idx], d_to, s[idx], arm, out)
+                b[idx], psi[idx], T[idx], mode[idx], Hc[idx] = st
+                d_now[idx] = d_to
+                for f in range(3):
+                    last[f][idx] = out[f]
+                conv[idx] &= out.converged
+                bi, pi = st.b, st.psi
+            if plates is not None:
+                pl = np.zeros((m, n + 1, 4, 4))
+                poses_many(bi, pi, arm, pl, np.zeros((m, 4, 4)))
+                plates.append(pl)
+                owner.append(idx)
+    finally:
+        if numba.get_num_threads() != prev:
+            numba.set_num_threads(prev)
+    return model._result(d_now, S.copy(), b, psi, T, mode, Hc, last), conv
 
 
 def put_rows(eq: Equilibrium, idx: np.ndarray, sub: Equilibrium) -> None:
