@@ -123,15 +123,18 @@ class _Ranking:
     they come first by ``(key, index)``); ``live_arms``: the arms of the other designs.
     """
 
-    def __init__(self, C: int, n: int, top: int | None, key):
+    def __init__(self, C: int, n: int, top: int | None, key: np.ndarray | None):
         self.C, self.n, self.top = C, n, top
         self.key = np.zeros(C) if key is None else np.asarray(key, dtype=np.float64)
         self.dropped = np.zeros(C, dtype=bool)
         self.live_arms = np.ones(C * n, dtype=bool)
 
-    def update(self, ok, moved) -> None:
-        """Bounds before this iteration's solves: only the arms that got a step may still
-        count (an arm without one keeps its state, so it never gets one later)."""
+    def update(self, ok: np.ndarray, moved: np.ndarray) -> None:
+        """Bounds before this iteration's solves (``moved``: the arms that got a step).
+
+        Only the arms that got a step may still count: an arm without one keeps its state, so
+        it never gets one later.
+        """
         if self.top is None or self.C <= self.top:
             return
         undecided = np.zeros(self.C * self.n, dtype=bool)

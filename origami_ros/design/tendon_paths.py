@@ -124,7 +124,9 @@ def _check_rows(model: ForwardModel, paths: np.ndarray) -> None:
                          f'[{paths.min():g}, {paths.max():g}]')
 
 
-def _follow(model: ForwardModel, S, paths, moving, eq: Equilibrium, conv, plates, owner):
+def _follow(model: ForwardModel, S: np.ndarray, paths: np.ndarray, moving: np.ndarray,
+            eq: Equilibrium, conv: np.ndarray, plates: list | None, owner: list | None
+            ) -> tuple[Equilibrium, np.ndarray]:
     """Rows 1..K-1 of :func:`simulate_paths` on the solver's state, in place.
 
     The same solves as ``model.solve_batch(row, S, start=previous)`` row after row (each arm
