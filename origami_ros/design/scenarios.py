@@ -186,8 +186,7 @@ def robust_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline:
     cand = np.nonzero(np.isfinite(dist) & (dist < spec.success_mm))[0]
     if cand.size == 0 or time.perf_counter() > deadline:
         return None
-    eq, mc, conv = simulate_paths(weak, S[cand], pad_paths([waypoint_path(d) for d in D[cand]]),
-                                  spec.obstacles, model.params.clearance)
+    eq, mc, conv = _refined(ws, cand, weak, S, D, spec, model.params.clearance)
     keep = conv & (mc > clearance_mm)
     cand = cand[keep]
     if cand.size == 0:
@@ -210,6 +209,24 @@ def robust_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline:
     return None
 
 
+def _refined(search: GoalSearch, cand: np.ndarray, model: ForwardModel, S, D, spec: TaskSpec,
+             clearance: float):
+    """``simulate_paths`` of the candidates ``cand`` (straight paths to ``D``) on ``model``.
+
+    Taken from the search's last refine when it returned these ``S`` and ``D`` (its
+    candidates' solves, bit for bit the same), else simulated.
+    """
+    ref = search.refined
+    if ref is not None and search.model is model and clearance == model.params.clearance \
+            and len(ref[1]) == len(S):
+        eq, mc, conv = ref
+        if np.array_equal(eq.stiffness[cand], S[cand]) and \
+                np.array_equal(eq.command[cand], D[cand]):
+            return eq[cand], mc[cand], conv[cand]
+    return simulate_paths(model, S[cand], pad_paths([waypoint_path(d) for d in D[cand]]),
+                          spec.obstacles, clearance)
+
+
 def plain_choice(search: GoalSearch, S, D, dist, seed: int, scenarios: int,
                  st: PlannerSettings = SETTINGS) -> None:
     """Make the best-scored converged plain candidate the search's plan.
@@ -227,9 +244,7 @@ def plain_choice(search: GoalSearch, S, D, dist, seed: int, scenarios: int,
     cand = np.nonzero(ok)[0]
     if cand.size == 0 or search.time_left() <= 0:
         return
-    paths = [waypoint_path(d) for d in D[cand]]
-    eq, mc, conv = simulate_paths(model, S[cand], pad_paths(paths), spec.obstacles,
-                                  model.params.clearance)
+    eq, mc, conv = _refined(search, cand, model, S, D, spec, model.params.clearance)
     keep = conv & (mc > search.min_clearance_mm)
     if not keep.any():
         return

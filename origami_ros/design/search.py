@@ -69,6 +69,11 @@ class GoalSearch:
         self.scenario_score: float | None = None  # set by the scenario-robust choice
         self.need = 1              # stop refining once this many candidates are within TARGET_MM
         self.converged = 0         # candidates of the last refine within TARGET_MM
+        # the last refine's candidates as it returned them: (final equilibria, path clearance
+        # (mm, the model's collision clearance), every solve converged), as simulate_paths of
+        # their straight paths gives them (the choices of the scenario stages reuse them)
+        self.refined = None
+        self._conv = None          # the last evaluate's converged flags
 
     def time_left(self) -> float:
         """Seconds to the deadline (negative: past it)."""
@@ -80,6 +85,7 @@ class GoalSearch:
         eq, mc, conv = simulate_paths(self.model, S, pad_paths(paths), self.task.obstacles,
                                       self.model.params.clearance)
         self.n_sims += len(S)
+        self._conv = conv
         dist = np.linalg.norm(eq.tip_position - self.goal, axis=1)
         free = (mc > self.min_clearance_mm) & conv
         for i in np.where(free)[0]:
@@ -108,6 +114,7 @@ class GoalSearch:
         scale = np.concatenate([np.full(self.model.n_stiffness, 1.0 if free_s else 0.0),
                                 np.full(3, D_SCALE)])
         eq, dist, mc, free = self.evaluate(S, [waypoint_path(d) for d in D], method)
+        mc, conv = mc.copy(), self._conv.copy()
         active = free.copy()
         self.converged = int((free & (dist < TARGET_MM)).sum())
         for _ in range(max_iter):
@@ -130,6 +137,7 @@ class GoalSearch:
             S_new, D_new = z[:, :self.model.n_stiffness], z[:, self.model.n_stiffness:]
             eq_n, dist_n, mc_n, free_n = self.evaluate(S_new, [waypoint_path(d) for d in D_new],
                                                        method)
+            conv_n = self._conv
             better = free_n & (dist_n < dist[ia])
             for n, i in enumerate(ia):
                 if better[n]:
@@ -148,6 +156,8 @@ class GoalSearch:
                 eq_upd = eq_n[keep]
                 for name in eq.__dict__:
                     getattr(eq, name)[ia[keep]] = getattr(eq_upd, name)
+                mc[ia[keep]], conv[ia[keep]] = mc_n[keep], conv_n[keep]
+        self.refined = (eq, mc, conv)
         return S, D, dist
 
     # ----------------------------------------------------------------- path search
