@@ -32,9 +32,11 @@ def fm():
 
 
 def row_by_row(model, S, paths, obstacles):
-    """The reference: row after row, ``solve_batch`` of the arms whose command changed, each
-    from its previous row's equilibrium (a repeated command keeps its equilibrium), and the
-    collision check of every arm at every row."""
+    """The reference: ``solve_batch`` row after row, collision-checked at every row.
+
+    Only the arms whose command changed are solved, each from its previous row's equilibrium
+    (a repeated command keeps its equilibrium).
+    """
     B, K = paths.shape[:2]
     eq = model.solve_batch(paths[:, 0], S)
     conv = eq.converged.copy()
