@@ -40,12 +40,9 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     clearance. An arm is simulated again only while it is undecided (not yet counted, and its
     command still moves); the others keep their result.
 
-    With ``top``, only the ``top`` best-ranked designs need their score (ranked by score, then
-    ``key``, then index, as ``np.lexsort((key, -score))``): a design stops being simulated
-    once ``top`` others are certain to rank above it, whatever its undecided arms do (their
-    counted arms already exceed all it could still reach, or equal it and come first in
-    ``key``), and its score is NaN. The ``top`` first of that ranking are then those of the
-    full scoring, with the same scores (``test_scenario_early_stop.py``).
+    With ``top``, a design stops being simulated (score NaN) once ``top`` others surely rank
+    above it in ``np.lexsort((key, -score))`` whatever its undecided arms do; that ranking's
+    ``top`` first and their scores are the full scoring's (``test_planner_speed.py``).
 
     Args:
         model: the nominal model (real force limit; the perturbed stiffness may leave the
@@ -78,13 +75,9 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     iters = st.scenario_iter if iters is None else iters
     S = np.atleast_2d(np.asarray(S, dtype=np.float64))
     D = np.atleast_2d(np.asarray(D, dtype=np.float64))
-    C, nS = S.shape
+    C = S.shape[0]
     p = model.params
-    rng = np.random.default_rng(seed)
-    err_rel = rng.uniform(-rel, rel, (n, nS))
-    err_abs = rng.uniform(-abs_, abs_, (n, nS))
-    St = np.clip((S[:, None] * (1.0 + err_rel[None]) + err_abs[None]).reshape(C * n, nS),
-                 *TRUE_STIFFNESS_RANGE)
+    St = _perturbed(S, n, rel, abs_, seed)
     wide = perturbed_arm_model(model)
     Dk = np.repeat(D, n, axis=0)
 
@@ -98,8 +91,7 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     for _ in range(iters):
         live = ~ok & conv & ranked.live_arms
         todo, steps = _gauss_newton_steps(wide, eq, goal, np.nonzero(live)[0])
-        # an arm that did not move cannot move later (same state, same step): decided
-        ranked.update(ok, todo)
+        ranked.update(ok, todo)        # an arm without a step never moves later: decided
         keep = ranked.live_arms[todo]
         todo, steps = todo[keep], steps[keep]
         if todo.size == 0:
@@ -148,6 +140,16 @@ class _Ranking:
         np.fill_diagonal(above, False)      # above[o, c]: o surely ranks above c
         self.dropped |= above.sum(axis=0) >= self.top
         self.live_arms = np.repeat(~self.dropped, self.n)
+
+
+def _perturbed(S: np.ndarray, n: int, rel: float, abs_: float, seed: int) -> np.ndarray:
+    """(C * n, 3N) stiffness of the perturbed arms: every design meets the same n errors."""
+    C, nS = S.shape
+    rng = np.random.default_rng(seed)
+    err_rel = rng.uniform(-rel, rel, (n, nS))
+    err_abs = rng.uniform(-abs_, abs_, (n, nS))
+    return np.clip((S[:, None] * (1.0 + err_rel[None]) + err_abs[None]).reshape(C * n, nS),
+                   *TRUE_STIFFNESS_RANGE)
 
 
 def _gauss_newton_steps(model: ForwardModel, eq, goal, arms: np.ndarray):
