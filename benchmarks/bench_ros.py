@@ -28,6 +28,7 @@ Prints a table and writes JSON; the machine (cores, CPU model, load average) is 
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
 import json
 import os
@@ -90,17 +91,19 @@ def bench_sim_tick(n_ticks: int) -> dict:
         out = {}
         for label, step in (('policy_5mm', 5.0), ('stream_0p5mm', 0.5)):
             d = np.array([20.0, 5.0, 0.0])
-            sim.command_mm = d.copy()
+            sim.sim.command(d)
             sim._tick()
-            t_tick, t_solve = [], []
+            t_tick, t_cpu, t_solve = [], [], []
             for _ in range(n_ticks):
                 d = np.clip(d + rng.uniform(-step, step, 3), 0.0, 80.0)
-                sim.command_mm = d.copy()
-                t0 = time.perf_counter()
+                assert sim.sim.command(d), 'the command did not change'
+                t0, c0 = time.perf_counter(), time.process_time()
                 sim._tick()
                 t_tick.append(time.perf_counter() - t0)
+                t_cpu.append(time.process_time() - c0)
                 t_solve.append(sim.solve_time)
             out[label] = {'tick_ms': stats(np.array(t_tick) * 1e3),
+                          'tick_cpu_ms': stats(np.array(t_cpu) * 1e3),
                           'solve_ms': stats(np.array(t_solve) * 1e3)}
         sim.destroy_node()
     finally:
@@ -132,11 +135,13 @@ class Bench:
         self.Float = Float64MultiArray
         self.pub = self.node.create_publisher(Float64MultiArray, '/tendon_command', QOS_DEFAULT)
         self.poses = []
+        self.stamps = []     # (system time at arrival, the pose's stamp), as self.poses
         self.node.create_subscription(PoseStamped, '/tip_pose', self._on_pose, QOS_DEFAULT)
 
     def _on_pose(self, m):
-        p = m.pose.position
+        p, st = m.pose.position, m.header.stamp
         self.poses.append((time.monotonic(), np.array([p.x, p.y, p.z]) * 1e3))
+        self.stamps.append((time.time(), st.sec + 1e-9 * st.nanosec))
 
     def spin_for(self, s):
         end = time.monotonic() + s
@@ -153,6 +158,7 @@ class Bench:
         m = self.Float()
         m.data = [float(v) * 1e-3 for v in d_mm]
         t = time.monotonic()
+        self.t_sent_wall = time.time()
         self.pub.publish(m)
         return t
 
@@ -173,7 +179,14 @@ class Bench:
         self.rclpy.try_shutdown()
 
 
-def bench_latency(b: Bench, rate: float, samples: int, targets) -> dict:
+def bench_latency(b: Bench, rate: float, samples: int, targets, cpu=None) -> dict:
+    """Command-to-matching-pose latency at ``rate``; each split by the pose's stamp.
+
+    ``to_tick_ms``: publishing the command to the start of the tick that solved it (the pose's
+    stamp: transport and the sim's executor); ``tick_to_rx_ms``: from there to the pose's
+    arrival here (solve, message, transport, this process's executor). ``cpu``: a callable
+    giving the sim process's CPU seconds; the row then has its CPU time per published pose.
+    """
     (dA, tipA), (dB, tipB) = targets
     b.set_rate(rate)
     b.send(dA)
@@ -181,7 +194,8 @@ def bench_latency(b: Bench, rate: float, samples: int, targets) -> dict:
     b.spin_for(0.3)
     t_pose0 = len(b.poses)
     t_rate0 = time.monotonic()
-    lat, misses = [], 0
+    cpu0 = cpu() if cpu else None
+    lat, to_tick, to_rx, misses = [], [], [], 0
     cur = 'A'
     for _ in range(samples):
         d, tip = (dB, tipB) if cur == 'A' else (dA, tipA)
@@ -189,16 +203,28 @@ def bench_latency(b: Bench, rate: float, samples: int, targets) -> dict:
         b.spin_for(random.uniform(0.5, 1.5) / rate)        # random phase within the tick
         n0 = len(b.poses)
         t_sent = b.send(d)
+        t_sent_wall = b.t_sent_wall
         ok = b.spin_until(lambda tip=tip, n0=n0: any(np.linalg.norm(p - tip) < 1e-3
                                                      for _, p in b.poses[n0:]), 1.0)
         if not ok:
             misses += 1
             continue
-        t_got = next(t for t, p in b.poses[n0:] if np.linalg.norm(p - tip) < 1e-3)
-        lat.append(t_got - t_sent)
-    rx_rate = (len(b.poses) - t_pose0) / (time.monotonic() - t_rate0)
-    return {'rate_hz': rate, 'latency_ms': stats(np.array(lat) * 1e3), 'missed': misses,
-            'tip_pose_rate_hz': rx_rate}
+        k = next(i for i in range(n0, len(b.poses)) if np.linalg.norm(b.poses[i][1] - tip) < 1e-3)
+        lat.append(b.poses[k][0] - t_sent)
+        rx_wall, stamp = b.stamps[k]
+        to_tick.append(stamp - t_sent_wall)
+        to_rx.append(rx_wall - stamp)
+    dt = time.monotonic() - t_rate0
+    n_poses = len(b.poses) - t_pose0
+    row = {'rate_hz': rate, 'latency_ms': stats(np.array(lat) * 1e3), 'missed': misses,
+           'samples_ms': [round(x * 1e3, 3) for x in lat],
+           'tip_pose_rate_hz': n_poses / dt,
+           'split_ms': {'to_tick': stats(np.array(to_tick) * 1e3),
+                        'tick_to_rx': stats(np.array(to_rx) * 1e3)}}
+    if cpu:
+        c = cpu() - cpu0
+        row['sim_cpu'] = {'ms_per_pose': 1e3 * c / max(1, n_poses), 'share_of_a_core': c / dt}
+    return row
 
 
 def bench_sustained(b: Bench, rate: float, seconds: float) -> dict:
@@ -253,16 +279,60 @@ def cap_wait_model(rate: float, interval: float, n: int = 20000, solve_s: float 
             'share_waiting': float(np.mean(w > 0)), 'wait_ms': stats(w)}
 
 
-def ros_benchmarks(samples: int, seconds: float) -> dict:
-    domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
-    os.environ['ROS_DOMAIN_ID'] = str(domain)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
+def proc_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, all threads) of process ``pid`` so far (Linux /proc)."""
+    f = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def start_sim(root: Path, env: dict, executor: str = '') -> tuple[subprocess.Popen, str]:
+    """``sim_node`` of the checkout at ``root`` (50 Hz, no markers, joints at STIFFNESS).
+
+    ``executor``: its ``ORIGAMI_EXECUTOR`` (``single``, ``events``; empty: the default).
+    """
     log = tempfile.NamedTemporaryFile(prefix='bench_sim-', suffix='.log', delete=False)
     sim = subprocess.Popen([sys.executable, '-m', 'origami_ros.nodes.sim_node', '--ros-args',
                             '-p', 'rate_hz:=50.0', '-p', 'marker_rate_hz:=0.0',
                             '-p', f'initial_stiffness:=[{STIFFNESS}]'],
-                           env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT))
+                           env=dict(env, PYTHONPATH=str(root), ORIGAMI_EXECUTOR=executor),
+                           stdout=log,
+                           stderr=subprocess.STDOUT, cwd=str(root))
+    return sim, log.name
+
+
+def stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(2)
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def start_trainings(n: int, env: dict) -> list[subprocess.Popen]:
+    """``n`` PPO + co-optimisation trainings (``origami-train``) beside the benchmark."""
+    procs = []
+    for k in range(n):
+        out = tempfile.mkdtemp(prefix=f'bench_ros_train{k}-')
+        procs.append(subprocess.Popen(
+            [sys.executable, '-m', 'origami_ros.cli.train', '--task', 'one_obstacle',
+             '--design', 'coopt_mb', '--timesteps', '100000000', '--seed', str(k), '--out', out,
+             '--no-progress'], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            cwd=str(ROOT)))
+    return procs
+
+
+def ros_benchmarks(samples: int, seconds: float, ab_root: Path | None = None, rounds: int = 1,
+                   older_cap: bool = False, executor: str = '', ab_executor: str = '') -> dict:
+    """Latency (both rates) and the sustained rate against ``sim_node`` processes.
+
+    With ``ab_root`` (another checkout) or ``ab_executor`` (this checkout's ``sim_node`` on
+    another executor) the two are measured in alternating rounds (``rounds`` each), so the
+    machine's load is the same for both; ``executor``: this one's ``ORIGAMI_EXECUTOR``.
+    """
+    domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = dict(os.environ, OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
     fm = ForwardModel(5)
     S = np.full(15, STIFFNESS)
     targets = []
@@ -270,27 +340,65 @@ def ros_benchmarks(samples: int, seconds: float) -> dict:
         targets.append((d, fm.solve(d, S).tip_position))
     sep = float(np.linalg.norm(targets[0][1] - targets[1][1]))
     assert sep > 10.0, f'latency targets too close ({sep:.2f} mm)'
+    roots = [('latency', ROOT, executor)]
+    if ab_root or ab_executor:
+        roots.append(('latency_ab', Path(ab_root or ROOT).resolve(), ab_executor or executor))
+    out: dict = {key: [] for key, _, _ in roots}
+    if older_cap:
+        out['latency_older_cap'] = []
+    out['executor'] = executor or 'single'
+    if ab_root or ab_executor:
+        out['ab_root'] = {'root': str(roots[1][1]), 'commit': _commit(roots[1][1]),
+                          'executor': roots[1][2] or 'single', 'this_commit': _commit(ROOT),
+                          'rounds': rounds}
     b = Bench(domain)
     try:
-        assert b.spin_until(lambda: len(b.poses) > 5, 300), Path(log.name).read_text()
-        out = {'latency': [], 'latency_older_cap': []}
-        # the same run, interleaved: the shipped cap on ticks run on arrival
-        # (immediate_min_interval 0.5) and the older one (1.0 period), at both rates
-        for r in (50.0, 100.0):
-            for key, interval in (('latency_older_cap', 1.0), ('latency', 0.5)):
-                b.set_param('immediate_min_interval', interval)
-                row = bench_latency(b, r, samples, targets)
-                row.update(immediate_min_interval=interval, loadavg=os.getloadavg())
-                out[key].append(row)
-        out['sustained'] = bench_sustained(b, 100.0, seconds)
+        for rnd in range(rounds):
+            for key, root, kind in (roots if rnd % 2 == 0 else roots[::-1]):
+                sim, log = start_sim(root, env, kind)
+                try:
+                    assert b.spin_until(lambda: len(b.poses) > 5, 300), Path(log).read_text()
+                    cpu = functools.partial(proc_cpu_s, sim.pid)
+                    caps = [(key, 0.5)] + ([('latency_older_cap', 1.0)] if older_cap and
+                                           key == 'latency' else [])
+                    for r in (50.0, 100.0):
+                        for k2, interval in caps:
+                            b.set_param('immediate_min_interval', interval)
+                            row = bench_latency(b, r, samples, targets, cpu)
+                            row.update(immediate_min_interval=interval, round=rnd,
+                                       loadavg=os.getloadavg())
+                            out[k2].append(row)
+                    if key == 'latency' and rnd == rounds - 1:
+                        out['sustained'] = bench_sustained(b, 100.0, seconds)
+                finally:
+                    stop(sim)
+                    b.spin_for(0.5)
+                    b.poses.clear()
+                    b.stamps.clear()
     finally:
         b.close()
-        sim.send_signal(2)
-        try:
-            sim.wait(10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
     return out
+
+
+def _commit(root) -> str:
+    try:
+        return subprocess.run(['git', '-C', str(root), 'rev-parse', '--short', 'HEAD'],
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ''
+
+
+def pooled(rows: list[dict]) -> dict:
+    """The latency rows of one kind pooled per rate (median, p95, max over every sample)."""
+    out = {}
+    for r in rows:
+        out.setdefault(int(r['rate_hz']), []).append(r)
+    return {hz: {'latency_ms': stats([v for x in rs for v in x['samples_ms']]),
+                 'latency_ms_medians': [x['latency_ms'].get('median') for x in rs],
+                 'latency_ms_p95s': [x['latency_ms'].get('p95') for x in rs],
+                 'latency_ms_max': max(x['latency_ms'].get('max', 0.0) for x in rs),
+                 'sim_cpu_ms_per_pose': [x.get('sim_cpu', {}).get('ms_per_pose') for x in rs]}
+            for hz, rs in out.items()}
 
 
 def bench_emulated(samples: int) -> dict:
@@ -437,6 +545,19 @@ def main(argv=None) -> int:
     ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
     ap.add_argument('--emulated-only', action='store_true',
                     help='only the latency through the emulated hardware')
+    ap.add_argument('--ab-root', default=None, metavar='DIR',
+                    help='another checkout (e.g. a git worktree of an older commit): its '
+                         'sim_node and this one measured in alternating rounds')
+    ap.add_argument('--sim-executor', default='', choices=['', 'single', 'events'],
+                    help="sim_node's executor (ORIGAMI_EXECUTOR; default single)")
+    ap.add_argument('--ab-executor', default='', choices=['', 'single', 'events'],
+                    help="this checkout's sim_node on this executor as the A/B's other side")
+    ap.add_argument('--rounds', type=int, default=1,
+                    help='latency rounds (per sim_node with --ab-root), pooled per rate')
+    ap.add_argument('--older-cap', action='store_true',
+                    help='also the older cap on ticks on arrival (immediate_min_interval 1.0)')
+    ap.add_argument('--with-trainings', type=int, default=0, metavar='N',
+                    help='run N origami-train trainings beside the benchmark (issue 25: 2)')
     ap.add_argument('--cap-model-only', action='store_true',
                     help='only the wait-for-the-timer model of the caps (no ROS, no load)')
     args = ap.parse_args(argv)
@@ -463,30 +584,47 @@ def main(argv=None) -> int:
         write_report(res, args.out)
         return 0
     res['cap_wait_model'] = [cap_wait_model(r, i) for r in (50.0, 100.0) for i in (1.0, 0.5)]
-    res['sim_tick'] = bench_sim_tick(args.ticks)
-    res.update(ros_benchmarks(args.samples, args.sustain_s))
-    write_report(res, args.out)        # partial results first: the emulated stack may fail
-    if args.emulated_samples > 0:
-        try:
-            res['latency_emulated'] = bench_emulated(args.emulated_samples)
-        except AssertionError as e:     # the emulated stack never published a tip pose
-            lines = [x for x in str(e).splitlines() if 'FAULT' in x or 'ERROR' in x]
-            res['latency_emulated'] = {'error': 'no /tip_pose from hardware_node within 240 s',
-                                       'log_faults': lines[:5], 'loadavg': os.getloadavg()}
+    trainings = start_trainings(args.with_trainings, dict(os.environ, OMP_NUM_THREADS='1'))
+    try:
+        if trainings:
+            res['machine']['trainings_beside'] = args.with_trainings
+            time.sleep(20.0)                       # past the trainings' start-up
+            res['machine']['loadavg_trainings_started'] = os.getloadavg()
+        res['sim_tick'] = bench_sim_tick(args.ticks)
+        res.update(ros_benchmarks(args.samples, args.sustain_s, args.ab_root,
+                                  max(1, args.rounds), args.older_cap, args.sim_executor,
+                                  args.ab_executor))
+        res['latency_pooled'] = pooled(res['latency'])
+        if 'latency_ab' in res:
+            res['latency_ab_pooled'] = pooled(res['latency_ab'])
+        write_report(res, args.out)    # partial results first: the emulated stack may fail
+        if args.emulated_samples > 0:
+            try:
+                res['latency_emulated'] = bench_emulated(args.emulated_samples)
+            except AssertionError as e:     # the emulated stack never published a tip pose
+                lines = [x for x in str(e).splitlines() if 'FAULT' in x or 'ERROR' in x]
+                res['latency_emulated'] = {'error': 'no /tip_pose from hardware_node within '
+                                                    '240 s', 'log_faults': lines[:5],
+                                           'loadavg': os.getloadavg()}
+    finally:
+        for t in trainings:
+            stop(t)
     ck = find_checkpoint(args.checkpoint)
     res['policy'] = bench_policy(ck, 300) if ck and not args.skip_policy else \
         {'skipped': 'no checkpoint found' if not ck else '--skip-policy'}
     res['machine']['loadavg_end'] = os.getloadavg()
 
-    lat = {int(r['rate_hz']): r for r in res['latency']}
+    lat = res['latency_pooled']
     sus = res['sustained']
     res['targets'] = {
         'sustained_100hz': sus['tip_pose_rate_hz'] >= 0.99 * 100.0,
         'median_latency_below_10ms_at_100hz': lat[100]['latency_ms'].get('median', 1e9) < 10.0,
         'median_latency_below_10ms_at_50hz': lat[50]['latency_ms'].get('median', 1e9) < 10.0,
-        'p95_latency_below_5ms_at_100hz': lat[100]['latency_ms'].get('p95', 1e9) < 5.0,
-        'p95_latency_below_5ms_at_50hz': lat[50]['latency_ms'].get('p95', 1e9) < 5.0,
     }
+    p95_max = 10.0 if args.with_trainings else 5.0     # issue 25: < 10 ms beside two trainings
+    for hz in (100, 50):
+        res['targets'][f'p95_latency_below_{p95_max:g}ms_at_{hz}hz'] = \
+            lat[hz]['latency_ms'].get('p95', 1e9) < p95_max
 
     rows = []
     for k, v in res['sim_tick'].items():
@@ -494,7 +632,14 @@ def main(argv=None) -> int:
         rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
     for r in res['latency']:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
-    for r in res['latency_older_cap']:
+    for hz, r in res['latency_pooled'].items():
+        rows.append((f'  pooled, {len(r["latency_ms_medians"])} round(s) @ {hz} Hz',
+                     r['latency_ms']))
+    for hz, r in res.get('latency_ab_pooled', {}).items():
+        ab = res['ab_root']
+        rows.append((f'  A/B {ab["commit"]} {ab["executor"]}, pooled @ {hz} Hz',
+                     r['latency_ms']))
+    for r in res.get('latency_older_cap', []):
         rows.append((f'  older cap (1 period) @ {r["rate_hz"]:g} Hz', r['latency_ms']))
     if 'latency_ms' in res.get('latency_emulated', {}):
         rows.append(('cmd->/tip_pose, emulated hardware 50 Hz',
@@ -507,9 +652,14 @@ def main(argv=None) -> int:
         nan = float('nan')
         print(f'{name:<40} {s.get("median", nan):10.3f} {s.get("p95", nan):9.3f} '
               f'{s.get("max", nan):9.3f} {s.get("n", 0):6d}')
-    for r in res['latency']:
-        print(f'/tip_pose received at {r["tip_pose_rate_hz"]:.1f} Hz with sim at '
-              f'{r["rate_hz"]:g} Hz (missed matches: {r["missed"]})')
+    for key in ('latency', 'latency_ab'):
+        for r in res.get(key, []):
+            print(f'{key} round {r["round"]} @ {r["rate_hz"]:g} Hz: /tip_pose at '
+                  f'{r["tip_pose_rate_hz"]:.1f} Hz, missed {r["missed"]}, median '
+                  f'{r["latency_ms"].get("median", float("nan")):.2f} ms = to tick '
+                  f'{r["split_ms"]["to_tick"].get("median", float("nan")):.2f} + tick to rx '
+                  f'{r["split_ms"]["tick_to_rx"].get("median", float("nan")):.2f}; sim CPU '
+                  f'{r["sim_cpu"]["ms_per_pose"]:.2f} ms/pose, load {r["loadavg"][0]:.1f}')
     print(f'sustained: {sus["tip_pose_rate_hz"]:.1f} Hz /tip_pose with a new command every '
           f'{1e3 / sus["rate_hz"]:.0f} ms ({sus["commands_per_s"]:.1f}/s), '
           f'{100 * sus["fraction_of_poses_moved"]:.0f}% of poses moved')

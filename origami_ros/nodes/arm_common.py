@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Quaternion
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import MarkerArray
@@ -134,8 +134,8 @@ def pose_msg(T: np.ndarray, quat_xyzw: np.ndarray | None = None) -> Pose:
     p = Pose()
     p.position.x, p.position.y, p.position.z = (float(v) * MM for v in T[:3, 3])
     q = quaternion_xyzw(T[:3, :3]) if quat_xyzw is None else quat_xyzw
-    x, y, z, w = (float(v) for v in q)
-    p.orientation = Quaternion(x=x, y=y, z=z, w=w)
+    o = p.orientation                     # Pose() made one: fill it, not a second
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
     return p
 
 
@@ -200,6 +200,13 @@ class ArmExtras:
     def source(self, src: str) -> None:
         """Publish where ``/tip_pose`` came from."""
         self.pub_source.publish(String(data=src))
+
+    def due(self, now: object) -> bool:
+        """Whether the rate alone would publish ``/diagnostics`` now.
+
+        A backend whose levels cannot change (the simulator's) builds its statuses only then.
+        """
+        return now.nanoseconds * 1e-9 - self._last >= self.period
 
     def diagnostics(self, statuses: list[Status], now: object, force: bool = False) -> bool:
         """Publish at the rate, or at once when any level changed; whether it was published."""

@@ -4,9 +4,15 @@ Clean exit 0 on SIGINT (once or several times) and SIGTERM
 (:class:`~origami_ros.node_support.process.ShutdownFlag`), a one-line error (exit status 2) for
 a configuration error found at start-up
 (:class:`~origami_ros.node_support.process.StartupError`).
+
+The executor is rclpy's ``SingleThreadedExecutor``; ``ORIGAMI_EXECUTOR=events`` in the
+environment runs the node on rclpy's experimental C++ ``EventsExecutor`` instead (about a tenth
+less CPU per ``sim_node`` tick at load 8, ``benchmarks/bench_ros.py --sim-executor events``;
+not the default until a quiet run shows its latency: docs/ros.md, *ROS speed*).
 """
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import traceback
@@ -22,7 +28,26 @@ from origami_ros.node_support.parameter_schema import ParamError
 from origami_ros.node_support.process import ShutdownFlag, StartupError
 from origami_ros.node_support.throttled_log import ThrottledLogger
 
-__all__ = ['run_node', 'spin_until_shutdown']
+__all__ = ['run_node', 'spin_until_shutdown', 'make_executor', 'EXECUTORS']
+
+#: ``ORIGAMI_EXECUTOR`` values
+EXECUTORS = ('single', 'events')
+
+
+def make_executor(context: object = None, kind: str | None = None) -> object:
+    """The node's executor: ``kind`` (default ``$ORIGAMI_EXECUTOR``, else ``single``).
+
+    Raises:
+        ValueError: an unknown kind (named, with the ones there are).
+    """
+    kind = (kind if kind is not None else os.environ.get('ORIGAMI_EXECUTOR', '')) or 'single'
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind == 'events':
+        from rclpy.experimental.events_executor import EventsExecutor  # noqa: PLC0415
+
+        return EventsExecutor(context=context)
+    raise ValueError(f'ORIGAMI_EXECUTOR = {kind!r} refused: must be one of {", ".join(EXECUTORS)}')
 
 
 def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor: object = None,
@@ -35,10 +60,10 @@ def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor: object = None,
     Args:
         node: the node.
         flag: the shutdown flag (set by SIGINT / SIGTERM).
-        executor: the executor (default: a new ``SingleThreadedExecutor``).
+        executor: the executor (default: :func:`make_executor`'s).
         period: longest wait per spin, s (the signal latency).
     """
-    ex = executor or SingleThreadedExecutor(context=node.context)
+    ex = executor or make_executor(node.context)
     ex.add_node(node)
     log = ThrottledLogger(node.get_logger(), 2.0)
     while not flag and node.context.ok():
@@ -76,13 +101,18 @@ def run_node(node_cls: Callable[..., Node], args: list[str] | None = None,
                signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
+        name = getattr(node_cls, 'NODE_NAME', getattr(node_cls, '__name__', 'node'))
+        try:
+            executor = make_executor()
+        except ValueError as e:
+            print(f'[ERROR] [{name}]: {e}', file=sys.stderr, flush=True)
+            return 2
         try:
             node = node_cls(**node_kwargs)
         except (StartupError, ParamError, ParameterException) as e:
-            name = getattr(node_cls, 'NODE_NAME', getattr(node_cls, '__name__', 'node'))
             print(f'[ERROR] [{name}]: {e}', file=sys.stderr, flush=True)
             return 2
-        spin_until_shutdown(node, flag)
+        spin_until_shutdown(node, flag, executor)
     except KeyboardInterrupt:       # a signal before the handlers were installed
         pass
     finally:

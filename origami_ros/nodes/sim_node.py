@@ -248,10 +248,10 @@ class SimNode(OrigamiNode):
         if not res.ok:
             self.warn_throttled('solve/failed', f'{res.error}; keeping the last good '
                                                 'equilibrium')
+        self._publish(now)                 # /tip_pose first: the diagnosis can wait
         if self.params.cold_stall_warning and self.sim.cold_stall():
             self.warn_throttled('cold_stall', self.sim.cold_stall_warning(),
                                 period=COLD_STALL_PERIOD)
-        self._publish(now)
         self.tick_count += 1
 
     # outputs ----------------------------------------------------------------------------
@@ -271,9 +271,11 @@ class SimNode(OrigamiNode):
             temperature_c=finite_or(sensed['temperature_c'], p.ambient),
             collided=self._collides())
         self.extras.source('model')
-        self.extras.diagnostics(model_statuses(
-            self.n, 'simulated', np.asarray(eq.tendon_displacement), sim.applied_command_mm,
-            sensed['tension'], sim.thermal.temperature, sim.thermal.setpoint, 'model'), now)
+        if self.extras.due(now):           # every status is OK: only the rate decides
+            self.extras.diagnostics(model_statuses(
+                self.n, 'simulated', np.asarray(eq.tendon_displacement),
+                sim.applied_command_mm, sensed['tension'], sim.thermal.temperature,
+                sim.thermal.setpoint, 'model'), now)
         mr = p.marker_rate_hz
         t = now.nanoseconds * 1e-9
         if mr > 0 and (t - self._last_markers >= 1.0 / mr or t < self._last_markers):

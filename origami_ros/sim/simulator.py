@@ -27,6 +27,7 @@ Decisions:
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -44,15 +45,53 @@ __all__ = ['Simulator', 'SolveResult', 'quaternion_xyzw', 'thermal_params_for']
 
 
 def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(x, y, z, w)`` with ``w >= 0`` of a rotation matrix.
+    """Unit quaternion ``(x, y, z, w)`` with ``w >= 0`` of a rotation matrix (or a stack of them).
+
+    scipy's ``Rotation.from_matrix(R).as_quat(canonical=True)``, value for value: a matrix that
+    is orthonormal to 1e-12 with a positive determinant (every pose of the model) goes through
+    scipy's own formulas (the largest of the trace and the diagonal picks the case) in plain
+    floats, about 5 us instead of scipy's 0.1-0.2 ms per call on this machine (seven calls a tick
+    in ``sim_node`` were a quarter of its CPU time); any other matrix goes to scipy itself.
 
     Args:
-        R: rotation matrix, shape (3, 3).
+        R: rotation matrix, shape (3, 3), or (n, 3, 3).
 
     Returns:
-        The quaternion, shape (4,), scipy's ``Rotation`` convention (scalar last).
+        The quaternion, shape (4,) (or (n, 4)), scipy's ``Rotation`` convention (scalar last).
     """
-    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat(canonical=True)
+    R = np.asarray(R, dtype=float)
+    ms = R.reshape(-1, 3, 3).tolist()
+    out = [_quaternion_exact(m) for m in ms]
+    if None in out:
+        return Rotation.from_matrix(R).as_quat(canonical=True)
+    return np.array(out, dtype=float).reshape(R.shape[:-2] + (4,))
+
+
+def _quaternion_exact(m: list) -> tuple[float, float, float, float] | None:
+    """Scipy's quaternion of a nested-list matrix; None unless orthonormal with det > 0."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    tol = 1e-12           # scipy orthonormalises (SVD) a matrix off by more; leave it to scipy
+    if not (abs(a * a + b * b + c * c - 1.0) <= tol and abs(d * d + e * e + f * f - 1.0) <= tol
+            and abs(g * g + h * h + i * i - 1.0) <= tol and abs(a * d + b * e + c * f) <= tol
+            and abs(a * g + b * h + c * i) <= tol and abs(d * g + e * h + f * i) <= tol
+            and a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) > 0.0):
+        return None
+    tr = a + e + i
+    dec = (a, e, i, tr)
+    k = dec.index(max(dec))          # np.argmax: the first of equal maxima
+    if k == 0:
+        q = (1 - tr + 2 * a, d + b, g + c, h - f)
+    elif k == 1:
+        q = (d + b, 1 - tr + 2 * e, h + f, c - g)
+    elif k == 2:
+        q = (g + c, h + f, 1 - tr + 2 * i, d - b)
+    else:
+        q = (h - f, c - g, d - b, 1 + tr)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    x, y, z, w = (v / n for v in q)
+    if w < 0 or (w == 0 and (x < 0 or (x == 0 and (y < 0 or (y == 0 and z < 0))))):
+        x, y, z, w = -x, -y, -z, -w       # canonical: w >= 0, then the first non-zero > 0
+    return x, y, z, w
 
 
 def thermal_params_for(arm: object, *, tau: float, ambient: float, setpoint_min: float,

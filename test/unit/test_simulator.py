@@ -97,6 +97,47 @@ def test_quaternion_matches_the_rotation(seed):
     np.testing.assert_allclose(got, q if w >= 0 else -q, atol=1e-12)
 
 
+def test_quaternion_is_scipys_value_for_value():
+    """The fast path gives scipy's canonical quaternions exactly, one matrix or a stack.
+
+    Random rotations, the half turns about each axis (trace -1, the diagonal picks the case),
+    the identity, a matrix just off orthonormal (scipy orthonormalises it: the slow path) and a
+    reflection (scipy refuses it: so does this).
+    """
+    from scipy.spatial.transform import Rotation  # noqa: PLC0415
+
+    Rs = Rotation.random(2000, random_state=3).as_matrix()
+    special = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                        np.diag([-1.0, -1.0, 1.0]),
+                        Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix(),
+                        Rotation.from_rotvec([np.pi / np.sqrt(2)] * 2 + [0.0]).as_matrix()])
+    for stack in (Rs, special):
+        want = Rotation.from_matrix(stack).as_quat(canonical=True)
+        np.testing.assert_array_equal(quaternion_xyzw(stack), want)
+        for R, q in zip(stack[:50], want[:50]):
+            np.testing.assert_array_equal(quaternion_xyzw(R), q)
+    off = Rs[0] * (1.0 + 1e-6)
+    np.testing.assert_array_equal(quaternion_xyzw(off),
+                                  Rotation.from_matrix(off).as_quat(canonical=True))
+    with pytest.raises(ValueError):
+        quaternion_xyzw(np.diag([1.0, 1.0, -1.0]))
+
+
+def test_quaternions_of_the_models_poses_are_scipys():
+    """The plate and tip rotations of a bent arm take the fast path and give scipy's values."""
+    from scipy.spatial.transform import Rotation  # noqa: PLC0415
+
+    from origami_ros.sim.simulator import _quaternion_exact  # noqa: PLC0415
+
+    sim = Simulator(5, ThermalParams.from_config(), [1.0])
+    sim.command(np.array([20.0, 5.0, 0.0]))
+    assert sim.step(0.02).ok
+    Ts = np.asarray(sim.eq.plate_poses)[:, :3, :3]
+    assert all(_quaternion_exact(R.tolist()) is not None for R in Ts)
+    np.testing.assert_array_equal(quaternion_xyzw(Ts),
+                                  Rotation.from_matrix(Ts).as_quat(canonical=True))
+
+
 def test_immediate_ticks_are_capped_by_the_interval():
     """A tick on arrival runs only min_interval periods after the last one that ran."""
     from origami_ros.node_support.immediate_tick import ImmediateTicks  # noqa: PLC0415
