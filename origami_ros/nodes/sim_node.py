@@ -98,8 +98,7 @@ class SimNode(OrigamiNode):
 
         self._timer, self._last_tick = None, None
         self._immediate = ImmediateTicks()
-        self._last_markers = -math.inf
-        self._markers_delete_all = True
+        self._last_markers, self._markers_delete_all = -math.inf, True
         self.tick_count, self.refused_commands, self.solve_time = 0, 0, 0.0  # max_command_step
         self._make_timer()
         self.params_ready()
@@ -248,7 +247,7 @@ class SimNode(OrigamiNode):
         if not res.ok:
             self.warn_throttled('solve/failed', f'{res.error}; keeping the last good '
                                                 'equilibrium')
-        self._publish(now)                 # /tip_pose first: the diagnosis can wait
+        self._publish(now)                           # /tip_pose first, the diagnosis after
         if self.params.cold_stall_warning and self.sim.cold_stall():
             self.warn_throttled('cold_stall', self.sim.cold_stall_warning(),
                                 period=COLD_STALL_PERIOD)
@@ -271,11 +270,10 @@ class SimNode(OrigamiNode):
             temperature_c=finite_or(sensed['temperature_c'], p.ambient),
             collided=self._collides())
         self.extras.source('model')
-        if self.extras.due(now):           # every status is OK: only the rate decides
-            self.extras.diagnostics(model_statuses(
-                self.n, 'simulated', np.asarray(eq.tendon_displacement),
-                sim.applied_command_mm, sensed['tension'], sim.thermal.temperature,
-                sim.thermal.setpoint, 'model'), now)
+        if self.extras.due(now):      # every status is OK: only the rate decides (built then)
+            self.extras.diagnostics(model_statuses(self.n, 'simulated', np.asarray(
+                eq.tendon_displacement), sim.applied_command_mm, sensed['tension'],
+                sim.thermal.temperature, sim.thermal.setpoint, 'model'), now)
         mr = p.marker_rate_hz
         t = now.nanoseconds * 1e-9
         if mr > 0 and (t - self._last_markers >= 1.0 / mr or t < self._last_markers):
