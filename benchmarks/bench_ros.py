@@ -121,6 +121,54 @@ def bench_sim_tick(n_ticks: int) -> dict:
     return out
 
 
+def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
+    """CPU time of ``sim_node``'s command callback (solved and published on arrival), A/B.
+
+    ``now``: the node as it is; ``former``: its hot path before issue 25's ROS row (scipy's
+    ``Rotation`` for the seven quaternions of a tick, the ``/diagnostics`` statuses built every
+    tick), patched in. Blocks of ``per_block`` commands (5 mm steps) alternate, in this process,
+    so both see the same load; CPU time (``time.process_time``) is what the load changes least.
+    """
+    from scipy.spatial.transform import Rotation  # noqa: PLC0415
+
+    import origami_ros.nodes.arm_common as arm_common  # noqa: PLC0415
+
+    def scipy_quaternion(R):
+        return Rotation.from_matrix(np.asarray(R, float)).as_quat(canonical=True)
+
+    rclpy.init(args=['bench'])
+    fast = arm_common.quaternion_xyzw
+    try:
+        sim = SimNode(parameter_overrides=[Parameter('initial_stiffness', value=[STIFFNESS]),
+                                           Parameter('marker_rate_hz', value=0.0),
+                                           Parameter('immediate_min_interval', value=0.0)])
+        sim._timer.cancel()
+        due = sim.extras.due
+        rng, d = np.random.default_rng(2), np.array([20.0, 5.0, 0.0])
+        cpu: dict = {'now': [], 'former': []}
+        for blk in range(blocks):
+            for v in (('former', 'now') if blk % 2 == 0 else ('now', 'former')):
+                arm_common.quaternion_xyzw = scipy_quaternion if v == 'former' else fast
+                sim.extras.due = (lambda now: True) if v == 'former' else due
+                for k in range(per_block):
+                    d = np.clip(d + rng.uniform(-5.0, 5.0, 3), 0.0, 80.0)
+                    m = Float64MultiArray(data=[float(x) * 1e-3 for x in d])
+                    n0, c0 = sim.tick_count, time.process_time()
+                    sim._on_command(m)
+                    c = time.process_time() - c0
+                    assert sim.tick_count == n0 + 1, 'the command was not solved on arrival'
+                    if k >= 5:                         # past the switch
+                        cpu[v].append(c * 1e3)
+        sim.destroy_node()
+    finally:
+        arm_common.quaternion_xyzw = fast
+        rclpy.try_shutdown()
+    out = {k: stats(v) for k, v in cpu.items()}
+    out['ratio_mean'] = out['now']['mean'] / out['former']['mean']
+    out['loadavg'] = os.getloadavg()
+    return out
+
+
 # ------------------------------------------------------------------------------------------
 # latency and sustained rate against a sim_node process
 # ------------------------------------------------------------------------------------------
@@ -540,6 +588,8 @@ def main(argv=None) -> int:
     ap.add_argument('--samples', type=int, default=150, help='latency samples per rate')
     ap.add_argument('--ticks', type=int, default=300, help='sim ticks timed in process')
     ap.add_argument('--sustain-s', type=float, default=4.0)
+    ap.add_argument('--callback-blocks', type=int, default=10,
+                    help='blocks of 50 commands per side of the in-process callback A/B')
     ap.add_argument('--emulated-samples', type=int, default=60,
                     help='latency samples through the emulated hardware (0: skip)')
     ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
@@ -591,6 +641,7 @@ def main(argv=None) -> int:
             time.sleep(20.0)                       # past the trainings' start-up
             res['machine']['loadavg_trainings_started'] = os.getloadavg()
         res['sim_tick'] = bench_sim_tick(args.ticks)
+        res['callback_cpu_ab'] = bench_callback_ab(args.callback_blocks)
         res.update(ros_benchmarks(args.samples, args.sustain_s, args.ab_root,
                                   max(1, args.rounds), args.older_cap, args.sim_executor,
                                   args.ab_executor))
@@ -630,6 +681,8 @@ def main(argv=None) -> int:
     for k, v in res['sim_tick'].items():
         s = v['tick_ms'] if 'tick_ms' in v else v
         rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
+    for k in ('now', 'former'):
+        rows.append((f'callback CPU on arrival ({k})', res['callback_cpu_ab'][k]))
     for r in res['latency']:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
     for hz, r in res['latency_pooled'].items():
