@@ -394,10 +394,11 @@ def ros_benchmarks(samples: int, seconds: float, ab_root: Path | None = None, ro
     out: dict = {key: [] for key, _, _ in roots}
     if older_cap:
         out['latency_older_cap'] = []
-    out['executor'] = executor or 'single'
+    out['executor'] = executor or 'the node default (sim_node: events)'
     if ab_root or ab_executor:
         out['ab_root'] = {'root': str(roots[1][1]), 'commit': _commit(roots[1][1]),
-                          'executor': roots[1][2] or 'single', 'this_commit': _commit(ROOT),
+                          'executor': roots[1][2] or 'the node default',
+                          'this_commit': _commit(ROOT),
                           'rounds': rounds}
     b = Bench(domain)
     try:
@@ -599,7 +600,7 @@ def main(argv=None) -> int:
                     help='another checkout (e.g. a git worktree of an older commit): its '
                          'sim_node and this one measured in alternating rounds')
     ap.add_argument('--sim-executor', default='', choices=['', 'single', 'events'],
-                    help="sim_node's executor (ORIGAMI_EXECUTOR; default single)")
+                    help="sim_node's executor (ORIGAMI_EXECUTOR; default: the node's, events)")
     ap.add_argument('--ab-executor', default='', choices=['', 'single', 'events'],
                     help="this checkout's sim_node on this executor as the A/B's other side")
     ap.add_argument('--rounds', type=int, default=1,

@@ -5,10 +5,10 @@ Clean exit 0 on SIGINT (once or several times) and SIGTERM
 a configuration error found at start-up
 (:class:`~origami_ros.node_support.process.StartupError`).
 
-The executor is rclpy's ``SingleThreadedExecutor``; ``ORIGAMI_EXECUTOR=events`` in the
-environment runs the node on rclpy's experimental C++ ``EventsExecutor`` instead (about a tenth
-less CPU per ``sim_node`` tick at load 8, ``benchmarks/bench_ros.py --sim-executor events``;
-not the default until a quiet run shows its latency: docs/ros.md, *ROS speed*).
+The executor is the node's ``run_node(default_executor=...)``: rclpy's ``SingleThreadedExecutor``
+(``single``) or its C++ ``EventsExecutor`` (``events``, ``sim_node``'s: a quarter less CPU per
+pose and lower latency in ``benchmarks/bench_ros.py --ab-executor single``, docs/ros.md, *ROS
+speed*). ``ORIGAMI_EXECUTOR=single|events`` in the environment overrides it for any node.
 """
 from __future__ import annotations
 
@@ -34,13 +34,14 @@ __all__ = ['run_node', 'spin_until_shutdown', 'make_executor', 'EXECUTORS']
 EXECUTORS = ('single', 'events')
 
 
-def make_executor(context: object = None, kind: str | None = None) -> object:
-    """The node's executor: ``kind`` (default ``$ORIGAMI_EXECUTOR``, else ``single``).
+def make_executor(context: object = None, kind: str | None = None,
+                  default: str = 'single') -> object:
+    """The node's executor: ``kind``, else ``$ORIGAMI_EXECUTOR``, else ``default``.
 
     Raises:
         ValueError: an unknown kind (named, with the ones there are).
     """
-    kind = (kind if kind is not None else os.environ.get('ORIGAMI_EXECUTOR', '')) or 'single'
+    kind = (kind if kind is not None else os.environ.get('ORIGAMI_EXECUTOR', '')) or default
     if kind == 'single':
         return SingleThreadedExecutor(context=context)
     if kind == 'events':
@@ -80,7 +81,7 @@ def spin_until_shutdown(node: Node, flag: ShutdownFlag, executor: object = None,
 
 
 def run_node(node_cls: Callable[..., Node], args: list[str] | None = None,
-             **node_kwargs: object) -> int:
+             default_executor: str = 'single', **node_kwargs: object) -> int:
     """Run one node until SIGINT / SIGTERM; the body of every node's ``main()``.
 
     Signals only set a :class:`ShutdownFlag`; the node is then destroyed (nodes finish files in
@@ -91,6 +92,7 @@ def run_node(node_cls: Callable[..., Node], args: list[str] | None = None,
     Args:
         node_cls: the node class.
         args: command line (default ``sys.argv``).
+        default_executor: the executor unless ``ORIGAMI_EXECUTOR`` says (:data:`EXECUTORS`).
         **node_kwargs: passed to ``node_cls``.
 
     Returns:
@@ -103,7 +105,7 @@ def run_node(node_cls: Callable[..., Node], args: list[str] | None = None,
     try:
         name = getattr(node_cls, 'NODE_NAME', getattr(node_cls, '__name__', 'node'))
         try:
-            executor = make_executor()
+            executor = make_executor(default=default_executor)
         except ValueError as e:
             print(f'[ERROR] [{name}]: {e}', file=sys.stderr, flush=True)
             return 2

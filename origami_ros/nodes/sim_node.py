@@ -291,8 +291,8 @@ class SimNode(OrigamiNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the node (console script ``sim_node``)."""
-    return run_node(SimNode, args)
+    """Run the node (console script ``sim_node``) on the events executor (nodes/runner.py)."""
+    return run_node(SimNode, args, default_executor='events')
 
 
 if __name__ == '__main__':

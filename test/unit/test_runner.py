@@ -8,16 +8,17 @@ from rclpy.executors import SingleThreadedExecutor
 from origami_ros.nodes.runner import EXECUTORS, make_executor
 
 
-def test_the_default_is_the_single_threaded_executor(monkeypatch):
+def test_the_default_executor_and_the_environment_override(monkeypatch):
     monkeypatch.delenv('ORIGAMI_EXECUTOR', raising=False)
     ctx = rclpy.Context()
     ctx.init(domain_id=155)
     try:
         assert isinstance(make_executor(ctx), SingleThreadedExecutor)
-        monkeypatch.setenv('ORIGAMI_EXECUTOR', 'events')
-        ex = make_executor(ctx)
+        ex = make_executor(ctx, default='events')             # sim_node's
         assert not isinstance(ex, SingleThreadedExecutor)
         assert callable(ex.spin_once) and callable(ex.add_node)
+        monkeypatch.setenv('ORIGAMI_EXECUTOR', 'single')      # the environment overrides it
+        assert isinstance(make_executor(ctx, default='events'), SingleThreadedExecutor)
     finally:
         ctx.try_shutdown()
 
