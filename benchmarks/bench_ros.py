@@ -59,6 +59,7 @@ from origami_ros.model.params import ModelParams
 from origami_ros.nodes.common import QOS_DEFAULT
 from origami_ros.nodes.sim_node import SimNode
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # _report, also when loaded by path
 from _report import cpu_model, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
