@@ -21,7 +21,7 @@ import numpy as np
 
 from origami_ros.model import Equilibrium, ForwardModel
 
-from .collision import in_collision
+from .arm_kernels import BoxSet, arm_collisions
 from .goals import HINT_SIZE, GoalLibrary, relative_hint
 from .randomisation import Randomisation, perturbed_arm_model
 from .tasks import TaskSpec, build_observation, observation_size
@@ -184,6 +184,13 @@ class ReachCore:
                                         force_limit=self.force_limit[sel],
                                         kappa=self.kappa[sel])
 
+    def _boxes(self) -> BoxSet:
+        """The task's obstacles as box rows and bounds, prepared once per obstacle set."""
+        obs = self.task.obstacles
+        if getattr(self, '_box_src', None) is not obs:
+            self._box_set, self._box_src = BoxSet(obs), obs
+        return self._box_set
+
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
         """Advance all arms. Returns (reward, terminated, truncated, info arrays dict)."""
         t = self.task
@@ -194,16 +201,22 @@ class ReachCore:
         self.steps += 1
         tip = eq.tip_position
         dist = np.linalg.norm(tip - self.goal, axis=1)
+        margin = self.safety_margin_mm
+        clearance = self.model.params.clearance
+        safety = bool(t.obstacles) and self.safety_cost > 0.0 and margin > clearance
         if t.obstacles:
-            coll = in_collision(eq.plate_poses, t.obstacles, clearance=self.model.params.clearance)
+            # both clearances in one compiled pass over the arms' segments (the same answers
+            # as collision.in_collision at each; test/unit/test_arm_kernels.py)
+            hits = arm_collisions(eq.plate_poses, self._boxes(),
+                                  (clearance, margin) if safety else (clearance,))
+            coll = hits[:, 0]
         else:
             coll = np.zeros(self.B, dtype=bool)
         near = dist < t.success_mm
         rw = t.reward
         reward = -rw.r_c * coll + rw.r_s * near + rw.r_d / (0.2 + dist)
-        margin = self.safety_margin_mm
-        if t.obstacles and self.safety_cost > 0.0 and margin > self.model.params.clearance:
-            close = in_collision(eq.plate_poses, t.obstacles, clearance=margin) & ~coll
+        if safety:
+            close = hits[:, 1] & ~coll
             reward = reward - self.safety_cost * close
         terminated = coll & t.terminate_on_collision
         truncated = (self.steps >= t.max_steps) & ~terminated

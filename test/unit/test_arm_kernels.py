@@ -1,0 +1,122 @@
+"""The env's compiled collision path against the numpy reference it replaced (issue 25).
+
+``arm_kernels.arm_collisions`` must give ``collision.in_collision``'s answer at every clearance
+(and the unpruned distance matrix's), ``arm_segments_batch`` ``arm_segments``' segments, and a
+seeded training rollout of ``ReachCore`` (randomised arms, safety margin) the same rewards,
+terminations, observations and infos as the old step, whose collision code is kept here.
+"""
+import numpy as np
+import pytest
+
+import origami_ros.envs.core as core_mod
+from origami_ros.envs.arm_kernels import BoxSet, arm_collisions, arm_segments_batch
+from origami_ros.envs.boxes import Box
+from origami_ros.envs.collision import (
+    ArmGeometry,
+    arm_obstacle_distance,
+    arm_segments,
+    in_collision,
+)
+from origami_ros.envs.randomisation import Randomisation
+from origami_ros.envs.tasks import load_task
+from origami_ros.envs.vec_env import OrigamiReachVecEnv
+from origami_ros.model import ForwardModel
+
+# a task wall, a turned box, a thin plate just above the tips (z 182-187 mm) and one far away
+BOXES = [Box((-25.0, 0.0, 25.0), (0.0, 60.0, 50.0)),
+         Box((30.0, 10.0, 90.0), (14.0, 30.0, 40.0), yaw_deg=30.0),
+         Box((0.0, 0.0, 192.0), (80.0, 80.0, 0.0)),
+         Box((500.0, 0.0, 0.0), (1.0, 1.0, 1.0))]
+
+
+@pytest.fixture(scope='module')
+def poses():
+    """Plate poses of 5-module arms bent every way (solved), with a batch axis of 2 x 60."""
+    rng = np.random.default_rng(3)
+    m = ForwardModel(n_modules=5)
+    D = rng.uniform(0.0, 12.0, (120, 3))
+    S = rng.uniform(0.4, 2.5, (120, 15))
+    return m.solve_batch(D, S).plate_poses.reshape(2, 60, 6, 4, 4)
+
+
+def test_segments_match_the_numpy_builder(poses):
+    g = ArmGeometry(r=15.0, plate_thickness=2.0, protrusion=1.5, outline_margin=4.0)
+    for geom in (None, g):
+        a0, a1 = arm_segments(poses, geom)
+        b0, b1 = arm_segments_batch(poses, geom)
+        assert b0.shape == a0.shape == (2, 60, 6 * 5 + 3 * 6, 3)
+        np.testing.assert_allclose(b0, a0, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b1, a1, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('clearances', [(1.0,), (1.0, 3.0), (3.0, 1.0, 12.0, 40.0)])
+def test_collisions_match_in_collision_and_the_distance_matrix(poses, clearances):
+    got = arm_collisions(poses, BOXES, clearances)
+    assert got.shape == (2, 60, len(clearances)) and got.dtype == bool
+    dmin = arm_obstacle_distance(poses, BOXES).min(axis=(-2, -1))   # no prefilter at all
+    for c, cl in enumerate(clearances):
+        np.testing.assert_array_equal(got[..., c], in_collision(poses, BOXES, clearance=cl))
+        np.testing.assert_array_equal(got[..., c], dmin < cl)
+    # not trivial: at every clearance some arms collide, and not all arms at every clearance
+    assert np.all(got.any(axis=(0, 1))) and not np.all(got)
+
+
+def test_collisions_edge_cases(poses):
+    T = poses[0]
+    assert arm_collisions(T, [], (1.0, 3.0)).shape == (60, 2)
+    assert not arm_collisions(T, [], (1.0, 3.0)).any()
+    prepared = BoxSet(BOXES)
+    np.testing.assert_array_equal(arm_collisions(T, prepared, 5.0),
+                                  arm_collisions(T, BOXES, [5.0]))
+    with pytest.raises(ValueError, match='plate_poses'):
+        arm_collisions(np.zeros((3, 1, 4, 4)), BOXES, 1.0)
+    with pytest.raises(ValueError, match='clearances'):
+        arm_collisions(T, BOXES, [np.nan])
+
+
+def _old_step_collisions(plate_poses, boxes, clearances):
+    """The step's collision code before the kernel: one numpy ``in_collision`` per clearance."""
+    return np.stack([in_collision(plate_poses, boxes.rows, clearance=c) for c in clearances],
+                    axis=-1)
+
+
+def _rollout(monkeypatch, old: bool, task: str, steps: int):
+    with monkeypatch.context() as mp:
+        if old:
+            mp.setattr(core_mod, 'arm_collisions', _old_step_collisions)
+        cfg = {'enabled': True, 'stiffness_abs': 0.05, 'stiffness_rel': 0.1,
+               'force_limit_rel': 0.05, 'kappa_rel': 0.05, 'tendon_offset_mm': 0.5}
+        v = OrigamiReachVecEnv(16, task, randomisation=Randomisation.from_config(cfg), seed=7,
+                               safety_margin_mm=3.0, safety_cost=1.0)
+        rng = np.random.default_rng(11)
+        v.set_designs(rng.uniform(0.4, 2.5, (16, 15)))
+        out = [v.reset()]
+        for _ in range(steps):
+            # pushes toward the wall: the rollout has collisions and safety-margin costs
+            a = np.clip(rng.normal([0.6, 0.1, 0.3], 0.5, (16, 3)), -1, 1)
+            v.step_async(a)
+            out.append(v.step_wait())
+        return out
+
+
+@pytest.mark.parametrize('task', ['one_obstacle', 'two_obstacles'])
+def test_seeded_rollout_matches_the_old_step(monkeypatch, task):
+    assert load_task(task).obstacles
+    new = _rollout(monkeypatch, False, task, 60)
+    old = _rollout(monkeypatch, True, task, 60)
+    np.testing.assert_allclose(new[0], old[0], rtol=0, atol=1e-12)
+    n_coll = 0
+    for (o1, r1, d1, i1), (o0, r0, d0, i0) in zip(new[1:], old[1:]):
+        np.testing.assert_allclose(o1, o0, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(d1, d0)
+        for a, b in zip(i1, i0):
+            assert a.keys() == b.keys()
+            for k in ('collision', 'success', 'converged', 'TimeLimit.truncated', 'episode'):
+                assert a.get(k) == b.get(k)
+            np.testing.assert_allclose(a['tip_position'], b['tip_position'], rtol=0, atol=1e-12)
+            if 'terminal_observation' in a:
+                np.testing.assert_allclose(a['terminal_observation'], b['terminal_observation'],
+                                           rtol=0, atol=1e-12)
+            n_coll += a['collision']
+    assert n_coll > 0          # the comparison covered collisions
