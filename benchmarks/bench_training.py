@@ -11,11 +11,19 @@ same settings (config/training.yaml's ``ppo``, ``policy``, ``normalize``; 64 env
 thread) learns on a zero-cost env of the same spaces and episode length for the same steps:
 ``ratio_to_null_ppo`` = training steps/s / null steps/s (1.0: the env and co-optimisation cost
 nothing). The training figure includes start-up and the final checkpoint, the null figure only
-``learn()``, so the ratio is a lower bound. Prints a table and writes JSON.
+``learn()``, so the ratio is a lower bound (torch's lazily imported compiler stack, which the
+first optimiser built in the process pays, is imported before either is timed). ``phases``
+splits both runs' time (wall and CPU) into PPO's rollouts (``collect_rollouts``: env steps,
+policy forward passes, callbacks, the co-optimisation's design updates and the periodic
+evaluations) and updates (``PPO.train``);
+``ratio_loop`` = null (rollouts + updates) / training (rollouts + updates) is the steady-state
+ratio, without start-up, the initial evaluation and the checkpoint (what a 4 M-step run sees).
+Prints a table and writes JSON.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
@@ -98,6 +106,36 @@ def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
 
 
 
+@contextlib.contextmanager
+def phase_timer(into: dict):
+    """Time SB3's ``collect_rollouts`` and ``PPO.train`` (wall and CPU s) into ``into``."""
+    from stable_baselines3 import PPO  # noqa: PLC0415
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm  # noqa: PLC0415
+
+    for k in ('rollout_s', 'rollout_cpu_s', 'update_s', 'update_cpu_s'):
+        into.setdefault(k, 0.0)
+    saved = [(OnPolicyAlgorithm, 'collect_rollouts'), (PPO, 'train')]
+    originals = [getattr(c, n) for c, n in saved]
+
+    def timed(f, key):
+        def g(*a, **kw):
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                return f(*a, **kw)
+            finally:
+                into[key + '_s'] += time.perf_counter() - t0
+                into[key + '_cpu_s'] += time.process_time() - c0
+        return g
+
+    OnPolicyAlgorithm.collect_rollouts = timed(originals[0], 'rollout')
+    PPO.train = timed(originals[1], 'update')
+    try:
+        yield into
+    finally:
+        for (c, n), f in zip(saved, originals):
+            setattr(c, n, f)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--steps', type=int, default=65536)
@@ -105,8 +143,13 @@ def main(argv=None) -> int:
     ap.add_argument('--no-null', dest='null', action='store_false',
                     help='skip the zero-cost-env PPO baseline')
     args = ap.parse_args(argv)
+    # torch imports its compiler stack on the first optimiser built (8 s on a loaded machine):
+    # process start-up whichever PPO comes first pays, so both start with it done
+    import torch  # noqa: PLC0415
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
     load0 = os.getloadavg()
-    with tempfile.TemporaryDirectory() as d:
+    phases = {'training': {}, 'null': {}}
+    with tempfile.TemporaryDirectory() as d, phase_timer(phases['training']):
         t0, c0 = time.perf_counter(), time.process_time()
         rc = train(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', str(args.steps),
                     '--out', str(Path(d) / 'ck'), '--n-envs', '64', '--n-steps', '128',
@@ -120,10 +163,17 @@ def main(argv=None) -> int:
            'includes': 'process start-up, JIT cache load, final checkpoint',
            'cpu_steps_per_s': args.steps / cpu, 'load_avg_before': load0}
     if args.null:
-        res['null_ppo'] = null_ppo_steps_per_s(args.steps)
+        with phase_timer(phases['null']):
+            res['null_ppo'] = null_ppo_steps_per_s(args.steps)
         res['ratio_to_null_ppo'] = res['steps_per_s'] / res['null_ppo']['steps_per_s']
         res['ratio_to_null_ppo_cpu'] = res['cpu_steps_per_s'] / res['null_ppo']['steps_per_cpu_s']
         res['load_avg'] = os.getloadavg()
+        tr, nu = phases['training'], phases['null']
+        res['ratio_loop'] = ((nu['rollout_s'] + nu['update_s'])
+                             / (tr['rollout_s'] + tr['update_s']))
+        res['ratio_loop_cpu'] = ((nu['rollout_cpu_s'] + nu['update_cpu_s'])
+                                 / (tr['rollout_cpu_s'] + tr['update_cpu_s']))
+    res['phases'] = phases
     print(f"{'steps':>10s} {'wall s':>8s} {'steps/s':>9s} {'4 M steps (h)':>14s}")
     print(f"{args.steps:10d} {wall:8.1f} {res['steps_per_s']:9.0f} "
           f"{res['projected_4M_hours']:14.2f}")
@@ -131,6 +181,12 @@ def main(argv=None) -> int:
         print(f"null-env PPO, same settings: {res['null_ppo']['steps_per_s']:.0f} steps/s; "
               f"training / null: {res['ratio_to_null_ppo']:.2f} (wall), "
               f"{res['ratio_to_null_ppo_cpu']:.2f} (CPU time)")
+        for name, ph in phases.items():
+            print(f"  {name:8s} rollouts {ph['rollout_s']:6.1f} s "
+                  f"({ph['rollout_cpu_s']:5.1f} CPU), updates {ph['update_s']:6.1f} s "
+                  f"({ph['update_cpu_s']:5.1f} CPU)")
+        print(f"  rollouts + updates only, null / training: {res['ratio_loop']:.2f} (wall), "
+              f"{res['ratio_loop_cpu']:.2f} (CPU time)")
     print(f"machine: {res['cores']} cores, load {load0[0]:.2f} -> {res['load_avg'][0]:.2f}")
     write_report(res, args.out)
     return 0

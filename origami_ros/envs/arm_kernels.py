@@ -27,7 +27,9 @@ _SIN = np.sin(2.0 * np.pi * np.arange(3) / 3.0)
 
 
 @njit(cache=True, nogil=True)
-def _segments(T, cs, sn, r, plate, prot, margin, p0, p1):  # pragma: no cover - compiled
+def _segments(T: np.ndarray, cs: np.ndarray, sn: np.ndarray,  # pragma: no cover
+              r: float, plate: float, prot: float, margin: float,
+              p0: np.ndarray, p1: np.ndarray) -> None:
     """Segments of arms T (B, N+1, 4, 4) into p0, p1 (B, M, 3), ``arm_segments``' order."""
     B = T.shape[0]
     n = T.shape[1] - 1
@@ -36,8 +38,9 @@ def _segments(T, cs, sn, r, plate, prot, margin, p0, p1):  # pragma: no cover - 
         for j in range(n + 1):
             for k in range(3):
                 for x in range(3):
-                    # (R @ [cos, sin, 0])_x, summed as numpy's matmul sums
-                    U[j, k, x] = T[b, j, x, 0] * cs[k] + T[b, j, x, 1] * sn[k] + T[b, j, x, 2] * 0.0
+                    # (R @ [cos, sin, 0])_x
+                    U[j, k, x] = (T[b, j, x, 0] * cs[k] + T[b, j, x, 1] * sn[k]
+                                  + T[b, j, x, 2] * 0.0)
         for j in range(n):
             ccw = j % 2 == 0
             for k in range(3):
@@ -66,8 +69,9 @@ def _segments(T, cs, sn, r, plate, prot, margin, p0, p1):  # pragma: no cover - 
 
 
 @njit(cache=True, nogil=True)
-def _collisions(p0, p1, boxes, blo, bhi, clear, hit):  # pragma: no cover - compiled
-    """hit (B, C) |= some segment of arm b strictly closer than clear[c] to a box.
+def _collisions(p0: np.ndarray, p1: np.ndarray, boxes: np.ndarray,  # pragma: no cover
+                blo: np.ndarray, bhi: np.ndarray, clear: np.ndarray, hit: np.ndarray) -> None:
+    """Set hit[b, c] when some segment of arm b strictly closer than clear[c] to a box.
 
     Prefilter and exact check as ``in_collision`` (per clearance: pairs whose bounding boxes
     are within ``c (1 + 1e-12) + 1e-12``, then the exact distance ``< c``).
@@ -116,7 +120,7 @@ def _collisions(p0, p1, boxes, blo, bhi, clear, hit):  # pragma: no cover - comp
 class BoxSet:
     """Obstacles prepared once for :func:`arm_collisions`: box rows and world bounds."""
 
-    def __init__(self, obstacles):
+    def __init__(self, obstacles: object) -> None:
         self.rows = np.ascontiguousarray(box_arrays(obstacles), dtype=np.float64)
         lo, hi = box_world_bounds(self.rows) if len(self.rows) else (np.zeros((0, 3)),) * 2
         self.lo = np.ascontiguousarray(lo, dtype=np.float64)
@@ -126,7 +130,7 @@ class BoxSet:
         return self.rows.shape[0]
 
 
-def _poses(plate_poses) -> tuple[np.ndarray, tuple]:
+def _poses(plate_poses: np.ndarray) -> tuple[np.ndarray, tuple]:
     T = np.asarray(plate_poses, dtype=np.float64)
     if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 2:
         raise ValueError('plate_poses: expected shape (..., N+1, 4, 4) with N >= 1, '
@@ -135,7 +139,8 @@ def _poses(plate_poses) -> tuple[np.ndarray, tuple]:
     return np.ascontiguousarray(T.reshape((-1,) + T.shape[-3:])), lead
 
 
-def arm_segments_batch(plate_poses, geometry: ArmGeometry | None = None):
+def arm_segments_batch(plate_poses: np.ndarray, geometry: ArmGeometry | None = None,
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`~origami_ros.envs.collision.arm_segments` compiled: p0, p1 (..., M, 3)."""
     g = geometry or ArmGeometry()
     T, lead = _poses(plate_poses)
@@ -148,7 +153,7 @@ def arm_segments_batch(plate_poses, geometry: ArmGeometry | None = None):
     return p0.reshape(lead + (M, 3)), p1.reshape(lead + (M, 3))
 
 
-def arm_collisions(plate_poses, obstacles, clearances,
+def arm_collisions(plate_poses: np.ndarray, obstacles: object, clearances: object,
                    geometry: ArmGeometry | None = None) -> np.ndarray:
     """Collision at each of several clearances: bool (..., C).
 

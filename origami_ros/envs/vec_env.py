@@ -74,18 +74,19 @@ class OrigamiReachVecEnv(GoalSampling, VecEnv):
         self._ep_len += 1
         done = term | trunc
         obs = self.core.observation()
-        infos = []
-        for i in range(self.num_envs):
-            d = {'tip_position': info['tip_position'][i], 'distance': float(info['distance'][i]),
-                 'collision': bool(info['collision'][i]), 'converged': bool(info['converged'][i]),
-                 'success': bool(info['success'][i]) and not self._collided[i],
-                 'stiffness': self.core.stiffness[i].copy()}
-            if done[i]:
-                d['terminal_observation'] = obs[i].copy()
-                d['TimeLimit.truncated'] = bool(trunc[i])
-                d['episode'] = {'r': float(self._ep_ret[i]), 'l': int(self._ep_len[i])}
-            infos.append(d)
+        # per-env dicts from whole-batch conversions (Python floats and bools, as before)
+        tip = info['tip_position']
+        stiff = self.core.stiffness.copy()
+        infos = [{'tip_position': tip[i], 'distance': di, 'collision': ci, 'converged': vi,
+                  'success': si, 'stiffness': stiff[i]}
+                 for i, (di, ci, vi, si) in enumerate(zip(
+                     info['distance'].tolist(), info['collision'].tolist(),
+                     info['converged'].tolist(), (info['success'] & ~self._collided).tolist()))]
         idx = np.where(done)[0]
+        for i in idx.tolist():
+            infos[i]['terminal_observation'] = obs[i].copy()
+            infos[i]['TimeLimit.truncated'] = bool(trunc[i])
+            infos[i]['episode'] = {'r': float(self._ep_ret[i]), 'l': int(self._ep_len[i])}
         if len(idx):
             self.core.reset(idx)
             self._collided[idx] = False

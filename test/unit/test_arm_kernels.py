@@ -3,7 +3,8 @@
 ``arm_kernels.arm_collisions`` must give ``collision.in_collision``'s answer at every clearance
 (and the unpruned distance matrix's), ``arm_segments_batch`` ``arm_segments``' segments, and a
 seeded training rollout of ``ReachCore`` (randomised arms, safety margin) the same rewards,
-terminations, observations and infos as the old step, whose collision code is kept here.
+terminations, observations and infos as the old step, whose collision code and VecEnv
+``step_wait`` are kept here as the reference.
 """
 import numpy as np
 import pytest
@@ -80,14 +81,46 @@ def _old_step_collisions(plate_poses, boxes, clearances):
                     axis=-1)
 
 
+class _OldVecEnv(OrigamiReachVecEnv):
+    """The VecEnv with its step before the batched info building (kept as the reference)."""
+
+    def step_wait(self):
+        r, term, trunc, info = self.core.step(self._actions)
+        self._collided |= info['collision']
+        self._ep_ret += r
+        self._ep_len += 1
+        done = term | trunc
+        obs = self.core.observation()
+        infos = []
+        for i in range(self.num_envs):
+            d = {'tip_position': info['tip_position'][i], 'distance': float(info['distance'][i]),
+                 'collision': bool(info['collision'][i]), 'converged': bool(info['converged'][i]),
+                 'success': bool(info['success'][i]) and not self._collided[i],
+                 'stiffness': self.core.stiffness[i].copy()}
+            if done[i]:
+                d['terminal_observation'] = obs[i].copy()
+                d['TimeLimit.truncated'] = bool(trunc[i])
+                d['episode'] = {'r': float(self._ep_ret[i]), 'l': int(self._ep_len[i])}
+            infos.append(d)
+        idx = np.where(done)[0]
+        if len(idx):
+            self.core.reset(idx)
+            self._collided[idx] = False
+            self._ep_ret[idx] = 0.0
+            self._ep_len[idx] = 0
+            obs[idx] = self.core.observation()[idx]
+        return obs, r.astype(np.float32), done, infos
+
+
 def _rollout(monkeypatch, old: bool, task: str, steps: int):
     with monkeypatch.context() as mp:
         if old:
             mp.setattr(core_mod, 'arm_collisions', _old_step_collisions)
         cfg = {'enabled': True, 'stiffness_abs': 0.05, 'stiffness_rel': 0.1,
                'force_limit_rel': 0.05, 'kappa_rel': 0.05, 'tendon_offset_mm': 0.5}
-        v = OrigamiReachVecEnv(16, task, randomisation=Randomisation.from_config(cfg), seed=7,
-                               safety_margin_mm=3.0, safety_cost=1.0)
+        cls = _OldVecEnv if old else OrigamiReachVecEnv
+        v = cls(16, task, randomisation=Randomisation.from_config(cfg), seed=7,
+                safety_margin_mm=3.0, safety_cost=1.0)
         rng = np.random.default_rng(11)
         v.set_designs(rng.uniform(0.4, 2.5, (16, 15)))
         out = [v.reset()]
@@ -105,18 +138,22 @@ def test_seeded_rollout_matches_the_old_step(monkeypatch, task):
     new = _rollout(monkeypatch, False, task, 60)
     old = _rollout(monkeypatch, True, task, 60)
     np.testing.assert_allclose(new[0], old[0], rtol=0, atol=1e-12)
-    n_coll = 0
+    n_coll = n_done = 0
     for (o1, r1, d1, i1), (o0, r0, d0, i0) in zip(new[1:], old[1:]):
         np.testing.assert_allclose(o1, o0, rtol=0, atol=1e-12)
         np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(d1, d0)
         for a, b in zip(i1, i0):
             assert a.keys() == b.keys()
-            for k in ('collision', 'success', 'converged', 'TimeLimit.truncated', 'episode'):
-                assert a.get(k) == b.get(k)
+            assert list(a) == list(b)
+            for k in ('distance', 'collision', 'success', 'converged', 'TimeLimit.truncated',
+                      'episode'):
+                assert a.get(k) == b.get(k) and type(a.get(k)) is type(b.get(k))
+            np.testing.assert_array_equal(a['stiffness'], b['stiffness'])
             np.testing.assert_allclose(a['tip_position'], b['tip_position'], rtol=0, atol=1e-12)
             if 'terminal_observation' in a:
                 np.testing.assert_allclose(a['terminal_observation'], b['terminal_observation'],
                                            rtol=0, atol=1e-12)
             n_coll += a['collision']
-    assert n_coll > 0          # the comparison covered collisions
+            n_done += 'episode' in a
+    assert n_coll > 0 and n_done > 0     # the comparison covered collisions and resets
