@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 
-from origami_ros.envs.collision import in_collision
+from origami_ros.envs.arm_kernels import BoxSet, arm_collisions
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.scripted import scripted_episodes
 from origami_ros.envs.tasks import TaskSpec
@@ -53,10 +53,11 @@ def score_pairs(fm: ForwardModel, task: TaskSpec, S: np.ndarray, D: np.ndarray, 
     """
     eq = None
     clear = np.ones(len(S), dtype=bool)
+    boxes = BoxSet(task.obstacles) if task.obstacles else None
     for k in range(1, waypoints + 1):
         eq = fm.solve_batch(D * (k / waypoints), S, start=eq)
-        if task.obstacles:
-            clear &= ~in_collision(eq.plate_poses, task.obstacles, clearance=margin_mm)
+        if boxes is not None:   # collision.in_collision's answer, compiled (envs.arm_kernels)
+            clear &= ~arm_collisions(eq.plate_poses, boxes, (margin_mm,))[:, 0]
     dist = np.linalg.norm(eq.tip_position - task.goal, axis=1)
     return dist + penalty * ~(clear & eq.converged), dist
 

@@ -157,3 +157,20 @@ def test_seeded_rollout_matches_the_old_step(monkeypatch, task):
             n_coll += a['collision']
             n_done += 'episode' in a
     assert n_coll > 0 and n_done > 0     # the comparison covered collisions and resets
+
+
+def test_warm_start_scores_match_the_numpy_check(monkeypatch):
+    """coopt_mb's design search scores paths with the kernel: same scores as with in_collision."""
+    import origami_ros.coopt.warm_start as ws
+
+    task = load_task('one_obstacle')
+    fm = ForwardModel(n_modules=5)
+    rng = np.random.default_rng(5)
+    S = rng.uniform(0.4, 2.5, (64, 15))
+    D = rng.uniform(0.0, task.d_max_mm, (64, 3))
+    new = ws.score_pairs(fm, task, S, D, margin_mm=3.0, waypoints=2)
+    monkeypatch.setattr(ws, 'arm_collisions', _old_step_collisions)
+    old = ws.score_pairs(fm, task, S, D, margin_mm=3.0, waypoints=2)
+    np.testing.assert_array_equal(new[0], old[0])
+    np.testing.assert_array_equal(new[1], old[1])
+    assert 0 < np.sum(new[0] >= 100.0) < 64     # some paths blocked, some clear
