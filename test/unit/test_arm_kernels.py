@@ -9,6 +9,7 @@ terminations, observations and infos as the old step, whose collision code and V
 import numpy as np
 import pytest
 
+import origami_ros.coopt.warm_start as ws
 import origami_ros.envs.core as core_mod
 from origami_ros.envs.arm_kernels import BoxSet, arm_collisions, arm_segments_batch
 from origami_ros.envs.boxes import Box
@@ -161,8 +162,6 @@ def test_seeded_rollout_matches_the_old_step(monkeypatch, task):
 
 def test_warm_start_scores_match_the_numpy_check(monkeypatch):
     """coopt_mb's design search scores paths with the kernel: same scores as with in_collision."""
-    import origami_ros.coopt.warm_start as ws
-
     task = load_task('one_obstacle')
     fm = ForwardModel(n_modules=5)
     rng = np.random.default_rng(5)
