@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .boxes import _seg_box_kernel, box_arrays, box_world_bounds
+from .boxes import box_arrays, box_world_bounds, segment_box_pairs
 from .collision import ArmGeometry
 
 __all__ = ['arm_collisions', 'arm_segments_batch', 'BoxSet']
@@ -111,7 +111,7 @@ def _collisions(p0: np.ndarray, p1: np.ndarray, boxes: np.ndarray,  # pragma: no
                     q1[0, i] = p1[b, m, i]
                 for i in range(boxes.shape[1]):
                     bb[0, i] = boxes[k, i]
-                _seg_box_kernel(q0, q1, bb, d)
+                segment_box_pairs(q0, q1, bb, d)
                 for c in range(C):
                     if lb < thr[c] and d[0] < clear[c]:
                         hit[b, c] = True

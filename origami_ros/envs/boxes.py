@@ -365,6 +365,11 @@ def _seg_box_kernel(p0, p1, b, out):  # pragma: no cover - compiled
         out[n] = np.sqrt(best)
 
 
+#: the compiled kernel itself, for other kernels: ``segment_box_pairs(p0, p1, b, out)`` with
+#: contiguous float arrays (n, 3), (n, 3), (n, BOX_COLS) -> out (n,) (envs.arm_kernels)
+segment_box_pairs = _seg_box_kernel
+
+
 def segment_box_distance(p0, p1, boxes) -> np.ndarray:
     """Exact minimum distance between segments ``p0-p1`` (..., 3) and boxes -> (...).
 
