@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -42,7 +43,7 @@ def config_dir() -> Path:
     raise FileNotFoundError('origami_ros config/ not found (set ORIGAMI_ROS_CONFIG_DIR)')
 
 
-def read_yaml_file(path: str | os.PathLike, what: str, mapping: bool = True):
+def read_yaml_file(path: str | os.PathLike, what: str, mapping: bool = True) -> Any:
     """The YAML document of a user's file; ``what`` names the file in the errors.
 
     Args:

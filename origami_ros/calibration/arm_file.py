@@ -31,12 +31,17 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
 from origami_ros.locate import config_dir, read_yaml_file
+
+if TYPE_CHECKING:
+    from origami_ros.model import ForwardModel
+    from origami_ros.model.params import ModelParams
+    from origami_ros.sim.thermal import ThermalParams
 
 __all__ = ['ArmFile', 'SensorNoise', 'load_arm', 'nominal_arm_path', 'TRUE_STIFFNESS_RANGE']
 
@@ -214,7 +219,7 @@ class ArmFile:
         return replace(self, **changes)
 
     # what the rest of the package uses ---------------------------------------------------------
-    def nominal_model_params(self):
+    def nominal_model_params(self) -> ModelParams:
         """``config/model.yaml`` with this file's ``model`` overrides (nominal stiffness range)."""
         from origami_ros.model.params import ModelParams  # noqa: PLC0415 - light import
 
@@ -232,7 +237,7 @@ class ArmFile:
         except (TypeError, ValueError) as e:
             raise ValueError(f'arm file: model: {e}') from e
 
-    def thermal_params(self):
+    def thermal_params(self) -> ThermalParams:
         """``config/thermal.yaml`` with this file's ``thermal`` overrides."""
         from origami_ros.sim.thermal import ThermalParams  # noqa: PLC0415 - light import
 
@@ -241,7 +246,7 @@ class ArmFile:
         except (TypeError, ValueError) as e:
             raise ValueError(f'arm file: thermal: {e}') from e
 
-    def model_params(self):
+    def model_params(self) -> ModelParams:
         """The arm's physics parameters.
 
         The nominal ones, its overrides, and a stiffness range wide enough for
@@ -260,7 +265,7 @@ class ArmFile:
                                  f'{TRUE_STIFFNESS_RANGE}')
         return p
 
-    def forward_model(self):
+    def forward_model(self) -> ForwardModel:
         """A :class:`~origami_ros.model.ForwardModel` of this arm's physics."""
         from origami_ros.model import ForwardModel  # noqa: PLC0415 - numba import is slow
 

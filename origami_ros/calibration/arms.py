@@ -38,7 +38,7 @@ def draw_arm(rng: np.random.Generator, base: ArmFile | None = None,
     base = base or load_arm()
     m, th = base.nominal_model_params(), base.thermal_params()
 
-    def rel(x, h):
+    def rel(x: float, h: float) -> float:
         return float(x * (1.0 + rng.uniform(-h, h)))
 
     n3 = 3 * base.n_modules

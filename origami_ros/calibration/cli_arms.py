@@ -6,11 +6,17 @@ arm used as calibrated); both empty: the nominal arm everywhere (the tools behav
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .arm_file import ArmFile, load_arm
 from .control import controller_model, true_arm_arrays
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.model import ForwardModel
 
 __all__ = ['ArmPair', 'resolve_arms']
 
@@ -21,9 +27,9 @@ class ArmPair:
 
     true: ArmFile
     controller: ArmFile
-    model: object
+    model: ForwardModel
 
-    def arrays(self, designs) -> dict:
+    def arrays(self, designs: ArrayLike) -> dict:
         """``ReachCore.use_true_arms`` arrays for these designs (B, 3N)."""
         return true_arm_arrays(self.true, self.controller, np.asarray(designs, dtype=float))
 

@@ -25,12 +25,18 @@ from __future__ import annotations
 
 import os
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from origami_ros.sim.thermal import stiffness_from_temperature, temperature_for_stiffness
 
 from .arm_file import ArmFile, load_arm
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.model import ForwardModel
 
 __all__ = ['controller_model', 'design_range', 'heater_temperatures', 'true_stiffness',
            'true_arm_arrays', 'ControllerArm']
@@ -49,7 +55,7 @@ def design_range(arm: ArmFile) -> tuple[np.ndarray, np.ndarray]:
     return lo, np.maximum(hi, lo)
 
 
-def controller_model(arm: ArmFile):
+def controller_model(arm: ArmFile) -> ForwardModel:
     """The forward model a controller plans and guards on.
 
     The arm file's physics parameters with the nominal design range, and as its
@@ -139,34 +145,34 @@ class ControllerArm:
                              f'the node {n_modules}')
         return cls(arm)
 
-    def model(self):
+    def model(self) -> ForwardModel:
         """The forward model the controller plans and guards on."""
         return controller_model(self.arm)
 
-    def setpoints(self, design) -> np.ndarray:
+    def setpoints(self, design: ArrayLike) -> np.ndarray:
         """Heater setpoints (°C, 3N) for a design (3N) on this arm, in its safe range."""
         th = self._thermal
         return np.clip(heater_temperatures(self.arm, design), th.setpoint_min,
                        th.setpoint_max)
 
-    def stiffness(self, temperature_c) -> np.ndarray:
+    def stiffness(self, temperature_c: ArrayLike) -> np.ndarray:
         """The stiffness the file gives these temperatures (3N), in the design range."""
         S = stiffness_from_temperature(np.asarray(temperature_c, dtype=float),
                                        self._thermal) * np.asarray(self.arm.stiffness_scale)
         return np.clip(S, *self.s_range)
 
-    def reachable(self, design) -> np.ndarray:
+    def reachable(self, design: ArrayLike) -> np.ndarray:
         """The stiffness the file says :meth:`setpoints` of ``design`` give (3N)."""
         return self.stiffness(self.setpoints(design))
 
-    def to_arm_mm(self, d_mm) -> np.ndarray:
+    def to_arm_mm(self, d_mm: ArrayLike) -> np.ndarray:
         """The motors' command (mm) for the model's displacements ``d_mm`` (3,)."""
         D = np.clip(np.asarray(d_mm, dtype=float).reshape(3), 0.0, self.d_max_mm)
         c = np.clip(D - self.offset_mm, 0.0, self.d_max_mm)
         self._sent.append((D.copy(), c.copy()))
         return c
 
-    def from_arm_mm(self, c_mm) -> np.ndarray:
+    def from_arm_mm(self, c_mm: ArrayLike) -> np.ndarray:
         """The model's displacements (mm) of a command the arm reports (3,)."""
         c = np.asarray(c_mm, dtype=float).reshape(3)
         for D, sent in reversed(self._sent):

@@ -51,7 +51,7 @@ def _int(where: str, v: Any, lo: int, hi: int) -> int:
     return int(v)
 
 
-def _build(cls, where: str, data: Any, checks: Mapping[str, Any]):
+def _build(cls: type, where: str, data: Any, checks: Mapping[str, Any]):
     """``cls(**data)`` after checking every key of ``data`` with ``checks[key](where.key, v)``."""
     if data is None:
         return cls()
@@ -93,7 +93,7 @@ class TendonConfig:
 
 
 def _tendon(where: str, d: Any) -> TendonConfig:
-    def direction(w, v):
+    def direction(w: str, v: Any) -> Any:
         if v not in (1, -1) or isinstance(v, bool):
             raise ValueError(f'{w} must be +1 or -1, got {v!r}')
         return int(v)
@@ -166,17 +166,17 @@ class ServoBusConfig:
 
 
 def _servo_checks():
-    def mode(w, v):
+    def mode(w: str, v: Any) -> Any:
         if v not in SERVO_MODES:
             raise ValueError(f'{w} must be one of {sorted(SERVO_MODES)}, got {v!r}')
         return v
 
-    def baud(w, v):
+    def baud(w: str, v: Any) -> Any:
         if v not in BAUDS:
             raise ValueError(f'{w} must be one of {list(BAUDS)}, got {v!r}')
         return int(v)
 
-    def watchdog(w, v):
+    def watchdog(w: str, v: Any) -> Any:
         v = _int(w, v, 20, 2540)
         if v % 20:
             raise ValueError(f'{w} must be a multiple of 20 ms (the register unit), got {v}')
@@ -241,7 +241,7 @@ class TrackerConfig:
 
 
 def _vec(n: int, unit: bool = False):
-    def check(w, v):
+    def check(w: str, v: Any) -> Any:
         if not isinstance(v, (list, tuple)) or len(v) != n:
             raise ValueError(f'{w} must be {n} numbers, got {v!r}')
         out = tuple(_num(f'{w}[{i}]', x) for i, x in enumerate(v))
@@ -252,12 +252,12 @@ def _vec(n: int, unit: bool = False):
 
 
 def _tracker_checks():
-    def text(w, v):
+    def text(w: str, v: Any) -> Any:
         if not isinstance(v, str) or not v.strip():
             raise ValueError(f'{w} must be a non-empty string, got {v!r}')
         return v
 
-    def flag(w, v):
+    def flag(w: str, v: Any) -> Any:
         if not isinstance(v, bool):
             raise ValueError(f'{w} must be true or false, got {v!r}')
         return v

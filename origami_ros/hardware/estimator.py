@@ -12,11 +12,17 @@ last good estimate (``ok`` false in the result). Units: mm, degC, model units.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from origami_ros.calibration.arm_file import ArmFile
 from origami_ros.sim.thermal import stiffness_from_temperature
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.model.forward import Equilibrium
 
 __all__ = ['StateEstimator', 'Estimate']
 
@@ -26,7 +32,7 @@ class Estimate:
     """One estimate: ``stiffness`` (3N,), ``eq`` (the model's equilibrium), ``ok``, ``error``."""
 
     stiffness: np.ndarray
-    eq: object
+    eq: Equilibrium
     ok: bool
     error: str = ''
 
@@ -50,7 +56,7 @@ class StateEstimator:
         self.eq = self.model.solve(np.zeros(3), self.stiffness(np.full(3 * self.n,
                                                                        self._thermal.ambient)))
 
-    def stiffness(self, temperature_c) -> np.ndarray:
+    def stiffness(self, temperature_c: ArrayLike) -> np.ndarray:
         """The arm's joint stiffness at measured temperatures (3N,), in the model's range."""
         T = np.asarray(temperature_c, float).reshape(3 * self.n)
         p = self.model.params
@@ -58,7 +64,7 @@ class StateEstimator:
                                        self._thermal) * self._scale
         return np.clip(s, p.s_min, p.s_max)
 
-    def model_displacement(self, measured_mm) -> np.ndarray:
+    def model_displacement(self, measured_mm: ArrayLike) -> np.ndarray:
         """The model's D of measured tendon pulls: ``pull + tendon_offset_mm`` while taut.
 
         (A pull <= 0 is a slack tendon: D = 0, as the emulated arm; clipped to [0, d_max].)
@@ -66,7 +72,7 @@ class StateEstimator:
         m = np.asarray(measured_mm, float).reshape(3)
         return np.where(m > 0.0, np.clip(m + self._offset, 0.0, self.d_max), 0.0)
 
-    def update(self, measured_mm, temperature_c) -> Estimate:
+    def update(self, measured_mm: ArrayLike, temperature_c: ArrayLike) -> Estimate:
         """Solve the model at the measured displacements and temperatures."""
         S = self.stiffness(temperature_c)
         D = self.model_displacement(measured_mm)

@@ -26,8 +26,9 @@ from __future__ import annotations
 import math
 import select
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -145,12 +146,12 @@ def _port_handler_class():
 
         latency_ms = 16.0
 
-        def setPacketTimeout(self, packet_length):
+        def setPacketTimeout(self, packet_length: int) -> None:
             self.packet_start_time = self.getCurrentTime()
             self.packet_timeout = (self.tx_time_per_byte * packet_length) + \
                 (self.latency_ms * 2.0) + 2.0
 
-        def readPort(self, length):
+        def readPort(self, length: int) -> bytes:
             if self.ser.in_waiting == 0:
                 select.select([self.ser.fileno()], [], [], 0.001)
             return self.ser.read(length)
@@ -234,7 +235,7 @@ class ServoBus:
             except Exception:
                 pass
 
-    def _call(self, fn, *args):
+    def _call(self, fn: Callable[..., Any], *args: Any) -> Any:
         """An SDK call; a port error (unplugged) becomes result -3001 (COMM_PORT_BUSY's kin)."""
         try:
             return fn(self.port, *args)

@@ -41,10 +41,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from origami_ros.locate import load_config
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ['ThermalParams', 'stiffness_from_temperature', 'temperature_for_stiffness',
            'heater_step', 'heater_response', 'clamp_setpoints', 'ThermalState']
@@ -87,7 +91,7 @@ class ThermalParams:
         return math.log(0.5) / math.log(ug)
 
     @classmethod
-    def from_config(cls, cfg: dict | None = None, **overrides) -> ThermalParams:
+    def from_config(cls, cfg: dict | None = None, **overrides: float | None) -> ThermalParams:
         """From ``config/thermal.yaml`` (or the given dict), then keyword overrides (None ignored).
 
         Missing keys take the defaults above; unknown keys are an error (typos).
@@ -114,7 +118,7 @@ def _p(params: ThermalParams | None) -> ThermalParams:
     return _DEFAULT if params is None else params
 
 
-def stiffness_from_temperature(T, params: ThermalParams | None = None) -> np.ndarray:
+def stiffness_from_temperature(T: ArrayLike, params: ThermalParams | None = None) -> np.ndarray:
     """Stiffness of a VSJ at temperature ``T`` (°C, scalar or array).
 
     Monotonically non-increasing, strictly decreasing on ``(t_rigid, t_soft)``, in
@@ -130,7 +134,7 @@ def stiffness_from_temperature(T, params: ThermalParams | None = None) -> np.nda
     return np.clip(pr.s_rigid - (pr.s_rigid - pr.s_soft) * f, pr.s_soft, pr.s_rigid)
 
 
-def temperature_for_stiffness(S, params: ThermalParams | None = None) -> np.ndarray:
+def temperature_for_stiffness(S: ArrayLike, params: ThermalParams | None = None) -> np.ndarray:
     """Inverse of the curve: the temperature (°C) at which a VSJ has stiffness ``S``.
 
     Vectorised. ``S = s_rigid`` gives ``t_rigid`` (no heating), ``S = s_soft`` gives ``t_soft``
@@ -156,7 +160,7 @@ def temperature_for_stiffness(S, params: ThermalParams | None = None) -> np.ndar
     return pr.t_rigid + (pr.t_soft - pr.t_rigid) * u
 
 
-def heater_step(T, T_set, dt: float, tau: float) -> np.ndarray:
+def heater_step(T: ArrayLike, T_set: ArrayLike, dt: float, tau: float) -> np.ndarray:
     """Advance temperatures ``T`` towards setpoints ``T_set`` over ``dt`` s.
 
     Exact first-order lag with time constant ``tau`` s, the setpoint held over the step.
@@ -170,13 +174,13 @@ def heater_step(T, T_set, dt: float, tau: float) -> np.ndarray:
     return T + (T_set - T) * (-math.expm1(-dt / tau))
 
 
-def heater_response(T0, T_set, t, tau: float) -> np.ndarray:
+def heater_response(T0: ArrayLike, T_set: ArrayLike, t: ArrayLike, tau: float) -> np.ndarray:
     """Analytic step response: temperature ``t`` s after the setpoint jumped to ``T_set``."""
     T0 = np.asarray(T0, dtype=np.float64)
     return T_set + (T0 - T_set) * np.exp(-np.asarray(t, dtype=np.float64) / tau)
 
 
-def clamp_setpoints(T_set, lo: float = _DEFAULT.setpoint_min,
+def clamp_setpoints(T_set: ArrayLike, lo: float = _DEFAULT.setpoint_min,
                     hi: float = _DEFAULT.setpoint_max) -> tuple[np.ndarray, np.ndarray]:
     """Clamp heater setpoints into the safe range ``[lo, hi]`` °C.
 
@@ -196,7 +200,7 @@ class ThermalState:
     """Temperatures of ``n`` VSJs with their setpoints (a small convenience for the simulator)."""
 
     def __init__(self, n: int, params: ThermalParams | None = None,
-                 initial_stiffness=None):
+                 initial_stiffness: ArrayLike | None = None):
         self.params = _p(params)
         self.n = int(n)
         if initial_stiffness is None:
@@ -212,7 +216,7 @@ class ThermalState:
         self.temperature[:] = self.params.ambient
         self.setpoint[:] = self.params.ambient
 
-    def set_setpoints(self, T_set) -> np.ndarray:
+    def set_setpoints(self, T_set: ArrayLike) -> np.ndarray:
         """Set (clamped) setpoints; returns the mask of clamped entries."""
         out, mask = clamp_setpoints(T_set, self.params.setpoint_min, self.params.setpoint_max)
         if out.shape != (self.n,):
