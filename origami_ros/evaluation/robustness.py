@@ -11,7 +11,9 @@ held-out goals (:func:`held_out_plans`). No rclpy.
 """
 from __future__ import annotations
 
+from collections.abc import Collection, Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -26,6 +28,16 @@ from origami_ros.evaluation.rollout import evaluate_batch
 from origami_ros.files import save_figure, write_json, write_text
 from origami_ros.guard.command_guard import guard_for_task
 from origami_ros.guard.settings import load_guard_settings
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.coopt.checkpoint import LoadedPolicy
+    from origami_ros.design.plan import ReachPlan
+    from origami_ros.envs.core import ReachCore
+    from origami_ros.guard.command_guard import CommandGuard
+    from origami_ros.guard.settings import CorrectorSettings, ShieldSettings
+    from origami_ros.model import Equilibrium
 
 # (label, kind, size, randomisation); kind groups the levels for the plot's x axes
 LEVELS: list[tuple[str, str, float, Randomisation | None]] = [
@@ -65,8 +77,10 @@ def _check_arguments(policy: object, plans: object, arm_draws: int, explain: obj
     return any_goal
 
 
-def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None,
-               arm_draws: int = 1, explain=(), progress: bool = False) -> list[dict]:
+def robustness(policy: LoadedPolicy, episodes: int = 32, seed: int = 0,
+               guard: CommandGuard | None = None, plans: Sequence[ReachPlan] | None = None,
+               arm_draws: int = 1, explain: Collection[str] = (),
+               progress: bool = False) -> list[dict]:
     """Evaluate one loaded checkpoint at every level of :data:`LEVELS`.
 
     A task checkpoint runs its own design toward the task's goal; an any-goal checkpoint runs
@@ -141,7 +155,8 @@ def robustness(policy, episodes: int = 32, seed: int = 0, guard=None, plans=None
     return rows
 
 
-def best_commands(core, k: int, starts, margin_mm: float | None) -> tuple[float, float, list]:
+def best_commands(core: ReachCore, k: int, starts: Iterable[ArrayLike],
+                  margin_mm: float | None) -> tuple[float, float, list]:
     """Closest tip approach to arm ``k``'s goal over the tendon commands on its true arm.
 
     A bounded least squares (scipy) on the tip error over the three commands, the design fixed,
@@ -163,16 +178,16 @@ def best_commands(core, k: int, starts, margin_mm: float | None) -> tuple[float,
     spec = core.task
     d_max = spec.d_max_mm
 
-    def solve(d):
+    def solve(d: np.ndarray) -> Equilibrium:
         return core.solve_true(np.clip(d, 0.0, d_max)[None], arms=[k])
 
-    def clearance(eq):
+    def clearance(eq: Equilibrium) -> float:
         if not spec.obstacles:
             return np.inf
         return float(min_clearance(eq.plate_poses, spec.obstacles,
                                    clearance=core.model.params.clearance)[0])
 
-    def res(d):
+    def res(d: np.ndarray) -> np.ndarray:
         eq = solve(d)
         r = eq.tip_position[0] - core.goal[k]
         if margin_mm is None:
@@ -191,7 +206,7 @@ def best_commands(core, k: int, starts, margin_mm: float | None) -> tuple[float,
     return best
 
 
-def explain_misses(result: dict, plans, margin_mm: float) -> list[dict]:
+def explain_misses(result: dict, plans: Sequence[ReachPlan], margin_mm: float) -> list[dict]:
     """Why each missed episode of an any-goal run missed, asked of the arm it ran on.
 
     For every episode of ``result`` (:func:`~origami_ros.design.rollout.run_policy`) that
@@ -251,8 +266,11 @@ def held_out_plans(task: str, n_goals: int, seed: int = 2, n_modules: int = 5,
                                   progress=progress) if p.feasible]
 
 
-def robustness_with_guard(policy, episodes: int = 32, seed: int = 0, guard_settings=None,
-                          plans=None, arm_draws: int = 1, explain=(),
+def robustness_with_guard(policy: LoadedPolicy, episodes: int = 32, seed: int = 0,
+                          guard_settings: tuple[ShieldSettings | None,
+                                                CorrectorSettings | None] | None = None,
+                          plans: Sequence[ReachPlan] | None = None, arm_draws: int = 1,
+                          explain: Collection[str] = (),
                           progress: bool = False) -> dict[str, list[dict]]:
     """:func:`robustness` of the policy alone and with the command guard, same arms.
 
@@ -324,7 +342,7 @@ def _report_lines(results: dict[str, list[dict]]) -> list[str]:
                   '| checkpoint | goals rated robust | ' + ' | '.join(labels) + ' |',
                   '|---|---|' + '---|' * len(labels)]
 
-        def pct(v):
+        def pct(v: float | None) -> str:
             return '–' if v is None else f'{100 * v:.1f} %'
         for name, rows in rated.items():
             share = rows[0]['rated_robust_episodes'] / rows[0]['episodes']

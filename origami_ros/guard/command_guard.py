@@ -17,6 +17,7 @@ defaults come from ``config/safety_shield.yaml``.
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +27,11 @@ from origami_ros.guard.settings import CORRECTOR, POLICY, CorrectorSettings, Shi
 from origami_ros.guard.shield import NominalTracker, Shield
 from origami_ros.model import ForwardModel
 from origami_ros.units import D_MAX_MM
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.envs.tasks import TaskSpec
 
 __all__ = ['CommandGuard', 'guard_for_task']
 
@@ -44,7 +50,7 @@ class CommandGuard:
         model: the nominal forward model (default: ``config/model.yaml``).
     """
 
-    def __init__(self, obstacles, n_modules: int, shield: ShieldSettings | None = None,
+    def __init__(self, obstacles: Any, n_modules: int, shield: ShieldSettings | None = None,
                  corrector: CorrectorSettings | None = None, step_limit_mm: float = 5.0,
                  d_max_mm: float = D_MAX_MM, model: ForwardModel | None = None):
         self.model = model or ForwardModel(n_modules=n_modules)
@@ -77,7 +83,8 @@ class CommandGuard:
         return {'shield': asdict(self.shield) if self.shield else None,
                 'corrector': asdict(self.corrector) if self.corrector else None}
 
-    def filter(self, d_cur, proposed, chords, tip, stiffness, goal) -> np.ndarray:
+    def filter(self, d_cur: ArrayLike, proposed: ArrayLike, chords: ArrayLike, tip: ArrayLike,
+               stiffness: ArrayLike, goal: ArrayLike) -> np.ndarray:
         """The commands to send for ``B`` arms.
 
         Args:
@@ -130,7 +137,8 @@ class CommandGuard:
         self.last = {'mode': mode, 'predicted_distance_mm': pred}
         return out
 
-    def filter_one(self, d_cur, proposed, chords, tip, stiffness, goal) -> np.ndarray:
+    def filter_one(self, d_cur: ArrayLike, proposed: ArrayLike, chords: ArrayLike,
+                   tip: ArrayLike, stiffness: ArrayLike, goal: ArrayLike) -> np.ndarray:
         """:meth:`filter` for one arm: (3,), (3,), (N, 3), (3,), (3N,), (3,) -> (3,) mm.
 
         The hook of :class:`origami_ros.control.policy_controller.PolicyController`
@@ -141,7 +149,8 @@ class CommandGuard:
                            np.reshape(stiffness, (1, 3 * self.n)), np.reshape(goal, (1, 3)))[0]
 
 
-def guard_for_task(spec, shield: ShieldSettings | None, corrector: CorrectorSettings | None,
+def guard_for_task(spec: TaskSpec, shield: ShieldSettings | None,
+                   corrector: CorrectorSettings | None,
                    model: ForwardModel | None = None) -> CommandGuard:
     """A :class:`CommandGuard` for a task (its obstacles, step limit and displacement range).
 

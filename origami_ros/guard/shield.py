@@ -110,7 +110,7 @@ class Shield:
         d_max_mm: commands stay in ``[0, d_max_mm]``.
     """
 
-    def __init__(self, settings: ShieldSettings, obstacles, model: ForwardModel,
+    def __init__(self, settings: ShieldSettings, obstacles: np.ndarray, model: ForwardModel,
                  tracker: NominalTracker, d_max_mm: float):
         self.settings = settings
         self.obstacles = obstacles
@@ -136,7 +136,9 @@ class Shield:
         d = segment_box_distance(p0[..., None, :], p1[..., None, :], self.obstacles)
         return d.min(axis=(-2, -1))
 
-    def pick(self, d_cur, prop, chords, tip, S, eq, mode, pred) -> None:
+    def pick(self, d_cur: np.ndarray, prop: np.ndarray, chords: np.ndarray, tip: np.ndarray,
+             S: np.ndarray, eq: Equilibrium, mode: np.ndarray,
+             pred: np.ndarray) -> np.ndarray:
         """Pick the first safe candidate per arm (module docstring); fills ``mode``/``pred``.
 
         Args:
