@@ -24,17 +24,23 @@ prints as the reason and exits 1) a combination that cannot work: ``sim_node``'s
 Wheel-only machines have no ``launch``; its modules are imported inside
 :func:`generate_launch_description`, so this file can be imported and checked anywhere.
 """
+from __future__ import annotations
+
 import json
 import os
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from origami_ros.nodes import NODES, check_cross_node, params_by_node
 
+if TYPE_CHECKING:   # ``launch`` exists only on a full ROS 2 install (module docstring)
+    from launch import LaunchContext, LaunchDescription
+
 PACKAGE = 'origami_ros'
 
 
-def _share_dir():
+def _share_dir() -> str:
     try:
         from ament_index_python.packages import (  # noqa: PLC0415 - optional: full install only
             get_package_share_directory,
@@ -44,7 +50,7 @@ def _share_dir():
         return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _default_checkpoint(share):
+def _default_checkpoint(share: str) -> str:
     for base in (os.environ.get('ORIGAMI_ROS_CHECKPOINTS_DIR', ''),
                  os.path.join(share, 'checkpoints'), os.path.join(os.getcwd(), 'checkpoints')):
         p = os.path.join(base, 'one_obstacle', 'coopt') if base else ''
@@ -53,7 +59,7 @@ def _default_checkpoint(share):
     return ''
 
 
-def _demo_overrides(share):
+def _demo_overrides(share: str) -> dict:
     try:
         with open(os.path.join(share, 'config', 'bringup.yaml')) as f:
             data = yaml.safe_load(f) or {}
@@ -63,7 +69,7 @@ def _demo_overrides(share):
         return {}
 
 
-def _file_params(path):
+def _file_params(path: str) -> dict:
     try:
         with open(path) as f:
             return params_by_node(yaml.safe_load(f))
@@ -71,7 +77,7 @@ def _file_params(path):
         return params_by_node({})   # the nodes report an unreadable parameter file themselves
 
 
-def _check(params_file, overrides, per_node):
+def _check(params_file: str, overrides: dict, per_node: dict) -> None:
     """Raise ``RuntimeError`` if the nodes' parameters cannot work together."""
     merged = _file_params(params_file) if params_file else params_by_node({})
     for exe in NODES:
@@ -81,7 +87,7 @@ def _check(params_file, overrides, per_node):
         raise RuntimeError(f'origami_bringup.launch.py: {why}')
 
 
-def _nodes(context, *args, **kwargs):
+def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list:
     # lazy: ``launch`` exists only on a full ROS 2 install (module docstring)
     from launch.substitutions import LaunchConfiguration  # noqa: PLC0415
     from launch_ros.actions import Node  # noqa: PLC0415
@@ -134,11 +140,12 @@ def _nodes(context, *args, **kwargs):
     return actions
 
 
-def _backend(backend, share, namespace, sim_params, context):
+def _backend(backend: str, share: str, namespace: str, sim_params: dict,
+             context: LaunchContext) -> tuple[str, dict]:
     """The arm node for ``backend:=`` and its parameters (docs/arm_contract.md)."""
     from launch.substitutions import LaunchConfiguration  # noqa: PLC0415
 
-    def arg(name):
+    def arg(name: str) -> str:
         return LaunchConfiguration(name).perform(context)
     common = {'n_modules': sim_params['n_modules'], 'task': sim_params['task']}
     if backend == 'sim':
@@ -169,7 +176,7 @@ def _backend(backend, share, namespace, sim_params, context):
                        f'emulated or hardware')
 
 
-def generate_launch_description():
+def generate_launch_description() -> LaunchDescription:
     """The launch description ``ros2 launch`` asks for: the arguments, then the four nodes."""
     # lazy: ``launch`` exists only on a full ROS 2 install (module docstring)
     from launch.actions import DeclareLaunchArgument, OpaqueFunction  # noqa: PLC0415

@@ -18,13 +18,20 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
 from origami_ros.hardware.faults import BY_NAME
 from origami_ros.locate import config_dir
+
+if TYPE_CHECKING:
+    import numpy as np
+    from rclpy.node import Node
+    from std_msgs.msg import String
 
 __all__ = ['BackendSetup', 'prepare', 'FaultRun', 'recorded_faults', 'BACKEND_CHOICES']
 
@@ -68,7 +75,8 @@ def _merge(base: dict, over: dict) -> dict:
 
 def prepare(backend: str, params: dict, out: str, namespace: str, settings: dict,
             arm_config: str | None = None, servo_port: str | None = None,
-            heater_port: str | None = None, log=print) -> BackendSetup:
+            heater_port: str | None = None,
+            log: Callable[[str], None] = print) -> BackendSetup:
     """Choose the arm node and fill its parameters (``params`` is changed in place).
 
     Args:
@@ -111,7 +119,7 @@ def prepare(backend: str, params: dict, out: str, namespace: str, settings: dict
 
 
 def _prepare_emulated(params: dict, common: dict, out: str, namespace: str, settings: dict,
-                      arm_config: str | None, log) -> BackendSetup:
+                      arm_config: str | None, log: Callable[[str], None]) -> BackendSetup:
     """``emulated``: the bench in its own process, the hardware backend on its ports."""
     backend = 'emulated'
     emu = settings.get('emulated') or {}
@@ -163,7 +171,8 @@ def recorder_topics(default: list[str]) -> list[str]:
 class FaultRun:
     """Inject ``fault`` ``at`` seconds after :meth:`start`; watch the hardware node react."""
 
-    def __init__(self, fault: str, at: float, client_node, hw_node, log=print):
+    def __init__(self, fault: str, at: float, client_node: Node, hw_node: Node,
+                 log: Callable[[str], None] = print):
         from std_msgs.msg import String  # noqa: PLC0415
 
         from origami_ros.nodes.common import QOS_DEFAULT, QOS_LATCHED  # noqa: PLC0415
@@ -180,7 +189,7 @@ class FaultRun:
         self.t0: float | None = None
         self.sent = False
 
-    def _on_injected(self, msg) -> None:
+    def _on_injected(self, msg: String) -> None:
         d = json.loads(msg.data)
         if d.get('fault') == self.fault:
             self.injected = d
@@ -227,7 +236,7 @@ class FaultRun:
         return out
 
 
-def recorded_faults(path) -> dict:
+def recorded_faults(path: str | os.PathLike) -> dict:
     """What a recording says about faults: ``/diagnostics`` ERROR names, ``/arm_fault`` texts."""
     from rosbags.highlevel import AnyReader  # noqa: PLC0415
 
@@ -252,7 +261,7 @@ def recorded_faults(path) -> dict:
             'arm_fault': [a for a in arm_faults if a], 'tip_sources': sources}
 
 
-def arm_tip_mm(node):
+def arm_tip_mm(node: Node) -> np.ndarray:
     """The arm node's own idea of the tip now (mm): the simulator's, the estimate's, the mock's."""
     import numpy as np  # noqa: PLC0415
 
@@ -266,7 +275,7 @@ def arm_tip_mm(node):
     return np.asarray(s.tip_mm if s is not None else np.full(3, np.nan), float)
 
 
-def emulated_hardware_dict(path=None) -> dict:
+def emulated_hardware_dict(path: str | os.PathLike | None = None) -> dict:
     """``config/hardware.yaml`` (or ``path``) with ``config/bringup.yaml``'s emulated settings."""
     base = yaml.safe_load(Path(path or config_dir() / 'hardware.yaml').read_text()) or {}
     b = yaml.safe_load((config_dir() / 'bringup.yaml').read_text()) or {}

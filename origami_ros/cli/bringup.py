@@ -53,9 +53,10 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -80,14 +81,18 @@ from origami_ros.model.warmup import warm
 from origami_ros.node_support.process import RaiseOnSignal, StartupError
 from origami_ros.nodes import NODES, node_class
 
+if TYPE_CHECKING:
+    from origami_ros.envs.tasks import TaskSpec
+    from origami_ros.nodes.policy_node import PolicyNode
+
 # the public face of the command (tests, benchmarks and tools use these names from here)
 __all__ = ['run', 'run_goals', 'main', 'build_parser', 'node_parameters', 'bringup_settings',
            'read_episode', 'resolve_checkpoint', 'parse_goals', 'check_goals', 'ANY_GOAL_TOPICS']
 
 
-def run(checkpoint: str | None = None, out: str | None = None,
-        timeout: float | None = None, extra: dict[str, dict[str, Any]] | None = None,
-        log=None, namespace: str = '', live_port: int | None = None, backend: str = 'sim',
+def run(checkpoint: str | None = None, out: str | None = None, timeout: float | None = None,
+        extra: dict[str, dict[str, Any]] | None = None, log: Callable[[str], None] | None = None,
+        namespace: str = '', live_port: int | None = None, backend: str = 'sim',
         arm_config: str | None = None, servo_port: str | None = None,
         heater_port: str | None = None, fault: str | None = None,
         fault_at: float = 2.0) -> dict:
@@ -167,8 +172,9 @@ def run(checkpoint: str | None = None, out: str | None = None,
         signals.restore()
 
 
-def _start_nodes(nodes: list, names: list, params: dict, ns: str, setup, fault, fault_at: float,
-                 log) -> tuple[dict, object]:
+def _start_nodes(nodes: list, names: list, params: dict, ns: str, setup: backends.BackendSetup,
+                 fault: str | None, fault_at: float,
+                 log: Callable[[str], None]) -> tuple[dict, backends.FaultRun | None]:
     """Start the nodes (appended to ``nodes`` as they start) and the fault injection, if any.
 
     Returns:
@@ -190,8 +196,10 @@ def _start_nodes(nodes: list, names: list, params: dict, ns: str, setup, fault, 
     return by, faults
 
 
-def _prepare(checkpoint, out, timeout, extra, namespace: str, live_port, backend: str,
-             ports: tuple, fault, log) -> dict:
+def _prepare(checkpoint: str | None, out: str | None, timeout: float | None,
+             extra: dict[str, dict[str, Any]] | None, namespace: str, live_port: int | None,
+             backend: str, ports: tuple, fault: str | None,
+             log: Callable[[str], None]) -> dict:
     """The checkpoint, its task, the nodes to start and their parameters, or the error.
 
     ``ports``: ``(arm_config, servo_port, heater_port)`` of the backend.
@@ -235,8 +243,10 @@ def _prepare(checkpoint, out, timeout, extra, namespace: str, live_port, backend
             'final_wait': float(bs.get('final_wait_s', 0.3))}
 
 
-def _episode(spin, by: dict, setup, task, faults, deadline: float, final_wait: float, ns: str,
-             result: dict, log) -> None:
+def _episode(spin: Callable[[Callable[[], bool], float], bool], by: dict,
+             setup: backends.BackendSetup, task: TaskSpec, faults: backends.FaultRun | None,
+             deadline: float, final_wait: float, ns: str, result: dict,
+             log: Callable[[str], None]) -> None:
     """Heat, drive one episode, settle, finish the recording; the outcome into ``result``."""
     sim, pol, rec = by[setup.arm_name], by['policy_node'], by['episode_recorder']
     t_heat = time.monotonic()
@@ -293,7 +303,8 @@ def _episode(spin, by: dict, setup, task, faults, deadline: float, final_wait: f
                   exit_code=0 if success else 1)
 
 
-def _fault_outcome(faults, path, setup, pol) -> dict:
+def _fault_outcome(faults: backends.FaultRun, path: Path | None, setup: backends.BackendSetup,
+                   pol: PolicyNode) -> dict:
     """An injected fault's verdict: detected, named, and the safe state (or the model's tip)."""
     fault = faults.fault
     rf = backends.recorded_faults(path) if path is not None else {}

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +20,11 @@ from origami_ros.cli import bringup_config as bc
 from origami_ros.cli.points import parse_points
 from origami_ros.node_support.process import RaiseOnSignal, StartupError
 from origami_ros.nodes import NODES, node_class
+
+if TYPE_CHECKING:
+    from origami_ros.design.goal_rules import GoalVerdict
+    from origami_ros.envs.tasks import TaskSpec
+    from origami_ros.nodes.policy_node import PolicyNode
 
 __all__ = ['run_goals', 'parse_goals', 'check_goals', 'ANY_GOAL_TOPICS']
 
@@ -30,7 +37,7 @@ def parse_goals(text: str) -> list:
     return parse_points(text, '--goals')
 
 
-def check_goals(goals, spec) -> tuple[list, str]:
+def check_goals(goals: Sequence[np.ndarray], spec: TaskSpec) -> tuple[list, str]:
     """The goal rule (``docs/goals.md``) for every goal before anything starts.
 
     Returns:
@@ -45,8 +52,9 @@ def check_goals(goals, spec) -> tuple[list, str]:
     return verdicts, ''
 
 
-def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
-              timeout: float | None = None, emit=None, log=None, namespace: str = '',
+def run_goals(goals: Sequence[np.ndarray], checkpoint: str | None = None, out: str | None = None,
+              timeout: float | None = None, emit: Callable[[dict], None] | None = None,
+              log: Callable[[str], None] | None = None, namespace: str = '',
               extra: dict | None = None, scene: str | None = None) -> dict:
     """The any-goal flow for each goal in turn (module docstring); returns the summary.
 
@@ -100,8 +108,8 @@ def run_goals(goals, checkpoint: str | None = None, out: str | None = None,
     return summary
 
 
-def _prepare(goals, checkpoint: str | None, out: str | None, extra: dict | None,
-             scene: str | None, log) -> dict:
+def _prepare(goals: Sequence[np.ndarray], checkpoint: str | None, out: str | None,
+             extra: dict | None, scene: str | None, log: Callable[[str], None]) -> dict:
     """The checkpoint, its task, the goals' verdicts and the nodes' parameters, or the error."""
     bs = bc.bringup_settings()
     checkpoint, design, error = bc.resolve_checkpoint(
@@ -158,7 +166,9 @@ def _summary(results: list, n_goals: int) -> dict:
             'exit_code': 0 if len(reached) == n_goals == len(results) else 1}
 
 
-def _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit, log) -> None:
+def _goal_loop(goals: Sequence[np.ndarray], verdicts: Sequence[GoalVerdict], params: dict,
+               ns: str, nodes: list, results: list, per_goal: float, task: TaskSpec,
+               emit: Callable[[dict], None], log: Callable[[str], None]) -> None:
     R = bc.ros()
     try:
         for name in NODES:
@@ -195,10 +205,10 @@ def _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit
         log(f'goal {gid}: {np.round(g, 2).tolist()} mm')
         pub_goal.publish(msg)
 
-        def mine(gid=gid):
+        def mine(gid: int = gid) -> list:
             return [(t, s) for t, s in statuses if s.get('goal_id') == gid]
 
-        def final(gid=gid):
+        def final(gid: int = gid) -> dict | None:
             return next((s for _, s in mine(gid) if s.get('status') in ('done', 'refused')),
                         None)
         ok = spin(lambda: final() is not None, time.monotonic() + per_goal)
@@ -214,14 +224,15 @@ def _goal_loop(goals, verdicts, params, ns, nodes, results, per_goal, task, emit
         emit(res)
 
 
-def _goal_result(g, verdict, st: dict, mine: list, path: str, task, ns: str, pol) -> dict:
+def _goal_result(g: np.ndarray, verdict: GoalVerdict, st: dict, mine: list, path: str,
+                 task: TaskSpec, ns: str, pol: PolicyNode) -> dict:
     """One goal's JSON line: the fields of the single-episode line (module docstring)."""
     at = {}
     for t, s in mine:
         at.setdefault(s.get('status'), t)
     done = st.get('status') == 'done'
 
-    def span(a, b):
+    def span(a: str, b: str) -> float | None:
         return round(at[b] - at[a], 2) if a in at and b in at else None
     res = {'goal_mm': np.round(g, 4).tolist(), **verdict.fields(), 'feasible': done,
            'steps': int(st.get('steps', 0) or 0),

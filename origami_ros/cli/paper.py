@@ -31,12 +31,20 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from origami_ros.files import write_atomic
 from origami_ros.units import D_MAX_MM
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from numpy.typing import ArrayLike
+    from tqdm import tqdm
+
+    from origami_ros.model import ForwardModel
 
 # --------------------------------------------------------------------------- the paper's designs
 S1 = np.array([1.37, 1.65, 0.66, 1.30, 0.64, 0.97, 0.68, 2.28, 0.76, 0.42, 1.23, 1.06])
@@ -54,30 +62,31 @@ DEFAULT_POINTS = 101
 DEFAULT_CHUNK = 256
 
 
-def actuation(t) -> np.ndarray:
+def actuation(t: ArrayLike) -> np.ndarray:
     """The demonstration's tendon displacements (mm) at times ``t`` -> (..., 3)."""
     t = np.asarray(t, dtype=float)
     return np.stack([128.0 * t, 100.0 * np.sin(np.pi * t / 2.0), 100.0 * t**2], axis=-1)
 
 
 # --------------------------------------------------------------------------- atomic output
-def write_json(path: str, obj) -> None:
+def write_json(path: str, obj: Any) -> None:
     """Write ``obj`` as JSON to ``path`` atomically."""
     write_atomic(path, lambda f: json.dump(obj, f, indent=2, sort_keys=False), mode='w')
 
 
-def write_figure(path: str, fig) -> None:
+def write_figure(path: str, fig: Figure) -> None:
     """Save a matplotlib figure as PNG to ``path`` atomically."""
     write_atomic(path, lambda f: fig.savefig(f, format='png', dpi=150, bbox_inches='tight'))
 
 
-def write_npz(path: str, **arrays) -> None:
+def write_npz(path: str, **arrays: ArrayLike) -> None:
     """Save arrays as a compressed ``.npz`` to ``path`` atomically."""
     write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 # --------------------------------------------------------------------------- computation
-def tip_trajectory(fm, S, D_path) -> tuple[np.ndarray, np.ndarray]:
+def tip_trajectory(fm: ForwardModel, S: ArrayLike,
+                   D_path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Quasi-static tip path: solve along ``D_path`` (T, 3), each from the previous equilibrium.
 
     Returns tips (T, 3) and converged flags (T,).
@@ -93,8 +102,8 @@ def tip_trajectory(fm, S, D_path) -> tuple[np.ndarray, np.ndarray]:
     return tips, conv
 
 
-def sample_workspace(fm, S, D, chunk=DEFAULT_CHUNK,
-                     progress=None) -> tuple[np.ndarray, np.ndarray]:
+def sample_workspace(fm: ForwardModel, S: ArrayLike, D: np.ndarray, chunk: int = DEFAULT_CHUNK,
+                     progress: tqdm | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Tips (B, 3) and converged flags (B,) for displacements ``D`` (B, 3), each solved cold."""
     S = np.asarray(S, dtype=float)
     tips = np.empty((len(D), 3))
@@ -136,7 +145,7 @@ def _figure():
     return fig, ax
 
 
-def _equal_aspect(ax, pts):
+def _equal_aspect(ax: Axes, pts: np.ndarray) -> None:
     lo = pts.min(axis=0)
     hi = pts.max(axis=0)
     span = np.maximum(hi - lo, 1e-6)
@@ -180,7 +189,7 @@ def plot_workspace(clouds: dict, volumes: dict) -> Any:
 # --------------------------------------------------------------------------- the demo
 def stiffness_demo(out: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED,
                    points: int = DEFAULT_POINTS, chunk: int = DEFAULT_CHUNK,
-                   progress: bool = True, model=None) -> dict:
+                   progress: bool = True, model: ForwardModel | None = None) -> dict:
     """Run both demonstrations, write the figures, data and ``metrics.json`` to ``out``.
 
     Returns the metrics dictionary.
@@ -297,7 +306,9 @@ class Subcommand:
 SUBCOMMANDS: dict[str, Subcommand] = {}
 
 
-def register_subcommand(name: str, help: str, add_arguments, run) -> None:
+def register_subcommand(name: str, help: str,
+                        add_arguments: Callable[[argparse.ArgumentParser], None],
+                        run: Callable[[argparse.Namespace], int]) -> None:
     """Add a subcommand to ``origami-paper``."""
     SUBCOMMANDS[name] = Subcommand(help, add_arguments, run)
 
