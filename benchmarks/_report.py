@@ -16,7 +16,7 @@ def cpu_model() -> str:
     return platform.processor()
 
 
-def write_report(res: dict, out) -> Path:
+def write_report(res: dict, out: str | Path) -> Path:
     """Write the benchmark's results as JSON (parents created) and say where."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

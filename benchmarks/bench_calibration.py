@@ -32,7 +32,8 @@ from origami_ros.calibration.plan import make_plan
 from origami_ros.calibration.synthetic import simulate_recording
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser()
     ap.add_argument('--seeds', type=int, nargs='+', default=[0, 1])
     ap.add_argument('--out', default='docs/calibration/bench.json')

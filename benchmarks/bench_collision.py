@@ -12,6 +12,7 @@ import argparse
 import importlib.util
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -21,7 +22,8 @@ from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
 
-def best_of(fn, n=7):
+def best_of(fn: Callable[[], object], n: int = 7) -> float:
+    """The shortest of ``n`` timed calls of ``fn``, s."""
     t = []
     for _ in range(n):
         t0 = time.perf_counter()
@@ -30,7 +32,8 @@ def best_of(fn, n=7):
     return min(t)
 
 
-def main():
+def main() -> None:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser()
     ap.add_argument('--old', default=None)
     a = ap.parse_args()

@@ -119,7 +119,8 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def run_block(sim: SimNode, ex, n: int, rng: np.random.Generator, d: np.ndarray) -> dict:
+def run_block(sim: SimNode, ex: rclpy.executors.Executor, n: int, rng: np.random.Generator,
+              d: np.ndarray) -> dict:
     """Tick the sim ``n`` times at its pace.
 
     Args:

@@ -14,19 +14,23 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from origami_ros.design import load_library
 from origami_ros.design.tendon_paths import pad_paths, simulate_paths, waypoint_path
 from origami_ros.envs.collision import min_clearance
 from origami_ros.envs.tasks import load_task
-from origami_ros.model import ForwardModel
+from origami_ros.model import Equilibrium, ForwardModel
 
 from _report import write_report
 
 
-def simulate_paths_previous(model, S, paths, obstacles=(), clearance=None):
+def simulate_paths_previous(model: ForwardModel, S: ArrayLike, paths: ArrayLike,
+                            obstacles: Sequence = (), clearance: float | None = None
+                            ) -> tuple[Equilibrium | None, np.ndarray, np.ndarray]:
     """The previous ``simulate_paths`` (every row solved, one collision call per row)."""
     S = np.atleast_2d(np.asarray(S, dtype=np.float64))
     paths = np.asarray(paths, dtype=np.float64)
@@ -43,7 +47,7 @@ def simulate_paths_previous(model, S, paths, obstacles=(), clearance=None):
     return eq, mc, conv
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Time both forms on the same batches, alternately; write the JSON report."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--repeats', type=int, default=15)

@@ -24,6 +24,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,7 +72,7 @@ def _proc_cpu(pid: int) -> float | None:
     return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def time_cli(args, src: Path) -> tuple[float, float]:
+def time_cli(args: Sequence[str], src: Path) -> tuple[float, float]:
     """(wall s, CPU s) of one CLI run to its exit."""
     c0, t0 = _children_cpu(), time.perf_counter()
     subprocess.run([sys.executable, '-m', *args], cwd=src, env=_env(src),
@@ -79,7 +80,7 @@ def time_cli(args, src: Path) -> tuple[float, float]:
     return time.perf_counter() - t0, _children_cpu() - c0
 
 
-def time_node(args, src: Path, timeout: float = 120.0) -> dict:
+def time_node(args: Sequence[str], src: Path, timeout: float = 120.0) -> dict:
     """Seconds to the node's first output line and to its "ready" line; warnings; ready lines.
 
     After the first line the node has 10 s more to say ``ready``; then 1.5 s more are read to
@@ -126,12 +127,13 @@ def time_node(args, src: Path, timeout: float = 120.0) -> dict:
             'ready_lines': sum(1 for x in lines if x.endswith('ready'))}
 
 
-def _median(xs):
+def _median(xs: Iterable[float | None]) -> float | None:
     xs = [x for x in xs if x is not None]
     return round(statistics.median(xs), 3) if xs else None
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--src', default=str(ROOT))

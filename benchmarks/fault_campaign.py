@@ -23,6 +23,7 @@ import json
 import random
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -41,11 +42,13 @@ from origami_ros.nodes import node_class
 from origami_ros.nodes.common import param_overrides
 
 
-def log(s):
+def log(s: str) -> None:
+    """A progress line on stderr."""
     print(f'[campaign] {s}', file=sys.stderr, flush=True)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--trials', type=int, default=10)
     ap.add_argument('--faults', default=','.join(FAULT_NAMES))
@@ -118,7 +121,7 @@ def main(argv=None) -> int:
         for nd in nodes:
             ex.add_node(nd)
 
-        def spin_until(pred, timeout):
+        def spin_until(pred: Callable[[], bool], timeout: float) -> bool:
             end = time.monotonic() + timeout
             while not pred():
                 if time.monotonic() > end:
@@ -197,7 +200,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def ended_by_fault(reason) -> bool:
+def ended_by_fault(reason: str | None) -> bool:
     """Whether the running episode was ended by the fault, not by arrival or its length.
 
     The reason names the fault, or the loss of stiffness_ready that the heaters' switch-off
@@ -206,7 +209,8 @@ def ended_by_fault(reason) -> bool:
     return bool(reason) and reason not in ('arrived', 'max_steps')
 
 
-def summarise(results):
+def summarise(results: list[dict]) -> dict:
+    """Per fault: trials, how many passed (detected, named, safe state) and the latencies."""
     out = {}
     for f in dict.fromkeys(r['fault'] for r in results):
         rs = [r for r in results if r['fault'] == f]
@@ -232,7 +236,8 @@ def summarise(results):
     return out
 
 
-def markdown(table) -> str:
+def markdown(table: dict) -> str:
+    """The :func:`summarise` table as a Markdown table."""
     lines = [('| fault | spec row | ok / trials | detected after injection, median / max (s) | '
               'safe state after detection, median / max (s) |'), '|---|---|---|---|---|']
     for f, t in table.items():

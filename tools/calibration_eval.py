@@ -29,16 +29,17 @@ from pathlib import Path
 
 import numpy as np
 
-from origami_ros.calibration.arm_file import SensorNoise, load_arm
+from origami_ros.calibration.arm_file import ArmFile, SensorNoise, load_arm
 from origami_ros.calibration.arms import WELL_OUTSIDE, draw_arm
 from origami_ros.calibration.control import controller_model, true_arm_arrays
 from origami_ros.calibration.fit import fit_arm
 from origami_ros.calibration.plan import make_plan
 from origami_ros.calibration.synthetic import simulate_recording
-from origami_ros.coopt.checkpoint import load_policy
+from origami_ros.coopt.checkpoint import LoadedPolicy, load_policy
+from origami_ros.design.plan import ReachPlan
 from origami_ros.design.planner import plan_reach
 from origami_ros.design.rollout import run_policy
-from origami_ros.envs.tasks import load_task
+from origami_ros.envs.tasks import TaskSpec, load_task
 from origami_ros.guard.command_guard import guard_for_task
 from origami_ros.guard.settings import load_guard_settings
 from origami_ros.locate import default_checkpoint
@@ -46,12 +47,13 @@ from origami_ros.locate import default_checkpoint
 NOISE = SensorNoise(tip_noise_mm=0.5, temperature_noise_c=0.5, tension_noise_rel=0.02)
 
 
-def _plans(goals, spec, arm, seed):
+def _plans(goals: np.ndarray, spec: TaskSpec, arm: ArmFile, seed: int) -> list[ReachPlan]:
     fm = controller_model(arm)
     return [plan_reach(g, spec, seed=seed, time_limit_s=10.0, model=fm) for g in goals]
 
 
-def _run(policy, spec, plans, true, ctrl) -> dict:
+def _run(policy: LoadedPolicy, spec: TaskSpec, plans: list[ReachPlan], true: ArmFile,
+         ctrl: ArmFile) -> dict:
     ok = [i for i, p in enumerate(plans) if p.feasible]
     out = {'goals': len(plans), 'planned': len(ok)}
     if not ok:
@@ -80,7 +82,8 @@ def _per_goal(n: int, ok: list, r: dict) -> list:
     return out
 
 
-def _write(a, argv, ck, rows, t0, partial: bool) -> dict:
+def _write(a: argparse.Namespace, argv: list[str] | None, ck: str | Path, rows: list,
+           t0: float, partial: bool) -> dict:
     """Write the results so far (atomically); returns the summary.
 
     Called after every controller of every arm: a run stopped midway keeps what it measured
@@ -104,7 +107,8 @@ def _write(a, argv, ck, rows, t0, partial: bool) -> dict:
     return summary
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--task', default='two_obstacles')
     ap.add_argument('--goals', type=int, default=24)
@@ -120,7 +124,7 @@ def main(argv=None) -> int:
     nominal = load_arm()
     plan = make_plan(nominal)
 
-    def log(s):
+    def log(s: str) -> None:
         print(f'[{time.time() - t0:7.1f} s] {s}', file=sys.stderr, flush=True)
 
     log(f'load average {os.getloadavg()}')

@@ -23,8 +23,11 @@ import argparse
 import copy
 import csv
 import sys
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 import origami_ros.cli.train as train
 import origami_ros.cli.train_run as train_run  # where the run uses them (patched below)
@@ -35,7 +38,7 @@ DISTS: list = []
 
 
 class _Dist(train_run.DesignDistribution):
-    def __init__(self, *a, **kw):
+    def __init__(self, *a: Any, **kw: Any) -> None:
         super().__init__(*a, **kw)
         DISTS.append(self)
 
@@ -60,10 +63,10 @@ def main() -> int:
             self.mode0 = self.dist.mode() if self.dist is not None else None
             self._diag()
 
-        def _act(self, rms):
+        def _act(self, rms: RunningMeanStd) -> Callable[[np.ndarray], np.ndarray]:
             v = self.vec
 
-            def f(o):
+            def f(o: np.ndarray) -> np.ndarray:
                 x = np.clip((o - rms.mean) / np.sqrt(rms.var + v.epsilon), -v.clip_obs, v.clip_obs)
                 return self.model.predict(x.astype(np.float32), deterministic=True)[0]
             return f

@@ -28,7 +28,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from origami_ros.coopt.checkpoint import is_complete, load_policy  # noqa: E402
+from origami_ros.coopt.checkpoint import (  # noqa: E402
+    LoadedPolicy,
+    is_complete,
+    load_policy,
+)
 from origami_ros.coopt.numpy_policy import (  # noqa: E402
     EXPORT_NAME,
     NumpyPolicy,
@@ -38,7 +42,8 @@ from origami_ros.coopt.numpy_policy import (  # noqa: E402
 TOLERANCE = 1e-6
 
 
-def observations(policy, n: int = 1000, seed: int = 0, spread: float = 1.0) -> np.ndarray:
+def observations(policy: LoadedPolicy, n: int = 1000, seed: int = 0,
+                 spread: float = 1.0) -> np.ndarray:
     """``n`` raw observations: the normalisation mean + ``spread`` std x N(0, 1) per entry.
 
     ``spread`` 1: the training distribution (an entry that never varied stays at its value);
@@ -51,7 +56,7 @@ def observations(policy, n: int = 1000, seed: int = 0, spread: float = 1.0) -> n
             ).astype(np.float32)
 
 
-def torch_double_actions(sb3, npol, obs: np.ndarray) -> np.ndarray:
+def torch_double_actions(sb3: LoadedPolicy, npol: NumpyPolicy, obs: np.ndarray) -> np.ndarray:
     """SB3's actor in float64 (its own modules, cast to double) on ``obs``: the exact function."""
     import copy  # noqa: PLC0415
 
@@ -85,7 +90,8 @@ def compare(ck: Path, n: int = 1000) -> dict:
             'sb3_batch_vs_single_tails': sb3_self}
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('checkpoints', nargs='*')
     ap.add_argument('--check-only', action='store_true')

@@ -38,7 +38,7 @@ def _row(r: dict) -> dict:
             'median_final_distance_mm': float(np.median(r['final_distance_mm']))}
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--task', required=True)

@@ -31,7 +31,8 @@ from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--task', default='two_obstacles')
     ap.add_argument('--goal-index', type=int, default=11)
