@@ -20,7 +20,7 @@ from origami_ros.nodes import (  # the one node list (imports no rclpy)
 package_name = 'origami_ros'
 
 
-def checkpoint_files():
+def checkpoint_files() -> list[tuple[str, list[str]]]:
     """Shipped checkpoints (without TensorBoard logs) -> share/origami_ros/checkpoints/..."""
     out = []
     for d in sorted(glob('checkpoints/*/*')):

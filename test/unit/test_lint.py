@@ -6,8 +6,10 @@ configuration, so that a configuration that silently checks nothing cannot pass.
 """
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -68,3 +70,24 @@ def test_config_catches_known_violations(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     for code in ('E501', 'I001', 'UP045', 'D205', 'D417', 'ANN001', 'ANN201'):
         assert f' {code} ' in r.stdout, f'{code} not reported:\n{r.stdout}'
+
+
+def test_every_waiver_still_waives_something():
+    """A file's waiver in ``ruff.toml`` goes once the file passes: the list only shrinks.
+
+    Ruff does not report a per-file ignore that no longer suppresses anything (``RUF100`` covers
+    ``# noqa`` only), so every rule waived for a named file is checked here against that file
+    with the waivers off: a rule the file no longer breaks is a stale waiver.
+    """
+    ignores = tomllib.loads(CONFIG.read_text())['lint']['per-file-ignores']
+    waivers = {path: codes for path, codes in ignores.items() if not set('*?[') & set(path)}
+    assert waivers, 'no per-file waivers found: this test checks nothing'
+    r = _ruff('check', '--config', str(CONFIG), '--config', 'lint.per-file-ignores = {}',
+              '--no-cache', '--output-format', 'json', *waivers)
+    assert r.returncode in (0, 1), r.stderr
+    broken = {(Path(v['filename']).resolve().relative_to(ROOT).as_posix(), v['code'] or '')
+              for v in json.loads(r.stdout)}
+    stale = [f'{path}: {code}' for path, codes in waivers.items() for code in codes
+             if not any(p == path and c.startswith(code) for p, c in broken)]
+    assert not stale, ('waived in ruff.toml but no longer broken (delete the waiver):\n'
+                       + '\n'.join(stale))
