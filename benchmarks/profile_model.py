@@ -160,7 +160,10 @@ def main(argv=None) -> int:
     t_same = (time.process_time() - c0) / R    # one batch solved where it already is
     same_stats = fm.last_stats.sum(axis=0)
     # accounting of the walk, per equilibrium
-    fk_calls = n * (n_solves + trials)          # every solve's start + every trial, per module
+    # every trial, per module; a warm step's start takes the FK, energy and gradient its start
+    # equilibrium carries (Equilibrium.joint_terms), so it evaluates none (an increment retried
+    # from a restored state would, counted in the rest)
+    fk_calls = n * trials
     h_calls = n * hessians
     share = {
         'fk_solve (FK Newton, from the tangent prediction)': fk_calls * t_fk,

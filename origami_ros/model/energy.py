@@ -16,7 +16,7 @@ term, chirality ``c``) depends on the module's three chords only.
 
 Both are tested against finite differences of the energy (``test/unit/test_model_kernels.py``) and
 the energy against a plain numpy evaluation of the spec's joint angles. Rows of the work arrays
-and columns of ``lin`` are named in :mod:`origami_ros.model.layout`.
+and columns of ``lin`` are named in :mod:`origami_ros.model.layout` (``ly`` here).
 """
 from __future__ import annotations
 
@@ -25,33 +25,10 @@ import math
 import numpy as np
 from numba import njit
 
+from . import layout as ly
 from .hessian import joint_hessian
 from .joint_geometry import cross_dot, link_geometry, theta_over_sin
 from .kinematics import fk_sensitivity, fk_solve, one_module, top_frame
-from .layout import (
-    L_DP,
-    L_G,
-    L_LEN,
-    L_TH,
-    P_A,
-    P_BINI,
-    P_KAPPA,
-    P_L,
-    T_CHORD,
-    T_E,
-    T_P,
-    W_C,
-    W_DPSI,
-    W_DQ,
-    W_F,
-    W_O,
-    W_PHI,
-    W_PSC,
-    W_Q,
-    W_R,
-    W_ROWS,
-    X_ROWS,
-)
 
 __all__ = ['arm_energy', 'arm_hessian', 'gamma_sq_derivs', 'joint_eval', 'joint_hessian',
            'module_joint_terms']
@@ -134,13 +111,13 @@ def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
     if not fk_solve(b, psi, psr, jm, tabs, c, prm, W):
         return False, 0.0
     top_frame(W)
-    a = prm[P_A]
-    l = prm[P_L]
-    kappa = prm[P_KAPPA]
+    a = prm[ly.P_A]
+    l = prm[ly.P_L]
+    kappa = prm[ly.P_KAPPA]
     if grad:
         for k in range(3):
             for i in range(3):
-                W[W_F + k, i] = 0.0
+                W[ly.W_F + k, i] = 0.0
     tx = 0.0
     ty = 0.0
     tz = 0.0
@@ -155,14 +132,14 @@ def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
         th2 = math.atan2(sn2, cs2)
         acc += th1 * th1 + th2 * th2
         if grad:
-            lin[jm, L_TH + 2 * m] = th1
-            lin[jm, L_TH + 2 * m + 1] = th2
+            lin[jm, ly.L_TH + 2 * m] = th1
+            lin[jm, ly.L_TH + 2 * m + 1] = th2
             f1 = theta_over_sin(sn1, th1) / nn
             f2 = theta_over_sin(sn2, th2)
             g2 = f2 / nn
-            W[W_F + hi, 0] -= f1 * (y0 - cs1 * u0) + g2 * (c0 - cs2 * u0)
-            W[W_F + hi, 1] -= f1 * (y1 - cs1 * u1) + g2 * (c1 - cs2 * u1)
-            W[W_F + hi, 2] -= f1 * (y2 - cs1 * u2) + g2 * (c2 - cs2 * u2)
+            W[ly.W_F + hi, 0] -= f1 * (y0 - cs1 * u0) + g2 * (c0 - cs2 * u0)
+            W[ly.W_F + hi, 1] -= f1 * (y1 - cs1 * u1) + g2 * (c1 - cs2 * u1)
+            W[ly.W_F + hi, 2] -= f1 * (y2 - cs1 * u2) + g2 * (c2 - cs2 * u2)
             # c x d(theta2^2/2)/dc = -f2 c x u^  (= +f2 u^ x c)
             tx += f2 * ex
             ty += f2 * ey
@@ -171,9 +148,9 @@ def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
     if not grad:
         return True, energy
     # twist of the top frame: w = M^-1 sum r_k x dQ_k, M^-1 = (2 / (3 r^2)) (I - z z^T / 2)
-    zx = W[W_R + 0, 2]
-    zy = W[W_R + 1, 2]
-    zz = W[W_R + 2, 2]
+    zx = W[ly.W_R + 0, 2]
+    zy = W[ly.W_R + 1, 2]
+    zz = W[ly.W_R + 2, 2]
     sc = 2.0 / (l * l)            # 2 / (3 r^2) with r^2 = l^2 / 3
     tdz = 0.5 * (tx * zx + ty * zy + tz * zz)
     tx = sc * (tx - tdz * zx)
@@ -183,13 +160,13 @@ def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
     # forces f_k = Gam_k + tau' x r_k (in W_F); chord sensitivities C_k; the forces along the
     # circles (phi_k) and along the chords at fixed psi
     for k in range(3):
-        rx = W[W_Q + k, 0] - W[W_O, 0]
-        ry = W[W_Q + k, 1] - W[W_O, 1]
-        rz = W[W_Q + k, 2] - W[W_O, 2]
-        W[W_F + k, 0] += ty * rz - tz * ry
-        W[W_F + k, 1] += tz * rx - tx * rz
-        W[W_F + k, 2] += tx * ry - ty * rx
-        beta = b[jm, int(tabs[c, T_CHORD + k])]
+        rx = W[ly.W_Q + k, 0] - W[ly.W_O, 0]
+        ry = W[ly.W_Q + k, 1] - W[ly.W_O, 1]
+        rz = W[ly.W_Q + k, 2] - W[ly.W_O, 2]
+        W[ly.W_F + k, 0] += ty * rz - tz * ry
+        W[ly.W_F + k, 1] += tz * rx - tx * rz
+        W[ly.W_F + k, 2] += tx * ry - ty * rx
+        beta = b[jm, int(tabs[c, ly.T_CHORD + k])]
         s = (a * a - beta * beta + ll) / (2.0 * l)
         rho = math.sqrt(a * a - s * s)
         ds = -beta / l
@@ -197,22 +174,22 @@ def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
         pc = 0.0
         pq = 0.0
         for i in range(3):
-            ek = tabs[c, T_E + 3 * k + i]
-            ci = ds * ek + drr * (W[W_Q + k, i] - tabs[c, T_P + 3 * k + i] - s * ek)
-            W[W_C + k, i] = ci
-            pc += W[W_F + k, i] * ci
-            pq += W[W_F + k, i] * W[W_DQ + k, i]
-        W[W_PHI, k] = pq
-        W[W_PSC, k] = pc
+            ek = tabs[c, ly.T_E + 3 * k + i]
+            ci = ds * ek + drr * (W[ly.W_Q + k, i] - tabs[c, ly.T_P + 3 * k + i] - s * ek)
+            W[ly.W_C + k, i] = ci
+            pc += W[ly.W_F + k, i] * ci
+            pq += W[ly.W_F + k, i] * W[ly.W_DQ + k, i]
+        W[ly.W_PHI, k] = pq
+        W[ly.W_PSC, k] = pc
     if not fk_sensitivity(W):
         return False, 0.0
     for q in range(3):
-        ch = int(tabs[c, T_CHORD + q])
-        lin[jm, L_G + ch] = kappa * (W[W_PSC, q] + W[W_PHI, 0] * W[W_DPSI + 0, q]
-                                     + W[W_PHI, 1] * W[W_DPSI + 1, q]
-                                     + W[W_PHI, 2] * W[W_DPSI + 2, q])
+        ch = int(tabs[c, ly.T_CHORD + q])
+        lin[jm, ly.L_G + ch] = kappa * (W[ly.W_PSC, q] + W[ly.W_PHI, 0] * W[ly.W_DPSI + 0, q]
+                                     + W[ly.W_PHI, 1] * W[ly.W_DPSI + 1, q]
+                                     + W[ly.W_PHI, 2] * W[ly.W_DPSI + 2, q])
         for k in range(3):
-            lin[jm, L_DP + 3 * k + ch] = W[W_DPSI + k, q]
+            lin[jm, ly.L_DP + 3 * k + ch] = W[ly.W_DPSI + k, q]
     return True, energy
 
 
@@ -236,11 +213,11 @@ def arm_energy(b, psi, s, arm):
         ``(ok, energy)`` in model units; ok False when the FK fails.
     """
     tabs, chir, prm = arm
-    b_ini = prm[P_BINI]
+    b_ini = prm[ly.P_BINI]
     N = b.shape[0]
-    W = np.empty((W_ROWS, 3))
+    W = np.empty((ly.W_ROWS, 3))
     psr = psi.copy()
-    lin = np.zeros((N, L_LEN))
+    lin = np.zeros((N, ly.L_LEN))
     tot = 0.0
     for j in range(N):
         ok, e = joint_eval(b, psi, psr, j, tabs, chir[j], prm, False, lin, W)
@@ -268,12 +245,12 @@ def arm_hessian(b, psi, s, arm, H):
         False when the FK fails at ``b``.
     """
     tabs, chir, prm = arm
-    b_ini = prm[P_BINI]
+    b_ini = prm[ly.P_BINI]
     N = b.shape[0]
     ps = psi.copy()
     psr = psi.copy()
-    lin = np.zeros((N, L_LEN))
-    X = np.zeros((X_ROWS, 3))
+    lin = np.zeros((N, ly.L_LEN))
+    X = np.zeros((ly.X_ROWS, 3))
     Hj = np.zeros((3, 3))
     for j in range(N):
         ok, _ = joint_eval(b, ps, psr, j, tabs, chir[j], prm, True, lin, X)
@@ -303,12 +280,12 @@ def module_joint_terms(bm, psi, tabs, c, prm):
         derivatives in the module's chords (face order); ``dpsi/db[k, q] = d psi_k / d b_q``.
     """
     bb, pp, pr = one_module(bm, psi)
-    lin = np.zeros((1, L_LEN))
-    X = np.zeros((X_ROWS, 3))
+    lin = np.zeros((1, ly.L_LEN))
+    X = np.zeros((ly.X_ROWS, 3))
     H = np.zeros((3, 3))
     ok, e = joint_eval(bb, pp, pr, 0, tabs, c, prm, True, lin, X)
     if ok:
         ok = joint_hessian(bb, pp, 0, tabs, c, prm, lin, H, X)
-    return (ok, pp[0].copy(), e, lin[0, L_G:L_G + 3].copy(), H,
-            lin[0, L_DP:L_DP + 9].copy().reshape(3, 3))
+    return (ok, pp[0].copy(), e, lin[0, ly.L_G:ly.L_G + 3].copy(), H,
+            lin[0, ly.L_DP:ly.L_DP + 9].copy().reshape(3, 3))
 

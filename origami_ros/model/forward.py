@@ -32,7 +32,7 @@ import numpy as np
 
 from .energy import arm_energy
 from .kinematics import poses_many
-from .layout import P_FL, P_KAPPA, pack_arm, rest_angles
+from .layout import K_LEN, P_FL, P_KAPPA, pack_arm, rest_angles
 from .params import ModelParams
 from .solver import TAUT, Outcome, State, solve_many, solve_many_each
 
@@ -56,10 +56,11 @@ class Equilibrium:
         plate_poses: (N+1, 4, 4) world pose of each plate's bottom-face centre, base first.
         tip_position: (3,) mm; tip_rotation: (3, 3).
         energy: potential energy (model units); converged: bool; iterations: int.
-        psi, mode, joint_hessian: solver state for warm starts (FK circle angles (N,3); tendon
-            modes (3,); the spherical-joint term's Hessian blocks (N, 3, 3) the solver last
-            evaluated near these chords, NaN when none: a solve started here takes its first
-            Newton step with them instead of evaluating a new Hessian).
+        psi, mode, joint_terms: solver state for warm starts (FK circle angles (N, 3); tendon
+            modes (3,); the joint terms at these chords with the key they belong to
+            (N, K_LEN, :mod:`~origami_ros.model.layout`): a solve started here takes its start
+            point's FK, energy and gradient from them while chords, angles and parameters still
+            match, the same numbers it would compute).
     """
 
     command: np.ndarray
@@ -77,7 +78,7 @@ class Equilibrium:
     iterations: np.ndarray
     psi: np.ndarray
     mode: np.ndarray
-    joint_hessian: np.ndarray
+    joint_terms: np.ndarray
 
     @property
     def batched(self) -> bool:
@@ -197,15 +198,15 @@ class ForwardModel:
 
     # ------------------------------------------------------------------ solving
     def straight_state(self, B: int):
-        """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, Hc, d_from)``."""
+        """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, lin, d_from)``."""
         p = self.params
         b = np.full((B, self.n, 3), p.b_ini)
         psi = np.broadcast_to(self._psi_rest, (B, self.n, 3)).copy()
         T = np.zeros((B, 3))
         mode = np.full((B, 3), TAUT, dtype=np.int64)
-        Hc = np.full((B, self.n, 3, 3), np.nan)
+        lin = np.zeros((B, self.n, K_LEN))
         d_from = np.zeros((B, 3))
-        return b, psi, T, mode, Hc, d_from
+        return b, psi, T, mode, lin, d_from
 
     def _start_state(self, start, B: int):
         if start is None:
@@ -225,11 +226,15 @@ class ForwardModel:
             return np.broadcast_to(x, (B,) + x.shape).copy()
         return (rep(start.chords).astype(np.float64), rep(start.psi).astype(np.float64),
                 rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
-                # the carried Hessian is not used (NaN: a fresh one at the start): with it the
-                # warm solves moved the finite-difference Jacobians of test_calibration and
-                # test_design by 6e-4 relative (their bound: 1e-4) and hid the design test's
-                # kink (docs/performance.md)
-                np.full((B, self.n, 3, 3), np.nan), rep(start.command).astype(np.float64))
+                self._terms(rep(start.joint_terms)), rep(start.command).astype(np.float64))
+
+    @staticmethod
+    def _terms(x) -> np.ndarray:
+        """A start's carried joint terms as the kernels take them (none where malformed)."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape[-1] != K_LEN:
+            return np.zeros(x.shape[:-1] + (K_LEN,))
+        return np.ascontiguousarray(x)
 
     def solve_batch(self, D, S, start: Equilibrium | None = None, force_limit=None,
                     kappa=None) -> Equilibrium:
@@ -250,7 +255,7 @@ class ForwardModel:
                         raise ValueError('per-arm force_limit / kappa must be finite and positive')
                     prm[:, idx] = v
             arm = arm._replace(prm=prm)
-        b, psi, T, mode, Hc, d_from = self._start_state(start, B)
+        b, psi, T, mode, lin, d_from = self._start_state(start, B)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         out = Outcome(np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.int64), np.zeros(B),
                       np.zeros((B, 3), dtype=np.int64))
@@ -263,8 +268,8 @@ class ForwardModel:
             numba.set_num_threads(1)
         try:
             solver = solve_many if arm.prm.ndim == 1 else solve_many_each
-            solver(State(b, psi, T, mode, Hc), d_from, np.ascontiguousarray(D), s, arm, out)
-            return self._result(D, S, b, psi, T, mode, Hc, out)
+            solver(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out)
+            return self._result(D, S, b, psi, T, mode, lin, out)
         finally:
             if numba.get_num_threads() != prev:
                 numba.set_num_threads(prev)
@@ -277,7 +282,7 @@ class ForwardModel:
                              'use solve_batch for batches')
         return self.solve_batch(D[None], S[None], start=start)[0]
 
-    def _result(self, D, S, b, psi, T, mode, Hc, out: Outcome) -> Equilibrium:
+    def _result(self, D, S, b, psi, T, mode, lin, out: Outcome) -> Equilibrium:
         p = self.params
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
@@ -290,7 +295,7 @@ class ForwardModel:
             face_shortening=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
             plate_poses=plates, tip_position=tip[:, :3, 3].copy(),
             tip_rotation=tip[:, :3, :3].copy(), energy=out.energy, converged=out.converged,
-            iterations=out.iterations, psi=psi, mode=mode, joint_hessian=Hc)
+            iterations=out.iterations, psi=psi, mode=mode, joint_terms=lin)
 
     def energy(self, chords, S, psi=None) -> float:
         """Potential energy at given chords (N, 3) and stiffness (3N,), without solving.

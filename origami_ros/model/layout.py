@@ -11,7 +11,8 @@ them, and it also holds the functions that fill them, so layout and packing cann
 - Work arrays of the module kernels, rows ``W_*`` (FK and gradient, (``W_ROWS``, 3)) and
   ``X_*`` (Hessian, (``X_ROWS``, 3), its first ``W_ROWS`` rows laid out as ``W``).
 - ``lin`` (N, ``L_LEN``): what the gradient pass leaves per module for the line search, the
-  tangent prediction and the Hessian (offsets ``L_*``).
+  tangent prediction and the Hessian (offsets ``L_*``); a solver state carries it with the key
+  it belongs to (N, ``K_LEN``; offsets ``K_*`` after the ``L_LEN`` columns).
 
 Indices into 3-vectors stored in rows are ``[row + k, i]`` (point or vector ``k``, coordinate
 ``i``); flattened 3x3 blocks in ``tabs`` and ``lin`` are row-major (``off + 3 k + i``).
@@ -218,3 +219,19 @@ L_G = 1        # (3,) its gradient in the module's chords (face order)
 L_DP = 4       # (3, 3) FK sensitivity d psi_k / d b_q (q in face order)
 L_TH = 13      # (12,) joint angles: 2 m lower end, 2 m + 1 upper end of link m
 L_LEN = 25
+
+# ---------------------------------------------------------------------------------------------
+# the linearisation carried by a solver state (State.lin, Equilibrium.joint_terms): lin's L_LEN
+# columns and the key they belong to. A Newton solve starting at chords and FK angles equal to a
+# row's key (same parameters, same chirality) takes that row as its start point's FK, energy and
+# gradient instead of evaluating them again: the same numbers, since the FK at an FK solution
+# returns at once. A state whose chords were edited (e.g. by the command guard's corrector) no
+# longer matches its key and is evaluated as before.
+# ---------------------------------------------------------------------------------------------
+K_OK = L_LEN       # 1.0 when the row's L_LEN columns are the terms at its key (0: none)
+K_CHIR = K_OK + 1  # the module's chirality row
+K_B = K_CHIR + 1   # (3,) the module's chords
+K_PSI = K_B + 3    # (3,) its FK angles
+K_PRM = K_PSI + 3  # (len(KEY_PRM),) the parameters the joint terms depend on
+KEY_PRM = (P_R, P_H, P_PHI, P_A, P_BINI, P_KAPPA, P_L)
+K_LEN = K_PRM + len(KEY_PRM)

@@ -13,7 +13,7 @@ from numba import njit
 
 from .active_set import SLACK, STALL, TAUT
 from .energy import gamma_sq_derivs, joint_eval
-from .layout import L_DP, L_E, L_LEN, P_BINI, P_BMIN, P_FL
+from .layout import K_B, K_PSI, L_DP, L_E, L_LEN, P_BINI, P_BMIN, P_FL
 
 
 class Trial(NamedTuple):
@@ -148,7 +148,11 @@ def line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max, alpha_box, 
 
 @njit(cache=True, inline='always')
 def accept(b, psi, lin, tr):
-    """Make the accepted trial the current iterate; returns the largest step component (mm)."""
+    """Make the accepted trial the current iterate; returns the largest step component (mm).
+
+    ``lin`` (N, K_LEN) is the state's carried linearisation: its key follows the iterate (its
+    chirality and parameter columns were set at the solve's start).
+    """
     step, bt, psit, lint = tr
     smax = 0.0
     for j in range(b.shape[0]):
@@ -157,6 +161,8 @@ def accept(b, psi, lin, tr):
         for k in range(3):
             b[j, k] = bt[j, k]
             psi[j, k] = psit[j, k]
+            lin[j, K_B + k] = bt[j, k]     # the key of the carried terms (layout.K_*)
+            lin[j, K_PSI + k] = psit[j, k]
             smax = max(smax, abs(step[j, k]))
     return smax
 

@@ -11,7 +11,6 @@ reported converged only after a passed test. Constraint handling is in
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -21,6 +20,12 @@ from .active_set import SLACK, STALL, TAUT, Model, active_set, kkt
 from .energy import gamma_sq_derivs, joint_eval
 from .hessian import joint_hessian
 from .layout import (
+    K_B,
+    K_CHIR,
+    K_OK,
+    K_PRM,
+    K_PSI,
+    KEY_PRM,
     L_E,
     L_G,
     L_LEN,
@@ -42,13 +47,12 @@ class Work(NamedTuple):
 
     :func:`solve_one` allocates one for all the increments of its solve: no array is read
     before the increment that reads it has written it, except ``nopin``, which is never
-    written.
+    written. The linearisation at the current chords is part of the state (``State.lin``).
     """
 
     md: Model             # the Newton model and its active set
     tr: Trial             # step and line-search trial
     cvec: np.ndarray      # (3,) N b_ini - d: right-hand side of the tendon constraints
-    lin: np.ndarray       # (N, L_LEN) joint-term linearisation at b
     Hj: np.ndarray        # (3, 3) one module's joint-term Hessian
     nopin: np.ndarray     # (N, 3) bool, all False
     pin: np.ndarray       # (N, 3) bool: chord held at its bound for this step
@@ -65,7 +69,7 @@ def workspace(N):
                np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3, 4)), np.zeros(3),
                np.zeros((21, 4)), np.zeros(6, dtype=np.int64))
     tr = Trial(np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, L_LEN)))
-    return Work(md, tr, np.zeros(3), np.zeros((N, L_LEN)), np.zeros((3, 3)),
+    return Work(md, tr, np.zeros(3), np.zeros((3, 3)),
                 np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3), dtype=np.bool_),
                 np.zeros(3), np.zeros(3, dtype=np.int64), np.zeros((W_ROWS, 3)),
                 np.zeros((X_ROWS, 3)))
@@ -85,6 +89,20 @@ def gradient(b, s, lin, G, b_ini):
 
 
 @njit(cache=True, inline='always')
+def carried(b, psi, lin, j, c, prm):
+    """Whether ``lin[j]`` holds the joint terms at ``b[j]``, ``psi[j]`` (its key, layout.K_*)."""
+    if lin[j, K_OK] != 1.0 or lin[j, K_CHIR] != c:
+        return False
+    for k in range(3):
+        if lin[j, K_B + k] != b[j, k] or lin[j, K_PSI + k] != psi[j, k]:
+            return False
+    for m in range(len(KEY_PRM)):
+        if lin[j, K_PRM + m] != prm[KEY_PRM[m]]:
+            return False
+    return True
+
+
+@njit(cache=True, inline='always')
 def residuals(b, cvec, r):
     """Tendon residuals ``r = A b - c`` (mm)."""
     for k in range(3):
@@ -94,8 +112,8 @@ def residuals(b, cvec, r):
 
 
 @njit(cache=True, inline='always')
-def hessian(b, psi, s, arm, lin, H, Hc, Hj, XH):
-    """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal; its joint part into ``Hc``.
+def hessian(b, psi, s, arm, lin, H, Hj, XH):
+    """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal.
 
     ``lin`` holds the joint angles of the gradient pass at ``b``; ``Hj`` (3, 3) and ``XH``
     (X_ROWS, 3) are work arrays. Returns False if it fails.
@@ -109,24 +127,8 @@ def hessian(b, psi, s, arm, lin, H, Hc, Hj, XH):
             _, _, d2 = gamma_sq_derivs(b[j, k], b_ini)
             for q in range(3):
                 H[j, k, q] = Hj[k, q]
-                Hc[j, k, q] = Hj[k, q]
             H[j, k, k] += 0.5 * s[j, k] * d2
     return True
-
-
-@njit(cache=True, inline='always')
-def carried_hessian(b, s, Hc, H, b_ini):
-    """Total Hessian into ``H`` from the carried joint part ``Hc`` and the VSJ term at ``b``.
-
-    The joint part was evaluated near ``b`` (the last exact Hessian of the solve that reached
-    this state); the VSJ term is exact at ``b`` for the stiffness ``s`` of this solve.
-    """
-    for j in range(b.shape[0]):
-        for k in range(3):
-            _, _, d2 = gamma_sq_derivs(b[j, k], b_ini)
-            for q in range(3):
-                H[j, k, q] = Hc[j, k, q]
-            H[j, k, k] += 0.5 * s[j, k] * d2
 
 
 @njit(cache=True, inline='always')
@@ -185,18 +187,14 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
     fails is the exact Hessian evaluated at the iterate, the active set recomputed from the
     modes the iterate started with, the test repeated and a Newton step taken. After a small
     full Newton step (< ``H_REUSE_STEP``) the previous Hessian and its active set serve for the
-    next step instead. Converged is returned only from a passed test. The first step starts
-    the same way from the joint-term Hessian the state carries (``st.Hc``, evaluated near
-    ``st.b`` by the solve that reached it; NaN: none): a warm-started solve thus evaluates
-    one Hessian fewer, and which Hessian a step uses changes the path, not the certified
-    result.
+    next step instead. Converged is returned only from a passed test.
 
     Chord bounds: a free chord at a bound whose Newton step points out of the box is held at
     the bound for that step (:func:`newton_step`), and when the first, projected trial step is
     rejected the next trial stops at the first bound reached (:func:`line_search`).
 
     Args:
-        st: :class:`State` of one arm (b, psi, T, mode, Hc), updated in place.
+        st: :class:`State` of one arm (b, psi, T, mode, lin), updated in place.
         s: (N, 3) VSJ stiffness.
         d: (3,) tendon displacements, mm.
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
@@ -207,40 +205,38 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
     Returns:
         ``(converged, iterations, energy)``.
     """
-    b, psi, T, mode, Hc = st
+    b, psi, T, mode, lin = st
     tabs, chir, prm = arm
     N = b.shape[0]
     b_ini = prm[P_BINI]
     tolk = prm[P_TOLK]
     tolf = prm[P_TOLF]
     max_iter = int(prm[P_MAXIT])
-    md = wk.md
-    tr = wk.tr
-    G = md.G
-    r = md.r
-    free = md.free
-    cvec = wk.cvec
-    lin = wk.lin
-    nopin = wk.nopin
-    T0 = wk.T0
-    mode0 = wk.mode0
-    W = wk.W
+    md, tr, cvec, Hj, nopin, pin, T0, mode0, W, XH = wk
+    G, r, free = md.G, md.r, md.free
     psit = tr.psit
     for k in range(3):
         cvec[k] = N * b_ini - d[k]
-    # make the state consistent: FK, energy and gradient at the start
+    # make the state consistent: FK, energy and gradient at the start, unless the state
+    # carries them for these chords and FK angles (layout.K_*: the same numbers)
     for j in range(N):
+        if carried(b, psi, lin, j, chir[j], prm):
+            continue
+        lin[j, K_OK] = 0.0
         for k in range(3):
             psit[j, k] = psi[j, k]
-    for j in range(N):
         ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, W)
         if not ok:
             return False, 0, 0.0
-    # a Hessian carried from the solve that reached this state serves for the first step
-    have_H = not math.isnan(Hc[0, 0, 0])
-    if have_H:
-        carried_hessian(b, s, Hc, md.H, b_ini)
-    reuse_ok = have_H
+        lin[j, K_OK] = 1.0
+        lin[j, K_CHIR] = chir[j]
+        for k in range(3):
+            lin[j, K_B + k] = b[j, k]
+            lin[j, K_PSI + k] = psi[j, k]
+        for m in range(len(KEY_PRM)):
+            lin[j, K_PRM + m] = prm[KEY_PRM[m]]
+    have_H = False
+    reuse_ok = False
     energy = 0.0
     for it in range(max_iter):
         energy = gradient(b, s, lin, G, b_ini)
@@ -265,7 +261,7 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
         if not reuse:
             # ---- Hessian at this iterate, active set, KKT check -------------------------
             stats[2] += 1
-            if not hessian(b, psi, s, arm, lin, md.H, Hc, wk.Hj, wk.XH):
+            if not hessian(b, psi, s, arm, lin, md.H, Hj, XH):
                 return False, it, energy
             have_H = True
             ok, converged_pass = active_set(b, T, mode, md, nopin, prm, stats)
@@ -275,7 +271,7 @@ def newton_equilibrium(st, s, d, arm, stats, wk):
             if converged_pass and stat <= tolk and feas <= tolf:
                 return True, it, energy
         # ---- Newton step, ratio test, line search -----------------------------------------
-        if not newton_step(b, T, mode, md, wk.pin, tr.step, prm, stats):
+        if not newton_step(b, T, mode, md, pin, tr.step, prm, stats):
             return False, it, energy
         alpha_max, hit = ratio_test(tr.step, r, mode)
         alpha_box = box_limit(b, tr.step, prm)

@@ -52,15 +52,16 @@ class State(NamedTuple):
         psi: (N, 3) FK circle angles, rad (warm start of the next FK).
         T: (3,) tendon tensions, model units per mm.
         mode: (3,) int64 tendon modes (TAUT, STALL, SLACK).
-        Hc: (N, 3, 3) the spherical-joint term's Hessian blocks last evaluated near ``b`` (the
-            first Newton step's model; NaN when there is none, e.g. the straight arm).
+        lin: (N, K_LEN) the joint terms (FK, energy, gradient) at ``b`` with the key they
+            belong to (:mod:`~origami_ros.model.layout`, ``K_*``; all zero: none): a solve
+            starting here takes them instead of evaluating them again.
     """
 
     b: np.ndarray
     psi: np.ndarray
     T: np.ndarray
     mode: np.ndarray
-    Hc: np.ndarray
+    lin: np.ndarray
 
 
 class Outcome(NamedTuple):
@@ -99,7 +100,7 @@ def solve_one(st, d_from, d_to, s, arm, stats):
     Returns:
         ``(converged, total iterations, energy)``.
     """
-    b, psi, T, mode, Hc = st
+    b, psi, T, mode, _ = st          # lin: the Newton solve checks its key
     wk = workspace(b.shape[0])
     sub = arm.prm[P_SUB]
     span = 0.0
@@ -113,7 +114,6 @@ def solve_one(st, d_from, d_to, s, arm, stats):
     psi_s = psi.copy()
     T_s = T.copy()
     mode_s = mode.copy()
-    Hc_s = Hc.copy()
     total = 0
     energy = 0.0
     t = 0.0
@@ -126,7 +126,6 @@ def solve_one(st, d_from, d_to, s, arm, stats):
         psi_s[:] = psi
         T_s[:] = T
         mode_s[:] = mode
-        Hc_s[:] = Hc
         ok, its, e = newton_equilibrium(st, s, d, arm, stats, wk)
         total += its
         if ok:
@@ -138,7 +137,6 @@ def solve_one(st, d_from, d_to, s, arm, stats):
             psi[:] = psi_s
             T[:] = T_s
             mode[:] = mode_s
-            Hc[:] = Hc_s
             dt *= 0.5
             if dt < dt_min:
                 return False, total, energy
@@ -157,20 +155,20 @@ def solve_many(st, d_from, d_to, s, arm, out):
 
     Args:
         st: batched :class:`State` (b (B, N, 3), psi (B, N, 3), T (B, 3), mode (B, 3),
-            Hc (B, N, 3, 3)), in place.
+            lin (B, N, K_LEN)), in place.
         d_from: (B, 3) displacements of the start states, mm.
         d_to: (B, 3) target displacements, mm.
         s: (B, N, 3) VSJ stiffness.
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
         out: :class:`Outcome` receiving the per-arm results.
     """
-    b, psi, T, mode, Hc = st
+    b, psi, T, mode, lin = st
     conv = out.converged
     iters = out.iterations
     energy = out.energy
     stats = out.stats
     for i in prange(b.shape[0]):
-        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], Hc[i]), d_from[i], d_to[i],
+        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i], d_to[i],
                              s[i], arm, stats[i])
         conv[i] = c
         iters[i] = it
@@ -184,14 +182,14 @@ def solve_many_each(st, d_from, d_to, s, arm, out):
     Used where arms differ in a physical parameter (the force limit or ``kappa`` of domain
     randomisation); geometry entries must be the same for all arms (``tabs`` is shared).
     """
-    b, psi, T, mode, Hc = st
+    b, psi, T, mode, lin = st
     tabs, chir, prm = arm
     conv = out.converged
     iters = out.iterations
     energy = out.energy
     stats = out.stats
     for i in prange(b.shape[0]):
-        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], Hc[i]), d_from[i], d_to[i], s[i],
+        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i], d_to[i], s[i],
                              Arm(tabs, chir, prm[i]), stats[i])
         conv[i] = c
         iters[i] = it

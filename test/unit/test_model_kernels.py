@@ -114,6 +114,8 @@ def test_offsets_tile_their_arrays():
     _blocks('X_', {'V': 3, 'QD': 9, 'DQD': 9, 'CD': 9, 'GD': 9, 'WD': 3, 'OD': 3, 'TD': 3,
                    'SC': 3, 'TAU': 1, 'TP': 1}, layout.X_ROWS, start=layout.W_ROWS)
     _blocks('L_', {'E': 1, 'G': 3, 'DP': 9, 'TH': 12}, layout.L_LEN)
+    _blocks('K_', {'OK': 1, 'CHIR': 1, 'B': 3, 'PSI': 3, 'PRM': len(layout.KEY_PRM)}, layout.K_LEN,
+            start=layout.L_LEN)
 
 
 @pytest.mark.parametrize('c', [layout.CCW, layout.CW])
