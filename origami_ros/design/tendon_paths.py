@@ -130,8 +130,8 @@ def _follow(model: ForwardModel, S: np.ndarray, paths: np.ndarray, moving: np.nd
     """Rows 1..K-1 of :func:`simulate_paths` on the solver's state, in place.
 
     The same solves as ``model.solve_batch(row, S, start=previous)`` row after row (each arm
-    starts from its previous row's chords, angles, tensions and modes, with a fresh Hessian
-    and ``d_from`` its previous command), without building an :class:`Equilibrium` per row:
+    starts from its previous row's chords, angles, tensions, modes and carried joint terms,
+    with ``d_from`` its previous command), without building an :class:`Equilibrium` per row:
     per-row Python overhead was about a quarter of a path's time. The final equilibrium of
     every arm is its last solve's.
     """
@@ -141,7 +141,7 @@ def _follow(model: ForwardModel, S: np.ndarray, paths: np.ndarray, moving: np.nd
     psi = np.array(eq.psi, dtype=np.float64)
     T = np.array(eq.tendon_tension, dtype=np.float64)
     mode = np.array(eq.mode, dtype=np.int64)
-    Hc = np.array(eq.joint_hessian, dtype=np.float64)
+    lin = model._terms(np.array(eq.joint_terms, dtype=np.float64))   # carried joint terms
     d_now = paths[:, 0].copy()
     s = np.ascontiguousarray(S.reshape(B, n, 3))
     last = Outcome(np.array(eq.converged, dtype=np.bool_), np.array(eq.iterations, np.int64),
@@ -161,16 +161,15 @@ def _follow(model: ForwardModel, S: np.ndarray, paths: np.ndarray, moving: np.nd
                           np.zeros(m), np.zeros((m, 3), dtype=np.int64))
             d_to = np.ascontiguousarray(paths[idx, i])
             if m == B:
-                Hc[:] = np.nan
-                solve_many(State(b, psi, T, mode, Hc), d_now, d_to, s, arm, out)
+                solve_many(State(b, psi, T, mode, lin), d_now, d_to, s, arm, out)
                 d_now = d_to
                 last = out
                 conv &= out.converged
                 bi, pi = b, psi
             else:
-                st = State(b[idx], psi[idx], T[idx], mode[idx], np.full((m, n, 3, 3), np.nan))
+                st = State(b[idx], psi[idx], T[idx], mode[idx], lin[idx])
                 solve_many(st, d_now[idx], d_to, s[idx], arm, out)
-                b[idx], psi[idx], T[idx], mode[idx], Hc[idx] = st
+                b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
                 d_now[idx] = d_to
                 for f in range(3):
                     last[f][idx] = out[f]
@@ -184,7 +183,7 @@ def _follow(model: ForwardModel, S: np.ndarray, paths: np.ndarray, moving: np.nd
     finally:
         if numba.get_num_threads() != prev:
             numba.set_num_threads(prev)
-    return model._result(d_now, S.copy(), b, psi, T, mode, Hc, last), conv
+    return model._result(d_now, S.copy(), b, psi, T, mode, lin, last), conv
 
 
 def put_rows(eq: Equilibrium, idx: np.ndarray, sub: Equilibrium) -> None:
