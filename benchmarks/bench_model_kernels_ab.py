@@ -19,41 +19,10 @@ from pathlib import Path
 
 import numpy as np
 from bench_model_ab import OLD_NAME, extract_ref, load_other
-from numba import njit
+from profile_model import eval_loop
 
 import origami_ros.model.energy as new_energy
 from origami_ros.model import ForwardModel
-from origami_ros.model.layout import L_LEN, X_ROWS
-
-
-def make_loop(joint_eval, joint_hessian):
-    """A compiled loop over all arms and modules: joint_eval, with ``hess`` joint_hessian."""
-    @njit(cache=False)
-    def loop(b, psi, arm, reps, hess):
-        tabs, chir, prm = arm
-        B, N = b.shape[0], b.shape[1]
-        W = np.empty((X_ROWS, 3))
-        lin = np.zeros((N, L_LEN))
-        H = np.zeros((3, 3))
-        bt = np.empty((N, 3))
-        ps = np.empty((N, 3))
-        pr = np.empty((N, 3))
-        acc = 0.0
-        for _ in range(reps):
-            for i in range(B):
-                for j in range(N):
-                    for k in range(3):
-                        bt[j, k] = b[i, j, k]
-                        ps[j, k] = psi[i, j, k]
-                        pr[j, k] = psi[i, j, k]
-                for j in range(N):
-                    _, e = joint_eval(bt, ps, pr, j, tabs, chir[j], prm, True, lin, W)
-                    acc += e + lin[j, 1]
-                    if hess:
-                        joint_hessian(bt, ps, j, tabs, chir[j], prm, lin, H, W)
-                        acc += H[0, 0] + H[1, 2]
-        return acc
-    return loop
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,20 +40,21 @@ def main(argv: list[str] | None = None) -> int:
     B, R = 256, 10
     e = fm.solve_batch(rng.uniform(0, 80, (B, 3)), rng.uniform(0.4, 2.5, (B, 15)))
     b, psi = e.chords.copy(), e.psi.copy()
-    loops = {'new': make_loop(new_energy.joint_eval, new_energy.joint_hessian),
-             'old': make_loop(old_energy.joint_eval, old_energy.joint_hessian)}
+    db = np.zeros_like(b)
+    loops = {'new': eval_loop(new_energy.joint_eval, new_energy.joint_hessian),
+             'old': eval_loop(old_energy.joint_eval, old_energy.joint_hessian)}
     for f in loops.values():                       # compile outside the timings
-        f(b, psi, fm.arm, 1, True)
-        f(b, psi, fm.arm, 1, False)
+        f(b, psi, db, fm.arm, 1, True)
+        f(b, psi, db, fm.arm, 1, False)
     t = {n: {'eval': [], 'both': []} for n in loops}
     sums = {}
     for rep in range(args.reps):
         for n in (('old', 'new') if rep % 2 else ('new', 'old')):
             c0 = time.process_time()
-            sums[n] = loops[n](b, psi, fm.arm, R, False)
+            sums[n] = loops[n](b, psi, db, fm.arm, R, False)
             t[n]['eval'].append(time.process_time() - c0)
             c0 = time.process_time()
-            loops[n](b, psi, fm.arm, R, True)
+            loops[n](b, psi, db, fm.arm, R, True)
             t[n]['both'].append(time.process_time() - c0)
     calls = R * B * 5
     for n in loops:

@@ -71,32 +71,43 @@ def _time_fk(b, psi, db, arm, reps):
     return n_ok
 
 
-@njit(cache=False)
-def _time_eval(b, psi, db, arm, reps, hess):
-    """joint_eval (FK + energy + gradient) from the prediction; with ``hess`` + joint_hessian."""
-    tabs, chir, prm = arm
-    B, N = b.shape[0], b.shape[1]
-    W = np.empty((X_ROWS, 3))
-    lin = np.zeros((N, L_LEN))
-    H = np.zeros((3, 3))
-    bt = np.empty((N, 3))
-    ps = np.empty((N, 3))
-    pr = np.empty((N, 3))
-    acc = 0.0
-    for _ in range(reps):
-        for i in range(B):
-            for j in range(N):
-                for k in range(3):
-                    bt[j, k] = b[i, j, k] + db[i, j, k]
-                    ps[j, k] = psi[i, j, k]
-                    pr[j, k] = psi[i, j, k]
-            for j in range(N):
-                ok, e = joint_eval(bt, ps, pr, j, tabs, chir[j], prm, True, lin, W)
-                acc += e
-                if hess:
-                    joint_hessian(bt, ps, j, tabs, chir[j], prm, lin, H, W)
-                    acc += H[0, 0]
-    return acc
+def eval_loop(joint_eval, joint_hessian):
+    """A compiled timing loop of the given ``joint_eval`` (and ``joint_hessian``) kernels.
+
+    ``loop(b, psi, db, arm, reps, hess)``: joint_eval (FK + energy + gradient) at chords
+    ``b + db`` from ``psi``, for every arm and module, ``reps`` times; with ``hess`` also
+    joint_hessian there. Returns a sum of the results (so nothing is optimised away).
+    ``benchmarks/bench_model_kernels_ab.py`` builds it from another tree's kernels too.
+    """
+    @njit(cache=False)
+    def loop(b, psi, db, arm, reps, hess):
+        tabs, chir, prm = arm
+        B, N = b.shape[0], b.shape[1]
+        W = np.empty((X_ROWS, 3))
+        lin = np.zeros((N, L_LEN))
+        H = np.zeros((3, 3))
+        bt = np.empty((N, 3))
+        ps = np.empty((N, 3))
+        pr = np.empty((N, 3))
+        acc = 0.0
+        for _ in range(reps):
+            for i in range(B):
+                for j in range(N):
+                    for k in range(3):
+                        bt[j, k] = b[i, j, k] + db[i, j, k]
+                        ps[j, k] = psi[i, j, k]
+                        pr[j, k] = psi[i, j, k]
+                for j in range(N):
+                    _, e = joint_eval(bt, ps, pr, j, tabs, chir[j], prm, True, lin, W)
+                    acc += e + lin[j, 1]
+                    if hess:
+                        joint_hessian(bt, ps, j, tabs, chir[j], prm, lin, H, W)
+                        acc += H[0, 0] + H[1, 2]
+        return acc
+    return loop
+
+
+_time_eval = eval_loop(joint_eval, joint_hessian)
 
 
 def _cpu(fn, *a):
