@@ -28,7 +28,8 @@ from origami_ros.model import ForwardModel
 from _report import cpu_model, write_report
 
 
-def walk_once(fm, S, walk, carried: bool) -> tuple[float, np.ndarray]:
+def walk_once(fm: ForwardModel, S: np.ndarray, walk: list[np.ndarray],
+              carried: bool) -> tuple[float, np.ndarray]:
     """(CPU s of the warm steps, final chords) of one pass over the walk."""
     e = fm.solve_batch(walk[0], S)
     cpu = 0.0

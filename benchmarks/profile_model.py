@@ -71,7 +71,7 @@ def _time_fk(b, psi, db, arm, reps):
     return n_ok
 
 
-def eval_loop(joint_eval, joint_hessian):
+def eval_loop(joint_eval: object, joint_hessian: object) -> object:
     """A compiled timing loop of the given ``joint_eval`` (and ``joint_hessian``) kernels.
 
     ``loop(b, psi, db, arm, reps, hess)``: joint_eval (FK + energy + gradient) at chords

@@ -26,8 +26,8 @@ e = fm.solve_batch(walk[0], S)
 e2 = fm.solve_batch(walk[1], S, start=e)
 
 
-def run():
-
+def run() -> None:
+    """The 40 warm steps from ``e``."""
     x = e
     for D in walk[1:]:
         x = fm.solve_batch(D, S, start=x)
