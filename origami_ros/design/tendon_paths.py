@@ -8,14 +8,10 @@ checked for collision at every row, not only at the end.
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from origami_ros.envs.collision import min_clearance
 from origami_ros.model import Equilibrium, ForwardModel
-from origami_ros.model.forward import SERIAL_BELOW
-from origami_ros.model.kinematics import poses_many
-from origami_ros.model.solver import Outcome, State, solve_many
 from origami_ros.units import D_MAX_MM
 
 
@@ -100,14 +96,13 @@ def simulate_paths(model: ForwardModel, S: np.ndarray, paths: list[np.ndarray],
     moving[:, 1:] = np.any(paths[:, 1:] != paths[:, :-1], axis=2)
     eq = model.solve_batch(paths[:, 0], S)             # row 0 from the straight arm
     conv = eq.converged.copy()
-    plates = [eq.plate_poses] if obstacles else None
-    owner = [np.arange(B)] if obstacles else None
+    rows = [(np.arange(B), eq.plate_poses)] if obstacles else None
     if K > 1 and moving[:, 1:].any():
-        eq, conv = _follow(model, S, paths, moving, eq, conv, plates, owner)
+        eq, conv = model.follow_rows(paths, S, moving, eq, plates=rows)
     mc = np.full(B, np.inf)
     if obstacles:
-        mcs = min_clearance(np.concatenate(plates), obstacles, clearance=c)
-        np.minimum.at(mc, np.concatenate(owner), mcs)
+        mcs = min_clearance(np.concatenate([pl for _, pl in rows]), obstacles, clearance=c)
+        np.minimum.at(mc, np.concatenate([idx for idx, _ in rows]), mcs)
     return eq, mc, conv
 
 
@@ -122,68 +117,6 @@ def _check_rows(model: ForwardModel, paths: np.ndarray) -> None:
     if paths.size and (paths.min() < 0.0 or paths.max() > d_max):
         raise ValueError(f'D must lie in [0, {d_max:g}] mm, got values in '
                          f'[{paths.min():g}, {paths.max():g}]')
-
-
-def _follow(model: ForwardModel, S: np.ndarray, paths: np.ndarray, moving: np.ndarray,
-            eq: Equilibrium, conv: np.ndarray, plates: list | None, owner: list | None
-            ) -> tuple[Equilibrium, np.ndarray]:
-    """Rows 1..K-1 of :func:`simulate_paths` on the solver's state, in place.
-
-    The same solves as ``model.solve_batch(row, S, start=previous)`` row after row (each arm
-    starts from its previous row's chords, angles, tensions, modes and carried joint terms,
-    with ``d_from`` its previous command), without building an :class:`Equilibrium` per row:
-    per-row Python overhead was about a quarter of a path's time. The final equilibrium of
-    every arm is its last solve's.
-    """
-    B, K = paths.shape[:2]
-    n = model.n
-    b = np.array(eq.chords, dtype=np.float64)
-    psi = np.array(eq.psi, dtype=np.float64)
-    T = np.array(eq.tendon_tension, dtype=np.float64)
-    mode = np.array(eq.mode, dtype=np.int64)
-    lin = model._terms(np.array(eq.joint_terms, dtype=np.float64))   # carried joint terms
-    d_now = paths[:, 0].copy()
-    s = np.ascontiguousarray(S.reshape(B, n, 3))
-    last = Outcome(np.array(eq.converged, dtype=np.bool_), np.array(eq.iterations, np.int64),
-                   np.array(eq.energy, dtype=np.float64), np.zeros((B, 3), dtype=np.int64))
-    arm = model.arm
-    prev = numba.get_num_threads()
-    try:
-        for i in range(1, K):
-            idx = np.nonzero(moving[:, i])[0]
-            if idx.size == 0:
-                break
-            m = idx.size
-            want = 1 if m < SERIAL_BELOW else prev     # as solve_batch: small batches serial
-            if numba.get_num_threads() != want:
-                numba.set_num_threads(want)
-            out = Outcome(np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.int64),
-                          np.zeros(m), np.zeros((m, 3), dtype=np.int64))
-            d_to = np.ascontiguousarray(paths[idx, i])
-            if m == B:
-                solve_many(State(b, psi, T, mode, lin), d_now, d_to, s, arm, out)
-                d_now = d_to
-                last = out
-                conv &= out.converged
-                bi, pi = b, psi
-            else:
-                st = State(b[idx], psi[idx], T[idx], mode[idx], lin[idx])
-                solve_many(st, d_now[idx], d_to, s[idx], arm, out)
-                b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
-                d_now[idx] = d_to
-                for f in range(3):
-                    last[f][idx] = out[f]
-                conv[idx] &= out.converged
-                bi, pi = st.b, st.psi
-            if plates is not None:
-                pl = np.zeros((m, n + 1, 4, 4))
-                poses_many(bi, pi, arm, pl, np.zeros((m, 4, 4)))
-                plates.append(pl)
-                owner.append(idx)
-    finally:
-        if numba.get_num_threads() != prev:
-            numba.set_num_threads(prev)
-    return model._result(d_now, S.copy(), b, psi, T, mode, lin, last), conv
 
 
 def put_rows(eq: Equilibrium, idx: np.ndarray, sub: Equilibrium) -> None:

@@ -282,6 +282,74 @@ class ForwardModel:
                              'use solve_batch for batches')
         return self.solve_batch(D[None], S[None], start=start)[0]
 
+    def follow_rows(self, paths: np.ndarray, S: np.ndarray, moving: np.ndarray,
+                    start: Equilibrium, plates: list | None = None
+                    ) -> tuple[Equilibrium, np.ndarray]:
+        """Follow tendon paths row after row from ``start`` (their row 0's equilibria).
+
+        The same solves as ``solve_batch(paths[:, i], S, start=previous)`` for i = 1..K-1 (each
+        arm from its previous row's chords, angles, tensions, modes and carried joint terms,
+        ``d_from`` its previous command), on the solver's state without building an
+        :class:`Equilibrium` per row (per-row Python overhead was about a quarter of a path's
+        time). Rows where ``moving[b, i]`` is false are not solved (a repeated command's
+        equilibrium is the one already found), and the first row where no arm moves ends it.
+        Validation of ``paths`` is the caller's (``solve_batch``'s checks of every row).
+
+        Args:
+            paths: (B, K, 3) tendon displacements, mm.
+            S: (B, 3N) stiffnesses.
+            moving: (B, K) bool, which arm's row i is solved.
+            start: the equilibria at ``paths[:, 0]`` (batch B).
+            plates: when a list, ``(arm indices, plate poses (m, N+1, 4, 4))`` of every solved
+                row is appended to it (for a collision check of every row).
+
+        Returns:
+            ``(final, converged)``: every arm's last solve's equilibrium, and (B,) whether
+            ``start`` and every solve of that arm converged.
+        """
+        B, K = paths.shape[:2]
+        S = np.atleast_2d(np.asarray(S, dtype=np.float64))
+        b = np.array(start.chords, dtype=np.float64)
+        psi = np.array(start.psi, dtype=np.float64)
+        T = np.array(start.tendon_tension, dtype=np.float64)
+        mode = np.array(start.mode, dtype=np.int64)
+        lin = self._terms(np.array(start.joint_terms, dtype=np.float64))
+        conv = np.array(start.converged, dtype=bool)
+        d_now = paths[:, 0].copy()
+        s = np.ascontiguousarray(S.reshape(B, self.n, 3))
+        last = Outcome(conv.copy(), np.array(start.iterations, np.int64),
+                       np.array(start.energy, dtype=np.float64), np.zeros((B, 3), np.int64))
+        prev = numba.get_num_threads()
+        try:
+            for i in range(1, K):
+                idx = np.nonzero(moving[:, i])[0]
+                if idx.size == 0:
+                    break
+                want = 1 if idx.size < SERIAL_BELOW else prev   # as solve_batch
+                if numba.get_num_threads() != want:
+                    numba.set_num_threads(want)
+                st = State(b, psi, T, mode, lin) if idx.size == B else State(
+                    b[idx], psi[idx], T[idx], mode[idx], lin[idx])
+                out = Outcome(np.zeros(idx.size, dtype=np.bool_),
+                              np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
+                              np.zeros((idx.size, 3), dtype=np.int64))
+                d_to = np.ascontiguousarray(paths[idx, i])
+                solve_many(st, d_now[idx], d_to, s[idx], self._arm, out)
+                if idx.size < B:                # the whole batch was solved in place
+                    b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
+                d_now[idx] = d_to
+                for f in range(3):
+                    last[f][idx] = out[f]
+                conv[idx] &= out.converged
+                if plates is not None:
+                    pl = np.zeros((idx.size, self.n + 1, 4, 4))
+                    poses_many(st.b, st.psi, self._arm, pl, np.zeros((idx.size, 4, 4)))
+                    plates.append((idx, pl))
+        finally:
+            if numba.get_num_threads() != prev:
+                numba.set_num_threads(prev)
+        return self._result(d_now, S.copy(), b, psi, T, mode, lin, last), conv
+
     def _result(self, D, S, b, psi, T, mode, lin, out: Outcome) -> Equilibrium:
         p = self.params
         B = b.shape[0]
