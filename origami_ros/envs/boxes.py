@@ -9,11 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
 
 from origami_ros.envs.rectangles import Rectangle
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ['BOX_COLS', 'Box', 'box_arrays', 'box_poses', 'box_world_bounds',
            'point_box_distance', 'segment_box_distance', 'segment_box_distance_numpy']
@@ -92,13 +96,13 @@ _FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2
                    [1, 3, 7, 5]])
 
 
-def _rect_to_box_row(r) -> np.ndarray:
+def _rect_to_box_row(r: ArrayLike) -> np.ndarray:
     """A rectangle row ``[x0, y_lo, y_hi, z_lo, z_hi]`` as an unturned box row (exact)."""
     x0, yl, yh, zl, zh = (float(v) for v in r)
     return np.array([0.0, 0.0, 0.0, 1.0, 0.0, x0, x0, yl, yh, zl, zh])
 
 
-def box_arrays(obstacles) -> np.ndarray:
+def box_arrays(obstacles: Any) -> np.ndarray:
     """Obstacles as a (K, :data:`BOX_COLS`) float array of box rows.
 
     Accepts None, a :class:`Box` or :class:`Rectangle`, anything with a ``boxes`` attribute (a
@@ -157,7 +161,7 @@ def _box_corners(boxes: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=-1)
 
 
-def box_poses(boxes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def box_poses(boxes: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres (K, 3) mm, full sizes (K, 3) mm and turns about z (K,) rad of boxes (drawing)."""
     b = box_arrays(boxes)
     lo, hi = b[:, [5, 7, 9]], b[:, [6, 8, 10]]
@@ -168,7 +172,7 @@ def box_poses(boxes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return centre, hi - lo, np.arctan2(s, c)
 
 
-def box_world_bounds(boxes) -> tuple[np.ndarray, np.ndarray]:
+def box_world_bounds(boxes: Any) -> tuple[np.ndarray, np.ndarray]:
     """World axis-aligned bounds ``(lo, hi)`` (K, 3) of boxes (exact for unturned ones)."""
     b = box_arrays(boxes)
     lo, hi = b[:, [5, 7, 9]], b[:, [6, 8, 10]]
@@ -187,7 +191,7 @@ def box_world_bounds(boxes) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _to_local(p, b):
+def _to_local(p: np.ndarray, b: np.ndarray):
     """World points p (..., 3) in the frames of box rows b (..., 11): three arrays (...)."""
     px = p[..., 0] - b[..., 0]
     py = p[..., 1] - b[..., 1]
@@ -195,7 +199,7 @@ def _to_local(p, b):
     return c * px + s * py, c * py - s * px, p[..., 2] - b[..., 2]
 
 
-def point_box_distance(p, boxes) -> np.ndarray:
+def point_box_distance(p: ArrayLike, boxes: Any) -> np.ndarray:
     """Distance of points ``p`` (..., 3) to boxes (box rows broadcast against ``...``) -> (...).
 
     Zero inside a box.
@@ -211,7 +215,8 @@ def point_box_distance(p, boxes) -> np.ndarray:
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-def _segments_and_boxes(p0, p1, boxes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _segments_and_boxes(p0: ArrayLike, p1: ArrayLike, boxes: Any) -> tuple[np.ndarray, np.ndarray,
+                        np.ndarray]:
     """The segments' end points (..., 3) and the boxes as box rows, checked."""
     b = np.asarray(boxes, dtype=float)
     if b.shape[-1] != BOX_COLS:
@@ -223,7 +228,7 @@ def _segments_and_boxes(p0, p1, boxes) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return p0, p1, b
 
 
-def segment_box_distance_numpy(p0, p1, boxes) -> np.ndarray:
+def segment_box_distance_numpy(p0: ArrayLike, p1: ArrayLike, boxes: Any) -> np.ndarray:
     """:func:`segment_box_distance` vectorised in numpy (same method; kept as a cross-check)."""
     p0, p1, b = _segments_and_boxes(p0, p1, boxes)
     q0 = _to_local(p0, b)
@@ -279,7 +284,8 @@ def segment_box_distance_numpy(p0, p1, boxes) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _seg_box_kernel(p0, p1, b, out):  # pragma: no cover - compiled
+def _seg_box_kernel(p0: np.ndarray, p1: np.ndarray, b: np.ndarray,
+                    out: np.ndarray):  # pragma: no cover - compiled
     """Exact segment-box distances of n pairs: p0, p1 (n, 3), b (n, BOX_COLS) -> out (n,).
 
     The method of :func:`segment_box_distance`, one pair at a time.
@@ -370,7 +376,7 @@ def _seg_box_kernel(p0, p1, b, out):  # pragma: no cover - compiled
 segment_box_pairs = _seg_box_kernel
 
 
-def segment_box_distance(p0, p1, boxes) -> np.ndarray:
+def segment_box_distance(p0: ArrayLike, p1: ArrayLike, boxes: Any) -> np.ndarray:
     """Exact minimum distance between segments ``p0-p1`` (..., 3) and boxes -> (...).
 
     ``boxes``: box rows (..., :data:`BOX_COLS`) broadcast against the segments' leading shape

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -64,6 +65,9 @@ from origami_ros.envs.rectangles import (
     segment_segment_distance,
 )
 from origami_ros.locate import load_config
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     'Rectangle', 'ArmGeometry', 'segment_rectangle_distance',
@@ -120,23 +124,25 @@ _UNIT_T = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])   # (3 xyz, 3 
 _NEXT = np.array([1, 2, 0])                                          # k -> k + 1
 
 
-def arm_segments(plate_poses, geometry: ArmGeometry | None = None, *, r: float | None = None,
+def arm_segments(plate_poses: ArrayLike, geometry: ArmGeometry | None = None, *,
+                 r: float | None = None,
                  plate_thickness: float | None = None, protrusion: float | None = None,
                  outline_margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """All segments of the arm from its plate poses.
 
-    Parameters
-    ----------
-    plate_poses : (..., N+1, 4, 4)
-        World transforms of every plate's bottom-face centre, base plate first (as
-        ``Equilibrium.plate_poses``).
-    geometry : ArmGeometry, optional
-        Defaults to the spec's values; keyword arguments override single fields.
+    Args:
+        plate_poses: (..., N+1, 4, 4) world transforms of every plate's bottom-face centre,
+            base plate first (as ``Equilibrium.plate_poses``).
+        geometry: defaults to the spec's values; the keyword arguments ``r``,
+            ``plate_thickness``, ``protrusion`` and ``outline_margin`` override single fields.
+        r: joint-point radius (mm), overriding ``geometry``'s.
+        plate_thickness: plate thickness (mm), overriding ``geometry``'s.
+        protrusion: joint protrusion (mm), overriding ``geometry``'s.
+        outline_margin: plate outline margin beyond ``r`` (mm), overriding ``geometry``'s.
 
     Returns:
-    -------
-    p0, p1 : (..., M, 3), M = 6 N + 3 (N + 1)
-        End points of every segment, in the order given in the module docstring.
+        ``(p0, p1)``, each (..., M, 3) with M = 6 N + 3 (N + 1): the end points of every
+        segment, in the order given in the module docstring.
     """
     g = geometry or ArmGeometry()
     r = g.r if r is None else float(r)
@@ -169,7 +175,7 @@ def arm_segments(plate_poses, geometry: ArmGeometry | None = None, *, r: float |
     return (np.concatenate([mod0, out0], axis=-2), np.concatenate([mod1, out1], axis=-2))
 
 
-def arm_obstacle_distance(plate_poses, obstacles,
+def arm_obstacle_distance(plate_poses: ArrayLike, obstacles: Any,
                           geometry: ArmGeometry | None = None) -> np.ndarray:
     """Distance of every arm segment to every obstacle (rectangles or boxes): (..., M, K)."""
     obs = box_arrays(obstacles)
@@ -177,7 +183,7 @@ def arm_obstacle_distance(plate_poses, obstacles,
     return segment_box_distance(p0[..., None, :], p1[..., None, :], obs)
 
 
-def _aabb_lower_bound(p0, p1, blo, bhi):
+def _aabb_lower_bound(p0: np.ndarray, p1: np.ndarray, blo: np.ndarray, bhi: np.ndarray):
     """Distance of each segment's bounding box to each obstacle's bounds: (..., M, K).
 
     ``blo, bhi`` (K, 3): the obstacles' world bounds. A lower bound of the exact distance.
@@ -192,7 +198,8 @@ def _aabb_lower_bound(p0, p1, blo, bhi):
     return np.sqrt(sq)
 
 
-def min_distance(plate_poses, obstacles, geometry: ArmGeometry | None = None) -> np.ndarray:
+def min_distance(plate_poses: ArrayLike, obstacles: Any,
+                 geometry: ArmGeometry | None = None) -> np.ndarray:
     """Smallest segment-to-obstacle distance (mm), (...); ``inf`` without obstacles.
 
     ``obstacles``: rectangles or boxes (anything :func:`box_arrays` takes). Exact; segments
@@ -216,7 +223,7 @@ def min_distance(plate_poses, obstacles, geometry: ArmGeometry | None = None) ->
     return np.minimum(out.min(axis=(-2, -1)), ub).reshape(lead)
 
 
-def min_clearance(plate_poses, obstacles, clearance: float | None = None,
+def min_clearance(plate_poses: ArrayLike, obstacles: Any, clearance: float | None = None,
                   geometry: ArmGeometry | None = None) -> np.ndarray:
     """Margin to collision (mm), (...): ``min_distance - clearance``; negative means collision.
 
@@ -227,7 +234,7 @@ def min_clearance(plate_poses, obstacles, clearance: float | None = None,
     return min_distance(plate_poses, obstacles, g) - c
 
 
-def in_collision(plate_poses, obstacles, clearance: float | None = None,
+def in_collision(plate_poses: ArrayLike, obstacles: Any, clearance: float | None = None,
                  geometry: ArmGeometry | None = None) -> np.ndarray:
     """Whether any segment comes strictly closer than ``clearance`` to any obstacle: bool (...).
 

@@ -17,6 +17,8 @@ Two training-only options (both off unless given; the exact-design evaluation us
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from origami_ros.model import Equilibrium, ForwardModel
@@ -25,6 +27,9 @@ from .arm_kernels import BoxSet, arm_collisions
 from .goals import HINT_SIZE, GoalLibrary, relative_hint
 from .randomisation import Randomisation, perturbed_arm_model
 from .tasks import TaskSpec, build_observation, observation_size
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 class ReachCore:
@@ -68,7 +73,8 @@ class ReachCore:
         self.tendon_offset = np.zeros((self.B, 3))
         self.fixed_arms = False      # use_true_arms: given true arms, kept over resets
 
-    def use_true_arms(self, stiffness, force_limit, kappa, tendon_offset) -> None:
+    def use_true_arms(self, stiffness: ArrayLike, force_limit: ArrayLike, kappa: ArrayLike,
+                      tendon_offset: ArrayLike) -> None:
         """Run every arm as given from now on (kept over resets; replaces any randomisation).
 
         The arrays of :func:`origami_ros.calibration.control.true_arm_arrays`: a true arm file
@@ -83,7 +89,7 @@ class ReachCore:
         self.fixed_arms = True
 
     # -------------------------------------------------------------- helpers
-    def set_stiffness(self, S, idx=None) -> None:
+    def set_stiffness(self, S: ArrayLike, idx: ArrayLike | None = None) -> None:
         """Set the observed design of arms ``idx`` (all when None).
 
         Args:
@@ -125,7 +131,7 @@ class ReachCore:
         eq = self._straight[key]
         return Equilibrium(**{**eq.__dict__, 'stiffness': S.copy()})
 
-    def reset(self, idx=None) -> None:
+    def reset(self, idx: ArrayLike | None = None) -> None:
         """Reset arms ``idx`` (all when None) to the straight arm at D = 0."""
         if idx is None:
             idx = np.arange(self.B)
@@ -169,7 +175,8 @@ class ReachCore:
         return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
 
     # -------------------------------------------------------------- dynamics
-    def solve_true(self, D: np.ndarray, arms=None, start=None) -> Equilibrium:
+    def solve_true(self, D: np.ndarray, arms: ArrayLike | None = None,
+                   start: Equilibrium | None = None) -> Equilibrium:
         """Equilibria of the arms as they really are at commands ``D`` (b, 3) mm.
 
         With randomisation: the true stiffness, force limit, joint stiffness and tendon zero

@@ -20,8 +20,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ['Rectangle', 'obstacle_arrays', 'point_rectangle_distance',
            'segment_segment_distance', 'segment_rectangle_distance',
@@ -64,7 +68,7 @@ class Rectangle:
         return np.array([[x0, yl, zl], [x0, yh, zl], [x0, yh, zh], [x0, yl, zh]])
 
 
-def obstacle_arrays(obstacles) -> np.ndarray:
+def obstacle_arrays(obstacles: Any) -> np.ndarray:
     """Obstacles as a (K, 5) float array ``[x0, y_lo, y_hi, z_lo, z_hi]``.
 
     Accepts a :class:`Rectangle`, a sequence of them (or of mappings / 5-sequences), or an
@@ -93,7 +97,7 @@ def obstacle_arrays(obstacles) -> np.ndarray:
     return arr
 
 
-def _rect_params(rect):
+def _rect_params(rect: Rectangle | ArrayLike):
     """Broadcastable (x0, y_lo, y_hi, z_lo, z_hi) from a Rectangle or (..., 5) array."""
     if isinstance(rect, Rectangle):
         return tuple(float(v) for v in rect.as_array())
@@ -107,7 +111,7 @@ def _rect_params(rect):
 # primitive distances
 # --------------------------------------------------------------------------------------------
 
-def point_rectangle_distance(p: np.ndarray, rect) -> np.ndarray:
+def point_rectangle_distance(p: np.ndarray, rect: Rectangle | ArrayLike) -> np.ndarray:
     """Distance of points ``p`` (..., 3) to a filled rectangle -> (...)."""
     x0, yl, yh, zl, zh = _rect_params(rect)
     p = np.asarray(p, dtype=float)
@@ -117,7 +121,7 @@ def point_rectangle_distance(p: np.ndarray, rect) -> np.ndarray:
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-def _point_segment_distance(x, q0, d, dd):
+def _point_segment_distance(x: np.ndarray, q0: np.ndarray, d: np.ndarray, dd: np.ndarray):
     """Distance of points x to segments q0 + t d, t in [0, 1]; dd = d.d (may be 0)."""
     w = x - q0
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -128,7 +132,8 @@ def _point_segment_distance(x, q0, d, dd):
     return np.sqrt(np.einsum('...i,...i->...', diff, diff))
 
 
-def segment_segment_distance(p0, p1, q0, q1) -> np.ndarray:
+def segment_segment_distance(p0: ArrayLike, p1: ArrayLike, q0: ArrayLike,
+                             q1: ArrayLike) -> np.ndarray:
     """Minimum distance between segments ``p0-p1`` and ``q0-q1`` (broadcast (..., 3)) -> (...).
 
     Minimum over candidates, each the distance of an actual pair of points (so never below the
@@ -163,7 +168,8 @@ def segment_segment_distance(p0, p1, q0, q1) -> np.ndarray:
     return np.minimum(dist, np.sqrt(np.einsum('...i,...i->...', diff, diff)))
 
 
-def segment_rectangle_distance(p0, p1, rect) -> np.ndarray:
+def segment_rectangle_distance(p0: ArrayLike, p1: ArrayLike,
+                               rect: Rectangle | ArrayLike) -> np.ndarray:
     """Exact minimum distance between segments ``p0-p1`` (..., 3) and a filled rectangle -> (...).
 
     ``rect`` is a :class:`Rectangle` or an array (..., 5) ``[x0, y_lo, y_hi, z_lo, z_hi]``
@@ -239,7 +245,8 @@ def segment_rectangle_distance(p0, p1, rect) -> np.ndarray:
     return np.where(inside, 0.0, dist)
 
 
-def segment_rectangle_distance_by_edges(p0, p1, rect) -> np.ndarray:
+def segment_rectangle_distance_by_edges(p0: ArrayLike, p1: ArrayLike,
+                                        rect: Rectangle | ArrayLike) -> np.ndarray:
     """Same as :func:`segment_rectangle_distance`, by a second exact method (slower).
 
     Minimum of the 2 end-point-to-rectangle and 4 segment-to-border-edge distances, 0 where the
@@ -257,7 +264,7 @@ def segment_rectangle_distance_by_edges(p0, p1, rect) -> np.ndarray:
     x0b, ylb, yhb, zlb, zhb = (np.asarray(v, dtype=float) for v in (x0, yl, yh, zl, zh))
     shape = np.broadcast_shapes(x0b.shape, ylb.shape, yhb.shape, zlb.shape, zhb.shape)
 
-    def corner(y, z):
+    def corner(y: np.ndarray, z: np.ndarray):
         return np.stack(np.broadcast_arrays(x0b, y, z), axis=-1).reshape(shape + (3,))
 
     c = [corner(ylb, zlb), corner(yhb, zlb), corner(yhb, zhb), corner(ylb, zhb)]

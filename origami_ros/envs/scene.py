@@ -29,6 +29,7 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
@@ -37,6 +38,13 @@ from origami_ros.files import write_text
 
 from .collision import Box, arm_obstacle_distance, box_arrays, point_box_distance
 from .tasks import GoalRegion, TaskSpec, load_task
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from numpy.typing import ArrayLike
+
+    from .collision import ArmGeometry
 
 __all__ = ['SceneError', 'Scene', 'scene_from_mapping', 'load_scene', 'save_scene',
            'scene_to_mapping', 'task_scene', 'generate_scene', 'generated_scenes',
@@ -93,7 +101,7 @@ class Scene:
 # files
 # --------------------------------------------------------------------------------------------
 
-def _numbers(v, n, what):
+def _numbers(v: object, n: int, what: str):
     if isinstance(v, (str, bytes)) or not isinstance(v, Sequence) or len(v) != n:
         raise SceneError(f'{what}: expected a list of {n} numbers (mm), got {v!r}')
     out = []
@@ -110,7 +118,7 @@ def _numbers(v, n, what):
     return tuple(out)
 
 
-def scene_from_mapping(m, source: str = '<mapping>') -> Scene:
+def scene_from_mapping(m: Mapping, source: str = '<mapping>') -> Scene:
     """A scene from a parsed scene file (see the module docstring).
 
     Args:
@@ -167,7 +175,7 @@ def scene_from_mapping(m, source: str = '<mapping>') -> Scene:
     return Scene(tuple(boxes), source=source)
 
 
-def load_scene(path) -> Scene:
+def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file.
 
     Raises:
@@ -197,7 +205,7 @@ def scene_to_mapping(scene: Scene) -> dict:
     return {'frame': FRAME, 'obstacles': obs}
 
 
-def save_scene(scene: Scene, path) -> Path:
+def save_scene(scene: Scene, path: str | Path) -> Path:
     """Write a scene file atomically (temporary file in the same folder, then rename)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -214,7 +222,7 @@ def save_scene(scene: Scene, path) -> Path:
     return p
 
 
-def task_scene(task) -> Scene:
+def task_scene(task: str | TaskSpec) -> Scene:
     """A task's walls (``config/tasks.yaml`` rectangles) as a scene of boxes 0 thick in x.
 
     Args:
@@ -231,8 +239,8 @@ def task_scene(task) -> Scene:
 # the arm against a scene
 # --------------------------------------------------------------------------------------------
 
-def start_collision(scene: Scene, plate_poses, clearance: float = 1.0,
-                    geometry=None) -> str | None:
+def start_collision(scene: Scene, plate_poses: ArrayLike, clearance: float = 1.0,
+                    geometry: ArmGeometry | None = None) -> str | None:
     """Why the arm at ``plate_poses`` (N+1, 4, 4) cannot start in ``scene``, or None.
 
     Returns:
@@ -269,7 +277,7 @@ def scene_to_cubes(scene: Scene) -> list[dict]:
     return out
 
 
-def scene_from_cubes(cubes, source: str = '/scene', tol: float = 1e-6) -> Scene:
+def scene_from_cubes(cubes: Iterable[Mapping], source: str = '/scene', tol: float = 1e-6) -> Scene:
     """A scene from CUBE markers' numbers (as :func:`scene_to_cubes` gives them).
 
     Each entry: ``position`` (3, m), ``orientation`` (x, y, z, w), ``scale`` (3, m); optional
@@ -348,7 +356,8 @@ def _straight_arm_poses(n_modules: int = 5):
     return np.asarray(m.solve(np.zeros(3), S).plate_poses)
 
 
-def _box_about(rng, kind, goal, rho_g, phi, cfg):
+def _box_about(rng: np.random.Generator, kind: str, goal: np.ndarray, rho_g: float, phi: float,
+               cfg: Mapping):
     """One candidate box of ``kind`` for a goal at radius rho_g and azimuth phi."""
     u = lambda r: float(rng.uniform(*r))  # noqa: E731
     c = cfg[kind]
@@ -383,8 +392,10 @@ def _box_about(rng, kind, goal, rho_g, phi, cfg):
                size=tuple(float(round(v, 6)) for v in size), yaw_deg=yaw)
 
 
-def generate_scene(seed: int, index: int = 0, region=None, n_boxes: int | None = None,
-                   arm_poses=None, clearance: float = 1.0) -> tuple[Scene, np.ndarray]:
+def generate_scene(seed: int, index: int = 0, region: GoalRegion | None = None,
+                   n_boxes: int | None = None,
+                   arm_poses: ArrayLike | None = None, clearance: float = 1.0) -> tuple[Scene,
+                   np.ndarray]:
     """A seeded scene of 1-3 boxes between the arm's base and a goal, and that goal.
 
     The same ``(seed, index)`` always gives the same scene and goal (numpy's
@@ -437,8 +448,8 @@ def generate_scene(seed: int, index: int = 0, region=None, n_boxes: int | None =
     return Scene(tuple(boxes), source=f'generated:seed={int(seed)},index={int(index)}'), goal
 
 
-def generated_scenes(n: int, seed: int, region=None,
-                     arm_poses=None) -> list[tuple[Scene, np.ndarray]]:
+def generated_scenes(n: int, seed: int, region: GoalRegion | None = None,
+                     arm_poses: ArrayLike | None = None) -> list[tuple[Scene, np.ndarray]]:
     """The first ``n`` scenes and goals of family ``seed``: [(scene, goal), ...]."""
     poses = _straight_arm_poses() if arm_poses is None else arm_poses
     return [generate_scene(seed, i, region=region, arm_poses=poses) for i in range(int(n))]

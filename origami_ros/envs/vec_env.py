@@ -1,12 +1,21 @@
 """Batched Stable-Baselines3 ``VecEnv``: all environments step with one ``solve_batch``."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core import ReachCore
 from .reach_env import GoalSampling, OrigamiReachEnv
 from .tasks import design
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
+
+    from .randomisation import Randomisation
 
 
 class OrigamiReachVecEnv(GoalSampling, VecEnv):
@@ -20,9 +29,10 @@ class OrigamiReachVecEnv(GoalSampling, VecEnv):
     ``episode`` (``r``, ``l``) at episode ends.
     """
 
-    def __init__(self, num_envs: int, task: str = 'reach', n_modules: int = 5, stiffness=None,
-                 max_steps: int | None = None, randomisation=None, seed: int | None = None,
-                 safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
+    def __init__(self, num_envs: int, task: str = 'reach', n_modules: int = 5,
+                 stiffness: str | Sequence[float] | None = None,
+                 max_steps: int | None = None, randomisation: Randomisation | None = None,
+                 seed: int | None = None, safety_margin_mm: float = 0.0, safety_cost: float = 0.0):
         proto = OrigamiReachEnv(task, n_modules, stiffness=stiffness, max_steps=max_steps)
         self.render_mode = None
         super().__init__(num_envs, proto.observation_space, proto.action_space)
@@ -56,7 +66,7 @@ class OrigamiReachVecEnv(GoalSampling, VecEnv):
         self._ep_len[:] = 0
         return self.core.observation()
 
-    def step_async(self, actions) -> None:
+    def step_async(self, actions: np.ndarray) -> None:
         """Store the actions (num_envs, 3) in [-1, 1] for :meth:`step_wait`."""
         self._actions = np.asarray(actions)
 
@@ -98,29 +108,30 @@ class OrigamiReachVecEnv(GoalSampling, VecEnv):
     def close(self) -> None:
         """Nothing to release (no subprocesses)."""
 
-    def get_attr(self, attr_name, indices=None) -> list:
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list:
         """The attribute of this (shared) env, once per index."""
         return [getattr(self, attr_name) for _ in self._idx(indices)]
 
-    def set_attr(self, attr_name, value, indices=None) -> None:
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """Set the attribute on this (shared) env, for all indices alike."""
         setattr(self, attr_name, value)
 
-    def env_method(self, method_name, *args, indices=None, **kwargs) -> list:
+    def env_method(self, method_name: str, *args: Any, indices: VecEnvIndices = None,
+                   **kwargs: Any) -> list:
         """Call a method of this (shared) env, once per index; returns the results."""
         return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
 
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         """False for every index: the arms are not Gymnasium envs, nothing wraps them."""
         return [False for _ in self._idx(indices)]
 
-    def seed(self, seed=None) -> list:
+    def seed(self, seed: int | None = None) -> list:
         """Re-seed the randomisation draws (one generator for all arms)."""
         if seed is not None:
             self.core.rng = np.random.default_rng(seed)
         return [seed for _ in range(self.num_envs)]
 
-    def _idx(self, indices):
+    def _idx(self, indices: VecEnvIndices):
         if indices is None:
             return range(self.num_envs)
         if isinstance(indices, int):
