@@ -28,11 +28,18 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from origami_ros.control.design_file import CheckpointDesign, read_design_json
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from numpy.typing import ArrayLike
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
 
 __all__ = ['EXPORT_NAME', 'NumpyPolicy', 'export_checkpoint', 'export_policy',
            'load_inference_policy', 'source_hash']
@@ -48,7 +55,7 @@ _ACT = {
 }
 
 
-def source_hash(checkpoint) -> str:
+def source_hash(checkpoint: str | Path) -> str:
     """sha256 of the checkpoint's ``policy.zip`` and ``vecnormalize.pkl`` (in that order)."""
     h = hashlib.sha256()
     for name in ('policy.zip', 'vecnormalize.pkl'):
@@ -102,7 +109,7 @@ class NumpyPolicy(CheckpointDesign):
                     -self.clip_obs, self.clip_obs)
         return o.astype(np.float32)
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: ArrayLike) -> np.ndarray:
         """Deterministic action(s) in [-1, 1]^3 for raw observations (obs_size,) / (B, obs_size).
 
         Raises:
@@ -122,7 +129,7 @@ class NumpyPolicy(CheckpointDesign):
         return a[0] if single else a
 
     @classmethod
-    def load(cls, path, design: dict | None = None) -> NumpyPolicy:
+    def load(cls, path: str | Path, design: dict | None = None) -> NumpyPolicy:
         """Read a ``policy_numpy.npz``; ``ValueError`` when it is not one."""
         with np.load(path, allow_pickle=False) as z:
             if int(z.get('format', -1)) != FORMAT:
@@ -141,7 +148,8 @@ class NumpyPolicy(CheckpointDesign):
                        design=design or {})
 
 
-def export_policy(model, vecnorm, path, source_sha256: str = '') -> Path:
+def export_policy(model: PPO, vecnorm: VecNormalize, path: str | Path,
+                  source_sha256: str = '') -> Path:
     """Write the deterministic actor of an SB3 ``PPO`` and its ``VecNormalize`` (needs torch).
 
     Raises:
@@ -183,7 +191,7 @@ def export_policy(model, vecnorm, path, source_sha256: str = '') -> Path:
     return path
 
 
-def export_checkpoint(checkpoint) -> Path:
+def export_checkpoint(checkpoint: str | Path) -> Path:
     """Export a checkpoint directory's policy into ``<checkpoint>/policy_numpy.npz`` (torch)."""
     from origami_ros.coopt.checkpoint import load_policy  # noqa: PLC0415
 
@@ -192,7 +200,8 @@ def export_checkpoint(checkpoint) -> Path:
     return export_policy(loaded.model, loaded.vecnorm, ck / EXPORT_NAME, source_hash(ck))
 
 
-def load_inference_policy(checkpoint, n_modules: int | None = None, warn=None) -> tuple[Any, str]:
+def load_inference_policy(checkpoint: str | Path, n_modules: int | None = None,
+                          warn: Callable[[str], object] | None = None) -> tuple[Any, str]:
     """The checkpoint's policy for inference: the numpy export when it is there and current.
 
     Args:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,6 +12,9 @@ from origami_ros.envs.tasks import TaskSpec
 from .polish import force_margin
 from .search import GoalSearch
 from .settings import SETTINGS
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ['ReachPlan', 'check_goal', 'plan_result']
 
@@ -80,7 +84,7 @@ class ReachPlan:
         return out
 
 
-def check_goal(goal_mm) -> np.ndarray:
+def check_goal(goal_mm: ArrayLike) -> np.ndarray:
     """The goal as a (3,) float array; ``ValueError`` unless three finite numbers."""
     try:
         g = np.asarray(goal_mm, dtype=np.float64).reshape(-1)
@@ -91,7 +95,8 @@ def check_goal(goal_mm) -> np.ndarray:
     return g
 
 
-def plan_result(search: GoalSearch, spec: TaskSpec, goal, t0: float, stages) -> ReachPlan:
+def plan_result(search: GoalSearch, spec: TaskSpec, goal: np.ndarray, t0: float,
+                stages: list[str]) -> ReachPlan:
     """The :class:`ReachPlan` of ``search``: its best plan, else its closest tip (infeasible)."""
     n = search.model.n_stiffness
     stats = {'simulated_paths': search.n_sims, 'stages': stages,

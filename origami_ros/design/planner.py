@@ -109,6 +109,7 @@ the same clearance. Robust goals never pay for it; fragile ones take up to about
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -123,6 +124,9 @@ from .scenarios import plain_choice, scenario_scores
 from .search import GoalSearch
 from .settings import SETTINGS
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
 __all__ = ['PLAIN_CLEARANCE_MM', 'SCENARIO_GOOD', 'ReachPlan', 'check_goal', 'plan_reach',
            'scenario_scores']
 
@@ -131,7 +135,7 @@ PLAIN_CLEARANCE_MM = SETTINGS.plain_clearance_mm
 SCENARIO_GOOD = SETTINGS.scenario_good
 
 
-def plan_reach(goal_mm, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
+def plan_reach(goal_mm: ArrayLike, task: str | TaskSpec, n_modules: int = 5, seed: int = 0,
                time_limit_s: float = SETTINGS.time_limit_s, *, model: ForwardModel | None = None,
                library: DesignLibrary | None = None, n_starts: int = SETTINGS.n_starts,
                robust_library: DesignLibrary | None = None,
@@ -225,7 +229,7 @@ def _finish(search: GoalSearch, t0: float, deadline: float, clock: _StageClock, 
 class _StageClock:
     """Seconds per planner stage (``seconds``) and the stages tried in order (``tried``)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.seconds: dict[str, float] = {}
         self.tried: list[str] = []
         self._name = None
@@ -241,7 +245,7 @@ class _StageClock:
         self._t = time.perf_counter()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         dt = time.perf_counter() - self._t
         self.seconds[self._name] = round(self.seconds.get(self._name, 0.0) + dt, 4)
 
@@ -271,8 +275,9 @@ def _plain_stages(search: GoalSearch, library: DesignLibrary | None, n_starts: i
                 search.refine(start[0][None], start[1][None], 'cma')
 
 
-def _check_args(time_limit_s, force_margin, scenarios, clearance_margin_mm, design_search_s,
-                plain_clearance_mm) -> None:
+def _check_args(time_limit_s: float, force_margin: float, scenarios: int,
+                clearance_margin_mm: float, design_search_s: float,
+                plain_clearance_mm: float) -> None:
     """``ValueError`` naming the first of :func:`plan_reach`'s settings that is out of range."""
     if not (np.isfinite(time_limit_s) and time_limit_s > 0):
         raise ValueError(f'time_limit_s must be a positive number of seconds, '

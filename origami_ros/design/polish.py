@@ -42,7 +42,7 @@ def weak_model(model: ForwardModel, margin: float) -> ForwardModel:
     return weak
 
 
-def polish(goal, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best,
+def polish(goal: np.ndarray, spec: TaskSpec, model: ForwardModel, weak: ForwardModel, best: tuple,
            deadline: float, clearance_mm: float) -> GoalSearch | None:
     """A plan found on the weaker motors, commanded on the real ones.
 

@@ -24,7 +24,7 @@ from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 __all__ = ['continuation', 'robust_search']
 
 
-def robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLibrary,
+def robust_search(goal: np.ndarray, spec: TaskSpec, model: ForwardModel, library: DesignLibrary,
                   n_starts: int, deadline: float, force_margin: float, clearance_mm: float,
                   seed: int = 0, scenarios: int | None = None,
                   st: PlannerSettings = SETTINGS) -> GoalSearch | None:
@@ -43,7 +43,7 @@ def robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLibr
     n_first = max(n_starts, st.robust_starts)
     ranked = library.nearest(goal, n_first * (1 + (st.scenario_rounds - 1) * (scenarios > 0)))
 
-    def round_of(idx):
+    def round_of(idx: np.ndarray):
         ws = GoalSearch(goal, spec, weak, deadline, clearance_mm)
         ws.need = st.scenario_candidates if scenarios > 0 else 1
         S0 = library.stiffness[idx]
@@ -82,7 +82,8 @@ def robust_search(goal, spec: TaskSpec, model: ForwardModel, library: DesignLibr
     return polish(goal, spec, model, weak, ws.best, deadline, clearance_mm)
 
 
-def continuation(goal, spec: TaskSpec, model: ForwardModel, plain: GoalSearch, deadline: float,
+def continuation(goal: np.ndarray, spec: TaskSpec, model: ForwardModel, plain: GoalSearch,
+                 deadline: float,
                  force_margin: float, clearance_mm: float,
                  st: PlannerSettings = SETTINGS) -> GoalSearch | None:
     """Robust stage from the plain plan: the force margin raised in steps.

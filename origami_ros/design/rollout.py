@@ -8,6 +8,7 @@ step. No rclpy.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,12 @@ from origami_ros.envs.tasks import TaskSpec, observation_size
 
 from .planner import ReachPlan
 
+if TYPE_CHECKING:
+    from origami_ros.coopt.checkpoint import LoadedPolicy
+    from origami_ros.envs.randomisation import Randomisation
+    from origami_ros.guard.command_guard import CommandGuard
+    from origami_ros.model import ForwardModel
+
 
 def plans_library(plans: list[ReachPlan], task: str) -> GoalLibrary:
     """The plans as a goal library (goal, design, hint), in order."""
@@ -27,8 +34,10 @@ def plans_library(plans: list[ReachPlan], task: str) -> GoalLibrary:
                        hint=np.array([plan_hint(p.tendon_path) for p in plans]), task=task)
 
 
-def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=None,
-              seed: int = 0, true_arms: dict | None = None, model=None) -> ReachCore:
+def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool,
+              randomisation: Randomisation | None = None,
+              seed: int = 0, true_arms: dict | None = None,
+              model: ForwardModel | None = None) -> ReachCore:
     core = ReachCore(spec, len(plans), randomisation=randomisation, seed=seed, model=model)
     core.set_stiffness(np.array([p.stiffness for p in plans]))
     core.reset()
@@ -42,7 +51,8 @@ def _core_for(plans: list[ReachPlan], spec: TaskSpec, hint: bool, randomisation=
     return core
 
 
-def guarded(core: ReachCore, action_fn, guard) -> Callable:
+def guarded(core: ReachCore, action_fn: Callable[[int], np.ndarray],
+            guard: CommandGuard | None) -> Callable:
     """``action_fn`` with every proposed command passed through ``guard`` first.
 
     Args:
@@ -59,7 +69,7 @@ def guarded(core: ReachCore, action_fn, guard) -> Callable:
     return lambda t: guarded_actions(core, action_fn(t), guard)
 
 
-def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int,
+def _run(core: ReachCore, spec: TaskSpec, action_fn: Callable[[int], np.ndarray], n_steps: int,
          arrive_steps: int = 0) -> dict:
     """Step all arms; an arm that collided stays frozen (its episode ended).
 
@@ -98,9 +108,10 @@ def _run(core: ReachCore, spec: TaskSpec, action_fn, n_steps: int,
             'core': core}
 
 
-def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
-               seed: int = 0, guard=None, arrive_steps: int = 0,
-               true_arms: dict | None = None, model=None) -> dict:
+def run_policy(policy: LoadedPolicy, plans: list[ReachPlan], spec: TaskSpec,
+               randomisation: Randomisation | None = None,
+               seed: int = 0, guard: CommandGuard | None = None, arrive_steps: int = 0,
+               true_arms: dict | None = None, model: ForwardModel | None = None) -> dict:
     """The deterministic any-goal policy on every plan's goal and design (closed loop).
 
     Args:
@@ -133,7 +144,8 @@ def run_policy(policy, plans: list[ReachPlan], spec: TaskSpec, randomisation=Non
     return _run(core, spec, act, spec.max_steps, arrive_steps)
 
 
-def run_open_loop(plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
+def run_open_loop(plans: list[ReachPlan], spec: TaskSpec,
+                  randomisation: Randomisation | None = None,
                   seed: int = 0) -> dict:
     """Follow every plan's ``tendon_path`` (then hold its last row) for ``max_steps`` steps.
 
@@ -147,7 +159,7 @@ def run_open_loop(plans: list[ReachPlan], spec: TaskSpec, randomisation=None,
     rows = np.stack([np.concatenate([p.tendon_path, np.repeat(p.tendon_path[-1:], K, 0)])[:K]
                      for p in plans])
 
-    def act(t):
+    def act(t: int):
         target = rows[:, min(t + 1, K - 1)]
         return (target - core.d_cmd) / spec.action_max_mm
 
@@ -188,8 +200,9 @@ def library_demonstrations(core: ReachCore, library: GoalLibrary, n: int, seed: 
     return scripted_episodes(core, target, core.task.action_max_mm)
 
 
-def evaluate_library(act, library: GoalLibrary, spec: TaskSpec, n: int, seed: int,
-                     randomisation=None) -> dict:
+def evaluate_library(act: Callable[[np.ndarray], np.ndarray], library: GoalLibrary,
+                     spec: TaskSpec, n: int, seed: int,
+                     randomisation: Randomisation | None = None) -> dict:
     """Deterministic closed-loop episodes on ``n`` entries of ``library`` (training-time check).
 
     Args:

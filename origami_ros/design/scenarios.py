@@ -9,6 +9,7 @@ robust and the plain stage (the planner's module docstring, "Scenario-robust cho
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from .polish import polish
 from .search import TARGET_MM, GoalSearch
 from .settings import SETTINGS, PlannerSettings
 from .tendon_paths import pad_paths, put_rows, simulate_paths, waypoint_path
+
+if TYPE_CHECKING:
+    from origami_ros.model import Equilibrium
 
 __all__ = ['plain_choice', 'robust_choice', 'scenario_scores']
 
@@ -81,7 +85,7 @@ def scenario_scores(model: ForwardModel, S: np.ndarray, D: np.ndarray, goal: np.
     wide = perturbed_arm_model(model)
     Dk = np.repeat(D, n, axis=0)
 
-    def sim(idx):
+    def sim(idx: np.ndarray):
         return simulate_paths(wide, St[idx], pad_paths([waypoint_path(d) for d in Dk[idx]]),
                               spec.obstacles, p.clearance)
 
@@ -152,7 +156,7 @@ def _perturbed(S: np.ndarray, n: int, rel: float, abs_: float, seed: int) -> np.
                    *TRUE_STIFFNESS_RANGE)
 
 
-def _gauss_newton_steps(model: ForwardModel, eq, goal, arms: np.ndarray):
+def _gauss_newton_steps(model: ForwardModel, eq: Equilibrium, goal: np.ndarray, arms: np.ndarray):
     """Damped Gauss-Newton steps on D for ``arms`` of the batch ``eq``, at most 10 mm a tendon.
 
     Returns:
@@ -177,7 +181,8 @@ def _gauss_newton_steps(model: ForwardModel, eq, goal, arms: np.ndarray):
     return arms[moving], step[moving]
 
 
-def robust_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline: float,
+def robust_choice(goal: np.ndarray, spec: TaskSpec, model: ForwardModel, weak: ForwardModel,
+                  ws: GoalSearch, S: np.ndarray, D: np.ndarray, dist: np.ndarray, deadline: float,
                   clearance_mm: float, seed: int, scenarios: int,
                   st: PlannerSettings = SETTINGS) -> GoalSearch | None:
     """The best-scored converged robust candidate that polishes (None: none does).
@@ -211,7 +216,8 @@ def robust_choice(goal, spec, model, weak, ws: GoalSearch, S, D, dist, deadline:
     return None
 
 
-def _refined(search: GoalSearch, cand: np.ndarray, model: ForwardModel, S, D, spec: TaskSpec,
+def _refined(search: GoalSearch, cand: np.ndarray, model: ForwardModel, S: np.ndarray,
+             D: np.ndarray, spec: TaskSpec,
              clearance: float):
     """``simulate_paths`` of the candidates ``cand`` (straight paths to ``D``) on ``model``.
 
@@ -229,7 +235,8 @@ def _refined(search: GoalSearch, cand: np.ndarray, model: ForwardModel, S, D, sp
                           spec.obstacles, clearance)
 
 
-def plain_choice(search: GoalSearch, S, D, dist, seed: int, scenarios: int,
+def plain_choice(search: GoalSearch, S: np.ndarray, D: np.ndarray, dist: np.ndarray, seed: int,
+                 scenarios: int,
                  st: PlannerSettings = SETTINGS) -> None:
     """Make the best-scored converged plain candidate the search's plan.
 

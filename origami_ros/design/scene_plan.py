@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,12 +29,17 @@ from .library import DesignLibrary, load_library
 from .planner import PLAIN_CLEARANCE_MM, ReachPlan, check_goal, plan_reach
 from .tendon_paths import pad_paths, simulate_paths, waypoint_path
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.envs.scene import Scene
+
 __all__ = ['spec_with_scene', 'scene_libraries', 'plan_in_scene', 'cem_plan', 'POOL_NEAREST']
 
 POOL_NEAREST = 32   # library entries nearest the goal that are checked against the scene
 
 
-def spec_with_scene(spec: TaskSpec | str, scene) -> TaskSpec:
+def spec_with_scene(spec: TaskSpec | str, scene: Scene | None) -> TaskSpec:
     """The task with the scene's boxes as its obstacles (the scene replaces the task's walls).
 
     Args:
@@ -61,7 +67,7 @@ def _pool(n_modules: int, robust: bool) -> DesignLibrary | None:
 _POOLS: dict = {}
 
 
-def _scene_view(pool: DesignLibrary | None, goal, spec: TaskSpec, model: ForwardModel,
+def _scene_view(pool: DesignLibrary | None, goal: ArrayLike, spec: TaskSpec, model: ForwardModel,
                 k: int, margin_mm: float) -> DesignLibrary | None:
     if pool is None:
         return None
@@ -77,7 +83,7 @@ def _scene_view(pool: DesignLibrary | None, goal, spec: TaskSpec, model: Forward
                          tip=pool.tip[idx], task=f'{spec.name}+scene')
 
 
-def scene_libraries(goal, spec: TaskSpec, model: ForwardModel | None = None,
+def scene_libraries(goal: ArrayLike, spec: TaskSpec, model: ForwardModel | None = None,
                     k: int = POOL_NEAREST) -> tuple[DesignLibrary | None, DesignLibrary | None]:
     """Warm starts for ``goal`` in the scene of ``spec``: ``(plain, robust)`` libraries.
 
@@ -92,8 +98,8 @@ def scene_libraries(goal, spec: TaskSpec, model: ForwardModel | None = None,
     return plain, robust
 
 
-def plan_in_scene(goal_mm, spec: TaskSpec, seed: int = 0, time_limit_s: float = 10.0,
-                  model: ForwardModel | None = None, **kw) -> ReachPlan:
+def plan_in_scene(goal_mm: ArrayLike, spec: TaskSpec, seed: int = 0, time_limit_s: float = 10.0,
+                  model: ForwardModel | None = None, **kw: Any) -> ReachPlan:
     """:func:`~origami_ros.design.plan_reach` with the scene's warm starts (module docstring).
 
     ``spec`` carries the scene (:func:`spec_with_scene`); the time spent choosing the warm
@@ -113,7 +119,7 @@ def plan_in_scene(goal_mm, spec: TaskSpec, seed: int = 0, time_limit_s: float = 
     return plan
 
 
-def cem_plan(goal_mm, spec: TaskSpec, seed: int = 0, cpu_limit_s: float = 4.0,
+def cem_plan(goal_mm: ArrayLike, spec: TaskSpec, seed: int = 0, cpu_limit_s: float = 4.0,
              model: ForwardModel | None = None, pop: int = 48, elite: int = 8,
              clearance_mm: float = PLAIN_CLEARANCE_MM) -> dict:
     """Cross-entropy search over the scaled (S, D), straight paths from D = 0 (a baseline).

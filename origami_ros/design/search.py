@@ -10,6 +10,7 @@ its libraries with the CMA-ES.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import cma
 import numpy as np
@@ -19,6 +20,11 @@ from origami_ros.model import ForwardModel
 from origami_ros.model.sensitivity import tip_jacobian
 
 from .tendon_paths import pad_paths, simulate_paths, waypoint_path
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from origami_ros.model import Equilibrium
 
 __all__ = ['GoalSearch', 'D_SCALE', 'TARGET_MM']
 
@@ -51,7 +57,7 @@ class GoalSearch:
         min_clearance_mm: a path must keep more than this beyond the collision clearance, mm.
     """
 
-    def __init__(self, goal, task: TaskSpec, model: ForwardModel, deadline: float,
+    def __init__(self, goal: np.ndarray, task: TaskSpec, model: ForwardModel, deadline: float,
                  min_clearance_mm: float = 0.0):
         self.goal = goal
         self.min_clearance_mm = float(min_clearance_mm)   # a path must keep more than this
@@ -79,7 +85,8 @@ class GoalSearch:
         """Seconds to the deadline (negative: past it)."""
         return self.deadline - time.perf_counter()
 
-    def evaluate(self, S, paths, method: str):
+    def evaluate(self, S: ArrayLike, paths: list[np.ndarray],
+                 method: str) -> tuple[Equilibrium, np.ndarray, np.ndarray, np.ndarray]:
         """Simulate paths (list of (K, 3)) for designs S (B, 3N); record the best results."""
         S = np.atleast_2d(S)
         eq, mc, conv = simulate_paths(self.model, S, pad_paths(paths), self.task.obstacles,
@@ -102,7 +109,8 @@ class GoalSearch:
         return self.best is not None and self.best[0] < TARGET_MM and self.converged >= self.need
 
     # ----------------------------------------------------------------- refinement
-    def refine(self, S, D, method: str, max_iter: int = 12, free_s: bool = True):
+    def refine(self, S: ArrayLike, D: ArrayLike, method: str, max_iter: int = 12,
+               free_s: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Levenberg-Marquardt on (S, D) for a batch of starts, straight paths from D = 0.
 
         With ``free_s`` False only ``D`` moves (the design is kept).
@@ -161,7 +169,7 @@ class GoalSearch:
         return S, D, dist
 
     # ----------------------------------------------------------------- path search
-    def waypoints(self, S, D, method: str = 'waypoint'):
+    def waypoints(self, S: np.ndarray, D: np.ndarray, method: str = 'waypoint') -> None:
         """Paths through one waypoint to D for designs whose straight path collides."""
         masks = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1]],
                          float)
@@ -178,7 +186,7 @@ class GoalSearch:
             self.evaluate(np.array(cands_S), cands_P, method)
 
     # ----------------------------------------------------------------- global search
-    def cma(self, seed: int, popsize: int = 24):
+    def cma(self, seed: int, popsize: int = 24) -> tuple[np.ndarray, np.ndarray] | None:
         """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D)."""
         nS = self.model.n_stiffness
         mid = 0.5 * (self.lo + self.hi)
