@@ -25,6 +25,7 @@ import argparse
 import os
 import sys
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -37,10 +38,16 @@ from origami_ros.model import ForwardModel
 
 from _report import write_report
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from origami_ros.envs.tasks import TaskSpec
+
 TASKS = ('reach', 'one_obstacle', 'two_obstacles')
 
 
-def cross_entropy(goal, spec, model, seed: int, time_s: float, pop: int = 64, elite: int = 6):
+def cross_entropy(goal: np.ndarray, spec: TaskSpec, model: ForwardModel, seed: int, time_s: float,
+                  pop: int = 64, elite: int = 6) -> tuple[bool, float, float]:
     """Naive CE over normalised (S, D): returns (feasible, best distance, wall seconds)."""
     t0 = time.perf_counter()
     p = model.params
@@ -67,7 +74,7 @@ def cross_entropy(goal, spec, model, seed: int, time_s: float, pop: int = 64, el
     return False, best, time.perf_counter() - t0
 
 
-def known_reachable(model, spec, n: int, seed: int) -> np.ndarray:
+def known_reachable(model: ForwardModel, spec: TaskSpec, n: int, seed: int) -> np.ndarray:
     """Tips of collision-free straight-path forward solves inside the region, (n, 3) mm."""
     lib = load_library(spec.name, model.n)
     rng = np.random.default_rng(seed)
@@ -85,21 +92,22 @@ def known_reachable(model, spec, n: int, seed: int) -> np.ndarray:
     return np.array(out[:n])
 
 
-def summary(times, feas) -> dict:
+def summary(times: Sequence[float], feas: Sequence[bool]) -> dict:
+    """Plan times (s) and feasibility of one method's goals: counts, median, p95, mean."""
     t = np.asarray(times)
     return {'feasible': int(np.sum(feas)), 'n': len(feas),
             'feasible_fraction': float(np.mean(feas)), 'median_s': float(np.median(t)),
             'p95_s': float(np.percentile(t, 95)), 'mean_s': float(t.mean())}
 
 
-def score_summary(scores, feas) -> dict:
+def score_summary(scores: Sequence[float | None], feas: Sequence[bool]) -> dict:
     """Scenario scores of the feasible plans: mean, and how many are rated robust (>= 0.75)."""
     s = np.array([x if (x is not None and f) else np.nan for x, f in zip(scores, feas)])
     return {'n': len(s), 'mean': float(np.nanmean(s)) if np.isfinite(s).any() else None,
             'rated_robust': int(np.sum(s >= SCENARIO_GOOD)), 'scored': int(np.isfinite(s).sum())}
 
 
-def stage_sums(stage_s) -> dict:
+def stage_sums(stage_s: Iterable[dict | None]) -> dict:
     """Seconds per planner stage summed over the goals (where the planner reports them)."""
     out: dict = {}
     for d in stage_s:
@@ -108,7 +116,8 @@ def stage_sums(stage_s) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--goals', type=int, default=50)
     ap.add_argument('--seed', type=int, default=100)
@@ -199,7 +208,8 @@ def main(argv=None) -> int:
     return 0
 
 
-def plot(rows, times, path) -> None:
+def plot(rows: list[tuple[str, str, dict]],
+         times: dict[tuple[str, str], tuple[list[float], list[float]]], path: str) -> None:
     """Plan-time distributions (log scale) and feasible fractions, planner vs cross-entropy."""
     import matplotlib  # noqa: PLC0415 - lazy: only with --plot
     matplotlib.use('Agg')

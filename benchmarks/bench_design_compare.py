@@ -20,7 +20,7 @@ import numpy as np
 from _report import write_report
 
 
-def _score(x) -> float:
+def _score(x: float | None) -> float:
     return -1.0 if x is None else float(x)
 
 
@@ -62,7 +62,8 @@ def compare(before: dict, after: dict) -> dict:
                          'after': [after.get('load_avg_start'), after.get('load_avg_end')]}}
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Compare two reports (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('before')
     ap.add_argument('after')

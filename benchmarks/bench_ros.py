@@ -39,6 +39,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rclpy
@@ -59,6 +60,11 @@ from origami_ros.model.params import ModelParams
 from origami_ros.nodes.common import QOS_DEFAULT
 from origami_ros.nodes.sim_node import SimNode
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+
+    from numpy.typing import ArrayLike
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # _report, also when loaded by path
 from _report import cpu_model, write_report
 
@@ -69,7 +75,8 @@ STIFFNESS = 1.0   # every VSJ (the sim starts its joints there: initial_stiffnes
 
 
 
-def stats(x) -> dict:
+def stats(x: ArrayLike) -> dict:
+    """Summary of samples ``x``: n, median, mean, p95, max, min (``{'n': 0}`` when empty)."""
     a = np.asarray(x, dtype=float)
     if a.size == 0:
         return {'n': 0}
@@ -82,6 +89,11 @@ def stats(x) -> dict:
 # ------------------------------------------------------------------------------------------
 
 def bench_sim_tick(n_ticks: int) -> dict:
+    """In-process ``sim_node`` tick, its CPU and solve times (ms) for ``n_ticks`` commands.
+
+    Two command streams (5 mm and 0.5 mm random steps), then the bare forward solve of 5 mm
+    steps for comparison.
+    """
     rclpy.init(args=['bench'])
     try:
         # joints at stiffness 1.0 (heated): at ambient (2.5) the force limit keeps the arm straight
@@ -134,7 +146,7 @@ def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
 
     import origami_ros.nodes.arm_common as arm_common  # noqa: PLC0415
 
-    def scipy_quaternion(R):
+    def scipy_quaternion(R: ArrayLike):
         return Rotation.from_matrix(np.asarray(R, float)).as_quat(canonical=True)
 
     rclpy.init(args=['bench'])
@@ -175,7 +187,13 @@ def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
 # ------------------------------------------------------------------------------------------
 
 class Bench:
-    def __init__(self, domain):
+    """The benchmark's own ROS node: publishes ``/tendon_command``, records ``/tip_pose``.
+
+    Args:
+        domain: the ROS domain id to join.
+    """
+
+    def __init__(self, domain: int) -> None:
         self.rclpy = rclpy
         rclpy.init(args=['bench'], domain_id=domain)
         self.node = rclpy.create_node('bench_ros')
@@ -187,23 +205,26 @@ class Bench:
         self.stamps = []     # (system time at arrival, the pose's stamp), as self.poses
         self.node.create_subscription(PoseStamped, '/tip_pose', self._on_pose, QOS_DEFAULT)
 
-    def _on_pose(self, m):
+    def _on_pose(self, m: PoseStamped):
         p, st = m.pose.position, m.header.stamp
         self.poses.append((time.monotonic(), np.array([p.x, p.y, p.z]) * 1e3))
         self.stamps.append((time.time(), st.sec + 1e-9 * st.nanosec))
 
-    def spin_for(self, s):
+    def spin_for(self, s: float) -> None:
+        """Spin the executor for ``s`` seconds."""
         end = time.monotonic() + s
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=max(0.0, min(0.002, end - time.monotonic())))
 
-    def spin_until(self, pred, timeout):
+    def spin_until(self, pred: Callable[[], bool], timeout: float) -> bool:
+        """Spin until ``pred()`` holds or ``timeout`` seconds passed; returns ``pred()``."""
         end = time.monotonic() + timeout
         while not pred() and time.monotonic() < end:
             self.ex.spin_once(timeout_sec=0.001)
         return pred()
 
-    def send(self, d_mm):
+    def send(self, d_mm: ArrayLike) -> float:
+        """Publish a tendon command ``d_mm`` (3,) mm; returns the monotonic time it was sent."""
         m = self.Float()
         m.data = [float(v) * 1e-3 for v in d_mm]
         t = time.monotonic()
@@ -211,10 +232,12 @@ class Bench:
         self.pub.publish(m)
         return t
 
-    def set_rate(self, hz):
+    def set_rate(self, hz: float) -> None:
+        """Set the sim node's ``rate_hz``."""
         self.set_param('rate_hz', float(hz))
 
-    def set_param(self, name, value):
+    def set_param(self, name: str, value: Any) -> None:
+        """Set one parameter of ``/sim_node`` through its service (asserts it was accepted)."""
         cli = self.node.create_client(SetParameters, '/sim_node/set_parameters')
         assert cli.wait_for_service(timeout_sec=10)
         f = cli.call_async(SetParameters.Request(
@@ -223,12 +246,15 @@ class Bench:
         assert f.result().results[0].successful, f.result()
         self.node.destroy_client(cli)
 
-    def close(self):
+    def close(self) -> None:
+        """Destroy the node and shut rclpy down."""
         self.node.destroy_node()
         self.rclpy.try_shutdown()
 
 
-def bench_latency(b: Bench, rate: float, samples: int, targets, cpu=None) -> dict:
+def bench_latency(b: Bench, rate: float, samples: int,
+                  targets: Sequence[tuple[np.ndarray, np.ndarray]],
+                  cpu: Callable[[], float] | None = None) -> dict:
     """Command-to-matching-pose latency at ``rate``; each split by the pose's stamp.
 
     ``to_tick_ms``: publishing the command to the start of the tick that solved it (the pose's
@@ -277,6 +303,7 @@ def bench_latency(b: Bench, rate: float, samples: int, targets, cpu=None) -> dic
 
 
 def bench_sustained(b: Bench, rate: float, seconds: float) -> dict:
+    """A command stream at ``rate`` for ``seconds``: commands and poses per second received."""
     b.set_rate(rate)
     b.spin_for(0.3)
     n0, t0 = len(b.poses), time.monotonic()
@@ -350,6 +377,7 @@ def start_sim(root: Path, env: dict, executor: str = '') -> tuple[subprocess.Pop
 
 
 def stop(proc: subprocess.Popen) -> None:
+    """Stop a process with SIGINT, killing it after 10 s."""
     proc.send_signal(2)
     try:
         proc.wait(10)
@@ -430,7 +458,7 @@ def ros_benchmarks(samples: int, seconds: float, ab_root: Path | None = None, ro
     return out
 
 
-def _commit(root) -> str:
+def _commit(root: str | Path) -> str:
     try:
         return subprocess.run(['git', '-C', str(root), 'rev-parse', '--short', 'HEAD'],
                               capture_output=True, text=True, timeout=10).stdout.strip()
@@ -533,7 +561,8 @@ def bench_emulated(samples: int) -> dict:
 # policy inference
 # ------------------------------------------------------------------------------------------
 
-def find_checkpoint(arg):
+def find_checkpoint(arg: str | None) -> Path | None:
+    """The checkpoint to time: ``arg``, else the default one, else a test run's; or None."""
     if arg:
         return Path(arg)
     p = default_checkpoint()
@@ -545,6 +574,7 @@ def find_checkpoint(arg):
 
 
 def bench_policy(ckpt: Path, n: int) -> dict:
+    """Policy inference and ``PolicyController`` tick times (ms) over ``n`` calls."""
     torch.set_num_threads(1)
     pol = load_policy(ckpt, n_modules=5)
     task = load_task(pol.task, 5)
@@ -583,7 +613,8 @@ def bench_policy(ckpt: Path, n: int) -> dict:
 
 # ------------------------------------------------------------------------------------------
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--out', default='out/bench_ros.json')
     ap.add_argument('--checkpoint', default=None)

@@ -29,12 +29,18 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from origami_ros.cli.train import main as train
 
 from _report import write_report
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterator
+
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
 NULL_EPISODE = 100      # steps per episode of the zero-cost env (config/tasks.yaml's max_steps)
 
@@ -55,7 +61,7 @@ def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
     class NullVecEnv(VecEnv):
         """Zero observations and rewards, fixed-length episodes: the env costs nothing."""
 
-        def __init__(self):
+        def __init__(self) -> None:
             self.render_mode = None
             super().__init__(n_envs, proto.observation_space, proto.action_space)
             self.t = 0
@@ -65,7 +71,7 @@ def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
             self.t = 0
             return self.obs.copy()
 
-        def step_async(self, actions):
+        def step_async(self, actions: np.ndarray):
             self.actions = actions
 
         def step_wait(self):
@@ -78,16 +84,16 @@ def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
         def close(self):
             pass
 
-        def get_attr(self, name, indices=None):
+        def get_attr(self, name: str, indices: VecEnvIndices = None):
             return [getattr(self, name)] * n_envs
 
-        def set_attr(self, name, value, indices=None):
+        def set_attr(self, name: str, value: Any, indices: VecEnvIndices = None):
             setattr(self, name, value)
 
-        def env_method(self, name, *a, indices=None, **kw):
+        def env_method(self, name: str, *a: Any, indices: VecEnvIndices = None, **kw: Any):
             return [None] * n_envs
 
-        def env_is_wrapped(self, wrapper_class, indices=None):
+        def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None):
             return [False] * n_envs
 
     assert isinstance(proto.observation_space, spaces.Box)
@@ -107,7 +113,7 @@ def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
 
 
 @contextlib.contextmanager
-def phase_timer(into: dict):
+def phase_timer(into: dict) -> Iterator[dict]:
     """Time SB3's ``collect_rollouts`` and ``PPO.train`` (wall and CPU s) into ``into``."""
     from stable_baselines3 import PPO  # noqa: PLC0415
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm  # noqa: PLC0415
@@ -117,8 +123,8 @@ def phase_timer(into: dict):
     saved = [(OnPolicyAlgorithm, 'collect_rollouts'), (PPO, 'train')]
     originals = [getattr(c, n) for c, n in saved]
 
-    def timed(f, key):
-        def g(*a, **kw):
+    def timed(f: Callable, key: str):
+        def g(*a: Any, **kw: Any):
             t0, c0 = time.perf_counter(), time.process_time()
             try:
                 return f(*a, **kw)
@@ -136,7 +142,8 @@ def phase_timer(into: dict):
             setattr(c, n, f)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--steps', type=int, default=65536)
     ap.add_argument('--out', default='out/bench_training.json')
