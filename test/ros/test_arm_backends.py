@@ -189,6 +189,21 @@ def test_fault_in_the_real_processes(stack, test_node, emulated, spec):
     assert io['fault'].last.data == '', io['fault'].last.data
     io['inject'].publish(String(data=spec.name))
     t0 = time.monotonic()
+    try:
+        _fault_checks(test_node, io, procs, spec, ns, hw, t0)
+    except BaseException:
+        # best effort, so that one failed case does not leave the next one with a latched
+        # fault (the module's processes are shared): repair, clear, wait for healthy
+        test_node.call(Trigger, f'{ns}/emulator/repair', timeout=10)
+        end = time.monotonic() + 40
+        while time.monotonic() < end and io['fault'].last.data != '':
+            test_node.spin_for(0.5)          # a clear is refused while a tracker is stale
+            test_node.call(Trigger, f'{hw}/clear_fault', timeout=10)
+            test_node.spin_until(lambda: io['fault'].last.data == '', timeout=2)
+        raise
+
+
+def _fault_checks(test_node, io, procs, spec, ns, hw, t0):
     if not spec.safe_state:
         assert test_node.spin_until(lambda: io['src'].last.data == 'model', timeout=10)
         test_node.spin_for(0.3)
@@ -207,8 +222,10 @@ def test_fault_in_the_real_processes(stack, test_node, emulated, spec):
         assert vals['fault'] == spec.name
         if spec.comm:
             assert float(vals['safe_state_s']) <= 0.1, vals
-    inj = json.loads(io['injected'].last.data)
-    assert inj['fault'] == spec.name
+    # the emulator's injection report is another topic than /arm_fault: it may come later
+    assert test_node.spin_until(
+        lambda: json.loads(io['injected'].last.data)['fault'] == spec.name, timeout=5), \
+        io['injected'].last.data
     # every arm process alive (the recorder was stopped on purpose by the schema test)
     dead = [n for n, p in procs.items() if n != 'recorder' and not p.alive()]
     assert not dead, dead

@@ -304,7 +304,13 @@ def test_reset_service(sim):
     assert 'ambient' in res.message
     t = time.monotonic()
     tn.spin_for(0.5)
-    for m in sim['temp'].since(t):
+    # a temperature published just before the reset may still arrive after the service's
+    # response (DDS orders neither topics against services nor one topic against another), so
+    # from the first ambient reading on, every reading is ambient, and there are several
+    got = sim['temp'].since(t)
+    first = next((i for i, m in enumerate(got) if np.allclose(m.data, 25.0)), len(got))
+    assert first <= 2 and len(got) - first >= 5, [list(m.data[:1]) for m in got]
+    for m in got[first:]:
         np.testing.assert_allclose(m.data, 25.0)
     np.testing.assert_allclose(sim['stiff'].last.data, 2.5)
     js = sim['js'].last
