@@ -39,7 +39,8 @@ sys.path.insert(0, str(ROOT / 'test'))
 from reference_solver import reference_solve  # noqa: E402  (test/ is put on sys.path above)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Run the model benchmark and write its report (``--out``)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--out', default='out/bench_model.json')
     ap.add_argument('--batch', type=int, default=256)

@@ -124,7 +124,8 @@ def load_other(root: Path, name: str = OLD_NAME) -> ModuleType:
     return importlib.import_module(f'{name}.model')
 
 
-def run_case(fm, S, walk, Dc) -> tuple[float, float, float, float, np.ndarray]:
+def run_case(fm: ForwardModel, S: np.ndarray, walk: np.ndarray,
+             Dc: np.ndarray) -> tuple[float, float, float, float, np.ndarray]:
     """(warm cpu s, warm wall s, cold cpu s, cold wall s, tips) of one pass."""
     t0, c0 = time.perf_counter(), time.process_time()
     e = fm.solve_batch(walk[0], S)

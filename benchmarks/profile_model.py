@@ -23,6 +23,8 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numba
 import numpy as np
@@ -31,13 +33,13 @@ from numba import njit
 from origami_ros.model import ForwardModel
 from origami_ros.model.energy import joint_eval, joint_hessian
 from origami_ros.model.kinematics import fk_solve
-from origami_ros.model.layout import L_DP, L_LEN, W_ROWS, X_ROWS
+from origami_ros.model.layout import L_DP, L_LEN, W_ROWS, X_ROWS, Arm
 
 from _report import cpu_model, write_report
 
 
 @njit(cache=False)
-def _time_fk(b, psi, db, arm, reps):
+def _time_fk(b: np.ndarray, psi: np.ndarray, db: np.ndarray, arm: Arm, reps: int):
     """FK solves from the tangent prediction psi + D db at chords b + db (all arms/modules)."""
     tabs, chir, prm = arm
     B, N = b.shape[0], b.shape[1]
@@ -80,7 +82,8 @@ def eval_loop(joint_eval: object, joint_hessian: object) -> object:
     ``benchmarks/bench_model_kernels_ab.py`` builds it from another tree's kernels too.
     """
     @njit(cache=False)
-    def loop(b, psi, db, arm, reps, hess):
+    def loop(b: np.ndarray, psi: np.ndarray, db: np.ndarray, arm: Arm, reps: int,
+             hess: bool) -> float:
         tabs, chir, prm = arm
         B, N = b.shape[0], b.shape[1]
         W = np.empty((X_ROWS, 3))
@@ -110,13 +113,14 @@ def eval_loop(joint_eval: object, joint_hessian: object) -> object:
 _time_eval = eval_loop(joint_eval, joint_hessian)
 
 
-def _cpu(fn, *a):
+def _cpu(fn: Callable[..., object], *a: Any) -> float:
     c0 = time.process_time()
     fn(*a)
     return time.process_time() - c0
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Profile the model kernels and write the report (``--out``)."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--out', default='out/profile_model.json')
     ap.add_argument('--batch', type=int, default=256)

@@ -60,7 +60,8 @@ class Model(NamedTuple):
 
 
 @njit(cache=True, inline='always')
-def kkt(G, r, T, mode, free):
+def kkt(G: np.ndarray, r: np.ndarray, T: np.ndarray, mode: np.ndarray,
+        free: np.ndarray) -> tuple[float, float]:
     """(stationarity, feasibility) residuals: max |G + T| over free chords; tendon constraints."""
     N = G.shape[0]
     stat = 0.0
@@ -80,7 +81,7 @@ def kkt(G, r, T, mode, free):
 
 
 @njit(cache=True, inline='always')
-def is_free(bjk, gt, pinned, b_ini, b_min):
+def is_free(bjk: float, gt: float, pinned: bool, b_ini: float, b_min: float) -> bool:
     """Whether a chord is free: not pinned, and not at a bound that its multiplier holds it on.
 
     ``gt`` is the chord's Lagrangian gradient ``G + T`` of its face.
@@ -92,7 +93,8 @@ def is_free(bjk, gt, pinned, b_ini, b_min):
 
 
 @njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
-def active_set(b, T, mode, md, pin, prm, stats):
+def active_set(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: np.ndarray,
+               prm: np.ndarray, stats: np.ndarray) -> tuple[bool, bool]:
     """Tendon modes, chord activity and multipliers for the Newton model at ``b``.
 
     A few passes until the modes are consistent, for the model (``md.G``, ``md.H``) with the

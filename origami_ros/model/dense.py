@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 
 @njit(cache=True, inline='always')
-def chol_solve_shift(Hm, rhs_cols, ncols, out, L, y):
+def chol_solve_shift(Hm: np.ndarray, rhs_cols: np.ndarray, ncols: int, out: np.ndarray,
+                     L: np.ndarray, y: np.ndarray) -> float:
     """Solve ``(Hm + delta I) X = rhs`` for a 3x3 symmetric ``Hm`` (modified Cholesky).
 
     ``delta`` is the smallest of {0, 1e-8, 1e-7, ...} x scale that makes the matrix positive
@@ -54,7 +56,8 @@ def chol_solve_shift(Hm, rhs_cols, ncols, out, L, y):
 
 
 @njit(cache=True, inline='always')
-def small_solve(M, rhs, idx, n, out, A):
+def small_solve(M: np.ndarray, rhs: np.ndarray, idx: np.ndarray, n: int, out: np.ndarray,
+                A: np.ndarray) -> bool:
     """Solve ``M[idx, idx] x = rhs[idx]`` for n <= 3 selected rows (Gaussian elimination).
 
     ``A`` is a (3, 4) work array. Returns False when singular.

@@ -25,14 +25,17 @@ Choices the spec leaves open (documented here, where the next person looks):
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numba
 import numpy as np
+import numpy.typing as npt
 
 from .energy import arm_energy
 from .kinematics import poses_many
-from .layout import K_LEN, P_FL, P_KAPPA, pack_arm, rest_angles
+from .layout import K_LEN, P_FL, P_KAPPA, Arm, pack_arm, rest_angles
 from .params import ModelParams
 from .solver import TAUT, Outcome, State, solve_many, solve_many_each
 
@@ -90,7 +93,7 @@ class Equilibrium:
             raise TypeError('a single Equilibrium has no length')
         return self.chords.shape[0]
 
-    def __getitem__(self, i) -> Equilibrium:
+    def __getitem__(self, i: int | slice | np.ndarray) -> Equilibrium:
         """Select one (int) or several (slice / index array) equilibria of a batch."""
         if not self.batched:
             raise TypeError('a single Equilibrium cannot be indexed')
@@ -101,7 +104,7 @@ class Equilibrium:
         return Equilibrium(**out)
 
     @staticmethod
-    def stack(items) -> Equilibrium:
+    def stack(items: Iterable[Equilibrium]) -> Equilibrium:
         """Batch several single equilibria."""
         return Equilibrium(**{f.name: np.stack([np.asarray(getattr(e, f.name)) for e in items])
                               for f in fields(Equilibrium)})
@@ -116,7 +119,8 @@ class ForwardModel:
         **overrides: individual parameter overrides, e.g. ``force_limit=0.2``.
     """
 
-    def __init__(self, n_modules: int = 5, params: ModelParams | None = None, **overrides):
+    def __init__(self, n_modules: int = 5, params: ModelParams | None = None,
+                 **overrides: Any):
         if int(n_modules) != n_modules or n_modules < 1:
             raise ValueError(f'n_modules must be a positive integer, got {n_modules!r}')
         self.n = int(n_modules)
@@ -135,7 +139,7 @@ class ForwardModel:
         return 3 * self.n
 
     @property
-    def arm(self):
+    def arm(self) -> Arm:
         """The packed constants the numba kernels take, ``(tabs, chir, prm)``.
 
         What :func:`~origami_ros.model.layout.pack_arm` packs, for code that calls the kernels
@@ -143,7 +147,8 @@ class ForwardModel:
         """
         return self._arm
 
-    def forward_kinematics(self, chords, psi) -> tuple[np.ndarray, np.ndarray]:
+    def forward_kinematics(self, chords: npt.ArrayLike,
+                           psi: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Plate and tip poses of a batch of chords (no equilibrium solve).
 
         Args:
@@ -168,7 +173,7 @@ class ForwardModel:
                 numba.set_num_threads(prev)
         return plates, tips
 
-    def _check(self, D, S, batched: bool):
+    def _check(self, D: npt.ArrayLike, S: npt.ArrayLike, batched: bool):
         p = self.params
         D = np.asarray(D, dtype=np.float64)
         S = np.asarray(S, dtype=np.float64)
@@ -197,7 +202,7 @@ class ForwardModel:
         return D, S
 
     # ------------------------------------------------------------------ solving
-    def straight_state(self, B: int):
+    def straight_state(self, B: int) -> tuple[np.ndarray, ...]:
         """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, lin, d_from)``."""
         p = self.params
         b = np.full((B, self.n, 3), p.b_ini)
@@ -208,7 +213,7 @@ class ForwardModel:
         d_from = np.zeros((B, 3))
         return b, psi, T, mode, lin, d_from
 
-    def _start_state(self, start, B: int):
+    def _start_state(self, start: Equilibrium | None, B: int):
         if start is None:
             return self.straight_state(B)
         if not isinstance(start, Equilibrium):
@@ -217,7 +222,7 @@ class ForwardModel:
             raise ValueError(f'start is an equilibrium of a {start.chords.shape[-2]}-module arm, '
                              f'this model has {self.n}')
 
-        def rep(x):
+        def rep(x: npt.ArrayLike):
             x = np.asarray(x)
             if start.batched:
                 if x.shape[0] != B:
@@ -229,15 +234,16 @@ class ForwardModel:
                 self._terms(rep(start.joint_terms)), rep(start.command).astype(np.float64))
 
     @staticmethod
-    def _terms(x) -> np.ndarray:
+    def _terms(x: npt.ArrayLike) -> np.ndarray:
         """A start's carried joint terms as the kernels take them (none where malformed)."""
         x = np.asarray(x, dtype=np.float64)
         if x.shape[-1] != K_LEN:
             return np.zeros(x.shape[:-1] + (K_LEN,))
         return np.ascontiguousarray(x)
 
-    def solve_batch(self, D, S, start: Equilibrium | None = None, force_limit=None,
-                    kappa=None) -> Equilibrium:
+    def solve_batch(self, D: npt.ArrayLike, S: npt.ArrayLike, start: Equilibrium | None = None,
+                    force_limit: npt.ArrayLike | None = None,
+                    kappa: npt.ArrayLike | None = None) -> Equilibrium:
         """Equilibria of a batch: D (B, 3) mm, S (B, 3N); ``start`` single or batch of B.
 
         ``force_limit`` and ``kappa``: optional per-arm values (B,) that replace the model's
@@ -274,7 +280,8 @@ class ForwardModel:
             if numba.get_num_threads() != prev:
                 numba.set_num_threads(prev)
 
-    def solve(self, D, S, start: Equilibrium | None = None) -> Equilibrium:
+    def solve(self, D: npt.ArrayLike, S: npt.ArrayLike,
+              start: Equilibrium | None = None) -> Equilibrium:
         """Equilibrium for displacements D (3,) mm and stiffnesses S (3N,)."""
         D, S = self._check(D, S, batched=False)
         if start is not None and isinstance(start, Equilibrium) and start.batched:
@@ -350,7 +357,8 @@ class ForwardModel:
                 numba.set_num_threads(prev)
         return self._result(d_now, S.copy(), b, psi, T, mode, lin, last), conv
 
-    def _result(self, D, S, b, psi, T, mode, lin, out: Outcome) -> Equilibrium:
+    def _result(self, D: np.ndarray, S: np.ndarray, b: np.ndarray, psi: np.ndarray,
+                T: np.ndarray, mode: np.ndarray, lin: np.ndarray, out: Outcome) -> Equilibrium:
         p = self.params
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
@@ -365,7 +373,8 @@ class ForwardModel:
             tip_rotation=tip[:, :3, :3].copy(), energy=out.energy, converged=out.converged,
             iterations=out.iterations, psi=psi, mode=mode, joint_terms=lin)
 
-    def energy(self, chords, S, psi=None) -> float:
+    def energy(self, chords: npt.ArrayLike, S: npt.ArrayLike,
+               psi: npt.ArrayLike | None = None) -> float:
         """Potential energy at given chords (N, 3) and stiffness (3N,), without solving.
 
         The module FK is warm-started from ``psi`` (an equilibrium's ``psi``; the rest shape when
@@ -380,7 +389,7 @@ class ForwardModel:
             raise ValueError('forward kinematics failed for these chords')
         return float(e)
 
-    def straight(self, S=None) -> Equilibrium:
+    def straight(self, S: npt.ArrayLike | None = None) -> Equilibrium:
         """The straight arm at D = 0 (stiffness S, default all s_max)."""
         if S is None:
             S = np.full(self.n_stiffness, self.params.s_max)

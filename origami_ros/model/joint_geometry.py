@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from .layout import T_LOW, T_P, T_U0, T_U0TOP, T_UP, W_Q, W_R
 
 
 @njit(cache=True, inline='always')
-def theta_over_sin(sn, th):
+def theta_over_sin(sn: float, th: float) -> float:
     """``theta / sin(theta)`` from ``sin(theta)`` and ``theta`` (series near 0)."""
     if th < 1e-4:
         t2 = th * th
@@ -23,7 +24,7 @@ def theta_over_sin(sn, th):
 
 
 @njit(cache=True, inline='always')
-def h_theta(sn, cs, th):
+def h_theta(sn: float, cs: float, th: float) -> float:
     """``(d/dtheta (theta / sin theta)) / theta`` (series near 0)."""
     if th < 1e-2:
         t2 = th * th
@@ -32,7 +33,9 @@ def h_theta(sn, cs, th):
 
 
 @njit(cache=True, inline='always')
-def link_geometry(W, tabs, c, m):
+def link_geometry(W: np.ndarray, tabs: np.ndarray, c: int,
+                  m: int) -> tuple[int, float, float, float, float, float, float, float,
+                                   float, float, float]:
     """Geometry of link ``m`` at the points in rows ``W_Q`` and the frame in rows ``W_R``.
 
     Returns:
@@ -57,7 +60,8 @@ def link_geometry(W, tabs, c, m):
 
 
 @njit(cache=True, inline='always')
-def cross_dot(u0, u1, u2, v0, v1, v2):
+def cross_dot(u0: float, u1: float, u2: float, v0: float, v1: float,
+              v2: float) -> tuple[float, float, float, float, float]:
     """``(u x v, |u x v|, u . v)`` flattened: sine and cosine of the angle of unit vectors."""
     x = u1 * v2 - u2 * v1
     y = u2 * v0 - u0 * v2

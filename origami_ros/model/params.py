@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
 from origami_ros.locate import load_config
 
@@ -68,7 +69,7 @@ class ModelParams:
         return self.protrusion + self.plate_thickness
 
     @classmethod
-    def from_config(cls, **overrides) -> ModelParams:
+    def from_config(cls, **overrides: Any) -> ModelParams:
         """Parameters from ``config/model.yaml``, then keyword overrides."""
         cfg = dict(load_config('model'))
         solver = SolverOptions(**cfg.pop('solver', {}))

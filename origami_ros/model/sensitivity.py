@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+import numpy.typing as npt
 from numba import njit
 
 from .energy import arm_hessian, gamma_sq_derivs, module_joint_terms
@@ -38,7 +39,7 @@ FK_STEP = 1e-6   # mm, central-difference step of d tip / d b
 
 
 @njit(cache=True)
-def _dgds(b, b_ini, out):
+def _dgds(b: np.ndarray, b_ini: float, out: np.ndarray):
     """Derivative d g_jk / d s_jk = 1/2 d(gamma^2)/db of every chord's gradient, (N, 3)."""
     for j in range(b.shape[0]):
         for k in range(3):
@@ -46,7 +47,8 @@ def _dgds(b, b_ini, out):
             out[j, k] = 0.5 * d1
 
 
-def chord_gradient(model: ForwardModel, chords, psi, stiffness) -> np.ndarray | None:
+def chord_gradient(model: ForwardModel, chords: npt.ArrayLike, psi: npt.ArrayLike,
+                   stiffness: npt.ArrayLike) -> np.ndarray | None:
     """The energy gradient ``g = dE / d chords`` at given chords, (N, 3) (None: the FK fails).
 
     The spherical-joint term (exact, :func:`~origami_ros.model.energy.module_joint_terms`) plus

@@ -82,7 +82,8 @@ class Outcome(NamedTuple):
 
 
 @njit(cache=True)
-def solve_one(st, d_from, d_to, s, arm, stats):
+def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
+              stats: np.ndarray) -> tuple[bool, int, float]:
     """Quasi-static continuation from the state at ``d_from`` to ``d_to`` (``st`` in place).
 
     The straight path of displacements is cut into increments of at most ``substep_mm`` per
@@ -150,7 +151,8 @@ def solve_one(st, d_from, d_to, s, arm, stats):
 
 
 @njit(cache=True, parallel=True)
-def solve_many(st, d_from, d_to, s, arm, out):
+def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
+               out: Outcome) -> None:
     """Batched :func:`solve_one` over the leading axis, in parallel.
 
     Args:
@@ -176,7 +178,8 @@ def solve_many(st, d_from, d_to, s, arm, out):
 
 
 @njit(cache=True, parallel=True)
-def solve_many_each(st, d_from, d_to, s, arm, out):
+def solve_many_each(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
+                    out: Outcome) -> None:
     """:func:`solve_many` with one parameter vector per arm: ``arm.prm`` is (B, N_PARAMS).
 
     Used where arms differ in a physical parameter (the force limit or ``kappa`` of domain

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 __all__ = ['warm']
 
 
-def warm(n_modules: int = 5, log=None) -> float:
+def warm(n_modules: int = 5, log: Callable[[str], object] | None = None) -> float:
     """Run one single and one batched solve so that every kernel they use is compiled or loaded.
 
     Args:
