@@ -40,7 +40,7 @@ __all__ = ['arm_energy', 'arm_hessian', 'gamma_sq_derivs', 'joint_eval', 'joint_
 
 
 @njit(cache=True)
-def gamma_sq_derivs(b, b_ini):
+def gamma_sq_derivs(b: float, b_ini: float) -> tuple[float, float, float]:
     """``gamma^2`` with ``b = b_ini cos(gamma/2)`` and its first two derivatives in ``b``.
 
     Written with ``theta = arccos(b / b_ini) = gamma / 2`` so that value and derivatives stay
@@ -75,7 +75,8 @@ def gamma_sq_derivs(b, b_ini):
 
 
 @njit(cache=True, inline='always')
-def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
+def joint_eval(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: np.ndarray, c: int,
+               prm: np.ndarray, grad: bool, lin: np.ndarray, W: np.ndarray) -> tuple[bool, float]:
     """FK, spherical-joint energy and (``grad``) its analytic gradient of module row ``jm``.
 
     Gradient: the top joint point ``Q_k`` depends on its own chord ``beta_k`` and angle
@@ -199,7 +200,7 @@ def joint_eval(b, psi, psr, jm, tabs, c, prm, grad, lin, W):
 
 
 @njit(cache=True)
-def arm_energy(b, psi, s, arm):
+def arm_energy(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: ly.Arm) -> tuple[bool, float]:
     """Total potential energy of the arm at chords ``b``.
 
     Args:
@@ -231,7 +232,7 @@ def arm_energy(b, psi, s, arm):
 
 
 @njit(cache=True)
-def arm_hessian(b, psi, s, arm, H):
+def arm_hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: ly.Arm, H: np.ndarray) -> bool:
     """Exact Hessian of the arm's energy in its chords (block diagonal per module; allocating).
 
     Args:
@@ -265,7 +266,9 @@ def arm_hessian(b, psi, s, arm, H):
 
 
 @njit(cache=True)
-def module_joint_terms(bm, psi, tabs, c, prm):
+def module_joint_terms(bm: np.ndarray, psi: np.ndarray, tabs: np.ndarray, c: int,
+                       prm: np.ndarray) -> tuple[bool, np.ndarray, float, np.ndarray,
+                                                 np.ndarray, np.ndarray]:
     """Spherical-joint term of one module with its derivatives (allocating; for checks).
 
     Args:

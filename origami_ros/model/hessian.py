@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from .joint_geometry import cross_dot, h_theta, link_geometry, theta_over_sin
@@ -45,7 +46,8 @@ from .layout import (
 
 
 @njit(cache=True, inline='always')
-def _hess_tangents(b, jm, tabs, c, prm, X):
+def _hess_tangents(b: np.ndarray, jm: int, tabs: np.ndarray, c: int, prm: np.ndarray,
+                   X: np.ndarray):
     """Stage 1 of :func:`joint_hessian`: circle data, FK sensitivity and first-order tangents.
 
     Along direction ``j`` (``beta_dot = e_j``, ``psi_dot = D e_j``) fills the tangents of Q,
@@ -114,7 +116,7 @@ def _hess_tangents(b, jm, tabs, c, prm, X):
 
 
 @njit(cache=True, inline='always')
-def _hess_links(jm, tabs, c, lin, X):
+def _hess_links(jm: int, tabs: np.ndarray, c: int, lin: np.ndarray, X: np.ndarray):
     """Stage 2 of :func:`joint_hessian`: link terms ``Gam_k``, the torque and their tangents.
 
     Uses the joint angles that :func:`joint_eval` left in ``lin[jm]``; fills rows ``W_F``
@@ -186,7 +188,7 @@ def _hess_links(jm, tabs, c, lin, X):
 
 
 @njit(cache=True, inline='always')
-def _hess_forces(prm, X):
+def _hess_forces(prm: np.ndarray, X: np.ndarray):
     """Stage 3 of :func:`joint_hessian`: forces ``f_k = Gam_k + tau' x r_k`` and tangents.
 
     ``tau' = M^-1 tau`` into ``X_TP`` (tangents into ``X_TD``), forces into ``W_F`` (tangents
@@ -236,7 +238,7 @@ def _hess_forces(prm, X):
 
 
 @njit(cache=True, inline='always')
-def _hess_assemble(tabs, c, prm, X, H):
+def _hess_assemble(tabs: np.ndarray, c: int, prm: np.ndarray, X: np.ndarray, H: np.ndarray):
     """Stage 4 of :func:`joint_hessian`: the directional derivatives of the gradient into H.
 
     Column q along direction j: ``ps_q-dot + sum_k (phi_k-dot D_kq + phi_k D-dot_kq)`` with
@@ -293,7 +295,8 @@ def _hess_assemble(tabs, c, prm, X, H):
 
 
 @njit(cache=True, inline='always')
-def joint_hessian(b, psi, jm, tabs, c, prm, lin, H, X):
+def joint_hessian(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: int,
+                  prm: np.ndarray, lin: np.ndarray, H: np.ndarray, X: np.ndarray) -> bool:
     """Exact Hessian of the spherical-joint term of module row ``jm`` (3x3, face order).
 
     Forward-mode differentiation of :func:`joint_eval`'s gradient along the FK solution

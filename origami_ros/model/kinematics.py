@@ -47,6 +47,7 @@ from .layout import (
     W_Q,
     W_R,
     W_ROWS,
+    Arm,
 )
 
 FK_TOL = 1e-11       # mm^2, FK residual tolerance (|Q_i - Q_j|^2 - l^2)
@@ -55,7 +56,8 @@ FK_MAX_JUMP = 0.6    # rad, an FK solve that moves psi further is treated as a b
 
 
 @njit(cache=True, inline='always')
-def circle_points(b, psi, jm, tabs, c, prm, W):
+def circle_points(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: int,
+                  prm: np.ndarray, W: np.ndarray) -> bool:
     """Top joint points of module row ``jm`` at its circle angles.
 
     Args:
@@ -91,7 +93,8 @@ def circle_points(b, psi, jm, tabs, c, prm, W):
 
 
 @njit(cache=True, inline='always')
-def triangle_edges(A, p):
+def triangle_edges(A: np.ndarray,
+                   p: int) -> tuple[float, float, float, float, float, float, float, float, float]:
     """Edges ``d01 = A[p] - A[p+1]``, ``d12 = A[p+1] - A[p+2]``, ``d20 = A[p+2] - A[p]``.
 
     Returns:
@@ -103,7 +106,8 @@ def triangle_edges(A, p):
 
 
 @njit(cache=True, inline='always')
-def edge_dots(e, A, v):
+def edge_dots(e: tuple[float, ...], A: np.ndarray,
+              v: int) -> tuple[float, float, float, float, float, float]:
     """Entries of a cyclic FK Jacobian from triangle edges and rows of a work array.
 
     With the top-triangle edges ``d01``, ``d12``, ``d20`` and the vectors ``v_k``, the matrix
@@ -128,7 +132,8 @@ def edge_dots(e, A, v):
 
 
 @njit(cache=True, inline='always')
-def cyclic_inverse(a0, b1, a1, b2, a2, b0, out, row):
+def cyclic_inverse(a0: float, b1: float, a1: float, b2: float, a2: float, b0: float,
+                   out: np.ndarray, row: int) -> bool:
     """Closed-form inverse of ``[[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` into rows ``row``.
 
     Returns:
@@ -151,7 +156,8 @@ def cyclic_inverse(a0, b1, a1, b2, a2, b0, out, row):
 
 
 @njit(cache=True, inline='always')
-def cyclic_solve(a0, b1, a1, b2, a2, b0, f0, f1, f2):
+def cyclic_solve(a0: float, b1: float, a1: float, b2: float, a2: float, b0: float, f0: float,
+                 f1: float, f2: float) -> tuple[bool, float, float, float]:
     """``x = M^-1 f`` for ``M = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` (closed form).
 
     Returns:
@@ -166,7 +172,8 @@ def cyclic_solve(a0, b1, a1, b2, a2, b0, f0, f1, f2):
 
 
 @njit(cache=True, inline='always')
-def fk_solve(b, psi, psr, jm, tabs, c, prm, W):
+def fk_solve(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: np.ndarray, c: int,
+             prm: np.ndarray, W: np.ndarray) -> bool:
     """Newton solve of the FK of module row ``jm``, in place from ``psi[jm]``.
 
     Args:
@@ -222,7 +229,7 @@ def fk_solve(b, psi, psr, jm, tabs, c, prm, W):
 
 
 @njit(cache=True, inline='always')
-def fk_sensitivity(W):
+def fk_sensitivity(W: np.ndarray) -> bool:
     """FK sensitivity ``d psi / d beta = -F_psi^-1 F_beta`` at an FK solution.
 
     Reads Q (rows ``W_Q``), dQ/dpsi (``W_DQ``) and dQ/dbeta at fixed psi (``W_C``); writes the
@@ -250,7 +257,7 @@ def fk_sensitivity(W):
 
 
 @njit(cache=True, inline='always')
-def top_frame(W):
+def top_frame(W: np.ndarray) -> None:
     """Top joint frame of the points in rows ``W_Q``: R into rows ``W_R``, o into ``W_O``.
 
     x points from the centroid to ``Q_1``, z along the normal of the top triangle.
@@ -289,7 +296,7 @@ def top_frame(W):
 
 
 @njit(cache=True)
-def one_module(bm, psi):
+def one_module(bm: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One module's chords and angles (3,) as the (1, 3) arrays the kernels take.
 
     Returns:
@@ -304,7 +311,8 @@ def one_module(bm, psi):
 
 
 @njit(cache=True)
-def module_fk(bm, psi, tabs, c, prm):
+def module_fk(bm: np.ndarray, psi: np.ndarray, tabs: np.ndarray, c: int,
+              prm: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """FK of one module (allocating; for checks, not on the solver's path).
 
     Args:
@@ -327,7 +335,8 @@ def module_fk(bm, psi, tabs, c, prm):
 
 
 @njit(cache=True, parallel=True)
-def poses_many(b, psi, arm, plates, tip):
+def poses_many(b: np.ndarray, psi: np.ndarray, arm: Arm, plates: np.ndarray,
+               tip: np.ndarray) -> None:
     """World poses of the plates and the tip of a batch of arms.
 
     Args:

@@ -13,7 +13,7 @@ from numba import njit
 
 from .active_set import SLACK, STALL, TAUT
 from .energy import gamma_sq_derivs, joint_eval
-from .layout import K_B, K_PSI, L_DP, L_E, L_LEN, P_BINI, P_BMIN, P_FL
+from .layout import K_B, K_PSI, L_DP, L_E, L_LEN, P_BINI, P_BMIN, P_FL, Arm
 
 
 class Trial(NamedTuple):
@@ -33,7 +33,7 @@ class Trial(NamedTuple):
 
 
 @njit(cache=True)
-def merit(energy, b, cvec, Fl):
+def merit(energy: float, b: np.ndarray, cvec: np.ndarray, Fl: float) -> float:
     """Exact merit ``E + F_l sum_k max(0, (A b - c)_k)``."""
     m = energy
     for k in range(3):
@@ -46,7 +46,7 @@ def merit(energy, b, cvec, Fl):
 
 
 @njit(cache=True, inline='always')
-def ratio_test(step, r, mode):
+def ratio_test(step: np.ndarray, r: np.ndarray, mode: np.ndarray) -> tuple[float, int]:
     """Largest step before a STALL/SLACK tendon's residual crosses zero (it becomes TAUT).
 
     Returns:
@@ -74,7 +74,7 @@ def ratio_test(step, r, mode):
 
 
 @njit(cache=True, inline='always')
-def box_limit(b, step, prm):
+def box_limit(b: np.ndarray, step: np.ndarray, prm: np.ndarray) -> float:
     """Largest step fraction keeping every chord in its box (the first bound reached)."""
     b_ini = prm[P_BINI]
     b_min = prm[P_BMIN]
@@ -95,7 +95,9 @@ def box_limit(b, step, prm):
 
 
 @njit(cache=True, inline='always')
-def line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max, alpha_box, stats):
+def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.ndarray,
+                tr: Trial, cvec: np.ndarray, W: np.ndarray, energy: float, alpha_max: float,
+                alpha_box: float, stats: np.ndarray) -> tuple[bool, float]:
     """Backtracking on the exact merit along ``tr.step``; trial FK from the tangent prediction.
 
     The first trial is the projected (clipped) step; if it fails and clipping was involved, the
@@ -147,7 +149,7 @@ def line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max, alpha_box, 
 
 
 @njit(cache=True, inline='always')
-def accept(b, psi, lin, tr):
+def accept(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, tr: Trial) -> float:
     """Make the accepted trial the current iterate; returns the largest step component (mm).
 
     ``lin`` (N, K_LEN) is the state's carried linearisation: its key follows the iterate (its

@@ -11,7 +11,7 @@ reported converged only after a passed test. Constraint handling is in
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -36,8 +36,12 @@ from .layout import (
     P_TOLK,
     W_ROWS,
     X_ROWS,
+    Arm,
 )
 from .line_search import Trial, accept, box_limit, line_search, ratio_test
+
+if TYPE_CHECKING:  # solver.py imports this module
+    from .solver import State
 
 H_REUSE_STEP = 0.2   # mm, after a full Newton step smaller than this the next keeps its Hessian
 
@@ -63,7 +67,7 @@ class Work(NamedTuple):
 
 
 @njit(cache=True)
-def workspace(N):
+def workspace(N: int) -> Work:
     """The :class:`Work` arrays of :func:`newton_equilibrium` for an N-module arm (zeroed)."""
     md = Model(np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros(3),
                np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3, 4)), np.zeros(3),
@@ -76,7 +80,7 @@ def workspace(N):
 
 
 @njit(cache=True, inline='always')
-def gradient(b, s, lin, G, b_ini):
+def gradient(b: np.ndarray, s: np.ndarray, lin: np.ndarray, G: np.ndarray, b_ini: float) -> float:
     """Total energy at ``b`` and its gradient into ``G`` (N, 3) (joint terms from ``lin``)."""
     energy = 0.0
     for j in range(b.shape[0]):
@@ -89,7 +93,8 @@ def gradient(b, s, lin, G, b_ini):
 
 
 @njit(cache=True, inline='always')
-def carried(b, psi, lin, j, c, prm):
+def carried(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, j: int, c: int,
+            prm: np.ndarray) -> bool:
     """Whether ``lin[j]`` holds the joint terms at ``b[j]``, ``psi[j]`` (its key, layout.K_*)."""
     if lin[j, K_OK] != 1.0 or lin[j, K_CHIR] != c:
         return False
@@ -103,7 +108,7 @@ def carried(b, psi, lin, j, c, prm):
 
 
 @njit(cache=True, inline='always')
-def residuals(b, cvec, r):
+def residuals(b: np.ndarray, cvec: np.ndarray, r: np.ndarray) -> None:
     """Tendon residuals ``r = A b - c`` (mm)."""
     for k in range(3):
         r[k] = -cvec[k]
@@ -112,7 +117,8 @@ def residuals(b, cvec, r):
 
 
 @njit(cache=True, inline='always')
-def hessian(b, psi, s, arm, lin, H, Hj, XH):
+def hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.ndarray,
+            H: np.ndarray, Hj: np.ndarray, XH: np.ndarray) -> bool:
     """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal.
 
     ``lin`` holds the joint angles of the gradient pass at ``b``; ``Hj`` (3, 3) and ``XH``
@@ -132,7 +138,8 @@ def hessian(b, psi, s, arm, lin, H, Hj, XH):
 
 
 @njit(cache=True, inline='always')
-def newton_step(b, T, mode, md, pin, step, prm, stats):
+def newton_step(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: np.ndarray,
+                step: np.ndarray, prm: np.ndarray, stats: np.ndarray) -> bool:
     """Newton step into ``step`` (N, 3) from the active set of the last :func:`active_set`.
 
     A free chord at a bound whose step points out of the box would be clipped, and the clipped
@@ -177,7 +184,8 @@ def newton_step(b, T, mode, md, pin, step, prm, stats):
 
 
 @njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
-def newton_equilibrium(st, s, d, arm, stats, wk):
+def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats: np.ndarray,
+                       wk: Work) -> tuple[bool, int, float]:
     """Equilibrium at displacements ``d`` from the nearby state ``st``, in place.
 
     Every iterate carries the analytic gradient of the energy (computed with the FK, also at
