@@ -81,7 +81,8 @@ def test_every_waiver_still_waives_something():
     """
     ignores = tomllib.loads(CONFIG.read_text())['lint']['per-file-ignores']
     waivers = {path: codes for path, codes in ignores.items() if not set('*?[') & set(path)}
-    assert waivers, 'no per-file waivers found: this test checks nothing'
+    if not waivers:   # issue 22 removed the last one; a new waiver is checked again
+        pytest.skip('no per-file waivers left: none can be stale')
     r = _ruff('check', '--config', str(CONFIG), '--config', 'lint.per-file-ignores = {}',
               '--no-cache', '--output-format', 'json', *waivers)
     assert r.returncode in (0, 1), r.stderr
