@@ -81,8 +81,10 @@ def test_every_waiver_still_waives_something():
     """
     ignores = tomllib.loads(CONFIG.read_text())['lint']['per-file-ignores']
     waivers = {path: codes for path, codes in ignores.items() if not set('*?[') & set(path)}
-    if not waivers:   # issue 22 removed the last one; a new waiver is checked again
-        pytest.skip('no per-file waivers left: none can be stale')
+    blanket = sorted(set(ignores) - set(waivers) - {'test/**'})
+    assert not blanket, f'waivers for whole folders are gone for good, not {blanket}'
+    if not waivers:   # issue 22 removed the last one; a new one is checked as below
+        return
     r = _ruff('check', '--config', str(CONFIG), '--config', 'lint.per-file-ignores = {}',
               '--no-cache', '--output-format', 'json', *waivers)
     assert r.returncode in (0, 1), r.stderr
