@@ -38,6 +38,18 @@ def _short_plan() -> Plan:
         PlanEpisode('module_1', hot, 27.0, up, heldout=True)])
 
 
+def _record(plan_path: Path, arm_path: Path, out: Path, extra: list[str],
+            timeout: float) -> dict:
+    """``origami-calibrate record`` in its own process; asserts exit 0, returns its JSON line."""
+    run = subprocess.run(
+        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'record', '--plan', str(plan_path),
+         '--arm-config', str(arm_path), '--out', str(out), *extra, '--timeout', '150'],
+        cwd=ROOT, env={**os.environ, 'PYTHONPATH': str(ROOT)}, capture_output=True, text=True,
+        timeout=timeout)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
 def test_record_through_ros_and_read_back(tmp_path, capsys):
     arm = ArmFile(name='lab', n_modules=5, model={'kappa': 0.55, 'force_limit': 0.16},
                   stiffness_scale=tuple(np.linspace(0.9, 1.1, 15)),
@@ -45,13 +57,7 @@ def test_record_through_ros_and_read_back(tmp_path, capsys):
     arm_path = arm.save(tmp_path / 'lab.yaml')
     plan_path = _short_plan().save(tmp_path / 'plan.yaml')
     out = tmp_path / 'rec'
-    env = {**os.environ, 'PYTHONPATH': str(ROOT)}
-    run = subprocess.run(
-        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'record', '--plan', str(plan_path),
-         '--arm-config', str(arm_path), '--out', str(out), '--time-scale', '10',
-         '--timeout', '150'], cwd=ROOT, env=env, capture_output=True, text=True, timeout=220)
-    assert run.returncode == 0, run.stderr[-3000:]
-    res = json.loads(run.stdout.strip().splitlines()[-1])
+    res = _record(plan_path, arm_path, out, ['--time-scale', '10'], timeout=220)
     assert res['windows'] == 8 and res['refused_commands'] == 0
 
     with AnyReader([out / res['files'][0]]) as r:
@@ -95,13 +101,7 @@ def test_record_emulated_through_the_hardware_backend(tmp_path):
                     heldout=True)])
     plan_path = plan.save(tmp_path / 'plan.yaml')
     out = tmp_path / 'rec'
-    env = {**os.environ, 'PYTHONPATH': str(ROOT)}
-    run = subprocess.run(
-        [sys.executable, '-m', 'origami_ros.cli.calibrate', 'record', '--plan', str(plan_path),
-         '--arm-config', str(arm_path), '--out', str(out), '--backend', 'emulated',
-         '--timeout', '150'], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
-    assert run.returncode == 0, run.stderr[-3000:]
-    res = json.loads(run.stdout.strip().splitlines()[-1])
+    res = _record(plan_path, arm_path, out, ['--backend', 'emulated'], timeout=240)
     assert res['backend'] == 'emulated' and res['windows'] == 4
     with AnyReader([out / res['files'][0]]) as r:
         topics = {c.topic for c in r.connections}
