@@ -72,6 +72,7 @@ class ReachCore:
         self.kappa = np.full(self.B, p.kappa)
         self.tendon_offset = np.zeros((self.B, 3))
         self.fixed_arms = False      # use_true_arms: given true arms, kept over resets
+        self._box_src = self._box_set = None   # _boxes: the obstacles' box rows, built once
 
     def use_true_arms(self, stiffness: ArrayLike, force_limit: ArrayLike, kappa: ArrayLike,
                       tendon_offset: ArrayLike) -> None:
@@ -194,7 +195,7 @@ class ReachCore:
     def _boxes(self) -> BoxSet:
         """The task's obstacles as box rows and bounds, prepared once per obstacle set."""
         obs = self.task.obstacles
-        if getattr(self, '_box_src', None) is not obs:
+        if self._box_src is not obs:
             self._box_set, self._box_src = BoxSet(obs), obs
         return self._box_set
 
