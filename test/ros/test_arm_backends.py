@@ -124,8 +124,20 @@ def test_same_contract_on_every_backend(stack, test_node, backend):
     assert got['fault'].last.data == ''
 
 
+def _recorder_subscribed(node, topics):
+    """Whether the recorder has discovered and subscribed to every one of ``topics``."""
+    return all(any(i.node_name == 'episode_recorder'
+                   for i in node.get_subscriptions_info_by_topic(t)) for t in topics)
+
+
 def test_same_recorded_schemas_on_every_backend(stack, test_node):
-    test_node.spin_for(1.0)
+    # the recorder discovers its topics on a timer: on a loaded machine some arm topics are
+    # subscribed seconds after the others, so wait for every subscription, then for messages
+    topics = [f'{ns}/{t}' for ns in NS.values() for t in ARM_PUBLISHES if t != 'markers']
+    assert test_node.spin_until(lambda: _recorder_subscribed(test_node.node, topics),
+                                timeout=60), \
+        [t for t in topics if not _recorder_subscribed(test_node.node, [t])]
+    test_node.spin_for(2.0)
     rec = stack['procs']['recorder']
     rec.stop()
     files = sorted(Path(stack['rec_dir']).glob('*.mcap'))

@@ -114,6 +114,24 @@ def _read_until_still(bus, goals, timeout=5.0):
         time.sleep(0.01)
 
 
+def _read_with_truth(bus, rig, goals, tries=10):
+    """A read of the settled servos and the emulator's true pull, taken while nothing moved.
+
+    Within 2 counts of the goal the motor still creeps on; on a loaded machine it can move a
+    count or two between the bus read and the look at the emulator. So the truth is taken
+    between two reads, and kept only when both reads show the same positions.
+    """
+    for _ in range(tries):
+        r = _read_until_still(bus, goals)
+        true = rig.servo.true_pull_mm()
+        again = bus.read()
+        if r.ok and again.ok and all(r.servos[i].position == again.servos[i].position
+                                     for i in goals):
+            return r, true
+        time.sleep(0.05)
+    raise AssertionError(f'the servos did not settle in {tries} tries')
+
+
 def test_servos_move_at_their_profile_velocity(rig):
     """The emulated motors approach a goal at the Profile Velocity the driver wrote.
 
@@ -172,10 +190,9 @@ def test_servo_driver_against_the_emulated_bus(rig):
             rig.world.temperature[:] = 70.0       # soft joints: the tendon moves
         zeros = [s.true_zero for s in rig.servo.servos.values()]
         bus.write_goals(bus.goals_for([20.0, 0.0, 0.0], zeros))
-        r = _read_until_still(bus, bus.goals_for([20.0, 0.0, 0.0], zeros))
+        r, true = _read_with_truth(bus, rig, bus.goals_for([20.0, 0.0, 0.0], zeros))
         assert r.ok
         disp, goal, ten = tendon_state(bus.cfg, r, zeros)
-        true = rig.servo.true_pull_mm()
         assert disp == pytest.approx(true, abs=0.02)          # one count is 0.015 mm
         assert goal[0] == pytest.approx(20.0, abs=0.02)
         # tension from the current register: the emulated arm's own tension, to the 2.69 mA unit
