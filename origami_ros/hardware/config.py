@@ -14,10 +14,11 @@ displacement always pulls the tendon.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -52,9 +53,11 @@ def _int(where: str, v: Any, lo: int, hi: int) -> int:
 
 
 def _build(cls: type, where: str, data: Any, checks: Mapping[str, Any]):
-    """``cls(**data)`` after checking every key of ``data`` with ``checks[key](where.key, v)``."""
-    if data is None:
-        return cls()
+    """``cls(**data)`` after checking every key of ``data`` with ``checks[key](where.key, v)``.
+
+    ``data`` is the given section already laid over the shipped one (:func:`_over`), so every
+    field is there unless the shipped file lacks it too.
+    """
     if not isinstance(data, Mapping):
         raise ValueError(f'{where} must be a mapping, got {type(data).__name__}')
     known = {f.name for f in dataclasses.fields(cls)}
@@ -63,18 +66,46 @@ def _build(cls: type, where: str, data: Any, checks: Mapping[str, Any]):
         if k not in known:
             raise ValueError(f'{where}.{k}: unknown key (known: {", ".join(sorted(known))})')
         out[k] = checks[k](f'{where}.{k}', v) if k in checks else v
+    missing = sorted(known - set(out))
+    if missing:
+        raise ValueError(f'{where}: missing {", ".join(missing)} (in neither the file nor '
+                         f'{default_hardware_path()})')
     return cls(**out)
+
+
+def _over(shipped: Any, given: Any) -> Any:
+    """``given`` laid over ``shipped``: mappings key by key, equal-length lists item by item."""
+    if given is None:
+        return shipped
+    if isinstance(shipped, Mapping) and isinstance(given, Mapping):
+        return {**shipped, **{k: _over(shipped.get(k), v) for k, v in given.items()}}
+    if isinstance(shipped, list) and isinstance(given, (list, tuple)) and \
+            len(shipped) == len(given):
+        return [_over(a, b) for a, b in zip(shipped, given)]
+    return given
+
+
+@functools.lru_cache(maxsize=4)
+def _shipped(path: str) -> Mapping:
+    """The shipped file's mapping (read once per path)."""
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise ValueError(f'hardware config {path}: cannot read it ({e})') from None
+    if not isinstance(data, Mapping):
+        raise ValueError(f'hardware config {path}: must be a mapping')
+    return data
 
 
 @dataclass(frozen=True)
 class TendonConfig:
     """One tendon's servo: Dynamixel ID, spool, direction, gear and encoder zero."""
 
-    id: int = 1
-    spool_radius_mm: float = 10.0
-    direction: int = 1
-    gear: float = 1.0
-    zero: int = 0
+    id: int
+    spool_radius_mm: float
+    direction: int
+    gear: float
+    zero: int
 
     @property
     def mm_per_count(self) -> float:
@@ -125,19 +156,19 @@ def _port(where: str, v: Any) -> str:
 class ServoBusConfig:
     """The Dynamixel bus (Protocol 2.0) of the three tendon servos."""
 
-    port: str = ''
-    baud: int = 1000000
-    latency_timer_ms: float = 16.0
-    mode: str = 'current_based_position'
-    bus_watchdog_ms: int = 100
-    return_delay_us: int = 0
-    comm_fail_periods: int = 3
-    current_unit_ma: float = 2.69
-    max_current_limit: int = 1193
-    tension_per_amp: float = 0.1
-    position_jump_mm: float = 100.0
-    profile_velocity_mm_s: float = 0.0
-    tendons: tuple[TendonConfig, ...] = (TendonConfig(1), TendonConfig(2), TendonConfig(3))
+    port: str
+    baud: int
+    latency_timer_ms: float
+    mode: str
+    bus_watchdog_ms: int
+    return_delay_us: int
+    comm_fail_periods: int
+    current_unit_ma: float
+    max_current_limit: int
+    tension_per_amp: float
+    position_jump_mm: float
+    profile_velocity_mm_s: float
+    tendons: tuple[TendonConfig, ...]
 
     @property
     def mode_value(self) -> int:
@@ -197,19 +228,19 @@ def _servo_checks():
 class HeaterBoardConfig:
     """The heater board (docs/heater_protocol.md) and the host's checks of its readings."""
 
-    port: str = ''
-    baud: int = 115200
-    watchdog_ms: int = 150
-    read_timeout_ms: float = 20.0
-    comm_fail_s: float = 0.08
-    hard_max_c: float = 100.0
-    runaway_margin_c: float = 15.0
-    runaway_window_s: float = 0.5
-    no_rise_c: float = 2.0
-    watch_period_s: float = 20.0
-    hysteresis_c: float = 4.0
-    thermistor_min_c: float = -10.0
-    thermistor_max_c: float = 150.0
+    port: str
+    baud: int
+    watchdog_ms: int
+    read_timeout_ms: float
+    comm_fail_s: float
+    hard_max_c: float
+    runaway_margin_c: float
+    runaway_window_s: float
+    no_rise_c: float
+    watch_period_s: float
+    hysteresis_c: float
+    thermistor_min_c: float
+    thermistor_max_c: float
 
 
 def _heater_checks():
@@ -232,12 +263,12 @@ def _heater_checks():
 class TrackerConfig:
     """The tip tracker: topic and frame, the fixed transform to ``base_link``, the age limit."""
 
-    topic: str = 'tracker/tip_pose'
-    frame_id: str = 'tracker'
-    translation_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rotation_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
-    max_age_s: float = 0.2
-    required: bool = False
+    topic: str
+    frame_id: str
+    translation_m: tuple[float, float, float]
+    rotation_xyzw: tuple[float, float, float, float]
+    max_age_s: float
+    required: bool
 
 
 def _vec(n: int, unit: bool = False):
@@ -270,33 +301,36 @@ def _tracker_checks():
 class HomingConfig:
     """Homing: slack first, then pull until the tension passes a threshold (the zero)."""
 
-    slack_mm: float = 3.0
-    step_mm: float = 0.25
-    threshold_tension: float = 0.01
-    max_travel_mm: float = 20.0
+    slack_mm: float
+    step_mm: float
+    threshold_tension: float
+    max_travel_mm: float
 
 
 @dataclass(frozen=True)
 class JogConfig:
     """``origami-jog``'s step sizes."""
 
-    step_mm: float = 0.5
-    max_step_mm: float = 2.0
+    step_mm: float
+    max_step_mm: float
 
 
 @dataclass(frozen=True)
 class HardwareConfig:
     """The whole file."""
 
-    servo_bus: ServoBusConfig = field(default_factory=ServoBusConfig)
-    heater_board: HeaterBoardConfig = field(default_factory=HeaterBoardConfig)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    homing: HomingConfig = field(default_factory=HomingConfig)
-    jog: JogConfig = field(default_factory=JogConfig)
+    servo_bus: ServoBusConfig
+    heater_board: HeaterBoardConfig
+    tracker: TrackerConfig
+    homing: HomingConfig
+    jog: JogConfig
 
     @classmethod
     def from_dict(cls, data: Mapping | None, source: str = 'hardware config') -> HardwareConfig:
-        """Build and check a configuration from a parsed mapping.
+        """Build and check a configuration from a parsed mapping laid over the shipped file.
+
+        A key ``data`` leaves out is the shipped ``config/hardware.yaml``'s value (a tendon's:
+        the shipped tendon's at the same place), the one place the defaults are written.
 
         Raises:
             ValueError: a bad key or value, named.
@@ -309,6 +343,7 @@ class HardwareConfig:
             if k not in known:
                 raise ValueError(f'{source}: unknown section {k!r} (known: {sorted(known)})')
         try:
+            data = _over(_shipped(str(default_hardware_path())), data)
             hb = _build(HeaterBoardConfig, 'heater_board', data.get('heater_board'),
                         _heater_checks())
             if not hb.thermistor_min_c < hb.thermistor_max_c:
