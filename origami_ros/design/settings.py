@@ -16,41 +16,46 @@ __all__ = ['PlannerSettings', 'SETTINGS', 'load_planner_settings']
 class PlannerSettings:
     """The planner's settings (``config/planner.yaml`` documents each field)."""
 
-    time_limit_s: float = 10.0
-    n_starts: int = 6
-    force_margin: float = 0.2
-    clearance_margin_mm: float = 1.0
-    plain_clearance_mm: float = 0.5
-    scenarios: int = 8
-    design_search_s: float = 6.0
-    robust_time_share: float = 0.5
-    robust_starts: int = 16
-    robust_iter: int = 40
-    continuation_step: float = 0.05
-    scenario_rel: float = 0.10
-    scenario_abs: float = 0.05
-    scenario_tol_mm: float = 2.0
-    scenario_clearance_mm: float = 0.5
-    scenario_iter: int = 5
-    scenario_candidates: int = 3
-    scenario_scored: int = 6
-    scenario_good: float = 0.75
-    scenario_rounds: int = 2
-    design_search_sigma: float = 0.3
-    design_search_pop: int = 12
+    time_limit_s: float
+    n_starts: int
+    force_margin: float
+    clearance_margin_mm: float
+    plain_clearance_mm: float
+    scenarios: int
+    design_search_s: float
+    robust_time_share: float
+    robust_starts: int
+    robust_iter: int
+    continuation_step: float
+    scenario_rel: float
+    scenario_abs: float
+    scenario_tol_mm: float
+    scenario_clearance_mm: float
+    scenario_iter: int
+    scenario_candidates: int
+    scenario_scored: int
+    scenario_good: float
+    scenario_rounds: int
+    design_search_sigma: float
+    design_search_pop: int
 
 
 def load_planner_settings(values: dict | None = None) -> PlannerSettings:
-    """Settings from ``values`` (default: ``config/planner.yaml``).
+    """``config/planner.yaml``'s settings, with ``values`` in place of the file's where given.
+
+    The file is the one place the settings' values are written (the class has no defaults).
 
     Raises:
-        ValueError: an unknown key, or a value of the wrong type or out of range.
+        ValueError: an unknown or missing key, or a value of the wrong type or out of range.
     """
-    cfg = load_config('planner') if values is None else dict(values)
+    cfg = {**load_config('planner'), **(values or {})}
     known = {f.name: f for f in fields(PlannerSettings)}
     bad = sorted(set(cfg) - set(known))
     if bad:
         raise ValueError(f'planner.yaml: unknown settings {bad}')
+    missing = sorted(set(known) - set(cfg))
+    if missing:
+        raise ValueError(f'planner.yaml: settings missing {missing}')
     out = {}
     for k, v in cfg.items():
         want = int if known[k].type == 'int' else float
