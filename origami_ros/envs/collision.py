@@ -79,19 +79,23 @@ __all__ = [
 ]
 
 
+#: ``config/model.yaml``, read once: the one place the geometry's default values are written
+_MODEL = load_config('model')
+
+
 @dataclass(frozen=True)
 class ArmGeometry:
-    """Geometry constants the collision check needs (mm), defaults from the spec.
+    """Geometry constants the collision check needs (mm), defaults from ``config/model.yaml``.
 
-    ``from_config`` reads them from ``config/model.yaml`` (keys ``r``, ``plate_thickness``,
-    ``protrusion``, ``outline_margin``, ``clearance``).
+    The defaults are the file's keys ``r``, ``plate_thickness``, ``protrusion``,
+    ``outline_margin``, ``clearance`` as read on import; ``from_config`` reads them again.
     """
 
-    r: float = 17.8979
-    plate_thickness: float = 1.5
-    protrusion: float = 2.0
-    outline_margin: float = 3.0
-    clearance: float = 1.0
+    r: float = float(_MODEL['r'])
+    plate_thickness: float = float(_MODEL['plate_thickness'])
+    protrusion: float = float(_MODEL['protrusion'])
+    outline_margin: float = float(_MODEL['outline_margin'])
+    clearance: float = float(_MODEL['clearance'])
 
     @classmethod
     def from_mapping(cls, cfg: Mapping) -> ArmGeometry:

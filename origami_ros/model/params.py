@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from origami_ros.locate import load_config
@@ -10,32 +10,39 @@ from origami_ros.locate import load_config
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """Numerics of the equilibrium solver (see :mod:`origami_ros.model.solver`)."""
+    """Numerics of the equilibrium solver (see :mod:`origami_ros.model.solver`).
 
-    substep_mm: float = 5.0   # largest tendon change per internal continuation increment
-    max_iter: int = 60        # Newton iterations per increment before giving up
-    tol_kkt: float = 1e-9     # stationarity / multiplier-sign tolerance (model units per mm)
-    tol_feas: float = 1e-8    # tendon-constraint tolerance (mm)
+    ``config/model.yaml``'s ``solver`` section sets and documents each field.
+    """
+
+    substep_mm: float
+    max_iter: int
+    tol_kkt: float
+    tol_feas: float
 
 
 @dataclass(frozen=True)
 class ModelParams:
-    """Geometry, stiffness and actuation parameters. Lengths mm, angles rad."""
+    """Geometry, stiffness and actuation parameters. Lengths mm, angles rad.
 
-    r: float = 17.8979
-    h: float = 32.0
-    phi: float = math.radians(10.0)
-    b_min: float = 4.0
-    plate_thickness: float = 1.5
-    protrusion: float = 2.0
-    outline_margin: float = 3.0
-    kappa: float = 0.5
-    s_min: float = 0.4
-    s_max: float = 2.5
-    force_limit: float = 0.15
-    d_max: float = 170.0
-    clearance: float = 1.0
-    solver: SolverOptions = field(default_factory=SolverOptions)
+    No defaults: ``config/model.yaml`` is the one place their values are written
+    (:meth:`from_config`).
+    """
+
+    r: float
+    h: float
+    phi: float
+    b_min: float
+    plate_thickness: float
+    protrusion: float
+    outline_margin: float
+    kappa: float
+    s_min: float
+    s_max: float
+    force_limit: float
+    d_max: float
+    clearance: float
+    solver: SolverOptions
 
     # derived quantities ------------------------------------------------------
     @property
@@ -72,13 +79,21 @@ class ModelParams:
     def from_config(cls, **overrides: Any) -> ModelParams:
         """Parameters from ``config/model.yaml``, then keyword overrides."""
         cfg = dict(load_config('model'))
-        solver = SolverOptions(**cfg.pop('solver', {}))
+        sv = cfg.pop('solver', None) or {}
+        sv_names = {f.name for f in fields(SolverOptions)}
+        if set(sv) != sv_names:
+            raise ValueError(f'config/model.yaml: solver must set exactly {sorted(sv_names)}, '
+                             f'got {sorted(sv)}')
+        solver = SolverOptions(**sv)
         if 'phi_deg' in cfg:
             cfg['phi'] = math.radians(cfg.pop('phi_deg'))
         names = {f.name for f in fields(cls)}
         unknown = set(cfg) - names
         if unknown:
             raise ValueError(f'config/model.yaml: unknown keys {sorted(unknown)}')
+        missing = sorted(names - set(cfg) - {'solver'})
+        if missing:
+            raise ValueError(f'config/model.yaml: missing keys {missing}')
         p = cls(solver=solver, **cfg)
         if overrides:
             sov = overrides.pop('solver', None)
