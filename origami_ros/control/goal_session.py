@@ -20,7 +20,7 @@ import numpy as np
 
 from origami_ros.control.goal_flow import GoalFlow
 from origami_ros.control.policy_controller import Phase, PolicyController
-from origami_ros.units import D_MAX_MM, MM
+from origami_ros.units import MM
 
 __all__ = ['GoalSession', 'Outlet', 'SessionSettings']
 
@@ -52,16 +52,20 @@ class Outlet(Protocol):
 
 @dataclass
 class SessionSettings:
-    """The node's parameters the session follows (mm, s, model units)."""
+    """The node's parameters the session follows (mm, s, model units).
 
-    step_limit_mm: float = 5.0
-    d_max_mm: float = D_MAX_MM
-    release_tol_mm: float = 0.5
-    unapplied_timeout: float = 1.0
-    input_timeout: float = 0.5
-    resync_tolerance_mm: float = 0.1
-    stiffness_tolerance: float = 0.05
-    planner_time_limit: float = 10.0
+    No defaults: :meth:`~origami_ros.control.policy_runtime.PolicyRuntime.session_settings` fills
+    every field from ``policy_node``'s parameters (``config/params/policy_node.yaml``).
+    """
+
+    step_limit_mm: float
+    d_max_mm: float
+    release_tol_mm: float
+    unapplied_timeout: float
+    input_timeout: float
+    resync_tolerance_mm: float
+    stiffness_tolerance: float
+    planner_time_limit: float
 
 
 class GoalSession:
