@@ -22,6 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension, String
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from origami_ros.hardware.diagnostics import OK, Status, fmt
@@ -31,7 +32,7 @@ from origami_ros.sim.simulator import quaternion_xyzw
 from origami_ros.units import MM
 
 __all__ = ['ArmExtras', 'diagnostic_array', 'joint_state', 'plate_array', 'model_statuses',
-           'read_array',
+           'read_array', 'wire_arm_contract',
            'ARM_PUBLISHES', 'ARM_SUBSCRIBES', 'ARM_SERVICES', 'LATCHED_TOPICS']
 
 #: The arm contract (docs/arm_contract.md): what every backend publishes (relative name -> type)
@@ -218,3 +219,23 @@ class ArmExtras:
         self.pub_diag.publish(diagnostic_array(statuses, now.to_msg()))
         return True
 
+
+def wire_arm_contract(node: object, diagnostics_rate_hz: float, on_command: object,
+                      on_setpoints: object, on_reset: object) -> ArmExtras:
+    """The arm contract on ``node``, the same start-up on every backend (docs/arm_contract.md).
+
+    The state publishers (:func:`create_state_publishers`), the :class:`ArmExtras`, the
+    subscriptions of :data:`ARM_SUBSCRIBES` (``tendon_command`` to ``on_command``,
+    ``vsj_heater_setpoints`` to ``on_setpoints``) and the ``reset`` service (``on_reset``), all
+    on :data:`QOS_DEFAULT`.
+
+    Returns:
+        The extras (``/diagnostics``, ``/tip_source``, ``/arm_fault``) at ``diagnostics_rate_hz``.
+    """
+    create_state_publishers(node, QOS_DEFAULT)
+    extras = ArmExtras(node, diagnostics_rate_hz)
+    node.create_subscription(Float64MultiArray, 'tendon_command', on_command, QOS_DEFAULT)
+    node.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', on_setpoints,
+                             QOS_DEFAULT)
+    node.create_service(Trigger, 'reset', on_reset)
+    return extras

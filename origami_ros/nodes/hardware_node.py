@@ -26,9 +26,8 @@ from origami_ros.hardware.model_view import ModelView
 from origami_ros.hardware.startup import DeviceLoop, open_arm
 from origami_ros.node_support.validation import finite_or
 from origami_ros.nodes.arm_common import (
-    ArmExtras,
-    create_state_publishers,
     read_array,
+    wire_arm_contract,
 )
 from origami_ros.nodes.arm_markers import arm_markers, publish_arm_state
 from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
@@ -51,14 +50,10 @@ class HardwareNode(OrigamiNode):
         self._markers_delete_all = True
         self._last_markers = -math.inf
 
-        q = QOS_DEFAULT
-        create_state_publishers(self, q)
-        self.extras = ArmExtras(self, p.diagnostics_rate_hz)
-        self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
-        self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
-                                 q)
-        self.create_subscription(PoseStamped, self.hw.tracker.topic, self._on_tracker, q)
-        self.create_service(Trigger, 'reset', self._on_reset)
+        self.extras = wire_arm_contract(self, p.diagnostics_rate_hz, self._on_command,
+                                        self._on_setpoints, self._on_reset)
+        self.create_subscription(PoseStamped, self.hw.tracker.topic, self._on_tracker,
+                                 QOS_DEFAULT)
         self.create_service(Trigger, '~/clear_fault', self._on_clear)
         self.create_service(Trigger, '~/home', self._on_home)
         self.tick_count = 0

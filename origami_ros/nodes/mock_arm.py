@@ -16,13 +16,12 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from origami_ros.nodes.arm_common import (
-    ArmExtras,
-    create_state_publishers,
     model_statuses,
     read_array,
+    wire_arm_contract,
 )
 from origami_ros.nodes.arm_markers import publish_arm_state
-from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
+from origami_ros.nodes.common import OrigamiNode, run_node
 from origami_ros.sim import thermal
 from origami_ros.units import MM
 
@@ -47,13 +46,8 @@ class MockArm(OrigamiNode):
         self.thermal = thermal.ThermalParams.from_config(ambient=p.ambient)
         self.command_mm = np.zeros(3)
         self.setpoints = np.full(3 * self.n, p.ambient)
-        q = QOS_DEFAULT
-        create_state_publishers(self, q)
-        self.extras = ArmExtras(self, p.diagnostics_rate_hz)
-        self.create_subscription(Float64MultiArray, 'tendon_command', self._on_command, q)
-        self.create_subscription(Float64MultiArray, 'vsj_heater_setpoints', self._on_setpoints,
-                                 q)
-        self.create_service(Trigger, 'reset', self._on_reset)
+        self.extras = wire_arm_contract(self, p.diagnostics_rate_hz, self._on_command,
+                                        self._on_setpoints, self._on_reset)
         self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
         self.params_ready()
         self.get_logger().info(f'mock_arm: {self.n} modules at {p.rate_hz:g} Hz: commands '

@@ -28,13 +28,12 @@ from origami_ros.node_support.validation import (
     per_joint_count_error,
 )
 from origami_ros.nodes.arm_common import (
-    ArmExtras,
-    create_state_publishers,
     model_statuses,
     read_array,
+    wire_arm_contract,
 )
 from origami_ros.nodes.arm_markers import arm_markers, publish_arm_state
-from origami_ros.nodes.common import QOS_DEFAULT, OrigamiNode, run_node
+from origami_ros.nodes.common import OrigamiNode, run_node
 from origami_ros.nodes.scene_topic import (
     QOS_SCENE,
     scene_from_marker_array,
@@ -79,13 +78,9 @@ class SimNode(OrigamiNode):
             raise StartupError(f'sim_node: {e}') from None
         self.d_max_m = self.sim.d_max_mm * MM
 
-        q, F64 = QOS_DEFAULT, Float64MultiArray
-        create_state_publishers(self, q)
-        self.create_subscription(F64, 'tendon_command', self._on_command, q)
-        self.create_subscription(F64, 'vsj_heater_setpoints', self._on_setpoints, q)
-        self.create_service(Trigger, 'reset', self._on_reset)
-        # the arm contract's /diagnostics, /tip_source, /arm_fault (docs/arm_contract.md)
-        self.extras = ArmExtras(self, 2.0)
+        # the arm contract (docs/arm_contract.md), /diagnostics at 2 Hz
+        self.extras = wire_arm_contract(self, 2.0, self._on_command, self._on_setpoints,
+                                        self._on_reset)
         self.pub_scene = self.create_publisher(MarkerArray, 'scene', QOS_SCENE)
         self.scene = task_scene(p.task) if p.task else Scene(source='(no task)')
         if p.scene_file:
