@@ -6,8 +6,10 @@ what differs from them, so a default changed in the schema is not silently kept 
 """
 from pathlib import Path
 
+import pytest
 import yaml
 
+from origami_ros.model import params as mp
 from origami_ros.node_support.parameter_schema import load_schema
 from origami_ros.nodes import NODES, params_by_node
 
@@ -36,3 +38,16 @@ def test_the_check_sees_a_repeat():
     name, d = next(iter(load_schema(node).defs.items()))
     assert repeated_defaults({f'/**/{node}': {'ros__parameters': {name: d.default}}}) == \
         [f'{node}.{name} = {d.default!r}']
+
+
+def test_model_parameters_come_from_the_file_only(monkeypatch):
+    """``ModelParams`` has no code defaults: a key ``config/model.yaml`` lacks is named."""
+    full = yaml.safe_load((ROOT / 'config' / 'model.yaml').read_text())
+    assert mp.ModelParams.from_config().kappa == full['kappa']
+    monkeypatch.setattr(mp, 'load_config', lambda name: {k: v for k, v in full.items()
+                                                         if k != 'kappa'})
+    with pytest.raises(ValueError, match='missing keys.*kappa'):
+        mp.ModelParams.from_config()
+    monkeypatch.setattr(mp, 'load_config', lambda name: {**full, 'solver': {'max_iter': 5}})
+    with pytest.raises(ValueError, match='solver must set exactly'):
+        mp.ModelParams.from_config()

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 from dynamixel_sdk import PacketHandler
 
 from origami_ros.hardware import dxl_table as T
@@ -23,6 +24,7 @@ from origami_ros.hardware.emulators.rig import EmulatedRig
 from origami_ros.hardware.faults import FAULTS, fault_help
 from origami_ros.hardware.heater_board import HeaterBoard, HeaterCommError, HeaterMonitor
 from origami_ros.hardware.servo_bus import ServoBus, ServoError, tendon_state
+from origami_ros.locate import config_dir
 
 # --------------------------------------------------------------------------------------------
 # configuration
@@ -41,6 +43,25 @@ def test_shipped_config_loads_and_bad_values_are_named():
         HardwareConfig.from_dict({'heater_board': {'colour': 1}})
     with pytest.raises(ValueError, match='servo IDs must differ'):
         HardwareConfig.from_dict({'servo_bus': {'tendons': [{'id': 1}, {'id': 1}, {'id': 3}]}})
+
+
+def test_a_partial_file_takes_the_shipped_values():
+    """A key a bench's file leaves out is the shipped file's (the one place of the defaults)."""
+    shipped = yaml.safe_load((config_dir() / 'hardware.yaml').read_text())
+    cfg = HardwareConfig.from_dict({'servo_bus': {'baud': 57600, 'tendons': [
+        {'id': 4}, {'id': 5, 'direction': -1}, {'id': 6}]}, 'homing': {'step_mm': 0.5}})
+    sb = shipped['servo_bus']
+    assert cfg.servo_bus.baud == 57600 and cfg.servo_bus.mode == sb['mode']
+    assert cfg.servo_bus.bus_watchdog_ms == sb['bus_watchdog_ms']
+    assert [t.id for t in cfg.servo_bus.tendons] == [4, 5, 6]
+    assert [t.direction for t in cfg.servo_bus.tendons] == [sb['tendons'][0]['direction'], -1,
+                                                            sb['tendons'][2]['direction']]
+    assert [t.spool_radius_mm for t in cfg.servo_bus.tendons] == \
+        [float(t['spool_radius_mm']) for t in sb['tendons']]
+    assert cfg.homing.step_mm == 0.5 and cfg.homing.slack_mm == shipped['homing']['slack_mm']
+    assert cfg.heater_board == load_hardware_config().heater_board
+    with pytest.raises(ValueError, match='must list 3 tendons'):
+        HardwareConfig.from_dict({'servo_bus': {'tendons': [{'id': 4}]}})
 
 
 def test_encoder_geometry():

@@ -16,6 +16,12 @@ def test_shipped_file_sets_every_field():
     assert isinstance(s.robust_starts, int) and isinstance(s.time_limit_s, float)
 
 
+def test_given_values_replace_the_files():
+    cfg = load_config('planner')
+    s = load_planner_settings({'n_starts': cfg['n_starts'] + 1})
+    assert s.n_starts == cfg['n_starts'] + 1 and s.robust_iter == cfg['robust_iter']
+
+
 @pytest.mark.parametrize('values, word', [({'scenario_goood': 0.5}, 'scenario_goood'),
                                           ({'robust_starts': 2.5}, 'robust_starts'),
                                           ({'design_search_s': -1.0}, 'design_search_s'),
