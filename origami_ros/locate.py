@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,30 @@ def load_config(name: str) -> dict:
     """Load ``config/<name>.yaml`` as a dict."""
     with open(config_dir() / f'{name}.yaml') as f:
         return yaml.safe_load(f) or {}
+
+
+def config_defaults(name: str, section: str | None = None) -> Callable[[type], type]:
+    """A class decorator, written under ``@dataclass``: the fields' defaults from a config file.
+
+    Every annotated field's default is the value of the same key in ``config/<name>.yaml`` (in
+    its ``section``), read once when the class is defined, so the file is the one place the
+    values are written; a YAML list becomes a tuple.
+
+    Raises:
+        ValueError: the file (section) lacks a field's key.
+    """
+    def put(cls: type) -> type:
+        values = load_config(name)
+        if section is not None:
+            values = values.get(section) or {}
+        where = f'config/{name}.yaml' + (f' {section}' if section else '')
+        for key in cls.__annotations__:
+            if key not in values:
+                raise ValueError(f'{where}: no {key} (the default of {cls.__name__}.{key})')
+            v = values[key]
+            setattr(cls, key, tuple(v) if isinstance(v, list) else v)
+        return cls
+    return put
 
 
 def repo_root() -> Path | None:

@@ -64,7 +64,7 @@ from origami_ros.envs.rectangles import (
     segment_rectangle_distance_by_edges,
     segment_segment_distance,
 )
-from origami_ros.locate import load_config
+from origami_ros.locate import config_defaults, load_config
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -79,11 +79,8 @@ __all__ = [
 ]
 
 
-#: ``config/model.yaml``, read once: the one place the geometry's default values are written
-_MODEL = load_config('model')
-
-
 @dataclass(frozen=True)
+@config_defaults('model')
 class ArmGeometry:
     """Geometry constants the collision check needs (mm), defaults from ``config/model.yaml``.
 
@@ -91,11 +88,11 @@ class ArmGeometry:
     ``outline_margin``, ``clearance`` as read on import; ``from_config`` reads them again.
     """
 
-    r: float = float(_MODEL['r'])
-    plate_thickness: float = float(_MODEL['plate_thickness'])
-    protrusion: float = float(_MODEL['protrusion'])
-    outline_margin: float = float(_MODEL['outline_margin'])
-    clearance: float = float(_MODEL['clearance'])
+    r: float
+    plate_thickness: float
+    protrusion: float
+    outline_margin: float
+    clearance: float
 
     @classmethod
     def from_mapping(cls, cfg: Mapping) -> ArmGeometry:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from origami_ros.locate import load_config
+from origami_ros.locate import config_defaults, load_config
 
 __all__ = ['ShieldSettings', 'CorrectorSettings', 'load_guard_settings', 'JACOBIAN_AT',
            'POLICY', 'CORRECTOR', 'SHRUNK', 'HELD', 'UNTRUSTED', 'MODE_NAMES']
@@ -25,6 +25,7 @@ MODE_NAMES = ('policy', 'corrector', 'shrunk', 'held', 'untrusted')
 
 
 @dataclass(frozen=True)
+@config_defaults('safety_shield', 'shield')
 class ShieldSettings:
     """Settings of the safety shield (module docstring).
 
@@ -43,12 +44,12 @@ class ShieldSettings:
             commands) and keep the smallest predicted distance; 0: the nominal model only.
     """
 
-    enabled: bool = True
-    margin_mm: float = 0.5
-    scales: tuple[float, ...] = (1.0, 0.5, 0.25)
-    fk_tolerance_mm: float = 1.0
-    approach_factor: float = 1.0
-    ensemble_rel: float = 0.2
+    enabled: bool
+    margin_mm: float
+    scales: tuple[float, ...]
+    fk_tolerance_mm: float
+    approach_factor: float
+    ensemble_rel: float
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.margin_mm) and self.margin_mm >= 0.0):
@@ -66,6 +67,7 @@ class ShieldSettings:
 
 
 @dataclass(frozen=True)
+@config_defaults('safety_shield', 'corrector')
 class CorrectorSettings:
     """Settings of the terminal precision corrector (module docstring).
 
@@ -98,19 +100,19 @@ class CorrectorSettings:
             holds the best command (a local minimum of the measured error), mm.
     """
 
-    enabled: bool = True
-    radius_mm: float = 10.0
-    gain: float = 0.8
-    damping: float = 0.05
-    deadband_mm: float = 0.1
-    jacobian: str = 'measured'
-    tendon_tolerance_mm: float = 1.0
-    release_factor: float = 2.0
-    trust_region: bool = True
-    min_step_mm: float = 0.02
-    stall_ratio: float = 0.9
-    idle_steps: int = 3
-    idle_step_mm: float = 0.25
+    enabled: bool
+    radius_mm: float
+    gain: float
+    damping: float
+    deadband_mm: float
+    jacobian: str
+    tendon_tolerance_mm: float
+    release_factor: float
+    trust_region: bool
+    min_step_mm: float
+    stall_ratio: float
+    idle_steps: int
+    idle_step_mm: float
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.release_factor) and self.release_factor >= 1.0):

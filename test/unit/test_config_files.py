@@ -3,12 +3,16 @@
 The nodes' parameters and their defaults are declared once, in ``config/params/<node>.yaml``;
 ``config/nodes.yaml`` (the launch file's and ``origami-bringup``'s ``--params-file``) lists only
 what differs from them, so a default changed in the schema is not silently kept at its old value.
+Likewise the settings classes take their defaults from their config file, not from a copy.
 """
 from pathlib import Path
 
 import pytest
 import yaml
 
+from origami_ros.envs.collision import ArmGeometry
+from origami_ros.guard.settings import CorrectorSettings, ShieldSettings
+from origami_ros.locate import config_defaults
 from origami_ros.model import params as mp
 from origami_ros.node_support.parameter_schema import load_schema
 from origami_ros.nodes import NODES, params_by_node
@@ -51,3 +55,18 @@ def test_model_parameters_come_from_the_file_only(monkeypatch):
     monkeypatch.setattr(mp, 'load_config', lambda name: {**full, 'solver': {'max_iter': 5}})
     with pytest.raises(ValueError, match='solver must set exactly'):
         mp.ModelParams.from_config()
+
+
+def test_settings_defaults_are_the_files():
+    """``ShieldSettings()``, ``CorrectorSettings()``, ``ArmGeometry()``: the files' values."""
+    shipped = yaml.safe_load((ROOT / 'config' / 'safety_shield.yaml').read_text())
+    assert ShieldSettings().margin_mm == shipped['shield']['margin_mm']
+    assert ShieldSettings().scales == tuple(shipped['shield']['scales'])
+    assert CorrectorSettings().radius_mm == shipped['corrector']['radius_mm']
+    model = yaml.safe_load((ROOT / 'config' / 'model.yaml').read_text())
+    assert ArmGeometry().outline_margin == model['outline_margin']
+    with pytest.raises(ValueError, match=r'safety_shield.yaml shield: no radius_mm'):
+        @config_defaults('safety_shield', 'shield')
+        class _Wrong:
+            margin_mm: float
+            radius_mm: float
