@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from origami_ros.locate import load_config
+from origami_ros.locate import config_defaults, load_config
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -55,18 +55,22 @@ __all__ = ['ThermalParams', 'stiffness_from_temperature', 'temperature_for_stiff
 
 
 @dataclass(frozen=True)
+@config_defaults('thermal', 'thermal')
 class ThermalParams:
-    """Parameters of the thermal model (°C, s, model stiffness units)."""
+    """Parameters of the thermal model (°C, s, model stiffness units).
 
-    ambient: float = 25.0        # ambient temperature, start of every VSJ, °C
-    t_rigid: float = 25.0        # at or below: fully rigid (s_rigid), °C
-    t_glass: float = 60.0        # glass transition: half-way stiffness, °C
-    t_soft: float = 75.0         # at or above: fully soft (s_soft), °C
-    s_rigid: float = 2.5         # glassy stiffness
-    s_soft: float = 0.4          # rubbery stiffness
-    tau: float = 5.0             # heater/joint first-order time constant, s
-    setpoint_min: float = 20.0   # safe heater range, °C
-    setpoint_max: float = 90.0
+    The defaults are ``config/thermal.yaml``'s (which documents each), read on import.
+    """
+
+    ambient: float
+    t_rigid: float
+    t_glass: float
+    t_soft: float
+    s_rigid: float
+    s_soft: float
+    tau: float
+    setpoint_min: float
+    setpoint_max: float
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -94,13 +98,10 @@ class ThermalParams:
     def from_config(cls, cfg: dict | None = None, **overrides: float | None) -> ThermalParams:
         """From ``config/thermal.yaml`` (or the given dict), then keyword overrides (None ignored).
 
-        Missing keys take the defaults above; unknown keys are an error (typos).
+        Missing keys take the defaults (the shipped file's); unknown keys are an error (typos).
         """
         if cfg is None:
-            try:
-                cfg = load_config('thermal')
-            except FileNotFoundError:
-                cfg = {}
+            cfg = load_config('thermal')
         cfg = dict(cfg.get('thermal', cfg))
         known = {f.name for f in fields(cls)}
         unknown = set(cfg) - known
