@@ -27,6 +27,7 @@ from .arm_kernels import BoxSet, arm_collisions
 from .goals import HINT_SIZE, GoalLibrary, relative_hint
 from .randomisation import Randomisation, perturbed_arm_model
 from .tasks import TaskSpec, build_observation, observation_size
+from .warm_batch import WarmBatch
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -50,7 +51,9 @@ class ReachCore:
         self.d_cmd = np.zeros((self.B, 3))
         self.steps = np.zeros(self.B, dtype=np.int64)
         self._straight: dict = {}
-        self.eq: Equilibrium | None = None
+        # the arms' solver state, advanced in place by step (what eq packs on demand)
+        self._warm = WarmBatch(self.B, self.n)
+        self._started = False       # the first reset loaded every arm
         self.goal = np.tile(np.asarray(task.goal, dtype=np.float64), (self.B, 1))   # (B, 3) mm
         self.goal_sampler: GoalLibrary | None = None
         self.hint: np.ndarray | None = None                                         # (B, 6) mm
@@ -124,13 +127,30 @@ class ReachCore:
         self.hint = np.zeros((self.B, HINT_SIZE))
         self.obs_size = observation_size(self.n) + HINT_SIZE
 
+    @property
+    def eq(self) -> Equilibrium | None:
+        """The arms' current equilibria, batch B (None before the first :meth:`reset`).
+
+        Packed from the solver state on first access after a step or reset (the arrays
+        ``ForwardModel.solve_batch`` returns; :class:`~origami_ros.envs.warm_batch.WarmBatch`);
+        its ``stiffness`` is the design solved with (the true one under randomisation), or the
+        observed design right after a reset.
+        """
+        return self._warm.equilibrium(self.model) if self._started else None
+
+    @eq.setter
+    def eq(self, eq: Equilibrium) -> None:
+        """Continue every arm from the equilibria ``eq`` (batch B)."""
+        self._warm.load(np.arange(self.B), eq)
+        self._started = True
+
     def _straight_eq(self, S: np.ndarray) -> Equilibrium:
-        """The straight arm at D = 0 (shape independent of stiffness; cached)."""
+        """The straight arm at D = 0 (shape independent of stiffness; cached per batch size;
+        its ``stiffness`` is the first caller's)."""
         key = S.shape[0]
         if key not in self._straight:
             self._straight[key] = self.model.solve_batch(np.zeros((S.shape[0], 3)), S)
-        eq = self._straight[key]
-        return Equilibrium(**{**eq.__dict__, 'stiffness': S.copy()})
+        return self._straight[key]
 
     def reset(self, idx: ArrayLike | None = None) -> None:
         """Reset arms ``idx`` (all when None) to the straight arm at D = 0."""
@@ -144,11 +164,12 @@ class ReachCore:
             self.goal[idx] = draw['goal']
             self.set_stiffness(draw['stiffness'], idx)
             self.hint[idx] = draw['hint']
-        straight = self._straight_eq(self.stiffness[idx])
-        if self.eq is None:
-            self.eq = self._straight_eq(self.stiffness)
-        for name, val in straight.__dict__.items():
-            getattr(self.eq, name)[idx] = val
+        if not self._started:
+            self._warm.load(np.arange(self.B), self._straight_eq(self.stiffness))
+            self._warm.stiffness[:] = self.stiffness
+            self._started = True
+        self._warm.load(idx, self._straight_eq(self.stiffness[idx]))
+        self._warm.stiffness[idx] = self.stiffness[idx]
         self.d_cmd[idx] = 0.0
         self.steps[idx] = 0
         self._draw_errors(idx)
@@ -167,13 +188,21 @@ class ReachCore:
         self.kappa[idx] = e['kappa']
         self.tendon_offset[idx] = e['tendon_offset']
 
-    def observation(self) -> np.ndarray:
-        """Observations of all arms, (B, obs_size); the relative plan hint last, if any."""
-        obs = build_observation(self.d_cmd, self.stiffness, self.eq.chords, self.goal,
-                                self.eq.tip_position)
+    def observation(self, idx: np.ndarray | None = None) -> np.ndarray:
+        """Observations of all arms (or of arms ``idx``), (B, obs_size); the relative plan
+        hint last, if any."""
+        w = self._warm
+        if idx is None:
+            obs = build_observation(self.d_cmd, self.stiffness, w.chords, self.goal,
+                                    w.tip_position)
+            if self.hint is None:
+                return obs
+            return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
+        obs = build_observation(self.d_cmd[idx], self.stiffness[idx], w.chords[idx],
+                                self.goal[idx], w.tip_position[idx])
         if self.hint is None:
             return obs
-        return np.concatenate([obs, relative_hint(self.hint, self.d_cmd)], axis=1)
+        return np.concatenate([obs, relative_hint(self.hint[idx], self.d_cmd[idx])], axis=1)
 
     # -------------------------------------------------------------- dynamics
     def solve_true(self, D: np.ndarray, arms: ArrayLike | None = None,
@@ -204,10 +233,15 @@ class ReachCore:
         t = self.task
         a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.B, 3), -1.0, 1.0)
         self.d_cmd = np.clip(self.d_cmd + t.action_max_mm * a, 0.0, t.d_max_mm)
-        eq = self.solve_true(self.d_cmd, start=self.eq)
-        self.eq = eq
+        # solve_true(self.d_cmd, start=self.eq)'s solve, on the state in place
+        w = self._warm
+        if self.randomisation is None and not self.fixed_arms:
+            w.solve(self.model, self.d_cmd, self.stiffness)
+        else:
+            w.solve(self.physics, np.clip(self.d_cmd + self.tendon_offset, 0.0, t.d_max_mm),
+                    self.true_stiffness, self.force_limit, self.kappa)
         self.steps += 1
-        tip = eq.tip_position
+        tip = w.tip_position
         dist = np.linalg.norm(tip - self.goal, axis=1)
         margin = self.safety_margin_mm
         clearance = self.model.params.clearance
@@ -215,7 +249,7 @@ class ReachCore:
         if t.obstacles:
             # both clearances in one compiled pass over the arms' segments (the same answers
             # as collision.in_collision at each; test/unit/test_arm_kernels.py)
-            hits = arm_collisions(eq.plate_poses, self._boxes(),
+            hits = arm_collisions(w.plate_poses, self._boxes(),
                                   (clearance, margin) if safety else (clearance,))
             coll = hits[:, 0]
         else:
@@ -229,7 +263,7 @@ class ReachCore:
         terminated = coll & t.terminate_on_collision
         truncated = (self.steps >= t.max_steps) & ~terminated
         info = {'tip_position': tip.copy(), 'distance': dist, 'collision': coll,
-                'success': near & ~coll, 'converged': eq.converged.copy()}
+                'success': near & ~coll, 'converged': w.converged.copy()}
         return reward, terminated, truncated, info
 
 

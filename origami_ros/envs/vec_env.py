@@ -102,7 +102,7 @@ class OrigamiReachVecEnv(GoalSampling, VecEnv):
             self._collided[idx] = False
             self._ep_ret[idx] = 0.0
             self._ep_len[idx] = 0
-            obs[idx] = self.core.observation()[idx]
+            obs[idx] = self.core.observation(idx)   # only the reset arms' rows
         return obs, r.astype(np.float32), done, infos
 
     def close(self) -> None:
