@@ -12,7 +12,12 @@ thread) learns on a zero-cost env of the same spaces and episode length for the 
 ``ratio_to_null_ppo`` = training steps/s / null steps/s (1.0: the env and co-optimisation cost
 nothing). The training figure includes start-up and the final checkpoint, the null figure only
 ``learn()``, so the ratio is a lower bound (torch's lazily imported compiler stack, which the
-first optimiser built in the process pays, is imported before either is timed). ``phases``
+first optimiser built in the process pays, is imported before either is timed).
+``ratio_run`` counts the same scope on both sides: the null run is timed from building its
+``VecNormalize`` and PPO to its saved ``policy.zip`` and ``vecnormalize.pkl`` (the training run:
+``origami-train``'s ``main`` from argument parsing to its checkpoint; what it does more, the
+env's set-up and numba's first kernel load, the final evaluation, the policy export, the curve
+plot and the co-optimisation state, is the env's and co-optimisation's cost). ``phases``
 splits both runs' time (wall and CPU) into PPO's rollouts (``collect_rollouts``: env steps,
 policy forward passes, callbacks, the co-optimisation's design updates and the periodic
 evaluations) and updates (``PPO.train``);
@@ -101,14 +106,22 @@ def null_ppo_steps_per_s(steps: int, n_envs: int = 64) -> dict:
     torch.set_num_threads(1)
     ppo_cfg = dict(cfg['ppo'])
     ppo_cfg.update((cfg.get('task_overrides') or {}).get('one_obstacle', {}))
+    # the run: from building the env's normalisation and PPO to the saved policy (the scope
+    # of origami-train's run, timed from its start to its checkpoint), learn() inside it
+    r0, rc0 = time.perf_counter(), time.process_time()
     vec = VecNormalize(NullVecEnv(), gamma=ppo_cfg['gamma'], **cfg['normalize'])
     model = PPO('MlpPolicy', vec, seed=0, device='cpu', verbose=0,
                 **ppo_kwargs(ppo_cfg, cfg['policy']))
     t0, c0 = time.perf_counter(), time.process_time()
     model.learn(steps)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    with tempfile.TemporaryDirectory() as d:
+        model.save(str(Path(d) / 'policy.zip'))
+        vec.save(str(Path(d) / 'vecnormalize.pkl'))
+    run_wall, run_cpu = time.perf_counter() - r0, time.process_time() - rc0
     return {'steps': steps, 'wall_s': wall, 'cpu_s': cpu, 'steps_per_s': steps / wall,
-            'steps_per_cpu_s': steps / cpu}
+            'steps_per_cpu_s': steps / cpu, 'run_wall_s': run_wall, 'run_cpu_s': run_cpu,
+            'run_steps_per_s': steps / run_wall, 'run_steps_per_cpu_s': steps / run_cpu}
 
 
 
@@ -174,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
             res['null_ppo'] = null_ppo_steps_per_s(args.steps)
         res['ratio_to_null_ppo'] = res['steps_per_s'] / res['null_ppo']['steps_per_s']
         res['ratio_to_null_ppo_cpu'] = res['cpu_steps_per_s'] / res['null_ppo']['steps_per_cpu_s']
+        # the same scope on both sides: PPO built, learnt and its checkpoint saved
+        res['ratio_run'] = res['steps_per_s'] / res['null_ppo']['run_steps_per_s']
+        res['ratio_run_cpu'] = res['cpu_steps_per_s'] / res['null_ppo']['run_steps_per_cpu_s']
         res['load_avg'] = os.getloadavg()
         tr, nu = phases['training'], phases['null']
         res['ratio_loop'] = ((nu['rollout_s'] + nu['update_s'])
@@ -188,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"null-env PPO, same settings: {res['null_ppo']['steps_per_s']:.0f} steps/s; "
               f"training / null: {res['ratio_to_null_ppo']:.2f} (wall), "
               f"{res['ratio_to_null_ppo_cpu']:.2f} (CPU time)")
+        print(f"  the same scope (null: PPO built, learnt, policy and normalisation saved): "
+              f"{res['ratio_run']:.2f} (wall), {res['ratio_run_cpu']:.2f} (CPU time)")
         for name, ph in phases.items():
             print(f"  {name:8s} rollouts {ph['rollout_s']:6.1f} s "
                   f"({ph['rollout_cpu_s']:5.1f} CPU), updates {ph['update_s']:6.1f} s "

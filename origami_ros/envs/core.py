@@ -145,8 +145,10 @@ class ReachCore:
         self._started = True
 
     def _straight_eq(self, S: np.ndarray) -> Equilibrium:
-        """The straight arm at D = 0 (shape independent of stiffness; cached per batch size;
-        its ``stiffness`` is the first caller's)."""
+        """The straight arm at D = 0 (shape independent of stiffness; cached per batch size).
+
+        Its ``stiffness`` is the first caller's (reset overwrites the rows it loads).
+        """
         key = S.shape[0]
         if key not in self._straight:
             self._straight[key] = self.model.solve_batch(np.zeros((S.shape[0], 3)), S)
@@ -189,8 +191,10 @@ class ReachCore:
         self.tendon_offset[idx] = e['tendon_offset']
 
     def observation(self, idx: np.ndarray | None = None) -> np.ndarray:
-        """Observations of all arms (or of arms ``idx``), (B, obs_size); the relative plan
-        hint last, if any."""
+        """Observations of all arms, (B, obs_size), or of arms ``idx`` only.
+
+        The relative plan hint comes last, if any.
+        """
         w = self._warm
         if idx is None:
             obs = build_observation(self.d_cmd, self.stiffness, w.chords, self.goal,
@@ -242,7 +246,8 @@ class ReachCore:
                     self.true_stiffness, self.force_limit, self.kappa)
         self.steps += 1
         tip = w.tip_position
-        dist = np.linalg.norm(tip - self.goal, axis=1)
+        dx = tip - self.goal
+        dist = np.sqrt(np.add.reduce(dx * dx, axis=1))   # np.linalg.norm's sum, unchecked
         margin = self.safety_margin_mm
         clearance = self.model.params.clearance
         safety = bool(t.obstacles) and self.safety_cost > 0.0 and margin > clearance

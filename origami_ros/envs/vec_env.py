@@ -87,11 +87,11 @@ class OrigamiReachVecEnv(GoalSampling, VecEnv):
         # per-env dicts from whole-batch conversions (Python floats and bools, as before)
         tip = info['tip_position']
         stiff = self.core.stiffness.copy()
-        infos = [{'tip_position': tip[i], 'distance': di, 'collision': ci, 'converged': vi,
-                  'success': si, 'stiffness': stiff[i]}
-                 for i, (di, ci, vi, si) in enumerate(zip(
-                     info['distance'].tolist(), info['collision'].tolist(),
-                     info['converged'].tolist(), (info['success'] & ~self._collided).tolist()))]
+        infos = [{'tip_position': ti, 'distance': di, 'collision': ci, 'converged': vi,
+                  'success': si, 'stiffness': st}
+                 for ti, st, di, ci, vi, si in zip(
+                     tip, stiff, info['distance'].tolist(), info['collision'].tolist(),
+                     info['converged'].tolist(), (info['success'] & ~self._collided).tolist())]
         idx = np.where(done)[0]
         for i in idx.tolist():
             infos[i]['terminal_observation'] = obs[i].copy()

@@ -122,15 +122,19 @@ class WarmBatch:
             solver = solve_many
         self._s[:] = S.reshape(self._s.shape)
         self.out.stats[:] = 0
-        prev = numba.get_num_threads()
-        if self.B < SERIAL_BELOW and prev > 1:   # as solve_batch: small batches on one thread
-            numba.set_num_threads(1)
-        try:
+        if self.B >= SERIAL_BELOW:
             solver(self._state, self.command, D, self._s, arm, self.out)
             poses_many(self.chords, self.psi, model.arm, self.plate_poses, self.tip_pose)
-        finally:
-            if numba.get_num_threads() != prev:
-                numba.set_num_threads(prev)
+        else:                   # as solve_batch: small batches on one numba thread
+            prev = numba.get_num_threads()
+            if prev > 1:
+                numba.set_num_threads(1)
+            try:
+                solver(self._state, self.command, D, self._s, arm, self.out)
+                poses_many(self.chords, self.psi, model.arm, self.plate_poses, self.tip_pose)
+            finally:
+                if numba.get_num_threads() != prev:
+                    numba.set_num_threads(prev)
         self.command[:] = D
         self.stiffness[:] = S
         self.tip_position[:] = self.tip_pose[:, :3, 3]
@@ -141,8 +145,10 @@ class WarmBatch:
         self._eq = None
 
     def equilibrium(self, model: ForwardModel) -> Equilibrium:
-        """The state as ``solve_batch`` would have returned it (fresh arrays; cached until the
-        next :meth:`solve` or :meth:`load`). ``model``: for ``b_ini`` and N."""
+        """The state as ``solve_batch`` would have returned it (``model``: for ``b_ini``).
+
+        Fresh arrays, cached until the next :meth:`solve` or :meth:`load`.
+        """
         if self._eq is None:
             p = model.params
             b = self.chords.copy()

@@ -14,6 +14,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
+from origami_ros.envs.arm_kernels import arm_collisions
 from origami_ros.envs.core import ReachCore
 from origami_ros.envs.goals import GoalLibrary
 from origami_ros.envs.randomisation import Randomisation
@@ -67,7 +68,6 @@ class _OldCore(ReachCore):
         dist = np.linalg.norm(tip - self.goal, axis=1)
         clearance = self.model.params.clearance
         safety = bool(t.obstacles) and self.safety_cost > 0.0 and self.safety_margin_mm > clearance
-        from origami_ros.envs.arm_kernels import arm_collisions
         if t.obstacles:
             hits = arm_collisions(eq.plate_poses, self._boxes(),
                                   (clearance, self.safety_margin_mm) if safety else (clearance,))
