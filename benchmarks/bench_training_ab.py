@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--out-dir', default='out/bench_training_ab')
     ap.add_argument('--cache-dir', default='/tmp/origami_ros_ab_training')
     args = ap.parse_args(argv)
-    out = Path(args.out_dir)
+    out = Path(args.out_dir).resolve()      # the runs start in /
     out.mkdir(parents=True, exist_ok=True)
     trees = {'old': old_tree(args.old_ref, Path(args.cache_dir)), 'new': ROOT}
     for tree in trees.values():
