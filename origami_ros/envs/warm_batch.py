@@ -4,10 +4,10 @@
 start=previous)`` at every step. Around the kernel, each call validated its inputs, copied the
 start equilibrium's six arrays twice (a copy, then ``astype``), tiled the per-arm parameters
 again, and packed a complete :class:`~origami_ros.model.Equilibrium` (VSJ angles, face
-shortening, tip rotation, copies of the command and design) that the env did not read: about a
-quarter of the env's step time (docs/performance.md, training). :class:`WarmBatch` keeps the
-state the kernel updates in place (the arrays ``solve_batch`` would have copied from the
-previous equilibrium), calls the same kernel on it (``solve_many``, or ``solve_many_each``
+shortening, tip rotation, copies of the command and design) that the env did not read: ~30 %
+of the env's step time outside the kernels (docs/performance.md, training). :class:`WarmBatch`
+keeps the state the kernel updates in place (the arrays ``solve_batch`` would have copied from
+the previous equilibrium), calls the same kernel on it (``solve_many``, or ``solve_many_each``
 with per-arm force limit and ``kappa``) and computes only the plate and tip poses
 (``poses_many``, as ``solve_batch`` does). :meth:`WarmBatch.equilibrium` packs the full
 result, with ``solve_batch``'s formulas, only when someone asks (an evaluation's tip, a guard's
