@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
                   + f"; load {j['load_avg_before'][0]:.2f} -> {j['load_avg'][0]:.2f}", flush=True)
     head = subprocess.run(['git', '-C', str(ROOT), 'describe', '--always', '--dirty'],
                           capture_output=True, text=True).stdout.strip()
-    summary = {'old_ref': args.old_ref, 'new': head, 'steps': args.steps, 'rounds': args.rounds,
+    summary = {'old_ref': args.old_ref, 'new_ref': head, 'steps': args.steps,
+               'rounds': args.rounds,
                'order': 'ABBA (old first in odd rounds)'}
     for name, runs in res.items():
         summary[name] = {k: {'runs': [round(j[k], 4) for j in runs],
