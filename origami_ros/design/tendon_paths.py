@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from origami_ros.envs.collision import min_clearance
+from origami_ros.envs.clearance_kernels import arm_min_distance
 from origami_ros.model import Equilibrium, ForwardModel
 from origami_ros.units import D_MAX_MM
 
@@ -101,7 +101,8 @@ def simulate_paths(model: ForwardModel, S: np.ndarray, paths: list[np.ndarray],
         eq, conv = model.follow_rows(paths, S, moving, eq, plates=rows)
     mc = np.full(B, np.inf)
     if obstacles:
-        mcs = min_clearance(np.concatenate([pl for _, pl in rows]), obstacles, clearance=c)
+        # collision.min_clearance's values, compiled (envs.clearance_kernels)
+        mcs = arm_min_distance(np.concatenate([pl for _, pl in rows]), obstacles) - float(c)
         np.minimum.at(mc, np.concatenate([idx for idx, _ in rows]), mcs)
     return eq, mc, conv
 

@@ -50,6 +50,9 @@ def warm(n_modules: int = 5, log: Callable[[str], object] | None = None) -> floa
     from origami_ros.envs.arm_kernels import arm_collisions  # noqa: PLC0415 - lazy, as above
     arm_collisions(eq.plate_poses[None], [Box((0.0, 0.0, 50.0), (1.0, 1.0, 1.0), 10.0)],
                    [1.0, 3.0])
+    # the planner's path clearance kernel (origami_ros/envs/clearance_kernels.py)
+    from origami_ros.envs.clearance_kernels import arm_min_distance  # noqa: PLC0415 - lazy, as above
+    arm_min_distance(eq.plate_poses, [Box((0.0, 0.0, 50.0), (1.0, 1.0, 1.0), 10.0)])
     dt = time.monotonic() - t0
     if log:
         log(f'model kernels: ready in {dt:.1f} s')

@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""Planner before/after in one process, goal by goal alternately (issue 25, planner row).
+
+    python benchmarks/bench_design_ab.py [--tasks reach,one_obstacle,two_obstacles]
+        [--goals 12] [--seed 100] [--out-before out/bench_design_ab_before.json]
+        [--out-after out/bench_design_ab_after.json]
+
+The goals of ``bench_design.py --no-ce --cpu-clock`` (same seeds, region and known-reachable
+goals), each planned twice in a row by :func:`origami_ros.design.plan_reach` with the
+planner's clock in CPU seconds: once as before (``simulate_paths`` checks its rows with the
+numpy ``collision.min_distance``, as ``main`` did) and once as shipped (the compiled
+``envs.clearance_kernels.arm_min_distance``), which goes first alternating goal by goal, so
+that the machine's load falls on both alike. Writes two JSON files in ``bench_design.py``'s
+format (compare them with ``bench_design_compare.py``).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+from bench_design import known_reachable, score_summary, stage_sums, summary
+from tqdm import tqdm
+
+import origami_ros.design.tendon_paths as tendon_paths
+from origami_ros.design import plan_reach, scene_eval
+from origami_ros.envs.collision import min_distance
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+
+from _report import write_report
+
+SHIPPED = tendon_paths.arm_min_distance
+VARIANTS = {'before': min_distance, 'after': SHIPPED}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the A/B (module docstring); returns the exit status."""
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--goals', type=int, default=12)
+    ap.add_argument('--seed', type=int, default=100)
+    ap.add_argument('--tasks', default='reach,one_obstacle,two_obstacles')
+    ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
+    ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
+    a = ap.parse_args(argv)
+    model = ForwardModel(5)
+    scene_eval.use_cpu_clock()
+    for f in VARIANTS.values():                   # JIT warm-up of both, not timed
+        tendon_paths.arm_min_distance = f
+        plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)
+    cmd = ' '.join(['python', 'benchmarks/bench_design_ab.py',
+                    *(argv if argv is not None else sys.argv[1:])])
+    res = {v: {'goals_per_task': a.goals, 'seed': a.seed, 'cores_used': 1,
+               'machine_cores': os.cpu_count(),
+               'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'cpu_clock': True,
+               'variant': v, 'tasks': {}, 'command': cmd, 'load_avg_start': os.getloadavg()}
+           for v in VARIANTS}
+    k = 0
+    try:
+        for task in a.tasks.split(','):
+            spec = load_task(task)
+            region = spec.goal_region.sample(np.random.default_rng(a.seed), a.goals)
+            known = known_reachable(model, spec, a.goals, a.seed + 1)
+            for name, goals in (('region', region), ('known_reachable', known)):
+                rec = {v: {'pc': [], 'pt': [], 'pf': [], 'pd': [], 'sc': [], 'me': [], 'st': []}
+                       for v in VARIANTS}
+                for i, g in enumerate(tqdm(goals, desc=f'{task} {name}')):
+                    order = list(VARIANTS) if k % 2 == 0 else list(VARIANTS)[::-1]
+                    k += 1
+                    for v in order:
+                        tendon_paths.arm_min_distance = VARIANTS[v]
+                        c0 = time.process_time()
+                        pl = plan_reach(g, spec, seed=i, model=model)
+                        r = rec[v]
+                        r['pc'].append(time.process_time() - c0)
+                        r['pt'].append(pl.solve_s)
+                        r['pf'].append(bool(pl.feasible))
+                        r['pd'].append(pl.final_distance_mm)
+                        r['sc'].append(pl.stats.get('scenario_score'))
+                        r['me'].append(pl.method)
+                        r['st'].append(pl.stats.get('stage_s'))
+                for v, r in rec.items():
+                    res[v]['tasks'].setdefault(task, {})[name] = {
+                        'planner': summary(r['pt'], r['pf']),
+                        'planner_cpu': summary(r['pc'], r['pf']),
+                        'planner_final_distance_mm_median': float(np.median(r['pd'])),
+                        'planner_scores': score_summary(r['sc'], r['pf']),
+                        'per_goal': {'goal_mm': np.round(goals, 3).tolist(),
+                                     'planner_s': r['pt'], 'planner_feasible': r['pf'],
+                                     'planner_score': r['sc'], 'planner_method': r['me'],
+                                     'planner_stage_s': r['st'], 'planner_cpu_s': r['pc']},
+                        'stage_sum_s': stage_sums(r['st'])}
+                    res[v]['load_avg_end'] = os.getloadavg()
+                    write_report(res[v], a.out_before if v == 'before' else a.out_after)
+    finally:
+        tendon_paths.arm_min_distance = SHIPPED
+    for v in VARIANTS:
+        for task, sets in res[v]['tasks'].items():
+            for name, r in sets.items():
+                c = r['planner_cpu']
+                print(f"{v:7s} {task:14s} {name:16s} {c['feasible']:>3d}/{c['n']:<3d} median "
+                      f"{c['median_s']:.3f} p95 {c['p95_s']:.2f} CPU s")
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
