@@ -31,9 +31,11 @@ import argparse
 import functools
 import glob
 import json
+import math
 import os
 import platform
 import random
+import struct
 import subprocess
 import sys
 import tempfile
@@ -46,8 +48,8 @@ import rclpy
 import torch
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.srv import SetParameters
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from origami_ros.control.policy_controller import PolicyController
@@ -159,6 +161,14 @@ def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
         due = sim.extras.due
         rng, d = np.random.default_rng(2), np.array([20.0, 5.0, 0.0])
         cpu: dict = {'now': [], 'former': []}
+        to_tip, tip_at = [], []                # callback entry to /tip_pose's publish (now)
+        publish_tip = sim.pub_tip.publish
+
+        def timed_publish(m: PoseStamped) -> None:
+            tip_at.append(time.perf_counter())
+            publish_tip(m)
+
+        sim.pub_tip.publish = timed_publish
         for blk in range(blocks):
             for v in (('former', 'now') if blk % 2 == 0 else ('now', 'former')):
                 arm_common.quaternion_xyzw = scipy_quaternion if v == 'former' else fast
@@ -166,18 +176,21 @@ def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
                 for k in range(per_block):
                     d = np.clip(d + rng.uniform(-5.0, 5.0, 3), 0.0, 80.0)
                     m = Float64MultiArray(data=[float(x) * 1e-3 for x in d])
-                    n0, c0 = sim.tick_count, time.process_time()
+                    n0, c0, t0 = sim.tick_count, time.process_time(), time.perf_counter()
                     sim._on_command(m)
                     c = time.process_time() - c0
                     assert sim.tick_count == n0 + 1, 'the command was not solved on arrival'
                     if k >= 5:                         # past the switch
                         cpu[v].append(c * 1e3)
+                        if v == 'now':
+                            to_tip.append((tip_at[-1] - t0) * 1e3)
         sim.destroy_node()
     finally:
         arm_common.quaternion_xyzw = fast
         rclpy.try_shutdown()
     out = {k: stats(v) for k, v in cpu.items()}
     out['ratio_mean'] = out['now']['mean'] / out['former']['mean']
+    out['now_to_tip_publish_ms'] = stats(to_tip)     # wall time, the solve included
     out['loadavg'] = os.getloadavg()
     return out
 
@@ -186,29 +199,87 @@ def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
 # latency and sustained rate against a sim_node process
 # ------------------------------------------------------------------------------------------
 
+def pose_from_cdr(buf: bytes) -> tuple[float, np.ndarray]:
+    """The stamp (s) and position (m) of a serialized ``PoseStamped`` (plain little-endian CDR).
+
+    What the bench's raw subscription reads instead of deserializing the whole message: the
+    header's ``sec``, ``nanosec`` and ``frame_id`` length, then the position's three doubles
+    (8-aligned from the payload's start, after the 4-byte encapsulation header).
+
+    Raises:
+        ValueError: not plain little-endian CDR (e.g. XCDR2), or too short.
+    """
+    if len(buf) < 16 or buf[0] != 0 or buf[1] != 1:
+        raise ValueError(f'not plain little-endian CDR (header {bytes(buf[:4])!r})')
+    sec, nsec, n = struct.unpack_from('<iII', buf, 4)
+    off = 16 + n
+    off += -(off - 4) % 8
+    if len(buf) < off + 24:
+        raise ValueError(f'PoseStamped of {len(buf)} bytes too short')
+    return sec + 1e-9 * nsec, np.array(struct.unpack_from('<3d', buf, off))
+
+
+#: the bench's receiver (``Bench``): its executor, and whether it decodes /tip_pose raw
+BENCH_EXECUTORS = ('events', 'single')
+
+
 class Bench:
     """The benchmark's own ROS node: publishes ``/tendon_command``, records ``/tip_pose``.
 
+    The receiver is an instrument, so it should add as little as it can of the latency it
+    measures: by default it runs on rclpy's C++ ``EventsExecutor`` (no Python wait set rebuilt
+    per spin) and subscribes raw, reading only the stamp and the position from the serialized
+    message (:func:`pose_from_cdr`, checked against the full deserialization on the first
+    poses). On the single-threaded executor the callback also gets the message info, i.e.
+    Fast DDS's own publication and reception times, which split the latency into the sim's
+    work before publishing, the transport, and this process's executor (the events executor
+    does not pass the message info).
+
     Args:
         domain: the ROS domain id to join.
+        executor: ``events`` or ``single`` (:data:`BENCH_EXECUTORS`).
+        raw: subscribe raw (stamp and position only) rather than deserializing every pose.
     """
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, executor: str = 'events', raw: bool = True) -> None:
+        from origami_ros.nodes.runner import make_executor  # noqa: PLC0415
+
         self.rclpy = rclpy
         rclpy.init(args=['bench'], domain_id=domain)
         self.node = rclpy.create_node('bench_ros')
-        self.ex = SingleThreadedExecutor()
+        self.kind, self.raw = executor, raw
+        self.ex = make_executor(kind=executor)
         self.ex.add_node(self.node)
         self.Float = Float64MultiArray
         self.pub = self.node.create_publisher(Float64MultiArray, '/tendon_command', QOS_DEFAULT)
         self.poses = []
-        self.stamps = []     # (system time at arrival, the pose's stamp), as self.poses
-        self.node.create_subscription(PoseStamped, '/tip_pose', self._on_pose, QOS_DEFAULT)
+        # (system time at arrival, the pose's stamp, DDS publication and reception times or
+        # NaN), as self.poses
+        self.stamps = []
+        self.raw_checked = 0       # raw poses compared with the full deserialization
+        cb = self._on_pose_info if executor == 'single' else self._on_pose
+        self.node.create_subscription(PoseStamped, '/tip_pose', cb, QOS_DEFAULT, raw=raw)
 
-    def _on_pose(self, m: PoseStamped):
-        p, st = m.pose.position, m.header.stamp
-        self.poses.append((time.monotonic(), np.array([p.x, p.y, p.z]) * 1e3))
-        self.stamps.append((time.time(), st.sec + 1e-9 * st.nanosec))
+    def _on_pose(self, m: Any, info: Any = None) -> None:
+        t_mono, t_wall = time.monotonic(), time.time()
+        if self.raw:
+            st, p = pose_from_cdr(m)
+            if self.raw_checked < 20:                 # the parse against rclpy's own
+                full = deserialize_message(m, PoseStamped)
+                q, fs = full.pose.position, full.header.stamp
+                assert np.array_equal(p, [q.x, q.y, q.z]) and \
+                    st == fs.sec + 1e-9 * fs.nanosec, 'raw /tip_pose parse disagrees'
+                self.raw_checked += 1
+        else:
+            q, fs = m.pose.position, m.header.stamp
+            st, p = fs.sec + 1e-9 * fs.nanosec, np.array([q.x, q.y, q.z])
+        self.poses.append((t_mono, p * 1e3))
+        src, rx = (info['source_timestamp'] * 1e-9, info['received_timestamp'] * 1e-9) \
+            if info else (math.nan, math.nan)
+        self.stamps.append((t_wall, st, src, rx))
+
+    def _on_pose_info(self, m: Any, info: Any) -> None:
+        self._on_pose(m, info)
 
     def spin_for(self, s: float) -> None:
         """Spin the executor for ``s`` seconds."""
@@ -259,7 +330,10 @@ def bench_latency(b: Bench, rate: float, samples: int,
 
     ``to_tick_ms``: publishing the command to the start of the tick that solved it (the pose's
     stamp: transport and the sim's executor); ``tick_to_rx_ms``: from there to the pose's
-    arrival here (solve, message, transport, this process's executor). ``cpu``: a callable
+    arrival here (solve, message, transport, this process's executor). With the single-threaded
+    bench also ``tick_to_publish`` (to Fast DDS's publication time of the pose: the sim's work
+    before ``publish``), ``dds`` (publication to reception) and ``bench_executor`` (reception to
+    this process's callback). ``cpu``: a callable
     giving the sim process's CPU seconds; the row then has its CPU time per published pose.
     """
     (dA, tipA), (dB, tipB) = targets
@@ -270,7 +344,9 @@ def bench_latency(b: Bench, rate: float, samples: int,
     t_pose0 = len(b.poses)
     t_rate0 = time.monotonic()
     cpu0 = cpu() if cpu else None
+    bench_cpu0 = time.process_time()
     lat, to_tick, to_rx, misses = [], [], [], 0
+    to_pub, dds, bench_ex = [], [], []
     cur = 'A'
     for _ in range(samples):
         d, tip = (dB, tipB) if cur == 'A' else (dA, tipA)
@@ -286,16 +362,26 @@ def bench_latency(b: Bench, rate: float, samples: int,
             continue
         k = next(i for i in range(n0, len(b.poses)) if np.linalg.norm(b.poses[i][1] - tip) < 1e-3)
         lat.append(b.poses[k][0] - t_sent)
-        rx_wall, stamp = b.stamps[k]
+        rx_wall, stamp, src, rx_dds = b.stamps[k]
         to_tick.append(stamp - t_sent_wall)
         to_rx.append(rx_wall - stamp)
+        if math.isfinite(src):
+            to_pub.append(src - stamp)
+            dds.append(rx_dds - src)
+            bench_ex.append(rx_wall - rx_dds)
     dt = time.monotonic() - t_rate0
     n_poses = len(b.poses) - t_pose0
     row = {'rate_hz': rate, 'latency_ms': stats(np.array(lat) * 1e3), 'missed': misses,
            'samples_ms': [round(x * 1e3, 3) for x in lat],
            'tip_pose_rate_hz': n_poses / dt,
            'split_ms': {'to_tick': stats(np.array(to_tick) * 1e3),
-                        'tick_to_rx': stats(np.array(to_rx) * 1e3)}}
+                        'tick_to_rx': stats(np.array(to_rx) * 1e3)},
+           'bench': {'executor': b.kind, 'raw': b.raw,
+                     'cpu_share_of_a_core': (time.process_time() - bench_cpu0) / dt}}
+    if to_pub:      # the single-threaded bench: Fast DDS's publication and reception times
+        row['split_ms'].update(tick_to_publish=stats(np.array(to_pub) * 1e3),
+                               dds=stats(np.array(dds) * 1e3),
+                               bench_executor=stats(np.array(bench_ex) * 1e3))
     if cpu:
         c = cpu() - cpu0
         row['sim_cpu'] = {'ms_per_pose': 1e3 * c / max(1, n_poses), 'share_of_a_core': c / dt}
@@ -399,12 +485,15 @@ def start_trainings(n: int, env: dict) -> list[subprocess.Popen]:
 
 
 def ros_benchmarks(samples: int, seconds: float, ab_root: Path | None = None, rounds: int = 1,
-                   older_cap: bool = False, executor: str = '', ab_executor: str = '') -> dict:
+                   older_cap: bool = False, executor: str = '', ab_executor: str = '',
+                   bench: str = 'events', ab_bench: str = '', raw: bool = True) -> dict:
     """Latency (both rates) and the sustained rate against ``sim_node`` processes.
 
-    With ``ab_root`` (another checkout) or ``ab_executor`` (this checkout's ``sim_node`` on
-    another executor) the two are measured in alternating rounds (``rounds`` each), so the
-    machine's load is the same for both; ``executor``: this one's ``ORIGAMI_EXECUTOR``.
+    With ``ab_root`` (another checkout), ``ab_executor`` (this checkout's ``sim_node`` on
+    another executor) or ``ab_bench`` (the bench's receiver on another executor, the same
+    ``sim_node``) the two sides are measured in alternating rounds (``rounds`` each), so the
+    machine's load is the same for both; ``executor``: this one's ``ORIGAMI_EXECUTOR``;
+    ``bench``, ``raw``: the receiver (:class:`Bench`).
     """
     domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(100, 229)))
     os.environ['ROS_DOMAIN_ID'] = str(domain)
@@ -417,44 +506,42 @@ def ros_benchmarks(samples: int, seconds: float, ab_root: Path | None = None, ro
         targets.append((d, fm.solve(d, S).tip_position))
     sep = float(np.linalg.norm(targets[0][1] - targets[1][1]))
     assert sep > 10.0, f'latency targets too close ({sep:.2f} mm)'
-    roots = [('latency', ROOT, executor)]
-    if ab_root or ab_executor:
-        roots.append(('latency_ab', Path(ab_root or ROOT).resolve(), ab_executor or executor))
-    out: dict = {key: [] for key, _, _ in roots}
+    sides = [('latency', ROOT, executor, bench)]
+    ab = bool(ab_root or ab_executor or ab_bench)
+    if ab:
+        sides.append(('latency_ab', Path(ab_root or ROOT).resolve(), ab_executor or executor,
+                      ab_bench or bench))
+    out: dict = {key: [] for key, _, _, _ in sides}
     if older_cap:
         out['latency_older_cap'] = []
     out['executor'] = executor or 'the node default (sim_node: events)'
-    if ab_root or ab_executor:
-        out['ab_root'] = {'root': str(roots[1][1]), 'commit': _commit(roots[1][1]),
-                          'executor': roots[1][2] or 'the node default',
-                          'this_commit': _commit(ROOT),
+    out['bench_receiver'] = {'executor': bench, 'raw': raw}
+    if ab:
+        out['ab_root'] = {'root': str(sides[1][1]), 'commit': _commit(sides[1][1]),
+                          'executor': sides[1][2] or 'the node default',
+                          'bench_executor': sides[1][3], 'this_commit': _commit(ROOT),
                           'rounds': rounds}
-    b = Bench(domain)
-    try:
-        for rnd in range(rounds):
-            for key, root, kind in (roots if rnd % 2 == 0 else roots[::-1]):
-                sim, log = start_sim(root, env, kind)
-                try:
-                    assert b.spin_until(lambda: len(b.poses) > 5, 300), Path(log).read_text()
-                    cpu = functools.partial(proc_cpu_s, sim.pid)
-                    caps = [(key, 0.5)] + ([('latency_older_cap', 1.0)] if older_cap and
-                                           key == 'latency' else [])
-                    for r in (50.0, 100.0):
-                        for k2, interval in caps:
-                            b.set_param('immediate_min_interval', interval)
-                            row = bench_latency(b, r, samples, targets, cpu)
-                            row.update(immediate_min_interval=interval, round=rnd,
-                                       loadavg=os.getloadavg())
-                            out[k2].append(row)
-                    if key == 'latency' and rnd == rounds - 1:
-                        out['sustained'] = bench_sustained(b, 100.0, seconds)
-                finally:
-                    stop(sim)
-                    b.spin_for(0.5)
-                    b.poses.clear()
-                    b.stamps.clear()
-    finally:
-        b.close()
+    for rnd in range(rounds):
+        for key, root, kind, bkind in (sides if rnd % 2 == 0 else sides[::-1]):
+            sim, log = start_sim(root, env, kind)
+            b = Bench(domain, bkind, raw)
+            try:
+                assert b.spin_until(lambda b=b: len(b.poses) > 5, 300), Path(log).read_text()
+                cpu = functools.partial(proc_cpu_s, sim.pid)
+                caps = [(key, 0.5)] + ([('latency_older_cap', 1.0)] if older_cap and
+                                       key == 'latency' else [])
+                for r in (50.0, 100.0):
+                    for k2, interval in caps:
+                        b.set_param('immediate_min_interval', interval)
+                        row = bench_latency(b, r, samples, targets, cpu)
+                        row.update(immediate_min_interval=interval, round=rnd,
+                                   loadavg=os.getloadavg())
+                        out[k2].append(row)
+                if key == 'latency' and rnd == rounds - 1:
+                    out['sustained'] = bench_sustained(b, 100.0, seconds)
+            finally:
+                stop(sim)
+                b.close()
     return out
 
 
@@ -479,62 +566,99 @@ def pooled(rows: list[dict]) -> dict:
             for hz, rs in out.items()}
 
 
+#: the emulated motors' top speed, mm/s of tendon (emulators/servo_bus.py: XM430-W350, 12 V)
+EMULATED_MOTOR_MM_S = 48.0
+
+
 def bench_emulated(samples: int) -> dict:
-    """Command-to-pose latency through the hardware backend on the device emulators.
+    """Command-to-pose latency through the hardware backend on the device emulators, by stage.
 
     ``device_emulators`` and ``hardware_node`` (50 Hz, the emulated settings of
     ``config/bringup.yaml``) in their own processes; the joints heated soft (75 degC), the
     tendons homed. The arm's settled tip for each of two commands is taken first (the tracker's:
     the homed zero is not exactly the model's), then each latency is the time from publishing the
     command to the first ``/tip_pose`` within 0.5 mm of that command's settled tip.
+
+    The chain of each sample, from the same publication (first arrivals here, ms):
+    ``command_read_back`` (the new goal in ``/joint_states``' commands, i.e. the goal register
+    read back: transport, the device thread woken, the sync write, the next sync read),
+    ``motors_there`` (the measured displacements within 0.1 mm of their settled values: the
+    motors' travel at their speed), ``tracker_there`` (the emulated tracker's pose within 0.5 mm
+    of its settled one) and ``tip_pose`` (the latency). ``remaining_travel_mm``: how far the
+    farthest motor still had to go when the command was sent (the previous steps' travel not
+    yet done), and ``travel_at_top_speed_ms`` that at the motors' top speed. ``period_ms``: the
+    device period by stage, timed in the node's process (``benchmarks/_hw_stage_probe.py``).
     """
     import yaml  # noqa: PLC0415
+    from sensor_msgs.msg import JointState  # noqa: PLC0415
 
     from origami_ros.cli.backends import emulated_hardware_dict  # noqa: PLC0415
     from origami_ros.locate import config_dir  # noqa: PLC0415
 
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1')
     tmp = Path(tempfile.mkdtemp(prefix='bench_emulated-'))
-    (tmp / 'hardware.yaml').write_text(yaml.safe_dump(emulated_hardware_dict()))
+    stage_file = tmp / 'stages.json'
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS='1', PYTHONUNBUFFERED='1',
+               ORIGAMI_STAGE_TIMES=str(stage_file))
+    hw_dict = emulated_hardware_dict()
+    (tmp / 'hardware.yaml').write_text(yaml.safe_dump(hw_dict))
+    tracker_topic = '/' + str((hw_dict.get('tracker') or {}).get('topic', 'tracker/tip_pose'))
     procs = [subprocess.Popen([sys.executable, '-m', 'origami_ros.nodes.device_emulators',
                                '--ros-args', '-p', f'directory:={tmp}', '-p', 'tau:=0.1',
                                '-p', f'hardware_config:={tmp / "hardware.yaml"}'], env=env,
                               stdout=open(tmp / 'emu.log', 'w'), stderr=subprocess.STDOUT)]
     procs.append(subprocess.Popen(
-        [sys.executable, '-m', 'origami_ros.nodes.hardware_node', '--ros-args',
+        [sys.executable, str(ROOT / 'benchmarks' / '_hw_stage_probe.py'), '--ros-args',
          '-p', f'arm_config:={config_dir() / "arm" / "nominal.yaml"}',
          '-p', f'hardware_config:={tmp / "hardware.yaml"}', '-p', 'port_wait_s:=120.0',
          '-p', f'servo_port:={tmp / "servo_bus"}', '-p', f'heater_port:={tmp / "heater_board"}',
          '-p', 'marker_rate_hz:=0.0'], env=env, stdout=open(tmp / 'hw.log', 'w'),
         stderr=subprocess.STDOUT))
     b = Bench(domain)
+    js: list = []       # (arrival, measured displacement mm (3,), command read back mm (3,))
+    trk: list = []      # (arrival, tracker position mm (3,), in the tracker's frame)
+
+    def on_js(m: JointState) -> None:
+        pos = np.asarray(m.position, float) * 1e3
+        js.append((time.monotonic(), pos[:3], pos[-3:]))
+
+    def on_trk(m: PoseStamped) -> None:
+        q = m.pose.position
+        trk.append((time.monotonic(), np.array([q.x, q.y, q.z]) * 1e3))
+
+    b.node.create_subscription(JointState, '/joint_states', on_js, QOS_DEFAULT)
+    b.node.create_subscription(PoseStamped, tracker_topic, on_trk, QOS_DEFAULT)
     heat = b.node.create_publisher(Float64MultiArray, '/vsj_heater_setpoints', QOS_DEFAULT)
+
+    def first(rows: list, t0: float, ok: Callable[[Any], bool]) -> float:
+        return next((r[0] - t0 for r in rows if r[0] >= t0 and ok(r)), math.nan)
+
     try:
         assert b.spin_until(lambda: len(b.poses) > 5, 240), (tmp / 'hw.log').read_text()
         for _ in range(20):
             heat.publish(Float64MultiArray(data=[75.0] * 15))
             b.spin_for(0.1)
         b.spin_for(2.0)
-        targets = []
+        targets = []       # (command, settled tip, settled displacement, settled tracker)
         for d in (np.array([10.0, 0.0, 0.0]), np.array([0.0, 25.0, 0.0])):
             for step in np.linspace(0.0, 1.0, 6)[1:]:         # within the 5 mm step guard
                 b.send(targets[-1][0] * (1 - step) + d * step if targets else d * step)
                 b.spin_for(0.15)
             b.spin_for(1.0)
-            targets.append((d, b.poses[-1][1].copy()))
+            targets.append((d, b.poses[-1][1].copy(), js[-1][1].copy(), trk[-1][1].copy()))
         sep = float(np.linalg.norm(targets[0][1] - targets[1][1]))
-        lat, misses = [], 0
+        lat, misses, chain, travel = [], 0, [], []
         cur = 1
         for _ in range(samples):
             # between the two targets in steps the guard allows: time only the last step
-            a, (d, tip) = targets[cur], targets[1 - cur]
+            a, (d, tip, disp, trk_tip) = targets[cur], targets[1 - cur]
             cur = 1 - cur
             for step in np.linspace(0.0, 1.0, 6)[1:-1]:
                 b.send(a[0] * (1 - step) + d * step)
                 b.spin_for(0.06)
             b.spin_for(random.uniform(0.5, 1.5) / 50.0)
             n0 = len(b.poses)
+            travel.append(float(np.max(np.abs(disp - js[-1][1]))) if js else math.nan)
             t_sent = b.send(d)
             ok = b.spin_until(lambda tip=tip, n0=n0: any(np.linalg.norm(p - tip) < 0.5
                                                          for _, p in b.poses[n0:]), 1.0)
@@ -543,10 +667,26 @@ def bench_emulated(samples: int) -> dict:
                 continue
             lat.append(next(t for t, p in b.poses[n0:] if np.linalg.norm(p - tip) < 0.5)
                        - t_sent)
-        return {'backend': 'emulated', 'rate_hz': 50.0, 'latency_ms': stats(np.array(lat) * 1e3),
+            b.spin_for(0.02)                         # the /joint_states of the same tick
+            chain.append({
+                'command_read_back': first(js, t_sent, lambda r, d=d: np.all(
+                    np.abs(r[2] - d) < 0.1)),
+                'motors_there': first(js, t_sent, lambda r, disp=disp: np.all(
+                    np.abs(r[1] - disp) < 0.1)),
+                'tracker_there': first(trk, t_sent, lambda r, q=trk_tip: np.linalg.norm(
+                    r[1] - q) < 0.5),
+                'tip_pose': lat[-1]})
+            del js[:-5], trk[:-5]
+        travel_a = np.array(travel)
+        res = {'backend': 'emulated', 'rate_hz': 50.0, 'latency_ms': stats(np.array(lat) * 1e3),
                 'missed': misses, 'targets_separation_mm': sep,
-                'note': 'the last 2 mm step of a 10 mm move (the 5 mm step guard), tip from '
-                        'the emulated tracker at 50 Hz'}
+                'chain_ms': {k: stats(np.array([c[k] for c in chain if math.isfinite(c[k])])
+                                      * 1e3) for k in (chain[0] if chain else {})},
+                'remaining_travel_mm': stats(travel_a),
+                'travel_at_top_speed_ms': stats(travel_a / EMULATED_MOTOR_MM_S * 1e3),
+                'loadavg': os.getloadavg(),
+                'note': 'the last step (2 or 5 mm) of a 10 or 25 mm move in five steps 60 ms '
+                        'apart (the 5 mm step guard), tip from the emulated tracker at 50 Hz'}
     finally:
         b.close()
         for p in reversed(procs):
@@ -555,6 +695,10 @@ def bench_emulated(samples: int) -> dict:
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+    # written by the node's process at its exit (the whole run: homing and heating included)
+    stages = json.loads(stage_file.read_text()) if stage_file.exists() else {}
+    res['period_ms'] = {k: stats(v) for k, v in stages.items()}
+    return res
 
 
 # ------------------------------------------------------------------------------------------
@@ -635,6 +779,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="sim_node's executor (ORIGAMI_EXECUTOR; default: the node's, events)")
     ap.add_argument('--ab-executor', default='', choices=['', 'single', 'events'],
                     help="this checkout's sim_node on this executor as the A/B's other side")
+    ap.add_argument('--bench-executor', default='events', choices=list(BENCH_EXECUTORS),
+                    help="the bench receiver's executor (events: the C++ one, the default; "
+                         "single: also splits the latency by Fast DDS's own times)")
+    ap.add_argument('--ab-bench-executor', default='', choices=['', *BENCH_EXECUTORS],
+                    help="the bench receiver on this executor as the A/B's other side (the "
+                         "instrument's own share, the same sim_node)")
+    ap.add_argument('--bench-deserialize', action='store_true',
+                    help='deserialize every /tip_pose (default: a raw subscription that reads '
+                         'the stamp and position only)')
     ap.add_argument('--rounds', type=int, default=1,
                     help='latency rounds (per sim_node with --ab-root), pooled per rate')
     ap.add_argument('--older-cap', action='store_true',
@@ -677,7 +830,8 @@ def main(argv: list[str] | None = None) -> int:
         res['callback_cpu_ab'] = bench_callback_ab(args.callback_blocks)
         res.update(ros_benchmarks(args.samples, args.sustain_s, args.ab_root,
                                   max(1, args.rounds), args.older_cap, args.sim_executor,
-                                  args.ab_executor))
+                                  args.ab_executor, args.bench_executor,
+                                  args.ab_bench_executor, not args.bench_deserialize))
         res['latency_pooled'] = pooled(res['latency'])
         if 'latency_ab' in res:
             res['latency_ab_pooled'] = pooled(res['latency_ab'])
@@ -723,13 +877,19 @@ def main(argv: list[str] | None = None) -> int:
                      r['latency_ms']))
     for hz, r in res.get('latency_ab_pooled', {}).items():
         ab = res['ab_root']
-        rows.append((f'  A/B {ab["commit"]} {ab["executor"]}, pooled @ {hz} Hz',
+        name = f'  A/B {ab["commit"]} {ab["executor"]}/{ab["bench_executor"]}, pooled @ {hz} Hz'
+        rows.append((name,
                      r['latency_ms']))
     for r in res.get('latency_older_cap', []):
         rows.append((f'  older cap (1 period) @ {r["rate_hz"]:g} Hz', r['latency_ms']))
     if 'latency_ms' in res.get('latency_emulated', {}):
-        rows.append(('cmd->/tip_pose, emulated hardware 50 Hz',
-                     res['latency_emulated']['latency_ms']))
+        em = res['latency_emulated']
+        rows.append(('cmd->/tip_pose, emulated hardware 50 Hz', em['latency_ms']))
+        for k, v in em.get('chain_ms', {}).items():
+            rows.append((f'  emulated chain: {k}', v))
+        rows.append(('  emulated: travel left at top speed', em['travel_at_top_speed_ms']))
+        for k, v in em.get('period_ms', {}).items():
+            rows.append((f'  emulated period: {k}', v))
     if 'act_ms' in res['policy']:
         rows.append(('policy act()', res['policy']['act_ms']))
         rows.append(('policy controller step', res['policy']['controller_step_ms']))
@@ -744,7 +904,13 @@ def main(argv: list[str] | None = None) -> int:
                   f'{r["tip_pose_rate_hz"]:.1f} Hz, missed {r["missed"]}, median '
                   f'{r["latency_ms"].get("median", float("nan")):.2f} ms = to tick '
                   f'{r["split_ms"]["to_tick"].get("median", float("nan")):.2f} + tick to rx '
-                  f'{r["split_ms"]["tick_to_rx"].get("median", float("nan")):.2f}; sim CPU '
+                  f'{r["split_ms"]["tick_to_rx"].get("median", float("nan")):.2f}'
+                  + (' (to publish {:.2f}, DDS {:.2f}, bench executor {:.2f})'.format(
+                      *(r['split_ms'][k]['median'] for k in ('tick_to_publish', 'dds',
+                                                            'bench_executor')))
+                     if 'dds' in r['split_ms'] else '')
+                  + f'; bench {r["bench"]["executor"]} '
+                  f'({100 * r["bench"].get("cpu_share_of_a_core", math.nan):.0f}% CPU); sim CPU '
                   f'{r["sim_cpu"]["ms_per_pose"]:.2f} ms/pose, load {r["loadavg"][0]:.1f}')
     print(f'sustained: {sus["tip_pose_rate_hz"]:.1f} Hz /tip_pose with a new command every '
           f'{1e3 / sus["rate_hz"]:.0f} ms ({sus["commands_per_s"]:.1f}/s), '

@@ -17,6 +17,8 @@ equilibrium the way ``sim_node`` does, so the backends cannot drift apart.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
@@ -91,15 +93,20 @@ def diagnostic_array(statuses: list[Status], stamp: object) -> DiagnosticArray:
     return out
 
 
+@functools.cache
+def _joint_names(n: int) -> tuple[str, ...]:
+    return tuple([f'tendon_{k}' for k in (1, 2, 3)]
+                 + [f'vsj_{j}_{k}' for j in range(1, n + 1) for k in (1, 2, 3)]
+                 + [f'tendon_{k}_command' for k in (1, 2, 3)])
+
+
 def joint_state(stamp: object, frame: str, n: int, displacement_mm: np.ndarray,
                 fold_angles: np.ndarray, stiffness: np.ndarray, tension: np.ndarray,
                 command_mm: np.ndarray) -> JointState:
     """``/joint_states`` as ``sim_node`` publishes it (names, m, rad, efforts)."""
     js = JointState()
     js.header.stamp, js.header.frame_id = stamp, frame
-    js.name = ([f'tendon_{k}' for k in (1, 2, 3)]
-               + [f'vsj_{j}_{k}' for j in range(1, n + 1) for k in (1, 2, 3)]
-               + [f'tendon_{k}_command' for k in (1, 2, 3)])
+    js.name = list(_joint_names(n))
     gam = np.asarray(fold_angles, float).reshape(-1)
     s = np.asarray(stiffness, float).reshape(-1)
     ten = np.asarray(tension, float).reshape(3)
@@ -126,13 +133,14 @@ def create_state_publishers(node: object, qos: object) -> None:
     node.pub_markers = node.create_publisher(MarkerArray, 'markers', qos)
 
 
-def pose_msg(T: np.ndarray, quat_xyzw: np.ndarray | None = None) -> Pose:
+def pose_msg(T: np.ndarray, quat_xyzw: np.ndarray | None = None, out: Pose | None = None) -> Pose:
     """``geometry_msgs/Pose`` (m) of a homogeneous transform (4, 4) in mm.
 
     ``quat_xyzw``: its rotation's quaternion when already known (one batched conversion for
-    many poses costs about what one costs).
+    many poses costs about what one costs); ``out``: a ``Pose`` to fill (and return) instead
+    of a new one.
     """
-    p = Pose()
+    p = Pose() if out is None else out
     p.position.x, p.position.y, p.position.z = (float(v) * MM for v in T[:3, 3])
     q = quaternion_xyzw(T[:3, :3]) if quat_xyzw is None else quat_xyzw
     o = p.orientation                     # Pose() made one: fill it, not a second

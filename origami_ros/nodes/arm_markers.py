@@ -19,24 +19,38 @@ from origami_ros.envs.collision import box_poses
 from origami_ros.nodes.arm_common import joint_state, plate_array, pose_msg, vsj_array_layout
 from origami_ros.units import MM
 
-__all__ = ['arm_markers', 'publish_arm_state']
+__all__ = ['arm_markers', 'publish_arm_state', 'publish_tip_pose']
 
 
-def publish_arm_state(node: Any, stamp: Any, frame: str, *, tip_T: np.ndarray,
+def publish_tip_pose(node: Any, stamp: Any, frame: str, tip_T: np.ndarray) -> None:
+    """Publish ``/tip_pose`` (``tip_T``, 4x4 mm) on ``node.pub_tip``.
+
+    The latency-critical message, so a backend can send it before it builds the others
+    (``publish_arm_state(..., tip_T=None)`` then). One ``PoseStamped`` per node is filled and
+    reused: ``publish`` serializes it before it returns.
+    """
+    tip = getattr(node, '_tip_msg', None)
+    if tip is None:
+        tip = node._tip_msg = PoseStamped()
+    tip.header.stamp, tip.header.frame_id = stamp, frame
+    pose_msg(tip_T, out=tip.pose)
+    node.pub_tip.publish(tip)
+
+
+def publish_arm_state(node: Any, stamp: Any, frame: str, *, tip_T: np.ndarray | None,
                       plate_poses: Any, displacement_mm: Any, fold_angles: Any,
                       joint_stiffness: Any, tension: Any, command_mm: Any, stiffness: Any,
                       temperature_c: Any, collided: bool) -> None:
     """Publish the contract's state topics on the node's ``create_state_publishers`` publishers.
 
-    ``/tip_pose`` (``tip_T``, 4x4 mm), ``/joint_states`` (the displacements, fold angles, the
-    stiffness times fold angle as efforts, tensions, the applied command), ``/plate_poses``,
-    ``/vsj_stiffness`` (``stiffness``), ``/vsj_temperature`` and ``/collision``, in that order.
+    ``/tip_pose`` (``tip_T``, 4x4 mm; None: already published by :func:`publish_tip_pose`),
+    ``/joint_states`` (the displacements, fold angles, the stiffness times fold angle as
+    efforts, tensions, the applied command), ``/plate_poses``, ``/vsj_stiffness``
+    (``stiffness``), ``/vsj_temperature`` and ``/collision``, in that order.
     """
     n = len(np.asarray(stiffness).reshape(-1)) // 3
-    tip = PoseStamped()
-    tip.header.stamp, tip.header.frame_id = stamp, frame
-    tip.pose = pose_msg(tip_T)
-    node.pub_tip.publish(tip)
+    if tip_T is not None:
+        publish_tip_pose(node, stamp, frame, tip_T)
     node.pub_js.publish(joint_state(stamp, frame, n, displacement_mm, fold_angles,
                                     joint_stiffness, tension, command_mm))
     node.pub_plates.publish(plate_array(stamp, frame, plate_poses))

@@ -32,7 +32,7 @@ from origami_ros.nodes.arm_common import (
     read_array,
     wire_arm_contract,
 )
-from origami_ros.nodes.arm_markers import arm_markers, publish_arm_state
+from origami_ros.nodes.arm_markers import arm_markers, publish_arm_state, publish_tip_pose
 from origami_ros.nodes.common import OrigamiNode, run_node
 from origami_ros.nodes.scene_topic import (
     QOS_SCENE,
@@ -92,6 +92,7 @@ class SimNode(OrigamiNode):
         self.create_subscription(MarkerArray, 'scene', self._on_scene, QOS_SCENE)
 
         self._timer, self._last_tick = None, None
+        self._T_tip = np.eye(4)                      # the tip's transform, filled every tick
         self._immediate = ImmediateTicks()
         self._last_markers, self._markers_delete_all = -math.inf, True
         self.tick_count, self.refused_commands, self.solve_time = 0, 0, 0.0  # max_command_step
@@ -252,12 +253,15 @@ class SimNode(OrigamiNode):
     def _publish(self, now: object) -> None:
         eq, sim, p = self.sim.eq, self.sim, self.params
         stamp = now.to_msg()
-        sensed = sim.sense()   # the truth, plus the arm file's sensor noise
-        T_tip = np.eye(4)
+        # /tip_pose before anything else is read or built (the command-to-pose latency); the
+        # sensors' noise is drawn in the same order as by sim.sense(): the tip first
+        T_tip = self._T_tip
         T_tip[:3, :3] = eq.tip_rotation
-        T_tip[:3, 3] = sensed['tip_mm']
+        T_tip[:3, 3] = sim.sense_tip()
+        publish_tip_pose(self, stamp, p.frame_id, T_tip)
+        sensed = sim.sense_rest(T_tip[:3, 3].copy())   # the truth, plus the arm file's noise
         publish_arm_state(
-            self, stamp, p.frame_id, tip_T=T_tip, plate_poses=eq.plate_poses,
+            self, stamp, p.frame_id, tip_T=None, plate_poses=eq.plate_poses,
             displacement_mm=sensed['displacement_mm'], fold_angles=eq.vsj_angles,
             joint_stiffness=eq.stiffness, tension=sensed['tension'],
             command_mm=sim.applied_command_mm,

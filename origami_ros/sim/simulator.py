@@ -316,8 +316,23 @@ class Simulator:
             (3,): what the motors achieved in their own frame (``min(D, achieved - offset)``;
             exact, as an encoder). Without an arm file, or with exact sensors, the truth.
         """
+        return self.sense_rest(self.sense_tip())
+
+    def sense_tip(self) -> np.ndarray:
+        """The tracker's reading of the tip now, mm (3,): the first half of :meth:`sense`.
+
+        ``sense_rest(sense_tip())`` is :meth:`sense` (the same noise draws, in the same order),
+        so a node can publish the tip before it reads the other sensors.
+        """
+        tip = np.asarray(self.eq.tip_position, dtype=float).copy()
+        sn = self.arm.sensors if self.arm is not None else None
+        if sn is not None and not sn.exact and sn.tip_noise_mm:
+            tip = tip + self.rng.normal(0.0, sn.tip_noise_mm, 3)
+        return tip
+
+    def sense_rest(self, tip_mm: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`sense` given the tip's reading ``tip_mm`` from :meth:`sense_tip`."""
         eq = self.eq
-        tip = np.asarray(eq.tip_position, dtype=float).copy()
         temp = self.thermal.temperature.copy()
         tension = np.asarray(eq.tendon_tension, dtype=float).copy()
         disp = np.minimum(self.applied_command_mm,
@@ -325,12 +340,11 @@ class Simulator:
         sn = self.arm.sensors if self.arm is not None else None
         if sn is not None and not sn.exact:
             r = self.rng
-            tip = tip + r.normal(0.0, sn.tip_noise_mm, 3) if sn.tip_noise_mm else tip
             if sn.temperature_noise_c:
                 temp = temp + r.normal(0.0, sn.temperature_noise_c, temp.shape)
             if sn.tension_noise_rel:
                 tension = tension * (1.0 + r.normal(0.0, sn.tension_noise_rel, 3))
-        return {'tip_mm': tip, 'temperature_c': temp, 'tension': tension,
+        return {'tip_mm': tip_mm, 'temperature_c': temp, 'tension': tension,
                 'displacement_mm': disp}
 
     # outputs ---------------------------------------------------------------------------------
