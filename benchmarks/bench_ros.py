@@ -607,6 +607,12 @@ def bench_emulated(samples: int) -> dict:
                                '--ros-args', '-p', f'directory:={tmp}', '-p', 'tau:=0.1',
                                '-p', f'hardware_config:={tmp / "hardware.yaml"}'], env=env,
                               stdout=open(tmp / 'emu.log', 'w'), stderr=subprocess.STDOUT)]
+    # hardware_node once the emulators are up (as the bringup does): started together, the
+    # node's first periods can meet an emulator still starting, and latch a fault
+    end = time.monotonic() + 120.0
+    while 'device_emulators: servo bus on' not in (tmp / 'emu.log').read_text() and \
+            time.monotonic() < end and procs[0].poll() is None:
+        time.sleep(0.2)
     procs.append(subprocess.Popen(
         [sys.executable, str(ROOT / 'benchmarks' / '_hw_stage_probe.py'), '--ros-args',
          '-p', f'arm_config:={config_dir() / "arm" / "nominal.yaml"}',
@@ -647,43 +653,62 @@ def bench_emulated(samples: int) -> dict:
             b.spin_for(1.0)
             targets.append((d, b.poses[-1][1].copy(), js[-1][1].copy(), trk[-1][1].copy()))
         sep = float(np.linalg.norm(targets[0][1] - targets[1][1]))
-        lat, misses, chain, travel = [], 0, [], []
+
+        def timed(target: tuple, out: dict) -> None:
+            """Send ``target``'s command now; its chain into ``out`` (or a miss)."""
+            d, tip, disp, trk_tip = target
+            n0 = len(b.poses)
+            out['travel'].append(float(np.max(np.abs(disp - js[-1][1]))) if js else math.nan)
+            t_sent = b.send(d)
+            ok = b.spin_until(lambda: any(np.linalg.norm(p - tip) < 0.5
+                                          for _, p in b.poses[n0:]), 1.0)
+            if not ok:
+                out['missed'] += 1
+                return
+            lat = next(t for t, p in b.poses[n0:] if np.linalg.norm(p - tip) < 0.5) - t_sent
+            b.spin_for(0.02)                         # the /joint_states of the same tick
+            out['chain'].append({
+                'command_read_back': first(js, t_sent, lambda r: np.all(np.abs(r[2] - d) < 0.1)),
+                'motors_there': first(js, t_sent, lambda r: np.all(np.abs(r[1] - disp) < 0.1)),
+                'tracker_there': first(trk, t_sent, lambda r: np.linalg.norm(r[1] - trk_tip)
+                                       < 0.5),
+                'tip_pose': lat})
+            del js[:-5], trk[:-5]
+
+        def summary(out: dict) -> dict:
+            ch, travel_a = out['chain'], np.array(out['travel'])
+            return {'latency_ms': stats(np.array([c['tip_pose'] for c in ch]) * 1e3),
+                    'missed': out['missed'],
+                    'chain_ms': {k: stats(np.array([c[k] for c in ch if math.isfinite(c[k])])
+                                          * 1e3) for k in (ch[0] if ch else {})},
+                    'remaining_travel_mm': stats(travel_a),
+                    'travel_at_top_speed_ms': stats(travel_a / EMULATED_MOTOR_MM_S * 1e3)}
+
+        moves: dict = {'chain': [], 'travel': [], 'missed': 0}
         cur = 1
         for _ in range(samples):
             # between the two targets in steps the guard allows: time only the last step
-            a, (d, tip, disp, trk_tip) = targets[cur], targets[1 - cur]
+            a, tgt = targets[cur], targets[1 - cur]
             cur = 1 - cur
             for step in np.linspace(0.0, 1.0, 6)[1:-1]:
-                b.send(a[0] * (1 - step) + d * step)
+                b.send(a[0] * (1 - step) + tgt[0] * step)
                 b.spin_for(0.06)
             b.spin_for(random.uniform(0.5, 1.5) / 50.0)
-            n0 = len(b.poses)
-            travel.append(float(np.max(np.abs(disp - js[-1][1]))) if js else math.nan)
-            t_sent = b.send(d)
-            ok = b.spin_until(lambda tip=tip, n0=n0: any(np.linalg.norm(p - tip) < 0.5
-                                                         for _, p in b.poses[n0:]), 1.0)
-            if not ok:
-                misses += 1
-                continue
-            lat.append(next(t for t, p in b.poses[n0:] if np.linalg.norm(p - tip) < 0.5)
-                       - t_sent)
-            b.spin_for(0.02)                         # the /joint_states of the same tick
-            chain.append({
-                'command_read_back': first(js, t_sent, lambda r, d=d: np.all(
-                    np.abs(r[2] - d) < 0.1)),
-                'motors_there': first(js, t_sent, lambda r, disp=disp: np.all(
-                    np.abs(r[1] - disp) < 0.1)),
-                'tracker_there': first(trk, t_sent, lambda r, q=trk_tip: np.linalg.norm(
-                    r[1] - q) < 0.5),
-                'tip_pose': lat[-1]})
-            del js[:-5], trk[:-5]
-        travel_a = np.array(travel)
-        res = {'backend': 'emulated', 'rate_hz': 50.0, 'latency_ms': stats(np.array(lat) * 1e3),
-                'missed': misses, 'targets_separation_mm': sep,
-                'chain_ms': {k: stats(np.array([c[k] for c in chain if math.isfinite(c[k])])
-                                      * 1e3) for k in (chain[0] if chain else {})},
-                'remaining_travel_mm': stats(travel_a),
-                'travel_at_top_speed_ms': stats(travel_a / EMULATED_MOTOR_MM_S * 1e3),
+            timed(tgt, moves)
+        # from rest, 2 mm on one tendon (about 40 ms of travel): the software's share
+        base = targets[1 - cur]
+        d2 = base[0] + 2.0 * (np.arange(3) == np.argmax(base[0]))    # the taut tendon
+        b.send(d2)
+        b.spin_for(1.5)
+        near = (d2, b.poses[-1][1].copy(), js[-1][1].copy(), trk[-1][1].copy())
+        rest: dict = {'chain': [], 'travel': [], 'missed': 0}
+        for k in range(max(4, samples // 2)):
+            b.spin_for(0.6 + random.uniform(0.0, 1.0) / 50.0)
+            timed(base if k % 2 else near, rest)
+        res = {'backend': 'emulated', 'rate_hz': 50.0, **summary(moves),
+               'targets_separation_mm': sep,
+               'from_rest_2mm': {**summary(rest), 'targets_separation_mm': float(
+                   np.linalg.norm(near[1] - base[1]))},
                 'loadavg': os.getloadavg(),
                 'note': 'the last step (2 or 5 mm) of a 10 or 25 mm move in five steps 60 ms '
                         'apart (the 5 mm step guard), tip from the emulated tracker at 50 Hz'}
