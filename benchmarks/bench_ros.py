@@ -195,6 +195,91 @@ def bench_callback_ab(blocks: int, per_block: int = 50) -> dict:
     return out
 
 
+def _publish_tip_last(self: SimNode, now: Any) -> None:
+    """``SimNode._publish`` as it was before ``/tip_pose`` went first (main at 4bd1ef0).
+
+    Every sensor read, the collision check and the arguments of ``publish_arm_state`` before
+    the first message is published; the markers are off in the A/B.
+    """
+    from origami_ros.node_support.validation import finite_or  # noqa: PLC0415
+    from origami_ros.nodes.arm_common import model_statuses  # noqa: PLC0415
+    from origami_ros.nodes.arm_markers import publish_arm_state  # noqa: PLC0415
+
+    eq, sim, p = self.sim.eq, self.sim, self.params
+    stamp = now.to_msg()
+    sensed = sim.sense()
+    T_tip = np.eye(4)
+    T_tip[:3, :3] = eq.tip_rotation
+    T_tip[:3, 3] = sensed['tip_mm']
+    publish_arm_state(
+        self, stamp, p.frame_id, tip_T=T_tip, plate_poses=eq.plate_poses,
+        displacement_mm=sensed['displacement_mm'], fold_angles=eq.vsj_angles,
+        joint_stiffness=eq.stiffness, tension=sensed['tension'],
+        command_mm=sim.applied_command_mm,
+        stiffness=finite_or(sim.stiffness, sim.model.params.s_max),
+        temperature_c=finite_or(sensed['temperature_c'], p.ambient),
+        collided=self._collides())
+    self.extras.source('model')
+    if self.extras.due(now):
+        self.extras.diagnostics(model_statuses(self.n, 'simulated', np.asarray(
+            eq.tendon_displacement), sim.applied_command_mm, sensed['tension'],
+            sim.thermal.temperature, sim.thermal.setpoint, 'model'), now)
+
+
+def bench_tip_first_ab(blocks: int, per_block: int = 50, task: str = 'one_obstacle') -> dict:
+    """``/tip_pose`` first in a tick, A/B in process: command callback to the tip's publication.
+
+    The wall time from the command callback's entry to ``/tip_pose``'s ``publish``, and the
+    callback's CPU time.
+    ``now``: ``SimNode._publish``; ``tip_last``: :func:`_publish_tip_last` patched in. Blocks of
+    ``per_block`` commands (5 mm steps) alternate; ``task`` gives the collision check obstacles
+    (it ran before the tip's publication).
+    """
+    rclpy.init(args=['bench'])
+    try:
+        sim = SimNode(parameter_overrides=[Parameter('initial_stiffness', value=[STIFFNESS]),
+                                           Parameter('marker_rate_hz', value=0.0),
+                                           Parameter('immediate_min_interval', value=0.0),
+                                           Parameter('task', value=task)])
+        sim._timer.cancel()
+        tip_at: list = []
+        publish_tip = sim.pub_tip.publish
+
+        def timed_publish(m: PoseStamped) -> None:
+            tip_at.append(time.perf_counter())
+            publish_tip(m)
+
+        sim.pub_tip.publish = timed_publish
+        rng, d = np.random.default_rng(3), np.array([20.0, 5.0, 0.0])
+        out: dict = {v: {'to_tip': [], 'cpu': []} for v in ('now', 'tip_last')}
+        for blk in range(blocks):
+            for v in (('tip_last', 'now') if blk % 2 == 0 else ('now', 'tip_last')):
+                if v == 'tip_last':
+                    sim._publish = _publish_tip_last.__get__(sim)
+                else:
+                    sim.__dict__.pop('_publish', None)
+                for k in range(per_block):
+                    d = np.clip(d + rng.uniform(-5.0, 5.0, 3), 0.0, 40.0)
+                    m = Float64MultiArray(data=[float(x) * 1e-3 for x in d])
+                    n0, c0, t0 = sim.tick_count, time.process_time(), time.perf_counter()
+                    sim._on_command(m)
+                    c = time.process_time() - c0
+                    assert sim.tick_count == n0 + 1, 'the command was not solved on arrival'
+                    if k >= 5:
+                        out[v]['to_tip'].append((tip_at[-1] - t0) * 1e3)
+                        out[v]['cpu'].append(c * 1e3)
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    res = {v: {'to_tip_publish_ms': stats(x['to_tip']), 'callback_cpu_ms': stats(x['cpu'])}
+           for v, x in out.items()}
+    res['task'] = task
+    res['to_tip_median_ratio'] = (res['now']['to_tip_publish_ms']['median']
+                                  / res['tip_last']['to_tip_publish_ms']['median'])
+    res['loadavg'] = os.getloadavg()
+    return res
+
+
 # ------------------------------------------------------------------------------------------
 # latency and sustained rate against a sim_node process
 # ------------------------------------------------------------------------------------------
@@ -447,15 +532,21 @@ def proc_cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
 
 
+#: ``sim_node``'s task in the latency runs (``--sim-task``; empty: none, no obstacles)
+SIM_TASK = {'task': ''}
+
+
 def start_sim(root: Path, env: dict, executor: str = '') -> tuple[subprocess.Popen, str]:
     """``sim_node`` of the checkout at ``root`` (50 Hz, no markers, joints at STIFFNESS).
 
-    ``executor``: its ``ORIGAMI_EXECUTOR`` (``single``, ``events``; empty: the default).
+    ``executor``: its ``ORIGAMI_EXECUTOR`` (``single``, ``events``; empty: the default); the
+    task (its obstacles, checked every tick) is ``SIM_TASK``'s.
     """
     log = tempfile.NamedTemporaryFile(prefix='bench_sim-', suffix='.log', delete=False)
+    task = ['-p', f'task:={SIM_TASK["task"]}'] if SIM_TASK['task'] else []
     sim = subprocess.Popen([sys.executable, '-m', 'origami_ros.nodes.sim_node', '--ros-args',
                             '-p', 'rate_hz:=50.0', '-p', 'marker_rate_hz:=0.0',
-                            '-p', f'initial_stiffness:=[{STIFFNESS}]'],
+                            '-p', f'initial_stiffness:=[{STIFFNESS}]', *task],
                            env=dict(env, PYTHONPATH=str(root), ORIGAMI_EXECUTOR=executor),
                            stdout=log,
                            stderr=subprocess.STDOUT, cwd=str(root))
@@ -813,6 +904,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--bench-deserialize', action='store_true',
                     help='deserialize every /tip_pose (default: a raw subscription that reads '
                          'the stamp and position only)')
+    ap.add_argument('--sim-task', default='',
+                    help="sim_node's task in the latency runs (e.g. one_obstacle: its obstacles "
+                         "are checked every tick; default: none)")
     ap.add_argument('--rounds', type=int, default=1,
                     help='latency rounds (per sim_node with --ab-root), pooled per rate')
     ap.add_argument('--older-cap', action='store_true',
@@ -823,6 +917,7 @@ def main(argv: list[str] | None = None) -> int:
                     help='only the wait-for-the-timer model of the caps (no ROS, no load)')
     args = ap.parse_args(argv)
     random.seed(0)
+    SIM_TASK['task'] = args.sim_task
     if args.cap_model_only:
         write_report({'command': ' '.join(['python', 'benchmarks/bench_ros.py',
                                            *(argv if argv is not None else sys.argv[1:])]),
@@ -853,6 +948,7 @@ def main(argv: list[str] | None = None) -> int:
             res['machine']['loadavg_trainings_started'] = os.getloadavg()
         res['sim_tick'] = bench_sim_tick(args.ticks)
         res['callback_cpu_ab'] = bench_callback_ab(args.callback_blocks)
+        res['tip_first_ab'] = bench_tip_first_ab(args.callback_blocks)
         res.update(ros_benchmarks(args.samples, args.sustain_s, args.ab_root,
                                   max(1, args.rounds), args.older_cap, args.sim_executor,
                                   args.ab_executor, args.bench_executor,
@@ -895,6 +991,9 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((f'sim tick ({k})' if 'tick_ms' in v else k, s))
     for k in ('now', 'former'):
         rows.append((f'callback CPU on arrival ({k})', res['callback_cpu_ab'][k]))
+    for k in ('now', 'tip_last'):
+        rows.append((f'callback entry->/tip_pose publish ({k})',
+                     res['tip_first_ab'][k]['to_tip_publish_ms']))
     for r in res['latency']:
         rows.append((f'cmd->/tip_pose latency @ {r["rate_hz"]:g} Hz', r['latency_ms']))
     for hz, r in res['latency_pooled'].items():
