@@ -657,11 +657,36 @@ def pooled(rows: list[dict]) -> dict:
             for hz, rs in out.items()}
 
 
+class EmulatedStartError(AssertionError):
+    """The emulated stack latched a fault before its first poses (the message: its log)."""
+
+
+def bench_emulated_tries(samples: int, stages: bool = False, tries: int = 3) -> dict:
+    """:func:`bench_emulated`, started again (``tries`` times at most) on a fault at start.
+
+    Seen here at load 5-10: ``servo_reboot`` while homing (a goal register that reads one
+    homing step behind what was written), in 4 of 6 starts with ``stages`` and 0 of 3 without
+    (``docs/performance.md``, *ROS latency*); the cause is not established. The faults of each
+    failed start are kept (``failed_starts``).
+    """
+    failed = []
+    for _ in range(tries):
+        try:
+            res = bench_emulated(samples, stages)
+            res['failed_starts'] = failed
+            return res
+        except EmulatedStartError as e:
+            failed.append({'loadavg': os.getloadavg(), 'faults': [
+                x[:300] for x in str(e).splitlines() if 'FAULT' in x][:2]})
+    raise AssertionError(f'the emulated stack latched a fault on each of {tries} starts: '
+                         f'{failed}')
+
+
 #: the emulated motors' top speed, mm/s of tendon (emulators/servo_bus.py: XM430-W350, 12 V)
 EMULATED_MOTOR_MM_S = 48.0
 
 
-def bench_emulated(samples: int) -> dict:
+def bench_emulated(samples: int, stages: bool = False) -> dict:
     """Command-to-pose latency through the hardware backend on the device emulators, by stage.
 
     ``device_emulators`` and ``hardware_node`` (50 Hz, the emulated settings of
@@ -677,8 +702,9 @@ def bench_emulated(samples: int) -> dict:
     motors' travel at their speed), ``tracker_there`` (the emulated tracker's pose within 0.5 mm
     of its settled one) and ``tip_pose`` (the latency). ``remaining_travel_mm``: how far the
     farthest motor still had to go when the command was sent (the previous steps' travel not
-    yet done), and ``travel_at_top_speed_ms`` that at the motors' top speed. ``period_ms``: the
-    device period by stage, timed in the node's process (``benchmarks/_hw_stage_probe.py``).
+    yet done), and ``travel_at_top_speed_ms`` that at the motors' top speed. With ``stages``,
+    ``period_ms``: the device period by stage, timed in the node's process
+    (``benchmarks/_hw_stage_probe.py`` runs the node).
     """
     import yaml  # noqa: PLC0415
     from sensor_msgs.msg import JointState  # noqa: PLC0415
@@ -705,7 +731,8 @@ def bench_emulated(samples: int) -> dict:
             time.monotonic() < end and procs[0].poll() is None:
         time.sleep(0.2)
     procs.append(subprocess.Popen(
-        [sys.executable, str(ROOT / 'benchmarks' / '_hw_stage_probe.py'), '--ros-args',
+        [sys.executable, *([str(ROOT / 'benchmarks' / '_hw_stage_probe.py')] if stages else
+                           ['-m', 'origami_ros.nodes.hardware_node']), '--ros-args',
          '-p', f'arm_config:={config_dir() / "arm" / "nominal.yaml"}',
          '-p', f'hardware_config:={tmp / "hardware.yaml"}', '-p', 'port_wait_s:=120.0',
          '-p', f'servo_port:={tmp / "servo_bus"}', '-p', f'heater_port:={tmp / "heater_board"}',
@@ -731,7 +758,13 @@ def bench_emulated(samples: int) -> dict:
         return next((r[0] - t0 for r in rows if r[0] >= t0 and ok(r)), math.nan)
 
     try:
-        assert b.spin_until(lambda: len(b.poses) > 5, 240), (tmp / 'hw.log').read_text()
+        for _ in range(480):              # up to 240 s; a fault latched while starting: at once
+            if b.spin_until(lambda: len(b.poses) > 5, 0.5):
+                break
+            log = (tmp / 'hw.log').read_text()
+            if 'FAULT' in log:
+                raise EmulatedStartError(log)
+        assert len(b.poses) > 5, (tmp / 'hw.log').read_text()
         for _ in range(20):
             heat.publish(Float64MultiArray(data=[75.0] * 15))
             b.spin_for(0.1)
@@ -812,8 +845,8 @@ def bench_emulated(samples: int) -> dict:
             except subprocess.TimeoutExpired:
                 p.kill()
     # written by the node's process at its exit (the whole run: homing and heating included)
-    stages = json.loads(stage_file.read_text()) if stage_file.exists() else {}
-    res['period_ms'] = {k: stats(v) for k, v in stages.items()}
+    times = json.loads(stage_file.read_text()) if stage_file.exists() else {}
+    res['period_ms'] = {k: stats(v) for k, v in times.items()}
     return res
 
 
@@ -885,6 +918,9 @@ def main(argv: list[str] | None = None) -> int:
                     help='blocks of 50 commands per side of the in-process callback A/B')
     ap.add_argument('--emulated-samples', type=int, default=60,
                     help='latency samples through the emulated hardware (0: skip)')
+    ap.add_argument('--emulated-stages', action='store_true',
+                    help="time hardware_node's device period by stage (in its process: "
+                         "benchmarks/_hw_stage_probe.py)")
     ap.add_argument('--skip-policy', action='store_true', help='no policy-inference section')
     ap.add_argument('--emulated-only', action='store_true',
                     help='only the latency through the emulated hardware')
@@ -934,7 +970,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.emulated_only:
         os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(100, 229)))
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        res['latency_emulated'] = bench_emulated(max(1, args.emulated_samples))
+        res['latency_emulated'] = bench_emulated_tries(max(1, args.emulated_samples),
+                                                       args.emulated_stages)
         res['machine']['loadavg_end'] = os.getloadavg()
         print(json.dumps(res['latency_emulated'], indent=1))
         write_report(res, args.out)
@@ -959,7 +996,8 @@ def main(argv: list[str] | None = None) -> int:
         write_report(res, args.out)    # partial results first: the emulated stack may fail
         if args.emulated_samples > 0:
             try:
-                res['latency_emulated'] = bench_emulated(args.emulated_samples)
+                res['latency_emulated'] = bench_emulated_tries(args.emulated_samples,
+                                                               args.emulated_stages)
             except AssertionError as e:     # the emulated stack never published a tip pose
                 lines = [x for x in str(e).splitlines() if 'FAULT' in x or 'ERROR' in x]
                 res['latency_emulated'] = {'error': 'no /tip_pose from hardware_node within '
