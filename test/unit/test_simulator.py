@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from origami_ros.calibration.arm_file import SensorNoise, load_arm
 from origami_ros.locate import config_dir
 from origami_ros.sim.simulator import Simulator, quaternion_xyzw
 from origami_ros.sim.thermal import ThermalParams, heater_response
@@ -151,3 +152,21 @@ def test_immediate_ticks_are_capped_by_the_interval():
     assert older.allow(2.0, period, 1.0)
     assert not older.allow(2.009, period, 1.0)         # the older cap: a full period
     assert older.allow(2.0101, period, 1.0)
+
+
+def test_the_tip_read_first_then_the_rest_is_what_one_read_gives():
+    """sim_node publishes the tip before it reads the other sensors: same values, same noise."""
+    arm = load_arm().with_values(sensors=SensorNoise(tip_noise_mm=0.5, temperature_noise_c=0.5,
+                                                     tension_noise_rel=0.02))
+    one, split = (Simulator(N, TH, arm=arm, seed=7) for _ in range(2))
+    for d in ([10.0, 0.0, 0.0], [12.0, 3.0, 0.0], [12.0, 3.0, 0.0]):
+        for s in (one, split):
+            s.command(np.array(d))
+            s.step(0.02)
+        a = one.sense()
+        tip = split.sense_tip()
+        b = split.sense_rest(tip)
+        assert b['tip_mm'] is tip
+        assert np.linalg.norm(a['tip_mm'] - np.asarray(one.eq.tip_position)) > 0.0  # noisy
+        for k in ('tip_mm', 'temperature_c', 'tension', 'displacement_mm'):
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
