@@ -117,6 +117,7 @@ class HardwareArm:
         self.board_error = ''
         self.board_first_fail: float | None = None
         self.watchdog_lapses = 0
+        self.late_replies = 0          # status packets that came a read late (ServoBus.was_written)
         self.bus_last_ok: float | None = None
         self.bus_error = ''
         self.port_lost = False
@@ -318,7 +319,7 @@ class HardwareArm:
                 try:
                     self.bus._write(i, T.BUS_WATCHDOG, 0)
                     self.bus._write(i, T.GOAL_POSITION, r.servos[i].position)
-                    self.bus.written[i] = r.servos[i].position
+                    self.bus.note_written(i, r.servos[i].position)
                     self.bus._write(i, T.BUS_WATCHDOG, self.hw.servo_bus.watchdog_units)
                 except ServoError:
                     pass
@@ -334,7 +335,10 @@ class HardwareArm:
                 self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): torque went '
                             f'off without a command (rebooted?)', f'servo {tc.id}', t)
             want = self.bus.written.get(tc.id)
-            if s.torque and want is not None and s.goal != want:
+            if s.torque and want is not None and s.goal != want and \
+                    self.bus.was_written(tc.id, s.goal):
+                self.late_replies += 1    # a late status packet: a write behind, not a reboot
+            elif s.torque and want is not None and s.goal != want:
                 self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): goal position '
                             f'reads {s.goal}, {want} was written (its registers were reset: '
                             f'rebooted, position lost)', f'servo {tc.id}', t)

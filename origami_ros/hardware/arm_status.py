@@ -39,7 +39,7 @@ def _servo_statuses(arm: HardwareArm, t: float, comp: set) -> list[Status]:
                   {'port': hw.port, 'baud': hw.baud, 'last_read_age_s': round(age, 3),
                    'homed': arm.homed, 'homing': arm.homing.phase,
                    'failed_reads': arm.servo_watch.failed,
-                   'watchdog_lapses': arm.watchdog_lapses,
+                   'watchdog_lapses': arm.watchdog_lapses, 'late_replies': arm.late_replies,
                    'commands_written': arm.commands_written})]
     s = arm.state
     fault = arm.supervisor.active

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import select
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,7 +36,11 @@ import numpy as np
 from origami_ros.hardware import dxl_table as T
 from origami_ros.hardware.config import ServoBusConfig
 
-__all__ = ['ServoError', 'ServoBus', 'ServoReading', 'BusRead', 'CommWatch', 'tendon_state']
+__all__ = ['ServoError', 'ServoBus', 'ServoReading', 'BusRead', 'CommWatch', 'tendon_state',
+           'EARLIER_WRITES']
+
+#: how many goal writes before the last one a late status packet may show (ServoBus.was_written)
+EARLIER_WRITES = 8
 
 
 class ServoError(RuntimeError):
@@ -191,6 +196,7 @@ class ServoBus:
         self.models: dict[int, int] = {}
         self.last: dict[int, ServoReading] = {}
         self.written: dict[int, int] = {}        # the goal position last written per ID
+        self.earlier: dict[int, deque[int]] = {}  # the ones written before it (see was_written)
 
     # lifecycle ----------------------------------------------------------------------------
     def open(self) -> None:
@@ -331,7 +337,7 @@ class ServoBus:
         for i in self.ids:
             goal = r.servos[i].position if goals is None else int(goals[i])
             self._write(i, T.GOAL_POSITION, goal)
-            self.written[i] = goal
+            self.note_written(i, goal)
             self._write(i, T.TORQUE_ENABLE, 1)
             self._write(i, T.BUS_WATCHDOG, self.cfg.watchdog_units)
         r = self.read()
@@ -409,9 +415,27 @@ class ServoBus:
         except Exception as e:  # unplugged
             return f'port error: {e}'
         if res == COMM_SUCCESS:
-            self.written.update({i: int(v) for i, v in goals.items()})
+            for i, v in goals.items():
+                self.note_written(i, int(v))
             return ''
         return self.ph.getTxRxResult(res)
+
+    def note_written(self, dxl_id: int, goal: int) -> None:
+        """Record a goal position written to ``dxl_id`` (the last one, and a few before it)."""
+        prev = self.written.get(dxl_id)
+        if prev is not None and prev != goal:
+            self.earlier.setdefault(dxl_id, deque(maxlen=EARLIER_WRITES)).append(prev)
+        self.written[dxl_id] = goal
+
+    def was_written(self, dxl_id: int, goal: int) -> bool:
+        """Whether ``goal`` is one of the last :data:`EARLIER_WRITES` goals written before the last.
+
+        A status packet carries no sequence number: one that comes after its read timed out is
+        taken as the answer to a later read, and shows the goal register one or more writes
+        behind. A reading whose goal is such an earlier write is a late reply, not a servo that
+        lost its registers (a reboot also turns torque off, which is checked on its own).
+        """
+        return goal in self.earlier.get(dxl_id, ())
 
     def hold(self) -> str:
         """Goal = last present position of every servo (the safe state's tendons)."""

@@ -150,3 +150,41 @@ def test_fault_reaches_the_safe_state_and_clears(bench, spec):
     # the joints cooled while the heaters were off: the tendons may have yielded since (the
     # current limit), never pulled beyond what they held
     assert np.all(s.displacement_mm <= s.command_mm + 0.05)
+
+
+def test_a_late_status_packet_is_a_write_behind_not_a_reboot(bench):
+    """A reply that came a read late shows the goal an earlier write set: no fault; any other
+    goal with torque on is a servo that lost its registers (servo_reboot)."""
+    rig, arm = bench
+    if not arm.homed:
+        pytest.skip('homing failed (see the homing test)')
+    if arm.supervisor.faulted:
+        rig.repair()
+        _run(arm, rig, 0.3)
+        assert arm.clear_fault() == '', arm.supervisor.summary()
+    r = arm.bus.read()
+    assert r.ok and all(s.torque for s in r.servos.values())
+    old = {i: s.goal for i, s in r.servos.items()}
+    assert all(arm.bus.written[i] == g for i, g in old.items())
+    # two writes after that read: the emulated servos' own goal registers follow them
+    for step in (8, 16):
+        assert arm.bus.write_goals({i: g + step for i, g in old.items()}) == ''
+    now = arm.bus.read()          # answered after both writes (the bus keeps their order)
+    assert now.ok and all(now.servos[i].goal == g + 16 for i, g in old.items())
+    assert all(rig.servo.servos[i].get(T.GOAL_POSITION) == g + 16 for i, g in old.items())
+    late_before = arm.late_replies
+    # the first read's packets arriving as the answer to a later read: a write (two) behind
+    arm._check_servos(r, time.monotonic())
+    assert not arm.supervisor.faulted, arm.supervisor.summary()
+    assert arm.late_replies == late_before + len(old)
+    # a goal never written, torque on: its registers were reset
+    first = next(iter(old))
+    lost = dataclasses.replace(r, servos={**r.servos, first: dataclasses.replace(
+        r.servos[first], goal=old[first] + 12345)})
+    arm._check_servos(lost, time.monotonic())
+    assert arm.supervisor.faulted and arm.supervisor.active.name == 'servo_reboot'
+    assert 'was written' in arm.supervisor.active.detail
+    rig.repair()
+    _run(arm, rig, 6.0, until=lambda: arm.supervisor.safe)
+    _run(arm, rig, 0.3)
+    assert arm.clear_fault() == '', arm.supervisor.summary()
