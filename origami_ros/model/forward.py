@@ -37,7 +37,7 @@ from .energy import arm_energy
 from .kinematics import poses_many
 from .layout import K_LEN, P_FL, P_KAPPA, Arm, pack_arm, rest_angles
 from .params import ModelParams
-from .solver import TAUT, Outcome, State, solve_many, solve_many_each
+from .solver import TAUT, Outcome, State, chunks, solve_many, solve_many_each
 
 SERIAL_BELOW = 16   # batches smaller than this are solved on one thread (see solve_batch)
 
@@ -131,6 +131,7 @@ class ForwardModel:
         self.params = params
         self._arm = pack_arm(params, self.n)          # packed constants of the kernels
         self._psi_rest = rest_angles(self._arm)
+        self._b_ini = params.b_ini                    # a computed property of the parameters
 
     # ------------------------------------------------------------------ validation
     @property
@@ -188,17 +189,20 @@ class ForwardModel:
                              f'{self.n} modules), got {S.shape}')
         if batched and D.shape[0] != S.shape[0]:
             raise ValueError(f'D and S batch sizes differ: {D.shape[0]} vs {S.shape[0]}')
-        if not np.all(np.isfinite(D)):
+        # one min and max per array: NaN propagates into both, an infinity is one of them
+        d_lo, d_hi = (D.min(), D.max()) if D.size else (0.0, 0.0)
+        s_lo, s_hi = S.min(), S.max()
+        if not (np.isfinite(d_lo) and np.isfinite(d_hi)):
             raise ValueError(f'D contains NaN or infinity; allowed range is [0, {p.d_max:g}] mm')
-        if not np.all(np.isfinite(S)):
+        if not (np.isfinite(s_lo) and np.isfinite(s_hi)):
             raise ValueError(f'S contains NaN or infinity; allowed range is '
                              f'[{p.s_min:g}, {p.s_max:g}]')
-        if D.min(initial=0.0) < 0.0 or D.max(initial=0.0) > p.d_max:
+        if d_lo < 0.0 or d_hi > p.d_max:
             raise ValueError(f'D must lie in [0, {p.d_max:g}] mm, got values in '
-                             f'[{D.min():g}, {D.max():g}]')
-        if S.min() < p.s_min or S.max() > p.s_max:
+                             f'[{d_lo:g}, {d_hi:g}]')
+        if s_lo < p.s_min or s_hi > p.s_max:
             raise ValueError(f'S must lie in [{p.s_min:g}, {p.s_max:g}], got values in '
-                             f'[{S.min():g}, {S.max():g}]')
+                             f'[{s_lo:g}, {s_hi:g}]')
         return D, S
 
     # ------------------------------------------------------------------ solving
@@ -222,16 +226,18 @@ class ForwardModel:
             raise ValueError(f'start is an equilibrium of a {start.chords.shape[-2]}-module arm, '
                              f'this model has {self.n}')
 
-        def rep(x: npt.ArrayLike):
+        def rep(x: npt.ArrayLike, dtype: type = np.float64) -> np.ndarray:
+            """A C-contiguous copy of ``x`` with a batch axis of B (the solver writes into it)."""
             x = np.asarray(x)
             if start.batched:
                 if x.shape[0] != B:
                     raise ValueError(f'start has batch size {x.shape[0]}, expected {B}')
-                return x.copy()
-            return np.broadcast_to(x, (B,) + x.shape).copy()
-        return (rep(start.chords).astype(np.float64), rep(start.psi).astype(np.float64),
-                rep(start.tendon_tension).astype(np.float64), rep(start.mode).astype(np.int64),
-                self._terms(rep(start.joint_terms)), rep(start.command).astype(np.float64))
+            else:
+                x = np.broadcast_to(x, (B,) + x.shape)
+            return np.array(x, dtype=dtype, order='C')
+        return (rep(start.chords), rep(start.psi), rep(start.tendon_tension),
+                rep(start.mode, np.int64), self._terms(rep(start.joint_terms)),
+                rep(start.command))
 
     @staticmethod
     def _terms(x: npt.ArrayLike) -> np.ndarray:
@@ -274,7 +280,8 @@ class ForwardModel:
             numba.set_num_threads(1)
         try:
             solver = solve_many if arm.prm.ndim == 1 else solve_many_each
-            solver(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out)
+            solver(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out,
+                   chunks(B, numba.get_num_threads()))
             return self._result(D, S, b, psi, T, mode, lin, out)
         finally:
             if numba.get_num_threads() != prev:
@@ -341,7 +348,7 @@ class ForwardModel:
                               np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
                               np.zeros((idx.size, 3), dtype=np.int64))
                 d_to = np.ascontiguousarray(paths[idx, i])
-                solve_many(st, d_now[idx], d_to, s[idx], self._arm, out)
+                solve_many(st, d_now[idx], d_to, s[idx], self._arm, out, chunks(idx.size, want))
                 if idx.size < B:                # the whole batch was solved in place
                     b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
                 d_now[idx] = d_to
@@ -359,16 +366,19 @@ class ForwardModel:
 
     def _result(self, D: np.ndarray, S: np.ndarray, b: np.ndarray, psi: np.ndarray,
                 T: np.ndarray, mode: np.ndarray, lin: np.ndarray, out: Outcome) -> Equilibrium:
-        p = self.params
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
         tip = np.zeros((B, 4, 4))
         poses_many(b, psi, self._arm, plates, tip)
-        x = np.clip(b / p.b_ini, -1.0, 1.0)
+        b_ini = self._b_ini
+        face = b[:, 0].copy()           # sum over the modules, in order (as b.sum(axis=1))
+        for j in range(1, self.n):
+            face += b[:, j]
+        np.subtract(self.n * b_ini, face, out=face)
+        x = np.clip(b / b_ini, -1.0, 1.0)
         return Equilibrium(
             command=D.copy(), stiffness=S.copy(), chords=b, vsj_angles=2.0 * np.arccos(x),
-            tendon_displacement=np.minimum(D, self.n * p.b_ini - b.sum(axis=1)),
-            face_shortening=self.n * p.b_ini - b.sum(axis=1), tendon_tension=T,
+            tendon_displacement=np.minimum(D, face), face_shortening=face, tendon_tension=T,
             plate_poses=plates, tip_position=tip[:, :3, 3].copy(),
             tip_rotation=tip[:, :3, :3].copy(), energy=out.energy, converged=out.converged,
             iterations=out.iterations, psi=psi, mode=mode, joint_terms=lin)

@@ -38,10 +38,10 @@ from numba import njit, prange
 
 from .active_set import SLACK, STALL, TAUT
 from .layout import P_SUB, Arm
-from .newton import newton_equilibrium, workspace
+from .newton import Work, newton_equilibrium, workspace
 
-__all__ = ['SLACK', 'STALL', 'TAUT', 'Outcome', 'State', 'solve_many', 'solve_many_each',
-           'solve_one']
+__all__ = ['SLACK', 'STALL', 'TAUT', 'Outcome', 'Saved', 'State', 'saved', 'chunks',
+           'solve_many', 'solve_many_each', 'solve_one']
 
 
 class State(NamedTuple):
@@ -81,9 +81,44 @@ class Outcome(NamedTuple):
     stats: np.ndarray
 
 
+class Saved(NamedTuple):
+    """Continuation scratch of :func:`solve_one`: the last converged state and the increment.
+
+    Attributes:
+        b: (N, 3) chords; psi: (N, 3) FK angles; T: (3,) tensions; mode: (3,) int64 modes;
+        d: (3,) the increment's target displacements.
+    """
+
+    b: np.ndarray
+    psi: np.ndarray
+    T: np.ndarray
+    mode: np.ndarray
+    d: np.ndarray
+
+
 @njit(cache=True)
+def saved(N: int) -> Saved:
+    """The :class:`Saved` scratch of :func:`solve_one` for an N-module arm."""
+    return Saved(np.empty((N, 3)), np.empty((N, 3)), np.empty(3), np.empty(3, dtype=np.int64),
+                 np.empty(3))
+
+
+@njit(cache=True, inline='always')
+def copy_state(b: np.ndarray, psi: np.ndarray, T: np.ndarray, mode: np.ndarray, b2: np.ndarray,
+               psi2: np.ndarray, T2: np.ndarray, mode2: np.ndarray) -> None:
+    """Copy chords, FK angles, tensions and modes into ``b2``, ``psi2``, ``T2``, ``mode2``."""
+    for j in range(b.shape[0]):
+        for k in range(3):
+            b2[j, k] = b[j, k]
+            psi2[j, k] = psi[j, k]
+    for k in range(3):
+        T2[k] = T[k]
+        mode2[k] = mode[k]
+
+
+@njit(cache=True, _nrt=False)   # allocates nothing: see the note above active_set.Model
 def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
-              stats: np.ndarray) -> tuple[bool, int, float]:
+              stats: np.ndarray, wk: Work, sv: Saved) -> tuple[bool, int, float]:
     """Quasi-static continuation from the state at ``d_from`` to ``d_to`` (``st`` in place).
 
     The straight path of displacements is cut into increments of at most ``substep_mm`` per
@@ -97,12 +132,16 @@ def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, ar
         s: (N, 3) VSJ stiffness.
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
         stats: (3,) int64 counters.
+        wk: :class:`~origami_ros.model.newton.Work` of an N-module arm
+            (:func:`~origami_ros.model.newton.workspace`); scratch whose contents on entry do
+            not matter, so one serves a whole chunk of a batch.
+        sv: :class:`Saved` of an N-module arm (:func:`saved`), scratch as ``wk``.
 
     Returns:
         ``(converged, total iterations, energy)``.
     """
     b, psi, T, mode, _ = st          # lin: the Newton solve checks its key
-    wk = workspace(b.shape[0])
+    b_s, psi_s, T_s, mode_s, d = sv
     sub = arm.prm[P_SUB]
     span = 0.0
     for k in range(3):
@@ -110,11 +149,6 @@ def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, ar
     n = max(1, int(math.ceil(span / sub - 1e-9)))
     dt_max = 1.0 / n
     dt_min = dt_max / 64.0
-    d = np.empty(3)
-    b_s = b.copy()
-    psi_s = psi.copy()
-    T_s = T.copy()
-    mode_s = mode.copy()
     total = 0
     energy = 0.0
     t = 0.0
@@ -123,10 +157,7 @@ def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, ar
         t_try = min(1.0, t + dt)
         for k in range(3):
             d[k] = d_from[k] + t_try * (d_to[k] - d_from[k])
-        b_s[:] = b
-        psi_s[:] = psi
-        T_s[:] = T
-        mode_s[:] = mode
+        copy_state(b, psi, T, mode, b_s, psi_s, T_s, mode_s)
         ok, its, e = newton_equilibrium(st, s, d, arm, stats, wk)
         total += its
         if ok:
@@ -134,14 +165,24 @@ def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, ar
             energy = e
             dt = min(dt * 2.0, dt_max)
         else:
-            b[:] = b_s
-            psi[:] = psi_s
-            T[:] = T_s
-            mode[:] = mode_s
+            copy_state(b_s, psi_s, T_s, mode_s, b, psi, T, mode)
             dt *= 0.5
             if dt < dt_min:
                 return False, total, energy
     return True, total, energy
+
+
+CHUNKS_PER_THREAD = 4   # batch chunks per numba thread (see chunks)
+
+
+def chunks(B: int, threads: int) -> int:
+    """How many chunks the batch loops cut a batch of B into, on ``threads`` numba threads.
+
+    Each chunk holds one workspace (:class:`~origami_ros.model.newton.Work` and
+    :class:`Saved`, ~25 small arrays) for all its arms, instead of one per arm; a few chunks per
+    thread keep the threads' shares even when arms differ in cost.
+    """
+    return min(B, CHUNKS_PER_THREAD * max(1, threads))
 
 
 # The batch loops bind their output arrays from ``out`` one attribute per statement, before the
@@ -152,7 +193,7 @@ def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, ar
 
 @njit(cache=True, parallel=True)
 def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
-               out: Outcome) -> None:
+               out: Outcome, nch: int) -> None:
     """Batched :func:`solve_one` over the leading axis, in parallel.
 
     Args:
@@ -163,23 +204,30 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
         s: (B, N, 3) VSJ stiffness.
         arm: the arm's :class:`~origami_ros.model.layout.Arm`.
         out: :class:`Outcome` receiving the per-arm results.
+        nch: number of chunks (:func:`chunks`); each runs its arms in order on one workspace.
     """
     b, psi, T, mode, lin = st
     conv = out.converged
     iters = out.iterations
     energy = out.energy
     stats = out.stats
-    for i in prange(b.shape[0]):
-        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i], d_to[i],
-                             s[i], arm, stats[i])
-        conv[i] = c
-        iters[i] = it
-        energy[i] = e
+    B = b.shape[0]
+    N = b.shape[1]
+    nch = max(1, min(B, nch))
+    for c in prange(nch):
+        wk = workspace(N)
+        sv = saved(N)
+        for i in range(c * B // nch, (c + 1) * B // nch):
+            ok, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i],
+                                  d_to[i], s[i], arm, stats[i], wk, sv)
+            conv[i] = ok
+            iters[i] = it
+            energy[i] = e
 
 
 @njit(cache=True, parallel=True)
 def solve_many_each(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
-                    out: Outcome) -> None:
+                    out: Outcome, nch: int) -> None:
     """:func:`solve_many` with one parameter vector per arm: ``arm.prm`` is (B, N_PARAMS).
 
     Used where arms differ in a physical parameter (the force limit or ``kappa`` of domain
@@ -191,9 +239,15 @@ def solve_many_each(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarr
     iters = out.iterations
     energy = out.energy
     stats = out.stats
-    for i in prange(b.shape[0]):
-        c, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i], d_to[i], s[i],
-                             Arm(tabs, chir, prm[i]), stats[i])
-        conv[i] = c
-        iters[i] = it
-        energy[i] = e
+    B = b.shape[0]
+    N = b.shape[1]
+    nch = max(1, min(B, nch))
+    for c in prange(nch):
+        wk = workspace(N)
+        sv = saved(N)
+        for i in range(c * B // nch, (c + 1) * B // nch):
+            ok, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i],
+                                  d_to[i], s[i], Arm(tabs, chir, prm[i]), stats[i], wk, sv)
+            conv[i] = ok
+            iters[i] = it
+            energy[i] = e
