@@ -23,6 +23,16 @@ quartiles, range and a bootstrap 95 % interval of their median. The tips of the 
 are compared (they must agree to 1e-9 mm; the largest difference is reported). The load
 average is recorded before and after. Use one numba thread (``NUMBA_NUM_THREADS=1``) and
 ``nice`` on a shared machine.
+
+Each version runs in its own worker process (this script with ``--worker``; the parent sends
+"run", the worker answers with its times and tips as a JSON line), started side by side and
+run one at a time, so process CPU time is the solving process's own. In one process the two
+versions disturb each other: numba's dispatcher types a call's arguments by a fingerprint that
+does not tell two NamedTuple classes of the same field types apart (``State``, ``Arm``,
+``Outcome`` of the two trees), so the version typed second misses numba's type cache on every
+call and pays a slow Python-level dispatch (~20 ``typeof`` calls per ``solve_batch``; seen
+with cProfile, it costs a few per cent of a warm step and moves to whichever version was
+called second). ``--in-process`` restores the old one-process method for comparison.
 """
 from __future__ import annotations
 
@@ -30,6 +40,7 @@ import argparse
 import importlib
 import importlib.util
 import io
+import json
 import os
 import re
 import statistics
@@ -139,6 +150,82 @@ def run_case(fm: ForwardModel, S: np.ndarray, walk: np.ndarray,
     return warm[0], warm[1], cold[0], cold[1], np.concatenate([e.tip_position, ec.tip_position])
 
 
+def inputs(seed: int, B: int, steps: int, n: int = 5) -> tuple[np.ndarray, list, np.ndarray]:
+    """The benchmark's stiffnesses, warm walk and cold commands (the same for every seed)."""
+    rng = np.random.default_rng(seed)
+    S = rng.uniform(0.4, 2.5, (B, 3 * n))
+    walk = [rng.uniform(0, 60, (B, 3))]
+    for _ in range(steps):
+        walk.append(np.clip(walk[-1] + rng.uniform(-5, 5, (B, 3)), 0, 170))
+    Dc = rng.uniform(0, 170, (B, 3))
+    return S, walk, Dc
+
+
+def worker(root: str, seed: int, B: int, steps: int) -> int:
+    """``--worker``: one version's model; each "run" line on stdin answers one pass as JSON.
+
+    ``root`` is the other tree's root (its package imported as ``OLD_NAME``), or ``new`` for
+    this checkout. The first answer is the JIT warm-up pass on a two-step walk.
+    """
+    if root == 'new':
+        fm = ForwardModel(5)
+    else:
+        fm = load_other(Path(root)).ForwardModel(5)
+    S, walk, Dc = inputs(seed, B, steps)
+    first = True
+    for line in sys.stdin:
+        if line.strip() != 'run':
+            break
+        res = run_case(fm, S, walk[:2] if first else walk, Dc)
+        first = False
+        print(json.dumps({'t': list(res[:4]), 'tips': res[4].tolist()}), flush=True)
+    return 0
+
+
+class Worker:
+    """A ``--worker`` process of this script for one version (see :func:`worker`)."""
+
+    def __init__(self, root: str, args: argparse.Namespace):
+        cmd = [sys.executable, str(Path(__file__).resolve()), '--worker', root,
+               '--seed', str(args.seed), '--batch', str(args.batch), '--steps', str(args.steps)]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True, cwd=REPO)
+
+    def run(self) -> tuple[float, float, float, float, np.ndarray]:
+        """One pass: (warm cpu s, warm wall s, cold cpu s, cold wall s, tips)."""
+        self.proc.stdin.write('run\n')
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise SystemExit(f'benchmark worker {self.proc.args[3]} exited '
+                             f'(status {self.proc.wait()})')
+        r = json.loads(line)
+        return (*r['t'], np.asarray(r['tips']))
+
+    def close(self) -> None:
+        """Stop the worker."""
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+class InProcess:
+    """Both versions in this process (``--in-process``; see the module docstring)."""
+
+    def __init__(self, fm: ForwardModel, args: argparse.Namespace):
+        self.fm = fm
+        self.S, self.walk, self.Dc = inputs(args.seed, args.batch, args.steps)
+        self.first = True
+
+    def run(self) -> tuple[float, float, float, float, np.ndarray]:
+        """One pass (the first on a two-step walk: the JIT warm-up)."""
+        walk = self.walk[:2] if self.first else self.walk
+        self.first = False
+        return run_case(self.fm, self.S, walk, self.Dc)
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
 def spread(ratios: list[float], seed: int = 0, n_boot: int = 2000) -> dict:
     """Median, quartiles, range and bootstrap 95 % interval of the median of per-rep ratios."""
     r = np.asarray(ratios)
@@ -153,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the A/B benchmark; returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument('--worker', help=argparse.SUPPRESS)   # internal: one version's process
     src.add_argument('--old-ref', help='git commit of this repository to compare against')
     src.add_argument('--old', type=Path, help='root of another tree (holds origami_ros/)')
     ap.add_argument('--cache-dir', type=Path, default=Path('/tmp/origami_ros_ab'),
@@ -166,35 +254,39 @@ def main(argv: list[str] | None = None) -> int:
                     help='largest tip difference new vs old, mm (default 1e-9: a refactor gives '
                          'the same numbers; a change of the Newton path agrees to the '
                          'tolerances only)')
+    ap.add_argument('--in-process', action='store_true',
+                    help='run both versions in this process (the old method; biased, see above)')
     args = ap.parse_args(argv)
+    if args.worker is not None:
+        return worker(args.worker, args.seed, args.batch, args.steps)
 
     if args.old_ref is not None:
         old_root, old_sha = extract_ref(args.old_ref, args.cache_dir.resolve())
     else:
         old_root, old_sha = args.old.resolve(), None
     load_before = os.getloadavg()
-    old = load_other(old_root)
     n, B = 5, args.batch
-    models = {'old': old.ForwardModel(n), 'new': ForwardModel(n)}
-    rng = np.random.default_rng(args.seed)
-    S = rng.uniform(0.4, 2.5, (B, 3 * n))
-    walk = [rng.uniform(0, 60, (B, 3))]
-    for _ in range(args.steps):
-        walk.append(np.clip(walk[-1] + rng.uniform(-5, 5, (B, 3)), 0, 170))
-    Dc = rng.uniform(0, 170, (B, 3))
+    if args.in_process:
+        old = load_other(old_root)
+        runners = {'old': InProcess(old.ForwardModel(n), args),
+                   'new': InProcess(ForwardModel(n), args)}
+    else:
+        runners = {'old': Worker(str(old_root), args), 'new': Worker('new', args)}
     tips = {}
-    for name, fm in models.items():           # JIT load / compile, outside the timings
-        tips[name] = run_case(fm, S, walk[:2], Dc)[4]
-    t = {name: {key: [] for key in CASES} for name in models}
+    for name, rn in runners.items():          # JIT load / compile, outside the timings
+        tips[name] = rn.run()[4]
+    t = {name: {key: [] for key in CASES} for name in runners}
     for rep in range(args.reps):
         order = ('old', 'new') if rep % 2 == 0 else ('new', 'old')
         for name in order:
-            wc, ww, cc, cw, tips[name] = run_case(models[name], S, walk, Dc)
+            wc, ww, cc, cw, tips[name] = runners[name].run()
             for key, v in zip(CASES, (wc, ww, cc, cw)):
                 t[name][key].append(v)
         speed = {c: t['old'][f'{c}_cpu'][-1] / t['new'][f'{c}_cpu'][-1] for c in ('warm', 'cold')}
         print(f"rep {rep + 1:2d}: speed new/old (CPU time) warm {speed['warm']:.3f}, "
               f"cold {speed['cold']:.3f}", flush=True)
+    for rn in runners.values():
+        rn.close()
     tip_diff = float(np.abs(tips['new'] - tips['old']).max())
     n_warm, n_cold = B * args.steps, B
     res = {'machine': {'cores': os.cpu_count(), 'cpu': cpu_model(),
@@ -205,12 +297,13 @@ def main(argv: list[str] | None = None) -> int:
            'new': str(Path(origami_ros.__file__).parent), 'old': str(old_root),
            'old_ref': args.old_ref, 'old_sha': old_sha,
            'batch': B, 'warm_steps': args.steps, 'reps': args.reps, 'order': 'ABBA',
+           'processes': 'one' if args.in_process else 'one worker per version',
            'max_tip_difference_mm': tip_diff, 'times_s': t}
     for case, count in (('warm', n_warm), ('cold', n_cold)):
         for clock in ('cpu', 'wall'):
             key = f'{case}_{clock}'
-            med = {name: statistics.median(t[name][key]) for name in models}
-            res[f'{key}_eq_per_s'] = {name: count / med[name] for name in models}
+            med = {name: statistics.median(t[name][key]) for name in runners}
+            res[f'{key}_eq_per_s'] = {name: count / med[name] for name in runners}
             res[f'{key}_speed_new_over_old'] = med['old'] / med['new']
             per_rep = [a / b for a, b in zip(t['old'][key], t['new'][key])]
             res[f'{key}_speed_per_rep'] = per_rep
