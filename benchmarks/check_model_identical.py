@@ -8,7 +8,8 @@ Imports the other tree as ``bench_model_ab.py`` does (``--old-ref`` exported to
 tensions, poses, energy, iterations, the carried joint terms, ...) with ``np.array_equal``, on:
 a warm walk (5 modules, batch 256, 20 steps of <= 5 mm), cold solves from the straight arm,
 per-arm force limits and kappas (``solve_many_each``), small batches (one thread) and
-``follow_rows``. Prints the largest difference of each field that differs; exit status 1 if any.
+``follow_rows`` (the cases and fields the other version has). Prints the largest difference of
+each field that differs; exit status 1 if any.
 """
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ def compare(tag: str, a: Equilibrium, b: Equilibrium) -> int:
     """Number of fields of Equilibrium ``a`` and ``b`` that differ (printed)."""
     bad = 0
     for f in fields(a):
+        if not hasattr(b, f.name):      # a field the other version does not have
+            continue
         x, y = np.asarray(getattr(a, f.name)), np.asarray(getattr(b, f.name))
         if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
             diff = (np.abs(x.astype(float) - y.astype(float)).max()
@@ -58,6 +61,8 @@ def cases(fm: ForwardModel, seed: int = 0) -> list:
     out.append(('small', small))
     out.append(('small warm', fm.solve_batch(small.command + 3.0, S[:7], start=small)))
     out.append(('single', fm.solve(np.array([40.0, 10.0, 0.0]), S[0])))
+    if not hasattr(fm, 'follow_rows'):   # older versions
+        return out
     paths = np.clip(e.command[:, None, :] + np.cumsum(rng.uniform(-4, 4, (B, 6, 3)), axis=1),
                     0, 170)
     paths[:, 0] = e.command
@@ -77,8 +82,9 @@ def main() -> int:
     old = load_other(root)
     bad = 0
     n = 0
-    for (tag, a), (_, b) in zip(cases(ForwardModel(5)), cases(old.ForwardModel(5))):
-        bad += compare(tag, a, b)
+    new_cases = dict(cases(ForwardModel(5)))
+    for tag, b in cases(old.ForwardModel(5)):
+        bad += compare(tag, new_cases[tag], b)
         n += 1
     print(f'{n} cases against {args.old_ref} ({sha[:12]}): '
           + ('bit for bit identical' if bad == 0 else f'{bad} fields differ'))
