@@ -7,7 +7,7 @@ Imports the other tree as ``bench_model_ab.py`` does (``--old-ref`` exported to
 ``--cache-dir``) and compares every field of the ``Equilibrium`` results (chords, angles,
 tensions, poses, energy, iterations, the carried joint terms, ...) with ``np.array_equal``, on:
 a warm walk (5 modules, batch 256, 20 steps of <= 5 mm), cold solves from the straight arm,
-per-arm force limits and kappas (``solve_many_each``), small batches (one thread) and
+per-arm force limits and kappas (one parameter row per arm), small batches (one thread) and
 ``follow_rows`` (the cases and fields the other version has). Prints the largest difference of
 each field that differs; exit status 1 if any.
 """

@@ -37,7 +37,7 @@ from .energy import arm_energy
 from .kinematics import poses_many
 from .layout import K_LEN, P_FL, P_KAPPA, Arm, pack_arm, rest_angles
 from .params import ModelParams
-from .solver import TAUT, Outcome, State, chunks, solve_many, solve_many_each
+from .solver import TAUT, Outcome, State, chunks, solve_many
 
 SERIAL_BELOW = 16   # batches smaller than this are solved on one thread (see solve_batch)
 
@@ -130,6 +130,8 @@ class ForwardModel:
             params = replace(params, **overrides)
         self.params = params
         self._arm = pack_arm(params, self.n)          # packed constants of the kernels
+        # the same with prm as one row, as solve_many takes it (per-arm parameters: B rows)
+        self._arm_rows = self._arm._replace(prm=self._arm.prm[None, :])
         self._psi_rest = rest_angles(self._arm)
         self._b_ini = params.b_ini                    # a computed property of the parameters
 
@@ -279,9 +281,10 @@ class ForwardModel:
         if B < SERIAL_BELOW and prev > 1:
             numba.set_num_threads(1)
         try:
-            solver = solve_many if arm.prm.ndim == 1 else solve_many_each
-            solver(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out,
-                   chunks(B, numba.get_num_threads()))
+            if arm.prm.ndim == 1:               # one parameter row for all arms
+                arm = self._arm_rows
+            solve_many(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out,
+                       chunks(B, numba.get_num_threads()))
             return self._result(D, S, b, psi, T, mode, lin, out)
         finally:
             if numba.get_num_threads() != prev:
@@ -348,7 +351,8 @@ class ForwardModel:
                               np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
                               np.zeros((idx.size, 3), dtype=np.int64))
                 d_to = np.ascontiguousarray(paths[idx, i])
-                solve_many(st, d_now[idx], d_to, s[idx], self._arm, out, chunks(idx.size, want))
+                solve_many(st, d_now[idx], d_to, s[idx], self._arm_rows, out,
+                           chunks(idx.size, want))
                 if idx.size < B:                # the whole batch was solved in place
                     b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
                 d_now[idx] = d_to

@@ -41,7 +41,7 @@ from .layout import P_SUB, Arm
 from .newton import Work, newton_equilibrium, workspace
 
 __all__ = ['SLACK', 'STALL', 'TAUT', 'Outcome', 'Saved', 'State', 'saved', 'chunks',
-           'solve_many', 'solve_many_each', 'solve_one']
+           'solve_many', 'solve_one']
 
 
 class State(NamedTuple):
@@ -182,7 +182,7 @@ def chunks(B: int, threads: int) -> int:
     :class:`Saved`, ~25 small arrays) for all its arms, instead of one per arm; a few chunks per
     thread keep the threads' shares even when arms differ in cost.
     """
-    return min(B, CHUNKS_PER_THREAD * max(1, threads))
+    return min(B, CHUNKS_PER_THREAD * max(1, threads))   # 0 for an empty batch
 
 
 # The batch loops bind their output arrays from ``out`` one attribute per statement, before the
@@ -202,36 +202,12 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
         d_from: (B, 3) displacements of the start states, mm.
         d_to: (B, 3) target displacements, mm.
         s: (B, N, 3) VSJ stiffness.
-        arm: the arm's :class:`~origami_ros.model.layout.Arm`.
+        arm: the arm's :class:`~origami_ros.model.layout.Arm` with ``prm`` of shape
+            (1, N_PARAMS), one parameter vector for all arms, or (B, N_PARAMS), one per arm
+            (where arms differ in a physical parameter: the force limit or ``kappa`` of domain
+            randomisation; geometry entries must be the same for all, ``tabs`` is shared).
         out: :class:`Outcome` receiving the per-arm results.
         nch: number of chunks (:func:`chunks`); each runs its arms in order on one workspace.
-    """
-    b, psi, T, mode, lin = st
-    conv = out.converged
-    iters = out.iterations
-    energy = out.energy
-    stats = out.stats
-    B = b.shape[0]
-    N = b.shape[1]
-    nch = max(1, min(B, nch))
-    for c in prange(nch):
-        wk = workspace(N)
-        sv = saved(N)
-        for i in range(c * B // nch, (c + 1) * B // nch):
-            ok, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i],
-                                  d_to[i], s[i], arm, stats[i], wk, sv)
-            conv[i] = ok
-            iters[i] = it
-            energy[i] = e
-
-
-@njit(cache=True, parallel=True)
-def solve_many_each(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
-                    out: Outcome, nch: int) -> None:
-    """:func:`solve_many` with one parameter vector per arm: ``arm.prm`` is (B, N_PARAMS).
-
-    Used where arms differ in a physical parameter (the force limit or ``kappa`` of domain
-    randomisation); geometry entries must be the same for all arms (``tabs`` is shared).
     """
     b, psi, T, mode, lin = st
     tabs, chir, prm = arm
@@ -241,13 +217,14 @@ def solve_many_each(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarr
     stats = out.stats
     B = b.shape[0]
     N = b.shape[1]
-    nch = max(1, min(B, nch))
+    each = prm.shape[0] > 1
     for c in prange(nch):
         wk = workspace(N)
         sv = saved(N)
         for i in range(c * B // nch, (c + 1) * B // nch):
             ok, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i],
-                                  d_to[i], s[i], Arm(tabs, chir, prm[i]), stats[i], wk, sv)
+                                  d_to[i], s[i], Arm(tabs, chir, prm[i if each else 0]),
+                                  stats[i], wk, sv)
             conv[i] = ok
             iters[i] = it
             energy[i] = e
