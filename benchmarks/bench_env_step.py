@@ -10,7 +10,7 @@ this checkout's ``OrigamiReachVecEnv`` (``new``) and by the reference kept in
 ``test/unit/test_warm_batch.py`` (``old``: the core's step on ``ForwardModel.solve_batch`` and
 the VecEnv's earlier ``step_wait``), blocks of ``--steps`` steps in the order ABBA ABBA ...,
 on the same actions. Process CPU time per 64-arm step; for ``new`` also the share of the
-numba kernels (``solve_many_each`` and ``poses_many``) and the rest (the env's Python). The
+numba kernels (``solve_many`` and ``poses_many``) and the rest (the env's Python). The
 two rollouts' observations are checked equal at the end (the unit test checks much more).
 """
 from __future__ import annotations
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                 kernel[0] += time.process_time() - c
         return g
 
-    for name in ('solve_many_each', 'poses_many'):
+    for name in ('solve_many', 'poses_many'):
         setattr(wb, name, timed(getattr(wb, name)))
     cfg = load_config('training')
     rnd = Randomisation.from_config(cfg['randomisation'])

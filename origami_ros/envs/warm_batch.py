@@ -7,8 +7,8 @@ again, and packed a complete :class:`~origami_ros.model.Equilibrium` (VSJ angles
 shortening, tip rotation, copies of the command and design) that the env did not read: ~30 %
 of the env's step time outside the kernels (docs/performance.md, training). :class:`WarmBatch`
 keeps the state the kernel updates in place (the arrays ``solve_batch`` would have copied from
-the previous equilibrium), calls the same kernel on it (``solve_many``, or ``solve_many_each``
-with per-arm force limit and ``kappa``) and computes only the plate and tip poses
+the previous equilibrium), calls the same kernel on it (``solve_many``, with one parameter row
+or per-arm rows of force limit and ``kappa``) and computes only the plate and tip poses
 (``poses_many``, as ``solve_batch`` does). :meth:`WarmBatch.equilibrium` packs the full
 result, with ``solve_batch``'s formulas, only when someone asks (an evaluation's tip, a guard's
 chords). The same numbers, bit for bit: ``test/unit/test_warm_batch.py`` runs it beside
@@ -29,7 +29,7 @@ from origami_ros.model import Equilibrium
 from origami_ros.model.forward import SERIAL_BELOW
 from origami_ros.model.kinematics import poses_many
 from origami_ros.model.layout import K_LEN, P_FL, P_KAPPA
-from origami_ros.model.solver import Outcome, State, solve_many, solve_many_each
+from origami_ros.model.solver import Outcome, State, chunks, solve_many
 
 if TYPE_CHECKING:
     from origami_ros.model import ForwardModel
@@ -62,7 +62,7 @@ class WarmBatch:
         self.converged, self.iterations, self.energy = (np.zeros(B, dtype=np.bool_),
                                                         np.zeros(B, dtype=np.int64), np.zeros(B))
         self._state = State(self.chords, self.psi, self.tension, self.mode, self.lin)
-        self._prm: np.ndarray | None = None     # the per-arm parameters (solve_many_each)
+        self._prm: np.ndarray | None = None     # the per-arm parameter rows (B, N_PARAMS)
         self._prm_src: np.ndarray | None = None
         self._s = np.zeros((B, n, 3))
         self._eq: Equilibrium | None = None     # the packed result, built on demand
@@ -117,20 +117,21 @@ class WarmBatch:
                                          'positive')
                     prm[:, col] = val
             arm = arm._replace(prm=prm)
-            solver = solve_many_each
         else:
-            solver = solve_many
+            arm = arm._replace(prm=arm.prm[None, :])    # one parameter row for all arms
         self._s[:] = S.reshape(self._s.shape)
         self.out.stats[:] = 0
         if self.B >= SERIAL_BELOW:
-            solver(self._state, self.command, D, self._s, arm, self.out)
+            solve_many(self._state, self.command, D, self._s, arm, self.out,
+                       chunks(self.B, numba.get_num_threads()))
             poses_many(self.chords, self.psi, model.arm, self.plate_poses, self.tip_pose)
         else:                   # as solve_batch: small batches on one numba thread
             prev = numba.get_num_threads()
             if prev > 1:
                 numba.set_num_threads(1)
             try:
-                solver(self._state, self.command, D, self._s, arm, self.out)
+                solve_many(self._state, self.command, D, self._s, arm, self.out,
+                           chunks(self.B, 1))
                 poses_many(self.chords, self.psi, model.arm, self.plate_poses, self.tip_pose)
             finally:
                 if numba.get_num_threads() != prev:
