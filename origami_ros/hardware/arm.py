@@ -117,7 +117,7 @@ class HardwareArm:
         self.board_error = ''
         self.board_first_fail: float | None = None
         self.watchdog_lapses = 0
-        self.late_replies = 0          # status packets that came a read late (ServoBus.was_written)
+        self.late_replies = 0          # status packets a read late (ServoBus.was_written)
         self.bus_last_ok: float | None = None
         self.bus_error = ''
         self.port_lost = False

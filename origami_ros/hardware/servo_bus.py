@@ -428,7 +428,7 @@ class ServoBus:
         self.written[dxl_id] = goal
 
     def was_written(self, dxl_id: int, goal: int) -> bool:
-        """Whether ``goal`` is one of the last :data:`EARLIER_WRITES` goals written before the last.
+        """Whether ``goal`` is one of the :data:`EARLIER_WRITES` goals written before the last.
 
         A status packet carries no sequence number: one that comes after its read timed out is
         taken as the answer to a later read, and shows the goal register one or more writes

@@ -153,8 +153,10 @@ def test_fault_reaches_the_safe_state_and_clears(bench, spec):
 
 
 def test_a_late_status_packet_is_a_write_behind_not_a_reboot(bench):
-    """A reply that came a read late shows the goal an earlier write set: no fault; any other
-    goal with torque on is a servo that lost its registers (servo_reboot)."""
+    """A reply that came a read late shows an earlier write's goal: no fault.
+
+    Any other goal with torque on is a servo that lost its registers (servo_reboot).
+    """
     rig, arm = bench
     if not arm.homed:
         pytest.skip('homing failed (see the homing test)')
