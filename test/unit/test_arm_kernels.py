@@ -8,6 +8,7 @@ terminations, observations and infos as the old step, whose collision code and V
 """
 import numpy as np
 import pytest
+from reference_vec_env import OldStepVecEnv
 
 import origami_ros.coopt.warm_start as ws
 import origami_ros.envs.core as core_mod
@@ -82,35 +83,7 @@ def _old_step_collisions(plate_poses, boxes, clearances):
                     axis=-1)
 
 
-class _OldVecEnv(OrigamiReachVecEnv):
-    """The VecEnv with its step before the batched info building (kept as the reference)."""
-
-    def step_wait(self):
-        r, term, trunc, info = self.core.step(self._actions)
-        self._collided |= info['collision']
-        self._ep_ret += r
-        self._ep_len += 1
-        done = term | trunc
-        obs = self.core.observation()
-        infos = []
-        for i in range(self.num_envs):
-            d = {'tip_position': info['tip_position'][i], 'distance': float(info['distance'][i]),
-                 'collision': bool(info['collision'][i]), 'converged': bool(info['converged'][i]),
-                 'success': bool(info['success'][i]) and not self._collided[i],
-                 'stiffness': self.core.stiffness[i].copy()}
-            if done[i]:
-                d['terminal_observation'] = obs[i].copy()
-                d['TimeLimit.truncated'] = bool(trunc[i])
-                d['episode'] = {'r': float(self._ep_ret[i]), 'l': int(self._ep_len[i])}
-            infos.append(d)
-        idx = np.where(done)[0]
-        if len(idx):
-            self.core.reset(idx)
-            self._collided[idx] = False
-            self._ep_ret[idx] = 0.0
-            self._ep_len[idx] = 0
-            obs[idx] = self.core.observation()[idx]
-        return obs, r.astype(np.float32), done, infos
+_OldVecEnv = OldStepVecEnv     # the step before the batched info building: the reference
 
 
 def _rollout(monkeypatch, old: bool, task: str, steps: int):

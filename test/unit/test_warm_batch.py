@@ -13,6 +13,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+from reference_vec_env import OldStepVecEnv
 
 from origami_ros.envs.arm_kernels import arm_collisions
 from origami_ros.envs.core import ReachCore
@@ -86,7 +87,7 @@ class _OldCore(ReachCore):
         return reward, terminated, truncated, info
 
 
-class _OldVecEnv(OrigamiReachVecEnv):
+class _OldVecEnv(OldStepVecEnv):
     """The VecEnv on the old core, with its step before the reset rows' own observation."""
 
     def __init__(self, *a, **kw):
@@ -95,33 +96,6 @@ class _OldVecEnv(OrigamiReachVecEnv):
         old = _OldCore(c.task, c.B, model=c.model, randomisation=c.randomisation, seed=kw['seed'],
                        safety_margin_mm=c.safety_margin_mm, safety_cost=c.safety_cost)
         self.core = old
-
-    def step_wait(self):
-        r, term, trunc, info = self.core.step(self._actions)
-        self._collided |= info['collision']
-        self._ep_ret += r
-        self._ep_len += 1
-        done = term | trunc
-        obs = self.core.observation()
-        infos = []
-        for i in range(self.num_envs):
-            d = {'tip_position': info['tip_position'][i], 'distance': float(info['distance'][i]),
-                 'collision': bool(info['collision'][i]), 'converged': bool(info['converged'][i]),
-                 'success': bool(info['success'][i]) and not self._collided[i],
-                 'stiffness': self.core.stiffness[i].copy()}
-            if done[i]:
-                d['terminal_observation'] = obs[i].copy()
-                d['TimeLimit.truncated'] = bool(trunc[i])
-                d['episode'] = {'r': float(self._ep_ret[i]), 'l': int(self._ep_len[i])}
-            infos.append(d)
-        idx = np.where(done)[0]
-        if len(idx):
-            self.core.reset(idx)
-            self._collided[idx] = False
-            self._ep_ret[idx] = 0.0
-            self._ep_len[idx] = 0
-            obs[idx] = self.core.observation()[idx]
-        return obs, r.astype(np.float32), done, infos
 
 
 def _rollout(old: bool, task: str, B: int, steps: int, randomised: bool):
