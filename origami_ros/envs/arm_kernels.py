@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .boxes import box_arrays, box_world_bounds, segment_box_pairs
+from .boxes import box_arrays, box_world_bounds, segment_bounds_gap, segment_box_one
 from .collision import ArmGeometry
 
 __all__ = ['arm_collisions', 'arm_segments_batch', 'BoxSet']
@@ -91,13 +91,7 @@ def _collisions(p0: np.ndarray, p1: np.ndarray, boxes: np.ndarray,  # pragma: no
     for b in range(B):
         for m in range(M):
             for k in range(K):
-                sq = 0.0
-                for i in range(3):
-                    lo = min(p0[b, m, i], p1[b, m, i])
-                    hi = max(p0[b, m, i], p1[b, m, i])
-                    g = max(max(blo[k, i] - hi, lo - bhi[k, i]), 0.0)
-                    sq = sq + g * g
-                lb = np.sqrt(sq)
+                lb = segment_bounds_gap(p0, p1, b, m, blo, bhi, k)
                 if not lb < tmax:
                     continue
                 need = False
@@ -106,14 +100,9 @@ def _collisions(p0: np.ndarray, p1: np.ndarray, boxes: np.ndarray,  # pragma: no
                         need = True
                 if not need:
                     continue
-                for i in range(3):
-                    q0[0, i] = p0[b, m, i]
-                    q1[0, i] = p1[b, m, i]
-                for i in range(boxes.shape[1]):
-                    bb[0, i] = boxes[k, i]
-                segment_box_pairs(q0, q1, bb, d)
+                dist = segment_box_one(p0, p1, b, m, boxes, k, q0, q1, bb, d)
                 for c in range(C):
-                    if lb < thr[c] and d[0] < clear[c]:
+                    if lb < thr[c] and dist < clear[c]:
                         hit[b, c] = True
 
 

@@ -20,7 +20,8 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 __all__ = ['BOX_COLS', 'Box', 'box_arrays', 'box_poses', 'box_world_bounds',
-           'point_box_distance', 'segment_box_distance', 'segment_box_distance_numpy']
+           'point_box_distance', 'segment_box_distance', 'segment_box_distance_numpy',
+           'segment_bounds_gap', 'segment_box_one']
 
 # Columns of a box array row: the pivot (3) the box turns about, cos and sin of its turn about
 # the world z axis, then its bounds in its own frame: x_lo, x_hi, y_lo, y_hi, z_lo, z_hi, where
@@ -374,6 +375,41 @@ def _seg_box_kernel(p0: np.ndarray, p1: np.ndarray, b: np.ndarray,
 #: the compiled kernel itself, for other kernels: ``segment_box_pairs(p0, p1, b, out)`` with
 #: contiguous float arrays (n, 3), (n, 3), (n, BOX_COLS) -> out (n,) (envs.arm_kernels)
 segment_box_pairs = _seg_box_kernel
+
+
+@njit(cache=True, nogil=True, inline='always')
+def segment_bounds_gap(p0: np.ndarray, p1: np.ndarray, a: int, m: int, blo: np.ndarray,
+                       bhi: np.ndarray, k: int) -> float:  # pragma: no cover - compiled
+    """A lower bound of a segment's distance to a box, for kernels.
+
+    The distance between the bounding box of segment ``p0[a, m]``-``p1[a, m]`` and box ``k``'s
+    world bounds ``blo[k]``, ``bhi[k]``.
+    """
+    sq = 0.0
+    for i in range(3):
+        lo = min(p0[a, m, i], p1[a, m, i])
+        hi = max(p0[a, m, i], p1[a, m, i])
+        g = max(max(blo[k, i] - hi, lo - bhi[k, i]), 0.0)
+        sq = sq + g * g
+    return np.sqrt(sq)
+
+
+@njit(cache=True, nogil=True, inline='always')
+def segment_box_one(p0: np.ndarray, p1: np.ndarray, a: int, m: int, boxes: np.ndarray, k: int,
+                    q0: np.ndarray, q1: np.ndarray, bb: np.ndarray,
+                    d: np.ndarray) -> float:  # pragma: no cover - compiled
+    """Exact distance of segment ``p0[a, m]``-``p1[a, m]`` to box row ``boxes[k]``, for kernels.
+
+    Through :data:`segment_box_pairs`, with the caller's one-row work arrays ``q0``, ``q1``,
+    ``bb`` and ``d``.
+    """
+    for i in range(3):
+        q0[0, i] = p0[a, m, i]
+        q1[0, i] = p1[a, m, i]
+    for i in range(boxes.shape[1]):
+        bb[0, i] = boxes[k, i]
+    _seg_box_kernel(q0, q1, bb, d)
+    return d[0]
 
 
 def segment_box_distance(p0: ArrayLike, p1: ArrayLike, boxes: Any) -> np.ndarray:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .boxes import box_arrays, box_world_bounds, segment_box_pairs
+from .boxes import box_arrays, box_world_bounds, segment_bounds_gap, segment_box_one
 from .collision import ArmGeometry, arm_segments
 
 __all__ = ['arm_min_distance']
@@ -69,21 +69,9 @@ def _min_distance(p0: np.ndarray, p1: np.ndarray, boxes: np.ndarray, blo: np.nda
         best = ub
         for m in range(M):
             for k in range(K):
-                sq = 0.0
-                for i in range(3):
-                    lo = min(p0[a, m, i], p1[a, m, i])
-                    hi = max(p0[a, m, i], p1[a, m, i])
-                    g = max(max(blo[k, i] - hi, lo - bhi[k, i]), 0.0)
-                    sq = sq + g * g
-                if not np.sqrt(sq) <= thr:
+                if not segment_bounds_gap(p0, p1, a, m, blo, bhi, k) <= thr:
                     continue
-                for i in range(3):
-                    q0[0, i] = p0[a, m, i]
-                    q1[0, i] = p1[a, m, i]
-                for i in range(boxes.shape[1]):
-                    bb[0, i] = boxes[k, i]
-                segment_box_pairs(q0, q1, bb, d)
-                best = min(best, d[0])
+                best = min(best, segment_box_one(p0, p1, a, m, boxes, k, q0, q1, bb, d))
         out[a] = best
 
 
