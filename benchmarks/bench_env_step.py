@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'test' / 'unit'))
 
-import origami_ros.envs.warm_batch as wb  # noqa: E402
+import origami_ros.model.warm_batch as wb  # noqa: E402
 from origami_ros.envs.randomisation import Randomisation  # noqa: E402
 from origami_ros.envs.vec_env import OrigamiReachVecEnv  # noqa: E402
 from origami_ros.locate import load_config  # noqa: E402

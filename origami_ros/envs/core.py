@@ -22,12 +22,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.model.warm_batch import WarmBatch
 
 from .arm_kernels import BoxSet, arm_collisions
 from .goals import HINT_SIZE, GoalLibrary, relative_hint
 from .randomisation import Randomisation, perturbed_arm_model
 from .tasks import TaskSpec, build_observation, observation_size
-from .warm_batch import WarmBatch
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -132,7 +132,7 @@ class ReachCore:
         """The arms' current equilibria, batch B (None before the first :meth:`reset`).
 
         Packed from the solver state on first access after a step or reset (the arrays
-        ``ForwardModel.solve_batch`` returns; :class:`~origami_ros.envs.warm_batch.WarmBatch`);
+        ``ForwardModel.solve_batch`` returns; :class:`~origami_ros.model.warm_batch.WarmBatch`);
         its ``stiffness`` is the design solved with (the true one under randomisation), or the
         observed design right after a reset.
         """

@@ -25,7 +25,8 @@ Choices the spec leaves open (documented here, where the next person looks):
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -40,6 +41,29 @@ from .params import ModelParams
 from .solver import TAUT, Outcome, State, chunks, solve_many
 
 SERIAL_BELOW = 16   # batches smaller than this are solved on one thread (see solve_batch)
+
+
+@contextmanager
+def batch_threads(batch: int) -> Iterator[int]:
+    """Numba's thread count for a batch loop over ``batch`` arms, restored afterwards.
+
+    Small batches (fewer than :data:`SERIAL_BELOW` arms) run on one numba thread: waking the
+    parallel workers costs more than the solve (~0.2 ms against up to 5 ms per call on a loaded
+    2-core machine). numba's thread count is per calling thread, so other threads keep theirs.
+    A batch that keeps the count asks numba nothing more.
+
+    Yields:
+        The thread count the loop runs on (the ``chunks`` of its kernel call).
+    """
+    prev = numba.get_num_threads()
+    if batch >= SERIAL_BELOW or prev == 1:
+        yield prev
+        return
+    numba.set_num_threads(1)
+    try:
+        yield 1
+    finally:
+        numba.set_num_threads(prev)
 
 
 @dataclass
@@ -166,14 +190,8 @@ class ForwardModel:
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
         tips = np.zeros((B, 4, 4))
-        prev = numba.get_num_threads()
-        if B < SERIAL_BELOW and prev > 1:   # a small batch: waking numba's workers costs more
-            numba.set_num_threads(1)
-        try:
+        with batch_threads(B):
             poses_many(b, np.ascontiguousarray(psi, dtype=np.float64), self._arm, plates, tips)
-        finally:
-            if numba.get_num_threads() != prev:
-                numba.set_num_threads(prev)
         return plates, tips
 
     def _check(self, D: npt.ArrayLike, S: npt.ArrayLike, batched: bool):
@@ -274,21 +292,12 @@ class ForwardModel:
         out = Outcome(np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.int64), np.zeros(B),
                       np.zeros((B, 3), dtype=np.int64))
         self.last_stats = out.stats
-        # Small batches run on one numba thread: waking the parallel workers costs more than the
-        # solve (~0.2 ms vs up to 5 ms per call on a loaded 2-core machine). Thread count is
-        # per calling thread in numba, so this does not affect other threads.
-        prev = numba.get_num_threads()
-        if B < SERIAL_BELOW and prev > 1:
-            numba.set_num_threads(1)
-        try:
+        with batch_threads(B) as threads:
             if arm.prm.ndim == 1:               # one parameter row for all arms
                 arm = self._arm_rows
             solve_many(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out,
-                       chunks(B, numba.get_num_threads()))
+                       chunks(B, threads))
             return self._result(D, S, b, psi, T, mode, lin, out)
-        finally:
-            if numba.get_num_threads() != prev:
-                numba.set_num_threads(prev)
 
     def solve(self, D: npt.ArrayLike, S: npt.ArrayLike,
               start: Equilibrium | None = None) -> Equilibrium:
@@ -336,36 +345,30 @@ class ForwardModel:
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         last = Outcome(conv.copy(), np.array(start.iterations, np.int64),
                        np.array(start.energy, dtype=np.float64), np.zeros((B, 3), np.int64))
-        prev = numba.get_num_threads()
-        try:
-            for i in range(1, K):
-                idx = np.nonzero(moving[:, i])[0]
-                if idx.size == 0:
-                    break
-                want = 1 if idx.size < SERIAL_BELOW else prev   # as solve_batch
-                if numba.get_num_threads() != want:
-                    numba.set_num_threads(want)
-                st = State(b, psi, T, mode, lin) if idx.size == B else State(
-                    b[idx], psi[idx], T[idx], mode[idx], lin[idx])
-                out = Outcome(np.zeros(idx.size, dtype=np.bool_),
-                              np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
-                              np.zeros((idx.size, 3), dtype=np.int64))
-                d_to = np.ascontiguousarray(paths[idx, i])
+        for i in range(1, K):
+            idx = np.nonzero(moving[:, i])[0]
+            if idx.size == 0:
+                break
+            st = State(b, psi, T, mode, lin) if idx.size == B else State(
+                b[idx], psi[idx], T[idx], mode[idx], lin[idx])
+            out = Outcome(np.zeros(idx.size, dtype=np.bool_),
+                          np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
+                          np.zeros((idx.size, 3), dtype=np.int64))
+            d_to = np.ascontiguousarray(paths[idx, i])
+            with batch_threads(idx.size) as threads:        # as solve_batch
                 solve_many(st, d_now[idx], d_to, s[idx], self._arm_rows, out,
-                           chunks(idx.size, want))
-                if idx.size < B:                # the whole batch was solved in place
-                    b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
-                d_now[idx] = d_to
-                for f in range(3):
-                    last[f][idx] = out[f]
-                conv[idx] &= out.converged
+                           chunks(idx.size, threads))
                 if plates is not None:
                     pl = np.zeros((idx.size, self.n + 1, 4, 4))
                     poses_many(st.b, st.psi, self._arm, pl, np.zeros((idx.size, 4, 4)))
-                    plates.append((idx, pl))
-        finally:
-            if numba.get_num_threads() != prev:
-                numba.set_num_threads(prev)
+            if idx.size < B:                # the whole batch was solved in place
+                b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
+            d_now[idx] = d_to
+            for f in range(3):
+                last[f][idx] = out[f]
+            conv[idx] &= out.converged
+            if plates is not None:
+                plates.append((idx, pl))
         return self._result(d_now, S.copy(), b, psi, T, mode, lin, last), conv
 
     def _result(self, D: np.ndarray, S: np.ndarray, b: np.ndarray, psi: np.ndarray,

@@ -1,6 +1,6 @@
 """The env's in-place warm solve against the ``solve_batch`` step it replaced (issue 25).
 
-``ReachCore.step`` advances a :class:`~origami_ros.envs.warm_batch.WarmBatch` instead of calling
+``ReachCore.step`` advances a :class:`~origami_ros.model.warm_batch.WarmBatch` instead of calling
 ``ForwardModel.solve_batch(D, S, start=previous)``; ``ReachCore.observation(idx)`` builds only
 the rows it is asked for and the VecEnv's ``step_wait`` only the reset arms' observations. The
 old core (its ``reset``, ``observation`` and ``step``, on ``solve_true``/``solve_batch``) and
@@ -21,8 +21,8 @@ from origami_ros.envs.goals import GoalLibrary
 from origami_ros.envs.randomisation import Randomisation
 from origami_ros.envs.tasks import build_observation, load_task
 from origami_ros.envs.vec_env import OrigamiReachVecEnv
-from origami_ros.envs.warm_batch import WarmBatch
 from origami_ros.model import Equilibrium, ForwardModel
+from origami_ros.model.warm_batch import WarmBatch
 
 DR = {'enabled': True, 'stiffness_abs': 0.05, 'stiffness_rel': 0.1, 'force_limit_rel': 0.05,
       'kappa_rel': 0.05, 'tendon_offset_mm': 0.5}

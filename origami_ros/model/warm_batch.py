@@ -22,14 +22,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 
-from origami_ros.model import Equilibrium
-from origami_ros.model.forward import SERIAL_BELOW
-from origami_ros.model.kinematics import poses_many
-from origami_ros.model.layout import K_LEN, P_FL, P_KAPPA
-from origami_ros.model.solver import Outcome, State, chunks, solve_many
+from .forward import Equilibrium, batch_threads
+from .kinematics import poses_many
+from .layout import K_LEN, P_FL, P_KAPPA
+from .solver import Outcome, State, chunks, solve_many
 
 if TYPE_CHECKING:
     from origami_ros.model import ForwardModel
@@ -121,21 +119,10 @@ class WarmBatch:
             arm = arm._replace(prm=arm.prm[None, :])    # one parameter row for all arms
         self._s[:] = S.reshape(self._s.shape)
         self.out.stats[:] = 0
-        if self.B >= SERIAL_BELOW:
+        with batch_threads(self.B) as threads:      # as solve_batch
             solve_many(self._state, self.command, D, self._s, arm, self.out,
-                       chunks(self.B, numba.get_num_threads()))
+                       chunks(self.B, threads))
             poses_many(self.chords, self.psi, model.arm, self.plate_poses, self.tip_pose)
-        else:                   # as solve_batch: small batches on one numba thread
-            prev = numba.get_num_threads()
-            if prev > 1:
-                numba.set_num_threads(1)
-            try:
-                solve_many(self._state, self.command, D, self._s, arm, self.out,
-                           chunks(self.B, 1))
-                poses_many(self.chords, self.psi, model.arm, self.plate_poses, self.tip_pose)
-            finally:
-                if numba.get_num_threads() != prev:
-                    numba.set_num_threads(prev)
         self.command[:] = D
         self.stiffness[:] = S
         self.tip_position[:] = self.tip_pose[:, :3, 3]
