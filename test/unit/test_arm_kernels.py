@@ -8,7 +8,7 @@ terminations, observations and infos as the old step, whose collision code and V
 """
 import numpy as np
 import pytest
-from reference_vec_env import OldStepVecEnv
+from reference_vec_env import OldStepVecEnv, assert_same_steps
 
 import origami_ros.coopt.warm_start as ws
 import origami_ros.envs.core as core_mod
@@ -112,24 +112,7 @@ def test_seeded_rollout_matches_the_old_step(monkeypatch, task):
     new = _rollout(monkeypatch, False, task, 60)
     old = _rollout(monkeypatch, True, task, 60)
     np.testing.assert_allclose(new[0], old[0], rtol=0, atol=1e-12)
-    n_coll = n_done = 0
-    for (o1, r1, d1, i1), (o0, r0, d0, i0) in zip(new[1:], old[1:]):
-        np.testing.assert_allclose(o1, o0, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(d1, d0)
-        for a, b in zip(i1, i0):
-            assert a.keys() == b.keys()
-            assert list(a) == list(b)
-            for k in ('distance', 'collision', 'success', 'converged', 'TimeLimit.truncated',
-                      'episode'):
-                assert a.get(k) == b.get(k) and type(a.get(k)) is type(b.get(k))
-            np.testing.assert_array_equal(a['stiffness'], b['stiffness'])
-            np.testing.assert_allclose(a['tip_position'], b['tip_position'], rtol=0, atol=1e-12)
-            if 'terminal_observation' in a:
-                np.testing.assert_allclose(a['terminal_observation'], b['terminal_observation'],
-                                           rtol=0, atol=1e-12)
-            n_coll += a['collision']
-            n_done += 'episode' in a
+    n_coll, n_done = assert_same_steps(new[1:], old[1:])
     assert n_coll > 0 and n_done > 0     # the comparison covered collisions and resets
 
 

@@ -13,7 +13,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-from reference_vec_env import OldStepVecEnv
+from reference_vec_env import OldStepVecEnv, assert_same_steps
 
 from origami_ros.envs.arm_kernels import arm_collisions
 from origami_ros.envs.core import ReachCore
@@ -130,27 +130,7 @@ def test_rollout_matches_the_solve_batch_step(task, B, randomised):
     new, new_eq = _rollout(False, task, B, steps, randomised)
     old, old_eq = _rollout(True, task, B, steps, randomised)
     np.testing.assert_allclose(new[0], old[0], rtol=0, atol=1e-12)
-    n_coll = n_done = 0
-    for (o1, r1, d1, i1), (o0, r0, d0, i0) in zip(new[1:], old[1:]):
-        np.testing.assert_allclose(o1, o0, rtol=0, atol=1e-12)
-        if r1 is None:
-            assert r0 is None
-            continue
-        np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
-        assert r1.dtype == r0.dtype
-        np.testing.assert_array_equal(d1, d0)
-        for a, b in zip(i1, i0):
-            assert list(a) == list(b)
-            for k in ('distance', 'collision', 'success', 'converged', 'TimeLimit.truncated',
-                      'episode'):
-                assert a.get(k) == b.get(k) and type(a.get(k)) is type(b.get(k))
-            np.testing.assert_array_equal(a['stiffness'], b['stiffness'])
-            np.testing.assert_allclose(a['tip_position'], b['tip_position'], rtol=0, atol=1e-12)
-            if 'terminal_observation' in a:
-                np.testing.assert_allclose(a['terminal_observation'], b['terminal_observation'],
-                                           rtol=0, atol=1e-12)
-            n_coll += a['collision']
-            n_done += 'episode' in a
+    n_coll, n_done = assert_same_steps(new[1:], old[1:])
     for e1, e0 in zip(new_eq, old_eq):
         for f in fields(Equilibrium):
             x, y = np.asarray(getattr(e1, f.name)), np.asarray(getattr(e0, f.name))
