@@ -77,18 +77,27 @@ def rig(module_process, test_node, tmp_path_factory):
               'stop_on_collision': False, 'warn_period': 5.0, 'command_guard': False,
               'unapplied_timeout': UNAPPLIED_S}
     tn = test_node
-    r = dict(tn=tn, start=module_process, policy_params=policy,
+
+    def start(target, **kw):
+        # UDP only: this module kills a scheduler with SIGKILL and starts another. Over Fast
+        # DDS's shared-memory transport a subscriber restarted after a SIGKILL can match and
+        # yet receive nothing (eProsima/Fast-DDS#5053, #5469; met once in a full run: the new
+        # scheduler saw no joint_states for minutes). docs/deployment.md says the same.
+        kw['env'] = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4', **kw.get('env', {})}
+        return module_process(target, **kw)
+
+    r = dict(tn=tn, start=start, policy_params=policy,
              cmds=tn.collect(Float64MultiArray, '/tendon_command', qos=qos_history(),
                              maxlen=50000),
              js=tn.collect(JointState, '/joint_states', qos=qos_history(), maxlen=50000),
              done=tn.collect(Bool, '/episode_done', qos=QOS_LATCHED),
              status=tn.collect(String, '/policy_node/status', qos=QOS_LATCHED, maxlen=500),
              ready=tn.collect(Bool, '/stiffness_ready', qos=QOS_LATCHED, maxlen=500))
-    r['sim'] = module_process('origami_ros.nodes.sim_node', params=SIM)
+    r['sim'] = start('origami_ros.nodes.sim_node', params=SIM)
     # the arm's states reach the test before anything commands the arm (module docstring)
     assert tn.spin_until(lambda: len(r['js']) > 0, 120), r['sim'].output()[-2500:]
-    r['sched'] = module_process('origami_ros.nodes.stiffness_scheduler', params=SCHED)
-    r['policy'] = module_process('origami_ros.nodes.policy_node', params=policy)
+    r['sched'] = start('origami_ros.nodes.stiffness_scheduler', params=SCHED)
+    r['policy'] = start('origami_ros.nodes.policy_node', params=policy)
     ok = tn.spin_until(lambda: r['ready'].last is not None and r['ready'].last.data and
                        r['status'].last is not None and r['status'].last.data == 'running' and
                        len(r['cmds']) > 0, 120)
