@@ -335,13 +335,13 @@ class HardwareArm:
                 self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): torque went '
                             f'off without a command (rebooted?)', f'servo {tc.id}', t)
             want = self.bus.written.get(tc.id)
-            if s.torque and want is not None and s.goal != want and \
-                    self.bus.was_written(tc.id, s.goal):
-                self.late_replies += 1    # a late status packet: a write behind, not a reboot
-            elif s.torque and want is not None and s.goal != want:
-                self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): goal position '
-                            f'reads {s.goal}, {want} was written (its registers were reset: '
-                            f'rebooted, position lost)', f'servo {tc.id}', t)
+            if s.torque and want is not None and s.goal != want:
+                if self.bus.was_written(tc.id, s.goal):
+                    self.late_replies += 1    # a late status packet: a write behind, no reboot
+                else:
+                    self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): goal '
+                                f'position reads {s.goal}, {want} was written (its registers '
+                                f'were reset: rebooted, position lost)', f'servo {tc.id}', t)
             prev = self.last_positions.get(tc.id)
             if prev is not None and abs(s.position - prev) * tc.mm_per_count > jump:
                 self._fault('servo_reboot', f'servo ID {tc.id} (tendon {k + 1}): present '
