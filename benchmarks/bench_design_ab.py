@@ -2,16 +2,19 @@
 """Planner before/after in one process, goal by goal alternately (issue 25, planner row).
 
     python benchmarks/bench_design_ab.py [--tasks reach,one_obstacle,two_obstacles]
-        [--goals 12] [--seed 100] [--out-before out/bench_design_ab_before.json]
+        [--goals 12] [--seed 100] [--ab cma-tolx|clearance]
+        [--out-before out/bench_design_ab_before.json]
         [--out-after out/bench_design_ab_after.json]
 
 The goals of ``bench_design.py --no-ce --cpu-clock`` (same seeds, region and known-reachable
 goals), each planned twice in a row by :func:`origami_ros.design.plan_reach` with the
-planner's clock in CPU seconds: once as before (``simulate_paths`` checks its rows with the
-numpy ``collision.min_distance``, as ``main`` did) and once as shipped (the compiled
-``envs.clearance_kernels.arm_min_distance``), which goes first alternating goal by goal, so
-that the machine's load falls on both alike. Writes two JSON files in ``bench_design.py``'s
-format (compare them with ``bench_design_compare.py``).
+planner's clock in CPU seconds: once as before and once as shipped, which goes first
+alternating goal by goal, so that the machine's load falls on both alike. ``--ab`` says what
+"before" is: ``cma-tolx`` (default): the global CMA-ES fallback without its convergence stop
+(``cma_tolx`` 0, as before the fourth pass: only the time limit ends it); ``clearance``:
+``simulate_paths`` checks its rows with the numpy ``collision.min_distance`` (as before the
+third pass) instead of the compiled ``envs.clearance_kernels.arm_min_distance``. Writes two
+JSON files in ``bench_design.py``'s format (compare them with ``bench_design_compare.py``).
 """
 from __future__ import annotations
 
@@ -20,10 +23,13 @@ import os
 import sys
 import time
 
+import dataclasses
+
 import numpy as np
 from bench_design import known_reachable, score_summary, stage_sums, summary
 from tqdm import tqdm
 
+import origami_ros.design.planner as planner
 import origami_ros.design.tendon_paths as tendon_paths
 from origami_ros.design import plan_reach, scene_eval
 from origami_ros.envs.collision import min_distance
@@ -33,7 +39,18 @@ from origami_ros.model import ForwardModel
 from _report import write_report
 
 SHIPPED = tendon_paths.arm_min_distance
-VARIANTS = {'before': min_distance, 'after': SHIPPED}
+SHIPPED_SETTINGS = planner.SETTINGS
+VARIANTS = ('before', 'after')
+
+
+def use(variant: str, ab: str) -> None:
+    """Set the planner up as ``variant`` ('before' or 'after') of the A/B ``ab``."""
+    tendon_paths.arm_min_distance = SHIPPED
+    planner.SETTINGS = SHIPPED_SETTINGS
+    if variant == 'before' and ab == 'clearance':
+        tendon_paths.arm_min_distance = min_distance
+    elif variant == 'before' and ab == 'cma-tolx':
+        planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, cma_tolx=0.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,20 +59,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--goals', type=int, default=12)
     ap.add_argument('--seed', type=int, default=100)
     ap.add_argument('--tasks', default='reach,one_obstacle,two_obstacles')
+    ap.add_argument('--ab', choices=('cma-tolx', 'clearance'), default='cma-tolx')
     ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
     ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
     a = ap.parse_args(argv)
     model = ForwardModel(5)
     scene_eval.use_cpu_clock()
-    for f in VARIANTS.values():                   # JIT warm-up of both, not timed
-        tendon_paths.arm_min_distance = f
+    for v in VARIANTS:                            # JIT warm-up of both, not timed
+        use(v, a.ab)
         plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)
     cmd = ' '.join(['python', 'benchmarks/bench_design_ab.py',
                     *(argv if argv is not None else sys.argv[1:])])
     res = {v: {'goals_per_task': a.goals, 'seed': a.seed, 'cores_used': 1,
                'machine_cores': os.cpu_count(),
                'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'cpu_clock': True,
-               'variant': v, 'tasks': {}, 'command': cmd, 'load_avg_start': os.getloadavg()}
+               'variant': v, 'ab': a.ab, 'tasks': {}, 'command': cmd, 'load_avg_start': os.getloadavg()}
            for v in VARIANTS}
     k = 0
     try:
@@ -70,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                     order = list(VARIANTS) if k % 2 == 0 else list(VARIANTS)[::-1]
                     k += 1
                     for v in order:
-                        tendon_paths.arm_min_distance = VARIANTS[v]
+                        use(v, a.ab)
                         c0 = time.process_time()
                         pl = plan_reach(g, spec, seed=i, model=model)
                         r = rec[v]
@@ -95,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                     res[v]['load_avg_end'] = os.getloadavg()
                     write_report(res[v], a.out_before if v == 'before' else a.out_after)
     finally:
-        tendon_paths.arm_min_distance = SHIPPED
+        use('after', a.ab)
     for v in VARIANTS:
         for task, sets in res[v]['tasks'].items():
             for name, r in sets.items():

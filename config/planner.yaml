@@ -32,3 +32,6 @@ scenario_rounds: 2          # rounds of robust_starts library starts while the b
 # --- design search (CMA-ES on a fragile plan's design) ---
 design_search_sigma: 0.3    # initial step in the design range scaled to [-1, 1]
 design_search_pop: 12       # designs a generation
+
+# --- global fallback (CMA-ES over (S, D) when no library start gives a plan) ---
+cma_tolx: 0.1               # stop once CMA-ES has converged to this step (scaled [-1, 1]); 0: time limit only

@@ -186,14 +186,22 @@ class GoalSearch:
             self.evaluate(np.array(cands_S), cands_P, method)
 
     # ----------------------------------------------------------------- global search
-    def cma(self, seed: int, popsize: int = 24) -> tuple[np.ndarray, np.ndarray] | None:
-        """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D)."""
+    def cma(self, seed: int, popsize: int = 24,
+            tolx: float = 0.0) -> tuple[np.ndarray, np.ndarray] | None:
+        """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D).
+
+        ``tolx`` > 0 ends the search once CMA-ES has converged to that resolution in the
+        scaled coordinates (``cma``'s own ``tolx`` criterion: every coordinate's step and
+        evolution path below it), whether or not its best reached the goal; 0 keeps ``cma``'s
+        default (1e-11, in effect only the time limit).
+        """
         nS = self.model.n_stiffness
         mid = 0.5 * (self.lo + self.hi)
         half = 0.5 * (self.hi - self.lo)
         es = cma.CMAEvolutionStrategy(np.zeros(nS + 3), 0.5,
                                       {'popsize': popsize, 'seed': seed + 1, 'verbose': -9,
-                                       'bounds': [-1.0, 1.0]})
+                                       'bounds': [-1.0, 1.0],
+                                       'tolx': float(tolx) if tolx > 0 else 1e-11})
         best = (np.inf, None)
         while not es.stop() and self.time_left() > 0 and not self.done():
             X = np.asarray(es.ask())

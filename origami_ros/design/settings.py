@@ -38,6 +38,7 @@ class PlannerSettings:
     scenario_rounds: int
     design_search_sigma: float
     design_search_pop: int
+    cma_tolx: float
 
 
 def load_planner_settings(values: dict | None = None) -> PlannerSettings:

@@ -1,0 +1,58 @@
+"""The global CMA-ES fallback stops once it has converged (``cma_tolx``, issue 25).
+
+- A goal far out of the arm's reach: CMA-ES converges to the closest tips it can find and
+  ends by itself, long before a deadline it is given, with no plan.
+- A reachable goal with no library (so only CMA-ES can find it): still planned, and the stop
+  does not change the search before it fires (the same design and command as without it).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from origami_ros.design import load_library, plan_reach
+from origami_ros.design.library import DesignLibrary
+from origami_ros.design.search import GoalSearch
+from origami_ros.design.settings import SETTINGS
+from origami_ros.envs.tasks import load_task
+from origami_ros.model import ForwardModel
+
+
+@pytest.fixture(scope='module')
+def fm():
+    return ForwardModel(5)
+
+
+def test_shipped_stop_is_on():
+    assert SETTINGS.cma_tolx > 0.0
+
+
+def test_out_of_reach_goal_ends_by_convergence_not_the_deadline(fm):
+    goal = np.array([0.0, 0.0, 260.0])         # far above the straight arm's tip (z = 189 mm)
+    s = GoalSearch(goal, load_task('one_obstacle'), fm, time.perf_counter() + 600.0, 0.5)
+    s.cma(0, tolx=SETTINGS.cma_tolx)
+    assert s.best is None
+    assert s.time_left() > 0.0                  # it stopped itself, the deadline is far away
+    # every tip lies within the straight arm's length (189 mm) of module 1's base (z = 3.5)
+    assert s.closest[0] >= np.linalg.norm(goal - [0.0, 0.0, 3.5]) - 189.0 - 1e-6
+
+
+def test_reachable_goal_without_a_library_is_still_planned(fm):
+    lib = load_library('one_obstacle', 5)
+    empty = DesignLibrary(lib.stiffness[:0], lib.displacement[:0], lib.tip[:0], 'one_obstacle')
+    goal = np.array([-50.0, 0.0, 50.0])
+    plan = plan_reach(goal, 'one_obstacle', seed=0, time_limit_s=60.0, model=fm, library=empty,
+                      robust_library=empty, force_margin=0.0, clearance_margin_mm=0.0,
+                      scenarios=0)
+    assert plan.feasible and plan.method == 'cma'
+    assert np.linalg.norm(plan.final_tip - goal) < 3.0
+    # the stop only ends a converged search: before it fires, the search is the same
+    spec = load_task('one_obstacle')
+    a = GoalSearch(goal, spec, fm, time.perf_counter() + 600.0, 0.5)
+    b = GoalSearch(goal, spec, fm, time.perf_counter() + 600.0, 0.5)
+    ra, rb = a.cma(0, tolx=SETTINGS.cma_tolx), b.cma(0, tolx=0.0)
+    np.testing.assert_array_equal(ra[0], rb[0])
+    np.testing.assert_array_equal(ra[1], rb[1])
+    assert a.n_sims == b.n_sims
