@@ -34,4 +34,5 @@ design_search_sigma: 0.3    # initial step in the design range scaled to [-1, 1]
 design_search_pop: 12       # designs a generation
 
 # --- global fallback (CMA-ES over (S, D) when no library start gives a plan) ---
-cma_tolx: 0.1               # stop once CMA-ES has converged to this step (scaled [-1, 1]); 0: time limit only
+cma_tolx: 0.1               # stop once every CMA-ES step is below this (scaled [-1, 1]) ...
+cma_patience: 10            # ... and the closest tip has not improved for this many generations (tolx 0: no stop)

@@ -270,7 +270,8 @@ def _plain_stages(search: GoalSearch, library: DesignLibrary | None, n_starts: i
                 search.waypoints(S[order], D[order])
     if search.best is None and search.time_left() > 0:
         with clock('cma'):
-            start = search.cma(seed, tolx=SETTINGS.cma_tolx)
+            start = search.cma(seed, tolx=SETTINGS.cma_tolx,
+                               patience=SETTINGS.cma_patience)
             if start is not None and search.best is None and search.time_left() > 0:
                 search.refine(start[0][None], start[1][None], 'cma')
 

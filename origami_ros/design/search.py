@@ -186,23 +186,25 @@ class GoalSearch:
             self.evaluate(np.array(cands_S), cands_P, method)
 
     # ----------------------------------------------------------------- global search
-    def cma(self, seed: int, popsize: int = 24,
-            tolx: float = 0.0) -> tuple[np.ndarray, np.ndarray] | None:
+    def cma(self, seed: int, popsize: int = 24, tolx: float = 0.0,
+            patience: int = 10) -> tuple[np.ndarray, np.ndarray] | None:
         """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D).
 
-        ``tolx`` > 0 ends the search once CMA-ES has converged to that resolution in the
-        scaled coordinates (``cma``'s own ``tolx`` criterion: every coordinate's step and
-        evolution path below it), whether or not its best reached the goal; 0 keeps ``cma``'s
-        default (1e-11, in effect only the time limit).
+        ``tolx`` > 0 also ends the search once it has converged without result: every
+        coordinate's step (``sigma`` times the root of the covariance's diagonal) is below
+        ``tolx`` in the scaled ``[-1, 1]`` coordinates and the closest collision-free tip of
+        the search (:attr:`closest`, what an infeasible plan reports) has not come closer for
+        ``patience`` generations. Until then the search is the same as with ``tolx`` 0, which
+        only the time limit, a plan or ``cma``'s own criteria end.
         """
         nS = self.model.n_stiffness
         mid = 0.5 * (self.lo + self.hi)
         half = 0.5 * (self.hi - self.lo)
         es = cma.CMAEvolutionStrategy(np.zeros(nS + 3), 0.5,
                                       {'popsize': popsize, 'seed': seed + 1, 'verbose': -9,
-                                       'bounds': [-1.0, 1.0],
-                                       'tolx': float(tolx) if tolx > 0 else 1e-11})
+                                       'bounds': [-1.0, 1.0]})
         best = (np.inf, None)
+        closest, still = np.inf, 0          # the closest tip so far; generations it stayed
         while not es.stop() and self.time_left() > 0 and not self.done():
             X = np.asarray(es.ask())
             z = mid + half * np.clip(X, -1.0, 1.0)
@@ -215,4 +217,9 @@ class GoalSearch:
                 best = (f[i], (S[i].copy(), D[i].copy()))
             if best[0] < self.task.success_mm:
                 break
+            c = self.closest[0] if self.closest is not None else np.inf
+            still = still + 1 if c >= closest else 0
+            closest = min(closest, c)
+            if tolx > 0 and still >= patience and float(np.max(es.stds)) < tolx:
+                break                       # converged, and no closer tip for a while
         return best[1]

@@ -39,6 +39,7 @@ class PlannerSettings:
     design_search_sigma: float
     design_search_pop: int
     cma_tolx: float
+    cma_patience: int
 
 
 def load_planner_settings(values: dict | None = None) -> PlannerSettings:

@@ -1,6 +1,6 @@
 """The global CMA-ES fallback stops once it has converged (``cma_tolx``, issue 25).
 
-- A goal far out of the arm's reach: CMA-ES converges to the closest tips it can find and
+- A goal blocked by the margin (in the workspace, no plan): CMA-ES converges far from it and
   ends by itself, long before a deadline it is given, with no plan.
 - A reachable goal with no library (so only CMA-ES can find it): still planned, and the stop
   does not change the search before it fires (the same design and command as without it).
@@ -16,6 +16,7 @@ from origami_ros.design import load_library, plan_reach
 from origami_ros.design.library import DesignLibrary
 from origami_ros.design.search import GoalSearch
 from origami_ros.design.settings import SETTINGS
+from origami_ros.design.tendon_paths import waypoint_path
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
@@ -29,14 +30,25 @@ def test_shipped_stop_is_on():
     assert SETTINGS.cma_tolx > 0.0
 
 
-def test_out_of_reach_goal_ends_by_convergence_not_the_deadline(fm):
-    goal = np.array([0.0, 0.0, 260.0])         # far above the straight arm's tip (z = 189 mm)
-    s = GoalSearch(goal, load_task('one_obstacle'), fm, time.perf_counter() + 600.0, 0.5)
-    s.cma(0, tolx=SETTINGS.cma_tolx)
+def test_blocked_goal_ends_by_convergence_not_the_deadline(fm):
+    """A goal the planner cannot reach with its 0.5 mm margin (``bench_design_ab``'s
+    ``two_obstacles`` region goal 7): the library starts come within ~3.6 mm, CMA-ES from
+    scratch converges near 10 mm and, left alone, creeps on for minutes (measured: 6,135
+    generations, 5 CPU min, to ``cma``'s own ``tolstagnation``, ending at 8.8 mm). With the
+    stop it ends by itself long before a far deadline, and the closest tip it reports is the
+    library's."""
+    spec = load_task('two_obstacles')
+    goal = spec.goal_region.sample(np.random.default_rng(100), 12)[7]
+    s = GoalSearch(goal, spec, fm, time.perf_counter() + 600.0, 0.5)
+    lib = load_library('two_obstacles', 5)
+    idx = lib.nearest(goal, 16)
+    s.evaluate(lib.stiffness[idx], [waypoint_path(d) for d in lib.displacement[idx]], 'library')
+    assert s.best is None and s.closest is not None
+    before = s.closest[0]
+    s.cma(7, tolx=SETTINGS.cma_tolx, patience=SETTINGS.cma_patience)
     assert s.best is None
     assert s.time_left() > 0.0                  # it stopped itself, the deadline is far away
-    # every tip lies within the straight arm's length (189 mm) of module 1's base (z = 3.5)
-    assert s.closest[0] >= np.linalg.norm(goal - [0.0, 0.0, 3.5]) - 189.0 - 1e-6
+    assert s.closest[0] == before               # CMA-ES found nothing closer
 
 
 def test_reachable_goal_without_a_library_is_still_planned(fm):

@@ -1,0 +1,74 @@
+#!/usr/bin/env python3
+"""The held-out goals a run found infeasible, replanned before/after in one process (issue 25).
+
+    python benchmarks/bench_design_infeasible_ab.py [--runs docs/scenes/two_obstacles.json]
+        [--out out/bench_design_infeasible_ab.json]
+
+A goal reaches the planner's global CMA-ES fallback only when no library start gave a plan;
+on the held-out evaluations of ``docs/scenes/`` no plan ever came from it (no ``cma``
+method among their feasible plans), so the goals the ``cma_tolx`` stop can change are the
+infeasible ones. Each of them (task, goal and planner seed from the run's JSON) is planned
+by :func:`origami_ros.design.plan_reach` twice in a row, CPU clock, one numba thread: before
+(``cma_tolx`` 0: the time limit ends CMA-ES) and after (the shipped ``cma_tolx``), which goes
+first alternating goal by goal. Writes per goal: feasibility, method, final (closest)
+distance and CPU seconds of both.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import origami_ros.design.planner as planner
+from origami_ros.design import plan_reach, scene_eval
+from origami_ros.model import ForwardModel
+
+from _report import write_report
+
+SHIPPED = planner.SETTINGS
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the A/B (module docstring); returns the exit status."""
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--runs', default='docs/scenes/two_obstacles.json')
+    ap.add_argument('--out', default='out/bench_design_infeasible_ab.json')
+    a = ap.parse_args(argv)
+    run = json.load(open(a.runs))
+    task = run['task']
+    items = [it for it in run['items'] if not it['feasible']]
+    model = ForwardModel(5)
+    scene_eval.use_cpu_clock()
+    variants = {'before': dataclasses.replace(SHIPPED, cma_tolx=0.0), 'after': SHIPPED}
+    rows = []
+    res = {'command': ' '.join(['python', 'benchmarks/bench_design_infeasible_ab.py',
+                                *(argv if argv is not None else sys.argv[1:])]),
+           'runs': a.runs, 'task': task, 'cma_tolx_after': SHIPPED.cma_tolx,
+           'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'cpu_clock': True,
+           'load_avg_start': os.getloadavg(), 'goals': rows}
+    try:
+        for k, it in enumerate(items):
+            row = {'goal_mm': it['goal_mm'], 'planner_seed': it['planner_seed']}
+            for v in (list(variants) if k % 2 == 0 else list(variants)[::-1]):
+                planner.SETTINGS = variants[v]
+                c0 = time.process_time()
+                pl = plan_reach(it['goal_mm'], task, seed=it['planner_seed'], model=model)
+                row[v] = {'cpu_s': round(time.process_time() - c0, 3),
+                          'feasible': bool(pl.feasible), 'method': pl.method,
+                          'final_distance_mm': round(float(pl.final_distance_mm), 4),
+                          'stage_s': pl.stats.get('stage_s')}
+            rows.append(row)
+            print(k, {v: (row[v]['cpu_s'], row[v]['feasible'], row[v]['final_distance_mm'])
+                      for v in variants}, flush=True)
+            res['load_avg_end'] = os.getloadavg()
+            write_report(res, a.out)
+    finally:
+        planner.SETTINGS = SHIPPED
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
