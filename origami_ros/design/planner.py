@@ -30,7 +30,9 @@ design must be chosen with ``D``, and a random (S, D) almost never lands behind 
    waypoint (tendons pulled in sequence, or partly) are tried, each simulated and checked.
 4. **Global fallback**: when no warm start converges (an empty library, or a goal far from
    every entry) CMA-ES (``cma``) over the scaled (S, D) searches within the time limit,
-   and its best candidate is refined as in 2.
+   and its best candidate is refined as in 2. It ends early once it has converged without a
+   plan (every step below ``cma_tolx`` of the scaled range and the closest collision-free tip
+   unchanged for ``cma_patience`` generations; a goal the margin blocks, for instance).
 
 A plan is ``feasible`` only when its simulated final tip is within ``success_mm`` (3 mm) of the
 goal and the margin to every obstacle stays above ``plain_clearance_mm`` at every step of its
