@@ -19,11 +19,10 @@ JSON files in ``bench_design.py``'s format (compare them with ``bench_design_com
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
-
-import dataclasses
 
 import numpy as np
 from bench_design import known_reachable, score_summary, stage_sums, summary
@@ -73,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     res = {v: {'goals_per_task': a.goals, 'seed': a.seed, 'cores_used': 1,
                'machine_cores': os.cpu_count(),
                'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'cpu_clock': True,
-               'variant': v, 'ab': a.ab, 'tasks': {}, 'command': cmd, 'load_avg_start': os.getloadavg()}
+               'variant': v, 'ab': a.ab, 'tasks': {}, 'command': cmd,
+               'load_avg_start': os.getloadavg()}
            for v in VARIANTS}
     k = 0
     try:

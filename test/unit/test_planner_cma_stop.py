@@ -31,12 +31,14 @@ def test_shipped_stop_is_on():
 
 
 def test_blocked_goal_ends_by_convergence_not_the_deadline(fm):
-    """A goal the planner cannot reach with its 0.5 mm margin (``bench_design_ab``'s
-    ``two_obstacles`` region goal 7): the library starts come within ~3.6 mm, CMA-ES from
-    scratch converges near 10 mm and, left alone, creeps on for minutes (measured: 6,135
-    generations, 5 CPU min, to ``cma``'s own ``tolstagnation``, ending at 8.8 mm). With the
-    stop it ends by itself long before a far deadline, and the closest tip it reports is the
-    library's."""
+    """A goal blocked by the 0.5 mm margin stops by convergence, not at the deadline.
+
+    ``bench_design_ab``'s ``two_obstacles`` region goal 7: the library starts come within
+    ~3.6 mm, CMA-ES from scratch converges near 10 mm and, left alone, creeps on for minutes
+    (measured: 6,135 generations, 5 CPU min, to ``cma``'s own ``tolstagnation``, ending at
+    8.8 mm). With the stop it ends by itself long before a far deadline, and the closest tip
+    it reports is the library's.
+    """
     spec = load_task('two_obstacles')
     goal = spec.goal_region.sample(np.random.default_rng(100), 12)[7]
     s = GoalSearch(goal, spec, fm, time.perf_counter() + 600.0, 0.5)
