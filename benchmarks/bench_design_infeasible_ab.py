@@ -3,6 +3,8 @@
 
     python benchmarks/bench_design_infeasible_ab.py [--runs docs/scenes/two_obstacles.json]
         [--out out/bench_design_infeasible_ab.json]
+    python benchmarks/bench_design_infeasible_ab.py --task two_obstacles --region-goal 7 6
+        --planner-seed 6 --repeats 2 --out out/seed7_goal6_repeats.json
 
 A goal reaches the planner's global CMA-ES fallback only when no library start gave a plan;
 on the held-out evaluations of ``docs/scenes/`` no plan ever came from it (no ``cma``
@@ -11,7 +13,9 @@ infeasible ones. Each of them (task, goal and planner seed from the run's JSON) 
 by :func:`origami_ros.design.plan_reach` twice in a row, CPU clock, one numba thread: before
 (``cma_tolx`` 0: the time limit ends CMA-ES) and after (the shipped ``cma_tolx``), which goes
 first alternating goal by goal. Writes per goal: feasibility, method, final (closest)
-distance and CPU seconds of both.
+distance and CPU seconds of both. With ``--region-goal SEED I`` it plans instead the task's
+region goal ``I`` of ``bench_design.py --seed SEED`` ``--repeats`` times per variant, alternately
+(to tell a change from the CPU budget's scatter on one goal).
 """
 from __future__ import annotations
 
@@ -22,8 +26,11 @@ import os
 import sys
 import time
 
+import numpy as np
+
 import origami_ros.design.planner as planner
 from origami_ros.design import plan_reach, scene_eval
+from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
 from _report import write_report
@@ -36,17 +43,28 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--runs', default='docs/scenes/two_obstacles.json')
     ap.add_argument('--out', default='out/bench_design_infeasible_ab.json')
+    ap.add_argument('--task', default='two_obstacles')
+    ap.add_argument('--region-goal', type=int, nargs=2, metavar=('SEED', 'I'))
+    ap.add_argument('--planner-seed', type=int, default=0)
+    ap.add_argument('--repeats', type=int, default=2)
     a = ap.parse_args(argv)
-    run = json.load(open(a.runs))
-    task = run['task']
-    items = [it for it in run['items'] if not it['feasible']]
+    if a.region_goal:
+        task = a.task
+        rng = np.random.default_rng(a.region_goal[0])
+        goal = load_task(task).goal_region.sample(rng, a.region_goal[1] + 1)[a.region_goal[1]]
+        items = [{'goal_mm': goal.tolist(), 'planner_seed': a.planner_seed}] * a.repeats
+    else:
+        run = json.load(open(a.runs))
+        task = run['task']
+        items = [it for it in run['items'] if not it['feasible']]
     model = ForwardModel(5)
     scene_eval.use_cpu_clock()
     variants = {'before': dataclasses.replace(SHIPPED, cma_tolx=0.0), 'after': SHIPPED}
     rows = []
     res = {'command': ' '.join(['python', 'benchmarks/bench_design_infeasible_ab.py',
                                 *(argv if argv is not None else sys.argv[1:])]),
-           'runs': a.runs, 'task': task, 'cma_tolx_after': SHIPPED.cma_tolx,
+           'runs': None if a.region_goal else a.runs, 'task': task,
+           'cma_tolx_after': SHIPPED.cma_tolx,
            'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'cpu_clock': True,
            'load_avg_start': os.getloadavg(), 'goals': rows}
     try:
@@ -59,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
                 row[v] = {'cpu_s': round(time.process_time() - c0, 3),
                           'feasible': bool(pl.feasible), 'method': pl.method,
                           'final_distance_mm': round(float(pl.final_distance_mm), 4),
+                          'scenario_score': pl.stats.get('scenario_score'),
                           'stage_s': pl.stats.get('stage_s')}
             rows.append(row)
             print(k, {v: (row[v]['cpu_s'], row[v]['feasible'], row[v]['final_distance_mm'])
