@@ -66,8 +66,12 @@ def test_known_reachable_goals_are_planned(fm, task):
             assert abs(margin - p.min_clearance_mm) < 1e-6
 
 
-@pytest.mark.parametrize('goal', [[0.0, 0.0, 260.0], [-300.0, 0.0, 50.0], [0.0, 0.0, -40.0]])
+# Each goal lies farther than the straight arm's length (189 mm) from module 1's base (z = 3.5),
+# so no plan can reach it whatever the search's budget. (A former third goal, [0, 0, -40] under
+# the base, is not: with a 60 s limit the CMA-ES fallback plans it to 2.7 mm.)
+@pytest.mark.parametrize('goal', [[0.0, 0.0, 260.0], [-300.0, 0.0, 50.0], [0.0, 0.0, -200.0]])
 def test_unreachable_goal_is_infeasible_with_closest_tip(fm, goal):
+    assert np.linalg.norm(np.asarray(goal) - [0.0, 0.0, 3.5]) > 189.0 + 5.0
     plan = plan_reach(goal, 'one_obstacle', time_limit_s=1.0, model=fm)
     assert not plan.feasible
     assert np.all(np.isfinite(plan.closest_tip))
