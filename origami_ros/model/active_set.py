@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .dense import chol_solve_shift, small_solve
+from .dense import chol_cols, chol_solve_shift, small_solve
 from .layout import P_BINI, P_BMIN, P_FL, P_TOLF, P_TOLK
 
 TAUT = 0
@@ -47,6 +47,10 @@ class Model(NamedTuple):
         Tn: (3,) tension estimate of the active-set passes.
         ws: (21, 4) float scratch of :func:`active_set`.
         iw: (6,) int64 scratch of :func:`active_set`.
+        Lc: (N, 3, 3) per module, the Cholesky factor behind ``Hinv_rhs``'s columns 1-3.
+        fkey: (N, 3) bool, the chord activity that factor was computed for.
+        hok: (N,) bool, the factor is of the current ``H`` (cleared where ``H`` is written).
+        gok: (N,) bool, ``Hinv_rhs``'s column 0 is of this :func:`active_set` call's ``G``.
     """
 
     G: np.ndarray
@@ -57,6 +61,10 @@ class Model(NamedTuple):
     Tn: np.ndarray
     ws: np.ndarray
     iw: np.ndarray
+    Lc: np.ndarray
+    fkey: np.ndarray
+    hok: np.ndarray
+    gok: np.ndarray
 
 
 @njit(cache=True, inline='always')
@@ -106,7 +114,7 @@ def active_set(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: n
     Returns:
         ``(ok, consistent)``: ok False when the Schur complement is singular.
     """
-    G, H, r, free, Hinv_rhs, Tn, ws, iw = md
+    G, H, r, free, Hinv_rhs, Tn, ws, iw, Lc, fkey, hok, gok = md
     N = b.shape[0]
     b_ini = prm[P_BINI]
     b_min = prm[P_BMIN]
@@ -114,11 +122,9 @@ def active_set(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: n
     tolk = prm[P_TOLK]
     tolf = prm[P_TOLF]
     bnd_eps = 1e-12 * b_ini
-    X = ws[0:3]
     Hm = ws[3:6, 0:3]
     rhs = ws[6:9]
     M = ws[9:12, 0:3]
-    L = ws[12:15, 0:3]
     A = ws[15:18]
     qv = ws[18, 0:3]
     rhs3 = ws[19, 0:3]
@@ -127,6 +133,8 @@ def active_set(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: n
     idx = iw[3:6]
     for k in range(3):
         Tn[k] = T[k]
+    for j in range(N):
+        gok[j] = False
     consistent = False
     for _ in range(8):
         stats[1] += 1
@@ -140,20 +148,34 @@ def active_set(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: n
         for j in range(N):
             for k in range(3):
                 free[j, k] = is_free(b[j, k], G[j, k] + Tn[k], pin[j, k], b_ini, b_min)
-        # per-module Newton solves: H_F^{-1} [G_F, e_1, e_2, e_3]
+        # per-module Newton solves: H_F^{-1} [G_F, e_1, e_2, e_3]. A module whose H block
+        # and chord activity are those of its last factorisation keeps the factor and
+        # columns 1-3 (they depend on nothing else) and solves column 0 again only for a new
+        # G (once per call): the same operations on the same numbers, so the same bits.
         for j in range(N):
+            same = hok[j]
             for p in range(3):
-                for q in range(3):
-                    Hm[p, q] = H[j, p, q] if (free[j, p] and free[j, q]) else 0.0
-                if not free[j, p]:
-                    Hm[p, p] = 1.0
+                if fkey[j, p] != free[j, p]:
+                    same = False
+            if same and gok[j]:
+                continue
+            for p in range(3):
                 rhs[p, 0] = G[j, p] if free[j, p] else 0.0
-                for q in range(3):
-                    rhs[p, 1 + q] = 1.0 if (free[j, p] and p == q) else 0.0
-            chol_solve_shift(Hm, rhs, 4, X, L, y)
-            for p in range(3):
-                for q in range(4):
-                    Hinv_rhs[j, p, q] = X[p, q]
+            if same:
+                chol_cols(Lc[j], rhs, 0, 1, Hinv_rhs[j], y)
+            else:
+                for p in range(3):
+                    for q in range(3):
+                        Hm[p, q] = H[j, p, q] if (free[j, p] and free[j, q]) else 0.0
+                    if not free[j, p]:
+                        Hm[p, p] = 1.0
+                    for q in range(3):
+                        rhs[p, 1 + q] = 1.0 if (free[j, p] and p == q) else 0.0
+                chol_solve_shift(Hm, rhs, 4, Hinv_rhs[j], Lc[j], y)
+                hok[j] = True
+                for p in range(3):
+                    fkey[j, p] = free[j, p]
+            gok[j] = True
         # Schur complement M = A H^-1 A^T (diagonal in face blocks per module, summed),
         # q = A H^-1 G
         for k in range(3):

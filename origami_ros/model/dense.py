@@ -41,7 +41,19 @@ def chol_solve_shift(Hm: np.ndarray, rhs_cols: np.ndarray, ncols: int, out: np.n
         if ok:
             break
         delta = scale * (1e-8 * 10.0 ** attempt)
-    for c in range(ncols):
+    chol_cols(L, rhs_cols, 0, ncols, out, y)
+    return delta
+
+
+@njit(cache=True, inline='always')
+def chol_cols(L: np.ndarray, rhs_cols: np.ndarray, c0: int, c1: int, out: np.ndarray,
+              y: np.ndarray) -> None:
+    """Columns ``c0:c1`` of ``X`` from ``L L^T X = rhs`` (the factor of :func:`chol_solve_shift`).
+
+    Each column depends on ``L`` and its own right-hand side only, so a column solved again
+    with the same factor gets the same bits. ``y`` (3,) is a work array.
+    """
+    for c in range(c0, c1):
         for i in range(3):
             sacc = rhs_cols[i, c]
             for k in range(i):
@@ -52,7 +64,6 @@ def chol_solve_shift(Hm: np.ndarray, rhs_cols: np.ndarray, ncols: int, out: np.n
             for k in range(i + 1, 3):
                 sacc -= L[k, i] * out[k, c]
             out[i, c] = sacc / L[i, i]
-    return delta
 
 
 @njit(cache=True, inline='always')

@@ -325,6 +325,21 @@ def joint_hessian(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: 
     if not circle_points(b, psi, jm, tabs, c, prm, X):
         return False
     top_frame(X)
+    return joint_hessian_framed(b, jm, tabs, c, prm, lin, H, X)
+
+
+@njit(cache=True, inline='always')
+def joint_hessian_framed(b: np.ndarray, jm: int, tabs: np.ndarray, c: int, prm: np.ndarray,
+                         lin: np.ndarray, H: np.ndarray, X: np.ndarray) -> bool:
+    """:func:`joint_hessian` where ``X`` already holds the circle points and the top frame.
+
+    ``X``'s rows ``W_Q``, ``W_DQ``, ``W_R`` and ``W_O`` must be those of module row ``jm`` at
+    its chords and FK angles, as :func:`~origami_ros.model.energy.joint_eval` leaves them in
+    its work array (its FK returns right after the circle points at the solution, then it
+    computes the top frame): the same operations on the same numbers as
+    :func:`joint_hessian`'s, so the same bits, without the sines, cosines and roots. Every
+    other row it reads it writes first.
+    """
     if not _hess_tangents(b, jm, tabs, c, prm, X):
         return False
     _hess_links(jm, tabs, c, lin, X)

@@ -24,12 +24,15 @@ class Trial(NamedTuple):
         bt: (N, 3) trial chords, mm.
         psit: (N, 3) trial FK angles, rad.
         lint: (N, L_LEN) joint-term linearisation at the trial.
+        gamt: (N, 3, 3) the VSJ terms at the trial chords (:func:`gamma_sq_derivs`: gamma^2
+            and its two derivatives), kept for the iterate the trial becomes.
     """
 
     step: np.ndarray
     bt: np.ndarray
     psit: np.ndarray
     lint: np.ndarray
+    gamt: np.ndarray
 
 
 @njit(cache=True)
@@ -96,7 +99,7 @@ def box_limit(b: np.ndarray, step: np.ndarray, prm: np.ndarray) -> float:
 
 @njit(cache=True, inline='always')
 def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.ndarray,
-                tr: Trial, cvec: np.ndarray, W: np.ndarray, energy: float, alpha_max: float,
+                tr: Trial, cvec: np.ndarray, XH: np.ndarray, energy: float, alpha_max: float,
                 alpha_box: float, stats: np.ndarray) -> tuple[bool, float]:
     """Backtracking on the exact merit along ``tr.step``; trial FK from the tangent prediction.
 
@@ -104,7 +107,8 @@ def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np
     next trial stops where the first chord reaches its bound (an unclipped Newton direction,
     which descends), so a chord near its bound cannot stall the search; then halving. The
     accepted trial is left in ``tr.bt``, ``tr.psit`` and ``tr.lint``; ``lin`` is the
-    linearisation at ``b``, ``cvec`` the tendon right-hand side, ``W`` a module work array.
+    linearisation at ``b``, ``cvec`` the tendon right-hand side, ``XH`` (N, >= W_ROWS, 3) the
+    modules' work arrays (each trial's FK, energy and gradient of module j in ``XH[j]``).
 
     Returns:
         ``(accepted, alpha)``.
@@ -113,7 +117,7 @@ def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np
     b_ini = prm[P_BINI]
     b_min = prm[P_BMIN]
     Fl = prm[P_FL]
-    step, bt, psit, lint = tr
+    step, bt, psit, lint, gamt = tr
     N = b.shape[0]
     m0 = merit(energy, b, cvec, Fl)
     alpha = alpha_max
@@ -131,13 +135,16 @@ def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np
                 for q in range(3):
                     acc += lin[j, L_DP + 3 * k + q] * (bt[j, q] - b[j, q])
                 psit[j, k] = acc
-            ok, e = joint_eval(bt, psit, psi, j, tabs, chir[j], prm, True, lint, W)
+            ok, e = joint_eval(bt, psit, psi, j, tabs, chir[j], prm, True, lint, XH[j])
             if not ok:
                 break
             lint[j, L_E] = e
             et += e
             for k in range(3):
-                g2, _, _ = gamma_sq_derivs(bt[j, k], b_ini)
+                g2, d1, d2 = gamma_sq_derivs(bt[j, k], b_ini)
+                gamt[j, k, 0] = g2
+                gamt[j, k, 1] = d1
+                gamt[j, k, 2] = d2
                 et += 0.5 * s[j, k] * g2
         if ok and merit(et, bt, cvec, Fl) <= m0 + 1e-12 * (1.0 + abs(m0)):
             return True, alpha
@@ -149,13 +156,15 @@ def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np
 
 
 @njit(cache=True, inline='always')
-def accept(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, tr: Trial) -> float:
+def accept(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, gam: np.ndarray,
+           tr: Trial) -> float:
     """Make the accepted trial the current iterate; returns the largest step component (mm).
 
     ``lin`` (N, K_LEN) is the state's carried linearisation: its key follows the iterate (its
-    chirality and parameter columns were set at the solve's start).
+    chirality and parameter columns were set at the solve's start). ``gam`` (N, 3, 3)
+    receives the trial's VSJ terms.
     """
-    step, bt, psit, lint = tr
+    step, bt, psit, lint, gamt = tr
     smax = 0.0
     for j in range(b.shape[0]):
         for m in range(L_LEN):
@@ -166,5 +175,7 @@ def accept(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, tr: Trial) -> float:
             lin[j, K_B + k] = bt[j, k]     # the key of the carried terms (layout.K_*)
             lin[j, K_PSI + k] = psit[j, k]
             smax = max(smax, abs(step[j, k]))
+            for q in range(3):
+                gam[j, k, q] = gamt[j, k, q]
     return smax
 

@@ -18,7 +18,7 @@ from numba import njit
 
 from .active_set import SLACK, STALL, TAUT, Model, active_set, kkt
 from .energy import gamma_sq_derivs, joint_eval
-from .hessian import joint_hessian
+from .hessian import joint_hessian, joint_hessian_framed
 from .layout import (
     K_B,
     K_CHIR,
@@ -34,7 +34,6 @@ from .layout import (
     P_MAXIT,
     P_TOLF,
     P_TOLK,
-    W_ROWS,
     X_ROWS,
     Arm,
 )
@@ -62,8 +61,11 @@ class Work(NamedTuple):
     pin: np.ndarray       # (N, 3) bool: chord held at its bound for this step
     T0: np.ndarray        # (3,) saved tensions
     mode0: np.ndarray     # (3,) int64 saved modes
-    W: np.ndarray         # (W_ROWS, 3) module work array
-    XH: np.ndarray        # (X_ROWS, 3) Hessian work array
+    XH: np.ndarray        # (N, X_ROWS, 3) per module: joint_eval's work array (its first
+                          # W_ROWS rows), then joint_hessian's at the same point
+    geo: np.ndarray       # (N,) bool: XH[j] holds the circle points and top frame at the
+                          # iterate's b[j], psi[j] (joint_hessian_framed may take them)
+    gam: np.ndarray       # (N, 3, 3) gamma_sq_derivs of the iterate's chords
 
 
 @njit(cache=True)
@@ -71,22 +73,31 @@ def workspace(N: int) -> Work:
     """The :class:`Work` arrays of :func:`newton_equilibrium` for an N-module arm (zeroed)."""
     md = Model(np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros(3),
                np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3, 4)), np.zeros(3),
-               np.zeros((21, 4)), np.zeros(6, dtype=np.int64))
-    tr = Trial(np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, L_LEN)))
+               np.zeros((21, 4)), np.zeros(6, dtype=np.int64), np.zeros((N, 3, 3)),
+               np.zeros((N, 3), dtype=np.bool_), np.zeros(N, dtype=np.bool_),
+               np.zeros(N, dtype=np.bool_))
+    tr = Trial(np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, L_LEN)),
+               np.zeros((N, 3, 3)))
     return Work(md, tr, np.zeros(3), np.zeros((3, 3)),
                 np.zeros((N, 3), dtype=np.bool_), np.zeros((N, 3), dtype=np.bool_),
-                np.zeros(3), np.zeros(3, dtype=np.int64), np.zeros((W_ROWS, 3)),
-                np.zeros((X_ROWS, 3)))
+                np.zeros(3), np.zeros(3, dtype=np.int64), np.zeros((N, X_ROWS, 3)),
+                np.zeros(N, dtype=np.bool_), np.zeros((N, 3, 3)))
 
 
 @njit(cache=True, inline='always')
-def gradient(b: np.ndarray, s: np.ndarray, lin: np.ndarray, G: np.ndarray, b_ini: float) -> float:
-    """Total energy at ``b`` and its gradient into ``G`` (N, 3) (joint terms from ``lin``)."""
+def gradient(b: np.ndarray, s: np.ndarray, lin: np.ndarray, gam: np.ndarray,
+             G: np.ndarray) -> float:
+    """Total energy at ``b`` and its gradient into ``G`` (N, 3).
+
+    Joint terms from ``lin``, the VSJ terms from ``gam`` (N, 3, 3), :func:`gamma_sq_derivs`
+    of ``b``.
+    """
     energy = 0.0
     for j in range(b.shape[0]):
         energy += lin[j, L_E]
         for k in range(3):
-            g2, d1, _ = gamma_sq_derivs(b[j, k], b_ini)
+            g2 = gam[j, k, 0]
+            d1 = gam[j, k, 1]
             energy += 0.5 * s[j, k] * g2
             G[j, k] = lin[j, L_G + k] + 0.5 * s[j, k] * d1
     return energy
@@ -118,19 +129,28 @@ def residuals(b: np.ndarray, cvec: np.ndarray, r: np.ndarray) -> None:
 
 @njit(cache=True, inline='always')
 def hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.ndarray,
-            H: np.ndarray, Hj: np.ndarray, XH: np.ndarray) -> bool:
+            gam: np.ndarray, H: np.ndarray, hok: np.ndarray, Hj: np.ndarray, XH: np.ndarray,
+            geo: np.ndarray) -> bool:
     """Total Hessian at ``b`` into ``H`` (N, 3, 3), block diagonal.
 
-    ``lin`` holds the joint angles of the gradient pass at ``b``; ``Hj`` (3, 3) and ``XH``
-    (X_ROWS, 3) are work arrays. Returns False if it fails.
+    ``lin`` holds the joint angles of the gradient pass at ``b``, ``gam`` (N, 3, 3) the VSJ
+    terms of ``b`` (:func:`gamma_sq_derivs`); ``hok`` (N,) is
+    :class:`~origami_ros.model.active_set.Model`'s flag of a factor of ``H`` (cleared);
+    ``Hj`` (3, 3) is a work array, ``XH`` (N, X_ROWS, 3) the modules' work arrays, whose
+    circle points and top frame serve where ``geo`` says they are at ``b``, ``psi``
+    (:func:`~origami_ros.model.hessian.joint_hessian_framed`). Returns False if it fails.
     """
     tabs, chir, prm = arm
-    b_ini = prm[P_BINI]
     for j in range(b.shape[0]):
-        if not joint_hessian(b, psi, j, tabs, chir[j], prm, lin, Hj, XH):
+        hok[j] = False   # active_set's factor of this block is no longer H's
+        if geo[j]:
+            if not joint_hessian_framed(b, j, tabs, chir[j], prm, lin, Hj, XH[j]):
+                return False
+        elif not joint_hessian(b, psi, j, tabs, chir[j], prm, lin, Hj, XH[j]):
             return False
+        geo[j] = True
         for k in range(3):
-            _, _, d2 = gamma_sq_derivs(b[j, k], b_ini)
+            d2 = gam[j, k, 2]
             for q in range(3):
                 H[j, k, q] = Hj[k, q]
             H[j, k, k] += 0.5 * s[j, k] * d2
@@ -220,7 +240,7 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
     tolk = prm[P_TOLK]
     tolf = prm[P_TOLF]
     max_iter = int(prm[P_MAXIT])
-    md, tr, cvec, Hj, nopin, pin, T0, mode0, W, XH = wk
+    md, tr, cvec, Hj, nopin, pin, T0, mode0, XH, geo, gam = wk
     G, r, free = md.G, md.r, md.free
     psit = tr.psit
     for k in range(3):
@@ -229,13 +249,15 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
     # carries them for these chords and FK angles (layout.K_*: the same numbers)
     for j in range(N):
         if carried(b, psi, lin, j, chir[j], prm):
+            geo[j] = False    # XH[j] is of another point (or arm): the Hessian computes them
             continue
         lin[j, K_OK] = 0.0
         for k in range(3):
             psit[j, k] = psi[j, k]
-        ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, W)
+        ok, lin[j, L_E] = joint_eval(b, psi, psit, j, tabs, chir[j], prm, True, lin, XH[j])
         if not ok:
             return False, 0, 0.0
+        geo[j] = True
         lin[j, K_OK] = 1.0
         lin[j, K_CHIR] = chir[j]
         for k in range(3):
@@ -243,11 +265,18 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
             lin[j, K_PSI + k] = psi[j, k]
         for m in range(len(KEY_PRM)):
             lin[j, K_PRM + m] = prm[KEY_PRM[m]]
+    # the VSJ terms of the start chords; later iterates take their trial's (line_search)
+    for j in range(N):
+        for k in range(3):
+            g2, d1, d2 = gamma_sq_derivs(b[j, k], b_ini)
+            gam[j, k, 0] = g2
+            gam[j, k, 1] = d1
+            gam[j, k, 2] = d2
     have_H = False
     reuse_ok = False
     energy = 0.0
     for it in range(max_iter):
-        energy = gradient(b, s, lin, G, b_ini)
+        energy = gradient(b, s, lin, gam, G)
         residuals(b, cvec, r)
         # ---- KKT check with the previous iterate's Hessian ------------------------------
         reuse = False
@@ -269,7 +298,7 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
         if not reuse:
             # ---- Hessian at this iterate, active set, KKT check -------------------------
             stats[2] += 1
-            if not hessian(b, psi, s, arm, lin, md.H, Hj, XH):
+            if not hessian(b, psi, s, arm, lin, gam, md.H, md.hok, Hj, XH, geo):
                 return False, it, energy
             have_H = True
             ok, converged_pass = active_set(b, T, mode, md, nopin, prm, stats)
@@ -283,11 +312,13 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
             return False, it, energy
         alpha_max, hit = ratio_test(tr.step, r, mode)
         alpha_box = box_limit(b, tr.step, prm)
-        accepted, alpha = line_search(b, psi, s, arm, lin, tr, cvec, W, energy, alpha_max,
+        accepted, alpha = line_search(b, psi, s, arm, lin, tr, cvec, XH, energy, alpha_max,
                                        alpha_box, stats)
         if not accepted:
             return False, it, energy
-        smax = accept(b, psi, lin, tr)
+        smax = accept(b, psi, lin, gam, tr)
+        for j in range(N):
+            geo[j] = True     # the accepted trial, the last one evaluated, left them in XH
         # a small full step: the next iterate may keep this Hessian (chord Newton step)
         reuse_ok = alpha == 1.0 and hit < 0 and smax < H_REUSE_STEP
         if hit >= 0 and alpha == alpha_max:
