@@ -12,7 +12,9 @@ This script measures instead, on one thread and in process CPU time, in one run:
     line-search trials, active-set passes, Hessian evaluations; Newton iterations);
   * each kernel alone on the walk's final equilibria, in a compiled loop: the FK solve from a
     tangent prediction (as a line-search trial starts it), FK + energy + gradient
-    (``joint_eval``), the exact Hessian (``joint_hessian``), one active-set pass, the
+    (``joint_eval``), the exact Hessian (``joint_hessian``; also ``joint_hessian_framed``,
+    which takes joint_eval's circle points and top frame, as the solver's Hessians after a
+    line-search trial do; the shares count every Hessian at the full cost), one active-set pass, the
     ``solve_batch`` Python wrapper around the kernels (input checks, state copies, result poses);
   * the share of the walk's time of each = calls x cost per call / walk time; what is left is
     the Newton loop's own bookkeeping (steps, ratio tests, merit, copies, workspace).
@@ -32,6 +34,7 @@ from numba import njit
 
 from origami_ros.model import ForwardModel
 from origami_ros.model.energy import joint_eval, joint_hessian
+from origami_ros.model.hessian import joint_hessian_framed
 from origami_ros.model.kinematics import fk_solve
 from origami_ros.model.layout import L_DP, L_LEN, W_ROWS, X_ROWS, Arm
 
@@ -113,6 +116,34 @@ def eval_loop(joint_eval: object, joint_hessian: object) -> object:
 _time_eval = eval_loop(joint_eval, joint_hessian)
 
 
+@njit(cache=False)
+def _time_framed(b: np.ndarray, psi: np.ndarray, db: np.ndarray, arm: Arm, reps: int) -> float:
+    """:func:`eval_loop`'s loop with ``hess``, the Hessian taking joint_eval's circle points and
+    top frame (``joint_hessian_framed``, as the solver does after a line-search trial)."""
+    tabs, chir, prm = arm
+    B, N = b.shape[0], b.shape[1]
+    W = np.empty((X_ROWS, 3))
+    lin = np.zeros((N, L_LEN))
+    H = np.zeros((3, 3))
+    bt = np.empty((N, 3))
+    ps = np.empty((N, 3))
+    pr = np.empty((N, 3))
+    acc = 0.0
+    for _ in range(reps):
+        for i in range(B):
+            for j in range(N):
+                for k in range(3):
+                    bt[j, k] = b[i, j, k] + db[i, j, k]
+                    ps[j, k] = psi[i, j, k]
+                    pr[j, k] = psi[i, j, k]
+            for j in range(N):
+                _, e = joint_eval(bt, ps, pr, j, tabs, chir[j], prm, True, lin, W)
+                acc += e + lin[j, 1]
+                joint_hessian_framed(bt, j, tabs, chir[j], prm, lin, H, W)
+                acc += H[0, 0] + H[1, 2]
+    return acc
+
+
 def _cpu(fn: Callable[..., object], *a: Any) -> float:
     c0 = time.process_time()
     fn(*a)
@@ -166,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     t_eval = _cpu(_time_eval, b, psi, db, arm, R, False) / calls
     t_eh = _cpu(_time_eval, b, psi, db, arm, R, True) / calls
     t_hess = t_eh - t_eval
+    _time_framed(b, psi, db, arm, 1)
+    t_framed = _cpu(_time_framed, b, psi, db, arm, R) / calls - t_eval
     # the Python wrapper: solve_batch at the equilibrium it starts from (no Newton step)
     Dl = walk[-1]
     fm.solve_batch(Dl, S, start=e)
@@ -199,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
                  'hessians_per_eq': hessians / n_solves},
         'per_call_us': {'fk_solve': 1e6 * t_fk, 'joint_eval': 1e6 * t_eval,
                         'joint_hessian': 1e6 * t_hess,
+                        'joint_hessian_framed': 1e6 * t_framed,
                         'solve_batch_at_its_start_per_arm': 1e6 * t_same / B},
         'at_start_stats_per_arm': (same_stats / B).tolist(),
         'share_of_walk': {k: v / walk_cpu for k, v in share.items()},
