@@ -14,7 +14,8 @@ This script measures instead, on one thread and in process CPU time, in one run:
     tangent prediction (as a line-search trial starts it), FK + energy + gradient
     (``joint_eval``), the exact Hessian (``joint_hessian``; also ``joint_hessian_framed``,
     which takes joint_eval's circle points and top frame, as the solver's Hessians after a
-    line-search trial do; the shares count every Hessian at the full cost), one active-set pass, the
+    line-search trial do; the shares count every Hessian at the full cost), one active-set
+    pass, the
     ``solve_batch`` Python wrapper around the kernels (input checks, state copies, result poses);
   * the share of the walk's time of each = calls x cost per call / walk time; what is left is
     the Newton loop's own bookkeeping (steps, ratio tests, merit, copies, workspace).
@@ -118,8 +119,11 @@ _time_eval = eval_loop(joint_eval, joint_hessian)
 
 @njit(cache=False)
 def _time_framed(b: np.ndarray, psi: np.ndarray, db: np.ndarray, arm: Arm, reps: int) -> float:
-    """:func:`eval_loop`'s loop with ``hess``, the Hessian taking joint_eval's circle points and
-    top frame (``joint_hessian_framed``, as the solver does after a line-search trial)."""
+    """:func:`eval_loop`'s loop with ``hess``, the Hessian from joint_eval's frame rows.
+
+    ``joint_hessian_framed`` takes the circle points and top frame joint_eval left in its work
+    array, as the solver's Hessians after a line-search trial do.
+    """
     tabs, chir, prm = arm
     B, N = b.shape[0], b.shape[1]
     W = np.empty((X_ROWS, 3))
