@@ -36,7 +36,7 @@ import numpy.typing as npt
 
 from .energy import arm_energy
 from .kinematics import poses_many
-from .layout import K_LEN, P_FL, P_KAPPA, Arm, pack_arm, rest_angles
+from .layout import F_LEN, K_LEN, P_FL, P_KAPPA, Arm, pack_arm, rest_angles
 from .params import ModelParams
 from .solver import TAUT, Outcome, State, chunks, solve_many
 
@@ -88,6 +88,9 @@ class Equilibrium:
             (N, K_LEN, :mod:`~origami_ros.model.layout`): a solve started here takes its start
             point's FK, energy and gradient from them while chords, angles and parameters still
             match, the same numbers it would compute).
+        joint_frames: (N, F_LEN) solver state too: each module's circle points and top frame
+            at these chords and angles with their key (:mod:`~origami_ros.model.layout`,
+            ``F_*``), which a solve started here takes for its first Hessian (the same numbers).
     """
 
     command: np.ndarray
@@ -106,6 +109,7 @@ class Equilibrium:
     psi: np.ndarray
     mode: np.ndarray
     joint_terms: np.ndarray
+    joint_frames: np.ndarray
 
     @property
     def batched(self) -> bool:
@@ -227,15 +231,16 @@ class ForwardModel:
 
     # ------------------------------------------------------------------ solving
     def straight_state(self, B: int) -> tuple[np.ndarray, ...]:
-        """Solver state of the straight arm, batch of B: ``(b, psi, T, mode, lin, d_from)``."""
+        """Straight-arm solver state, batch of B: ``(b, psi, T, mode, lin, frm, d_from)``."""
         p = self.params
         b = np.full((B, self.n, 3), p.b_ini)
         psi = np.broadcast_to(self._psi_rest, (B, self.n, 3)).copy()
         T = np.zeros((B, 3))
         mode = np.full((B, 3), TAUT, dtype=np.int64)
         lin = np.zeros((B, self.n, K_LEN))
+        frm = np.zeros((B, self.n, F_LEN))
         d_from = np.zeros((B, 3))
-        return b, psi, T, mode, lin, d_from
+        return b, psi, T, mode, lin, frm, d_from
 
     def _start_state(self, start: Equilibrium | None, B: int):
         if start is None:
@@ -257,14 +262,17 @@ class ForwardModel:
             return np.array(x, dtype=dtype, order='C')
         return (rep(start.chords), rep(start.psi), rep(start.tendon_tension),
                 rep(start.mode, np.int64), self._terms(rep(start.joint_terms)),
-                rep(start.command))
+                self._terms(rep(start.joint_frames), F_LEN), rep(start.command))
 
     @staticmethod
-    def _terms(x: npt.ArrayLike) -> np.ndarray:
-        """A start's carried joint terms as the kernels take them (none where malformed)."""
+    def _terms(x: npt.ArrayLike, width: int = K_LEN) -> np.ndarray:
+        """A start's carried joint terms (or frames, ``width`` F_LEN) as the kernels take them.
+
+        None (zeros) where malformed.
+        """
         x = np.asarray(x, dtype=np.float64)
-        if x.shape[-1] != K_LEN:
-            return np.zeros(x.shape[:-1] + (K_LEN,))
+        if x.shape[-1] != width:
+            return np.zeros(x.shape[:-1] + (width,))
         return np.ascontiguousarray(x)
 
     def solve_batch(self, D: npt.ArrayLike, S: npt.ArrayLike, start: Equilibrium | None = None,
@@ -287,7 +295,7 @@ class ForwardModel:
                         raise ValueError('per-arm force_limit / kappa must be finite and positive')
                     prm[:, idx] = v
             arm = arm._replace(prm=prm)
-        b, psi, T, mode, lin, d_from = self._start_state(start, B)
+        b, psi, T, mode, lin, frm, d_from = self._start_state(start, B)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         out = Outcome(np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.int64), np.zeros(B),
                       np.zeros((B, 3), dtype=np.int64))
@@ -295,9 +303,9 @@ class ForwardModel:
         with batch_threads(B) as threads:
             if arm.prm.ndim == 1:               # one parameter row for all arms
                 arm = self._arm_rows
-            solve_many(State(b, psi, T, mode, lin), d_from, np.ascontiguousarray(D), s, arm, out,
-                       chunks(B, threads))
-            return self._result(D, S, b, psi, T, mode, lin, out)
+            solve_many(State(b, psi, T, mode, lin, frm), d_from, np.ascontiguousarray(D), s, arm,
+                       out, chunks(B, threads))
+            return self._result(D, S, b, psi, T, mode, lin, frm, out)
 
     def solve(self, D: npt.ArrayLike, S: npt.ArrayLike,
               start: Equilibrium | None = None) -> Equilibrium:
@@ -340,6 +348,7 @@ class ForwardModel:
         T = np.array(start.tendon_tension, dtype=np.float64)
         mode = np.array(start.mode, dtype=np.int64)
         lin = self._terms(np.array(start.joint_terms, dtype=np.float64))
+        frm = self._terms(np.array(start.joint_frames, dtype=np.float64), F_LEN)
         conv = np.array(start.converged, dtype=bool)
         d_now = paths[:, 0].copy()
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
@@ -349,8 +358,8 @@ class ForwardModel:
             idx = np.nonzero(moving[:, i])[0]
             if idx.size == 0:
                 break
-            st = State(b, psi, T, mode, lin) if idx.size == B else State(
-                b[idx], psi[idx], T[idx], mode[idx], lin[idx])
+            st = State(b, psi, T, mode, lin, frm) if idx.size == B else State(
+                b[idx], psi[idx], T[idx], mode[idx], lin[idx], frm[idx])
             out = Outcome(np.zeros(idx.size, dtype=np.bool_),
                           np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
                           np.zeros((idx.size, 3), dtype=np.int64))
@@ -362,17 +371,18 @@ class ForwardModel:
                     pl = np.zeros((idx.size, self.n + 1, 4, 4))
                     poses_many(st.b, st.psi, self._arm, pl, np.zeros((idx.size, 4, 4)))
             if idx.size < B:                # the whole batch was solved in place
-                b[idx], psi[idx], T[idx], mode[idx], lin[idx] = st
+                b[idx], psi[idx], T[idx], mode[idx], lin[idx], frm[idx] = st
             d_now[idx] = d_to
             for f in range(3):
                 last[f][idx] = out[f]
             conv[idx] &= out.converged
             if plates is not None:
                 plates.append((idx, pl))
-        return self._result(d_now, S.copy(), b, psi, T, mode, lin, last), conv
+        return self._result(d_now, S.copy(), b, psi, T, mode, lin, frm, last), conv
 
     def _result(self, D: np.ndarray, S: np.ndarray, b: np.ndarray, psi: np.ndarray,
-                T: np.ndarray, mode: np.ndarray, lin: np.ndarray, out: Outcome) -> Equilibrium:
+                T: np.ndarray, mode: np.ndarray, lin: np.ndarray, frm: np.ndarray,
+                out: Outcome) -> Equilibrium:
         B = b.shape[0]
         plates = np.zeros((B, self.n + 1, 4, 4))
         tip = np.zeros((B, 4, 4))
@@ -388,7 +398,7 @@ class ForwardModel:
             tendon_displacement=np.minimum(D, face), face_shortening=face, tendon_tension=T,
             plate_poses=plates, tip_position=tip[:, :3, 3].copy(),
             tip_rotation=tip[:, :3, :3].copy(), energy=out.energy, converged=out.converged,
-            iterations=out.iterations, psi=psi, mode=mode, joint_terms=lin)
+            iterations=out.iterations, psi=psi, mode=mode, joint_terms=lin, joint_frames=frm)
 
     def energy(self, chords: npt.ArrayLike, S: npt.ArrayLike,
                psi: npt.ArrayLike | None = None) -> float:

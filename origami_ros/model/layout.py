@@ -235,3 +235,18 @@ K_PSI = K_B + 3    # (3,) its FK angles
 K_PRM = K_PSI + 3  # (len(KEY_PRM),) the parameters the joint terms depend on
 KEY_PRM = (P_R, P_H, P_PHI, P_A, P_BINI, P_KAPPA, P_L)
 K_LEN = K_PRM + len(KEY_PRM)
+
+# ---------------------------------------------------------------------------------------------
+# the circle points and top frame carried by a solver state (State.frm, Equilibrium.joint_frames):
+# a module's work-array rows W_Q, W_DQ, W_R, W_O at the end of a converged Newton solve, with the
+# chords and FK angles they belong to. A solve whose start row is carried (lin's key, K_*) and
+# whose chords and angles equal this key copies them into the module's work array, so its first
+# Hessian does not compute them again (the same numbers: circle_points and top_frame of the same
+# chords and angles under the same parameters and chirality, which lin's key holds).
+# ---------------------------------------------------------------------------------------------
+F_OK = 0           # 1.0 when the row holds the rows at its key (0: none)
+F_B = 1            # (3,) the module's chords
+F_PSI = F_B + 3    # (3,) its FK angles
+F_QR = F_PSI + 3   # (9, 3) flattened: work-array rows W_Q, W_DQ, W_R (rows 0-8)
+F_O = F_QR + 27    # (3,) work-array row W_O
+F_LEN = F_O + 3

@@ -20,6 +20,11 @@ from .active_set import SLACK, STALL, TAUT, Model, active_set, kkt
 from .energy import gamma_sq_derivs, joint_eval
 from .hessian import joint_hessian, joint_hessian_framed
 from .layout import (
+    F_B,
+    F_O,
+    F_OK,
+    F_PSI,
+    F_QR,
     K_B,
     K_CHIR,
     K_OK,
@@ -34,6 +39,8 @@ from .layout import (
     P_MAXIT,
     P_TOLF,
     P_TOLK,
+    W_O,
+    W_Q,
     X_ROWS,
     Arm,
 )
@@ -116,6 +123,45 @@ def carried(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, j: int, c: int,
         if lin[j, K_PRM + m] != prm[KEY_PRM[m]]:
             return False
     return True
+
+
+@njit(cache=True, inline='always')
+def take_frames(b: np.ndarray, psi: np.ndarray, frm: np.ndarray, j: int, X: np.ndarray) -> bool:
+    """Copy ``frm[j]``'s circle points and top frame into ``X`` if its key is ``b[j]``, ``psi[j]``.
+
+    ``frm`` (N, F_LEN) is the state's carried frame rows (layout.F_*). Returns whether it did.
+    """
+    if frm[j, F_OK] != 1.0:
+        return False
+    for k in range(3):
+        if frm[j, F_B + k] != b[j, k] or frm[j, F_PSI + k] != psi[j, k]:
+            return False
+    for r in range(9):
+        for i in range(3):
+            X[W_Q + r, i] = frm[j, F_QR + 3 * r + i]
+    for i in range(3):
+        X[W_O, i] = frm[j, F_O + i]
+    return True
+
+
+@njit(cache=True, inline='always')
+def keep_frames(b: np.ndarray, psi: np.ndarray, frm: np.ndarray, XH: np.ndarray,
+                geo: np.ndarray) -> None:
+    """Store each module's circle points and top frame (``XH[j]``, where ``geo[j]``) in ``frm``."""
+    for j in range(b.shape[0]):
+        if not geo[j]:
+            frm[j, F_OK] = 0.0
+            continue
+        X = XH[j]
+        for r in range(9):
+            for i in range(3):
+                frm[j, F_QR + 3 * r + i] = X[W_Q + r, i]
+        for i in range(3):
+            frm[j, F_O + i] = X[W_O, i]
+        for k in range(3):
+            frm[j, F_B + k] = b[j, k]
+            frm[j, F_PSI + k] = psi[j, k]
+        frm[j, F_OK] = 1.0
 
 
 @njit(cache=True, inline='always')
@@ -233,7 +279,7 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
     Returns:
         ``(converged, iterations, energy)``.
     """
-    b, psi, T, mode, lin = st
+    b, psi, T, mode, lin, frm = st
     tabs, chir, prm = arm
     N = b.shape[0]
     b_ini = prm[P_BINI]
@@ -249,7 +295,9 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
     # carries them for these chords and FK angles (layout.K_*: the same numbers)
     for j in range(N):
         if carried(b, psi, lin, j, chir[j], prm):
-            geo[j] = False    # XH[j] is of another point (or arm): the Hessian computes them
+            # the circle points and top frame: carried with the terms (the same parameters
+            # and chirality, lin's key), or the Hessian computes them
+            geo[j] = take_frames(b, psi, frm, j, XH[j])
             continue
         lin[j, K_OK] = 0.0
         for k in range(3):
@@ -288,6 +336,7 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
             if ok and consistent:
                 stat, feas = kkt(G, r, T, mode, free)
                 if stat <= tolk and feas <= tolf:
+                    keep_frames(b, psi, frm, XH, geo)
                     return True, it, energy
             if ok and reuse_ok:
                 reuse = True
@@ -306,6 +355,7 @@ def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats:
                 return False, it, energy
             stat, feas = kkt(G, r, T, mode, free)
             if converged_pass and stat <= tolk and feas <= tolf:
+                keep_frames(b, psi, frm, XH, geo)
                 return True, it, energy
         # ---- Newton step, ratio test, line search -----------------------------------------
         if not newton_step(b, T, mode, md, pin, tr.step, prm, stats):

@@ -55,6 +55,9 @@ class State(NamedTuple):
         lin: (N, K_LEN) the joint terms (FK, energy, gradient) at ``b`` with the key they
             belong to (:mod:`~origami_ros.model.layout`, ``K_*``; all zero: none): a solve
             starting here takes them instead of evaluating them again.
+        frm: (N, F_LEN) the circle points and top frame at ``b``, ``psi`` with their key
+            (:mod:`~origami_ros.model.layout`, ``F_*``; all zero: none): the first Hessian of
+            a solve starting here takes them instead of computing them again.
     """
 
     b: np.ndarray
@@ -62,6 +65,7 @@ class State(NamedTuple):
     T: np.ndarray
     mode: np.ndarray
     lin: np.ndarray
+    frm: np.ndarray
 
 
 class Outcome(NamedTuple):
@@ -140,7 +144,7 @@ def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, ar
     Returns:
         ``(converged, total iterations, energy)``.
     """
-    b, psi, T, mode, _ = st          # lin: the Newton solve checks its key
+    b, psi, T, mode, _, _ = st       # lin, frm: the Newton solve checks their keys
     b_s, psi_s, T_s, mode_s, d = sv
     sub = arm.prm[P_SUB]
     span = 0.0
@@ -198,7 +202,7 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
 
     Args:
         st: batched :class:`State` (b (B, N, 3), psi (B, N, 3), T (B, 3), mode (B, 3),
-            lin (B, N, K_LEN)), in place.
+            lin (B, N, K_LEN), frm (B, N, F_LEN)), in place.
         d_from: (B, 3) displacements of the start states, mm.
         d_to: (B, 3) target displacements, mm.
         s: (B, N, 3) VSJ stiffness.
@@ -209,7 +213,7 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
         out: :class:`Outcome` receiving the per-arm results.
         nch: number of chunks (:func:`chunks`); each runs its arms in order on one workspace.
     """
-    b, psi, T, mode, lin = st
+    b, psi, T, mode, lin, frm = st
     tabs, chir, prm = arm
     conv = out.converged
     iters = out.iterations
@@ -222,7 +226,7 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
         wk = workspace(N)
         sv = saved(N)
         for i in range(c * B // nch, (c + 1) * B // nch):
-            ok, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i]), d_from[i],
+            ok, it, e = solve_one(State(b[i], psi[i], T[i], mode[i], lin[i], frm[i]), d_from[i],
                                   d_to[i], s[i], Arm(tabs, chir, prm[i if each else 0]),
                                   stats[i], wk, sv)
             conv[i] = ok

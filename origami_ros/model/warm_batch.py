@@ -26,7 +26,7 @@ import numpy as np
 
 from .forward import Equilibrium, batch_threads
 from .kinematics import poses_many
-from .layout import K_LEN, P_FL, P_KAPPA
+from .layout import F_LEN, K_LEN, P_FL, P_KAPPA
 from .solver import Outcome, State, chunks, solve_many
 
 if TYPE_CHECKING:
@@ -49,6 +49,7 @@ class WarmBatch:
         self.tension = np.zeros((B, 3))
         self.mode = np.zeros((B, 3), dtype=np.int64)
         self.lin = np.zeros((B, n, K_LEN))
+        self.frm = np.zeros((B, n, F_LEN))
         self.command = np.zeros((B, 3))         # the displacements the state is the solve of
         self.stiffness = np.zeros((B, 3 * n))   # the design it was solved with
         self.plate_poses = np.zeros((B, n + 1, 4, 4))
@@ -59,7 +60,7 @@ class WarmBatch:
                            np.zeros(B), np.zeros((B, 3), dtype=np.int64))
         self.converged, self.iterations, self.energy = (np.zeros(B, dtype=np.bool_),
                                                         np.zeros(B, dtype=np.int64), np.zeros(B))
-        self._state = State(self.chords, self.psi, self.tension, self.mode, self.lin)
+        self._state = State(self.chords, self.psi, self.tension, self.mode, self.lin, self.frm)
         self._prm: np.ndarray | None = None     # the per-arm parameter rows (B, N_PARAMS)
         self._prm_src: np.ndarray | None = None
         self._s = np.zeros((B, n, 3))
@@ -77,6 +78,8 @@ class WarmBatch:
         self.mode[idx] = eq.mode
         terms = np.asarray(eq.joint_terms, dtype=np.float64)
         self.lin[idx] = terms if terms.shape[-1] == K_LEN else 0.0   # as the model's _terms
+        frames = np.asarray(eq.joint_frames, dtype=np.float64)
+        self.frm[idx] = frames if frames.shape[-1] == F_LEN else 0.0
         self.command[idx] = eq.command
         self.stiffness[idx] = eq.stiffness
         self.plate_poses[idx] = eq.plate_poses
@@ -151,5 +154,5 @@ class WarmBatch:
                 tip_position=self.tip_position.copy(), tip_rotation=self.tip_rotation.copy(),
                 energy=self.energy.copy(), converged=self.converged.copy(),
                 iterations=self.iterations.copy(), psi=self.psi.copy(), mode=self.mode.copy(),
-                joint_terms=self.lin.copy())
+                joint_terms=self.lin.copy(), joint_frames=self.frm.copy())
         return self._eq
