@@ -9,6 +9,12 @@ so that no other Ray on the machine is touched; on a machine of your own ``ray s
 same). A trial's wall time covers process start-up, training and the final checkpoint.
 
     python benchmarks/bench_ray_cluster.py --steps 512 --out docs/bench_ray_cluster.json
+
+``--config`` runs a real sweep on the cluster instead (its trials and report under ``--runs``),
+e.g. issue 25's 5-seed x 2-task ``coopt_mb`` sweep at the paper's budgets:
+
+    python benchmarks/bench_ray_cluster.py --config config/sweep.yaml --methods coopt_mb \
+        --runs out/sweep_cluster --out docs/perf/sweep_cluster.json
 """
 from __future__ import annotations
 
@@ -108,6 +114,14 @@ def main() -> int:
     ap.add_argument('--trials', type=int, default=2)
     ap.add_argument('--port', type=int, default=6393)
     ap.add_argument('--out', default='out/bench_ray_cluster.json')
+    ap.add_argument('--config', default=None,
+                    help='run this sweep configuration on the cluster instead of the '
+                         'test-sized one (e.g. config/sweep.yaml; its out and results are '
+                         'moved under --runs)')
+    ap.add_argument('--methods', nargs='+', default=None,
+                    help="with --config: only these methods (origami-sweep's --methods)")
+    ap.add_argument('--runs', default=None,
+                    help='with --config: folder for its trials and report (default: temporary)')
     a = ap.parse_args()
     from origami_ros.cli.sweep import main as sweep_main  # noqa: PLC0415 - after parsing
 
@@ -118,20 +132,27 @@ def main() -> int:
     try:
         report['ray_start'], report['failed_starts'] = start_with_retries(a.port, tmp, 4)
         report['cluster_nodes'] = cluster_nodes(address)
-        cfg = {'out': str(tmp / 'runs'), 'results': str(tmp / 'results'), 'workers': 1,
-               'tasks': {'one_obstacle': {'timesteps': a.steps}},
-               'methods': {'S4': {'seeds': list(range(a.trials))}},
-               'train_args': ['--set', 'evaluation.every=0', '--set',
-                              'evaluation.snapshot_every=0', '--checkpoint-every',
-                              str(10 * a.steps)]}
+        runs = Path(a.runs) if a.runs else tmp
+        if a.config:                    # a real sweep (its trials as configured)
+            cfg = yaml.safe_load(Path(a.config).read_text())
+            cfg.update(out=str(runs / 'runs'), results=str(runs / 'results'))
+        else:                           # the test-sized one
+            cfg = {'workers': 1, 'out': str(runs / 'runs'), 'results': str(runs / 'results'),
+                   'tasks': {'one_obstacle': {'timesteps': a.steps}},
+                   'methods': {'S4': {'seeds': list(range(a.trials))}},
+                   'train_args': ['--set', 'evaluation.every=0', '--set',
+                                  'evaluation.snapshot_every=0', '--checkpoint-every',
+                                  str(10 * a.steps)]}
         path = tmp / 'sweep.yaml'
         path.write_text(yaml.safe_dump(cfg))
-        report['sweep_command'] = f'origami-sweep {path.name} --ray-address {address}'
+        select = ['--methods', *a.methods] if a.config and a.methods else []
+        report['sweep_command'] = ' '.join(['origami-sweep', a.config or path.name, *select,
+                                            '--ray-address', address])
         os.environ['RAY_AUTH_MODE'] = 'token'      # the sweep's driver joins the cluster
         t0 = time.perf_counter()
-        rc = sweep_main([str(path), '--ray-address', address])
+        rc = sweep_main([str(path), *select, '--ray-address', address])
         report['sweep_wall_s'] = round(time.perf_counter() - t0, 2)
-        state = json.loads((tmp / 'runs' / 'sweep_state.json').read_text())
+        state = json.loads((runs / 'runs' / 'sweep_state.json').read_text())
         report['exit_status'] = rc
         report['trials'] = {k: {'status': v.get('status'), 'wall_s': round(v['wall_s'], 2),
                                 'nodes': v.get('nodes')} for k, v in state.items()}
