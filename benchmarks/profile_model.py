@@ -117,35 +117,19 @@ def eval_loop(joint_eval: object, joint_hessian: object) -> object:
 _time_eval = eval_loop(joint_eval, joint_hessian)
 
 
-@njit(cache=False)
-def _time_framed(b: np.ndarray, psi: np.ndarray, db: np.ndarray, arm: Arm, reps: int) -> float:
-    """:func:`eval_loop`'s loop with ``hess``, the Hessian from joint_eval's frame rows.
+@njit(inline='always')
+def _hessian_framed(bt: np.ndarray, ps: np.ndarray, j: int, tabs: Any, c: Any, prm: Any,
+                    lin: np.ndarray, H: np.ndarray, W: np.ndarray) -> None:
+    """``joint_hessian_framed`` in ``joint_hessian``'s signature (it needs no FK angles).
 
-    ``joint_hessian_framed`` takes the circle points and top frame joint_eval left in its work
-    array, as the solver's Hessians after a line-search trial do.
+    It takes the circle points and top frame joint_eval left in its work array, as the
+    solver's Hessians after a line-search trial do.
     """
-    tabs, chir, prm = arm
-    B, N = b.shape[0], b.shape[1]
-    W = np.empty((X_ROWS, 3))
-    lin = np.zeros((N, L_LEN))
-    H = np.zeros((3, 3))
-    bt = np.empty((N, 3))
-    ps = np.empty((N, 3))
-    pr = np.empty((N, 3))
-    acc = 0.0
-    for _ in range(reps):
-        for i in range(B):
-            for j in range(N):
-                for k in range(3):
-                    bt[j, k] = b[i, j, k] + db[i, j, k]
-                    ps[j, k] = psi[i, j, k]
-                    pr[j, k] = psi[i, j, k]
-            for j in range(N):
-                _, e = joint_eval(bt, ps, pr, j, tabs, chir[j], prm, True, lin, W)
-                acc += e + lin[j, 1]
-                joint_hessian_framed(bt, j, tabs, chir[j], prm, lin, H, W)
-                acc += H[0, 0] + H[1, 2]
-    return acc
+    joint_hessian_framed(bt, j, tabs, c, prm, lin, H, W)
+
+
+# :func:`eval_loop`'s loop (with ``hess``), the Hessian from joint_eval's frame rows
+_time_framed = eval_loop(joint_eval, _hessian_framed)
 
 
 def _cpu(fn: Callable[..., object], *a: Any) -> float:
@@ -201,8 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     t_eval = _cpu(_time_eval, b, psi, db, arm, R, False) / calls
     t_eh = _cpu(_time_eval, b, psi, db, arm, R, True) / calls
     t_hess = t_eh - t_eval
-    _time_framed(b, psi, db, arm, 1)
-    t_framed = _cpu(_time_framed, b, psi, db, arm, R) / calls - t_eval
+    _time_framed(b, psi, db, arm, 1, True)
+    t_framed = _cpu(_time_framed, b, psi, db, arm, R, True) / calls - t_eval
     # the Python wrapper: solve_batch at the equilibrium it starts from (no Newton step)
     Dl = walk[-1]
     fm.solve_batch(Dl, S, start=e)
