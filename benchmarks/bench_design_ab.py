@@ -2,7 +2,7 @@
 """Planner before/after in one process, goal by goal alternately (issue 25, planner row).
 
     python benchmarks/bench_design_ab.py [--tasks reach,one_obstacle,two_obstacles]
-        [--goals 12] [--seed 100] [--ab cma-tolx|clearance]
+        [--goals 12] [--seed 100] [--ab cma-local|cma-tolx|clearance]
         [--out-before out/bench_design_ab_before.json]
         [--out-after out/bench_design_ab_after.json]
 
@@ -10,7 +10,9 @@ The goals of ``bench_design.py --no-ce --cpu-clock`` (same seeds, region and kno
 goals), each planned twice in a row by :func:`origami_ros.design.plan_reach` with the
 planner's clock in CPU seconds: once as before and once as shipped, which goes first
 alternating goal by goal, so that the machine's load falls on both alike. ``--ab`` says what
-"before" is: ``cma-tolx`` (default): the global CMA-ES fallback without its convergence stop
+"before" is: ``cma-local`` (default): the global CMA-ES fallback always starts from the
+middle of the range (``cma_local_mm`` 0, as before the fifth pass) instead of at the closest
+collision-free candidate of the earlier stages; ``cma-tolx``: the global CMA-ES fallback without its convergence stop
 (``cma_tolx`` 0, as before the fourth pass: only the time limit ends it); ``clearance``:
 ``simulate_paths`` checks its rows with the numpy ``collision.min_distance`` (as before the
 third pass) instead of the compiled ``envs.clearance_kernels.arm_min_distance``. Writes two
@@ -50,6 +52,8 @@ def use(variant: str, ab: str) -> None:
         tendon_paths.arm_min_distance = min_distance
     elif variant == 'before' and ab == 'cma-tolx':
         planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, cma_tolx=0.0)
+    elif variant == 'before' and ab == 'cma-local':
+        planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, cma_local_mm=0.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--goals', type=int, default=12)
     ap.add_argument('--seed', type=int, default=100)
     ap.add_argument('--tasks', default='reach,one_obstacle,two_obstacles')
-    ap.add_argument('--ab', choices=('cma-tolx', 'clearance'), default='cma-tolx')
+    ap.add_argument('--ab', choices=('cma-local', 'cma-tolx', 'clearance'), default='cma-local')
     ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
     ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
     a = ap.parse_args(argv)

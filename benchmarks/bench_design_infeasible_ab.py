@@ -12,7 +12,8 @@ method among their feasible plans), so the goals the ``cma_tolx`` stop can chang
 infeasible ones. Each of them (task, goal and planner seed from the run's JSON) is planned
 by :func:`origami_ros.design.plan_reach` twice in a row, CPU clock, one numba thread: before
 (``cma_tolx`` 0: the time limit ends CMA-ES) and after (the shipped ``cma_tolx``), which goes
-first alternating goal by goal. Writes per goal: feasibility, method, final (closest)
+first alternating goal by goal (``--ab cma-local``: before = ``cma_local_mm`` 0, the global
+CMA-ES always starting from the middle of the range, as before the fifth pass). Writes per goal: feasibility, method, final (closest)
 distance and CPU seconds of both. With ``--region-goal SEED I`` it plans instead the task's
 region goal ``I`` of ``bench_design.py --seed SEED`` ``--repeats`` times per variant, alternately
 (to tell a change from the CPU budget's scatter on one goal).
@@ -47,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--region-goal', type=int, nargs=2, metavar=('SEED', 'I'))
     ap.add_argument('--planner-seed', type=int, default=0)
     ap.add_argument('--repeats', type=int, default=2)
+    ap.add_argument('--ab', choices=('cma-tolx', 'cma-local'), default='cma-tolx',
+                    help='before = cma_tolx 0 (cma-tolx) or cma_local_mm 0: the global '
+                         'CMA-ES start (cma-local)')
     a = ap.parse_args(argv)
     if a.region_goal:
         task = a.task
@@ -59,12 +63,13 @@ def main(argv: list[str] | None = None) -> int:
         items = [it for it in run['items'] if not it['feasible']]
     model = ForwardModel(5)
     scene_eval.use_cpu_clock()
-    variants = {'before': dataclasses.replace(SHIPPED, cma_tolx=0.0), 'after': SHIPPED}
+    before = {'cma-tolx': {'cma_tolx': 0.0}, 'cma-local': {'cma_local_mm': 0.0}}[a.ab]
+    variants = {'before': dataclasses.replace(SHIPPED, **before), 'after': SHIPPED}
     rows = []
     res = {'command': ' '.join(['python', 'benchmarks/bench_design_infeasible_ab.py',
                                 *(argv if argv is not None else sys.argv[1:])]),
            'runs': None if a.region_goal else a.runs, 'task': task,
-           'cma_tolx_after': SHIPPED.cma_tolx,
+           'cma_tolx_after': SHIPPED.cma_tolx, 'ab': a.ab,
            'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'cpu_clock': True,
            'load_avg_start': os.getloadavg(), 'goals': rows}
     try:

@@ -36,3 +36,5 @@ design_search_pop: 12       # designs a generation
 # --- global fallback (CMA-ES over (S, D) when no library start gives a plan) ---
 cma_tolx: 0.1               # stop once every CMA-ES step is below this (scaled [-1, 1]) ...
 cma_patience: 10            # ... and the closest tip has not improved for this many generations (tolx 0: no stop)
+cma_local_mm: 10.0          # start it at the closest collision-free candidate when that came this close, mm (0: always global)
+cma_local_sigma: 0.05       # ... with this step (scaled [-1, 1]; the global start is the middle with 0.5)

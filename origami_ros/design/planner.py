@@ -123,7 +123,7 @@ from .library import DesignLibrary, load_library
 from .plan import ReachPlan, check_goal, plan_result
 from .robust import continuation, robust_search
 from .scenarios import plain_choice, scenario_scores
-from .search import GoalSearch
+from .search import GoalSearch, cma_start
 from .settings import SETTINGS
 
 if TYPE_CHECKING:
@@ -272,8 +272,8 @@ def _plain_stages(search: GoalSearch, library: DesignLibrary | None, n_starts: i
                 search.waypoints(S[order], D[order])
     if search.best is None and search.time_left() > 0:
         with clock('cma'):
-            start = search.cma(seed, tolx=SETTINGS.cma_tolx,
-                               patience=SETTINGS.cma_patience)
+            start = search.cma(seed, tolx=SETTINGS.cma_tolx, patience=SETTINGS.cma_patience,
+                               **cma_start(search, SETTINGS))
             if start is not None and search.best is None and search.time_left() > 0:
                 search.refine(start[0][None], start[1][None], 'cma')
 

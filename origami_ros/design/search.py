@@ -26,7 +26,9 @@ if TYPE_CHECKING:
 
     from origami_ros.model import Equilibrium
 
-__all__ = ['GoalSearch', 'D_SCALE', 'TARGET_MM']
+    from .settings import PlannerSettings
+
+__all__ = ['GoalSearch', 'D_SCALE', 'TARGET_MM', 'cma_start']
 
 D_SCALE = 60.0     # mm per unit of the scaled displacement coordinate (S is used as it is)
 TARGET_MM = 0.5    # refinement stops below this distance (well inside the 3 mm success radius)
@@ -44,6 +46,23 @@ def design_bounds(model: ForwardModel) -> tuple[np.ndarray, np.ndarray]:
     if rng is None:
         return np.full(model.n_stiffness, p.s_min), np.full(model.n_stiffness, p.s_max)
     return np.asarray(rng[0], float), np.asarray(rng[1], float)
+
+
+def cma_start(search: GoalSearch, st: PlannerSettings) -> dict:
+    """Where the global CMA-ES starts (:meth:`GoalSearch.cma`'s ``start`` and ``sigma``).
+
+    At the closest collision-free candidate of the earlier stages (its design and its path's
+    final command), step ``cma_local_sigma``, when that tip came within ``cma_local_mm`` of the
+    goal; else (no such candidate, ``cma_local_mm`` 0: an empty library, a goal far from every
+    entry) from the middle of the range with step 0.5, as the global search always did. On
+    the goals that reach the fallback with a library, the global search converged farther
+    from the goal than the library's closest tip (all 7 measured, docs/any_goal.md).
+    """
+    c = search.closest
+    if c is None or not st.cma_local_mm > 0.0 or not c[0] < st.cma_local_mm:
+        return {}
+    return {'start': (np.asarray(c[2], float), np.asarray(c[3][-1], float)),
+            'sigma': st.cma_local_sigma}
 
 
 class GoalSearch:
@@ -186,9 +205,14 @@ class GoalSearch:
             self.evaluate(np.array(cands_S), cands_P, method)
 
     # ----------------------------------------------------------------- global search
-    def cma(self, seed: int, popsize: int = 24, tolx: float = 0.0,
-            patience: int = 10) -> tuple[np.ndarray, np.ndarray] | None:
+    def cma(self, seed: int, popsize: int = 24, tolx: float = 0.0, patience: int = 10,
+            start: tuple[np.ndarray, np.ndarray] | None = None,
+            sigma: float = 0.5) -> tuple[np.ndarray, np.ndarray] | None:
         """CMA-ES over the scaled (S, D) with straight paths; returns its best (S, D).
+
+        It starts at the middle of the range (``start`` None) or at ``start`` = (S, D) (the
+        planner's local start: the closest collision-free candidate of the earlier stages),
+        with step ``sigma`` in the scaled ``[-1, 1]`` coordinates.
 
         ``tolx`` > 0 also ends the search once it has converged without result: every
         coordinate's step (``sigma`` times the root of the covariance's diagonal) is below
@@ -200,7 +224,9 @@ class GoalSearch:
         nS = self.model.n_stiffness
         mid = 0.5 * (self.lo + self.hi)
         half = 0.5 * (self.hi - self.lo)
-        es = cma.CMAEvolutionStrategy(np.zeros(nS + 3), 0.5,
+        x0 = np.zeros(nS + 3) if start is None else np.clip(
+            (np.concatenate([start[0], start[1]]) - mid) / half, -1.0, 1.0)
+        es = cma.CMAEvolutionStrategy(x0, sigma,
                                       {'popsize': popsize, 'seed': seed + 1, 'verbose': -9,
                                        'bounds': [-1.0, 1.0]})
         best = (np.inf, None)

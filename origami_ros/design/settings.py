@@ -40,6 +40,8 @@ class PlannerSettings:
     design_search_pop: int
     cma_tolx: float
     cma_patience: int
+    cma_local_mm: float
+    cma_local_sigma: float
 
 
 def load_planner_settings(values: dict | None = None) -> PlannerSettings:
