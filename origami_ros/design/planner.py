@@ -30,9 +30,12 @@ design must be chosen with ``D``, and a random (S, D) almost never lands behind 
    waypoint (tendons pulled in sequence, or partly) are tried, each simulated and checked.
 4. **Global fallback**: when no warm start converges (an empty library, or a goal far from
    every entry) CMA-ES (``cma``) over the scaled (S, D) searches within the time limit,
-   and its best candidate is refined as in 2. It ends early once it has converged without a
+   and its best candidate is refined as in 2. When the earlier stages' closest
+   collision-free tip came within ``cma_local_mm`` of the goal, CMA-ES starts at that
+   candidate with the small step ``cma_local_sigma`` (a local search around it) instead of
+   the middle of the range with step 0.5. It ends early once it has converged without a
    plan (every step below ``cma_tolx`` of the scaled range and the closest collision-free tip
-   unchanged for ``cma_patience`` generations; a goal the margin blocks, for instance).
+   unchanged for ``cma_patience`` generations).
 
 A plan is ``feasible`` only when its simulated final tip is within ``success_mm`` (3 mm) of the
 goal and the margin to every obstacle stays above ``plain_clearance_mm`` at every step of its
