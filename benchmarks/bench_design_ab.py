@@ -2,7 +2,7 @@
 """Planner before/after in one process, goal by goal alternately (issue 25, planner row).
 
     python benchmarks/bench_design_ab.py [--tasks reach,one_obstacle,two_obstacles]
-        [--goals 12] [--seed 100] [--ab cma-local|cma-tolx|clearance]
+        [--goals 12] [--seed 100] [--ab fifth|cma-local|jacobians|cma-tolx|clearance]
         [--out-before out/bench_design_ab_before.json]
         [--out-after out/bench_design_ab_after.json]
 
@@ -10,10 +10,14 @@ The goals of ``bench_design.py --no-ce --cpu-clock`` (same seeds, region and kno
 goals), each planned twice in a row by :func:`origami_ros.design.plan_reach` with the
 planner's clock in CPU seconds: once as before and once as shipped, which goes first
 alternating goal by goal, so that the machine's load falls on both alike. ``--ab`` says what
-"before" is: ``cma-local`` (default): the global CMA-ES fallback always starts from the
+"before" is: ``fifth`` (default): both changes of the fifth pass undone (``cma-local`` and
+``jacobians``), i.e. the planner as before it; ``jacobians``: ``GoalSearch.refine`` evaluates
+every candidate's tip Jacobian every iteration (``reuse_jacobians`` False) instead of keeping
+a rejected candidate's; ``cma-local``: the global CMA-ES fallback always starts from the
 middle of the range (``cma_local_mm`` 0, as before the fifth pass) instead of at the closest
-collision-free candidate of the earlier stages; ``cma-tolx``: the global CMA-ES fallback without its convergence stop
-(``cma_tolx`` 0, as before the fourth pass: only the time limit ends it); ``clearance``:
+collision-free candidate of the earlier stages; ``cma-tolx``: the global CMA-ES fallback
+without its convergence stop (``cma_tolx`` 0, as before the fourth pass: only the time limit
+ends it); ``clearance``:
 ``simulate_paths`` checks its rows with the numpy ``collision.min_distance`` (as before the
 third pass) instead of the compiled ``envs.clearance_kernels.arm_min_distance``. Writes two
 JSON files in ``bench_design.py``'s format (compare them with ``bench_design_compare.py``).
@@ -31,6 +35,7 @@ from bench_design import known_reachable, score_summary, stage_sums, summary
 from tqdm import tqdm
 
 import origami_ros.design.planner as planner
+import origami_ros.design.search as search
 import origami_ros.design.tendon_paths as tendon_paths
 from origami_ros.design import plan_reach, scene_eval
 from origami_ros.envs.collision import min_distance
@@ -41,6 +46,15 @@ from _report import write_report
 
 SHIPPED = tendon_paths.arm_min_distance
 SHIPPED_SETTINGS = planner.SETTINGS
+SHIPPED_REFINE = search.GoalSearch.refine
+
+
+def _refine_every_jacobian(self: search.GoalSearch, *args: object, **kw: object) -> tuple:
+    """``GoalSearch.refine`` as before the fifth pass: every Jacobian every iteration."""
+    kw['reuse_jacobians'] = False
+    return SHIPPED_REFINE(self, *args, **kw)
+
+
 VARIANTS = ('before', 'after')
 
 
@@ -48,6 +62,11 @@ def use(variant: str, ab: str) -> None:
     """Set the planner up as ``variant`` ('before' or 'after') of the A/B ``ab``."""
     tendon_paths.arm_min_distance = SHIPPED
     planner.SETTINGS = SHIPPED_SETTINGS
+    search.GoalSearch.refine = SHIPPED_REFINE
+    if variant == 'before' and ab in ('jacobians', 'fifth'):
+        search.GoalSearch.refine = _refine_every_jacobian
+    if variant == 'before' and ab == 'fifth':
+        planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, cma_local_mm=0.0)
     if variant == 'before' and ab == 'clearance':
         tendon_paths.arm_min_distance = min_distance
     elif variant == 'before' and ab == 'cma-tolx':
@@ -62,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--goals', type=int, default=12)
     ap.add_argument('--seed', type=int, default=100)
     ap.add_argument('--tasks', default='reach,one_obstacle,two_obstacles')
-    ap.add_argument('--ab', choices=('cma-local', 'cma-tolx', 'clearance'), default='cma-local')
+    ap.add_argument('--ab', choices=('fifth', 'cma-local', 'jacobians', 'cma-tolx', 'clearance'),
+                    default='fifth')
     ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
     ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
     a = ap.parse_args(argv)

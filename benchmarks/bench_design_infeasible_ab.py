@@ -13,8 +13,9 @@ infeasible ones. Each of them (task, goal and planner seed from the run's JSON) 
 by :func:`origami_ros.design.plan_reach` twice in a row, CPU clock, one numba thread: before
 (``cma_tolx`` 0: the time limit ends CMA-ES) and after (the shipped ``cma_tolx``), which goes
 first alternating goal by goal (``--ab cma-local``: before = ``cma_local_mm`` 0, the global
-CMA-ES always starting from the middle of the range, as before the fifth pass). Writes per goal: feasibility, method, final (closest)
-distance and CPU seconds of both. With ``--region-goal SEED I`` it plans instead the task's
+CMA-ES always starting from the middle of the range, as before the fifth pass). Writes per
+goal: feasibility, method, final (closest) distance and CPU seconds of both. With
+``--region-goal SEED I`` it plans instead the task's
 region goal ``I`` of ``bench_design.py --seed SEED`` ``--repeats`` times per variant, alternately
 (to tell a change from the CPU budget's scatter on one goal).
 """

@@ -129,10 +129,13 @@ class GoalSearch:
 
     # ----------------------------------------------------------------- refinement
     def refine(self, S: ArrayLike, D: ArrayLike, method: str, max_iter: int = 12,
-               free_s: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               free_s: bool = True,
+               reuse_jacobians: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Levenberg-Marquardt on (S, D) for a batch of starts, straight paths from D = 0.
 
-        With ``free_s`` False only ``D`` moves (the design is kept).
+        With ``free_s`` False only ``D`` moves (the design is kept). A candidate whose step was
+        rejected keeps its equilibrium, so its tip Jacobian is kept too (``reuse_jacobians``;
+        False evaluates it again every iteration, the same numbers: ``test_planner_refine.py``).
         """
         S = np.array(S, dtype=np.float64)
         D = np.array(D, dtype=np.float64)
@@ -144,12 +147,19 @@ class GoalSearch:
         mc, conv = mc.copy(), self._conv.copy()
         active = free.copy()
         self.converged = int((free & (dist < TARGET_MM)).sum())
+        # d tip / d scaled z, by implicit differentiation through each equilibrium; a candidate
+        # whose step was rejected keeps its equilibrium, so its Jacobian is the one it had
+        # (stale: evaluate it at the candidate's current equilibrium)
+        Jz = np.zeros((B, 3, len(scale)))
+        stale = np.ones(B, dtype=bool)
         for _ in range(max_iter):
             if self.done() or not active.any() or self.time_left() <= 0:
                 break
             ia = np.where(active)[0]
-            # d tip / d scaled z, by implicit differentiation through each equilibrium
-            J = np.stack([tip_jacobian(self.model, eq[i]) for i in ia]) * scale
+            for i in ia[stale[ia]]:
+                Jz[i] = tip_jacobian(self.model, eq[i]) * scale
+            stale[ia] = not reuse_jacobians
+            J = Jz[ia]
             r = self.goal - eq.tip_position[ia]                   # (b, 3)
             JJt = J @ np.swapaxes(J, 1, 2)
             step = np.empty((len(ia), J.shape[2]))
@@ -170,6 +180,7 @@ class GoalSearch:
                 if better[n]:
                     S[i], D[i] = S_new[n], D_new[n]
                     dist[i] = dist_n[n]
+                    stale[i] = True
                     lam[i] = max(lam[i] * 0.3, 1e-6)
                 else:
                     lam[i] *= 10.0
