@@ -1,7 +1,8 @@
 """The global CMA-ES fallback stops once it has converged (``cma_tolx``, issue 25).
 
-- A goal blocked by the margin (in the workspace, no plan): CMA-ES converges far from it and
-  ends by itself, long before a deadline it is given, with no plan.
+- A goal the global start (the middle of the range) cannot plan: CMA-ES converges far from it
+  and ends by itself, long before a deadline it is given, with no plan. (Started at the
+  library's closest candidate, ``cma_local_mm``, it is planned: test_planner_cma_local.py.)
 - A reachable goal with no library (so only CMA-ES can find it): still planned, and the stop
   does not change the search before it fires (the same design and command as without it).
 """
@@ -31,7 +32,7 @@ def test_shipped_stop_is_on():
 
 
 def test_blocked_goal_ends_by_convergence_not_the_deadline(fm):
-    """A goal blocked by the 0.5 mm margin stops by convergence, not at the deadline.
+    """A goal the global start cannot plan stops by convergence, not at the deadline.
 
     ``bench_design_ab``'s ``two_obstacles`` region goal 7: the library starts come within
     ~3.6 mm, CMA-ES from scratch converges near 10 mm and, left alone, creeps on for minutes
