@@ -27,6 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'test' / 'unit'))
+sys.path.insert(0, str(ROOT / 'test'))      # reference_vec_env, which test_warm_batch imports
 
 import origami_ros.model.warm_batch as wb  # noqa: E402
 from origami_ros.envs.randomisation import Randomisation  # noqa: E402

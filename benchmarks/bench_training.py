@@ -155,6 +155,31 @@ def phase_timer(into: dict) -> Iterator[dict]:
             setattr(c, n, f)
 
 
+def training_run(steps: int) -> tuple[dict, dict]:
+    """``origami-train``'s run of ``steps`` steps, timed: (result fields, phases)."""
+    phases: dict = {}
+    with tempfile.TemporaryDirectory() as d, phase_timer(phases):
+        t0, c0 = time.perf_counter(), time.process_time()
+        rc = train(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', str(steps),
+                    '--out', str(Path(d) / 'ck'), '--n-envs', '64', '--n-steps', '128',
+                    '--checkpoint-every', str(10 ** 9), '--no-progress'])
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if rc:
+        raise SystemExit(f'origami-train failed with status {rc}')
+    return {'steps': steps, 'wall_s': wall, 'cpu_s': cpu, 'steps_per_s': steps / wall,
+            'cpu_steps_per_s': steps / cpu}, phases
+
+
+def warm_torch() -> None:
+    """Build one torch optimiser: the first one imports torch's compiler stack.
+
+    That takes 8 s on a loaded machine: process start-up, which whichever PPO comes first pays,
+    so every run starts with it done.
+    """
+    import torch  # noqa: PLC0415
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -162,26 +187,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--out', default='out/bench_training.json')
     ap.add_argument('--no-null', dest='null', action='store_false',
                     help='skip the zero-cost-env PPO baseline')
+    ap.add_argument('--rounds', type=int, default=0,
+                    help='R >= 1: R rounds of one training and one null run, each in a fresh '
+                         'process, ABBA (bench_training_rounds.py); 0: one pair in this process')
+    ap.add_argument('--side', choices=('training', 'null'), default=None,
+                    help=argparse.SUPPRESS)     # one run of a round (the rounds' child process)
     args = ap.parse_args(argv)
-    # torch imports its compiler stack on the first optimiser built (8 s on a loaded machine):
-    # process start-up whichever PPO comes first pays, so both start with it done
-    import torch  # noqa: PLC0415
-    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+    if args.rounds:
+        from bench_training_rounds import rounds  # noqa: PLC0415
+        return rounds(args.steps, args.rounds, args.out)
+    warm_torch()
+    if args.side is not None:   # one run of a round: its fields and phases as JSON
+        load0 = os.getloadavg()
+        if args.side == 'training':
+            res, ph = training_run(args.steps)
+        else:
+            ph = {}
+            with phase_timer(ph):
+                res = null_ppo_steps_per_s(args.steps)
+        write_report({**res, 'phases': ph, 'load_avg_before': load0,
+                      'load_avg': os.getloadavg()}, args.out)
+        return 0
     load0 = os.getloadavg()
-    phases = {'training': {}, 'null': {}}
-    with tempfile.TemporaryDirectory() as d, phase_timer(phases['training']):
-        t0, c0 = time.perf_counter(), time.process_time()
-        rc = train(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', str(args.steps),
-                    '--out', str(Path(d) / 'ck'), '--n-envs', '64', '--n-steps', '128',
-                    '--checkpoint-every', str(10 ** 9), '--no-progress'])
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    if rc:
-        return rc
-    res = {'steps': args.steps, 'wall_s': wall, 'cpu_s': cpu, 'steps_per_s': args.steps / wall,
-           'projected_4M_hours': 4e6 / (args.steps / wall) / 3600, 'cores': os.cpu_count(),
-           'load_avg': os.getloadavg(),
-           'includes': 'process start-up, JIT cache load, final checkpoint',
-           'cpu_steps_per_s': args.steps / cpu, 'load_avg_before': load0}
+    res, tr = training_run(args.steps)
+    wall = res['wall_s']
+    phases = {'training': tr, 'null': {}}
+    res.update({'projected_4M_hours': 4e6 / (args.steps / wall) / 3600,
+                'cores': os.cpu_count(), 'load_avg': os.getloadavg(),
+                'includes': 'process start-up, JIT cache load, final checkpoint',
+                'load_avg_before': load0})
     if args.null:
         with phase_timer(phases['null']):
             res['null_ppo'] = null_ppo_steps_per_s(args.steps)
