@@ -409,10 +409,14 @@ def plot_curve(rows: list, path: Path, title: str, evals: list[dict] | None = No
         title: figure title.
         evals: deterministic evaluation rows (``timesteps``, ``success``, ``dr_success``...).
     """
-    import matplotlib  # noqa: PLC0415 - lazy: plotting only at checkpoints
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt  # noqa: PLC0415 - after the backend is chosen
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
+    # lazy: plotting only at checkpoints. A Figure on its own Agg canvas rather than pyplot's:
+    # the same PNG, byte for byte (test/unit/test_curve_plot.py), without importing pyplot
+    # (~0.15-0.2 of the ~0.8 CPU s the first plot of a run costs) or using its figure registry
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
+    fig = Figure(figsize=(10, 3.5))
+    FigureCanvasAgg(fig)
+    ax, ax2 = fig.subplots(1, 2)
     if rows:
         a = np.asarray(rows, dtype=float)
         ax.plot(a[:, 0], a[:, 1], lw=1.2)
@@ -435,4 +439,3 @@ def plot_curve(rows: list, path: Path, title: str, evals: list[dict] | None = No
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
