@@ -22,8 +22,11 @@ this shared host (5.4-8.0 CPU s per 65,536 steps, docs/performance.md "Training"
 pair's ratio moves with them. Reported, for the whole run (``ratio_to_null_ppo_cpu``: the null's
 ``learn()`` over the training run from argument parsing to checkpoint; ``ratio_run_cpu``: the
 null over the same scope) and for the loop (``ratio_loop_cpu``: rollouts + updates only):
-each round's ratio, their median, and the ratio of the CPU summed over all rounds (the pooled
-figure, least moved by one noisy run); and each phase's CPU s per round: the training side's
+each round's ratio, their median, the ratio of the CPU summed over all rounds (``pooled``, least
+moved by one noisy run) and ``common_updates``: the pooled ratio with both sides' PPO update
+CPU replaced by its mean over all 2R runs (the updates are the same work on both sides, so
+their spread is noise; what is left is the env's, co-optimisation's and the rollouts' own);
+and each phase's CPU s per round: the training side's
 rollouts, updates and the rest (start-up, final evaluation, checkpoint), the null's rollouts
 and updates. CPU time (process time, all threads) is the figure; wall-time ratios are in the
 per-run records. Writes JSON (every run's record included) and prints a table.
@@ -70,14 +73,31 @@ def pair_figures(tr: dict, nu: dict) -> dict:
 
 
 def summarise(pairs: list[dict]) -> dict:
-    """Per-round ratios, their median and the pooled (summed-CPU) ratios."""
+    """Per-round ratios, their median, the pooled (summed-CPU) and common-update ratios."""
     tot = {k: sum(p[k] for p in pairs) for k in pairs[0] if k.endswith('_cpu_s')}
     pooled = {'ratio_to_null_ppo_cpu': tot['null_learn_cpu_s'] / tot['training_cpu_s'],
               'ratio_run_cpu': tot['null_run_cpu_s'] / tot['training_cpu_s'],
               'ratio_loop_cpu': tot['null_loop_cpu_s'] / tot['training_loop_cpu_s']}
+    # the PPO updates are the same work on both sides: with both sides' update CPU replaced by
+    # the mean over all 2R runs, what is left of the ratio's spread is the env's and
+    # co-optimisation's own (and the rollouts' policy passes)
+    u = (tot['training_update_cpu_s'] + tot['null_update_cpu_s']) / (2 * len(pairs))
+    tr_rest = (tot['training_cpu_s'] - tot['training_update_cpu_s']) / len(pairs)
+    common = {'ratio_to_null_ppo_cpu': ((tot['null_learn_cpu_s'] - tot['null_update_cpu_s'])
+                                        / len(pairs) + u) / (tr_rest + u),
+              'ratio_run_cpu': ((tot['null_run_cpu_s'] - tot['null_update_cpu_s']) / len(pairs)
+                                + u) / (tr_rest + u),
+              'ratio_loop_cpu': (tot['null_rollout_cpu_s'] / len(pairs) + u)
+              / (tot['training_rollout_cpu_s'] / len(pairs) + u)}
     return {k: {'rounds': [round(p[k], 4) for p in pairs],
                 'median': round(statistics.median(p[k] for p in pairs), 4),
-                'pooled': round(pooled[k], 4)} for k in RATIOS} | {
+                'pooled': round(pooled[k], 4), 'common_updates': round(common[k], 4)}
+            for k in RATIOS} | {'update_cpu_s_mean_all_runs': round(u, 3),
+                                'update_cpu_s_spread_all_runs': [
+                                    round(min(min(p['training_update_cpu_s'],
+                                                  p['null_update_cpu_s']) for p in pairs), 3),
+                                    round(max(max(p['training_update_cpu_s'],
+                                                  p['null_update_cpu_s']) for p in pairs), 3)]} | {
         'phases_cpu_s': {k: [round(p[k], 3) for p in pairs] for k in tot},
         'phases_cpu_s_median': {k: round(statistics.median(p[k] for p in pairs), 3)
                                 for k in tot}}
@@ -108,6 +128,7 @@ def rounds(steps: int, n: int, out: str | Path) -> int:
            'load_avg': os.getloadavg(), 'runs': runs}
     for k in RATIOS:
         print(f"{k:24s} median {res[k]['median']:.3f}  pooled {res[k]['pooled']:.3f}  "
+              f"common updates {res[k]['common_updates']:.3f}  "
               f"rounds {' '.join(f'{x:.3f}' for x in res[k]['rounds'])}")
     print(f"load {load0[0]:.2f} -> {res['load_avg'][0]:.2f}")
     write_report(res, out)
