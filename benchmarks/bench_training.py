@@ -155,6 +155,22 @@ def phase_timer(into: dict) -> Iterator[dict]:
             setattr(c, n, f)
 
 
+def update_normalised(res: dict) -> dict:
+    """The CPU ratios with each side's CPU counted in units of its own PPO updates' CPU.
+
+    The updates are the same work on both sides, so their CPU is a gauge of how fast the shared
+    machine ran each side: when it runs one side 15 % slower than the other (it does, from one
+    minute to the next), every phase of that side is slower alike and the plain ratio moves,
+    while these stay. Equal to the plain ratios when both sides' updates took the same CPU.
+    """
+    tr, nu = res['phases']['training'], res['phases']['null']
+    tu, nuu = tr['update_cpu_s'], nu['update_cpu_s']
+    return {'ratio_to_null_ppo_cpu_update_normalised':
+            (res['null_ppo']['cpu_s'] / nuu) / (res['cpu_s'] / tu),
+            'ratio_loop_cpu_update_normalised':
+            ((nu['rollout_cpu_s'] + nuu) / nuu) / ((tr['rollout_cpu_s'] + tu) / tu)}
+
+
 def training_run(steps: int) -> tuple[dict, dict]:
     """``origami-train``'s run of ``steps`` steps, timed: (result fields, phases)."""
     phases: dict = {}
@@ -212,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     res, tr = training_run(args.steps)
     wall = res['wall_s']
     phases = {'training': tr, 'null': {}}
+    res['phases'] = phases
     res.update({'projected_4M_hours': 4e6 / (args.steps / wall) / 3600,
                 'cores': os.cpu_count(), 'load_avg': os.getloadavg(),
                 'includes': 'process start-up, JIT cache load, final checkpoint',
@@ -230,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
                              / (tr['rollout_s'] + tr['update_s']))
         res['ratio_loop_cpu'] = ((nu['rollout_cpu_s'] + nu['update_cpu_s'])
                                  / (tr['rollout_cpu_s'] + tr['update_cpu_s']))
+        res.update(update_normalised(res))
     res['phases'] = phases
     print(f"{'steps':>10s} {'wall s':>8s} {'steps/s':>9s} {'4 M steps (h)':>14s}")
     print(f"{args.steps:10d} {wall:8.1f} {res['steps_per_s']:9.0f} "

@@ -13,8 +13,9 @@ cache of the model kernels (minutes to compile) serves both. Each round runs thi
 old then new in odd rounds and new then old in even ones (ABBA: a drift of the machine's load
 hits both alike), after one short untimed run per tree (numba's caches, the OS's file cache).
 Every run's JSON is written as ``old_<round>.json`` / ``new_<round>.json`` in ``--out-dir``;
-the summary (each ratio's per-run values and median per tree, load averages) goes to
-``summary.json`` there and is printed.
+the summary (each ratio's per-run values and median per tree, the update-normalised ratios
+of ``bench_training.update_normalised`` among them, each phase's CPU, load averages) goes to
+``summary.json`` there and is printed (``--summarise-only``: again from the runs' files).
 """
 from __future__ import annotations
 
@@ -30,7 +31,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ('ratio_to_null_ppo_cpu', 'ratio_run_cpu', 'ratio_loop_cpu', 'ratio_to_null_ppo',
-        'ratio_run', 'ratio_loop')
+        'ratio_run', 'ratio_loop', 'ratio_to_null_ppo_cpu_update_normalised',
+        'ratio_loop_cpu_update_normalised')
 
 
 def old_tree(ref: str, cache: Path) -> Path:
@@ -75,21 +77,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--steps', type=int, default=65536)
     ap.add_argument('--out-dir', default='out/bench_training_ab')
     ap.add_argument('--cache-dir', default='/tmp/origami_ros_ab_training')
+    ap.add_argument('--summarise-only', action='store_true',
+                    help="re-read --out-dir's old_<r>.json / new_<r>.json and rewrite "
+                         'summary.json (figures added since are computed from their phases)')
     args = ap.parse_args(argv)
     out = Path(args.out_dir).resolve()      # the runs start in /
     out.mkdir(parents=True, exist_ok=True)
-    trees = {'old': old_tree(args.old_ref, Path(args.cache_dir)), 'new': ROOT}
-    for tree in trees.values():
-        run(tree, 2048, None)
     res: dict[str, list[dict]] = {'old': [], 'new': []}
-    for r in range(1, args.rounds + 1):
-        for name in (('old', 'new') if r % 2 else ('new', 'old')):
-            res[name].append(run(trees[name], args.steps, out / f'{name}_{r}.json'))
-            j = res[name][-1]
-            print(f'round {r} {name}: ' + ', '.join(f'{k} {j[k]:.3f}' for k in KEYS[:3])
-                  + f"; load {j['load_avg_before'][0]:.2f} -> {j['load_avg'][0]:.2f}", flush=True)
-    head = subprocess.run(['git', '-C', str(ROOT), 'describe', '--always', '--dirty'],
-                          capture_output=True, text=True).stdout.strip()
+    if args.summarise_only:
+        sys.path.insert(0, str(ROOT / 'benchmarks'))
+        from bench_training import update_normalised  # noqa: PLC0415 - imports torch, SB3
+        prev = json.loads((out / 'summary.json').read_text())
+        for name in res:
+            for r in range(1, args.rounds + 1):
+                j = json.loads((out / f'{name}_{r}.json').read_text())
+                j.update(update_normalised(j))
+                res[name].append(j)
+        head = prev['new_ref']
+    else:
+        trees = {'old': old_tree(args.old_ref, Path(args.cache_dir)), 'new': ROOT}
+        for tree in trees.values():
+            run(tree, 2048, None)
+        for r in range(1, args.rounds + 1):
+            for name in (('old', 'new') if r % 2 else ('new', 'old')):
+                res[name].append(run(trees[name], args.steps, out / f'{name}_{r}.json'))
+                j = res[name][-1]
+                print(f'round {r} {name}: ' + ', '.join(f'{k} {j[k]:.3f}' for k in KEYS[:3])
+                      + f"; load {j['load_avg_before'][0]:.2f} -> {j['load_avg'][0]:.2f}",
+                      flush=True)
+        head = subprocess.run(['git', '-C', str(ROOT), 'describe', '--always', '--dirty'],
+                              capture_output=True, text=True).stdout.strip()
     summary = {'old_ref': args.old_ref, 'new_ref': head, 'steps': args.steps,
                'rounds': args.rounds,
                'order': 'ABBA (old first in odd rounds)'}
@@ -97,14 +114,19 @@ def main(argv: list[str] | None = None) -> int:
         summary[name] = {k: {'runs': [round(j[k], 4) for j in runs],
                              'median': round(statistics.median(j[k] for j in runs), 4)}
                          for k in KEYS}
-        summary[name]['training_rollout_cpu_s'] = [round(j['phases']['training']['rollout_cpu_s'],
-                                                         3) for j in runs]
+        for side in ('training', 'null'):
+            for ph in ('rollout', 'update'):
+                summary[name][f'{side}_{ph}_cpu_s'] = [
+                    round(j['phases'][side][f'{ph}_cpu_s'], 3) for j in runs]
+        summary[name]['training_other_cpu_s'] = [
+            round(j['cpu_s'] - j['phases']['training']['rollout_cpu_s']
+                  - j['phases']['training']['update_cpu_s'], 3) for j in runs]
         summary[name]['load_avg'] = [[round(j['load_avg_before'][0], 2),
                                       round(j['load_avg'][0], 2)] for j in runs]
     (out / 'summary.json').write_text(json.dumps(summary, indent=1) + '\n')
     for k in KEYS:
         old, new = summary['old'][k]['median'], summary['new'][k]['median']
-        print(f'{k:24s} old {old:.3f}  new {new:.3f}')
+        print(f'{k:40s} old {old:.3f}  new {new:.3f}')
     return 0
 
 

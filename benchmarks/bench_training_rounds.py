@@ -26,7 +26,11 @@ each round's ratio, their median, the ratio of the CPU summed over all rounds (`
 moved by one noisy run) and ``common_updates``: the pooled ratio with both sides' PPO update
 CPU replaced by its mean over all 2R runs (the updates are the same work on both sides, so
 their spread is noise; what is left is the env's, co-optimisation's and the rollouts' own);
-and each phase's CPU s per round: the training side's
+``*_update_normalised``: each side's CPU counted in units of its own PPO update CPU (the
+updates are the same work, so their CPU gauges how fast the shared machine ran that side:
+when it runs one side 15 % slower, every phase of it is slower alike; these ratios stay, and
+equal the plain ones when both sides' updates took the same CPU); and each phase's CPU s per
+round: the training side's
 rollouts, updates and the rest (start-up, final evaluation, checkpoint), the null's rollouts
 and updates. CPU time (process time, all threads) is the figure; wall-time ratios are in the
 per-run records. Writes JSON (every run's record included) and prints a table.
@@ -44,6 +48,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RATIOS = ('ratio_to_null_ppo_cpu', 'ratio_run_cpu', 'ratio_loop_cpu')
+NORMALISED = ('ratio_to_null_ppo_cpu_update_normalised', 'ratio_loop_cpu_update_normalised')
 
 
 def one_run(side: str, steps: int) -> dict:
@@ -69,6 +74,10 @@ def pair_figures(tr: dict, nu: dict) -> dict:
     f['ratio_to_null_ppo_cpu'] = f['null_learn_cpu_s'] / f['training_cpu_s']
     f['ratio_run_cpu'] = f['null_run_cpu_s'] / f['training_cpu_s']
     f['ratio_loop_cpu'] = f['null_loop_cpu_s'] / f['training_loop_cpu_s']
+    # each side in units of its own update CPU (bench_training.update_normalised)
+    tu, nuu = f['training_update_cpu_s'], f['null_update_cpu_s']
+    f[NORMALISED[0]] = (f['null_learn_cpu_s'] / nuu) / (f['training_cpu_s'] / tu)
+    f[NORMALISED[1]] = (f['null_loop_cpu_s'] / nuu) / (f['training_loop_cpu_s'] / tu)
     return f
 
 
@@ -92,7 +101,15 @@ def summarise(pairs: list[dict]) -> dict:
     return {k: {'rounds': [round(p[k], 4) for p in pairs],
                 'median': round(statistics.median(p[k] for p in pairs), 4),
                 'pooled': round(pooled[k], 4), 'common_updates': round(common[k], 4)}
-            for k in RATIOS} | {'update_cpu_s_mean_all_runs': round(u, 3),
+            for k in RATIOS} | {
+        k: {'rounds': [round(p[k], 4) for p in pairs],
+            'median': round(statistics.median(p[k] for p in pairs), 4),
+            'pooled': round(((tot['null_learn_cpu_s'] if k == NORMALISED[0]
+                              else tot['null_loop_cpu_s']) / tot['null_update_cpu_s'])
+                            / ((tot['training_cpu_s'] if k == NORMALISED[0]
+                                else tot['training_loop_cpu_s'])
+                               / tot['training_update_cpu_s']), 4)}
+        for k in NORMALISED} | {'update_cpu_s_mean_all_runs': round(u, 3),
                                 'update_cpu_s_spread_all_runs': [
                                     round(min(min(p['training_update_cpu_s'],
                                                   p['null_update_cpu_s']) for p in pairs), 3),
@@ -126,10 +143,11 @@ def rounds(steps: int, n: int, out: str | Path) -> int:
            **summarise(pairs), 'cpu': cpu_model(), 'cores': os.cpu_count(),
            'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'load_avg_before': load0,
            'load_avg': os.getloadavg(), 'runs': runs}
-    for k in RATIOS:
-        print(f"{k:24s} median {res[k]['median']:.3f}  pooled {res[k]['pooled']:.3f}  "
-              f"common updates {res[k]['common_updates']:.3f}  "
-              f"rounds {' '.join(f'{x:.3f}' for x in res[k]['rounds'])}")
+    for k in RATIOS + NORMALISED:
+        common = res[k].get('common_updates')
+        print(f"{k:40s} median {res[k]['median']:.3f}  pooled {res[k]['pooled']:.3f}  "
+              + (f'common updates {common:.3f}  ' if common is not None else '')
+              + f"rounds {' '.join(f'{x:.3f}' for x in res[k]['rounds'])}")
     print(f"load {load0[0]:.2f} -> {res['load_avg'][0]:.2f}")
     write_report(res, out)
     return 0
