@@ -8,8 +8,9 @@ Runs ``bench_training.py``'s training side (``origami-train``'s set-up on ``one_
 co-optimisation on) with process CPU time summed per call of a few functions: SB3's rollouts
 and updates, ``VecNormalize.step_wait`` (the env step with SB3's normalisation), the env's
 ``step_wait``, the model kernels (``solve_many``, ``poses_many``), the collision check, the
-policy's forward pass and value calls, the evaluations, the co-optimisation callback and SB3's
-per-step callback dispatch. Nested parts are included in their callers (the kernels in the
+policy's forward pass and value calls, the evaluations and their policy calls, the curve plot,
+the set-up and the first reset (numba's first kernel load), the co-optimisation callback and
+SB3's per-step callback dispatch. Nested parts are included in their callers (the kernels in the
 env step, the env step in ``VecNormalize.step_wait``, the in-loop evaluations in the
 rollouts). cProfile inflates small Python calls 3-10x here, so it was used only to find them;
 each wrapper costs ~1 us per call. Prints a table and writes JSON.
@@ -72,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
             (pol.ActorCriticPolicy, 'forward', 'policy forward (rollouts)'),
             (pol.ActorCriticPolicy, 'predict_values', 'policy predict_values'),
             (tr.TrainingRun, 'evaluate_now', 'evaluations (periodic and final)'),
+            (tr.TrainingRun, 'act', 'evaluations: policy calls (TrainingRun.act)'),
+            (tr.TrainingRun, '__init__', 'set-up (TrainingRun: env, PPO, distribution)'),
+            (OnPolicyAlgorithm, '_setup_learn', 'learn set-up (first reset: numba first load)'),
             (tr, 'plot_curve', 'curve plot'),
             (cb.CoOptCallback, '_on_rollout_start', 'co-optimisation rollout start'),
             (cb.CoOptCallback, '_on_rollout_end', 'co-optimisation rollout end'),
