@@ -264,6 +264,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"({ph['update_cpu_s']:5.1f} CPU)")
         print(f"  rollouts + updates only, null / training: {res['ratio_loop']:.2f} (wall), "
               f"{res['ratio_loop_cpu']:.2f} (CPU time)")
+        print(f"  update-normalised (each side in units of its own update CPU): whole run "
+              f"{res['ratio_to_null_ppo_cpu_update_normalised']:.2f}, rollouts + updates "
+              f"{res['ratio_loop_cpu_update_normalised']:.2f}")
     print(f"machine: {res['cores']} cores, load {load0[0]:.2f} -> {res['load_avg'][0]:.2f}")
     write_report(res, args.out)
     return 0
