@@ -23,6 +23,10 @@ policy forward passes, callbacks, the co-optimisation's design updates and the p
 evaluations) and updates (``PPO.train``);
 ``ratio_loop`` = null (rollouts + updates) / training (rollouts + updates) is the steady-state
 ratio, without start-up, the initial evaluation and the checkpoint (what a 4 M-step run sees).
+``*_update_normalised`` (:func:`update_normalised`): the CPU ratios with each side counted in
+units of its own PPO updates' CPU, the same work on both sides (the shared machine runs one
+side up to 40 % slower than the other at times, every phase alike). ``--rounds R``: R rounds
+of the two runs, each in a fresh process (``bench_training_rounds.py``, which says why).
 Prints a table and writes JSON.
 """
 from __future__ import annotations
