@@ -2,7 +2,8 @@
 """Planner before/after in one process, goal by goal alternately (issue 25, planner row).
 
     python benchmarks/bench_design_ab.py [--tasks reach,one_obstacle,two_obstacles]
-        [--goals 12] [--seed 100] [--ab fifth|cma-local|jacobians|cma-tolx|clearance]
+        [--goals 12] [--seed 100]
+        [--ab sixth|fifth|cma-local|jacobians|cma-tolx|clearance]
         [--out-before out/bench_design_ab_before.json]
         [--out-after out/bench_design_ab_after.json]
 
@@ -10,7 +11,10 @@ The goals of ``bench_design.py --no-ce --cpu-clock`` (same seeds, region and kno
 goals), each planned twice in a row by :func:`origami_ros.design.plan_reach` with the
 planner's clock in CPU seconds: once as before and once as shipped, which goes first
 alternating goal by goal, so that the machine's load falls on both alike. ``--ab`` says what
-"before" is: ``fifth`` (default): both changes of the fifth pass undone (``cma-local`` and
+"before" is: ``sixth`` (default): the design search without its patience stop
+(``design_search_patience`` 0, as before the sixth pass: only the budget, the deadline or a
+perfect score end it) instead of stopping after 24 generations in a row without a better
+score; ``fifth``: both changes of the fifth pass undone (``cma-local`` and
 ``jacobians``), i.e. the planner as before it; ``jacobians``: ``GoalSearch.refine`` evaluates
 every candidate's tip Jacobian every iteration (``reuse_jacobians`` False) instead of keeping
 a rejected candidate's; ``cma-local``: the global CMA-ES fallback always starts from the
@@ -56,6 +60,7 @@ def _refine_every_jacobian(self: search.GoalSearch, *args: object, **kw: object)
 
 
 VARIANTS = ('before', 'after')
+AB = ('sixth', 'fifth', 'cma-local', 'jacobians', 'cma-tolx', 'clearance')
 
 
 def use(variant: str, ab: str) -> None:
@@ -63,6 +68,8 @@ def use(variant: str, ab: str) -> None:
     tendon_paths.arm_min_distance = SHIPPED
     planner.SETTINGS = SHIPPED_SETTINGS
     search.GoalSearch.refine = SHIPPED_REFINE
+    if variant == 'before' and ab == 'sixth':
+        planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, design_search_patience=0)
     if variant == 'before' and ab in ('jacobians', 'fifth'):
         search.GoalSearch.refine = _refine_every_jacobian
     if variant == 'before' and ab == 'fifth':
@@ -81,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--goals', type=int, default=12)
     ap.add_argument('--seed', type=int, default=100)
     ap.add_argument('--tasks', default='reach,one_obstacle,two_obstacles')
-    ap.add_argument('--ab', choices=('fifth', 'cma-local', 'jacobians', 'cma-tolx', 'clearance'),
-                    default='fifth')
+    ap.add_argument('--ab', choices=AB, default='sixth')
     ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
     ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
     a = ap.parse_args(argv)

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 from bench_design import known_reachable
-from bench_design_ab import VARIANTS, use
+from bench_design_ab import AB, VARIANTS, use
 from profile_design import P95, _Trace
 
 from origami_ros.design import plan_reach, scene_eval
@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--goals', default=P95)
     ap.add_argument('--seed', type=int, default=100)
-    ap.add_argument('--ab', default='jacobians',
-                    choices=('fifth', 'cma-local', 'jacobians', 'cma-tolx', 'clearance'))
+    ap.add_argument('--ab', default='jacobians', choices=AB)
     ap.add_argument('--repeats', type=int, default=2)
     ap.add_argument('--design-search-s', type=float, default=None)
     ap.add_argument('--out', default='out/bench_design_trace_ab.json')

@@ -32,6 +32,7 @@ scenario_rounds: 2          # rounds of robust_starts library starts while the b
 # --- design search (CMA-ES on a fragile plan's design) ---
 design_search_sigma: 0.3    # initial step in the design range scaled to [-1, 1]
 design_search_pop: 12       # designs a generation
+design_search_patience: 24  # stop after this many generations in a row without a better score (0: only the budget / a perfect score)
 
 # --- global fallback (CMA-ES over (S, D) when no library start gives a plan) ---
 cma_tolx: 0.1               # stop once every CMA-ES step is below this (scaled [-1, 1]) ...

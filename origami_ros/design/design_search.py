@@ -26,8 +26,9 @@ def design_search(search: GoalSearch, seed: int, scenarios: int, budget_s: float
     polish of ``D`` alone on the nominal model (straight path, the search's clearance); the
     candidates within ``scenario_tol_mm`` are scored with :func:`scenario_scores` (the others
     are ranked by their distance), and the best-scored one replaces the plan if it scores
-    higher and is feasible with the same clearance. Stops at a perfect score, at ``budget_s``
-    or at the deadline.
+    higher and is feasible with the same clearance. Stops at a perfect score, at ``budget_s``,
+    at the deadline, or once ``design_search_patience`` generations in a row (0: never) have
+    scored no candidate above both the plan's score and every earlier candidate's.
 
     Returns:
         True when the plan was replaced.
@@ -49,7 +50,10 @@ def design_search(search: GoalSearch, seed: int, scenarios: int, budget_s: float
                                   {'popsize': st.design_search_pop, 'seed': seed + 1,
                                    'verbose': -9, 'bounds': [-1.0, 1.0]})
     best = None                                    # (score, S, D)
+    still = 0                                      # generations in a row without a better score
     while time.perf_counter() < end and not es.stop():
+        if 0 < st.design_search_patience <= still:
+            break
         X = np.asarray(es.ask())
         S = np.clip(mid + half * np.clip(x0 + X, -1.0, 1.0), lo, hi)
         ws = GoalSearch(goal, spec, model, end, search.min_clearance_mm)
@@ -64,6 +68,10 @@ def design_search(search: GoalSearch, seed: int, scenarios: int, budget_s: float
         es.tell(list(X), list(-score + np.where(ok, 0.0, np.minimum(np.nan_to_num(
             dist, nan=100.0, posinf=100.0), 100.0) / 100.0)))
         i = int(np.argmax(score))
+        still += 1
+        if ok[i] and score[i] > max(search.scenario_score,
+                                    best[0] if best is not None else -1.0):
+            still = 0
         if ok[i] and (best is None or score[i] > best[0]):
             best = (float(score[i]), S_r[i].copy(), D_r[i].copy())
             if best[0] >= 1.0:

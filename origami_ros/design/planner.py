@@ -224,7 +224,7 @@ def _finish(search: GoalSearch, t0: float, deadline: float, clock: _StageClock, 
     if search.best is not None and scenarios > 0 and design_search_s > 0.0 \
             and time.perf_counter() < deadline:
         with clock('design-search'):
-            if design_search(search, seed, scenarios, design_search_s, deadline):
+            if design_search(search, seed, scenarios, design_search_s, deadline, SETTINGS):
                 clock.tried.append('design-search')
     plan = plan_result(search, search.task, search.goal, t0, clock.tried)
     plan.stats['stage_s'] = clock.seconds

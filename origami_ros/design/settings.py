@@ -38,6 +38,7 @@ class PlannerSettings:
     scenario_rounds: int
     design_search_sigma: float
     design_search_pop: int
+    design_search_patience: int
     cma_tolx: float
     cma_patience: int
     cma_local_mm: float
