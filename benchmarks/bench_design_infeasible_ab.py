@@ -13,7 +13,9 @@ infeasible ones. Each of them (task, goal and planner seed from the run's JSON) 
 by :func:`origami_ros.design.plan_reach` twice in a row, CPU clock, one numba thread: before
 (``cma_tolx`` 0: the time limit ends CMA-ES) and after (the shipped ``cma_tolx``), which goes
 first alternating goal by goal (``--ab cma-local``: before = ``cma_local_mm`` 0, the global
-CMA-ES always starting from the middle of the range, as before the fifth pass). Writes per
+CMA-ES always starting from the middle of the range, as before the fifth pass; ``--ab
+patience``: before = ``design_search_patience`` 0, the design search of these goals' fragile
+plans to its budget, as before the sixth pass). Writes per
 goal: feasibility, method, final (closest) distance and CPU seconds of both. With
 ``--region-goal SEED I`` it plans instead the task's
 region goal ``I`` of ``bench_design.py --seed SEED`` ``--repeats`` times per variant, alternately
@@ -49,9 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--region-goal', type=int, nargs=2, metavar=('SEED', 'I'))
     ap.add_argument('--planner-seed', type=int, default=0)
     ap.add_argument('--repeats', type=int, default=2)
-    ap.add_argument('--ab', choices=('cma-tolx', 'cma-local'), default='cma-tolx',
-                    help='before = cma_tolx 0 (cma-tolx) or cma_local_mm 0: the global '
-                         'CMA-ES start (cma-local)')
+    ap.add_argument('--ab', choices=('cma-tolx', 'cma-local', 'patience'), default='cma-tolx',
+                    help='before = cma_tolx 0 (cma-tolx), cma_local_mm 0: the global '
+                         'CMA-ES start (cma-local), or design_search_patience 0: the design '
+                         'search to its budget (patience)')
     a = ap.parse_args(argv)
     if a.region_goal:
         task = a.task
@@ -64,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         items = [it for it in run['items'] if not it['feasible']]
     model = ForwardModel(5)
     scene_eval.use_cpu_clock()
-    before = {'cma-tolx': {'cma_tolx': 0.0}, 'cma-local': {'cma_local_mm': 0.0}}[a.ab]
+    before = {'cma-tolx': {'cma_tolx': 0.0}, 'cma-local': {'cma_local_mm': 0.0},
+              'patience': {'design_search_patience': 0}}[a.ab]
     variants = {'before': dataclasses.replace(SHIPPED, **before), 'after': SHIPPED}
     rows = []
     res = {'command': ' '.join(['python', 'benchmarks/bench_design_infeasible_ab.py',

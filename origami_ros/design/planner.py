@@ -106,7 +106,8 @@ never saw them) for two of six such goals within about 5 s, and nothing better f
 the end of the tendon range. So a plan whose score is below ``scenario_good`` gets
 ``design_search_s`` (6 s, within the time limit) of CMA-ES
 (``design_search_pop`` designs a generation, initial step ``design_search_sigma`` of the
-half-range, started at its design), stopping at a perfect score; the best-scored candidate
+half-range, started at its design), stopping at a perfect score or after
+``design_search_patience`` generations in a row without a better score; the best-scored candidate
 replaces the plan (``method`` ``design-search``) only if it scores higher and is feasible with
 the same clearance. Robust goals never pay for it; fragile ones take up to about 6 s more.
 """
