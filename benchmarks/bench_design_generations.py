@@ -61,16 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     real_ds, real_refine, real_scores = planner.design_search, dsm.GoalSearch.refine, \
         dsm.scenario_scores
 
-    def design_search(search, *args, **kw):
+    def design_search(search: dsm.GoalSearch, *args: object, **kw: object) -> bool:
         plan_score[0] = search.scenario_score    # None: the design search scores it first
         return real_ds(search, *args, **kw)
 
-    def refine(self, S, D, method, **kw):
+    def refine(self: dsm.GoalSearch, S: np.ndarray, D: np.ndarray, method: str,
+               **kw: object) -> tuple:
         if method == 'design-search':
             gens.append([round(time.process_time() - t0[0], 3), -1.0])
         return real_refine(self, S, D, method, **kw)
 
-    def scores(*args, **kw):
+    def scores(*args: object, **kw: object) -> np.ndarray:
         out = real_scores(*args, **kw)
         if gens:
             gens[-1][1] = max(gens[-1][1], float(np.nanmax(out)))
