@@ -3,7 +3,7 @@
 
     python benchmarks/bench_design_ab.py [--tasks reach,one_obstacle,two_obstacles]
         [--goals 12] [--seed 100]
-        [--ab sixth|fifth|cma-local|jacobians|cma-tolx|clearance]
+        [--ab seventh|sixth|fifth|cma-local|jacobians|cma-tolx|clearance]
         [--out-before out/bench_design_ab_before.json]
         [--out-after out/bench_design_ab_after.json]
 
@@ -11,7 +11,11 @@ The goals of ``bench_design.py --no-ce --cpu-clock`` (same seeds, region and kno
 goals), each planned twice in a row by :func:`origami_ros.design.plan_reach` with the
 planner's clock in CPU seconds: once as before and once as shipped, which goes first
 alternating goal by goal, so that the machine's load falls on both alike. ``--ab`` says what
-"before" is: ``sixth`` (default): the design search without its patience stop
+"before" is: ``seventh`` (default): the path simulation as before the seventh pass
+(``benchmarks/_planner_before7.py``: ``ForwardModel.follow_rows`` a Python loop of one
+``solve_many`` call per row, the clearance check's segments by the numpy
+``collision.arm_segments``) instead of every row in one kernel call and the compiled
+segments (the same numbers: ``check_planner_identical.py``); ``sixth``: the design search without its patience stop
 (``design_search_patience`` 0, as before the sixth pass: only the budget, the deadline or a
 perfect score end it) instead of stopping after 24 generations in a row without a better
 score; ``fifth``: both changes of the fifth pass undone (``cma-local`` and
@@ -34,6 +38,7 @@ import os
 import sys
 import time
 
+import _planner_before7 as before7
 import numpy as np
 from bench_design import known_reachable, score_summary, stage_sums, summary
 from tqdm import tqdm
@@ -60,7 +65,7 @@ def _refine_every_jacobian(self: search.GoalSearch, *args: object, **kw: object)
 
 
 VARIANTS = ('before', 'after')
-AB = ('sixth', 'fifth', 'cma-local', 'jacobians', 'cma-tolx', 'clearance')
+AB = ('seventh', 'sixth', 'fifth', 'cma-local', 'jacobians', 'cma-tolx', 'clearance')
 
 
 def use(variant: str, ab: str) -> None:
@@ -68,6 +73,9 @@ def use(variant: str, ab: str) -> None:
     tendon_paths.arm_min_distance = SHIPPED
     planner.SETTINGS = SHIPPED_SETTINGS
     search.GoalSearch.refine = SHIPPED_REFINE
+    before7.use_after()
+    if variant == 'before' and ab == 'seventh':
+        before7.use_before()
     if variant == 'before' and ab == 'sixth':
         planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, design_search_patience=0)
     if variant == 'before' and ab in ('jacobians', 'fifth'):
@@ -88,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--goals', type=int, default=12)
     ap.add_argument('--seed', type=int, default=100)
     ap.add_argument('--tasks', default='reach,one_obstacle,two_obstacles')
-    ap.add_argument('--ab', choices=AB, default='sixth')
+    ap.add_argument('--ab', choices=AB, default='seventh')
     ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
     ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
     a = ap.parse_args(argv)

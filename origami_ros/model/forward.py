@@ -38,7 +38,7 @@ from .energy import arm_energy
 from .kinematics import poses_many
 from .layout import F_LEN, K_LEN, P_FL, P_KAPPA, Arm, pack_arm, rest_angles
 from .params import ModelParams
-from .solver import TAUT, Outcome, State, chunks, solve_many
+from .solver import TAUT, Outcome, State, chunks, follow_many, solve_many
 
 SERIAL_BELOW = 16   # batches smaller than this are solved on one thread (see solve_batch)
 
@@ -324,9 +324,10 @@ class ForwardModel:
         The same solves as ``solve_batch(paths[:, i], S, start=previous)`` for i = 1..K-1 (each
         arm from its previous row's chords, angles, tensions, modes and carried joint terms,
         ``d_from`` its previous command), on the solver's state without building an
-        :class:`Equilibrium` per row (per-row Python overhead was about a quarter of a path's
-        time). Rows where ``moving[b, i]`` is false are not solved (a repeated command's
-        equilibrium is the one already found), and the first row where no arm moves ends it.
+        :class:`Equilibrium` per row, all rows in one kernel call
+        (:func:`~origami_ros.model.solver.follow_many`; a Python loop over the rows cost ~20 %
+        of a planner path's time). Rows where ``moving[b, i]`` is false are not solved (a
+        repeated command's equilibrium is the one already found), and the first row where no arm moves ends it.
         Validation of ``paths`` is the caller's (``solve_batch``'s checks of every row).
 
         Args:
@@ -334,8 +335,9 @@ class ForwardModel:
             S: (B, 3N) stiffnesses.
             moving: (B, K) bool, which arm's row i is solved.
             start: the equilibria at ``paths[:, 0]`` (batch B).
-            plates: when a list, ``(arm indices, plate poses (m, N+1, 4, 4))`` of every solved
-                row is appended to it (for a collision check of every row).
+            plates: when a list, one ``(arm indices, plate poses (m, N+1, 4, 4))`` of the solved
+                rows (row 1's arms in order, then row 2's, ...) is appended to it (for a
+                collision check of every row).
 
         Returns:
             ``(final, converged)``: every arm's last solve's equilibrium, and (B,) whether
@@ -350,34 +352,29 @@ class ForwardModel:
         lin = self._terms(np.array(start.joint_terms, dtype=np.float64))
         frm = self._terms(np.array(start.joint_frames, dtype=np.float64), F_LEN)
         conv = np.array(start.converged, dtype=bool)
-        d_now = paths[:, 0].copy()
+        d_now = np.ascontiguousarray(paths[:, 0], dtype=np.float64)
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         last = Outcome(conv.copy(), np.array(start.iterations, np.int64),
                        np.array(start.energy, dtype=np.float64), np.zeros((B, 3), np.int64))
-        for i in range(1, K):
-            idx = np.nonzero(moving[:, i])[0]
-            if idx.size == 0:
-                break
-            st = State(b, psi, T, mode, lin, frm) if idx.size == B else State(
-                b[idx], psi[idx], T[idx], mode[idx], lin[idx], frm[idx])
-            out = Outcome(np.zeros(idx.size, dtype=np.bool_),
-                          np.zeros(idx.size, dtype=np.int64), np.zeros(idx.size),
-                          np.zeros((idx.size, 3), dtype=np.int64))
-            d_to = np.ascontiguousarray(paths[idx, i])
-            with batch_threads(idx.size) as threads:        # as solve_batch
-                solve_many(st, d_now[idx], d_to, s[idx], self._arm_rows, out,
-                           chunks(idx.size, threads))
-                if plates is not None:
-                    pl = np.zeros((idx.size, self.n + 1, 4, 4))
-                    poses_many(st.b, st.psi, self._arm, pl, np.zeros((idx.size, 4, 4)))
-            if idx.size < B:                # the whole batch was solved in place
-                b[idx], psi[idx], T[idx], mode[idx], lin[idx], frm[idx] = st
-            d_now[idx] = d_to
-            for f in range(3):
-                last[f][idx] = out[f]
-            conv[idx] &= out.converged
+        moving = np.asarray(moving, dtype=bool)
+        idle = np.nonzero(~moving[:, 1:].any(axis=0))[0]
+        K = int(idle[0]) + 1 if idle.size else K        # the first row where no arm moves ends it
+        if K > 1:
+            mv = np.array(moving[:, :K], dtype=bool, order='C')     # a copy (row 0 off)
+            mv[:, 0] = False
+            # the plate poses in the order of the rows (row 1's arms, row 2's, ...)
+            order = mv.T.reshape(-1)
+            pos = np.zeros((K, B), dtype=np.int64)
+            pos.reshape(-1)[order] = np.arange(int(order.sum()))
+            n_pl = int(order.sum()) if plates is not None else 0
+            pl = np.zeros((n_pl, self.n + 1, 4, 4))
+            with batch_threads(B) as threads:        # one kernel call for every row
+                follow_many(State(b, psi, T, mode, lin, frm), d_now,
+                            np.ascontiguousarray(paths[:, :K], dtype=np.float64), mv, s,
+                            self._arm_rows, last, conv, np.ascontiguousarray(pos.T), pl,
+                            chunks(B, threads))
             if plates is not None:
-                plates.append((idx, pl))
+                plates.append((np.nonzero(order)[0] % B, pl))
         return self._result(d_now, S.copy(), b, psi, T, mode, lin, frm, last), conv
 
     def _result(self, D: np.ndarray, S: np.ndarray, b: np.ndarray, psi: np.ndarray,

@@ -334,10 +334,67 @@ def module_fk(bm: np.ndarray, psi: np.ndarray, tabs: np.ndarray, c: int,
             W[W_O].copy())
 
 
+@njit(cache=True)
+def arm_poses(bi: np.ndarray, psi_i: np.ndarray, tabs: np.ndarray, chir: np.ndarray,
+              prm: np.ndarray, plates_i: np.ndarray, tip_i: np.ndarray) -> None:
+    """World poses of the plates and the tip of one arm (one arm of :func:`poses_many`).
+
+    Args:
+        bi: (N, 3) chords, mm.
+        psi_i: (N, 3) FK angles of the solver (read only: the FK is re-solved from a copy).
+        tabs, chir, prm: the arm's :class:`~origami_ros.model.layout.Arm` fields.
+        plates_i: (N+1, 4, 4) receives each plate's bottom-face pose, base plate first.
+        tip_i: (4, 4) receives the tip pose.
+    """
+    N = bi.shape[0]
+    W = np.empty((W_ROWS, 3))
+    ps = np.empty((N, 3))
+    pr = np.empty((N, 3))
+    Rw = np.eye(3)                    # module bottom joint frame in the world
+    tw = np.zeros(3)
+    tw[2] = prm[P_BASE]
+    Rn = np.empty((3, 3))
+    tn = np.empty(3)
+    for r_ in range(4):
+        for c_ in range(4):
+            plates_i[0, r_, c_] = 1.0 if r_ == c_ else 0.0
+    for j in range(N):
+        for q in range(3):
+            ps[j, q] = psi_i[j, q]
+            pr[j, q] = psi_i[j, q]
+    for j in range(N):
+        fk_solve(bi, ps, pr, j, tabs, chir[j], prm, W)
+        top_frame(W)
+        for r_ in range(3):
+            acc = tw[r_]
+            for c_ in range(3):
+                acc += Rw[r_, c_] * W[W_O, c_]
+            tn[r_] = acc
+            for c_ in range(3):
+                acc2 = 0.0
+                for m in range(3):
+                    acc2 += Rw[r_, m] * W[W_R + m, c_]
+                Rn[r_, c_] = acc2
+        for r_ in range(3):
+            for c_ in range(3):
+                plates_i[j + 1, r_, c_] = Rn[r_, c_]
+                Rw[r_, c_] = Rn[r_, c_]
+            plates_i[j + 1, r_, 3] = tn[r_] + prm[P_PLATE] * Rn[r_, 2]
+            plates_i[j + 1, 3, r_] = 0.0
+            tw[r_] = tn[r_] + prm[P_STACK] * Rn[r_, 2]
+        plates_i[j + 1, 3, 3] = 1.0
+    for r_ in range(3):
+        for c_ in range(3):
+            tip_i[r_, c_] = Rn[r_, c_]
+        tip_i[r_, 3] = tn[r_] + prm[P_TIP] * Rn[r_, 2]
+        tip_i[3, r_] = 0.0
+    tip_i[3, 3] = 1.0
+
+
 @njit(cache=True, parallel=True)
 def poses_many(b: np.ndarray, psi: np.ndarray, arm: Arm, plates: np.ndarray,
                tip: np.ndarray) -> None:
-    """World poses of the plates and the tip of a batch of arms.
+    """World poses of the plates and the tip of a batch of arms (:func:`arm_poses` each).
 
     Args:
         b: (B, N, 3) chords, mm.
@@ -347,48 +404,5 @@ def poses_many(b: np.ndarray, psi: np.ndarray, arm: Arm, plates: np.ndarray,
         tip: (B, 4, 4) receives the tip pose.
     """
     tabs, chir, prm = arm
-    N = b.shape[1]
     for i in prange(b.shape[0]):
-        W = np.empty((W_ROWS, 3))
-        ps = np.empty((N, 3))
-        pr = np.empty((N, 3))
-        Rw = np.eye(3)                    # module bottom joint frame in the world
-        tw = np.zeros(3)
-        tw[2] = prm[P_BASE]
-        Rn = np.empty((3, 3))
-        tn = np.empty(3)
-        for r_ in range(4):
-            for c_ in range(4):
-                plates[i, 0, r_, c_] = 1.0 if r_ == c_ else 0.0
-        for j in range(N):
-            for q in range(3):
-                ps[j, q] = psi[i, j, q]
-                pr[j, q] = psi[i, j, q]
-        bi = b[i]
-        for j in range(N):
-            fk_solve(bi, ps, pr, j, tabs, chir[j], prm, W)
-            top_frame(W)
-            for r_ in range(3):
-                acc = tw[r_]
-                for c_ in range(3):
-                    acc += Rw[r_, c_] * W[W_O, c_]
-                tn[r_] = acc
-                for c_ in range(3):
-                    acc2 = 0.0
-                    for m in range(3):
-                        acc2 += Rw[r_, m] * W[W_R + m, c_]
-                    Rn[r_, c_] = acc2
-            for r_ in range(3):
-                for c_ in range(3):
-                    plates[i, j + 1, r_, c_] = Rn[r_, c_]
-                    Rw[r_, c_] = Rn[r_, c_]
-                plates[i, j + 1, r_, 3] = tn[r_] + prm[P_PLATE] * Rn[r_, 2]
-                plates[i, j + 1, 3, r_] = 0.0
-                tw[r_] = tn[r_] + prm[P_STACK] * Rn[r_, 2]
-            plates[i, j + 1, 3, 3] = 1.0
-        for r_ in range(3):
-            for c_ in range(3):
-                tip[i, r_, c_] = Rn[r_, c_]
-            tip[i, r_, 3] = tn[r_] + prm[P_TIP] * Rn[r_, 2]
-            tip[i, 3, r_] = 0.0
-        tip[i, 3, 3] = 1.0
+        arm_poses(b[i], psi[i], tabs, chir, prm, plates[i], tip[i])

@@ -37,11 +37,12 @@ import numpy as np
 from numba import njit, prange
 
 from .active_set import SLACK, STALL, TAUT
+from .kinematics import arm_poses
 from .layout import P_SUB, Arm
 from .newton import Work, newton_equilibrium, workspace
 
 __all__ = ['SLACK', 'STALL', 'TAUT', 'Outcome', 'Saved', 'State', 'saved', 'chunks',
-           'solve_many', 'solve_one']
+           'follow_many', 'solve_many', 'solve_one']
 
 
 class State(NamedTuple):
@@ -232,3 +233,59 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
             conv[i] = ok
             iters[i] = it
             energy[i] = e
+
+
+@njit(cache=True, parallel=True)
+def follow_many(st: State, d_now: np.ndarray, paths: np.ndarray, moving: np.ndarray,
+                s: np.ndarray, arm: Arm, last: Outcome, conv: np.ndarray, pos: np.ndarray,
+                plates: np.ndarray, nch: int) -> None:
+    """Rows 1..K-1 of B tendon paths, each arm row after row from its state (in place).
+
+    Per arm the solves of :func:`solve_many` called once per row (``solve_many(state,
+    d_now, paths[:, i], ...)`` for i = 1..K-1, each row from the previous one's state), so the
+    same numbers; rows where ``moving[b, i]`` is false are not solved.
+
+    Args:
+        st: batched :class:`State` at row 0 (or the last row solved), in place.
+        d_now: (B, 3) the displacements of the states, mm; left at each arm's last row solved.
+        paths: (B, K, 3) tendon displacements, mm.
+        moving: (B, K) bool, which arm's rows are solved.
+        s: (B, N, 3) VSJ stiffness.
+        arm: the arm's :class:`~origami_ros.model.layout.Arm`, ``prm`` one row (1, N_PARAMS).
+        last: :class:`Outcome` (B,) of each arm's last solve (kept where none is solved;
+            ``stats`` is scratch).
+        conv: (B,) bool, and-ed with every solve's convergence.
+        pos: (B, K) int64, where in ``plates`` the plate poses after row i of arm b go
+            (:func:`~origami_ros.model.kinematics.arm_poses`); ignored when ``plates`` is empty.
+        plates: (R, N+1, 4, 4), or (0, N+1, 4, 4) for none.
+        nch: number of chunks (:func:`chunks`); each runs its arms in order on one workspace.
+    """
+    b, psi, T, mode, lin, frm = st
+    tabs, chir, prm = arm
+    l_conv = last.converged
+    l_iters = last.iterations
+    l_energy = last.energy
+    stats = last.stats
+    B = b.shape[0]
+    K = paths.shape[1]
+    N = b.shape[1]
+    want = plates.shape[0] > 0
+    for c in prange(nch):
+        wk = workspace(N)
+        sv = saved(N)
+        tip = np.empty((4, 4))
+        for a in range(c * B // nch, (c + 1) * B // nch):
+            for i in range(1, K):
+                if not moving[a, i]:
+                    continue
+                ok, it, e = solve_one(State(b[a], psi[a], T[a], mode[a], lin[a], frm[a]),
+                                      d_now[a], paths[a, i], s[a], Arm(tabs, chir, prm[0]),
+                                      stats[a], wk, sv)
+                for k in range(3):
+                    d_now[a, k] = paths[a, i, k]
+                l_conv[a] = ok
+                l_iters[a] = it
+                l_energy[a] = e
+                conv[a] = conv[a] and ok
+                if want:
+                    arm_poses(b[a], psi[a], tabs, chir, prm[0], plates[pos[a, i]], tip)

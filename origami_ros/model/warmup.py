@@ -40,6 +40,10 @@ def warm(n_modules: int = 5, log: Callable[[str], object] | None = None) -> floa
     eq = fm.solve(np.array([5.0, 0.0, 0.0]), S)
     fm.solve(np.array([10.0, 2.0, 0.0]), S, start=eq)
     fm.solve_batch(np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]), np.stack([S, S]))
+    e2 = fm.solve_batch(np.zeros((2, 3)), np.stack([S, S]))
+    # the planner's tendon paths: every row in one kernel call (ForwardModel.follow_rows)
+    paths = np.array([[[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]], [[0.0, 0.0, 0.0], [0.0, 5.0, 0.0]]])
+    fm.follow_rows(paths, np.stack([S, S]), np.ones((2, 2), dtype=bool), e2, plates=[])
     # the command guard's and the planner's implicit Jacobian (origami_ros/guard/)
     from origami_ros.model.sensitivity import tip_jacobian  # noqa: PLC0415 - lazy, as above
     tip_jacobian(fm, eq)
