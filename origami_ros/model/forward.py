@@ -352,7 +352,7 @@ class ForwardModel:
         lin = self._terms(np.array(start.joint_terms, dtype=np.float64))
         frm = self._terms(np.array(start.joint_frames, dtype=np.float64), F_LEN)
         conv = np.array(start.converged, dtype=bool)
-        d_now = np.ascontiguousarray(paths[:, 0], dtype=np.float64)
+        d_now = np.array(paths[:, 0], dtype=np.float64, order='C')   # a copy: written
         s = np.ascontiguousarray(S.reshape(B, self.n, 3))
         last = Outcome(conv.copy(), np.array(start.iterations, np.int64),
                        np.array(start.energy, dtype=np.float64), np.zeros((B, 3), np.int64))

@@ -60,11 +60,12 @@ def test_follow_rows_equals_row_by_row_solves(idle_row):
         P[:, idle_row + 1:] += 2.0       # (later rows move again; they must not be solved)
         moving[:, 1:] = np.any(P[:, 1:] != P[:, :-1], axis=2)
         assert not moving[:, idle_row].any() and moving[:, idle_row + 1].all()
-    moving_in = moving.copy()
+    moving_in, P_in = moving.copy(), P.copy()
     start = m.solve_batch(P[:, 0], S)
     rows = []
     fin, conv = m.follow_rows(P, S, moving, start, plates=rows)
     np.testing.assert_array_equal(moving, moving_in)          # the caller's mask is kept
+    np.testing.assert_array_equal(P, P_in)                    # and its paths
     eqs, conv_ref, idx_ref, pl_ref = _reference(m, P, S, moving)
     assert len(idx_ref) >= (18 if idle_row else 30)     # rows 1-3 of 6 arms; more
     for f in FIELDS:
@@ -80,3 +81,19 @@ def test_follow_rows_equals_row_by_row_solves(idle_row):
         np.testing.assert_array_equal(np.asarray(getattr(fin2, f)),
                                       np.asarray(getattr(fin, f)), err_msg=f)
     np.testing.assert_array_equal(conv2, conv)
+
+
+def test_one_arm_keeps_its_path():
+    """A batch of one (its row 0 a contiguous view of the paths): the paths stay as they were."""
+    m = ForwardModel(n_modules=5)
+    P = np.array([[[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [10.0, 2.0, 0.0]]])
+    P_in = P.copy()
+    S = np.full((1, 15), 1.0)
+    moving = np.ones((1, 3), dtype=bool)
+    fin, conv = m.follow_rows(P, S, moving, m.solve_batch(P[:, 0], S), plates=[])
+    np.testing.assert_array_equal(P, P_in)
+    np.testing.assert_array_equal(fin.command, P_in[:, -1])
+    ref = m.solve_batch(P[:, 2], S, start=m.solve_batch(P[:, 1], S, start=m.solve_batch(
+        P[:, 0], S)))
+    np.testing.assert_array_equal(fin.tip_position, ref.tip_position)
+    assert conv[0]
