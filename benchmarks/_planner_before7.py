@@ -13,7 +13,8 @@ import numpy as np
 import origami_ros.design.tendon_paths as tendon_paths
 from origami_ros.envs import clearance_kernels as ck
 from origami_ros.envs.boxes import box_arrays, box_world_bounds
-from origami_ros.envs.collision import arm_segments
+from origami_ros.envs.collision import ArmGeometry, arm_segments
+from origami_ros.model import Equilibrium
 from origami_ros.model.forward import F_LEN, ForwardModel, batch_threads
 from origami_ros.model.kinematics import poses_many
 from origami_ros.model.solver import Outcome, State, chunks, solve_many
@@ -23,7 +24,8 @@ SHIPPED_CLEARANCE = tendon_paths.arm_min_distance
 
 
 def follow_rows_loop(self: ForwardModel, paths: np.ndarray, S: np.ndarray, moving: np.ndarray,
-                     start, plates: list | None = None):
+                     start: Equilibrium, plates: list | None = None
+                     ) -> tuple[Equilibrium, np.ndarray]:
     """``ForwardModel.follow_rows`` before the seventh pass (main at 06:03, 2026-12-25)."""
     B, K = paths.shape[:2]
     S = np.atleast_2d(np.asarray(S, dtype=np.float64))
@@ -66,7 +68,7 @@ def follow_rows_loop(self: ForwardModel, paths: np.ndarray, S: np.ndarray, movin
 
 
 def arm_min_distance_numpy(plate_poses: np.ndarray, obstacles: object,
-                           geometry=None) -> np.ndarray:
+                           geometry: ArmGeometry | None = None) -> np.ndarray:
     """``arm_min_distance`` before the seventh pass: segments by the numpy ``arm_segments``."""
     rows = np.ascontiguousarray(box_arrays(obstacles), dtype=np.float64)
     p0, p1 = arm_segments(plate_poses, geometry)

@@ -15,10 +15,10 @@ alternating goal by goal, so that the machine's load falls on both alike. ``--ab
 (``benchmarks/_planner_before7.py``: ``ForwardModel.follow_rows`` a Python loop of one
 ``solve_many`` call per row, the clearance check's segments by the numpy
 ``collision.arm_segments``) instead of every row in one kernel call and the compiled
-segments (the same numbers: ``check_planner_identical.py``); ``sixth``: the design search without its patience stop
-(``design_search_patience`` 0, as before the sixth pass: only the budget, the deadline or a
-perfect score end it) instead of stopping after 24 generations in a row without a better
-score; ``fifth``: both changes of the fifth pass undone (``cma-local`` and
+segments (the same numbers: ``check_planner_identical.py``); ``sixth``: the design search
+without its patience stop (``design_search_patience`` 0, as before the sixth pass: only the
+budget, the deadline or a perfect score end it) instead of stopping after 24 generations in a
+row without a better score; ``fifth``: both changes of the fifth pass undone (``cma-local`` and
 ``jacobians``), i.e. the planner as before it; ``jacobians``: ``GoalSearch.refine`` evaluates
 every candidate's tip Jacobian every iteration (``reuse_jacobians`` False) instead of keeping
 a rejected candidate's; ``cma-local``: the global CMA-ES fallback always starts from the

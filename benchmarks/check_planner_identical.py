@@ -53,7 +53,8 @@ class Shadow:
         self.bad: list = []
         self.cpu = {'after': 0.0, 'before': 0.0}
 
-    def __call__(self, *args: object, **kw: object):
+    def __call__(self, *args: object, **kw: object) -> tuple:
+        """``simulate_paths(*args, **kw)`` as shipped, checked against the before-version."""
         use_after()
         t = time.process_time()
         new = SHIPPED(*args, **kw)
@@ -114,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         for m in MODULES:
             m.simulate_paths = SHIPPED
     print(f'{shadow.calls} simulate_paths calls ({shadow.rows} path rows), '
-          f'{len(shadow.bad)} differing fields; simulate_paths CPU s {res["simulate_paths_cpu_s"]}')
+          f'{len(shadow.bad)} differing fields; simulate_paths CPU s '
+          f'{res["simulate_paths_cpu_s"]}')
     return 1 if shadow.bad else 0
 
 

@@ -327,7 +327,8 @@ class ForwardModel:
         :class:`Equilibrium` per row, all rows in one kernel call
         (:func:`~origami_ros.model.solver.follow_many`; a Python loop over the rows cost ~20 %
         of a planner path's time). Rows where ``moving[b, i]`` is false are not solved (a
-        repeated command's equilibrium is the one already found), and the first row where no arm moves ends it.
+        repeated command's equilibrium is the one already found), and the first row where no
+        arm moves ends it.
         Validation of ``paths`` is the caller's (``solve_batch``'s checks of every row).
 
         Args:

@@ -342,7 +342,9 @@ def arm_poses(bi: np.ndarray, psi_i: np.ndarray, tabs: np.ndarray, chir: np.ndar
     Args:
         bi: (N, 3) chords, mm.
         psi_i: (N, 3) FK angles of the solver (read only: the FK is re-solved from a copy).
-        tabs, chir, prm: the arm's :class:`~origami_ros.model.layout.Arm` fields.
+        tabs: the arm's chirality tables (:class:`~origami_ros.model.layout.Arm`).
+        chir: (N,) chirality row of each module.
+        prm: the parameter vector (one row).
         plates_i: (N+1, 4, 4) receives each plate's bottom-face pose, base plate first.
         tip_i: (4, 4) receives the tip pose.
     """

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from origami_ros.envs.boxes import Box
-from origami_ros.envs.clearance_kernels import arm_min_distance
-from origami_ros.envs.collision import ArmGeometry, min_distance
+from origami_ros.envs.clearance_kernels import arm_min_distance, arm_segments_exact
+from origami_ros.envs.collision import ArmGeometry, arm_segments, min_distance
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
@@ -63,8 +63,6 @@ def test_pierced_plate_is_zero_and_a_bad_pose_is_nan(poses):
 
 def test_segments_are_arm_segments_bit_for_bit(poses):
     """The compiled segments are numpy's ``arm_segments``, every bit (default and own geometry)."""
-    from origami_ros.envs.clearance_kernels import arm_segments_exact
-    from origami_ros.envs.collision import arm_segments
     g = ArmGeometry(r=15.0, plate_thickness=2.0, protrusion=1.5, outline_margin=4.0)
     for geom in (None, g):
         for T in (poses, poses[:, ::3]):            # also a non-contiguous batch
