@@ -20,12 +20,12 @@ FIELDS = ('command', 'stiffness', 'chords', 'vsj_angles', 'tendon_displacement',
 
 
 def _paths(rng, B, K):
-    """(B, K, 3) paths from 0 with steps <= 5 mm; arm b stops (repeats its row) after K - b."""
+    """(B, K, 3) paths from 0 with steps <= 5 mm; arm b stops (repeats its row) after K - b % 6."""
     steps = rng.uniform(-1.0, 5.0, (B, K - 1, 3))
     P = np.concatenate([np.zeros((B, 1, 3)), np.clip(np.cumsum(steps, axis=1), 0.0, 30.0)],
                        axis=1)
     for b in range(B):
-        P[b, max(1, K - b):] = P[b, max(1, K - b) - 1]
+        P[b, max(1, K - b % 6):] = P[b, max(1, K - b % 6) - 1]
     return P
 
 
@@ -50,7 +50,7 @@ def _reference(m, P, S, moving):
 def test_follow_rows_equals_row_by_row_solves(idle_row):
     rng = np.random.default_rng(3)
     m = ForwardModel(n_modules=5)
-    B, K = 6, 9
+    B, K = 18, 9                  # >= SERIAL_BELOW (16): the parallel loop where threads > 1
     P = _paths(rng, B, K)
     S = rng.uniform(0.4, 2.5, (B, 15))
     moving = np.ones((B, K), dtype=bool)
@@ -67,7 +67,7 @@ def test_follow_rows_equals_row_by_row_solves(idle_row):
     np.testing.assert_array_equal(moving, moving_in)          # the caller's mask is kept
     np.testing.assert_array_equal(P, P_in)                    # and its paths
     eqs, conv_ref, idx_ref, pl_ref = _reference(m, P, S, moving)
-    assert len(idx_ref) >= (18 if idle_row else 30)     # rows 1-3 of 6 arms; more
+    assert len(idx_ref) >= (2 * B if idle_row else 4 * B)    # most arms' rows 1-3; more
     for f in FIELDS:
         want = np.concatenate([np.asarray(getattr(e, f)) for e in eqs])
         np.testing.assert_array_equal(np.asarray(getattr(fin, f)), want, err_msg=f)
