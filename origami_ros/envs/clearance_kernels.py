@@ -22,9 +22,14 @@ import numpy as np
 from numba import njit
 
 from .boxes import box_arrays, box_world_bounds, segment_bounds_gap, segment_box_one
-from .collision import _UNIT_T, ArmGeometry
+from .collision import ArmGeometry
 
 __all__ = ['arm_min_distance', 'arm_segments_exact']
+
+# the unit joint directions [cos, sin, 0] of the three faces, (3 xyz, 3 k): the expression of
+# collision.arm_segments' own (the same bits; test_clearance_kernels compares the segments)
+_THETA = 2.0 * np.pi * np.arange(3) / 3.0
+_UNIT_T = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])
 
 
 @njit(cache=True, nogil=True)
