@@ -92,6 +92,25 @@ def known_reachable(model: ForwardModel, spec: TaskSpec, n: int, seed: int) -> n
     return np.array(out[:n])
 
 
+
+def goal_set(model: ForwardModel, spec: TaskSpec, name: str, n: int, seed: int) -> np.ndarray:
+    """The bench's ``n`` goals of one kind, (n, 3) mm.
+
+    ``'region'``: the task's goal region sampled with ``seed``; ``'known_reachable'``:
+    :func:`known_reachable` with ``seed + 1``.
+    """
+    if name == 'region':
+        return spec.goal_region.sample(np.random.default_rng(seed), n)
+    return known_reachable(model, spec, n, seed + 1)
+
+
+def goal_sets(model: ForwardModel, spec: TaskSpec, n: int,
+              seed: int) -> tuple[tuple[str, np.ndarray], ...]:
+    """``(name, goals)`` of both kinds of :func:`goal_set`, region first."""
+    return tuple((name, goal_set(model, spec, name, n, seed))
+                 for name in ('region', 'known_reachable'))
+
+
 def summary(times: Sequence[float], feas: Sequence[bool]) -> dict:
     """Plan times (s) and feasibility of one method's goals: counts, median, p95, mean."""
     t = np.asarray(times)
@@ -149,10 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     times: dict = {}
     for task in a.tasks.split(','):
         spec = load_task(task)
-        region = spec.goal_region.sample(np.random.default_rng(a.seed), a.goals)
-        known = known_reachable(model, spec, a.goals, a.seed + 1)
         r = {}
-        for name, goals in (('region', region), ('known_reachable', known)):
+        for name, goals in goal_sets(model, spec, a.goals, a.seed):
             pt, pf, ct, cf, pd, pc, cc = [], [], [], [], [], [], []
             scores, methods, stage_s = [], [], []
             times[(task, name)] = (pc, cc)

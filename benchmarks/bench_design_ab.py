@@ -40,7 +40,7 @@ import time
 
 import _planner_before7 as before7
 import numpy as np
-from bench_design import known_reachable, score_summary, stage_sums, summary
+from bench_design import goal_sets, score_summary, stage_sums, summary
 from tqdm import tqdm
 
 import origami_ros.design.planner as planner
@@ -90,6 +90,21 @@ def use(variant: str, ab: str) -> None:
         planner.SETTINGS = dataclasses.replace(SHIPPED_SETTINGS, cma_local_mm=0.0)
 
 
+
+def warmed_model(ab: str) -> ForwardModel:
+    """The benches' 5-module model, with the CPU clock on and both variants JIT-warmed.
+
+    Each variant of ``ab`` plans one goal once (not timed); the variant left in use is the last
+    of :data:`VARIANTS`.
+    """
+    model = ForwardModel(5)
+    scene_eval.use_cpu_clock()
+    for v in VARIANTS:
+        use(v, ab)
+        plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)
+    return model
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the A/B (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -100,11 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--out-before', default='out/bench_design_ab_before.json')
     ap.add_argument('--out-after', default='out/bench_design_ab_after.json')
     a = ap.parse_args(argv)
-    model = ForwardModel(5)
-    scene_eval.use_cpu_clock()
-    for v in VARIANTS:                            # JIT warm-up of both, not timed
-        use(v, a.ab)
-        plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)
+    model = warmed_model(a.ab)
     cmd = ' '.join(['python', 'benchmarks/bench_design_ab.py',
                     *(argv if argv is not None else sys.argv[1:])])
     res = {v: {'goals_per_task': a.goals, 'seed': a.seed, 'cores_used': 1,
@@ -117,9 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for task in a.tasks.split(','):
             spec = load_task(task)
-            region = spec.goal_region.sample(np.random.default_rng(a.seed), a.goals)
-            known = known_reachable(model, spec, a.goals, a.seed + 1)
-            for name, goals in (('region', region), ('known_reachable', known)):
+            for name, goals in goal_sets(model, spec, a.goals, a.seed):
                 rec = {v: {'pc': [], 'pt': [], 'pf': [], 'pd': [], 'sc': [], 'me': [], 'st': []}
                        for v in VARIANTS}
                 for i, g in enumerate(tqdm(goals, desc=f'{task} {name}')):

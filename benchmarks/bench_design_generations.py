@@ -24,7 +24,7 @@ import sys
 import time
 
 import numpy as np
-from bench_design import known_reachable
+from bench_design import goal_set
 
 import origami_ros.design.design_search as dsm
 import origami_ros.design.planner as planner
@@ -90,8 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             task, name, i, seed, n = item.split(':')
             i, seed, n = int(i), int(seed), int(n)
             spec = load_task(task)
-            goals = (spec.goal_region.sample(np.random.default_rng(seed), n) if name == 'region'
-                     else known_reachable(model, spec, n, seed + 1))
+            goals = goal_set(model, spec, name, n, seed)
             gens.clear()
             plan_score[0] = None
             t0[0] = time.process_time()

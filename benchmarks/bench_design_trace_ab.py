@@ -22,14 +22,12 @@ import os
 import sys
 import time
 
-import numpy as np
-from bench_design import known_reachable
-from bench_design_ab import AB, VARIANTS, use
+from bench_design import goal_set
+from bench_design_ab import AB, VARIANTS, use, warmed_model
 from profile_design import P95, _Trace
 
-from origami_ros.design import plan_reach, scene_eval
+from origami_ros.design import plan_reach
 from origami_ros.envs.tasks import load_task
-from origami_ros.model import ForwardModel
 
 from _report import write_report
 
@@ -44,11 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--design-search-s', type=float, default=None)
     ap.add_argument('--out', default='out/bench_design_trace_ab.json')
     a = ap.parse_args(argv)
-    model = ForwardModel(5)
-    scene_eval.use_cpu_clock()
-    for v in VARIANTS:                                   # JIT warm-up of both, not timed
-        use(v, a.ab)
-        plan_reach([-50.0, 0.0, 50.0], 'reach', model=model)
+    model = warmed_model(a.ab)
     trace = _Trace()
     kw = {} if a.design_search_s is None else {'design_search_s': a.design_search_s}
     res = {'command': ' '.join(['python', 'benchmarks/bench_design_trace_ab.py',
@@ -61,8 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             task, name, i = item.split(':')
             i = int(i)
             spec = load_task(task)
-            goals = (spec.goal_region.sample(np.random.default_rng(a.seed), 12)
-                     if name == 'region' else known_reachable(model, spec, 12, a.seed + 1))
+            goals = goal_set(model, spec, name, 12, a.seed)
             row = {'goal': item, **{v: [] for v in VARIANTS}}
             for _ in range(a.repeats):
                 for v in (VARIANTS if k % 2 == 0 else VARIANTS[::-1]):

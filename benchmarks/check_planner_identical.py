@@ -25,7 +25,7 @@ from dataclasses import fields
 
 import numpy as np
 from _planner_before7 import use_after, use_before
-from bench_design import known_reachable
+from bench_design import goal_sets
 
 import origami_ros.design.design_search as m_ds
 import origami_ros.design.library as m_lib
@@ -96,9 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for task in a.tasks.split(','):
             spec = load_task(task)
-            region = spec.goal_region.sample(np.random.default_rng(a.seed), a.goals)
-            known = known_reachable(model, spec, a.goals, a.seed + 1)
-            for name, goals in (('region', region), ('known_reachable', known)):
+            for name, goals in goal_sets(model, spec, a.goals, a.seed):
                 for i, g in enumerate(goals):
                     c0, b0 = shadow.calls, len(shadow.bad)
                     pl = plan_reach(g, spec, seed=i, model=model)

@@ -25,7 +25,7 @@ import sys
 import time
 
 import numpy as np
-from bench_design import known_reachable
+from bench_design import goal_set
 
 import origami_ros.design.design_search as design_search_mod
 import origami_ros.design.planner as planner_mod
@@ -114,8 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         task, name, i = item.split(':')
         i = int(i)
         spec = load_task(task)
-        goals = (spec.goal_region.sample(np.random.default_rng(a.seed), 12) if name == 'region'
-                 else known_reachable(model, spec, 12, a.seed + 1))
+        goals = goal_set(model, spec, name, 12, a.seed)
         pr = cProfile.Profile(time.process_time)
         trace.rows = []
         c0 = time.process_time()
