@@ -246,25 +246,8 @@ class TrainingRun:
         return d.mode(), d.to_stiffness(d.mean_np), d.std
 
     def act(self, o: np.ndarray) -> np.ndarray:
-        """The deterministic policy on raw observations, (B, obs) -> (B, 3).
-
-        SB3's ``policy.predict`` without its per-call set-up (every module switched to eval
-        mode again, the input checks; ~30 % of a call, the evaluations' largest cost after the
-        solves): the same normalised tensor through the same ``_predict`` and the same clip, so
-        the same actions bit for bit (``test/unit/test_train_act.py``). Anything but a batch of
-        observations goes to ``predict`` itself.
-        """
-        o = np.asarray(o)
-        pol = self.model.policy
-        if o.ndim != 2 or pol.squash_output:
-            return self.model.predict(self.vec.normalize_obs(o), deterministic=True)[0]
-        if pol.training:
-            pol.set_training_mode(False)
-        x = torch.as_tensor(np.array(self.vec.normalize_obs(o)), device=pol.device)
-        with torch.no_grad():
-            a = pol._predict(x, deterministic=True)
-        space = pol.action_space
-        return np.clip(a.cpu().numpy().reshape((-1, *space.shape)), space.low, space.high)
+        """The deterministic policy on raw observations."""
+        return self.model.predict(self.vec.normalize_obs(o), deterministic=True)[0]
 
     def evaluate_now(self) -> dict:
         """A deterministic evaluation (exact final design, and randomised arms)."""
