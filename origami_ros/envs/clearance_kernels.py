@@ -2,9 +2,9 @@
 
 :func:`arm_min_distance` gives, bit for bit, what
 :func:`origami_ros.envs.collision.min_distance` gives for a batch of plate poses: the same
-segments as :func:`~origami_ros.envs.collision.arm_segments` (bit for bit: its joint directions
-``R @ [cos, sin, 0]`` by the same numpy matmul, every other operation of its formulas in the
-same order in one compiled pass, :func:`arm_segments_exact`), the same
+segments as :func:`~origami_ros.envs.collision.arm_segments` (bit for bit: the compiled builder
+:func:`~origami_ros.envs.segment_kernels.arm_segments_exact`, which the training env's
+collision check shares), the same
 upper bound (the nearest segment end point), the same bounding-box prefilter (a segment is
 checked exactly only when its box's distance to an obstacle's bounds is at most
 ``ub (1 + 1e-12) + 1e-12``) and the same exact distance (the kernel of
@@ -23,81 +23,9 @@ from numba import njit
 
 from .boxes import box_arrays, box_world_bounds, segment_bounds_gap, segment_box_one
 from .collision import ArmGeometry
+from .segment_kernels import arm_segments_exact
 
-__all__ = ['arm_min_distance', 'arm_segments_exact']
-
-# the unit joint directions [cos, sin, 0] of the three faces, (3 xyz, 3 k): the expression of
-# collision.arm_segments' own (the same bits; test_clearance_kernels compares the segments)
-_THETA = 2.0 * np.pi * np.arange(3) / 3.0
-_UNIT_T = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])
-
-
-@njit(cache=True, nogil=True)
-def _segments_exact(T: np.ndarray, U: np.ndarray, r: float, plate: float,  # pragma: no cover
-                    prot: float, margin: float, p0: np.ndarray, p1: np.ndarray) -> None:
-    """``arm_segments``' segments of arms T (B, N+1, 4, 4) into p0, p1 (B, M, 3).
-
-    ``U`` (B, N+1, 3 xyz, 3 k): numpy's ``R @ _UNIT_T`` (a matmul whose rounding a scalar loop
-    need not repeat); the rest are ``arm_segments``' elementwise operations in its order:
-    ``P = o + (plate + prot) ez + r u``, ``Q = o - prot ez + r u``, outline
-    ``o + (plate / 2) ez + (r + margin) u``.
-    """
-    B = T.shape[0]
-    n = T.shape[1] - 1
-    cp = plate + prot
-    half = 0.5 * plate
-    rm = r + margin
-    base = 6 * n
-    for b in range(B):
-        for j in range(n):
-            ccw = j % 2 == 0
-            for k in range(3):
-                kn = (k + 1) % 3
-                for x in range(3):
-                    P = T[b, j, x, 3] + cp * T[b, j, x, 2] + r * U[b, j, x, k]
-                    Q = T[b, j + 1, x, 3] - prot * T[b, j + 1, x, 2] + r * U[b, j + 1, x, k]
-                    p0[b, 6 * j + k, x] = P
-                    p1[b, 6 * j + k, x] = Q
-                    if ccw:   # odd module (1-based): P_{k+1} - Q_k
-                        p0[b, 6 * j + 3 + k, x] = (T[b, j, x, 3] + cp * T[b, j, x, 2]
-                                                   + r * U[b, j, x, kn])
-                        p1[b, 6 * j + 3 + k, x] = Q
-                    else:     # even: P_k - Q_{k+1}
-                        p0[b, 6 * j + 3 + k, x] = P
-                        p1[b, 6 * j + 3 + k, x] = (T[b, j + 1, x, 3]
-                                                   - prot * T[b, j + 1, x, 2]
-                                                   + r * U[b, j + 1, x, kn])
-        for j in range(n + 1):
-            for k in range(3):
-                kn = (k + 1) % 3
-                for x in range(3):
-                    mid = T[b, j, x, 3] + half * T[b, j, x, 2]
-                    p0[b, base + 3 * j + k, x] = mid + rm * U[b, j, x, k]
-                    p1[b, base + 3 * j + k, x] = mid + rm * U[b, j, x, kn]
-
-
-def arm_segments_exact(plate_poses: np.ndarray, geometry: ArmGeometry | None = None
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~origami_ros.envs.collision.arm_segments` (the same bits), mostly compiled.
-
-    Returns:
-        ``(p0, p1)``, each (..., M, 3).
-    """
-    g = geometry or ArmGeometry()
-    T = np.asarray(plate_poses, dtype=float)
-    if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 2:
-        raise ValueError('plate_poses: expected shape (..., N+1, 4, 4) with N >= 1, '
-                         f'got {T.shape}')
-    lead = T.shape[:-3]
-    T = np.ascontiguousarray(T.reshape((-1,) + T.shape[-3:]))
-    n = T.shape[1] - 1
-    M = 6 * n + 3 * (n + 1)
-    U = np.ascontiguousarray(T[..., :3, :3] @ _UNIT_T)          # arm_segments' matmul
-    p0 = np.empty((T.shape[0], M, 3))
-    p1 = np.empty((T.shape[0], M, 3))
-    _segments_exact(T, U, float(g.r), float(g.plate_thickness), float(g.protrusion),
-                    float(g.outline_margin), p0, p1)
-    return p0.reshape(lead + (M, 3)), p1.reshape(lead + (M, 3))
+__all__ = ['arm_min_distance']
 
 
 @njit(cache=True, nogil=True)

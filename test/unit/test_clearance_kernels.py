@@ -4,14 +4,15 @@
 bit (``simulate_paths`` compares its path clearances with margins, so a last-bit difference
 could flip a plan): on solved arms bent every way near task walls, a turned box, a plate the
 arm pierces, an obstacle far away, with a geometry of its own, without obstacles and for a
-pose that is not finite.
+pose that is not finite. (Its segments' builder, shared with the training env's check:
+``test_segment_kernels.py``.)
 """
 import numpy as np
 import pytest
 
 from origami_ros.envs.boxes import Box
-from origami_ros.envs.clearance_kernels import arm_min_distance, arm_segments_exact
-from origami_ros.envs.collision import ArmGeometry, arm_segments, min_distance
+from origami_ros.envs.clearance_kernels import arm_min_distance
+from origami_ros.envs.collision import ArmGeometry, min_distance
 from origami_ros.envs.tasks import load_task
 from origami_ros.model import ForwardModel
 
@@ -59,17 +60,3 @@ def test_pierced_plate_is_zero_and_a_bad_pose_is_nan(poses):
     assert got[0] == 0.0 == min_distance(T[:1], BOXES)[0]
     assert np.isnan(got[1]) and np.isnan(min_distance(T[1:2], BOXES)[0])
     np.testing.assert_array_equal(got[2:], min_distance(T[2:], BOXES))
-
-
-def test_segments_are_arm_segments_bit_for_bit(poses):
-    """The compiled segments are numpy's ``arm_segments``, every bit (default and own geometry)."""
-    g = ArmGeometry(r=15.0, plate_thickness=2.0, protrusion=1.5, outline_margin=4.0)
-    for geom in (None, g):
-        for T in (poses, poses[:, ::3]):            # also a non-contiguous batch
-            want = arm_segments(T, geom)
-            got = arm_segments_exact(T, geom)
-            for w, x in zip(want, got):
-                assert x.shape == w.shape == T.shape[:-3] + (6 * 5 + 3 * 6, 3)
-                np.testing.assert_array_equal(x, w)
-    with pytest.raises(ValueError, match='plate_poses'):
-        arm_segments_exact(np.zeros((2, 1, 4, 4)))

@@ -1,0 +1,41 @@
+"""The one compiled builder of the arm's segments against the numpy reference (issue 25).
+
+``segment_kernels.arm_segments_exact`` (the segments of the training env's ``arm_collisions``
+and of the planner's ``arm_min_distance``) must return ``collision.arm_segments``' segments bit
+for bit: both checks compare distances with clearances and margins, so a last-bit difference
+could flip a collision or a plan.
+"""
+import numpy as np
+import pytest
+
+from origami_ros.envs.collision import ArmGeometry, arm_segments
+from origami_ros.envs.segment_kernels import arm_segments_exact
+from origami_ros.model import ForwardModel
+
+
+@pytest.fixture(scope='module')
+def poses():
+    """Plate poses of 5-module arms (solved, tendons pulled up to 120 mm), batch 3 x 80."""
+    rng = np.random.default_rng(7)
+    m = ForwardModel(n_modules=5)
+    D = rng.uniform(0.0, 120.0, (240, 3)) * rng.uniform(0.0, 1.0, (240, 1))
+    S = rng.uniform(0.4, 2.5, (240, 15))
+    return m.solve_batch(D, S).plate_poses.reshape(3, 80, 6, 4, 4)
+
+
+def test_segments_are_arm_segments_bit_for_bit(poses):
+    """Every bit of numpy's ``arm_segments``: default and own geometry, any batch shape."""
+    g = ArmGeometry(r=15.0, plate_thickness=2.0, protrusion=1.5, outline_margin=4.0)
+    for geom in (None, g):
+        # a non-contiguous batch, one arm without a batch axis, a 2-module arm (3 plates)
+        for T in (poses, poses[:, ::3], poses[1, 7], poses[0, :, :3]):
+            n = T.shape[-3] - 1
+            want = arm_segments(T, geom)
+            got = arm_segments_exact(T, geom)
+            for w, x in zip(want, got):
+                assert x.shape == w.shape == T.shape[:-3] + (6 * n + 3 * (n + 1), 3)
+                np.testing.assert_array_equal(x, w)
+    with pytest.raises(ValueError, match='plate_poses'):
+        arm_segments_exact(np.zeros((2, 1, 4, 4)))
+    with pytest.raises(ValueError, match='plate_poses'):
+        arm_segments_exact(np.zeros((2, 3, 4, 3)))
