@@ -2,12 +2,12 @@
 
 :func:`arm_collisions` gives, for a batch of arms and several clearances at once, exactly the
 answer of :func:`origami_ros.envs.collision.in_collision` called once per clearance: the same
-segments (:func:`~origami_ros.envs.collision.arm_segments`, same order and formulas), the same
-bounding-box prefilter (a pair is checked exactly only when its boxes' distance is below
-``c (1 + 1e-12) + 1e-12``) and the same exact distance (the kernel of
-:func:`~origami_ros.envs.boxes.segment_box_distance`), with the segments built in one compiled
-pass instead of ~40 numpy calls and each arm's segments reused for every clearance.
-:func:`arm_segments_batch` is the segment builder alone (checked against ``arm_segments``).
+segments, bit for bit (:func:`~origami_ros.envs.segment_kernels.arm_segments_exact`, the
+compiled builder of :func:`~origami_ros.envs.collision.arm_segments`' segments that the
+planner's clearance shares), the same bounding-box prefilter (a pair is checked exactly only
+when its boxes' distance is below ``c (1 + 1e-12) + 1e-12``) and the same exact distance (the
+kernel of :func:`~origami_ros.envs.boxes.segment_box_distance`), in one compiled pass
+instead of ~40 numpy calls, each arm's segments reused for every clearance.
 
 Pure numpy/numba, no rclpy. The numpy functions in :mod:`~origami_ros.envs.collision` stay
 the reference (and the API for one-off checks); ``test/unit/test_arm_kernels.py`` compares.
@@ -19,53 +19,9 @@ from numba import njit
 
 from .boxes import box_arrays, box_world_bounds, segment_bounds_gap, segment_box_one
 from .collision import ArmGeometry
+from .segment_kernels import arm_segments_exact
 
-__all__ = ['arm_collisions', 'arm_segments_batch', 'BoxSet']
-
-_COS = np.cos(2.0 * np.pi * np.arange(3) / 3.0)
-_SIN = np.sin(2.0 * np.pi * np.arange(3) / 3.0)
-
-
-@njit(cache=True, nogil=True)
-def _segments(T: np.ndarray, cs: np.ndarray, sn: np.ndarray,  # pragma: no cover
-              r: float, plate: float, prot: float, margin: float,
-              p0: np.ndarray, p1: np.ndarray) -> None:
-    """Segments of arms T (B, N+1, 4, 4) into p0, p1 (B, M, 3), ``arm_segments``' order."""
-    B = T.shape[0]
-    n = T.shape[1] - 1
-    U = np.empty((n + 1, 3, 3))
-    for b in range(B):
-        for j in range(n + 1):
-            for k in range(3):
-                for x in range(3):
-                    # (R @ [cos, sin, 0])_x
-                    U[j, k, x] = (T[b, j, x, 0] * cs[k] + T[b, j, x, 1] * sn[k]
-                                  + T[b, j, x, 2] * 0.0)
-        for j in range(n):
-            ccw = j % 2 == 0
-            for k in range(3):
-                kn = (k + 1) % 3
-                for x in range(3):
-                    P = T[b, j, x, 3] + (plate + prot) * T[b, j, x, 2] + r * U[j, k, x]
-                    Q = T[b, j + 1, x, 3] - prot * T[b, j + 1, x, 2] + r * U[j + 1, k, x]
-                    p0[b, 6 * j + k, x] = P
-                    p1[b, 6 * j + k, x] = Q
-                    if ccw:   # odd module (1-based): P_{k+1} - Q_k
-                        Pn = T[b, j, x, 3] + (plate + prot) * T[b, j, x, 2] + r * U[j, kn, x]
-                        p0[b, 6 * j + 3 + k, x] = Pn
-                        p1[b, 6 * j + 3 + k, x] = Q
-                    else:     # even: P_k - Q_{k+1}
-                        Qn = T[b, j + 1, x, 3] - prot * T[b, j + 1, x, 2] + r * U[j + 1, kn, x]
-                        p0[b, 6 * j + 3 + k, x] = P
-                        p1[b, 6 * j + 3 + k, x] = Qn
-        base = 6 * n
-        for j in range(n + 1):
-            for k in range(3):
-                kn = (k + 1) % 3
-                for x in range(3):
-                    mid = T[b, j, x, 3] + (0.5 * plate) * T[b, j, x, 2]
-                    p0[b, base + 3 * j + k, x] = mid + (r + margin) * U[j, k, x]
-                    p1[b, base + 3 * j + k, x] = mid + (r + margin) * U[j, kn, x]
+__all__ = ['arm_collisions', 'BoxSet']
 
 
 @njit(cache=True, nogil=True)
@@ -119,29 +75,6 @@ class BoxSet:
         return self.rows.shape[0]
 
 
-def _poses(plate_poses: np.ndarray) -> tuple[np.ndarray, tuple]:
-    T = np.asarray(plate_poses, dtype=np.float64)
-    if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 2:
-        raise ValueError('plate_poses: expected shape (..., N+1, 4, 4) with N >= 1, '
-                         f'got {T.shape}')
-    lead = T.shape[:-3]
-    return np.ascontiguousarray(T.reshape((-1,) + T.shape[-3:])), lead
-
-
-def arm_segments_batch(plate_poses: np.ndarray, geometry: ArmGeometry | None = None,
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~origami_ros.envs.collision.arm_segments` compiled: p0, p1 (..., M, 3)."""
-    g = geometry or ArmGeometry()
-    T, lead = _poses(plate_poses)
-    n = T.shape[1] - 1
-    M = 6 * n + 3 * (n + 1)
-    p0 = np.empty((T.shape[0], M, 3))
-    p1 = np.empty((T.shape[0], M, 3))
-    _segments(T, _COS, _SIN, float(g.r), float(g.plate_thickness), float(g.protrusion),
-              float(g.outline_margin), p0, p1)
-    return p0.reshape(lead + (M, 3)), p1.reshape(lead + (M, 3))
-
-
 def arm_collisions(plate_poses: np.ndarray, obstacles: object, clearances: object,
                    geometry: ArmGeometry | None = None) -> np.ndarray:
     """Collision at each of several clearances: bool (..., C).
@@ -154,7 +87,7 @@ def arm_collisions(plate_poses: np.ndarray, obstacles: object, clearances: objec
     clear = np.atleast_1d(np.asarray(clearances, dtype=np.float64))
     if clear.ndim != 1 or not np.all(np.isfinite(clear)):
         raise ValueError(f'clearances: expected finite numbers, got {clearances!r}')
-    p0, p1 = arm_segments_batch(plate_poses, geometry)
+    p0, p1 = arm_segments_exact(plate_poses, geometry)
     lead = p0.shape[:-2]
     p0 = p0.reshape((-1,) + p0.shape[-2:])
     p1 = p1.reshape((-1,) + p1.shape[-2:])

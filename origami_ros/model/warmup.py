@@ -50,7 +50,8 @@ def warm(n_modules: int = 5, log: Callable[[str], object] | None = None) -> floa
     # the box collision kernel (origami_ros/envs/collision.py; scenes)
     from origami_ros.envs.collision import Box, min_distance  # noqa: PLC0415 - lazy, as above
     min_distance(eq.plate_poses, [Box((0.0, 0.0, 50.0), (1.0, 1.0, 1.0), 10.0)])
-    # the training step's batched collision kernel (origami_ros/envs/arm_kernels.py)
+    # the training step's batched collision kernel (origami_ros/envs/arm_kernels.py; its
+    # segments: origami_ros/envs/segment_kernels.py, which the planner's clearance shares)
     from origami_ros.envs.arm_kernels import arm_collisions  # noqa: PLC0415 - lazy, as above
     arm_collisions(eq.plate_poses[None], [Box((0.0, 0.0, 50.0), (1.0, 1.0, 1.0), 10.0)],
                    [1.0, 3.0])

@@ -1,7 +1,7 @@
 """The env's compiled collision path against the numpy reference it replaced (issue 25).
 
 ``arm_kernels.arm_collisions`` must give ``collision.in_collision``'s answer at every clearance
-(and the unpruned distance matrix's), ``arm_segments_batch`` ``arm_segments``' segments, and a
+(and the unpruned distance matrix's) from ``arm_segments``' segments, bit for bit, and a
 seeded training rollout of ``ReachCore`` (randomised arms, safety margin) the same rewards,
 terminations, observations and infos as the old step, whose collision code and VecEnv
 ``step_wait`` are kept here as the reference.
@@ -11,8 +11,9 @@ import pytest
 from reference_vec_env import OldStepVecEnv, assert_same_steps
 
 import origami_ros.coopt.warm_start as ws
+import origami_ros.envs.arm_kernels as ak
 import origami_ros.envs.core as core_mod
-from origami_ros.envs.arm_kernels import BoxSet, arm_collisions, arm_segments_batch
+from origami_ros.envs.arm_kernels import BoxSet, arm_collisions
 from origami_ros.envs.boxes import Box
 from origami_ros.envs.collision import (
     ArmGeometry,
@@ -21,6 +22,7 @@ from origami_ros.envs.collision import (
     in_collision,
 )
 from origami_ros.envs.randomisation import Randomisation
+from origami_ros.envs.segment_kernels import arm_segments_exact
 from origami_ros.envs.tasks import load_task
 from origami_ros.envs.vec_env import OrigamiReachVecEnv
 from origami_ros.model import ForwardModel
@@ -42,14 +44,26 @@ def poses():
     return m.solve_batch(D, S).plate_poses.reshape(2, 60, 6, 4, 4)
 
 
-def test_segments_match_the_numpy_builder(poses):
+def test_collisions_check_the_reference_segments_bit_for_bit(poses, monkeypatch):
+    """The segments ``arm_collisions`` checks are numpy's ``arm_segments``, every bit."""
     g = ArmGeometry(r=15.0, plate_thickness=2.0, protrusion=1.5, outline_margin=4.0)
+    seen = []
+
+    def spy(*a, **kw):
+        seen.append(arm_segments_exact(*a, **kw))
+        return seen[-1]
+
+    monkeypatch.setattr(ak, 'arm_segments_exact', spy)
     for geom in (None, g):
-        a0, a1 = arm_segments(poses, geom)
-        b0, b1 = arm_segments_batch(poses, geom)
-        assert b0.shape == a0.shape == (2, 60, 6 * 5 + 3 * 6, 3)
-        np.testing.assert_allclose(b0, a0, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(b1, a1, rtol=0, atol=1e-12)
+        seen.clear()
+        got = arm_collisions(poses, BOXES, (1.0, 3.0), geom)
+        assert len(seen) == 1 and got.shape == (2, 60, 2)
+        for w, x in zip(arm_segments(poses, geom), seen[0]):
+            assert x.shape == w.shape == (2, 60, 6 * 5 + 3 * 6, 3)
+            np.testing.assert_array_equal(x, w)
+        for c, cl in enumerate((1.0, 3.0)):
+            np.testing.assert_array_equal(
+                got[..., c], in_collision(poses, BOXES, clearance=cl, geometry=geom))
 
 
 @pytest.mark.parametrize('clearances', [(1.0,), (1.0, 3.0), (3.0, 1.0, 12.0, 40.0)])
