@@ -9,7 +9,11 @@ answer.
 
 Pure numpy, vectorised over any leading batch shape, no rclpy. The obstacles and their exact
 distances to points and segments are in :mod:`origami_ros.envs.rectangles` and
-:mod:`origami_ros.envs.boxes` (re-exported here).
+:mod:`origami_ros.envs.boxes` (re-exported here). These functions are the reference and the
+API for one-off checks; the hot loops call compiled equivalents that give the same answers:
+:mod:`origami_ros.envs.segment_kernels` (:func:`arm_segments`' segments, bit for bit),
+:mod:`origami_ros.envs.arm_kernels` (:func:`in_collision` at several clearances, the training
+env) and :mod:`origami_ros.envs.clearance_kernels` (:func:`min_distance`, the planner).
 
 An obstacle is a filled rectangle in a plane ``x = x0`` spanning ``y in [y_lo, y_hi]``,
 ``z in [z_lo, z_hi]``. The arm collides with it when any of its segments comes *strictly*
