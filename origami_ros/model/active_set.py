@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from .dense import chol_cols, chol_solve_shift, small_solve
-from .layout import P_BINI, P_BMIN, P_FL, P_TOLF, P_TOLK
+from .layout import FASTMATH, P_BINI, P_BMIN, P_FL, P_TOLF, P_TOLK
 
 TAUT = 0
 STALL = 1
@@ -67,7 +67,7 @@ class Model(NamedTuple):
     gok: np.ndarray
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def kkt(G: np.ndarray, r: np.ndarray, T: np.ndarray, mode: np.ndarray,
         free: np.ndarray) -> tuple[float, float]:
     """(stationarity, feasibility) residuals: max |G + T| over free chords; tendon constraints."""
@@ -88,7 +88,7 @@ def kkt(G: np.ndarray, r: np.ndarray, T: np.ndarray, mode: np.ndarray,
     return stat, feas
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def is_free(bjk: float, gt: float, pinned: bool, b_ini: float, b_min: float) -> bool:
     """Whether a chord is free: not pinned, and not at a bound that its multiplier holds it on.
 
@@ -100,7 +100,8 @@ def is_free(bjk: float, gt: float, pinned: bool, b_ini: float, b_min: float) -> 
     return not ((at_up and gt < 0.0) or (at_lo and gt > 0.0) or pinned)
 
 
-@njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
+# no reference counting: see the note above Model
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def active_set(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: np.ndarray,
                prm: np.ndarray, stats: np.ndarray) -> tuple[bool, bool]:
     """Tendon modes, chord activity and multipliers for the Newton model at ``b``.

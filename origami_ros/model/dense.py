@@ -11,8 +11,10 @@ import math
 import numpy as np
 from numba import njit
 
+from .layout import FASTMATH
 
-@njit(cache=True, inline='always')
+
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def chol_solve_shift(Hm: np.ndarray, rhs_cols: np.ndarray, ncols: int, out: np.ndarray,
                      L: np.ndarray, y: np.ndarray) -> float:
     """Solve ``(Hm + delta I) X = rhs`` for a 3x3 symmetric ``Hm`` (modified Cholesky).
@@ -45,7 +47,7 @@ def chol_solve_shift(Hm: np.ndarray, rhs_cols: np.ndarray, ncols: int, out: np.n
     return delta
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def chol_cols(L: np.ndarray, rhs_cols: np.ndarray, c0: int, c1: int, out: np.ndarray,
               y: np.ndarray) -> None:
     """Columns ``c0:c1`` of ``X`` from ``L L^T X = rhs`` (the factor of :func:`chol_solve_shift`).
@@ -66,7 +68,7 @@ def chol_cols(L: np.ndarray, rhs_cols: np.ndarray, c0: int, c1: int, out: np.nda
             out[i, c] = sacc / L[i, i]
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def small_solve(M: np.ndarray, rhs: np.ndarray, idx: np.ndarray, n: int, out: np.ndarray,
                 A: np.ndarray) -> bool:
     """Solve ``M[idx, idx] x = rhs[idx]`` for n <= 3 selected rows (Gaussian elimination).

@@ -39,7 +39,7 @@ __all__ = ['arm_energy', 'arm_hessian', 'gamma_sq_derivs', 'joint_eval', 'joint_
 # ---------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=ly.FASTMATH)
 def gamma_sq_derivs(b: float, b_ini: float) -> tuple[float, float, float]:
     """``gamma^2`` with ``b = b_ini cos(gamma/2)`` and its first two derivatives in ``b``.
 
@@ -74,7 +74,7 @@ def gamma_sq_derivs(b: float, b_ini: float) -> tuple[float, float, float]:
 
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=ly.FASTMATH, inline='always')
 def joint_eval(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: np.ndarray, c: int,
                prm: np.ndarray, grad: bool, lin: np.ndarray, W: np.ndarray) -> tuple[bool, float]:
     """FK, spherical-joint energy and (``grad``) its analytic gradient of module row ``jm``.
@@ -199,7 +199,7 @@ def joint_eval(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: n
 # ---------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=ly.FASTMATH)
 def arm_energy(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: ly.Arm) -> tuple[bool, float]:
     """Total potential energy of the arm at chords ``b``.
 
@@ -231,7 +231,7 @@ def arm_energy(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: ly.Arm) -> tu
     return True, tot
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=ly.FASTMATH)
 def arm_hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: ly.Arm, H: np.ndarray) -> bool:
     """Exact Hessian of the arm's energy in its chords (block diagonal per module; allocating).
 
@@ -265,7 +265,7 @@ def arm_hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: ly.Arm, H: n
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=ly.FASTMATH)
 def module_joint_terms(bm: np.ndarray, psi: np.ndarray, tabs: np.ndarray, c: int,
                        prm: np.ndarray) -> tuple[bool, np.ndarray, float, np.ndarray,
                                                  np.ndarray, np.ndarray]:

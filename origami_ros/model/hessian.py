@@ -15,6 +15,7 @@ from numba import njit
 from .joint_geometry import cross_dot, h_theta, link_geometry, theta_over_sin
 from .kinematics import circle_points, edge_dots, fk_sensitivity, top_frame, triangle_edges
 from .layout import (
+    FASTMATH,
     L_TH,
     P_A,
     P_KAPPA,
@@ -45,7 +46,7 @@ from .layout import (
 )
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def _hess_tangents(b: np.ndarray, jm: int, tabs: np.ndarray, c: int, prm: np.ndarray,
                    X: np.ndarray):
     """Stage 1 of :func:`joint_hessian`: circle data, FK sensitivity and first-order tangents.
@@ -115,7 +116,7 @@ def _hess_tangents(b: np.ndarray, jm: int, tabs: np.ndarray, c: int, prm: np.nda
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def _hess_links(jm: int, tabs: np.ndarray, c: int, lin: np.ndarray, X: np.ndarray):
     """Stage 2 of :func:`joint_hessian`: link terms ``Gam_k``, the torque and their tangents.
 
@@ -187,7 +188,7 @@ def _hess_links(jm: int, tabs: np.ndarray, c: int, lin: np.ndarray, X: np.ndarra
             X[X_TD + j, 2] += f2d * ez + f2 * (ud0 * c1 - ud1 * c0 + u0 * cd1 - u1 * cd0)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def _hess_forces(prm: np.ndarray, X: np.ndarray):
     """Stage 3 of :func:`joint_hessian`: forces ``f_k = Gam_k + tau' x r_k`` and tangents.
 
@@ -237,7 +238,7 @@ def _hess_forces(prm: np.ndarray, X: np.ndarray):
                        + X[W_F + k, 2] * X[W_DQ + k, 2])
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def _hess_assemble(tabs: np.ndarray, c: int, prm: np.ndarray, X: np.ndarray, H: np.ndarray):
     """Stage 4 of :func:`joint_hessian`: the directional derivatives of the gradient into H.
 
@@ -294,7 +295,7 @@ def _hess_assemble(tabs: np.ndarray, c: int, prm: np.ndarray, X: np.ndarray, H: 
             H[j, i] = v
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def joint_hessian(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: int,
                   prm: np.ndarray, lin: np.ndarray, H: np.ndarray, X: np.ndarray) -> bool:
     """Exact Hessian of the spherical-joint term of module row ``jm`` (3x3, face order).
@@ -328,7 +329,7 @@ def joint_hessian(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: 
     return joint_hessian_framed(b, jm, tabs, c, prm, lin, H, X)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def joint_hessian_framed(b: np.ndarray, jm: int, tabs: np.ndarray, c: int, prm: np.ndarray,
                          lin: np.ndarray, H: np.ndarray, X: np.ndarray) -> bool:
     """:func:`joint_hessian` where ``X`` already holds the circle points and the top frame.

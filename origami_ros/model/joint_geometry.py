@@ -11,10 +11,10 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import T_LOW, T_P, T_U0, T_U0TOP, T_UP, W_Q, W_R
+from .layout import FASTMATH, T_LOW, T_P, T_U0, T_U0TOP, T_UP, W_Q, W_R
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def theta_over_sin(sn: float, th: float) -> float:
     """``theta / sin(theta)`` from ``sin(theta)`` and ``theta`` (series near 0)."""
     if th < 1e-4:
@@ -23,7 +23,7 @@ def theta_over_sin(sn: float, th: float) -> float:
     return th / sn
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def h_theta(sn: float, cs: float, th: float) -> float:
     """``(d/dtheta (theta / sin theta)) / theta`` (series near 0)."""
     if th < 1e-2:
@@ -32,7 +32,7 @@ def h_theta(sn: float, cs: float, th: float) -> float:
     return (sn - th * cs) / (th * sn * sn)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def link_geometry(W: np.ndarray, tabs: np.ndarray, c: int,
                   m: int) -> tuple[int, float, float, float, float, float, float, float,
                                    float, float, float]:
@@ -59,7 +59,7 @@ def link_geometry(W: np.ndarray, tabs: np.ndarray, c: int,
             W[W_R + 2, 0] * q0 + W[W_R + 2, 1] * q1 + W[W_R + 2, 2] * q2)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def cross_dot(u0: float, u1: float, u2: float, v0: float, v1: float,
               v2: float) -> tuple[float, float, float, float, float]:
     """``(u x v, |u x v|, u . v)`` flattened: sine and cosine of the angle of unit vectors."""

@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit, prange
 
 from .layout import (
+    FASTMATH,
     P_A,
     P_BASE,
     P_L,
@@ -55,7 +56,7 @@ FK_MAX_ITER = 30
 FK_MAX_JUMP = 0.6    # rad, an FK solve that moves psi further is treated as a branch jump
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def circle_points(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: int,
                   prm: np.ndarray, W: np.ndarray) -> bool:
     """Top joint points of module row ``jm`` at its circle angles.
@@ -92,7 +93,7 @@ def circle_points(b: np.ndarray, psi: np.ndarray, jm: int, tabs: np.ndarray, c: 
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def triangle_edges(A: np.ndarray,
                    p: int) -> tuple[float, float, float, float, float, float, float, float, float]:
     """Edges ``d01 = A[p] - A[p+1]``, ``d12 = A[p+1] - A[p+2]``, ``d20 = A[p+2] - A[p]``.
@@ -105,7 +106,7 @@ def triangle_edges(A: np.ndarray,
             A[p + 2, 0] - A[p, 0], A[p + 2, 1] - A[p, 1], A[p + 2, 2] - A[p, 2])
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def edge_dots(e: tuple[float, ...], A: np.ndarray,
               v: int) -> tuple[float, float, float, float, float, float]:
     """Entries of a cyclic FK Jacobian from triangle edges and rows of a work array.
@@ -131,7 +132,7 @@ def edge_dots(e: tuple[float, ...], A: np.ndarray,
             d20x * A[v, 0] + d20y * A[v, 1] + d20z * A[v, 2])
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def cyclic_inverse(a0: float, b1: float, a1: float, b2: float, a2: float, b0: float,
                    out: np.ndarray, row: int) -> bool:
     """Closed-form inverse of ``[[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` into rows ``row``.
@@ -155,7 +156,7 @@ def cyclic_inverse(a0: float, b1: float, a1: float, b2: float, a2: float, b0: fl
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def cyclic_solve(a0: float, b1: float, a1: float, b2: float, a2: float, b0: float, f0: float,
                  f1: float, f2: float) -> tuple[bool, float, float, float]:
     """``x = M^-1 f`` for ``M = [[a0, -b1, 0], [0, a1, -b2], [-b0, 0, a2]]`` (closed form).
@@ -171,7 +172,7 @@ def cyclic_solve(a0: float, b1: float, a1: float, b2: float, a2: float, b0: floa
             (a1 * b0 * f0 + b1 * b0 * f1 + a0 * a1 * f2) / det)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def fk_solve(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: np.ndarray, c: int,
              prm: np.ndarray, W: np.ndarray) -> bool:
     """Newton solve of the FK of module row ``jm``, in place from ``psi[jm]``.
@@ -228,7 +229,7 @@ def fk_solve(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: np.
     return False
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def fk_sensitivity(W: np.ndarray) -> bool:
     """FK sensitivity ``d psi / d beta = -F_psi^-1 F_beta`` at an FK solution.
 
@@ -256,7 +257,7 @@ def fk_sensitivity(W: np.ndarray) -> bool:
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def top_frame(W: np.ndarray) -> None:
     """Top joint frame of the points in rows ``W_Q``: R into rows ``W_R``, o into ``W_O``.
 
@@ -295,7 +296,7 @@ def top_frame(W: np.ndarray) -> None:
     W[W_R + 2, 2] = z2
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def one_module(bm: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One module's chords and angles (3,) as the (1, 3) arrays the kernels take.
 
@@ -310,7 +311,7 @@ def one_module(bm: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return bb, pp, pp.copy()
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def module_fk(bm: np.ndarray, psi: np.ndarray, tabs: np.ndarray, c: int,
               prm: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """FK of one module (allocating; for checks, not on the solver's path).
@@ -334,7 +335,7 @@ def module_fk(bm: np.ndarray, psi: np.ndarray, tabs: np.ndarray, c: int,
             W[W_O].copy())
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def arm_poses(bi: np.ndarray, psi_i: np.ndarray, tabs: np.ndarray, chir: np.ndarray,
               prm: np.ndarray, plates_i: np.ndarray, tip_i: np.ndarray) -> None:
     """World poses of the plates and the tip of one arm (one arm of :func:`poses_many`).
@@ -393,7 +394,7 @@ def arm_poses(bi: np.ndarray, psi_i: np.ndarray, tabs: np.ndarray, chir: np.ndar
     tip_i[3, 3] = 1.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, fastmath=FASTMATH, parallel=True)
 def poses_many(b: np.ndarray, psi: np.ndarray, arm: Arm, plates: np.ndarray,
                tip: np.ndarray) -> None:
     """World poses of the plates and the tip of a batch of arms (:func:`arm_poses` each).

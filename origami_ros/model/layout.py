@@ -25,6 +25,17 @@ import numpy as np
 
 from .params import ModelParams
 
+# LLVM fast-math flags of every compiled model kernel (``@njit(fastmath=FASTMATH)``, each kernel
+# names them itself: numba lets a kernel that sets none inherit its caller's, so a kernel shared
+# with code outside the model would compile differently by who calls it first). 'contract':
+# a * b + c may become one fused multiply-add (one rounding instead of two); 'arcp': x / y may
+# become x * (1 / y), so a divisor used several times is inverted once. Neither assumes
+# anything about NaN, infinity or signed zeros, so every check on them stays; results move in
+# their last bits only (x1.12 warm, x1.14 cold per core; decision record "The model kernels
+# compile with FMA contraction and reciprocal division" in docs/decisions.md). Not 'reassoc'
+# (measured slower), 'nnan' / 'ninf' (the kernels test for both), 'afn'.
+FASTMATH = {'contract', 'arcp'}
+
 # ---------------------------------------------------------------------------------------------
 # parameter vector prm
 # ---------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from numba import njit
 
 from .active_set import SLACK, STALL, TAUT
 from .energy import gamma_sq_derivs, joint_eval
-from .layout import K_B, K_PSI, L_DP, L_E, L_LEN, P_BINI, P_BMIN, P_FL, Arm
+from .layout import FASTMATH, K_B, K_PSI, L_DP, L_E, L_LEN, P_BINI, P_BMIN, P_FL, Arm
 
 
 class Trial(NamedTuple):
@@ -35,7 +35,7 @@ class Trial(NamedTuple):
     gamt: np.ndarray
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def merit(energy: float, b: np.ndarray, cvec: np.ndarray, Fl: float) -> float:
     """Exact merit ``E + F_l sum_k max(0, (A b - c)_k)``."""
     m = energy
@@ -48,7 +48,7 @@ def merit(energy: float, b: np.ndarray, cvec: np.ndarray, Fl: float) -> float:
     return m
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def ratio_test(step: np.ndarray, r: np.ndarray, mode: np.ndarray) -> tuple[float, int]:
     """Largest step before a STALL/SLACK tendon's residual crosses zero (it becomes TAUT).
 
@@ -76,7 +76,7 @@ def ratio_test(step: np.ndarray, r: np.ndarray, mode: np.ndarray) -> tuple[float
     return alpha_max, hit
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def box_limit(b: np.ndarray, step: np.ndarray, prm: np.ndarray) -> float:
     """Largest step fraction keeping every chord in its box (the first bound reached)."""
     b_ini = prm[P_BINI]
@@ -97,7 +97,7 @@ def box_limit(b: np.ndarray, step: np.ndarray, prm: np.ndarray) -> float:
     return alpha_box
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.ndarray,
                 tr: Trial, cvec: np.ndarray, XH: np.ndarray, energy: float, alpha_max: float,
                 alpha_box: float, stats: np.ndarray) -> tuple[bool, float]:
@@ -155,7 +155,7 @@ def line_search(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np
     return False, alpha
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def accept(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, gam: np.ndarray,
            tr: Trial) -> float:
     """Make the accepted trial the current iterate; returns the largest step component (mm).

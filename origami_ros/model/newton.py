@@ -25,6 +25,7 @@ from .layout import (
     F_OK,
     F_PSI,
     F_QR,
+    FASTMATH,
     K_B,
     K_CHIR,
     K_OK,
@@ -75,7 +76,7 @@ class Work(NamedTuple):
     gam: np.ndarray       # (N, 3, 3) gamma_sq_derivs of the iterate's chords
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def workspace(N: int) -> Work:
     """The :class:`Work` arrays of :func:`newton_equilibrium` for an N-module arm (zeroed)."""
     md = Model(np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros(3),
@@ -91,7 +92,7 @@ def workspace(N: int) -> Work:
                 np.zeros(N, dtype=np.bool_), np.zeros((N, 3, 3)))
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def gradient(b: np.ndarray, s: np.ndarray, lin: np.ndarray, gam: np.ndarray,
              G: np.ndarray) -> float:
     """Total energy at ``b`` and its gradient into ``G`` (N, 3).
@@ -110,7 +111,7 @@ def gradient(b: np.ndarray, s: np.ndarray, lin: np.ndarray, gam: np.ndarray,
     return energy
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def carried(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, j: int, c: int,
             prm: np.ndarray) -> bool:
     """Whether ``lin[j]`` holds the joint terms at ``b[j]``, ``psi[j]`` (its key, layout.K_*)."""
@@ -125,7 +126,7 @@ def carried(b: np.ndarray, psi: np.ndarray, lin: np.ndarray, j: int, c: int,
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def take_frames(b: np.ndarray, psi: np.ndarray, frm: np.ndarray, j: int, X: np.ndarray) -> bool:
     """Copy ``frm[j]``'s circle points and top frame into ``X`` if its key is ``b[j]``, ``psi[j]``.
 
@@ -144,7 +145,7 @@ def take_frames(b: np.ndarray, psi: np.ndarray, frm: np.ndarray, j: int, X: np.n
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def keep_frames(b: np.ndarray, psi: np.ndarray, frm: np.ndarray, XH: np.ndarray,
                 geo: np.ndarray) -> None:
     """Store each module's circle points and top frame (``XH[j]``, where ``geo[j]``) in ``frm``."""
@@ -164,7 +165,7 @@ def keep_frames(b: np.ndarray, psi: np.ndarray, frm: np.ndarray, XH: np.ndarray,
         frm[j, F_OK] = 1.0
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def residuals(b: np.ndarray, cvec: np.ndarray, r: np.ndarray) -> None:
     """Tendon residuals ``r = A b - c`` (mm)."""
     for k in range(3):
@@ -173,7 +174,7 @@ def residuals(b: np.ndarray, cvec: np.ndarray, r: np.ndarray) -> None:
             r[k] += b[j, k]
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.ndarray,
             gam: np.ndarray, H: np.ndarray, hok: np.ndarray, Hj: np.ndarray, XH: np.ndarray,
             geo: np.ndarray) -> bool:
@@ -203,7 +204,7 @@ def hessian(b: np.ndarray, psi: np.ndarray, s: np.ndarray, arm: Arm, lin: np.nda
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def newton_step(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: np.ndarray,
                 step: np.ndarray, prm: np.ndarray, stats: np.ndarray) -> bool:
     """Newton step into ``step`` (N, 3) from the active set of the last :func:`active_set`.
@@ -249,7 +250,8 @@ def newton_step(b: np.ndarray, T: np.ndarray, mode: np.ndarray, md: Model, pin: 
     return True
 
 
-@njit(cache=True, _nrt=False)   # no reference counting: see the note above Model
+# no reference counting: see the note above Model
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def newton_equilibrium(st: State, s: np.ndarray, d: np.ndarray, arm: Arm, stats: np.ndarray,
                        wk: Work) -> tuple[bool, int, float]:
     """Equilibrium at displacements ``d`` from the nearby state ``st``, in place.

@@ -33,12 +33,13 @@ from numba import njit
 from .energy import arm_hessian, gamma_sq_derivs, module_joint_terms
 from .forward import Equilibrium, ForwardModel
 from .kinematics import poses_many
+from .layout import FASTMATH
 from .solver import STALL, TAUT
 
 FK_STEP = 1e-6   # mm, central-difference step of d tip / d b
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _dgds(b: np.ndarray, b_ini: float, out: np.ndarray):
     """Derivative d g_jk / d s_jk = 1/2 d(gamma^2)/db of every chord's gradient, (N, 3)."""
     for j in range(b.shape[0]):

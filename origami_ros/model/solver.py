@@ -38,7 +38,7 @@ from numba import njit, prange
 
 from .active_set import SLACK, STALL, TAUT
 from .kinematics import arm_poses
-from .layout import P_SUB, Arm
+from .layout import FASTMATH, P_SUB, Arm
 from .newton import Work, newton_equilibrium, workspace
 
 __all__ = ['SLACK', 'STALL', 'TAUT', 'Outcome', 'Saved', 'State', 'saved', 'chunks',
@@ -101,14 +101,14 @@ class Saved(NamedTuple):
     d: np.ndarray
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def saved(N: int) -> Saved:
     """The :class:`Saved` scratch of :func:`solve_one` for an N-module arm."""
     return Saved(np.empty((N, 3)), np.empty((N, 3)), np.empty(3), np.empty(3, dtype=np.int64),
                  np.empty(3))
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, fastmath=FASTMATH, inline='always')
 def copy_state(b: np.ndarray, psi: np.ndarray, T: np.ndarray, mode: np.ndarray, b2: np.ndarray,
                psi2: np.ndarray, T2: np.ndarray, mode2: np.ndarray) -> None:
     """Copy chords, FK angles, tensions and modes into ``b2``, ``psi2``, ``T2``, ``mode2``."""
@@ -121,7 +121,8 @@ def copy_state(b: np.ndarray, psi: np.ndarray, T: np.ndarray, mode: np.ndarray, 
         mode2[k] = mode[k]
 
 
-@njit(cache=True, _nrt=False)   # allocates nothing: see the note above active_set.Model
+# allocates nothing: see the note above active_set.Model
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def solve_one(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
               stats: np.ndarray, wk: Work, sv: Saved) -> tuple[bool, int, float]:
     """Quasi-static continuation from the state at ``d_from`` to ``d_to`` (``st`` in place).
@@ -196,7 +197,7 @@ def chunks(B: int, threads: int) -> int:
 # caller's arrays (numba 0.68; test_model checks every result field of solve_batch).
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, fastmath=FASTMATH, parallel=True)
 def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, arm: Arm,
                out: Outcome, nch: int) -> None:
     """Batched :func:`solve_one` over the leading axis, in parallel.
@@ -235,7 +236,7 @@ def solve_many(st: State, d_from: np.ndarray, d_to: np.ndarray, s: np.ndarray, a
             energy[i] = e
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, fastmath=FASTMATH, parallel=True)
 def follow_many(st: State, d_now: np.ndarray, paths: np.ndarray, moving: np.ndarray,
                 s: np.ndarray, arm: Arm, last: Outcome, conv: np.ndarray, pos: np.ndarray,
                 plates: np.ndarray, nch: int) -> None:
