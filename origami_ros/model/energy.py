@@ -27,7 +27,7 @@ from numba import njit
 
 from . import layout as ly
 from .hessian import joint_hessian
-from .joint_geometry import cross_dot, link_geometry, theta_over_sin
+from .joint_geometry import angle, cross_dot, link_geometry, theta_over_sin
 from .kinematics import fk_sensitivity, fk_solve, one_module, top_frame
 
 __all__ = ['arm_energy', 'arm_hessian', 'gamma_sq_derivs', 'joint_eval', 'joint_hessian',
@@ -127,10 +127,10 @@ def joint_eval(b: np.ndarray, psi: np.ndarray, psr: np.ndarray, jm: int, tabs: n
         hi, nn, u0, u1, u2, y0, y1, y2, c0, c1, c2 = link_geometry(W, tabs, c, m)
         # lower end: angle to the rest direction in the bottom frame
         _, _, _, sn1, cs1 = cross_dot(u0, u1, u2, y0, y1, y2)
-        th1 = math.atan2(sn1, cs1)
+        th1 = angle(sn1, cs1)
         # upper end: angle to the rest direction carried by the top frame, c = R c_top
         ex, ey, ez, sn2, cs2 = cross_dot(u0, u1, u2, c0, c1, c2)
-        th2 = math.atan2(sn2, cs2)
+        th2 = angle(sn2, cs2)
         acc += th1 * th1 + th2 * th2
         if grad:
             lin[jm, ly.L_TH + 2 * m] = th1

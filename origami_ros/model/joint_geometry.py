@@ -13,6 +13,50 @@ from numba import njit
 
 from .layout import FASTMATH, T_LOW, T_P, T_U0, T_U0TOP, T_UP, W_Q, W_R
 
+# Cephes' atan (S. L. Moshier, atan.c): a rational approximation in x^2 on |x| <= 0.66, with
+# 0.66 < x <= 1 reduced by atan(x) = pi/4 + atan((x - 1) / (x + 1)); relative error ~2e-16
+_AP = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+       -1.228866684490136173410e2, -6.485021904942025371773e1)
+_AQ = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+       4.853903996359136964868e2, 1.945506571482613964425e2)
+_MOREBITS = 6.123233995736765886130e-17    # pi/2 - float(pi/2)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline='always')
+def angle(sn: float, cs: float) -> float:
+    """``atan2(sn, cs)`` for ``sn >= 0`` (an angle in [0, pi]), inlined: within 2 ulp of libm's.
+
+    The joint energy takes the angle of each link end to its rest direction from the norm of a
+    cross product and a dot product, 12 per module per evaluation; libm's ``atan2`` is a call
+    that took ~18 ns against ~6 ns inlined here (``test/unit/test_model_angle.py`` checks the
+    accuracy, NaN and the limits). NaN in, NaN out; ``angle(0, 0)`` is 0, as ``atan2``.
+    """
+    ax = abs(cs)
+    swap = sn > ax
+    if swap:
+        t = ax / sn
+    elif ax > 0.0:
+        t = sn / ax
+    else:
+        return sn + ax       # both zero: 0, as atan2(0, 0); a NaN stays NaN
+    if t > 0.66:
+        x = (t - 1.0) / (t + 1.0)
+        base = 0.25 * math.pi
+        more = 0.5 * _MOREBITS
+    else:
+        x = t
+        base = 0.0
+        more = 0.0
+    z = x * x
+    p = (((_AP[0] * z + _AP[1]) * z + _AP[2]) * z + _AP[3]) * z + _AP[4]
+    q = ((((z + _AQ[0]) * z + _AQ[1]) * z + _AQ[2]) * z + _AQ[3]) * z + _AQ[4]
+    r = base + (x + x * (z * p / q) + more)
+    if swap:
+        r = (0.5 * math.pi - r) + _MOREBITS
+    if cs < 0.0:
+        r = (math.pi - r) + 2.0 * _MOREBITS
+    return r
+
 
 @njit(cache=True, fastmath=FASTMATH, inline='always')
 def theta_over_sin(sn: float, th: float) -> float:

@@ -31,9 +31,14 @@ from .params import ModelParams
 # a * b + c may become one fused multiply-add (one rounding instead of two); 'arcp': x / y may
 # become x * (1 / y), so a divisor used several times is inverted once. Neither assumes
 # anything about NaN, infinity or signed zeros, so every check on them stays; results move in
-# their last bits only (x1.12 warm, x1.14 cold per core; decision record "The model kernels
-# compile with FMA contraction and reciprocal division" in docs/decisions.md). Not 'reassoc'
-# (measured slower), 'nnan' / 'ninf' (the kernels test for both), 'afn'.
+# their last bits only (decision record "The model kernels compile with FMA contraction and
+# reciprocal division" in docs/decisions.md). The carried joint terms and frames (below) are
+# still the recomputed numbers bit for bit, but now because LLVM fuses both inlined copies of a
+# formula alike, not by construction: test/unit/test_model_carry.py and test_warm_batch.py
+# would see it if a change made them differ (with 'reassoc' they did). Not 'reassoc' (also
+# measured slower), 'nsz' (no faster), 'nnan' / 'ninf' (the kernels test for both), 'afn'.
+# numba keys a kernel's cache by its own file, not by these flags: after changing them, delete
+# the caches (find origami_ros -name '*.nb[ic]' -delete).
 FASTMATH = {'contract', 'arcp'}
 
 # ---------------------------------------------------------------------------------------------
