@@ -14,7 +14,6 @@ from origami_ros.envs.boxes import Box
 from origami_ros.envs.clearance_kernels import arm_min_distance
 from origami_ros.envs.collision import ArmGeometry, min_distance
 from origami_ros.envs.tasks import load_task
-from origami_ros.model import ForwardModel
 
 BOXES = [Box((-25.0, 0.0, 25.0), (0.0, 60.0, 50.0)),
          Box((30.0, 10.0, 90.0), (14.0, 30.0, 40.0), yaw_deg=30.0),
@@ -22,14 +21,7 @@ BOXES = [Box((-25.0, 0.0, 25.0), (0.0, 60.0, 50.0)),
          Box((500.0, 0.0, 0.0), (1.0, 1.0, 1.0))]
 
 
-@pytest.fixture(scope='module')
-def poses():
-    """Plate poses of 5-module arms (solved, tendons pulled up to 120 mm), batch 3 x 80."""
-    rng = np.random.default_rng(7)
-    m = ForwardModel(n_modules=5)
-    D = rng.uniform(0.0, 120.0, (240, 3)) * rng.uniform(0.0, 1.0, (240, 1))
-    S = rng.uniform(0.4, 2.5, (240, 15))
-    return m.solve_batch(D, S).plate_poses.reshape(3, 80, 6, 4, 4)
+# poses: the shared fixture of test/unit/conftest.py (solved arms, batch 3 x 80)
 
 
 @pytest.mark.parametrize('obstacles', ['one_obstacle', 'two_obstacles', 'boxes', 'one box'])

@@ -10,17 +10,8 @@ import pytest
 
 from origami_ros.envs.collision import ArmGeometry, arm_segments
 from origami_ros.envs.segment_kernels import arm_segments_exact
-from origami_ros.model import ForwardModel
 
-
-@pytest.fixture(scope='module')
-def poses():
-    """Plate poses of 5-module arms (solved, tendons pulled up to 120 mm), batch 3 x 80."""
-    rng = np.random.default_rng(7)
-    m = ForwardModel(n_modules=5)
-    D = rng.uniform(0.0, 120.0, (240, 3)) * rng.uniform(0.0, 1.0, (240, 1))
-    S = rng.uniform(0.4, 2.5, (240, 15))
-    return m.solve_batch(D, S).plate_poses.reshape(3, 80, 6, 4, 4)
+# poses: the shared fixture of test/unit/conftest.py (solved arms, batch 3 x 80)
 
 
 def test_segments_are_arm_segments_bit_for_bit(poses):
