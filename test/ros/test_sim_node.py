@@ -71,9 +71,16 @@ def _check_all_finite(sim):
 def test_publishes_at_rate_with_frame(sim):
     tn, tip = sim['tn'], sim['tip']
     tn.spin_for(0.5)
-    t0, n0 = time.monotonic(), len(tip.msgs)
+    t0 = time.monotonic()
     tn.spin_for(3.0)
-    rate = (len(tip.msgs) - n0) / (time.monotonic() - t0)
+    # the publisher's rate, from the stamps it gave the 3 s of messages: a stall of this test
+    # process at either end of the window (messages arriving just after it) does not count,
+    # a tick the node missed does (its stamps leave the gap)
+    got = [m for t, m in zip(tip.times, tip.msgs) if t >= t0]
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got]
+    assert len(got) >= 100, f'{len(got)} /tip_pose messages in 3 s'
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    rate = (len(got) - 1) / (stamps[-1] - stamps[0])
     assert rate >= 0.9 * RATE, f'/tip_pose at {rate:.1f} Hz < 90% of {RATE} Hz'
     m = tip.last
     assert m.header.frame_id == 'base_link' and m.header.stamp.sec > 0
