@@ -125,7 +125,9 @@ class ArmGeometry:
 # --------------------------------------------------------------------------------------------
 
 _THETA = 2.0 * np.pi * np.arange(3) / 3.0
-_UNIT_T = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])   # (3 xyz, 3 k)
+# the unit joint directions [cos, sin, 0] of the three faces, (3 xyz, 3 k); segment_kernels'
+# compiled builder multiplies by the same array (its segments are these bit for bit)
+UNIT_JOINT_DIRECTIONS = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])
 _NEXT = np.array([1, 2, 0])                                          # k -> k + 1
 
 
@@ -164,7 +166,7 @@ def arm_segments(plate_poses: ArrayLike, geometry: ArmGeometry | None = None, *,
     # every point is a plate frame's origin, plus an offset along its z, plus a multiple of the
     # unit joint directions u_k = R [cos θ_k, sin θ_k, 0]
     R = T[..., :3, :3]
-    U = np.swapaxes(R @ _UNIT_T, -1, -2)        # (..., N+1, 3 k, 3 xyz)
+    U = np.swapaxes(R @ UNIT_JOINT_DIRECTIONS, -1, -2)        # (..., N+1, 3 k, 3 xyz)
     o = T[..., None, :3, 3]                      # (..., N+1, 1, 3)
     ez = R[..., None, :, 2]                      # (..., N+1, 1, 3)
     P = o[..., :-1, :, :] + (plate + prot) * ez[..., :-1, :, :] + r * U[..., :-1, :, :]

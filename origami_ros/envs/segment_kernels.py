@@ -10,7 +10,7 @@ operation of ``arm_segments``' formulas is done in its order in one compiled pas
 it, so both see the reference's segments. ``arm_segments`` (numpy) stays the reference and the
 API for one-off checks.
 
-Pure numpy/numba, no rclpy. ``test/unit/test_clearance_kernels.py`` and
+Pure numpy/numba, no rclpy. ``test/unit/test_segment_kernels.py`` and
 ``test/unit/test_arm_kernels.py`` compare the segments with ``arm_segments`` exactly.
 """
 from __future__ import annotations
@@ -18,14 +18,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .collision import ArmGeometry
+# arm_segments' own joint-direction array: the matmul below is its matmul on the same numbers
+from .collision import UNIT_JOINT_DIRECTIONS, ArmGeometry
 
 __all__ = ['arm_segments_exact']
-
-# the unit joint directions [cos, sin, 0] of the three faces, (3 xyz, 3 k): the expression of
-# collision.arm_segments' own (the same bits; the tests compare the segments)
-_THETA = 2.0 * np.pi * np.arange(3) / 3.0
-_UNIT_T = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])
 
 
 @njit(cache=True, nogil=True)
@@ -33,8 +29,9 @@ def _segments_exact(T: np.ndarray, U: np.ndarray, r: float, plate: float,  # pra
                     prot: float, margin: float, p0: np.ndarray, p1: np.ndarray) -> None:
     """``arm_segments``' segments of arms T (B, N+1, 4, 4) into p0, p1 (B, M, 3).
 
-    ``U`` (B, N+1, 3 xyz, 3 k): numpy's ``R @ _UNIT_T`` (a matmul whose rounding a scalar loop
-    need not repeat); the rest are ``arm_segments``' elementwise operations in its order:
+    ``U`` (B, N+1, 3 xyz, 3 k): numpy's ``R @ UNIT_JOINT_DIRECTIONS`` (a matmul whose
+    rounding a scalar loop need not repeat); the rest are ``arm_segments``' elementwise
+    operations in its order:
     ``P = o + (plate + prot) ez + r u``, ``Q = o - prot ez + r u``, outline
     ``o + (plate / 2) ez + (r + margin) u``.
     """
@@ -94,7 +91,7 @@ def arm_segments_exact(plate_poses: np.ndarray, geometry: ArmGeometry | None = N
     T = np.ascontiguousarray(T.reshape((-1,) + T.shape[-3:]))
     n = T.shape[1] - 1
     M = 6 * n + 3 * (n + 1)
-    U = np.ascontiguousarray(T[..., :3, :3] @ _UNIT_T)          # arm_segments' matmul
+    U = np.ascontiguousarray(T[..., :3, :3] @ UNIT_JOINT_DIRECTIONS)   # arm_segments' matmul
     p0 = np.empty((T.shape[0], M, 3))
     p1 = np.empty((T.shape[0], M, 3))
     _segments_exact(T, U, float(g.r), float(g.plate_thickness), float(g.protrusion),
