@@ -76,7 +76,8 @@ if TYPE_CHECKING:
 __all__ = [
     'Rectangle', 'ArmGeometry', 'segment_rectangle_distance',
     'segment_rectangle_distance_by_edges', 'segment_segment_distance',
-    'point_rectangle_distance', 'arm_segments', 'arm_obstacle_distance', 'min_distance',
+    'point_rectangle_distance', 'plate_pose_array', 'arm_segments', 'arm_obstacle_distance',
+    'min_distance',
     'min_clearance', 'in_collision', 'obstacle_arrays', 'Box', 'box_arrays',
     'segment_box_distance', 'segment_box_distance_numpy', 'point_box_distance',
     'box_world_bounds', 'box_poses', 'BOX_COLS',
@@ -131,6 +132,23 @@ UNIT_JOINT_DIRECTIONS = np.stack([np.cos(_THETA), np.sin(_THETA), np.zeros(3)])
 _NEXT = np.array([1, 2, 0])                                          # k -> k + 1
 
 
+def plate_pose_array(plate_poses: ArrayLike) -> np.ndarray:
+    """``plate_poses`` as a float64 array of shape (..., N+1, 4, 4), N >= 1, or a clear error.
+
+    The one shape check of both segment builders (:func:`arm_segments` and
+    :func:`origami_ros.envs.segment_kernels.arm_segments_exact`), so they refuse the same
+    inputs with the same message.
+
+    Raises:
+        ValueError: the shape is not (..., N+1, 4, 4) with N >= 1.
+    """
+    T = np.asarray(plate_poses, dtype=np.float64)
+    if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 2:
+        raise ValueError('plate_poses: expected shape (..., N+1, 4, 4) with N >= 1, '
+                         f'got {T.shape}')
+    return T
+
+
 def arm_segments(plate_poses: ArrayLike, geometry: ArmGeometry | None = None, *,
                  r: float | None = None,
                  plate_thickness: float | None = None, protrusion: float | None = None,
@@ -157,10 +175,7 @@ def arm_segments(plate_poses: ArrayLike, geometry: ArmGeometry | None = None, *,
     prot = g.protrusion if protrusion is None else float(protrusion)
     margin = g.outline_margin if outline_margin is None else float(outline_margin)
 
-    T = np.asarray(plate_poses, dtype=float)
-    if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 2:
-        raise ValueError('plate_poses: expected shape (..., N+1, 4, 4) with N >= 1, '
-                         f'got {T.shape}')
+    T = plate_pose_array(plate_poses)
     n = T.shape[-3] - 1
     lead = T.shape[:-3]
     # every point is a plate frame's origin, plus an offset along its z, plus a multiple of the

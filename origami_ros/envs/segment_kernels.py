@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 # arm_segments' own joint-direction array: the matmul below is its matmul on the same numbers
-from .collision import UNIT_JOINT_DIRECTIONS, ArmGeometry
+from .collision import UNIT_JOINT_DIRECTIONS, ArmGeometry, plate_pose_array
 
 __all__ = ['arm_segments_exact']
 
@@ -83,10 +83,7 @@ def arm_segments_exact(plate_poses: np.ndarray, geometry: ArmGeometry | None = N
         ``arm_segments``' order.
     """
     g = geometry or ArmGeometry()
-    T = np.asarray(plate_poses, dtype=np.float64)
-    if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 2:
-        raise ValueError('plate_poses: expected shape (..., N+1, 4, 4) with N >= 1, '
-                         f'got {T.shape}')
+    T = plate_pose_array(plate_poses)   # collision.arm_segments' shape check
     lead = T.shape[:-3]
     T = np.ascontiguousarray(T.reshape((-1,) + T.shape[-3:]))
     n = T.shape[1] - 1

@@ -26,7 +26,11 @@ def test_segments_are_arm_segments_bit_for_bit(poses):
             for w, x in zip(want, got):
                 assert x.shape == w.shape == T.shape[:-3] + (6 * n + 3 * (n + 1), 3)
                 np.testing.assert_array_equal(x, w)
-    with pytest.raises(ValueError, match='plate_poses'):
-        arm_segments_exact(np.zeros((2, 1, 4, 4)))
-    with pytest.raises(ValueError, match='plate_poses'):
-        arm_segments_exact(np.zeros((2, 3, 4, 3)))
+    # both builders refuse the same shapes with the same message (one shared check)
+    for bad in (np.zeros((2, 1, 4, 4)), np.zeros((2, 3, 4, 3)), np.zeros((4, 4))):
+        msgs = []
+        for build in (arm_segments, arm_segments_exact):
+            with pytest.raises(ValueError, match=r'plate_poses: expected shape') as exc:
+                build(bad)
+            msgs.append(str(exc.value))
+        assert msgs[0] == msgs[1] and str(bad.shape) in msgs[0]
