@@ -175,14 +175,22 @@ def update_normalised(res: dict) -> dict:
             ((nu['rollout_cpu_s'] + nuu) / nuu) / ((tr['rollout_cpu_s'] + tu) / tu)}
 
 
-def training_run(steps: int) -> tuple[dict, dict]:
-    """``origami-train``'s run of ``steps`` steps, timed: (result fields, phases)."""
+FINAL_ONLY = 10 ** 9     # --checkpoint-every's default here: only the final checkpoint
+
+
+def training_run(steps: int, checkpoint_every: int = FINAL_ONLY) -> tuple[dict, dict]:
+    """``origami-train``'s run of ``steps`` steps, timed: (result fields, phases).
+
+    ``checkpoint_every``: steps between periodic checkpoints (the default: none before the
+    final one); 0: ``origami-train``'s own (config/training.yaml ``checkpoint_every``).
+    """
     phases: dict = {}
+    ck = [] if checkpoint_every == 0 else ['--checkpoint-every', str(checkpoint_every)]
     with tempfile.TemporaryDirectory() as d, phase_timer(phases):
         t0, c0 = time.perf_counter(), time.process_time()
         rc = train(['--task', 'one_obstacle', '--design', 'coopt', '--timesteps', str(steps),
                     '--out', str(Path(d) / 'ck'), '--n-envs', '64', '--n-steps', '128',
-                    '--checkpoint-every', str(10 ** 9), '--no-progress'])
+                    *ck, '--no-progress'])
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if rc:
         raise SystemExit(f'origami-train failed with status {rc}')
@@ -210,17 +218,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--rounds', type=int, default=0,
                     help='R >= 1: R rounds of one training and one null run, each in a fresh '
                          'process, ABBA (bench_training_rounds.py); 0: one pair in this process')
+    ap.add_argument('--checkpoint-every', type=int, default=FINAL_ONLY,
+                    help='the training side\'s periodic checkpoints, steps (default: only the '
+                         'final one; 0: origami-train\'s default, config/training.yaml)')
     ap.add_argument('--side', choices=('training', 'null'), default=None,
                     help=argparse.SUPPRESS)     # one run of a round (the rounds' child process)
     args = ap.parse_args(argv)
     if args.rounds:
         from bench_training_rounds import rounds  # noqa: PLC0415
-        return rounds(args.steps, args.rounds, args.out)
+        return rounds(args.steps, args.rounds, args.out, args.checkpoint_every)
     warm_torch()
     if args.side is not None:   # one run of a round: its fields and phases as JSON
         load0 = os.getloadavg()
         if args.side == 'training':
-            res, ph = training_run(args.steps)
+            res, ph = training_run(args.steps, args.checkpoint_every)
         else:
             ph = {}
             with phase_timer(ph):
@@ -229,13 +240,14 @@ def main(argv: list[str] | None = None) -> int:
                       'load_avg': os.getloadavg()}, args.out)
         return 0
     load0 = os.getloadavg()
-    res, tr = training_run(args.steps)
+    res, tr = training_run(args.steps, args.checkpoint_every)
     wall = res['wall_s']
     phases = {'training': tr, 'null': {}}
     res['phases'] = phases
     res.update({'projected_4M_hours': 4e6 / (args.steps / wall) / 3600,
                 'cores': os.cpu_count(), 'load_avg': os.getloadavg(),
                 'includes': 'process start-up, JIT cache load, final checkpoint',
+                'checkpoint_every': args.checkpoint_every,
                 'load_avg_before': load0})
     if args.null:
         with phase_timer(phases['null']):

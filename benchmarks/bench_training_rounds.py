@@ -47,16 +47,18 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+FINAL_ONLY = 10 ** 9     # bench_training.py's default --checkpoint-every: the final one only
 RATIOS = ('ratio_to_null_ppo_cpu', 'ratio_run_cpu', 'ratio_loop_cpu')
 NORMALISED = ('ratio_to_null_ppo_cpu_update_normalised', 'ratio_loop_cpu_update_normalised')
 
 
-def one_run(side: str, steps: int) -> dict:
+def one_run(side: str, steps: int, checkpoint_every: int = FINAL_ONLY) -> dict:
     """One ``bench_training.py --side`` run in a fresh process; its JSON record."""
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / 'run.json'
         subprocess.run([sys.executable, str(HERE / 'bench_training.py'), '--side', side,
-                        '--steps', str(steps), '--out', str(out)], check=True,
+                        '--steps', str(steps), '--checkpoint-every', str(checkpoint_every),
+                        '--out', str(out)], check=True,
                        stdout=subprocess.DEVNULL)
         return json.loads(out.read_text())
 
@@ -120,15 +122,19 @@ def summarise(pairs: list[dict]) -> dict:
                                 for k in tot}}
 
 
-def rounds(steps: int, n: int, out: str | Path) -> int:
-    """Run ``n`` ABBA rounds of ``steps`` steps (module docstring); write JSON to ``out``."""
+def rounds(steps: int, n: int, out: str | Path, checkpoint_every: int = FINAL_ONLY) -> int:
+    """Run ``n`` ABBA rounds of ``steps`` steps (module docstring); write JSON to ``out``.
+
+    ``checkpoint_every``: the training side's periodic checkpoints (``bench_training.py``'s
+    ``--checkpoint-every``; the null side saves once, at its end).
+    """
     from _report import cpu_model, write_report  # noqa: PLC0415
     runs: list[dict] = []
     pairs = []
     load0 = os.getloadavg()
     for r in range(1, n + 1):
         order = ('training', 'null') if r % 2 else ('null', 'training')
-        rec = {side: one_run(side, steps) for side in order}
+        rec = {side: one_run(side, steps, checkpoint_every) for side in order}
         p = pair_figures(rec['training'], rec['null'])
         pairs.append(p)
         runs.append({'round': r, 'order': list(order), **rec})
@@ -140,6 +146,7 @@ def rounds(steps: int, n: int, out: str | Path) -> int:
               f"{rec[order[0]]['load_avg_before'][0]:.2f} -> "
               f"{rec[order[1]]['load_avg'][0]:.2f}", flush=True)
     res = {'steps': steps, 'rounds': n, 'order': 'ABBA, a fresh process per run',
+           'checkpoint_every': checkpoint_every,
            **summarise(pairs), 'cpu': cpu_model(), 'cores': os.cpu_count(),
            'numba_threads': os.environ.get('NUMBA_NUM_THREADS'), 'load_avg_before': load0,
            'load_avg': os.getloadavg(), 'runs': runs}
@@ -159,10 +166,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--steps', type=int, default=262144)
     ap.add_argument('--out', default='out/bench_training_rounds.json')
+    ap.add_argument('--checkpoint-every', type=int, default=FINAL_ONLY,
+                    help='the training side\'s periodic checkpoints, steps (default: only the '
+                         'final one; 0: origami-train\'s default, config/training.yaml)')
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.steps < 8192:
         ap.error('--rounds must be >= 1 and --steps >= 8192 (one rollout of 64 x 128 steps)')
-    return rounds(args.steps, args.rounds, args.out)
+    return rounds(args.steps, args.rounds, args.out, args.checkpoint_every)
 
 
 if __name__ == '__main__':
