@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Training throughput: environment steps per second inside PPO, co-optimisation on.
 
-    python benchmarks/bench_training.py [--steps 65536] [--out out/bench_training.json]
+    python benchmarks/bench_training.py [--steps 65536] [--checkpoint-every N] [--out ...]
 
 Runs ``origami-train``'s exact set-up (config/training.yaml: 64 batched envs, n_steps 128,
 batch 512, 10 epochs, VecNormalize, the co-optimisation callback) on ``one_obstacle`` for

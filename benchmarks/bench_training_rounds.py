@@ -2,7 +2,7 @@
 """Training / null-env PPO over several rounds: per-round ratios, their median, pooled CPU.
 
     NUMBA_NUM_THREADS=1 nice -n 10 python benchmarks/bench_training_rounds.py \
-        [--rounds 3] [--steps 262144] [--out out/bench_training_rounds.json]
+        [--rounds 3] [--steps 262144] [--checkpoint-every N] [--out out/bench_training_rounds.json]
 
 (the same as ``bench_training.py --rounds R``). One round is one ``origami-train`` run (the
 training side of ``bench_training.py``) and one SB3 PPO run on the zero-cost env (its null side),
