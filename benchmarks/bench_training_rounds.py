@@ -47,18 +47,21 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-FINAL_ONLY = 10 ** 9     # bench_training.py's default --checkpoint-every: the final one only
 RATIOS = ('ratio_to_null_ppo_cpu', 'ratio_run_cpu', 'ratio_loop_cpu')
 NORMALISED = ('ratio_to_null_ppo_cpu_update_normalised', 'ratio_loop_cpu_update_normalised')
 
 
-def one_run(side: str, steps: int, checkpoint_every: int = FINAL_ONLY) -> dict:
-    """One ``bench_training.py --side`` run in a fresh process; its JSON record."""
+def one_run(side: str, steps: int, checkpoint_every: int | None = None) -> dict:
+    """One ``bench_training.py --side`` run in a fresh process; its JSON record.
+
+    ``checkpoint_every``: passed on as ``--checkpoint-every``; None: ``bench_training.py``'s
+    default (the final checkpoint only).
+    """
+    ck = [] if checkpoint_every is None else ['--checkpoint-every', str(checkpoint_every)]
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / 'run.json'
         subprocess.run([sys.executable, str(HERE / 'bench_training.py'), '--side', side,
-                        '--steps', str(steps), '--checkpoint-every', str(checkpoint_every),
-                        '--out', str(out)], check=True,
+                        '--steps', str(steps), *ck, '--out', str(out)], check=True,
                        stdout=subprocess.DEVNULL)
         return json.loads(out.read_text())
 
@@ -122,11 +125,11 @@ def summarise(pairs: list[dict]) -> dict:
                                 for k in tot}}
 
 
-def rounds(steps: int, n: int, out: str | Path, checkpoint_every: int = FINAL_ONLY) -> int:
+def rounds(steps: int, n: int, out: str | Path, checkpoint_every: int | None = None) -> int:
     """Run ``n`` ABBA rounds of ``steps`` steps (module docstring); write JSON to ``out``.
 
     ``checkpoint_every``: the training side's periodic checkpoints (``bench_training.py``'s
-    ``--checkpoint-every``; the null side saves once, at its end).
+    ``--checkpoint-every``; None: its default; the null side saves once, at its end).
     """
     from _report import cpu_model, write_report  # noqa: PLC0415
     runs: list[dict] = []
@@ -166,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--steps', type=int, default=262144)
     ap.add_argument('--out', default='out/bench_training_rounds.json')
-    ap.add_argument('--checkpoint-every', type=int, default=FINAL_ONLY,
+    ap.add_argument('--checkpoint-every', type=int, default=None,
                     help='the training side\'s periodic checkpoints, steps (default: only the '
                          'final one; 0: origami-train\'s default, config/training.yaml)')
     args = ap.parse_args(argv)
